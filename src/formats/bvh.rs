@@ -1,0 +1,535 @@
+//! BVH (Biovision hierarchy) importer; the principal function is [`parse`].
+//!
+//! Conventions:
+//! - Each joint's local transform is `translation(OFFSET + position channels) * R(ch1) * R(ch2)
+//!   * R(ch3)`, the rotation channels applied in the order listed (intrinsic), angles in degrees.
+//!   Position channels always act before the rotations, wherever they appear in `CHANNELS`.
+//! - One output point per `ROOT`/`JOINT`, labelled by its name, in file order; `End Site`s are
+//!   not output (they carry no channels and no name).
+//! - Lengths are taken to be CMU units (the cgspeed conversion of the CMU database keeps the ASF
+//!   units: the femur OFFSET is ~7.6 units = ~430 mm) and scaled by [`CMU_UNIT_MM`]; the Y-up
+//!   BVH frame is rotated into the Z-up take frame, `(x, y, z) -> (x, -z, y)`.
+//! - fps = 1 / `Frame Time`, snapped to the nearest integer when within 0.1% (`.0083333` -> 120).
+//!
+//! Errors name the file, the line and the problem; non-finite numbers are rejected, and the
+//! parser never panics or recurses on the input's nesting depth.
+
+use super::{FormatError, CMU_UNIT_MM};
+use crate::take::Take;
+use nalgebra::{Matrix3, Vector3};
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Channel {
+    Pos(usize),
+    Rot(usize),
+}
+
+impl Channel {
+    fn from_name(s: &str) -> Option<Channel> {
+        let (axis, kind) = s.split_at_checked(1)?;
+        let a = match axis {
+            "X" | "x" => 0,
+            "Y" | "y" => 1,
+            "Z" | "z" => 2,
+            _ => return None,
+        };
+        if kind.eq_ignore_ascii_case("position") {
+            Some(Channel::Pos(a))
+        } else if kind.eq_ignore_ascii_case("rotation") {
+            Some(Channel::Rot(a))
+        } else {
+            None
+        }
+    }
+
+    fn name(self) -> &'static str {
+        const POS: [&str; 3] = ["Xposition", "Yposition", "Zposition"];
+        const ROT: [&str; 3] = ["Xrotation", "Yrotation", "Zrotation"];
+        match self {
+            Channel::Pos(a) => POS[a],
+            Channel::Rot(a) => ROT[a],
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Joint {
+    name: String,
+    parent: Option<usize>,
+    /// `None` until the OFFSET line is read.
+    offset: Option<[f64; 3]>,
+    channels: Vec<Channel>,
+    /// Index of this joint's first channel in a MOTION row.
+    first_channel: usize,
+    end_site: bool,
+    /// Line of the ROOT/JOINT/End keyword, for messages.
+    line: usize,
+}
+
+/// A whitespace-separated token and its 1-based line number.
+#[derive(Clone, Copy)]
+struct Tok<'a> {
+    line: usize,
+    text: &'a str,
+}
+
+/// Parses a BVH file into a [`Take`] of world joint positions. `name` is the take name (usually
+/// the file stem); messages call the file `<name>.bvh`.
+pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
+    let file = if name.to_ascii_lowercase().ends_with(".bvh") {
+        name.to_string()
+    } else {
+        format!("{name}.bvh")
+    };
+    let text = String::from_utf8_lossy(bytes);
+    let err =
+        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
+
+    // `split('\n')` + trimming handles LF and CRLF alike; line numbers are 1-based.
+    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
+    let mut tokens = Vec::new();
+    let mut motion_line = None;
+    for (ln, l) in lines.by_ref() {
+        let mut words = l.split_whitespace().peekable();
+        if words.peek() == Some(&"MOTION") {
+            motion_line = Some(ln);
+            break;
+        }
+        tokens.extend(words.map(|text| Tok { line: ln, text }));
+    }
+    if tokens.is_empty() && motion_line.is_none() {
+        return Err(FormatError::malformed(
+            &file,
+            "empty file (expected HIERARCHY)",
+        ));
+    }
+    let last_line = tokens.last().map_or(1, |t| t.line);
+    let joints = parse_hierarchy(&tokens, last_line, &err)?;
+    let motion_line =
+        motion_line.ok_or_else(|| err(last_line, "file ends before MOTION".into()))?;
+    let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+
+    // The Frames: and Frame Time: headers, skipping blank lines.
+    let mut header = |what: &str| -> Result<(usize, String), FormatError> {
+        for (ln, l) in lines.by_ref() {
+            let t = l.trim();
+            if !t.is_empty() {
+                return Ok((ln, t.to_string()));
+            }
+        }
+        Err(err(motion_line, format!("file ends before '{what}'")))
+    };
+    let (ln, l) = header("Frames:")?;
+    let n_frames: usize = header_value(&l, &["Frames"])
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| {
+            err(
+                ln,
+                format!("expected 'Frames: <count>', found '{}'", clip(&l)),
+            )
+        })?;
+    let (ln, l) = header("Frame Time:")?;
+    let frame_time: f64 = header_value(&l, &["Frame", "Time"])
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| {
+            err(
+                ln,
+                format!("expected 'Frame Time: <seconds>', found '{}'", clip(&l)),
+            )
+        })?;
+    if !(frame_time.is_finite() && frame_time > 0.0) {
+        return Err(err(
+            ln,
+            format!("Frame Time must be positive, found {frame_time}"),
+        ));
+    }
+    let mut header_end = ln;
+
+    // Rows. Capacity is bounded by the bytes left so a lying `Frames:` cannot exhaust memory.
+    let cap_rows = n_frames.min(bytes.len() / (2 * n_channels.max(1)) + 1);
+    let mut values: Vec<f64> = Vec::with_capacity(cap_rows * n_channels);
+    let mut frame = 0usize;
+    for (ln, l) in lines {
+        header_end = ln;
+        if l.trim().is_empty() {
+            continue;
+        }
+        if frame == n_frames {
+            return Err(err(
+                ln,
+                format!("more motion rows than 'Frames: {n_frames}' declares"),
+            ));
+        }
+        let start = values.len();
+        for tok in l.split_whitespace() {
+            let k = values.len() - start;
+            if k == n_channels {
+                let found = l.split_whitespace().count();
+                return Err(err(
+                    ln,
+                    format!("expected {n_channels} values, found {found}"),
+                ));
+            }
+            let v: f64 = tok.parse().map_err(|_| {
+                err(
+                    ln,
+                    format!(
+                        "frame {frame}: channel {}: '{}' is not a number",
+                        channel_label(&joints, k),
+                        clip(tok)
+                    ),
+                )
+            })?;
+            if !v.is_finite() {
+                return Err(err(
+                    ln,
+                    format!(
+                        "frame {frame}: channel {}: non-finite value '{}'",
+                        channel_label(&joints, k),
+                        clip(tok)
+                    ),
+                ));
+            }
+            values.push(v);
+        }
+        let found = values.len() - start;
+        if found != n_channels {
+            return Err(err(
+                ln,
+                format!("expected {n_channels} values, found {found}"),
+            ));
+        }
+        frame += 1;
+    }
+    if frame < n_frames {
+        return Err(err(
+            header_end,
+            format!("truncated MOTION: 'Frames: {n_frames}' declared, {frame} rows found"),
+        ));
+    }
+
+    let fps = snap_fps(1.0 / frame_time);
+    let positions_mm =
+        forward_kinematics(&joints, &values, n_frames, n_channels).map_err(|(f, j)| {
+            FormatError::malformed(
+                &file,
+                format!(
+                    "frame {f}: joint {}: position overflows (values too large)",
+                    joints[j].name
+                ),
+            )
+        })?;
+    let labels: Vec<String> = joints
+        .iter()
+        .filter(|j| !j.end_site)
+        .map(|j| j.name.clone())
+        .collect();
+    let missing = vec![false; n_frames * labels.len()];
+    Ok(Take {
+        name: name.to_string(),
+        fps,
+        labels,
+        positions_mm,
+        missing,
+    })
+}
+
+/// `Frames: 344` -> `344`; also accepts `Frames 344` and `Frames :344`. `words` are the
+/// case-insensitive words before the colon.
+fn header_value<'a>(line: &'a str, words: &[&str]) -> Option<&'a str> {
+    let mut rest = line;
+    for w in words {
+        rest = rest.trim_start();
+        let (head, tail) = rest.split_at_checked(w.len())?;
+        if !head.eq_ignore_ascii_case(w) {
+            return None;
+        }
+        rest = tail;
+    }
+    let rest = rest.trim_start();
+    let rest = rest.strip_prefix(':').unwrap_or(rest).trim();
+    // Exactly one value must remain.
+    (!rest.is_empty() && !rest.contains(char::is_whitespace)).then_some(rest)
+}
+
+/// Integral rates are the norm; `.0083333` s must read as 120 Hz, not 120.0005.
+fn snap_fps(fps: f64) -> f64 {
+    let r = fps.round();
+    if r > 0.0 && ((fps - r) / r).abs() <= 1e-3 {
+        r
+    } else {
+        fps
+    }
+}
+
+/// Keeps quoted input in messages short.
+fn clip(s: &str) -> String {
+    const MAX: usize = 40;
+    if s.chars().count() <= MAX {
+        s.to_string()
+    } else {
+        format!("{}...", s.chars().take(MAX).collect::<String>())
+    }
+}
+
+/// `Hips.Xposition` for row column `k`.
+fn channel_label(joints: &[Joint], k: usize) -> String {
+    joints
+        .iter()
+        .find(|j| k >= j.first_channel && k < j.first_channel + j.channels.len())
+        .map(|j| format!("{}.{}", j.name, j.channels[k - j.first_channel].name()))
+        .unwrap_or_else(|| format!("#{k}"))
+}
+
+fn parse_hierarchy<E>(toks: &[Tok], last_line: usize, err: &E) -> Result<Vec<Joint>, FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let mut pos = 0usize;
+    let next = |pos: &mut usize, what: &str| -> Result<Tok, FormatError> {
+        let t = toks.get(*pos).copied().ok_or_else(|| {
+            err(
+                last_line,
+                format!("file ends in HIERARCHY, expected {what}"),
+            )
+        })?;
+        *pos += 1;
+        Ok(t)
+    };
+    let first = next(&mut pos, "HIERARCHY")?;
+    if first.text != "HIERARCHY" {
+        return Err(err(
+            first.line,
+            format!("expected HIERARCHY, found '{}'", clip(first.text)),
+        ));
+    }
+
+    let mut joints: Vec<Joint> = Vec::new();
+    // Open `{` blocks, innermost last: an explicit stack so deep nesting cannot overflow ours.
+    let mut open: Vec<usize> = Vec::new();
+    let mut n_channels = 0usize;
+    loop {
+        let Some(t) = toks.get(pos).copied() else {
+            if let Some(&j) = open.last() {
+                return Err(err(
+                    last_line,
+                    format!("file ends inside joint '{}' (missing '}}')", joints[j].name),
+                ));
+            }
+            if joints.is_empty() {
+                return Err(err(last_line, "HIERARCHY has no ROOT".into()));
+            }
+            return Ok(joints);
+        };
+        pos += 1;
+        match t.text {
+            "ROOT" | "JOINT" | "End" => {
+                let is_root = t.text == "ROOT";
+                let end_site = t.text == "End";
+                let parent = open.last().copied();
+                match (is_root, parent) {
+                    (true, Some(_)) => {
+                        return Err(err(t.line, "ROOT inside another joint".into()));
+                    }
+                    (false, None) => {
+                        return Err(err(t.line, format!("{} outside any ROOT", t.text)));
+                    }
+                    (false, Some(p)) if joints[p].end_site => {
+                        return Err(err(t.line, "End Site cannot have children".into()));
+                    }
+                    _ => {}
+                }
+                // The name is the rest of the line (names may contain spaces), minus a `{`.
+                let mut words = Vec::new();
+                while let Some(w) = toks.get(pos).filter(|w| w.line == t.line && w.text != "{") {
+                    words.push(w.text);
+                    pos += 1;
+                }
+                let name = words.join(" ");
+                if name.is_empty() && !end_site {
+                    return Err(err(t.line, format!("{} without a name", t.text)));
+                }
+                let brace = next(&mut pos, "'{'")?;
+                if brace.text != "{" {
+                    return Err(err(
+                        brace.line,
+                        format!(
+                            "expected '{{' after {} {name}, found '{}'",
+                            t.text,
+                            clip(brace.text)
+                        ),
+                    ));
+                }
+                let name = if end_site {
+                    format!(
+                        "{} End Site",
+                        parent.map_or("", |p| joints[p].name.as_str())
+                    )
+                } else {
+                    name
+                };
+                joints.push(Joint {
+                    name,
+                    parent,
+                    offset: None,
+                    channels: Vec::new(),
+                    first_channel: n_channels,
+                    end_site,
+                    line: t.line,
+                });
+                open.push(joints.len() - 1);
+            }
+            "OFFSET" => {
+                let j = *open
+                    .last()
+                    .ok_or_else(|| err(t.line, "OFFSET outside any joint".into()))?;
+                if joints[j].offset.is_some() {
+                    return Err(err(
+                        t.line,
+                        format!("second OFFSET for '{}'", joints[j].name),
+                    ));
+                }
+                let mut o = [0.0; 3];
+                for v in &mut o {
+                    let n = next(&mut pos, "an OFFSET value")?;
+                    *v = number(n, err, || format!("OFFSET of '{}'", joints[j].name))?;
+                }
+                joints[j].offset = Some(o);
+            }
+            "CHANNELS" => {
+                let j = *open
+                    .last()
+                    .ok_or_else(|| err(t.line, "CHANNELS outside any joint".into()))?;
+                if joints[j].end_site {
+                    return Err(err(t.line, "End Site cannot have CHANNELS".into()));
+                }
+                if !joints[j].channels.is_empty() {
+                    return Err(err(
+                        t.line,
+                        format!("second CHANNELS for '{}'", joints[j].name),
+                    ));
+                }
+                let c = next(&mut pos, "a channel count")?;
+                let count: usize = c.text.parse().map_err(|_| {
+                    err(
+                        c.line,
+                        format!("expected a channel count, found '{}'", clip(c.text)),
+                    )
+                })?;
+                for _ in 0..count {
+                    let c = next(&mut pos, "a channel name")?;
+                    let ch = Channel::from_name(c.text).ok_or_else(|| {
+                        err(
+                            c.line,
+                            format!(
+                                "unknown channel '{}' for '{}' (expected X/Y/Z position/rotation)",
+                                clip(c.text),
+                                joints[j].name
+                            ),
+                        )
+                    })?;
+                    if joints[j].channels.contains(&ch) {
+                        return Err(err(c.line, format!("channel {} repeated", ch.name())));
+                    }
+                    joints[j].channels.push(ch);
+                }
+                joints[j].first_channel = n_channels;
+                n_channels += count;
+            }
+            "}" => {
+                let j = open
+                    .pop()
+                    .ok_or_else(|| err(t.line, "unmatched '}'".into()))?;
+                if joints[j].offset.is_none() {
+                    return Err(err(
+                        joints[j].line,
+                        format!("joint '{}' has no OFFSET", joints[j].name),
+                    ));
+                }
+            }
+            other => {
+                return Err(err(
+                    t.line,
+                    format!("unexpected '{}' in HIERARCHY", clip(other)),
+                ));
+            }
+        }
+    }
+}
+
+fn number<E, F>(t: Tok, err: &E, what: F) -> Result<f64, FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+    F: Fn() -> String,
+{
+    match t.text.parse::<f64>() {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(_) => Err(err(
+            t.line,
+            format!("{}: non-finite value '{}'", what(), t.text),
+        )),
+        Err(_) => Err(err(
+            t.line,
+            format!("{}: '{}' is not a number", what(), clip(t.text)),
+        )),
+    }
+}
+
+/// Elementary (right-handed) rotation about axis 0/1/2 by `rad` radians.
+pub(crate) fn axis_rotation(axis: usize, rad: f64) -> Matrix3<f64> {
+    let (s, c) = rad.sin_cos();
+    match axis {
+        0 => Matrix3::new(1.0, 0.0, 0.0, 0.0, c, -s, 0.0, s, c),
+        1 => Matrix3::new(c, 0.0, s, 0.0, 1.0, 0.0, -s, 0.0, c),
+        _ => Matrix3::new(c, -s, 0.0, s, c, 0.0, 0.0, 0.0, 1.0),
+    }
+}
+
+/// File units, Y up -> mm (`mm_per_unit`), Z up. `None` when the result does not fit an `f32`.
+pub(crate) fn to_take_frame(p: &Vector3<f64>, mm_per_unit: f64) -> Option<[f32; 3]> {
+    let q = [p.x, -p.z, p.y].map(|v| (v * mm_per_unit) as f32);
+    q.iter().all(|v| v.is_finite()).then_some(q)
+}
+
+/// World positions of the non-End-Site joints, frame-major. Joints are in file (pre-)order, so
+/// every parent precedes its children. Errs with (frame, joint) on f32 overflow.
+fn forward_kinematics(
+    joints: &[Joint],
+    values: &[f64],
+    n_frames: usize,
+    n_channels: usize,
+) -> Result<Vec<f32>, (usize, usize)> {
+    let n_out = joints.iter().filter(|j| !j.end_site).count();
+    let mut out = Vec::with_capacity(n_frames * n_out * 3);
+    let mut rot = vec![Matrix3::identity(); joints.len()];
+    let mut pos = vec![Vector3::zeros(); joints.len()];
+    for f in 0..n_frames {
+        let row = &values[f * n_channels..(f + 1) * n_channels];
+        for (i, j) in joints.iter().enumerate() {
+            if j.end_site {
+                continue;
+            }
+            let mut t = Vector3::from(j.offset.unwrap_or_default());
+            let mut r = Matrix3::identity();
+            for (k, ch) in j.channels.iter().enumerate() {
+                let v = row[j.first_channel + k];
+                match *ch {
+                    Channel::Pos(a) => t[a] += v,
+                    Channel::Rot(a) => r *= axis_rotation(a, v.to_radians()),
+                }
+            }
+            match j.parent {
+                Some(p) => {
+                    pos[i] = pos[p] + rot[p] * t;
+                    rot[i] = rot[p] * r;
+                }
+                None => {
+                    pos[i] = t;
+                    rot[i] = r;
+                }
+            }
+            out.extend_from_slice(&to_take_frame(&pos[i], CMU_UNIT_MM).ok_or((f, i))?);
+        }
+    }
+    Ok(out)
+}

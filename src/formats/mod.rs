@@ -1,0 +1,127 @@
+//! File importers: bytes of a C3D, BVH or ASF/AMC file in, a [`Take`] out.
+//!
+//! Every importer returns [`FormatError`] on malformed input, never panics.
+
+pub mod asf_amc;
+pub mod bvh;
+pub mod c3d;
+
+use crate::take::Take;
+use std::path::{Path, PathBuf};
+
+/// CMU length unit (ASF `:units length 0.45`, inches/0.45) to millimetres: 0.056444 m.
+pub const CMU_UNIT_MM: f64 = 1000.0 * 2.54 / 100.0 / 0.45;
+
+#[derive(Debug, thiserror::Error)]
+pub enum FormatError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    /// The file is not valid for its format; `what` names the problem.
+    #[error("{file}: {what}")]
+    Malformed { file: String, what: String },
+    #[error("{file}: unsupported: {what}")]
+    Unsupported { file: String, what: String },
+    #[error("{0}: unknown file type (expected .c3d, .bvh or .amc)")]
+    UnknownType(PathBuf),
+}
+
+impl FormatError {
+    pub fn malformed(file: &str, what: impl Into<String>) -> Self {
+        FormatError::Malformed {
+            file: file.to_string(),
+            what: what.into(),
+        }
+    }
+}
+
+/// Which importer a path goes to, by extension (case-insensitive).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Kind {
+    C3d,
+    Bvh,
+    Amc,
+}
+
+impl Kind {
+    pub fn of(path: &Path) -> Option<Kind> {
+        let ext = path.extension()?.to_str()?.to_ascii_lowercase();
+        match ext.as_str() {
+            "c3d" => Some(Kind::C3d),
+            "bvh" => Some(Kind::Bvh),
+            "amc" => Some(Kind::Amc),
+            _ => None,
+        }
+    }
+}
+
+/// Loads one take from a file. An `.amc` file needs its skeleton: the `.asf` in the same folder
+/// named after the subject (`02_01.amc` -> `02.asf`), or the only `.asf` there.
+pub fn load(path: &Path) -> Result<Take, FormatError> {
+    let kind = Kind::of(path).ok_or_else(|| FormatError::UnknownType(path.to_path_buf()))?;
+    let read = |p: &Path| {
+        std::fs::read(p).map_err(|source| FormatError::Io {
+            path: p.to_path_buf(),
+            source,
+        })
+    };
+    let name = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("take")
+        .to_string();
+    match kind {
+        Kind::C3d => c3d::parse(&name, &read(path)?),
+        Kind::Bvh => bvh::parse(&name, &read(path)?),
+        Kind::Amc => {
+            let asf_path = asf_amc::find_skeleton(path)?;
+            let asf = asf_amc::parse_asf(&asf_path.display().to_string(), &read(&asf_path)?)?;
+            asf_amc::parse_amc(&name, &asf, &read(path)?)
+        }
+    }
+}
+
+/// Expands files and directories (recursively) into the sorted list of importable files.
+pub fn collect_inputs(inputs: &[PathBuf]) -> Result<Vec<PathBuf>, FormatError> {
+    let mut out = Vec::new();
+    for p in inputs {
+        if p.is_dir() {
+            walk(p, &mut out)?;
+        } else if Kind::of(p).is_some() {
+            out.push(p.clone());
+        } else if !p.exists() {
+            return Err(FormatError::Io {
+                path: p.clone(),
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            });
+        } else {
+            return Err(FormatError::UnknownType(p.clone()));
+        }
+    }
+    out.sort();
+    out.dedup();
+    Ok(out)
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) -> Result<(), FormatError> {
+    let entries = std::fs::read_dir(dir).map_err(|source| FormatError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    for e in entries {
+        let e = e.map_err(|source| FormatError::Io {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+        let p = e.path();
+        if p.is_dir() {
+            walk(&p, out)?;
+        } else if Kind::of(&p).is_some() {
+            out.push(p);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,257 @@
+//! The `mocapdb` command line. Parses arguments and calls the library; nothing else.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+use mocapdb::formats;
+use mocapdb::model::{self, artifact, Progress, Shrinkage, TrainConfig, TrainReport};
+use rayon::prelude::*;
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "mocapdb",
+    version,
+    about = "Human motion-capture database: principal markers, a hierarchical piecewise-linear pose model, compression and search"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train a model (principal markers + hierarchical piecewise-linear model) on takes.
+    Train(TrainArgs),
+    /// Print what a model file holds.
+    Inspect {
+        /// Model file written by `mocapdb train`.
+        model: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(clap::Args)]
+struct TrainArgs {
+    /// C3D, BVH or AMC files, or folders searched recursively.
+    #[arg(long, short, required = true, num_args = 1..)]
+    input: Vec<PathBuf>,
+    /// Where to write the model.
+    #[arg(long, short)]
+    out: PathBuf,
+    /// ε: every leaf explains each of its frames within this RMS per-marker error (mm).
+    #[arg(long, default_value_t = 10.0)]
+    tolerance_mm: f64,
+    /// d: dimension of each leaf's linear model.
+    #[arg(long, default_value_t = 6)]
+    dim: usize,
+    /// `auto` (Principal Feature Analysis) or a comma-separated list of marker labels.
+    #[arg(long, default_value = "auto")]
+    principal_markers: String,
+    /// Fraction of pose variance PFA's leading eigenvectors must explain.
+    #[arg(long, default_value_t = 0.95)]
+    pfa_variance: f64,
+    /// Markers to model, comma-separated; default: the 41 CMU markers when present, else all.
+    #[arg(long)]
+    markers: Option<String>,
+    /// Fuzzy margin at each split, as a fraction of half the centroid distance.
+    #[arg(long, default_value_t = 0.1)]
+    fuzzy_margin: f64,
+    /// Smallest leaf, in frames.
+    #[arg(long, default_value_t = 40)]
+    min_leaf_frames: usize,
+    /// Leaf-map shrinkage toward the parent: `auto` (cross-validated over takes), `global`,
+    /// or a number of pseudo-frames.
+    #[arg(long, default_value = "auto")]
+    shrinkage: String,
+    /// Folds (by take) for `--shrinkage auto`.
+    #[arg(long, default_value_t = 3)]
+    cv_folds: usize,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print one JSON object instead of the text report.
+    #[arg(long)]
+    json: bool,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Train(args) => train(args),
+        Command::Inspect { model, json } => inspect(model, json),
+    };
+    if let Err(e) = result {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+struct Bar(Option<ProgressBar>);
+
+impl Bar {
+    fn new() -> Bar {
+        if !std::io::stderr().is_terminal() {
+            return Bar(None);
+        }
+        let pb = ProgressBar::new(0);
+        pb.set_style(
+            ProgressStyle::with_template("{msg:32} [{bar:40}] {pos}/{len} frames {elapsed}")
+                .expect("valid template")
+                .progress_chars("=> "),
+        );
+        Bar(Some(pb))
+    }
+}
+
+impl Progress for Bar {
+    fn stage(&self, name: &str, total: u64) {
+        if let Some(pb) = &self.0 {
+            pb.set_message(name.to_string());
+            pb.set_length(total);
+            pb.set_position(0);
+        }
+    }
+    fn advance(&self, frames: u64) {
+        if let Some(pb) = &self.0 {
+            pb.inc(frames);
+        }
+    }
+}
+
+fn split_list(s: &str) -> Vec<String> {
+    s.split(',')
+        .map(|x| x.trim().to_string())
+        .filter(|x| !x.is_empty())
+        .collect()
+}
+
+fn train(args: TrainArgs) -> Result<()> {
+    let files = formats::collect_inputs(&args.input)?;
+    if files.is_empty() {
+        bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
+    }
+    let takes = files
+        .par_iter()
+        .map(|p| formats::load(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let labels = match &args.markers {
+        Some(list) => split_list(list),
+        None => model::default_marker_set(&takes[0]),
+    };
+    let set = model::TrainingSet::build(&takes, &labels)?;
+    let shrinkage = match args.shrinkage.as_str() {
+        "auto" => Shrinkage::Auto,
+        "global" => Shrinkage::Global,
+        t => Shrinkage::Fixed(
+            t.parse::<f64>()
+                .ok()
+                .filter(|v| *v >= 0.0 && v.is_finite())
+                .with_context(|| {
+                    format!("--shrinkage {t:?}: expected auto, global or a number >= 0")
+                })?,
+        ),
+    };
+    let cfg = TrainConfig {
+        tree: model::tree::TreeParams {
+            tolerance_mm: args.tolerance_mm,
+            dim: args.dim,
+            fuzzy_margin: args.fuzzy_margin,
+            min_leaf_frames: args.min_leaf_frames,
+            seed: args.seed,
+            ..Default::default()
+        },
+        pfa: model::pfa::PfaConfig {
+            variance_fraction: args.pfa_variance,
+            ..Default::default()
+        },
+        principal_markers: match args.principal_markers.as_str() {
+            "auto" => None,
+            list => Some(split_list(list)),
+        },
+        shrinkage,
+        cv_folds: args.cv_folds,
+    };
+    let bar = Bar::new();
+    let (model, report) = model::train(&set, &cfg, &bar)?;
+    if let Some(pb) = &bar.0 {
+        pb.finish_and_clear();
+    }
+    artifact::save(&model, &args.out)?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report, &args.out);
+    }
+    Ok(())
+}
+
+fn print_report(r: &TrainReport, out: &std::path::Path) {
+    println!(
+        "trained on {} frames from {} takes ({} frames with missing markers left out) in {:.2} s ({:.0} frames/s)",
+        r.frames, r.takes, r.dropped_frames, r.seconds, r.frames_per_second
+    );
+    println!("markers ({}): {}", r.markers.len(), r.markers.join(" "));
+    println!(
+        "principal markers ({}, by {}): {}",
+        r.principal_markers.len(),
+        r.principal.chosen_by,
+        r.principal_markers.join(" ")
+    );
+    if r.principal.chosen_by == "pfa" {
+        println!(
+            "  PCA: q = {} eigenvectors explain {:.1}% of pose variance; K = {} feature clusters",
+            r.principal.pca_q,
+            100.0 * r.principal.pca_variance,
+            r.principal.clusters
+        );
+    }
+    println!(
+        "  one linear map from them explains {:.1}% of the variance ({:.1} mm RMS per marker)",
+        100.0 * r.principal.linear_variance_explained,
+        r.principal.linear_rms_mm
+    );
+    println!(
+        "hierarchy: {} leaves, {} nodes, depth {}, d = {}, ε = {} mm, fuzzy margin {}",
+        r.leaves, r.nodes, r.depth, r.dim, r.tolerance_mm, r.fuzzy_margin
+    );
+    println!(
+        "  leaf PCA reconstruction: {:.2} mm RMS per marker; {:.1}% of frames within ε",
+        r.train_rms_mm,
+        100.0 * r.train_within_tolerance
+    );
+    println!(
+        "  full pose from principal markers: {:.2} mm RMS per marker (training frames)",
+        r.train_estimate_rms_mm
+    );
+    println!("leaf-map shrinkage: {:?}", r.shrinkage);
+    for p in &r.cv {
+        let name = p.tau.map_or("global".to_string(), |t| format!("tau {t}"));
+        println!(
+            "  held-out (by take) estimate {name:>12}: {:.2} mm",
+            p.rms_mm
+        );
+    }
+    println!("model written to {}", out.display());
+}
+
+fn inspect(path: PathBuf, json: bool) -> Result<()> {
+    let m = artifact::load(&path).with_context(|| format!("loading {}", path.display()))?;
+    let summary = serde_json::json!({
+        "markers": m.labels,
+        "principal_markers": m.principal_labels(),
+        "leaves": m.tree.leaves.len(),
+        "depth": m.tree.depth(),
+        "tolerance_mm": m.params.tolerance_mm,
+        "dim": m.tree.dim,
+        "shrinkage": m.shrinkage,
+        "trained_on": m.trained_on,
+    });
+    if json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    }
+    Ok(())
+}

@@ -1,0 +1,120 @@
+//! The model file: a versioned binary artifact.
+//!
+//! Layout (little-endian): magic `MOCAPMDL` (8 bytes), format version `u32`, payload length
+//! `u64`, CRC-32 of the payload `u32`, then the payload: the [`Model`] in bincode. A file that
+//! is not a model, truncated, corrupt, or written by a newer format gives a distinct error.
+
+use super::Model;
+use bincode::Options;
+use std::path::Path;
+
+pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
+/// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread.
+pub const FORMAT_VERSION: u32 = 1;
+const HEADER: usize = 8 + 4 + 8 + 4;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ArtifactError {
+    #[error("{path}: {source}")]
+    Io {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("not a mocapdb model file (bad magic bytes)")]
+    NotAModel,
+    #[error("model file truncated: {0}")]
+    Truncated(String),
+    #[error("model file format {found} is newer than this build supports ({supported}); upgrade mocapdb")]
+    Newer { found: u32, supported: u32 },
+    #[error("model file format {found} is older than this build supports ({supported}); retrain the model")]
+    Older { found: u32, supported: u32 },
+    #[error("model file corrupt: checksum mismatch")]
+    Checksum,
+    #[error("model file corrupt: {0}")]
+    Decode(String),
+}
+
+fn options() -> impl Options {
+    bincode::DefaultOptions::new()
+}
+
+pub fn to_bytes(model: &Model) -> Vec<u8> {
+    let payload = options()
+        .serialize(model)
+        .expect("a Model always serialises");
+    let mut out = Vec::with_capacity(HEADER + payload.len());
+    out.extend_from_slice(MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
+    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
+    out.extend_from_slice(&payload);
+    out
+}
+
+pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
+    if bytes.len() < 8 || &bytes[..8] != MAGIC {
+        return Err(ArtifactError::NotAModel);
+    }
+    if bytes.len() < HEADER {
+        return Err(ArtifactError::Truncated(format!(
+            "{} bytes, the header alone is {HEADER}",
+            bytes.len()
+        )));
+    }
+    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
+    let version = u32_at(8);
+    if version > FORMAT_VERSION {
+        return Err(ArtifactError::Newer {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    if version < FORMAT_VERSION {
+        return Err(ArtifactError::Older {
+            found: version,
+            supported: FORMAT_VERSION,
+        });
+    }
+    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
+    let crc = u32_at(20);
+    let payload = &bytes[HEADER..];
+    if (payload.len() as u64) < len {
+        return Err(ArtifactError::Truncated(format!(
+            "payload is {} bytes, header says {len}",
+            payload.len()
+        )));
+    }
+    let payload = &payload[..len as usize];
+    if crc32fast::hash(payload) != crc {
+        return Err(ArtifactError::Checksum);
+    }
+    options()
+        .with_limit(len)
+        .deserialize(payload)
+        .map_err(|e| ArtifactError::Decode(e.to_string()))
+}
+
+/// Writes the model atomically: to a temporary file beside `path`, synced, then renamed.
+pub fn save(model: &Model, path: &Path) -> Result<(), ArtifactError> {
+    let io = |source| ArtifactError::Io {
+        path: path.display().to_string(),
+        source,
+    };
+    let tmp = path.with_extension("tmp-write");
+    {
+        use std::io::Write;
+        let mut f = std::fs::File::create(&tmp).map_err(io)?;
+        f.write_all(&to_bytes(model)).map_err(io)?;
+        f.sync_all().map_err(io)?;
+    }
+    std::fs::rename(&tmp, path).map_err(io)
+}
+
+pub fn load(path: &Path) -> Result<Model, ArtifactError> {
+    let bytes = std::fs::read(path).map_err(|source| ArtifactError::Io {
+        path: path.display().to_string(),
+        source,
+    })?;
+    from_bytes(&bytes)
+}

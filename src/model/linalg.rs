@@ -1,0 +1,236 @@
+//! Dense statistics over row-major pose matrices: means, scatter matrices, PCA.
+//!
+//! Scatter matrices are accumulated in row blocks with a packed GEMM (`matrixmultiply`), which is
+//! an order of magnitude faster than a naive `Xᵀ·X` on tall matrices. Work is split into a fixed
+//! number of chunks (independent of the thread count) and the partial sums are added in order,
+//! so results are bit-for-bit deterministic however rayon schedules them.
+
+use nalgebra::{DMatrix, SymmetricEigen};
+use rayon::prelude::*;
+
+/// Rows gathered into one GEMM call.
+const BLOCK_ROWS: usize = 512;
+/// Fixed split of the work, for deterministic reduction order.
+const CHUNKS: usize = 16;
+/// Below this many rows the work is done on one thread.
+const PARALLEL_MIN_ROWS: usize = 4096;
+
+/// A row-major matrix of `f32` rows: `data[row * dim + col]`.
+#[derive(Clone, Copy)]
+pub struct Rows<'a> {
+    pub data: &'a [f32],
+    pub dim: usize,
+}
+
+impl<'a> Rows<'a> {
+    pub fn new(data: &'a [f32], dim: usize) -> Self {
+        debug_assert!(dim > 0 && data.len() % dim == 0);
+        Rows { data, dim }
+    }
+    pub fn len(&self) -> usize {
+        self.data.len() / self.dim
+    }
+    pub fn is_empty(&self) -> bool {
+        self.data.is_empty()
+    }
+    pub fn row(&self, i: usize) -> &'a [f32] {
+        &self.data[i * self.dim..(i + 1) * self.dim]
+    }
+}
+
+fn chunked<T: Send>(idx: &[u32], f: impl Fn(&[u32]) -> T + Sync) -> Vec<T> {
+    if idx.len() < PARALLEL_MIN_ROWS {
+        return vec![f(idx)];
+    }
+    let size = idx.len().div_ceil(CHUNKS);
+    idx.par_chunks(size).map(&f).collect()
+}
+
+/// Mean of the selected rows.
+pub fn mean(rows: Rows, idx: &[u32]) -> Vec<f64> {
+    let dim = rows.dim;
+    let parts = chunked(idx, |part| {
+        let mut s = vec![0.0f64; dim];
+        for &i in part {
+            for (a, &v) in s.iter_mut().zip(rows.row(i as usize)) {
+                *a += v as f64;
+            }
+        }
+        s
+    });
+    let mut m = vec![0.0; dim];
+    for p in parts {
+        for (a, b) in m.iter_mut().zip(p) {
+            *a += b;
+        }
+    }
+    let n = idx.len().max(1) as f64;
+    m.iter_mut().for_each(|v| *v /= n);
+    m
+}
+
+/// Scatter matrix `Σ (x - mean)(x - mean)ᵀ` of the selected rows (not divided by n).
+///
+/// Each block of centred rows is multiplied in `f32` (twice the GEMM throughput of `f64`) and
+/// added into an `f64` accumulator, so rounding stays at the level of one block.
+pub fn scatter(rows: Rows, idx: &[u32], mean: &[f64]) -> DMatrix<f64> {
+    let dim = rows.dim;
+    let mean32: Vec<f32> = mean.iter().map(|&m| m as f32).collect();
+    let parts = chunked(idx, |part| {
+        let mut acc = vec![0.0f64; dim * dim];
+        let mut prod = vec![0.0f32; dim * dim];
+        let mut block = vec![0.0f32; BLOCK_ROWS * dim];
+        for rows_idx in part.chunks(BLOCK_ROWS) {
+            for (r, &i) in rows_idx.iter().enumerate() {
+                let dst = &mut block[r * dim..(r + 1) * dim];
+                for ((d, &v), &m) in dst.iter_mut().zip(rows.row(i as usize)).zip(&mean32) {
+                    *d = v - m;
+                }
+            }
+            let b = rows_idx.len();
+            // prod (dim×dim, row-major) = blockᵀ (dim×b) · block (b×dim).
+            // SAFETY: the pointers and strides describe the live `block` and `prod` buffers with
+            // exactly these shapes; `prod` does not alias `block`.
+            unsafe {
+                matrixmultiply::sgemm(
+                    dim,
+                    b,
+                    dim,
+                    1.0,
+                    block.as_ptr(),
+                    1,
+                    dim as isize,
+                    block.as_ptr(),
+                    dim as isize,
+                    1,
+                    0.0,
+                    prod.as_mut_ptr(),
+                    dim as isize,
+                    1,
+                );
+            }
+            for (a, &p) in acc.iter_mut().zip(&prod) {
+                *a += p as f64;
+            }
+        }
+        acc
+    });
+    let mut out = vec![0.0; dim * dim];
+    for p in parts {
+        for (a, b) in out.iter_mut().zip(p) {
+            *a += b;
+        }
+    }
+    // Symmetric, so row-major equals column-major.
+    DMatrix::from_vec(dim, dim, out)
+}
+
+/// The `k` leading eigenvectors (as columns, by descending eigenvalue) of a symmetric positive
+/// semi-definite matrix, by subspace iteration with a Rayleigh-Ritz step: a few small matrix
+/// products instead of a full `O(f³)` decomposition. `warm` (e.g. the parent node's basis) seeds
+/// the iteration; columns are completed deterministically.
+pub fn top_eigenvectors(sym: &DMatrix<f64>, k: usize, warm: Option<&DMatrix<f64>>) -> DMatrix<f64> {
+    let f = sym.nrows();
+    let k = k.min(f);
+    let p = (k + 8).min(f);
+    if p == f {
+        let (_, v) = sorted_eigen(sym);
+        return v.columns(0, k).into_owned();
+    }
+    let mut q = DMatrix::<f64>::zeros(f, p);
+    let mut filled = 0;
+    if let Some(w) = warm {
+        for c in 0..w.ncols().min(p) {
+            q.set_column(c, &w.column(c));
+            filled += 1;
+        }
+    }
+    // Deterministic, well-spread fill: a hashed sign pattern.
+    for c in filled..p {
+        for r in 0..f {
+            let h = (r as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ (c as u64 + 1).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+            q[(r, c)] = ((h >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
+        }
+    }
+    for _ in 0..SUBSPACE_ITERATIONS {
+        let z = sym * &q;
+        q = z.qr().q();
+    }
+    let t = q.transpose() * sym * &q;
+    let (_, v) = sorted_eigen(&t);
+    (q * v).columns(0, k).into_owned()
+}
+
+const SUBSPACE_ITERATIONS: usize = 12;
+
+/// Eigen-decomposition of a symmetric matrix, eigenvalues in descending order; column `i` of the
+/// returned matrix is the eigenvector of eigenvalue `i`.
+pub fn sorted_eigen(sym: &DMatrix<f64>) -> (Vec<f64>, DMatrix<f64>) {
+    let eig = SymmetricEigen::new(sym.clone());
+    let mut order: Vec<usize> = (0..eig.eigenvalues.len()).collect();
+    order.sort_by(|&a, &b| eig.eigenvalues[b].total_cmp(&eig.eigenvalues[a]));
+    let values = order.iter().map(|&i| eig.eigenvalues[i].max(0.0)).collect();
+    let vectors = DMatrix::from_fn(sym.nrows(), order.len(), |r, c| {
+        eig.eigenvectors[(r, order[c])]
+    });
+    (values, vectors)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scatter_matches_naive_sum_on_many_rows() {
+        let dim = 5;
+        let n = 5000;
+        let data: Vec<f32> = (0..n * dim)
+            .map(|i| ((i * 7919) % 1013) as f32 * 0.01 + (i % dim) as f32)
+            .collect();
+        let rows = Rows::new(&data, dim);
+        let idx: Vec<u32> = (0..n as u32).filter(|i| i % 3 != 0).collect();
+        let m = mean(rows, &idx);
+        let s = scatter(rows, &idx, &m);
+        let mut naive = DMatrix::<f64>::zeros(dim, dim);
+        for &i in &idx {
+            let r = rows.row(i as usize);
+            for a in 0..dim {
+                for b in 0..dim {
+                    naive[(a, b)] += (r[a] as f64 - m[a]) * (r[b] as f64 - m[b]);
+                }
+            }
+        }
+        assert!((s - &naive).abs().max() < 1e-6 * naive.abs().max());
+    }
+
+    #[test]
+    fn subspace_iteration_captures_the_leading_variance() {
+        // A covariance with a decaying spectrum in a random orthonormal basis.
+        let f = 60;
+        let a = DMatrix::from_fn(f, f, |r, c| (((r * 31 + c * 17) % 23) as f64 - 11.0) / 7.0);
+        let basis = a.qr().q();
+        let spectrum = DMatrix::from_diagonal(&nalgebra::DVector::from_fn(f, |i, _| {
+            1000.0 * 0.7f64.powi(i as i32)
+        }));
+        let cov = &basis * spectrum * basis.transpose();
+        let (vals, _) = sorted_eigen(&cov);
+        let v = top_eigenvectors(&cov, 6, None);
+        let captured = (v.transpose() * &cov * &v).trace();
+        let best: f64 = vals[..6].iter().sum();
+        assert!(
+            (best - captured).abs() < 1e-9 * best,
+            "{captured} vs {best}"
+        );
+        let gram = v.transpose() * &v;
+        assert!((gram - DMatrix::identity(6, 6)).abs().max() < 1e-9);
+    }
+
+    #[test]
+    fn eigenvalues_come_sorted_descending() {
+        let m = DMatrix::from_row_slice(3, 3, &[1.0, 0.0, 0.0, 0.0, 5.0, 0.0, 0.0, 0.0, 3.0]);
+        let (vals, vecs) = sorted_eigen(&m);
+        assert_eq!(vals, vec![5.0, 3.0, 1.0]);
+        assert!((vecs[(1, 0)].abs() - 1.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,545 @@
+//! The trained model: principal markers (§3) and the hierarchical piecewise-linear model (§4).
+//!
+//! The principal type is [`Model`], produced by [`train`] from a [`TrainingSet`]. Pure: no I/O
+//! (the file format lives in [`artifact`]), deterministic for a given seed.
+
+pub mod artifact;
+pub mod kmeans;
+pub mod linalg;
+pub mod linear_map;
+pub mod pfa;
+pub mod tree;
+
+use crate::pose::{NoRootError, RootDef};
+use crate::take::Take;
+use linalg::{mean, scatter, Rows};
+use linear_map::{fit_weights, to_map, LinearMap};
+use pfa::{PfaChoice, PfaConfig};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::time::Instant;
+use tree::{Tree, TreeParams};
+
+/// The 41 markers of the CMU Vicon set, in the canonical order of `05_13.c3d`.
+pub const CMU_MARKERS: [&str; 41] = [
+    "LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "RBAC", "LSHO", "LUPA", "LELB",
+    "LFRM", "LWRA", "LWRB", "LFIN", "RSHO", "RUPA", "RELB", "RFRM", "RWRA", "RWRB", "RFIN", "LFWT",
+    "RFWT", "LBWT", "RBWT", "LTHI", "LKNE", "LSHN", "LANK", "LHEE", "LTOE", "LMT5", "RTHI", "RKNE",
+    "RSHN", "RANK", "RHEE", "RTOE", "RMT5",
+];
+
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("{take}: lacks the model's markers {}", lacking.join(" "))]
+    MissingMarkers { take: String, lacking: Vec<String> },
+    #[error(transparent)]
+    NoRoot(#[from] NoRootError),
+    #[error("no usable training frames: {0}")]
+    NoFrames(String),
+    #[error("unknown principal marker {0:?} (not in the marker set)")]
+    UnknownPrincipal(String),
+    #[error("invalid parameter: {0}")]
+    Invalid(String),
+}
+
+/// The marker set a model is trained on when none is named: the 41 CMU markers when the first
+/// take has them all (extra points such as `RBAC-1` or Vicon virtual points are left out), or else
+/// every distinct label of the first take.
+pub fn default_marker_set(first: &Take) -> Vec<String> {
+    if CMU_MARKERS.iter().all(|m| first.point_index(m).is_some()) {
+        return CMU_MARKERS.iter().map(|s| s.to_string()).collect();
+    }
+    let mut seen = std::collections::HashSet::new();
+    first
+        .labels
+        .iter()
+        .filter(|l| seen.insert(l.as_str()))
+        .cloned()
+        .collect()
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TakeUsage {
+    pub name: String,
+    pub frames: usize,
+    /// Frames left out because a model marker was missing (or not finite) in them.
+    pub dropped_frames: usize,
+}
+
+/// Normalised training poses, `frames × 3m`, with the take each frame came from.
+pub struct TrainingSet {
+    pub labels: Vec<String>,
+    pub root: RootDef,
+    pub poses: Vec<f32>,
+    pub frame_take: Vec<u32>,
+    pub takes: Vec<TakeUsage>,
+}
+
+impl TrainingSet {
+    pub fn build(takes: &[Take], labels: &[String]) -> Result<TrainingSet, ModelError> {
+        let root = RootDef::detect(labels)?;
+        let f = labels.len() * 3;
+        let mut poses = Vec::new();
+        let mut frame_take = Vec::new();
+        let mut usage = Vec::new();
+        for (t, take) in takes.iter().enumerate() {
+            let sel = take
+                .select(labels)
+                .map_err(|lacking| ModelError::MissingMarkers {
+                    take: take.name.clone(),
+                    lacking,
+                })?;
+            let mut dropped = 0;
+            for fr in 0..sel.frames() {
+                let pose = &sel.positions_mm[fr * f..(fr + 1) * f];
+                let gap = sel.missing[fr * labels.len()..(fr + 1) * labels.len()]
+                    .iter()
+                    .any(|&m| m)
+                    || pose.iter().any(|v| !v.is_finite());
+                if gap {
+                    dropped += 1;
+                    continue;
+                }
+                let mut local = pose.to_vec();
+                root.transform(pose).to_local(&mut local);
+                poses.extend_from_slice(&local);
+                frame_take.push(t as u32);
+            }
+            usage.push(TakeUsage {
+                name: take.name.clone(),
+                frames: sel.frames(),
+                dropped_frames: dropped,
+            });
+        }
+        Ok(TrainingSet {
+            labels: labels.to_vec(),
+            root,
+            poses,
+            frame_take,
+            takes: usage,
+        })
+    }
+
+    pub fn frames(&self) -> usize {
+        self.frame_take.len()
+    }
+
+    pub fn rows(&self) -> Rows<'_> {
+        Rows::new(&self.poses, self.labels.len() * 3)
+    }
+}
+
+/// How the leaf maps are shrunk toward their parents'.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub enum Shrinkage {
+    /// Chosen by cross-validation over takes (folds hold out whole takes).
+    Auto,
+    /// This many pseudo-frames of the parent.
+    Fixed(f64),
+    /// Every leaf uses the root's (global) map.
+    Global,
+}
+
+#[derive(Debug, Clone)]
+pub struct TrainConfig {
+    pub tree: TreeParams,
+    pub pfa: PfaConfig,
+    /// Named principal markers; `None` picks them by PFA.
+    pub principal_markers: Option<Vec<String>>,
+    pub shrinkage: Shrinkage,
+    pub cv_folds: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            tree: TreeParams::default(),
+            pfa: PfaConfig::default(),
+            principal_markers: None,
+            shrinkage: Shrinkage::Auto,
+            cv_folds: 3,
+        }
+    }
+}
+
+/// The shrinkage values cross-validation tries, in pseudo-frames.
+pub const TAU_GRID: [f64; 9] = [
+    0.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0, 100000.0,
+];
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct CvPoint {
+    /// `None` stands for the global map in every leaf.
+    pub tau: Option<f64>,
+    pub rms_mm: f64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct PrincipalSummary {
+    /// "pfa" or "named".
+    pub chosen_by: String,
+    pub pca_q: usize,
+    pub pca_variance: f64,
+    pub clusters: usize,
+    /// Fraction of the pose variance a single linear map from the principal markers explains.
+    pub linear_variance_explained: f64,
+    /// Residual RMS per marker (mm) of that map on the training set.
+    pub linear_rms_mm: f64,
+}
+
+/// A trained model. Leaf `i` of `tree` has the map `maps[i]`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Model {
+    pub labels: Vec<String>,
+    /// Marker indices into `labels`, ascending.
+    pub principal_markers: Vec<usize>,
+    pub root: RootDef,
+    pub params: TreeParams,
+    pub principal: PrincipalSummary,
+    pub tree: Tree,
+    pub maps: Vec<LinearMap>,
+    /// The root's map: one linear model for all poses (the baseline a user would otherwise fit).
+    pub global_map: LinearMap,
+    pub shrinkage: Shrinkage,
+    pub cv: Vec<CvPoint>,
+    pub trained_on: Vec<TakeUsage>,
+}
+
+impl Model {
+    pub fn features(&self) -> usize {
+        self.labels.len() * 3
+    }
+
+    pub fn principal_labels(&self) -> Vec<String> {
+        self.principal_markers
+            .iter()
+            .map(|&i| self.labels[i].clone())
+            .collect()
+    }
+
+    /// Principal features of a normalised full pose.
+    pub fn principal_of(&self, pose: &[f32], out: &mut Vec<f32>) {
+        out.clear();
+        out.extend(self.tree.principal_features.iter().map(|&c| pose[c]));
+    }
+
+    /// §5.2: the full normalised pose estimated from principal features alone; returns the leaf.
+    pub fn estimate(&self, s: &[f32], out: &mut [f32]) -> u32 {
+        let leaf = self.tree.classify(s);
+        self.maps[leaf as usize].predict(s, out);
+        leaf
+    }
+}
+
+/// Progress callbacks for a long training run; all no-ops by default.
+pub trait Progress: Sync {
+    fn stage(&self, _name: &str, _total_frames: u64) {}
+    fn advance(&self, _frames: u64) {}
+}
+
+pub struct NoProgress;
+impl Progress for NoProgress {}
+
+/// What `mocapdb train --json` prints.
+#[derive(Debug, Clone, Serialize)]
+pub struct TrainReport {
+    pub frames: usize,
+    pub takes: usize,
+    pub dropped_frames: usize,
+    pub markers: Vec<String>,
+    pub principal_markers: Vec<String>,
+    pub principal: PrincipalSummary,
+    pub leaves: usize,
+    pub nodes: usize,
+    pub depth: usize,
+    pub tolerance_mm: f64,
+    pub dim: usize,
+    pub fuzzy_margin: f64,
+    pub min_leaf_frames: usize,
+    /// Leaf-PCA reconstruction, every training frame in the leaf the tree sends it to.
+    pub train_rms_mm: f64,
+    /// Fraction of training frames whose leaf reconstruction is within ε.
+    pub train_within_tolerance: f64,
+    /// Full pose estimated from principal markers (tree + leaf map), over the other markers.
+    pub train_estimate_rms_mm: f64,
+    pub shrinkage: Shrinkage,
+    pub cv: Vec<CvPoint>,
+    pub seconds: f64,
+    pub frames_per_second: f64,
+}
+
+/// Trains a model on `set`.
+pub fn train(
+    set: &TrainingSet,
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Result<(Model, TrainReport), ModelError> {
+    let start = Instant::now();
+    let n = set.frames();
+    let m = set.labels.len();
+    if n == 0 {
+        return Err(ModelError::NoFrames(
+            "every frame has a missing marker, or the input is empty".into(),
+        ));
+    }
+    if cfg.tree.dim == 0 || !(cfg.tree.tolerance_mm > 0.0) || !cfg.tree.tolerance_mm.is_finite() {
+        return Err(ModelError::Invalid(
+            "--dim must be at least 1 and --tolerance-mm a positive number".into(),
+        ));
+    }
+    let rows = set.rows();
+    let all: Vec<u32> = (0..n as u32).collect();
+    progress.stage("principal markers", n as u64);
+    let mu = mean(rows, &all);
+    let cov = scatter(rows, &all, &mu) / n as f64;
+    let (principal_markers, choice) = match &cfg.principal_markers {
+        Some(names) => {
+            let mut idx = Vec::new();
+            for name in names {
+                let i = set
+                    .labels
+                    .iter()
+                    .position(|l| l == name)
+                    .ok_or_else(|| ModelError::UnknownPrincipal(name.clone()))?;
+                if !idx.contains(&i) {
+                    idx.push(i);
+                }
+            }
+            idx.sort_unstable();
+            (idx, None)
+        }
+        None => {
+            let c = pfa::select(&cov, &cfg.pfa, cfg.tree.seed);
+            (c.markers.clone(), Some(c))
+        }
+    };
+    let (lin_var, lin_rms) = pfa::linear_explained(&cov, &principal_markers);
+    let principal = PrincipalSummary {
+        chosen_by: if choice.is_some() { "pfa" } else { "named" }.into(),
+        pca_q: choice.as_ref().map_or(0, |c: &PfaChoice| c.q),
+        pca_variance: choice.as_ref().map_or(0.0, |c| c.pca_variance),
+        clusters: choice.as_ref().map_or(0, |c| c.clusters),
+        linear_variance_explained: lin_var,
+        linear_rms_mm: lin_rms,
+    };
+    let pf: Vec<usize> = principal_markers
+        .iter()
+        .flat_map(|&i| 3 * i..3 * i + 3)
+        .collect();
+
+    let (shrinkage, cv) = match cfg.shrinkage {
+        Shrinkage::Auto if set.takes.len() >= 2 && cfg.cv_folds >= 2 => {
+            let cv = cross_validate(set, &pf, cfg, progress);
+            let best = cv
+                .iter()
+                .min_by(|a, b| a.rms_mm.total_cmp(&b.rms_mm))
+                .expect("non-empty grid");
+            let s = best.tau.map_or(Shrinkage::Global, Shrinkage::Fixed);
+            (s, cv)
+        }
+        // One take: nothing to hold out; a moderate default.
+        Shrinkage::Auto => (Shrinkage::Fixed(100.0), Vec::new()),
+        s => (s, Vec::new()),
+    };
+
+    progress.stage("hierarchy", n as u64);
+    let advance = |k: u64| progress.advance(k);
+    let (tree, stats) = tree::fit(rows, &all, &pf, &cfg.tree, &advance);
+    let (maps, global_map) = leaf_maps(&tree, &stats, shrinkage);
+    let model = Model {
+        labels: set.labels.clone(),
+        principal_markers,
+        root: set.root.clone(),
+        params: cfg.tree.clone(),
+        principal,
+        tree,
+        maps,
+        global_map,
+        shrinkage,
+        cv,
+        trained_on: set.takes.clone(),
+    };
+    let fit = evaluate_training(&model, rows);
+    let seconds = start.elapsed().as_secs_f64();
+    let report = TrainReport {
+        frames: n,
+        takes: set.takes.len(),
+        dropped_frames: set.takes.iter().map(|t| t.dropped_frames).sum(),
+        markers: model.labels.clone(),
+        principal_markers: model.principal_labels(),
+        principal: model.principal.clone(),
+        leaves: model.tree.leaves.len(),
+        nodes: model.tree.nodes.len(),
+        depth: model.tree.depth(),
+        tolerance_mm: cfg.tree.tolerance_mm,
+        dim: model.tree.dim,
+        fuzzy_margin: cfg.tree.fuzzy_margin,
+        min_leaf_frames: cfg.tree.min_leaf_frames,
+        train_rms_mm: (fit.recon_sse / (n * m) as f64).sqrt(),
+        train_within_tolerance: fit.within as f64 / n as f64,
+        train_estimate_rms_mm: (fit.est_sse
+            / (n * (m - model.principal_markers.len()).max(1)) as f64)
+            .sqrt(),
+        shrinkage: model.shrinkage,
+        cv: model.cv.clone(),
+        seconds,
+        frames_per_second: n as f64 / seconds.max(1e-9),
+    };
+    Ok((model, report))
+}
+
+fn leaf_maps(
+    tree: &Tree,
+    stats: &[tree::NodeStats],
+    shrinkage: Shrinkage,
+) -> (Vec<LinearMap>, LinearMap) {
+    let tau = match shrinkage {
+        Shrinkage::Fixed(t) => t,
+        _ => 0.0,
+    };
+    let weights = fit_weights(tree, stats, tau);
+    let global = to_map(tree, &stats[0], &weights[0]);
+    let maps = tree
+        .leaves
+        .iter()
+        .map(|l| match shrinkage {
+            Shrinkage::Global => global.clone(),
+            _ => to_map(tree, &stats[l.node as usize], &weights[l.node as usize]),
+        })
+        .collect();
+    (maps, global)
+}
+
+struct Fit {
+    recon_sse: f64,
+    est_sse: f64,
+    within: usize,
+}
+
+/// Sum of squared errors over non-principal features of estimating `idx` frames with `maps`.
+fn estimate_sse(tree: &Tree, maps: &[LinearMap], rows: Rows, idx: &[u32], pf: &[usize]) -> f64 {
+    let mask = non_principal_mask(rows.dim, pf);
+    let parts: Vec<f64> = idx
+        .par_chunks(4096)
+        .map(|chunk| {
+            let mut s = Vec::with_capacity(pf.len());
+            let mut out = vec![0f32; rows.dim];
+            let mut sse = 0.0;
+            for &i in chunk {
+                let pose = rows.row(i as usize);
+                s.clear();
+                s.extend(pf.iter().map(|&c| pose[c]));
+                let leaf = tree.classify(&s);
+                maps[leaf as usize].predict(&s, &mut out);
+                sse += squared_error(pose, &out, &mask);
+            }
+            sse
+        })
+        .collect();
+    parts.iter().sum()
+}
+
+fn non_principal_mask(f: usize, pf: &[usize]) -> Vec<bool> {
+    let mut mask = vec![true; f];
+    for &c in pf {
+        mask[c] = false;
+    }
+    mask
+}
+
+fn squared_error(a: &[f32], b: &[f32], mask: &[bool]) -> f64 {
+    a.iter()
+        .zip(b)
+        .zip(mask)
+        .filter(|(_, &m)| m)
+        .map(|((x, y), _)| (*x as f64 - *y as f64).powi(2))
+        .sum()
+}
+
+fn evaluate_training(model: &Model, rows: Rows) -> Fit {
+    let pf = &model.tree.principal_features;
+    let mask = non_principal_mask(rows.dim, pf);
+    let tol2 = model.params.tolerance_mm.powi(2) * model.labels.len() as f64;
+    let n = rows.len();
+    let parts: Vec<Fit> = (0..n)
+        .collect::<Vec<_>>()
+        .par_chunks(4096)
+        .map(|chunk| {
+            let mut s = Vec::new();
+            let mut out = vec![0f32; rows.dim];
+            let mut fit = Fit {
+                recon_sse: 0.0,
+                est_sse: 0.0,
+                within: 0,
+            };
+            for &i in chunk {
+                let pose = rows.row(i);
+                model.principal_of(pose, &mut s);
+                let leaf = model.estimate(&s, &mut out);
+                fit.est_sse += squared_error(pose, &out, &mask);
+                let e2 = model.tree.reconstruction_error2(leaf, pose);
+                fit.recon_sse += e2;
+                fit.within += (e2 <= tol2) as usize;
+            }
+            fit
+        })
+        .collect();
+    parts.into_iter().fold(
+        Fit {
+            recon_sse: 0.0,
+            est_sse: 0.0,
+            within: 0,
+        },
+        |a, b| Fit {
+            recon_sse: a.recon_sse + b.recon_sse,
+            est_sse: a.est_sse + b.est_sse,
+            within: a.within + b.within,
+        },
+    )
+}
+
+/// Held-out estimation error for each shrinkage in [`TAU_GRID`] and for the global map, with
+/// folds that hold out whole takes (take `i` in fold `i % folds`).
+fn cross_validate(
+    set: &TrainingSet,
+    pf: &[usize],
+    cfg: &TrainConfig,
+    progress: &dyn Progress,
+) -> Vec<CvPoint> {
+    let rows = set.rows();
+    let folds = cfg.cv_folds.min(set.takes.len());
+    let mut sse = vec![0.0; TAU_GRID.len() + 1];
+    let mut count = 0usize;
+    let m_out = (set.labels.len() - pf.len() / 3).max(1);
+    for fold in 0..folds {
+        let (test, train): (Vec<u32>, Vec<u32>) = (0..set.frames() as u32)
+            .partition(|&i| set.frame_take[i as usize] as usize % folds == fold);
+        if test.is_empty() || train.is_empty() {
+            continue;
+        }
+        progress.stage(
+            &format!("cross-validation fold {}/{folds}", fold + 1),
+            train.len() as u64,
+        );
+        let advance = |k: u64| progress.advance(k);
+        let (tree, stats) = tree::fit(rows, &train, pf, &cfg.tree, &advance);
+        for (g, &tau) in TAU_GRID.iter().enumerate() {
+            let (maps, _) = leaf_maps(&tree, &stats, Shrinkage::Fixed(tau));
+            sse[g] += estimate_sse(&tree, &maps, rows, &test, pf);
+        }
+        let (maps, _) = leaf_maps(&tree, &stats, Shrinkage::Global);
+        sse[TAU_GRID.len()] += estimate_sse(&tree, &maps, rows, &test, pf);
+        count += test.len();
+    }
+    let denom = (count * m_out).max(1) as f64;
+    TAU_GRID
+        .iter()
+        .map(|&t| Some(t))
+        .chain(std::iter::once(None))
+        .zip(sse)
+        .map(|(tau, s)| CvPoint {
+            tau,
+            rms_mm: (s / denom).sqrt(),
+        })
+        .collect()
+}

@@ -1,0 +1,417 @@
+//! The hierarchical piecewise-linear model (§4): divisive clustering into leaves, each a
+//! `d`-dimensional PCA that explains its frames within the tolerance ε.
+//!
+//! The principal type is [`Tree`]. A node becomes a leaf when every one of its frames is within ε
+//! of its `d`-dim PCA reconstruction (ε is the per-frame RMS per-marker error in mm), when it is
+//! too small to split, or at the depth limit. Otherwise 2-means on the **principal features** only
+//! splits it; the two centroids define the decision hyperplane used at query time, and frames
+//! within `fuzzy_margin` of that hyperplane (as a fraction of half the centroid distance) go to
+//! both children, so neighbouring leaves overlap and reconstructions stay continuous across them.
+
+use super::kmeans::kmeans;
+use super::linalg::{mean, scatter, top_eigenvectors, Rows};
+use nalgebra::DMatrix;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Parameters of the divisive clustering.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TreeParams {
+    /// ε: every frame of a leaf is within this RMS per-marker error (mm) of its leaf's PCA.
+    pub tolerance_mm: f64,
+    /// `d`: dimension of each leaf's linear model.
+    pub dim: usize,
+    /// Frames within this fraction of half the centroid distance from the split hyperplane go to
+    /// both children.
+    pub fuzzy_margin: f64,
+    /// A node with fewer than twice this many frames is not split, nor is a split kept that would
+    /// leave a child with fewer.
+    pub min_leaf_frames: usize,
+    pub max_depth: usize,
+    pub seed: u64,
+}
+
+impl Default for TreeParams {
+    fn default() -> Self {
+        TreeParams {
+            tolerance_mm: 10.0,
+            dim: 6,
+            fuzzy_margin: 0.1,
+            min_leaf_frames: 40,
+            max_depth: 24,
+            seed: 1,
+        }
+    }
+}
+
+pub const NO_PARENT: u32 = u32::MAX;
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Node {
+    pub parent: u32,
+    pub depth: u16,
+    /// Training frames that reached this node (boundary frames counted in both children).
+    pub frames: u32,
+    pub kind: NodeKind,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub enum NodeKind {
+    Split(Split),
+    Leaf(u32),
+}
+
+/// The two 2-means centroids over the principal features; a pose goes to the nearer one, i.e. to
+/// child 1 when `normal · s > offset`.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Split {
+    pub centroids: [Vec<f32>; 2],
+    pub normal: Vec<f32>,
+    pub offset: f32,
+    pub children: [u32; 2],
+}
+
+impl Split {
+    fn new(c0: Vec<f32>, c1: Vec<f32>) -> Split {
+        let normal: Vec<f32> = c1.iter().zip(&c0).map(|(a, b)| a - b).collect();
+        let n2 = |c: &[f32]| c.iter().map(|v| (*v as f64).powi(2)).sum::<f64>();
+        let offset = ((n2(&c1) - n2(&c0)) / 2.0) as f32;
+        Split {
+            centroids: [c0, c1],
+            normal,
+            offset,
+            children: [0, 0],
+        }
+    }
+
+    /// Signed distance of `s` past the hyperplane toward child 1, over half the centroid distance
+    /// (so the centroids sit at -1 and +1).
+    pub fn side(&self, s: &[f32]) -> f64 {
+        let dot: f64 = self
+            .normal
+            .iter()
+            .zip(s)
+            .map(|(a, b)| *a as f64 * *b as f64)
+            .sum();
+        let n2: f64 = self.normal.iter().map(|v| (*v as f64).powi(2)).sum();
+        if n2 == 0.0 {
+            return 0.0;
+        }
+        2.0 * (dot - self.offset as f64) / n2
+    }
+}
+
+/// A leaf: its PCA (mean and `d` orthonormal axes over the full pose) and training figures.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Leaf {
+    pub node: u32,
+    pub mean: Vec<f32>,
+    /// `d × f`, row-major; rows are orthonormal.
+    pub basis: Vec<f32>,
+    pub frames: u32,
+    /// Largest per-frame RMS per-marker reconstruction error over the leaf's training frames.
+    pub max_error_mm: f32,
+}
+
+/// The clustering without the leaf maps.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct Tree {
+    pub nodes: Vec<Node>,
+    pub leaves: Vec<Leaf>,
+    /// Feature (column) indices of the principal features in a pose vector.
+    pub principal_features: Vec<usize>,
+    pub dim: usize,
+}
+
+/// What fitting keeps of every node for the leaf maps: the moments over its frames.
+pub struct NodeStats {
+    pub n: usize,
+    pub mean: Vec<f64>,
+    /// Scatter `Σ (x-μ)(x-μ)ᵀ` restricted to rows = principal features, all columns (`s × f`).
+    pub scatter_sf: DMatrix<f64>,
+}
+
+impl Tree {
+    /// The leaf a pose goes to, from its principal features `s` alone.
+    pub fn classify(&self, s: &[f32]) -> u32 {
+        let mut node = 0usize;
+        loop {
+            match &self.nodes[node].kind {
+                NodeKind::Leaf(l) => return *l,
+                NodeKind::Split(sp) => {
+                    node = sp.children[(sp.side(s) > 0.0) as usize] as usize;
+                }
+            }
+        }
+    }
+
+    /// Path of node ids from the root to the leaf `s` goes to.
+    pub fn path(&self, s: &[f32]) -> Vec<u32> {
+        let mut out = vec![0u32];
+        let mut node = 0usize;
+        while let NodeKind::Split(sp) = &self.nodes[node].kind {
+            node = sp.children[(sp.side(s) > 0.0) as usize] as usize;
+            out.push(node as u32);
+        }
+        out
+    }
+
+    pub fn depth(&self) -> usize {
+        self.nodes
+            .iter()
+            .map(|n| n.depth as usize)
+            .max()
+            .unwrap_or(0)
+    }
+
+    /// Squared reconstruction error (sum over features, mm²) of `pose` in leaf `leaf`'s PCA.
+    pub fn reconstruction_error2(&self, leaf: u32, pose: &[f32]) -> f64 {
+        let l = &self.leaves[leaf as usize];
+        pca_error2(
+            &l.mean,
+            &l.basis,
+            self.dim.min(l.basis.len() / l.mean.len().max(1)),
+            pose,
+        )
+    }
+}
+
+/// Squared residual of `x` after projection on the affine subspace `mean + span(basis)`.
+pub fn pca_error2(mean: &[f32], basis: &[f32], d: usize, x: &[f32]) -> f64 {
+    let f = mean.len();
+    let r2: f64 = x
+        .iter()
+        .zip(mean)
+        .map(|(a, m)| (*a as f64 - *m as f64).powi(2))
+        .sum();
+    let mut proj2 = 0.0;
+    for k in 0..d {
+        let b = &basis[k * f..(k + 1) * f];
+        let c: f64 = b
+            .iter()
+            .zip(x.iter().zip(mean))
+            .map(|(a, (v, m))| *a as f64 * (*v as f64 - *m as f64))
+            .sum();
+        proj2 += c * c;
+    }
+    (r2 - proj2).max(0.0)
+}
+
+struct Pending {
+    idx: Vec<u32>,
+    /// The parent's basis (`d × f`), to warm-start this node's eigenvectors.
+    warm: Option<Vec<f32>>,
+    parent: u32,
+    child: usize,
+    depth: usize,
+}
+
+enum Outcome {
+    Leaf(Leaf),
+    Split(Split, [Vec<u32>; 2], Vec<f32>),
+}
+
+/// Fits the tree on the rows `idx` of `rows` (normalised poses, `f` columns).
+/// `progress` is called with the number of frames that settled into leaves.
+pub fn fit(
+    rows: Rows,
+    idx: &[u32],
+    principal_features: &[usize],
+    params: &TreeParams,
+    progress: &(dyn Fn(u64) + Sync),
+) -> (Tree, Vec<NodeStats>) {
+    let f = rows.dim;
+    let dim = params.dim.min(f);
+    let markers = (f / 3).max(1) as f64;
+    let tol2 = params.tolerance_mm * params.tolerance_mm * markers;
+    let mut nodes: Vec<Node> = Vec::new();
+    let mut leaves: Vec<Leaf> = Vec::new();
+    let mut stats: Vec<NodeStats> = Vec::new();
+    let mut level = vec![Pending {
+        idx: idx.to_vec(),
+        warm: None,
+        parent: NO_PARENT,
+        child: 0,
+        depth: 0,
+    }];
+    while !level.is_empty() {
+        let base = nodes.len();
+        let results: Vec<(NodeStats, Outcome)> = level
+            .par_iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let r = fit_node(
+                    rows,
+                    p,
+                    principal_features,
+                    params,
+                    dim,
+                    tol2,
+                    (base + i) as u64,
+                );
+                if let Outcome::Leaf(l) = &r.1 {
+                    progress(l.frames as u64);
+                }
+                r
+            })
+            .collect();
+        let mut next = Vec::new();
+        for (i, ((st, outcome), p)) in results.into_iter().zip(&level).enumerate() {
+            let id = (base + i) as u32;
+            if p.parent != NO_PARENT {
+                if let NodeKind::Split(sp) = &mut nodes[p.parent as usize].kind {
+                    sp.children[p.child] = id;
+                }
+            }
+            let kind = match outcome {
+                Outcome::Leaf(mut leaf) => {
+                    leaf.node = id;
+                    leaves.push(leaf);
+                    NodeKind::Leaf((leaves.len() - 1) as u32)
+                }
+                Outcome::Split(sp, children, basis) => {
+                    for (c, idx) in children.into_iter().enumerate() {
+                        next.push(Pending {
+                            idx,
+                            warm: Some(basis.clone()),
+                            parent: id,
+                            child: c,
+                            depth: p.depth + 1,
+                        });
+                    }
+                    NodeKind::Split(sp)
+                }
+            };
+            nodes.push(Node {
+                parent: p.parent,
+                depth: p.depth as u16,
+                frames: st.n as u32,
+                kind,
+            });
+            stats.push(st);
+        }
+        level = next;
+    }
+    (
+        Tree {
+            nodes,
+            leaves,
+            principal_features: principal_features.to_vec(),
+            dim,
+        },
+        stats,
+    )
+}
+
+fn fit_node(
+    rows: Rows,
+    p: &Pending,
+    principal_features: &[usize],
+    params: &TreeParams,
+    dim: usize,
+    tol2: f64,
+    node_seed: u64,
+) -> (NodeStats, Outcome) {
+    let f = rows.dim;
+    let mu = mean(rows, &p.idx);
+    let sc = scatter(rows, &p.idx, &mu);
+    let n = p.idx.len();
+    let warm = p.warm.as_ref().map(|b| {
+        DMatrix::from_row_slice(dim, f, b)
+            .transpose()
+            .map(|v| v as f64)
+    });
+    let vectors = top_eigenvectors(&sc, dim, warm.as_ref());
+    let mean32: Vec<f32> = mu.iter().map(|&v| v as f32).collect();
+    let mut basis = Vec::with_capacity(dim * f);
+    for k in 0..dim {
+        basis.extend((0..f).map(|r| vectors[(r, k)] as f32));
+    }
+    let worst2 = if n >= 4096 {
+        p.idx
+            .par_iter()
+            .map(|&i| pca_error2(&mean32, &basis, dim, rows.row(i as usize)))
+            .reduce(|| 0.0, f64::max)
+    } else {
+        p.idx
+            .iter()
+            .map(|&i| pca_error2(&mean32, &basis, dim, rows.row(i as usize)))
+            .fold(0.0, f64::max)
+    };
+    let stats = NodeStats {
+        n,
+        scatter_sf: DMatrix::from_fn(principal_features.len(), f, |a, b| {
+            sc[(principal_features[a], b)]
+        }),
+        mean: mu,
+    };
+    let leaf = |basis: Vec<f32>| {
+        Outcome::Leaf(Leaf {
+            node: 0,
+            mean: mean32.clone(),
+            basis,
+            frames: n as u32,
+            max_error_mm: (worst2 / (f / 3).max(1) as f64).sqrt() as f32,
+        })
+    };
+    let small = n < 2 * params.min_leaf_frames.max(1);
+    if worst2 <= tol2 || small || p.depth >= params.max_depth {
+        return (stats, leaf(basis));
+    }
+    match split(rows, &p.idx, principal_features, params, node_seed) {
+        Some((sp, children)) => (stats, Outcome::Split(sp, children, basis)),
+        None => (stats, leaf(basis)),
+    }
+}
+
+/// Sample size for the 2-means fit; all frames are then assigned by the hyperplane.
+const SPLIT_SAMPLE: usize = 16384;
+
+/// §4: 2-means on the principal features, then the fuzzy partition near the boundary.
+fn split(
+    rows: Rows,
+    idx: &[u32],
+    principal_features: &[usize],
+    params: &TreeParams,
+    node_seed: u64,
+) -> Option<(Split, [Vec<u32>; 2])> {
+    let s = principal_features.len();
+    let step = idx.len().div_ceil(SPLIT_SAMPLE).max(1);
+    let mut pts = Vec::with_capacity(idx.len() / step * s + s);
+    for &i in idx.iter().step_by(step) {
+        let r = rows.row(i as usize);
+        pts.extend(principal_features.iter().map(|&c| r[c] as f64));
+    }
+    let seed = params.seed ^ node_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let km = kmeans(&pts, s, 2, 3, 50, seed);
+    if km.centroids.len() < 2 * s {
+        return None;
+    }
+    let c0: Vec<f32> = km.centroids[..s].iter().map(|&v| v as f32).collect();
+    let c1: Vec<f32> = km.centroids[s..].iter().map(|&v| v as f32).collect();
+    let sp = Split::new(c0, c1);
+    let margin = params.fuzzy_margin;
+    let mut children = [Vec::new(), Vec::new()];
+    let mut hard = [0usize; 2];
+    let mut feat = vec![0f32; s];
+    for &i in idx {
+        let r = rows.row(i as usize);
+        for (d, &c) in feat.iter_mut().zip(principal_features) {
+            *d = r[c];
+        }
+        let t = sp.side(&feat);
+        hard[(t > 0.0) as usize] += 1;
+        if t <= margin {
+            children[0].push(i);
+        }
+        if t >= -margin {
+            children[1].push(i);
+        }
+    }
+    let min = params.min_leaf_frames.max(1);
+    let degenerate = children.iter().any(|c| c.len() >= idx.len());
+    if hard.iter().any(|&h| h < min) || degenerate {
+        return None;
+    }
+    Some((sp, children))
+}

@@ -1,0 +1,182 @@
+//! Pose normalisation (§3): every pose is moved so that its root is at the origin and turned
+//! about the vertical (Z) axis so that the pelvis' left-to-right axis points along +X.
+//!
+//! The principal type is [`RootDef`], which says which points define the root and the pelvis
+//! axis for a given marker set; [`RootTransform`] is what a frame needs to go back to the world.
+
+use serde::{Deserialize, Serialize};
+
+/// How the root position and the left-to-right axis are read off a pose.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum RootDef {
+    /// Optical markers: root = centroid of the pelvis markers; left-to-right from the mean of the
+    /// `left` markers to the mean of the `right` markers.
+    Pelvis { left: Vec<usize>, right: Vec<usize> },
+    /// A skeleton: root = the `root` joint; left-to-right from the `left` hip to the `right` hip.
+    Joint {
+        root: usize,
+        left: usize,
+        right: usize,
+    },
+}
+
+/// Label sets recognised by [`RootDef::detect`], tried in order.
+const PELVIS_MARKERS: ([&str; 2], [&str; 2]) = (["LFWT", "LBWT"], ["RFWT", "RBWT"]);
+/// (root, left hip, right hip): cgspeed BVH joint names, then ASF/AMC bone ends.
+const SKELETON_JOINTS: [(&str, &str, &str); 2] = [
+    ("Hips", "LeftUpLeg", "RightUpLeg"),
+    ("root", "lhipjoint", "rhipjoint"),
+];
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("cannot find a root in the marker set: need the pelvis markers LFWT RFWT LBWT RBWT, or the joints Hips/LeftUpLeg/RightUpLeg, or root/lhipjoint/rhipjoint (labels: {labels})")]
+pub struct NoRootError {
+    pub labels: String,
+}
+
+impl RootDef {
+    /// Finds the root points among `labels` (CMU markers first, then skeleton joint names).
+    pub fn detect(labels: &[String]) -> Result<RootDef, NoRootError> {
+        let find = |name: &str| labels.iter().position(|l| l == name);
+        let (left, right) = PELVIS_MARKERS;
+        let l: Option<Vec<usize>> = left.iter().map(|n| find(n)).collect();
+        let r: Option<Vec<usize>> = right.iter().map(|n| find(n)).collect();
+        if let (Some(left), Some(right)) = (l, r) {
+            return Ok(RootDef::Pelvis { left, right });
+        }
+        for (root, left, right) in SKELETON_JOINTS {
+            if let (Some(root), Some(left), Some(right)) = (find(root), find(left), find(right)) {
+                return Ok(RootDef::Joint { root, left, right });
+            }
+        }
+        let mut shown: Vec<&str> = labels.iter().take(12).map(String::as_str).collect();
+        if labels.len() > 12 {
+            shown.push("...");
+        }
+        Err(NoRootError {
+            labels: shown.join(" "),
+        })
+    }
+
+    /// Points this definition reads; a frame where any of them is missing cannot be normalised.
+    pub fn points(&self) -> Vec<usize> {
+        match self {
+            RootDef::Pelvis { left, right } => left.iter().chain(right).copied().collect(),
+            RootDef::Joint { root, left, right } => vec![*root, *left, *right],
+        }
+    }
+
+    /// The root position and heading of one pose (`pose` holds `points * 3` values, mm).
+    pub fn transform(&self, pose: &[f32]) -> RootTransform {
+        let p = |i: usize| {
+            [
+                pose[3 * i] as f64,
+                pose[3 * i + 1] as f64,
+                pose[3 * i + 2] as f64,
+            ]
+        };
+        let mean = |idx: &[usize]| {
+            let mut m = [0.0; 3];
+            for &i in idx {
+                let v = p(i);
+                for a in 0..3 {
+                    m[a] += v[a] / idx.len() as f64;
+                }
+            }
+            m
+        };
+        let (origin, l, r) = match self {
+            RootDef::Pelvis { left, right } => {
+                let (l, r) = (mean(left), mean(right));
+                let o = [
+                    (l[0] + r[0]) / 2.0,
+                    (l[1] + r[1]) / 2.0,
+                    (l[2] + r[2]) / 2.0,
+                ];
+                (o, l, r)
+            }
+            RootDef::Joint { root, left, right } => (p(*root), p(*left), p(*right)),
+        };
+        RootTransform {
+            origin_mm: origin,
+            heading_rad: (r[1] - l[1]).atan2(r[0] - l[0]),
+        }
+    }
+}
+
+/// Where a normalised pose sits in the world: its root position and its heading (the angle of the
+/// left-to-right axis from +X, counter-clockwise about +Z).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+pub struct RootTransform {
+    pub origin_mm: [f64; 3],
+    pub heading_rad: f64,
+}
+
+impl RootTransform {
+    /// World pose to normalised pose: `Rz(-heading) * (p - origin)`, in place.
+    pub fn to_local(&self, pose: &mut [f32]) {
+        let (s, c) = self.heading_rad.sin_cos();
+        for v in pose.chunks_exact_mut(3) {
+            let x = v[0] as f64 - self.origin_mm[0];
+            let y = v[1] as f64 - self.origin_mm[1];
+            let z = v[2] as f64 - self.origin_mm[2];
+            v[0] = (c * x + s * y) as f32;
+            v[1] = (-s * x + c * y) as f32;
+            v[2] = z as f32;
+        }
+    }
+
+    /// Normalised pose back to the world: `Rz(heading) * p + origin`, in place.
+    pub fn to_world(&self, pose: &mut [f32]) {
+        let (s, c) = self.heading_rad.sin_cos();
+        for v in pose.chunks_exact_mut(3) {
+            let (x, y, z) = (v[0] as f64, v[1] as f64, v[2] as f64);
+            v[0] = (c * x - s * y + self.origin_mm[0]) as f32;
+            v[1] = (s * x + c * y + self.origin_mm[1]) as f32;
+            v[2] = (z + self.origin_mm[2]) as f32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn labels(names: &[&str]) -> Vec<String> {
+        names.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn pelvis_markers_give_origin_and_plus_x_left_to_right() {
+        let l = labels(&["LFWT", "RFWT", "LBWT", "RBWT", "HEAD"]);
+        let def = RootDef::detect(&l).unwrap();
+        // A pelvis facing -X (left-to-right along +Y), 1 m up, at (100, 200).
+        let mut pose = vec![
+            100.0, 150.0, 1000.0, // LFWT
+            100.0, 250.0, 1000.0, // RFWT
+            120.0, 150.0, 1000.0, // LBWT
+            120.0, 250.0, 1000.0, // RBWT
+            110.0, 200.0, 1700.0, // HEAD
+        ];
+        let world = pose.clone();
+        let t = def.transform(&pose);
+        assert!((t.origin_mm[0] - 110.0).abs() < 1e-9 && (t.origin_mm[1] - 200.0).abs() < 1e-9);
+        assert!((t.heading_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-9);
+        t.to_local(&mut pose);
+        // Left hip at -X, right at +X, head straight above the origin.
+        assert!(pose[0] < -40.0 && pose[3] > 40.0);
+        assert!(pose[12].abs() < 1e-3 && pose[13].abs() < 1e-3 && (pose[14] - 700.0).abs() < 1e-3);
+        t.to_world(&mut pose);
+        for (a, b) in pose.iter().zip(&world) {
+            assert!((a - b).abs() < 1e-3, "{a} vs {b}");
+        }
+    }
+
+    #[test]
+    fn skeleton_joints_are_detected_and_unknown_sets_are_refused() {
+        let def = RootDef::detect(&labels(&["Hips", "LeftUpLeg", "RightUpLeg"])).unwrap();
+        assert_eq!(def.points(), vec![0, 1, 2]);
+        let err = RootDef::detect(&labels(&["A", "B"])).unwrap_err();
+        assert!(err.to_string().contains("A B"));
+    }
+}

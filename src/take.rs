@@ -1,0 +1,90 @@
+//! The principal type here is [`Take`]: one recorded motion, whatever file it came from.
+
+/// One motion-capture take: every format importer produces this.
+///
+/// Positions are in millimetres in a right-handed, **Z-up** world frame (importers of Y-up
+/// formats rotate), stored frame-major: `positions_mm[(frame * points + point) * 3 + axis]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Take {
+    /// Usually the file stem, e.g. `02_01`.
+    pub name: String,
+    pub fps: f64,
+    /// Point labels with any `Prefix:` stripped, one per point.
+    pub labels: Vec<String>,
+    pub positions_mm: Vec<f32>,
+    /// `missing[frame * points + point]`: true when the sample is occluded or invalid.
+    pub missing: Vec<bool>,
+}
+
+impl Take {
+    pub fn points(&self) -> usize {
+        self.labels.len()
+    }
+
+    pub fn frames(&self) -> usize {
+        if self.labels.is_empty() {
+            0
+        } else {
+            self.positions_mm.len() / (3 * self.labels.len())
+        }
+    }
+
+    /// Position of `point` in `frame`, in mm.
+    pub fn position(&self, frame: usize, point: usize) -> [f32; 3] {
+        let i = (frame * self.points() + point) * 3;
+        [
+            self.positions_mm[i],
+            self.positions_mm[i + 1],
+            self.positions_mm[i + 2],
+        ]
+    }
+
+    pub fn is_missing(&self, frame: usize, point: usize) -> bool {
+        self.missing[frame * self.points() + point]
+    }
+
+    /// Fraction of (frame, point) samples flagged missing.
+    pub fn missing_ratio(&self) -> f64 {
+        if self.missing.is_empty() {
+            return 0.0;
+        }
+        self.missing.iter().filter(|&&m| m).count() as f64 / self.missing.len() as f64
+    }
+
+    pub fn point_index(&self, label: &str) -> Option<usize> {
+        self.labels.iter().position(|l| l == label)
+    }
+
+    /// A new take holding only the named points, in the given order.
+    /// Errors with the list of labels this take lacks.
+    pub fn select(&self, labels: &[String]) -> Result<Take, Vec<String>> {
+        let mut idx = Vec::with_capacity(labels.len());
+        let mut lacking = Vec::new();
+        for l in labels {
+            match self.point_index(l) {
+                Some(i) => idx.push(i),
+                None => lacking.push(l.clone()),
+            }
+        }
+        if !lacking.is_empty() {
+            return Err(lacking);
+        }
+        let (n, p) = (self.frames(), self.points());
+        let mut positions_mm = Vec::with_capacity(n * idx.len() * 3);
+        let mut missing = Vec::with_capacity(n * idx.len());
+        for f in 0..n {
+            for &i in &idx {
+                let s = (f * p + i) * 3;
+                positions_mm.extend_from_slice(&self.positions_mm[s..s + 3]);
+                missing.push(self.missing[f * p + i]);
+            }
+        }
+        Ok(Take {
+            name: self.name.clone(),
+            fps: self.fps,
+            labels: labels.to_vec(),
+            positions_mm,
+            missing,
+        })
+    }
+}
