@@ -1,3 +1,4 @@
+pub mod augment;
 pub mod formats;
 pub mod model;
 pub mod pose;

@@ -51,7 +51,7 @@ struct TrainArgs {
     #[arg(long, default_value = "auto")]
     principal_markers: String,
     /// Fraction of pose variance PFA's leading eigenvectors must explain.
-    #[arg(long, default_value_t = 0.95)]
+    #[arg(long, default_value_t = 0.98)]
     pfa_variance: f64,
     /// Markers to model, comma-separated; default: the 41 CMU markers when present, else all.
     #[arg(long)]
@@ -71,6 +71,10 @@ struct TrainArgs {
     cv_folds: usize,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Benchmarking: before training, grow the input to at least this many frames with
+    /// time-scaled (0.8-1.25x), mirrored and jittered (±2 mm) copies of the takes.
+    #[arg(long)]
+    augment_to: Option<usize>,
     /// Print one JSON object instead of the text report.
     #[arg(long)]
     json: bool,
@@ -132,10 +136,13 @@ fn train(args: TrainArgs) -> Result<()> {
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
     }
-    let takes = files
+    let mut takes = files
         .par_iter()
         .map(|p| formats::load(p))
         .collect::<Result<Vec<_>, _>>()?;
+    if let Some(frames) = args.augment_to {
+        takes = mocapdb::augment::to_frames(&takes, frames, 2.0, args.seed);
+    }
     let labels = match &args.markers {
         Some(list) => split_list(list),
         None => model::default_marker_set(&takes[0]),
@@ -172,6 +179,7 @@ fn train(args: TrainArgs) -> Result<()> {
         },
         shrinkage,
         cv_folds: args.cv_folds,
+        ..Default::default()
     };
     let bar = Bar::new();
     let (model, report) = model::train(&set, &cfg, &bar)?;
@@ -180,11 +188,22 @@ fn train(args: TrainArgs) -> Result<()> {
     }
     artifact::save(&model, &args.out)?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        let mut v = serde_json::to_value(&report)?;
+        v["peak_rss_mb"] = serde_json::json!(peak_rss_mb());
+        v["threads"] = serde_json::json!(rayon::current_num_threads());
+        println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         print_report(&report, &args.out);
     }
     Ok(())
+}
+
+/// Peak resident set size of this process (Linux `VmHWM`), in MiB.
+fn peak_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
 }
 
 fn print_report(r: &TrainReport, out: &std::path::Path) {
@@ -251,7 +270,26 @@ fn inspect(path: PathBuf, json: bool) -> Result<()> {
     if json {
         println!("{}", serde_json::to_string_pretty(&summary)?);
     } else {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
+        println!(
+            "{}: {} markers, {} leaves, depth {}, d = {}, ε = {} mm",
+            path.display(),
+            m.labels.len(),
+            m.tree.leaves.len(),
+            m.tree.depth(),
+            m.tree.dim,
+            m.params.tolerance_mm
+        );
+        println!("principal markers: {}", m.principal_labels().join(" "));
+        let frames: usize = m
+            .trained_on
+            .iter()
+            .map(|t| t.frames - t.dropped_frames)
+            .sum();
+        println!(
+            "trained on {} takes, {frames} frames; leaf-map shrinkage {:?}",
+            m.trained_on.len(),
+            m.shrinkage
+        );
     }
     Ok(())
 }

@@ -19,9 +19,10 @@
 //! - AMC angles are degrees under `:DEGREES`, radians under `:RADIANS`, else the ASF angle unit.
 //!   Bones absent from a frame get zero DOF values. AMC stores no rate: fps is CMU's 120.
 //!
-//! Errors name the file, the line and the problem; the parser never panics on any input.
+//! Errors name the file, the line and the problem (AMC frames by the number written in the
+//! file); the parser never panics on any input.
 
-use super::bvh::{axis_rotation, to_take_frame};
+use super::bvh::{axis_rotation, check_output_size, to_take_frame};
 use super::{FormatError, CMU_UNIT_MM};
 use crate::take::Take;
 use nalgebra::{Matrix3, Vector3};
@@ -608,6 +609,8 @@ pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, 
     let mut values: Vec<f64> = Vec::new();
     let mut seen = vec![false; skeleton.bones.len() + 1];
     let mut frame_label = String::new();
+    // As written in the file (CMU: 1, 2, ...), for messages.
+    let mut frame_labels: Vec<String> = Vec::new();
     let mut n_frames = 0usize;
     let mut last_line = 0;
     for (i, raw) in text.split('\n').enumerate() {
@@ -630,7 +633,9 @@ pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, 
         let first = toks.next().unwrap_or("");
         if first.bytes().all(|c| c.is_ascii_digit()) && toks.clone().next().is_none() {
             n_frames += 1;
+            check_output_size(&file, n_frames, n_values.max(skeleton.bones.len() + 1))?;
             frame_label = first.to_string();
+            frame_labels.push(frame_label.clone());
             values.resize(n_frames * n_values, 0.0);
             seen.fill(false);
             continue;

@@ -11,8 +11,9 @@
 //!   BVH frame is rotated into the Z-up take frame, `(x, y, z) -> (x, -z, y)`.
 //! - fps = 1 / `Frame Time`, snapped to the nearest integer when within 0.1% (`.0083333` -> 120).
 //!
-//! Errors name the file, the line and the problem; non-finite numbers are rejected, and the
-//! parser never panics or recurses on the input's nesting depth.
+//! Errors name the file, the line and the problem (`frame N` counts MOTION rows from 0, like
+//! [`Take`] frames); non-finite numbers are rejected, and the parser never panics or recurses on
+//! the input's nesting depth.
 
 use super::{FormatError, CMU_UNIT_MM};
 use crate::take::Take;
@@ -108,6 +109,11 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
     let motion_line =
         motion_line.ok_or_else(|| err(last_line, "file ends before MOTION".into()))?;
     let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+    // Rows of zero values would be indistinguishable from blank lines.
+    if n_channels == 0 {
+        return Err(err(motion_line, "HIERARCHY declares no CHANNELS".into()));
+    }
+    let n_points = joints.iter().filter(|j| !j.end_site).count();
 
     // The Frames: and Frame Time: headers, skipping blank lines.
     let mut header = |what: &str| -> Result<(usize, String), FormatError> {
@@ -208,6 +214,7 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
         ));
     }
 
+    check_output_size(&file, frame, n_points)?;
     let fps = snap_fps(1.0 / frame_time);
     let positions_mm =
         forward_kinematics(&joints, &values, n_frames, n_channels).map_err(|(f, j)| {
@@ -250,6 +257,23 @@ fn header_value<'a>(line: &'a str, words: &[&str]) -> Option<&'a str> {
     let rest = rest.strip_prefix(':').unwrap_or(rest).trim();
     // Exactly one value must remain.
     (!rest.is_empty() && !rest.contains(char::is_whitespace)).then_some(rest)
+}
+
+/// Refuses takes whose positions would not fit in memory (only adversarial files get there:
+/// thousands of channel-less joints times millions of rows).
+pub(crate) fn check_output_size(
+    file: &str,
+    frames: usize,
+    points: usize,
+) -> Result<(), FormatError> {
+    const MAX_VALUES: usize = 1 << 31;
+    match frames.checked_mul(points).and_then(|n| n.checked_mul(3)) {
+        Some(n) if n <= MAX_VALUES => Ok(()),
+        _ => Err(FormatError::Unsupported {
+            file: file.to_string(),
+            what: format!("{frames} frames x {points} points is too large"),
+        }),
+    }
 }
 
 /// Integral rates are the norm; `.0083333` s must read as 120 Hz, not 120.0005.

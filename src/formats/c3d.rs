@@ -9,9 +9,11 @@
 //! * Integer storage (positive `POINT:SCALE`, coordinates are scaled int16) and float storage
 //!   (negative scale). Analog samples interleaved after each frame's points are skipped in the
 //!   same storage format.
-//! * Missing samples: the 4th word of a point is negative (int16 residual word, or a float,
-//!   possibly holding the packed int16 word), or a coordinate is NaN/inf. Exact (0,0,0) with a
-//!   non-negative residual is *not* flagged (CMU files trust the residual).
+//! * Missing samples: the 4th word of a point is negative (int16 residual word, or a float), or
+//!   a coordinate is NaN/inf. Many float writers store the int16 word as an unsigned number, so
+//!   a float in 32768..65536 (65535.0 = int16 -1) is negative too; in every sample file such
+//!   words come with coordinates of exactly (0,0,0). ezc3d keeps them as present points, py-c3d
+//!   flags them. Exact (0,0,0) with a valid residual is *not* flagged (CMU trusts the residual).
 //! * Header and parameters disagree in real files, so each layout quantity (data start, point
 //!   count, analog samples per frame, frame count) gets an ordered list of candidates, the
 //!   parameters first, and the first combination whose data fits in the file wins. This covers
@@ -144,7 +146,7 @@ impl Param<'_> {
             2 => (self.data.len() >= 2).then(|| u64::from(proc.u16([self.data[0], self.data[1]]))),
             4 => {
                 let v = self.float(proc)?;
-                (v.is_finite() && v >= 0.0 && v < 4.0e9).then(|| v.round() as u64)
+                (0.0..4.0e9).contains(&v).then(|| v.round() as u64)
             }
             _ => None,
         }
@@ -469,189 +471,35 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
         .filter(|s| s.is_finite())
         .or(Some(header.scale).filter(|s| s.is_finite()))
         .ok_or_else(|| err("no finite POINT:SCALE nor header scale".to_string()))?;
-    let float_storage = scale < 0.0;
-    let value_bytes = if float_storage { 4 } else { 2 };
     let mm = unit_factor(name, point("UNITS"))?;
 
-    // Candidate layouts, most trusted first.
-    let total_blocks = len.div_ceil(BLOCK);
-    let mut data_starts = Vec::new();
-    for s in [
-        point("DATA_START").and_then(|p| p.count(proc)),
-        Some(u64::from(header.data_start)),
-    ]
-    .into_iter()
-    .flatten()
-    {
-        let s = usize::try_from(s).unwrap_or(usize::MAX);
-        if s >= 2 && s != param_block && s <= total_blocks {
-            push_unique(&mut data_starts, (s - 1) * BLOCK);
-        }
-    }
-    if data_starts.is_empty() {
-        return Err(err(format!(
-            "no valid data start block (POINT:DATA_START {:?}, header {}; file has {total_blocks} blocks)",
-            point("DATA_START").and_then(|p| p.count(proc)),
-            header.data_start
-        )));
-    }
-
-    let mut point_counts = Vec::new();
-    if let Some(n) = point("USED").and_then(|p| p.count(proc)) {
-        push_unique(&mut point_counts, usize::try_from(n).unwrap_or(usize::MAX));
-    }
-    push_unique(&mut point_counts, usize::from(header.points));
-
-    let mut analog_counts = Vec::new();
-    let analog_used = params
-        .get("ANALOG", "USED")
-        .and_then(|p| p.count(proc))
-        .map(|n| usize::try_from(n).unwrap_or(usize::MAX));
-    match analog_used {
-        // No channels means no analog words, whatever the header says (older CMU files).
-        Some(0) => analog_counts.push(0),
-        Some(used) => {
-            let ratio = positive(params.get("ANALOG", "RATE").and_then(|p| p.float(proc)))
-                .map(|ar| f64::from(ar) / f64::from(rate));
-            if let Some(r) = ratio.filter(|r| (r - r.round()).abs() < 1e-3 && r.round() >= 1.0) {
-                if let Some(n) = used.checked_mul(r.round() as usize) {
-                    push_unique(&mut analog_counts, n);
-                }
-            }
-            push_unique(&mut analog_counts, usize::from(header.analog_per_frame));
-        }
-        None => analog_counts.push(usize::from(header.analog_per_frame)),
-    }
-
-    let header_frames = (header.last_frame >= header.first_frame)
-        .then(|| usize::from(header.last_frame - header.first_frame) + 1);
-    let param_frames = point("FRAMES")
-        .and_then(|p| p.count(proc))
-        .map(|n| usize::try_from(n).unwrap_or(usize::MAX));
-    // 65535 is a saturated int16: the true count is elsewhere, or implied by the file size.
-    let saturated =
-        param_frames == Some(65535) || (param_frames.is_none() && header.last_frame == 65535);
-    let mut frame_counts = Vec::new();
-    if saturated {
-        if let Some(n) = point("LONG_FRAMES").and_then(|p| p.count(proc)) {
-            push_unique(&mut frame_counts, usize::try_from(n).unwrap_or(usize::MAX));
-        }
-        let start = params
-            .get("TRIAL", "ACTUAL_START_FIELD")
-            .map(|p| p.u16s(proc));
-        let end = params
-            .get("TRIAL", "ACTUAL_END_FIELD")
-            .map(|p| p.u16s(proc));
-        if let (Some(s), Some(e)) = (start, end) {
-            let word32 = |v: &[u16]| {
-                u64::from(v.first().copied().unwrap_or(0))
-                    + (u64::from(v.get(1).copied().unwrap_or(0)) << 16)
-            };
-            let (s, e) = (word32(&s), word32(&e));
-            if e >= s && s > 0 {
-                push_unique(&mut frame_counts, (e - s + 1) as usize);
-            }
-        }
-    }
-    for n in [param_frames, header_frames].into_iter().flatten() {
-        push_unique(&mut frame_counts, n);
-    }
-
-    let mut chosen = None;
-    let mut first_tried = None;
-    'search: for &data_offset in &data_starts {
-        for &points in &point_counts {
-            for &analog_per_frame in &analog_counts {
-                let mut counts = frame_counts.clone();
-                if saturated || counts.is_empty() {
-                    let fb = Layout {
-                        data_offset,
-                        points,
-                        analog_per_frame,
-                        frames: 1,
-                    }
-                    .frame_bytes(value_bytes);
-                    if let Some(fb) = fb.filter(|&fb| fb > 0) {
-                        push_unique(&mut counts, len.saturating_sub(data_offset) / fb);
-                    }
-                }
-                if counts.is_empty() {
-                    counts.push(0);
-                }
-                // A zero count only when nothing else is declared.
-                if counts.iter().any(|&n| n > 0) {
-                    counts.retain(|&n| n > 0);
-                }
-                for frames in counts {
-                    let l = Layout {
-                        data_offset,
-                        points,
-                        analog_per_frame,
-                        frames,
-                    };
-                    first_tried.get_or_insert(l);
-                    if l.fits(value_bytes, len) {
-                        chosen = Some(l);
-                        break 'search;
-                    }
-                }
-            }
-        }
-    }
-    let layout = match (chosen, first_tried) {
-        (Some(l), _) => l,
-        (None, Some(l)) => {
-            return Err(err(format!(
-                "point data does not fit in the file: {} frames of {} points and {} analog values \
-                 ({} bytes each) from block {} need {} bytes, file has {len}",
-                l.frames,
-                l.points,
-                l.analog_per_frame,
-                if float_storage {
-                    "float, 4"
-                } else {
-                    "int16, 2"
-                },
-                l.data_offset / BLOCK + 1,
-                l.data_bytes(value_bytes).map_or_else(
-                    || "more than usize".to_string(),
-                    |n| (n + l.data_offset).to_string()
-                ),
-            )))
-        }
-        (None, None) => return Err(err("no frame count in header or parameters".to_string())),
+    let storage = Storage {
+        proc,
+        float: scale < 0.0,
+        int_to_mm: f64::from(scale.abs()) * mm,
+        float_to_mm: mm,
     };
-
+    let c = candidates(&params, &header, proc, rate, param_block, len).map_err(err)?;
+    let layout = choose_layout(&c, storage.value_bytes(), len).map_err(|l| {
+        err(format!(
+            "point data does not fit in the file: {} frames of {} points and {} analog values \
+             ({} each) from block {} need {} bytes, file has {len}",
+            l.frames,
+            l.points,
+            l.analog_per_frame,
+            if storage.float {
+                "float, 4 bytes"
+            } else {
+                "int16, 2 bytes"
+            },
+            l.data_offset / BLOCK + 1,
+            l.data_bytes(storage.value_bytes())
+                .and_then(|n| n.checked_add(l.data_offset))
+                .map_or_else(|| "more than usize".to_string(), |n| n.to_string()),
+        ))
+    })?;
     let labels = labels(&params, layout.points);
-    let (frames, points) = (layout.frames, layout.points);
-    let mut positions_mm = Vec::with_capacity(frames * points * 3);
-    let mut missing = Vec::with_capacity(frames * points);
-    if points > 0 && frames > 0 {
-        let frame_bytes = layout.frame_bytes(value_bytes).unwrap_or(0);
-        let data_end = layout.data_offset + frame_bytes * frames;
-        let data = bytes
-            .get(layout.data_offset..data_end)
-            .ok_or_else(|| err("point data runs past end of file".to_string()))?;
-        let point_bytes = 4 * value_bytes;
-        let int_scale = f64::from(scale.abs()) * mm;
-        for frame in data.chunks_exact(frame_bytes) {
-            for p in frame.chunks_exact(point_bytes).take(points) {
-                let (xyz, gone) = if float_storage {
-                    let v =
-                        |i: usize| proc.f32([p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]]);
-                    let xyz = [v(0), v(1), v(2)].map(|c| (f64::from(c) * mm) as f32);
-                    (xyz, float_residual_missing(v(3)))
-                } else {
-                    let v = |i: usize| proc.i16([p[2 * i], p[2 * i + 1]]);
-                    let xyz = [v(0), v(1), v(2)].map(|c| (f64::from(c) * int_scale) as f32);
-                    (xyz, v(3) < 0)
-                };
-                let gone = gone || xyz.iter().any(|c| !c.is_finite());
-                positions_mm.extend_from_slice(&if gone { [0.0; 3] } else { xyz });
-                missing.push(gone);
-            }
-        }
-    }
+    let (positions_mm, missing) = read_samples(bytes, &layout, storage);
     Ok(Take {
         name: name.to_string(),
         fps: f64::from(rate),
@@ -661,11 +509,234 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
     })
 }
 
+/// Ordered alternatives for each layout quantity, most trusted first: the parameters, then the
+/// header, then (frames only) what the file size implies.
+struct Candidates {
+    data_offsets: Vec<usize>,
+    points: Vec<usize>,
+    analog_per_frame: Vec<usize>,
+    frames: Vec<usize>,
+    /// `POINT:FRAMES` is 65535 (a saturated int16) or absent: the frames present in the file
+    /// are a candidate too.
+    count_from_size: bool,
+}
+
+fn candidates(
+    params: &Params,
+    header: &Header,
+    proc: Processor,
+    rate: f32,
+    param_block: usize,
+    len: usize,
+) -> Result<Candidates, String> {
+    let point = |n: &str| params.get("POINT", n);
+    let count = |p: Option<&Param>| {
+        p.and_then(|p| p.count(proc))
+            .map(|n| usize::try_from(n).unwrap_or(usize::MAX))
+    };
+
+    let mut data_offsets = Vec::new();
+    let param_start = count(point("DATA_START"));
+    for s in [param_start, Some(usize::from(header.data_start))]
+        .into_iter()
+        .flatten()
+    {
+        // Block 1 is the header; 0 and 1 are placeholders some writers leave (sample_13). Data
+        // may start right at the end of the file when there are no frames.
+        let offset = s.saturating_sub(1).saturating_mul(BLOCK);
+        if s >= 2 && s != param_block && offset <= len {
+            push_unique(&mut data_offsets, offset);
+        }
+    }
+    if data_offsets.is_empty() {
+        return Err(format!(
+            "no valid data start block (POINT:DATA_START {param_start:?}, header {}; file has {len} bytes)",
+            header.data_start
+        ));
+    }
+
+    let mut points = Vec::new();
+    if let Some(n) = count(point("USED")) {
+        points.push(n);
+    }
+    push_unique(&mut points, usize::from(header.points));
+
+    let mut analog_per_frame = Vec::new();
+    match count(params.get("ANALOG", "USED")) {
+        // No channels means no analog words, whatever the header says (older CMU files).
+        Some(0) => analog_per_frame.push(0),
+        Some(used) => {
+            let ratio = positive(params.get("ANALOG", "RATE").and_then(|p| p.float(proc)))
+                .map(|ar| f64::from(ar) / f64::from(rate));
+            // A non-integer rate ratio (sample_11: 1000 Hz / 60 Hz) leaves only the header's
+            // count.
+            if let Some(r) = ratio.filter(|r| (r - r.round()).abs() < 1e-3 && r.round() >= 1.0) {
+                if let Some(n) = used.checked_mul(r.round() as usize) {
+                    analog_per_frame.push(n);
+                }
+            }
+            push_unique(&mut analog_per_frame, usize::from(header.analog_per_frame));
+        }
+        None => analog_per_frame.push(usize::from(header.analog_per_frame)),
+    }
+
+    let header_frames = (header.last_frame >= header.first_frame)
+        .then(|| usize::from(header.last_frame - header.first_frame) + 1);
+    let param_frames = count(point("FRAMES"));
+    let saturated =
+        param_frames == Some(65535) || (param_frames.is_none() && header.last_frame == 65535);
+    let mut frames = Vec::new();
+    if saturated {
+        if let Some(n) = count(point("LONG_FRAMES")) {
+            frames.push(n);
+        }
+        // Each field is a 32-bit frame number stored as two int16 words, low word first.
+        let field = |n: &str| {
+            params.get("TRIAL", n).map(|p| {
+                let w = p.u16s(proc);
+                u64::from(w.first().copied().unwrap_or(0))
+                    + (u64::from(w.get(1).copied().unwrap_or(0)) << 16)
+            })
+        };
+        if let (Some(s), Some(e)) = (field("ACTUAL_START_FIELD"), field("ACTUAL_END_FIELD")) {
+            if e >= s && s > 0 {
+                push_unique(
+                    &mut frames,
+                    usize::try_from(e - s + 1).unwrap_or(usize::MAX),
+                );
+            }
+        }
+    }
+    for n in [param_frames, header_frames].into_iter().flatten() {
+        push_unique(&mut frames, n);
+    }
+    let count_from_size = saturated || frames.is_empty();
+    Ok(Candidates {
+        data_offsets,
+        points,
+        analog_per_frame,
+        frames,
+        count_from_size,
+    })
+}
+
+/// The first candidate combination whose data fits in the file, or `Err` with the most trusted
+/// one (for the error message). Real files disagree between header and parameters (too many
+/// frames, too many points, analog rates); a wrong combination almost never fits exactly, and
+/// trying the trusted values first keeps the parameters authoritative when both fit.
+fn choose_layout(c: &Candidates, value_bytes: usize, len: usize) -> Result<Layout, Layout> {
+    let mut first_tried = None;
+    for &data_offset in &c.data_offsets {
+        for &points in &c.points {
+            for &analog_per_frame in &c.analog_per_frame {
+                let mut layout = Layout {
+                    data_offset,
+                    points,
+                    analog_per_frame,
+                    frames: 0,
+                };
+                let mut counts = c.frames.clone();
+                if c.count_from_size {
+                    if let Some(fb) = layout.frame_bytes(value_bytes).filter(|&fb| fb > 0) {
+                        push_unique(&mut counts, (len - data_offset) / fb);
+                    }
+                }
+                // Zero frames only when nothing else is declared.
+                if counts.iter().any(|&n| n > 0) {
+                    counts.retain(|&n| n > 0);
+                } else {
+                    counts = vec![0];
+                }
+                for frames in counts {
+                    layout.frames = frames;
+                    first_tried.get_or_insert(layout);
+                    if layout.fits(value_bytes, len) {
+                        return Ok(layout);
+                    }
+                }
+            }
+        }
+    }
+    // Every candidate list is non-empty, so something was tried.
+    Err(first_tried.unwrap_or(Layout {
+        data_offset: 0,
+        points: 0,
+        analog_per_frame: 0,
+        frames: 0,
+    }))
+}
+
+/// How point values are stored.
+#[derive(Clone, Copy)]
+struct Storage {
+    proc: Processor,
+    /// Negative POINT:SCALE: IEEE/VAX floats already in file units.
+    float: bool,
+    /// Integer storage: |POINT:SCALE| times the unit factor.
+    int_to_mm: f64,
+    float_to_mm: f64,
+}
+
+impl Storage {
+    fn value_bytes(self) -> usize {
+        if self.float {
+            4
+        } else {
+            2
+        }
+    }
+
+    /// Position in mm and the missing flag of one point record (4 values).
+    fn point(self, p: &[u8]) -> ([f32; 3], bool) {
+        let (xyz, gone) = if self.float {
+            let v = |i: usize| {
+                self.proc
+                    .f32([p[4 * i], p[4 * i + 1], p[4 * i + 2], p[4 * i + 3]])
+            };
+            let xyz = [v(0), v(1), v(2)].map(|c| (f64::from(c) * self.float_to_mm) as f32);
+            (xyz, float_residual_missing(v(3)))
+        } else {
+            let v = |i: usize| self.proc.i16([p[2 * i], p[2 * i + 1]]);
+            let xyz = [v(0), v(1), v(2)].map(|c| (f64::from(c) * self.int_to_mm) as f32);
+            // The high byte is the camera mask, the low byte the residual; the word is negative
+            // for an invalid point.
+            (xyz, v(3) < 0)
+        };
+        if gone || xyz.iter().any(|c| !c.is_finite()) {
+            ([0.0; 3], true)
+        } else {
+            (xyz, false)
+        }
+    }
+}
+
+/// Decodes the points of every frame, skipping the analog samples that follow them. `layout`
+/// has been checked to fit in `bytes`.
+fn read_samples(bytes: &[u8], layout: &Layout, storage: Storage) -> (Vec<f32>, Vec<bool>) {
+    let (frames, points) = (layout.frames, layout.points);
+    let mut positions_mm = Vec::with_capacity(frames * points * 3);
+    let mut missing = Vec::with_capacity(frames * points);
+    let frame_bytes = layout.frame_bytes(storage.value_bytes()).unwrap_or(0);
+    let data = layout
+        .data_bytes(storage.value_bytes())
+        .and_then(|n| bytes.get(layout.data_offset..layout.data_offset.checked_add(n)?));
+    if let (Some(data), true) = (data, points > 0 && frame_bytes > 0) {
+        for frame in data.chunks_exact(frame_bytes) {
+            for p in frame.chunks_exact(4 * storage.value_bytes()).take(points) {
+                let (xyz, gone) = storage.point(p);
+                positions_mm.extend_from_slice(&xyz);
+                missing.push(gone);
+            }
+        }
+    }
+    (positions_mm, missing)
+}
+
 /// The 4th word of a float-storage point. Most writers store the residual as a float (negative =
 /// invalid); some store the int16 residual/camera word converted to float, where an invalid
 /// point has the sign bit of that 16-bit word set, i.e. a value in 32768..65536.
 fn float_residual_missing(w: f32) -> bool {
-    !(w >= 0.0) || (32768.0..65536.0).contains(&w)
+    w.is_nan() || w < 0.0 || (32768.0..65536.0).contains(&w)
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -894,8 +965,8 @@ mod tests {
         assert_eq!(vax_to_f32([0x80, 0x40, 0x00, 0x00]), 1.0);
         assert_eq!(vax_to_f32([0x80, 0xc0, 0x00, 0x00]), -1.0);
         assert_eq!(vax_to_f32([0x00, 0x40, 0x00, 0x00]), 0.5);
-        // 120.0 (POINT:RATE of CMU 05_13): IEEE 0x42f00000, VAX word 0x4370.
-        assert_eq!(vax_to_f32([0x70, 0x43, 0x00, 0x00]), 120.0);
+        // 120.0 (POINT:RATE of CMU 05_13): IEEE 0x42f00000, VAX high word 0x43f0.
+        assert_eq!(vax_to_f32([0xf0, 0x43, 0x00, 0x00]), 120.0);
         // The low word carries the low fraction bits: 1 + 2^-23.
         assert_eq!(vax_to_f32([0x80, 0x40, 0x01, 0x00]), 1.0 + f32::EPSILON);
     }

@@ -153,7 +153,13 @@ pub fn top_eigenvectors(sym: &DMatrix<f64>, k: usize, warm: Option<&DMatrix<f64>
             q[(r, c)] = ((h >> 11) as f64 / (1u64 << 53) as f64) - 0.5;
         }
     }
-    for _ in 0..SUBSPACE_ITERATIONS {
+    // A parent's basis is already close: fewer iterations reach the same accuracy.
+    let iterations = if filled > 0 {
+        SUBSPACE_ITERATIONS / 2
+    } else {
+        SUBSPACE_ITERATIONS
+    };
+    for _ in 0..iterations {
         let z = sym * &q;
         q = z.qr().q();
     }

@@ -1,15 +1,15 @@
 //! Least-squares maps `T` from principal features to the full pose (§4, equation 1), one per
 //! node, each shrunk toward its parent's so that thin leaves do no worse than the global map.
 //!
-//! A node's map minimises `‖Y − S·W‖² + τ·tr((W − W_parent)ᵀ Σ_parent (W − W_parent))` over its
-//! centred frames, where `Σ_parent` is the parent's per-frame covariance of the principal
-//! features: the same as adding `τ` pseudo-frames drawn like the parent's data and labelled by the
-//! parent's map. `τ = 0` gives independent per-leaf least squares; `τ → ∞` gives the global map
-//! with a per-leaf intercept. The root's map is plain (near-unregularised) least squares: the
-//! single global linear model.
+//! A node's map is the least-squares fit over its own frames plus `τ` pseudo-frames centred on
+//! the parent's mean, spread with the whole training set's covariance of the principal features,
+//! and labelled by the parent's map. Slope and intercept are both shrunk: `τ = 0` gives independent
+//! per-leaf least squares, `τ → ∞` the parent's map, and so, recursively, the global map. The
+//! root's map is plain (near-unregularised) least squares: the single global linear model.
+//! Everything is computed from the nodes' moments, so trying many `τ` costs no pass over frames.
 
 use super::tree::{NodeStats, Tree, NO_PARENT};
-use nalgebra::DMatrix;
+use nalgebra::{DMatrix, DVector};
 use serde::{Deserialize, Serialize};
 
 /// `pose ≈ y_mean + Σ_j (s_j − s_mean_j) · weights[j, ..]`.
@@ -43,8 +43,9 @@ fn solve(a: DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     let s = a.nrows();
     let scale = (a.trace() / s.max(1) as f64).max(1e-12);
     let a = a + DMatrix::identity(s, s) * (RIDGE * scale);
+    // One small inverse and a GEMM beat `f` triangular solves (the right-hand sides are many).
     match a.clone().cholesky() {
-        Some(ch) => ch.solve(b),
+        Some(ch) => ch.inverse() * b,
         None => a
             .pseudo_inverse(1e-12)
             .map(|p| p * b)
@@ -52,43 +53,77 @@ fn solve(a: DMatrix<f64>, b: &DMatrix<f64>) -> DMatrix<f64> {
     }
 }
 
+/// A map in `f64`: `y = y_mean + wᵀ (s − s_mean)`.
+pub struct NodeMap {
+    pub s_mean: DVector<f64>,
+    pub y_mean: DVector<f64>,
+    /// `s × f`.
+    pub w: DMatrix<f64>,
+}
+
 fn principal_block(st: &NodeStats, pf: &[usize]) -> DMatrix<f64> {
     DMatrix::from_fn(pf.len(), pf.len(), |a, b| st.scatter_sf[(a, pf[b])])
 }
 
-/// Weight matrices (`s × f`) of every node, top-down, with shrinkage `tau` (pseudo-frames).
-pub fn fit_weights(tree: &Tree, stats: &[NodeStats], tau: f64) -> Vec<DMatrix<f64>> {
+/// Maps of every node, top-down, with shrinkage `tau` (pseudo-frames of the parent).
+pub fn fit_node_maps(tree: &Tree, stats: &[NodeStats], tau: f64) -> Vec<NodeMap> {
     let pf = &tree.principal_features;
-    let mut out: Vec<DMatrix<f64>> = Vec::with_capacity(tree.nodes.len());
+    let mut out: Vec<NodeMap> = Vec::with_capacity(tree.nodes.len());
+    let cov_root = principal_block(&stats[0], pf) / stats[0].n.max(1) as f64;
     // Nodes are stored breadth-first, so a parent always precedes its children.
     for (i, node) in tree.nodes.iter().enumerate() {
         let st = &stats[i];
+        let n = st.n as f64;
+        let mu_y = DVector::from_column_slice(&st.mean);
+        let mu_s = DVector::from_iterator(pf.len(), pf.iter().map(|&c| st.mean[c]));
         let sss = principal_block(st, pf);
-        let w = if node.parent == NO_PARENT || tau == 0.0 {
-            solve(sss, &st.scatter_sf)
-        } else {
-            let p = node.parent as usize;
-            let sigma_p = principal_block(&stats[p], pf) / stats[p].n.max(1) as f64;
-            let prior = &sigma_p * tau;
-            let b = &st.scatter_sf + &prior * &out[p];
-            solve(sss + prior, &b)
-        };
-        out.push(w);
+        if node.parent == NO_PARENT || tau == 0.0 {
+            let w = solve(sss, &st.scatter_sf);
+            out.push(NodeMap {
+                s_mean: mu_s,
+                y_mean: mu_y,
+                w,
+            });
+            continue;
+        }
+        let p = node.parent as usize;
+        let ps = &stats[p];
+        let pm = &out[p];
+        let mu_sp = DVector::from_iterator(pf.len(), pf.iter().map(|&c| ps.mean[c]));
+        // Spread like the whole training set: a narrow parent must still pin the slope in
+        // directions it barely varies in, or unseen poses there get an unconstrained leaf slope.
+        let cov_sp = &cov_root;
+        // Raw (uncentred) moments of own frames plus τ parent-like pseudo-frames.
+        let total = n + tau;
+        let sum_s = &mu_s * n + &mu_sp * tau;
+        // Parent's prediction at its own mean, and its pseudo-frames' s·yᵀ moment.
+        let y_at_mu_sp = &pm.y_mean + pm.w.transpose() * (&mu_sp - &pm.s_mean);
+        let sum_y = &mu_y * n + &y_at_mu_sp * tau;
+        let raw_ss =
+            &sss + &mu_s * mu_s.transpose() * n + (cov_sp + &mu_sp * mu_sp.transpose()) * tau;
+        let raw_sy = &st.scatter_sf
+            + &mu_s * mu_y.transpose() * n
+            + (cov_sp * &pm.w + &mu_sp * y_at_mu_sp.transpose()) * tau;
+        let s_mean = sum_s / total;
+        let y_mean = sum_y / total;
+        let css = raw_ss - &s_mean * s_mean.transpose() * total;
+        let csy = raw_sy - &s_mean * y_mean.transpose() * total;
+        let w = solve(css, &csy);
+        out.push(NodeMap { s_mean, y_mean, w });
     }
     out
 }
 
-/// The map of node `node` from its moments and weights.
-pub fn to_map(tree: &Tree, st: &NodeStats, w: &DMatrix<f64>) -> LinearMap {
-    let pf = &tree.principal_features;
-    let f = st.mean.len();
-    let mut weights = Vec::with_capacity(pf.len() * f);
-    for j in 0..pf.len() {
-        weights.extend((0..f).map(|c| w[(j, c)] as f32));
+/// The `f32` map used at query time.
+pub fn to_map(m: &NodeMap) -> LinearMap {
+    let (s, f) = (m.w.nrows(), m.w.ncols());
+    let mut weights = Vec::with_capacity(s * f);
+    for j in 0..s {
+        weights.extend((0..f).map(|c| m.w[(j, c)] as f32));
     }
     LinearMap {
-        s_mean: pf.iter().map(|&c| st.mean[c] as f32).collect(),
-        y_mean: st.mean.iter().map(|&v| v as f32).collect(),
+        s_mean: m.s_mean.iter().map(|&v| v as f32).collect(),
+        y_mean: m.y_mean.iter().map(|&v| v as f32).collect(),
         weights,
     }
 }

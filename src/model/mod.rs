@@ -13,7 +13,7 @@ pub mod tree;
 use crate::pose::{NoRootError, RootDef};
 use crate::take::Take;
 use linalg::{mean, scatter, Rows};
-use linear_map::{fit_weights, to_map, LinearMap};
+use linear_map::{fit_node_maps, to_map, LinearMap};
 use pfa::{PfaChoice, PfaConfig};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -148,6 +148,8 @@ pub struct TrainConfig {
     pub principal_markers: Option<Vec<String>>,
     pub shrinkage: Shrinkage,
     pub cv_folds: usize,
+    /// Cross-validation uses whole takes up to about this many frames.
+    pub cv_max_frames: usize,
 }
 
 impl Default for TrainConfig {
@@ -158,6 +160,7 @@ impl Default for TrainConfig {
             principal_markers: None,
             shrinkage: Shrinkage::Auto,
             cv_folds: 3,
+            cv_max_frames: 100_000,
         }
     }
 }
@@ -282,7 +285,8 @@ pub fn train(
             "every frame has a missing marker, or the input is empty".into(),
         ));
     }
-    if cfg.tree.dim == 0 || !(cfg.tree.tolerance_mm > 0.0) || !cfg.tree.tolerance_mm.is_finite() {
+    let tol = cfg.tree.tolerance_mm;
+    if cfg.tree.dim == 0 || tol.is_nan() || tol <= 0.0 || tol.is_infinite() {
         return Err(ModelError::Invalid(
             "--dim must be at least 1 and --tolerance-mm a positive number".into(),
         ));
@@ -397,14 +401,14 @@ fn leaf_maps(
         Shrinkage::Fixed(t) => t,
         _ => 0.0,
     };
-    let weights = fit_weights(tree, stats, tau);
-    let global = to_map(tree, &stats[0], &weights[0]);
+    let node_maps = fit_node_maps(tree, stats, tau);
+    let global = to_map(&node_maps[0]);
     let maps = tree
         .leaves
         .iter()
         .map(|l| match shrinkage {
             Shrinkage::Global => global.clone(),
-            _ => to_map(tree, &stats[l.node as usize], &weights[l.node as usize]),
+            _ => to_map(&node_maps[l.node as usize]),
         })
         .collect();
     (maps, global)
@@ -499,7 +503,7 @@ fn evaluate_training(model: &Model, rows: Rows) -> Fit {
 }
 
 /// Held-out estimation error for each shrinkage in [`TAU_GRID`] and for the global map, with
-/// folds that hold out whole takes (take `i` in fold `i % folds`).
+/// folds that hold out whole takes (the `i`-th take used goes to fold `i % folds`).
 fn cross_validate(
     set: &TrainingSet,
     pf: &[usize],
@@ -507,13 +511,44 @@ fn cross_validate(
     progress: &dyn Progress,
 ) -> Vec<CvPoint> {
     let rows = set.rows();
-    let folds = cfg.cv_folds.min(set.takes.len());
+    // On a large set, cross-validate on a subset of whole takes: τ counts pseudo-frames against
+    // leaf sizes, which ε and min_leaf_frames set, not the size of the set.
+    let mut used = vec![set.frames() <= cfg.cv_max_frames; set.takes.len()];
+    if set.frames() > cfg.cv_max_frames {
+        let mut order: Vec<usize> = (0..set.takes.len()).collect();
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(cfg.tree.seed);
+        rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
+        let mut frames = 0;
+        for t in order {
+            if frames >= cfg.cv_max_frames {
+                break;
+            }
+            used[t] = true;
+            frames += set.takes[t].frames - set.takes[t].dropped_frames;
+        }
+    }
+    // Fold of each used take: round-robin in take order.
+    let mut fold_of = vec![usize::MAX; set.takes.len()];
+    let mut next = 0;
+    let folds = cfg.cv_folds.min(used.iter().filter(|&&u| u).count()).max(1);
+    for (t, &u) in used.iter().enumerate() {
+        if u {
+            fold_of[t] = next % folds;
+            next += 1;
+        }
+    }
     let mut sse = vec![0.0; TAU_GRID.len() + 1];
     let mut count = 0usize;
     let m_out = (set.labels.len() - pf.len() / 3).max(1);
     for fold in 0..folds {
-        let (test, train): (Vec<u32>, Vec<u32>) = (0..set.frames() as u32)
-            .partition(|&i| set.frame_take[i as usize] as usize % folds == fold);
+        let (mut test, mut train) = (Vec::new(), Vec::new());
+        for i in 0..set.frames() as u32 {
+            match fold_of[set.frame_take[i as usize] as usize] {
+                usize::MAX => {}
+                f if f == fold => test.push(i),
+                _ => train.push(i),
+            }
+        }
         if test.is_empty() || train.is_empty() {
             continue;
         }
@@ -523,12 +558,21 @@ fn cross_validate(
         );
         let advance = |k: u64| progress.advance(k);
         let (tree, stats) = tree::fit(rows, &train, pf, &cfg.tree, &advance);
-        for (g, &tau) in TAU_GRID.iter().enumerate() {
-            let (maps, _) = leaf_maps(&tree, &stats, Shrinkage::Fixed(tau));
-            sse[g] += estimate_sse(&tree, &maps, rows, &test, pf);
+        let candidates: Vec<Shrinkage> = TAU_GRID
+            .iter()
+            .map(|&t| Shrinkage::Fixed(t))
+            .chain(std::iter::once(Shrinkage::Global))
+            .collect();
+        let fold_sse: Vec<f64> = candidates
+            .par_iter()
+            .map(|&s| {
+                let (maps, _) = leaf_maps(&tree, &stats, s);
+                estimate_sse(&tree, &maps, rows, &test, pf)
+            })
+            .collect();
+        for (acc, v) in sse.iter_mut().zip(fold_sse) {
+            *acc += v;
         }
-        let (maps, _) = leaf_maps(&tree, &stats, Shrinkage::Global);
-        sse[TAU_GRID.len()] += estimate_sse(&tree, &maps, rows, &test, pf);
         count += test.len();
     }
     let denom = (count * m_out).max(1) as f64;

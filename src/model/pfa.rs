@@ -6,12 +6,15 @@
 //!    together land in one cluster. Many restarts, the lowest inertia wins, so the choice does not
 //!    hinge on one random seed.
 //! 3. The paper's cover step: a marker covers every cluster that holds one of its three features;
-//!    pick a **minimum** set of markers covering all clusters (exact branch and bound), ties broken
-//!    by importance (the marker's share of the retained variance, `Σ_axis |V_i|²`).
+//!    pick a **minimum** set of markers covering all clusters (exact branch and bound). Many
+//!    minimum covers usually exist; the paper's "heuristic to weight the importance" is here the
+//!    measure that matters downstream: the cover whose markers, through one linear map, explain
+//!    the most pose variance (computed from the covariance, so it is cheap to try thousands).
 
 use super::kmeans::kmeans;
 use super::linalg::sorted_eigen;
 use nalgebra::DMatrix;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -26,7 +29,7 @@ pub struct PfaConfig {
 impl Default for PfaConfig {
     fn default() -> Self {
         PfaConfig {
-            variance_fraction: 0.95,
+            variance_fraction: 0.98,
             extra_clusters: 2,
             restarts: 64,
         }
@@ -63,7 +66,6 @@ pub fn select(cov: &DMatrix<f64>, cfg: &PfaConfig, seed: u64) -> PfaChoice {
             rows.push(vectors[(i, j)].abs());
         }
     }
-    let km = kmeans(&rows, q, k, cfg.restarts, 100, seed);
     let markers = f / 3;
     let importance: Vec<f64> = (0..markers)
         .map(|m| {
@@ -72,17 +74,154 @@ pub fn select(cov: &DMatrix<f64>, cfg: &PfaConfig, seed: u64) -> PfaChoice {
                 .sum()
         })
         .collect();
-    let mut covers = vec![0u128; markers];
-    for (i, &c) in km.assignment.iter().enumerate() {
-        covers[i / 3] |= 1u128 << c;
+    // Every restart's clustering proposes its minimum covers; the pool, not one lucky
+    // clustering, decides.
+    let mut sizes = Vec::new();
+    let mut pool: Vec<Vec<usize>> = Vec::new();
+    let per_restart: Vec<Vec<Vec<usize>>> = (0..cfg.restarts.max(1))
+        .into_par_iter()
+        .map(|r| {
+            let km = kmeans(&rows, q, k, 1, 100, seed.wrapping_add(r as u64));
+            let mut covers = vec![0u128; markers];
+            for (i, &c) in km.assignment.iter().enumerate() {
+                covers[i / 3] |= 1u128 << c;
+            }
+            minimum_covers(&covers, &importance, COVERS_PER_RESTART)
+        })
+        .collect();
+    for found in per_restart {
+        sizes.push(found[0].len());
+        pool.extend(found);
     }
-    let mut chosen = minimum_cover(&covers, &importance);
+    sizes.sort_unstable();
+    let size = sizes[sizes.len() / 2];
+    let score = |set: &[usize]| linear_explained(cov, set).0;
+    let mut chosen = pool
+        .into_par_iter()
+        .filter(|c| c.len() == size)
+        .map(|c| (score(&c), c))
+        .collect::<Vec<_>>()
+        .into_iter()
+        .max_by(|a, b| a.0.total_cmp(&b.0))
+        .map(|(_, c)| c)
+        .unwrap_or_default();
+    polish(cov, &mut chosen, markers);
     chosen.sort_unstable();
     PfaChoice {
         markers: chosen,
         q,
         pca_variance,
         clusters: k,
+    }
+}
+
+/// Minimum covers each k-means restart contributes to the pool.
+const COVERS_PER_RESTART: usize = 32;
+
+/// Local search at fixed size: swap one chosen marker for an unchosen one while that raises the
+/// variance the set explains. PFA decides how many markers and where to start; this step makes
+/// the final set a local optimum of what the markers are for, which restarts agree on.
+pub fn polish(cov: &DMatrix<f64>, chosen: &mut Vec<usize>, markers: usize) {
+    let mut best = linear_explained(cov, chosen).0;
+    loop {
+        let mut improved = None;
+        for slot in 0..chosen.len() {
+            for cand in 0..markers {
+                if chosen.contains(&cand) {
+                    continue;
+                }
+                let mut trial = chosen.clone();
+                trial[slot] = cand;
+                let e = linear_explained(cov, &trial).0;
+                if e > best + 1e-9 && improved.as_ref().is_none_or(|(b, _)| e > *b) {
+                    improved = Some((e, trial));
+                }
+            }
+        }
+        match improved {
+            Some((e, trial)) => {
+                best = e;
+                *chosen = trial;
+            }
+            None => return,
+        }
+    }
+}
+
+/// Up to `limit` distinct minimum-size covers (see [`minimum_cover`]), most important first.
+pub fn minimum_covers(covers: &[u128], importance: &[f64], limit: usize) -> Vec<Vec<usize>> {
+    let best = minimum_cover(covers, importance);
+    let universe = covers.iter().fold(0u128, |a, &b| a | b);
+    let mut order: Vec<usize> = (0..covers.len()).filter(|&i| covers[i] != 0).collect();
+    order.sort_by(|&a, &b| importance[b].total_cmp(&importance[a]));
+    let mut found = vec![best.clone()];
+    let mut seen = std::collections::HashSet::new();
+    let mut key = best.clone();
+    key.sort_unstable();
+    seen.insert(key);
+    enumerate_covers(
+        covers,
+        &order,
+        universe,
+        best.len(),
+        0,
+        &mut Vec::new(),
+        &mut found,
+        &mut seen,
+        limit,
+        &mut 2_000_000usize,
+    );
+    found
+}
+
+#[allow(clippy::too_many_arguments)]
+fn enumerate_covers(
+    covers: &[u128],
+    order: &[usize],
+    left: u128,
+    size: usize,
+    from: usize,
+    current: &mut Vec<usize>,
+    found: &mut Vec<Vec<usize>>,
+    seen: &mut std::collections::HashSet<Vec<usize>>,
+    limit: usize,
+    budget: &mut usize,
+) {
+    if found.len() >= limit || *budget == 0 {
+        return;
+    }
+    *budget -= 1;
+    if left == 0 {
+        let mut key = current.clone();
+        key.sort_unstable();
+        if seen.insert(key) {
+            found.push(current.clone());
+        }
+        return;
+    }
+    if current.len() >= size {
+        return;
+    }
+    // The lowest uncovered cluster must be covered by one of the remaining items.
+    let c = left.trailing_zeros();
+    for (k, &i) in order.iter().enumerate().skip(from) {
+        let _ = k;
+        if covers[i] >> c & 1 == 1 && !current.contains(&i) {
+            current.push(i);
+            enumerate_covers(
+                covers,
+                order,
+                left & !covers[i],
+                size,
+                0,
+                current,
+                found,
+                seen,
+                limit,
+                budget,
+            );
+            current.pop();
+        }
     }
 }
 

@@ -177,24 +177,45 @@ impl Tree {
 }
 
 /// Squared residual of `x` after projection on the affine subspace `mean + span(basis)`.
+///
+/// `f32` with 8-lane accumulators (auto-vectorised): this runs once per frame per tree level.
 pub fn pca_error2(mean: &[f32], basis: &[f32], d: usize, x: &[f32]) -> f64 {
     let f = mean.len();
-    let r2: f64 = x
-        .iter()
-        .zip(mean)
-        .map(|(a, m)| (*a as f64 - *m as f64).powi(2))
-        .sum();
-    let mut proj2 = 0.0;
-    for k in 0..d {
-        let b = &basis[k * f..(k + 1) * f];
-        let c: f64 = b
-            .iter()
-            .zip(x.iter().zip(mean))
-            .map(|(a, (v, m))| *a as f64 * (*v as f64 - *m as f64))
-            .sum();
-        proj2 += c * c;
+    let mut r = [0f32; 512];
+    let mut heap = Vec::new();
+    let r: &mut [f32] = if f <= r.len() {
+        &mut r[..f]
+    } else {
+        heap.resize(f, 0.0);
+        &mut heap
+    };
+    for ((ri, &xi), &mi) in r.iter_mut().zip(x).zip(mean) {
+        *ri = xi - mi;
     }
-    (r2 - proj2).max(0.0)
+    let mut e2 = dot(r, r) as f64;
+    for k in 0..d {
+        let c = dot(&basis[k * f..(k + 1) * f], r) as f64;
+        e2 -= c * c;
+    }
+    e2.max(0.0)
+}
+
+/// Dot product with eight independent accumulators, so the compiler can vectorise it.
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += xa[i] * xb[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
 }
 
 struct Pending {
@@ -365,7 +386,7 @@ fn fit_node(
 }
 
 /// Sample size for the 2-means fit; all frames are then assigned by the hyperplane.
-const SPLIT_SAMPLE: usize = 16384;
+const SPLIT_SAMPLE: usize = 8192;
 
 /// §4: 2-means on the principal features, then the fuzzy partition near the boundary.
 fn split(
@@ -383,7 +404,7 @@ fn split(
         pts.extend(principal_features.iter().map(|&c| r[c] as f64));
     }
     let seed = params.seed ^ node_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    let km = kmeans(&pts, s, 2, 3, 50, seed);
+    let km = kmeans(&pts, s, 2, 2, 40, seed);
     if km.centroids.len() < 2 * s {
         return None;
     }
@@ -410,7 +431,7 @@ fn split(
     }
     let min = params.min_leaf_frames.max(1);
     let degenerate = children.iter().any(|c| c.len() >= idx.len());
-    if hard.iter().any(|&h| h < min) || degenerate {
+    if hard.iter().any(|&h| h < (min / 4).max(2)) || degenerate {
         return None;
     }
     Some((sp, children))

@@ -1,0 +1,160 @@
+//! Synthetic variations of real takes, for benchmarks at scale and robustness tests:
+//! time scaling (resampling), mirroring (left/right), and small positional noise.
+//! Deterministic for a given seed.
+
+use crate::take::Take;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Resamples `take` to play `factor` times as fast (linear interpolation between frames);
+/// `factor` 0.8 gives 25% more frames. A frame is missing where either neighbour is.
+pub fn time_scale(take: &Take, factor: f64) -> Take {
+    let (n, p) = (take.frames(), take.points());
+    if n < 2 || factor <= 0.0 {
+        return take.clone();
+    }
+    let out_n = (((n - 1) as f64) / factor).floor() as usize + 1;
+    let mut positions_mm = Vec::with_capacity(out_n * p * 3);
+    let mut missing = Vec::with_capacity(out_n * p);
+    for k in 0..out_n {
+        let t = k as f64 * factor;
+        let i = (t.floor() as usize).min(n - 2);
+        let w = (t - i as f64) as f32;
+        for pt in 0..p {
+            let a = (i * p + pt) * 3;
+            let b = ((i + 1) * p + pt) * 3;
+            for ax in 0..3 {
+                positions_mm
+                    .push(take.positions_mm[a + ax] * (1.0 - w) + take.positions_mm[b + ax] * w);
+            }
+            missing.push(take.missing[i * p + pt] || take.missing[(i + 1) * p + pt]);
+        }
+    }
+    Take {
+        name: format!("{}@{factor:.2}x", take.name),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm,
+        missing,
+    }
+}
+
+/// The label of the other side (`LKNE`/`RKNE`, `LeftArm`/`RightArm`, `lfemur`/`rfemur`), if the
+/// set has it.
+fn other_side(label: &str, labels: &[String]) -> Option<usize> {
+    const PAIRS: [(&str, &str); 3] = [("Left", "Right"), ("L", "R"), ("l", "r")];
+    for (a, b) in PAIRS {
+        for (from, to) in [(a, b), (b, a)] {
+            if let Some(rest) = label.strip_prefix(from) {
+                let swapped = format!("{to}{rest}");
+                if let Some(i) = labels.iter().position(|l| *l == swapped) {
+                    return Some(i);
+                }
+            }
+        }
+    }
+    None
+}
+
+/// The take as a mirror image: world X negated and left/right labels swapped, so that the
+/// mirrored performer's left markers still carry left labels.
+pub fn mirror(take: &Take) -> Take {
+    let p = take.points();
+    let source: Vec<usize> = (0..p)
+        .map(|i| other_side(&take.labels[i], &take.labels).unwrap_or(i))
+        .collect();
+    let mut positions_mm = Vec::with_capacity(take.positions_mm.len());
+    let mut missing = Vec::with_capacity(take.missing.len());
+    for f in 0..take.frames() {
+        for &src in &source {
+            let a = (f * p + src) * 3;
+            positions_mm.extend_from_slice(&[
+                -take.positions_mm[a],
+                take.positions_mm[a + 1],
+                take.positions_mm[a + 2],
+            ]);
+            missing.push(take.missing[f * p + src]);
+        }
+    }
+    Take {
+        name: format!("{}-mirrored", take.name),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm,
+        missing,
+    }
+}
+
+/// Adds uniform noise in `[-amplitude_mm, amplitude_mm]` to every coordinate.
+pub fn jitter(take: &Take, amplitude_mm: f32, seed: u64) -> Take {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut out = take.clone();
+    if amplitude_mm > 0.0 {
+        for v in &mut out.positions_mm {
+            *v += rng.gen_range(-amplitude_mm..=amplitude_mm);
+        }
+    }
+    out
+}
+
+/// Variations of `takes` until they hold at least `frames` frames: each round goes over the
+/// takes with a new speed in 0.8-1.25x, every other round mirrored, with ±`noise_mm` noise.
+pub fn to_frames(takes: &[Take], frames: usize, noise_mm: f32, seed: u64) -> Vec<Take> {
+    let mut out = Vec::new();
+    let mut total = 0;
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut round = 0usize;
+    while total < frames && takes.iter().any(|t| t.frames() > 1) {
+        for t in takes {
+            if total >= frames {
+                break;
+            }
+            let speed = rng.gen_range(0.8..1.25);
+            let mut v = time_scale(t, speed);
+            if round % 2 == 1 {
+                v = mirror(&v);
+            }
+            v = jitter(&v, noise_mm, rng.gen());
+            v.name = format!("{}#{round}", v.name);
+            total += v.frames();
+            out.push(v);
+        }
+        round += 1;
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn take() -> Take {
+        Take {
+            name: "t".into(),
+            fps: 120.0,
+            labels: vec!["LKNE".into(), "RKNE".into(), "C7".into()],
+            // Three frames of three points.
+            positions_mm: (0..27).map(|v| v as f32).collect(),
+            missing: vec![false; 9],
+        }
+    }
+
+    #[test]
+    fn half_speed_doubles_frames_and_interpolates() {
+        let t = take();
+        let s = time_scale(&t, 0.5);
+        assert_eq!(s.frames(), 2 * (t.frames() - 1) + 1);
+        // Frame 1 of the slowed take is halfway between frames 0 and 1.
+        assert_eq!(s.position(1, 0), [4.5, 5.5, 6.5]);
+    }
+
+    #[test]
+    fn mirroring_swaps_sides_and_negates_x() {
+        let t = take();
+        let m = mirror(&t);
+        assert_eq!(m.position(0, 0), [-3.0, 4.0, 5.0]);
+        assert_eq!(m.position(0, 1), [-0.0, 1.0, 2.0]);
+        assert_eq!(m.position(0, 2), [-6.0, 7.0, 8.0]);
+        assert_eq!(mirror(&m).positions_mm, t.positions_mm);
+    }
+}
