@@ -537,43 +537,50 @@ fn cross_validate(
             next += 1;
         }
     }
-    let mut sse = vec![0.0; TAU_GRID.len() + 1];
-    let mut count = 0usize;
     let m_out = (set.labels.len() - pf.len() / 3).max(1);
-    for fold in 0..folds {
-        let (mut test, mut train) = (Vec::new(), Vec::new());
-        for i in 0..set.frames() as u32 {
-            match fold_of[set.frame_take[i as usize] as usize] {
-                usize::MAX => {}
-                f if f == fold => test.push(i),
-                _ => train.push(i),
+    progress.stage(
+        "cross-validation (by take)",
+        (set.frames() * (folds - 1)) as u64,
+    );
+    let advance = |k: u64| progress.advance(k);
+    let candidates: Vec<Shrinkage> = TAU_GRID
+        .iter()
+        .map(|&t| Shrinkage::Fixed(t))
+        .chain(std::iter::once(Shrinkage::Global))
+        .collect();
+    // Folds run in parallel; results are added in fold order, so the sum is deterministic.
+    let per_fold: Vec<(Vec<f64>, usize)> = (0..folds)
+        .into_par_iter()
+        .map(|fold| {
+            let (mut test, mut train) = (Vec::new(), Vec::new());
+            for i in 0..set.frames() as u32 {
+                match fold_of[set.frame_take[i as usize] as usize] {
+                    usize::MAX => {}
+                    f if f == fold => test.push(i),
+                    _ => train.push(i),
+                }
             }
-        }
-        if test.is_empty() || train.is_empty() {
-            continue;
-        }
-        progress.stage(
-            &format!("cross-validation fold {}/{folds}", fold + 1),
-            train.len() as u64,
-        );
-        let advance = |k: u64| progress.advance(k);
-        let (tree, stats) = tree::fit(rows, &train, pf, &cfg.tree, &advance);
-        let candidates: Vec<Shrinkage> = TAU_GRID
-            .iter()
-            .map(|&t| Shrinkage::Fixed(t))
-            .chain(std::iter::once(Shrinkage::Global))
-            .collect();
-        let fold_sse: Vec<f64> = candidates
-            .par_iter()
-            .map(|&s| {
-                let (maps, _) = leaf_maps(&tree, &stats, s);
-                estimate_sse(&tree, &maps, rows, &test, pf)
-            })
-            .collect();
+            if test.is_empty() || train.is_empty() {
+                return (vec![0.0; candidates.len()], 0);
+            }
+            let (tree, stats) = tree::fit(rows, &train, pf, &cfg.tree, &advance);
+            let sse = candidates
+                .par_iter()
+                .map(|&s| {
+                    let (maps, _) = leaf_maps(&tree, &stats, s);
+                    estimate_sse(&tree, &maps, rows, &test, pf)
+                })
+                .collect();
+            (sse, test.len())
+        })
+        .collect();
+    let mut sse = vec![0.0; candidates.len()];
+    let mut count = 0usize;
+    for (fold_sse, n) in per_fold {
         for (acc, v) in sse.iter_mut().zip(fold_sse) {
             *acc += v;
         }
-        count += test.len();
+        count += n;
     }
     let denom = (count * m_out).max(1) as f64;
     TAU_GRID

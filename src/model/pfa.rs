@@ -336,9 +336,11 @@ pub fn linear_explained(cov: &DMatrix<f64>, chosen: &[usize]) -> (f64, f64) {
     let Some(chol) = reg.cholesky() else {
         return (0.0, (total / (f / 3) as f64).sqrt());
     };
-    let w = chol.solve(&csy);
-    // Residual covariance trace: tr(Cyy) - tr(Cysᵀ W).
-    let explained: f64 = csy.component_mul(&w).sum();
+    // Explained variance tr(Cysᵀ Css⁻¹ Csy) = ‖L⁻¹ Csy‖² with Css = L Lᵀ: one triangular solve.
+    let explained = chol
+        .l()
+        .solve_lower_triangular(&csy)
+        .map_or(0.0, |half| half.norm_squared());
     let residual = (total - explained).max(0.0);
     (
         explained / total.max(f64::MIN_POSITIVE),

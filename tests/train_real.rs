@@ -1,0 +1,136 @@
+//! Training on real CMU data: the bundled sample always, the shared data set when present.
+
+use mocapdb::formats;
+use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainReport, TrainingSet};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn shared(sub: &str) -> Option<PathBuf> {
+    let p = root().join("../shared/data").join(sub);
+    if p.is_dir() {
+        Some(p)
+    } else {
+        eprintln!("skipping: {} not present", p.display());
+        None
+    }
+}
+
+fn train_dir(dir: &Path) -> (model::Model, TrainReport) {
+    let files = formats::collect_inputs(&[dir.to_path_buf()]).unwrap();
+    let takes: Vec<_> = files.iter().map(|f| formats::load(f).unwrap()).collect();
+    let labels = model::default_marker_set(&takes[0]);
+    let set = TrainingSet::build(&takes, &labels).unwrap();
+    model::train(&set, &TrainConfig::default(), &NoProgress).unwrap()
+}
+
+#[test]
+fn bundled_c3d_sample_trains_a_41_marker_model_with_a_few_principal_markers() {
+    let (m, r) = train_dir(&root().join("data/sample/c3d"));
+    assert_eq!(r.takes, 6);
+    assert!(r.frames > 6000, "{}", r.frames);
+    assert_eq!(r.markers.len(), 41);
+    assert!(
+        (4..=12).contains(&r.principal_markers.len()),
+        "{:?}",
+        r.principal_markers
+    );
+    assert!(r.leaves > 1 && r.depth >= 1);
+    // The leaves fit their frames far better than the global principal-marker map does.
+    assert!(r.train_rms_mm < r.principal.linear_rms_mm, "{r:?}");
+    assert!(
+        r.train_within_tolerance > 0.5,
+        "{}",
+        r.train_within_tolerance
+    );
+    let bytes = artifact::to_bytes(&m);
+    assert_eq!(artifact::from_bytes(&bytes).unwrap(), m);
+}
+
+#[test]
+fn train_command_prints_the_json_report_and_writes_a_loadable_model() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sample.model");
+    let run = Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .args(["train", "--json", "--input"])
+        .arg(root().join("data/sample/c3d"))
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    for key in [
+        "frames",
+        "takes",
+        "markers",
+        "principal_markers",
+        "leaves",
+        "depth",
+        "tolerance_mm",
+        "dim",
+        "train_rms_mm",
+        "train_estimate_rms_mm",
+        "seconds",
+    ] {
+        assert!(!v[key].is_null(), "missing {key} in {v}");
+    }
+    assert_eq!(v["markers"].as_array().unwrap().len(), 41);
+    assert!(artifact::load(&out).is_ok());
+}
+
+#[test]
+fn train_command_names_a_bad_input_file() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("broken.c3d");
+    std::fs::write(&bad, b"not a c3d file at all").unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .args(["train", "--input"])
+        .arg(&bad)
+        .arg("--out")
+        .arg(dir.path().join("m"))
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("broken"), "{err}");
+    assert!(!dir.path().join("m").exists());
+}
+
+#[test]
+fn all_shared_cmu_c3d_takes_train_together() {
+    let Some(dir) = shared("cmu/c3d") else { return };
+    let (_, r) = train_dir(&dir);
+    assert_eq!(r.takes, 8);
+    assert!(r.frames > 11_000, "{}", r.frames);
+    assert_eq!(r.markers.len(), 41);
+    assert!(
+        (4..=12).contains(&r.principal_markers.len()),
+        "{:?}",
+        r.principal_markers
+    );
+}
+
+#[test]
+fn shared_bvh_and_asf_amc_sets_train_on_their_31_joints() {
+    for (sub, root_joint) in [("cmu/bvh", "Hips"), ("cmu/asfamc", "root")] {
+        let Some(dir) = shared(sub) else { return };
+        let (m, r) = train_dir(&dir);
+        assert_eq!(r.markers.len(), 31, "{sub}");
+        assert!(m.labels.iter().any(|l| l == root_joint));
+        assert!(
+            (4..=12).contains(&r.principal_markers.len()),
+            "{sub}: {:?}",
+            r.principal_markers
+        );
+        // Walks, runs and dances of a few subjects: leaves explain them within a few mm.
+        assert!(r.train_rms_mm < 15.0, "{sub}: {}", r.train_rms_mm);
+    }
+}
