@@ -1,5 +1,9 @@
 pub mod augment;
+pub mod codec;
 pub mod formats;
 pub mod model;
 pub mod pose;
+pub mod search;
+pub mod signature;
+pub mod store;
 pub mod take;

@@ -1,5 +1,7 @@
 //! The `mocapdb` command line. Parses arguments and calls the library; nothing else.
 
+mod cli;
+
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};

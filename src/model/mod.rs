@@ -232,6 +232,105 @@ impl Model {
         self.maps[leaf as usize].predict(s, out);
         leaf
     }
+
+    /// A world-space take in this model's frame: its markers selected by label (an error names
+    /// the ones it lacks) and every frame normalised where its root markers are present.
+    pub fn normalise_take(&self, take: &Take) -> Result<NormalisedTake, ModelError> {
+        let sel = take
+            .select(&self.labels)
+            .map_err(|lacking| ModelError::MissingMarkers {
+                take: take.name.clone(),
+                lacking,
+            })?;
+        let (m, f) = (self.labels.len(), self.features());
+        let n = sel.frames();
+        let root_points = self.root.points();
+        let mut poses = sel.positions_mm;
+        let mut missing = sel.missing;
+        let mut roots = Vec::with_capacity(n);
+        let mut root_ok = Vec::with_capacity(n);
+        for fr in 0..n {
+            let pose = &mut poses[fr * f..(fr + 1) * f];
+            let miss = &mut missing[fr * m..(fr + 1) * m];
+            for (p, flag) in miss.iter_mut().enumerate() {
+                if pose[3 * p..3 * p + 3].iter().any(|v| !v.is_finite()) {
+                    *flag = true;
+                }
+            }
+            let ok = root_points.iter().all(|&p| !miss[p]);
+            let t = if ok {
+                let t = self.root.transform(pose);
+                t.to_local(pose);
+                t
+            } else {
+                crate::pose::RootTransform::default()
+            };
+            for (p, &flag) in miss.iter().enumerate() {
+                if flag || !ok {
+                    pose[3 * p..3 * p + 3].fill(0.0);
+                }
+            }
+            roots.push(t);
+            root_ok.push(ok);
+        }
+        Ok(NormalisedTake {
+            name: take.name.clone(),
+            fps: take.fps,
+            markers: m,
+            poses,
+            missing,
+            roots,
+            root_ok,
+        })
+    }
+
+    /// The leaf of every frame, from its principal markers exactly as a query is classified;
+    /// `None` where the root or a principal marker is missing.
+    pub fn classify_take(&self, take: &NormalisedTake) -> Vec<Option<u32>> {
+        let mut s = Vec::with_capacity(self.tree.principal_features.len());
+        (0..take.frames())
+            .map(|fr| {
+                let usable = take.root_ok[fr]
+                    && self
+                        .principal_markers
+                        .iter()
+                        .all(|&p| !take.missing[fr * take.markers + p]);
+                usable.then(|| {
+                    self.principal_of(take.pose(fr), &mut s);
+                    self.tree.classify(&s)
+                })
+            })
+            .collect()
+    }
+}
+
+/// A take normalised against a model (see [`Model::normalise_take`]).
+#[derive(Debug, Clone)]
+pub struct NormalisedTake {
+    pub name: String,
+    pub fps: f64,
+    pub markers: usize,
+    /// `frames × 3·markers`, root-relative and facing +X; zeros where missing.
+    pub poses: Vec<f32>,
+    /// `frames × markers`: the sample is occluded, not finite, or its frame has no root.
+    pub missing: Vec<bool>,
+    /// Per frame: where the normalised pose sits in the world.
+    pub roots: Vec<crate::pose::RootTransform>,
+    /// Per frame: the root markers were present, so `roots` and `poses` are meaningful.
+    pub root_ok: Vec<bool>,
+}
+
+impl NormalisedTake {
+    pub fn frames(&self) -> usize {
+        self.roots.len()
+    }
+    pub fn pose(&self, frame: usize) -> &[f32] {
+        let f = self.markers * 3;
+        &self.poses[frame * f..(frame + 1) * f]
+    }
+    pub fn frame_missing(&self, frame: usize) -> &[bool] {
+        &self.missing[frame * self.markers..(frame + 1) * self.markers]
+    }
 }
 
 /// Progress callbacks for a long training run; all no-ops by default.

@@ -1,0 +1,4 @@
+//! Subcommand implementations too large for `main.rs`, one file per capability.
+
+pub mod codec;
+pub mod index;
