@@ -7,3 +7,4 @@ pub mod search;
 pub mod signature;
 pub mod store;
 pub mod take;
+pub mod estimate;

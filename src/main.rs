@@ -26,6 +26,10 @@ struct Cli {
 enum Command {
     /// Train a model (principal markers + hierarchical piecewise-linear model) on takes.
     Train(TrainArgs),
+    /// Evaluate full-pose estimation from principal markers on takes, against baselines.
+    Eval(cli::eval::EvalArgs),
+    /// Time full-pose estimation from principal markers (frames/s, one thread and all).
+    BenchEstimate(cli::eval::BenchEstimateArgs),
     /// Print what a model file holds.
     Inspect {
         /// Model file written by `mocapdb train`.
@@ -87,6 +91,8 @@ fn main() {
     let result = match cli.command {
         Command::Train(args) => train(args),
         Command::Inspect { model, json } => inspect(model, json),
+        Command::Eval(args) => cli::eval::eval(args),
+        Command::BenchEstimate(args) => cli::eval::bench_estimate(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

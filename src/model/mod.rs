@@ -150,6 +150,8 @@ pub struct TrainConfig {
     pub cv_folds: usize,
     /// Cross-validation uses whole takes up to about this many frames.
     pub cv_max_frames: usize,
+    /// Training poses kept in the model for the nearest-neighbour baseline.
+    pub reference_max_frames: usize,
 }
 
 impl Default for TrainConfig {
@@ -161,6 +163,7 @@ impl Default for TrainConfig {
             shrinkage: Shrinkage::Auto,
             cv_folds: 3,
             cv_max_frames: 100_000,
+            reference_max_frames: 50_000,
         }
     }
 }
@@ -206,6 +209,9 @@ pub struct Model {
     pub shrinkage: Shrinkage,
     pub cv: Vec<CvPoint>,
     pub trained_on: Vec<TakeUsage>,
+    /// Normalised training poses (`frames × f`; every frame, or an even subsample of at most
+    /// [`TrainConfig::reference_max_frames`]): what the nearest-neighbour baseline searches.
+    pub reference_poses: Vec<f32>,
 }
 
 impl Model {
@@ -461,6 +467,7 @@ pub fn train(
         shrinkage,
         cv,
         trained_on: set.takes.clone(),
+        reference_poses: reference_poses(set, cfg.reference_max_frames),
     };
     let fit = evaluate_training(&model, rows);
     let seconds = start.elapsed().as_secs_f64();
@@ -489,6 +496,20 @@ pub fn train(
         frames_per_second: n as f64 / seconds.max(1e-9),
     };
     Ok((model, report))
+}
+
+/// Every frame of `set`, or an even subsample of at most `max` frames.
+fn reference_poses(set: &TrainingSet, max: usize) -> Vec<f32> {
+    let (n, f) = (set.frames(), set.labels.len() * 3);
+    if n <= max {
+        return set.poses.clone();
+    }
+    let mut out = Vec::with_capacity(max * f);
+    for k in 0..max {
+        let i = k * n / max;
+        out.extend_from_slice(&set.poses[i * f..(i + 1) * f]);
+    }
+    out
 }
 
 fn leaf_maps(

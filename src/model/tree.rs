@@ -84,6 +84,11 @@ impl Split {
         }
     }
 
+    /// The child `s` goes to: the nearer centroid (the hot path of every query).
+    pub fn child(&self, s: &[f32]) -> u32 {
+        self.children[(dot(&self.normal, s) > self.offset) as usize]
+    }
+
     /// Signed distance of `s` past the hyperplane toward child 1, over half the centroid distance
     /// (so the centroids sit at -1 and +1).
     pub fn side(&self, s: &[f32]) -> f64 {
@@ -138,9 +143,7 @@ impl Tree {
         loop {
             match &self.nodes[node].kind {
                 NodeKind::Leaf(l) => return *l,
-                NodeKind::Split(sp) => {
-                    node = sp.children[(sp.side(s) > 0.0) as usize] as usize;
-                }
+                NodeKind::Split(sp) => node = sp.child(s) as usize,
             }
         }
     }
@@ -150,7 +153,7 @@ impl Tree {
         let mut out = vec![0u32];
         let mut node = 0usize;
         while let NodeKind::Split(sp) = &self.nodes[node].kind {
-            node = sp.children[(sp.side(s) > 0.0) as usize] as usize;
+            node = sp.child(s) as usize;
             out.push(node as u32);
         }
         out

@@ -1,0 +1,334 @@
+//! §5.2 full-pose estimation from principal markers, and (beyond the paper) gap filling.
+//!
+//! The principal functions are [`from_principal`]: classify each frame by the tree from its
+//! principal markers and apply the leaf's map `T`; and [`fill_gaps`]: when any subset of markers
+//! is missing, fit the present ones in a leaf's `d`-dim subspace by (ridge) least squares and
+//! read the missing ones off the fit. Frames with too little to decide are reported, not guessed.
+
+use crate::model::{Model, ModelError, NormalisedTake};
+use crate::take::Take;
+use nalgebra::{DMatrix, DVector};
+use rayon::prelude::*;
+
+/// Full normalised poses estimated from principal markers.
+pub struct Estimated {
+    /// `frames × f`; zeros where `leaves` is `None`.
+    pub poses: Vec<f32>,
+    /// The leaf each frame was classified into; `None` where its root or a principal marker is
+    /// missing.
+    pub leaves: Vec<Option<u32>>,
+}
+
+/// Estimates every usable frame of `take` from its principal markers alone.
+pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
+    let f = model.features();
+    let mut poses = vec![0f32; take.frames() * f];
+    let mut leaves = vec![None; take.frames()];
+    const CHUNK: usize = 1024;
+    poses
+        .par_chunks_mut(f * CHUNK)
+        .zip(leaves.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, (out, lv))| {
+            let mut s = Vec::with_capacity(model.tree.principal_features.len());
+            for (k, (out, leaf)) in out.chunks_mut(f).zip(lv.iter_mut()).enumerate() {
+                let fr = c * CHUNK + k;
+                let usable = take.root_ok[fr]
+                    && model
+                        .principal_markers
+                        .iter()
+                        .all(|&p| !take.missing[fr * take.markers + p]);
+                if usable {
+                    model.principal_of(take.pose(fr), &mut s);
+                    *leaf = Some(model.estimate(&s, out));
+                }
+            }
+        });
+    Estimated { poses, leaves }
+}
+
+/// The outcome of [`fill_gaps`].
+#[derive(Debug, Clone)]
+pub struct GapFill {
+    /// The take with every decided missing sample filled in (world coordinates) and its
+    /// `missing` flag cleared; undecided frames are left as they were.
+    pub take: Take,
+    pub filled_samples: usize,
+    /// Frames with missing markers that could not be filled: their root markers are missing
+    /// (no way to place the pose), or fewer than `d + 3` coordinates are present.
+    pub undecided_frames: Vec<usize>,
+    /// The leaf whose subspace filled each frame (`None` where nothing was missing or the frame
+    /// was undecided).
+    pub leaves: Vec<Option<u32>>,
+}
+
+/// Fills the missing samples of `take` (its markers selected by the model's labels).
+pub fn fill_gaps(model: &Model, take: &Take) -> Result<GapFill, ModelError> {
+    let norm = model.normalise_take(take)?;
+    let (m, f) = (model.labels.len(), model.features());
+    let d = model.tree.dim;
+    let results: Vec<Option<(u32, Vec<f32>)>> = (0..norm.frames())
+        .into_par_iter()
+        .map(|fr| {
+            let miss = norm.frame_missing(fr);
+            if !miss.iter().any(|&x| x) || !norm.root_ok[fr] {
+                return None;
+            }
+            let present: Vec<usize> = (0..m).filter(|&p| !miss[p]).collect();
+            if present.len() * 3 < d + 3 {
+                return None;
+            }
+            let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), &present);
+            let mut world = pose;
+            norm.roots[fr].to_world(&mut world);
+            Some((leaf, world))
+        })
+        .collect();
+    let mut out = take
+        .select(&model.labels)
+        .map_err(|lacking| ModelError::MissingMarkers {
+            take: take.name.clone(),
+            lacking,
+        })?;
+    let mut filled_samples = 0;
+    let mut undecided_frames = Vec::new();
+    let mut leaves = vec![None; norm.frames()];
+    for (fr, r) in results.into_iter().enumerate() {
+        let miss: Vec<bool> = norm.frame_missing(fr).to_vec();
+        if !miss.iter().any(|&x| x) {
+            continue;
+        }
+        let Some((leaf, world)) = r else {
+            undecided_frames.push(fr);
+            continue;
+        };
+        leaves[fr] = Some(leaf);
+        for p in (0..m).filter(|&p| miss[p]) {
+            out.positions_mm[fr * f + 3 * p..fr * f + 3 * p + 3]
+                .copy_from_slice(&world[3 * p..3 * p + 3]);
+            out.missing[fr * m + p] = false;
+            filled_samples += 1;
+        }
+    }
+    Ok(GapFill {
+        take: out,
+        filled_samples,
+        undecided_frames,
+        leaves,
+    })
+}
+
+/// The leaf whose subspace fits the `present` markers of `pose` best, and the full pose it
+/// gives (present markers kept as measured).
+fn best_subspace_fit(model: &Model, pose: &[f32], present: &[usize]) -> (u32, Vec<f32>) {
+    let f = model.features();
+    let d = model.tree.dim;
+    let rows: Vec<usize> = present.iter().flat_map(|&p| 3 * p..3 * p + 3).collect();
+    let mut best: Option<(f64, u32, DVector<f64>)> = None;
+    for (li, leaf) in model.tree.leaves.iter().enumerate() {
+        let a = DMatrix::from_fn(rows.len(), d, |r, k| leaf.basis[k * f + rows[r]] as f64);
+        let b = DVector::from_fn(rows.len(), |r, _| {
+            pose[rows[r]] as f64 - leaf.mean[rows[r]] as f64
+        });
+        let ata = a.transpose() * &a;
+        // A little ridge keeps coefficients sane when the present markers barely see an axis.
+        let ridge = 1e-3 * ata.trace() / d as f64 + 1e-9;
+        let Some(ch) = (ata + DMatrix::identity(d, d) * ridge).cholesky() else {
+            continue;
+        };
+        let c = ch.solve(&(a.transpose() * &b));
+        let resid = (&a * &c - &b).norm_squared();
+        if best.as_ref().is_none_or(|(r, _, _)| resid < *r) {
+            best = Some((resid, li as u32, c));
+        }
+    }
+    let (_, leaf_id, c) = best.expect("a model has at least one leaf");
+    let leaf = &model.tree.leaves[leaf_id as usize];
+    let mut out = pose.to_vec();
+    for (j, o) in out.iter_mut().enumerate() {
+        let v: f64 = (0..d).map(|k| leaf.basis[k * f + j] as f64 * c[k]).sum();
+        *o = (leaf.mean[j] as f64 + v) as f32;
+    }
+    for &r in &rows {
+        out[r] = pose[r];
+    }
+    (leaf_id, out)
+}
+
+/// Estimation quality on a set of takes, with the baselines a user would otherwise reach for,
+/// computed on the same frames (what `mocapdb eval` reports under `estimate`).
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct EstimateReport {
+    /// Frames evaluated: every model marker present (the truth is known) and the root found.
+    pub frames: usize,
+    /// Frames left out because a marker was missing.
+    pub skipped_frames: usize,
+    /// RMS per marker (mm) over all evaluated frames and the markers that were not given.
+    pub rms_mm: f64,
+    pub per_marker_rms_mm: std::collections::BTreeMap<String, f64>,
+    /// 95th percentile over frames of the frame's RMS per marker.
+    pub p95_frame_rms_mm: f64,
+    /// One least-squares map over the whole training set (a single-leaf model).
+    pub baseline_global_linear_rms_mm: f64,
+    /// The training pose whose principal markers are nearest (among the model's reference poses).
+    pub baseline_nearest_neighbor_rms_mm: f64,
+    pub reference_frames: usize,
+}
+
+/// A way to estimate frame `i` from its principal features into a full pose.
+type EstimateFn<'a> = dyn Fn(usize, &[f32], &mut [f32]) + Sync + 'a;
+
+/// Evaluates estimation from principal markers on `takes` (normalised against `model`).
+pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
+    let (m, f) = (model.labels.len(), model.features());
+    let pf = &model.tree.principal_features;
+    let given: Vec<bool> = (0..m)
+        .map(|p| model.principal_markers.contains(&p))
+        .collect();
+    let mut truth = Vec::new();
+    let mut skipped = 0;
+    for t in takes {
+        for fr in 0..t.frames() {
+            if t.root_ok[fr] && !t.frame_missing(fr).iter().any(|&x| x) {
+                truth.extend_from_slice(t.pose(fr));
+            } else {
+                skipped += 1;
+            }
+        }
+    }
+    let n = truth.len() / f.max(1);
+    let queries: Vec<f32> = (0..n)
+        .flat_map(|i| pf.iter().map(move |&c| (i, c)))
+        .map(|(i, c)| truth[i * f + c])
+        .collect();
+    // Per-marker squared errors of one method over all frames, and each frame's mean.
+    let score = |estimate: &EstimateFn| -> (Vec<f64>, Vec<f64>) {
+        let per_frame: Vec<(Vec<f64>, f64)> = (0..n)
+            .into_par_iter()
+            .map_init(
+                || vec![0f32; f],
+                |out, i| {
+                    let s = &queries[i * pf.len()..(i + 1) * pf.len()];
+                    estimate(i, s, out);
+                    let pose = &truth[i * f..(i + 1) * f];
+                    let mut e = vec![0f64; m];
+                    let mut sum = 0.0;
+                    for p in (0..m).filter(|&p| !given[p]) {
+                        e[p] = (0..3)
+                            .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
+                            .sum();
+                        sum += e[p];
+                    }
+                    (e, sum)
+                },
+            )
+            .collect();
+        let mut per_marker = vec![0f64; m];
+        let mut frame_rms = Vec::with_capacity(n);
+        let others = given.iter().filter(|&&g| !g).count().max(1) as f64;
+        for (e, sum) in per_frame {
+            for (a, b) in per_marker.iter_mut().zip(e) {
+                *a += b;
+            }
+            frame_rms.push((sum / others).sqrt());
+        }
+        (per_marker, frame_rms)
+    };
+    let total_rms = |per_marker: &[f64]| {
+        let others = given.iter().filter(|&&g| !g).count().max(1);
+        (per_marker.iter().sum::<f64>() / (n.max(1) * others) as f64).sqrt()
+    };
+    let (model_pm, mut frame_rms) = score(&|_, s, out| {
+        model.estimate(s, out);
+    });
+    let (global_pm, _) = score(&|_, s, out| model.global_map.predict(s, out));
+    let reference = &model.reference_poses;
+    let nearest = nearest_reference(model, &queries, pf.len());
+    let (nn_pm, _) = score(&|i, _, out| {
+        let r = nearest[i];
+        out.copy_from_slice(&reference[r * f..(r + 1) * f]);
+    });
+    frame_rms.sort_by(|a, b| a.total_cmp(b));
+    let p95 = if frame_rms.is_empty() {
+        0.0
+    } else {
+        frame_rms[((frame_rms.len() - 1) as f64 * 0.95).round() as usize]
+    };
+    EstimateReport {
+        frames: n,
+        skipped_frames: skipped,
+        rms_mm: total_rms(&model_pm),
+        per_marker_rms_mm: (0..m)
+            .filter(|&p| !given[p])
+            .map(|p| {
+                (
+                    model.labels[p].clone(),
+                    (model_pm[p] / n.max(1) as f64).sqrt(),
+                )
+            })
+            .collect(),
+        p95_frame_rms_mm: p95,
+        baseline_global_linear_rms_mm: total_rms(&global_pm),
+        baseline_nearest_neighbor_rms_mm: total_rms(&nn_pm),
+        reference_frames: reference.len() / f.max(1),
+    }
+}
+
+/// Index of the reference pose nearest to each query in principal-feature space, by blocked
+/// GEMM on `‖r‖² − 2 q·r`.
+fn nearest_reference(model: &Model, queries: &[f32], s: usize) -> Vec<usize> {
+    let f = model.features();
+    let pf = &model.tree.principal_features;
+    let nr = model.reference_poses.len() / f.max(1);
+    if nr == 0 || s == 0 {
+        return vec![0; queries.len() / s.max(1)];
+    }
+    let refs: Vec<f32> = (0..nr)
+        .flat_map(|i| pf.iter().map(move |&c| (i, c)))
+        .map(|(i, c)| model.reference_poses[i * f + c])
+        .collect();
+    let norms: Vec<f32> = refs
+        .chunks(s)
+        .map(|r| r.iter().map(|v| v * v).sum())
+        .collect();
+    const BLOCK: usize = 64;
+    queries
+        .par_chunks(BLOCK * s)
+        .flat_map_iter(|qb| {
+            let nq = qb.len() / s;
+            let mut dots = vec![0f32; nq * nr];
+            // SAFETY: `qb` is nq×s, `refs` nr×s (both row-major), `dots` nq×nr; no aliasing.
+            unsafe {
+                matrixmultiply::sgemm(
+                    nq,
+                    s,
+                    nr,
+                    1.0,
+                    qb.as_ptr(),
+                    s as isize,
+                    1,
+                    refs.as_ptr(),
+                    1,
+                    s as isize,
+                    0.0,
+                    dots.as_mut_ptr(),
+                    nr as isize,
+                    1,
+                );
+            }
+            (0..nq)
+                .map(|q| {
+                    let row = &dots[q * nr..(q + 1) * nr];
+                    let mut best = (f32::INFINITY, 0);
+                    for (r, (&dq, &nrm)) in row.iter().zip(&norms).enumerate() {
+                        let d = nrm - 2.0 * dq;
+                        if d < best.0 {
+                            best = (d, r);
+                        }
+                    }
+                    best.1
+                })
+                .collect::<Vec<_>>()
+        })
+        .collect()
+}
