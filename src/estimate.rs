@@ -332,3 +332,90 @@ fn nearest_reference(model: &Model, queries: &[f32], s: usize) -> Vec<usize> {
         })
         .collect()
 }
+
+/// How a frame's missing markers were estimated by [`complete`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Nothing was missing.
+    Measured,
+    /// §5.2: the tree classified the principal markers, the leaf's map gave the rest.
+    PrincipalMap,
+    /// Some principal markers missing: least squares in the best-fitting leaf's subspace.
+    SubspaceFit,
+    /// Root markers missing or too few markers present: left unestimated.
+    Undecided,
+}
+
+/// A take with every decidable frame completed, in world coordinates.
+#[derive(Debug, Clone)]
+pub struct Completed {
+    /// The model's labels; `missing` is set only on undecided frames' missing samples.
+    pub take: Take,
+    pub leaves: Vec<Option<u32>>,
+    pub methods: Vec<Method>,
+}
+
+/// Completes every frame of `take`: measured markers are kept, missing ones estimated from the
+/// principal markers when they are all present (the paper's §5.2), else by gap filling.
+pub fn complete(model: &Model, take: &Take) -> Result<Completed, ModelError> {
+    let norm = model.normalise_take(take)?;
+    let est = from_principal(model, &norm);
+    let (m, f) = (model.labels.len(), model.features());
+    let d = model.tree.dim;
+    let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())
+        .into_par_iter()
+        .map(|fr| {
+            let miss = norm.frame_missing(fr);
+            if !miss.iter().any(|&x| x) {
+                return (Method::Measured, est.leaves[fr], None);
+            }
+            if !norm.root_ok[fr] {
+                return (Method::Undecided, None, None);
+            }
+            let (method, leaf, mut pose) = match est.leaves[fr] {
+                Some(leaf) => (
+                    Method::PrincipalMap,
+                    leaf,
+                    est.poses[fr * f..(fr + 1) * f].to_vec(),
+                ),
+                None => {
+                    let present: Vec<usize> = (0..m).filter(|&p| !miss[p]).collect();
+                    if present.len() * 3 < d + 3 {
+                        return (Method::Undecided, None, None);
+                    }
+                    let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), &present);
+                    (Method::SubspaceFit, leaf, pose)
+                }
+            };
+            norm.roots[fr].to_world(&mut pose);
+            (method, Some(leaf), Some(pose))
+        })
+        .collect();
+    let mut out = take
+        .select(&model.labels)
+        .map_err(|lacking| ModelError::MissingMarkers {
+            take: take.name.clone(),
+            lacking,
+        })?;
+    let mut leaves = Vec::with_capacity(per_frame.len());
+    let mut methods = Vec::with_capacity(per_frame.len());
+    for (fr, (method, leaf, pose)) in per_frame.into_iter().enumerate() {
+        if let Some(pose) = pose {
+            for p in 0..m {
+                if out.missing[fr * m + p] {
+                    out.positions_mm[fr * f + 3 * p..fr * f + 3 * p + 3]
+                        .copy_from_slice(&pose[3 * p..3 * p + 3]);
+                    out.missing[fr * m + p] = false;
+                }
+            }
+        }
+        leaves.push(leaf);
+        methods.push(method);
+    }
+    Ok(Completed {
+        take: out,
+        leaves,
+        methods,
+    })
+}

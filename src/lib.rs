@@ -8,3 +8,4 @@ pub mod signature;
 pub mod store;
 pub mod take;
 pub mod estimate;
+pub mod http;

@@ -30,6 +30,8 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Time full-pose estimation from principal markers (frames/s, one thread and all).
     BenchEstimate(cli::eval::BenchEstimateArgs),
+    /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
+    Serve(cli::serve::ServeArgs),
     /// Print what a model file holds.
     Inspect {
         /// Model file written by `mocapdb train`.
@@ -92,6 +94,7 @@ fn main() {
         Command::Train(args) => train(args),
         Command::Inspect { model, json } => inspect(model, json),
         Command::Eval(args) => cli::eval::eval(args),
+        Command::Serve(args) => cli::serve::serve(args),
         Command::BenchEstimate(args) => cli::eval::bench_estimate(args),
     };
     if let Err(e) = result {

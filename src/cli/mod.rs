@@ -3,3 +3,4 @@
 pub mod codec;
 pub mod eval;
 pub mod index;
+pub mod serve;

@@ -1,0 +1,117 @@
+//! `mocapdb serve`: load (or bootstrap) the model and the store, then run the HTTP service.
+
+use anyhow::{Context, Result};
+use mocapdb::formats;
+use mocapdb::http::{self, config::Overrides, config::Settings, AppState};
+use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::Duration;
+
+#[derive(clap::Args)]
+pub struct ServeArgs {
+    /// Settings file (TOML); default: the compiled-in config/default.toml.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Address to listen on (overrides server.bind).
+    #[arg(long)]
+    pub bind: Option<String>,
+    /// Store folder (overrides store.path).
+    #[arg(long)]
+    pub store: Option<PathBuf>,
+    /// Model file (overrides model.path).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+pub fn load_settings(args: &ServeArgs) -> Result<Settings> {
+    Settings::load(&Overrides {
+        config_file: args.config.clone(),
+        bind: args.bind.clone(),
+        store: args.store.clone(),
+        model: args.model.clone(),
+    })
+    .context("reading settings")
+}
+
+/// Loads the model file, or trains one on `bootstrap_from` when there is none.
+fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
+    if s.model.path.exists() {
+        let m = artifact::load(&s.model.path)
+            .with_context(|| format!("loading model {}", s.model.path.display()))?;
+        return Ok((m, false));
+    }
+    let from = &s.model.bootstrap_from;
+    anyhow::ensure!(
+        !from.as_os_str().is_empty() && from.is_dir(),
+        "no model at {} and no bootstrap folder (model.bootstrap_from = {:?}); train one with `mocapdb train`",
+        s.model.path.display(),
+        from
+    );
+    tracing::info!(from = %from.display(), "no model yet: training one on the bootstrap takes");
+    let files = formats::collect_inputs(&[from.clone()])?;
+    let takes = files
+        .iter()
+        .map(|p| formats::load(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    anyhow::ensure!(!takes.is_empty(), "no takes under {}", from.display());
+    let labels = model::default_marker_set(&takes[0]);
+    let set = TrainingSet::build(&takes, &labels)?;
+    let (m, report) = model::train(&set, &TrainConfig::default(), &NoProgress)?;
+    if let Some(dir) = s.model.path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    artifact::save(&m, &s.model.path)?;
+    tracing::info!(frames = report.frames, leaves = report.leaves, path = %s.model.path.display(), "model trained and saved");
+    Ok((m, true))
+}
+
+pub fn serve(args: ServeArgs) -> Result<()> {
+    let s = load_settings(&args)?;
+    init_tracing(&s.log.format, &s.log.level);
+    let addr: std::net::SocketAddr = s.server.bind.parse().with_context(|| {
+        format!(
+            "server.bind {:?} is not an address like 127.0.0.1:8080",
+            s.server.bind
+        )
+    })?;
+    http::check_exposure(&addr, &s).map_err(anyhow::Error::msg)?;
+    let (model, _bootstrapped) = load_or_bootstrap_model(&s)?;
+    let state = AppState {
+        model: Arc::new(model),
+        metrics: Arc::default(),
+        tokens: Arc::new(s.auth.tokens.clone()),
+    };
+    let app = http::router(
+        state,
+        s.server.body_limit_bytes,
+        Duration::from_secs(s.server.request_timeout_secs),
+    );
+    let rt = tokio::runtime::Runtime::new()?;
+    rt.block_on(async move {
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("binding {addr}"))?;
+        let local = listener.local_addr()?;
+        println!("mocapdb listening on http://{local}");
+        println!("try: curl http://{local}/v1/model");
+        http::serve(listener, app, http::shutdown_signal()).await?;
+        anyhow::Ok(())
+    })?;
+    Ok(())
+}
+
+fn init_tracing(format: &str, level: &str) {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
+    use std::io::IsTerminal;
+    let builder = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_writer(std::io::stderr);
+    let _ = if format == "json" {
+        builder.json().try_init()
+    } else {
+        builder.try_init()
+    };
+}

@@ -1,0 +1,110 @@
+//! Service settings: `config/default.toml` (compiled in), or the file given with `--config`,
+//! then `MOCAPDB__SECTION__KEY` environment variables, then command-line flags.
+
+use serde::Deserialize;
+use std::path::{Path, PathBuf};
+
+pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Settings {
+    pub server: Server,
+    pub store: StoreSettings,
+    pub model: ModelSettings,
+    pub auth: Auth,
+    pub log: Log,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Server {
+    pub bind: String,
+    pub allow_public_without_token: bool,
+    pub body_limit_bytes: usize,
+    pub request_timeout_secs: u64,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct StoreSettings {
+    pub path: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct ModelSettings {
+    pub path: PathBuf,
+    /// Empty string: no bootstrap.
+    pub bootstrap_from: PathBuf,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Auth {
+    pub tokens: Vec<String>,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct Log {
+    pub format: String,
+    pub level: String,
+}
+
+/// Flags of `mocapdb serve` that override single settings.
+#[derive(Debug, Default, Clone)]
+pub struct Overrides {
+    pub config_file: Option<PathBuf>,
+    pub bind: Option<String>,
+    pub store: Option<PathBuf>,
+    pub model: Option<PathBuf>,
+}
+
+impl Settings {
+    pub fn load(o: &Overrides) -> Result<Settings, config::ConfigError> {
+        let env = config::Environment::with_prefix("MOCAPDB")
+            .prefix_separator("__")
+            .separator("__")
+            .list_separator(",")
+            .with_list_parse_key("auth.tokens")
+            .try_parsing(true);
+        // Defaults first, so a partial --config file still yields every key.
+        let mut b = config::Config::builder().add_source(config::File::from_str(
+            DEFAULT_TOML,
+            config::FileFormat::Toml,
+        ));
+        if let Some(p) = &o.config_file {
+            b = b.add_source(config::File::from(Path::new(p)).required(true));
+        }
+        b = b.add_source(env);
+        if let Some(v) = &o.bind {
+            b = b.set_override("server.bind", v.as_str())?;
+        }
+        if let Some(v) = &o.store {
+            b = b.set_override("store.path", v.display().to_string())?;
+        }
+        if let Some(v) = &o.model {
+            b = b.set_override("model.path", v.display().to_string())?;
+        }
+        let mut s: Settings = b.build()?.try_deserialize()?;
+        s.auth.tokens.retain(|t| !t.trim().is_empty());
+        Ok(s)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_compiled_in_defaults_parse() {
+        let s = Settings::load(&Overrides::default()).unwrap();
+        assert_eq!(s.server.bind, "127.0.0.1:8080");
+        assert!(s.auth.tokens.is_empty());
+    }
+
+    #[test]
+    fn flags_override_the_file() {
+        let s = Settings::load(&Overrides {
+            bind: Some("127.0.0.1:0".into()),
+            ..Default::default()
+        })
+        .unwrap();
+        assert_eq!(s.server.bind, "127.0.0.1:0");
+    }
+}

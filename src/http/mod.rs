@@ -1,0 +1,157 @@
+//! The HTTP/JSON service: the only module that knows axum and the wire format.
+//!
+//! The principal function is [`router`], which builds the axum `Router` over an [`AppState`];
+//! [`serve`] binds it and runs it until SIGTERM/Ctrl-C. CPU-heavy handlers run on
+//! `spawn_blocking` so the async workers stay free for I/O.
+
+pub mod config;
+pub mod error;
+pub mod metrics;
+mod routes;
+
+use crate::model::Model;
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::{header, HeaderValue, Method};
+use axum::middleware::{self, Next};
+use axum::response::Response;
+use axum::routing::{get, post};
+use axum::Router;
+use error::ApiError;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tower_http::compression::CompressionLayer;
+use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
+use tower_http::timeout::TimeoutLayer;
+use tower_http::trace::TraceLayer;
+
+/// What every handler can reach.
+#[derive(Clone)]
+pub struct AppState {
+    pub model: Arc<Model>,
+    pub metrics: Arc<metrics::Metrics>,
+    /// Bearer tokens accepted on write endpoints; empty means writes are open.
+    pub tokens: Arc<Vec<String>>,
+}
+
+/// The service's routes and middleware.
+pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Router {
+    let reads = Router::new()
+        .route("/healthz", get(routes::healthz))
+        .route("/readyz", get(routes::readyz))
+        .route("/metrics", get(routes::metrics))
+        .route("/v1/model", get(routes::model))
+        .route("/v1/estimate", post(routes::estimate));
+    let x_request_id = header::HeaderName::from_static("x-request-id");
+    reads
+        .fallback(routes::not_found)
+        .layer(middleware::from_fn_with_state(state.clone(), track))
+        .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
+        .layer(TimeoutLayer::with_status_code(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            timeout,
+        ))
+        .layer(CompressionLayer::new().gzip(true))
+        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
+            let id = req
+                .headers()
+                .get("x-request-id")
+                .and_then(|v| v.to_str().ok())
+                .unwrap_or("-");
+            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+        }))
+        .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
+        .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
+        .with_state(state)
+}
+
+/// Counts and times every request by its route pattern (not its raw path, which would let ids
+/// explode the label set).
+async fn track(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map(|p| p.as_str().to_string())
+        .unwrap_or_else(|| "unmatched".to_string());
+    let method = req.method().clone();
+    let start = Instant::now();
+    let resp = next.run(req).await;
+    state.metrics.record(
+        method.as_str(),
+        &route,
+        resp.status().as_u16(),
+        start.elapsed().as_secs_f64(),
+    );
+    resp
+}
+
+/// Rejects a write without a valid bearer token, when tokens are configured. Compared in
+/// constant time so response timing does not leak how much of a token matched.
+pub async fn require_token(State(state): State<AppState>, req: Request, next: Next) -> Response {
+    use axum::response::IntoResponse;
+    use subtle::ConstantTimeEq;
+    let writes = matches!(
+        *req.method(),
+        Method::POST | Method::PUT | Method::DELETE | Method::PATCH
+    );
+    if writes && !state.tokens.is_empty() {
+        let given = req
+            .headers()
+            .get(header::AUTHORIZATION)
+            .and_then(|v: &HeaderValue| v.to_str().ok())
+            .and_then(|v| v.strip_prefix("Bearer "))
+            .unwrap_or("");
+        let ok = state.tokens.iter().fold(false, |acc, t| {
+            acc | bool::from(t.as_bytes().ct_eq(given.as_bytes()))
+        });
+        if !ok {
+            return ApiError::unauthorized().into_response();
+        }
+    }
+    next.run(req).await
+}
+
+/// Runs the service on `listener` until `shutdown` resolves, then drains in-flight requests.
+pub async fn serve(
+    listener: tokio::net::TcpListener,
+    app: Router,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> std::io::Result<()> {
+    axum::serve(listener, app)
+        .with_graceful_shutdown(shutdown)
+        .await
+}
+
+/// Resolves on Ctrl-C or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = term => {},
+    }
+    tracing::info!("shutdown signal received; draining requests");
+}
+
+/// Refuses a non-loopback bind without tokens unless explicitly allowed.
+pub fn check_exposure(addr: &std::net::SocketAddr, s: &config::Settings) -> Result<(), String> {
+    if !addr.ip().is_loopback() && s.auth.tokens.is_empty() && !s.server.allow_public_without_token
+    {
+        return Err(format!(
+            "refusing to listen on {addr} without an auth token: set auth.tokens (MOCAPDB__AUTH__TOKENS) \
+             or server.allow_public_without_token = true"
+        ));
+    }
+    Ok(())
+}

@@ -1,0 +1,263 @@
+//! Request handlers and their JSON shapes.
+
+use super::error::ApiError;
+use super::AppState;
+use crate::estimate::{self, Method};
+use crate::take::Take;
+use axum::extract::rejection::JsonRejection;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::IntoResponse;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+
+pub async fn healthz() -> Json<serde_json::Value> {
+    Json(serde_json::json!({"status": "alive"}))
+}
+
+pub async fn readyz(State(state): State<AppState>) -> Json<serde_json::Value> {
+    Json(serde_json::json!({
+        "status": "ready",
+        "model_leaves": state.model.tree.leaves.len(),
+    }))
+}
+
+pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
+    let gauges = [(
+        "mocapdb_model_leaves",
+        "Leaves of the loaded model.",
+        state.model.tree.leaves.len() as f64,
+    )];
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(&gauges),
+    )
+}
+
+pub async fn not_found() -> ApiError {
+    ApiError::not_found("no such route; see openapi.yaml for the API")
+}
+
+pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let m = &state.model;
+    let frames: usize = m
+        .trained_on
+        .iter()
+        .map(|t| t.frames - t.dropped_frames)
+        .sum();
+    Json(serde_json::json!({
+        "markers": m.labels,
+        "principal_markers": m.principal_labels(),
+        "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),
+        "leaves": m.tree.leaves.len(),
+        "depth": m.tree.depth(),
+        "tolerance_mm": m.params.tolerance_mm,
+        "dim": m.tree.dim,
+        "trained_on": {
+            "takes": m.trained_on.len(),
+            "frames": frames,
+            "names": m.trained_on.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
+        },
+    }))
+}
+
+/// Frames as JSON: `labels` names the points of each frame, `frames[i]` holds `3·labels`
+/// coordinates in mm (world, Z up); `null` marks a missing coordinate (its marker is missing).
+#[derive(Debug, Deserialize)]
+pub struct FramesBody {
+    pub labels: Vec<String>,
+    #[serde(default = "default_fps")]
+    pub fps: f64,
+    pub frames: Vec<Vec<Option<f64>>>,
+}
+
+fn default_fps() -> f64 {
+    120.0
+}
+
+/// Turns a JSON body into a take over the model's full marker set: markers the body does not
+/// name are missing. Rejects unknown labels, wrong frame widths, non-finite values, no frames.
+pub fn take_from_frames(
+    body: FramesBody,
+    model: &crate::model::Model,
+    name: &str,
+) -> Result<Take, ApiError> {
+    if body.frames.is_empty() {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            "the take has no frames",
+        ));
+    }
+    if !(body.fps.is_finite() && body.fps > 0.0) {
+        return Err(ApiError::unprocessable(
+            "invalid_fps",
+            format!("fps must be a positive number, got {}", body.fps),
+        ));
+    }
+    let unknown: Vec<&str> = body
+        .labels
+        .iter()
+        .filter(|l| !model.labels.contains(l))
+        .map(String::as_str)
+        .collect();
+    if !unknown.is_empty() {
+        return Err(ApiError::unprocessable(
+            "unknown_markers",
+            format!(
+                "labels not in the model's marker set: {} (the model has: {})",
+                unknown.join(" "),
+                model.labels.join(" ")
+            ),
+        ));
+    }
+    let mut seen = std::collections::HashSet::new();
+    if let Some(dup) = body.labels.iter().find(|l| !seen.insert(l.as_str())) {
+        return Err(ApiError::unprocessable(
+            "duplicate_marker",
+            format!("label {dup} appears twice"),
+        ));
+    }
+    let roots: Vec<&str> = model
+        .root
+        .points()
+        .iter()
+        .map(|&i| model.labels[i].as_str())
+        .filter(|l| !body.labels.iter().any(|b| b == l))
+        .collect();
+    if !roots.is_empty() {
+        return Err(ApiError::unprocessable(
+            "missing_markers",
+            format!(
+                "the frames lack the root markers {}, needed to place each pose in the world",
+                roots.join(" ")
+            ),
+        ));
+    }
+    let m = model.labels.len();
+    let slot: Vec<usize> = body
+        .labels
+        .iter()
+        .map(|l| {
+            model
+                .labels
+                .iter()
+                .position(|x| x == l)
+                .expect("checked above")
+        })
+        .collect();
+    let n = body.frames.len();
+    let mut positions_mm = vec![0f32; n * m * 3];
+    let mut missing = vec![true; n * m];
+    let width = body.labels.len() * 3;
+    for (fr, values) in body.frames.iter().enumerate() {
+        if values.len() != width {
+            return Err(ApiError::bad_request(format!(
+                "frame {fr} has {} values; {} labels need {width}",
+                values.len(),
+                body.labels.len()
+            )));
+        }
+        for (k, &p) in slot.iter().enumerate() {
+            let xyz = &values[3 * k..3 * k + 3];
+            if xyz.iter().all(Option::is_some) {
+                for (a, v) in xyz.iter().enumerate() {
+                    let v = v.expect("all some");
+                    if !v.is_finite() || v.abs() > 1e7 {
+                        return Err(ApiError::unprocessable(
+                            "invalid_value",
+                            format!("frame {fr}, marker {}: coordinate {v} is not a finite position in mm", body.labels[k]),
+                        ));
+                    }
+                    positions_mm[(fr * m + p) * 3 + a] = v as f32;
+                }
+                missing[fr * m + p] = false;
+            }
+        }
+    }
+    Ok(Take {
+        name: name.to_string(),
+        fps: body.fps,
+        labels: model.labels.clone(),
+        positions_mm,
+        missing,
+    })
+}
+
+#[derive(Serialize)]
+pub struct EstimatedFrame {
+    pub leaf: Option<u32>,
+    pub method: Method,
+    /// `3·markers` values (mm, world), `null` where undecided.
+    pub pose: Vec<Option<f32>>,
+}
+
+#[derive(Serialize)]
+pub struct EstimateResponse {
+    pub labels: Vec<String>,
+    pub frames: Vec<EstimatedFrame>,
+    pub undecided_frames: Vec<usize>,
+}
+
+/// `POST /v1/estimate`: principal-marker frames (or frames with gaps) in, full poses out.
+pub async fn estimate(
+    State(state): State<AppState>,
+    body: Result<Json<FramesBody>, JsonRejection>,
+) -> Result<Json<EstimateResponse>, ApiError> {
+    let Json(body) = body.map_err(json_error)?;
+    let model = state.model.clone();
+    let resp = tokio::task::spawn_blocking(move || -> Result<EstimateResponse, ApiError> {
+        let take = take_from_frames(body, &model, "query")?;
+        let done = estimate::complete(&model, &take)?;
+        let m = model.labels.len();
+        let mut undecided = Vec::new();
+        let frames = (0..done.take.frames())
+            .map(|fr| {
+                if done.methods[fr] == Method::Undecided {
+                    undecided.push(fr);
+                }
+                let pose = (0..m * 3)
+                    .map(|i| {
+                        (!done.take.missing[fr * m + i / 3])
+                            .then(|| done.take.positions_mm[fr * m * 3 + i])
+                    })
+                    .collect();
+                EstimatedFrame {
+                    leaf: done.leaves[fr],
+                    method: done.methods[fr],
+                    pose,
+                }
+            })
+            .collect();
+        Ok(EstimateResponse {
+            labels: model.labels.clone(),
+            frames,
+            undecided_frames: undecided,
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("estimation task failed: {e}")))??;
+    Ok(Json(resp))
+}
+
+/// A JSON body that does not parse: 400 (or 413 when over the size limit), naming the problem.
+pub fn json_error(e: JsonRejection) -> ApiError {
+    use axum::http::StatusCode;
+    let status = e.status();
+    if status == StatusCode::PAYLOAD_TOO_LARGE {
+        return ApiError::new(status, "body_too_large", e.body_text());
+    }
+    let code = if status == StatusCode::UNSUPPORTED_MEDIA_TYPE {
+        "unsupported_media_type"
+    } else {
+        "invalid_json"
+    };
+    ApiError::new(
+        if status.is_client_error() {
+            status
+        } else {
+            StatusCode::BAD_REQUEST
+        },
+        code,
+        e.body_text(),
+    )
+}
