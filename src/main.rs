@@ -32,6 +32,8 @@ enum Command {
     BenchEstimate(cli::eval::BenchEstimateArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
+    /// Exit 0 when the service at --addr answers /healthz (for container health checks).
+    Healthcheck(cli::serve::HealthcheckArgs),
     /// Print what a model file holds.
     Inspect {
         /// Model file written by `mocapdb train`.
@@ -95,6 +97,7 @@ fn main() {
         Command::Inspect { model, json } => inspect(model, json),
         Command::Eval(args) => cli::eval::eval(args),
         Command::Serve(args) => cli::serve::serve(args),
+        Command::Healthcheck(args) => cli::serve::healthcheck(args),
         Command::BenchEstimate(args) => cli::eval::bench_estimate(args),
     };
     if let Err(e) = result {

@@ -115,3 +115,48 @@ fn init_tracing(format: &str, level: &str) {
         builder.try_init()
     };
 }
+
+#[derive(clap::Args)]
+pub struct HealthcheckArgs {
+    /// The service's address.
+    #[arg(
+        long,
+        default_value = "127.0.0.1:8080",
+        env = "MOCAPDB_HEALTHCHECK_ADDR"
+    )]
+    pub addr: String,
+    /// Seconds to wait for an answer.
+    #[arg(long, default_value_t = 3)]
+    pub timeout_secs: u64,
+}
+
+/// `GET /healthz` over a plain TCP connection (a container needs no curl); exit 0 on 200.
+pub fn healthcheck(args: HealthcheckArgs) -> Result<()> {
+    use std::io::{Read, Write};
+    use std::net::ToSocketAddrs;
+    let timeout = Duration::from_secs(args.timeout_secs.max(1));
+    let addr = args
+        .addr
+        .to_socket_addrs()
+        .with_context(|| format!("resolving {}", args.addr))?
+        .next()
+        .with_context(|| format!("{} resolves to no address", args.addr))?;
+    let mut conn = std::net::TcpStream::connect_timeout(&addr, timeout)
+        .with_context(|| format!("connecting to {addr}"))?;
+    conn.set_read_timeout(Some(timeout))?;
+    conn.set_write_timeout(Some(timeout))?;
+    write!(
+        conn,
+        "GET /healthz HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )?;
+    let mut head = [0u8; 64];
+    let n = conn.read(&mut head)?;
+    let status = String::from_utf8_lossy(&head[..n]);
+    anyhow::ensure!(
+        status.starts_with("HTTP/1.1 200"),
+        "unhealthy: {}",
+        status.lines().next().unwrap_or("no answer")
+    );
+    println!("healthy");
+    Ok(())
+}
