@@ -33,14 +33,33 @@ pub struct AppState {
     pub tokens: Arc<Vec<String>>,
 }
 
+/// Every route: (path, methods). The router is built from this table, and a test checks it
+/// against `openapi.yaml`, so the code and the spec cannot drift apart.
+pub const ROUTES: &[(&str, &[&str])] = &[
+    ("/healthz", &["get"]),
+    ("/readyz", &["get"]),
+    ("/metrics", &["get"]),
+    ("/v1/model", &["get"]),
+    ("/v1/estimate", &["post"]),
+];
+
+fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
+    match path {
+        "/healthz" => get(routes::healthz),
+        "/readyz" => get(routes::readyz),
+        "/metrics" => get(routes::metrics),
+        "/v1/model" => get(routes::model),
+        "/v1/estimate" => post(routes::estimate),
+        other => unreachable!("route {other} is in ROUTES but has no handlers"),
+    }
+}
+
 /// The service's routes and middleware.
 pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Router {
-    let reads = Router::new()
-        .route("/healthz", get(routes::healthz))
-        .route("/readyz", get(routes::readyz))
-        .route("/metrics", get(routes::metrics))
-        .route("/v1/model", get(routes::model))
-        .route("/v1/estimate", post(routes::estimate));
+    let mut reads = Router::new();
+    for (path, _) in ROUTES {
+        reads = reads.route(path, handlers(path));
+    }
     let x_request_id = header::HeaderName::from_static("x-request-id");
     reads
         .fallback(routes::not_found)

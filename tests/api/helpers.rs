@@ -1,0 +1,125 @@
+//! `spawn_app`: the real service on 127.0.0.1:0 with a model trained once per test binary.
+
+use mocapdb::formats;
+use mocapdb::http::{self, AppState};
+use mocapdb::model::{self, Model, NoProgress, TrainConfig, TrainingSet};
+use std::path::PathBuf;
+use std::sync::{Arc, OnceLock};
+use std::time::Duration;
+
+pub fn sample(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("data/sample")
+        .join(name)
+}
+
+/// A model trained on three bundled takes (walk, punch, jump-twist); 07_12 stays unseen.
+pub fn model() -> Arc<Model> {
+    static MODEL: OnceLock<Arc<Model>> = OnceLock::new();
+    MODEL
+        .get_or_init(|| {
+            let takes: Vec<_> = ["c3d/02_01.c3d", "c3d/02_05.c3d", "c3d/85_02.c3d"]
+                .iter()
+                .map(|f| formats::load(&sample(f)).unwrap())
+                .collect();
+            let labels = model::default_marker_set(&takes[0]);
+            let set = TrainingSet::build(&takes, &labels).unwrap();
+            Arc::new(
+                model::train(&set, &TrainConfig::default(), &NoProgress)
+                    .unwrap()
+                    .0,
+            )
+        })
+        .clone()
+}
+
+pub struct TestApp {
+    pub base: String,
+    pub client: reqwest::Client,
+}
+
+pub struct Options {
+    pub body_limit_bytes: usize,
+    pub tokens: Vec<String>,
+}
+
+impl Default for Options {
+    fn default() -> Self {
+        Options {
+            body_limit_bytes: 64 << 20,
+            tokens: Vec::new(),
+        }
+    }
+}
+
+pub async fn spawn_app(opts: Options) -> TestApp {
+    let state = AppState {
+        model: model(),
+        metrics: Arc::default(),
+        tokens: Arc::new(opts.tokens),
+    };
+    let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    tokio::spawn(http::serve(listener, app, std::future::pending()));
+    TestApp {
+        base: format!("http://{addr}"),
+        client: reqwest::Client::new(),
+    }
+}
+
+impl TestApp {
+    pub fn url(&self, path: &str) -> String {
+        format!("{}{}", self.base, path)
+    }
+
+    pub async fn get_json(&self, path: &str) -> (u16, serde_json::Value) {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
+
+    pub async fn post_json(
+        &self,
+        path: &str,
+        body: &serde_json::Value,
+    ) -> (u16, serde_json::Value) {
+        let r = self
+            .client
+            .post(self.url(path))
+            .json(body)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
+}
+
+/// Frames of `take` restricted to `labels`, as the JSON body of /v1/estimate.
+pub fn frames_body(
+    take: &mocapdb::take::Take,
+    labels: &[String],
+    frames: std::ops::Range<usize>,
+) -> serde_json::Value {
+    let idx: Vec<usize> = labels
+        .iter()
+        .map(|l| take.point_index(l).unwrap())
+        .collect();
+    let rows: Vec<Vec<Option<f32>>> = frames
+        .map(|f| {
+            idx.iter()
+                .flat_map(|&p| {
+                    let missing = take.is_missing(f, p);
+                    take.position(f, p).map(|v| (!missing).then_some(v))
+                })
+                .collect()
+        })
+        .collect();
+    serde_json::json!({"labels": labels, "fps": take.fps, "frames": rows})
+}
+
+/// The code of an error body.
+pub fn code(v: &serde_json::Value) -> &str {
+    v["error"]["code"].as_str().unwrap_or("<no error code>")
+}

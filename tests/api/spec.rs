@@ -1,0 +1,115 @@
+//! `openapi.yaml` against the code: the same routes, and real responses match its schemas.
+
+use crate::helpers::*;
+use mocapdb::formats;
+use serde_json::Value;
+use std::collections::BTreeSet;
+
+fn spec() -> Value {
+    let text =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    serde_yaml::from_str(&text).unwrap()
+}
+
+/// OpenAPI 3.0 schema objects to JSON Schema: `#/components/schemas/X` → `#/$defs/X`,
+/// `nullable: true` → a `null` alternative.
+fn to_json_schema(v: &Value) -> Value {
+    match v {
+        Value::Object(map) => {
+            let mut out = serde_json::Map::new();
+            for (k, x) in map {
+                if k == "$ref" {
+                    let r = x
+                        .as_str()
+                        .unwrap()
+                        .replace("#/components/schemas/", "#/$defs/");
+                    out.insert(k.clone(), Value::String(r));
+                } else if k != "nullable" && k != "example" {
+                    out.insert(k.clone(), to_json_schema(x));
+                }
+            }
+            if map.get("nullable") == Some(&Value::Bool(true)) {
+                if let Some(Value::String(t)) = map.get("type") {
+                    out.insert("type".into(), serde_json::json!([t, "null"]));
+                }
+            }
+            Value::Object(out)
+        }
+        Value::Array(a) => Value::Array(a.iter().map(to_json_schema).collect()),
+        other => other.clone(),
+    }
+}
+
+/// Validates `body` against the schema the spec documents for `path`/`method`/`status`.
+fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) {
+    let op = &spec["paths"][path][method];
+    let mut resp = op["responses"][status.to_string()].clone();
+    if let Some(r) = resp.get("$ref").and_then(Value::as_str) {
+        let name = r.rsplit('/').next().unwrap();
+        resp = spec["components"]["responses"][name].clone();
+    }
+    let schema = &resp["content"]["application/json"]["schema"];
+    assert!(
+        !schema.is_null(),
+        "no schema documented for {method} {path} {status}"
+    );
+    let mut doc = to_json_schema(schema);
+    doc["$defs"] = to_json_schema(&spec["components"]["schemas"]);
+    let validator = jsonschema::validator_for(&doc).unwrap();
+    let errors: Vec<String> = validator.iter_errors(body).map(|e| e.to_string()).collect();
+    assert!(
+        errors.is_empty(),
+        "{method} {path} {status}: {errors:?}\n{body}"
+    );
+}
+
+#[test]
+fn the_routers_routes_are_the_specs_paths() {
+    let spec = spec();
+    let documented: BTreeSet<(String, String)> = spec["paths"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .flat_map(|(p, ops)| {
+            ops.as_object()
+                .unwrap()
+                .keys()
+                .map(move |m| (p.clone(), m.clone()))
+        })
+        .collect();
+    let routed: BTreeSet<(String, String)> = mocapdb::http::ROUTES
+        .iter()
+        .flat_map(|(p, ms)| ms.iter().map(move |m| (p.to_string(), m.to_string())))
+        .collect();
+    assert_eq!(documented, routed);
+}
+
+#[tokio::test]
+async fn real_responses_validate_against_the_spec() {
+    let spec = spec();
+    let app = spawn_app(Options::default()).await;
+    for path in ["/healthz", "/readyz", "/v1/model"] {
+        let (s, v) = app.get_json(path).await;
+        check(&spec, path, "get", s, &v);
+    }
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let m = model();
+    let labels: Vec<String> = m
+        .labels
+        .iter()
+        .filter(|l| l.as_str() != "C7")
+        .cloned()
+        .collect();
+    let (s, v) = app
+        .post_json("/v1/estimate", &frames_body(&take, &labels, 0..3))
+        .await;
+    assert_eq!(s, 200);
+    check(&spec, "/v1/estimate", "post", s, &v);
+    let (s, v) = app
+        .post_json(
+            "/v1/estimate",
+            &serde_json::json!({"labels": ["XX"], "frames": [[1, 2, 3]]}),
+        )
+        .await;
+    check(&spec, "/v1/estimate", "post", s, &v);
+}
