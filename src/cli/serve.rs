@@ -87,14 +87,18 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         s.server.body_limit_bytes,
         Duration::from_secs(s.server.request_timeout_secs),
     );
+    use std::io::Write;
     let rt = tokio::runtime::Runtime::new()?;
     rt.block_on(async move {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("binding {addr}"))?;
         let local = listener.local_addr()?;
-        println!("mocapdb listening on http://{local}");
-        println!("try: curl http://{local}/v1/model");
+        // A closed stdout (a supervisor that stopped reading) must not take the service down.
+        let mut out = std::io::stdout();
+        let _ = writeln!(out, "mocapdb listening on http://{local}");
+        let _ = writeln!(out, "try: curl http://{local}/v1/model");
+        let _ = out.flush();
         http::serve(listener, app, http::shutdown_signal()).await?;
         anyhow::Ok(())
     })?;
