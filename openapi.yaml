@@ -73,7 +73,114 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/takes:
+    get:
+      summary: List stored takes (paginated)
+      parameters:
+        - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
+        - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
+      responses:
+        "200":
+          description: A page of takes.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/TakeList"}
+        "400": {$ref: "#/components/responses/Error"}
+    post:
+      summary: Ingest a take (normalised, classified, compressed and indexed in one atomic write)
+      description: |
+        The body is C3D or BVH bytes (`?format=c3d|bvh`, or recognised from the bytes), or JSON
+        frames (`Content-Type: application/json`, the `Frames` schema). The take must carry the
+        model's markers (a missing one is named in a 422). A take of an existing name is a 409
+        unless `replace=true`. Needs the bearer token when tokens are configured.
+      security: [{bearer: []}]
+      parameters:
+        - {name: name, in: query, schema: {type: string}}
+        - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
+        - {name: replace, in: query, schema: {type: boolean, default: false}}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          application/json:
+            schema: {$ref: "#/components/schemas/Frames"}
+      responses:
+        "201":
+          description: Stored and durable.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Ingested"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/takes/{id}:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer}}
+    get:
+      summary: One take's metadata
+      responses:
+        "200":
+          description: The take.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/TakeSummary"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+    delete:
+      summary: Delete a take and every part of it (frames, signatures, postings)
+      security: [{bearer: []}]
+      responses:
+        "204": {description: Deleted.}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+  /v1/takes/{id}/frames:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer}}
+    get:
+      summary: Decoded poses in world coordinates (within the model's tolerance of the original)
+      parameters:
+        - {name: from, in: query, schema: {type: integer, minimum: 0}}
+        - {name: to, in: query, schema: {type: integer, minimum: 0}}
+        - {name: format, in: query, schema: {type: string, enum: [json, c3d], default: json}}
+      responses:
+        "200":
+          description: JSON frames, or a C3D file with `format=c3d`.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/TakeFrames"}
+            application/octet-stream:
+              schema: {type: string, format: binary}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/search:
+    post:
+      summary: k nearest subsequences to a query motion (cluster transition signatures)
+      description: |
+        The query is JSON frames (all markers, or principal and root markers only) or a stored
+        take's frame range. It is classified and turned into a signature as indexed takes were;
+        hits come from the n-gram index verified by approximate substring matching.
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/SearchRequest"}
+      responses:
+        "200":
+          description: Hits, best first, and the query's signature.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/SearchResponse"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
 components:
+  securitySchemes:
+    bearer: {type: http, scheme: bearer}
   responses:
     Error:
       description: Bad input; the message names the problem.
@@ -98,10 +205,11 @@ components:
         status: {type: string, enum: [alive]}
     Ready:
       type: object
-      required: [status, model_leaves]
+      required: [status, model_leaves, schema_version]
       properties:
         status: {type: string, enum: [ready]}
         model_leaves: {type: integer}
+        schema_version: {type: integer}
     Model:
       type: object
       required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on]
@@ -152,3 +260,76 @@ components:
         labels: {type: array, items: {type: string}}
         frames: {type: array, items: {$ref: "#/components/schemas/EstimatedFrame"}}
         undecided_frames: {type: array, items: {type: integer}}
+    TakeSummary:
+      type: object
+      required: [id, name, fps, frames, classified_frames, source]
+      properties:
+        id: {type: integer}
+        name: {type: string}
+        fps: {type: number}
+        frames: {type: integer}
+        classified_frames: {type: integer, description: Frames with root and principal markers present.}
+        source: {type: string}
+    TakeList:
+      type: object
+      required: [takes, total, offset, limit]
+      properties:
+        takes: {type: array, items: {$ref: "#/components/schemas/TakeSummary"}}
+        total: {type: integer}
+        offset: {type: integer}
+        limit: {type: integer}
+    Ingested:
+      type: object
+      required: [id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm]
+      properties:
+        id: {type: integer}
+        name: {type: string}
+        frames: {type: integer}
+        classified_frames: {type: integer}
+        signature_length: {type: integer}
+        compressed_bytes: {type: integer}
+        compression_ratio: {type: number}
+        max_frame_rms_mm: {type: number}
+    TakeFrames:
+      type: object
+      required: [id, name, labels, fps, from, to, frames]
+      properties:
+        id: {type: integer}
+        name: {type: string}
+        labels: {type: array, items: {type: string}}
+        fps: {type: number}
+        from: {type: integer}
+        to: {type: integer}
+        frames:
+          type: array
+          items:
+            type: array
+            items: {type: number, nullable: true}
+    SearchRequest:
+      type: object
+      properties:
+        frames: {$ref: "#/components/schemas/Frames"}
+        take: {type: integer, description: A stored take's id (instead of frames).}
+        from: {type: integer}
+        to: {type: integer}
+        k: {type: integer, minimum: 1, maximum: 100, default: 5}
+        max_distance: {type: integer, description: Largest edit distance; default half the query's signature length.}
+        level: {type: integer, default: 0, description: "Index level to start at: 0 = leaves, 1 = a coarser tree level."}
+    SearchHit:
+      type: object
+      required: [take, name, from, to, distance, cost, level]
+      properties:
+        take: {type: integer}
+        name: {type: string}
+        from: {type: integer}
+        to: {type: integer}
+        distance: {type: integer}
+        cost: {type: number}
+        level: {type: string}
+    SearchResponse:
+      type: object
+      required: [hits, query_signature, query_frames]
+      properties:
+        hits: {type: array, items: {$ref: "#/components/schemas/SearchHit"}}
+        query_signature: {type: array, items: {type: integer}}
+        query_frames: {type: integer}

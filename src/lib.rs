@@ -1,11 +1,12 @@
 pub mod augment;
 pub mod codec;
+pub mod estimate;
 pub mod formats;
+pub mod http;
 pub mod model;
 pub mod pose;
 pub mod search;
 pub mod signature;
 pub mod store;
 pub mod take;
-pub mod estimate;
-pub mod http;
+pub mod ingest;

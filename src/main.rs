@@ -26,6 +26,16 @@ struct Cli {
 enum Command {
     /// Train a model (principal markers + hierarchical piecewise-linear model) on takes.
     Train(TrainArgs),
+    /// Compress a take with a model, within the model's error tolerance on every frame.
+    Compress(cli::codec::CompressArgs),
+    /// Decompress a take into a C3D file (world coordinates, the model's labels).
+    Decompress(cli::codec::DecompressArgs),
+    /// Classify takes, build their cluster transition signatures and index them in a store.
+    Index(cli::index::IndexArgs),
+    /// Find the k nearest subsequences to a query take in an index.
+    Search(cli::index::SearchArgs),
+    /// Retrieval quality and latency of the index against a subsequence-DTW baseline.
+    BenchSearch(cli::index::BenchSearchArgs),
     /// Evaluate full-pose estimation from principal markers on takes, against baselines.
     Eval(cli::eval::EvalArgs),
     /// Time full-pose estimation from principal markers (frames/s, one thread and all).
@@ -96,6 +106,11 @@ fn main() {
         Command::Train(args) => train(args),
         Command::Inspect { model, json } => inspect(model, json),
         Command::Eval(args) => cli::eval::eval(args),
+        Command::Compress(args) => cli::codec::compress(args),
+        Command::Decompress(args) => cli::codec::decompress(args),
+        Command::Index(args) => cli::index::index(args),
+        Command::Search(args) => cli::index::search(args),
+        Command::BenchSearch(args) => cli::index::bench_search(args),
         Command::Serve(args) => cli::serve::serve(args),
         Command::Healthcheck(args) => cli::serve::healthcheck(args),
         Command::BenchEstimate(args) => cli::eval::bench_estimate(args),

@@ -1,1 +1,189 @@
+//! `mocapdb compress` and `mocapdb decompress`: §5.1 compression with a guaranteed error bound.
 
+use anyhow::{bail, Context, Result};
+use mocapdb::codec::{self, BaselineStats, CodecStats, EncodeOptions, Entropy};
+use mocapdb::formats::{self, c3d};
+use mocapdb::model::artifact;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct CompressArgs {
+    /// Model file written by `mocapdb train`; decompressing needs the same model.
+    #[arg(long, short)]
+    pub model: PathBuf,
+    /// The take: a C3D, BVH or AMC file with the model's markers.
+    #[arg(long, short)]
+    pub input: PathBuf,
+    /// Where to write the compressed take.
+    #[arg(long, short)]
+    pub out: PathBuf,
+    /// ε: every decoded frame's RMS per-marker error is at most this (mm); default and maximum:
+    /// the model's tolerance.
+    #[arg(long)]
+    pub tolerance_mm: Option<f64>,
+    /// Entropy coder of the sections: `range` (adaptive binary range coder) or `zstd`.
+    #[arg(long, default_value = "range")]
+    pub entropy: String,
+    /// Encode with the default settings only, instead of searching a few on sample blocks.
+    #[arg(long)]
+    pub no_search: bool,
+    /// Print one JSON object (the stream's statistics and the baseline's) instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct DecompressArgs {
+    /// The model the take was compressed with.
+    #[arg(long, short)]
+    pub model: PathBuf,
+    /// A file written by `mocapdb compress`.
+    #[arg(long, short)]
+    pub input: PathBuf,
+    /// Where to write the decoded take, as a C3D file.
+    #[arg(long, short)]
+    pub out: PathBuf,
+}
+
+/// Writes `bytes` to a temporary file beside `path`, then renames it over `path`.
+fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension("tmp-write");
+    std::fs::write(&tmp, bytes).with_context(|| format!("writing {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
+}
+
+pub fn compress(args: CompressArgs) -> Result<()> {
+    let entropy = match args.entropy.as_str() {
+        "range" => Entropy::Range,
+        "zstd" => Entropy::Zstd,
+        e => bail!("--entropy {e:?}: expected range or zstd"),
+    };
+    let model =
+        artifact::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
+    let take = formats::load(&args.input)?;
+    let opts = EncodeOptions {
+        tolerance_mm: args.tolerance_mm,
+        entropy,
+        search: !args.no_search,
+        ..Default::default()
+    };
+    let start = Instant::now();
+    let enc = codec::encode(&model, &take, &opts)
+        .with_context(|| format!("compressing {}", args.input.display()))?;
+    let seconds = start.elapsed().as_secs_f64();
+    write_atomic(&args.out, &enc.bytes)?;
+    let s = &enc.stats;
+    let at_eps = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.tolerance_mm);
+    let at_max = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.max_frame_rms_mm);
+    if args.json {
+        let v = serde_json::json!({
+            "input": args.input.display().to_string(),
+            "out": args.out.display().to_string(),
+            "stats": s,
+            "seconds": seconds,
+            "frames_per_second": s.frames as f64 / seconds.max(1e-9),
+            "baseline_at_tolerance": at_eps,
+            "baseline_at_max_frame_rms": at_max,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        print_stats(s, seconds, &at_eps, &at_max, &args.out);
+    }
+    Ok(())
+}
+
+fn print_stats(
+    s: &CodecStats,
+    seconds: f64,
+    at_eps: &BaselineStats,
+    at_max: &BaselineStats,
+    out: &Path,
+) {
+    println!(
+        "{}: {} frames × {} markers at {} fps compressed to {} bytes ({:.1}:1 against raw f32) in {:.2} s ({:.0} frames/s)",
+        s.take,
+        s.frames,
+        s.markers,
+        s.fps,
+        s.bytes.total,
+        s.ratio,
+        seconds,
+        s.frames as f64 / seconds.max(1e-9)
+    );
+    println!(
+        "  with the model: {:.2}:1 counting the {}-byte model file, {:.2}:1 counting the {} bytes of leaves decoding reads",
+        s.ratio_with_model, s.model_bytes, s.ratio_with_decoder_model, s.decoder_model_bytes
+    );
+    println!(
+        "  error (decoded, world): max frame RMS {:.3} mm (bound ε = {} mm), overall RMS {:.3} mm",
+        s.max_frame_rms_mm, s.tolerance_mm, s.rms_mm
+    );
+    let b = &s.bytes;
+    println!(
+        "  bytes: header {}, extra vectors {}, missing mask {}, root {}, leaf ids {}, coefficients {}, residual escapes {}, raw escapes {}",
+        b.header,
+        b.extra_basis,
+        b.missing_mask,
+        b.root_trajectory,
+        b.leaf_ids,
+        b.coefficients,
+        b.residual_escapes,
+        b.raw_escapes
+    );
+    let e = &s.escapes;
+    println!(
+        "  escapes: {} frames with residual corrections ({} markers), {} frames without root ({} markers), {} frames with extra coefficients; {} resets, {} leaf switches, {} frames beyond ε in their leaf alone",
+        e.residual_frames,
+        e.residual_markers,
+        e.raw_frames,
+        e.raw_markers,
+        e.extra_coefficient_frames,
+        e.resets,
+        e.leaf_switches,
+        e.leaf_misfit_frames
+    );
+    println!(
+        "  baseline (quantised deltas + zstd -19): {} bytes ({:.1}:1) at ε = {} mm; {} bytes ({:.1}:1) at the measured max {:.3} mm",
+        at_eps.bytes, at_eps.ratio, at_eps.max_error_mm, at_max.bytes, at_max.ratio, at_max.max_error_mm
+    );
+    println!(
+        "  paper's count C·f·k + N·k: {} numbers; {} settings tried; entropy coder {:?}",
+        s.paper_count, s.candidates, s.entropy
+    );
+    println!("written to {}", out.display());
+}
+
+pub fn decompress(args: DecompressArgs) -> Result<()> {
+    let is_c3d = args
+        .out
+        .extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| e.eq_ignore_ascii_case("c3d"));
+    if !is_c3d {
+        bail!(
+            "--out {}: decompress writes a .c3d file",
+            args.out.display()
+        );
+    }
+    let model =
+        artifact::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
+    let bytes =
+        std::fs::read(&args.input).with_context(|| format!("reading {}", args.input.display()))?;
+    let start = Instant::now();
+    let take = codec::decode(&model, &bytes)
+        .with_context(|| format!("decompressing {}", args.input.display()))?;
+    let seconds = start.elapsed().as_secs_f64();
+    write_atomic(&args.out, &c3d::write(&take))?;
+    println!(
+        "{}: {} frames × {} markers at {} fps decoded in {:.3} s ({:.0} frames/s), written to {}",
+        take.name,
+        take.frames(),
+        take.points(),
+        take.fps,
+        seconds,
+        take.frames() as f64 / seconds.max(1e-9),
+        args.out.display()
+    );
+    Ok(())
+}

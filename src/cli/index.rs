@@ -1,1 +1,461 @@
+//! `mocapdb index`, `mocapdb search` and `mocapdb bench-search`: the motion index (§5.3).
 
+use anyhow::{bail, Context, Result};
+use mocapdb::formats;
+use mocapdb::search::bench::{self, BenchConfig, BenchReport, Quality};
+use mocapdb::search::{Cost, Index, SearchParams};
+use mocapdb::signature::{Level, SignatureParams};
+use mocapdb::store::{IndexConfig, Store};
+use rayon::prelude::*;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct IndexArgs {
+    /// Model file written by `mocapdb train`; the index holds a copy and refuses another model.
+    #[arg(long, short)]
+    pub model: PathBuf,
+    /// The index: a folder (created if absent).
+    #[arg(long)]
+    pub db: PathBuf,
+    /// C3D, BVH or AMC files, or folders searched recursively. A take whose name is already
+    /// indexed is replaced.
+    #[arg(long, short, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// n-gram length of the inverted index (new index only).
+    #[arg(long)]
+    pub q: Option<u8>,
+    /// Comma-separated levels to index, finest first: `leaf` and tree depths (new index only;
+    /// default `leaf,8`).
+    #[arg(long)]
+    pub levels: Option<String>,
+    /// Runs shorter than this many frames merge into a neighbour (new index only; default 1: off).
+    #[arg(long)]
+    pub min_run: Option<u32>,
+    /// Gaps (frames without a leaf) up to this long are absorbed (new index only; default 12).
+    #[arg(long)]
+    pub max_gap: Option<u32>,
+    /// Hysteresis margin at classification, or `off` (new index only; default 0.2).
+    #[arg(long)]
+    pub sticky_margin: Option<String>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct SearchArgs {
+    /// The index written by `mocapdb index`.
+    #[arg(long)]
+    pub db: PathBuf,
+    /// The query: a C3D, BVH or AMC take. Markers the model's principal set (and root) do not
+    /// need may be absent.
+    #[arg(long)]
+    pub query: PathBuf,
+    /// First frame of the query (0-based, inclusive).
+    #[arg(long)]
+    pub from: Option<usize>,
+    /// End frame of the query (exclusive).
+    #[arg(long)]
+    pub to: Option<usize>,
+    /// How many subsequences to return.
+    #[arg(short, long, default_value_t = 5)]
+    pub k: usize,
+    /// Largest edit distance between signatures accepted (default: half the query's length).
+    #[arg(long)]
+    pub max_distance: Option<u32>,
+    /// Index of the level to start at (0 = finest).
+    #[arg(long, default_value_t = 0)]
+    pub level: usize,
+    /// Do not widen the distance or the level when fewer than k are found.
+    #[arg(long)]
+    pub no_widen: bool,
+    /// Hits per take (0 = no limit).
+    #[arg(long, default_value_t = 1)]
+    pub per_take: usize,
+    /// Ranking: `unit` edit distance; `unit-then-means`, ties broken by the weighted distance;
+    /// `means`, the weighted distance (substitution cost from the distance of leaf means).
+    #[arg(long, default_value = "unit-then-means")]
+    pub cost: String,
+    /// Do not break ties between equal distances by how well the durations fit.
+    #[arg(long)]
+    pub no_durations: bool,
+    /// Scale (mm) of the substitution cost: leaves this far apart cost a full edit.
+    #[arg(long, default_value_t = 30.0)]
+    pub cost_scale_mm: f32,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(clap::Args)]
+pub struct BenchSearchArgs {
+    /// Takes to index (files or folders), all with one marker set.
+    #[arg(long, short, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// Model file; default: one trained on the input with the default configuration.
+    #[arg(long, short)]
+    pub model: Option<PathBuf>,
+    /// `shared/data/MANIFEST.md`, for class retrieval (walk / run / other) on BVH takes.
+    #[arg(long)]
+    pub manifest: Option<PathBuf>,
+    #[arg(long, default_value_t = 200)]
+    pub queries: usize,
+    /// Planted queries the DTW baseline also answers (it is slow).
+    #[arg(long, default_value_t = 200)]
+    pub dtw_queries: usize,
+    /// Augment the takes to this many frames for the scale test (0: skip).
+    #[arg(long, default_value_t = 0)]
+    pub scale_frames: usize,
+    /// Queries DTW answers at scale.
+    #[arg(long, default_value_t = 3)]
+    pub scale_dtw_queries: usize,
+    /// Skip the signature-rule variants.
+    #[arg(long)]
+    pub no_variants: bool,
+    #[arg(long, default_value_t = 7)]
+    pub seed: u64,
+    /// Folder for the benchmark's stores (default: a temporary folder, removed after).
+    #[arg(long)]
+    pub workdir: Option<PathBuf>,
+    /// Also write the report as JSON to this file.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+fn index_config(args: &IndexArgs) -> Result<Option<IndexConfig>> {
+    let given = args.q.is_some()
+        || args.levels.is_some()
+        || args.min_run.is_some()
+        || args.max_gap.is_some()
+        || args.sticky_margin.is_some();
+    if !given {
+        return Ok(None);
+    }
+    let d = IndexConfig::default();
+    let levels = match &args.levels {
+        None => d.levels.clone(),
+        Some(s) => s
+            .split(',')
+            .map(|x| Level::parse(x).with_context(|| format!("--levels: bad level {x:?}")))
+            .collect::<Result<Vec<_>>>()?,
+    };
+    if levels.is_empty() {
+        bail!("--levels: at least one level");
+    }
+    let sticky_margin = match args.sticky_margin.as_deref() {
+        None => d.signature.sticky_margin,
+        Some("off") | Some("none") => None,
+        Some(v) => Some(
+            v.parse::<f64>()
+                .ok()
+                .filter(|m| m.is_finite() && *m >= 0.0)
+                .with_context(|| format!("--sticky-margin {v:?}: a number >= 0 or off"))?,
+        ),
+    };
+    Ok(Some(IndexConfig {
+        q: args.q.unwrap_or(d.q).max(1),
+        levels,
+        signature: SignatureParams {
+            min_run: args.min_run.unwrap_or(d.signature.min_run),
+            max_gap: args.max_gap.unwrap_or(d.signature.max_gap),
+            sticky_margin,
+        },
+    }))
+}
+
+pub fn index(args: IndexArgs) -> Result<()> {
+    let start = Instant::now();
+    let model_bytes = std::fs::read(&args.model)
+        .with_context(|| format!("reading model {}", args.model.display()))?;
+    let config = index_config(&args)?;
+    let store = Store::open(&args.db, true)
+        .with_context(|| format!("opening index {}", args.db.display()))?;
+    let index = Index::bind(store, &model_bytes, config.as_ref())
+        .with_context(|| format!("index {}", args.db.display()))?;
+    let files = formats::collect_inputs(&args.input)?;
+    if files.is_empty() {
+        bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
+    }
+    let mut done = Vec::new();
+    let mut frames = 0usize;
+    // Classify in parallel, in chunks; each take is written (atomically, flushed) in order.
+    for chunk in files.chunks(64) {
+        let prepared = chunk
+            .par_iter()
+            .map(|p| {
+                let take = formats::load(p)?;
+                mocapdb::ingest::prepare(&index, &take, &p.display().to_string())
+                    .with_context(|| format!("{}", p.display()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        for p in prepared {
+            let stored = mocapdb::ingest::commit(&index, p, true)?;
+            let (name, id, n, symbols) = (
+                stored.name,
+                stored.id,
+                stored.frames as usize,
+                stored.signature_length,
+            );
+            frames += n;
+            if !args.json {
+                println!("indexed {name} as take {id}: {n} frames, {symbols} symbols");
+            }
+            done.push(serde_json::json!({"name": name, "id": id, "frames": n, "symbols": symbols}));
+        }
+    }
+    let stats = index.store().stats()?;
+    if args.json {
+        let v = serde_json::json!({
+            "indexed": done,
+            "frames": frames,
+            "seconds": start.elapsed().as_secs_f64(),
+            "store": stats,
+            "config": format!("{:?}", index.config),
+            "model_fingerprint": index.store().fingerprint()?,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "{} takes, {frames} frames indexed in {:.2} s; the index holds {} takes, {} postings, {:.1} MB on disk",
+            done.len(),
+            start.elapsed().as_secs_f64(),
+            stats.takes,
+            stats.postings,
+            stats.disk_bytes as f64 / 1e6
+        );
+    }
+    Ok(())
+}
+
+pub fn search(args: SearchArgs) -> Result<()> {
+    let store = Store::open(&args.db, false)?;
+    let index = Index::open(store).with_context(|| format!("index {}", args.db.display()))?;
+    let take = formats::load(&args.query)?;
+    let range = match (args.from, args.to) {
+        (None, None) => None,
+        (f, t) => Some(f.unwrap_or(0)..t.unwrap_or(take.frames())),
+    };
+    let cost = match args.cost.as_str() {
+        "unit" => Cost::Unit,
+        "unit-then-means" => Cost::UnitThenMeans {
+            scale_mm: args.cost_scale_mm,
+        },
+        "means" => Cost::Means {
+            scale_mm: args.cost_scale_mm,
+        },
+        c => bail!("--cost {c:?}: expected unit, unit-then-means or means"),
+    };
+    let params = SearchParams {
+        k: args.k,
+        max_distance: args.max_distance,
+        level: args.level,
+        widen: !args.no_widen,
+        per_take: args.per_take,
+        cost,
+        durations: !args.no_durations,
+    };
+    let t0 = Instant::now();
+    let leaves = index.leaves_of_take(&take, range.clone())?;
+    let result = index.search(&leaves, &params)?;
+    let ms = t0.elapsed().as_secs_f64() * 1e3;
+    if args.json {
+        let v = serde_json::json!({
+            "query": args.query.display().to_string(),
+            "frames": range.map_or(0..take.frames(), |r| r),
+            "hits": result.hits,
+            "stats": result.stats,
+            "milliseconds": ms,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+    } else {
+        println!(
+            "query {} ({} symbols); rounds {:?}; {:.2} ms",
+            args.query.display(),
+            result.stats.query_symbols,
+            result.stats.rounds,
+            ms
+        );
+        if result.hits.is_empty() {
+            println!("no match");
+        }
+        for (i, h) in result.hits.iter().enumerate() {
+            println!(
+                "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({})",
+                i + 1,
+                h.name,
+                h.frames.start,
+                h.frames.end,
+                h.distance,
+                h.cost,
+                h.level
+            );
+        }
+    }
+    Ok(())
+}
+
+pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
+    let files = formats::collect_inputs(&args.input)?;
+    if files.is_empty() {
+        bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
+    }
+    let takes = files
+        .par_iter()
+        .map(|p| formats::load(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let model_bytes = match &args.model {
+        Some(p) => std::fs::read(p).with_context(|| format!("reading model {}", p.display()))?,
+        None => {
+            eprintln!("training a model on the {} input takes", takes.len());
+            bench::train_model(&takes)?
+        }
+    };
+    let classes = match &args.manifest {
+        Some(p) => Some(bench::manifest_classes(
+            &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
+        )),
+        None => None,
+    };
+    let (workdir, remove) = match &args.workdir {
+        Some(w) => (w.clone(), false),
+        None => (
+            std::env::temp_dir().join(format!("mocapdb-bench-search-{}", std::process::id())),
+            true,
+        ),
+    };
+    let cfg = BenchConfig {
+        queries: args.queries,
+        dtw_queries: args.dtw_queries,
+        scale_frames: args.scale_frames,
+        scale_dtw_queries: args.scale_dtw_queries,
+        variants: !args.no_variants,
+        seed: args.seed,
+        workdir,
+        ..Default::default()
+    };
+    let report = bench::run(&model_bytes, &takes, classes.as_ref(), &cfg, &|s| {
+        eprintln!("bench-search: {s}")
+    });
+    if remove {
+        let _ = std::fs::remove_dir_all(&cfg.workdir);
+    }
+    let report = report?;
+    if let Some(out) = &args.out {
+        std::fs::write(out, serde_json::to_string_pretty(&report)?)?;
+    }
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_report(&report);
+    }
+    Ok(())
+}
+
+fn quality_line(q: &Quality) -> String {
+    format!(
+        "{:<46} recall@1 {:.3}  recall@5 {:.3}  top-1 IoU {:.2} (overlaps {:.2})  search {:.2}/{:.2} ms, with classification {:.2}/{:.2} ms (median/p99), {:.1} symbols",
+        q.method,
+        q.recall_at_1,
+        q.recall_at_5,
+        q.mean_iou_top1,
+        q.top1_overlaps,
+        q.latency.median_ms,
+        q.latency.p99_ms,
+        q.total_latency.median_ms,
+        q.total_latency.p99_ms,
+        q.mean_query_symbols
+    )
+}
+
+fn print_report(r: &BenchReport) {
+    println!(
+        "{} takes, {} frames, model with {} leaves; indexed in {:.2} s: {} postings, {:.1} MB on disk",
+        r.takes,
+        r.frames,
+        r.leaves,
+        r.build_seconds,
+        r.store.postings,
+        r.store.disk_bytes as f64 / 1e6
+    );
+    println!(
+        "planted queries ({}):",
+        r.planted.first().map_or(0, |q| q.queries)
+    );
+    for q in &r.planted {
+        println!("  {}", quality_line(q));
+    }
+    if let Some(q) = r.planted.first() {
+        for m in &q.misses {
+            println!("    miss: {m}");
+        }
+    }
+    if let Some(d) = &r.dtw {
+        println!(
+            "  {:<46} recall@1 {:.3}  recall@5 {:.3}  top-1 IoU {:.2}  {:.1}/{:.1} ms (median/p99) over {} queries; index is {:.0}x faster (median)",
+            d.method,
+            d.recall_at_1,
+            d.recall_at_5,
+            d.mean_iou_top1,
+            d.latency.median_ms,
+            d.latency.p99_ms,
+            d.queries,
+            r.speedup_median
+        );
+    }
+    if !r.variants.is_empty() {
+        println!("signature rules (finest level only):");
+        for v in &r.variants {
+            println!(
+                "  {:<38} {:>6.1} symbols/1000 frames  recall@1 {:.3}  recall@5 {:.3}  IoU {:.2}  query {:.1} symbols",
+                v.name,
+                v.symbols_per_1000_frames,
+                v.quality.recall_at_1,
+                v.quality.recall_at_5,
+                v.quality.mean_iou_top1,
+                v.quality.mean_query_symbols
+            );
+        }
+    }
+    if let Some(c) = &r.class {
+        println!(
+            "class retrieval: {} takes indexed, {} queries from {} other takes: precision@5 {:.3} (DTW {:.3}); {:.2} ms vs DTW {:.1} ms median",
+            c.indexed_takes,
+            c.queries,
+            c.query_takes,
+            c.precision_at_5,
+            c.dtw_precision_at_5,
+            c.latency.median_ms,
+            c.dtw_latency.median_ms
+        );
+        for ((name, n, p), (_, _, dp)) in c.per_class.iter().zip(&c.dtw_per_class) {
+            println!("  {name:<6} {n:>3} queries  precision@5 {p:.3} (DTW {dp:.3})");
+        }
+    }
+    if let Some(s) = &r.scale {
+        println!(
+            "scale: {} frames in {} takes, indexed in {:.1} s: {} postings, {:.1} MB on disk",
+            s.frames,
+            s.takes,
+            s.build_seconds,
+            s.store.postings,
+            s.store.disk_bytes as f64 / 1e6
+        );
+        println!("  {}", quality_line(&s.quality));
+        for m in &s.quality.slowest {
+            println!("    slow: {m}");
+        }
+        println!("  {}", quality_line(&s.sled_quality));
+        println!(
+            "  recall@1 counting augmented copies of the source: {:.3}",
+            s.family_recall_at_1
+        );
+        println!(
+            "  DTW over all {} frames: {:.0} ms median over {} queries: the index is {:.0}x faster",
+            s.frames, s.dtw_latency.median_ms, s.dtw_queries, s.speedup_median
+        );
+    }
+}

@@ -3,7 +3,11 @@
 use anyhow::{Context, Result};
 use mocapdb::formats;
 use mocapdb::http::{self, config::Overrides, config::Settings, AppState};
+use mocapdb::ingest;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
+use mocapdb::search::Index;
+use mocapdb::store::Store;
+use rayon::prelude::*;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::time::Duration;
@@ -49,7 +53,7 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
         from
     );
     tracing::info!(from = %from.display(), "no model yet: training one on the bootstrap takes");
-    let files = formats::collect_inputs(&[from.clone()])?;
+    let files = formats::collect_inputs(std::slice::from_ref(from))?;
     let takes = files
         .iter()
         .map(|p| formats::load(p))
@@ -66,6 +70,39 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
     Ok((m, true))
 }
 
+/// Opens (or creates) the store bound to `model`; after a bootstrap, ingests the bootstrap takes.
+fn open_index(s: &Settings, bootstrapped: bool) -> Result<Index> {
+    let bytes = std::fs::read(&s.model.path)
+        .with_context(|| format!("reading model {}", s.model.path.display()))?;
+    let store = Store::open(&s.store.path, true)
+        .with_context(|| format!("opening store {}", s.store.path.display()))?;
+    let index = Index::bind(store, &bytes, None).with_context(|| {
+        format!(
+            "store {} with model {}",
+            s.store.path.display(),
+            s.model.path.display()
+        )
+    })?;
+    if bootstrapped && index.store().takes()?.is_empty() {
+        let files = formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?;
+        let ready = files
+            .par_iter()
+            .map(|p| {
+                let take = formats::load(p)?;
+                ingest::prepare(&index, &take, &p.display().to_string())
+                    .with_context(|| p.display().to_string())
+            })
+            .collect::<Result<Vec<_>>>()?;
+        for r in ready {
+            let done = ingest::commit(&index, r, false)?;
+            tracing::info!(name = %done.name, id = done.id, frames = done.frames, ratio = done.compression_ratio, "ingested");
+        }
+        index.store().flush()?;
+    }
+    index.preload()?;
+    Ok(index)
+}
+
 pub fn serve(args: ServeArgs) -> Result<()> {
     let s = load_settings(&args)?;
     init_tracing(&s.log.format, &s.log.level);
@@ -76,9 +113,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         )
     })?;
     http::check_exposure(&addr, &s).map_err(anyhow::Error::msg)?;
-    let (model, _bootstrapped) = load_or_bootstrap_model(&s)?;
+    // The index deserialises its own copy of the model (the one the store is bound to).
+    let (_, bootstrapped) = load_or_bootstrap_model(&s)?;
+    let index = open_index(&s, bootstrapped)?;
+    let first = index.store().takes()?.first().map_or(0, |(id, _)| *id);
     let state = AppState {
-        model: Arc::new(model),
+        index: Arc::new(index),
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
     };
@@ -98,6 +138,11 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         let mut out = std::io::stdout();
         let _ = writeln!(out, "mocapdb listening on http://{local}");
         let _ = writeln!(out, "try: curl http://{local}/v1/model");
+        let _ = writeln!(out, "     curl http://{local}/v1/takes");
+        let _ = writeln!(
+            out,
+            "     curl -X POST http://{local}/v1/search -H 'content-type: application/json' -d '{{\"take\": {first}, \"from\": 0, \"to\": 120}}'"
+        );
         let _ = out.flush();
         http::serve(listener, app, http::shutdown_signal()).await?;
         anyhow::Ok(())

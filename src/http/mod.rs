@@ -8,8 +8,9 @@ pub mod config;
 pub mod error;
 pub mod metrics;
 mod routes;
+mod takes;
 
-use crate::model::Model;
+use crate::search::Index;
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{header, HeaderValue, Method};
 use axum::middleware::{self, Next};
@@ -27,7 +28,8 @@ use tower_http::trace::TraceLayer;
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
-    pub model: Arc<Model>,
+    /// The store, its search index and the model it was built with.
+    pub index: Arc<Index>,
     pub metrics: Arc<metrics::Metrics>,
     /// Bearer tokens accepted on write endpoints; empty means writes are open.
     pub tokens: Arc<Vec<String>>,
@@ -41,6 +43,10 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/metrics", &["get"]),
     ("/v1/model", &["get"]),
     ("/v1/estimate", &["post"]),
+    ("/v1/takes", &["get", "post"]),
+    ("/v1/takes/{id}", &["get", "delete"]),
+    ("/v1/takes/{id}/frames", &["get"]),
+    ("/v1/search", &["post"]),
 ];
 
 fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
@@ -50,6 +56,10 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/metrics" => get(routes::metrics),
         "/v1/model" => get(routes::model),
         "/v1/estimate" => post(routes::estimate),
+        "/v1/takes" => get(takes::list).post(takes::ingest),
+        "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take),
+        "/v1/takes/{id}/frames" => get(takes::frames),
+        "/v1/search" => post(takes::search),
         other => unreachable!("route {other} is in ROUTES but has no handlers"),
     }
 }
@@ -63,6 +73,7 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
     let x_request_id = header::HeaderName::from_static("x-request-id");
     reads
         .fallback(routes::not_found)
+        .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(TimeoutLayer::with_status_code(

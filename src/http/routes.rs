@@ -15,23 +15,64 @@ pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "alive"}))
 }
 
-pub async fn readyz(State(state): State<AppState>) -> Json<serde_json::Value> {
-    Json(serde_json::json!({
+pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    let version = state.index.store().schema_version()?;
+    if version != Some(crate::store::SCHEMA_VERSION) {
+        return Err(ApiError::new(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            "not_ready",
+            format!(
+                "store schema version {version:?}, expected {}",
+                crate::store::SCHEMA_VERSION
+            ),
+        ));
+    }
+    Ok(Json(serde_json::json!({
         "status": "ready",
-        "model_leaves": state.model.tree.leaves.len(),
-    }))
+        "model_leaves": state.index.model.tree.leaves.len(),
+        "schema_version": crate::store::SCHEMA_VERSION,
+    })))
 }
 
-pub async fn metrics(State(state): State<AppState>) -> impl IntoResponse {
-    let gauges = [(
-        "mocapdb_model_leaves",
-        "Leaves of the loaded model.",
-        state.model.tree.leaves.len() as f64,
-    )];
-    (
+pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
+    let index = state.index.clone();
+    let stats = tokio::task::spawn_blocking(move || index.store().stats())
+        .await
+        .map_err(|e| ApiError::internal(e.to_string()))??;
+    let frames: u64 = state
+        .index
+        .store()
+        .takes()?
+        .iter()
+        .map(|(_, m)| m.frames as u64)
+        .sum();
+    let gauges = [
+        (
+            "mocapdb_model_leaves",
+            "Leaves of the loaded model.",
+            state.index.model.tree.leaves.len() as f64,
+        ),
+        ("mocapdb_takes", "Takes in the store.", stats.takes as f64),
+        (
+            "mocapdb_frames",
+            "Frames of the stored takes.",
+            frames as f64,
+        ),
+        (
+            "mocapdb_index_postings",
+            "n-gram postings in the index.",
+            stats.postings as f64,
+        ),
+        (
+            "mocapdb_store_disk_bytes",
+            "Bytes of the store on disk.",
+            stats.disk_bytes as f64,
+        ),
+    ];
+    Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
         state.metrics.render(&gauges),
-    )
+    ))
 }
 
 pub async fn not_found() -> ApiError {
@@ -39,7 +80,7 @@ pub async fn not_found() -> ApiError {
 }
 
 pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
-    let m = &state.model;
+    let m = &state.index.model;
     let frames: usize = m
         .trained_on
         .iter()
@@ -204,10 +245,11 @@ pub async fn estimate(
     body: Result<Json<FramesBody>, JsonRejection>,
 ) -> Result<Json<EstimateResponse>, ApiError> {
     let Json(body) = body.map_err(json_error)?;
-    let model = state.model.clone();
+    let index = state.index.clone();
     let resp = tokio::task::spawn_blocking(move || -> Result<EstimateResponse, ApiError> {
-        let take = take_from_frames(body, &model, "query")?;
-        let done = estimate::complete(&model, &take)?;
+        let model = &index.model;
+        let take = take_from_frames(body, model, "query")?;
+        let done = estimate::complete(model, &take)?;
         let m = model.labels.len();
         let mut undecided = Vec::new();
         let frames = (0..done.take.frames())

@@ -1,1 +1,744 @@
+//! k-nearest subsequence search over cluster transition signatures (§5.3).
+//!
+//! The principal type is [`Index`]: a [`Store`] with the model it was built with. A query (a
+//! take, a frame range of one, or frames of principal markers only) becomes per-frame leaves
+//! and then a signature per level exactly as an indexed take did ([`Index::leaves_of_take`],
+//! [`crate::signature`]). [`Index::search`] then, per level and edit-distance bound `e`:
+//! 1. takes candidate regions from the n-gram index with the q-gram count filter
+//!    ([`filter`]; it keeps every substring within `e`, and when its threshold is not positive
+//!    every take is verified instead);
+//! 2. verifies them by semi-global edit distance (Myers' bit-parallel algorithm, [`matcher`]),
+//!    one hit per cluster of end positions within `e`, its start found by a reverse DP;
+//! 3. ranks hits by edit distance (or, with [`Cost::Means`], by a weighted edit distance whose
+//!    substitution cost is the distance between the two clusters' mean poses), keeps at most
+//!    `per_take` per take, and returns the `k` best.
+//!
+//! Every substring within `e` is found, so the `k` best returned are the exact `k` nearest
+//! (by unit edit distance) whenever at least `k` lie within `e`; with `e = 0` they are exact
+//! matches. `e` starts at `m/16` (`m` the query's symbols; 0 under 16) and, while fewer than `k`
+//! are found, is doubled up to the cap (default `m/2`); then the next coarser level of the tree is tried, its hits ranked after the finer ones.
 
+pub mod bench;
+pub mod dtw;
+pub mod filter;
+pub mod matcher;
+
+use crate::model::artifact::{self, ArtifactError};
+use crate::model::{Model, ModelError};
+use crate::signature::{self, Level, Signature, SymbolMap};
+use crate::store::{IndexConfig, Store, StoreError, TakeId, TakeMeta};
+use crate::take::Take;
+use matcher::{Pattern, SubstitutionCost};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::ops::Range;
+use std::sync::{Arc, RwLock};
+
+#[derive(Debug, thiserror::Error)]
+pub enum SearchError {
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    #[error("the model stored in the index: {0}")]
+    Artifact(#[from] ArtifactError),
+    #[error("query frames {from}..{to} are outside the take's {frames} frames")]
+    Range {
+        from: usize,
+        to: usize,
+        frames: usize,
+    },
+    #[error("level {0} is not indexed")]
+    Level(usize),
+}
+
+pub type Result<T> = std::result::Result<T, SearchError>;
+
+/// How hits are ranked among those within the edit-distance bound.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Cost {
+    /// Unit edit distance; ties in take-id order.
+    Unit,
+    /// Unit edit distance, ties broken by the weighted distance of [`Cost::Means`].
+    UnitThenMeans { scale_mm: f32 },
+    /// Weighted edit distance: indels cost 1, substituting cluster `a` by `b` costs
+    /// `min(1, d(a, b) / scale_mm)`, `d` the RMS per-marker distance of their mean poses.
+    Means { scale_mm: f32 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct SearchParams {
+    pub k: usize,
+    /// Largest edit distance accepted; default half the query's signature length (rounded down).
+    pub max_distance: Option<u32>,
+    /// Index into the configuration's levels to start at (0: the finest).
+    pub level: usize,
+    /// Widen `e` (and then the level) while fewer than `k` hits are found.
+    pub widen: bool,
+    /// Hits kept per take (0: no limit).
+    pub per_take: usize,
+    pub cost: Cost,
+    /// Among hits of equal edit distance, prefer those whose durations fit the query's.
+    pub durations: bool,
+}
+
+impl Default for SearchParams {
+    fn default() -> Self {
+        SearchParams {
+            k: 5,
+            max_distance: None,
+            level: 0,
+            widen: true,
+            per_take: 1,
+            cost: Cost::UnitThenMeans { scale_mm: 30.0 },
+            durations: true,
+        }
+    }
+}
+
+/// One matching subsequence.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Hit {
+    pub take: TakeId,
+    pub name: String,
+    /// Frames of the take the match covers.
+    pub frames: Range<u32>,
+    /// Symbols (runs) of the take's signature the match covers.
+    pub runs: Range<u32>,
+    /// Unit edit distance between the query's signature and the match.
+    pub distance: u32,
+    /// The weighted distance under [`Cost::Means`] / [`Cost::UnitThenMeans`], else `distance`.
+    pub cost: f32,
+    /// How far the match's durations are from the query's beyond a 1.25x speed change
+    /// (`|ln ratio| - ln 1.25`, at least 0); ranks hits of equal distance when
+    /// [`SearchParams::durations`] is set.
+    pub duration_penalty: f32,
+    pub level: String,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SearchStats {
+    /// Symbols of the query's signature at the finest level tried.
+    pub query_symbols: usize,
+    /// `(level, e)` pairs searched, in order.
+    pub rounds: Vec<(String, u32)>,
+    pub postings: usize,
+    pub regions: usize,
+    pub verified_symbols: usize,
+    /// Some round found every take a candidate (the filter threshold was not positive).
+    pub full_scan: bool,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct SearchResult {
+    pub hits: Vec<Hit>,
+    pub stats: SearchStats,
+}
+
+/// One level's inverted index in memory: n-gram to `(take, position)` postings.
+type PostingLists = HashMap<Vec<u32>, Vec<(TakeId, u32)>>;
+
+/// A take classified and turned into signatures, ready to store.
+pub struct Prepared {
+    pub meta: TakeMeta,
+    pub signatures: Vec<Signature>,
+}
+
+struct Cached {
+    sig: Signature,
+    symbols: Vec<u32>,
+}
+
+/// A store opened for indexing and search, with its model.
+pub struct Index {
+    store: Store,
+    pub model: Model,
+    pub config: IndexConfig,
+    maps: Vec<SymbolMap>,
+    /// Substitution costs per (level, scale in mm as f32 bits), made on first use.
+    costs: RwLock<HashMap<(usize, u32), Arc<SubstitutionCost>>>,
+    cache: RwLock<HashMap<(TakeId, usize), Arc<Cached>>>,
+    names: RwLock<HashMap<TakeId, String>>,
+    /// The inverted index in memory, per level, once [`Index::preload`] has run.
+    postings: RwLock<Option<Vec<PostingLists>>>,
+}
+
+impl Index {
+    /// Binds `store` to a model (the model file's bytes) and configuration, or checks that it
+    /// already is bound to the same; see [`Store::bind`].
+    pub fn bind(store: Store, model_bytes: &[u8], config: Option<&IndexConfig>) -> Result<Index> {
+        let model = artifact::from_bytes(model_bytes)?;
+        let config = store.bind(model_bytes, config)?;
+        Ok(Index::with(store, model, config))
+    }
+
+    /// Opens a bound store with the model it holds.
+    pub fn open(store: Store) -> Result<Index> {
+        let bytes = store.model_bytes()?.ok_or(StoreError::Unbound)?;
+        let model = artifact::from_bytes(&bytes)?;
+        let config = store.config()?.ok_or(StoreError::Unbound)?;
+        Ok(Index::with(store, model, config))
+    }
+
+    fn with(store: Store, model: Model, config: IndexConfig) -> Index {
+        let maps: Vec<SymbolMap> = config
+            .levels
+            .iter()
+            .map(|&l| SymbolMap::new(&model.tree, l))
+            .collect();
+        Index {
+            store,
+            model,
+            config,
+            maps,
+            costs: Default::default(),
+            cache: Default::default(),
+            names: Default::default(),
+            postings: Default::default(),
+        }
+    }
+
+    /// The mean-distance substitution costs of level `li` at `scale_mm`.
+    pub fn substitution_cost(&self, li: usize, scale_mm: f32) -> Arc<SubstitutionCost> {
+        let key = (li, scale_mm.to_bits());
+        if let Some(c) = self.costs.read().expect("costs").get(&key) {
+            return c.clone();
+        }
+        let c = Arc::new(SubstitutionCost::new(
+            self.maps[li].symbol_means(&self.model.tree),
+            scale_mm,
+        ));
+        self.costs.write().expect("costs").insert(key, c.clone());
+        c
+    }
+
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    pub fn levels(&self) -> &[Level] {
+        &self.config.levels
+    }
+
+    /// Per-frame leaves of `take` (or of its frames `range`), classified from its principal
+    /// markers with the index's hysteresis. Markers the take lacks count as missing, so a take
+    /// of the principal (and root) markers only is a valid query.
+    pub fn leaves_of_take(
+        &self,
+        take: &Take,
+        range: Option<Range<usize>>,
+    ) -> Result<Vec<Option<u32>>> {
+        let padded = pad_to_model(&self.model, take);
+        let nt = self.model.normalise_take(&padded)?;
+        let leaves = signature::classify(&self.model, &nt, &self.config.signature);
+        match range {
+            None => Ok(leaves),
+            Some(r) if r.start <= r.end && r.end <= leaves.len() => Ok(leaves[r].to_vec()),
+            Some(r) => Err(SearchError::Range {
+                from: r.start,
+                to: r.end,
+                frames: leaves.len(),
+            }),
+        }
+    }
+
+    /// Per-frame leaves of frames of principal features (`frames × principal features`,
+    /// normalised as the model's `principal_of` gives them).
+    pub fn leaves_of_principal(&self, rows: &[f32]) -> Vec<Option<u32>> {
+        signature::classify_principal(&self.model, rows, &self.config.signature)
+    }
+
+    /// The signature of per-frame leaves at each indexed level.
+    pub fn signatures(&self, leaves: &[Option<u32>]) -> Vec<Signature> {
+        self.maps
+            .iter()
+            .map(|m| Signature::of_level(leaves, m, &self.config.signature))
+            .collect()
+    }
+
+    /// Classifies and stores a take; durable when this returns (see [`Store::put_take`]).
+    pub fn add_take(
+        &self,
+        take: &Take,
+        source: &str,
+        frames_blob: Option<Vec<u8>>,
+    ) -> Result<TakeId> {
+        self.add_take_inner(take, source, frames_blob, true)
+    }
+
+    /// As [`Index::add_take`] but without the flush: call [`Store::flush`] after a bulk load.
+    pub fn add_take_unflushed(
+        &self,
+        take: &Take,
+        source: &str,
+        frames_blob: Option<Vec<u8>>,
+    ) -> Result<TakeId> {
+        self.add_take_inner(take, source, frames_blob, false)
+    }
+
+    fn add_take_inner(
+        &self,
+        take: &Take,
+        source: &str,
+        frames_blob: Option<Vec<u8>>,
+        flush: bool,
+    ) -> Result<TakeId> {
+        let p = self.prepare(take, source)?;
+        self.put_prepared(p, frames_blob, flush)
+    }
+
+    /// Classifies a take and builds its signatures (no I/O; can run in parallel).
+    pub fn prepare(&self, take: &Take, source: &str) -> Result<Prepared> {
+        let leaves = self.leaves_of_take(take, None)?;
+        let signatures = self.signatures(&leaves);
+        Ok(Prepared {
+            meta: TakeMeta {
+                name: take.name.clone(),
+                source: source.to_string(),
+                fps: take.fps,
+                frames: leaves.len() as u32,
+                classified_frames: leaves.iter().filter(|l| l.is_some()).count() as u32,
+            },
+            signatures,
+        })
+    }
+
+    /// Stores a prepared take (atomically; durable when `flush`).
+    pub fn put_prepared(
+        &self,
+        p: Prepared,
+        frames_blob: Option<Vec<u8>>,
+        flush: bool,
+    ) -> Result<TakeId> {
+        let replaced = self.store.take_id(&p.meta.name)?;
+        let id = if flush {
+            self.store.put_take(&p.meta, &p.signatures, frames_blob)?
+        } else {
+            self.store
+                .put_take_unflushed(&p.meta, &p.signatures, frames_blob)?
+        };
+        if let Some(old) = replaced {
+            self.forget(old);
+        }
+        // Keep a preloaded in-memory index in step with the store.
+        if let Some(lists) = self.postings.write().expect("postings").as_mut() {
+            let q = self.config.q as usize;
+            let mut cache = self.cache.write().expect("cache");
+            for (li, sig) in p.signatures.iter().enumerate() {
+                let symbols = sig.symbols();
+                for (pos, g) in crate::store::grams(&symbols, q) {
+                    let list = lists[li].entry(g.to_vec()).or_default();
+                    let at = list.partition_point(|&x| x < (id, pos));
+                    list.insert(at, (id, pos));
+                }
+                cache.insert(
+                    (id, li),
+                    Arc::new(Cached {
+                        sig: sig.clone(),
+                        symbols,
+                    }),
+                );
+            }
+        }
+        self.names.write().expect("names").insert(id, p.meta.name);
+        Ok(id)
+    }
+
+    /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
+    pub fn forget(&self, id: TakeId) {
+        self.names.write().expect("names").remove(&id);
+        self.cache
+            .write()
+            .expect("cache")
+            .retain(|&(t, _), _| t != id);
+        if let Some(lists) = self.postings.write().expect("postings").as_mut() {
+            for map in lists.iter_mut() {
+                map.retain(|_, list| {
+                    list.retain(|&(t, _)| t != id);
+                    !list.is_empty()
+                });
+            }
+        }
+    }
+
+    /// Loads every signature and the inverted index into memory (a few bytes per run and per
+    /// posting); searches then read no storage. Takes added later are not in the in-memory
+    /// postings: preload again after adding.
+    pub fn preload(&self) -> Result<()> {
+        let q = self.config.q as usize;
+        let mut lists = Vec::new();
+        for (li, &level) in self.config.levels.iter().enumerate() {
+            let all = self.store.all_signatures(level)?;
+            let mut cache = self.cache.write().expect("cache");
+            let mut map: HashMap<Vec<u32>, Vec<(TakeId, u32)>> = HashMap::new();
+            for (id, sig) in all {
+                let symbols = sig.symbols();
+                for (pos, g) in crate::store::grams(&symbols, q) {
+                    map.entry(g.to_vec()).or_default().push((id, pos));
+                }
+                cache.insert((id, li), Arc::new(Cached { sig, symbols }));
+            }
+            for v in map.values_mut() {
+                v.sort_unstable();
+            }
+            lists.push(map);
+        }
+        *self.postings.write().expect("postings") = Some(lists);
+        let mut names = self.names.write().expect("names");
+        for (id, meta) in self.store.takes()? {
+            names.insert(id, meta.name);
+        }
+        Ok(())
+    }
+
+    fn cached(&self, id: TakeId, li: usize) -> Result<Option<Arc<Cached>>> {
+        if let Some(c) = self.cache.read().expect("cache").get(&(id, li)) {
+            return Ok(Some(c.clone()));
+        }
+        let Some(sig) = self.store.signature(id, self.config.levels[li])? else {
+            return Ok(None);
+        };
+        let symbols = sig.symbols();
+        let c = Arc::new(Cached { sig, symbols });
+        self.cache
+            .write()
+            .expect("cache")
+            .insert((id, li), c.clone());
+        Ok(Some(c))
+    }
+
+    /// The name of a take.
+    pub fn name(&self, id: TakeId) -> Result<String> {
+        if let Some(n) = self.names.read().expect("names").get(&id) {
+            return Ok(n.clone());
+        }
+        let n = self.store.take(id)?.map(|m| m.name).unwrap_or_default();
+        self.names.write().expect("names").insert(id, n.clone());
+        Ok(n)
+    }
+
+    /// The `k` nearest subsequences to a query given as per-frame leaves.
+    pub fn search(&self, leaves: &[Option<u32>], params: &SearchParams) -> Result<SearchResult> {
+        let sigs = self.signatures(leaves);
+        self.search_signatures(&sigs, params)
+    }
+
+    /// The `k` nearest subsequences to a query given as one signature per indexed level.
+    pub fn search_signatures(
+        &self,
+        sigs: &[Signature],
+        params: &SearchParams,
+    ) -> Result<SearchResult> {
+        if params.level >= self.config.levels.len() {
+            return Err(SearchError::Level(params.level));
+        }
+        let mut result = SearchResult::default();
+        result.stats.query_symbols = sigs[params.level].len();
+        let last_level = if params.widen {
+            self.config.levels.len()
+        } else {
+            params.level + 1
+        };
+        #[allow(clippy::needless_range_loop)]
+        for li in params.level..last_level {
+            let symbols = sigs[li].symbols();
+            let m = symbols.len() as u32;
+            if m == 0 {
+                continue;
+            }
+            let cap = params.max_distance.unwrap_or(m / 2);
+            let schedule: Vec<u32> = if params.widen {
+                // From m/16 (0 for queries under 16 symbols), doubling up to the cap.
+                let mut e = (m / 16).min(cap);
+                let mut s = vec![e];
+                e = (2 * e).max(1);
+                while e < cap {
+                    s.push(e);
+                    e *= 2;
+                }
+                s.push(cap);
+                s.dedup();
+                s
+            } else {
+                vec![cap]
+            };
+            let mut ranked = Vec::new();
+            let q = self.config.q as usize;
+            // The q-gram hits of the query, collected once for all the rounds of this level.
+            let qhits = self.hits(li, &symbols)?;
+            result.stats.postings += qhits.postings;
+            for &e in &schedule {
+                // Past the filter's reach every take is verified anyway: go straight to the cap.
+                let e = if filter::threshold(&symbols, q, e).is_none() {
+                    cap
+                } else {
+                    e
+                };
+                let hits =
+                    self.search_level(li, &sigs[li], e, params, &qhits, &mut result.stats)?;
+                ranked = select(hits, &result.hits, params);
+                if result.hits.len() + ranked.len() >= params.k || e == cap {
+                    break;
+                }
+            }
+            result.hits.extend(ranked);
+            if result.hits.len() >= params.k {
+                break;
+            }
+        }
+        result.hits.truncate(params.k);
+        for h in &mut result.hits {
+            h.name = self.name(h.take)?;
+        }
+        Ok(result)
+    }
+
+    /// The q-gram hits of `query` at level `li`, from the in-memory postings when preloaded.
+    fn hits(&self, li: usize, query: &[u32]) -> Result<filter::Hits> {
+        let level = self.config.levels[li];
+        let q = self.config.q as usize;
+        let memory = self.postings.read().expect("postings");
+        Ok(filter::Hits::collect_with(query, q, |g, sink| {
+            match memory.as_ref() {
+                Some(lists) => {
+                    for &(take, j) in lists[li].get(g).map_or(&[][..], |v| v.as_slice()) {
+                        sink(take, j);
+                    }
+                }
+                None => {
+                    for (take, j) in self.store.postings(level, g)? {
+                        sink(take, j);
+                    }
+                }
+            }
+            Ok::<_, StoreError>(())
+        })?)
+    }
+
+    /// The hits within `e` at level `li`, ranked: every one that can be among the k best (of a
+    /// very large group tied on distance, a bounded number).
+    #[allow(clippy::too_many_arguments)]
+    fn search_level(
+        &self,
+        li: usize,
+        qsig: &Signature,
+        e: u32,
+        params: &SearchParams,
+        qhits: &filter::Hits,
+        stats: &mut SearchStats,
+    ) -> Result<Vec<Hit>> {
+        let level = self.config.levels[li];
+        let cost = params.cost;
+        let qsymbols = qsig.symbols();
+        let query = qsymbols.as_slice();
+        stats.rounds.push((level.to_string(), e));
+        let regions = qhits.regions(e);
+        let regions: Vec<(TakeId, Range<usize>)> = match regions {
+            Some(r) => r,
+            None => {
+                stats.full_scan = true;
+                let preloaded = self.postings.read().expect("postings").is_some();
+                let mut ids: Vec<TakeId> = if preloaded {
+                    self.names.read().expect("names").keys().copied().collect()
+                } else {
+                    self.store.takes()?.into_iter().map(|(id, _)| id).collect()
+                };
+                ids.sort_unstable();
+                ids.into_iter().map(|id| (id, 0..usize::MAX)).collect()
+            }
+        };
+        stats.regions += regions.len();
+        let pattern = Pattern::new(query);
+        let sub = match cost {
+            Cost::Unit => None,
+            Cost::Means { scale_mm } | Cost::UnitThenMeans { scale_mm } => {
+                Some(self.substitution_cost(li, scale_mm))
+            }
+        };
+        let mut hits = Vec::new();
+        let mut clusters: Vec<(usize, u32)> = Vec::new();
+        let mut found: Vec<(u32, TakeId, usize, Arc<Cached>)> = Vec::new();
+        for (take, range) in regions {
+            let Some(c) = self.cached(take, li)? else {
+                continue;
+            };
+            let n = c.symbols.len();
+            let r = range.start.min(n)..range.end.min(n);
+            if r.is_empty() {
+                continue;
+            }
+            stats.verified_symbols += r.len();
+            let ends = pattern.ends_within(&c.symbols[r.clone()], e);
+            // One hit per cluster of consecutive end positions: its least distance, first.
+            clusters.clear();
+            let mut i = 0;
+            while i < ends.len() {
+                let mut j = i;
+                let mut best = ends[i];
+                while j + 1 < ends.len() && ends[j + 1].0 == ends[j].0 + 1 {
+                    j += 1;
+                    if ends[j].1 < best.1 {
+                        best = ends[j];
+                    }
+                }
+                clusters.push((r.start + best.0, best.1));
+                i = j + 1;
+            }
+            // With a per-take limit only a take's best few clusters can be returned.
+            if params.per_take > 0 && clusters.len() > params.per_take + 2 {
+                clusters.sort_by_key(|&(end, d)| (d, end));
+                clusters.truncate(params.per_take + 2);
+            }
+            found.extend(clusters.iter().map(|&(end, d)| (d, take, end, c.clone())));
+        }
+        // Expand (start, frames, durations) only the clusters that can make the k best: all
+        // of distance below that of the `keep`-th, and of that distance a bounded number (they
+        // tie on distance; the cap only limits the tie-breaking among very many).
+        found.sort_by_key(|f| (f.0, f.1, f.2));
+        let keep = 8 * params.k.max(1) * params.per_take.max(1);
+        if found.len() > keep {
+            let boundary = found[keep - 1].0;
+            let below = found.partition_point(|f| f.0 < boundary);
+            let upto = found.partition_point(|f| f.0 <= boundary);
+            found.truncate(upto.min(below.max(keep) + 4 * keep));
+        }
+        for (d, take, end, c) in found {
+            let (start, ds) = matcher::best_start(query, &c.symbols, end);
+            let d = ds.min(d);
+            hits.push(Hit {
+                take,
+                name: String::new(),
+                frames: c.sig.frame_range(start..end),
+                runs: start as u32..end as u32,
+                distance: d,
+                cost: d as f32,
+                level: level.to_string(),
+                duration_penalty: duration_penalty(qsig, &c.sig, start..end),
+            });
+        }
+        let dur = |h: &Hit| {
+            if params.durations {
+                h.duration_penalty
+            } else {
+                0.0
+            }
+        };
+        let order = |a: &Hit, b: &Hit| (a.take, a.runs.start).cmp(&(b.take, b.runs.start));
+        let unit = |a: &Hit, b: &Hit| a.distance.cmp(&b.distance).then(dur(a).total_cmp(&dur(b)));
+        hits.sort_by(|a, b| unit(a, b).then(order(a, b)));
+        if let Some(sc) = &sub {
+            // The weighted distance, for the hits where it can matter: all of them when it
+            // ranks (it can reorder any two), else the leading ones tied with a neighbour.
+            let upto = match cost {
+                Cost::Means { .. } => hits.len(),
+                _ => hits.len().min(8 * params.k.max(1) * params.per_take.max(1)),
+            };
+            let tied: Vec<bool> = (0..upto)
+                .map(|i| {
+                    let same = |j: usize| unit(&hits[i], &hits[j]).is_eq();
+                    matches!(cost, Cost::Means { .. })
+                        || (i > 0 && same(i - 1))
+                        || (i + 1 < hits.len() && same(i + 1))
+                })
+                .collect();
+            let mut memo = HashMap::new();
+            for (h, _) in hits[..upto].iter_mut().zip(&tied).filter(|(_, &t)| t) {
+                let c = self.cached(h.take, li)?.expect("cached above");
+                let lo = (h.runs.start as usize).saturating_sub(e as usize);
+                let hi = (h.runs.end as usize + e as usize).min(c.symbols.len());
+                h.cost =
+                    matcher::weighted_semi_global_memo(query, &c.symbols[lo..hi], sc, &mut memo).0;
+            }
+            match cost {
+                Cost::Means { .. } => hits
+                    .sort_by(|a, b| a.cost.total_cmp(&b.cost).then(unit(a, b)).then(order(a, b))),
+                _ => hits[..upto]
+                    .sort_by(|a, b| unit(a, b).then(a.cost.total_cmp(&b.cost)).then(order(a, b))),
+            }
+        }
+        Ok(hits)
+    }
+}
+
+/// How far the durations of the match (runs `runs` of `db`) are from the query's, beyond a
+/// 1.25x speed change. The query's first and last runs are cut by its window, so with three or
+/// more runs on both sides the interior runs are compared (frames of the query's runs
+/// `1..m-1` against the match's); otherwise the query must fit in the match: only a query
+/// longer than 1.25 times the match is penalised.
+pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f32 {
+    let tol = 1.25f32.ln();
+    let m = q.runs.len();
+    if m == 0 || runs.is_empty() {
+        return 0.0;
+    }
+    let span = |s: &Signature, r: Range<usize>| -> f32 {
+        s.runs[r]
+            .iter()
+            .map(|x| x.len() as f32)
+            .sum::<f32>()
+            .max(1.0)
+    };
+    if m >= 3 && runs.len() >= 3 {
+        let ratio = span(q, 1..m - 1) / span(db, runs.start + 1..runs.end - 1);
+        (ratio.ln().abs() - tol).max(0.0)
+    } else {
+        let ratio = span(q, 0..m) / span(db, runs);
+        (ratio.ln() - tol).max(0.0)
+    }
+}
+
+/// Ranked `hits` less those over frames an earlier (finer-level) hit already covers, at most
+/// `per_take` per take counting the earlier ones.
+fn select(hits: Vec<Hit>, earlier: &[Hit], params: &SearchParams) -> Vec<Hit> {
+    let mut per: HashMap<TakeId, usize> = HashMap::new();
+    for h in earlier {
+        *per.entry(h.take).or_default() += 1;
+    }
+    let mut out: Vec<Hit> = Vec::new();
+    for h in hits {
+        if out.len() + earlier.len() >= params.k {
+            break;
+        }
+        let overlaps = earlier.iter().chain(&out).any(|o| {
+            o.take == h.take && o.frames.start < h.frames.end && h.frames.start < o.frames.end
+        });
+        let n = per.entry(h.take).or_default();
+        if overlaps || (params.per_take > 0 && *n >= params.per_take) {
+            continue;
+        }
+        *n += 1;
+        out.push(h);
+    }
+    out
+}
+
+/// The take with every model marker it lacks added as missing, so the model can normalise it.
+pub fn pad_to_model(model: &Model, take: &Take) -> Take {
+    let lacking: Vec<&String> = model
+        .labels
+        .iter()
+        .filter(|l| take.point_index(l).is_none())
+        .collect();
+    if lacking.is_empty() {
+        return take.clone();
+    }
+    let (n, p) = (take.frames(), take.points());
+    let q = p + lacking.len();
+    let mut positions_mm = Vec::with_capacity(n * q * 3);
+    let mut missing = Vec::with_capacity(n * q);
+    for f in 0..n {
+        positions_mm.extend_from_slice(&take.positions_mm[f * p * 3..(f + 1) * p * 3]);
+        positions_mm.extend(std::iter::repeat_n(f32::NAN, lacking.len() * 3));
+        missing.extend_from_slice(&take.missing[f * p..(f + 1) * p]);
+        missing.extend(std::iter::repeat_n(true, lacking.len()));
+    }
+    let mut labels = take.labels.clone();
+    labels.extend(lacking.into_iter().cloned());
+    Take {
+        name: take.name.clone(),
+        fps: take.fps,
+        labels,
+        positions_mm,
+        missing,
+    }
+}

@@ -2,7 +2,9 @@
 
 use mocapdb::formats;
 use mocapdb::http::{self, AppState};
-use mocapdb::model::{self, Model, NoProgress, TrainConfig, TrainingSet};
+use mocapdb::model::{self, artifact, Model, NoProgress, TrainConfig, TrainingSet};
+use mocapdb::search::Index;
+use mocapdb::store::Store;
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
@@ -36,11 +38,16 @@ pub fn model() -> Arc<Model> {
 pub struct TestApp {
     pub base: String,
     pub client: reqwest::Client,
+    pub dir: std::sync::Arc<tempfile::TempDir>,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
 
 pub struct Options {
     pub body_limit_bytes: usize,
     pub tokens: Vec<String>,
+    /// Reuse this store folder (a restart); default: a fresh one.
+    pub dir: Option<std::sync::Arc<tempfile::TempDir>>,
 }
 
 impl Default for Options {
@@ -48,23 +55,49 @@ impl Default for Options {
         Options {
             body_limit_bytes: 64 << 20,
             tokens: Vec::new(),
+            dir: None,
         }
     }
 }
 
 pub async fn spawn_app(opts: Options) -> TestApp {
+    let dir = opts
+        .dir
+        .unwrap_or_else(|| std::sync::Arc::new(tempfile::tempdir().unwrap()));
+    let store = Store::open(&dir.path().join("store"), true).unwrap();
+    let index = Index::bind(store, &artifact::to_bytes(&model()), None).unwrap();
+    index.preload().unwrap();
     let state = AppState {
-        model: model(),
+        index: Arc::new(index),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
     };
     let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
-    tokio::spawn(http::serve(listener, app, std::future::pending()));
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(http::serve(listener, app, async {
+        let _ = rx.await;
+    }));
     TestApp {
         base: format!("http://{addr}"),
         client: reqwest::Client::new(),
+        dir,
+        stop: Some(tx),
+        server: Some(server),
+    }
+}
+
+impl TestApp {
+    /// Stops the server gracefully and waits until it (and its store) is closed.
+    pub async fn stop(mut self) -> std::sync::Arc<tempfile::TempDir> {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        if let Some(h) = self.server.take() {
+            h.await.unwrap().unwrap();
+        }
+        self.dir.clone()
     }
 }
 

@@ -4,3 +4,4 @@
 mod estimate;
 mod helpers;
 mod spec;
+mod takes;

@@ -74,6 +74,7 @@ fn the_routers_routes_are_the_specs_paths() {
             ops.as_object()
                 .unwrap()
                 .keys()
+                .filter(|k| ["get", "post", "put", "delete", "patch"].contains(&k.as_str()))
                 .map(move |m| (p.clone(), m.clone()))
         })
         .collect();

@@ -1,0 +1,109 @@
+#!/usr/bin/env python3
+"""Compression ratio and estimation error against the tolerance ε and the leaf dimension d.
+
+Trains on the BVH walks and runs of subjects 07, 08, 35 with every 5th take (by name) held out,
+then runs `mocapdb eval` on the held-out takes (estimation, compression of unseen takes) and on
+the training takes (compression with their own model). Writes docs/sweep.md (a table) and
+docs/sweep.svg (a plot). Needs ../shared/data and a release build (the script builds it).
+
+Usage: scripts/sweep.py [--eps 5,10,20,40] [--dims 4,6,8]
+"""
+import argparse, glob, json, os, subprocess, tempfile
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+BIN = os.path.join(ROOT, "target/release/mocapdb")
+SHARED = os.path.join(ROOT, "../shared/data/cmu")
+
+
+def run(*args):
+    out = subprocess.run([BIN, *args, "--json"], check=True, capture_output=True, text=True)
+    return json.loads(out.stdout)
+
+
+def svg(rows, dims, path):
+    """Two panels side by side: y = value, x = ε (log-spaced positions), one line per d."""
+    W, H, P = 900, 380, 60
+    panels = [("compression ratio, unseen takes (stream vs raw f32)", "ratio_heldout"),
+              ("estimation RMS from principal markers, unseen takes (mm)", "estimate_rms_mm")]
+    eps = sorted({r["eps"] for r in rows})
+    colors = ["#1b9e77", "#d95f02", "#7570b3", "#e7298a", "#66a61e"]
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{W}" height="{H}" font-family="sans-serif" font-size="12">',
+             f'<rect width="{W}" height="{H}" fill="white"/>']
+    pw = (W - 3 * P) / 2
+    for k, (title, key) in enumerate(panels):
+        x0 = P + k * (pw + P)
+        vals = [r[key] for r in rows if r.get(key) is not None]
+        if not vals:
+            continue
+        lo, hi = 0.0, max(vals) * 1.1
+        X = lambda e: x0 + pw * eps.index(e) / max(1, len(eps) - 1)
+        Y = lambda v: H - P - (H - 2 * P) * (v - lo) / (hi - lo or 1)
+        parts.append(f'<text x="{x0}" y="{P - 25}" font-weight="bold">{title}</text>')
+        parts.append(f'<line x1="{x0}" y1="{H-P}" x2="{x0+pw}" y2="{H-P}" stroke="black"/>')
+        parts.append(f'<line x1="{x0}" y1="{P}" x2="{x0}" y2="{H-P}" stroke="black"/>')
+        for e in eps:
+            parts.append(f'<text x="{X(e)}" y="{H-P+18}" text-anchor="middle">{e:g}</text>')
+        parts.append(f'<text x="{x0+pw/2}" y="{H-P+36}" text-anchor="middle">ε (mm)</text>')
+        for t in range(5):
+            v = lo + (hi - lo) * t / 4
+            parts.append(f'<text x="{x0-6}" y="{Y(v)+4}" text-anchor="end">{v:.1f}</text>')
+            parts.append(f'<line x1="{x0}" y1="{Y(v)}" x2="{x0+pw}" y2="{Y(v)}" stroke="#ddd"/>')
+        for i, d in enumerate(dims):
+            pts = [(X(r["eps"]), Y(r[key])) for r in rows if r["dim"] == d and r.get(key) is not None]
+            c = colors[i % len(colors)]
+            parts.append('<polyline fill="none" stroke="%s" stroke-width="2" points="%s"/>'
+                         % (c, " ".join(f"{x:.1f},{y:.1f}" for x, y in pts)))
+            for x, y in pts:
+                parts.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3" fill="{c}"/>')
+            parts.append(f'<text x="{x0+pw-40}" y="{P+16*i}" fill="{c}">d = {d}</text>')
+    parts.append("</svg>")
+    open(path, "w").write("\n".join(parts))
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--eps", default="5,10,20,40")
+    ap.add_argument("--dims", default="4,6,8")
+    a = ap.parse_args()
+    eps = [float(x) for x in a.eps.split(",")]
+    dims = [int(x) for x in a.dims.split(",")]
+    subprocess.run(["cargo", "build", "--release", "--quiet"], cwd=ROOT, check=True)
+    takes = sorted(glob.glob(f"{SHARED}/bvh/0[78]/*.bvh") + glob.glob(f"{SHARED}/bvh/35/*.bvh"))
+    held = takes[2::5]
+    train = [t for t in takes if t not in held]
+    tmp = tempfile.mkdtemp()
+    rows = []
+    for d in dims:
+        for e in eps:
+            model = f"{tmp}/m.bin"
+            r = run("train", "--input", *train, "--out", model, "--tolerance-mm", str(e), "--dim", str(d))
+            ho = run("eval", "--model", model, "--input", *held)
+            tr = run("eval", "--model", model, "--input", *train)
+            row = {"eps": e, "dim": d, "leaves": r["leaves"],
+                   "estimate_rms_mm": ho["estimate"]["rms_mm"],
+                   "global_rms_mm": ho["estimate"]["baseline_global_linear_rms_mm"]}
+            for name, ev in (("heldout", ho), ("train", tr)):
+                c = ev.get("compression")
+                if c:
+                    row[f"ratio_{name}"] = c["ratio"]
+                    row[f"ratio_with_model_{name}"] = c["ratio_with_model"]
+                    row[f"max_frame_rms_mm_{name}"] = c["max_frame_rms_mm"]
+                    row[f"baseline_{name}"] = c["baseline_quantized_delta_zstd_ratio"]
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    os.makedirs(f"{ROOT}/docs", exist_ok=True)
+    with open(f"{ROOT}/docs/sweep.md", "w") as f:
+        f.write("Generated by `scripts/sweep.py`: BVH walks/runs of subjects 07, 08, 35; every 5th take held out.\n\n")
+        f.write("| ε mm | d | leaves | estimate RMS mm (unseen) | global map mm | ratio unseen | ratio training | "
+                "ratio training incl. model | max frame RMS mm | quantised-delta-zstd ratio |\n")
+        f.write("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |\n")
+        g = lambda r, k, fmt="{:.1f}": fmt.format(r[k]) if k in r else "-"
+        for r in rows:
+            f.write(f"| {r['eps']:g} | {r['dim']} | {r['leaves']} | {r['estimate_rms_mm']:.2f} | {r['global_rms_mm']:.2f} | "
+                    f"{g(r, 'ratio_heldout')} | {g(r, 'ratio_train')} | {g(r, 'ratio_with_model_train', '{:.2f}')} | "
+                    f"{g(r, 'max_frame_rms_mm_heldout', '{:.2f}')} | {g(r, 'baseline_heldout')} |\n")
+    svg(rows, dims, f"{ROOT}/docs/sweep.svg")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,449 @@
+//! Take endpoints (ingest, list, fetch, frames, delete) and search.
+
+use super::error::ApiError;
+use super::routes::{json_error, take_from_frames, FramesBody};
+use super::AppState;
+use crate::codec;
+use crate::formats;
+use crate::ingest::{IngestError, Ingested};
+use crate::search::{SearchError, SearchParams};
+use crate::store::{StoreError, TakeId, TakeMeta};
+use crate::take::Take;
+use axum::body::Bytes;
+use axum::extract::{Path, Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+
+impl From<StoreError> for ApiError {
+    fn from(e: StoreError) -> Self {
+        ApiError::internal(e.to_string())
+    }
+}
+
+impl From<SearchError> for ApiError {
+    fn from(e: SearchError) -> Self {
+        match e {
+            SearchError::Model(m) => m.into(),
+            SearchError::Range { .. } | SearchError::Level(_) => {
+                ApiError::unprocessable("invalid_range", e.to_string())
+            }
+            SearchError::Store(s) => s.into(),
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
+impl From<IngestError> for ApiError {
+    fn from(e: IngestError) -> Self {
+        match e {
+            IngestError::Search(s) => s.into(),
+            IngestError::Codec(c) => c.into(),
+        }
+    }
+}
+
+impl From<codec::CodecError> for ApiError {
+    fn from(e: codec::CodecError) -> Self {
+        match e {
+            codec::CodecError::MissingMarkers { .. } => {
+                ApiError::unprocessable("missing_markers", e.to_string())
+            }
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
+async fn blocking<T: Send + 'static>(
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    tokio::task::spawn_blocking(f)
+        .await
+        .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?
+}
+
+#[derive(Debug, Deserialize)]
+pub struct IngestQuery {
+    /// Take name (default: `take-<n>` for JSON, or the `name` field).
+    pub name: Option<String>,
+    /// `c3d`, `bvh` or `json`; default from the content type, then from the bytes.
+    pub format: Option<String>,
+    /// Replace an existing take of the same name instead of answering 409.
+    #[serde(default)]
+    pub replace: bool,
+}
+
+#[derive(Debug, Serialize)]
+pub struct TakeSummary {
+    pub id: TakeId,
+    pub name: String,
+    pub fps: f64,
+    pub frames: u32,
+    pub classified_frames: u32,
+    pub source: String,
+}
+
+fn summary(id: TakeId, m: TakeMeta) -> TakeSummary {
+    TakeSummary {
+        id,
+        name: m.name,
+        fps: m.fps,
+        frames: m.frames,
+        classified_frames: m.classified_frames,
+        source: m.source,
+    }
+}
+
+/// Which importer a body goes to.
+fn body_format(
+    q: &IngestQuery,
+    headers: &HeaderMap,
+    body: &[u8],
+) -> Result<&'static str, ApiError> {
+    if let Some(f) = &q.format {
+        return match f.to_ascii_lowercase().as_str() {
+            "c3d" => Ok("c3d"),
+            "bvh" => Ok("bvh"),
+            "json" => Ok("json"),
+            other => Err(ApiError::bad_request(format!(
+                "format {other:?}: expected c3d, bvh or json (ASF/AMC: upload the AMC converted, or use the CLI)"
+            ))),
+        };
+    }
+    let ct = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    if ct.starts_with("application/json") {
+        return Ok("json");
+    }
+    if body.len() > 1 && body[1] == 0x50 {
+        return Ok("c3d");
+    }
+    if body.trim_ascii_start().starts_with(b"HIERARCHY") {
+        return Ok("bvh");
+    }
+    Err(ApiError::new(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+        "send C3D or BVH bytes (with ?format=c3d|bvh) or JSON frames (Content-Type: application/json)",
+    ))
+}
+
+/// `POST /v1/takes`: parse, normalise, classify, compress and index one take atomically.
+pub async fn ingest(
+    State(state): State<AppState>,
+    Query(q): Query<IngestQuery>,
+    headers: HeaderMap,
+    body: Bytes,
+) -> Result<(StatusCode, Json<Ingested>), ApiError> {
+    if body.is_empty() {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            "the request body is empty",
+        ));
+    }
+    let format = body_format(&q, &headers, &body)?;
+    let index = state.index.clone();
+    let resp = blocking(move || {
+        let model = &index.model;
+        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let take: Take = match format {
+            "json" => {
+                let fb: FramesBody = serde_json::from_slice(&body)
+                    .map_err(|e| ApiError::bad_request(format!("invalid JSON frames: {e}")))?;
+                take_from_frames(fb, model, &name)?
+            }
+            "c3d" => formats::c3d::parse(&name, &body)?,
+            _ => formats::bvh::parse(&name, &body)?,
+        };
+        if take.frames() == 0 {
+            return Err(ApiError::unprocessable(
+                "empty_take",
+                format!("{name}: the take has no frames"),
+            ));
+        }
+        if !q.replace && index.store().take_id(&take.name)?.is_some() {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "exists",
+                format!(
+                    "a take named {:?} exists; pass ?replace=true or another ?name=",
+                    take.name
+                ),
+            ));
+        }
+        Ok(crate::ingest::ingest(&index, &take, "http")?)
+    })
+    .await?;
+    Ok((StatusCode::CREATED, Json(resp)))
+}
+
+#[derive(Debug, Deserialize)]
+pub struct Page {
+    #[serde(default)]
+    pub offset: usize,
+    #[serde(default = "default_limit")]
+    pub limit: usize,
+}
+
+fn default_limit() -> usize {
+    50
+}
+
+#[derive(Debug, Serialize)]
+pub struct TakeList {
+    pub takes: Vec<TakeSummary>,
+    pub total: usize,
+    pub offset: usize,
+    pub limit: usize,
+}
+
+/// `GET /v1/takes?offset=&limit=` (limit at most 1000).
+pub async fn list(
+    State(state): State<AppState>,
+    Query(p): Query<Page>,
+) -> Result<Json<TakeList>, ApiError> {
+    if p.limit == 0 || p.limit > 1000 {
+        return Err(ApiError::bad_request("limit must be between 1 and 1000"));
+    }
+    let index = state.index.clone();
+    blocking(move || {
+        let all = index.store().takes()?;
+        let total = all.len();
+        let takes = all
+            .into_iter()
+            .skip(p.offset)
+            .take(p.limit)
+            .map(|(id, m)| summary(id, m))
+            .collect();
+        Ok(Json(TakeList {
+            takes,
+            total,
+            offset: p.offset,
+            limit: p.limit,
+        }))
+    })
+    .await
+}
+
+fn parse_id(id: &str) -> Result<TakeId, ApiError> {
+    id.parse::<TakeId>()
+        .map_err(|_| ApiError::bad_request(format!("take id {id:?} is not a number")))
+}
+
+/// `GET /v1/takes/{id}`.
+pub async fn get_take(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<TakeSummary>, ApiError> {
+    let id = parse_id(&id)?;
+    let index = state.index.clone();
+    blocking(move || match index.store().take(id)? {
+        Some(m) => Ok(Json(summary(id, m))),
+        None => Err(ApiError::not_found(format!("no take with id {id}"))),
+    })
+    .await
+}
+
+/// `DELETE /v1/takes/{id}`: removes every part of the take.
+pub async fn delete_take(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let id = parse_id(&id)?;
+    let index = state.index.clone();
+    blocking(move || {
+        if index.store().delete_take(id)? {
+            index.forget(id);
+            Ok(StatusCode::NO_CONTENT)
+        } else {
+            Err(ApiError::not_found(format!("no take with id {id}")))
+        }
+    })
+    .await
+}
+
+#[derive(Debug, Deserialize)]
+pub struct FramesQuery {
+    pub from: Option<usize>,
+    pub to: Option<usize>,
+    /// `json` (default) or `c3d`.
+    pub format: Option<String>,
+}
+
+/// `GET /v1/takes/{id}/frames?from=&to=&format=json|c3d`: decoded poses in world coordinates.
+pub async fn frames(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<FramesQuery>,
+) -> Result<Response, ApiError> {
+    let id = parse_id(&id)?;
+    let format = q.format.clone().unwrap_or_else(|| "json".into());
+    if format != "json" && format != "c3d" {
+        return Err(ApiError::bad_request(format!(
+            "format {format:?}: expected json or c3d"
+        )));
+    }
+    let index = state.index.clone();
+    blocking(move || {
+        let Some(blob) = index.store().get_frames_blob(id)? else {
+            return Err(ApiError::not_found(format!("no take with id {id}")));
+        };
+        let take = codec::decode(&index.model, &blob)?;
+        let n = take.frames();
+        let from = q.from.unwrap_or(0);
+        let to = q.to.unwrap_or(n);
+        if from > to || to > n {
+            return Err(ApiError::unprocessable(
+                "invalid_range",
+                format!("frames {from}..{to} are outside the take's {n} frames"),
+            ));
+        }
+        let part = slice(&take, from, to);
+        if format == "c3d" {
+            let bytes = formats::c3d::write(&part);
+            return Ok((
+                [
+                    (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+                    (
+                        header::CONTENT_DISPOSITION,
+                        format!(
+                            "attachment; filename=\"{}.c3d\"",
+                            part.name.replace('"', "")
+                        ),
+                    ),
+                ],
+                bytes,
+            )
+                .into_response());
+        }
+        let m = part.labels.len();
+        let rows: Vec<Vec<Option<f32>>> = (0..part.frames())
+            .map(|f| {
+                (0..m * 3)
+                    .map(|i| {
+                        (!part.missing[f * m + i / 3]).then(|| part.positions_mm[f * m * 3 + i])
+                    })
+                    .collect()
+            })
+            .collect();
+        Ok(Json(serde_json::json!({
+            "id": id,
+            "name": part.name,
+            "labels": part.labels,
+            "fps": part.fps,
+            "from": from,
+            "to": to,
+            "frames": rows,
+        }))
+        .into_response())
+    })
+    .await
+}
+
+fn slice(take: &Take, from: usize, to: usize) -> Take {
+    let (m, f) = (take.labels.len(), take.labels.len() * 3);
+    Take {
+        name: take.name.clone(),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm: take.positions_mm[from * f..to * f].to_vec(),
+        missing: take.missing[from * m..to * m].to_vec(),
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SearchBody {
+    /// JSON frames (full marker set, or principal and root markers only).
+    pub frames: Option<FramesBody>,
+    /// Or a stored take, by id, with an optional frame range.
+    pub take: Option<TakeId>,
+    pub from: Option<usize>,
+    pub to: Option<usize>,
+    #[serde(default = "default_k")]
+    pub k: usize,
+    pub max_distance: Option<u32>,
+    /// Index level to start at: 0 = leaves (finest), 1 = a coarser tree level.
+    #[serde(default)]
+    pub level: usize,
+}
+
+fn default_k() -> usize {
+    5
+}
+
+#[derive(Debug, Serialize)]
+pub struct SearchHit {
+    pub take: TakeId,
+    pub name: String,
+    pub from: u32,
+    pub to: u32,
+    pub distance: u32,
+    pub cost: f32,
+    pub level: String,
+}
+
+/// `POST /v1/search`: the k nearest subsequences to a query motion.
+pub async fn search(
+    State(state): State<AppState>,
+    body: Result<Json<SearchBody>, axum::extract::rejection::JsonRejection>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let Json(b) = body.map_err(json_error)?;
+    if b.k == 0 || b.k > 100 {
+        return Err(ApiError::bad_request("k must be between 1 and 100"));
+    }
+    let index = state.index.clone();
+    blocking(move || {
+        let leaves = match (b.frames, b.take) {
+            (Some(fb), None) => {
+                let take = take_from_frames(fb, &index.model, "query")?;
+                index.leaves_of_take(&take, None)?
+            }
+            (None, Some(id)) => {
+                let Some(blob) = index.store().get_frames_blob(id)? else {
+                    return Err(ApiError::not_found(format!("no take with id {id}")));
+                };
+                let take = codec::decode(&index.model, &blob)?;
+                let n = take.frames();
+                let (from, to) = (b.from.unwrap_or(0), b.to.unwrap_or(n));
+                index.leaves_of_take(&take, Some(from..to))?
+            }
+            _ => {
+                return Err(ApiError::bad_request(
+                    "give exactly one of `frames` (JSON frames) or `take` (a stored take's id, with optional from/to)",
+                ))
+            }
+        };
+        let params = SearchParams {
+            k: b.k,
+            max_distance: b.max_distance,
+            level: b.level,
+            ..Default::default()
+        };
+        let sigs = index.signatures(&leaves);
+        let signature: Vec<u32> = sigs.first().map(|s| s.symbols()).unwrap_or_default();
+        let result = index.search_signatures(&sigs, &params)?;
+        let hits: Vec<SearchHit> = result
+            .hits
+            .into_iter()
+            .map(|h| SearchHit {
+                take: h.take,
+                name: h.name,
+                from: h.frames.start,
+                to: h.frames.end,
+                distance: h.distance,
+                cost: h.cost,
+                level: h.level,
+            })
+            .collect();
+        Ok(Json(serde_json::json!({
+            "hits": hits,
+            "query_signature": signature,
+            "query_frames": leaves.len(),
+        })))
+    })
+    .await
+}

@@ -1,0 +1,73 @@
+//! One take into the database: classify and sign it, compress its frames, store everything in
+//! one atomic, durable write. The HTTP service, `mocapdb index` and the first-start bootstrap
+//! all go through [`ingest`], so a take is stored the same way whichever door it came in by.
+
+use crate::codec::{self, CodecError, EncodeOptions};
+use crate::search::{Index, Prepared, SearchError};
+use crate::store::TakeId;
+use crate::take::Take;
+
+#[derive(Debug, thiserror::Error)]
+pub enum IngestError {
+    #[error(transparent)]
+    Search(#[from] SearchError),
+    #[error(transparent)]
+    Codec(#[from] CodecError),
+}
+
+/// What was stored.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Ingested {
+    pub id: TakeId,
+    pub name: String,
+    pub frames: u32,
+    pub classified_frames: u32,
+    /// Symbols of the finest-level signature.
+    pub signature_length: usize,
+    pub compressed_bytes: usize,
+    pub compression_ratio: f64,
+    pub max_frame_rms_mm: f64,
+}
+
+/// A take prepared for storing: its signatures and its compressed frames (pure; parallel-safe).
+pub struct Ready {
+    prepared: Prepared,
+    blob: Vec<u8>,
+    stats: codec::CodecStats,
+}
+
+/// Classifies, signs and compresses `take` (no I/O).
+pub fn prepare(index: &Index, take: &Take, source: &str) -> Result<Ready, IngestError> {
+    let encoded = codec::encode(&index.model, take, &EncodeOptions::default())?;
+    let prepared = index.prepare(take, source)?;
+    Ok(Ready {
+        prepared,
+        blob: encoded.bytes,
+        stats: encoded.stats,
+    })
+}
+
+/// Stores a prepared take atomically; durable when `flush` (else after `Store::flush`).
+pub fn commit(index: &Index, r: Ready, flush: bool) -> Result<Ingested, IngestError> {
+    let name = r.prepared.meta.name.clone();
+    let frames = r.prepared.meta.frames;
+    let classified_frames = r.prepared.meta.classified_frames;
+    let signature_length = r.prepared.signatures.first().map_or(0, |s| s.len());
+    let id = index.put_prepared(r.prepared, Some(r.blob), flush)?;
+    Ok(Ingested {
+        id,
+        name,
+        frames,
+        classified_frames,
+        signature_length,
+        compressed_bytes: r.stats.bytes.total,
+        compression_ratio: r.stats.ratio,
+        max_frame_rms_mm: r.stats.max_frame_rms_mm,
+    })
+}
+
+/// [`prepare`] then [`commit`] with a flush: when this returns, the take is durable.
+pub fn ingest(index: &Index, take: &Take, source: &str) -> Result<Ingested, IngestError> {
+    let r = prepare(index, take, source)?;
+    commit(index, r, true)
+}

@@ -1,0 +1,238 @@
+use crate::helpers::*;
+use mocapdb::augment;
+use mocapdb::formats;
+
+async fn ingest_c3d(app: &TestApp, file: &str, name: &str) -> (u16, serde_json::Value) {
+    let bytes = std::fs::read(sample(file)).unwrap();
+    let r = app
+        .client
+        .post(app.url(&format!("/v1/takes?name={name}&format=c3d")))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
+    let s = r.status().as_u16();
+    (s, r.json().await.unwrap())
+}
+
+#[tokio::test]
+async fn ingest_search_estimate_fetch_delete_and_restart() {
+    let app = spawn_app(Options::default()).await;
+    let (s, walk) = ingest_c3d(&app, "c3d/07_12.c3d", "brisk-walk").await;
+    assert_eq!(s, 201, "{walk}");
+    assert_eq!(walk["frames"], 263);
+    assert!(walk["signature_length"].as_u64().unwrap() > 1);
+    let m = model();
+    assert!(walk["max_frame_rms_mm"].as_f64().unwrap() <= m.params.tolerance_mm + 1e-9);
+    let (s, punch) = ingest_c3d(&app, "c3d/02_05.c3d", "punch").await;
+    assert_eq!(s, 201, "{punch}");
+    let walk_id = walk["id"].as_u64().unwrap();
+
+    // Search with a time-scaled window of the walk: it comes first.
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let window = mocapdb::take::Take {
+        name: "w".into(),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm: take.positions_mm[40 * take.points() * 3..220 * take.points() * 3].to_vec(),
+        missing: take.missing[40 * take.points()..220 * take.points()].to_vec(),
+    };
+    let slow = augment::time_scale(&window, 0.8);
+    let body = frames_body(&slow, &m.labels, 0..slow.frames());
+    let (s, v) = app
+        .post_json("/v1/search", &serde_json::json!({"frames": body, "k": 2}))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["hits"][0]["take"].as_u64(), Some(walk_id), "{v}");
+    assert!(!v["query_signature"].as_array().unwrap().is_empty());
+    // And by reference to a stored take's frames.
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": walk_id, "from": 50, "to": 200}),
+        )
+        .await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["hits"][0]["take"].as_u64(), Some(walk_id));
+
+    // Frames as JSON (world coordinates, within ε of the original) and as C3D.
+    let (s, v) = app
+        .get_json(&format!("/v1/takes/{walk_id}/frames?from=10&to=20"))
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let frames = v["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), 10);
+    let c7 = m.labels.iter().position(|l| l == "C7").unwrap();
+    let truth = take.position(10, take.point_index("C7").unwrap());
+    let err: f64 = (0..3)
+        .map(|a| (frames[0][3 * c7 + a].as_f64().unwrap() - truth[a] as f64).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(err < 3.0 * m.params.tolerance_mm, "C7 off by {err} mm");
+    let r = app
+        .client
+        .get(app.url(&format!("/v1/takes/{walk_id}/frames?format=c3d")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let c3d = r.bytes().await.unwrap();
+    let back = formats::c3d::parse("back", &c3d).unwrap();
+    assert_eq!((back.frames(), back.points()), (263, 41));
+
+    // Listing, fetching, deleting.
+    let (s, v) = app.get_json("/v1/takes?limit=1").await;
+    assert_eq!(
+        (s, v["total"].as_u64(), v["takes"].as_array().unwrap().len()),
+        (200, Some(2), 1)
+    );
+    let (s, v) = app.get_json(&format!("/v1/takes/{walk_id}")).await;
+    assert_eq!((s, v["name"].as_str()), (200, Some("brisk-walk")));
+    let punch_id = punch["id"].as_u64().unwrap();
+    let r = app
+        .client
+        .delete(app.url(&format!("/v1/takes/{punch_id}")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 204);
+    let (s, v) = app.get_json(&format!("/v1/takes/{punch_id}")).await;
+    assert_eq!((s, code(&v)), (404, "not_found"));
+
+    // Restart on the same store: the walk is still there and still found.
+    let dir = app.stop().await;
+    let app = spawn_app(Options {
+        dir: Some(dir),
+        ..Default::default()
+    })
+    .await;
+    let (s, v) = app.get_json("/v1/takes").await;
+    assert_eq!((s, v["total"].as_u64()), (200, Some(1)));
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": walk_id, "from": 50, "to": 200}),
+        )
+        .await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["hits"][0]["take"].as_u64(), Some(walk_id));
+}
+
+#[tokio::test]
+async fn bad_ingests_get_4xx_and_leave_nothing_behind() {
+    let app = spawn_app(Options::default()).await;
+    let post = |q: &str, body: Vec<u8>| {
+        app.client
+            .post(app.url(&format!("/v1/takes{q}")))
+            .body(body)
+            .send()
+    };
+    let cases: Vec<(&str, Vec<u8>, u16, &str)> = vec![
+        ("", Vec::new(), 422, "empty_take"),
+        (
+            "?format=c3d",
+            b"definitely not a c3d file".to_vec(),
+            422,
+            "malformed_file",
+        ),
+        (
+            "",
+            b"\x00\x00garbage".to_vec(),
+            415,
+            "unsupported_media_type",
+        ),
+        ("?format=xyz", b"x".to_vec(), 400, "bad_request"),
+        // A skeleton take against a marker model: the wrong marker set, named.
+        (
+            "?format=bvh",
+            std::fs::read(sample("bvh/07_01.bvh")).unwrap(),
+            422,
+            "missing_markers",
+        ),
+    ];
+    for (q, body, status, want) in cases {
+        let r = post(q, body).await.unwrap();
+        let s = r.status().as_u16();
+        let v: serde_json::Value = r.json().await.unwrap();
+        assert_eq!((s, code(&v)), (status, want), "{q}: {v}");
+    }
+    let (s, v) = app.get_json("/v1/takes").await;
+    assert_eq!(
+        (s, v["total"].as_u64()),
+        (200, Some(0)),
+        "nothing half-written"
+    );
+    for path in ["/v1/takes/999", "/v1/takes/999/frames"] {
+        let (s, v) = app.get_json(path).await;
+        assert_eq!((s, code(&v)), (404, "not_found"), "{path}");
+    }
+    let (s, v) = app.get_json("/v1/takes/abc").await;
+    assert_eq!((s, code(&v)), (400, "bad_request"));
+    let (s, v) = app
+        .post_json("/v1/search", &serde_json::json!({"take": 12345}))
+        .await;
+    assert_eq!((s, code(&v)), (404, "not_found"), "{v}");
+    let (s, v) = app
+        .post_json("/v1/search", &serde_json::json!({"k": 3}))
+        .await;
+    assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
+    // A duplicate name is a conflict unless replace=true.
+    let bytes = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    let r = post("?name=x&format=c3d", bytes.clone()).await.unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let r = post("?name=x&format=c3d", bytes.clone()).await.unwrap();
+    assert_eq!(r.status().as_u16(), 409);
+    let r = post("?name=x&format=c3d&replace=true", bytes)
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    let (_, v) = app.get_json("/v1/takes").await;
+    assert_eq!(v["total"].as_u64(), Some(1));
+}
+
+#[tokio::test]
+async fn writes_need_the_token_when_one_is_configured() {
+    let app = spawn_app(Options {
+        tokens: vec!["s3cret".into()],
+        ..Default::default()
+    })
+    .await;
+    let bytes = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    let url = app.url("/v1/takes?format=c3d&name=t");
+    let r = app
+        .client
+        .post(&url)
+        .body(bytes.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 401);
+    let r = app
+        .client
+        .post(&url)
+        .bearer_auth("wrong")
+        .body(bytes.clone())
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 401);
+    let r = app
+        .client
+        .post(&url)
+        .bearer_auth("s3cret")
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 201);
+    // Reads stay open.
+    let (s, _) = app.get_json("/v1/takes").await;
+    assert_eq!(s, 200);
+    let r = app
+        .client
+        .delete(app.url("/v1/takes/1"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 401);
+}

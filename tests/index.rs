@@ -1,0 +1,621 @@
+//! The motion index: the q-gram filter against brute force, the matcher against a reference
+//! edit distance, exact k-best search, store round trips, schema versions and migration, model
+//! binding, and queries from real takes (bundled sample; more with ../shared when present).
+
+use mocapdb::formats;
+use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
+use mocapdb::search::filter;
+use mocapdb::search::matcher::{self, Pattern};
+use mocapdb::search::{bench, Cost, Index, SearchParams};
+use mocapdb::signature::{Level, Run, Signature, SignatureParams, GAP};
+use mocapdb::store::migrate::v0001_initial;
+use mocapdb::store::{self, IndexConfig, Store, StoreError, TakeMeta, SCHEMA_VERSION};
+use proptest::prelude::*;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+fn sample_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample")
+}
+
+/// A model trained once on the bundled C3D sample: its file bytes.
+fn sample_model() -> &'static [u8] {
+    static M: OnceLock<Vec<u8>> = OnceLock::new();
+    M.get_or_init(|| {
+        let files = formats::collect_inputs(&[sample_dir().join("c3d")]).unwrap();
+        let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
+        let labels = model::default_marker_set(&takes[0]);
+        let set = TrainingSet::build(&takes, &labels).unwrap();
+        let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
+        artifact::to_bytes(&m)
+    })
+}
+
+/// Symbol strings: adjacent symbols distinct, as in a signature; an occasional gap.
+fn symbols(alphabet: u32, len: std::ops::Range<usize>) -> impl Strategy<Value = Vec<u32>> {
+    prop::collection::vec((0..alphabet, 0..30u32), len).prop_map(move |v| {
+        let mut out: Vec<u32> = Vec::new();
+        for (s, g) in v {
+            let s = if g == 0 { GAP } else { s };
+            if out.last() != Some(&s) {
+                out.push(s);
+            }
+        }
+        out
+    })
+}
+
+/// A query: a substring of `text` with up to `edits` random edits, or unrelated symbols.
+fn mutate(text: &[u32], start: usize, len: usize, edits: &[(u8, u32)]) -> Vec<u32> {
+    let s = start.min(text.len());
+    let mut q: Vec<u32> = text[s..(s + len).min(text.len())].to_vec();
+    for &(kind, v) in edits {
+        let at = (v as usize) % (q.len() + 1);
+        match kind % 3 {
+            0 if at < q.len() => q[at] = v % 7,
+            1 => q.insert(at, v % 7),
+            _ if at < q.len() => {
+                q.remove(at);
+            }
+            _ => {}
+        }
+    }
+    q
+}
+
+fn postings_of(texts: &[Vec<u32>], q: usize) -> HashMap<Vec<u32>, Vec<(u32, u32)>> {
+    let mut p: HashMap<Vec<u32>, Vec<(u32, u32)>> = HashMap::new();
+    for (t, text) in texts.iter().enumerate() {
+        for (pos, g) in store::grams(text, q) {
+            p.entry(g.to_vec()).or_default().push((t as u32, pos));
+        }
+    }
+    p
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+
+    /// Every end position of every substring within `e` (brute force over every take) is inside
+    /// a candidate region, and verifying the region finds it at the same distance.
+    #[test]
+    fn filter_keeps_every_match_within_e(
+        texts in prop::collection::vec(symbols(7, 0..120), 1..6),
+        pick in 0usize..6, start in 0usize..120, len in 1usize..40,
+        edits in prop::collection::vec((0u8..3, 0u32..1000), 0..5),
+        e in 0u32..5, q in 1usize..5,
+    ) {
+        let source = &texts[pick % texts.len()];
+        let query = mutate(source, start, len, &edits);
+        prop_assume!(!query.is_empty());
+        let post = postings_of(&texts, q);
+        let regions = filter::candidates(&query, q, e, |g| {
+            Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
+        }).unwrap();
+        let Some(regions) = regions else {
+            // Threshold not positive: the caller verifies everything.
+            prop_assert!(filter::threshold(&query, q, e).is_none());
+            return Ok(());
+        };
+        for (t, text) in texts.iter().enumerate() {
+            let full = matcher::semi_global_reference(&query, text);
+            for (j, &d) in full.iter().enumerate().skip(1) {
+                if d > e {
+                    continue;
+                }
+                let found = regions.iter().any(|(rt, r)| {
+                    let r = r.start.min(text.len())..r.end.min(text.len());
+                    *rt == t as u32 && r.start < j && j <= r.end
+                        && matcher::semi_global_reference(&query, &text[r.start..j]).last() == Some(&d)
+                });
+                prop_assert!(found, "take {t} end {j} distance {d} missed; regions {regions:?}");
+            }
+        }
+    }
+
+    /// Myers' bit-parallel scores equal the reference DP's at every end position, across
+    /// block boundaries, and the start found for an end has the same distance.
+    #[test]
+    fn matcher_agrees_with_reference(
+        p in symbols(5, 1..150),
+        t in symbols(5, 0..300),
+    ) {
+        prop_assume!(!p.is_empty());
+        let reference = matcher::semi_global_reference(&p, &t);
+        prop_assert_eq!(Pattern::new(&p).scores(&t), reference.clone());
+        for (j, &d) in reference.iter().enumerate().skip(1).step_by(7) {
+            let (s, ds) = matcher::best_start(&p, &t, j);
+            prop_assert_eq!(ds, d);
+            prop_assert_eq!(matcher::edit_distance(&p, &t[s..j]), d);
+        }
+    }
+
+    /// Signature runs tile the frames and keep adjacent symbols distinct, whatever the rule.
+    #[test]
+    fn signatures_tile_frames(
+        frames in prop::collection::vec(prop::option::weighted(0.9, 0u32..5), 0..300),
+        min_run in 1u32..6, max_gap in 0u32..8,
+    ) {
+        let s = Signature::build(&frames, &SignatureParams { min_run, max_gap, sticky_margin: None });
+        let mut at = 0;
+        for r in &s.runs {
+            prop_assert_eq!(r.start, at);
+            prop_assert!(r.end > r.start);
+            at = r.end;
+        }
+        prop_assert_eq!(at as usize, frames.len());
+        for w in s.runs.windows(2) {
+            prop_assert_ne!(w[0].symbol, w[1].symbol);
+        }
+    }
+}
+
+fn sig_of(symbols: &[u32]) -> Signature {
+    Signature {
+        runs: symbols
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| Run {
+                symbol: s,
+                start: 4 * i as u32,
+                end: 4 * i as u32 + 4,
+            })
+            .collect(),
+    }
+}
+
+fn meta(name: &str, frames: u32) -> TakeMeta {
+    TakeMeta {
+        name: name.into(),
+        source: format!("test/{name}"),
+        fps: 120.0,
+        frames,
+        classified_frames: frames,
+    }
+}
+
+fn one_level() -> IndexConfig {
+    IndexConfig {
+        q: 3,
+        levels: vec![Level::Leaf],
+        signature: SignatureParams::default(),
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+
+    /// End to end through sled: with `e` fixed, the hits are exactly the takes whose best
+    /// substring distance (brute force) is within `e`, at that distance, best first.
+    #[test]
+    fn search_is_exact_within_e(
+        texts in prop::collection::vec(symbols(6, 5..80), 2..7),
+        pick in 0usize..7, start in 0usize..80, len in 3usize..30,
+        edits in prop::collection::vec((0u8..3, 0u32..1000), 0..4),
+        e in 0u32..4,
+    ) {
+        let query = mutate(&texts[pick % texts.len()], start, len, &edits);
+        prop_assume!(query.len() >= 2 && !query.contains(&GAP));
+        let dir = tempfile::tempdir().unwrap();
+        let store = Store::open(dir.path(), true).unwrap();
+        let index = Index::bind(store, sample_model(), Some(&one_level())).unwrap();
+        let mut ids = Vec::new();
+        for (i, t) in texts.iter().enumerate() {
+            let s = sig_of(t);
+            ids.push(index.store().put_take_unflushed(&meta(&format!("t{i}"), s.frames()), &[s], None).unwrap());
+        }
+        let params = SearchParams {
+            k: 100,
+            max_distance: Some(e),
+            widen: false,
+            per_take: 1,
+            cost: Cost::Unit,
+            durations: false,
+            level: 0,
+        };
+        let res = index.search_signatures(&[sig_of(&query)], &params).unwrap();
+        let mut want: Vec<(u32, u32)> = texts
+            .iter()
+            .zip(&ids)
+            .filter_map(|(t, &id)| {
+                let d = *matcher::semi_global_reference(&query, t)[1..].iter().min()?;
+                (d <= e).then_some((d, id))
+            })
+            .collect();
+        want.sort();
+        let got: Vec<(u32, u32)> = res.hits.iter().map(|h| (h.distance, h.take)).collect();
+        prop_assert_eq!(got, want);
+        for h in &res.hits {
+            let t = &texts[ids.iter().position(|&i| i == h.take).unwrap()];
+            let run = h.runs.start as usize..h.runs.end as usize;
+            prop_assert_eq!(matcher::edit_distance(&query, &t[run.clone()]), h.distance);
+            prop_assert_eq!(h.frames.clone(), 4 * run.start as u32..4 * run.end as u32);
+        }
+    }
+}
+
+#[test]
+fn exact_substring_is_found_at_distance_zero_with_its_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let index = Index::bind(
+        Store::open(dir.path(), true).unwrap(),
+        sample_model(),
+        Some(&one_level()),
+    )
+    .unwrap();
+    let a: Vec<u32> = (0..60).map(|i| 200 + i).collect();
+    let b: Vec<u32> = (0..60).map(|i| 100 + i).collect();
+    index
+        .store()
+        .put_take(&meta("a", 240), &[sig_of(&a)], None)
+        .unwrap();
+    let idb = index
+        .store()
+        .put_take(&meta("b", 240), &[sig_of(&b)], None)
+        .unwrap();
+    let q = sig_of(&b[20..32]);
+    let res = index
+        .search_signatures(
+            &[q],
+            &SearchParams {
+                k: 1,
+                ..Default::default()
+            },
+        )
+        .unwrap();
+    assert_eq!(res.hits.len(), 1);
+    let h = &res.hits[0];
+    assert_eq!((h.take, h.distance, h.runs.clone()), (idb, 0, 20..32));
+    assert_eq!(h.frames, 80..128);
+    assert_eq!(res.stats.rounds[0].1, 0);
+}
+
+#[test]
+fn store_round_trips_replaces_and_deletes() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = IndexConfig {
+        q: 2,
+        levels: vec![Level::Leaf, Level::Depth(4)],
+        signature: SignatureParams::plain(),
+    };
+    let s = Store::open(dir.path(), true).unwrap();
+    assert_eq!(s.bind(b"model one", Some(&config)).unwrap(), config);
+    let sigs = vec![sig_of(&[1, 2, 3, 1, 2]), sig_of(&[7, 8, 7, 8, 9])];
+    let m = meta("walk", 20);
+    let blob = vec![42u8; 100_000];
+    let id = s.put_take(&m, &sigs, Some(blob.clone())).unwrap();
+    drop(s);
+
+    let s = Store::open(dir.path(), false).unwrap();
+    assert_eq!(s.schema_version().unwrap(), Some(SCHEMA_VERSION));
+    assert_eq!(s.config().unwrap(), Some(config.clone()));
+    assert_eq!(s.take(id).unwrap(), Some(m.clone()));
+    assert_eq!(s.take_id("walk").unwrap(), Some(id));
+    assert_eq!(s.signature(id, Level::Leaf).unwrap(), Some(sigs[0].clone()));
+    assert_eq!(
+        s.signature(id, Level::Depth(4)).unwrap(),
+        Some(sigs[1].clone())
+    );
+    assert_eq!(s.get_frames_blob(id).unwrap(), Some(blob));
+    assert_eq!(
+        s.postings(Level::Leaf, &[1, 2]).unwrap(),
+        vec![(id, 0), (id, 3)]
+    );
+    assert_eq!(s.postings(Level::Depth(4), &[8, 7]).unwrap(), vec![(id, 1)]);
+    assert_eq!(s.model_bytes().unwrap().as_deref(), Some(&b"model one"[..]));
+
+    // Same name again: replaced, old parts gone.
+    let sigs2 = vec![sig_of(&[5, 6, 5]), sig_of(&[1, 2, 1])];
+    let id2 = s.put_take(&meta("walk", 12), &sigs2, None).unwrap();
+    assert_ne!(id, id2);
+    assert_eq!(s.take(id).unwrap(), None);
+    assert_eq!(s.get_frames_blob(id).unwrap(), None);
+    assert_eq!(s.postings(Level::Leaf, &[1, 2]).unwrap(), vec![]);
+    assert_eq!(s.takes().unwrap().len(), 1);
+    let c = s.check().unwrap();
+    assert_eq!(
+        (c.orphan_keys, c.orphan_blobs, c.incomplete_takes.len()),
+        (0, 0, 0)
+    );
+
+    // Delete: nothing of it remains.
+    assert!(s.delete_take(id2).unwrap());
+    assert!(!s.delete_take(id2).unwrap());
+    assert_eq!(s.takes().unwrap(), vec![]);
+    assert_eq!(s.take_id("walk").unwrap(), None);
+    assert_eq!(s.postings(Level::Leaf, &[5, 6]).unwrap(), vec![]);
+    let c = s.check().unwrap();
+    assert_eq!((c.postings, c.orphan_keys, c.orphan_blobs), (0, 0, 0));
+}
+
+#[test]
+fn another_model_or_config_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = Store::open(dir.path(), true).unwrap();
+    s.bind(b"model one", None).unwrap();
+    assert!(matches!(
+        s.bind(b"model two", None),
+        Err(StoreError::ModelMismatch { .. })
+    ));
+    let other = IndexConfig {
+        q: 5,
+        ..Default::default()
+    };
+    assert!(matches!(
+        s.bind(b"model one", Some(&other)),
+        Err(StoreError::ConfigMismatch { .. })
+    ));
+    assert_eq!(s.bind(b"model one", None).unwrap(), IndexConfig::default());
+}
+
+#[test]
+fn a_newer_store_is_refused_and_a_missing_one_reported() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let db = sled::open(dir.path()).unwrap();
+        db.insert(b"Mschema_version", &(SCHEMA_VERSION + 1).to_be_bytes())
+            .unwrap();
+        db.flush().unwrap();
+    }
+    let err = Store::open(dir.path(), false).err().expect("refused");
+    assert!(matches!(err, StoreError::Newer { .. }));
+    assert!(
+        err.to_string().contains("newer than this build supports"),
+        "{err}"
+    );
+    let missing = dir.path().join("nothing-here");
+    assert!(matches!(
+        Store::open(&missing, false),
+        Err(StoreError::Missing(_))
+    ));
+}
+
+fn fixture_v1() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/store-v1")
+}
+
+/// The takes of the version-1 fixture: (name, leaf symbols, coarse symbols, blob).
+type FixtureTake = (String, Vec<u32>, Vec<u32>, Option<Vec<u8>>);
+
+fn v1_takes() -> Vec<FixtureTake> {
+    vec![
+        (
+            "walk_a".into(),
+            vec![1, 2, 3, 4, 5, 6],
+            vec![1, 2, 1],
+            Some(b"frames of walk_a".to_vec()),
+        ),
+        ("run_b".into(), vec![9, 8, 7, 9, 8, 7], vec![3, 2], None),
+        (
+            "jump_c".into(),
+            vec![4, 5, 6, 1, 2, 3, 4],
+            vec![2, 1, 2],
+            Some(vec![7u8; 3000]),
+        ),
+    ]
+}
+
+/// Writes `tests/fixtures/store-v1` with the frozen version-1 writer. Run by hand when the
+/// fixture must be remade: `cargo test --test index write_v1_fixture -- --ignored`.
+#[test]
+#[ignore]
+fn write_v1_fixture() {
+    let dir = fixture_v1();
+    let _ = std::fs::remove_dir_all(&dir);
+    let db = sled::Config::new().path(&dir).open().unwrap();
+    let model = b"version-1 fixture model".to_vec();
+    let fp = store::fingerprint(&model);
+    let config = bincode::serialize(&IndexConfig {
+        q: 2,
+        levels: vec![Level::Leaf, Level::Depth(2)],
+        signature: SignatureParams::default(),
+    })
+    .unwrap();
+    let takes: Vec<v0001_initial::V1Take> = v1_takes()
+        .into_iter()
+        .enumerate()
+        .map(|(i, (name, a, b, blob))| {
+            let (sa, sb) = (sig_of(&a), sig_of(&b));
+            let frames = sa.frames();
+            let mut sb_runs = sb.runs;
+            sb_runs.last_mut().unwrap().end = frames;
+            let m = bincode::serialize(&meta(&name, frames)).unwrap();
+            (i as u32 + 10, m, vec![sa.runs, sb_runs], blob)
+        })
+        .collect();
+    v0001_initial::write_store(&db, (&model, &fp, &config), 2, &[0, 3], &takes).unwrap();
+}
+
+#[test]
+fn a_version_1_store_is_upgraded_when_opened() {
+    let fixture = fixture_v1();
+    assert!(
+        fixture.join("conf").exists(),
+        "fixture missing: {}",
+        fixture.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    copy_dir(&fixture, dir.path());
+    let s = Store::open(dir.path(), false).unwrap();
+    assert_eq!(s.schema_version().unwrap(), Some(2));
+    assert_eq!(
+        s.model_bytes().unwrap().as_deref(),
+        Some(&b"version-1 fixture model"[..])
+    );
+    assert_eq!(
+        s.fingerprint().unwrap(),
+        Some(store::fingerprint(b"version-1 fixture model"))
+    );
+    let takes = s.takes().unwrap();
+    assert_eq!(takes.len(), 3);
+    for (name, a, b, blob) in v1_takes() {
+        let id = s
+            .take_id(&name)
+            .unwrap()
+            .expect("name index built by the upgrade");
+        assert_eq!(s.signature(id, Level::Leaf).unwrap().unwrap().symbols(), a);
+        assert_eq!(
+            s.signature(id, Level::Depth(2)).unwrap().unwrap().symbols(),
+            b
+        );
+        assert_eq!(s.get_frames_blob(id).unwrap(), blob);
+    }
+    assert_eq!(
+        s.postings(Level::Leaf, &[4, 5]).unwrap(),
+        vec![(10, 3), (12, 0)]
+    );
+    let c = s.check().unwrap();
+    assert_eq!((c.orphan_keys, c.orphan_blobs), (0, 0), "{c:?}");
+    assert!(c.incomplete_takes.is_empty(), "{c:?}");
+    // Running the step again changes nothing (idempotent), and the store takes new writes.
+    drop(s);
+    let s = Store::open(dir.path(), false).unwrap();
+    assert_eq!(s.takes().unwrap(), takes);
+    let id = s
+        .put_take(
+            &meta("walk_a", 24),
+            &[sig_of(&[1, 2, 3, 4, 5, 6]), sig_of(&[1, 2])],
+            None,
+        )
+        .unwrap();
+    assert_eq!(s.take_id("walk_a").unwrap(), Some(id));
+    assert_eq!(s.takes().unwrap().len(), 3);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
+}
+
+#[test]
+fn real_takes_index_and_find_their_own_windows() {
+    let files = formats::collect_inputs(&[sample_dir().join("c3d")]).unwrap();
+    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let index = Index::bind(Store::open(dir.path(), true).unwrap(), sample_model(), None).unwrap();
+    let mut ids = Vec::new();
+    for t in &takes {
+        ids.push(index.add_take(t, &t.name, None).unwrap());
+    }
+    assert_eq!(
+        index.store().check().unwrap().incomplete_takes,
+        Vec::<String>::new()
+    );
+    // A window of each take, played back as it is: the take itself comes first.
+    for (t, &id) in takes.iter().zip(&ids) {
+        let n = t.frames();
+        let range = n / 4..(n / 4 + 240).min(n);
+        let leaves = index.leaves_of_take(t, Some(range.clone())).unwrap();
+        let res = index.search(&leaves, &SearchParams::default()).unwrap();
+        let top = &res.hits[0];
+        assert_eq!(
+            (top.take, top.distance),
+            (id, 0),
+            "{}: {:?}",
+            t.name,
+            res.hits
+        );
+        assert!(
+            top.frames.start <= range.start as u32 + 12 && top.frames.end + 12 >= range.end as u32
+        );
+    }
+    // Principal (and root) markers only: the same leaves as the full take.
+    let m = &index.model;
+    let mut keep = m.principal_labels();
+    for l in ["LFWT", "RFWT", "LBWT", "RBWT"] {
+        keep.push(l.to_string());
+    }
+    keep.sort();
+    keep.dedup();
+    let t = &takes[1];
+    let reduced = t.select(&keep).unwrap();
+    assert_eq!(
+        index.leaves_of_take(&reduced, None).unwrap(),
+        index.leaves_of_take(t, None).unwrap()
+    );
+    // And a query as bare principal features.
+    let nt = m.normalise_take(t).unwrap();
+    let mut rows = Vec::new();
+    let mut s = Vec::new();
+    for fr in 0..nt.frames() {
+        m.principal_of(nt.pose(fr), &mut s);
+        rows.extend_from_slice(&s);
+    }
+    let direct = index.leaves_of_principal(&rows);
+    let from_take = index.leaves_of_take(t, None).unwrap();
+    let agree = direct
+        .iter()
+        .zip(&from_take)
+        .filter(|(a, b)| a == b)
+        .count();
+    assert!(
+        agree * 100 >= from_take.len() * 99,
+        "{agree}/{}",
+        from_take.len()
+    );
+    // Reopened from disk, with the model it holds.
+    drop(index);
+    let index = Index::open(Store::open(dir.path(), false).unwrap()).unwrap();
+    let leaves = index.leaves_of_take(t, Some(50..250)).unwrap();
+    assert_eq!(
+        index
+            .search(&leaves, &SearchParams::default())
+            .unwrap()
+            .hits[0]
+            .take,
+        ids[1]
+    );
+}
+
+/// The benchmark runs end to end on the bundled BVH sample (planted queries and DTW).
+#[test]
+fn bench_search_runs_on_the_sample() {
+    let files = formats::collect_inputs(&[sample_dir().join("bvh")]).unwrap();
+    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
+    let model = bench::train_model(&takes).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::BenchConfig {
+        queries: 20,
+        dtw_queries: 5,
+        variants: false,
+        workdir: dir.path().to_path_buf(),
+        ..Default::default()
+    };
+    let r = bench::run(&model, &takes, None, &cfg, &|_| {}).unwrap();
+    assert_eq!(r.planted[0].queries, 20);
+    assert!(r.planted[0].recall_at_5 >= 0.8, "{:?}", r.planted[0]);
+    assert!(r.dtw.as_ref().unwrap().recall_at_1 >= 0.8);
+}
+
+/// Quality on the real BVH set, when ../shared is there.
+#[test]
+fn planted_queries_on_the_cmu_bvh_set() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu/bvh");
+    if !root.exists() {
+        eprintln!("skipped: {} not found", root.display());
+        return;
+    }
+    let files = formats::collect_inputs(&[root]).unwrap();
+    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
+    let model = bench::train_model(&takes).unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = bench::BenchConfig {
+        queries: 100,
+        dtw_queries: 0,
+        variants: false,
+        workdir: dir.path().to_path_buf(),
+        ..Default::default()
+    };
+    let r = bench::run(&model, &takes, None, &cfg, &|_| {}).unwrap();
+    let q = &r.planted[0];
+    assert!(q.recall_at_1 >= 0.9 && q.recall_at_5 >= 0.95, "{q:?}");
+}
