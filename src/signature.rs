@@ -330,6 +330,22 @@ impl Signature {
         self.runs[runs.start].start..self.runs[runs.end.min(self.runs.len()) - 1].end
     }
 
+    /// The part of the signature over `frames` (runs clipped to it, frame numbers kept): what a
+    /// query of that frame range of the take would give, without classifying it again.
+    pub fn slice(&self, frames: Range<u32>) -> Signature {
+        let runs = self
+            .runs
+            .iter()
+            .filter(|r| r.start < frames.end && r.end > frames.start)
+            .map(|r| Run {
+                symbol: r.symbol,
+                start: r.start.max(frames.start),
+                end: r.end.min(frames.end),
+            })
+            .collect();
+        Signature { runs }
+    }
+
     /// Frames covered by the whole signature.
     pub fn frames(&self) -> u32 {
         self.runs.last().map_or(0, |r| r.end)

@@ -260,7 +260,7 @@ pub async fn estimate(
                 let pose = (0..m * 3)
                     .map(|i| {
                         (!done.take.missing[fr * m + i / 3])
-                            .then(|| done.take.positions_mm[fr * m * 3 + i])
+                            .then(|| round_01mm(done.take.positions_mm[fr * m * 3 + i]))
                     })
                     .collect();
                 EstimatedFrame {
@@ -279,6 +279,12 @@ pub async fn estimate(
     .await
     .map_err(|e| ApiError::internal(format!("estimation task failed: {e}")))??;
     Ok(Json(resp))
+}
+
+/// Positions go out rounded to 0.01 mm (far below any model tolerance): shorter JSON, and
+/// float formatting is most of the cost of a large response.
+pub fn round_01mm(v: f32) -> f32 {
+    (v * 100.0).round() / 100.0
 }
 
 /// A JSON body that does not parse: 400 (or 413 when over the size limit), naming the problem.

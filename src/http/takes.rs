@@ -324,7 +324,8 @@ pub async fn frames(
             .map(|f| {
                 (0..m * 3)
                     .map(|i| {
-                        (!part.missing[f * m + i / 3]).then(|| part.positions_mm[f * m * 3 + i])
+                        (!part.missing[f * m + i / 3])
+                            .then(|| super::routes::round_01mm(part.positions_mm[f * m * 3 + i]))
                     })
                     .collect()
             })
@@ -397,19 +398,41 @@ pub async fn search(
     }
     let index = state.index.clone();
     blocking(move || {
-        let leaves = match (b.frames, b.take) {
+        let params = SearchParams {
+            k: b.k,
+            max_distance: b.max_distance,
+            level: b.level,
+            ..Default::default()
+        };
+        let (sigs, query_frames) = match (b.frames, b.take) {
             (Some(fb), None) => {
                 let take = take_from_frames(fb, &index.model, "query")?;
-                index.leaves_of_take(&take, None)?
+                let leaves = index.leaves_of_take(&take, None)?;
+                (index.signatures(&leaves), leaves.len())
             }
             (None, Some(id)) => {
-                let Some(blob) = index.store().get_frames_blob(id)? else {
+                // A stored take's range: cut its stored signatures (the same classification a
+                // decoded query would get, without decoding and classifying it again).
+                let Some(meta) = index.store().take(id)? else {
                     return Err(ApiError::not_found(format!("no take with id {id}")));
                 };
-                let take = codec::decode(&index.model, &blob)?;
-                let n = take.frames();
+                let n = meta.frames as usize;
                 let (from, to) = (b.from.unwrap_or(0), b.to.unwrap_or(n));
-                index.leaves_of_take(&take, Some(from..to))?
+                if from >= to || to > n {
+                    return Err(ApiError::unprocessable(
+                        "invalid_range",
+                        format!("frames {from}..{to} are not a non-empty range of the take's {n} frames"),
+                    ));
+                }
+                let mut sigs = Vec::new();
+                for &level in index.levels() {
+                    let sig = index
+                        .store()
+                        .signature(id, level)?
+                        .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
+                    sigs.push(sig.slice(from as u32..to as u32));
+                }
+                (sigs, to - from)
             }
             _ => {
                 return Err(ApiError::bad_request(
@@ -417,13 +440,6 @@ pub async fn search(
                 ))
             }
         };
-        let params = SearchParams {
-            k: b.k,
-            max_distance: b.max_distance,
-            level: b.level,
-            ..Default::default()
-        };
-        let sigs = index.signatures(&leaves);
         let signature: Vec<u32> = sigs.first().map(|s| s.symbols()).unwrap_or_default();
         let result = index.search_signatures(&sigs, &params)?;
         let hits: Vec<SearchHit> = result
@@ -442,7 +458,7 @@ pub async fn search(
         Ok(Json(serde_json::json!({
             "hits": hits,
             "query_signature": signature,
-            "query_frames": leaves.len(),
+            "query_frames": query_frames,
         })))
     })
     .await
