@@ -27,7 +27,85 @@ struct EvalReport {
     takes: usize,
     take_names: Vec<String>,
     estimate: EstimateReport,
+    compression: CompressionReport,
     seconds: f64,
+}
+
+/// §5.1 on the evaluated takes, summed over them.
+#[derive(serde::Serialize)]
+struct CompressionReport {
+    tolerance_mm: f64,
+    /// Raw f32 positions over the per-frame streams.
+    ratio: f64,
+    /// Raw f32 positions over the streams plus the model file (without the reference poses it
+    /// keeps for the nearest-neighbour baseline, which decoding does not need).
+    ratio_with_model: f64,
+    rms_mm: f64,
+    max_frame_rms_mm: f64,
+    /// Bytes of the streams.
+    bytes: usize,
+    model_bytes: usize,
+    raw_f32_bytes: usize,
+    /// Raw values (N·f) over the paper's count C·f·k + N·k.
+    paper_count_ratio: f64,
+    /// Positions quantised so every marker is within ε, deltas per channel, zstd -19.
+    baseline_quantized_delta_zstd_ratio: f64,
+    escapes: usize,
+    encode_frames_per_second: f64,
+    decode_frames_per_second: f64,
+}
+
+fn compression(
+    model: &mocapdb::model::Model,
+    takes: &[mocapdb::take::Take],
+) -> Result<CompressionReport> {
+    use mocapdb::codec;
+    let eps = model.params.tolerance_mm;
+    let results = takes
+        .par_iter()
+        .map(|t| {
+            let enc = codec::encode(model, t, &codec::EncodeOptions::default())?;
+            let base = codec::baseline_quantized_delta_zstd(t, &model.labels, eps);
+            Ok((enc.stats, base))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    let (mut bytes, mut raw, mut base_bytes, mut present, mut sse) =
+        (0usize, 0usize, 0usize, 0usize, 0f64);
+    let (mut max, mut escapes, mut frames, mut enc_s, mut dec_s) =
+        (0f64, 0usize, 0usize, 0f64, 0f64);
+    let model_bytes = {
+        let mut m = model.clone();
+        m.reference_poses = Vec::new();
+        mocapdb::model::artifact::to_bytes(&m).len()
+    };
+    for (st, b) in &results {
+        bytes += st.bytes.total;
+        raw += st.raw_f32_bytes;
+        base_bytes += b.bytes + b.mask_bytes;
+        present += st.present_samples;
+        sse += st.rms_mm.powi(2) * st.present_samples as f64;
+        max = max.max(st.max_frame_rms_mm);
+        escapes += st.escapes.residual_frames + st.escapes.raw_frames;
+        frames += st.frames;
+        enc_s += st.encode_seconds;
+        dec_s += st.decode_seconds;
+    }
+    let f = model.features() as f64;
+    Ok(CompressionReport {
+        tolerance_mm: eps,
+        ratio: raw as f64 / bytes.max(1) as f64,
+        ratio_with_model: raw as f64 / (bytes + model_bytes).max(1) as f64,
+        rms_mm: (sse / present.max(1) as f64).sqrt(),
+        max_frame_rms_mm: max,
+        bytes,
+        model_bytes,
+        raw_f32_bytes: raw,
+        paper_count_ratio: frames as f64 * f / codec::paper_count(model, frames).max(1) as f64,
+        baseline_quantized_delta_zstd_ratio: raw as f64 / base_bytes.max(1) as f64,
+        escapes,
+        encode_frames_per_second: frames as f64 / enc_s.max(1e-9),
+        decode_frames_per_second: frames as f64 / dec_s.max(1e-9),
+    })
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
@@ -36,19 +114,22 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         .with_context(|| format!("loading model {}", args.model.display()))?;
     let files = formats::collect_inputs(&args.input)?;
     anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
-    let takes = files
+    let raw = files
         .par_iter()
-        .map(|p| {
-            let take = formats::load(p)?;
-            Ok(model.normalise_take(&take)?)
-        })
+        .map(|p| Ok(formats::load(p)?))
+        .collect::<Result<Vec<_>>>()?;
+    let takes = raw
+        .iter()
+        .map(|t| Ok(model.normalise_take(t)?))
         .collect::<Result<Vec<_>>>()?;
     let est = estimate::evaluate(&model, &takes);
+    let comp = compression(&model, &raw)?;
     let report = EvalReport {
         frames: takes.iter().map(|t| t.frames()).sum(),
         takes: takes.len(),
         take_names: takes.iter().map(|t| t.name.clone()).collect(),
         estimate: est,
+        compression: comp,
         seconds: start.elapsed().as_secs_f64(),
     };
     if args.json {
@@ -77,6 +158,11 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             .map(|(l, v)| format!("{l} {v:.1}"))
             .collect();
         println!("  worst markers (mm): {}", shown.join(", "));
+        let c = &report.compression;
+        println!(
+            "compression at ε = {} mm: {:.1}:1 per-frame stream ({:.2}:1 with the model), max frame {:.2} mm, RMS {:.2} mm; quantised-delta-zstd baseline {:.1}:1",
+            c.tolerance_mm, c.ratio, c.ratio_with_model, c.max_frame_rms_mm, c.rms_mm, c.baseline_quantized_delta_zstd_ratio
+        );
         println!("in {:.2} s", report.seconds);
     }
     Ok(())
