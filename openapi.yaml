@@ -89,8 +89,9 @@ paths:
     post:
       summary: Ingest a take (normalised, classified, compressed and indexed in one atomic write)
       description: |
-        The body is C3D or BVH bytes (`?format=c3d|bvh`, or recognised from the bytes), or JSON
-        frames (`Content-Type: application/json`, the `Frames` schema). The take must carry the
+        The body is C3D or BVH bytes (`?format=c3d|bvh`, or recognised from the bytes), JSON
+        frames (`Content-Type: application/json`, the `Frames` schema), or an ASF/AMC pair as
+        `multipart/form-data` parts `asf` and `amc`. The take must carry the
         model's markers (a missing one is named in a 422). A take of an existing name is a 409
         unless `replace=true`. Needs the bearer token when tokens are configured.
       security: [{bearer: []}]
@@ -105,6 +106,13 @@ paths:
             schema: {type: string, format: binary}
           application/json:
             schema: {$ref: "#/components/schemas/Frames"}
+          multipart/form-data:
+            schema:
+              type: object
+              required: [asf, amc]
+              properties:
+                asf: {type: string, format: binary, description: The ASF skeleton.}
+                amc: {type: string, format: binary, description: The AMC motion.}
       responses:
         "201":
           description: Stored and durable.

@@ -304,7 +304,8 @@ pub struct CodecStats {
     pub raw_f32_bytes: usize,
     /// raw_f32_bytes / bytes.total.
     pub ratio: f64,
-    /// Bytes of the model file ([`crate::model::artifact::to_bytes`]).
+    /// Bytes of the model file ([`crate::model::artifact::to_bytes`]), all of it, including what
+    /// decoding does not read.
     pub model_bytes: usize,
     /// raw_f32_bytes / (bytes.total + model_bytes).
     pub ratio_with_model: f64,
@@ -2035,7 +2036,7 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
         max_frame = max_frame.max(rms);
     }
     let raw_f32_bytes = n * m * 12;
-    let model_bytes = crate::model::artifact::to_bytes(model).len();
+    let model_bytes = model_file_bytes(model);
     let decoder_model_bytes = model
         .tree
         .leaves
@@ -2087,6 +2088,15 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
         decode_seconds,
     };
     Ok(Encoded { bytes, stats })
+}
+
+/// Size of the model file [`crate::model::artifact::to_bytes`] writes (its 24-byte header and the
+/// bincode payload), computed without serialising the model.
+fn model_file_bytes(model: &Model) -> usize {
+    use bincode::Options;
+    24 + bincode::DefaultOptions::new()
+        .serialized_size(model)
+        .map_or(0, |n| n as usize)
 }
 
 /// The spacing of f32 values at magnitude `v`.
@@ -3248,6 +3258,23 @@ pub fn baseline_quantized_delta_zstd(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn model_file_size_matches_the_artifact() {
+        let takes = [crate::formats::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/data/sample/c3d/07_12.c3d"
+        )))
+        .unwrap()];
+        let labels = crate::model::default_marker_set(&takes[0]);
+        let set = crate::model::TrainingSet::build(&takes, &labels).unwrap();
+        let cfg = crate::model::TrainConfig::default();
+        let (m, _) = crate::model::train(&set, &cfg, &crate::model::NoProgress).unwrap();
+        assert_eq!(
+            model_file_bytes(&m),
+            crate::model::artifact::to_bytes(&m).len()
+        );
+    }
 
     #[test]
     fn sin_cos_matches_libm() {

@@ -136,8 +136,27 @@ pub async fn ingest(
     State(state): State<AppState>,
     Query(q): Query<IngestQuery>,
     headers: HeaderMap,
-    body: Bytes,
+    req: axum::extract::Request,
 ) -> Result<(StatusCode, Json<Ingested>), ApiError> {
+    use axum::extract::FromRequest;
+    let multipart = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|c| c.starts_with("multipart/form-data"));
+    if multipart {
+        let mp = axum::extract::Multipart::from_request(req, &state)
+            .await
+            .map_err(|e| ApiError::bad_request(e.body_text()))?;
+        return ingest_asf_amc(state, q, mp).await;
+    }
+    let body = Bytes::from_request(req, &state).await.map_err(|e| {
+        let status = e.status();
+        if status == StatusCode::PAYLOAD_TOO_LARGE {
+            ApiError::new(status, "body_too_large", e.body_text())
+        } else {
+            ApiError::bad_request(e.body_text())
+        }
+    })?;
     if body.is_empty() {
         return Err(ApiError::unprocessable(
             "empty_take",
@@ -158,26 +177,79 @@ pub async fn ingest(
             "c3d" => formats::c3d::parse(&name, &body)?,
             _ => formats::bvh::parse(&name, &body)?,
         };
-        if take.frames() == 0 {
-            return Err(ApiError::unprocessable(
-                "empty_take",
-                format!("{name}: the take has no frames"),
-            ));
-        }
-        if !q.replace && index.store().take_id(&take.name)?.is_some() {
-            return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                "exists",
-                format!(
-                    "a take named {:?} exists; pass ?replace=true or another ?name=",
-                    take.name
-                ),
-            ));
-        }
-        Ok(crate::ingest::ingest(&index, &take, "http")?)
+        store_new(&index, take, q.replace)
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
+}
+
+/// ASF/AMC: a `multipart/form-data` body with the skeleton in a part named `asf` and the motion
+/// in a part named `amc`.
+async fn ingest_asf_amc(
+    state: AppState,
+    q: IngestQuery,
+    mut mp: axum::extract::Multipart,
+) -> Result<(StatusCode, Json<Ingested>), ApiError> {
+    let (mut asf, mut amc) = (None, None);
+    while let Some(field) = mp
+        .next_field()
+        .await
+        .map_err(|e| ApiError::bad_request(e.body_text()))?
+    {
+        let name = field.name().unwrap_or("").to_string();
+        let bytes = field
+            .bytes()
+            .await
+            .map_err(|e| ApiError::bad_request(e.body_text()))?;
+        match name.as_str() {
+            "asf" => asf = Some(bytes),
+            "amc" => amc = Some(bytes),
+            other => {
+                return Err(ApiError::bad_request(format!(
+                    "unexpected form part {other:?}: send parts named asf and amc"
+                )))
+            }
+        }
+    }
+    let (Some(asf), Some(amc)) = (asf, amc) else {
+        return Err(ApiError::bad_request(
+            "an ASF/AMC upload needs two form parts, asf (the skeleton) and amc (the motion)",
+        ));
+    };
+    let index = state.index.clone();
+    let resp = blocking(move || {
+        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let skeleton = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
+        let take = formats::asf_amc::parse_amc(&name, &skeleton, &amc)?;
+        store_new(&index, take, q.replace)
+    })
+    .await?;
+    Ok((StatusCode::CREATED, Json(resp)))
+}
+
+/// Refuses an existing name (409) unless `replace`, then ingests.
+fn store_new(
+    index: &crate::search::Index,
+    take: Take,
+    replace: bool,
+) -> Result<Ingested, ApiError> {
+    if take.frames() == 0 {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            format!("{}: the take has no frames", take.name),
+        ));
+    }
+    if !replace && index.store().take_id(&take.name)?.is_some() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "exists",
+            format!(
+                "a take named {:?} exists; pass ?replace=true or another ?name=",
+                take.name
+            ),
+        ));
+    }
+    Ok(crate::ingest::ingest(index, &take, "http")?)
 }
 
 #[derive(Debug, Deserialize)]

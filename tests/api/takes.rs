@@ -236,3 +236,40 @@ async fn writes_need_the_token_when_one_is_configured() {
         .unwrap();
     assert_eq!(r.status().as_u16(), 401);
 }
+
+#[tokio::test]
+async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
+    let app = spawn_app(Options::default()).await;
+    let asf = std::fs::read(sample("asfamc/02.asf")).unwrap();
+    let amc = std::fs::read(sample("asfamc/02_01.amc")).unwrap();
+    let form = reqwest::multipart::Form::new()
+        .part(
+            "asf",
+            reqwest::multipart::Part::bytes(asf.clone()).file_name("02.asf"),
+        )
+        .part(
+            "amc",
+            reqwest::multipart::Part::bytes(amc).file_name("02_01.amc"),
+        );
+    let r = app
+        .client
+        .post(app.url("/v1/takes?name=02_01"))
+        .multipart(form)
+        .send()
+        .await
+        .unwrap();
+    // Parsed and run through forward kinematics, but the joints are not this model's markers.
+    let s = r.status().as_u16();
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
+    assert!(v["error"]["message"].as_str().unwrap().contains("LFHD"));
+    let form = reqwest::multipart::Form::new().part("asf", reqwest::multipart::Part::bytes(asf));
+    let r = app
+        .client
+        .post(app.url("/v1/takes"))
+        .multipart(form)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 400);
+}
