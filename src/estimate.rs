@@ -1,9 +1,10 @@
 //! §5.2 full-pose estimation from principal markers, and (beyond the paper) gap filling.
 //!
 //! The principal functions are [`from_principal`]: classify each frame by the tree from its
-//! principal markers and apply the leaf's map `T`; and [`fill_gaps`]: when any subset of markers
-//! is missing, fit the present ones in a leaf's `d`-dim subspace by (ridge) least squares and
-//! read the missing ones off the fit. Frames with too little to decide are reported, not guessed.
+//! principal markers and apply the leaf's map `T`; and [`complete`]: keep the measured markers
+//! and estimate the missing ones, by the map when every principal marker is present, else (gap
+//! filling) by a ridge least-squares fit of the present markers in the best leaf's `d`-dim
+//! subspace. Frames with too little to decide are reported, not guessed.
 
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
@@ -45,77 +46,6 @@ pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
             }
         });
     Estimated { poses, leaves }
-}
-
-/// The outcome of [`fill_gaps`].
-#[derive(Debug, Clone)]
-pub struct GapFill {
-    /// The take with every decided missing sample filled in (world coordinates) and its
-    /// `missing` flag cleared; undecided frames are left as they were.
-    pub take: Take,
-    pub filled_samples: usize,
-    /// Frames with missing markers that could not be filled: their root markers are missing
-    /// (no way to place the pose), or fewer than `d + 3` coordinates are present.
-    pub undecided_frames: Vec<usize>,
-    /// The leaf whose subspace filled each frame (`None` where nothing was missing or the frame
-    /// was undecided).
-    pub leaves: Vec<Option<u32>>,
-}
-
-/// Fills the missing samples of `take` (its markers selected by the model's labels).
-pub fn fill_gaps(model: &Model, take: &Take) -> Result<GapFill, ModelError> {
-    let norm = model.normalise_take(take)?;
-    let (m, f) = (model.labels.len(), model.features());
-    let d = model.tree.dim;
-    let results: Vec<Option<(u32, Vec<f32>)>> = (0..norm.frames())
-        .into_par_iter()
-        .map(|fr| {
-            let miss = norm.frame_missing(fr);
-            if !miss.iter().any(|&x| x) || !norm.root_ok[fr] {
-                return None;
-            }
-            let present: Vec<usize> = (0..m).filter(|&p| !miss[p]).collect();
-            if present.len() * 3 < d + 3 {
-                return None;
-            }
-            let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), &present);
-            let mut world = pose;
-            norm.roots[fr].to_world(&mut world);
-            Some((leaf, world))
-        })
-        .collect();
-    let mut out = take
-        .select(&model.labels)
-        .map_err(|lacking| ModelError::MissingMarkers {
-            take: take.name.clone(),
-            lacking,
-        })?;
-    let mut filled_samples = 0;
-    let mut undecided_frames = Vec::new();
-    let mut leaves = vec![None; norm.frames()];
-    for (fr, r) in results.into_iter().enumerate() {
-        let miss: Vec<bool> = norm.frame_missing(fr).to_vec();
-        if !miss.iter().any(|&x| x) {
-            continue;
-        }
-        let Some((leaf, world)) = r else {
-            undecided_frames.push(fr);
-            continue;
-        };
-        leaves[fr] = Some(leaf);
-        for p in (0..m).filter(|&p| miss[p]) {
-            out.positions_mm[fr * f + 3 * p..fr * f + 3 * p + 3]
-                .copy_from_slice(&world[3 * p..3 * p + 3]);
-            out.missing[fr * m + p] = false;
-            filled_samples += 1;
-        }
-    }
-    Ok(GapFill {
-        take: out,
-        filled_samples,
-        undecided_frames,
-        leaves,
-    })
 }
 
 /// The leaf whose subspace fits the `present` markers of `pose` best, and the full pose it
