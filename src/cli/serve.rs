@@ -121,6 +121,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         index: Arc::new(index),
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
+        writes: Arc::default(),
     };
     let app = http::router(
         state,

@@ -33,6 +33,9 @@ pub struct AppState {
     pub metrics: Arc<metrics::Metrics>,
     /// Bearer tokens accepted on write endpoints; empty means writes are open.
     pub tokens: Arc<Vec<String>>,
+    /// Held across a write's name check, store write and in-memory index update, so that two
+    /// concurrent writes of one name cannot interleave.
+    pub writes: Arc<std::sync::Mutex<()>>,
 }
 
 /// Every route: (path, methods). The router is built from this table, and a test checks it
@@ -119,10 +122,9 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
 pub async fn require_token(State(state): State<AppState>, req: Request, next: Next) -> Response {
     use axum::response::IntoResponse;
     use subtle::ConstantTimeEq;
-    let writes = matches!(
-        *req.method(),
-        Method::POST | Method::PUT | Method::DELETE | Method::PATCH
-    );
+    // Search and estimate are reads that carry a body; only ingest and delete change the store.
+    let writes = (*req.method() == Method::POST && req.uri().path() == "/v1/takes")
+        || matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH);
     if writes && !state.tokens.is_empty() {
         let given = req
             .headers()

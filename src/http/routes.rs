@@ -36,16 +36,17 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
 
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     let index = state.index.clone();
-    let stats = tokio::task::spawn_blocking(move || index.store().stats())
-        .await
-        .map_err(|e| ApiError::internal(e.to_string()))??;
-    let frames: u64 = state
-        .index
-        .store()
-        .takes()?
-        .iter()
-        .map(|(_, m)| m.frames as u64)
-        .sum();
+    let (stats, frames) = tokio::task::spawn_blocking(move || {
+        let frames: u64 = index
+            .store()
+            .takes()?
+            .iter()
+            .map(|(_, m)| m.frames as u64)
+            .sum();
+        Ok::<_, crate::store::StoreError>((index.store().stats()?, frames))
+    })
+    .await
+    .map_err(|e| ApiError::internal(e.to_string()))??;
     let gauges = [
         (
             "mocapdb_model_leaves",

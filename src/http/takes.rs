@@ -164,9 +164,9 @@ pub async fn ingest(
         ));
     }
     let format = body_format(&q, &headers, &body)?;
-    let index = state.index.clone();
+    let st = state.clone();
     let resp = blocking(move || {
-        let model = &index.model;
+        let model = &st.index.model;
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
         let take: Take = match format {
             "json" => {
@@ -177,7 +177,7 @@ pub async fn ingest(
             "c3d" => formats::c3d::parse(&name, &body)?,
             _ => formats::bvh::parse(&name, &body)?,
         };
-        store_new(&index, take, q.replace)
+        store_new(&st, take, q.replace, q.name.is_some())
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
@@ -197,10 +197,13 @@ async fn ingest_asf_amc(
         .map_err(|e| ApiError::bad_request(e.body_text()))?
     {
         let name = field.name().unwrap_or("").to_string();
-        let bytes = field
-            .bytes()
-            .await
-            .map_err(|e| ApiError::bad_request(e.body_text()))?;
+        let bytes = field.bytes().await.map_err(|e| {
+            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::new(e.status(), "body_too_large", e.body_text())
+            } else {
+                ApiError::bad_request(e.body_text())
+            }
+        })?;
         match name.as_str() {
             "asf" => asf = Some(bytes),
             "amc" => amc = Some(bytes),
@@ -216,12 +219,12 @@ async fn ingest_asf_amc(
             "an ASF/AMC upload needs two form parts, asf (the skeleton) and amc (the motion)",
         ));
     };
-    let index = state.index.clone();
+    let st = state.clone();
     let resp = blocking(move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
         let skeleton = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
         let take = formats::asf_amc::parse_amc(&name, &skeleton, &amc)?;
-        store_new(&index, take, q.replace)
+        store_new(&st, take, q.replace, q.name.is_some())
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
@@ -229,15 +232,27 @@ async fn ingest_asf_amc(
 
 /// Refuses an existing name (409) unless `replace`, then ingests.
 fn store_new(
-    index: &crate::search::Index,
-    take: Take,
+    state: &AppState,
+    mut take: Take,
     replace: bool,
+    named: bool,
 ) -> Result<Ingested, ApiError> {
+    let index = &state.index;
     if take.frames() == 0 {
         return Err(ApiError::unprocessable(
             "empty_take",
             format!("{}: the take has no frames", take.name),
         ));
+    }
+    // Check and write under the write lock, so two writes of one name cannot interleave.
+    let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
+    if !named {
+        // No name given: the first free `take-<n>`.
+        let mut n = index.store().takes()?.len() + 1;
+        while index.store().take_id(&format!("take-{n}"))?.is_some() {
+            n += 1;
+        }
+        take.name = format!("take-{n}");
     }
     if !replace && index.store().take_id(&take.name)?.is_some() {
         return Err(ApiError::new(
@@ -326,7 +341,9 @@ pub async fn delete_take(
 ) -> Result<StatusCode, ApiError> {
     let id = parse_id(&id)?;
     let index = state.index.clone();
+    let writes = state.writes.clone();
     blocking(move || {
+        let _guard = writes.lock().unwrap_or_else(|p| p.into_inner());
         if index.store().delete_take(id)? {
             index.forget(id);
             Ok(StatusCode::NO_CONTENT)
@@ -444,6 +461,9 @@ pub struct SearchBody {
     pub level: usize,
 }
 
+/// Largest edit distance a search accepts (signatures of real queries are far shorter).
+const MAX_DISTANCE: u32 = 10_000;
+
 fn default_k() -> usize {
     5
 }
@@ -467,6 +487,12 @@ pub async fn search(
     let Json(b) = body.map_err(json_error)?;
     if b.k == 0 || b.k > 100 {
         return Err(ApiError::bad_request("k must be between 1 and 100"));
+    }
+    if b.max_distance.is_some_and(|e| e > MAX_DISTANCE) {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            format!("max_distance must be at most {MAX_DISTANCE}"),
+        ));
     }
     let index = state.index.clone();
     blocking(move || {

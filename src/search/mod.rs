@@ -454,7 +454,7 @@ impl Index {
                 e = (2 * e).max(1);
                 while e < cap {
                     s.push(e);
-                    e *= 2;
+                    e = e.saturating_mul(2);
                 }
                 s.push(cap);
                 s.dedup();

@@ -71,6 +71,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         index: Arc::new(index),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
+        writes: Arc::default(),
     };
     let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

@@ -173,6 +173,13 @@ async fn bad_ingests_get_4xx_and_leave_nothing_behind() {
         .await;
     assert_eq!((s, code(&v)), (404, "not_found"), "{v}");
     let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": 0, "max_distance": 4294967295u64}),
+        )
+        .await;
+    assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{v}");
+    let (s, v) = app
         .post_json("/v1/search", &serde_json::json!({"k": 3}))
         .await;
     assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
@@ -225,9 +232,16 @@ async fn writes_need_the_token_when_one_is_configured() {
         .await
         .unwrap();
     assert_eq!(r.status().as_u16(), 201);
-    // Reads stay open.
+    // Reads stay open, including the reads that carry a body.
     let (s, _) = app.get_json("/v1/takes").await;
     assert_eq!(s, 200);
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": 0, "from": 0, "to": 100}),
+        )
+        .await;
+    assert_ne!(s, 401, "{v}");
     let r = app
         .client
         .delete(app.url("/v1/takes/1"))
