@@ -377,8 +377,11 @@ pub async fn frames(
     }
     let index = state.index.clone();
     blocking(move || {
-        let Some(blob) = index.store().get_frames_blob(id)? else {
-            return Err(ApiError::not_found(format!("no take with id {id}")));
+        // A take exists only through its committed record; a blob alone (a write cut short
+        // before its commit, swept at the next open) is not served.
+        let blob = match (index.store().take(id)?, index.store().get_frames_blob(id)?) {
+            (Some(_), Some(blob)) => blob,
+            _ => return Err(ApiError::not_found(format!("no take with id {id}"))),
         };
         let take = codec::decode(&index.model, &blob)?;
         let n = take.frames();
