@@ -65,7 +65,7 @@ async fn blocking<T: Send + 'static>(
 
 #[derive(Debug, Deserialize)]
 pub struct IngestQuery {
-    /// Take name (default: `take-<n>` for JSON, or the `name` field).
+    /// Take name (default: the first free `take-<n>`).
     pub name: Option<String>,
     /// `c3d`, `bvh` or `json`; default from the content type, then from the bytes.
     pub format: Option<String>,
