@@ -73,6 +73,7 @@
 // Numeric kernels index several parallel arrays by the same loop variable.
 #![allow(clippy::needless_range_loop)]
 
+use crate::framing::{self, FrameError, HEADER};
 use crate::model::Model;
 use crate::take::Take;
 use rayon::prelude::*;
@@ -82,7 +83,6 @@ use std::time::Instant;
 pub const MAGIC: &[u8; 8] = b"MOCAPCDC";
 /// Bump when the stream syntax changes; other versions are refused, not misread.
 pub const FORMAT_VERSION: u32 = 1;
-const HEADER: usize = 8 + 4 + 8 + 4;
 /// Coordinates beyond this (mm, 1000 km) are refused: the bound needs f32 spacing under ε.
 pub const MAX_ABS_MM: f64 = 1e9;
 /// Sections, in stream order.
@@ -1407,53 +1407,14 @@ impl<'a> Reader<'a> {
 
 /// Checks the fixed header and CRC; returns the payload.
 fn open(bytes: &[u8]) -> Result<&[u8], CodecError> {
-    if bytes.len() < 8 || &bytes[..8] != MAGIC {
-        if bytes.len() < 8 && MAGIC.starts_with(bytes) && !bytes.is_empty() {
-            return Err(CodecError::Truncated(format!(
-                "{} bytes, the header alone is {HEADER}",
-                bytes.len()
-            )));
-        }
-        return Err(CodecError::NotACodecStream);
-    }
-    if bytes.len() < HEADER {
-        return Err(CodecError::Truncated(format!(
-            "{} bytes, the header alone is {HEADER}",
-            bytes.len()
-        )));
-    }
-    let version = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes"));
-    if version > FORMAT_VERSION {
-        return Err(CodecError::Newer {
-            found: version,
-            supported: FORMAT_VERSION,
-        });
-    }
-    if version < FORMAT_VERSION {
-        return Err(CodecError::Older {
-            found: version,
-            supported: FORMAT_VERSION,
-        });
-    }
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
-    let crc = u32::from_le_bytes(bytes[20..24].try_into().expect("4 bytes"));
-    let payload = &bytes[HEADER..];
-    if (payload.len() as u64) < len {
-        return Err(CodecError::Truncated(format!(
-            "payload is {} bytes, the header says {len}",
-            payload.len()
-        )));
-    }
-    if payload.len() as u64 > len {
-        return Err(corrupt(format!(
-            "{} bytes after the end of the payload",
-            payload.len() as u64 - len
-        )));
-    }
-    if crc32fast::hash(payload) != crc {
-        return Err(CodecError::Checksum);
-    }
-    Ok(payload)
+    framing::open(bytes, MAGIC, FORMAT_VERSION).map_err(|e| match e {
+        FrameError::BadMagic => CodecError::NotACodecStream,
+        FrameError::Truncated(what) => CodecError::Truncated(what),
+        FrameError::Newer { found, supported } => CodecError::Newer { found, supported },
+        FrameError::Older { found, supported } => CodecError::Older { found, supported },
+        FrameError::Trailing(n) => corrupt(format!("{n} bytes after the end of the payload")),
+        FrameError::Checksum => CodecError::Checksum,
+    })
 }
 
 fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, CodecError> {
@@ -2191,12 +2152,7 @@ fn assemble(
     for (s, _) in &sections {
         payload.extend_from_slice(s);
     }
-    let mut out = Vec::with_capacity(HEADER + payload.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
+    let out = framing::seal(MAGIC, FORMAT_VERSION, &payload);
     let len = |i: usize| sections[i].0.len();
     let parts = PartBytes {
         header,

@@ -34,11 +34,7 @@ pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
             let mut s = Vec::with_capacity(model.tree.principal_features.len());
             for (k, (out, leaf)) in out.chunks_mut(f).zip(lv.iter_mut()).enumerate() {
                 let fr = c * CHUNK + k;
-                let usable = take.root_ok[fr]
-                    && model
-                        .principal_markers
-                        .iter()
-                        .all(|&p| !take.missing[fr * take.markers + p]);
+                let usable = model.classifiable(take, fr);
                 if usable {
                     model.principal_of(take.pose(fr), &mut s);
                     *leaf = Some(model.estimate(&s, out));

@@ -2,6 +2,7 @@ pub mod augment;
 pub mod codec;
 pub mod estimate;
 pub mod formats;
+pub mod framing;
 pub mod http;
 pub mod ingest;
 pub mod model;

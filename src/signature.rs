@@ -138,11 +138,7 @@ pub fn classify(
             let mut prev: Option<u32> = None;
             (0..take.frames())
                 .map(|fr| {
-                    let usable = take.root_ok[fr]
-                        && model
-                            .principal_markers
-                            .iter()
-                            .all(|&p| !take.missing[fr * take.markers + p]);
+                    let usable = model.classifiable(take, fr);
                     if !usable {
                         prev = None;
                         return None;

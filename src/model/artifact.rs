@@ -5,13 +5,13 @@
 //! is not a model, truncated, corrupt, or written by a newer format gives a distinct error.
 
 use super::Model;
+use crate::framing::{self, FrameError};
 use bincode::Options;
 use std::path::Path;
 
 pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
 /// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread.
 pub const FORMAT_VERSION: u32 = 1;
-const HEADER: usize = 8 + 4 + 8 + 4;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ArtifactError {
@@ -43,54 +43,20 @@ pub fn to_bytes(model: &Model) -> Vec<u8> {
     let payload = options()
         .serialize(model)
         .expect("a Model always serialises");
-    let mut out = Vec::with_capacity(HEADER + payload.len());
-    out.extend_from_slice(MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&(payload.len() as u64).to_le_bytes());
-    out.extend_from_slice(&crc32fast::hash(&payload).to_le_bytes());
-    out.extend_from_slice(&payload);
-    out
+    framing::seal(MAGIC, FORMAT_VERSION, &payload)
 }
 
 pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
-    if bytes.len() < 8 || &bytes[..8] != MAGIC {
-        return Err(ArtifactError::NotAModel);
-    }
-    if bytes.len() < HEADER {
-        return Err(ArtifactError::Truncated(format!(
-            "{} bytes, the header alone is {HEADER}",
-            bytes.len()
-        )));
-    }
-    let u32_at = |o: usize| u32::from_le_bytes(bytes[o..o + 4].try_into().expect("4 bytes"));
-    let version = u32_at(8);
-    if version > FORMAT_VERSION {
-        return Err(ArtifactError::Newer {
-            found: version,
-            supported: FORMAT_VERSION,
-        });
-    }
-    if version < FORMAT_VERSION {
-        return Err(ArtifactError::Older {
-            found: version,
-            supported: FORMAT_VERSION,
-        });
-    }
-    let len = u64::from_le_bytes(bytes[12..20].try_into().expect("8 bytes"));
-    let crc = u32_at(20);
-    let payload = &bytes[HEADER..];
-    if (payload.len() as u64) < len {
-        return Err(ArtifactError::Truncated(format!(
-            "payload is {} bytes, header says {len}",
-            payload.len()
-        )));
-    }
-    let payload = &payload[..len as usize];
-    if crc32fast::hash(payload) != crc {
-        return Err(ArtifactError::Checksum);
-    }
+    let payload = framing::open(bytes, MAGIC, FORMAT_VERSION).map_err(|e| match e {
+        FrameError::BadMagic => ArtifactError::NotAModel,
+        FrameError::Truncated(what) => ArtifactError::Truncated(what),
+        FrameError::Newer { found, supported } => ArtifactError::Newer { found, supported },
+        FrameError::Older { found, supported } => ArtifactError::Older { found, supported },
+        FrameError::Trailing(n) => ArtifactError::Decode(format!("{n} bytes after the payload")),
+        FrameError::Checksum => ArtifactError::Checksum,
+    })?;
     options()
-        .with_limit(len)
+        .with_limit(payload.len() as u64)
         .deserialize(payload)
         .map_err(|e| ArtifactError::Decode(e.to_string()))
 }

@@ -290,18 +290,22 @@ impl Model {
         })
     }
 
+    /// Frame `fr` can be classified: its root and every principal marker are present.
+    pub fn classifiable(&self, take: &NormalisedTake, fr: usize) -> bool {
+        take.root_ok[fr]
+            && self
+                .principal_markers
+                .iter()
+                .all(|&p| !take.missing[fr * take.markers + p])
+    }
+
     /// The leaf of every frame, from its principal markers exactly as a query is classified;
     /// `None` where the root or a principal marker is missing.
     pub fn classify_take(&self, take: &NormalisedTake) -> Vec<Option<u32>> {
         let mut s = Vec::with_capacity(self.tree.principal_features.len());
         (0..take.frames())
             .map(|fr| {
-                let usable = take.root_ok[fr]
-                    && self
-                        .principal_markers
-                        .iter()
-                        .all(|&p| !take.missing[fr * take.markers + p]);
-                usable.then(|| {
+                self.classifiable(take, fr).then(|| {
                     self.principal_of(take.pose(fr), &mut s);
                     self.tree.classify(&s)
                 })

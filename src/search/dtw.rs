@@ -12,11 +12,7 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
     let mut row = Vec::with_capacity(s);
     let mut last = vec![0f32; s];
     for fr in 0..take.frames() {
-        let usable = take.root_ok[fr]
-            && model
-                .principal_markers
-                .iter()
-                .all(|&p| !take.missing[fr * take.markers + p]);
+        let usable = model.classifiable(take, fr);
         if usable {
             model.principal_of(take.pose(fr), &mut row);
             last.copy_from_slice(&row);
