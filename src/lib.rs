@@ -9,5 +9,6 @@ pub mod model;
 pub mod pose;
 pub mod search;
 pub mod signature;
+pub mod skeleton;
 pub mod store;
 pub mod take;

@@ -122,6 +122,8 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
+        viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
+            .then(|| Arc::from(s.viewer.dir.as_path())),
     };
     let app = http::router(
         state,

@@ -74,6 +74,30 @@ struct Tok<'a> {
     text: &'a str,
 }
 
+/// The joint hierarchy of a BVH file: `(joint, parent)` for every joint but the End Sites, in
+/// file order (the labels of [`parse`]'s take).
+pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>)>, FormatError> {
+    let file = format!("{name}.bvh");
+    let text = String::from_utf8_lossy(bytes);
+    let err =
+        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
+    let mut tokens = Vec::new();
+    for (ln, l) in text.split('\n').enumerate() {
+        let mut words = l.split_whitespace().peekable();
+        if words.peek() == Some(&"MOTION") {
+            break;
+        }
+        tokens.extend(words.map(|text| Tok { line: ln + 1, text }));
+    }
+    let last_line = tokens.last().map_or(1, |t| t.line);
+    let joints = parse_hierarchy(&tokens, last_line, &err)?;
+    Ok(joints
+        .iter()
+        .filter(|j| !j.end_site)
+        .map(|j| (j.name.clone(), j.parent.map(|p| joints[p].name.clone())))
+        .collect())
+}
+
 /// Parses a BVH file into a [`Take`] of world joint positions. `name` is the take name (usually
 /// the file stem); messages call the file `<name>.bvh`.
 pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {

@@ -13,6 +13,13 @@ pub struct Settings {
     pub model: ModelSettings,
     pub auth: Auth,
     pub log: Log,
+    pub viewer: ViewerSettings,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+pub struct ViewerSettings {
+    /// Serve the viewer from this folder instead of the embedded copy; empty: embedded.
+    pub dir: PathBuf,
 }
 
 #[derive(Debug, Clone, Deserialize)]

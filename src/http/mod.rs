@@ -8,7 +8,9 @@ pub mod config;
 pub mod error;
 pub mod metrics;
 mod routes;
+mod files;
 mod takes;
+pub mod viewer;
 
 use crate::search::Index;
 use axum::extract::{MatchedPath, Request, State};
@@ -36,32 +38,48 @@ pub struct AppState {
     /// Held across a write's name check, store write and in-memory index update, so that two
     /// concurrent writes of one name cannot interleave.
     pub writes: Arc<std::sync::Mutex<()>>,
+    /// Serve the viewer's files from this folder instead of the embedded copy (page work).
+    pub viewer_dir: Option<Arc<std::path::Path>>,
 }
 
 /// Every route: (path, methods). The router is built from this table, and a test checks it
 /// against `openapi.yaml`, so the code and the spec cannot drift apart.
 pub const ROUTES: &[(&str, &[&str])] = &[
+    ("/", &["get"]),
+    ("/assets/{path}", &["get"]),
     ("/healthz", &["get"]),
     ("/readyz", &["get"]),
     ("/metrics", &["get"]),
     ("/v1/model", &["get"]),
+    ("/v1/model/leaves", &["get"]),
+    ("/v1/model/leaves/{id}", &["get"]),
     ("/v1/estimate", &["post"]),
     ("/v1/takes", &["get", "post"]),
     ("/v1/takes/{id}", &["get", "delete"]),
     ("/v1/takes/{id}/frames", &["get"]),
+    ("/v1/takes/{id}/signature", &["get"]),
+    ("/v1/import", &["post"]),
+    ("/v1/compress", &["post"]),
     ("/v1/search", &["post"]),
 ];
 
 fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
     match path {
+        "/" => get(viewer::index),
+        "/assets/{path}" => get(viewer::asset),
         "/healthz" => get(routes::healthz),
         "/readyz" => get(routes::readyz),
         "/metrics" => get(routes::metrics),
         "/v1/model" => get(routes::model),
+        "/v1/model/leaves" => get(routes::model_leaves),
+        "/v1/model/leaves/{id}" => get(routes::model_leaf),
         "/v1/estimate" => post(routes::estimate),
         "/v1/takes" => get(takes::list).post(takes::ingest),
         "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take),
         "/v1/takes/{id}/frames" => get(takes::frames),
+        "/v1/takes/{id}/signature" => get(takes::signature),
+        "/v1/import" => post(files::import),
+        "/v1/compress" => post(files::compress),
         "/v1/search" => post(takes::search),
         other => unreachable!("route {other} is in ROUTES but has no handlers"),
     }
@@ -71,7 +89,9 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
 pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Router {
     let mut reads = Router::new();
     for (path, _) in ROUTES {
-        reads = reads.route(path, handlers(path));
+        // `{path}` of the assets route spans slashes (axum's `{*path}`).
+        let pattern = path.replace("{path}", "{*path}");
+        reads = reads.route(&pattern, handlers(path));
     }
     let x_request_id = header::HeaderName::from_static("x-request-id");
     reads

@@ -82,6 +82,7 @@ pub async fn not_found() -> ApiError {
 
 pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
     let m = &state.index.model;
+    let bones = crate::skeleton::bones(&m.labels, &m.reference_poses);
     let frames: usize = m
         .trained_on
         .iter()
@@ -100,7 +101,98 @@ pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
             "frames": frames,
             "names": m.trained_on.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
         },
+        "principal_indices": m.principal_markers,
+        "root_indices": m.root.points(),
+        "bones": bones.pairs,
+        "bones_source": bones.source,
     }))
+}
+
+/// `GET /v1/model/leaves`: every leaf of the tree, by id.
+pub async fn model_leaves(State(state): State<AppState>) -> Json<serde_json::Value> {
+    let t = &state.index.model.tree;
+    let leaves: Vec<serde_json::Value> = t
+        .leaves
+        .iter()
+        .enumerate()
+        .map(|(id, l)| {
+            serde_json::json!({
+                "id": id,
+                "depth": t.nodes[l.node as usize].depth,
+                "frames": l.frames,
+                "max_error_mm": l.max_error_mm,
+            })
+        })
+        .collect();
+    Json(serde_json::json!({ "leaves": leaves }))
+}
+
+/// `GET /v1/model/leaves/{id}`: one leaf's linear model, in the model's local frame (root at
+/// the origin, facing +X, Z up, mm): its mean pose, its `d` axes of variation (unit vectors over
+/// all coordinates) and the standard deviation along each over the training poses it holds.
+pub async fn model_leaf(
+    State(state): State<AppState>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let index = state.index.clone();
+    let n_leaves = index.model.tree.leaves.len();
+    let id: usize = id
+        .parse()
+        .map_err(|_| ApiError::bad_request(format!("leaf id {id:?} is not a number")))?;
+    if id >= n_leaves {
+        return Err(ApiError::not_found(format!(
+            "no leaf {id}: the model has leaves 0..{}",
+            n_leaves.saturating_sub(1)
+        )));
+    }
+    let resp = tokio::task::spawn_blocking(move || {
+        let m = &index.model;
+        let leaf = &m.tree.leaves[id];
+        let f = m.features();
+        let d = leaf.basis.len() / f.max(1);
+        let stddev = leaf_stddev(m, id as u32);
+        serde_json::json!({
+            "id": id,
+            "depth": m.tree.nodes[leaf.node as usize].depth,
+            "frames": leaf.frames,
+            "max_error_mm": leaf.max_error_mm,
+            "labels": m.labels,
+            "mean": leaf.mean.iter().map(|&v| round_01mm(v)).collect::<Vec<_>>(),
+            "axes": (0..d).map(|k| leaf.basis[k * f..(k + 1) * f].to_vec()).collect::<Vec<_>>(),
+            "stddev_mm": stddev,
+        })
+    })
+    .await
+    .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
+    Ok(Json(resp))
+}
+
+/// Standard deviation along each of a leaf's axes, over the model's reference poses that
+/// classify into it (zeros when none does: the reference set is a subsample).
+fn leaf_stddev(m: &crate::model::Model, leaf: u32) -> Vec<f32> {
+    let l = &m.tree.leaves[leaf as usize];
+    let f = m.features();
+    let d = l.basis.len() / f.max(1);
+    let mut sum2 = vec![0f64; d];
+    let mut n = 0usize;
+    let mut s = Vec::new();
+    for pose in m.reference_poses.chunks_exact(f) {
+        m.principal_of(pose, &mut s);
+        if m.tree.classify(&s) != leaf {
+            continue;
+        }
+        for (k, acc) in sum2.iter_mut().enumerate() {
+            let axis = &l.basis[k * f..(k + 1) * f];
+            let c: f64 = (0..f)
+                .map(|i| ((pose[i] - l.mean[i]) * axis[i]) as f64)
+                .sum();
+            *acc += c * c;
+        }
+        n += 1;
+    }
+    sum2.iter()
+        .map(|&v| if n == 0 { 0.0 } else { (v / n as f64).sqrt() as f32 })
+        .collect()
 }
 
 /// Frames as JSON: `labels` names the points of each frame, `frames[i]` holds `3·labels`

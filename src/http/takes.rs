@@ -55,7 +55,7 @@ impl From<codec::CodecError> for ApiError {
     }
 }
 
-async fn blocking<T: Send + 'static>(
+pub(super) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
     tokio::task::spawn_blocking(f)
@@ -97,11 +97,11 @@ fn summary(id: TakeId, m: TakeMeta) -> TakeSummary {
 
 /// Which importer a body goes to.
 fn body_format(
-    q: &IngestQuery,
+    format: Option<&str>,
     headers: &HeaderMap,
     body: &[u8],
 ) -> Result<&'static str, ApiError> {
-    if let Some(f) = &q.format {
+    if let Some(f) = format {
         return match f.to_ascii_lowercase().as_str() {
             "c3d" => Ok("c3d"),
             "bvh" => Ok("bvh"),
@@ -149,7 +149,27 @@ pub async fn ingest(
             .map_err(|e| ApiError::bad_request(e.body_text()))?;
         return ingest_asf_amc(state, q, mp).await;
     }
-    let body = Bytes::from_request(req, &state).await.map_err(|e| {
+    let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
+    let st = state.clone();
+    let resp = blocking(move || {
+        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let take = parse_motion(format, &body, &st.index.model, &name)?;
+        store_new(&st, take, q.replace, q.name.is_some())
+    })
+    .await?;
+    Ok((StatusCode::CREATED, Json(resp)))
+}
+
+/// A motion-file body (C3D, BVH or JSON frames): its bytes and which importer they go to.
+/// Empty and oversized bodies are refused here.
+pub(super) async fn read_motion_body(
+    state: &AppState,
+    format: Option<&str>,
+    headers: &HeaderMap,
+    req: axum::extract::Request,
+) -> Result<(Bytes, &'static str), ApiError> {
+    use axum::extract::FromRequest;
+    let body = Bytes::from_request(req, state).await.map_err(|e| {
         let status = e.status();
         if status == StatusCode::PAYLOAD_TOO_LARGE {
             ApiError::new(status, "body_too_large", e.body_text())
@@ -163,24 +183,26 @@ pub async fn ingest(
             "the request body is empty",
         ));
     }
-    let format = body_format(&q, &headers, &body)?;
-    let st = state.clone();
-    let resp = blocking(move || {
-        let model = &st.index.model;
-        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let take: Take = match format {
-            "json" => {
-                let fb: FramesBody = serde_json::from_slice(&body)
-                    .map_err(|e| ApiError::bad_request(format!("invalid JSON frames: {e}")))?;
-                take_from_frames(fb, model, &name)?
-            }
-            "c3d" => formats::c3d::parse(&name, &body)?,
-            _ => formats::bvh::parse(&name, &body)?,
-        };
-        store_new(&st, take, q.replace, q.name.is_some())
+    let format = body_format(format, headers, &body)?;
+    Ok((body, format))
+}
+
+/// Parses a body [`read_motion_body`] accepted (blocking work: call from a worker thread).
+pub(super) fn parse_motion(
+    format: &str,
+    body: &[u8],
+    model: &crate::model::Model,
+    name: &str,
+) -> Result<Take, ApiError> {
+    Ok(match format {
+        "json" => {
+            let fb: FramesBody = serde_json::from_slice(body)
+                .map_err(|e| ApiError::bad_request(format!("invalid JSON frames: {e}")))?;
+            take_from_frames(fb, model, name)?
+        }
+        "c3d" => formats::c3d::parse(name, body)?,
+        _ => formats::bvh::parse(name, body)?,
     })
-    .await?;
-    Ok((StatusCode::CREATED, Json(resp)))
 }
 
 /// ASF/AMC: a `multipart/form-data` body with the skeleton in a part named `asf` and the motion
@@ -315,7 +337,7 @@ pub async fn list(
     .await
 }
 
-fn parse_id(id: &str) -> Result<TakeId, ApiError> {
+pub(super) fn parse_id(id: &str) -> Result<TakeId, ApiError> {
     id.parse::<TakeId>()
         .map_err(|_| ApiError::bad_request(format!("take id {id:?} is not a number")))
 }
@@ -411,27 +433,103 @@ pub async fn frames(
             )
                 .into_response());
         }
-        let m = part.labels.len();
-        let rows: Vec<Vec<Option<f32>>> = (0..part.frames())
-            .map(|f| {
-                (0..m * 3)
-                    .map(|i| {
-                        (!part.missing[f * m + i / 3])
-                            .then(|| super::routes::round_01mm(part.positions_mm[f * m * 3 + i]))
+        #[derive(Serialize)]
+        struct Frames {
+            id: TakeId,
+            name: String,
+            labels: Vec<String>,
+            fps: f64,
+            from: usize,
+            to: usize,
+            frames: Vec<Vec<Option<f32>>>,
+        }
+        Ok(Json(Frames {
+            id,
+            frames: frame_rows(&part),
+            name: part.name,
+            labels: part.labels,
+            fps: part.fps,
+            from,
+            to,
+        })
+        .into_response())
+    })
+    .await
+}
+
+/// A take's frames as JSON rows: `3·labels` coordinates (0.01 mm), `null` where missing.
+/// Serialise them in a typed struct, not through `serde_json::json!`: a `Value` holds numbers
+/// as f64 and would print every f32 with 17 digits.
+pub(super) fn frame_rows(take: &Take) -> Vec<Vec<Option<f32>>> {
+    let m = take.labels.len();
+    (0..take.frames())
+        .map(|f| {
+            (0..m * 3)
+                .map(|i| {
+                    (!take.missing[f * m + i / 3])
+                        .then(|| super::routes::round_01mm(take.positions_mm[f * m * 3 + i]))
+                })
+                .collect()
+        })
+        .collect()
+}
+
+#[derive(Debug, Deserialize)]
+pub struct SignatureQuery {
+    /// `leaf` (default) or a tree depth the index was built with.
+    pub level: Option<String>,
+}
+
+/// `GET /v1/takes/{id}/signature?level=`: the take's stored cluster transition signature, as
+/// runs of frames per symbol, and the frames where the symbol changes.
+pub async fn signature(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    Query(q): Query<SignatureQuery>,
+) -> Result<Json<serde_json::Value>, ApiError> {
+    let id = parse_id(&id)?;
+    let index = state.index.clone();
+    blocking(move || {
+        let wanted = q.level.as_deref().unwrap_or("leaf");
+        let level = crate::signature::Level::parse(wanted)
+            .filter(|l| index.levels().contains(l))
+            .ok_or_else(|| {
+                let known: Vec<String> = index
+                    .levels()
+                    .iter()
+                    .map(|l| match l {
+                        crate::signature::Level::Leaf => "leaf".to_string(),
+                        crate::signature::Level::Depth(d) => d.to_string(),
                     })
-                    .collect()
-            })
+                    .collect();
+                ApiError::unprocessable(
+                    "invalid_parameter",
+                    format!(
+                        "level {wanted:?}: the index has levels {}",
+                        known.join(", ")
+                    ),
+                )
+            })?;
+        let Some(meta) = index.store().take(id)? else {
+            return Err(ApiError::not_found(format!("no take with id {id}")));
+        };
+        let sig = index
+            .store()
+            .signature(id, level)?
+            .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
+        let runs: Vec<serde_json::Value> = sig
+            .runs
+            .iter()
+            .map(|r| serde_json::json!({"symbol": r.symbol, "from": r.start, "to": r.end}))
             .collect();
+        let transitions: Vec<u32> = sig.runs.iter().skip(1).map(|r| r.start).collect();
         Ok(Json(serde_json::json!({
             "id": id,
-            "name": part.name,
-            "labels": part.labels,
-            "fps": part.fps,
-            "from": from,
-            "to": to,
-            "frames": rows,
-        }))
-        .into_response())
+            "level": level.to_string(),
+            "frames": meta.frames,
+            "runs": runs,
+            "transitions": transitions,
+        })))
     })
     .await
 }

@@ -72,6 +72,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
+        viewer_dir: None,
     };
     let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

@@ -1,0 +1,176 @@
+//! Endpoints that read a motion file and store nothing: `POST /v1/import` (the file as JSON
+//! frames over the model's markers) and `POST /v1/compress` (the file compressed and decoded
+//! again, with the error the codec actually made). The viewer's compression and search-by-upload
+//! views use them; a pipeline can use them to check a file before ingesting it.
+
+use super::error::ApiError;
+use super::takes::{blocking, frame_rows, parse_motion, read_motion_body};
+use super::AppState;
+use crate::codec::{self, EncodeOptions};
+use crate::take::Take;
+use axum::extract::{Query, State};
+use axum::http::HeaderMap;
+use axum::Json;
+use super::routes::round_01mm;
+use serde::{Deserialize, Serialize};
+
+#[derive(Serialize)]
+pub struct Imported {
+    pub name: String,
+    pub fps: f64,
+    pub labels: Vec<String>,
+    pub frames: Vec<Vec<Option<f32>>>,
+}
+
+#[derive(Serialize)]
+pub struct Compressed {
+    pub name: String,
+    pub fps: f64,
+    pub labels: Vec<String>,
+    pub frames: usize,
+    pub tolerance_mm: f64,
+    /// frames × markers × 3 × 4 (f32 coordinates).
+    pub raw_bytes: usize,
+    pub compressed_bytes: usize,
+    pub ratio: f64,
+    /// Largest per-frame RMS per-marker error, measured on the decoded take (world, mm).
+    pub max_error_mm: f32,
+    /// RMS per-marker error over every present sample.
+    pub rms_error_mm: f64,
+    /// Per frame: RMS per-marker error of the decoded take.
+    pub frame_error_mm: Vec<f32>,
+    pub original: Vec<Vec<Option<f32>>>,
+    pub decoded: Vec<Vec<Option<f32>>>,
+}
+
+#[derive(Debug, Deserialize)]
+pub struct FileQuery {
+    /// `c3d`, `bvh` or `json`; default from the content type, then from the bytes.
+    pub format: Option<String>,
+    /// Name to report (default `upload`).
+    pub name: Option<String>,
+    /// `POST /v1/compress` only: ε for this stream, at most the model's (the default).
+    pub tolerance_mm: Option<f64>,
+}
+
+/// The file's points in the model's marker order; a file lacking markers is refused by name.
+fn over_model_markers(take: Take, model: &crate::model::Model) -> Result<Take, ApiError> {
+    take.select(&model.labels).map_err(|lacking| {
+        ApiError::unprocessable(
+            "missing_markers",
+            format!(
+                "{}: lacks the model's markers {}",
+                take.name,
+                lacking.join(" ")
+            ),
+        )
+    })
+}
+
+/// `POST /v1/import`: a C3D, BVH or JSON body as JSON frames over the model's marker set.
+pub async fn import(
+    State(state): State<AppState>,
+    Query(q): Query<FileQuery>,
+    headers: HeaderMap,
+    req: axum::extract::Request,
+) -> Result<Json<Imported>, ApiError> {
+    let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
+    let index = state.index.clone();
+    blocking(move || {
+        let name = q.name.unwrap_or_else(|| "upload".into());
+        let take = over_model_markers(parse_motion(format, &body, &index.model, &name)?, &index.model)?;
+        if take.frames() == 0 {
+            return Err(ApiError::unprocessable("empty_take", "the take has no frames"));
+        }
+        Ok(Json(Imported {
+            frames: frame_rows(&take),
+            name: take.name,
+            fps: take.fps,
+            labels: take.labels,
+        }))
+    })
+    .await
+}
+
+/// `POST /v1/compress?tolerance_mm=`: compresses the body's take with the served model, decodes
+/// it, and answers both with the error measured frame by frame (RMS per marker, the quantity the
+/// tolerance bounds) and the sizes. Nothing is stored.
+pub async fn compress(
+    State(state): State<AppState>,
+    Query(q): Query<FileQuery>,
+    headers: HeaderMap,
+    req: axum::extract::Request,
+) -> Result<Json<Compressed>, ApiError> {
+    let model_tol = state.index.model.params.tolerance_mm;
+    if let Some(t) = q.tolerance_mm {
+        if !(t.is_finite() && t > 0.0 && t <= model_tol) {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                format!(
+                    "tolerance_mm {t}: must be positive and at most the model's tolerance, {model_tol} mm"
+                ),
+            ));
+        }
+    }
+    let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
+    let index = state.index.clone();
+    blocking(move || {
+        let model = &index.model;
+        let name = q.name.unwrap_or_else(|| "upload".into());
+        let original = over_model_markers(parse_motion(format, &body, model, &name)?, model)?;
+        if original.frames() == 0 {
+            return Err(ApiError::unprocessable("empty_take", "the take has no frames"));
+        }
+        let opts = EncodeOptions {
+            tolerance_mm: q.tolerance_mm,
+            ..EncodeOptions::default()
+        };
+        let encoded = codec::encode(model, &original, &opts)?;
+        let decoded = codec::decode(model, &encoded.bytes)?;
+        let frame_error = frame_rms_error(&original, &decoded);
+        let max_error = frame_error.iter().copied().fold(0f32, f32::max);
+        let s = &encoded.stats;
+        Ok(Json(Compressed {
+            frames: original.frames(),
+            tolerance_mm: s.tolerance_mm,
+            raw_bytes: s.raw_f32_bytes,
+            compressed_bytes: s.bytes.total,
+            ratio: s.ratio,
+            max_error_mm: max_error,
+            rms_error_mm: s.rms_mm,
+            frame_error_mm: frame_error.iter().map(|&e| round_01mm(e)).collect(),
+            original: frame_rows(&original),
+            decoded: frame_rows(&decoded),
+            name: original.name,
+            fps: original.fps,
+            labels: original.labels,
+        }))
+    })
+    .await
+}
+
+/// Per frame: the RMS over markers present in both takes of the 3-D distance (mm); 0 for a
+/// frame with none.
+fn frame_rms_error(a: &Take, b: &Take) -> Vec<f32> {
+    let m = a.labels.len();
+    (0..a.frames().min(b.frames()))
+        .map(|f| {
+            let (mut sum, mut n) = (0f64, 0usize);
+            for k in 0..m {
+                if a.missing[f * m + k] || b.missing[f * m + k] {
+                    continue;
+                }
+                let i = (f * m + k) * 3;
+                sum += (0..3)
+                    .map(|c| ((a.positions_mm[i + c] - b.positions_mm[i + c]) as f64).powi(2))
+                    .sum::<f64>();
+                n += 1;
+            }
+            if n == 0 {
+                0.0
+            } else {
+                (sum / n as f64).sqrt() as f32
+            }
+        })
+        .collect()
+}

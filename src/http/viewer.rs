@@ -1,0 +1,91 @@
+//! The motion viewer (`GET /`): static files from `viewer/`, compiled into the binary so the
+//! service needs nothing beside itself, and the page works offline on an intranet.
+//!
+//! For work on the page, `viewer.dir` (`MOCAPDB__VIEWER__DIR=viewer`) serves the files from disk
+//! instead, so an edit shows on reload without a rebuild.
+
+use super::{error::ApiError, AppState};
+use axum::extract::{Path, State};
+use axum::http::{header, HeaderValue};
+use axum::response::{IntoResponse, Response};
+use include_dir::{include_dir, Dir};
+
+static VIEWER: Dir<'_> = include_dir!("$CARGO_MANIFEST_DIR/viewer");
+
+/// `GET /`: the page.
+pub async fn index(State(state): State<AppState>) -> Result<Response, ApiError> {
+    file(&state, "index.html").await
+}
+
+/// `GET /assets/{*path}`: its scripts, styles and the vendored licence texts.
+pub async fn asset(
+    State(state): State<AppState>,
+    Path(path): Path<String>,
+) -> Result<Response, ApiError> {
+    file(&state, &path).await
+}
+
+async fn file(state: &AppState, path: &str) -> Result<Response, ApiError> {
+    // Only plain relative names: no `..`, no absolute paths, no backslashes.
+    let safe = !path.is_empty()
+        && !path.starts_with('/')
+        && !path.contains('\\')
+        && path
+            .split('/')
+            .all(|part| !part.is_empty() && part != "." && part != "..");
+    if !safe {
+        return Err(ApiError::not_found(format!("no viewer file {path:?}")));
+    }
+    let bytes: Vec<u8> = match &state.viewer_dir {
+        Some(dir) => tokio::fs::read(dir.join(path))
+            .await
+            .map_err(|_| ApiError::not_found(format!("no viewer file {path:?}")))?,
+        None => VIEWER
+            .get_file(path)
+            .map(|f| f.contents().to_vec())
+            .ok_or_else(|| ApiError::not_found(format!("no viewer file {path:?}")))?,
+    };
+    let cache = if state.viewer_dir.is_some() {
+        "no-store"
+    } else {
+        // Embedded files change only with the binary; revalidate so an upgrade shows at once.
+        "no-cache"
+    };
+    Ok((
+        [
+            (header::CONTENT_TYPE, HeaderValue::from_static(content_type(path))),
+            (header::CACHE_CONTROL, HeaderValue::from_static(cache)),
+            (header::X_CONTENT_TYPE_OPTIONS, HeaderValue::from_static("nosniff")),
+        ],
+        bytes,
+    )
+        .into_response())
+}
+
+fn content_type(path: &str) -> &'static str {
+    match path.rsplit('.').next().unwrap_or("") {
+        "html" => "text/html; charset=utf-8",
+        "js" | "mjs" => "text/javascript; charset=utf-8",
+        "css" => "text/css; charset=utf-8",
+        "svg" => "image/svg+xml",
+        "png" => "image/png",
+        "json" => "application/json",
+        _ => "text/plain; charset=utf-8",
+    }
+}
+
+/// Every embedded file's path (for tests).
+pub fn embedded_files() -> Vec<String> {
+    fn walk(d: &Dir<'_>, out: &mut Vec<String>) {
+        for f in d.files() {
+            out.push(f.path().display().to_string());
+        }
+        for sub in d.dirs() {
+            walk(sub, out);
+        }
+    }
+    let mut out = Vec::new();
+    walk(&VIEWER, &mut out);
+    out.sort();
+    out
+}

@@ -1,0 +1,90 @@
+// api.js — thin client for the mocapdb HTTP/JSON API (same origin).
+//
+// Every call resolves to parsed JSON or throws an ApiError whose message is the
+// server's `{"error":{"code","message"}}` text (or a transport description), so
+// callers can show it in #status.
+
+export class ApiError extends Error {
+  constructor(message, { status = 0, code = "network" } = {}) {
+    super(message);
+    this.status = status;
+    this.code = code;
+  }
+}
+
+async function request(method, path, { json, bytes } = {}) {
+  const init = { method, headers: { accept: "application/json" } };
+  if (json !== undefined) {
+    init.headers["content-type"] = "application/json";
+    init.body = JSON.stringify(json);
+  } else if (bytes !== undefined) {
+    init.headers["content-type"] = "application/octet-stream";
+    init.body = bytes;
+  }
+  let res;
+  try {
+    res = await fetch(path, init);
+  } catch (e) {
+    throw new ApiError(`${method} ${path}: ${e.message || "network error"}`);
+  }
+  const text = await res.text();
+  let body = null;
+  try {
+    body = text ? JSON.parse(text) : null;
+  } catch {
+    /* not JSON */
+  }
+  if (!res.ok) {
+    const err = body && body.error;
+    const msg = err && err.message ? err.message : text.slice(0, 200) || res.statusText;
+    throw new ApiError(`${msg} (${res.status}${err && err.code ? " " + err.code : ""})`, {
+      status: res.status,
+      code: (err && err.code) || "http",
+    });
+  }
+  if (body === null) throw new ApiError(`${method} ${path}: response is not JSON`, { status: res.status });
+  return body;
+}
+
+const q = (params) =>
+  Object.entries(params)
+    .filter(([, v]) => v !== undefined && v !== null && v !== "")
+    .map(([k, v]) => `${encodeURIComponent(k)}=${encodeURIComponent(v)}`)
+    .join("&");
+
+/** File extension → the API's `format` parameter (undefined lets the server sniff). */
+export function formatOf(fileName) {
+  const m = /\.([a-z0-9]+)$/i.exec(fileName || "");
+  const ext = m ? m[1].toLowerCase() : "";
+  return ext === "c3d" || ext === "bvh" ? ext : undefined;
+}
+
+export const api = {
+  model: () => request("GET", "/v1/model"),
+  takes: () => request("GET", "/v1/takes?" + q({ offset: 0, limit: 1000 })),
+  frames: (id, from, to) => request("GET", `/v1/takes/${id}/frames?` + q({ from, to })),
+  signature: (id, level = "leaf") => request("GET", `/v1/takes/${id}/signature?` + q({ level })),
+  leaves: () => request("GET", "/v1/model/leaves"),
+  leaf: (id) => request("GET", `/v1/model/leaves/${id}`),
+  search: (body) => request("POST", "/v1/search", { json: body }),
+  compress: (bytes, tolerance_mm, format) =>
+    request("POST", "/v1/compress?" + q({ tolerance_mm, format }), { bytes }),
+  import: (bytes, format) => request("POST", "/v1/import?" + q({ format }), { bytes }),
+
+  /**
+   * POST /v1/estimate in chunks of ≤ 2000 frames; returns the concatenated
+   * `frames` array ({leaf, method, pose}) and the response labels.
+   */
+  async estimate(labels, fps, frames, chunk = 2000) {
+    const out = [];
+    let outLabels = null;
+    for (let i = 0; i < frames.length; i += chunk) {
+      const r = await request("POST", "/v1/estimate", {
+        json: { labels, fps, frames: frames.slice(i, i + chunk) },
+      });
+      outLabels = r.labels;
+      out.push(...r.frames);
+    }
+    return { labels: outLabels, frames: out };
+  },
+};

@@ -1,0 +1,59 @@
+// app.js — boot and navigation.
+//
+// Boot order: model + take list → build the four views → show the first take
+// in the play view (and the model view's leaf list) → body[data-ready="1"].
+// Failures go to #status.
+
+import { api } from "./api.js";
+import { setStatus, guarded } from "./ui.js";
+import { createPlayView } from "./views/play.js";
+import { createCompressView } from "./views/compress.js";
+import { createSearchView } from "./views/search.js";
+import { createModelView } from "./views/model.js";
+
+const views = {};
+let active = "play";
+
+function switchView(name) {
+  if (!document.getElementById(`view-${name}`)) return;
+  for (const b of document.querySelectorAll("nav button[data-view]")) {
+    const on = b.dataset.view === name;
+    b.classList.toggle("active", on);
+    b.setAttribute("aria-pressed", on ? "true" : "false");
+  }
+  for (const s of document.querySelectorAll("main > section.view")) {
+    const on = s.id === `view-${name}`;
+    s.classList.toggle("active", on);
+    s.hidden = !on;
+  }
+  if (active !== name && views[active]) views[active].leave();
+  active = name;
+  if (views[name]) views[name].enter();
+}
+
+async function boot() {
+  for (const b of document.querySelectorAll("nav button[data-view]")) {
+    b.addEventListener("click", () => switchView(b.dataset.view));
+  }
+  setStatus("loading model and takes…", "busy");
+  const [model, takes] = await Promise.all([api.model(), api.takes()]);
+  const ctx = { model, takes: takes.takes || [] };
+
+  views.play = createPlayView(ctx);
+  views.compress = createCompressView(ctx);
+  views.search = createSearchView(ctx);
+  views.model = createModelView(ctx);
+  switchView("play");
+
+  // The model view's leaf list loads alongside the first take (it reports its own errors).
+  const modelReady = views.model.init();
+  if (!ctx.takes.length) {
+    setStatus("the store holds no takes: ingest some, then reload", "error");
+  } else {
+    await views.play.loadTake(ctx.takes[0].id);
+  }
+  await modelReady;
+  document.body.dataset.ready = "1";
+}
+
+guarded("startup failed", boot);

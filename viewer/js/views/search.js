@@ -1,0 +1,201 @@
+// views/search.js — k nearest subsequences by cluster transition signature.
+//
+// Query = a frame range of a stored take, or an uploaded C3D/BVH file (which
+// is imported into the model's marker set by POST /v1/import, then sent as
+// frames). Picking a hit plays query (gold, left) beside hit (cyan, right).
+//
+// Alignment: both segments start together at their first frame, each moved so
+// its root starts at the origin and turned so its initial facing is the same
+// (+X). The clock runs over the query's frames; the hit is sampled at
+// hitFrame = round(q · (hitLen − 1)/(queryLen − 1)), i.e. it plays at
+// hitLen/queryLen times its own rate, so both segments end together.
+
+import { api, formatOf } from "../api.js";
+import { Viewport, COLORS, redrawer } from "../render.js";
+import { Player, bindControls } from "../player.js";
+import { toPoses, skeletonFor, rootOf, facingOf, alignTransform, minZ } from "../pose.js";
+import { $, el, setStatus } from "../ui.js";
+
+const SIDE_GAP_MM = 1200;
+const DEFAULT_RANGE = 240;
+
+export function createSearchView(ctx) {
+  const { model, takes } = ctx;
+  const takeSel = $("search-take");
+  const fromIn = $("search-from"), toIn = $("search-to"), kIn = $("search-k");
+  const fileIn = $("search-file");
+  const runBtn = $("search-run");
+  const hitsEl = $("hits");
+  const sourceEl = $("search-source");
+
+  for (const t of takes) takeSel.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
+  if (takes.length) {
+    fromIn.value = "0";
+    toIn.value = String(Math.min(DEFAULT_RANGE, takes[0].frames));
+  }
+  kIn.value = "5";
+
+  const redraw = redrawer(draw);
+  const vp = new Viewport($("search-canvas"), { onChange: redraw });
+  const player = new Player({ onFrame: (f) => { sync(f); redraw(); } });
+  const sync = bindControls(player, {
+    toggle: $("search-play"),
+    scrub: $("search-scrub"),
+    label: $("search-frame-label"),
+    format: (f, n) => `query frame ${f} / ${n}`,
+  });
+
+  let query = null; // {name, fps, labels, poses, skel}
+  let hits = [];
+  let pair = null; // {q, h, skel, hitName, floorZ}
+  let pairToken = 0;
+
+  const useFile = () => fileIn.files && fileIn.files[0];
+  const describeSource = () => {
+    const f = useFile();
+    sourceEl.textContent = f
+      ? `query: uploaded file ${f.name} (edit the range to search by take again)`
+      : "query: frame range of a stored take";
+  };
+  fileIn.addEventListener("change", describeSource);
+  // Editing the range switches the query back to the take range.
+  for (const c of [takeSel, fromIn, toIn]) {
+    c.addEventListener("input", () => { if (useFile()) { fileIn.value = ""; describeSource(); } });
+  }
+  takeSel.addEventListener("change", () => {
+    const t = takes.find((t) => t.id === Number(takeSel.value));
+    if (t && Number(toIn.value) > t.frames) toIn.value = String(t.frames);
+  });
+  runBtn.addEventListener("click", run);
+
+  async function run() {
+    const k = Math.max(1, Math.round(Number(kIn.value) || 5));
+    runBtn.disabled = true;
+    player.pause();
+    try {
+      let body;
+      const file = useFile();
+      if (file) {
+        setStatus(`importing ${file.name}…`, "busy");
+        const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
+        query = { name: imp.name || file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
+        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k };
+      } else {
+        const take = Number(takeSel.value);
+        const from = Math.round(Number(fromIn.value)), to = Math.round(Number(toIn.value));
+        const meta = takes.find((t) => t.id === take);
+        if (!meta) throw new Error("choose a take");
+        if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
+        if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
+        query = { name: `${meta.name} [${from}–${to})`, take, from, to };
+        body = { take, from, to, k };
+      }
+      setStatus("searching…", "busy");
+      const t0 = performance.now();
+      const r = await api.search(body);
+      const ms = performance.now() - t0;
+      hits = r.hits || [];
+      const sig = r.query_signature || [];
+      $("query-info").textContent =
+        `query ${query.name}: ${r.query_frames ?? "?"} frames, signature length ${sig.length}` +
+        (sig.length ? ` [${sig.slice(0, 12).join(" ")}${sig.length > 12 ? " …" : ""}]` : "");
+      $("query-info").dataset.signatureLength = String(sig.length);
+      renderHits();
+      setStatus(`${hits.length} hit${hits.length === 1 ? "" : "s"} in ${ms.toFixed(0)} ms`, "ok");
+      if (hits.length) await selectHit(0);
+      else { pair = null; $("search-empty").hidden = false; redraw(); }
+    } catch (e) {
+      setStatus(`search: ${e.message}`, "error");
+    } finally {
+      runBtn.disabled = false;
+    }
+  }
+
+  function renderHits() {
+    hitsEl.replaceChildren(
+      ...hits.map((h, i) =>
+        el(
+          "li",
+          {
+            class: "hit",
+            dataset: { take: h.take, from: h.from, to: h.to, distance: h.distance, cost: h.cost, index: i },
+            title: "play the query beside this hit",
+            onclick: () => selectHit(i),
+          },
+          el("span", { class: "name" }, `${i + 1}. ${h.name}`),
+          el("button", { type: "button", "aria-label": `play hit ${i + 1}` }, "▶ play"),
+          el(
+            "span",
+            { class: "meta" },
+            `frames ${h.from}–${h.to} · distance ${h.distance} · cost ${Number(h.cost).toFixed(2)}` +
+              (h.level !== undefined ? ` · ${h.level}` : "")
+          )
+        )
+      )
+    );
+    if (!hits.length) hitsEl.append(el("li", { class: "muted small" }, "no hits"));
+  }
+
+  async function selectHit(i) {
+    const my = ++pairToken;
+    const h = hits[i];
+    hitsEl.querySelectorAll(".hit").forEach((li, j) => li.classList.toggle("selected", j === i));
+    player.pause();
+    try {
+      setStatus(`loading hit ${h.name} ${h.from}–${h.to}…`, "busy");
+      if (!query.frames) {
+        const q = await api.frames(query.take, query.from, query.to);
+        query.frames = q.frames; query.labels = q.labels; query.fps = q.fps;
+      }
+      const hf = await api.frames(h.take, h.from, h.to);
+      if (my !== pairToken) return;
+      const skel = skeletonFor(model, query.labels);
+      const hskel = skeletonFor(model, hf.labels);
+      const qp = toPoses(query.frames), hp = toPoses(hf.frames);
+      const q0 = qp.find(Boolean), h0 = hp.find(Boolean);
+      const alignQ = alignTransform(rootOf(q0, skel), facingOf(q0, skel), 0);
+      const alignH = alignTransform(rootOf(h0, hskel), facingOf(h0, hskel), 0);
+      pair = { q: qp.map(alignQ), h: hp.map(alignH), skel, hskel, hit: h };
+      pair.floorZ = minZ([...pair.q.filter((_, k) => k % 10 === 0), ...pair.h.filter((_, k) => k % 10 === 0)]) - 15;
+      const qn = pair.q.length, hn = pair.h.length;
+      const rate = qn ? hn / qn : 1;
+      $("search-ratio").textContent =
+        `hit ${hn} frames vs query ${qn}: hit plays at ×${rate.toFixed(2)} so both end together`;
+      $("search-ratio").dataset.ratio = rate.toFixed(3);
+      $("search-empty").hidden = true;
+      vp.follow(0, 0, pair.floorZ + 900);
+      vp.frontView(0, { dist: 4600, pitch: 0.22 }); // both aligned to face heading 0
+      player.load(qn, query.fps || 120);
+      player.play();
+      setStatus(`query ${query.name} vs hit ${h.name} ${h.from}–${h.to} (distance ${h.distance})`, "ok");
+    } catch (e) {
+      setStatus(`hit ${h.name}: ${e.message}`, "error");
+    }
+  }
+
+  function draw() {
+    if (!pair) return vp.draw({ figures: [] });
+    const f = player.frame, qn = pair.q.length, hn = pair.h.length;
+    const hf = qn > 1 ? Math.round((f * (hn - 1)) / (qn - 1)) : 0;
+    const qa = pair.q[f], ha = pair.h[Math.min(hn - 1, hf)];
+    // Follow the midpoint of the two (aligned) roots.
+    const rq = rootOf(qa, pair.skel), rh = rootOf(ha, pair.hskel);
+    const pts = [rq, rh].filter(Boolean);
+    if (pts.length) vp.follow(pts.reduce((s, p) => s + p[0], 0) / pts.length, pts.reduce((s, p) => s + p[1], 0) / pts.length);
+    const r = vp.horizontalRight(), g = SIDE_GAP_MM / 2;
+    vp.draw({
+      floorZ: pair.floorZ,
+      caption: `query frame ${f} ↔ hit frame ${pair.hit.from + hf}`,
+      figures: [
+        { pose: qa, skel: pair.skel, color: COLORS.actual, offset: [-r[0] * g, -r[1] * g, 0], label: "query" },
+        { pose: ha, skel: pair.hskel, color: COLORS.estimate, offset: [r[0] * g, r[1] * g, 0], label: `${pair.hit.name}` },
+      ],
+    });
+  }
+
+  return {
+    player,
+    enter() { redraw(); },
+    leave() { player.pause(); },
+  };
+}
