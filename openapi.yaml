@@ -14,6 +14,33 @@ info:
 servers:
   - url: http://127.0.0.1:8080
 paths:
+  /:
+    get:
+      summary: The motion viewer (an HTML page; its scripts are under /assets)
+      description: |
+        Plays stored takes in 3-D with the model's estimate from principal markers, the error
+        meter and the signature's transitions; compresses an uploaded file; searches by a frame
+        range or an upload; shows the model's leaves. Compiled into the binary; works offline.
+      responses:
+        "200":
+          description: The page.
+          content:
+            text/html:
+              schema: {type: string}
+  /assets/{path}:
+    parameters:
+      - {name: path, in: path, required: true, schema: {type: string}, description: "e.g. js/app.js"}
+    get:
+      summary: A file of the viewer (scripts, styles, licence texts)
+      responses:
+        "200":
+          description: The file, with its content type.
+          content:
+            text/javascript:
+              schema: {type: string}
+            text/css:
+              schema: {type: string}
+        "404": {$ref: "#/components/responses/Error"}
   /healthz:
     get:
       summary: Liveness
@@ -50,6 +77,32 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Model"}
+  /v1/model/leaves:
+    get:
+      summary: Every leaf of the model's tree (id, depth, training frames, largest error)
+      responses:
+        "200":
+          description: The leaves, by id.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/LeafList"}
+  /v1/model/leaves/{id}:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer, minimum: 0}}
+    get:
+      summary: One leaf's linear model (mean pose, axes of variation, spread along each)
+      description: |
+        Coordinates are the model's local frame: the root at the origin, facing +X, Z up, mm.
+        `mean + c·axes[k]` for c in ±2·stddev_mm[k] sweeps the leaf's k-th mode (the paper's
+        Figure 1).
+      responses:
+        "200":
+          description: The leaf.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/LeafDetail"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
   /v1/estimate:
     post:
       summary: Full poses from principal-marker frames (or frames with gaps)
@@ -165,6 +218,72 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/takes/{id}/signature:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer}}
+    get:
+      summary: The take's cluster transition signature (runs of frames per symbol)
+      parameters:
+        - {name: level, in: query, schema: {type: string, default: leaf}, description: "`leaf` or a tree depth the index was built with"}
+      responses:
+        "200":
+          description: Runs in frame order; `transitions` are the first frames of every run after the first.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Signature"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/import:
+    post:
+      summary: A motion file as JSON frames over the model's markers (nothing is stored)
+      parameters:
+        - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
+        - {name: name, in: query, schema: {type: string}}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          application/json:
+            schema: {$ref: "#/components/schemas/Frames"}
+      responses:
+        "200":
+          description: The frames.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Imported"}
+        "400": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/compress:
+    post:
+      summary: Compress a motion file, decode it, and report the error made (nothing is stored)
+      description: |
+        The same codec as ingest. `frame_error_mm` is each frame's RMS per-marker error of the
+        decoded take against the file, the quantity the tolerance bounds.
+      parameters:
+        - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
+        - {name: name, in: query, schema: {type: string}}
+        - {name: tolerance_mm, in: query, schema: {type: number, exclusiveMinimum: true, minimum: 0}, description: "at most the model's tolerance (the default)"}
+      requestBody:
+        required: true
+        content:
+          application/octet-stream:
+            schema: {type: string, format: binary}
+          application/json:
+            schema: {$ref: "#/components/schemas/Frames"}
+      responses:
+        "200":
+          description: Both takes, the sizes and the error.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Compressed"}
+        "400": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
   /v1/search:
     post:
       summary: k nearest subsequences to a query motion (cluster transition signatures)
@@ -220,7 +339,7 @@ components:
         schema_version: {type: integer}
     Model:
       type: object
-      required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on]
+      required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source]
       properties:
         markers: {type: array, items: {type: string}}
         principal_markers: {type: array, items: {type: string}}
@@ -236,6 +355,83 @@ components:
             takes: {type: integer}
             frames: {type: integer}
             names: {type: array, items: {type: string}}
+        principal_indices: {type: array, items: {type: integer}}
+        root_indices: {type: array, items: {type: integer}}
+        bones:
+          type: array
+          description: Index pairs into `markers` joined by a bone, for drawing figures.
+          items: {type: array, items: {type: integer}, minItems: 2, maxItems: 2}
+        bones_source:
+          type: string
+          enum: [cmu41_markers, cmu_bvh_skeleton, cmu_asf_skeleton, rigidity]
+    LeafList:
+      type: object
+      required: [leaves]
+      properties:
+        leaves:
+          type: array
+          items:
+            type: object
+            required: [id, depth, frames, max_error_mm]
+            properties:
+              id: {type: integer}
+              depth: {type: integer}
+              frames: {type: integer}
+              max_error_mm: {type: number}
+    LeafDetail:
+      type: object
+      required: [id, depth, frames, max_error_mm, labels, mean, axes, stddev_mm]
+      properties:
+        id: {type: integer}
+        depth: {type: integer}
+        frames: {type: integer}
+        max_error_mm: {type: number}
+        labels: {type: array, items: {type: string}}
+        mean: {type: array, items: {type: number}, description: "3·markers coordinates, local frame"}
+        axes: {type: array, items: {type: array, items: {type: number}}, description: "d unit vectors over 3·markers"}
+        stddev_mm: {type: array, items: {type: number}}
+    Signature:
+      type: object
+      required: [id, level, frames, runs, transitions]
+      properties:
+        id: {type: integer}
+        level: {type: string}
+        frames: {type: integer}
+        runs:
+          type: array
+          items:
+            type: object
+            required: [symbol, from, to]
+            properties:
+              symbol: {type: integer}
+              from: {type: integer}
+              to: {type: integer}
+        transitions: {type: array, items: {type: integer}}
+    Imported:
+      type: object
+      required: [name, fps, labels, frames]
+      properties:
+        name: {type: string}
+        fps: {type: number}
+        labels: {type: array, items: {type: string}}
+        frames: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+    Compressed:
+      type: object
+      required: [name, fps, labels, frames, tolerance_mm, raw_bytes, compressed_bytes, ratio, max_error_mm, rms_error_mm, frame_error_mm, original, decoded]
+      properties:
+        name: {type: string}
+        fps: {type: number}
+        labels: {type: array, items: {type: string}}
+        frames: {type: integer}
+        tolerance_mm: {type: number}
+        raw_bytes: {type: integer}
+        compressed_bytes: {type: integer}
+        ratio: {type: number}
+        max_error_mm: {type: number}
+        rms_error_mm: {type: number}
+        frame_error_mm: {type: array, items: {type: number}}
+        original: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+        decoded: {type: array, items: {type: array, items: {type: number, nullable: true}}}
     Frames:
       type: object
       required: [labels, frames]

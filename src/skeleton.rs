@@ -298,7 +298,11 @@ mod tests {
         let l = labels(&CMU_MARKERS);
         let b = bones(&l, &[]);
         assert_eq!(b.source, BoneSource::Cmu41Markers);
-        assert_eq!(b.pairs.len(), CMU41.len(), "every table entry names real markers");
+        assert_eq!(
+            b.pairs.len(),
+            CMU41.len(),
+            "every table entry names real markers"
+        );
         assert!(connected(41, &b.pairs));
     }
 

@@ -7,7 +7,9 @@ use std::collections::BTreeSet;
 use std::path::PathBuf;
 
 fn sample(p: &str) -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("data/sample").join(p)
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("data/sample")
+        .join(p)
 }
 
 fn edge(a: &str, b: &str) -> (String, String) {
@@ -38,11 +40,17 @@ fn the_bvh_table_is_the_files_hierarchy() {
 
 #[test]
 fn the_asf_table_is_the_files_hierarchy() {
-    let sk = asf_amc::parse_asf("02.asf", &std::fs::read(sample("asfamc/02.asf")).unwrap()).unwrap();
+    let sk =
+        asf_amc::parse_asf("02.asf", &std::fs::read(sample("asfamc/02.asf")).unwrap()).unwrap();
     let parsed: BTreeSet<_> = sk
         .bones
         .iter()
-        .map(|b| edge(&b.name, b.parent.map_or("root", |p| sk.bones[p].name.as_str())))
+        .map(|b| {
+            edge(
+                &b.name,
+                b.parent.map_or("root", |p| sk.bones[p].name.as_str()),
+            )
+        })
         .collect();
     let table: BTreeSet<_> = CMU_ASF.iter().map(|(a, b)| edge(a, b)).collect();
     assert_eq!(parsed, table);
@@ -53,7 +61,11 @@ fn bvh_and_amc_takes_get_their_skeleton_bones() {
     let take = formats::load(&sample("bvh/07_01.bvh")).unwrap();
     let b = skeleton::bones(&take.labels, &take.positions_mm);
     assert_eq!(b.source, BoneSource::CmuBvhSkeleton);
-    assert_eq!(b.pairs.len(), take.labels.len() - 1, "a tree over every joint");
+    assert_eq!(
+        b.pairs.len(),
+        take.labels.len() - 1,
+        "a tree over every joint"
+    );
 
     let take = formats::load(&sample("asfamc/02_01.amc")).unwrap();
     let b = skeleton::bones(&take.labels, &take.positions_mm);

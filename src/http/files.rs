@@ -4,6 +4,7 @@
 //! views use them; a pipeline can use them to check a file before ingesting it.
 
 use super::error::ApiError;
+use super::routes::round_01mm;
 use super::takes::{blocking, frame_rows, parse_motion, read_motion_body};
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
@@ -11,7 +12,6 @@ use crate::take::Take;
 use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::Json;
-use super::routes::round_01mm;
 use serde::{Deserialize, Serialize};
 
 #[derive(Serialize)]
@@ -78,9 +78,15 @@ pub async fn import(
     let index = state.index.clone();
     blocking(move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
-        let take = over_model_markers(parse_motion(format, &body, &index.model, &name)?, &index.model)?;
+        let take = over_model_markers(
+            parse_motion(format, &body, &index.model, &name)?,
+            &index.model,
+        )?;
         if take.frames() == 0 {
-            return Err(ApiError::unprocessable("empty_take", "the take has no frames"));
+            return Err(ApiError::unprocessable(
+                "empty_take",
+                "the take has no frames",
+            ));
         }
         Ok(Json(Imported {
             frames: frame_rows(&take),
@@ -119,7 +125,10 @@ pub async fn compress(
         let name = q.name.unwrap_or_else(|| "upload".into());
         let original = over_model_markers(parse_motion(format, &body, model, &name)?, model)?;
         if original.frames() == 0 {
-            return Err(ApiError::unprocessable("empty_take", "the take has no frames"));
+            return Err(ApiError::unprocessable(
+                "empty_take",
+                "the take has no frames",
+            ));
         }
         let opts = EncodeOptions {
             tolerance_mm: q.tolerance_mm,

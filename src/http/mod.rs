@@ -6,9 +6,9 @@
 
 pub mod config;
 pub mod error;
+mod files;
 pub mod metrics;
 mod routes;
-mod files;
 mod takes;
 pub mod viewer;
 

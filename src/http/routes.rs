@@ -191,7 +191,13 @@ fn leaf_stddev(m: &crate::model::Model, leaf: u32) -> Vec<f32> {
         n += 1;
     }
     sum2.iter()
-        .map(|&v| if n == 0 { 0.0 } else { (v / n as f64).sqrt() as f32 })
+        .map(|&v| {
+            if n == 0 {
+                0.0
+            } else {
+                (v / n as f64).sqrt() as f32
+            }
+        })
         .collect()
 }
 

@@ -5,3 +5,4 @@ mod estimate;
 mod helpers;
 mod spec;
 mod takes;
+mod viewer;

@@ -89,10 +89,12 @@ fn the_routers_routes_are_the_specs_paths() {
 async fn real_responses_validate_against_the_spec() {
     let spec = spec();
     let app = spawn_app(Options::default()).await;
-    for path in ["/healthz", "/readyz", "/v1/model"] {
+    for path in ["/healthz", "/readyz", "/v1/model", "/v1/model/leaves"] {
         let (s, v) = app.get_json(path).await;
         check(&spec, path, "get", s, &v);
     }
+    let (s, v) = app.get_json("/v1/model/leaves/0").await;
+    check(&spec, "/v1/model/leaves/{id}", "get", s, &v);
     let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
     let m = model();
     let labels: Vec<String> = m
@@ -113,4 +115,28 @@ async fn real_responses_validate_against_the_spec() {
         )
         .await;
     check(&spec, "/v1/estimate", "post", s, &v);
+
+    let bytes = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    for path in ["/v1/import", "/v1/compress"] {
+        let r = app
+            .client
+            .post(app.url(&format!("{path}?format=c3d")))
+            .body(bytes.clone())
+            .send()
+            .await
+            .unwrap();
+        let s = r.status().as_u16();
+        check(&spec, path, "post", s, &r.json().await.unwrap());
+    }
+    let r = app
+        .client
+        .post(app.url("/v1/takes?name=w&format=c3d"))
+        .body(bytes)
+        .send()
+        .await
+        .unwrap();
+    let id = r.json::<Value>().await.unwrap()["id"].clone();
+    let path = format!("/v1/takes/{id}/signature");
+    let (s, v) = app.get_json(&path).await;
+    check(&spec, "/v1/takes/{id}/signature", "get", s, &v);
 }

@@ -33,7 +33,10 @@ function switchView(name) {
 
 async function boot() {
   for (const b of document.querySelectorAll("nav button[data-view]")) {
-    b.addEventListener("click", () => switchView(b.dataset.view));
+    b.addEventListener("click", () => {
+      switchView(b.dataset.view);
+      history.replaceState(null, "", b.dataset.view === "play" ? location.pathname : `#${b.dataset.view}`);
+    });
   }
   setStatus("loading model and takes…", "busy");
   const [model, takes] = await Promise.all([api.model(), api.takes()]);
@@ -54,6 +57,9 @@ async function boot() {
   }
   await modelReady;
   document.body.dataset.ready = "1";
+  // Deep link: /#search etc. opens that view once the page is ready.
+  const wanted = location.hash.replace(/^#/, "");
+  if (wanted && views[wanted]) switchView(wanted);
 }
 
 guarded("startup failed", boot);

@@ -120,7 +120,7 @@ export function createCompressView(ctx) {
     g.font = "11px system-ui, sans-serif";
     if (!data || !data.r.frame_error_mm) {
       g.fillStyle = "#5d6877";
-      g.fillText("per-frame error (mm) appears here", 10, h / 2 + 4);
+      g.fillText("per-frame RMS error (mm) appears here", 10, h / 2 + 4);
       return;
     }
     const err = data.r.frame_error_mm, n = err.length;

@@ -131,7 +131,7 @@ export function createPlayView(ctx) {
     const p0 = actual.find(Boolean);
     const root0 = rootOf(p0, skel);
     if (root0) vp.follow(root0[0], root0[1], floorZ + 900);
-    vp.frontView(facingOf(p0, skel), { dist: 4200, pitch: 0.22 });
+    vp.frontView(facingOf(p0, skel), { dist: 3600, pitch: 0.2 });
     player.load(n, fr.fps);
 
     if (estError) setStatus(`estimate failed for ${fr.name}: ${estError.message}`, "error");
