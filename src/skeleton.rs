@@ -231,8 +231,8 @@ pub fn rigidity_tree(m: usize, poses: &[f32]) -> Vec<[usize; 2]> {
     let mut in_tree = vec![false; m];
     let mut best = vec![(f64::INFINITY, 0usize); m];
     in_tree[0] = true;
-    for j in 1..m {
-        best[j] = (weight(0, j), 0);
+    for (j, b) in best.iter_mut().enumerate().skip(1) {
+        *b = (weight(0, j), 0);
     }
     let mut pairs = Vec::with_capacity(m - 1);
     for _ in 1..m {
@@ -244,11 +244,11 @@ pub fn rigidity_tree(m: usize, poses: &[f32]) -> Vec<[usize; 2]> {
         };
         in_tree[next] = true;
         pairs.push(ordered(next, best[next].1));
-        for j in 0..m {
+        for (j, b) in best.iter_mut().enumerate() {
             if !in_tree[j] {
                 let w = weight(next, j);
-                if w < best[j].0 {
-                    best[j] = (w, next);
+                if w < b.0 {
+                    *b = (w, next);
                 }
             }
         }

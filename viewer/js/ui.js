@@ -3,7 +3,8 @@
 const statusEl = () => document.getElementById("status");
 
 // An error stays up for at least ERROR_HOLD_MS: a routine message arriving
-// meanwhile (e.g. another view finishing its load) is shown after the hold.
+// meanwhile (e.g. another view finishing its load) is shown after the hold,
+// unless a new action starts ("busy").
 const ERROR_HOLD_MS = 5000;
 let errorUntil = 0;
 let deferred = null;
@@ -13,6 +14,8 @@ export function setStatus(message, kind = "info") {
   const s = statusEl();
   if (!s) return;
   const now = Date.now();
+  // "busy" marks the start of a new user action: it ends the hold.
+  if (kind === "busy") { errorUntil = 0; deferred = null; }
   if (kind !== "error" && now < errorUntil) {
     if (!deferred) setTimeout(() => { const d = deferred; deferred = null; if (d) setStatus(d.message, d.kind); }, errorUntil - now + 10);
     deferred = { message, kind };

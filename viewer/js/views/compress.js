@@ -18,6 +18,7 @@ export function createCompressView(ctx) {
   const chart = $("compress-chart");
   const frameErr = $("compress-frame-error");
   tolInput.value = String(model.tolerance_mm ?? 10);
+  if (model.tolerance_mm) tolInput.max = String(model.tolerance_mm); // the server refuses more
 
   const redraw = redrawer(draw);
   const vp = new Viewport($("compress-canvas"), { onChange: redraw });
@@ -55,7 +56,7 @@ export function createCompressView(ctx) {
       const orig = toPoses(r.original), dec = toPoses(r.decoded);
       const skel = skeletonFor(model, r.labels);
       const sample = orig.filter((_, i) => i % 10 === 0);
-      data = { r, orig, dec, skel, n: orig.length, tol: r.tolerance_mm ?? tol, floorZ: minZ(sample) - 15 };
+      data = { r, name: file.name, orig, dec, skel, n: orig.length, tol: r.tolerance_mm ?? tol, floorZ: minZ(sample) - 15 };
       stat("ratio", `${Number(r.ratio).toFixed(1)}×`);
       stat("max-error", mm(r.max_error_mm, 2));
       stat("rms-error", mm(r.rms_error_mm, 2));
@@ -68,7 +69,7 @@ export function createCompressView(ctx) {
       vp.frontView(facingOf(p0, skel), { dist: 4600, pitch: 0.22 });
       player.load(data.n, r.fps);
       setStatus(
-        `${r.name || file.name}: ${data.n} frames, ratio ${Number(r.ratio).toFixed(1)}×, max error ${mm(r.max_error_mm, 2)}`,
+        `${file.name}: ${data.n} frames, ratio ${Number(r.ratio).toFixed(1)}×, max error ${mm(r.max_error_mm, 2)}`,
         "ok"
       );
     } catch (e) {
@@ -99,7 +100,7 @@ export function createCompressView(ctx) {
     const r = vp.horizontalRight(), h = SIDE_GAP_MM / 2;
     vp.draw({
       floorZ: data.floorZ,
-      caption: `${data.r.name || ""} · tolerance ${data.tol} mm`,
+      caption: `${data.name} · tolerance ${data.tol} mm`,
       figures: [
         { pose: a, skel: data.skel, color: COLORS.actual, offset: [-r[0] * h, -r[1] * h, 0], label: "original" },
         { pose: d, skel: data.skel, color: COLORS.estimate, offset: [r[0] * h, r[1] * h, 0], label: "decoded" },

@@ -64,9 +64,14 @@ export function createModelView(ctx) {
         ...leaves.map((l) =>
           el(
             "li",
-            { class: "leaf", dataset: { leaf: l.id }, title: `show leaf ${l.id}`, onclick: () => selectLeaf(l.id) },
+            {
+              class: "leaf",
+              dataset: { leaf: l.id },
+              title: `leaf ${l.id}: ${l.frames} frames, depth ${l.depth}, max error ${Number(l.max_error_mm).toFixed(2)} mm`,
+              onclick: () => selectLeaf(l.id),
+            },
             el("span", { class: "id" }, `#${l.id}`),
-            el("span", { class: "meta" }, `${l.frames} frames · depth ${l.depth} · max ${Number(l.max_error_mm).toFixed(1)} mm`)
+            el("span", { class: "meta" }, `${l.frames} fr · depth ${l.depth} · ${Number(l.max_error_mm).toFixed(1)} mm`)
           )
         )
       );
@@ -84,6 +89,7 @@ export function createModelView(ctx) {
       li.classList.toggle("selected", on);
       li.setAttribute("aria-selected", on ? "true" : "false");
     });
+    if (active) setStatus(`loading leaf ${id}…`, "busy");
     try {
       const r = await api.leaf(id);
       if (my !== leafToken) return;
@@ -122,8 +128,8 @@ export function createModelView(ctx) {
       const ax = leaf.axes[a];
       const pose = leaf.mean.map((m, i) => m + w * ax[i]);
       figures.push({ pose, skel: leaf.skel, color: COLORS.actual });
-      caption = `leaf ${leaf.id} · axis ${a} of ${d} · ±2σ`;
-      axisLabel.textContent = `axis ${a} / ${d} · σ = ${(leaf.sd[a] || 0).toFixed(1)} mm · now ${w >= 0 ? "+" : ""}${w.toFixed(1)} mm`;
+      caption = `leaf ${leaf.id} · axis ${a} (of ${d}) · mean ± 2σ`;
+      axisLabel.textContent = `axis ${a} (0–${d - 1}) · σ = ${(leaf.sd[a] || 0).toFixed(1)} mm · now ${w >= 0 ? "+" : ""}${w.toFixed(1)} mm`;
     } else {
       axisLabel.textContent = "this leaf has no axes";
     }

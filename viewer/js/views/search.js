@@ -70,6 +70,9 @@ export function createSearchView(ctx) {
 
   async function run() {
     const k = Math.max(1, Math.round(Number(kIn.value) || 5));
+    // Blank: the service's default cap, half the query's signature length.
+    const maxIn = $("search-max-distance").value.trim();
+    const maxDistance = maxIn === "" ? undefined : Math.max(0, Math.round(Number(maxIn)));
     runBtn.disabled = true;
     player.pause();
     try {
@@ -78,8 +81,8 @@ export function createSearchView(ctx) {
       if (file) {
         setStatus(`importing ${file.name}…`, "busy");
         const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
-        query = { name: imp.name || file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
-        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k };
+        query = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
+        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance };
       } else {
         const take = Number(takeSel.value);
         const from = Math.round(Number(fromIn.value)), to = Math.round(Number(toIn.value));
@@ -88,7 +91,7 @@ export function createSearchView(ctx) {
         if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
         if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
         query = { name: `${meta.name} [${from}–${to})`, take, from, to };
-        body = { take, from, to, k };
+        body = { take, from, to, k, max_distance: maxDistance };
       }
       setStatus("searching…", "busy");
       const t0 = performance.now();
@@ -101,6 +104,13 @@ export function createSearchView(ctx) {
         (sig.length ? ` [${sig.slice(0, 12).join(" ")}${sig.length > 12 ? " …" : ""}]` : "");
       $("query-info").dataset.signatureLength = String(sig.length);
       renderHits();
+      // Search is thresholded: fewer than k hits means no other subsequence is that close.
+      if (hits.length < k) {
+        const cap = maxDistance ?? Math.floor(sig.length / 2);
+        hitsEl.append(el("li", { class: "muted small", id: "hits-note" },
+          `${hits.length} of k = ${k}: no other take (one hit per take) has a subsequence within edit distance ${cap}` +
+          (maxDistance === undefined ? " (half the query's signature); raise the max edit distance to see more distant matches" : "")));
+      }
       setStatus(`${hits.length} hit${hits.length === 1 ? "" : "s"} in ${ms.toFixed(0)} ms`, "ok");
       if (hits.length) await selectHit(0);
       else { pair = null; $("search-empty").hidden = false; redraw(); }

@@ -1,0 +1,559 @@
+//! The motion viewer in a real browser: `mocapdb serve` on a fresh folder (it trains on and
+//! ingests the bundled sample), headless Chromium driven over WebDriver by chromedriver. The
+//! test plays a take, checks the error meter against the API's own numbers, checks the timeline's
+//! transition ticks against the stored signature, runs a search and a compression, opens the
+//! model view, and checks that each view's canvas has drawn the figures' colours.
+//!
+//! Needs Debian's `chromium` and `chromium-driver` (`MOCAPDB_CHROMIUM`, `MOCAPDB_CHROMEDRIVER`
+//! override the paths). Without them the test is skipped with a message, unless
+//! `MOCAPDB_BROWSER_TESTS=required` (as in `.ci/run`), where it fails.
+//! `MOCAPDB_UPDATE_SCREENSHOTS=1` also writes the screenshots under `docs/screenshots/`.
+//!
+//! The WebDriver calls are a handful of JSON requests, made with the reqwest the API tests use.
+
+use base64::Engine;
+use serde_json::{json, Value};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const ELEMENT: &str = "element-6066-11e4-a52e-4f735466cecf";
+
+/// Kills a child process when dropped, so a failing assertion leaves no server or driver behind.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn tool(env: &str, default: &str) -> Option<PathBuf> {
+    let p = PathBuf::from(std::env::var(env).unwrap_or_else(|_| default.to_string()));
+    p.exists().then_some(p)
+}
+
+fn start_server(dir: &Path) -> (Proc, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+        .arg(dir.join("store"))
+        .arg("--model")
+        .arg(dir.join("model.bin"))
+        .env_remove("MOCAPDB__VIEWER__DIR")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("server exited before listening")
+            .unwrap();
+        if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
+            break rest.trim().to_string();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    (Proc(child), format!("http://{addr}"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+struct Browser {
+    http: reqwest::Client,
+    /// `http://127.0.0.1:<port>/session/<id>`
+    session: String,
+}
+
+impl Browser {
+    async fn call(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Value {
+        let url = format!("{}{path}", self.session);
+        let mut req = self.http.request(method.clone(), &url);
+        if let Some(b) = body {
+            req = req.json(&b);
+        }
+        let r = req.send().await.unwrap();
+        let status = r.status();
+        let v: Value = r.json().await.unwrap();
+        assert!(
+            status.is_success(),
+            "WebDriver {method} {path}: {status} {v}"
+        );
+        v["value"].clone()
+    }
+
+    async fn goto(&self, url: &str) {
+        self.call(reqwest::Method::POST, "/url", Some(json!({ "url": url })))
+            .await;
+    }
+
+    async fn js(&self, script: &str) -> Value {
+        self.call(
+            reqwest::Method::POST,
+            "/execute/sync",
+            Some(json!({"script": script, "args": []})),
+        )
+        .await
+    }
+
+    /// Polls `expr` (a JS expression) until it is truthy; panics with `what` and the page's
+    /// status line after `secs`.
+    async fn wait_for(&self, expr: &str, what: &str, secs: u64) -> Value {
+        let start = Instant::now();
+        loop {
+            let v = self.js(&format!("return ({expr});")).await;
+            if !(v.is_null() || v == json!(false) || v == json!(0) || v == json!("")) {
+                return v;
+            }
+            if start.elapsed() > Duration::from_secs(secs) {
+                let status = self
+                    .js("const s = document.querySelector('#status'); return s ? s.textContent : '(no #status)';")
+                    .await;
+                panic!("timed out waiting for {what} ({expr}); page status: {status}");
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    }
+
+    async fn find(&self, css: &str) -> String {
+        let v = self
+            .call(
+                reqwest::Method::POST,
+                "/element",
+                Some(json!({"using": "css selector", "value": css})),
+            )
+            .await;
+        v[ELEMENT].as_str().unwrap().to_string()
+    }
+
+    async fn click(&self, css: &str) {
+        let e = self.find(css).await;
+        self.call(
+            reqwest::Method::POST,
+            &format!("/element/{e}/click"),
+            Some(json!({})),
+        )
+        .await;
+    }
+
+    async fn send_keys(&self, css: &str, text: &str) {
+        let e = self.find(css).await;
+        self.call(
+            reqwest::Method::POST,
+            &format!("/element/{e}/value"),
+            Some(json!({ "text": text })),
+        )
+        .await;
+    }
+
+    /// PNG of one element (`None`: the whole window).
+    async fn screenshot(&self, css: Option<&str>) -> Vec<u8> {
+        let path = match css {
+            Some(c) => format!("/element/{}/screenshot", self.find(c).await),
+            None => "/screenshot".to_string(),
+        };
+        let b64 = self.call(reqwest::Method::GET, &path, None).await;
+        base64::engine::general_purpose::STANDARD
+            .decode(b64.as_str().unwrap())
+            .unwrap()
+    }
+
+    async fn quit(&self) {
+        let _ = self.http.delete(&self.session).send().await;
+    }
+}
+
+/// Pixels of a PNG as RGB triples.
+fn pixels(png_bytes: &[u8]) -> Vec<[u8; 3]> {
+    let decoder = png::Decoder::new(png_bytes);
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let step = info.color_type.samples();
+    buf[..info.buffer_size()]
+        .chunks_exact(step)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect()
+}
+
+/// Pixels near a colour (the figures are drawn in fixed colours, antialiased at their edges).
+fn count_near(px: &[[u8; 3]], rgb: [u8; 3], tol: i32) -> usize {
+    px.iter()
+        .filter(|p| (0..3).all(|c| (p[c] as i32 - rgb[c] as i32).abs() <= tol))
+        .count()
+}
+
+/// Hue-based colour classes, robust to antialiasing and slight shade differences.
+fn gold_and_cyan(px: &[[u8; 3]]) -> (usize, usize) {
+    let gold = px
+        .iter()
+        .filter(|p| p[0] > 170 && p[1] > 120 && p[2] < 90 && p[0] as i32 - p[2] as i32 > 100)
+        .count();
+    let cyan = px
+        .iter()
+        .filter(|p| p[0] < 110 && p[1] > 160 && p[2] > 170)
+        .count();
+    (gold, cyan)
+}
+
+/// Not blank: the most common colour covers less than 97% of the image and there are many
+/// colours.
+fn assert_not_blank(name: &str, png_bytes: &[u8]) {
+    let px = pixels(png_bytes);
+    let mut counts = std::collections::HashMap::new();
+    for p in &px {
+        *counts.entry(*p).or_insert(0usize) += 1;
+    }
+    let top = counts.values().copied().max().unwrap_or(0);
+    assert!(
+        (top as f64) < 0.97 * px.len() as f64 && counts.len() > 50,
+        "{name}: looks blank ({} colours, the commonest on {:.1}% of pixels)",
+        counts.len(),
+        100.0 * top as f64 / px.len() as f64
+    );
+}
+
+fn save(name: &str, png_bytes: &[u8]) {
+    if std::env::var("MOCAPDB_UPDATE_SCREENSHOTS").as_deref() == Ok("1") {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/screenshots");
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(name), png_bytes).unwrap();
+    }
+}
+
+/// The RMS over markers present in both of the 3-D distance, as the meter shows it.
+fn rms(a: &[Value], b: &[Value]) -> f64 {
+    let (mut sum, mut n) = (0.0, 0);
+    for k in 0..a.len() / 3 {
+        if a[3 * k].is_null() || b[3 * k].is_null() {
+            continue;
+        }
+        sum += (0..3)
+            .map(|c| (a[3 * k + c].as_f64().unwrap() - b[3 * k + c].as_f64().unwrap()).powi(2))
+            .sum::<f64>();
+        n += 1;
+    }
+    (sum / n as f64).sqrt()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() {
+    let required = std::env::var("MOCAPDB_BROWSER_TESTS").as_deref() == Ok("required");
+    let (Some(chromium), Some(driver)) = (
+        tool("MOCAPDB_CHROMIUM", "/usr/bin/chromium"),
+        tool("MOCAPDB_CHROMEDRIVER", "/usr/bin/chromedriver"),
+    ) else {
+        assert!(
+            !required,
+            "MOCAPDB_BROWSER_TESTS=required but chromium or chromedriver is missing \
+             (apt-get install chromium chromium-driver)"
+        );
+        eprintln!("SKIPPED: no /usr/bin/chromium and /usr/bin/chromedriver (apt-get install chromium chromium-driver)");
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let (_server, base) = start_server(dir.path());
+    let api = reqwest::Client::new();
+    let get = |path: String| {
+        let api = api.clone();
+        let base = base.clone();
+        async move {
+            api.get(format!("{base}{path}"))
+                .send()
+                .await
+                .unwrap()
+                .json::<Value>()
+                .await
+                .unwrap()
+        }
+    };
+
+    let port = free_port();
+    let _driver = Proc(
+        Command::new(driver)
+            .arg(format!("--port={port}"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let http = reqwest::Client::new();
+    let wd = format!("http://127.0.0.1:{port}");
+    let start = Instant::now();
+    while http.get(format!("{wd}/status")).send().await.is_err() {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "chromedriver did not start"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let profile = tempfile::tempdir().unwrap();
+    let caps = json!({"capabilities": {"alwaysMatch": {
+        "browserName": "chrome",
+        "goog:chromeOptions": {
+            "binary": chromium,
+            "args": [
+                "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+                "--no-first-run", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--disable-dev-shm-usage",
+                "--window-size=1400,900",
+                format!("--user-data-dir={}", profile.path().display()),
+            ]
+        }
+    }}});
+    let r = http
+        .post(format!("{wd}/session"))
+        .json(&caps)
+        .send()
+        .await
+        .unwrap();
+    let v: Value = r.json().await.unwrap();
+    let id = v["value"]["sessionId"]
+        .as_str()
+        .unwrap_or_else(|| panic!("no WebDriver session: {v}"))
+        .to_string();
+    let b = Browser {
+        http,
+        session: format!("{wd}/session/{id}"),
+    };
+
+    // --- Play view: the first take, shown at start.
+    let t0 = Instant::now();
+    b.goto(&base).await;
+    b.wait_for(
+        "document.body.dataset.ready === '1'",
+        "the page to load",
+        60,
+    )
+    .await;
+    // Reported, not asserted (timings are for BENCHMARKS.md, never for pass/fail).
+    eprintln!(
+        "viewer: ready (model, take list, first take's frames, estimate, signature, leaves) in {} ms",
+        t0.elapsed().as_millis()
+    );
+    let takes = get("/v1/takes?limit=1000".into()).await;
+    let n_takes = takes["takes"].as_array().unwrap().len();
+    assert_eq!(n_takes, 6, "the bundled sample is ingested");
+    let options = b
+        .js("return document.querySelectorAll('#take-select option').length;")
+        .await;
+    assert_eq!(options, json!(n_takes));
+    let shown: u64 = b
+        .js("return document.querySelector('#take-select').value;")
+        .await
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    let sig = get(format!("/v1/takes/{shown}/signature")).await;
+    let transitions = sig["transitions"].as_array().unwrap().len();
+    assert!(transitions > 3, "{sig}");
+    b.wait_for(
+        &format!("document.querySelectorAll('#timeline .tick').length === {transitions}"),
+        "one timeline tick per transition",
+        20,
+    )
+    .await;
+
+    // Play for a while, then pause: the frame advanced and the meter shows that frame's error.
+    b.click("#play-toggle").await;
+    b.wait_for(
+        "document.querySelector('#play-toggle').dataset.playing === '1'",
+        "playing",
+        5,
+    )
+    .await;
+    tokio::time::sleep(Duration::from_millis(1500)).await;
+    b.click("#play-toggle").await;
+    b.wait_for(
+        "document.querySelector('#play-toggle').dataset.playing === '0'",
+        "paused",
+        5,
+    )
+    .await;
+    let frame: usize = b
+        .js("return document.querySelector('#scrub').value;")
+        .await
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(frame > 0, "playback advanced the frame");
+    let meter = b
+        .wait_for(
+            "document.querySelector('#rms-value').dataset.rmsMm",
+            "the error meter value",
+            10,
+        )
+        .await;
+    let meter: f64 = meter.as_str().unwrap().parse().unwrap();
+    // The same number from the API: the stored frame against the estimate from its principal
+    // and root markers.
+    let model = get("/v1/model".into()).await;
+    let fr = get(format!(
+        "/v1/takes/{shown}/frames?from={frame}&to={}",
+        frame + 1
+    ))
+    .await;
+    let actual = fr["frames"][0].as_array().unwrap().clone();
+    let mut keep: Vec<usize> = model["principal_indices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(model["root_indices"].as_array().unwrap())
+        .map(|v| v.as_u64().unwrap() as usize)
+        .collect();
+    keep.sort_unstable();
+    keep.dedup();
+    let labels: Vec<Value> = keep.iter().map(|&i| model["markers"][i].clone()).collect();
+    let row: Vec<Value> = keep
+        .iter()
+        .flat_map(|&i| actual[3 * i..3 * i + 3].to_vec())
+        .collect();
+    let est: Value = api
+        .post(format!("{base}/v1/estimate"))
+        .json(&json!({"labels": labels, "fps": fr["fps"], "frames": [row]}))
+        .send()
+        .await
+        .unwrap()
+        .json()
+        .await
+        .unwrap();
+    let pose = est["frames"][0]["pose"].as_array().unwrap();
+    let want = rms(&actual, pose);
+    assert!(
+        (meter - want).abs() <= 0.15 + 0.01 * want,
+        "the meter shows {meter} mm at frame {frame}; the API's frames give {want:.2} mm"
+    );
+    let canvas = b.screenshot(Some("#play-canvas")).await;
+    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
+    assert!(
+        gold > 200 && cyan > 200,
+        "the actual (gold: {gold} px) and estimated (cyan: {cyan} px) figures are drawn"
+    );
+    assert!(
+        count_near(&pixels(&canvas), [255, 255, 255], 20) > 20,
+        "principal markers are white disks"
+    );
+    let shot = b.screenshot(None).await;
+    assert_not_blank("play view", &shot);
+    save("viewer-play.png", &shot);
+
+    // --- Search view: a range of a stored take finds itself first, at distance 0.
+    b.click("button[data-view='search']").await;
+    b.wait_for(
+        "getComputedStyle(document.querySelector('#view-search')).display !== 'none'",
+        "the search view",
+        5,
+    )
+    .await;
+    b.click("#search-run").await;
+    b.wait_for(
+        "document.querySelectorAll('#hits li.hit').length > 0",
+        "search hits",
+        20,
+    )
+    .await;
+    let first = b
+        .js("const h = document.querySelector('#hits li.hit'); return [h.dataset.take, h.dataset.distance, document.querySelector('#search-take').value];")
+        .await;
+    assert_eq!(
+        first[1],
+        json!("0"),
+        "the query's own take is an exact hit: {first}"
+    );
+    assert_eq!(first[0], first[2], "{first}");
+    b.click("#hits li.hit").await;
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let canvas = b.screenshot(Some("#search-canvas")).await;
+    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
+    assert!(
+        gold > 200 && cyan > 200,
+        "query (gold: {gold} px) beside hit (cyan: {cyan} px)"
+    );
+    let shot = b.screenshot(None).await;
+    assert_not_blank("search view", &shot);
+    save("viewer-search.png", &shot);
+
+    // --- Compression view: upload a bundled take.
+    b.click("button[data-view='compress']").await;
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d/07_12.c3d");
+    b.send_keys("#compress-file", file.to_str().unwrap()).await;
+    b.click("#compress-run").await;
+    let ratio = b
+        .wait_for(
+            "document.querySelector('[data-stat=ratio]').textContent.match(/[0-9]/) && document.querySelector('[data-stat=ratio]').textContent",
+            "the compression ratio",
+            30,
+        )
+        .await;
+    let max_err = b
+        .js("return document.querySelector('[data-stat=max-error]').textContent;")
+        .await;
+    let number = |v: &Value| -> f64 {
+        let s = v.as_str().unwrap();
+        let digits: String = s
+            .chars()
+            .skip_while(|c| !c.is_ascii_digit())
+            .take_while(|c| c.is_ascii_digit() || *c == '.')
+            .collect();
+        digits
+            .parse()
+            .unwrap_or_else(|_| panic!("no number in {s:?}"))
+    };
+    assert!(number(&ratio) > 5.0, "ratio {ratio}");
+    let tol = model["tolerance_mm"].as_f64().unwrap();
+    assert!(
+        number(&max_err) <= tol + 0.05,
+        "max error {max_err} within ε = {tol}"
+    );
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let canvas = b.screenshot(Some("#compress-canvas")).await;
+    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
+    assert!(
+        gold > 200 && cyan > 200,
+        "original (gold: {gold} px) beside decoded (cyan: {cyan} px)"
+    );
+    let shot = b.screenshot(None).await;
+    assert_not_blank("compression view", &shot);
+    save("viewer-compress.png", &shot);
+
+    // --- Model view: every leaf listed, one leaf's mean pose animated.
+    b.click("button[data-view='model']").await;
+    let leaves = model["leaves"].as_u64().unwrap();
+    b.wait_for(
+        &format!("document.querySelectorAll('#leaf-list li.leaf').length === {leaves}"),
+        "the leaf list",
+        20,
+    )
+    .await;
+    let principal = b
+        .js("return document.querySelectorAll('#principal-list li').length;")
+        .await;
+    assert_eq!(
+        principal,
+        json!(model["principal_markers"].as_array().unwrap().len())
+    );
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    let canvas = b.screenshot(Some("#model-canvas")).await;
+    let (gold, _) = gold_and_cyan(&pixels(&canvas));
+    assert!(
+        gold > 200,
+        "the leaf's mean pose is drawn (gold: {gold} px)"
+    );
+    let shot = b.screenshot(None).await;
+    assert_not_blank("model view", &shot);
+    save("viewer-model.png", &shot);
+
+    b.quit().await;
+}
