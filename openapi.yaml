@@ -31,14 +31,18 @@ paths:
     parameters:
       - {name: path, in: path, required: true, schema: {type: string}, description: "e.g. js/app.js"}
     get:
-      summary: A file of the viewer (scripts, styles, licence texts)
+      summary: A file of the viewer (scripts, styles, icon)
       responses:
         "200":
-          description: The file, with its content type.
+          description: The file, with its content type (by extension; others are text/plain).
           content:
             text/javascript:
               schema: {type: string}
             text/css:
+              schema: {type: string}
+            text/html:
+              schema: {type: string}
+            image/svg+xml:
               schema: {type: string}
         "404": {$ref: "#/components/responses/Error"}
   /healthz:
@@ -227,7 +231,9 @@ paths:
         - {name: level, in: query, schema: {type: string, default: leaf}, description: "`leaf` or a tree depth the index was built with"}
       responses:
         "200":
-          description: Runs in frame order; `transitions` are the first frames of every run after the first.
+          description: |
+            Runs in frame order; `transitions` are the first frames of every run after the first.
+            `level` is the token `?level=` takes (`leaf` or a depth).
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Signature"}
@@ -237,6 +243,7 @@ paths:
   /v1/import:
     post:
       summary: A motion file as JSON frames over the model's markers (nothing is stored)
+      description: At most 50,000 frames (413 `too_many_frames` beyond; ingest longer takes).
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
@@ -262,11 +269,12 @@ paths:
       summary: Compress a motion file, decode it, and report the error made (nothing is stored)
       description: |
         The same codec as ingest. `frame_error_mm` is each frame's RMS per-marker error of the
-        decoded take against the file, the quantity the tolerance bounds.
+        decoded take against the file, the quantity the tolerance bounds. At most 50,000 frames
+        (413 `too_many_frames` beyond).
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: tolerance_mm, in: query, schema: {type: number, exclusiveMinimum: true, minimum: 0}, description: "at most the model's tolerance (the default)"}
+        - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
       requestBody:
         required: true
         content:

@@ -43,22 +43,35 @@ fn start_server(dir: &Path) -> (Proc, String) {
         .arg("--model")
         .arg(dir.join("model.bin"))
         .env_remove("MOCAPDB__VIEWER__DIR")
+        .env("MOCAPDB__LOG__LEVEL", "warn")
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        .stderr(Stdio::inherit())
         .spawn()
         .unwrap();
-    let mut lines = BufReader::new(child.stdout.take().unwrap()).lines();
-    let addr = loop {
-        let line = lines
-            .next()
-            .expect("server exited before listening")
-            .unwrap();
-        if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
-            break rest.trim().to_string();
+    let lines = BufReader::new(child.stdout.take().unwrap()).lines();
+    let (tx, rx) = std::sync::mpsc::channel();
+    // Read stdout on a thread (and keep draining it) so a server that never listens fails the
+    // test at a deadline instead of hanging it.
+    std::thread::spawn(move || {
+        for line in lines.map_while(Result::ok) {
+            if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
+                let _ = tx.send(rest.trim().to_string());
+            }
         }
-    };
-    std::thread::spawn(move || for _ in lines {});
-    (Proc(child), format!("http://{addr}"))
+    });
+    let proc = Proc(child);
+    let addr = rx
+        .recv_timeout(Duration::from_secs(300))
+        .expect("the server did not listen within 300 s (bootstrap: training on the sample)");
+    (proc, format!("http://{addr}"))
+}
+
+/// Every request of the test has a deadline: a wedged server or browser fails the test.
+fn client() -> reqwest::Client {
+    reqwest::Client::builder()
+        .timeout(Duration::from_secs(120))
+        .build()
+        .unwrap()
 }
 
 fn free_port() -> u16 {
@@ -168,6 +181,23 @@ impl Browser {
             .unwrap()
     }
 
+    /// Screenshots the element until its pixels hold at least `gold` gold and `cyan` cyan
+    /// pixels (the figures are drawn), or panics after `secs` with the counts seen.
+    async fn wait_for_figures(&self, css: &str, gold: usize, cyan: usize, secs: u64) {
+        let start = Instant::now();
+        loop {
+            let (g, c) = gold_and_cyan(&pixels(&self.screenshot(Some(css)).await));
+            if g >= gold && c >= cyan {
+                return;
+            }
+            assert!(
+                start.elapsed() < Duration::from_secs(secs),
+                "{css}: the figures are not drawn (gold {g} px of {gold}, cyan {c} px of {cyan})"
+            );
+            tokio::time::sleep(Duration::from_millis(250)).await;
+        }
+    }
+
     async fn quit(&self) {
         let _ = self.http.delete(&self.session).send().await;
     }
@@ -263,7 +293,7 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     };
     let dir = tempfile::tempdir().unwrap();
     let (_server, base) = start_server(dir.path());
-    let api = reqwest::Client::new();
+    let api = client();
     let get = |path: String| {
         let api = api.clone();
         let base = base.clone();
@@ -287,7 +317,7 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
             .spawn()
             .unwrap(),
     );
-    let http = reqwest::Client::new();
+    let http = client();
     let wd = format!("http://127.0.0.1:{port}");
     let start = Instant::now();
     while http.get(format!("{wd}/status")).send().await.is_err() {
@@ -341,6 +371,12 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         "viewer: ready (model, take list, first take's frames, estimate, signature, leaves) in {} ms",
         t0.elapsed().as_millis()
     );
+    b.wait_for(
+        "document.querySelector('#play-canvas').dataset.take",
+        "the first take drawn",
+        30,
+    )
+    .await;
     let takes = get("/v1/takes?limit=1000".into()).await;
     let n_takes = takes["takes"].as_array().unwrap().len();
     assert_eq!(n_takes, 6, "the bundled sample is ingested");
@@ -435,16 +471,22 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         (meter - want).abs() <= 0.15 + 0.01 * want,
         "the meter shows {meter} mm at frame {frame}; the API's frames give {want:.2} mm"
     );
+    // Side by side, so neither figure hides the other, then back to the overlay for the shot.
+    let set_mode = |m: &str| {
+        format!(
+            "const s = document.querySelector('#overlay-mode'); s.value = '{m}'; \
+             s.dispatchEvent(new Event('change')); return true;"
+        )
+    };
+    b.js(&set_mode("side-by-side")).await;
+    b.wait_for_figures("#play-canvas", 200, 200, 20).await;
     let canvas = b.screenshot(Some("#play-canvas")).await;
-    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
-    assert!(
-        gold > 200 && cyan > 200,
-        "the actual (gold: {gold} px) and estimated (cyan: {cyan} px) figures are drawn"
-    );
     assert!(
         count_near(&pixels(&canvas), [255, 255, 255], 20) > 20,
         "principal markers are white disks"
     );
+    b.js(&set_mode("overlay")).await;
+    b.wait_for_figures("#play-canvas", 100, 100, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("play view", &shot);
     save("viewer-play.png", &shot);
@@ -473,14 +515,17 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         "the query's own take is an exact hit: {first}"
     );
     assert_eq!(first[0], first[2], "{first}");
+    let pair = b
+        .js("const h = document.querySelector('#hits li.hit'); return `${h.dataset.take}:${h.dataset.from}-${h.dataset.to}`;")
+        .await;
     b.click("#hits li.hit").await;
-    tokio::time::sleep(Duration::from_millis(800)).await;
-    let canvas = b.screenshot(Some("#search-canvas")).await;
-    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
-    assert!(
-        gold > 200 && cyan > 200,
-        "query (gold: {gold} px) beside hit (cyan: {cyan} px)"
-    );
+    b.wait_for(
+        &format!("document.querySelector('#search-canvas').dataset.pair === {pair}"),
+        "the query and the first hit playing",
+        30,
+    )
+    .await;
+    b.wait_for_figures("#search-canvas", 200, 200, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("search view", &shot);
     save("viewer-search.png", &shot);
@@ -517,13 +562,13 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         number(&max_err) <= tol + 0.05,
         "max error {max_err} within ε = {tol}"
     );
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    let canvas = b.screenshot(Some("#compress-canvas")).await;
-    let (gold, cyan) = gold_and_cyan(&pixels(&canvas));
-    assert!(
-        gold > 200 && cyan > 200,
-        "original (gold: {gold} px) beside decoded (cyan: {cyan} px)"
-    );
+    b.wait_for(
+        "document.querySelector('#compress-canvas').dataset.loaded === '1'",
+        "the original and decoded takes drawn",
+        30,
+    )
+    .await;
+    b.wait_for_figures("#compress-canvas", 200, 200, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("compression view", &shot);
     save("viewer-compress.png", &shot);
@@ -544,13 +589,7 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         principal,
         json!(model["principal_markers"].as_array().unwrap().len())
     );
-    tokio::time::sleep(Duration::from_millis(800)).await;
-    let canvas = b.screenshot(Some("#model-canvas")).await;
-    let (gold, _) = gold_and_cyan(&pixels(&canvas));
-    assert!(
-        gold > 200,
-        "the leaf's mean pose is drawn (gold: {gold} px)"
-    );
+    b.wait_for_figures("#model-canvas", 200, 0, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("model view", &shot);
     save("viewer-model.png", &shot);

@@ -122,6 +122,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
+        bones: Arc::default(),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),
     };

@@ -53,8 +53,33 @@ pub struct FileQuery {
     pub tolerance_mm: Option<f64>,
 }
 
+/// Finest tolerance `POST /v1/compress` takes (the codec's quantisers go no finer than ~1e-3 mm).
+pub const MIN_TOLERANCE_MM: f64 = 0.01;
+
+/// Longest take import and compress answer (7 minutes at 120 fps): both send every frame back as
+/// JSON (compress twice), so the response, not the body limit, bounds their memory.
+pub const MAX_FILE_FRAMES: usize = 50_000;
+
 /// The file's points in the model's marker order; a file lacking markers is refused by name.
+/// Refuses an empty take and one over [`MAX_FILE_FRAMES`].
 fn over_model_markers(take: Take, model: &crate::model::Model) -> Result<Take, ApiError> {
+    if take.frames() == 0 {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            "the take has no frames",
+        ));
+    }
+    if take.frames() > MAX_FILE_FRAMES {
+        return Err(ApiError::new(
+            axum::http::StatusCode::PAYLOAD_TOO_LARGE,
+            "too_many_frames",
+            format!(
+                "{}: {} frames; import and compress answer at most {MAX_FILE_FRAMES} (ingest the take with POST /v1/takes instead)",
+                take.name,
+                take.frames()
+            ),
+        ));
+    }
     take.select(&model.labels).map_err(|lacking| {
         ApiError::unprocessable(
             "missing_markers",
@@ -82,12 +107,6 @@ pub async fn import(
             parse_motion(format, &body, &index.model, &name)?,
             &index.model,
         )?;
-        if take.frames() == 0 {
-            return Err(ApiError::unprocessable(
-                "empty_take",
-                "the take has no frames",
-            ));
-        }
         Ok(Json(Imported {
             frames: frame_rows(&take),
             name: take.name,
@@ -109,11 +128,11 @@ pub async fn compress(
 ) -> Result<Json<Compressed>, ApiError> {
     let model_tol = state.index.model.params.tolerance_mm;
     if let Some(t) = q.tolerance_mm {
-        if !(t.is_finite() && t > 0.0 && t <= model_tol) {
+        if !(t.is_finite() && (MIN_TOLERANCE_MM..=model_tol).contains(&t)) {
             return Err(ApiError::unprocessable(
                 "invalid_parameter",
                 format!(
-                    "tolerance_mm {t}: must be positive and at most the model's tolerance, {model_tol} mm"
+                    "tolerance_mm {t}: must be between {MIN_TOLERANCE_MM} mm and the model's tolerance, {model_tol} mm"
                 ),
             ));
         }
@@ -124,12 +143,6 @@ pub async fn compress(
         let model = &index.model;
         let name = q.name.unwrap_or_else(|| "upload".into());
         let original = over_model_markers(parse_motion(format, &body, model, &name)?, model)?;
-        if original.frames() == 0 {
-            return Err(ApiError::unprocessable(
-                "empty_take",
-                "the take has no frames",
-            ));
-        }
         let opts = EncodeOptions {
             tolerance_mm: q.tolerance_mm,
             ..EncodeOptions::default()

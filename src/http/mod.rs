@@ -40,6 +40,9 @@ pub struct AppState {
     pub writes: Arc<std::sync::Mutex<()>>,
     /// Serve the viewer's files from this folder instead of the embedded copy (page work).
     pub viewer_dir: Option<Arc<std::path::Path>>,
+    /// The model's bones, computed at the first `GET /v1/model` (a spanning tree over the
+    /// training poses for an unknown marker set is tens of milliseconds).
+    pub bones: Arc<std::sync::OnceLock<crate::skeleton::Bones>>,
 }
 
 /// Every route: (path, methods). The router is built from this table, and a test checks it

@@ -80,15 +80,25 @@ pub async fn not_found() -> ApiError {
     ApiError::not_found("no such route; see openapi.yaml for the API")
 }
 
-pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
+pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    if state.bones.get().is_none() {
+        let st = state.clone();
+        tokio::task::spawn_blocking(move || {
+            let m = &st.index.model;
+            st.bones
+                .get_or_init(|| crate::skeleton::bones(&m.labels, &m.reference_poses));
+        })
+        .await
+        .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
+    }
+    let bones = state.bones.get().expect("initialised above");
     let m = &state.index.model;
-    let bones = crate::skeleton::bones(&m.labels, &m.reference_poses);
     let frames: usize = m
         .trained_on
         .iter()
         .map(|t| t.frames - t.dropped_frames)
         .sum();
-    Json(serde_json::json!({
+    Ok(Json(serde_json::json!({
         "markers": m.labels,
         "principal_markers": m.principal_labels(),
         "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),
@@ -105,7 +115,7 @@ pub async fn model(State(state): State<AppState>) -> Json<serde_json::Value> {
         "root_indices": m.root.points(),
         "bones": bones.pairs,
         "bones_source": bones.source,
-    }))
+    })))
 }
 
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.
@@ -127,13 +137,26 @@ pub async fn model_leaves(State(state): State<AppState>) -> Json<serde_json::Val
     Json(serde_json::json!({ "leaves": leaves }))
 }
 
+/// A typed body (not `json!`), so the f32s print short.
+#[derive(Serialize)]
+pub struct LeafDetail {
+    pub id: usize,
+    pub depth: u16,
+    pub frames: u32,
+    pub max_error_mm: f32,
+    pub labels: Vec<String>,
+    pub mean: Vec<f32>,
+    pub axes: Vec<Vec<f32>>,
+    pub stddev_mm: Vec<f32>,
+}
+
 /// `GET /v1/model/leaves/{id}`: one leaf's linear model, in the model's local frame (root at
 /// the origin, facing +X, Z up, mm): its mean pose, its `d` axes of variation (unit vectors over
 /// all coordinates) and the standard deviation along each over the training poses it holds.
 pub async fn model_leaf(
     State(state): State<AppState>,
     axum::extract::Path(id): axum::extract::Path<String>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<LeafDetail>, ApiError> {
     let index = state.index.clone();
     let n_leaves = index.model.tree.leaves.len();
     let id: usize = id
@@ -151,16 +174,18 @@ pub async fn model_leaf(
         let f = m.features();
         let d = leaf.basis.len() / f.max(1);
         let stddev = leaf_stddev(m, id as u32);
-        serde_json::json!({
-            "id": id,
-            "depth": m.tree.nodes[leaf.node as usize].depth,
-            "frames": leaf.frames,
-            "max_error_mm": leaf.max_error_mm,
-            "labels": m.labels,
-            "mean": leaf.mean.iter().map(|&v| round_01mm(v)).collect::<Vec<_>>(),
-            "axes": (0..d).map(|k| leaf.basis[k * f..(k + 1) * f].to_vec()).collect::<Vec<_>>(),
-            "stddev_mm": stddev,
-        })
+        LeafDetail {
+            id,
+            depth: m.tree.nodes[leaf.node as usize].depth,
+            frames: leaf.frames,
+            max_error_mm: leaf.max_error_mm,
+            labels: m.labels.clone(),
+            mean: leaf.mean.iter().map(|&v| round_01mm(v)).collect(),
+            axes: (0..d)
+                .map(|k| leaf.basis[k * f..(k + 1) * f].to_vec())
+                .collect(),
+            stddev_mm: stddev,
+        }
     })
     .await
     .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;

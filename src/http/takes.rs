@@ -50,6 +50,11 @@ impl From<codec::CodecError> for ApiError {
             codec::CodecError::MissingMarkers { .. } => {
                 ApiError::unprocessable("missing_markers", e.to_string())
             }
+            // Options or a take the stream cannot represent (a tolerance too fine for the
+            // quantisers, coordinates beyond f32 at that step): the request's fault.
+            codec::CodecError::InvalidOptions(_) | codec::CodecError::Unrepresentable(_) => {
+                ApiError::unprocessable("invalid_parameter", e.to_string())
+            }
             other => ApiError::internal(other.to_string()),
         }
     }
@@ -525,7 +530,11 @@ pub async fn signature(
         let transitions: Vec<u32> = sig.runs.iter().skip(1).map(|r| r.start).collect();
         Ok(Json(serde_json::json!({
             "id": id,
-            "level": level.to_string(),
+            // The token `?level=` accepts, not the display form.
+            "level": match level {
+                crate::signature::Level::Leaf => "leaf".to_string(),
+                crate::signature::Level::Depth(d) => d.to_string(),
+            },
             "frames": meta.frames,
             "runs": runs,
             "transitions": transitions,

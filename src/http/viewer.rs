@@ -17,7 +17,7 @@ pub async fn index(State(state): State<AppState>) -> Result<Response, ApiError> 
     file(&state, "index.html").await
 }
 
-/// `GET /assets/{*path}`: its scripts, styles and the vendored licence texts.
+/// `GET /assets/{*path}`: its scripts, styles and icon.
 pub async fn asset(
     State(state): State<AppState>,
     Path(path): Path<String>,

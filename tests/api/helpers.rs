@@ -48,6 +48,8 @@ pub struct Options {
     pub tokens: Vec<String>,
     /// Reuse this store folder (a restart); default: a fresh one.
     pub dir: Option<std::sync::Arc<tempfile::TempDir>>,
+    /// Serve the viewer from this folder (`viewer.dir`) instead of the embedded copy.
+    pub viewer_dir: Option<PathBuf>,
 }
 
 impl Default for Options {
@@ -56,6 +58,7 @@ impl Default for Options {
             body_limit_bytes: 64 << 20,
             tokens: Vec::new(),
             dir: None,
+            viewer_dir: None,
         }
     }
 }
@@ -72,7 +75,8 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
-        viewer_dir: None,
+        bones: Arc::default(),
+        viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
     };
     let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

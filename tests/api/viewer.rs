@@ -57,13 +57,56 @@ async fn the_page_and_every_embedded_file_are_served_with_their_types() {
             "the page references /assets/{referenced}, which is not embedded"
         );
     }
+    let r = app
+        .client
+        .get(app.url("/assets/nope.js"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 404);
+}
+
+#[tokio::test]
+async fn served_from_disk_the_viewer_cannot_reach_outside_its_folder() {
+    // `viewer.dir` mode reads files: a path escaping the folder must not. reqwest normalises
+    // `..` segments, so the escapes are percent-encoded slashes, which axum decodes into the
+    // path parameter the handler checks.
+    let root = tempfile::tempdir().unwrap();
+    let site = root.path().join("site");
+    std::fs::create_dir_all(site.join("js")).unwrap();
+    std::fs::write(site.join("index.html"), "<p>from disk</p>").unwrap();
+    std::fs::write(site.join("js/a.js"), "export {};").unwrap();
+    std::fs::write(root.path().join("secret.txt"), "do not serve").unwrap();
+    let app = spawn_app(Options {
+        viewer_dir: Some(site),
+        ..Options::default()
+    })
+    .await;
+    let r = app.client.get(app.url("/")).send().await.unwrap();
+    assert_eq!(r.text().await.unwrap(), "<p>from disk</p>");
+    let r = app
+        .client
+        .get(app.url("/assets/js/a.js"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["cache-control"], "no-store");
     for bad in [
-        "/assets/../Cargo.toml",
-        "/assets/%2e%2e/Cargo.toml",
-        "/assets/nope.js",
+        "/assets/..%2Fsecret.txt",
+        "/assets/js%2F..%2F..%2Fsecret.txt",
+        "/assets/%2Fetc%2Fpasswd",
+        "/assets/js%5C..%5C..%5Csecret.txt",
+        "/assets/js//a.js",
     ] {
         let r = app.client.get(app.url(bad)).send().await.unwrap();
-        assert_eq!(r.status(), 404, "{bad}");
+        let status = r.status();
+        let body = r.text().await.unwrap();
+        assert_eq!(status, 404, "{bad}: {body}");
+        assert!(
+            !body.contains("do not serve") && !body.contains("root:"),
+            "{bad}"
+        );
     }
 }
 
@@ -269,6 +312,13 @@ async fn compress_reports_the_error_it_actually_made() {
     )
     .await;
     assert_eq!((s, code(&v)), (422, "invalid_parameter"));
-    let (s, v) = post_file(&app, "/v1/compress?tolerance_mm=NaN", "c3d/07_12.c3d").await;
-    assert!(s == 400 || s == 422, "{s} {v}");
+    for t in ["NaN", "0.001", "1e-9", "0", "-1"] {
+        let (s, v) = post_file(
+            &app,
+            &format!("/v1/compress?tolerance_mm={t}"),
+            "c3d/07_12.c3d",
+        )
+        .await;
+        assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{t}: {v}");
+    }
 }

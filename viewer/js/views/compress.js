@@ -9,6 +9,7 @@ import { toPoses, skeletonFor, rootOf, facingOf, minZ } from "../pose.js";
 import { $, setStatus, mm } from "../ui.js";
 
 const SIDE_GAP_MM = 1100;
+const MIN_TOLERANCE_MM = 0.01; // the server refuses less
 
 export function createCompressView(ctx) {
   const { model } = ctx;
@@ -17,11 +18,12 @@ export function createCompressView(ctx) {
   const runBtn = $("compress-run");
   const chart = $("compress-chart");
   const frameErr = $("compress-frame-error");
+  const canvas = $("compress-canvas");
   tolInput.value = String(model.tolerance_mm ?? 10);
   if (model.tolerance_mm) tolInput.max = String(model.tolerance_mm); // the server refuses more
 
   const redraw = redrawer(draw);
-  const vp = new Viewport($("compress-canvas"), { onChange: redraw });
+  const vp = new Viewport(canvas, { onChange: redraw });
   const player = new Player({ onFrame: showFrame });
   const sync = bindControls(player, {
     toggle: $("compress-play"),
@@ -29,7 +31,12 @@ export function createCompressView(ctx) {
     label: $("compress-frame-label"),
   });
   let data = null;
-  if (typeof ResizeObserver !== "undefined") new ResizeObserver(() => drawChart()).observe(chart);
+  // The chart without its playhead, rendered once per result and size (see
+  // renderChart); every displayed frame only blits it and adds the playhead.
+  let chartCache = null;
+  if (typeof ResizeObserver !== "undefined") {
+    new ResizeObserver(() => { chartCache = null; drawChart(); }).observe(chart);
+  }
 
   const stat = (name, text) => {
     const e = document.querySelector(`#compress-stats [data-stat="${name}"]`);
@@ -45,10 +52,15 @@ export function createCompressView(ctx) {
   async function run() {
     const file = fileInput.files[0];
     if (!file) return setStatus("compress: choose a C3D or BVH file first", "error");
-    const tol = Number(tolInput.value);
-    if (!(tol > 0)) return setStatus("compress: tolerance must be a positive number of mm", "error");
+    const raw = tolInput.value.trim();
+    const tol = Number(raw);
+    if (raw === "" || !Number.isFinite(tol)) return setStatus("compress: tolerance must be a number of mm", "error");
+    if (tol < MIN_TOLERANCE_MM) {
+      return setStatus(`compress: tolerance ${raw} mm is below the minimum of ${MIN_TOLERANCE_MM} mm`, "error");
+    }
     runBtn.disabled = true;
     player.pause();
+    delete canvas.dataset.loaded; // readiness signal: set again once this run's result is drawn
     setStatus(`compressing ${file.name} at ${tol} mm…`, "busy");
     try {
       const bytes = await file.arrayBuffer();
@@ -67,7 +79,12 @@ export function createCompressView(ctx) {
       const root0 = rootOf(p0, skel);
       if (root0) vp.follow(root0[0], root0[1], data.floorZ + 900);
       vp.frontView(facingOf(p0, skel), { dist: 4600, pitch: 0.22 });
-      player.load(data.n, r.fps);
+      chartCache = null;
+      player.load(data.n, r.fps); // draws the chart (showFrame)
+      // Draw the first frame now rather than on the next animation frame, so
+      // the readiness signal below (waited for by the browser test) holds when set.
+      draw();
+      canvas.dataset.loaded = "1";
       setStatus(
         `${file.name}: ${data.n} frames, ratio ${Number(r.ratio).toFixed(1)}×, max error ${mm(r.max_error_mm, 2)}`,
         "ok"
@@ -108,24 +125,31 @@ export function createCompressView(ctx) {
     });
   }
 
-  // Per-frame max marker error with the tolerance line; click to seek.
-  function drawChart() {
+  // Per-frame max marker error with the tolerance line, without the playhead,
+  // into an offscreen canvas of the chart's device-pixel size. Returns the
+  // cache entry, or null while the chart has no size (its view is hidden).
+  function renderChart() {
     const dpr = window.devicePixelRatio || 1;
     const w = chart.clientWidth, h = chart.clientHeight;
-    if (!w || !h) return;
-    chart.width = Math.round(w * dpr);
-    chart.height = Math.round(h * dpr);
-    const g = chart.getContext("2d");
+    if (!w || !h) return null;
+    const off = document.createElement("canvas");
+    off.width = Math.round(w * dpr);
+    off.height = Math.round(h * dpr);
+    const g = off.getContext("2d");
     g.setTransform(dpr, 0, 0, dpr, 0, 0);
-    g.clearRect(0, 0, w, h);
     g.font = "11px system-ui, sans-serif";
+    const cache = { canvas: off, data, dpr, w, h, X: null };
     if (!data || !data.r.frame_error_mm) {
       g.fillStyle = "#5d6877";
       g.fillText("per-frame RMS error (mm) appears here", 10, h / 2 + 4);
-      return;
+      return cache;
     }
     const err = data.r.frame_error_mm, n = err.length;
-    const top = Math.max(data.tol * 1.5, ...err.filter(Number.isFinite)) * 1.08;
+    // A loop, not Math.max(...err): spreading a long take's errors exceeds the
+    // engine's argument limit (RangeError).
+    let peak = data.tol * 1.5;
+    for (let i = 0; i < n; i++) if (Number.isFinite(err[i]) && err[i] > peak) peak = err[i];
+    const top = peak * 1.08;
     const pad = 6;
     const X = (i) => (n > 1 ? (i / (n - 1)) * w : 0);
     const Y = (v) => h - pad - (v / top) * (h - 2 * pad);
@@ -150,6 +174,28 @@ export function createCompressView(ctx) {
     g.setLineDash([]);
     g.fillStyle = "#f87171";
     g.fillText(`tolerance ${data.tol} mm`, 8, Y(data.tol) - 4);
+    cache.X = X;
+    return cache;
+  }
+
+  // Show the cached chart plus the playhead; re-render the cache only for a
+  // new result or size (or device pixel ratio).
+  function drawChart() {
+    const dpr = window.devicePixelRatio || 1;
+    if (!chartCache || chartCache.data !== data || chartCache.dpr !== dpr) chartCache = renderChart();
+    if (!chartCache) return;
+    const { canvas: off, h, X } = chartCache;
+    // Resizing the backing store clears it, so only do it when the size changed.
+    if (chart.width !== off.width || chart.height !== off.height) {
+      chart.width = off.width;
+      chart.height = off.height;
+    }
+    const g = chart.getContext("2d");
+    g.setTransform(1, 0, 0, 1, 0, 0);
+    g.clearRect(0, 0, chart.width, chart.height);
+    g.drawImage(off, 0, 0);
+    if (!X) return;
+    g.setTransform(dpr, 0, 0, dpr, 0, 0);
     const x = X(player.frame);
     g.fillStyle = "#fff";
     g.fillRect(x - 1, 0, 2, h);

@@ -6,7 +6,7 @@ import { api } from "../api.js";
 import { Viewport, COLORS, redrawer } from "../render.js";
 import { Player, bindControls } from "../player.js";
 import { toPoses, skeletonFor, rootOf, facingOf, rmsError, minZ } from "../pose.js";
-import { $, el, setStatus } from "../ui.js";
+import { $, el, setStatus, guarded } from "../ui.js";
 
 const FULL_SCALE_MM = 50; // RMS meter full scale, per marker (paper Fig. 2)
 const SIDE_GAP_MM = 1100; // separation of the two figures in side-by-side mode
@@ -22,12 +22,13 @@ export function createPlayView(ctx) {
   const mode = $("overlay-mode");
   const showActual = $("show-actual");
   const showEstimate = $("show-estimate");
+  const canvas = $("play-canvas");
 
   const tol = model.tolerance_mm || 10;
   document.querySelector("#rms-meter .meter-tol").style.left = `${Math.min(100, (tol / FULL_SCALE_MM) * 100)}%`;
 
   const redraw = redrawer(draw);
-  const vp = new Viewport($("play-canvas"), { onChange: redraw });
+  const vp = new Viewport(canvas, { onChange: redraw });
   const player = new Player({ onFrame: showFrame });
   const sync = bindControls(player, {
     toggle: $("play-toggle"),
@@ -43,7 +44,13 @@ export function createPlayView(ctx) {
   for (const t of ctx.takes) {
     select.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
   }
-  select.addEventListener("change", () => loadTake(Number(select.value)));
+  // A failed load is shown in #status; loadTake puts the select back on the
+  // take still displayed.
+  select.addEventListener("change", () => {
+    const id = Number(select.value);
+    const meta = ctx.takes.find((t) => t.id === id);
+    guarded(`take ${meta ? meta.name : id}`, () => loadTake(id));
+  });
   for (const c of [mode, showActual, showEstimate]) c.addEventListener("change", redraw);
 
   // Timeline: click or drag to scrub.
@@ -63,12 +70,30 @@ export function createPlayView(ctx) {
   timeline.addEventListener("pointerup", () => (scrubbing = false));
   timeline.addEventListener("pointercancel", () => (scrubbing = false));
 
+  /**
+   * Load take `id` and show its first frame. Resolves false if a newer load
+   * superseded this one. On failure the select goes back to the take still
+   * displayed and the error is rethrown (callers show it).
+   */
   async function loadTake(id) {
     const my = ++loadToken;
     const meta = ctx.takes.find((t) => t.id === id);
     player.pause();
     select.value = String(id);
     setStatus(`loading take ${meta ? meta.name : id}…`, "busy");
+    try {
+      return await fetchAndShow(id, my);
+    } catch (e) {
+      // A superseded load's failure is moot: the newer load owns #status and the select.
+      if (my !== loadToken) return false;
+      // take is still the previously shown one (or null: the select goes blank).
+      select.value = take ? String(take.id) : "";
+      throw e;
+    }
+  }
+
+  /** The body of loadTake; `my` is its load token. */
+  async function fetchAndShow(id, my) {
     const sigP = api.signature(id, "leaf").catch((e) => ({ failed: e }));
     const fr = await api.frames(id);
     if (my !== loadToken) return false;
@@ -133,6 +158,10 @@ export function createPlayView(ctx) {
     if (root0) vp.follow(root0[0], root0[1], floorZ + 900);
     vp.frontView(facingOf(p0, skel), { dist: 3600, pitch: 0.2 });
     player.load(n, fr.fps);
+    // Draw the first frame now rather than on the next animation frame, so the
+    // readiness signal below (waited for by the browser test) holds when set.
+    draw();
+    canvas.dataset.take = String(id);
 
     if (estError) setStatus(`estimate failed for ${fr.name}: ${estError.message}`, "error");
     else if (sigNote) setStatus(`${fr.name}: ${n} frames${sigNote}`, "error");

@@ -27,6 +27,7 @@ export function createSearchView(ctx) {
   const runBtn = $("search-run");
   const hitsEl = $("hits");
   const sourceEl = $("search-source");
+  const canvas = $("search-canvas");
 
   for (const t of takes) takeSel.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
   if (takes.length) {
@@ -36,7 +37,7 @@ export function createSearchView(ctx) {
   kIn.value = "5";
 
   const redraw = redrawer(draw);
-  const vp = new Viewport($("search-canvas"), { onChange: redraw });
+  const vp = new Viewport(canvas, { onChange: redraw });
   const player = new Player({ onFrame: (f) => { sync(f); redraw(); } });
   const sync = bindControls(player, {
     toggle: $("search-play"),
@@ -48,6 +49,8 @@ export function createSearchView(ctx) {
   let query = null; // {name, fps, labels, poses, skel}
   let hits = [];
   let pair = null; // {q, h, skel, hitName, floorZ}
+  // Bumped by every hit load and every search: an in-flight selectHit whose
+  // token is no longer current drops its result.
   let pairToken = 0;
 
   const useFile = () => fileIn.files && fileIn.files[0];
@@ -75,13 +78,17 @@ export function createSearchView(ctx) {
     const maxDistance = maxIn === "" ? undefined : Math.max(0, Math.round(Number(maxIn)));
     runBtn.disabled = true;
     player.pause();
+    ++pairToken; // cancel a hit load still in flight
+    delete canvas.dataset.pair; // readiness signal: set again once a hit of this search plays
     try {
-      let body;
+      // The new query becomes `query` only together with its hits (below), so a
+      // hit of the previous search clicked meanwhile still plays beside its own query.
+      let qy, body;
       const file = useFile();
       if (file) {
         setStatus(`importing ${file.name}…`, "busy");
         const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
-        query = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
+        qy = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
         body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance };
       } else {
         const take = Number(takeSel.value);
@@ -90,13 +97,14 @@ export function createSearchView(ctx) {
         if (!meta) throw new Error("choose a take");
         if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
         if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
-        query = { name: `${meta.name} [${from}–${to})`, take, from, to };
+        qy = { name: `${meta.name} [${from}–${to})`, take, from, to };
         body = { take, from, to, k, max_distance: maxDistance };
       }
       setStatus("searching…", "busy");
       const t0 = performance.now();
       const r = await api.search(body);
       const ms = performance.now() - t0;
+      query = qy;
       hits = r.hits || [];
       const sig = r.query_signature || [];
       $("query-info").textContent =
@@ -148,20 +156,25 @@ export function createSearchView(ctx) {
 
   async function selectHit(i) {
     const my = ++pairToken;
+    // The query this hit belongs to: `query` may be replaced by a new search
+    // while the frames below load.
+    const qy = query;
     const h = hits[i];
     hitsEl.querySelectorAll(".hit").forEach((li, j) => li.classList.toggle("selected", j === i));
     player.pause();
     try {
       setStatus(`loading hit ${h.name} ${h.from}–${h.to}…`, "busy");
-      if (!query.frames) {
-        const q = await api.frames(query.take, query.from, query.to);
-        query.frames = q.frames; query.labels = q.labels; query.fps = q.fps;
+      if (!qy.frames) {
+        const q = await api.frames(qy.take, qy.from, qy.to);
+        // Cached on qy itself, so this is right even if superseded meanwhile.
+        qy.frames = q.frames; qy.labels = q.labels; qy.fps = q.fps;
+        if (my !== pairToken) return;
       }
       const hf = await api.frames(h.take, h.from, h.to);
       if (my !== pairToken) return;
-      const skel = skeletonFor(model, query.labels);
+      const skel = skeletonFor(model, qy.labels);
       const hskel = skeletonFor(model, hf.labels);
-      const qp = toPoses(query.frames), hp = toPoses(hf.frames);
+      const qp = toPoses(qy.frames), hp = toPoses(hf.frames);
       const q0 = qp.find(Boolean), h0 = hp.find(Boolean);
       const alignQ = alignTransform(rootOf(q0, skel), facingOf(q0, skel), 0);
       const alignH = alignTransform(rootOf(h0, hskel), facingOf(h0, hskel), 0);
@@ -175,10 +188,15 @@ export function createSearchView(ctx) {
       $("search-empty").hidden = true;
       vp.follow(0, 0, pair.floorZ + 900);
       vp.frontView(0, { dist: 4600, pitch: 0.22 }); // both aligned to face heading 0
-      player.load(qn, query.fps || 120);
+      player.load(qn, qy.fps || 120);
       player.play();
-      setStatus(`query ${query.name} vs hit ${h.name} ${h.from}–${h.to} (distance ${h.distance})`, "ok");
+      // Draw now (not on the next animation frame) so the readiness signal
+      // below, waited for by the browser test, holds when set.
+      draw();
+      canvas.dataset.pair = `${h.take}:${h.from}-${h.to}`;
+      setStatus(`query ${qy.name} vs hit ${h.name} ${h.from}–${h.to} (distance ${h.distance})`, "ok");
     } catch (e) {
+      if (my !== pairToken) return; // superseded: the newer load owns #status
       setStatus(`hit ${h.name}: ${e.message}`, "error");
     }
   }
