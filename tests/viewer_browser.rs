@@ -499,6 +499,23 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         5,
     )
     .await;
+    // Query: frames 40-200 of 07_01 (a walk). The other walk of the same subject, 07_12, must
+    // come back too, after the query's own take.
+    let walk = takes["takes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["name"] == "07_01")
+        .unwrap()["id"]
+        .clone();
+    b.js(&format!(
+        "const s = document.querySelector('#search-take'); s.value = '{walk}'; \
+         s.dispatchEvent(new Event('change')); \
+         for (const [id, v] of [['#search-from', 40], ['#search-to', 200]]) {{ \
+           const e = document.querySelector(id); e.value = String(v); \
+           e.dispatchEvent(new Event('input')); }} return true;"
+    ))
+    .await;
     b.click("#search-run").await;
     b.wait_for(
         "document.querySelectorAll('#hits li.hit').length > 0",
@@ -515,13 +532,30 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         "the query's own take is an exact hit: {first}"
     );
     assert_eq!(first[0], first[2], "{first}");
-    let pair = b
-        .js("const h = document.querySelector('#hits li.hit'); return `${h.dataset.take}:${h.dataset.from}-${h.dataset.to}`;")
+    let found = b
+        .js("return [...document.querySelectorAll('#hits li.hit')].map(h => [h.querySelector('.name').textContent, Number(h.dataset.distance)]);")
         .await;
-    b.click("#hits li.hit").await;
+    let found = found.as_array().unwrap();
+    assert!(
+        found
+            .iter()
+            .any(|h| h[0].as_str().unwrap().ends_with("07_12")),
+        "the other walk is found: {found:?}"
+    );
+    let d: Vec<u64> = found.iter().map(|h| h[1].as_u64().unwrap()).collect();
+    assert!(
+        d.windows(2).all(|w| w[0] <= w[1]),
+        "hits ranked by distance: {d:?}"
+    );
+    // Play the query beside the other walk.
+    let second = "#hits li.hit:nth-child(2)";
+    let pair = b
+        .js(&format!("const h = document.querySelector('{second}'); return `${{h.dataset.take}}:${{h.dataset.from}}-${{h.dataset.to}}`;"))
+        .await;
+    b.click(second).await;
     b.wait_for(
         &format!("document.querySelector('#search-canvas').dataset.pair === {pair}"),
-        "the query and the first hit playing",
+        "the query and the second hit playing",
         30,
     )
     .await;
