@@ -490,6 +490,17 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     let shot = b.screenshot(None).await;
     assert_not_blank("play view", &shot);
     save("viewer-play.png", &shot);
+    // The keyboard steps frames (→ is WebDriver's U+E014).
+    b.send_keys("body", "\u{E014}\u{E014}").await;
+    b.wait_for(
+        &format!(
+            "Number(document.querySelector('#scrub').value) === {}",
+            frame + 2
+        ),
+        "two frames stepped with the arrow key",
+        5,
+    )
+    .await;
 
     // --- Search view: a range of a stored take finds itself first, at distance 0.
     b.click("button[data-view='search']").await;

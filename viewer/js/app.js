@@ -62,4 +62,23 @@ async function boot() {
   if (wanted && views[wanted]) switchView(wanted);
 }
 
+// Keyboard, for the active view's player: Space plays/pauses, ←/→ step a frame (Shift: 10),
+// Home/End jump to the ends. Ignored while typing in a form field.
+document.addEventListener("keydown", (e) => {
+  const p = views[active] && views[active].player;
+  const t = e.target;
+  if (!p || e.ctrlKey || e.metaKey || e.altKey) return;
+  if (t instanceof HTMLElement && (t.isContentEditable || /^(INPUT|SELECT|TEXTAREA|BUTTON)$/.test(t.tagName))) return;
+  const step = e.shiftKey ? 10 : 1;
+  switch (e.key) {
+    case " ": p.toggle(); break;
+    case "ArrowLeft": p.pause(); p.seek(p.frame - step); break;
+    case "ArrowRight": p.pause(); p.seek(p.frame + step); break;
+    case "Home": p.seek(0); break;
+    case "End": p.seek(p.n - 1); break;
+    default: return;
+  }
+  e.preventDefault();
+});
+
 guarded("startup failed", boot);
