@@ -133,6 +133,20 @@ impl TestApp {
         let status = r.status().as_u16();
         (status, r.json().await.unwrap())
     }
+
+    /// POSTs a bundled sample file (`c3d/07_12.c3d`, ...) as the raw body.
+    pub async fn post_file(&self, path: &str, file: &str) -> (u16, serde_json::Value) {
+        let bytes = std::fs::read(sample(file)).unwrap();
+        let r = self
+            .client
+            .post(self.url(path))
+            .body(bytes)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
 }
 
 /// Frames of `take` restricted to `labels`, as the JSON body of /v1/estimate.

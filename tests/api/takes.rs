@@ -3,16 +3,8 @@ use mocapdb::augment;
 use mocapdb::formats;
 
 async fn ingest_c3d(app: &TestApp, file: &str, name: &str) -> (u16, serde_json::Value) {
-    let bytes = std::fs::read(sample(file)).unwrap();
-    let r = app
-        .client
-        .post(app.url(&format!("/v1/takes?name={name}&format=c3d")))
-        .body(bytes)
-        .send()
+    app.post_file(&format!("/v1/takes?name={name}&format=c3d"), file)
         .await
-        .unwrap();
-    let s = r.status().as_u16();
-    (s, r.json().await.unwrap())
 }
 
 #[tokio::test]

@@ -4,19 +4,6 @@
 use crate::helpers::*;
 use mocapdb::formats;
 
-async fn post_file(app: &TestApp, path: &str, file: &str) -> (u16, serde_json::Value) {
-    let bytes = std::fs::read(sample(file)).unwrap();
-    let r = app
-        .client
-        .post(app.url(path))
-        .body(bytes)
-        .send()
-        .await
-        .unwrap();
-    let s = r.status().as_u16();
-    (s, r.json().await.unwrap())
-}
-
 #[tokio::test]
 async fn the_page_and_every_embedded_file_are_served_with_their_types() {
     let app = spawn_app(Options::default()).await;
@@ -176,7 +163,9 @@ async fn the_model_reports_bones_and_its_leaves() {
 #[tokio::test]
 async fn a_takes_signature_is_the_one_search_uses() {
     let app = spawn_app(Options::default()).await;
-    let (s, t) = post_file(&app, "/v1/takes?name=walk&format=c3d", "c3d/07_12.c3d").await;
+    let (s, t) = app
+        .post_file("/v1/takes?name=walk&format=c3d", "c3d/07_12.c3d")
+        .await;
     assert_eq!(s, 201, "{t}");
     let id = t["id"].as_u64().unwrap();
     let (s, sig) = app.get_json(&format!("/v1/takes/{id}/signature")).await;
@@ -227,7 +216,9 @@ async fn a_takes_signature_is_the_one_search_uses() {
 #[tokio::test]
 async fn import_gives_the_files_frames_over_the_models_markers() {
     let app = spawn_app(Options::default()).await;
-    let (s, v) = post_file(&app, "/v1/import?format=c3d", "c3d/07_12.c3d").await;
+    let (s, v) = app
+        .post_file("/v1/import?format=c3d", "c3d/07_12.c3d")
+        .await;
     assert_eq!(s, 200, "{v}");
     let m = model();
     let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
@@ -252,7 +243,7 @@ async fn import_gives_the_files_frames_over_the_models_markers() {
     let (_, list) = app.get_json("/v1/takes").await;
     assert_eq!(list["total"], 0);
     // A skeleton file is not in this model's marker set.
-    let (s, v) = post_file(&app, "/v1/import", "bvh/02_03.bvh").await;
+    let (s, v) = app.post_file("/v1/import", "bvh/02_03.bvh").await;
     assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
     let r = app
         .client
@@ -269,12 +260,12 @@ async fn compress_reports_the_error_it_actually_made() {
     let app = spawn_app(Options::default()).await;
     let tol = model().params.tolerance_mm;
     for t in [tol, tol / 2.0] {
-        let (s, v) = post_file(
-            &app,
-            &format!("/v1/compress?format=c3d&tolerance_mm={t}"),
-            "c3d/07_12.c3d",
-        )
-        .await;
+        let (s, v) = app
+            .post_file(
+                &format!("/v1/compress?format=c3d&tolerance_mm={t}"),
+                "c3d/07_12.c3d",
+            )
+            .await;
         assert_eq!(s, 200, "{v}");
         assert_eq!(v["frames"], 263);
         assert!(v["ratio"].as_f64().unwrap() > 5.0, "{}", v["ratio"]);
@@ -305,20 +296,17 @@ async fn compress_reports_the_error_it_actually_made() {
             assert!((rms - said).abs() < 0.05, "frame {f}: {rms} vs {said}");
         }
     }
-    let (s, v) = post_file(
-        &app,
-        &format!("/v1/compress?tolerance_mm={}", tol * 5.0),
-        "c3d/07_12.c3d",
-    )
-    .await;
-    assert_eq!((s, code(&v)), (422, "invalid_parameter"));
-    for t in ["NaN", "0.001", "1e-9", "0", "-1"] {
-        let (s, v) = post_file(
-            &app,
-            &format!("/v1/compress?tolerance_mm={t}"),
+    let (s, v) = app
+        .post_file(
+            &format!("/v1/compress?tolerance_mm={}", tol * 5.0),
             "c3d/07_12.c3d",
         )
         .await;
+    assert_eq!((s, code(&v)), (422, "invalid_parameter"));
+    for t in ["NaN", "0.001", "1e-9", "0", "-1"] {
+        let (s, v) = app
+            .post_file(&format!("/v1/compress?tolerance_mm={t}"), "c3d/07_12.c3d")
+            .await;
         assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{t}: {v}");
     }
 }
