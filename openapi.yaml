@@ -130,6 +130,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/takes:
     get:
       summary: List stored takes (paginated)
@@ -182,6 +183,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer}}
@@ -264,6 +266,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/compress:
     post:
       summary: Compress a motion file, decode it, and report the error made (nothing is stored)
@@ -292,6 +295,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/search:
     post:
       summary: k nearest subsequences to a query motion (cluster transition signatures)
@@ -318,7 +322,7 @@ components:
     bearer: {type: http, scheme: bearer}
   responses:
     Error:
-      description: Bad input; the message names the problem.
+      description: Bad input (4xx), or a busy service (503, code `timeout`); the message names the problem.
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}

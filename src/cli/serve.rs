@@ -123,6 +123,9 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
         bones: Arc::default(),
+        heavy: Arc::new(tokio::sync::Semaphore::new(http::heavy_permits(
+            s.server.max_heavy_requests,
+        ))),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),
     };

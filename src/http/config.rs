@@ -28,6 +28,8 @@ pub struct Server {
     pub allow_public_without_token: bool,
     pub body_limit_bytes: usize,
     pub request_timeout_secs: u64,
+    /// Heavy requests (ingest, import, compress, estimate) run at once; 0: two per core.
+    pub max_heavy_requests: usize,
 }
 
 #[derive(Debug, Clone, Deserialize)]

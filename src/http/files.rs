@@ -5,7 +5,7 @@
 
 use super::error::ApiError;
 use super::routes::round_01mm;
-use super::takes::{blocking, frame_rows, parse_motion, read_motion_body};
+use super::takes::{frame_rows, heavy, parse_motion, read_motion_body};
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
 use crate::take::Take;
@@ -101,7 +101,7 @@ pub async fn import(
 ) -> Result<Json<Imported>, ApiError> {
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
-    blocking(move || {
+    heavy(&state, move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
         let take = over_model_markers(
             parse_motion(format, &body, &index.model, &name)?,
@@ -139,7 +139,7 @@ pub async fn compress(
     }
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
-    blocking(move || {
+    heavy(&state, move || {
         let model = &index.model;
         let name = q.name.unwrap_or_else(|| "upload".into());
         let original = over_model_markers(parse_motion(format, &body, model, &name)?, model)?;

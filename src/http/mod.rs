@@ -24,7 +24,6 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::timeout::TimeoutLayer;
 use tower_http::trace::TraceLayer;
 
 /// What every handler can reach.
@@ -43,6 +42,22 @@ pub struct AppState {
     /// The model's bones, computed at the first `GET /v1/model` (a spanning tree over the
     /// training poses for an unknown marker set is tens of milliseconds).
     pub bones: Arc<std::sync::OnceLock<crate::skeleton::Bones>>,
+    /// Permits for the CPU- and memory-heavy requests (ingest, import, compress, estimate):
+    /// at most this many run at once; the rest wait for a permit until the request timeout
+    /// (503). A permit is held by the worker, so a request abandoned at the timeout still
+    /// counts until its work ends. Reads (list, fetch, frames, search) do not take one.
+    pub heavy: Arc<tokio::sync::Semaphore>,
+}
+
+/// `server.max_heavy_requests`, with 0 meaning two per core: part of each request (parsing the
+/// body, writing the response) runs outside the permit, so one per core left the cores idle
+/// (BENCHMARKS.md, "Heavy-request slots").
+pub fn heavy_permits(configured: usize) -> usize {
+    if configured > 0 {
+        configured
+    } else {
+        2 * std::thread::available_parallelism().map_or(1, |n| n.get())
+    }
 }
 
 /// Every route: (path, methods). The router is built from this table, and a test checks it
@@ -102,10 +117,7 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
-        .layer(TimeoutLayer::with_status_code(
-            axum::http::StatusCode::SERVICE_UNAVAILABLE,
-            timeout,
-        ))
+        .layer(middleware::from_fn_with_state(timeout, deadline))
         .layer(CompressionLayer::new().gzip(true))
         .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
             let id = req
@@ -118,6 +130,25 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
         .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
         .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
         .with_state(state)
+}
+
+/// Answers 503 with an error body naming the limit when a request runs past `limit` (the
+/// handler's future is dropped; work already on a blocking worker runs to its end).
+async fn deadline(State(limit): State<Duration>, req: Request, next: Next) -> Response {
+    use axum::response::IntoResponse;
+    match tokio::time::timeout(limit, next.run(req)).await {
+        Ok(resp) => resp,
+        Err(_) => ApiError::new(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            "timeout",
+            format!(
+                "the request took longer than {:.1} s and was abandoned; the service is busy or \
+                 the request too large (server.request_timeout_secs, server.max_heavy_requests)",
+                limit.as_secs_f64()
+            ),
+        )
+        .into_response(),
+    }
 }
 
 /// Counts and times every request by its route pattern (not its raw path, which would let ids

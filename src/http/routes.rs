@@ -370,7 +370,7 @@ pub async fn estimate(
 ) -> Result<Json<EstimateResponse>, ApiError> {
     let Json(body) = body.map_err(json_error)?;
     let index = state.index.clone();
-    let resp = tokio::task::spawn_blocking(move || -> Result<EstimateResponse, ApiError> {
+    let resp = super::takes::heavy(&state, move || -> Result<EstimateResponse, ApiError> {
         let model = &index.model;
         let take = take_from_frames(body, model, "query")?;
         let done = estimate::complete(model, &take)?;
@@ -400,8 +400,7 @@ pub async fn estimate(
             undecided_frames: undecided,
         })
     })
-    .await
-    .map_err(|e| ApiError::internal(format!("estimation task failed: {e}")))??;
+    .await?;
     Ok(Json(resp))
 }
 

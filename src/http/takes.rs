@@ -60,6 +60,24 @@ impl From<codec::CodecError> for ApiError {
     }
 }
 
+/// Runs heavy request work on a blocking worker once a permit of [`AppState::heavy`] is free.
+pub(super) async fn heavy<T: Send + 'static>(
+    state: &AppState,
+    f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
+) -> Result<T, ApiError> {
+    let permit = state
+        .heavy
+        .clone()
+        .acquire_owned()
+        .await
+        .map_err(|_| ApiError::internal("the service is shutting down"))?;
+    blocking(move || {
+        let _held = permit;
+        f()
+    })
+    .await
+}
+
 pub(super) async fn blocking<T: Send + 'static>(
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
@@ -156,7 +174,7 @@ pub async fn ingest(
     }
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let st = state.clone();
-    let resp = blocking(move || {
+    let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
         let take = parse_motion(format, &body, &st.index.model, &name)?;
         store_new(&st, take, q.replace, q.name.is_some())
@@ -247,7 +265,7 @@ async fn ingest_asf_amc(
         ));
     };
     let st = state.clone();
-    let resp = blocking(move || {
+    let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
         let skeleton = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
         let take = formats::asf_amc::parse_amc(&name, &skeleton, &amc)?;

@@ -50,6 +50,9 @@ pub struct Options {
     pub dir: Option<std::sync::Arc<tempfile::TempDir>>,
     /// Serve the viewer from this folder (`viewer.dir`) instead of the embedded copy.
     pub viewer_dir: Option<PathBuf>,
+    /// Heavy requests that may run at once (`server.max_heavy_requests`).
+    pub heavy_permits: usize,
+    pub timeout: Duration,
 }
 
 impl Default for Options {
@@ -59,6 +62,8 @@ impl Default for Options {
             tokens: Vec::new(),
             dir: None,
             viewer_dir: None,
+            heavy_permits: 4,
+            timeout: Duration::from_secs(30),
         }
     }
 }
@@ -76,9 +81,10 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
         bones: Arc::default(),
+        heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
     };
-    let app = http::router(state, opts.body_limit_bytes, Duration::from_secs(30));
+    let app = http::router(state, opts.body_limit_bytes, opts.timeout);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();

@@ -279,3 +279,29 @@ async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
         .unwrap();
     assert_eq!(r.status().as_u16(), 400);
 }
+
+#[tokio::test]
+async fn heavy_requests_wait_for_a_slot_and_reads_do_not() {
+    // No slot at all: every heavy request waits until the timeout (503, nothing started),
+    // while reads are answered at once.
+    let app = spawn_app(Options {
+        heavy_permits: 0,
+        timeout: std::time::Duration::from_millis(300),
+        ..Default::default()
+    })
+    .await;
+    let (s, v) = app
+        .post_file("/v1/compress?format=c3d", "c3d/07_12.c3d")
+        .await;
+    assert_eq!((s, code(&v)), (503, "timeout"), "{v}");
+    let (s, v) = ingest_c3d(&app, "c3d/07_12.c3d", "walk").await;
+    assert_eq!((s, code(&v)), (503, "timeout"), "{v}");
+    let (s, v) = app.get_json("/v1/takes").await;
+    assert_eq!(
+        (s, v["total"].as_u64()),
+        (200, Some(0)),
+        "the ingest never ran"
+    );
+    let (s, _) = app.get_json("/v1/model").await;
+    assert_eq!(s, 200);
+}
