@@ -391,6 +391,19 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         .unwrap()
         .parse()
         .unwrap();
+    // The whole take arrived (a take over 2000 frames is fetched in ranges).
+    let frames = takes["takes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["id"] == shown)
+        .unwrap()["frames"]
+        .as_u64()
+        .unwrap();
+    let max = b
+        .js("return Number(document.querySelector('#scrub').max);")
+        .await;
+    assert_eq!(max, json!(frames - 1), "the scrub bar spans the take");
     let sig = get(format!("/v1/takes/{shown}/signature")).await;
     let transitions = sig["transitions"].as_array().unwrap().len();
     assert!(transitions > 3, "{sig}");

@@ -61,8 +61,34 @@ export function formatOf(fileName) {
 
 export const api = {
   model: () => request("GET", "/v1/model"),
-  takes: () => request("GET", "/v1/takes?" + q({ offset: 0, limit: 1000 })),
+  /** Every stored take, page by page (the API pages at most 1000). */
+  async takes() {
+    const all = [];
+    for (;;) {
+      const page = await request("GET", "/v1/takes?" + q({ offset: all.length, limit: 1000 }));
+      all.push(...page.takes);
+      if (!page.takes.length || all.length >= page.total) return { ...page, takes: all, offset: 0 };
+    }
+  },
   frames: (id, from, to) => request("GET", `/v1/takes/${id}/frames?` + q({ from, to })),
+
+  /**
+   * A whole take's frames, fetched in ranges of `chunk` frames so that a long take never
+   * becomes one huge JSON body to parse. `onProgress(done, total)` runs after each range;
+   * returning false from it stops the fetch (the result is then null).
+   */
+  async allFrames(id, total, chunk = 2000, onProgress = () => {}) {
+    if (!(total > chunk)) return api.frames(id);
+    let first = null;
+    const frames = [];
+    for (let from = 0; from < total; from += chunk) {
+      const r = await api.frames(id, from, Math.min(total, from + chunk));
+      first = first || r;
+      for (const f of r.frames) frames.push(f);
+      if (onProgress(frames.length, total) === false) return null;
+    }
+    return { ...first, from: 0, to: total, frames };
+  },
   signature: (id, level = "leaf") => request("GET", `/v1/takes/${id}/signature?` + q({ level })),
   leaves: () => request("GET", "/v1/model/leaves"),
   leaf: (id) => request("GET", `/v1/model/leaves/${id}`),

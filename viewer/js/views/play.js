@@ -94,8 +94,13 @@ export function createPlayView(ctx) {
 
   /** The body of loadTake; `my` is its load token. */
   async function fetchAndShow(id, my) {
+    const meta = ctx.takes.find((t) => t.id === id);
     const sigP = api.signature(id, "leaf").catch((e) => ({ failed: e }));
-    const fr = await api.frames(id);
+    // Long takes arrive in ranges (progress in the status line; a newer load stops the rest).
+    const fr = await api.allFrames(id, meta ? meta.frames : 0, 2000, (done, total) => {
+      if (my !== loadToken) return false;
+      setStatus(`loading take ${meta.name}: ${done} / ${total} frames…`, "busy");
+    });
     if (my !== loadToken) return false;
     const actual = toPoses(fr.frames);
     const skel = skeletonFor(model, fr.labels);
