@@ -652,5 +652,11 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     assert_not_blank("model view", &shot);
     save("viewer-model.png", &shot);
 
+    // Nothing was blocked by the page's Content-Security-Policy along the way (the page counts
+    // violations on <body data-csp-violations>).
+    let blocked = b
+        .js("return document.body.dataset.cspViolations || null;")
+        .await;
+    assert!(blocked.is_null(), "{blocked} CSP violations");
     b.quit().await;
 }

@@ -12,6 +12,12 @@ use include_dir::{include_dir, Dir};
 
 static VIEWER: Dir<'_> = include_dir!("$CARGO_MANIFEST_DIR/viewer");
 
+/// The page loads and talks to nothing but this service, runs no inline script or style, and is
+/// not framed by other sites.
+const CSP: &str = "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self' data:; \
+                   connect-src 'self'; object-src 'none'; base-uri 'none'; form-action 'none'; \
+                   frame-ancestors 'none'";
+
 /// `GET /`: the page.
 pub async fn index(State(state): State<AppState>) -> Result<Response, ApiError> {
     file(&state, "index.html").await
@@ -61,6 +67,10 @@ async fn file(state: &AppState, path: &str) -> Result<Response, ApiError> {
             (
                 header::X_CONTENT_TYPE_OPTIONS,
                 HeaderValue::from_static("nosniff"),
+            ),
+            (
+                header::CONTENT_SECURITY_POLICY,
+                HeaderValue::from_static(CSP),
             ),
         ],
         bytes,

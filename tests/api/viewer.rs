@@ -13,6 +13,14 @@ async fn the_page_and_every_embedded_file_are_served_with_their_types() {
         .to_str()
         .unwrap()
         .starts_with("text/html"));
+    let csp = r.headers()["content-security-policy"]
+        .to_str()
+        .unwrap()
+        .to_string();
+    assert!(
+        csp.contains("default-src 'self'") && csp.contains("frame-ancestors 'none'"),
+        "{csp}"
+    );
     let html = r.text().await.unwrap();
     assert!(
         html.contains("/assets/"),

@@ -81,4 +81,11 @@ document.addEventListener("keydown", (e) => {
   e.preventDefault();
 });
 
+// The service sends a strict Content-Security-Policy; anything it blocks is a bug worth seeing.
+// Counted on <body data-csp-violations> for the browser test.
+document.addEventListener("securitypolicyviolation", (e) => {
+  document.body.dataset.cspViolations = String(Number(document.body.dataset.cspViolations || 0) + 1);
+  setStatus(`blocked by the page's security policy: ${e.violatedDirective} ${e.blockedURI}`, "error");
+});
+
 guarded("startup failed", boot);
