@@ -588,6 +588,24 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     assert_not_blank("search view", &shot);
     save("viewer-search.png", &shot);
 
+    // An uploaded file as the query (imported by the service, then searched as frames): the
+    // stored copy of the same take is the first hit, at distance 0.
+    let upload = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d/07_12.c3d");
+    b.js("document.querySelector('#search-max-distance').value = ''; return true;")
+        .await;
+    b.send_keys("#search-file", upload.to_str().unwrap()).await;
+    b.click("#search-run").await;
+    b.wait_for(
+        "(document.querySelector('#search-source').textContent.includes('07_12.c3d') && document.querySelector('#hits li.hit .name')) ? document.querySelector('#hits li.hit .name').textContent.endsWith('07_12') : false",
+        "the uploaded take's stored copy as the first hit",
+        30,
+    )
+    .await;
+    let d = b
+        .js("return document.querySelector('#hits li.hit').dataset.distance;")
+        .await;
+    assert_eq!(d, json!("0"));
+
     // --- Compression view: upload a bundled take.
     b.click("button[data-view='compress']").await;
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d/07_12.c3d");
