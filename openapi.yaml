@@ -7,6 +7,8 @@ info:
     hierarchical piecewise-linear model), takes stored compressed within the model's error
     tolerance, and an index of cluster transition signatures for similar-motion search.
 
+    A motion viewer (an HTML page over this same API) is served at `/`.
+
     Coordinates are millimetres in a right-handed, Z-up world frame. Errors are
     `{"error": {"code", "message"}}` with a 4xx status for bad input. Write endpoints
     (POST /v1/takes, DELETE /v1/takes/{id}) need `Authorization: Bearer <token>` when the
