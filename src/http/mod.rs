@@ -115,6 +115,7 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
     reads
         .fallback(routes::not_found)
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
+        .layer(middleware::map_response(json_errors))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(middleware::from_fn_with_state(timeout, deadline))
@@ -130,6 +131,50 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
         .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
         .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
         .with_state(state)
+}
+
+/// Every error is the `{"error": {code, message}}` body: axum's own rejections (a query string
+/// that does not parse, a method a route lacks) come as plain text or empty, and are rewritten
+/// here, keeping their status and headers (such as `Allow`).
+async fn json_errors(resp: Response) -> Response {
+    use axum::response::IntoResponse;
+    let status = resp.status();
+    let json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|c| c.starts_with("application/json"));
+    if json || !(status.is_client_error() || status.is_server_error()) {
+        return resp;
+    }
+    let (parts, body) = resp.into_parts();
+    let text = axum::body::to_bytes(body, 64 << 10)
+        .await
+        .map(|b| String::from_utf8_lossy(&b).trim().to_string())
+        .unwrap_or_default();
+    let message = if text.is_empty() {
+        status
+            .canonical_reason()
+            .unwrap_or("error")
+            .to_ascii_lowercase()
+    } else {
+        text
+    };
+    let code = match status.as_u16() {
+        400 => "bad_request",
+        404 => "not_found",
+        405 => "method_not_allowed",
+        413 => "body_too_large",
+        415 => "unsupported_media_type",
+        _ => "error",
+    };
+    let mut out = ApiError::new(status, code, message).into_response();
+    for (name, value) in parts.headers.iter() {
+        if name != header::CONTENT_TYPE && name != header::CONTENT_LENGTH {
+            out.headers_mut().insert(name.clone(), value.clone());
+        }
+    }
+    out
 }
 
 /// Answers 503 with an error body naming the limit when a request runs past `limit` (the

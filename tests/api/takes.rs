@@ -305,3 +305,40 @@ async fn heavy_requests_wait_for_a_slot_and_reads_do_not() {
     let (s, _) = app.get_json("/v1/model").await;
     assert_eq!(s, 200);
 }
+
+#[tokio::test]
+async fn every_error_is_a_json_error_body() {
+    let app = spawn_app(Options::default()).await;
+    // A query string that does not parse (axum's rejection is plain text underneath).
+    let r = app
+        .client
+        .post(app.url("/v1/compress?tolerance_mm=abc"))
+        .body(vec![1u8, 2, 3])
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 400);
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(code(&v), "bad_request");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("tolerance_mm"),
+        "{v}"
+    );
+    // A method the route lacks (empty underneath): 405 keeps its Allow header.
+    let r = app
+        .client
+        .delete(app.url("/v1/model"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 405);
+    assert!(r.headers().contains_key("allow"));
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(code(&v), "method_not_allowed");
+    // A path parameter of the wrong type.
+    let (s, v) = app.get_json("/v1/takes/1/frames?from=x").await;
+    assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
+}
