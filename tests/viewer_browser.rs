@@ -670,6 +670,37 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     assert_not_blank("model view", &shot);
     save("viewer-model.png", &shot);
 
+    // A link to a take at a frame opens it there; the address bar follows what is shown.
+    let walk_id = walk.as_u64().unwrap();
+    b.js(&format!(
+        "location.hash = '#play/{walk_id}@100'; location.reload(); return true;"
+    ))
+    .await;
+    b.wait_for(
+        &format!("document.body.dataset.ready === '1' && document.querySelector('#play-canvas').dataset.take === '{walk_id}'"),
+        "the linked take",
+        60,
+    )
+    .await;
+    let at = b
+        .js("return [document.querySelector('#scrub').value, document.querySelector('#take-select').value, location.hash];")
+        .await;
+    assert_eq!(
+        at,
+        json!(["100", walk_id.to_string(), format!("#play/{walk_id}@100")])
+    );
+    b.goto(&format!("{base}/#model")).await;
+    b.wait_for("document.body.dataset.ready === '1'", "the page", 60)
+        .await;
+    let model_view = b
+        .js("return [!document.querySelector('#view-model').hidden, location.hash];")
+        .await;
+    assert_eq!(
+        model_view,
+        json!([true, "#model"]),
+        "a view link opens that view"
+    );
+
     // Nothing was blocked by the page's Content-Security-Policy along the way (the page counts
     // violations on <body data-csp-violations>).
     let blocked = b

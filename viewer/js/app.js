@@ -31,13 +31,31 @@ function switchView(name) {
   if (views[name]) views[name].enter();
 }
 
+/** Shows what a `#play/<id>[@<frame>]` or `#<view>` link names. */
+async function followLink(ctx, hash) {
+  const m = /^#play\/(\d+)(?:@(\d+))?$/.exec(hash);
+  if (m) {
+    const id = Number(m[1]);
+    if (!ctx.takes.find((t) => t.id === id)) throw new Error(`no take ${id} in the store`);
+    switchView("play");
+    const frame = Number(m[2] || 0);
+    if (Number(document.getElementById("take-select").value) === id) views.play.player.seek(frame);
+    else await views.play.loadTake(id, frame);
+    return;
+  }
+  const name = hash.replace(/^#/, "");
+  if (views[name]) switchView(name);
+}
+
 async function boot() {
   for (const b of document.querySelectorAll("nav button[data-view]")) {
     b.addEventListener("click", () => {
       switchView(b.dataset.view);
-      history.replaceState(null, "", b.dataset.view === "play" ? location.pathname : `#${b.dataset.view}`);
+      const link = b.dataset.view === "play" ? views.play.link() : `#${b.dataset.view}`;
+      history.replaceState(null, "", link || location.pathname);
     });
   }
+  const initial = location.hash; // before the play view writes its own link
   setStatus("loading model and takes…", "busy");
   const [model, takes] = await Promise.all([api.model(), api.takes()]);
   const ctx = { model, takes: takes.takes || [] };
@@ -53,13 +71,23 @@ async function boot() {
   if (!ctx.takes.length) {
     setStatus("the store holds no takes: ingest some, then reload", "error");
   } else {
-    await views.play.loadTake(ctx.takes[0].id);
+    // `#play/<take id>[@<frame>]` opens that take at that frame; otherwise the first take.
+    const m = /^#play\/(\d+)(?:@(\d+))?$/.exec(initial);
+    const linked = m && ctx.takes.find((t) => t.id === Number(m[1]));
+    if (m && !linked) setStatus(`no take ${m[1]} in the store; showing the first take`, "error");
+    if (linked) await views.play.loadTake(linked.id, Number(m[2] || 0));
+    else await views.play.loadTake(ctx.takes[0].id);
   }
   await modelReady;
   document.body.dataset.ready = "1";
+  // A link pasted into the address bar (or back/forward) changes only the hash: follow it.
+  window.addEventListener("hashchange", () => guarded("link", () => followLink(ctx, location.hash)));
   // Deep link: /#search etc. opens that view once the page is ready.
-  const wanted = location.hash.replace(/^#/, "");
-  if (wanted && views[wanted]) switchView(wanted);
+  const wanted = initial.replace(/^#/, "");
+  if (wanted !== "play" && views[wanted]) {
+    switchView(wanted);
+    history.replaceState(null, "", initial);
+  }
 }
 
 // Keyboard, for the active view's player: Space plays/pauses, ←/→ step a frame (Shift: 10),

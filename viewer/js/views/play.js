@@ -49,7 +49,10 @@ export function createPlayView(ctx) {
   select.addEventListener("change", () => {
     const id = Number(select.value);
     const meta = ctx.takes.find((t) => t.id === id);
-    guarded(`take ${meta ? meta.name : id}`, () => loadTake(id));
+    guarded(`take ${meta ? meta.name : id}`, async () => {
+      await loadTake(id);
+      updateLink();
+    });
   });
   for (const c of [mode, showActual, showEstimate]) c.addEventListener("change", redraw);
 
@@ -218,9 +221,24 @@ export function createPlayView(ctx) {
     vp.draw({ floorZ: take.floorZ, figures, caption: `${take.name} · ${take.fps} fps` });
   }
 
+  /** `#play/<take id>` (and `@<frame>` when not at the start): a link to what is shown. */
+  const link = () => (take ? `#play/${take.id}${player.frame ? `@${player.frame}` : ""}` : "");
+  // Keep the address bar on what is shown while this view is active, so it can be shared.
+  const updateLink = () => {
+    if (take && !$("view-play").hidden) history.replaceState(null, "", link());
+  };
+  player.onState = ((prev) => (playing) => { prev(playing); if (!playing) updateLink(); })(player.onState);
+
   return {
     player,
-    loadTake,
+    link,
+    updateLink,
+    async loadTake(id, frame = 0) {
+      const shown = await loadTake(id);
+      if (shown !== false && frame > 0) player.seek(frame);
+      updateLink();
+      return shown;
+    },
     enter() { redraw(); },
     leave() { player.pause(); },
   };
