@@ -144,6 +144,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         // A closed stdout (a supervisor that stopped reading) must not take the service down.
         let mut out = std::io::stdout();
         let _ = writeln!(out, "mocapdb listening on http://{local}");
+        let _ = writeln!(out, "motion viewer: open http://{local}/ in a browser");
         let _ = writeln!(out, "try: curl http://{local}/v1/model");
         let _ = writeln!(out, "     curl http://{local}/v1/takes");
         let _ = writeln!(
