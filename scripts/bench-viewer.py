@@ -2,8 +2,8 @@
 """What opening a take in the viewer costs the service (BENCHMARKS.md, "Viewer").
 
 Starts `target/release/mocapdb serve` on a fresh store bootstrapped from the bundled sample, then
-for every stored take times, over N repeats (median), the three requests the play view makes:
-GET frames (JSON), POST /v1/estimate of the principal and root markers of every frame (in chunks
+for every stored take times, over N repeats (median), the requests the play view makes:
+GET frames (JSON, in ranges of 2000 frames), POST /v1/estimate of the principal and root markers of every frame (in chunks
 of 2000, as the page sends them), GET signature. Also reports the JSON size of the frames against
 the same frames as C3D, and against printing every f32 widened to f64 (what a `serde_json::Value`
 body printed before frames went out through typed structs), computed here from the same response.
@@ -37,8 +37,15 @@ try:
     for t in takes:
         tf, te, ts = [], [], []
         for _ in range(repeats):
-            raw, ms = req(f"/v1/takes/{t['id']}/frames"); tf.append(ms)
-            fr = json.loads(raw)
+            # In ranges of 2000 frames, as the page fetches a take.
+            fr, ms, raw = None, 0.0, b""
+            for a in range(0, t["frames"], 2000):
+                part, dt = req(f"/v1/takes/{t['id']}/frames?from={a}&to={min(t['frames'], a + 2000)}")
+                ms += dt; raw += part
+                p = json.loads(part)
+                if fr is None: fr = p
+                else: fr["frames"] += p["frames"]
+            tf.append(ms)
             idx = [fr["labels"].index(l) for l in given]
             rows = [[row[3 * i + a] for i in idx for a in range(3)] for row in fr["frames"]]
             total = 0.0
@@ -49,7 +56,9 @@ try:
             ts.append(req(f"/v1/takes/{t['id']}/signature")[1])
         c3d, _ = req(f"/v1/takes/{t['id']}/frames?format=c3d")
         widen = lambda x: None if x is None else struct.unpack("f", struct.pack("f", x))[0]
+        whole, _ = req(f"/v1/takes/{t['id']}/frames")
         as_f64 = json.dumps({**fr, "frames": [[widen(v) for v in row] for row in fr["frames"]]}, separators=(",", ":"))
+        raw = whole
         m = statistics.median
         print(f"{t['name']:8} {t['frames']:6} {m(tf):9.1f} {m(te):11.1f} {m(ts):12.2f} {m(tf) + m(te) + m(ts):8.1f} "
               f"{len(raw) / 1e6:7.2f} {len(c3d) / 1e6:6.2f} {len(as_f64) / len(raw):5.2f}x")
