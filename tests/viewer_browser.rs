@@ -30,6 +30,15 @@ impl Drop for Proc {
     }
 }
 
+/// Kills, when dropped, the processes whose command line holds this (unique) string.
+struct Reap(String);
+
+impl Drop for Reap {
+    fn drop(&mut self) {
+        let _ = Command::new("pkill").args(["-f", "--", &self.0]).status();
+    }
+}
+
 fn tool(env: &str, default: &str) -> Option<PathBuf> {
     let p = PathBuf::from(std::env::var(env).unwrap_or_else(|_| default.to_string()));
     p.exists().then_some(p)
@@ -328,6 +337,9 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
     let profile = tempfile::tempdir().unwrap();
+    // A failing assertion skips the session's DELETE, and killing chromedriver does not end its
+    // browser: end every process started with this profile when the test ends, however it ends.
+    let _browser = Reap(format!("--user-data-dir={}", profile.path().display()));
     let caps = json!({"capabilities": {"alwaysMatch": {
         "browserName": "chrome",
         "goog:chromeOptions": {
