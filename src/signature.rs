@@ -64,6 +64,14 @@ impl Level {
         }
     }
 
+    /// What [`Level::parse`] reads back: `leaf` or the depth.
+    pub fn token(self) -> String {
+        match self {
+            Level::Leaf => "leaf".to_string(),
+            Level::Depth(d) => d.to_string(),
+        }
+    }
+
     /// A small code for keys: 0 for leaves, `1 + depth` otherwise.
     pub fn code(self) -> u16 {
         match self {

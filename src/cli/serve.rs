@@ -122,7 +122,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
-        bones: Arc::default(),
+        derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(http::heavy_permits(
             s.server.max_heavy_requests,
         ))),

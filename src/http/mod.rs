@@ -11,6 +11,7 @@ pub mod metrics;
 mod routes;
 mod takes;
 pub mod viewer;
+pub use routes::ModelDerived;
 
 use crate::search::Index;
 use axum::extract::{MatchedPath, Request, State};
@@ -39,9 +40,8 @@ pub struct AppState {
     pub writes: Arc<std::sync::Mutex<()>>,
     /// Serve the viewer's files from this folder instead of the embedded copy (page work).
     pub viewer_dir: Option<Arc<std::path::Path>>,
-    /// The model's bones, computed at the first `GET /v1/model` (a spanning tree over the
-    /// training poses for an unknown marker set is tens of milliseconds).
-    pub bones: Arc<std::sync::OnceLock<crate::skeleton::Bones>>,
+    /// What the model endpoints derive from the model, computed on first use.
+    pub derived: Arc<routes::ModelDerived>,
     /// Permits for the CPU- and memory-heavy requests (ingest, import, compress, estimate):
     /// at most this many run at once; the rest wait for a permit until the request timeout
     /// (503). A permit is held by the worker, so a request abandoned at the timeout still

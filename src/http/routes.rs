@@ -80,18 +80,41 @@ pub async fn not_found() -> ApiError {
     ApiError::not_found("no such route; see openapi.yaml for the API")
 }
 
-pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
-    if state.bones.get().is_none() {
-        let st = state.clone();
-        tokio::task::spawn_blocking(move || {
-            let m = &st.index.model;
-            st.bones
-                .get_or_init(|| crate::skeleton::bones(&m.labels, &m.reference_poses));
-        })
-        .await
-        .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
+/// Constants of the loaded model that take a pass over its reference poses, computed once (on a
+/// blocking worker) by the first request that needs them.
+#[derive(Default)]
+pub struct ModelDerived {
+    /// A spanning tree over the poses for an unknown marker set: tens of milliseconds.
+    bones: std::sync::OnceLock<crate::skeleton::Bones>,
+    /// Per leaf, the standard deviation along each of its axes.
+    leaf_stddev: std::sync::OnceLock<Vec<Vec<f32>>>,
+}
+
+impl ModelDerived {
+    /// Both, computing what is missing on a blocking worker.
+    async fn get(state: &AppState) -> Result<(&crate::skeleton::Bones, &[Vec<f32>]), ApiError> {
+        let d = &state.derived;
+        if d.bones.get().is_none() || d.leaf_stddev.get().is_none() {
+            let st = state.clone();
+            tokio::task::spawn_blocking(move || {
+                let m = &st.index.model;
+                st.derived
+                    .bones
+                    .get_or_init(|| crate::skeleton::bones(&m.labels, &m.reference_poses));
+                st.derived.leaf_stddev.get_or_init(|| leaf_stddev(m));
+            })
+            .await
+            .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
+        }
+        Ok((
+            d.bones.get().expect("initialised above"),
+            d.leaf_stddev.get().expect("initialised above"),
+        ))
     }
-    let bones = state.bones.get().expect("initialised above");
+}
+
+pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    let (bones, _) = ModelDerived::get(&state).await?;
     let m = &state.index.model;
     let frames: usize = m
         .trained_on
@@ -168,12 +191,12 @@ pub async fn model_leaf(
             n_leaves.saturating_sub(1)
         )));
     }
+    let stddev = ModelDerived::get(&state).await?.1[id].clone();
     let resp = tokio::task::spawn_blocking(move || {
         let m = &index.model;
         let leaf = &m.tree.leaves[id];
         let f = m.features();
         let d = leaf.basis.len() / f.max(1);
-        let stddev = leaf_stddev(m, id as u32);
         LeafDetail {
             id,
             depth: m.tree.nodes[leaf.node as usize].depth,
@@ -192,36 +215,40 @@ pub async fn model_leaf(
     Ok(Json(resp))
 }
 
-/// Standard deviation along each of a leaf's axes, over the model's reference poses that
-/// classify into it (zeros when none does: the reference set is a subsample).
-fn leaf_stddev(m: &crate::model::Model, leaf: u32) -> Vec<f32> {
-    let l = &m.tree.leaves[leaf as usize];
+/// Per leaf, the standard deviation along each of its axes over the model's reference poses
+/// that classify into it (zeros for a leaf none does: the reference set is a subsample). One
+/// pass over the poses for all leaves.
+fn leaf_stddev(m: &crate::model::Model) -> Vec<Vec<f32>> {
     let f = m.features();
-    let d = l.basis.len() / f.max(1);
-    let mut sum2 = vec![0f64; d];
-    let mut n = 0usize;
+    let dims = |l: &crate::model::tree::Leaf| l.basis.len() / f.max(1);
+    let mut sum2: Vec<Vec<f64>> = m.tree.leaves.iter().map(|l| vec![0.0; dims(l)]).collect();
+    let mut count = vec![0usize; m.tree.leaves.len()];
     let mut s = Vec::new();
     for pose in m.reference_poses.chunks_exact(f) {
         m.principal_of(pose, &mut s);
-        if m.tree.classify(&s) != leaf {
-            continue;
-        }
-        for (k, acc) in sum2.iter_mut().enumerate() {
+        let leaf = m.tree.classify(&s) as usize;
+        let l = &m.tree.leaves[leaf];
+        for (k, acc) in sum2[leaf].iter_mut().enumerate() {
             let axis = &l.basis[k * f..(k + 1) * f];
             let c: f64 = (0..f)
                 .map(|i| ((pose[i] - l.mean[i]) * axis[i]) as f64)
                 .sum();
             *acc += c * c;
         }
-        n += 1;
+        count[leaf] += 1;
     }
     sum2.iter()
-        .map(|&v| {
-            if n == 0 {
-                0.0
-            } else {
-                (v / n as f64).sqrt() as f32
-            }
+        .zip(&count)
+        .map(|(acc, &n)| {
+            acc.iter()
+                .map(|&v| {
+                    if n == 0 {
+                        0.0
+                    } else {
+                        (v / n as f64).sqrt() as f32
+                    }
+                })
+                .collect()
         })
         .collect()
 }

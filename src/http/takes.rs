@@ -517,14 +517,7 @@ pub async fn signature(
         let level = crate::signature::Level::parse(wanted)
             .filter(|l| index.levels().contains(l))
             .ok_or_else(|| {
-                let known: Vec<String> = index
-                    .levels()
-                    .iter()
-                    .map(|l| match l {
-                        crate::signature::Level::Leaf => "leaf".to_string(),
-                        crate::signature::Level::Depth(d) => d.to_string(),
-                    })
-                    .collect();
+                let known: Vec<String> = index.levels().iter().map(|l| l.token()).collect();
                 ApiError::unprocessable(
                     "invalid_parameter",
                     format!(
@@ -549,10 +542,7 @@ pub async fn signature(
         Ok(Json(serde_json::json!({
             "id": id,
             // The token `?level=` accepts, not the display form.
-            "level": match level {
-                crate::signature::Level::Leaf => "leaf".to_string(),
-                crate::signature::Level::Depth(d) => d.to_string(),
-            },
+            "level": level.token(),
             "frames": meta.frames,
             "runs": runs,
             "transitions": transitions,

@@ -80,7 +80,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
-        bones: Arc::default(),
+        derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
     };
