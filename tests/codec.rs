@@ -9,23 +9,12 @@ use mocapdb::take::Take;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn shared(sub: &str) -> Option<PathBuf> {
-    let p = root().join("../shared/data").join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} not present", p.display());
-        None
-    }
-}
+mod common;
+use common::{root, shared};
 
 fn load(path: &Path) -> Take {
     formats::load(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))

@@ -2,22 +2,11 @@
 
 use mocapdb::formats;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainReport, TrainingSet};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn shared(sub: &str) -> Option<PathBuf> {
-    let p = root().join("../shared/data").join(sub);
-    if p.is_dir() {
-        Some(p)
-    } else {
-        eprintln!("skipping: {} not present", p.display());
-        None
-    }
-}
+mod common;
+use common::{root, shared};
 
 fn train_dir(dir: &Path) -> (model::Model, TrainReport) {
     let files = formats::collect_inputs(&[dir.to_path_buf()]).unwrap();
