@@ -14,19 +14,6 @@ export function toPose(arr) {
 }
 export const toPoses = (frames) => frames.map((f) => (f ? toPose(f) : null));
 
-// Fallback bones for the CMU 41-marker set, used only when the server does not
-// (yet) send `bones`. Pairs of labels; pairs with an unknown label are dropped.
-const CMU_BONES = `LFHD-RFHD RFHD-RBHD RBHD-LBHD LBHD-LFHD LBHD-C7 RBHD-C7 C7-T10 C7-CLAV CLAV-STRN
- CLAV-LSHO CLAV-RSHO C7-LSHO C7-RSHO T10-RBAC RBAC-RSHO
- LSHO-LUPA LUPA-LELB LELB-LFRM LFRM-LWRA LFRM-LWRB LWRA-LWRB LWRA-LFIN LWRB-LFIN
- RSHO-RUPA RUPA-RELB RELB-RFRM RFRM-RWRA RFRM-RWRB RWRA-RWRB RWRA-RFIN RWRB-RFIN
- STRN-LFWT STRN-RFWT T10-LBWT T10-RBWT LFWT-RFWT RFWT-RBWT RBWT-LBWT LBWT-LFWT
- LFWT-LTHI LTHI-LKNE LKNE-LSHN LSHN-LANK LANK-LHEE LHEE-LTOE LANK-LTOE LTOE-LMT5 LHEE-LMT5
- RFWT-RTHI RTHI-RKNE RKNE-RSHN RSHN-RANK RANK-RHEE RHEE-RTOE RANK-RTOE RTOE-RMT5 RHEE-RMT5`
-  .trim()
-  .split(/\s+/)
-  .map((s) => s.split("-"));
-
 /**
  * Build the skeleton description the renderer needs for a label list:
  * { bones: [[i,j]], principal: Set<i>, root: Set<i>, left: [i], right: [i] }.
@@ -34,11 +21,9 @@ const CMU_BONES = `LFHD-RFHD RFHD-RBHD RBHD-LBHD LBHD-LFHD LBHD-C7 RBHD-C7 C7-T1
 export function skeletonFor(model, labels) {
   const at = new Map(labels.map((l, i) => [l, i]));
   const M = model.markers;
-  const byLabelPairs = model.bones
-    ? model.bones.map(([i, j]) => [M[i], M[j]])
-    : CMU_BONES;
+  // The service's bones (GET /v1/model) index its markers; map them onto `labels`.
   const bones = [];
-  for (const [a, b] of byLabelPairs) {
+  for (const [a, b] of model.bones.map(([i, j]) => [M[i], M[j]])) {
     if (at.has(a) && at.has(b)) bones.push([at.get(a), at.get(b)]);
   }
   const idxSet = (names) => new Set(names.filter((l) => at.has(l)).map((l) => at.get(l)));

@@ -130,17 +130,9 @@ export function createPlayView(ctx) {
     const rms = new Float32Array(n);
     for (let i = 0; i < n; i++) rms[i] = est ? rmsError(actual[i], est[i]) : NaN;
 
-    // Cluster transitions: from the signature endpoint; if it is unavailable,
-    // fall back to runs of the estimate's leaf ids (and say so).
-    let runs, transitions, sigNote = "";
-    if (!sig.failed) {
-      runs = sig.runs || [];
-      transitions = sig.transitions || runs.slice(1).map((r) => r.from);
-    } else {
-      runs = runsOf(estLeaf);
-      transitions = runs.slice(1).map((r) => r.from);
-      sigNote = ` (signature unavailable: ${sig.failed.message}; ticks from the estimate's leaves)`;
-    }
+    // Cluster transitions: the stored signature's (none, and an error shown, if it failed).
+    const runs = sig.failed ? [] : sig.runs;
+    const transitions = sig.failed ? [] : sig.transitions;
 
     const sample = actual.filter((_, i) => i % 10 === 0);
     const floorZ = minZ(sample) - 15;
@@ -172,7 +164,7 @@ export function createPlayView(ctx) {
     canvas.dataset.take = String(id);
 
     if (estError) setStatus(`estimate failed for ${fr.name}: ${estError.message}`, "error");
-    else if (sigNote) setStatus(`${fr.name}: ${n} frames${sigNote}`, "error");
+    else if (sig.failed) setStatus(`signature of ${fr.name}: ${sig.failed.message}`, "error");
     else setStatus(`${fr.name}: ${n} frames, ${transitions.length} cluster transitions`, "ok");
     return true;
   }
@@ -256,17 +248,6 @@ function reorder(from, to, poses) {
     idx.forEach((j, i) => { if (j >= 0) q.set(p.subarray(3 * j, 3 * j + 3), 3 * i); });
     return q;
   });
-}
-
-/** Runs of equal consecutive values: [{symbol, from, to}] (to exclusive). */
-function runsOf(ids) {
-  const runs = [];
-  ids.forEach((s, i) => {
-    const last = runs[runs.length - 1];
-    if (last && last.symbol === s) last.to = i + 1;
-    else runs.push({ symbol: s, from: i, to: i + 1 });
-  });
-  return runs;
 }
 
 /** Symbol of the run containing frame f (binary search), or undefined. */
