@@ -159,6 +159,8 @@ paths:
         - {name: name, in: query, schema: {type: string}}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
         content:
@@ -196,7 +198,7 @@ paths:
           description: The take.
           content:
             application/json:
-              schema: {$ref: "#/components/schemas/TakeSummary"}
+              schema: {$ref: "#/components/schemas/TakeDetail"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
     delete:
@@ -251,6 +253,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
         content:
@@ -279,6 +283,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
       requestBody:
         required: true
@@ -377,7 +383,18 @@ components:
           items: {type: array, items: {type: integer}, minItems: 2, maxItems: 2}
         bones_source:
           type: string
-          enum: [cmu41_markers, cmu_bvh_skeleton, cmu_asf_skeleton, rigidity]
+          enum: [profile, cmu41_markers, cmu_bvh_skeleton, cmu_asf_skeleton, rigidity]
+        profile:
+          type: object
+          description: How the model reads its labels as a body.
+          required: [name, kind, pairs]
+          properties:
+            name: {type: string, example: canonical-humanoid}
+            kind: {type: string, enum: [skeleton, markers]}
+            pairs:
+              type: array
+              description: Left/right counterparts, by label.
+              items: {type: array, items: {type: string}, minItems: 2, maxItems: 2}
     LeafList:
       type: object
       required: [leaves]
@@ -423,12 +440,13 @@ components:
         transitions: {type: array, items: {type: integer}}
     Imported:
       type: object
-      required: [name, fps, labels, frames]
+      required: [name, fps, labels, frames, import]
       properties:
         name: {type: string}
         fps: {type: number}
         labels: {type: array, items: {type: string}}
         frames: {type: array, items: {type: array, items: {type: number, nullable: true}}}
+        import: {$ref: "#/components/schemas/ImportInfo"}
     Compressed:
       type: object
       required: [name, fps, labels, frames, tolerance_mm, raw_bytes, compressed_bytes, ratio, max_error_mm, rms_error_mm, frame_error_mm, original, decoded]
@@ -488,6 +506,35 @@ components:
         frames: {type: integer}
         classified_frames: {type: integer, description: Frames with root and principal markers present.}
         source: {type: string}
+    TakeDetail:
+      allOf:
+        - {$ref: "#/components/schemas/TakeSummary"}
+        - type: object
+          required: [import]
+          properties:
+            import:
+              nullable: true
+              description: What import decided; null for takes stored before it was kept.
+              allOf: [{$ref: "#/components/schemas/ImportInfo"}]
+    ImportInfo:
+      type: object
+      required: [format, unit, profile, canonical, lacking, source_points]
+      properties:
+        format: {type: string, enum: [c3d, bvh, amc, json]}
+        unit:
+          type: object
+          nullable: true
+          required: [unit, mm_per_unit, decided_by, reason, height_m]
+          properties:
+            unit: {type: string, enum: [cmu, mm, cm, m, inch]}
+            mm_per_unit: {type: number}
+            decided_by: {type: string, enum: [explicit, file, skeleton]}
+            reason: {type: string}
+            height_m: {type: number, nullable: true, description: "The performer's estimated standing height, when the unit was decided from the skeleton."}
+        profile: {type: string, nullable: true, description: "The profile that read the labels; null: kept as they are."}
+        canonical: {type: boolean, description: Joint names were mapped onto the canonical humanoid.}
+        lacking: {type: array, items: {type: string}, description: Canonical joints the rig does not have.}
+        source_points: {type: integer}
     TakeList:
       type: object
       required: [takes, total, offset, limit]
@@ -508,6 +555,7 @@ components:
         compressed_bytes: {type: integer}
         compression_ratio: {type: number}
         max_frame_rms_mm: {type: number}
+        import: {$ref: "#/components/schemas/ImportInfo"}
     TakeFrames:
       type: object
       required: [id, name, labels, fps, from, to, frames]

@@ -3222,7 +3222,7 @@ mod tests {
             "/data/sample/c3d/07_12.c3d"
         )))
         .unwrap()];
-        let labels = crate::model::default_marker_set(&takes[0]);
+        let labels = crate::model::default_marker_set(&takes);
         let set = crate::model::TrainingSet::build(&takes, &labels).unwrap();
         let cfg = crate::model::TrainConfig::default();
         let (m, _) = crate::model::train(&set, &cfg, &crate::model::NoProgress).unwrap();

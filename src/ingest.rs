@@ -3,6 +3,7 @@
 //! all go through [`ingest`], so a take is stored the same way whichever door it came in by.
 
 use crate::codec::{self, CodecError, EncodeOptions};
+use crate::import::ImportInfo;
 use crate::search::{Index, Prepared, SearchError};
 use crate::store::TakeId;
 use crate::take::Take;
@@ -27,6 +28,9 @@ pub struct Ingested {
     pub compressed_bytes: usize,
     pub compression_ratio: f64,
     pub max_frame_rms_mm: f64,
+    /// What import decided (unit, profile), when the take came from a file.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub import: Option<ImportInfo>,
 }
 
 /// A take prepared for storing: its signatures and its compressed frames (pure; parallel-safe).
@@ -38,8 +42,19 @@ pub struct Ready {
 
 /// Classifies, signs and compresses `take` (no I/O).
 pub fn prepare(index: &Index, take: &Take, source: &str) -> Result<Ready, IngestError> {
+    prepare_imported(index, take, source, None)
+}
+
+/// [`prepare`], keeping what import decided with the take (JSON, so fields can be added).
+pub fn prepare_imported(
+    index: &Index,
+    take: &Take,
+    source: &str,
+    import: Option<&ImportInfo>,
+) -> Result<Ready, IngestError> {
     let encoded = codec::encode(&index.model, take, &EncodeOptions::default())?;
-    let prepared = index.prepare(take, source)?;
+    let mut prepared = index.prepare(take, source)?;
+    prepared.import = import.map(|i| serde_json::to_vec(i).expect("import info always serialises"));
     Ok(Ready {
         prepared,
         blob: encoded.bytes,
@@ -63,6 +78,7 @@ pub fn commit(index: &Index, r: Ready, flush: bool) -> Result<Ingested, IngestEr
         compressed_bytes: r.stats.bytes.total,
         compression_ratio: r.stats.ratio,
         max_frame_rms_mm: r.stats.max_frame_rms_mm,
+        import: None,
     })
 }
 
@@ -70,4 +86,10 @@ pub fn commit(index: &Index, r: Ready, flush: bool) -> Result<Ingested, IngestEr
 pub fn ingest(index: &Index, take: &Take, source: &str) -> Result<Ingested, IngestError> {
     let r = prepare(index, take, source)?;
     commit(index, r, true)
+}
+
+/// What import decided about a stored take; `None` for takes stored without it.
+pub fn import_info(index: &Index, id: TakeId) -> Option<ImportInfo> {
+    let bytes = index.store().import_info(id).ok()??;
+    serde_json::from_slice(&bytes).ok()
 }

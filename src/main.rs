@@ -7,7 +7,6 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use mocapdb::formats;
 use mocapdb::model::{self, artifact, Progress, Shrinkage, TrainConfig, TrainReport};
-use rayon::prelude::*;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -98,6 +97,8 @@ struct TrainArgs {
     /// Print one JSON object instead of the text report.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    import: cli::ImportArgs,
 }
 
 fn main() {
@@ -165,18 +166,23 @@ fn train(args: TrainArgs) -> Result<()> {
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
     }
-    let mut takes = files
-        .par_iter()
-        .map(|p| formats::load(p))
-        .collect::<Result<Vec<_>, _>>()?;
+    let opts = args.import.options(None)?;
+    let imported = mocapdb::import::load_all(&files, &opts)?;
+    let imports = import_summary(&imported);
+    let mut takes: Vec<_> = imported.into_iter().map(|i| i.take).collect();
     if let Some(frames) = args.augment_to {
         takes = mocapdb::augment::to_frames(&takes, frames, 2.0, args.seed);
     }
     let labels = match &args.markers {
         Some(list) => split_list(list),
-        None => model::default_marker_set(&takes[0]),
+        None => model::default_marker_set(&takes),
     };
-    let set = model::TrainingSet::build(&takes, &labels)?;
+    let set = match &opts.profile {
+        mocapdb::profile::ProfileChoice::Markers(mp) => {
+            model::TrainingSet::build_with(&takes, &labels, mp.body(&labels))?
+        }
+        _ => model::TrainingSet::build(&takes, &labels)?,
+    };
     let shrinkage = match args.shrinkage.as_str() {
         "auto" => Shrinkage::Auto,
         "global" => Shrinkage::Global,
@@ -220,11 +226,83 @@ fn train(args: TrainArgs) -> Result<()> {
         let mut v = serde_json::to_value(&report)?;
         v["peak_rss_mb"] = serde_json::json!(peak_rss_mb());
         v["threads"] = serde_json::json!(rayon::current_num_threads());
+        v["profile"] = serde_json::json!(model.profile.name);
+        v["imports"] = serde_json::to_value(&imports)?;
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
+        for g in &imports {
+            println!(
+                "read {} {} file(s): unit {} ({}), profile {}{}",
+                g.files,
+                g.format,
+                g.unit,
+                g.reason,
+                g.profile,
+                if g.lacking.is_empty() {
+                    String::new()
+                } else {
+                    format!(", lacking {}", g.lacking.join(" "))
+                }
+            );
+        }
+        println!("model profile: {}", model.profile.name);
         print_report(&report, &args.out);
     }
     Ok(())
+}
+
+/// Files read alike (format, unit, profile), counted; the reason of the first of each group.
+#[derive(serde::Serialize)]
+struct ImportGroup {
+    format: String,
+    unit: String,
+    decided_by: String,
+    reason: String,
+    profile: String,
+    canonical: bool,
+    lacking: Vec<String>,
+    files: usize,
+}
+
+fn import_summary(imported: &[mocapdb::import::Imported]) -> Vec<ImportGroup> {
+    let mut groups: Vec<ImportGroup> = Vec::new();
+    for i in imported {
+        let info = &i.info;
+        let unit = info
+            .unit
+            .as_ref()
+            .map_or("mm".to_string(), |u| u.unit.name().to_string());
+        let decided_by = info
+            .unit
+            .as_ref()
+            .map_or("file".to_string(), |u| u.decided_by.clone());
+        let profile = info
+            .profile
+            .clone()
+            .unwrap_or_else(|| "none (labels kept)".into());
+        match groups.iter_mut().find(|g| {
+            g.format == info.format
+                && g.unit == unit
+                && g.profile == profile
+                && g.lacking == info.lacking
+        }) {
+            Some(g) => g.files += 1,
+            None => groups.push(ImportGroup {
+                format: info.format.clone(),
+                unit,
+                decided_by,
+                reason: info
+                    .unit
+                    .as_ref()
+                    .map_or(String::new(), |u| u.reason.clone()),
+                profile,
+                canonical: info.canonical,
+                lacking: info.lacking.clone(),
+                files: 1,
+            }),
+        }
+    }
+    groups
 }
 
 /// Peak resident set size of this process (Linux `VmHWM`), in MiB.

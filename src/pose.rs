@@ -4,6 +4,7 @@
 //! The principal type is [`RootDef`], which says which points define the root and the pelvis
 //! axis for a given marker set; [`RootTransform`] is what a frame needs to go back to the world.
 
+use crate::profile::{BodyProfile, NoProfileError, Pelvis};
 use serde::{Deserialize, Serialize};
 
 /// How the root position and the left-to-right axis are read off a pose.
@@ -20,42 +21,50 @@ pub enum RootDef {
     },
 }
 
-/// Label sets recognised by [`RootDef::detect`], tried in order.
-const PELVIS_MARKERS: ([&str; 2], [&str; 2]) = (["LFWT", "LBWT"], ["RFWT", "RBWT"]);
-/// (root, left hip, right hip): cgspeed BVH joint names, then ASF/AMC bone ends.
-const SKELETON_JOINTS: [(&str, &str, &str); 2] = [
-    ("Hips", "LeftUpLeg", "RightUpLeg"),
-    ("root", "lhipjoint", "rhipjoint"),
-];
-
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("cannot find a root in the marker set: need the pelvis markers LFWT RFWT LBWT RBWT, or the joints Hips/LeftUpLeg/RightUpLeg, or root/lhipjoint/rhipjoint (labels: {labels})")]
+#[error("the pelvis points {lacking} are not among the labels")]
 pub struct NoRootError {
-    pub labels: String,
+    pub lacking: String,
 }
 
 impl RootDef {
-    /// Finds the root points among `labels` (CMU markers first, then skeleton joint names).
-    pub fn detect(labels: &[String]) -> Result<RootDef, NoRootError> {
+    /// Finds the root among `labels` through the profile the labels fit
+    /// ([`BodyProfile::detect`]).
+    pub fn detect(labels: &[String]) -> Result<RootDef, NoProfileError> {
+        let p = BodyProfile::detect(labels)?;
+        Ok(
+            RootDef::from_pelvis(&p.pelvis, labels)
+                .expect("a detected profile's pelvis is present"),
+        )
+    }
+
+    /// The root points a profile's [`Pelvis`] names, as indices into `labels`.
+    pub fn from_pelvis(pelvis: &Pelvis, labels: &[String]) -> Result<RootDef, NoRootError> {
         let find = |name: &str| labels.iter().position(|l| l == name);
-        let (left, right) = PELVIS_MARKERS;
-        let l: Option<Vec<usize>> = left.iter().map(|n| find(n)).collect();
-        let r: Option<Vec<usize>> = right.iter().map(|n| find(n)).collect();
-        if let (Some(left), Some(right)) = (l, r) {
-            return Ok(RootDef::Pelvis { left, right });
-        }
-        for (root, left, right) in SKELETON_JOINTS {
-            if let (Some(root), Some(left), Some(right)) = (find(root), find(left), find(right)) {
-                return Ok(RootDef::Joint { root, left, right });
+        let lacking = || NoRootError {
+            lacking: pelvis
+                .labels()
+                .into_iter()
+                .filter(|l| find(l).is_none())
+                .collect::<Vec<_>>()
+                .join(" "),
+        };
+        match pelvis {
+            Pelvis::Markers { left, right } => {
+                let l: Option<Vec<usize>> = left.iter().map(|n| find(n)).collect();
+                let r: Option<Vec<usize>> = right.iter().map(|n| find(n)).collect();
+                match (l, r) {
+                    (Some(left), Some(right)) if !left.is_empty() && !right.is_empty() => {
+                        Ok(RootDef::Pelvis { left, right })
+                    }
+                    _ => Err(lacking()),
+                }
             }
+            Pelvis::Joint { root, left, right } => match (find(root), find(left), find(right)) {
+                (Some(root), Some(left), Some(right)) => Ok(RootDef::Joint { root, left, right }),
+                _ => Err(lacking()),
+            },
         }
-        let mut shown: Vec<&str> = labels.iter().take(12).map(String::as_str).collect();
-        if labels.len() > 12 {
-            shown.push("...");
-        }
-        Err(NoRootError {
-            labels: shown.join(" "),
-        })
     }
 
     /// Points this definition reads; a frame where any of them is missing cannot be normalised.
@@ -177,6 +186,7 @@ mod tests {
         let def = RootDef::detect(&labels(&["Hips", "LeftUpLeg", "RightUpLeg"])).unwrap();
         assert_eq!(def.points(), vec![0, 1, 2]);
         let err = RootDef::detect(&labels(&["A", "B"])).unwrap_err();
-        assert!(err.to_string().contains("A B"));
+        assert!(err.to_string().contains("A B"), "{err}");
+        assert!(err.to_string().contains("plug-in-gait"), "{err}");
     }
 }

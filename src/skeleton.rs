@@ -1,18 +1,20 @@
 //! Which points of a pose are joined by bones, so that the viewer draws people, not point clouds.
 //!
-//! Three sources, tried in order:
-//! 1. the CMU 41-marker set (a hand-made table: head ring, spine, shoulders, arms to the fingers,
+//! Sources, tried in order:
+//! 1. the model's [`BodyProfile`](crate::profile::BodyProfile) bones (the canonical humanoid's
+//!    hierarchy, a marker set's table, or a profile file's `bones`), via [`bones_of`];
+//! 2. the CMU 41-marker set (a hand-made table: head ring, spine, shoulders, arms to the fingers,
 //!    pelvis ring, legs to the toes);
-//! 2. the CMU skeletons of the BVH conversion and of ASF/AMC (their joint hierarchies, checked
+//! 3. the CMU skeletons of the BVH conversion and of ASF/AMC (their joint hierarchies, checked
 //!    against the parsers in tests);
-//! 3. anything else: a *rigidity* spanning tree over training poses. Points joined by a bone keep
+//! 4. anything else: a *rigidity* spanning tree over training poses. Points joined by a bone keep
 //!    their distance in every frame, so the minimum spanning tree under "how much does this
 //!    pair's distance vary" (ties broken toward short pairs) recovers a kinematic tree.
 
 use serde::Serialize;
 
 /// Bones of the CMU 41-marker set, by label.
-const CMU41: &[(&str, &str)] = &[
+pub(crate) const CMU41: &[(&str, &str)] = &[
     // Head ring, and the head to the neck.
     ("LFHD", "RFHD"),
     ("RFHD", "RBHD"),
@@ -147,6 +149,8 @@ pub const CMU_ASF: &[(&str, &str)] = &[
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BoneSource {
+    /// The bones the model's profile names.
+    Profile,
     Cmu41Markers,
     CmuBvhSkeleton,
     CmuAsfSkeleton,
@@ -191,6 +195,39 @@ pub fn bones(labels: &[String], poses: &[f32]) -> Bones {
     Bones {
         pairs: rigidity_tree(labels.len(), poses),
         source: BoneSource::Rigidity,
+    }
+}
+
+/// The bones of a model: its profile's, when it names any that join its labels, else
+/// [`bones`].
+pub fn bones_of(labels: &[String], profile_bones: &[[String; 2]], poses: &[f32]) -> Bones {
+    let index = |l: &str| labels.iter().position(|x| x == l);
+    let pairs: Vec<[usize; 2]> = profile_bones
+        .iter()
+        .filter_map(|[a, b]| Some(ordered(index(a)?, index(b)?)))
+        .collect();
+    if pairs.is_empty() {
+        return bones(labels, poses);
+    }
+    Bones {
+        pairs: sorted(pairs),
+        source: BoneSource::Profile,
+    }
+}
+
+/// The CMU BVH or ASF table's bones among `labels`, by label (empty when neither fits).
+pub fn table_bones(labels: &[String]) -> Vec<[String; 2]> {
+    let b = bones(labels, &[]);
+    if matches!(
+        b.source,
+        BoneSource::CmuBvhSkeleton | BoneSource::CmuAsfSkeleton
+    ) {
+        b.pairs
+            .iter()
+            .map(|[i, j]| [labels[*i].clone(), labels[*j].clone()])
+            .collect()
+    } else {
+        Vec::new()
     }
 }
 

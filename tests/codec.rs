@@ -25,7 +25,7 @@ fn sample(name: &str) -> Take {
 }
 
 fn train(takes: &[Take]) -> Model {
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(takes);
     let set = TrainingSet::build(takes, &labels).unwrap();
     model::train(&set, &TrainConfig::default(), &NoProgress)
         .unwrap()

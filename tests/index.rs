@@ -25,7 +25,7 @@ fn sample_model() -> &'static [u8] {
     M.get_or_init(|| {
         let files = formats::collect_inputs(&[sample_dir().join("c3d")]).unwrap();
         let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
-        let labels = model::default_marker_set(&takes[0]);
+        let labels = model::default_marker_set(&takes);
         let set = TrainingSet::build(&takes, &labels).unwrap();
         let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
         artifact::to_bytes(&m)
@@ -203,7 +203,7 @@ proptest! {
         let mut ids = Vec::new();
         for (i, t) in texts.iter().enumerate() {
             let s = sig_of(t);
-            ids.push(index.store().put_take_unflushed(&meta(&format!("t{i}"), s.frames()), &[s], None).unwrap());
+            ids.push(index.store().put_take_unflushed(&meta(&format!("t{i}"), s.frames()), &[s], None, None).unwrap());
         }
         let params = SearchParams {
             k: 100,
@@ -438,7 +438,9 @@ fn a_version_1_store_is_upgraded_when_opened() {
     let dir = tempfile::tempdir().unwrap();
     copy_dir(&fixture, dir.path());
     let s = Store::open(dir.path(), false).unwrap();
-    assert_eq!(s.schema_version().unwrap(), Some(2));
+    // Upgraded through every step, to this build's layout.
+    assert_eq!(s.schema_version().unwrap(), Some(SCHEMA_VERSION));
+    assert_eq!(SCHEMA_VERSION, 3);
     assert_eq!(
         s.model_bytes().unwrap().as_deref(),
         Some(&b"version-1 fixture model"[..])

@@ -218,7 +218,7 @@ fn training_is_deterministic_and_the_model_file_round_trips() {
     let takes: Vec<Take> = (0..4)
         .map(|i| synthetic_take(&format!("t{i}"), 600, 1.0 + 0.4 * i as f32, i))
         .collect();
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
     let (a, report) = model::train(&set, &small_config(), &NoProgress).unwrap();
     let (b, _) = model::train(&set, &small_config(), &NoProgress).unwrap();
@@ -241,7 +241,7 @@ fn corrupt_truncated_and_newer_model_files_are_refused_with_reasons() {
         synthetic_take("a", 300, 1.0, 1),
         synthetic_take("b", 300, 1.5, 2),
     ];
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
     let mut cfg = small_config();
     cfg.shrinkage = Shrinkage::Fixed(100.0);
@@ -265,7 +265,7 @@ fn a_take_lacking_model_markers_is_named_with_the_labels() {
     let a = synthetic_take("good", 100, 1.0, 1);
     let mut b = synthetic_take("bad_take", 100, 1.0, 2);
     b.labels[5] = "OTHER".into();
-    let labels = model::default_marker_set(&a);
+    let labels = model::default_marker_set(std::slice::from_ref(&a));
     let err = TrainingSet::build(&[a, b], &labels)
         .err()
         .unwrap()
@@ -281,7 +281,7 @@ fn frames_with_missing_markers_are_left_out_and_counted() {
         t.missing[fr * points + 6] = true;
     }
     t.positions_mm[(70 * points + 7) * 3] = f32::NAN;
-    let labels = model::default_marker_set(&t);
+    let labels = model::default_marker_set(std::slice::from_ref(&t));
     let set = TrainingSet::build(&[t], &labels).unwrap();
     assert_eq!(set.frames(), 196);
     assert_eq!(set.takes[0].dropped_frames, 4);
@@ -293,7 +293,7 @@ fn shrinkage_keeps_held_out_estimates_no_worse_than_the_global_map() {
     let takes: Vec<Take> = (0..6)
         .map(|i| synthetic_take(&format!("s{i}"), 500, 0.6 + 0.5 * i as f32, 10 + i))
         .collect();
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
     let (m, report) = model::train(&set, &small_config(), &NoProgress).unwrap();
     let global = report.cv.iter().find(|p| p.tau.is_none()).unwrap().rms_mm;

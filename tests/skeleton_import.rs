@@ -8,6 +8,16 @@ use std::path::{Path, PathBuf};
 
 const S: f64 = CMU_UNIT_MM;
 
+/// The hand-made skeletons here are a few units tall, too small to decide a unit from: they are
+/// read in CMU units, as the CMU files are.
+fn parse_cmu(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
+    let opts = bvh::BvhOptions {
+        unit: Some(mocapdb::formats::units::LengthUnit::Cmu),
+        rig: None,
+    };
+    bvh::parse_with(name, bytes, &opts).map(|(t, _)| t)
+}
+
 fn assert_point(take: &Take, frame: usize, label: &str, yup_units: [f64; 3]) {
     let i = take
         .point_index(label)
@@ -88,7 +98,7 @@ fn check_chain(t: &Take) {
 
 #[test]
 fn bvh_chain_matches_hand_computed_positions() {
-    let t = bvh::parse("chain", CHAIN_BVH.as_bytes()).unwrap();
+    let t = parse_cmu("chain", CHAIN_BVH.as_bytes()).unwrap();
     assert_eq!(t.name, "chain");
     check_chain(&t);
 }
@@ -96,7 +106,7 @@ fn bvh_chain_matches_hand_computed_positions() {
 #[test]
 fn bvh_crlf_reads_like_lf() {
     let crlf = CHAIN_BVH.replace('\n', "\r\n");
-    check_chain(&bvh::parse("chain", crlf.as_bytes()).unwrap());
+    check_chain(&parse_cmu("chain", crlf.as_bytes()).unwrap());
 }
 
 #[test]
@@ -106,7 +116,7 @@ fn bvh_z_up_axes() {
         "OFFSET 0 -1 0\n    CHANNELS 3",
         "OFFSET 0 0 2\n    CHANNELS 3",
     );
-    let t = bvh::parse("axes", src.as_bytes()).unwrap();
+    let t = parse_cmu("axes", src.as_bytes()).unwrap();
     let k = t.position(0, 1);
     assert!(
         (k[1] as f64 + 2.0 * S).abs() < 1e-3 && k[2].abs() < 1e-3,
@@ -121,24 +131,25 @@ fn bvh_position_channels_in_any_order_and_non_120_fps() {
     let src = "HIERARCHY\nROOT r\n{\n OFFSET 1 0 0\n CHANNELS 6 Zrotation Zposition Xrotation Xposition Yrotation Yposition\n \
                JOINT c\n {\n  OFFSET 0 1 0\n  End Site\n  {\n   OFFSET 0 1 0\n  }\n }\n}\n\
                MOTION\nFrames: 1\nFrame Time: 0.04\n90 3 0 1 0 2\n";
-    let t = bvh::parse("order", src.as_bytes()).unwrap();
+    let t = parse_cmu("order", src.as_bytes()).unwrap();
     assert_eq!(t.fps, 25.0);
     assert_eq!(t.labels, ["r", "c"]);
-    assert_point(&t, 0, "r", [2.0, 2.0, 3.0]);
+    // The position channels replace the OFFSET (1 0 0), they are not added to it.
+    assert_point(&t, 0, "r", [1.0, 2.0, 3.0]);
     // c has no channels of its own; Rz(90) sends its (0, 1, 0) offset to (-1, 0, 0).
-    assert_point(&t, 0, "c", [1.0, 2.0, 3.0]);
+    assert_point(&t, 0, "c", [0.0, 2.0, 3.0]);
 }
 
 #[test]
 fn bvh_fps_not_snapped_when_far_from_integer() {
     let src = CHAIN_BVH.replace(".0083333", "0.3");
-    let t = bvh::parse("slow", src.as_bytes()).unwrap();
+    let t = parse_cmu("slow", src.as_bytes()).unwrap();
     assert!((t.fps - 1.0 / 0.3).abs() < 1e-9);
 }
 
 #[test]
 fn bvh_malformed_inputs_are_errors_with_file_line_and_problem() {
-    let p = |s: &str| bvh::parse("bad", s.as_bytes());
+    let p = |s: &str| parse_cmu("bad", s.as_bytes());
     assert_err_contains(p(""), &["bad.bvh", "empty"]);
     assert_err_contains(p("   \n\n"), &["bad.bvh", "empty"]);
     // Truncated MOTION: 2 of 3 rows.
@@ -195,10 +206,10 @@ fn bvh_deep_nesting_does_not_overflow_the_stack() {
         s.push_str(&format!("JOINT j{i}\n{{\nOFFSET 0 0 0\n"));
     }
     // Unclosed: an error, not a crash.
-    assert!(bvh::parse("deep", s.as_bytes()).is_err());
+    assert!(parse_cmu("deep", s.as_bytes()).is_err());
     s.push_str(&"}\n".repeat(n + 1));
     s.push_str("MOTION\nFrames: 1\nFrame Time: 0.01\n90\n");
-    let t = bvh::parse("deep", s.as_bytes()).unwrap_or_else(|e| panic!("{e}"));
+    let t = parse_cmu("deep", s.as_bytes()).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(t.points(), n + 1);
     // Every joint sits at the root (all offsets 0).
     assert!(t.positions_mm.iter().all(|&v| v == 0.0));
@@ -474,7 +485,9 @@ fn find_skeleton_by_subject_then_single_asf() {
     check_amc_chain(&load(&amc).unwrap());
     let bvh_path = dir.path().join("chain.bvh");
     std::fs::write(&bvh_path, CHAIN_BVH).unwrap();
-    check_chain(&load(&bvh_path).unwrap());
+    // Without a unit, the 2-unit chain is read as the only human size it has: metres.
+    let t = load(&bvh_path).unwrap();
+    assert_eq!(t.position(0, 1), [0.0, 0.0, -1000.0]);
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -486,7 +499,7 @@ proptest! {
     #[test]
     fn truncated_files_never_panic(cut in 0usize..2000) {
         let bvh_cut = &CHAIN_BVH.as_bytes()[..cut.min(CHAIN_BVH.len())];
-        let _ = bvh::parse("t", bvh_cut);
+        let _ = parse_cmu("t", bvh_cut);
         let asf_cut = &CHAIN_ASF.as_bytes()[..cut.min(CHAIN_ASF.len())];
         if let Ok(sk) = asf_amc::parse_asf("t.asf", asf_cut) {
             let _ = asf_amc::parse_amc("t", &sk, CHAIN_AMC.as_bytes());
@@ -507,7 +520,7 @@ proptest! {
             }
             b
         };
-        let _ = bvh::parse("t", &corrupt(CHAIN_BVH));
+        let _ = parse_cmu("t", &corrupt(CHAIN_BVH));
         if let Ok(sk) = asf_amc::parse_asf("t.asf", &corrupt(CHAIN_ASF)) {
             let _ = asf_amc::parse_amc("t", &sk, CHAIN_AMC.as_bytes());
         }
@@ -519,7 +532,7 @@ proptest! {
         x in -1e4f64..1e4, y in -1e4f64..1e4, z in -1e4f64..1e4,
     ) {
         let src = CHAIN_BVH.replace("1 2 3 0 0 0 90", &format!("{x} {y} {z} 0 0 0 90"));
-        let t = bvh::parse("t", src.as_bytes()).unwrap();
+        let t = parse_cmu("t", src.as_bytes()).unwrap();
         let h = t.position(1, 0);
         let want = [x * S, -z * S, y * S];
         for a in 0..3 {

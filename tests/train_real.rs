@@ -11,7 +11,7 @@ use common::{root, shared};
 fn train_dir(dir: &Path) -> (model::Model, TrainReport) {
     let files = formats::collect_inputs(&[dir.to_path_buf()]).unwrap();
     let takes: Vec<_> = files.iter().map(|f| formats::load(f).unwrap()).collect();
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
     model::train(&set, &TrainConfig::default(), &NoProgress).unwrap()
 }

@@ -2,13 +2,15 @@
 
 use anyhow::{bail, Context, Result};
 use mocapdb::codec::{self, BaselineStats, CodecStats, EncodeOptions, Entropy};
-use mocapdb::formats::{self, c3d};
+use mocapdb::formats::c3d;
 use mocapdb::model::artifact;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct CompressArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// Model file written by `mocapdb train`; decompressing needs the same model.
     #[arg(long, short)]
     pub model: PathBuf,
@@ -61,7 +63,8 @@ pub fn compress(args: CompressArgs) -> Result<()> {
     };
     let model =
         artifact::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
-    let take = formats::load(&args.input)?;
+    let opts = args.import.options(Some(&model))?;
+    let take = mocapdb::import::load(&args.input, &opts)?.take;
     let opts = EncodeOptions {
         tolerance_mm: args.tolerance_mm,
         entropy,

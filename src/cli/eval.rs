@@ -10,6 +10,8 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct EvalArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// Model file written by `mocapdb train`.
     #[arg(long, short)]
     pub model: PathBuf,
@@ -114,10 +116,11 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         .with_context(|| format!("loading model {}", args.model.display()))?;
     let files = formats::collect_inputs(&args.input)?;
     anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
-    let raw = files
-        .par_iter()
-        .map(|p| Ok(formats::load(p)?))
-        .collect::<Result<Vec<_>>>()?;
+    let opts = args.import.options(Some(&model))?;
+    let raw: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+        .into_iter()
+        .map(|i| i.take)
+        .collect();
     let takes = raw
         .iter()
         .map(|t| Ok(model.normalise_take(t)?))
@@ -170,6 +173,8 @@ pub fn eval(args: EvalArgs) -> Result<()> {
 
 #[derive(clap::Args)]
 pub struct BenchEstimateArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// Model file written by `mocapdb train`.
     #[arg(long, short)]
     pub model: PathBuf,
@@ -186,9 +191,10 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     let model = artifact::load(&args.model)
         .with_context(|| format!("loading model {}", args.model.display()))?;
     let files = formats::collect_inputs(&args.input)?;
+    let opts = args.import.options(Some(&model))?;
     let takes = files
         .iter()
-        .map(|p| Ok(model.normalise_take(&formats::load(p)?)?))
+        .map(|p| Ok(model.normalise_take(&mocapdb::import::load(p, &opts)?.take)?))
         .collect::<Result<Vec<_>>>()?;
     let frames: usize = takes.iter().map(|t| t.frames()).sum();
     let run = |pool: &rayon::ThreadPool| -> f64 {

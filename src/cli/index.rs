@@ -12,6 +12,8 @@ use std::time::Instant;
 
 #[derive(clap::Args)]
 pub struct IndexArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// Model file written by `mocapdb train`; the index holds a copy and refuses another model.
     #[arg(long, short)]
     pub model: PathBuf,
@@ -45,6 +47,8 @@ pub struct IndexArgs {
 
 #[derive(clap::Args)]
 pub struct SearchArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// The index written by `mocapdb index`.
     #[arg(long)]
     pub db: PathBuf,
@@ -90,6 +94,8 @@ pub struct SearchArgs {
 
 #[derive(clap::Args)]
 pub struct BenchSearchArgs {
+    #[command(flatten)]
+    pub import: super::ImportArgs,
     /// Takes to index (files or folders), all with one marker set.
     #[arg(long, short, required = true, num_args = 1..)]
     pub input: Vec<PathBuf>,
@@ -180,6 +186,7 @@ pub fn index(args: IndexArgs) -> Result<()> {
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
     }
+    let opts = args.import.options(Some(&index.model))?;
     let mut done = Vec::new();
     let mut frames = 0usize;
     // Classify in parallel, in chunks; each take is written (atomically, flushed) in order.
@@ -187,9 +194,14 @@ pub fn index(args: IndexArgs) -> Result<()> {
         let prepared = chunk
             .par_iter()
             .map(|p| {
-                let take = formats::load(p)?;
-                mocapdb::ingest::prepare(&index, &take, &p.display().to_string())
-                    .with_context(|| format!("{}", p.display()))
+                let imp = mocapdb::import::load(p, &opts)?;
+                mocapdb::ingest::prepare_imported(
+                    &index,
+                    &imp.take,
+                    &p.display().to_string(),
+                    Some(&imp.info),
+                )
+                .with_context(|| format!("{}", p.display()))
             })
             .collect::<Result<Vec<_>>>()?;
         for p in prepared {
@@ -234,7 +246,8 @@ pub fn index(args: IndexArgs) -> Result<()> {
 pub fn search(args: SearchArgs) -> Result<()> {
     let store = Store::open(&args.db, false)?;
     let index = Index::open(store).with_context(|| format!("index {}", args.db.display()))?;
-    let take = formats::load(&args.query)?;
+    let opts = args.import.options(Some(&index.model))?;
+    let take = mocapdb::import::load(&args.query, &opts)?.take;
     let range = match (args.from, args.to) {
         (None, None) => None,
         (f, t) => Some(f.unwrap_or(0)..t.unwrap_or(take.frames())),
@@ -303,10 +316,11 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
     }
-    let takes = files
-        .par_iter()
-        .map(|p| formats::load(p))
-        .collect::<Result<Vec<_>, _>>()?;
+    let opts = args.import.options(None)?;
+    let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+        .into_iter()
+        .map(|i| i.take)
+        .collect();
     let model_bytes = match &args.model {
         Some(p) => std::fs::read(p).with_context(|| format!("reading model {}", p.display()))?,
         None => {

@@ -54,13 +54,19 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
     );
     tracing::info!(from = %from.display(), "no model yet: training one on the bootstrap takes");
     let files = formats::collect_inputs(std::slice::from_ref(from))?;
-    let takes = files
-        .iter()
-        .map(|p| formats::load(p))
-        .collect::<Result<Vec<_>, _>>()?;
+    let opts = s.import_options().map_err(anyhow::Error::msg)?;
+    let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+        .into_iter()
+        .map(|i| i.take)
+        .collect();
     anyhow::ensure!(!takes.is_empty(), "no takes under {}", from.display());
-    let labels = model::default_marker_set(&takes[0]);
-    let set = TrainingSet::build(&takes, &labels)?;
+    let labels = model::default_marker_set(&takes);
+    let set = match &opts.profile {
+        mocapdb::profile::ProfileChoice::Markers(mp) => {
+            TrainingSet::build_with(&takes, &labels, mp.body(&labels))?
+        }
+        _ => TrainingSet::build(&takes, &labels)?,
+    };
     let (m, report) = model::train(&set, &TrainConfig::default(), &NoProgress)?;
     if let Some(dir) = s.model.path.parent() {
         std::fs::create_dir_all(dir)?;
@@ -85,12 +91,20 @@ fn open_index(s: &Settings, bootstrapped: bool) -> Result<Index> {
     })?;
     if bootstrapped && index.store().takes()?.is_empty() {
         let files = formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?;
+        let opts = s
+            .import_options_for(&index.model)
+            .map_err(anyhow::Error::msg)?;
         let ready = files
             .par_iter()
             .map(|p| {
-                let take = formats::load(p)?;
-                ingest::prepare(&index, &take, &p.display().to_string())
-                    .with_context(|| p.display().to_string())
+                let imp = mocapdb::import::load(p, &opts)?;
+                ingest::prepare_imported(
+                    &index,
+                    &imp.take,
+                    &p.display().to_string(),
+                    Some(&imp.info),
+                )
+                .with_context(|| p.display().to_string())
             })
             .collect::<Result<Vec<_>>>()?;
         for r in ready {
@@ -117,6 +131,9 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     let (_, bootstrapped) = load_or_bootstrap_model(&s)?;
     let index = open_index(&s, bootstrapped)?;
     let first = index.store().takes()?.first().map_or(0, |(id, _)| *id);
+    let import = s
+        .import_options_for(&index.model)
+        .map_err(anyhow::Error::msg)?;
     let state = AppState {
         index: Arc::new(index),
         metrics: Arc::default(),
@@ -128,6 +145,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         ))),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),
+        import: Arc::new(import),
     };
     let app = http::router(
         state,

@@ -1,21 +1,31 @@
 //! BVH (Biovision hierarchy) importer; the principal function is [`parse`].
 //!
 //! Conventions:
-//! - Each joint's local transform is `translation(OFFSET + position channels) * R(ch1) * R(ch2)
-//!   * R(ch3)`, the rotation channels applied in the order listed (intrinsic), angles in degrees.
-//!   Position channels always act before the rotations, wherever they appear in `CHANNELS`.
+//! - Each joint's local transform is `translation(t) * R(ch1) * R(ch2) * R(ch3)`, the rotation
+//!   channels applied in the order listed (intrinsic), angles in degrees. `t` is the OFFSET with
+//!   each axis that has a position channel **replaced** by that channel, as Blender and
+//!   MotionBuilder read it (files that give every joint 6 channels repeat the offset in them).
+//!   CMU's only positional joint is the zero-offset root, so for CMU files replacing and adding
+//!   are the same. Position channels act before the rotations, wherever they appear in
+//!   `CHANNELS`.
 //! - One output point per `ROOT`/`JOINT`, labelled by its name, in file order; `End Site`s are
 //!   not output (they carry no channels and no name).
-//! - Lengths are taken to be CMU units (the cgspeed conversion of the CMU database keeps the ASF
-//!   units: the femur OFFSET is ~7.6 units = ~430 mm) and scaled by [`CMU_UNIT_MM`]; the Y-up
-//!   BVH frame is rotated into the Z-up take frame, `(x, y, z) -> (x, -z, y)`.
+//! - BVH has no unit: [`parse_with`] takes one, or decides it from the skeleton's size
+//!   ([`super::units`]): the leg when a built-in or given rig profile names hips, knees and
+//!   ankles, else the pose's vertical extent. CMU's cgspeed files come out in CMU units
+//!   ([`CMU_UNIT_MM`]; the femur OFFSET is ~7.6 units = ~430 mm). The Y-up BVH frame is rotated
+//!   into the Z-up take frame, `(x, y, z) -> (x, -z, y)`.
 //! - fps = 1 / `Frame Time`, snapped to the nearest integer when within 0.1% (`.0083333` -> 120).
 //!
 //! Errors name the file, the line and the problem (`frame N` counts MOTION rows from 0, like
 //! [`Take`] frames); non-finite numbers are rejected, and the parser never panics or recurses on
 //! the input's nesting depth.
 
-use super::{FormatError, CMU_UNIT_MM};
+use super::units::{self, LengthUnit, Measure, UnitDecision};
+use super::FormatError;
+#[cfg(doc)]
+use super::CMU_UNIT_MM;
+use crate::profile::skeleton::RigProfile;
 use crate::take::Take;
 use nalgebra::{Matrix3, Vector3};
 
@@ -98,9 +108,29 @@ pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>
         .collect())
 }
 
-/// Parses a BVH file into a [`Take`] of world joint positions. `name` is the take name (usually
-/// the file stem); messages call the file `<name>.bvh`.
+/// How [`parse_with`] reads lengths.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BvhOptions<'a> {
+    /// The file's length unit; `None`: decided from the skeleton.
+    pub unit: Option<LengthUnit>,
+    /// A rig profile naming the hips, knees and ankles for that decision (besides the built-in
+    /// ones).
+    pub rig: Option<&'a RigProfile>,
+}
+
+/// Parses a BVH file into a [`Take`] of world joint positions, the unit decided from the
+/// skeleton. `name` is the take name (usually the file stem); messages call the file
+/// `<name>.bvh`.
 pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
+    parse_with(name, bytes, &BvhOptions::default()).map(|(t, _)| t)
+}
+
+/// [`parse`] with a given unit or rig; also says which unit was used and why.
+pub fn parse_with(
+    name: &str,
+    bytes: &[u8],
+    opts: &BvhOptions,
+) -> Result<(Take, UnitDecision), FormatError> {
     let file = if name.to_ascii_lowercase().ends_with(".bvh") {
         name.to_string()
     } else {
@@ -240,29 +270,117 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
 
     check_output_size(&file, frame, n_points)?;
     let fps = snap_fps(1.0 / frame_time);
-    let positions_mm =
-        forward_kinematics(&joints, &values, n_frames, n_channels).map_err(|(f, j)| {
-            FormatError::malformed(
-                &file,
-                format!(
-                    "frame {f}: joint {}: position overflows (values too large)",
-                    joints[j].name
-                ),
-            )
-        })?;
     let labels: Vec<String> = joints
         .iter()
         .filter(|j| !j.end_site)
         .map(|j| j.name.clone())
         .collect();
+    let decision = match opts.unit {
+        Some(u) => UnitDecision::explicit(u),
+        None => {
+            let measure =
+                size_in_file_units(&joints, &values, n_frames, n_channels, &labels, opts.rig);
+            units::decide(measure).map_err(|what| FormatError::Units {
+                file: file.clone(),
+                what,
+            })?
+        }
+    };
+    let positions_mm = forward_kinematics(
+        &joints,
+        &values,
+        0..n_frames,
+        n_channels,
+        decision.mm_per_unit,
+    )
+    .map_err(|(f, j)| {
+        FormatError::malformed(
+            &file,
+            format!(
+                "frame {f}: joint {}: position overflows (values too large)",
+                joints[j].name
+            ),
+        )
+    })?;
     let missing = vec![false; n_frames * labels.len()];
-    Ok(Take {
+    let take = Take {
         name: name.to_string(),
         fps,
         labels,
         positions_mm,
         missing,
-    })
+    };
+    Ok((take, decision))
+}
+
+/// The skeleton's size in file units, for the unit decision: the mean hip-knee-ankle length
+/// when a rig profile names those joints, else the median vertical extent of up to 64 frames.
+fn size_in_file_units(
+    joints: &[Joint],
+    values: &[f64],
+    n_frames: usize,
+    n_channels: usize,
+    labels: &[String],
+    rig: Option<&RigProfile>,
+) -> Measure {
+    let step = n_frames.div_ceil(64).max(1);
+    let sample: Vec<usize> = (0..n_frames).step_by(step).collect();
+    let mut poses: Vec<Vec<f32>> = Vec::with_capacity(sample.len());
+    for &f in &sample {
+        // Unit scale and Z up: a pose's height is its Z extent.
+        if let Ok(p) = forward_kinematics(joints, values, f..f + 1, n_channels, 1.0) {
+            poses.push(p);
+        }
+    }
+    let rig_match = rig
+        .and_then(|r| r.resolve(labels))
+        .or_else(|| crate::profile::skeleton::detect(labels));
+    let median = |mut v: Vec<f64>| -> f64 {
+        if v.is_empty() {
+            return 0.0;
+        }
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    if let Some(m) = rig_match {
+        let at = |c: &str| m.joints.iter().find(|(j, _)| *j == c).map(|&(_, i)| i);
+        let legs: Vec<[usize; 3]> = [
+            ("left_hip", "left_knee", "left_ankle"),
+            ("right_hip", "right_knee", "right_ankle"),
+        ]
+        .iter()
+        .filter_map(|(h, k, a)| Some([at(h)?, at(k)?, at(a)?]))
+        .collect();
+        if !legs.is_empty() {
+            let d = |p: &[f32], a: usize, b: usize| {
+                (0..3)
+                    .map(|x| (p[3 * a + x] as f64 - p[3 * b + x] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            };
+            let lengths: Vec<f64> = poses
+                .iter()
+                .map(|p| {
+                    legs.iter()
+                        .map(|&[h, k, a]| d(p, h, k) + d(p, k, a))
+                        .sum::<f64>()
+                        / legs.len() as f64
+                })
+                .collect();
+            return Measure::Leg(median(lengths));
+        }
+    }
+    let extents: Vec<f64> = poses
+        .iter()
+        .map(|p| {
+            let z = p.chunks_exact(3).map(|v| v[2] as f64);
+            let (lo, hi) = z.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+                (lo.min(v), hi.max(v))
+            });
+            hi - lo
+        })
+        .collect();
+    Measure::Extent(median(extents))
 }
 
 /// `Frames: 344` -> `344`; also accepts `Frames 344` and `Frames :344`. `words` are the
@@ -539,19 +657,21 @@ pub(crate) fn to_take_frame(p: &Vector3<f64>, mm_per_unit: f64) -> Option<[f32; 
     q.iter().all(|v| v.is_finite()).then_some(q)
 }
 
-/// World positions of the non-End-Site joints, frame-major. Joints are in file (pre-)order, so
-/// every parent precedes its children. Errs with (frame, joint) on f32 overflow.
+/// World positions of the non-End-Site joints in `frames`, frame-major, scaled by
+/// `mm_per_unit`. Joints are in file (pre-)order, so every parent precedes its children. Errs
+/// with (frame, joint) on f32 overflow.
 fn forward_kinematics(
     joints: &[Joint],
     values: &[f64],
-    n_frames: usize,
+    frames: std::ops::Range<usize>,
     n_channels: usize,
+    mm_per_unit: f64,
 ) -> Result<Vec<f32>, (usize, usize)> {
     let n_out = joints.iter().filter(|j| !j.end_site).count();
-    let mut out = Vec::with_capacity(n_frames * n_out * 3);
+    let mut out = Vec::with_capacity(frames.len() * n_out * 3);
     let mut rot = vec![Matrix3::identity(); joints.len()];
     let mut pos = vec![Vector3::zeros(); joints.len()];
-    for f in 0..n_frames {
+    for f in frames {
         let row = &values[f * n_channels..(f + 1) * n_channels];
         for (i, j) in joints.iter().enumerate() {
             if j.end_site {
@@ -562,7 +682,7 @@ fn forward_kinematics(
             for (k, ch) in j.channels.iter().enumerate() {
                 let v = row[j.first_channel + k];
                 match *ch {
-                    Channel::Pos(a) => t[a] += v,
+                    Channel::Pos(a) => t[a] = v,
                     Channel::Rot(a) => r *= axis_rotation(a, v.to_radians()),
                 }
             }
@@ -576,7 +696,7 @@ fn forward_kinematics(
                     rot[i] = r;
                 }
             }
-            out.extend_from_slice(&to_take_frame(&pos[i], CMU_UNIT_MM).ok_or((f, i))?);
+            out.extend_from_slice(&to_take_frame(&pos[i], mm_per_unit).ok_or((f, i))?);
         }
     }
     Ok(out)

@@ -5,6 +5,7 @@
 pub mod asf_amc;
 pub mod bvh;
 pub mod c3d;
+pub mod units;
 
 use crate::take::Take;
 use std::path::{Path, PathBuf};
@@ -25,6 +26,9 @@ pub enum FormatError {
     Malformed { file: String, what: String },
     #[error("{file}: unsupported: {what}")]
     Unsupported { file: String, what: String },
+    /// The file's length unit could not be decided; `what` says why and names the override.
+    #[error("{file}: {what}")]
+    Units { file: String, what: String },
     #[error("{0}: unknown file type (expected .c3d, .bvh or .amc)")]
     UnknownType(PathBuf),
 }
@@ -61,18 +65,7 @@ impl Kind {
 /// Loads one take from a file. An `.amc` file needs its skeleton: the `.asf` in the same folder
 /// named after the subject (`02_01.amc` -> `02.asf`), or the only `.asf` there.
 pub fn load(path: &Path) -> Result<Take, FormatError> {
-    let kind = Kind::of(path).ok_or_else(|| FormatError::UnknownType(path.to_path_buf()))?;
-    let read = |p: &Path| {
-        std::fs::read(p).map_err(|source| FormatError::Io {
-            path: p.to_path_buf(),
-            source,
-        })
-    };
-    let name = path
-        .file_stem()
-        .and_then(|s| s.to_str())
-        .unwrap_or("take")
-        .to_string();
+    let (kind, name) = kind_and_name(path)?;
     match kind {
         Kind::C3d => c3d::parse(&name, &read(path)?),
         Kind::Bvh => bvh::parse(&name, &read(path)?),
@@ -82,6 +75,25 @@ pub fn load(path: &Path) -> Result<Take, FormatError> {
             asf_amc::parse_amc(&name, &asf, &read(path)?)
         }
     }
+}
+
+/// A file's importer and take name (its stem), or the error for an unknown extension.
+pub fn kind_and_name(path: &Path) -> Result<(Kind, String), FormatError> {
+    let kind = Kind::of(path).ok_or_else(|| FormatError::UnknownType(path.to_path_buf()))?;
+    let name = path
+        .file_stem()
+        .and_then(|s| s.to_str())
+        .unwrap_or("take")
+        .to_string();
+    Ok((kind, name))
+}
+
+/// A file's bytes; the error names the path.
+pub fn read(path: &Path) -> Result<Vec<u8>, FormatError> {
+    std::fs::read(path).map_err(|source| FormatError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }
 
 /// Expands files and directories (recursively) into the sorted list of importable files.

@@ -14,6 +14,16 @@ pub struct Settings {
     pub auth: Auth,
     pub log: Log,
     pub viewer: ViewerSettings,
+    pub import: ImportSettings,
+}
+
+/// How uploaded and bootstrap files are read (see `mocapdb::import`).
+#[derive(Debug, Clone, Deserialize)]
+pub struct ImportSettings {
+    /// Length unit of BVH files; empty: decided from the skeleton.
+    pub unit: String,
+    /// `auto`, `raw`, a built-in profile's name, or a profile TOML file.
+    pub profile: String,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -53,6 +63,40 @@ pub struct Auth {
 pub struct Log {
     pub format: String,
     pub level: String,
+}
+
+impl Settings {
+    /// The configured import options (unit, profile), before any model is known.
+    pub fn import_options(&self) -> Result<crate::import::ImportOptions, String> {
+        let mut o = crate::import::ImportOptions::default();
+        self.apply_import(&mut o)?;
+        Ok(o)
+    }
+
+    /// The import options for `model`'s takes: the configured ones, or what the model needs.
+    pub fn import_options_for(
+        &self,
+        model: &crate::model::Model,
+    ) -> Result<crate::import::ImportOptions, String> {
+        let mut o = crate::import::ImportOptions::for_model(model);
+        self.apply_import(&mut o)?;
+        Ok(o)
+    }
+
+    fn apply_import(&self, o: &mut crate::import::ImportOptions) -> Result<(), String> {
+        if !self.import.unit.trim().is_empty() {
+            o.unit = Some(
+                crate::formats::units::LengthUnit::parse(&self.import.unit)
+                    .map_err(|e| format!("import.unit: {e}"))?,
+            );
+        }
+        let p = self.import.profile.trim();
+        if !p.is_empty() && p != "auto" {
+            o.profile = crate::profile::ProfileChoice::parse(p)
+                .map_err(|e| format!("import.profile: {e}"))?;
+        }
+        Ok(())
+    }
 }
 
 /// Flags of `mocapdb serve` that override single settings.

@@ -64,6 +64,22 @@ impl From<crate::model::ModelError> for ApiError {
 
 impl From<crate::formats::FormatError> for ApiError {
     fn from(e: crate::formats::FormatError) -> Self {
-        ApiError::unprocessable("malformed_file", e.to_string())
+        match e {
+            crate::formats::FormatError::Units { .. } => {
+                ApiError::unprocessable("undecided_unit", e.to_string())
+            }
+            e => ApiError::unprocessable("malformed_file", e.to_string()),
+        }
+    }
+}
+
+impl From<crate::import::ImportError> for ApiError {
+    fn from(e: crate::import::ImportError) -> Self {
+        match e {
+            crate::import::ImportError::Format(f) => f.into(),
+            e @ crate::import::ImportError::Profile { .. } => {
+                ApiError::unprocessable("profile_mismatch", e.to_string())
+            }
+        }
     }
 }

@@ -5,7 +5,7 @@
 
 use super::error::ApiError;
 use super::routes::round_01mm;
-use super::takes::{frame_rows, heavy, parse_motion, read_motion_body};
+use super::takes::{frame_rows, heavy, parse_motion, read_motion_body, upload_options};
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
 use crate::take::Take;
@@ -20,6 +20,8 @@ pub struct Imported {
     pub fps: f64,
     pub labels: Vec<String>,
     pub frames: Vec<Vec<Option<f32>>>,
+    /// What import decided: format, length unit and why, profile.
+    pub import: crate::import::ImportInfo,
 }
 
 #[derive(Serialize)]
@@ -51,6 +53,10 @@ pub struct FileQuery {
     pub name: Option<String>,
     /// `POST /v1/compress` only: ε for this stream, at most the model's (the default).
     pub tolerance_mm: Option<f64>,
+    /// BVH length unit; default: decided from the skeleton.
+    pub unit: Option<String>,
+    /// How labels are read: `auto`, `raw`, or a built-in profile's name.
+    pub profile: Option<String>,
 }
 
 /// Finest tolerance `POST /v1/compress` takes (the codec's quantisers go no finer than ~1e-3 mm).
@@ -99,19 +105,19 @@ pub async fn import(
     headers: HeaderMap,
     req: axum::extract::Request,
 ) -> Result<Json<Imported>, ApiError> {
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
     heavy(&state, move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
-        let take = over_model_markers(
-            parse_motion(format, &body, &index.model, &name)?,
-            &index.model,
-        )?;
+        let imp = parse_motion(format, &body, &opts, &index.model, &name)?;
+        let take = over_model_markers(imp.take, &index.model)?;
         Ok(Json(Imported {
             frames: frame_rows(&take),
             name: take.name,
             fps: take.fps,
             labels: take.labels,
+            import: imp.info,
         }))
     })
     .await
@@ -137,12 +143,16 @@ pub async fn compress(
             ));
         }
     }
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
     heavy(&state, move || {
         let model = &index.model;
         let name = q.name.unwrap_or_else(|| "upload".into());
-        let original = over_model_markers(parse_motion(format, &body, model, &name)?, model)?;
+        let original = over_model_markers(
+            parse_motion(format, &body, &opts, model, &name)?.take,
+            model,
+        )?;
         let opts = EncodeOptions {
             tolerance_mm: q.tolerance_mm,
             ..EncodeOptions::default()

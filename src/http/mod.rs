@@ -47,6 +47,9 @@ pub struct AppState {
     /// (503). A permit is held by the worker, so a request abandoned at the timeout still
     /// counts until its work ends. Reads (list, fetch, frames, search) do not take one.
     pub heavy: Arc<tokio::sync::Semaphore>,
+    /// How uploads are read unless a request says otherwise (`[import]` of the settings, for
+    /// the served model).
+    pub import: Arc<crate::import::ImportOptions>,
 }
 
 /// `server.max_heavy_requests`, with 0 meaning two per core: part of each request (parsing the

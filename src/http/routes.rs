@@ -98,9 +98,9 @@ impl ModelDerived {
             let st = state.clone();
             tokio::task::spawn_blocking(move || {
                 let m = &st.index.model;
-                st.derived
-                    .bones
-                    .get_or_init(|| crate::skeleton::bones(&m.labels, &m.reference_poses));
+                st.derived.bones.get_or_init(|| {
+                    crate::skeleton::bones_of(&m.labels, &m.profile.bones, &m.reference_poses)
+                });
                 st.derived.leaf_stddev.get_or_init(|| leaf_stddev(m));
             })
             .await
@@ -138,6 +138,11 @@ pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Val
         "root_indices": m.root.points(),
         "bones": bones.pairs,
         "bones_source": bones.source,
+        "profile": {
+            "name": m.profile.name,
+            "kind": m.profile.kind,
+            "pairs": m.profile.pairs,
+        },
     })))
 }
 

@@ -95,6 +95,42 @@ pub struct IngestQuery {
     /// Replace an existing take of the same name instead of answering 409.
     #[serde(default)]
     pub replace: bool,
+    /// BVH length unit (`cmu`, `mm`, `cm`, `m`, `inch`); default: decided from the skeleton.
+    pub unit: Option<String>,
+    /// How labels are read: `auto`, `raw`, or a built-in profile's name.
+    pub profile: Option<String>,
+}
+
+/// The import options of one upload: the service's, with the request's `unit` and `profile`.
+/// A request names built-in profiles only (or the configured one), never a file on the server.
+pub(super) fn upload_options(
+    state: &AppState,
+    unit: Option<&str>,
+    profile: Option<&str>,
+) -> Result<crate::import::ImportOptions, ApiError> {
+    use crate::profile::ProfileChoice;
+    let mut o = (*state.import).clone();
+    if let Some(u) = unit.filter(|u| !u.trim().is_empty()) {
+        o.unit = Some(
+            crate::formats::units::LengthUnit::parse(u)
+                .map_err(|e| ApiError::unprocessable("invalid_parameter", format!("unit: {e}")))?,
+        );
+    }
+    if let Some(p) = profile.map(str::trim).filter(|p| !p.is_empty()) {
+        o.profile = if p == state.import.profile.name() {
+            state.import.profile.clone()
+        } else if p.contains(['/', '\\', '.']) {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                format!("profile {p:?}: name a built-in profile ({}); profile files are set in the service's configuration (import.profile)", crate::profile::builtin_names().join(", ")),
+            ));
+        } else {
+            ProfileChoice::parse(p).map_err(|e| {
+                ApiError::unprocessable("invalid_parameter", format!("profile: {e}"))
+            })?
+        };
+    }
+    Ok(o)
 }
 
 #[derive(Debug, Serialize)]
@@ -172,12 +208,13 @@ pub async fn ingest(
             .map_err(|e| ApiError::bad_request(e.body_text()))?;
         return ingest_asf_amc(state, q, mp).await;
     }
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let take = parse_motion(format, &body, &st.index.model, &name)?;
-        store_new(&st, take, q.replace, q.name.is_some())
+        let imp = parse_motion(format, &body, &opts, &st.index.model, &name)?;
+        store_new(&st, imp, q.replace, q.name.is_some())
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
@@ -211,20 +248,32 @@ pub(super) async fn read_motion_body(
 }
 
 /// Parses a body [`read_motion_body`] accepted (blocking work: call from a worker thread).
+/// JSON frames are in the model's labels already; files go through the import options.
 pub(super) fn parse_motion(
     format: &str,
     body: &[u8],
+    opts: &crate::import::ImportOptions,
     model: &crate::model::Model,
     name: &str,
-) -> Result<Take, ApiError> {
+) -> Result<crate::import::Imported, ApiError> {
+    use crate::import::{parse_bytes, ImportInfo, Imported};
     Ok(match format {
         "json" => {
             let fb: FramesBody = serde_json::from_slice(body)
                 .map_err(|e| ApiError::bad_request(format!("invalid JSON frames: {e}")))?;
-            take_from_frames(fb, model, name)?
+            let take = take_from_frames(fb, model, name)?;
+            let info = ImportInfo {
+                format: "json".into(),
+                unit: None,
+                profile: None,
+                canonical: false,
+                lacking: Vec::new(),
+                source_points: take.points(),
+            };
+            Imported { take, info }
         }
-        "c3d" => formats::c3d::parse(name, body)?,
-        _ => formats::bvh::parse(name, body)?,
+        "c3d" => parse_bytes(formats::Kind::C3d, name, body, opts)?,
+        _ => parse_bytes(formats::Kind::Bvh, name, body, opts)?,
     })
 }
 
@@ -264,12 +313,12 @@ async fn ingest_asf_amc(
             "an ASF/AMC upload needs two form parts, asf (the skeleton) and amc (the motion)",
         ));
     };
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let skeleton = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
-        let take = formats::asf_amc::parse_amc(&name, &skeleton, &amc)?;
-        store_new(&st, take, q.replace, q.name.is_some())
+        let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
+        store_new(&st, imp, q.replace, q.name.is_some())
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
@@ -278,10 +327,11 @@ async fn ingest_asf_amc(
 /// Refuses an existing name (409) unless `replace`, then ingests.
 fn store_new(
     state: &AppState,
-    mut take: Take,
+    imp: crate::import::Imported,
     replace: bool,
     named: bool,
 ) -> Result<Ingested, ApiError> {
+    let crate::import::Imported { mut take, info } = imp;
     let index = &state.index;
     if take.frames() == 0 {
         return Err(ApiError::unprocessable(
@@ -309,7 +359,10 @@ fn store_new(
             ),
         ));
     }
-    Ok(crate::ingest::ingest(index, &take, "http")?)
+    let ready = crate::ingest::prepare_imported(index, &take, "http", Some(&info))?;
+    let mut done = crate::ingest::commit(index, ready, true)?;
+    done.import = Some(info);
+    Ok(done)
 }
 
 #[derive(Debug, Deserialize)]
@@ -369,14 +422,26 @@ pub(super) fn parse_id(id: &str) -> Result<TakeId, ApiError> {
 pub async fn get_take(
     State(state): State<AppState>,
     Path(id): Path<String>,
-) -> Result<Json<TakeSummary>, ApiError> {
+) -> Result<Json<TakeDetail>, ApiError> {
     let id = parse_id(&id)?;
     let index = state.index.clone();
     blocking(move || match index.store().take(id)? {
-        Some(m) => Ok(Json(summary(id, m))),
+        Some(m) => Ok(Json(TakeDetail {
+            summary: summary(id, m),
+            import: crate::ingest::import_info(&index, id),
+        })),
         None => Err(ApiError::not_found(format!("no take with id {id}"))),
     })
     .await
+}
+
+/// `GET /v1/takes/{id}`: the summary and what import decided (`null` for takes stored before
+/// mocapdb kept it).
+#[derive(Debug, Serialize)]
+pub struct TakeDetail {
+    #[serde(flatten)]
+    pub summary: TakeSummary,
+    pub import: Option<crate::import::ImportInfo>,
 }
 
 /// `DELETE /v1/takes/{id}`: removes every part of the take.

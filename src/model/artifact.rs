@@ -10,8 +10,13 @@ use bincode::Options;
 use std::path::Path;
 
 pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
-/// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread.
-pub const FORMAT_VERSION: u32 = 1;
+/// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread,
+/// except those [`from_bytes`] still converts.
+///
+/// - 2: the model records its [`BodyProfile`](crate::profile::BodyProfile).
+/// - 1: no profile. Still loaded: the profile is detected from the labels as version 1 did
+///   (CMU markers, CMU BVH or ASF joint names under their own names).
+pub const FORMAT_VERSION: u32 = 2;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ArtifactError {
@@ -46,19 +51,68 @@ pub fn to_bytes(model: &Model) -> Vec<u8> {
     framing::seal(MAGIC, FORMAT_VERSION, &payload)
 }
 
+/// A version-1 model: [`Model`] without its profile, field for field.
+#[derive(serde::Deserialize)]
+struct ModelV1 {
+    labels: Vec<String>,
+    principal_markers: Vec<usize>,
+    root: crate::pose::RootDef,
+    params: super::tree::TreeParams,
+    principal: super::PrincipalSummary,
+    tree: super::tree::Tree,
+    maps: Vec<super::linear_map::LinearMap>,
+    global_map: super::linear_map::LinearMap,
+    shrinkage: super::Shrinkage,
+    cv: Vec<super::CvPoint>,
+    trained_on: Vec<super::TakeUsage>,
+    reference_poses: Vec<f32>,
+}
+
 pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
-    let payload = framing::open(bytes, MAGIC, FORMAT_VERSION).map_err(|e| match e {
+    match framing::open(bytes, MAGIC, FORMAT_VERSION) {
+        Err(FrameError::Older { found: 1, .. }) => from_v1(bytes),
+        Err(e) => Err(frame_error(e)),
+        Ok(payload) => options()
+            .with_limit(payload.len() as u64)
+            .deserialize(payload)
+            .map_err(|e| ArtifactError::Decode(e.to_string())),
+    }
+}
+
+fn from_v1(bytes: &[u8]) -> Result<Model, ArtifactError> {
+    let payload = framing::open(bytes, MAGIC, 1).map_err(frame_error)?;
+    let m: ModelV1 = options()
+        .with_limit(payload.len() as u64)
+        .deserialize(payload)
+        .map_err(|e| ArtifactError::Decode(e.to_string()))?;
+    let profile = crate::profile::BodyProfile::detect(&m.labels)
+        .map_err(|e| ArtifactError::Decode(format!("format 1 model: {e}")))?;
+    Ok(Model {
+        labels: m.labels,
+        profile,
+        principal_markers: m.principal_markers,
+        root: m.root,
+        params: m.params,
+        principal: m.principal,
+        tree: m.tree,
+        maps: m.maps,
+        global_map: m.global_map,
+        shrinkage: m.shrinkage,
+        cv: m.cv,
+        trained_on: m.trained_on,
+        reference_poses: m.reference_poses,
+    })
+}
+
+fn frame_error(e: FrameError) -> ArtifactError {
+    match e {
         FrameError::BadMagic => ArtifactError::NotAModel,
         FrameError::Truncated(what) => ArtifactError::Truncated(what),
         FrameError::Newer { found, supported } => ArtifactError::Newer { found, supported },
         FrameError::Older { found, supported } => ArtifactError::Older { found, supported },
         FrameError::Trailing(n) => ArtifactError::Decode(format!("{n} bytes after the payload")),
         FrameError::Checksum => ArtifactError::Checksum,
-    })?;
-    options()
-        .with_limit(payload.len() as u64)
-        .deserialize(payload)
-        .map_err(|e| ArtifactError::Decode(e.to_string()))
+    }
 }
 
 /// Writes the model atomically: to a temporary file beside `path`, synced, then renamed.

@@ -11,6 +11,7 @@ pub mod pfa;
 pub mod tree;
 
 use crate::pose::{NoRootError, RootDef};
+use crate::profile::{BodyProfile, NoProfileError};
 use crate::take::Take;
 use linalg::{mean, scatter, Rows};
 use linear_map::{fit_node_maps, to_map, LinearMap};
@@ -34,6 +35,8 @@ pub enum ModelError {
     MissingMarkers { take: String, lacking: Vec<String> },
     #[error(transparent)]
     NoRoot(#[from] NoRootError),
+    #[error(transparent)]
+    NoProfile(#[from] NoProfileError),
     #[error("no usable training frames: {0}")]
     NoFrames(String),
     #[error("unknown principal marker {0:?} (not in the marker set)")]
@@ -42,12 +45,34 @@ pub enum ModelError {
     Invalid(String),
 }
 
-/// The marker set a model is trained on when none is named: the 41 CMU markers when the first
-/// take has them all (extra points such as `RBAC-1` or Vicon virtual points are left out), or else
-/// every distinct label of the first take.
-pub fn default_marker_set(first: &Take) -> Vec<String> {
-    if CMU_MARKERS.iter().all(|m| first.point_index(m).is_some()) {
-        return CMU_MARKERS.iter().map(|s| s.to_string()).collect();
+/// The marker set a model is trained on when none is named, from the takes' labels:
+/// - canonical skeleton takes: the canonical joints every take has;
+/// - a built-in marker set (CMU's 41, Plug-in Gait): its markers that every take has (extra
+///   points such as `RBAC-1`, Vicon virtual points or Plug-in Gait's angles are left out);
+/// - anything else: every distinct label of the first take.
+pub fn default_marker_set(takes: &[Take]) -> Vec<String> {
+    let Some(first) = takes.first() else {
+        return Vec::new();
+    };
+    let in_all = |l: &String| takes.iter().all(|t| t.point_index(l).is_some());
+    if first
+        .labels
+        .iter()
+        .all(|l| crate::profile::skeleton::is_canonical(l))
+        && !first.labels.is_empty()
+    {
+        return crate::profile::skeleton::CANONICAL
+            .iter()
+            .map(|s| s.to_string())
+            .filter(in_all)
+            .collect();
+    }
+    if let Some(mp) = crate::profile::markers::detect(&first.labels) {
+        return mp
+            .present(&first.labels)
+            .into_iter()
+            .filter(in_all)
+            .collect();
     }
     let mut seen = std::collections::HashSet::new();
     first
@@ -69,6 +94,7 @@ pub struct TakeUsage {
 /// Normalised training poses, `frames × 3m`, with the take each frame came from.
 pub struct TrainingSet {
     pub labels: Vec<String>,
+    pub profile: BodyProfile,
     pub root: RootDef,
     pub poses: Vec<f32>,
     pub frame_take: Vec<u32>,
@@ -76,8 +102,22 @@ pub struct TrainingSet {
 }
 
 impl TrainingSet {
+    /// Builds the set with the profile the labels fit ([`BodyProfile::detect`]).
     pub fn build(takes: &[Take], labels: &[String]) -> Result<TrainingSet, ModelError> {
-        let root = RootDef::detect(labels)?;
+        let profile = BodyProfile::detect(labels)?;
+        Self::build_with(takes, labels, profile)
+    }
+
+    /// Builds the set reading the labels with `profile` (restricted to `labels`).
+    pub fn build_with(
+        takes: &[Take],
+        labels: &[String],
+        profile: BodyProfile,
+    ) -> Result<TrainingSet, ModelError> {
+        let root = RootDef::from_pelvis(&profile.pelvis, labels)?;
+        let profile = profile
+            .restrict(labels)
+            .expect("the pelvis was found among the labels");
         let f = labels.len() * 3;
         let mut poses = Vec::new();
         let mut frame_take = Vec::new();
@@ -113,6 +153,7 @@ impl TrainingSet {
         }
         Ok(TrainingSet {
             labels: labels.to_vec(),
+            profile,
             root,
             poses,
             frame_take,
@@ -197,6 +238,8 @@ pub struct PrincipalSummary {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Model {
     pub labels: Vec<String>,
+    /// How the labels read as a body: pelvis, left/right pairs, bones.
+    pub profile: BodyProfile,
     /// Marker indices into `labels`, ascending.
     pub principal_markers: Vec<usize>,
     pub root: RootDef,
@@ -461,6 +504,7 @@ pub fn train(
     let (maps, global_map) = leaf_maps(&tree, &stats, shrinkage);
     let model = Model {
         labels: set.labels.clone(),
+        profile: set.profile.clone(),
         principal_markers,
         root: set.root.clone(),
         params: cfg.tree.clone(),

@@ -414,7 +414,7 @@ fn evaluate_dtw(index: &Index, takes: &[Take], planted: &[Planted]) -> anyhow::R
 
 /// Trains a model on `takes` with the default configuration; the model file's bytes.
 pub fn train_model(takes: &[Take]) -> anyhow::Result<Vec<u8>> {
-    let labels = model::default_marker_set(&takes[0]);
+    let labels = model::default_marker_set(takes);
     let set = TrainingSet::build(takes, &labels)?;
     let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress)?;
     Ok(artifact::to_bytes(&m))

@@ -142,6 +142,8 @@ type PostingLists = HashMap<Vec<u32>, Vec<(TakeId, u32)>>;
 pub struct Prepared {
     pub meta: TakeMeta,
     pub signatures: Vec<Signature>,
+    /// Stored with the take, opaque here (see [`Store::import_info`]).
+    pub import: Option<Vec<u8>>,
 }
 
 struct Cached {
@@ -300,6 +302,7 @@ impl Index {
                 classified_frames: leaves.iter().filter(|l| l.is_some()).count() as u32,
             },
             signatures,
+            import: None,
         })
     }
 
@@ -311,12 +314,15 @@ impl Index {
         flush: bool,
     ) -> Result<TakeId> {
         let replaced = self.store.take_id(&p.meta.name)?;
-        let id = if flush {
-            self.store.put_take(&p.meta, &p.signatures, frames_blob)?
-        } else {
-            self.store
-                .put_take_unflushed(&p.meta, &p.signatures, frames_blob)?
-        };
+        let id = self.store.put_take_unflushed(
+            &p.meta,
+            &p.signatures,
+            frames_blob,
+            p.import.as_deref(),
+        )?;
+        if flush {
+            self.store.flush()?;
+        }
         if let Some(old) = replaced {
             self.forget(old);
         }

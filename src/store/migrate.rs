@@ -5,16 +5,24 @@
 pub mod v0001_initial;
 #[path = "../../migrations/v0002_take_name_index.rs"]
 pub mod v0002_take_name_index;
+#[path = "../../migrations/v0003_take_import_info.rs"]
+pub mod v0003_take_import_info;
 
 use super::{StoreError, SCHEMA_VERSION};
 
 type Step = fn(&sled::Db) -> sled::Result<()>;
 
 /// `(version it upgrades to, step)`, in order.
-pub const STEPS: &[(u32, Step)] = &[(
-    v0002_take_name_index::VERSION,
-    v0002_take_name_index::upgrade,
-)];
+pub const STEPS: &[(u32, Step)] = &[
+    (
+        v0002_take_name_index::VERSION,
+        v0002_take_name_index::upgrade,
+    ),
+    (
+        v0003_take_import_info::VERSION,
+        v0003_take_import_info::upgrade,
+    ),
+];
 
 /// Runs every step above `from`, in order. Each step writes its own version number last.
 pub fn upgrade(db: &sled::Db, from: u32) -> Result<(), StoreError> {

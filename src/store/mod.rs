@@ -8,6 +8,7 @@
 //! | `M` name | store metadata: `schema_version` (u32), `fingerprint` (16 hex digits, of the model file), `config` ([`IndexConfig`], bincode) |
 //! | `T` take | [`TakeMeta`] (bincode) |
 //! | `N` name | take id (u32): the name index (added in schema 2) |
+//! | `I` take | what import decided (format, unit, profile), JSON, opaque here (added in schema 3) |
 //! | `S` take level | the take's [`Signature`] runs at that level (bincode) |
 //! | `P` level gram take pos | empty: one posting of the n-gram index (`gram` = q symbols, u32 each) |
 //!
@@ -37,7 +38,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// The layout this build writes; see `migrations/`.
-pub const SCHEMA_VERSION: u32 = 2;
+pub const SCHEMA_VERSION: u32 = 3;
 
 pub type TakeId = u32;
 
@@ -45,6 +46,7 @@ pub(crate) const TAKE: u8 = b'T';
 pub(crate) const NAME: u8 = b'N';
 pub(crate) const SIG: u8 = b'S';
 pub(crate) const POSTING: u8 = b'P';
+pub(crate) const IMPORT: u8 = b'I';
 
 /// Trees besides the default one.
 pub(crate) const MODEL_TREE: &str = "model";
@@ -319,18 +321,19 @@ impl Store {
         signatures: &[Signature],
         frames_blob: Option<Vec<u8>>,
     ) -> Result<TakeId> {
-        let id = self.put_take_unflushed(meta, signatures, frames_blob)?;
+        let id = self.put_take_unflushed(meta, signatures, frames_blob, None)?;
         self.db.flush()?;
         Ok(id)
     }
 
     /// [`Store::put_take`] without the flush: atomic, but durable only after [`Store::flush`].
-    /// For bulk loads.
+    /// For bulk loads. `import` (opaque bytes) is kept under the take's `I` key.
     pub fn put_take_unflushed(
         &self,
         meta: &TakeMeta,
         signatures: &[Signature],
         frames_blob: Option<Vec<u8>>,
+        import: Option<&[u8]>,
     ) -> Result<TakeId> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
         if signatures.len() != config.levels.len() {
@@ -353,6 +356,9 @@ impl Store {
         }
         batch.insert(take_key(TAKE, id), encode(meta));
         batch.insert(name_key(&meta.name), &id.to_be_bytes());
+        if let Some(info) = import {
+            batch.insert(take_key(IMPORT, id), info);
+        }
         for (&level, sig) in config.levels.iter().zip(signatures) {
             batch.insert(sig_key(id, level), encode(&sig.runs));
             let symbols = sig.symbols();
@@ -401,6 +407,7 @@ impl Store {
             }
         }
         batch.remove(take_key(TAKE, id));
+        batch.remove(take_key(IMPORT, id));
         for &level in &config.levels {
             if let Some(sig) = self.signature(id, level)? {
                 let symbols = sig.symbols();
@@ -418,6 +425,11 @@ impl Store {
             .get(take_key(TAKE, id))?
             .map(|v| decode("take", &v))
             .transpose()
+    }
+
+    /// The bytes stored with the take at commit (`put_take_unflushed`'s `import`).
+    pub fn import_info(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
+        Ok(self.db.get(take_key(IMPORT, id))?.map(|v| v.to_vec()))
     }
 
     pub fn take_id(&self, name: &str) -> Result<Option<TakeId>> {
@@ -476,7 +488,7 @@ impl Store {
         for kv in self.db.iter() {
             let (k, v) = kv?;
             let owner = match k.first() {
-                Some(&SIG) => Some(be_u32(&k[1..])),
+                Some(&SIG) | Some(&IMPORT) => Some(be_u32(&k[1..])),
                 Some(&NAME) => Some(be_u32(&v)),
                 Some(&POSTING) => {
                     c.postings += 1;

@@ -24,7 +24,7 @@ pub fn model() -> Arc<Model> {
                 .iter()
                 .map(|f| formats::load(&sample(f)).unwrap())
                 .collect();
-            let labels = model::default_marker_set(&takes[0]);
+            let labels = model::default_marker_set(&takes);
             let set = TrainingSet::build(&takes, &labels).unwrap();
             Arc::new(
                 model::train(&set, &TrainConfig::default(), &NoProgress)
@@ -75,6 +75,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let store = Store::open(&dir.path().join("store"), true).unwrap();
     let index = Index::bind(store, &artifact::to_bytes(&model()), None).unwrap();
     index.preload().unwrap();
+    let import = mocapdb::import::ImportOptions::for_model(&index.model);
     let state = AppState {
         index: Arc::new(index),
         metrics: Arc::default(),
@@ -83,6 +84,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
+        import: Arc::new(import),
     };
     let app = http::router(state, opts.body_limit_bytes, opts.timeout);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

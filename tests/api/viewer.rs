@@ -111,7 +111,9 @@ async fn the_model_reports_bones_and_its_leaves() {
     let m = model();
     let (s, v) = app.get_json("/v1/model").await;
     assert_eq!(s, 200);
-    assert_eq!(v["bones_source"], "cmu41_markers");
+    // The CMU marker set's profile names its bones (the hand-made table).
+    assert_eq!(v["bones_source"], "profile");
+    assert_eq!(v["profile"]["name"], "cmu-41");
     let bones = v["bones"].as_array().unwrap();
     assert!(bones.len() >= 40);
     for b in bones {

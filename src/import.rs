@@ -1,0 +1,277 @@
+//! A motion file, or an upload's bytes, to a take mocapdb can model: the format's parser, the
+//! length unit, and the profile that reads the labels.
+//!
+//! The principal function is [`apply_profile`], which every door calls after parsing (the CLI
+//! through [`load`], the service through [`parse_bytes`] and [`parse_asf_amc`]). With
+//! [`ProfileChoice::Auto`], skeleton takes (BVH, ASF/AMC, joint positions in JSON) whose rig a
+//! built-in profile knows are renamed onto the canonical humanoid
+//! ([`crate::profile::skeleton`]); marker takes get the derived markers of their marker set
+//! ([`crate::profile::markers`]); anything else keeps its labels, and a model then says what it
+//! lacks. [`ImportInfo`] says what was decided and why, for reports and `GET /v1/takes/{id}`.
+
+use crate::formats::units::{LengthUnit, UnitDecision};
+use crate::formats::{self, asf_amc, bvh, c3d, FormatError, Kind};
+use crate::model::Model;
+use crate::profile::{skeleton, ProfileChoice, ProfileKind};
+use crate::take::Take;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// How a file is read.
+#[derive(Debug, Clone, Default)]
+pub struct ImportOptions {
+    /// Length unit of BVH files; `None`: decided from the skeleton.
+    pub unit: Option<LengthUnit>,
+    pub profile: ProfileChoice,
+}
+
+impl ImportOptions {
+    /// The options a model's takes need: a model trained on a rig's own joint names
+    /// (`--profile raw`) reads its takes raw; any other reads them through the profiles.
+    pub fn for_model(model: &Model) -> ImportOptions {
+        let raw =
+            model.profile.kind == ProfileKind::Skeleton && model.profile.name.ends_with("-raw");
+        ImportOptions {
+            unit: None,
+            profile: if raw {
+                ProfileChoice::Raw
+            } else {
+                ProfileChoice::Auto
+            },
+        }
+    }
+}
+
+/// What import decided, kept with the take.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ImportInfo {
+    /// `c3d`, `bvh`, `amc` or `json`.
+    pub format: String,
+    /// The length unit and why; `None` for formats that are in mm by construction (JSON).
+    pub unit: Option<UnitDecision>,
+    /// The profile that read the labels (`cmu-bvh`, `bandai`, `plug-in-gait`...); `None`: the
+    /// labels were kept as they are.
+    pub profile: Option<String>,
+    /// The labels were renamed onto the canonical humanoid.
+    pub canonical: bool,
+    /// Canonical joints the rig does not have.
+    pub lacking: Vec<String>,
+    /// Points in the file, before the profile.
+    pub source_points: usize,
+}
+
+pub struct Imported {
+    pub take: Take,
+    pub info: ImportInfo,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ImportError {
+    #[error(transparent)]
+    Format(#[from] FormatError),
+    /// The profile asked for does not fit the file's labels.
+    #[error("{file}: {what}")]
+    Profile { file: String, what: String },
+}
+
+/// Loads one file (an `.amc` finds its `.asf` as [`formats::load`] does).
+pub fn load(path: &Path, opts: &ImportOptions) -> Result<Imported, ImportError> {
+    let (kind, name) = formats::kind_and_name(path)?;
+    let read = formats::read;
+    match kind {
+        Kind::Amc => {
+            let asf_path = asf_amc::find_skeleton(path)?;
+            let asf = read(&asf_path)?;
+            parse_asf_amc_named(
+                &name,
+                &asf_path.display().to_string(),
+                &asf,
+                &read(path)?,
+                opts,
+            )
+        }
+        _ => parse_bytes(kind, &name, &read(path)?, opts),
+    }
+}
+
+/// Parses a C3D or BVH body.
+pub fn parse_bytes(
+    kind: Kind,
+    name: &str,
+    bytes: &[u8],
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
+    match kind {
+        Kind::C3d => {
+            let take = c3d::parse(name, bytes)?;
+            let unit = UnitDecision::from_file(
+                LengthUnit::Mm,
+                1.0,
+                "C3D POINT:UNITS (converted to mm)".into(),
+            );
+            apply_profile(take, "c3d", Some(unit), opts)
+        }
+        Kind::Bvh => {
+            let rig = match &opts.profile {
+                ProfileChoice::Rig(r) => Some(r),
+                _ => None,
+            };
+            let (take, unit) = bvh::parse_with(
+                name,
+                bytes,
+                &bvh::BvhOptions {
+                    unit: opts.unit,
+                    rig,
+                },
+            )?;
+            apply_profile(take, "bvh", Some(unit), opts)
+        }
+        Kind::Amc => Err(ImportError::Profile {
+            file: format!("{name}.amc"),
+            what: "an AMC file needs its ASF skeleton".into(),
+        }),
+    }
+}
+
+/// Parses an ASF skeleton and an AMC motion.
+pub fn parse_asf_amc(
+    name: &str,
+    asf: &[u8],
+    amc: &[u8],
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
+    parse_asf_amc_named(name, &format!("{name}.asf"), asf, amc, opts)
+}
+
+fn parse_asf_amc_named(
+    name: &str,
+    asf_name: &str,
+    asf: &[u8],
+    amc: &[u8],
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
+    let sk = asf_amc::parse_asf(asf_name, asf)?;
+    let take = asf_amc::parse_amc(name, &sk, amc)?;
+    let unit = UnitDecision::from_file(
+        if (sk.length_unit - 0.45).abs() < 1e-9 {
+            LengthUnit::Cmu
+        } else {
+            LengthUnit::Inch
+        },
+        sk.mm_per_unit(),
+        format!(
+            "ASF :units length {} (a file unit is 1/{} inch)",
+            sk.length_unit, sk.length_unit
+        ),
+    );
+    apply_profile(take, "amc", Some(unit), opts)
+}
+
+/// Reads a parsed take's labels with the chosen profile (see the module doc).
+pub fn apply_profile(
+    take: Take,
+    format: &str,
+    unit: Option<UnitDecision>,
+    opts: &ImportOptions,
+) -> Result<Imported, ImportError> {
+    let source_points = take.points();
+    let file = format!("{}.{format}", take.name);
+    let info = |profile: Option<String>, canonical: bool, lacking: Vec<String>| ImportInfo {
+        format: format.to_string(),
+        unit: unit.clone(),
+        profile,
+        canonical,
+        lacking,
+        source_points,
+    };
+    let canonical = |take: &Take, m: skeleton::RigMatch| Imported {
+        take: skeleton::canonicalise(take, &m),
+        info: info(
+            Some(m.profile.clone()),
+            true,
+            m.lacking.iter().map(|s| s.to_string()).collect(),
+        ),
+    };
+    let skeleton_format = matches!(format, "bvh" | "amc" | "json");
+    match &opts.profile {
+        ProfileChoice::Raw => Ok(Imported {
+            take,
+            info: info(None, false, Vec::new()),
+        }),
+        ProfileChoice::Rig(r) => match r.resolve(&take.labels) {
+            Some(m) => Ok(canonical(&take, m)),
+            None => Err(ImportError::Profile {
+                file,
+                what: rig_misfit(r, &take.labels),
+            }),
+        },
+        ProfileChoice::Markers(mp) => {
+            if !mp.matches(&take.labels) {
+                return Err(ImportError::Profile {
+                    file,
+                    what: format!(
+                        "marker profile {:?} does not fit: its pelvis markers {} are not among the labels {}",
+                        mp.name,
+                        mp.pelvis_left.iter().chain(&mp.pelvis_right).cloned().collect::<Vec<_>>().join(" "),
+                        crate::profile::shown(&take.labels)
+                    ),
+                });
+            }
+            Ok(Imported {
+                take: mp.apply(&take),
+                info: info(Some(mp.name.clone()), false, Vec::new()),
+            })
+        }
+        ProfileChoice::Auto => {
+            if skeleton_format {
+                if let Some(m) = skeleton::detect(&take.labels) {
+                    return Ok(canonical(&take, m));
+                }
+            }
+            if let Some(mp) = crate::profile::markers::detect(&take.labels) {
+                return Ok(Imported {
+                    take: mp.apply(&take),
+                    info: info(Some(mp.name.clone()), false, Vec::new()),
+                });
+            }
+            Ok(Imported {
+                take,
+                info: info(None, false, Vec::new()),
+            })
+        }
+    }
+}
+
+/// Why a rig profile does not fit `labels`: the names it looked for and did not find.
+fn rig_misfit(r: &skeleton::RigProfile, labels: &[String]) -> String {
+    let norm: Vec<String> = labels.iter().map(|l| skeleton::normalise_name(l)).collect();
+    let has = |n: &String| norm.contains(&skeleton::normalise_name(n));
+    let mut lacking: Vec<String> = r.requires.iter().filter(|n| !has(n)).cloned().collect();
+    for req in skeleton::REQUIRED {
+        if let Some((_, names)) = r.joints.iter().find(|(c, _)| c == req) {
+            if !names.iter().any(has) {
+                lacking.push(format!("{req} ({})", names.join(" or ")));
+            }
+        }
+    }
+    format!(
+        "rig profile {:?} does not fit: no {} among the joints {}",
+        r.name,
+        lacking.join(", "),
+        crate::profile::shown(labels)
+    )
+}
+
+/// Loads every file, in parallel, with one set of options.
+pub fn load_all(
+    files: &[std::path::PathBuf],
+    opts: &ImportOptions,
+) -> Result<Vec<Imported>, ImportError> {
+    use rayon::prelude::*;
+    files.par_iter().map(|p| load(p, opts)).collect()
+}
+
+/// `formats::load` through the profiles with the default options.
+pub fn load_take(path: &Path) -> Result<Take, ImportError> {
+    load(path, &ImportOptions::default()).map(|i| i.take)
+}
