@@ -39,30 +39,23 @@ pub fn time_scale(take: &Take, factor: f64) -> Take {
     }
 }
 
-/// The label of the other side (`LKNE`/`RKNE`, `LeftArm`/`RightArm`, `lfemur`/`rfemur`), if the
-/// set has it.
-fn other_side(label: &str, labels: &[String]) -> Option<usize> {
-    const PAIRS: [(&str, &str); 3] = [("Left", "Right"), ("L", "R"), ("l", "r")];
-    for (a, b) in PAIRS {
-        for (from, to) in [(a, b), (b, a)] {
-            if let Some(rest) = label.strip_prefix(from) {
-                let swapped = format!("{to}{rest}");
-                if let Some(i) = labels.iter().position(|l| *l == swapped) {
-                    return Some(i);
-                }
-            }
-        }
-    }
-    None
+/// The take as a mirror image: world X negated and left/right labels swapped, so that the
+/// mirrored performer's left markers still carry left labels. The pairs are the profile's the
+/// labels fit ([`BodyProfile::detect`](crate::profile::BodyProfile::detect): the canonical
+/// humanoid's `left_`/`right_` joints, a marker set's pairs), else found by name
+/// ([`crate::profile::pairs_by_name`]: `LKNE`/`RKNE`, `LeftArm`/`RightArm`, `Hand_L`/`Hand_R`).
+pub fn mirror(take: &Take) -> Take {
+    let pairs = match crate::profile::BodyProfile::detect(&take.labels) {
+        Ok(p) if !p.pairs.is_empty() => p.pairs,
+        _ => crate::profile::pairs_by_name(&take.labels),
+    };
+    mirror_with(take, &pairs)
 }
 
-/// The take as a mirror image: world X negated and left/right labels swapped, so that the
-/// mirrored performer's left markers still carry left labels.
-pub fn mirror(take: &Take) -> Take {
+/// [`mirror`] with the left/right `pairs` given (a model's `profile.pairs`).
+pub fn mirror_with(take: &Take, pairs: &[[String; 2]]) -> Take {
     let p = take.points();
-    let source: Vec<usize> = (0..p)
-        .map(|i| other_side(&take.labels[i], &take.labels).unwrap_or(i))
-        .collect();
+    let source = crate::profile::mirror_map(pairs, &take.labels);
     let mut positions_mm = Vec::with_capacity(take.positions_mm.len());
     let mut missing = Vec::with_capacity(take.missing.len());
     for f in 0..take.frames() {
@@ -146,6 +139,23 @@ mod tests {
         assert_eq!(s.frames(), 2 * (t.frames() - 1) + 1);
         // Frame 1 of the slowed take is halfway between frames 0 and 1.
         assert_eq!(s.position(1, 0), [4.5, 5.5, 6.5]);
+    }
+
+    #[test]
+    fn canonical_joints_mirror_by_their_left_right_names() {
+        let t = Take {
+            name: "c".into(),
+            fps: 30.0,
+            labels: ["pelvis", "left_hip", "right_hip"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect(),
+            positions_mm: vec![0.0, 0.0, 900.0, -90.0, 0.0, 850.0, 95.0, 0.0, 850.0],
+            missing: vec![false; 3],
+        };
+        let m = mirror(&t);
+        assert_eq!(m.position(0, 1), [-95.0, 0.0, 850.0]);
+        assert_eq!(m.position(0, 2), [90.0, 0.0, 850.0]);
     }
 
     #[test]

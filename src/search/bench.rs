@@ -11,6 +11,11 @@
 //!   precision@5 of the class.
 //! - *Scale*: the takes augmented (speed, mirror, noise) to a frame count, indexed; latency
 //!   and size there, and DTW's time on a few queries.
+//! - *Cross-source class retrieval* ([`cross_source`]): whole takes of one studio's style (Bandai
+//!   Namco, 30 fps) as queries against a database of other sources (CMU, 120 fps) and of the
+//!   studio's other styles, held out by style (neither the index nor the model sees the query
+//!   style); precision@5 of the label, the CMU/Bandai share of the hits, at one common frame
+//!   rate and at the takes' own rates.
 
 use super::dtw;
 use super::{Cost, Index, SearchParams};
@@ -172,6 +177,9 @@ pub struct BenchReport {
     pub speedup_median: f64,
     pub class: Option<ClassReport>,
     pub scale: Option<ScaleReport>,
+    /// Cross-source class retrieval, one report per frame-rate mode (filled by the caller of
+    /// [`cross_source`]; [`run`] leaves it empty).
+    pub cross_source: Vec<CrossReport>,
 }
 
 /// A query cut from an indexed take.

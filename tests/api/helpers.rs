@@ -53,6 +53,8 @@ pub struct Options {
     /// Heavy requests that may run at once (`server.max_heavy_requests`).
     pub heavy_permits: usize,
     pub timeout: Duration,
+    /// Serve this model instead of [`model`].
+    pub model: Option<Arc<Model>>,
 }
 
 impl Default for Options {
@@ -64,6 +66,7 @@ impl Default for Options {
             viewer_dir: None,
             heavy_permits: 4,
             timeout: Duration::from_secs(30),
+            model: None,
         }
     }
 }
@@ -73,7 +76,8 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         .dir
         .unwrap_or_else(|| std::sync::Arc::new(tempfile::tempdir().unwrap()));
     let store = Store::open(&dir.path().join("store"), true).unwrap();
-    let index = Index::bind(store, &artifact::to_bytes(&model()), None).unwrap();
+    let served = opts.model.clone().unwrap_or_else(model);
+    let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
     let state = AppState {

@@ -1,8 +1,11 @@
 //! Integration tests of the HTTP service: the real router on an ephemeral 127.0.0.1 port.
 //! One test binary (modules below) so the crate links once.
 
+#[path = "../common/mod.rs"]
+mod common;
 mod estimate;
 mod helpers;
 mod spec;
+mod studio;
 mod takes;
 mod viewer;
