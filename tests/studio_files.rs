@@ -539,3 +539,19 @@ fn a_marker_profile_file_trains_a_set_no_built_in_profile_knows() {
     assert_eq!(m.profile.name, "eb015-clusters");
     assert!(!m.profile.pairs.is_empty());
 }
+
+#[test]
+fn the_readme_profile_examples_parse() {
+    let readme = std::fs::read_to_string(common::root().join("README.md")).unwrap();
+    let blocks: Vec<&str> = readme
+        .split("```toml\n")
+        .skip(1)
+        .map(|b| b.split("```").next().unwrap())
+        .collect();
+    assert!(!blocks.is_empty());
+    for b in blocks {
+        file::parse("README.md", b).unwrap_or_else(|e| panic!("{e}\n{b}"));
+    }
+    // And the worked example file.
+    file::load(&common::root().join("docs/profiles/eb015-clusters.toml")).unwrap();
+}

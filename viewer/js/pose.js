@@ -30,8 +30,9 @@ export function skeletonFor(model, labels) {
   const principal = idxSet(model.principal_markers || []);
   const root = idxSet(model.root_markers || []);
   // Left/right marker groups for the heading: root markers first, else all.
-  const isLeft = (l) => /^(Left|L(?=[A-Z])|l(?=hip))/.test(l);
-  const isRight = (l) => /^(Right|R(?=[A-Z])|r(?=hip))/.test(l);
+  // (CMU `LFWT`, Plug-in Gait `LASI`, `LeftUpLeg`, the canonical `left_hip`, `UpperLeg_L`).
+  const isLeft = (l) => /^(Left|left_|L(?=[A-Z])|l(?=hip))|_L$/.test(l);
+  const isRight = (l) => /^(Right|right_|R(?=[A-Z])|r(?=hip))|_R$/.test(l);
   const pick = (pred, pool) => pool.filter((l) => at.has(l) && pred(l)).map((l) => at.get(l));
   let left = pick(isLeft, model.root_markers || []);
   let right = pick(isRight, model.root_markers || []);
