@@ -127,6 +127,32 @@ pub struct BenchSearchArgs {
     /// Also write the report as JSON to this file.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Cross-source class retrieval: the query takes (files or folders), e.g. a Bandai set.
+    /// Labels: a take `X.bvh` with `X.json` beside it (`{"content": i, "style": j}`) and
+    /// `content_label.txt` / `style_label.txt` in its folder (the Bandai Namco layout) has its
+    /// content label (`dataset-N_` prefix dropped: walk, run, walk-turn-left...) and its style;
+    /// a CMU trial has its class from --manifest (walk, run, other); a hit is relevant when its
+    /// label equals the query's. The database is the --input takes minus the query styles'
+    /// takes and the queries; the model is trained on the database takes only (--model is not
+    /// used for it).
+    #[arg(long, num_args = 1..)]
+    pub queries_from: Vec<PathBuf>,
+    /// Styles of the cross-source queries, comma-separated (e.g. `angry`). Takes of these
+    /// styles are held out of the database and of the model's training set.
+    #[arg(long, value_delimiter = ',')]
+    pub query_style: Vec<String>,
+    /// Labels the cross-source queries may have, comma-separated, or `all` (every content).
+    #[arg(long, default_value = "walk,run")]
+    pub query_contents: String,
+    /// Frame rates the cross-source retrieval runs at, comma-separated, one report each:
+    /// `lowest` (every take resampled to the lowest rate among the takes, e.g. CMU 120 fps to
+    /// Bandai's 30), `native` (every take at its own rate) or a number of fps.
+    #[arg(long, default_value = "lowest,native")]
+    pub cross_rates: String,
+    /// Only the cross-source retrieval: no model on the whole input, no planted queries,
+    /// signature variants, class retrieval or scale test.
+    #[arg(long)]
+    pub cross_only: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -312,22 +338,18 @@ pub fn search(args: SearchArgs) -> Result<()> {
 }
 
 pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
+    use bench::{BandaiLabel, LabelledTake, Source};
+    use std::collections::HashMap;
+    use std::path::Path;
     let files = formats::collect_inputs(&args.input)?;
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
     }
+    if args.queries_from.is_empty() && (args.cross_only || !args.query_style.is_empty()) {
+        bail!("--cross-only and --query-style need --queries-from");
+    }
     let opts = args.import.options(None)?;
-    let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
-        .into_iter()
-        .map(|i| i.take)
-        .collect();
-    let model_bytes = match &args.model {
-        Some(p) => std::fs::read(p).with_context(|| format!("reading model {}", p.display()))?,
-        None => {
-            eprintln!("training a model on the {} input takes", takes.len());
-            bench::train_model(&takes)?
-        }
-    };
+    let imported = mocapdb::import::load_all(&files, &opts)?;
     let classes = match &args.manifest {
         Some(p) => Some(bench::manifest_classes(
             &std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?,
@@ -341,30 +363,302 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             true,
         ),
     };
-    let cfg = BenchConfig {
-        queries: args.queries,
-        dtw_queries: args.dtw_queries,
-        scale_frames: args.scale_frames,
-        scale_dtw_queries: args.scale_dtw_queries,
-        variants: !args.no_variants,
-        seed: args.seed,
-        workdir,
-        ..Default::default()
+
+    // Labels for the cross-source retrieval: Bandai JSON beside the file, else the manifest.
+    let mut label_files: HashMap<PathBuf, (Vec<String>, Vec<String>)> = HashMap::new();
+    let mut bandai_of = |path: &Path| -> Result<Option<BandaiLabel>> {
+        let json = path.with_extension("json");
+        let dir = path.parent().unwrap_or(Path::new(".")).to_path_buf();
+        let (cf, sf) = (dir.join("content_label.txt"), dir.join("style_label.txt"));
+        if !json.is_file() || !cf.is_file() || !sf.is_file() {
+            return Ok(None);
+        }
+        if !label_files.contains_key(&dir) {
+            let read = |p: &Path| {
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))
+            };
+            let names = (
+                bench::bandai_label_names(&read(&cf)?),
+                bench::bandai_label_names(&read(&sf)?),
+            );
+            label_files.insert(dir.clone(), names);
+        }
+        let (contents, styles) = &label_files[&dir];
+        let text = std::fs::read_to_string(&json)
+            .with_context(|| format!("reading {}", json.display()))?;
+        let label = bench::bandai_label(&text, contents, styles)
+            .with_context(|| format!("{}", json.display()))?;
+        let stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("");
+        if let Some(named) = bench::bandai_name_label(stem) {
+            if named != label {
+                bail!(
+                    "{}: the JSON says {}/{}, the file name {}/{}",
+                    json.display(),
+                    label.content,
+                    label.style,
+                    named.content,
+                    named.style
+                );
+            }
+        }
+        Ok(Some(label))
     };
-    let report = bench::run(&model_bytes, &takes, classes.as_ref(), &cfg, &|s| {
-        eprintln!("bench-search: {s}")
-    });
-    if remove {
-        let _ = std::fs::remove_dir_all(&cfg.workdir);
+    let mut labelled = |path: &Path, imp: mocapdb::import::Imported| -> Result<LabelledTake> {
+        let take = imp.take;
+        if let Some(b) = bandai_of(path)? {
+            return Ok(LabelledTake {
+                take,
+                source: Source::Bandai,
+                label: Some(b.content),
+                style: Some(b.style),
+            });
+        }
+        let class = classes.as_ref().and_then(|c| c.get(&take.name)).cloned();
+        let cmu = class.is_some()
+            || imp
+                .info
+                .profile
+                .as_deref()
+                .is_some_and(|p| p.starts_with("cmu"));
+        Ok(LabelledTake {
+            take,
+            source: if cmu { Source::Cmu } else { Source::Other },
+            label: class,
+            style: None,
+        })
+    };
+    let cross = if args.queries_from.is_empty() {
+        None
+    } else {
+        let qfiles = formats::collect_inputs(&args.queries_from)?;
+        if qfiles.is_empty() {
+            bail!("no .c3d, .bvh or .amc files under {:?}", args.queries_from);
+        }
+        let queries = mocapdb::import::load_all(&qfiles, &opts)?
+            .into_iter()
+            .zip(&qfiles)
+            .map(|(imp, p)| labelled(p, imp))
+            .collect::<Result<Vec<_>>>()?;
+        let rates = args
+            .cross_rates
+            .split(',')
+            .map(|r| {
+                bench::Rate::parse(r).with_context(|| {
+                    format!("--cross-rates: {r:?} is not lowest, native or a number of fps")
+                })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        let contents = match args.query_contents.trim() {
+            "all" | "" => Vec::new(),
+            c => c.split(',').map(|s| s.trim().to_string()).collect(),
+        };
+        let ccfg = bench::CrossConfig {
+            query_styles: args
+                .query_style
+                .iter()
+                .map(|s| s.trim().to_string())
+                .collect(),
+            query_contents: contents,
+            rates,
+            workdir: workdir.clone(),
+            ..Default::default()
+        };
+        Some((queries, ccfg))
+    };
+    let mut inputs = Vec::with_capacity(imported.len());
+    let mut takes = Vec::with_capacity(imported.len());
+    for (imp, p) in imported.into_iter().zip(&files) {
+        if cross.is_some() {
+            let l = labelled(p, imp)?;
+            if !args.cross_only {
+                takes.push(l.take.clone());
+            }
+            inputs.push(l);
+        } else {
+            takes.push(imp.take);
+        }
     }
-    let report = report?;
+
+    let progress = |s: &str| eprintln!("bench-search: {s}");
+    let result = (|| -> Result<(Option<BenchReport>, Vec<bench::CrossReport>)> {
+        let report = if args.cross_only {
+            None
+        } else {
+            let model_bytes = match &args.model {
+                Some(p) => {
+                    std::fs::read(p).with_context(|| format!("reading model {}", p.display()))?
+                }
+                None => {
+                    eprintln!("training a model on the {} input takes", takes.len());
+                    bench::train_model(&takes)?
+                }
+            };
+            let cfg = BenchConfig {
+                queries: args.queries,
+                dtw_queries: args.dtw_queries,
+                scale_frames: args.scale_frames,
+                scale_dtw_queries: args.scale_dtw_queries,
+                variants: !args.no_variants,
+                seed: args.seed,
+                workdir: workdir.clone(),
+                ..Default::default()
+            };
+            Some(bench::run(
+                &model_bytes,
+                &takes,
+                classes.as_ref(),
+                &cfg,
+                &progress,
+            )?)
+        };
+        let cross = match &cross {
+            Some((queries, ccfg)) => bench::cross_source(&inputs, queries, ccfg, &progress)?,
+            None => Vec::new(),
+        };
+        Ok((report, cross))
+    })();
+    if remove {
+        let _ = std::fs::remove_dir_all(&workdir);
+    }
+    let (report, cross) = result?;
+    let report = report.map(|mut r| {
+        r.cross_source = cross.clone();
+        r
+    });
+    let json = match &report {
+        Some(r) => serde_json::to_string_pretty(r)?,
+        None => serde_json::to_string_pretty(&serde_json::json!({ "cross_source": cross }))?,
+    };
     if let Some(out) = &args.out {
-        std::fs::write(out, serde_json::to_string_pretty(&report)?)?;
+        std::fs::write(out, &json)?;
     }
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print_report(&report);
+        println!("{json}");
+        return Ok(());
+    }
+    if let Some(r) = &report {
+        print_report(r);
+    }
+    for c in &cross {
+        println!(
+            "cross-source class retrieval, {}; query styles {:?}, labels {}:",
+            c.rate,
+            c.query_styles,
+            if c.query_contents.is_empty() {
+                "all".to_string()
+            } else {
+                c.query_contents.join(",")
+            }
+        );
+        let sources: Vec<String> = c
+            .database_by_source
+            .iter()
+            .map(|s| {
+                format!(
+                    "{} {} takes/{} frames (read at {:?} fps)",
+                    s.source, s.takes, s.frames, s.fps
+                )
+            })
+            .collect();
+        println!(
+            "  database {} takes, {} frames: {}; {} unlabelled; {} input takes held out; {} takes resampled",
+            c.database_takes,
+            c.database_frames,
+            sources.join(", "),
+            c.unlabelled_takes,
+            c.held_out_takes,
+            c.resampled_takes
+        );
+        println!(
+            "  model on the database takes: {} leaves, principal {}; trained in {:.1} s, indexed in {:.1} s; {} queries, {} frames",
+            c.leaves,
+            c.principal_markers.join(" "),
+            c.train_seconds,
+            c.build_seconds,
+            c.queries,
+            c.query_frames
+        );
+        if let Some(o) = c.source_offset_mm {
+            let per: Vec<String> = c
+                .source_offset_by_marker_mm
+                .iter()
+                .map(|(m, d)| format!("{m} {d:.0}"))
+                .collect();
+            println!(
+                "  CMU and Bandai mean poses {o:.0} mm apart (RMS over principal markers; {}); leaves used: CMU {}, Bandai {}, both {}; query frames in leaves CMU frames use {:.1}%, Bandai {:.1}%",
+                per.join(", "),
+                c.leaves_used_cmu,
+                c.leaves_used_bandai,
+                c.leaves_shared,
+                100.0 * c.query_frames_in_cmu_leaves,
+                100.0 * c.query_frames_in_bandai_leaves
+            );
+        }
+        for m in [&c.ours, &c.dtw] {
+            println!(
+                "  {:<58} precision@5 {:.3}  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
+                m.method,
+                m.precision_at_5,
+                m.cmu_hits,
+                m.bandai_hits,
+                m.relevant_cmu_hits,
+                m.relevant_bandai_hits,
+                m.latency.median_ms,
+                m.latency.p99_ms,
+                m.total_latency.median_ms,
+                m.total_latency.p99_ms,
+                if m.short_answers > 0 {
+                    format!("; {} queries with fewer than 5 hits", m.short_answers)
+                } else {
+                    String::new()
+                }
+            );
+        }
+        for l in &c.per_label {
+            println!(
+                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {} + Bandai {})  CMU hits {:.2} (DTW {:.2}) of 5",
+                l.label,
+                l.queries,
+                l.precision_at_5,
+                l.dtw_precision_at_5,
+                l.chance,
+                l.database_cmu,
+                l.database_bandai,
+                l.cmu_hits,
+                l.dtw_cmu_hits
+            );
+        }
+        let show = |hits: &[bench::CrossHit]| {
+            hits.iter()
+                .map(|h| {
+                    format!(
+                        "{}{} {}",
+                        if h.relevant { "+" } else { "-" },
+                        h.name,
+                        h.label.as_deref().unwrap_or("?")
+                    )
+                })
+                .collect::<Vec<_>>()
+                .join(", ")
+        };
+        for q in &c.per_query {
+            let rank = |r: Option<usize>| r.map_or("-".to_string(), |r| r.to_string());
+            println!(
+                "    {} ({}, {} frames): first CMU take at rank {} of our first {} hits, {} of DTW's (first CMU {}: {}); DTW cost best {:.0}, best CMU {}",
+                q.name,
+                q.label,
+                q.frames,
+                rank(q.ours_first_cmu),
+                bench::CROSS_DEPTH,
+                rank(q.dtw_first_cmu),
+                q.label,
+                rank(q.dtw_first_relevant_cmu),
+                q.dtw_best_cost,
+                q.dtw_best_cmu_cost.map_or("-".to_string(), |c| format!("{c:.0}"))
+            );
+            println!("      ours: {}", show(&q.ours));
+            println!("      DTW:  {}", show(&q.dtw));
+        }
     }
     Ok(())
 }

@@ -848,3 +848,865 @@ pub fn run(
     }
     Ok(report)
 }
+
+// Cross-source class retrieval.
+
+/// Where a take of the cross-source benchmark comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Source {
+    Cmu,
+    Bandai,
+    Other,
+}
+
+/// A take with what the cross-source benchmark knows of it.
+#[derive(Debug, Clone)]
+pub struct LabelledTake {
+    pub take: Take,
+    pub source: Source,
+    /// The class a hit must share to be relevant: a Bandai take's content label (`walk`,
+    /// `walk-turn-left`...), a CMU trial's class from the manifest (`walk`, `run`, `other`).
+    /// `None`: never relevant (still in the database, as a distractor).
+    pub label: Option<String>,
+    /// A Bandai take's style label (`normal`, `angry`...).
+    pub style: Option<String>,
+}
+
+/// A Bandai take's labels.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BandaiLabel {
+    pub content: String,
+    pub style: String,
+}
+
+/// The lines of a Bandai `content_label.txt` or `style_label.txt`, in order, without the
+/// `dataset-N_` prefix (`dataset-1_walk` is `walk`).
+pub fn bandai_label_names(text: &str) -> Vec<String> {
+    text.lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .map(|l| strip_dataset_prefix(l).to_string())
+        .collect()
+}
+
+fn strip_dataset_prefix(s: &str) -> &str {
+    if let Some(rest) = s.strip_prefix("dataset-") {
+        if let Some((n, tail)) = rest.split_once('_') {
+            if !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()) {
+                return tail;
+            }
+        }
+    }
+    s
+}
+
+/// A Bandai take's labels from its JSON (`{"content": i, "style": j}`, 0-based indices into the
+/// label files' lines, as [`bandai_label_names`] reads them).
+pub fn bandai_label(
+    json: &str,
+    contents: &[String],
+    styles: &[String],
+) -> anyhow::Result<BandaiLabel> {
+    #[derive(serde::Deserialize)]
+    struct Raw {
+        content: usize,
+        style: usize,
+    }
+    let raw: Raw = serde_json::from_str(json)
+        .map_err(|e| anyhow::anyhow!("expected {{\"content\": i, \"style\": j}}: {e}"))?;
+    let pick = |list: &[String], i: usize, what: &str| {
+        list.get(i).cloned().ok_or_else(|| {
+            anyhow::anyhow!(
+                "{what} {i} is not in the label file ({} labels)",
+                list.len()
+            )
+        })
+    };
+    Ok(BandaiLabel {
+        content: pick(contents, raw.content, "content")?,
+        style: pick(styles, raw.style, "style")?,
+    })
+}
+
+/// The labels a Bandai file name says: `dataset-N_<content>_<style>_<id>` (contents and styles
+/// hold `-`, never `_`).
+pub fn bandai_name_label(stem: &str) -> Option<BandaiLabel> {
+    let rest = strip_dataset_prefix(stem);
+    if rest.len() == stem.len() {
+        return None;
+    }
+    let mut parts = rest.rsplitn(3, '_');
+    let id = parts.next()?;
+    let style = parts.next()?;
+    let content = parts.next()?;
+    if id.is_empty() || !id.bytes().all(|b| b.is_ascii_digit()) || style.is_empty() {
+        return None;
+    }
+    if content.is_empty() {
+        return None;
+    }
+    Some(BandaiLabel {
+        content: content.to_string(),
+        style: style.to_string(),
+    })
+}
+
+/// The frame rate takes are compared at.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub enum Rate {
+    /// Every take at its own rate.
+    Native,
+    /// Every take resampled to the lowest rate among the database and query takes.
+    Lowest,
+    /// Every take resampled to this rate (fps).
+    Fps(f64),
+}
+
+impl Rate {
+    /// `native`, `lowest` or a number of frames per second.
+    pub fn parse(s: &str) -> Option<Rate> {
+        match s.trim() {
+            "native" => Some(Rate::Native),
+            "lowest" | "common" => Some(Rate::Lowest),
+            v => v
+                .parse::<f64>()
+                .ok()
+                .filter(|f| f.is_finite() && *f > 0.0)
+                .map(Rate::Fps),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct CrossConfig {
+    /// Styles of the query takes; takes of these styles are held out of the database and the
+    /// model's training set. Empty: any style (only the queries themselves are held out).
+    pub query_styles: Vec<String>,
+    /// Labels the queries may have; empty: every label.
+    pub query_contents: Vec<String>,
+    /// One report per rate.
+    pub rates: Vec<Rate>,
+    pub config: IndexConfig,
+    /// Folder for the benchmark's stores.
+    pub workdir: PathBuf,
+}
+
+impl Default for CrossConfig {
+    fn default() -> Self {
+        CrossConfig {
+            query_styles: Vec::new(),
+            query_contents: vec!["walk".into(), "run".into()],
+            rates: vec![Rate::Lowest, Rate::Native],
+            config: IndexConfig::default(),
+            workdir: std::env::temp_dir(),
+        }
+    }
+}
+
+/// Hits ranked at most this deep: precision@5.
+const CROSS_K: usize = 5;
+/// How deep the index is asked for the rank of the first CMU take.
+pub const CROSS_DEPTH: usize = 50;
+
+/// The principal features grouped by marker: `(label, columns of the principal trajectory)`.
+fn principal_features_by_marker(model: &model::Model) -> Vec<(String, Vec<usize>)> {
+    let mut out: Vec<(String, Vec<usize>)> = Vec::new();
+    for (col, &f) in model.tree.principal_features.iter().enumerate() {
+        let name = &model.labels[f / 3];
+        match out.last_mut() {
+            Some((n, cols)) if n == name => cols.push(col),
+            _ => out.push((name.clone(), vec![col])),
+        }
+    }
+    out
+}
+
+/// One of the five hits.
+#[derive(Debug, Clone, Serialize)]
+pub struct CrossHit {
+    pub name: String,
+    pub source: Source,
+    pub label: Option<String>,
+    pub relevant: bool,
+    /// Frames of the take matched.
+    pub frames: Range<usize>,
+    /// Ours: the unit edit distance of signatures; DTW: the alignment cost per query frame.
+    pub distance: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct CrossQuery {
+    pub name: String,
+    pub label: String,
+    pub frames: usize,
+    pub ours: Vec<CrossHit>,
+    pub dtw: Vec<CrossHit>,
+    /// Rank of the first CMU take among the index's first [`CROSS_DEPTH`] hits.
+    pub ours_first_cmu: Option<usize>,
+    /// Rank of the first CMU take, and of the first CMU take of the query's label, in DTW's
+    /// ranking of every database take.
+    pub dtw_first_cmu: Option<usize>,
+    pub dtw_first_relevant_cmu: Option<usize>,
+    /// DTW's cost (per query frame) of its best match and of its best CMU match.
+    pub dtw_best_cost: f64,
+    pub dtw_best_cmu_cost: Option<f64>,
+}
+
+/// One method's answers over the queries.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CrossMethod {
+    pub method: String,
+    /// Mean over queries of the relevant hits among the first five, over five.
+    pub precision_at_5: f64,
+    /// Mean hits per query (of five) that are CMU / Bandai / other takes.
+    pub cmu_hits: f64,
+    pub bandai_hits: f64,
+    pub other_hits: f64,
+    /// Mean relevant hits per query that are CMU / Bandai takes.
+    pub relevant_cmu_hits: f64,
+    pub relevant_bandai_hits: f64,
+    /// Queries answered with fewer than five takes.
+    pub short_answers: usize,
+    /// Search time (ours: signature in, hits out; DTW: the scan).
+    pub latency: Latency,
+    /// Including the query's preparation (ours: classifying its frames; DTW: its trajectory).
+    pub total_latency: Latency,
+}
+
+/// Figures for the queries of one label.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CrossLabel {
+    pub label: String,
+    pub queries: usize,
+    /// Database takes with this label, CMU and Bandai.
+    pub database_cmu: usize,
+    pub database_bandai: usize,
+    /// Expected precision@5 of five database takes drawn at random.
+    pub chance: f64,
+    pub precision_at_5: f64,
+    pub dtw_precision_at_5: f64,
+    /// Mean CMU hits of five, ours and DTW.
+    pub cmu_hits: f64,
+    pub dtw_cmu_hits: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SourceCount {
+    pub source: String,
+    pub takes: usize,
+    pub frames: usize,
+    /// The rates of the takes as read (fps).
+    pub fps: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CrossReport {
+    /// Which frame rate the takes were compared at, in words.
+    pub rate: String,
+    /// The common rate every take was resampled to; `None`: each at its own rate.
+    pub fps: Option<f64>,
+    /// Takes resampled (database and queries).
+    pub resampled_takes: usize,
+    pub query_styles: Vec<String>,
+    /// Empty: every label.
+    pub query_contents: Vec<String>,
+    /// Input takes left out of the database because they are of a query style or are queries.
+    pub held_out_takes: usize,
+    pub database_takes: usize,
+    /// Frames after resampling.
+    pub database_frames: usize,
+    pub database_by_source: Vec<SourceCount>,
+    /// Database takes without a label (never relevant).
+    pub unlabelled_takes: usize,
+    pub queries: usize,
+    pub query_frames: usize,
+    /// The model: trained on the database takes only.
+    pub leaves: usize,
+    pub principal_markers: Vec<String>,
+    pub train_seconds: f64,
+    pub build_seconds: f64,
+    /// How far apart the sources sit in the model's pose space: the RMS over principal markers
+    /// of the distance between the CMU and the Bandai database frames' mean normalised
+    /// positions (mm), and that distance per marker.
+    pub source_offset_mm: Option<f64>,
+    pub source_offset_by_marker_mm: Vec<(String, f64)>,
+    /// Leaves the database frames of each source fall in, and those both sources use.
+    pub leaves_used_cmu: usize,
+    pub leaves_used_bandai: usize,
+    pub leaves_shared: usize,
+    /// Fraction of the query frames whose leaf some CMU / Bandai database frame falls in.
+    pub query_frames_in_cmu_leaves: f64,
+    pub query_frames_in_bandai_leaves: f64,
+    pub ours: CrossMethod,
+    pub dtw: CrossMethod,
+    pub per_label: Vec<CrossLabel>,
+    pub per_query: Vec<CrossQuery>,
+}
+
+/// `take` resampled to `fps` (linear interpolation) when its rate differs by more than 0.1%;
+/// the name is kept.
+pub fn resample_to(take: &Take, fps: f64) -> (Take, bool) {
+    if take.fps <= 0.0 || ((take.fps - fps) / fps).abs() <= 1e-3 {
+        return (take.clone(), false);
+    }
+    let mut t = augment::time_scale(take, take.fps / fps);
+    t.name = take.name.clone();
+    t.fps = fps;
+    (t, true)
+}
+
+/// The queries and the database of [`cross_source`]: queries of the configured styles and
+/// labels (one per name, in name order), and the input takes that are neither of a query style
+/// nor a query. Indices into `queries` and `inputs`.
+pub fn cross_split(
+    inputs: &[LabelledTake],
+    queries: &[LabelledTake],
+    cfg: &CrossConfig,
+) -> (Vec<usize>, Vec<usize>) {
+    let styled = |t: &LabelledTake| {
+        cfg.query_styles.is_empty()
+            || t.style
+                .as_ref()
+                .is_some_and(|s| cfg.query_styles.iter().any(|q| q == s))
+    };
+    let mut qi: Vec<usize> = (0..queries.len())
+        .filter(|&i| {
+            let q = &queries[i];
+            styled(q)
+                && q.label.as_ref().is_some_and(|l| {
+                    cfg.query_contents.is_empty() || cfg.query_contents.iter().any(|c| c == l)
+                })
+        })
+        .collect();
+    qi.sort_by(|&a, &b| {
+        queries[a]
+            .take
+            .name
+            .cmp(&queries[b].take.name)
+            .then(a.cmp(&b))
+    });
+    qi.dedup_by(|a, b| queries[*a].take.name == queries[*b].take.name);
+    let names: std::collections::HashSet<&str> =
+        qi.iter().map(|&i| queries[i].take.name.as_str()).collect();
+    let di: Vec<usize> = (0..inputs.len())
+        .filter(|&i| {
+            let t = &inputs[i];
+            let of_style = !cfg.query_styles.is_empty() && styled(t);
+            !of_style && !names.contains(t.take.name.as_str())
+        })
+        .collect();
+    (qi, di)
+}
+
+/// Cross-source class retrieval: the queries [`cross_split`] picks, against an index of the
+/// database takes under a model trained on those takes only, beside subsequence DTW over the
+/// same takes. One report per rate of `cfg.rates`.
+pub fn cross_source(
+    inputs: &[LabelledTake],
+    queries: &[LabelledTake],
+    cfg: &CrossConfig,
+    progress: &dyn Fn(&str),
+) -> anyhow::Result<Vec<CrossReport>> {
+    let (qi, di) = cross_split(inputs, queries, cfg);
+    if qi.is_empty() {
+        anyhow::bail!(
+            "cross-source: no query take of style {:?} with a label in {:?}",
+            cfg.query_styles,
+            cfg.query_contents
+        );
+    }
+    if di.is_empty() {
+        anyhow::bail!("cross-source: every input take is held out");
+    }
+    std::fs::create_dir_all(&cfg.workdir)?;
+    let lowest = qi
+        .iter()
+        .map(|&i| queries[i].take.fps)
+        .chain(di.iter().map(|&i| inputs[i].take.fps))
+        .filter(|f| *f > 0.0)
+        .fold(f64::INFINITY, f64::min);
+    let mut out = Vec::new();
+    for (ri, rate) in cfg.rates.iter().enumerate() {
+        let fps = match *rate {
+            Rate::Native => None,
+            Rate::Lowest => Some(lowest),
+            Rate::Fps(f) => Some(f),
+        };
+        progress(&match fps {
+            None => "cross-source retrieval at the takes' own rates".to_string(),
+            Some(f) => format!("cross-source retrieval, every take at {f} fps"),
+        });
+        let mut report = cross_one(inputs, queries, &qi, &di, fps, ri, cfg)?;
+        report.held_out_takes = inputs.len() - di.len();
+        out.push(report);
+    }
+    Ok(out)
+}
+
+fn cross_one(
+    inputs: &[LabelledTake],
+    queries: &[LabelledTake],
+    qi: &[usize],
+    di: &[usize],
+    fps: Option<f64>,
+    slot: usize,
+    cfg: &CrossConfig,
+) -> anyhow::Result<CrossReport> {
+    let prep = |t: &Take| match fps {
+        Some(f) => resample_to(t, f),
+        None => (t.clone(), false),
+    };
+    let db: Vec<(Take, bool)> = di.par_iter().map(|&i| prep(&inputs[i].take)).collect();
+    let qs: Vec<(Take, bool)> = qi.par_iter().map(|&i| prep(&queries[i].take)).collect();
+    let resampled_takes = db.iter().chain(&qs).filter(|x| x.1).count();
+    let db_takes: Vec<Take> = db.into_iter().map(|x| x.0).collect();
+    let q_takes: Vec<Take> = qs.into_iter().map(|x| x.0).collect();
+    let meta = |j: usize| &inputs[di[j]];
+
+    let t0 = Instant::now();
+    let model_bytes = train_model(&db_takes)?;
+    let train_seconds = t0.elapsed().as_secs_f64();
+    let dir = cfg.workdir.join(format!("cross{slot}"));
+    let (index, ids, build_seconds) = build(&dir, &model_bytes, &cfg.config, &db_takes)?;
+    let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
+    let d = index.model.tree.principal_features.len();
+    let texts = trajectories(&index, &db_takes)?;
+    let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
+    // Where the sources sit in pose space: per-source mean principal trajectories, and the
+    // leaves each source's frames fall in.
+    let mut means = [(vec![0f64; d], 0usize), (vec![0f64; d], 0usize)];
+    for (j, t) in texts.iter().enumerate() {
+        let k = match meta(j).source {
+            Source::Cmu => 0,
+            Source::Bandai => 1,
+            Source::Other => continue,
+        };
+        for row in t.chunks(d) {
+            for (a, &b) in means[k].0.iter_mut().zip(row) {
+                *a += f64::from(b);
+            }
+            means[k].1 += 1;
+        }
+    }
+    let source_offset = if means[0].1 > 0 && means[1].1 > 0 {
+        let (c, b) = (&means[0], &means[1]);
+        let per: Vec<(String, f64)> = principal_features_by_marker(&index.model)
+            .into_iter()
+            .map(|(name, cols)| {
+                let s: f64 = cols
+                    .iter()
+                    .map(|&k| (c.0[k] / c.1 as f64 - b.0[k] / b.1 as f64).powi(2))
+                    .sum();
+                (name, s.sqrt())
+            })
+            .collect();
+        let rms = (per.iter().map(|p| p.1 * p.1).sum::<f64>() / per.len().max(1) as f64).sqrt();
+        Some((rms, per))
+    } else {
+        None
+    };
+    let db_leaves: Vec<Vec<Option<u32>>> = db_takes
+        .par_iter()
+        .map(|t| index.leaves_of_take(t, None))
+        .collect::<Result<_, _>>()?;
+    let mut leaf_sources: HashMap<u32, [bool; 2]> = HashMap::new();
+    for (j, ls) in db_leaves.iter().enumerate() {
+        let k = match meta(j).source {
+            Source::Cmu => 0,
+            Source::Bandai => 1,
+            Source::Other => continue,
+        };
+        for l in ls.iter().flatten() {
+            leaf_sources.entry(*l).or_default()[k] = true;
+        }
+    }
+    let mut query_in = [0usize; 2];
+    let mut query_classified = 0usize;
+
+    let hit = |j: usize, label: &str, frames: Range<usize>, distance: f64| {
+        let m = meta(j);
+        CrossHit {
+            name: m.take.name.clone(),
+            source: m.source,
+            label: m.label.clone(),
+            relevant: m.label.as_deref() == Some(label),
+            frames,
+            distance,
+        }
+    };
+    let params = SearchParams {
+        k: CROSS_K,
+        ..Default::default()
+    };
+    let mut per_query = Vec::new();
+    let (mut lat, mut total, mut dlat, mut dtotal) = (vec![], vec![], vec![], vec![]);
+    for (q, &i) in q_takes.iter().zip(qi) {
+        let label = queries[i].label.as_deref().expect("queries are labelled");
+        let t0 = Instant::now();
+        let leaves = index.leaves_of_take(q, None)?;
+        let t1 = Instant::now();
+        let res = index.search(&leaves, &params)?;
+        lat.push(ms(t1));
+        total.push(ms(t0));
+        for l in leaves.iter().flatten() {
+            query_classified += 1;
+            let s = leaf_sources.get(l).copied().unwrap_or_default();
+            query_in[0] += usize::from(s[0]);
+            query_in[1] += usize::from(s[1]);
+        }
+        let deep = index.search(
+            &leaves,
+            &SearchParams {
+                k: CROSS_DEPTH,
+                ..params.clone()
+            },
+        )?;
+        let ours_first_cmu = deep
+            .hits
+            .iter()
+            .position(|h| meta(of_id[&h.take]).source == Source::Cmu)
+            .map(|r| r + 1);
+        let ours: Vec<CrossHit> = res
+            .hits
+            .iter()
+            .take(CROSS_K)
+            .map(|h| {
+                let frames = h.frames.start as usize..h.frames.end as usize;
+                hit(of_id[&h.take], label, frames, f64::from(h.distance))
+            })
+            .collect();
+        let t0 = Instant::now();
+        let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
+        let t1 = Instant::now();
+        let ranked = dtw::search(&qt, &refs, d);
+        dlat.push(ms(t1));
+        dtotal.push(ms(t0));
+        let theirs: Vec<CrossHit> = ranked
+            .iter()
+            .take(CROSS_K)
+            .map(|&(j, c, s, e)| hit(j, label, s..e, f64::from(c)))
+            .collect();
+        let first_cmu = |relevant: bool| {
+            ranked
+                .iter()
+                .position(|r| {
+                    let m = meta(r.0);
+                    m.source == Source::Cmu && (!relevant || m.label.as_deref() == Some(label))
+                })
+                .map(|r| r + 1)
+        };
+        per_query.push(CrossQuery {
+            name: q.name.clone(),
+            label: label.to_string(),
+            frames: q.frames(),
+            ours,
+            dtw: theirs,
+            ours_first_cmu,
+            dtw_first_cmu: first_cmu(false),
+            dtw_first_relevant_cmu: first_cmu(true),
+            dtw_best_cost: ranked.first().map_or(f64::NAN, |r| f64::from(r.1)),
+            dtw_best_cmu_cost: ranked
+                .iter()
+                .find(|r| meta(r.0).source == Source::Cmu)
+                .map(|r| f64::from(r.1)),
+        });
+    }
+
+    let method = |name: &str, pick: &dyn Fn(&CrossQuery) -> &[CrossHit], l, t| {
+        let mut m = CrossMethod {
+            method: name.to_string(),
+            latency: Latency::of(l),
+            total_latency: Latency::of(t),
+            ..Default::default()
+        };
+        for q in &per_query {
+            let hits = pick(q);
+            m.short_answers += usize::from(hits.len() < CROSS_K);
+            for h in hits {
+                let src = match h.source {
+                    Source::Cmu => &mut m.cmu_hits,
+                    Source::Bandai => &mut m.bandai_hits,
+                    Source::Other => &mut m.other_hits,
+                };
+                *src += 1.0;
+                if h.relevant {
+                    m.precision_at_5 += 1.0 / CROSS_K as f64;
+                    match h.source {
+                        Source::Cmu => m.relevant_cmu_hits += 1.0,
+                        Source::Bandai => m.relevant_bandai_hits += 1.0,
+                        Source::Other => {}
+                    }
+                }
+            }
+        }
+        let n = per_query.len().max(1) as f64;
+        for v in [
+            &mut m.precision_at_5,
+            &mut m.cmu_hits,
+            &mut m.bandai_hits,
+            &mut m.other_hits,
+            &mut m.relevant_cmu_hits,
+            &mut m.relevant_bandai_hits,
+        ] {
+            *v /= n;
+        }
+        m
+    };
+    let ours = method(
+        "index (default parameters, k = 5, one hit per take)",
+        &|q| &q.ours,
+        lat,
+        total,
+    );
+    let dtw_m = method(
+        "subsequence DTW (principal markers), best match per take",
+        &|q| &q.dtw,
+        dlat,
+        dtotal,
+    );
+
+    let mut labels: Vec<&str> = per_query.iter().map(|q| q.label.as_str()).collect();
+    labels.sort();
+    labels.dedup();
+    let per_label = labels
+        .iter()
+        .map(|&l| {
+            let qs: Vec<&CrossQuery> = per_query.iter().filter(|q| q.label == l).collect();
+            let n = qs.len() as f64;
+            let count = |src: Source| {
+                di.iter()
+                    .filter(|&&i| inputs[i].source == src && inputs[i].label.as_deref() == Some(l))
+                    .count()
+            };
+            let (dc, db) = (count(Source::Cmu), count(Source::Bandai));
+            let prec = |hits: &dyn Fn(&CrossQuery) -> &[CrossHit]| {
+                qs.iter()
+                    .map(|q| hits(q).iter().filter(|h| h.relevant).count())
+                    .sum::<usize>() as f64
+                    / (n * CROSS_K as f64)
+            };
+            let cmu = |hits: &dyn Fn(&CrossQuery) -> &[CrossHit]| {
+                qs.iter()
+                    .map(|q| hits(q).iter().filter(|h| h.source == Source::Cmu).count())
+                    .sum::<usize>() as f64
+                    / n
+            };
+            CrossLabel {
+                label: l.to_string(),
+                queries: qs.len(),
+                database_cmu: dc,
+                database_bandai: db,
+                chance: ((dc + db) as f64 / di.len() as f64).min(1.0),
+                precision_at_5: prec(&|q| &q.ours),
+                dtw_precision_at_5: prec(&|q| &q.dtw),
+                cmu_hits: cmu(&|q| &q.ours),
+                dtw_cmu_hits: cmu(&|q| &q.dtw),
+            }
+        })
+        .collect();
+
+    let mut by_source: Vec<SourceCount> = Vec::new();
+    for (src, name) in [
+        (Source::Cmu, "cmu"),
+        (Source::Bandai, "bandai"),
+        (Source::Other, "other"),
+    ] {
+        let js: Vec<usize> = (0..db_takes.len())
+            .filter(|&j| meta(j).source == src)
+            .collect();
+        if js.is_empty() {
+            continue;
+        }
+        let mut rates: Vec<f64> = js.iter().map(|&j| meta(j).take.fps).collect();
+        rates.sort_by(f64::total_cmp);
+        rates.dedup();
+        by_source.push(SourceCount {
+            source: name.into(),
+            takes: js.len(),
+            frames: js.iter().map(|&j| db_takes[j].frames()).sum(),
+            fps: rates,
+        });
+    }
+    let principal_markers = index
+        .model
+        .principal_markers
+        .iter()
+        .map(|&m| index.model.labels[m].clone())
+        .collect();
+    let report = CrossReport {
+        rate: match fps {
+            None => "each take at its own rate".into(),
+            Some(f) => format!("every take resampled to {f} fps (linear interpolation)"),
+        },
+        fps,
+        resampled_takes,
+        query_styles: cfg.query_styles.clone(),
+        query_contents: cfg.query_contents.clone(),
+        held_out_takes: 0,
+        database_takes: db_takes.len(),
+        database_frames: db_takes.iter().map(Take::frames).sum(),
+        database_by_source: by_source,
+        unlabelled_takes: (0..db_takes.len())
+            .filter(|&j| meta(j).label.is_none())
+            .count(),
+        queries: q_takes.len(),
+        query_frames: q_takes.iter().map(Take::frames).sum(),
+        leaves: index.model.tree.leaves.len(),
+        principal_markers,
+        train_seconds,
+        build_seconds,
+        source_offset_mm: source_offset.as_ref().map(|o| o.0),
+        source_offset_by_marker_mm: source_offset.map(|o| o.1).unwrap_or_default(),
+        leaves_used_cmu: leaf_sources.values().filter(|s| s[0]).count(),
+        leaves_used_bandai: leaf_sources.values().filter(|s| s[1]).count(),
+        leaves_shared: leaf_sources.values().filter(|s| s[0] && s[1]).count(),
+        query_frames_in_cmu_leaves: query_in[0] as f64 / query_classified.max(1) as f64,
+        query_frames_in_bandai_leaves: query_in[1] as f64 / query_classified.max(1) as f64,
+        ours,
+        dtw: dtw_m,
+        per_label,
+        per_query,
+    };
+    drop(index);
+    let _ = std::fs::remove_dir_all(&dir);
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn bandai_label_files_lose_their_dataset_prefix() {
+        let names = bandai_label_names("dataset-1_walk\ndataset-1_walk-back\r\n\ndataset-2_run");
+        assert_eq!(names, ["walk", "walk-back", "run"]);
+        // Lines without the prefix are kept as they are.
+        assert_eq!(
+            bandai_label_names("walk\ndataset-x_run"),
+            ["walk", "dataset-x_run"]
+        );
+    }
+
+    #[test]
+    fn bandai_json_indexes_the_label_files() {
+        let contents = bandai_label_names("dataset-1_walk\ndataset-1_run\ndataset-1_bow");
+        let styles = bandai_label_names("dataset-1_normal\ndataset-1_happy\ndataset-1_angry");
+        let l = bandai_label(r#"{"content": 1, "style": 2}"#, &contents, &styles).unwrap();
+        assert_eq!(
+            l,
+            BandaiLabel {
+                content: "run".into(),
+                style: "angry".into()
+            }
+        );
+        assert!(bandai_label(r#"{"content": 3, "style": 0}"#, &contents, &styles).is_err());
+        assert!(bandai_label(r#"{"content": 0}"#, &contents, &styles).is_err());
+        assert!(bandai_label("not json", &contents, &styles).is_err());
+    }
+
+    #[test]
+    fn bandai_file_names_say_content_and_style() {
+        let l = bandai_name_label("dataset-2_walk-turn-left_normal_012").unwrap();
+        assert_eq!(
+            (l.content.as_str(), l.style.as_str()),
+            ("walk-turn-left", "normal")
+        );
+        let l = bandai_name_label("dataset-1_walk_not-confident_001").unwrap();
+        assert_eq!(
+            (l.content.as_str(), l.style.as_str()),
+            ("walk", "not-confident")
+        );
+        assert_eq!(bandai_name_label("02_01"), None);
+        assert_eq!(bandai_name_label("dataset-1_walk_001"), None);
+        assert_eq!(bandai_name_label("dataset-1_walk_angry_x1"), None);
+    }
+
+    #[test]
+    fn rates_parse() {
+        assert_eq!(Rate::parse("native"), Some(Rate::Native));
+        assert_eq!(Rate::parse("lowest"), Some(Rate::Lowest));
+        assert_eq!(Rate::parse("30"), Some(Rate::Fps(30.0)));
+        assert_eq!(Rate::parse("0"), None);
+        assert_eq!(Rate::parse("fast"), None);
+    }
+
+    fn labelled(name: &str, source: Source, label: &str, style: Option<&str>) -> LabelledTake {
+        LabelledTake {
+            take: Take {
+                name: name.into(),
+                fps: 30.0,
+                labels: vec![],
+                positions_mm: vec![],
+                missing: vec![],
+            },
+            source,
+            label: Some(label.into()),
+            style: style.map(str::to_string),
+        }
+    }
+
+    #[test]
+    fn the_query_style_is_held_out() {
+        let inputs = vec![
+            labelled("02_01", Source::Cmu, "walk", None),
+            labelled(
+                "dataset-1_walk_angry_001",
+                Source::Bandai,
+                "walk",
+                Some("angry"),
+            ),
+            labelled(
+                "dataset-1_bow_angry_001",
+                Source::Bandai,
+                "bow",
+                Some("angry"),
+            ),
+            labelled(
+                "dataset-1_walk_happy_001",
+                Source::Bandai,
+                "walk",
+                Some("happy"),
+            ),
+        ];
+        let queries = vec![
+            inputs[3].clone(),
+            inputs[2].clone(),
+            inputs[1].clone(),
+            inputs[1].clone(),
+        ];
+        let cfg = CrossConfig {
+            query_styles: vec!["angry".into()],
+            ..Default::default()
+        };
+        let (q, d) = cross_split(&inputs, &queries, &cfg);
+        // Only the angry walk (once); bow is not a walk or run.
+        assert_eq!(q, [2]);
+        // Angry takes are out of the database even when they are not queries.
+        assert_eq!(d, [0, 3]);
+        let every = CrossConfig {
+            query_contents: vec![],
+            ..cfg
+        };
+        let (q, d) = cross_split(&inputs, &queries, &every);
+        assert_eq!(q, [1, 2]);
+        assert_eq!(d, [0, 3]);
+    }
+
+    #[test]
+    fn resampling_keeps_the_name_and_sets_the_rate() {
+        let take = Take {
+            name: "t".into(),
+            fps: 120.0,
+            labels: vec!["a".into()],
+            positions_mm: (0..121 * 3).map(|i| i as f32).collect(),
+            missing: vec![false; 121],
+        };
+        let (r, changed) = resample_to(&take, 30.0);
+        assert!(changed);
+        assert_eq!((r.name.as_str(), r.fps, r.frames()), ("t", 30.0, 31));
+        let (same, changed) = resample_to(&r, 30.01);
+        assert!(!changed);
+        assert_eq!(same, r);
+    }
+}
