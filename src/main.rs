@@ -175,7 +175,16 @@ fn train(args: TrainArgs) -> Result<()> {
     }
     let labels = match &args.markers {
         Some(list) => split_list(list),
-        None => model::default_marker_set(&takes),
+        None => {
+            let (labels, sparse) = model::default_markers(&takes);
+            for (l, frac) in sparse {
+                eprintln!(
+                    "marker {l} left out: missing in {:.0}% of the frames (name it in --markers to keep it)",
+                    100.0 * frac
+                );
+            }
+            labels
+        }
     };
     let set = match &opts.profile {
         mocapdb::profile::ProfileChoice::Markers(mp) => {

@@ -555,3 +555,51 @@ fn the_readme_profile_examples_parse() {
     // And the worked example file.
     file::load(&common::root().join("docs/profiles/eb015-clusters.toml")).unwrap();
 }
+
+#[test]
+fn every_c3d_sample_with_a_known_pelvis_trains_or_names_the_markers_it_lacks() {
+    let Some(dir) = common::shared("c3d-samples") else {
+        return;
+    };
+    let files = formats::collect_inputs(&[dir]).unwrap();
+    let (mut trained, mut refused) = (Vec::new(), Vec::new());
+    for f in &files {
+        let Ok(imp) = import::load(f, &ImportOptions::default()) else {
+            continue;
+        };
+        if imp.info.profile.is_none() {
+            continue;
+        }
+        let takes = [imp.take];
+        let (labels, sparse) = model::default_markers(&takes);
+        // Markers never seen are left out, the pelvis never is.
+        for (l, frac) in &sparse {
+            assert!(*frac > model::MAX_DEFAULT_MISSING, "{l}");
+        }
+        let set =
+            TrainingSet::build(&takes, &labels).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+        match model::train(&set, &TrainConfig::default(), &NoProgress) {
+            Ok(_) => trained.push(imp.info.profile.unwrap()),
+            Err(e) => {
+                let m = e.to_string();
+                assert!(
+                    m.contains("most often missing") && m.contains("frames)"),
+                    "{}: {m}",
+                    f.display()
+                );
+                refused.push(f.display().to_string());
+            }
+        }
+    }
+    // Plug-in Gait and the other ASIS spellings of the suite: all but a file whose pelvis is
+    // never seen (sample_07/16bitanalog.c3d).
+    assert!(
+        trained.iter().filter(|p| *p == "plug-in-gait").count() >= 20,
+        "{trained:?}"
+    );
+    assert!(
+        trained.iter().filter(|p| *p == "asis-pelvis").count() >= 5,
+        "{trained:?}"
+    );
+    assert!(refused.len() <= 2, "{refused:?}");
+}

@@ -50,7 +50,55 @@ pub enum ModelError {
 /// - a built-in marker set (CMU's 41, Plug-in Gait): its markers that every take has (extra
 ///   points such as `RBAC-1`, Vicon virtual points or Plug-in Gait's angles are left out);
 /// - anything else: every distinct label of the first take.
+///
+/// Markers missing in more than [`MAX_DEFAULT_MISSING`] of the takes' frames are left out (see
+/// [`sparse_markers`]), except the pelvis: every training frame needs every marker, so one such
+/// marker would cost (nearly) the whole training set (Plug-in Gait files list heel and wand
+/// markers that were never seen).
 pub fn default_marker_set(takes: &[Take]) -> Vec<String> {
+    default_markers(takes).0
+}
+
+/// [`default_marker_set`], and the markers it left out as too sparse, with the fraction of
+/// frames each is missing in.
+pub fn default_markers(takes: &[Take]) -> (Vec<String>, Vec<(String, f64)>) {
+    let mut set = candidate_marker_set(takes);
+    let pelvis: Vec<String> = BodyProfile::detect(&set)
+        .map(|p| p.pelvis.labels().iter().map(|s| s.to_string()).collect())
+        .unwrap_or_default();
+    let mut sparse = sparse_markers(takes, &set);
+    sparse.retain(|(l, _)| !pelvis.contains(l));
+    set.retain(|l| !sparse.iter().any(|(s, _)| s == l));
+    (set, sparse)
+}
+
+/// Fraction of frames a marker may be missing in and still be in [`default_marker_set`].
+pub const MAX_DEFAULT_MISSING: f64 = 0.95;
+
+/// The markers of `labels` missing in more than [`MAX_DEFAULT_MISSING`] of the frames of
+/// `takes` (a take lacking the label counts as missing it throughout), with that fraction.
+pub fn sparse_markers(takes: &[Take], labels: &[String]) -> Vec<(String, f64)> {
+    let total: usize = takes.iter().map(|t| t.frames()).sum();
+    if total == 0 {
+        return Vec::new();
+    }
+    labels
+        .iter()
+        .filter_map(|l| {
+            let missing: usize = takes
+                .iter()
+                .map(|t| match t.point_index(l) {
+                    Some(p) => (0..t.frames()).filter(|&f| t.is_missing(f, p)).count(),
+                    None => t.frames(),
+                })
+                .sum();
+            let frac = missing as f64 / total as f64;
+            (frac > MAX_DEFAULT_MISSING).then(|| (l.clone(), frac))
+        })
+        .collect()
+}
+
+fn candidate_marker_set(takes: &[Take]) -> Vec<String> {
     let Some(first) = takes.first() else {
         return Vec::new();
     };
@@ -94,6 +142,8 @@ pub struct TakeUsage {
 /// Normalised training poses, `frames × 3m`, with the take each frame came from.
 pub struct TrainingSet {
     pub labels: Vec<String>,
+    /// Per label, the frames left out because it was missing there.
+    pub missing_counts: Vec<usize>,
     pub profile: BodyProfile,
     pub root: RootDef,
     pub poses: Vec<f32>,
@@ -122,6 +172,7 @@ impl TrainingSet {
         let mut poses = Vec::new();
         let mut frame_take = Vec::new();
         let mut usage = Vec::new();
+        let mut missing_counts = vec![0usize; labels.len()];
         for (t, take) in takes.iter().enumerate() {
             let sel = take
                 .select(labels)
@@ -132,10 +183,15 @@ impl TrainingSet {
             let mut dropped = 0;
             for fr in 0..sel.frames() {
                 let pose = &sel.positions_mm[fr * f..(fr + 1) * f];
-                let gap = sel.missing[fr * labels.len()..(fr + 1) * labels.len()]
-                    .iter()
-                    .any(|&m| m)
-                    || pose.iter().any(|v| !v.is_finite());
+                let miss = &sel.missing[fr * labels.len()..(fr + 1) * labels.len()];
+                let mut gap = false;
+                for (k, &m) in miss.iter().enumerate() {
+                    let bad = m || pose[3 * k..3 * k + 3].iter().any(|v| !v.is_finite());
+                    if bad {
+                        missing_counts[k] += 1;
+                        gap = true;
+                    }
+                }
                 if gap {
                     dropped += 1;
                     continue;
@@ -153,6 +209,7 @@ impl TrainingSet {
         }
         Ok(TrainingSet {
             labels: labels.to_vec(),
+            missing_counts,
             profile,
             root,
             poses,
@@ -433,9 +490,28 @@ pub fn train(
     let n = set.frames();
     let m = set.labels.len();
     if n == 0 {
-        return Err(ModelError::NoFrames(
-            "every frame has a missing marker, or the input is empty".into(),
-        ));
+        let mut worst: Vec<(usize, &String)> = set
+            .missing_counts
+            .iter()
+            .copied()
+            .zip(&set.labels)
+            .filter(|(c, _)| *c > 0)
+            .collect();
+        worst.sort_by(|a, b| b.0.cmp(&a.0));
+        let total: usize = set.takes.iter().map(|t| t.frames).sum();
+        let named: Vec<String> = worst
+            .iter()
+            .take(8)
+            .map(|(c, l)| format!("{l} ({c} of {total} frames)"))
+            .collect();
+        return Err(ModelError::NoFrames(if named.is_empty() {
+            "the input is empty".into()
+        } else {
+            format!(
+                "every frame has a missing marker; most often missing: {}; leave them out with --markers (a pelvis marker cannot be: without it no pose is placed)",
+                named.join(", ")
+            )
+        }));
     }
     let tol = cfg.tree.tolerance_mm;
     if cfg.tree.dim == 0 || tol.is_nan() || tol <= 0.0 || tol.is_infinite() {

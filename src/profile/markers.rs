@@ -238,12 +238,61 @@ fn add_mean_point(take: &Take, label: &str, idx: &[usize]) -> Take {
     }
 }
 
-/// The built-in marker set whose pelvis `labels` has and which covers most of them.
+/// The built-in marker set whose pelvis `labels` has and which covers most of them; else, for
+/// clinical sets under other spellings, [`asis_pelvis`].
 pub fn detect(labels: &[String]) -> Option<MarkerProfile> {
     builtin()
         .into_iter()
         .filter(|m| m.matches(labels))
         .max_by_key(|m| m.present(labels).len())
+        .or_else(|| asis_pelvis(labels))
+}
+
+/// A marker set with the anterior superior iliac spines under another spelling (`L_ASIS`,
+/// `l asis`, `L.ASIS`, `Lasi`, `LeftASI`...): pelvis = the left and right ASIS, every label a
+/// marker except computed outputs (`...Angles`, `...Force`, `...Moment`, `...Power`). Named
+/// `asis-pelvis`.
+pub fn asis_pelvis(labels: &[String]) -> Option<MarkerProfile> {
+    let norm = |l: &str| -> String {
+        l.rsplit(':')
+            .next()
+            .unwrap_or(l)
+            .chars()
+            .filter(|c| c.is_ascii_alphanumeric())
+            .flat_map(|c| c.to_lowercase())
+            .collect()
+    };
+    let side = |prefixes: &[&str]| {
+        labels.iter().find(|l| {
+            let n = norm(l);
+            prefixes
+                .iter()
+                .any(|p| n == format!("{p}asi") || n == format!("{p}asis"))
+        })
+    };
+    let left = side(&["l", "left", "pleft"])?.clone();
+    let right = side(&["r", "right", "pright"])?.clone();
+    let computed = |l: &str| {
+        ["angles", "angle", "force", "moment", "power"]
+            .iter()
+            .any(|s| norm(l).ends_with(s))
+    };
+    let mut seen = std::collections::HashSet::new();
+    let markers: Vec<String> = labels
+        .iter()
+        .filter(|l| !computed(l) && seen.insert(l.as_str()))
+        .cloned()
+        .collect();
+    Some(MarkerProfile {
+        name: "asis-pelvis".into(),
+        markers,
+        pelvis_left: vec![left],
+        pelvis_right: vec![right],
+        pairs: Vec::new(),
+        bones: Vec::new(),
+        derived: Vec::new(),
+        exclusive: true,
+    })
 }
 
 #[cfg(test)]
@@ -293,6 +342,27 @@ mod tests {
         assert_eq!(out.labels, labels(&["LPSI", "RPSI", "SACR"]));
         assert_eq!(out.position(0, 2), [50.0, 10.0, 20.0]);
         assert!(!out.is_missing(0, 2) && out.is_missing(1, 2));
+    }
+
+    #[test]
+    fn other_spellings_of_the_asis_give_the_pelvis() {
+        for (l, r) in [
+            ("L_ASIS", "R_ASIS"),
+            ("l asis", "r asis"),
+            ("L.ASIS", "R.ASIS"),
+            ("Lasi", "Rasi"),
+            ("pLeftASI", "pRightASI"),
+        ] {
+            let set = labels(&[l, "SACRUM", r, "LKneeAngles", "L_THIGH"]);
+            let m = detect(&set).unwrap();
+            assert_eq!(m.name, "asis-pelvis");
+            assert_eq!(
+                (m.pelvis_left[0].as_str(), m.pelvis_right[0].as_str()),
+                (l, r)
+            );
+            assert_eq!(m.present(&set), labels(&[l, "SACRUM", r, "L_THIGH"]));
+        }
+        assert!(detect(&labels(&["LASIX", "RASI"])).is_none());
     }
 
     #[test]
