@@ -149,6 +149,11 @@ pub struct BenchSearchArgs {
     /// Bandai's 30), `native` (every take at its own rate) or a number of fps.
     #[arg(long, default_value = "lowest,native")]
     pub cross_rates: String,
+    /// One cross-source run per style of --query-style (every style of the query takes when
+    /// none is given), each holding out that style only, then the figures pooled over the runs;
+    /// without it, one run holding out every --query-style together.
+    #[arg(long)]
+    pub each_style: bool,
     /// Only the cross-source retrieval: no model on the whole input, no planted queries,
     /// signature variants, class retrieval or scale test.
     #[arg(long)]
@@ -460,6 +465,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 .collect(),
             query_contents: contents,
             rates,
+            each_style: args.each_style,
             workdir: workdir.clone(),
             ..Default::default()
         };
@@ -480,7 +486,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     }
 
     let progress = |s: &str| eprintln!("bench-search: {s}");
-    let result = (|| -> Result<(Option<BenchReport>, Vec<bench::CrossReport>)> {
+    let result = (|| -> Result<(Option<BenchReport>, Option<bench::CrossResult>)> {
         let report = if args.cross_only {
             None
         } else {
@@ -512,8 +518,8 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             )?)
         };
         let cross = match &cross {
-            Some((queries, ccfg)) => bench::cross_source(&inputs, queries, ccfg, &progress)?,
-            None => Vec::new(),
+            Some((queries, ccfg)) => Some(bench::cross_source(&inputs, queries, ccfg, &progress)?),
+            None => None,
         };
         Ok((report, cross))
     })();
@@ -539,7 +545,11 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     if let Some(r) = &report {
         print_report(r);
     }
-    for c in &cross {
+    let (runs, pooled) = match &cross {
+        Some(c) => (&c.runs[..], &c.pooled[..]),
+        None => (&[][..], &[][..]),
+    };
+    for c in runs {
         println!(
             "cross-source class retrieval, {}; query styles {:?}, labels {}:",
             c.rate,
@@ -596,9 +606,10 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         }
         for m in [&c.ours, &c.dtw] {
             println!(
-                "  {:<58} precision@5 {:.3}  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
+                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
                 m.method,
                 m.precision_at_5,
+                m.precision_of_returned,
                 m.cmu_hits,
                 m.bandai_hits,
                 m.relevant_cmu_hits,
@@ -616,7 +627,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         }
         for l in &c.per_label {
             println!(
-                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {} + Bandai {})  CMU hits {:.2} (DTW {:.2}) of 5",
+                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.0})  CMU hits {:.2} (DTW {:.2}) of 5",
                 l.label,
                 l.queries,
                 l.precision_at_5,
@@ -641,7 +652,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 .collect::<Vec<_>>()
                 .join(", ")
         };
-        for q in &c.per_query {
+        for q in c.per_query.iter().filter(|_| !args.each_style) {
             let rank = |r: Option<usize>| r.map_or("-".to_string(), |r| r.to_string());
             println!(
                 "    {} ({}, {} frames): first CMU take at rank {} of our first {} hits, {} of DTW's (first CMU {}: {}); DTW cost best {:.0}, best CMU {}",
@@ -659,6 +670,57 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             println!("      ours: {}", show(&q.ours));
             println!("      DTW:  {}", show(&q.dtw));
         }
+    }
+    for p in pooled {
+        println!(
+            "cross-source class retrieval pooled over {} held-out styles ({} runs, one model and index each), {}: {} queries; CMU and Bandai mean poses {} apart, {:.1}% of query frames in leaves CMU frames use",
+            p.styles.len(),
+            p.per_style.len(),
+            p.rate,
+            p.queries,
+            p.source_offset_mm.map_or("-".to_string(), |o| format!("{o:.0} mm")),
+            100.0 * p.query_frames_in_cmu_leaves
+        );
+        for m in [&p.ours, &p.dtw] {
+            println!(
+                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99); {} queries with fewer than 5 hits",
+                m.method,
+                m.precision_at_5,
+                m.precision_of_returned,
+                m.cmu_hits,
+                m.bandai_hits,
+                m.relevant_cmu_hits,
+                m.relevant_bandai_hits,
+                m.latency.median_ms,
+                m.latency.p99_ms,
+                m.total_latency.median_ms,
+                m.total_latency.p99_ms,
+                m.short_answers
+            );
+        }
+        for l in &p.per_label {
+            println!(
+                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.1})  CMU hits {:.2} (DTW {:.2}) of 5",
+                l.label,
+                l.queries,
+                l.precision_at_5,
+                l.dtw_precision_at_5,
+                l.chance,
+                l.database_cmu,
+                l.database_bandai,
+                l.cmu_hits,
+                l.dtw_cmu_hits
+            );
+        }
+        let styles: Vec<String> = p
+            .per_style
+            .iter()
+            .map(|(s, n, o, d)| format!("{s} {n}: {o:.2}/{d:.2}"))
+            .collect();
+        println!(
+            "    per style (queries: ours/DTW precision@5): {}",
+            styles.join(", ")
+        );
     }
     Ok(())
 }

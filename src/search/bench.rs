@@ -179,7 +179,7 @@ pub struct BenchReport {
     pub scale: Option<ScaleReport>,
     /// Cross-source class retrieval, one report per frame-rate mode (filled by the caller of
     /// [`cross_source`]; [`run`] leaves it empty).
-    pub cross_source: Vec<CrossReport>,
+    pub cross_source: Option<CrossResult>,
 }
 
 /// A query cut from an indexed take.
@@ -987,6 +987,10 @@ pub struct CrossConfig {
     pub query_contents: Vec<String>,
     /// One report per rate.
     pub rates: Vec<Rate>,
+    /// One run per style of `query_styles` (every style of the query takes when it is empty),
+    /// each holding out that style only, then pooled; otherwise one run holding out all of
+    /// `query_styles` together.
+    pub each_style: bool,
     pub config: IndexConfig,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
@@ -998,6 +1002,7 @@ impl Default for CrossConfig {
             query_styles: Vec::new(),
             query_contents: vec!["walk".into(), "run".into()],
             rates: vec![Rate::Lowest, Rate::Native],
+            each_style: false,
             config: IndexConfig::default(),
             workdir: std::env::temp_dir(),
         }
@@ -1039,7 +1044,19 @@ pub struct CrossHit {
 pub struct CrossQuery {
     pub name: String,
     pub label: String,
+    pub style: Option<String>,
     pub frames: usize,
+    /// Database takes with the query's label, CMU and Bandai, and the expected precision@5 of
+    /// five database takes drawn at random.
+    pub database_cmu: usize,
+    pub database_bandai: usize,
+    pub chance: f64,
+    /// Ours: search, and classification plus search (ms); DTW: the scan, and trajectory plus
+    /// scan.
+    pub ours_ms: f64,
+    pub ours_total_ms: f64,
+    pub dtw_ms: f64,
+    pub dtw_total_ms: f64,
     pub ours: Vec<CrossHit>,
     pub dtw: Vec<CrossHit>,
     /// Rank of the first CMU take among the index's first [`CROSS_DEPTH`] hits.
@@ -1057,8 +1074,11 @@ pub struct CrossQuery {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CrossMethod {
     pub method: String,
-    /// Mean over queries of the relevant hits among the first five, over five.
+    /// Mean over queries of the relevant hits among the first five, over five (a query
+    /// answered with fewer than five takes counts the missing ones as irrelevant).
     pub precision_at_5: f64,
+    /// Relevant hits over hits returned (of the first five), over all queries.
+    pub precision_of_returned: f64,
     /// Mean hits per query (of five) that are CMU / Bandai / other takes.
     pub cmu_hits: f64,
     pub bandai_hits: f64,
@@ -1079,10 +1099,11 @@ pub struct CrossMethod {
 pub struct CrossLabel {
     pub label: String,
     pub queries: usize,
-    /// Database takes with this label, CMU and Bandai.
-    pub database_cmu: usize,
-    pub database_bandai: usize,
-    /// Expected precision@5 of five database takes drawn at random.
+    /// Database takes with this label, CMU and Bandai (the mean over the queries' databases
+    /// when pooled).
+    pub database_cmu: f64,
+    pub database_bandai: f64,
+    /// Expected precision@5 of five database takes drawn at random (likewise).
     pub chance: f64,
     pub precision_at_5: f64,
     pub dtw_precision_at_5: f64,
@@ -1144,6 +1165,33 @@ pub struct CrossReport {
     pub per_query: Vec<CrossQuery>,
 }
 
+/// The runs of one rate over several held-out styles, pooled: every query counts once.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CrossPooled {
+    pub rate: String,
+    pub fps: Option<f64>,
+    /// The held-out styles, one run (model, index) each.
+    pub styles: Vec<String>,
+    pub queries: usize,
+    pub ours: CrossMethod,
+    pub dtw: CrossMethod,
+    pub per_label: Vec<CrossLabel>,
+    /// `(style, queries, ours precision@5, DTW precision@5)`.
+    pub per_style: Vec<(String, usize, f64, f64)>,
+    /// Mean over the runs of [`CrossReport::source_offset_mm`] and of the query frames in
+    /// leaves CMU frames use.
+    pub source_offset_mm: Option<f64>,
+    pub query_frames_in_cmu_leaves: f64,
+}
+
+/// What [`cross_source`] measured: one report per (held-out style set, rate), and with
+/// [`CrossConfig::each_style`] the runs of each rate pooled.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct CrossResult {
+    pub runs: Vec<CrossReport>,
+    pub pooled: Vec<CrossPooled>,
+}
+
 /// `take` resampled to `fps` (linear interpolation) when its rate differs by more than 0.1%;
 /// the name is kept.
 pub fn resample_to(take: &Take, fps: f64) -> (Take, bool) {
@@ -1154,6 +1202,97 @@ pub fn resample_to(take: &Take, fps: f64) -> (Take, bool) {
     t.name = take.name.clone();
     t.fps = fps;
     (t, true)
+}
+
+const OURS: &str = "index (default parameters, k = 5, one hit per take)";
+const DTW: &str = "subsequence DTW (principal markers), best match per take";
+
+/// One method's figures over `queries` (DTW's when `dtw`).
+fn method_stats(queries: &[&CrossQuery], dtw: bool) -> CrossMethod {
+    fn pick(q: &CrossQuery, dtw: bool) -> &[CrossHit] {
+        if dtw {
+            &q.dtw
+        } else {
+            &q.ours
+        }
+    }
+    let lat = |f: fn(&CrossQuery) -> f64| Latency::of(queries.iter().map(|q| f(q)).collect());
+    let mut m = CrossMethod {
+        method: if dtw { DTW } else { OURS }.to_string(),
+        latency: if dtw {
+            lat(|q| q.dtw_ms)
+        } else {
+            lat(|q| q.ours_ms)
+        },
+        total_latency: if dtw {
+            lat(|q| q.dtw_total_ms)
+        } else {
+            lat(|q| q.ours_total_ms)
+        },
+        ..Default::default()
+    };
+    for q in queries {
+        let hits = pick(q, dtw);
+        m.short_answers += usize::from(hits.len() < CROSS_K);
+        for h in hits {
+            let src = match h.source {
+                Source::Cmu => &mut m.cmu_hits,
+                Source::Bandai => &mut m.bandai_hits,
+                Source::Other => &mut m.other_hits,
+            };
+            *src += 1.0;
+            if h.relevant {
+                m.precision_at_5 += 1.0 / CROSS_K as f64;
+                match h.source {
+                    Source::Cmu => m.relevant_cmu_hits += 1.0,
+                    Source::Bandai => m.relevant_bandai_hits += 1.0,
+                    Source::Other => {}
+                }
+            }
+        }
+    }
+    let n = queries.len().max(1) as f64;
+    let returned = m.cmu_hits + m.bandai_hits + m.other_hits;
+    m.precision_of_returned = m.precision_at_5 * CROSS_K as f64 / returned.max(1.0);
+    for v in [
+        &mut m.precision_at_5,
+        &mut m.cmu_hits,
+        &mut m.bandai_hits,
+        &mut m.other_hits,
+        &mut m.relevant_cmu_hits,
+        &mut m.relevant_bandai_hits,
+    ] {
+        *v /= n;
+    }
+    m
+}
+
+/// Figures per query label, labels in order.
+fn label_stats(queries: &[&CrossQuery]) -> Vec<CrossLabel> {
+    let mut labels: Vec<&str> = queries.iter().map(|q| q.label.as_str()).collect();
+    labels.sort();
+    labels.dedup();
+    labels
+        .into_iter()
+        .map(|l| {
+            let qs: Vec<&CrossQuery> = queries.iter().copied().filter(|q| q.label == l).collect();
+            let n = qs.len() as f64;
+            let mean = |f: &dyn Fn(&CrossQuery) -> f64| qs.iter().map(|q| f(q)).sum::<f64>() / n;
+            let relevant = |h: &[CrossHit]| h.iter().filter(|h| h.relevant).count() as f64;
+            let cmu = |h: &[CrossHit]| h.iter().filter(|h| h.source == Source::Cmu).count() as f64;
+            CrossLabel {
+                label: l.to_string(),
+                queries: qs.len(),
+                database_cmu: mean(&|q| q.database_cmu as f64),
+                database_bandai: mean(&|q| q.database_bandai as f64),
+                chance: mean(&|q| q.chance),
+                precision_at_5: mean(&|q| relevant(&q.ours)) / CROSS_K as f64,
+                dtw_precision_at_5: mean(&|q| relevant(&q.dtw)) / CROSS_K as f64,
+                cmu_hits: mean(&|q| cmu(&q.ours)),
+                dtw_cmu_hits: mean(&|q| cmu(&q.dtw)),
+            }
+        })
+        .collect()
 }
 
 /// The queries and the database of [`cross_source`]: queries of the configured styles and
@@ -1201,11 +1340,91 @@ pub fn cross_split(
 
 /// Cross-source class retrieval: the queries [`cross_split`] picks, against an index of the
 /// database takes under a model trained on those takes only, beside subsequence DTW over the
-/// same takes. One report per rate of `cfg.rates`.
+/// same takes. One report per rate of `cfg.rates` (and per style with `cfg.each_style`).
 pub fn cross_source(
     inputs: &[LabelledTake],
     queries: &[LabelledTake],
     cfg: &CrossConfig,
+    progress: &dyn Fn(&str),
+) -> anyhow::Result<CrossResult> {
+    if !cfg.each_style {
+        let runs = cross_styles(inputs, queries, cfg, 0, progress)?;
+        return Ok(CrossResult {
+            runs,
+            pooled: Vec::new(),
+        });
+    }
+    let mut styles: Vec<String> = if cfg.query_styles.is_empty() {
+        let every = CrossConfig {
+            query_styles: Vec::new(),
+            each_style: false,
+            ..cfg.clone()
+        };
+        let (qi, _) = cross_split(inputs, queries, &every);
+        qi.iter()
+            .filter_map(|&i| queries[i].style.clone())
+            .collect()
+    } else {
+        cfg.query_styles.clone()
+    };
+    styles.sort();
+    styles.dedup();
+    if styles.is_empty() {
+        anyhow::bail!("cross-source: no query take has a style");
+    }
+    let mut runs = Vec::new();
+    for (si, style) in styles.iter().enumerate() {
+        let one = CrossConfig {
+            query_styles: vec![style.clone()],
+            each_style: false,
+            ..cfg.clone()
+        };
+        runs.extend(cross_styles(inputs, queries, &one, si, progress)?);
+    }
+    let pooled = (0..cfg.rates.len())
+        .map(|ri| {
+            let of_rate: Vec<&CrossReport> =
+                runs.iter().skip(ri).step_by(cfg.rates.len()).collect();
+            let all: Vec<&CrossQuery> = of_rate.iter().flat_map(|r| &r.per_query).collect();
+            let offsets: Vec<f64> = of_rate.iter().filter_map(|r| r.source_offset_mm).collect();
+            CrossPooled {
+                rate: of_rate[0].rate.clone(),
+                fps: of_rate[0].fps,
+                styles: styles.clone(),
+                queries: all.len(),
+                ours: method_stats(&all, false),
+                dtw: method_stats(&all, true),
+                per_label: label_stats(&all),
+                per_style: of_rate
+                    .iter()
+                    .map(|r| {
+                        (
+                            r.query_styles.join(","),
+                            r.queries,
+                            r.ours.precision_at_5,
+                            r.dtw.precision_at_5,
+                        )
+                    })
+                    .collect(),
+                source_offset_mm: (!offsets.is_empty())
+                    .then(|| offsets.iter().sum::<f64>() / offsets.len() as f64),
+                query_frames_in_cmu_leaves: of_rate
+                    .iter()
+                    .map(|r| r.query_frames_in_cmu_leaves)
+                    .sum::<f64>()
+                    / of_rate.len() as f64,
+            }
+        })
+        .collect();
+    Ok(CrossResult { runs, pooled })
+}
+
+/// One held-out style set at every rate.
+fn cross_styles(
+    inputs: &[LabelledTake],
+    queries: &[LabelledTake],
+    cfg: &CrossConfig,
+    slot: usize,
     progress: &dyn Fn(&str),
 ) -> anyhow::Result<Vec<CrossReport>> {
     let (qi, di) = cross_split(inputs, queries, cfg);
@@ -1233,11 +1452,15 @@ pub fn cross_source(
             Rate::Lowest => Some(lowest),
             Rate::Fps(f) => Some(f),
         };
-        progress(&match fps {
-            None => "cross-source retrieval at the takes' own rates".to_string(),
-            Some(f) => format!("cross-source retrieval, every take at {f} fps"),
-        });
-        let mut report = cross_one(inputs, queries, &qi, &di, fps, ri, cfg)?;
+        progress(&format!(
+            "cross-source retrieval, styles {:?} held out, {}",
+            cfg.query_styles,
+            match fps {
+                None => "each take at its own rate".to_string(),
+                Some(f) => format!("every take at {f} fps"),
+            }
+        ));
+        let mut report = cross_one(inputs, queries, &qi, &di, fps, slot * 16 + ri, cfg)?;
         report.held_out_takes = inputs.len() - di.len();
         out.push(report);
     }
@@ -1340,15 +1563,13 @@ fn cross_one(
         ..Default::default()
     };
     let mut per_query = Vec::new();
-    let (mut lat, mut total, mut dlat, mut dtotal) = (vec![], vec![], vec![], vec![]);
     for (q, &i) in q_takes.iter().zip(qi) {
         let label = queries[i].label.as_deref().expect("queries are labelled");
         let t0 = Instant::now();
         let leaves = index.leaves_of_take(q, None)?;
         let t1 = Instant::now();
         let res = index.search(&leaves, &params)?;
-        lat.push(ms(t1));
-        total.push(ms(t0));
+        let (ours_ms, ours_total_ms) = (ms(t1), ms(t0));
         for l in leaves.iter().flatten() {
             query_classified += 1;
             let s = leaf_sources.get(l).copied().unwrap_or_default();
@@ -1380,8 +1601,7 @@ fn cross_one(
         let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
         let t1 = Instant::now();
         let ranked = dtw::search(&qt, &refs, d);
-        dlat.push(ms(t1));
-        dtotal.push(ms(t0));
+        let (dtw_ms, dtw_total_ms) = (ms(t1), ms(t0));
         let theirs: Vec<CrossHit> = ranked
             .iter()
             .take(CROSS_K)
@@ -1396,10 +1616,24 @@ fn cross_one(
                 })
                 .map(|r| r + 1)
         };
+        let count = |src: Source| {
+            di.iter()
+                .filter(|&&i| inputs[i].source == src && inputs[i].label.as_deref() == Some(label))
+                .count()
+        };
+        let (database_cmu, database_bandai) = (count(Source::Cmu), count(Source::Bandai));
         per_query.push(CrossQuery {
             name: q.name.clone(),
             label: label.to_string(),
+            style: queries[i].style.clone(),
             frames: q.frames(),
+            database_cmu,
+            database_bandai,
+            chance: ((database_cmu + database_bandai) as f64 / di.len() as f64).min(1.0),
+            ours_ms,
+            ours_total_ms,
+            dtw_ms,
+            dtw_total_ms,
             ours,
             dtw: theirs,
             ours_first_cmu,
@@ -1413,98 +1647,10 @@ fn cross_one(
         });
     }
 
-    let method = |name: &str, pick: &dyn Fn(&CrossQuery) -> &[CrossHit], l, t| {
-        let mut m = CrossMethod {
-            method: name.to_string(),
-            latency: Latency::of(l),
-            total_latency: Latency::of(t),
-            ..Default::default()
-        };
-        for q in &per_query {
-            let hits = pick(q);
-            m.short_answers += usize::from(hits.len() < CROSS_K);
-            for h in hits {
-                let src = match h.source {
-                    Source::Cmu => &mut m.cmu_hits,
-                    Source::Bandai => &mut m.bandai_hits,
-                    Source::Other => &mut m.other_hits,
-                };
-                *src += 1.0;
-                if h.relevant {
-                    m.precision_at_5 += 1.0 / CROSS_K as f64;
-                    match h.source {
-                        Source::Cmu => m.relevant_cmu_hits += 1.0,
-                        Source::Bandai => m.relevant_bandai_hits += 1.0,
-                        Source::Other => {}
-                    }
-                }
-            }
-        }
-        let n = per_query.len().max(1) as f64;
-        for v in [
-            &mut m.precision_at_5,
-            &mut m.cmu_hits,
-            &mut m.bandai_hits,
-            &mut m.other_hits,
-            &mut m.relevant_cmu_hits,
-            &mut m.relevant_bandai_hits,
-        ] {
-            *v /= n;
-        }
-        m
-    };
-    let ours = method(
-        "index (default parameters, k = 5, one hit per take)",
-        &|q| &q.ours,
-        lat,
-        total,
-    );
-    let dtw_m = method(
-        "subsequence DTW (principal markers), best match per take",
-        &|q| &q.dtw,
-        dlat,
-        dtotal,
-    );
-
-    let mut labels: Vec<&str> = per_query.iter().map(|q| q.label.as_str()).collect();
-    labels.sort();
-    labels.dedup();
-    let per_label = labels
-        .iter()
-        .map(|&l| {
-            let qs: Vec<&CrossQuery> = per_query.iter().filter(|q| q.label == l).collect();
-            let n = qs.len() as f64;
-            let count = |src: Source| {
-                di.iter()
-                    .filter(|&&i| inputs[i].source == src && inputs[i].label.as_deref() == Some(l))
-                    .count()
-            };
-            let (dc, db) = (count(Source::Cmu), count(Source::Bandai));
-            let prec = |hits: &dyn Fn(&CrossQuery) -> &[CrossHit]| {
-                qs.iter()
-                    .map(|q| hits(q).iter().filter(|h| h.relevant).count())
-                    .sum::<usize>() as f64
-                    / (n * CROSS_K as f64)
-            };
-            let cmu = |hits: &dyn Fn(&CrossQuery) -> &[CrossHit]| {
-                qs.iter()
-                    .map(|q| hits(q).iter().filter(|h| h.source == Source::Cmu).count())
-                    .sum::<usize>() as f64
-                    / n
-            };
-            CrossLabel {
-                label: l.to_string(),
-                queries: qs.len(),
-                database_cmu: dc,
-                database_bandai: db,
-                chance: ((dc + db) as f64 / di.len() as f64).min(1.0),
-                precision_at_5: prec(&|q| &q.ours),
-                dtw_precision_at_5: prec(&|q| &q.dtw),
-                cmu_hits: cmu(&|q| &q.ours),
-                dtw_cmu_hits: cmu(&|q| &q.dtw),
-            }
-        })
-        .collect();
+    let all: Vec<&CrossQuery> = per_query.iter().collect();
+    let ours = method_stats(&all, false);
+    let dtw_m = method_stats(&all, true);
+    let per_label = label_stats(&all);
 
     let mut by_source: Vec<SourceCount> = Vec::new();
     for (src, name) in [
