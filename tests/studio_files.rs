@@ -247,8 +247,8 @@ fn a_rig_no_profile_knows_is_kept_raw_and_a_model_names_what_it_lacks() {
     let toml = "name = \"studio\"\nkind = \"skeleton\"\n[joints]\npelvis = \"Pelvis_M\"\nleft_hip = \"Hip_L\"\nright_hip = \"Hip_R\"\nleft_knee = \"Knee_L\"\nleft_ankle = \"Ankle_L\"\nright_knee = \"Knee_R\"\n";
     let profile = file::parse("studio.toml", toml).unwrap();
     let opts = ImportOptions {
-        unit: None,
         profile,
+        ..Default::default()
     };
     let imp = import::parse_bytes(formats::Kind::Bvh, "odd", src.as_bytes(), &opts).unwrap();
     assert!(imp.info.canonical);
@@ -257,8 +257,8 @@ fn a_rig_no_profile_knows_is_kept_raw_and_a_model_names_what_it_lacks() {
     assert!(imp.info.lacking.contains(&"right_ankle".to_string()));
     // And the wrong profile for a file says what it looked for.
     let wrong = ImportOptions {
-        unit: None,
         profile: ProfileChoice::parse("bandai").unwrap(),
+        ..Default::default()
     };
     let e = import::parse_bytes(formats::Kind::Bvh, "odd", src.as_bytes(), &wrong)
         .err()
@@ -523,8 +523,8 @@ fn a_marker_profile_file_trains_a_set_no_built_in_profile_knows() {
         panic!("a marker profile")
     };
     let opts = ImportOptions {
-        unit: None,
         profile: profile.clone(),
+        ..Default::default()
     };
     let takes: Vec<Take> = ["Eb015pi.c3d", "Eb015pr.c3d"]
         .iter()

@@ -497,7 +497,7 @@ pub fn train(
             .zip(&set.labels)
             .filter(|(c, _)| *c > 0)
             .collect();
-        worst.sort_by(|a, b| b.0.cmp(&a.0));
+        worst.sort_by_key(|w| std::cmp::Reverse(w.0));
         let total: usize = set.takes.iter().map(|t| t.frames).sum();
         let named: Vec<String> = worst
             .iter()
