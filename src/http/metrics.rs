@@ -1,5 +1,9 @@
 //! Prometheus text metrics: request counts and latency histograms by route, plus gauges the
 //! state supplies (takes, frames, index size). Hand-rolled: a few counters behind one mutex.
+//!
+//! The label set is closed, so no request can grow the exposition: a method outside the
+//! standard nine is counted as `OTHER`, a path that matches no route as `unmatched` (the
+//! caller passes the route pattern, never the raw path), and a status outside 100..=599 as 0.
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
@@ -28,8 +32,42 @@ struct Inner {
     latency: BTreeMap<(String, String), Histogram>,
 }
 
+/// The methods counted under their own name; any other is `OTHER`.
+pub const METHODS: [&str; 9] = [
+    "GET", "HEAD", "POST", "PUT", "DELETE", "PATCH", "OPTIONS", "CONNECT", "TRACE",
+];
+
+/// `method` if it is one of [`METHODS`], else `OTHER`.
+pub fn method_label(method: &str) -> &'static str {
+    METHODS
+        .iter()
+        .find(|m| **m == method)
+        .copied()
+        .unwrap_or("OTHER")
+}
+
+/// Longest route label kept; a longer one (never a route pattern) is `unmatched`.
+const MAX_ROUTE_LABEL: usize = 64;
+
 impl Metrics {
+    /// Counts one request. `route` must come from a closed set (the route patterns and
+    /// `unmatched`); anything unlike a pattern is folded into `unmatched` all the same.
     pub fn record(&self, method: &str, route: &str, status: u16, seconds: f64) {
+        let method = method_label(method);
+        let route = if route.len() <= MAX_ROUTE_LABEL
+            && route
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"/{}_-.*".contains(&b))
+        {
+            route
+        } else {
+            "unmatched"
+        };
+        let status = if (100..=599).contains(&status) {
+            status
+        } else {
+            0
+        };
         let mut g = self.inner.lock().unwrap_or_else(|p| p.into_inner());
         *g.requests
             .entry((method.to_string(), route.to_string(), status))
@@ -91,5 +129,27 @@ impl Metrics {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn unknown_methods_and_odd_routes_fold_into_one_label_each() {
+        let m = Metrics::default();
+        for i in 0..1000 {
+            m.record(&format!("M{i}"), "/v1/takes", 200, 0.001);
+            m.record("GET", &format!("/v1/takes/{i} x"), 404, 0.001);
+        }
+        m.record("GET", "/v1/takes/{id}", 200, 0.001);
+        let text = m.render(&[]);
+        assert!(text.contains("method=\"OTHER\",route=\"/v1/takes\",status=\"200\"} 1000"));
+        assert!(text.contains("method=\"GET\",route=\"unmatched\",status=\"404\"} 1000"));
+        assert!(text.contains("route=\"/v1/takes/{id}\""));
+        assert_eq!(text.matches("mocapdb_http_requests_total{").count(), 3);
+        assert_eq!(method_label("DELETE"), "DELETE");
+        assert_eq!(method_label("get"), "OTHER");
     }
 }
