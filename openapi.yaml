@@ -159,7 +159,7 @@ paths:
         - {name: name, in: query, schema: {type: string}}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
@@ -253,7 +253,7 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
@@ -283,7 +283,7 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (the response's `import.unit` says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
       requestBody:

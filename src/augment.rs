@@ -93,6 +93,51 @@ pub fn jitter(take: &Take, amplitude_mm: f32, seed: u64) -> Take {
 /// Variations of `takes` until they hold at least `frames` frames: each round goes over the
 /// takes with a new speed in 0.8-1.25x, every other round mirrored, with ±`noise_mm` noise.
 pub fn to_frames(takes: &[Take], frames: usize, noise_mm: f32, seed: u64) -> Vec<Take> {
+    to_frames_with(takes, frames, noise_mm, seed, None)
+}
+
+/// Whether mirroring by `pairs` turns the pelvis' left points into its right ones (and so keeps
+/// the heading): a pelvis side without counterparts (`PV3` against `PV1 PV2`) cannot be mirrored.
+pub fn mirrors_pelvis(body: &crate::profile::BodyProfile) -> bool {
+    use crate::profile::Pelvis;
+    let partner = |l: &str| {
+        body.pairs.iter().find_map(|[a, b]| {
+            if a == l {
+                Some(b.as_str())
+            } else if b == l {
+                Some(a.as_str())
+            } else {
+                None
+            }
+        })
+    };
+    match &body.pelvis {
+        Pelvis::Markers { left, right } => {
+            left.len() == right.len()
+                && left
+                    .iter()
+                    .all(|l| partner(l).is_some_and(|r| right.iter().any(|x| x == r)))
+        }
+        Pelvis::Joint { left, right, .. } => partner(left) == Some(right.as_str()),
+    }
+}
+
+/// [`to_frames`] mirroring by `body`'s pairs (default: the profile the labels fit); takes are
+/// not mirrored when that would not mirror the pelvis ([`mirrors_pelvis`]).
+pub fn to_frames_with(
+    takes: &[Take],
+    frames: usize,
+    noise_mm: f32,
+    seed: u64,
+    body: Option<&crate::profile::BodyProfile>,
+) -> Vec<Take> {
+    let detected = takes
+        .first()
+        .and_then(|t| crate::profile::BodyProfile::detect(&t.labels).ok());
+    let body = body.or(detected.as_ref());
+    let pairs: Option<&[[String; 2]]> = body
+        .filter(|b| mirrors_pelvis(b))
+        .map(|b| b.pairs.as_slice());
     let mut out = Vec::new();
     let mut total = 0;
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -104,8 +149,8 @@ pub fn to_frames(takes: &[Take], frames: usize, noise_mm: f32, seed: u64) -> Vec
             }
             let speed = rng.gen_range(0.8..1.25);
             let mut v = time_scale(t, speed);
-            if round % 2 == 1 {
-                v = mirror(&v);
+            if let (1, Some(pairs)) = (round % 2, pairs) {
+                v = mirror_with(&v, pairs);
             }
             v = jitter(&v, noise_mm, rng.gen());
             v.name = format!("{}#{round}", v.name);
@@ -156,6 +201,34 @@ mod tests {
         let m = mirror(&t);
         assert_eq!(m.position(0, 1), [-95.0, 0.0, 850.0]);
         assert_eq!(m.position(0, 2), [90.0, 0.0, 850.0]);
+    }
+
+    #[test]
+    fn a_pelvis_without_counterparts_is_not_mirrored() {
+        use crate::profile::{BodyProfile, Pelvis, ProfileKind};
+        let body = |left: &[&str], right: &[&str], pairs: &[(&str, &str)]| BodyProfile {
+            name: "p".into(),
+            kind: ProfileKind::Markers,
+            pelvis: Pelvis::Markers {
+                left: left.iter().map(|s| s.to_string()).collect(),
+                right: right.iter().map(|s| s.to_string()).collect(),
+            },
+            pairs: pairs
+                .iter()
+                .map(|(a, b)| [a.to_string(), b.to_string()])
+                .collect(),
+            bones: Vec::new(),
+        };
+        assert!(!mirrors_pelvis(&body(
+            &["PV3"],
+            &["PV1", "PV2"],
+            &[("LTH1", "RTH1")]
+        )));
+        assert!(mirrors_pelvis(&body(
+            &["LASI"],
+            &["RASI"],
+            &[("LASI", "RASI")]
+        )));
     }
 
     #[test]

@@ -152,13 +152,14 @@ fn parse_asf_amc_named(
 ) -> Result<Imported, ImportError> {
     let sk = asf_amc::parse_asf(asf_name, asf)?;
     let take = asf_amc::parse_amc(name, &sk, amc)?;
+    // `:units length u`: a file unit is 1/u inch; named when it is one of the named units.
+    let mm = sk.mm_per_unit();
+    let named = LengthUnit::ALL
+        .into_iter()
+        .find(|u| (u.mm() - mm).abs() < 1e-9 * mm.max(1.0));
     let unit = UnitDecision::from_file(
-        if (sk.length_unit - 0.45).abs() < 1e-9 {
-            LengthUnit::Cmu
-        } else {
-            LengthUnit::Inch
-        },
-        sk.mm_per_unit(),
+        named.unwrap_or(LengthUnit::Inch),
+        mm,
         format!(
             "ASF :units length {} (a file unit is 1/{} inch)",
             sk.length_unit, sk.length_unit
@@ -224,7 +225,7 @@ pub fn apply_profile(
         }
         ProfileChoice::Auto => {
             if skeleton_format {
-                if let Some(m) = skeleton::detect(&take.labels) {
+                if let Some(m) = skeleton::detect_for(&take.labels, format == "amc") {
                     return Ok(canonical(&take, m));
                 }
             }

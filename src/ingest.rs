@@ -89,7 +89,14 @@ pub fn ingest(index: &Index, take: &Take, source: &str) -> Result<Ingested, Inge
 }
 
 /// What import decided about a stored take; `None` for takes stored without it.
-pub fn import_info(index: &Index, id: TakeId) -> Option<ImportInfo> {
-    let bytes = index.store().import_info(id).ok()??;
-    serde_json::from_slice(&bytes).ok()
+pub fn import_info(
+    index: &Index,
+    id: TakeId,
+) -> Result<Option<ImportInfo>, crate::store::StoreError> {
+    let Some(bytes) = index.store().import_info(id)? else {
+        return Ok(None);
+    };
+    serde_json::from_slice(&bytes)
+        .map(Some)
+        .map_err(|e| crate::store::StoreError::Corrupt(format!("take {id}: import info: {e}")))
 }

@@ -1,4 +1,5 @@
 pub mod augment;
+pub mod calibration;
 pub mod codec;
 pub mod estimate;
 pub mod formats;

@@ -85,9 +85,14 @@ struct TrainArgs {
     /// or a number of pseudo-frames.
     #[arg(long, default_value = "auto")]
     shrinkage: String,
-    /// Folds (by take) for `--shrinkage auto`.
+    /// Folds for `--shrinkage auto`: by performer when the take names say who (at least 3
+    /// performers), else by take.
     #[arg(long, default_value_t = 3)]
     cv_folds: usize,
+    /// A regular expression whose first group (or whole match) in a take's name is its
+    /// performer; default: CMU's `SS_TT` names.
+    #[arg(long)]
+    group_by: Option<String>,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Benchmarking: before training, grow the input to at least this many frames with
@@ -170,13 +175,18 @@ fn train(args: TrainArgs) -> Result<()> {
     let imported = mocapdb::import::load_all(&files, &opts)?;
     let imports = import_summary(&imported);
     let mut takes: Vec<_> = imported.into_iter().map(|i| i.take).collect();
+    let marker_profile = match &opts.profile {
+        mocapdb::profile::ProfileChoice::Markers(mp) => Some(mp),
+        _ => None,
+    };
     if let Some(frames) = args.augment_to {
-        takes = mocapdb::augment::to_frames(&takes, frames, 2.0, args.seed);
+        let body = marker_profile.and_then(|mp| takes.first().map(|t| mp.body(&t.labels)));
+        takes = mocapdb::augment::to_frames_with(&takes, frames, 2.0, args.seed, body.as_ref());
     }
     let labels = match &args.markers {
         Some(list) => split_list(list),
         None => {
-            let (labels, sparse) = model::default_markers(&takes);
+            let (labels, sparse) = model::default_markers_with(&takes, marker_profile);
             for (l, frac) in sparse {
                 eprintln!(
                     "marker {l} left out: missing in {:.0}% of the frames (name it in --markers to keep it)",
@@ -223,6 +233,12 @@ fn train(args: TrainArgs) -> Result<()> {
         },
         shrinkage,
         cv_folds: args.cv_folds,
+        group_by: args
+            .group_by
+            .as_deref()
+            .map(regex::Regex::new)
+            .transpose()
+            .context("--group-by")?,
         ..Default::default()
     };
     let bar = Bar::new();
@@ -361,12 +377,13 @@ fn print_report(r: &TrainReport, out: &std::path::Path) {
         r.train_estimate_rms_mm
     );
     println!("leaf-map shrinkage: {:?}", r.shrinkage);
+    let by = match r.cv_folds_by {
+        Some(model::CvFolds::Performer) => "by performer",
+        _ => "by take",
+    };
     for p in &r.cv {
         let name = p.tau.map_or("global".to_string(), |t| format!("tau {t}"));
-        println!(
-            "  held-out (by take) estimate {name:>12}: {:.2} mm",
-            p.rms_mm
-        );
+        println!("  held-out ({by}) estimate {name:>12}: {:.2} mm", p.rms_mm);
     }
     println!("model written to {}", out.display());
 }

@@ -60,7 +60,11 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
         .map(|i| i.take)
         .collect();
     anyhow::ensure!(!takes.is_empty(), "no takes under {}", from.display());
-    let labels = model::default_marker_set(&takes);
+    let marker_profile = match &opts.profile {
+        mocapdb::profile::ProfileChoice::Markers(mp) => Some(mp),
+        _ => None,
+    };
+    let labels = model::default_markers_with(&takes, marker_profile).0;
     let set = match &opts.profile {
         mocapdb::profile::ProfileChoice::Markers(mp) => {
             TrainingSet::build_with(&takes, &labels, mp.body(&labels))?

@@ -277,6 +277,12 @@ pub fn parse_with(
         .collect();
     let decision = match opts.unit {
         Some(u) => UnitDecision::explicit(u),
+        // No frames to measure: nothing to scale either; the take is empty (callers refuse it).
+        None if n_frames == 0 => UnitDecision::from_file(
+            LengthUnit::Cmu,
+            LengthUnit::Cmu.mm(),
+            "no frames: no size to read a unit from".into(),
+        ),
         None => {
             let measure =
                 size_in_file_units(&joints, &values, n_frames, n_channels, &labels, opts.rig);
@@ -334,7 +340,7 @@ fn size_in_file_units(
     }
     let rig_match = rig
         .and_then(|r| r.resolve(labels))
-        .or_else(|| crate::profile::skeleton::detect(labels));
+        .or_else(|| crate::profile::skeleton::detect_for(labels, false));
     let median = |mut v: Vec<f64>| -> f64 {
         if v.is_empty() {
             return 0.0;

@@ -119,14 +119,12 @@ pub(super) fn upload_options(
     if let Some(p) = profile.map(str::trim).filter(|p| !p.is_empty()) {
         o.profile = if p == state.import.profile.name() {
             state.import.profile.clone()
-        } else if p.contains(['/', '\\', '.']) {
-            return Err(ApiError::unprocessable(
-                "invalid_parameter",
-                format!("profile {p:?}: name a built-in profile ({}); profile files are set in the service's configuration (import.profile)", crate::profile::builtin_names().join(", ")),
-            ));
         } else {
-            ProfileChoice::parse(p).map_err(|e| {
-                ApiError::unprocessable("invalid_parameter", format!("profile: {e}"))
+            ProfileChoice::builtin(p).ok_or_else(|| {
+                ApiError::unprocessable(
+                    "invalid_parameter",
+                    format!("profile {p:?}: name a built-in profile ({}) or the configured one; profile files are set in the service's configuration (import.profile)", crate::profile::builtin_names().join(", ")),
+                )
             })?
         };
     }
@@ -428,7 +426,7 @@ pub async fn get_take(
     blocking(move || match index.store().take(id)? {
         Some(m) => Ok(Json(TakeDetail {
             summary: summary(id, m),
-            import: crate::ingest::import_info(&index, id),
+            import: crate::ingest::import_info(&index, id)?,
         })),
         None => Err(ApiError::not_found(format!("no take with id {id}"))),
     })

@@ -62,10 +62,34 @@ pub fn default_marker_set(takes: &[Take]) -> Vec<String> {
 /// [`default_marker_set`], and the markers it left out as too sparse, with the fraction of
 /// frames each is missing in.
 pub fn default_markers(takes: &[Take]) -> (Vec<String>, Vec<(String, f64)>) {
-    let mut set = candidate_marker_set(takes);
-    let pelvis: Vec<String> = BodyProfile::detect(&set)
-        .map(|p| p.pelvis.labels().iter().map(|s| s.to_string()).collect())
-        .unwrap_or_default();
+    default_markers_with(takes, None)
+}
+
+/// [`default_markers`] with a given marker profile (a profile file's `markers` list) instead of
+/// the one the labels fit.
+pub fn default_markers_with(
+    takes: &[Take],
+    profile: Option<&crate::profile::markers::MarkerProfile>,
+) -> (Vec<String>, Vec<(String, f64)>) {
+    let mut set = match (profile, takes.first()) {
+        (Some(mp), Some(first)) => mp
+            .present(&first.labels)
+            .into_iter()
+            .filter(|l| takes.iter().all(|t| t.point_index(l).is_some()))
+            .collect(),
+        _ => candidate_marker_set(takes),
+    };
+    let pelvis: Vec<String> = match profile {
+        Some(mp) => mp
+            .pelvis_left
+            .iter()
+            .chain(&mp.pelvis_right)
+            .cloned()
+            .collect(),
+        None => BodyProfile::detect(&set)
+            .map(|p| p.pelvis.labels().iter().map(|s| s.to_string()).collect())
+            .unwrap_or_default(),
+    };
     let mut sparse = sparse_markers(takes, &set);
     sparse.retain(|(l, _)| !pelvis.contains(l));
     set.retain(|l| !sparse.iter().any(|(s, _)| s == l));
@@ -250,6 +274,9 @@ pub struct TrainConfig {
     pub cv_max_frames: usize,
     /// Training poses kept in the model for the nearest-neighbour baseline.
     pub reference_max_frames: usize,
+    /// How a take's performer is read from its name for the cross-validation folds (see
+    /// [`crate::calibration::performer_of`]); `None`: CMU's `SS_TT` names.
+    pub group_by: Option<regex::Regex>,
 }
 
 impl Default for TrainConfig {
@@ -262,6 +289,7 @@ impl Default for TrainConfig {
             cv_folds: 3,
             cv_max_frames: 100_000,
             reference_max_frames: 50_000,
+            group_by: None,
         }
     }
 }
@@ -476,6 +504,8 @@ pub struct TrainReport {
     pub train_estimate_rms_mm: f64,
     pub shrinkage: Shrinkage,
     pub cv: Vec<CvPoint>,
+    /// What the cross-validation folds held out (`None`: no cross-validation ran).
+    pub cv_folds_by: Option<CvFolds>,
     pub seconds: f64,
     pub frames_per_second: f64,
 }
@@ -559,19 +589,19 @@ pub fn train(
         .flat_map(|&i| 3 * i..3 * i + 3)
         .collect();
 
-    let (shrinkage, cv) = match cfg.shrinkage {
+    let (shrinkage, cv, cv_folds_by) = match cfg.shrinkage {
         Shrinkage::Auto if set.takes.len() >= 2 && cfg.cv_folds >= 2 => {
-            let cv = cross_validate(set, &pf, cfg, progress);
+            let (cv, by) = cross_validate(set, &pf, cfg, progress);
             let best = cv
                 .iter()
                 .min_by(|a, b| a.rms_mm.total_cmp(&b.rms_mm))
                 .expect("non-empty grid");
             let s = best.tau.map_or(Shrinkage::Global, Shrinkage::Fixed);
-            (s, cv)
+            (s, cv, Some(by))
         }
         // One take: nothing to hold out; a moderate default.
-        Shrinkage::Auto => (Shrinkage::Fixed(100.0), Vec::new()),
-        s => (s, Vec::new()),
+        Shrinkage::Auto => (Shrinkage::Fixed(100.0), Vec::new(), None),
+        s => (s, Vec::new(), None),
     };
 
     progress.stage("hierarchy", n as u64);
@@ -616,6 +646,7 @@ pub fn train(
             .sqrt(),
         shrinkage: model.shrinkage,
         cv: model.cv.clone(),
+        cv_folds_by,
         seconds,
         frames_per_second: n as f64 / seconds.max(1e-9),
     };
@@ -748,12 +779,62 @@ fn evaluate_training(model: &Model, rows: Rows) -> Fit {
 
 /// Held-out estimation error for each shrinkage in [`TAU_GRID`] and for the global map, with
 /// folds that hold out whole takes (the `i`-th take used goes to fold `i % folds`).
+/// Whether the cross-validation folds hold out performers or takes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CvFolds {
+    /// Every used take's performer is known and there are at least as many performers as
+    /// folds (and at least 3): a fold holds out whole performers, so τ is chosen for people the
+    /// model has not seen.
+    Performer,
+    /// Otherwise: whole takes, round-robin.
+    Take,
+}
+
+/// The fold of each used take (`usize::MAX` for unused), the fold count, and how they were made.
+fn cv_folds(set: &TrainingSet, used: &[bool], cfg: &TrainConfig) -> (Vec<usize>, usize, CvFolds) {
+    let mut fold_of = vec![usize::MAX; set.takes.len()];
+    let n_used = used.iter().filter(|&&u| u).count();
+    let folds = cfg.cv_folds.min(n_used).max(1);
+    let performers: Vec<Option<String>> = set
+        .takes
+        .iter()
+        .map(|t| crate::calibration::performer_of(&t.name, cfg.group_by.as_ref()))
+        .collect();
+    let mut distinct: Vec<&String> = performers
+        .iter()
+        .zip(used)
+        .filter(|(_, &u)| u)
+        .filter_map(|(p, _)| p.as_ref())
+        .collect();
+    distinct.sort();
+    distinct.dedup();
+    let all_known = performers.iter().zip(used).all(|(p, &u)| !u || p.is_some());
+    if all_known && distinct.len() >= folds.max(3) {
+        for (t, &u) in used.iter().enumerate() {
+            if u {
+                let p = performers[t].as_ref().expect("known");
+                fold_of[t] = distinct.binary_search(&p).expect("listed") % folds;
+            }
+        }
+        return (fold_of, folds, CvFolds::Performer);
+    }
+    let mut next = 0;
+    for (t, &u) in used.iter().enumerate() {
+        if u {
+            fold_of[t] = next % folds;
+            next += 1;
+        }
+    }
+    (fold_of, folds, CvFolds::Take)
+}
+
 fn cross_validate(
     set: &TrainingSet,
     pf: &[usize],
     cfg: &TrainConfig,
     progress: &dyn Progress,
-) -> Vec<CvPoint> {
+) -> (Vec<CvPoint>, CvFolds) {
     let rows = set.rows();
     // On a large set, cross-validate on a subset of whole takes: τ counts pseudo-frames against
     // leaf sizes, which ε and min_leaf_frames set, not the size of the set.
@@ -771,21 +852,9 @@ fn cross_validate(
             frames += set.takes[t].frames - set.takes[t].dropped_frames;
         }
     }
-    // Fold of each used take: round-robin in take order.
-    let mut fold_of = vec![usize::MAX; set.takes.len()];
-    let mut next = 0;
-    let folds = cfg.cv_folds.min(used.iter().filter(|&&u| u).count()).max(1);
-    for (t, &u) in used.iter().enumerate() {
-        if u {
-            fold_of[t] = next % folds;
-            next += 1;
-        }
-    }
+    let (fold_of, folds, folds_by) = cv_folds(set, &used, cfg);
     let m_out = (set.labels.len() - pf.len() / 3).max(1);
-    progress.stage(
-        "cross-validation (by take)",
-        (set.frames() * (folds - 1)) as u64,
-    );
+    progress.stage("cross-validation", (set.frames() * (folds - 1)) as u64);
     let advance = |k: u64| progress.advance(k);
     let candidates: Vec<Shrinkage> = TAU_GRID
         .iter()
@@ -827,7 +896,7 @@ fn cross_validate(
         count += n;
     }
     let denom = (count * m_out).max(1) as f64;
-    TAU_GRID
+    let points = TAU_GRID
         .iter()
         .map(|&t| Some(t))
         .chain(std::iter::once(None))
@@ -836,5 +905,6 @@ fn cross_validate(
             tau,
             rms_mm: (s / denom).sqrt(),
         })
-        .collect()
+        .collect();
+    (points, folds_by)
 }

@@ -86,14 +86,26 @@ pub fn load(path: &Path) -> Result<ProfileChoice, ProfileFileError> {
         path: shown.clone(),
         source,
     };
-    let len = std::fs::metadata(path).map_err(io)?.len();
-    if len > MAX_PROFILE_BYTES {
+    // Read at most one byte past the limit, whatever the file claims to be (`/dev/zero`).
+    let mut bytes = Vec::new();
+    {
+        use std::io::Read;
+        std::fs::File::open(path)
+            .map_err(io)?
+            .take(MAX_PROFILE_BYTES + 1)
+            .read_to_end(&mut bytes)
+            .map_err(io)?;
+    }
+    if bytes.len() as u64 > MAX_PROFILE_BYTES {
         return Err(ProfileFileError::Invalid {
             path: shown,
-            what: format!("{len} bytes, more than the {MAX_PROFILE_BYTES} a profile may have"),
+            what: format!("more than the {MAX_PROFILE_BYTES} bytes a profile may have"),
         });
     }
-    let text = std::fs::read_to_string(path).map_err(io)?;
+    let text = String::from_utf8(bytes).map_err(|_| ProfileFileError::Invalid {
+        path: shown.clone(),
+        what: "not UTF-8 text".into(),
+    })?;
     parse(&shown, &text)
 }
 

@@ -241,11 +241,14 @@ fn add_mean_point(take: &Take, label: &str, idx: &[usize]) -> Take {
 /// The built-in marker set whose pelvis `labels` has and which covers most of them; else, for
 /// clinical sets under other spellings, [`asis_pelvis`].
 pub fn detect(labels: &[String]) -> Option<MarkerProfile> {
-    builtin()
-        .into_iter()
-        .filter(|m| m.matches(labels))
-        .max_by_key(|m| m.present(labels).len())
-        .or_else(|| asis_pelvis(labels))
+    let mut best: Option<(usize, MarkerProfile)> = None;
+    for m in builtin().into_iter().filter(|m| m.matches(labels)) {
+        let n = m.present(labels).len();
+        if best.as_ref().is_none_or(|(b, _)| n > *b) {
+            best = Some((n, m));
+        }
+    }
+    best.map(|(_, m)| m).or_else(|| asis_pelvis(labels))
 }
 
 /// A marker set with the anterior superior iliac spines under another spelling (`L_ASIS`,

@@ -109,6 +109,7 @@ impl BodyProfile {
         }
         let mut tried = vec!["canonical-humanoid".to_string()];
         tried.extend(markers::builtin().iter().map(|m| m.name.clone()));
+        tried.push("asis-pelvis".into());
         tried.extend(skeleton::RAW_RIGS.iter().map(|r| r.name.to_string()));
         Err(NoProfileError {
             labels: shown(labels),
@@ -212,19 +213,28 @@ pub enum ProfileChoice {
 }
 
 impl ProfileChoice {
-    /// `auto`, `raw`, the name of a built-in profile, or the path of a profile TOML file.
-    pub fn parse(s: &str) -> Result<ProfileChoice, file::ProfileFileError> {
+    /// `auto`, `raw` or the name of a built-in profile; never reads a file.
+    pub fn builtin(s: &str) -> Option<ProfileChoice> {
         let s = s.trim();
         match s {
-            "" | "auto" => return Ok(ProfileChoice::Auto),
-            "raw" => return Ok(ProfileChoice::Raw),
+            "" | "auto" => return Some(ProfileChoice::Auto),
+            "raw" => return Some(ProfileChoice::Raw),
             _ => {}
         }
         if let Some(r) = skeleton::builtin().into_iter().find(|r| r.name == s) {
-            return Ok(ProfileChoice::Rig(r));
+            return Some(ProfileChoice::Rig(r));
         }
-        if let Some(m) = markers::builtin().into_iter().find(|m| m.name == s) {
-            return Ok(ProfileChoice::Markers(m));
+        markers::builtin()
+            .into_iter()
+            .find(|m| m.name == s)
+            .map(ProfileChoice::Markers)
+    }
+
+    /// `auto`, `raw`, the name of a built-in profile, or the path of a profile TOML file.
+    pub fn parse(s: &str) -> Result<ProfileChoice, file::ProfileFileError> {
+        let s = s.trim();
+        if let Some(c) = Self::builtin(s) {
+            return Ok(c);
         }
         let path = std::path::Path::new(s);
         if path

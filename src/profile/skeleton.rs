@@ -334,6 +334,62 @@ pub fn builtin() -> Vec<RigProfile> {
                 ("right_toe", &["right_foot"]),
             ],
         ),
+        // Xsens MVN's own BVH export (`Chest`..`Chest4`, `LeftCollar`, `LeftHip`).
+        RigProfile::table(
+            "xsens-mvn-bvh",
+            &["LeftCollar", "Chest2"],
+            &[
+                ("pelvis", &["Hips"]),
+                ("spine", &["Chest"]),
+                ("chest", &["Chest3", "Chest2"]),
+                ("neck", &["Neck"]),
+                ("head", &["Head"]),
+                ("left_clavicle", &["LeftCollar"]),
+                ("left_shoulder", &["LeftShoulder"]),
+                ("left_elbow", &["LeftElbow"]),
+                ("left_wrist", &["LeftWrist"]),
+                ("right_clavicle", &["RightCollar"]),
+                ("right_shoulder", &["RightShoulder"]),
+                ("right_elbow", &["RightElbow"]),
+                ("right_wrist", &["RightWrist"]),
+                ("left_hip", &["LeftHip"]),
+                ("left_knee", &["LeftKnee"]),
+                ("left_ankle", &["LeftAnkle"]),
+                ("left_toe", &["LeftToe"]),
+                ("right_hip", &["RightHip"]),
+                ("right_knee", &["RightKnee"]),
+                ("right_ankle", &["RightAnkle"]),
+                ("right_toe", &["RightToe"]),
+            ],
+        ),
+        // SMPL joints as SMPL-to-BVH tools name them (`L_Hip`, `L_Collar`).
+        RigProfile::table(
+            "smpl-bvh",
+            &["L_Collar", "Spine1"],
+            &[
+                ("pelvis", &["Pelvis"]),
+                ("spine", &["Spine1"]),
+                ("chest", &["Spine3", "Spine2"]),
+                ("neck", &["Neck"]),
+                ("head", &["Head"]),
+                ("left_clavicle", &["L_Collar"]),
+                ("left_shoulder", &["L_Shoulder"]),
+                ("left_elbow", &["L_Elbow"]),
+                ("left_wrist", &["L_Wrist"]),
+                ("right_clavicle", &["R_Collar"]),
+                ("right_shoulder", &["R_Shoulder"]),
+                ("right_elbow", &["R_Elbow"]),
+                ("right_wrist", &["R_Wrist"]),
+                ("left_hip", &["L_Hip"]),
+                ("left_knee", &["L_Knee"]),
+                ("left_ankle", &["L_Ankle"]),
+                ("left_toe", &["L_Foot"]),
+                ("right_hip", &["R_Hip"]),
+                ("right_knee", &["R_Knee"]),
+                ("right_ankle", &["R_Ankle"]),
+                ("right_toe", &["R_Foot"]),
+            ],
+        ),
         // Mixamo, HumanIK and MotionBuilder (`LeftUpLeg`, often under a `mixamorig:` namespace).
         RigProfile::table(
             "mixamo",
@@ -369,8 +425,17 @@ pub fn builtin() -> Vec<RigProfile> {
 /// own landmarks, such as CMU's `LHipJoint`, outrank names many rigs share), then the most
 /// canonical joints mapped; ties go to the earlier.
 pub fn detect(labels: &[String]) -> Option<RigMatch> {
+    detect_for(labels, true)
+}
+
+/// [`detect`]; `bone_ends` says the points are bone ends (ASF/AMC), the only reading the
+/// `cmu-asf` rig fits: a BVH with ASF bone names places its joints at bone *starts*.
+pub fn detect_for(labels: &[String], bone_ends: bool) -> Option<RigMatch> {
     let mut best: Option<((usize, usize), RigMatch)> = None;
     for rig in builtin() {
+        if rig.name == "cmu-asf" && !bone_ends {
+            continue;
+        }
         if let Some(m) = rig.resolve(labels) {
             let score = (rig.requires.len(), m.joints.len());
             if best.as_ref().is_none_or(|(b, _)| score > *b) {
@@ -557,6 +622,57 @@ mod tests {
         assert_eq!(m.profile, "cmu-bvh");
         assert!(m.joints.contains(&("neck", 9)), "{m:?}");
         assert!(m.lacking.contains(&"left_clavicle"));
+    }
+
+    #[test]
+    fn xsens_and_smpl_bvh_exports_are_told_apart_from_the_other_rigs() {
+        let xs = labels(&[
+            "Hips",
+            "Chest",
+            "Chest2",
+            "Chest3",
+            "Chest4",
+            "Neck",
+            "Head",
+            "LeftCollar",
+            "LeftShoulder",
+            "LeftElbow",
+            "LeftWrist",
+            "RightCollar",
+            "RightShoulder",
+            "LeftHip",
+            "LeftKnee",
+            "LeftAnkle",
+            "LeftToe",
+            "RightHip",
+            "RightKnee",
+        ]);
+        let m = detect(&xs).unwrap();
+        assert_eq!(m.profile, "xsens-mvn-bvh");
+        assert!(m.joints.contains(&("left_shoulder", 8)), "{m:?}");
+        let smpl = labels(&[
+            "Pelvis", "L_Hip", "R_Hip", "Spine1", "L_Knee", "R_Knee", "Spine2", "L_Ankle",
+            "R_Ankle", "Spine3", "L_Foot", "R_Foot", "Neck", "L_Collar", "R_Collar", "Head",
+        ]);
+        let m = detect(&smpl).unwrap();
+        assert_eq!(m.profile, "smpl-bvh");
+        assert!(m.joints.contains(&("left_toe", 10)), "{m:?}");
+    }
+
+    #[test]
+    fn a_bvh_with_asf_bone_names_is_not_read_as_bone_ends() {
+        let asf = labels(&[
+            "root",
+            "lhipjoint",
+            "lfemur",
+            "ltibia",
+            "rhipjoint",
+            "rfemur",
+            "rtibia",
+            "lowerback",
+        ]);
+        assert_eq!(detect_for(&asf, true).unwrap().profile, "cmu-asf");
+        assert!(detect_for(&asf, false).is_none());
     }
 
     #[test]

@@ -1,0 +1,396 @@
+//! Performer calibration: a short segment of one performer with every marker known corrects
+//! estimation from principal markers for that performer (the way reduced-marker capture is done:
+//! each actor is first captured briefly with the full set, then with the few markers).
+//!
+//! The principal type is [`Calibration`]: a residual model fitted on the segment, added to the
+//! model's estimate of every later frame. The residual (truth − estimate, in the normalised
+//! frame) is modelled as an affine function of the principal features,
+//! `r(s) = c + B (s − s̄)`, with `B` a ridge regression shrunk toward zero by [`RIDGE`]: the
+//! intercept `c` alone is the mean-residual offset (the floor the issue names); the slope lets
+//! the correction depend on the pose (a longer forearm moves the hand further when the elbow
+//! bends). Pure, deterministic.
+
+use crate::model::linear_map::LinearMap;
+use crate::model::{Model, NormalisedTake};
+use nalgebra::DMatrix;
+use serde::{Deserialize, Serialize};
+
+/// Ridge strength of the slope: `λ = RIDGE · trace(XᵀX) / d` over the segment's centred
+/// principal features `X` (`d` of them), so it means the same for any marker set and segment
+/// length. Chosen by leave-one-performer-out error on the CMU BVH walks and runs (BENCHMARKS.md).
+pub const RIDGE: f64 = 0.1;
+
+/// Which estimate a calibration corrects.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// The model: tree + leaf maps.
+    Model,
+    /// The global linear map (the baseline, calibrated the same way).
+    Global,
+}
+
+/// How the residual is modelled.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// The mean residual of the segment (a per-marker offset).
+    Offset,
+    /// Offset plus a ridge-regressed slope on the principal features.
+    Affine,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Calibration {
+    pub target: Target,
+    pub method: Method,
+    /// Frames of the segment used (every marker present, root found).
+    pub frames: usize,
+    /// Mean principal features of the segment (`s̄`).
+    pub mean_principal: Vec<f32>,
+    /// Intercept, one per feature (3 per marker).
+    pub offset: Vec<f32>,
+    /// Slope, `features × principal features`, row-major; empty for [`Method::Offset`].
+    pub slope: Vec<f32>,
+    /// Residual RMS per marker on the segment itself, before and after (mm): how much the
+    /// performer differs from the training set there.
+    pub segment_rms_before_mm: f64,
+    pub segment_rms_after_mm: f64,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum CalibrationError {
+    #[error("a calibration needs frames with every model marker present: {0}")]
+    NoFrames(String),
+}
+
+/// The complete frames (root and every marker present) of `takes`' frame ranges, as normalised
+/// poses, in order.
+pub fn complete_frames(take: &NormalisedTake, range: std::ops::Range<usize>) -> Vec<&[f32]> {
+    range
+        .filter(|&fr| {
+            fr < take.frames() && take.root_ok[fr] && !take.frame_missing(fr).iter().any(|&m| m)
+        })
+        .map(|fr| take.pose(fr))
+        .collect()
+}
+
+fn predict(model: &Model, target: Target, s: &[f32], out: &mut [f32]) {
+    match target {
+        Target::Model => {
+            model.estimate(s, out);
+        }
+        Target::Global => global(model).predict(s, out),
+    }
+}
+
+fn global(model: &Model) -> &LinearMap {
+    &model.global_map
+}
+
+/// Fits a calibration of `target`'s estimate on `poses` (normalised full poses of one
+/// performer, every marker present).
+pub fn calibrate(
+    model: &Model,
+    target: Target,
+    method: Method,
+    poses: &[&[f32]],
+) -> Result<Calibration, CalibrationError> {
+    calibrate_with(model, target, method, RIDGE, poses)
+}
+
+/// [`calibrate`] with a given ridge strength (see [`RIDGE`]).
+pub fn calibrate_with(
+    model: &Model,
+    target: Target,
+    method: Method,
+    ridge: f64,
+    poses: &[&[f32]],
+) -> Result<Calibration, CalibrationError> {
+    let n = poses.len();
+    if n == 0 {
+        return Err(CalibrationError::NoFrames("the segment has none".into()));
+    }
+    let f = model.features();
+    let pf = &model.tree.principal_features;
+    let d = pf.len();
+    let mut s_all = DMatrix::<f64>::zeros(n, d);
+    let mut r_all = DMatrix::<f64>::zeros(n, f);
+    let mut s = Vec::with_capacity(d);
+    let mut est = vec![0f32; f];
+    for (i, pose) in poses.iter().enumerate() {
+        model.principal_of(pose, &mut s);
+        predict(model, target, &s, &mut est);
+        for (k, &v) in s.iter().enumerate() {
+            s_all[(i, k)] = v as f64;
+        }
+        for c in 0..f {
+            r_all[(i, c)] = pose[c] as f64 - est[c] as f64;
+        }
+    }
+    let mean_s: Vec<f64> = (0..d).map(|k| s_all.column(k).mean()).collect();
+    let offset: Vec<f64> = (0..f).map(|c| r_all.column(c).mean()).collect();
+    let markers = model.labels.len().max(1) as f64;
+    let rms = |sse: f64| (sse / (n as f64 * markers)).sqrt();
+    let before = rms(r_all.iter().map(|v| v * v).sum());
+    let slope = match method {
+        Method::Offset => DMatrix::<f64>::zeros(0, 0),
+        Method::Affine => {
+            let mut x = s_all.clone();
+            for k in 0..d {
+                for i in 0..n {
+                    x[(i, k)] -= mean_s[k];
+                }
+            }
+            let mut y = r_all.clone();
+            for c in 0..f {
+                for i in 0..n {
+                    y[(i, c)] -= offset[c];
+                }
+            }
+            let mut xtx = x.transpose() * &x;
+            let lambda = ridge * (0..d).map(|k| xtx[(k, k)]).sum::<f64>() / d.max(1) as f64;
+            for k in 0..d {
+                xtx[(k, k)] += lambda.max(1e-9);
+            }
+            let xty = x.transpose() * &y;
+            match xtx.cholesky() {
+                Some(ch) => ch.solve(&xty).transpose(),
+                None => DMatrix::<f64>::zeros(f, d),
+            }
+        }
+    };
+    let cal = Calibration {
+        target,
+        method,
+        frames: n,
+        mean_principal: mean_s.iter().map(|&v| v as f32).collect(),
+        offset: offset.iter().map(|&v| v as f32).collect(),
+        slope: if slope.is_empty() {
+            Vec::new()
+        } else {
+            // Row-major f × d.
+            (0..f)
+                .flat_map(|c| (0..d).map(move |k| (c, k)))
+                .map(|(c, k)| slope[(c, k)] as f32)
+                .collect()
+        },
+        segment_rms_before_mm: before,
+        segment_rms_after_mm: 0.0,
+    };
+    let mut sse = 0.0;
+    let mut out = vec![0f32; f];
+    for pose in poses {
+        model.principal_of(pose, &mut s);
+        cal.estimate(model, &s, &mut out);
+        sse += pose
+            .iter()
+            .zip(&out)
+            .map(|(a, b)| (*a as f64 - *b as f64).powi(2))
+            .sum::<f64>();
+    }
+    Ok(Calibration {
+        segment_rms_after_mm: rms(sse),
+        ..cal
+    })
+}
+
+impl Calibration {
+    /// The calibrated estimate of a normalised pose from its principal features `s`.
+    pub fn estimate(&self, model: &Model, s: &[f32], out: &mut [f32]) {
+        predict(model, self.target, s, out);
+        self.correct(s, out);
+    }
+
+    /// Adds the residual model to an estimate made from `s`.
+    pub fn correct(&self, s: &[f32], out: &mut [f32]) {
+        let d = self.mean_principal.len();
+        for (c, o) in out.iter_mut().enumerate() {
+            let mut r = self.offset[c];
+            if !self.slope.is_empty() {
+                let row = &self.slope[c * d..(c + 1) * d];
+                for k in 0..d {
+                    r += row[k] * (s[k] - self.mean_principal[k]);
+                }
+            }
+            *o += r;
+        }
+    }
+}
+
+/// One performer's figures in [`evaluate_calibrated`]: RMS per marker (mm) over the markers not
+/// given, on the frames after the calibration segment.
+#[derive(Debug, Clone, Serialize)]
+pub struct PerformerFigures {
+    pub performer: String,
+    pub calibration_take: String,
+    pub calibration_frames: usize,
+    pub frames: usize,
+    pub model_mm: f64,
+    pub model_calibrated_mm: f64,
+    pub model_offset_mm: f64,
+    pub global_mm: f64,
+    pub global_calibrated_mm: f64,
+    pub global_offset_mm: f64,
+}
+
+/// Over every performer: the same figures, frame-weighted.
+#[derive(Debug, Clone, Serialize)]
+pub struct CalibratedReport {
+    pub calibrate_frames: usize,
+    pub ridge: f64,
+    pub overall: PerformerFigures,
+    pub performers: Vec<PerformerFigures>,
+}
+
+/// Evaluates calibration: for each performer (a group of takes, the first of which in the
+/// given order calibrates), the first `n` complete frames of its first take calibrate, and every
+/// later complete frame of its takes is estimated plainly, with the calibration ([`Method::Affine`]),
+/// and with the mean offset alone, for the model and for the global map.
+pub fn evaluate_calibrated(
+    model: &Model,
+    groups: &[(String, Vec<&NormalisedTake>)],
+    n: usize,
+    ridge: f64,
+) -> Result<CalibratedReport, CalibrationError> {
+    let f = model.features();
+    let m = model.labels.len();
+    let given: Vec<bool> = (0..m)
+        .map(|p| model.principal_markers.contains(&p))
+        .collect();
+    let others = given.iter().filter(|&&g| !g).count().max(1) as f64;
+    let mut performers = Vec::new();
+    // SSE sums for the overall row: model, calibrated, offset, global, global calibrated, offset.
+    let mut total = [0f64; 6];
+    let mut total_frames = 0usize;
+    for (name, takes) in groups {
+        let Some(first) = takes.first() else { continue };
+        // The segment: the first n complete frames of the first take.
+        let mut seg_end = 0;
+        let mut segment = Vec::new();
+        for fr in 0..first.frames() {
+            if segment.len() == n {
+                break;
+            }
+            seg_end = fr + 1;
+            if first.root_ok[fr] && !first.frame_missing(fr).iter().any(|&x| x) {
+                segment.push(first.pose(fr));
+            }
+        }
+        if segment.len() < n {
+            return Err(CalibrationError::NoFrames(format!(
+                "performer {name}: {} of {n} complete frames in {}",
+                segment.len(),
+                first.name
+            )));
+        }
+        let cals = [
+            calibrate_with(model, Target::Model, Method::Affine, ridge, &segment)?,
+            calibrate_with(model, Target::Model, Method::Offset, ridge, &segment)?,
+            calibrate_with(model, Target::Global, Method::Affine, ridge, &segment)?,
+            calibrate_with(model, Target::Global, Method::Offset, ridge, &segment)?,
+        ];
+        let mut sse = [0f64; 6];
+        let mut frames = 0usize;
+        let mut s = Vec::new();
+        let mut out = vec![0f32; f];
+        for (ti, t) in takes.iter().enumerate() {
+            let start = if ti == 0 { seg_end } else { 0 };
+            for pose in complete_frames(t, start..t.frames()) {
+                model.principal_of(pose, &mut s);
+                let mut add = |k: usize, out: &[f32]| {
+                    sse[k] += (0..m)
+                        .filter(|&p| !given[p])
+                        .map(|p| {
+                            (0..3)
+                                .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
+                                .sum::<f64>()
+                        })
+                        .sum::<f64>();
+                };
+                model.estimate(&s, &mut out);
+                add(0, &out);
+                cals[0].estimate(model, &s, &mut out);
+                add(1, &out);
+                cals[1].estimate(model, &s, &mut out);
+                add(2, &out);
+                model.global_map.predict(&s, &mut out);
+                add(3, &out);
+                cals[2].estimate(model, &s, &mut out);
+                add(4, &out);
+                cals[3].estimate(model, &s, &mut out);
+                add(5, &out);
+                frames += 1;
+            }
+        }
+        let rms = |v: f64, n: usize| (v / (n.max(1) as f64 * others)).sqrt();
+        performers.push(PerformerFigures {
+            performer: name.clone(),
+            calibration_take: first.name.clone(),
+            calibration_frames: segment.len(),
+            frames,
+            model_mm: rms(sse[0], frames),
+            model_calibrated_mm: rms(sse[1], frames),
+            model_offset_mm: rms(sse[2], frames),
+            global_mm: rms(sse[3], frames),
+            global_calibrated_mm: rms(sse[4], frames),
+            global_offset_mm: rms(sse[5], frames),
+        });
+        for k in 0..6 {
+            total[k] += sse[k];
+        }
+        total_frames += frames;
+    }
+    let rms = |v: f64| (v / (total_frames.max(1) as f64 * others)).sqrt();
+    Ok(CalibratedReport {
+        calibrate_frames: n,
+        ridge,
+        overall: PerformerFigures {
+            performer: "all".into(),
+            calibration_take: String::new(),
+            calibration_frames: performers.iter().map(|p| p.calibration_frames).sum(),
+            frames: total_frames,
+            model_mm: rms(total[0]),
+            model_calibrated_mm: rms(total[1]),
+            model_offset_mm: rms(total[2]),
+            global_mm: rms(total[3]),
+            global_calibrated_mm: rms(total[4]),
+            global_offset_mm: rms(total[5]),
+        },
+        performers,
+    })
+}
+
+/// The performer of a take, from its name: the first capture group of `group_by` (the whole
+/// match when it has none), or CMU's `SS_TT` subject number; `None` when neither applies.
+pub fn performer_of(name: &str, group_by: Option<&regex::Regex>) -> Option<String> {
+    if let Some(re) = group_by {
+        let c = re.captures(name)?;
+        return Some(c.get(1).or_else(|| c.get(0))?.as_str().to_string());
+    }
+    let (subject, rest) = name.split_once('_')?;
+    let trial: String = rest.chars().take_while(|c| c.is_ascii_digit()).collect();
+    (!subject.is_empty()
+        && subject.len() <= 3
+        && subject.chars().all(|c| c.is_ascii_digit())
+        && !trial.is_empty())
+    .then(|| subject.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn performers_come_from_cmu_names_or_a_pattern() {
+        assert_eq!(performer_of("07_12", None).as_deref(), Some("07"));
+        assert_eq!(performer_of("35_01@0.80x#1", None).as_deref(), Some("35"));
+        assert_eq!(performer_of("dataset-2_walk_normal_001", None), None);
+        let re = regex::Regex::new(r"^actor(\d+)-").unwrap();
+        assert_eq!(
+            performer_of("actor12-walk", Some(&re)).as_deref(),
+            Some("12")
+        );
+        assert_eq!(performer_of("walk", Some(&re)), None);
+    }
+}
