@@ -7,6 +7,8 @@ use mocapdb::model::{self, artifact, Model, NoProgress, TrainConfig, TrainingSet
 use mocapdb::search::Index;
 use mocapdb::store::Store;
 use rand::{Rng, SeedableRng};
+use std::io::{Read, Write};
+use std::net::TcpStream;
 use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
@@ -35,6 +37,7 @@ fn model() -> Arc<Model> {
 }
 
 struct App {
+    addr: std::net::SocketAddr,
     base: String,
     client: reqwest::Client,
     _dir: tempfile::TempDir,
@@ -60,15 +63,25 @@ fn state(dir: &std::path::Path) -> AppState {
 }
 
 async fn spawn() -> App {
+    spawn_with(http::Connections::default()).await
+}
+
+async fn spawn_with(limits: http::Connections) -> App {
     let dir = tempfile::tempdir().unwrap();
     let app = http::router(state(dir.path()), 64 << 20, Duration::from_secs(30));
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(http::serve(listener, app, async {
-        let _ = rx.await;
-    }));
+    let server = tokio::spawn(http::serve_with(
+        listener,
+        app,
+        async {
+            let _ = rx.await;
+        },
+        limits,
+    ));
     App {
+        addr,
         base: format!("http://{addr}"),
         client: reqwest::Client::new(),
         _dir: dir,
@@ -80,6 +93,28 @@ async fn spawn() -> App {
 impl App {
     fn url(&self, path: &str) -> String {
         format!("{}{}", self.base, path)
+    }
+
+    /// `GET /healthz` on a new connection: its status and how long it took.
+    async fn healthz(&self) -> (u16, Duration) {
+        let t = std::time::Instant::now();
+        let client = reqwest::Client::builder()
+            .timeout(Duration::from_secs(10))
+            .build()
+            .unwrap();
+        let s = client
+            .get(self.url("/healthz"))
+            .send()
+            .await
+            .map_or(0, |r| r.status().as_u16());
+        (s, t.elapsed())
+    }
+
+    /// `n` connections that never send a byte.
+    fn silent(&self, n: usize) -> Vec<TcpStream> {
+        (0..n)
+            .map(|_| TcpStream::connect(self.addr).unwrap())
+            .collect()
     }
 
     async fn stop(mut self) {
@@ -148,4 +183,141 @@ async fn random_methods_leave_metrics_small() {
     assert!(text.contains("route=\"unmatched\""), "{text}");
     let app = Arc::into_inner(app).unwrap();
     app.stop().await;
+}
+
+/// Waits until the server closes `s` (EOF or reset); `None` if it is still open at `limit`.
+/// Blocks (in place: the server runs on the same runtime).
+fn closed_within(s: &mut TcpStream, limit: Duration) -> Option<Duration> {
+    tokio::task::block_in_place(|| {
+        let t = std::time::Instant::now();
+        let mut buf = [0u8; 1024];
+        loop {
+            let left = limit.saturating_sub(t.elapsed());
+            if left.is_zero() {
+                return None;
+            }
+            s.set_read_timeout(Some(left)).unwrap();
+            match s.read(&mut buf) {
+                Ok(0) => return Some(t.elapsed()),
+                Ok(_) => {} // an error answer (408) before the close
+                Err(e)
+                    if matches!(
+                        e.kind(),
+                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                    ) => {}
+                Err(_) => return Some(t.elapsed()),
+            }
+        }
+    })
+}
+
+fn limits(header_secs: f64, idle_secs: f64, max: usize, grace_secs: f64) -> http::Connections {
+    http::Connections {
+        header_read_timeout: Duration::from_secs_f64(header_secs),
+        idle_timeout: Duration::from_secs_f64(idle_secs),
+        max_connections: max,
+        shutdown_grace: Duration::from_secs_f64(grace_secs),
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_sockets_are_closed_after_the_header_timeout_and_healthz_answers_meanwhile() {
+    let app = spawn_with(limits(2.0, 60.0, 512, 5.0)).await;
+    let mut socks = app.silent(200);
+    // A slow-header client: half a request line, then nothing.
+    socks[0].write_all(b"GET /healthz HT").unwrap();
+    for _ in 0..3 {
+        let (status, took) = app.healthz().await;
+        assert_eq!(status, 200);
+        assert!(took < Duration::from_millis(500), "healthz took {took:?}");
+    }
+    let mut slowest = Duration::ZERO;
+    for (i, s) in socks.iter_mut().enumerate() {
+        let t = closed_within(s, Duration::from_secs(6))
+            .unwrap_or_else(|| panic!("silent socket {i} still open after 6 s"));
+        slowest = slowest.max(t);
+    }
+    eprintln!("200 silent sockets closed; the last {slowest:?} after the first was checked");
+    assert_eq!(app.healthz().await.0, 200);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_upload_is_closed_after_the_idle_timeout() {
+    let app = spawn_with(limits(30.0, 1.5, 512, 5.0)).await;
+    let mut s = TcpStream::connect(app.addr).unwrap();
+    s.write_all(
+        b"POST /v1/search HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n\
+          Content-Length: 1000\r\n\r\n{\"take\":",
+    )
+    .unwrap();
+    let t = closed_within(&mut s, Duration::from_secs(6))
+        .expect("a stalled upload still open after 6 s");
+    assert!(
+        t >= Duration::from_secs(1),
+        "closed after {t:?}, before the idle timeout"
+    );
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn at_the_connection_limit_idle_connections_make_room_and_healthz_answers() {
+    let app = spawn_with(limits(30.0, 60.0, 50, 5.0)).await;
+    // Four times the limit of silent sockets, all well within the 30 s header timeout.
+    let mut socks = app.silent(200);
+    for _ in 0..5 {
+        let (status, took) = app.healthz().await;
+        assert_eq!(status, 200);
+        assert!(took < Duration::from_millis(500), "healthz took {took:?}");
+    }
+    // The oldest ones were closed to admit the newer ones.
+    assert!(closed_within(&mut socks[0], Duration::from_secs(2)).is_some());
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn silent_connections_do_not_delay_shutdown() {
+    let app = spawn_with(limits(60.0, 120.0, 512, 2.0)).await;
+    let _socks = app.silent(5);
+    // A kept-alive connection that served a request and is idle now.
+    let client = reqwest::Client::new();
+    assert!(client
+        .get(app.url("/healthz"))
+        .send()
+        .await
+        .unwrap()
+        .status()
+        .is_success());
+    let t = std::time::Instant::now();
+    app.stop().await;
+    let took = t.elapsed();
+    assert!(took < Duration::from_secs(2), "shutdown took {took:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_lets_a_request_in_flight_finish_within_the_grace() {
+    let app = spawn_with(limits(60.0, 120.0, 512, 5.0)).await;
+    // A request whose body is still coming when shutdown starts: it is in flight.
+    let mut s = TcpStream::connect(app.addr).unwrap();
+    let body = br#"{"take": 999999, "from": 0, "to": 10}"#;
+    let head = format!(
+        "POST /v1/search HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n\
+         Content-Length: {}\r\n\r\n",
+        body.len()
+    );
+    s.write_all(head.as_bytes()).unwrap();
+    s.write_all(&body[..5]).unwrap();
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let stopping = tokio::spawn(app.stop());
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    s.write_all(&body[5..]).unwrap();
+    let mut answer = Vec::new();
+    s.set_read_timeout(Some(Duration::from_secs(4))).unwrap();
+    let _ = tokio::task::block_in_place(|| s.read_to_end(&mut answer));
+    let answer = String::from_utf8_lossy(&answer);
+    assert!(answer.starts_with("HTTP/1.1 404"), "{answer}");
+    tokio::time::timeout(Duration::from_secs(6), stopping)
+        .await
+        .expect("shutdown within the grace")
+        .unwrap();
 }

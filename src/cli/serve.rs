@@ -131,6 +131,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         )
     })?;
     http::check_exposure(&addr, &s).map_err(anyhow::Error::msg)?;
+    let connections = http::Connections::from_settings(&s.server).map_err(anyhow::Error::msg)?;
     // The index deserialises its own copy of the model (the one the store is bound to).
     let (_, bootstrapped) = load_or_bootstrap_model(&s)?;
     let index = open_index(&s, bootstrapped)?;
@@ -174,9 +175,12 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             "     curl -X POST http://{local}/v1/search -H 'content-type: application/json' -d '{{\"take\": {first}, \"from\": 0, \"to\": 120}}'"
         );
         let _ = out.flush();
-        http::serve(listener, app, http::shutdown_signal()).await?;
+        http::serve_with(listener, app, http::shutdown_signal(), connections).await?;
         anyhow::Ok(())
     })?;
+    // Work a closed connection left on a blocking worker does not hold the exit up for long
+    // (every acknowledged write was flushed when it was acknowledged).
+    rt.shutdown_timeout(connections.shutdown_grace);
     Ok(())
 }
 

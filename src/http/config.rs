@@ -40,6 +40,18 @@ pub struct Server {
     pub request_timeout_secs: u64,
     /// Heavy requests (ingest, import, compress, estimate) run at once; 0: two per core.
     pub max_heavy_requests: usize,
+    /// A request's head must arrive within this many seconds of the server starting to wait
+    /// for it (which includes the wait between requests on a kept-alive connection).
+    pub header_read_timeout_secs: u64,
+    /// A connection on which no byte moves either way for this long is closed (a stalled
+    /// upload, a client not reading its answer); must exceed `request_timeout_secs`.
+    pub idle_timeout_secs: u64,
+    /// Open connections at most; at the limit the oldest one without a request in flight is
+    /// closed to admit a new one (and the new one is closed when every one is busy).
+    pub max_connections: usize,
+    /// After SIGTERM/Ctrl-C, requests in flight get this many seconds; then every connection
+    /// still open is closed.
+    pub shutdown_grace_secs: u64,
 }
 
 #[derive(Debug, Clone, Deserialize)]
