@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 /// Ridge strength of the slope: `λ = RIDGE · trace(XᵀX) / d` over the segment's centred
 /// principal features `X` (`d` of them), so it means the same for any marker set and segment
 /// length. Chosen by leave-one-performer-out error on the CMU BVH walks and runs (BENCHMARKS.md).
-pub const RIDGE: f64 = 0.1;
+pub const RIDGE: f64 = 1.0;
 
 /// Which estimate a calibration corrects.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -392,5 +392,69 @@ mod tests {
             Some("12")
         );
         assert_eq!(performer_of("walk", Some(&re)), None);
+    }
+}
+
+#[cfg(test)]
+mod calibration_tests {
+    use super::*;
+    use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
+    use crate::take::Take;
+
+    /// A walking-like synthetic performer: pelvis markers plus 6 markers on phases; `shift`
+    /// moves every non-pelvis marker (a longer limb, a marker placed elsewhere).
+    fn take(name: &str, frames: usize, shift: [f32; 3], seed: f32) -> Take {
+        let mut labels: Vec<String> = ["LFWT", "RFWT", "LBWT", "RBWT"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        labels.extend((0..6).map(|i| format!("M{i}")));
+        let mut positions_mm = Vec::new();
+        for fr in 0..frames {
+            let t = fr as f32 / 60.0 + seed;
+            positions_mm.extend_from_slice(&[
+                -120.0, 80.0, 950.0, 120.0, 80.0, 950.0, -100.0, -80.0, 950.0, 100.0, -80.0, 950.0,
+            ]);
+            for i in 0..6 {
+                let k = i as f32;
+                positions_mm.extend_from_slice(&[
+                    150.0 * (k - 2.5) + 60.0 * (t * 3.0 + k).sin() + shift[0],
+                    40.0 * (t * 2.0 + k).cos() + shift[1],
+                    400.0 + 80.0 * k + 50.0 * (t * 3.0 + 0.5 * k).sin() + shift[2],
+                ]);
+            }
+        }
+        Take {
+            name: name.into(),
+            fps: 60.0,
+            missing: vec![false; frames * labels.len()],
+            labels,
+            positions_mm,
+        }
+    }
+
+    #[test]
+    fn a_performer_offset_from_the_training_set_is_corrected_by_the_segment() {
+        let train: Vec<Take> = (0..3)
+            .map(|i| take(&format!("1{i}_01"), 400, [0.0; 3], i as f32))
+            .collect();
+        let labels = model::default_marker_set(&train);
+        let set = TrainingSet::build(&train, &labels).unwrap();
+        let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
+        // Another performer: every marker 30 mm further forward and 20 mm higher.
+        let other = m
+            .normalise_take(&take("20_01", 400, [0.0, 30.0, 20.0], 7.0))
+            .unwrap();
+        let groups = vec![("20".to_string(), vec![&other])];
+        let r = evaluate_calibrated(&m, &groups, 120, RIDGE).unwrap();
+        let c = &r.overall;
+        assert_eq!(c.calibration_frames, 120);
+        assert_eq!(c.frames, 280);
+        assert!(c.model_mm > 15.0, "the shift shows uncalibrated: {c:?}");
+        assert!(c.model_offset_mm < 0.3 * c.model_mm, "{c:?}");
+        assert!(c.model_calibrated_mm < 0.3 * c.model_mm, "{c:?}");
+        // Too short a segment is an error that says so.
+        let e = evaluate_calibrated(&m, &groups, 1000, RIDGE).unwrap_err();
+        assert!(e.to_string().contains("of 1000 complete frames"), "{e}");
     }
 }

@@ -123,3 +123,72 @@ fn shared_bvh_and_asf_amc_sets_train_on_their_31_joints() {
         assert!(r.train_rms_mm < 15.0, "{sub}: {}", r.train_rms_mm);
     }
 }
+
+#[test]
+fn eval_holds_out_performers_and_calibrates_each_on_a_segment() {
+    // The bundled BVH takes are of four CMU subjects (02, 07, 08, 35).
+    let run = Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .args([
+            "eval",
+            "--holdout-by",
+            "performer",
+            "--calibrate-frames",
+            "60",
+            "--json",
+            "--input",
+        ])
+        .arg(root().join("data/sample/bvh"))
+        .output()
+        .unwrap();
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&run.stdout).unwrap();
+    let performers = v["performers"].as_array().unwrap();
+    let names: Vec<&str> = performers
+        .iter()
+        .map(|p| p["performer"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["02", "07", "08", "35"]);
+    for p in performers {
+        // Trained without the held-out performer's takes.
+        assert_eq!(
+            p["training_takes"].as_u64().unwrap() + p["takes"].as_u64().unwrap(),
+            5
+        );
+        let c = &p["calibrated"];
+        assert_eq!(c["calibration_frames"], 60);
+        for k in [
+            "model_mm",
+            "model_calibrated_mm",
+            "model_offset_mm",
+            "global_mm",
+            "global_calibrated_mm",
+        ] {
+            assert!(c[k].as_f64().unwrap().is_finite(), "{k}: {p}");
+        }
+    }
+    assert!(v["overall_calibrated"]["frames"].as_u64().unwrap() > 500);
+    // A take whose name says no performer is refused, naming the take and the option.
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::copy(
+        root().join("data/sample/bvh/07_01.bvh"),
+        dir.path().join("walk.bvh"),
+    )
+    .unwrap();
+    std::fs::copy(
+        root().join("data/sample/bvh/08_01.bvh"),
+        dir.path().join("08_01.bvh"),
+    )
+    .unwrap();
+    let run = Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .args(["eval", "--holdout-by", "performer", "--input"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    assert!(!run.status.success());
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(err.contains("walk") && err.contains("--group-by"), "{err}");
+}

@@ -3,7 +3,7 @@
 use anyhow::{Context, Result};
 use mocapdb::estimate::{self, EstimateReport};
 use mocapdb::formats;
-use mocapdb::model::artifact;
+use mocapdb::model::{self, artifact};
 use rayon::prelude::*;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -12,15 +12,206 @@ use std::time::Instant;
 pub struct EvalArgs {
     #[command(flatten)]
     pub import: super::ImportArgs,
-    /// Model file written by `mocapdb train`.
-    #[arg(long, short)]
-    pub model: PathBuf,
+    /// Model file written by `mocapdb train` (not with `--holdout-by performer`, which trains
+    /// one per performer).
+    #[arg(long, short, required_unless_present = "holdout_by")]
+    pub model: Option<PathBuf>,
     /// Takes to evaluate (files or folders); use takes the model never saw for honest figures.
     #[arg(long, short, required = true, num_args = 1..)]
     pub input: Vec<PathBuf>,
+    /// Calibrate each performer on the first N complete frames of their first take (by name)
+    /// and report, on the remaining frames, the plain and calibrated model and global map.
+    #[arg(long)]
+    pub calibrate_frames: Option<usize>,
+    /// Ridge strength of the calibration's slope (0: least squares; large: the mean offset).
+    #[arg(long, default_value_t = mocapdb::calibration::RIDGE)]
+    pub calibration_ridge: f64,
+    /// `performer`: leave one performer out: for each performer of the input, train a model
+    /// (defaults) on the others and evaluate on them.
+    #[arg(long, value_parser = ["performer"])]
+    pub holdout_by: Option<String>,
+    /// A regular expression whose first group (or whole match) in a take's name is its
+    /// performer; default: CMU's `SS_TT` names.
+    #[arg(long)]
+    pub group_by: Option<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Takes grouped by performer, groups and takes in name order.
+fn by_performer<T>(
+    items: Vec<(String, T)>,
+    group_by: Option<&regex::Regex>,
+) -> Result<Vec<(String, Vec<T>)>> {
+    let mut groups: std::collections::BTreeMap<String, Vec<(String, T)>> = Default::default();
+    for (name, t) in items {
+        let p = mocapdb::calibration::performer_of(&name, group_by).with_context(|| {
+            format!("take {name}: no performer in its name; give --group-by REGEX (its first group names the performer)")
+        })?;
+        groups.entry(p).or_default().push((name, t));
+    }
+    Ok(groups
+        .into_iter()
+        .map(|(p, mut v)| {
+            v.sort_by(|a, b| a.0.cmp(&b.0));
+            (p, v.into_iter().map(|(_, t)| t).collect())
+        })
+        .collect())
+}
+
+/// One performer held out (`--holdout-by performer`).
+#[derive(serde::Serialize)]
+struct HeldOut {
+    performer: String,
+    takes: usize,
+    training_takes: usize,
+    leaves: usize,
+    principal_markers: Vec<String>,
+    estimate: EstimateReport,
+    calibrated: Option<mocapdb::calibration::PerformerFigures>,
+}
+
+#[derive(serde::Serialize)]
+struct HoldoutReport {
+    holdout_by: &'static str,
+    performers: Vec<HeldOut>,
+    /// Frame-weighted over the performers: model and global map (plain), and with calibration.
+    overall_model_mm: f64,
+    overall_global_mm: f64,
+    overall_calibrated: Option<mocapdb::calibration::PerformerFigures>,
+    seconds: f64,
+}
+
+fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Result<()> {
+    let start = Instant::now();
+    let files = formats::collect_inputs(&args.input)?;
+    anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
+    let opts = args.import.options(None)?;
+    let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+        .into_iter()
+        .map(|i| (i.take.name.clone(), i.take))
+        .collect();
+    let groups = by_performer(takes, group_by)?;
+    anyhow::ensure!(
+        groups.len() >= 2,
+        "leave-one-performer-out needs at least 2 performers, found {}",
+        groups.len()
+    );
+    let mut performers = Vec::new();
+    let (mut sse_m, mut sse_g, mut frames) = (0f64, 0f64, 0usize);
+    let mut cal_rows = Vec::new();
+    for (i, (p, held)) in groups.iter().enumerate() {
+        let train_takes: Vec<_> = groups
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .flat_map(|(_, (_, v))| v.iter().cloned())
+            .collect();
+        let labels = model::default_marker_set(&train_takes);
+        let set = model::TrainingSet::build(&train_takes, &labels)?;
+        let cfg = model::TrainConfig {
+            group_by: group_by.cloned(),
+            ..Default::default()
+        };
+        let (m, _) = model::train(&set, &cfg, &model::NoProgress)?;
+        let normalised = held
+            .iter()
+            .map(|t| Ok(m.normalise_take(t)?))
+            .collect::<Result<Vec<_>>>()?;
+        let est = estimate::evaluate(&m, &normalised);
+        let calibrated = match args.calibrate_frames {
+            Some(n) => {
+                let refs: Vec<&mocapdb::model::NormalisedTake> = normalised.iter().collect();
+                let r = mocapdb::calibration::evaluate_calibrated(
+                    &m,
+                    &[(p.clone(), refs)],
+                    n,
+                    args.calibration_ridge,
+                )?;
+                r.performers.into_iter().next()
+            }
+            None => None,
+        };
+        if !args.json {
+            match &calibrated {
+                Some(c) => println!(
+                    "performer {p}: {} takes, {} frames after {} calibration frames: model {:.1} mm (calibrated {:.1}, offset only {:.1}) | global map {:.1} mm (calibrated {:.1}, offset only {:.1})",
+                    held.len(), c.frames, c.calibration_frames, c.model_mm, c.model_calibrated_mm, c.model_offset_mm, c.global_mm, c.global_calibrated_mm, c.global_offset_mm
+                ),
+                None => println!(
+                    "performer {p}: {} takes, {} frames: model {:.1} mm | global map {:.1} mm ({:.2}x) | nearest pose {:.1} mm",
+                    held.len(), est.frames, est.rms_mm, est.baseline_global_linear_rms_mm,
+                    est.rms_mm / est.baseline_global_linear_rms_mm.max(1e-9), est.baseline_nearest_neighbor_rms_mm
+                ),
+            }
+        }
+        sse_m += est.rms_mm.powi(2) * est.frames as f64;
+        sse_g += est.baseline_global_linear_rms_mm.powi(2) * est.frames as f64;
+        frames += est.frames;
+        if let Some(c) = &calibrated {
+            cal_rows.push(c.clone());
+        }
+        performers.push(HeldOut {
+            performer: p.clone(),
+            takes: held.len(),
+            training_takes: train_takes.len(),
+            leaves: m.tree.leaves.len(),
+            principal_markers: m.principal_labels(),
+            estimate: est,
+            calibrated,
+        });
+    }
+    let overall_calibrated = (!cal_rows.is_empty()).then(|| {
+        let n: usize = cal_rows.iter().map(|c| c.frames).sum();
+        let w = |f: &dyn Fn(&mocapdb::calibration::PerformerFigures) -> f64| {
+            (cal_rows
+                .iter()
+                .map(|c| f(c).powi(2) * c.frames as f64)
+                .sum::<f64>()
+                / n.max(1) as f64)
+                .sqrt()
+        };
+        mocapdb::calibration::PerformerFigures {
+            performer: "all".into(),
+            calibration_take: String::new(),
+            calibration_frames: cal_rows.iter().map(|c| c.calibration_frames).sum(),
+            frames: n,
+            model_mm: w(&|c| c.model_mm),
+            model_calibrated_mm: w(&|c| c.model_calibrated_mm),
+            model_offset_mm: w(&|c| c.model_offset_mm),
+            global_mm: w(&|c| c.global_mm),
+            global_calibrated_mm: w(&|c| c.global_calibrated_mm),
+            global_offset_mm: w(&|c| c.global_offset_mm),
+        }
+    });
+    let report = HoldoutReport {
+        holdout_by: "performer",
+        overall_model_mm: (sse_m / frames.max(1) as f64).sqrt(),
+        overall_global_mm: (sse_g / frames.max(1) as f64).sqrt(),
+        performers,
+        overall_calibrated,
+        seconds: start.elapsed().as_secs_f64(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!(
+            "leave one performer out, {} performers, {frames} frames: model {:.2} mm, global map {:.2} mm ({:.2}x)",
+            report.performers.len(),
+            report.overall_model_mm,
+            report.overall_global_mm,
+            report.overall_model_mm / report.overall_global_mm.max(1e-9)
+        );
+        if let Some(c) = &report.overall_calibrated {
+            println!(
+                "  calibrated ({} frames): model {:.2} mm = {:.2}x the plain global map, {:.2}x the calibrated one; offset only {:.2} mm; global calibrated {:.2} mm, offset only {:.2} mm",
+                c.frames, c.model_calibrated_mm, c.model_calibrated_mm / c.global_mm.max(1e-9), c.model_calibrated_mm / c.global_calibrated_mm.max(1e-9), c.model_offset_mm, c.global_calibrated_mm, c.global_offset_mm
+            );
+        }
+        println!("in {:.1} s", report.seconds);
+    }
+    Ok(())
 }
 
 #[derive(serde::Serialize)]
@@ -30,6 +221,9 @@ struct EvalReport {
     take_names: Vec<String>,
     estimate: EstimateReport,
     compression: CompressionReport,
+    /// With `--calibrate-frames`: per performer and overall, on the frames after each
+    /// performer's calibration segment.
+    calibrated: Option<mocapdb::calibration::CalibratedReport>,
     seconds: f64,
 }
 
@@ -111,9 +305,19 @@ fn compression(
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
+    let group_by = args
+        .group_by
+        .as_deref()
+        .map(regex::Regex::new)
+        .transpose()
+        .context("--group-by")?;
+    if args.holdout_by.is_some() {
+        return holdout_by_performer(&args, group_by.as_ref());
+    }
     let start = Instant::now();
-    let model = artifact::load(&args.model)
-        .with_context(|| format!("loading model {}", args.model.display()))?;
+    let model_path = args.model.as_ref().context("--model")?;
+    let model = artifact::load(model_path)
+        .with_context(|| format!("loading model {}", model_path.display()))?;
     let files = formats::collect_inputs(&args.input)?;
     anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
     let opts = args.import.options(Some(&model))?;
@@ -127,12 +331,26 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let est = estimate::evaluate(&model, &takes);
     let comp = compression(&model, &raw)?;
+    let calibrated = match args.calibrate_frames {
+        Some(n) => {
+            let items: Vec<_> = takes.iter().map(|t| (t.name.clone(), t)).collect();
+            let groups = by_performer(items, group_by.as_ref())?;
+            Some(mocapdb::calibration::evaluate_calibrated(
+                &model,
+                &groups,
+                n,
+                args.calibration_ridge,
+            )?)
+        }
+        None => None,
+    };
     let report = EvalReport {
         frames: takes.iter().map(|t| t.frames()).sum(),
         takes: takes.len(),
         take_names: takes.iter().map(|t| t.name.clone()).collect(),
         estimate: est,
         compression: comp,
+        calibrated,
         seconds: start.elapsed().as_secs_f64(),
     };
     if args.json {
@@ -166,6 +384,13 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             "compression at ε = {} mm: {:.1}:1 per-frame stream ({:.2}:1 with the model), max frame {:.2} mm, RMS {:.2} mm; quantised-delta-zstd baseline {:.1}:1",
             c.tolerance_mm, c.ratio, c.ratio_with_model, c.max_frame_rms_mm, c.rms_mm, c.baseline_quantized_delta_zstd_ratio
         );
+        if let Some(r) = &report.calibrated {
+            let c = &r.overall;
+            println!(
+                "calibrated on the first {} frames of each performer's first take ({} performers; {} frames after): model {:.2} mm (offset only {:.2}) against {:.2} plain | global map {:.2} calibrated (offset only {:.2}) against {:.2} plain",
+                r.calibrate_frames, r.performers.len(), c.frames, c.model_calibrated_mm, c.model_offset_mm, c.model_mm, c.global_calibrated_mm, c.global_offset_mm, c.global_mm
+            );
+        }
         println!("in {:.2} s", report.seconds);
     }
     Ok(())
