@@ -147,7 +147,7 @@ async fn random_methods_leave_metrics_small() {
         tasks.push(tokio::spawn(async move {
             for (i, m) in chunk.iter().enumerate() {
                 let method = reqwest::Method::from_bytes(m.as_bytes()).unwrap();
-                let path = if i % 2 == 0 {
+                let path = if i.is_multiple_of(2) {
                     "/v1/takes".to_string()
                 } else {
                     format!("/no/such/{m}")
@@ -320,4 +320,54 @@ async fn shutdown_lets_a_request_in_flight_finish_within_the_grace() {
         .await
         .expect("shutdown within the grace")
         .unwrap();
+}
+
+/// Opens the store at `path`, waiting while the last one's background flusher (sled's thread
+/// outlives the handle for a moment) still holds the lock, as a restarted process would.
+fn reopen(path: &std::path::Path) -> Store {
+    let t = std::time::Instant::now();
+    loop {
+        match Store::open(path, true) {
+            Ok(s) => return s,
+            Err(e) if t.elapsed() < Duration::from_secs(10) && e.to_string().contains("lock") => {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+}
+
+#[test]
+fn take_ids_stay_dense_over_100_open_ingest_close_cycles_and_are_never_reused() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("store");
+    let bytes = artifact::to_bytes(&model());
+    let mut take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let mut ids = Vec::new();
+    for cycle in 0..100u32 {
+        let store = reopen(&path);
+        assert_eq!(store.next_take_id(), cycle, "cycle {cycle}");
+        let index = Index::bind(store, &bytes, None).unwrap();
+        take.name = format!("take-{cycle}");
+        let done = mocapdb::ingest::ingest(&index, &take, "hostile").unwrap();
+        ids.push(done.id);
+        if cycle % 10 == 9 {
+            // The newest take goes; its id must not come back.
+            assert!(index.store().delete_take(done.id).unwrap());
+        }
+    }
+    assert_eq!(ids, (0..100).collect::<Vec<_>>());
+    let store = reopen(&path);
+    let kept: Vec<u32> = store
+        .takes()
+        .unwrap()
+        .into_iter()
+        .map(|(id, _)| id)
+        .collect();
+    let want: Vec<u32> = (0..100).filter(|i| i % 10 != 9).collect();
+    assert_eq!(kept, want);
+    assert_eq!(store.next_take_id(), 100);
+    let c = store.check().unwrap();
+    assert_eq!((c.orphan_keys, c.orphan_blobs), (0, 0));
+    assert!(c.incomplete_takes.is_empty());
 }

@@ -5,7 +5,7 @@
 //!
 //! | key | value |
 //! | --- | --- |
-//! | `M` name | store metadata: `schema_version` (u32), `fingerprint` (16 hex digits, of the model file), `config` ([`IndexConfig`], bincode) |
+//! | `M` name | store metadata: `schema_version` (u32), `fingerprint` (16 hex digits, of the model file), `config` ([`IndexConfig`], bincode), `next_take_id` (u32; see below) |
 //! | `T` take | [`TakeMeta`] (bincode) |
 //! | `N` name | take id (u32): the name index (added in schema 2) |
 //! | `I` take | what import decided (format, unit, profile), JSON, opaque here (added in schema 3) |
@@ -26,6 +26,17 @@
 //! take cut short by one is absent (a frames blob written before the crash, owned by no `T`
 //! record, is removed when the store is next opened). [`Store::delete_take`] removes the
 //! index parts in one batch, then the blob.
+//!
+//! Take ids are dense: `Mnext_take_id` holds the id the next take gets and is written in the
+//! take's commit batch, so a restart or a crash never skips an id and a deleted take's id is
+//! never reused; the store keeps it in memory under a lock held across the write (see
+//! [`IdAllocator`]). (Until it, ids came from sled's `generate_id`, which skips about 2,000,000
+//! ids per process lifetime, so the u32 ids ran out after ~2,150 lifetimes.) The key needs no
+//! schema version: an older build ignores it, and at open the counter is raised to the
+//! highest take id plus one when that is larger, so takes an older build wrote in between are
+//! never overwritten. A store without the key that is already bound to a model (written by an
+//! older build) starts its counter above every id sled may have handed out (`generate_id`,
+//! monotonic across restarts) and records it at once; a new store records 0 when it is bound.
 //!
 //! The schema version key and the ordered upgrade steps of `migrations/` (see [`migrate`]):
 //! an older store is upgraded in place when opened, a newer one is refused.
@@ -56,6 +67,47 @@ pub(crate) const KEY_VERSION: &[u8] = b"Mschema_version";
 pub(crate) const KEY_MODEL: &[u8] = b"model";
 pub(crate) const KEY_FINGERPRINT: &[u8] = b"Mfingerprint";
 pub(crate) const KEY_CONFIG: &[u8] = b"Mconfig";
+pub(crate) const KEY_NEXT_TAKE_ID: &[u8] = b"Mnext_take_id";
+
+/// The next take id, in memory: loaded at open from `Mnext_take_id` (or the highest take id
+/// plus one, if larger), advanced only after the batch that writes the new value commits.
+#[derive(Debug)]
+pub struct IdAllocator {
+    next: std::sync::Mutex<TakeId>,
+}
+
+impl IdAllocator {
+    pub fn new(stored: Option<TakeId>, highest_existing: Option<TakeId>) -> Result<IdAllocator> {
+        let after_existing = match highest_existing {
+            Some(id) => Some(id.checked_add(1).ok_or_else(exhausted)?),
+            None => None,
+        };
+        let next = stored.unwrap_or(0).max(after_existing.unwrap_or(0));
+        Ok(IdAllocator {
+            next: std::sync::Mutex::new(next),
+        })
+    }
+
+    /// Runs `write(id, next_id)` with the next id and the counter value to write with it; the
+    /// id is used up only when `write` succeeds. Writers are serialised.
+    pub fn allocate<T>(&self, write: impl FnOnce(TakeId, TakeId) -> Result<T>) -> Result<T> {
+        let mut next = self.next.lock().unwrap_or_else(|p| p.into_inner());
+        let id = *next;
+        let after = id.checked_add(1).ok_or_else(exhausted)?;
+        let out = write(id, after)?;
+        *next = after;
+        Ok(out)
+    }
+
+    /// The id the next take gets.
+    pub fn peek(&self) -> TakeId {
+        *self.next.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+fn exhausted() -> StoreError {
+    StoreError::Corrupt("take ids exhausted (u32)".into())
+}
 
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
@@ -215,6 +267,7 @@ pub struct Store {
     model: sled::Tree,
     frames: sled::Tree,
     path: PathBuf,
+    ids: IdAllocator,
 }
 
 impl Store {
@@ -225,11 +278,12 @@ impl Store {
             return Err(StoreError::Missing(path.to_path_buf()));
         }
         let db = sled::Config::new().path(path).open()?;
-        let store = Store {
+        let mut store = Store {
             model: db.open_tree(MODEL_TREE)?,
             frames: db.open_tree(FRAMES_TREE)?,
             db,
             path: path.to_path_buf(),
+            ids: IdAllocator::new(None, None)?,
         };
         match store.schema_version()? {
             None if store.db.is_empty() => {
@@ -249,6 +303,27 @@ impl Store {
             Some(_) => {}
         }
         store.sweep_orphan_blobs()?;
+        let highest = match store.db.scan_prefix([TAKE]).keys().next_back() {
+            Some(k) => Some(be_u32(&k?[1..])),
+            None => None,
+        };
+        let stored = match store.db.get(KEY_NEXT_TAKE_ID)? {
+            Some(v) => Some(be_u32(&v)),
+            None if store.fingerprint()?.is_some() => {
+                // Written by a build that took ids from sled: start above all of them.
+                let sled_next = store.db.generate_id()?;
+                let after = highest.map_or(0, |id| id as u64 + 1);
+                let next = match u32::try_from(sled_next) {
+                    Ok(n) => n.max(u32::try_from(after).unwrap_or(u32::MAX)),
+                    Err(_) => u32::try_from(after).unwrap_or(u32::MAX),
+                };
+                store.db.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes())?;
+                store.db.flush()?;
+                Some(next)
+            }
+            None => None,
+        };
+        store.ids = IdAllocator::new(stored, highest)?;
         Ok(store)
     }
 
@@ -283,6 +358,7 @@ impl Store {
                 let mut b = sled::Batch::default();
                 b.insert(KEY_FINGERPRINT, given.as_bytes());
                 b.insert(KEY_CONFIG, encode(&c));
+                b.insert(KEY_NEXT_TAKE_ID, &self.ids.peek().to_be_bytes());
                 self.db.apply_batch(b)?;
                 self.db.flush()?;
                 Ok(c)
@@ -342,35 +418,40 @@ impl Store {
                 given: config.levels[..signatures.len().min(config.levels.len())].to_vec(),
             });
         }
-        let raw = self.db.generate_id()?;
-        let id =
-            TakeId::try_from(raw).map_err(|_| StoreError::Corrupt("take ids exhausted".into()))?;
-        if let Some(blob) = frames_blob {
-            // Not visible until the batch below commits the take.
-            self.frames.insert(id.to_be_bytes(), blob)?;
-        }
-        let mut batch = sled::Batch::default();
-        let old = self.take_id(&meta.name)?;
-        if let Some(old) = old {
-            self.delete_parts(old, &config, &mut batch)?;
-        }
-        batch.insert(take_key(TAKE, id), encode(meta));
-        batch.insert(name_key(&meta.name), &id.to_be_bytes());
-        if let Some(info) = import {
-            batch.insert(take_key(IMPORT, id), info);
-        }
-        for (&level, sig) in config.levels.iter().zip(signatures) {
-            batch.insert(sig_key(id, level), encode(&sig.runs));
-            let symbols = sig.symbols();
-            for (pos, g) in grams(&symbols, config.q as usize) {
-                batch.insert(posting_key(level, g, id, pos), &[]);
+        self.ids.allocate(|id, next| {
+            if let Some(blob) = frames_blob {
+                // Not visible until the batch below commits the take.
+                self.frames.insert(id.to_be_bytes(), blob)?;
             }
-        }
-        self.db.apply_batch(batch)?;
-        if let Some(old) = old {
-            self.frames.remove(old.to_be_bytes())?;
-        }
-        Ok(id)
+            let mut batch = sled::Batch::default();
+            let old = self.take_id(&meta.name)?;
+            if let Some(old) = old {
+                self.delete_parts(old, &config, &mut batch)?;
+            }
+            batch.insert(take_key(TAKE, id), encode(meta));
+            batch.insert(name_key(&meta.name), &id.to_be_bytes());
+            batch.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes());
+            if let Some(info) = import {
+                batch.insert(take_key(IMPORT, id), info);
+            }
+            for (&level, sig) in config.levels.iter().zip(signatures) {
+                batch.insert(sig_key(id, level), encode(&sig.runs));
+                let symbols = sig.symbols();
+                for (pos, g) in grams(&symbols, config.q as usize) {
+                    batch.insert(posting_key(level, g, id, pos), &[]);
+                }
+            }
+            self.db.apply_batch(batch)?;
+            if let Some(old) = old {
+                self.frames.remove(old.to_be_bytes())?;
+            }
+            Ok(id)
+        })
+    }
+
+    /// The id the next take written gets.
+    pub fn next_take_id(&self) -> TakeId {
+        self.ids.peek()
     }
 
     /// Makes every write so far durable.
@@ -616,4 +697,63 @@ pub fn dir_size(path: &Path) -> u64 {
             Err(_) => 0,
         })
         .sum()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_allocator_is_dense_and_keeps_an_id_a_failed_write_did_not_use() {
+        let a = IdAllocator::new(None, None).unwrap();
+        let mut got = Vec::new();
+        for i in 0..1000u32 {
+            if i % 7 == 3 {
+                let r: Result<()> = a.allocate(|_, _| Err(StoreError::Corrupt("disk".into())));
+                assert!(r.is_err());
+            }
+            got.push(
+                a.allocate(|id, next| {
+                    assert_eq!(next, id + 1);
+                    Ok(id)
+                })
+                .unwrap(),
+            );
+        }
+        assert_eq!(got, (0..1000).collect::<Vec<_>>());
+        assert_eq!(a.peek(), 1000);
+    }
+
+    #[test]
+    fn the_allocator_starts_after_the_counter_and_every_existing_take() {
+        // The counter survives deletes: the highest take may be gone.
+        assert_eq!(IdAllocator::new(Some(10), Some(4)).unwrap().peek(), 10);
+        // A take above the counter (never written by this build) is not overwritten.
+        assert_eq!(IdAllocator::new(Some(3), Some(7)).unwrap().peek(), 8);
+        assert_eq!(IdAllocator::new(None, Some(0)).unwrap().peek(), 1);
+        assert!(IdAllocator::new(None, Some(u32::MAX)).is_err());
+        let full = IdAllocator::new(Some(u32::MAX), None).unwrap();
+        assert!(full.allocate(|id, _| Ok(id)).is_err());
+    }
+
+    #[test]
+    fn many_threads_get_distinct_dense_ids() {
+        let a = std::sync::Arc::new(IdAllocator::new(Some(5), None).unwrap());
+        let handles: Vec<_> = (0..4)
+            .map(|_| {
+                let a = a.clone();
+                std::thread::spawn(move || {
+                    (0..250)
+                        .map(|_| a.allocate(|id, _| Ok(id)).unwrap())
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        let mut all: Vec<u32> = handles
+            .into_iter()
+            .flat_map(|h| h.join().unwrap())
+            .collect();
+        all.sort();
+        assert_eq!(all, (5..1005).collect::<Vec<_>>());
+    }
 }
