@@ -93,6 +93,9 @@ struct TrainArgs {
     /// performer; default: CMU's `SS_TT` names.
     #[arg(long)]
     group_by: Option<String>,
+    /// `auto` (by performer where known) or `take`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
+    cv_by: String,
     #[arg(long, default_value_t = 1)]
     seed: u64,
     /// Benchmarking: before training, grow the input to at least this many frames with
@@ -233,6 +236,7 @@ fn train(args: TrainArgs) -> Result<()> {
         },
         shrinkage,
         cv_folds: args.cv_folds,
+        cv_by_take: args.cv_by == "take",
         group_by: args
             .group_by
             .as_deref()

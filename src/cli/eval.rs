@@ -34,6 +34,10 @@ pub struct EvalArgs {
     /// performer; default: CMU's `SS_TT` names.
     #[arg(long)]
     pub group_by: Option<String>,
+    /// With `--holdout-by performer`: how each fold's model chooses its shrinkage, `auto` (CV
+    /// by performer) or `take`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
+    pub cv_by: String,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -112,6 +116,7 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
         let set = model::TrainingSet::build(&train_takes, &labels)?;
         let cfg = model::TrainConfig {
             group_by: group_by.cloned(),
+            cv_by_take: args.cv_by == "take",
             ..Default::default()
         };
         let (m, _) = model::train(&set, &cfg, &model::NoProgress)?;

@@ -277,6 +277,8 @@ pub struct TrainConfig {
     /// How a take's performer is read from its name for the cross-validation folds (see
     /// [`crate::calibration::performer_of`]); `None`: CMU's `SS_TT` names.
     pub group_by: Option<regex::Regex>,
+    /// Fold by take even where performers are known.
+    pub cv_by_take: bool,
 }
 
 impl Default for TrainConfig {
@@ -290,6 +292,7 @@ impl Default for TrainConfig {
             cv_max_frames: 100_000,
             reference_max_frames: 50_000,
             group_by: None,
+            cv_by_take: false,
         }
     }
 }
@@ -810,7 +813,7 @@ fn cv_folds(set: &TrainingSet, used: &[bool], cfg: &TrainConfig) -> (Vec<usize>,
     distinct.sort();
     distinct.dedup();
     let all_known = performers.iter().zip(used).all(|(p, &u)| !u || p.is_some());
-    if all_known && distinct.len() >= folds.max(3) {
+    if !cfg.cv_by_take && all_known && distinct.len() >= folds.max(3) {
         for (t, &u) in used.iter().enumerate() {
             if u {
                 let p = performers[t].as_ref().expect("known");
