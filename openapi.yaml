@@ -365,6 +365,7 @@ components:
         principal_markers: {type: array, items: {type: string}}
         root_markers: {type: array, items: {type: string}}
         leaves: {type: integer}
+        leaves_above_tolerance: {type: integer, description: "Leaves holding a training frame above the tolerance (the tree could not split them further)."}
         depth: {type: integer}
         tolerance_mm: {type: number}
         dim: {type: integer}

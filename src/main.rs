@@ -376,6 +376,12 @@ fn print_report(r: &TrainReport, out: &std::path::Path) {
         r.train_rms_mm,
         100.0 * r.train_within_tolerance
     );
+    if r.leaves_above_tolerance > 0 {
+        println!(
+            "  {} leaves hold frames above ε ({} training frames): too small to split further, at max depth, or without a usable split",
+            r.leaves_above_tolerance, r.frames_above_tolerance
+        );
+    }
     println!(
         "  full pose from principal markers: {:.2} mm RMS per marker (training frames)",
         r.train_estimate_rms_mm

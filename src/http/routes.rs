@@ -126,6 +126,7 @@ pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Val
         "principal_markers": m.principal_labels(),
         "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),
         "leaves": m.tree.leaves.len(),
+        "leaves_above_tolerance": m.leaves_above_tolerance(),
         "depth": m.tree.depth(),
         "tolerance_mm": m.params.tolerance_mm,
         "dim": m.tree.dim,

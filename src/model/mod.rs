@@ -357,6 +357,17 @@ impl Model {
             .collect()
     }
 
+    /// Leaves whose training frames are not all within ε (see
+    /// [`TrainReport::leaves_above_tolerance`]).
+    pub fn leaves_above_tolerance(&self) -> usize {
+        let tol = self.params.tolerance_mm as f32;
+        self.tree
+            .leaves
+            .iter()
+            .filter(|l| l.max_error_mm > tol)
+            .count()
+    }
+
     /// Principal features of a normalised full pose.
     pub fn principal_of(&self, pose: &[f32], out: &mut Vec<f32>) {
         out.clear();
@@ -503,6 +514,10 @@ pub struct TrainReport {
     pub train_rms_mm: f64,
     /// Fraction of training frames whose leaf reconstruction is within ε.
     pub train_within_tolerance: f64,
+    /// Leaves holding a training frame above ε (the tree refused to split them further: too
+    /// small, `max_depth`, or no usable 2-means split), and the training frames above ε.
+    pub leaves_above_tolerance: usize,
+    pub frames_above_tolerance: usize,
     /// Full pose estimated from principal markers (tree + leaf map), over the other markers.
     pub train_estimate_rms_mm: f64,
     pub shrinkage: Shrinkage,
@@ -644,6 +659,8 @@ pub fn train(
         min_leaf_frames: cfg.tree.min_leaf_frames,
         train_rms_mm: (fit.recon_sse / (n * m) as f64).sqrt(),
         train_within_tolerance: fit.within as f64 / n as f64,
+        leaves_above_tolerance: model.leaves_above_tolerance(),
+        frames_above_tolerance: n - fit.within,
         train_estimate_rms_mm: (fit.est_sse
             / (n * (m - model.principal_markers.len()).max(1)) as f64)
             .sqrt(),
