@@ -371,3 +371,176 @@ fn take_ids_stay_dense_over_100_open_ingest_close_cycles_and_are_never_reused() 
     assert_eq!((c.orphan_keys, c.orphan_blobs), (0, 0));
     assert!(c.incomplete_takes.is_empty());
 }
+
+/// Sends `head` (request line and headers, without the final blank line) and `body` on a
+/// connection of its own; returns the status and the body as JSON (Null when it is not).
+fn raw(addr: std::net::SocketAddr, head: &str, body: &[u8]) -> (u16, serde_json::Value) {
+    tokio::task::block_in_place(|| {
+        let mut s = TcpStream::connect(addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let req = format!(
+            "{head}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+            body.len()
+        );
+        s.write_all(req.as_bytes()).unwrap();
+        s.write_all(body).unwrap();
+        let mut out = Vec::new();
+        s.read_to_end(&mut out).unwrap();
+        let text = String::from_utf8_lossy(&out);
+        let status = text
+            .split(' ')
+            .nth(1)
+            .and_then(|c| c.parse().ok())
+            .unwrap_or(0);
+        let body = text.split("\r\n\r\n").nth(1).unwrap_or("");
+        (status, serde_json::from_str(body).unwrap_or_default())
+    })
+}
+
+fn code(v: &serde_json::Value) -> &str {
+    v["error"]["code"].as_str().unwrap_or("<no error code>")
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cross_site_writes_are_refused_and_same_origin_ones_accepted() {
+    let app = spawn().await;
+    let port = app.addr.port();
+    let c3d = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    // A "simple" cross-origin request a page can send without a preflight.
+    let (s, v) = raw(
+        app.addr,
+        &format!(
+            "POST /v1/takes?name=evil HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\
+             Content-Type: text/plain\r\nOrigin: http://evil.example"
+        ),
+        &c3d,
+    );
+    assert_eq!((s, code(&v)), (403, "cross_site"), "{v}");
+    let (s, v) = raw(
+        app.addr,
+        &format!(
+            "POST /v1/takes?name=evil HTTP/1.1\r\nHost: localhost:{port}\r\n\
+             Content-Type: text/plain\r\nSec-Fetch-Site: cross-site"
+        ),
+        &c3d,
+    );
+    assert_eq!((s, code(&v)), (403, "cross_site"), "{v}");
+    // Another port of the same host is another origin.
+    let (s, v) = raw(
+        app.addr,
+        &format!(
+            "DELETE /v1/takes/0 HTTP/1.1\r\nHost: localhost:{port}\r\nOrigin: http://localhost:1"
+        ),
+        b"",
+    );
+    assert_eq!((s, code(&v)), (403, "cross_site"), "{v}");
+    let (s, v) = raw(
+        app.addr,
+        &format!("DELETE /v1/takes/0 HTTP/1.1\r\nHost: localhost:{port}\r\nOrigin: null"),
+        b"",
+    );
+    assert_eq!((s, code(&v)), (403, "cross_site"), "{v}");
+    let listed = app
+        .client
+        .get(app.url("/v1/takes"))
+        .send()
+        .await
+        .unwrap()
+        .json::<serde_json::Value>()
+        .await
+        .unwrap();
+    assert!(!listed.to_string().contains("evil"), "{listed}");
+    // The service's own page (same origin) and clients that are not browsers may write.
+    let (s, v) = raw(
+        app.addr,
+        &format!(
+            "POST /v1/takes?name=mine HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\
+             Origin: http://127.0.0.1:{port}\r\nSec-Fetch-Site: same-origin"
+        ),
+        &c3d,
+    );
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_u64().unwrap();
+    let r = app
+        .client
+        .delete(app.url(&format!("/v1/takes/{id}")))
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success(), "{}", r.status());
+    // Reads carry no such check (a page cannot read a cross-origin answer without CORS).
+    let (s, _) = raw(
+        app.addr,
+        &format!("GET /v1/takes HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nOrigin: http://evil.example"),
+        b"",
+    );
+    assert_eq!(s, 200);
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn foreign_host_headers_are_refused() {
+    let app = spawn().await;
+    let port = app.addr.port();
+    for host in [
+        format!("rebound.example:{port}"),
+        "evil.example".to_string(),
+        format!("localhost.evil.example:{port}"),
+        format!("10.9.8.7:{port}"),
+    ] {
+        for path in ["/v1/takes", "/healthz", "/"] {
+            let (s, v) = raw(
+                app.addr,
+                &format!("GET {path} HTTP/1.1\r\nHost: {host}"),
+                b"",
+            );
+            assert_eq!(
+                (s, code(&v)),
+                (421, "host_not_allowed"),
+                "{host} {path}: {v}"
+            );
+        }
+    }
+    for host in [
+        format!("127.0.0.1:{port}"),
+        format!("localhost:{port}"),
+        format!("[::1]:{port}"),
+        "LocalHost".to_string(),
+    ] {
+        let (s, v) = raw(
+            app.addr,
+            &format!("GET /v1/takes HTTP/1.1\r\nHost: {host}"),
+            b"",
+        );
+        assert_eq!(s, 200, "{host}: {v}");
+    }
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn configured_host_names_are_answered() {
+    let dir = tempfile::tempdir().unwrap();
+    let bind: std::net::SocketAddr = "127.0.0.1:0".parse().unwrap();
+    let hosts = http::Hosts::for_bind(&bind, &["mocap.studio.lan".to_string()]);
+    let app = http::router_with(state(dir.path()), 64 << 20, Duration::from_secs(30), hosts);
+    let listener = tokio::net::TcpListener::bind(bind).await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let server = tokio::spawn(http::serve(listener, app, async {
+        let _ = rx.await;
+    }));
+    let (s, _) = raw(
+        addr,
+        "GET /healthz HTTP/1.1\r\nHost: mocap.studio.lan:8080",
+        b"",
+    );
+    assert_eq!(s, 200);
+    let (s, _) = raw(
+        addr,
+        "GET /healthz HTTP/1.1\r\nHost: other.studio.lan:8080",
+        b"",
+    );
+    assert_eq!(s, 421);
+    let _ = tx.send(());
+    server.await.unwrap().unwrap();
+}

@@ -152,10 +152,11 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             .then(|| Arc::from(s.viewer.dir.as_path())),
         import: Arc::new(import),
     };
-    let app = http::router(
+    let app = http::router_with(
         state,
         s.server.body_limit_bytes,
         Duration::from_secs(s.server.request_timeout_secs),
+        http::Hosts::for_bind(&addr, &s.server.allowed_hosts),
     );
     use std::io::Write;
     let rt = tokio::runtime::Runtime::new()?;

@@ -52,6 +52,8 @@ pub struct Server {
     /// After SIGTERM/Ctrl-C, requests in flight get this many seconds; then every connection
     /// still open is closed.
     pub shutdown_grace_secs: u64,
+    /// `Host` names answered besides the loopback names and the bind address; `*`: any.
+    pub allowed_hosts: Vec<String>,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -127,6 +129,7 @@ impl Settings {
             .separator("__")
             .list_separator(",")
             .with_list_parse_key("auth.tokens")
+            .with_list_parse_key("server.allowed_hosts")
             .try_parsing(true);
         // Defaults first, so a partial --config file still yields every key.
         let mut b = config::Config::builder().add_source(config::File::from_str(

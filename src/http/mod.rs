@@ -107,8 +107,19 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
     }
 }
 
-/// The service's routes and middleware.
+/// The service's routes and middleware, answering the loopback names only
+/// ([`Hosts::loopback`]).
 pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Router {
+    router_with(state, body_limit_bytes, timeout, Hosts::loopback())
+}
+
+/// [`router`], answering the `Host` names `hosts` allows.
+pub fn router_with(
+    state: AppState,
+    body_limit_bytes: usize,
+    timeout: Duration,
+    hosts: Hosts,
+) -> Router {
     let mut reads = Router::new();
     for (path, _) in ROUTES {
         // `{path}` of the assets route spans slashes (axum's `{*path}`).
@@ -120,6 +131,7 @@ pub fn router(state: AppState, body_limit_bytes: usize, timeout: Duration) -> Ro
         .fallback(routes::not_found)
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::map_response(json_errors))
+        .layer(middleware::from_fn_with_state(Arc::new(hosts), same_site))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(middleware::from_fn_with_state(timeout, deadline))
@@ -220,15 +232,153 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
     resp
 }
 
+/// The `Host` names the service answers (a page on another name that resolves here, by DNS
+/// rebinding, must not read or write): names compared without their port, ASCII case ignored.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hosts {
+    names: Vec<String>,
+    /// Any IP literal (the service listens on every address; rebinding needs a name).
+    any_ip: bool,
+    /// `*` was configured: no check.
+    any: bool,
+}
+
+impl Hosts {
+    /// `localhost`, `127.0.0.1` and `[::1]`.
+    pub fn loopback() -> Hosts {
+        Hosts {
+            names: vec!["localhost".into(), "127.0.0.1".into(), "[::1]".into()],
+            any_ip: false,
+            any: false,
+        }
+    }
+
+    /// The loopback names, the bind address (any IP literal when it is unspecified, `0.0.0.0`
+    /// or `[::]`) and `configured` (`server.allowed_hosts`; `*` turns the check off).
+    pub fn for_bind(bind: &std::net::SocketAddr, configured: &[String]) -> Hosts {
+        let mut h = Hosts::loopback();
+        if bind.ip().is_unspecified() {
+            h.any_ip = true;
+        } else {
+            h.names.push(match bind.ip() {
+                std::net::IpAddr::V4(ip) => ip.to_string(),
+                std::net::IpAddr::V6(ip) => format!("[{ip}]"),
+            });
+        }
+        for c in configured {
+            let c = c.trim();
+            if c == "*" {
+                h.any = true;
+            } else if !c.is_empty() {
+                h.names.push(host_name(c).to_string());
+            }
+        }
+        h
+    }
+
+    /// Whether a request with this `Host` header value is answered.
+    pub fn allows(&self, host: &str) -> bool {
+        if self.any {
+            return true;
+        }
+        let name = host_name(host);
+        if self.names.iter().any(|n| n.eq_ignore_ascii_case(name)) {
+            return true;
+        }
+        let literal = name.trim_start_matches('[').trim_end_matches(']');
+        self.any_ip && literal.parse::<std::net::IpAddr>().is_ok()
+    }
+}
+
+/// The name of a `Host` value: without its port, a trailing dot, or surrounding space.
+fn host_name(host: &str) -> &str {
+    let host = host.trim();
+    let name = if host.starts_with('[') {
+        host.find(']').map_or(host, |i| &host[..=i])
+    } else if host.matches(':').count() == 1 {
+        host.split(':').next().unwrap_or(host)
+    } else {
+        host
+    };
+    name.strip_suffix('.').unwrap_or(name)
+}
+
+/// Whether the request changes the store (what [`require_token`] guards).
+fn is_write(req: &Request) -> bool {
+    (*req.method() == Method::POST && req.uri().path() == "/v1/takes")
+        || matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH)
+}
+
+/// Refuses a request for a `Host` the service does not answer (421), and a write that a
+/// browser says comes from another site (403): `Sec-Fetch-Site` other than `same-origin` or
+/// `none`, or an `Origin` other than the service's own (`http(s)://` + its `Host`). A "simple"
+/// cross-origin request (`text/plain`, no preflight) would otherwise reach the store when no
+/// token is configured. Clients that are not browsers send neither header.
+async fn same_site(State(hosts): State<Arc<Hosts>>, req: Request, next: Next) -> Response {
+    use axum::http::StatusCode;
+    use axum::response::IntoResponse;
+    let host = req
+        .headers()
+        .get(header::HOST)
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string)
+        .or_else(|| req.uri().authority().map(|a| a.to_string()));
+    if let Some(host) = &host {
+        if !hosts.allows(host) {
+            return ApiError::new(
+                StatusCode::MISDIRECTED_REQUEST,
+                "host_not_allowed",
+                format!(
+                    "this service does not answer for host {:?}; add the name to \
+                     server.allowed_hosts (MOCAPDB__SERVER__ALLOWED_HOSTS) to allow it",
+                    host_name(host)
+                ),
+            )
+            .into_response();
+        }
+    }
+    if is_write(&req) {
+        let fetch_site = req
+            .headers()
+            .get("sec-fetch-site")
+            .map(|v| v.to_str().unwrap_or("?").to_ascii_lowercase());
+        if let Some(site) = fetch_site.filter(|s| s != "same-origin" && s != "none") {
+            return cross_site(format!("Sec-Fetch-Site: {site}"));
+        }
+        if let Some(origin) = req.headers().get(header::ORIGIN) {
+            let origin = origin.to_str().unwrap_or("?").trim().to_ascii_lowercase();
+            let own = host.as_deref().map(|h| h.trim().to_ascii_lowercase());
+            let same = own.is_some_and(|h| {
+                origin == format!("http://{h}") || origin == format!("https://{h}")
+            });
+            if !same {
+                return cross_site(format!("Origin: {origin}"));
+            }
+        }
+    }
+    next.run(req).await
+}
+
+fn cross_site(why: String) -> Response {
+    use axum::response::IntoResponse;
+    ApiError::new(
+        axum::http::StatusCode::FORBIDDEN,
+        "cross_site",
+        format!(
+            "writes are accepted from this service's own origin only, not from another site \
+             ({why})"
+        ),
+    )
+    .into_response()
+}
+
 /// Rejects a write without a valid bearer token, when tokens are configured. Compared in
 /// constant time so response timing does not leak how much of a token matched.
 pub async fn require_token(State(state): State<AppState>, req: Request, next: Next) -> Response {
     use axum::response::IntoResponse;
     use subtle::ConstantTimeEq;
     // Search and estimate are reads that carry a body; only ingest and delete change the store.
-    let writes = (*req.method() == Method::POST && req.uri().path() == "/v1/takes")
-        || matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH);
-    if writes && !state.tokens.is_empty() {
+    if is_write(&req) && !state.tokens.is_empty() {
         let given = req
             .headers()
             .get(header::AUTHORIZATION)
@@ -618,4 +768,43 @@ pub fn check_exposure(addr: &std::net::SocketAddr, s: &config::Settings) -> Resu
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn hosts_are_compared_by_name_without_port() {
+        let h = Hosts::loopback();
+        for ok in [
+            "localhost",
+            "LOCALHOST:8080",
+            "127.0.0.1:1",
+            "[::1]:8080",
+            "[::1]",
+            "localhost.",
+        ] {
+            assert!(h.allows(ok), "{ok}");
+        }
+        for no in [
+            "evil.example",
+            "evil.example:8080",
+            "127.0.0.2",
+            "10.0.0.1:8080",
+            "localhost.evil.example",
+            "",
+        ] {
+            assert!(!h.allows(no), "{no}");
+        }
+        let bind: std::net::SocketAddr = "10.1.2.3:8080".parse().unwrap();
+        let h = Hosts::for_bind(&bind, &["mocap.studio.lan".into()]);
+        assert!(h.allows("10.1.2.3:8080") && h.allows("Mocap.Studio.Lan:8080"));
+        assert!(!h.allows("10.1.2.4:8080"));
+        let any: std::net::SocketAddr = "0.0.0.0:8080".parse().unwrap();
+        let h = Hosts::for_bind(&any, &[]);
+        assert!(h.allows("192.168.1.20:8080") && h.allows("[fe80::1]:8080"));
+        assert!(!h.allows("rebound.example:8080"));
+        assert!(Hosts::for_bind(&bind, &["*".into()]).allows("anything.example"));
+    }
 }
