@@ -13,6 +13,10 @@ use std::path::PathBuf;
 use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
+/// Held by the tests that time the server or start `mocapdb serve` processes (which train a
+/// model on both cores), so that the ones measuring latency do not measure each other.
+static SERIAL: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn sample(name: &str) -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
         .join("data/sample")
@@ -222,6 +226,7 @@ fn limits(header_secs: f64, idle_secs: f64, max: usize, grace_secs: f64) -> http
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn silent_sockets_are_closed_after_the_header_timeout_and_healthz_answers_meanwhile() {
+    let _serial = SERIAL.lock().await;
     let app = spawn_with(limits(2.0, 60.0, 512, 5.0)).await;
     let mut socks = app.silent(200);
     // A slow-header client: half a request line, then nothing.
@@ -229,7 +234,7 @@ async fn silent_sockets_are_closed_after_the_header_timeout_and_healthz_answers_
     for _ in 0..3 {
         let (status, took) = app.healthz().await;
         assert_eq!(status, 200);
-        assert!(took < Duration::from_millis(500), "healthz took {took:?}");
+        assert!(took < Duration::from_secs(1), "healthz took {took:?}");
     }
     let mut slowest = Duration::ZERO;
     for (i, s) in socks.iter_mut().enumerate() {
@@ -244,6 +249,7 @@ async fn silent_sockets_are_closed_after_the_header_timeout_and_healthz_answers_
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_upload_is_closed_after_the_idle_timeout() {
+    let _serial = SERIAL.lock().await;
     let app = spawn_with(limits(30.0, 1.5, 512, 5.0)).await;
     let mut s = TcpStream::connect(app.addr).unwrap();
     s.write_all(
@@ -262,13 +268,14 @@ async fn a_stalled_upload_is_closed_after_the_idle_timeout() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn at_the_connection_limit_idle_connections_make_room_and_healthz_answers() {
+    let _serial = SERIAL.lock().await;
     let app = spawn_with(limits(30.0, 60.0, 50, 5.0)).await;
     // Four times the limit of silent sockets, all well within the 30 s header timeout.
     let mut socks = app.silent(200);
     for _ in 0..5 {
         let (status, took) = app.healthz().await;
         assert_eq!(status, 200);
-        assert!(took < Duration::from_millis(500), "healthz took {took:?}");
+        assert!(took < Duration::from_secs(1), "healthz took {took:?}");
     }
     // The oldest ones were closed to admit the newer ones.
     assert!(closed_within(&mut socks[0], Duration::from_secs(2)).is_some());
@@ -277,6 +284,7 @@ async fn at_the_connection_limit_idle_connections_make_room_and_healthz_answers(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn silent_connections_do_not_delay_shutdown() {
+    let _serial = SERIAL.lock().await;
     let app = spawn_with(limits(60.0, 120.0, 512, 2.0)).await;
     let _socks = app.silent(5);
     // A kept-alive connection that served a request and is idle now.
@@ -296,6 +304,7 @@ async fn silent_connections_do_not_delay_shutdown() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn shutdown_lets_a_request_in_flight_finish_within_the_grace() {
+    let _serial = SERIAL.lock().await;
     let app = spawn_with(limits(60.0, 120.0, 512, 5.0)).await;
     // A request whose body is still coming when shutdown starts: it is in flight.
     let mut s = TcpStream::connect(app.addr).unwrap();
@@ -543,4 +552,121 @@ async fn configured_host_names_are_answered() {
     assert_eq!(s, 421);
     let _ = tx.send(());
     server.await.unwrap().unwrap();
+}
+
+/// `mocapdb serve` on a fresh port over `dir` (model and store there, bootstrapping from the
+/// bundled sample), stdout piped.
+fn serve_process(dir: &std::path::Path) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+        .arg(dir.join("store"))
+        .arg("--model")
+        .arg(dir.join("model.bin"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for the process to listen; returns its address and how long that took.
+fn listening(child: &mut std::process::Child) -> (std::net::SocketAddr, Duration) {
+    use std::io::BufRead;
+    let t = std::time::Instant::now();
+    let out = child.stdout.take().unwrap();
+    let mut lines = std::io::BufReader::new(out).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("server exited before listening")
+            .unwrap();
+        if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
+            break rest.trim().parse().unwrap();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    (addr, t.elapsed())
+}
+
+/// The names of the takes `addr` serves.
+fn served_takes(addr: std::net::SocketAddr) -> Vec<String> {
+    let (s, v) = raw(addr, "GET /v1/takes HTTP/1.1\r\nHost: 127.0.0.1", b"");
+    assert_eq!(s, 200, "{v}");
+    let list = v
+        .get("takes")
+        .and_then(|t| t.as_array())
+        .or_else(|| v.as_array())
+        .cloned()
+        .unwrap_or_default();
+    let mut names: Vec<String> = list
+        .iter()
+        .map(|t| t["name"].as_str().unwrap_or("?").to_string())
+        .collect();
+    names.sort();
+    names
+}
+
+fn sample_takes() -> usize {
+    std::fs::read_dir(sample("c3d"))
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .path()
+                .extension()
+                .is_some_and(|x| x.eq_ignore_ascii_case("c3d"))
+        })
+        .count()
+}
+
+fn stop_process(mut child: std::process::Child) {
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_first_start_interrupted_after_saving_its_model_is_completed_by_the_next() {
+    let _serial = SERIAL.lock().await;
+    let full = tempfile::tempdir().unwrap();
+    let mut child = serve_process(full.path());
+    let (addr, took) = listening(&mut child);
+    let want = served_takes(addr);
+    assert_eq!(want.len(), sample_takes());
+    stop_process(child);
+    eprintln!("a first start took {took:?}");
+    // The state a kill leaves between saving the model and storing the takes.
+    let cut = tempfile::tempdir().unwrap();
+    std::fs::copy(full.path().join("model.bin"), cut.path().join("model.bin")).unwrap();
+    std::fs::write(cut.path().join("model.bin.bootstrapping"), b"").unwrap();
+    let mut child = serve_process(cut.path());
+    let (addr, _) = listening(&mut child);
+    assert_eq!(served_takes(addr), want);
+    stop_process(child);
+    assert!(!cut.path().join("model.bin.bootstrapping").exists());
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_first_start_killed_at_random_points_always_ends_with_the_whole_sample() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    let probe = tempfile::tempdir().unwrap();
+    let mut child = serve_process(probe.path());
+    let (_, first_start) = listening(&mut child);
+    stop_process(child);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+    let rounds = 10;
+    for _ in 0..rounds {
+        let mut child = serve_process(dir.path());
+        let at = first_start.mul_f64(rng.gen_range(0.0..1.2));
+        std::thread::sleep(at);
+        let _ = child.kill(); // SIGKILL
+        let _ = child.wait();
+    }
+    let mut child = serve_process(dir.path());
+    let (addr, _) = listening(&mut child);
+    assert_eq!(served_takes(addr).len(), sample_takes());
+    stop_process(child);
+    assert!(!dir.path().join("model.bin.bootstrapping").exists());
 }

@@ -8,7 +8,7 @@ use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::Index;
 use mocapdb::store::Store;
 use rayon::prelude::*;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
 
@@ -38,14 +38,63 @@ pub fn load_settings(args: &ServeArgs) -> Result<Settings> {
     .context("reading settings")
 }
 
-/// Loads the model file, or trains one on `bootstrap_from` when there is none.
+/// `<model file>.bootstrapping`: written (and synced) before a first start saves the model it
+/// trained, removed once every bootstrap take is in the store. A start that finds it resumes
+/// the bootstrap, so a first start killed at any point is completed by the next one instead of
+/// leaving an empty store for good.
+pub fn bootstrap_marker(model: &Path) -> PathBuf {
+    let mut p = model.as_os_str().to_owned();
+    p.push(".bootstrapping");
+    PathBuf::from(p)
+}
+
+/// Makes a file's creation or removal in `dir` durable.
+fn sync_dir(dir: &Path) -> Result<()> {
+    let dir = if dir.as_os_str().is_empty() {
+        Path::new(".")
+    } else {
+        dir
+    };
+    std::fs::File::open(dir)
+        .and_then(|d| d.sync_all())
+        .with_context(|| format!("syncing {}", dir.display()))
+}
+
+fn write_marker(marker: &Path, from: &Path) -> Result<()> {
+    use std::io::Write;
+    let mut f =
+        std::fs::File::create(marker).with_context(|| format!("writing {}", marker.display()))?;
+    writeln!(
+        f,
+        "a first start is bootstrapping from {}; the next start completes it",
+        from.display()
+    )?;
+    f.sync_all()?;
+    sync_dir(marker.parent().unwrap_or(Path::new(".")))
+}
+
+/// Loads the model file, or trains one on `bootstrap_from` when there is none. The flag says
+/// whether the bootstrap takes still have to be ingested (a fresh bootstrap, or one an earlier
+/// start did not finish).
 fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
+    let marker = bootstrap_marker(&s.model.path);
+    let from = &s.model.bootstrap_from;
     if s.model.path.exists() {
         let m = artifact::load(&s.model.path)
             .with_context(|| format!("loading model {}", s.model.path.display()))?;
-        return Ok((m, false));
+        let resume = marker.exists();
+        if resume {
+            anyhow::ensure!(
+                !from.as_os_str().is_empty() && from.is_dir(),
+                "an earlier first start was interrupted before it stored the bootstrap takes \
+                 ({} exists), and the bootstrap folder {:?} is not there to finish it",
+                marker.display(),
+                from
+            );
+            tracing::warn!(from = %from.display(), "an earlier first start was interrupted: storing the rest of the bootstrap takes");
+        }
+        return Ok((m, resume));
     }
-    let from = &s.model.bootstrap_from;
     anyhow::ensure!(
         !from.as_os_str().is_empty() && from.is_dir(),
         "no model at {} and no bootstrap folder (model.bootstrap_from = {:?}); train one with `mocapdb train`",
@@ -60,11 +109,7 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
         .map(|i| i.take)
         .collect();
     anyhow::ensure!(!takes.is_empty(), "no takes under {}", from.display());
-    let marker_profile = match &opts.profile {
-        mocapdb::profile::ProfileChoice::Markers(mp) => Some(mp),
-        _ => None,
-    };
-    let labels = model::default_markers_with(&takes, marker_profile).0;
+    let labels = model::default_marker_set(&takes);
     let set = match &opts.profile {
         mocapdb::profile::ProfileChoice::Markers(mp) => {
             TrainingSet::build_with(&takes, &labels, mp.body(&labels))?
@@ -75,13 +120,17 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
     if let Some(dir) = s.model.path.parent() {
         std::fs::create_dir_all(dir)?;
     }
+    // The marker before the model: a model file without its takes is never taken for done.
+    write_marker(&marker, from)?;
     artifact::save(&m, &s.model.path)?;
     tracing::info!(frames = report.frames, leaves = report.leaves, path = %s.model.path.display(), "model trained and saved");
     Ok((m, true))
 }
 
-/// Opens (or creates) the store bound to `model`; after a bootstrap, ingests the bootstrap takes.
-fn open_index(s: &Settings, bootstrapped: bool) -> Result<Index> {
+/// Opens (or creates) the store bound to `model`; when `bootstrap`, ingests the bootstrap takes
+/// the store does not hold yet (by name: each commit is atomic), flushes, and removes the
+/// bootstrap marker.
+fn open_index(s: &Settings, bootstrap: bool) -> Result<Index> {
     let bytes = std::fs::read(&s.model.path)
         .with_context(|| format!("reading model {}", s.model.path.display()))?;
     let store = Store::open(&s.store.path, true)
@@ -93,7 +142,7 @@ fn open_index(s: &Settings, bootstrapped: bool) -> Result<Index> {
             s.model.path.display()
         )
     })?;
-    if bootstrapped && index.store().takes()?.is_empty() {
+    if bootstrap {
         let files = formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?;
         let opts = s
             .import_options_for(&index.model)
@@ -102,20 +151,36 @@ fn open_index(s: &Settings, bootstrapped: bool) -> Result<Index> {
             .par_iter()
             .map(|p| {
                 let imp = mocapdb::import::load(p, &opts)?;
+                if index.store().take_id(&imp.take.name)?.is_some() {
+                    return Ok(None);
+                }
                 ingest::prepare_imported(
                     &index,
                     &imp.take,
                     &p.display().to_string(),
                     Some(&imp.info),
                 )
+                .map(Some)
                 .with_context(|| p.display().to_string())
             })
             .collect::<Result<Vec<_>>>()?;
-        for r in ready {
+        let present = ready.iter().filter(|r| r.is_none()).count();
+        if present > 0 {
+            tracing::info!(present, "bootstrap takes already stored");
+        }
+        for r in ready.into_iter().flatten() {
             let done = ingest::commit(&index, r, false)?;
             tracing::info!(name = %done.name, id = done.id, frames = done.frames, ratio = done.compression_ratio, "ingested");
         }
         index.store().flush()?;
+        let marker = bootstrap_marker(&s.model.path);
+        match std::fs::remove_file(&marker) {
+            Ok(()) => sync_dir(marker.parent().unwrap_or(Path::new(".")))?,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                return Err(e).with_context(|| format!("removing {}", marker.display()));
+            }
+        }
     }
     index.preload()?;
     Ok(index)
