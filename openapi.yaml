@@ -206,6 +206,7 @@ paths:
       security: [{bearer: []}]
       responses:
         "204": {description: Deleted.}
+        "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}/frames:
@@ -324,6 +325,7 @@ paths:
               schema: {$ref: "#/components/schemas/SearchResponse"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
