@@ -277,8 +277,19 @@ async fn at_the_connection_limit_idle_connections_make_room_and_healthz_answers(
         assert_eq!(status, 200);
         assert!(took < Duration::from_secs(1), "healthz took {took:?}");
     }
-    // The oldest ones were closed to admit the newer ones.
+    // The oldest ones were closed to admit the newer ones, and no more than the limit stay.
     assert!(closed_within(&mut socks[0], Duration::from_secs(2)).is_some());
+    std::thread::sleep(Duration::from_millis(300));
+    let mut open = 0;
+    for s in socks.iter_mut() {
+        if closed_within(s, Duration::from_millis(5)).is_none() {
+            open += 1;
+        }
+    }
+    assert!(
+        open <= 50,
+        "{open} of 200 silent sockets open at a limit of 50"
+    );
     app.stop().await;
 }
 

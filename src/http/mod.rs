@@ -470,6 +470,24 @@ struct Conn {
 
 type Registry = Arc<std::sync::Mutex<std::collections::BTreeMap<u64, Arc<Conn>>>>;
 
+/// Closes the oldest connection with no request in flight; false if every one has one. It
+/// leaves the registry at once, so the next call picks another.
+fn evict_idle(registry: &Registry) -> bool {
+    use std::sync::atomic::Ordering;
+    let mut reg = registry.lock().unwrap_or_else(|p| p.into_inner());
+    let idle = reg
+        .iter()
+        .find(|(_, c)| c.in_flight.load(Ordering::SeqCst) == 0)
+        .map(|(&id, _)| id);
+    match idle.and_then(|id| reg.remove(&id)) {
+        Some(c) => {
+            c.close.notify_one();
+            true
+        }
+        None => false,
+    }
+}
+
 /// Decrements a connection's in-flight count when the handler's future ends or is dropped.
 struct InFlight(Arc<Conn>);
 
@@ -515,30 +533,23 @@ pub async fn serve_with(
         let (stream, _peer) = match accepted {
             Ok(a) => a,
             Err(e) => {
-                // Out of file descriptors or a connection reset before accept: the listener
-                // itself is fine; back off a little so a full fd table does not spin.
+                // Out of file descriptors, or a connection reset before accept: the listener
+                // itself is fine. Make room (when out of descriptors) and back off a little so
+                // a full table does not spin.
                 tracing::warn!(error = %e, "accept failed");
-                tokio::time::sleep(Duration::from_millis(20)).await;
+                evict_idle(&registry);
+                tokio::time::sleep(Duration::from_millis(10)).await;
                 continue;
             }
         };
-        {
-            let reg = registry.lock().unwrap_or_else(|p| p.into_inner());
-            if reg.len() >= limits.max_connections {
-                let idle = reg
-                    .values()
-                    .find(|c| c.in_flight.load(Ordering::SeqCst) == 0);
-                match idle {
-                    Some(c) => c.close.notify_one(),
-                    None => {
-                        tracing::warn!(
-                            limit = limits.max_connections,
-                            "connection refused: every connection has a request in flight"
-                        );
-                        continue;
-                    }
-                }
-            }
+        let full =
+            registry.lock().unwrap_or_else(|p| p.into_inner()).len() >= limits.max_connections;
+        if full && !evict_idle(&registry) {
+            tracing::warn!(
+                limit = limits.max_connections,
+                "connection refused: every connection has a request in flight"
+            );
+            continue;
         }
         let _ = stream.set_nodelay(true);
         let id = next_id;
