@@ -151,10 +151,11 @@ async fn random_methods_leave_metrics_small() {
         tasks.push(tokio::spawn(async move {
             for (i, m) in chunk.iter().enumerate() {
                 let method = reqwest::Method::from_bytes(m.as_bytes()).unwrap();
-                let path = if i.is_multiple_of(2) {
-                    "/v1/takes".to_string()
-                } else {
+                // Odd requests on no route, even ones on a route (`% 2 == 1`: no MSRV-bound lint).
+                let path = if i % 2 == 1 {
                     format!("/no/such/{m}")
+                } else {
+                    "/v1/takes".to_string()
                 };
                 let r = app
                     .client
