@@ -537,7 +537,10 @@ pub async fn serve_with(
                 // itself is fine. Make room (when out of descriptors) and back off a little so
                 // a full table does not spin.
                 tracing::warn!(error = %e, "accept failed");
-                evict_idle(&registry);
+                // EMFILE, ENFILE (Linux numbering): out of descriptors.
+                if matches!(e.raw_os_error(), Some(23 | 24)) {
+                    evict_idle(&registry);
+                }
                 tokio::time::sleep(Duration::from_millis(10)).await;
                 continue;
             }
