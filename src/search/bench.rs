@@ -601,7 +601,7 @@ fn scale(
                     takes[i].clone()
                 } else {
                     let mut v = augment::time_scale(&takes[i], speed);
-                    if round % 2 == 0 {
+                    if round.is_multiple_of(2) {
                         v = augment::mirror(&v);
                     }
                     let mut v = augment::jitter(&v, cfg.noise_mm, seed);
