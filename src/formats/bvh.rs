@@ -204,6 +204,14 @@ pub fn parse_with(
         ));
     }
     let mut header_end = ln;
+    // Refuse a take too large to hold before reading a row: a file of a few hundred kilobytes
+    // can declare thousands of channel-less joints over thousands of frames. The rows the file
+    // can hold (a value takes at least 2 bytes) bound a `Frames:` that lies.
+    check_output_size(
+        &file,
+        n_frames.min(bytes.len() / (2 * n_channels) + 1),
+        n_points,
+    )?;
 
     // Rows. Capacity is bounded by the bytes left so a lying `Frames:` cannot exhaust memory.
     let cap_rows = n_frames.min(bytes.len() / (2 * n_channels.max(1)) + 1);
@@ -407,19 +415,26 @@ fn header_value<'a>(line: &'a str, words: &[&str]) -> Option<&'a str> {
     (!rest.is_empty() && !rest.contains(char::is_whitespace)).then_some(rest)
 }
 
-/// Refuses takes whose positions would not fit in memory (only adversarial files get there:
-/// thousands of channel-less joints times millions of rows).
+/// Most coordinates a skeleton take may have: 2^26 (256 MiB of f32 positions), 480 times
+/// the longest CMU take (4,499 frames x 31 joints), 16 minutes of a 100-joint rig at 120 fps.
+pub const MAX_TAKE_VALUES: usize = 1 << 26;
+
+/// Refuses takes whose positions would not fit the budget [`MAX_TAKE_VALUES`] (only adversarial
+/// files get there: thousands of channel-less joints times thousands of rows), before they are
+/// read.
 pub(crate) fn check_output_size(
     file: &str,
     frames: usize,
     points: usize,
 ) -> Result<(), FormatError> {
-    const MAX_VALUES: usize = 1 << 31;
+    const MAX_VALUES: usize = MAX_TAKE_VALUES;
     match frames.checked_mul(points).and_then(|n| n.checked_mul(3)) {
         Some(n) if n <= MAX_VALUES => Ok(()),
         _ => Err(FormatError::Unsupported {
             file: file.to_string(),
-            what: format!("{frames} frames x {points} points is too large"),
+            what: format!(
+                "{frames} frames x {points} points is too large (at most {MAX_TAKE_VALUES} coordinates)"
+            ),
         }),
     }
 }
