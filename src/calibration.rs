@@ -10,7 +10,6 @@
 //! the correction depend on the pose (a longer forearm moves the hand further when the elbow
 //! bends). Pure, deterministic.
 
-use crate::model::linear_map::LinearMap;
 use crate::model::{Model, NormalisedTake};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -80,12 +79,8 @@ fn predict(model: &Model, target: Target, s: &[f32], out: &mut [f32]) {
         Target::Model => {
             model.estimate(s, out);
         }
-        Target::Global => global(model).predict(s, out),
+        Target::Global => model.global_map.predict(s, out),
     }
-}
-
-fn global(model: &Model) -> &LinearMap {
-    &model.global_map
 }
 
 /// Fits a calibration of `target`'s estimate on `poses` (normalised full poses of one

@@ -271,8 +271,3 @@ pub fn load_all(
     use rayon::prelude::*;
     files.par_iter().map(|p| load(p, opts)).collect()
 }
-
-/// `formats::load` through the profiles with the default options.
-pub fn load_take(path: &Path) -> Result<Take, ImportError> {
-    load(path, &ImportOptions::default()).map(|i| i.take)
-}
