@@ -9,6 +9,7 @@ pub mod error;
 mod files;
 pub mod metrics;
 mod routes;
+mod search;
 mod takes;
 pub mod viewer;
 pub use routes::ModelDerived;
@@ -102,7 +103,7 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/takes/{id}/signature" => get(takes::signature),
         "/v1/import" => post(files::import),
         "/v1/compress" => post(files::compress),
-        "/v1/search" => post(takes::search),
+        "/v1/search" => post(search::search),
         other => unreachable!("route {other} is in ROUTES but has no handlers"),
     }
 }
