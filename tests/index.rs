@@ -213,6 +213,7 @@ proptest! {
             cost: Cost::Unit,
             durations: false,
             level: 0,
+            ..Default::default()
         };
         let res = index.search_signatures(&[sig_of(&query)], &params).unwrap();
         let mut want: Vec<(u32, u32)> = texts

@@ -3,6 +3,7 @@
 use anyhow::{bail, Context, Result};
 use mocapdb::formats;
 use mocapdb::search::bench::{self, BenchConfig, BenchReport, Quality};
+use mocapdb::search::refine::{self, RefineParams};
 use mocapdb::search::{Cost, Index, SearchParams};
 use mocapdb::signature::{Level, SignatureParams};
 use mocapdb::store::{IndexConfig, Store};
@@ -87,9 +88,69 @@ pub struct SearchArgs {
     /// Scale (mm) of the substitution cost: leaves this far apart cost a full edit.
     #[arg(long, default_value_t = 30.0)]
     pub cost_scale_mm: f32,
+    #[command(flatten)]
+    pub refine: RefineArgs,
+    /// Takes never returned, by name, comma-separated (e.g. the query's own take).
+    #[arg(long, value_delimiter = ',')]
+    pub exclude: Vec<String>,
+    /// Only these takes are searched, by name, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub only: Vec<String>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// Refinement: the index's best candidates re-ranked by DTW over feature trajectories.
+#[derive(clap::Args, Clone)]
+pub struct RefineArgs {
+    /// The index's ranking only: no refinement.
+    #[arg(long)]
+    pub no_refine: bool,
+    /// Index hits (candidate regions) refined, at most.
+    #[arg(long, default_value_t = RefineParams::default().candidates)]
+    pub candidates: usize,
+    /// Candidate regions grow by this fraction of the query's length each side.
+    #[arg(long, default_value_t = RefineParams::default().widen)]
+    pub widen: f32,
+    /// Time budget of the refine step per query (ms); regions past it stay unrefined.
+    #[arg(long)]
+    pub budget_ms: Option<f64>,
+    /// No envelope bounds or early abandoning (the same answers, slower; for measuring).
+    #[arg(long)]
+    pub no_lower_bounds: bool,
+}
+
+impl RefineArgs {
+    pub fn params(&self) -> Result<Option<RefineParams>> {
+        if self.no_refine {
+            return Ok(None);
+        }
+        if self.candidates == 0 || self.candidates > refine::MAX_CANDIDATES {
+            bail!(
+                "--candidates must be between 1 and {}",
+                refine::MAX_CANDIDATES
+            );
+        }
+        if !(self.widen.is_finite() && (0.0..=4.0).contains(&self.widen)) {
+            bail!("--widen must be between 0 and 4");
+        }
+        if let Some(b) = self.budget_ms {
+            if !(b.is_finite() && b > 0.0 && b <= refine::MAX_BUDGET_MS) {
+                bail!(
+                    "--budget-ms must be above 0 and at most {}",
+                    refine::MAX_BUDGET_MS
+                );
+            }
+        }
+        Ok(Some(RefineParams {
+            candidates: self.candidates,
+            widen: self.widen,
+            budget_ms: self.budget_ms,
+            lower_bounds: !self.no_lower_bounds,
+            ..Default::default()
+        }))
+    }
 }
 
 #[derive(clap::Args)]
@@ -158,6 +219,11 @@ pub struct BenchSearchArgs {
     /// signature variants, class retrieval or scale test.
     #[arg(long)]
     pub cross_only: bool,
+    #[command(flatten)]
+    pub refine: RefineArgs,
+    /// Feature rows per second of the trajectories refinement aligns.
+    #[arg(long, default_value_t = refine::FEATURE_FPS)]
+    pub feature_fps: f64,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -293,6 +359,19 @@ pub fn search(args: SearchArgs) -> Result<()> {
         },
         c => bail!("--cost {c:?}: expected unit, unit-then-means or means"),
     };
+    let ids_of = |names: &[String]| -> Result<Vec<u32>> {
+        let mut v = names
+            .iter()
+            .map(|n| {
+                index
+                    .store()
+                    .take_id(n)?
+                    .with_context(|| format!("no take named {n:?} in the index"))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        v.sort_unstable();
+        Ok(v)
+    };
     let params = SearchParams {
         k: args.k,
         max_distance: args.max_distance,
@@ -301,10 +380,28 @@ pub fn search(args: SearchArgs) -> Result<()> {
         per_take: args.per_take,
         cost,
         durations: !args.no_durations,
+        exclude: ids_of(&args.exclude)?,
+        only: if args.only.is_empty() {
+            None
+        } else {
+            Some(ids_of(&args.only)?)
+        },
+        refine: args.refine.params()?,
     };
     let t0 = Instant::now();
-    let leaves = index.leaves_of_take(&take, range.clone())?;
-    let result = index.search(&leaves, &params)?;
+    let query = index.query_of_take(&take, range.clone())?;
+    if params.refine.is_some() && query.features.len() > refine::MAX_QUERY_ROWS {
+        bail!(
+            "the query is {} feature rows long; refinement takes at most {} (use --from/--to or --no-refine)",
+            query.features.len(),
+            refine::MAX_QUERY_ROWS
+        );
+    }
+    if params.refine.is_some() {
+        index.preload()?;
+    }
+    let sigs = index.signatures(&query.leaves);
+    let result = index.search_with(&sigs, Some(&query.features), &params)?;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     if args.json {
         let v = serde_json::json!({
@@ -328,14 +425,19 @@ pub fn search(args: SearchArgs) -> Result<()> {
         }
         for (i, h) in result.hits.iter().enumerate() {
             println!(
-                "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({})",
+                "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({}){}{}",
                 i + 1,
                 h.name,
                 h.frames.start,
                 h.frames.end,
                 h.distance,
                 h.cost,
-                h.level
+                h.level,
+                h.dtw_cost
+                    .map_or(String::new(), |c| format!("  DTW {c:.1} mm/row")),
+                h.alignment
+                    .as_ref()
+                    .map_or(String::new(), |a| format!("  speed {:.2}x", a.speed_ratio))
             );
         }
     }
@@ -354,6 +456,16 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         bail!("--cross-only and --query-style need --queries-from");
     }
     let opts = args.import.options(None)?;
+    // The benchmark always measures refinement; --no-refine has no effect here.
+    let refine_params = RefineArgs {
+        no_refine: false,
+        ..args.refine.clone()
+    }
+    .params()?
+    .expect("refinement on");
+    if !(args.feature_fps.is_finite() && args.feature_fps > 0.0) {
+        bail!("--feature-fps must be above 0");
+    }
     let imported = mocapdb::import::load_all(&files, &opts)?;
     let classes = match &args.manifest {
         Some(p) => Some(bench::manifest_classes(
@@ -467,6 +579,8 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             rates,
             each_style: args.each_style,
             workdir: workdir.clone(),
+            refine: refine_params.clone(),
+            feature_fps: args.feature_fps,
             ..Default::default()
         };
         Some((queries, ccfg))
@@ -507,6 +621,8 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 variants: !args.no_variants,
                 seed: args.seed,
                 workdir: workdir.clone(),
+                refine: refine_params.clone(),
+                feature_fps: args.feature_fps,
                 ..Default::default()
             };
             Some(bench::run(
@@ -604,7 +720,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 100.0 * c.query_frames_in_bandai_leaves
             );
         }
-        for m in [&c.ours, &c.dtw] {
+        for m in [&c.ours, &c.dtw, &c.refined] {
             println!(
                 "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
                 m.method,
@@ -618,7 +734,11 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 m.latency.p99_ms,
                 m.total_latency.median_ms,
                 m.total_latency.p99_ms,
-                if m.short_answers > 0 {
+                if let Some(r) = m.candidate_recall {
+                    format!("; candidates hold {:.3} of DTW's top 5", r)
+                } else {
+                    String::new()
+                } + &if m.short_answers > 0 {
                     format!("; {} queries with fewer than 5 hits", m.short_answers)
                 } else {
                     String::new()
@@ -627,11 +747,12 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         }
         for l in &c.per_label {
             println!(
-                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.0})  CMU hits {:.2} (DTW {:.2}) of 5",
+                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.0})  CMU hits {:.2} (DTW {:.2}) of 5",
                 l.label,
                 l.queries,
                 l.precision_at_5,
                 l.dtw_precision_at_5,
+                l.refined_precision_at_5,
                 l.chance,
                 l.database_cmu,
                 l.database_bandai,
@@ -669,6 +790,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             );
             println!("      ours: {}", show(&q.ours));
             println!("      DTW:  {}", show(&q.dtw));
+            println!("      refined: {}", show(&q.refined));
         }
     }
     for p in pooled {
@@ -681,9 +803,9 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             p.source_offset_mm.map_or("-".to_string(), |o| format!("{o:.0} mm")),
             100.0 * p.query_frames_in_cmu_leaves
         );
-        for m in [&p.ours, &p.dtw] {
+        for m in [&p.ours, &p.dtw, &p.refined] {
             println!(
-                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99); {} queries with fewer than 5 hits",
+                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99); {} queries with fewer than 5 hits{}",
                 m.method,
                 m.precision_at_5,
                 m.precision_of_returned,
@@ -695,16 +817,19 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 m.latency.p99_ms,
                 m.total_latency.median_ms,
                 m.total_latency.p99_ms,
-                m.short_answers
+                m.short_answers,
+                m.candidate_recall
+                    .map_or(String::new(), |r| format!("; candidates hold {r:.3} of DTW's top 5"))
             );
         }
         for l in &p.per_label {
             println!(
-                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.1})  CMU hits {:.2} (DTW {:.2}) of 5",
+                "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.1})  CMU hits {:.2} (DTW {:.2}) of 5",
                 l.label,
                 l.queries,
                 l.precision_at_5,
                 l.dtw_precision_at_5,
+                l.refined_precision_at_5,
                 l.chance,
                 l.database_cmu,
                 l.database_bandai,
@@ -715,10 +840,10 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         let styles: Vec<String> = p
             .per_style
             .iter()
-            .map(|(s, n, o, d)| format!("{s} {n}: {o:.2}/{d:.2}"))
+            .map(|(s, n, o, d, r)| format!("{s} {n}: {o:.2}/{d:.2}/{r:.2}"))
             .collect();
         println!(
-            "    per style (queries: ours/DTW precision@5): {}",
+            "    per style (queries: index/DTW/refined precision@5): {}",
             styles.join(", ")
         );
     }
@@ -741,6 +866,30 @@ fn quality_line(q: &Quality) -> String {
     )
 }
 
+fn refine_line(r: &bench::RefineSummary) -> String {
+    format!(
+        "refine: filter {:.2}/{:.2} ms, refine {:.2}/{:.2} ms (median/p99); {:.1} candidates, {:.1} regions, {:.1} aligned, {:.1}% pruned by the envelope bound, {:.1}% abandoned early, {:.1}% of the DP cells; {:.0} query rows{}{}",
+        r.filter.median_ms,
+        r.filter.p99_ms,
+        r.refine.median_ms,
+        r.refine.p99_ms,
+        r.mean_candidates,
+        r.mean_regions,
+        r.mean_aligned,
+        100.0 * r.pruned_by_bound,
+        100.0 * r.abandoned,
+        100.0 * r.cells_fraction,
+        r.mean_query_rows,
+        r.candidate_recall
+            .map_or(String::new(), |c| format!("; candidates hold {c:.3} of DTW's top 5")),
+        if r.budget_exhausted > 0 {
+            format!("; budget ran out on {} queries", r.budget_exhausted)
+        } else {
+            String::new()
+        }
+    )
+}
+
 fn print_report(r: &BenchReport) {
     println!(
         "{} takes, {} frames, model with {} leaves; indexed in {:.2} s: {} postings, {:.1} MB on disk",
@@ -757,6 +906,9 @@ fn print_report(r: &BenchReport) {
     );
     for q in &r.planted {
         println!("  {}", quality_line(q));
+        if let Some(rs) = &q.refine {
+            println!("    {}", refine_line(rs));
+        }
     }
     if let Some(q) = r.planted.first() {
         for m in &q.misses {
@@ -804,6 +956,24 @@ fn print_report(r: &BenchReport) {
         for ((name, n, p), (_, _, dp)) in c.per_class.iter().zip(&c.dtw_per_class) {
             println!("  {name:<6} {n:>3} queries  precision@5 {p:.3} (DTW {dp:.3})");
         }
+        for m in &c.refined {
+            let per: Vec<String> = m
+                .per_class
+                .iter()
+                .map(|(n, _, p)| format!("{n} {p:.3}"))
+                .collect();
+            println!(
+                "  {:<40} precision@5 {:.3} ({})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99)",
+                m.method,
+                m.precision_at_5,
+                per.join(", "),
+                m.latency.median_ms,
+                m.latency.p99_ms,
+                m.total_latency.median_ms,
+                m.total_latency.p99_ms
+            );
+            println!("    {}", refine_line(&m.summary));
+        }
     }
     if let Some(s) = &r.scale {
         println!(
@@ -818,6 +988,20 @@ fn print_report(r: &BenchReport) {
         for m in &s.quality.slowest {
             println!("    slow: {m}");
         }
+        if let Some(q) = &s.refined {
+            println!("  {}", quality_line(q));
+            if let Some(rs) = &q.refine {
+                println!("    {}", refine_line(rs));
+            }
+            for m in &q.slowest {
+                println!("    slow: {m}");
+            }
+        }
+        println!(
+            "  feature trajectories in memory: {} takes, {:.1} MB",
+            s.feature_memory.0,
+            s.feature_memory.1 as f64 / 1e6
+        );
         println!("  {}", quality_line(&s.sled_quality));
         println!(
             "  recall@1 counting augmented copies of the source: {:.3}",

@@ -18,7 +18,8 @@
 //!   rate and at the takes' own rates.
 
 use super::dtw;
-use super::{Cost, Index, SearchParams};
+use super::refine::{RefineParams, RefineStats};
+use super::{Cost, Index, SearchParams, SearchResult};
 use crate::augment;
 use crate::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use crate::signature::{Level, SignatureParams};
@@ -52,6 +53,11 @@ pub struct BenchConfig {
     pub scale_frames: usize,
     pub scale_dtw_queries: usize,
     pub config: IndexConfig,
+    /// Refinement (the refined rows of each part), and the feature rows per second.
+    pub refine: RefineParams,
+    pub feature_fps: f64,
+    /// Candidate counts the class retrieval also tries refinement with.
+    pub candidate_sweep: Vec<usize>,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -72,9 +78,90 @@ impl Default for BenchConfig {
             scale_frames: 0,
             scale_dtw_queries: 3,
             config: IndexConfig::default(),
+            refine: RefineParams::default(),
+            feature_fps: super::refine::FEATURE_FPS,
+            candidate_sweep: vec![16, 32, 128],
             workdir: std::env::temp_dir(),
         }
     }
+}
+
+/// What refinement cost and did over a set of queries.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RefineSummary {
+    pub params: Option<RefineParams>,
+    /// The index's candidate search, and the refine step, per query (ms).
+    pub filter: Latency,
+    pub refine: Latency,
+    pub mean_candidates: f64,
+    pub mean_regions: f64,
+    pub mean_aligned: f64,
+    /// Fractions of the regions never aligned (envelope bound) and stopped early.
+    pub pruned_by_bound: f64,
+    pub abandoned: f64,
+    /// DP cells computed over the cells of aligning every region in full.
+    pub cells_fraction: f64,
+    pub mean_query_rows: f64,
+    pub budget_exhausted: usize,
+    /// Mean fraction of the brute-force DTW's top-5 takes among the candidates' takes (when
+    /// DTW ran on the same queries).
+    pub candidate_recall: Option<f64>,
+}
+
+impl RefineSummary {
+    fn of(params: &RefineParams, stats: &[RefineStats], filter_ms: Vec<f64>) -> RefineSummary {
+        let n = stats.len().max(1) as f64;
+        let sum = |f: &dyn Fn(&RefineStats) -> f64| stats.iter().map(f).sum::<f64>();
+        let regions = sum(&|s| s.regions as f64).max(1.0);
+        RefineSummary {
+            params: Some(params.clone()),
+            filter: Latency::of(filter_ms),
+            refine: Latency::of(stats.iter().map(|s| s.ms).collect()),
+            mean_candidates: sum(&|s| s.candidates as f64) / n,
+            mean_regions: sum(&|s| s.regions as f64) / n,
+            mean_aligned: sum(&|s| s.aligned as f64) / n,
+            pruned_by_bound: sum(&|s| s.pruned_by_bound as f64) / regions,
+            abandoned: sum(&|s| s.abandoned as f64) / regions,
+            cells_fraction: sum(&|s| s.cells as f64) / sum(&|s| s.cells_full as f64).max(1.0),
+            mean_query_rows: sum(&|s| s.query_rows as f64) / n,
+            budget_exhausted: stats.iter().filter(|s| s.budget_exhausted).count(),
+            candidate_recall: None,
+        }
+    }
+}
+
+/// Fraction of `truth` (DTW's top takes) among `candidates` (sorted).
+fn recall_of<T: Ord>(truth: &[T], candidates: &[T]) -> f64 {
+    if truth.is_empty() {
+        return 1.0;
+    }
+    truth
+        .iter()
+        .filter(|t| candidates.binary_search(t).is_ok())
+        .count() as f64
+        / truth.len() as f64
+}
+
+/// A search of `take` by `index` under `params` (refined when they say so): the result, the
+/// time of the search alone and with the query's preparation (ms).
+pub fn timed_search(
+    index: &Index,
+    take: &Take,
+    params: &SearchParams,
+) -> anyhow::Result<(SearchResult, f64, f64)> {
+    let t0 = Instant::now();
+    if params.refine.is_none() {
+        let leaves = index.leaves_of_take(take, None)?;
+        let sigs = index.signatures(&leaves);
+        let t1 = Instant::now();
+        let res = index.search_signatures(&sigs, params)?;
+        return Ok((res, ms(t1), ms(t0)));
+    }
+    let q = index.query_of_take(take, None)?;
+    let sigs = index.signatures(&q.leaves);
+    let t1 = Instant::now();
+    let res = index.search_with(&sigs, Some(&q.features), params)?;
+    Ok((res, ms(t1), ms(t0)))
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -123,6 +210,8 @@ pub struct Quality {
     pub misses: Vec<String>,
     /// The slowest queries: time, rounds `(level, e)`, regions, symbols verified.
     pub slowest: Vec<String>,
+    /// When the search was refined: what the refine step cost.
+    pub refine: Option<RefineSummary>,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -139,12 +228,26 @@ pub struct ClassReport {
     pub indexed_takes: usize,
     pub query_takes: usize,
     pub queries: usize,
+    /// The index refined ([`BenchConfig::refine`]), then the candidate sweep, then the default
+    /// without lower bounds.
+    pub refined: Vec<ClassRefined>,
     pub precision_at_5: f64,
     pub per_class: Vec<(String, usize, f64)>,
     pub dtw_precision_at_5: f64,
     pub dtw_per_class: Vec<(String, usize, f64)>,
     pub latency: Latency,
     pub dtw_latency: Latency,
+}
+
+/// Class retrieval by one refined configuration.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ClassRefined {
+    pub method: String,
+    pub precision_at_5: f64,
+    pub per_class: Vec<(String, usize, f64)>,
+    pub latency: Latency,
+    pub total_latency: Latency,
+    pub summary: RefineSummary,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -154,6 +257,10 @@ pub struct ScaleReport {
     pub build_seconds: f64,
     pub store: StoreStats,
     pub quality: Quality,
+    /// The same queries refined ([`BenchConfig::refine`]).
+    pub refined: Option<Quality>,
+    /// Feature trajectories in memory: takes, bytes.
+    pub feature_memory: (usize, usize),
     /// The same queries before [`Index::preload`]: postings read from sled each query.
     pub sled_quality: Quality,
     /// Recall@1 counting any augmented copy of the source take as the source.
@@ -260,9 +367,21 @@ pub fn build(
     config: &IndexConfig,
     takes: &[Take],
 ) -> anyhow::Result<(Index, Vec<TakeId>, f64)> {
+    build_at(dir, model_bytes, config, takes, super::refine::FEATURE_FPS)
+}
+
+/// [`build`] with feature trajectories at `feature_fps` rows per second.
+pub fn build_at(
+    dir: &Path,
+    model_bytes: &[u8],
+    config: &IndexConfig,
+    takes: &[Take],
+    feature_fps: f64,
+) -> anyhow::Result<(Index, Vec<TakeId>, f64)> {
     let _ = std::fs::remove_dir_all(dir);
     let start = Instant::now();
-    let index = Index::bind(Store::open(dir, true)?, model_bytes, Some(config))?;
+    let mut index = Index::bind(Store::open(dir, true)?, model_bytes, Some(config))?;
+    index.set_feature_fps(feature_fps);
     let prepared: Vec<_> = takes
         .par_iter()
         .map(|t| index.prepare(t, &t.name))
@@ -295,18 +414,19 @@ pub fn evaluate(
     let mut family_hits = 0usize;
     let mut slow: Vec<(f64, String)> = Vec::new();
     let mut symbols = 0usize;
+    let (mut rstats, mut fms) = (Vec::new(), Vec::new());
     for p in planted {
-        let t0 = Instant::now();
-        let leaves = index.leaves_of_take(&p.query, None)?;
-        let sigs = index.signatures(&leaves);
-        let t1 = Instant::now();
-        let res = index.search_signatures(&sigs, params)?;
-        lat.push(ms(t1));
+        let (res, search_ms, total_ms) = timed_search(index, &p.query, params)?;
+        lat.push(search_ms);
+        if let Some(r) = &res.stats.refine {
+            rstats.push(r.clone());
+            fms.push(res.stats.filter_ms.unwrap_or(0.0));
+        }
         slow.push((
-            ms(t1),
+            search_ms,
             format!(
-                "{:.2} ms: {} symbols, rounds {:?}, {} postings, {} regions, {} symbols verified{}",
-                ms(t1),
+                "{:.2} ms: {} symbols, rounds {:?}, {} postings, {} regions, {} symbols verified{}{}",
+                search_ms,
                 res.stats.query_symbols,
                 res.stats.rounds,
                 res.stats.postings,
@@ -316,10 +436,14 @@ pub fn evaluate(
                     ", full scan"
                 } else {
                     ""
-                }
+                },
+                res.stats.refine.as_ref().map_or(String::new(), |r| format!(
+                    "; refine {:.2} ms, {} regions, {} aligned, {} pruned",
+                    r.ms, r.regions, r.aligned, r.pruned_by_bound
+                ))
             ),
         ));
-        total.push(ms(t0));
+        total.push(total_ms);
         symbols += res.stats.query_symbols;
         let src = ids[p.source];
         if res.hits.is_empty() {
@@ -366,6 +490,9 @@ pub fn evaluate(
     q.slowest = slow.into_iter().take(5).map(|s| s.1).collect();
     q.latency = Latency::of(lat);
     q.total_latency = Latency::of(total);
+    if let Some(rp) = &params.refine {
+        q.refine = Some(RefineSummary::of(rp, &rstats, fms));
+    }
     Ok((q, family_hits as f64 / n))
 }
 
@@ -492,11 +619,12 @@ fn class_retrieval(
     }
     let index_takes: Vec<Take> = indexed.iter().map(|&i| takes[i].clone()).collect();
     let model_bytes = train_model(&index_takes)?;
-    let (index, ids, _) = build(
+    let (index, ids, _) = build_at(
         &cfg.workdir.join("class"),
         &model_bytes,
         &cfg.config,
         &index_takes,
+        cfg.feature_fps,
     )?;
     let class_of_id: HashMap<TakeId, &str> = ids
         .iter()
@@ -522,6 +650,7 @@ fn class_retrieval(
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut per: HashMap<&str, (usize, f64, f64)> = HashMap::new();
     let (mut lat, mut dlat) = (Vec::new(), Vec::new());
+    let mut dtw_top: Vec<Vec<TakeId>> = Vec::new();
     for (q, c) in &queries {
         let t0 = Instant::now();
         let leaves = index.leaves_of_take(q, None)?;
@@ -538,6 +667,7 @@ fn class_retrieval(
         let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
         let ranked = dtw::search(&qt, &refs, d);
         dlat.push(ms(t0));
+        dtw_top.push(ranked.iter().take(5).map(|r| ids[r.0]).collect());
         let theirs = ranked
             .iter()
             .take(5)
@@ -552,10 +682,77 @@ fn class_retrieval(
     let n = queries.len().max(1) as f64;
     let mut per_class: Vec<_> = per.iter().collect();
     per_class.sort_by(|a, b| a.0.cmp(b.0));
+    // Refined: the configured parameters, the candidate sweep, and without lower bounds.
+    let mut configs = vec![(
+        format!("index + refine ({} candidates)", cfg.refine.candidates),
+        cfg.refine.clone(),
+    )];
+    for &c in &cfg.candidate_sweep {
+        configs.push((
+            format!("index + refine, {c} candidates"),
+            RefineParams {
+                candidates: c,
+                ..cfg.refine.clone()
+            },
+        ));
+    }
+    configs.push((
+        "index + refine, no lower bounds".into(),
+        RefineParams {
+            lower_bounds: false,
+            ..cfg.refine.clone()
+        },
+    ));
+    let mut refined = Vec::new();
+    for (method, rp) in configs {
+        let params = SearchParams {
+            k: 5,
+            refine: Some(rp.clone()),
+            ..Default::default()
+        };
+        let mut per: HashMap<&str, (usize, f64)> = HashMap::new();
+        let (mut lat, mut total, mut st, mut fms) = (vec![], vec![], vec![], vec![]);
+        let mut recall = 0.0;
+        for ((q, c), top) in queries.iter().zip(&dtw_top) {
+            let (res, a, b) = timed_search(&index, q, &params)?;
+            lat.push(a);
+            total.push(b);
+            let p = res
+                .hits
+                .iter()
+                .take(5)
+                .filter(|h| class_of_id.get(&h.take) == Some(c))
+                .count() as f64
+                / 5.0;
+            let e = per.entry(c).or_default();
+            e.0 += 1;
+            e.1 += p;
+            let r = res.stats.refine.expect("refined");
+            recall += recall_of(top, &r.candidate_takes);
+            fms.push(res.stats.filter_ms.unwrap_or(0.0));
+            st.push(r);
+        }
+        let mut summary = RefineSummary::of(&rp, &st, fms);
+        summary.candidate_recall = Some(recall / n);
+        let mut pc: Vec<_> = per.iter().collect();
+        pc.sort_by(|a, b| a.0.cmp(b.0));
+        refined.push(ClassRefined {
+            method,
+            precision_at_5: per.values().map(|v| v.1).sum::<f64>() / n,
+            per_class: pc
+                .iter()
+                .map(|(c, v)| (c.to_string(), v.0, v.1 / v.0 as f64))
+                .collect(),
+            latency: Latency::of(lat),
+            total_latency: Latency::of(total),
+            summary,
+        });
+    }
     Ok(Some(ClassReport {
         indexed_takes: indexed.len(),
         query_takes: held.len(),
         queries: queries.len(),
+        refined,
         precision_at_5: per.values().map(|v| v.1).sum::<f64>() / n,
         dtw_precision_at_5: per.values().map(|v| v.2).sum::<f64>() / n,
         per_class: per_class
@@ -580,7 +777,8 @@ fn scale(
     let dir = cfg.workdir.join("scale");
     let _ = std::fs::remove_dir_all(&dir);
     let start = Instant::now();
-    let index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
+    let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
+    index.set_feature_fps(cfg.feature_fps);
     let d = index.model.tree.principal_features.len();
     let mut ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
@@ -654,6 +852,17 @@ fn scale(
         "index at scale",
         Some(&family),
     )?;
+    let (refined, _) = evaluate(
+        &index,
+        &ids,
+        planted,
+        &SearchParams {
+            refine: Some(cfg.refine.clone()),
+            ..Default::default()
+        },
+        "index + refine at scale",
+        Some(&family),
+    )?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut dlat = Vec::new();
     for p in planted.iter().take(cfg.scale_dtw_queries) {
@@ -673,6 +882,8 @@ fn scale(
         dtw_queries: cfg.scale_dtw_queries.min(planted.len()),
         dtw_latency,
         quality,
+        refined: Some(refined),
+        feature_memory: index.feature_memory(),
         sled_quality,
     })
 }
@@ -687,8 +898,13 @@ pub fn run(
 ) -> anyhow::Result<BenchReport> {
     std::fs::create_dir_all(&cfg.workdir)?;
     progress("indexing the takes");
-    let (index, ids, build_seconds) =
-        build(&cfg.workdir.join("main"), model_bytes, &cfg.config, takes)?;
+    let (index, ids, build_seconds) = build_at(
+        &cfg.workdir.join("main"),
+        model_bytes,
+        &cfg.config,
+        takes,
+        cfg.feature_fps,
+    )?;
     let mut report = BenchReport {
         takes: takes.len(),
         frames: takes.iter().map(|t| t.frames()).sum(),
@@ -710,6 +926,18 @@ pub fn run(
         &planted,
         &base,
         "index (default: unit, ties by durations, leaf means)",
+        None,
+    )?;
+    report.planted.push(q);
+    let (q, _) = evaluate(
+        &index,
+        &ids,
+        &planted,
+        &SearchParams {
+            refine: Some(cfg.refine.clone()),
+            ..base.clone()
+        },
+        "index + refine (DTW over the candidates)",
         None,
     )?;
     report.planted.push(q);
@@ -992,6 +1220,8 @@ pub struct CrossConfig {
     /// `query_styles` together.
     pub each_style: bool,
     pub config: IndexConfig,
+    pub refine: RefineParams,
+    pub feature_fps: f64,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -1004,6 +1234,8 @@ impl Default for CrossConfig {
             rates: vec![Rate::Lowest, Rate::Native],
             each_style: false,
             config: IndexConfig::default(),
+            refine: RefineParams::default(),
+            feature_fps: super::refine::FEATURE_FPS,
             workdir: std::env::temp_dir(),
         }
     }
@@ -1059,6 +1291,11 @@ pub struct CrossQuery {
     pub dtw_total_ms: f64,
     pub ours: Vec<CrossHit>,
     pub dtw: Vec<CrossHit>,
+    pub refined: Vec<CrossHit>,
+    pub refined_ms: f64,
+    pub refined_total_ms: f64,
+    /// Fraction of DTW's top-5 takes among the refined search's candidates.
+    pub refined_candidate_recall: f64,
     /// Rank of the first CMU take among the index's first [`CROSS_DEPTH`] hits.
     pub ours_first_cmu: Option<usize>,
     /// Rank of the first CMU take, and of the first CMU take of the query's label, in DTW's
@@ -1092,6 +1329,8 @@ pub struct CrossMethod {
     pub latency: Latency,
     /// Including the query's preparation (ours: classifying its frames; DTW: its trajectory).
     pub total_latency: Latency,
+    /// Refined: mean fraction of DTW's top-5 takes among the candidates' takes.
+    pub candidate_recall: Option<f64>,
 }
 
 /// Figures for the queries of one label.
@@ -1107,6 +1346,7 @@ pub struct CrossLabel {
     pub chance: f64,
     pub precision_at_5: f64,
     pub dtw_precision_at_5: f64,
+    pub refined_precision_at_5: f64,
     /// Mean CMU hits of five, ours and DTW.
     pub cmu_hits: f64,
     pub dtw_cmu_hits: f64,
@@ -1161,6 +1401,7 @@ pub struct CrossReport {
     pub query_frames_in_bandai_leaves: f64,
     pub ours: CrossMethod,
     pub dtw: CrossMethod,
+    pub refined: CrossMethod,
     pub per_label: Vec<CrossLabel>,
     pub per_query: Vec<CrossQuery>,
 }
@@ -1175,9 +1416,10 @@ pub struct CrossPooled {
     pub queries: usize,
     pub ours: CrossMethod,
     pub dtw: CrossMethod,
+    pub refined: CrossMethod,
     pub per_label: Vec<CrossLabel>,
-    /// `(style, queries, ours precision@5, DTW precision@5)`.
-    pub per_style: Vec<(String, usize, f64, f64)>,
+    /// `(style, queries, ours precision@5, DTW precision@5, refined precision@5)`.
+    pub per_style: Vec<(String, usize, f64, f64, f64)>,
     /// Mean over the runs of [`CrossReport::source_offset_mm`] and of the query frames in
     /// leaves CMU frames use.
     pub source_offset_mm: Option<f64>,
@@ -1206,33 +1448,55 @@ pub fn resample_to(take: &Take, fps: f64) -> (Take, bool) {
 
 const OURS: &str = "index (default parameters, k = 5, one hit per take)";
 const DTW: &str = "subsequence DTW (principal markers), best match per take";
+const REFINED: &str = "index + refine (DTW over the index's candidates)";
 
-/// One method's figures over `queries` (DTW's when `dtw`).
-fn method_stats(queries: &[&CrossQuery], dtw: bool) -> CrossMethod {
-    fn pick(q: &CrossQuery, dtw: bool) -> &[CrossHit] {
-        if dtw {
-            &q.dtw
-        } else {
-            &q.ours
-        }
+/// Which method's answers.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Method {
+    Ours,
+    Dtw,
+    Refined,
+}
+
+fn pick(q: &CrossQuery, m: Method) -> &[CrossHit] {
+    match m {
+        Method::Ours => &q.ours,
+        Method::Dtw => &q.dtw,
+        Method::Refined => &q.refined,
     }
-    let lat = |f: fn(&CrossQuery) -> f64| Latency::of(queries.iter().map(|q| f(q)).collect());
+}
+
+/// One method's figures over `queries`.
+fn method_stats(queries: &[&CrossQuery], which: Method) -> CrossMethod {
+    let lat = |f: &dyn Fn(&CrossQuery) -> f64| Latency::of(queries.iter().map(|q| f(q)).collect());
     let mut m = CrossMethod {
-        method: if dtw { DTW } else { OURS }.to_string(),
-        latency: if dtw {
-            lat(|q| q.dtw_ms)
-        } else {
-            lat(|q| q.ours_ms)
-        },
-        total_latency: if dtw {
-            lat(|q| q.dtw_total_ms)
-        } else {
-            lat(|q| q.ours_total_ms)
-        },
+        method: match which {
+            Method::Ours => OURS,
+            Method::Dtw => DTW,
+            Method::Refined => REFINED,
+        }
+        .to_string(),
+        latency: lat(&|q| match which {
+            Method::Ours => q.ours_ms,
+            Method::Dtw => q.dtw_ms,
+            Method::Refined => q.refined_ms,
+        }),
+        total_latency: lat(&|q| match which {
+            Method::Ours => q.ours_total_ms,
+            Method::Dtw => q.dtw_total_ms,
+            Method::Refined => q.refined_total_ms,
+        }),
+        candidate_recall: (which == Method::Refined).then(|| {
+            queries
+                .iter()
+                .map(|q| q.refined_candidate_recall)
+                .sum::<f64>()
+                / queries.len().max(1) as f64
+        }),
         ..Default::default()
     };
     for q in queries {
-        let hits = pick(q, dtw);
+        let hits = pick(q, which);
         m.short_answers += usize::from(hits.len() < CROSS_K);
         for h in hits {
             let src = match h.source {
@@ -1288,6 +1552,7 @@ fn label_stats(queries: &[&CrossQuery]) -> Vec<CrossLabel> {
                 chance: mean(&|q| q.chance),
                 precision_at_5: mean(&|q| relevant(&q.ours)) / CROSS_K as f64,
                 dtw_precision_at_5: mean(&|q| relevant(&q.dtw)) / CROSS_K as f64,
+                refined_precision_at_5: mean(&|q| relevant(&q.refined)) / CROSS_K as f64,
                 cmu_hits: mean(&|q| cmu(&q.ours)),
                 dtw_cmu_hits: mean(&|q| cmu(&q.dtw)),
             }
@@ -1392,8 +1657,9 @@ pub fn cross_source(
                 fps: of_rate[0].fps,
                 styles: styles.clone(),
                 queries: all.len(),
-                ours: method_stats(&all, false),
-                dtw: method_stats(&all, true),
+                ours: method_stats(&all, Method::Ours),
+                dtw: method_stats(&all, Method::Dtw),
+                refined: method_stats(&all, Method::Refined),
                 per_label: label_stats(&all),
                 per_style: of_rate
                     .iter()
@@ -1403,6 +1669,7 @@ pub fn cross_source(
                             r.queries,
                             r.ours.precision_at_5,
                             r.dtw.precision_at_5,
+                            r.refined.precision_at_5,
                         )
                     })
                     .collect(),
@@ -1491,7 +1758,8 @@ fn cross_one(
     let model_bytes = train_model(&db_takes)?;
     let train_seconds = t0.elapsed().as_secs_f64();
     let dir = cfg.workdir.join(format!("cross{slot}"));
-    let (index, ids, build_seconds) = build(&dir, &model_bytes, &cfg.config, &db_takes)?;
+    let (index, ids, build_seconds) =
+        build_at(&dir, &model_bytes, &cfg.config, &db_takes, cfg.feature_fps)?;
     let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
     let d = index.model.tree.principal_features.len();
     let texts = trajectories(&index, &db_takes)?;
@@ -1602,6 +1870,34 @@ fn cross_one(
         let t1 = Instant::now();
         let ranked = dtw::search(&qt, &refs, d);
         let (dtw_ms, dtw_total_ms) = (ms(t1), ms(t0));
+        let rparams = SearchParams {
+            refine: Some(cfg.refine.clone()),
+            ..params.clone()
+        };
+        let (rres, refined_ms, refined_total_ms) = timed_search(&index, q, &rparams)?;
+        let refined: Vec<CrossHit> = rres
+            .hits
+            .iter()
+            .take(CROSS_K)
+            .map(|h| {
+                let frames = h.frames.start as usize..h.frames.end as usize;
+                hit(
+                    of_id[&h.take],
+                    label,
+                    frames,
+                    f64::from(h.dtw_cost.unwrap_or(f32::NAN)),
+                )
+            })
+            .collect();
+        let top: Vec<TakeId> = ranked.iter().take(CROSS_K).map(|r| ids[r.0]).collect();
+        let refined_candidate_recall = recall_of(
+            &top,
+            &rres
+                .stats
+                .refine
+                .as_ref()
+                .map_or(vec![], |r| r.candidate_takes.clone()),
+        );
         let theirs: Vec<CrossHit> = ranked
             .iter()
             .take(CROSS_K)
@@ -1636,6 +1932,10 @@ fn cross_one(
             dtw_total_ms,
             ours,
             dtw: theirs,
+            refined,
+            refined_ms,
+            refined_total_ms,
+            refined_candidate_recall,
             ours_first_cmu,
             dtw_first_cmu: first_cmu(false),
             dtw_first_relevant_cmu: first_cmu(true),
@@ -1648,8 +1948,9 @@ fn cross_one(
     }
 
     let all: Vec<&CrossQuery> = per_query.iter().collect();
-    let ours = method_stats(&all, false);
-    let dtw_m = method_stats(&all, true);
+    let ours = method_stats(&all, Method::Ours);
+    let dtw_m = method_stats(&all, Method::Dtw);
+    let refined_m = method_stats(&all, Method::Refined);
     let per_label = label_stats(&all);
 
     let mut by_source: Vec<SourceCount> = Vec::new();
@@ -1711,6 +2012,7 @@ fn cross_one(
         query_frames_in_bandai_leaves: query_in[1] as f64 / query_classified.max(1) as f64,
         ours,
         dtw: dtw_m,
+        refined: refined_m,
         per_label,
         per_query,
     };

@@ -22,6 +22,7 @@ pub mod bench;
 pub mod dtw;
 pub mod filter;
 pub mod matcher;
+pub mod refine;
 
 use crate::model::artifact::{self, ArtifactError};
 use crate::model::{Model, ModelError};
@@ -29,6 +30,8 @@ use crate::signature::{self, Level, Signature, SymbolMap};
 use crate::store::{IndexConfig, Store, StoreError, TakeId, TakeMeta};
 use crate::take::Take;
 use matcher::{Pattern, SubstitutionCost};
+use rayon::prelude::*;
+use refine::{Alignment, Features, RefineParams, RefineStats};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::ops::Range;
@@ -50,6 +53,10 @@ pub enum SearchError {
     },
     #[error("level {0} is not indexed")]
     Level(usize),
+    #[error("a refined search needs the query's feature trajectory")]
+    NoFeatures,
+    #[error("the frames of stored take {0} cannot be decoded: {1}")]
+    Decode(TakeId, String),
 }
 
 pub type Result<T> = std::result::Result<T, SearchError>;
@@ -80,6 +87,24 @@ pub struct SearchParams {
     pub cost: Cost,
     /// Among hits of equal edit distance, prefer those whose durations fit the query's.
     pub durations: bool,
+    /// Takes never returned (e.g. the query's own take).
+    pub exclude: Vec<TakeId>,
+    /// Only these takes are searched (sorted; `None`: every take).
+    pub only: Option<Vec<TakeId>>,
+    /// Re-rank the index's best candidates by DTW over feature trajectories
+    /// ([`Index::search_with`]); `None`: the index's ranking.
+    pub refine: Option<RefineParams>,
+}
+
+impl SearchParams {
+    /// Whether `take` may be searched and returned.
+    pub fn admits(&self, take: TakeId) -> bool {
+        !self.exclude.contains(&take)
+            && self
+                .only
+                .as_ref()
+                .is_none_or(|o| o.binary_search(&take).is_ok())
+    }
 }
 
 impl Default for SearchParams {
@@ -92,6 +117,9 @@ impl Default for SearchParams {
             per_take: 1,
             cost: Cost::UnitThenMeans { scale_mm: 30.0 },
             durations: true,
+            exclude: Vec::new(),
+            only: None,
+            refine: None,
         }
     }
 }
@@ -114,6 +142,13 @@ pub struct Hit {
     /// [`SearchParams::durations`] is set.
     pub duration_penalty: f32,
     pub level: String,
+    /// After refinement: the DTW cost per query feature row (mm, summed over the principal
+    /// markers' Euclidean distance), and how the hit lines up with the query.
+    pub dtw_cost: Option<f32>,
+    pub alignment: Option<Alignment>,
+    /// The edit script from the query's signature to the hit's runs (finest level; see
+    /// [`refine::edit_script`]).
+    pub edits: Option<String>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -127,6 +162,10 @@ pub struct SearchStats {
     pub verified_symbols: usize,
     /// Some round found every take a candidate (the filter threshold was not positive).
     pub full_scan: bool,
+    /// What refinement did, when it ran.
+    pub refine: Option<RefineStats>,
+    /// Time taken by the index's candidate search (ms), when refinement ran.
+    pub filter_ms: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
@@ -144,6 +183,15 @@ pub struct Prepared {
     pub signatures: Vec<Signature>,
     /// Stored with the take, opaque here (see [`Store::import_info`]).
     pub import: Option<Vec<u8>>,
+    /// The feature trajectory refinement aligns (kept in memory, not stored).
+    pub features: Features,
+}
+
+/// A query: per-frame leaves (for the signatures) and the feature trajectory (for refinement).
+#[derive(Debug, Clone)]
+pub struct Query {
+    pub leaves: Vec<Option<u32>>,
+    pub features: Features,
 }
 
 struct Cached {
@@ -163,6 +211,10 @@ pub struct Index {
     names: RwLock<HashMap<TakeId, String>>,
     /// The inverted index in memory, per level, once [`Index::preload`] has run.
     postings: RwLock<Option<Vec<PostingLists>>>,
+    /// Feature trajectories per take, for refinement (see [`refine`]).
+    features: RwLock<HashMap<TakeId, Arc<Features>>>,
+    /// Rows per second of the feature trajectories ([`refine::FEATURE_FPS`] unless set).
+    feature_fps: f64,
 }
 
 impl Index {
@@ -197,7 +249,19 @@ impl Index {
             cache: Default::default(),
             names: Default::default(),
             postings: Default::default(),
+            features: Default::default(),
+            feature_fps: refine::FEATURE_FPS,
         }
+    }
+
+    /// Sets the rows per second of feature trajectories (for benchmarks; before any take is
+    /// added or preloaded, as trajectories already held keep their rate).
+    pub fn set_feature_fps(&mut self, fps: f64) {
+        self.feature_fps = fps;
+    }
+
+    pub fn feature_fps(&self) -> f64 {
+        self.feature_fps
     }
 
     /// The mean-distance substitution costs of level `li` at `scale_mm`.
@@ -291,7 +355,8 @@ impl Index {
 
     /// Classifies a take and builds its signatures (no I/O; can run in parallel).
     pub fn prepare(&self, take: &Take, source: &str) -> Result<Prepared> {
-        let leaves = self.leaves_of_take(take, None)?;
+        let q = self.query_of_take(take, None)?;
+        let (leaves, features) = (q.leaves, q.features);
         let signatures = self.signatures(&leaves);
         Ok(Prepared {
             meta: TakeMeta {
@@ -303,16 +368,80 @@ impl Index {
             },
             signatures,
             import: None,
+            features,
         })
+    }
+
+    /// A query from a take (or its frames `range`): per-frame leaves, as
+    /// [`Index::leaves_of_take`], and the feature trajectory refinement aligns.
+    pub fn query_of_take(&self, take: &Take, range: Option<Range<usize>>) -> Result<Query> {
+        let padded = pad_to_model(&self.model, take);
+        let nt = self.model.normalise_take(&padded)?;
+        let leaves = signature::classify(&self.model, &nt, &self.config.signature);
+        let d = self.model.tree.principal_features.len();
+        let traj = dtw::principal_trajectory(&self.model, &nt);
+        let r = match range {
+            None => 0..leaves.len(),
+            Some(r) if r.start <= r.end && r.end <= leaves.len() => r,
+            Some(r) => {
+                return Err(SearchError::Range {
+                    from: r.start,
+                    to: r.end,
+                    frames: leaves.len(),
+                })
+            }
+        };
+        Ok(Query {
+            leaves: leaves[r.clone()].to_vec(),
+            features: Features::from_trajectory_at(
+                &traj[r.start * d..r.end * d],
+                d,
+                take.fps,
+                self.feature_fps,
+            ),
+        })
+    }
+
+    /// The feature trajectory of a stored take: from memory, else decoded from its stored
+    /// frames (and kept). `None` when the store holds no frames for it.
+    pub fn take_features(&self, id: TakeId) -> Result<Option<Arc<Features>>> {
+        if let Some(f) = self.features.read().expect("features").get(&id) {
+            return Ok(Some(f.clone()));
+        }
+        let Some(f) = self.decode_features(id)? else {
+            return Ok(None);
+        };
+        let f = Arc::new(f);
+        self.features
+            .write()
+            .expect("features")
+            .insert(id, f.clone());
+        Ok(Some(f))
+    }
+
+    fn decode_features(&self, id: TakeId) -> Result<Option<Features>> {
+        let Some(blob) = self.store.get_frames_blob(id)? else {
+            return Ok(None);
+        };
+        let take = crate::codec::decode(&self.model, &blob)
+            .map_err(|e| SearchError::Decode(id, e.to_string()))?;
+        Ok(Some(self.query_of_take(&take, None)?.features))
+    }
+
+    /// Feature trajectories held in memory: takes and bytes.
+    pub fn feature_memory(&self) -> (usize, usize) {
+        let f = self.features.read().expect("features");
+        (f.len(), f.values().map(|x| x.bytes()).sum())
     }
 
     /// Stores a prepared take (atomically; durable when `flush`).
     pub fn put_prepared(
         &self,
-        p: Prepared,
+        mut p: Prepared,
         frames_blob: Option<Vec<u8>>,
         flush: bool,
     ) -> Result<TakeId> {
+        let features = std::mem::replace(&mut p.features, Features::from_trajectory(&[], 1, 0.0));
         let replaced = self.store.take_id(&p.meta.name)?;
         let id = self.store.put_take_unflushed(
             &p.meta,
@@ -347,12 +476,17 @@ impl Index {
             }
         }
         self.names.write().expect("names").insert(id, p.meta.name);
+        self.features
+            .write()
+            .expect("features")
+            .insert(id, Arc::new(features));
         Ok(id)
     }
 
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
         self.names.write().expect("names").remove(&id);
+        self.features.write().expect("features").remove(&id);
         self.cache
             .write()
             .expect("cache")
@@ -390,9 +524,32 @@ impl Index {
             lists.push(map);
         }
         *self.postings.write().expect("postings") = Some(lists);
+        let takes = self.store.takes()?;
         let mut names = self.names.write().expect("names");
-        for (id, meta) in self.store.takes()? {
-            names.insert(id, meta.name);
+        for (id, meta) in &takes {
+            names.insert(*id, meta.name.clone());
+        }
+        drop(names);
+        // Feature trajectories of the takes not in memory yet, decoded from their frames.
+        let missing: Vec<TakeId> = {
+            let f = self.features.read().expect("features");
+            takes
+                .iter()
+                .map(|t| t.0)
+                .filter(|id| !f.contains_key(id))
+                .collect()
+        };
+        let decoded: Vec<(TakeId, Features)> = missing
+            .par_iter()
+            .filter_map(|&id| match self.decode_features(id) {
+                Ok(Some(f)) => Some(Ok((id, f))),
+                Ok(None) => None,
+                Err(e) => Some(Err(e)),
+            })
+            .collect::<Result<_>>()?;
+        let mut f = self.features.write().expect("features");
+        for (id, x) in decoded {
+            f.insert(id, Arc::new(x));
         }
         Ok(())
     }
@@ -496,7 +653,127 @@ impl Index {
         for h in &mut result.hits {
             h.name = self.name(h.take)?;
         }
+        if params.refine.is_none() {
+            for h in &mut result.hits {
+                h.edits = self.edits(sigs, h)?;
+            }
+        }
         Ok(result)
+    }
+
+    /// The edit script of a hit against the query's signature at the hit's level.
+    fn edits(&self, sigs: &[Signature], h: &Hit) -> Result<Option<String>> {
+        let Some(li) = self
+            .config
+            .levels
+            .iter()
+            .position(|l| l.to_string() == h.level)
+        else {
+            return Ok(None);
+        };
+        let Some(c) = self.cached(h.take, li)? else {
+            return Ok(None);
+        };
+        let r = h.runs.start as usize..(h.runs.end as usize).min(c.symbols.len());
+        Ok(refine::edit_script(&sigs[li].symbols(), &c.symbols[r]))
+    }
+
+    /// A search of [`Index::search_signatures`], refined when `params.refine` says so: the
+    /// index's best `candidates` hits become regions of their takes' feature trajectories,
+    /// re-ranked by DTW against `features` (the query's, see [`Index::query_of_take`]); see
+    /// [`refine`].
+    pub fn search_with(
+        &self,
+        sigs: &[Signature],
+        features: Option<&Features>,
+        params: &SearchParams,
+    ) -> Result<SearchResult> {
+        let Some(rp) = &params.refine else {
+            return self.search_signatures(sigs, params);
+        };
+        let qf = features.ok_or(SearchError::NoFeatures)?;
+        if params.level >= self.config.levels.len() {
+            return Err(SearchError::Level(params.level));
+        }
+        let t0 = std::time::Instant::now();
+        let m = sigs[params.level].len() as u32;
+        // A looser bound than the index's own (every substring within the query's length is
+        // a candidate), so the widening reaches takes whose signature shares little.
+        let cand = SearchParams {
+            k: rp.candidates.max(params.k),
+            per_take: rp.per_take,
+            max_distance: Some(params.max_distance.unwrap_or(m)),
+            refine: None,
+            ..params.clone()
+        };
+        let mut res = self.search_signatures(sigs, &cand)?;
+        res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
+        for h in &res.hits {
+            if let std::collections::hash_map::Entry::Vacant(v) = feats.entry(h.take) {
+                if let Some(f) = self.take_features(h.take)? {
+                    v.insert(f);
+                }
+            }
+        }
+        let regions = refine::regions(
+            res.hits.iter().enumerate().filter_map(|(rank, h)| {
+                let f = feats.get(&h.take)?;
+                Some((h.take, rank, f.as_ref(), f.rows_of(h.frames.clone())))
+            }),
+            qf.len(),
+            rp.widen,
+        );
+        let mut candidate_takes: Vec<TakeId> = res.hits.iter().map(|h| h.take).collect();
+        candidate_takes.sort_unstable();
+        candidate_takes.dedup();
+        let mut st = RefineStats {
+            candidates: res.hits.len(),
+            candidate_takes,
+            ..Default::default()
+        };
+        let refined = refine::refine(qf, &regions, params.k, rp, &mut st);
+        let mut hits = Vec::with_capacity(params.k);
+        for r in &refined {
+            let src = &res.hits[r.rank];
+            let f = &feats[&r.take];
+            let frames = f.frames_of(r.rows.clone());
+            let c = self.cached(r.take, 0)?;
+            let runs = c.as_ref().map_or(0..0, |c| runs_covering(&c.sig, &frames));
+            let alignment = if rp.align {
+                refine::align(qf, f, r.rows.clone())
+            } else {
+                None
+            };
+            hits.push(Hit {
+                take: r.take,
+                name: src.name.clone(),
+                frames,
+                runs: runs.start as u32..runs.end as u32,
+                distance: src.distance,
+                cost: src.cost,
+                duration_penalty: src.duration_penalty,
+                level: self.config.levels[0].to_string(),
+                dtw_cost: Some(r.cost),
+                alignment,
+                edits: None,
+            });
+        }
+        // Short of k refined (a budget that ran out): the index's next hits, unrefined.
+        for h in std::mem::take(&mut res.hits) {
+            if hits.len() >= params.k {
+                break;
+            }
+            if !hits.iter().any(|x: &Hit| x.take == h.take) {
+                hits.push(h);
+            }
+        }
+        for h in &mut hits {
+            h.edits = self.edits(sigs, h)?;
+        }
+        res.hits = hits;
+        res.stats.refine = Some(st);
+        Ok(res)
     }
 
     /// The q-gram hits of `query` at level `li`, from the in-memory postings when preloaded.
@@ -565,6 +842,9 @@ impl Index {
         let mut clusters: Vec<(usize, u32)> = Vec::new();
         let mut found: Vec<(u32, TakeId, usize, Arc<Cached>)> = Vec::new();
         for (take, range) in regions {
+            if !params.admits(take) {
+                continue;
+            }
             let Some(c) = self.cached(take, li)? else {
                 continue;
             };
@@ -620,6 +900,9 @@ impl Index {
                 cost: d as f32,
                 level: level.to_string(),
                 duration_penalty: duration_penalty(qsig, &c.sig, start..end),
+                dtw_cost: None,
+                alignment: None,
+                edits: None,
             });
         }
         let dur = |h: &Hit| {
@@ -691,6 +974,13 @@ pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f3
         let ratio = span(q, 0..m) / span(db, runs);
         (ratio.ln() - tol).max(0.0)
     }
+}
+
+/// The runs of `sig` overlapping frames `frames`.
+fn runs_covering(sig: &Signature, frames: &Range<u32>) -> Range<usize> {
+    let s = sig.runs.partition_point(|r| r.end <= frames.start);
+    let e = sig.runs.partition_point(|r| r.start < frames.end).max(s);
+    s..e
 }
 
 /// Ranked `hits` less those over frames an earlier (finer-level) hit already covers, at most

@@ -1,0 +1,775 @@
+//! Refinement: the index's candidates re-ranked by dynamic time warping over feature
+//! trajectories, so a search finds the same *kind* of motion (another performer, mood or
+//! speed), not only the same take.
+//!
+//! The principal type is [`Features`]: a take's principal-marker trajectory in the model's
+//! normalised frame (pelvis-relative, heading-free: the features the brute-force baseline of
+//! [`super::dtw`] uses), averaged over blocks of [`step_for`] frames to about
+//! [`FEATURE_FPS`] rows per second. The index keeps them in memory beside the postings
+//! (`rows × principal features × 4` bytes a take: 7 principal markers at 30 rows/s are
+//! 2.5 KB per second of motion, 84 MB for the 2.5M-frame, 120 fps benchmark).
+//!
+//! [`refine`] takes candidate regions (an index hit's frames, widened to the query's length at
+//! 1.25x speed plus [`RefineParams::widen`] of the query each side), bounds each from below by
+//! an envelope of the region (LB_Keogh-style: every query row costs at least its distance to
+//! the box the region's rows span), then runs subsequence DTW in the regions best bound first,
+//! abandoning a region once every cell of a column and the bound of what is left of the region
+//! both exceed the k-th best cost so far, and stopping when the next region's bound does. Over
+//! the candidates it is therefore exact: the k best regions by DTW, one per take.
+
+use super::dtw;
+use crate::model::{Model, NormalisedTake};
+use crate::store::TakeId;
+use serde::Serialize;
+use std::ops::Range;
+use std::time::Instant;
+
+/// Feature rows per second the trajectories are kept at (a take at `fps` averages
+/// [`step_for`] frames per row).
+pub const FEATURE_FPS: f64 = 30.0;
+/// Largest candidate count a refined search accepts.
+pub const MAX_CANDIDATES: usize = 1000;
+/// Largest time budget (ms) a refined search accepts.
+pub const MAX_BUDGET_MS: f64 = 10_000.0;
+/// Longest query refined, in feature rows (about 68 s at 30 rows/s).
+pub const MAX_QUERY_ROWS: usize = 2048;
+/// Largest DP (query rows × hit rows) a warp path is computed for.
+const MAX_ALIGN_CELLS: usize = 4 << 20;
+/// Warp-path pairs reported at most (the path is subsampled evenly beyond that).
+pub const MAX_PATH_POINTS: usize = 256;
+
+/// Frames averaged into one feature row at `fps` for `rows_per_second`.
+pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
+    if fps.is_finite() && fps > 0.0 && rows_per_second > 0.0 {
+        ((fps / rows_per_second).round() as u32).max(1)
+    } else {
+        1
+    }
+}
+
+/// A take's feature trajectory: rows of `d` values, row `r` the mean of frames
+/// `r*step..(r+1)*step`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Features {
+    pub step: u32,
+    pub d: usize,
+    pub frames: u32,
+    pub fps: f64,
+    pub rows: Vec<f32>,
+}
+
+impl Features {
+    /// The features of a normalised take (see [`dtw::principal_trajectory`]).
+    pub fn of(model: &Model, take: &NormalisedTake) -> Features {
+        let d = model.tree.principal_features.len();
+        let traj = dtw::principal_trajectory(model, take);
+        Features::from_trajectory(&traj, d, take.fps)
+    }
+
+    /// Block means of a `frames × d` trajectory at `fps`, [`FEATURE_FPS`] rows per second.
+    pub fn from_trajectory(traj: &[f32], d: usize, fps: f64) -> Features {
+        Features::from_trajectory_at(traj, d, fps, FEATURE_FPS)
+    }
+
+    /// Block means of a `frames × d` trajectory at `fps`, about `rows_per_second` rows a second.
+    pub fn from_trajectory_at(traj: &[f32], d: usize, fps: f64, rows_per_second: f64) -> Features {
+        let step = step_for(fps, rows_per_second);
+        let frames = traj.len().checked_div(d).unwrap_or(0);
+        let mut rows = Vec::with_capacity(frames.div_ceil(step as usize) * d);
+        for block in traj.chunks(step as usize * d.max(1)) {
+            let n = (block.len() / d.max(1)).max(1) as f32;
+            let at = rows.len();
+            rows.resize(at + d, 0.0);
+            for fr in block.chunks(d.max(1)) {
+                for (a, &b) in rows[at..].iter_mut().zip(fr) {
+                    *a += b;
+                }
+            }
+            for a in &mut rows[at..] {
+                *a /= n;
+            }
+        }
+        Features {
+            step,
+            d,
+            frames: frames as u32,
+            fps,
+            rows,
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.rows.len().checked_div(self.d).unwrap_or(0)
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        self.rows.len() * 4
+    }
+
+    /// Rows covering frames `frames` (at least one row when the take has any).
+    pub fn rows_of(&self, frames: Range<u32>) -> Range<usize> {
+        let n = self.len();
+        let s = (frames.start / self.step) as usize;
+        let e = (frames.end.div_ceil(self.step) as usize).max(s + 1);
+        s.min(n)..e.min(n)
+    }
+
+    /// Frames of rows `rows`.
+    pub fn frames_of(&self, rows: Range<usize>) -> Range<u32> {
+        let f = |r: usize| (r as u32 * self.step).min(self.frames);
+        f(rows.start)..f(rows.end)
+    }
+
+    /// The features of frames `frames` (whole rows).
+    pub fn slice_frames(&self, frames: Range<u32>) -> Features {
+        let r = self.rows_of(frames);
+        Features {
+            step: self.step,
+            d: self.d,
+            frames: self.frames_of(r.clone()).len() as u32,
+            fps: self.fps,
+            rows: self.rows[r.start * self.d..r.end * self.d].to_vec(),
+        }
+    }
+}
+
+/// How refinement runs.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RefineParams {
+    /// Index hits (candidate regions) asked for and refined at most.
+    pub candidates: usize,
+    /// Hits per take among the candidates.
+    pub per_take: usize,
+    /// A region is the hit's rows, grown to 1.25 times the query's length, plus this fraction
+    /// of the query's length on each side.
+    pub widen: f32,
+    /// Envelope bounds and early abandoning (off: every candidate aligned in full; the same
+    /// answer, for measuring what the bounds save).
+    pub lower_bounds: bool,
+    /// Time budget of the refine step (ms); regions past it are left unrefined.
+    pub budget_ms: Option<f64>,
+    /// Compute the warp path of each returned hit.
+    pub align: bool,
+}
+
+impl Default for RefineParams {
+    fn default() -> Self {
+        RefineParams {
+            candidates: 64,
+            per_take: 2,
+            widen: 0.5,
+            lower_bounds: true,
+            budget_ms: None,
+            align: true,
+        }
+    }
+}
+
+/// A region of a take to align the query in.
+#[derive(Debug, Clone)]
+pub struct Region<'a> {
+    pub take: TakeId,
+    /// Rank of the index hit it came from.
+    pub rank: usize,
+    pub features: &'a Features,
+    pub rows: Range<usize>,
+}
+
+/// What refinement did, for one query.
+#[derive(Debug, Clone, Default, PartialEq, Serialize)]
+pub struct RefineStats {
+    /// Index hits handed to refinement, and the regions they made (overlaps merged).
+    pub candidates: usize,
+    pub regions: usize,
+    /// Regions aligned (in part or in full).
+    pub aligned: usize,
+    /// Regions never aligned because their envelope bound exceeded the k-th best cost.
+    pub pruned_by_bound: usize,
+    /// Regions whose alignment stopped early.
+    pub abandoned: usize,
+    /// The takes the candidates came from (for measuring the candidate set's recall).
+    #[serde(skip)]
+    pub candidate_takes: Vec<TakeId>,
+    /// DP cells computed, and the cells a full alignment of every region would have.
+    pub cells: u64,
+    pub cells_full: u64,
+    /// The budget ran out before every region was settled.
+    pub budget_exhausted: bool,
+    pub query_rows: usize,
+    pub ms: f64,
+}
+
+/// One refined match: the region's take, DTW cost per query row, the rows matched.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Refined {
+    pub take: TakeId,
+    pub rank: usize,
+    pub cost: f32,
+    pub rows: Range<usize>,
+}
+
+/// A piece of the warp path: query frames, the hit frames aligned to them, and the hit's
+/// duration over the query's (seconds over seconds; above 1: the hit is slower).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Segment {
+    pub query_from: u32,
+    pub query_to: u32,
+    pub hit_from: u32,
+    pub hit_to: u32,
+    pub speed_ratio: f32,
+}
+
+/// How a refined hit lines up with the query.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Alignment {
+    /// `[query frame, hit frame]` pairs along the warp path (at most [`MAX_PATH_POINTS`]).
+    pub path: Vec<[u32; 2]>,
+    /// The path cut into pieces of about a second of the query (at most 16).
+    pub segments: Vec<Segment>,
+    /// The hit's duration over the query's, whole match.
+    pub speed_ratio: f32,
+}
+
+#[inline]
+fn dist(a: &[f32], b: &[f32]) -> f32 {
+    let mut s = 0f32;
+    for (x, y) in a.iter().zip(b) {
+        let t = x - y;
+        s += t * t;
+    }
+    s.sqrt()
+}
+
+/// Per-dimension `[min, max]` of rows `r` of `t`.
+fn envelope(t: &[f32], d: usize, r: Range<usize>, lo: &mut [f32], hi: &mut [f32]) {
+    lo.fill(f32::INFINITY);
+    hi.fill(f32::NEG_INFINITY);
+    for row in t[r.start * d..r.end * d].chunks_exact(d) {
+        for k in 0..d {
+            lo[k] = lo[k].min(row[k]);
+            hi[k] = hi[k].max(row[k]);
+        }
+    }
+}
+
+/// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW cost of
+/// any alignment of the whole query to rows inside the box.
+fn box_bound(q: &[f32], d: usize, lo: &[f32], hi: &[f32]) -> f32 {
+    let mut total = 0f32;
+    for row in q.chunks_exact(d) {
+        let mut s = 0f32;
+        for k in 0..d {
+            let v = row[k];
+            let e = if v < lo[k] {
+                lo[k] - v
+            } else if v > hi[k] {
+                v - hi[k]
+            } else {
+                0.0
+            };
+            s += e * e;
+        }
+        total += s.sqrt();
+    }
+    total
+}
+
+/// Outcome of one bounded alignment.
+enum Aligned {
+    /// Total cost, start and end row (relative to the text).
+    Match(f32, usize, usize),
+    /// Stopped: no match in the text can cost less than the threshold.
+    Abandoned,
+}
+
+/// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (as [`dtw::subsequence_dtw`]),
+/// abandoned when no match can cost less than `threshold` (total): every cell of a column is
+/// above it and so is the envelope bound of the rows after that column. `cells` counts DP cells.
+fn align_bounded(
+    q: &[f32],
+    t: &[f32],
+    d: usize,
+    threshold: f32,
+    bounds: bool,
+    cells: &mut u64,
+) -> Aligned {
+    let nq = q.len() / d;
+    let n = t.len() / d;
+    if nq == 0 || n == 0 {
+        return Aligned::Abandoned;
+    }
+    // Suffix envelopes of the text, for the bound of matches starting later.
+    let (mut slo, mut shi) = (Vec::new(), Vec::new());
+    if bounds {
+        slo = vec![f32::INFINITY; (n + 1) * d];
+        shi = vec![f32::NEG_INFINITY; (n + 1) * d];
+        for j in (0..n).rev() {
+            for k in 0..d {
+                let v = t[j * d + k];
+                slo[j * d + k] = slo[(j + 1) * d + k].min(v);
+                shi[j * d + k] = shi[(j + 1) * d + k].max(v);
+            }
+        }
+    }
+    let mut prev = vec![f32::INFINITY; nq];
+    let mut cur = vec![0f32; nq];
+    let mut prev_start = vec![0usize; nq];
+    let mut cur_start = vec![0usize; nq];
+    let mut best = (f32::INFINITY, 0, 0);
+    let mut next_check = 0usize;
+    for j in 0..n {
+        let trow = &t[j * d..(j + 1) * d];
+        cur[0] = dist(&q[..d], trow);
+        cur_start[0] = j;
+        let mut col_min = cur[0];
+        for i in 1..nq {
+            let diag = prev[i - 1];
+            let up = cur[i - 1];
+            let left = prev[i];
+            let (m, st) = if diag <= up && diag <= left {
+                (diag, prev_start[i - 1])
+            } else if up <= left {
+                (up, cur_start[i - 1])
+            } else {
+                (left, prev_start[i])
+            };
+            cur[i] = dist(&q[i * d..(i + 1) * d], trow) + m;
+            cur_start[i] = st;
+            col_min = col_min.min(cur[i]);
+        }
+        *cells += nq as u64;
+        if cur[nq - 1] < best.0 {
+            best = (cur[nq - 1], cur_start[nq - 1], j + 1);
+        }
+        std::mem::swap(&mut prev, &mut cur);
+        std::mem::swap(&mut prev_start, &mut cur_start);
+        let limit = threshold.min(best.0);
+        if bounds && col_min >= limit && j + 1 < n && j >= next_check {
+            // Every path through this column costs at least col_min; one starting later at
+            // least the bound of the rows after it.
+            let later = box_bound(
+                q,
+                d,
+                &slo[(j + 1) * d..(j + 2) * d],
+                &shi[(j + 1) * d..(j + 2) * d],
+            );
+            if later >= limit {
+                return if best.0 < threshold {
+                    Aligned::Match(best.0, best.1, best.2)
+                } else {
+                    Aligned::Abandoned
+                };
+            }
+            next_check = j + 4;
+        }
+    }
+    if best.0 < threshold || !bounds {
+        Aligned::Match(best.0, best.1, best.2)
+    } else {
+        Aligned::Abandoned
+    }
+}
+
+/// The k best per-take totals so far (ascending), for the abandoning threshold.
+struct TopK {
+    k: usize,
+    best: Vec<(f32, TakeId)>,
+}
+
+impl TopK {
+    fn threshold(&self) -> f32 {
+        if self.best.len() >= self.k {
+            self.best[self.k - 1].0
+        } else {
+            f32::INFINITY
+        }
+    }
+    fn offer(&mut self, take: TakeId, cost: f32) {
+        if let Some(p) = self.best.iter().position(|b| b.1 == take) {
+            if self.best[p].0 <= cost {
+                return;
+            }
+            self.best.remove(p);
+        }
+        let at = self.best.partition_point(|b| b.0 <= cost);
+        self.best.insert(at, (cost, take));
+        self.best.truncate(self.k.max(1) * 2);
+    }
+}
+
+/// Regions from hits: `(take, rank, features, hit rows)`, each grown to `1.25 nq` rows plus
+/// `widen · nq` each side, overlapping regions of one take merged.
+pub fn regions<'a>(
+    hits: impl IntoIterator<Item = (TakeId, usize, &'a Features, Range<usize>)>,
+    nq: usize,
+    widen: f32,
+) -> Vec<Region<'a>> {
+    let mut out: Vec<Region<'a>> = Vec::new();
+    let pad = (widen.max(0.0) * nq as f32).ceil() as usize;
+    let want = (1.25 * nq as f32).ceil() as usize;
+    for (take, rank, features, r) in hits {
+        let n = features.len();
+        if n == 0 {
+            continue;
+        }
+        let len = r.len().max(want) + 2 * pad;
+        let centre = (r.start + r.end) / 2;
+        let s = centre.saturating_sub(len / 2);
+        let e = (s + len).min(n);
+        let s = e.saturating_sub(len);
+        let rows = s..e;
+        if let Some(o) = out
+            .iter_mut()
+            .find(|o| o.take == take && o.rows.start <= rows.end && rows.start <= o.rows.end)
+        {
+            o.rows = o.rows.start.min(rows.start)..o.rows.end.max(rows.end);
+            o.rank = o.rank.min(rank);
+        } else {
+            out.push(Region {
+                take,
+                rank,
+                features,
+                rows,
+            });
+        }
+    }
+    out
+}
+
+/// The `k` best regions by DTW cost per query row (one per take), best first; see the module doc.
+pub fn refine(
+    query: &Features,
+    regions: &[Region<'_>],
+    k: usize,
+    params: &RefineParams,
+    stats: &mut RefineStats,
+) -> Vec<Refined> {
+    let t0 = Instant::now();
+    let d = query.d;
+    let q = &query.rows;
+    let nq = query.len();
+    stats.regions = regions.len();
+    stats.query_rows = nq;
+    if nq == 0 || d == 0 {
+        return Vec::new();
+    }
+    let mut order: Vec<(f32, usize)> = Vec::with_capacity(regions.len());
+    let (mut lo, mut hi) = (vec![0f32; d], vec![0f32; d]);
+    for (i, r) in regions.iter().enumerate() {
+        stats.cells_full += (nq * r.rows.len()) as u64;
+        let lb = if params.lower_bounds {
+            envelope(&r.features.rows, d, r.rows.clone(), &mut lo, &mut hi);
+            box_bound(q, d, &lo, &hi)
+        } else {
+            0.0
+        };
+        order.push((lb, i));
+    }
+    if params.lower_bounds {
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    }
+    let mut top = TopK {
+        k: k.max(1),
+        best: Vec::new(),
+    };
+    let mut found: Vec<Refined> = Vec::new();
+    for (n_done, &(lb, i)) in order.iter().enumerate() {
+        if let Some(b) = params.budget_ms {
+            if n_done > 0 && t0.elapsed().as_secs_f64() * 1e3 > b {
+                stats.budget_exhausted = true;
+                break;
+            }
+        }
+        let thr = top.threshold();
+        if params.lower_bounds && lb >= thr {
+            // Sorted by bound: none of the rest can do better either.
+            stats.pruned_by_bound += order.len() - n_done;
+            break;
+        }
+        let r = &regions[i];
+        let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
+        stats.aligned += 1;
+        match align_bounded(q, t, d, thr, params.lower_bounds, &mut stats.cells) {
+            Aligned::Match(cost, s, e) => {
+                top.offer(r.take, cost);
+                found.push(Refined {
+                    take: r.take,
+                    rank: r.rank,
+                    cost: cost / nq as f32,
+                    rows: r.rows.start + s..r.rows.start + e,
+                });
+            }
+            Aligned::Abandoned => stats.abandoned += 1,
+        }
+    }
+    found.sort_by(|a, b| {
+        a.cost
+            .total_cmp(&b.cost)
+            .then(a.take.cmp(&b.take))
+            .then(a.rows.start.cmp(&b.rows.start))
+    });
+    let mut seen = std::collections::HashSet::new();
+    found.retain(|f| seen.insert(f.take));
+    found.truncate(k);
+    stats.ms += t0.elapsed().as_secs_f64() * 1e3;
+    found
+}
+
+/// The warp path of `query` against rows `rows` of `hit` (global DTW over the matched rows),
+/// in frames, with per-segment speed ratios. `None` when the DP would be too large.
+pub fn align(query: &Features, hit: &Features, rows: Range<usize>) -> Option<Alignment> {
+    let d = query.d;
+    let (nq, n) = (query.len(), rows.len());
+    if nq == 0 || n == 0 || nq * n > MAX_ALIGN_CELLS || hit.d != d {
+        return None;
+    }
+    let t = &hit.rows[rows.start * d..rows.end * d];
+    let mut acc = vec![f32::INFINITY; nq * n];
+    for i in 0..nq {
+        let qi = &query.rows[i * d..(i + 1) * d];
+        for j in 0..n {
+            let c = dist(qi, &t[j * d..(j + 1) * d]);
+            let m = match (i, j) {
+                (0, 0) => 0.0,
+                (0, _) => acc[j - 1],
+                (_, 0) => acc[(i - 1) * n],
+                _ => acc[(i - 1) * n + j - 1]
+                    .min(acc[(i - 1) * n + j])
+                    .min(acc[i * n + j - 1]),
+            };
+            acc[i * n + j] = c + m;
+        }
+    }
+    let (mut i, mut j) = (nq - 1, n - 1);
+    let mut path = vec![(i, j)];
+    while i > 0 || j > 0 {
+        (i, j) = if i == 0 {
+            (0, j - 1)
+        } else if j == 0 {
+            (i - 1, 0)
+        } else {
+            let diag = acc[(i - 1) * n + j - 1];
+            let up = acc[(i - 1) * n + j];
+            let left = acc[i * n + j - 1];
+            if diag <= up && diag <= left {
+                (i - 1, j - 1)
+            } else if up <= left {
+                (i - 1, j)
+            } else {
+                (i, j - 1)
+            }
+        };
+        path.push((i, j));
+    }
+    path.reverse();
+    let qf = |r: usize| r as u32 * query.step;
+    let hf = |r: usize| (rows.start + r) as u32 * hit.step;
+    let secs_q = |a: usize, b: usize| (qf(b) - qf(a)) as f64 / query.fps.max(1e-9);
+    let secs_h = |a: usize, b: usize| (hf(b) - hf(a)) as f64 / hit.fps.max(1e-9);
+    // Segments of about a second of the query, at most 16.
+    let per = (FEATURE_FPS as usize).max(nq.div_ceil(16)).max(1);
+    let mut segments = Vec::new();
+    let mut s = 0;
+    while s < nq {
+        let e = (s + per).min(nq);
+        let on: Vec<usize> = path
+            .iter()
+            .filter(|p| p.0 >= s && p.0 < e)
+            .map(|p| p.1)
+            .collect();
+        let (h0, h1) = (on[0], on[on.len() - 1] + 1);
+        segments.push(Segment {
+            query_from: qf(s),
+            query_to: qf(e),
+            hit_from: hf(h0),
+            hit_to: hf(h1),
+            speed_ratio: (secs_h(h0, h1) / secs_q(s, e).max(1e-9)) as f32,
+        });
+        s = e;
+    }
+    let every = path.len().div_ceil(MAX_PATH_POINTS).max(1);
+    let mut pts: Vec<[u32; 2]> = path
+        .iter()
+        .step_by(every)
+        .map(|&(a, b)| [qf(a), hf(b)])
+        .collect();
+    let last = *path.last().expect("non-empty");
+    if pts.last() != Some(&[qf(last.0), hf(last.1)]) {
+        pts.push([qf(last.0), hf(last.1)]);
+    }
+    Some(Alignment {
+        path: pts,
+        segments,
+        speed_ratio: (secs_h(0, n) / secs_q(0, nq).max(1e-9)) as f32,
+    })
+}
+
+/// The edit script turning the query's symbols into the hit's: `=` same symbol, `s`
+/// substituted, `d` a query symbol the hit lacks, `i` a hit symbol the query lacks; runs of one
+/// operation written with a count (`=3 s1 =2 i1`). `None` past 512 × 512 symbols.
+pub fn edit_script(query: &[u32], hit: &[u32]) -> Option<String> {
+    let (m, n) = (query.len(), hit.len());
+    if m > 512 || n > 512 {
+        return None;
+    }
+    let w = n + 1;
+    let mut dp = vec![0u32; (m + 1) * w];
+    for i in 0..=m {
+        dp[i * w] = i as u32;
+    }
+    for (j, v) in dp[..=n].iter_mut().enumerate() {
+        *v = j as u32;
+    }
+    for i in 1..=m {
+        for j in 1..=n {
+            let sub = dp[(i - 1) * w + j - 1] + u32::from(query[i - 1] != hit[j - 1]);
+            dp[i * w + j] = sub.min(dp[(i - 1) * w + j] + 1).min(dp[i * w + j - 1] + 1);
+        }
+    }
+    let (mut i, mut j) = (m, n);
+    let mut ops = Vec::new();
+    while i > 0 || j > 0 {
+        if i > 0 && j > 0 {
+            let same = query[i - 1] == hit[j - 1];
+            if dp[i * w + j] == dp[(i - 1) * w + j - 1] + u32::from(!same) {
+                ops.push(if same { '=' } else { 's' });
+                i -= 1;
+                j -= 1;
+                continue;
+            }
+        }
+        if i > 0 && dp[i * w + j] == dp[(i - 1) * w + j] + 1 {
+            ops.push('d');
+            i -= 1;
+        } else {
+            ops.push('i');
+            j -= 1;
+        }
+    }
+    ops.reverse();
+    let mut out = String::new();
+    let mut k = 0;
+    while k < ops.len() {
+        let mut e = k;
+        while e < ops.len() && ops[e] == ops[k] {
+            e += 1;
+        }
+        if !out.is_empty() {
+            out.push(' ');
+        }
+        out.push(ops[k]);
+        out.push_str(&(e - k).to_string());
+        k = e;
+    }
+    Some(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn feats(rows: Vec<f32>, d: usize) -> Features {
+        Features {
+            step: 1,
+            d,
+            frames: (rows.len() / d) as u32,
+            fps: 30.0,
+            rows,
+        }
+    }
+
+    fn wave(n: usize, phase: f32) -> Vec<f32> {
+        (0..n)
+            .flat_map(|i| {
+                let x = i as f32 * 0.21 + phase;
+                [x.sin() * 100.0, (x * 0.7).cos() * 50.0]
+            })
+            .collect()
+    }
+
+    #[test]
+    fn bounds_and_abandoning_change_nothing() {
+        let query = feats(wave(40, 1.0), 2);
+        let texts: Vec<Features> = (0..30)
+            .map(|k| feats(wave(120, k as f32 * 0.37), 2))
+            .collect();
+        let regs: Vec<Region> = texts
+            .iter()
+            .enumerate()
+            .map(|(i, f)| Region {
+                take: i as TakeId,
+                rank: i,
+                features: f,
+                rows: 0..f.len(),
+            })
+            .collect();
+        let mut with = RefineStats::default();
+        let mut without = RefineStats::default();
+        let a = refine(&query, &regs, 5, &RefineParams::default(), &mut with);
+        let b = refine(
+            &query,
+            &regs,
+            5,
+            &RefineParams {
+                lower_bounds: false,
+                ..Default::default()
+            },
+            &mut without,
+        );
+        assert_eq!(a.len(), 5);
+        for (x, y) in a.iter().zip(&b) {
+            assert_eq!(x.take, y.take);
+            assert!((x.cost - y.cost).abs() < 1e-3, "{x:?} {y:?}");
+        }
+        // The brute-force baseline agrees on each take's best cost.
+        for x in &a {
+            let t = &texts[x.take as usize];
+            let (c, _, _) = dtw::subsequence_dtw(&query.rows, &t.rows, 2);
+            assert!((c - x.cost).abs() < 1e-3, "{c} {}", x.cost);
+        }
+        assert_eq!(without.cells, without.cells_full);
+        assert!(with.cells < without.cells, "{with:?}");
+    }
+
+    #[test]
+    fn a_slow_copy_aligns_at_half_speed() {
+        let text = feats(wave(200, 0.0), 2);
+        // Rows 50..90 played at half speed.
+        let q: Vec<f32> = (0..80)
+            .flat_map(|k| text.rows[(50 + k / 2) * 2..(50 + k / 2) * 2 + 2].to_vec())
+            .collect();
+        let query = feats(q, 2);
+        let regs = regions([(0 as TakeId, 0usize, &text, 60..70)], query.len(), 0.5);
+        let mut st = RefineStats::default();
+        let r = refine(&query, &regs, 1, &RefineParams::default(), &mut st);
+        assert_eq!(r.len(), 1);
+        assert!((48..=52).contains(&r[0].rows.start), "{:?}", r[0]);
+        let a = align(&query, &text, r[0].rows.clone()).unwrap();
+        assert!((a.speed_ratio - 0.5).abs() < 0.1, "{a:?}");
+        assert!(a.segments.iter().all(|s| s.speed_ratio < 0.8), "{a:?}");
+    }
+
+    #[test]
+    fn block_means_and_row_ranges() {
+        let traj: Vec<f32> = (0..10).map(|i| i as f32).collect();
+        let f = Features::from_trajectory(&traj, 1, 120.0);
+        assert_eq!(f.step, 4);
+        assert_eq!(f.rows, vec![1.5, 5.5, 8.5]);
+        assert_eq!(f.rows_of(4..9), 1..3);
+        assert_eq!(f.frames_of(1..3), 4..10);
+        assert_eq!(f.slice_frames(0..4).rows, vec![1.5]);
+    }
+
+    #[test]
+    fn edit_scripts() {
+        assert_eq!(edit_script(&[1, 2, 3], &[1, 2, 3]).unwrap(), "=3");
+        assert_eq!(edit_script(&[1, 2, 3], &[1, 9, 3]).unwrap(), "=1 s1 =1");
+        assert_eq!(edit_script(&[1, 2, 3], &[1, 3]).unwrap(), "=1 d1 =1");
+        assert_eq!(edit_script(&[1, 3], &[1, 2, 3]).unwrap(), "=1 i1 =1");
+    }
+}
