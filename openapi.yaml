@@ -311,7 +311,15 @@ paths:
       description: |
         The query is JSON frames (all markers, or principal and root markers only) or a stored
         take's frame range. It is classified and turned into a signature as indexed takes were;
-        hits come from the n-gram index verified by approximate substring matching.
+        hits come from the n-gram index verified by approximate substring matching. By default
+        (`refine: true`) the index's best `candidates` hits are then re-ranked by subsequence DTW
+        over the takes' principal-marker trajectories (normalised: pelvis-relative,
+        heading-free; about 15 rows a second), within `budget_ms`; each refined hit carries its
+        DTW cost and its alignment to the query (warp path, speed ratio per segment). Every hit
+        carries the edit script of its signature against the query's. Bounds: `k` 1-100,
+        `candidates` 1-1000, `budget_ms` above 0 and at most 10000, a refined query at most
+        2048 feature rows (about 136 s), `takes` at most 10000 ids (422 `invalid_parameter` or
+        `query_too_long` beyond them).
       requestBody:
         required: true
         content:
@@ -584,6 +592,12 @@ components:
         k: {type: integer, minimum: 1, maximum: 100, default: 5}
         max_distance: {type: integer, description: Largest edit distance; default half the query's signature length.}
         level: {type: integer, default: 0, description: "Index level to start at: 0 = leaves, 1 = a coarser tree level."}
+        refine: {type: boolean, default: true, description: "Re-rank the index's candidates by DTW over feature trajectories; false: the index's ranking."}
+        candidates: {type: integer, minimum: 1, maximum: 1000, default: 32, description: Index hits refined at most (refined searches only).}
+        budget_ms: {type: number, exclusiveMinimum: 0, maximum: 10000, default: 20, description: "Time budget of the refine step; candidates past it stay unrefined (ranked after the refined ones)."}
+        align: {type: boolean, default: true, description: Compute each refined hit's warp path.}
+        exclude_self: {type: boolean, default: false, description: "With `take`: never return the query's own take."}
+        takes: {type: array, maxItems: 10000, items: {type: integer}, description: Only these takes are searched.}
     SearchHit:
       type: object
       required: [take, name, from, to, distance, cost, level]
@@ -592,9 +606,33 @@ components:
         name: {type: string}
         from: {type: integer}
         to: {type: integer}
-        distance: {type: integer}
+        distance: {type: integer, description: "Edit distance of the index's match (for a refined hit: of the candidate it came from)."}
         cost: {type: number}
         level: {type: string}
+        dtw_cost: {type: number, description: "Refined hits: DTW cost per query feature row (sum over the principal markers of their distance, mm)."}
+        edits: {type: string, description: "Edit script from the query's signature to the hit's runs: `=` same symbol, `s` substituted, `d` query symbol missing, `i` extra hit symbol, each with a count (`=3 s1 =2`)."}
+        alignment:
+          type: object
+          description: How a refined hit lines up with the query, so it can be retimed to it.
+          required: [path, segments, speed_ratio]
+          properties:
+            path:
+              type: array
+              description: "[query frame, hit frame] pairs along the warp path (at most 256, evenly subsampled)."
+              items: {type: array, items: {type: integer}, minItems: 2, maxItems: 2}
+            segments:
+              type: array
+              description: The path cut into pieces of about a second of the query (at most 16).
+              items:
+                type: object
+                required: [query_from, query_to, hit_from, hit_to, speed_ratio]
+                properties:
+                  query_from: {type: integer}
+                  query_to: {type: integer}
+                  hit_from: {type: integer}
+                  hit_to: {type: integer}
+                  speed_ratio: {type: number, description: "The hit's duration over the query's (above 1: the hit is slower)."}
+            speed_ratio: {type: number}
     SearchResponse:
       type: object
       required: [hits, query_signature, query_frames]
@@ -602,3 +640,16 @@ components:
         hits: {type: array, items: {$ref: "#/components/schemas/SearchHit"}}
         query_signature: {type: array, items: {type: integer}}
         query_frames: {type: integer}
+        refine:
+          type: object
+          description: What refinement did (refined searches only).
+          required: [candidates, regions, aligned, pruned_by_bound, abandoned, budget_exhausted, filter_ms, refine_ms]
+          properties:
+            candidates: {type: integer}
+            regions: {type: integer}
+            aligned: {type: integer}
+            pruned_by_bound: {type: integer}
+            abandoned: {type: integer}
+            budget_exhausted: {type: boolean}
+            filter_ms: {type: number}
+            refine_ms: {type: number}

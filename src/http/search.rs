@@ -1,9 +1,12 @@
-//! `POST /v1/search`: the k nearest subsequences to a query motion.
+//! `POST /v1/search`: the k nearest subsequences to a query motion, from the n-gram index and,
+//! by default, re-ranked by DTW over the candidates' feature trajectories
+//! ([`crate::search::refine`]).
 
 use super::error::ApiError;
 use super::routes::{json_error, take_from_frames, FramesBody};
 use super::takes::blocking;
 use super::AppState;
+use crate::search::refine::{self, Alignment, RefineParams, RefineStats};
 use crate::search::SearchParams;
 use crate::store::TakeId;
 use axum::extract::State;
@@ -25,6 +28,30 @@ pub struct SearchBody {
     /// Index level to start at: 0 = leaves (finest), 1 = a coarser tree level.
     #[serde(default)]
     pub level: usize,
+    /// Re-rank the index's candidates by DTW over feature trajectories (default on).
+    #[serde(default = "default_true")]
+    pub refine: bool,
+    /// Index hits refined at most (default [`RefineParams::default`]'s).
+    pub candidates: Option<usize>,
+    /// Time budget of the refine step (ms); default [`DEFAULT_BUDGET_MS`].
+    pub budget_ms: Option<f64>,
+    /// Warp paths of the refined hits (default on).
+    #[serde(default = "default_true")]
+    pub align: bool,
+    /// With `take`: never return the query's own take.
+    #[serde(default)]
+    pub exclude_self: bool,
+    /// Only these takes are searched.
+    pub takes: Option<Vec<TakeId>>,
+}
+
+/// The refine step's time budget when a request gives none (ms).
+pub const DEFAULT_BUDGET_MS: f64 = 20.0;
+/// Most takes a request may restrict the search to.
+pub const MAX_TAKES: usize = 10_000;
+
+fn default_true() -> bool {
+    true
 }
 
 /// Largest edit distance a search accepts (signatures of real queries are far shorter).
@@ -43,6 +70,46 @@ pub struct SearchHit {
     pub distance: u32,
     pub cost: f32,
     pub level: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub dtw_cost: Option<f32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub alignment: Option<Alignment>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub edits: Option<String>,
+}
+
+/// Refinement's bounds, checked before any work.
+fn refine_params(b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
+    let invalid = |m: String| ApiError::unprocessable("invalid_parameter", m);
+    if !b.refine {
+        if b.candidates.is_some() || b.budget_ms.is_some() {
+            return Err(invalid(
+                "candidates and budget_ms apply to refined searches only".into(),
+            ));
+        }
+        return Ok(None);
+    }
+    let d = RefineParams::default();
+    let candidates = b.candidates.unwrap_or(d.candidates);
+    if candidates == 0 || candidates > refine::MAX_CANDIDATES {
+        return Err(invalid(format!(
+            "candidates must be between 1 and {}",
+            refine::MAX_CANDIDATES
+        )));
+    }
+    let budget = b.budget_ms.unwrap_or(DEFAULT_BUDGET_MS);
+    if !(budget.is_finite() && budget > 0.0 && budget <= refine::MAX_BUDGET_MS) {
+        return Err(invalid(format!(
+            "budget_ms must be above 0 and at most {}",
+            refine::MAX_BUDGET_MS
+        )));
+    }
+    Ok(Some(RefineParams {
+        candidates,
+        budget_ms: Some(budget),
+        align: b.align,
+        ..d
+    }))
 }
 
 /// `POST /v1/search`: the k nearest subsequences to a query motion.
@@ -50,7 +117,7 @@ pub async fn search(
     State(state): State<AppState>,
     body: Result<Json<SearchBody>, axum::extract::rejection::JsonRejection>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let Json(b) = body.map_err(json_error)?;
+    let Json(mut b) = body.map_err(json_error)?;
     if b.k == 0 || b.k > 100 {
         return Err(ApiError::bad_request("k must be between 1 and 100"));
     }
@@ -60,19 +127,43 @@ pub async fn search(
             format!("max_distance must be at most {MAX_DISTANCE}"),
         ));
     }
+    let refine = refine_params(&b)?;
+    if b.exclude_self && b.take.is_none() {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            "exclude_self needs a stored take as the query (`take`)",
+        ));
+    }
+    let only = match b.takes.take() {
+        Some(v) if v.len() > MAX_TAKES => {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                format!("takes may list at most {MAX_TAKES} takes"),
+            ))
+        }
+        Some(mut v) => {
+            v.sort_unstable();
+            v.dedup();
+            Some(v)
+        }
+        None => None,
+    };
     let index = state.index.clone();
     blocking(move || {
         let params = SearchParams {
             k: b.k,
             max_distance: b.max_distance,
             level: b.level,
+            exclude: b.take.filter(|_| b.exclude_self).into_iter().collect(),
+            only,
+            refine,
             ..Default::default()
         };
-        let (sigs, query_frames) = match (b.frames, b.take) {
+        let (sigs, query_frames, features) = match (b.frames, b.take) {
             (Some(fb), None) => {
                 let take = take_from_frames(fb, &index.model, "query")?;
-                let leaves = index.leaves_of_take(&take, None)?;
-                (index.signatures(&leaves), leaves.len())
+                let q = index.query_of_take(&take, None)?;
+                (index.signatures(&q.leaves), q.leaves.len(), Some(q.features))
             }
             (None, Some(id)) => {
                 // A stored take's range: cut its stored signatures (the same classification a
@@ -96,7 +187,21 @@ pub async fn search(
                         .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
                     sigs.push(sig.slice(from as u32..to as u32));
                 }
-                (sigs, to - from)
+                let features = match &params.refine {
+                    Some(_) => Some(
+                        index
+                            .take_features(id)?
+                            .ok_or_else(|| {
+                                ApiError::unprocessable(
+                                    "no_frames",
+                                    format!("take {id} has no stored frames to refine with"),
+                                )
+                            })?
+                            .slice_frames(from as u32..to as u32),
+                    ),
+                    None => None,
+                };
+                (sigs, to - from, features)
             }
             _ => {
                 return Err(ApiError::bad_request(
@@ -104,8 +209,23 @@ pub async fn search(
                 ))
             }
         };
+        if params.refine.is_some()
+            && features
+                .as_ref()
+                .is_some_and(|f| f.len() > refine::MAX_QUERY_ROWS)
+        {
+            return Err(ApiError::unprocessable(
+                "query_too_long",
+                format!(
+                    "a refined query is at most {} feature rows ({:.0} s of motion); search a shorter range or set refine to false",
+                    refine::MAX_QUERY_ROWS,
+                    refine::MAX_QUERY_ROWS as f64 / index.feature_fps()
+                ),
+            ));
+        }
         let signature: Vec<u32> = sigs.first().map(|s| s.symbols()).unwrap_or_default();
-        let result = index.search_signatures(&sigs, &params)?;
+        let result = index.search_with(&sigs, features.as_ref(), &params)?;
+        let refine_stats: Option<RefineStats> = result.stats.refine.clone();
         let hits: Vec<SearchHit> = result
             .hits
             .into_iter()
@@ -117,13 +237,29 @@ pub async fn search(
                 distance: h.distance,
                 cost: h.cost,
                 level: h.level,
+                dtw_cost: h.dtw_cost,
+                alignment: h.alignment,
+                edits: h.edits,
             })
             .collect();
-        Ok(Json(serde_json::json!({
+        let mut out = serde_json::json!({
             "hits": hits,
             "query_signature": signature,
             "query_frames": query_frames,
-        })))
+        });
+        if let Some(r) = refine_stats {
+            out["refine"] = serde_json::json!({
+                "candidates": r.candidates,
+                "regions": r.regions,
+                "aligned": r.aligned,
+                "pruned_by_bound": r.pruned_by_bound,
+                "abandoned": r.abandoned,
+                "budget_exhausted": r.budget_exhausted,
+                "filter_ms": result.stats.filter_ms.unwrap_or(0.0),
+                "refine_ms": r.ms,
+            });
+        }
+        Ok(Json(out))
     })
     .await
 }

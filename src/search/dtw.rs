@@ -25,51 +25,15 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
 /// Best subsequence-DTW alignment of `query` (`n_q × d`) inside `text` (`n × d`), Euclidean
 /// frame distance: `(cost / n_q, start, end)` with the match `text[start..end)`.
 pub fn subsequence_dtw(query: &[f32], text: &[f32], d: usize) -> (f32, usize, usize) {
-    let nq = query.len() / d;
-    let n = text.len() / d;
-    if nq == 0 || n == 0 {
+    let nq = query.len() / d.max(1);
+    if nq == 0 || text.len() < d.max(1) {
         return (f32::INFINITY, 0, 0);
     }
-    let mut prev = vec![f32::INFINITY; nq];
-    let mut cur = vec![0f32; nq];
-    let mut prev_start = vec![0usize; nq];
-    let mut cur_start = vec![0usize; nq];
-    let mut cost = vec![0f32; nq];
-    let mut best = (f32::INFINITY, 0, 0);
-    for j in 0..n {
-        let t = &text[j * d..(j + 1) * d];
-        for (i, c) in cost.iter_mut().enumerate() {
-            let qrow = &query[i * d..(i + 1) * d];
-            let mut s = 0f32;
-            for (a, b) in qrow.iter().zip(t) {
-                s += (a - b) * (a - b);
-            }
-            *c = s.sqrt();
-        }
-        // Row 0: a fresh start at any text position is never worse than continuing.
-        cur[0] = cost[0];
-        cur_start[0] = j;
-        for i in 1..nq {
-            let diag = prev[i - 1];
-            let up = cur[i - 1];
-            let left = prev[i];
-            let (m, st) = if diag <= up && diag <= left {
-                (diag, prev_start[i - 1])
-            } else if up <= left {
-                (up, cur_start[i - 1])
-            } else {
-                (left, prev_start[i])
-            };
-            cur[i] = cost[i] + m;
-            cur_start[i] = st;
-        }
-        if cur[nq - 1] < best.0 {
-            best = (cur[nq - 1], cur_start[nq - 1], j + 1);
-        }
-        std::mem::swap(&mut prev, &mut cur);
-        std::mem::swap(&mut prev_start, &mut cur_start);
+    let mut cells = 0;
+    match super::refine::align_bounded(query, text, d, f32::INFINITY, false, &mut cells) {
+        super::refine::Aligned::Match(c, s, e) => (c / nq as f32, s, e),
+        super::refine::Aligned::Abandoned => (f32::INFINITY, 0, 0),
     }
-    (best.0 / nq as f32, best.1, best.2)
 }
 
 /// The best match in each of `texts`, ranked: `(text index, cost, start, end)`, best first.

@@ -592,6 +592,15 @@ impl Index {
         sigs: &[Signature],
         params: &SearchParams,
     ) -> Result<SearchResult> {
+        let mut result = self.index_search(sigs, params)?;
+        for h in &mut result.hits {
+            h.edits = self.edits(sigs, h)?;
+        }
+        Ok(result)
+    }
+
+    /// [`Index::search_signatures`] without the edit scripts.
+    fn index_search(&self, sigs: &[Signature], params: &SearchParams) -> Result<SearchResult> {
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
@@ -653,11 +662,6 @@ impl Index {
         for h in &mut result.hits {
             h.name = self.name(h.take)?;
         }
-        if params.refine.is_none() {
-            for h in &mut result.hits {
-                h.edits = self.edits(sigs, h)?;
-            }
-        }
         Ok(result)
     }
 
@@ -704,9 +708,12 @@ impl Index {
             per_take: rp.per_take,
             max_distance: Some(params.max_distance.unwrap_or(m)),
             refine: None,
+            // The leaf-mean tie-break orders hits DTW re-ranks anyway; it is the costly part
+            // of a search for many hits.
+            cost: Cost::Unit,
             ..params.clone()
         };
-        let mut res = self.search_signatures(sigs, &cand)?;
+        let mut res = self.index_search(sigs, &cand)?;
         res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
         let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {

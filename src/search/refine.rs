@@ -6,8 +6,8 @@
 //! normalised frame (pelvis-relative, heading-free: the features the brute-force baseline of
 //! [`super::dtw`] uses), averaged over blocks of [`step_for`] frames to about
 //! [`FEATURE_FPS`] rows per second. The index keeps them in memory beside the postings
-//! (`rows × principal features × 4` bytes a take: 7 principal markers at 30 rows/s are
-//! 2.5 KB per second of motion, 84 MB for the 2.5M-frame, 120 fps benchmark).
+//! (`rows × principal features × 4` bytes a take: 7 principal markers at 15 rows/s are
+//! 1.3 KB per second of motion, about 26 MB for the 2.5M-frame, 120 fps benchmark).
 //!
 //! [`refine`] takes candidate regions (an index hit's frames, widened to the query's length at
 //! 1.25x speed plus [`RefineParams::widen`] of the query each side), bounds each from below by
@@ -26,12 +26,12 @@ use std::time::Instant;
 
 /// Feature rows per second the trajectories are kept at (a take at `fps` averages
 /// [`step_for`] frames per row).
-pub const FEATURE_FPS: f64 = 30.0;
+pub const FEATURE_FPS: f64 = 15.0;
 /// Largest candidate count a refined search accepts.
 pub const MAX_CANDIDATES: usize = 1000;
 /// Largest time budget (ms) a refined search accepts.
 pub const MAX_BUDGET_MS: f64 = 10_000.0;
-/// Longest query refined, in feature rows (about 68 s at 30 rows/s).
+/// Longest query refined, in feature rows (about 136 s at 15 rows/s).
 pub const MAX_QUERY_ROWS: usize = 2048;
 /// Largest DP (query rows × hit rows) a warp path is computed for.
 const MAX_ALIGN_CELLS: usize = 4 << 20;
@@ -160,9 +160,9 @@ pub struct RefineParams {
 impl Default for RefineParams {
     fn default() -> Self {
         RefineParams {
-            candidates: 64,
+            candidates: 32,
             per_take: 2,
-            widen: 0.5,
+            widen: 2.0,
             lower_bounds: true,
             budget_ms: None,
             align: true,
@@ -280,17 +280,18 @@ fn box_bound(q: &[f32], d: usize, lo: &[f32], hi: &[f32]) -> f32 {
 }
 
 /// Outcome of one bounded alignment.
-enum Aligned {
+pub(crate) enum Aligned {
     /// Total cost, start and end row (relative to the text).
     Match(f32, usize, usize),
     /// Stopped: no match in the text can cost less than the threshold.
     Abandoned,
 }
 
-/// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (as [`dtw::subsequence_dtw`]),
+/// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (the baseline's
+/// [`dtw::subsequence_dtw`] is this without a threshold or bounds),
 /// abandoned when no match can cost less than `threshold` (total): every cell of a column is
 /// above it and so is the envelope bound of the rows after that column. `cells` counts DP cells.
-fn align_bounded(
+pub(crate) fn align_bounded(
     q: &[f32],
     t: &[f32],
     d: usize,

@@ -5,6 +5,7 @@
 mod common;
 mod estimate;
 mod helpers;
+mod search;
 mod spec;
 mod studio;
 mod takes;
