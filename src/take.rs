@@ -1,5 +1,23 @@
 //! The principal type here is [`Take`]: one recorded motion, whatever file it came from.
 
+/// Frame rates a take may have, in Hz: from 1 (slower is not motion capture) to 10,000 (faster
+/// than any optical or inertial system records; a C3D export stores the rate as an f32 and
+/// its frame count as integers, so extreme finite rates would not survive a round trip).
+pub const FPS_RANGE: std::ops::RangeInclusive<f64> = 1.0..=10_000.0;
+
+/// Refuses a frame rate outside [`FPS_RANGE`] (NaN and infinities included), saying the range.
+pub fn check_fps(fps: f64) -> Result<(), String> {
+    if FPS_RANGE.contains(&fps) {
+        Ok(())
+    } else {
+        Err(format!(
+            "fps {fps}: the frame rate must be between {} and {} Hz",
+            FPS_RANGE.start(),
+            FPS_RANGE.end()
+        ))
+    }
+}
+
 /// One motion-capture take: every format importer produces this.
 ///
 /// Positions are in millimetres in a right-handed, **Z-up** world frame (importers of Y-up

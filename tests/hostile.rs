@@ -1,6 +1,10 @@
 //! The service under hostile input (issue 16): what an attacker on the network can make it
 //! hold (metrics series, connections) and what it refuses (cross-site writes, foreign hosts).
 
+#[path = "common/mod.rs"]
+#[allow(dead_code)]
+mod common;
+
 use mocapdb::formats;
 use mocapdb::http::{self, AppState};
 use mocapdb::model::{self, artifact, Model, NoProgress, TrainConfig, TrainingSet};
@@ -63,6 +67,7 @@ fn state(dir: &std::path::Path) -> AppState {
         heavy: Arc::new(tokio::sync::Semaphore::new(2)),
         viewer_dir: None,
         import: Arc::new(import),
+        request_memory: 1 << 30,
     }
 }
 
@@ -569,16 +574,7 @@ async fn configured_host_names_are_answered() {
 /// `mocapdb serve` on a fresh port over `dir` (model and store there, bootstrapping from the
 /// bundled sample), stdout piped.
 fn serve_process(dir: &std::path::Path) -> std::process::Child {
-    std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
-        .arg(dir.join("store"))
-        .arg("--model")
-        .arg(dir.join("model.bin"))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap()
+    serve_process_with(dir, &[])
 }
 
 /// Waits for the process to listen; returns its address and how long that took.
@@ -681,4 +677,295 @@ async fn a_first_start_killed_at_random_points_always_ends_with_the_whole_sample
     assert_eq!(served_takes(addr).len(), sample_takes());
     stop_process(child);
     assert!(!dir.path().join("model.bin.bootstrapping").exists());
+}
+
+/// A served process's `VmHWM` (peak resident set) and `VmRSS`, in bytes.
+fn memory_of(pid: u32) -> (usize, usize) {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap();
+    let kb = |key: &str| -> usize {
+        status
+            .lines()
+            .find_map(|l| l.strip_prefix(key))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<usize>().ok())
+            .unwrap_or_else(|| panic!("no {key} in /proc/{pid}/status"))
+            * 1024
+    };
+    (kb("VmHWM:"), kb("VmRSS:"))
+}
+
+/// Resets the process's peak RSS to its current RSS (`clear_refs` 5, Linux 4.0+).
+fn reset_peak(pid: u32) -> bool {
+    std::fs::write(format!("/proc/{pid}/clear_refs"), "5").is_ok()
+}
+
+/// `mocapdb serve` over `dir` with the given settings from the environment.
+fn serve_process_with(dir: &std::path::Path, env: &[(&str, String)]) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+        .arg(dir.join("store"))
+        .arg("--model")
+        .arg(dir.join("model.bin"))
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// A served process under a memory budget, its peak RSS measured per request.
+struct Budgeted {
+    child: std::process::Child,
+    addr: std::net::SocketAddr,
+    client: reqwest::Client,
+}
+
+impl Budgeted {
+    /// Starts (bootstrapping in `dir`) with `server.max_request_memory_bytes = budget` and two
+    /// heavy slots, and waits until it listens with its peak reset.
+    fn start(dir: &std::path::Path, budget: usize) -> Budgeted {
+        let env = [
+            (
+                "MOCAPDB__SERVER__MAX_REQUEST_MEMORY_BYTES",
+                budget.to_string(),
+            ),
+            ("MOCAPDB__SERVER__MAX_HEAVY_REQUESTS", "2".to_string()),
+            ("MOCAPDB__SERVER__REQUEST_TIMEOUT_SECS", "50".to_string()),
+        ];
+        let mut child = serve_process_with(dir, &env);
+        let (mut addr, _) = listening(&mut child);
+        if !reset_peak(child.id()) {
+            // No clear_refs: a second start, which reuses the model and store (no training).
+            stop_process(child);
+            child = serve_process_with(dir, &env);
+            addr = listening(&mut child).0;
+        }
+        Budgeted {
+            child,
+            addr,
+            client: reqwest::Client::builder()
+                .timeout(Duration::from_secs(120))
+                .build()
+                .unwrap(),
+        }
+    }
+
+    /// Sends a request with the peak reset first; answers its status, JSON body, and how far
+    /// the peak RSS rose above the RSS before it.
+    async fn send(&self, r: reqwest::RequestBuilder) -> (u16, serde_json::Value, usize) {
+        let pid = self.child.id();
+        let before = if reset_peak(pid) {
+            memory_of(pid).1
+        } else {
+            memory_of(pid).0
+        };
+        let resp = r.send().await.unwrap();
+        let status = resp.status().as_u16();
+        let body = resp.json().await.unwrap_or_default();
+        let rise = memory_of(pid).0.saturating_sub(before);
+        (status, body, rise)
+    }
+
+    fn url(&self, path: &str) -> String {
+        format!("http://{}{path}", self.addr)
+    }
+
+    /// [`Budgeted::start`] in a new folder; also answers `GET /v1/model` and its markers.
+    async fn started(
+        budget: usize,
+    ) -> (tempfile::TempDir, Budgeted, serde_json::Value, Vec<String>) {
+        let dir = tempfile::tempdir().unwrap();
+        let s = Budgeted::start(dir.path(), budget);
+        let model = s.get("/v1/model").await;
+        let markers = strings(&model["markers"]);
+        (dir, s, model, markers)
+    }
+
+    /// A JSON `POST` of `body` to `path`.
+    fn post_json(&self, path: &str, body: Vec<u8>) -> reqwest::RequestBuilder {
+        self.client
+            .post(self.url(path))
+            .header("content-type", "application/json")
+            .body(body)
+    }
+
+    async fn get(&self, path: &str) -> serde_json::Value {
+        self.client
+            .get(self.url(path))
+            .send()
+            .await
+            .unwrap()
+            .json()
+            .await
+            .unwrap()
+    }
+}
+
+fn strings(v: &serde_json::Value) -> Vec<String> {
+    v.as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s.as_str().unwrap().to_string())
+        .collect()
+}
+
+/// The hostile-input issue's JSON bomb: root markers only, zeros, `bytes` long.
+fn zero_frames_json(roots: &[String], bytes: usize, wrap: bool) -> Vec<u8> {
+    let row = format!("[{}]", vec!["0"; roots.len() * 3].join(","));
+    let n = bytes / (row.len() + 1);
+    let frames = vec![row.as_str(); n].join(",");
+    let labels = serde_json::to_string(roots).unwrap();
+    let frames_body = format!(r#"{{"labels":{labels},"fps":120,"frames":[{frames}]}}"#);
+    if wrap {
+        format!(r#"{{"frames":{frames_body},"k":5}}"#).into_bytes()
+    } else {
+        frames_body.into_bytes()
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget() {
+    let _serial = SERIAL.lock().await;
+    let budget = 256usize << 20;
+    let (_dir, s, model, markers) = Budgeted::started(budget).await;
+    let roots = strings(&model["root_markers"]);
+    let json_bomb = zero_frames_json(&roots, 60 << 20, false);
+    let search_bomb = zero_frames_json(&roots, 60 << 20, true);
+    // A C3D of the model's markers over as many frames as fit in 60 MB (float storage).
+    let frames = (60 << 20) / (markers.len() * 16);
+    let c3d_bomb = formats::c3d::write(&mocapdb::take::Take {
+        name: "bomb".into(),
+        fps: 120.0,
+        labels: markers.clone(),
+        positions_mm: vec![0.0; frames * markers.len() * 3],
+        missing: vec![false; frames * markers.len()],
+    });
+    // An AMC of 3 million frame lines without values, for the sample skeleton.
+    let asf = std::fs::read(sample("asfamc/02.asf")).unwrap();
+    let mut amc = String::from(":FULLY-SPECIFIED\n:DEGREES\n");
+    for f in 1..=3_000_000 {
+        amc.push_str(&f.to_string());
+        amc.push('\n');
+    }
+    let c = &s.client;
+    let json = |path: &str, body: &[u8]| s.post_json(path, body.to_vec());
+    let bytes = |path: &str, body: &[u8]| c.post(s.url(path)).body(body.to_vec());
+    let cases: Vec<(&str, reqwest::RequestBuilder, &[u16])> = vec![
+        ("ingest JSON", json("/v1/takes?name=b1", &json_bomb), &[413]),
+        ("estimate", json("/v1/estimate", &json_bomb), &[413]),
+        ("import JSON", json("/v1/import", &json_bomb), &[413]),
+        ("compress JSON", json("/v1/compress", &json_bomb), &[413]),
+        // Search parses with axum's extractor (the default bounds): 422 naming the budget.
+        ("search", json("/v1/search", &search_bomb), &[413, 422]),
+        (
+            "ingest C3D",
+            bytes("/v1/takes?format=c3d&name=b2", &c3d_bomb),
+            &[413],
+        ),
+        (
+            "compress C3D",
+            bytes("/v1/compress?format=c3d", &c3d_bomb),
+            &[413],
+        ),
+        (
+            "ingest BVH",
+            bytes("/v1/takes?format=bvh&name=b3", &common::bvh_bomb()),
+            &[413, 422],
+        ),
+        (
+            "compress BVH",
+            bytes("/v1/compress?format=bvh", &common::bvh_bomb()),
+            &[413, 422],
+        ),
+        (
+            "ingest ASF/AMC",
+            c.post(s.url("/v1/takes?name=b4")).multipart(
+                reqwest::multipart::Form::new()
+                    .part("asf", reqwest::multipart::Part::bytes(asf))
+                    .part("amc", reqwest::multipart::Part::bytes(amc.into_bytes())),
+            ),
+            &[413],
+        ),
+    ];
+    let mut worst = 0;
+    for (what, req, want) in cases {
+        let (status, v, rise) = s.send(req).await;
+        eprintln!(
+            "{what}: {status} {} ; peak RSS rose {} MiB (budget {} MiB)",
+            code(&v),
+            rise >> 20,
+            budget >> 20
+        );
+        assert!(want.contains(&status), "{what}: {status} {v}");
+        let msg = v["error"]["message"].as_str().unwrap_or("");
+        if status == 413 {
+            assert_eq!(code(&v), "over_memory_budget", "{what}: {v}");
+        }
+        assert!(
+            msg.contains("budget") || msg.contains("too large"),
+            "{what}: {msg}"
+        );
+        assert!(rise <= budget, "{what}: peak RSS rose {rise} bytes");
+        worst = worst.max(rise);
+    }
+    // Nothing was stored.
+    assert!(served_takes(s.addr).iter().all(|n| !n.starts_with('b')));
+    eprintln!("worst rise {} MiB", worst >> 20);
+    stop_process(s.child);
+}
+
+/// Rows of `frame` (a full pose, as the service answers it) as a frames body of `n` frames.
+fn repeated_frames(labels: &[String], frame: &serde_json::Value, n: usize) -> Vec<u8> {
+    let row = serde_json::to_string(frame).unwrap();
+    let frames = vec![row.as_str(); n].join(",");
+    format!(
+        r#"{{"labels":{},"fps":120,"frames":[{frames}]}}"#,
+        serde_json::to_string(labels).unwrap()
+    )
+    .into_bytes()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_largest_requests_the_budget_admits_succeed_within_it() {
+    use mocapdb::http::body::{Bounds, Work};
+    let _serial = SERIAL.lock().await;
+    let budget = 192usize << 20;
+    let (_dir, s, _, markers) = Budgeted::started(budget).await;
+    let one = s.get("/v1/takes/1/frames?from=0&to=1").await;
+    let frame = &one["frames"][0];
+    let row_bytes = serde_json::to_string(frame).unwrap().len() + 1;
+    for (work, path, ok) in [
+        (Work::Ingest, "/v1/takes?name=largest", 201),
+        (Work::Estimate, "/v1/estimate", 200),
+        (Work::Compress, "/v1/compress", 200),
+    ] {
+        // What the service charges per frame: the body's row, its values (f32, up to twice
+        // over while the storage grows) and the work's cost.
+        let b = Bounds {
+            budget,
+            frame_cost: markers.len() * work.bytes_per_point_frame(),
+            max_labels: markers.len(),
+        };
+        let per_frame = row_bytes + 2 * 4 * markers.len() * 3 + b.frame_cost;
+        let n = (budget / per_frame * 9 / 10).min(50_000);
+        let req = s.post_json(path, repeated_frames(&markers, frame, n));
+        let (status, v, rise) = s.send(req).await;
+        eprintln!(
+            "{work:?}: {n} frames ({} MiB body): {status}; peak RSS rose {} MiB (budget {} MiB)",
+            (n * row_bytes) >> 20,
+            rise >> 20,
+            budget >> 20
+        );
+        assert_eq!(status, ok, "{work:?}: {v}");
+        assert!(rise <= budget, "{work:?}: peak RSS rose {rise} bytes");
+        // Twice as many frames are refused before the work.
+        let req = s.post_json(path, repeated_frames(&markers, frame, 2 * n));
+        let (status, v, rise) = s.send(req).await;
+        assert_eq!((status, code(&v)), (413, "over_memory_budget"), "{work:?}");
+        assert!(
+            rise <= budget,
+            "{work:?}: refused, peak RSS rose {rise} bytes"
+        );
+    }
+    stop_process(s.child);
 }

@@ -606,20 +606,9 @@ fn every_c3d_sample_with_a_known_pelvis_trains_or_names_the_markers_it_lacks() {
 
 #[test]
 fn a_small_bvh_declaring_a_huge_take_is_refused_before_it_is_read() {
-    // The hostile-input issue's bomb: 35,000 joints without channels under a root and 20,000
-    // rows, 2.1e9 coordinates (8.4 GB of positions, under the old 2^31 cap) from a file of a few
-    // hundred kilobytes.
-    let mut s = String::from(
-        "HIERARCHY\nROOT Hips\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n",
-    );
-    for i in 0..35_000 {
-        s.push_str(&format!("JOINT j{i}\n{{\nOFFSET 0 1 0\n}}\n"));
-    }
-    s.push_str("}\nMOTION\nFrames: 20000\nFrame Time: 0.01\n");
-    for _ in 0..20_000 {
-        s.push_str("0 0 0\n");
-    }
-    match bvh::parse_with("bomb", s.as_bytes(), &bvh::BvhOptions::default()) {
+    // The hostile-input issue's bomb (under the old 2^31 cap).
+    let s = common::bvh_bomb();
+    match bvh::parse_with("bomb", &s, &bvh::BvhOptions::default()) {
         Err(e @ FormatError::Unsupported { .. }) => {
             assert!(e.to_string().contains("too large"), "{e}");
         }

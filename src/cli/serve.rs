@@ -197,6 +197,16 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     })?;
     http::check_exposure(&addr, &s).map_err(anyhow::Error::msg)?;
     let connections = http::Connections::from_settings(&s.server).map_err(anyhow::Error::msg)?;
+    let heavy_slots = http::heavy_permits(s.server.max_heavy_requests);
+    let request_memory = s
+        .server
+        .request_memory(heavy_slots)
+        .map_err(anyhow::Error::msg)?;
+    tracing::info!(
+        heavy_slots,
+        request_memory_mib = request_memory >> 20,
+        "per-request memory budget"
+    );
     // The index deserialises its own copy of the model (the one the store is bound to).
     let (_, bootstrapped) = load_or_bootstrap_model(&s)?;
     let index = open_index(&s, bootstrapped)?;
@@ -210,12 +220,11 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
         derived: Arc::default(),
-        heavy: Arc::new(tokio::sync::Semaphore::new(http::heavy_permits(
-            s.server.max_heavy_requests,
-        ))),
+        heavy: Arc::new(tokio::sync::Semaphore::new(heavy_slots)),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),
         import: Arc::new(import),
+        request_memory,
     };
     let app = http::router_with(
         state,

@@ -576,6 +576,18 @@ fn ordered_rotation(order: &[Axis; 3], angles_rad: &[f64; 3]) -> Matrix3<f64> {
     })
 }
 
+/// The frames an AMC motion declares (its lines holding only a frame number), counted without
+/// parsing it: what parsing it will cost can be checked first.
+pub fn declared_frames(bytes: &[u8]) -> usize {
+    bytes
+        .split(|&b| b == b'\n')
+        .filter(|l| {
+            let t = l.trim_ascii();
+            !t.is_empty() && t.iter().all(u8::is_ascii_digit)
+        })
+        .count()
+}
+
 /// Parses an AMC motion for `skeleton`. `name` is the take name (usually the file stem);
 /// messages call the file `<name>.amc`.
 pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, FormatError> {

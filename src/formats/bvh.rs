@@ -108,6 +108,54 @@ pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>
         .collect())
 }
 
+/// What a BVH file declares before its rows, read without reading them: the frames (bounded
+/// by the rows its bytes can hold), the points of the take (joints, End Sites omitted) and the
+/// channels of a row. What parsing it would cost can be checked from these first.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Declared {
+    pub frames: usize,
+    pub points: usize,
+    pub channels: usize,
+}
+
+/// [`Declared`] of a BVH file: its hierarchy and `Frames:` line.
+pub fn declared_size(name: &str, bytes: &[u8]) -> Result<Declared, FormatError> {
+    let file = format!("{name}.bvh");
+    let text = String::from_utf8_lossy(bytes);
+    let err =
+        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
+    let mut tokens = Vec::new();
+    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
+    let mut motion = false;
+    for (ln, l) in lines.by_ref() {
+        let mut words = l.split_whitespace().peekable();
+        if words.peek() == Some(&"MOTION") {
+            motion = true;
+            break;
+        }
+        tokens.extend(words.map(|text| Tok { line: ln, text }));
+    }
+    let last_line = tokens.last().map_or(1, |t| t.line);
+    let joints = parse_hierarchy(&tokens, last_line, &err)?;
+    let channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+    let points = joints.iter().filter(|j| !j.end_site).count();
+    let frames = if motion {
+        lines
+            .map(|(_, l)| l.trim())
+            .find(|l| !l.is_empty())
+            .and_then(|l| header_value(l, &["Frames"]))
+            .and_then(|v| v.parse::<usize>().ok())
+            .unwrap_or(0)
+    } else {
+        0
+    };
+    Ok(Declared {
+        frames: frames.min(bytes.len() / (2 * channels.max(1)) + 1),
+        points,
+        channels,
+    })
+}
+
 /// How [`parse_with`] reads lengths.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct BvhOptions<'a> {
@@ -203,6 +251,8 @@ pub fn parse_with(
             format!("Frame Time must be positive, found {frame_time}"),
         ));
     }
+    crate::take::check_fps(snap_fps(1.0 / frame_time))
+        .map_err(|e| err(ln, format!("Frame Time {frame_time} s: {e}")))?;
     let mut header_end = ln;
     // Refuse a take too large to hold before reading a row: a file of a few hundred kilobytes
     // can declare thousands of channel-less joints over thousands of frames. The rows the file

@@ -416,6 +416,34 @@ fn positive(v: Option<f32>) -> Option<f32> {
 /// Reads a C3D file. `name` becomes the take name and prefixes every error.
 pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
     let err = |what: String| FormatError::malformed(name, what);
+    let (params, layout, storage, rate) = prepare(name, bytes)?;
+    // The take's size is known now, before a sample is read.
+    crate::formats::bvh::check_output_size(name, layout.frames, layout.points)?;
+    crate::take::check_fps(f64::from(rate)).map_err(|e| err(format!("point rate: {e}")))?;
+    let labels = labels(&params, layout.points);
+    let (positions_mm, missing) = read_samples(bytes, &layout, storage);
+    Ok(Take {
+        name: name.to_string(),
+        fps: f64::from(rate),
+        labels,
+        positions_mm,
+        missing,
+    })
+}
+
+/// The frames and points a C3D file holds, from its header and parameters (the layout that
+/// fits the file), without reading a sample: what parsing it will cost can be checked first.
+pub fn declared_size(name: &str, bytes: &[u8]) -> Result<(usize, usize), FormatError> {
+    let (_, layout, _, _) = prepare(name, bytes)?;
+    Ok((layout.frames, layout.points))
+}
+
+/// Header, parameters and the layout of the point data that fits the file.
+fn prepare<'a>(
+    name: &str,
+    bytes: &'a [u8],
+) -> Result<(Params<'a>, Layout, Storage, f32), FormatError> {
+    let err = |what: String| FormatError::malformed(name, what);
     let len = bytes.len();
     if len < BLOCK {
         return Err(err(format!(
@@ -498,15 +526,7 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
                 .map_or_else(|| "more than usize".to_string(), |n| n.to_string()),
         ))
     })?;
-    let labels = labels(&params, layout.points);
-    let (positions_mm, missing) = read_samples(bytes, &layout, storage);
-    Ok(Take {
-        name: name.to_string(),
-        fps: f64::from(rate),
-        labels,
-        positions_mm,
-        missing,
-    })
+    Ok((params, layout, storage, rate))
 }
 
 /// Ordered alternatives for each layout quantity, most trusted first: the parameters, then the

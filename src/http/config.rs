@@ -54,6 +54,72 @@ pub struct Server {
     pub shutdown_grace_secs: u64,
     /// `Host` names answered besides the loopback names and the bind address; `*`: any.
     pub allowed_hosts: Vec<String>,
+    /// Bytes one request may make the service hold (body, parsed take, the work on it, its
+    /// answer); 0: derived from the machine ([`Server::request_memory`]).
+    pub max_request_memory_bytes: usize,
+}
+
+/// The derived per-request budget at most.
+pub const MAX_DERIVED_REQUEST_MEMORY: usize = 2 << 30;
+
+impl Server {
+    /// The per-request memory budget for `heavy_slots` heavy requests at once: the configured
+    /// `max_request_memory_bytes`, or (0) half the machine's memory ([`machine_memory`])
+    /// shared by the slots, at most 2 GiB. The other half is left to the model, the store's
+    /// cache, the reads and the system. Either must be at least twice `body_limit_bytes`
+    /// (a body is held twice while it is collected); a configured budget whose slots together
+    /// would exceed the machine's memory is refused.
+    pub fn request_memory(&self, heavy_slots: usize) -> Result<usize, String> {
+        let slots = heavy_slots.max(1);
+        let machine = machine_memory();
+        let least = self.body_limit_bytes.saturating_mul(2);
+        let b = match self.max_request_memory_bytes {
+            0 => (machine / 2 / slots).min(MAX_DERIVED_REQUEST_MEMORY),
+            b => b,
+        };
+        if b < least {
+            return Err(format!(
+                "server.max_request_memory_bytes: {b} bytes per request{} is less than twice \
+                 server.body_limit_bytes ({}), which a body needs while it is read; lower the \
+                 body limit or server.max_heavy_requests, or raise the budget",
+                if self.max_request_memory_bytes == 0 {
+                    format!(" (derived: half of {machine} bytes over {slots} heavy slots)")
+                } else {
+                    String::new()
+                },
+                self.body_limit_bytes
+            ));
+        }
+        if b.saturating_mul(slots) > machine {
+            return Err(format!(
+                "server.max_request_memory_bytes = {b} times {slots} heavy slots \
+                 (server.max_heavy_requests) is more than this machine's {machine} bytes of \
+                 memory; lower either, or set it to 0 to derive it"
+            ));
+        }
+        Ok(b)
+    }
+}
+
+/// The memory this process may use: the machine's (`MemTotal` of `/proc/meminfo`), or the
+/// cgroup's limit (`/sys/fs/cgroup/memory.max`) when that is lower; 4 GiB when neither can be
+/// read.
+pub fn machine_memory() -> usize {
+    let total = std::fs::read_to_string("/proc/meminfo").ok().and_then(|s| {
+        s.lines()
+            .find_map(|l| l.strip_prefix("MemTotal:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<usize>().ok())
+            .map(|kb| kb.saturating_mul(1024))
+    });
+    let cgroup = std::fs::read_to_string("/sys/fs/cgroup/memory.max")
+        .ok()
+        .and_then(|s| s.trim().parse::<usize>().ok());
+    match (total, cgroup) {
+        (Some(t), Some(c)) => t.min(c),
+        (Some(t), None) => t,
+        (None, Some(c)) => c,
+        (None, None) => 4 << 30,
+    }
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -164,6 +230,22 @@ mod tests {
         let s = Settings::load(&Overrides::default()).unwrap();
         assert_eq!(s.server.bind, "127.0.0.1:8080");
         assert!(s.auth.tokens.is_empty());
+    }
+
+    #[test]
+    fn the_request_memory_budget_is_derived_or_checked_against_the_machine() {
+        let mut s = Settings::load(&Overrides::default()).unwrap().server;
+        assert_eq!(s.max_request_memory_bytes, 0);
+        let machine = machine_memory();
+        s.body_limit_bytes = 1 << 20;
+        let derived = s.request_memory(4).unwrap();
+        assert!(derived <= MAX_DERIVED_REQUEST_MEMORY && derived * 4 <= machine / 2);
+        s.max_request_memory_bytes = 256 << 20;
+        assert_eq!(s.request_memory(1).unwrap(), 256 << 20);
+        s.max_request_memory_bytes = machine;
+        assert!(s.request_memory(2).unwrap_err().contains("heavy slots"));
+        s.max_request_memory_bytes = 1 << 20;
+        assert!(s.request_memory(1).unwrap_err().contains("twice"));
     }
 
     #[test]

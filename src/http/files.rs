@@ -3,6 +3,7 @@
 //! again, with the error the codec actually made). The viewer's compression and search-by-upload
 //! views use them; a pipeline can use them to check a file before ingesting it.
 
+use super::body::{Bounds, Work};
 use super::error::ApiError;
 use super::routes::round_01mm;
 use super::takes::{frame_rows, heavy, parse_motion, read_motion_body, upload_options};
@@ -108,9 +109,12 @@ pub async fn import(
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
+    let budget = state.request_memory;
     heavy(&state, move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
-        let imp = parse_motion(format, &body, &opts, &index.model, &name)?;
+        let bounds = Bounds::for_work(budget, &index.model, Work::Compress);
+        let imp = parse_motion(format, &body, &opts, &index.model, &name, bounds)?;
+        drop(body);
         let take = over_model_markers(imp.take, &index.model)?;
         Ok(Json(Imported {
             frames: frame_rows(&take),
@@ -146,13 +150,16 @@ pub async fn compress(
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.clone();
+    let budget = state.request_memory;
     heavy(&state, move || {
         let model = &index.model;
         let name = q.name.unwrap_or_else(|| "upload".into());
+        let bounds = Bounds::for_work(budget, model, Work::Compress);
         let original = over_model_markers(
-            parse_motion(format, &body, &opts, model, &name)?.take,
+            parse_motion(format, &body, &opts, model, &name, bounds)?.take,
             model,
         )?;
+        drop(body);
         let opts = EncodeOptions {
             tolerance_mm: q.tolerance_mm,
             ..EncodeOptions::default()

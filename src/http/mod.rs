@@ -4,6 +4,7 @@
 //! [`serve`] binds it and runs it until SIGTERM/Ctrl-C. CPU-heavy handlers run on
 //! `spawn_blocking` so the async workers stay free for I/O.
 
+pub mod body;
 pub mod config;
 pub mod error;
 mod files;
@@ -52,6 +53,10 @@ pub struct AppState {
     /// How uploads are read unless a request says otherwise (`[import]` of the settings, for
     /// the served model).
     pub import: Arc<crate::import::ImportOptions>,
+    /// Bytes one request may make the service hold (`server.max_request_memory_bytes`,
+    /// [`config::Server::request_memory`]): bodies are parsed and takes admitted against it
+    /// ([`body::Bounds`]).
+    pub request_memory: usize,
 }
 
 /// `server.max_heavy_requests`, with 0 meaning two per core: part of each request (parsing the
@@ -121,6 +126,12 @@ pub fn router_with(
     timeout: Duration,
     hosts: Hosts,
 ) -> Router {
+    // Frames a handler parses with axum's `Json` (not `body::parse_json`) are bounded too.
+    body::set_default_bounds(body::Bounds::for_work(
+        state.request_memory,
+        &state.index.model,
+        body::Work::Search,
+    ));
     let mut reads = Router::new();
     for (path, _) in ROUTES {
         // `{path}` of the assets route spans slashes (axum's `{*path}`).
@@ -133,6 +144,7 @@ pub fn router_with(
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::map_response(json_errors))
         .layer(middleware::from_fn_with_state(Arc::new(hosts), same_site))
+        .layer(middleware::from_fn(body::refuse_encoded))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(middleware::from_fn_with_state(timeout, deadline))

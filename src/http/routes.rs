@@ -3,13 +3,12 @@
 use super::error::ApiError;
 use super::AppState;
 use crate::estimate::{self, Method};
-use crate::take::Take;
 use axum::extract::rejection::JsonRejection;
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use axum::Json;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 
 pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "alive"}))
@@ -259,127 +258,8 @@ fn leaf_stddev(m: &crate::model::Model) -> Vec<Vec<f32>> {
         .collect()
 }
 
-/// Frames as JSON: `labels` names the points of each frame, `frames[i]` holds `3·labels`
-/// coordinates in mm (world, Z up); `null` marks a missing coordinate (its marker is missing).
-#[derive(Debug, Deserialize)]
-pub struct FramesBody {
-    pub labels: Vec<String>,
-    #[serde(default = "default_fps")]
-    pub fps: f64,
-    pub frames: Vec<Vec<Option<f64>>>,
-}
-
-fn default_fps() -> f64 {
-    120.0
-}
-
-/// Turns a JSON body into a take over the model's full marker set: markers the body does not
-/// name are missing. Rejects unknown labels, wrong frame widths, non-finite values, no frames.
-pub fn take_from_frames(
-    body: FramesBody,
-    model: &crate::model::Model,
-    name: &str,
-) -> Result<Take, ApiError> {
-    if body.frames.is_empty() {
-        return Err(ApiError::unprocessable(
-            "empty_take",
-            "the take has no frames",
-        ));
-    }
-    if !(body.fps.is_finite() && body.fps > 0.0) {
-        return Err(ApiError::unprocessable(
-            "invalid_fps",
-            format!("fps must be a positive number, got {}", body.fps),
-        ));
-    }
-    let unknown: Vec<&str> = body
-        .labels
-        .iter()
-        .filter(|l| !model.labels.contains(l))
-        .map(String::as_str)
-        .collect();
-    if !unknown.is_empty() {
-        return Err(ApiError::unprocessable(
-            "unknown_markers",
-            format!(
-                "labels not in the model's marker set: {} (the model has: {})",
-                unknown.join(" "),
-                model.labels.join(" ")
-            ),
-        ));
-    }
-    let mut seen = std::collections::HashSet::new();
-    if let Some(dup) = body.labels.iter().find(|l| !seen.insert(l.as_str())) {
-        return Err(ApiError::unprocessable(
-            "duplicate_marker",
-            format!("label {dup} appears twice"),
-        ));
-    }
-    let roots: Vec<&str> = model
-        .root
-        .points()
-        .iter()
-        .map(|&i| model.labels[i].as_str())
-        .filter(|l| !body.labels.iter().any(|b| b == l))
-        .collect();
-    if !roots.is_empty() {
-        return Err(ApiError::unprocessable(
-            "missing_markers",
-            format!(
-                "the frames lack the root markers {}, needed to place each pose in the world",
-                roots.join(" ")
-            ),
-        ));
-    }
-    let m = model.labels.len();
-    let slot: Vec<usize> = body
-        .labels
-        .iter()
-        .map(|l| {
-            model
-                .labels
-                .iter()
-                .position(|x| x == l)
-                .expect("checked above")
-        })
-        .collect();
-    let n = body.frames.len();
-    let mut positions_mm = vec![0f32; n * m * 3];
-    let mut missing = vec![true; n * m];
-    let width = body.labels.len() * 3;
-    for (fr, values) in body.frames.iter().enumerate() {
-        if values.len() != width {
-            return Err(ApiError::bad_request(format!(
-                "frame {fr} has {} values; {} labels need {width}",
-                values.len(),
-                body.labels.len()
-            )));
-        }
-        for (k, &p) in slot.iter().enumerate() {
-            let xyz = &values[3 * k..3 * k + 3];
-            if xyz.iter().all(Option::is_some) {
-                for (a, v) in xyz.iter().enumerate() {
-                    let v = v.expect("all some");
-                    if !v.is_finite() || v.abs() > 1e7 {
-                        return Err(ApiError::unprocessable(
-                            "invalid_value",
-                            format!("frame {fr}, marker {}: coordinate {v} is not a finite position in mm", body.labels[k]),
-                        ));
-                    }
-                    positions_mm[(fr * m + p) * 3 + a] = v as f32;
-                }
-                missing[fr * m + p] = false;
-            }
-        }
-    }
-    Ok(Take {
-        name: name.to_string(),
-        fps: body.fps,
-        labels: model.labels.clone(),
-        positions_mm,
-        missing,
-    })
-}
+/// JSON frames and their conversion to a take live with the bounded body parser.
+pub use super::body::{take_from_frames, FramesBody};
 
 #[derive(Serialize)]
 pub struct EstimatedFrame {
@@ -399,12 +279,17 @@ pub struct EstimateResponse {
 /// `POST /v1/estimate`: principal-marker frames (or frames with gaps) in, full poses out.
 pub async fn estimate(
     State(state): State<AppState>,
-    body: Result<Json<FramesBody>, JsonRejection>,
+    req: axum::extract::Request,
 ) -> Result<Json<EstimateResponse>, ApiError> {
-    let Json(body) = body.map_err(json_error)?;
+    use super::body::{parse_json, read_json, Bounds, Work};
+    let bytes = read_json(req, &state).await?;
     let index = state.index.clone();
+    let budget = state.request_memory;
     let resp = super::takes::heavy(&state, move || -> Result<EstimateResponse, ApiError> {
         let model = &index.model;
+        // Parsed on the worker, under the request's memory budget.
+        let body: FramesBody = parse_json(&bytes, Bounds::for_work(budget, model, Work::Estimate))?;
+        drop(bytes);
         let take = take_from_frames(body, model, "query")?;
         let done = estimate::complete(model, &take)?;
         let m = model.labels.len();

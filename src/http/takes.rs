@@ -1,5 +1,6 @@
 //! Take endpoints (ingest, list, fetch, frames, delete).
 
+use super::body::{Bounds, Work};
 use super::error::ApiError;
 use super::routes::{take_from_frames, FramesBody};
 use super::AppState;
@@ -211,7 +212,9 @@ pub async fn ingest(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let imp = parse_motion(format, &body, &opts, &st.index.model, &name)?;
+        let bounds = Bounds::for_work(st.request_memory, &st.index.model, Work::Ingest);
+        let imp = parse_motion(format, &body, &opts, &st.index.model, &name, bounds)?;
+        drop(body);
         store_new(&st, imp, q.replace, q.name.is_some())
     })
     .await?;
@@ -226,15 +229,7 @@ pub(super) async fn read_motion_body(
     headers: &HeaderMap,
     req: axum::extract::Request,
 ) -> Result<(Bytes, &'static str), ApiError> {
-    use axum::extract::FromRequest;
-    let body = Bytes::from_request(req, state).await.map_err(|e| {
-        let status = e.status();
-        if status == StatusCode::PAYLOAD_TOO_LARGE {
-            ApiError::new(status, "body_too_large", e.body_text())
-        } else {
-            ApiError::bad_request(e.body_text())
-        }
-    })?;
+    let body = super::body::read_bytes(req, state).await?;
     if body.is_empty() {
         return Err(ApiError::unprocessable(
             "empty_take",
@@ -245,20 +240,23 @@ pub(super) async fn read_motion_body(
     Ok((body, format))
 }
 
-/// Parses a body [`read_motion_body`] accepted (blocking work: call from a worker thread).
-/// JSON frames are in the model's labels already; files go through the import options.
+/// Parses a body [`read_motion_body`] accepted (blocking work: call from a worker thread),
+/// within `bounds`: JSON frames are counted as they are parsed, a file's size is checked from
+/// its header before it is read, and the parsed take again before the work on it
+/// ([`Bounds::check_take`]). JSON frames are in the model's labels already; files go through
+/// the import options.
 pub(super) fn parse_motion(
     format: &str,
     body: &[u8],
     opts: &crate::import::ImportOptions,
     model: &crate::model::Model,
     name: &str,
+    bounds: Bounds,
 ) -> Result<crate::import::Imported, ApiError> {
     use crate::import::{parse_bytes, ImportInfo, Imported};
-    Ok(match format {
+    let imp = match format {
         "json" => {
-            let fb: FramesBody = serde_json::from_slice(body)
-                .map_err(|e| ApiError::bad_request(format!("invalid JSON frames: {e}")))?;
+            let fb: FramesBody = super::body::parse_json(body, bounds)?;
             let take = take_from_frames(fb, model, name)?;
             let info = ImportInfo {
                 format: "json".into(),
@@ -270,9 +268,49 @@ pub(super) fn parse_motion(
             };
             Imported { take, info }
         }
-        "c3d" => parse_bytes(formats::Kind::C3d, name, body, opts)?,
-        _ => parse_bytes(formats::Kind::Bvh, name, body, opts)?,
-    })
+        "c3d" => {
+            // Parsing holds the take's points (13 bytes per point-frame).
+            let (frames, points) = formats::c3d::declared_size(name, body)?;
+            bounds.check_take(body.len(), frames, points)?;
+            parse_bytes(formats::Kind::C3d, name, body, opts)?
+        }
+        _ => {
+            // Parsing holds every row's channels (f64) and the take's points, twice while a
+            // profile renames them.
+            let d = formats::bvh::declared_size(name, body)?;
+            check_parse(
+                &bounds,
+                body.len(),
+                d.frames,
+                8 * d.channels + 26 * d.points,
+            )?;
+            parse_bytes(formats::Kind::Bvh, name, body, opts)?
+        }
+    };
+    bounds.check_take(body.len(), imp.take.frames(), imp.take.points())?;
+    Ok(imp)
+}
+
+/// Refuses (413) a file whose parse alone would hold more than the budget: `frames` rows of
+/// `row_bytes` beside the body.
+fn check_parse(
+    bounds: &Bounds,
+    body_bytes: usize,
+    frames: usize,
+    row_bytes: usize,
+) -> Result<(), ApiError> {
+    let need = frames.saturating_mul(row_bytes).saturating_add(body_bytes);
+    if need <= bounds.budget {
+        return Ok(());
+    }
+    Err(super::body::over_budget(
+        bounds,
+        format!(
+            "the file declares {frames} frames, which would need about {} MiB to read",
+            need >> 20
+        ),
+        bounds.budget.saturating_sub(body_bytes) / row_bytes.max(1),
+    ))
 }
 
 /// ASF/AMC: a `multipart/form-data` body with the skeleton in a part named `asf` and the motion
@@ -315,7 +353,19 @@ async fn ingest_asf_amc(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let bounds = Bounds::for_work(st.request_memory, &st.index.model, Work::Ingest);
+        // The skeleton (small) says a frame's values and points; the motion's frame lines are
+        // counted before it is parsed: each frame holds its values (f64) and points twice.
+        let sk = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
+        let frames = formats::asf_amc::declared_frames(&amc);
+        check_parse(
+            &bounds,
+            asf.len() + amc.len(),
+            frames,
+            8 * sk.dof_count() + 26 * (sk.bones.len() + 1),
+        )?;
         let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
+        bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
         store_new(&st, imp, q.replace, q.name.is_some())
     })
     .await?;
