@@ -758,7 +758,7 @@ mod tests {
     #[test]
     fn block_means_and_row_ranges() {
         let traj: Vec<f32> = (0..10).map(|i| i as f32).collect();
-        let f = Features::from_trajectory(&traj, 1, 120.0);
+        let f = Features::from_trajectory_at(&traj, 1, 120.0, 30.0);
         assert_eq!(f.step, 4);
         assert_eq!(f.rows, vec![1.5, 5.5, 8.5]);
         assert_eq!(f.rows_of(4..9), 1..3);
