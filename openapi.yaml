@@ -13,6 +13,18 @@ info:
     `{"error": {"code", "message"}}` with a 4xx status for bad input. Write endpoints
     (POST /v1/takes, DELETE /v1/takes/{id}) need `Authorization: Bearer <token>` when the
     service has tokens configured.
+
+    Limits, on every path: a `Host` the service does not answer is 421 `host_not_allowed`
+    (loopback names, the bind address and `server.allowed_hosts`); a write whose `Origin` is
+    another site or whose `Sec-Fetch-Site` is not `same-origin`/`none` is 403 `cross_site`; a
+    request body with a `Content-Encoding` (other than `identity`) is 415 `unsupported_encoding`;
+    a body over `server.body_limit_bytes` is 413 `body_too_large`, and one whose take would need
+    more than `server.max_request_memory_bytes` to process (JSON frames counted as they are
+    parsed, C3D/BVH/AMC sizes from their headers) is 413 `over_memory_budget`, before that
+    memory is used. `fps` (and a BVH Frame Time, a C3D point rate) must be within 1-10000 Hz
+    (422 `invalid_fps`, or `malformed_file` for a file). Requests the HTTP layer cannot parse
+    have the error body too: a malformed request line or header is 400 `bad_request`, a URI over
+    65,534 bytes 414 `uri_too_long`, a head over 128 KiB 431 `headers_too_large`.
 servers:
   - url: http://127.0.0.1:8080
 paths:
@@ -29,6 +41,7 @@ paths:
           content:
             text/html:
               schema: {type: string}
+        "421": {$ref: "#/components/responses/Error"}
   /assets/{path}:
     parameters:
       - {name: path, in: path, required: true, schema: {type: string}, description: "e.g. js/app.js"}
@@ -47,6 +60,7 @@ paths:
             image/svg+xml:
               schema: {type: string}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
   /healthz:
     get:
       summary: Liveness
@@ -56,6 +70,7 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Health"}
+        "421": {$ref: "#/components/responses/Error"}
   /readyz:
     get:
       summary: Readiness (model loaded, store open at the current schema version)
@@ -65,6 +80,7 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Ready"}
+        "421": {$ref: "#/components/responses/Error"}
   /metrics:
     get:
       summary: Prometheus metrics (request counts and latency by route; takes, frames, index size)
@@ -74,6 +90,7 @@ paths:
           content:
             text/plain:
               schema: {type: string}
+        "421": {$ref: "#/components/responses/Error"}
   /v1/model:
     get:
       summary: The loaded model
@@ -83,6 +100,7 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Model"}
+        "421": {$ref: "#/components/responses/Error"}
   /v1/model/leaves:
     get:
       summary: Every leaf of the model's tree (id, depth, training frames, largest error)
@@ -92,6 +110,7 @@ paths:
           content:
             application/json:
               schema: {$ref: "#/components/schemas/LeafList"}
+        "421": {$ref: "#/components/responses/Error"}
   /v1/model/leaves/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer, minimum: 0}}
@@ -109,6 +128,7 @@ paths:
               schema: {$ref: "#/components/schemas/LeafDetail"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
   /v1/estimate:
     post:
       summary: Full poses from principal-marker frames (or frames with gaps)
@@ -131,6 +151,7 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/takes:
@@ -146,6 +167,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/TakeList"}
         "400": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
     post:
       summary: Ingest a take (normalised, classified, compressed and indexed in one atomic write)
       description: |
@@ -183,9 +205,11 @@ paths:
               schema: {$ref: "#/components/schemas/Ingested"}
         "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}:
@@ -201,6 +225,7 @@ paths:
               schema: {$ref: "#/components/schemas/TakeDetail"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a take and every part of it (frames, signatures, postings)
       security: [{bearer: []}]
@@ -208,7 +233,9 @@ paths:
         "204": {description: Deleted.}
         "400": {$ref: "#/components/responses/Error"}
         "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}/frames:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer}}
@@ -228,6 +255,7 @@ paths:
               schema: {type: string, format: binary}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}/signature:
     parameters:
@@ -246,6 +274,7 @@ paths:
               schema: {$ref: "#/components/schemas/Signature"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
   /v1/import:
     post:
@@ -272,6 +301,7 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/compress:
@@ -303,6 +333,7 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/search:
@@ -333,7 +364,9 @@ paths:
               schema: {$ref: "#/components/schemas/SearchResponse"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
@@ -483,10 +516,10 @@ components:
           type: array
           items: {type: string}
           description: The markers of each frame, a subset of the model's markers.
-        fps: {type: number, default: 120}
+        fps: {type: number, default: 120, minimum: 1, maximum: 10000}
         frames:
           type: array
-          description: Per frame, 3 coordinates (x, y, z in mm) per label; null marks a missing coordinate.
+          description: Per frame, 3 coordinates (x, y, z in mm, at most 1e7 in magnitude) per label; null marks a missing coordinate. How many frames one request may carry follows from `server.max_request_memory_bytes` (413 `over_memory_budget` names the number).
           items:
             type: array
             items: {type: number, nullable: true}

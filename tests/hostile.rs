@@ -969,3 +969,151 @@ async fn the_largest_requests_the_budget_admits_succeed_within_it() {
     }
     stop_process(s.child);
 }
+
+/// Sends `r`; its status and JSON body (Null when it is not JSON).
+async fn answer(r: reqwest::RequestBuilder) -> (u16, serde_json::Value) {
+    let resp = r.send().await.unwrap();
+    let status = resp.status().as_u16();
+    (status, resp.json().await.unwrap_or_default())
+}
+
+/// One frame of the bundled walk over `model`'s markers, as a JSON frames body at `fps`.
+fn one_frame_body(model: &Model, fps: f64) -> serde_json::Value {
+    let take = formats::load(&sample("c3d/07_12.c3d"))
+        .unwrap()
+        .select(&model.labels)
+        .unwrap();
+    let row: Vec<f32> = take.positions_mm[..model.labels.len() * 3].to_vec();
+    serde_json::json!({"labels": model.labels, "fps": fps, "frames": [row]})
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn extreme_frame_rates_are_refused_wherever_they_enter() {
+    let app = spawn().await;
+    let m = model();
+    let c = &app.client;
+    for fps in [1e308, 5e-324, 0.5, 20_000.0] {
+        for path in ["/v1/takes?name=fast", "/v1/estimate", "/v1/compress"] {
+            let (status, v) = answer(c.post(app.url(path)).json(&one_frame_body(&m, fps))).await;
+            assert_eq!(
+                (status, code(&v)),
+                (422, "invalid_fps"),
+                "{path} at {fps}: {v}"
+            );
+            let msg = v["error"]["message"].as_str().unwrap();
+            assert!(msg.contains("between 1 and 10000 Hz"), "{msg}");
+        }
+    }
+    // The bounds themselves are accepted.
+    for fps in [1.0, 10_000.0] {
+        assert_eq!(
+            answer(
+                c.post(app.url("/v1/estimate"))
+                    .json(&one_frame_body(&m, fps))
+            )
+            .await
+            .0,
+            200,
+            "{fps}"
+        );
+    }
+    // A BVH Frame Time and a C3D point rate outside the range.
+    let bvh = std::fs::read_to_string(sample("bvh/07_01.bvh")).unwrap();
+    let at = bvh.find("Frame Time:").unwrap();
+    let end = at + bvh[at..].find('\n').unwrap();
+    for frame_time in ["1e-300", "1e300"] {
+        let body = format!("{}Frame Time: {frame_time}{}", &bvh[..at], &bvh[end..]);
+        let (status, v) = answer(c.post(app.url("/v1/compress?format=bvh")).body(body)).await;
+        assert_eq!(status, 422, "Frame Time {frame_time}: {v}");
+        assert!(
+            v["error"]["message"].as_str().unwrap().contains("Hz"),
+            "{v}"
+        );
+    }
+    let mut take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    take.fps = 1e30;
+    let (status, v) = answer(
+        c.post(app.url("/v1/takes?format=c3d&name=fast"))
+            .body(formats::c3d::write(&take)),
+    )
+    .await;
+    assert_eq!((status, code(&v)), (422, "malformed_file"), "{v}");
+    assert!(v["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("between 1 and 10000 Hz"));
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn encoded_request_bodies_are_refused_with_415() {
+    let app = spawn().await;
+    let body = serde_json::to_vec(&one_frame_body(&model(), 120.0)).unwrap();
+    for (path, encoding) in [
+        ("/v1/takes?name=gz", "gzip"),
+        ("/v1/estimate", "gzip"),
+        ("/v1/search", "br"),
+        ("/v1/compress", "deflate, gzip"),
+    ] {
+        let (status, v) = answer(
+            app.client
+                .post(app.url(path))
+                .header("content-type", "application/json")
+                .header("content-encoding", encoding)
+                .body(body.clone()),
+        )
+        .await;
+        assert_eq!(
+            (status, code(&v)),
+            (415, "unsupported_encoding"),
+            "{path}: {v}"
+        );
+        assert!(v["error"]["message"].as_str().unwrap().contains(encoding));
+    }
+    // `identity` is no encoding.
+    assert_eq!(
+        answer(
+            app.client
+                .post(app.url("/v1/estimate"))
+                .header("content-type", "application/json")
+                .header("content-encoding", "identity")
+                .body(body)
+        )
+        .await
+        .0,
+        200
+    );
+    // Nothing was stored.
+    let (_, list) = answer(app.client.get(app.url("/v1/takes"))).await;
+    assert_eq!(list["total"], 0, "{list}");
+    app.stop().await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn requests_hyper_cannot_parse_get_the_json_error_body() {
+    let app = spawn().await;
+    let long_uri = format!(
+        "GET /v1/takes?{} HTTP/1.1\r\nHost: 127.0.0.1",
+        "a".repeat(70_000)
+    );
+    let big_header = format!(
+        "GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Big: {}",
+        "b".repeat(http::MAX_HEAD_BYTES + 1)
+    );
+    for (head, status, want) in [
+        (
+            // A second, different Content-Length (raw() sends one).
+            "GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Length: 5".to_string(),
+            400,
+            "bad_request",
+        ),
+        (long_uri, 414, "uri_too_long"),
+        (big_header, 431, "headers_too_large"),
+    ] {
+        let (s, v) = raw(app.addr, &head, b"");
+        assert_eq!((s, code(&v)), (status, want), "{}: {v}", &head[..60]);
+    }
+    // The service still answers.
+    assert_eq!(app.healthz().await.0, 200);
+    app.stop().await;
+}

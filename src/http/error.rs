@@ -83,3 +83,190 @@ impl From<crate::import::ImportError> for ApiError {
         }
     }
 }
+
+/// The connection's stream, with the responses hyper writes by itself for requests it cannot
+/// parse (400 for a malformed request line or header, 414 for a URI too long, 431 for a head
+/// over its buffer) given the JSON error body every other error has. hyper 1 has no hook for
+/// those responses: it writes a bodiless head (`content-length: 0`) and closes. This stream
+/// recognises such a head as it is written (every response the router makes for a 4xx has a
+/// JSON body, so a bodiless 400/414/431 head comes from hyper) and writes the head with the
+/// body instead.
+pub struct ParseErrorBodies<T> {
+    inner: T,
+    /// The rewritten response still to be written, and how much of it is.
+    pending: Vec<u8>,
+    sent: usize,
+}
+
+impl<T> ParseErrorBodies<T> {
+    pub fn new(inner: T) -> ParseErrorBodies<T> {
+        ParseErrorBodies {
+            inner,
+            pending: Vec::new(),
+            sent: 0,
+        }
+    }
+}
+
+/// The response hyper's bodiless error head `head` stands for, with a JSON body; `None` for
+/// anything else.
+fn with_json_body(head: &[u8]) -> Option<Vec<u8>> {
+    if head.len() > 1024 || !head.starts_with(b"HTTP/1.1 4") || !head.ends_with(b"\r\n\r\n") {
+        return None;
+    }
+    let text = std::str::from_utf8(head).ok()?;
+    let status: u16 = text.get(9..12)?.parse().ok()?;
+    let (code, message) = match status {
+        400 => (
+            "bad_request",
+            "the request line or a header could not be parsed",
+        ),
+        414 => ("uri_too_long", "the request's URI is too long"),
+        431 => (
+            "headers_too_large",
+            "the request's head (request line and headers) is too large",
+        ),
+        _ => return None,
+    };
+    let lower = text.to_ascii_lowercase();
+    let at = lower.find("\r\ncontent-length: 0\r\n")?;
+    let body = serde_json::json!({"error": {"code": code, "message": message}}).to_string();
+    let mut out = String::with_capacity(head.len() + body.len() + 64);
+    out.push_str(&text[..at]);
+    out.push_str(&format!(
+        "\r\ncontent-type: application/json\r\ncontent-length: {}\r\n",
+        body.len()
+    ));
+    out.push_str(&text[at + "\r\ncontent-length: 0\r\n".len()..]);
+    out.push_str(&body);
+    Some(out.into_bytes())
+}
+
+impl<T: tokio::io::AsyncWrite + Unpin> ParseErrorBodies<T> {
+    /// Writes what is pending of a rewritten response.
+    fn drive(&mut self, cx: &mut std::task::Context<'_>) -> std::task::Poll<std::io::Result<()>> {
+        use std::task::Poll;
+        while self.sent < self.pending.len() {
+            match std::pin::Pin::new(&mut self.inner).poll_write(cx, &self.pending[self.sent..]) {
+                Poll::Ready(Ok(0)) => {
+                    return Poll::Ready(Err(std::io::ErrorKind::WriteZero.into()));
+                }
+                Poll::Ready(Ok(n)) => self.sent += n,
+                Poll::Ready(Err(e)) => return Poll::Ready(Err(e)),
+                Poll::Pending => return Poll::Pending,
+            }
+        }
+        self.pending.clear();
+        self.sent = 0;
+        Poll::Ready(Ok(()))
+    }
+
+    /// Takes `buf` as written when it is hyper's error head, queueing its rewrite instead.
+    fn rewrite(
+        &mut self,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> Option<std::task::Poll<std::io::Result<usize>>> {
+        use std::task::Poll;
+        let out = with_json_body(buf)?;
+        self.pending = out;
+        self.sent = 0;
+        Some(match self.drive(cx) {
+            Poll::Ready(Err(e)) => Poll::Ready(Err(e)),
+            // The rest is written by the flush that follows.
+            _ => Poll::Ready(Ok(buf.len())),
+        })
+    }
+}
+
+impl<T: tokio::io::AsyncRead + Unpin> tokio::io::AsyncRead for ParseErrorBodies<T> {
+    fn poll_read(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &mut tokio::io::ReadBuf<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::pin::Pin::new(&mut self.inner).poll_read(cx, buf)
+    }
+}
+
+impl<T: tokio::io::AsyncWrite + Unpin> tokio::io::AsyncWrite for ParseErrorBodies<T> {
+    fn poll_write(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        buf: &[u8],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::task::ready!(self.drive(cx))?;
+        if let Some(r) = self.rewrite(cx, buf) {
+            return r;
+        }
+        std::pin::Pin::new(&mut self.inner).poll_write(cx, buf)
+    }
+
+    fn poll_write_vectored(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+        bufs: &[std::io::IoSlice<'_>],
+    ) -> std::task::Poll<std::io::Result<usize>> {
+        std::task::ready!(self.drive(cx))?;
+        let filled: Vec<&std::io::IoSlice<'_>> = bufs.iter().filter(|b| !b.is_empty()).collect();
+        if let [only] = filled[..] {
+            if let Some(r) = self.rewrite(cx, only) {
+                return r;
+            }
+        }
+        std::pin::Pin::new(&mut self.inner).poll_write_vectored(cx, bufs)
+    }
+
+    fn is_write_vectored(&self) -> bool {
+        self.inner.is_write_vectored()
+    }
+
+    fn poll_flush(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::task::ready!(self.drive(cx))?;
+        std::pin::Pin::new(&mut self.inner).poll_flush(cx)
+    }
+
+    fn poll_shutdown(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<std::io::Result<()>> {
+        std::task::ready!(self.drive(cx))?;
+        std::pin::Pin::new(&mut self.inner).poll_shutdown(cx)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::with_json_body;
+
+    #[test]
+    fn hypers_bodiless_error_heads_get_the_json_body() {
+        let head =
+            b"HTTP/1.1 431 Request Header Fields Too Large\r\ncontent-length: 0\r\ndate: x\r\n\r\n";
+        let out = String::from_utf8(with_json_body(head).unwrap()).unwrap();
+        let (h, body) = out.split_once("\r\n\r\n").unwrap();
+        assert!(h.contains("content-type: application/json"), "{h}");
+        assert!(
+            h.contains(&format!("content-length: {}", body.len())),
+            "{h}"
+        );
+        assert!(
+            h.contains("date: x") && !h.contains("content-length: 0"),
+            "{h}"
+        );
+        let v: serde_json::Value = serde_json::from_str(body).unwrap();
+        assert_eq!(v["error"]["code"], "headers_too_large");
+        // Responses with a body, other statuses and partial heads pass unchanged.
+        for other in [
+            &b"HTTP/1.1 400 Bad Request\r\ncontent-length: 12\r\n\r\n"[..],
+            b"HTTP/1.1 404 Not Found\r\ncontent-length: 0\r\n\r\n",
+            b"HTTP/1.1 200 OK\r\ncontent-length: 0\r\n\r\n",
+            b"HTTP/1.1 400 Bad Request\r\ncontent-length: 0\r\n",
+        ] {
+            assert!(with_json_body(other).is_none());
+        }
+    }
+}

@@ -471,6 +471,10 @@ pub async fn serve(
     serve_with(listener, app, shutdown, Connections::default()).await
 }
 
+/// Largest request head (request line and headers) a connection takes: 128 KiB (431 over
+/// it; a URI over 65,534 bytes is 414 first).
+pub const MAX_HEAD_BYTES: usize = 128 << 10;
+
 /// One open connection, as the accept loop sees it.
 struct Conn {
     /// Requests whose handler has not answered yet.
@@ -593,11 +597,16 @@ pub async fn serve_with(
                     r
                 }
             });
+            // hyper's own answers to requests it cannot parse get the JSON error body too.
+            let stream = error::ParseErrorBodies::new(stream);
             let io = hyper_util::rt::TokioIo::new(IdleIo::new(stream, limits.idle_timeout));
             let mut builder = hyper::server::conn::http1::Builder::new();
             builder
                 .timer(hyper_util::rt::TokioTimer::new())
                 .header_read_timeout(limits.header_read_timeout)
+                // A request head over this is 431 (by default hyper buffers up to ~400 KB, in
+                // practice more, before it gives up).
+                .max_header_size(MAX_HEAD_BYTES)
                 .keep_alive(true);
             let mut http = std::pin::pin!(builder.serve_connection(io, svc));
             tokio::select! {
