@@ -577,24 +577,7 @@ fn serve_process(dir: &std::path::Path) -> std::process::Child {
     serve_process_with(dir, &[])
 }
 
-/// Waits for the process to listen; returns its address and how long that took.
-fn listening(child: &mut std::process::Child) -> (std::net::SocketAddr, Duration) {
-    use std::io::BufRead;
-    let t = std::time::Instant::now();
-    let out = child.stdout.take().unwrap();
-    let mut lines = std::io::BufReader::new(out).lines();
-    let addr = loop {
-        let line = lines
-            .next()
-            .expect("server exited before listening")
-            .unwrap();
-        if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
-            break rest.trim().parse().unwrap();
-        }
-    };
-    std::thread::spawn(move || for _ in lines {});
-    (addr, t.elapsed())
-}
+use common::listening;
 
 /// The names of the takes `addr` serves.
 fn served_takes(addr: std::net::SocketAddr) -> Vec<String> {
@@ -698,19 +681,8 @@ fn reset_peak(pid: u32) -> bool {
     std::fs::write(format!("/proc/{pid}/clear_refs"), "5").is_ok()
 }
 
-/// `mocapdb serve` over `dir` with the given settings from the environment.
 fn serve_process_with(dir: &std::path::Path, env: &[(&str, String)]) -> std::process::Child {
-    std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
-        .arg(dir.join("store"))
-        .arg("--model")
-        .arg(dir.join("model.bin"))
-        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap()
+    common::serve_process(dir, env)
 }
 
 /// A served process under a memory budget, its peak RSS measured per request.

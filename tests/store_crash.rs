@@ -3,7 +3,11 @@
 //! whole, with no part of any other take visible. Repeated at several points, reopening and
 //! extending the same store each time.
 //!
-//! The writer is this test binary itself, re-run with `MOCAPDB_CRASH_CHILD` set.
+//! The writer is this test binary itself, re-run with `MOCAPDB_CRASH_CHILD` set. The same at the
+//! service's level: `mocapdb serve` killed during concurrent HTTP uploads, 20 times.
+
+#[allow(dead_code)]
+mod common;
 
 use mocapdb::signature::{Level, Run, Signature};
 use mocapdb::store::{IndexConfig, Store, TakeMeta};
@@ -165,4 +169,144 @@ fn killed_writer_leaves_whole_takes_only() {
         drop(store);
     }
     assert!(acked.len() >= 12);
+}
+
+/// One HTTP/1.1 request on its own connection: the status and the body (0 and empty when the
+/// connection fails, as it does when the server is killed).
+fn http(addr: std::net::SocketAddr, head: &str, body: &[u8]) -> (u16, String) {
+    use std::io::{Read, Write};
+    let Ok(mut s) = std::net::TcpStream::connect(addr) else {
+        return (0, String::new());
+    };
+    let _ = s.set_read_timeout(Some(std::time::Duration::from_secs(30)));
+    let req = format!(
+        "{head}\r\nHost: 127.0.0.1\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
+    );
+    let mut out = Vec::new();
+    if s.write_all(req.as_bytes()).is_err()
+        || s.write_all(body).is_err()
+        || s.read_to_end(&mut out).is_err()
+    {
+        return (0, String::new());
+    }
+    let text = String::from_utf8_lossy(&out).to_string();
+    let status = text
+        .split(' ')
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    let body = text
+        .split_once("\r\n\r\n")
+        .map_or("", |(_, b)| b)
+        .to_string();
+    (status, body)
+}
+
+/// `mocapdb serve` over `dir` (bootstrapping from the bundled sample the first time); its
+/// address once it listens.
+fn serve(dir: &Path) -> (std::process::Child, std::net::SocketAddr) {
+    let mut child = common::serve_process(dir, &[]);
+    let (addr, _) = common::listening(&mut child);
+    (child, addr)
+}
+
+/// Every stored take: name -> (id, frames).
+fn stored(addr: std::net::SocketAddr) -> std::collections::BTreeMap<String, (u64, u64)> {
+    let (s, body) = http(addr, "GET /v1/takes?limit=1000 HTTP/1.1", b"");
+    assert_eq!(s, 200, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    v["takes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            (
+                t["name"].as_str().unwrap().to_string(),
+                (t["id"].as_u64().unwrap(), t["frames"].as_u64().unwrap()),
+            )
+        })
+        .collect()
+}
+
+/// The issue-16 soak, as CI can afford it: 20 rounds of two uploaders ingesting over HTTP
+/// while the server is killed with SIGKILL at a random moment; every start must succeed, and
+/// every take acknowledged with 201 must be listed and decode to its frame count.
+#[test]
+fn a_server_killed_during_concurrent_uploads_loses_no_acknowledged_take() {
+    let dir = tempfile::tempdir().unwrap();
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+    let files: Vec<Vec<u8>> = ["07_12.c3d", "07_01.c3d", "02_01.c3d"]
+        .iter()
+        .map(|f| std::fs::read(sample.join(f)).unwrap())
+        .collect();
+    let files = std::sync::Arc::new(files);
+    let mut rng = ChaCha8Rng::seed_from_u64(16);
+    // name -> frames, of every acknowledged upload
+    let mut acked: std::collections::BTreeMap<String, u64> = Default::default();
+    let rounds = 20;
+    for round in 0..rounds {
+        let (mut child, addr) = serve(dir.path());
+        let listed = stored(addr);
+        for (name, frames) in &acked {
+            let got = listed.get(name).map(|&(_, f)| f);
+            assert_eq!(got, Some(*frames), "round {round}: acknowledged {name}");
+        }
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let uploaders: Vec<_> = (0..2)
+            .map(|u| {
+                let (files, stop) = (files.clone(), stop.clone());
+                std::thread::spawn(move || {
+                    let mut ok = Vec::new();
+                    let mut k = 0;
+                    while !stop.load(std::sync::atomic::Ordering::SeqCst) {
+                        let name = format!("soak-{round}-{u}-{k}");
+                        let head = format!("POST /v1/takes?name={name}&format=c3d HTTP/1.1");
+                        let (s, body) = http(addr, &head, &files[k % files.len()]);
+                        if s == 201 {
+                            let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+                            ok.push((name, v["frames"].as_u64().unwrap()));
+                        }
+                        k += 1;
+                    }
+                    ok
+                })
+            })
+            .collect();
+        std::thread::sleep(std::time::Duration::from_millis(rng.gen_range(150..900)));
+        child.kill().unwrap(); // SIGKILL
+        child.wait().unwrap();
+        stop.store(true, std::sync::atomic::Ordering::SeqCst);
+        for u in uploaders {
+            acked.extend(u.join().unwrap());
+        }
+    }
+    let (mut child, addr) = serve(dir.path());
+    let listed = stored(addr);
+    for (name, frames) in &acked {
+        let &(id, got) = listed
+            .get(name)
+            .unwrap_or_else(|| panic!("acknowledged {name} lost"));
+        assert_eq!(got, *frames, "{name}");
+        // Whole: its frames decode.
+        let (s, body) = http(
+            addr,
+            &format!("GET /v1/takes/{id}/frames?format=c3d HTTP/1.1"),
+            b"",
+        );
+        assert_eq!(s, 200, "{name}: {body}");
+    }
+    eprintln!(
+        "{rounds} kills: {} acknowledged uploads, none lost; {} takes stored",
+        acked.len(),
+        listed.len()
+    );
+    assert!(
+        acked.len() >= rounds,
+        "too few uploads acknowledged to mean anything"
+    );
+    let _ = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
 }

@@ -34,3 +34,41 @@ pub fn bvh_bomb() -> Vec<u8> {
     }
     s.into_bytes()
 }
+
+/// `mocapdb serve` on a fresh port over `dir` (model and store there, bootstrapping from the
+/// bundled sample the first time), with settings from `env`; stdout piped for [`listening`].
+#[allow(dead_code)]
+pub fn serve_process(dir: &std::path::Path, env: &[(&str, String)]) -> std::process::Child {
+    std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+        .current_dir(root())
+        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+        .arg(dir.join("store"))
+        .arg("--model")
+        .arg(dir.join("model.bin"))
+        .envs(env.iter().map(|(k, v)| (*k, v.as_str())))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// Waits for a [`serve_process`] to listen (panics if it exits first: a failed start); its
+/// address and how long that took. Its stdout is drained from then on.
+#[allow(dead_code)]
+pub fn listening(child: &mut std::process::Child) -> (std::net::SocketAddr, std::time::Duration) {
+    use std::io::BufRead;
+    let t = std::time::Instant::now();
+    let out = child.stdout.take().unwrap();
+    let mut lines = std::io::BufReader::new(out).lines();
+    let addr = loop {
+        let line = lines
+            .next()
+            .expect("server exited before listening")
+            .unwrap();
+        if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
+            break rest.trim().parse().unwrap();
+        }
+    };
+    std::thread::spawn(move || for _ in lines {});
+    (addr, t.elapsed())
+}
