@@ -30,14 +30,16 @@ idx = [fr["labels"].index(l) for l in given]
 rows = [[row[3 * i + a] for i in idx for a in range(3)] for row in fr["frames"]]
 est = json.dumps({"labels": given, "fps": fr["fps"], "frames": rows})
 search = json.dumps({"take": walk["id"], "from": 40, "to": 200, "k": 5})
-for name, body in (("estimate", est), ("search", search)):
+index_only = json.dumps({"take": walk["id"], "from": 40, "to": 200, "k": 5, "refine": False})
+for name, body in (("estimate", est), ("search", search), ("search-index-only", index_only)):
     with open(f"{d}/{name}.lua", "w") as f:
         f.write('wrk.method = "POST"\nwrk.headers["Content-Type"] = "application/json"\n')
         f.write("wrk.body = " + json.dumps(body) + "\n")
 PY
-for ep in search estimate; do
-  echo "== POST /v1/$ep: $conns connections, ${secs}s"
-  wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$base/v1/$ep" \
+# search: refined (the default); search-index-only: the same query with "refine": false.
+for ep in search search-index-only estimate; do
+  echo "== POST /v1/${ep%-index-only} ($ep): $conns connections, ${secs}s"
+  wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$base/v1/${ep%-index-only}" \
     | grep -E "Requests/sec|Latency|50%|90%|99%|requests in|Non-2xx|Socket errors"
   echo "server RSS: $(rss)"
 done

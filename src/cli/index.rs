@@ -113,6 +113,12 @@ pub struct RefineArgs {
     /// Candidate regions grow by this fraction of the query's length each side.
     #[arg(long, default_value_t = RefineParams::default().widen)]
     pub widen: f32,
+    /// Fraction of the candidates from the next coarser level.
+    #[arg(long, default_value_t = RefineParams::default().coarse_share)]
+    pub coarse_share: f32,
+    /// Index hits per take among the candidates.
+    #[arg(long, default_value_t = RefineParams::default().per_take)]
+    pub refine_per_take: usize,
     /// Time budget of the refine step per query (ms); regions past it stay unrefined.
     #[arg(long)]
     pub budget_ms: Option<f64>,
@@ -132,6 +138,12 @@ impl RefineArgs {
                 refine::MAX_CANDIDATES
             );
         }
+        if !(0.0..=1.0).contains(&self.coarse_share) {
+            bail!("--coarse-share must be between 0 and 1");
+        }
+        if self.refine_per_take == 0 || self.refine_per_take > 16 {
+            bail!("--refine-per-take must be between 1 and 16");
+        }
         if !(self.widen.is_finite() && (0.0..=4.0).contains(&self.widen)) {
             bail!("--widen must be between 0 and 4");
         }
@@ -148,6 +160,8 @@ impl RefineArgs {
             widen: self.widen,
             budget_ms: self.budget_ms,
             lower_bounds: !self.no_lower_bounds,
+            per_take: self.refine_per_take,
+            coarse_share: self.coarse_share,
             ..Default::default()
         }))
     }
@@ -215,6 +229,10 @@ pub struct BenchSearchArgs {
     /// without it, one run holding out every --query-style together.
     #[arg(long)]
     pub each_style: bool,
+    /// Every Nth cross-source query take (by name) is a query; the others stay in the database
+    /// (held out by take, e.g. `--input X --queries-from X --query-every 2`).
+    #[arg(long, default_value_t = 1)]
+    pub query_every: usize,
     /// Only the cross-source retrieval: no model on the whole input, no planted queries,
     /// signature variants, class retrieval or scale test.
     #[arg(long)]
@@ -387,6 +405,7 @@ pub fn search(args: SearchArgs) -> Result<()> {
             Some(ids_of(&args.only)?)
         },
         refine: args.refine.params()?,
+        full_scan_max_symbols: None,
     };
     let t0 = Instant::now();
     let query = index.query_of_take(&take, range.clone())?;
@@ -578,6 +597,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             query_contents: contents,
             rates,
             each_style: args.each_style,
+            query_every: args.query_every,
             workdir: workdir.clone(),
             refine: refine_params.clone(),
             feature_fps: args.feature_fps,

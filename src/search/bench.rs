@@ -1219,6 +1219,9 @@ pub struct CrossConfig {
     /// each holding out that style only, then pooled; otherwise one run holding out all of
     /// `query_styles` together.
     pub each_style: bool,
+    /// Every this many query takes (by name) is a query, the rest stay in the database (held out
+    /// by take; 0 or 1: every matching take is a query).
+    pub query_every: usize,
     pub config: IndexConfig,
     pub refine: RefineParams,
     pub feature_fps: f64,
@@ -1233,6 +1236,7 @@ impl Default for CrossConfig {
             query_contents: vec!["walk".into(), "run".into()],
             rates: vec![Rate::Lowest, Rate::Native],
             each_style: false,
+            query_every: 1,
             config: IndexConfig::default(),
             refine: RefineParams::default(),
             feature_fps: super::refine::FEATURE_FPS,
@@ -1591,6 +1595,9 @@ pub fn cross_split(
             .then(a.cmp(&b))
     });
     qi.dedup_by(|a, b| queries[*a].take.name == queries[*b].take.name);
+    if cfg.query_every > 1 {
+        qi = qi.into_iter().step_by(cfg.query_every).collect();
+    }
     let names: std::collections::HashSet<&str> =
         qi.iter().map(|&i| queries[i].take.name.as_str()).collect();
     let di: Vec<usize> = (0..inputs.len())

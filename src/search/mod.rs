@@ -94,6 +94,9 @@ pub struct SearchParams {
     /// Re-rank the index's best candidates by DTW over feature trajectories
     /// ([`Index::search_with`]); `None`: the index's ranking.
     pub refine: Option<RefineParams>,
+    /// No full scan (every take verified, when the filter's threshold is not positive) of a
+    /// level holding more symbols than this, once some hit is found (`None`: no limit).
+    pub full_scan_max_symbols: Option<usize>,
 }
 
 impl SearchParams {
@@ -120,6 +123,7 @@ impl Default for SearchParams {
             exclude: Vec::new(),
             only: None,
             refine: None,
+            full_scan_max_symbols: None,
         }
     }
 }
@@ -162,6 +166,8 @@ pub struct SearchStats {
     pub verified_symbols: usize,
     /// Some round found every take a candidate (the filter threshold was not positive).
     pub full_scan: bool,
+    /// A full scan was skipped ([`SearchParams::full_scan_max_symbols`]).
+    pub full_scan_refused: bool,
     /// What refinement did, when it ran.
     pub refine: Option<RefineStats>,
     /// Time taken by the index's candidate search (ms), when refinement ran.
@@ -570,6 +576,19 @@ impl Index {
         Ok(Some(c))
     }
 
+    /// Symbols of level `li` held in memory (`None` before [`Index::preload`]).
+    fn level_symbols(&self, li: usize) -> Option<usize> {
+        self.postings.read().expect("postings").as_ref()?;
+        let cache = self.cache.read().expect("cache");
+        Some(
+            cache
+                .iter()
+                .filter(|((_, l), _)| *l == li)
+                .map(|(_, c)| c.symbols.len())
+                .sum(),
+        )
+    }
+
     /// The name of a take.
     pub fn name(&self, id: TakeId) -> Result<String> {
         if let Some(n) = self.names.read().expect("names").get(&id) {
@@ -642,6 +661,16 @@ impl Index {
             for &e in &schedule {
                 // Past the filter's reach every take is verified anyway: go straight to the cap.
                 let e = if filter::threshold(&symbols, q, e).is_none() {
+                    // A full scan is refused beyond `full_scan_max_symbols` once anything is
+                    // found: the hits so far stand.
+                    if let Some(max) = params.full_scan_max_symbols {
+                        if !(result.hits.is_empty() && ranked.is_empty())
+                            && self.level_symbols(li).is_some_and(|n| n > max)
+                        {
+                            result.stats.full_scan_refused = true;
+                            break;
+                        }
+                    }
                     cap
                 } else {
                     e
@@ -711,9 +740,33 @@ impl Index {
             // The leaf-mean tie-break orders hits DTW re-ranks anyway; it is the costly part
             // of a search for many hits.
             cost: Cost::Unit,
+            full_scan_max_symbols: params.full_scan_max_symbols.or(Some(FULL_SCAN_MAX_SYMBOLS)),
             ..params.clone()
         };
         let mut res = self.index_search(sigs, &cand)?;
+        // A share of the candidates from the next coarser level, whose clusters tolerate more
+        // variation of style (takes already found are excluded there).
+        let coarse = (rp.coarse_share.clamp(0.0, 1.0) * cand.k as f32).round() as usize;
+        if coarse > 0 && params.level + 1 < self.config.levels.len() {
+            res.hits.truncate(cand.k - coarse);
+            let mut exclude = cand.exclude.clone();
+            exclude.extend(res.hits.iter().map(|h| h.take));
+            let more = self.index_search(
+                sigs,
+                &SearchParams {
+                    k: coarse,
+                    level: params.level + 1,
+                    exclude,
+                    ..cand.clone()
+                },
+            )?;
+            res.hits.extend(more.hits);
+            res.stats.rounds.extend(more.stats.rounds);
+            res.stats.regions += more.stats.regions;
+            res.stats.verified_symbols += more.stats.verified_symbols;
+            res.stats.full_scan |= more.stats.full_scan;
+            res.stats.full_scan_refused |= more.stats.full_scan_refused;
+        }
         res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
         let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
@@ -982,6 +1035,11 @@ pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f3
         (ratio.ln() - tol).max(0.0)
     }
 }
+
+/// A refined search's candidate search scans every take of a level only up to this many
+/// symbols (about 850,000 frames of CMU BVH at the finest level); beyond, the hits found before
+/// the full scan stand. At 2.5M frames the full scan was 90% of a refined search's time.
+pub const FULL_SCAN_MAX_SYMBOLS: usize = 100_000;
 
 /// The runs of `sig` overlapping frames `frames`.
 fn runs_covering(sig: &Signature, frames: &Range<u32>) -> Range<usize> {

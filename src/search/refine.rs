@@ -155,17 +155,21 @@ pub struct RefineParams {
     pub budget_ms: Option<f64>,
     /// Compute the warp path of each returned hit.
     pub align: bool,
+    /// Fraction of the candidates taken from the next coarser level (takes not found at the
+    /// finer one).
+    pub coarse_share: f32,
 }
 
 impl Default for RefineParams {
     fn default() -> Self {
         RefineParams {
             candidates: 32,
-            per_take: 2,
+            per_take: 1,
             widen: 2.0,
             lower_bounds: true,
             budget_ms: None,
             align: true,
+            coarse_share: 0.0,
         }
     }
 }
@@ -235,13 +239,27 @@ pub struct Alignment {
     pub speed_ratio: f32,
 }
 
+/// Euclidean distance of two rows, in 8 lanes (so the compiler vectorises the sum; the
+/// order of the additions differs from a plain loop by rounding only).
 #[inline]
-fn dist(a: &[f32], b: &[f32]) -> f32 {
-    let mut s = 0f32;
-    for (x, y) in a.iter().zip(b) {
-        let t = x - y;
-        s += t * t;
+pub(crate) fn dist(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            let t = x[k] - y[k];
+            lanes[k] += t * t;
+        }
     }
+    for (k, (x, y)) in ra.iter().zip(rb).enumerate() {
+        let t = x - y;
+        lanes[k] += t * t;
+    }
+    let s = (lanes[0] + lanes[4])
+        + (lanes[1] + lanes[5])
+        + (lanes[2] + lanes[6])
+        + (lanes[3] + lanes[7]);
     s.sqrt()
 }
 
@@ -260,23 +278,18 @@ fn envelope(t: &[f32], d: usize, r: Range<usize>, lo: &mut [f32], hi: &mut [f32]
 /// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW cost of
 /// any alignment of the whole query to rows inside the box.
 fn box_bound(q: &[f32], d: usize, lo: &[f32], hi: &[f32]) -> f32 {
-    let mut total = 0f32;
-    for row in q.chunks_exact(d) {
-        let mut s = 0f32;
-        for k in 0..d {
-            let v = row[k];
-            let e = if v < lo[k] {
-                lo[k] - v
-            } else if v > hi[k] {
-                v - hi[k]
-            } else {
-                0.0
-            };
-            s += e * e;
-        }
-        total += s.sqrt();
+    q.chunks_exact(d).map(|row| box_dist(row, lo, hi)).sum()
+}
+
+/// Distance of a row to the box `[lo, hi]`.
+#[inline]
+fn box_dist(row: &[f32], lo: &[f32], hi: &[f32]) -> f32 {
+    let mut s = 0f32;
+    for ((&v, &l), &h) in row.iter().zip(lo).zip(hi) {
+        let e = (l - v).max(v - h).max(0.0);
+        s += e * e;
     }
-    total
+    s.sqrt()
 }
 
 /// Outcome of one bounded alignment.
@@ -288,9 +301,13 @@ pub(crate) enum Aligned {
 }
 
 /// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (the baseline's
-/// [`dtw::subsequence_dtw`] is this without a threshold or bounds),
-/// abandoned when no match can cost less than `threshold` (total): every cell of a column is
-/// above it and so is the envelope bound of the rows after that column. `cells` counts DP cells.
+/// [`dtw::subsequence_dtw`] is this without a threshold or bounds), stopped as soon as no
+/// match can cost less than the threshold or than the best match so far. The bound, refreshed
+/// every [`BOUND_EVERY`] columns at a column `j0` and valid for every later column `j`: a path
+/// through cell `(i, j)` costs at least `acc[i]` plus, for each later query row, its distance
+/// to the box spanned by text rows `j0..` (where it must align); a match starting after `j`
+/// at least the sum of those over every query row (a cumulative LB_Keogh with one envelope).
+/// `cells` counts DP cells.
 pub(crate) fn align_bounded(
     q: &[f32],
     t: &[f32],
@@ -304,7 +321,7 @@ pub(crate) fn align_bounded(
     if nq == 0 || n == 0 {
         return Aligned::Abandoned;
     }
-    // Suffix envelopes of the text, for the bound of matches starting later.
+    // Suffix envelopes of the text.
     let (mut slo, mut shi) = (Vec::new(), Vec::new());
     if bounds {
         slo = vec![f32::INFINITY; (n + 1) * d];
@@ -317,17 +334,31 @@ pub(crate) fn align_bounded(
             }
         }
     }
+    // rest[i]: the bound of query rows i.. against the current suffix envelope.
+    let mut rest = vec![0f32; nq + 1];
     let mut prev = vec![f32::INFINITY; nq];
     let mut cur = vec![0f32; nq];
     let mut prev_start = vec![0usize; nq];
     let mut cur_start = vec![0usize; nq];
     let mut best = (f32::INFINITY, 0, 0);
-    let mut next_check = 0usize;
     for j in 0..n {
+        if bounds && j % BOUND_EVERY == 0 {
+            let (lo, hi) = (&slo[j * d..(j + 1) * d], &shi[j * d..(j + 1) * d]);
+            for i in (0..nq).rev() {
+                rest[i] = rest[i + 1] + box_dist(&q[i * d..(i + 1) * d], lo, hi);
+            }
+            // Every match from here on, through this column or starting later.
+            let limit = threshold.min(best.0);
+            let through = (0..nq)
+                .map(|i| prev[i] + rest[i + 1])
+                .fold(f32::INFINITY, f32::min);
+            if j > 0 && through.min(rest[0]) >= limit {
+                break;
+            }
+        }
         let trow = &t[j * d..(j + 1) * d];
         cur[0] = dist(&q[..d], trow);
         cur_start[0] = j;
-        let mut col_min = cur[0];
         for i in 1..nq {
             let diag = prev[i - 1];
             let up = cur[i - 1];
@@ -341,7 +372,6 @@ pub(crate) fn align_bounded(
             };
             cur[i] = dist(&q[i * d..(i + 1) * d], trow) + m;
             cur_start[i] = st;
-            col_min = col_min.min(cur[i]);
         }
         *cells += nq as u64;
         if cur[nq - 1] < best.0 {
@@ -349,25 +379,6 @@ pub(crate) fn align_bounded(
         }
         std::mem::swap(&mut prev, &mut cur);
         std::mem::swap(&mut prev_start, &mut cur_start);
-        let limit = threshold.min(best.0);
-        if bounds && col_min >= limit && j + 1 < n && j >= next_check {
-            // Every path through this column costs at least col_min; one starting later at
-            // least the bound of the rows after it.
-            let later = box_bound(
-                q,
-                d,
-                &slo[(j + 1) * d..(j + 2) * d],
-                &shi[(j + 1) * d..(j + 2) * d],
-            );
-            if later >= limit {
-                return if best.0 < threshold {
-                    Aligned::Match(best.0, best.1, best.2)
-                } else {
-                    Aligned::Abandoned
-                };
-            }
-            next_check = j + 4;
-        }
     }
     if best.0 < threshold || !bounds {
         Aligned::Match(best.0, best.1, best.2)
@@ -375,6 +386,9 @@ pub(crate) fn align_bounded(
         Aligned::Abandoned
     }
 }
+
+/// Columns between refreshes of [`align_bounded`]'s bound.
+const BOUND_EVERY: usize = 8;
 
 /// The k best per-take totals so far (ascending), for the abandoning threshold.
 struct TopK {
