@@ -1,0 +1,445 @@
+"""The mocapdb HTTP/JSON client (standard library only)."""
+
+import json
+import math
+import os
+import socket
+import urllib.error
+import urllib.parse
+import urllib.request
+import uuid
+from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+
+from .errors import ConnectionFailed, error_for
+
+__all__ = ["Client"]
+
+PathOrBytes = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview]
+Rows = Sequence[Sequence[Optional[float]]]
+
+_EXT_FORMAT = {".c3d": "c3d", ".bvh": "bvh", ".json": "json"}
+
+
+def _rows(frames: Any) -> List[List[Optional[float]]]:
+    """Frames as JSON-ready lists: a NumPy array (or anything with ``tolist``) is converted,
+    and NaN becomes ``null`` (the service's mark of a missing coordinate)."""
+    if hasattr(frames, "tolist"):
+        frames = frames.tolist()
+    out = []
+    for row in frames:
+        if hasattr(row, "tolist"):
+            row = row.tolist()
+        out.append(
+            [None if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in row]
+        )
+    return out
+
+
+def _frames_body(labels: Sequence[str], frames: Any, fps: Optional[float]) -> Dict[str, Any]:
+    body: Dict[str, Any] = {"labels": list(labels), "frames": _rows(frames)}
+    if fps is not None:
+        body["fps"] = fps
+    return body
+
+
+def _drop_none(d: Dict[str, Any]) -> Dict[str, Any]:
+    return {k: v for k, v in d.items() if v is not None}
+
+
+class Client:
+    """A client of one mocapdb service.
+
+    ``Client("http://127.0.0.1:8080", token="...")``. The token is sent as
+    ``Authorization: Bearer <token>`` (writes need it once the service has ``auth.tokens``).
+    ``timeout`` is the seconds one request may take on the socket (connect, each read).
+
+    Every method raises a :class:`~mocapdb_client.MocapdbError` subclass for an error answer
+    (:class:`~mocapdb_client.NotFound`, :class:`~mocapdb_client.Conflict`,
+    :class:`~mocapdb_client.InvalidInput`, ...) and
+    :class:`~mocapdb_client.ConnectionFailed` when the service could not be reached.
+    Coordinates are millimetres, Z up, like the service's.
+    """
+
+    def __init__(self, base_url: str, token: Optional[str] = None, timeout: float = 60.0) -> None:
+        """Makes a client of the service at ``base_url`` (e.g. ``http://127.0.0.1:8080``)."""
+        self.base_url = base_url.rstrip("/")
+        self.token = token
+        self.timeout = timeout
+
+    def __repr__(self) -> str:
+        return f"Client({self.base_url!r})"
+
+    # ---------------------------------------------------------------- plumbing
+
+    def request(
+        self,
+        method: str,
+        path: str,
+        query: Optional[Dict[str, Any]] = None,
+        body: Optional[bytes] = None,
+        content_type: Optional[str] = None,
+        json_body: Any = None,
+    ) -> Tuple[int, Dict[str, str], bytes]:
+        """Sends one request and returns ``(status, headers, body bytes)`` of a 2xx answer;
+        raises the typed error for any other. ``query`` values of ``None`` are left out,
+        booleans are sent as ``true``/``false``. The building block of every other method."""
+        url = self.base_url + path
+        if query:
+            q = {
+                k: ("true" if v is True else "false" if v is False else v)
+                for k, v in query.items()
+                if v is not None
+            }
+            if q:
+                url += "?" + urllib.parse.urlencode(q)
+        headers = {"Accept": "application/json"}
+        if json_body is not None:
+            body = json.dumps(json_body, allow_nan=False).encode("utf-8")
+            content_type = "application/json"
+        if content_type:
+            headers["Content-Type"] = content_type
+        if self.token:
+            headers["Authorization"] = f"Bearer {self.token}"
+        req = urllib.request.Request(url, data=body, headers=headers, method=method)
+        try:
+            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
+                data = resp.read()
+                return resp.status, {k.lower(): v for k, v in resp.headers.items()}, data
+        except urllib.error.HTTPError as e:
+            with e:
+                raw = e.read() if e.fp is not None else b""
+                hdrs = {k.lower(): v for k, v in (e.headers or {}).items()}
+            raise error_for(e.code, raw, hdrs) from None
+        except urllib.error.URLError as e:
+            raise ConnectionFailed(url, e.reason if isinstance(e.reason, BaseException) else e) from e
+        except (socket.timeout, TimeoutError, ConnectionError, OSError) as e:
+            raise ConnectionFailed(url, e) from e
+
+    def _json(self, method: str, path: str, **kw: Any) -> Any:
+        _, _, data = self.request(method, path, **kw)
+        return json.loads(data.decode("utf-8")) if data else None
+
+    # ---------------------------------------------------------------- service
+
+    def health(self) -> Dict[str, Any]:
+        """``GET /healthz``: ``{"status": "alive"}`` while the process is up."""
+        return self._json("GET", "/healthz")
+
+    def ready(self) -> Dict[str, Any]:
+        """``GET /readyz``: ``{"status": "ready", "model_leaves", "schema_version"}`` once the
+        model is loaded and the store open."""
+        return self._json("GET", "/readyz")
+
+    # ---------------------------------------------------------------- model
+
+    def model(self) -> Dict[str, Any]:
+        """``GET /v1/model``: the loaded model (``markers``, ``principal_markers``,
+        ``root_markers``, ``leaves``, ``depth``, ``tolerance_mm``, ``dim``, ``trained_on``,
+        ``bones``, ...)."""
+        return self._json("GET", "/v1/model")
+
+    def leaves(self) -> List[Dict[str, Any]]:
+        """``GET /v1/model/leaves``: every leaf (``id``, ``depth``, ``frames``,
+        ``max_error_mm``)."""
+        return self._json("GET", "/v1/model/leaves")["leaves"]
+
+    def leaf(self, leaf_id: int) -> Dict[str, Any]:
+        """``GET /v1/model/leaves/{id}``: one leaf's mean pose, axes and spread (local frame)."""
+        return self._json("GET", f"/v1/model/leaves/{int(leaf_id)}")
+
+    # ---------------------------------------------------------------- takes
+
+    def takes(self, offset: int = 0, limit: int = 50) -> Dict[str, Any]:
+        """``GET /v1/takes``: one page of stored takes, ``{"takes": [...], "total", "offset",
+        "limit"}`` (``limit`` 1-1000). See :meth:`iter_takes` for all of them."""
+        return self._json("GET", "/v1/takes", query={"offset": offset, "limit": limit})
+
+    def iter_takes(self, page_size: int = 200) -> Iterator[Dict[str, Any]]:
+        """Every stored take's summary (``id``, ``name``, ``fps``, ``frames``, ...), fetching
+        pages of ``page_size`` as it goes."""
+        offset = 0
+        while True:
+            page = self.takes(offset=offset, limit=page_size)
+            yield from page["takes"]
+            offset += len(page["takes"])
+            if not page["takes"] or offset >= page["total"]:
+                return
+
+    def take(self, take_id: int) -> Dict[str, Any]:
+        """``GET /v1/takes/{id}``: one take's metadata and its import report."""
+        return self._json("GET", f"/v1/takes/{int(take_id)}")
+
+    def find_take(self, name: str) -> Optional[Dict[str, Any]]:
+        """The summary of the stored take named ``name``, or ``None`` (scans the listing)."""
+        return next((t for t in self.iter_takes() if t["name"] == name), None)
+
+    def upload(
+        self,
+        path_or_bytes: PathOrBytes,
+        name: Optional[str] = None,
+        format: Optional[str] = None,
+        replace: bool = False,
+        unit: Optional[str] = None,
+        profile: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/takes``: stores a C3D or BVH take (a file path, or its bytes).
+
+        ``name`` defaults to the file's stem for a path (the service names an unnamed upload
+        ``take``); ``format`` (``c3d``/``bvh``) defaults to the file's extension, else the
+        service recognises the bytes. A name already stored raises
+        :class:`~mocapdb_client.Conflict` unless ``replace``. ``unit`` (``cmu``, ``mm``,
+        ``cm``, ``m``, ``inch``) and ``profile`` say how a BVH/C3D is read. Returns the
+        ``Ingested`` summary (``id``, ``name``, ``frames``, ``compression_ratio``, ``import``,
+        ...).
+        """
+        if isinstance(path_or_bytes, (bytes, bytearray, memoryview)):
+            data = bytes(path_or_bytes)
+        else:
+            path = os.fspath(path_or_bytes)
+            with open(path, "rb") as f:
+                data = f.read()
+            stem, ext = os.path.splitext(os.path.basename(path))
+            if name is None:
+                name = stem
+            if format is None:
+                format = _EXT_FORMAT.get(ext.lower())
+        query = {"name": name, "format": format, "replace": replace or None, "unit": unit,
+                 "profile": profile}
+        return self._json("POST", "/v1/takes", query=query, body=data,
+                          content_type="application/octet-stream")
+
+    def upload_frames(
+        self,
+        labels: Sequence[str],
+        frames: Rows,
+        fps: Optional[float] = None,
+        name: Optional[str] = None,
+        replace: bool = False,
+    ) -> Dict[str, Any]:
+        """``POST /v1/takes`` with JSON frames: ``labels`` (a subset of the model's markers,
+        the root markers among them), per frame 3 coordinates per label (mm; ``None`` or NaN
+        for a missing one), ``fps`` (service default 120). Returns the ``Ingested`` summary."""
+        return self._json("POST", "/v1/takes", query={"name": name, "replace": replace or None},
+                          json_body=_frames_body(labels, frames, fps))
+
+    def upload_asf_amc(
+        self,
+        asf: PathOrBytes,
+        amc: PathOrBytes,
+        name: Optional[str] = None,
+        replace: bool = False,
+        profile: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/takes`` with an ASF skeleton and its AMC motion (paths or bytes), sent
+        as ``multipart/form-data``. ``name`` defaults to the AMC file's stem for a path."""
+        parts = []
+        for field, src in (("asf", asf), ("amc", amc)):
+            if isinstance(src, (bytes, bytearray, memoryview)):
+                parts.append((field, f"{field}.{field}", bytes(src)))
+            else:
+                p = os.fspath(src)
+                with open(p, "rb") as f:
+                    parts.append((field, os.path.basename(p), f.read()))
+                if field == "amc" and name is None:
+                    name = os.path.splitext(os.path.basename(p))[0]
+        boundary = "mocapdb-" + uuid.uuid4().hex
+        chunks = []
+        for field, filename, data in parts:
+            chunks.append(
+                f'--{boundary}\r\nContent-Disposition: form-data; name="{field}"; '
+                f'filename="{filename}"\r\nContent-Type: application/octet-stream\r\n\r\n'.encode()
+            )
+            chunks.append(data)
+            chunks.append(b"\r\n")
+        chunks.append(f"--{boundary}--\r\n".encode())
+        return self._json("POST", "/v1/takes",
+                          query={"name": name, "replace": replace or None, "profile": profile},
+                          body=b"".join(chunks),
+                          content_type=f"multipart/form-data; boundary={boundary}")
+
+    def upload_folder(
+        self, folder: Union[str, "os.PathLike[str]"], replace: bool = False, **kw: Any
+    ) -> List[Dict[str, Any]]:
+        """Uploads every ``.c3d`` and ``.bvh`` file directly in ``folder`` (sorted by name),
+        each named by its stem; the ``Ingested`` summaries in that order. Stops at the first
+        error (already stored takes stay stored)."""
+        folder = os.fspath(folder)
+        files = sorted(
+            f for f in os.listdir(folder) if os.path.splitext(f)[1].lower() in (".c3d", ".bvh")
+        )
+        return [self.upload(os.path.join(folder, f), replace=replace, **kw) for f in files]
+
+    def delete(self, take_id: int) -> None:
+        """``DELETE /v1/takes/{id}``: deletes a take and everything of it (frames, signatures,
+        index postings)."""
+        self.request("DELETE", f"/v1/takes/{int(take_id)}")
+
+    def frames(
+        self, take_id: int, start: Optional[int] = None, stop: Optional[int] = None
+    ) -> Dict[str, Any]:
+        """``GET /v1/takes/{id}/frames``: decoded poses of frames ``start`` (inclusive) to
+        ``stop`` (exclusive), default all: ``{"id", "name", "labels", "fps", "from", "to",
+        "frames": [[x, y, z, ...], ...]}`` in world mm (``None`` for a missing coordinate)."""
+        return self._json("GET", f"/v1/takes/{int(take_id)}/frames",
+                          query={"from": start, "to": stop})
+
+    def download_c3d(
+        self,
+        take_id: int,
+        path: Optional[Union[str, "os.PathLike[str]"]] = None,
+        start: Optional[int] = None,
+        stop: Optional[int] = None,
+    ) -> bytes:
+        """``GET /v1/takes/{id}/frames?format=c3d``: the decoded take (or frames ``start`` to
+        ``stop``) as a C3D file, written to ``path`` when given; returns the bytes."""
+        _, _, data = self.request("GET", f"/v1/takes/{int(take_id)}/frames",
+                                  query={"format": "c3d", "from": start, "to": stop})
+        if path is not None:
+            with open(os.fspath(path), "wb") as f:
+                f.write(data)
+        return data
+
+    def signature(self, take_id: int, level: Optional[Union[str, int]] = None) -> Dict[str, Any]:
+        """``GET /v1/takes/{id}/signature``: the take's cluster transition runs (``runs``,
+        ``transitions``) at ``level`` (``leaf``, the default, or an indexed tree depth)."""
+        return self._json("GET", f"/v1/takes/{int(take_id)}/signature", query={"level": level})
+
+    # ---------------------------------------------------------------- analysis
+
+    def search(
+        self,
+        take: Optional[int] = None,
+        frames: Any = None,
+        start: Optional[int] = None,
+        stop: Optional[int] = None,
+        k: Optional[int] = None,
+        exclude_self: Optional[bool] = None,
+        refine: Optional[bool] = None,
+        candidates: Optional[int] = None,
+        budget_ms: Optional[float] = None,
+        align: Optional[bool] = None,
+        takes: Optional[Iterable[int]] = None,
+        max_distance: Optional[int] = None,
+        level: Optional[int] = None,
+        labels: Optional[Sequence[str]] = None,
+        fps: Optional[float] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/search``: the ``k`` nearest subsequences to a query motion.
+
+        The query is a stored ``take`` (with frames ``start`` to ``stop``, default all), or
+        ``frames``: either a ``{"labels", "frames", "fps"}`` dict (as :meth:`frames` returns)
+        or rows of coordinates with ``labels`` (and ``fps``). Options left ``None`` take the
+        service's defaults: ``k`` 5 (1-100), ``refine`` true (DTW re-ranking of the index's
+        ``candidates``, 32, within ``budget_ms``, 20), ``align`` true (warp paths),
+        ``exclude_self`` false (with ``take``: never return it), ``takes`` (only these ids),
+        ``max_distance`` (largest edit distance), ``level`` 0 (leaves).
+
+        Returns ``{"hits": [{"take", "name", "from", "to", "distance", "cost", "dtw_cost",
+        "edits", "alignment", ...}], "query_signature", "query_frames", "refine"}``.
+        """
+        if (take is None) == (frames is None):
+            raise ValueError("give exactly one of take or frames")
+        body: Dict[str, Any] = {
+            "take": take,
+            "from": start,
+            "to": stop,
+            "k": k,
+            "exclude_self": exclude_self,
+            "refine": refine,
+            "candidates": candidates,
+            "budget_ms": budget_ms,
+            "align": align,
+            "takes": list(takes) if takes is not None else None,
+            "max_distance": max_distance,
+            "level": level,
+        }
+        if frames is not None:
+            if isinstance(frames, dict):
+                fb = _frames_body(frames["labels"], frames["frames"], frames.get("fps", fps))
+            else:
+                if labels is None:
+                    raise ValueError("frames given as rows need labels")
+                fb = _frames_body(labels, frames, fps)
+            body["frames"] = fb
+        return self._json("POST", "/v1/search", json_body=_drop_none(body))
+
+    def estimate(
+        self,
+        labels: Sequence[str],
+        frames: Rows,
+        fps: Optional[float] = None,
+        calibration: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/estimate``: full poses from frames of some markers (the principal and
+        root markers, or any frames with gaps). ``calibration`` names a stored calibration
+        applied to the markers first (see :meth:`calibrate`).
+
+        Returns ``{"labels": <the model's markers>, "frames": [{"leaf", "method", "pose"}],
+        "undecided_frames"}``; ``pose`` has 3 coordinates per model marker (world mm)."""
+        return self._json("POST", "/v1/estimate", query={"calibration": calibration},
+                          json_body=_frames_body(labels, frames, fps))
+
+    def compress(
+        self,
+        path_or_bytes: PathOrBytes,
+        tolerance_mm: Optional[float] = None,
+        format: Optional[str] = None,
+        name: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/compress``: compresses a C3D/BVH file (path or bytes) at
+        ``tolerance_mm`` (default the model's), decodes it and reports ``ratio``,
+        ``max_error_mm``, ``rms_error_mm`` and per-frame errors. Nothing is stored."""
+        if isinstance(path_or_bytes, (bytes, bytearray, memoryview)):
+            data = bytes(path_or_bytes)
+        else:
+            path = os.fspath(path_or_bytes)
+            with open(path, "rb") as f:
+                data = f.read()
+            if format is None:
+                format = _EXT_FORMAT.get(os.path.splitext(path)[1].lower())
+        return self._json("POST", "/v1/compress",
+                          query={"tolerance_mm": tolerance_mm, "format": format, "name": name},
+                          body=data, content_type="application/octet-stream")
+
+    # ---------------------------------------------------------------- calibrations
+
+    def calibrations(self) -> Dict[str, Any]:
+        """``GET /v1/calibrations``: ``{"calibrations": [<summary>, ...], "limit"}``."""
+        return self._json("GET", "/v1/calibrations")
+
+    def calibration(self, name: str) -> Dict[str, Any]:
+        """``GET /v1/calibrations/{name}``: one stored calibration."""
+        return self._json("GET", "/v1/calibrations/" + urllib.parse.quote(name, safe=""))
+
+    def calibrate(
+        self,
+        name: str,
+        take: Optional[int] = None,
+        start: Optional[int] = None,
+        stop: Optional[int] = None,
+        frames: Any = None,
+        labels: Optional[Sequence[str]] = None,
+        fps: Optional[float] = None,
+        method: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """``POST /v1/calibrations``: fits and stores a calibration named ``name`` from a
+        stored ``take`` (frames ``start`` to ``stop``) or from ``frames`` (a
+        ``{"labels", "frames", "fps"}`` dict, or rows with ``labels``); ``method`` is
+        ``"affine"`` or ``"offset"`` (service default when ``None``). Returns its summary."""
+        if (take is None) == (frames is None):
+            raise ValueError("give exactly one of take or frames")
+        body: Dict[str, Any] = {"name": name, "take": take, "from": start, "to": stop,
+                                "method": method}
+        if frames is not None:
+            if isinstance(frames, dict):
+                body["frames"] = _frames_body(frames["labels"], frames["frames"],
+                                              frames.get("fps", fps))
+            else:
+                if labels is None:
+                    raise ValueError("frames given as rows need labels")
+                body["frames"] = _frames_body(labels, frames, fps)
+        return self._json("POST", "/v1/calibrations", json_body=_drop_none(body))
+
+    def delete_calibration(self, name: str) -> None:
+        """``DELETE /v1/calibrations/{name}``: deletes a stored calibration."""
+        self.request("DELETE", "/v1/calibrations/" + urllib.parse.quote(name, safe=""))

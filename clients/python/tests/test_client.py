@@ -1,0 +1,453 @@
+"""The client against a real `mocapdb serve` (one server for the whole module; see
+mocapdb_server.py). Run: MOCAPDB_BIN=target/release/mocapdb PYTHONPATH=clients/python \
+python3 -m unittest discover -s clients/python/tests -v
+"""
+
+import math
+import os
+import shutil
+import socket
+import tempfile
+import unittest
+
+import mocapdb_client
+from mocapdb_client import (
+    Busy,
+    Client,
+    Conflict,
+    ConnectionFailed,
+    InvalidInput,
+    MocapdbError,
+    NotFound,
+    PayloadTooLarge,
+    ServerError,
+    Unauthorized,
+    UnsupportedMediaType,
+)
+from mocapdb_client.errors import error_for
+from mocapdb_server import SAMPLE, Server, note
+
+TOKEN = "py-client-test-token"
+SAMPLE_NAMES = {"01_01", "02_01", "02_05", "07_01", "07_12", "85_02"}
+WALK = os.path.join(SAMPLE, "c3d", "07_12.c3d")  # 263 frames
+# A small body limit and memory budget, so 413 is reachable with a small request.
+BODY_LIMIT = 4 << 20
+MEMORY_BUDGET = 16 << 20
+
+server = None
+db = None  # with the token
+tmp = None
+
+
+def setUpModule():
+    global server, db, tmp
+    server = Server(token=TOKEN, env={
+        "MOCAPDB__SERVER__BODY_LIMIT_BYTES": str(BODY_LIMIT),
+        "MOCAPDB__SERVER__MAX_REQUEST_MEMORY_BYTES": str(MEMORY_BUDGET),
+    })
+    note(f"mocapdb serve at {server.url}, ready in {server.startup_secs:.1f} s")
+    db = Client(server.url, token=TOKEN, timeout=60)
+    tmp = tempfile.mkdtemp(prefix="mocapdb-pyclient-files-")
+
+
+def tearDownModule():
+    if server is not None:
+        server.stop()
+    if tmp is not None:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def take_id(name):
+    t = db.find_take(name)
+    assert t is not None, f"no take named {name}"
+    return t["id"]
+
+
+def columns(frames, labels, wanted):
+    """The coordinates of `wanted` markers out of rows over `labels`."""
+    idx = [labels.index(m) for m in wanted]
+    return [[row[3 * i + j] for i in idx for j in range(3)] for row in frames]
+
+
+class ServiceAndModel(unittest.TestCase):
+    def test_health_and_ready(self):
+        self.assertEqual(db.health(), {"status": "alive"})
+        r = db.ready()
+        self.assertEqual(r["status"], "ready")
+        self.assertEqual(r["model_leaves"], len(db.leaves()))
+
+    def test_model(self):
+        m = db.model()
+        self.assertEqual(len(m["markers"]), 41)
+        self.assertTrue(set(m["principal_markers"]) <= set(m["markers"]))
+        self.assertTrue(set(m["root_markers"]) <= set(m["markers"]))
+        self.assertEqual(m["trained_on"]["takes"], 6)
+        self.assertGreater(m["leaves"], 1)
+
+    def test_leaves_and_leaf(self):
+        m = db.model()
+        leaves = db.leaves()
+        self.assertEqual(len(leaves), m["leaves"])
+        leaf = db.leaf(leaves[-1]["id"])
+        self.assertEqual(leaf["id"], leaves[-1]["id"])
+        self.assertEqual(len(leaf["mean"]), 3 * len(m["markers"]))
+        self.assertEqual(len(leaf["axes"]), len(leaf["stddev_mm"]))
+        with self.assertRaises(NotFound):
+            db.leaf(10**6)
+
+
+class Takes(unittest.TestCase):
+    def test_pages_and_iterator(self):
+        page = db.takes(offset=0, limit=2)
+        self.assertEqual(len(page["takes"]), 2)
+        self.assertEqual((page["offset"], page["limit"]), (0, 2))
+        total = page["total"]
+        self.assertGreaterEqual(total, 6)
+        second = db.takes(offset=2, limit=2)["takes"]
+        self.assertFalse({t["id"] for t in page["takes"]} & {t["id"] for t in second})
+        # page_size 2 needs several pages; the iterator must cross them without loss or repeat.
+        every = list(db.iter_takes(page_size=2))
+        ids = [t["id"] for t in every]
+        self.assertEqual(len(ids), len(set(ids)))
+        self.assertEqual(len(ids), db.takes(limit=1)["total"])
+        self.assertTrue(SAMPLE_NAMES <= {t["name"] for t in every})
+        with self.assertRaises(InvalidInput) as cm:
+            db.takes(limit=0)
+        self.assertEqual(cm.exception.status, 400)
+
+    def test_take_and_frames(self):
+        tid = take_id("07_12")
+        t = db.take(tid)
+        self.assertEqual((t["id"], t["name"], t["frames"]), (tid, "07_12", 263))
+        self.assertEqual(t["import"]["format"], "c3d")
+        part = db.frames(tid, start=10, stop=20)
+        self.assertEqual((part["from"], part["to"]), (10, 20))
+        self.assertEqual(len(part["frames"]), 10)
+        self.assertTrue(all(len(r) == 3 * len(part["labels"]) for r in part["frames"]))
+        whole = db.frames(tid)
+        self.assertEqual(len(whole["frames"]), 263)
+        self.assertEqual(whole["frames"][10:20], part["frames"])
+        with self.assertRaises(InvalidInput) as cm:
+            db.frames(tid, start=0, stop=10_000)
+        self.assertEqual(cm.exception.status, 422)
+        with self.assertRaises(NotFound) as cm:
+            db.take(987654)
+        self.assertEqual((cm.exception.status, cm.exception.code), (404, "not_found"))
+        with self.assertRaises(NotFound):
+            db.frames(987654)
+
+    def test_upload_path_conflict_replace_delete(self):
+        path = os.path.join(tmp, "pyclient_walk.c3d")
+        shutil.copyfile(WALK, path)
+        done = db.upload(path)
+        self.assertEqual(done["name"], "pyclient_walk")  # the file's stem
+        self.assertEqual(done["frames"], 263)
+        self.assertEqual(done["import"]["format"], "c3d")
+        self.assertEqual(db.find_take("pyclient_walk")["id"], done["id"])
+        with self.assertRaises(Conflict) as cm:
+            db.upload(path)
+        self.assertEqual(cm.exception.status, 409)
+        self.assertIn("pyclient_walk", cm.exception.message)
+        again = db.upload(path, replace=True)
+        self.assertEqual(again["name"], "pyclient_walk")
+        self.assertEqual(db.take(again["id"])["frames"], 263)
+        db.delete(again["id"])
+        with self.assertRaises(NotFound):
+            db.take(again["id"])
+        with self.assertRaises(NotFound):
+            db.delete(again["id"])
+        self.assertIsNone(db.find_take("pyclient_walk"))
+
+    def test_upload_bytes_with_format(self):
+        with open(WALK, "rb") as f:
+            data = f.read()
+        done = db.upload(data, name="pyclient_bytes", format="c3d")
+        self.assertEqual((done["name"], done["frames"]), ("pyclient_bytes", 263))
+        db.delete(done["id"])
+
+    def test_upload_folder(self):
+        folder = os.path.join(tmp, "folder")
+        os.makedirs(folder, exist_ok=True)
+        for n in ("pyf_a", "pyf_b"):
+            shutil.copyfile(WALK, os.path.join(folder, n + ".c3d"))
+        with open(os.path.join(folder, "notes.txt"), "w") as f:
+            f.write("not a take")
+        done = db.upload_folder(folder)
+        self.assertEqual([d["name"] for d in done], ["pyf_a", "pyf_b"])
+        for d in done:
+            db.delete(d["id"])
+
+    def test_download_c3d_round_trip(self):
+        tid = take_id("07_12")
+        path = os.path.join(tmp, "part.c3d")
+        data = db.download_c3d(tid, path, start=0, stop=30)
+        with open(path, "rb") as f:
+            self.assertEqual(f.read(), data)
+        self.assertEqual(data[1], 0x50)  # the C3D header's key byte
+        back = db.upload(path, name="pyclient_roundtrip")
+        self.assertEqual(back["frames"], 30)
+        original = db.frames(tid, 0, 30)["frames"]
+        decoded = db.frames(back["id"])["frames"]
+        pairs = [(a, b) for ra, rb in zip(original, decoded) for a, b in zip(ra, rb)]
+        self.assertEqual([a is None for a, _ in pairs], [b is None for _, b in pairs])
+        worst = max(abs(a - b) for a, b in pairs if a is not None)
+        # Stored within the model's tolerance twice over.
+        self.assertLess(worst, 4 * db.model()["tolerance_mm"])
+        db.delete(back["id"])
+        self.assertGreater(len(db.download_c3d(tid)), len(data))
+
+    def test_upload_frames_json(self):
+        tid = take_id("07_12")
+        src = db.frames(tid, 0, 60)
+        rows = [list(r) for r in src["frames"]]
+        rows[5][0] = float("nan")  # a gap: sent as null
+        done = db.upload_frames(src["labels"], rows, fps=src["fps"], name="pyclient_json")
+        self.assertEqual((done["name"], done["frames"]), ("pyclient_json", 60))
+        self.assertEqual(done["import"]["format"], "json")
+        with self.assertRaises(Conflict):
+            db.upload_frames(src["labels"], rows, fps=src["fps"], name="pyclient_json")
+        db.delete(done["id"])
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload_frames(["NOT_A_MARKER"], [[1.0, 2.0, 3.0]], name="pyclient_bad")
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "unknown_markers"))
+
+    def test_signature(self):
+        tid = take_id("07_12")
+        s = db.signature(tid)
+        self.assertEqual((s["id"], s["frames"], s["level"]), (tid, 263, "leaf"))
+        self.assertEqual(s["runs"][0]["from"], 0)
+        self.assertEqual(s["runs"][-1]["to"], 263)
+        self.assertEqual(s["transitions"], [r["from"] for r in s["runs"][1:]])
+
+
+class Search(unittest.TestCase):
+    def test_by_take_range(self):
+        q = take_id("01_01")
+        r = db.search(take=q, start=0, stop=240, k=3)
+        self.assertEqual(r["query_frames"], 240)
+        self.assertTrue(1 <= len(r["hits"]) <= 3)
+        top = r["hits"][0]
+        self.assertEqual(top["take"], q)  # the query's own frames are its best match
+        self.assertIn("dtw_cost", top)  # refined by default
+        self.assertIn("alignment", top)
+        self.assertIn("refine", r)
+
+    def test_exclude_self_takes_and_unrefined(self):
+        q = take_id("01_01")
+        r = db.search(take=q, start=0, stop=240, k=5, exclude_self=True)
+        self.assertTrue(r["hits"])
+        self.assertNotIn(q, {h["take"] for h in r["hits"]})
+        only = [take_id("02_05"), take_id("85_02")]
+        r = db.search(take=q, start=0, stop=240, k=5, takes=only)
+        self.assertTrue(r["hits"])
+        self.assertTrue({h["take"] for h in r["hits"]} <= set(only))
+        r = db.search(take=q, start=0, stop=240, k=2, refine=False)
+        self.assertTrue(all("dtw_cost" not in h for h in r["hits"]))
+        self.assertNotIn("refine", r)
+        r = db.search(take=q, start=0, stop=240, k=2, candidates=4, budget_ms=500, align=False)
+        self.assertTrue(all("alignment" not in h for h in r["hits"]))
+
+    def test_by_frames(self):
+        q = take_id("01_01")
+        f = db.frames(q, 0, 240)
+        for r in (db.search(frames=f, k=3),
+                  db.search(frames=f["frames"], labels=f["labels"], fps=f["fps"], k=3)):
+            self.assertEqual(r["query_frames"], 240)
+            self.assertEqual(r["hits"][0]["take"], q)
+        m = db.model()
+        few = m["principal_markers"] + m["root_markers"]
+        r = db.search(frames=columns(f["frames"], f["labels"], few), labels=few, k=3)
+        self.assertEqual(r["hits"][0]["take"], q)
+
+    def test_errors(self):
+        q = take_id("01_01")
+        with self.assertRaises(ValueError):
+            db.search()
+        with self.assertRaises(InvalidInput) as cm:
+            db.search(take=q, k=0)
+        self.assertEqual(cm.exception.status, 400)
+        with self.assertRaises(InvalidInput) as cm:
+            db.search(take=q, refine=False, candidates=3)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_parameter"))
+        with self.assertRaises(InvalidInput) as cm:
+            db.search(take=q, start=100, stop=50)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_range"))
+        with self.assertRaises(NotFound):
+            db.search(take=987654)
+
+
+class Estimate(unittest.TestCase):
+    def test_from_principal_markers(self):
+        m = db.model()
+        few = m["principal_markers"] + m["root_markers"]
+        f = db.frames(take_id("02_05"), 100, 160)
+        r = db.estimate(few, columns(f["frames"], f["labels"], few), fps=f["fps"])
+        self.assertEqual(r["labels"], m["markers"])
+        self.assertEqual(len(r["frames"]), 60)
+        self.assertEqual(r["undecided_frames"], [])
+        sq, n = 0.0, 0
+        for est, actual in zip(r["frames"], f["frames"]):
+            self.assertEqual(est["method"], "principal_map")
+            pose = est["pose"]
+            self.assertEqual(len(pose), 3 * len(m["markers"]))
+            # Given markers come back as measured.
+            for lab in few:
+                i, j = r["labels"].index(lab), f["labels"].index(lab)
+                self.assertAlmostEqual(pose[3 * i], actual[3 * j], places=2)
+            for lab in m["markers"]:
+                i, j = r["labels"].index(lab), f["labels"].index(lab)
+                sq += sum((pose[3 * i + c] - actual[3 * j + c]) ** 2 for c in range(3))
+                n += 1
+        rms = math.sqrt(sq / n)
+        note(f"estimate from {len(few)} markers: RMS {rms:.1f} mm per marker")
+        self.assertLess(rms, 80.0)  # a pose, not noise (the body is ~1700 mm)
+
+    def test_gaps_and_errors(self):
+        f = db.frames(take_id("07_12"), 0, 5)
+        rows = [list(x) for x in f["frames"]]
+        lab = db.model()["principal_markers"][0]
+        j = f["labels"].index(lab)
+        rows[2][3 * j: 3 * j + 3] = [None, float("nan"), None]
+        r = db.estimate(f["labels"], rows)
+        self.assertEqual(r["frames"][2]["method"], "subspace_fit")
+        self.assertEqual(r["frames"][0]["method"], "principal_map")
+        self.assertTrue(all(v is not None for v in r["frames"][2]["pose"]))
+        with self.assertRaises(InvalidInput) as cm:
+            db.estimate(["NOT_A_MARKER"], [[0.0, 0.0, 0.0]])
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "unknown_markers"))
+        with self.assertRaises(InvalidInput) as cm:
+            db.estimate(f["labels"], f["frames"], fps=0.5)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_fps"))
+
+    def test_over_memory_budget_is_payload_too_large(self):
+        few = db.model()["principal_markers"] + db.model()["root_markers"]
+        rows = [[0] * (3 * len(few))] * 20_000  # ~1.4 MB of JSON, far over 16 MiB of work
+        with self.assertRaises(PayloadTooLarge) as cm:
+            db.estimate(few, rows)
+        self.assertEqual((cm.exception.status, cm.exception.code), (413, "over_memory_budget"))
+
+    def test_compress(self):
+        r = db.compress(WALK, tolerance_mm=5)
+        self.assertEqual(r["frames"], 263)
+        self.assertGreater(r["ratio"], 1.0)
+        self.assertLessEqual(r["max_error_mm"], 5.0 + 1e-6)
+        self.assertEqual(len(r["frame_error_mm"]), 263)
+        with self.assertRaises(InvalidInput):
+            db.compress(WALK, tolerance_mm=0.001)
+
+
+class Errors(unittest.TestCase):
+    def test_writes_need_the_token(self):
+        anon = Client(server.url)
+        self.assertGreaterEqual(anon.takes()["total"], 6)  # reads need none
+        with self.assertRaises(Unauthorized) as cm:
+            anon.upload(WALK, name="pyclient_anon")
+        self.assertEqual((cm.exception.status, cm.exception.code), (401, "unauthorized"))
+        wrong = Client(server.url, token="not-the-token")
+        with self.assertRaises(Unauthorized):
+            wrong.delete(take_id("07_12"))
+        self.assertEqual(db.take(take_id("07_12"))["frames"], 263)  # not deleted
+        self.assertIsNone(db.find_take("pyclient_anon"))
+
+    def test_unsupported_and_malformed_bodies(self):
+        with self.assertRaises(UnsupportedMediaType) as cm:
+            db.upload(b"these bytes are no motion file", name="pyclient_junk")
+        self.assertEqual(cm.exception.status, 415)
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload(b"these bytes are no motion file", name="pyclient_junk", format="c3d")
+        self.assertEqual(cm.exception.status, 422)
+        # A BVH skeleton and an ASF/AMC pair lack this marker model's markers: the service
+        # read them (multipart included) and names what is missing.
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload(os.path.join(SAMPLE, "bvh", "07_01.bvh"), name="pyclient_bvh")
+        self.assertEqual(cm.exception.code, "missing_markers")
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload_asf_amc(os.path.join(SAMPLE, "asfamc", "02.asf"),
+                              os.path.join(SAMPLE, "asfamc", "02_01.amc"), name="pyclient_amc")
+        self.assertEqual(cm.exception.code, "missing_markers")
+        self.assertIn("pyclient_amc", cm.exception.message)
+
+    def test_unknown_route_is_not_found(self):
+        with self.assertRaises(NotFound):
+            db.request("GET", "/v1/no-such-thing")
+
+    def test_connection_failed(self):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+        s.close()  # nothing listens there now
+        with self.assertRaises(ConnectionFailed) as cm:
+            Client(f"http://127.0.0.1:{port}", timeout=5).model()
+        e = cm.exception
+        self.assertIsNone(e.status)
+        self.assertIsInstance(e, ConnectionError)
+        self.assertIsInstance(e, MocapdbError)
+        self.assertIn(str(port), str(e))
+
+    def test_error_for_maps_statuses(self):
+        body = b'{"error": {"code": "timeout", "message": "busy"}}'
+        e = error_for(503, body, {"retry-after": "2"})
+        self.assertIsInstance(e, Busy)
+        self.assertEqual((e.code, e.message, e.retry_after), ("timeout", "busy", 2.0))
+        e = error_for(502, b"<html>bad gateway</html>")
+        self.assertIsInstance(e, ServerError)
+        self.assertEqual(e.code, "http_502")
+        self.assertIn("bad gateway", e.message)
+        self.assertIs(type(error_for(418, b"")), MocapdbError)
+        self.assertIsInstance(error_for(400, body), InvalidInput)
+        self.assertIsInstance(error_for(422, body), InvalidInput)
+
+    def test_exports(self):
+        for name in mocapdb_client.__all__:
+            self.assertTrue(getattr(mocapdb_client, name).__doc__, name)
+        public = [n for n in dir(Client) if not n.startswith("_")]
+        for n in public:
+            self.assertTrue(getattr(Client, n).__doc__, f"Client.{n} has no docstring")
+
+
+class Calibrations(unittest.TestCase):
+    """The calibration endpoints; skipped while the service does not have them."""
+
+    def setUp(self):
+        try:
+            db.calibrations()
+        except NotFound as e:
+            if "no such route" in e.message:
+                self.skipTest("this mocapdb has no /v1/calibrations yet")
+            raise
+
+    def test_calibrate_list_estimate_delete(self):
+        q = take_id("02_05")
+        cal = db.calibrate("pyclient-cal", take=q, start=0, stop=120)
+        self.assertEqual(cal["name"], "pyclient-cal")
+        listed = db.calibrations()
+        self.assertIn("limit", listed)
+        self.assertIn("pyclient-cal", [c["name"] for c in listed["calibrations"]])
+        self.assertEqual(db.calibration("pyclient-cal")["name"], "pyclient-cal")
+        m = db.model()
+        few = m["principal_markers"] + m["root_markers"]
+        f = db.frames(q, 0, 10)
+        r = db.estimate(few, columns(f["frames"], f["labels"], few), calibration="pyclient-cal")
+        self.assertEqual(len(r["frames"]), 10)
+        with self.assertRaises(NotFound):
+            db.estimate(few, columns(f["frames"], f["labels"], few), calibration="pyclient-none")
+        db.delete_calibration("pyclient-cal")
+        with self.assertRaises(NotFound):
+            db.calibration("pyclient-cal")
+        with self.assertRaises(NotFound):
+            db.delete_calibration("pyclient-cal")
+
+    def test_calibrate_from_frames(self):
+        f = db.frames(take_id("07_12"), 0, 120)
+        cal = db.calibrate("pyclient-offset", frames=f, method="offset")
+        self.assertEqual(cal["name"], "pyclient-offset")
+        with self.assertRaises(InvalidInput):
+            db.calibrate("pyclient-badmethod", frames=f, method="no-such-method")
+        anon = Client(server.url)
+        with self.assertRaises(Unauthorized):
+            anon.delete_calibration("pyclient-offset")
+        db.delete_calibration("pyclient-offset")
+
+
+if __name__ == "__main__":
+    unittest.main()
