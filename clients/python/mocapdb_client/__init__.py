@@ -6,36 +6,10 @@
     hits = db.search(take=ids[0], start=0, stop=240, k=5, exclude_self=True)["hits"]
 """
 
-from .client import Client
-from .errors import (
-    Busy,
-    Conflict,
-    ConnectionFailed,
-    Forbidden,
-    InvalidInput,
-    MisdirectedRequest,
-    MocapdbError,
-    NotFound,
-    PayloadTooLarge,
-    ServerError,
-    Unauthorized,
-    UnsupportedMediaType,
-)
+from . import errors
+from .client import Client, select_markers
+from .errors import *  # noqa: F401,F403 (the typed errors, errors.__all__)
 
 __version__ = "0.1.0"
 
-__all__ = [
-    "Client",
-    "MocapdbError",
-    "InvalidInput",
-    "Unauthorized",
-    "Forbidden",
-    "NotFound",
-    "Conflict",
-    "PayloadTooLarge",
-    "UnsupportedMediaType",
-    "MisdirectedRequest",
-    "Busy",
-    "ServerError",
-    "ConnectionFailed",
-]
+__all__ = ["Client", "select_markers"] + [n for n in errors.__all__ if n != "error_for"]

@@ -12,7 +12,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tupl
 
 from .errors import ConnectionFailed, error_for
 
-__all__ = ["Client"]
+__all__ = ["Client", "select_markers"]
 
 PathOrBytes = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview]
 Rows = Sequence[Sequence[Optional[float]]]
@@ -40,6 +40,38 @@ def _frames_body(labels: Sequence[str], frames: Any, fps: Optional[float]) -> Di
     if fps is not None:
         body["fps"] = fps
     return body
+
+
+def select_markers(frames: Dict[str, Any], labels: Sequence[str]) -> List[List[Optional[float]]]:
+    """The rows of some markers out of a frames dict (``{"labels", "frames"}``, as
+    :meth:`Client.frames` returns): per frame the 3 coordinates of each of ``labels``, in that
+    order. E.g. the principal and root markers for :meth:`Client.estimate`."""
+    try:
+        idx = [frames["labels"].index(m) for m in labels]
+    except ValueError as e:
+        raise ValueError(f"{e}; the frames have {frames['labels']}") from None
+    return [[row[3 * i + c] for i in idx for c in range(3)] for row in frames["frames"]]
+
+
+def _query_frames(frames: Any, labels: Optional[Sequence[str]], fps: Optional[float]) -> Dict[str, Any]:
+    """A query's frames: a ``{"labels", "frames", "fps"}`` dict, or rows with ``labels``."""
+    if isinstance(frames, dict):
+        return _frames_body(frames["labels"], frames["frames"], frames.get("fps", fps))
+    if labels is None:
+        raise ValueError("frames given as rows need labels")
+    return _frames_body(labels, frames, fps)
+
+
+def _read(src: PathOrBytes) -> Tuple[bytes, Optional[str], Optional[str]]:
+    """A body from a path or bytes: ``(bytes, the file's stem, the format its extension
+    names)``, both ``None`` for bytes."""
+    if isinstance(src, (bytes, bytearray, memoryview)):
+        return bytes(src), None, None
+    path = os.fspath(src)
+    with open(path, "rb") as f:
+        data = f.read()
+    stem, ext = os.path.splitext(os.path.basename(path))
+    return data, stem, _EXT_FORMAT.get(ext.lower())
 
 
 def _drop_none(d: Dict[str, Any]) -> Dict[str, Any]:
@@ -192,17 +224,9 @@ class Client:
         ``Ingested`` summary (``id``, ``name``, ``frames``, ``compression_ratio``, ``import``,
         ...).
         """
-        if isinstance(path_or_bytes, (bytes, bytearray, memoryview)):
-            data = bytes(path_or_bytes)
-        else:
-            path = os.fspath(path_or_bytes)
-            with open(path, "rb") as f:
-                data = f.read()
-            stem, ext = os.path.splitext(os.path.basename(path))
-            if name is None:
-                name = stem
-            if format is None:
-                format = _EXT_FORMAT.get(ext.lower())
+        data, stem, ext_format = _read(path_or_bytes)
+        name = stem if name is None else name
+        format = ext_format if format is None else format
         query = {"name": name, "format": format, "replace": replace or None, "unit": unit,
                  "profile": profile}
         return self._json("POST", "/v1/takes", query=query, body=data,
@@ -234,14 +258,10 @@ class Client:
         as ``multipart/form-data``. ``name`` defaults to the AMC file's stem for a path."""
         parts = []
         for field, src in (("asf", asf), ("amc", amc)):
-            if isinstance(src, (bytes, bytearray, memoryview)):
-                parts.append((field, f"{field}.{field}", bytes(src)))
-            else:
-                p = os.fspath(src)
-                with open(p, "rb") as f:
-                    parts.append((field, os.path.basename(p), f.read()))
-                if field == "amc" and name is None:
-                    name = os.path.splitext(os.path.basename(p))[0]
+            data, stem, _ = _read(src)
+            parts.append((field, f"{stem or field}.{field}", data))
+            if field == "amc" and name is None:
+                name = stem
         boundary = "mocapdb-" + uuid.uuid4().hex
         chunks = []
         for field, filename, data in parts:
@@ -354,13 +374,7 @@ class Client:
             "level": level,
         }
         if frames is not None:
-            if isinstance(frames, dict):
-                fb = _frames_body(frames["labels"], frames["frames"], frames.get("fps", fps))
-            else:
-                if labels is None:
-                    raise ValueError("frames given as rows need labels")
-                fb = _frames_body(labels, frames, fps)
-            body["frames"] = fb
+            body["frames"] = _query_frames(frames, labels, fps)
         return self._json("POST", "/v1/search", json_body=_drop_none(body))
 
     def estimate(
@@ -389,14 +403,8 @@ class Client:
         """``POST /v1/compress``: compresses a C3D/BVH file (path or bytes) at
         ``tolerance_mm`` (default the model's), decodes it and reports ``ratio``,
         ``max_error_mm``, ``rms_error_mm`` and per-frame errors. Nothing is stored."""
-        if isinstance(path_or_bytes, (bytes, bytearray, memoryview)):
-            data = bytes(path_or_bytes)
-        else:
-            path = os.fspath(path_or_bytes)
-            with open(path, "rb") as f:
-                data = f.read()
-            if format is None:
-                format = _EXT_FORMAT.get(os.path.splitext(path)[1].lower())
+        data, _, ext_format = _read(path_or_bytes)
+        format = ext_format if format is None else format
         return self._json("POST", "/v1/compress",
                           query={"tolerance_mm": tolerance_mm, "format": format, "name": name},
                           body=data, content_type="application/octet-stream")
@@ -431,13 +439,7 @@ class Client:
         body: Dict[str, Any] = {"name": name, "take": take, "from": start, "to": stop,
                                 "method": method}
         if frames is not None:
-            if isinstance(frames, dict):
-                body["frames"] = _frames_body(frames["labels"], frames["frames"],
-                                              frames.get("fps", fps))
-            else:
-                if labels is None:
-                    raise ValueError("frames given as rows need labels")
-                body["frames"] = _frames_body(labels, frames, fps)
+            body["frames"] = _query_frames(frames, labels, fps)
         return self._json("POST", "/v1/calibrations", json_body=_drop_none(body))
 
     def delete_calibration(self, name: str) -> None:

@@ -23,6 +23,7 @@ from mocapdb_client import (
     ServerError,
     Unauthorized,
     UnsupportedMediaType,
+    select_markers,
 )
 from mocapdb_client.errors import error_for
 from mocapdb_server import SAMPLE, Server, note
@@ -61,12 +62,6 @@ def take_id(name):
     t = db.find_take(name)
     assert t is not None, f"no take named {name}"
     return t["id"]
-
-
-def columns(frames, labels, wanted):
-    """The coordinates of `wanted` markers out of rows over `labels`."""
-    idx = [labels.index(m) for m in wanted]
-    return [[row[3 * i + j] for i in idx for j in range(3)] for row in frames]
 
 
 class ServiceAndModel(unittest.TestCase):
@@ -256,7 +251,7 @@ class Search(unittest.TestCase):
             self.assertEqual(r["hits"][0]["take"], q)
         m = db.model()
         few = m["principal_markers"] + m["root_markers"]
-        r = db.search(frames=columns(f["frames"], f["labels"], few), labels=few, k=3)
+        r = db.search(frames=select_markers(f, few), labels=few, k=3)
         self.assertEqual(r["hits"][0]["take"], q)
 
     def test_errors(self):
@@ -281,7 +276,11 @@ class Estimate(unittest.TestCase):
         m = db.model()
         few = m["principal_markers"] + m["root_markers"]
         f = db.frames(take_id("02_05"), 100, 160)
-        r = db.estimate(few, columns(f["frames"], f["labels"], few), fps=f["fps"])
+        self.assertEqual(select_markers(f, [f["labels"][1], f["labels"][0]])[7],
+                         f["frames"][7][3:6] + f["frames"][7][0:3])
+        with self.assertRaises(ValueError):
+            select_markers(f, ["NOT_A_MARKER"])
+        r = db.estimate(few, select_markers(f, few), fps=f["fps"])
         self.assertEqual(r["labels"], m["markers"])
         self.assertEqual(len(r["frames"]), 60)
         self.assertEqual(r["undecided_frames"], [])
@@ -427,10 +426,10 @@ class Calibrations(unittest.TestCase):
         m = db.model()
         few = m["principal_markers"] + m["root_markers"]
         f = db.frames(q, 0, 10)
-        r = db.estimate(few, columns(f["frames"], f["labels"], few), calibration="pyclient-cal")
+        r = db.estimate(few, select_markers(f, few), calibration="pyclient-cal")
         self.assertEqual(len(r["frames"]), 10)
         with self.assertRaises(NotFound):
-            db.estimate(few, columns(f["frames"], f["labels"], few), calibration="pyclient-none")
+            db.estimate(few, select_markers(f, few), calibration="pyclient-none")
         db.delete_calibration("pyclient-cal")
         with self.assertRaises(NotFound):
             db.calibration("pyclient-cal")
