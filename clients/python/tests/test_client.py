@@ -404,6 +404,40 @@ class Errors(unittest.TestCase):
             self.assertTrue(getattr(Client, n).__doc__, f"Client.{n} has no docstring")
 
 
+class Packaging(unittest.TestCase):
+    """`pip install ./clients/python` works without a package index (the in-tree stdlib
+    backend, _build/mocapdb_build.py), and installs the package that the tests import."""
+
+    def test_pip_installs_offline(self):
+        import subprocess
+        import sys
+
+        if subprocess.run([sys.executable, "-m", "pip", "--version"],
+                          capture_output=True).returncode != 0:
+            self.skipTest(f"no pip for {sys.executable}")
+        here = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+        target = os.path.join(tmp, "site")
+        env = dict(os.environ, PIP_NO_INDEX="1", PIP_DISABLE_PIP_VERSION_CHECK="1")
+        env.pop("PYTHONPATH", None)
+        out = subprocess.run(
+            [sys.executable, "-m", "pip", "install", "--no-index", "--no-deps", "--target",
+             target, here], capture_output=True, text=True, env=env, timeout=120)
+        self.assertEqual(out.returncode, 0, out.stdout + out.stderr)
+        check = subprocess.run(
+            [sys.executable, "-c", "import mocapdb_client as m; print(m.__file__, m.__version__)"],
+            capture_output=True, text=True, env=dict(env, PYTHONPATH=target), cwd=tmp,
+            timeout=60)
+        self.assertEqual(check.returncode, 0, check.stderr)
+        path, version = check.stdout.split()
+        self.assertTrue(path.startswith(target), path)
+        self.assertEqual(version, mocapdb_client.__version__)
+        self.assertTrue(os.path.isfile(os.path.join(os.path.dirname(path), "client.py")))
+        self.assertTrue(any(d.startswith("mocapdb_client-") and d.endswith(".dist-info")
+                            for d in os.listdir(target)))
+        # The source tree is left as it was (no build/ or egg-info beside the package).
+        self.assertFalse(os.path.exists(os.path.join(here, "build")))
+
+
 class Calibrations(unittest.TestCase):
     """The calibration endpoints; skipped while the service does not have them."""
 
