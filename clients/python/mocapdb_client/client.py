@@ -1,12 +1,10 @@
-"""The mocapdb HTTP/JSON client (standard library only)."""
+"""The mocapdb HTTP/JSON client (standard library only: http.client, json)."""
 
+import http.client
 import json
 import math
 import os
-import socket
-import urllib.error
 import urllib.parse
-import urllib.request
 import uuid
 from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
 
@@ -132,20 +130,45 @@ class Client:
             headers["Content-Type"] = content_type
         if self.token:
             headers["Authorization"] = f"Bearer {self.token}"
-        req = urllib.request.Request(url, data=body, headers=headers, method=method)
+        return self._send(method, url, headers, body)
+
+    def _send(
+        self, method: str, url: str, headers: Dict[str, str], body: Optional[bytes]
+    ) -> Tuple[int, Dict[str, str], bytes]:
+        # http.client rather than urllib.request: when the service refuses a body before
+        # reading all of it (413 over its body limit) and closes, sending fails with a broken
+        # pipe, but its answer is already on the socket; urllib would lose it.
+        parts = urllib.parse.urlsplit(url)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"not an http(s) URL: {url!r}")
+        cls = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
+        target = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
+        conn = cls(parts.hostname, parts.port, timeout=self.timeout)
+        send_error: Optional[BaseException] = None
         try:
-            with urllib.request.urlopen(req, timeout=self.timeout) as resp:
-                data = resp.read()
-                return resp.status, {k.lower(): v for k, v in resp.headers.items()}, data
-        except urllib.error.HTTPError as e:
-            with e:
-                raw = e.read() if e.fp is not None else b""
-                hdrs = {k.lower(): v for k, v in (e.headers or {}).items()}
-            raise error_for(e.code, raw, hdrs) from None
-        except urllib.error.URLError as e:
-            raise ConnectionFailed(url, e.reason if isinstance(e.reason, BaseException) else e) from e
-        except (socket.timeout, TimeoutError, ConnectionError, OSError) as e:
-            raise ConnectionFailed(url, e) from e
+            conn.putrequest(method, target, skip_accept_encoding=True)
+            for k, v in headers.items():
+                conn.putheader(k, v)
+            if body is not None or method in ("POST", "PUT", "PATCH"):
+                conn.putheader("Content-Length", str(len(body or b"")))
+            conn.endheaders()
+            if body:
+                view = memoryview(body)
+                try:
+                    for i in range(0, len(view), 1 << 20):
+                        conn.send(view[i:i + (1 << 20)])
+                except (BrokenPipeError, ConnectionResetError) as e:
+                    send_error = e  # the answer may still be there to read
+            resp = conn.getresponse()
+            data = resp.read()
+            hdrs = {k.lower(): v for k, v in resp.getheaders()}
+        except (OSError, http.client.HTTPException) as e:
+            raise ConnectionFailed(url, send_error or e) from e
+        finally:
+            conn.close()
+        if 200 <= resp.status < 300:
+            return resp.status, hdrs, data
+        raise error_for(resp.status, data, hdrs)
 
     def _json(self, method: str, path: str, **kw: Any) -> Any:
         _, _, data = self.request(method, path, **kw)

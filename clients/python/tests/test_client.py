@@ -366,6 +366,15 @@ class Errors(unittest.TestCase):
         self.assertEqual(cm.exception.code, "missing_markers")
         self.assertIn("pyclient_amc", cm.exception.message)
 
+    def test_body_over_the_limit_is_payload_too_large(self):
+        # The service answers 413 and closes before the body is all sent: the client still
+        # reads that answer instead of reporting a broken pipe.
+        big = b"\0" * (BODY_LIMIT + (60 << 20))
+        with self.assertRaises(PayloadTooLarge) as cm:
+            db.upload(big, name="pyclient_big", format="c3d")
+        self.assertEqual((cm.exception.status, cm.exception.code), (413, "body_too_large"))
+        self.assertIsNone(db.find_take("pyclient_big"))
+
     def test_unknown_route_is_not_found(self):
         with self.assertRaises(NotFound):
             db.request("GET", "/v1/no-such-thing")
