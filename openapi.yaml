@@ -651,7 +651,7 @@ components:
           properties:
             path:
               type: array
-              description: "[query frame, hit frame] pairs along the warp path (at most 256, evenly subsampled)."
+              description: "[query frame, hit frame] pairs along the warp path (at most 64, evenly subsampled)."
               items: {type: array, items: {type: integer}, minItems: 2, maxItems: 2}
             segments:
               type: array

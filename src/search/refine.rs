@@ -36,7 +36,7 @@ pub const MAX_QUERY_ROWS: usize = 2048;
 /// Largest DP (query rows × hit rows) a warp path is computed for.
 const MAX_ALIGN_CELLS: usize = 4 << 20;
 /// Warp-path pairs reported at most (the path is subsampled evenly beyond that).
-pub const MAX_PATH_POINTS: usize = 256;
+pub const MAX_PATH_POINTS: usize = 64;
 
 /// Frames averaged into one feature row at `fps` for `rows_per_second`.
 pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {

@@ -51,7 +51,7 @@ async fn refined_search_aligns_a_slowed_window_and_explains_it() {
     let ratio = a["speed_ratio"].as_f64().unwrap();
     assert!((0.65..0.95).contains(&ratio), "{a}");
     let path = a["path"].as_array().unwrap();
-    assert!(path.len() >= 2 && path.len() <= 257, "{}", path.len());
+    assert!(path.len() >= 2 && path.len() <= 65, "{}", path.len());
     // The path is monotone in both frames.
     for w in path.windows(2) {
         assert!(w[0][0].as_u64() <= w[1][0].as_u64() && w[0][1].as_u64() <= w[1][1].as_u64());
