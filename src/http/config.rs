@@ -66,27 +66,36 @@ impl Server {
     /// The per-request memory budget for `heavy_slots` heavy requests at once: the configured
     /// `max_request_memory_bytes`, or (0) half the machine's memory ([`machine_memory`])
     /// shared by the slots, at most 2 GiB. The other half is left to the model, the store's
-    /// cache, the reads and the system. Either must be at least twice `body_limit_bytes`
-    /// (a body is held twice while it is collected); a configured budget whose slots together
-    /// would exceed the machine's memory is refused.
+    /// cache, the reads and the system. A body is held twice while it is collected, so the
+    /// budget is at least twice `body_limit_bytes`: a derived one is raised to that (with a
+    /// warning when the slots then exceed half the machine), a configured one below it is
+    /// refused, as is a configured budget whose slots together exceed the machine's memory.
     pub fn request_memory(&self, heavy_slots: usize) -> Result<usize, String> {
         let slots = heavy_slots.max(1);
         let machine = machine_memory();
         let least = self.body_limit_bytes.saturating_mul(2);
-        let b = match self.max_request_memory_bytes {
-            0 => (machine / 2 / slots).min(MAX_DERIVED_REQUEST_MEMORY),
-            b => b,
-        };
+        if self.max_request_memory_bytes == 0 {
+            let b = (machine / 2 / slots)
+                .min(MAX_DERIVED_REQUEST_MEMORY)
+                .max(least);
+            if b.saturating_mul(slots) > machine / 2 {
+                tracing::warn!(
+                    budget = b,
+                    slots,
+                    machine,
+                    "the per-request memory budget is raised to twice server.body_limit_bytes: \
+                     the heavy slots together may use more than half the machine's memory \
+                     (lower server.body_limit_bytes or server.max_heavy_requests)"
+                );
+            }
+            return Ok(b);
+        }
+        let b = self.max_request_memory_bytes;
         if b < least {
             return Err(format!(
-                "server.max_request_memory_bytes: {b} bytes per request{} is less than twice \
+                "server.max_request_memory_bytes = {b} is less than twice \
                  server.body_limit_bytes ({}), which a body needs while it is read; lower the \
-                 body limit or server.max_heavy_requests, or raise the budget",
-                if self.max_request_memory_bytes == 0 {
-                    format!(" (derived: half of {machine} bytes over {slots} heavy slots)")
-                } else {
-                    String::new()
-                },
+                 body limit or raise the budget (0 derives it)",
                 self.body_limit_bytes
             ));
         }
@@ -240,6 +249,8 @@ mod tests {
         s.body_limit_bytes = 1 << 20;
         let derived = s.request_memory(4).unwrap();
         assert!(derived <= MAX_DERIVED_REQUEST_MEMORY && derived * 4 <= machine / 2);
+        // Many slots on a small machine: raised to what a body needs, not refused.
+        assert_eq!(s.request_memory(machine >> 20).unwrap(), 2 << 20);
         s.max_request_memory_bytes = 256 << 20;
         assert_eq!(s.request_memory(1).unwrap(), 256 << 20);
         s.max_request_memory_bytes = machine;
