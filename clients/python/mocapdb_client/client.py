@@ -92,6 +92,10 @@ class Client:
 
     def __init__(self, base_url: str, token: Optional[str] = None, timeout: float = 60.0) -> None:
         """Makes a client of the service at ``base_url`` (e.g. ``http://127.0.0.1:8080``)."""
+        parts = urllib.parse.urlsplit(base_url)
+        if parts.scheme not in ("http", "https") or not parts.hostname:
+            raise ValueError(f"base_url must be an http(s) URL like http://127.0.0.1:8080, "
+                             f"not {base_url!r}")
         self.base_url = base_url.rstrip("/")
         self.token = token
         self.timeout = timeout
@@ -139,8 +143,6 @@ class Client:
         # reading all of it (413 over its body limit) and closes, sending fails with a broken
         # pipe, but its answer is already on the socket; urllib would lose it.
         parts = urllib.parse.urlsplit(url)
-        if parts.scheme not in ("http", "https") or not parts.hostname:
-            raise ValueError(f"not an http(s) URL: {url!r}")
         cls = http.client.HTTPSConnection if parts.scheme == "https" else http.client.HTTPConnection
         target = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
         conn = cls(parts.hostname, parts.port, timeout=self.timeout)

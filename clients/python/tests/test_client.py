@@ -392,6 +392,18 @@ class Errors(unittest.TestCase):
         self.assertIsInstance(e, MocapdbError)
         self.assertIn(str(port), str(e))
 
+    def test_base_url_must_be_http(self):
+        for bad in ("127.0.0.1:8080", "ftp://host/", "http://"):
+            with self.assertRaises(ValueError):
+                Client(bad)
+        # A trailing slash and an IPv6 literal are fine.
+        self.assertEqual(Client(server.url + "/").health(), {"status": "alive"})
+        port = server.url.rsplit(":", 1)[1]
+        try:
+            Client(f"http://[::1]:{port}", timeout=5).health()
+        except ConnectionFailed:
+            pass  # the server listens on 127.0.0.1 only: refused, but well-formed
+
     def test_error_for_maps_statuses(self):
         body = b'{"error": {"code": "timeout", "message": "busy"}}'
         e = error_for(503, body, {"retry-after": "2"})
