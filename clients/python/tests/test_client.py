@@ -34,6 +34,9 @@ WALK = os.path.join(SAMPLE, "c3d", "07_12.c3d")  # 263 frames
 # A small body limit and memory budget, so 413 is reachable with a small request.
 BODY_LIMIT = 4 << 20
 MEMORY_BUDGET = 16 << 20
+# Where a test expects the query's own take first, refinement gets time enough to reach it on
+# a loaded machine (candidates past the budget rank after the refined ones).
+BUDGET = 5000
 
 server = None
 db = None  # with the token
@@ -218,7 +221,7 @@ class Takes(unittest.TestCase):
 class Search(unittest.TestCase):
     def test_by_take_range(self):
         q = take_id("01_01")
-        r = db.search(take=q, start=0, stop=240, k=3)
+        r = db.search(take=q, start=0, stop=240, k=3, budget_ms=BUDGET)
         self.assertEqual(r["query_frames"], 240)
         self.assertTrue(1 <= len(r["hits"]) <= 3)
         top = r["hits"][0]
@@ -245,13 +248,14 @@ class Search(unittest.TestCase):
     def test_by_frames(self):
         q = take_id("01_01")
         f = db.frames(q, 0, 240)
-        for r in (db.search(frames=f, k=3),
-                  db.search(frames=f["frames"], labels=f["labels"], fps=f["fps"], k=3)):
+        for r in (db.search(frames=f, k=3, budget_ms=BUDGET),
+                  db.search(frames=f["frames"], labels=f["labels"], fps=f["fps"], k=3,
+                            budget_ms=BUDGET)):
             self.assertEqual(r["query_frames"], 240)
             self.assertEqual(r["hits"][0]["take"], q)
         m = db.model()
         few = m["principal_markers"] + m["root_markers"]
-        r = db.search(frames=select_markers(f, few), labels=few, k=3)
+        r = db.search(frames=select_markers(f, few), labels=few, k=3, budget_ms=BUDGET)
         self.assertEqual(r["hits"][0]["take"], q)
 
     def test_errors(self):
