@@ -685,14 +685,30 @@ fn serve_process_with(dir: &std::path::Path, env: &[(&str, String)]) -> std::pro
     common::serve_process(dir, env)
 }
 
-/// A served process under a memory budget, its peak RSS measured per request.
+/// A served process under a memory budget, its peak RSS measured per request. Killed when
+/// dropped (a failing test leaves no server behind).
 struct Budgeted {
     child: std::process::Child,
     addr: std::net::SocketAddr,
     client: reqwest::Client,
 }
 
+impl Drop for Budgeted {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
 impl Budgeted {
+    /// Stops the server with SIGTERM, as an operator would.
+    fn stop(mut self) {
+        let _ = std::process::Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let _ = self.child.wait();
+    }
+
     /// Starts (bootstrapping in `dir`) with `server.max_request_memory_bytes = budget` and two
     /// heavy slots, and waits until it listens with its peak reset.
     fn start(dir: &std::path::Path, budget: usize) -> Budgeted {
@@ -883,7 +899,7 @@ async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget(
     // Nothing was stored.
     assert!(served_takes(s.addr).iter().all(|n| !n.starts_with('b')));
     eprintln!("worst rise {} MiB", worst >> 20);
-    stop_process(s.child);
+    s.stop();
 }
 
 /// Rows of `frame` (a full pose, as the service answers it) as a frames body of `n` frames.
@@ -939,7 +955,7 @@ async fn the_largest_requests_the_budget_admits_succeed_within_it() {
             "{work:?}: refused, peak RSS rose {rise} bytes"
         );
     }
-    stop_process(s.child);
+    s.stop();
 }
 
 /// Sends `r`; its status and JSON body (Null when it is not JSON).

@@ -203,12 +203,22 @@ fn http(addr: std::net::SocketAddr, head: &str, body: &[u8]) -> (u16, String) {
     (status, body)
 }
 
+/// A server process, killed (SIGKILL) when dropped, so a failing test leaves none behind.
+struct Server(std::process::Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// `mocapdb serve` over `dir` (bootstrapping from the bundled sample the first time); its
 /// address once it listens.
-fn serve(dir: &Path) -> (std::process::Child, std::net::SocketAddr) {
+fn serve(dir: &Path) -> (Server, std::net::SocketAddr) {
     let mut child = common::serve_process(dir, &[]);
     let (addr, _) = common::listening(&mut child);
-    (child, addr)
+    (Server(child), addr)
 }
 
 /// Every stored take: name -> (id, frames).
@@ -246,7 +256,7 @@ fn a_server_killed_during_concurrent_uploads_loses_no_acknowledged_take() {
     let mut acked: std::collections::BTreeMap<String, u64> = Default::default();
     let rounds = 20;
     for round in 0..rounds {
-        let (mut child, addr) = serve(dir.path());
+        let (server, addr) = serve(dir.path());
         let listed = stored(addr);
         for (name, frames) in &acked {
             let got = listed.get(name).map(|&(_, f)| f);
@@ -274,14 +284,13 @@ fn a_server_killed_during_concurrent_uploads_loses_no_acknowledged_take() {
             })
             .collect();
         std::thread::sleep(std::time::Duration::from_millis(rng.gen_range(150..900)));
-        child.kill().unwrap(); // SIGKILL
-        child.wait().unwrap();
+        drop(server); // SIGKILL
         stop.store(true, std::sync::atomic::Ordering::SeqCst);
         for u in uploaders {
             acked.extend(u.join().unwrap());
         }
     }
-    let (mut child, addr) = serve(dir.path());
+    let (server, addr) = serve(dir.path());
     let listed = stored(addr);
     for (name, frames) in &acked {
         let &(id, got) = listed
@@ -305,8 +314,5 @@ fn a_server_killed_during_concurrent_uploads_loses_no_acknowledged_take() {
         acked.len() >= rounds,
         "too few uploads acknowledged to mean anything"
     );
-    let _ = Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status();
-    let _ = child.wait();
+    drop(server);
 }
