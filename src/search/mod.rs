@@ -95,7 +95,8 @@ pub struct SearchParams {
     /// ([`Index::search_with`]); `None`: the index's ranking.
     pub refine: Option<RefineParams>,
     /// No full scan (every take verified, when the filter's threshold is not positive) of a
-    /// level holding more symbols than this, once some hit is found (`None`: no limit).
+    /// level holding more symbols than this, once some hit is found: the hits so far are the
+    /// answer, no coarser level is tried (`None`: no limit).
     pub full_scan_max_symbols: Option<usize>,
 }
 
@@ -683,7 +684,8 @@ impl Index {
                 }
             }
             result.hits.extend(ranked);
-            if result.hits.len() >= params.k {
+            // A refused full scan ends the search: the coarser level would cost as much.
+            if result.hits.len() >= params.k || result.stats.full_scan_refused {
                 break;
             }
         }
@@ -1038,7 +1040,8 @@ pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f3
 
 /// A refined search's candidate search scans every take of a level only up to this many
 /// symbols (about 850,000 frames of CMU BVH at the finest level); beyond, the hits found before
-/// the full scan stand. At 2.5M frames the full scan was 90% of a refined search's time.
+/// the full scan stand (no coarser level either). At 2.5M frames the full scan was 90% of a
+/// refined search's time, and the coarser level after it most of the rest.
 pub const FULL_SCAN_MAX_SYMBOLS: usize = 100_000;
 
 /// The runs of `sig` overlapping frames `frames`.
