@@ -1105,3 +1105,63 @@ async fn requests_hyper_cannot_parse_get_the_json_error_body() {
     assert_eq!(app.healthz().await.0, 200);
     app.stop().await;
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn eleven_hundred_idle_sockets_against_a_1024_descriptor_limit_leave_healthz_answering() {
+    let _serial = SERIAL.lock().await;
+    let dir = tempfile::tempdir().unwrap();
+    // The default connection limit (512), and one above the descriptor limit, so that accept
+    // itself runs out of descriptors and idle connections must make room.
+    for max_connections in [512, 5000] {
+        let mut child = std::process::Command::new("sh")
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .args(["-c", "ulimit -n 1024 && exec \"$@\"", "sh"])
+            .arg(env!("CARGO_BIN_EXE_mocapdb"))
+            .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+            .arg(dir.path().join("store"))
+            .arg("--model")
+            .arg(dir.path().join("model.bin"))
+            .env(
+                "MOCAPDB__SERVER__MAX_CONNECTIONS",
+                max_connections.to_string(),
+            )
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap();
+        let (addr, _) = listening(&mut child);
+        let limits = std::fs::read_to_string(format!("/proc/{}/limits", child.id())).unwrap();
+        assert!(
+            limits
+                .lines()
+                .any(|l| l.starts_with("Max open files") && l.contains(" 1024 ")),
+            "{limits}"
+        );
+        let healthz = || {
+            let t = std::time::Instant::now();
+            let (s, _) = raw(addr, "GET /healthz HTTP/1.1\r\nHost: 127.0.0.1", b"");
+            (s, t.elapsed())
+        };
+        let mut socks = Vec::new();
+        let mut slowest = Duration::ZERO;
+        for batch in 0..11 {
+            for _ in 0..100 {
+                socks.push(TcpStream::connect(addr).unwrap());
+            }
+            let (s, took) = healthz();
+            assert_eq!(s, 200, "after {} sockets", (batch + 1) * 100);
+            assert!(
+                took < Duration::from_secs(1),
+                "healthz took {took:?} after {} sockets",
+                (batch + 1) * 100
+            );
+            slowest = slowest.max(took);
+        }
+        eprintln!(
+            "max_connections {max_connections}: 1,100 idle sockets at a 1,024 descriptor \
+             limit, slowest healthz {slowest:?}"
+        );
+        drop(socks);
+        stop_process(child);
+    }
+}

@@ -554,9 +554,13 @@ pub async fn serve_with(
                 // itself is fine. Make room (when out of descriptors) and back off a little so
                 // a full table does not spin.
                 tracing::warn!(error = %e, "accept failed");
-                // EMFILE, ENFILE (Linux numbering): out of descriptors.
-                if matches!(e.raw_os_error(), Some(23 | 24)) {
-                    evict_idle(&registry);
+                // EMFILE, ENFILE (Linux numbering): out of descriptors. When an idle
+                // connection was closed to make room, accept again as soon as its task has
+                // let the descriptor go (a 10 ms pause per connection waiting in the backlog
+                // held /healthz up for a second behind 100 of them).
+                if matches!(e.raw_os_error(), Some(23 | 24)) && evict_idle(&registry) {
+                    tokio::task::yield_now().await;
+                    continue;
                 }
                 tokio::time::sleep(Duration::from_millis(10)).await;
                 continue;
