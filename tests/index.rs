@@ -622,3 +622,77 @@ fn planted_queries_on_the_cmu_bvh_set() {
     let q = &r.planted[0];
     assert!(q.recall_at_1 >= 0.9 && q.recall_at_5 >= 0.95, "{q:?}");
 }
+
+/// Refined search on the sample takes (issue 12): a slowed window finds its take first with a
+/// small DTW cost and a speed ratio near the slowdown; `exclude` and `only` filter takes; a
+/// full-scan cap of 0 symbols stops the candidate search at the first round that finds anything.
+#[test]
+fn refined_search_finds_filters_and_caps_its_full_scan() {
+    use mocapdb::search::refine::RefineParams;
+    let files = formats::collect_inputs(&[sample_dir().join("c3d")]).unwrap();
+    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
+    let dir = tempfile::tempdir().unwrap();
+    let index = Index::bind(Store::open(dir.path(), true).unwrap(), sample_model(), None).unwrap();
+    let ids: Vec<u32> = takes
+        .iter()
+        .map(|t| index.add_take(t, &t.name, None).unwrap())
+        .collect();
+    index.preload().unwrap();
+    let (t, id) = (&takes[0], ids[0]);
+    let window = bench::cut(t, 100..340);
+    let slow = mocapdb::augment::time_scale(&window, 0.8);
+    let q = index.query_of_take(&slow, None).unwrap();
+    let sigs = index.signatures(&q.leaves);
+    let refined = SearchParams {
+        refine: Some(RefineParams::default()),
+        ..Default::default()
+    };
+    let res = index
+        .search_with(&sigs, Some(&q.features), &refined)
+        .unwrap();
+    let top = &res.hits[0];
+    assert_eq!(top.take, id, "{:?}", res.hits);
+    assert!(top.dtw_cost.is_some() && top.edits.is_some(), "{top:?}");
+    let speed = top.alignment.as_ref().unwrap().speed_ratio;
+    assert!((0.65..0.95).contains(&speed), "{speed}");
+    assert!(top.frames.start < 140 && top.frames.end > 300, "{top:?}");
+    // Excluded, the take is never returned; restricted to another, only that one is.
+    let ex = SearchParams {
+        exclude: vec![id],
+        ..refined.clone()
+    };
+    let res = index.search_with(&sigs, Some(&q.features), &ex).unwrap();
+    assert!(!res.hits.is_empty() && res.hits.iter().all(|h| h.take != id));
+    let only = SearchParams {
+        only: Some(vec![ids[1]]),
+        ..refined.clone()
+    };
+    let res = index.search_with(&sigs, Some(&q.features), &only).unwrap();
+    assert!(!res.hits.is_empty() && res.hits.iter().all(|h| h.take == ids[1]));
+    // Refinement needs the query's features.
+    assert!(index.search_with(&sigs, None, &refined).is_err());
+    // Many hits asked for: without a cap the candidate search reaches a full scan; with a cap
+    // of 0 symbols it stops at the first round that finds anything.
+    let many = SearchParams {
+        k: 50,
+        per_take: 0,
+        ..Default::default()
+    };
+    let free = index.search_signatures(&sigs, &many).unwrap();
+    assert!(
+        free.stats.full_scan && !free.stats.full_scan_refused,
+        "{:?}",
+        free.stats
+    );
+    let capped = SearchParams {
+        full_scan_max_symbols: Some(0),
+        ..many
+    };
+    let res = index.search_signatures(&sigs, &capped).unwrap();
+    assert!(
+        !res.stats.full_scan && res.stats.full_scan_refused,
+        "{:?}",
+        res.stats
+    );
+    assert_eq!(res.hits[0].take, id);
+}

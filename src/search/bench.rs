@@ -589,6 +589,15 @@ pub fn manifest_classes(text: &str) -> HashMap<String, String> {
     out
 }
 
+/// Of the first five hits, the fraction whose take has class `c`.
+fn class_precision(hits: &[super::Hit], class_of_id: &HashMap<TakeId, &str>, c: &str) -> f64 {
+    hits.iter()
+        .take(5)
+        .filter(|h| class_of_id.get(&h.take) == Some(&c))
+        .count() as f64
+        / 5.0
+}
+
 fn class_retrieval(
     takes: &[Take],
     classes: &HashMap<String, String>,
@@ -656,13 +665,7 @@ fn class_retrieval(
         let leaves = index.leaves_of_take(q, None)?;
         let res = index.search(&leaves, &params)?;
         lat.push(ms(t0));
-        let ours = res
-            .hits
-            .iter()
-            .take(5)
-            .filter(|h| class_of_id.get(&h.take) == Some(c))
-            .count() as f64
-            / 5.0;
+        let ours = class_precision(&res.hits, &class_of_id, c);
         let t0 = Instant::now();
         let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
         let ranked = dtw::search(&qt, &refs, d);
@@ -717,13 +720,7 @@ fn class_retrieval(
             let (res, a, b) = timed_search(&index, q, &params)?;
             lat.push(a);
             total.push(b);
-            let p = res
-                .hits
-                .iter()
-                .take(5)
-                .filter(|h| class_of_id.get(&h.take) == Some(c))
-                .count() as f64
-                / 5.0;
+            let p = class_precision(&res.hits, &class_of_id, c);
             let e = per.entry(c).or_default();
             e.0 += 1;
             e.1 += p;
