@@ -1130,7 +1130,10 @@ async fn eleven_hundred_idle_sockets_against_a_1024_descriptor_limit_leave_healt
             .spawn()
             .unwrap();
         let (addr, _) = listening(&mut child);
-        let limits = std::fs::read_to_string(format!("/proc/{}/limits", child.id())).unwrap();
+        // Killed if an assertion below fails, so a failing run leaves no server behind.
+        let child = KillOnDrop(Some(child));
+        let pid = child.0.as_ref().map_or(0, |c| c.id());
+        let limits = std::fs::read_to_string(format!("/proc/{pid}/limits")).unwrap();
         assert!(
             limits
                 .lines()
@@ -1162,6 +1165,24 @@ async fn eleven_hundred_idle_sockets_against_a_1024_descriptor_limit_leave_healt
              limit, slowest healthz {slowest:?}"
         );
         drop(socks);
-        stop_process(child);
+        stop_process(child.take());
+    }
+}
+
+/// A child process killed when dropped unless taken.
+struct KillOnDrop(Option<std::process::Child>);
+
+impl KillOnDrop {
+    fn take(mut self) -> std::process::Child {
+        self.0.take().expect("taken once")
+    }
+}
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
     }
 }
