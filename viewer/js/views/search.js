@@ -89,7 +89,7 @@ export function createSearchView(ctx) {
         setStatus(`importing ${file.name}…`, "busy");
         const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
         qy = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
-        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance };
+        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance, refine: false };
       } else {
         const take = Number(takeSel.value);
         const from = Math.round(Number(fromIn.value)), to = Math.round(Number(toIn.value));
@@ -98,7 +98,9 @@ export function createSearchView(ctx) {
         if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
         if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
         qy = { name: `${meta.name} [${from}–${to})`, take, from, to };
-        body = { take, from, to, k, max_distance: maxDistance };
+        // The view lists hits by edit distance and aligns them by their ends: the index's
+        // ranking (the API's DTW re-ranking and warp paths are not drawn here yet).
+        body = { take, from, to, k, max_distance: maxDistance, refine: false };
       }
       setStatus("searching…", "busy");
       const t0 = performance.now();
