@@ -136,7 +136,11 @@ paths:
         Each frame is classified by the model's tree from its principal markers and completed by
         the leaf's linear map (§5.2); frames missing some principal markers are completed by a
         least-squares fit in the best leaf's subspace. The root markers must be among `labels`.
-        Given markers are returned as measured.
+        Given markers are returned as measured. With `calibration`, the estimates from the
+        principal markers are corrected by that performer's stored calibration (404 when there
+        is none, 409 `calibration_model_mismatch` when it was fitted with another model).
+      parameters:
+        - {name: calibration, in: query, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
       requestBody:
         required: true
         content:
@@ -367,6 +371,70 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/calibrations:
+    get:
+      summary: List the stored performer calibrations
+      responses:
+        "200":
+          description: Every calibration, by name, and the store's limit.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/CalibrationList"}
+    post:
+      summary: Calibrate a performer on a short segment with every model marker
+      description: |
+        Fits a residual model of the served model's estimate from principal markers on a
+        segment of one performer captured with the full marker set (a stored take's frame
+        range, or frames in the body), and stores it under `name`. Later estimates of that
+        performer from the principal markers alone use it with
+        `POST /v1/estimate?calibration=NAME`. `affine` (default) is the mean residual plus a
+        ridge-regressed slope on the principal markers; `offset` is the mean residual alone
+        (better when the segment is not like the motion it will correct: BENCHMARKS.md). At most
+        12,000 frames; at most 1,000 calibrations per store. A calibration belongs to the model
+        it was fitted with. Needs the bearer token when tokens are configured.
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/CalibrationRequest"}
+      responses:
+        "201":
+          description: Stored; `Location` names it.
+          headers:
+            Location: {schema: {type: string}}
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Calibration"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
+  /v1/calibrations/{name}:
+    parameters:
+      - {name: name, in: path, required: true, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
+    get:
+      summary: One calibration's summary
+      responses:
+        "200":
+          description: The calibration.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Calibration"}
+        "404": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+    delete:
+      summary: Delete a calibration
+      security: [{bearer: []}]
+      responses:
+        "204": {description: Deleted.}
+        "401": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
@@ -686,3 +754,42 @@ components:
             budget_exhausted: {type: boolean}
             filter_ms: {type: number}
             refine_ms: {type: number}
+    CalibrationRequest:
+      type: object
+      required: [name]
+      additionalProperties: false
+      properties:
+        name: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}
+        take: {type: integer, minimum: 0, description: "A stored take's id (with from/to); or give frames."}
+        from: {type: integer, minimum: 0}
+        to: {type: integer, minimum: 1}
+        frames: {$ref: "#/components/schemas/Frames"}
+        method: {type: string, enum: [affine, offset], default: affine}
+    Calibration:
+      type: object
+      required: [name, model_fingerprint, current_model, created_unix_s, method, source, frames, segment_rms_before_mm, segment_rms_after_mm]
+      properties:
+        name: {type: string}
+        model_fingerprint: {type: string}
+        current_model: {type: boolean, description: "Fitted with the served model (only then usable)."}
+        created_unix_s: {type: integer}
+        method: {type: string, enum: [affine, offset]}
+        source:
+          type: object
+          required: [kind]
+          properties:
+            kind: {type: string, enum: [take, frames]}
+            take: {type: integer}
+            take_name: {type: string}
+            from: {type: integer}
+            to: {type: integer}
+            frames: {type: integer}
+        frames: {type: integer, description: "Complete frames fitted on."}
+        segment_rms_before_mm: {type: number}
+        segment_rms_after_mm: {type: number}
+    CalibrationList:
+      type: object
+      required: [calibrations, limit]
+      properties:
+        calibrations: {type: array, items: {$ref: "#/components/schemas/Calibration"}}
+        limit: {type: integer}

@@ -213,6 +213,62 @@ impl Calibration {
     }
 }
 
+/// Longest calibration segment, in frames (100 s at 120 Hz): a calibration is a short capture,
+/// and its fit costs `frames × features × principal features`.
+pub const MAX_SEGMENT_FRAMES: usize = 12_000;
+
+/// Most calibrations one store holds.
+pub const MAX_STORED: usize = 1_000;
+
+/// Longest calibration name, in bytes.
+pub const MAX_NAME_BYTES: usize = 64;
+
+/// A calibration name is 1-64 characters of `A-Z a-z 0-9 . _ -`, so it can be a path segment.
+pub fn check_name(name: &str) -> Result<(), String> {
+    if name.is_empty() || name.len() > MAX_NAME_BYTES {
+        return Err(format!(
+            "a calibration name has 1 to {MAX_NAME_BYTES} characters; {name:?} has {}",
+            name.len()
+        ));
+    }
+    if let Some(c) = name
+        .chars()
+        .find(|c| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-')))
+    {
+        return Err(format!(
+            "calibration name {name:?}: {c:?} is not allowed (letters, digits, '.', '_' and '-' only)"
+        ));
+    }
+    Ok(())
+}
+
+/// Where a stored calibration's segment came from.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Source {
+    /// Frames `from..to` of a stored take (as the store keeps it: within ε of the capture).
+    Take {
+        take: u32,
+        take_name: String,
+        from: usize,
+        to: usize,
+    },
+    /// Frames sent with the request.
+    Frames { frames: usize },
+}
+
+/// A calibration as a store keeps it: named, and tied to the model it was fitted with (a
+/// calibration corrects one model's estimates and means nothing to another).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Stored {
+    pub name: String,
+    /// Fingerprint of the model file the calibration was fitted with.
+    pub model_fingerprint: String,
+    pub created_unix_s: u64,
+    pub source: Source,
+    pub calibration: Calibration,
+}
+
 /// One performer's figures in [`evaluate_calibrated`]: RMS per marker (mm) over the markers not
 /// given, on the frames after the calibration segment.
 #[derive(Debug, Clone, Serialize)]

@@ -6,6 +6,7 @@
 //! filling) by a ridge least-squares fit of the present markers in the best leaf's `d`-dim
 //! subspace. Frames with too little to decide are reported, not guessed.
 
+use crate::calibration::Calibration;
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
 use nalgebra::{DMatrix, DVector};
@@ -22,6 +23,15 @@ pub struct Estimated {
 
 /// Estimates every usable frame of `take` from its principal markers alone.
 pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
+    from_principal_with(model, take, None)
+}
+
+/// [`from_principal`], each estimate corrected by a performer's calibration when given.
+pub fn from_principal_with(
+    model: &Model,
+    take: &NormalisedTake,
+    calibration: Option<&Calibration>,
+) -> Estimated {
     let f = model.features();
     let mut poses = vec![0f32; take.frames() * f];
     let mut leaves = vec![None; take.frames()];
@@ -38,6 +48,9 @@ pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
                 if usable {
                     model.principal_of(take.pose(fr), &mut s);
                     *leaf = Some(model.estimate(&s, out));
+                    if let Some(c) = calibration {
+                        c.correct(&s, out);
+                    }
                 }
             }
         });
@@ -285,8 +298,19 @@ pub struct Completed {
 /// Completes every frame of `take`: measured markers are kept, missing ones estimated from the
 /// principal markers when they are all present (the paper's §5.2), else by gap filling.
 pub fn complete(model: &Model, take: &Take) -> Result<Completed, ModelError> {
+    complete_with(model, take, None)
+}
+
+/// [`complete`] for a calibrated performer: the estimates from principal markers are corrected
+/// by `calibration` (a [`Target::Model`](crate::calibration::Target) calibration of `model`);
+/// gap filling is not.
+pub fn complete_with(
+    model: &Model,
+    take: &Take,
+    calibration: Option<&Calibration>,
+) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;
-    let est = from_principal(model, &norm);
+    let est = from_principal_with(model, &norm, calibration);
     let (m, f) = (model.labels.len(), model.features());
     let d = model.tree.dim;
     let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())

@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 use mocapdb::formats;
-use mocapdb::model::{self, artifact, Progress, Shrinkage, TrainConfig, TrainReport};
+use mocapdb::model::tree::LeafCause;
+use mocapdb::model::{self, artifact, Progress, TrainReport};
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
@@ -60,44 +61,11 @@ struct TrainArgs {
     /// Where to write the model.
     #[arg(long, short)]
     out: PathBuf,
-    /// ε: every leaf explains each of its frames within this RMS per-marker error (mm).
-    #[arg(long, default_value_t = 10.0)]
-    tolerance_mm: f64,
-    /// d: dimension of each leaf's linear model.
-    #[arg(long, default_value_t = 6)]
-    dim: usize,
-    /// `auto` (Principal Feature Analysis) or a comma-separated list of marker labels.
-    #[arg(long, default_value = "auto")]
-    principal_markers: String,
-    /// Fraction of pose variance PFA's leading eigenvectors must explain.
-    #[arg(long, default_value_t = 0.98)]
-    pfa_variance: f64,
+    #[command(flatten)]
+    train: cli::TrainOptions,
     /// Markers to model, comma-separated; default: the 41 CMU markers when present, else all.
     #[arg(long)]
     markers: Option<String>,
-    /// Fuzzy margin at each split, as a fraction of half the centroid distance.
-    #[arg(long, default_value_t = 0.1)]
-    fuzzy_margin: f64,
-    /// Smallest leaf, in frames.
-    #[arg(long, default_value_t = 40)]
-    min_leaf_frames: usize,
-    /// Leaf-map shrinkage toward the parent: `auto` (cross-validated over takes), `global`,
-    /// or a number of pseudo-frames.
-    #[arg(long, default_value = "auto")]
-    shrinkage: String,
-    /// Folds for `--shrinkage auto`: by performer when the take names say who (at least 3
-    /// performers), else by take.
-    #[arg(long, default_value_t = 3)]
-    cv_folds: usize,
-    /// A regular expression whose first group (or whole match) in a take's name is its
-    /// performer; default: CMU's `SS_TT` names.
-    #[arg(long)]
-    group_by: Option<String>,
-    /// `auto` (by performer where known) or `take`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
-    cv_by: String,
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
     /// Benchmarking: before training, grow the input to at least this many frames with
     /// time-scaled (0.8-1.25x), mirrored and jittered (±2 mm) copies of the takes.
     #[arg(long)]
@@ -184,7 +152,8 @@ fn train(args: TrainArgs) -> Result<()> {
     };
     if let Some(frames) = args.augment_to {
         let body = marker_profile.and_then(|mp| takes.first().map(|t| mp.body(&t.labels)));
-        takes = mocapdb::augment::to_frames_with(&takes, frames, 2.0, args.seed, body.as_ref());
+        takes =
+            mocapdb::augment::to_frames_with(&takes, frames, 2.0, args.train.seed, body.as_ref());
     }
     let labels = match &args.markers {
         Some(list) => split_list(list),
@@ -205,46 +174,7 @@ fn train(args: TrainArgs) -> Result<()> {
         }
         _ => model::TrainingSet::build(&takes, &labels)?,
     };
-    let shrinkage = match args.shrinkage.as_str() {
-        "auto" => Shrinkage::Auto,
-        "global" => Shrinkage::Global,
-        t => Shrinkage::Fixed(
-            t.parse::<f64>()
-                .ok()
-                .filter(|v| *v >= 0.0 && v.is_finite())
-                .with_context(|| {
-                    format!("--shrinkage {t:?}: expected auto, global or a number >= 0")
-                })?,
-        ),
-    };
-    let cfg = TrainConfig {
-        tree: model::tree::TreeParams {
-            tolerance_mm: args.tolerance_mm,
-            dim: args.dim,
-            fuzzy_margin: args.fuzzy_margin,
-            min_leaf_frames: args.min_leaf_frames,
-            seed: args.seed,
-            ..Default::default()
-        },
-        pfa: model::pfa::PfaConfig {
-            variance_fraction: args.pfa_variance,
-            ..Default::default()
-        },
-        principal_markers: match args.principal_markers.as_str() {
-            "auto" => None,
-            list => Some(split_list(list)),
-        },
-        shrinkage,
-        cv_folds: args.cv_folds,
-        cv_by_take: args.cv_by == "take",
-        group_by: args
-            .group_by
-            .as_deref()
-            .map(regex::Regex::new)
-            .transpose()
-            .context("--group-by")?,
-        ..Default::default()
-    };
+    let cfg = args.train.config()?;
     let bar = Bar::new();
     let (model, report) = model::train(&set, &cfg, &bar)?;
     if let Some(pb) = &bar.0 {
@@ -377,9 +307,24 @@ fn print_report(r: &TrainReport, out: &std::path::Path) {
         100.0 * r.train_within_tolerance
     );
     if r.leaves_above_tolerance > 0 {
+        let causes: Vec<String> = r
+            .above_tolerance_by_cause
+            .iter()
+            .map(|a| {
+                let why = match a.cause {
+                    LeafCause::TooSmall => "too small to split",
+                    LeafCause::MaxDepth => "at the depth limit",
+                    LeafCause::NoSplit => "no usable split over the principal markers",
+                    LeafCause::WithinTolerance => "within ε",
+                };
+                format!("{} {why} ({} frames)", a.leaves, a.frames)
+            })
+            .collect();
         println!(
-            "  {} leaves hold frames above ε ({} training frames): too small to split further, at max depth, or without a usable split",
-            r.leaves_above_tolerance, r.frames_above_tolerance
+            "  {} leaves hold frames above ε ({} training frames): {}",
+            r.leaves_above_tolerance,
+            r.frames_above_tolerance,
+            causes.join("; ")
         );
     }
     println!(

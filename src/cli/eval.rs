@@ -27,17 +27,12 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = mocapdb::calibration::RIDGE)]
     pub calibration_ridge: f64,
     /// `performer`: leave one performer out: for each performer of the input, train a model
-    /// (defaults) on the others and evaluate on them.
+    /// (with the training flags below) on the others and evaluate on them.
     #[arg(long, value_parser = ["performer"])]
     pub holdout_by: Option<String>,
-    /// A regular expression whose first group (or whole match) in a take's name is its
-    /// performer; default: CMU's `SS_TT` names.
-    #[arg(long)]
-    pub group_by: Option<String>,
-    /// With `--holdout-by performer`: how each fold's model chooses its shrinkage, `auto` (CV
-    /// by performer) or `take`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
-    pub cv_by: String,
+    /// With `--holdout-by performer`: how each performer's model is trained (as `train`).
+    #[command(flatten)]
+    pub train: super::TrainOptions,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -114,11 +109,7 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
             .collect();
         let labels = model::default_marker_set(&train_takes);
         let set = model::TrainingSet::build(&train_takes, &labels)?;
-        let cfg = model::TrainConfig {
-            group_by: group_by.cloned(),
-            cv_by_take: args.cv_by == "take",
-            ..Default::default()
-        };
+        let cfg = args.train.config()?;
         let (m, _) = model::train(&set, &cfg, &model::NoProgress)?;
         let normalised = held
             .iter()
@@ -310,12 +301,7 @@ fn compression(
 }
 
 pub fn eval(args: EvalArgs) -> Result<()> {
-    let group_by = args
-        .group_by
-        .as_deref()
-        .map(regex::Regex::new)
-        .transpose()
-        .context("--group-by")?;
+    let group_by = args.train.group_by()?;
     if args.holdout_by.is_some() {
         return holdout_by_performer(&args, group_by.as_ref());
     }

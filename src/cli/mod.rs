@@ -8,7 +8,8 @@ pub mod serve;
 use anyhow::{Context, Result};
 use mocapdb::formats::units::LengthUnit;
 use mocapdb::import::ImportOptions;
-use mocapdb::model::Model;
+use mocapdb::model::tree::TreeParams;
+use mocapdb::model::{self, Model, Shrinkage, TrainConfig};
 use mocapdb::profile::ProfileChoice;
 
 /// How input files are read: every command that reads takes has these flags.
@@ -41,5 +42,101 @@ impl ImportArgs {
             o.profile = ProfileChoice::parse(p).context("--profile")?;
         }
         Ok(o)
+    }
+}
+
+/// How a model is trained: `mocapdb train`'s flags, and those of `mocapdb eval --holdout-by
+/// performer`, which trains one model per performer. Defaults are [`TrainConfig`]'s.
+#[derive(clap::Args, Debug, Clone)]
+pub struct TrainOptions {
+    /// ε: every leaf explains each of its frames within this RMS per-marker error (mm).
+    #[arg(long, default_value_t = TreeParams::default().tolerance_mm)]
+    pub tolerance_mm: f64,
+    /// d: dimension of each leaf's linear model.
+    #[arg(long, default_value_t = TreeParams::default().dim)]
+    pub dim: usize,
+    /// `auto` (Principal Feature Analysis) or a comma-separated list of marker labels: the
+    /// markers a studio will really put on the performer.
+    #[arg(long, default_value = "auto")]
+    pub principal_markers: String,
+    /// Fraction of pose variance PFA's leading eigenvectors must explain.
+    #[arg(long, default_value_t = model::pfa::PfaConfig::default().variance_fraction)]
+    pub pfa_variance: f64,
+    /// Fuzzy margin at each split, as a fraction of half the centroid distance.
+    #[arg(long, default_value_t = TreeParams::default().fuzzy_margin)]
+    pub fuzzy_margin: f64,
+    /// Smallest leaf, in frames: a node above ε is split unless a side would have fewer.
+    #[arg(long, default_value_t = TreeParams::default().min_leaf_frames)]
+    pub min_leaf_frames: usize,
+    /// Leaf-map shrinkage toward the parent: `auto` (cross-validated), `global`, or a number
+    /// of pseudo-frames.
+    #[arg(long, default_value = "auto")]
+    pub shrinkage: String,
+    /// Folds for `--shrinkage auto`: by performer when the take names say who (at least 3
+    /// performers), else by take.
+    #[arg(long, default_value_t = TrainConfig::default().cv_folds)]
+    pub cv_folds: usize,
+    /// A regular expression whose first group (or whole match) in a take's name is its
+    /// performer; default: CMU's `SS_TT` names.
+    #[arg(long)]
+    pub group_by: Option<String>,
+    /// How `--shrinkage auto` folds: `auto` (by performer where known) or `take`.
+    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
+    pub cv_by: String,
+    #[arg(long, default_value_t = TreeParams::default().seed)]
+    pub seed: u64,
+}
+
+impl TrainOptions {
+    /// The performer pattern of `--group-by`, checked.
+    pub fn group_by(&self) -> Result<Option<regex::Regex>> {
+        self.group_by
+            .as_deref()
+            .map(regex::Regex::new)
+            .transpose()
+            .context("--group-by")
+    }
+
+    pub fn config(&self) -> Result<TrainConfig> {
+        let shrinkage = match self.shrinkage.as_str() {
+            "auto" => Shrinkage::Auto,
+            "global" => Shrinkage::Global,
+            t => Shrinkage::Fixed(
+                t.parse::<f64>()
+                    .ok()
+                    .filter(|v| *v >= 0.0 && v.is_finite())
+                    .with_context(|| {
+                        format!("--shrinkage {t:?}: expected auto, global or a number >= 0")
+                    })?,
+            ),
+        };
+        Ok(TrainConfig {
+            tree: TreeParams {
+                tolerance_mm: self.tolerance_mm,
+                dim: self.dim,
+                fuzzy_margin: self.fuzzy_margin,
+                min_leaf_frames: self.min_leaf_frames,
+                seed: self.seed,
+                ..Default::default()
+            },
+            pfa: model::pfa::PfaConfig {
+                variance_fraction: self.pfa_variance,
+                ..Default::default()
+            },
+            principal_markers: match self.principal_markers.as_str() {
+                "auto" => None,
+                list => Some(
+                    list.split(',')
+                        .map(|x| x.trim().to_string())
+                        .filter(|x| !x.is_empty())
+                        .collect(),
+                ),
+            },
+            shrinkage,
+            cv_folds: self.cv_folds,
+            cv_by_take: self.cv_by == "take",
+            group_by: self.group_by()?,
+            ..Default::default()
+        })
     }
 }

@@ -5,6 +5,7 @@
 //! `spawn_blocking` so the async workers stay free for I/O.
 
 pub mod body;
+mod calibrations;
 pub mod config;
 pub mod error;
 mod files;
@@ -89,6 +90,8 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/v1/import", &["post"]),
     ("/v1/compress", &["post"]),
     ("/v1/search", &["post"]),
+    ("/v1/calibrations", &["get", "post"]),
+    ("/v1/calibrations/{name}", &["get", "delete"]),
 ];
 
 fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
@@ -108,6 +111,8 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/takes/{id}/signature" => get(takes::signature),
         "/v1/import" => post(files::import),
         "/v1/compress" => post(files::compress),
+        "/v1/calibrations" => get(calibrations::list).post(calibrations::create),
+        "/v1/calibrations/{name}" => get(calibrations::get_one).delete(calibrations::delete),
         "/v1/search" => post(search::search),
         other => unreachable!("route {other} is in ROUTES but has no handlers"),
     }
@@ -318,7 +323,7 @@ fn host_name(host: &str) -> &str {
 
 /// Whether the request changes the store (what [`require_token`] guards).
 fn is_write(req: &Request) -> bool {
-    (*req.method() == Method::POST && req.uri().path() == "/v1/takes")
+    (*req.method() == Method::POST && matches!(req.uri().path(), "/v1/takes" | "/v1/calibrations"))
         || matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH)
 }
 

@@ -276,22 +276,38 @@ pub struct EstimateResponse {
     pub undecided_frames: Vec<usize>,
 }
 
+/// `POST /v1/estimate?calibration=NAME`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EstimateQuery {
+    /// A stored performer calibration of the served model (`/v1/calibrations`): estimates
+    /// from the principal markers are corrected by it.
+    pub calibration: Option<String>,
+}
+
 /// `POST /v1/estimate`: principal-marker frames (or frames with gaps) in, full poses out.
 pub async fn estimate(
     State(state): State<AppState>,
+    query: Result<axum::extract::Query<EstimateQuery>, axum::extract::rejection::QueryRejection>,
     req: axum::extract::Request,
 ) -> Result<Json<EstimateResponse>, ApiError> {
     use super::body::{parse_json, read_json, Bounds, Work};
+    let axum::extract::Query(query) =
+        query.map_err(|e| ApiError::unprocessable("invalid_parameter", e.body_text()))?;
     let bytes = read_json(req, &state).await?;
     let index = state.index.clone();
     let budget = state.request_memory;
     let resp = super::takes::heavy(&state, move || -> Result<EstimateResponse, ApiError> {
         let model = &index.model;
+        let calibration = query
+            .calibration
+            .map(|name| super::calibrations::usable(&index, &name))
+            .transpose()?;
         // Parsed on the worker, under the request's memory budget.
         let body: FramesBody = parse_json(&bytes, Bounds::for_work(budget, model, Work::Estimate))?;
         drop(bytes);
         let take = take_from_frames(body, model, "query")?;
-        let done = estimate::complete(model, &take)?;
+        let done = estimate::complete_with(model, &take, calibration.as_ref())?;
         let m = model.labels.len();
         let mut undecided = Vec::new();
         let frames = (0..done.take.frames())

@@ -19,7 +19,7 @@ use pfa::{PfaChoice, PfaConfig};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
-use tree::{Tree, TreeParams};
+use tree::{LeafCause, Tree, TreeParams};
 
 /// The 41 markers of the CMU Vicon set, in the canonical order of `05_13.c3d`.
 pub const CMU_MARKERS: [&str; 41] = [
@@ -518,6 +518,9 @@ pub struct TrainReport {
     /// small, `max_depth`, or no usable 2-means split), and the training frames above ε.
     pub leaves_above_tolerance: usize,
     pub frames_above_tolerance: usize,
+    /// The leaves above ε and their frames above ε, by why each leaf was not split further.
+    #[serde(default)]
+    pub above_tolerance_by_cause: Vec<AboveTolerance>,
     /// Full pose estimated from principal markers (tree + leaf map), over the other markers.
     pub train_estimate_rms_mm: f64,
     pub shrinkage: Shrinkage,
@@ -624,7 +627,11 @@ pub fn train(
 
     progress.stage("hierarchy", n as u64);
     let advance = |k: u64| progress.advance(k);
-    let (tree, stats) = tree::fit(rows, &all, &pf, &cfg.tree, &advance);
+    let tree::Fitted {
+        tree,
+        stats,
+        causes,
+    } = tree::fit(rows, &all, &pf, &cfg.tree, &advance);
     let (maps, global_map) = leaf_maps(&tree, &stats, shrinkage);
     let model = Model {
         labels: set.labels.clone(),
@@ -661,6 +668,7 @@ pub fn train(
         train_within_tolerance: fit.within as f64 / n as f64,
         leaves_above_tolerance: model.leaves_above_tolerance(),
         frames_above_tolerance: n - fit.within,
+        above_tolerance_by_cause: above_by_cause(&model, &causes, &fit.above),
         train_estimate_rms_mm: (fit.est_sse
             / (n * (m - model.principal_markers.len()).max(1)) as f64)
             .sqrt(),
@@ -671,6 +679,40 @@ pub fn train(
         frames_per_second: n as f64 / seconds.max(1e-9),
     };
     Ok((model, report))
+}
+
+/// Leaves holding training frames above ε, of one [`LeafCause`].
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct AboveTolerance {
+    pub cause: LeafCause,
+    pub leaves: usize,
+    /// Training frames above ε that the tree sends to these leaves.
+    pub frames: usize,
+}
+
+fn above_by_cause(model: &Model, causes: &[LeafCause], above: &[u32]) -> Vec<AboveTolerance> {
+    let tol = model.params.tolerance_mm as f32;
+    let mut out: Vec<AboveTolerance> = Vec::new();
+    for (leaf, &cause) in model.tree.leaves.iter().zip(causes) {
+        if leaf.max_error_mm <= tol {
+            continue;
+        }
+        match out.iter_mut().find(|a| a.cause == cause) {
+            Some(a) => a.leaves += 1,
+            None => out.push(AboveTolerance {
+                cause,
+                leaves: 1,
+                frames: 0,
+            }),
+        }
+    }
+    for &l in above {
+        let cause = causes[l as usize];
+        if let Some(a) = out.iter_mut().find(|a| a.cause == cause) {
+            a.frames += 1;
+        }
+    }
+    out
 }
 
 /// Every frame of `set`, or an even subsample of at most `max` frames.
@@ -709,10 +751,13 @@ fn leaf_maps(
     (maps, global)
 }
 
+#[derive(Default)]
 struct Fit {
     recon_sse: f64,
     est_sse: f64,
     within: usize,
+    /// The leaf of every training frame above ε.
+    above: Vec<u32>,
 }
 
 /// Sum of squared errors over non-principal features of estimating `idx` frames with `maps`.
@@ -766,11 +811,7 @@ fn evaluate_training(model: &Model, rows: Rows) -> Fit {
         .map(|chunk| {
             let mut s = Vec::new();
             let mut out = vec![0f32; rows.dim];
-            let mut fit = Fit {
-                recon_sse: 0.0,
-                est_sse: 0.0,
-                within: 0,
-            };
+            let mut fit = Fit::default();
             for &i in chunk {
                 let pose = rows.row(i);
                 model.principal_of(pose, &mut s);
@@ -778,23 +819,22 @@ fn evaluate_training(model: &Model, rows: Rows) -> Fit {
                 fit.est_sse += squared_error(pose, &out, &mask);
                 let e2 = model.tree.reconstruction_error2(leaf, pose);
                 fit.recon_sse += e2;
-                fit.within += (e2 <= tol2) as usize;
+                if e2 <= tol2 {
+                    fit.within += 1;
+                } else {
+                    fit.above.push(leaf);
+                }
             }
             fit
         })
         .collect();
-    parts.into_iter().fold(
-        Fit {
-            recon_sse: 0.0,
-            est_sse: 0.0,
-            within: 0,
-        },
-        |a, b| Fit {
-            recon_sse: a.recon_sse + b.recon_sse,
-            est_sse: a.est_sse + b.est_sse,
-            within: a.within + b.within,
-        },
-    )
+    parts.into_iter().fold(Fit::default(), |mut a, b| {
+        a.recon_sse += b.recon_sse;
+        a.est_sse += b.est_sse;
+        a.within += b.within;
+        a.above.extend(b.above);
+        a
+    })
 }
 
 /// Held-out estimation error for each shrinkage in [`TAU_GRID`] and for the global map, with
@@ -896,7 +936,7 @@ fn cross_validate(
             if test.is_empty() || train.is_empty() {
                 return (vec![0.0; candidates.len()], 0);
             }
-            let (tree, stats) = tree::fit(rows, &train, pf, &cfg.tree, &advance);
+            let tree::Fitted { tree, stats, .. } = tree::fit(rows, &train, pf, &cfg.tree, &advance);
             let sse = candidates
                 .par_iter()
                 .map(|&s| {

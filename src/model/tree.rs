@@ -37,7 +37,7 @@ impl Default for TreeParams {
             tolerance_mm: 10.0,
             dim: 6,
             fuzzy_margin: 0.1,
-            min_leaf_frames: 40,
+            min_leaf_frames: 10,
             max_depth: 24,
             seed: 1,
         }
@@ -230,8 +230,32 @@ struct Pending {
     depth: usize,
 }
 
+/// Why a node became a leaf. Only the first is what §4 asks of every leaf; the others are
+/// counted in the training report for leaves whose frames are not all within ε.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LeafCause {
+    /// Every frame is within ε of the leaf's PCA.
+    WithinTolerance,
+    /// Fewer than twice `min_leaf_frames` frames: too few for two leaf maps.
+    TooSmall,
+    /// At `max_depth`.
+    MaxDepth,
+    /// Neither 2-means nor the median cut along the principal features gave two usable sides
+    /// (the frames above ε differ from the others only in markers that are not principal).
+    NoSplit,
+}
+
+/// What [`fit`] returns: the tree, the moments of every node (for the leaf maps), and why each
+/// leaf (by leaf id) was not split further.
+pub struct Fitted {
+    pub tree: Tree,
+    pub stats: Vec<NodeStats>,
+    pub causes: Vec<LeafCause>,
+}
+
 enum Outcome {
-    Leaf(Leaf),
+    Leaf(Leaf, LeafCause),
     Split(Split, [Vec<u32>; 2], Vec<f32>),
 }
 
@@ -243,7 +267,7 @@ pub fn fit(
     principal_features: &[usize],
     params: &TreeParams,
     progress: &(dyn Fn(u64) + Sync),
-) -> (Tree, Vec<NodeStats>) {
+) -> Fitted {
     let f = rows.dim;
     let dim = params.dim.min(f);
     let markers = (f / 3).max(1) as f64;
@@ -251,6 +275,7 @@ pub fn fit(
     let mut nodes: Vec<Node> = Vec::new();
     let mut leaves: Vec<Leaf> = Vec::new();
     let mut stats: Vec<NodeStats> = Vec::new();
+    let mut causes: Vec<LeafCause> = Vec::new();
     let mut level = vec![Pending {
         idx: idx.to_vec(),
         warm: None,
@@ -273,7 +298,7 @@ pub fn fit(
                     tol2,
                     (base + i) as u64,
                 );
-                if let Outcome::Leaf(l) = &r.1 {
+                if let Outcome::Leaf(l, _) = &r.1 {
                     progress(l.frames as u64);
                 }
                 r
@@ -288,9 +313,10 @@ pub fn fit(
                 }
             }
             let kind = match outcome {
-                Outcome::Leaf(mut leaf) => {
+                Outcome::Leaf(mut leaf, cause) => {
                     leaf.node = id;
                     leaves.push(leaf);
+                    causes.push(cause);
                     NodeKind::Leaf((leaves.len() - 1) as u32)
                 }
                 Outcome::Split(sp, children, basis) => {
@@ -316,15 +342,16 @@ pub fn fit(
         }
         level = next;
     }
-    (
-        Tree {
+    Fitted {
+        tree: Tree {
             nodes,
             leaves,
             principal_features: principal_features.to_vec(),
             dim,
         },
         stats,
-    )
+        causes,
+    }
 }
 
 fn fit_node(
@@ -369,22 +396,30 @@ fn fit_node(
         }),
         mean: mu,
     };
-    let leaf = |basis: Vec<f32>| {
-        Outcome::Leaf(Leaf {
-            node: 0,
-            mean: mean32.clone(),
-            basis,
-            frames: n as u32,
-            max_error_mm: (worst2 / (f / 3).max(1) as f64).sqrt() as f32,
-        })
+    let leaf = |basis: Vec<f32>, cause: LeafCause| {
+        Outcome::Leaf(
+            Leaf {
+                node: 0,
+                mean: mean32.clone(),
+                basis,
+                frames: n as u32,
+                max_error_mm: (worst2 / (f / 3).max(1) as f64).sqrt() as f32,
+            },
+            cause,
+        )
     };
-    let small = n < 2 * params.min_leaf_frames.max(1);
-    if worst2 <= tol2 || small || p.depth >= params.max_depth {
-        return (stats, leaf(basis));
+    if worst2 <= tol2 {
+        return (stats, leaf(basis, LeafCause::WithinTolerance));
+    }
+    if n < 2 * params.min_leaf_frames.max(1) {
+        return (stats, leaf(basis, LeafCause::TooSmall));
+    }
+    if p.depth >= params.max_depth {
+        return (stats, leaf(basis, LeafCause::MaxDepth));
     }
     match split(rows, &p.idx, principal_features, params, node_seed) {
         Some((sp, children)) => (stats, Outcome::Split(sp, children, basis)),
-        None => (stats, leaf(basis)),
+        None => (stats, leaf(basis, LeafCause::NoSplit)),
     }
 }
 
@@ -392,6 +427,11 @@ fn fit_node(
 const SPLIT_SAMPLE: usize = 8192;
 
 /// §4: 2-means on the principal features, then the fuzzy partition near the boundary.
+///
+/// When 2-means gives no usable split (one side nearly empty, or the fuzzy band taking every
+/// frame), the node is cut at the median of its principal features' first principal axis
+/// instead: always two halves, so a node above ε is split until its leaves are within ε or too
+/// small.
 fn split(
     rows: Rows,
     idx: &[u32],
@@ -408,12 +448,76 @@ fn split(
     }
     let seed = params.seed ^ node_seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
     let km = kmeans(&pts, s, 2, 2, 40, seed);
-    if km.centroids.len() < 2 * s {
+    if km.centroids.len() == 2 * s {
+        let c0: Vec<f32> = km.centroids[..s].iter().map(|&v| v as f32).collect();
+        let c1: Vec<f32> = km.centroids[s..].iter().map(|&v| v as f32).collect();
+        if let Some(children) =
+            partition(rows, idx, principal_features, params, &Split::new(c0, c1))
+        {
+            return Some(children);
+        }
+    }
+    let sp = median_cut(&pts, s)?;
+    partition(rows, idx, principal_features, params, &sp)
+}
+
+/// The split at the median of the points' projection on their first principal axis, with the
+/// centroids one standard deviation either side (so the fuzzy band is measured in deviations).
+/// `None` when the points do not spread.
+fn median_cut(pts: &[f64], s: usize) -> Option<Split> {
+    let n = pts.len() / s;
+    if n < 2 {
         return None;
     }
-    let c0: Vec<f32> = km.centroids[..s].iter().map(|&v| v as f32).collect();
-    let c1: Vec<f32> = km.centroids[s..].iter().map(|&v| v as f32).collect();
-    let sp = Split::new(c0, c1);
+    let mu: Vec<f64> = (0..s)
+        .map(|c| pts.iter().skip(c).step_by(s).sum::<f64>() / n as f64)
+        .collect();
+    let mut cov = DMatrix::<f64>::zeros(s, s);
+    for p in pts.chunks_exact(s) {
+        for a in 0..s {
+            let da = p[a] - mu[a];
+            for b in 0..s {
+                cov[(a, b)] += da * (p[b] - mu[b]);
+            }
+        }
+    }
+    let axis = top_eigenvectors(&cov, 1, None);
+    let u: Vec<f64> = axis.column(0).iter().copied().collect();
+    let mut t: Vec<f64> = pts
+        .chunks_exact(s)
+        .map(|p| {
+            p.iter()
+                .zip(&mu)
+                .zip(&u)
+                .map(|((x, m), u)| (x - m) * u)
+                .sum()
+        })
+        .collect();
+    let sd = (t.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
+    if !(sd > 1e-6) {
+        return None;
+    }
+    let mid = n / 2;
+    let (_, &mut median, _) = t.select_nth_unstable_by(mid, f64::total_cmp);
+    let at = |k: f64| -> Vec<f32> {
+        mu.iter()
+            .zip(&u)
+            .map(|(m, u)| (m + (median + k * sd) * u) as f32)
+            .collect()
+    };
+    Some(Split::new(at(-1.0), at(1.0)))
+}
+
+/// The fuzzy partition of `idx` by `sp`; `None` when a side's hard share is too small or one
+/// child would take every frame.
+fn partition(
+    rows: Rows,
+    idx: &[u32],
+    principal_features: &[usize],
+    params: &TreeParams,
+    sp: &Split,
+) -> Option<(Split, [Vec<u32>; 2])> {
+    let s = principal_features.len();
     let margin = params.fuzzy_margin;
     let mut children = [Vec::new(), Vec::new()];
     let mut hard = [0usize; 2];
@@ -437,5 +541,5 @@ fn split(
     if hard.iter().any(|&h| h < (min / 4).max(2)) || degenerate {
         return None;
     }
-    Some((sp, children))
+    Some((sp.clone(), children))
 }

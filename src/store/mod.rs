@@ -9,6 +9,7 @@
 //! | `T` take | [`TakeMeta`] (bincode) |
 //! | `N` name | take id (u32): the name index (added in schema 2) |
 //! | `I` take | what import decided (format, unit, profile), JSON, opaque here (added in schema 3) |
+//! | `C` name | a named performer calibration, JSON, opaque here (no schema version: older builds ignore the prefix) |
 //! | `S` take level | the take's [`Signature`] runs at that level (bincode) |
 //! | `P` level gram take pos | empty: one posting of the n-gram index (`gram` = q symbols, u32 each) |
 //!
@@ -58,6 +59,7 @@ pub(crate) const NAME: u8 = b'N';
 pub(crate) const SIG: u8 = b'S';
 pub(crate) const POSTING: u8 = b'P';
 pub(crate) const IMPORT: u8 = b'I';
+pub(crate) const CALIBRATION: u8 = b'C';
 
 /// Trees besides the default one.
 pub(crate) const MODEL_TREE: &str = "model";
@@ -557,6 +559,48 @@ impl Store {
         Ok(out)
     }
 
+    /// Stores calibration `name` unless one of that name exists (then `false`, nothing
+    /// written); flushed before it returns.
+    pub fn insert_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
+        let key = calibration_key(name);
+        let created = self
+            .db
+            .compare_and_swap(key, None as Option<&[u8]>, Some(value))?
+            .is_ok();
+        if created {
+            self.db.flush()?;
+        }
+        Ok(created)
+    }
+
+    pub fn calibration(&self, name: &str) -> Result<Option<Vec<u8>>> {
+        Ok(self.db.get(calibration_key(name))?.map(|v| v.to_vec()))
+    }
+
+    /// Every calibration, by name.
+    pub fn calibrations(&self) -> Result<Vec<(String, Vec<u8>)>> {
+        self.db
+            .scan_prefix([CALIBRATION])
+            .map(|kv| {
+                let (k, v) = kv?;
+                Ok((String::from_utf8_lossy(&k[1..]).into_owned(), v.to_vec()))
+            })
+            .collect()
+    }
+
+    pub fn calibration_count(&self) -> usize {
+        self.db.scan_prefix([CALIBRATION]).count()
+    }
+
+    /// Removes calibration `name`; `false` when there was none. Flushed before it returns.
+    pub fn delete_calibration(&self, name: &str) -> Result<bool> {
+        let existed = self.db.remove(calibration_key(name))?.is_some();
+        if existed {
+            self.db.flush()?;
+        }
+        Ok(existed)
+    }
+
     /// Checks that every key belongs to a committed take and every committed take is whole.
     pub fn check(&self) -> Result<Consistency> {
         let config = self.config()?;
@@ -681,6 +725,13 @@ impl Store {
         }
         Ok(out)
     }
+}
+
+fn calibration_key(name: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(1 + name.len());
+    k.push(CALIBRATION);
+    k.extend_from_slice(name.as_bytes());
+    k
 }
 
 /// Bytes allocated on disk to the files under `path` (sled files are sparse).

@@ -39,6 +39,8 @@ pub struct TestApp {
     pub base: String,
     pub client: reqwest::Client,
     pub dir: std::sync::Arc<tempfile::TempDir>,
+    /// The served index and store, for what a test must set up behind the API's back.
+    pub index: Arc<Index>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
@@ -80,8 +82,9 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
+    let index = Arc::new(index);
     let state = AppState {
-        index: Arc::new(index),
+        index: index.clone(),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
@@ -102,6 +105,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         base: format!("http://{addr}"),
         client: reqwest::Client::new(),
         dir,
+        index,
         stop: Some(tx),
         server: Some(server),
     }

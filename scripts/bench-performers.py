@@ -1,0 +1,86 @@
+#!/usr/bin/env python3
+"""Leave one performer out over the CMU sets of ../shared/data (BENCHMARKS.md, "People the
+model never saw"). Each row trains one model per performer on the others' takes
+(`mocapdb eval --holdout-by performer`) and scores that performer's takes, plain and with a
+120-frame calibration, against the global linear map on the same frames.
+
+Usage: scripts/bench-performers.py [--sets bvh-walks,amc,c3d] [--budget] [extra train flags...]
+e.g.   scripts/bench-performers.py --min-leaf-frames 40
+--budget: the marker budget report instead: for each PFA variance fraction (more variance, more
+principal markers), the leave-one-performer-out error of the model and the global map.
+The BVH walks and runs are the takes whose MANIFEST description says walk, run or jog.
+"""
+import json, os, re, subprocess, sys, time
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+DATA = os.path.join(ROOT, "..", "shared", "data")
+BIN = os.environ.get("BIN", os.path.join(ROOT, "target", "release", "mocapdb"))
+
+def walks_and_runs():
+    rows = open(os.path.join(DATA, "MANIFEST.md"), encoding="utf-8").read().splitlines()
+    out = []
+    for r in rows:
+        m = re.match(r"\| `cmu/bvh/(\d+/\d+_\d+\.bvh)` \| [^|]* \| \d+_\d+ \(([^)]*)\)", r)
+        if m and re.search(r"\b(walk|run|jog)", m.group(2)):
+            out.append(os.path.join(DATA, "cmu", "bvh", m.group(1)))
+    return sorted(out)
+
+SETS = {
+    "bvh-walks": ("CMU BVH walks and runs", walks_and_runs),
+    "amc": ("CMU ASF/AMC", lambda: [os.path.join(DATA, "cmu", "asfamc")]),
+    "c3d": ("CMU C3D, 41 markers", lambda: [os.path.join(DATA, "cmu", "c3d")]),
+}
+
+def main():
+    args = sys.argv[1:]
+    sets = list(SETS)
+    if args[:1] == ["--sets"]:
+        sets, args = args[1].split(","), args[2:]
+    if args[:1] == ["--budget"]:
+        return budget(sets, args[1:])
+    print(f"train flags: {' '.join(args) or '(defaults)'}")
+    print("| set | performers | frames | model mm | global mm | model/global | performers worse than global | calibrated mm | calibrated / plain global | calibrated / calibrated global | s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for key in sets:
+        title, inputs = SETS[key]
+        files = inputs()
+        t = time.time()
+        out = subprocess.run([BIN, "eval", "--holdout-by", "performer", "--calibrate-frames", "120",
+                              "--json", "--input", *files, *args],
+                             check=True, capture_output=True, text=True).stdout
+        r = json.loads(out)
+        worse = [p["performer"] for p in r["performers"]
+                 if p["estimate"]["rms_mm"] > p["estimate"]["baseline_global_linear_rms_mm"]]
+        frames = sum(p["estimate"]["frames"] for p in r["performers"])
+        c = r["overall_calibrated"]
+        print(f"| {title} ({len(files) if key == 'bvh-walks' else 'all'} takes) | {len(r['performers'])} | {frames} | "
+              f"{r['overall_model_mm']:.2f} | {r['overall_global_mm']:.2f} | {r['overall_model_mm'] / r['overall_global_mm']:.2f}x | "
+              f"{len(worse)} ({' '.join(worse)}) | {c['model_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_mm']:.2f}x | "
+              f"{c['model_calibrated_mm'] / c['global_calibrated_mm']:.2f}x | {time.time() - t:.0f} |", flush=True)
+        for p in r["performers"]:
+            e, cal = p["estimate"], p["calibrated"]
+            print(f"|   {p['performer']} | | {e['frames']} | {e['rms_mm']:.2f} | {e['baseline_global_linear_rms_mm']:.2f} | "
+                  f"{e['rms_mm'] / e['baseline_global_linear_rms_mm']:.2f}x | | {cal['model_calibrated_mm']:.2f} | "
+                  f"{cal['model_calibrated_mm'] / cal['global_mm']:.2f}x | {cal['model_calibrated_mm'] / cal['global_calibrated_mm']:.2f}x | |")
+
+def lopo(files, args):
+    out = subprocess.run([BIN, "eval", "--holdout-by", "performer", "--json", "--input", *files, *args],
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out)
+
+def budget(sets, args):
+    print(f"train flags: {' '.join(args) or '(defaults)'}")
+    print("| set | PFA variance | principal markers (per fold) | model mm | global mm | model/global | performers worse than global |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for key in sets:
+        title, inputs = SETS[key]
+        for var in ["0.9", "0.95", "0.98", "0.99", "0.995"]:
+            r = lopo(inputs(), ["--pfa-variance", var, *args])
+            ks = sorted({len(p["principal_markers"]) for p in r["performers"]})
+            worse = sum(p["estimate"]["rms_mm"] > p["estimate"]["baseline_global_linear_rms_mm"] for p in r["performers"])
+            print(f"| {title} | {var} | {'-'.join(map(str, (ks[0], ks[-1]))) if len(ks) > 1 else ks[0]} | "
+                  f"{r['overall_model_mm']:.2f} | {r['overall_global_mm']:.2f} | "
+                  f"{r['overall_model_mm'] / r['overall_global_mm']:.2f}x | {worse} of {len(r['performers'])} |", flush=True)
+
+if __name__ == "__main__":
+    main()
