@@ -2,7 +2,7 @@
 //! partition, the shrinkage, determinism and the model file.
 
 use mocapdb::model::linalg::Rows;
-use mocapdb::model::tree::{fit, NodeKind, TreeParams};
+use mocapdb::model::tree::{fit, Fitted, LeafCause, NodeKind, TreeParams};
 use mocapdb::model::{self, artifact, pfa, NoProgress, Shrinkage, TrainConfig, TrainingSet};
 use mocapdb::take::Take;
 use rand::{Rng, SeedableRng};
@@ -45,7 +45,7 @@ fn planted_subspaces_give_pure_leaves_each_within_tolerance() {
         min_leaf_frames: 20,
         ..Default::default()
     };
-    let (tree, _) = fit(rows, &idx, &pf, &params, &|_| {});
+    let Fitted { tree, .. } = fit(rows, &idx, &pf, &params, &|_| {});
     assert!(tree.leaves.len() >= 3, "{} leaves", tree.leaves.len());
     let mut owner = vec![usize::MAX; tree.leaves.len()];
     for (i, &t) in truth.iter().enumerate() {
@@ -63,6 +63,52 @@ fn planted_subspaces_give_pure_leaves_each_within_tolerance() {
     }
 }
 
+/// Poses on a curve (one marker's x drives a bent second marker) plus one far outlier: 2-means
+/// puts the outlier alone on one side, a split the tree refuses (a side under its minimum), so
+/// only the median cut along the principal features can bring the curve within ε.
+fn curve_with_outlier(n: usize) -> Vec<f32> {
+    let mut data: Vec<f32> = (0..n)
+        .flat_map(|i| {
+            let x = i as f32 - n as f32 / 2.0;
+            [x, 0.0, 0.0, 0.0, (x * 0.02).sin() * 200.0, 0.0]
+        })
+        .collect();
+    data.extend([1e5, 0.0, 0.0, 0.0, 0.0, 0.0]);
+    data
+}
+
+#[test]
+fn a_node_2_means_cannot_split_is_cut_at_the_median_until_within_tolerance() {
+    let n = 1000;
+    let data = curve_with_outlier(n);
+    let rows = Rows::new(&data, 6);
+    let idx: Vec<u32> = (0..=n as u32).collect();
+    let params = TreeParams {
+        tolerance_mm: 2.0,
+        dim: 1,
+        min_leaf_frames: 10,
+        ..Default::default()
+    };
+    let Fitted { tree, causes, .. } = fit(rows, &idx, &[0, 1, 2], &params, &|_| {});
+    assert_eq!(causes.len(), tree.leaves.len());
+    assert!(tree.leaves.len() > 4, "{} leaves", tree.leaves.len());
+    for (leaf, cause) in tree.leaves.iter().zip(&causes) {
+        match cause {
+            LeafCause::WithinTolerance => assert!(leaf.max_error_mm <= 2.0, "{leaf:?}"),
+            LeafCause::TooSmall => assert!(leaf.frames < 20, "{} frames", leaf.frames),
+            other => panic!("leaf of {} frames stopped by {other:?}", leaf.frames),
+        }
+    }
+    // Every frame but those of leaves too small to split is within ε of its leaf.
+    let above = (0..=n)
+        .filter(|&i| {
+            let l = tree.classify(&rows.row(i)[..3]);
+            tree.reconstruction_error2(l, rows.row(i)) > 2.0f64.powi(2) * 2.0
+        })
+        .count();
+    assert!(above * 100 <= n, "{above} of {n} frames above ε");
+}
+
 #[test]
 fn a_single_subspace_is_one_leaf_and_a_mixture_is_not() {
     let markers = 5;
@@ -75,8 +121,8 @@ fn a_single_subspace_is_one_leaf_and_a_mixture_is_not() {
         dim: 2,
         ..Default::default()
     };
-    let (t1, _) = fit(Rows::new(&one, 15), &idx, &pf, &params, &|_| {});
-    let (t3, _) = fit(Rows::new(&three, 15), &idx, &pf, &params, &|_| {});
+    let Fitted { tree: t1, .. } = fit(Rows::new(&one, 15), &idx, &pf, &params, &|_| {});
+    let Fitted { tree: t3, .. } = fit(Rows::new(&three, 15), &idx, &pf, &params, &|_| {});
     assert_eq!(t1.leaves.len(), 1);
     assert!(t3.leaves.len() > 1);
 }
@@ -101,7 +147,7 @@ fn fuzzy_partition_sends_boundary_frames_to_both_children() {
             max_depth: 1,
             ..Default::default()
         };
-        let (tree, _) = fit(rows, &idx, &[0, 1, 2], &params, &|_| {});
+        let Fitted { tree, .. } = fit(rows, &idx, &[0, 1, 2], &params, &|_| {});
         let NodeKind::Split(sp) = &tree.nodes[0].kind else {
             panic!("root was not split")
         };

@@ -5,15 +5,15 @@
 //! A calibration belongs to the model it was fitted with (its fingerprint is kept with it); a
 //! request that would apply it to another model is refused (409), never silently misapplied.
 
+use super::body::{parse_json, read_json, Bounds, Work};
 use super::error::ApiError;
-use super::routes::{json_error, take_from_frames, FramesBody};
+use super::routes::{take_from_frames, FramesBody};
 use super::takes::{blocking, heavy};
 use super::AppState;
 use crate::calibration::{self, Calibration, Method, Source, Stored, Target};
 use crate::codec;
 use crate::search::Index;
 use crate::store::TakeId;
-use axum::extract::rejection::JsonRejection;
 use axum::extract::{Path, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
@@ -119,24 +119,29 @@ pub(super) fn usable(index: &Index, name: &str) -> Result<Calibration, ApiError>
 /// [`calibration::MAX_STORED`]; 422 when the segment has no frame with every marker.
 pub async fn create(
     State(state): State<AppState>,
-    body: Result<Json<CalibrationBody>, JsonRejection>,
+    req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
-    let Json(body) = body.map_err(json_error)?;
-    checked_name(&body.name)?;
-    let method = match body.method.as_deref() {
-        None | Some("affine") => Method::Affine,
-        Some("offset") => Method::Offset,
-        Some(other) => {
-            return Err(ApiError::unprocessable(
-                "invalid_parameter",
-                format!("method {other:?}: expected affine or offset"),
-            ))
-        }
-    };
+    let bytes = read_json(req, &state).await?;
     let index = state.index.clone();
     let writes = state.writes.clone();
+    let budget = state.request_memory;
     let stored = heavy(&state, move || {
         let model = &index.model;
+        // Parsed on the worker, under the request's memory budget (as an estimate's frames).
+        let body: CalibrationBody =
+            parse_json(&bytes, Bounds::for_work(budget, model, Work::Estimate))?;
+        drop(bytes);
+        checked_name(&body.name)?;
+        let method = match body.method.as_deref() {
+            None | Some("affine") => Method::Affine,
+            Some("offset") => Method::Offset,
+            Some(other) => {
+                return Err(ApiError::unprocessable(
+                    "invalid_parameter",
+                    format!("method {other:?}: expected affine or offset"),
+                ))
+            }
+        };
         let (take, range, source) = match (body.take, body.frames) {
             (Some(_), Some(_)) | (None, None) => {
                 return Err(ApiError::unprocessable(

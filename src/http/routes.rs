@@ -8,7 +8,7 @@ use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use axum::Json;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "alive"}))
