@@ -462,7 +462,8 @@ fn split(
 }
 
 /// The split at the median of the points' projection on their first principal axis, with the
-/// centroids one standard deviation either side (so the fuzzy band is measured in deviations).
+/// centroids one robust deviation either side (1.4826 × the median absolute deviation, so an
+/// outlier, the usual reason 2-means failed, does not widen the fuzzy band over every frame).
 /// `None` when the points do not spread.
 fn median_cut(pts: &[f64], s: usize) -> Option<Split> {
     let n = pts.len() / s;
@@ -494,11 +495,18 @@ fn median_cut(pts: &[f64], s: usize) -> Option<Split> {
         })
         .collect();
     let sd = (t.iter().map(|v| v * v).sum::<f64>() / n as f64).sqrt();
-    if !(sd > 1e-6) {
-        return None;
-    }
     let mid = n / 2;
     let (_, &mut median, _) = t.select_nth_unstable_by(mid, f64::total_cmp);
+    let mut dev: Vec<f64> = t.iter().map(|v| (v - median).abs()).collect();
+    let (_, &mut mad, _) = dev.select_nth_unstable_by(mid, f64::total_cmp);
+    let sd = if 1.4826 * mad > 1e-6 {
+        1.4826 * mad
+    } else {
+        sd
+    };
+    if sd.is_nan() || sd <= 1e-6 {
+        return None;
+    }
     let at = |k: f64| -> Vec<f32> {
         mu.iter()
             .zip(&u)
