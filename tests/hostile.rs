@@ -843,8 +843,7 @@ async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget(
         ("estimate", json("/v1/estimate", &json_bomb), &[413]),
         ("import JSON", json("/v1/import", &json_bomb), &[413]),
         ("compress JSON", json("/v1/compress", &json_bomb), &[413]),
-        // Search parses with axum's extractor (the default bounds): 422 naming the budget.
-        ("search", json("/v1/search", &search_bomb), &[413, 422]),
+        ("search", json("/v1/search", &search_bomb), &[413]),
         (
             "ingest C3D",
             bytes("/v1/takes?format=c3d&name=b2", &c3d_bomb),

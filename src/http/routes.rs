@@ -3,7 +3,6 @@
 use super::error::ApiError;
 use super::AppState;
 use crate::estimate::{self, Method};
-use axum::extract::rejection::JsonRejection;
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
@@ -342,27 +341,4 @@ pub async fn estimate(
 /// float formatting is most of the cost of a large response.
 pub fn round_01mm(v: f32) -> f32 {
     (v * 100.0).round() / 100.0
-}
-
-/// A JSON body that does not parse: 400 (or 413 when over the size limit), naming the problem.
-pub fn json_error(e: JsonRejection) -> ApiError {
-    use axum::http::StatusCode;
-    let status = e.status();
-    if status == StatusCode::PAYLOAD_TOO_LARGE {
-        return ApiError::new(status, "body_too_large", e.body_text());
-    }
-    let code = if status == StatusCode::UNSUPPORTED_MEDIA_TYPE {
-        "unsupported_media_type"
-    } else {
-        "invalid_json"
-    };
-    ApiError::new(
-        if status.is_client_error() {
-            status
-        } else {
-            StatusCode::BAD_REQUEST
-        },
-        code,
-        e.body_text(),
-    )
 }

@@ -2,12 +2,13 @@
 //! by default, re-ranked by DTW over the candidates' feature trajectories
 //! ([`crate::search::refine`]).
 
+use super::body::{parse_json, read_json, Bounds, Work};
 use super::error::ApiError;
-use super::routes::{json_error, take_from_frames, FramesBody};
-use super::takes::blocking;
+use super::routes::{take_from_frames, FramesBody};
+use super::takes::{blocking, heavy};
 use super::AppState;
 use crate::search::refine::{self, Alignment, RefineParams, RefineStats};
-use crate::search::SearchParams;
+use crate::search::{Index, SearchParams};
 use crate::store::TakeId;
 use axum::extract::State;
 use axum::Json;
@@ -115,11 +116,38 @@ fn refine_params(b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
 /// `POST /v1/search`: the k nearest subsequences to a query motion.
 pub async fn search(
     State(state): State<AppState>,
-    body: Result<Json<SearchBody>, axum::extract::rejection::JsonRejection>,
+    req: axum::extract::Request,
 ) -> Result<Json<serde_json::Value>, ApiError> {
-    let Json(mut b) = body.map_err(json_error)?;
+    let bytes = read_json(req, &state).await?;
+    let index = state.index.clone();
+    let budget = state.request_memory;
+    let large = bytes.len() > HEAVY_BODY_BYTES;
+    let work = move || {
+        // Parsed on a worker, under the request's memory budget.
+        let b: SearchBody =
+            parse_json(&bytes, Bounds::for_work(budget, &index.model, Work::Search))?;
+        drop(bytes);
+        run(&index, b)
+    };
+    if large {
+        heavy(&state, work).await
+    } else {
+        blocking(work).await
+    }
+}
+
+/// A search body over this many bytes carries frames: it waits for a heavy slot
+/// ([`AppState::heavy`]) like the other frame-parsing requests, so that the slots bound the
+/// service's memory. Smaller bodies (a stored take's range, or a few frames) parse and search
+/// on a blocking worker at once.
+pub const HEAVY_BODY_BYTES: usize = 64 << 10;
+
+fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiError> {
     if b.k == 0 || b.k > 100 {
-        return Err(ApiError::bad_request("k must be between 1 and 100"));
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            "k must be between 1 and 100",
+        ));
     }
     if b.max_distance.is_some_and(|e| e > MAX_DISTANCE) {
         return Err(ApiError::unprocessable(
@@ -148,8 +176,7 @@ pub async fn search(
         }
         None => None,
     };
-    let index = state.index.clone();
-    blocking(move || {
+    {
         let params = SearchParams {
             k: b.k,
             max_distance: b.max_distance,
@@ -260,6 +287,5 @@ pub async fn search(
             });
         }
         Ok(Json(out))
-    })
-    .await
+    }
 }

@@ -264,7 +264,7 @@ class Search(unittest.TestCase):
             db.search()
         with self.assertRaises(InvalidInput) as cm:
             db.search(take=q, k=0)
-        self.assertEqual(cm.exception.status, 400)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_parameter"))
         with self.assertRaises(InvalidInput) as cm:
             db.search(take=q, refine=False, candidates=3)
         self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_parameter"))
