@@ -81,6 +81,26 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Ready"}
         "421": {$ref: "#/components/responses/Error"}
+  /openapi.yaml:
+    get:
+      summary: This API description (the document you are reading), as YAML
+      responses:
+        "200":
+          description: The OpenAPI 3 document the service was built with.
+          content:
+            application/yaml:
+              schema: {type: string}
+        "421": {$ref: "#/components/responses/Error"}
+  /openapi.json:
+    get:
+      summary: This API description as JSON
+      responses:
+        "200":
+          description: The same document as `/openapi.yaml`, as JSON.
+          content:
+            application/json:
+              schema: {type: object}
+        "421": {$ref: "#/components/responses/Error"}
   /metrics:
     get:
       summary: Prometheus metrics (request counts and latency by route; takes, frames, index size)

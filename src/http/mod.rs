@@ -12,6 +12,7 @@ mod files;
 pub mod metrics;
 mod routes;
 mod search;
+mod spec;
 mod takes;
 pub mod viewer;
 pub use routes::ModelDerived;
@@ -79,6 +80,8 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/healthz", &["get"]),
     ("/readyz", &["get"]),
     ("/metrics", &["get"]),
+    ("/openapi.yaml", &["get"]),
+    ("/openapi.json", &["get"]),
     ("/v1/model", &["get"]),
     ("/v1/model/leaves", &["get"]),
     ("/v1/model/leaves/{id}", &["get"]),
@@ -101,6 +104,8 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/healthz" => get(routes::healthz),
         "/readyz" => get(routes::readyz),
         "/metrics" => get(routes::metrics),
+        "/openapi.yaml" => get(spec::yaml),
+        "/openapi.json" => get(spec::json),
         "/v1/model" => get(routes::model),
         "/v1/model/leaves" => get(routes::model_leaves),
         "/v1/model/leaves/{id}" => get(routes::model_leaf),

@@ -140,3 +140,27 @@ async fn real_responses_validate_against_the_spec() {
     let (s, v) = app.get_json(&path).await;
     check(&spec, "/v1/takes/{id}/signature", "get", s, &v);
 }
+
+#[tokio::test]
+async fn the_service_serves_its_own_spec_as_yaml_and_json() {
+    let app = spawn_app(Options::default()).await;
+    let r = app
+        .client
+        .get(app.url("/openapi.yaml"))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    assert!(r.headers()["content-type"]
+        .to_str()
+        .unwrap()
+        .starts_with("application/yaml"));
+    let text = r.text().await.unwrap();
+    let file =
+        std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
+    assert_eq!(text, file);
+    let (s, json) = app.get_json("/openapi.json").await;
+    assert_eq!(s, 200);
+    assert_eq!(json, spec());
+    assert!(json["paths"]["/openapi.json"]["get"].is_object());
+}
