@@ -461,7 +461,9 @@ components:
     bearer: {type: http, scheme: bearer}
   responses:
     Error:
-      description: Bad input (4xx), or a busy service (503, code `timeout`); the message names the problem.
+      description: Bad input (4xx), or a busy service (503, code `timeout`, with `Retry-After` in seconds); the message names the problem.
+      headers:
+        Retry-After: {description: "On 503 only: seconds to wait before retrying.", schema: {type: integer}}
       content:
         application/json:
           schema: {$ref: "#/components/schemas/Error"}

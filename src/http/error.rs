@@ -43,12 +43,23 @@ impl ApiError {
     }
 }
 
+/// Seconds a client is asked to wait before retrying a 503 (`Retry-After`): the service was
+/// busy (every heavy slot taken until the request timed out) or not ready yet.
+pub const RETRY_AFTER_SECS: u32 = 2;
+
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
         let body = serde_json::json!({
             "error": {"code": self.code, "message": self.message}
         });
-        (self.status, Json(body)).into_response()
+        let mut resp = (self.status, Json(body)).into_response();
+        if self.status == StatusCode::SERVICE_UNAVAILABLE {
+            resp.headers_mut().insert(
+                axum::http::header::RETRY_AFTER,
+                axum::http::HeaderValue::from(RETRY_AFTER_SECS),
+            );
+        }
+        resp
     }
 }
 

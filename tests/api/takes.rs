@@ -290,9 +290,19 @@ async fn heavy_requests_wait_for_a_slot_and_reads_do_not() {
         ..Default::default()
     })
     .await;
-    let (s, v) = app
-        .post_file("/v1/compress?format=c3d", "c3d/07_12.c3d")
-        .await;
+    let r = app
+        .client
+        .post(app.url("/v1/compress?format=c3d"))
+        .body(std::fs::read(sample("c3d/07_12.c3d")).unwrap())
+        .send()
+        .await
+        .unwrap();
+    // A busy service says when to come back.
+    assert_eq!(
+        r.headers().get("retry-after").map(|v| v.to_str().unwrap()),
+        Some("2")
+    );
+    let (s, v): (u16, serde_json::Value) = (r.status().as_u16(), r.json().await.unwrap());
     assert_eq!((s, code(&v)), (503, "timeout"), "{v}");
     let (s, v) = ingest_c3d(&app, "c3d/07_12.c3d", "walk").await;
     assert_eq!((s, code(&v)), (503, "timeout"), "{v}");
