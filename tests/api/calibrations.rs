@@ -5,18 +5,6 @@ use crate::helpers::*;
 use mocapdb::formats;
 use mocapdb::take::Take;
 
-/// The principal markers and the root markers: what a reduced-marker capture gives.
-fn given_labels() -> Vec<String> {
-    let m = model();
-    let mut l = m.principal_labels();
-    for &r in &m.root.points() {
-        if !l.contains(&m.labels[r]) {
-            l.push(m.labels[r].clone());
-        }
-    }
-    l
-}
-
 /// RMS (mm) over the markers not given and the frames of `range`, of an estimate response.
 fn error_mm(v: &serde_json::Value, truth: &Take, range: std::ops::Range<usize>) -> f64 {
     let m = model();

@@ -1,17 +1,6 @@
 use crate::helpers::*;
 use mocapdb::formats;
 
-fn given_labels() -> Vec<String> {
-    let m = model();
-    let mut l = m.principal_labels();
-    for &r in &m.root.points() {
-        if !l.contains(&m.labels[r]) {
-            l.push(m.labels[r].clone());
-        }
-    }
-    l
-}
-
 #[tokio::test]
 async fn health_model_and_metrics_answer() {
     let app = spawn_app(Options::default()).await;

@@ -193,3 +193,15 @@ pub fn frames_body(
 pub fn code(v: &serde_json::Value) -> &str {
     v["error"]["code"].as_str().unwrap_or("<no error code>")
 }
+
+/// The model's principal markers and root markers: what a reduced-marker capture gives.
+pub fn given_labels() -> Vec<String> {
+    let m = model();
+    let mut l = m.principal_labels();
+    for &r in &m.root.points() {
+        if !l.contains(&m.labels[r]) {
+            l.push(m.labels[r].clone());
+        }
+    }
+    l
+}
