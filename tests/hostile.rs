@@ -59,11 +59,10 @@ fn state(dir: &std::path::Path) -> AppState {
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
     AppState {
-        index: Arc::new(index),
+        index: Arc::new(http::served::Served::new(index)),
         metrics: Arc::default(),
         tokens: Arc::new(Vec::new()),
         writes: Arc::default(),
-        derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(2)),
         viewer_dir: None,
         import: Arc::new(import),

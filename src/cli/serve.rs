@@ -215,11 +215,10 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         .import_options_for(&index.model)
         .map_err(anyhow::Error::msg)?;
     let state = AppState {
-        index: Arc::new(index),
+        index: Arc::new(http::served::Served::new(index)),
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
-        derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(heavy_slots)),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),

@@ -122,7 +122,7 @@ pub async fn create(
     req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
     let bytes = read_json(req, &state).await?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let writes = state.writes.clone();
     let budget = state.request_memory;
     let stored = heavy(&state, move || {
@@ -280,7 +280,7 @@ fn check_segment(frames: usize) -> Result<(), ApiError> {
 
 /// `GET /v1/calibrations`: every stored calibration, by name.
 pub async fn list(State(state): State<AppState>) -> Result<Json<CalibrationList>, ApiError> {
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         let current = fingerprint(&index)?;
         let calibrations = index
@@ -303,7 +303,7 @@ pub async fn get_one(
     Path(name): Path<String>,
 ) -> Result<Json<CalibrationSummary>, ApiError> {
     checked_name(&name)?;
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         let bytes = index
             .store()
@@ -323,7 +323,7 @@ pub async fn delete(
     Path(name): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     checked_name(&name)?;
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         if index.store().delete_calibration(&name)? {
             Ok(StatusCode::NO_CONTENT)

@@ -108,7 +108,7 @@ pub async fn import(
 ) -> Result<Json<Imported>, ApiError> {
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let budget = state.request_memory;
     heavy(&state, move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
@@ -136,7 +136,7 @@ pub async fn compress(
     headers: HeaderMap,
     req: axum::extract::Request,
 ) -> Result<Json<Compressed>, ApiError> {
-    let model_tol = state.index.model.params.tolerance_mm;
+    let model_tol = state.index.get().model.params.tolerance_mm;
     if let Some(t) = q.tolerance_mm {
         if !(t.is_finite() && (MIN_TOLERANCE_MM..=model_tol).contains(&t)) {
             return Err(ApiError::unprocessable(
@@ -149,7 +149,7 @@ pub async fn compress(
     }
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let budget = state.request_memory;
     heavy(&state, move || {
         let model = &index.model;

@@ -12,12 +12,12 @@ mod files;
 pub mod metrics;
 mod routes;
 mod search;
+pub mod served;
 mod spec;
 mod takes;
 pub mod viewer;
 pub use routes::ModelDerived;
 
-use crate::search::Index;
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{header, HeaderValue, Method};
 use axum::middleware::{self, Next};
@@ -35,8 +35,9 @@ use tower_http::trace::TraceLayer;
 /// What every handler can reach.
 #[derive(Clone)]
 pub struct AppState {
-    /// The store, its search index and the model it was built with.
-    pub index: Arc<Index>,
+    /// The store, its search index and the model of the generation being served: take it once
+    /// per request, `state.index.get()` ([`served`]).
+    pub index: Arc<served::Served>,
     pub metrics: Arc<metrics::Metrics>,
     /// Bearer tokens accepted on write endpoints; empty means writes are open.
     pub tokens: Arc<Vec<String>>,
@@ -45,8 +46,6 @@ pub struct AppState {
     pub writes: Arc<std::sync::Mutex<()>>,
     /// Serve the viewer's files from this folder instead of the embedded copy (page work).
     pub viewer_dir: Option<Arc<std::path::Path>>,
-    /// What the model endpoints derive from the model, computed on first use.
-    pub derived: Arc<routes::ModelDerived>,
     /// Permits for the CPU- and memory-heavy requests (ingest, import, compress, estimate):
     /// at most this many run at once; the rest wait for a permit until the request timeout
     /// (503). A permit is held by the worker, so a request abandoned at the timeout still
@@ -139,7 +138,7 @@ pub fn router_with(
     // Frames a handler parses with axum's `Json` (not `body::parse_json`) are bounded too.
     body::set_default_bounds(body::Bounds::for_work(
         state.request_memory,
-        &state.index.model,
+        &state.index.get().model,
         body::Work::Search,
     ));
     let mut reads = Router::new();

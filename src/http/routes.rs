@@ -1,6 +1,7 @@
 //! Request handlers and their JSON shapes.
 
 use super::error::ApiError;
+use super::served::Live;
 use super::AppState;
 use crate::estimate::{self, Method};
 use axum::extract::State;
@@ -8,13 +9,15 @@ use axum::http::header;
 use axum::response::IntoResponse;
 use axum::Json;
 use serde::{Deserialize, Serialize};
+use std::sync::Arc;
 
 pub async fn healthz() -> Json<serde_json::Value> {
     Json(serde_json::json!({"status": "alive"}))
 }
 
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
-    let version = state.index.store().schema_version()?;
+    let index = state.index.get();
+    let version = index.store().schema_version()?;
     if version != Some(crate::store::SCHEMA_VERSION) {
         return Err(ApiError::new(
             axum::http::StatusCode::SERVICE_UNAVAILABLE,
@@ -27,13 +30,14 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
     }
     Ok(Json(serde_json::json!({
         "status": "ready",
-        "model_leaves": state.index.model.tree.leaves.len(),
+        "model_leaves": index.model.tree.leaves.len(),
         "schema_version": crate::store::SCHEMA_VERSION,
     })))
 }
 
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
-    let index = state.index.clone();
+    let index = state.index.get();
+    let leaves = index.model.tree.leaves.len();
     let (stats, frames) = tokio::task::spawn_blocking(move || {
         let frames: u64 = index
             .store()
@@ -49,7 +53,7 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
         (
             "mocapdb_model_leaves",
             "Leaves of the loaded model.",
-            state.index.model.tree.leaves.len() as f64,
+            leaves as f64,
         ),
         ("mocapdb_takes", "Takes in the store.", stats.takes as f64),
         (
@@ -90,16 +94,16 @@ pub struct ModelDerived {
 
 impl ModelDerived {
     /// Both, computing what is missing on a blocking worker.
-    async fn get(state: &AppState) -> Result<(&crate::skeleton::Bones, &[Vec<f32>]), ApiError> {
-        let d = &state.derived;
+    async fn get(live: &Arc<Live>) -> Result<(&crate::skeleton::Bones, &[Vec<f32>]), ApiError> {
+        let d = &live.derived;
         if d.bones.get().is_none() || d.leaf_stddev.get().is_none() {
-            let st = state.clone();
+            let live = live.clone();
             tokio::task::spawn_blocking(move || {
-                let m = &st.index.model;
-                st.derived.bones.get_or_init(|| {
+                let m = &live.model;
+                live.derived.bones.get_or_init(|| {
                     crate::skeleton::bones_of(&m.labels, &m.profile.bones, &m.reference_poses)
                 });
-                st.derived.leaf_stddev.get_or_init(|| leaf_stddev(m));
+                live.derived.leaf_stddev.get_or_init(|| leaf_stddev(m));
             })
             .await
             .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
@@ -112,8 +116,9 @@ impl ModelDerived {
 }
 
 pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
-    let (bones, _) = ModelDerived::get(&state).await?;
-    let m = &state.index.model;
+    let live = state.index.get();
+    let (bones, _) = ModelDerived::get(&live).await?;
+    let m = &live.model;
     let frames: usize = m
         .trained_on
         .iter()
@@ -147,7 +152,8 @@ pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Val
 
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.
 pub async fn model_leaves(State(state): State<AppState>) -> Json<serde_json::Value> {
-    let t = &state.index.model.tree;
+    let live = state.index.get();
+    let t = &live.model.tree;
     let leaves: Vec<serde_json::Value> = t
         .leaves
         .iter()
@@ -184,7 +190,7 @@ pub async fn model_leaf(
     State(state): State<AppState>,
     axum::extract::Path(id): axum::extract::Path<String>,
 ) -> Result<Json<LeafDetail>, ApiError> {
-    let index = state.index.clone();
+    let index = state.index.get();
     let n_leaves = index.model.tree.leaves.len();
     let id: usize = id
         .parse()
@@ -195,7 +201,7 @@ pub async fn model_leaf(
             n_leaves.saturating_sub(1)
         )));
     }
-    let stddev = ModelDerived::get(&state).await?.1[id].clone();
+    let stddev = ModelDerived::get(&index).await?.1[id].clone();
     let resp = tokio::task::spawn_blocking(move || {
         let m = &index.model;
         let leaf = &m.tree.leaves[id];
@@ -294,7 +300,7 @@ pub async fn estimate(
     let axum::extract::Query(query) =
         query.map_err(|e| ApiError::unprocessable("invalid_parameter", e.body_text()))?;
     let bytes = read_json(req, &state).await?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let budget = state.request_memory;
     let resp = super::takes::heavy(&state, move || -> Result<EstimateResponse, ApiError> {
         let model = &index.model;

@@ -119,7 +119,7 @@ pub async fn search(
     req: axum::extract::Request,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let bytes = read_json(req, &state).await?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let budget = state.request_memory;
     let large = bytes.len() > HEAVY_BODY_BYTES;
     let work = move || {

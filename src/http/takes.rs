@@ -212,8 +212,9 @@ pub async fn ingest(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let bounds = Bounds::for_work(st.request_memory, &st.index.model, Work::Ingest);
-        let imp = parse_motion(format, &body, &opts, &st.index.model, &name, bounds)?;
+        let model = &st.index.get().model;
+        let bounds = Bounds::for_work(st.request_memory, model, Work::Ingest);
+        let imp = parse_motion(format, &body, &opts, model, &name, bounds)?;
         drop(body);
         store_new(&st, imp, q.replace, q.name.is_some())
     })
@@ -353,7 +354,7 @@ async fn ingest_asf_amc(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let bounds = Bounds::for_work(st.request_memory, &st.index.model, Work::Ingest);
+        let bounds = Bounds::for_work(st.request_memory, &st.index.get().model, Work::Ingest);
         // The skeleton (small) says a frame's values and points; the motion's frame lines are
         // counted before it is parsed: each frame holds its values (f64) and points twice.
         let sk = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
@@ -380,7 +381,6 @@ fn store_new(
     named: bool,
 ) -> Result<Ingested, ApiError> {
     let crate::import::Imported { mut take, info } = imp;
-    let index = &state.index;
     if take.frames() == 0 {
         return Err(ApiError::unprocessable(
             "empty_take",
@@ -389,6 +389,9 @@ fn store_new(
     }
     // Check and write under the write lock, so two writes of one name cannot interleave.
     let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
+    // Taken under the lock: a retrain switches generations under it too, so a take is
+    // prepared and committed with one generation's model.
+    let index = state.index.get();
     if !named {
         // No name given: the first free `take-<n>`.
         let mut n = index.store().takes()?.len() + 1;
@@ -407,8 +410,8 @@ fn store_new(
             ),
         ));
     }
-    let ready = crate::ingest::prepare_imported(index, &take, "http", Some(&info))?;
-    let mut done = crate::ingest::commit(index, ready, true)?;
+    let ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
+    let mut done = crate::ingest::commit(&index, ready, true)?;
     done.import = Some(info);
     Ok(done)
 }
@@ -441,7 +444,7 @@ pub async fn list(
     if p.limit == 0 || p.limit > 1000 {
         return Err(ApiError::bad_request("limit must be between 1 and 1000"));
     }
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         let all = index.store().takes()?;
         let total = all.len();
@@ -472,7 +475,7 @@ pub async fn get_take(
     Path(id): Path<String>,
 ) -> Result<Json<TakeDetail>, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || match index.store().take(id)? {
         Some(m) => Ok(Json(TakeDetail {
             summary: summary(id, m),
@@ -498,7 +501,7 @@ pub async fn delete_take(
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.clone();
+    let index = state.index.get();
     let writes = state.writes.clone();
     blocking(move || {
         let _guard = writes.lock().unwrap_or_else(|p| p.into_inner());
@@ -533,7 +536,7 @@ pub async fn frames(
             "format {format:?}: expected json or c3d"
         )));
     }
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         // A take exists only through its committed record; a blob alone (a write cut short
         // before its commit, swept at the next open) is not served.
@@ -624,7 +627,7 @@ pub async fn signature(
     Query(q): Query<SignatureQuery>,
 ) -> Result<Json<serde_json::Value>, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.clone();
+    let index = state.index.get();
     blocking(move || {
         let wanted = q.level.as_deref().unwrap_or("leaf");
         let level = crate::signature::Level::parse(wanted)

@@ -247,7 +247,8 @@ async fn a_calibration_of_another_model_is_refused_not_misapplied() {
     let (s, v) = app.post_json("/v1/calibrations", &body).await;
     assert_eq!(s, 201, "{v}");
     // The same calibration as a store would hold it after the model changed (a retrain).
-    let store = app.index.store();
+    let live = app.index.get();
+    let store = live.store();
     let mut stored: mocapdb::calibration::Stored =
         serde_json::from_slice(&store.calibration("p07").unwrap().unwrap()).unwrap();
     stored.name = "p07-old-model".into();

@@ -40,7 +40,7 @@ pub struct TestApp {
     pub client: reqwest::Client,
     pub dir: std::sync::Arc<tempfile::TempDir>,
     /// The served index and store, for what a test must set up behind the API's back.
-    pub index: Arc<Index>,
+    pub index: Arc<http::served::Served>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
@@ -82,13 +82,12 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
-    let index = Arc::new(index);
+    let index = Arc::new(http::served::Served::new(index));
     let state = AppState {
         index: index.clone(),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
-        derived: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
         import: Arc::new(import),
