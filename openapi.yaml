@@ -265,18 +265,42 @@ paths:
       - {name: id, in: path, required: true, schema: {type: integer}}
     get:
       summary: Decoded poses in world coordinates (within the model's tolerance of the original)
+      description: >-
+        The take, or a range of it (in frames with `from`/`to`, or in seconds with
+        `from_s`/`to_s`: the frames at or after `from_s` and before `to_s`; one of each pair),
+        as JSON, C3D, CSV or TRC, at the take's rate or resampled to `fps` (linear
+        interpolation of each marker between the neighbouring frames; a marker missing in
+        either neighbour stays missing, so gaps stay gaps). Resampled frames are numbered from
+        the take's start at the new rate (frame k at k/fps s), so a range's export is part of
+        the whole take's; JSON `from`/`to` are frames at the answer's `fps`.
+        CSV: a header `frame,time_s,<marker>_x,<marker>_y,<marker>_z,...`, mm with two
+        decimals, empty cells where a marker is missing. TRC as OpenSim reads it
+        (`PathFileType 4`, DataRate, CameraRate, NumFrames, NumMarkers, Units mm, OrigDataRate
+        (the take's), OrigDataStartFrame (the range's first frame, from 1), OrigNumFrames (the
+        range's frames); `Frame#` from 1 and `Time` columns; tab-separated, every field followed
+        by a tab; missing markers as empty fields). Coordinates are the service's world frame
+        (Z up). An answer that would make the request hold more than
+        `server.max_request_memory_bytes`, or have over 2^26 coordinates, is refused before it
+        is made (422 `export_too_large`, naming the highest fps that fits).
       parameters:
-        - {name: from, in: query, schema: {type: integer, minimum: 0}}
-        - {name: to, in: query, schema: {type: integer, minimum: 0}}
-        - {name: format, in: query, schema: {type: string, enum: [json, c3d], default: json}}
+        - {name: from, in: query, schema: {type: integer, minimum: 0}, description: "first frame (default 0)"}
+        - {name: to, in: query, schema: {type: integer, minimum: 0}, description: "end frame, exclusive (default: the take's frames)"}
+        - {name: from_s, in: query, schema: {type: number, minimum: 0}, description: "range start in seconds (instead of from)"}
+        - {name: to_s, in: query, schema: {type: number, minimum: 0}, description: "range end in seconds, exclusive (instead of to; at most the take's duration)"}
+        - {name: fps, in: query, schema: {type: number, minimum: 1, maximum: 10000}, description: "resample to this rate (default: the take's)"}
+        - {name: format, in: query, schema: {type: string, enum: [json, c3d, csv, trc], default: json}}
       responses:
         "200":
-          description: JSON frames, or a C3D file with `format=c3d`.
+          description: JSON frames, or a C3D, CSV or TRC file (`Content-Disposition` names it).
           content:
             application/json:
               schema: {$ref: "#/components/schemas/TakeFrames"}
             application/octet-stream:
               schema: {type: string, format: binary}
+            text/csv:
+              schema: {type: string}
+            text/plain:
+              schema: {type: string, description: "TRC"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}

@@ -5,6 +5,7 @@
 pub mod asf_amc;
 pub mod bvh;
 pub mod c3d;
+pub mod export;
 pub mod units;
 
 use crate::take::Take;

@@ -517,61 +517,65 @@ pub async fn delete_take(
 
 #[derive(Debug, Deserialize)]
 pub struct FramesQuery {
+    /// First and end frame (exclusive) of the stored take.
     pub from: Option<usize>,
     pub to: Option<usize>,
-    /// `json` (default) or `c3d`.
+    /// The range in seconds from the take's start instead (the frames at or after `from_s`
+    /// and before `to_s`).
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+    /// Resample to this rate (linear interpolation, gaps kept).
+    pub fps: Option<f64>,
+    /// `json` (default), `c3d`, `csv` or `trc`.
     pub format: Option<String>,
 }
 
-/// `GET /v1/takes/{id}/frames?from=&to=&format=json|c3d`: decoded poses in world coordinates.
+/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc`: decoded
+/// poses in world coordinates ([`super::export`]: the range, resampling and the bound on the
+/// answer, checked before the take is decoded).
 pub async fn frames(
     State(state): State<AppState>,
     Path(id): Path<String>,
     Query(q): Query<FramesQuery>,
 ) -> Result<Response, ApiError> {
+    use super::export::{self, Format};
     let id = parse_id(&id)?;
-    let format = q.format.clone().unwrap_or_else(|| "json".into());
-    if format != "json" && format != "c3d" {
-        return Err(ApiError::bad_request(format!(
-            "format {format:?}: expected json or c3d"
-        )));
-    }
+    let format = Format::parse(q.format.as_deref().unwrap_or("json"))?;
+    let query = export::Query {
+        from: q.from,
+        to: q.to,
+        from_s: q.from_s,
+        to_s: q.to_s,
+        fps: q.fps,
+    };
     let index = state.index.get();
+    let budget = state.request_memory;
     blocking(move || {
         // A take exists only through its committed record; a blob alone (a write cut short
         // before its commit, swept at the next open) is not served.
-        let blob = match (index.store().take(id)?, index.store().get_frames_blob(id)?) {
-            (Some(_), Some(blob)) => blob,
+        let (meta, blob) = match (index.store().take(id)?, index.store().get_frames_blob(id)?) {
+            (Some(meta), Some(blob)) => (meta, blob),
             _ => return Err(ApiError::not_found(format!("no take with id {id}"))),
         };
+        let (n, points) = (meta.frames as usize, index.model.labels.len());
+        let req = export::resolve(&query, n, meta.fps)?;
+        req.check_size(format, points, n, blob.len(), budget)?;
         let take = codec::decode(&index.model, &blob)?;
-        let n = take.frames();
-        let from = q.from.unwrap_or(0);
-        let to = q.to.unwrap_or(n);
-        if from > to || to > n {
-            return Err(ApiError::unprocessable(
-                "invalid_range",
-                format!("frames {from}..{to} are outside the take's {n} frames"),
-            ));
-        }
-        let part = slice(&take, from, to);
-        if format == "c3d" {
-            let bytes = formats::c3d::write(&part);
+        if format != Format::Json {
+            let (bytes, content_type, file) = export::render(&take, &req, format);
             return Ok((
                 [
-                    (header::CONTENT_TYPE, "application/octet-stream".to_string()),
+                    (header::CONTENT_TYPE, content_type.to_string()),
                     (
                         header::CONTENT_DISPOSITION,
-                        format!(
-                            "attachment; filename=\"{}.c3d\"",
-                            part.name.replace('"', "")
-                        ),
+                        format!("attachment; filename=\"{file}\""),
                     ),
                 ],
                 bytes,
             )
                 .into_response());
         }
+        let part = export::frames(&take, &req);
         #[derive(Serialize)]
         struct Frames {
             id: TakeId,
@@ -588,8 +592,8 @@ pub async fn frames(
             name: part.name,
             labels: part.labels,
             fps: part.fps,
-            from,
-            to,
+            from: req.plan.first,
+            to: req.plan.first + req.plan.count,
         })
         .into_response())
     })
@@ -665,15 +669,4 @@ pub async fn signature(
         })))
     })
     .await
-}
-
-fn slice(take: &Take, from: usize, to: usize) -> Take {
-    let (m, f) = (take.labels.len(), take.labels.len() * 3);
-    Take {
-        name: take.name.clone(),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm: take.positions_mm[from * f..to * f].to_vec(),
-        missing: take.missing[from * m..to * m].to_vec(),
-    }
 }

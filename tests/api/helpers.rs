@@ -57,6 +57,8 @@ pub struct Options {
     pub timeout: Duration,
     /// Serve this model instead of [`model`].
     pub model: Option<Arc<Model>>,
+    /// Bytes one request may make the service hold (`server.max_request_memory_bytes`).
+    pub request_memory: usize,
 }
 
 impl Default for Options {
@@ -69,6 +71,7 @@ impl Default for Options {
             heavy_permits: 4,
             timeout: Duration::from_secs(30),
             model: None,
+            request_memory: 1 << 30,
         }
     }
 }
@@ -91,7 +94,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
         import: Arc::new(import),
-        request_memory: 1 << 30,
+        request_memory: opts.request_memory,
     };
     let app = http::router(state, opts.body_limit_bytes, opts.timeout);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

@@ -1,0 +1,351 @@
+//! What `GET /v1/takes/{id}/frames` answers: the range (in frames or seconds), the output rate,
+//! the format, and the bound on the answer, checked before anything is decoded or made.
+//!
+//! The principal function is [`resolve`], which turns the query into a [`Request`] or a 422;
+//! [`Request::check_size`] refuses (422 `export_too_large`) an answer that would make the
+//! request hold more than `server.max_request_memory_bytes` or have more than 2^26
+//! coordinates (the most a take may have), naming the largest rate that fits; [`render`] makes
+//! the answer with [`crate::formats::export`].
+
+use super::error::ApiError;
+use crate::formats::export::{self, Export, Origin, Plan};
+use crate::take::{check_fps, Take};
+
+/// The formats the frames endpoint answers in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    Json,
+    C3d,
+    Csv,
+    Trc,
+}
+
+impl Format {
+    pub fn parse(s: &str) -> Result<Format, ApiError> {
+        match s {
+            "json" => Ok(Format::Json),
+            "c3d" => Ok(Format::C3d),
+            "csv" => Ok(Format::Csv),
+            "trc" => Ok(Format::Trc),
+            other => Err(ApiError::bad_request(format!(
+                "format {other:?}: expected json, c3d, csv or trc"
+            ))),
+        }
+    }
+
+    /// Bytes each output point-frame (one marker in one frame) makes the request hold: the
+    /// frames at the output rate (13: f32 x, y, z and a missing flag) and the answer (JSON: the
+    /// rows as `Option<f32>`, 24, and their text, at most 33; CSV, TRC: text, at most 30, with
+    /// room for the buffer's growth; C3D: four f32). Upper bounds from the layouts.
+    pub const fn bytes_per_point_frame(self) -> usize {
+        match self {
+            Format::Json => 72,
+            Format::Csv | Format::Trc => 64,
+            Format::C3d => 32,
+        }
+    }
+}
+
+/// Bytes each output frame holds beyond its points (a JSON row's vector, a text row's frame
+/// number and time).
+const BYTES_PER_FRAME: usize = 64;
+
+/// The query of the frames endpoint, as the handler received it.
+#[derive(Debug, Clone, Default)]
+pub struct Query {
+    pub from: Option<usize>,
+    pub to: Option<usize>,
+    pub from_s: Option<f64>,
+    pub to_s: Option<f64>,
+    pub fps: Option<f64>,
+}
+
+/// A resolved request: source frames `from..to` of the stored take, on the output time line
+/// `plan`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Request {
+    /// The stored take's rate.
+    pub source_fps: f64,
+    pub from: usize,
+    pub to: usize,
+    pub plan: Plan,
+}
+
+fn invalid(msg: String) -> ApiError {
+    ApiError::unprocessable("invalid_parameter", msg)
+}
+
+/// Frame index of a time in seconds on a take at `fps`: the first frame at or after `t`.
+fn frame_at(t: f64, fps: f64) -> usize {
+    (t * fps - 1e-9).ceil().max(0.0) as usize
+}
+
+/// The request for a take of `frames` frames at `fps` (422 for values out of range, a range
+/// given twice, or outside the take).
+pub fn resolve(q: &Query, frames: usize, fps: f64) -> Result<Request, ApiError> {
+    let duration = frames as f64 / fps;
+    let seconds = |name: &str, v: Option<f64>| -> Result<Option<usize>, ApiError> {
+        let Some(t) = v else { return Ok(None) };
+        if !t.is_finite() || t < 0.0 {
+            return Err(invalid(format!(
+                "{name} {t}: a time in seconds from the take's start, 0 or more"
+            )));
+        }
+        if t > duration + 1e-9 {
+            return Err(ApiError::unprocessable(
+                "invalid_range",
+                format!(
+                    "{name} {t} s is past the take's end, {duration} s ({frames} frames at {fps} Hz)"
+                ),
+            ));
+        }
+        Ok(Some(frame_at(t, fps)))
+    };
+    if q.from.is_some() && q.from_s.is_some() {
+        return Err(invalid(
+            "give from (frames) or from_s (seconds), not both".into(),
+        ));
+    }
+    if q.to.is_some() && q.to_s.is_some() {
+        return Err(invalid(
+            "give to (frames) or to_s (seconds), not both".into(),
+        ));
+    }
+    let from = q.from.or(seconds("from_s", q.from_s)?).unwrap_or(0);
+    let to = q.to.or(seconds("to_s", q.to_s)?).unwrap_or(frames);
+    if from > to || to > frames {
+        return Err(ApiError::unprocessable(
+            "invalid_range",
+            format!("frames {from}..{to} are outside the take's {frames} frames"),
+        ));
+    }
+    let out_fps = match q.fps {
+        Some(f) => {
+            check_fps(f).map_err(invalid)?;
+            f
+        }
+        None => fps,
+    };
+    Ok(Request {
+        source_fps: fps,
+        from,
+        to,
+        plan: Plan::new(fps, from, to, out_fps),
+    })
+}
+
+impl Request {
+    /// Refuses (422 `export_too_large`) an answer in `format` over `budget` bytes (with the
+    /// decoded take of `source_frames` frames and its `blob_bytes`) or over 2^26 coordinates,
+    /// before anything is made. The message names the limit and the most frames (and, when
+    /// resampling, the highest rate) that fit.
+    pub fn check_size(
+        &self,
+        format: Format,
+        points: usize,
+        source_frames: usize,
+        blob_bytes: usize,
+        budget: usize,
+    ) -> Result<(), ApiError> {
+        let per_frame = points
+            .saturating_mul(format.bytes_per_point_frame())
+            .saturating_add(BYTES_PER_FRAME);
+        let fixed = source_frames
+            .saturating_mul(points.saturating_mul(13))
+            .saturating_add(blob_bytes);
+        let by_budget = budget.saturating_sub(fixed) / per_frame;
+        let by_values = crate::formats::bvh::MAX_TAKE_VALUES / (3 * points.max(1));
+        let count = self.plan.count;
+        if count <= by_budget && count <= by_values {
+            return Ok(());
+        }
+        let fit = by_budget.min(by_values);
+        // The highest whole rate at which this range makes at most `fit` frames: a range of
+        // `span_s` seconds makes floor(span_s * fps) + 1 of them.
+        let span_s = self.to.saturating_sub(self.from + 1) as f64 / self.source_fps;
+        let max_fps = if span_s > 0.0 {
+            (fit.saturating_sub(1) as f64 / span_s).floor()
+        } else {
+            0.0
+        };
+        let limit = if count > by_values {
+            format!(
+                "over the {} coordinates a take may have",
+                crate::formats::bvh::MAX_TAKE_VALUES
+            )
+        } else {
+            format!(
+                "about {} MiB, over the memory budget of a request, {} MiB \
+                 (server.max_request_memory_bytes = {budget})",
+                fixed.saturating_add(count.saturating_mul(per_frame)) >> 20,
+                budget >> 20
+            )
+        };
+        Err(ApiError::unprocessable(
+            "export_too_large",
+            format!(
+                "frames {}..{} at {} Hz are {count} frames of {points} markers, {limit}: at most \
+                 {fit} frames fit ({} Hz or less over this range); ask for a shorter range or a \
+                 lower fps",
+                self.from, self.to, self.plan.fps, max_fps
+            ),
+        ))
+    }
+}
+
+/// The answer's bytes and content type for `format` (JSON is answered by the handler).
+pub fn render(take: &Take, req: &Request, format: Format) -> (Vec<u8>, &'static str, String) {
+    let e = Export::make(take, req.from, req.to, req.plan);
+    let name = take.name.replace(['"', '\\', '/'], "");
+    match format {
+        Format::Csv => (
+            export::write_csv(&e).into_bytes(),
+            "text/csv; charset=utf-8",
+            format!("{name}.csv"),
+        ),
+        Format::Trc => {
+            let file = format!("{name}.trc");
+            let origin = Origin {
+                fps: take.fps,
+                start_frame: req.from + 1,
+                frames: req.to - req.from,
+            };
+            (
+                export::write_trc(&e, &file, origin).into_bytes(),
+                "text/plain; charset=utf-8",
+                file,
+            )
+        }
+        Format::C3d | Format::Json => (
+            crate::formats::c3d::write(&e.take),
+            "application/octet-stream",
+            format!("{name}.c3d"),
+        ),
+    }
+}
+
+/// The frames of the request at the output rate (for the JSON answer).
+pub fn frames(take: &Take, req: &Request) -> Take {
+    Export::make(take, req.from, req.to, req.plan).take
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn q() -> Query {
+        Query::default()
+    }
+
+    #[test]
+    fn seconds_pick_the_frames_at_or_after_them_and_bad_values_are_refused() {
+        let r = resolve(
+            &Query {
+                from_s: Some(0.5),
+                to_s: Some(1.0),
+                ..q()
+            },
+            263,
+            120.0,
+        )
+        .unwrap();
+        assert_eq!((r.from, r.to), (60, 120));
+        let whole = resolve(&q(), 263, 120.0).unwrap();
+        assert_eq!((whole.from, whole.to, whole.plan.count), (0, 263, 263));
+        for bad in [
+            Query {
+                from: Some(1),
+                from_s: Some(0.1),
+                ..q()
+            },
+            Query {
+                to_s: Some(-1.0),
+                ..q()
+            },
+            Query {
+                from_s: Some(f64::NAN),
+                ..q()
+            },
+            Query {
+                fps: Some(0.5),
+                ..q()
+            },
+            Query {
+                fps: Some(f64::INFINITY),
+                ..q()
+            },
+        ] {
+            let e = resolve(&bad, 263, 120.0).unwrap_err();
+            assert_eq!(
+                (e.status.as_u16(), e.code),
+                (422, "invalid_parameter"),
+                "{bad:?}"
+            );
+        }
+        let e = resolve(
+            &Query {
+                to_s: Some(3.0),
+                ..q()
+            },
+            263,
+            120.0,
+        )
+        .unwrap_err();
+        assert_eq!(e.code, "invalid_range");
+        assert!(e.message.contains("2.19"), "{}", e.message);
+    }
+
+    #[test]
+    fn an_answer_over_the_budget_is_refused_naming_a_rate_that_fits() {
+        let r = resolve(
+            &Query {
+                fps: Some(10_000.0),
+                ..q()
+            },
+            263,
+            120.0,
+        )
+        .unwrap();
+        // 21,909 frames of 41 markers as CSV: ~57 MB.
+        let budget = 16 << 20;
+        let e = r.check_size(Format::Csv, 41, 263, 0, budget).unwrap_err();
+        assert_eq!(e.code, "export_too_large");
+        let max_fps: f64 = e
+            .message
+            .split(" Hz or less")
+            .next()
+            .and_then(|s| s.rsplit('(').next())
+            .unwrap()
+            .parse()
+            .unwrap();
+        let fits = resolve(
+            &Query {
+                fps: Some(max_fps),
+                ..q()
+            },
+            263,
+            120.0,
+        )
+        .unwrap();
+        fits.check_size(Format::Csv, 41, 263, 0, budget).unwrap();
+        let over = resolve(
+            &Query {
+                fps: Some(max_fps + 2.0),
+                ..q()
+            },
+            263,
+            120.0,
+        )
+        .unwrap();
+        assert!(over.check_size(Format::Csv, 41, 263, 0, budget).is_err());
+        // The coordinate limit, whatever the budget.
+        let e = r
+            .check_size(Format::C3d, 1 << 20, 263, 0, usize::MAX)
+            .unwrap_err();
+        assert!(
+            e.message.contains("coordinates a take may have"),
+            "{}",
+            e.message
+        );
+    }
+}
