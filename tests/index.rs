@@ -441,7 +441,21 @@ fn a_version_1_store_is_upgraded_when_opened() {
     let s = Store::open(dir.path(), false).unwrap();
     // Upgraded through every step, to this build's layout.
     assert_eq!(s.schema_version().unwrap(), Some(SCHEMA_VERSION));
-    assert_eq!(SCHEMA_VERSION, 3);
+    assert_eq!(SCHEMA_VERSION, 4);
+    // Version 4: what the model decided is generation 1's; the takes predate originals.
+    assert_eq!(s.generation().unwrap(), 1);
+    assert_eq!(s.generations().previous, None);
+    let g1 = s
+        .generation_info(1)
+        .unwrap()
+        .expect("generation 1's record");
+    assert_eq!(g1.made_by, "migrated");
+    assert_eq!(
+        g1.fingerprint,
+        store::fingerprint(b"version-1 fixture model")
+    );
+    assert!(s.originals_since().unwrap() > 12);
+    assert_eq!(s.model_bytes_of(2).unwrap(), None);
     assert_eq!(
         s.model_bytes().unwrap().as_deref(),
         Some(&b"version-1 fixture model"[..])

@@ -179,8 +179,7 @@ pub async fn create(
                 }
                 check_segment(to - from)?;
                 let blob = index
-                    .store()
-                    .get_frames_blob(id)?
+                    .frames_blob(id)?
                     .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
                 let take = codec::decode(model, &blob)?;
                 (

@@ -209,8 +209,7 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiE
                 let mut sigs = Vec::new();
                 for &level in index.levels() {
                     let sig = index
-                        .store()
-                        .signature(id, level)?
+            .signature(id, level)?
                         .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
                     sigs.push(sig.slice(from as u32..to as u32));
                 }

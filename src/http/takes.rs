@@ -553,7 +553,7 @@ pub async fn frames(
     blocking(move || {
         // A take exists only through its committed record; a blob alone (a write cut short
         // before its commit, swept at the next open) is not served.
-        let (meta, blob) = match (index.store().take(id)?, index.store().get_frames_blob(id)?) {
+        let (meta, blob) = match (index.store().take(id)?, index.frames_blob(id)?) {
             (Some(meta), Some(blob)) => (meta, blob),
             _ => return Err(ApiError::not_found(format!("no take with id {id}"))),
         };
@@ -650,7 +650,6 @@ pub async fn signature(
             return Err(ApiError::not_found(format!("no take with id {id}")));
         };
         let sig = index
-            .store()
             .signature(id, level)?
             .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
         let runs: Vec<serde_json::Value> = sig

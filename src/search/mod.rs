@@ -190,6 +190,8 @@ pub struct Prepared {
     pub signatures: Vec<Signature>,
     /// Stored with the take, opaque here (see [`Store::import_info`]).
     pub import: Option<Vec<u8>>,
+    /// The uploaded bytes, stored with the take, opaque here (see [`Store::original`]).
+    pub original: Option<Vec<u8>>,
     /// The feature trajectory refinement aligns (kept in memory, not stored).
     pub features: Features,
 }
@@ -206,9 +208,11 @@ struct Cached {
     symbols: Vec<u32>,
 }
 
-/// A store opened for indexing and search, with its model.
+/// A store opened for indexing and search at one model generation, with that generation's
+/// model: it reads and writes that generation's parts only.
 pub struct Index {
     store: Store,
+    generation: crate::store::Generation,
     pub model: Model,
     pub config: IndexConfig,
     maps: Vec<SymbolMap>,
@@ -230,18 +234,47 @@ impl Index {
     pub fn bind(store: Store, model_bytes: &[u8], config: Option<&IndexConfig>) -> Result<Index> {
         let model = artifact::from_bytes(model_bytes)?;
         let config = store.bind(model_bytes, config)?;
-        Ok(Index::with(store, model, config))
+        let generation = store.generation()?;
+        Ok(Index::with(store, generation, model, config))
     }
 
-    /// Opens a bound store with the model it holds.
+    /// Opens a bound store at the generation it serves, with that generation's model.
     pub fn open(store: Store) -> Result<Index> {
-        let bytes = store.model_bytes()?.ok_or(StoreError::Unbound)?;
+        let generation = store.generation()?;
+        Index::open_at(store, generation)
+    }
+
+    /// Opens a store at generation `generation` (served, previous, or one being built).
+    pub fn open_at(store: Store, generation: crate::store::Generation) -> Result<Index> {
+        let bytes = store
+            .model_bytes_of(generation)?
+            .ok_or(StoreError::Unbound)?;
         let model = artifact::from_bytes(&bytes)?;
         let config = store.config()?.ok_or(StoreError::Unbound)?;
-        Ok(Index::with(store, model, config))
+        Ok(Index::with(store, generation, model, config))
     }
 
-    fn with(store: Store, model: Model, config: IndexConfig) -> Index {
+    /// The model generation this index reads and writes.
+    pub fn generation(&self) -> crate::store::Generation {
+        self.generation
+    }
+
+    /// A take's compressed frames in this index's generation.
+    pub fn frames_blob(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
+        Ok(self.store.frames_blob_in(self.generation, id)?)
+    }
+
+    /// A take's signature at `level` in this index's generation.
+    pub fn signature(&self, id: TakeId, level: Level) -> Result<Option<Signature>> {
+        Ok(self.store.signature_in(self.generation, id, level)?)
+    }
+
+    fn with(
+        store: Store,
+        generation: crate::store::Generation,
+        model: Model,
+        config: IndexConfig,
+    ) -> Index {
         let maps: Vec<SymbolMap> = config
             .levels
             .iter()
@@ -249,6 +282,7 @@ impl Index {
             .collect();
         Index {
             store,
+            generation,
             model,
             config,
             maps,
@@ -375,6 +409,7 @@ impl Index {
             },
             signatures,
             import: None,
+            original: None,
             features,
         })
     }
@@ -427,7 +462,7 @@ impl Index {
     }
 
     fn decode_features(&self, id: TakeId) -> Result<Option<Features>> {
-        let Some(blob) = self.store.get_frames_blob(id)? else {
+        let Some(blob) = self.store.frames_blob_in(self.generation, id)? else {
             return Ok(None);
         };
         let take = crate::codec::decode(&self.model, &blob)
@@ -450,11 +485,15 @@ impl Index {
     ) -> Result<TakeId> {
         let features = std::mem::replace(&mut p.features, Features::from_trajectory(&[], 1, 0.0));
         let replaced = self.store.take_id(&p.meta.name)?;
-        let id = self.store.put_take_unflushed(
-            &p.meta,
-            &p.signatures,
-            frames_blob,
-            p.import.as_deref(),
+        let id = self.store.put_take_in(
+            self.generation,
+            crate::store::NewTake {
+                meta: &p.meta,
+                signatures: &p.signatures,
+                frames_blob,
+                import: p.import.as_deref(),
+                original: p.original.take(),
+            },
         )?;
         if flush {
             self.store.flush()?;
@@ -515,7 +554,7 @@ impl Index {
         let q = self.config.q as usize;
         let mut lists = Vec::new();
         for (li, &level) in self.config.levels.iter().enumerate() {
-            let all = self.store.all_signatures(level)?;
+            let all = self.store.all_signatures_in(self.generation, level)?;
             let mut cache = self.cache.write().expect("cache");
             let mut map: HashMap<Vec<u32>, Vec<(TakeId, u32)>> = HashMap::new();
             for (id, sig) in all {
@@ -565,7 +604,10 @@ impl Index {
         if let Some(c) = self.cache.read().expect("cache").get(&(id, li)) {
             return Ok(Some(c.clone()));
         }
-        let Some(sig) = self.store.signature(id, self.config.levels[li])? else {
+        let Some(sig) = self
+            .store
+            .signature_in(self.generation, id, self.config.levels[li])?
+        else {
             return Ok(None);
         };
         let symbols = sig.symbols();
@@ -851,7 +893,7 @@ impl Index {
                     }
                 }
                 None => {
-                    for (take, j) in self.store.postings(level, g)? {
+                    for (take, j) in self.store.postings_in(self.generation, level, g)? {
                         sink(take, j);
                     }
                 }

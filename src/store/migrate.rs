@@ -7,6 +7,8 @@ pub mod v0001_initial;
 pub mod v0002_take_name_index;
 #[path = "../../migrations/v0003_take_import_info.rs"]
 pub mod v0003_take_import_info;
+#[path = "../../migrations/v0004_model_generations.rs"]
+pub mod v0004_model_generations;
 
 use super::{StoreError, SCHEMA_VERSION};
 
@@ -21,6 +23,10 @@ pub const STEPS: &[(u32, Step)] = &[
     (
         v0003_take_import_info::VERSION,
         v0003_take_import_info::upgrade,
+    ),
+    (
+        v0004_model_generations::VERSION,
+        v0004_model_generations::upgrade,
     ),
 ];
 

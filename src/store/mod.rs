@@ -5,27 +5,44 @@
 //!
 //! | key | value |
 //! | --- | --- |
-//! | `M` name | store metadata: `schema_version` (u32), `fingerprint` (16 hex digits, of the model file), `config` ([`IndexConfig`], bincode), `next_take_id` (u32; see below) |
-//! | `T` take | [`TakeMeta`] (bincode) |
+//! | `M` name | store metadata: `schema_version` (u32), `fingerprint` (16 hex digits, of the served generation's model file), `config` ([`IndexConfig`], bincode), `next_take_id` (u32; see below), `generation` / `previous_generation` / `building_generation` (u32; see below), `originals_since` (u32) |
+//! | `T` take | [`TakeMeta`] (bincode); its `classified_frames` are the served generation's |
 //! | `N` name | take id (u32): the name index (added in schema 2) |
 //! | `I` take | what import decided (format, unit, profile), JSON, opaque here (added in schema 3) |
 //! | `C` name | a named performer calibration, JSON, opaque here (no schema version: older builds ignore the prefix) |
-//! | `S` take level | the take's [`Signature`] runs at that level (bincode) |
-//! | `P` level gram take pos | empty: one posting of the n-gram index (`gram` = q symbols, u32 each) |
+//! | `G` gen | a model generation's record ([`GenerationInfo`], JSON) (schema 4) |
+//! | `K` gen take | the take's classified frames in that generation (u32): the take is whole in it |
+//! | `S` gen take level | the take's [`Signature`] runs at that level, in that generation (bincode) |
+//! | `P` gen level gram take pos | empty: one posting of that generation's n-gram index (`gram` = q symbols, u32 each) |
 //!
-//! Two more trees hold the large values, so that no write to the index ever rewrites them
-//! (sled rewrites a whole leaf node, up to 16 neighbouring values, when it consolidates one):
-//! `model` (key `model`: the model file's bytes) and `frames` (key: take id; the take's
-//! compressed frames, an opaque blob written by `mocapdb::codec`).
+//! More trees hold the large values, so that no write to the index ever rewrites them (sled
+//! rewrites a whole leaf node, up to 16 neighbouring values, when it consolidates one): `model`
+//! (key: generation; the model file's bytes), `frames` (key: generation, take id; the take's
+//! compressed frames, an opaque blob written by `mocapdb::codec`) and `originals` (key: take
+//! id; the uploaded bytes, opaque here: `mocapdb::original`).
 //!
-//! Postings are keyed `(level, n-gram, take, position)`, so the postings of one n-gram are one
-//! prefix scan in take order, and adding a take inserts small keys without rewriting any large
-//! value. A take is written as: its frames blob (if any) into `frames`, then every other part
-//! (metadata, name, signatures, postings) in one sled batch, which sled recovers atomically and
-//! which is the commit: a take is visible only through its `T` record. Then the store is
+//! **Generations.** What a model decides about a take (signatures, postings, compressed frames,
+//! classified frames) belongs to one numbered model generation; a take's own record (`T`, `N`,
+//! `I`, its original) belongs to none. `Mgeneration` names the one being served. A retrain
+//! ([`Store::begin_generation`], [`Store::put_generation_parts`]) writes the next generation
+//! beside it, invisible to readers (an [`crate::search::Index`] reads the generation it was
+//! opened at), and [`Store::switch_generation`] makes it the served one in one batch, after
+//! checking it holds every take; the one it replaces is kept as `Mprevious_generation` (for
+//! rollback: a switch back to it) and the one before that is swept. When the store is opened,
+//! every generation other than the served and previous ones (a retrain a crash cut short, a
+//! sweep it interrupted) is swept. A take written while a retrain runs goes into the served
+//! generation; the retrain carries it over before it switches (the switch refuses a generation
+//! that lacks a take). Deleting a take removes its parts from every generation.
+//!
+//! Postings are keyed `(generation, level, n-gram, take, position)`, so the postings of one
+//! n-gram are one prefix scan in take order, and adding a take inserts small keys without
+//! rewriting any large value. A take is written as: its frames blob and original (if any) into
+//! their trees, then every other part (metadata, name, signatures, postings) in one sled batch,
+//! which sled recovers atomically and which is the commit: a take is visible only through its
+//! `T` record. Then the store is
 //! flushed before [`Store::put_take`] returns: an acknowledged take survives a crash, and a
-//! take cut short by one is absent (a frames blob written before the crash, owned by no `T`
-//! record, is removed when the store is next opened). [`Store::delete_take`] removes the
+//! take cut short by one is absent (a frames blob or original written before the crash, owned
+//! by no `T` record, is removed when the store is next opened). [`Store::delete_take`] removes the
 //! index parts in one batch, then the blob.
 //!
 //! Take ids are dense: `Mnext_take_id` holds the id the next take gets and is written in the
@@ -50,9 +67,11 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// The layout this build writes; see `migrations/`.
-pub const SCHEMA_VERSION: u32 = 3;
+pub const SCHEMA_VERSION: u32 = 4;
 
 pub type TakeId = u32;
+/// A model generation's number (from 1).
+pub type Generation = u32;
 
 pub(crate) const TAKE: u8 = b'T';
 pub(crate) const NAME: u8 = b'N';
@@ -60,16 +79,22 @@ pub(crate) const SIG: u8 = b'S';
 pub(crate) const POSTING: u8 = b'P';
 pub(crate) const IMPORT: u8 = b'I';
 pub(crate) const CALIBRATION: u8 = b'C';
+pub(crate) const GENERATION: u8 = b'G';
+pub(crate) const CLASSIFIED: u8 = b'K';
 
 /// Trees besides the default one.
 pub(crate) const MODEL_TREE: &str = "model";
 pub(crate) const FRAMES_TREE: &str = "frames";
+pub(crate) const ORIGINALS_TREE: &str = "originals";
 
 pub(crate) const KEY_VERSION: &[u8] = b"Mschema_version";
-pub(crate) const KEY_MODEL: &[u8] = b"model";
 pub(crate) const KEY_FINGERPRINT: &[u8] = b"Mfingerprint";
 pub(crate) const KEY_CONFIG: &[u8] = b"Mconfig";
 pub(crate) const KEY_NEXT_TAKE_ID: &[u8] = b"Mnext_take_id";
+pub(crate) const KEY_GENERATION: &[u8] = b"Mgeneration";
+pub(crate) const KEY_PREVIOUS: &[u8] = b"Mprevious_generation";
+pub(crate) const KEY_BUILDING: &[u8] = b"Mbuilding_generation";
+pub(crate) const KEY_ORIGINALS_SINCE: &[u8] = b"Moriginals_since";
 
 /// The next take id, in memory: loaded at open from `Mnext_take_id` (or the highest take id
 /// plus one, if larger), advanced only after the batch that writes the new value commits.
@@ -99,6 +124,12 @@ impl IdAllocator {
         let out = write(id, after)?;
         *next = after;
         Ok(out)
+    }
+
+    /// Runs `f` with writers held off (for deletes and generation switches).
+    pub fn locked<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        let _next = self.next.lock().unwrap_or_else(|p| p.into_inner());
+        f()
     }
 
     /// The id the next take gets.
@@ -134,6 +165,13 @@ pub enum StoreError {
     },
     #[error("store corrupt: {0}")]
     Corrupt(String),
+    #[error("generation {given} is not the one being served ({served}): the model changed while this take was prepared; prepare it again")]
+    StaleGeneration {
+        given: Generation,
+        served: Generation,
+    },
+    #[error("generation {0}: {1}")]
+    Generation(Generation, String),
 }
 
 pub type Result<T> = std::result::Result<T, StoreError>;
@@ -197,9 +235,31 @@ pub(crate) fn take_key(prefix: u8, id: TakeId) -> Vec<u8> {
     k
 }
 
-pub(crate) fn sig_key(id: TakeId, level: Level) -> Vec<u8> {
-    let mut k = take_key(SIG, id);
+pub(crate) fn sig_key(gen: Generation, id: TakeId, level: Level) -> Vec<u8> {
+    let mut k = gen_key(SIG, gen);
+    k.extend_from_slice(&id.to_be_bytes());
     k.extend_from_slice(&level.code().to_be_bytes());
+    k
+}
+
+/// `prefix gen`: where a generation's keys of one kind start.
+pub(crate) fn gen_key(prefix: u8, gen: Generation) -> Vec<u8> {
+    let mut k = Vec::with_capacity(16);
+    k.push(prefix);
+    k.extend_from_slice(&gen.to_be_bytes());
+    k
+}
+
+pub(crate) fn classified_key(gen: Generation, id: TakeId) -> Vec<u8> {
+    let mut k = gen_key(CLASSIFIED, gen);
+    k.extend_from_slice(&id.to_be_bytes());
+    k
+}
+
+pub(crate) fn frames_key(gen: Generation, id: TakeId) -> [u8; 8] {
+    let mut k = [0u8; 8];
+    k[..4].copy_from_slice(&gen.to_be_bytes());
+    k[4..].copy_from_slice(&id.to_be_bytes());
     k
 }
 
@@ -209,9 +269,10 @@ pub(crate) fn name_key(name: &str) -> Vec<u8> {
     k
 }
 
-pub(crate) fn gram_prefix(level: Level, gram: &[u32]) -> Vec<u8> {
-    let mut k = Vec::with_capacity(3 + 4 * gram.len() + 8);
+pub(crate) fn gram_prefix(gen: Generation, level: Level, gram: &[u32]) -> Vec<u8> {
+    let mut k = Vec::with_capacity(7 + 4 * gram.len() + 8);
     k.push(POSTING);
+    k.extend_from_slice(&gen.to_be_bytes());
     k.extend_from_slice(&level.code().to_be_bytes());
     for s in gram {
         k.extend_from_slice(&s.to_be_bytes());
@@ -219,8 +280,14 @@ pub(crate) fn gram_prefix(level: Level, gram: &[u32]) -> Vec<u8> {
     k
 }
 
-pub(crate) fn posting_key(level: Level, gram: &[u32], id: TakeId, pos: u32) -> Vec<u8> {
-    let mut k = gram_prefix(level, gram);
+pub(crate) fn posting_key(
+    gen: Generation,
+    level: Level,
+    gram: &[u32],
+    id: TakeId,
+    pos: u32,
+) -> Vec<u8> {
+    let mut k = gram_prefix(gen, level, gram);
     k.extend_from_slice(&id.to_be_bytes());
     k.extend_from_slice(&pos.to_be_bytes());
     k
@@ -245,9 +312,10 @@ pub struct Consistency {
     pub postings: usize,
     /// Keys of a take id with no `T` record (a partial write would leave these).
     pub orphan_keys: usize,
-    /// Frames blobs no take owns (removed at the next open).
+    /// Frames blobs and originals no take owns (removed at the next open).
     pub orphan_blobs: usize,
-    /// Committed takes lacking a signature, a posting or their name entry.
+    /// Committed takes lacking a signature, a posting or their name entry in the served
+    /// generation.
     pub incomplete_takes: Vec<String>,
 }
 
@@ -255,26 +323,80 @@ pub struct Consistency {
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct StoreStats {
     pub takes: usize,
+    /// Postings of the served generation.
     pub postings: usize,
-    /// Total symbols over all stored signatures, per level.
+    /// Total symbols over all stored signatures of the served generation, per level.
     pub symbols: Vec<(String, usize)>,
+    /// Compressed frames of the served generation.
     pub frames_blob_bytes: u64,
+    /// Stored originals (as stored: compressed).
+    pub original_bytes: u64,
     /// Bytes of the store's files on disk.
     pub disk_bytes: u64,
 }
 
-/// A motion index in a sled database directory.
+/// How a generation came to be, kept under its `G` key.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GenerationInfo {
+    /// [`fingerprint`] of its model file.
+    pub fingerprint: String,
+    pub created_unix_s: u64,
+    /// `bind` (the store's first model), `migrated` (the model of a version-3 store) or
+    /// `retrain`.
+    pub made_by: String,
+    /// The generation served when it was made.
+    pub parent: Option<Generation>,
+    /// What made it (a retrain's report), opaque here.
+    pub report: Option<serde_json::Value>,
+}
+
+/// The generations the store holds, as last read or written.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Generations {
+    /// The one being served (`None` until the store is bound).
+    pub served: Option<Generation>,
+    /// Kept for rollback.
+    pub previous: Option<Generation>,
+    /// One a retrain is writing.
+    pub building: Option<Generation>,
+}
+
+impl Generations {
+    fn live(&self) -> impl Iterator<Item = Generation> {
+        [self.served, self.previous, self.building]
+            .into_iter()
+            .flatten()
+    }
+}
+
+/// What one take's commit writes ([`Store::put_take_in`]).
+pub struct NewTake<'a> {
+    pub meta: &'a TakeMeta,
+    /// One per level of the configuration, in its order.
+    pub signatures: &'a [Signature],
+    pub frames_blob: Option<Vec<u8>>,
+    /// What import decided (opaque), under the take's `I` key.
+    pub import: Option<&'a [u8]>,
+    /// The uploaded bytes (opaque), in the `originals` tree.
+    pub original: Option<Vec<u8>>,
+}
+
+/// A motion index in a sled database directory. Cloning is cheap and shares the database
+/// (and the id allocator and generation state: one writer discipline for all clones).
+#[derive(Clone)]
 pub struct Store {
     db: sled::Db,
     model: sled::Tree,
     frames: sled::Tree,
+    originals: sled::Tree,
     path: PathBuf,
-    ids: IdAllocator,
+    ids: std::sync::Arc<IdAllocator>,
+    gens: std::sync::Arc<std::sync::Mutex<Generations>>,
 }
 
 impl Store {
     /// Opens the store at `path`, creating it if `create`; an older layout is upgraded in place,
-    /// a newer one refused.
+    /// a newer one refused. Generations other than the served and previous ones are swept.
     pub fn open(path: &Path, create: bool) -> Result<Store> {
         if !create && !path.join("conf").exists() {
             return Err(StoreError::Missing(path.to_path_buf()));
@@ -283,15 +405,18 @@ impl Store {
         let mut store = Store {
             model: db.open_tree(MODEL_TREE)?,
             frames: db.open_tree(FRAMES_TREE)?,
+            originals: db.open_tree(ORIGINALS_TREE)?,
             db,
             path: path.to_path_buf(),
-            ids: IdAllocator::new(None, None)?,
+            ids: std::sync::Arc::new(IdAllocator::new(None, None)?),
+            gens: Default::default(),
         };
         match store.schema_version()? {
             None if store.db.is_empty() => {
-                store
-                    .db
-                    .insert(KEY_VERSION, &SCHEMA_VERSION.to_be_bytes())?;
+                let mut b = sled::Batch::default();
+                b.insert(KEY_VERSION, &SCHEMA_VERSION.to_be_bytes());
+                b.insert(KEY_ORIGINALS_SINCE, &0u32.to_be_bytes());
+                store.db.apply_batch(b)?;
                 store.db.flush()?;
             }
             None => return Err(StoreError::NotAStore(path.to_path_buf())),
@@ -304,6 +429,13 @@ impl Store {
             Some(v) if v < SCHEMA_VERSION => migrate::upgrade(&store.db, v)?,
             Some(_) => {}
         }
+        let gens = Generations {
+            served: store.get_u32(KEY_GENERATION)?,
+            previous: store.get_u32(KEY_PREVIOUS)?,
+            building: None,
+        };
+        *store.gens.lock().unwrap_or_else(|p| p.into_inner()) = gens;
+        store.sweep_dead_generations()?;
         store.sweep_orphan_blobs()?;
         let highest = match store.db.scan_prefix([TAKE]).keys().next_back() {
             Some(k) => Some(be_u32(&k?[1..])),
@@ -325,8 +457,16 @@ impl Store {
             }
             None => None,
         };
-        store.ids = IdAllocator::new(stored, highest)?;
+        store.ids = std::sync::Arc::new(IdAllocator::new(stored, highest)?);
         Ok(store)
+    }
+
+    fn get_u32(&self, key: &[u8]) -> Result<Option<u32>> {
+        Ok(self.db.get(key)?.map(|v| be_u32(&v)))
+    }
+
+    fn gens(&self) -> std::sync::MutexGuard<'_, Generations> {
+        self.gens.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     pub fn path(&self) -> &Path {
@@ -334,11 +474,32 @@ impl Store {
     }
 
     pub fn schema_version(&self) -> Result<Option<u32>> {
-        Ok(self.db.get(KEY_VERSION)?.map(|v| be_u32(&v)))
+        self.get_u32(KEY_VERSION)
     }
 
-    /// Binds the store to a model and an index configuration: recorded on first use, checked
-    /// after. Returns the configuration in force (the stored one when `config` is `None`).
+    /// The generations held: served, previous, building.
+    pub fn generations(&self) -> Generations {
+        *self.gens()
+    }
+
+    /// The generation being served.
+    pub fn generation(&self) -> Result<Generation> {
+        self.gens().served.ok_or(StoreError::Unbound)
+    }
+
+    pub fn generation_info(&self, gen: Generation) -> Result<Option<GenerationInfo>> {
+        self.db
+            .get(gen_key(GENERATION, gen))?
+            .map(|v| {
+                serde_json::from_slice(&v)
+                    .map_err(|e| StoreError::Corrupt(format!("generation {gen}: {e}")))
+            })
+            .transpose()
+    }
+
+    /// Binds the store to a model and an index configuration: recorded on first use (as
+    /// generation 1), checked against the served generation after. Returns the configuration
+    /// in force (the stored one when `config` is `None`).
     pub fn bind(&self, model_bytes: &[u8], config: Option<&IndexConfig>) -> Result<IndexConfig> {
         let given = fingerprint(model_bytes);
         match self.fingerprint()? {
@@ -355,19 +516,31 @@ impl Store {
             }
             None => {
                 let c = config.cloned().unwrap_or_default();
+                let gen: Generation = 1;
                 // The model first; the fingerprint (written with the config) commits it.
-                self.model.insert(KEY_MODEL, model_bytes)?;
+                self.model.insert(gen.to_be_bytes(), model_bytes)?;
+                let info = GenerationInfo {
+                    fingerprint: given.clone(),
+                    created_unix_s: unix_now(),
+                    made_by: "bind".into(),
+                    parent: None,
+                    report: None,
+                };
                 let mut b = sled::Batch::default();
+                b.insert(gen_key(GENERATION, gen), json(&info));
+                b.insert(KEY_GENERATION, &gen.to_be_bytes());
                 b.insert(KEY_FINGERPRINT, given.as_bytes());
                 b.insert(KEY_CONFIG, encode(&c));
                 b.insert(KEY_NEXT_TAKE_ID, &self.ids.peek().to_be_bytes());
                 self.db.apply_batch(b)?;
                 self.db.flush()?;
+                self.gens().served = Some(gen);
                 Ok(c)
             }
         }
     }
 
+    /// The served generation's model fingerprint.
     pub fn fingerprint(&self) -> Result<Option<String>> {
         Ok(self
             .db
@@ -382,17 +555,22 @@ impl Store {
             .transpose()
     }
 
-    /// The bytes of the model file the index was built with.
+    /// The bytes of the served generation's model file.
     pub fn model_bytes(&self) -> Result<Option<Vec<u8>>> {
-        if self.fingerprint()?.is_none() {
-            return Ok(None);
+        match self.gens().served {
+            None => Ok(None),
+            Some(gen) => self.model_bytes_of(gen),
         }
-        Ok(self.model.get(KEY_MODEL)?.map(|v| v.to_vec()))
     }
 
-    /// Writes a take (replacing one of the same name) in one atomic batch and flushes it:
-    /// when this returns, the take is durable. `signatures` holds one signature per level of
-    /// the configuration, in its order.
+    /// The bytes of generation `gen`'s model file.
+    pub fn model_bytes_of(&self, gen: Generation) -> Result<Option<Vec<u8>>> {
+        Ok(self.model.get(gen.to_be_bytes())?.map(|v| v.to_vec()))
+    }
+
+    /// Writes a take into the served generation (replacing one of the same name) in one atomic
+    /// batch and flushes it: when this returns, the take is durable. `signatures` holds one
+    /// signature per level of the configuration, in its order.
     pub fn put_take(
         &self,
         meta: &TakeMeta,
@@ -413,47 +591,99 @@ impl Store {
         frames_blob: Option<Vec<u8>>,
         import: Option<&[u8]>,
     ) -> Result<TakeId> {
+        let gen = self.generation()?;
+        self.put_take_in(
+            gen,
+            NewTake {
+                meta,
+                signatures,
+                frames_blob,
+                import,
+                original: None,
+            },
+        )
+    }
+
+    /// Writes a take prepared with generation `gen`'s model (unflushed, atomic). Refused with
+    /// [`StoreError::StaleGeneration`] when `gen` is no longer the served one: writers and
+    /// [`Store::switch_generation`] are serialised, so a take is never committed into a
+    /// generation that a switch has just replaced.
+    pub fn put_take_in(&self, gen: Generation, t: NewTake<'_>) -> Result<TakeId> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
-        if signatures.len() != config.levels.len() {
+        if t.signatures.len() != config.levels.len() {
             return Err(StoreError::Levels {
                 stored: config.levels.clone(),
-                given: config.levels[..signatures.len().min(config.levels.len())].to_vec(),
+                given: config.levels[..t.signatures.len().min(config.levels.len())].to_vec(),
             });
         }
         self.ids.allocate(|id, next| {
-            if let Some(blob) = frames_blob {
-                // Not visible until the batch below commits the take.
-                self.frames.insert(id.to_be_bytes(), blob)?;
+            let gens = self.generations();
+            let served = gens.served.ok_or(StoreError::Unbound)?;
+            if served != gen {
+                return Err(StoreError::StaleGeneration { given: gen, served });
+            }
+            // Not visible until the batch below commits the take.
+            if let Some(blob) = t.frames_blob {
+                self.frames.insert(frames_key(gen, id), blob)?;
+            }
+            if let Some(original) = t.original {
+                self.originals.insert(id.to_be_bytes(), original)?;
             }
             let mut batch = sled::Batch::default();
-            let old = self.take_id(&meta.name)?;
+            let old = self.take_id(&t.meta.name)?;
             if let Some(old) = old {
-                self.delete_parts(old, &config, &mut batch)?;
+                self.delete_parts(old, &config, &gens, &mut batch)?;
             }
-            batch.insert(take_key(TAKE, id), encode(meta));
-            batch.insert(name_key(&meta.name), &id.to_be_bytes());
+            batch.insert(take_key(TAKE, id), encode(t.meta));
+            batch.insert(name_key(&t.meta.name), &id.to_be_bytes());
             batch.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes());
-            if let Some(info) = import {
+            if let Some(info) = t.import {
                 batch.insert(take_key(IMPORT, id), info);
             }
-            for (&level, sig) in config.levels.iter().zip(signatures) {
-                batch.insert(sig_key(id, level), encode(&sig.runs));
-                let symbols = sig.symbols();
-                for (pos, g) in grams(&symbols, config.q as usize) {
-                    batch.insert(posting_key(level, g, id, pos), &[]);
-                }
-            }
+            self.gen_parts(
+                gen,
+                id,
+                t.meta.classified_frames,
+                t.signatures,
+                &config,
+                &mut batch,
+            );
             self.db.apply_batch(batch)?;
             if let Some(old) = old {
-                self.frames.remove(old.to_be_bytes())?;
+                self.delete_blobs(old, &gens)?;
             }
             Ok(id)
         })
     }
 
+    fn gen_parts(
+        &self,
+        gen: Generation,
+        id: TakeId,
+        classified_frames: u32,
+        signatures: &[Signature],
+        config: &IndexConfig,
+        batch: &mut sled::Batch,
+    ) {
+        batch.insert(classified_key(gen, id), &classified_frames.to_be_bytes());
+        for (&level, sig) in config.levels.iter().zip(signatures) {
+            batch.insert(sig_key(gen, id, level), encode(&sig.runs));
+            let symbols = sig.symbols();
+            for (pos, g) in grams(&symbols, config.q as usize) {
+                batch.insert(posting_key(gen, level, g, id, pos), &[]);
+            }
+        }
+    }
+
     /// The id the next take written gets.
     pub fn next_take_id(&self) -> TakeId {
         self.ids.peek()
+    }
+
+    /// The first take id stored by a build that keeps originals (takes below it have none
+    /// because they were uploaded before).
+    pub fn originals_since(&self) -> Result<TakeId> {
+        Ok(self.get_u32(KEY_ORIGINALS_SINCE)?.unwrap_or(0))
     }
 
     /// Makes every write so far durable.
@@ -462,26 +692,32 @@ impl Store {
         Ok(())
     }
 
-    /// Removes a take and all its parts in one batch, flushed; false if there was none.
+    /// Removes a take and all its parts, in every generation, in one batch, flushed; false if
+    /// there was none.
     pub fn delete_take(&self, id: TakeId) -> Result<bool> {
         let Some(config) = self.config()? else {
             return Ok(false);
         };
-        if self.take(id)?.is_none() {
-            return Ok(false);
-        }
-        let mut batch = sled::Batch::default();
-        self.delete_parts(id, &config, &mut batch)?;
-        self.db.apply_batch(batch)?;
-        self.frames.remove(id.to_be_bytes())?;
-        self.db.flush()?;
-        Ok(true)
+        // Serialised with writers and switches, so no generation is missed.
+        self.ids.locked(|| {
+            if self.take(id)?.is_none() {
+                return Ok(false);
+            }
+            let gens = self.generations();
+            let mut batch = sled::Batch::default();
+            self.delete_parts(id, &config, &gens, &mut batch)?;
+            self.db.apply_batch(batch)?;
+            self.delete_blobs(id, &gens)?;
+            self.db.flush()?;
+            Ok(true)
+        })
     }
 
     fn delete_parts(
         &self,
         id: TakeId,
         config: &IndexConfig,
+        gens: &Generations,
         batch: &mut sled::Batch,
     ) -> Result<()> {
         if let Some(meta) = self.take(id)? {
@@ -491,15 +727,37 @@ impl Store {
         }
         batch.remove(take_key(TAKE, id));
         batch.remove(take_key(IMPORT, id));
+        for gen in gens.live() {
+            self.delete_gen_parts(gen, id, config, batch)?;
+        }
+        Ok(())
+    }
+
+    fn delete_gen_parts(
+        &self,
+        gen: Generation,
+        id: TakeId,
+        config: &IndexConfig,
+        batch: &mut sled::Batch,
+    ) -> Result<()> {
+        batch.remove(classified_key(gen, id));
         for &level in &config.levels {
-            if let Some(sig) = self.signature(id, level)? {
+            if let Some(sig) = self.signature_in(gen, id, level)? {
                 let symbols = sig.symbols();
                 for (pos, g) in grams(&symbols, config.q as usize) {
-                    batch.remove(posting_key(level, g, id, pos));
+                    batch.remove(posting_key(gen, level, g, id, pos));
                 }
             }
-            batch.remove(sig_key(id, level));
+            batch.remove(sig_key(gen, id, level));
         }
+        Ok(())
+    }
+
+    fn delete_blobs(&self, id: TakeId, gens: &Generations) -> Result<()> {
+        for gen in gens.live() {
+            self.frames.remove(frames_key(gen, id))?;
+        }
+        self.originals.remove(id.to_be_bytes())?;
         Ok(())
     }
 
@@ -513,6 +771,14 @@ impl Store {
     /// The bytes stored with the take at commit (`put_take_unflushed`'s `import`).
     pub fn import_info(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
         Ok(self.db.get(take_key(IMPORT, id))?.map(|v| v.to_vec()))
+    }
+
+    /// The take's original (as [`NewTake::original`] gave it), if it is stored.
+    pub fn original(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
+        if self.db.get(take_key(TAKE, id))?.is_none() {
+            return Ok(None);
+        }
+        Ok(self.originals.get(id.to_be_bytes())?.map(|v| v.to_vec()))
     }
 
     pub fn take_id(&self, name: &str) -> Result<Option<TakeId>> {
@@ -530,23 +796,48 @@ impl Store {
             .collect()
     }
 
+    /// The take's signature at `level` in the served generation.
     pub fn signature(&self, id: TakeId, level: Level) -> Result<Option<Signature>> {
+        self.signature_in(self.generation()?, id, level)
+    }
+
+    pub fn signature_in(
+        &self,
+        gen: Generation,
+        id: TakeId,
+        level: Level,
+    ) -> Result<Option<Signature>> {
         self.db
-            .get(sig_key(id, level))?
+            .get(sig_key(gen, id, level))?
             .map(|v| decode::<Vec<Run>>("signature", &v).map(|runs| Signature { runs }))
             .transpose()
     }
 
+    /// The take's compressed frames in the served generation.
     pub fn get_frames_blob(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
+        self.frames_blob_in(self.generation()?, id)
+    }
+
+    pub fn frames_blob_in(&self, gen: Generation, id: TakeId) -> Result<Option<Vec<u8>>> {
         if self.db.get(take_key(TAKE, id))?.is_none() {
             return Ok(None);
         }
-        Ok(self.frames.get(id.to_be_bytes())?.map(|v| v.to_vec()))
+        Ok(self.frames.get(frames_key(gen, id))?.map(|v| v.to_vec()))
     }
 
-    /// The postings `(take, position)` of one n-gram at one level, in take then position order.
+    /// The postings `(take, position)` of one n-gram at one level of the served generation,
+    /// in take then position order.
     pub fn postings(&self, level: Level, gram: &[u32]) -> Result<Vec<(TakeId, u32)>> {
-        let prefix = gram_prefix(level, gram);
+        self.postings_in(self.generation()?, level, gram)
+    }
+
+    pub fn postings_in(
+        &self,
+        gen: Generation,
+        level: Level,
+        gram: &[u32],
+    ) -> Result<Vec<(TakeId, u32)>> {
+        let prefix = gram_prefix(gen, level, gram);
         let n = prefix.len();
         let mut out = Vec::new();
         for kv in self.db.scan_prefix(&prefix) {
@@ -557,6 +848,270 @@ impl Store {
             out.push((be_u32(&k[n..]), be_u32(&k[n + 4..])));
         }
         Ok(out)
+    }
+
+    /// Starts a new generation for `model_bytes`, beside the served one, and records it as the
+    /// one being built (a crash before its switch leaves it to be swept at the next open).
+    /// Refused while another is being built.
+    pub fn begin_generation(
+        &self,
+        model_bytes: &[u8],
+        made_by: &str,
+        report: Option<serde_json::Value>,
+    ) -> Result<Generation> {
+        self.ids.locked(|| {
+            let gens = self.generations();
+            let served = gens.served.ok_or(StoreError::Unbound)?;
+            if let Some(b) = gens.building {
+                return Err(StoreError::Generation(b, "is being built already".into()));
+            }
+            let highest = self
+                .db
+                .scan_prefix([GENERATION])
+                .keys()
+                .next_back()
+                .transpose()?
+                .map_or(0, |k| be_u32(&k[1..]));
+            let gen = highest
+                .max(served)
+                .max(gens.previous.unwrap_or(0))
+                .checked_add(1)
+                .ok_or_else(|| StoreError::Corrupt("generation numbers exhausted".into()))?;
+            let info = GenerationInfo {
+                fingerprint: fingerprint(model_bytes),
+                created_unix_s: unix_now(),
+                made_by: made_by.into(),
+                parent: Some(served),
+                report,
+            };
+            // The record first: a sweep finds a generation by its record and removes it last.
+            let mut b = sled::Batch::default();
+            b.insert(gen_key(GENERATION, gen), json(&info));
+            b.insert(KEY_BUILDING, &gen.to_be_bytes());
+            self.db.apply_batch(b)?;
+            self.model.insert(gen.to_be_bytes(), model_bytes)?;
+            self.db.flush()?;
+            self.gens().building = Some(gen);
+            Ok(gen)
+        })
+    }
+
+    /// Writes an existing take's parts (signatures, postings, classified frames, compressed
+    /// frames) into generation `gen` (one being built, or the previous one being completed for
+    /// a rollback); `false`, nothing written, when the take is gone. Not flushed.
+    pub fn put_generation_parts(
+        &self,
+        gen: Generation,
+        id: TakeId,
+        classified_frames: u32,
+        signatures: &[Signature],
+        frames_blob: Vec<u8>,
+    ) -> Result<bool> {
+        let config = self.config()?.ok_or(StoreError::Unbound)?;
+        if signatures.len() != config.levels.len() {
+            return Err(StoreError::Levels {
+                stored: config.levels.clone(),
+                given: config.levels[..signatures.len().min(config.levels.len())].to_vec(),
+            });
+        }
+        // Serialised with deletes: a take deleted meanwhile gets no parts.
+        self.ids.locked(|| {
+            let gens = self.generations();
+            if gens.served == Some(gen) || !gens.live().any(|g| g == gen) {
+                return Err(StoreError::Generation(
+                    gen,
+                    "is not a generation being built or kept".into(),
+                ));
+            }
+            if self.take(id)?.is_none() {
+                return Ok(false);
+            }
+            self.frames.insert(frames_key(gen, id), frames_blob)?;
+            let mut batch = sled::Batch::default();
+            if self.db.get(classified_key(gen, id))?.is_some() {
+                self.delete_gen_parts(gen, id, &config, &mut batch)?;
+            }
+            self.gen_parts(gen, id, classified_frames, signatures, &config, &mut batch);
+            self.db.apply_batch(batch)?;
+            Ok(true)
+        })
+    }
+
+    /// The takes that have no parts in generation `gen`, in id order.
+    pub fn takes_missing_from(&self, gen: Generation) -> Result<Vec<TakeId>> {
+        let have: HashSet<TakeId> = self
+            .db
+            .scan_prefix(gen_key(CLASSIFIED, gen))
+            .keys()
+            .map(|k| k.map(|k| be_u32(&k[5..])))
+            .collect::<std::result::Result<_, _>>()?;
+        Ok(self
+            .db
+            .scan_prefix([TAKE])
+            .keys()
+            .map(|k| k.map(|k| be_u32(&k[1..])))
+            .collect::<std::result::Result<Vec<_>, _>>()?
+            .into_iter()
+            .filter(|id| !have.contains(id))
+            .collect())
+    }
+
+    /// Makes generation `gen` (the one built, or the previous one) the served one, in one
+    /// batch, flushed; the one it replaces becomes the previous; the generation that was
+    /// previous before (if any, and not `gen`) is swept. Writers wait meanwhile: `carry` runs first,
+    /// with the takes `gen` still lacks (written since it was filled; few, when the caller has
+    /// carried what it could before), and returns their parts in `gen`, which go in before the
+    /// switch. Refused, nothing switched, when `gen` still lacks a take after `carry`. Returns
+    /// the generation replaced.
+    pub fn switch_generation(
+        &self,
+        gen: Generation,
+        carry: impl FnOnce(&[TakeId]) -> Result<Vec<CarriedTake>>,
+    ) -> Result<Generation> {
+        let config = self.config()?.ok_or(StoreError::Unbound)?;
+        let (replaced, swept) = self.ids.locked(|| {
+            let gens = self.generations();
+            let served = gens.served.ok_or(StoreError::Unbound)?;
+            if gen == served {
+                return Err(StoreError::Generation(gen, "is served already".into()));
+            }
+            if gens.building != Some(gen) && gens.previous != Some(gen) {
+                return Err(StoreError::Generation(
+                    gen,
+                    "is neither being built nor kept for rollback".into(),
+                ));
+            }
+            let missing = self.takes_missing_from(gen)?;
+            if !missing.is_empty() {
+                for c in carry(&missing)? {
+                    if self.take(c.id)?.is_none() {
+                        continue;
+                    }
+                    self.frames.insert(frames_key(gen, c.id), c.frames_blob)?;
+                    let mut batch = sled::Batch::default();
+                    self.gen_parts(
+                        gen,
+                        c.id,
+                        c.classified_frames,
+                        &c.signatures,
+                        &config,
+                        &mut batch,
+                    );
+                    self.db.apply_batch(batch)?;
+                }
+                let still = self.takes_missing_from(gen)?;
+                if !still.is_empty() {
+                    return Err(StoreError::Generation(
+                        gen,
+                        format!(
+                            "lacks {} take(s) (first: {}); not switched",
+                            still.len(),
+                            still[0]
+                        ),
+                    ));
+                }
+            }
+            let fp = self
+                .generation_info(gen)?
+                .ok_or_else(|| StoreError::Corrupt(format!("generation {gen} has no record")))?
+                .fingerprint;
+            // Every part of `gen` reaches the disk before the batch that switches to it.
+            self.db.flush()?;
+            let mut b = sled::Batch::default();
+            for kv in self.db.scan_prefix(gen_key(CLASSIFIED, gen)) {
+                let (k, v) = kv?;
+                let id = be_u32(&k[5..]);
+                if let Some(mut meta) = self.take(id)? {
+                    meta.classified_frames = be_u32(&v);
+                    b.insert(take_key(TAKE, id), encode(&meta));
+                }
+            }
+            b.insert(KEY_GENERATION, &gen.to_be_bytes());
+            b.insert(KEY_PREVIOUS, &served.to_be_bytes());
+            b.insert(KEY_FINGERPRINT, fp.as_bytes());
+            b.remove(KEY_BUILDING);
+            self.db.apply_batch(b)?;
+            self.db.flush()?;
+            let swept = gens.previous.filter(|&p| p != gen);
+            *self.gens() = Generations {
+                served: Some(gen),
+                previous: Some(served),
+                building: None,
+            };
+            Ok((served, swept))
+        })?;
+        if let Some(old) = swept {
+            self.sweep_generation(old)?;
+        }
+        Ok(replaced)
+    }
+
+    /// Gives up a generation being built: sweeps it.
+    pub fn abandon_generation(&self, gen: Generation) -> Result<()> {
+        let building = self.ids.locked(|| {
+            let mut gens = self.gens();
+            if gens.building != Some(gen) {
+                return Ok(false);
+            }
+            gens.building = None;
+            drop(gens);
+            self.db.remove(KEY_BUILDING)?;
+            Ok(true)
+        })?;
+        if building {
+            self.sweep_generation(gen)?;
+        }
+        Ok(())
+    }
+
+    /// Removes every part of generation `gen`, its record last, flushed.
+    fn sweep_generation(&self, gen: Generation) -> Result<()> {
+        for prefix in [CLASSIFIED, SIG, POSTING] {
+            let mut b = sled::Batch::default();
+            let mut n = 0;
+            for k in self.db.scan_prefix(gen_key(prefix, gen)).keys() {
+                b.remove(k?);
+                n += 1;
+                if n == 10_000 {
+                    self.db.apply_batch(std::mem::take(&mut b))?;
+                    n = 0;
+                }
+            }
+            self.db.apply_batch(b)?;
+        }
+        for k in self.frames.scan_prefix(gen.to_be_bytes()).keys() {
+            self.frames.remove(k?)?;
+        }
+        self.model.remove(gen.to_be_bytes())?;
+        self.db.flush()?;
+        self.db.remove(gen_key(GENERATION, gen))?;
+        self.db.flush()?;
+        Ok(())
+    }
+
+    /// Sweeps every generation with a record that is neither served nor previous (called at
+    /// open, when no retrain can be running in this process).
+    fn sweep_dead_generations(&self) -> Result<()> {
+        let gens = self.generations();
+        let mut dead = Vec::new();
+        for k in self.db.scan_prefix([GENERATION]).keys() {
+            let g = be_u32(&k?[1..]);
+            if gens.served != Some(g) && gens.previous != Some(g) {
+                dead.push(g);
+            }
+        }
+        for g in dead {
+            tracing::warn!(
+                generation = g,
+                "sweeping a model generation that was never switched to (a retrain cut short) or was replaced"
+            );
+            self.sweep_generation(g)?;
+        }
+        if self.db.get(KEY_BUILDING)?.is_some() {
+            self.db.remove(KEY_BUILDING)?;
+            self.db.flush()?;
+        }
+        Ok(())
     }
 
     /// Stores calibration `name` unless one of that name exists (then `false`, nothing
@@ -601,9 +1156,11 @@ impl Store {
         Ok(existed)
     }
 
-    /// Checks that every key belongs to a committed take and every committed take is whole.
+    /// Checks that every key belongs to a committed take and every committed take is whole in
+    /// the served generation.
     pub fn check(&self) -> Result<Consistency> {
         let config = self.config()?;
+        let served = self.generations().served;
         let takes: HashMap<TakeId, TakeMeta> = self.takes()?.into_iter().collect();
         let mut c = Consistency {
             takes: takes.len(),
@@ -613,13 +1170,16 @@ impl Store {
         for kv in self.db.iter() {
             let (k, v) = kv?;
             let owner = match k.first() {
-                Some(&SIG) | Some(&IMPORT) => Some(be_u32(&k[1..])),
+                Some(&IMPORT) => Some(be_u32(&k[1..])),
+                Some(&SIG) | Some(&CLASSIFIED) => Some(be_u32(&k[5..])),
                 Some(&NAME) => Some(be_u32(&v)),
                 Some(&POSTING) => {
-                    c.postings += 1;
                     let id = be_u32(&k[k.len() - 8..]);
-                    let level = u16::from_be_bytes([k[1], k[2]]);
-                    *posted.entry((id, level)).or_default() += 1;
+                    if Some(be_u32(&k[1..])) == served {
+                        c.postings += 1;
+                        let level = u16::from_be_bytes([k[5], k[6]]);
+                        *posted.entry((id, level)).or_default() += 1;
+                    }
                     Some(id)
                 }
                 _ => None,
@@ -632,20 +1192,27 @@ impl Store {
         }
         for kv in self.frames.iter() {
             let (k, _) = kv?;
+            if !takes.contains_key(&be_u32(&k[4..])) {
+                c.orphan_blobs += 1;
+            }
+        }
+        for kv in self.originals.iter() {
+            let (k, _) = kv?;
             if !takes.contains_key(&be_u32(&k)) {
                 c.orphan_blobs += 1;
             }
         }
-        let Some(config) = config else {
+        let (Some(config), Some(gen)) = (config, served) else {
             return Ok(c);
         };
         let mut ids: Vec<&TakeId> = takes.keys().collect();
         ids.sort();
         for &id in ids {
             let meta = &takes[&id];
-            let mut whole = self.take_id(&meta.name)? == Some(id);
+            let mut whole = self.take_id(&meta.name)? == Some(id)
+                && self.db.get(classified_key(gen, id))?.is_some();
             for &level in &config.levels {
-                match self.signature(id, level)? {
+                match self.signature_in(gen, id, level)? {
                     None => whole = false,
                     Some(sig) => {
                         let want = grams(&sig.symbols(), config.q as usize).count();
@@ -664,56 +1231,83 @@ impl Store {
     pub fn stats(&self) -> Result<StoreStats> {
         let config = self.config()?.unwrap_or_default();
         let takes = self.takes()?;
+        let gen = self.generations().served;
         let mut symbols: Vec<(String, usize)> = config
             .levels
             .iter()
             .map(|l| (l.to_string(), 0usize))
             .collect();
-        for (id, _) in &takes {
-            for (i, &level) in config.levels.iter().enumerate() {
-                symbols[i].1 += self.signature(*id, level)?.map_or(0, |s| s.len());
+        let mut postings = 0;
+        let mut frames_blob_bytes = 0;
+        if let Some(gen) = gen {
+            for (id, _) in &takes {
+                for (i, &level) in config.levels.iter().enumerate() {
+                    symbols[i].1 += self.signature_in(gen, *id, level)?.map_or(0, |s| s.len());
+                }
+            }
+            postings = self.db.scan_prefix(gen_key(POSTING, gen)).count();
+            for kv in self.frames.scan_prefix(gen.to_be_bytes()) {
+                frames_blob_bytes += kv?.1.len() as u64;
             }
         }
-        let postings = self.db.scan_prefix([POSTING]).count();
-        let mut frames_blob_bytes = 0;
-        for kv in self.frames.iter() {
-            frames_blob_bytes += kv?.1.len() as u64;
+        let mut original_bytes = 0;
+        for kv in self.originals.iter() {
+            original_bytes += kv?.1.len() as u64;
         }
         Ok(StoreStats {
             takes: takes.len(),
             postings,
             symbols,
             frames_blob_bytes,
+            original_bytes,
             disk_bytes: dir_size(&self.path),
         })
     }
 
-    /// Removes frames blobs that no committed take owns (left by a crash mid-write).
+    /// Removes frames blobs and originals that no committed take owns (left by a crash
+    /// mid-write), and frames of no live generation.
     fn sweep_orphan_blobs(&self) -> Result<()> {
+        let gens = self.generations();
         let mut orphans = Vec::new();
         for kv in self.frames.iter() {
             let (k, _) = kv?;
-            if self.db.get(take_key(TAKE, be_u32(&k)))?.is_none() {
+            let live = k.len() == 8 && gens.live().any(|g| g == be_u32(&k));
+            if !live || self.db.get(take_key(TAKE, be_u32(&k[4..])))?.is_none() {
                 orphans.push(k);
             }
         }
-        if !orphans.is_empty() {
+        let mut lost_originals = Vec::new();
+        for kv in self.originals.iter() {
+            let (k, _) = kv?;
+            if self.db.get(take_key(TAKE, be_u32(&k)))?.is_none() {
+                lost_originals.push(k);
+            }
+        }
+        if !orphans.is_empty() || !lost_originals.is_empty() {
             for k in orphans {
                 self.frames.remove(k)?;
+            }
+            for k in lost_originals {
+                self.originals.remove(k)?;
             }
             self.db.flush()?;
         }
         Ok(())
     }
 
-    /// Ids of all takes with a signature at `level`, with the signatures; for a full scan.
-    pub fn all_signatures(&self, level: Level) -> Result<Vec<(TakeId, Signature)>> {
+    /// Ids of all takes with a signature at `level` in generation `gen`, with the signatures;
+    /// for a full scan.
+    pub fn all_signatures_in(
+        &self,
+        gen: Generation,
+        level: Level,
+    ) -> Result<Vec<(TakeId, Signature)>> {
         let ids: HashSet<TakeId> = self.takes()?.into_iter().map(|(id, _)| id).collect();
         let mut out = Vec::new();
-        for kv in self.db.scan_prefix([SIG]) {
+        for kv in self.db.scan_prefix(gen_key(SIG, gen)) {
             let (k, v) = kv?;
-            let id = be_u32(&k[1..]);
-            let code = u16::from_be_bytes([k[5], k[6]]);
+            let id = be_u32(&k[5..]);
+            let code = u16::from_be_bytes([k[9], k[10]]);
             if code == level.code() && ids.contains(&id) {
                 out.push((
                     id,
@@ -725,6 +1319,29 @@ impl Store {
         }
         Ok(out)
     }
+
+    /// [`Store::all_signatures_in`] the served generation.
+    pub fn all_signatures(&self, level: Level) -> Result<Vec<(TakeId, Signature)>> {
+        self.all_signatures_in(self.generation()?, level)
+    }
+}
+
+/// A take's parts in a generation, made by a switch's `carry`.
+pub struct CarriedTake {
+    pub id: TakeId,
+    pub classified_frames: u32,
+    pub signatures: Vec<Signature>,
+    pub frames_blob: Vec<u8>,
+}
+
+fn unix_now() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs())
+}
+
+fn json<T: Serialize>(v: &T) -> Vec<u8> {
+    serde_json::to_vec(v).expect("store records always serialise")
 }
 
 fn calibration_key(name: &str) -> Vec<u8> {

@@ -1,0 +1,239 @@
+//! A take's uploaded bytes, kept losslessly: [`Original`] (what came in: its format, file
+//! name and parts) and its stored form ([`Original::to_stored`], zstd per part).
+//!
+//! The store keeps the stored form opaque, beside the take ([`crate::store::Store::original`]).
+//! It lets the service answer `GET /v1/takes/{id}/original` with the very bytes uploaded, and a
+//! retrain read every take again from its capture rather than from the compressed stream
+//! (which is within ε of it, not equal).
+//!
+//! Stored form: `MOR1`, a u32 LE length, that many bytes of JSON ([`Header`]), then each
+//! part's zstd frame in the header's order. The header records each part's raw length and
+//! SHA-256, so reading allocates no more than was uploaded and checks what it decompressed.
+
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+
+const MAGIC: &[u8; 4] = b"MOR1";
+/// zstd level: 3 compresses a C3D by about 2x and a BVH by 4-5x at a few hundred MB/s.
+const LEVEL: i32 = 3;
+/// A stored original's header (JSON) is at most this long.
+const MAX_HEADER_BYTES: usize = 64 << 10;
+/// Parts of one original at most (ASF/AMC has two).
+const MAX_PARTS: usize = 8;
+
+/// The bytes of one uploaded take.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Original {
+    /// `c3d`, `bvh`, `amc` (parts `asf`, `amc`) or `json`.
+    pub format: String,
+    /// The name a download offers (`<take>.c3d`, `<take>.bvh`, `<take>.json`, `<take>.zip`
+    /// is not made: ASF/AMC is served as multipart).
+    pub file_name: String,
+    pub parts: Vec<Part>,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Part {
+    /// `file` for single-file formats; `asf` and `amc` for ASF/AMC.
+    pub name: String,
+    pub bytes: Vec<u8>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct Header {
+    format: String,
+    file_name: String,
+    parts: Vec<PartHeader>,
+}
+
+#[derive(Debug, Serialize, Deserialize)]
+struct PartHeader {
+    name: String,
+    raw_bytes: u64,
+    stored_bytes: u64,
+    sha256: String,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum OriginalError {
+    #[error("stored original: {0}")]
+    Corrupt(String),
+    #[error("stored original of {raw} bytes is above the {limit}-byte limit for reading it")]
+    TooLarge { raw: u64, limit: u64 },
+}
+
+impl Original {
+    /// One file's bytes.
+    pub fn file(format: &str, file_name: &str, bytes: Vec<u8>) -> Original {
+        Original {
+            format: format.into(),
+            file_name: file_name.into(),
+            parts: vec![Part {
+                name: "file".into(),
+                bytes,
+            }],
+        }
+    }
+
+    /// The content type a download of a single-file original carries.
+    pub fn content_type(&self) -> &'static str {
+        match self.format.as_str() {
+            "json" => "application/json",
+            "bvh" => "text/plain; charset=utf-8",
+            _ => "application/octet-stream",
+        }
+    }
+
+    /// Bytes uploaded, over all parts.
+    pub fn raw_bytes(&self) -> u64 {
+        self.parts.iter().map(|p| p.bytes.len() as u64).sum()
+    }
+
+    /// SHA-256 over the parts (each part's hash, in order), as hex: equal for equal uploads.
+    pub fn content_hash(&self) -> String {
+        let mut h = Sha256::new();
+        for p in &self.parts {
+            h.update(p.name.as_bytes());
+            h.update([0]);
+            h.update(Sha256::digest(&p.bytes));
+        }
+        hex(&h.finalize())
+    }
+
+    /// The stored form (see the module doc).
+    pub fn to_stored(&self) -> Vec<u8> {
+        let frames: Vec<Vec<u8>> = self
+            .parts
+            .iter()
+            .map(|p| zstd::bulk::compress(&p.bytes, LEVEL).expect("zstd compresses in memory"))
+            .collect();
+        let header = Header {
+            format: self.format.clone(),
+            file_name: self.file_name.clone(),
+            parts: self
+                .parts
+                .iter()
+                .zip(&frames)
+                .map(|(p, f)| PartHeader {
+                    name: p.name.clone(),
+                    raw_bytes: p.bytes.len() as u64,
+                    stored_bytes: f.len() as u64,
+                    sha256: hex(&Sha256::digest(&p.bytes)),
+                })
+                .collect(),
+        };
+        let h = serde_json::to_vec(&header).expect("headers always serialise");
+        let mut out = Vec::with_capacity(8 + h.len() + frames.iter().map(Vec::len).sum::<usize>());
+        out.extend_from_slice(MAGIC);
+        out.extend_from_slice(&(h.len() as u32).to_le_bytes());
+        out.extend_from_slice(&h);
+        for f in frames {
+            out.extend_from_slice(&f);
+        }
+        out
+    }
+
+    /// Reads a stored form back, refusing one whose parts add up to more than `limit` bytes
+    /// before decompressing anything, and checking each part's hash.
+    pub fn from_stored(b: &[u8], limit: u64) -> Result<Original, OriginalError> {
+        let corrupt = |m: &str| OriginalError::Corrupt(m.to_string());
+        if b.len() < 8 || &b[..4] != MAGIC {
+            return Err(corrupt("no MOR1 header"));
+        }
+        let n = u32::from_le_bytes(b[4..8].try_into().expect("4 bytes")) as usize;
+        if n > MAX_HEADER_BYTES || 8 + n > b.len() {
+            return Err(corrupt("header length"));
+        }
+        let header: Header = serde_json::from_slice(&b[8..8 + n])
+            .map_err(|e| OriginalError::Corrupt(format!("header: {e}")))?;
+        if header.parts.len() > MAX_PARTS {
+            return Err(corrupt("too many parts"));
+        }
+        let raw: u64 = header.parts.iter().map(|p| p.raw_bytes).sum();
+        if raw > limit {
+            return Err(OriginalError::TooLarge { raw, limit });
+        }
+        let mut at = 8 + n;
+        let mut parts = Vec::with_capacity(header.parts.len());
+        for p in &header.parts {
+            let end = usize::try_from(p.stored_bytes)
+                .ok()
+                .and_then(|s| at.checked_add(s))
+                .filter(|&e| e <= b.len())
+                .ok_or_else(|| corrupt("part length"))?;
+            let bytes = zstd::bulk::decompress(&b[at..end], p.raw_bytes as usize)
+                .map_err(|e| OriginalError::Corrupt(format!("part {}: {e}", p.name)))?;
+            if bytes.len() as u64 != p.raw_bytes || hex(&Sha256::digest(&bytes)) != p.sha256 {
+                return Err(OriginalError::Corrupt(format!(
+                    "part {}: its bytes do not match the recorded hash",
+                    p.name
+                )));
+            }
+            parts.push(Part {
+                name: p.name.clone(),
+                bytes,
+            });
+            at = end;
+        }
+        Ok(Original {
+            format: header.format,
+            file_name: header.file_name,
+            parts,
+        })
+    }
+
+    /// The part named `name`.
+    pub fn part(&self, name: &str) -> Option<&[u8]> {
+        self.parts
+            .iter()
+            .find(|p| p.name == name)
+            .map(|p| p.bytes.as_slice())
+    }
+}
+
+fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_original_comes_back_byte_for_byte_and_damage_is_caught() {
+        let o = Original {
+            format: "amc".into(),
+            file_name: "07_01.amc".into(),
+            parts: vec![
+                Part {
+                    name: "asf".into(),
+                    bytes: b":version 1.10\n".repeat(50),
+                },
+                Part {
+                    name: "amc".into(),
+                    bytes: (0..20_000u32).flat_map(|i| i.to_le_bytes()).collect(),
+                },
+            ],
+        };
+        let s = o.to_stored();
+        assert!(s.len() < o.raw_bytes() as usize);
+        assert_eq!(Original::from_stored(&s, 1 << 20).unwrap(), o);
+        assert_eq!(o.content_hash(), o.clone().content_hash());
+        let mut other = o.clone();
+        other.parts[1].bytes[7] ^= 1;
+        assert_ne!(other.content_hash(), o.content_hash());
+        // Over the limit: refused from the header, before any decompression.
+        assert!(matches!(
+            Original::from_stored(&s, 1000),
+            Err(OriginalError::TooLarge { .. })
+        ));
+        // A flipped byte in a part's frame, a cut, garbage: each an error, never a panic.
+        let mut bad = s.clone();
+        let last = bad.len() - 3;
+        bad[last] ^= 0x55;
+        assert!(Original::from_stored(&bad, 1 << 20).is_err());
+        assert!(Original::from_stored(&s[..s.len() / 2], 1 << 20).is_err());
+        assert!(Original::from_stored(b"MOR1\xff\xff\xff\xff", 1 << 20).is_err());
+        assert!(Original::from_stored(b"", 1 << 20).is_err());
+    }
+}

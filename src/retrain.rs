@@ -1,0 +1,520 @@
+//! A new model generation trained on what the store holds: [`build`] trains a model on the
+//! stored takes (their originals where kept, else their decoded frames), writes every take's
+//! signatures and compressed frames into a new generation beside the served one, and returns a
+//! [`Built`] generation; [`Built::switch`] carries over the takes written meanwhile and makes
+//! it the served one (see [`crate::store`], "Generations"). [`rollback`] does the same for the
+//! generation kept from before the last switch.
+//!
+//! The caller decides what "meanwhile" means: the HTTP service holds its write lock across
+//! [`Built::switch`] and the swap of the served index, so that no upload is prepared with one
+//! generation's model and committed after the switch; `mocapdb retrain` runs with the service
+//! stopped (sled admits one process).
+//!
+//! Readers never see a half-built generation: an [`Index`] reads the generation it was opened
+//! at, and the store switches in one batch. An error (or a crash) before the switch leaves the
+//! served generation as it was; the half-built one is swept ([`Store::abandon_generation`], or
+//! at the next open).
+
+use crate::codec::{self, EncodeOptions};
+use crate::import::{ImportInfo, ImportOptions};
+use crate::model::{self, artifact, Model, NoProgress, TrainConfig, TrainingSet};
+use crate::original::Original;
+use crate::search::Index;
+use crate::store::{CarriedTake, Generation, Store, TakeId, TakeMeta};
+use crate::take::Take;
+use rayon::prelude::*;
+use serde::Serialize;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+/// Reads a JSON-frames original into a take in `model`'s labels (the service's frames parser;
+/// the library has none of its own).
+pub type JsonReader = dyn Fn(&[u8], &Model, &str) -> std::result::Result<Take, String> + Sync;
+
+/// Largest original read back for a retrain (bytes uploaded); the service's body limit is far
+/// below it.
+pub const MAX_ORIGINAL_BYTES: u64 = 4 << 30;
+
+/// How a retrain trains.
+#[derive(Debug, Clone, Default)]
+pub struct RetrainOptions {
+    pub train: TrainConfig,
+    /// Train on at most this many takes (a deterministic sample by take, seeded by
+    /// `train.tree.seed`); every take is re-encoded whatever the sample.
+    pub sample_takes: Option<usize>,
+    /// How files are read when the import recorded with a take does not say (the service's
+    /// `[import]` settings).
+    pub import: ImportOptions,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum RetrainError {
+    #[error("the store holds no takes: upload some before retraining")]
+    Empty,
+    #[error("no generation is kept from before the last retrain: nothing to roll back to")]
+    NoPrevious,
+    #[error("a retrain is running already (generation {0} is being built)")]
+    Running(Generation),
+    #[error("take {id} ({name}): {reason}")]
+    Take {
+        id: TakeId,
+        name: String,
+        reason: String,
+    },
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+    #[error(transparent)]
+    Search(#[from] crate::search::SearchError),
+    #[error(transparent)]
+    Model(#[from] model::ModelError),
+}
+
+type Result<T> = std::result::Result<T, RetrainError>;
+
+/// Takes done of takes to do, for a progress report.
+#[derive(Debug, Default)]
+pub struct Progress {
+    pub done: AtomicUsize,
+    pub total: AtomicUsize,
+    /// `training`, `encoding`, `switching`.
+    pub phase: std::sync::Mutex<&'static str>,
+}
+
+impl Progress {
+    fn phase(&self, p: &'static str) {
+        *self.phase.lock().unwrap_or_else(|e| e.into_inner()) = p;
+    }
+}
+
+/// One take's figures in the old and new generation.
+#[derive(Debug, Clone, Serialize)]
+pub struct TakeFigures {
+    pub id: TakeId,
+    pub name: String,
+    /// Read from its original (else from the old generation's decoded frames).
+    pub from_original: bool,
+    /// Frames × the model's markers × 12 (f32 x, y, z).
+    pub raw_bytes: u64,
+    /// Compressed frames in the old and the new generation.
+    pub old_bytes: u64,
+    pub new_bytes: u64,
+    pub old_ratio: f64,
+    pub new_ratio: f64,
+    pub old_classified_frames: u32,
+    pub new_classified_frames: u32,
+}
+
+/// What a retrain (or rollback) did.
+#[derive(Debug, Clone, Serialize)]
+pub struct RetrainReport {
+    pub old_generation: Generation,
+    pub new_generation: Generation,
+    pub old_fingerprint: String,
+    pub new_fingerprint: String,
+    pub old_leaves: usize,
+    pub new_leaves: usize,
+    /// Takes the model was trained on (all, or the sample).
+    pub trained_on_takes: usize,
+    pub trained_on_frames: usize,
+    /// The new model's training report (`null` for a rollback).
+    pub training: Option<model::TrainReport>,
+    /// Takes read from their originals, and from decoded frames (stored before originals were
+    /// kept): the latter are within ε of their capture, not equal to it.
+    pub from_originals: usize,
+    pub from_decoded: usize,
+    /// Takes written into the new generation before the switch, and those carried over at it
+    /// (written while the retrain ran).
+    pub encoded: usize,
+    pub carried_at_switch: usize,
+    /// Compression ratio over all takes (raw f32 bytes / stored bytes), old and new.
+    pub old_ratio: f64,
+    pub new_ratio: f64,
+    pub takes: Vec<TakeFigures>,
+    pub seconds: f64,
+}
+
+/// A generation written beside the served one, not yet switched to.
+pub struct Built {
+    index: Index,
+    old: Index,
+    report: RetrainReport,
+    json: &'static JsonReader,
+    import: ImportOptions,
+    started: Instant,
+}
+
+/// Trains a model on the store's takes and writes every take into a new generation. Nothing
+/// readers see changes until [`Built::switch`].
+pub fn build(
+    store: &Store,
+    opts: &RetrainOptions,
+    json: &'static JsonReader,
+    progress: &Progress,
+) -> Result<Built> {
+    let started = Instant::now();
+    if let Some(b) = store.generations().building {
+        return Err(RetrainError::Running(b));
+    }
+    let old = Index::open(store.clone())?;
+    let takes = store.takes()?;
+    if takes.is_empty() {
+        return Err(RetrainError::Empty);
+    }
+    progress.phase("training");
+    let sample = sample(&takes, opts.sample_takes, opts.train.tree.seed);
+    progress.total.store(sample.len(), Ordering::Relaxed);
+    let reader = Reader {
+        store,
+        old: &old,
+        json,
+        import: &opts.import,
+    };
+    let training: Vec<Take> = sample
+        .par_iter()
+        .map(|(id, meta)| {
+            let t = reader.read(*id, meta).map(|(t, _)| t);
+            progress.done.fetch_add(1, Ordering::Relaxed);
+            t
+        })
+        .collect::<Result<_>>()?;
+    let labels = old.model.labels.clone();
+    let set = TrainingSet::build_with(&training, &labels, old.model.profile.clone())?;
+    let (new_model, training_report) = model::train(&set, &opts.train, &NoProgress)?;
+    drop(training);
+    let bytes = artifact::to_bytes(&new_model);
+    let gen = store.begin_generation(&bytes, "retrain", None)?;
+    let built = (|| {
+        let index = Index::open_at(store.clone(), gen)?;
+        let report = RetrainReport {
+            old_generation: old.generation(),
+            new_generation: gen,
+            old_fingerprint: store.fingerprint()?.unwrap_or_default(),
+            new_fingerprint: crate::store::fingerprint(&bytes),
+            old_leaves: old.model.tree.leaves.len(),
+            new_leaves: index.model.tree.leaves.len(),
+            trained_on_takes: sample.len(),
+            trained_on_frames: training_report.frames,
+            training: Some(training_report),
+            from_originals: 0,
+            from_decoded: 0,
+            encoded: 0,
+            carried_at_switch: 0,
+            old_ratio: 0.0,
+            new_ratio: 0.0,
+            takes: Vec::new(),
+            seconds: 0.0,
+        };
+        let mut built = Built {
+            index,
+            old,
+            report,
+            json,
+            import: opts.import.clone(),
+            started,
+        };
+        built.fill(store, progress)?;
+        Ok(built)
+    })();
+    if built.is_err() {
+        store.abandon_generation(gen)?;
+    }
+    built
+}
+
+/// Makes the generation kept from before the last switch the served one again, first writing
+/// into it the takes stored since (encoded with its model). Returns it built, to
+/// [`Built::switch`].
+pub fn rollback(store: &Store, json: &'static JsonReader, progress: &Progress) -> Result<Built> {
+    let started = Instant::now();
+    let gens = store.generations();
+    if let Some(b) = gens.building {
+        return Err(RetrainError::Running(b));
+    }
+    let prev = gens.previous.ok_or(RetrainError::NoPrevious)?;
+    let old = Index::open(store.clone())?;
+    let index = Index::open_at(store.clone(), prev)?;
+    let report = RetrainReport {
+        old_generation: old.generation(),
+        new_generation: prev,
+        old_fingerprint: store.fingerprint()?.unwrap_or_default(),
+        new_fingerprint: store
+            .generation_info(prev)?
+            .map(|g| g.fingerprint)
+            .unwrap_or_default(),
+        old_leaves: old.model.tree.leaves.len(),
+        new_leaves: index.model.tree.leaves.len(),
+        trained_on_takes: 0,
+        trained_on_frames: 0,
+        training: None,
+        from_originals: 0,
+        from_decoded: 0,
+        encoded: 0,
+        carried_at_switch: 0,
+        old_ratio: 0.0,
+        new_ratio: 0.0,
+        takes: Vec::new(),
+        seconds: 0.0,
+    };
+    let mut built = Built {
+        index,
+        old,
+        report,
+        json,
+        import: ImportOptions::default(),
+        started,
+    };
+    built.fill(store, progress)?;
+    Ok(built)
+}
+
+impl Built {
+    pub fn generation(&self) -> Generation {
+        self.index.generation()
+    }
+
+    /// What the switch will report, so far.
+    pub fn report(&self) -> &RetrainReport {
+        &self.report
+    }
+
+    /// Writes every take the generation lacks, until none is left or a pass finds only takes
+    /// written during the pass (those are carried at the switch).
+    fn fill(&mut self, store: &Store, progress: &Progress) -> Result<()> {
+        progress.phase("encoding");
+        progress.done.store(0, Ordering::Relaxed);
+        let gen = self.generation();
+        for _pass in 0..3 {
+            let missing = store.takes_missing_from(gen)?;
+            if missing.is_empty() {
+                break;
+            }
+            progress.total.fetch_add(missing.len(), Ordering::Relaxed);
+            let figures: Vec<Option<TakeFigures>> = missing
+                .par_iter()
+                .map(|&id| {
+                    let Some(c) = self.encode(store, id)? else {
+                        return Ok(None);
+                    };
+                    let (parts, fig) = c;
+                    let stored = store.put_generation_parts(
+                        gen,
+                        parts.id,
+                        parts.classified_frames,
+                        &parts.signatures,
+                        parts.frames_blob,
+                    )?;
+                    progress.done.fetch_add(1, Ordering::Relaxed);
+                    Ok(stored.then_some(fig))
+                })
+                .collect::<Result<_>>()?;
+            for f in figures.into_iter().flatten() {
+                self.count(f);
+            }
+        }
+        store.flush()?;
+        Ok(())
+    }
+
+    fn count(&mut self, f: TakeFigures) {
+        if f.from_original {
+            self.report.from_originals += 1;
+        } else {
+            self.report.from_decoded += 1;
+        }
+        self.report.encoded += 1;
+        self.report.takes.push(f);
+    }
+
+    /// Reads take `id` and encodes it with this generation's model; `None` if it is gone.
+    fn encode(&self, store: &Store, id: TakeId) -> Result<Option<(CarriedTake, TakeFigures)>> {
+        let Some(meta) = store.take(id)? else {
+            return Ok(None);
+        };
+        let reader = Reader {
+            store,
+            old: &self.old,
+            json: self.json,
+            import: &self.import,
+        };
+        let (take, from_original) = reader.read(id, &meta)?;
+        let take_err = |reason: String| RetrainError::Take {
+            id,
+            name: meta.name.clone(),
+            reason,
+        };
+        let encoded = codec::encode(&self.index.model, &take, &EncodeOptions::default())
+            .map_err(|e| take_err(e.to_string()))?;
+        let prepared = self.index.prepare(&take, &meta.source)?;
+        let old_bytes = self.old.frames_blob(id)?.map_or(0, |b| b.len() as u64);
+        let new_bytes = encoded.bytes.len() as u64;
+        let raw_bytes = (take.frames() * self.index.model.labels.len() * 12) as u64;
+        let fig = TakeFigures {
+            id,
+            name: meta.name.clone(),
+            from_original,
+            raw_bytes,
+            old_bytes,
+            new_bytes,
+            old_ratio: ratio(raw_bytes, old_bytes),
+            new_ratio: ratio(raw_bytes, new_bytes),
+            old_classified_frames: meta.classified_frames,
+            new_classified_frames: prepared.meta.classified_frames,
+        };
+        Ok(Some((
+            CarriedTake {
+                id,
+                classified_frames: prepared.meta.classified_frames,
+                signatures: prepared.signatures,
+                frames_blob: encoded.bytes,
+            },
+            fig,
+        )))
+    }
+
+    /// Carries over the takes written since [`build`] (holding off writers meanwhile) and
+    /// makes this generation the served one. Returns its index (to serve) and the report.
+    pub fn switch(mut self, store: &Store) -> Result<(Index, RetrainReport)> {
+        let mut carried = Vec::new();
+        let mut failed = None;
+        store
+            .switch_generation(self.generation(), |missing| {
+                let mut out = Vec::new();
+                for &id in missing {
+                    match self.encode(store, id) {
+                        Ok(Some((parts, fig))) => {
+                            out.push(parts);
+                            carried.push(fig);
+                        }
+                        Ok(None) => {}
+                        Err(e) => {
+                            failed = Some(e);
+                            return Err(crate::store::StoreError::Generation(
+                                self.index.generation(),
+                                format!("take {id} could not be carried over"),
+                            ));
+                        }
+                    }
+                }
+                Ok(out)
+            })
+            .map_err(|e| failed.take().unwrap_or(RetrainError::Store(e)))?;
+        self.report.carried_at_switch = carried.len();
+        for f in carried {
+            self.count(f);
+        }
+        self.report.takes.sort_by_key(|f| f.id);
+        let sum = |f: fn(&TakeFigures) -> u64| self.report.takes.iter().map(f).sum::<u64>();
+        let (raw, old, new) = (
+            sum(|f| f.raw_bytes),
+            sum(|f| f.old_bytes),
+            sum(|f| f.new_bytes),
+        );
+        self.report.old_ratio = ratio(raw, old);
+        self.report.new_ratio = ratio(raw, new);
+        self.report.seconds = self.started.elapsed().as_secs_f64();
+        Ok((self.index, self.report))
+    }
+}
+
+fn ratio(raw: u64, stored: u64) -> f64 {
+    if stored == 0 {
+        0.0
+    } else {
+        raw as f64 / stored as f64
+    }
+}
+
+/// Reads a stored take back: from its original, else from the served generation's frames.
+struct Reader<'a> {
+    store: &'a Store,
+    old: &'a Index,
+    json: &'a JsonReader,
+    import: &'a ImportOptions,
+}
+
+impl Reader<'_> {
+    fn read(&self, id: TakeId, meta: &TakeMeta) -> Result<(Take, bool)> {
+        let err = |reason: String| RetrainError::Take {
+            id,
+            name: meta.name.clone(),
+            reason,
+        };
+        if let Some(stored) = self.store.original(id)? {
+            let o = Original::from_stored(&stored, MAX_ORIGINAL_BYTES)
+                .map_err(|e| err(e.to_string()))?;
+            let info = crate::ingest::import_info(self.old, id)?;
+            let mut take = read_original(
+                &o,
+                info.as_ref(),
+                self.import,
+                &self.old.model,
+                &meta.name,
+                self.json,
+            )
+            .map_err(err)?;
+            take.name = meta.name.clone();
+            return Ok((take, true));
+        }
+        let blob = self
+            .old
+            .frames_blob(id)?
+            .ok_or_else(|| err("has neither an original nor frames".into()))?;
+        let mut take = codec::decode(&self.old.model, &blob).map_err(|e| err(e.to_string()))?;
+        take.name = meta.name.clone();
+        Ok((take, false))
+    }
+}
+
+/// Reads an original as it was imported: the unit and profile recorded with the take (so a
+/// reread decides the same), else `import`.
+pub fn read_original(
+    o: &Original,
+    info: Option<&ImportInfo>,
+    import: &ImportOptions,
+    model: &Model,
+    name: &str,
+    json: &JsonReader,
+) -> std::result::Result<Take, String> {
+    let mut opts = import.clone();
+    if let Some(info) = info {
+        if let Some(u) = &info.unit {
+            opts.unit = Some(u.unit);
+        }
+        if let Some(p) = info.profile.as_deref() {
+            if let Some(c) = crate::profile::ProfileChoice::builtin(p) {
+                opts.profile = c;
+            }
+        }
+    }
+    let file = || {
+        o.part("file")
+            .ok_or_else(|| "the original has no file part".to_string())
+    };
+    let imported = match o.format.as_str() {
+        "json" => return json(file()?, model, name),
+        "c3d" => crate::import::parse_bytes(crate::formats::Kind::C3d, name, file()?, &opts),
+        "bvh" => crate::import::parse_bytes(crate::formats::Kind::Bvh, name, file()?, &opts),
+        "amc" => {
+            let asf = o.part("asf").ok_or("the original has no asf part")?;
+            let amc = o.part("amc").ok_or("the original has no amc part")?;
+            crate::import::parse_asf_amc(name, asf, amc, &opts)
+        }
+        f => return Err(format!("original of unknown format {f:?}")),
+    };
+    imported.map(|i| i.take).map_err(|e| e.to_string())
+}
+
+/// At most `n` takes, chosen by a seeded shuffle and returned in id order; all when `None`.
+fn sample(takes: &[(TakeId, TakeMeta)], n: Option<usize>, seed: u64) -> Vec<(TakeId, TakeMeta)> {
+    let Some(n) = n.filter(|&n| n < takes.len()) else {
+        return takes.to_vec();
+    };
+    use rand::seq::SliceRandom;
+    use rand::SeedableRng;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut picked: Vec<(TakeId, TakeMeta)> = takes.to_vec();
+    picked.shuffle(&mut rng);
+    picked.truncate(n);
+    picked.sort_by_key(|(id, _)| *id);
+    picked
+}
