@@ -62,6 +62,13 @@ pub fn prepare_imported(
     })
 }
 
+impl Ready {
+    /// Keeps `original` (the uploaded bytes) with the take, in its stored form.
+    pub fn keep_original(&mut self, original: &crate::original::Original) {
+        self.prepared.original = Some(original.to_stored());
+    }
+}
+
 /// Stores a prepared take atomically; durable when `flush` (else after `Store::flush`).
 pub fn commit(index: &Index, r: Ready, flush: bool) -> Result<Ingested, IngestError> {
     let name = r.prepared.meta.name.clone();
