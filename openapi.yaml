@@ -41,12 +41,14 @@ paths:
           content:
             text/html:
               schema: {type: string}
+        "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "421": {$ref: "#/components/responses/Error"}
   /assets/{path}:
     parameters:
       - {name: path, in: path, required: true, schema: {type: string}, description: "e.g. js/app.js"}
     get:
       summary: A file of the viewer (scripts, styles, icon)
+      description: With an `ETag` of the file's contents; a request whose `If-None-Match` names it is answered 304.
       responses:
         "200":
           description: The file, with its content type (by extension; others are text/plain).
@@ -59,6 +61,7 @@ paths:
               schema: {type: string}
             image/svg+xml:
               schema: {type: string}
+        "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
   /healthz:
@@ -114,12 +117,14 @@ paths:
   /v1/model:
     get:
       summary: The loaded model
+      description: With an `ETag` of the answer; a request whose `If-None-Match` names it is answered 304.
       responses:
         "200":
           description: Markers, principal markers, leaves, depth, tolerance, dimension, training summary.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/Model"}
+        "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "421": {$ref: "#/components/responses/Error"}
   /v1/model/leaves:
     get:
@@ -281,7 +286,10 @@ paths:
         by a tab; missing markers as empty fields). Coordinates are the service's world frame
         (Z up). An answer that would make the request hold more than
         `server.max_request_memory_bytes`, or have over 2^26 coordinates, is refused before it
-        is made (422 `export_too_large`, naming the highest fps that fits).
+        is made (422 `export_too_large`, naming the highest fps that fits). Answers carry a
+        strong `ETag` (from the model, the stored frames and the resolved request); a request
+        whose `If-None-Match` names it is answered 304 without a body, before anything is
+        decoded.
       parameters:
         - {name: from, in: query, schema: {type: integer, minimum: 0}, description: "first frame (default 0)"}
         - {name: to, in: query, schema: {type: integer, minimum: 0}, description: "end frame, exclusive (default: the take's frames)"}
@@ -301,6 +309,7 @@ paths:
               schema: {type: string}
             text/plain:
               schema: {type: string, description: "TRC"}
+        "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}

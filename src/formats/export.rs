@@ -142,11 +142,26 @@ fn push_mm(out: &mut String, v: f32) {
         return;
     }
     let h = h as i64;
+    // Digits by hand, not through `fmt`: this is most of an export's time.
+    let mut a = h.unsigned_abs();
+    let mut buf = [0u8; 24];
+    let mut i = buf.len();
+    for k in 0.. {
+        if k == 2 {
+            i -= 1;
+            buf[i] = b'.';
+        }
+        i -= 1;
+        buf[i] = b'0' + (a % 10) as u8;
+        a /= 10;
+        if a == 0 && k >= 2 {
+            break;
+        }
+    }
     if h < 0 {
         out.push('-');
     }
-    let a = h.unsigned_abs();
-    let _ = write!(out, "{}.{:02}", a / 100, a % 100);
+    out.push_str(std::str::from_utf8(&buf[i..]).expect("ASCII digits"));
 }
 
 /// Appends the time of a frame in seconds with six decimals (exact to the microsecond, enough
@@ -383,6 +398,11 @@ mod tests {
         assert_eq!(lines[9], "4\t0.150000\t1.50\t0.00\t1000.00\t\t\t\t");
         assert_eq!(push(-0.004), "0.00");
         assert_eq!(push(-12.345), "-12.35");
+        assert_eq!(push(0.05), "0.05");
+        assert_eq!(push(-0.5), "-0.50");
+        assert_eq!(push(1500.0), "1500.00");
+        assert_eq!(push(123456.78), "123456.78");
+        assert_eq!(push(f32::NAN), "NaN");
     }
 
     fn push(v: f32) -> String {

@@ -8,6 +8,7 @@ pub mod body;
 mod calibrations;
 pub mod config;
 pub mod error;
+mod etag;
 mod export;
 mod files;
 pub mod metrics;

@@ -115,7 +115,12 @@ impl ModelDerived {
     }
 }
 
-pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+/// The answer carries an `ETag` of its contents (a swapped model is another tag); a matching
+/// `If-None-Match` is 304.
+pub async fn model(
+    State(state): State<AppState>,
+    headers: axum::http::HeaderMap,
+) -> Result<axum::response::Response, ApiError> {
     let live = state.index.get();
     let (bones, _) = ModelDerived::get(&live).await?;
     let m = &live.model;
@@ -124,7 +129,7 @@ pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Val
         .iter()
         .map(|t| t.frames - t.dropped_frames)
         .sum();
-    Ok(Json(serde_json::json!({
+    let body = serde_json::to_vec(&serde_json::json!({
         "markers": m.labels,
         "principal_markers": m.principal_labels(),
         "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),
@@ -147,7 +152,23 @@ pub async fn model(State(state): State<AppState>) -> Result<Json<serde_json::Val
             "kind": m.profile.kind,
             "pairs": m.profile.pairs,
         },
-    })))
+    }))
+    .map_err(|e| ApiError::internal(format!("the model's answer: {e}")))?;
+    let tag = super::etag::of(&body);
+    if super::etag::matches(&headers, &tag) {
+        return Ok(super::etag::not_modified(&tag));
+    }
+    let r = (
+        [(
+            axum::http::header::CONTENT_TYPE,
+            axum::http::HeaderValue::from_static("application/json"),
+        )],
+        body,
+    );
+    Ok(super::etag::set(
+        axum::response::IntoResponse::into_response(r),
+        &tag,
+    ))
 }
 
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.

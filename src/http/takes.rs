@@ -532,11 +532,13 @@ pub struct FramesQuery {
 
 /// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc`: decoded
 /// poses in world coordinates ([`super::export`]: the range, resampling and the bound on the
-/// answer, checked before the take is decoded).
+/// answer, checked before the take is decoded). `ETag` from the model, the stored frames and the
+/// resolved request; a matching `If-None-Match` is 304 before anything is decoded.
 pub async fn frames(
     State(state): State<AppState>,
     Path(id): Path<String>,
     Query(q): Query<FramesQuery>,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
     use super::export::{self, Format};
     let id = parse_id(&id)?;
@@ -559,21 +561,36 @@ pub async fn frames(
         };
         let (n, points) = (meta.frames as usize, index.model.labels.len());
         let req = export::resolve(&query, n, meta.fps)?;
+        let tag = super::etag::of((
+            index.store().fingerprint()?,
+            id,
+            crc32fast::hash(&blob),
+            blob.len(),
+            format!("{format:?}"),
+            (req.from, req.to, req.plan.first, req.plan.count),
+            req.plan.fps.to_bits(),
+        ));
+        if super::etag::matches(&headers, &tag) {
+            return Ok(super::etag::not_modified(&tag));
+        }
         req.check_size(format, points, n, blob.len(), budget)?;
         let take = codec::decode(&index.model, &blob)?;
         if format != Format::Json {
             let (bytes, content_type, file) = export::render(&take, &req, format);
-            return Ok((
-                [
-                    (header::CONTENT_TYPE, content_type.to_string()),
-                    (
-                        header::CONTENT_DISPOSITION,
-                        format!("attachment; filename=\"{file}\""),
-                    ),
-                ],
-                bytes,
-            )
-                .into_response());
+            return Ok(super::etag::set(
+                (
+                    [
+                        (header::CONTENT_TYPE, content_type.to_string()),
+                        (
+                            header::CONTENT_DISPOSITION,
+                            format!("attachment; filename=\"{file}\""),
+                        ),
+                    ],
+                    bytes,
+                )
+                    .into_response(),
+                &tag,
+            ));
         }
         let part = export::frames(&take, &req);
         #[derive(Serialize)]
@@ -586,7 +603,7 @@ pub async fn frames(
             to: usize,
             frames: Vec<Vec<Option<f32>>>,
         }
-        Ok(Json(Frames {
+        let body = Json(Frames {
             id,
             frames: frame_rows(&part),
             name: part.name,
@@ -594,8 +611,8 @@ pub async fn frames(
             fps: part.fps,
             from: req.plan.first,
             to: req.plan.first + req.plan.count,
-        })
-        .into_response())
+        });
+        Ok(super::etag::set(body.into_response(), &tag))
     })
     .await
 }

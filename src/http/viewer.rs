@@ -6,7 +6,7 @@
 
 use super::{error::ApiError, AppState};
 use axum::extract::{Path, State};
-use axum::http::{header, HeaderValue};
+use axum::http::{header, HeaderMap, HeaderValue};
 use axum::response::{IntoResponse, Response};
 use include_dir::{include_dir, Dir};
 
@@ -19,19 +19,25 @@ const CSP: &str = "default-src 'self'; script-src 'self'; style-src 'self'; img-
                    frame-ancestors 'none'";
 
 /// `GET /`: the page.
-pub async fn index(State(state): State<AppState>) -> Result<Response, ApiError> {
-    file(&state, "index.html").await
+pub async fn index(
+    State(state): State<AppState>,
+    headers: HeaderMap,
+) -> Result<Response, ApiError> {
+    file(&state, "index.html", &headers).await
 }
 
 /// `GET /assets/{*path}`: its scripts, styles and icon.
 pub async fn asset(
     State(state): State<AppState>,
     Path(path): Path<String>,
+    headers: HeaderMap,
 ) -> Result<Response, ApiError> {
-    file(&state, &path).await
+    file(&state, &path, &headers).await
 }
 
-async fn file(state: &AppState, path: &str) -> Result<Response, ApiError> {
+/// A file with an `ETag` of its contents; a matching `If-None-Match` is 304 (the page
+/// revalidates on every load: `Cache-Control: no-cache`).
+async fn file(state: &AppState, path: &str, headers: &HeaderMap) -> Result<Response, ApiError> {
     // Only plain relative names: no `..`, no absolute paths, no backslashes.
     let safe = !path.is_empty()
         && !path.starts_with('/')
@@ -57,25 +63,35 @@ async fn file(state: &AppState, path: &str) -> Result<Response, ApiError> {
         // Embedded files change only with the binary; revalidate so an upgrade shows at once.
         "no-cache"
     };
-    Ok((
-        [
-            (
-                header::CONTENT_TYPE,
-                HeaderValue::from_static(content_type(path)),
-            ),
-            (header::CACHE_CONTROL, HeaderValue::from_static(cache)),
-            (
-                header::X_CONTENT_TYPE_OPTIONS,
-                HeaderValue::from_static("nosniff"),
-            ),
-            (
-                header::CONTENT_SECURITY_POLICY,
-                HeaderValue::from_static(CSP),
-            ),
-        ],
-        bytes,
-    )
-        .into_response())
+    let tag = super::etag::of(&bytes);
+    if super::etag::matches(headers, &tag) {
+        let mut r = super::etag::not_modified(&tag);
+        r.headers_mut()
+            .insert(header::CACHE_CONTROL, HeaderValue::from_static(cache));
+        return Ok(r);
+    }
+    Ok(super::etag::set(
+        (
+            [
+                (
+                    header::CONTENT_TYPE,
+                    HeaderValue::from_static(content_type(path)),
+                ),
+                (header::CACHE_CONTROL, HeaderValue::from_static(cache)),
+                (
+                    header::X_CONTENT_TYPE_OPTIONS,
+                    HeaderValue::from_static("nosniff"),
+                ),
+                (
+                    header::CONTENT_SECURITY_POLICY,
+                    HeaderValue::from_static(CSP),
+                ),
+            ],
+            bytes,
+        )
+            .into_response(),
+        &tag,
+    ))
 }
 
 fn content_type(path: &str) -> &'static str {

@@ -5,6 +5,7 @@ mod calibrations;
 #[path = "../common/mod.rs"]
 mod common;
 mod estimate;
+mod etags;
 mod exports;
 mod helpers;
 mod search;
