@@ -42,6 +42,12 @@ enum Command {
     BenchEstimate(cli::eval::BenchEstimateArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
+    /// Train a new model generation on the takes a store holds, re-encode every take into it,
+    /// and switch to it (the service must be stopped; it does the same as a job).
+    Retrain(cli::retrain::RetrainArgs),
+    /// A store's model generations: list them, roll back to the previous one.
+    #[command(subcommand)]
+    Model(cli::retrain::ModelCommand),
     /// Exit 0 when the service at --addr answers /healthz (for container health checks).
     Healthcheck(cli::serve::HealthcheckArgs),
     /// Print what a model file holds.
@@ -90,6 +96,8 @@ fn main() {
         Command::BenchSearch(args) => cli::index::bench_search(args),
         Command::Serve(args) => cli::serve::serve(args),
         Command::Healthcheck(args) => cli::serve::healthcheck(args),
+        Command::Retrain(args) => cli::retrain::retrain(args),
+        Command::Model(cmd) => cli::retrain::model(cmd),
         Command::BenchEstimate(args) => cli::eval::bench_estimate(args),
     };
     if let Err(e) = result {

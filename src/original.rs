@@ -75,6 +75,34 @@ impl Original {
         }
     }
 
+    /// A motion file's bytes as `mocapdb index` and the bootstrap read it: a C3D or BVH file,
+    /// or an AMC file with the ASF skeleton beside it.
+    pub fn of_file(path: &std::path::Path) -> Result<Original, crate::formats::FormatError> {
+        let (kind, name) = crate::formats::kind_and_name(path)?;
+        let read = crate::formats::read;
+        Ok(match kind {
+            crate::formats::Kind::C3d => Original::file("c3d", &format!("{name}.c3d"), read(path)?),
+            crate::formats::Kind::Bvh => Original::file("bvh", &format!("{name}.bvh"), read(path)?),
+            crate::formats::Kind::Amc => {
+                let asf = crate::formats::asf_amc::find_skeleton(path)?;
+                Original {
+                    format: "amc".into(),
+                    file_name: format!("{name}.amc"),
+                    parts: vec![
+                        Part {
+                            name: "asf".into(),
+                            bytes: read(&asf)?,
+                        },
+                        Part {
+                            name: "amc".into(),
+                            bytes: read(path)?,
+                        },
+                    ],
+                }
+            }
+        })
+    }
+
     /// The content type a download of a single-file original carries.
     pub fn content_type(&self) -> &'static str {
         match self.format.as_str() {

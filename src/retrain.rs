@@ -76,7 +76,7 @@ type Result<T> = std::result::Result<T, RetrainError>;
 pub struct Progress {
     pub done: AtomicUsize,
     pub total: AtomicUsize,
-    /// `training`, `encoding`, `switching`.
+    /// `training`, `encoding`, `switching`, then `done`.
     pub phase: std::sync::Mutex<&'static str>,
 }
 
@@ -282,6 +282,7 @@ impl Built {
     fn fill(&mut self, store: &Store, progress: &Progress) -> Result<()> {
         progress.phase("encoding");
         progress.done.store(0, Ordering::Relaxed);
+        progress.total.store(0, Ordering::Relaxed);
         let gen = self.generation();
         for _pass in 0..3 {
             let missing = store.takes_missing_from(gen)?;

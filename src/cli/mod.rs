@@ -3,6 +3,7 @@
 pub mod codec;
 pub mod eval;
 pub mod index;
+pub mod retrain;
 pub mod serve;
 
 use anyhow::{Context, Result};

@@ -135,13 +135,29 @@ fn open_index(s: &Settings, bootstrap: bool) -> Result<Index> {
         .with_context(|| format!("reading model {}", s.model.path.display()))?;
     let store = Store::open(&s.store.path, true)
         .with_context(|| format!("opening store {}", s.store.path.display()))?;
-    let index = Index::bind(store, &bytes, None).with_context(|| {
-        format!(
-            "store {} with model {}",
-            s.store.path.display(),
-            s.model.path.display()
-        )
-    })?;
+    // A bound store serves its own generation: the model file only bootstraps a new store (a
+    // retrain makes the store's model differ from it).
+    let index = if store.fingerprint()?.is_some() {
+        let given = mocapdb::store::fingerprint(&bytes);
+        let index = Index::open(store)
+            .with_context(|| format!("opening store {}", s.store.path.display()))?;
+        if index.store().fingerprint()?.as_deref() != Some(given.as_str()) {
+            tracing::info!(
+                generation = index.generation(),
+                model_file = %s.model.path.display(),
+                "serving the store's own model generation, not the model file (retrained since the bootstrap)"
+            );
+        }
+        index
+    } else {
+        Index::bind(store, &bytes, None).with_context(|| {
+            format!(
+                "store {} with model {}",
+                s.store.path.display(),
+                s.model.path.display()
+            )
+        })?
+    };
     if bootstrap {
         let files = formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?;
         let opts = s
@@ -154,14 +170,18 @@ fn open_index(s: &Settings, bootstrap: bool) -> Result<Index> {
                 if index.store().take_id(&imp.take.name)?.is_some() {
                     return Ok(None);
                 }
-                ingest::prepare_imported(
+                let mut ready = ingest::prepare_imported(
                     &index,
                     &imp.take,
                     &p.display().to_string(),
                     Some(&imp.info),
                 )
-                .map(Some)
-                .with_context(|| p.display().to_string())
+                .with_context(|| p.display().to_string())?;
+                if s.store.keep_originals {
+                    // Kept like an upload's, so a retrain reads the sample from its capture.
+                    ready.keep_original(&mocapdb::original::Original::of_file(p)?);
+                }
+                Ok(Some(ready))
             })
             .collect::<Result<Vec<_>>>()?;
         let present = ready.iter().filter(|r| r.is_none()).count();
@@ -224,6 +244,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             .then(|| Arc::from(s.viewer.dir.as_path())),
         import: Arc::new(import),
         request_memory,
+        jobs: Arc::default(),
     };
     let app = http::router_with(
         state,

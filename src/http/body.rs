@@ -517,6 +517,19 @@ fn bounded_labels<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<String>, D::Err
     d.deserialize_seq(LabelsVisitor)
 }
 
+/// Reads a stored JSON-frames original (a [`crate::retrain::JsonReader`]): the body as it was
+/// uploaded, parsed again into `model`'s labels, within a budget of 16 times its size (it was
+/// admitted once, under the request budget).
+pub fn read_json_original(
+    bytes: &[u8],
+    model: &crate::model::Model,
+    name: &str,
+) -> Result<crate::take::Take, String> {
+    let bounds = Bounds::for_work(bytes.len().saturating_mul(16), model, Work::Ingest);
+    let fb: FramesBody = parse_json(bytes, bounds).map_err(|e| e.message)?;
+    take_from_frames(fb, model, name).map_err(|e| e.message)
+}
+
 /// Turns a JSON body into a take over the model's full marker set: markers the body does not
 /// name are missing. Rejects unknown labels, wrong frame widths, non-finite or out-of-range
 /// values, an fps outside [`crate::take::FPS_RANGE`], no frames.

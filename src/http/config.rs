@@ -134,6 +134,14 @@ pub fn machine_memory() -> usize {
 #[derive(Debug, Clone, Deserialize)]
 pub struct StoreSettings {
     pub path: PathBuf,
+    /// Keep each take's uploaded bytes (zstd), for `GET /v1/takes/{id}/original` and for
+    /// retraining from the captures rather than the compressed frames.
+    #[serde(default = "yes")]
+    pub keep_originals: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 #[derive(Debug, Clone, Deserialize)]

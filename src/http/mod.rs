@@ -11,6 +11,7 @@ pub mod error;
 mod etag;
 mod export;
 mod files;
+pub mod jobs;
 pub mod metrics;
 mod routes;
 mod search;
@@ -60,6 +61,8 @@ pub struct AppState {
     /// [`config::Server::request_memory`]): bodies are parsed and takes admitted against it
     /// ([`body::Bounds`]).
     pub request_memory: usize,
+    /// The model jobs (retrain, rollback): at most one runs ([`jobs`]).
+    pub jobs: Arc<jobs::Jobs>,
 }
 
 /// `server.max_heavy_requests`, with 0 meaning two per core: part of each request (parsing the
@@ -86,6 +89,9 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/v1/model", &["get"]),
     ("/v1/model/leaves", &["get"]),
     ("/v1/model/leaves/{id}", &["get"]),
+    ("/v1/model/retrain", &["post"]),
+    ("/v1/model/rollback", &["post"]),
+    ("/v1/jobs/{id}", &["get"]),
     ("/v1/estimate", &["post"]),
     ("/v1/takes", &["get", "post"]),
     ("/v1/takes/{id}", &["get", "delete"]),
@@ -110,6 +116,9 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/model" => get(routes::model),
         "/v1/model/leaves" => get(routes::model_leaves),
         "/v1/model/leaves/{id}" => get(routes::model_leaf),
+        "/v1/model/retrain" => post(jobs::retrain),
+        "/v1/model/rollback" => post(jobs::rollback),
+        "/v1/jobs/{id}" => get(jobs::get_job),
         "/v1/estimate" => post(routes::estimate),
         "/v1/takes" => get(takes::list).post(takes::ingest),
         "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take),
@@ -329,7 +338,11 @@ fn host_name(host: &str) -> &str {
 
 /// Whether the request changes the store (what [`require_token`] guards).
 fn is_write(req: &Request) -> bool {
-    (*req.method() == Method::POST && matches!(req.uri().path(), "/v1/takes" | "/v1/calibrations"))
+    (*req.method() == Method::POST
+        && matches!(
+            req.uri().path(),
+            "/v1/takes" | "/v1/calibrations" | "/v1/model/retrain" | "/v1/model/rollback"
+        ))
         || matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH)
 }
 

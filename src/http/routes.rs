@@ -129,7 +129,12 @@ pub async fn model(
         .iter()
         .map(|t| t.frames - t.dropped_frames)
         .sum();
+    let store = live.store();
+    let gens = store.generations();
     let body = serde_json::to_vec(&serde_json::json!({
+        "generation": live.generation(),
+        "previous_generation": gens.previous,
+        "fingerprint": store.generation_info(live.generation())?.map(|g| g.fingerprint),
         "markers": m.labels,
         "principal_markers": m.principal_labels(),
         "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),

@@ -95,6 +95,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
         import: Arc::new(import),
         request_memory: opts.request_memory,
+        jobs: Arc::default(),
     };
     let app = http::router(state, opts.body_limit_bytes, opts.timeout);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();

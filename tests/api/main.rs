@@ -8,6 +8,7 @@ mod estimate;
 mod etags;
 mod exports;
 mod helpers;
+mod retrain;
 mod search;
 mod spec;
 mod studio;

@@ -1,0 +1,140 @@
+//! `mocapdb retrain` and `mocapdb model rollback|generations`: a store's model generations from
+//! the command line (with the service stopped: sled admits one process). The service does the
+//! same work as a job (`POST /v1/model/retrain`).
+
+use super::{ImportArgs, TrainOptions};
+use anyhow::{Context, Result};
+use mocapdb::retrain::{self, Progress, RetrainOptions, RetrainReport};
+use mocapdb::store::Store;
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct RetrainArgs {
+    /// The store (the service's `store.path`); the service must be stopped.
+    #[arg(long)]
+    pub store: PathBuf,
+    /// Train on at most this many takes (a seeded sample by take); every take is re-encoded.
+    #[arg(long)]
+    pub sample_takes: Option<usize>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub train: TrainOptions,
+    #[command(flatten)]
+    pub import: ImportArgs,
+}
+
+#[derive(clap::Subcommand, Debug)]
+pub enum ModelCommand {
+    /// Serve the generation kept from before the last retrain again (takes stored since are
+    /// encoded with its model first).
+    Rollback {
+        #[arg(long)]
+        store: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// List the store's model generations.
+    Generations {
+        #[arg(long)]
+        store: PathBuf,
+    },
+}
+
+fn open(path: &std::path::Path) -> Result<Store> {
+    Store::open(path, false).with_context(|| {
+        format!(
+            "opening store {} (is the service still running on it?)",
+            path.display()
+        )
+    })
+}
+
+pub fn retrain(args: RetrainArgs) -> Result<()> {
+    let store = open(&args.store)?;
+    let opts = RetrainOptions {
+        train: args.train.config()?,
+        sample_takes: args.sample_takes,
+        import: args.import.options(None)?,
+    };
+    let progress = Progress::default();
+    let built = retrain::build(
+        &store,
+        &opts,
+        &mocapdb::http::body::read_json_original,
+        &progress,
+    )?;
+    let (_, report) = built.switch(&store)?;
+    print(&report, args.json)
+}
+
+pub fn model(cmd: ModelCommand) -> Result<()> {
+    match cmd {
+        ModelCommand::Rollback { store, json } => {
+            let store = open(&store)?;
+            let built = retrain::rollback(
+                &store,
+                &mocapdb::http::body::read_json_original,
+                &Progress::default(),
+            )?;
+            let (_, report) = built.switch(&store)?;
+            print(&report, json)
+        }
+        ModelCommand::Generations { store } => {
+            let store = open(&store)?;
+            let g = store.generations();
+            let mut all = Vec::new();
+            for (role, gen) in [("served", g.served), ("previous", g.previous)] {
+                if let Some(gen) = gen {
+                    all.push(serde_json::json!({
+                        "generation": gen,
+                        "role": role,
+                        "info": store.generation_info(gen)?,
+                    }));
+                }
+            }
+            println!("{}", serde_json::to_string_pretty(&all)?);
+            Ok(())
+        }
+    }
+}
+
+fn print(r: &RetrainReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(r)?);
+        return Ok(());
+    }
+    println!(
+        "generation {} -> {} (model {} -> {}), {:.1} s",
+        r.old_generation, r.new_generation, r.old_fingerprint, r.new_fingerprint, r.seconds
+    );
+    println!(
+        "leaves {} -> {}; trained on {} takes ({} frames)",
+        r.old_leaves, r.new_leaves, r.trained_on_takes, r.trained_on_frames
+    );
+    println!(
+        "takes encoded {} ({} from originals, {} from decoded frames), {} carried at the switch",
+        r.encoded, r.from_originals, r.from_decoded, r.carried_at_switch
+    );
+    println!("compression ratio {:.1} -> {:.1}", r.old_ratio, r.new_ratio);
+    println!(
+        "{:>6}  {:<24} {:>8} {:>8}  source",
+        "id", "take", "old", "new"
+    );
+    for t in &r.takes {
+        println!(
+            "{:>6}  {:<24} {:>8.1} {:>8.1}  {}",
+            t.id,
+            t.name,
+            t.old_ratio,
+            t.new_ratio,
+            if t.from_original {
+                "original"
+            } else {
+                "decoded"
+            }
+        );
+    }
+    Ok(())
+}

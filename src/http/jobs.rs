@@ -1,0 +1,352 @@
+//! Background jobs: `POST /v1/model/retrain` and `POST /v1/model/rollback` start one
+//! ([`Jobs`]), `GET /v1/jobs/{id}` reports it.
+//!
+//! A retrain job builds the next model generation on a pool of its own (half the cores, at
+//! least one, so that requests keep the rest) while the service answers from the served
+//! generation; then, holding the write lock (uploads wait; reads do not), it carries over the
+//! takes uploaded meanwhile, switches the store, loads the new generation's index and swaps it
+//! in ([`super::served::Served::swap`]). At most one job runs at a time (409 otherwise).
+//!
+//! Jobs live in memory: the last [`MAX_JOBS`] are kept, and a restart forgets them (the store
+//! needs no job record: a generation a restart cut short is swept when the store opens, and
+//! the served one is untouched).
+
+use super::error::ApiError;
+use super::AppState;
+use crate::retrain::{self, Progress, RetrainError, RetrainOptions};
+use axum::extract::{Path, State};
+use axum::http::StatusCode;
+use axum::Json;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::sync::atomic::Ordering;
+use std::sync::{Arc, Mutex};
+
+/// Jobs remembered, finished or not (the oldest finished ones are forgotten first).
+pub const MAX_JOBS: usize = 100;
+
+#[derive(Default)]
+pub struct Jobs {
+    inner: Mutex<Inner>,
+}
+
+#[derive(Default)]
+struct Inner {
+    next: u64,
+    jobs: BTreeMap<u64, Arc<Job>>,
+    running: Option<u64>,
+}
+
+pub struct Job {
+    id: u64,
+    kind: &'static str,
+    started_unix_s: u64,
+    progress: Progress,
+    outcome: Mutex<Outcome>,
+}
+
+#[derive(Clone)]
+enum Outcome {
+    Running,
+    Succeeded(serde_json::Value),
+    Failed { code: &'static str, message: String },
+}
+
+/// `GET /v1/jobs/{id}`.
+#[derive(Debug, Serialize)]
+pub struct JobView {
+    pub id: u64,
+    pub kind: &'static str,
+    /// `running`, `succeeded` or `failed`.
+    pub state: &'static str,
+    /// `training`, `encoding`, `switching` while running; `done` after.
+    pub phase: &'static str,
+    pub progress: ProgressView,
+    pub started_unix_s: u64,
+    /// The report (old vs new generation) once succeeded.
+    pub result: Option<serde_json::Value>,
+    pub error: Option<serde_json::Value>,
+}
+
+#[derive(Debug, Serialize)]
+pub struct ProgressView {
+    /// Takes read (training) or encoded (encoding) so far, of `total`.
+    pub done: usize,
+    pub total: usize,
+}
+
+impl Job {
+    fn view(&self) -> JobView {
+        let outcome = self
+            .outcome
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
+        let (state, result, error) = match outcome {
+            Outcome::Running => ("running", None, None),
+            Outcome::Succeeded(r) => ("succeeded", Some(r), None),
+            Outcome::Failed { code, message } => (
+                "failed",
+                None,
+                Some(serde_json::json!({"code": code, "message": message})),
+            ),
+        };
+        JobView {
+            id: self.id,
+            kind: self.kind,
+            state,
+            phase: *self
+                .progress
+                .phase
+                .lock()
+                .unwrap_or_else(|p| p.into_inner()),
+            progress: ProgressView {
+                done: self.progress.done.load(Ordering::Relaxed),
+                total: self.progress.total.load(Ordering::Relaxed),
+            },
+            started_unix_s: self.started_unix_s,
+            result,
+            error,
+        }
+    }
+}
+
+impl Jobs {
+    /// Registers a job of `kind`, unless one is running (409).
+    fn start(&self, kind: &'static str) -> Result<Arc<Job>, ApiError> {
+        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(id) = inner.running {
+            return Err(ApiError::new(
+                StatusCode::CONFLICT,
+                "job_running",
+                format!("job {id} is running; one model job runs at a time (GET /v1/jobs/{id})"),
+            ));
+        }
+        inner.next += 1;
+        let id = inner.next;
+        let job = Arc::new(Job {
+            id,
+            kind,
+            started_unix_s: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_secs()),
+            progress: Progress::default(),
+            outcome: Mutex::new(Outcome::Running),
+        });
+        inner.jobs.insert(id, job.clone());
+        inner.running = Some(id);
+        while inner.jobs.len() > MAX_JOBS {
+            let oldest = *inner.jobs.keys().next().expect("not empty");
+            inner.jobs.remove(&oldest);
+        }
+        Ok(job)
+    }
+
+    fn finish(&self, job: &Job, outcome: Outcome) {
+        *job.progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "done";
+        *job.outcome.lock().unwrap_or_else(|p| p.into_inner()) = outcome;
+        let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        if inner.running == Some(job.id) {
+            inner.running = None;
+        }
+    }
+
+    fn get(&self, id: u64) -> Option<Arc<Job>> {
+        let inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        inner.jobs.get(&id).cloned()
+    }
+}
+
+/// `POST /v1/model/retrain` body (all optional): how the new model is trained. Unset values
+/// keep the served model's tolerance and dimension and [`crate::model::TrainConfig`]'s
+/// defaults.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RetrainBody {
+    pub tolerance_mm: Option<f64>,
+    pub dim: Option<usize>,
+    pub min_leaf_frames: Option<usize>,
+    /// Train on at most this many takes (a seeded sample); every take is re-encoded.
+    pub sample_takes: Option<usize>,
+    pub seed: Option<u64>,
+}
+
+/// Bounds on a retrain's parameters (422 outside them).
+const TOLERANCE_MM: std::ops::RangeInclusive<f64> = 0.5..=1000.0;
+const DIM: std::ops::RangeInclusive<usize> = 1..=64;
+const MIN_LEAF_FRAMES: std::ops::RangeInclusive<usize> = 2..=100_000;
+
+impl RetrainBody {
+    fn options(&self, state: &AppState) -> Result<RetrainOptions, ApiError> {
+        let live = state.index.get();
+        let mut train = crate::model::TrainConfig::default();
+        train.tree.tolerance_mm = live.model.params.tolerance_mm;
+        train.tree.dim = live.model.tree.dim;
+        let bad = |what: &str, range: String| {
+            ApiError::unprocessable(
+                "invalid_parameter",
+                format!("{what}: must be within {range}"),
+            )
+        };
+        if let Some(t) = self.tolerance_mm {
+            if !(t.is_finite() && TOLERANCE_MM.contains(&t)) {
+                return Err(bad("tolerance_mm", format!("{TOLERANCE_MM:?} mm")));
+            }
+            train.tree.tolerance_mm = t;
+        }
+        if let Some(d) = self.dim {
+            if !DIM.contains(&d) {
+                return Err(bad("dim", format!("{DIM:?}")));
+            }
+            train.tree.dim = d;
+        }
+        if let Some(m) = self.min_leaf_frames {
+            if !MIN_LEAF_FRAMES.contains(&m) {
+                return Err(bad("min_leaf_frames", format!("{MIN_LEAF_FRAMES:?}")));
+            }
+            train.tree.min_leaf_frames = m;
+        }
+        if let Some(s) = self.seed {
+            train.tree.seed = s;
+        }
+        if self.sample_takes == Some(0) {
+            return Err(bad("sample_takes", "1 and up".into()));
+        }
+        Ok(RetrainOptions {
+            train,
+            sample_takes: self.sample_takes,
+            import: (*state.import).clone(),
+        })
+    }
+}
+
+/// `POST /v1/model/retrain`: 202 with the job; 409 while a job runs; 409 `empty_store`.
+pub async fn retrain(
+    State(state): State<AppState>,
+    body: axum::body::Bytes,
+) -> Result<(StatusCode, Json<JobView>), ApiError> {
+    let body: RetrainBody = if body.iter().all(u8::is_ascii_whitespace) {
+        RetrainBody::default()
+    } else {
+        serde_json::from_slice(&body)
+            .map_err(|e| ApiError::bad_request(format!("retrain body: {e}")))?
+    };
+    let opts = body.options(&state)?;
+    let store = state.index.get().store().clone();
+    if store.takes()?.is_empty() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "empty_store",
+            "the store holds no takes: upload some before retraining",
+        ));
+    }
+    let job = state.jobs.start("retrain")?;
+    run(state, job.clone(), move |progress| {
+        retrain::build(&store, &opts, &super::body::read_json_original, progress)
+    });
+    Ok((StatusCode::ACCEPTED, Json(job.view())))
+}
+
+/// `POST /v1/model/rollback`: 202 with the job; 409 `no_previous_generation` when none is kept.
+pub async fn rollback(
+    State(state): State<AppState>,
+) -> Result<(StatusCode, Json<JobView>), ApiError> {
+    let store = state.index.get().store().clone();
+    if store.generations().previous.is_none() {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "no_previous_generation",
+            "no model generation is kept from before a retrain: nothing to roll back to",
+        ));
+    }
+    let job = state.jobs.start("rollback")?;
+    run(state, job.clone(), move |progress| {
+        retrain::rollback(&store, &super::body::read_json_original, progress)
+    });
+    Ok((StatusCode::ACCEPTED, Json(job.view())))
+}
+
+/// `GET /v1/jobs/{id}`.
+pub async fn get_job(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+) -> Result<Json<JobView>, ApiError> {
+    let n: u64 = id
+        .parse()
+        .map_err(|_| ApiError::bad_request(format!("job id {id:?} is not a number")))?;
+    state.jobs.get(n).map(|j| Json(j.view())).ok_or_else(|| {
+        ApiError::not_found(format!(
+            "no job {n}: jobs are kept in memory (the last {MAX_JOBS}) and forgotten when the service restarts"
+        ))
+    })
+}
+
+/// Runs `build` on a thread of its own, then switches to what it built under the write lock.
+fn run(
+    state: AppState,
+    job: Arc<Job>,
+    build: impl FnOnce(&Progress) -> Result<retrain::Built, RetrainError> + Send + 'static,
+) {
+    std::thread::Builder::new()
+        .name(format!("mocapdb-job-{}", job.id))
+        .spawn(move || {
+            let threads = (std::thread::available_parallelism().map_or(1, |n| n.get()) / 2).max(1);
+            let outcome = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
+                Ok(pool) => pool.install(|| switch(&state, build(&job.progress), &job.progress)),
+                Err(e) => Err(RetrainError::Take {
+                    id: 0,
+                    name: String::new(),
+                    reason: format!("no worker pool: {e}"),
+                }),
+            };
+            let outcome = match outcome {
+                Ok(report) => Outcome::Succeeded(report),
+                Err(e) => {
+                    tracing::error!(job = job.id, error = %e, "model job failed");
+                    Outcome::Failed {
+                        code: match e {
+                            RetrainError::Empty => "empty_store",
+                            RetrainError::NoPrevious => "no_previous_generation",
+                            RetrainError::Running(_) => "job_running",
+                            RetrainError::Take { .. } => "take_unreadable",
+                            _ => "internal",
+                        },
+                        message: e.to_string(),
+                    }
+                }
+            };
+            state.jobs.finish(&job, outcome);
+        })
+        .expect("spawning a job thread");
+}
+
+fn switch(
+    state: &AppState,
+    built: Result<retrain::Built, RetrainError>,
+    progress: &Progress,
+) -> Result<serde_json::Value, RetrainError> {
+    let built = built?;
+    let store = state.index.get().store().clone();
+    *progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "switching";
+    // Uploads wait from here to the swap, so none is prepared with the old model and
+    // committed after the switch (the store would refuse it: StaleGeneration).
+    let _writes = state.writes.lock().unwrap_or_else(|p| p.into_inner());
+    let generation = built.generation();
+    let (index, report) = match built.switch(&store) {
+        Ok(x) => x,
+        Err(e) => {
+            store.abandon_generation(generation)?;
+            return Err(e);
+        }
+    };
+    index.preload()?;
+    state.index.swap(index);
+    tracing::info!(
+        generation = report.new_generation,
+        fingerprint = %report.new_fingerprint,
+        leaves = report.new_leaves,
+        seconds = report.seconds,
+        "switched model generation"
+    );
+    Ok(serde_json::to_value(&report).expect("reports serialise"))
+}
