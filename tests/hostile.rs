@@ -67,6 +67,7 @@ fn state(dir: &std::path::Path) -> AppState {
         viewer_dir: None,
         import: Arc::new(import),
         request_memory: 1 << 30,
+        jobs: Arc::default(),
     }
 }
 
