@@ -126,6 +126,65 @@ paths:
               schema: {$ref: "#/components/schemas/Model"}
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "421": {$ref: "#/components/responses/Error"}
+  /v1/model/retrain:
+    post:
+      summary: Train a new model generation on the stored takes and switch to it (a job)
+      description: |
+        Starts a background job and answers 202 with it; follow it at `GET /v1/jobs/{id}`. The
+        job trains a model on the store's takes (each read from its original where one is
+        kept, else from its decoded frames), writes every take's signatures and compressed
+        frames into a new generation beside the served one, carries over takes uploaded
+        meanwhile, and switches in one store batch. Until the switch every request answers
+        from the served generation; after it, `GET /v1/model` shows the new `generation` and
+        `fingerprint`. The generation replaced is kept for `POST /v1/model/rollback`. One model
+        job runs at a time. Unset parameters keep the served model's tolerance and dimension.
+        Needs the bearer token when tokens are configured.
+      security: [{bearer: []}]
+      requestBody:
+        required: false
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/RetrainRequest"}
+      responses:
+        "202":
+          description: The job, running.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Job"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/model/rollback:
+    post:
+      summary: Serve the generation kept from before the last retrain again (a job)
+      description: |
+        Takes stored since that generation was replaced are first encoded with its model. 409
+        `no_previous_generation` when none is kept. Needs the bearer token when tokens are
+        configured.
+      security: [{bearer: []}]
+      responses:
+        "202":
+          description: The job, running.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Job"}
+        "401": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
+  /v1/jobs/{id}:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer, minimum: 1}}
+    get:
+      summary: A model job's state, progress and result
+      description: Jobs are kept in memory, the last 100; a restart forgets them.
+      responses:
+        "200":
+          description: The job.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/Job"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
   /v1/model/leaves:
     get:
       summary: Every leaf of the model's tree (id, depth, training frames, largest error)
@@ -523,10 +582,45 @@ components:
         status: {type: string, enum: [ready]}
         model_leaves: {type: integer}
         schema_version: {type: integer}
+    RetrainRequest:
+      type: object
+      additionalProperties: false
+      properties:
+        tolerance_mm: {type: number, minimum: 0.5, maximum: 1000}
+        dim: {type: integer, minimum: 1, maximum: 64}
+        min_leaf_frames: {type: integer, minimum: 2, maximum: 100000}
+        sample_takes: {type: integer, minimum: 1, description: "Train on at most this many takes (a seeded sample); every take is re-encoded."}
+        seed: {type: integer, minimum: 0}
+    Job:
+      type: object
+      required: [id, kind, state, phase, progress, started_unix_s]
+      properties:
+        id: {type: integer}
+        kind: {type: string, enum: [retrain, rollback]}
+        state: {type: string, enum: [running, succeeded, failed]}
+        phase: {type: string, enum: [training, encoding, switching, done]}
+        progress:
+          type: object
+          required: [done, total]
+          properties:
+            done: {type: integer}
+            total: {type: integer}
+        started_unix_s: {type: integer}
+        result:
+          description: "Once succeeded: old and new generation, fingerprints, leaves, takes encoded (from originals / decoded frames, carried at the switch), compression ratio old vs new per take and overall, the training report."
+          type: [object, "null"]
+        error:
+          type: [object, "null"]
+          properties:
+            code: {type: string}
+            message: {type: string}
     Model:
       type: object
       required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source]
       properties:
+        generation: {type: integer, description: "The model generation served (1 until the first retrain)."}
+        previous_generation: {type: [integer, "null"], description: "The generation kept for rollback."}
+        fingerprint: {type: [string, "null"], description: "FNV-1a of the served model file."}
         markers: {type: array, items: {type: string}}
         principal_markers: {type: array, items: {type: string}}
         root_markers: {type: array, items: {type: string}}
