@@ -62,7 +62,10 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
     let sig = sig_of(&[1, 2, 3, 4, 5, 6]);
     let ids: Vec<u32> = ["a", "b", "c"]
         .iter()
-        .map(|n| s.put_take(&meta(n), &[sig.clone()], Some(vec![1; 8])).unwrap())
+        .map(|n| {
+            s.put_take(&meta(n), &[sig.clone()], Some(vec![1; 8]))
+                .unwrap()
+        })
         .collect();
     let g2 = s.begin_generation(b"model two", "retrain", None).unwrap();
     assert_eq!(g2, 2);
@@ -91,7 +94,10 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
     assert_eq!(replaced, 1);
     assert_eq!(s.generation().unwrap(), 2);
     assert_eq!(s.generations().previous, Some(1));
-    assert_eq!(s.fingerprint().unwrap(), Some(mocapdb::store::fingerprint(b"model two")));
+    assert_eq!(
+        s.fingerprint().unwrap(),
+        Some(mocapdb::store::fingerprint(b"model two"))
+    );
     assert_eq!(s.model_bytes().unwrap().as_deref(), Some(&b"model two"[..]));
     assert_eq!(s.take(ids[0]).unwrap().unwrap().classified_frames, 20);
     assert_eq!(s.postings(Level::Leaf, &[7, 8]).unwrap().len(), 3);
@@ -109,7 +115,13 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
             original: None,
         },
     );
-    assert!(matches!(stale, Err(StoreError::StaleGeneration { given: 1, served: 2 })));
+    assert!(matches!(
+        stale,
+        Err(StoreError::StaleGeneration {
+            given: 1,
+            served: 2
+        })
+    ));
     assert_eq!(s.take_id("late").unwrap(), None);
 
     // A delete removes the take from every generation kept.
@@ -119,21 +131,40 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
     }
     assert!(s.takes_missing_from(1).unwrap().is_empty());
     // A take written after the switch is in generation 2 only: a rollback must carry it.
-    let d = s.put_take(&meta("d"), &[sig_of(&[7, 8, 1, 2, 3, 4])], Some(vec![3; 8])).unwrap();
-    assert_eq!(s.takes_missing_from(1).unwrap(), vec![d]);
-    s.switch_generation(1, |m| Ok(m.iter().map(|&id| carried(id, &[1, 2, 3, 4, 5, 6])).collect()))
+    let d = s
+        .put_take(&meta("d"), &[sig_of(&[7, 8, 1, 2, 3, 4])], Some(vec![3; 8]))
         .unwrap();
-    assert_eq!((s.generation().unwrap(), s.generations().previous), (1, Some(2)));
+    assert_eq!(s.takes_missing_from(1).unwrap(), vec![d]);
+    s.switch_generation(1, |m| {
+        Ok(m.iter()
+            .map(|&id| carried(id, &[1, 2, 3, 4, 5, 6]))
+            .collect())
+    })
+    .unwrap();
+    assert_eq!(
+        (s.generation().unwrap(), s.generations().previous),
+        (1, Some(2))
+    );
     assert_eq!(s.model_bytes().unwrap().as_deref(), Some(&b"model one"[..]));
     assert!(s.check().unwrap().incomplete_takes.is_empty());
 
     // Two more switches: generation 1, now two switches old, is swept.
     let g3 = s.begin_generation(b"model three", "retrain", None).unwrap();
     assert_eq!(g3, 3);
-    s.switch_generation(g3, |m| Ok(m.iter().map(|&id| carried(id, &[5, 6, 7, 8, 9, 10])).collect()))
-        .unwrap();
-    assert_eq!((s.generation().unwrap(), s.generations().previous), (3, Some(1)));
-    assert!(s.generation_info(2).unwrap().is_none(), "generation 2 swept");
+    s.switch_generation(g3, |m| {
+        Ok(m.iter()
+            .map(|&id| carried(id, &[5, 6, 7, 8, 9, 10]))
+            .collect())
+    })
+    .unwrap();
+    assert_eq!(
+        (s.generation().unwrap(), s.generations().previous),
+        (3, Some(1))
+    );
+    assert!(
+        s.generation_info(2).unwrap().is_none(),
+        "generation 2 swept"
+    );
     assert_eq!(s.model_bytes_of(2).unwrap(), None);
     assert_eq!(s.signature_in(2, ids[1], Level::Leaf).unwrap(), None);
     let c = s.check().unwrap();
@@ -147,7 +178,9 @@ fn a_generation_left_half_built_is_swept_when_the_store_opens() {
     {
         let s = Store::open(dir.path(), true).unwrap();
         s.bind(b"model one", Some(&config())).unwrap();
-        id = s.put_take(&meta("a"), &[sig_of(&[1, 2, 3])], Some(vec![1; 8])).unwrap();
+        id = s
+            .put_take(&meta("a"), &[sig_of(&[1, 2, 3])], Some(vec![1; 8]))
+            .unwrap();
         let g = s.begin_generation(b"model two", "retrain", None).unwrap();
         s.put_generation_parts(g, id, 24, &[sig_of(&[4, 5, 6])], vec![2; 8])
             .unwrap();
@@ -161,9 +194,15 @@ fn a_generation_left_half_built_is_swept_when_the_store_opens() {
     assert_eq!(s.model_bytes_of(2).unwrap(), None);
     assert_eq!(s.signature_in(2, id, Level::Leaf).unwrap(), None);
     assert_eq!(s.frames_blob_in(2, id).unwrap(), None);
-    assert_eq!(s.signature(id, Level::Leaf).unwrap(), Some(sig_of(&[1, 2, 3])));
+    assert_eq!(
+        s.signature(id, Level::Leaf).unwrap(),
+        Some(sig_of(&[1, 2, 3]))
+    );
     // And the next build takes the number again, from a clean slate.
-    assert_eq!(s.begin_generation(b"model two", "retrain", None).unwrap(), 2);
+    assert_eq!(
+        s.begin_generation(b"model two", "retrain", None).unwrap(),
+        2
+    );
 }
 
 fn sample(name: &str) -> PathBuf {
@@ -180,10 +219,17 @@ fn real_store(dir: &std::path::Path) -> Store {
         .collect();
     let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
-    let m = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap().0;
+    let m = model::train(&set, &TrainConfig::default(), &NoProgress)
+        .unwrap()
+        .0;
     let store = Store::open(dir, true).unwrap();
     let index = Index::bind(store.clone(), &artifact::to_bytes(&m), None).unwrap();
-    for f in ["c3d/02_01.c3d", "c3d/02_05.c3d", "c3d/07_12.c3d", "c3d/85_02.c3d"] {
+    for f in [
+        "c3d/02_01.c3d",
+        "c3d/02_05.c3d",
+        "c3d/07_12.c3d",
+        "c3d/85_02.c3d",
+    ] {
         let path = sample(f);
         let opts = mocapdb::import::ImportOptions::for_model(&index.model);
         let imp = mocapdb::import::load(&path, &opts).unwrap();
@@ -209,14 +255,17 @@ fn a_retrain_reads_the_originals_is_deterministic_and_rolls_back() {
     assert_eq!((r.old_generation, r.new_generation), (1, 2));
     assert_eq!((r.from_originals, r.from_decoded, r.encoded), (4, 0, 4));
     assert_eq!(r.trained_on_takes, 4);
-    assert_eq!(store.fingerprint().unwrap().as_deref(), Some(r.new_fingerprint.as_str()));
+    assert_eq!(
+        store.fingerprint().unwrap().as_deref(),
+        Some(r.new_fingerprint.as_str())
+    );
     assert_ne!(r.new_fingerprint, first);
     // Each take re-encoded from its capture: decoded, within ε of the file, frame by frame.
     let tol = index.model.params.tolerance_mm;
     for (id, meta) in store.takes().unwrap() {
         let file = formats::load(&sample(&meta.source)).unwrap();
-        let got = mocapdb::codec::decode(&index.model, &index.frames_blob(id).unwrap().unwrap())
-            .unwrap();
+        let got =
+            mocapdb::codec::decode(&index.model, &index.frames_blob(id).unwrap().unwrap()).unwrap();
         assert_eq!(got.frames(), file.frames());
         let m = index.model.labels.len();
         for f in 0..got.frames() {
@@ -260,7 +309,9 @@ fn retraining_nothing_and_rolling_back_to_nothing_are_clear_errors() {
     let takes = vec![formats::load(&sample("c3d/02_01.c3d")).unwrap()];
     let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
-    let m = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap().0;
+    let m = model::train(&set, &TrainConfig::default(), &NoProgress)
+        .unwrap()
+        .0;
     Index::bind(store.clone(), &artifact::to_bytes(&m), None).unwrap();
     let e = retrain::build(
         &store,

@@ -316,3 +316,115 @@ fn a_server_killed_during_concurrent_uploads_loses_no_acknowledged_take() {
     );
     drop(server);
 }
+
+/// What must survive any crash of a retrain: every take, with its original's bytes.
+fn takes_and_originals(store: &Store) -> std::collections::BTreeMap<String, Option<String>> {
+    store
+        .takes()
+        .unwrap()
+        .into_iter()
+        .map(|(id, meta)| {
+            let hash = store.original(id).unwrap().map(|b| {
+                mocapdb::original::Original::from_stored(&b, 1 << 30)
+                    .unwrap()
+                    .content_hash()
+            });
+            (meta.name, hash)
+        })
+        .collect()
+}
+
+/// Issue 13: `mocapdb retrain` killed (SIGKILL) at random points, 20 times, over a store the
+/// service bootstrapped: every take is there with its original byte for byte (hash), whole
+/// in the served generation and in no generation but the served and previous ones, and the
+/// service starts on it.
+#[test]
+fn a_retrain_killed_at_random_points_leaves_one_whole_generation() {
+    let dir = tempfile::tempdir().unwrap();
+    {
+        let (server, addr) = serve(dir.path());
+        let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+        for (i, f) in ["07_12.c3d", "02_05.c3d"].iter().enumerate() {
+            let body = std::fs::read(sample.join(f)).unwrap();
+            let (s, b) = http(
+                addr,
+                &format!("POST /v1/takes?name=upload-{i}&format=c3d HTTP/1.1"),
+                &body,
+            );
+            assert_eq!(s, 201, "{b}");
+        }
+        drop(server);
+    }
+    let store_dir = dir.path().join("store");
+    let before = takes_and_originals(&Store::open(&store_dir, false).unwrap());
+    assert!(before.len() >= 3, "{before:?}");
+    assert!(
+        before.values().any(Option::is_some),
+        "the bootstrap takes keep their originals"
+    );
+    let retrain = || {
+        Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+            .args(["retrain", "--store"])
+            .arg(&store_dir)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap()
+    };
+    // One whole run, to know how long one takes.
+    let t = std::time::Instant::now();
+    assert!(retrain().wait().unwrap().success());
+    let whole = t.elapsed();
+    let mut rng = ChaCha8Rng::seed_from_u64(13);
+    let mut highest = 2;
+    let mut switched = 0;
+    for _ in 0..20 {
+        let mut child = retrain();
+        let at = whole.mul_f64(rng.gen_range(0.0..1.1));
+        std::thread::sleep(at);
+        let _ = child.kill();
+        if child.wait().unwrap().success() {
+            switched += 1;
+        }
+        let s = Store::open(&store_dir, false).unwrap();
+        let g = s.generations();
+        let served = g.served.unwrap();
+        highest = highest.max(served);
+        assert_eq!(takes_and_originals(&s), before);
+        let c = s.check().unwrap();
+        assert!(c.incomplete_takes.is_empty(), "{c:?}");
+        assert_eq!((c.orphan_keys, c.orphan_blobs), (0, 0), "{c:?}");
+        assert_eq!(g.building, None);
+        for gen in 1..=highest + 1 {
+            if Some(gen) == g.served || Some(gen) == g.previous {
+                assert!(s.generation_info(gen).unwrap().is_some());
+                continue;
+            }
+            assert!(
+                s.generation_info(gen).unwrap().is_none(),
+                "generation {gen} left"
+            );
+            assert!(
+                s.model_bytes_of(gen).unwrap().is_none(),
+                "generation {gen}'s model left"
+            );
+            for (id, _) in s.takes().unwrap() {
+                assert!(s.frames_blob_in(gen, id).unwrap().is_none());
+                assert!(s.signature_in(gen, id, Level::Leaf).unwrap().is_none());
+            }
+        }
+    }
+    eprintln!("20 kills, {switched} runs finished first; one run takes {whole:?}");
+    // The service starts on what is left, serving the store's generation.
+    let served = Store::open(&store_dir, false)
+        .unwrap()
+        .generation()
+        .unwrap();
+    let (_server, addr) = serve(dir.path());
+    let listed = stored(addr);
+    assert_eq!(listed.len(), before.len());
+    let (s, body) = http(addr, "GET /v1/model HTTP/1.1", b"");
+    assert_eq!(s, 200);
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    assert_eq!(v["generation"].as_u64(), Some(served as u64), "{v}");
+}
