@@ -63,7 +63,7 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
     let ids: Vec<u32> = ["a", "b", "c"]
         .iter()
         .map(|n| {
-            s.put_take(&meta(n), &[sig.clone()], Some(vec![1; 8]))
+            s.put_take(&meta(n), std::slice::from_ref(&sig), Some(vec![1; 8]))
                 .unwrap()
         })
         .collect();
@@ -109,7 +109,7 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
         1,
         NewTake {
             meta: &meta("late"),
-            signatures: &[sig.clone()],
+            signatures: std::slice::from_ref(&sig),
             frames_blob: None,
             import: None,
             original: None,
