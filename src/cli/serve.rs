@@ -250,7 +250,9 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         state,
         s.server.body_limit_bytes,
         Duration::from_secs(s.server.request_timeout_secs),
-        http::Hosts::for_bind(&addr, &s.server.allowed_hosts),
+        http::Hosts::for_bind(&addr, &s.server.allowed_hosts)
+            .with_cors_origins(&s.server.cors_origins)
+            .map_err(anyhow::Error::msg)?,
     );
     use std::io::Write;
     let rt = tokio::runtime::Runtime::new()?;

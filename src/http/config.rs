@@ -54,6 +54,9 @@ pub struct Server {
     pub shutdown_grace_secs: u64,
     /// `Host` names answered besides the loopback names and the bind address; `*`: any.
     pub allowed_hosts: Vec<String>,
+    /// Origins (`https://app.example:8443`) whose pages may call the API from a browser (CORS);
+    /// empty: none, no CORS headers at all.
+    pub cors_origins: Vec<String>,
     /// Bytes one request may make the service hold (body, parsed take, the work on it, its
     /// answer); 0: derived from the machine ([`Server::request_memory`]).
     pub max_request_memory_bytes: usize,
@@ -213,6 +216,7 @@ impl Settings {
             .list_separator(",")
             .with_list_parse_key("auth.tokens")
             .with_list_parse_key("server.allowed_hosts")
+            .with_list_parse_key("server.cors_origins")
             .try_parsing(true);
         // Defaults first, so a partial --config file still yields every key.
         let mut b = config::Config::builder().add_source(config::File::from_str(

@@ -159,7 +159,8 @@ pub fn router_with(
         reads = reads.route(&pattern, handlers(path));
     }
     let x_request_id = header::HeaderName::from_static("x-request-id");
-    reads
+    let cors = cors_layer(&hosts);
+    let app = reads
         .fallback(routes::not_found)
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::map_response(json_errors))
@@ -179,7 +180,46 @@ pub fn router_with(
         }))
         .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
         .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
-        .with_state(state)
+        .with_state(state);
+    // Outermost, so a preflight is answered before the checks (it carries no token).
+    match cors {
+        Some(c) => app.layer(c),
+        None => app,
+    }
+}
+
+/// CORS for `server.cors_origins` (none when the list is empty: no CORS headers at all): the
+/// listed origins are echoed in `Access-Control-Allow-Origin`, others get no CORS headers; the
+/// API's methods and request headers are allowed, and the headers a client reads
+/// (`ETag`, `Retry-After`, `Content-Disposition`, `X-Request-Id`) exposed.
+fn cors_layer(hosts: &Hosts) -> Option<tower_http::cors::CorsLayer> {
+    use tower_http::cors::{AllowOrigin, CorsLayer};
+    if hosts.cors.is_empty() {
+        return None;
+    }
+    let origins: Vec<HeaderValue> = hosts
+        .cors
+        .iter()
+        .filter_map(|o| HeaderValue::from_str(o).ok())
+        .collect();
+    Some(
+        CorsLayer::new()
+            .allow_origin(AllowOrigin::list(origins))
+            .allow_methods([Method::GET, Method::POST, Method::DELETE, Method::PATCH])
+            .allow_headers([
+                header::CONTENT_TYPE,
+                header::AUTHORIZATION,
+                header::IF_NONE_MATCH,
+                header::HeaderName::from_static("idempotency-key"),
+            ])
+            .expose_headers([
+                header::ETAG,
+                header::RETRY_AFTER,
+                header::CONTENT_DISPOSITION,
+                header::HeaderName::from_static("x-request-id"),
+            ])
+            .max_age(Duration::from_secs(600)),
+    )
 }
 
 /// Every error is the `{"error": {code, message}}` body: axum's own rejections (a query string
@@ -270,6 +310,9 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
 #[derive(Debug, Clone, PartialEq)]
 pub struct Hosts {
     names: Vec<String>,
+    /// `server.cors_origins`, lower case: answered with CORS headers, and their writes pass
+    /// the cross-site check.
+    cors: Vec<String>,
     /// Any IP literal (the service listens on every address; rebinding needs a name).
     any_ip: bool,
     /// `*` was configured: no check.
@@ -283,6 +326,7 @@ impl Hosts {
             names: vec!["localhost".into(), "127.0.0.1".into(), "[::1]".into()],
             any_ip: false,
             any: false,
+            cors: Vec::new(),
         }
     }
 
@@ -307,6 +351,37 @@ impl Hosts {
             }
         }
         h
+    }
+
+    /// These hosts, answering CORS for `origins` (`server.cors_origins`): each
+    /// `http(s)://host[:port]`, no path, no `*`; an error names the first that is not.
+    pub fn with_cors_origins(mut self, origins: &[String]) -> Result<Hosts, String> {
+        for o in origins {
+            let o = o.trim();
+            let rest = o
+                .strip_prefix("https://")
+                .or_else(|| o.strip_prefix("http://"));
+            let ok = rest.is_some_and(|r| {
+                !r.is_empty()
+                    && r.chars()
+                        .all(|c| c.is_ascii_alphanumeric() || "-.:[]".contains(c))
+            });
+            if !ok {
+                return Err(format!(
+                    "server.cors_origins: {o:?} is not an origin: scheme://host[:port] as a \
+                     browser sends it (https://tools.studio.lan), no path, no \"*\""
+                ));
+            }
+            self.cors.push(o.to_ascii_lowercase());
+        }
+        Ok(self)
+    }
+
+    /// Whether `origin` is one of `server.cors_origins`.
+    fn cors_allows(&self, origin: &str) -> bool {
+        self.cors
+            .iter()
+            .any(|c| c.eq_ignore_ascii_case(origin.trim()))
     }
 
     /// Whether a request with this `Host` header value is answered.
@@ -374,7 +449,12 @@ async fn same_site(State(hosts): State<Arc<Hosts>>, req: Request, next: Next) ->
             .into_response();
         }
     }
-    if is_write(&req) {
+    let listed = req
+        .headers()
+        .get(header::ORIGIN)
+        .and_then(|o| o.to_str().ok())
+        .is_some_and(|o| hosts.cors_allows(o));
+    if is_write(&req) && !listed {
         let fetch_site = req
             .headers()
             .get("sec-fetch-site")

@@ -59,6 +59,8 @@ pub struct Options {
     pub model: Option<Arc<Model>>,
     /// Bytes one request may make the service hold (`server.max_request_memory_bytes`).
     pub request_memory: usize,
+    /// `server.cors_origins`.
+    pub cors_origins: Vec<String>,
 }
 
 impl Default for Options {
@@ -72,6 +74,7 @@ impl Default for Options {
             timeout: Duration::from_secs(30),
             model: None,
             request_memory: 1 << 30,
+            cors_origins: Vec::new(),
         }
     }
 }
@@ -97,7 +100,10 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         request_memory: opts.request_memory,
         jobs: Arc::default(),
     };
-    let app = http::router(state, opts.body_limit_bytes, opts.timeout);
+    let hosts = http::Hosts::loopback()
+        .with_cors_origins(&opts.cors_origins)
+        .unwrap();
+    let app = http::router_with(state, opts.body_limit_bytes, opts.timeout, hosts);
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
     let addr = listener.local_addr().unwrap();
     let (tx, rx) = tokio::sync::oneshot::channel::<()>();

@@ -4,6 +4,7 @@
 mod calibrations;
 #[path = "../common/mod.rs"]
 mod common;
+mod cors;
 mod estimate;
 mod etags;
 mod exports;
