@@ -350,3 +350,43 @@ fn switch(
     );
     Ok(serde_json::to_value(&report).expect("reports serialise"))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_job_runs_at_a_time_and_only_the_last_jobs_are_kept() {
+        let jobs = Jobs::default();
+        let first = jobs.start("retrain").unwrap();
+        let busy = jobs
+            .start("rollback")
+            .err()
+            .expect("a second job is refused");
+        assert_eq!(
+            (busy.status, busy.code),
+            (StatusCode::CONFLICT, "job_running")
+        );
+        assert!(busy.message.contains("job 1"), "{}", busy.message);
+        assert_eq!(first.view().state, "running");
+        jobs.finish(&first, Outcome::Succeeded(serde_json::json!({"ok": true})));
+        let v = jobs.get(1).unwrap().view();
+        assert_eq!((v.state, v.phase), ("succeeded", "done"));
+        assert_eq!(v.result, Some(serde_json::json!({"ok": true})));
+        // Finished, the next may start; ids never repeat, and at most MAX_JOBS are remembered.
+        for _ in 0..MAX_JOBS + 5 {
+            let j = jobs.start("retrain").unwrap();
+            jobs.finish(
+                &j,
+                Outcome::Failed {
+                    code: "internal",
+                    message: "x".into(),
+                },
+            );
+        }
+        assert!(jobs.get(1).is_none(), "the oldest are forgotten");
+        let last = (MAX_JOBS + 6) as u64;
+        assert_eq!(jobs.get(last).unwrap().view().state, "failed");
+        assert_eq!(jobs.inner.lock().unwrap().jobs.len(), MAX_JOBS);
+    }
+}

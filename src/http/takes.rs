@@ -501,10 +501,12 @@ pub async fn delete_take(
     Path(id): Path<String>,
 ) -> Result<StatusCode, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.get();
-    let writes = state.writes.clone();
+    let st = state.clone();
     blocking(move || {
-        let _guard = writes.lock().unwrap_or_else(|p| p.into_inner());
+        let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
+        // Under the lock: a retrain swaps generations under it, so the index whose in-memory
+        // postings forget the take is the one served from now on.
+        let index = st.index.get();
         if index.store().delete_take(id)? {
             index.forget(id);
             Ok(StatusCode::NO_CONTENT)
