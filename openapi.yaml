@@ -106,7 +106,7 @@ paths:
         "421": {$ref: "#/components/responses/Error"}
   /metrics:
     get:
-      summary: Prometheus metrics (request counts and latency by route; takes, frames, index size)
+      summary: Prometheus metrics (request counts and latency by route; in flight, heavy-slot queue and free slots; takes, frames, index size; mocapdb_build_info; process_resident_memory_bytes)
       responses:
         "200":
           description: Prometheus text exposition format.

@@ -1,5 +1,6 @@
-//! Prometheus text metrics: request counts and latency histograms by route, plus gauges the
-//! state supplies (takes, frames, index size). Hand-rolled: a few counters behind one mutex.
+//! Prometheus text metrics: request counts and latency histograms by route, requests in flight
+//! and waiting for a heavy slot, the build, plus gauges the state supplies (takes, frames, index
+//! size, resident memory). Hand-rolled: a few counters behind one mutex, two atomics.
 //!
 //! The label set is closed, so no request can grow the exposition: a method outside the
 //! standard nine is counted as `OTHER`, a path that matches no route as `unmatched` (the
@@ -7,6 +8,7 @@
 
 use std::collections::BTreeMap;
 use std::fmt::Write;
+use std::sync::atomic::{AtomicI64, Ordering};
 use std::sync::Mutex;
 
 /// Latency histogram bucket bounds, seconds.
@@ -24,6 +26,20 @@ struct Histogram {
 #[derive(Default)]
 pub struct Metrics {
     inner: Mutex<Inner>,
+    /// Requests between the metrics middleware's entry and their answer.
+    in_flight: AtomicI64,
+    /// Heavy requests waiting for a slot (`server.max_heavy_requests`).
+    heavy_waiting: AtomicI64,
+}
+
+/// Counts one unit in a gauge while alive (also when the request's future is dropped, e.g. a
+/// client that went away).
+pub struct Held<'a>(&'a AtomicI64);
+
+impl Drop for Held<'_> {
+    fn drop(&mut self) {
+        self.0.fetch_sub(1, Ordering::Relaxed);
+    }
 }
 
 #[derive(Default)]
@@ -50,6 +66,18 @@ pub fn method_label(method: &str) -> &'static str {
 const MAX_ROUTE_LABEL: usize = 64;
 
 impl Metrics {
+    /// A request in flight until the guard is dropped.
+    pub fn in_flight(&self) -> Held<'_> {
+        self.in_flight.fetch_add(1, Ordering::Relaxed);
+        Held(&self.in_flight)
+    }
+
+    /// A heavy request waiting for a slot until the guard is dropped.
+    pub fn waiting_for_slot(&self) -> Held<'_> {
+        self.heavy_waiting.fetch_add(1, Ordering::Relaxed);
+        Held(&self.heavy_waiting)
+    }
+
     /// Counts one request. `route` must come from a closed set (the route patterns and
     /// `unmatched`); anything unlike a pattern is folded into `unmatched` all the same.
     pub fn record(&self, method: &str, route: &str, status: u16, seconds: f64) {
@@ -125,9 +153,29 @@ impl Metrics {
                 h.count
             );
         }
-        for (name, help, v) in gauges {
+        let own = [
+            (
+                "mocapdb_http_requests_in_flight",
+                "HTTP requests being answered (this one included).",
+                self.in_flight.load(Ordering::Relaxed) as f64,
+            ),
+            (
+                "mocapdb_heavy_queue_length",
+                "Heavy requests waiting for a slot (server.max_heavy_requests).",
+                self.heavy_waiting.load(Ordering::Relaxed) as f64,
+            ),
+        ];
+        for (name, help, v) in own.iter().chain(gauges) {
             let _ = writeln!(out, "# HELP {name} {help}\n# TYPE {name} gauge\n{name} {v}");
         }
+        let _ =
+            writeln!(
+            out,
+            "# HELP mocapdb_build_info The running build (always 1).\n# TYPE mocapdb_build_info \
+             gauge\nmocapdb_build_info{{version=\"{}\",profile=\"{}\"}} 1",
+            env!("CARGO_PKG_VERSION"),
+            if cfg!(debug_assertions) { "debug" } else { "release" }
+        );
         out
     }
 }
@@ -150,6 +198,21 @@ mod tests {
         assert!(text.contains("route=\"/v1/takes/{id}\""));
         assert_eq!(text.matches("mocapdb_http_requests_total{").count(), 3);
         assert_eq!(method_label("DELETE"), "DELETE");
+        assert!(
+            text.contains("\nmocapdb_http_requests_in_flight 0\n"),
+            "{text}"
+        );
+        {
+            let _a = m.in_flight();
+            let _b = m.waiting_for_slot();
+            let _c = m.waiting_for_slot();
+            let t = m.render(&[]);
+            assert!(t.contains("\nmocapdb_http_requests_in_flight 1\n"), "{t}");
+            assert!(t.contains("\nmocapdb_heavy_queue_length 2\n"), "{t}");
+        }
+        let t = m.render(&[]);
+        assert!(t.contains("\nmocapdb_heavy_queue_length 0\n"), "{t}");
+        assert!(t.contains("mocapdb_build_info{version=\""), "{t}");
         assert_eq!(method_label("get"), "OTHER");
     }
 }

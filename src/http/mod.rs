@@ -295,6 +295,7 @@ async fn track(State(state): State<AppState>, req: Request, next: Next) -> Respo
         .unwrap_or_else(|| "unmatched".to_string());
     let method = req.method().clone();
     let start = Instant::now();
+    let _in_flight = state.metrics.in_flight();
     let resp = next.run(req).await;
     state.metrics.record(
         method.as_str(),

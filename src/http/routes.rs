@@ -71,6 +71,16 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
             "Bytes of the store on disk.",
             stats.disk_bytes as f64,
         ),
+        (
+            "mocapdb_heavy_slots_free",
+            "Heavy-request slots free now (server.max_heavy_requests).",
+            state.heavy.available_permits() as f64,
+        ),
+        (
+            "process_resident_memory_bytes",
+            "Resident memory of the process (VmRSS; 0 where /proc is absent).",
+            resident_bytes() as f64,
+        ),
     ];
     Ok((
         [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
@@ -174,6 +184,18 @@ pub async fn model(
         axum::response::IntoResponse::into_response(r),
         &tag,
     ))
+}
+
+/// The process's resident memory (`VmRSS` of `/proc/self/status`), 0 where it cannot be read.
+fn resident_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
 }
 
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.

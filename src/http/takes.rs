@@ -66,12 +66,14 @@ pub(super) async fn heavy<T: Send + 'static>(
     state: &AppState,
     f: impl FnOnce() -> Result<T, ApiError> + Send + 'static,
 ) -> Result<T, ApiError> {
+    let waiting = state.metrics.waiting_for_slot();
     let permit = state
         .heavy
         .clone()
         .acquire_owned()
         .await
         .map_err(|_| ApiError::internal("the service is shutting down"))?;
+    drop(waiting);
     blocking(move || {
         let _held = permit;
         f()

@@ -41,6 +41,8 @@ pub struct TestApp {
     pub dir: std::sync::Arc<tempfile::TempDir>,
     /// The served index and store, for what a test must set up behind the API's back.
     pub index: Arc<http::served::Served>,
+    /// The heavy-request slots (`server.max_heavy_requests`), for tests that hold them.
+    pub heavy: Arc<tokio::sync::Semaphore>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
 }
@@ -89,12 +91,13 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
     let index = Arc::new(http::served::Served::new(index));
+    let heavy = Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits));
     let state = AppState {
         index: index.clone(),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),
-        heavy: Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits)),
+        heavy: heavy.clone(),
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
         import: Arc::new(import),
         request_memory: opts.request_memory,
@@ -115,6 +118,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         client: reqwest::Client::new(),
         dir,
         index,
+        heavy,
         stop: Some(tx),
         server: Some(server),
     }

@@ -9,6 +9,7 @@ mod estimate;
 mod etags;
 mod exports;
 mod helpers;
+mod metrics;
 mod retrain;
 mod search;
 mod spec;
