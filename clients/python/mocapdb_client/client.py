@@ -344,6 +344,33 @@ class Client:
                 f.write(data)
         return data
 
+    def export(
+        self,
+        take_id: int,
+        format: str = "trc",
+        path: Optional[Union[str, "os.PathLike[str]"]] = None,
+        start: Optional[int] = None,
+        stop: Optional[int] = None,
+        start_s: Optional[float] = None,
+        stop_s: Optional[float] = None,
+        fps: Optional[float] = None,
+    ) -> bytes:
+        """``GET /v1/takes/{id}/frames?format=csv|trc|c3d``: the decoded take as a file (TRC as
+        OpenSim reads it, CSV with a ``frame,time_s,<marker>_x,...`` header, or C3D), of frames
+        ``start`` to ``stop`` or of seconds ``start_s`` to ``stop_s`` (exclusive ends),
+        resampled to ``fps`` when given (linear; gaps stay gaps). Written to ``path`` when
+        given; returns the bytes. An answer over the service's limits is ``InvalidInput``
+        (422 ``export_too_large``, naming the highest fps that fits)."""
+        if format not in ("csv", "trc", "c3d"):
+            raise ValueError(f"format {format!r}: csv, trc or c3d")
+        _, _, data = self.request("GET", f"/v1/takes/{int(take_id)}/frames",
+                                  query={"format": format, "from": start, "to": stop,
+                                         "from_s": start_s, "to_s": stop_s, "fps": fps})
+        if path is not None:
+            with open(os.fspath(path), "wb") as f:
+                f.write(data)
+        return data
+
     def signature(self, take_id: int, level: Optional[Union[str, int]] = None) -> Dict[str, Any]:
         """``GET /v1/takes/{id}/signature``: the take's cluster transition runs (``runs``,
         ``transitions``) at ``level`` (``leaf``, the default, or an indexed tree depth)."""

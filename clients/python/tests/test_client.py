@@ -194,6 +194,32 @@ class Takes(unittest.TestCase):
         db.delete(back["id"])
         self.assertGreater(len(db.download_c3d(tid)), len(data))
 
+    def test_export_trc_and_csv(self):
+        tid = take_id("07_12")
+        path = os.path.join(tmp, "part.trc")
+        trc = db.export(tid, "trc", path, start_s=0.5, stop_s=1.0, fps=60).decode()
+        with open(path) as f:
+            self.assertEqual(f.read(), trc)
+        lines = trc.split("\n")
+        self.assertTrue(lines[0].startswith("PathFileType\t4\t(X/Y/Z)"))
+        keys, values = lines[1].split("\t"), lines[2].split("\t")
+        meta = dict(zip(keys, values))
+        self.assertEqual((meta["DataRate"], meta["NumFrames"], meta["Units"]), ("60", "30", "mm"))
+        # 60 Hz frame k is 120 Hz frame 2k: the first row is frame 60 of the take.
+        first = [float(v) for v in lines[6].split("\t")[2:5]]
+        expected = db.frames(tid, 60, 61)["frames"][0][:3]
+        for a, b in zip(first, expected):
+            self.assertAlmostEqual(a, b, delta=0.006)
+        import csv, io
+        rows = list(csv.reader(io.StringIO(db.export(tid, "csv", start=0, stop=10).decode())))
+        self.assertEqual(rows[0][:3], ["frame", "time_s", db.model()["markers"][0] + "_x"])
+        self.assertEqual(len(rows), 11)
+        with self.assertRaises(InvalidInput) as cm:
+            db.export(tid, "trc", fps=0.5)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_parameter"))
+        with self.assertRaises(ValueError):
+            db.export(tid, "xlsx")
+
     def test_upload_frames_json(self):
         tid = take_id("07_12")
         src = db.frames(tid, 0, 60)
