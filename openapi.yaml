@@ -346,7 +346,7 @@ paths:
         (Z up). An answer that would make the request hold more than
         `server.max_request_memory_bytes`, or have over 2^26 coordinates, is refused before it
         is made (422 `export_too_large`, naming the highest fps that fits). Answers carry a
-        strong `ETag` (from the model, the stored frames and the resolved request); a request
+        weak `ETag` (from the model, the stored frames and the resolved request); a request
         whose `If-None-Match` names it is answered 304 without a body, before anything is
         decoded.
       parameters:

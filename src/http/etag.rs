@@ -2,25 +2,27 @@
 //! `If-None-Match` answered with 304 Not Modified before the answer is made.
 //!
 //! A tag is a hash of everything the answer's bytes depend on (the caller names them), plus the
-//! service's version (a new writer may print the same data differently). Strong tags: an answer
-//! is the same bytes whenever its inputs are (gzip, when the client asks for it, is applied on
-//! the way out, by `Accept-Encoding`).
+//! service's version (a new writer may print the same data differently). Tags are weak
+//! (`W/"…"`): the compression layer may gzip the same answer on the way out (by
+//! `Accept-Encoding`), and a strong tag would then name two different byte sequences; weak
+//! comparison is what `If-None-Match` uses anyway, and nothing here serves byte ranges.
 
 use axum::http::{header, HeaderMap, HeaderValue, StatusCode};
 use axum::response::{IntoResponse, Response};
 use std::hash::{Hash, Hasher};
 
-/// The strong tag (`"…"`, 16 hex digits) of an answer made from `inputs`.
+/// The weak tag (`W/"…"`, 16 hex digits) of an answer made from `inputs`.
 pub fn of(inputs: impl Hash) -> String {
     let mut h = std::collections::hash_map::DefaultHasher::new();
     env!("CARGO_PKG_VERSION").hash(&mut h);
     inputs.hash(&mut h);
-    format!("\"{:016x}\"", h.finish())
+    format!("W/\"{:016x}\"", h.finish())
 }
 
-/// Whether the request's `If-None-Match` names `tag` (or is `*`); weak forms (`W/"…"`) match
-/// too, as RFC 9110 says for `If-None-Match` (weak comparison).
+/// Whether the request's `If-None-Match` names `tag` (or is `*`), by weak comparison (RFC 9110:
+/// `W/"x"` and `"x"` match).
 pub fn matches(headers: &HeaderMap, tag: &str) -> bool {
+    let tag = tag.strip_prefix("W/").unwrap_or(tag);
     headers
         .get_all(header::IF_NONE_MATCH)
         .iter()
@@ -60,7 +62,7 @@ mod tests {
         assert!(!matches(&h, &a));
         h.insert(
             header::IF_NONE_MATCH,
-            HeaderValue::from_str(&format!("\"x\", W/{a}")).unwrap(),
+            HeaderValue::from_str(&format!("\"x\", {}", a.trim_start_matches("W/"))).unwrap(),
         );
         assert!(matches(&h, &a));
         assert!(!matches(&h, "\"y\""));

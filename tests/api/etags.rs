@@ -18,13 +18,13 @@ fn etag(r: &reqwest::Response) -> Option<String> {
         .map(|v| v.to_str().unwrap().to_string())
 }
 
-/// `path` is answered with a strong tag, the same twice, and revalidated as it should be.
+/// `path` is answered with a weak tag, the same twice, and revalidated as it should be.
 async fn revalidates(app: &TestApp, path: &str) -> String {
     let r = get_with(app, path, None).await;
     assert_eq!(r.status(), 200, "{path}");
     let tag = etag(&r).unwrap_or_else(|| panic!("no ETag on {path}"));
     assert!(
-        tag.starts_with('"') && tag.ends_with('"') && tag.len() > 2,
+        tag.starts_with("W/\"") && tag.ends_with('"') && tag.len() > 4,
         "{tag}"
     );
     let body = r.bytes().await.unwrap();
@@ -35,12 +35,13 @@ async fn revalidates(app: &TestApp, path: &str) -> String {
     assert_eq!(r.status(), 304, "{path}");
     assert_eq!(etag(&r).as_deref(), Some(tag.as_str()));
     assert!(r.bytes().await.unwrap().is_empty());
-    let list = format!("\"other\", W/{tag}");
+    // Weak comparison: the tag without its W/ matches too.
+    let list = format!("\"other\", {}", tag.trim_start_matches("W/"));
     let r = get_with(app, path, Some(&list)).await;
     assert_eq!(
         r.status(),
         304,
-        "a list holding the weak form matches: {path}"
+        "a list holding the strong form matches: {path}"
     );
     let r = get_with(app, path, Some("\"other\"")).await;
     assert_eq!(r.status(), 200, "{path}");
