@@ -9,6 +9,12 @@ falls on every format alike), plus csv resampled to twice the rate. Reports per 
 answer's size, the median, min and max time, and the median MB/s (answer bytes / wall time on
 loopback, uncompressed: no Accept-Encoding). 1 MB = 10^6 bytes.
 
+Then the memory of one export per format resampled to 4x the rate (4x the frames): the
+server's peak resident memory (VmHWM, reset through /proc/PID/clear_refs before each request)
+over its resident memory before it, against the bound the service checks before answering
+(src/http/export.rs: the decoded take at 13 bytes per point-frame plus the output's frames at
+the format's bytes per point-frame and 64 per frame).
+
 Usage: scripts/bench-export.py [repeats] [frames]   (after `cargo build --release`)
 """
 import json, os, statistics, subprocess, sys, tempfile, time, urllib.request
@@ -63,6 +69,24 @@ try:
         med = statistics.median(ts)
         print(f"{c[0] + (' ' + c[1][1:] if c[1] else ''):14} {size[c] / 1e6:7.2f} {med * 1e3:9.1f} "
               f"{min(ts) * 1e3:7.1f} {max(ts) * 1e3:7.1f} {size[c] / 1e6 / med:6.1f}")
+
+    # Memory: one request per format at 4x the rate; peak over the resident memory before it.
+    def status_kb(key):
+        for line in open(f"/proc/{srv.pid}/status"):
+            if line.startswith(key + ":"):
+                return int(line.split()[1])
+    per_point = {"json": 72, "c3d": 32, "csv": 64, "trc": 64}
+    m, n_out = len(labels), 4 * (len(rows) - 1) + 1
+    print(f"memory of one export at {4 * fps:g} Hz ({n_out} frames): peak over resident before it")
+    print(f"{'format':8} {'peak MiB':>8} {'bound MiB':>9}")
+    for f in ("json", "c3d", "csv", "trc"):
+        with open(f"/proc/{srv.pid}/clear_refs", "w") as c:
+            c.write("5")
+        before = status_kb("VmRSS")
+        get(f"/v1/takes/{tid}/frames?format={f}&fps={4 * fps:g}")
+        peak = status_kb("VmHWM") - before
+        bound = len(rows) * m * 13 + n_out * (m * per_point[f] + 64)
+        print(f"{f:8} {peak / 1024:8.1f} {bound / 2**20:9.1f}")
 finally:
     srv.terminate()
     srv.wait()
