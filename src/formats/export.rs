@@ -41,18 +41,17 @@ impl Plan {
     /// at `source_fps` (from the time of frame `from` to that of frame `to - 1`). At the
     /// source's own rate this is exactly `from..to`.
     pub fn new(source_fps: f64, from: usize, to: usize, fps: f64) -> Plan {
-        if to <= from {
-            return Plan {
-                fps,
-                first: 0,
-                count: 0,
+        if fps == source_fps || to <= from {
+            // An empty range stays where it was asked for, at the output rate.
+            let first = if fps == source_fps {
+                from
+            } else {
+                (from as f64 * fps / source_fps - EPS).ceil().max(0.0) as usize
             };
-        }
-        if fps == source_fps {
             return Plan {
                 fps,
-                first: from,
-                count: to - from,
+                first,
+                count: to.saturating_sub(from),
             };
         }
         let ratio = fps / source_fps;
@@ -344,6 +343,8 @@ mod tests {
         // 120 -> 30 fps over frames 0..263 (0..2.183 s): frames 0..=65.
         assert_eq!(Plan::new(120.0, 0, 263, 30.0).count, 66);
         assert_eq!(Plan::new(120.0, 5, 5, 30.0).count, 0);
+        assert_eq!(Plan::new(120.0, 8, 8, 30.0).first, 2);
+        assert_eq!(Plan::new(120.0, 8, 8, 120.0).first, 8);
     }
 
     #[test]
