@@ -349,7 +349,15 @@ paths:
         weak `ETag` (from the model, the stored frames and the resolved request); a request
         whose `If-None-Match` names it is answered 304 without a body, before anything is
         decoded.
+        With `exact=true` the frames come from the take's original (the uploaded capture,
+        parsed again with the unit and profile recorded at its import, over the model's
+        markers) instead of its compressed frames, which are within the model's tolerance of
+        it; every other parameter works the same. A take without an original is 404
+        `no_original` (see `/v1/takes/{id}/original`); an original whose recorded size, or
+        what parsing it declares, would exceed the request memory budget is 422
+        `original_too_large`, before it is decompressed.
       parameters:
+        - {name: exact, in: query, schema: {type: boolean, default: false}, description: "the take parsed from its original instead of its compressed frames"}
         - {name: from, in: query, schema: {type: integer, minimum: 0}, description: "first frame (default 0)"}
         - {name: to, in: query, schema: {type: integer, minimum: 0}, description: "end frame, exclusive (default: the take's frames)"}
         - {name: from_s, in: query, schema: {type: number, minimum: 0}, description: "range start in seconds (instead of from)"}
@@ -369,6 +377,47 @@ paths:
             text/plain:
               schema: {type: string, description: "TRC"}
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/takes/{id}/original:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer}}
+    get:
+      summary: The take's bytes exactly as uploaded
+      description: >-
+        The original (kept when `store.keep_originals` is on, the default) with its content
+        type (C3D `application/octet-stream`, BVH `text/plain`, JSON frames
+        `application/json`), `Content-Disposition: attachment; filename="<take>.<ext>"` and
+        `X-Content-SHA256`: the hex SHA-256 of the file, as `sha256sum` prints it. An ASF/AMC
+        take (two files) is answered as `multipart/mixed` with the parts `asf` and `amc`, each
+        with its own `Content-Disposition` (file name `<take>.asf`, `<take>.amc`) and
+        `X-Content-SHA256`; the answer's `X-Content-SHA256` is then the SHA-256 over each
+        part's name, a zero byte and the part's SHA-256 (32 bytes), in that order (the take
+        summary's `original.sha256`). `?part=asf` or `?part=amc` answers that file alone.
+        404 `no_original` for a take stored without one, the message saying why: uploaded
+        before this store kept originals, or stored while `store.keep_originals` was off (or
+        indexed with `mocapdb index --no-originals`). 422 `original_too_large` when the
+        original's recorded size would make the request hold more than
+        `server.max_request_memory_bytes` (checked before it is decompressed).
+      parameters:
+        - {name: part, in: query, schema: {type: string, enum: [asf, amc, file]}, description: "one part of the original (ASF/AMC: asf or amc; other formats: file)"}
+      responses:
+        "200":
+          description: The uploaded bytes.
+          headers:
+            X-Content-SHA256: {schema: {type: string, pattern: "^[0-9a-f]{64}$"}, description: "SHA-256 of what is answered (see above)"}
+            Content-Disposition: {schema: {type: string}}
+          content:
+            application/octet-stream:
+              schema: {type: string, format: binary, description: C3D}
+            text/plain:
+              schema: {type: string, description: "BVH, or one part of an ASF/AMC take"}
+            application/json:
+              schema: {type: object, description: "JSON frames as uploaded (not re-serialised)"}
+            multipart/mixed:
+              schema: {type: string, description: "ASF/AMC: parts asf and amc"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
@@ -759,7 +808,7 @@ components:
         undecided_frames: {type: array, items: {type: integer}}
     TakeSummary:
       type: object
-      required: [id, name, fps, frames, classified_frames, source]
+      required: [id, name, fps, frames, classified_frames, source, original]
       properties:
         id: {type: integer}
         name: {type: string}
@@ -767,6 +816,18 @@ components:
         frames: {type: integer}
         classified_frames: {type: integer, description: Frames with root and principal markers present.}
         source: {type: string}
+        original:
+          nullable: true
+          description: "The uploaded bytes kept with the take (GET /v1/takes/{id}/original); null when none were."
+          allOf: [{$ref: "#/components/schemas/OriginalSummary"}]
+    OriginalSummary:
+      type: object
+      required: [format, bytes, stored_bytes, sha256]
+      properties:
+        format: {type: string, enum: [c3d, bvh, amc, json], description: "amc: the ASF/AMC pair"}
+        bytes: {type: integer, description: Bytes uploaded (over both files of an ASF/AMC take).}
+        stored_bytes: {type: integer, description: "Bytes the store keeps for them (zstd)."}
+        sha256: {type: string, pattern: "^[0-9a-f]{64}$", description: "The download's X-Content-SHA256."}
     TakeDetail:
       allOf:
         - {$ref: "#/components/schemas/TakeSummary"}

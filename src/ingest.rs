@@ -4,6 +4,7 @@
 
 use crate::codec::{self, CodecError, EncodeOptions};
 use crate::import::ImportInfo;
+use crate::original::Summary;
 use crate::search::{Index, Prepared, SearchError};
 use crate::store::TakeId;
 use crate::take::Take;
@@ -65,7 +66,24 @@ pub fn prepare_imported(
 impl Ready {
     /// Keeps `original` (the uploaded bytes) with the take, in its stored form.
     pub fn keep_original(&mut self, original: &crate::original::Original) {
-        self.prepared.original = Some(original.to_stored());
+        self.keep_stored_original(original.to_stored());
+    }
+
+    /// Keeps an original already in its stored form ([`Original::store_parts`]), and its
+    /// [`Summary`] beside what import decided (so a list of takes reads no original).
+    ///
+    /// [`Original::store_parts`]: crate::original::Original::store_parts
+    pub fn keep_stored_original(&mut self, stored: Vec<u8>) {
+        if let (Some(import), Ok(summary)) = (&self.prepared.import, Summary::of_stored(&stored)) {
+            if let Ok(serde_json::Value::Object(mut m)) = serde_json::from_slice(import) {
+                m.insert(
+                    "original".into(),
+                    serde_json::to_value(summary).expect("summaries serialise"),
+                );
+                self.prepared.import = Some(serde_json::to_vec(&m).expect("maps serialise"));
+            }
+        }
+        self.prepared.original = Some(stored);
     }
 }
 
@@ -106,4 +124,29 @@ pub fn import_info(
     serde_json::from_slice(&bytes)
         .map(Some)
         .map_err(|e| crate::store::StoreError::Corrupt(format!("take {id}: import info: {e}")))
+}
+
+/// What the stored original of take `id` holds ([`Summary`]); `None` when it has none. Read
+/// from the take's import record (written with the take by [`Ready::keep_stored_original`]),
+/// else from the original's header.
+pub fn original_summary(
+    index: &Index,
+    id: TakeId,
+) -> Result<Option<Summary>, crate::store::StoreError> {
+    #[derive(serde::Deserialize)]
+    struct Kept {
+        original: Option<Summary>,
+    }
+    let store = index.store();
+    if let Some(bytes) = store.import_info(id)? {
+        if let Ok(Kept { original: Some(s) }) = serde_json::from_slice::<Kept>(&bytes) {
+            return Ok(Some(s));
+        }
+    }
+    match store.original(id)? {
+        None => Ok(None),
+        Some(stored) => Summary::of_stored(&stored)
+            .map(Some)
+            .map_err(|e| crate::store::StoreError::Corrupt(format!("take {id}: {e}"))),
+    }
 }

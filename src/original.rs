@@ -130,23 +130,33 @@ impl Original {
 
     /// The stored form (see the module doc).
     pub fn to_stored(&self) -> Vec<u8> {
-        let frames: Vec<Vec<u8>> = self
+        let parts: Vec<(&str, &[u8])> = self
             .parts
             .iter()
-            .map(|p| zstd::bulk::compress(&p.bytes, LEVEL).expect("zstd compresses in memory"))
+            .map(|p| (p.name.as_str(), p.bytes.as_slice()))
+            .collect();
+        Original::store_parts(&self.format, &self.file_name, &parts)
+    }
+
+    /// The stored form of an original given as borrowed parts (`(name, bytes)`), without
+    /// copying them into an [`Original`] first: what an upload keeps while its body is still
+    /// held.
+    pub fn store_parts(format: &str, file_name: &str, parts: &[(&str, &[u8])]) -> Vec<u8> {
+        let frames: Vec<Vec<u8>> = parts
+            .iter()
+            .map(|(_, b)| zstd::bulk::compress(b, LEVEL).expect("zstd compresses in memory"))
             .collect();
         let header = Header {
-            format: self.format.clone(),
-            file_name: self.file_name.clone(),
-            parts: self
-                .parts
+            format: format.into(),
+            file_name: file_name.into(),
+            parts: parts
                 .iter()
                 .zip(&frames)
-                .map(|(p, f)| PartHeader {
-                    name: p.name.clone(),
-                    raw_bytes: p.bytes.len() as u64,
+                .map(|((name, b), f)| PartHeader {
+                    name: (*name).into(),
+                    raw_bytes: b.len() as u64,
                     stored_bytes: f.len() as u64,
-                    sha256: hex(&Sha256::digest(&p.bytes)),
+                    sha256: hex(&Sha256::digest(b)),
                 })
                 .collect(),
         };
@@ -165,18 +175,7 @@ impl Original {
     /// before decompressing anything, and checking each part's hash.
     pub fn from_stored(b: &[u8], limit: u64) -> Result<Original, OriginalError> {
         let corrupt = |m: &str| OriginalError::Corrupt(m.to_string());
-        if b.len() < 8 || &b[..4] != MAGIC {
-            return Err(corrupt("no MOR1 header"));
-        }
-        let n = u32::from_le_bytes(b[4..8].try_into().expect("4 bytes")) as usize;
-        if n > MAX_HEADER_BYTES || 8 + n > b.len() {
-            return Err(corrupt("header length"));
-        }
-        let header: Header = serde_json::from_slice(&b[8..8 + n])
-            .map_err(|e| OriginalError::Corrupt(format!("header: {e}")))?;
-        if header.parts.len() > MAX_PARTS {
-            return Err(corrupt("too many parts"));
-        }
+        let (header, n) = read_header(b)?;
         let raw: u64 = header.parts.iter().map(|p| p.raw_bytes).sum();
         if raw > limit {
             return Err(OriginalError::TooLarge { raw, limit });
@@ -217,6 +216,104 @@ impl Original {
             .find(|p| p.name == name)
             .map(|p| p.bytes.as_slice())
     }
+}
+
+/// What a stored original holds, read from its header alone (nothing decompressed).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Summary {
+    /// `c3d`, `bvh`, `amc` or `json`.
+    pub format: String,
+    /// Bytes uploaded, over all parts.
+    pub bytes: u64,
+    /// Bytes stored (the compressed form, header included).
+    pub stored_bytes: u64,
+    /// [`Original::sha256`] of the uploaded bytes.
+    pub sha256: String,
+}
+
+impl Summary {
+    /// The summary of a stored form, from its header (checked as [`Original::from_stored`]
+    /// checks it).
+    pub fn of_stored(b: &[u8]) -> Result<Summary, OriginalError> {
+        let (header, _) = read_header(b)?;
+        let hashes = header
+            .parts
+            .iter()
+            .map(|p| {
+                unhex(&p.sha256)
+                    .map(|h| (p.name.as_str(), h))
+                    .ok_or_else(|| OriginalError::Corrupt(format!("part {}: hash", p.name)))
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Summary {
+            format: header.format.clone(),
+            bytes: header.parts.iter().map(|p| p.raw_bytes).sum(),
+            stored_bytes: b.len() as u64,
+            sha256: sha256_of(&hashes),
+        })
+    }
+}
+
+impl Original {
+    /// The SHA-256 a client can check the download against, as hex: of the file itself for a
+    /// one-part original (what `sha256sum` prints for the uploaded file), else
+    /// [`Original::content_hash`] (over each part's name and hash, in order).
+    pub fn sha256(&self) -> String {
+        let hashes: Vec<(&str, [u8; 32])> = self
+            .parts
+            .iter()
+            .map(|p| (p.name.as_str(), Sha256::digest(&p.bytes).into()))
+            .collect();
+        sha256_of(&hashes)
+    }
+
+    /// The hex SHA-256 of one part.
+    pub fn part_sha256(bytes: &[u8]) -> String {
+        hex(&Sha256::digest(bytes))
+    }
+}
+
+/// [`Original::sha256`] from the parts' hashes.
+fn sha256_of(parts: &[(&str, [u8; 32])]) -> String {
+    if let [(_, h)] = parts {
+        return hex(h);
+    }
+    let mut h = Sha256::new();
+    for (name, digest) in parts {
+        h.update(name.as_bytes());
+        h.update([0]);
+        h.update(digest);
+    }
+    hex(&h.finalize())
+}
+
+/// The header of a stored form and its length.
+fn read_header(b: &[u8]) -> Result<(Header, usize), OriginalError> {
+    let corrupt = |m: &str| OriginalError::Corrupt(m.to_string());
+    if b.len() < 8 || &b[..4] != MAGIC {
+        return Err(corrupt("no MOR1 header"));
+    }
+    let n = u32::from_le_bytes(b[4..8].try_into().expect("4 bytes")) as usize;
+    if n > MAX_HEADER_BYTES || 8 + n > b.len() {
+        return Err(corrupt("header length"));
+    }
+    let header: Header = serde_json::from_slice(&b[8..8 + n])
+        .map_err(|e| OriginalError::Corrupt(format!("header: {e}")))?;
+    if header.parts.len() > MAX_PARTS {
+        return Err(corrupt("too many parts"));
+    }
+    Ok((header, n))
+}
+
+fn unhex(s: &str) -> Option<[u8; 32]> {
+    if s.len() != 64 {
+        return None;
+    }
+    let mut out = [0u8; 32];
+    for (i, o) in out.iter_mut().enumerate() {
+        *o = u8::from_str_radix(s.get(2 * i..2 * i + 2)?, 16).ok()?;
+    }
+    Some(out)
 }
 
 fn hex(b: &[u8]) -> String {
@@ -263,5 +360,42 @@ mod tests {
         assert!(Original::from_stored(&s[..s.len() / 2], 1 << 20).is_err());
         assert!(Original::from_stored(b"MOR1\xff\xff\xff\xff", 1 << 20).is_err());
         assert!(Original::from_stored(b"", 1 << 20).is_err());
+    }
+
+    #[test]
+    fn the_summary_is_read_from_the_header_and_names_the_download_hash() {
+        let one = Original::file("c3d", "walk.c3d", vec![7u8; 10_000]);
+        let s = one.to_stored();
+        let sum = Summary::of_stored(&s).unwrap();
+        // One file: the hash `sha256sum` prints for it.
+        assert_eq!(sum.sha256, hex(&Sha256::digest([7u8; 10_000])));
+        assert_eq!(sum.sha256, one.sha256());
+        assert_eq!(
+            (sum.format.as_str(), sum.bytes, sum.stored_bytes),
+            ("c3d", 10_000, s.len() as u64)
+        );
+        // Borrowed parts make the same stored form as an owned original.
+        let two = Original {
+            format: "amc".into(),
+            file_name: "x.amc".into(),
+            parts: vec![
+                Part {
+                    name: "asf".into(),
+                    bytes: b"asf".to_vec(),
+                },
+                Part {
+                    name: "amc".into(),
+                    bytes: b"amc".to_vec(),
+                },
+            ],
+        };
+        let stored = Original::store_parts("amc", "x.amc", &[("asf", b"asf"), ("amc", b"amc")]);
+        assert_eq!(stored, two.to_stored());
+        // Several parts: the content hash.
+        assert_eq!(
+            Summary::of_stored(&stored).unwrap().sha256,
+            two.content_hash()
+        );
+        assert!(Summary::of_stored(&stored[..6]).is_err());
     }
 }

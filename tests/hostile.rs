@@ -68,6 +68,7 @@ fn state(dir: &std::path::Path) -> AppState {
         import: Arc::new(import),
         request_memory: 1 << 30,
         jobs: Arc::default(),
+        keep_originals: true,
     }
 }
 
@@ -954,6 +955,59 @@ async fn the_largest_requests_the_budget_admits_succeed_within_it() {
             "{work:?}: refused, peak RSS rose {rise} bytes"
         );
     }
+    // The largest C3D ingest admitted, its coordinates jittered so that its original (kept
+    // by default, zstd) compresses little: the compressed copy fits the budget too.
+    let m = markers.len();
+    let per_frame = m * (Work::Ingest.bytes_per_point_frame() + 13 + 16);
+    let n = budget / per_frame * 9 / 10;
+    let pose: Vec<f32> = frame
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap_or(0.0) as f32)
+        .collect();
+    let mut seed = 0x9e37_79b9_7f4a_7c15u64;
+    let mut jitter = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        (seed >> 40) as f32 / (1u64 << 24) as f32 * 20.0 - 10.0
+    };
+    let take = mocapdb::take::Take {
+        name: "jittered".into(),
+        fps: 120.0,
+        labels: markers.clone(),
+        positions_mm: (0..n * 3 * m)
+            .map(|i| pose[i % (3 * m)] + jitter())
+            .collect(),
+        missing: vec![false; n * m],
+    };
+    let c3d = mocapdb::formats::c3d::write(&take);
+    drop(take);
+    let sha = {
+        use sha2::Digest;
+        sha2::Sha256::digest(&c3d)
+            .iter()
+            .map(|x| format!("{x:02x}"))
+            .collect::<String>()
+    };
+    let req = s
+        .client
+        .post(s.url("/v1/takes?name=largest-c3d&format=c3d"))
+        .body(c3d.clone());
+    let (status, v, rise) = s.send(req).await;
+    eprintln!(
+        "Ingest C3D: {n} frames ({} MiB body, its original kept): {status}; peak RSS rose {} MiB \
+         (budget {} MiB)",
+        c3d.len() >> 20,
+        rise >> 20,
+        budget >> 20
+    );
+    assert_eq!(status, 201, "{v}");
+    assert!(rise <= budget, "C3D ingest: peak RSS rose {rise} bytes");
+    let t = s.get(&format!("/v1/takes/{}", v["id"])).await;
+    assert_eq!(t["original"]["sha256"], sha.as_str(), "{t}");
+    assert!(t["original"]["stored_bytes"].as_u64().unwrap() > c3d.len() as u64 / 2);
     s.stop();
 }
 

@@ -15,6 +15,9 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
+mod common;
+use common::copy_dir;
+
 fn sample_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample")
 }
@@ -500,19 +503,6 @@ fn a_version_1_store_is_upgraded_when_opened() {
     assert_eq!(s.takes().unwrap().len(), 3);
 }
 
-fn copy_dir(from: &Path, to: &Path) {
-    std::fs::create_dir_all(to).unwrap();
-    for e in std::fs::read_dir(from).unwrap() {
-        let e = e.unwrap();
-        let target = to.join(e.file_name());
-        if e.file_type().unwrap().is_dir() {
-            copy_dir(&e.path(), &target);
-        } else {
-            std::fs::copy(e.path(), target).unwrap();
-        }
-    }
-}
-
 #[test]
 fn real_takes_index_and_find_their_own_windows() {
     let files = formats::collect_inputs(&[sample_dir().join("c3d")]).unwrap();
@@ -709,4 +699,83 @@ fn refined_search_finds_filters_and_caps_its_full_scan() {
         res.stats
     );
     assert_eq!(res.hits[0].take, id);
+}
+
+/// `mocapdb index` keeps each file's bytes with its take (the store can serve them and be
+/// retrained from its captures); `--no-originals` keeps none.
+#[test]
+fn the_index_command_keeps_each_files_original_unless_told_not_to() {
+    use mocapdb::original::{Original, Summary};
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.bin");
+    std::fs::write(&model, sample_model()).unwrap();
+    let files = [
+        sample_dir().join("c3d/07_12.c3d"),
+        sample_dir().join("c3d/02_01.c3d"),
+    ];
+    let run = |db: &Path, extra: &[&str]| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+            .arg("index")
+            .arg("--model")
+            .arg(&model)
+            .arg("--db")
+            .arg(db)
+            .arg("--input")
+            .args(&files)
+            .args(extra)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let kept = dir.path().join("kept");
+    run(&kept, &[]);
+    let s = Store::open(&kept, false).unwrap();
+    let takes = s.takes().unwrap();
+    assert_eq!(takes.len(), 2);
+    for (id, meta) in &takes {
+        let file = files
+            .iter()
+            .find(|f| f.file_stem().unwrap().to_str() == Some(meta.name.as_str()))
+            .unwrap();
+        let bytes = std::fs::read(file).unwrap();
+        let stored = s.original(*id).unwrap().expect("the file's original");
+        let o = Original::from_stored(&stored, 1 << 30).unwrap();
+        assert_eq!(o.format, "c3d");
+        assert_eq!(o.file_name, format!("{}.c3d", meta.name));
+        assert_eq!(o.part("file"), Some(&bytes[..]), "byte for byte");
+        let sum = Summary::of_stored(&stored).unwrap();
+        assert_eq!(sum.bytes, bytes.len() as u64);
+        assert_eq!(sum.sha256, o.sha256());
+    }
+    assert!(s.stats().unwrap().original_bytes > 0);
+    drop(s);
+
+    let none = dir.path().join("none");
+    run(&none, &["--no-originals"]);
+    let s = Store::open(&none, false).unwrap();
+    assert_eq!(s.takes().unwrap().len(), 2);
+    for (id, _) in s.takes().unwrap() {
+        assert_eq!(s.original(id).unwrap(), None);
+    }
+    assert_eq!(s.stats().unwrap().original_bytes, 0);
+}
+
+/// An AMC file's original holds its ASF and itself, as read.
+#[test]
+fn an_amc_files_original_holds_its_skeleton_and_its_motion() {
+    let amc = sample_dir().join("asfamc/02_01.amc");
+    let o = mocapdb::original::Original::of_file(&amc).unwrap();
+    assert_eq!(
+        (o.format.as_str(), o.file_name.as_str()),
+        ("amc", "02_01.amc")
+    );
+    assert_eq!(
+        o.part("asf"),
+        Some(&std::fs::read(sample_dir().join("asfamc/02.asf")).unwrap()[..])
+    );
+    assert_eq!(o.part("amc"), Some(&std::fs::read(&amc).unwrap()[..]));
 }

@@ -41,6 +41,10 @@ pub struct IndexArgs {
     /// Hysteresis margin at classification, or `off` (new index only; default 0.2).
     #[arg(long)]
     pub sticky_margin: Option<String>,
+    /// Do not keep each file's bytes in the store (by default they are kept, zstd-compressed,
+    /// so the store can serve them and be retrained from its captures).
+    #[arg(long)]
+    pub no_originals: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -310,13 +314,23 @@ pub fn index(args: IndexArgs) -> Result<()> {
             .par_iter()
             .map(|p| {
                 let imp = mocapdb::import::load(p, &opts)?;
-                mocapdb::ingest::prepare_imported(
+                // Kept as the bootstrap keeps them, compressed before the take's work.
+                let stored = if args.no_originals {
+                    None
+                } else {
+                    Some(mocapdb::original::Original::of_file(p)?.to_stored())
+                };
+                let mut ready = mocapdb::ingest::prepare_imported(
                     &index,
                     &imp.take,
                     &p.display().to_string(),
                     Some(&imp.info),
                 )
-                .with_context(|| format!("{}", p.display()))
+                .with_context(|| format!("{}", p.display()))?;
+                if let Some(stored) = stored {
+                    ready.keep_stored_original(stored);
+                }
+                Ok(ready)
             })
             .collect::<Result<Vec<_>>>()?;
         for p in prepared {
@@ -347,12 +361,13 @@ pub fn index(args: IndexArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&v)?);
     } else {
         println!(
-            "{} takes, {frames} frames indexed in {:.2} s; the index holds {} takes, {} postings, {:.1} MB on disk",
+            "{} takes, {frames} frames indexed in {:.2} s; the index holds {} takes, {} postings, {:.1} MB on disk ({:.1} MB of originals)",
             done.len(),
             start.elapsed().as_secs_f64(),
             stats.takes,
             stats.postings,
-            stats.disk_bytes as f64 / 1e6
+            stats.disk_bytes as f64 / 1e6,
+            stats.original_bytes as f64 / 1e6
         );
     }
     Ok(())

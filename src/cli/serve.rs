@@ -245,6 +245,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         import: Arc::new(import),
         request_memory,
         jobs: Arc::default(),
+        keep_originals: s.store.keep_originals,
     };
     let app = http::router_with(
         state,

@@ -518,14 +518,25 @@ fn bounded_labels<'de, D: Deserializer<'de>>(d: D) -> Result<Vec<String>, D::Err
 }
 
 /// Reads a stored JSON-frames original (a [`crate::retrain::JsonReader`]): the body as it was
-/// uploaded, parsed again into `model`'s labels, within a budget of 16 times its size (it was
-/// admitted once, under the request budget).
+/// uploaded, parsed again into `model`'s labels. Reading is bounded by the body itself (it was
+/// admitted once, under the request budget): the parsed values (f32, each at least two bytes
+/// of text) and the take (13 bytes per point-frame of the model, a frame at least two bytes)
+/// are charged, not the ingest work an upload is (which would refuse a body naming few of the
+/// model's markers at any fixed multiple of its size).
 pub fn read_json_original(
     bytes: &[u8],
     model: &crate::model::Model,
     name: &str,
 ) -> Result<crate::take::Take, String> {
-    let bounds = Bounds::for_work(bytes.len().saturating_mul(16), model, Work::Ingest);
+    let markers = model.labels.len().max(1);
+    let bounds = Bounds {
+        budget: bytes
+            .len()
+            .saturating_mul(8 + 13 * markers)
+            .saturating_add(1 << 20),
+        frame_cost: 13 * markers,
+        max_labels: markers,
+    };
     let fb: FramesBody = parse_json(bytes, bounds).map_err(|e| e.message)?;
     take_from_frames(fb, model, name).map_err(|e| e.message)
 }

@@ -13,6 +13,7 @@ mod export;
 mod files;
 pub mod jobs;
 pub mod metrics;
+mod originals;
 mod routes;
 mod search;
 pub mod served;
@@ -63,6 +64,8 @@ pub struct AppState {
     pub request_memory: usize,
     /// The model jobs (retrain, rollback): at most one runs ([`jobs`]).
     pub jobs: Arc<jobs::Jobs>,
+    /// Keep each upload's bytes with its take (`store.keep_originals`).
+    pub keep_originals: bool,
 }
 
 /// `server.max_heavy_requests`, with 0 meaning two per core: part of each request (parsing the
@@ -96,6 +99,7 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/v1/takes", &["get", "post"]),
     ("/v1/takes/{id}", &["get", "delete"]),
     ("/v1/takes/{id}/frames", &["get"]),
+    ("/v1/takes/{id}/original", &["get"]),
     ("/v1/takes/{id}/signature", &["get"]),
     ("/v1/import", &["post"]),
     ("/v1/compress", &["post"]),
@@ -123,6 +127,7 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/takes" => get(takes::list).post(takes::ingest),
         "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take),
         "/v1/takes/{id}/frames" => get(takes::frames),
+        "/v1/takes/{id}/original" => get(originals::original),
         "/v1/takes/{id}/signature" => get(takes::signature),
         "/v1/import" => post(files::import),
         "/v1/compress" => post(files::compress),

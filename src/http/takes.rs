@@ -142,17 +142,25 @@ pub struct TakeSummary {
     pub frames: u32,
     pub classified_frames: u32,
     pub source: String,
+    /// The uploaded bytes kept with the take (`GET /v1/takes/{id}/original`); `null` when
+    /// none were.
+    pub original: Option<crate::original::Summary>,
 }
 
-fn summary(id: TakeId, m: TakeMeta) -> TakeSummary {
-    TakeSummary {
+fn summary(
+    index: &crate::search::Index,
+    id: TakeId,
+    m: TakeMeta,
+) -> Result<TakeSummary, StoreError> {
+    Ok(TakeSummary {
+        original: crate::ingest::original_summary(index, id)?,
         id,
         name: m.name,
         fps: m.fps,
         frames: m.frames,
         classified_frames: m.classified_frames,
         source: m.source,
-    }
+    })
 }
 
 /// Which importer a body goes to.
@@ -217,8 +225,8 @@ pub async fn ingest(
         let model = &st.index.get().model;
         let bounds = Bounds::for_work(st.request_memory, model, Work::Ingest);
         let imp = parse_motion(format, &body, &opts, model, &name, bounds)?;
-        drop(body);
-        store_new(&st, imp, q.replace, q.name.is_some())
+        let upload = Upload::kept(&st, format, vec![("file", body)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload)
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
@@ -369,18 +377,51 @@ async fn ingest_asf_amc(
         )?;
         let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
         bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
-        store_new(&st, imp, q.replace, q.name.is_some())
+        let upload = Upload::kept(&st, "amc", vec![("asf", asf), ("amc", amc)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload)
     })
     .await?;
     Ok((StatusCode::CREATED, Json(resp)))
 }
 
-/// Refuses an existing name (409) unless `replace`, then ingests.
+/// An upload's bytes as they came, kept with its take (`store.keep_originals`): `format` is
+/// `c3d`, `bvh`, `json` (one part, `file`) or `amc` (parts `asf` and `amc`).
+pub(super) struct Upload {
+    format: &'static str,
+    parts: Vec<(&'static str, Bytes)>,
+}
+
+impl Upload {
+    /// The upload to keep, or `None` when the service keeps no originals (the bytes are
+    /// dropped here then).
+    fn kept(
+        state: &AppState,
+        format: &'static str,
+        parts: Vec<(&'static str, Bytes)>,
+    ) -> Option<Upload> {
+        state.keep_originals.then_some(Upload { format, parts })
+    }
+
+    /// The stored form ([`crate::original`]), for a take named `name`.
+    fn stored(&self, name: &str) -> Vec<u8> {
+        let parts: Vec<(&str, &[u8])> = self.parts.iter().map(|(n, b)| (*n, &b[..])).collect();
+        crate::original::Original::store_parts(
+            self.format,
+            &format!("{name}.{}", self.format),
+            &parts,
+        )
+    }
+}
+
+/// Refuses an existing name (409) unless `replace`, then ingests, keeping `upload` (compressed
+/// before the work on the take, and the raw bytes dropped: the request holds the compressed
+/// copy where it held the body).
 fn store_new(
     state: &AppState,
     imp: crate::import::Imported,
     replace: bool,
     named: bool,
+    upload: Option<Upload>,
 ) -> Result<Ingested, ApiError> {
     let crate::import::Imported { mut take, info } = imp;
     if take.frames() == 0 {
@@ -412,7 +453,11 @@ fn store_new(
             ),
         ));
     }
-    let ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
+    let stored = upload.map(|u| u.stored(&take.name));
+    let mut ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
+    if let Some(stored) = stored {
+        ready.keep_stored_original(stored);
+    }
     let mut done = crate::ingest::commit(&index, ready, true)?;
     done.import = Some(info);
     Ok(done)
@@ -454,8 +499,8 @@ pub async fn list(
             .into_iter()
             .skip(p.offset)
             .take(p.limit)
-            .map(|(id, m)| summary(id, m))
-            .collect();
+            .map(|(id, m)| summary(&index, id, m))
+            .collect::<Result<_, _>>()?;
         Ok(Json(TakeList {
             takes,
             total,
@@ -480,7 +525,7 @@ pub async fn get_take(
     let index = state.index.get();
     blocking(move || match index.store().take(id)? {
         Some(m) => Ok(Json(TakeDetail {
-            summary: summary(id, m),
+            summary: summary(&index, id, m)?,
             import: crate::ingest::import_info(&index, id)?,
         })),
         None => Err(ApiError::not_found(format!("no take with id {id}"))),
@@ -532,12 +577,18 @@ pub struct FramesQuery {
     pub fps: Option<f64>,
     /// `json` (default), `c3d`, `csv` or `trc`.
     pub format: Option<String>,
+    /// The take parsed from its original (the capture as uploaded) instead of its compressed
+    /// frames (within the model's ε of it); 404 `no_original` for a take without one.
+    #[serde(default)]
+    pub exact: bool,
 }
 
-/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc`: decoded
-/// poses in world coordinates ([`super::export`]: the range, resampling and the bound on the
-/// answer, checked before the take is decoded). `ETag` from the model, the stored frames and the
-/// resolved request; a matching `If-None-Match` is 304 before anything is decoded.
+/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc&exact=`:
+/// decoded poses (with `exact=true`: the original's, [`super::originals::exact_take`]) in world
+/// coordinates ([`super::export`]: the range, resampling and the bound on the answer, checked
+/// before the take is decoded). `ETag` from the model, the stored frames (and with `exact`, the
+/// original's hash) and the resolved request; a matching `If-None-Match` is 304 before anything
+/// is decoded.
 pub async fn frames(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -556,6 +607,7 @@ pub async fn frames(
     };
     let index = state.index.get();
     let budget = state.request_memory;
+    let st = state.clone();
     blocking(move || {
         // A take exists only through its committed record; a blob alone (a write cut short
         // before its commit, swept at the next open) is not served.
@@ -565,6 +617,12 @@ pub async fn frames(
         };
         let (n, points) = (meta.frames as usize, index.model.labels.len());
         let req = export::resolve(&query, n, meta.fps)?;
+        // With `exact`, the answer is made from the original: its hash is in the tag.
+        let original = if q.exact {
+            crate::ingest::original_summary(&index, id)?.map(|o| o.sha256)
+        } else {
+            None
+        };
         let tag = super::etag::of((
             index.store().fingerprint()?,
             id,
@@ -573,12 +631,21 @@ pub async fn frames(
             format!("{format:?}"),
             (req.from, req.to, req.plan.first, req.plan.count),
             req.plan.fps.to_bits(),
+            (q.exact, original.as_deref()),
         ));
-        if super::etag::matches(&headers, &tag) {
+        // A take without an original answers exact requests 404, never 304.
+        if (!q.exact || original.is_some()) && super::etag::matches(&headers, &tag) {
             return Ok(super::etag::not_modified(&tag));
         }
-        req.check_size(format, points, n, blob.len(), budget)?;
-        let take = codec::decode(&index.model, &blob)?;
+        let take = if q.exact {
+            drop(blob);
+            super::originals::exact_take(&st, &index, id, budget, |held| {
+                req.check_size(format, points, n, held, budget)
+            })?
+        } else {
+            req.check_size(format, points, n, blob.len(), budget)?;
+            codec::decode(&index.model, &blob)?
+        };
         if format != Format::Json {
             let (bytes, content_type, file) = export::render(&take, &req, format);
             return Ok(super::etag::set(

@@ -63,6 +63,10 @@ pub struct Options {
     pub request_memory: usize,
     /// `server.cors_origins`.
     pub cors_origins: Vec<String>,
+    /// Keep each upload's bytes (`store.keep_originals`).
+    pub keep_originals: bool,
+    /// Load the index into memory before serving (as `serve` does).
+    pub preload: bool,
 }
 
 impl Default for Options {
@@ -77,6 +81,8 @@ impl Default for Options {
             model: None,
             request_memory: 1 << 30,
             cors_origins: Vec::new(),
+            keep_originals: true,
+            preload: true,
         }
     }
 }
@@ -88,7 +94,9 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let store = Store::open(&dir.path().join("store"), true).unwrap();
     let served = opts.model.clone().unwrap_or_else(model);
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
-    index.preload().unwrap();
+    if opts.preload {
+        index.preload().unwrap();
+    }
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
     let index = Arc::new(http::served::Served::new(index));
     let heavy = Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits));
@@ -102,6 +110,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         import: Arc::new(import),
         request_memory: opts.request_memory,
         jobs: Arc::default(),
+        keep_originals: opts.keep_originals,
     };
     let hosts = http::Hosts::loopback()
         .with_cors_origins(&opts.cors_origins)

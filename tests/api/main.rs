@@ -10,6 +10,7 @@ mod etags;
 mod exports;
 mod helpers;
 mod metrics;
+mod originals;
 mod retrain;
 mod search;
 mod spec;

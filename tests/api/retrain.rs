@@ -31,7 +31,12 @@ async fn upload(app: &TestApp, file: &str, name: &str) -> u64 {
 
 #[tokio::test]
 async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back() {
-    let app = spawn_app(Options::default()).await;
+    // Without originals: the retrain re-encodes from the decoded frames (checked below).
+    let app = spawn_app(Options {
+        keep_originals: false,
+        ..Default::default()
+    })
+    .await;
     // Bad input first: an empty store, nothing to roll back to, out-of-range and unknown
     // parameters, a job that does not exist.
     let (s, v) = app

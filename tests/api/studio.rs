@@ -18,7 +18,7 @@ fn train(takes: &[mocapdb::take::Take]) -> Arc<Model> {
 }
 
 /// A canonical model trained on the bundled CMU BVH takes.
-fn canonical_model() -> Arc<Model> {
+pub fn canonical_model() -> Arc<Model> {
     static M: OnceLock<Arc<Model>> = OnceLock::new();
     M.get_or_init(|| {
         let takes: Vec<_> = ["bvh/07_01.bvh", "bvh/02_03.bvh", "bvh/35_17.bvh"]

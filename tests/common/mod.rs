@@ -8,6 +8,7 @@ pub fn root() -> PathBuf {
 }
 
 /// `../shared/data/<sub>` when present; otherwise `None` and a line saying the test skips.
+#[allow(dead_code)]
 pub fn shared(sub: &str) -> Option<PathBuf> {
     let p = root().join("../shared/data").join(sub);
     if p.is_dir() {
@@ -71,4 +72,19 @@ pub fn listening(child: &mut std::process::Child) -> (std::net::SocketAddr, std:
     };
     std::thread::spawn(move || for _ in lines {});
     (addr, t.elapsed())
+}
+
+/// Copies a folder recursively (a store fixture into a scratch folder).
+#[allow(dead_code)]
+pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let e = e.unwrap();
+        let target = to.join(e.file_name());
+        if e.file_type().unwrap().is_dir() {
+            copy_dir(&e.path(), &target);
+        } else {
+            std::fs::copy(e.path(), target).unwrap();
+        }
+    }
 }
