@@ -639,6 +639,7 @@ components:
         dim: {type: integer, minimum: 1, maximum: 64}
         min_leaf_frames: {type: integer, minimum: 2, maximum: 100000}
         sample_takes: {type: integer, minimum: 1, description: "Train on at most this many takes (a seeded sample); every take is re-encoded."}
+        max_training_frames: {type: integer, minimum: 1, maximum: 2000000, description: "Train on takes of at most this many frames in all (a seeded sample by take when the store holds more; the training set is held in memory). Default and most 2,000,000."}
         seed: {type: integer, minimum: 0}
     Job:
       type: object

@@ -35,6 +35,10 @@ pub type JsonReader = dyn Fn(&[u8], &Model, &str) -> std::result::Result<Take, S
 /// below it.
 pub const MAX_ORIGINAL_BYTES: u64 = 4 << 30;
 
+/// Default bound on a retrain's training frames: 2,000,000 frames (4.6 hours at 120 fps),
+/// about 2 GB of training set for 41 markers.
+pub const MAX_TRAINING_FRAMES: usize = 2_000_000;
+
 /// How a retrain trains.
 #[derive(Debug, Clone, Default)]
 pub struct RetrainOptions {
@@ -42,6 +46,11 @@ pub struct RetrainOptions {
     /// Train on at most this many takes (a deterministic sample by take, seeded by
     /// `train.tree.seed`); every take is re-encoded whatever the sample.
     pub sample_takes: Option<usize>,
+    /// Train on takes holding at most this many frames in all (in a seeded shuffle's order,
+    /// a take that would pass the budget is skipped; none fitting is refused): the training
+    /// set is held in memory, at least 1 KB per frame for 41 markers (3 f64 per marker).
+    /// 0: [`MAX_TRAINING_FRAMES`].
+    pub max_training_frames: usize,
     /// How files are read when the import recorded with a take does not say (the service's
     /// `[import]` settings).
     pub import: ImportOptions,
@@ -55,6 +64,8 @@ pub enum RetrainError {
     NoPrevious,
     #[error("a retrain is running already (generation {0} is being built)")]
     Running(Generation),
+    #[error("no take fits the training budget of {budget} frames: raise max_training_frames")]
+    TooLarge { budget: usize },
     #[error("take {id} ({name}): {reason}")]
     Take {
         id: TakeId,
@@ -161,7 +172,14 @@ pub fn build(
         return Err(RetrainError::Empty);
     }
     progress.phase("training");
-    let sample = sample(&takes, opts.sample_takes, opts.train.tree.seed);
+    let budget = match opts.max_training_frames {
+        0 => MAX_TRAINING_FRAMES,
+        n => n,
+    };
+    let sample = sample(&takes, opts.sample_takes, budget, opts.train.tree.seed);
+    if sample.is_empty() {
+        return Err(RetrainError::TooLarge { budget });
+    }
     progress.total.store(sample.len(), Ordering::Relaxed);
     let reader = Reader {
         store,
@@ -505,17 +523,80 @@ pub fn read_original(
     imported.map(|i| i.take).map_err(|e| e.to_string())
 }
 
-/// At most `n` takes, chosen by a seeded shuffle and returned in id order; all when `None`.
-fn sample(takes: &[(TakeId, TakeMeta)], n: Option<usize>, seed: u64) -> Vec<(TakeId, TakeMeta)> {
-    let Some(n) = n.filter(|&n| n < takes.len()) else {
-        return takes.to_vec();
-    };
+/// At most `n` takes (all when `None`) holding at most `max_frames` frames in all, taken in a
+/// seeded shuffle's order (so a sample is by take, and the same for the same store and seed),
+/// returned in id order.
+fn sample(
+    takes: &[(TakeId, TakeMeta)],
+    n: Option<usize>,
+    max_frames: usize,
+    seed: u64,
+) -> Vec<(TakeId, TakeMeta)> {
     use rand::seq::SliceRandom;
     use rand::SeedableRng;
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let mut picked: Vec<(TakeId, TakeMeta)> = takes.to_vec();
-    picked.shuffle(&mut rng);
-    picked.truncate(n);
+    let mut order: Vec<(TakeId, TakeMeta)> = takes.to_vec();
+    let total: usize = takes.iter().map(|(_, m)| m.frames as usize).sum();
+    if n.is_some_and(|n| n < takes.len()) || total > max_frames {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        order.shuffle(&mut rng);
+    }
+    let mut picked = Vec::new();
+    let mut frames = 0usize;
+    for t in order {
+        if n.is_some_and(|n| picked.len() >= n) {
+            break;
+        }
+        if frames + t.1.frames as usize > max_frames {
+            continue;
+        }
+        frames += t.1.frames as usize;
+        picked.push(t);
+    }
     picked.sort_by_key(|(id, _)| *id);
     picked
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn takes(frames: &[u32]) -> Vec<(TakeId, TakeMeta)> {
+        frames
+            .iter()
+            .enumerate()
+            .map(|(i, &f)| {
+                (
+                    i as TakeId,
+                    TakeMeta {
+                        name: format!("t{i}"),
+                        source: String::new(),
+                        fps: 120.0,
+                        frames: f,
+                        classified_frames: f,
+                    },
+                )
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_training_sample_is_by_take_seeded_and_within_the_frame_budget() {
+        let all = takes(&[100, 200, 300, 400, 500, 600]);
+        let ids = |v: Vec<(TakeId, TakeMeta)>| v.into_iter().map(|(i, _)| i).collect::<Vec<_>>();
+        // Everything fits: every take, in order.
+        assert_eq!(ids(sample(&all, None, 10_000, 1)), vec![0, 1, 2, 3, 4, 5]);
+        // A count: that many, the same for the same seed, in id order.
+        let a = ids(sample(&all, Some(3), 10_000, 1));
+        assert_eq!(a.len(), 3);
+        assert_eq!(a, ids(sample(&all, Some(3), 10_000, 1)));
+        assert!(a.windows(2).all(|w| w[0] < w[1]));
+        // A frame budget: never passed, and filled as far as whole takes allow.
+        for seed in 0..20 {
+            let s = sample(&all, None, 1000, seed);
+            let f: u32 = s.iter().map(|(_, m)| m.frames).sum();
+            assert!((500..=1000).contains(&f), "seed {seed}: {f}");
+        }
+        // Nothing fits: empty (build refuses it with TooLarge).
+        assert!(sample(&all, None, 50, 1).is_empty());
+    }
 }

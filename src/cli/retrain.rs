@@ -16,6 +16,10 @@ pub struct RetrainArgs {
     /// Train on at most this many takes (a seeded sample by take); every take is re-encoded.
     #[arg(long)]
     pub sample_takes: Option<usize>,
+    /// Train on takes of at most this many frames in all (the training set is held in memory,
+    /// ~1 KB per frame for 41 markers).
+    #[arg(long, default_value_t = retrain::MAX_TRAINING_FRAMES)]
+    pub max_training_frames: usize,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -56,6 +60,7 @@ pub fn retrain(args: RetrainArgs) -> Result<()> {
     let opts = RetrainOptions {
         train: args.train.config()?,
         sample_takes: args.sample_takes,
+        max_training_frames: args.max_training_frames,
         import: args.import.options(None)?,
     };
     let progress = Progress::default();

@@ -168,6 +168,9 @@ pub struct RetrainBody {
     pub min_leaf_frames: Option<usize>,
     /// Train on at most this many takes (a seeded sample); every take is re-encoded.
     pub sample_takes: Option<usize>,
+    /// Train on takes of at most this many frames in all (default and most:
+    /// [`retrain::MAX_TRAINING_FRAMES`]).
+    pub max_training_frames: Option<usize>,
     pub seed: Option<u64>,
 }
 
@@ -212,9 +215,19 @@ impl RetrainBody {
         if self.sample_takes == Some(0) {
             return Err(bad("sample_takes", "1 and up".into()));
         }
+        let max_frames = self
+            .max_training_frames
+            .unwrap_or(retrain::MAX_TRAINING_FRAMES);
+        if !(1..=retrain::MAX_TRAINING_FRAMES).contains(&max_frames) {
+            return Err(bad(
+                "max_training_frames",
+                format!("1..={}", retrain::MAX_TRAINING_FRAMES),
+            ));
+        }
         Ok(RetrainOptions {
             train,
             sample_takes: self.sample_takes,
+            max_training_frames: max_frames,
             import: (*state.import).clone(),
         })
     }
@@ -309,6 +322,7 @@ fn run(
                             RetrainError::NoPrevious => "no_previous_generation",
                             RetrainError::Running(_) => "job_running",
                             RetrainError::Take { .. } => "take_unreadable",
+                            RetrainError::TooLarge { .. } => "over_training_budget",
                             _ => "internal",
                         },
                         message: e.to_string(),
