@@ -1,5 +1,8 @@
 //! API errors: `{"error": {"code": "...", "message": "..."}}` with the right status.
-//! User errors (bad input) are 4xx and say what was wrong; internal errors are 500 and logged.
+//! User errors (bad input) are 4xx and say what was wrong; internal errors are 500, answered
+//! with a generic message naming the request id, and logged with that id and what went wrong
+//! ([`InternalDetail`], read by the router's `log_internal` middleware): no internals (paths,
+//! store or codec errors) are echoed to the client.
 
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
@@ -37,10 +40,21 @@ impl ApiError {
         )
     }
     pub fn internal(message: impl Into<String>) -> Self {
-        let message = message.into();
-        tracing::error!(%message, "internal error");
         Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
     }
+}
+
+/// What a 500 said, kept off the wire: a response extension the router's `log_internal`
+/// middleware logs with the request id (and removes).
+#[derive(Debug, Clone)]
+pub struct InternalDetail(pub String);
+
+/// The message a client gets for an internal error.
+pub fn internal_message(request_id: &str) -> String {
+    format!(
+        "internal error; the service's log has what went wrong under request id {request_id} \
+         (the x-request-id header of this answer)"
+    )
 }
 
 /// Seconds a client is asked to wait before retrying a 503 (`Retry-After`): the service was
@@ -49,10 +63,20 @@ pub const RETRY_AFTER_SECS: u32 = 2;
 
 impl IntoResponse for ApiError {
     fn into_response(self) -> Response {
+        let internal = self.status == StatusCode::INTERNAL_SERVER_ERROR;
+        let message = if internal {
+            // Replaced by `log_internal`, which knows the request id.
+            internal_message("-")
+        } else {
+            self.message.clone()
+        };
         let body = serde_json::json!({
-            "error": {"code": self.code, "message": self.message}
+            "error": {"code": self.code, "message": message}
         });
         let mut resp = (self.status, Json(body)).into_response();
+        if internal {
+            resp.extensions_mut().insert(InternalDetail(self.message));
+        }
         if self.status == StatusCode::SERVICE_UNAVAILABLE {
             resp.headers_mut().insert(
                 axum::http::header::RETRY_AFTER,

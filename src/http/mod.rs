@@ -169,6 +169,7 @@ pub fn router_with(
         .fallback(routes::not_found)
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::map_response(json_errors))
+        .layer(middleware::from_fn(log_internal))
         .layer(middleware::from_fn_with_state(Arc::new(hosts), same_site))
         .layer(middleware::from_fn(body::refuse_encoded))
         .layer(middleware::from_fn_with_state(state.clone(), track))
@@ -225,6 +226,34 @@ fn cors_layer(hosts: &Hosts) -> Option<tower_http::cors::CorsLayer> {
             ])
             .max_age(Duration::from_secs(600)),
     )
+}
+
+/// An internal error ([`error::InternalDetail`] on the response) is logged with the request id
+/// and what went wrong, and answered with a generic message naming the id: the client sees no
+/// internals.
+async fn log_internal(req: Request, next: Next) -> Response {
+    use axum::response::IntoResponse;
+    let id = req
+        .headers()
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("-")
+        .to_string();
+    let mut resp = next.run(req).await;
+    let Some(error::InternalDetail(detail)) = resp.extensions_mut().remove() else {
+        return resp;
+    };
+    tracing::error!(request_id = %id, error = %detail, "internal error");
+    let body = serde_json::json!({
+        "error": {"code": "internal", "message": error::internal_message(&id)}
+    });
+    let mut out = (resp.status(), axum::Json(body)).into_response();
+    for (k, v) in resp.headers() {
+        if k != header::CONTENT_LENGTH && k != header::CONTENT_TYPE {
+            out.headers_mut().insert(k.clone(), v.clone());
+        }
+    }
+    out
 }
 
 /// Every error is the `{"error": {code, message}}` body: axum's own rejections (a query string

@@ -9,6 +9,7 @@ mod estimate;
 mod etags;
 mod exports;
 mod helpers;
+mod internal;
 mod metrics;
 mod originals;
 mod retrain;
