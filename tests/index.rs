@@ -779,3 +779,99 @@ fn an_amc_files_original_holds_its_skeleton_and_its_motion() {
     );
     assert_eq!(o.part("amc"), Some(&std::fs::read(&amc).unwrap()[..]));
 }
+
+/// `mocapdb retrain` then `mocapdb index` on the same store: the retrain switches the store to
+/// a new generation (trained on the kept originals), after which indexing with the first model
+/// file is refused with a message naming the way out, and indexing without `--model` uses the
+/// generation the store serves.
+#[test]
+fn after_a_cli_retrain_the_index_command_uses_the_served_generation() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model.bin");
+    std::fs::write(&model, sample_model()).unwrap();
+    let db = dir.path().join("db");
+    let mocapdb = |args: &[&std::ffi::OsStr]| {
+        std::process::Command::new(env!("CARGO_BIN_EXE_mocapdb"))
+            .args(args)
+            .output()
+            .unwrap()
+    };
+    let os = |s: &str| std::ffi::OsString::from(s);
+    let walk = sample_dir().join("c3d/07_12.c3d");
+    let punch = sample_dir().join("c3d/02_05.c3d");
+    let out = mocapdb(&[
+        &os("index"),
+        &os("--model"),
+        model.as_os_str(),
+        &os("--db"),
+        db.as_os_str(),
+        &os("--input"),
+        walk.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = mocapdb(&[
+        &os("retrain"),
+        &os("--store"),
+        db.as_os_str(),
+        &os("--json"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(
+        (r["old_generation"].as_u64(), r["new_generation"].as_u64()),
+        (Some(1), Some(2))
+    );
+    assert_eq!(r["from_originals"], 1, "{r}");
+    // The first model file no longer fits the store.
+    let out = mocapdb(&[
+        &os("index"),
+        &os("--model"),
+        model.as_os_str(),
+        &os("--db"),
+        db.as_os_str(),
+        &os("--input"),
+        punch.as_os_str(),
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("leave the model out"), "{err}");
+    // Without --model: the served generation's model.
+    let out = mocapdb(&[
+        &os("index"),
+        &os("--db"),
+        db.as_os_str(),
+        &os("--input"),
+        punch.as_os_str(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = Store::open(&db, false).unwrap();
+    assert_eq!(s.generation().unwrap(), 2);
+    assert_eq!(s.takes().unwrap().len(), 2);
+    assert!(s.check().unwrap().incomplete_takes.is_empty());
+    assert_eq!(
+        s.fingerprint().unwrap().as_deref(),
+        r["new_fingerprint"].as_str()
+    );
+    // And a new index without a model is a clear error.
+    let out = mocapdb(&[
+        &os("index"),
+        &os("--db"),
+        dir.path().join("new").as_os_str(),
+        &os("--input"),
+        punch.as_os_str(),
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("needs --model"));
+}

@@ -16,8 +16,10 @@ pub struct IndexArgs {
     #[command(flatten)]
     pub import: super::ImportArgs,
     /// Model file written by `mocapdb train`; the index holds a copy and refuses another model.
+    /// Optional for an existing index: it then uses the model generation it serves (after a
+    /// `mocapdb retrain`, not the file it was first built with).
     #[arg(long, short)]
-    pub model: PathBuf,
+    pub model: Option<PathBuf>,
     /// The index: a folder (created if absent).
     #[arg(long)]
     pub db: PathBuf,
@@ -294,13 +296,24 @@ fn index_config(args: &IndexArgs) -> Result<Option<IndexConfig>> {
 
 pub fn index(args: IndexArgs) -> Result<()> {
     let start = Instant::now();
-    let model_bytes = std::fs::read(&args.model)
-        .with_context(|| format!("reading model {}", args.model.display()))?;
     let config = index_config(&args)?;
     let store = Store::open(&args.db, true)
         .with_context(|| format!("opening index {}", args.db.display()))?;
-    let index = Index::bind(store, &model_bytes, config.as_ref())
-        .with_context(|| format!("index {}", args.db.display()))?;
+    let index = match &args.model {
+        Some(path) => {
+            let model_bytes =
+                std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
+            Index::bind(store, &model_bytes, config.as_ref())
+                .with_context(|| format!("index {}", args.db.display()))?
+        }
+        None if store.fingerprint()?.is_some() => {
+            Index::open(store).with_context(|| format!("index {}", args.db.display()))?
+        }
+        None => bail!(
+            "{} holds no model yet: a new index needs --model",
+            args.db.display()
+        ),
+    };
     let files = formats::collect_inputs(&args.input)?;
     if files.is_empty() {
         bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
