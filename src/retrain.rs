@@ -141,6 +141,12 @@ pub struct RetrainReport {
     pub old_ratio: f64,
     pub new_ratio: f64,
     pub takes: Vec<TakeFigures>,
+    /// Calibrations fitted on a stored take's frames, fitted again with the new model after
+    /// the switch (they belong to one model).
+    pub calibrations_refit: Vec<String>,
+    /// Calibrations that could not be (fitted on frames sent with a request, which the store
+    /// does not keep, or whose take is gone), with why: they answer 409 until fitted again.
+    pub calibrations_left: Vec<(String, String)>,
     pub seconds: f64,
 }
 
@@ -220,6 +226,8 @@ pub fn build(
             old_ratio: 0.0,
             new_ratio: 0.0,
             takes: Vec::new(),
+            calibrations_refit: Vec::new(),
+            calibrations_left: Vec::new(),
             seconds: 0.0,
         };
         let mut built = Built {
@@ -271,6 +279,8 @@ pub fn rollback(store: &Store, json: &'static JsonReader, progress: &Progress) -
         old_ratio: 0.0,
         new_ratio: 0.0,
         takes: Vec::new(),
+        calibrations_refit: Vec::new(),
+        calibrations_left: Vec::new(),
         seconds: 0.0,
     };
     let mut built = Built {
@@ -430,8 +440,72 @@ impl Built {
         );
         self.report.old_ratio = ratio(raw, old);
         self.report.new_ratio = ratio(raw, new);
+        self.refit_calibrations(store)?;
         self.report.seconds = self.started.elapsed().as_secs_f64();
         Ok((self.index, self.report))
+    }
+
+    /// Fits every calibration whose segment is a stored take's frames again, with this (now
+    /// served) generation's model, on the take as a retrain reads it (its original where kept).
+    fn refit_calibrations(&mut self, store: &Store) -> Result<()> {
+        use crate::calibration::{Source, Stored};
+        let fingerprint = store.fingerprint()?.unwrap_or_default();
+        for (name, bytes) in store.calibrations()? {
+            let mut stored: Stored = match serde_json::from_slice(&bytes) {
+                Ok(s) => s,
+                Err(e) => {
+                    self.report
+                        .calibrations_left
+                        .push((name, format!("unreadable: {e}")));
+                    continue;
+                }
+            };
+            if stored.model_fingerprint == fingerprint {
+                continue;
+            }
+            let Source::Take { take, from, to, .. } = stored.source else {
+                self.report.calibrations_left.push((
+                    name,
+                    "fitted on frames sent with the request, which the store does not keep: fit it again".into(),
+                ));
+                continue;
+            };
+            let reader = Reader {
+                store,
+                old: &self.index,
+                json: self.json,
+                import: &self.import,
+            };
+            let refit = (|| -> std::result::Result<_, String> {
+                let meta = store
+                    .take(take)
+                    .map_err(|e| e.to_string())?
+                    .ok_or("its take is gone")?;
+                let (t, _) = reader.read(take, &meta).map_err(|e| e.to_string())?;
+                let model = &self.index.model;
+                let norm = model.normalise_take(&t).map_err(|e| e.to_string())?;
+                let poses = crate::calibration::complete_frames(&norm, from..to.min(t.frames()));
+                crate::calibration::calibrate(
+                    model,
+                    stored.calibration.target,
+                    stored.calibration.method,
+                    &poses,
+                )
+                .map_err(|e| e.to_string())
+            })();
+            match refit {
+                Ok(c) => {
+                    stored.calibration = c;
+                    stored.model_fingerprint = fingerprint.clone();
+                    let bytes = serde_json::to_vec(&stored).expect("calibrations serialise");
+                    if store.replace_calibration(&name, &bytes)? {
+                        self.report.calibrations_refit.push(name);
+                    }
+                }
+                Err(why) => self.report.calibrations_left.push((name, why)),
+            }
+        }
+        Ok(())
     }
 }
 

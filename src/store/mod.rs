@@ -1128,6 +1128,23 @@ impl Store {
         Ok(created)
     }
 
+    /// Replaces calibration `name` if it exists (`false`, nothing written, if not: a delete
+    /// meanwhile wins); flushed before it returns.
+    pub fn replace_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
+        let key = calibration_key(name);
+        let Some(old) = self.db.get(&key)? else {
+            return Ok(false);
+        };
+        let replaced = self
+            .db
+            .compare_and_swap(key, Some(old), Some(value))?
+            .is_ok();
+        if replaced {
+            self.db.flush()?;
+        }
+        Ok(replaced)
+    }
+
     pub fn calibration(&self, name: &str) -> Result<Option<Vec<u8>>> {
         Ok(self.db.get(calibration_key(name))?.map(|v| v.to_vec()))
     }

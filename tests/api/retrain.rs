@@ -202,3 +202,54 @@ async fn retrain_and_rollback_are_writes() {
         assert_eq!(s, 401, "{path}: {v}");
     }
 }
+
+#[tokio::test]
+async fn a_retrain_fits_calibrations_of_stored_takes_again_and_names_the_others() {
+    let app = spawn_app(Options::default()).await;
+    let walk = upload(&app, "c3d/07_12.c3d", "walk").await;
+    upload(&app, "c3d/02_05.c3d", "punch").await;
+    let (s, v) = app
+        .post_json(
+            "/v1/calibrations",
+            &serde_json::json!({"name": "from-take", "take": walk, "from": 0, "to": 120}),
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let take = mocapdb::formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let m = model();
+    let mut body = serde_json::json!({"name": "from-frames"});
+    body["frames"] = frames_body(&take, &m.labels, 0..120);
+    let (s, v) = app.post_json("/v1/calibrations", &body).await;
+    assert_eq!(s, 201, "{v}");
+
+    let (s, job) = app
+        .post_json("/v1/model/retrain", &serde_json::json!({}))
+        .await;
+    assert_eq!(s, 202, "{job}");
+    let done = wait(&app, &job).await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let r = &done["result"];
+    assert_eq!(
+        r["calibrations_refit"],
+        serde_json::json!(["from-take"]),
+        "{r}"
+    );
+    assert_eq!(r["calibrations_left"][0][0], "from-frames", "{r}");
+    assert!(
+        r["calibrations_left"][0][1]
+            .as_str()
+            .unwrap()
+            .contains("fit it again"),
+        "{r}"
+    );
+    // The refit one estimates with the new model; the other says it belongs to the old one.
+    let query = frames_body(&take, &given_labels(), 120..180);
+    let (s, v) = app
+        .post_json("/v1/estimate?calibration=from-take", &query)
+        .await;
+    assert_eq!(s, 200, "{v}");
+    let (s, v) = app
+        .post_json("/v1/estimate?calibration=from-frames", &query)
+        .await;
+    assert_eq!((s, code(&v)), (409, "calibration_model_mismatch"), "{v}");
+}
