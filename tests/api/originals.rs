@@ -267,6 +267,25 @@ async fn check_exact(app: &TestApp, m: &Model, id: u64, expected: &Take) {
         decoded != want,
         "the default frames are the compressed ones, not the original"
     );
+    // Their entity tags differ: a client holding the decoded frames does not get a 304 for
+    // the exact ones, and the exact ones' own tag is answered 304.
+    let tagged = |exact: bool, tag: Option<String>| {
+        let mut r = app
+            .client
+            .get(app.url(&format!("/v1/takes/{id}/frames?exact={exact}")));
+        if let Some(t) = tag {
+            r = r.header("if-none-match", t);
+        }
+        r.send()
+    };
+    let etag = |r: &reqwest::Response| r.headers()["etag"].to_str().unwrap().to_string();
+    let decoded_tag = etag(&tagged(false, None).await.unwrap());
+    let exact_tag = etag(&tagged(true, None).await.unwrap());
+    assert_ne!(decoded_tag, exact_tag);
+    let r = tagged(true, Some(decoded_tag)).await.unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let r = tagged(true, Some(exact_tag)).await.unwrap();
+    assert_eq!(r.status().as_u16(), 304);
     // The other formats and parameters go the same way with the original as the source.
     let n = want.len();
     let (s, part) = app
