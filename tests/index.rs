@@ -363,7 +363,7 @@ fn a_newer_store_is_refused_and_a_missing_one_reported() {
         db.flush().unwrap();
     }
     let err = Store::open(dir.path(), false).err().expect("refused");
-    assert!(matches!(err, StoreError::Newer { .. }));
+    assert!(matches!(err, StoreError::Newer { .. }), "{err:?}");
     assert!(
         err.to_string().contains("newer than this build supports"),
         "{err}"
@@ -373,6 +373,22 @@ fn a_newer_store_is_refused_and_a_missing_one_reported() {
         Store::open(&missing, false),
         Err(StoreError::Missing(_))
     ));
+}
+
+#[test]
+fn a_store_held_by_another_handle_is_in_use_and_opens_once_released() {
+    let dir = tempfile::tempdir().unwrap();
+    let held = Store::open(dir.path(), true).unwrap();
+    // sled's lock is per process and file: a second open of a held store waits, then says so.
+    let err = Store::open(dir.path(), false).err().expect("held");
+    assert!(matches!(err, StoreError::InUse(_)), "{err:?}");
+    assert!(
+        err.to_string().contains("in use by another process"),
+        "{err}"
+    );
+    drop(held);
+    // Released from sled's background thread a moment after the drop: the open waits for it.
+    Store::open(dir.path(), false).expect("opens once released");
 }
 
 fn fixture_v1() -> PathBuf {

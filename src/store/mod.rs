@@ -138,6 +138,27 @@ impl IdAllocator {
     }
 }
 
+/// How long opening waits for sled's file lock. Dropping a `sled::Db` releases the lock from a
+/// background thread, a moment later (sled #1289), so a store closed and reopened in one
+/// process can meet its own lock; a lock still held after this is another process's.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
+
+fn open_waiting_for_lock(path: &Path) -> Result<sled::Db> {
+    let start = std::time::Instant::now();
+    loop {
+        match sled::Config::new().path(path).open() {
+            // sled 0.34 reports the failed flock as `Other` with this text (config.rs).
+            Err(sled::Error::Io(e)) if e.to_string().starts_with("could not acquire lock") => {
+                if start.elapsed() >= LOCK_WAIT {
+                    return Err(StoreError::InUse(path.to_path_buf()));
+                }
+                std::thread::sleep(std::time::Duration::from_millis(20));
+            }
+            other => return Ok(other?),
+        }
+    }
+}
+
 fn exhausted() -> StoreError {
     StoreError::Corrupt("take ids exhausted (u32)".into())
 }
@@ -146,6 +167,8 @@ fn exhausted() -> StoreError {
 pub enum StoreError {
     #[error("store: {0}")]
     Sled(#[from] sled::Error),
+    #[error("{0} is in use by another process (a running `mocapdb serve`?): stop it, or point this command at its HTTP API")]
+    InUse(PathBuf),
     #[error("no store at {0} (create one with `mocapdb index`)")]
     Missing(PathBuf),
     #[error("{0}: not a mocapdb store (it has data but no schema version key)")]
@@ -401,7 +424,7 @@ impl Store {
         if !create && !path.join("conf").exists() {
             return Err(StoreError::Missing(path.to_path_buf()));
         }
-        let db = sled::Config::new().path(path).open()?;
+        let db = open_waiting_for_lock(path)?;
         let mut store = Store {
             model: db.open_tree(MODEL_TREE)?,
             frames: db.open_tree(FRAMES_TREE)?,
