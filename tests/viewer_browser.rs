@@ -578,11 +578,41 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
             .any(|h| h[0].as_str().unwrap().ends_with("07_12")),
         "the other walk is found: {found:?}"
     );
-    let d: Vec<u64> = found.iter().map(|h| h[1].as_u64().unwrap()).collect();
+    // Refined by default: ranked by DTW cost, and the selected hit (the first, the query's own
+    // take) timed by its warp path, which for the query itself runs along the diagonal.
+    let ranked = b
+        .js("return [document.querySelector('#hits').dataset.ranking, [...document.querySelectorAll('#hits li.hit')].map(h => h.dataset.dtwCost === undefined ? null : Number(h.dataset.dtwCost))];")
+        .await;
+    assert_eq!(ranked[0], json!("dtw"), "{ranked}");
+    let costs: Vec<f64> = ranked[1]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map_while(|c| c.as_f64())
+        .collect();
     assert!(
-        d.windows(2).all(|w| w[0] <= w[1]),
-        "hits ranked by distance: {d:?}"
+        costs.len() >= 2 && costs.windows(2).all(|w| w[0] <= w[1]),
+        "refined hits ranked by DTW cost: {ranked}"
     );
+    b.wait_for(
+        "document.querySelector('#search-ratio').dataset.timing === 'warp' && !document.querySelector('#search-warp').hidden && document.querySelector('#search-canvas').dataset.hitFrame !== undefined",
+        "the first hit timed by its warp path",
+        30,
+    )
+    .await;
+    let timing = b
+        .js("const c = document.querySelector('#search-canvas'); return [Number(c.dataset.queryFrame), Number(c.dataset.hitFrame), Number(document.querySelector('#hits li.hit').dataset.from), Number(document.querySelector('#search-warp').dataset.points)];")
+        .await;
+    let (qf, hf, from) = (
+        timing[0].as_f64().unwrap(),
+        timing[1].as_f64().unwrap(),
+        timing[2].as_f64().unwrap(),
+    );
+    assert!(
+        (from - 40.0).abs() <= 8.0 && (hf - (40.0 + qf)).abs() <= 16.0,
+        "the query against itself: hit frame follows query frame 40 + q: {timing}"
+    );
+    assert!(timing[3].as_f64().unwrap() >= 2.0, "{timing}");
     // Play the query beside the other walk.
     let second = "#hits li.hit:nth-child(2)";
     let pair = b
@@ -599,6 +629,34 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     let shot = b.screenshot(None).await;
     assert_not_blank("search view", &shot);
     save("viewer-search.png", &shot);
+
+    // The index alone (refinement unticked): ranked by edit distance, timed by the ends.
+    b.js("const c = document.querySelector('#search-refine'); c.checked = false; return true;")
+        .await;
+    b.click("#search-run").await;
+    b.wait_for(
+        "document.querySelector('#hits').dataset.ranking === 'index' && document.querySelector('#search-ratio').dataset.timing === 'ends'",
+        "the index's ranking, timed by the ends",
+        30,
+    )
+    .await;
+    let found = b
+        .js("return [...document.querySelectorAll('#hits li.hit')].map(h => [h.dataset.dtwCost === undefined, Number(h.dataset.distance)]);")
+        .await;
+    let found = found.as_array().unwrap();
+    assert!(found.iter().all(|h| h[0] == json!(true)), "{found:?}");
+    let d: Vec<u64> = found.iter().map(|h| h[1].as_u64().unwrap()).collect();
+    assert!(
+        d.first() == Some(&0) && d.windows(2).all(|w| w[0] <= w[1]),
+        "index hits ranked by distance: {d:?}"
+    );
+    assert_eq!(
+        b.js("return document.querySelector('#search-warp').hidden;")
+            .await,
+        json!(true)
+    );
+    b.js("document.querySelector('#search-refine').checked = true; return true;")
+        .await;
 
     // An uploaded file as the query (imported by the service, then searched as frames): the
     // stored copy of the same take is the first hit, at distance 0.

@@ -4,9 +4,15 @@
 // is imported into the model's marker set by POST /v1/import, then sent as
 // frames). Picking a hit plays query (gold, left) beside hit (cyan, right).
 //
-// Alignment: both segments start together at their first frame, each moved so
-// its root starts at the origin and turned so its initial facing is the same
-// (+X). The clock runs over the query's frames; the hit is sampled at
+// By default the service re-ranks the index's candidates by DTW and returns
+// each hit's warp path (`alignment.path`: [query frame, hit take frame] pairs);
+// unticking "re-rank by DTW" asks for the index's ranking alone.
+//
+// Alignment in space: each segment is moved so its root starts at the origin
+// and turned so its initial facing is the same (+X). In time: the clock runs
+// over the query's frames; with a warp path the hit frame shown is the path's
+// (linear between its points), so the hit speeds up and slows down where the
+// match does; without one the hit is sampled at
 // hitFrame = round(q · (hitLen − 1)/(queryLen − 1)), i.e. it plays at
 // hitLen/queryLen times its own rate, so both segments end together.
 
@@ -19,6 +25,28 @@ import { $, el, setStatus } from "../ui.js";
 const SIDE_GAP_MM = 1200;
 const DEFAULT_RANGE = 240;
 
+/** The hit frame (relative to `from`, within 0..len-1) the warp path puts against
+ * query frame `q`; linear between the path's points, clamped at its ends. */
+export function warpedFrame(path, q, from, len) {
+  let hf;
+  if (q <= path[0][0]) hf = path[0][1];
+  else if (q >= path[path.length - 1][0]) hf = path[path.length - 1][1];
+  else {
+    let i = 1;
+    while (path[i][0] < q) i++;
+    const [qa, ha] = path[i - 1], [qb, hb] = path[i];
+    hf = qb > qa ? ha + ((q - qa) * (hb - ha)) / (qb - qa) : hb;
+  }
+  return Math.max(0, Math.min(len - 1, Math.round(hf - from)));
+}
+
+const SVG = "http://www.w3.org/2000/svg";
+const svgEl = (name, attrs) => {
+  const e = document.createElementNS(SVG, name);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  return e;
+};
+
 export function createSearchView(ctx) {
   const { model, takes } = ctx;
   const takeSel = $("search-take");
@@ -28,6 +56,8 @@ export function createSearchView(ctx) {
   const hitsEl = $("hits");
   const sourceEl = $("search-source");
   const canvas = $("search-canvas");
+  const refineIn = $("search-refine");
+  const warpFig = $("search-warp"), warpPlot = $("search-warp-plot");
 
   for (const t of takes) takeSel.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
   if (takes.length) {
@@ -48,7 +78,7 @@ export function createSearchView(ctx) {
 
   let query = null; // {name, fps, labels, poses, skel}
   let hits = [];
-  let pair = null; // {q, h, skel, hitName, floorZ}
+  let pair = null; // {q, h, skel, hskel, hit, floorZ, path (warp path or null)}
   // Bumped by every hit load and every search: an in-flight selectHit whose
   // token is no longer current drops its result.
   let pairToken = 0;
@@ -89,7 +119,7 @@ export function createSearchView(ctx) {
         setStatus(`importing ${file.name}…`, "busy");
         const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
         qy = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
-        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance, refine: false };
+        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance };
       } else {
         const take = Number(takeSel.value);
         const from = Math.round(Number(fromIn.value)), to = Math.round(Number(toIn.value));
@@ -98,16 +128,20 @@ export function createSearchView(ctx) {
         if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
         if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
         qy = { name: `${meta.name} [${from}–${to})`, take, from, to };
-        // The view lists hits by edit distance and aligns them by their ends: the index's
-        // ranking (the API's DTW re-ranking and warp paths are not drawn here yet).
-        body = { take, from, to, k, max_distance: maxDistance, refine: false };
+        body = { take, from, to, k, max_distance: maxDistance };
       }
+      // Refined: hits ranked by DTW cost, each with its warp path. Index only: ranked by
+      // edit distance over the signatures, aligned by their ends.
+      const refined = refineIn.checked;
+      body.refine = refined;
+      if (refined) body.align = true;
       setStatus("searching…", "busy");
       const t0 = performance.now();
       const r = await api.search(body);
       const ms = performance.now() - t0;
       query = qy;
       hits = r.hits || [];
+      hitsEl.dataset.ranking = refined ? "dtw" : "index";
       const sig = r.query_signature || [];
       $("query-info").textContent =
         `query ${query.name}: ${r.query_frames ?? "?"} frames, signature length ${sig.length}` +
@@ -123,7 +157,7 @@ export function createSearchView(ctx) {
       }
       setStatus(`${hits.length} hit${hits.length === 1 ? "" : "s"} in ${ms.toFixed(0)} ms`, "ok");
       if (hits.length) await selectHit(0);
-      else { pair = null; $("search-empty").hidden = false; redraw(); }
+      else { pair = null; warpFig.hidden = true; $("search-empty").hidden = false; redraw(); }
     } catch (e) {
       setStatus(`search: ${e.message}`, "error");
     } finally {
@@ -138,7 +172,11 @@ export function createSearchView(ctx) {
           "li",
           {
             class: "hit",
-            dataset: { take: h.take, from: h.from, to: h.to, distance: h.distance, cost: h.cost, index: i },
+            dataset: {
+              take: h.take, from: h.from, to: h.to, distance: h.distance, cost: h.cost, index: i,
+              ...(h.dtw_cost !== undefined ? { dtwCost: h.dtw_cost } : {}),
+              ...(h.alignment ? { speed: h.alignment.speed_ratio } : {}),
+            },
             title: "play the query beside this hit",
             onclick: () => selectHit(i),
           },
@@ -147,7 +185,12 @@ export function createSearchView(ctx) {
           el(
             "span",
             { class: "meta" },
-            `frames ${h.from}–${h.to} · distance ${h.distance} · cost ${Number(h.cost).toFixed(2)}` +
+            (h.dtw_cost !== undefined
+              ? `frames ${h.from}–${h.to} · DTW ${Number(h.dtw_cost).toFixed(1)}` +
+                (h.alignment ? ` · speed ×${Number(h.alignment.speed_ratio).toFixed(2)}` : "") +
+                ` · distance ${h.distance}`
+              : `frames ${h.from}–${h.to} · distance ${h.distance} · cost ${Number(h.cost).toFixed(2)}` +
+                (h.dtw_cost === undefined && hitsEl.dataset.ranking === "dtw" ? " · not refined (budget)" : "")) +
               (h.level !== undefined ? ` · ${h.level}` : "")
           )
         )
@@ -183,10 +226,15 @@ export function createSearchView(ctx) {
       pair = { q: qp.map(alignQ), h: hp.map(alignH), skel, hskel, hit: h };
       pair.floorZ = minZ([...pair.q.filter((_, k) => k % 10 === 0), ...pair.h.filter((_, k) => k % 10 === 0)]) - 15;
       const qn = pair.q.length, hn = pair.h.length;
-      const rate = qn ? hn / qn : 1;
-      $("search-ratio").textContent =
-        `hit ${hn} frames vs query ${qn}: hit plays at ×${rate.toFixed(2)} so both end together`;
+      const path = h.alignment && h.alignment.path && h.alignment.path.length ? h.alignment.path : null;
+      pair.path = path;
+      const rate = path ? Number(h.alignment.speed_ratio) : qn ? hn / qn : 1;
+      $("search-ratio").textContent = path
+        ? `hit ${hn} frames vs query ${qn}: timed by the warp path (×${rate.toFixed(2)} over the whole match)`
+        : `hit ${hn} frames vs query ${qn}: hit plays at ×${rate.toFixed(2)} so both end together`;
       $("search-ratio").dataset.ratio = rate.toFixed(3);
+      $("search-ratio").dataset.timing = path ? "warp" : "ends";
+      drawWarp(qn, hn);
       $("search-empty").hidden = true;
       vp.follow(0, 0, pair.floorZ + 900);
       vp.frontView(0, { dist: 4600, pitch: 0.22 }); // both aligned to face heading 0
@@ -206,7 +254,12 @@ export function createSearchView(ctx) {
   function draw() {
     if (!pair) return vp.draw({ figures: [] });
     const f = player.frame, qn = pair.q.length, hn = pair.h.length;
-    const hf = qn > 1 ? Math.round((f * (hn - 1)) / (qn - 1)) : 0;
+    const hf = pair.path
+      ? warpedFrame(pair.path, f, pair.hit.from, hn)
+      : qn > 1 ? Math.round((f * (hn - 1)) / (qn - 1)) : 0;
+    canvas.dataset.queryFrame = String(f);
+    canvas.dataset.hitFrame = String(pair.hit.from + hf);
+    moveWarpCursor(f, qn);
     const qa = pair.q[f], ha = pair.h[Math.min(hn - 1, hf)];
     // Follow the midpoint of the two (aligned) roots.
     const rq = rootOf(qa, pair.skel), rh = rootOf(ha, pair.hskel);
@@ -221,6 +274,36 @@ export function createSearchView(ctx) {
         { pose: ha, skel: pair.hskel, color: COLORS.estimate, offset: [r[0] * g, r[1] * g, 0], label: `${pair.hit.name}` },
       ],
     });
+  }
+
+  // The warp path as a plot: query frame across, hit frame up, the diagonal (constant
+  // speed, ends together) dashed; a vertical line follows the clock.
+  function drawWarp(qn, hn) {
+    warpPlot.replaceChildren();
+    const path = pair && pair.path;
+    if (!path || qn < 2 || hn < 2) {
+      warpFig.hidden = true;
+      return;
+    }
+    const x = (q) => (100 * q) / (qn - 1);
+    const y = (h) => 100 - (100 * (h - pair.hit.from)) / (hn - 1);
+    warpPlot.append(
+      svgEl("line", { class: "diag", x1: 0, y1: 100, x2: 100, y2: 0 }),
+      svgEl("polyline", { class: "path", points: path.map(([q, h]) => `${x(q).toFixed(2)},${y(h).toFixed(2)}`).join(" ") }),
+      svgEl("line", { class: "now", id: "search-warp-now", x1: 0, y1: 0, x2: 0, y2: 100 })
+    );
+    $("search-warp-caption").textContent =
+      `warp path, ${path.length} points: query frames ${0}–${qn - 1} across, hit frames ${pair.hit.from}–${pair.hit.from + hn - 1} up (dashed: constant speed)`;
+    warpFig.dataset.points = String(path.length);
+    warpFig.hidden = false;
+  }
+
+  function moveWarpCursor(f, qn) {
+    const now = document.getElementById("search-warp-now");
+    if (!now || qn < 2) return;
+    const x = ((100 * f) / (qn - 1)).toFixed(2);
+    now.setAttribute("x1", x);
+    now.setAttribute("x2", x);
   }
 
   return {
