@@ -11,7 +11,7 @@ info:
 
     Coordinates are millimetres in a right-handed, Z-up world frame. Errors are
     `{"error": {"code", "message"}}` with a 4xx status for bad input. Write endpoints
-    (POST /v1/takes, DELETE /v1/takes/{id}) need `Authorization: Bearer <token>` when the
+    (POST /v1/takes, PATCH and DELETE /v1/takes/{id}, ...) need `Authorization: Bearer <token>` when the
     service has tokens configured.
 
     Limits, on every path: a `Host` the service does not answer is 421 `host_not_allowed`
@@ -244,8 +244,17 @@ paths:
         "503": {$ref: "#/components/responses/Error"}
   /v1/takes:
     get:
-      summary: List stored takes (paginated)
+      summary: List stored takes (paginated, filtered by tags and name prefix)
+      description: |
+        Takes in id order. Pass a page's `next` as `cursor` for the page after it (with the same
+        filters): ids only grow and are never reused, so paging by cursor is stable under
+        concurrent inserts (they come on later pages) and deletes (no take is skipped or
+        repeated). `offset` (not with `cursor`) is kept for older clients and is not stable.
+        Unknown parameters are 400. `total` counts the takes the filter admits.
       parameters:
+        - {name: tag, in: query, style: form, explode: true, schema: {type: array, maxItems: 8, items: {$ref: "#/components/schemas/Tag"}}, description: "Only takes carrying all of these (repeat the parameter, or separate with commas; at most 8; `tags` is the same). A malformed tag or more than 8 is 422 `invalid_tags`."}
+        - {name: name_prefix, in: query, schema: {type: string, maxLength: 256}, description: "Only takes whose name starts with this (longer: 422 `invalid_parameter`)."}
+        - {name: cursor, in: query, schema: {type: string}, description: "Opaque: a page's `next`. One this service did not give is 400."}
         - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
       responses:
@@ -256,16 +265,30 @@ paths:
               schema: {$ref: "#/components/schemas/TakeList"}
         "400": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
     post:
       summary: Ingest a take (normalised, classified, compressed and indexed in one atomic write)
       description: |
         The body is C3D or BVH bytes (`?format=c3d|bvh`, or recognised from the bytes), JSON
         frames (`Content-Type: application/json`, the `Frames` schema), or an ASF/AMC pair as
         `multipart/form-data` parts `asf` and `amc`. The take must carry the
-        model's markers (a missing one is named in a 422). A take of an existing name is a 409
-        unless `replace=true`. Needs the bearer token when tokens are configured.
+        model's markers (a missing one is named in a 422). Needs the bearer token when tokens
+        are configured.
+
+        Retry-safe: every take keeps the SHA-256 of its upload (`content_sha256`, of the file
+        itself for a one-file upload, as `sha256sum` prints it; kept whether or not
+        `store.keep_originals` is). An upload under an existing name with the same bytes answers
+        200 with the existing take (its `TakeDetail`; nothing is written, tags and options of
+        the retry are not applied); other bytes are 409 `exists` unless `replace=true`. An
+        `Idempotency-Key` makes an unnamed upload retry-safe too: a key a stored take carries
+        answers that take (200) when the bytes (and the name, when one is given) are the same,
+        else 422 `idempotency_key_reused`. The key is stored with the take in its commit
+        (durable when the 201 is sent) and dropped with it (deleted, or replaced by name);
+        there is at most one take per key, also for retries that race (they are serialised).
       security: [{bearer: []}]
       parameters:
+        - {name: Idempotency-Key, in: header, schema: {type: string, pattern: "^[A-Za-z0-9._:-]{1,128}$"}, description: "Malformed: 422 `invalid_idempotency_key`."}
+        - {name: tags, in: query, schema: {type: string}, description: "Tags, comma-separated (a query parameter like the other upload options, so an ASF/AMC form upload takes them the same way): each a `Tag`, at most 32 per take after duplicates are dropped; 422 `invalid_tags` otherwise, before the body is parsed."}
         - {name: name, in: query, schema: {type: string}}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
@@ -286,6 +309,11 @@ paths:
                 asf: {type: string, format: binary, description: The ASF skeleton.}
                 amc: {type: string, format: binary, description: The AMC motion.}
       responses:
+        "200":
+          description: A retry of a stored upload (same name and bytes, or same `Idempotency-Key` and bytes); the stored take.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/TakeDetail"}
         "201":
           description: Stored and durable.
           content:
@@ -314,6 +342,35 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
+    patch:
+      summary: Set or edit a take's tags
+      description: |
+        `{"tags": [...]}` replaces the take's tags; `{"add": [...], "remove": [...]}` edits them
+        (removals win over additions of the same tag). Not both, not neither (422
+        `invalid_body`). A take carries at most 32 tags (422 `invalid_tags`, nothing changed).
+        The body is at most 16 KiB (413 `body_too_large`). Durable when it answers. Needs the
+        bearer token when tokens are configured. Tags are the take's own, not a model
+        generation's: a retrain or rollback keeps them.
+      security: [{bearer: []}]
+      requestBody:
+        required: true
+        content:
+          application/json:
+            schema: {$ref: "#/components/schemas/TagsPatch"}
+      responses:
+        "200":
+          description: The take, with its tags.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/TakeSummary"}
+        "400": {$ref: "#/components/responses/Error"}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "413": {$ref: "#/components/responses/Error"}
+        "415": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a take and every part of it (frames, signatures, postings)
       security: [{bearer: []}]
@@ -515,7 +572,10 @@ paths:
         carries the edit script of its signature against the query's. Bounds: `k` 1-100,
         `candidates` 1-1000, `budget_ms` above 0 and at most 10000, a refined query at most
         2048 feature rows (about 136 s), `takes` at most 10000 ids (422 `invalid_parameter` or
-        `query_too_long` beyond them).
+        `query_too_long` beyond them). `tags` (all of them, at most 8; 422 `invalid_tags`) and
+        `name_prefix` (at most 256 bytes) restrict the candidates before anything is ranked, as
+        `takes` does (with both, a take must pass both): the k hits are the k best of the takes
+        admitted.
       requestBody:
         required: true
         content:
@@ -807,10 +867,23 @@ components:
         labels: {type: array, items: {type: string}}
         frames: {type: array, items: {$ref: "#/components/schemas/EstimatedFrame"}}
         undecided_frames: {type: array, items: {type: integer}}
+    Tag:
+      type: string
+      pattern: "^[A-Za-z0-9_.:/-]{1,64}$"
+      description: "1 to 64 bytes of ASCII letters, digits and `_ - . : /`; case is kept (and matters)."
+    TagsPatch:
+      type: object
+      additionalProperties: false
+      properties:
+        tags: {type: array, maxItems: 32, items: {$ref: "#/components/schemas/Tag"}, description: The new set.}
+        add: {type: array, items: {$ref: "#/components/schemas/Tag"}}
+        remove: {type: array, items: {$ref: "#/components/schemas/Tag"}}
     TakeSummary:
       type: object
-      required: [id, name, fps, frames, classified_frames, source, original]
+      required: [id, name, fps, frames, classified_frames, source, original, tags, content_sha256]
       properties:
+        tags: {type: array, items: {$ref: "#/components/schemas/Tag"}, description: Sorted.}
+        content_sha256: {type: string, nullable: true, pattern: "^[0-9a-f]{64}$", description: "SHA-256 of the upload (as `original.sha256`); null for a take stored before hashes were kept and without an original."}
         id: {type: integer}
         name: {type: string}
         fps: {type: number}
@@ -860,16 +933,19 @@ components:
         source_points: {type: integer}
     TakeList:
       type: object
-      required: [takes, total, offset, limit]
+      required: [takes, total, offset, limit, next]
       properties:
         takes: {type: array, items: {$ref: "#/components/schemas/TakeSummary"}}
-        total: {type: integer}
-        offset: {type: integer}
+        total: {type: integer, description: Takes the filter admits, over all pages.}
+        offset: {type: integer, description: Position of the page's first take among them.}
         limit: {type: integer}
+        next: {type: string, nullable: true, description: "The `cursor` of the next page; null on the last."}
     Ingested:
       type: object
-      required: [id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm]
+      required: [id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm, tags, content_sha256]
       properties:
+        tags: {type: array, items: {$ref: "#/components/schemas/Tag"}}
+        content_sha256: {type: string, pattern: "^[0-9a-f]{64}$"}
         id: {type: integer}
         name: {type: string}
         frames: {type: integer}
@@ -910,6 +986,8 @@ components:
         align: {type: boolean, default: true, description: Compute each refined hit's warp path.}
         exclude_self: {type: boolean, default: false, description: "With `take`: never return the query's own take."}
         takes: {type: array, maxItems: 10000, items: {type: integer}, description: Only these takes are searched.}
+        tags: {type: array, maxItems: 8, items: {$ref: "#/components/schemas/Tag"}, description: Only takes carrying all of these are searched.}
+        name_prefix: {type: string, maxLength: 256, description: Only takes whose name starts with this are searched.}
     SearchHit:
       type: object
       required: [take, name, from, to, distance, cost, level]

@@ -85,6 +85,11 @@ impl Ready {
         }
         self.prepared.original = Some(stored);
     }
+
+    /// Stores `attrs` (tags, content hash, idempotency key) with the take, in its commit.
+    pub fn keep_attrs(&mut self, attrs: crate::store::TakeAttrs) {
+        self.prepared.attrs = Some(attrs);
+    }
 }
 
 /// Stores a prepared take atomically; durable when `flush` (else after `Store::flush`).

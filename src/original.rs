@@ -259,10 +259,19 @@ impl Original {
     /// one-part original (what `sha256sum` prints for the uploaded file), else
     /// [`Original::content_hash`] (over each part's name and hash, in order).
     pub fn sha256(&self) -> String {
-        let hashes: Vec<(&str, [u8; 32])> = self
+        let parts: Vec<(&str, &[u8])> = self
             .parts
             .iter()
-            .map(|p| (p.name.as_str(), Sha256::digest(&p.bytes).into()))
+            .map(|p| (p.name.as_str(), p.bytes.as_slice()))
+            .collect();
+        Original::sha256_of_parts(&parts)
+    }
+
+    /// [`Original::sha256`] of an upload given as its parts (name, bytes), without keeping it.
+    pub fn sha256_of_parts(parts: &[(&str, &[u8])]) -> String {
+        let hashes: Vec<(&str, [u8; 32])> = parts
+            .iter()
+            .map(|(n, b)| (*n, Sha256::digest(b).into()))
             .collect();
         sha256_of(&hashes)
     }

@@ -113,6 +113,7 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
             frames_blob: None,
             import: None,
             original: None,
+            attrs: None,
         },
     );
     assert!(matches!(

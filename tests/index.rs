@@ -460,7 +460,7 @@ fn a_version_1_store_is_upgraded_when_opened() {
     let s = Store::open(dir.path(), false).unwrap();
     // Upgraded through every step, to this build's layout.
     assert_eq!(s.schema_version().unwrap(), Some(SCHEMA_VERSION));
-    assert_eq!(SCHEMA_VERSION, 4);
+    assert_eq!(SCHEMA_VERSION, 5);
     // Version 4: what the model decided is generation 1's; the takes predate originals.
     assert_eq!(s.generation().unwrap(), 1);
     assert_eq!(s.generations().previous, None);
@@ -517,6 +517,26 @@ fn a_version_1_store_is_upgraded_when_opened() {
         .unwrap();
     assert_eq!(s.take_id("walk_a").unwrap(), Some(id));
     assert_eq!(s.takes().unwrap().len(), 3);
+    // Version 5: takes of an older layout have no tags, no hash and no key, and take tags.
+    let (old, _) = s.takes().unwrap()[0].clone();
+    assert_eq!(s.take_attrs(old).unwrap(), store::TakeAttrs::default());
+    let all = s.matching_takes(&store::TakeFilter::default()).unwrap();
+    assert_eq!(all.len(), 3);
+    let tagged = s
+        .update_tags(old, |_| Ok(vec!["legacy".into()]))
+        .unwrap()
+        .expect("the take exists")
+        .unwrap();
+    assert_eq!(tagged.tags, ["legacy"]);
+    let filter = store::TakeFilter {
+        tags: vec!["legacy".into()],
+        name_prefix: None,
+    };
+    assert_eq!(s.matching_takes(&filter).unwrap(), [old]);
+    assert!(s.delete_take(old).unwrap());
+    assert!(s.matching_takes(&filter).unwrap().is_empty());
+    let c = s.check().unwrap();
+    assert_eq!(c.orphan_keys, 0, "{c:?}");
 }
 
 #[test]

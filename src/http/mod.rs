@@ -97,7 +97,7 @@ pub const ROUTES: &[(&str, &[&str])] = &[
     ("/v1/jobs/{id}", &["get"]),
     ("/v1/estimate", &["post"]),
     ("/v1/takes", &["get", "post"]),
-    ("/v1/takes/{id}", &["get", "delete"]),
+    ("/v1/takes/{id}", &["get", "delete", "patch"]),
     ("/v1/takes/{id}/frames", &["get"]),
     ("/v1/takes/{id}/original", &["get"]),
     ("/v1/takes/{id}/signature", &["get"]),
@@ -125,7 +125,9 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/jobs/{id}" => get(jobs::get_job),
         "/v1/estimate" => post(routes::estimate),
         "/v1/takes" => get(takes::list).post(takes::ingest),
-        "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take),
+        "/v1/takes/{id}" => get(takes::get_take)
+            .delete(takes::delete_take)
+            .patch(takes::patch_take),
         "/v1/takes/{id}/frames" => get(takes::frames),
         "/v1/takes/{id}/original" => get(originals::original),
         "/v1/takes/{id}/signature" => get(takes::signature),

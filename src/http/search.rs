@@ -5,7 +5,7 @@
 use super::body::{parse_json, read_json, Bounds, Work};
 use super::error::ApiError;
 use super::routes::{take_from_frames, FramesBody};
-use super::takes::{blocking, heavy};
+use super::takes::{blocking, heavy, take_filter};
 use super::AppState;
 use crate::search::refine::{self, Alignment, RefineParams, RefineStats};
 use crate::search::{Index, SearchParams};
@@ -44,6 +44,11 @@ pub struct SearchBody {
     pub exclude_self: bool,
     /// Only these takes are searched.
     pub takes: Option<Vec<TakeId>>,
+    /// Only takes carrying all these tags (at most [`crate::store::MAX_TAG_FILTERS`]).
+    #[serde(default)]
+    pub tags: Vec<String>,
+    /// Only takes whose name starts with this.
+    pub name_prefix: Option<String>,
 }
 
 /// The refine step's time budget when a request gives none (ms).
@@ -175,6 +180,21 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiE
             Some(v)
         }
         None => None,
+    };
+    // The filter restricts the candidates before anything is ranked, so the k hits are the
+    // k best of the takes it admits.
+    let filter = take_filter(std::mem::take(&mut b.tags), b.name_prefix.take())?;
+    let only = if filter.is_empty() {
+        only
+    } else {
+        let admitted = index.store().matching_takes(&filter)?;
+        Some(match only {
+            Some(listed) => admitted
+                .into_iter()
+                .filter(|id| listed.binary_search(id).is_ok())
+                .collect(),
+            None => admitted,
+        })
     };
     {
         let params = SearchParams {

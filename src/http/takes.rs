@@ -19,7 +19,12 @@ use serde::{Deserialize, Serialize};
 
 impl From<StoreError> for ApiError {
     fn from(e: StoreError) -> Self {
-        ApiError::internal(e.to_string())
+        match e {
+            StoreError::IdempotencyKeyTaken(..) => {
+                ApiError::unprocessable("idempotency_key_reused", e.to_string())
+            }
+            other => ApiError::internal(other.to_string()),
+        }
     }
 }
 
@@ -102,6 +107,105 @@ pub struct IngestQuery {
     pub unit: Option<String>,
     /// How labels are read: `auto`, `raw`, or a built-in profile's name.
     pub profile: Option<String>,
+    /// Tags, comma-separated ([`crate::store::tag_problem`] says what a tag is).
+    pub tags: Option<String>,
+}
+
+/// What makes an upload retry-safe, read from the request before its body: its tags and its
+/// `Idempotency-Key`.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Retry {
+    tags: Vec<String>,
+    key: Option<String>,
+}
+
+/// The request header that makes an unnamed upload retry-safe.
+pub const IDEMPOTENCY_KEY: &str = "idempotency-key";
+
+impl Retry {
+    fn of(q: &IngestQuery, headers: &HeaderMap) -> Result<Retry, ApiError> {
+        let tags = match q.tags.as_deref() {
+            None => Vec::new(),
+            Some(list) => split_tags(list)?,
+        };
+        let key = match headers.get(IDEMPOTENCY_KEY) {
+            None => None,
+            Some(v) => {
+                let k = v
+                    .to_str()
+                    .map_err(|_| invalid_key("Idempotency-Key: ASCII only".into()))?;
+                if let Some(p) = crate::store::idempotency_key_problem(k) {
+                    return Err(invalid_key(p));
+                }
+                Some(k.to_string())
+            }
+        };
+        Ok(Retry { tags, key })
+    }
+}
+
+fn invalid_key(m: String) -> ApiError {
+    ApiError::unprocessable("invalid_idempotency_key", m)
+}
+
+fn invalid_tags(m: String) -> ApiError {
+    ApiError::unprocessable("invalid_tags", m)
+}
+
+/// A comma-separated tag list, checked and normalised (empty items are skipped).
+fn split_tags(list: &str) -> Result<Vec<String>, ApiError> {
+    let items: Vec<String> = list
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(String::from)
+        .collect();
+    // Bounded before the items are checked one by one.
+    if items.len() > 4 * crate::store::MAX_TAGS_PER_TAKE {
+        return Err(invalid_tags(format!(
+            "{} tags: a take carries at most {}",
+            items.len(),
+            crate::store::MAX_TAGS_PER_TAKE
+        )));
+    }
+    crate::store::normalise_tags(items).map_err(invalid_tags)
+}
+
+/// Longest `name_prefix` a filter takes, in bytes.
+pub const MAX_NAME_PREFIX_BYTES: usize = 256;
+
+/// A listing's or a search's take filter, checked: at most
+/// [`crate::store::MAX_TAG_FILTERS`] tags, each a valid tag, and a prefix of at most
+/// [`MAX_NAME_PREFIX_BYTES`].
+pub(super) fn take_filter(
+    tags: Vec<String>,
+    name_prefix: Option<String>,
+) -> Result<crate::store::TakeFilter, ApiError> {
+    use crate::store::MAX_TAG_FILTERS;
+    if tags.len() > MAX_TAG_FILTERS {
+        return Err(invalid_tags(format!(
+            "{} tags in the filter: at most {MAX_TAG_FILTERS}",
+            tags.len()
+        )));
+    }
+    let mut tags = tags;
+    for t in &tags {
+        if let Some(p) = crate::store::tag_problem(t) {
+            return Err(invalid_tags(p));
+        }
+    }
+    tags.sort_unstable();
+    tags.dedup();
+    if name_prefix
+        .as_ref()
+        .is_some_and(|p| p.len() > MAX_NAME_PREFIX_BYTES)
+    {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            format!("name_prefix is at most {MAX_NAME_PREFIX_BYTES} bytes"),
+        ));
+    }
+    Ok(crate::store::TakeFilter { tags, name_prefix })
 }
 
 /// The import options of one upload: the service's, with the request's `unit` and `profile`.
@@ -145,6 +249,11 @@ pub struct TakeSummary {
     /// The uploaded bytes kept with the take (`GET /v1/takes/{id}/original`); `null` when
     /// none were.
     pub original: Option<crate::original::Summary>,
+    /// Sorted.
+    pub tags: Vec<String>,
+    /// SHA-256 of the uploaded bytes (as `original.sha256` says it), kept whether or not the
+    /// original is; `null` for takes stored before mocapdb kept it, without an original.
+    pub content_sha256: Option<String>,
 }
 
 fn summary(
@@ -152,8 +261,14 @@ fn summary(
     id: TakeId,
     m: TakeMeta,
 ) -> Result<TakeSummary, StoreError> {
+    let attrs = index.store().take_attrs(id)?;
+    let original = crate::ingest::original_summary(index, id)?;
     Ok(TakeSummary {
-        original: crate::ingest::original_summary(index, id)?,
+        content_sha256: attrs
+            .sha256
+            .or_else(|| original.as_ref().map(|o| o.sha256.clone())),
+        tags: attrs.tags,
+        original,
         id,
         name: m.name,
         fps: m.fps,
@@ -199,14 +314,16 @@ fn body_format(
     ))
 }
 
-/// `POST /v1/takes`: parse, normalise, classify, compress and index one take atomically.
+/// `POST /v1/takes`: parse, normalise, classify, compress and index one take atomically
+/// (201); a retry of a stored upload answers that take (200, see [`store_new`]).
 pub async fn ingest(
     State(state): State<AppState>,
     Query(q): Query<IngestQuery>,
     headers: HeaderMap,
     req: axum::extract::Request,
-) -> Result<(StatusCode, Json<Ingested>), ApiError> {
+) -> Result<Response, ApiError> {
     use axum::extract::FromRequest;
+    let retry = Retry::of(&q, &headers)?;
     let multipart = headers
         .get(header::CONTENT_TYPE)
         .and_then(|v| v.to_str().ok())
@@ -215,7 +332,7 @@ pub async fn ingest(
         let mp = axum::extract::Multipart::from_request(req, &state)
             .await
             .map_err(|e| ApiError::bad_request(e.body_text()))?;
-        return ingest_asf_amc(state, q, mp).await;
+        return ingest_asf_amc(state, q, retry, mp).await;
     }
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
@@ -225,11 +342,11 @@ pub async fn ingest(
         let model = &st.index.get().model;
         let bounds = Bounds::for_work(st.request_memory, model, Work::Ingest);
         let imp = parse_motion(format, &body, &opts, model, &name, bounds)?;
-        let upload = Upload::kept(&st, format, vec![("file", body)]);
-        store_new(&st, imp, q.replace, q.name.is_some(), upload)
+        let upload = Upload::new(format, vec![("file", body)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
-    Ok((StatusCode::CREATED, Json(resp)))
+    Ok(resp.into_response())
 }
 
 /// A motion-file body (C3D, BVH or JSON frames): its bytes and which importer they go to.
@@ -329,8 +446,9 @@ fn check_parse(
 async fn ingest_asf_amc(
     state: AppState,
     q: IngestQuery,
+    retry: Retry,
     mut mp: axum::extract::Multipart,
-) -> Result<(StatusCode, Json<Ingested>), ApiError> {
+) -> Result<Response, ApiError> {
     let (mut asf, mut amc) = (None, None);
     while let Some(field) = mp
         .next_field()
@@ -377,11 +495,11 @@ async fn ingest_asf_amc(
         )?;
         let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
         bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
-        let upload = Upload::kept(&st, "amc", vec![("asf", asf), ("amc", amc)]);
-        store_new(&st, imp, q.replace, q.name.is_some(), upload)
+        let upload = Upload::new("amc", vec![("asf", asf), ("amc", amc)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
-    Ok((StatusCode::CREATED, Json(resp)))
+    Ok(resp.into_response())
 }
 
 /// An upload's bytes as they came, kept with its take (`store.keep_originals`): `format` is
@@ -392,14 +510,14 @@ pub(super) struct Upload {
 }
 
 impl Upload {
-    /// The upload to keep, or `None` when the service keeps no originals (the bytes are
-    /// dropped here then).
-    fn kept(
-        state: &AppState,
-        format: &'static str,
-        parts: Vec<(&'static str, Bytes)>,
-    ) -> Option<Upload> {
-        state.keep_originals.then_some(Upload { format, parts })
+    fn new(format: &'static str, parts: Vec<(&'static str, Bytes)>) -> Upload {
+        Upload { format, parts }
+    }
+
+    /// [`crate::original::Original::sha256`] of the upload.
+    fn sha256(&self) -> String {
+        let parts: Vec<(&str, &[u8])> = self.parts.iter().map(|(n, b)| (*n, &b[..])).collect();
+        crate::original::Original::sha256_of_parts(&parts)
     }
 
     /// The stored form ([`crate::original`]), for a take named `name`.
@@ -413,16 +531,62 @@ impl Upload {
     }
 }
 
-/// Refuses an existing name (409) unless `replace`, then ingests, keeping `upload` (compressed
-/// before the work on the take, and the raw bytes dropped: the request holds the compressed
-/// copy where it held the body).
+/// What an upload did: stored a new take (201), or found the take it retries (200).
+pub(super) enum Stored {
+    New(Box<Created>),
+    Existing(Box<TakeDetail>),
+}
+
+/// A new take: what ingest reports, with the take's tags and content hash.
+#[derive(Debug, Serialize)]
+pub struct Created {
+    #[serde(flatten)]
+    pub ingested: Ingested,
+    pub tags: Vec<String>,
+    pub content_sha256: String,
+}
+
+impl IntoResponse for Stored {
+    fn into_response(self) -> Response {
+        match self {
+            Stored::New(c) => (StatusCode::CREATED, Json(c)).into_response(),
+            Stored::Existing(d) => (StatusCode::OK, Json(d)).into_response(),
+        }
+    }
+}
+
+/// The content hash of a stored take: the one kept with it, else its original's.
+fn content_sha256(index: &crate::search::Index, id: TakeId) -> Result<Option<String>, StoreError> {
+    match index.store().take_attrs(id)?.sha256 {
+        Some(h) => Ok(Some(h)),
+        None => Ok(crate::ingest::original_summary(index, id)?.map(|o| o.sha256)),
+    }
+}
+
+fn detail(index: &crate::search::Index, id: TakeId, m: TakeMeta) -> Result<TakeDetail, ApiError> {
+    Ok(TakeDetail {
+        summary: summary(index, id, m)?,
+        import: crate::ingest::import_info(index, id)?,
+    })
+}
+
+/// Stores an upload, retry-safe, under the write lock (so two uploads of one name or one
+/// idempotency key are serialised and make one take):
+/// - an `Idempotency-Key` already carried by a take: that take (200) when this upload has its
+///   bytes (and its name, when one is given), else 422 `idempotency_key_reused`;
+/// - an existing name: with `replace`, the take is replaced; without, the existing take (200)
+///   when it has these bytes, else 409 `exists`;
+/// - otherwise the take is ingested (201), keeping `upload` when the service keeps originals
+///   (compressed before the work on the take, and the raw bytes dropped: the request holds the
+///   compressed copy where it held the body), its tags, content hash and key.
 fn store_new(
     state: &AppState,
     imp: crate::import::Imported,
     replace: bool,
     named: bool,
-    upload: Option<Upload>,
-) -> Result<Ingested, ApiError> {
+    upload: Upload,
+    retry: Retry,
+) -> Result<Stored, ApiError> {
     let crate::import::Imported { mut take, info } = imp;
     if take.frames() == 0 {
         return Err(ApiError::unprocessable(
@@ -430,83 +594,304 @@ fn store_new(
             format!("{}: the take has no frames", take.name),
         ));
     }
-    // Check and write under the write lock, so two writes of one name cannot interleave.
+    let sha256 = upload.sha256();
     let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
     // Taken under the lock: a retrain switches generations under it too, so a take is
     // prepared and committed with one generation's model.
     let index = state.index.get();
+    let store = index.store();
+    if let Some(key) = &retry.key {
+        if let Some(id) = store.take_of_idempotency_key(key)? {
+            let meta = store
+                .take(id)?
+                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+            let same_bytes = content_sha256(&index, id)?.as_deref() == Some(sha256.as_str());
+            if same_bytes && (!named || meta.name == take.name) {
+                return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
+            }
+            let what = if same_bytes {
+                "another name"
+            } else {
+                "other bytes"
+            };
+            return Err(ApiError::unprocessable(
+                "idempotency_key_reused",
+                format!(
+                    "Idempotency-Key {key:?} was sent with take {id} ({:?}), not with {what}: a new upload needs a new key",
+                    meta.name
+                ),
+            ));
+        }
+    }
     if !named {
         // No name given: the first free `take-<n>`.
-        let mut n = index.store().takes()?.len() + 1;
-        while index.store().take_id(&format!("take-{n}"))?.is_some() {
+        let mut n = store.takes()?.len() + 1;
+        while store.take_id(&format!("take-{n}"))?.is_some() {
             n += 1;
         }
         take.name = format!("take-{n}");
     }
-    if !replace && index.store().take_id(&take.name)?.is_some() {
+    if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
+        let stored = content_sha256(&index, id)?;
+        if stored.as_deref() == Some(sha256.as_str()) {
+            let meta = store
+                .take(id)?
+                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+            return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
+        }
+        let why = match stored {
+            Some(h) => format!("with other bytes (SHA-256 {h}, this upload's {sha256})"),
+            None => "(stored without a content hash, so a retry cannot be told apart)".into(),
+        };
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "exists",
             format!(
-                "a take named {:?} exists; pass ?replace=true or another ?name=",
+                "a take named {:?} exists {why}; pass ?replace=true or another ?name=",
                 take.name
             ),
         ));
     }
-    let stored = upload.map(|u| u.stored(&take.name));
+    let stored = state.keep_originals.then(|| upload.stored(&take.name));
+    drop(upload);
     let mut ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
     if let Some(stored) = stored {
         ready.keep_stored_original(stored);
     }
+    let tags = retry.tags.clone();
+    ready.keep_attrs(crate::store::TakeAttrs {
+        tags: retry.tags,
+        sha256: Some(sha256.clone()),
+        idempotency_key: retry.key,
+    });
     let mut done = crate::ingest::commit(&index, ready, true)?;
     done.import = Some(info);
-    Ok(done)
+    Ok(Stored::New(Box::new(Created {
+        ingested: done,
+        tags,
+        content_sha256: sha256,
+    })))
 }
 
-#[derive(Debug, Deserialize)]
-pub struct Page {
-    #[serde(default)]
-    pub offset: usize,
-    #[serde(default = "default_limit")]
+/// Most takes one page of `GET /v1/takes` holds.
+pub const MAX_PAGE: usize = 1000;
+
+/// `GET /v1/takes`'s parameters.
+#[derive(Debug, Default)]
+pub struct ListQuery {
+    pub offset: Option<usize>,
     pub limit: usize,
+    /// Takes after this one (the `next` of the page before).
+    pub after: Option<TakeId>,
+    pub filter: crate::store::TakeFilter,
 }
 
-fn default_limit() -> usize {
-    50
+impl ListQuery {
+    /// From the query's pairs: `tag` (repeated, or comma-separated; `tags` too), `name_prefix`,
+    /// `limit` (1 to [`MAX_PAGE`], default 50), and `cursor` or `offset` (not both).
+    fn parse(pairs: Vec<(String, String)>) -> Result<ListQuery, ApiError> {
+        let number = |k: &str, v: &str| {
+            v.parse::<usize>()
+                .map_err(|_| ApiError::bad_request(format!("{k}={v:?} is not a count")))
+        };
+        let (mut q, mut tags, mut prefix) = (
+            ListQuery {
+                limit: 50,
+                ..Default::default()
+            },
+            Vec::new(),
+            None,
+        );
+        for (k, v) in pairs {
+            match k.as_str() {
+                "tag" | "tags" => {
+                    for t in v.split(',').map(str::trim).filter(|t| !t.is_empty()) {
+                        if tags.len() == crate::store::MAX_TAG_FILTERS {
+                            return Err(invalid_tags(format!(
+                                "more than {} tags in the filter",
+                                crate::store::MAX_TAG_FILTERS
+                            )));
+                        }
+                        tags.push(t.to_string());
+                    }
+                }
+                "name_prefix" => prefix = Some(v),
+                "limit" => q.limit = number(&k, &v)?,
+                "offset" => q.offset = Some(number(&k, &v)?),
+                "cursor" => q.after = Some(parse_cursor(&v)?),
+                other => {
+                    return Err(ApiError::bad_request(format!(
+                        "unknown parameter {other:?}: GET /v1/takes takes tag, name_prefix, limit, cursor or offset"
+                    )))
+                }
+            }
+        }
+        if q.limit == 0 || q.limit > MAX_PAGE {
+            return Err(ApiError::bad_request(format!(
+                "limit must be between 1 and {MAX_PAGE}"
+            )));
+        }
+        if q.offset.is_some() && q.after.is_some() {
+            return Err(ApiError::bad_request(
+                "give cursor or offset, not both (cursor is the one stable under inserts and deletes)",
+            ));
+        }
+        q.filter = take_filter(tags, prefix)?;
+        Ok(q)
+    }
+}
+
+/// A cursor names the last take of a page. Opaque to clients: a version letter and the id.
+fn cursor_of(id: TakeId) -> String {
+    format!("t{id:x}")
+}
+
+fn parse_cursor(c: &str) -> Result<TakeId, ApiError> {
+    c.strip_prefix('t')
+        .filter(|h| !h.is_empty() && h.len() <= 8)
+        .and_then(|h| TakeId::from_str_radix(h, 16).ok())
+        .ok_or_else(|| {
+            ApiError::bad_request(format!(
+                "cursor {c:?} is not one this service gave (pass a page's `next` as it is)"
+            ))
+        })
 }
 
 #[derive(Debug, Serialize)]
 pub struct TakeList {
     pub takes: Vec<TakeSummary>,
+    /// Takes the filter admits, over all pages.
     pub total: usize,
     pub offset: usize,
     pub limit: usize,
+    /// The cursor of the next page; `null` on the last one.
+    pub next: Option<String>,
 }
 
-/// `GET /v1/takes?offset=&limit=` (limit at most 1000).
+/// `GET /v1/takes?tag=&name_prefix=&limit=&cursor=` (or `offset=`): the takes the filter
+/// admits, in id order. Ids only grow and are never reused, so a cursor (the last id of a
+/// page) is stable under concurrent inserts (they come on later pages) and deletes (no take
+/// moves); an offset is not.
 pub async fn list(
     State(state): State<AppState>,
-    Query(p): Query<Page>,
+    Query(pairs): Query<Vec<(String, String)>>,
 ) -> Result<Json<TakeList>, ApiError> {
-    if p.limit == 0 || p.limit > 1000 {
-        return Err(ApiError::bad_request("limit must be between 1 and 1000"));
-    }
+    let p = ListQuery::parse(pairs)?;
     let index = state.index.get();
     blocking(move || {
-        let all = index.store().takes()?;
-        let total = all.len();
-        let takes = all
-            .into_iter()
-            .skip(p.offset)
-            .take(p.limit)
-            .map(|(id, m)| summary(&index, id, m))
-            .collect::<Result<_, _>>()?;
+        let ids = index.store().matching_takes(&p.filter)?;
+        let total = ids.len();
+        let start = match (p.after, p.offset) {
+            (Some(after), _) => ids.partition_point(|&id| id <= after),
+            (None, offset) => offset.unwrap_or(0).min(total),
+        };
+        let page = &ids[start..(start + p.limit).min(total)];
+        let mut takes = Vec::with_capacity(page.len());
+        for &id in page {
+            // A take deleted since the ids were read is left out.
+            if let Some(m) = index.store().take(id)? {
+                takes.push(summary(&index, id, m)?);
+            }
+        }
+        let next = (start + page.len() < total)
+            .then(|| page.last().map(|&id| cursor_of(id)))
+            .flatten();
         Ok(Json(TakeList {
             takes,
             total,
-            offset: p.offset,
+            offset: start,
             limit: p.limit,
+            next,
         }))
+    })
+    .await
+}
+
+/// Largest `PATCH /v1/takes/{id}` body (its tags are far smaller).
+pub const MAX_PATCH_BODY_BYTES: usize = 16 << 10;
+
+/// `PATCH /v1/takes/{id}`'s body: `tags` (the new set) or `add` and/or `remove`.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TagsPatch {
+    pub tags: Option<Vec<String>>,
+    #[serde(default)]
+    pub add: Vec<String>,
+    #[serde(default)]
+    pub remove: Vec<String>,
+}
+
+/// `PATCH /v1/takes/{id}`: sets or edits the take's tags, durable when it answers (the take's
+/// summary). A write: it needs a token when tokens are set.
+pub async fn patch_take(
+    State(state): State<AppState>,
+    Path(id): Path<String>,
+    req: axum::extract::Request,
+) -> Result<Json<TakeSummary>, ApiError> {
+    let id = parse_id(&id)?;
+    if !super::body::is_json(req.headers()) {
+        return Err(ApiError::new(
+            StatusCode::UNSUPPORTED_MEDIA_TYPE,
+            "unsupported_media_type",
+            "send the body as JSON with `Content-Type: application/json`",
+        ));
+    }
+    let bytes = axum::body::to_bytes(req.into_body(), MAX_PATCH_BODY_BYTES)
+        .await
+        .map_err(|_| {
+            ApiError::new(
+                StatusCode::PAYLOAD_TOO_LARGE,
+                "body_too_large",
+                format!("a PATCH body is at most {MAX_PATCH_BODY_BYTES} bytes"),
+            )
+        })?;
+    let patch: TagsPatch = serde_json::from_slice(&bytes)
+        .map_err(|e| ApiError::unprocessable("invalid_body", e.to_string()))?;
+    let set = match (patch.tags, patch.add.is_empty() && patch.remove.is_empty()) {
+        (Some(_), false) => {
+            return Err(ApiError::unprocessable(
+                "invalid_body",
+                "give tags (the new set) or add/remove, not both",
+            ))
+        }
+        (None, true) => {
+            return Err(ApiError::unprocessable(
+                "invalid_body",
+                "give tags (the new set) or add/remove",
+            ))
+        }
+        (Some(t), true) => Some(crate::store::normalise_tags(t).map_err(invalid_tags)?),
+        (None, false) => None,
+    };
+    for t in patch.add.iter().chain(&patch.remove) {
+        if let Some(p) = crate::store::tag_problem(t) {
+            return Err(invalid_tags(p));
+        }
+    }
+    let st = state.clone();
+    blocking(move || {
+        let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
+        let index = st.index.get();
+        let edited = index.store().update_tags(id, |now| match set {
+            Some(t) => Ok(t),
+            None => crate::store::normalise_tags(
+                now.iter()
+                    .chain(&patch.add)
+                    .filter(|t| !patch.remove.contains(t))
+                    .cloned(),
+            ),
+        })?;
+        match edited {
+            None => Err(ApiError::not_found(format!("no take with id {id}"))),
+            Some(Err(e)) => Err(invalid_tags(e)),
+            Some(Ok(_)) => {
+                let m = index
+                    .store()
+                    .take(id)?
+                    .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
+                Ok(Json(summary(&index, id, m)?))
+            }
+        }
     })
     .await
 }

@@ -192,6 +192,8 @@ pub struct Prepared {
     pub import: Option<Vec<u8>>,
     /// The uploaded bytes, stored with the take, opaque here (see [`Store::original`]).
     pub original: Option<Vec<u8>>,
+    /// Tags, content hash, idempotency key (see [`crate::store::TakeAttrs`]).
+    pub attrs: Option<crate::store::TakeAttrs>,
     /// The feature trajectory refinement aligns (kept in memory, not stored).
     pub features: Features,
 }
@@ -410,6 +412,7 @@ impl Index {
             signatures,
             import: None,
             original: None,
+            attrs: None,
             features,
         })
     }
@@ -493,6 +496,7 @@ impl Index {
                 frames_blob,
                 import: p.import.as_deref(),
                 original: p.original.take(),
+                attrs: p.attrs.as_ref(),
             },
         )?;
         if flush {

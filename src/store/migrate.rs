@@ -9,6 +9,8 @@ pub mod v0002_take_name_index;
 pub mod v0003_take_import_info;
 #[path = "../../migrations/v0004_model_generations.rs"]
 pub mod v0004_model_generations;
+#[path = "../../migrations/v0005_take_attrs.rs"]
+pub mod v0005_take_attrs;
 
 use super::{StoreError, SCHEMA_VERSION};
 
@@ -28,6 +30,7 @@ pub const STEPS: &[(u32, Step)] = &[
         v0004_model_generations::VERSION,
         v0004_model_generations::upgrade,
     ),
+    (v0005_take_attrs::VERSION, v0005_take_attrs::upgrade),
 ];
 
 /// Runs every step above `from`, in order. Each step writes its own version number last.

@@ -9,6 +9,9 @@
 //! | `T` take | [`TakeMeta`] (bincode); its `classified_frames` are the served generation's |
 //! | `N` name | take id (u32): the name index (added in schema 2) |
 //! | `I` take | what import decided (format, unit, profile), JSON, opaque here (added in schema 3) |
+//! | `A` take | the take's [`TakeAttrs`]: tags, content hash, idempotency key (JSON, fields defaulted; schema 5) |
+//! | `L` tag 0x00 take | empty: the tag index, one key per tag of a take (schema 5) |
+//! | `Y` key | take id (u32): the idempotency key an upload carried, dropped with its take (schema 5) |
 //! | `C` name | a named performer calibration, JSON, opaque here (no schema version: older builds ignore the prefix) |
 //! | `G` gen | a model generation's record ([`GenerationInfo`], JSON) (schema 4) |
 //! | `K` gen take | the take's classified frames in that generation (u32): the take is whole in it |
@@ -23,7 +26,8 @@
 //!
 //! **Generations.** What a model decides about a take (signatures, postings, compressed frames,
 //! classified frames) belongs to one numbered model generation; a take's own record (`T`, `N`,
-//! `I`, its original) belongs to none. `Mgeneration` names the one being served. A retrain
+//! `I`, `A`, `L`, `Y`, its original) belongs to none, so a retrain carries a take's tags and
+//! keys by leaving them alone. `Mgeneration` names the one being served. A retrain
 //! ([`Store::begin_generation`], [`Store::put_generation_parts`]) writes the next generation
 //! beside it, invisible to readers (an [`crate::search::Index`] reads the generation it was
 //! opened at), and [`Store::switch_generation`] makes it the served one in one batch, after
@@ -67,7 +71,7 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 /// The layout this build writes; see `migrations/`.
-pub const SCHEMA_VERSION: u32 = 4;
+pub const SCHEMA_VERSION: u32 = 5;
 
 pub type TakeId = u32;
 /// A model generation's number (from 1).
@@ -81,6 +85,9 @@ pub(crate) const IMPORT: u8 = b'I';
 pub(crate) const CALIBRATION: u8 = b'C';
 pub(crate) const GENERATION: u8 = b'G';
 pub(crate) const CLASSIFIED: u8 = b'K';
+pub(crate) const ATTRS: u8 = b'A';
+pub(crate) const TAG: u8 = b'L';
+pub(crate) const IDEMPOTENCY: u8 = b'Y';
 
 /// Trees besides the default one.
 pub(crate) const MODEL_TREE: &str = "model";
@@ -195,6 +202,8 @@ pub enum StoreError {
     },
     #[error("generation {0}: {1}")]
     Generation(Generation, String),
+    #[error("idempotency key {0:?} belongs to take {1}")]
+    IdempotencyKeyTaken(String, TakeId),
 }
 
 pub type Result<T> = std::result::Result<T, StoreError>;
@@ -210,6 +219,102 @@ pub struct TakeMeta {
     pub frames: u32,
     /// Frames that had a leaf (root and principal markers present).
     pub classified_frames: u32,
+}
+
+/// Longest tag, in bytes (tags are ASCII: [`tag_problem`]).
+pub const MAX_TAG_BYTES: usize = 64;
+/// Most tags one take carries.
+pub const MAX_TAGS_PER_TAKE: usize = 32;
+/// Most tags one filter names (a take must carry all of them).
+pub const MAX_TAG_FILTERS: usize = 8;
+/// Longest idempotency key, in bytes (same charset as tags, without `/`).
+pub const MAX_IDEMPOTENCY_KEY_BYTES: usize = 128;
+
+/// What a take carries besides its capture, under its `A` key (JSON, so that a field added
+/// later defaults in older records). Takes stored before schema 5 have none: all defaults.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TakeAttrs {
+    /// Free-form tags, sorted and unique ([`normalise_tags`]); indexed under `L`.
+    #[serde(default)]
+    pub tags: Vec<String>,
+    /// SHA-256 of the uploaded bytes, hex (as `mocapdb::original` defines it: of the file for a
+    /// one-part upload); `None` for takes stored before it was kept.
+    #[serde(default)]
+    pub sha256: Option<String>,
+    /// The `Idempotency-Key` the upload carried; indexed under `Y` while the take lives.
+    #[serde(default)]
+    pub idempotency_key: Option<String>,
+}
+
+/// Why `tag` is not a tag, or `None`: 1 to [`MAX_TAG_BYTES`] bytes of ASCII letters, digits and
+/// `_ - . : /` (case kept). No comma (uploads list tags comma-separated) and no 0x00 (the tag
+/// index's separator).
+pub fn tag_problem(tag: &str) -> Option<String> {
+    if tag.is_empty() || tag.len() > MAX_TAG_BYTES {
+        return Some(format!("tag {tag:?}: a tag is 1 to {MAX_TAG_BYTES} bytes"));
+    }
+    if !tag
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b"_-.:/".contains(&b))
+    {
+        return Some(format!(
+            "tag {tag:?}: a tag holds ASCII letters, digits and _ - . : / only"
+        ));
+    }
+    None
+}
+
+/// Why `key` is not an idempotency key, or `None`: 1 to [`MAX_IDEMPOTENCY_KEY_BYTES`] bytes of
+/// ASCII letters, digits and `_ - . :` (a UUID is one).
+pub fn idempotency_key_problem(key: &str) -> Option<String> {
+    if key.is_empty() || key.len() > MAX_IDEMPOTENCY_KEY_BYTES {
+        return Some(format!(
+            "Idempotency-Key: 1 to {MAX_IDEMPOTENCY_KEY_BYTES} bytes"
+        ));
+    }
+    if !key
+        .bytes()
+        .all(|b| b.is_ascii_alphanumeric() || b"_-.:".contains(&b))
+    {
+        return Some("Idempotency-Key: ASCII letters, digits and _ - . : only".into());
+    }
+    None
+}
+
+/// `tags` checked ([`tag_problem`]), sorted and deduplicated, at most [`MAX_TAGS_PER_TAKE`].
+pub fn normalise_tags(
+    tags: impl IntoIterator<Item = String>,
+) -> std::result::Result<Vec<String>, String> {
+    let mut out = Vec::new();
+    for t in tags {
+        if let Some(p) = tag_problem(&t) {
+            return Err(p);
+        }
+        out.push(t);
+    }
+    out.sort_unstable();
+    out.dedup();
+    if out.len() > MAX_TAGS_PER_TAKE {
+        return Err(format!(
+            "{} tags: a take carries at most {MAX_TAGS_PER_TAKE}",
+            out.len()
+        ));
+    }
+    Ok(out)
+}
+
+/// Which takes a listing or a search is about: all of `tags` (at most [`MAX_TAG_FILTERS`]) and
+/// a name starting with `name_prefix`.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct TakeFilter {
+    pub tags: Vec<String>,
+    pub name_prefix: Option<String>,
+}
+
+impl TakeFilter {
+    pub fn is_empty(&self) -> bool {
+        self.tags.is_empty() && self.name_prefix.as_deref().is_none_or(str::is_empty)
+    }
 }
 
 /// How the index was built; fixed for the life of a store.
@@ -289,6 +394,27 @@ pub(crate) fn frames_key(gen: Generation, id: TakeId) -> [u8; 8] {
 pub(crate) fn name_key(name: &str) -> Vec<u8> {
     let mut k = vec![NAME];
     k.extend_from_slice(name.as_bytes());
+    k
+}
+
+pub(crate) fn tag_key(tag: &str, id: TakeId) -> Vec<u8> {
+    let mut k = tag_prefix(tag);
+    k.extend_from_slice(&id.to_be_bytes());
+    k
+}
+
+/// `L tag 0x00`: where the takes of one tag start (a tag holds no 0x00).
+pub(crate) fn tag_prefix(tag: &str) -> Vec<u8> {
+    let mut k = Vec::with_capacity(2 + tag.len() + 4);
+    k.push(TAG);
+    k.extend_from_slice(tag.as_bytes());
+    k.push(0);
+    k
+}
+
+pub(crate) fn idempotency_key(key: &str) -> Vec<u8> {
+    let mut k = vec![IDEMPOTENCY];
+    k.extend_from_slice(key.as_bytes());
     k
 }
 
@@ -402,6 +528,8 @@ pub struct NewTake<'a> {
     pub import: Option<&'a [u8]>,
     /// The uploaded bytes (opaque), in the `originals` tree.
     pub original: Option<Vec<u8>>,
+    /// Tags, content hash and idempotency key, under `A` (and indexed under `L` and `Y`).
+    pub attrs: Option<&'a TakeAttrs>,
 }
 
 /// A motion index in a sled database directory. Cloning is cheap and shares the database
@@ -623,6 +751,7 @@ impl Store {
                 frames_blob,
                 import,
                 original: None,
+                attrs: None,
             },
         )
     }
@@ -645,6 +774,14 @@ impl Store {
             if served != gen {
                 return Err(StoreError::StaleGeneration { given: gen, served });
             }
+            // One take per idempotency key (the one a same-name replace removes aside).
+            if let Some(key) = t.attrs.and_then(|a| a.idempotency_key.as_deref()) {
+                if let Some(owner) = self.take_of_idempotency_key(key)? {
+                    if Some(owner) != self.take_id(&t.meta.name)? {
+                        return Err(StoreError::IdempotencyKeyTaken(key.into(), owner));
+                    }
+                }
+            }
             // Not visible until the batch below commits the take.
             if let Some(blob) = t.frames_blob {
                 self.frames.insert(frames_key(gen, id), blob)?;
@@ -662,6 +799,9 @@ impl Store {
             batch.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes());
             if let Some(info) = t.import {
                 batch.insert(take_key(IMPORT, id), info);
+            }
+            if let Some(attrs) = t.attrs {
+                self.attr_parts(id, attrs, &mut batch);
             }
             self.gen_parts(
                 gen,
@@ -748,12 +888,140 @@ impl Store {
                 batch.remove(name_key(&meta.name));
             }
         }
+        self.delete_attr_parts(id, batch)?;
         batch.remove(take_key(TAKE, id));
         batch.remove(take_key(IMPORT, id));
         for gen in gens.live() {
             self.delete_gen_parts(gen, id, config, batch)?;
         }
         Ok(())
+    }
+
+    fn attr_parts(&self, id: TakeId, attrs: &TakeAttrs, batch: &mut sled::Batch) {
+        batch.insert(take_key(ATTRS, id), json(attrs));
+        for t in &attrs.tags {
+            batch.insert(tag_key(t, id), &[]);
+        }
+        if let Some(key) = &attrs.idempotency_key {
+            batch.insert(idempotency_key(key), &id.to_be_bytes());
+        }
+    }
+
+    /// Removes the take's `A` record and what indexes it (a key another take holds stays).
+    fn delete_attr_parts(&self, id: TakeId, batch: &mut sled::Batch) -> Result<()> {
+        let attrs = self.take_attrs(id)?;
+        for t in &attrs.tags {
+            batch.remove(tag_key(t, id));
+        }
+        if let Some(key) = &attrs.idempotency_key {
+            if self
+                .db
+                .get(idempotency_key(key))?
+                .is_some_and(|v| be_u32(&v) == id)
+            {
+                batch.remove(idempotency_key(key));
+            }
+        }
+        batch.remove(take_key(ATTRS, id));
+        Ok(())
+    }
+
+    /// The take's [`TakeAttrs`] (all defaults for a take stored before schema 5, or none).
+    pub fn take_attrs(&self, id: TakeId) -> Result<TakeAttrs> {
+        match self.db.get(take_key(ATTRS, id))? {
+            None => Ok(TakeAttrs::default()),
+            Some(v) => serde_json::from_slice(&v)
+                .map_err(|e| StoreError::Corrupt(format!("take {id}: attributes: {e}"))),
+        }
+    }
+
+    /// Replaces take `id`'s tags with `edit(current)` (normalised by the caller), in one batch,
+    /// flushed; `None`, nothing written, when there is no such take. Serialised with writers.
+    pub fn update_tags(
+        &self,
+        id: TakeId,
+        edit: impl FnOnce(&[String]) -> std::result::Result<Vec<String>, String>,
+    ) -> Result<Option<std::result::Result<TakeAttrs, String>>> {
+        self.ids.locked(|| {
+            if self.take(id)?.is_none() {
+                return Ok(None);
+            }
+            let mut attrs = self.take_attrs(id)?;
+            let tags = match edit(&attrs.tags) {
+                Ok(t) => t,
+                Err(e) => return Ok(Some(Err(e))),
+            };
+            let mut batch = sled::Batch::default();
+            for t in &attrs.tags {
+                batch.remove(tag_key(t, id));
+            }
+            attrs.tags = tags;
+            self.attr_parts(id, &attrs, &mut batch);
+            self.db.apply_batch(batch)?;
+            self.db.flush()?;
+            Ok(Some(Ok(attrs)))
+        })
+    }
+
+    /// The live take that carried idempotency key `key`.
+    pub fn take_of_idempotency_key(&self, key: &str) -> Result<Option<TakeId>> {
+        match self.db.get(idempotency_key(key))? {
+            Some(v) if self.take(be_u32(&v))?.is_some() => Ok(Some(be_u32(&v))),
+            _ => Ok(None),
+        }
+    }
+
+    /// Ids of the takes `filter` admits, in id order. Reads the index of the filter's first
+    /// tag (or the name index for a prefix alone), so it costs the takes of that tag (or
+    /// prefix), not the store.
+    pub fn matching_takes(&self, filter: &TakeFilter) -> Result<Vec<TakeId>> {
+        let prefix = filter.name_prefix.as_deref().filter(|p| !p.is_empty());
+        let mut ids: Vec<TakeId> = match (filter.tags.first(), prefix) {
+            (Some(tag), _) => {
+                let start = tag_prefix(tag);
+                let n = start.len();
+                let mut ids = Vec::new();
+                for k in self.db.scan_prefix(&start).keys() {
+                    let k = k?;
+                    if k.len() == n + 4 {
+                        ids.push(be_u32(&k[n..]));
+                    }
+                }
+                ids
+            }
+            (None, Some(p)) => {
+                let mut ids = Vec::new();
+                for v in self.db.scan_prefix(name_key(p)).values() {
+                    ids.push(be_u32(&v?));
+                }
+                ids.sort_unstable();
+                ids
+            }
+            (None, None) => self
+                .db
+                .scan_prefix([TAKE])
+                .keys()
+                .map(|k| k.map(|k| be_u32(&k[1..])))
+                .collect::<std::result::Result<_, _>>()?,
+        };
+        let mut out = Vec::with_capacity(ids.len());
+        for id in ids.drain(..) {
+            let mut ok = true;
+            for t in filter.tags.iter().skip(1) {
+                ok &= self.db.get(tag_key(t, id))?.is_some();
+            }
+            if ok && !filter.tags.is_empty() {
+                ok = match (self.take(id)?, prefix) {
+                    (None, _) => false,
+                    (Some(m), Some(p)) => m.name.starts_with(p),
+                    (Some(_), None) => true,
+                };
+            }
+            if ok {
+                out.push(id);
+            }
+        }
+        Ok(out)
     }
 
     fn delete_gen_parts(
@@ -1210,7 +1478,9 @@ impl Store {
         for kv in self.db.iter() {
             let (k, v) = kv?;
             let owner = match k.first() {
-                Some(&IMPORT) => Some(be_u32(&k[1..])),
+                Some(&IMPORT) | Some(&ATTRS) => Some(be_u32(&k[1..])),
+                Some(&TAG) => Some(be_u32(&k[k.len() - 4..])),
+                Some(&IDEMPOTENCY) => Some(be_u32(&v)),
                 Some(&SIG) | Some(&CLASSIFIED) => Some(be_u32(&k[5..])),
                 Some(&NAME) => Some(be_u32(&v)),
                 Some(&POSTING) => {

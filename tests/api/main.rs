@@ -16,5 +16,6 @@ mod retrain;
 mod search;
 mod spec;
 mod studio;
+mod tags;
 mod takes;
 mod viewer;

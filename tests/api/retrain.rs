@@ -4,7 +4,7 @@ use crate::helpers::*;
 use std::time::{Duration, Instant};
 
 /// Polls a job until it is no longer running (2 minutes at most).
-async fn wait(app: &TestApp, job: &serde_json::Value) -> serde_json::Value {
+pub(crate) async fn wait(app: &TestApp, job: &serde_json::Value) -> serde_json::Value {
     let id = job["id"].as_u64().expect("a job id");
     let start = Instant::now();
     loop {

@@ -175,11 +175,13 @@ async fn bad_ingests_get_4xx_and_leave_nothing_behind() {
         .post_json("/v1/search", &serde_json::json!({"k": 3}))
         .await;
     assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
-    // A duplicate name is a conflict unless replace=true.
+    // A duplicate name with other bytes is a conflict unless replace=true (the same bytes
+    // are a retry: tests/api/tags.rs).
     let bytes = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
     let r = post("?name=x&format=c3d", bytes.clone()).await.unwrap();
     assert_eq!(r.status().as_u16(), 201);
-    let r = post("?name=x&format=c3d", bytes.clone()).await.unwrap();
+    let other = std::fs::read(sample("c3d/02_05.c3d")).unwrap();
+    let r = post("?name=x&format=c3d", other).await.unwrap();
     assert_eq!(r.status().as_u16(), 409);
     let r = post("?name=x&format=c3d&replace=true", bytes)
         .await

@@ -60,6 +60,20 @@ def _query_frames(frames: Any, labels: Optional[Sequence[str]], fps: Optional[fl
     return _frames_body(labels, frames, fps)
 
 
+def _tag_list(tags: Optional[Iterable[str]]) -> Optional[str]:
+    """Tags as the service's query parameters take them: comma-separated (a tag holds no
+    comma); a lone string is one tag, not its letters."""
+    if tags is None:
+        return None
+    if isinstance(tags, str):
+        tags = [tags]
+    return ",".join(tags) or None
+
+
+def _idempotency(key: Optional[str]) -> Optional[Dict[str, str]]:
+    return None if key is None else {"Idempotency-Key": key}
+
+
 def _read(src: PathOrBytes) -> Tuple[bytes, Optional[str], Optional[str]]:
     """A body from a path or bytes: ``(bytes, the file's stem, the format its extension
     names)``, both ``None`` for bytes."""
@@ -113,10 +127,12 @@ class Client:
         body: Optional[bytes] = None,
         content_type: Optional[str] = None,
         json_body: Any = None,
+        headers: Optional[Dict[str, str]] = None,
     ) -> Tuple[int, Dict[str, str], bytes]:
         """Sends one request and returns ``(status, headers, body bytes)`` of a 2xx answer;
         raises the typed error for any other. ``query`` values of ``None`` are left out,
-        booleans are sent as ``true``/``false``. The building block of every other method."""
+        booleans are sent as ``true``/``false``; ``headers`` are sent besides the client's
+        own. The building block of every other method."""
         url = self.base_url + path
         if query:
             q = {
@@ -126,7 +142,9 @@ class Client:
             }
             if q:
                 url += "?" + urllib.parse.urlencode(q)
+        extra = headers or {}
         headers = {"Accept": "application/json"}
+        headers.update(extra)
         if json_body is not None:
             body = json.dumps(json_body, allow_nan=False).encode("utf-8")
             content_type = "application/json"
@@ -206,20 +224,38 @@ class Client:
 
     # ---------------------------------------------------------------- takes
 
-    def takes(self, offset: int = 0, limit: int = 50) -> Dict[str, Any]:
+    def takes(
+        self,
+        offset: Optional[int] = None,
+        limit: int = 50,
+        tags: Optional[Iterable[str]] = None,
+        name_prefix: Optional[str] = None,
+        cursor: Optional[str] = None,
+    ) -> Dict[str, Any]:
         """``GET /v1/takes``: one page of stored takes, ``{"takes": [...], "total", "offset",
-        "limit"}`` (``limit`` 1-1000). See :meth:`iter_takes` for all of them."""
-        return self._json("GET", "/v1/takes", query={"offset": offset, "limit": limit})
+        "limit", "next"}`` (``limit`` 1-1000), those carrying all of ``tags`` (at most 8) and
+        named ``name_prefix``... when given. Pass a page's ``next`` as ``cursor`` for the page
+        after it (stable while takes come and go; ``offset`` is not). See :meth:`iter_takes`
+        for all of them."""
+        query = {"offset": offset, "limit": limit, "cursor": cursor, "name_prefix": name_prefix,
+                 "tag": _tag_list(tags)}
+        return self._json("GET", "/v1/takes", query=query)
 
-    def iter_takes(self, page_size: int = 200) -> Iterator[Dict[str, Any]]:
-        """Every stored take's summary (``id``, ``name``, ``fps``, ``frames``, ...), fetching
-        pages of ``page_size`` as it goes."""
-        offset = 0
+    def iter_takes(
+        self,
+        page_size: int = 200,
+        tags: Optional[Iterable[str]] = None,
+        name_prefix: Optional[str] = None,
+    ) -> Iterator[Dict[str, Any]]:
+        """Every stored take's summary (``id``, ``name``, ``fps``, ``frames``, ``tags``, ...)
+        the filter admits, fetching pages of ``page_size`` by cursor as it goes."""
+        tags = list(tags) if tags is not None else None
+        cursor = None
         while True:
-            page = self.takes(offset=offset, limit=page_size)
+            page = self.takes(limit=page_size, tags=tags, name_prefix=name_prefix, cursor=cursor)
             yield from page["takes"]
-            offset += len(page["takes"])
-            if not page["takes"] or offset >= page["total"]:
+            cursor = page.get("next")
+            if not cursor:
                 return
 
     def take(self, take_id: int) -> Dict[str, Any]:
@@ -228,7 +264,20 @@ class Client:
 
     def find_take(self, name: str) -> Optional[Dict[str, Any]]:
         """The summary of the stored take named ``name``, or ``None`` (scans the listing)."""
-        return next((t for t in self.iter_takes() if t["name"] == name), None)
+        return next((t for t in self.iter_takes(name_prefix=name) if t["name"] == name), None)
+
+    def set_tags(self, take_id: int, tags: Iterable[str]) -> Dict[str, Any]:
+        """``PATCH /v1/takes/{id}`` with ``{"tags": [...]}``: replaces the take's tags (at most
+        32, each 1-64 bytes of ``A-Z a-z 0-9 _ - . : /``). Returns its summary."""
+        return self._json("PATCH", f"/v1/takes/{int(take_id)}", json_body={"tags": list(tags)})
+
+    def edit_tags(
+        self, take_id: int, add: Iterable[str] = (), remove: Iterable[str] = ()
+    ) -> Dict[str, Any]:
+        """``PATCH /v1/takes/{id}`` with ``{"add": [...], "remove": [...]}``. Returns the take's
+        summary."""
+        return self._json("PATCH", f"/v1/takes/{int(take_id)}",
+                          json_body={"add": list(add), "remove": list(remove)})
 
     def upload(
         self,
@@ -238,24 +287,33 @@ class Client:
         replace: bool = False,
         unit: Optional[str] = None,
         profile: Optional[str] = None,
+        tags: Optional[Iterable[str]] = None,
+        idempotency_key: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/takes``: stores a C3D or BVH take (a file path, or its bytes).
 
         ``name`` defaults to the file's stem for a path (the service names an unnamed upload
         ``take``); ``format`` (``c3d``/``bvh``) defaults to the file's extension, else the
-        service recognises the bytes. A name already stored raises
+        service recognises the bytes. A name already stored with other bytes raises
         :class:`~mocapdb_client.Conflict` unless ``replace``. ``unit`` (``cmu``, ``mm``,
         ``cm``, ``m``, ``inch``) and ``profile`` say how a BVH/C3D is read. Returns the
         ``Ingested`` summary (``id``, ``name``, ``frames``, ``compression_ratio``, ``import``,
-        ...).
+        ``tags``, ``content_sha256``, ...).
+
+        Retry-safe: the same bytes under a stored name return that take (the service answers
+        200 with its summary) instead of raising; ``idempotency_key`` (1-128 bytes of
+        ``A-Z a-z 0-9 _ - . :``, e.g. a UUID) makes an unnamed retry safe too (other bytes with
+        a used key raise :class:`~mocapdb_client.InvalidInput`, code
+        ``idempotency_key_reused``). ``tags`` are stored with the take.
         """
         data, stem, ext_format = _read(path_or_bytes)
         name = stem if name is None else name
         format = ext_format if format is None else format
         query = {"name": name, "format": format, "replace": replace or None, "unit": unit,
-                 "profile": profile}
+                 "profile": profile, "tags": _tag_list(tags)}
         return self._json("POST", "/v1/takes", query=query, body=data,
-                          content_type="application/octet-stream")
+                          content_type="application/octet-stream",
+                          headers=_idempotency(idempotency_key))
 
     def upload_frames(
         self,
@@ -264,12 +322,17 @@ class Client:
         fps: Optional[float] = None,
         name: Optional[str] = None,
         replace: bool = False,
+        tags: Optional[Iterable[str]] = None,
+        idempotency_key: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/takes`` with JSON frames: ``labels`` (a subset of the model's markers,
         the root markers among them), per frame 3 coordinates per label (mm; ``None`` or NaN
-        for a missing one), ``fps`` (service default 120). Returns the ``Ingested`` summary."""
-        return self._json("POST", "/v1/takes", query={"name": name, "replace": replace or None},
-                          json_body=_frames_body(labels, frames, fps))
+        for a missing one), ``fps`` (service default 120). Returns the ``Ingested`` summary;
+        ``tags`` and ``idempotency_key`` as :meth:`upload`."""
+        query = {"name": name, "replace": replace or None, "tags": _tag_list(tags)}
+        return self._json("POST", "/v1/takes", query=query,
+                          json_body=_frames_body(labels, frames, fps),
+                          headers=_idempotency(idempotency_key))
 
     def upload_asf_amc(
         self,
@@ -278,9 +341,12 @@ class Client:
         name: Optional[str] = None,
         replace: bool = False,
         profile: Optional[str] = None,
+        tags: Optional[Iterable[str]] = None,
+        idempotency_key: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/takes`` with an ASF skeleton and its AMC motion (paths or bytes), sent
-        as ``multipart/form-data``. ``name`` defaults to the AMC file's stem for a path."""
+        as ``multipart/form-data``. ``name`` defaults to the AMC file's stem for a path;
+        ``tags`` and ``idempotency_key`` as :meth:`upload`."""
         parts = []
         for field, src in (("asf", asf), ("amc", amc)):
             data, stem, _ = _read(src)
@@ -298,9 +364,11 @@ class Client:
             chunks.append(b"\r\n")
         chunks.append(f"--{boundary}--\r\n".encode())
         return self._json("POST", "/v1/takes",
-                          query={"name": name, "replace": replace or None, "profile": profile},
+                          query={"name": name, "replace": replace or None, "profile": profile,
+                                 "tags": _tag_list(tags)},
                           body=b"".join(chunks),
-                          content_type=f"multipart/form-data; boundary={boundary}")
+                          content_type=f"multipart/form-data; boundary={boundary}",
+                          headers=_idempotency(idempotency_key))
 
     def upload_folder(
         self, folder: Union[str, "os.PathLike[str]"], replace: bool = False, **kw: Any
@@ -395,6 +463,8 @@ class Client:
         level: Optional[int] = None,
         labels: Optional[Sequence[str]] = None,
         fps: Optional[float] = None,
+        tags: Optional[Iterable[str]] = None,
+        name_prefix: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/search``: the ``k`` nearest subsequences to a query motion.
 
@@ -404,7 +474,8 @@ class Client:
         service's defaults: ``k`` 5 (1-100), ``refine`` true (DTW re-ranking of the index's
         ``candidates``, 32, within ``budget_ms``, 20), ``align`` true (warp paths),
         ``exclude_self`` false (with ``take``: never return it), ``takes`` (only these ids),
-        ``max_distance`` (largest edit distance), ``level`` 0 (leaves).
+        ``max_distance`` (largest edit distance), ``level`` 0 (leaves); ``tags`` (only takes
+        carrying all of them) and ``name_prefix`` restrict the takes searched before ranking.
 
         Returns ``{"hits": [{"take", "name", "from", "to", "distance", "cost", "dtw_cost",
         "edits", "alignment", ...}], "query_signature", "query_frames", "refine"}``.
@@ -424,6 +495,8 @@ class Client:
             "takes": list(takes) if takes is not None else None,
             "max_distance": max_distance,
             "level": level,
+            "tags": list(tags) if tags is not None else None,
+            "name_prefix": name_prefix,
         }
         if frames is not None:
             body["frames"] = _query_frames(frames, labels, fps)

@@ -3,12 +3,14 @@ mocapdb_server.py). Run: MOCAPDB_BIN=target/release/mocapdb PYTHONPATH=clients/p
 python3 -m unittest discover -s clients/python/tests -v
 """
 
+import hashlib
 import math
 import os
 import shutil
 import socket
 import tempfile
 import unittest
+import uuid
 
 import mocapdb_client
 from mocapdb_client import (
@@ -142,8 +144,10 @@ class Takes(unittest.TestCase):
         self.assertEqual(done["frames"], 263)
         self.assertEqual(done["import"]["format"], "c3d")
         self.assertEqual(db.find_take("pyclient_walk")["id"], done["id"])
+        # The same bytes again: a retry, answered with the stored take.
+        self.assertEqual(db.upload(path)["id"], done["id"])
         with self.assertRaises(Conflict) as cm:
-            db.upload(path)
+            db.upload(os.path.join(SAMPLE, "c3d", "02_05.c3d"), name="pyclient_walk")
         self.assertEqual(cm.exception.status, 409)
         self.assertIn("pyclient_walk", cm.exception.message)
         again = db.upload(path, replace=True)
@@ -242,6 +246,58 @@ class Takes(unittest.TestCase):
         self.assertEqual(s["runs"][0]["from"], 0)
         self.assertEqual(s["runs"][-1]["to"], 263)
         self.assertEqual(s["transitions"], [r["from"] for r in s["runs"][1:]])
+
+
+class TagsAndRetries(unittest.TestCase):
+    def test_tags_filters_and_cursor_pages(self):
+        a = db.upload(WALK, name="pytag_a", tags=["py-tags", "walk"])
+        b = db.upload(WALK, name="pytag_b", tags=["py-tags"])
+        self.assertEqual(a["tags"], ["py-tags", "walk"])
+        got = [t["name"] for t in db.iter_takes(page_size=1, tags=["py-tags"])]
+        self.assertEqual(got, ["pytag_a", "pytag_b"])
+        page = db.takes(limit=1, tags=["py-tags"])
+        self.assertEqual((page["total"], [t["name"] for t in page["takes"]]), (2, ["pytag_a"]))
+        nxt = db.takes(limit=1, tags=["py-tags"], cursor=page["next"])
+        self.assertEqual(([t["name"] for t in nxt["takes"]], nxt["next"]), (["pytag_b"], None))
+        self.assertEqual([t["name"] for t in db.iter_takes(tags=["py-tags", "walk"])],
+                         ["pytag_a"])
+        self.assertEqual([t["name"] for t in db.iter_takes(name_prefix="pytag_")],
+                         ["pytag_a", "pytag_b"])
+        self.assertEqual(db.set_tags(b["id"], ["x", "py-tags"])["tags"], ["py-tags", "x"])
+        self.assertEqual(db.edit_tags(b["id"], add=["y"], remove=["x"])["tags"], ["py-tags", "y"])
+        hits = db.search(take=a["id"], start=0, stop=120, k=3, tags=["y"], budget_ms=BUDGET)
+        self.assertEqual({h["take"] for h in hits["hits"]}, {b["id"]})
+        hits = db.search(take=a["id"], start=0, stop=120, k=3, name_prefix="pytag_a",
+                         budget_ms=BUDGET)
+        self.assertEqual({h["take"] for h in hits["hits"]}, {a["id"]})
+        with self.assertRaises(InvalidInput) as cm:
+            db.set_tags(a["id"], ["no spaces"])
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_tags"))
+        with self.assertRaises(InvalidInput) as cm:
+            db.takes(tags=[f"t{i}" for i in range(9)])
+        self.assertEqual(cm.exception.code, "invalid_tags")
+        for t in (a, b):
+            db.delete(t["id"])
+
+    def test_idempotency_key_makes_an_unnamed_retry_safe(self):
+        key = "py-" + uuid.uuid4().hex
+        with open(WALK, "rb") as f:
+            data = f.read()
+        first = db.upload(data, format="c3d", idempotency_key=key, tags=["py-idem"])
+        again = db.upload(data, format="c3d", idempotency_key=key)
+        self.assertEqual(again["id"], first["id"])
+        self.assertEqual(again["content_sha256"], hashlib.sha256(data).hexdigest())
+        with open(os.path.join(SAMPLE, "c3d", "02_05.c3d"), "rb") as f:
+            other = f.read()
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload(other, format="c3d", idempotency_key=key)
+        self.assertEqual((cm.exception.status, cm.exception.code),
+                         (422, "idempotency_key_reused"))
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload(data, format="c3d", idempotency_key="not a key")
+        self.assertEqual(cm.exception.code, "invalid_idempotency_key")
+        self.assertEqual(len(list(db.iter_takes(tags=["py-idem"]))), 1)
+        db.delete(first["id"])
 
 
 class Search(unittest.TestCase):
