@@ -232,8 +232,11 @@ class Takes(unittest.TestCase):
         done = db.upload_frames(src["labels"], rows, fps=src["fps"], name="pyclient_json")
         self.assertEqual((done["name"], done["frames"]), ("pyclient_json", 60))
         self.assertEqual(done["import"]["format"], "json")
+        # The same frames again are a retry (the stored take); other frames a conflict.
+        again = db.upload_frames(src["labels"], rows, fps=src["fps"], name="pyclient_json")
+        self.assertEqual(again["id"], done["id"])
         with self.assertRaises(Conflict):
-            db.upload_frames(src["labels"], rows, fps=src["fps"], name="pyclient_json")
+            db.upload_frames(src["labels"], rows[1:], fps=src["fps"], name="pyclient_json")
         db.delete(done["id"])
         with self.assertRaises(InvalidInput) as cm:
             db.upload_frames(["NOT_A_MARKER"], [[1.0, 2.0, 3.0]], name="pyclient_bad")
