@@ -35,11 +35,11 @@ enum Command {
     /// Find the k nearest subsequences to a query take in an index.
     Search(cli::index::SearchArgs),
     /// Retrieval quality and latency of the index against a subsequence-DTW baseline.
-    BenchSearch(cli::index::BenchSearchArgs),
+    BenchSearch(cli::bench::BenchSearchArgs),
     /// Evaluate full-pose estimation from principal markers on takes, against baselines.
     Eval(cli::eval::EvalArgs),
     /// Time full-pose estimation from principal markers (frames/s, one thread and all).
-    BenchEstimate(cli::eval::BenchEstimateArgs),
+    BenchEstimate(cli::bench::estimate::BenchEstimateArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
     /// Train a new model generation on the takes a store holds, re-encode every take into it,
@@ -93,12 +93,12 @@ fn main() {
         Command::Decompress(args) => cli::codec::decompress(args),
         Command::Index(args) => cli::index::index(args),
         Command::Search(args) => cli::index::search(args),
-        Command::BenchSearch(args) => cli::index::bench_search(args),
+        Command::BenchSearch(args) => cli::bench::bench_search(args),
         Command::Serve(args) => cli::serve::serve(args),
         Command::Healthcheck(args) => cli::serve::healthcheck(args),
         Command::Retrain(args) => cli::retrain::retrain(args),
         Command::Model(cmd) => cli::retrain::model(cmd),
-        Command::BenchEstimate(args) => cli::eval::bench_estimate(args),
+        Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
     };
     if let Err(e) = result {
         eprintln!("error: {e:#}");

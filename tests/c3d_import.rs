@@ -6,6 +6,8 @@ use mocapdb::take::Take;
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 
+mod common;
+
 /// The 41 CMU markers, canonical order (MANIFEST.md, trap 1).
 const CMU_MARKERS: [&str; 41] = [
     "LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "RBAC", "LSHO", "LUPA", "LELB",
@@ -231,21 +233,6 @@ fn processor_and_storage_variants_agree() {
     }
 }
 
-fn collect_c3d(dir: &Path, out: &mut Vec<PathBuf>) {
-    let mut entries: Vec<PathBuf> = std::fs::read_dir(dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    entries.sort();
-    for p in entries {
-        if p.is_dir() {
-            collect_c3d(&p, out);
-        } else if p.extension().is_some_and(|e| e.eq_ignore_ascii_case("c3d")) {
-            out.push(p);
-        }
-    }
-}
-
 /// Points, frames and fps of the c3d-samples table of MANIFEST.md, also where only ezc3d ("ez:")
 /// read the file, since this reader agrees there. Not listed: `sample_20/phasespace_sample.c3d`
 /// (no parameters; ezc3d reports 0 frames, the header's 701 frames are read here) and
@@ -375,8 +362,7 @@ const MAY_FAIL: &[&str] = &[
 fn every_sample_file_parses_without_panic() {
     let Some(dir) = data_dir() else { return };
     let root = dir.join("c3d-samples");
-    let mut files = Vec::new();
-    collect_c3d(&root, &mut files);
+    let files = common::files_with_extension(&root, "c3d");
     assert!(files.len() >= 70, "found only {} files", files.len());
     let (mut ok, mut failed) = (0, Vec::new());
     for path in &files {

@@ -6,7 +6,7 @@ use mocapdb::formats;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::filter;
 use mocapdb::search::matcher::{self, Pattern};
-use mocapdb::search::{bench, Cost, Index, SearchParams};
+use mocapdb::search::{Cost, Index, SearchParams};
 use mocapdb::signature::{Level, Run, Signature, SignatureParams, GAP};
 use mocapdb::store::migrate::v0001_initial;
 use mocapdb::store::{self, IndexConfig, Store, StoreError, TakeMeta, SCHEMA_VERSION};
@@ -619,48 +619,16 @@ fn real_takes_index_and_find_their_own_windows() {
     );
 }
 
-/// The benchmark runs end to end on the bundled BVH sample (planted queries and DTW).
-#[test]
-fn bench_search_runs_on_the_sample() {
-    let files = formats::collect_inputs(&[sample_dir().join("bvh")]).unwrap();
-    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
-    let model = bench::train_model(&takes).unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = bench::BenchConfig {
-        queries: 20,
-        dtw_queries: 5,
-        variants: false,
-        workdir: dir.path().to_path_buf(),
-        ..Default::default()
-    };
-    let r = bench::run(&model, &takes, None, &cfg, &|_| {}).unwrap();
-    assert_eq!(r.planted[0].queries, 20);
-    assert!(r.planted[0].recall_at_5 >= 0.8, "{:?}", r.planted[0]);
-    assert!(r.dtw.as_ref().unwrap().recall_at_1 >= 0.8);
-}
-
-/// Quality on the real BVH set, when ../shared is there.
-#[test]
-fn planted_queries_on_the_cmu_bvh_set() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/cmu/bvh");
-    if !root.exists() {
-        eprintln!("skipped: {} not found", root.display());
-        return;
+/// Frames `range` of `take` (the benchmark's windowing, which lives beside the CLI).
+fn frames_of(take: &mocapdb::take::Take, range: std::ops::Range<usize>) -> mocapdb::take::Take {
+    let p = take.points();
+    mocapdb::take::Take {
+        name: format!("{}[{}..{}]", take.name, range.start, range.end),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm: take.positions_mm[range.start * p * 3..range.end * p * 3].to_vec(),
+        missing: take.missing[range.start * p..range.end * p].to_vec(),
     }
-    let files = formats::collect_inputs(&[root]).unwrap();
-    let takes: Vec<_> = files.iter().map(|p| formats::load(p).unwrap()).collect();
-    let model = bench::train_model(&takes).unwrap();
-    let dir = tempfile::tempdir().unwrap();
-    let cfg = bench::BenchConfig {
-        queries: 100,
-        dtw_queries: 0,
-        variants: false,
-        workdir: dir.path().to_path_buf(),
-        ..Default::default()
-    };
-    let r = bench::run(&model, &takes, None, &cfg, &|_| {}).unwrap();
-    let q = &r.planted[0];
-    assert!(q.recall_at_1 >= 0.9 && q.recall_at_5 >= 0.95, "{q:?}");
 }
 
 /// Refined search on the sample takes (issue 12): a slowed window finds its take first with a
@@ -679,7 +647,7 @@ fn refined_search_finds_filters_and_caps_its_full_scan() {
         .collect();
     index.preload().unwrap();
     let (t, id) = (&takes[0], ids[0]);
-    let window = bench::cut(t, 100..340);
+    let window = frames_of(t, 100..340);
     let slow = mocapdb::augment::time_scale(&window, 0.8);
     let q = index.query_of_take(&slow, None).unwrap();
     let sigs = index.signatures(&q.leaves);

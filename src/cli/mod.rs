@@ -1,5 +1,6 @@
 //! Subcommand implementations too large for `main.rs`, one file per capability.
 
+pub mod bench;
 pub mod codec;
 pub mod eval;
 pub mod index;

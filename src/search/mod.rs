@@ -18,7 +18,6 @@
 //! matches. `e` starts at `m/16` (`m` the query's symbols; 0 under 16) and, while fewer than `k`
 //! are found, is doubled up to the cap (default `m/2`); then the next coarser level of the tree is tried, its hits ranked after the finer ones.
 
-pub mod bench;
 pub mod dtw;
 pub mod filter;
 pub mod matcher;

@@ -1,0 +1,66 @@
+//! `mocapdb bench-estimate`: full-pose estimation throughput in-process.
+
+use anyhow::{Context, Result};
+use mocapdb::estimate;
+use mocapdb::formats;
+use mocapdb::model::artifact;
+use std::path::PathBuf;
+use std::time::Instant;
+
+#[derive(clap::Args)]
+pub struct BenchEstimateArgs {
+    #[command(flatten)]
+    pub import: crate::cli::ImportArgs,
+    /// Model file written by `mocapdb train`.
+    #[arg(long, short)]
+    pub model: PathBuf,
+    /// Takes whose frames are estimated (files or folders).
+    #[arg(long, short, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// Timed repetitions per thread setting; the median is reported.
+    #[arg(long, default_value_t = 5)]
+    pub repeat: usize,
+}
+
+/// Estimation throughput (frames/s) in-process, one thread and all threads.
+pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
+    let model = artifact::load(&args.model)
+        .with_context(|| format!("loading model {}", args.model.display()))?;
+    let files = formats::collect_inputs(&args.input)?;
+    let opts = args.import.options(Some(&model))?;
+    let takes = files
+        .iter()
+        .map(|p| Ok(model.normalise_take(&mocapdb::import::load(p, &opts)?.take)?))
+        .collect::<Result<Vec<_>>>()?;
+    let frames: usize = takes.iter().map(|t| t.frames()).sum();
+    let run = |pool: &rayon::ThreadPool| -> f64 {
+        let mut times: Vec<f64> = (0..args.repeat.max(1))
+            .map(|_| {
+                let t0 = Instant::now();
+                pool.install(|| {
+                    for t in &takes {
+                        std::hint::black_box(estimate::from_principal(&model, t));
+                    }
+                });
+                t0.elapsed().as_secs_f64()
+            })
+            .collect();
+        times.sort_by(|a, b| a.total_cmp(b));
+        times[times.len() / 2]
+    };
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    let all = rayon::ThreadPoolBuilder::new().build()?;
+    let (t1, tn) = (run(&one), run(&all));
+    let report = serde_json::json!({
+        "frames": frames,
+        "leaves": model.tree.leaves.len(),
+        "principal_markers": model.principal_markers.len(),
+        "one_thread_frames_per_second": frames as f64 / t1,
+        "all_threads": all.current_num_threads(),
+        "all_threads_frames_per_second": frames as f64 / tn,
+        "median_seconds_one_thread": t1,
+        "median_seconds_all_threads": tn,
+    });
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}
