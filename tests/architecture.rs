@@ -1,0 +1,302 @@
+//! ARCHITECTURE.md's invariants, checked against the source tree: which crates each room may
+//! name, which rooms may depend on which, and how large a file may grow. A rule broken here is
+//! either a mistake in the change or a rule ARCHITECTURE.md must now state differently.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Rooms of the pure core: no I/O beyond the file boundaries below, no async, no JSON, and
+/// nothing of the rooms built on them.
+const CORE: &[&str] = &[
+    "take",
+    "formats",
+    "profile",
+    "skeleton",
+    "pose",
+    "framing",
+    "model",
+    "calibration",
+    "estimate",
+    "codec",
+    "signature",
+    "augment",
+];
+
+/// Rooms the core must not reach: the index, the store and what drives them.
+const ABOVE_CORE: &[&str] = &[
+    "store", "search", "ingest", "retrain", "original", "import", "http",
+];
+
+/// The core's file boundaries (ARCHITECTURE.md, "Pure core"): reading a take or a folder of
+/// them, finding an AMC's ASF beside it, reading a profile file, saving and loading a model.
+const CORE_FILE_BOUNDARIES: &[&str] = &[
+    "src/formats/mod.rs",
+    "src/formats/asf_amc.rs",
+    "src/profile/file.rs",
+    "src/model/artifact.rs",
+];
+
+/// Most lines a source file has unless ARCHITECTURE.md says why it has more.
+const MAX_FILE_LINES: usize = 1_000;
+
+struct Source {
+    /// Relative to the crate root, with `/` separators.
+    path: String,
+    /// The file with its comments removed (line and block comments; strings are kept, which
+    /// is conservative: a crate named in a string counts as named).
+    code: String,
+    lines: usize,
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+    for e in std::fs::read_dir(dir).unwrap() {
+        let p = e.unwrap().path();
+        if p.is_dir() {
+            walk(&p, out);
+        } else if p.extension().is_some_and(|x| x == "rs") {
+            out.push(p);
+        }
+    }
+}
+
+fn strip_comments(s: &str) -> String {
+    let mut out = String::with_capacity(s.len());
+    let b = s.as_bytes();
+    let (mut i, mut depth) = (0, 0usize);
+    while i < b.len() {
+        if depth > 0 {
+            if b[i..].starts_with(b"*/") {
+                depth -= 1;
+                i += 2;
+            } else if b[i..].starts_with(b"/*") {
+                depth += 1;
+                i += 2;
+            } else {
+                if b[i] == b'\n' {
+                    out.push('\n');
+                }
+                i += 1;
+            }
+        } else if b[i..].starts_with(b"//") {
+            while i < b.len() && b[i] != b'\n' {
+                i += 1;
+            }
+        } else if b[i..].starts_with(b"/*") {
+            depth = 1;
+            i += 2;
+        } else {
+            let ch = s[i..].chars().next().unwrap();
+            out.push(ch);
+            i += ch.len_utf8();
+        }
+    }
+    out
+}
+
+fn sources(under: &[&str]) -> Vec<Source> {
+    let mut files = Vec::new();
+    for d in under {
+        walk(&root().join(d), &mut files);
+    }
+    files.sort();
+    files
+        .into_iter()
+        .map(|p| {
+            let text = std::fs::read_to_string(&p).unwrap();
+            Source {
+                path: p
+                    .strip_prefix(root())
+                    .unwrap()
+                    .to_string_lossy()
+                    .replace('\\', "/"),
+                code: strip_comments(&text),
+                lines: text.lines().count(),
+            }
+        })
+        .collect()
+}
+
+/// The top-level room of a library source: `src/codec/encode.rs` is in `codec`.
+fn room(path: &str) -> &str {
+    let rest = path.strip_prefix("src/").unwrap_or(path);
+    let first = rest.split('/').next().unwrap();
+    first.strip_suffix(".rs").unwrap_or(first)
+}
+
+/// Whether `code` names the crate or module path `name` as a path root (`name::` not preceded
+/// by an identifier character or `::`, so `crate::name::` and `my_name::` do not count).
+fn names_path(code: &str, name: &str) -> bool {
+    let pat = format!("{name}::");
+    code.match_indices(&pat).any(|(i, _)| {
+        let before = &code[..i];
+        !before.ends_with("::")
+            && !before
+                .chars()
+                .next_back()
+                .is_some_and(|c| c.is_alphanumeric() || c == '_')
+    })
+}
+
+fn is_binary(path: &str) -> bool {
+    path == "src/main.rs" || path.starts_with("src/cli/")
+}
+
+fn offenders(srcs: &[Source], allowed: impl Fn(&str) -> bool, crates: &[&str]) -> Vec<String> {
+    let mut bad = Vec::new();
+    for s in srcs {
+        if allowed(&s.path) {
+            continue;
+        }
+        for c in crates {
+            if names_path(&s.code, c) || s.code.contains(&format!("use {c};")) {
+                bad.push(format!("{} names {c}", s.path));
+            }
+        }
+    }
+    bad
+}
+
+#[test]
+fn only_the_store_knows_sled() {
+    let srcs = sources(&["src", "migrations"]);
+    let bad = offenders(
+        &srcs,
+        |p| p.starts_with("src/store/") || p.starts_with("migrations/"),
+        &["sled"],
+    );
+    assert!(
+        bad.is_empty(),
+        "sled outside src/store and migrations: {bad:#?}"
+    );
+}
+
+#[test]
+fn only_the_service_knows_axum_and_async() {
+    let srcs = sources(&["src"]);
+    // The binary starts the runtime (`mocapdb serve`); the library's async lives in `http`.
+    let bad = offenders(
+        &srcs,
+        |p| p.starts_with("src/http/") || is_binary(p),
+        &["axum", "tower", "tower_http", "hyper", "tokio"],
+    );
+    assert!(
+        bad.is_empty(),
+        "the service's crates outside src/http: {bad:#?}"
+    );
+}
+
+#[test]
+fn the_pure_core_does_no_io_no_json_and_reaches_nothing_above_it() {
+    let srcs: Vec<Source> = sources(&["src"])
+        .into_iter()
+        .filter(|s| CORE.contains(&room(&s.path)))
+        .collect();
+    assert!(
+        srcs.len() >= CORE.len(),
+        "every core room has a source: {}",
+        srcs.len()
+    );
+    let mut bad = offenders(
+        &srcs,
+        |_| false,
+        &["serde_json", "tokio", "reqwest", "anyhow"],
+    );
+    for s in &srcs {
+        if !CORE_FILE_BOUNDARIES.contains(&s.path.as_str())
+            && (s.code.contains("std::fs")
+                || names_path(&s.code, "fs")
+                || s.code.contains("std::net"))
+        {
+            bad.push(format!("{} does file or network I/O", s.path));
+        }
+        for up in ABOVE_CORE {
+            if s.code.contains(&format!("crate::{up}::"))
+                || s.code.contains(&format!("crate::{up};"))
+                || s.code.contains(&format!("crate::{{{up}"))
+            {
+                bad.push(format!("{} ({}) reaches {up}", s.path, room(&s.path)));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
+#[test]
+fn nothing_in_the_library_reaches_into_the_service() {
+    let bad: Vec<String> = sources(&["src"])
+        .into_iter()
+        .filter(|s| room(&s.path) != "http" && !is_binary(&s.path) && s.path != "src/lib.rs")
+        .filter(|s| s.code.contains("crate::http"))
+        .map(|s| s.path)
+        .collect();
+    assert!(bad.is_empty(), "library rooms using crate::http: {bad:#?}");
+}
+
+/// ARCHITECTURE.md's "Files over 1,000 lines" section: `- `path`: why` lines.
+fn listed_large_files() -> BTreeMap<String, String> {
+    let doc = std::fs::read_to_string(root().join("ARCHITECTURE.md")).unwrap();
+    let section = doc
+        .split("\n## ")
+        .find(|s| s.starts_with("Files over 1,000 lines"))
+        .expect("ARCHITECTURE.md has a 'Files over 1,000 lines' section");
+    section
+        .lines()
+        .filter_map(|l| {
+            let l = l.strip_prefix("- `")?;
+            let (path, why) = l.split_once("`:")?;
+            Some((path.to_string(), why.trim().to_string()))
+        })
+        .collect()
+}
+
+#[test]
+fn a_file_over_a_thousand_lines_is_listed_with_its_reason_and_the_list_is_current() {
+    let listed = listed_large_files();
+    let srcs = sources(&["src"]);
+    let mut bad = Vec::new();
+    for s in &srcs {
+        match (s.lines > MAX_FILE_LINES, listed.get(&s.path)) {
+            (true, None) => bad.push(format!(
+                "{} has {} lines: split it, or say why in ARCHITECTURE.md",
+                s.path, s.lines
+            )),
+            (true, Some(why)) if why.len() < 20 => bad.push(format!(
+                "{}: the reason given is too short: {why:?}",
+                s.path
+            )),
+            (false, Some(_)) => bad.push(format!(
+                "{} is listed as large but has {} lines: take it off the list",
+                s.path, s.lines
+            )),
+            _ => {}
+        }
+    }
+    for path in listed.keys() {
+        if !srcs.iter().any(|s| &s.path == path) {
+            bad.push(format!("{path} is listed but does not exist"));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
+#[test]
+fn the_checks_see_what_they_check() {
+    // The helpers themselves: a rule that matched nothing would pass for the wrong reason.
+    assert!(names_path("let db = sled::open(p);", "sled"));
+    assert!(!names_path(
+        "let x = crate::sled::y; let my_sled::z;",
+        "sled"
+    ));
+    assert_eq!(
+        strip_comments("a // sled::x\nb /* sled:: /* nested */ */ c"),
+        "a \nb  c"
+    );
+    assert_eq!(room("src/codec/encode.rs"), "codec");
+    assert_eq!(room("src/take.rs"), "take");
+    let store = sources(&["src/store"]);
+    assert!(store.iter().any(|s| names_path(&s.code, "sled")));
+}
