@@ -186,206 +186,16 @@ pub fn parse_asf(file: &str, bytes: &[u8]) -> Result<Skeleton, FormatError> {
         let key = toks[0].to_ascii_lowercase();
         let args = &toks[1..];
         match section.as_str() {
-            ":units" => match key.as_str() {
-                "mass" => sk.mass = one_number(ln, args, "mass", &err)?,
-                "length" => {
-                    let v = one_number(ln, args, "length", &err)?;
-                    if v <= 0.0 {
-                        return Err(err(ln, format!("length unit must be positive, found {v}")));
-                    }
-                    sk.length_unit = v;
-                }
-                "angle" => {
-                    let a = args
-                        .first()
-                        .map(|s| s.to_ascii_lowercase())
-                        .unwrap_or_default();
-                    sk.degrees = if a.starts_with("deg") {
-                        true
-                    } else if a.starts_with("rad") {
-                        false
-                    } else {
-                        return Err(err(
-                            ln,
-                            format!("angle unit must be deg or rad, found '{a}'"),
-                        ));
-                    };
-                }
-                _ => {}
-            },
-            ":root" => match key.as_str() {
-                "order" => {
-                    let mut order = Vec::new();
-                    for t in args {
-                        let d = root_dof(t).ok_or_else(|| {
-                            err(ln, format!("unknown root channel '{}'", clip(t)))
-                        })?;
-                        if order.contains(&d) {
-                            return Err(err(ln, format!("root channel '{t}' repeated")));
-                        }
-                        order.push(d);
-                    }
-                    sk.root_order = order;
-                }
-                "axis" => {
-                    sk.root_axis_order = args
-                        .first()
-                        .and_then(|s| Axis::parse_order(s))
-                        .ok_or_else(|| err(ln, "root axis must be an order like XYZ".into()))?;
-                }
-                "position" => sk.root_position = three_numbers(ln, args, "root position", &err)?,
-                "orientation" => {
-                    root_orientation_raw = three_numbers(ln, args, "root orientation", &err)?
-                }
-                _ => return Err(err(ln, format!("unknown :root field '{}'", clip(&key)))),
-            },
+            ":units" => units_line(&mut sk, &key, args, ln, &err)?,
+            ":root" => root_line(&mut sk, &mut root_orientation_raw, &key, args, ln, &err)?,
             ":bonedata" => {
-                if key == "begin" {
-                    if bone.is_some() {
-                        return Err(err(ln, "'begin' inside an open bone block".into()));
-                    }
-                    bone = Some(Bone {
-                        id: None,
-                        name: String::new(),
-                        direction: [0.0; 3],
-                        length: 0.0,
-                        axis: [0.0; 3],
-                        axis_order: [Axis::X, Axis::Y, Axis::Z],
-                        dof: Vec::new(),
-                        limits: Vec::new(),
-                        parent: None,
-                        line: ln,
-                    });
-                    bone_fields = BoneFields::default();
-                    continue;
-                }
-                let outside = || {
-                    err(
-                        ln,
-                        format!("'{}' outside a begin/end bone block", clip(&key)),
-                    )
+                let line = Line {
+                    ln,
+                    file,
+                    key,
+                    toks: &toks,
                 };
-                if key == "end" {
-                    let b = bone.take().ok_or_else(outside)?;
-                    let missing: Vec<&str> = [
-                        (bone_fields.name, "name"),
-                        (bone_fields.direction, "direction"),
-                        (bone_fields.length, "length"),
-                    ]
-                    .iter()
-                    .filter(|(seen, _)| !seen)
-                    .map(|(_, f)| *f)
-                    .collect();
-                    if !missing.is_empty() {
-                        return Err(err(b.line, format!("bone lacks {}", missing.join(", "))));
-                    }
-                    if !b.limits.is_empty() && b.limits.len() != b.dof.len() {
-                        return Err(err(
-                            ln,
-                            format!(
-                                "bone '{}': {} limits for {} DOFs",
-                                b.name,
-                                b.limits.len(),
-                                b.dof.len()
-                            ),
-                        ));
-                    }
-                    if b.name == "root" || sk.bones.iter().any(|o| o.name == b.name) {
-                        return Err(err(b.line, format!("bone name '{}' used twice", b.name)));
-                    }
-                    sk.bones.push(b);
-                    continue;
-                }
-                let b = bone.as_mut().ok_or_else(outside)?;
-                // A `limits` entry continues on lines starting with `(`.
-                let (key, args) = if toks[0].starts_with('(') && bone_fields.in_limits {
-                    ("limits".to_string(), &toks[..])
-                } else {
-                    bone_fields.in_limits = false;
-                    (key, args)
-                };
-                match key.as_str() {
-                    "id" => {
-                        b.id = Some(
-                            args.first()
-                                .and_then(|s| s.parse().ok())
-                                .ok_or_else(|| err(ln, "bone id must be an integer".into()))?,
-                        )
-                    }
-                    "name" => {
-                        b.name = match args {
-                            [n] => n.to_string(),
-                            _ => return Err(err(ln, "bone name must be one word".into())),
-                        };
-                        bone_fields.name = true;
-                    }
-                    "direction" => {
-                        let d = Vector3::from(three_numbers(ln, args, "direction", &err)?);
-                        let n = d.norm();
-                        // Non-unit directions would silently rescale `length`.
-                        b.direction = if n > 1e-12 { (d / n).into() } else { d.into() };
-                        bone_fields.direction = true;
-                    }
-                    "length" => {
-                        b.length = one_number(ln, args, "length", &err)?;
-                        if b.length < 0.0 {
-                            return Err(err(ln, format!("negative bone length {}", b.length)));
-                        }
-                        bone_fields.length = true;
-                    }
-                    "axis" => {
-                        if args.len() != 4 {
-                            return Err(err(ln, "expected 'axis <a> <b> <c> <order>'".into()));
-                        }
-                        b.axis = three_numbers(ln, &args[..3], "axis", &err)?;
-                        b.axis_order = Axis::parse_order(args[3]).ok_or_else(|| {
-                            err(
-                                ln,
-                                format!("axis order must be like XYZ, found '{}'", clip(args[3])),
-                            )
-                        })?;
-                    }
-                    "dof" => {
-                        for t in args {
-                            let a = match t.to_ascii_lowercase().as_str() {
-                                "rx" => Axis::X,
-                                "ry" => Axis::Y,
-                                "rz" => Axis::Z,
-                                "tx" | "ty" | "tz" | "l" => {
-                                    return Err(FormatError::Unsupported {
-                                        file: file.to_string(),
-                                        what: format!(
-                                            "line {ln}: bone '{}': translation/length DOF '{t}'",
-                                            b.name
-                                        ),
-                                    })
-                                }
-                                _ => return Err(err(ln, format!("unknown DOF '{}'", clip(t)))),
-                            };
-                            if b.dof.contains(&a) {
-                                return Err(err(ln, format!("DOF '{t}' repeated")));
-                            }
-                            b.dof.push(a);
-                        }
-                    }
-                    "limits" => {
-                        bone_fields.in_limits = true;
-                        let joined = args.join(" ").replace(['(', ')'], " ");
-                        let mut vals = Vec::new();
-                        for t in joined.split_whitespace() {
-                            match t.parse::<f64>() {
-                                Ok(v) if !v.is_nan() => vals.push(v),
-                                _ => return Err(err(ln, format!("bad limit '{}'", clip(t)))),
-                            }
-                        }
-                        if vals.len() % 2 != 0 {
-                            return Err(err(ln, "limits come in (min max) pairs".into()));
-                        }
-                        b.limits.extend(vals.chunks(2).map(|p| (p[0], p[1])));
-                    }
-                    "bodymass" | "cofmass" => {}
-                    _ => return Err(err(ln, format!("unknown bone field '{}'", clip(&key)))),
-                }
+                bonedata_line(&mut sk, &mut bone, &mut bone_fields, &line, &err)?;
             }
             ":hierarchy" => match key.as_str() {
                 "begin" => in_hierarchy_block = true,
@@ -427,6 +237,298 @@ pub fn parse_asf(file: &str, bytes: &[u8]) -> Result<Skeleton, FormatError> {
 
     link_hierarchy(&mut sk, &hierarchy, &err)?;
     Ok(sk)
+}
+
+/// One line of an ASF section: its number, the file (for messages), the first word
+/// lower-cased, and every word.
+struct Line<'a> {
+    ln: usize,
+    file: &'a str,
+    key: String,
+    toks: &'a [&'a str],
+}
+
+fn outside_bone<E>(ln: usize, key: &str, err: &E) -> FormatError
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    err(
+        ln,
+        format!("'{}' outside a begin/end bone block", clip(key)),
+    )
+}
+
+/// A `:units` line: `mass`, `length` (positive), `angle` (deg or rad); others ignored.
+fn units_line<E>(
+    sk: &mut Skeleton,
+    key: &str,
+    args: &[&str],
+    ln: usize,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    match key {
+        "mass" => sk.mass = one_number(ln, args, "mass", err)?,
+        "length" => {
+            let v = one_number(ln, args, "length", err)?;
+            if v <= 0.0 {
+                return Err(err(ln, format!("length unit must be positive, found {v}")));
+            }
+            sk.length_unit = v;
+        }
+        "angle" => {
+            let a = args
+                .first()
+                .map(|s| s.to_ascii_lowercase())
+                .unwrap_or_default();
+            sk.degrees = if a.starts_with("deg") {
+                true
+            } else if a.starts_with("rad") {
+                false
+            } else {
+                return Err(err(
+                    ln,
+                    format!("angle unit must be deg or rad, found '{a}'"),
+                ));
+            };
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
+/// A `:root` line: `order`, `axis`, `position`, `orientation` (raw, converted at the end).
+fn root_line<E>(
+    sk: &mut Skeleton,
+    orientation_raw: &mut [f64; 3],
+    key: &str,
+    args: &[&str],
+    ln: usize,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    match key {
+        "order" => {
+            let mut order = Vec::new();
+            for t in args {
+                let d = root_dof(t)
+                    .ok_or_else(|| err(ln, format!("unknown root channel '{}'", clip(t))))?;
+                if order.contains(&d) {
+                    return Err(err(ln, format!("root channel '{t}' repeated")));
+                }
+                order.push(d);
+            }
+            sk.root_order = order;
+        }
+        "axis" => {
+            sk.root_axis_order = args
+                .first()
+                .and_then(|s| Axis::parse_order(s))
+                .ok_or_else(|| err(ln, "root axis must be an order like XYZ".into()))?;
+        }
+        "position" => sk.root_position = three_numbers(ln, args, "root position", err)?,
+        "orientation" => *orientation_raw = three_numbers(ln, args, "root orientation", err)?,
+        _ => return Err(err(ln, format!("unknown :root field '{}'", clip(key)))),
+    }
+    Ok(())
+}
+
+/// A `:bonedata` line: `begin` opens a bone block, `end` closes it, anything else is a field
+/// of the open block.
+fn bonedata_line<E>(
+    sk: &mut Skeleton,
+    bone: &mut Option<Bone>,
+    fields: &mut BoneFields,
+    line: &Line,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let ln = line.ln;
+    match line.key.as_str() {
+        "begin" => {
+            if bone.is_some() {
+                return Err(err(ln, "'begin' inside an open bone block".into()));
+            }
+            *bone = Some(Bone {
+                id: None,
+                name: String::new(),
+                direction: [0.0; 3],
+                length: 0.0,
+                axis: [0.0; 3],
+                axis_order: [Axis::X, Axis::Y, Axis::Z],
+                dof: Vec::new(),
+                limits: Vec::new(),
+                parent: None,
+                line: ln,
+            });
+            *fields = BoneFields::default();
+            Ok(())
+        }
+        "end" => {
+            let b = bone
+                .take()
+                .ok_or_else(|| outside_bone(ln, &line.key, err))?;
+            end_bone(sk, b, fields, ln, err)
+        }
+        _ => {
+            let b = bone
+                .as_mut()
+                .ok_or_else(|| outside_bone(ln, &line.key, err))?;
+            bone_line(b, fields, line, err)
+        }
+    }
+}
+
+/// A bone block's `end`: its name, direction and length seen, its limits matching its DOFs,
+/// its name not taken.
+fn end_bone<E>(
+    sk: &mut Skeleton,
+    b: Bone,
+    fields: &BoneFields,
+    ln: usize,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let missing: Vec<&str> = [
+        (fields.name, "name"),
+        (fields.direction, "direction"),
+        (fields.length, "length"),
+    ]
+    .iter()
+    .filter(|(seen, _)| !seen)
+    .map(|(_, f)| *f)
+    .collect();
+    if !missing.is_empty() {
+        return Err(err(b.line, format!("bone lacks {}", missing.join(", "))));
+    }
+    if !b.limits.is_empty() && b.limits.len() != b.dof.len() {
+        return Err(err(
+            ln,
+            format!(
+                "bone '{}': {} limits for {} DOFs",
+                b.name,
+                b.limits.len(),
+                b.dof.len()
+            ),
+        ));
+    }
+    if b.name == "root" || sk.bones.iter().any(|o| o.name == b.name) {
+        return Err(err(b.line, format!("bone name '{}' used twice", b.name)));
+    }
+    sk.bones.push(b);
+    Ok(())
+}
+
+/// A line inside a bone block: `id`, `name`, `direction`, `length`, `axis`, `dof`, `limits`
+/// (continued on lines starting with `(`); `bodymass` and `cofmass` ignored.
+fn bone_line<E>(
+    b: &mut Bone,
+    fields: &mut BoneFields,
+    line: &Line,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let Line { ln, file, toks, .. } = *line;
+    // A `limits` entry continues on lines starting with `(`.
+    let (key, args) = if toks[0].starts_with('(') && fields.in_limits {
+        ("limits", toks)
+    } else {
+        fields.in_limits = false;
+        (line.key.as_str(), &toks[1..])
+    };
+    match key {
+        "id" => {
+            b.id = Some(
+                args.first()
+                    .and_then(|s| s.parse().ok())
+                    .ok_or_else(|| err(ln, "bone id must be an integer".into()))?,
+            )
+        }
+        "name" => {
+            b.name = match args {
+                [n] => n.to_string(),
+                _ => return Err(err(ln, "bone name must be one word".into())),
+            };
+            fields.name = true;
+        }
+        "direction" => {
+            let d = Vector3::from(three_numbers(ln, args, "direction", err)?);
+            let n = d.norm();
+            // Non-unit directions would silently rescale `length`.
+            b.direction = if n > 1e-12 { (d / n).into() } else { d.into() };
+            fields.direction = true;
+        }
+        "length" => {
+            b.length = one_number(ln, args, "length", err)?;
+            if b.length < 0.0 {
+                return Err(err(ln, format!("negative bone length {}", b.length)));
+            }
+            fields.length = true;
+        }
+        "axis" => {
+            if args.len() != 4 {
+                return Err(err(ln, "expected 'axis <a> <b> <c> <order>'".into()));
+            }
+            b.axis = three_numbers(ln, &args[..3], "axis", err)?;
+            b.axis_order = Axis::parse_order(args[3]).ok_or_else(|| {
+                err(
+                    ln,
+                    format!("axis order must be like XYZ, found '{}'", clip(args[3])),
+                )
+            })?;
+        }
+        "dof" => {
+            for t in args {
+                let a = match t.to_ascii_lowercase().as_str() {
+                    "rx" => Axis::X,
+                    "ry" => Axis::Y,
+                    "rz" => Axis::Z,
+                    "tx" | "ty" | "tz" | "l" => {
+                        return Err(FormatError::Unsupported {
+                            file: file.to_string(),
+                            what: format!(
+                                "line {ln}: bone '{}': translation/length DOF '{t}'",
+                                b.name
+                            ),
+                        })
+                    }
+                    _ => return Err(err(ln, format!("unknown DOF '{}'", clip(t)))),
+                };
+                if b.dof.contains(&a) {
+                    return Err(err(ln, format!("DOF '{t}' repeated")));
+                }
+                b.dof.push(a);
+            }
+        }
+        "limits" => {
+            fields.in_limits = true;
+            let joined = args.join(" ").replace(['(', ')'], " ");
+            let mut vals = Vec::new();
+            for t in joined.split_whitespace() {
+                match t.parse::<f64>() {
+                    Ok(v) if !v.is_nan() => vals.push(v),
+                    _ => return Err(err(ln, format!("bad limit '{}'", clip(t)))),
+                }
+            }
+            if vals.len() % 2 != 0 {
+                return Err(err(ln, "limits come in (min max) pairs".into()));
+            }
+            b.limits.extend(vals.chunks(2).map(|p| (p[0], p[1])));
+        }
+        "bodymass" | "cofmass" => {}
+        _ => return Err(err(ln, format!("unknown bone field '{}'", clip(key)))),
+    }
+    Ok(())
 }
 
 #[derive(Default)]
@@ -600,22 +702,8 @@ pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, 
         |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
     let text = String::from_utf8_lossy(bytes);
 
-    // Row layout: the root's values, then each bone's DOFs in `bones` order.
     let n_values = skeleton.dof_count();
-    let mut first_value = Vec::with_capacity(skeleton.bones.len());
-    let mut k = skeleton.root_order.len();
-    for b in &skeleton.bones {
-        first_value.push(k);
-        k += b.dof.len();
-    }
-    // usize::MAX stands for the root.
-    let mut index: HashMap<&str, usize> = skeleton
-        .bones
-        .iter()
-        .enumerate()
-        .map(|(i, b)| (b.name.as_str(), i))
-        .collect();
-    index.insert("root", usize::MAX);
+    let (first_value, index) = amc_layout(skeleton);
 
     let mut degrees = None;
     let mut values: Vec<f64> = Vec::new();
@@ -688,27 +776,8 @@ pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, 
             ));
         }
         let row = &mut values[(n_frames - 1) * n_values + start..][..count];
-        for (j, (slot, t)) in row.iter_mut().zip(toks).enumerate() {
-            let channel = dof_name(skeleton, bi, j);
-            *slot = match t.parse::<f64>() {
-                Ok(v) if v.is_finite() => v,
-                Ok(_) => {
-                    return Err(err(
-                        ln,
-                        format!("frame {frame_label}: {first} {channel}: non-finite value '{t}'"),
-                    ))
-                }
-                Err(_) => {
-                    return Err(err(
-                        ln,
-                        format!(
-                            "frame {frame_label}: {first} {channel}: '{}' is not a number",
-                            clip(t)
-                        ),
-                    ))
-                }
-            };
-        }
+        let at = |channel: String| format!("frame {frame_label}: {first} {channel}");
+        bone_values(row, toks, |j| at(dof_name(skeleton, bi, j)), ln, &err)?;
     }
     if n_frames == 0 {
         return Err(err(last_line, "no frames".into()));
@@ -736,6 +805,47 @@ pub fn parse_amc(name: &str, skeleton: &Skeleton, bytes: &[u8]) -> Result<Take, 
         positions_mm,
         missing,
     })
+}
+
+/// An AMC row's layout: the root's values, then each bone's DOFs in `bones` order (the first
+/// value of each bone), and bones by name (`usize::MAX` stands for the root).
+fn amc_layout(skeleton: &Skeleton) -> (Vec<usize>, HashMap<&str, usize>) {
+    let mut first_value = Vec::with_capacity(skeleton.bones.len());
+    let mut k = skeleton.root_order.len();
+    for b in &skeleton.bones {
+        first_value.push(k);
+        k += b.dof.len();
+    }
+    let mut index: HashMap<&str, usize> = skeleton
+        .bones
+        .iter()
+        .enumerate()
+        .map(|(i, b)| (b.name.as_str(), i))
+        .collect();
+    index.insert("root", usize::MAX);
+    (first_value, index)
+}
+
+/// A bone's values on an AMC line into `row`: finite numbers; `at(j)` names value `j` for
+/// messages (frame, bone and channel).
+fn bone_values<'a, E>(
+    row: &mut [f64],
+    toks: impl Iterator<Item = &'a str>,
+    at: impl Fn(usize) -> String,
+    ln: usize,
+    err: &E,
+) -> Result<(), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    for (j, (slot, t)) in row.iter_mut().zip(toks).enumerate() {
+        *slot = match t.parse::<f64>() {
+            Ok(v) if v.is_finite() => v,
+            Ok(_) => return Err(err(ln, format!("{}: non-finite value '{t}'", at(j)))),
+            Err(_) => return Err(err(ln, format!("{}: '{}' is not a number", at(j), clip(t)))),
+        };
+    }
+    Ok(())
 }
 
 /// `rx`, `TY`, ... for value `j` of bone `bi` (`usize::MAX` = root), for messages.

@@ -91,14 +91,8 @@ pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>
     let text = String::from_utf8_lossy(bytes);
     let err =
         |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
-    let mut tokens = Vec::new();
-    for (ln, l) in text.split('\n').enumerate() {
-        let mut words = l.split_whitespace().peekable();
-        if words.peek() == Some(&"MOTION") {
-            break;
-        }
-        tokens.extend(words.map(|text| Tok { line: ln + 1, text }));
-    }
+    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
+    let (tokens, _) = hierarchy_tokens(&mut lines);
     let last_line = tokens.last().map_or(1, |t| t.line);
     let joints = parse_hierarchy(&tokens, last_line, &err)?;
     Ok(joints
@@ -124,17 +118,9 @@ pub fn declared_size(name: &str, bytes: &[u8]) -> Result<Declared, FormatError> 
     let text = String::from_utf8_lossy(bytes);
     let err =
         |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
-    let mut tokens = Vec::new();
     let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
-    let mut motion = false;
-    for (ln, l) in lines.by_ref() {
-        let mut words = l.split_whitespace().peekable();
-        if words.peek() == Some(&"MOTION") {
-            motion = true;
-            break;
-        }
-        tokens.extend(words.map(|text| Tok { line: ln, text }));
-    }
+    let (tokens, motion_line) = hierarchy_tokens(&mut lines);
+    let motion = motion_line.is_some();
     let last_line = tokens.last().map_or(1, |t| t.line);
     let joints = parse_hierarchy(&tokens, last_line, &err)?;
     let channels: usize = joints.iter().map(|j| j.channels.len()).sum();
@@ -190,16 +176,7 @@ pub fn parse_with(
 
     // `split('\n')` + trimming handles LF and CRLF alike; line numbers are 1-based.
     let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
-    let mut tokens = Vec::new();
-    let mut motion_line = None;
-    for (ln, l) in lines.by_ref() {
-        let mut words = l.split_whitespace().peekable();
-        if words.peek() == Some(&"MOTION") {
-            motion_line = Some(ln);
-            break;
-        }
-        tokens.extend(words.map(|text| Tok { line: ln, text }));
-    }
+    let (tokens, motion_line) = hierarchy_tokens(&mut lines);
     if tokens.is_empty() && motion_line.is_none() {
         return Err(FormatError::malformed(
             &file,
@@ -216,116 +193,19 @@ pub fn parse_with(
         return Err(err(motion_line, "HIERARCHY declares no CHANNELS".into()));
     }
     let n_points = joints.iter().filter(|j| !j.end_site).count();
-
-    // The Frames: and Frame Time: headers, skipping blank lines.
-    let mut header = |what: &str| -> Result<(usize, String), FormatError> {
-        for (ln, l) in lines.by_ref() {
-            let t = l.trim();
-            if !t.is_empty() {
-                return Ok((ln, t.to_string()));
-            }
-        }
-        Err(err(motion_line, format!("file ends before '{what}'")))
-    };
-    let (ln, l) = header("Frames:")?;
-    let n_frames: usize = header_value(&l, &["Frames"])
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| {
-            err(
-                ln,
-                format!("expected 'Frames: <count>', found '{}'", clip(&l)),
-            )
-        })?;
-    let (ln, l) = header("Frame Time:")?;
-    let frame_time: f64 = header_value(&l, &["Frame", "Time"])
-        .and_then(|v| v.parse().ok())
-        .ok_or_else(|| {
-            err(
-                ln,
-                format!("expected 'Frame Time: <seconds>', found '{}'", clip(&l)),
-            )
-        })?;
-    if !(frame_time.is_finite() && frame_time > 0.0) {
-        return Err(err(
-            ln,
-            format!("Frame Time must be positive, found {frame_time}"),
-        ));
-    }
-    crate::take::check_fps(snap_fps(1.0 / frame_time))
-        .map_err(|e| err(ln, format!("Frame Time {frame_time} s: {e}")))?;
-    let mut header_end = ln;
+    let (n_frames, frame_time, header_end) = motion_header(&mut lines, motion_line, &err)?;
     // Refuse a take too large to hold before reading a row: a file of a few hundred kilobytes
     // can declare thousands of channel-less joints over thousands of frames. The rows the file
     // can hold (a value takes at least 2 bytes) bound a `Frames:` that lies.
-    check_output_size(
-        &file,
-        n_frames.min(bytes.len() / (2 * n_channels) + 1),
-        n_points,
-    )?;
-
-    // Rows. Capacity is bounded by the bytes left so a lying `Frames:` cannot exhaust memory.
-    let cap_rows = n_frames.min(bytes.len() / (2 * n_channels.max(1)) + 1);
-    let mut values: Vec<f64> = Vec::with_capacity(cap_rows * n_channels);
-    let mut frame = 0usize;
-    for (ln, l) in lines {
-        header_end = ln;
-        if l.trim().is_empty() {
-            continue;
-        }
-        if frame == n_frames {
-            return Err(err(
-                ln,
-                format!("more motion rows than 'Frames: {n_frames}' declares"),
-            ));
-        }
-        let start = values.len();
-        for tok in l.split_whitespace() {
-            let k = values.len() - start;
-            if k == n_channels {
-                let found = l.split_whitespace().count();
-                return Err(err(
-                    ln,
-                    format!("expected {n_channels} values, found {found}"),
-                ));
-            }
-            let v: f64 = tok.parse().map_err(|_| {
-                err(
-                    ln,
-                    format!(
-                        "frame {frame}: channel {}: '{}' is not a number",
-                        channel_label(&joints, k),
-                        clip(tok)
-                    ),
-                )
-            })?;
-            if !v.is_finite() {
-                return Err(err(
-                    ln,
-                    format!(
-                        "frame {frame}: channel {}: non-finite value '{}'",
-                        channel_label(&joints, k),
-                        clip(tok)
-                    ),
-                ));
-            }
-            values.push(v);
-        }
-        let found = values.len() - start;
-        if found != n_channels {
-            return Err(err(
-                ln,
-                format!("expected {n_channels} values, found {found}"),
-            ));
-        }
-        frame += 1;
-    }
-    if frame < n_frames {
-        return Err(err(
-            header_end,
-            format!("truncated MOTION: 'Frames: {n_frames}' declared, {frame} rows found"),
-        ));
-    }
-
+    let cap_rows = n_frames.min(bytes.len() / (2 * n_channels) + 1);
+    check_output_size(&file, cap_rows, n_points)?;
+    let shape = Shape {
+        joints: &joints,
+        n_channels,
+        n_frames,
+        cap_rows,
+    };
+    let (values, frame) = motion_rows(lines, &shape, header_end, &err)?;
     check_output_size(&file, frame, n_points)?;
     let fps = snap_fps(1.0 / frame_time);
     let labels: Vec<String> = joints
@@ -375,6 +255,160 @@ pub fn parse_with(
         missing,
     };
     Ok((take, decision))
+}
+
+/// The HIERARCHY section's words, up to the `MOTION` line (its number, if there is one).
+fn hierarchy_tokens<'a>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+) -> (Vec<Tok<'a>>, Option<usize>) {
+    let mut tokens = Vec::new();
+    for (ln, l) in lines {
+        let mut words = l.split_whitespace().peekable();
+        if words.peek() == Some(&"MOTION") {
+            return (tokens, Some(ln));
+        }
+        tokens.extend(words.map(|text| Tok { line: ln, text }));
+    }
+    (tokens, None)
+}
+
+/// The `Frames:` and `Frame Time:` headers after `MOTION` (blank lines skipped): the frame
+/// count, the frame time in seconds (checked to give a usable rate) and the line read last.
+fn motion_header<'a, E>(
+    lines: &mut impl Iterator<Item = (usize, &'a str)>,
+    motion_line: usize,
+    err: &E,
+) -> Result<(usize, f64, usize), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let mut header = |what: &str| -> Result<(usize, String), FormatError> {
+        for (ln, l) in lines.by_ref() {
+            let t = l.trim();
+            if !t.is_empty() {
+                return Ok((ln, t.to_string()));
+            }
+        }
+        Err(err(motion_line, format!("file ends before '{what}'")))
+    };
+    let (ln, l) = header("Frames:")?;
+    let n_frames: usize = header_value(&l, &["Frames"])
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| {
+            err(
+                ln,
+                format!("expected 'Frames: <count>', found '{}'", clip(&l)),
+            )
+        })?;
+    let (ln, l) = header("Frame Time:")?;
+    let frame_time: f64 = header_value(&l, &["Frame", "Time"])
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| {
+            err(
+                ln,
+                format!("expected 'Frame Time: <seconds>', found '{}'", clip(&l)),
+            )
+        })?;
+    if !(frame_time.is_finite() && frame_time > 0.0) {
+        return Err(err(
+            ln,
+            format!("Frame Time must be positive, found {frame_time}"),
+        ));
+    }
+    crate::take::check_fps(snap_fps(1.0 / frame_time))
+        .map_err(|e| err(ln, format!("Frame Time {frame_time} s: {e}")))?;
+    Ok((n_frames, frame_time, ln))
+}
+
+/// What the MOTION rows must hold.
+struct Shape<'j> {
+    joints: &'j [Joint],
+    n_channels: usize,
+    /// Rows `Frames:` declares.
+    n_frames: usize,
+    /// Rows the file's bytes can hold at most (the values' capacity).
+    cap_rows: usize,
+}
+
+/// The MOTION rows: `n_channels` finite numbers each, exactly `n_frames` non-blank rows. The
+/// values frame-major, and the rows read.
+fn motion_rows<'a, E>(
+    lines: impl Iterator<Item = (usize, &'a str)>,
+    shape: &Shape<'_>,
+    mut last_line: usize,
+    err: &E,
+) -> Result<(Vec<f64>, usize), FormatError>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    let Shape {
+        joints,
+        n_channels,
+        n_frames,
+        cap_rows,
+    } = *shape;
+    // Capacity is bounded by the bytes read so a lying `Frames:` cannot exhaust memory.
+    let mut values: Vec<f64> = Vec::with_capacity(cap_rows * n_channels);
+    let mut frame = 0usize;
+    for (ln, l) in lines {
+        last_line = ln;
+        if l.trim().is_empty() {
+            continue;
+        }
+        if frame == n_frames {
+            return Err(err(
+                ln,
+                format!("more motion rows than 'Frames: {n_frames}' declares"),
+            ));
+        }
+        let start = values.len();
+        for tok in l.split_whitespace() {
+            let k = values.len() - start;
+            if k == n_channels {
+                let found = l.split_whitespace().count();
+                return Err(err(
+                    ln,
+                    format!("expected {n_channels} values, found {found}"),
+                ));
+            }
+            let v: f64 = tok.parse().map_err(|_| {
+                err(
+                    ln,
+                    format!(
+                        "frame {frame}: channel {}: '{}' is not a number",
+                        channel_label(joints, k),
+                        clip(tok)
+                    ),
+                )
+            })?;
+            if !v.is_finite() {
+                return Err(err(
+                    ln,
+                    format!(
+                        "frame {frame}: channel {}: non-finite value '{}'",
+                        channel_label(joints, k),
+                        clip(tok)
+                    ),
+                ));
+            }
+            values.push(v);
+        }
+        let found = values.len() - start;
+        if found != n_channels {
+            return Err(err(
+                ln,
+                format!("expected {n_channels} values, found {found}"),
+            ));
+        }
+        frame += 1;
+    }
+    if frame < n_frames {
+        return Err(err(
+            last_line,
+            format!("truncated MOTION: 'Frames: {n_frames}' declared, {frame} rows found"),
+        ));
+    }
+    Ok((values, frame))
 }
 
 /// The skeleton's size in file units, for the unit decision: the mean hip-knee-ankle length
@@ -522,168 +556,32 @@ fn parse_hierarchy<E>(toks: &[Tok], last_line: usize, err: &E) -> Result<Vec<Joi
 where
     E: Fn(usize, String) -> FormatError,
 {
-    let mut pos = 0usize;
-    let next = |pos: &mut usize, what: &str| -> Result<Tok, FormatError> {
-        let t = toks.get(*pos).copied().ok_or_else(|| {
-            err(
-                last_line,
-                format!("file ends in HIERARCHY, expected {what}"),
-            )
-        })?;
-        *pos += 1;
-        Ok(t)
+    let mut p = HierarchyParser {
+        toks,
+        pos: 0,
+        last_line,
+        err,
+        joints: Vec::new(),
+        open: Vec::new(),
+        n_channels: 0,
     };
-    let first = next(&mut pos, "HIERARCHY")?;
+    let first = p.next("HIERARCHY")?;
     if first.text != "HIERARCHY" {
         return Err(err(
             first.line,
             format!("expected HIERARCHY, found '{}'", clip(first.text)),
         ));
     }
-
-    let mut joints: Vec<Joint> = Vec::new();
-    // Open `{` blocks, innermost last: an explicit stack so deep nesting cannot overflow ours.
-    let mut open: Vec<usize> = Vec::new();
-    let mut n_channels = 0usize;
     loop {
-        let Some(t) = toks.get(pos).copied() else {
-            if let Some(&j) = open.last() {
-                return Err(err(
-                    last_line,
-                    format!("file ends inside joint '{}' (missing '}}')", joints[j].name),
-                ));
-            }
-            if joints.is_empty() {
-                return Err(err(last_line, "HIERARCHY has no ROOT".into()));
-            }
-            return Ok(joints);
+        let Some(t) = toks.get(p.pos).copied() else {
+            return p.finish();
         };
-        pos += 1;
+        p.pos += 1;
         match t.text {
-            "ROOT" | "JOINT" | "End" => {
-                let is_root = t.text == "ROOT";
-                let end_site = t.text == "End";
-                let parent = open.last().copied();
-                match (is_root, parent) {
-                    (true, Some(_)) => {
-                        return Err(err(t.line, "ROOT inside another joint".into()));
-                    }
-                    (false, None) => {
-                        return Err(err(t.line, format!("{} outside any ROOT", t.text)));
-                    }
-                    (false, Some(p)) if joints[p].end_site => {
-                        return Err(err(t.line, "End Site cannot have children".into()));
-                    }
-                    _ => {}
-                }
-                // The name is the rest of the line (names may contain spaces), minus a `{`.
-                let mut words = Vec::new();
-                while let Some(w) = toks.get(pos).filter(|w| w.line == t.line && w.text != "{") {
-                    words.push(w.text);
-                    pos += 1;
-                }
-                let name = words.join(" ");
-                if name.is_empty() && !end_site {
-                    return Err(err(t.line, format!("{} without a name", t.text)));
-                }
-                let brace = next(&mut pos, "'{'")?;
-                if brace.text != "{" {
-                    return Err(err(
-                        brace.line,
-                        format!(
-                            "expected '{{' after {} {name}, found '{}'",
-                            t.text,
-                            clip(brace.text)
-                        ),
-                    ));
-                }
-                let name = if end_site {
-                    format!(
-                        "{} End Site",
-                        parent.map_or("", |p| joints[p].name.as_str())
-                    )
-                } else {
-                    name
-                };
-                joints.push(Joint {
-                    name,
-                    parent,
-                    offset: None,
-                    channels: Vec::new(),
-                    first_channel: n_channels,
-                    end_site,
-                    line: t.line,
-                });
-                open.push(joints.len() - 1);
-            }
-            "OFFSET" => {
-                let j = *open
-                    .last()
-                    .ok_or_else(|| err(t.line, "OFFSET outside any joint".into()))?;
-                if joints[j].offset.is_some() {
-                    return Err(err(
-                        t.line,
-                        format!("second OFFSET for '{}'", joints[j].name),
-                    ));
-                }
-                let mut o = [0.0; 3];
-                for v in &mut o {
-                    let n = next(&mut pos, "an OFFSET value")?;
-                    *v = number(n, err, || format!("OFFSET of '{}'", joints[j].name))?;
-                }
-                joints[j].offset = Some(o);
-            }
-            "CHANNELS" => {
-                let j = *open
-                    .last()
-                    .ok_or_else(|| err(t.line, "CHANNELS outside any joint".into()))?;
-                if joints[j].end_site {
-                    return Err(err(t.line, "End Site cannot have CHANNELS".into()));
-                }
-                if !joints[j].channels.is_empty() {
-                    return Err(err(
-                        t.line,
-                        format!("second CHANNELS for '{}'", joints[j].name),
-                    ));
-                }
-                let c = next(&mut pos, "a channel count")?;
-                let count: usize = c.text.parse().map_err(|_| {
-                    err(
-                        c.line,
-                        format!("expected a channel count, found '{}'", clip(c.text)),
-                    )
-                })?;
-                for _ in 0..count {
-                    let c = next(&mut pos, "a channel name")?;
-                    let ch = Channel::from_name(c.text).ok_or_else(|| {
-                        err(
-                            c.line,
-                            format!(
-                                "unknown channel '{}' for '{}' (expected X/Y/Z position/rotation)",
-                                clip(c.text),
-                                joints[j].name
-                            ),
-                        )
-                    })?;
-                    if joints[j].channels.contains(&ch) {
-                        return Err(err(c.line, format!("channel {} repeated", ch.name())));
-                    }
-                    joints[j].channels.push(ch);
-                }
-                joints[j].first_channel = n_channels;
-                n_channels += count;
-            }
-            "}" => {
-                let j = open
-                    .pop()
-                    .ok_or_else(|| err(t.line, "unmatched '}'".into()))?;
-                if joints[j].offset.is_none() {
-                    return Err(err(
-                        joints[j].line,
-                        format!("joint '{}' has no OFFSET", joints[j].name),
-                    ));
-                }
-            }
+            "ROOT" | "JOINT" | "End" => p.joint(t)?,
+            "OFFSET" => p.offset(t)?,
+            "CHANNELS" => p.channels(t)?,
+            "}" => p.close(t)?,
             other => {
                 return Err(err(
                     t.line,
@@ -691,6 +589,196 @@ where
                 ));
             }
         }
+    }
+}
+
+/// [`parse_hierarchy`]'s state: the words, where it is, the joints so far.
+struct HierarchyParser<'t, 'a, E> {
+    toks: &'t [Tok<'a>],
+    pos: usize,
+    last_line: usize,
+    err: &'t E,
+    joints: Vec<Joint>,
+    /// Open `{` blocks, innermost last: an explicit stack so deep nesting cannot overflow ours.
+    open: Vec<usize>,
+    n_channels: usize,
+}
+
+impl<'a, E> HierarchyParser<'_, 'a, E>
+where
+    E: Fn(usize, String) -> FormatError,
+{
+    fn next(&mut self, what: &str) -> Result<Tok<'a>, FormatError> {
+        let t = self.toks.get(self.pos).copied().ok_or_else(|| {
+            (self.err)(
+                self.last_line,
+                format!("file ends in HIERARCHY, expected {what}"),
+            )
+        })?;
+        self.pos += 1;
+        Ok(t)
+    }
+
+    /// The innermost open joint, for a `what` keyword inside it.
+    fn current(&self, t: Tok, what: &str) -> Result<usize, FormatError> {
+        self.open
+            .last()
+            .copied()
+            .ok_or_else(|| (self.err)(t.line, format!("{what} outside any joint")))
+    }
+
+    /// The words run out: every block closed and a ROOT seen.
+    fn finish(self) -> Result<Vec<Joint>, FormatError> {
+        if let Some(&j) = self.open.last() {
+            return Err((self.err)(
+                self.last_line,
+                format!(
+                    "file ends inside joint '{}' (missing '}}')",
+                    self.joints[j].name
+                ),
+            ));
+        }
+        if self.joints.is_empty() {
+            return Err((self.err)(self.last_line, "HIERARCHY has no ROOT".into()));
+        }
+        Ok(self.joints)
+    }
+
+    /// `ROOT name {`, `JOINT name {` or `End Site {`.
+    fn joint(&mut self, t: Tok) -> Result<(), FormatError> {
+        let err = self.err;
+        let is_root = t.text == "ROOT";
+        let end_site = t.text == "End";
+        let parent = self.open.last().copied();
+        match (is_root, parent) {
+            (true, Some(_)) => return Err(err(t.line, "ROOT inside another joint".into())),
+            (false, None) => return Err(err(t.line, format!("{} outside any ROOT", t.text))),
+            (false, Some(p)) if self.joints[p].end_site => {
+                return Err(err(t.line, "End Site cannot have children".into()));
+            }
+            _ => {}
+        }
+        // The name is the rest of the line (names may contain spaces), minus a `{`.
+        let mut words = Vec::new();
+        while let Some(w) = self
+            .toks
+            .get(self.pos)
+            .filter(|w| w.line == t.line && w.text != "{")
+        {
+            words.push(w.text);
+            self.pos += 1;
+        }
+        let name = words.join(" ");
+        if name.is_empty() && !end_site {
+            return Err(err(t.line, format!("{} without a name", t.text)));
+        }
+        let brace = self.next("'{'")?;
+        if brace.text != "{" {
+            return Err(err(
+                brace.line,
+                format!(
+                    "expected '{{' after {} {name}, found '{}'",
+                    t.text,
+                    clip(brace.text)
+                ),
+            ));
+        }
+        let name = if end_site {
+            format!(
+                "{} End Site",
+                parent.map_or("", |p| self.joints[p].name.as_str())
+            )
+        } else {
+            name
+        };
+        self.joints.push(Joint {
+            name,
+            parent,
+            offset: None,
+            channels: Vec::new(),
+            first_channel: self.n_channels,
+            end_site,
+            line: t.line,
+        });
+        self.open.push(self.joints.len() - 1);
+        Ok(())
+    }
+
+    /// `OFFSET x y z`, once per joint.
+    fn offset(&mut self, t: Tok) -> Result<(), FormatError> {
+        let j = self.current(t, "OFFSET")?;
+        if self.joints[j].offset.is_some() {
+            return Err((self.err)(
+                t.line,
+                format!("second OFFSET for '{}'", self.joints[j].name),
+            ));
+        }
+        let mut o = [0.0; 3];
+        for v in &mut o {
+            let n = self.next("an OFFSET value")?;
+            *v = number(n, self.err, || {
+                format!("OFFSET of '{}'", self.joints[j].name)
+            })?;
+        }
+        self.joints[j].offset = Some(o);
+        Ok(())
+    }
+
+    /// `CHANNELS n name...`, once per joint (not an End Site), no channel twice.
+    fn channels(&mut self, t: Tok) -> Result<(), FormatError> {
+        let err = self.err;
+        let j = self.current(t, "CHANNELS")?;
+        if self.joints[j].end_site {
+            return Err(err(t.line, "End Site cannot have CHANNELS".into()));
+        }
+        if !self.joints[j].channels.is_empty() {
+            return Err(err(
+                t.line,
+                format!("second CHANNELS for '{}'", self.joints[j].name),
+            ));
+        }
+        let c = self.next("a channel count")?;
+        let count: usize = c.text.parse().map_err(|_| {
+            err(
+                c.line,
+                format!("expected a channel count, found '{}'", clip(c.text)),
+            )
+        })?;
+        for _ in 0..count {
+            let c = self.next("a channel name")?;
+            let ch = Channel::from_name(c.text).ok_or_else(|| {
+                err(
+                    c.line,
+                    format!(
+                        "unknown channel '{}' for '{}' (expected X/Y/Z position/rotation)",
+                        clip(c.text),
+                        self.joints[j].name
+                    ),
+                )
+            })?;
+            if self.joints[j].channels.contains(&ch) {
+                return Err(err(c.line, format!("channel {} repeated", ch.name())));
+            }
+            self.joints[j].channels.push(ch);
+        }
+        self.joints[j].first_channel = self.n_channels;
+        self.n_channels += count;
+        Ok(())
+    }
+
+    /// `}`: the innermost joint is complete (it must have had its OFFSET).
+    fn close(&mut self, t: Tok) -> Result<(), FormatError> {
+        let j = self
+            .open
+            .pop()
+            .ok_or_else(|| (self.err)(t.line, "unmatched '}'".into()))?;
+        if self.joints[j].offset.is_none() {
+            return Err((self.err)(
+                self.joints[j].line,
+                format!("joint '{}' has no OFFSET", self.joints[j].name),
+            ));
+        }
+        Ok(())
     }
 }
 
