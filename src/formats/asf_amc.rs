@@ -183,21 +183,17 @@ pub fn parse_asf(file: &str, bytes: &[u8]) -> Result<Skeleton, FormatError> {
                 continue;
             }
         }
-        let key = toks[0].to_ascii_lowercase();
-        let args = &toks[1..];
+        let line = Line {
+            ln,
+            file,
+            key: toks[0].to_ascii_lowercase(),
+            toks: &toks,
+        };
         match section.as_str() {
-            ":units" => units_line(&mut sk, &key, args, ln, &err)?,
-            ":root" => root_line(&mut sk, &mut root_orientation_raw, &key, args, ln, &err)?,
-            ":bonedata" => {
-                let line = Line {
-                    ln,
-                    file,
-                    key,
-                    toks: &toks,
-                };
-                bonedata_line(&mut sk, &mut bone, &mut bone_fields, &line, &err)?;
-            }
-            ":hierarchy" => match key.as_str() {
+            ":units" => units_line(&mut sk, &line, &err)?,
+            ":root" => root_line(&mut sk, &mut root_orientation_raw, &line, &err)?,
+            ":bonedata" => bonedata_line(&mut sk, &mut bone, &mut bone_fields, &line, &err)?,
+            ":hierarchy" => match line.key.as_str() {
                 "begin" => in_hierarchy_block = true,
                 "end" => in_hierarchy_block = false,
                 _ if !in_hierarchy_block => {
@@ -259,17 +255,12 @@ where
 }
 
 /// A `:units` line: `mass`, `length` (positive), `angle` (deg or rad); others ignored.
-fn units_line<E>(
-    sk: &mut Skeleton,
-    key: &str,
-    args: &[&str],
-    ln: usize,
-    err: &E,
-) -> Result<(), FormatError>
+fn units_line<E>(sk: &mut Skeleton, line: &Line, err: &E) -> Result<(), FormatError>
 where
     E: Fn(usize, String) -> FormatError,
 {
-    match key {
+    let (ln, args) = (line.ln, &line.toks[1..]);
+    match line.key.as_str() {
         "mass" => sk.mass = one_number(ln, args, "mass", err)?,
         "length" => {
             let v = one_number(ln, args, "length", err)?;
@@ -303,14 +294,13 @@ where
 fn root_line<E>(
     sk: &mut Skeleton,
     orientation_raw: &mut [f64; 3],
-    key: &str,
-    args: &[&str],
-    ln: usize,
+    line: &Line,
     err: &E,
 ) -> Result<(), FormatError>
 where
     E: Fn(usize, String) -> FormatError,
 {
+    let (ln, key, args) = (line.ln, line.key.as_str(), &line.toks[1..]);
     match key {
         "order" => {
             let mut order = Vec::new();
