@@ -38,6 +38,8 @@ const CORE_FILE_BOUNDARIES: &[&str] = &[
 
 /// Most lines a source file has unless ARCHITECTURE.md says why it has more.
 const MAX_FILE_LINES: usize = 1_000;
+/// Most lines a function (outside test modules) has unless ARCHITECTURE.md says why.
+const MAX_FN_LINES: usize = 120;
 
 struct Source {
     /// Relative to the crate root, with `/` separators.
@@ -236,13 +238,13 @@ fn nothing_in_the_library_reaches_into_the_service() {
     assert!(bad.is_empty(), "library rooms using crate::http: {bad:#?}");
 }
 
-/// ARCHITECTURE.md's "Files over 1,000 lines" section: `- `path`: why` lines.
-fn listed_large_files() -> BTreeMap<String, String> {
+/// An ARCHITECTURE.md section's `- `item`: why` lines.
+fn listed(heading: &str) -> BTreeMap<String, String> {
     let doc = std::fs::read_to_string(root().join("ARCHITECTURE.md")).unwrap();
     let section = doc
         .split("\n## ")
-        .find(|s| s.starts_with("Files over 1,000 lines"))
-        .expect("ARCHITECTURE.md has a 'Files over 1,000 lines' section");
+        .find(|s| s.starts_with(heading))
+        .unwrap_or_else(|| panic!("ARCHITECTURE.md has a '{heading}' section"));
     section
         .lines()
         .filter_map(|l| {
@@ -255,7 +257,7 @@ fn listed_large_files() -> BTreeMap<String, String> {
 
 #[test]
 fn a_file_over_a_thousand_lines_is_listed_with_its_reason_and_the_list_is_current() {
-    let listed = listed_large_files();
+    let listed = listed("Files over 1,000 lines");
     let srcs = sources(&["src"]);
     let mut bad = Vec::new();
     for s in &srcs {
@@ -283,8 +285,98 @@ fn a_file_over_a_thousand_lines_is_listed_with_its_reason_and_the_list_is_curren
     assert!(bad.is_empty(), "{bad:#?}");
 }
 
+/// The functions of a source (comments stripped, so line numbers hold) outside its test
+/// module, as `(name, lines)`: from the `fn` line to the `}` at the same indentation, as
+/// rustfmt writes them (declarations without a body are skipped).
+fn functions(code: &str) -> Vec<(String, usize)> {
+    let lines: Vec<&str> = code.lines().collect();
+    let end = lines
+        .windows(2)
+        .position(|w| w[0].trim() == "#[cfg(test)]" && w[1].starts_with("mod "))
+        .unwrap_or(lines.len());
+    let mut out = Vec::new();
+    for (i, l) in lines[..end].iter().enumerate() {
+        let t = l.trim_start();
+        let indent = &l[..l.len() - t.len()];
+        let mut rest = t;
+        for q in [
+            "pub(crate) ",
+            "pub(super) ",
+            "pub ",
+            "const ",
+            "async ",
+            "unsafe ",
+        ] {
+            rest = rest.strip_prefix(q).unwrap_or(rest);
+        }
+        let Some(sig) = rest.strip_prefix("fn ") else {
+            continue;
+        };
+        let name: String = sig
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect();
+        let close = format!("{indent}}}");
+        let mut j = i;
+        let mut body = false;
+        while j < end {
+            let lj = lines[j].trim_end();
+            if lj.ends_with('{') || lj.contains("{}") {
+                body = true;
+            }
+            if !body && lj.ends_with(';') {
+                break;
+            }
+            if body && (lj == close || (j == i && lj.ends_with('}'))) {
+                out.push((name.clone(), j - i + 1));
+                break;
+            }
+            j += 1;
+        }
+    }
+    out
+}
+
+#[test]
+fn a_function_over_120_lines_is_listed_with_its_reason_and_the_list_is_current() {
+    let listed = listed("Functions over 120 lines");
+    let mut seen = BTreeMap::new();
+    let mut bad = Vec::new();
+    for s in sources(&["src"]) {
+        for (name, n) in functions(&s.code) {
+            let key = format!("{}::{name}", s.path);
+            let long = n > MAX_FN_LINES;
+            if long {
+                seen.insert(key.clone(), n);
+            }
+            match (long, listed.get(&key)) {
+                (true, None) => bad.push(format!(
+                    "{key} has {n} lines: split it, or say why in ARCHITECTURE.md"
+                )),
+                (true, Some(why)) if why.len() < 20 => {
+                    bad.push(format!("{key}: the reason given is too short: {why:?}"))
+                }
+                _ => {}
+            }
+        }
+    }
+    for key in listed.keys() {
+        if !seen.contains_key(key) {
+            bad.push(format!(
+                "{key} is listed as long but is not (or is gone): take it off the list"
+            ));
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
 #[test]
 fn the_checks_see_what_they_check() {
+    let code = "pub fn a() {\n    x();\n}\n\nfn decl();\n    pub(crate) async fn b(\n        y: u8,\n    ) -> u8 {\n        y\n    }\nfn c() {}\n#[cfg(test)]\nmod tests {\n    fn t() {\n    }\n}\n";
+    assert_eq!(
+        functions(code),
+        vec![("a".into(), 3), ("b".into(), 5), ("c".into(), 1)]
+    );
     // The helpers themselves: a rule that matched nothing would pass for the wrong reason.
     assert!(names_path("let db = sled::open(p);", "sled"));
     assert!(!names_path(
