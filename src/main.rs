@@ -1,15 +1,13 @@
-//! The `mocapdb` command line. Parses arguments and calls the library; nothing else.
+//! The `mocapdb` command line: the argument parser and the dispatch to the commands in
+//! `src/cli/`. Output goes through a locked stdout in each command; a closed pipe (`mocapdb
+//! search ... --json | head -1`) ends the program quietly with status 0, as in ripgrep's
+//! `main.rs`, and any other error is printed once, with its causes, with status 1.
 
 mod cli;
 
-use anyhow::{bail, Context, Result};
+use anyhow::Result;
 use clap::{Parser, Subcommand};
-use indicatif::{ProgressBar, ProgressStyle};
-use mocapdb::formats;
-use mocapdb::model::tree::LeafCause;
-use mocapdb::model::{self, artifact, Progress, TrainReport};
-use std::io::IsTerminal;
-use std::path::PathBuf;
+use std::io;
 
 #[derive(Parser)]
 #[command(
@@ -25,7 +23,7 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Train a model (principal markers + hierarchical piecewise-linear model) on takes.
-    Train(TrainArgs),
+    Train(cli::train::TrainArgs),
     /// Compress a take with a model, within the model's error tolerance on every frame.
     Compress(cli::codec::CompressArgs),
     /// Decompress a take into a C3D file (world coordinates, the model's labels).
@@ -51,43 +49,25 @@ enum Command {
     /// Exit 0 when the service at --addr answers /healthz (for container health checks).
     Healthcheck(cli::serve::HealthcheckArgs),
     /// Print what a model file holds.
-    Inspect {
-        /// Model file written by `mocapdb train`.
-        model: PathBuf,
-        #[arg(long)]
-        json: bool,
-    },
-}
-
-#[derive(clap::Args)]
-struct TrainArgs {
-    /// C3D, BVH or AMC files, or folders searched recursively.
-    #[arg(long, short, required = true, num_args = 1..)]
-    input: Vec<PathBuf>,
-    /// Where to write the model.
-    #[arg(long, short)]
-    out: PathBuf,
-    #[command(flatten)]
-    train: cli::TrainOptions,
-    /// Markers to model, comma-separated; default: the 41 CMU markers when present, else all.
-    #[arg(long)]
-    markers: Option<String>,
-    /// Benchmarking: before training, grow the input to at least this many frames with
-    /// time-scaled (0.8-1.25x), mirrored and jittered (±2 mm) copies of the takes.
-    #[arg(long)]
-    augment_to: Option<usize>,
-    /// Print one JSON object instead of the text report.
-    #[arg(long)]
-    json: bool,
-    #[command(flatten)]
-    import: cli::ImportArgs,
+    Inspect(cli::inspect::InspectArgs),
 }
 
 fn main() {
     let cli = Cli::parse();
-    let result = match cli.command {
-        Command::Train(args) => train(args),
-        Command::Inspect { model, json } => inspect(model, json),
+    match run(cli.command) {
+        Ok(()) => {}
+        Err(e) if is_broken_pipe(&e) => std::process::exit(0),
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::exit(1);
+        }
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Train(args) => cli::train::train(args),
+        Command::Inspect(args) => cli::inspect::inspect(args),
         Command::Eval(args) => cli::eval::eval(args),
         Command::Compress(args) => cli::codec::compress(args),
         Command::Decompress(args) => cli::codec::decompress(args),
@@ -99,293 +79,14 @@ fn main() {
         Command::Retrain(args) => cli::retrain::retrain(args),
         Command::Model(cmd) => cli::retrain::model(cmd),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
-    };
-    if let Err(e) = result {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
     }
 }
 
-struct Bar(Option<ProgressBar>);
-
-impl Bar {
-    fn new() -> Bar {
-        if !std::io::stderr().is_terminal() {
-            return Bar(None);
-        }
-        let pb = ProgressBar::new(0);
-        pb.set_style(
-            ProgressStyle::with_template("{msg:32} [{bar:40}] {pos}/{len} frames {elapsed}")
-                .expect("valid template")
-                .progress_chars("=> "),
-        );
-        Bar(Some(pb))
-    }
-}
-
-impl Progress for Bar {
-    fn stage(&self, name: &str, total: u64) {
-        if let Some(pb) = &self.0 {
-            pb.set_message(name.to_string());
-            pb.set_length(total);
-            pb.set_position(0);
-        }
-    }
-    fn advance(&self, frames: u64) {
-        if let Some(pb) = &self.0 {
-            pb.inc(frames);
-        }
-    }
-}
-
-fn split_list(s: &str) -> Vec<String> {
-    s.split(',')
-        .map(|x| x.trim().to_string())
-        .filter(|x| !x.is_empty())
-        .collect()
-}
-
-fn train(args: TrainArgs) -> Result<()> {
-    let files = formats::collect_inputs(&args.input)?;
-    if files.is_empty() {
-        bail!("no .c3d, .bvh or .amc files under {:?}", args.input);
-    }
-    let opts = args.import.options(None)?;
-    let imported = mocapdb::import::load_all(&files, &opts)?;
-    let imports = import_summary(&imported);
-    let mut takes: Vec<_> = imported.into_iter().map(|i| i.take).collect();
-    let marker_profile = match &opts.profile {
-        mocapdb::profile::ProfileChoice::Markers(mp) => Some(mp),
-        _ => None,
-    };
-    if let Some(frames) = args.augment_to {
-        let body = marker_profile.and_then(|mp| takes.first().map(|t| mp.body(&t.labels)));
-        takes =
-            mocapdb::augment::to_frames_with(&takes, frames, 2.0, args.train.seed, body.as_ref());
-    }
-    let labels = match &args.markers {
-        Some(list) => split_list(list),
-        None => {
-            let (labels, sparse) = model::default_markers_with(&takes, marker_profile);
-            for (l, frac) in sparse {
-                eprintln!(
-                    "marker {l} left out: missing in {:.0}% of the frames (name it in --markers to keep it)",
-                    100.0 * frac
-                );
-            }
-            labels
-        }
-    };
-    let set = match &opts.profile {
-        mocapdb::profile::ProfileChoice::Markers(mp) => {
-            model::TrainingSet::build_with(&takes, &labels, mp.body(&labels))?
-        }
-        _ => model::TrainingSet::build(&takes, &labels)?,
-    };
-    let cfg = args.train.config()?;
-    let bar = Bar::new();
-    let (model, report) = model::train(&set, &cfg, &bar)?;
-    if let Some(pb) = &bar.0 {
-        pb.finish_and_clear();
-    }
-    artifact::save(&model, &args.out)?;
-    if args.json {
-        let mut v = serde_json::to_value(&report)?;
-        v["peak_rss_mb"] = serde_json::json!(peak_rss_mb());
-        v["threads"] = serde_json::json!(rayon::current_num_threads());
-        v["profile"] = serde_json::json!(model.profile.name);
-        v["imports"] = serde_json::to_value(&imports)?;
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        for g in &imports {
-            println!(
-                "read {} {} file(s): unit {} ({}), profile {}{}",
-                g.files,
-                g.format,
-                g.unit,
-                g.reason,
-                g.profile,
-                if g.lacking.is_empty() {
-                    String::new()
-                } else {
-                    format!(", lacking {}", g.lacking.join(" "))
-                }
-            );
-        }
-        println!("model profile: {}", model.profile.name);
-        print_report(&report, &args.out);
-    }
-    Ok(())
-}
-
-/// Files read alike (format, unit, profile), counted; the reason of the first of each group.
-#[derive(serde::Serialize)]
-struct ImportGroup {
-    format: String,
-    unit: String,
-    decided_by: String,
-    reason: String,
-    profile: String,
-    canonical: bool,
-    lacking: Vec<String>,
-    files: usize,
-}
-
-fn import_summary(imported: &[mocapdb::import::Imported]) -> Vec<ImportGroup> {
-    let mut groups: Vec<ImportGroup> = Vec::new();
-    for i in imported {
-        let info = &i.info;
-        let unit = info
-            .unit
-            .as_ref()
-            .map_or("mm".to_string(), |u| u.unit.name().to_string());
-        let decided_by = info
-            .unit
-            .as_ref()
-            .map_or("file".to_string(), |u| u.decided_by.clone());
-        let profile = info
-            .profile
-            .clone()
-            .unwrap_or_else(|| "none (labels kept)".into());
-        match groups.iter_mut().find(|g| {
-            g.format == info.format
-                && g.unit == unit
-                && g.profile == profile
-                && g.lacking == info.lacking
-        }) {
-            Some(g) => g.files += 1,
-            None => groups.push(ImportGroup {
-                format: info.format.clone(),
-                unit,
-                decided_by,
-                reason: info
-                    .unit
-                    .as_ref()
-                    .map_or(String::new(), |u| u.reason.clone()),
-                profile,
-                canonical: info.canonical,
-                lacking: info.lacking.clone(),
-                files: 1,
-            }),
-        }
-    }
-    groups
-}
-
-/// Peak resident set size of this process (Linux `VmHWM`), in MiB.
-fn peak_rss_mb() -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-fn print_report(r: &TrainReport, out: &std::path::Path) {
-    println!(
-        "trained on {} frames from {} takes ({} frames with missing markers left out) in {:.2} s ({:.0} frames/s)",
-        r.frames, r.takes, r.dropped_frames, r.seconds, r.frames_per_second
-    );
-    println!("markers ({}): {}", r.markers.len(), r.markers.join(" "));
-    println!(
-        "principal markers ({}, by {}): {}",
-        r.principal_markers.len(),
-        r.principal.chosen_by,
-        r.principal_markers.join(" ")
-    );
-    if r.principal.chosen_by == "pfa" {
-        println!(
-            "  PCA: q = {} eigenvectors explain {:.1}% of pose variance; K = {} feature clusters",
-            r.principal.pca_q,
-            100.0 * r.principal.pca_variance,
-            r.principal.clusters
-        );
-    }
-    println!(
-        "  one linear map from them explains {:.1}% of the variance ({:.1} mm RMS per marker)",
-        100.0 * r.principal.linear_variance_explained,
-        r.principal.linear_rms_mm
-    );
-    println!(
-        "hierarchy: {} leaves, {} nodes, depth {}, d = {}, ε = {} mm, fuzzy margin {}",
-        r.leaves, r.nodes, r.depth, r.dim, r.tolerance_mm, r.fuzzy_margin
-    );
-    println!(
-        "  leaf PCA reconstruction: {:.2} mm RMS per marker; {:.1}% of frames within ε",
-        r.train_rms_mm,
-        100.0 * r.train_within_tolerance
-    );
-    if r.leaves_above_tolerance > 0 {
-        let causes: Vec<String> = r
-            .above_tolerance_by_cause
-            .iter()
-            .map(|a| {
-                let why = match a.cause {
-                    LeafCause::TooSmall => "too small to split",
-                    LeafCause::MaxDepth => "at the depth limit",
-                    LeafCause::NoSplit => "no usable split over the principal markers",
-                    LeafCause::WithinTolerance => "within ε",
-                };
-                format!("{} {why} ({} frames)", a.leaves, a.frames)
-            })
-            .collect();
-        println!(
-            "  {} leaves hold frames above ε ({} training frames): {}",
-            r.leaves_above_tolerance,
-            r.frames_above_tolerance,
-            causes.join("; ")
-        );
-    }
-    println!(
-        "  full pose from principal markers: {:.2} mm RMS per marker (training frames)",
-        r.train_estimate_rms_mm
-    );
-    println!("leaf-map shrinkage: {:?}", r.shrinkage);
-    let by = match r.cv_folds_by {
-        Some(model::CvFolds::Performer) => "by performer",
-        _ => "by take",
-    };
-    for p in &r.cv {
-        let name = p.tau.map_or("global".to_string(), |t| format!("tau {t}"));
-        println!("  held-out ({by}) estimate {name:>12}: {:.2} mm", p.rms_mm);
-    }
-    println!("model written to {}", out.display());
-}
-
-fn inspect(path: PathBuf, json: bool) -> Result<()> {
-    let m = artifact::load(&path).with_context(|| format!("loading {}", path.display()))?;
-    let summary = serde_json::json!({
-        "markers": m.labels,
-        "principal_markers": m.principal_labels(),
-        "leaves": m.tree.leaves.len(),
-        "depth": m.tree.depth(),
-        "tolerance_mm": m.params.tolerance_mm,
-        "dim": m.tree.dim,
-        "shrinkage": m.shrinkage,
-        "trained_on": m.trained_on,
-    });
-    if json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        println!(
-            "{}: {} markers, {} leaves, depth {}, d = {}, ε = {} mm",
-            path.display(),
-            m.labels.len(),
-            m.tree.leaves.len(),
-            m.tree.depth(),
-            m.tree.dim,
-            m.params.tolerance_mm
-        );
-        println!("principal markers: {}", m.principal_labels().join(" "));
-        let frames: usize = m
-            .trained_on
-            .iter()
-            .map(|t| t.frames - t.dropped_frames)
-            .sum();
-        println!(
-            "trained on {} takes, {frames} frames; leaf-map shrinkage {:?}",
-            m.trained_on.len(),
-            m.shrinkage
-        );
-    }
-    Ok(())
+/// Whether `e` comes from writing into a closed pipe: whoever read the output has all they
+/// wanted, so it is a clean exit, not an error.
+fn is_broken_pipe(e: &anyhow::Error) -> bool {
+    e.chain().any(|c| {
+        c.downcast_ref::<io::Error>()
+            .is_some_and(|io| io.kind() == io::ErrorKind::BrokenPipe)
+    })
 }

@@ -5,6 +5,7 @@ use mocapdb::estimate::{self, EstimateReport};
 use mocapdb::formats;
 use mocapdb::model::{self, artifact};
 use rayon::prelude::*;
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -28,14 +29,21 @@ pub struct EvalArgs {
     pub calibration_ridge: f64,
     /// `performer`: leave one performer out: for each performer of the input, train a model
     /// (with the training flags below) on the others and evaluate on them.
-    #[arg(long, value_parser = ["performer"])]
-    pub holdout_by: Option<String>,
+    #[arg(long, value_enum)]
+    pub holdout_by: Option<HoldoutBy>,
     /// With `--holdout-by performer`: how each performer's model is trained (as `train`).
     #[command(flatten)]
     pub train: super::TrainOptions,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--holdout-by`: what `mocapdb eval` leaves out in turn.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum HoldoutBy {
+    /// One performer at a time.
+    Performer,
 }
 
 /// Takes grouped by performer, groups and takes in name order.
@@ -83,6 +91,7 @@ struct HoldoutReport {
 }
 
 fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let start = Instant::now();
     let files = formats::collect_inputs(&args.input)?;
     anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
@@ -131,15 +140,15 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
         };
         if !args.json {
             match &calibrated {
-                Some(c) => println!(
+                Some(c) => writeln!(stdout,
                     "performer {p}: {} takes, {} frames after {} calibration frames: model {:.1} mm (calibrated {:.1}, offset only {:.1}) | global map {:.1} mm (calibrated {:.1}, offset only {:.1})",
                     held.len(), c.frames, c.calibration_frames, c.model_mm, c.model_calibrated_mm, c.model_offset_mm, c.global_mm, c.global_calibrated_mm, c.global_offset_mm
-                ),
-                None => println!(
+                )?,
+                None => writeln!(stdout,
                     "performer {p}: {} takes, {} frames: model {:.1} mm | global map {:.1} mm ({:.2}x) | nearest pose {:.1} mm",
                     held.len(), est.frames, est.rms_mm, est.baseline_global_linear_rms_mm,
                     est.rms_mm / est.baseline_global_linear_rms_mm.max(1e-9), est.baseline_nearest_neighbor_rms_mm
-                ),
+                )?,
             }
         }
         sse_m += est.rms_mm.powi(2) * est.frames as f64;
@@ -190,22 +199,22 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
         seconds: start.elapsed().as_secs_f64(),
     };
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
-        println!(
+        writeln!(stdout,
             "leave one performer out, {} performers, {frames} frames: model {:.2} mm, global map {:.2} mm ({:.2}x)",
             report.performers.len(),
             report.overall_model_mm,
             report.overall_global_mm,
             report.overall_model_mm / report.overall_global_mm.max(1e-9)
-        );
+        )?;
         if let Some(c) = &report.overall_calibrated {
-            println!(
+            writeln!(stdout,
                 "  calibrated ({} frames): model {:.2} mm = {:.2}x the plain global map, {:.2}x the calibrated one; offset only {:.2} mm; global calibrated {:.2} mm, offset only {:.2} mm",
                 c.frames, c.model_calibrated_mm, c.model_calibrated_mm / c.global_mm.max(1e-9), c.model_calibrated_mm / c.global_calibrated_mm.max(1e-9), c.model_offset_mm, c.global_calibrated_mm, c.global_offset_mm
-            );
+            )?;
         }
-        println!("in {:.1} s", report.seconds);
+        writeln!(stdout, "in {:.1} s", report.seconds)?;
     }
     Ok(())
 }
@@ -344,24 +353,26 @@ pub fn eval(args: EvalArgs) -> Result<()> {
         calibrated,
         seconds: start.elapsed().as_secs_f64(),
     };
+    let mut stdout = std::io::stdout().lock();
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?)?;
     } else {
         let e = &report.estimate;
-        println!(
+        writeln!(
+            stdout,
             "{} takes, {} frames ({} evaluated, {} with missing markers skipped)",
             report.takes, report.frames, e.frames, e.skipped_frames
-        );
-        println!(
+        )?;
+        writeln!(stdout,
             "full pose from {} principal markers: {:.2} mm RMS per other marker (p95 frame {:.2} mm)",
             model.principal_markers.len(),
             e.rms_mm,
             e.p95_frame_rms_mm
-        );
-        println!(
+        )?;
+        writeln!(stdout,
             "  baselines on the same frames: one global linear map {:.2} mm, nearest training pose {:.2} mm ({} reference poses)",
             e.baseline_global_linear_rms_mm, e.baseline_nearest_neighbor_rms_mm, e.reference_frames
-        );
+        )?;
         let mut worst: Vec<_> = e.per_marker_rms_mm.iter().collect();
         worst.sort_by(|a, b| b.1.total_cmp(a.1));
         let shown: Vec<String> = worst
@@ -369,20 +380,20 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             .take(5)
             .map(|(l, v)| format!("{l} {v:.1}"))
             .collect();
-        println!("  worst markers (mm): {}", shown.join(", "));
+        writeln!(stdout, "  worst markers (mm): {}", shown.join(", "))?;
         let c = &report.compression;
-        println!(
+        writeln!(stdout,
             "compression at ε = {} mm: {:.1}:1 per-frame stream ({:.2}:1 with the model), max frame {:.2} mm, RMS {:.2} mm; quantised-delta-zstd baseline {:.1}:1",
             c.tolerance_mm, c.ratio, c.ratio_with_model, c.max_frame_rms_mm, c.rms_mm, c.baseline_quantized_delta_zstd_ratio
-        );
+        )?;
         if let Some(r) = &report.calibrated {
             let c = &r.overall;
-            println!(
+            writeln!(stdout,
                 "calibrated on the first {} frames of each performer's first take ({} performers; {} frames after): model {:.2} mm (offset only {:.2}) against {:.2} plain | global map {:.2} calibrated (offset only {:.2}) against {:.2} plain",
                 r.calibrate_frames, r.performers.len(), c.frames, c.model_calibrated_mm, c.model_offset_mm, c.model_mm, c.global_calibrated_mm, c.global_offset_mm, c.global_mm
-            );
+            )?;
         }
-        println!("in {:.2} s", report.seconds);
+        writeln!(stdout, "in {:.2} s", report.seconds)?;
     }
     Ok(())
 }

@@ -8,6 +8,7 @@ use mocapdb::search::{Cost, Index, SearchParams};
 use mocapdb::signature::{Level, SignatureParams};
 use mocapdb::store::{IndexConfig, Store};
 use rayon::prelude::*;
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -84,10 +85,9 @@ pub struct SearchArgs {
     /// Hits per take (0 = no limit).
     #[arg(long, default_value_t = 1)]
     pub per_take: usize,
-    /// Ranking: `unit` edit distance; `unit-then-means`, ties broken by the weighted distance;
-    /// `means`, the weighted distance (substitution cost from the distance of leaf means).
-    #[arg(long, default_value = "unit-then-means")]
-    pub cost: String,
+    /// How hits are ranked.
+    #[arg(long, value_enum, default_value_t = CostArg::UnitThenMeans)]
+    pub cost: CostArg,
     /// Do not break ties between equal distances by how well the durations fit.
     #[arg(long)]
     pub no_durations: bool,
@@ -105,6 +105,17 @@ pub struct SearchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `--cost`: how `mocapdb search` ranks hits (the scale is `--cost-scale-mm`).
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CostArg {
+    /// Unit edit distance.
+    Unit,
+    /// Unit edit distance, ties broken by the weighted distance.
+    UnitThenMeans,
+    /// The weighted distance (substitution cost from the distance of leaf means).
+    Means,
 }
 
 /// Refinement: the index's best candidates re-ranked by DTW over feature trajectories.
@@ -215,6 +226,7 @@ fn index_config(args: &IndexArgs) -> Result<Option<IndexConfig>> {
 }
 
 pub fn index(args: IndexArgs) -> Result<()> {
+    let mut stdout = std::io::stdout().lock();
     let start = Instant::now();
     let config = index_config(&args)?;
     let store = Store::open(&args.db, true)
@@ -276,7 +288,10 @@ pub fn index(args: IndexArgs) -> Result<()> {
             );
             frames += n;
             if !args.json {
-                println!("indexed {name} as take {id}: {n} frames, {symbols} symbols");
+                writeln!(
+                    stdout,
+                    "indexed {name} as take {id}: {n} frames, {symbols} symbols"
+                )?;
             }
             done.push(serde_json::json!({"name": name, "id": id, "frames": n, "symbols": symbols}));
         }
@@ -291,9 +306,9 @@ pub fn index(args: IndexArgs) -> Result<()> {
             "config": format!("{:?}", index.config),
             "model_fingerprint": index.store().fingerprint()?,
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        println!(
+        writeln!(stdout,
             "{} takes, {frames} frames indexed in {:.2} s; the index holds {} takes, {} postings, {:.1} MB on disk ({:.1} MB of originals)",
             done.len(),
             start.elapsed().as_secs_f64(),
@@ -301,7 +316,7 @@ pub fn index(args: IndexArgs) -> Result<()> {
             stats.postings,
             stats.disk_bytes as f64 / 1e6,
             stats.original_bytes as f64 / 1e6
-        );
+        )?;
     }
     Ok(())
 }
@@ -315,15 +330,14 @@ pub fn search(args: SearchArgs) -> Result<()> {
         (None, None) => None,
         (f, t) => Some(f.unwrap_or(0)..t.unwrap_or(take.frames())),
     };
-    let cost = match args.cost.as_str() {
-        "unit" => Cost::Unit,
-        "unit-then-means" => Cost::UnitThenMeans {
+    let cost = match args.cost {
+        CostArg::Unit => Cost::Unit,
+        CostArg::UnitThenMeans => Cost::UnitThenMeans {
             scale_mm: args.cost_scale_mm,
         },
-        "means" => Cost::Means {
+        CostArg::Means => Cost::Means {
             scale_mm: args.cost_scale_mm,
         },
-        c => bail!("--cost {c:?}: expected unit, unit-then-means or means"),
     };
     let ids_of = |names: &[String]| -> Result<Vec<u32>> {
         let mut v = names
@@ -370,6 +384,7 @@ pub fn search(args: SearchArgs) -> Result<()> {
     let sigs = index.signatures(&query.leaves);
     let result = index.search_with(&sigs, Some(&query.features), &params)?;
     let ms = t0.elapsed().as_secs_f64() * 1e3;
+    let mut stdout = std::io::stdout().lock();
     if args.json {
         let v = serde_json::json!({
             "query": args.query.display().to_string(),
@@ -378,20 +393,22 @@ pub fn search(args: SearchArgs) -> Result<()> {
             "stats": result.stats,
             "milliseconds": ms,
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        println!(
+        writeln!(
+            stdout,
             "query {} ({} symbols); rounds {:?}; {:.2} ms",
             args.query.display(),
             result.stats.query_symbols,
             result.stats.rounds,
             ms
-        );
+        )?;
         if result.hits.is_empty() {
-            println!("no match");
+            writeln!(stdout, "no match")?;
         }
         for (i, h) in result.hits.iter().enumerate() {
-            println!(
+            writeln!(
+                stdout,
                 "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({}){}{}",
                 i + 1,
                 h.name,
@@ -405,7 +422,7 @@ pub fn search(args: SearchArgs) -> Result<()> {
                 h.alignment
                     .as_ref()
                     .map_or(String::new(), |a| format!("  speed {:.2}x", a.speed_ratio))
-            );
+            )?;
         }
     }
     Ok(())

@@ -1,11 +1,14 @@
-//! Subcommand implementations too large for `main.rs`, one file per capability.
+//! The commands, one file per capability (`main.rs` parses and dispatches), and the flags
+//! several of them share.
 
 pub mod bench;
 pub mod codec;
 pub mod eval;
 pub mod index;
+pub mod inspect;
 pub mod retrain;
 pub mod serve;
+pub mod train;
 
 use anyhow::{Context, Result};
 use mocapdb::formats::units::LengthUnit;
@@ -19,8 +22,8 @@ use mocapdb::profile::ProfileChoice;
 pub struct ImportArgs {
     /// Length unit of BVH files (cmu, mm, cm, m, inch); default: decided from the skeleton's
     /// size (the import report says which and why).
-    #[arg(long)]
-    pub unit: Option<String>,
+    #[arg(long, value_parser = LengthUnit::parse)]
+    pub unit: Option<LengthUnit>,
     /// How joint or marker names are read: `auto` (detect a built-in profile), `raw` (keep a
     /// skeleton's own joint names), a built-in profile's name (cmu-bvh, cmu-asf, bandai, mixamo,
     /// unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or a profile TOML file.
@@ -33,18 +36,23 @@ impl ImportArgs {
     /// The options for reading takes, for `model` when there is one.
     pub fn options(&self, model: Option<&Model>) -> Result<ImportOptions> {
         let mut o = model.map(ImportOptions::for_model).unwrap_or_default();
-        if let Some(u) = &self.unit {
-            o.unit = Some(
-                LengthUnit::parse(u)
-                    .map_err(anyhow::Error::msg)
-                    .context("--unit")?,
-            );
+        if let Some(u) = self.unit {
+            o.unit = Some(u);
         }
         if let Some(p) = &self.profile {
             o.profile = ProfileChoice::parse(p).context("--profile")?;
         }
         Ok(o)
     }
+}
+
+/// `--cv-by`: how the shrinkage cross-validation folds.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CvBy {
+    /// By performer where the take names say who (at least 3), else by take.
+    Auto,
+    /// By take.
+    Take,
 }
 
 /// How a model is trained: `mocapdb train`'s flags, and those of `mocapdb eval --holdout-by
@@ -83,8 +91,8 @@ pub struct TrainOptions {
     #[arg(long)]
     pub group_by: Option<String>,
     /// How `--shrinkage auto` folds: `auto` (by performer where known) or `take`.
-    #[arg(long, default_value = "auto", value_parser = ["auto", "take"])]
-    pub cv_by: String,
+    #[arg(long, value_enum, default_value_t = CvBy::Auto)]
+    pub cv_by: CvBy,
     #[arg(long, default_value_t = TreeParams::default().seed)]
     pub seed: u64,
 }
@@ -136,7 +144,7 @@ impl TrainOptions {
             },
             shrinkage,
             cv_folds: self.cv_folds,
-            cv_by_take: self.cv_by == "take",
+            cv_by_take: self.cv_by == CvBy::Take,
             group_by: self.group_by()?,
             ..Default::default()
         })

@@ -6,6 +6,7 @@ use super::{ImportArgs, TrainOptions};
 use anyhow::{Context, Result};
 use mocapdb::retrain::{self, Progress, RetrainOptions, RetrainReport};
 use mocapdb::store::Store;
+use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(clap::Args, Debug)]
@@ -99,36 +100,50 @@ pub fn model(cmd: ModelCommand) -> Result<()> {
                     }));
                 }
             }
-            println!("{}", serde_json::to_string_pretty(&all)?);
+            writeln!(
+                std::io::stdout().lock(),
+                "{}",
+                serde_json::to_string_pretty(&all)?
+            )?;
             Ok(())
         }
     }
 }
 
 fn print(r: &RetrainReport, json: bool) -> Result<()> {
+    let mut stdout = std::io::stdout().lock();
     if json {
-        println!("{}", serde_json::to_string_pretty(r)?);
+        writeln!(stdout, "{}", serde_json::to_string_pretty(r)?)?;
         return Ok(());
     }
-    println!(
+    writeln!(
+        stdout,
         "generation {} -> {} (model {} -> {}), {:.1} s",
         r.old_generation, r.new_generation, r.old_fingerprint, r.new_fingerprint, r.seconds
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "leaves {} -> {}; trained on {} takes ({} frames)",
         r.old_leaves, r.new_leaves, r.trained_on_takes, r.trained_on_frames
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "takes encoded {} ({} from originals, {} from decoded frames), {} carried at the switch",
         r.encoded, r.from_originals, r.from_decoded, r.carried_at_switch
-    );
-    println!("compression ratio {:.1} -> {:.1}", r.old_ratio, r.new_ratio);
-    println!(
+    )?;
+    writeln!(
+        stdout,
+        "compression ratio {:.1} -> {:.1}",
+        r.old_ratio, r.new_ratio
+    )?;
+    writeln!(
+        stdout,
         "{:>6}  {:<24} {:>8} {:>8}  source",
         "id", "take", "old", "new"
-    );
+    )?;
     for t in &r.takes {
-        println!(
+        writeln!(
+            stdout,
             "{:>6}  {:<24} {:>8.1} {:>8.1}  {}",
             t.id,
             t.name,
@@ -139,7 +154,7 @@ fn print(r: &RetrainReport, json: bool) -> Result<()> {
             } else {
                 "decoded"
             }
-        );
+        )?;
     }
     Ok(())
 }

@@ -338,6 +338,6 @@ pub fn healthcheck(args: HealthcheckArgs) -> Result<()> {
         "unhealthy: {}",
         status.lines().next().unwrap_or("no answer")
     );
-    println!("healthy");
+    writeln!(std::io::stdout().lock(), "healthy")?;
     Ok(())
 }

@@ -4,6 +4,7 @@ use anyhow::{Context, Result};
 use mocapdb::estimate;
 use mocapdb::formats;
 use mocapdb::model::artifact;
+use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -61,6 +62,10 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         "median_seconds_one_thread": t1,
         "median_seconds_all_threads": tn,
     });
-    println!("{}", serde_json::to_string_pretty(&report)?);
+    writeln!(
+        std::io::stdout().lock(),
+        "{}",
+        serde_json::to_string_pretty(&report)?
+    )?;
     Ok(())
 }

@@ -45,6 +45,7 @@ use anyhow::{bail, Context, Result};
 use mocapdb::formats;
 use mocapdb::search::refine;
 use std::collections::HashMap;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args)]
@@ -335,15 +336,16 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     if let Some(out) = &args.out {
         std::fs::write(out, &json)?;
     }
+    let mut stdout = std::io::stdout().lock();
     if args.json {
-        println!("{json}");
+        writeln!(stdout, "{json}")?;
         return Ok(());
     }
     if let Some(r) = &report {
-        print::print_report(r);
+        print::print_report(&mut stdout, r)?;
     }
     if let Some(c) = &cross {
-        print::print_cross(c, args.each_style);
+        print::print_cross(&mut stdout, c, args.each_style)?;
     }
     Ok(())
 }

@@ -1,6 +1,7 @@
 //! The text reports of `mocapdb bench-search`.
 
 use super::*;
+use std::io::{self, Write};
 
 fn quality_line(q: &Quality) -> String {
     format!(
@@ -42,8 +43,8 @@ fn refine_line(r: &RefineSummary) -> String {
     )
 }
 
-pub(super) fn print_report(r: &BenchReport) {
-    println!(
+pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Result<()> {
+    writeln!(stdout,
         "{} takes, {} frames, model with {} leaves; indexed in {:.2} s: {} postings, {:.1} MB on disk",
         r.takes,
         r.frames,
@@ -51,24 +52,25 @@ pub(super) fn print_report(r: &BenchReport) {
         r.build_seconds,
         r.store.postings,
         r.store.disk_bytes as f64 / 1e6
-    );
-    println!(
+    )?;
+    writeln!(
+        stdout,
         "planted queries ({}):",
         r.planted.first().map_or(0, |q| q.queries)
-    );
+    )?;
     for q in &r.planted {
-        println!("  {}", quality_line(q));
+        writeln!(stdout, "  {}", quality_line(q))?;
         if let Some(rs) = &q.refine {
-            println!("    {}", refine_line(rs));
+            writeln!(stdout, "    {}", refine_line(rs))?;
         }
     }
     if let Some(q) = r.planted.first() {
         for m in &q.misses {
-            println!("    miss: {m}");
+            writeln!(stdout, "    miss: {m}")?;
         }
     }
     if let Some(d) = &r.dtw {
-        println!(
+        writeln!(stdout,
             "  {:<46} recall@1 {:.3}  recall@5 {:.3}  top-1 IoU {:.2}  {:.1}/{:.1} ms (median/p99) over {} queries; index is {:.0}x faster (median)",
             d.method,
             d.recall_at_1,
@@ -78,12 +80,12 @@ pub(super) fn print_report(r: &BenchReport) {
             d.latency.p99_ms,
             d.queries,
             r.speedup_median
-        );
+        )?;
     }
     if !r.variants.is_empty() {
-        println!("signature rules (finest level only):");
+        writeln!(stdout, "signature rules (finest level only):")?;
         for v in &r.variants {
-            println!(
+            writeln!(stdout,
                 "  {:<38} {:>6.1} symbols/1000 frames  recall@1 {:.3}  recall@5 {:.3}  IoU {:.2}  query {:.1} symbols",
                 v.name,
                 v.symbols_per_1000_frames,
@@ -91,11 +93,11 @@ pub(super) fn print_report(r: &BenchReport) {
                 v.quality.recall_at_5,
                 v.quality.mean_iou_top1,
                 v.quality.mean_query_symbols
-            );
+            )?;
         }
     }
     if let Some(c) = &r.class {
-        println!(
+        writeln!(stdout,
             "class retrieval: {} takes indexed, {} queries from {} other takes: precision@5 {:.3} (DTW {:.3}); {:.2} ms vs DTW {:.1} ms median",
             c.indexed_takes,
             c.queries,
@@ -104,9 +106,12 @@ pub(super) fn print_report(r: &BenchReport) {
             c.dtw_precision_at_5,
             c.latency.median_ms,
             c.dtw_latency.median_ms
-        );
+        )?;
         for ((name, n, p), (_, _, dp)) in c.per_class.iter().zip(&c.dtw_per_class) {
-            println!("  {name:<6} {n:>3} queries  precision@5 {p:.3} (DTW {dp:.3})");
+            writeln!(
+                stdout,
+                "  {name:<6} {n:>3} queries  precision@5 {p:.3} (DTW {dp:.3})"
+            )?;
         }
         for m in &c.refined {
             let per: Vec<String> = m
@@ -114,7 +119,7 @@ pub(super) fn print_report(r: &BenchReport) {
                 .iter()
                 .map(|(n, _, p)| format!("{n} {p:.3}"))
                 .collect();
-            println!(
+            writeln!(stdout,
                 "  {:<40} precision@5 {:.3} ({})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99)",
                 m.method,
                 m.precision_at_5,
@@ -123,54 +128,64 @@ pub(super) fn print_report(r: &BenchReport) {
                 m.latency.p99_ms,
                 m.total_latency.median_ms,
                 m.total_latency.p99_ms
-            );
-            println!("    {}", refine_line(&m.summary));
+            )?;
+            writeln!(stdout, "    {}", refine_line(&m.summary))?;
         }
     }
     if let Some(s) = &r.scale {
-        println!(
+        writeln!(
+            stdout,
             "scale: {} frames in {} takes, indexed in {:.1} s: {} postings, {:.1} MB on disk",
             s.frames,
             s.takes,
             s.build_seconds,
             s.store.postings,
             s.store.disk_bytes as f64 / 1e6
-        );
-        println!("  {}", quality_line(&s.quality));
+        )?;
+        writeln!(stdout, "  {}", quality_line(&s.quality))?;
         for m in &s.quality.slowest {
-            println!("    slow: {m}");
+            writeln!(stdout, "    slow: {m}")?;
         }
         if let Some(q) = &s.refined {
-            println!("  {}", quality_line(q));
+            writeln!(stdout, "  {}", quality_line(q))?;
             if let Some(rs) = &q.refine {
-                println!("    {}", refine_line(rs));
+                writeln!(stdout, "    {}", refine_line(rs))?;
             }
             for m in &q.slowest {
-                println!("    slow: {m}");
+                writeln!(stdout, "    slow: {m}")?;
             }
         }
-        println!(
+        writeln!(
+            stdout,
             "  feature trajectories in memory: {} takes, {:.1} MB",
             s.feature_memory.0,
             s.feature_memory.1 as f64 / 1e6
-        );
-        println!("  {}", quality_line(&s.sled_quality));
-        println!(
+        )?;
+        writeln!(stdout, "  {}", quality_line(&s.sled_quality))?;
+        writeln!(
+            stdout,
             "  recall@1 counting augmented copies of the source: {:.3}",
             s.family_recall_at_1
-        );
-        println!(
+        )?;
+        writeln!(
+            stdout,
             "  DTW over all {} frames: {:.0} ms median over {} queries: the index is {:.0}x faster",
             s.frames, s.dtw_latency.median_ms, s.dtw_queries, s.speedup_median
-        );
+        )?;
     }
+    Ok(())
 }
 
 /// The cross-source runs and their pooled figures.
-pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
+pub(super) fn print_cross(
+    stdout: &mut dyn Write,
+    c: &CrossResult,
+    each_style: bool,
+) -> io::Result<()> {
     let (runs, pooled) = (&c.runs[..], &c.pooled[..]);
     for c in runs {
-        println!(
+        writeln!(
+            stdout,
             "cross-source class retrieval, {}; query styles {:?}, labels {}:",
             c.rate,
             c.query_styles,
@@ -179,7 +194,7 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
             } else {
                 c.query_contents.join(",")
             }
-        );
+        )?;
         let sources: Vec<String> = c
             .database_by_source
             .iter()
@@ -190,7 +205,7 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 )
             })
             .collect();
-        println!(
+        writeln!(stdout,
             "  database {} takes, {} frames: {}; {} unlabelled; {} input takes held out; {} takes resampled",
             c.database_takes,
             c.database_frames,
@@ -198,8 +213,8 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
             c.unlabelled_takes,
             c.held_out_takes,
             c.resampled_takes
-        );
-        println!(
+        )?;
+        writeln!(stdout,
             "  model on the database takes: {} leaves, principal {}; trained in {:.1} s, indexed in {:.1} s; {} queries, {} frames",
             c.leaves,
             c.principal_markers.join(" "),
@@ -207,14 +222,14 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
             c.build_seconds,
             c.queries,
             c.query_frames
-        );
+        )?;
         if let Some(o) = c.source_offset_mm {
             let per: Vec<String> = c
                 .source_offset_by_marker_mm
                 .iter()
                 .map(|(m, d)| format!("{m} {d:.0}"))
                 .collect();
-            println!(
+            writeln!(stdout,
                 "  CMU and Bandai mean poses {o:.0} mm apart (RMS over principal markers; {}); leaves used: CMU {}, Bandai {}, both {}; query frames in leaves CMU frames use {:.1}%, Bandai {:.1}%",
                 per.join(", "),
                 c.leaves_used_cmu,
@@ -222,10 +237,10 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 c.leaves_shared,
                 100.0 * c.query_frames_in_cmu_leaves,
                 100.0 * c.query_frames_in_bandai_leaves
-            );
+            )?;
         }
         for m in [&c.ours, &c.dtw, &c.refined] {
-            println!(
+            writeln!(stdout,
                 "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
                 m.method,
                 m.precision_at_5,
@@ -247,10 +262,10 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 } else {
                     String::new()
                 }
-            );
+            )?;
         }
         for l in &c.per_label {
-            println!(
+            writeln!(stdout,
                 "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.0})  CMU hits {:.2} (DTW {:.2}) of 5",
                 l.label,
                 l.queries,
@@ -262,7 +277,7 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 l.database_bandai,
                 l.cmu_hits,
                 l.dtw_cmu_hits
-            );
+            )?;
         }
         let show = |hits: &[CrossHit]| {
             hits.iter()
@@ -279,7 +294,7 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
         };
         for q in c.per_query.iter().filter(|_| !each_style) {
             let rank = |r: Option<usize>| r.map_or("-".to_string(), |r| r.to_string());
-            println!(
+            writeln!(stdout,
                 "    {} ({}, {} frames): first CMU take at rank {} of our first {} hits, {} of DTW's (first CMU {}: {}); DTW cost best {:.0}, best CMU {}",
                 q.name,
                 q.label,
@@ -291,14 +306,14 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 rank(q.dtw_first_relevant_cmu),
                 q.dtw_best_cost,
                 q.dtw_best_cmu_cost.map_or("-".to_string(), |c| format!("{c:.0}"))
-            );
-            println!("      ours: {}", show(&q.ours));
-            println!("      DTW:  {}", show(&q.dtw));
-            println!("      refined: {}", show(&q.refined));
+            )?;
+            writeln!(stdout, "      ours: {}", show(&q.ours))?;
+            writeln!(stdout, "      DTW:  {}", show(&q.dtw))?;
+            writeln!(stdout, "      refined: {}", show(&q.refined))?;
         }
     }
     for p in pooled {
-        println!(
+        writeln!(stdout,
             "cross-source class retrieval pooled over {} held-out styles ({} runs, one model and index each), {}: {} queries; CMU and Bandai mean poses {} apart, {:.1}% of query frames in leaves CMU frames use",
             p.styles.len(),
             p.per_style.len(),
@@ -306,9 +321,9 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
             p.queries,
             p.source_offset_mm.map_or("-".to_string(), |o| format!("{o:.0} mm")),
             100.0 * p.query_frames_in_cmu_leaves
-        );
+        )?;
         for m in [&p.ours, &p.dtw, &p.refined] {
-            println!(
+            writeln!(stdout,
                 "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99); {} queries with fewer than 5 hits{}",
                 m.method,
                 m.precision_at_5,
@@ -324,10 +339,10 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 m.short_answers,
                 m.candidate_recall
                     .map_or(String::new(), |r| format!("; candidates hold {r:.3} of DTW's top 5"))
-            );
+            )?;
         }
         for l in &p.per_label {
-            println!(
+            writeln!(stdout,
                 "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.1})  CMU hits {:.2} (DTW {:.2}) of 5",
                 l.label,
                 l.queries,
@@ -339,16 +354,18 @@ pub(super) fn print_cross(c: &CrossResult, each_style: bool) {
                 l.database_bandai,
                 l.cmu_hits,
                 l.dtw_cmu_hits
-            );
+            )?;
         }
         let styles: Vec<String> = p
             .per_style
             .iter()
             .map(|(s, n, o, d, r)| format!("{s} {n}: {o:.2}/{d:.2}/{r:.2}"))
             .collect();
-        println!(
+        writeln!(
+            stdout,
             "    per style (queries: index/DTW/refined precision@5): {}",
             styles.join(", ")
-        );
+        )?;
     }
+    Ok(())
 }
