@@ -215,28 +215,80 @@ paths:
         "421": {$ref: "#/components/responses/Error"}
   /v1/estimate:
     post:
-      summary: Full poses from principal-marker frames (or frames with gaps)
+      summary: Full poses from principal-marker frames (or frames with gaps); JSON, binary f32 or C3D
       description: |
         Each frame is classified by the model's tree from its principal markers and completed by
         the leaf's linear map (§5.2); frames missing some principal markers are completed by a
-        least-squares fit in the best leaf's subspace. The root markers must be among `labels`.
-        Given markers are returned as measured. With `calibration`, the estimates from the
+        least-squares fit in the best leaf's subspace. The root markers must be among the given
+        markers. Given markers are returned as measured. With `calibration`, the estimates from the
         principal markers are corrected by that performer's stored calibration (404 when there
         is none, 409 `calibration_model_mismatch` when it was fitted with another model).
+
+        **Encodings.** The body is JSON (`Content-Type: application/json`), binary frames
+        (`application/octet-stream`) or a C3D file of the given markers (`?format=c3d` or
+        `Content-Type: application/vnd.c3d`; read as uploads are, through the service's import
+        profile); `?format=json|f32|c3d` overrides the content type. All three go through the
+        same checks and estimate the same numbers. The answer to a C3D body is a C3D file of the
+        model's full marker set (`application/octet-stream`, `estimate.c3d`; undecided samples
+        are missing, residual -1). Otherwise it is binary when `Accept` names
+        `application/octet-stream` before `application/json`, JSON when it names JSON first, and
+        in the body's own encoding when it names neither.
+
+        **Binary layout** (version 1; every field little-endian; units mm, world frame, Z up;
+        per marker x, y, z):
+
+        | offset | type | field |
+        |---|---|---|
+        | 0 | 4 bytes | magic `MCPF` |
+        | 4 | u16 | version, 1 |
+        | 6 | u16 | kind: 1 = frames (request), 2 = estimated poses (answer) |
+        | 8 | u32 | frames N |
+        | 12 | u32 | markers L (request: at most the model's markers) |
+        | 16 | f64 | fps, 1-10,000 (0: 120, JSON's default) |
+        | 24 | u32 | data_offset: where the coordinates start, a multiple of 4 |
+        | 28 | u32 | flags, 0 |
+        | 32 | | L labels, each a u8 byte length and that many UTF-8 bytes, then zeros up to data_offset |
+        | data_offset | f32 × N·L·3 | frame-major coordinates; NaN marks a missing marker (any of its three) |
+
+        The body is exactly `data_offset + 12·N·L` bytes. An answer (kind 2) names the model's
+        markers in its order (L = the model's markers) and its coordinates (not rounded; JSON
+        rounds to 0.01 mm; NaN where a sample stays missing: undecided frames) are followed by
+        N i32 leaves (-1: none) and N u8 methods (0 measured, 1 principal_map, 2 subspace_fit,
+        3 undecided): `data_offset + 12·N·L + 5·N` bytes.
+
+        **Bounds.** A binary body's size is read from its header and checked before the rest
+        is read: against `Content-Length` (400 `invalid_binary` when they differ), the body
+        limit (413 `body_too_large`) and the request memory budget (413 `over_memory_budget`,
+        naming the frames that fit; the same charge per frame as JSON frames). A body that ends
+        early, does not end on a whole frame or runs past the declared size is 400
+        `invalid_binary` saying which; a bad magic, version, kind, flags or data_offset too.
+        Unknown labels (422 `unknown_markers`), duplicates, absent root markers, infinite
+        values or values beyond 1e7 mm (422 `invalid_value`, naming the marker) and a bad fps
+        are refused as for JSON. C3D bodies are sized from their header before they are parsed.
+        Every encoding takes a heavy-request slot for its work.
       parameters:
         - {name: calibration, in: query, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
+        - {name: format, in: query, schema: {type: string, enum: [json, f32, c3d]}, description: "the body's encoding (default: from Content-Type)"}
       requestBody:
         required: true
         content:
           application/json:
             schema: {$ref: "#/components/schemas/Frames"}
+          application/octet-stream:
+            schema: {type: string, format: binary, description: "binary frames (kind 1), layout above"}
+          application/vnd.c3d:
+            schema: {type: string, format: binary, description: "a C3D file of the given markers"}
       responses:
         "200":
           description: One completed pose per frame.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/EstimateResponse"}
+            application/octet-stream:
+              schema: {type: string, format: binary, description: "binary poses (kind 2), or a C3D file for a C3D body"}
         "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}

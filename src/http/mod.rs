@@ -8,6 +8,7 @@ pub mod body;
 mod calibrations;
 pub mod config;
 pub mod error;
+mod estimate;
 mod etag;
 mod export;
 mod files;
@@ -123,7 +124,7 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/model/retrain" => post(jobs::retrain),
         "/v1/model/rollback" => post(jobs::rollback),
         "/v1/jobs/{id}" => get(jobs::get_job),
-        "/v1/estimate" => post(routes::estimate),
+        "/v1/estimate" => post(estimate::estimate),
         "/v1/takes" => get(takes::list).post(takes::ingest),
         "/v1/takes/{id}" => get(takes::get_take)
             .delete(takes::delete_take)

@@ -3,12 +3,11 @@
 use super::error::ApiError;
 use super::served::Live;
 use super::AppState;
-use crate::estimate::{self, Method};
 use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use axum::Json;
-use serde::{Deserialize, Serialize};
+use serde::Serialize;
 use std::sync::Arc;
 
 pub async fn healthz() -> Json<serde_json::Value> {
@@ -313,83 +312,6 @@ fn leaf_stddev(m: &crate::model::Model) -> Vec<Vec<f32>> {
 
 /// JSON frames and their conversion to a take live with the bounded body parser.
 pub use super::body::{take_from_frames, FramesBody};
-
-#[derive(Serialize)]
-pub struct EstimatedFrame {
-    pub leaf: Option<u32>,
-    pub method: Method,
-    /// `3·markers` values (mm, world), `null` where undecided.
-    pub pose: Vec<Option<f32>>,
-}
-
-#[derive(Serialize)]
-pub struct EstimateResponse {
-    pub labels: Vec<String>,
-    pub frames: Vec<EstimatedFrame>,
-    pub undecided_frames: Vec<usize>,
-}
-
-/// `POST /v1/estimate?calibration=NAME`.
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct EstimateQuery {
-    /// A stored performer calibration of the served model (`/v1/calibrations`): estimates
-    /// from the principal markers are corrected by it.
-    pub calibration: Option<String>,
-}
-
-/// `POST /v1/estimate`: principal-marker frames (or frames with gaps) in, full poses out.
-pub async fn estimate(
-    State(state): State<AppState>,
-    query: Result<axum::extract::Query<EstimateQuery>, axum::extract::rejection::QueryRejection>,
-    req: axum::extract::Request,
-) -> Result<Json<EstimateResponse>, ApiError> {
-    use super::body::{parse_json, read_json, Bounds, Work};
-    let axum::extract::Query(query) =
-        query.map_err(|e| ApiError::unprocessable("invalid_parameter", e.body_text()))?;
-    let bytes = read_json(req, &state).await?;
-    let index = state.index.get();
-    let budget = state.request_memory;
-    let resp = super::takes::heavy(&state, move || -> Result<EstimateResponse, ApiError> {
-        let model = &index.model;
-        let calibration = query
-            .calibration
-            .map(|name| super::calibrations::usable(&index, &name))
-            .transpose()?;
-        // Parsed on the worker, under the request's memory budget.
-        let body: FramesBody = parse_json(&bytes, Bounds::for_work(budget, model, Work::Estimate))?;
-        drop(bytes);
-        let take = take_from_frames(body, model, "query")?;
-        let done = estimate::complete_with(model, &take, calibration.as_ref())?;
-        let m = model.labels.len();
-        let mut undecided = Vec::new();
-        let frames = (0..done.take.frames())
-            .map(|fr| {
-                if done.methods[fr] == Method::Undecided {
-                    undecided.push(fr);
-                }
-                let pose = (0..m * 3)
-                    .map(|i| {
-                        (!done.take.missing[fr * m + i / 3])
-                            .then(|| round_01mm(done.take.positions_mm[fr * m * 3 + i]))
-                    })
-                    .collect();
-                EstimatedFrame {
-                    leaf: done.leaves[fr],
-                    method: done.methods[fr],
-                    pose,
-                }
-            })
-            .collect();
-        Ok(EstimateResponse {
-            labels: model.labels.clone(),
-            frames,
-            undecided_frames: undecided,
-        })
-    })
-    .await?;
-    Ok(Json(resp))
-}
 
 /// Positions go out rounded to 0.01 mm (far below any model tolerance): shorter JSON, and
 /// float formatting is most of the cost of a large response.

@@ -188,3 +188,538 @@ async fn bad_estimate_requests_get_4xx_naming_the_problem() {
     let (s, v) = app.get_json("/v1/nothing-here").await;
     assert_eq!((s, code(&v)), (404, "not_found"));
 }
+
+/// Binary frames as `openapi.yaml` lays them out (written here from the spec, not with the
+/// service's encoder): `MCPF`, version 1, kind 1, frames, markers, fps, data offset, flags,
+/// the labels, then little-endian f32 x, y, z per marker and frame (NaN = missing).
+fn binary_frames(labels: &[String], fps: f64, rows: &[Vec<f32>]) -> Vec<u8> {
+    let mut b = b"MCPF".to_vec();
+    b.extend(1u16.to_le_bytes());
+    b.extend(1u16.to_le_bytes());
+    b.extend((rows.len() as u32).to_le_bytes());
+    b.extend((labels.len() as u32).to_le_bytes());
+    b.extend(fps.to_le_bytes());
+    let text: usize = labels.iter().map(|l| 1 + l.len()).sum();
+    let offset = (32 + text).div_ceil(4) * 4;
+    b.extend((offset as u32).to_le_bytes());
+    b.extend(0u32.to_le_bytes());
+    for l in labels {
+        b.push(l.len() as u8);
+        b.extend(l.as_bytes());
+    }
+    b.resize(offset, 0);
+    for r in rows {
+        assert_eq!(r.len(), labels.len() * 3);
+        for v in r {
+            b.extend(v.to_le_bytes());
+        }
+    }
+    b
+}
+
+/// An estimate answer in the binary layout, read by the spec.
+struct Poses {
+    labels: Vec<String>,
+    fps: f64,
+    /// Per frame, 3 per model marker.
+    poses: Vec<Vec<f32>>,
+    leaves: Vec<i32>,
+    methods: Vec<u8>,
+}
+
+fn read_poses(b: &[u8]) -> Poses {
+    let u32_at = |i: usize| u32::from_le_bytes(b[i..i + 4].try_into().unwrap()) as usize;
+    assert_eq!(&b[..4], b"MCPF");
+    assert_eq!(u16::from_le_bytes([b[4], b[5]]), 1, "version");
+    assert_eq!(u16::from_le_bytes([b[6], b[7]]), 2, "kind: poses");
+    let (n, m) = (u32_at(8), u32_at(12));
+    let fps = f64::from_le_bytes(b[16..24].try_into().unwrap());
+    let offset = u32_at(24);
+    assert_eq!((offset % 4, u32_at(28)), (0, 0));
+    let mut at = 32;
+    let labels: Vec<String> = (0..m)
+        .map(|_| {
+            let len = b[at] as usize;
+            at += 1 + len;
+            String::from_utf8(b[at - len..at].to_vec()).unwrap()
+        })
+        .collect();
+    assert!(at <= offset);
+    let f32s: Vec<f32> = b[offset..offset + n * m * 12]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let leaves_at = offset + n * m * 12;
+    let leaves: Vec<i32> = b[leaves_at..leaves_at + 4 * n]
+        .chunks_exact(4)
+        .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let methods = b[leaves_at + 4 * n..].to_vec();
+    assert_eq!(
+        methods.len(),
+        n,
+        "the answer ends with one method per frame"
+    );
+    Poses {
+        labels,
+        fps,
+        poses: f32s.chunks(m * 3).map(<[f32]>::to_vec).collect(),
+        leaves,
+        methods,
+    }
+}
+
+/// The rows of a JSON estimate body (null as NaN).
+fn json_rows(body: &serde_json::Value) -> Vec<Vec<f32>> {
+    body["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r.as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().map_or(f32::NAN, |x| x as f32))
+                .collect()
+        })
+        .collect()
+}
+
+/// 07_12's frames 0..60 of the given markers, with gaps: frames 5-9 lack a principal marker
+/// (gap filling), frame 20 a root marker (undecided).
+fn frames_with_gaps() -> (Vec<String>, serde_json::Value) {
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let given = given_labels();
+    let mut body = frames_body(&take, &given, 0..60);
+    let m = model();
+    let principal = given
+        .iter()
+        .position(|l| *l == m.principal_labels()[0])
+        .unwrap();
+    let root = given
+        .iter()
+        .position(|l| *l == m.labels[m.root.points()[0]])
+        .unwrap();
+    for fr in 5..10 {
+        for a in 0..3 {
+            body["frames"][fr][3 * principal + a] = serde_json::Value::Null;
+        }
+    }
+    body["frames"][20][3 * root] = serde_json::Value::Null;
+    (given, body)
+}
+
+async fn post_bytes(
+    app: &TestApp,
+    path: &str,
+    content_type: &str,
+    accept: Option<&str>,
+    body: Vec<u8>,
+) -> reqwest::Response {
+    let mut r = app
+        .client
+        .post(app.url(path))
+        .header("content-type", content_type);
+    if let Some(a) = accept {
+        r = r.header("accept", a);
+    }
+    r.body(body).send().await.unwrap()
+}
+
+/// Binary frames to the estimate, answered in the body's encoding.
+async fn post_f32(app: &TestApp, body: Vec<u8>) -> reqwest::Response {
+    post_bytes(app, "/v1/estimate", "application/octet-stream", None, body).await
+}
+
+/// Each JSON answer's frame against a binary one: leaf, method, and the pose within the JSON's
+/// 0.01 mm rounding (null where NaN).
+fn assert_same_estimate(json: &serde_json::Value, bin: &Poses) {
+    let frames = json["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), bin.poses.len());
+    let json_labels: Vec<String> = serde_json::from_value(json["labels"].clone()).unwrap();
+    assert_eq!(json_labels, bin.labels);
+    let codes = ["measured", "principal_map", "subspace_fit", "undecided"];
+    for (k, fr) in frames.iter().enumerate() {
+        assert_eq!(fr["method"], codes[bin.methods[k] as usize], "frame {k}");
+        assert_eq!(
+            fr["leaf"].as_i64().unwrap_or(-1),
+            bin.leaves[k] as i64,
+            "frame {k}"
+        );
+        for (i, v) in fr["pose"].as_array().unwrap().iter().enumerate() {
+            let b = bin.poses[k][i];
+            match v.as_f64() {
+                None => assert!(b.is_nan(), "frame {k} value {i}: {b} where JSON has null"),
+                Some(x) => assert!(
+                    (x - b as f64).abs() <= 0.005 + 1e-3,
+                    "frame {k} value {i}: JSON {x}, binary {b}"
+                ),
+            }
+        }
+    }
+}
+
+#[tokio::test]
+async fn binary_estimate_answers_the_json_paths_numbers() {
+    let app = spawn_app(Options::default()).await;
+    let (given, body) = frames_with_gaps();
+    let (s, json) = app.post_json("/v1/estimate", &body).await;
+    assert_eq!(s, 200, "{json}");
+    let methods: Vec<&str> = json["frames"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|f| f["method"].as_str().unwrap())
+        .collect();
+    assert_eq!(methods[5], "subspace_fit");
+    assert_eq!(methods[20], "undecided");
+    assert_eq!(methods[0], "principal_map");
+    let rows = json_rows(&body);
+    let bin = binary_frames(&given, 120.0, &rows);
+
+    // Binary in, binary out (no Accept: the body's own encoding).
+    let r = post_f32(&app, bin.clone()).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(r.headers()["content-type"], "application/octet-stream");
+    let poses = read_poses(&r.bytes().await.unwrap());
+    assert_eq!(poses.labels, model().labels);
+    assert_eq!(poses.fps, 120.0);
+    assert_same_estimate(&json, &poses);
+    // Undecided frame 20: its missing markers are NaN, its measured ones kept.
+    assert!(poses.poses[20].iter().any(|v| v.is_nan()));
+    assert!(poses.poses[20].iter().any(|v| v.is_finite()));
+
+    // Binary in, JSON out: exactly the JSON path's answer.
+    let r = post_bytes(
+        &app,
+        "/v1/estimate",
+        "application/octet-stream",
+        Some("application/json"),
+        bin.clone(),
+    )
+    .await;
+    assert_eq!(r.status(), 200);
+    let from_binary: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(from_binary, json);
+
+    // JSON in, binary out: the same bytes as binary in.
+    let r = app
+        .client
+        .post(app.url("/v1/estimate"))
+        .header("accept", "application/octet-stream")
+        .json(&body)
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let from_json = r.bytes().await.unwrap();
+    let r = post_bytes(&app, "/v1/estimate?format=f32", "text/plain", None, bin).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(from_json, r.bytes().await.unwrap());
+}
+
+#[tokio::test]
+async fn c3d_in_c3d_out_matches_the_json_estimate() {
+    let app = spawn_app(Options::default()).await;
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let given = given_labels();
+    let mut part = take.select(&given).unwrap();
+    part.positions_mm.truncate(80 * given.len() * 3);
+    part.missing.truncate(80 * given.len());
+    let c3d = formats::c3d::write(&part);
+    let (s, json) = app
+        .post_json("/v1/estimate", &frames_body(&take, &given, 0..80))
+        .await;
+    assert_eq!(s, 200, "{json}");
+    for (path, ct) in [
+        ("/v1/estimate?format=c3d", "application/octet-stream"),
+        ("/v1/estimate", "application/vnd.c3d"),
+    ] {
+        let r = post_bytes(&app, path, ct, None, c3d.clone()).await;
+        assert_eq!(r.status(), 200, "{path} {ct}");
+        assert_eq!(r.headers()["content-type"], "application/octet-stream");
+        let out = formats::c3d::parse("estimate.c3d", &r.bytes().await.unwrap()).unwrap();
+        let m = model();
+        assert_eq!(out.labels, m.labels);
+        assert_eq!((out.frames(), out.fps), (80, take.fps));
+        for (k, fr) in json["frames"].as_array().unwrap().iter().enumerate() {
+            for (i, v) in fr["pose"].as_array().unwrap().iter().enumerate() {
+                let x = v.as_f64().unwrap();
+                let got = out.positions_mm[k * m.labels.len() * 3 + i] as f64;
+                assert!(
+                    (x - got).abs() <= 0.006,
+                    "frame {k} value {i}: {x} vs {got}"
+                );
+            }
+        }
+    }
+    // A C3D with a marker the model lacks is refused by name, as JSON is.
+    let mut odd = part.clone();
+    odd.labels[0] = "NOTAMARKER".into();
+    let r = post_bytes(
+        &app,
+        "/v1/estimate?format=c3d",
+        "application/octet-stream",
+        None,
+        formats::c3d::write(&odd),
+    )
+    .await;
+    assert_eq!(r.status(), 422);
+    let v: serde_json::Value = r.json().await.unwrap();
+    assert_eq!(code(&v), "unknown_markers", "{v}");
+    // Not a C3D at all.
+    let r = post_bytes(
+        &app,
+        "/v1/estimate?format=c3d",
+        "application/octet-stream",
+        None,
+        vec![7; 600],
+    )
+    .await;
+    assert_eq!(r.status(), 422);
+}
+
+/// A POST with a chunked body (no Content-Length), sent as `chunks`; with `finish` false the
+/// body is left open, so an answer proves the service did not wait for it.
+async fn post_chunked(
+    app: &TestApp,
+    path: &str,
+    chunks: &[&[u8]],
+    finish: bool,
+) -> (u16, serde_json::Value) {
+    let addr = app.base.trim_start_matches("http://").to_string();
+    let mut req = format!(
+        "POST {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\n\
+         Transfer-Encoding: chunked\r\nConnection: close\r\n\r\n"
+    )
+    .into_bytes();
+    for c in chunks {
+        req.extend(format!("{:x}\r\n", c.len()).bytes());
+        req.extend_from_slice(c);
+        req.extend(b"\r\n");
+    }
+    if finish {
+        req.extend(b"0\r\n\r\n");
+    }
+    // A plain blocking socket (on a blocking thread): the test reads the answer as it comes.
+    let (status, body) = tokio::task::spawn_blocking(move || {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_secs(20)))
+            .unwrap();
+        s.write_all(&req).unwrap();
+        let mut out = Vec::new();
+        let mut buf = [0u8; 8192];
+        // Read the head and as much body as the head's Content-Length says.
+        loop {
+            let n = s.read(&mut buf).expect("the service answers");
+            out.extend_from_slice(&buf[..n]);
+            if let Some(end) = out.windows(4).position(|w| w == b"\r\n\r\n") {
+                let head = String::from_utf8_lossy(&out[..end]).to_lowercase();
+                let status: u16 = head[9..12].parse().unwrap();
+                let len: usize = head
+                    .lines()
+                    .find_map(|l| l.strip_prefix("content-length:"))
+                    .map(|v| v.trim().parse().unwrap())
+                    .unwrap_or(0);
+                if out.len() >= end + 4 + len {
+                    return (status, out[end + 4..end + 4 + len].to_vec());
+                }
+            }
+            assert!(n > 0, "connection closed before the answer");
+        }
+    })
+    .await
+    .unwrap();
+    (status, serde_json::from_slice(&body).unwrap_or_default())
+}
+
+#[tokio::test]
+async fn bad_binary_bodies_get_4xx_naming_the_problem() {
+    let app = spawn_app(Options {
+        body_limit_bytes: 1 << 20,
+        request_memory: 64 << 20,
+        ..Default::default()
+    })
+    .await;
+    let given = given_labels();
+    let row = |v: f32| vec![v; given.len() * 3];
+    let mut root_frame = row(0.0);
+    root_frame[0] = 1.0;
+    let good = binary_frames(&given, 120.0, &[root_frame.clone(), root_frame.clone()]);
+    let with_value = |v: f32| {
+        let mut r = root_frame.clone();
+        r[4] = v;
+        binary_frames(&given, 120.0, &[r])
+    };
+    let mut header = good[..good.len() - 2 * given.len() * 12].to_vec();
+    let mut bad_flags = good.clone();
+    bad_flags[28] = 1;
+    let c3d = {
+        let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+        formats::c3d::write(&take.select(&given).unwrap())
+    };
+    let root = model().labels[model().root.points()[0]].clone();
+    let no_root: Vec<String> = given.iter().filter(|l| **l != root).cloned().collect();
+    // (body, status, code, a word of the message); each with a matching Content-Length.
+    let cases: Vec<(Vec<u8>, u16, &str, &str)> = vec![
+        (
+            good[..10].to_vec(),
+            400,
+            "invalid_binary",
+            "inside the binary header",
+        ),
+        (c3d, 400, "invalid_binary", "?format=c3d"),
+        (
+            br#"{"labels": []}"#.to_vec(),
+            400,
+            "invalid_binary",
+            "application/json",
+        ),
+        (bad_flags, 400, "invalid_binary", "flags"),
+        (
+            binary_frames(&["XX".to_string()], 120.0, &[row(0.0)[..3].to_vec()]),
+            422,
+            "unknown_markers",
+            "XX",
+        ),
+        (
+            binary_frames(&no_root, 120.0, &[vec![0.0; no_root.len() * 3]]),
+            422,
+            "missing_markers",
+            &root,
+        ),
+        (
+            binary_frames(&given, 120.0, &[]),
+            422,
+            "empty_take",
+            "no frames",
+        ),
+        (
+            binary_frames(&given, f64::NAN, &[root_frame.clone()]),
+            422,
+            "invalid_fps",
+            "fps",
+        ),
+        (with_value(f32::INFINITY), 422, "invalid_value", &given[1]),
+        (with_value(2e7), 422, "invalid_value", &given[1]),
+        (
+            binary_frames(
+                &[given.clone(), model().labels.clone()].concat(),
+                120.0,
+                &[],
+            ),
+            422,
+            "invalid_binary",
+            "more than the model's",
+        ),
+    ];
+    for (body, status, want, mention) in cases {
+        let r = post_f32(&app, body).await;
+        let s = r.status().as_u16();
+        let v: serde_json::Value = r.json().await.unwrap();
+        assert_eq!((s, code(&v)), (status, want), "{v}");
+        assert!(
+            v["error"]["message"].as_str().unwrap().contains(mention),
+            "{v}"
+        );
+    }
+    // NaN is a missing marker, allowed: that frame is gap-filled.
+    let r = post_f32(&app, with_value(f32::NAN)).await;
+    assert_eq!(r.status(), 200);
+    assert_eq!(read_poses(&r.bytes().await.unwrap()).methods, vec![2]);
+
+    // A Content-Length that is not what the header declares: one frame short, or a byte over.
+    for cut in [given.len() * 12, 1] {
+        let short = good[..good.len() - cut].to_vec();
+        let r = post_f32(&app, short).await;
+        assert_eq!(r.status(), 400);
+        let v: serde_json::Value = r.json().await.unwrap();
+        assert!(
+            v["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains("Content-Length"),
+            "{v}"
+        );
+    }
+    // Without a Content-Length: a truncated, a misaligned and a too-long body.
+    let frame = given.len() * 12;
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&good[..good.len() - frame]], true).await;
+    assert_eq!((s, code(&v)), (400, "invalid_binary"), "{v}");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("1 whole frames of the 2"),
+        "{v}"
+    );
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&good[..good.len() - 3]], true).await;
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("misaligned"),
+        "{v}"
+    );
+    assert_eq!(s, 400);
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&good, &[0; 4]], true).await;
+    assert_eq!(s, 400);
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("longer than"),
+        "{v}"
+    );
+    // The whole body chunked in pieces (header split mid-label) is read as sent.
+    let (s, _) = post_chunked(
+        &app,
+        "/v1/estimate",
+        &[&good[..7], &good[7..40], &good[40..]],
+        true,
+    )
+    .await;
+    assert_eq!(s, 200);
+
+    // A header declaring more frames than the budget holds is refused from the header alone,
+    // the body left unsent.
+    header[8..12].copy_from_slice(&1_000_000u32.to_le_bytes());
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&header], false).await;
+    assert_eq!((s, code(&v)), (413, "over_memory_budget"), "{v}");
+    let fit: usize = v["error"]["message"]
+        .as_str()
+        .unwrap()
+        .split("about ")
+        .nth(2)
+        .and_then(|s| s.split(' ').next())
+        .unwrap()
+        .parse()
+        .unwrap();
+    // The frames it names fit the budget (the body limit aside): they are admitted.
+    header[8..12].copy_from_slice(&(fit as u32).to_le_bytes());
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&header], false).await;
+    assert_eq!((s, code(&v)), (413, "body_too_large"), "{v}");
+    header[8..12].copy_from_slice(&(fit as u32 + 1).to_le_bytes());
+    let (s, v) = post_chunked(&app, "/v1/estimate", &[&header], false).await;
+    assert_eq!((s, code(&v)), (413, "over_memory_budget"), "{v}");
+}
+
+#[tokio::test]
+async fn binary_estimates_wait_for_a_heavy_slot() {
+    let app = spawn_app(Options {
+        heavy_permits: 1,
+        timeout: std::time::Duration::from_secs(1),
+        ..Default::default()
+    })
+    .await;
+    let (given, body) = frames_with_gaps();
+    let bin = binary_frames(&given, 120.0, &json_rows(&body));
+    let held = app.heavy.clone().acquire_owned().await.unwrap();
+    let r = post_f32(&app, bin.clone()).await;
+    assert_eq!(r.status(), 503);
+    assert!(r.headers().contains_key("retry-after"));
+    drop(held);
+    let r = post_f32(&app, bin).await;
+    assert_eq!(r.status(), 200);
+}
