@@ -1,9 +1,12 @@
 """The mocapdb HTTP/JSON client (standard library only: http.client, json)."""
 
+import array
 import http.client
 import json
 import math
 import os
+import struct
+import sys
 import urllib.parse
 import uuid
 from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
@@ -31,6 +34,11 @@ def _rows(frames: Any) -> List[List[Optional[float]]]:
             [None if v is None or (isinstance(v, float) and math.isnan(v)) else v for v in row]
         )
     return out
+
+
+_BINARY = "application/octet-stream"
+# The binary answer's method codes (openapi.yaml, /v1/estimate).
+_METHODS = ("measured", "principal_map", "subspace_fit", "undecided")
 
 
 def _frames_body(labels: Sequence[str], frames: Any, fps: Optional[float]) -> Dict[str, Any]:
@@ -517,6 +525,42 @@ class Client:
         "undecided_frames"}``; ``pose`` has 3 coordinates per model marker (world mm)."""
         return self._json("POST", "/v1/estimate", query={"calibration": calibration},
                           json_body=_frames_body(labels, frames, fps))
+
+    def estimate_f32(
+        self,
+        labels: Sequence[str],
+        frames: Rows,
+        fps: Optional[float] = None,
+        calibration: Optional[str] = None,
+    ) -> Dict[str, Any]:
+        """:meth:`estimate` over the binary layout (little-endian f32 both ways, openapi.yaml):
+        no JSON text to make or parse, so faster for long takes. Returns ``{"labels", "fps",
+        "poses": array('f') of frames x 3 x markers (NaN where undecided, unrounded),
+        "leaves": [int or None], "methods": [str]}``."""
+        rows = _rows(frames)
+        text = b"".join(bytes([len(b)]) + b for b in (l.encode("utf-8") for l in labels))
+        off = -(-(32 + len(text)) // 4) * 4
+        head = b"MCPF" + struct.pack("<HHIIdII", 1, 1, len(rows), len(labels), fps or 0.0, off, 0)
+        values = array.array("f", (math.nan if v is None else v for r in rows for v in r))
+        if sys.byteorder == "big":
+            values.byteswap()
+        body = (head + text).ljust(off, b"\0") + values.tobytes()
+        _, _, data = self.request("POST", "/v1/estimate", query={"calibration": calibration},
+                                  body=body, content_type=_BINARY,
+                                  headers={"Accept": _BINARY})
+        _, _, _, n, m, out_fps, off, _ = struct.unpack_from("<4sHHIIdII", data)
+        at, out_labels = 32, []
+        for _ in range(m):
+            out_labels.append(data[at + 1:at + 1 + data[at]].decode("utf-8"))
+            at += 1 + data[at]
+        poses = array.array("f", data[off:off + 12 * n * m])
+        if sys.byteorder == "big":
+            poses.byteswap()
+        leaves = struct.unpack_from(f"<{n}i", data, off + 12 * n * m)
+        methods = data[off + 12 * n * m + 4 * n:]
+        return {"labels": out_labels, "fps": out_fps, "poses": poses,
+                "leaves": [None if x < 0 else x for x in leaves],
+                "methods": [_METHODS[c] for c in methods]}
 
     def compress(
         self,

@@ -407,6 +407,26 @@ class Estimate(unittest.TestCase):
             db.estimate(f["labels"], f["frames"], fps=0.5)
         self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_fps"))
 
+    def test_binary_estimate_matches_json(self):
+        f = db.frames(take_id("07_12"), 0, 40)
+        few = db.model()["principal_markers"] + db.model()["root_markers"]
+        rows = select_markers(f, few)
+        rows[3][0:3] = [None, None, None]  # a missing principal marker: gap filling
+        j = db.estimate(few, rows, fps=f["fps"])
+        b = db.estimate_f32(few, rows, fps=f["fps"])
+        self.assertEqual((b["labels"], b["fps"]), (j["labels"], f["fps"]))
+        self.assertEqual(b["methods"], [x["method"] for x in j["frames"]])
+        self.assertEqual(b["leaves"], [x["leaf"] for x in j["frames"]])
+        self.assertEqual(b["methods"][3], "subspace_fit")
+        width = 3 * len(b["labels"])
+        self.assertEqual(len(b["poses"]), 40 * width)
+        for k, est in enumerate(j["frames"]):
+            for i, v in enumerate(est["pose"]):
+                self.assertAlmostEqual(b["poses"][k * width + i], v, delta=0.006)
+        with self.assertRaises(InvalidInput) as cm:
+            db.estimate_f32(["NOT_A_MARKER"], [[0.0, 0.0, 0.0]])
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "unknown_markers"))
+
     def test_over_memory_budget_is_payload_too_large(self):
         few = db.model()["principal_markers"] + db.model()["root_markers"]
         rows = [[0] * (3 * len(few))] * 20_000  # ~1.4 MB of JSON, far over 16 MiB of work
