@@ -7,9 +7,9 @@
 //! subspace. Frames with too little to decide are reported, not guessed.
 
 use crate::calibration::Calibration;
+use crate::model::linalg::{masked_least_squares, Basis, Ridge};
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
-use nalgebra::{DMatrix, DVector};
 use rayon::prelude::*;
 
 /// Full normalised poses estimated from principal markers.
@@ -57,27 +57,42 @@ pub fn from_principal_with(
     Estimated { poses, leaves }
 }
 
-/// The leaf whose subspace fits the `present` markers of `pose` best, and the full pose it
-/// gives (present markers kept as measured).
-fn best_subspace_fit(model: &Model, pose: &[f32], present: &[usize]) -> (u32, Vec<f32>) {
+/// Gap filling's ridge: a little keeps coefficients sane when the present markers barely see
+/// an axis.
+const SUBSPACE_RIDGE: Ridge = Ridge {
+    relative: 1e-3,
+    absolute: 1e-9,
+};
+
+/// The leaf whose subspace fits the present markers of `pose` best (`miss` per marker), and
+/// the full pose it gives (present markers kept as measured).
+fn best_subspace_fit(model: &Model, pose: &[f32], miss: &[bool]) -> (u32, Vec<f32>) {
     let f = model.features();
     let d = model.tree.dim;
-    let rows: Vec<usize> = present.iter().flat_map(|&p| 3 * p..3 * p + 3).collect();
-    let mut best: Option<(f64, u32, DVector<f64>)> = None;
+    let present = |i: usize| !miss[i / 3];
+    let mut best: Option<(f64, u32, Vec<f64>)> = None;
+    let mut r = vec![0f64; f];
     for (li, leaf) in model.tree.leaves.iter().enumerate() {
-        let a = DMatrix::from_fn(rows.len(), d, |r, k| leaf.basis[k * f + rows[r]] as f64);
-        let b = DVector::from_fn(rows.len(), |r, _| {
-            pose[rows[r]] as f64 - leaf.mean[rows[r]] as f64
-        });
-        let ata = a.transpose() * &a;
-        // A little ridge keeps coefficients sane when the present markers barely see an axis.
-        let ridge = 1e-3 * ata.trace() / d as f64 + 1e-9;
-        let Some(ch) = (ata + DMatrix::identity(d, d) * ridge).cholesky() else {
-            continue;
+        for ((o, &x), &m) in r.iter_mut().zip(pose).zip(&leaf.mean) {
+            *o = x as f64 - m as f64;
+        }
+        let basis = Basis {
+            rows: &leaf.basis[..d * f],
+            f,
+            orthonormal: true,
+            chol: None,
+            ridge: SUBSPACE_RIDGE,
         };
-        let c = ch.solve(&(a.transpose() * &b));
-        let resid = (&a * &c - &b).norm_squared();
-        if best.as_ref().is_none_or(|(r, _, _)| resid < *r) {
+        let mut c = vec![0f64; d];
+        masked_least_squares(&basis, &r, miss, &mut c);
+        let resid: f64 = (0..f)
+            .filter(|&i| present(i))
+            .map(|i| {
+                let fit: f64 = (0..d).map(|k| leaf.basis[k * f + i] as f64 * c[k]).sum();
+                (fit - r[i]).powi(2)
+            })
+            .sum();
+        if best.as_ref().is_none_or(|(e, _, _)| resid < *e) {
             best = Some((resid, li as u32, c));
         }
     }
@@ -85,11 +100,10 @@ fn best_subspace_fit(model: &Model, pose: &[f32], present: &[usize]) -> (u32, Ve
     let leaf = &model.tree.leaves[leaf_id as usize];
     let mut out = pose.to_vec();
     for (j, o) in out.iter_mut().enumerate() {
-        let v: f64 = (0..d).map(|k| leaf.basis[k * f + j] as f64 * c[k]).sum();
-        *o = (leaf.mean[j] as f64 + v) as f32;
-    }
-    for &r in &rows {
-        out[r] = pose[r];
+        if !present(j) {
+            let v: f64 = (0..d).map(|k| leaf.basis[k * f + j] as f64 * c[k]).sum();
+            *o = (leaf.mean[j] as f64 + v) as f32;
+        }
     }
     (leaf_id, out)
 }
@@ -330,11 +344,11 @@ pub fn complete_with(
                     est.poses[fr * f..(fr + 1) * f].to_vec(),
                 ),
                 None => {
-                    let present: Vec<usize> = (0..m).filter(|&p| !miss[p]).collect();
-                    if present.len() * 3 < d + 3 {
+                    let present = miss.iter().filter(|&&x| !x).count();
+                    if present * 3 < d + 3 {
                         return (Method::Undecided, None, None);
                     }
-                    let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), &present);
+                    let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), miss);
                     (Method::SubspaceFit, leaf, pose)
                 }
             };

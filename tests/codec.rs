@@ -104,7 +104,43 @@ fn encode_checked(model: &Model, take: &Take, opts: &EncodeOptions) -> codec::En
         "{worst} vs stats"
     );
     assert_eq!(enc.stats.bytes.total, enc.bytes.len());
+    check_carried(model, take, &enc);
     enc
+}
+
+/// What `Encoded` carries is what decoding the stream gives and the errors measured on it:
+/// the decoded take sample for sample, and each frame's RMS over its present markers.
+fn check_carried(model: &Model, take: &Take, enc: &codec::Encoded) {
+    let again = decode(model, &enc.bytes).unwrap();
+    assert_eq!(
+        enc.decoded.positions_mm, again.positions_mm,
+        "{}",
+        take.name
+    );
+    assert_eq!(enc.decoded.missing, again.missing);
+    assert_eq!(
+        (&enc.decoded.name, enc.decoded.fps, &enc.decoded.labels),
+        (&again.name, again.fps, &again.labels)
+    );
+    let sel = take.select(&model.labels).unwrap();
+    let m = model.labels.len();
+    assert_eq!(enc.frame_rms_mm.len(), sel.frames());
+    for (fr, &said) in enc.frame_rms_mm.iter().enumerate() {
+        let (mut e2, mut k) = (0.0, 0);
+        for j in (0..m).filter(|&j| !again.missing[fr * m + j]) {
+            let i = (fr * m + j) * 3;
+            e2 += (0..3)
+                .map(|a| {
+                    (again.positions_mm[i + a] as f64 - sel.positions_mm[i + a] as f64).powi(2)
+                })
+                .sum::<f64>();
+            k += 1;
+        }
+        let rms = if k == 0 { 0.0 } else { (e2 / k as f64).sqrt() };
+        assert!((rms - said).abs() < 1e-9, "frame {fr}: {rms} vs {said}");
+    }
+    let max = enc.frame_rms_mm.iter().copied().fold(0.0, f64::max);
+    assert_eq!(max, enc.stats.max_frame_rms_mm);
 }
 
 #[test]

@@ -164,10 +164,12 @@ pub async fn compress(
             tolerance_mm: q.tolerance_mm,
             ..EncodeOptions::default()
         };
+        // The encoder decoded its stream and measured every frame to prove the bound: that
+        // decoded take and those errors are what is answered.
         let encoded = codec::encode(model, &original, &opts)?;
-        let decoded = codec::decode(model, &encoded.bytes)?;
-        let frame_error = frame_rms_error(&original, &decoded);
+        let frame_error: Vec<f32> = encoded.frame_rms_mm.iter().map(|&e| e as f32).collect();
         let max_error = frame_error.iter().copied().fold(0f32, f32::max);
+        let decoded = &encoded.decoded;
         let s = &encoded.stats;
         Ok(Json(Compressed {
             frames: original.frames(),
@@ -179,37 +181,11 @@ pub async fn compress(
             rms_error_mm: s.rms_mm,
             frame_error_mm: frame_error.iter().map(|&e| round_01mm(e)).collect(),
             original: frame_rows(&original),
-            decoded: frame_rows(&decoded),
+            decoded: frame_rows(decoded),
             name: original.name,
             fps: original.fps,
             labels: original.labels,
         }))
     })
     .await
-}
-
-/// Per frame: the RMS over markers present in both takes of the 3-D distance (mm); 0 for a
-/// frame with none.
-fn frame_rms_error(a: &Take, b: &Take) -> Vec<f32> {
-    let m = a.labels.len();
-    (0..a.frames().min(b.frames()))
-        .map(|f| {
-            let (mut sum, mut n) = (0f64, 0usize);
-            for k in 0..m {
-                if a.missing[f * m + k] || b.missing[f * m + k] {
-                    continue;
-                }
-                let i = (f * m + k) * 3;
-                sum += (0..3)
-                    .map(|c| ((a.positions_mm[i + c] - b.positions_mm[i + c]) as f64).powi(2))
-                    .sum::<f64>();
-                n += 1;
-            }
-            if n == 0 {
-                0.0
-            } else {
-                (sum / n as f64).sqrt() as f32
-            }
-        })
-        .collect()
 }

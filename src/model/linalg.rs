@@ -1,4 +1,5 @@
-//! Dense statistics over row-major pose matrices: means, scatter matrices, PCA.
+//! Dense statistics over row-major pose matrices: means, scatter matrices, PCA; dot products
+//! and the masked least squares in a leaf's subspace that the codec and gap filling share.
 //!
 //! Scatter matrices are accumulated in row blocks with a packed GEMM (`matrixmultiply`), which is
 //! an order of magnitude faster than a naive `Xᵀ·X` on tall matrices. Work is split into a fixed
@@ -183,6 +184,174 @@ pub fn sorted_eigen(sym: &DMatrix<f64>) -> (Vec<f64>, DMatrix<f64>) {
     (values, vectors)
 }
 
+// ---------------------------------------------------------------------------------------------
+// Least squares in a leaf's subspace, over the markers present in a frame.
+
+/// Added to a Gram matrix's diagonal before it is factored: `relative × trace/d + absolute`, so a
+/// mask that hides an axis still gives a solvable system.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Ridge {
+    pub relative: f64,
+    pub absolute: f64,
+}
+
+/// `d` rows of `f` values (row-major) spanning a subspace, and what is known about them.
+pub struct Basis<'a, T> {
+    pub rows: &'a [T],
+    pub f: usize,
+    /// The rows are orthonormal: with nothing masked the projection is the fit.
+    pub orthonormal: bool,
+    /// The Cholesky factor of the rows' unmasked Gram matrix ([`gram_cholesky`] with `ridge`),
+    /// used when nothing is masked.
+    pub chol: Option<&'a [f64]>,
+    pub ridge: Ridge,
+}
+
+/// Least-squares coefficients `argmin_c ‖M(r - Σ c_k row_k)‖² + ridge·‖c‖²` over the present
+/// markers (`miss` per marker, 3 coordinates each; `M` masks the missing ones), for the first
+/// `out.len()` rows of `basis`: the plain projection when the rows are orthonormal and nothing is
+/// missing, the given Cholesky factor when nothing is missing, else the masked Gram matrix
+/// factored here. The codec's coefficients and gap filling's subspace fit are both this.
+pub fn masked_least_squares<T: Copy + Into<f64>>(
+    basis: &Basis<T>,
+    r: &[f64],
+    miss: &[bool],
+    out: &mut [f64],
+) {
+    let f = basis.f;
+    let any_missing = miss.iter().any(|&v| v);
+    // The masked residual: zero at missing markers, so the products below skip them.
+    let masked: Vec<f64>;
+    let r = if any_missing {
+        masked = r
+            .iter()
+            .enumerate()
+            .map(|(i, &v)| if miss[i / 3] { 0.0 } else { v })
+            .collect();
+        &masked[..]
+    } else {
+        r
+    };
+    for (o, row) in out.iter_mut().zip(basis.rows.chunks_exact(f)) {
+        *o = dot64(row, r);
+    }
+    if basis.orthonormal && !any_missing {
+        return;
+    }
+    match basis.chol {
+        Some(lo) if !any_missing => cholesky_solve(lo, out),
+        _ => {
+            let mask = any_missing.then_some(miss);
+            let lo = gram_cholesky(basis.rows, f, out.len(), mask, basis.ridge);
+            cholesky_solve(&lo, out);
+        }
+    }
+}
+
+/// Dot product in `f32` with eight independent accumulators, so the compiler can vectorise it:
+/// the tree's classification and PCA errors, which run once per frame per level. [`dot64`] is
+/// the `f64` one for least squares; they stay two because one accumulates in `f32` for speed and
+/// the other in `f64` for accuracy.
+pub fn dot(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (xa, xb) in ca.zip(cb) {
+        for i in 0..8 {
+            acc[i] += xa[i] * xb[i];
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// `Σ a_i b_i` in f64 with four accumulators.
+pub fn dot64<T: Copy + Into<f64>>(a: &[T], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ac, bc) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ac
+        .remainder()
+        .iter()
+        .zip(bc.remainder())
+        .map(|(&x, &y)| x.into() * y)
+        .sum();
+    for (x, y) in ac.zip(bc) {
+        for i in 0..4 {
+            acc[i] += x[i].into() * y[i];
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// Cholesky factor (lower, row-major `d × d`) of the Gram matrix of the first `d` rows, over the
+/// coordinates of present markers (`miss` per marker, 3 coordinates each), with `ridge` added to
+/// its diagonal.
+pub fn gram_cholesky<T: Copy + Into<f64>>(
+    rows: &[T],
+    f: usize,
+    d: usize,
+    miss: Option<&[bool]>,
+    ridge: Ridge,
+) -> Vec<f64> {
+    let row = |k: usize| &rows[k * f..(k + 1) * f];
+    let mut gram = vec![0.0f64; d * d];
+    for a in 0..d {
+        for b in 0..=a {
+            let s: f64 = row(a)
+                .iter()
+                .zip(row(b))
+                .enumerate()
+                .filter(|(i, _)| miss.is_none_or(|m| !m[i / 3]))
+                .map(|(_, (&x, &y))| x.into() * y.into())
+                .sum();
+            gram[a * d + b] = s;
+            gram[b * d + a] = s;
+        }
+    }
+    let trace: f64 = (0..d).map(|a| gram[a * d + a]).sum();
+    for a in 0..d {
+        gram[a * d + a] += ridge.relative * (trace / d.max(1) as f64) + ridge.absolute;
+    }
+    let mut lo = vec![0.0f64; d * d];
+    for i in 0..d {
+        for j in 0..=i {
+            let mut s = gram[i * d + j];
+            for k in 0..j {
+                s -= lo[i * d + k] * lo[j * d + k];
+            }
+            if i == j {
+                lo[i * d + i] = s.max(1e-12).sqrt();
+            } else {
+                lo[i * d + j] = s / lo[j * d + j];
+            }
+        }
+    }
+    lo
+}
+
+/// Solves `L Lᵀ c = b` in place.
+pub fn cholesky_solve(lo: &[f64], b: &mut [f64]) {
+    let d = b.len();
+    for i in 0..d {
+        let mut s = b[i];
+        for k in 0..i {
+            s -= lo[i * d + k] * b[k];
+        }
+        b[i] = s / lo[i * d + i];
+    }
+    for i in (0..d).rev() {
+        let mut s = b[i];
+        for k in i + 1..d {
+            s -= lo[k * d + i] * b[k];
+        }
+        b[i] = s / lo[i * d + i];
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -230,6 +399,58 @@ mod tests {
         );
         let gram = v.transpose() * &v;
         assert!((gram - DMatrix::identity(6, 6)).abs().max() < 1e-9);
+    }
+
+    #[test]
+    fn masked_least_squares_solves_the_ridge_normal_equations_over_present_markers() {
+        let (f, d) = (12, 3);
+        let rows: Vec<f32> = (0..d * f)
+            .map(|i| (((i * 37) % 17) as f32 - 8.0) / 5.0)
+            .collect();
+        let r: Vec<f64> = (0..f).map(|i| ((i * 13) % 7) as f64 - 3.0).collect();
+        let miss = [false, true, false, false];
+        let ridge = Ridge {
+            relative: 1e-3,
+            absolute: 1e-9,
+        };
+        let basis = Basis {
+            rows: &rows,
+            f,
+            orthonormal: true,
+            chol: None,
+            ridge,
+        };
+        let mut c = vec![0.0; d];
+        masked_least_squares(&basis, &r, &miss, &mut c);
+        let present: Vec<usize> = (0..f).filter(|&i| !miss[i / 3]).collect();
+        let a = DMatrix::from_fn(present.len(), d, |p, k| rows[k * f + present[p]] as f64);
+        let b = nalgebra::DVector::from_fn(present.len(), |p, _| r[present[p]]);
+        let ata = a.transpose() * &a;
+        let lambda = ridge.relative * ata.trace() / d as f64 + ridge.absolute;
+        let want = (ata + DMatrix::identity(d, d) * lambda)
+            .cholesky()
+            .unwrap()
+            .solve(&(a.transpose() * b));
+        for k in 0..d {
+            assert!((c[k] - want[k]).abs() < 1e-9, "{c:?} vs {want}");
+        }
+        // Nothing missing and orthonormal rows: the plain projection.
+        let q = DMatrix::from_fn(f, d, |i, k| rows[k * f + i] as f64)
+            .qr()
+            .q();
+        let ortho: Vec<f64> = (0..d * f).map(|i| q[(i % f, i / f)]).collect();
+        let basis = Basis {
+            rows: &ortho,
+            f,
+            orthonormal: true,
+            chol: None,
+            ridge,
+        };
+        masked_least_squares(&basis, &r, &[false; 4], &mut c);
+        for k in 0..d {
+            let p: f64 = (0..f).map(|i| ortho[k * f + i] * r[i]).sum();
+            assert!((c[k] - p).abs() < 1e-12);
+        }
     }
 
     #[test]

@@ -9,7 +9,7 @@
 //! both children, so neighbouring leaves overlap and reconstructions stay continuous across them.
 
 use super::kmeans::kmeans;
-use super::linalg::{mean, scatter, top_eigenvectors, Rows};
+use super::linalg::{dot, mean, scatter, top_eigenvectors, Rows};
 use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -201,24 +201,6 @@ pub fn pca_error2(mean: &[f32], basis: &[f32], d: usize, x: &[f32]) -> f64 {
         e2 -= c * c;
     }
     e2.max(0.0)
-}
-
-/// Dot product with eight independent accumulators, so the compiler can vectorise it.
-pub fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (xa, xb) in ca.zip(cb) {
-        for i in 0..8 {
-            acc[i] += xa[i] * xb[i];
-        }
-    }
-    acc.iter().sum::<f32>() + tail
 }
 
 struct Pending {

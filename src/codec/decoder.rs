@@ -1,0 +1,357 @@
+//! [`decode`]: the fixed header and CRC, the payload preamble, limits on what the sections can
+//! hold (checked before any frame is decoded), then the frame loop over the shared syntax.
+
+use super::entropy::{ByteSource, RangeDecoder, Source};
+use super::error::{corrupt, CodecError};
+use super::geometry::{check_model, model_fingerprint, Geometry};
+use super::root::Root;
+use super::syntax::{
+    after_corrections, apply_corrections, coef_prediction, commit_model, commit_raw, emit,
+    extra_prediction, predict_model, previous_local, read_corrections, read_mask, Contexts,
+    Corrections, Frame, Params, Prev, State, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID,
+    S_ROOT,
+};
+use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA};
+use crate::framing::{self, FrameError};
+use crate::model::Model;
+use crate::take::Take;
+
+/// The cheapest binary decision of the range coder costs more than this many bits, so a section
+/// of `n` bytes holds fewer than `8n / MIN_DECISION_BITS` decisions (every frame makes one in
+/// the mask section).
+const MIN_DECISION_BITS: f64 = 0.01;
+
+struct Header {
+    coder: u8,
+    frames: usize,
+    fps: f64,
+    name: String,
+    params: Params,
+    extra: Vec<f64>,
+    sections: Vec<(usize, usize)>,
+    body: usize,
+}
+
+struct Reader<'a> {
+    b: &'a [u8],
+    pos: usize,
+}
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Result<&'a [u8], CodecError> {
+        let end = self
+            .pos
+            .checked_add(n)
+            .filter(|&e| e <= self.b.len())
+            .ok_or_else(|| corrupt("payload preamble runs past the payload"))?;
+        let s = &self.b[self.pos..end];
+        self.pos = end;
+        Ok(s)
+    }
+    fn u8(&mut self) -> Result<u8, CodecError> {
+        Ok(self.take(1)?[0])
+    }
+    fn u16(&mut self) -> Result<u16, CodecError> {
+        Ok(u16::from_le_bytes(
+            self.take(2)?.try_into().expect("2 bytes"),
+        ))
+    }
+    fn u32(&mut self) -> Result<u32, CodecError> {
+        Ok(u32::from_le_bytes(
+            self.take(4)?.try_into().expect("4 bytes"),
+        ))
+    }
+    fn f32(&mut self) -> Result<f32, CodecError> {
+        Ok(f32::from_bits(self.u32()?))
+    }
+    fn u64(&mut self) -> Result<u64, CodecError> {
+        Ok(u64::from_le_bytes(
+            self.take(8)?.try_into().expect("8 bytes"),
+        ))
+    }
+    fn f64(&mut self) -> Result<f64, CodecError> {
+        Ok(f64::from_bits(self.u64()?))
+    }
+}
+
+/// Checks the fixed header and CRC; returns the payload.
+fn open(bytes: &[u8]) -> Result<&[u8], CodecError> {
+    framing::open(bytes, MAGIC, FORMAT_VERSION).map_err(|e| match e {
+        FrameError::BadMagic => CodecError::NotACodecStream,
+        FrameError::Truncated(what) => CodecError::Truncated(what),
+        FrameError::Newer { found, supported } => CodecError::Newer { found, supported },
+        FrameError::Older { found, supported } => CodecError::Older { found, supported },
+        FrameError::Trailing(n) => corrupt(format!("{n} bytes after the end of the payload")),
+        FrameError::Checksum => CodecError::Checksum,
+    })
+}
+
+fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, CodecError> {
+    let mut r = Reader { b: payload, pos: 0 };
+    let _fingerprint = r.u64()?;
+    let coder = r.u8()?;
+    if coder > 1 {
+        return Err(corrupt(format!("unknown entropy coder {coder}")));
+    }
+    let frames = r.u32()? as usize;
+    let markers = r.u32()? as usize;
+    let fps = r.f64()?;
+    let tolerance = r.f64()?;
+    let mut steps = [0.0; 6];
+    for s in &mut steps {
+        *s = r.f64()?;
+        if !(s.is_finite() && *s > 1e-9 && *s < 1e12) {
+            return Err(corrupt("quantisation step out of range"));
+        }
+    }
+    let (beta, gamma, lag) = (r.f64()?, r.f64()?, r.f64()?);
+    let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+    if !(ok(beta, 16.0) && ok(gamma, 1.0) && ok(lag, 1e6)) {
+        return Err(corrupt("drift parameters out of range"));
+    }
+    let (coef_order, root_order, extra_order) = (r.u8()?, r.u8()?, r.u8()?);
+    let name_len = r.u16()? as usize;
+    let name = String::from_utf8_lossy(r.take(name_len)?).into_owned();
+    if markers != markers_expected {
+        return Err(corrupt(format!(
+            "{markers} markers, the model has {markers_expected}"
+        )));
+    }
+    let f = 3 * markers;
+    let k = r.u8()? as usize;
+    if k > MAX_EXTRA {
+        return Err(corrupt(format!("{k} extra vectors, at most {MAX_EXTRA}")));
+    }
+    let mut extra = Vec::with_capacity(k * f);
+    for _ in 0..k {
+        let scale = r.f32()? as f64;
+        if !(scale.is_finite() && scale >= 0.0) {
+            return Err(corrupt("extra vector scale not a number"));
+        }
+        extra.extend(r.take(f)?.iter().map(|&b| b as i8 as f64 * scale));
+    }
+    let count = r.u8()? as usize;
+    if count != SECTIONS {
+        return Err(corrupt(format!(
+            "{count} sections, this version has {SECTIONS}"
+        )));
+    }
+    let mut sections = Vec::with_capacity(count);
+    for _ in 0..count {
+        let len = r.u32()? as usize;
+        let raw = if coder == 1 { r.u32()? as usize } else { 0 };
+        sections.push((len, raw));
+    }
+    let body = sections
+        .iter()
+        .try_fold(r.pos, |a, s| a.checked_add(s.0))
+        .ok_or_else(|| corrupt("section lengths overflow"))?;
+    if body != payload.len() {
+        return Err(corrupt("section lengths do not add up to the payload"));
+    }
+    Ok(Header {
+        coder,
+        frames,
+        fps,
+        name,
+        params: Params {
+            tolerance,
+            s_c: steps[0],
+            s_o: steps[1],
+            s_h: steps[2],
+            s_r: steps[3],
+            s_w: steps[4],
+            s_e: steps[5],
+            beta,
+            gamma,
+            lag,
+            coef_order,
+            root_order,
+            extra_order,
+            extra_k: k,
+            hysteresis: 0.0,
+        },
+        extra,
+        sections,
+        body: r.pos,
+    })
+}
+
+/// Decodes a stream written by [`encode`] with the same model (checked by fingerprint). The take
+/// has the model's labels, world coordinates (mm, Z up), and the encoded name, fps and missing
+/// mask; missing samples are (0, 0, 0).
+pub fn decode(model: &Model, bytes: &[u8]) -> Result<Take, CodecError> {
+    let payload = open(bytes)?;
+    let mut fp = Reader { b: payload, pos: 0 };
+    let found = fp.u64()?;
+    let expected = model_fingerprint(model);
+    if found != expected {
+        return Err(CodecError::WrongModel { expected, found });
+    }
+    check_model(model)?;
+    let h = parse_header(payload, model.labels.len())?;
+    let mut offset = h.body;
+    let mut slices = Vec::with_capacity(SECTIONS);
+    for &(len, _) in &h.sections {
+        slices.push(&payload[offset..offset + len]);
+        offset += len;
+    }
+    let g = Geometry::new(model).with_extra(h.extra.clone(), false);
+    if h.coder == 0 {
+        // A normalised frame makes at least 4 decisions in the root section, any other frame
+        // one in the raw section, and every frame one in the mask section.
+        let cap = |bytes: usize, per_frame: f64| {
+            (bytes as f64 * 8.0 / (MIN_DECISION_BITS * per_frame)) as usize + 64
+        };
+        let max_frames = cap(slices[S_MASK].len(), 1.0)
+            .min(cap(slices[S_ROOT].len(), 4.0) + cap(slices[S_RAW].len(), 1.0));
+        if h.frames > max_frames {
+            return Err(corrupt(format!(
+                "{} frames cannot fit in sections of {} bytes",
+                h.frames,
+                payload.len()
+            )));
+        }
+        let srcs = slices
+            .iter()
+            .map(|s| RangeDecoder::new(s))
+            .collect::<Result<Vec<_>, _>>()?;
+        decode_frames(&g, &h, srcs)
+    } else {
+        // Every frame writes at least one byte to the mask section.
+        if h.frames > h.sections[S_MASK].1 {
+            return Err(corrupt("more frames than mask symbols"));
+        }
+        let srcs = slices
+            .iter()
+            .zip(&h.sections)
+            .map(|(s, &(_, raw))| unzstd(s, raw, h.frames, g.markers))
+            .collect::<Result<Vec<_>, _>>()?;
+        decode_frames(&g, &h, srcs)
+    }
+}
+
+fn unzstd(
+    data: &[u8],
+    raw: usize,
+    frames: usize,
+    markers: usize,
+) -> Result<ByteSource, CodecError> {
+    use std::io::Read;
+    // No frame writes more than a few bytes per marker coordinate to any section.
+    let cap = (frames as u64 + 1) * (markers as u64 * 3 * 11 + 128);
+    if raw as u64 > cap {
+        return Err(corrupt("section larger than its frames can produce"));
+    }
+    let mut out = Vec::new();
+    let dec = zstd::stream::read::Decoder::new(data).map_err(|e| corrupt(format!("zstd: {e}")))?;
+    dec.take(raw as u64 + 1)
+        .read_to_end(&mut out)
+        .map_err(|e| corrupt(format!("zstd: {e}")))?;
+    if out.len() != raw {
+        return Err(corrupt("zstd section length mismatch"));
+    }
+    Ok(ByteSource::new(out))
+}
+
+fn checked_add(a: i64, b: i64) -> Result<i64, CodecError> {
+    a.checked_add(b)
+        .filter(|v| v.unsigned_abs() < 1 << 52)
+        .ok_or_else(|| corrupt("quantised value out of range"))
+}
+
+fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result<Take, CodecError> {
+    let p = &h.params;
+    let (m, f, d, k) = (g.markers, g.f, g.d, g.k);
+    let leaves = g.model.tree.leaves.len();
+    let mut cx = Contexts::new(m, d, k, g.leaf_bits);
+    let mut st = State::new(m, d, k);
+    // Capacity is grown as frames decode, so a lying frame count costs nothing up front.
+    let mut positions = Vec::with_capacity(h.frames.min(1 << 16) * f);
+    let mut missing_out = Vec::with_capacity(h.frames.min(1 << 16) * m);
+    let mut x = vec![0.0f64; f];
+    let mut prev_local = vec![0.0f64; f];
+    let mut pred_q = vec![0i64; d];
+    let mut ref_q = vec![0i64; d];
+    let mut q = vec![0i64; d];
+    let mut pred_u = vec![0i64; k];
+    let mut u = vec![0i64; k];
+    let mut corr: Corrections = Vec::new();
+    for _ in 0..h.frames {
+        read_mask(&mut src[S_MASK], &mut cx, &mut st)?;
+        let root = if g.root_ok(&st.mask) {
+            let rp = st.root_prediction(p.root_order);
+            let mut rq = [0i64; 4];
+            for ch in 0..4 {
+                rq[ch] = checked_add(rp[ch], src[S_ROOT].int(&mut cx.root[ch])?)?;
+            }
+            let root = Root::from_ints(&rq, p.s_o, p.s_h);
+            let fresh = (st.coef_run <= 1) as usize;
+            let leaf = match st.prev {
+                Prev::Model(l) if !src[S_LEAF].bit(&mut cx.leaf_same[fresh])? => l,
+                _ => {
+                    let id = src[S_LEAF].symbol(&mut cx.leaf_tree, g.leaf_bits)?;
+                    if id as usize >= leaves {
+                        return Err(corrupt(format!("leaf {id}, the model has {leaves}")));
+                    }
+                    id
+                }
+            };
+            previous_local(&st, &root, &mut prev_local);
+            coef_prediction(g, &st, p, leaf, &prev_local, &mut pred_q, &mut ref_q);
+            let same = st.prev == Prev::Model(leaf);
+            let reset = match st.prev {
+                Prev::None => true,
+                _ => src[S_RESID].bit(&mut cx.reset[same as usize])?,
+            };
+            for i in 0..d {
+                let v = src[S_COEF].int(&mut cx.coef[i][(!same) as usize])?;
+                q[i] = checked_add(pred_q[i], v)?;
+            }
+            if !reset {
+                extra_prediction(&st, p, &mut pred_u);
+                for i in 0..k {
+                    u[i] = checked_add(pred_u[i], src[S_COEF].int(&mut cx.extra[i])?)?;
+                }
+            }
+            let frame = Frame {
+                leaf,
+                reset,
+                q: &q,
+                ref_q: &ref_q,
+                u: &u,
+            };
+            predict_model(g, &st, p, &frame, &prev_local, &mut x);
+            read_corrections(&mut src[S_RESID], &mut cx.resid, &mut st, &mut corr)?;
+            apply_corrections(&corr, p.s_r, &mut x);
+            after_corrections(&mut st, p, reset, &corr, p.s_r, true);
+            commit_model(&mut st, &frame, rq, &root, &x);
+            Some(root)
+        } else {
+            x.copy_from_slice(&st.x_world);
+            read_corrections(&mut src[S_RAW], &mut cx.raw, &mut st, &mut corr)?;
+            apply_corrections(&corr, p.s_w, &mut x);
+            after_corrections(&mut st, p, false, &corr, p.s_w, false);
+            commit_raw(&mut st, &x);
+            None
+        };
+        for (j, &miss) in st.mask.iter().enumerate() {
+            missing_out.push(miss);
+            if miss {
+                positions.extend_from_slice(&[0.0; 3]);
+            } else {
+                positions.extend_from_slice(&emit(root.as_ref(), &x[3 * j..3 * j + 3]));
+            }
+        }
+    }
+    for s in &src {
+        s.done()?;
+    }
+    Ok(Take {
+        name: h.name.clone(),
+        fps: h.fps,
+        labels: g.model.labels.clone(),
+        positions_mm: positions,
+        missing: missing_out,
+    })
+}

@@ -1,0 +1,112 @@
+//! Per-marker corrections: which markers of a frame the encoder corrects (the largest errors
+//! first, then the exact check on the emitted f32 coordinates), and a rough cost to choose
+//! between a carry and a reset frame.
+
+use super::super::root::Root;
+use super::super::syntax::{emit, Corrections};
+
+/// One frame's target: the pose to reach (local for normalised frames, world otherwise), the
+/// take's world coordinates, its decoded root and missing mask, and `slack`: a bound on how much
+/// the f32 rounding of the output can move the frame's error norm (mm).
+pub(super) struct Target<'a> {
+    pub pose: &'a [f64],
+    pub world: &'a [f64],
+    pub root: Option<&'a Root>,
+    pub miss: &'a [bool],
+    pub slack: f64,
+}
+
+/// Chooses per-marker corrections of `x` toward the target with step `step`: none if the frame is
+/// within the budget, else the largest errors first until the squared error is at most
+/// `hysteresis × budget`; then the exact check on the emitted f32 world coordinates, correcting
+/// more markers while it fails. Applies them to `x` and returns them sorted by marker.
+pub(super) fn choose_corrections(
+    t: &Target,
+    tol: f64,
+    step: f64,
+    hysteresis: f64,
+    x: &mut [f64],
+) -> Corrections {
+    let present = t.miss.iter().filter(|&&v| !v).count();
+    let budget = present as f64 * tol * tol;
+    let mut err: Vec<(f64, usize)> = Vec::with_capacity(t.miss.len());
+    let mut total = 0.0;
+    for (j, &miss) in t.miss.iter().enumerate() {
+        if miss {
+            continue;
+        }
+        let e2: f64 = (0..3)
+            .map(|a| (t.pose[3 * j + a] - x[3 * j + a]).powi(2))
+            .sum();
+        total += e2;
+        err.push((e2, j));
+    }
+    let exact = |x: &[f64]| -> f64 {
+        let mut s = 0.0;
+        for (j, &miss) in t.miss.iter().enumerate() {
+            if miss {
+                continue;
+            }
+            let o = emit(t.root, &x[3 * j..3 * j + 3]);
+            for a in 0..3 {
+                s += (o[a] as f64 - t.world[3 * j + a]).powi(2);
+            }
+        }
+        s
+    };
+    // Within the budget for sure, or after checking the emitted coordinates.
+    let within = |total: f64, x: &[f64]| {
+        total.max(0.0).sqrt() + t.slack <= budget.sqrt() || (total <= budget && exact(x) <= budget)
+    };
+    let mut corr: Corrections = Vec::new();
+    if within(total, x) {
+        return corr;
+    }
+    err.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| -> f64 {
+        let mut v = [0i64; 3];
+        let (mut old, mut new) = (0.0, 0.0);
+        for a in 0..3 {
+            let e = t.pose[3 * j + a] - x[3 * j + a];
+            v[a] = (e / step).round() as i64;
+            old += e * e;
+            new += (e - v[a] as f64 * step).powi(2);
+        }
+        if v == [0; 3] {
+            return 0.0;
+        }
+        for a in 0..3 {
+            x[3 * j + a] += v[a] as f64 * step;
+        }
+        corr.push((j, v));
+        new - old
+    };
+    let goal = hysteresis * budget;
+    let mut i = 0;
+    while i < err.len() && total > goal {
+        total += fix(err[i].1, x, &mut corr);
+        i += 1;
+    }
+    while i < err.len() && !within(total, x) {
+        total += fix(err[i].1, x, &mut corr);
+        i += 1;
+    }
+    corr.sort_by_key(|c| c.0);
+    corr
+}
+
+/// Rough bit cost of corrections and coded integers, to choose between carry and reset.
+pub(super) fn cost_estimate(corr: &Corrections, ints: &[i64]) -> f64 {
+    let bits = |v: i64| {
+        if v == 0 {
+            0.5
+        } else {
+            2.5 + 2.0 * (63 - v.unsigned_abs().leading_zeros()) as f64
+        }
+    };
+    let c: f64 = corr
+        .iter()
+        .map(|(_, v)| 3.0 + v.iter().map(|&a| bits(a)).sum::<f64>())
+        .sum();
+    c + ints.iter().map(|&v| bits(v)).sum::<f64>()
+}

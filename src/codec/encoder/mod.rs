@@ -1,0 +1,516 @@
+//! [`encode`]: options checked, every frame analysed once ([`prepare`]), the stream's settings
+//! chosen ([`search`]), the frames coded ([`frames`]), the stream assembled, and the bound proved
+//! by decoding it ([`check_bound`]), whose result [`Encoded`] carries so no caller decodes and
+//! measures a second time.
+
+mod corrections;
+mod frames;
+mod leaves;
+mod prepare;
+mod search;
+
+use super::decoder::decode;
+use super::entropy::{ByteSink, RangeEncoder};
+use super::error::CodecError;
+use super::geometry::{check_model, model_fingerprint, Geometry};
+use super::options::{EncodeOptions, Entropy};
+use super::stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
+use super::syntax::{Params, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT};
+use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA};
+use crate::framing::{self, HEADER};
+use crate::model::Model;
+use crate::take::Take;
+use prepare::{prepare, Prepared};
+use std::time::Instant;
+
+/// A stream and what [`encode`] verified of it.
+pub struct Encoded {
+    pub bytes: Vec<u8>,
+    pub stats: CodecStats,
+    /// The stream as decoded to check the bound: the model's labels, the take's name, fps and
+    /// missing mask (non-finite samples count as missing), world coordinates (mm).
+    pub decoded: Take,
+    /// Per frame: RMS per-marker error of `decoded` against the take over the markers present
+    /// (world, mm); 0 for a frame with none present. Each is at most the stream's ε.
+    pub frame_rms_mm: Vec<f64>,
+}
+
+/// Compresses `take` (its markers selected by the model's labels) so that every decoded frame is
+/// within ε RMS per marker, then decodes the result to prove it and to measure the errors.
+pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encoded, CodecError> {
+    let start = Instant::now();
+    let tol = check_options(model, opts)?;
+    let sel = over_model_markers(model, take)?;
+    check_model(model)?;
+    let g = Geometry::new(model);
+    let st = &opts.steps;
+    // Root: origin steps a fifth of ε; heading so that a point 0.5 m from the root moves as much.
+    let s_o = step_or("origin step", st.origin_mm, 0.2 * tol)?;
+    let s_h = step_or("heading step", st.heading_rad, s_o / 500.0)?;
+    let prep = prepare(&g, &sel, tol, s_o, s_h, opts)?;
+    let (base, cap) = base_params(&g, &prep, tol, s_o, s_h, opts)?;
+    let coder = Coder {
+        g: &g,
+        prep: &prep,
+        entropy: opts.entropy,
+    };
+    let settings = if opts.search && prep.frames > 0 {
+        search::best_settings(&coder, base, st, cap)
+    } else {
+        search::Settings {
+            params: base,
+            candidates: 1,
+        }
+    };
+    let stream = coder.stream(&sel, model_fingerprint(model), &settings.params);
+    let encode_seconds = start.elapsed().as_secs_f64();
+    let checked = check_bound(model, &stream.bytes, &prep, tol)?;
+    let stats = codec_stats(
+        model,
+        &sel,
+        opts,
+        &settings,
+        &stream,
+        &checked,
+        encode_seconds,
+    );
+    Ok(Encoded {
+        bytes: stream.bytes,
+        stats,
+        decoded: checked.decoded,
+        frame_rms_mm: checked.frame_rms_mm,
+    })
+}
+
+/// ε for this stream (at most the model's) after checking the options that are not steps.
+fn check_options(model: &Model, opts: &EncodeOptions) -> Result<f64, CodecError> {
+    let model_tol = model.params.tolerance_mm;
+    let tol = opts.tolerance_mm.unwrap_or(model_tol);
+    if !(tol.is_finite() && tol > 0.0) || tol > model_tol {
+        return Err(CodecError::InvalidOptions(format!(
+            "tolerance {tol} mm: must be positive and at most the model's ε = {model_tol} mm"
+        )));
+    }
+    let ok = |v: f64, lo: f64, hi: f64| v.is_finite() && (lo..=hi).contains(&v);
+    if !(ok(opts.velocity_gain, 0.0, 16.0)
+        && ok(opts.velocity_decay, 0.0, 1.0)
+        && ok(opts.velocity_lag, 0.0, 1e6)
+        && ok(opts.leaf_stickiness, 1.0, f64::MAX))
+    {
+        return Err(CodecError::InvalidOptions(
+            "velocity gain in [0, 16], decay in [0, 1], lag in [0, 1e6], leaf stickiness ≥ 1"
+                .into(),
+        ));
+    }
+    Ok(tol)
+}
+
+/// The take's points in the model's marker order; its fps a number, its frames countable in the
+/// stream's u32.
+fn over_model_markers(model: &Model, take: &Take) -> Result<Take, CodecError> {
+    if !take.fps.is_finite() {
+        return Err(CodecError::Unrepresentable(format!(
+            "{}: fps {} is not a number",
+            take.name, take.fps
+        )));
+    }
+    let sel = take
+        .select(&model.labels)
+        .map_err(|lacking| CodecError::MissingMarkers {
+            take: take.name.clone(),
+            lacking,
+        })?;
+    if sel.frames() > u32::MAX as usize {
+        return Err(CodecError::Unrepresentable("more than 2^32 frames".into()));
+    }
+    Ok(sel)
+}
+
+/// The settings before any search: the given steps, else defaults from ε; and the largest
+/// correction step that still bounds every marker by ε after f32 rounding.
+fn base_params(
+    g: &Geometry,
+    prep: &Prepared,
+    tol: f64,
+    s_o: f64,
+    s_h: f64,
+    opts: &EncodeOptions,
+) -> Result<(Params, f64), CodecError> {
+    let st = &opts.steps;
+    let ulp = f32_spacing(prep.max_abs + 10.0 * tol);
+    let cap = 2.0 / 3f64.sqrt() * (tol - 2.0 * 3f64.sqrt() * ulp);
+    if cap <= 0.0 {
+        return Err(CodecError::Unrepresentable(format!(
+            "ε = {tol} mm is below the f32 resolution of coordinates up to {:.0} mm",
+            prep.max_abs
+        )));
+    }
+    let k_max = match st.extra_vectors {
+        Some(k) if k > MAX_EXTRA => {
+            return Err(CodecError::InvalidOptions(format!(
+                "at most {MAX_EXTRA} extra vectors"
+            )))
+        }
+        Some(k) => k,
+        None => 0,
+    };
+    let base = Params {
+        tolerance: tol,
+        s_c: step_or("coefficient step", st.coef_mm, 2.0 * tol)?,
+        s_o,
+        s_h,
+        s_r: step_or("residual step", st.residual_mm, 0.8 * tol)?.min(cap),
+        s_w: step_or("raw step", st.raw_mm, cap)?.min(cap),
+        s_e: step_or("extra step", st.extra_mm, tol)?,
+        beta: opts.velocity_gain,
+        gamma: opts.velocity_decay,
+        lag: opts.velocity_lag,
+        coef_order: 1,
+        root_order: 2,
+        extra_order: 2,
+        extra_k: k_max.min(prep.extra.len() / g.f.max(1)),
+        hysteresis: st.hysteresis.unwrap_or(0.5),
+    };
+    if !(0.0..=1.0).contains(&base.hysteresis) {
+        return Err(CodecError::InvalidOptions(
+            "hysteresis must be in [0, 1]".into(),
+        ));
+    }
+    Ok((base, cap))
+}
+
+fn step_or(name: &str, v: Option<f64>, default: f64) -> Result<f64, CodecError> {
+    let s = v.unwrap_or(default);
+    if !(s.is_finite() && (1e-6..1e9).contains(&s)) {
+        return Err(CodecError::InvalidOptions(format!(
+            "{name} must be a number in [1e-6, 1e9), got {s}"
+        )));
+    }
+    Ok(s)
+}
+
+/// Codes frames of a prepared take with given settings.
+struct Coder<'a, 'm> {
+    g: &'a Geometry<'m>,
+    prep: &'a Prepared,
+    entropy: Entropy,
+}
+
+/// An assembled stream, its parts' sizes and its escape counts.
+struct Stream {
+    bytes: Vec<u8>,
+    parts: PartBytes,
+    escapes: EscapeStats,
+}
+
+impl Coder<'_, '_> {
+    /// Frames `range` coded under `p` from a fresh state: the sections, the escape counts and the
+    /// extra vectors as the stream stores them.
+    fn sections(
+        &self,
+        p: &Params,
+        range: std::ops::Range<usize>,
+    ) -> (Vec<Vec<u8>>, EscapeStats, Vec<u8>) {
+        let (extra_bytes, extra) = quantise_extra(&self.prep.extra, self.g.f, p.extra_k);
+        let ge = self.g.with_extra(extra, true);
+        let (sections, esc) = match self.entropy {
+            Entropy::Range => frames::encode_frames(&ge, self.prep, p, range, RangeEncoder::new),
+            Entropy::Zstd => {
+                frames::encode_frames(&ge, self.prep, p, range, || ByteSink(Vec::new()))
+            }
+        };
+        (sections, esc, extra_bytes)
+    }
+
+    /// The whole take under `p`, assembled.
+    fn stream(&self, sel: &Take, fingerprint: u64, p: &Params) -> Stream {
+        let (sections, mut escapes, extra_bytes) = self.sections(p, 0..self.prep.frames);
+        let (bytes, mut parts) =
+            assemble(sel, fingerprint, p, self.entropy, &extra_bytes, sections);
+        parts.extra_basis = extra_bytes.len();
+        parts.header -= extra_bytes.len();
+        escapes.leaf_misfit_frames = self.prep.leaf_misfit;
+        escapes.leaf_switches = self.prep.leaf_switches;
+        Stream {
+            bytes,
+            parts,
+            escapes,
+        }
+    }
+}
+
+/// What decoding the finished stream showed.
+struct Checked {
+    decoded: Take,
+    frame_rms_mm: Vec<f64>,
+    /// Squared error over every present sample, and their count.
+    sse: f64,
+    present: usize,
+    max_frame_rms_mm: f64,
+    decode_seconds: f64,
+}
+
+/// Proves the bound: decodes `bytes` and measures every frame against the take's world
+/// coordinates; a frame above ε is [`CodecError::BoundViolated`] (a bug, never expected).
+fn check_bound(
+    model: &Model,
+    bytes: &[u8],
+    prep: &Prepared,
+    tol: f64,
+) -> Result<Checked, CodecError> {
+    let t0 = Instant::now();
+    let decoded = decode(model, bytes)?;
+    let decode_seconds = t0.elapsed().as_secs_f64();
+    let (m, n) = (model.labels.len(), prep.frames);
+    if decoded.frames() != n || decoded.missing != prep.missing {
+        return Err(CodecError::Corrupt(
+            "internal error: the decoded frames or missing mask differ".into(),
+        ));
+    }
+    let mut frame_rms_mm = vec![0.0f64; n];
+    let mut sse = 0.0;
+    let mut present = 0usize;
+    let mut max_frame = 0.0f64;
+    for fr in 0..n {
+        let mut e2 = 0.0;
+        let mut count = 0usize;
+        for j in 0..m {
+            if prep.missing[fr * m + j] {
+                continue;
+            }
+            count += 1;
+            let i = (fr * m + j) * 3;
+            for a in 0..3 {
+                let dlt = decoded.positions_mm[i + a] as f64 - prep.world[i + a];
+                e2 += dlt * dlt;
+            }
+        }
+        if count == 0 {
+            continue;
+        }
+        sse += e2;
+        present += count;
+        let rms = (e2 / count as f64).sqrt();
+        if rms.is_nan() || rms > tol {
+            return Err(CodecError::BoundViolated {
+                frame: fr,
+                rms_mm: rms,
+                tolerance_mm: tol,
+            });
+        }
+        frame_rms_mm[fr] = rms;
+        max_frame = max_frame.max(rms);
+    }
+    Ok(Checked {
+        decoded,
+        frame_rms_mm,
+        sse,
+        present,
+        max_frame_rms_mm: max_frame,
+        decode_seconds,
+    })
+}
+
+fn step_stats(p: &Params) -> StepStats {
+    StepStats {
+        coef_mm: p.s_c,
+        origin_mm: p.s_o,
+        heading_rad: p.s_h,
+        residual_mm: p.s_r,
+        raw_mm: p.s_w,
+        extra_mm: p.s_e,
+        extra_vectors: p.extra_k,
+        hysteresis: p.hysteresis,
+        velocity_gain: p.beta,
+        velocity_decay: p.gamma,
+        coef_order: p.coef_order,
+        root_order: p.root_order,
+        extra_order: p.extra_order,
+    }
+}
+
+fn codec_stats(
+    model: &Model,
+    sel: &Take,
+    opts: &EncodeOptions,
+    settings: &search::Settings,
+    stream: &Stream,
+    checked: &Checked,
+    encode_seconds: f64,
+) -> CodecStats {
+    let (m, n) = (model.labels.len(), sel.frames());
+    let parts = &stream.parts;
+    let raw_f32_bytes = n * m * 12;
+    let model_bytes = model_file_bytes(model);
+    let decoder_model_bytes = model
+        .tree
+        .leaves
+        .iter()
+        .map(|l| 4 * (l.mean.len() + l.basis.len()))
+        .sum::<usize>()
+        + model.labels.iter().map(|l| l.len() + 1).sum::<usize>();
+    CodecStats {
+        take: sel.name.clone(),
+        frames: n,
+        markers: m,
+        fps: sel.fps,
+        tolerance_mm: settings.params.tolerance,
+        entropy: opts.entropy,
+        leaf_search: opts.leaf_search,
+        steps: step_stats(&settings.params),
+        escapes: stream.escapes.clone(),
+        ratio: raw_f32_bytes as f64 / parts.total as f64,
+        ratio_with_model: raw_f32_bytes as f64 / (parts.total + model_bytes) as f64,
+        ratio_with_decoder_model: raw_f32_bytes as f64 / (parts.total + decoder_model_bytes) as f64,
+        decoder_model_bytes,
+        bytes: parts.clone(),
+        raw_f32_bytes,
+        model_bytes,
+        rms_mm: if checked.present > 0 {
+            (checked.sse / checked.present as f64).sqrt()
+        } else {
+            0.0
+        },
+        max_frame_rms_mm: checked.max_frame_rms_mm,
+        present_samples: checked.present,
+        paper_count: paper_count(model, n),
+        candidates: settings.candidates,
+        encode_seconds,
+        decode_seconds: checked.decode_seconds,
+    }
+}
+
+/// Size of the model file [`crate::model::artifact::to_bytes`] writes (its 24-byte header and the
+/// bincode payload), computed without serialising the model.
+fn model_file_bytes(model: &Model) -> usize {
+    use bincode::Options;
+    24 + bincode::DefaultOptions::new()
+        .serialized_size(model)
+        .map_or(0, |n| n as usize)
+}
+
+/// The spacing of f32 values at magnitude `v`.
+fn f32_spacing(v: f64) -> f64 {
+    let b = (v.abs().max(1.0) as f32).to_bits();
+    (f32::from_bits(b + 1) - f32::from_bits(b)) as f64
+}
+
+/// The first `k` extra vectors quantised to i8 with a scale each: (stream bytes, dequantised).
+fn quantise_extra(extra: &[f64], f: usize, k: usize) -> (Vec<u8>, Vec<f64>) {
+    let k = k.min(extra.len() / f.max(1)).min(MAX_EXTRA);
+    let mut bytes = vec![k as u8];
+    let mut deq = Vec::with_capacity(k * f);
+    for row in extra.chunks_exact(f).take(k) {
+        let max = row.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
+        let scale = (max / 127.0) as f32;
+        bytes.extend_from_slice(&scale.to_bits().to_le_bytes());
+        let s = scale as f64;
+        for &v in row {
+            let q = if s > 0.0 {
+                (v / s).round().clamp(-127.0, 127.0) as i8
+            } else {
+                0
+            };
+            bytes.push(q as u8);
+            deq.push(q as f64 * s);
+        }
+    }
+    (bytes, deq)
+}
+
+fn assemble(
+    take: &Take,
+    fingerprint: u64,
+    p: &Params,
+    entropy: Entropy,
+    extra: &[u8],
+    sections: Vec<Vec<u8>>,
+) -> (Vec<u8>, PartBytes) {
+    let sections: Vec<(Vec<u8>, usize)> = match entropy {
+        Entropy::Range => sections.into_iter().map(|s| (s, 0)).collect(),
+        Entropy::Zstd => sections
+            .into_iter()
+            .map(|s| {
+                let raw = s.len();
+                let c = zstd::bulk::compress(&s, 19).expect("zstd compresses to memory");
+                (c, raw)
+            })
+            .collect(),
+    };
+    let mut pre = Vec::new();
+    pre.extend_from_slice(&fingerprint.to_le_bytes());
+    pre.push(entropy.id());
+    pre.extend_from_slice(&(take.frames() as u32).to_le_bytes());
+    pre.extend_from_slice(&(take.points() as u32).to_le_bytes());
+    pre.extend_from_slice(&take.fps.to_le_bytes());
+    pre.extend_from_slice(&p.tolerance.to_le_bytes());
+    for s in [
+        p.s_c, p.s_o, p.s_h, p.s_r, p.s_w, p.s_e, p.beta, p.gamma, p.lag,
+    ] {
+        pre.extend_from_slice(&s.to_le_bytes());
+    }
+    pre.extend_from_slice(&[p.coef_order, p.root_order, p.extra_order]);
+    let name = truncate_utf8(&take.name, u16::MAX as usize);
+    pre.extend_from_slice(&(name.len() as u16).to_le_bytes());
+    pre.extend_from_slice(name.as_bytes());
+    pre.extend_from_slice(extra);
+    pre.push(SECTIONS as u8);
+    for (s, raw) in &sections {
+        pre.extend_from_slice(&(s.len() as u32).to_le_bytes());
+        if entropy == Entropy::Zstd {
+            pre.extend_from_slice(&(*raw as u32).to_le_bytes());
+        }
+    }
+    let header = HEADER + pre.len();
+    let mut payload = pre;
+    for (s, _) in &sections {
+        payload.extend_from_slice(s);
+    }
+    let out = framing::seal(MAGIC, FORMAT_VERSION, &payload);
+    let len = |i: usize| sections[i].0.len();
+    let parts = PartBytes {
+        header,
+        extra_basis: 0,
+        missing_mask: len(S_MASK),
+        root_trajectory: len(S_ROOT),
+        leaf_ids: len(S_LEAF),
+        coefficients: len(S_COEF),
+        residual_escapes: len(S_RESID),
+        raw_escapes: len(S_RAW),
+        total: out.len(),
+    };
+    (out, parts)
+}
+
+fn truncate_utf8(s: &str, max: usize) -> &str {
+    if s.len() <= max {
+        return s;
+    }
+    let mut end = max;
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    &s[..end]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn model_file_size_matches_the_artifact() {
+        let takes = [crate::formats::load(std::path::Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/data/sample/c3d/07_12.c3d"
+        )))
+        .unwrap()];
+        let labels = crate::model::default_marker_set(&takes);
+        let set = crate::model::TrainingSet::build(&takes, &labels).unwrap();
+        let cfg = crate::model::TrainConfig::default();
+        let (m, _) = crate::model::train(&set, &cfg, &crate::model::NoProgress).unwrap();
+        assert_eq!(
+            model_file_bytes(&m),
+            crate::model::artifact::to_bytes(&m).len()
+        );
+    }
+}

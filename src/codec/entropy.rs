@@ -1,0 +1,511 @@
+//! Entropy coding of the stream's sections, behind one pair of traits: a [`Sink`] the encoder
+//! writes binary decisions, integers and symbols to, and a [`Source`] the decoder reads them
+//! from.
+//!
+//! [`RangeEncoder`]/[`RangeDecoder`] are an adaptive binary range coder (LZMA style: 12-bit
+//! probabilities, shift-5 adaptation, carry propagation through a cache byte), with a context per
+//! syntax element ([`Bit`], and [`IntCtx`] for an integer channel: a zero flag, a sign, Elias-gamma
+//! length bits, the leading mantissa bit, the rest sent directly). [`ByteSink`]/[`ByteSource`]
+//! write the same symbols as bytes for zstd ([`Entropy::Zstd`](super::Entropy::Zstd)): flags as
+//! bytes, integers as zigzag LEB128. Nothing here knows the frame syntax.
+
+use super::error::{corrupt, CodecError};
+
+/// Integer magnitudes are below `2^MAX_LEN`.
+const MAX_LEN: usize = 48;
+const PROB_BITS: u32 = 12;
+const PROB_ONE: u32 = 1 << PROB_BITS;
+const MOVE_BITS: u32 = 5;
+
+/// An adaptive binary context: the probability of a 0, in 1/4096.
+#[derive(Clone, Copy)]
+pub(super) struct Bit(u16);
+
+impl Default for Bit {
+    fn default() -> Bit {
+        Bit((PROB_ONE / 2) as u16)
+    }
+}
+
+impl Bit {
+    #[inline]
+    fn update(&mut self, one: bool) {
+        if one {
+            self.0 -= self.0 >> MOVE_BITS;
+        } else {
+            self.0 += ((PROB_ONE - self.0 as u32) >> MOVE_BITS) as u16;
+        }
+    }
+}
+
+/// Contexts of one integer channel: zero flag (by whether the last value was zero), sign,
+/// Elias-gamma length bits and the leading mantissa bit per length.
+#[derive(Clone)]
+pub(super) struct IntCtx {
+    zero: [Bit; 2],
+    sign: [Bit; 3],
+    len: [Bit; MAX_LEN],
+    top: [Bit; MAX_LEN],
+    last: i64,
+}
+
+impl Default for IntCtx {
+    fn default() -> IntCtx {
+        IntCtx {
+            zero: [Bit::default(); 2],
+            sign: [Bit::default(); 3],
+            len: [Bit::default(); MAX_LEN],
+            top: [Bit::default(); MAX_LEN],
+            last: 0,
+        }
+    }
+}
+
+impl IntCtx {
+    fn sign_ctx(&self) -> usize {
+        match self.last.signum() {
+            -1 => 0,
+            0 => 1,
+            _ => 2,
+        }
+    }
+}
+
+/// Where the encoder writes symbols.
+pub(super) trait Sink {
+    fn bit(&mut self, ctx: &mut Bit, one: bool);
+    fn int(&mut self, ctx: &mut IntCtx, v: i64);
+    /// `v < 2^nbits` through a binary tree of `2^nbits` contexts.
+    fn symbol(&mut self, tree: &mut [Bit], nbits: u32, v: u32);
+    fn finish(self) -> Vec<u8>;
+}
+
+/// Where the decoder reads them.
+pub(super) trait Source {
+    fn bit(&mut self, ctx: &mut Bit) -> Result<bool, CodecError>;
+    fn int(&mut self, ctx: &mut IntCtx) -> Result<i64, CodecError>;
+    fn symbol(&mut self, tree: &mut [Bit], nbits: u32) -> Result<u32, CodecError>;
+    /// Errors unless the section was consumed exactly.
+    fn done(&self) -> Result<(), CodecError>;
+}
+
+pub(super) struct RangeEncoder {
+    low: u64,
+    range: u32,
+    cache: u8,
+    pending: u64,
+    out: Vec<u8>,
+}
+
+impl RangeEncoder {
+    pub fn new() -> RangeEncoder {
+        RangeEncoder {
+            low: 0,
+            range: 0xFFFF_FFFF,
+            cache: 0,
+            pending: 1,
+            out: Vec::new(),
+        }
+    }
+    fn shift_low(&mut self) {
+        if self.low < 0xFF00_0000 || self.low >= 1 << 32 {
+            let carry = (self.low >> 32) as u8;
+            let mut c = self.cache;
+            loop {
+                self.out.push(c.wrapping_add(carry));
+                c = 0xFF;
+                self.pending -= 1;
+                if self.pending == 0 {
+                    break;
+                }
+            }
+            self.cache = (self.low >> 24) as u8;
+        }
+        self.pending += 1;
+        self.low = (self.low & 0x00FF_FFFF) << 8;
+    }
+    #[inline]
+    fn encode(&mut self, ctx: &mut Bit, one: bool) {
+        let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
+        if one {
+            self.low += bound as u64;
+            self.range -= bound;
+        } else {
+            self.range = bound;
+        }
+        ctx.update(one);
+        while self.range < 1 << 24 {
+            self.range <<= 8;
+            self.shift_low();
+        }
+    }
+    fn direct(&mut self, v: u64, nbits: u32) {
+        for i in (0..nbits).rev() {
+            self.range >>= 1;
+            if (v >> i) & 1 == 1 {
+                self.low += self.range as u64;
+            }
+            while self.range < 1 << 24 {
+                self.range <<= 8;
+                self.shift_low();
+            }
+        }
+    }
+}
+
+impl Sink for RangeEncoder {
+    fn bit(&mut self, ctx: &mut Bit, one: bool) {
+        self.encode(ctx, one);
+    }
+    fn int(&mut self, ctx: &mut IntCtx, v: i64) {
+        let z = (ctx.last == 0) as usize;
+        self.encode(&mut ctx.zero[z], v != 0);
+        if v != 0 {
+            let s = ctx.sign_ctx();
+            self.encode(&mut ctx.sign[s], v < 0);
+            let m = v.unsigned_abs();
+            let n = 63 - m.leading_zeros() as usize;
+            debug_assert!(n < MAX_LEN);
+            for i in 0..n {
+                self.encode(&mut ctx.len[i], true);
+            }
+            if n + 1 < MAX_LEN {
+                self.encode(&mut ctx.len[n], false);
+            }
+            if n >= 1 {
+                self.encode(&mut ctx.top[n], (m >> (n - 1)) & 1 == 1);
+                self.direct(m, n as u32 - 1);
+            }
+        }
+        ctx.last = v;
+    }
+    fn symbol(&mut self, tree: &mut [Bit], nbits: u32, v: u32) {
+        let mut node = 1usize;
+        for i in (0..nbits).rev() {
+            let b = (v >> i) & 1 == 1;
+            self.encode(&mut tree[node], b);
+            node = 2 * node + b as usize;
+        }
+    }
+    fn finish(mut self) -> Vec<u8> {
+        for _ in 0..5 {
+            self.shift_low();
+        }
+        // The first byte of an LZMA-style range coder is always 0: the decoder assumes it.
+        debug_assert_eq!(self.out.first(), Some(&0));
+        self.out.remove(0);
+        self.out
+    }
+}
+
+pub(super) struct RangeDecoder<'a> {
+    data: &'a [u8],
+    pos: usize,
+    range: u32,
+    code: u32,
+}
+
+impl<'a> RangeDecoder<'a> {
+    pub fn new(data: &'a [u8]) -> Result<RangeDecoder<'a>, CodecError> {
+        if data.len() < 4 {
+            return Err(corrupt("entropy-coded section shorter than 4 bytes"));
+        }
+        let code = u32::from_be_bytes(data[..4].try_into().expect("4 bytes"));
+        Ok(RangeDecoder {
+            data,
+            pos: 4,
+            range: 0xFFFF_FFFF,
+            code,
+        })
+    }
+    #[inline]
+    fn normalize(&mut self) -> Result<(), CodecError> {
+        while self.range < 1 << 24 {
+            let b = *self
+                .data
+                .get(self.pos)
+                .ok_or_else(|| corrupt("entropy-coded section ends early"))?;
+            self.pos += 1;
+            self.range <<= 8;
+            self.code = (self.code << 8) | b as u32;
+        }
+        Ok(())
+    }
+    #[inline]
+    fn decode(&mut self, ctx: &mut Bit) -> Result<bool, CodecError> {
+        let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
+        let one = if self.code < bound {
+            self.range = bound;
+            false
+        } else {
+            self.code -= bound;
+            self.range -= bound;
+            true
+        };
+        ctx.update(one);
+        self.normalize()?;
+        Ok(one)
+    }
+    fn direct(&mut self, nbits: u32) -> Result<u64, CodecError> {
+        let mut v = 0u64;
+        for _ in 0..nbits {
+            self.range >>= 1;
+            let one = self.code >= self.range;
+            if one {
+                self.code -= self.range;
+            }
+            v = (v << 1) | one as u64;
+            self.normalize()?;
+        }
+        Ok(v)
+    }
+}
+
+impl Source for RangeDecoder<'_> {
+    fn bit(&mut self, ctx: &mut Bit) -> Result<bool, CodecError> {
+        self.decode(ctx)
+    }
+    fn int(&mut self, ctx: &mut IntCtx) -> Result<i64, CodecError> {
+        let z = (ctx.last == 0) as usize;
+        let v = if self.decode(&mut ctx.zero[z])? {
+            let s = ctx.sign_ctx();
+            let neg = self.decode(&mut ctx.sign[s])?;
+            let mut n = 0usize;
+            while n + 1 < MAX_LEN && self.decode(&mut ctx.len[n])? {
+                n += 1;
+            }
+            let mut m = 1u64;
+            if n >= 1 {
+                m = (m << 1) | self.decode(&mut ctx.top[n])? as u64;
+                m = (m << (n - 1)) | self.direct(n as u32 - 1)?;
+            }
+            let m = m as i64;
+            if neg {
+                -m
+            } else {
+                m
+            }
+        } else {
+            0
+        };
+        ctx.last = v;
+        Ok(v)
+    }
+    fn symbol(&mut self, tree: &mut [Bit], nbits: u32) -> Result<u32, CodecError> {
+        let mut node = 1usize;
+        for _ in 0..nbits {
+            let b = self.decode(&mut tree[node])?;
+            node = 2 * node + b as usize;
+        }
+        Ok((node - (1 << nbits)) as u32)
+    }
+    fn done(&self) -> Result<(), CodecError> {
+        if self.pos == self.data.len() {
+            Ok(())
+        } else {
+            Err(corrupt(format!(
+                "entropy-coded section has {} unused bytes",
+                self.data.len() - self.pos
+            )))
+        }
+    }
+}
+
+/// Byte symbols for zstd.
+pub(super) struct ByteSink(pub Vec<u8>);
+
+impl ByteSink {
+    fn varint(&mut self, mut v: u64) {
+        while v >= 0x80 {
+            self.0.push((v as u8) | 0x80);
+            v >>= 7;
+        }
+        self.0.push(v as u8);
+    }
+}
+
+impl Sink for ByteSink {
+    fn bit(&mut self, _: &mut Bit, one: bool) {
+        self.0.push(one as u8);
+    }
+    fn int(&mut self, _: &mut IntCtx, v: i64) {
+        self.varint(((v << 1) ^ (v >> 63)) as u64);
+    }
+    fn symbol(&mut self, _: &mut [Bit], _: u32, v: u32) {
+        self.varint(v as u64);
+    }
+    fn finish(self) -> Vec<u8> {
+        self.0
+    }
+}
+
+pub(super) struct ByteSource {
+    data: Vec<u8>,
+    pos: usize,
+}
+
+impl ByteSource {
+    pub fn new(data: Vec<u8>) -> ByteSource {
+        ByteSource { data, pos: 0 }
+    }
+    fn byte(&mut self) -> Result<u8, CodecError> {
+        let b = *self
+            .data
+            .get(self.pos)
+            .ok_or_else(|| corrupt("section ends early"))?;
+        self.pos += 1;
+        Ok(b)
+    }
+    fn varint(&mut self) -> Result<u64, CodecError> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let b = self.byte()?;
+            v |= ((b & 0x7F) as u64) << shift;
+            if b < 0x80 {
+                return Ok(v);
+            }
+        }
+        Err(corrupt("varint longer than 10 bytes"))
+    }
+}
+
+impl Source for ByteSource {
+    fn bit(&mut self, _: &mut Bit) -> Result<bool, CodecError> {
+        match self.byte()? {
+            0 => Ok(false),
+            1 => Ok(true),
+            b => Err(corrupt(format!("flag byte {b}"))),
+        }
+    }
+    fn int(&mut self, _: &mut IntCtx) -> Result<i64, CodecError> {
+        let z = self.varint()?;
+        Ok(((z >> 1) as i64) ^ -((z & 1) as i64))
+    }
+    fn symbol(&mut self, _: &mut [Bit], nbits: u32) -> Result<u32, CodecError> {
+        let v = self.varint()?;
+        if v >> nbits != 0 {
+            return Err(corrupt("symbol out of range"));
+        }
+        Ok(v as u32)
+    }
+    fn done(&self) -> Result<(), CodecError> {
+        if self.pos == self.data.len() {
+            Ok(())
+        } else {
+            Err(corrupt("section has unused bytes"))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A xorshift stream of (kind, value): bits, signed integers up to 2^44, 6-bit symbols.
+    fn symbols(seed: u64, n: usize) -> Vec<(u8, i64)> {
+        let mut rng = seed;
+        let mut next = || {
+            rng ^= rng << 13;
+            rng ^= rng >> 7;
+            rng ^= rng << 17;
+            rng
+        };
+        (0..n)
+            .map(|_| {
+                let kind = (next() % 3) as u8;
+                let v = match kind {
+                    0 => (next() % 7 == 0) as i64,
+                    1 => {
+                        let mag = next() % (1 << (next() % 44));
+                        if next() % 2 == 0 {
+                            mag as i64
+                        } else {
+                            -(mag as i64)
+                        }
+                    }
+                    _ => (next() % 37) as i64,
+                };
+                (kind, v)
+            })
+            .collect()
+    }
+
+    fn write<S: Sink>(mut s: S, vals: &[(u8, i64)]) -> Vec<u8> {
+        let (mut b, mut ic, mut tree) =
+            (Bit::default(), IntCtx::default(), vec![Bit::default(); 64]);
+        for &(k, v) in vals {
+            match k {
+                0 => s.bit(&mut b, v == 1),
+                1 => s.int(&mut ic, v),
+                _ => s.symbol(&mut tree, 6, v as u32),
+            }
+        }
+        s.finish()
+    }
+
+    fn read<S: Source>(s: &mut S, vals: &[(u8, i64)]) -> Result<Vec<i64>, CodecError> {
+        let (mut b, mut ic, mut tree) =
+            (Bit::default(), IntCtx::default(), vec![Bit::default(); 64]);
+        vals.iter()
+            .map(|&(k, _)| {
+                Ok(match k {
+                    0 => s.bit(&mut b)? as i64,
+                    1 => s.int(&mut ic)?,
+                    _ => s.symbol(&mut tree, 6)? as i64,
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn range_coder_round_trips_bits_ints_and_symbols() {
+        for trial in 0..50u64 {
+            let vals = symbols(12345 + trial, (trial as usize * 613) % 3000);
+            let bytes = write(RangeEncoder::new(), &vals);
+            let mut dec = RangeDecoder::new(&bytes).unwrap();
+            let got = read(&mut dec, &vals).unwrap();
+            for (g, &(_, v)) in got.iter().zip(&vals) {
+                assert_eq!(*g, v, "trial {trial}");
+            }
+            dec.done().unwrap();
+        }
+    }
+
+    #[test]
+    fn byte_symbols_round_trip_bits_ints_and_symbols() {
+        for trial in 0..20u64 {
+            let vals = symbols(777 + trial, (trial as usize * 97) % 2000);
+            let mut src = ByteSource::new(write(ByteSink(Vec::new()), &vals));
+            let got = read(&mut src, &vals).unwrap();
+            assert!(
+                got.iter().zip(&vals).all(|(g, v)| *g == v.1),
+                "trial {trial}"
+            );
+            src.done().unwrap();
+        }
+    }
+
+    #[test]
+    fn a_truncated_or_padded_section_is_an_error_not_a_panic() {
+        let vals = symbols(99, 2000);
+        let bytes = write(RangeEncoder::new(), &vals);
+        assert!(RangeDecoder::new(&bytes[..3]).is_err());
+        let mut short = RangeDecoder::new(&bytes[..bytes.len() / 2]).unwrap();
+        assert!(read(&mut short, &vals).is_err());
+        let mut padded = bytes.clone();
+        padded.push(0);
+        let mut dec = RangeDecoder::new(&padded).unwrap();
+        read(&mut dec, &vals).unwrap();
+        assert!(dec.done().is_err());
+
+        let bytes = write(ByteSink(Vec::new()), &vals);
+        let mut short = ByteSource::new(bytes[..bytes.len() / 2].to_vec());
+        assert!(read(&mut short, &vals).is_err());
+        let mut bad_flag = ByteSource::new(vec![2]);
+        assert!(bad_flag.bit(&mut Bit::default()).is_err());
+        let mut wide = ByteSource::new(vec![64]);
+        assert!(wide.symbol(&mut [], 6).is_err());
+        let mut long = ByteSource::new(vec![0x80; 11]);
+        assert!(long.int(&mut IntCtx::default()).is_err());
+    }
+}

@@ -1,0 +1,154 @@
+//! The model as the codec reads it: [`Geometry`] (leaves, root points, the stream's extra
+//! vectors), the shape check every stream relies on, and [`model_fingerprint`].
+
+use super::error::CodecError;
+use crate::model::linalg::{gram_cholesky, Ridge};
+use crate::model::Model;
+
+/// The codec's least squares: a tiny ridge, only to keep a degenerate mask solvable.
+pub(super) const CODEC_RIDGE: Ridge = Ridge {
+    relative: 1e-9,
+    absolute: 1e-12,
+};
+
+/// A 64-bit fingerprint of what decoding depends on: labels, root definition, leaf means and
+/// bases. A stream decodes only with a model of the same fingerprint.
+pub fn model_fingerprint(model: &Model) -> u64 {
+    let mut h = Fnv::new();
+    h.word(model.labels.len() as u64);
+    for l in &model.labels {
+        h.word(l.len() as u64);
+        for b in l.bytes() {
+            h.word(b as u64);
+        }
+    }
+    h.word(match model.root {
+        crate::pose::RootDef::Pelvis { .. } => 1,
+        crate::pose::RootDef::Joint { .. } => 2,
+    });
+    let pts = model.root.points();
+    h.word(pts.len() as u64);
+    for p in pts {
+        h.word(p as u64);
+    }
+    h.word(model.tree.dim as u64);
+    h.word(model.tree.leaves.len() as u64);
+    for leaf in &model.tree.leaves {
+        h.word(leaf.mean.len() as u64);
+        h.word(leaf.basis.len() as u64);
+        for v in leaf.mean.iter().chain(&leaf.basis) {
+            h.word(v.to_bits() as u64);
+        }
+    }
+    h.0
+}
+
+struct Fnv(u64);
+
+impl Fnv {
+    fn new() -> Fnv {
+        Fnv(0xcbf2_9ce4_8422_2325)
+    }
+    fn word(&mut self, w: u64) {
+        self.0 = (self.0 ^ w).wrapping_mul(0x0000_0100_0000_01b3);
+        self.0 ^= self.0 >> 29;
+    }
+}
+
+/// The shapes the codec relies on: labels, root points among them, every leaf's mean of `3m` and
+/// basis of at least `d × 3m` values.
+pub(super) fn check_model(model: &Model) -> Result<(), CodecError> {
+    let m = model.labels.len();
+    let f = 3 * m;
+    let bad = |what: String| {
+        Err(CodecError::InvalidOptions(format!(
+            "unusable model: {what}"
+        )))
+    };
+    if m == 0 || model.tree.leaves.is_empty() {
+        return bad("no markers or no leaves".into());
+    }
+    if model.root.points().iter().any(|&p| p >= m) {
+        return bad("root points beyond the markers".into());
+    }
+    let d = model.tree.dim;
+    for (i, l) in model.tree.leaves.iter().enumerate() {
+        if l.mean.len() != f || l.basis.len() < d * f {
+            return bad(format!(
+                "leaf {i} has {} mean and {} basis values",
+                l.mean.len(),
+                l.basis.len()
+            ));
+        }
+    }
+    Ok(())
+}
+/// The model's leaves and the stream's extra vectors, as the codec reads them.
+pub(super) struct Geometry<'m> {
+    pub model: &'m Model,
+    pub markers: usize,
+    pub f: usize,
+    pub d: usize,
+    pub leaf_bits: u32,
+    pub root_points: Vec<usize>,
+    /// `k × f`, row-major: the extra motion vectors (dequantised).
+    pub extra: Vec<f64>,
+    pub k: usize,
+    /// Cholesky factor of the extra vectors' Gram matrix (encoder).
+    pub extra_chol: Vec<f64>,
+}
+
+impl<'m> Geometry<'m> {
+    pub fn new(model: &'m Model) -> Geometry<'m> {
+        let markers = model.labels.len();
+        let leaves = model.tree.leaves.len().max(1);
+        Geometry {
+            model,
+            markers,
+            f: 3 * markers,
+            d: model.tree.dim,
+            leaf_bits: (usize::BITS - (leaves - 1).leading_zeros()).max(1),
+            root_points: model.root.points(),
+            extra: Vec::new(),
+            k: 0,
+            extra_chol: Vec::new(),
+        }
+    }
+    pub fn with_extra(&self, extra: Vec<f64>, chol: bool) -> Geometry<'m> {
+        let k = extra.len() / self.f.max(1);
+        Geometry {
+            extra_chol: if chol {
+                gram_cholesky(&extra, self.f, k, None, CODEC_RIDGE)
+            } else {
+                Vec::new()
+            },
+            model: self.model,
+            markers: self.markers,
+            f: self.f,
+            d: self.d,
+            leaf_bits: self.leaf_bits,
+            root_points: self.root_points.clone(),
+            k: extra.len() / self.f.max(1),
+            extra,
+        }
+    }
+    pub fn leaf(&self, l: u32) -> (&[f32], &[f32]) {
+        let leaf = &self.model.tree.leaves[l as usize];
+        (&leaf.mean, &leaf.basis)
+    }
+    pub fn root_ok(&self, missing: &[bool]) -> bool {
+        self.root_points.iter().all(|&p| !missing[p])
+    }
+    /// `round(B (x - μ) / step)`: the quantised coefficients of `x` in leaf `l`.
+    pub fn project_ints(&self, l: u32, x: &[f64], step: f64, out: &mut [i64]) {
+        let (mean, basis) = self.leaf(l);
+        for (k, o) in out.iter_mut().enumerate() {
+            let row = &basis[k * self.f..(k + 1) * self.f];
+            let mut acc = 0.0f64;
+            for ((&b, &xi), &m) in row.iter().zip(x).zip(mean) {
+                acc += b as f64 * (xi - m as f64);
+            }
+            *o = (acc / step).round() as i64;
+        }
+    }
+}

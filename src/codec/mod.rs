@@ -1,0 +1,116 @@
+//! §5.1 motion compression with a guaranteed error bound.
+//!
+//! The principal functions are [`encode`] and [`decode`]. A take is coded against a trained
+//! [`Model`]: every frame whose root markers are present is normalised (§3) by a quantised root
+//! trajectory, assigned a leaf, and coded as quantised coefficients on that leaf's `d`-dim basis,
+//! plus what the leaf cannot hold: coefficients on a few take-specific motion vectors (a PCA of
+//! the motion the leaves miss, stored in the stream) and sparse quantised per-marker corrections.
+//! Frames whose root markers are missing are coded in world coordinates. After everything is
+//! quantised, every decoded frame's RMS per-marker error (over the markers present in it, world
+//! coordinates, mm) is at most ε; [`encode`] proves it by decoding its own output.
+//!
+//! # How a frame is predicted
+//!
+//! The decoder keeps the previous decoded pose `x̂ₜ₋₁` (in its local, root-relative frame) and a
+//! per-coordinate drift `v`. For a frame in leaf `l` with mean `μ` and orthonormal basis `B`
+//! (`d × f`) it forms either
+//!
+//! * **carry**: `x̂ₜ₋₁ + v + Bᵀ(ĉₜ - ĉ_ref) + Eᵀûₜ`: the motion inside the leaf's subspace comes
+//!   from the coefficients (`ĉ_ref` is the previous frame's coefficients in the same leaf, or the
+//!   projection of `x̂ₜ₋₁` on the new leaf after a switch), motion along the take's extra vectors
+//!   `E` from `ûₜ`, and whatever neither holds is carried over from the last frame, or
+//! * **reset**: `μ + Bᵀĉₜ`, the leaf's own reconstruction (§5.1 exactly as in the paper),
+//!
+//! then adds per-marker corrections (quantised with a step chosen from ε). The encoder picks the
+//! cheaper of carry and reset per frame, and corrects the largest marker errors first, to a
+//! fraction of the budget so that the following frames need none. A correction `δ` of a marker
+//! last corrected `Δt` frames ago also adds `β·δ/(Δt + lag)` to its drift. The root error is
+//! absorbed exactly: the target local pose is computed with the *decoded* root, so the world
+//! error equals the local error, and the final check is on the emitted `f32` world coordinates.
+//!
+//! # Why the bound holds
+//!
+//! A frame gets corrections until its squared error, recomputed from the `f32` coordinates the
+//! decoder will emit, is within `present markers × ε²`. That always terminates: the correction
+//! step is at most `2/√3 · (ε - 2√3·u)` (`u` the f32 spacing of the take's coordinates), so once
+//! every marker is corrected each is within `ε` even after rounding. The encoder runs the
+//! decoder's own prediction code, and [`encode`] then decodes the finished stream and checks
+//! every frame again ([`CodecError::BoundViolated`] would report a bug; it is never expected).
+//! The root trajectory may be anything (a lightly smoothed one is cheaper to code): targets are
+//! taken relative to the decoded root.
+//!
+//! # Stream layout (version 1, little-endian)
+//!
+//! ```text
+//! magic "MOCAPCDC" | format version u32 | payload length u64 | CRC-32 of payload u32 | payload
+//! payload: model fingerprint u64 | coder u8 | frames u32 | markers u32 | fps f64 | ε f64
+//!          | steps: coefficient, origin, heading, residual, raw, extra (f64 each)
+//!          | drift gain, decay, lag (f64 each) | coefficient, root, extra prediction orders (u8)
+//!          | name (u16 length + UTF-8)
+//!          | extra vectors: count K u8, per vector a scale f32 and 3·markers i8
+//!          | section count u8 | per section: length u32 (+ decoded length u32 for zstd)
+//!          | sections: missing mask, root, leaf ids, coefficients, residual, raw
+//! ```
+//!
+//! Each section is an independent entropy-coded stream: an adaptive binary range coder (LZMA
+//! style, a context per syntax element, channel and neighbour state) by default, or zstd over
+//! byte symbols ([`Entropy::Zstd`], kept to measure against). Per frame, in stream order:
+//!
+//! * mask: "same missing mask as the previous frame", else one toggle bit per marker;
+//! * root markers present: root origin (3) and heading (1) as quantised integers predicted from
+//!   the previous one or two frames; the leaf (same-as-previous flag, else its id); the
+//!   carry/reset flag; `d` coefficient integers predicted from the previous frame's (or the
+//!   projection of the previous pose after a leaf switch); in carry frames `K` extra integers;
+//!   corrections: an "any" flag, a flag per present marker, three integers per corrected marker;
+//! * root markers missing: corrections of the previous decoded world pose, same syntax.
+//!
+//! Decoding checks magic, version, CRC, the model fingerprint and every count and index, so a
+//! wrong model, a truncated, corrupt or newer stream each give a distinct [`CodecError`]; the
+//! decoder never panics and its work and memory are bounded by the stream's length. Decoded
+//! values do not depend on the platform's maths library (the heading's sine and cosine are
+//! computed here).
+//!
+//! # Where things are
+//!
+//! | file | what |
+//! | --- | --- |
+//! | `options.rs` | [`EncodeOptions`], [`Steps`], [`Entropy`], [`LeafSearch`] |
+//! | `stats.rs` | [`CodecStats`] and its parts, [`paper_count`] |
+//! | `error.rs` | [`CodecError`] |
+//! | `entropy.rs` | the adaptive binary range coder and the zstd byte symbols behind one `Sink`/`Source` pair |
+//! | `root.rs` | the decoded root and its platform-independent sine and cosine |
+//! | `geometry.rs` | the model as the codec reads it, [`model_fingerprint`] |
+//! | `syntax.rs` | the frame syntax and prediction shared by encoder and decoder |
+//! | `decoder.rs` | [`decode`]: header checks, section limits, the frame loop |
+//! | `encoder/` | [`encode`]: per-frame analysis (`prepare`, `leaves`), the setting search (`search`), the frame loop (`frames`), corrections (`corrections`), the bound check |
+//! | `baseline.rs` | [`baseline_quantized_delta_zstd`], the comparison a user already has |
+
+// Numeric kernels index several parallel arrays by the same loop variable.
+#![allow(clippy::needless_range_loop)]
+
+mod baseline;
+mod decoder;
+mod encoder;
+mod entropy;
+mod error;
+mod geometry;
+mod options;
+mod root;
+mod stats;
+mod syntax;
+
+pub use baseline::{baseline_quantized_delta_zstd, BaselineStats};
+pub use decoder::decode;
+pub use encoder::{encode, Encoded};
+pub use error::CodecError;
+pub use geometry::model_fingerprint;
+pub use options::{EncodeOptions, Entropy, LeafSearch, Steps};
+pub use stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
+
+pub const MAGIC: &[u8; 8] = b"MOCAPCDC";
+/// Bump when the stream syntax changes; other versions are refused, not misread.
+pub const FORMAT_VERSION: u32 = 1;
+/// Coordinates beyond this (mm, 1000 km) are refused: the bound needs f32 spacing under ε.
+pub const MAX_ABS_MM: f64 = 1e9;
+/// Largest number of extra (take-specific) motion vectors.
+pub const MAX_EXTRA: usize = 32;
