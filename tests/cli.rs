@@ -86,14 +86,40 @@ fn model_and_index(dir: &Path) -> (String, String) {
 }
 
 /// Every command that prints, its output cut off before the first byte (`| head -0`): a
-/// clean exit, no panic. (compress is not here yet: its printing is in src/cli/codec.rs.)
+/// clean exit, no panic.
 #[test]
 fn commands_exit_quietly_when_their_stdout_is_closed() {
     let dir = tempfile::tempdir().unwrap();
     let (model, db) = model_and_index(dir.path());
     let out2 = dir.path().join("model2.bin").display().to_string();
     let query = "data/sample/bvh/07_01.bvh";
+    let packed = dir.path().join("07_01.mcz").display().to_string();
+    let unpacked = dir.path().join("07_01.c3d").display().to_string();
     let runs: Vec<Vec<&str>> = vec![
+        vec![
+            "compress", "--model", &model, "--input", query, "--out", &packed,
+        ],
+        vec![
+            "compress",
+            "--model",
+            &model,
+            "--input",
+            query,
+            "--out",
+            &packed,
+            "--entropy",
+            "zstd",
+            "--json",
+        ],
+        vec![
+            "decompress",
+            "--model",
+            &model,
+            "--input",
+            &packed,
+            "--out",
+            &unpacked,
+        ],
         vec!["train", "--input", "data/sample/bvh", "--out", &out2],
         vec![
             "train",

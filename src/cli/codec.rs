@@ -4,6 +4,7 @@ use anyhow::{bail, Context, Result};
 use mocapdb::codec::{self, BaselineStats, CodecStats, EncodeOptions, Entropy};
 use mocapdb::formats::c3d;
 use mocapdb::model::artifact;
+use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -24,9 +25,9 @@ pub struct CompressArgs {
     /// the model's tolerance.
     #[arg(long)]
     pub tolerance_mm: Option<f64>,
-    /// Entropy coder of the sections: `range` (adaptive binary range coder) or `zstd`.
-    #[arg(long, default_value = "range")]
-    pub entropy: String,
+    /// Entropy coder of the sections.
+    #[arg(long, value_enum, default_value_t = EntropyArg::Range)]
+    pub entropy: EntropyArg,
     /// Encode with the default settings only, instead of searching a few on sample blocks.
     #[arg(long)]
     pub no_search: bool,
@@ -55,11 +56,19 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
+/// `--entropy`: the codec's entropy coders by their command-line names.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EntropyArg {
+    /// Adaptive binary range coder.
+    Range,
+    /// zstd.
+    Zstd,
+}
+
 pub fn compress(args: CompressArgs) -> Result<()> {
-    let entropy = match args.entropy.as_str() {
-        "range" => Entropy::Range,
-        "zstd" => Entropy::Zstd,
-        e => bail!("--entropy {e:?}: expected range or zstd"),
+    let entropy = match args.entropy {
+        EntropyArg::Range => Entropy::Range,
+        EntropyArg::Zstd => Entropy::Zstd,
     };
     let model =
         artifact::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
@@ -79,6 +88,7 @@ pub fn compress(args: CompressArgs) -> Result<()> {
     let s = &enc.stats;
     let at_eps = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.tolerance_mm);
     let at_max = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.max_frame_rms_mm);
+    let mut out = std::io::stdout().lock();
     if args.json {
         let v = serde_json::json!({
             "input": args.input.display().to_string(),
@@ -89,21 +99,23 @@ pub fn compress(args: CompressArgs) -> Result<()> {
             "baseline_at_tolerance": at_eps,
             "baseline_at_max_frame_rms": at_max,
         });
-        println!("{}", serde_json::to_string_pretty(&v)?);
+        writeln!(out, "{}", serde_json::to_string_pretty(&v)?)?;
     } else {
-        print_stats(s, seconds, &at_eps, &at_max, &args.out);
+        print_stats(&mut out, s, seconds, &at_eps, &at_max, &args.out)?;
     }
     Ok(())
 }
 
 fn print_stats(
+    w: &mut impl Write,
     s: &CodecStats,
     seconds: f64,
     at_eps: &BaselineStats,
     at_max: &BaselineStats,
     out: &Path,
-) {
-    println!(
+) -> std::io::Result<()> {
+    writeln!(
+        w,
         "{}: {} frames × {} markers at {} fps compressed to {} bytes ({:.1}:1 against raw f32) in {:.2} s ({:.0} frames/s)",
         s.take,
         s.frames,
@@ -113,17 +125,20 @@ fn print_stats(
         s.ratio,
         seconds,
         s.frames as f64 / seconds.max(1e-9)
-    );
-    println!(
+    )?;
+    writeln!(
+        w,
         "  with the model: {:.2}:1 counting the {}-byte model file, {:.2}:1 counting the {} bytes of leaves decoding reads",
         s.ratio_with_model, s.model_bytes, s.ratio_with_decoder_model, s.decoder_model_bytes
-    );
-    println!(
+    )?;
+    writeln!(
+        w,
         "  error (decoded, world): max frame RMS {:.3} mm (bound ε = {} mm), overall RMS {:.3} mm",
         s.max_frame_rms_mm, s.tolerance_mm, s.rms_mm
-    );
+    )?;
     let b = &s.bytes;
-    println!(
+    writeln!(
+        w,
         "  bytes: header {}, extra vectors {}, missing mask {}, root {}, leaf ids {}, coefficients {}, residual escapes {}, raw escapes {}",
         b.header,
         b.extra_basis,
@@ -133,9 +148,10 @@ fn print_stats(
         b.coefficients,
         b.residual_escapes,
         b.raw_escapes
-    );
+    )?;
     let e = &s.escapes;
-    println!(
+    writeln!(
+        w,
         "  escapes: {} frames with residual corrections ({} markers), {} frames without root ({} markers), {} frames with extra coefficients; {} resets, {} leaf switches, {} frames beyond ε in their leaf alone",
         e.residual_frames,
         e.residual_markers,
@@ -145,16 +161,18 @@ fn print_stats(
         e.resets,
         e.leaf_switches,
         e.leaf_misfit_frames
-    );
-    println!(
+    )?;
+    writeln!(
+        w,
         "  baseline (quantised deltas + zstd -19): {} bytes ({:.1}:1) at ε = {} mm; {} bytes ({:.1}:1) at the measured max {:.3} mm",
         at_eps.bytes, at_eps.ratio, at_eps.max_error_mm, at_max.bytes, at_max.ratio, at_max.max_error_mm
-    );
-    println!(
+    )?;
+    writeln!(
+        w,
         "  paper's count C·f·k + N·k: {} numbers; {} settings tried; entropy coder {:?}",
         s.paper_count, s.candidates, s.entropy
-    );
-    println!("written to {}", out.display());
+    )?;
+    writeln!(w, "written to {}", out.display())
 }
 
 pub fn decompress(args: DecompressArgs) -> Result<()> {
@@ -178,7 +196,8 @@ pub fn decompress(args: DecompressArgs) -> Result<()> {
         .with_context(|| format!("decompressing {}", args.input.display()))?;
     let seconds = start.elapsed().as_secs_f64();
     write_atomic(&args.out, &c3d::write(&take))?;
-    println!(
+    writeln!(
+        std::io::stdout().lock(),
         "{}: {} frames × {} markers at {} fps decoded in {:.3} s ({:.0} frames/s), written to {}",
         take.name,
         take.frames(),
@@ -187,6 +206,6 @@ pub fn decompress(args: DecompressArgs) -> Result<()> {
         seconds,
         take.frames() as f64 / seconds.max(1e-9),
         args.out.display()
-    );
+    )?;
     Ok(())
 }
