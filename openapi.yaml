@@ -341,7 +341,7 @@ paths:
       parameters:
         - {name: Idempotency-Key, in: header, schema: {type: string, pattern: "^[A-Za-z0-9._:-]{1,128}$"}, description: "Malformed: 422 `invalid_idempotency_key`."}
         - {name: tags, in: query, schema: {type: string}, description: "Tags, comma-separated (a query parameter like the other upload options, so an ASF/AMC form upload takes them the same way): each a `Tag`, at most 32 per take after duplicates are dropped; 422 `invalid_tags` otherwise, before the body is parsed."}
-        - {name: name, in: query, schema: {type: string}}
+        - {name: name, in: query, schema: {type: string}, description: "The take's name, unique in the store. Without one, the first free `take-<n>` from n = the next take id + 1."}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
         - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}

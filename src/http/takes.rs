@@ -624,8 +624,10 @@ fn store_new(
         }
     }
     if !named {
-        // No name given: the first free `take-<n>`.
-        let mut n = store.takes()?.len() + 1;
+        // No name given: the first free `take-<n>` from one past the next take id (ids are
+        // dense and never reused, so this is the take count when nothing was deleted), without
+        // reading every take record.
+        let mut n = store.next_take_id() as usize + 1;
         while store.take_id(&format!("take-{n}"))?.is_some() {
             n += 1;
         }

@@ -28,6 +28,16 @@ async fn upload_keyed(
     (s, r.json().await.unwrap())
 }
 
+async fn delete(app: &TestApp, id: u64) -> u16 {
+    let r = app
+        .client
+        .delete(app.url(&format!("/v1/takes/{id}")))
+        .send()
+        .await
+        .unwrap();
+    r.status().as_u16()
+}
+
 async fn patch(app: &TestApp, id: u64, body: &serde_json::Value) -> (u16, serde_json::Value) {
     let r = app
         .client
@@ -183,13 +193,7 @@ async fn tags_are_set_at_upload_and_by_patch_and_filter_the_listing() {
     assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
 
     // Deleting a take drops it from the tag index.
-    let r = app
-        .client
-        .delete(app.url(&format!("/v1/takes/{}", id(&punch))))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(delete(&app, id(&punch)).await, 204);
     let (_, v) = app.get_json("/v1/takes?tag=boxing").await;
     assert_eq!(v["total"], 0, "{v}");
     let c = app.index.get().store().check().unwrap();
@@ -445,18 +449,36 @@ async fn an_idempotency_key_makes_an_unnamed_retry_safe_and_survives_a_restart()
     let (s, again) = upload_keyed(&app, "", "c3d/07_12.c3d", key).await;
     assert_eq!((s, id(&again)), (200, id(&first)), "{again}");
     // And dropped with it: the key is free for a new upload once the take is deleted.
-    let r = app
-        .client
-        .delete(app.url(&format!("/v1/takes/{}", id(&first))))
-        .send()
-        .await
-        .unwrap();
-    assert_eq!(r.status().as_u16(), 204);
+    assert_eq!(delete(&app, id(&first)).await, 204);
     let (s, v) = upload_keyed(&app, "", "c3d/02_05.c3d", key).await;
     assert_eq!(s, 201, "{v}");
     assert_ne!(id(&v), id(&first));
     let c = app.index.get().store().check().unwrap();
     assert_eq!(c.orphan_keys, 0, "{c:?}");
+}
+
+#[tokio::test]
+async fn unnamed_uploads_get_the_first_free_take_name() {
+    let app = spawn_app(Options::default()).await;
+    let (s, a) = upload_keyed(&app, "", "c3d/07_12.c3d", "k1").await;
+    assert_eq!((s, &a["name"]), (201, &serde_json::json!("take-1")), "{a}");
+    let (s, b) = upload_keyed(&app, "", "c3d/02_01.c3d", "k2").await;
+    assert_eq!((s, &b["name"]), (201, &serde_json::json!("take-2")), "{b}");
+    // A take named like the next free name: the unnamed upload after it skips that name.
+    let (s, c) = upload_keyed(&app, "name=take-4", "c3d/07_01.c3d", "k3").await;
+    assert_eq!(s, 201, "{c}");
+    assert_eq!(delete(&app, id(&a)).await, 204);
+    let (s, d) = upload_keyed(&app, "", "c3d/85_02.c3d", "k4").await;
+    assert_eq!((s, &d["name"]), (201, &serde_json::json!("take-5")), "{d}");
+    let (_, list) = app.get_json("/v1/takes").await;
+    let mut names: Vec<&str> = list["takes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    names.sort_unstable();
+    assert_eq!(names, ["take-2", "take-4", "take-5"], "{list}");
 }
 
 #[tokio::test]
