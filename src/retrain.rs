@@ -210,25 +210,10 @@ pub fn build(
     let built = (|| {
         let index = Index::open_at(store.clone(), gen)?;
         let report = RetrainReport {
-            old_generation: old.generation(),
-            new_generation: gen,
-            old_fingerprint: store.fingerprint()?.unwrap_or_default(),
-            new_fingerprint: crate::store::fingerprint(&bytes),
-            old_leaves: old.model.tree.leaves.len(),
-            new_leaves: index.model.tree.leaves.len(),
             trained_on_takes: sample.len(),
             trained_on_frames: training_report.frames,
             training: Some(training_report),
-            from_originals: 0,
-            from_decoded: 0,
-            encoded: 0,
-            carried_at_switch: 0,
-            old_ratio: 0.0,
-            new_ratio: 0.0,
-            takes: Vec::new(),
-            calibrations_refit: Vec::new(),
-            calibrations_left: Vec::new(),
-            seconds: 0.0,
+            ..RetrainReport::before_filling(store, &old, &index, crate::store::fingerprint(&bytes))?
         };
         let mut built = Built {
             index,
@@ -259,30 +244,11 @@ pub fn rollback(store: &Store, json: &'static JsonReader, progress: &Progress) -
     let prev = gens.previous.ok_or(RetrainError::NoPrevious)?;
     let old = Index::open(store.clone())?;
     let index = Index::open_at(store.clone(), prev)?;
-    let report = RetrainReport {
-        old_generation: old.generation(),
-        new_generation: prev,
-        old_fingerprint: store.fingerprint()?.unwrap_or_default(),
-        new_fingerprint: store
-            .generation_info(prev)?
-            .map(|g| g.fingerprint)
-            .unwrap_or_default(),
-        old_leaves: old.model.tree.leaves.len(),
-        new_leaves: index.model.tree.leaves.len(),
-        trained_on_takes: 0,
-        trained_on_frames: 0,
-        training: None,
-        from_originals: 0,
-        from_decoded: 0,
-        encoded: 0,
-        carried_at_switch: 0,
-        old_ratio: 0.0,
-        new_ratio: 0.0,
-        takes: Vec::new(),
-        calibrations_refit: Vec::new(),
-        calibrations_left: Vec::new(),
-        seconds: 0.0,
-    };
+    let new_fingerprint = store
+        .generation_info(prev)?
+        .map(|g| g.fingerprint)
+        .unwrap_or_default();
+    let report = RetrainReport::before_filling(store, &old, &index, new_fingerprint)?;
     let mut built = Built {
         index,
         old,
@@ -293,6 +259,39 @@ pub fn rollback(store: &Store, json: &'static JsonReader, progress: &Progress) -
     };
     built.fill(store, progress)?;
     Ok(built)
+}
+
+impl RetrainReport {
+    /// The report of a switch from `old` to `new` before any take is written: the generations,
+    /// fingerprints and leaves, no training and every count zero.
+    fn before_filling(
+        store: &Store,
+        old: &Index,
+        new: &Index,
+        new_fingerprint: String,
+    ) -> Result<RetrainReport> {
+        Ok(RetrainReport {
+            old_generation: old.generation(),
+            new_generation: new.generation(),
+            old_fingerprint: store.fingerprint()?.unwrap_or_default(),
+            new_fingerprint,
+            old_leaves: old.model.tree.leaves.len(),
+            new_leaves: new.model.tree.leaves.len(),
+            trained_on_takes: 0,
+            trained_on_frames: 0,
+            training: None,
+            from_originals: 0,
+            from_decoded: 0,
+            encoded: 0,
+            carried_at_switch: 0,
+            old_ratio: 0.0,
+            new_ratio: 0.0,
+            takes: Vec::new(),
+            calibrations_refit: Vec::new(),
+            calibrations_left: Vec::new(),
+            seconds: 0.0,
+        })
+    }
 }
 
 impl Built {
