@@ -287,12 +287,17 @@ fn a_file_over_a_thousand_lines_is_listed_with_its_reason_and_the_list_is_curren
 
 /// The functions of a source (comments stripped, so line numbers hold) outside its test
 /// module, as `(name, lines)`: from the `fn` line to the `}` at the same indentation, as
-/// rustfmt writes them (declarations without a body are skipped).
+/// rustfmt writes them (declarations without a body are skipped). The test module is the first
+/// `#[cfg(test)]` inline `mod … {`; a `#[cfg(test)] mod support;` line is not.
 fn functions(code: &str) -> Vec<(String, usize)> {
     let lines: Vec<&str> = code.lines().collect();
     let end = lines
         .windows(2)
-        .position(|w| w[0].trim() == "#[cfg(test)]" && w[1].starts_with("mod "))
+        .position(|w| {
+            w[0].trim() == "#[cfg(test)]"
+                && w[1].starts_with("mod ")
+                && w[1].trim_end().ends_with('{')
+        })
         .unwrap_or(lines.len());
     let mut out = Vec::new();
     for (i, l) in lines[..end].iter().enumerate() {
@@ -372,7 +377,7 @@ fn a_function_over_120_lines_is_listed_with_its_reason_and_the_list_is_current()
 
 #[test]
 fn the_checks_see_what_they_check() {
-    let code = "pub fn a() {\n    x();\n}\n\nfn decl();\n    pub(crate) async fn b(\n        y: u8,\n    ) -> u8 {\n        y\n    }\nfn c() {}\n#[cfg(test)]\nmod tests {\n    fn t() {\n    }\n}\n";
+    let code = "#[cfg(test)]\nmod support;\npub fn a() {\n    x();\n}\n\nfn decl();\n    pub(crate) async fn b(\n        y: u8,\n    ) -> u8 {\n        y\n    }\nfn c() {}\n#[cfg(test)]\nmod tests {\n    fn t() {\n    }\n}\n";
     assert_eq!(
         functions(code),
         vec![("a".into(), 3), ("b".into(), 5), ("c".into(), 1)]

@@ -1,17 +1,14 @@
-//! The motion index: the q-gram filter against brute force, the matcher against a reference
-//! edit distance, exact k-best search, store round trips, schema versions and migration, model
-//! binding, and queries from real takes (bundled sample; more with ../shared when present).
+//! The motion index: exact k-best search against a brute-force edit distance, store round
+//! trips, schema versions and migration, model binding, and queries from real takes (bundled
+//! sample; more with ../shared when present). The q-gram filter and the matcher are tested
+//! against their references beside their code (`src/search/filter.rs`, `matcher.rs`).
 
 use mocapdb::formats;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
-use mocapdb::search::filter;
-use mocapdb::search::matcher::{self, Pattern};
 use mocapdb::search::{Cost, Index, SearchParams};
 use mocapdb::signature::{Level, Run, Signature, SignatureParams, GAP};
-use mocapdb::store::migrate::v0001_initial;
 use mocapdb::store::{self, IndexConfig, Store, StoreError, TakeMeta, SCHEMA_VERSION};
 use proptest::prelude::*;
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -49,6 +46,27 @@ fn symbols(alphabet: u32, len: std::ops::Range<usize>) -> impl Strategy<Value = 
     })
 }
 
+/// Edit distances of `p` against the prefixes of `t` (`out[j]` for `t[..j]`), or with
+/// `free_start` against every substring of `t` ending at `j` (the matcher's semi-global
+/// distance): the brute-force oracle the index's search is checked against.
+fn edit_dp(p: &[u32], t: &[u32], free_start: bool) -> Vec<u32> {
+    let mut col: Vec<u32> = (0..=p.len() as u32).collect();
+    let mut out = vec![p.len() as u32];
+    for (j, &c) in t.iter().enumerate() {
+        let mut diag = col[0];
+        col[0] = if free_start { 0 } else { j as u32 + 1 };
+        for i in 1..=p.len() {
+            let v = (diag + u32::from(p[i - 1] != c || c == GAP))
+                .min(col[i] + 1)
+                .min(col[i - 1] + 1);
+            diag = col[i];
+            col[i] = v;
+        }
+        out.push(col[p.len()]);
+    }
+    out
+}
+
 /// A query: a substring of `text` with up to `edits` random edits, or unrelated symbols.
 fn mutate(text: &[u32], start: usize, len: usize, edits: &[(u8, u32)]) -> Vec<u32> {
     let s = start.min(text.len());
@@ -67,72 +85,8 @@ fn mutate(text: &[u32], start: usize, len: usize, edits: &[(u8, u32)]) -> Vec<u3
     q
 }
 
-fn postings_of(texts: &[Vec<u32>], q: usize) -> HashMap<Vec<u32>, Vec<(u32, u32)>> {
-    let mut p: HashMap<Vec<u32>, Vec<(u32, u32)>> = HashMap::new();
-    for (t, text) in texts.iter().enumerate() {
-        for (pos, g) in store::grams(text, q) {
-            p.entry(g.to_vec()).or_default().push((t as u32, pos));
-        }
-    }
-    p
-}
-
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(300))]
-
-    /// Every end position of every substring within `e` (brute force over every take) is inside
-    /// a candidate region, and verifying the region finds it at the same distance.
-    #[test]
-    fn filter_keeps_every_match_within_e(
-        texts in prop::collection::vec(symbols(7, 0..120), 1..6),
-        pick in 0usize..6, start in 0usize..120, len in 1usize..40,
-        edits in prop::collection::vec((0u8..3, 0u32..1000), 0..5),
-        e in 0u32..5, q in 1usize..5,
-    ) {
-        let source = &texts[pick % texts.len()];
-        let query = mutate(source, start, len, &edits);
-        prop_assume!(!query.is_empty());
-        let post = postings_of(&texts, q);
-        let regions = filter::candidates(&query, q, e, |g| {
-            Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
-        }).unwrap();
-        let Some(regions) = regions else {
-            // Threshold not positive: the caller verifies everything.
-            prop_assert!(filter::threshold(&query, q, e).is_none());
-            return Ok(());
-        };
-        for (t, text) in texts.iter().enumerate() {
-            let full = matcher::semi_global_reference(&query, text);
-            for (j, &d) in full.iter().enumerate().skip(1) {
-                if d > e {
-                    continue;
-                }
-                let found = regions.iter().any(|(rt, r)| {
-                    let r = r.start.min(text.len())..r.end.min(text.len());
-                    *rt == t as u32 && r.start < j && j <= r.end
-                        && matcher::semi_global_reference(&query, &text[r.start..j]).last() == Some(&d)
-                });
-                prop_assert!(found, "take {t} end {j} distance {d} missed; regions {regions:?}");
-            }
-        }
-    }
-
-    /// Myers' bit-parallel scores equal the reference DP's at every end position, across
-    /// block boundaries, and the start found for an end has the same distance.
-    #[test]
-    fn matcher_agrees_with_reference(
-        p in symbols(5, 1..150),
-        t in symbols(5, 0..300),
-    ) {
-        prop_assume!(!p.is_empty());
-        let reference = matcher::semi_global_reference(&p, &t);
-        prop_assert_eq!(Pattern::new(&p).scores(&t), reference.clone());
-        for (j, &d) in reference.iter().enumerate().skip(1).step_by(7) {
-            let (s, ds) = matcher::best_start(&p, &t, j);
-            prop_assert_eq!(ds, d);
-            prop_assert_eq!(matcher::edit_distance(&p, &t[s..j]), d);
-        }
-    }
 
     /// Signature runs tile the frames and keep adjacent symbols distinct, whatever the rule.
     #[test]
@@ -223,7 +177,7 @@ proptest! {
             .iter()
             .zip(&ids)
             .filter_map(|(t, &id)| {
-                let d = *matcher::semi_global_reference(&query, t)[1..].iter().min()?;
+                let d = *edit_dp(&query, t, true)[1..].iter().min()?;
                 (d <= e).then_some((d, id))
             })
             .collect();
@@ -233,7 +187,7 @@ proptest! {
         for h in &res.hits {
             let t = &texts[ids.iter().position(|&i| i == h.take).unwrap()];
             let run = h.runs.start as usize..h.runs.end as usize;
-            prop_assert_eq!(matcher::edit_distance(&query, &t[run.clone()]), h.distance);
+            prop_assert_eq!(*edit_dp(&query, &t[run.clone()], false).last().unwrap(), h.distance);
             prop_assert_eq!(h.frames.clone(), 4 * run.start as u32..4 * run.end as u32);
         }
     }
@@ -395,7 +349,8 @@ fn fixture_v1() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/store-v1")
 }
 
-/// The takes of the version-1 fixture: (name, leaf symbols, coarse symbols, blob).
+/// The takes of the version-1 fixture, as `migrations/v0001_initial.rs`'s fixture writer
+/// wrote them: (name, leaf symbols, coarse symbols, blob).
 type FixtureTake = (String, Vec<u32>, Vec<u32>, Option<Vec<u8>>);
 
 fn v1_takes() -> Vec<FixtureTake> {
@@ -414,37 +369,6 @@ fn v1_takes() -> Vec<FixtureTake> {
             Some(vec![7u8; 3000]),
         ),
     ]
-}
-
-/// Writes `tests/fixtures/store-v1` with the frozen version-1 writer. Run by hand when the
-/// fixture must be remade: `cargo test --test index write_v1_fixture -- --ignored`.
-#[test]
-#[ignore]
-fn write_v1_fixture() {
-    let dir = fixture_v1();
-    let _ = std::fs::remove_dir_all(&dir);
-    let db = sled::Config::new().path(&dir).open().unwrap();
-    let model = b"version-1 fixture model".to_vec();
-    let fp = store::fingerprint(&model);
-    let config = bincode::serialize(&IndexConfig {
-        q: 2,
-        levels: vec![Level::Leaf, Level::Depth(2)],
-        signature: SignatureParams::default(),
-    })
-    .unwrap();
-    let takes: Vec<v0001_initial::V1Take> = v1_takes()
-        .into_iter()
-        .enumerate()
-        .map(|(i, (name, a, b, blob))| {
-            let (sa, sb) = (sig_of(&a), sig_of(&b));
-            let frames = sa.frames();
-            let mut sb_runs = sb.runs;
-            sb_runs.last_mut().unwrap().end = frames;
-            let m = bincode::serialize(&meta(&name, frames)).unwrap();
-            (i as u32 + 10, m, vec![sa.runs, sb_runs], blob)
-        })
-        .collect();
-    v0001_initial::write_store(&db, (&model, &fp, &config), 2, &[0, 3], &takes).unwrap();
 }
 
 #[test]

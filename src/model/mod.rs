@@ -4,16 +4,17 @@
 //! (the file format lives in [`artifact`]), deterministic for a given seed.
 
 pub mod artifact;
-pub mod kmeans;
-pub mod linalg;
-pub mod linear_map;
+pub(crate) mod kmeans;
+pub(crate) mod linalg;
+pub(crate) mod linear_map;
 pub mod pfa;
 pub mod tree;
 
 use crate::pose::{NoRootError, RootDef};
 use crate::profile::{BodyProfile, NoProfileError};
 use crate::take::Take;
-use linalg::{mean, scatter, Rows};
+pub use linalg::Rows;
+use linalg::{mean, scatter};
 use linear_map::{fit_node_maps, to_map, LinearMap};
 use pfa::{PfaChoice, PfaConfig};
 use rayon::prelude::*;

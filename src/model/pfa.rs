@@ -352,6 +352,43 @@ pub fn linear_explained(cov: &DMatrix<f64>, chosen: &[usize]) -> (f64, f64) {
 mod tests {
     use super::*;
 
+    /// Four independent markers with 12 uncorrelated coordinates, and four exact copies (offset).
+    #[test]
+    fn pfa_picks_one_marker_of_each_dependent_group_and_explains_everything() {
+        let n = 2400;
+        let markers = 8;
+        let mut data = vec![0f32; n * markers * 3];
+        for i in 0..n {
+            let t = i as f64 / n as f64 * std::f64::consts::TAU;
+            for m in 0..4 {
+                for a in 0..3 {
+                    let latent = m * 3 + a;
+                    // Distinct frequencies over whole periods: exactly uncorrelated, distinct variances.
+                    let v = (latent as f64 + 1.0) * 20.0 * ((latent + 1) as f64 * t).sin();
+                    data[(i * markers + m) * 3 + a] = v as f32;
+                    data[(i * markers + m + 4) * 3 + a] = (v + 100.0) as f32;
+                }
+            }
+        }
+        let rows = crate::model::linalg::Rows::new(&data, markers * 3);
+        let idx: Vec<u32> = (0..n as u32).collect();
+        let mu = crate::model::linalg::mean(rows, &idx);
+        let cov = crate::model::linalg::scatter(rows, &idx, &mu) / n as f64;
+        let cfg = PfaConfig {
+            variance_fraction: 0.9999,
+            extra_clusters: 0,
+            restarts: 32,
+        };
+        let choice = select(&cov, &cfg, 5);
+        assert_eq!(choice.q, 12);
+        assert_eq!(choice.markers.len(), 4, "{:?}", choice.markers);
+        let groups: std::collections::BTreeSet<usize> =
+            choice.markers.iter().map(|m| m % 4).collect();
+        assert_eq!(groups.len(), 4, "one of each group: {:?}", choice.markers);
+        let (explained, rms) = linear_explained(&cov, &choice.markers);
+        assert!(explained > 0.999_99 && rms < 0.1, "{explained} {rms}");
+    }
+
     #[test]
     fn minimum_cover_beats_greedy_trap() {
         // Greedy takes item 0 (covers 4 of 6) then needs two more; {1, 2} covers all with two.

@@ -52,6 +52,7 @@ pub fn query_grams(query: &[u32], q: usize) -> Vec<(&[u32], Vec<u32>)> {
 
 /// Candidate regions (symbol ranges, not yet clipped to the take's length) per take, sorted
 /// and merged. `postings(gram)` gives `(take, position)` pairs.
+#[cfg(test)]
 pub fn candidates<E>(
     query: &[u32],
     q: usize,
@@ -75,6 +76,8 @@ pub struct Hits {
 }
 
 impl Hits {
+    /// The hits of `query`'s q-grams, `postings(gram)` giving `(take, position)` pairs.
+    #[cfg(test)]
     pub fn collect<E>(
         query: &[u32],
         q: usize,
@@ -163,5 +166,54 @@ impl Hits {
             }
         }
         Some(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::search::matcher::semi_global_reference;
+    use crate::search::testing::{mutate, postings_of, symbols};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Every end position of every substring within `e` (brute force over every take) is
+        /// inside a candidate region, and verifying the region finds it at the same distance.
+        #[test]
+        fn filter_keeps_every_match_within_e(
+            texts in prop::collection::vec(symbols(7, 0..120), 1..6),
+            pick in 0usize..6, start in 0usize..120, len in 1usize..40,
+            edits in prop::collection::vec((0u8..3, 0u32..1000), 0..5),
+            e in 0u32..5, q in 1usize..5,
+        ) {
+            let source = &texts[pick % texts.len()];
+            let query = mutate(source, start, len, &edits);
+            prop_assume!(!query.is_empty());
+            let post = postings_of(&texts, q);
+            let regions = candidates(&query, q, e, |g| {
+                Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
+            }).unwrap();
+            let Some(regions) = regions else {
+                // Threshold not positive: the caller verifies everything.
+                prop_assert!(threshold(&query, q, e).is_none());
+                return Ok(());
+            };
+            for (t, text) in texts.iter().enumerate() {
+                let full = semi_global_reference(&query, text);
+                for (j, &d) in full.iter().enumerate().skip(1) {
+                    if d > e {
+                        continue;
+                    }
+                    let found = regions.iter().any(|(rt, r)| {
+                        let r = r.start.min(text.len())..r.end.min(text.len());
+                        *rt == t as u32 && r.start < j && j <= r.end
+                            && semi_global_reference(&query, &text[r.start..j]).last() == Some(&d)
+                    });
+                    prop_assert!(found, "take {t} end {j} distance {d} missed; regions {regions:?}");
+                }
+            }
+        }
     }
 }

@@ -10,6 +10,7 @@ use std::collections::HashMap;
 
 /// Reference: `out[j]` (for `j` in `0..=t.len()`) is the least edit distance between `p` and a
 /// substring of `t` ending at `j`.
+#[cfg(test)]
 pub fn semi_global_reference(p: &[u32], t: &[u32]) -> Vec<u32> {
     let m = p.len();
     let mut col: Vec<u32> = (0..=m as u32).collect();
@@ -30,6 +31,7 @@ pub fn semi_global_reference(p: &[u32], t: &[u32]) -> Vec<u32> {
 }
 
 /// Plain edit distance (global), for tests.
+#[cfg(test)]
 pub fn edit_distance(a: &[u32], b: &[u32]) -> u32 {
     let mut col: Vec<u32> = (0..=a.len() as u32).collect();
     for (j, &c) in b.iter().enumerate() {
@@ -79,15 +81,8 @@ impl Pattern {
         }
     }
 
-    pub fn len(&self) -> usize {
-        self.m
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.m == 0
-    }
-
     /// `out[j]` as [`semi_global_reference`], for `j` in `0..=t.len()`.
+    #[cfg(test)]
     pub fn scores(&self, t: &[u32]) -> Vec<u32> {
         let mut out = Vec::with_capacity(t.len() + 1);
         out.push(self.m as u32);
@@ -208,13 +203,9 @@ impl SubstitutionCost {
 }
 
 /// Least weighted semi-global cost of `p` in `t` (insertions and deletions cost 1,
-/// substitutions `cost(a, b)`), with the end position of the best match.
-pub fn weighted_semi_global(p: &[u32], t: &[u32], cost: &SubstitutionCost) -> (f32, usize) {
-    weighted_semi_global_memo(p, t, cost, &mut HashMap::new())
-}
-
-/// [`weighted_semi_global`] with `memo` holding, per text symbol, its substitution costs
-/// against `p`'s symbols: reuse it across calls with the same `p`.
+/// substitutions `cost(a, b)`), with the end position of the best match; `memo` holds, per
+/// text symbol, its substitution costs against `p`'s symbols: reuse it across calls with the
+/// same `p`.
 pub fn weighted_semi_global_memo(
     p: &[u32],
     t: &[u32],
@@ -246,6 +237,29 @@ pub fn weighted_semi_global_memo(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::search::testing::symbols;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// Myers' bit-parallel scores equal the reference DP's at every end position, across
+        /// block boundaries, and the start found for an end has the same distance.
+        #[test]
+        fn matcher_agrees_with_reference(
+            p in symbols(5, 1..150),
+            t in symbols(5, 0..300),
+        ) {
+            prop_assume!(!p.is_empty());
+            let reference = semi_global_reference(&p, &t);
+            prop_assert_eq!(Pattern::new(&p).scores(&t), reference.clone());
+            for (j, &d) in reference.iter().enumerate().skip(1).step_by(7) {
+                let (s, ds) = best_start(&p, &t, j);
+                prop_assert_eq!(ds, d);
+                prop_assert_eq!(edit_distance(&p, &t[s..j]), d);
+            }
+        }
+    }
 
     #[test]
     fn myers_matches_reference_on_small_cases() {

@@ -19,9 +19,11 @@
 //! are found, is doubled up to the cap (default `m/2`); then the next coarser level of the tree is tried, its hits ranked after the finer ones.
 
 pub mod dtw;
-pub mod filter;
-pub mod matcher;
+pub(crate) mod filter;
+pub(crate) mod matcher;
 pub mod refine;
+#[cfg(test)]
+mod testing;
 
 use crate::model::artifact::{self, ArtifactError};
 use crate::model::{Model, ModelError};

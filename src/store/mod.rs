@@ -63,7 +63,7 @@
 //! The schema version key and the ordered upgrade steps of `migrations/` (see [`migrate`]):
 //! an older store is upgraded in place when opened, a newer one is refused.
 
-pub mod migrate;
+pub(crate) mod migrate;
 
 use crate::signature::{Level, Run, Signature, SignatureParams, GAP};
 use serde::{Deserialize, Serialize};
