@@ -13,6 +13,7 @@
 //! Nothing upgrades *to* version 1; [`write_store`] writes a store in this layout exactly as the
 //! version-1 code did, for the migration test fixture.
 
+/// The schema version of this layout.
 #[cfg(test)]
 pub const VERSION: u32 = 1;
 

@@ -15,8 +15,10 @@
 //!    `Mmodel` and the `F` keys, and set the version to 2. If two version-1 takes share a name
 //!    (version 1 did not prevent it), the highest id (the latest) wins.
 
+/// The schema version this step upgrades to.
 pub const VERSION: u32 = 2;
 
+/// Upgrades a version-1 store to version 2 (the steps above); idempotent.
 pub fn upgrade(db: &sled::Db) -> sled::Result<()> {
     let model = db.open_tree("model")?;
     let frames = db.open_tree("frames")?;

@@ -9,8 +9,10 @@
 //! Upgrade: set the version (idempotent). A version-2 binary would not remove the `I` key of a
 //! take it deletes, which is why the version changes at all.
 
+/// The schema version this step upgrades to.
 pub const VERSION: u32 = 3;
 
+/// Upgrades a version-2 store to version 3: sets the version.
 pub fn upgrade(db: &sled::Db) -> sled::Result<()> {
     db.insert(b"Mschema_version", &VERSION.to_be_bytes())?;
     Ok(())

@@ -27,10 +27,12 @@
 //!
 //! An unbound store only gets `Moriginals_since = 0` and the version.
 
+/// The schema version this step upgrades to.
 pub const VERSION: u32 = 4;
 
 const BATCH: usize = 10_000;
 
+/// Upgrades a version-3 store to version 4 (the steps above); idempotent.
 pub fn upgrade(db: &sled::Db) -> sled::Result<()> {
     let bound = db.get(b"Mfingerprint")?;
     let Some(fingerprint) = bound else {

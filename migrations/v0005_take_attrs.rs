@@ -14,8 +14,10 @@
 //! take it deletes (a tag listing it, an idempotency key answering for it), which is why the
 //! version changes at all: it refuses a version-5 store.
 
+/// The schema version this step upgrades to.
 pub const VERSION: u32 = 5;
 
+/// Upgrades a version-4 store to version 5: sets the version.
 pub fn upgrade(db: &sled::Db) -> sled::Result<()> {
     db.insert(b"Mschema_version", &VERSION.to_be_bytes())?;
     Ok(())

@@ -39,9 +39,13 @@ pub enum Method {
     Affine,
 }
 
+/// A performer's residual model, `r(s) = c + B (s − s̄)`, fitted on a segment by [`calibrate`] and
+/// added to `target`'s estimate by [`Calibration::estimate`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Calibration {
+    /// The estimate it corrects.
     pub target: Target,
+    /// How its residual is modelled.
     pub method: Method,
     /// Frames of the segment used (every marker present, root found).
     pub frames: usize,
@@ -54,17 +58,21 @@ pub struct Calibration {
     /// Residual RMS per marker on the segment itself, before and after (mm): how much the
     /// performer differs from the training set there.
     pub segment_rms_before_mm: f64,
+    /// The same with the calibration applied, mm.
     pub segment_rms_after_mm: f64,
 }
 
+/// Why a calibration could not be fitted or evaluated.
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum CalibrationError {
+    /// The segment has no frames, or (in [`evaluate_calibrated`]) a performer's first take has
+    /// fewer complete frames than the segment length asked for.
     #[error("a calibration needs frames with every model marker present: {0}")]
     NoFrames(String),
 }
 
-/// The complete frames (root and every marker present) of `takes`' frame ranges, as normalised
-/// poses, in order.
+/// The complete frames (root and every marker present) among frames `range` of `take`, as
+/// normalised poses, in order; frames past the take's end are skipped.
 pub fn complete_frames(take: &NormalisedTake, range: std::ops::Range<usize>) -> Vec<&[f32]> {
     range
         .filter(|&fr| {
@@ -248,24 +256,35 @@ pub fn check_name(name: &str) -> Result<(), String> {
 pub enum Source {
     /// Frames `from..to` of a stored take (as the store keeps it: within ε of the capture).
     Take {
+        /// Id of the take.
         take: u32,
+        /// Name of the take when the calibration was fitted.
         take_name: String,
+        /// First frame of the segment.
         from: usize,
+        /// Frame after the segment's last.
         to: usize,
     },
     /// Frames sent with the request.
-    Frames { frames: usize },
+    Frames {
+        /// Frames sent (complete or not).
+        frames: usize,
+    },
 }
 
 /// A calibration as a store keeps it: named, and tied to the model it was fitted with (a
 /// calibration corrects one model's estimates and means nothing to another).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Stored {
+    /// Name of the calibration, unique in the store (see [`check_name`]).
     pub name: String,
     /// Fingerprint of the model file the calibration was fitted with.
     pub model_fingerprint: String,
+    /// When it was fitted, seconds since the Unix epoch.
     pub created_unix_s: u64,
+    /// Where its segment came from.
     pub source: Source,
+    /// The fitted residual model.
     pub calibration: Calibration,
 }
 
@@ -273,24 +292,38 @@ pub struct Stored {
 /// given, on the frames after the calibration segment.
 #[derive(Debug, Clone, Serialize)]
 pub struct PerformerFigures {
+    /// The performer (`all` in the overall row).
     pub performer: String,
+    /// The take whose first complete frames calibrate (empty in the overall row).
     pub calibration_take: String,
+    /// Complete frames in the calibration segment (summed in the overall row).
     pub calibration_frames: usize,
+    /// Complete frames evaluated: those after the segment in the first take and all of the others.
     pub frames: usize,
+    /// The model's estimate, uncalibrated.
     pub model_mm: f64,
+    /// The model's estimate with an affine calibration ([`Method::Affine`]).
     pub model_calibrated_mm: f64,
+    /// The model's estimate with the mean offset alone ([`Method::Offset`]).
     pub model_offset_mm: f64,
+    /// The global linear map's estimate, uncalibrated.
     pub global_mm: f64,
+    /// The global map's estimate with an affine calibration.
     pub global_calibrated_mm: f64,
+    /// The global map's estimate with the mean offset alone.
     pub global_offset_mm: f64,
 }
 
 /// Over every performer: the same figures, frame-weighted.
 #[derive(Debug, Clone, Serialize)]
 pub struct CalibratedReport {
+    /// Complete frames each performer's segment has (`n`).
     pub calibrate_frames: usize,
+    /// Ridge strength of the affine calibrations (see [`RIDGE`]).
     pub ridge: f64,
+    /// Every performer together, frame-weighted.
     pub overall: PerformerFigures,
+    /// One row per performer, in the given order (performers without takes are left out).
     pub performers: Vec<PerformerFigures>,
 }
 

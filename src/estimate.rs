@@ -118,6 +118,7 @@ pub struct EstimateReport {
     pub skipped_frames: usize,
     /// RMS per marker (mm) over all evaluated frames and the markers that were not given.
     pub rms_mm: f64,
+    /// RMS (mm) of each marker that was not given, over the evaluated frames, by label.
     pub per_marker_rms_mm: std::collections::BTreeMap<String, f64>,
     /// 95th percentile over frames of the frame's RMS per marker.
     pub p95_frame_rms_mm: f64,
@@ -125,6 +126,7 @@ pub struct EstimateReport {
     pub baseline_global_linear_rms_mm: f64,
     /// The training pose whose principal markers are nearest (among the model's reference poses).
     pub baseline_nearest_neighbor_rms_mm: f64,
+    /// Reference poses the nearest-neighbour baseline searched.
     pub reference_frames: usize,
 }
 
@@ -305,7 +307,10 @@ pub enum Method {
 pub struct Completed {
     /// The model's labels; `missing` is set only on undecided frames' missing samples.
     pub take: Take,
+    /// Per frame: the leaf the estimate came from (or the principal markers' leaf of a measured
+    /// frame); `None` where there is none.
     pub leaves: Vec<Option<u32>>,
+    /// Per frame: how its missing markers were estimated.
     pub methods: Vec<Method>,
 }
 

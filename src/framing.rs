@@ -6,21 +6,31 @@
 /// Bytes before the payload.
 pub const HEADER: usize = 8 + 4 + 8 + 4;
 
+/// Why [`open`] refused a file's envelope.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum FrameError {
     /// Not this kind of file.
     BadMagic,
+    /// The file ends inside the header (or inside the magic) or before the payload length the
+    /// header announces; says how many bytes there are and how many were expected.
     Truncated(String),
+    /// The file's format version is above the one this build reads.
     Newer {
+        /// Format version in the file.
         found: u32,
+        /// Format version this build reads and writes.
         supported: u32,
     },
+    /// The file's format version is below the one this build reads.
     Older {
+        /// Format version in the file.
         found: u32,
+        /// Format version this build reads and writes.
         supported: u32,
     },
     /// Bytes after the payload the header announces.
     Trailing(u64),
+    /// The payload's CRC-32 differs from the one in the header.
     Checksum,
 }
 

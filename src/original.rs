@@ -6,7 +6,7 @@
 //! retrain read every take again from its capture rather than from the compressed stream
 //! (which is within ε of it, not equal).
 //!
-//! Stored form: `MOR1`, a u32 LE length, that many bytes of JSON ([`Header`]), then each
+//! Stored form: `MOR1`, a u32 LE length, that many bytes of JSON (the header), then each
 //! part's zstd frame in the header's order. The header records each part's raw length and
 //! SHA-256, so reading allocates no more than was uploaded and checks what it decompressed.
 
@@ -29,13 +29,16 @@ pub struct Original {
     /// The name a download offers (`<take>.c3d`, `<take>.bvh`, `<take>.json`, `<take>.zip`
     /// is not made: ASF/AMC is served as multipart).
     pub file_name: String,
+    /// The uploaded files: one `file`, or `asf` then `amc`.
     pub parts: Vec<Part>,
 }
 
+/// One uploaded file of an [`Original`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct Part {
     /// `file` for single-file formats; `asf` and `amc` for ASF/AMC.
     pub name: String,
+    /// The file's bytes as uploaded.
     pub bytes: Vec<u8>,
 }
 
@@ -54,12 +57,21 @@ struct PartHeader {
     sha256: String,
 }
 
+/// Why [`Original::from_stored`] refused a stored form.
 #[derive(Debug, thiserror::Error)]
 pub enum OriginalError {
+    /// The stored form does not parse (magic, header, part lengths) or a part does not
+    /// decompress to the length and SHA-256 its header records.
     #[error("stored original: {0}")]
     Corrupt(String),
+    /// The parts' raw lengths add up to more than the caller's limit.
     #[error("stored original of {raw} bytes is above the {limit}-byte limit for reading it")]
-    TooLarge { raw: u64, limit: u64 },
+    TooLarge {
+        /// The parts' raw lengths in all, bytes.
+        raw: u64,
+        /// The caller's limit, bytes.
+        limit: u64,
+    },
 }
 
 impl Original {

@@ -10,20 +10,31 @@ use serde::{Deserialize, Serialize};
 /// How the root position and the left-to-right axis are read off a pose.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum RootDef {
-    /// Optical markers: root = centroid of the pelvis markers; left-to-right from the mean of the
-    /// `left` markers to the mean of the `right` markers.
-    Pelvis { left: Vec<usize>, right: Vec<usize> },
+    /// Optical markers: root = midway between the mean of the `left` markers and the mean of the
+    /// `right` markers; left-to-right from the former to the latter.
+    Pelvis {
+        /// Indices of the left pelvis markers (at least one).
+        left: Vec<usize>,
+        /// Indices of the right pelvis markers (at least one).
+        right: Vec<usize>,
+    },
     /// A skeleton: root = the `root` joint; left-to-right from the `left` hip to the `right` hip.
     Joint {
+        /// Index of the root joint.
         root: usize,
+        /// Index of the left hip joint.
         left: usize,
+        /// Index of the right hip joint.
         right: usize,
     },
 }
 
+/// [`RootDef::from_pelvis`] found some of the pelvis' points missing from the labels (or a side
+/// with no markers).
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("the pelvis points {lacking} are not among the labels")]
 pub struct NoRootError {
+    /// The pelvis' labels not among the labels, space-separated.
     pub lacking: String,
 }
 
@@ -117,7 +128,9 @@ impl RootDef {
 /// left-to-right axis from +X, counter-clockwise about +Z).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
 pub struct RootTransform {
+    /// The root position in the world, mm.
     pub origin_mm: [f64; 3],
+    /// The heading, radians from +X, counter-clockwise about +Z.
     pub heading_rad: f64,
 }
 

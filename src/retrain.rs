@@ -42,6 +42,7 @@ pub const MAX_TRAINING_FRAMES: usize = 2_000_000;
 /// How a retrain trains.
 #[derive(Debug, Clone, Default)]
 pub struct RetrainOptions {
+    /// How the new model is trained (tree, leaves, tolerance, seed).
     pub train: TrainConfig,
     /// Train on at most this many takes (a deterministic sample by take, seeded by
     /// `train.tree.seed`); every take is re-encoded whatever the sample.
@@ -56,26 +57,42 @@ pub struct RetrainOptions {
     pub import: ImportOptions,
 }
 
+/// Why a retrain or rollback did not happen; the served generation is then as it was.
 #[derive(Debug, thiserror::Error)]
 pub enum RetrainError {
+    /// The store holds no takes to train on.
     #[error("the store holds no takes: upload some before retraining")]
     Empty,
+    /// A rollback was asked for but no generation is kept from before the last switch.
     #[error("no generation is kept from before the last retrain: nothing to roll back to")]
     NoPrevious,
+    /// Another retrain or rollback is building a generation (the one given).
     #[error("a retrain is running already (generation {0} is being built)")]
     Running(Generation),
+    /// Every take alone holds more frames than the training budget.
     #[error("no take fits the training budget of {budget} frames: raise max_training_frames")]
-    TooLarge { budget: usize },
+    TooLarge {
+        /// The budget, frames ([`RetrainOptions::max_training_frames`], or its default).
+        budget: usize,
+    },
+    /// A stored take could not be read back (its original does not parse, it has neither an
+    /// original nor frames, its frames do not decode) or encoded with the new model.
     #[error("take {id} ({name}): {reason}")]
     Take {
+        /// Id of the take.
         id: TakeId,
+        /// Name of the take.
         name: String,
+        /// What went wrong with it.
         reason: String,
     },
+    /// Reading or writing the store failed.
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
+    /// Opening a generation's index or preparing a take's signatures failed.
     #[error(transparent)]
     Search(#[from] crate::search::SearchError),
+    /// Building the training set or training the model failed.
     #[error(transparent)]
     Model(#[from] model::ModelError),
 }
@@ -85,7 +102,9 @@ type Result<T> = std::result::Result<T, RetrainError>;
 /// Takes done of takes to do, for a progress report.
 #[derive(Debug, Default)]
 pub struct Progress {
+    /// Takes done in the current phase.
     pub done: AtomicUsize,
+    /// Takes the current phase has to do.
     pub total: AtomicUsize,
     /// `training`, `encoding`, `switching`, then `done`.
     pub phase: std::sync::Mutex<&'static str>,
@@ -100,7 +119,9 @@ impl Progress {
 /// One take's figures in the old and new generation.
 #[derive(Debug, Clone, Serialize)]
 pub struct TakeFigures {
+    /// Id of the take.
     pub id: TakeId,
+    /// Name of the take.
     pub name: String,
     /// Read from its original (else from the old generation's decoded frames).
     pub from_original: bool,
@@ -108,38 +129,53 @@ pub struct TakeFigures {
     pub raw_bytes: u64,
     /// Compressed frames in the old and the new generation.
     pub old_bytes: u64,
+    /// Compressed frames in the new generation.
     pub new_bytes: u64,
+    /// `raw_bytes / old_bytes` (0 with no old frames).
     pub old_ratio: f64,
+    /// `raw_bytes / new_bytes`.
     pub new_ratio: f64,
+    /// Frames that had a leaf (root and principal markers present) under the old model.
     pub old_classified_frames: u32,
+    /// The same under the new model.
     pub new_classified_frames: u32,
 }
 
 /// What a retrain (or rollback) did.
 #[derive(Debug, Clone, Serialize)]
 pub struct RetrainReport {
+    /// The generation served before the switch.
     pub old_generation: Generation,
+    /// The generation served after it.
     pub new_generation: Generation,
+    /// Fingerprint of the old generation's model file (16 hex digits).
     pub old_fingerprint: String,
+    /// Fingerprint of the new generation's model file.
     pub new_fingerprint: String,
+    /// Leaves of the old model's tree.
     pub old_leaves: usize,
+    /// Leaves of the new model's tree.
     pub new_leaves: usize,
     /// Takes the model was trained on (all, or the sample).
     pub trained_on_takes: usize,
+    /// Frames in the training set (0 for a rollback).
     pub trained_on_frames: usize,
     /// The new model's training report (`null` for a rollback).
     pub training: Option<model::TrainReport>,
     /// Takes read from their originals, and from decoded frames (stored before originals were
     /// kept): the latter are within ε of their capture, not equal to it.
     pub from_originals: usize,
+    /// Takes read from the old generation's decoded frames.
     pub from_decoded: usize,
-    /// Takes written into the new generation before the switch, and those carried over at it
-    /// (written while the retrain ran).
+    /// Takes written into the new generation, those carried over at the switch included.
     pub encoded: usize,
+    /// Of those, the takes carried over at the switch (written while the retrain ran).
     pub carried_at_switch: usize,
     /// Compression ratio over all takes (raw f32 bytes / stored bytes), old and new.
     pub old_ratio: f64,
+    /// Compression ratio over all takes in the new generation.
     pub new_ratio: f64,
+    /// Every take written into the new generation, by id.
     pub takes: Vec<TakeFigures>,
     /// Calibrations fitted on a stored take's frames, fitted again with the new model after
     /// the switch (they belong to one model).
@@ -147,6 +183,7 @@ pub struct RetrainReport {
     /// Calibrations that could not be (fitted on frames sent with a request, which the store
     /// does not keep, or whose take is gone), with why: they answer 409 until fitted again.
     pub calibrations_left: Vec<(String, String)>,
+    /// Wall time from the start of the build to the end of the switch, seconds.
     pub seconds: f64,
 }
 
@@ -295,6 +332,7 @@ impl RetrainReport {
 }
 
 impl Built {
+    /// The generation written, served once [`Built::switch`]ed to.
     pub fn generation(&self) -> Generation {
         self.index.generation()
     }

@@ -31,15 +31,20 @@ pub const GAP: u32 = u32::MAX;
 /// One symbol and the frames `start..end` it covers.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Run {
+    /// A leaf id, an ancestor node id at a coarser [`Level`], or [`GAP`].
     pub symbol: u32,
+    /// First frame of the run.
     pub start: u32,
+    /// Frame after the run's last.
     pub end: u32,
 }
 
 impl Run {
+    /// Frames the run covers.
     pub fn len(&self) -> u32 {
         self.end - self.start
     }
+    /// Whether the run covers no frame.
     pub fn is_empty(&self) -> bool {
         self.end == self.start
     }
@@ -80,6 +85,7 @@ impl Level {
         }
     }
 
+    /// The level [`Level::code`] gave `c`.
     pub fn from_code(c: u16) -> Level {
         if c == 0 {
             Level::Leaf
@@ -224,12 +230,14 @@ pub fn within_margin(tree: &Tree, leaf: u32, s: &[f32], margin: f64) -> bool {
 /// Maps leaf ids to the symbols of one level of a tree.
 #[derive(Debug, Clone)]
 pub struct SymbolMap {
+    /// The level whose symbols it maps to.
     pub level: Level,
     /// `of_leaf[leaf]`: the symbol.
     pub of_leaf: Vec<u32>,
 }
 
 impl SymbolMap {
+    /// The map of `tree`'s leaves to their symbols at `level`.
     pub fn new(tree: &Tree, level: Level) -> SymbolMap {
         let of_leaf = tree
             .leaves
@@ -243,6 +251,8 @@ impl SymbolMap {
         SymbolMap { level, of_leaf }
     }
 
+    /// Per-frame leaves to per-frame symbols; a frame without a leaf (or with a leaf id beyond
+    /// the tree's) has none.
     pub fn map(&self, leaves: &[Option<u32>]) -> Vec<Option<u32>> {
         leaves
             .iter()
@@ -282,6 +292,7 @@ pub fn ancestor_at_depth(tree: &Tree, mut node: u32, depth: u16) -> u32 {
 /// the frames of a take in order.
 #[derive(Debug, Clone, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Signature {
+    /// The runs, in frame order.
     pub runs: Vec<Run>,
 }
 
@@ -314,14 +325,17 @@ impl Signature {
         Signature::build(&map.map(leaves), params)
     }
 
+    /// Runs in the signature (not frames).
     pub fn len(&self) -> usize {
         self.runs.len()
     }
 
+    /// Whether the signature has no run (a take of no frames).
     pub fn is_empty(&self) -> bool {
         self.runs.is_empty()
     }
 
+    /// The runs' symbols, in order.
     pub fn symbols(&self) -> Vec<u32> {
         self.runs.iter().map(|r| r.symbol).collect()
     }

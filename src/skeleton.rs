@@ -146,22 +146,28 @@ pub const CMU_ASF: &[(&str, &str)] = &[
     ("rfingers", "rhand"),
 ];
 
+/// Where a set of [`Bones`] came from (the sources of the module doc).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BoneSource {
     /// The bones the model's profile names.
     Profile,
+    /// The table of the CMU 41-marker set.
     Cmu41Markers,
+    /// The joint hierarchy of the CMU BVH conversion.
     CmuBvhSkeleton,
+    /// The joint hierarchy of the CMU ASF/AMC skeleton.
     CmuAsfSkeleton,
     /// Spanning tree over training poses (an unknown label set).
     Rigidity,
 }
 
+/// The bones to draw between a label set's points.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Bones {
     /// Index pairs into the labels, the lower index first, sorted.
     pub pairs: Vec<[usize; 2]>,
+    /// Where they came from.
     pub source: BoneSource,
 }
 

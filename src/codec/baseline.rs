@@ -7,19 +7,27 @@ use serde::Serialize;
 /// What [`baseline_quantized_delta_zstd`] measured.
 #[derive(Debug, Clone, Serialize, PartialEq)]
 pub struct BaselineStats {
+    /// Frames in the take.
     pub frames: usize,
+    /// Markers coded per frame (the labels asked for).
     pub markers: usize,
+    /// Bound asked for on every marker's error, mm.
     pub max_error_mm: f64,
     /// Per-coordinate quantisation step, `2·max_error/√3`.
     pub step_mm: f64,
     /// zstd (level 19) of the delta-coded quantised positions and of the packed missing mask.
     pub bytes: usize,
+    /// Of which the compressed missing mask.
     pub mask_bytes: usize,
+    /// frames × markers × 3 × 4.
     pub raw_f32_bytes: usize,
+    /// raw_f32_bytes / bytes.
     pub ratio: f64,
     /// Measured on the dequantised positions (present samples), for reference.
     pub rms_mm: f64,
+    /// Largest error of one marker in one frame, mm.
     pub max_marker_error_mm: f64,
+    /// Largest per-frame RMS per-marker error, mm.
     pub max_frame_rms_mm: f64,
 }
 

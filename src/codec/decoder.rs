@@ -177,9 +177,9 @@ fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, Codec
     })
 }
 
-/// Decodes a stream written by [`encode`] with the same model (checked by fingerprint). The take
-/// has the model's labels, world coordinates (mm, Z up), and the encoded name, fps and missing
-/// mask; missing samples are (0, 0, 0).
+/// Decodes a stream written by [`encode`](super::encode) with the same model (checked by
+/// fingerprint). The take has the model's labels, world coordinates (mm, Z up), and the encoded
+/// name, fps and missing mask; missing samples are (0, 0, 0).
 pub fn decode(model: &Model, bytes: &[u8]) -> Result<Take, CodecError> {
     let payload = open(bytes)?;
     let mut fp = Reader { b: payload, pos: 0 };

@@ -1,13 +1,14 @@
 //! §5.1 motion compression with a guaranteed error bound.
 //!
 //! The principal functions are [`encode`] and [`decode`]. A take is coded against a trained
-//! [`Model`]: every frame whose root markers are present is normalised (§3) by a quantised root
-//! trajectory, assigned a leaf, and coded as quantised coefficients on that leaf's `d`-dim basis,
-//! plus what the leaf cannot hold: coefficients on a few take-specific motion vectors (a PCA of
-//! the motion the leaves miss, stored in the stream) and sparse quantised per-marker corrections.
-//! Frames whose root markers are missing are coded in world coordinates. After everything is
-//! quantised, every decoded frame's RMS per-marker error (over the markers present in it, world
-//! coordinates, mm) is at most ε; [`encode`] proves it by decoding its own output.
+//! [`Model`](crate::model::Model): every frame whose root markers are present is normalised (§3) by
+//! a quantised root trajectory, assigned a leaf, and coded as quantised coefficients on that leaf's
+//! `d`-dim basis, plus what the leaf cannot hold: coefficients on a few take-specific motion
+//! vectors (a PCA of the motion the leaves miss, stored in the stream) and sparse quantised
+//! per-marker corrections. Frames whose root markers are missing are coded in world coordinates.
+//! After everything is quantised, every decoded frame's RMS per-marker error (over the markers
+//! present in it, world coordinates, mm) is at most ε; [`encode`] proves it by decoding its own
+//! output.
 //!
 //! # How a frame is predicted
 //!
@@ -107,6 +108,7 @@ pub use geometry::model_fingerprint;
 pub use options::{EncodeOptions, Entropy, LeafSearch, Steps};
 pub use stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
 
+/// First 8 bytes of a compressed take (its [`framing`](crate::framing) magic).
 pub const MAGIC: &[u8; 8] = b"MOCAPCDC";
 /// Bump when the stream syntax changes; other versions are refused, not misread.
 pub const FORMAT_VERSION: u32 = 1;

@@ -49,18 +49,23 @@ pub struct Steps {
     pub raw_mm: Option<f64>,
     /// Coefficients on the extra motion vectors.
     pub extra_mm: Option<f64>,
-    /// Number of extra motion vectors (0 to [`MAX_EXTRA`]).
+    /// Number of extra motion vectors (0 to [`MAX_EXTRA`](super::MAX_EXTRA)).
     pub extra_vectors: Option<usize>,
     /// After correcting a frame, its squared error is at most this fraction of the budget.
     pub hysteresis: Option<f64>,
 }
 
+/// What a caller may choose about a stream; the default is the model's ε, range coding,
+/// [`LeafSearch::Auto`] and a search over the steps.
 #[derive(Debug, Clone, PartialEq)]
 pub struct EncodeOptions {
     /// ε for this stream; at most the model's tolerance (the default).
     pub tolerance_mm: Option<f64>,
+    /// Entropy coder of the sections.
     pub entropy: Entropy,
+    /// Leaves the encoder considers for a frame.
     pub leaf_search: LeafSearch,
+    /// Quantisation and prediction settings; those left `None` are picked from ε.
     pub steps: Steps,
     /// Try a few settings (coordinate descent on sample blocks of the take, in parallel) and keep
     /// the smallest; settings given in `steps` are not searched.

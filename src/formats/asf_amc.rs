@@ -32,10 +32,14 @@ use std::path::{Path, PathBuf};
 /// The nominal CMU capture rate; AMC files carry none.
 const AMC_FPS: f64 = 120.0;
 
+/// A coordinate axis of the ASF (Y-up) frame, as named in axis-order strings and DOF lists.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Axis {
+    /// The X axis.
     X,
+    /// The Y axis (up in the ASF).
     Y,
+    /// The Z axis.
     Z,
 }
 
@@ -66,13 +70,18 @@ impl Axis {
 /// One of the root's six AMC channels, as named in `:root order`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum RootDof {
+    /// `TX`, `TY` or `TZ`: added to `:root position`, ASF length units.
     Translate(Axis),
+    /// `RX`, `RY` or `RZ`: a root rotation angle, in the AMC's angle unit.
     Rotate(Axis),
 }
 
+/// One bone of an ASF `:bonedata` block.
 #[derive(Debug, Clone)]
 pub struct Bone {
+    /// The block's `id`, if it has one (read, not used).
     pub id: Option<i64>,
+    /// The block's `name`: the label of the bone's end point in the take.
     pub name: String,
     /// Rest direction in the ASF (Y-up) world frame, normalised.
     pub direction: [f64; 3],
@@ -80,6 +89,7 @@ pub struct Bone {
     pub length: f64,
     /// Orientation of the bone's local frame, radians, applied in `axis_order`.
     pub axis: [f64; 3],
+    /// The order `axis` is applied in (the bone's `axis` line, `XYZ` when it gives none).
     pub axis_order: [Axis; 3],
     /// Rotational DOFs in AMC value order.
     pub dof: Vec<Axis>,
@@ -90,10 +100,12 @@ pub struct Bone {
     line: usize,
 }
 
+/// An ASF skeleton as [`parse_asf`] reads it: units, root and bones.
 #[derive(Debug, Clone)]
 pub struct Skeleton {
     /// The file it was read from, for messages.
     pub file: String,
+    /// `:units mass` (1 when absent; read, not used).
     pub mass: f64,
     /// `:units length` (0.45 for CMU).
     pub length_unit: f64,
@@ -101,16 +113,20 @@ pub struct Skeleton {
     pub degrees: bool,
     /// The meaning of the six (or fewer) root values of each AMC frame.
     pub root_order: Vec<RootDof>,
+    /// `:root axis`: the order of the root's orientation and of its rotation values.
     pub root_axis_order: [Axis; 3],
+    /// `:root position`, ASF length units (Y-up).
     pub root_position: [f64; 3],
     /// Radians.
     pub root_orientation: [f64; 3],
+    /// The bones, in `:bonedata` order.
     pub bones: Vec<Bone>,
     /// Bone indices with every parent before its children.
     fk_order: Vec<usize>,
 }
 
 impl Skeleton {
+    /// The bone called `name`.
     pub fn bone(&self, name: &str) -> Option<&Bone> {
         self.bones.iter().find(|b| b.name == name)
     }
@@ -125,6 +141,7 @@ impl Skeleton {
         CMU_UNIT_MM * 0.45 / self.length_unit
     }
 
+    /// Length of the bone called `name`, mm.
     pub fn bone_length_mm(&self, name: &str) -> Option<f64> {
         self.bone(name).map(|b| b.length * self.mm_per_unit())
     }

@@ -107,8 +107,12 @@ pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>
 /// channels of a row. What parsing it would cost can be checked from these first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Declared {
+    /// The `Frames:` count (0 without a `MOTION` section), at most the rows the file's bytes
+    /// can hold (2 bytes per channel value).
     pub frames: usize,
+    /// Joints, End Sites omitted: the take's points.
     pub points: usize,
+    /// Channel values per row, over every joint.
     pub channels: usize,
 }
 

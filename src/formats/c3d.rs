@@ -1,4 +1,4 @@
-//! C3D marker files: the principal function is [`parse`] (bytes in, [`Take`] out); [`write`]
+//! C3D marker files: the principal function is [`parse`] (bytes in, [`Take`] out); [`write()`]
 //! produces a plain Intel/float C3D that [`parse`], ezc3d and py-c3d read back.
 //!
 //! Written from scratch against the C3D specification and the c3d.org test suite, because

@@ -28,8 +28,11 @@ use std::fmt::Write as _;
 /// seconds from the take's start.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plan {
+    /// Frames per second of the output.
     pub fps: f64,
+    /// First output frame, numbered at `fps` from the take's start.
     pub first: usize,
+    /// Output frames.
     pub count: usize,
 }
 
@@ -78,6 +81,7 @@ impl Plan {
 /// A take's frames on an output time line ([`Plan`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Export {
+    /// The output frames the export holds.
     pub plan: Plan,
     /// The frames at `plan.fps` (its `fps` is the output rate).
     pub take: Take,
@@ -219,8 +223,11 @@ pub fn write_csv(e: &Export) -> String {
 /// the source frames in the range.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Origin {
+    /// Frames per second of the stored take (`OrigDataRate`).
     pub fps: f64,
+    /// First source frame of the range, 1-based (`OrigDataStartFrame`).
     pub start_frame: usize,
+    /// Source frames in the range (`OrigNumFrames`).
     pub frames: usize,
 }
 

@@ -22,18 +22,24 @@ pub const LEG_PER_HEIGHT: f64 = 0.485;
 /// base or centre, not the crown).
 pub const EXTENT_PER_HEIGHT: f64 = 0.9;
 
+/// A length unit a skeleton file may be written in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LengthUnit {
     /// CMU's ASF unit: an inch / 0.45 (0.056444 m).
     Cmu,
+    /// Millimetres.
     Mm,
+    /// Centimetres.
     Cm,
+    /// Metres.
     M,
+    /// Inches (25.4 mm).
     Inch,
 }
 
 impl LengthUnit {
+    /// Every unit.
     pub const ALL: [LengthUnit; 5] = [
         LengthUnit::Cmu,
         LengthUnit::Mm,
@@ -42,6 +48,7 @@ impl LengthUnit {
         LengthUnit::Inch,
     ];
 
+    /// Millimetres per unit.
     pub fn mm(self) -> f64 {
         match self {
             LengthUnit::Cmu => super::CMU_UNIT_MM,
@@ -52,6 +59,7 @@ impl LengthUnit {
         }
     }
 
+    /// The unit's name, as [`LengthUnit::parse`] reads it and reports show it.
     pub fn name(self) -> &'static str {
         match self {
             LengthUnit::Cmu => "cmu",
@@ -84,16 +92,20 @@ impl LengthUnit {
 /// Which unit a file's lengths were read in, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct UnitDecision {
+    /// The unit (for a file unit that is none of them, such as an ASF's `1/u` inch, `inch`).
     pub unit: LengthUnit,
+    /// Millimetres per file unit: what the file's lengths were multiplied by.
     pub mm_per_unit: f64,
     /// `explicit`, `file` (the file says), or `skeleton` (decided from the body's size).
     pub decided_by: String,
+    /// Why, in words: the option given, the file's unit field, or the heights each unit gave.
     pub reason: String,
     /// The estimated standing height in metres, when decided from the skeleton.
     pub height_m: Option<f64>,
 }
 
 impl UnitDecision {
+    /// The unit the caller gave (`decided_by` `explicit`).
     pub fn explicit(unit: LengthUnit) -> UnitDecision {
         UnitDecision {
             unit,
@@ -104,6 +116,7 @@ impl UnitDecision {
         }
     }
 
+    /// The unit the file says it is in (`decided_by` `file`), `mm_per_unit` millimetres each.
     pub fn from_file(unit: LengthUnit, mm_per_unit: f64, reason: String) -> UnitDecision {
         UnitDecision {
             unit,

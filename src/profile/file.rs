@@ -38,18 +38,36 @@ use std::path::Path;
 /// Largest profile file read (a profile is a few hundred bytes).
 pub const MAX_PROFILE_BYTES: u64 = 64 * 1024;
 
+/// Why a profile could not be had from a `--profile` value or a profile file.
 #[derive(Debug, thiserror::Error)]
 pub enum ProfileFileError {
+    /// The file could not be opened or read.
     #[error("profile {path}: {source}")]
     Io {
+        /// The file's path, as given.
         path: String,
+        /// The error reading it.
         #[source]
         source: std::io::Error,
     },
+    /// The file is too large, not UTF-8, not valid TOML, or describes no usable profile
+    /// (unknown keys or joints, a missing pelvis, two canonical joints on one rig joint...).
     #[error("profile {path}: {what}")]
-    Invalid { path: String, what: String },
+    Invalid {
+        /// The file's path, as given.
+        path: String,
+        /// What is wrong with it.
+        what: String,
+    },
+    /// The value is neither a built-in profile's name nor a profile file (it neither ends in
+    /// `.toml` nor exists).
     #[error("unknown profile {name:?}: expected a profile file (.toml) or one of {known}")]
-    Unknown { name: String, known: String },
+    Unknown {
+        /// The value given.
+        name: String,
+        /// The built-in profiles' names, comma-separated.
+        known: String,
+    },
 }
 
 #[derive(Deserialize)]
@@ -80,6 +98,8 @@ struct Raw {
     bones: Vec<[String; 2]>,
 }
 
+/// Reads a profile TOML file (at most [`MAX_PROFILE_BYTES`]): a rig
+/// ([`ProfileChoice::Rig`]) or a marker set ([`ProfileChoice::Markers`]).
 pub fn load(path: &Path) -> Result<ProfileChoice, ProfileFileError> {
     let shown = path.display().to_string();
     let io = |source| ProfileFileError::Io {

@@ -10,15 +10,21 @@
 use super::{pairs_by_name, BodyProfile, Pelvis, ProfileKind};
 use crate::take::Take;
 
+/// An optical marker set: what its labels mean as a body.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MarkerProfile {
+    /// The set's name: `cmu-41`, `plug-in-gait`, `asis-pelvis` (detected), or a profile file's
+    /// `name`.
     pub name: String,
     /// The set's markers, in model order; empty: every label of the take.
     pub markers: Vec<String>,
+    /// The left pelvis markers: with the right ones, the root and the heading.
     pub pelvis_left: Vec<String>,
+    /// The right pelvis markers.
     pub pelvis_right: Vec<String>,
     /// Explicit left/right pairs; empty: by name (`L`/`R` prefixes and the like).
     pub pairs: Vec<[String; 2]>,
+    /// Bones to draw, by label; empty: the viewer derives them from the poses.
     pub bones: Vec<[String; 2]>,
     /// `(marker, sources)`: where a take lacks `marker` but has every source, the marker is
     /// their mean (missing where any source is).

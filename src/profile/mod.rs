@@ -14,7 +14,7 @@
 //!   `LKneeAngles`, are not taken for markers).
 //!
 //! Built-in profiles are detected from the labels; any other rig or marker set is described by a
-//! small TOML file ([`file`]).
+//! small TOML file ([`file`](mod@file)).
 
 pub mod file;
 pub mod markers;
@@ -28,18 +28,24 @@ pub enum Pelvis {
     /// Optical markers: root = midpoint of the means of the `left` and the `right` markers;
     /// left-to-right from the one mean to the other.
     Markers {
+        /// Labels of the left pelvis markers.
         left: Vec<String>,
+        /// Labels of the right pelvis markers.
         right: Vec<String>,
     },
     /// A skeleton: root = the `root` joint; left-to-right from the `left` hip to the `right`.
     Joint {
+        /// Label of the root joint.
         root: String,
+        /// Label of the left hip joint.
         left: String,
+        /// Label of the right hip joint.
         right: String,
     },
 }
 
 impl Pelvis {
+    /// Every label it names: left then right markers, or root, left and right joints.
     pub fn labels(&self) -> Vec<&str> {
         match self {
             Pelvis::Markers { left, right } => {
@@ -54,7 +60,9 @@ impl Pelvis {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ProfileKind {
+    /// Skeleton joints (BVH, ASF/AMC, joint positions in JSON).
     Skeleton,
+    /// Optical markers (C3D).
     Markers,
 }
 
@@ -64,7 +72,9 @@ pub struct BodyProfile {
     /// `canonical-humanoid`, `cmu-41`, `plug-in-gait`, a user profile's `name`, or `cmu-bvh-raw`
     /// / `cmu-asf-raw` for skeletons kept under their rig's names.
     pub name: String,
+    /// Whether its labels are joints or markers.
     pub kind: ProfileKind,
+    /// The points that define the root and heading.
     pub pelvis: Pelvis,
     /// Left/right counterparts, `[left, right]`.
     pub pairs: Vec<[String; 2]>,
@@ -72,10 +82,13 @@ pub struct BodyProfile {
     pub bones: Vec<[String; 2]>,
 }
 
+/// No built-in profile fits the labels: none finds its pelvis among them.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("cannot find a pelvis in the labels {labels}: tried the profiles {tried}; name the pelvis in a profile file (--profile FILE, see the README)")]
 pub struct NoProfileError {
+    /// The first 16 labels, space-separated (`...` after them when there are more).
     pub labels: String,
+    /// Names of the profiles tried, comma-separated.
     pub tried: String,
 }
 
@@ -208,7 +221,9 @@ pub enum ProfileChoice {
     Auto,
     /// Keep a skeleton's own joint names (no canonical mapping), as mocapdb did before profiles.
     Raw,
+    /// Map a skeleton's joints onto the canonical humanoid with this rig profile.
     Rig(skeleton::RigProfile),
+    /// Read optical markers with this marker-set profile.
     Markers(markers::MarkerProfile),
 }
 
@@ -250,6 +265,8 @@ impl ProfileChoice {
         })
     }
 
+    /// `auto`, `raw` or the profile's name: what [`ProfileChoice::builtin`] reads back for a
+    /// built-in one.
     pub fn name(&self) -> String {
         match self {
             ProfileChoice::Auto => "auto".into(),

@@ -68,10 +68,12 @@ const PARENT: [(&str, &str); 20] = [
     ("right_toe", "right_ankle"),
 ];
 
+/// The canonical parent of canonical joint `joint` (`None` for `pelvis` and non-canonical names).
 pub fn parent(joint: &str) -> Option<&'static str> {
     PARENT.iter().find(|(j, _)| *j == joint).map(|(_, p)| *p)
 }
 
+/// Whether `label` is one of the [`CANONICAL`] joints.
 pub fn is_canonical(label: &str) -> bool {
     CANONICAL.contains(&label)
 }
@@ -79,6 +81,7 @@ pub fn is_canonical(label: &str) -> bool {
 /// How a rig names the canonical joints.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct RigProfile {
+    /// A built-in rig's name (`cmu-bvh`, `cmu-asf`...) or a profile file's `name`.
     pub name: String,
     /// Canonical joint, then the rig's names for it, tried in order.
     pub joints: Vec<(String, Vec<String>)>,
@@ -98,6 +101,7 @@ pub fn normalise_name(s: &str) -> String {
 /// A rig matched to a take's labels: for each canonical joint it maps, the label's index.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RigMatch {
+    /// Name of the rig profile that matched.
     pub profile: String,
     /// `(canonical joint, index into the labels)`, in [`CANONICAL`] order.
     pub joints: Vec<(&'static str, usize)>,
@@ -518,12 +522,17 @@ pub fn canonical_body(labels: &[String]) -> Option<BodyProfile> {
 /// A skeleton kept under its rig's own names (`--profile raw`): the CMU rigs mocapdb read before
 /// profiles, so that models trained that way still load.
 pub struct RawRig {
+    /// The profile's name (`cmu-bvh-raw`, `cmu-asf-raw`).
     pub name: &'static str,
+    /// The rig's root joint.
     pub root: &'static str,
+    /// The rig's left hip joint.
     pub left: &'static str,
+    /// The rig's right hip joint.
     pub right: &'static str,
 }
 
+/// The CMU BVH and ASF rigs that may be kept under their own names.
 pub const RAW_RIGS: [RawRig; 2] = [
     RawRig {
         name: "cmu-bvh-raw",
@@ -540,6 +549,7 @@ pub const RAW_RIGS: [RawRig; 2] = [
 ];
 
 impl RawRig {
+    /// The profile of `labels` under this rig's names, when its root and hips are among them.
     pub fn body(&self, labels: &[String]) -> Option<BodyProfile> {
         let has = |l: &str| labels.iter().any(|x| x == l);
         if !(has(self.root) && has(self.left) && has(self.right)) {

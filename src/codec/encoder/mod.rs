@@ -25,7 +25,9 @@ use std::time::Instant;
 
 /// A stream and what [`encode`] verified of it.
 pub struct Encoded {
+    /// The compressed take, as [`decode`] reads it.
     pub bytes: Vec<u8>,
+    /// What encoding measured of it.
     pub stats: CodecStats,
     /// The stream as decoded to check the bound: the model's labels, the take's name, fps and
     /// missing mask (non-finite samples count as missing), world coordinates (mm).
