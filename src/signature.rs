@@ -330,7 +330,7 @@ impl Signature {
         self.runs.len()
     }
 
-    /// Whether the signature has no run (a take of no frames).
+    /// Whether the signature has no run.
     pub fn is_empty(&self) -> bool {
         self.runs.is_empty()
     }

@@ -92,7 +92,8 @@ impl LengthUnit {
 /// Which unit a file's lengths were read in, and why.
 #[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
 pub struct UnitDecision {
-    /// The unit (for a file unit that is none of them, such as an ASF's `1/u` inch, `inch`).
+    /// The unit; `inch` when the file's is none of these (an ASF's `1/u` inch), whose exact scale
+    /// is then `mm_per_unit` alone.
     pub unit: LengthUnit,
     /// Millimetres per file unit: what the file's lengths were multiplied by.
     pub mm_per_unit: f64,
