@@ -5,10 +5,9 @@
 //! A calibration belongs to the model it was fitted with (its fingerprint is kept with it); a
 //! request that would apply it to another model is refused (409), never silently misapplied.
 
-use super::body::{parse_json, read_json, Bounds, Work};
+use super::body::{parse_json, read_json, take_from_frames, Bounds, FramesBody, Work};
 use super::error::ApiError;
-use super::routes::{take_from_frames, FramesBody};
-use super::takes::{blocking, heavy};
+use super::work::{blocking, heavy};
 use super::AppState;
 use crate::calibration::{self, Calibration, Method, Source, Stored, Target};
 use crate::codec;

@@ -119,6 +119,56 @@ impl From<crate::import::ImportError> for ApiError {
     }
 }
 
+impl From<crate::store::StoreError> for ApiError {
+    fn from(e: crate::store::StoreError) -> Self {
+        match e {
+            crate::store::StoreError::IdempotencyKeyTaken(..) => {
+                ApiError::unprocessable("idempotency_key_reused", e.to_string())
+            }
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
+impl From<crate::search::SearchError> for ApiError {
+    fn from(e: crate::search::SearchError) -> Self {
+        match e {
+            crate::search::SearchError::Model(m) => m.into(),
+            crate::search::SearchError::Range { .. } | crate::search::SearchError::Level(_) => {
+                ApiError::unprocessable("invalid_range", e.to_string())
+            }
+            crate::search::SearchError::Store(s) => s.into(),
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
+impl From<crate::ingest::IngestError> for ApiError {
+    fn from(e: crate::ingest::IngestError) -> Self {
+        match e {
+            crate::ingest::IngestError::Search(s) => s.into(),
+            crate::ingest::IngestError::Codec(c) => c.into(),
+        }
+    }
+}
+
+impl From<crate::codec::CodecError> for ApiError {
+    fn from(e: crate::codec::CodecError) -> Self {
+        match e {
+            crate::codec::CodecError::MissingMarkers { .. } => {
+                ApiError::unprocessable("missing_markers", e.to_string())
+            }
+            // Options or a take the stream cannot represent (a tolerance too fine for the
+            // quantisers, coordinates beyond f32 at that step): the request's fault.
+            crate::codec::CodecError::InvalidOptions(_)
+            | crate::codec::CodecError::Unrepresentable(_) => {
+                ApiError::unprocessable("invalid_parameter", e.to_string())
+            }
+            other => ApiError::internal(other.to_string()),
+        }
+    }
+}
+
 /// The connection's stream, with the responses hyper writes by itself for requests it cannot
 /// parse (400 for a malformed request line or header, 414 for a URI too long, 431 for a head
 /// over its buffer) given the JSON error body every other error has. hyper 1 has no hook for

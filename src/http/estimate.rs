@@ -34,7 +34,7 @@ use super::body::{
     Work, MAX_COORDINATE_MM,
 };
 use super::error::ApiError;
-use super::routes::round_01mm;
+use super::export::round_01mm;
 use super::AppState;
 use crate::estimate::{self, Completed, Method};
 use axum::extract::State;
@@ -195,7 +195,7 @@ pub async fn estimate(
         Input::C3d => Body::C3d(read_bytes(req, &state).await?),
     };
     let opts = super::takes::upload_options(&state, None, None)?;
-    let answer = super::takes::heavy(&state, move || -> Result<Answer, ApiError> {
+    let answer = super::work::heavy(&state, move || -> Result<Answer, ApiError> {
         let model = &index.model;
         let calibration = query
             .calibration

@@ -229,6 +229,29 @@ pub fn frames(take: &Take, req: &Request) -> Take {
     Export::make(take, req.from, req.to, req.plan).take
 }
 
+/// Positions go out rounded to 0.01 mm (far below any model tolerance): shorter JSON, and
+/// float formatting is most of the cost of a large response.
+pub fn round_01mm(v: f32) -> f32 {
+    (v * 100.0).round() / 100.0
+}
+
+/// A take's frames as JSON rows: `3·labels` coordinates (0.01 mm), `null` where missing.
+/// Serialise them in a typed struct, not through `serde_json::json!`: a `Value` holds numbers
+/// as f64 and would print every f32 with 17 digits.
+pub fn frame_rows(take: &Take) -> Vec<Vec<Option<f32>>> {
+    let m = take.labels.len();
+    (0..take.frames())
+        .map(|f| {
+            (0..m * 3)
+                .map(|i| {
+                    (!take.missing[f * m + i / 3])
+                        .then(|| round_01mm(take.positions_mm[f * m * 3 + i]))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

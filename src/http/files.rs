@@ -5,8 +5,9 @@
 
 use super::body::{Bounds, Work};
 use super::error::ApiError;
-use super::routes::round_01mm;
-use super::takes::{frame_rows, heavy, parse_motion, read_motion_body, upload_options};
+use super::export::{frame_rows, round_01mm};
+use super::takes::{parse_motion, read_motion_body, upload_options};
+use super::work::heavy;
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
 use crate::take::Take;

@@ -14,14 +14,16 @@ mod export;
 mod files;
 pub mod jobs;
 pub mod metrics;
+mod model;
+mod ops;
 mod originals;
-mod routes;
 mod search;
 pub mod served;
 mod spec;
 mod takes;
 pub mod viewer;
-pub use routes::ModelDerived;
+mod work;
+pub use model::ModelDerived;
 
 use axum::extract::{MatchedPath, Request, State};
 use axum::http::{header, HeaderValue, Method};
@@ -113,14 +115,14 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
     match path {
         "/" => get(viewer::index),
         "/assets/{path}" => get(viewer::asset),
-        "/healthz" => get(routes::healthz),
-        "/readyz" => get(routes::readyz),
-        "/metrics" => get(routes::metrics),
+        "/healthz" => get(ops::healthz),
+        "/readyz" => get(ops::readyz),
+        "/metrics" => get(ops::metrics),
         "/openapi.yaml" => get(spec::yaml),
         "/openapi.json" => get(spec::json),
-        "/v1/model" => get(routes::model),
-        "/v1/model/leaves" => get(routes::model_leaves),
-        "/v1/model/leaves/{id}" => get(routes::model_leaf),
+        "/v1/model" => get(model::model),
+        "/v1/model/leaves" => get(model::model_leaves),
+        "/v1/model/leaves/{id}" => get(model::model_leaf),
         "/v1/model/retrain" => post(jobs::retrain),
         "/v1/model/rollback" => post(jobs::rollback),
         "/v1/jobs/{id}" => get(jobs::get_job),
@@ -169,7 +171,7 @@ pub fn router_with(
     let x_request_id = header::HeaderName::from_static("x-request-id");
     let cors = cors_layer(&hosts);
     let app = reads
-        .fallback(routes::not_found)
+        .fallback(ops::not_found)
         .layer(middleware::from_fn_with_state(state.clone(), require_token))
         .layer(middleware::map_response(json_errors))
         .layer(middleware::from_fn(log_internal))

@@ -15,7 +15,8 @@
 //! and a second copy of the bytes for no gain: the parts are kept uncompressed-equal anyway.
 
 use super::error::ApiError;
-use super::takes::{blocking, parse_id};
+use super::takes::parse_id;
+use super::work::blocking;
 use super::AppState;
 use crate::formats;
 use crate::original::{Original, Summary};

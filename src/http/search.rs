@@ -2,10 +2,10 @@
 //! by default, re-ranked by DTW over the candidates' feature trajectories
 //! ([`crate::search::refine`]).
 
-use super::body::{parse_json, read_json, Bounds, Work};
+use super::body::{parse_json, read_json, take_from_frames, Bounds, FramesBody, Work};
 use super::error::ApiError;
-use super::routes::{take_from_frames, FramesBody};
-use super::takes::{blocking, heavy, take_filter};
+use super::takes::take_filter;
+use super::work::{blocking, heavy};
 use super::AppState;
 use crate::search::refine::{self, Alignment, RefineParams, RefineStats};
 use crate::search::{Index, SearchParams};

@@ -6,7 +6,7 @@
 //! that one throughout: a request that began before a switch answers from the old generation
 //! whole (model, signatures, frames), and one that begins after it from the new.
 
-use super::routes::ModelDerived;
+use super::model::ModelDerived;
 use crate::search::Index;
 use std::ops::Deref;
 use std::sync::{Arc, RwLock};

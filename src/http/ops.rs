@@ -1,0 +1,101 @@
+//! Operations endpoints: liveness, readiness, Prometheus metrics and the unmatched route.
+
+use super::error::ApiError;
+use super::AppState;
+use axum::extract::State;
+use axum::http::header;
+use axum::response::IntoResponse;
+use axum::Json;
+
+pub async fn healthz() -> Json<serde_json::Value> {
+    Json(serde_json::json!({"status": "alive"}))
+}
+
+pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+    let index = state.index.get();
+    let version = index.store().schema_version()?;
+    if version != Some(crate::store::SCHEMA_VERSION) {
+        return Err(ApiError::new(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            "not_ready",
+            format!(
+                "store schema version {version:?}, expected {}",
+                crate::store::SCHEMA_VERSION
+            ),
+        ));
+    }
+    Ok(Json(serde_json::json!({
+        "status": "ready",
+        "model_leaves": index.model.tree.leaves.len(),
+        "schema_version": crate::store::SCHEMA_VERSION,
+    })))
+}
+
+pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
+    let index = state.index.get();
+    let leaves = index.model.tree.leaves.len();
+    let (stats, frames) = tokio::task::spawn_blocking(move || {
+        let frames: u64 = index
+            .store()
+            .takes()?
+            .iter()
+            .map(|(_, m)| m.frames as u64)
+            .sum();
+        Ok::<_, crate::store::StoreError>((index.store().stats()?, frames))
+    })
+    .await
+    .map_err(|e| ApiError::internal(e.to_string()))??;
+    let gauges = [
+        (
+            "mocapdb_model_leaves",
+            "Leaves of the loaded model.",
+            leaves as f64,
+        ),
+        ("mocapdb_takes", "Takes in the store.", stats.takes as f64),
+        (
+            "mocapdb_frames",
+            "Frames of the stored takes.",
+            frames as f64,
+        ),
+        (
+            "mocapdb_index_postings",
+            "n-gram postings in the index.",
+            stats.postings as f64,
+        ),
+        (
+            "mocapdb_store_disk_bytes",
+            "Bytes of the store on disk.",
+            stats.disk_bytes as f64,
+        ),
+        (
+            "mocapdb_heavy_slots_free",
+            "Heavy-request slots free now (server.max_heavy_requests).",
+            state.heavy.available_permits() as f64,
+        ),
+        (
+            "process_resident_memory_bytes",
+            "Resident memory of the process (VmRSS; 0 where /proc is absent).",
+            resident_bytes() as f64,
+        ),
+    ];
+    Ok((
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.metrics.render(&gauges),
+    ))
+}
+
+pub async fn not_found() -> ApiError {
+    ApiError::not_found("no such route; see openapi.yaml for the API")
+}
+
+/// The process's resident memory (`VmRSS` of `/proc/self/status`), 0 where it cannot be read.
+fn resident_bytes() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        })
+        .map_or(0, |kb| kb * 1024)
+}

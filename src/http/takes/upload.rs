@@ -1,0 +1,512 @@
+//! `POST /v1/takes`: an upload in any format (C3D, BVH, JSON frames, ASF/AMC as multipart), its
+//! tags and `Idempotency-Key` checked before its body is read, then stored retry-safe
+//! ([`store_new`]). The body readers here serve the endpoints that read a file without storing
+//! it too (`files.rs`, `estimate.rs`).
+
+use super::{detail, invalid_tags, TakeDetail};
+use crate::formats;
+use crate::http::body::{take_from_frames, Bounds, FramesBody, Work};
+use crate::http::error::ApiError;
+use crate::http::work::heavy;
+use crate::http::AppState;
+use crate::ingest::Ingested;
+use crate::store::{StoreError, TakeId};
+use axum::body::Bytes;
+use axum::extract::{Query, State};
+use axum::http::{header, HeaderMap, StatusCode};
+use axum::response::{IntoResponse, Response};
+use axum::Json;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Deserialize)]
+pub struct IngestQuery {
+    /// Take name (default: the first free `take-<n>`).
+    pub name: Option<String>,
+    /// `c3d`, `bvh` or `json`; default from the content type, then from the bytes.
+    pub format: Option<String>,
+    /// Replace an existing take of the same name instead of answering 409.
+    #[serde(default)]
+    pub replace: bool,
+    /// BVH length unit (`cmu`, `mm`, `cm`, `m`, `inch`); default: decided from the skeleton.
+    pub unit: Option<String>,
+    /// How labels are read: `auto`, `raw`, or a built-in profile's name.
+    pub profile: Option<String>,
+    /// Tags, comma-separated ([`crate::store::tag_problem`] says what a tag is).
+    pub tags: Option<String>,
+}
+
+/// What makes an upload retry-safe, read from the request before its body: its tags and its
+/// `Idempotency-Key`.
+#[derive(Debug, Clone, Default)]
+pub(super) struct Retry {
+    tags: Vec<String>,
+    key: Option<String>,
+}
+
+/// The request header that makes an unnamed upload retry-safe.
+pub const IDEMPOTENCY_KEY: &str = "idempotency-key";
+
+impl Retry {
+    fn of(q: &IngestQuery, headers: &HeaderMap) -> Result<Retry, ApiError> {
+        let tags = match q.tags.as_deref() {
+            None => Vec::new(),
+            Some(list) => split_tags(list)?,
+        };
+        let key = match headers.get(IDEMPOTENCY_KEY) {
+            None => None,
+            Some(v) => {
+                let k = v
+                    .to_str()
+                    .map_err(|_| invalid_key("Idempotency-Key: ASCII only".into()))?;
+                if let Some(p) = crate::store::idempotency_key_problem(k) {
+                    return Err(invalid_key(p));
+                }
+                Some(k.to_string())
+            }
+        };
+        Ok(Retry { tags, key })
+    }
+}
+
+fn invalid_key(m: String) -> ApiError {
+    ApiError::unprocessable("invalid_idempotency_key", m)
+}
+
+/// A comma-separated tag list, checked and normalised (empty items are skipped).
+fn split_tags(list: &str) -> Result<Vec<String>, ApiError> {
+    let items: Vec<String> = list
+        .split(',')
+        .map(str::trim)
+        .filter(|t| !t.is_empty())
+        .map(String::from)
+        .collect();
+    // Bounded before the items are checked one by one.
+    if items.len() > 4 * crate::store::MAX_TAGS_PER_TAKE {
+        return Err(invalid_tags(format!(
+            "{} tags: a take carries at most {}",
+            items.len(),
+            crate::store::MAX_TAGS_PER_TAKE
+        )));
+    }
+    crate::store::normalise_tags(items).map_err(invalid_tags)
+}
+
+/// The import options of one upload: the service's, with the request's `unit` and `profile`.
+/// A request names built-in profiles only (or the configured one), never a file on the server.
+pub(in crate::http) fn upload_options(
+    state: &AppState,
+    unit: Option<&str>,
+    profile: Option<&str>,
+) -> Result<crate::import::ImportOptions, ApiError> {
+    use crate::profile::ProfileChoice;
+    let mut o = (*state.import).clone();
+    if let Some(u) = unit.filter(|u| !u.trim().is_empty()) {
+        o.unit = Some(
+            crate::formats::units::LengthUnit::parse(u)
+                .map_err(|e| ApiError::unprocessable("invalid_parameter", format!("unit: {e}")))?,
+        );
+    }
+    if let Some(p) = profile.map(str::trim).filter(|p| !p.is_empty()) {
+        o.profile = if p == state.import.profile.name() {
+            state.import.profile.clone()
+        } else {
+            ProfileChoice::builtin(p).ok_or_else(|| {
+                ApiError::unprocessable(
+                    "invalid_parameter",
+                    format!("profile {p:?}: name a built-in profile ({}) or the configured one; profile files are set in the service's configuration (import.profile)", crate::profile::builtin_names().join(", ")),
+                )
+            })?
+        };
+    }
+    Ok(o)
+}
+
+/// Which importer a body goes to.
+fn body_format(
+    format: Option<&str>,
+    headers: &HeaderMap,
+    body: &[u8],
+) -> Result<&'static str, ApiError> {
+    if let Some(f) = format {
+        return match f.to_ascii_lowercase().as_str() {
+            "c3d" => Ok("c3d"),
+            "bvh" => Ok("bvh"),
+            "json" => Ok("json"),
+            other => Err(ApiError::bad_request(format!(
+                "format {other:?}: expected c3d, bvh or json (ASF/AMC: upload the AMC converted, or use the CLI)"
+            ))),
+        };
+    }
+    let ct = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    if ct.starts_with("application/json") {
+        return Ok("json");
+    }
+    if body.len() > 1 && body[1] == 0x50 {
+        return Ok("c3d");
+    }
+    if body.trim_ascii_start().starts_with(b"HIERARCHY") {
+        return Ok("bvh");
+    }
+    Err(ApiError::new(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+        "send C3D or BVH bytes (with ?format=c3d|bvh) or JSON frames (Content-Type: application/json)",
+    ))
+}
+
+/// `POST /v1/takes`: parse, normalise, classify, compress and index one take atomically
+/// (201); a retry of a stored upload answers that take (200, see [`store_new`]).
+pub async fn ingest(
+    State(state): State<AppState>,
+    Query(q): Query<IngestQuery>,
+    headers: HeaderMap,
+    req: axum::extract::Request,
+) -> Result<Response, ApiError> {
+    use axum::extract::FromRequest;
+    let retry = Retry::of(&q, &headers)?;
+    let multipart = headers
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|c| c.starts_with("multipart/form-data"));
+    if multipart {
+        let mp = axum::extract::Multipart::from_request(req, &state)
+            .await
+            .map_err(|e| ApiError::bad_request(e.body_text()))?;
+        return ingest_asf_amc(state, q, retry, mp).await;
+    }
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
+    let st = state.clone();
+    let resp = heavy(&state, move || {
+        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let model = &st.index.get().model;
+        let bounds = Bounds::for_work(st.request_memory, model, Work::Ingest);
+        let imp = parse_motion(format, &body, &opts, model, &name, bounds)?;
+        let upload = Upload::new(format, vec![("file", body)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
+    })
+    .await?;
+    Ok(resp.into_response())
+}
+
+/// A motion-file body (C3D, BVH or JSON frames): its bytes and which importer they go to.
+/// Empty and oversized bodies are refused here.
+pub(in crate::http) async fn read_motion_body(
+    state: &AppState,
+    format: Option<&str>,
+    headers: &HeaderMap,
+    req: axum::extract::Request,
+) -> Result<(Bytes, &'static str), ApiError> {
+    let body = crate::http::body::read_bytes(req, state).await?;
+    if body.is_empty() {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            "the request body is empty",
+        ));
+    }
+    let format = body_format(format, headers, &body)?;
+    Ok((body, format))
+}
+
+/// Parses a body [`read_motion_body`] accepted (blocking work: call from a worker thread),
+/// within `bounds`: JSON frames are counted as they are parsed, a file's size is checked from
+/// its header before it is read, and the parsed take again before the work on it
+/// ([`Bounds::check_take`]). JSON frames are in the model's labels already; files go through
+/// the import options.
+pub(in crate::http) fn parse_motion(
+    format: &str,
+    body: &[u8],
+    opts: &crate::import::ImportOptions,
+    model: &crate::model::Model,
+    name: &str,
+    bounds: Bounds,
+) -> Result<crate::import::Imported, ApiError> {
+    use crate::import::{parse_bytes, ImportInfo, Imported};
+    let imp = match format {
+        "json" => {
+            let fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
+            let take = take_from_frames(fb, model, name)?;
+            let info = ImportInfo {
+                format: "json".into(),
+                unit: None,
+                profile: None,
+                canonical: false,
+                lacking: Vec::new(),
+                source_points: take.points(),
+            };
+            Imported { take, info }
+        }
+        "c3d" => {
+            // Parsing holds the take's points (13 bytes per point-frame).
+            let (frames, points) = formats::c3d::declared_size(name, body)?;
+            bounds.check_take(body.len(), frames, points)?;
+            parse_bytes(formats::Kind::C3d, name, body, opts)?
+        }
+        _ => {
+            // Parsing holds every row's channels (f64) and the take's points, twice while a
+            // profile renames them.
+            let d = formats::bvh::declared_size(name, body)?;
+            check_parse(
+                &bounds,
+                body.len(),
+                d.frames,
+                8 * d.channels + 26 * d.points,
+            )?;
+            parse_bytes(formats::Kind::Bvh, name, body, opts)?
+        }
+    };
+    bounds.check_take(body.len(), imp.take.frames(), imp.take.points())?;
+    Ok(imp)
+}
+
+/// Refuses (413) a file whose parse alone would hold more than the budget: `frames` rows of
+/// `row_bytes` beside the body.
+fn check_parse(
+    bounds: &Bounds,
+    body_bytes: usize,
+    frames: usize,
+    row_bytes: usize,
+) -> Result<(), ApiError> {
+    let need = frames.saturating_mul(row_bytes).saturating_add(body_bytes);
+    if need <= bounds.budget {
+        return Ok(());
+    }
+    Err(crate::http::body::over_budget(
+        bounds,
+        format!(
+            "the file declares {frames} frames, which would need about {} MiB to read",
+            need >> 20
+        ),
+        bounds.budget.saturating_sub(body_bytes) / row_bytes.max(1),
+    ))
+}
+
+/// ASF/AMC: a `multipart/form-data` body with the skeleton in a part named `asf` and the motion
+/// in a part named `amc`.
+async fn ingest_asf_amc(
+    state: AppState,
+    q: IngestQuery,
+    retry: Retry,
+    mut mp: axum::extract::Multipart,
+) -> Result<Response, ApiError> {
+    let (mut asf, mut amc) = (None, None);
+    while let Some(field) = mp
+        .next_field()
+        .await
+        .map_err(|e| ApiError::bad_request(e.body_text()))?
+    {
+        let name = field.name().unwrap_or("").to_string();
+        let bytes = field.bytes().await.map_err(|e| {
+            if e.status() == StatusCode::PAYLOAD_TOO_LARGE {
+                ApiError::new(e.status(), "body_too_large", e.body_text())
+            } else {
+                ApiError::bad_request(e.body_text())
+            }
+        })?;
+        match name.as_str() {
+            "asf" => asf = Some(bytes),
+            "amc" => amc = Some(bytes),
+            other => {
+                return Err(ApiError::bad_request(format!(
+                    "unexpected form part {other:?}: send parts named asf and amc"
+                )))
+            }
+        }
+    }
+    let (Some(asf), Some(amc)) = (asf, amc) else {
+        return Err(ApiError::bad_request(
+            "an ASF/AMC upload needs two form parts, asf (the skeleton) and amc (the motion)",
+        ));
+    };
+    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let st = state.clone();
+    let resp = heavy(&state, move || {
+        let name = q.name.clone().unwrap_or_else(|| "take".to_string());
+        let bounds = Bounds::for_work(st.request_memory, &st.index.get().model, Work::Ingest);
+        // The skeleton (small) says a frame's values and points; the motion's frame lines are
+        // counted before it is parsed: each frame holds its values (f64) and points twice.
+        let sk = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
+        let frames = formats::asf_amc::declared_frames(&amc);
+        check_parse(
+            &bounds,
+            asf.len() + amc.len(),
+            frames,
+            8 * sk.dof_count() + 26 * (sk.bones.len() + 1),
+        )?;
+        let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
+        bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
+        let upload = Upload::new("amc", vec![("asf", asf), ("amc", amc)]);
+        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
+    })
+    .await?;
+    Ok(resp.into_response())
+}
+
+/// An upload's bytes as they came, kept with its take (`store.keep_originals`): `format` is
+/// `c3d`, `bvh`, `json` (one part, `file`) or `amc` (parts `asf` and `amc`).
+pub(super) struct Upload {
+    format: &'static str,
+    parts: Vec<(&'static str, Bytes)>,
+}
+
+impl Upload {
+    fn new(format: &'static str, parts: Vec<(&'static str, Bytes)>) -> Upload {
+        Upload { format, parts }
+    }
+
+    /// [`crate::original::Original::sha256`] of the upload.
+    fn sha256(&self) -> String {
+        let parts: Vec<(&str, &[u8])> = self.parts.iter().map(|(n, b)| (*n, &b[..])).collect();
+        crate::original::Original::sha256_of_parts(&parts)
+    }
+
+    /// The stored form ([`crate::original`]), for a take named `name`.
+    fn stored(&self, name: &str) -> Vec<u8> {
+        let parts: Vec<(&str, &[u8])> = self.parts.iter().map(|(n, b)| (*n, &b[..])).collect();
+        crate::original::Original::store_parts(
+            self.format,
+            &format!("{name}.{}", self.format),
+            &parts,
+        )
+    }
+}
+
+/// What an upload did: stored a new take (201), or found the take it retries (200).
+pub(super) enum Stored {
+    New(Box<Created>),
+    Existing(Box<TakeDetail>),
+}
+
+/// A new take: what ingest reports, with the take's tags and content hash.
+#[derive(Debug, Serialize)]
+pub struct Created {
+    #[serde(flatten)]
+    pub ingested: Ingested,
+    pub tags: Vec<String>,
+    pub content_sha256: String,
+}
+
+impl IntoResponse for Stored {
+    fn into_response(self) -> Response {
+        match self {
+            Stored::New(c) => (StatusCode::CREATED, Json(c)).into_response(),
+            Stored::Existing(d) => (StatusCode::OK, Json(d)).into_response(),
+        }
+    }
+}
+
+/// The content hash of a stored take: the one kept with it, else its original's.
+fn content_sha256(index: &crate::search::Index, id: TakeId) -> Result<Option<String>, StoreError> {
+    match index.store().take_attrs(id)?.sha256 {
+        Some(h) => Ok(Some(h)),
+        None => Ok(crate::ingest::original_summary(index, id)?.map(|o| o.sha256)),
+    }
+}
+
+/// Stores an upload, retry-safe, under the write lock (so two uploads of one name or one
+/// idempotency key are serialised and make one take):
+/// - an `Idempotency-Key` already carried by a take: that take (200) when this upload has its
+///   bytes (and its name, when one is given), else 422 `idempotency_key_reused`;
+/// - an existing name: with `replace`, the take is replaced; without, the existing take (200)
+///   when it has these bytes, else 409 `exists`;
+/// - otherwise the take is ingested (201), keeping `upload` when the service keeps originals
+///   (compressed before the work on the take, and the raw bytes dropped: the request holds the
+///   compressed copy where it held the body), its tags, content hash and key.
+fn store_new(
+    state: &AppState,
+    imp: crate::import::Imported,
+    replace: bool,
+    named: bool,
+    upload: Upload,
+    retry: Retry,
+) -> Result<Stored, ApiError> {
+    let crate::import::Imported { mut take, info } = imp;
+    if take.frames() == 0 {
+        return Err(ApiError::unprocessable(
+            "empty_take",
+            format!("{}: the take has no frames", take.name),
+        ));
+    }
+    let sha256 = upload.sha256();
+    let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
+    // Taken under the lock: a retrain switches generations under it too, so a take is
+    // prepared and committed with one generation's model.
+    let index = state.index.get();
+    let store = index.store();
+    if let Some(key) = &retry.key {
+        if let Some(id) = store.take_of_idempotency_key(key)? {
+            let meta = store
+                .take(id)?
+                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+            let same_bytes = content_sha256(&index, id)?.as_deref() == Some(sha256.as_str());
+            if same_bytes && (!named || meta.name == take.name) {
+                return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
+            }
+            let what = if same_bytes {
+                "another name"
+            } else {
+                "other bytes"
+            };
+            return Err(ApiError::unprocessable(
+                "idempotency_key_reused",
+                format!(
+                    "Idempotency-Key {key:?} was sent with take {id} ({:?}), not with {what}: a new upload needs a new key",
+                    meta.name
+                ),
+            ));
+        }
+    }
+    if !named {
+        // No name given: the first free `take-<n>` from one past the next take id (ids are
+        // dense and never reused, so this is the take count when nothing was deleted), without
+        // reading every take record.
+        let mut n = store.next_take_id() as usize + 1;
+        while store.take_id(&format!("take-{n}"))?.is_some() {
+            n += 1;
+        }
+        take.name = format!("take-{n}");
+    }
+    if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
+        let stored = content_sha256(&index, id)?;
+        if stored.as_deref() == Some(sha256.as_str()) {
+            let meta = store
+                .take(id)?
+                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+            return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
+        }
+        let why = match stored {
+            Some(h) => format!("with other bytes (SHA-256 {h}, this upload's {sha256})"),
+            None => "(stored without a content hash, so a retry cannot be told apart)".into(),
+        };
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "exists",
+            format!(
+                "a take named {:?} exists {why}; pass ?replace=true or another ?name=",
+                take.name
+            ),
+        ));
+    }
+    let stored = state.keep_originals.then(|| upload.stored(&take.name));
+    drop(upload);
+    let mut ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
+    if let Some(stored) = stored {
+        ready.keep_stored_original(stored);
+    }
+    let tags = retry.tags.clone();
+    ready.keep_attrs(crate::store::TakeAttrs {
+        tags: retry.tags,
+        sha256: Some(sha256.clone()),
+        idempotency_key: retry.key,
+    });
+    let mut done = crate::ingest::commit(&index, ready, true)?;
+    done.import = Some(info);
+    Ok(Stored::New(Box::new(Created {
+        ingested: done,
+        tags,
+        content_sha256: sha256,
+    })))
+}
