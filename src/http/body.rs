@@ -294,11 +294,7 @@ pub async fn read_json<S: Send + Sync>(
     state: &S,
 ) -> Result<axum::body::Bytes, ApiError> {
     if !is_json(req.headers()) {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            "send the body as JSON with `Content-Type: application/json`",
-        ));
+        return Err(super::error::not_json());
     }
     read_bytes(req, state).await
 }

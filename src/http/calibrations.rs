@@ -125,127 +125,14 @@ pub async fn create(
     let writes = state.writes.clone();
     let budget = state.request_memory;
     let stored = heavy(&state, move || {
-        let model = &index.model;
         // Parsed on the worker, under the request's memory budget (as an estimate's frames).
-        let body: CalibrationBody =
-            parse_json(&bytes, Bounds::for_work(budget, model, Work::Estimate))?;
+        let body: CalibrationBody = parse_json(
+            &bytes,
+            Bounds::for_work(budget, &index.model, Work::Estimate),
+        )?;
         drop(bytes);
-        checked_name(&body.name)?;
-        let method = match body.method.as_deref() {
-            None | Some("affine") => Method::Affine,
-            Some("offset") => Method::Offset,
-            Some(other) => {
-                return Err(ApiError::unprocessable(
-                    "invalid_parameter",
-                    format!("method {other:?}: expected affine or offset"),
-                ))
-            }
-        };
-        let (take, range, source) = match (body.take, body.frames) {
-            (Some(_), Some(_)) | (None, None) => {
-                return Err(ApiError::unprocessable(
-                    "invalid_parameter",
-                    "give either take (with from/to) or frames",
-                ))
-            }
-            (None, Some(frames)) => {
-                if body.from.is_some() || body.to.is_some() {
-                    return Err(ApiError::unprocessable(
-                        "invalid_parameter",
-                        "from/to go with take; send only the segment's frames",
-                    ));
-                }
-                let take = take_from_frames(frames, model, "calibration")?;
-                let n = take.frames();
-                check_segment(n)?;
-                (take, 0..n, Source::Frames { frames: n })
-            }
-            (Some(id), None) => {
-                let meta = index
-                    .store()
-                    .take(id)?
-                    .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
-                let from = body.from.unwrap_or(0);
-                let to = body.to.unwrap_or(meta.frames as usize);
-                if from >= to || to > meta.frames as usize {
-                    return Err(ApiError::unprocessable(
-                        "invalid_range",
-                        format!(
-                            "frames {from}..{to} are not a non-empty range of the take's {} frames",
-                            meta.frames
-                        ),
-                    ));
-                }
-                check_segment(to - from)?;
-                let blob = index
-                    .frames_blob(id)?
-                    .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
-                let take = codec::decode(model, &blob)?;
-                (
-                    take,
-                    from..to,
-                    Source::Take {
-                        take: id,
-                        take_name: meta.name,
-                        from,
-                        to,
-                    },
-                )
-            }
-        };
-        let norm = model.normalise_take(&take)?;
-        let segment = range.len();
-        let poses = calibration::complete_frames(&norm, range);
-        if poses.is_empty() {
-            return Err(ApiError::unprocessable(
-                "missing_markers",
-                format!(
-                    "none of the segment's {} frames has every one of the model's {} markers \
-                     (and its root): a calibration is fitted on frames captured with the full \
-                     marker set",
-                    segment,
-                    model.labels.len()
-                ),
-            ));
-        }
-        let fitted = calibration::calibrate(model, Target::Model, method, &poses)
-            .map_err(|e| ApiError::unprocessable("missing_markers", e.to_string()))?;
-        let stored = Stored {
-            name: body.name.clone(),
-            model_fingerprint: fingerprint(&index)?,
-            created_unix_s: std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0, |d| d.as_secs()),
-            source,
-            calibration: fitted,
-        };
-        let bytes = serde_json::to_vec(&stored)
-            .map_err(|e| ApiError::internal(format!("calibration does not serialise: {e}")))?;
-        // The count check and the insert under the write lock: two creations cannot both pass
-        // the limit.
-        let _w = writes
-            .lock()
-            .map_err(|_| ApiError::internal("write lock poisoned"))?;
-        if index.store().calibration_count() >= calibration::MAX_STORED {
-            return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                "too_many_calibrations",
-                format!(
-                    "the store holds {} calibrations, its limit: delete some first",
-                    calibration::MAX_STORED
-                ),
-            ));
-        }
-        if !index.store().insert_calibration(&stored.name, &bytes)? {
-            return Err(ApiError::new(
-                StatusCode::CONFLICT,
-                "exists",
-                format!(
-                    "a calibration named {:?} exists; delete it first or choose another name",
-                    stored.name
-                ),
-            ));
-        }
+        let stored = fit(&index, body)?;
+        keep(&index, &writes, &stored)?;
         Ok(stored)
     })
     .await?;
@@ -259,6 +146,165 @@ pub async fn create(
         Json(summary(&stored, &current)),
     )
         .into_response())
+}
+
+/// The body's `method`: `affine` (the default) or `offset`.
+fn method_of(method: Option<&str>) -> Result<Method, ApiError> {
+    match method {
+        None | Some("affine") => Ok(Method::Affine),
+        Some("offset") => Ok(Method::Offset),
+        Some(other) => Err(ApiError::unprocessable(
+            "invalid_parameter",
+            format!("method {other:?}: expected affine or offset"),
+        )),
+    }
+}
+
+/// The segment a calibration is fitted on: the take it is part of, its frames there, and where
+/// it came from.
+struct Segment {
+    take: crate::take::Take,
+    range: std::ops::Range<usize>,
+    source: Source,
+}
+
+/// A segment given as frames (the whole of them).
+fn frames_segment(
+    frames: FramesBody,
+    from: Option<usize>,
+    to: Option<usize>,
+    model: &crate::model::Model,
+) -> Result<Segment, ApiError> {
+    if from.is_some() || to.is_some() {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            "from/to go with take; send only the segment's frames",
+        ));
+    }
+    let take = take_from_frames(frames, model, "calibration")?;
+    let n = take.frames();
+    check_segment(n)?;
+    Ok(Segment {
+        take,
+        range: 0..n,
+        source: Source::Frames { frames: n },
+    })
+}
+
+/// A stored take's range (default: the whole take), checked before the take is decoded.
+fn take_segment(
+    index: &Index,
+    id: TakeId,
+    from: Option<usize>,
+    to: Option<usize>,
+) -> Result<Segment, ApiError> {
+    let meta = index
+        .store()
+        .take(id)?
+        .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
+    let from = from.unwrap_or(0);
+    let to = to.unwrap_or(meta.frames as usize);
+    if from >= to || to > meta.frames as usize {
+        return Err(ApiError::unprocessable(
+            "invalid_range",
+            format!(
+                "frames {from}..{to} are not a non-empty range of the take's {} frames",
+                meta.frames
+            ),
+        ));
+    }
+    check_segment(to - from)?;
+    let blob = index
+        .frames_blob(id)?
+        .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
+    Ok(Segment {
+        take: codec::decode(&index.model, &blob)?,
+        range: from..to,
+        source: Source::Take {
+            take: id,
+            take_name: meta.name,
+            from,
+            to,
+        },
+    })
+}
+
+/// Fits the body's calibration on its segment, with the served model.
+fn fit(index: &Index, body: CalibrationBody) -> Result<Stored, ApiError> {
+    let model = &index.model;
+    checked_name(&body.name)?;
+    let method = method_of(body.method.as_deref())?;
+    let Segment {
+        take,
+        range,
+        source,
+    } = match (body.take, body.frames) {
+        (Some(_), Some(_)) | (None, None) => {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                "give either take (with from/to) or frames",
+            ))
+        }
+        (None, Some(frames)) => frames_segment(frames, body.from, body.to, model)?,
+        (Some(id), None) => take_segment(index, id, body.from, body.to)?,
+    };
+    let norm = model.normalise_take(&take)?;
+    let segment = range.len();
+    let poses = calibration::complete_frames(&norm, range);
+    if poses.is_empty() {
+        return Err(ApiError::unprocessable(
+            "missing_markers",
+            format!(
+                "none of the segment's {} frames has every one of the model's {} markers \
+                 (and its root): a calibration is fitted on frames captured with the full \
+                 marker set",
+                segment,
+                model.labels.len()
+            ),
+        ));
+    }
+    let fitted = calibration::calibrate(model, Target::Model, method, &poses)
+        .map_err(|e| ApiError::unprocessable("missing_markers", e.to_string()))?;
+    Ok(Stored {
+        name: body.name,
+        model_fingerprint: fingerprint(index)?,
+        created_unix_s: std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs()),
+        source,
+        calibration: fitted,
+    })
+}
+
+/// Stores a fitted calibration: the count check and the insert under the write lock, so two
+/// creations cannot both pass the limit; 409 over the limit or for a name taken.
+fn keep(index: &Index, writes: &std::sync::Mutex<()>, stored: &Stored) -> Result<(), ApiError> {
+    let bytes = serde_json::to_vec(stored)
+        .map_err(|e| ApiError::internal(format!("calibration does not serialise: {e}")))?;
+    let _w = writes
+        .lock()
+        .map_err(|_| ApiError::internal("write lock poisoned"))?;
+    if index.store().calibration_count() >= calibration::MAX_STORED {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "too_many_calibrations",
+            format!(
+                "the store holds {} calibrations, its limit: delete some first",
+                calibration::MAX_STORED
+            ),
+        ));
+    }
+    if !index.store().insert_calibration(&stored.name, &bytes)? {
+        return Err(ApiError::new(
+            StatusCode::CONFLICT,
+            "exists",
+            format!(
+                "a calibration named {:?} exists; delete it first or choose another name",
+                stored.name
+            ),
+        ));
+    }
+    Ok(())
 }
 
 fn check_segment(frames: usize) -> Result<(), ApiError> {

@@ -4,9 +4,11 @@
 //! ([`InternalDetail`], read by the router's `log_internal` middleware): no internals (paths,
 //! store or codec errors) are echoed to the client.
 
+use axum::extract::rejection::JsonRejection;
 use axum::http::StatusCode;
 use axum::response::{IntoResponse, Response};
 use axum::Json;
+use serde::Serialize;
 
 #[derive(Debug)]
 pub struct ApiError {
@@ -70,9 +72,7 @@ impl IntoResponse for ApiError {
         } else {
             self.message.clone()
         };
-        let body = serde_json::json!({
-            "error": {"code": self.code, "message": message}
-        });
+        let body = ErrorBody::new(self.code, message);
         let mut resp = (self.status, Json(body)).into_response();
         if internal {
             resp.extensions_mut().insert(InternalDetail(self.message));
@@ -169,6 +169,81 @@ impl From<crate::codec::CodecError> for ApiError {
     }
 }
 
+/// An error as the wire has it: the `error` member of every error body, and a failed job's
+/// `error`.
+#[derive(Debug, Clone, Serialize)]
+pub struct ErrorDetail {
+    pub code: &'static str,
+    pub message: String,
+}
+
+/// `{"error": {code, message}}`.
+#[derive(Debug, Serialize)]
+pub struct ErrorBody {
+    pub error: ErrorDetail,
+}
+
+impl ErrorBody {
+    pub fn new(code: &'static str, message: impl Into<String>) -> ErrorBody {
+        ErrorBody {
+            error: ErrorDetail {
+                code,
+                message: message.into(),
+            },
+        }
+    }
+}
+
+/// A JSON request body as `T` (axum's `Json`, whose rejections become an [`ApiError`] through
+/// `From<JsonRejection>`, so they answer the error body every other error does), and a `T`
+/// answered as JSON.
+pub struct AppJson<T>(pub T);
+
+impl<T, S> axum::extract::FromRequest<S> for AppJson<T>
+where
+    Json<T>: axum::extract::FromRequest<S, Rejection = JsonRejection>,
+    S: Send + Sync,
+{
+    type Rejection = ApiError;
+
+    async fn from_request(req: axum::extract::Request, state: &S) -> Result<Self, ApiError> {
+        let Json(value) = Json::<T>::from_request(req, state).await?;
+        Ok(AppJson(value))
+    }
+}
+
+impl<T: Serialize> IntoResponse for AppJson<T> {
+    fn into_response(self) -> Response {
+        Json(self.0).into_response()
+    }
+}
+
+/// The answer to a JSON body of another content type (415).
+pub fn not_json() -> ApiError {
+    ApiError::new(
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+        "send the body as JSON with `Content-Type: application/json`",
+    )
+}
+
+/// An [`AppJson`] body refused: 415 for another content type, 413 `body_too_large` over the
+/// route's body limit, 422 `invalid_body` for a body that is not JSON of the expected shape.
+impl From<JsonRejection> for ApiError {
+    fn from(r: JsonRejection) -> Self {
+        match r {
+            JsonRejection::MissingJsonContentType(_) => not_json(),
+            JsonRejection::JsonDataError(_) | JsonRejection::JsonSyntaxError(_) => {
+                ApiError::unprocessable("invalid_body", r.body_text())
+            }
+            r if r.status() == StatusCode::PAYLOAD_TOO_LARGE => {
+                ApiError::new(r.status(), "body_too_large", r.body_text())
+            }
+            r => ApiError::bad_request(r.body_text()),
+        }
+    }
+}
+
 /// The connection's stream, with the responses hyper writes by itself for requests it cannot
 /// parse (400 for a malformed request line or header, 414 for a URI too long, 431 for a head
 /// over its buffer) given the JSON error body every other error has. hyper 1 has no hook for
@@ -215,7 +290,7 @@ fn with_json_body(head: &[u8]) -> Option<Vec<u8>> {
     };
     let lower = text.to_ascii_lowercase();
     let at = lower.find("\r\ncontent-length: 0\r\n")?;
-    let body = serde_json::json!({"error": {"code": code, "message": message}}).to_string();
+    let body = serde_json::to_string(&ErrorBody::new(code, message)).ok()?;
     let mut out = String::with_capacity(head.len() + body.len() + 64);
     out.push_str(&text[..at]);
     out.push_str(&format!(

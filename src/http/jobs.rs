@@ -65,7 +65,7 @@ pub struct JobView {
     pub started_unix_s: u64,
     /// The report (old vs new generation) once succeeded.
     pub result: Option<serde_json::Value>,
-    pub error: Option<serde_json::Value>,
+    pub error: Option<super::error::ErrorDetail>,
 }
 
 #[derive(Debug, Serialize)]
@@ -88,7 +88,7 @@ impl Job {
             Outcome::Failed { code, message } => (
                 "failed",
                 None,
-                Some(serde_json::json!({"code": code, "message": message})),
+                Some(super::error::ErrorDetail { code, message }),
             ),
         };
         JobView {

@@ -59,33 +59,36 @@ pub async fn model(
         .sum();
     let store = live.store();
     let gens = store.generations();
-    let body = serde_json::to_vec(&serde_json::json!({
-        "generation": live.generation(),
-        "previous_generation": gens.previous,
-        "fingerprint": store.generation_info(live.generation())?.map(|g| g.fingerprint),
-        "markers": m.labels,
-        "principal_markers": m.principal_labels(),
-        "root_markers": m.root.points().iter().map(|&i| m.labels[i].clone()).collect::<Vec<_>>(),
-        "leaves": m.tree.leaves.len(),
-        "leaves_above_tolerance": m.leaves_above_tolerance(),
-        "depth": m.tree.depth(),
-        "tolerance_mm": m.params.tolerance_mm,
-        "dim": m.tree.dim,
-        "trained_on": {
-            "takes": m.trained_on.len(),
-            "frames": frames,
-            "names": m.trained_on.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
+    let root = m.root.points();
+    let body = serde_json::to_vec(&ModelAnswer {
+        generation: live.generation(),
+        previous_generation: gens.previous,
+        fingerprint: store
+            .generation_info(live.generation())?
+            .map(|g| g.fingerprint),
+        markers: &m.labels,
+        principal_markers: m.principal_labels(),
+        root_markers: root.iter().map(|&i| m.labels[i].clone()).collect(),
+        leaves: m.tree.leaves.len(),
+        leaves_above_tolerance: m.leaves_above_tolerance(),
+        depth: m.tree.depth(),
+        tolerance_mm: m.params.tolerance_mm,
+        dim: m.tree.dim,
+        trained_on: TrainedOn {
+            takes: m.trained_on.len(),
+            frames,
+            names: m.trained_on.iter().map(|t| t.name.clone()).collect(),
         },
-        "principal_indices": m.principal_markers,
-        "root_indices": m.root.points(),
-        "bones": bones.pairs,
-        "bones_source": bones.source,
-        "profile": {
-            "name": m.profile.name,
-            "kind": m.profile.kind,
-            "pairs": m.profile.pairs,
+        principal_indices: &m.principal_markers,
+        root_indices: root,
+        bones: &bones.pairs,
+        bones_source: &bones.source,
+        profile: ProfileAnswer {
+            name: &m.profile.name,
+            kind: &m.profile.kind,
+            pairs: &m.profile.pairs,
         },
-    }))
+    })
     .map_err(|e| ApiError::internal(format!("the model's answer: {e}")))?;
     let tag = super::etag::of(&body);
     if super::etag::matches(&headers, &tag) {
@@ -104,24 +107,73 @@ pub async fn model(
     ))
 }
 
+/// `GET /v1/model`'s answer.
+#[derive(Serialize)]
+struct ModelAnswer<'a> {
+    generation: crate::store::Generation,
+    previous_generation: Option<crate::store::Generation>,
+    fingerprint: Option<String>,
+    markers: &'a [String],
+    principal_markers: Vec<String>,
+    root_markers: Vec<String>,
+    leaves: usize,
+    leaves_above_tolerance: usize,
+    depth: usize,
+    tolerance_mm: f64,
+    dim: usize,
+    trained_on: TrainedOn,
+    principal_indices: &'a [usize],
+    root_indices: Vec<usize>,
+    bones: &'a [[usize; 2]],
+    bones_source: &'a crate::skeleton::BoneSource,
+    profile: ProfileAnswer<'a>,
+}
+
+#[derive(Serialize)]
+struct TrainedOn {
+    takes: usize,
+    frames: usize,
+    names: Vec<String>,
+}
+
+#[derive(Serialize)]
+struct ProfileAnswer<'a> {
+    name: &'a str,
+    kind: &'a crate::profile::ProfileKind,
+    pairs: &'a [[String; 2]],
+}
+
+/// `GET /v1/model/leaves`: one leaf.
+#[derive(Serialize)]
+pub struct LeafSummary {
+    pub id: usize,
+    pub depth: u16,
+    pub frames: u32,
+    pub max_error_mm: f32,
+}
+
+/// `GET /v1/model/leaves`.
+#[derive(Serialize)]
+pub struct LeafList {
+    pub leaves: Vec<LeafSummary>,
+}
+
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.
-pub async fn model_leaves(State(state): State<AppState>) -> Json<serde_json::Value> {
+pub async fn model_leaves(State(state): State<AppState>) -> Json<LeafList> {
     let live = state.index.get();
     let t = &live.model.tree;
-    let leaves: Vec<serde_json::Value> = t
+    let leaves = t
         .leaves
         .iter()
         .enumerate()
-        .map(|(id, l)| {
-            serde_json::json!({
-                "id": id,
-                "depth": t.nodes[l.node as usize].depth,
-                "frames": l.frames,
-                "max_error_mm": l.max_error_mm,
-            })
+        .map(|(id, l)| LeafSummary {
+            id,
+            depth: t.nodes[l.node as usize].depth,
+            frames: l.frames,
+            max_error_mm: l.max_error_mm,
         })
         .collect();
-    Json(serde_json::json!({ "leaves": leaves }))
+    Json(LeafList { leaves })
 }
 
 /// A typed body (not `json!`), so the f32s print short.

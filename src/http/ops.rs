@@ -6,12 +6,27 @@ use axum::extract::State;
 use axum::http::header;
 use axum::response::IntoResponse;
 use axum::Json;
+use serde::Serialize;
 
-pub async fn healthz() -> Json<serde_json::Value> {
-    Json(serde_json::json!({"status": "alive"}))
+/// `GET /healthz`.
+#[derive(Serialize)]
+pub struct Alive {
+    pub status: &'static str,
 }
 
-pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Value>, ApiError> {
+/// `GET /readyz`.
+#[derive(Serialize)]
+pub struct Ready {
+    pub status: &'static str,
+    pub model_leaves: usize,
+    pub schema_version: u32,
+}
+
+pub async fn healthz() -> Json<Alive> {
+    Json(Alive { status: "alive" })
+}
+
+pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiError> {
     let index = state.index.get();
     let version = index.store().schema_version()?;
     if version != Some(crate::store::SCHEMA_VERSION) {
@@ -24,11 +39,11 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<serde_json::Va
             ),
         ));
     }
-    Ok(Json(serde_json::json!({
-        "status": "ready",
-        "model_leaves": index.model.tree.leaves.len(),
-        "schema_version": crate::store::SCHEMA_VERSION,
-    })))
+    Ok(Json(Ready {
+        status: "ready",
+        model_leaves: index.model.tree.leaves.len(),
+        schema_version: crate::store::SCHEMA_VERSION,
+    }))
 }
 
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {

@@ -7,7 +7,7 @@ use super::error::ApiError;
 use super::takes::take_filter;
 use super::work::{blocking, heavy};
 use super::AppState;
-use crate::search::refine::{self, Alignment, RefineParams, RefineStats};
+use crate::search::refine::{self, Alignment, Features, RefineParams, RefineStats};
 use crate::search::{Index, SearchParams};
 use crate::store::TakeId;
 use axum::extract::State;
@@ -122,7 +122,7 @@ fn refine_params(b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
 pub async fn search(
     State(state): State<AppState>,
     req: axum::extract::Request,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<SearchAnswer>, ApiError> {
     let bytes = read_json(req, &state).await?;
     let index = state.index.get();
     let budget = state.request_memory;
@@ -147,7 +147,25 @@ pub async fn search(
 /// on a blocking worker at once.
 pub const HEAVY_BODY_BYTES: usize = 64 << 10;
 
-fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiError> {
+impl From<crate::search::Hit> for SearchHit {
+    fn from(h: crate::search::Hit) -> SearchHit {
+        SearchHit {
+            take: h.take,
+            name: h.name,
+            from: h.frames.start,
+            to: h.frames.end,
+            distance: h.distance,
+            cost: h.cost,
+            level: h.level,
+            dtw_cost: h.dtw_cost,
+            alignment: h.alignment,
+            edits: h.edits,
+        }
+    }
+}
+
+/// The body's bounds on `k` and `max_distance`, and `exclude_self` only with a stored take.
+fn check_limits(b: &SearchBody) -> Result<(), ApiError> {
     if b.k == 0 || b.k > 100 {
         return Err(ApiError::unprocessable(
             "invalid_parameter",
@@ -160,7 +178,13 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiE
             format!("max_distance must be at most {MAX_DISTANCE}"),
         ));
     }
-    let refine = refine_params(&b)?;
+    Ok(())
+}
+
+/// The takes a search may return (`SearchParams::only`): the listed `takes`, narrowed by the
+/// tag and name filter, which restricts the candidates before anything is ranked, so the k hits
+/// are the k best of the takes it admits. `None`: every take.
+fn admitted(index: &Index, b: &mut SearchBody) -> Result<Option<Vec<TakeId>>, ApiError> {
     if b.exclude_self && b.take.is_none() {
         return Err(ApiError::unprocessable(
             "invalid_parameter",
@@ -181,130 +205,163 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<serde_json::Value>, ApiE
         }
         None => None,
     };
-    // The filter restricts the candidates before anything is ranked, so the k hits are the
-    // k best of the takes it admits.
     let filter = take_filter(std::mem::take(&mut b.tags), b.name_prefix.take())?;
-    let only = if filter.is_empty() {
-        only
-    } else {
-        let admitted = index.store().matching_takes(&filter)?;
-        Some(match only {
-            Some(listed) => admitted
-                .into_iter()
-                .filter(|id| listed.binary_search(id).is_ok())
-                .collect(),
-            None => admitted,
-        })
-    };
-    {
-        let params = SearchParams {
-            k: b.k,
-            max_distance: b.max_distance,
-            level: b.level,
-            exclude: b.take.filter(|_| b.exclude_self).into_iter().collect(),
-            only,
-            refine,
-            ..Default::default()
-        };
-        let (sigs, query_frames, features) = match (b.frames, b.take) {
-            (Some(fb), None) => {
-                let take = take_from_frames(fb, &index.model, "query")?;
-                let q = index.query_of_take(&take, None)?;
-                (index.signatures(&q.leaves), q.leaves.len(), Some(q.features))
-            }
-            (None, Some(id)) => {
-                // A stored take's range: cut its stored signatures (the same classification a
-                // decoded query would get, without decoding and classifying it again).
-                let Some(meta) = index.store().take(id)? else {
-                    return Err(ApiError::not_found(format!("no take with id {id}")));
-                };
-                let n = meta.frames as usize;
-                let (from, to) = (b.from.unwrap_or(0), b.to.unwrap_or(n));
-                if from >= to || to > n {
-                    return Err(ApiError::unprocessable(
-                        "invalid_range",
-                        format!("frames {from}..{to} are not a non-empty range of the take's {n} frames"),
-                    ));
-                }
-                let mut sigs = Vec::new();
-                for &level in index.levels() {
-                    let sig = index
-            .signature(id, level)?
-                        .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
-                    sigs.push(sig.slice(from as u32..to as u32));
-                }
-                let features = match &params.refine {
-                    Some(_) => Some(
-                        index
-                            .take_features(id)?
-                            .ok_or_else(|| {
-                                ApiError::unprocessable(
-                                    "no_frames",
-                                    format!("take {id} has no stored frames to refine with"),
-                                )
-                            })?
-                            .slice_frames(from as u32..to as u32),
-                    ),
-                    None => None,
-                };
-                (sigs, to - from, features)
-            }
-            _ => {
-                return Err(ApiError::bad_request(
-                    "give exactly one of `frames` (JSON frames) or `take` (a stored take's id, with optional from/to)",
-                ))
-            }
-        };
-        if params.refine.is_some()
-            && features
-                .as_ref()
-                .is_some_and(|f| f.len() > refine::MAX_QUERY_ROWS)
-        {
-            return Err(ApiError::unprocessable(
-                "query_too_long",
-                format!(
-                    "a refined query is at most {} feature rows ({:.0} s of motion); search a shorter range or set refine to false",
-                    refine::MAX_QUERY_ROWS,
-                    refine::MAX_QUERY_ROWS as f64 / index.feature_fps()
-                ),
-            ));
-        }
-        let signature: Vec<u32> = sigs.first().map(|s| s.symbols()).unwrap_or_default();
-        let result = index.search_with(&sigs, features.as_ref(), &params)?;
-        let refine_stats: Option<RefineStats> = result.stats.refine.clone();
-        let hits: Vec<SearchHit> = result
-            .hits
-            .into_iter()
-            .map(|h| SearchHit {
-                take: h.take,
-                name: h.name,
-                from: h.frames.start,
-                to: h.frames.end,
-                distance: h.distance,
-                cost: h.cost,
-                level: h.level,
-                dtw_cost: h.dtw_cost,
-                alignment: h.alignment,
-                edits: h.edits,
-            })
-            .collect();
-        let mut out = serde_json::json!({
-            "hits": hits,
-            "query_signature": signature,
-            "query_frames": query_frames,
-        });
-        if let Some(r) = refine_stats {
-            out["refine"] = serde_json::json!({
-                "candidates": r.candidates,
-                "regions": r.regions,
-                "aligned": r.aligned,
-                "pruned_by_bound": r.pruned_by_bound,
-                "abandoned": r.abandoned,
-                "budget_exhausted": r.budget_exhausted,
-                "filter_ms": result.stats.filter_ms.unwrap_or(0.0),
-                "refine_ms": r.ms,
-            });
-        }
-        Ok(Json(out))
+    if filter.is_empty() {
+        return Ok(only);
     }
+    let admitted = index.store().matching_takes(&filter)?;
+    Ok(Some(match only {
+        Some(listed) => admitted
+            .into_iter()
+            .filter(|id| listed.binary_search(id).is_ok())
+            .collect(),
+        None => admitted,
+    }))
+}
+
+/// A query given as frames: classified like a take.
+fn frames_query(index: &Index, fb: FramesBody) -> Result<Query, ApiError> {
+    let take = take_from_frames(fb, &index.model, "query")?;
+    let q = index.query_of_take(&take, None)?;
+    Ok(Query {
+        sigs: index.signatures(&q.leaves),
+        frames: q.leaves.len(),
+        features: Some(q.features),
+    })
+}
+
+/// A stored take's range as the query: its stored signatures cut to the range (the same
+/// classification a decoded query would get, without decoding and classifying it again), and
+/// for a refined search its stored features.
+fn stored_query(
+    index: &Index,
+    id: TakeId,
+    from: Option<usize>,
+    to: Option<usize>,
+    refined: bool,
+) -> Result<Query, ApiError> {
+    let Some(meta) = index.store().take(id)? else {
+        return Err(ApiError::not_found(format!("no take with id {id}")));
+    };
+    let n = meta.frames as usize;
+    let (from, to) = (from.unwrap_or(0), to.unwrap_or(n));
+    if from >= to || to > n {
+        return Err(ApiError::unprocessable(
+            "invalid_range",
+            format!("frames {from}..{to} are not a non-empty range of the take's {n} frames"),
+        ));
+    }
+    let range = from as u32..to as u32;
+    let mut sigs = Vec::new();
+    for &level in index.levels() {
+        let sig = index
+            .signature(id, level)?
+            .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
+        sigs.push(sig.slice(range.clone()));
+    }
+    let features = if refined {
+        let stored = index.take_features(id)?.ok_or_else(|| {
+            ApiError::unprocessable(
+                "no_frames",
+                format!("take {id} has no stored frames to refine with"),
+            )
+        })?;
+        Some(stored.slice_frames(range))
+    } else {
+        None
+    };
+    Ok(Query {
+        sigs,
+        frames: to - from,
+        features,
+    })
+}
+
+/// The answer of `POST /v1/search`.
+#[derive(Debug, Serialize)]
+pub struct SearchAnswer {
+    pub hits: Vec<SearchHit>,
+    pub query_signature: Vec<u32>,
+    pub query_frames: usize,
+    /// What refinement did; absent for an unrefined search.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub refine: Option<RefineReport>,
+}
+
+/// What refinement did ([`RefineStats`], with the index's filter time).
+#[derive(Debug, Serialize)]
+pub struct RefineReport {
+    pub candidates: usize,
+    pub regions: usize,
+    pub aligned: usize,
+    pub pruned_by_bound: usize,
+    pub abandoned: usize,
+    pub budget_exhausted: bool,
+    pub filter_ms: f64,
+    pub refine_ms: f64,
+}
+
+/// A search's query resolved: its signatures (one per index level), its length in frames and,
+/// for a refined search, its feature trajectory.
+struct Query {
+    sigs: Vec<crate::signature::Signature>,
+    frames: usize,
+    features: Option<Features>,
+}
+
+fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError> {
+    check_limits(&b)?;
+    let refine = refine_params(&b)?;
+    let only = admitted(index, &mut b)?;
+    let params = SearchParams {
+        k: b.k,
+        max_distance: b.max_distance,
+        level: b.level,
+        exclude: b.take.filter(|_| b.exclude_self).into_iter().collect(),
+        only,
+        refine,
+        ..Default::default()
+    };
+    let refined = params.refine.is_some();
+    let q = match (b.frames, b.take) {
+        (Some(fb), None) => frames_query(index, fb)?,
+        (None, Some(id)) => stored_query(index, id, b.from, b.to, refined)?,
+        _ => {
+            return Err(ApiError::bad_request(
+                "give exactly one of `frames` (JSON frames) or `take` (a stored take's id, with optional from/to)",
+            ))
+        }
+    };
+    if refined
+        && q.features
+            .as_ref()
+            .is_some_and(|f| f.len() > refine::MAX_QUERY_ROWS)
+    {
+        return Err(ApiError::unprocessable(
+            "query_too_long",
+            format!(
+                "a refined query is at most {} feature rows ({:.0} s of motion); search a shorter range or set refine to false",
+                refine::MAX_QUERY_ROWS,
+                refine::MAX_QUERY_ROWS as f64 / index.feature_fps()
+            ),
+        ));
+    }
+    let result = index.search_with(&q.sigs, q.features.as_ref(), &params)?;
+    let refine = result.stats.refine.map(|r: RefineStats| RefineReport {
+        candidates: r.candidates,
+        regions: r.regions,
+        aligned: r.aligned,
+        pruned_by_bound: r.pruned_by_bound,
+        abandoned: r.abandoned,
+        budget_exhausted: r.budget_exhausted,
+        filter_ms: result.stats.filter_ms.unwrap_or(0.0),
+        refine_ms: r.ms,
+    });
+    let hits = result.hits.into_iter().map(SearchHit::from).collect();
+    Ok(Json(SearchAnswer {
+        hits,
+        query_signature: q.sigs.first().map(|s| s.symbols()).unwrap_or_default(),
+        query_frames: q.frames,
+        refine,
+    }))
 }

@@ -1,7 +1,7 @@
 //! `PATCH /v1/takes/{id}` (tags) and `DELETE /v1/takes/{id}`: the take writes after upload.
 
 use super::{invalid_tags, parse_id, summary, TakeSummary};
-use crate::http::error::ApiError;
+use crate::http::error::{ApiError, AppJson};
 use crate::http::work::blocking;
 use crate::http::AppState;
 use axum::extract::{Path, State};
@@ -28,27 +28,18 @@ pub struct TagsPatch {
 pub async fn patch_take(
     State(state): State<AppState>,
     Path(id): Path<String>,
-    req: axum::extract::Request,
+    patch: Result<AppJson<TagsPatch>, ApiError>,
 ) -> Result<Json<TakeSummary>, ApiError> {
     let id = parse_id(&id)?;
-    if !crate::http::body::is_json(req.headers()) {
-        return Err(ApiError::new(
-            StatusCode::UNSUPPORTED_MEDIA_TYPE,
-            "unsupported_media_type",
-            "send the body as JSON with `Content-Type: application/json`",
-        ));
-    }
-    let bytes = axum::body::to_bytes(req.into_body(), MAX_PATCH_BODY_BYTES)
-        .await
-        .map_err(|_| {
-            ApiError::new(
-                StatusCode::PAYLOAD_TOO_LARGE,
-                "body_too_large",
-                format!("a PATCH body is at most {MAX_PATCH_BODY_BYTES} bytes"),
-            )
-        })?;
-    let patch: TagsPatch = serde_json::from_slice(&bytes)
-        .map_err(|e| ApiError::unprocessable("invalid_body", e.to_string()))?;
+    // The body is limited to MAX_PATCH_BODY_BYTES by the route (`super::super::handlers`).
+    let AppJson(patch) = patch.map_err(|e| match e.status {
+        StatusCode::PAYLOAD_TOO_LARGE => ApiError::new(
+            e.status,
+            "body_too_large",
+            format!("a PATCH body is at most {MAX_PATCH_BODY_BYTES} bytes"),
+        ),
+        _ => e,
+    })?;
     let set = match (patch.tags, patch.add.is_empty() && patch.remove.is_empty()) {
         (Some(_), false) => {
             return Err(ApiError::unprocessable(

@@ -144,13 +144,31 @@ pub struct SignatureQuery {
     pub level: Option<String>,
 }
 
+/// `GET /v1/takes/{id}/signature`'s answer.
+#[derive(Debug, Serialize)]
+pub struct SignatureAnswer {
+    pub id: TakeId,
+    pub level: String,
+    pub frames: u32,
+    pub runs: Vec<Run>,
+    pub transitions: Vec<u32>,
+}
+
+/// A run of frames `from..to` on one symbol.
+#[derive(Debug, Serialize)]
+pub struct Run {
+    pub symbol: u32,
+    pub from: u32,
+    pub to: u32,
+}
+
 /// `GET /v1/takes/{id}/signature?level=`: the take's stored cluster transition signature, as
 /// runs of frames per symbol, and the frames where the symbol changes.
 pub async fn signature(
     State(state): State<AppState>,
     Path(id): Path<String>,
     Query(q): Query<SignatureQuery>,
-) -> Result<Json<serde_json::Value>, ApiError> {
+) -> Result<Json<SignatureAnswer>, ApiError> {
     let id = parse_id(&id)?;
     let index = state.index.get();
     blocking(move || {
@@ -173,20 +191,22 @@ pub async fn signature(
         let sig = index
             .signature(id, level)?
             .ok_or_else(|| ApiError::internal(format!("take {id} has no signature")))?;
-        let runs: Vec<serde_json::Value> = sig
-            .runs
-            .iter()
-            .map(|r| serde_json::json!({"symbol": r.symbol, "from": r.start, "to": r.end}))
-            .collect();
-        let transitions: Vec<u32> = sig.runs.iter().skip(1).map(|r| r.start).collect();
-        Ok(Json(serde_json::json!({
-            "id": id,
+        Ok(Json(SignatureAnswer {
+            id,
             // The token `?level=` accepts, not the display form.
-            "level": level.token(),
-            "frames": meta.frames,
-            "runs": runs,
-            "transitions": transitions,
-        })))
+            level: level.token(),
+            frames: meta.frames,
+            transitions: sig.runs.iter().skip(1).map(|r| r.start).collect(),
+            runs: sig
+                .runs
+                .iter()
+                .map(|r| Run {
+                    symbol: r.symbol,
+                    from: r.start,
+                    to: r.end,
+                })
+                .collect(),
+        }))
     })
     .await
 }

@@ -8,7 +8,7 @@ mod frames;
 mod list;
 mod upload;
 
-pub use edit::{delete_take, patch_take};
+pub use edit::{delete_take, patch_take, MAX_PATCH_BODY_BYTES};
 pub use frames::{frames, signature};
 pub use list::list;
 pub(super) use list::take_filter;
