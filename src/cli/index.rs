@@ -236,6 +236,15 @@ pub fn index(args: IndexArgs) -> Result<()> {
             let model_bytes =
                 std::fs::read(path).with_context(|| format!("reading model {}", path.display()))?;
             Index::bind(store, &model_bytes, config.as_ref())
+                .map_err(|e| {
+                    use mocapdb::{search::SearchError::Store, store::StoreError as E};
+                    let hint = match &e {
+                        Store(E::ModelMismatch { .. }) => "; index into a new --db, use the same model, or leave the model out (no --model) to use the one it serves",
+                        Store(E::ConfigMismatch { .. }) => "; index into a new --db to change it",
+                        _ => "",
+                    };
+                    anyhow::anyhow!("{e}{hint}")
+                })
                 .with_context(|| format!("index {}", args.db.display()))?
         }
         None if store.fingerprint()?.is_some() => {

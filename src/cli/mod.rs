@@ -10,7 +10,7 @@ pub mod retrain;
 pub mod serve;
 pub mod train;
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use mocapdb::formats::units::LengthUnit;
 use mocapdb::import::ImportOptions;
 use mocapdb::model::tree::TreeParams;
@@ -120,6 +120,10 @@ impl TrainOptions {
                     })?,
             ),
         };
+        let tol = self.tolerance_mm;
+        if self.dim == 0 || !(tol.is_finite() && tol > 0.0) {
+            bail!("--dim must be at least 1 and --tolerance-mm a positive number");
+        }
         Ok(TrainConfig {
             tree: TreeParams {
                 tolerance_mm: self.tolerance_mm,

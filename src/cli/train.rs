@@ -111,7 +111,10 @@ pub fn train(args: TrainArgs) -> Result<()> {
     };
     let cfg = args.train.config()?;
     let bar = Bar::new();
-    let (model, report) = model::train(&set, &cfg, &bar)?;
+    let (model, report) = model::train(&set, &cfg, &bar).map_err(|e| match e {
+        model::ModelError::NoFrames(_) => anyhow::anyhow!("{e} (--markers names the marker set)"),
+        e => e.into(),
+    })?;
     if let Some(pb) = &bar.0 {
         pb.finish_and_clear();
     }

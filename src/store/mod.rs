@@ -182,9 +182,9 @@ pub enum StoreError {
     NotAStore(PathBuf),
     #[error("store schema version {found} is newer than this build supports ({supported}); upgrade mocapdb to open it")]
     Newer { found: u32, supported: u32 },
-    #[error("the index serves model {stored}, but this model is {given}: one index holds signatures of its own model generations only; index into a new --db, use the same model, or leave the model out to use the one it serves (after a retrain, the store's model is not the file it was built with)")]
+    #[error("the store serves model {stored}, but this model is {given}: a store holds signatures of its own model generations only (after a retrain, the store's model is not the file it was built with); use a new store, or the model it serves")]
     ModelMismatch { stored: String, given: String },
-    #[error("the index was built with {stored}, not {given}; index into a new --db to change it")]
+    #[error("the index was built with {stored}, not {given}; a new store is needed to change it")]
     ConfigMismatch { stored: String, given: String },
     #[error("the store holds no model yet: index some takes first")]
     Unbound,
