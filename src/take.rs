@@ -105,4 +105,17 @@ impl Take {
             missing,
         })
     }
+
+    /// A new take holding frames `frames` (start inclusive, end exclusive) of this one, under
+    /// the same name. Panics when the range is not within the take's frames.
+    pub fn slice(&self, frames: std::ops::Range<usize>) -> Take {
+        let p = self.points();
+        Take {
+            name: self.name.clone(),
+            fps: self.fps,
+            labels: self.labels.clone(),
+            positions_mm: self.positions_mm[frames.start * p * 3..frames.end * p * 3].to_vec(),
+            missing: self.missing[frames.start * p..frames.end * p].to_vec(),
+        }
+    }
 }

@@ -545,13 +545,9 @@ fn real_takes_index_and_find_their_own_windows() {
 
 /// Frames `range` of `take` (the benchmark's windowing, which lives beside the CLI).
 fn frames_of(take: &mocapdb::take::Take, range: std::ops::Range<usize>) -> mocapdb::take::Take {
-    let p = take.points();
     mocapdb::take::Take {
         name: format!("{}[{}..{}]", take.name, range.start, range.end),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm: take.positions_mm[range.start * p * 3..range.end * p * 3].to_vec(),
-        missing: take.missing[range.start * p..range.end * p].to_vec(),
+        ..take.slice(range)
     }
 }
 

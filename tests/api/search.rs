@@ -23,13 +23,9 @@ async fn refined_search_aligns_a_slowed_window_and_explains_it() {
     let (walk, _) = two_takes(&app).await;
     let m = model();
     let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
-    let p = take.points();
     let window = mocapdb::take::Take {
         name: "w".into(),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm: take.positions_mm[40 * p * 3..220 * p * 3].to_vec(),
-        missing: take.missing[40 * p..220 * p].to_vec(),
+        ..take.slice(40..220)
     };
     // Played 0.8x as fast: the stored frames last 0.8 of the query's time.
     let slow = augment::time_scale(&window, 0.8);

@@ -24,10 +24,7 @@ async fn ingest_search_estimate_fetch_delete_and_restart() {
     let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
     let window = mocapdb::take::Take {
         name: "w".into(),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm: take.positions_mm[40 * take.points() * 3..220 * take.points() * 3].to_vec(),
-        missing: take.missing[40 * take.points()..220 * take.points()].to_vec(),
+        ..take.slice(40..220)
     };
     let slow = augment::time_scale(&window, 0.8);
     let body = frames_body(&slow, &m.labels, 0..slow.frames());

@@ -51,13 +51,9 @@ pub struct Planted {
 
 /// Frames `range` of `take`.
 pub fn cut(take: &Take, range: Range<usize>) -> Take {
-    let p = take.points();
     Take {
         name: format!("{}[{}..{}]", take.name, range.start, range.end),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm: take.positions_mm[range.start * p * 3..range.end * p * 3].to_vec(),
-        missing: take.missing[range.start * p..range.end * p].to_vec(),
+        ..take.slice(range)
     }
 }
 
