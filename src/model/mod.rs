@@ -4,6 +4,7 @@
 //! (the file format lives in [`artifact`]), deterministic for a given seed.
 
 pub mod artifact;
+mod cv;
 pub(crate) mod kmeans;
 pub(crate) mod linalg;
 pub(crate) mod linear_map;
@@ -21,6 +22,8 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::time::Instant;
 use tree::{LeafCause, Tree, TreeParams};
+
+pub use cv::CvFolds;
 
 /// The 41 markers of the CMU Vicon set, in the canonical order of `05_13.c3d`.
 pub const CMU_MARKERS: [&str; 41] = [
@@ -455,6 +458,48 @@ impl Model {
             })
             .collect()
     }
+
+    /// Per leaf, the standard deviation (mm) along each of its axes over the reference poses
+    /// that classify into it (zeros for a leaf none does: the reference set is a subsample).
+    /// One pass over the poses for all leaves.
+    pub fn leaf_spreads_mm(&self) -> Vec<Vec<f32>> {
+        let f = self.features();
+        let dims = |l: &tree::Leaf| l.basis.len() / f.max(1);
+        let mut sum2: Vec<Vec<f64>> = self
+            .tree
+            .leaves
+            .iter()
+            .map(|l| vec![0.0; dims(l)])
+            .collect();
+        let mut count = vec![0usize; self.tree.leaves.len()];
+        let mut s = Vec::new();
+        for pose in self.reference_poses.chunks_exact(f) {
+            self.principal_of(pose, &mut s);
+            let leaf = self.tree.classify(&s) as usize;
+            let l = &self.tree.leaves[leaf];
+            for (k, acc) in sum2[leaf].iter_mut().enumerate() {
+                let axis = &l.basis[k * f..(k + 1) * f];
+                let c: f64 = (0..f)
+                    .map(|i| ((pose[i] - l.mean[i]) * axis[i]) as f64)
+                    .sum();
+                *acc += c * c;
+            }
+            count[leaf] += 1;
+        }
+        sum2.iter()
+            .zip(&count)
+            .map(|(acc, &n)| {
+                let per = |v: f64| {
+                    if n == 0 {
+                        0.0
+                    } else {
+                        (v / n as f64).sqrt() as f32
+                    }
+                };
+                acc.iter().map(|&v| per(v)).collect()
+            })
+            .collect()
+    }
 }
 
 /// A take normalised against a model (see [`Model::normalise_take`]).
@@ -542,33 +587,12 @@ pub fn train(
     let n = set.frames();
     let m = set.labels.len();
     if n == 0 {
-        let mut worst: Vec<(usize, &String)> = set
-            .missing_counts
-            .iter()
-            .copied()
-            .zip(&set.labels)
-            .filter(|(c, _)| *c > 0)
-            .collect();
-        worst.sort_by_key(|w| std::cmp::Reverse(w.0));
-        let total: usize = set.takes.iter().map(|t| t.frames).sum();
-        let named: Vec<String> = worst
-            .iter()
-            .take(8)
-            .map(|(c, l)| format!("{l} ({c} of {total} frames)"))
-            .collect();
-        return Err(ModelError::NoFrames(if named.is_empty() {
-            "the input is empty".into()
-        } else {
-            format!(
-                "every frame has a missing marker; most often missing: {}; leave them out with --markers (a pelvis marker cannot be: without it no pose is placed)",
-                named.join(", ")
-            )
-        }));
+        return Err(no_frames(set));
     }
     let tol = cfg.tree.tolerance_mm;
     if cfg.tree.dim == 0 || tol.is_nan() || tol <= 0.0 || tol.is_infinite() {
         return Err(ModelError::Invalid(
-            "--dim must be at least 1 and --tolerance-mm a positive number".into(),
+            "dim must be at least 1 and tolerance_mm a positive number".into(),
         ));
     }
     let rows = set.rows();
@@ -576,55 +600,13 @@ pub fn train(
     progress.stage("principal markers", n as u64);
     let mu = mean(rows, &all);
     let cov = scatter(rows, &all, &mu) / n as f64;
-    let (principal_markers, choice) = match &cfg.principal_markers {
-        Some(names) => {
-            let mut idx = Vec::new();
-            for name in names {
-                let i = set
-                    .labels
-                    .iter()
-                    .position(|l| l == name)
-                    .ok_or_else(|| ModelError::UnknownPrincipal(name.clone()))?;
-                if !idx.contains(&i) {
-                    idx.push(i);
-                }
-            }
-            idx.sort_unstable();
-            (idx, None)
-        }
-        None => {
-            let c = pfa::select(&cov, &cfg.pfa, cfg.tree.seed);
-            (c.markers.clone(), Some(c))
-        }
-    };
-    let (lin_var, lin_rms) = pfa::linear_explained(&cov, &principal_markers);
-    let principal = PrincipalSummary {
-        chosen_by: if choice.is_some() { "pfa" } else { "named" }.into(),
-        pca_q: choice.as_ref().map_or(0, |c: &PfaChoice| c.q),
-        pca_variance: choice.as_ref().map_or(0.0, |c| c.pca_variance),
-        clusters: choice.as_ref().map_or(0, |c| c.clusters),
-        linear_variance_explained: lin_var,
-        linear_rms_mm: lin_rms,
-    };
+    let (principal_markers, principal) = choose_principal(set, cfg, &cov)?;
     let pf: Vec<usize> = principal_markers
         .iter()
         .flat_map(|&i| 3 * i..3 * i + 3)
         .collect();
 
-    let (shrinkage, cv, cv_folds_by) = match cfg.shrinkage {
-        Shrinkage::Auto if set.takes.len() >= 2 && cfg.cv_folds >= 2 => {
-            let (cv, by) = cross_validate(set, &pf, cfg, progress);
-            let best = cv
-                .iter()
-                .min_by(|a, b| a.rms_mm.total_cmp(&b.rms_mm))
-                .expect("non-empty grid");
-            let s = best.tau.map_or(Shrinkage::Global, Shrinkage::Fixed);
-            (s, cv, Some(by))
-        }
-        // One take: nothing to hold out; a moderate default.
-        Shrinkage::Auto => (Shrinkage::Fixed(100.0), Vec::new(), None),
-        s => (s, Vec::new(), None),
-    };
+    let (shrinkage, cv, cv_folds_by) = cv::choose_shrinkage(set, &pf, cfg, progress);
 
     progress.stage("hierarchy", n as u64);
     let advance = |k: u64| progress.advance(k);
@@ -680,6 +662,71 @@ pub fn train(
         frames_per_second: n as f64 / seconds.max(1e-9),
     };
     Ok((model, report))
+}
+
+/// The principal markers `cfg` names, or PFA's choice on `cov`, and how they explain the rest.
+fn choose_principal(
+    set: &TrainingSet,
+    cfg: &TrainConfig,
+    cov: &nalgebra::DMatrix<f64>,
+) -> Result<(Vec<usize>, PrincipalSummary), ModelError> {
+    let (principal_markers, choice) = match &cfg.principal_markers {
+        Some(names) => {
+            let mut idx = Vec::new();
+            for name in names {
+                let i = set
+                    .labels
+                    .iter()
+                    .position(|l| l == name)
+                    .ok_or_else(|| ModelError::UnknownPrincipal(name.clone()))?;
+                if !idx.contains(&i) {
+                    idx.push(i);
+                }
+            }
+            idx.sort_unstable();
+            (idx, None)
+        }
+        None => {
+            let c = pfa::select(cov, &cfg.pfa, cfg.tree.seed);
+            (c.markers.clone(), Some(c))
+        }
+    };
+    let (lin_var, lin_rms) = pfa::linear_explained(cov, &principal_markers);
+    let summary = PrincipalSummary {
+        chosen_by: if choice.is_some() { "pfa" } else { "named" }.into(),
+        pca_q: choice.as_ref().map_or(0, |c: &PfaChoice| c.q),
+        pca_variance: choice.as_ref().map_or(0.0, |c| c.pca_variance),
+        clusters: choice.as_ref().map_or(0, |c| c.clusters),
+        linear_variance_explained: lin_var,
+        linear_rms_mm: lin_rms,
+    };
+    Ok((principal_markers, summary))
+}
+
+/// Why a training set has no frames: empty, or the markers most often missing.
+fn no_frames(set: &TrainingSet) -> ModelError {
+    let mut worst: Vec<(usize, &String)> = set
+        .missing_counts
+        .iter()
+        .copied()
+        .zip(&set.labels)
+        .filter(|(c, _)| *c > 0)
+        .collect();
+    worst.sort_by_key(|w| std::cmp::Reverse(w.0));
+    let total: usize = set.takes.iter().map(|t| t.frames).sum();
+    let named: Vec<String> = worst
+        .iter()
+        .take(8)
+        .map(|(c, l)| format!("{l} ({c} of {total} frames)"))
+        .collect();
+    ModelError::NoFrames(if named.is_empty() {
+        "the input is empty".into()
+    } else {
+        format!(
+            "every frame has a missing marker; most often missing: {}; leave them out of the marker set (a pelvis marker cannot be: without it no pose is placed)",
+            named.join(", ")
+        )
+    })
 }
 
 /// Leaves holding training frames above ε, of one [`LeafCause`].
@@ -761,29 +808,6 @@ struct Fit {
     above: Vec<u32>,
 }
 
-/// Sum of squared errors over non-principal features of estimating `idx` frames with `maps`.
-fn estimate_sse(tree: &Tree, maps: &[LinearMap], rows: Rows, idx: &[u32], pf: &[usize]) -> f64 {
-    let mask = non_principal_mask(rows.dim, pf);
-    let parts: Vec<f64> = idx
-        .par_chunks(4096)
-        .map(|chunk| {
-            let mut s = Vec::with_capacity(pf.len());
-            let mut out = vec![0f32; rows.dim];
-            let mut sse = 0.0;
-            for &i in chunk {
-                let pose = rows.row(i as usize);
-                s.clear();
-                s.extend(pf.iter().map(|&c| pose[c]));
-                let leaf = tree.classify(&s);
-                maps[leaf as usize].predict(&s, &mut out);
-                sse += squared_error(pose, &out, &mask);
-            }
-            sse
-        })
-        .collect();
-    parts.iter().sum()
-}
-
 fn non_principal_mask(f: usize, pf: &[usize]) -> Vec<bool> {
     let mut mask = vec![true; f];
     for &c in pf {
@@ -836,136 +860,4 @@ fn evaluate_training(model: &Model, rows: Rows) -> Fit {
         a.above.extend(b.above);
         a
     })
-}
-
-/// Held-out estimation error for each shrinkage in [`TAU_GRID`] and for the global map, with
-/// folds that hold out whole takes (the `i`-th take used goes to fold `i % folds`).
-/// Whether the cross-validation folds hold out performers or takes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum CvFolds {
-    /// Every used take's performer is known and there are at least as many performers as
-    /// folds (and at least 3): a fold holds out whole performers, so τ is chosen for people the
-    /// model has not seen.
-    Performer,
-    /// Otherwise: whole takes, round-robin.
-    Take,
-}
-
-/// The fold of each used take (`usize::MAX` for unused), the fold count, and how they were made.
-fn cv_folds(set: &TrainingSet, used: &[bool], cfg: &TrainConfig) -> (Vec<usize>, usize, CvFolds) {
-    let mut fold_of = vec![usize::MAX; set.takes.len()];
-    let n_used = used.iter().filter(|&&u| u).count();
-    let folds = cfg.cv_folds.min(n_used).max(1);
-    let performers: Vec<Option<String>> = set
-        .takes
-        .iter()
-        .map(|t| crate::calibration::performer_of(&t.name, cfg.group_by.as_ref()))
-        .collect();
-    let mut distinct: Vec<&String> = performers
-        .iter()
-        .zip(used)
-        .filter(|(_, &u)| u)
-        .filter_map(|(p, _)| p.as_ref())
-        .collect();
-    distinct.sort();
-    distinct.dedup();
-    let all_known = performers.iter().zip(used).all(|(p, &u)| !u || p.is_some());
-    if !cfg.cv_by_take && all_known && distinct.len() >= folds.max(3) {
-        for (t, &u) in used.iter().enumerate() {
-            if u {
-                let p = performers[t].as_ref().expect("known");
-                fold_of[t] = distinct.binary_search(&p).expect("listed") % folds;
-            }
-        }
-        return (fold_of, folds, CvFolds::Performer);
-    }
-    let mut next = 0;
-    for (t, &u) in used.iter().enumerate() {
-        if u {
-            fold_of[t] = next % folds;
-            next += 1;
-        }
-    }
-    (fold_of, folds, CvFolds::Take)
-}
-
-fn cross_validate(
-    set: &TrainingSet,
-    pf: &[usize],
-    cfg: &TrainConfig,
-    progress: &dyn Progress,
-) -> (Vec<CvPoint>, CvFolds) {
-    let rows = set.rows();
-    // On a large set, cross-validate on a subset of whole takes: τ counts pseudo-frames against
-    // leaf sizes, which ε and min_leaf_frames set, not the size of the set.
-    let mut used = vec![set.frames() <= cfg.cv_max_frames; set.takes.len()];
-    if set.frames() > cfg.cv_max_frames {
-        let mut order: Vec<usize> = (0..set.takes.len()).collect();
-        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(cfg.tree.seed);
-        rand::seq::SliceRandom::shuffle(order.as_mut_slice(), &mut rng);
-        let mut frames = 0;
-        for t in order {
-            if frames >= cfg.cv_max_frames {
-                break;
-            }
-            used[t] = true;
-            frames += set.takes[t].frames - set.takes[t].dropped_frames;
-        }
-    }
-    let (fold_of, folds, folds_by) = cv_folds(set, &used, cfg);
-    let m_out = (set.labels.len() - pf.len() / 3).max(1);
-    progress.stage("cross-validation", (set.frames() * (folds - 1)) as u64);
-    let advance = |k: u64| progress.advance(k);
-    let candidates: Vec<Shrinkage> = TAU_GRID
-        .iter()
-        .map(|&t| Shrinkage::Fixed(t))
-        .chain(std::iter::once(Shrinkage::Global))
-        .collect();
-    // Folds run in parallel; results are added in fold order, so the sum is deterministic.
-    let per_fold: Vec<(Vec<f64>, usize)> = (0..folds)
-        .into_par_iter()
-        .map(|fold| {
-            let (mut test, mut train) = (Vec::new(), Vec::new());
-            for i in 0..set.frames() as u32 {
-                match fold_of[set.frame_take[i as usize] as usize] {
-                    usize::MAX => {}
-                    f if f == fold => test.push(i),
-                    _ => train.push(i),
-                }
-            }
-            if test.is_empty() || train.is_empty() {
-                return (vec![0.0; candidates.len()], 0);
-            }
-            let tree::Fitted { tree, stats, .. } = tree::fit(rows, &train, pf, &cfg.tree, &advance);
-            let sse = candidates
-                .par_iter()
-                .map(|&s| {
-                    let (maps, _) = leaf_maps(&tree, &stats, s);
-                    estimate_sse(&tree, &maps, rows, &test, pf)
-                })
-                .collect();
-            (sse, test.len())
-        })
-        .collect();
-    let mut sse = vec![0.0; candidates.len()];
-    let mut count = 0usize;
-    for (fold_sse, n) in per_fold {
-        for (acc, v) in sse.iter_mut().zip(fold_sse) {
-            *acc += v;
-        }
-        count += n;
-    }
-    let denom = (count * m_out).max(1) as f64;
-    let points = TAU_GRID
-        .iter()
-        .map(|&t| Some(t))
-        .chain(std::iter::once(None))
-        .zip(sse)
-        .map(|(tau, s)| CvPoint {
-            tau,
-            rms_mm: (s / denom).sqrt(),
-        })
-        .collect();
-    (points, folds_by)
 }
