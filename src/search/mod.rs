@@ -21,6 +21,7 @@
 pub mod dtw;
 pub(crate) mod filter;
 pub(crate) mod matcher;
+pub mod ngram;
 pub mod refine;
 #[cfg(test)]
 mod testing;
@@ -512,7 +513,7 @@ impl Index {
             let mut cache = self.cache.write().expect("cache");
             for (li, sig) in p.signatures.iter().enumerate() {
                 let symbols = sig.symbols();
-                for (pos, g) in crate::store::grams(&symbols, q) {
+                for (pos, g) in ngram::grams(&symbols, q) {
                     let list = lists[li].entry(g.to_vec()).or_default();
                     let at = list.partition_point(|&x| x < (id, pos));
                     list.insert(at, (id, pos));
@@ -564,7 +565,7 @@ impl Index {
             let mut map: HashMap<Vec<u32>, Vec<(TakeId, u32)>> = HashMap::new();
             for (id, sig) in all {
                 let symbols = sig.symbols();
-                for (pos, g) in crate::store::grams(&symbols, q) {
+                for (pos, g) in ngram::grams(&symbols, q) {
                     map.entry(g.to_vec()).or_default().push((id, pos));
                 }
                 cache.insert((id, li), Arc::new(Cached { sig, symbols }));

@@ -2,7 +2,8 @@
 //! queries cut from them with edits, and the postings a set of strings would have.
 
 use crate::signature::GAP;
-use crate::store::{self, TakeId};
+use crate::search::ngram;
+use crate::store::TakeId;
 use proptest::prelude::*;
 use std::collections::HashMap;
 
@@ -42,7 +43,7 @@ pub fn mutate(text: &[u32], start: usize, len: usize, edits: &[(u8, u32)]) -> Ve
 pub fn postings_of(texts: &[Vec<u32>], q: usize) -> HashMap<Vec<u32>, Vec<(TakeId, u32)>> {
     let mut p: HashMap<Vec<u32>, Vec<(TakeId, u32)>> = HashMap::new();
     for (t, text) in texts.iter().enumerate() {
-        for (pos, g) in store::grams(text, q) {
+        for (pos, g) in ngram::grams(text, q) {
             p.entry(g.to_vec()).or_default().push((t as TakeId, pos));
         }
     }

@@ -62,13 +62,31 @@
 //!
 //! The schema version key and the ordered upgrade steps of `migrations/` (see [`migrate`]):
 //! an older store is upgraded in place when opened, a newer one is refused.
+//!
+//! Files: this one has the [`Store`] and every write with its atomic batch; `keys.rs` the key
+//! layout and value encodings; `readers.rs` the reads, the consistency check and the sizes;
+//! `ids.rs` the [`IdAllocator`]; `tags.rs` the [`TakeAttrs`] and the rules for tags and keys.
+//! Which q-grams a signature's postings hold is the index's tokeniser ([`crate::search::ngram`]).
 
+mod ids;
+mod keys;
 pub(crate) mod migrate;
+mod readers;
+mod tags;
 
-use crate::signature::{Level, Run, Signature, SignatureParams, GAP};
+use crate::signature::{Level, Run, Signature, SignatureParams};
 use serde::{Deserialize, Serialize};
 use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
+
+use crate::search::ngram::grams;
+pub use ids::IdAllocator;
+use keys::*;
+pub use readers::{dir_size, Consistency, StoreStats};
+pub use tags::{
+    idempotency_key_problem, normalise_tags, tag_problem, TakeAttrs, TakeFilter,
+    MAX_IDEMPOTENCY_KEY_BYTES, MAX_TAGS_PER_TAKE, MAX_TAG_BYTES, MAX_TAG_FILTERS,
+};
 
 /// The layout this build writes; see `migrations/`.
 pub const SCHEMA_VERSION: u32 = 5;
@@ -76,74 +94,6 @@ pub const SCHEMA_VERSION: u32 = 5;
 pub type TakeId = u32;
 /// A model generation's number (from 1).
 pub type Generation = u32;
-
-pub(crate) const TAKE: u8 = b'T';
-pub(crate) const NAME: u8 = b'N';
-pub(crate) const SIG: u8 = b'S';
-pub(crate) const POSTING: u8 = b'P';
-pub(crate) const IMPORT: u8 = b'I';
-pub(crate) const CALIBRATION: u8 = b'C';
-pub(crate) const GENERATION: u8 = b'G';
-pub(crate) const CLASSIFIED: u8 = b'K';
-pub(crate) const ATTRS: u8 = b'A';
-pub(crate) const TAG: u8 = b'L';
-pub(crate) const IDEMPOTENCY: u8 = b'Y';
-
-/// Trees besides the default one.
-pub(crate) const MODEL_TREE: &str = "model";
-pub(crate) const FRAMES_TREE: &str = "frames";
-pub(crate) const ORIGINALS_TREE: &str = "originals";
-
-pub(crate) const KEY_VERSION: &[u8] = b"Mschema_version";
-pub(crate) const KEY_FINGERPRINT: &[u8] = b"Mfingerprint";
-pub(crate) const KEY_CONFIG: &[u8] = b"Mconfig";
-pub(crate) const KEY_NEXT_TAKE_ID: &[u8] = b"Mnext_take_id";
-pub(crate) const KEY_GENERATION: &[u8] = b"Mgeneration";
-pub(crate) const KEY_PREVIOUS: &[u8] = b"Mprevious_generation";
-pub(crate) const KEY_BUILDING: &[u8] = b"Mbuilding_generation";
-pub(crate) const KEY_ORIGINALS_SINCE: &[u8] = b"Moriginals_since";
-
-/// The next take id, in memory: loaded at open from `Mnext_take_id` (or the highest take id
-/// plus one, if larger), advanced only after the batch that writes the new value commits.
-#[derive(Debug)]
-pub struct IdAllocator {
-    next: std::sync::Mutex<TakeId>,
-}
-
-impl IdAllocator {
-    pub fn new(stored: Option<TakeId>, highest_existing: Option<TakeId>) -> Result<IdAllocator> {
-        let after_existing = match highest_existing {
-            Some(id) => Some(id.checked_add(1).ok_or_else(exhausted)?),
-            None => None,
-        };
-        let next = stored.unwrap_or(0).max(after_existing.unwrap_or(0));
-        Ok(IdAllocator {
-            next: std::sync::Mutex::new(next),
-        })
-    }
-
-    /// Runs `write(id, next_id)` with the next id and the counter value to write with it; the
-    /// id is used up only when `write` succeeds. Writers are serialised.
-    pub fn allocate<T>(&self, write: impl FnOnce(TakeId, TakeId) -> Result<T>) -> Result<T> {
-        let mut next = self.next.lock().unwrap_or_else(|p| p.into_inner());
-        let id = *next;
-        let after = id.checked_add(1).ok_or_else(exhausted)?;
-        let out = write(id, after)?;
-        *next = after;
-        Ok(out)
-    }
-
-    /// Runs `f` with writers held off (for deletes and generation switches).
-    pub fn locked<T>(&self, f: impl FnOnce() -> Result<T>) -> Result<T> {
-        let _next = self.next.lock().unwrap_or_else(|p| p.into_inner());
-        f()
-    }
-
-    /// The id the next take gets.
-    pub fn peek(&self) -> TakeId {
-        *self.next.lock().unwrap_or_else(|p| p.into_inner())
-    }
-}
 
 /// How long opening waits for sled's file lock. Dropping a `sled::Db` releases the lock from a
 /// background thread, a moment later (sled #1289), so a store closed and reopened in one
@@ -164,10 +114,6 @@ fn open_waiting_for_lock(path: &Path) -> Result<sled::Db> {
             other => return Ok(other?),
         }
     }
-}
-
-fn exhausted() -> StoreError {
-    StoreError::Corrupt("take ids exhausted (u32)".into())
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -221,102 +167,6 @@ pub struct TakeMeta {
     pub classified_frames: u32,
 }
 
-/// Longest tag, in bytes (tags are ASCII: [`tag_problem`]).
-pub const MAX_TAG_BYTES: usize = 64;
-/// Most tags one take carries.
-pub const MAX_TAGS_PER_TAKE: usize = 32;
-/// Most tags one filter names (a take must carry all of them).
-pub const MAX_TAG_FILTERS: usize = 8;
-/// Longest idempotency key, in bytes (same charset as tags, without `/`).
-pub const MAX_IDEMPOTENCY_KEY_BYTES: usize = 128;
-
-/// What a take carries besides its capture, under its `A` key (JSON, so that a field added
-/// later defaults in older records). Takes stored before schema 5 have none: all defaults.
-#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
-pub struct TakeAttrs {
-    /// Free-form tags, sorted and unique ([`normalise_tags`]); indexed under `L`.
-    #[serde(default)]
-    pub tags: Vec<String>,
-    /// SHA-256 of the uploaded bytes, hex (as `mocapdb::original` defines it: of the file for a
-    /// one-part upload); `None` for takes stored before it was kept.
-    #[serde(default)]
-    pub sha256: Option<String>,
-    /// The `Idempotency-Key` the upload carried; indexed under `Y` while the take lives.
-    #[serde(default)]
-    pub idempotency_key: Option<String>,
-}
-
-/// Why `tag` is not a tag, or `None`: 1 to [`MAX_TAG_BYTES`] bytes of ASCII letters, digits and
-/// `_ - . : /` (case kept). No comma (uploads list tags comma-separated) and no 0x00 (the tag
-/// index's separator).
-pub fn tag_problem(tag: &str) -> Option<String> {
-    if tag.is_empty() || tag.len() > MAX_TAG_BYTES {
-        return Some(format!("tag {tag:?}: a tag is 1 to {MAX_TAG_BYTES} bytes"));
-    }
-    if !tag
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b"_-.:/".contains(&b))
-    {
-        return Some(format!(
-            "tag {tag:?}: a tag holds ASCII letters, digits and _ - . : / only"
-        ));
-    }
-    None
-}
-
-/// Why `key` is not an idempotency key, or `None`: 1 to [`MAX_IDEMPOTENCY_KEY_BYTES`] bytes of
-/// ASCII letters, digits and `_ - . :` (a UUID is one).
-pub fn idempotency_key_problem(key: &str) -> Option<String> {
-    if key.is_empty() || key.len() > MAX_IDEMPOTENCY_KEY_BYTES {
-        return Some(format!(
-            "Idempotency-Key: 1 to {MAX_IDEMPOTENCY_KEY_BYTES} bytes"
-        ));
-    }
-    if !key
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b"_-.:".contains(&b))
-    {
-        return Some("Idempotency-Key: ASCII letters, digits and _ - . : only".into());
-    }
-    None
-}
-
-/// `tags` checked ([`tag_problem`]), sorted and deduplicated, at most [`MAX_TAGS_PER_TAKE`].
-pub fn normalise_tags(
-    tags: impl IntoIterator<Item = String>,
-) -> std::result::Result<Vec<String>, String> {
-    let mut out = Vec::new();
-    for t in tags {
-        if let Some(p) = tag_problem(&t) {
-            return Err(p);
-        }
-        out.push(t);
-    }
-    out.sort_unstable();
-    out.dedup();
-    if out.len() > MAX_TAGS_PER_TAKE {
-        return Err(format!(
-            "{} tags: a take carries at most {MAX_TAGS_PER_TAKE}",
-            out.len()
-        ));
-    }
-    Ok(out)
-}
-
-/// Which takes a listing or a search is about: all of `tags` (at most [`MAX_TAG_FILTERS`]) and
-/// a name starting with `name_prefix`.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
-pub struct TakeFilter {
-    pub tags: Vec<String>,
-    pub name_prefix: Option<String>,
-}
-
-impl TakeFilter {
-    pub fn is_empty(&self) -> bool {
-        self.tags.is_empty() && self.name_prefix.as_deref().is_none_or(str::is_empty)
-    }
-}
-
 /// How the index was built; fixed for the life of a store.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct IndexConfig {
@@ -345,143 +195,6 @@ pub fn fingerprint(model_bytes: &[u8]) -> String {
         h = h.wrapping_mul(0x0000_0100_0000_01b3);
     }
     format!("{h:016x}")
-}
-
-/// The q-grams of `symbols` with their start positions, leaving out any that holds a [`GAP`].
-pub fn grams(symbols: &[u32], q: usize) -> impl Iterator<Item = (u32, &[u32])> + '_ {
-    symbols
-        .windows(q.max(1))
-        .enumerate()
-        .filter(|(_, g)| !g.contains(&GAP))
-        .map(|(i, g)| (i as u32, g))
-}
-
-pub(crate) fn take_key(prefix: u8, id: TakeId) -> Vec<u8> {
-    let mut k = Vec::with_capacity(5);
-    k.push(prefix);
-    k.extend_from_slice(&id.to_be_bytes());
-    k
-}
-
-pub(crate) fn sig_key(gen: Generation, id: TakeId, level: Level) -> Vec<u8> {
-    let mut k = gen_key(SIG, gen);
-    k.extend_from_slice(&id.to_be_bytes());
-    k.extend_from_slice(&level.code().to_be_bytes());
-    k
-}
-
-/// `prefix gen`: where a generation's keys of one kind start.
-pub(crate) fn gen_key(prefix: u8, gen: Generation) -> Vec<u8> {
-    let mut k = Vec::with_capacity(16);
-    k.push(prefix);
-    k.extend_from_slice(&gen.to_be_bytes());
-    k
-}
-
-pub(crate) fn classified_key(gen: Generation, id: TakeId) -> Vec<u8> {
-    let mut k = gen_key(CLASSIFIED, gen);
-    k.extend_from_slice(&id.to_be_bytes());
-    k
-}
-
-pub(crate) fn frames_key(gen: Generation, id: TakeId) -> [u8; 8] {
-    let mut k = [0u8; 8];
-    k[..4].copy_from_slice(&gen.to_be_bytes());
-    k[4..].copy_from_slice(&id.to_be_bytes());
-    k
-}
-
-pub(crate) fn name_key(name: &str) -> Vec<u8> {
-    let mut k = vec![NAME];
-    k.extend_from_slice(name.as_bytes());
-    k
-}
-
-pub(crate) fn tag_key(tag: &str, id: TakeId) -> Vec<u8> {
-    let mut k = tag_prefix(tag);
-    k.extend_from_slice(&id.to_be_bytes());
-    k
-}
-
-/// `L tag 0x00`: where the takes of one tag start (a tag holds no 0x00).
-pub(crate) fn tag_prefix(tag: &str) -> Vec<u8> {
-    let mut k = Vec::with_capacity(2 + tag.len() + 4);
-    k.push(TAG);
-    k.extend_from_slice(tag.as_bytes());
-    k.push(0);
-    k
-}
-
-pub(crate) fn idempotency_key(key: &str) -> Vec<u8> {
-    let mut k = vec![IDEMPOTENCY];
-    k.extend_from_slice(key.as_bytes());
-    k
-}
-
-pub(crate) fn gram_prefix(gen: Generation, level: Level, gram: &[u32]) -> Vec<u8> {
-    let mut k = Vec::with_capacity(7 + 4 * gram.len() + 8);
-    k.push(POSTING);
-    k.extend_from_slice(&gen.to_be_bytes());
-    k.extend_from_slice(&level.code().to_be_bytes());
-    for s in gram {
-        k.extend_from_slice(&s.to_be_bytes());
-    }
-    k
-}
-
-pub(crate) fn posting_key(
-    gen: Generation,
-    level: Level,
-    gram: &[u32],
-    id: TakeId,
-    pos: u32,
-) -> Vec<u8> {
-    let mut k = gram_prefix(gen, level, gram);
-    k.extend_from_slice(&id.to_be_bytes());
-    k.extend_from_slice(&pos.to_be_bytes());
-    k
-}
-
-fn be_u32(b: &[u8]) -> u32 {
-    u32::from_be_bytes(b[..4].try_into().expect("4 bytes"))
-}
-
-pub(crate) fn encode<T: Serialize>(v: &T) -> Vec<u8> {
-    bincode::serialize(v).expect("store values always serialise")
-}
-
-pub(crate) fn decode<T: serde::de::DeserializeOwned>(what: &str, b: &[u8]) -> Result<T> {
-    bincode::deserialize(b).map_err(|e| StoreError::Corrupt(format!("{what}: {e}")))
-}
-
-/// Parts of the store that no committed take owns, and committed takes with parts lacking.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct Consistency {
-    pub takes: usize,
-    pub postings: usize,
-    /// Keys of a take id with no `T` record (a partial write would leave these).
-    pub orphan_keys: usize,
-    /// Frames blobs and originals no take owns (removed at the next open).
-    pub orphan_blobs: usize,
-    /// Committed takes lacking a signature, a posting or their name entry in the served
-    /// generation.
-    pub incomplete_takes: Vec<String>,
-}
-
-/// Sizes of the parts of a store.
-#[derive(Debug, Clone, Default, PartialEq, Serialize)]
-pub struct StoreStats {
-    pub takes: usize,
-    /// Postings of the served generation.
-    pub postings: usize,
-    /// Total symbols over all stored signatures of the served generation, per level.
-    pub symbols: Vec<(String, usize)>,
-    /// Compressed frames of the served generation.
-    pub frames_blob_bytes: u64,
-    /// Stored originals (as stored: compressed).
-    pub original_bytes: u64,
-    /// Bytes of the store's files on disk.
-    pub disk_bytes: u64,
 }
 
 /// How a generation came to be, kept under its `G` key.
@@ -638,16 +351,6 @@ impl Store {
         self.gens().served.ok_or(StoreError::Unbound)
     }
 
-    pub fn generation_info(&self, gen: Generation) -> Result<Option<GenerationInfo>> {
-        self.db
-            .get(gen_key(GENERATION, gen))?
-            .map(|v| {
-                serde_json::from_slice(&v)
-                    .map_err(|e| StoreError::Corrupt(format!("generation {gen}: {e}")))
-            })
-            .transpose()
-    }
-
     /// Binds the store to a model and an index configuration: recorded on first use (as
     /// generation 1), checked against the served generation after. Returns the configuration
     /// in force (the stored one when `config` is `None`).
@@ -689,34 +392,6 @@ impl Store {
                 Ok(c)
             }
         }
-    }
-
-    /// The served generation's model fingerprint.
-    pub fn fingerprint(&self) -> Result<Option<String>> {
-        Ok(self
-            .db
-            .get(KEY_FINGERPRINT)?
-            .map(|v| String::from_utf8_lossy(&v).into_owned()))
-    }
-
-    pub fn config(&self) -> Result<Option<IndexConfig>> {
-        self.db
-            .get(KEY_CONFIG)?
-            .map(|v| decode("config", &v))
-            .transpose()
-    }
-
-    /// The bytes of the served generation's model file.
-    pub fn model_bytes(&self) -> Result<Option<Vec<u8>>> {
-        match self.gens().served {
-            None => Ok(None),
-            Some(gen) => self.model_bytes_of(gen),
-        }
-    }
-
-    /// The bytes of generation `gen`'s model file.
-    pub fn model_bytes_of(&self, gen: Generation) -> Result<Option<Vec<u8>>> {
-        Ok(self.model.get(gen.to_be_bytes())?.map(|v| v.to_vec()))
     }
 
     /// Writes a take into the served generation (replacing one of the same name) in one atomic
@@ -926,15 +601,6 @@ impl Store {
         Ok(())
     }
 
-    /// The take's [`TakeAttrs`] (all defaults for a take stored before schema 5, or none).
-    pub fn take_attrs(&self, id: TakeId) -> Result<TakeAttrs> {
-        match self.db.get(take_key(ATTRS, id))? {
-            None => Ok(TakeAttrs::default()),
-            Some(v) => serde_json::from_slice(&v)
-                .map_err(|e| StoreError::Corrupt(format!("take {id}: attributes: {e}"))),
-        }
-    }
-
     /// Replaces take `id`'s tags with `edit(current)` (normalised by the caller), in one batch,
     /// flushed; `None`, nothing written, when there is no such take. Serialised with writers.
     pub fn update_tags(
@@ -963,67 +629,6 @@ impl Store {
         })
     }
 
-    /// The live take that carried idempotency key `key`.
-    pub fn take_of_idempotency_key(&self, key: &str) -> Result<Option<TakeId>> {
-        match self.db.get(idempotency_key(key))? {
-            Some(v) if self.take(be_u32(&v))?.is_some() => Ok(Some(be_u32(&v))),
-            _ => Ok(None),
-        }
-    }
-
-    /// Ids of the takes `filter` admits, in id order. Reads the index of the filter's first
-    /// tag (or the name index for a prefix alone), so it costs the takes of that tag (or
-    /// prefix), not the store.
-    pub fn matching_takes(&self, filter: &TakeFilter) -> Result<Vec<TakeId>> {
-        let prefix = filter.name_prefix.as_deref().filter(|p| !p.is_empty());
-        let mut ids: Vec<TakeId> = match (filter.tags.first(), prefix) {
-            (Some(tag), _) => {
-                let start = tag_prefix(tag);
-                let n = start.len();
-                let mut ids = Vec::new();
-                for k in self.db.scan_prefix(&start).keys() {
-                    let k = k?;
-                    if k.len() == n + 4 {
-                        ids.push(be_u32(&k[n..]));
-                    }
-                }
-                ids
-            }
-            (None, Some(p)) => {
-                let mut ids = Vec::new();
-                for v in self.db.scan_prefix(name_key(p)).values() {
-                    ids.push(be_u32(&v?));
-                }
-                ids.sort_unstable();
-                ids
-            }
-            (None, None) => self
-                .db
-                .scan_prefix([TAKE])
-                .keys()
-                .map(|k| k.map(|k| be_u32(&k[1..])))
-                .collect::<std::result::Result<_, _>>()?,
-        };
-        let mut out = Vec::with_capacity(ids.len());
-        for id in ids.drain(..) {
-            let mut ok = true;
-            for t in filter.tags.iter().skip(1) {
-                ok &= self.db.get(tag_key(t, id))?.is_some();
-            }
-            if ok && !filter.tags.is_empty() {
-                ok = match (self.take(id)?, prefix) {
-                    (None, _) => false,
-                    (Some(m), Some(p)) => m.name.starts_with(p),
-                    (Some(_), None) => true,
-                };
-            }
-            if ok {
-                out.push(id);
-            }
-        }
-        Ok(out)
-    }
-
     fn delete_gen_parts(
         &self,
         gen: Generation,
@@ -1050,95 +655,6 @@ impl Store {
         }
         self.originals.remove(id.to_be_bytes())?;
         Ok(())
-    }
-
-    pub fn take(&self, id: TakeId) -> Result<Option<TakeMeta>> {
-        self.db
-            .get(take_key(TAKE, id))?
-            .map(|v| decode("take", &v))
-            .transpose()
-    }
-
-    /// The bytes stored with the take at commit (`put_take_unflushed`'s `import`).
-    pub fn import_info(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
-        Ok(self.db.get(take_key(IMPORT, id))?.map(|v| v.to_vec()))
-    }
-
-    /// The take's original (as [`NewTake::original`] gave it), if it is stored.
-    pub fn original(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
-        if self.db.get(take_key(TAKE, id))?.is_none() {
-            return Ok(None);
-        }
-        Ok(self.originals.get(id.to_be_bytes())?.map(|v| v.to_vec()))
-    }
-
-    pub fn take_id(&self, name: &str) -> Result<Option<TakeId>> {
-        Ok(self.db.get(name_key(name))?.map(|v| be_u32(&v)))
-    }
-
-    /// Every committed take, in id order.
-    pub fn takes(&self) -> Result<Vec<(TakeId, TakeMeta)>> {
-        self.db
-            .scan_prefix([TAKE])
-            .map(|kv| {
-                let (k, v) = kv?;
-                Ok((be_u32(&k[1..]), decode("take", &v)?))
-            })
-            .collect()
-    }
-
-    /// The take's signature at `level` in the served generation.
-    pub fn signature(&self, id: TakeId, level: Level) -> Result<Option<Signature>> {
-        self.signature_in(self.generation()?, id, level)
-    }
-
-    pub fn signature_in(
-        &self,
-        gen: Generation,
-        id: TakeId,
-        level: Level,
-    ) -> Result<Option<Signature>> {
-        self.db
-            .get(sig_key(gen, id, level))?
-            .map(|v| decode::<Vec<Run>>("signature", &v).map(|runs| Signature { runs }))
-            .transpose()
-    }
-
-    /// The take's compressed frames in the served generation.
-    pub fn get_frames_blob(&self, id: TakeId) -> Result<Option<Vec<u8>>> {
-        self.frames_blob_in(self.generation()?, id)
-    }
-
-    pub fn frames_blob_in(&self, gen: Generation, id: TakeId) -> Result<Option<Vec<u8>>> {
-        if self.db.get(take_key(TAKE, id))?.is_none() {
-            return Ok(None);
-        }
-        Ok(self.frames.get(frames_key(gen, id))?.map(|v| v.to_vec()))
-    }
-
-    /// The postings `(take, position)` of one n-gram at one level of the served generation,
-    /// in take then position order.
-    pub fn postings(&self, level: Level, gram: &[u32]) -> Result<Vec<(TakeId, u32)>> {
-        self.postings_in(self.generation()?, level, gram)
-    }
-
-    pub fn postings_in(
-        &self,
-        gen: Generation,
-        level: Level,
-        gram: &[u32],
-    ) -> Result<Vec<(TakeId, u32)>> {
-        let prefix = gram_prefix(gen, level, gram);
-        let n = prefix.len();
-        let mut out = Vec::new();
-        for kv in self.db.scan_prefix(&prefix) {
-            let (k, _) = kv?;
-            if k.len() != n + 8 {
-                return Err(StoreError::Corrupt("posting key length".into()));
-            }
-            out.push((be_u32(&k[n..]), be_u32(&k[n + 4..])));
-        }
-        Ok(out)
     }
 
     /// Starts a new generation for `model_bytes`, beside the served one, and records it as the
@@ -1226,25 +742,6 @@ impl Store {
             self.db.apply_batch(batch)?;
             Ok(true)
         })
-    }
-
-    /// The takes that have no parts in generation `gen`, in id order.
-    pub fn takes_missing_from(&self, gen: Generation) -> Result<Vec<TakeId>> {
-        let have: HashSet<TakeId> = self
-            .db
-            .scan_prefix(gen_key(CLASSIFIED, gen))
-            .keys()
-            .map(|k| k.map(|k| be_u32(&k[5..])))
-            .collect::<std::result::Result<_, _>>()?;
-        Ok(self
-            .db
-            .scan_prefix([TAKE])
-            .keys()
-            .map(|k| k.map(|k| be_u32(&k[1..])))
-            .collect::<std::result::Result<Vec<_>, _>>()?
-            .into_iter()
-            .filter(|id| !have.contains(id))
-            .collect())
     }
 
     /// Makes generation `gen` (the one built, or the previous one) the served one, in one
@@ -1436,25 +933,6 @@ impl Store {
         Ok(replaced)
     }
 
-    pub fn calibration(&self, name: &str) -> Result<Option<Vec<u8>>> {
-        Ok(self.db.get(calibration_key(name))?.map(|v| v.to_vec()))
-    }
-
-    /// Every calibration, by name.
-    pub fn calibrations(&self) -> Result<Vec<(String, Vec<u8>)>> {
-        self.db
-            .scan_prefix([CALIBRATION])
-            .map(|kv| {
-                let (k, v) = kv?;
-                Ok((String::from_utf8_lossy(&k[1..]).into_owned(), v.to_vec()))
-            })
-            .collect()
-    }
-
-    pub fn calibration_count(&self) -> usize {
-        self.db.scan_prefix([CALIBRATION]).count()
-    }
-
     /// Removes calibration `name`; `false` when there was none. Flushed before it returns.
     pub fn delete_calibration(&self, name: &str) -> Result<bool> {
         let existed = self.db.remove(calibration_key(name))?.is_some();
@@ -1462,116 +940,6 @@ impl Store {
             self.db.flush()?;
         }
         Ok(existed)
-    }
-
-    /// Checks that every key belongs to a committed take and every committed take is whole in
-    /// the served generation.
-    pub fn check(&self) -> Result<Consistency> {
-        let config = self.config()?;
-        let served = self.generations().served;
-        let takes: HashMap<TakeId, TakeMeta> = self.takes()?.into_iter().collect();
-        let mut c = Consistency {
-            takes: takes.len(),
-            ..Default::default()
-        };
-        let mut posted: HashMap<(TakeId, u16), usize> = HashMap::new();
-        for kv in self.db.iter() {
-            let (k, v) = kv?;
-            let owner = match k.first() {
-                Some(&IMPORT) | Some(&ATTRS) => Some(be_u32(&k[1..])),
-                Some(&TAG) => Some(be_u32(&k[k.len() - 4..])),
-                Some(&IDEMPOTENCY) => Some(be_u32(&v)),
-                Some(&SIG) | Some(&CLASSIFIED) => Some(be_u32(&k[5..])),
-                Some(&NAME) => Some(be_u32(&v)),
-                Some(&POSTING) => {
-                    let id = be_u32(&k[k.len() - 8..]);
-                    if Some(be_u32(&k[1..])) == served {
-                        c.postings += 1;
-                        let level = u16::from_be_bytes([k[5], k[6]]);
-                        *posted.entry((id, level)).or_default() += 1;
-                    }
-                    Some(id)
-                }
-                _ => None,
-            };
-            if let Some(id) = owner {
-                if !takes.contains_key(&id) {
-                    c.orphan_keys += 1;
-                }
-            }
-        }
-        for kv in self.frames.iter() {
-            let (k, _) = kv?;
-            if !takes.contains_key(&be_u32(&k[4..])) {
-                c.orphan_blobs += 1;
-            }
-        }
-        for kv in self.originals.iter() {
-            let (k, _) = kv?;
-            if !takes.contains_key(&be_u32(&k)) {
-                c.orphan_blobs += 1;
-            }
-        }
-        let (Some(config), Some(gen)) = (config, served) else {
-            return Ok(c);
-        };
-        let mut ids: Vec<&TakeId> = takes.keys().collect();
-        ids.sort();
-        for &id in ids {
-            let meta = &takes[&id];
-            let mut whole = self.take_id(&meta.name)? == Some(id)
-                && self.db.get(classified_key(gen, id))?.is_some();
-            for &level in &config.levels {
-                match self.signature_in(gen, id, level)? {
-                    None => whole = false,
-                    Some(sig) => {
-                        let want = grams(&sig.symbols(), config.q as usize).count();
-                        let have = posted.get(&(id, level.code())).copied().unwrap_or(0);
-                        whole &= want == have && sig.frames() == meta.frames;
-                    }
-                }
-            }
-            if !whole {
-                c.incomplete_takes.push(meta.name.clone());
-            }
-        }
-        Ok(c)
-    }
-
-    pub fn stats(&self) -> Result<StoreStats> {
-        let config = self.config()?.unwrap_or_default();
-        let takes = self.takes()?;
-        let gen = self.generations().served;
-        let mut symbols: Vec<(String, usize)> = config
-            .levels
-            .iter()
-            .map(|l| (l.to_string(), 0usize))
-            .collect();
-        let mut postings = 0;
-        let mut frames_blob_bytes = 0;
-        if let Some(gen) = gen {
-            for (id, _) in &takes {
-                for (i, &level) in config.levels.iter().enumerate() {
-                    symbols[i].1 += self.signature_in(gen, *id, level)?.map_or(0, |s| s.len());
-                }
-            }
-            postings = self.db.scan_prefix(gen_key(POSTING, gen)).count();
-            for kv in self.frames.scan_prefix(gen.to_be_bytes()) {
-                frames_blob_bytes += kv?.1.len() as u64;
-            }
-        }
-        let mut original_bytes = 0;
-        for kv in self.originals.iter() {
-            original_bytes += kv?.1.len() as u64;
-        }
-        Ok(StoreStats {
-            takes: takes.len(),
-            postings,
-            symbols,
-            frames_blob_bytes,
-            original_bytes,
-            disk_bytes: dir_size(&self.path),
-        })
     }
 
     /// Removes frames blobs and originals that no committed take owns (left by a crash
@@ -1604,36 +972,6 @@ impl Store {
         }
         Ok(())
     }
-
-    /// Ids of all takes with a signature at `level` in generation `gen`, with the signatures;
-    /// for a full scan.
-    pub fn all_signatures_in(
-        &self,
-        gen: Generation,
-        level: Level,
-    ) -> Result<Vec<(TakeId, Signature)>> {
-        let ids: HashSet<TakeId> = self.takes()?.into_iter().map(|(id, _)| id).collect();
-        let mut out = Vec::new();
-        for kv in self.db.scan_prefix(gen_key(SIG, gen)) {
-            let (k, v) = kv?;
-            let id = be_u32(&k[5..]);
-            let code = u16::from_be_bytes([k[9], k[10]]);
-            if code == level.code() && ids.contains(&id) {
-                out.push((
-                    id,
-                    Signature {
-                        runs: decode("signature", &v)?,
-                    },
-                ));
-            }
-        }
-        Ok(out)
-    }
-
-    /// [`Store::all_signatures_in`] the served generation.
-    pub fn all_signatures(&self, level: Level) -> Result<Vec<(TakeId, Signature)>> {
-        self.all_signatures_in(self.generation()?, level)
-    }
 }
 
 /// A take's parts in a generation, made by a switch's `carry`.
@@ -1648,90 +986,4 @@ fn unix_now() -> u64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_secs())
-}
-
-fn json<T: Serialize>(v: &T) -> Vec<u8> {
-    serde_json::to_vec(v).expect("store records always serialise")
-}
-
-fn calibration_key(name: &str) -> Vec<u8> {
-    let mut k = Vec::with_capacity(1 + name.len());
-    k.push(CALIBRATION);
-    k.extend_from_slice(name.as_bytes());
-    k
-}
-
-/// Bytes allocated on disk to the files under `path` (sled files are sparse).
-pub fn dir_size(path: &Path) -> u64 {
-    use std::os::unix::fs::MetadataExt;
-    let Ok(entries) = std::fs::read_dir(path) else {
-        return 0;
-    };
-    entries
-        .flatten()
-        .map(|e| match e.metadata() {
-            Ok(m) if m.is_dir() => dir_size(&e.path()),
-            Ok(m) => m.blocks() * 512,
-            Err(_) => 0,
-        })
-        .sum()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_allocator_is_dense_and_keeps_an_id_a_failed_write_did_not_use() {
-        let a = IdAllocator::new(None, None).unwrap();
-        let mut got = Vec::new();
-        for i in 0..1000u32 {
-            if i % 7 == 3 {
-                let r: Result<()> = a.allocate(|_, _| Err(StoreError::Corrupt("disk".into())));
-                assert!(r.is_err());
-            }
-            got.push(
-                a.allocate(|id, next| {
-                    assert_eq!(next, id + 1);
-                    Ok(id)
-                })
-                .unwrap(),
-            );
-        }
-        assert_eq!(got, (0..1000).collect::<Vec<_>>());
-        assert_eq!(a.peek(), 1000);
-    }
-
-    #[test]
-    fn the_allocator_starts_after_the_counter_and_every_existing_take() {
-        // The counter survives deletes: the highest take may be gone.
-        assert_eq!(IdAllocator::new(Some(10), Some(4)).unwrap().peek(), 10);
-        // A take above the counter (never written by this build) is not overwritten.
-        assert_eq!(IdAllocator::new(Some(3), Some(7)).unwrap().peek(), 8);
-        assert_eq!(IdAllocator::new(None, Some(0)).unwrap().peek(), 1);
-        assert!(IdAllocator::new(None, Some(u32::MAX)).is_err());
-        let full = IdAllocator::new(Some(u32::MAX), None).unwrap();
-        assert!(full.allocate(|id, _| Ok(id)).is_err());
-    }
-
-    #[test]
-    fn many_threads_get_distinct_dense_ids() {
-        let a = std::sync::Arc::new(IdAllocator::new(Some(5), None).unwrap());
-        let handles: Vec<_> = (0..4)
-            .map(|_| {
-                let a = a.clone();
-                std::thread::spawn(move || {
-                    (0..250)
-                        .map(|_| a.allocate(|id, _| Ok(id)).unwrap())
-                        .collect::<Vec<_>>()
-                })
-            })
-            .collect();
-        let mut all: Vec<u32> = handles
-            .into_iter()
-            .flat_map(|h| h.join().unwrap())
-            .collect();
-        all.sort();
-        assert_eq!(all, (5..1005).collect::<Vec<_>>());
-    }
 }
