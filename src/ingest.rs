@@ -155,3 +155,106 @@ pub fn original_summary(
             .map_err(|e| crate::store::StoreError::Corrupt(format!("take {id}: {e}"))),
     }
 }
+
+/// How [`ingest_files`] stores a list of files.
+#[derive(Debug, Clone)]
+pub struct Bulk<'a> {
+    pub import: &'a crate::import::ImportOptions,
+    /// Keep each file's bytes with its take (compressed before the take's work).
+    pub keep_originals: bool,
+    /// Leave out the files whose take name the store already holds (a resumed bootstrap);
+    /// otherwise a take of a stored name replaces it.
+    pub skip_stored_names: bool,
+    /// Flush after every take, so each is durable when reported; else once at the end.
+    pub flush_each: bool,
+}
+
+/// Files prepared in parallel this many at a time, then committed in order.
+const BULK_CHUNK: usize = 64;
+
+/// Why a file of [`ingest_files`] was not stored.
+#[derive(Debug, thiserror::Error)]
+pub enum BulkError {
+    #[error(transparent)]
+    Import(#[from] crate::import::ImportError),
+    #[error(transparent)]
+    Format(#[from] crate::formats::FormatError),
+    /// Preparing the take of this file failed.
+    #[error("{path}")]
+    Prepare {
+        path: String,
+        #[source]
+        source: IngestError,
+    },
+    #[error(transparent)]
+    Ingest(#[from] IngestError),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+}
+
+/// What [`ingest_files`] did.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct BulkDone {
+    pub stored: usize,
+    /// Files left out because their take name was stored already.
+    pub skipped: usize,
+}
+
+/// Imports `files` and stores each take (prepared in parallel, in chunks; committed in file
+/// order, each commit atomic), calling `each` with every stored take: the bulk ingest of
+/// `mocapdb index` and of the service's first-start bootstrap. Flushed before it returns.
+pub fn ingest_files<E: From<BulkError>>(
+    index: &Index,
+    files: &[std::path::PathBuf],
+    bulk: &Bulk<'_>,
+    mut each: impl FnMut(&Ingested) -> Result<(), E>,
+) -> Result<BulkDone, E> {
+    use rayon::prelude::*;
+    let mut done = BulkDone::default();
+    for chunk in files.chunks(BULK_CHUNK) {
+        let ready = chunk
+            .par_iter()
+            .map(|p| prepare_file(index, p, bulk))
+            .collect::<Result<Vec<_>, BulkError>>()?;
+        for r in ready {
+            let Some(r) = r else {
+                done.skipped += 1;
+                continue;
+            };
+            let stored = commit(index, r, bulk.flush_each).map_err(BulkError::from)?;
+            done.stored += 1;
+            each(&stored)?;
+        }
+    }
+    index.store().flush().map_err(BulkError::from)?;
+    Ok(done)
+}
+
+/// One file of [`ingest_files`]: `None` when its name is stored and `bulk` skips those.
+fn prepare_file(
+    index: &Index,
+    path: &std::path::Path,
+    bulk: &Bulk<'_>,
+) -> Result<Option<Ready>, BulkError> {
+    let imp = crate::import::load(path, bulk.import)?;
+    if bulk.skip_stored_names && index.store().take_id(&imp.take.name)?.is_some() {
+        return Ok(None);
+    }
+    let stored = if bulk.keep_originals {
+        Some(crate::original::Original::of_file(path)?.to_stored())
+    } else {
+        None
+    };
+    let source = path.display().to_string();
+    let mut ready =
+        prepare_imported(index, &imp.take, &source, Some(&imp.info)).map_err(|source_err| {
+            BulkError::Prepare {
+                path: source.clone(),
+                source: source_err,
+            }
+        })?;
+    if let Some(stored) = stored {
+        ready.keep_stored_original(stored);
+    }
+    Ok(Some(ready))
+}

@@ -7,7 +7,6 @@ use mocapdb::search::refine::{self, RefineParams};
 use mocapdb::search::{Cost, Index, SearchParams};
 use mocapdb::signature::{Level, SignatureParams};
 use mocapdb::store::{IndexConfig, Store};
-use rayon::prelude::*;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -262,49 +261,30 @@ pub fn index(args: IndexArgs) -> Result<()> {
     let opts = args.import.options(Some(&index.model))?;
     let mut done = Vec::new();
     let mut frames = 0usize;
-    // Classify in parallel, in chunks; each take is written (atomically, flushed) in order.
-    for chunk in files.chunks(64) {
-        let prepared = chunk
-            .par_iter()
-            .map(|p| {
-                let imp = mocapdb::import::load(p, &opts)?;
-                // Kept as the bootstrap keeps them, compressed before the take's work.
-                let stored = if args.no_originals {
-                    None
-                } else {
-                    Some(mocapdb::original::Original::of_file(p)?.to_stored())
-                };
-                let mut ready = mocapdb::ingest::prepare_imported(
-                    &index,
-                    &imp.take,
-                    &p.display().to_string(),
-                    Some(&imp.info),
-                )
-                .with_context(|| format!("{}", p.display()))?;
-                if let Some(stored) = stored {
-                    ready.keep_stored_original(stored);
-                }
-                Ok(ready)
-            })
-            .collect::<Result<Vec<_>>>()?;
-        for p in prepared {
-            let stored = mocapdb::ingest::commit(&index, p, true)?;
-            let (name, id, n, symbols) = (
-                stored.name,
-                stored.id,
-                stored.frames as usize,
-                stored.signature_length,
-            );
-            frames += n;
-            if !args.json {
-                writeln!(
-                    stdout,
-                    "indexed {name} as take {id}: {n} frames, {symbols} symbols"
-                )?;
-            }
-            done.push(serde_json::json!({"name": name, "id": id, "frames": n, "symbols": symbols}));
+    // Classified in parallel, in chunks; each take written (atomically, flushed) in order.
+    let bulk = mocapdb::ingest::Bulk {
+        import: &opts,
+        keep_originals: !args.no_originals,
+        skip_stored_names: false,
+        flush_each: true,
+    };
+    mocapdb::ingest::ingest_files(&index, &files, &bulk, |stored| -> Result<()> {
+        let (name, id, n, symbols) = (
+            &stored.name,
+            stored.id,
+            stored.frames as usize,
+            stored.signature_length,
+        );
+        frames += n;
+        if !args.json {
+            writeln!(
+                stdout,
+                "indexed {name} as take {id}: {n} frames, {symbols} symbols"
+            )?;
         }
-    }
+        done.push(serde_json::json!({"name": name, "id": id, "frames": n, "symbols": symbols}));
+        Ok(())
+    })?;
     let stats = index.store().stats()?;
     if args.json {
         let v = serde_json::json!({

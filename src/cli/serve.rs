@@ -7,7 +7,6 @@ use mocapdb::ingest;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::Index;
 use mocapdb::store::Store;
-use rayon::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Duration;
@@ -163,36 +162,20 @@ fn open_index(s: &Settings, bootstrap: bool) -> Result<Index> {
         let opts = s
             .import_options_for(&index.model)
             .map_err(anyhow::Error::msg)?;
-        let ready = files
-            .par_iter()
-            .map(|p| {
-                let imp = mocapdb::import::load(p, &opts)?;
-                if index.store().take_id(&imp.take.name)?.is_some() {
-                    return Ok(None);
-                }
-                let mut ready = ingest::prepare_imported(
-                    &index,
-                    &imp.take,
-                    &p.display().to_string(),
-                    Some(&imp.info),
-                )
-                .with_context(|| p.display().to_string())?;
-                if s.store.keep_originals {
-                    // Kept like an upload's, so a retrain reads the sample from its capture.
-                    ready.keep_original(&mocapdb::original::Original::of_file(p)?);
-                }
-                Ok(Some(ready))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        let present = ready.iter().filter(|r| r.is_none()).count();
-        if present > 0 {
-            tracing::info!(present, "bootstrap takes already stored");
-        }
-        for r in ready.into_iter().flatten() {
-            let done = ingest::commit(&index, r, false)?;
+        let bulk = ingest::Bulk {
+            import: &opts,
+            // Kept like an upload's, so a retrain reads the sample from its capture.
+            keep_originals: s.store.keep_originals,
+            skip_stored_names: true,
+            flush_each: false,
+        };
+        let done = ingest::ingest_files(&index, &files, &bulk, |done| -> Result<()> {
             tracing::info!(name = %done.name, id = done.id, frames = done.frames, ratio = done.compression_ratio, "ingested");
+            Ok(())
+        })?;
+        if done.skipped > 0 {
+            tracing::info!(present = done.skipped, "bootstrap takes already stored");
         }
-        index.store().flush()?;
         let marker = bootstrap_marker(&s.model.path);
         match std::fs::remove_file(&marker) {
             Ok(()) => sync_dir(marker.parent().unwrap_or(Path::new(".")))?,

@@ -25,6 +25,7 @@ pub mod ngram;
 pub mod refine;
 #[cfg(test)]
 mod testing;
+mod writes;
 
 use crate::model::artifact::{self, ArtifactError};
 use crate::model::{Model, ModelError};

@@ -29,9 +29,9 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         .with_context(|| format!("loading model {}", args.model.display()))?;
     let files = formats::collect_inputs(&args.input)?;
     let opts = args.import.options(Some(&model))?;
-    let takes = files
+    let takes = mocapdb::import::load_all(&files, &opts)?
         .iter()
-        .map(|p| Ok(model.normalise_take(&mocapdb::import::load(p, &opts)?.take)?))
+        .map(|i| Ok(model.normalise_take(&i.take)?))
         .collect::<Result<Vec<_>>>()?;
     let frames: usize = takes.iter().map(|t| t.frames()).sum();
     let run = |pool: &rayon::ThreadPool| -> f64 {
