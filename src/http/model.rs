@@ -31,7 +31,7 @@ impl ModelDerived {
                 live.derived.bones.get_or_init(|| {
                     crate::skeleton::bones_of(&m.labels, &m.profile.bones, &m.reference_poses)
                 });
-                live.derived.leaf_stddev.get_or_init(|| leaf_stddev(m));
+                live.derived.leaf_stddev.get_or_init(|| m.leaf_spreads_mm());
             })
             .await
             .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
@@ -229,42 +229,4 @@ pub async fn model_leaf(
     .await
     .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
     Ok(Json(resp))
-}
-
-/// Per leaf, the standard deviation along each of its axes over the model's reference poses
-/// that classify into it (zeros for a leaf none does: the reference set is a subsample). One
-/// pass over the poses for all leaves.
-fn leaf_stddev(m: &crate::model::Model) -> Vec<Vec<f32>> {
-    let f = m.features();
-    let dims = |l: &crate::model::tree::Leaf| l.basis.len() / f.max(1);
-    let mut sum2: Vec<Vec<f64>> = m.tree.leaves.iter().map(|l| vec![0.0; dims(l)]).collect();
-    let mut count = vec![0usize; m.tree.leaves.len()];
-    let mut s = Vec::new();
-    for pose in m.reference_poses.chunks_exact(f) {
-        m.principal_of(pose, &mut s);
-        let leaf = m.tree.classify(&s) as usize;
-        let l = &m.tree.leaves[leaf];
-        for (k, acc) in sum2[leaf].iter_mut().enumerate() {
-            let axis = &l.basis[k * f..(k + 1) * f];
-            let c: f64 = (0..f)
-                .map(|i| ((pose[i] - l.mean[i]) * axis[i]) as f64)
-                .sum();
-            *acc += c * c;
-        }
-        count[leaf] += 1;
-    }
-    sum2.iter()
-        .zip(&count)
-        .map(|(acc, &n)| {
-            acc.iter()
-                .map(|&v| {
-                    if n == 0 {
-                        0.0
-                    } else {
-                        (v / n as f64).sqrt() as f32
-                    }
-                })
-                .collect()
-        })
-        .collect()
 }

@@ -1,8 +1,8 @@
 //! Test support for the filter and the matcher: random symbol strings shaped like signatures,
 //! queries cut from them with edits, and the postings a set of strings would have.
 
-use crate::signature::GAP;
 use crate::search::ngram;
+use crate::signature::GAP;
 use crate::store::TakeId;
 use proptest::prelude::*;
 use std::collections::HashMap;

@@ -101,8 +101,7 @@ pub async fn delete_take(
         // Under the lock: a retrain swaps generations under it, so the index whose in-memory
         // postings forget the take is the one served from now on.
         let index = st.index.get();
-        if index.store().delete_take(id)? {
-            index.forget(id);
+        if index.delete(id)? {
             Ok(StatusCode::NO_CONTENT)
         } else {
             Err(ApiError::not_found(format!("no take with id {id}")))

@@ -460,14 +460,7 @@ fn store_new(
         }
     }
     if !named {
-        // No name given: the first free `take-<n>` from one past the next take id (ids are
-        // dense and never reused, so this is the take count when nothing was deleted), without
-        // reading every take record.
-        let mut n = store.next_take_id() as usize + 1;
-        while store.take_id(&format!("take-{n}"))?.is_some() {
-            n += 1;
-        }
-        take.name = format!("take-{n}");
+        take.name = index.unnamed_take_name()?;
     }
     if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
         let stored = content_sha256(&index, id)?;
