@@ -25,6 +25,7 @@ pub mod ngram;
 pub mod refine;
 #[cfg(test)]
 mod testing;
+pub mod window;
 mod writes;
 
 use crate::model::artifact::{self, ArtifactError};
@@ -799,25 +800,10 @@ impl Index {
         // variation of style (takes already found are excluded there).
         let coarse = (rp.coarse_share.clamp(0.0, 1.0) * cand.k as f32).round() as usize;
         if coarse > 0 && params.level + 1 < self.config.levels.len() {
-            res.hits.truncate(cand.k - coarse);
-            let mut exclude = cand.exclude.clone();
-            exclude.extend(res.hits.iter().map(|h| h.take));
-            let more = self.index_search(
-                sigs,
-                &SearchParams {
-                    k: coarse,
-                    level: params.level + 1,
-                    exclude,
-                    ..cand.clone()
-                },
-            )?;
-            res.hits.extend(more.hits);
-            res.stats.rounds.extend(more.stats.rounds);
-            res.stats.regions += more.stats.regions;
-            res.stats.verified_symbols += more.stats.verified_symbols;
-            res.stats.full_scan |= more.stats.full_scan;
-            res.stats.full_scan_refused |= more.stats.full_scan_refused;
+            self.coarse_candidates(sigs, &cand, coarse, &mut res)?;
         }
+        // The second candidate source: the takes nearest by window descriptors.
+        let (window_candidates, window_ms) = self.window_hits(sigs, qf, params, rp, &mut res)?;
         res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
         let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
@@ -827,12 +813,23 @@ impl Index {
                 }
             }
         }
+        // A long query is aligned at a coarser rate (its regions too), the warp path at the
+        // full rate.
+        let factor = rp.coarsening(qf.len());
+        let fine = feats.clone();
+        let coarse_query = (factor > 1).then(|| qf.coarsened(factor));
+        let q_used = coarse_query.as_ref().unwrap_or(qf);
+        if factor > 1 {
+            for f in feats.values_mut() {
+                *f = Arc::new(f.coarsened(factor));
+            }
+        }
         let regions = refine::regions(
             res.hits.iter().enumerate().filter_map(|(rank, h)| {
                 let f = feats.get(&h.take)?;
                 Some((h.take, rank, f.as_ref(), f.rows_of(h.frames.clone())))
             }),
-            qf.len(),
+            q_used.len(),
             rp.widen,
         );
         let mut candidate_takes: Vec<TakeId> = res.hits.iter().map(|h| h.take).collect();
@@ -841,9 +838,11 @@ impl Index {
         let mut st = RefineStats {
             candidates: res.hits.len(),
             candidate_takes,
+            window_candidates,
+            window_ms,
             ..Default::default()
         };
-        let refined = refine::refine(qf, &regions, params.k, rp, &mut st);
+        let refined = refine::refine(q_used, &regions, params.k, rp, &mut st);
         let mut hits = Vec::with_capacity(params.k);
         for r in &refined {
             let src = &res.hits[r.rank];
@@ -852,7 +851,8 @@ impl Index {
             let c = self.cached(r.take, 0)?;
             let runs = c.as_ref().map_or(0..0, |c| runs_covering(&c.sig, &frames));
             let alignment = if rp.align {
-                refine::align(qf, f, r.rows.clone())
+                let f = &fine[&r.take];
+                refine::align(qf, f, f.rows_of(frames.clone()))
             } else {
                 None
             };
@@ -885,6 +885,105 @@ impl Index {
         res.hits = hits;
         res.stats.refine = Some(st);
         Ok(res)
+    }
+
+    /// Replaces the last `coarse` of the `cand.k` candidates in `res` by the best `coarse` of
+    /// the next coarser level (takes already found excluded).
+    fn coarse_candidates(
+        &self,
+        sigs: &[Signature],
+        cand: &SearchParams,
+        coarse: usize,
+        res: &mut SearchResult,
+    ) -> Result<()> {
+        res.hits.truncate(cand.k - coarse);
+        let mut exclude = cand.exclude.clone();
+        exclude.extend(res.hits.iter().map(|h| h.take));
+        let more = self.index_search(
+            sigs,
+            &SearchParams {
+                k: coarse,
+                level: cand.level + 1,
+                exclude,
+                ..cand.clone()
+            },
+        )?;
+        res.hits.extend(more.hits);
+        res.stats.rounds.extend(more.stats.rounds);
+        res.stats.regions += more.stats.regions;
+        res.stats.verified_symbols += more.stats.verified_symbols;
+        res.stats.full_scan |= more.stats.full_scan;
+        res.stats.full_scan_refused |= more.stats.full_scan_refused;
+        Ok(())
+    }
+
+    /// Appends to `res` the best window of each of the `rp.window_candidates` takes nearest
+    /// the query by window descriptors ([`window::nearest`]; the takes whose features are in
+    /// memory, all of them after [`Index::preload`]), as hits at the search's level with the
+    /// query's edit distance inside the window. Returns the hits added and the time taken (ms).
+    fn window_hits(
+        &self,
+        sigs: &[Signature],
+        qf: &Features,
+        params: &SearchParams,
+        rp: &RefineParams,
+        res: &mut SearchResult,
+    ) -> Result<(usize, f64)> {
+        if rp.window_candidates == 0 {
+            return Ok((0, 0.0));
+        }
+        let t0 = std::time::Instant::now();
+        let near: Vec<(window::Near, Arc<Features>)> = {
+            let f = self.features.read().expect("features");
+            let admitted = f
+                .iter()
+                .filter(|(id, _)| params.admits(**id))
+                .map(|(id, x)| (*id, x.as_ref()));
+            window::nearest(qf, admitted, rp.window_candidates)
+                .into_iter()
+                .map(|n| {
+                    let x = f[&n.take].clone();
+                    (n, x)
+                })
+                .collect()
+        };
+        let li = params.level;
+        let query = sigs[li].symbols();
+        let pattern = Pattern::new(&query);
+        for (n, f) in &near {
+            let frames = f.frames_of(n.rows.clone());
+            let (runs, distance) = match self.cached(n.take, li)? {
+                Some(c) => {
+                    let runs = runs_covering(&c.sig, &frames);
+                    let d = if query.is_empty() {
+                        0
+                    } else {
+                        let t = &c.symbols[runs.start..runs.end.min(c.symbols.len())];
+                        pattern
+                            .scores(t)
+                            .into_iter()
+                            .min()
+                            .unwrap_or(query.len() as u32)
+                    };
+                    (runs, d)
+                }
+                None => (0..0, query.len() as u32),
+            };
+            res.hits.push(Hit {
+                take: n.take,
+                name: self.name(n.take)?,
+                frames,
+                runs: runs.start as u32..runs.end as u32,
+                distance,
+                cost: distance as f32,
+                duration_penalty: 0.0,
+                level: self.config.levels[li].to_string(),
+                dtw_cost: None,
+                alignment: None,
+                edits: None,
+            });
+        }
+        Ok((near.len(), t0.elapsed().as_secs_f64() * 1e3))
     }
 
     /// The q-gram hits of `query` at level `li`, from the in-memory postings when preloaded.

@@ -6,8 +6,14 @@
 //! normalised frame (pelvis-relative, heading-free: the features the brute-force baseline of
 //! [`super::dtw`] uses), averaged over blocks of [`step_for`] frames to about
 //! [`FEATURE_FPS`] rows per second. The index keeps them in memory beside the postings
-//! (`rows × principal features × 4` bytes a take: 7 principal markers at 15 rows/s are
-//! 1.3 KB per second of motion, about 26 MB for the 2.5M-frame, 120 fps benchmark).
+//! (`rows × principal features × 4` bytes a take: 8 principal markers at 15 rows/s are
+//! 1.4 KB per second of motion, about 30 MB for the 2.5M-frame, 120 fps benchmark), with their
+//! window descriptors ([`super::window`]: about 31 bytes per feature and second of motion,
+//! 744 bytes for 8 markers, plus at most one window per length and take).
+//!
+//! The candidates come from two sources: the index's hits and, with
+//! [`RefineParams::window_candidates`], the takes whose window descriptors are nearest the
+//! query's (the regions the signatures miss when a query is in another style).
 //!
 //! [`refine`] takes candidate regions (an index hit's frames, widened to the query's length at
 //! 1.25x speed plus [`RefineParams::widen`] of the query each side), bounds each from below by
@@ -18,6 +24,7 @@
 //! the candidates it is therefore exact: the k best regions by DTW, one per take.
 
 use super::dtw;
+use super::window::Windows;
 use crate::model::{Model, NormalisedTake};
 use crate::store::TakeId;
 use serde::Serialize;
@@ -56,6 +63,8 @@ pub struct Features {
     pub frames: u32,
     pub fps: f64,
     pub rows: Vec<f32>,
+    /// Window descriptors of the rows (see [`super::window`]), the second candidate source.
+    pub windows: Windows,
 }
 
 impl Features {
@@ -90,11 +99,23 @@ impl Features {
             }
         }
         Features {
+            frames: frames as u32,
+            ..Features::from_rows(rows, d, fps, step)
+        }
+    }
+
+    /// Features of feature rows (`n × d`, each the mean of `step` frames at `fps`), with
+    /// their window descriptors.
+    pub fn from_rows(rows: Vec<f32>, d: usize, fps: f64, step: u32) -> Features {
+        let n = rows.len().checked_div(d).unwrap_or(0);
+        let windows = Windows::of(&rows, d, fps / f64::from(step.max(1)));
+        Features {
             step,
             d,
-            frames: frames as u32,
+            frames: n as u32 * step,
             fps,
             rows,
+            windows,
         }
     }
 
@@ -108,7 +129,7 @@ impl Features {
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.rows.len() * 4
+        self.rows.len() * 4 + self.windows.bytes()
     }
 
     /// Rows covering frames `frames` (at least one row when the take has any).
@@ -125,15 +146,46 @@ impl Features {
         f(rows.start)..f(rows.end)
     }
 
+    /// Every `factor` rows averaged into one (the last block may be shorter); no window
+    /// descriptors (for aligning at a coarser rate, not for indexing).
+    pub fn coarsened(&self, factor: usize) -> Features {
+        let d = self.d.max(1);
+        let factor = factor.max(1);
+        let mut rows = Vec::with_capacity(self.len().div_ceil(factor) * d);
+        for block in self.rows.chunks(factor * d) {
+            let n = (block.len() / d).max(1) as f32;
+            let at = rows.len();
+            rows.resize(at + d, 0.0);
+            for r in block.chunks_exact(d) {
+                for (a, &b) in rows[at..].iter_mut().zip(r) {
+                    *a += b;
+                }
+            }
+            for a in &mut rows[at..] {
+                *a /= n;
+            }
+        }
+        Features {
+            step: self.step * factor as u32,
+            d: self.d,
+            frames: self.frames,
+            fps: self.fps,
+            rows,
+            windows: Windows::default(),
+        }
+    }
+
     /// The features of frames `frames` (whole rows).
     pub fn slice_frames(&self, frames: Range<u32>) -> Features {
         let r = self.rows_of(frames);
         Features {
-            step: self.step,
-            d: self.d,
             frames: self.frames_of(r.clone()).len() as u32,
-            fps: self.fps,
-            rows: self.rows[r.start * self.d..r.end * self.d].to_vec(),
+            ..Features::from_rows(
+                self.rows[r.start * self.d..r.end * self.d].to_vec(),
+                self.d,
+                self.fps,
+                self.step,
+            )
         }
     }
 }
@@ -158,6 +210,25 @@ pub struct RefineParams {
     /// Fraction of the candidates taken from the next coarser level (takes not found at the
     /// finer one).
     pub coarse_share: f32,
+    /// Takes nearest the query by window descriptors ([`super::window::nearest`]), each with its
+    /// best window, added to the index's candidates (0: the index's candidates only; by
+    /// default as many as the index's candidates: the two sources get equal shares).
+    pub window_candidates: usize,
+    /// Queries longer than this many feature rows are aligned at a coarser rate (query and
+    /// regions averaged over `ceil(rows / max_query_rows)` rows), so a region's DP costs at most
+    /// `max_query_rows` query rows (0: always at the full rate).
+    pub max_query_rows: usize,
+}
+
+impl RefineParams {
+    /// Rows averaged into one for a query of `rows` rows (see [`RefineParams::max_query_rows`]).
+    pub fn coarsening(&self, rows: usize) -> usize {
+        if self.max_query_rows == 0 {
+            1
+        } else {
+            rows.div_ceil(self.max_query_rows).max(1)
+        }
+    }
 }
 
 impl Default for RefineParams {
@@ -170,6 +241,8 @@ impl Default for RefineParams {
             budget_ms: None,
             align: true,
             coarse_share: 0.0,
+            window_candidates: 32,
+            max_query_rows: 0,
         }
     }
 }
@@ -202,6 +275,9 @@ pub struct RefineStats {
     /// DP cells computed, and the cells a full alignment of every region would have.
     pub cells: u64,
     pub cells_full: u64,
+    /// Candidates from the window descriptors, and the time their scan took (ms).
+    pub window_candidates: usize,
+    pub window_ms: f64,
     /// The budget ran out before every region was settled.
     pub budget_exhausted: bool,
     pub query_rows: usize,
@@ -239,10 +315,16 @@ pub struct Alignment {
     pub speed_ratio: f32,
 }
 
-/// Euclidean distance of two rows, in 8 lanes (so the compiler vectorises the sum; the
-/// order of the additions differs from a plain loop by rounding only).
+/// Euclidean distance of two rows (see [`sq_dist`]).
 #[inline]
 pub(crate) fn dist(a: &[f32], b: &[f32]) -> f32 {
+    sq_dist(a, b).sqrt()
+}
+
+/// Squared Euclidean distance of two rows, in 8 lanes (so the compiler vectorises the sum;
+/// the order of the additions differs from a plain loop by rounding only).
+#[inline]
+pub(crate) fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
     let mut lanes = [0f32; 8];
     let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
     let (ra, rb) = (ca.remainder(), cb.remainder());
@@ -256,11 +338,7 @@ pub(crate) fn dist(a: &[f32], b: &[f32]) -> f32 {
         let t = x - y;
         lanes[k] += t * t;
     }
-    let s = (lanes[0] + lanes[4])
-        + (lanes[1] + lanes[5])
-        + (lanes[2] + lanes[6])
-        + (lanes[3] + lanes[7]);
-    s.sqrt()
+    (lanes[0] + lanes[4]) + (lanes[1] + lanes[5]) + (lanes[2] + lanes[6]) + (lanes[3] + lanes[7])
 }
 
 /// Per-dimension `[min, max]` of rows `r` of `t`.
@@ -689,13 +767,7 @@ mod tests {
     use super::*;
 
     fn feats(rows: Vec<f32>, d: usize) -> Features {
-        Features {
-            step: 1,
-            d,
-            frames: (rows.len() / d) as u32,
-            fps: 30.0,
-            rows,
-        }
+        Features::from_rows(rows, d, 30.0, 1)
     }
 
     fn wave(n: usize, phase: f32) -> Vec<f32> {
@@ -778,6 +850,23 @@ mod tests {
         assert_eq!(f.rows_of(4..9), 1..3);
         assert_eq!(f.frames_of(1..3), 4..10);
         assert_eq!(f.slice_frames(0..4).rows, vec![1.5]);
+    }
+
+    #[test]
+    fn coarser_rows_for_long_queries() {
+        let f = Features::from_rows((0..10).map(|i| i as f32).collect(), 1, 30.0, 2);
+        let c = f.coarsened(4);
+        assert_eq!((c.step, c.frames, c.len()), (8, 20, 3));
+        assert_eq!(c.rows, vec![1.5, 5.5, 8.5]);
+        assert_eq!(c.rows_of(8..20), 1..3);
+        assert_eq!(f.coarsened(1).rows, f.rows);
+        let p = RefineParams {
+            max_query_rows: 48,
+            ..Default::default()
+        };
+        assert_eq!((p.coarsening(30), p.coarsening(48)), (1, 1));
+        assert_eq!((p.coarsening(49), p.coarsening(150)), (2, 4));
+        assert_eq!(RefineParams::default().coarsening(1000), 1);
     }
 
     #[test]

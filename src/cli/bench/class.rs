@@ -156,6 +156,15 @@ pub(super) fn class_retrieval(
             },
         ));
     }
+    for &w in &cfg.window_sweep {
+        configs.push((
+            format!("index + refine, {w} window candidates"),
+            RefineParams {
+                window_candidates: w,
+                ..cfg.refine.clone()
+            },
+        ));
+    }
     configs.push((
         "index + refine, no lower bounds".into(),
         RefineParams {

@@ -111,6 +111,9 @@ pub struct CrossQuery {
     pub refined_total_ms: f64,
     /// Fraction of DTW's top-5 takes among the refined search's candidates.
     pub refined_candidate_recall: f64,
+    /// The refined search's candidate search (index and windows) and refine step (ms).
+    pub refined_filter_ms: f64,
+    pub refined_refine_ms: f64,
     /// Rank of the first CMU take among the index's first [`CROSS_DEPTH`] hits.
     pub ours_first_cmu: Option<usize>,
     /// Rank of the first CMU take, and of the first CMU take of the query's label, in DTW's
@@ -146,6 +149,9 @@ pub struct CrossMethod {
     pub total_latency: Latency,
     /// Refined: mean fraction of DTW's top-5 takes among the candidates' takes.
     pub candidate_recall: Option<f64>,
+    /// Refined: the candidate search and the refine step.
+    pub filter: Option<Latency>,
+    pub refine: Option<Latency>,
 }
 
 /// Figures for the queries of one label.
@@ -308,6 +314,8 @@ fn method_stats(queries: &[&CrossQuery], which: Method) -> CrossMethod {
                 .sum::<f64>()
                 / queries.len().max(1) as f64
         }),
+        filter: (which == Method::Refined).then(|| lat(&|q| q.refined_filter_ms)),
+        refine: (which == Method::Refined).then(|| lat(&|q| q.refined_refine_ms)),
         ..Default::default()
     };
     for q in queries {
@@ -754,6 +762,8 @@ fn cross_one(
             refined_ms,
             refined_total_ms,
             refined_candidate_recall,
+            refined_filter_ms: rres.stats.filter_ms.unwrap_or(0.0),
+            refined_refine_ms: rres.stats.refine.as_ref().map_or(0.0, |r| r.ms),
             ours_first_cmu,
             dtw_first_cmu: first_cmu(false),
             dtw_first_relevant_cmu: first_cmu(true),

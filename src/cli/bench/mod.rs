@@ -120,6 +120,17 @@ pub struct BenchSearchArgs {
     pub cross_only: bool,
     #[command(flatten)]
     pub refine: RefineArgs,
+    /// Takes nearest by window descriptors added to the refined search's candidates
+    /// (default: the library's default).
+    #[arg(long)]
+    pub window_candidates: Option<usize>,
+    /// Queries longer than this many feature rows are refined at a coarser rate (default:
+    /// the library's default).
+    #[arg(long)]
+    pub refine_max_rows: Option<usize>,
+    /// Window-candidate counts the class retrieval also tries refinement with, comma-separated.
+    #[arg(long, value_delimiter = ',')]
+    pub window_sweep: Vec<usize>,
     /// Feature rows per second of the trajectories refinement aligns.
     #[arg(long, default_value_t = refine::FEATURE_FPS)]
     pub feature_fps: f64,
@@ -143,7 +154,18 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
         ..args.refine.clone()
     }
     .params()?
+    .map(|rp| refine::RefineParams {
+        window_candidates: args.window_candidates.unwrap_or(rp.window_candidates),
+        max_query_rows: args.refine_max_rows.unwrap_or(rp.max_query_rows),
+        ..rp
+    })
     .expect("refinement on");
+    if refine_params.window_candidates > refine::MAX_CANDIDATES {
+        bail!(
+            "--window-candidates must be at most {}",
+            refine::MAX_CANDIDATES
+        );
+    }
     if !(args.feature_fps.is_finite() && args.feature_fps > 0.0) {
         bail!("--feature-fps must be above 0");
     }
@@ -305,6 +327,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 workdir: workdir.clone(),
                 refine: refine_params.clone(),
                 feature_fps: args.feature_fps,
+                window_sweep: args.window_sweep.clone(),
                 ..Default::default()
             };
             Some(run(

@@ -21,12 +21,15 @@ fn quality_line(q: &Quality) -> String {
 
 fn refine_line(r: &RefineSummary) -> String {
     format!(
-        "refine: filter {:.2}/{:.2} ms, refine {:.2}/{:.2} ms (median/p99); {:.1} candidates, {:.1} regions, {:.1} aligned, {:.1}% pruned by the envelope bound, {:.1}% abandoned early, {:.1}% of the DP cells; {:.0} query rows{}{}",
+        "refine: filter {:.2}/{:.2} ms (of it windows {:.2}/{:.2}), refine {:.2}/{:.2} ms (median/p99); {:.1} candidates ({:.1} from windows), {:.1} regions, {:.1} aligned, {:.1}% pruned by the envelope bound, {:.1}% abandoned early, {:.1}% of the DP cells; {:.0} query rows{}{}",
         r.filter.median_ms,
         r.filter.p99_ms,
+        r.window.median_ms,
+        r.window.p99_ms,
         r.refine.median_ms,
         r.refine.p99_ms,
         r.mean_candidates,
+        r.mean_window_candidates,
         r.mean_regions,
         r.mean_aligned,
         100.0 * r.pruned_by_bound,
@@ -177,6 +180,17 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
 }
 
 /// The cross-source runs and their pooled figures.
+/// A refined method's candidate search and refine step, `; filter a/b ms, refine c/d ms`.
+fn split(m: &super::cross::CrossMethod) -> String {
+    match (&m.filter, &m.refine) {
+        (Some(f), Some(r)) => format!(
+            "; candidate search {:.2}/{:.2} ms, refine step {:.2}/{:.2} ms",
+            f.median_ms, f.p99_ms, r.median_ms, r.p99_ms
+        ),
+        _ => String::new(),
+    }
+}
+
 pub(super) fn print_cross(
     stdout: &mut dyn Write,
     c: &CrossResult,
@@ -257,7 +271,7 @@ pub(super) fn print_cross(
                     format!("; candidates hold {:.3} of DTW's top 5", r)
                 } else {
                     String::new()
-                } + &if m.short_answers > 0 {
+                } + &split(m) + &if m.short_answers > 0 {
                     format!("; {} queries with fewer than 5 hits", m.short_answers)
                 } else {
                     String::new()
@@ -339,6 +353,7 @@ pub(super) fn print_cross(
                 m.short_answers,
                 m.candidate_recall
                     .map_or(String::new(), |r| format!("; candidates hold {r:.3} of DTW's top 5"))
+                    + &split(m)
             )?;
         }
         for l in &p.per_label {

@@ -31,6 +31,8 @@ pub struct BenchConfig {
     pub feature_fps: f64,
     /// Candidate counts the class retrieval also tries refinement with.
     pub candidate_sweep: Vec<usize>,
+    /// Window-candidate counts the class retrieval also tries refinement with.
+    pub window_sweep: Vec<usize>,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -54,6 +56,7 @@ impl Default for BenchConfig {
             refine: RefineParams::default(),
             feature_fps: refine::FEATURE_FPS,
             candidate_sweep: vec![16, 32, 128],
+            window_sweep: Vec::new(),
             workdir: std::env::temp_dir(),
         }
     }
@@ -67,6 +70,9 @@ pub struct RefineSummary {
     pub filter: Latency,
     pub refine: Latency,
     pub mean_candidates: f64,
+    /// Of them from the window descriptors, and the time of their scan (ms).
+    pub mean_window_candidates: f64,
+    pub window: Latency,
     pub mean_regions: f64,
     pub mean_aligned: f64,
     /// Fractions of the regions never aligned (envelope bound) and stopped early.
@@ -95,6 +101,8 @@ impl RefineSummary {
             filter: Latency::of(filter_ms),
             refine: Latency::of(stats.iter().map(|s| s.ms).collect()),
             mean_candidates: sum(&|s| s.candidates as f64) / n,
+            mean_window_candidates: sum(&|s| s.window_candidates as f64) / n,
+            window: Latency::of(stats.iter().map(|s| s.window_ms).collect()),
             mean_regions: sum(&|s| s.regions as f64) / n,
             mean_aligned: sum(&|s| s.aligned as f64) / n,
             pruned_by_bound: sum(&|s| s.pruned_by_bound as f64) / regions,
