@@ -81,8 +81,8 @@ impl Pattern {
         }
     }
 
-    /// `out[j]` as [`semi_global_reference`], for `j` in `0..=t.len()`.
-    #[cfg(test)]
+    /// `out[j]` as the reference DP's: the least edit distance of the pattern against a
+    /// substring of `t` ending at `j`, for `j` in `0..=t.len()`.
     pub fn scores(&self, t: &[u32]) -> Vec<u32> {
         let mut out = Vec::with_capacity(t.len() + 1);
         out.push(self.m as u32);
