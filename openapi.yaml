@@ -896,6 +896,10 @@ components:
           items: {type: string}
           description: The markers of each frame, a subset of the model's markers.
         fps: {type: number, default: 120, minimum: 1, maximum: 10000}
+        performer:
+          type: string
+          maxLength: 256
+          description: Who was captured (an upload keeps it as `import.performer`; leave-one-performer-out evaluation and the shrinkage's cross-validation group takes by it). Trimmed; blank or with control characters is 422.
         frames:
           type: array
           description: Per frame, 3 coordinates (x, y, z in mm, at most 1e7 in magnitude) per label; null marks a missing coordinate. How many frames one request may carry follows from `server.max_request_memory_bytes` (413 `over_memory_budget` names the number).
@@ -983,6 +987,9 @@ components:
         canonical: {type: boolean, description: Joint names were mapped onto the canonical humanoid.}
         lacking: {type: array, items: {type: string}, description: Canonical joints the rig does not have.}
         source_points: {type: integer}
+        performer:
+          type: string
+          description: The performer the source names (a C3D file's one SUBJECTS:NAMES entry, none when it names several; a JSON body's `performer`). Absent when the source does not say.
     TakeList:
       type: object
       required: [takes, total, offset, limit, next]

@@ -445,6 +445,20 @@ pub fn evaluate_calibrated(
     })
 }
 
+/// The performer of a take: the one its source names (`source`: a C3D file's single
+/// `SUBJECTS:NAMES` entry, a JSON upload's `performer`) when there is one, else from its name
+/// ([`performer_of`]).
+pub fn performer(
+    source: Option<&str>,
+    name: &str,
+    group_by: Option<&regex::Regex>,
+) -> Option<String> {
+    match source.map(str::trim) {
+        Some(p) if !p.is_empty() => Some(p.to_string()),
+        _ => performer_of(name, group_by),
+    }
+}
+
 /// The performer of a take, from its name: the first capture group of `group_by` (the whole
 /// match when it has none), or CMU's `SS_TT` subject number; `None` when neither applies.
 pub fn performer_of(name: &str, group_by: Option<&regex::Regex>) -> Option<String> {
@@ -476,6 +490,13 @@ mod tests {
             Some("12")
         );
         assert_eq!(performer_of("walk", Some(&re)), None);
+        // What the source says comes first; a blank source says nothing.
+        assert_eq!(
+            performer(Some("liu"), "07_12", None).as_deref(),
+            Some("liu")
+        );
+        assert_eq!(performer(Some(" "), "07_12", None).as_deref(), Some("07"));
+        assert_eq!(performer(None, "walk", Some(&re)), None);
     }
 }
 

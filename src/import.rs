@@ -58,6 +58,11 @@ pub struct ImportInfo {
     pub lacking: Vec<String>,
     /// Points in the file, before the profile.
     pub source_points: usize,
+    /// The performer the file names: a C3D file's one subject (`SUBJECTS:NAMES`; none when it
+    /// names several), a JSON upload's `performer`. `None`: the source does not say (the
+    /// take's name may: [`crate::calibration::performer`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub performer: Option<String>,
 }
 
 pub struct Imported {
@@ -103,13 +108,17 @@ pub fn parse_bytes(
 ) -> Result<Imported, ImportError> {
     match kind {
         Kind::C3d => {
-            let take = c3d::parse(name, bytes)?;
+            let (take, subjects) = c3d::parse_with_subjects(name, bytes)?;
             let unit = UnitDecision::from_file(
                 LengthUnit::Mm,
                 1.0,
                 "C3D POINT:UNITS (converted to mm)".into(),
             );
-            apply_profile(take, "c3d", Some(unit), opts)
+            let mut imported = apply_profile(take, "c3d", Some(unit), opts)?;
+            if let [one] = subjects.as_slice() {
+                imported.info.performer = Some(one.clone());
+            }
+            Ok(imported)
         }
         Kind::Bvh => {
             let rig = match &opts.profile {
@@ -184,6 +193,7 @@ pub fn apply_profile(
         canonical,
         lacking,
         source_points,
+        performer: None,
     };
     let canonical = |take: &Take, m: skeleton::RigMatch| Imported {
         take: skeleton::canonicalise(take, &m),

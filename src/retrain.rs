@@ -238,8 +238,14 @@ pub fn build(
             t
         })
         .collect::<Result<_>>()?;
+    // The performers the uploads' sources named, for the cross-validation's folds.
+    let performers = sample
+        .iter()
+        .map(|(id, _)| Ok(crate::ingest::import_info(&old, *id)?.and_then(|i| i.performer)))
+        .collect::<Result<Vec<_>>>()?;
     let labels = old.model.labels.clone();
-    let set = TrainingSet::build_with(&training, &labels, old.model.profile.clone())?;
+    let set = TrainingSet::build_with(&training, &labels, old.model.profile.clone())?
+        .with_performers(performers);
     let (new_model, training_report) = model::train(&set, &opts.train, &NoProgress)?;
     drop(training);
     let bytes = artifact::to_bytes(&new_model);

@@ -681,3 +681,38 @@ fn real_files_survive_corruption() {
         eprintln!("{rel}: {runs} corrupted variants parsed without panic");
     }
 }
+
+/// The subjects a file names (`SUBJECTS:NAMES`) become the take's performer when there is one;
+/// a file naming two performers names none, and a file without the group names none.
+#[test]
+fn the_performer_comes_from_the_files_one_subject() {
+    use mocapdb::import::{load, ImportOptions};
+    let sample = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+    let performer = |p: &Path| load(p, &ImportOptions::default()).unwrap().info.performer;
+    assert_eq!(
+        performer(&sample.join("01_01.c3d")).as_deref(),
+        Some("JustinFriday")
+    );
+    assert_eq!(performer(&sample.join("07_12.c3d")).as_deref(), Some("liu"));
+    // What mocapdb writes has no SUBJECTS group.
+    let dir = tempfile::tempdir().unwrap();
+    let written = dir.path().join("w.c3d");
+    std::fs::write(
+        &written,
+        write(
+            &load(&sample.join("07_12.c3d"), &ImportOptions::default())
+                .unwrap()
+                .take,
+        ),
+    )
+    .unwrap();
+    assert_eq!(performer(&written), None);
+    let Some(data) = data_dir() else { return };
+    let two = data.join("c3d-samples/sample_37/ART-Human_2persons_integer.c3d");
+    if two.is_file() {
+        let bytes = std::fs::read(&two).unwrap();
+        let (_, subjects) = mocapdb::formats::c3d::parse_with_subjects("two", &bytes).unwrap();
+        assert!(subjects.len() >= 2, "{subjects:?}");
+        assert_eq!(performer(&two), None);
+    }
+}

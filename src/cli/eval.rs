@@ -46,15 +46,16 @@ pub enum HoldoutBy {
     Performer,
 }
 
-/// Takes grouped by performer, groups and takes in name order.
+/// Takes grouped by performer (the one the source names, else from the name), groups and
+/// takes in name order. `items`: (name, the source's performer, take).
 fn by_performer<T>(
-    items: Vec<(String, T)>,
+    items: Vec<(String, Option<String>, T)>,
     group_by: Option<&regex::Regex>,
 ) -> Result<Vec<(String, Vec<T>)>> {
     let mut groups: std::collections::BTreeMap<String, Vec<(String, T)>> = Default::default();
-    for (name, t) in items {
-        let p = mocapdb::calibration::performer_of(&name, group_by).with_context(|| {
-            format!("take {name}: no performer in its name; give --group-by REGEX (its first group names the performer)")
+    for (name, source, t) in items {
+        let p = mocapdb::calibration::performer(source.as_deref(), &name, group_by).with_context(|| {
+            format!("take {name}: neither its file nor its name says the performer; give --group-by REGEX (its first group names the performer)")
         })?;
         groups.entry(p).or_default().push((name, t));
     }
@@ -98,7 +99,7 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
     let opts = args.import.options(None)?;
     let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
         .into_iter()
-        .map(|i| (i.take.name.clone(), i.take))
+        .map(|i| (i.take.name.clone(), i.info.performer, i.take))
         .collect();
     let groups = by_performer(takes, group_by)?;
     anyhow::ensure!(
@@ -110,14 +111,15 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
     let (mut sse_m, mut sse_g, mut frames) = (0f64, 0f64, 0usize);
     let mut cal_rows = Vec::new();
     for (i, (p, held)) in groups.iter().enumerate() {
-        let train_takes: Vec<_> = groups
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .flat_map(|(_, (_, v))| v.iter().cloned())
+        let others = || groups.iter().enumerate().filter(|(j, _)| *j != i);
+        let train_takes: Vec<_> = others().flat_map(|(_, (_, v))| v.iter().cloned()).collect();
+        // The folds of the model's own cross-validation follow the same performers.
+        let train_performers = others()
+            .flat_map(|(_, (q, v))| std::iter::repeat_n(Some(q.clone()), v.len()))
             .collect();
         let labels = model::default_marker_set(&train_takes);
-        let set = model::TrainingSet::build(&train_takes, &labels)?;
+        let set =
+            model::TrainingSet::build(&train_takes, &labels)?.with_performers(train_performers);
         let cfg = args.train.config()?;
         let (m, _) = model::train(&set, &cfg, &model::NoProgress)?;
         let normalised = held
@@ -321,10 +323,9 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     let files = formats::collect_inputs(&args.input)?;
     anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
     let opts = args.import.options(Some(&model))?;
-    let raw: Vec<_> = mocapdb::import::load_all(&files, &opts)?
-        .into_iter()
-        .map(|i| i.take)
-        .collect();
+    let imported = mocapdb::import::load_all(&files, &opts)?;
+    let sources: Vec<_> = imported.iter().map(|i| i.info.performer.clone()).collect();
+    let raw: Vec<_> = imported.into_iter().map(|i| i.take).collect();
     let takes = raw
         .iter()
         .map(|t| Ok(model.normalise_take(t)?))
@@ -333,7 +334,11 @@ pub fn eval(args: EvalArgs) -> Result<()> {
     let comp = compression(&model, &raw)?;
     let calibrated = match args.calibrate_frames {
         Some(n) => {
-            let items: Vec<_> = takes.iter().map(|t| (t.name.clone(), t)).collect();
+            let items: Vec<_> = takes
+                .iter()
+                .zip(&sources)
+                .map(|(t, p)| (t.name.clone(), p.clone(), t))
+                .collect();
             let groups = by_performer(items, group_by.as_ref())?;
             Some(mocapdb::calibration::evaluate_calibrated(
                 &model,

@@ -82,12 +82,13 @@ pub struct TrainOptions {
     /// of pseudo-frames.
     #[arg(long, default_value = "auto")]
     pub shrinkage: String,
-    /// Folds for `--shrinkage auto`: by performer when the take names say who (at least 3
-    /// performers), else by take.
+    /// Folds for `--shrinkage auto`: by performer when every take's performer is known (at
+    /// least 3 performers), else by take.
     #[arg(long, default_value_t = TrainConfig::default().cv_folds)]
     pub cv_folds: usize,
     /// A regular expression whose first group (or whole match) in a take's name is its
-    /// performer; default: CMU's `SS_TT` names.
+    /// performer, for takes whose file does not name one (a C3D file's single
+    /// `SUBJECTS:NAMES` entry does); default: CMU's `SS_TT` names.
     #[arg(long)]
     pub group_by: Option<String>,
     /// How `--shrinkage auto` folds: `auto` (by performer where known) or `take`.

@@ -80,6 +80,7 @@ pub fn train(args: TrainArgs) -> Result<()> {
     let opts = args.import.options(None)?;
     let imported = mocapdb::import::load_all(&files, &opts)?;
     let imports = import_summary(&imported);
+    let performers: Vec<_> = imported.iter().map(|i| i.info.performer.clone()).collect();
     let mut takes: Vec<_> = imported.into_iter().map(|i| i.take).collect();
     let marker_profile = match &opts.profile {
         mocapdb::profile::ProfileChoice::Markers(mp) => Some(mp),
@@ -108,6 +109,12 @@ pub fn train(args: TrainArgs) -> Result<()> {
             model::TrainingSet::build_with(&takes, &labels, mp.body(&labels))?
         }
         _ => model::TrainingSet::build(&takes, &labels)?,
+    };
+    // Augmented copies have no source performer: their names (`SS_TT@...`) still say it.
+    let set = if takes.len() == performers.len() {
+        set.with_performers(performers)
+    } else {
+        set
     };
     let cfg = args.train.config()?;
     let bar = Bar::new();

@@ -415,6 +415,12 @@ fn positive(v: Option<f32>) -> Option<f32> {
 
 /// Reads a C3D file. `name` becomes the take name and prefixes every error.
 pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
+    parse_with_subjects(name, bytes).map(|(take, _)| take)
+}
+
+/// [`parse`], with the subjects the file names (`SUBJECTS:NAMES`, as Vicon writes it: one
+/// entry per subject in the capture, trimmed, blanks dropped; empty when the group is absent).
+pub fn parse_with_subjects(name: &str, bytes: &[u8]) -> Result<(Take, Vec<String>), FormatError> {
     let err = |what: String| FormatError::malformed(name, what);
     let (params, layout, storage, rate) = prepare(name, bytes)?;
     // The take's size is known now, before a sample is read.
@@ -422,13 +428,25 @@ pub fn parse(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
     crate::take::check_fps(f64::from(rate)).map_err(|e| err(format!("point rate: {e}")))?;
     let labels = labels(&params, layout.points);
     let (positions_mm, missing) = read_samples(bytes, &layout, storage);
-    Ok(Take {
+    let subjects = params
+        .get("SUBJECTS", "NAMES")
+        .map(|p| {
+            p.strings()
+                .iter()
+                .map(|s| s.trim_matches(|c: char| c.is_whitespace() || c == '\0'))
+                .filter(|s| !s.is_empty())
+                .map(str::to_string)
+                .collect()
+        })
+        .unwrap_or_default();
+    let take = Take {
         name: name.to_string(),
         fps: f64::from(rate),
         labels,
         positions_mm,
         missing,
-    })
+    };
+    Ok((take, subjects))
 }
 
 /// The frames and points a C3D file holds, from its header and parameters (the layout that

@@ -355,7 +355,8 @@ pub async fn refuse_encoded(
 
 /// Frames as JSON: `labels` names the points of each frame, `frames[i]` holds `3·labels`
 /// coordinates in mm (world, Z up); `null` marks a missing coordinate (its marker is missing).
-/// `fps` must be within [`crate::take::FPS_RANGE`].
+/// `fps` must be within [`crate::take::FPS_RANGE`]; `performer` (at most
+/// [`MAX_PERFORMER_CHARS`]) names who was captured, kept with an uploaded take.
 #[derive(Debug, Deserialize)]
 pub struct FramesBody {
     #[serde(deserialize_with = "bounded_labels")]
@@ -363,6 +364,24 @@ pub struct FramesBody {
     #[serde(default = "default_fps")]
     pub fps: f64,
     pub frames: Rows,
+    #[serde(default, deserialize_with = "bounded_performer")]
+    pub performer: Option<String>,
+}
+
+/// Longest performer name a JSON body may give, in characters.
+pub const MAX_PERFORMER_CHARS: usize = 256;
+
+fn bounded_performer<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<String>, D::Error> {
+    let p: Option<String> = Option::deserialize(d)?;
+    match p {
+        Some(p) if p.chars().count() > MAX_PERFORMER_CHARS => Err(serde::de::Error::custom(
+            format!("performer is over {MAX_PERFORMER_CHARS} characters"),
+        )),
+        Some(p) if p.trim().is_empty() || p.chars().any(char::is_control) => Err(
+            serde::de::Error::custom("performer must be a name: not blank, no control characters"),
+        ),
+        p => Ok(p.map(|p| p.trim().to_string())),
+    }
 }
 
 fn default_fps() -> f64 {

@@ -321,6 +321,7 @@ fn frames_of_take(take: crate::take::Take) -> FramesBody {
         },
         labels: take.labels,
         fps: take.fps,
+        performer: None,
     }
 }
 
@@ -462,6 +463,7 @@ impl Header {
             },
             labels: self.labels,
             fps,
+            performer: None,
         }
     }
 }

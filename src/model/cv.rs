@@ -53,7 +53,11 @@ fn cv_folds(set: &TrainingSet, used: &[bool], cfg: &TrainConfig) -> (Vec<usize>,
     let performers: Vec<Option<String>> = set
         .takes
         .iter()
-        .map(|t| crate::calibration::performer_of(&t.name, cfg.group_by.as_ref()))
+        .enumerate()
+        .map(|(i, t)| {
+            let source = set.performers.get(i).and_then(|p| p.as_deref());
+            crate::calibration::performer(source, &t.name, cfg.group_by.as_ref())
+        })
         .collect();
     let mut distinct: Vec<&String> = performers
         .iter()

@@ -177,6 +177,10 @@ pub struct TrainingSet {
     pub poses: Vec<f32>,
     pub frame_take: Vec<u32>,
     pub takes: Vec<TakeUsage>,
+    /// Per take, the performer its source names (a C3D `SUBJECTS:NAMES`, a JSON `performer`),
+    /// for the cross-validation's folds; empty or `None`: from the take's name
+    /// ([`crate::calibration::performer_of`]).
+    pub performers: Vec<Option<String>>,
 }
 
 impl TrainingSet {
@@ -243,7 +247,15 @@ impl TrainingSet {
             poses,
             frame_take,
             takes: usage,
+            performers: Vec::new(),
         })
+    }
+
+    /// The set with the performers the takes' sources name, one per take in order (`None`
+    /// where the source names none).
+    pub fn with_performers(mut self, performers: Vec<Option<String>>) -> TrainingSet {
+        self.performers = performers;
+        self
     }
 
     pub fn frames(&self) -> usize {

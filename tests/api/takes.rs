@@ -351,3 +351,46 @@ async fn every_error_is_a_json_error_body() {
     let (s, v) = app.get_json("/v1/takes/1/frames?from=x").await;
     assert_eq!((s, code(&v)), (400, "bad_request"), "{v}");
 }
+
+#[tokio::test]
+async fn a_take_keeps_the_performer_its_source_names() {
+    let app = spawn_app(Options::default()).await;
+    // A C3D file's one subject (SUBJECTS:NAMES).
+    let (s, v) = ingest_c3d(&app, "c3d/07_12.c3d", "walk").await;
+    assert_eq!(s, 201, "{v}");
+    assert_eq!(v["import"]["performer"], "liu", "{v}");
+    // A JSON body's `performer`, trimmed, shown on the take.
+    let m = model();
+    let take = formats::load(&sample("c3d/02_01.c3d")).unwrap();
+    let mut body = frames_body(&take, &m.labels, 0..120);
+    body["performer"] = " Ana ".into();
+    let (s, v) = app.post_json("/v1/takes?name=ana", &body).await;
+    assert_eq!(s, 201, "{v}");
+    let (s, got) = app
+        .get_json(&format!("/v1/takes/{}", v["id"].as_u64().unwrap()))
+        .await;
+    assert_eq!(s, 200, "{got}");
+    assert_eq!(got["import"]["performer"], "Ana", "{got}");
+    // Without one, the field is absent.
+    let plain = frames_body(&take, &m.labels, 0..120);
+    let (s, v) = app.post_json("/v1/takes?name=plain", &plain).await;
+    assert_eq!(s, 201, "{v}");
+    assert!(v["import"].get("performer").is_none(), "{v}");
+    // A performer over the limit, blank or with control characters is refused, and nothing
+    // is stored.
+    for bad in ["x".repeat(257), "   ".into(), "a\nb".into()] {
+        let mut body = frames_body(&take, &m.labels, 0..120);
+        body["performer"] = bad.clone().into();
+        let (s, e) = app.post_json("/v1/takes?name=bad", &body).await;
+        assert_eq!(s, 422, "{bad:?}: {e}");
+        assert!(
+            e["error"]["message"]
+                .as_str()
+                .unwrap()
+                .contains("performer"),
+            "{e}"
+        );
+    }
+    let (_, list) = app.get_json("/v1/takes").await;
+    assert_eq!(list["takes"].as_array().unwrap().len(), 3, "{list}");
+}

@@ -227,7 +227,8 @@ pub(in crate::http) fn parse_motion(
     use crate::import::{parse_bytes, ImportInfo, Imported};
     let imp = match format {
         "json" => {
-            let fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
+            let mut fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
+            let performer = fb.performer.take();
             let take = take_from_frames(fb, model, name)?;
             let info = ImportInfo {
                 format: "json".into(),
@@ -236,6 +237,7 @@ pub(in crate::http) fn parse_motion(
                 canonical: false,
                 lacking: Vec::new(),
                 source_points: take.points(),
+                performer,
             };
             Imported { take, info }
         }
