@@ -38,6 +38,7 @@ pub mod codec;
 pub mod estimate;
 pub mod formats;
 pub mod framing;
+pub mod hash;
 pub mod http;
 pub mod import;
 pub mod ingest;

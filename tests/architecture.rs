@@ -20,6 +20,7 @@ const CORE: &[&str] = &[
     "codec",
     "signature",
     "augment",
+    "hash",
 ];
 
 /// Rooms the core must not reach: the index, the store and what drives them.

@@ -2,6 +2,7 @@
 //! vectors), the shape check every stream relies on, and [`model_fingerprint`].
 
 use super::error::CodecError;
+use crate::hash::Fnv64;
 use crate::model::linalg::{gram_cholesky, Ridge};
 use crate::model::Model;
 
@@ -14,7 +15,7 @@ pub(super) const CODEC_RIDGE: Ridge = Ridge {
 /// A 64-bit fingerprint of what decoding depends on: labels, root definition, leaf means and
 /// bases. A stream decodes only with a model of the same fingerprint.
 pub fn model_fingerprint(model: &Model) -> u64 {
-    let mut h = Fnv::new();
+    let mut h = Fnv64::new();
     h.word(model.labels.len() as u64);
     for l in &model.labels {
         h.word(l.len() as u64);
@@ -40,19 +41,7 @@ pub fn model_fingerprint(model: &Model) -> u64 {
             h.word(v.to_bits() as u64);
         }
     }
-    h.0
-}
-
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Fnv {
-        Fnv(0xcbf2_9ce4_8422_2325)
-    }
-    fn word(&mut self, w: u64) {
-        self.0 = (self.0 ^ w).wrapping_mul(0x0000_0100_0000_01b3);
-        self.0 ^= self.0 >> 29;
-    }
+    h.finish()
 }
 
 /// The shapes the codec relies on: labels, root points among them, every leaf's mean of `3m` and

@@ -189,12 +189,9 @@ impl Default for IndexConfig {
 
 /// A 64-bit FNV-1a hash of a model file's bytes, as 16 hex digits.
 pub fn fingerprint(model_bytes: &[u8]) -> String {
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for &b in model_bytes {
-        h ^= b as u64;
-        h = h.wrapping_mul(0x0000_0100_0000_01b3);
-    }
-    format!("{h:016x}")
+    let mut h = crate::hash::Fnv64::new();
+    h.bytes(model_bytes);
+    format!("{:016x}", h.finish())
 }
 
 /// How a generation came to be, kept under its `G` key.
