@@ -209,6 +209,9 @@ pub struct Query {
     pub features: Features,
 }
 
+/// A verified end: (distance, take, end position, the take's cached symbols).
+type Verified = (u32, TakeId, usize, Arc<Cached>);
+
 struct Cached {
     sig: Signature,
     symbols: Vec<u32>,
@@ -1008,25 +1011,15 @@ impl Index {
         })?)
     }
 
-    /// The hits within `e` at level `li`, ranked: every one that can be among the k best (of a
-    /// very large group tied on distance, a bounded number).
-    #[allow(clippy::too_many_arguments)]
-    fn search_level(
+    /// The regions the filter keeps at `e`, or, when its threshold is not positive, every take
+    /// whole (a full scan).
+    fn level_regions(
         &self,
-        li: usize,
-        qsig: &Signature,
-        e: u32,
-        params: &SearchParams,
         qhits: &filter::Hits,
+        e: u32,
         stats: &mut SearchStats,
-    ) -> Result<Vec<Hit>> {
-        let level = self.config.levels[li];
-        let cost = params.cost;
-        let qsymbols = qsig.symbols();
-        let query = qsymbols.as_slice();
-        stats.rounds.push((level.to_string(), e));
-        let regions = qhits.regions(e);
-        let regions: Vec<(TakeId, Range<usize>)> = match regions {
+    ) -> Result<Vec<(TakeId, Range<usize>)>> {
+        let regions = match qhits.regions(e) {
             Some(r) => r,
             None => {
                 stats.full_scan = true;
@@ -1041,16 +1034,23 @@ impl Index {
             }
         };
         stats.regions += regions.len();
-        let pattern = Pattern::new(query);
-        let sub = match cost {
-            Cost::Unit => None,
-            Cost::Means { scale_mm } | Cost::UnitThenMeans { scale_mm } => {
-                Some(self.substitution_cost(li, scale_mm))
-            }
-        };
-        let mut hits = Vec::new();
+        Ok(regions)
+    }
+
+    /// Verification: the end positions within `e` of the query (`pattern`) in each region of
+    /// level `li`, one per cluster of consecutive ends (its least distance), at most a few per
+    /// take when the search keeps one per take: `(distance, take, end, the take's symbols)`.
+    fn verify(
+        &self,
+        li: usize,
+        regions: Vec<(TakeId, Range<usize>)>,
+        pattern: &Pattern,
+        e: u32,
+        params: &SearchParams,
+        stats: &mut SearchStats,
+    ) -> Result<Vec<Verified>> {
         let mut clusters: Vec<(usize, u32)> = Vec::new();
-        let mut found: Vec<(u32, TakeId, usize, Arc<Cached>)> = Vec::new();
+        let mut found = Vec::new();
         for (take, range) in regions {
             if !params.admits(take) {
                 continue;
@@ -1087,6 +1087,36 @@ impl Index {
             }
             found.extend(clusters.iter().map(|&(end, d)| (d, take, end, c.clone())));
         }
+        Ok(found)
+    }
+
+    /// The hits within `e` at level `li`, ranked: every one that can be among the k best (of a
+    /// very large group tied on distance, a bounded number).
+    #[allow(clippy::too_many_arguments)]
+    fn search_level(
+        &self,
+        li: usize,
+        qsig: &Signature,
+        e: u32,
+        params: &SearchParams,
+        qhits: &filter::Hits,
+        stats: &mut SearchStats,
+    ) -> Result<Vec<Hit>> {
+        let level = self.config.levels[li];
+        let cost = params.cost;
+        let qsymbols = qsig.symbols();
+        let query = qsymbols.as_slice();
+        stats.rounds.push((level.to_string(), e));
+        let regions = self.level_regions(qhits, e, stats)?;
+        let pattern = Pattern::new(query);
+        let sub = match cost {
+            Cost::Unit => None,
+            Cost::Means { scale_mm } | Cost::UnitThenMeans { scale_mm } => {
+                Some(self.substitution_cost(li, scale_mm))
+            }
+        };
+        let mut hits = Vec::new();
+        let mut found = self.verify(li, regions, &pattern, e, params, stats)?;
         // Expand (start, frames, durations) only the clusters that can make the k best: all
         // of distance below that of the `keep`-th, and of that distance a bounded number (they
         // tie on distance; the cap only limits the tie-breaking among very many).
