@@ -22,6 +22,7 @@ use std::path::Path;
 pub struct ImportOptions {
     /// Length unit of BVH files; `None`: decided from the skeleton.
     pub unit: Option<LengthUnit>,
+    /// How labels are read: detected (`auto`, the default), raw, or a named profile.
     pub profile: ProfileChoice,
 }
 
@@ -65,18 +66,28 @@ pub struct ImportInfo {
     pub performer: Option<String>,
 }
 
+/// A take read from a file, with what import decided.
 pub struct Imported {
+    /// The take, in mm, Z up, labels as the profile read them.
     pub take: Take,
+    /// What import decided (format, unit, profile).
     pub info: ImportInfo,
 }
 
+/// Why a file could not be imported.
 #[derive(Debug, thiserror::Error)]
 pub enum ImportError {
+    /// The file could not be read or parsed.
     #[error(transparent)]
     Format(#[from] FormatError),
     /// The profile asked for does not fit the file's labels.
     #[error("{file}: {what}")]
-    Profile { file: String, what: String },
+    Profile {
+        /// The file's name.
+        file: String,
+        /// Why the profile does not fit.
+        what: String,
+    },
 }
 
 /// Loads one file (an `.amc` finds its `.asf` as [`formats::load`] does).

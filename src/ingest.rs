@@ -9,10 +9,13 @@ use crate::search::{Index, Prepared, SearchError};
 use crate::store::TakeId;
 use crate::take::Take;
 
+/// Why a take could not be stored.
 #[derive(Debug, thiserror::Error)]
 pub enum IngestError {
+    /// Classifying, signing or storing the take failed.
     #[error(transparent)]
     Search(#[from] SearchError),
+    /// Compressing the take's frames failed.
     #[error(transparent)]
     Codec(#[from] CodecError),
 }
@@ -20,14 +23,21 @@ pub enum IngestError {
 /// What was stored.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct Ingested {
+    /// The stored take's id.
     pub id: TakeId,
+    /// The take's name.
     pub name: String,
+    /// Frames of the take.
     pub frames: u32,
+    /// Frames that had a leaf (root and principal markers present).
     pub classified_frames: u32,
     /// Symbols of the finest-level signature.
     pub signature_length: usize,
+    /// Bytes of the compressed frames.
     pub compressed_bytes: usize,
+    /// Raw `f32` bytes (frames × markers × 3 × 4) over the compressed bytes.
     pub compression_ratio: f64,
+    /// Largest per-frame RMS per-marker error of the decoded frames, mm; at most ε.
     pub max_frame_rms_mm: f64,
     /// What import decided (unit, profile), when the take came from a file.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -159,6 +169,7 @@ pub fn original_summary(
 /// How [`ingest_files`] stores a list of files.
 #[derive(Debug, Clone)]
 pub struct Bulk<'a> {
+    /// How each file is read (unit, profile).
     pub import: &'a crate::import::ImportOptions,
     /// Keep each file's bytes with its take (compressed before the take's work).
     pub keep_originals: bool,
@@ -175,19 +186,25 @@ const BULK_CHUNK: usize = 64;
 /// Why a file of [`ingest_files`] was not stored.
 #[derive(Debug, thiserror::Error)]
 pub enum BulkError {
+    /// The file could not be imported (its profile does not fit).
     #[error(transparent)]
     Import(#[from] crate::import::ImportError),
+    /// The file could not be read or parsed.
     #[error(transparent)]
     Format(#[from] crate::formats::FormatError),
     /// Preparing the take of this file failed.
     #[error("{path}")]
     Prepare {
+        /// The file's path.
         path: String,
+        /// Why preparing failed.
         #[source]
         source: IngestError,
     },
+    /// Storing the prepared take failed.
     #[error(transparent)]
     Ingest(#[from] IngestError),
+    /// The store failed (looking up stored names, flushing).
     #[error(transparent)]
     Store(#[from] crate::store::StoreError),
 }
@@ -195,6 +212,7 @@ pub enum BulkError {
 /// What [`ingest_files`] did.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct BulkDone {
+    /// Takes stored.
     pub stored: usize,
     /// Files left out because their take name was stored already.
     pub skipped: usize,

@@ -32,6 +32,8 @@
 //! # }
 //! ```
 
+#![warn(missing_docs)]
+
 pub mod augment;
 pub mod calibration;
 pub mod codec;

@@ -26,19 +26,23 @@ pub fn check_fps(fps: f64) -> Result<(), String> {
 pub struct Take {
     /// Usually the file stem, e.g. `02_01`.
     pub name: String,
+    /// Frames per second.
     pub fps: f64,
     /// Point labels with any `Prefix:` stripped, one per point.
     pub labels: Vec<String>,
+    /// `frames × points × 3` coordinates, mm (see above for the layout).
     pub positions_mm: Vec<f32>,
     /// `missing[frame * points + point]`: true when the sample is occluded or invalid.
     pub missing: Vec<bool>,
 }
 
 impl Take {
+    /// Number of points (labels).
     pub fn points(&self) -> usize {
         self.labels.len()
     }
 
+    /// Number of frames.
     pub fn frames(&self) -> usize {
         if self.labels.is_empty() {
             0
@@ -57,6 +61,7 @@ impl Take {
         ]
     }
 
+    /// Whether `point` is missing in `frame`.
     pub fn is_missing(&self, frame: usize, point: usize) -> bool {
         self.missing[frame * self.points() + point]
     }
@@ -69,6 +74,7 @@ impl Take {
         self.missing.iter().filter(|&&m| m).count() as f64 / self.missing.len() as f64
     }
 
+    /// Index of the point labelled `label`.
     pub fn point_index(&self, label: &str) -> Option<usize> {
         self.labels.iter().position(|l| l == label)
     }

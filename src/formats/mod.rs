@@ -14,27 +14,49 @@ use std::path::{Path, PathBuf};
 /// CMU length unit (ASF `:units length 0.45`, inches/0.45) to millimetres: 0.056444 m.
 pub const CMU_UNIT_MM: f64 = 1000.0 * 2.54 / 100.0 / 0.45;
 
+/// Why a file could not be read as a take.
 #[derive(Debug, thiserror::Error)]
 pub enum FormatError {
+    /// Reading the file failed.
     #[error("{path}: {source}")]
     Io {
+        /// The file's path.
         path: PathBuf,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
     /// The file is not valid for its format; `what` names the problem.
     #[error("{file}: {what}")]
-    Malformed { file: String, what: String },
+    Malformed {
+        /// The file's name.
+        file: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// The file is valid but uses a feature of its format that is not read; `what` names it.
     #[error("{file}: unsupported: {what}")]
-    Unsupported { file: String, what: String },
+    Unsupported {
+        /// The file's name.
+        file: String,
+        /// What is wrong.
+        what: String,
+    },
     /// The file's length unit could not be decided; `what` says why and names the override.
     #[error("{file}: {what}")]
-    Units { file: String, what: String },
+    Units {
+        /// The file's name.
+        file: String,
+        /// What is wrong.
+        what: String,
+    },
+    /// The extension is not `.c3d`, `.bvh` or `.amc`.
     #[error("{0}: unknown file type (expected .c3d, .bvh or .amc)")]
     UnknownType(PathBuf),
 }
 
 impl FormatError {
+    /// A [`FormatError::Malformed`] of `file`.
     pub fn malformed(file: &str, what: impl Into<String>) -> Self {
         FormatError::Malformed {
             file: file.to_string(),
@@ -46,12 +68,16 @@ impl FormatError {
 /// Which importer a path goes to, by extension (case-insensitive).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Kind {
+    /// A C3D file (`.c3d`).
     C3d,
+    /// A BVH file (`.bvh`).
     Bvh,
+    /// An ASF/AMC motion (`.amc`, with its `.asf` skeleton).
     Amc,
 }
 
 impl Kind {
+    /// The importer for `path`'s extension; `None` for any other.
     pub fn of(path: &Path) -> Option<Kind> {
         let ext = path.extension()?.to_str()?.to_ascii_lowercase();
         match ext.as_str() {

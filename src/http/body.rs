@@ -173,12 +173,12 @@ fn charge(bytes: usize, frames: usize, what: &str) -> Result<(), String> {
 /// counted then (the body limit bounds them), only what the frames make.
 static DEFAULT_BOUNDS: std::sync::Mutex<Option<Bounds>> = std::sync::Mutex::new(None);
 
-/// Sets the bounds of frames parsed without [`parse_json`] (see [`DEFAULT_BOUNDS`]).
+/// Sets the bounds of frames parsed without [`parse_json`] (see `DEFAULT_BOUNDS`).
 pub fn set_default_bounds(b: Bounds) {
     *DEFAULT_BOUNDS.lock().unwrap_or_else(|p| p.into_inner()) = Some(b);
 }
 
-/// While alive, a meter from [`DEFAULT_BOUNDS`] on a thread that had none.
+/// While alive, a meter from `DEFAULT_BOUNDS` on a thread that had none.
 struct DefaultMeter(bool);
 
 impl DefaultMeter {
@@ -359,11 +359,15 @@ pub async fn refuse_encoded(
 /// [`MAX_PERFORMER_CHARS`]) names who was captured, kept with an uploaded take.
 #[derive(Debug, Deserialize)]
 pub struct FramesBody {
+    /// The points' labels, one per point.
     #[serde(deserialize_with = "bounded_labels")]
     pub labels: Vec<String>,
+    /// Frames per second; default 120.
     #[serde(default = "default_fps")]
     pub fps: f64,
+    /// Per frame, `3·labels` coordinates, mm.
     pub frames: Rows,
+    /// Who was captured.
     #[serde(default, deserialize_with = "bounded_performer")]
     pub performer: Option<String>,
 }

@@ -4,16 +4,25 @@
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 
+/// The built-in settings, `config/default.toml`: every key with its default.
 pub const DEFAULT_TOML: &str = include_str!("../../config/default.toml");
 
+/// The service's settings, one field per section of the TOML file.
 #[derive(Debug, Clone, Deserialize)]
 pub struct Settings {
+    /// `[server]`: listening, limits, timeouts, hosts.
     pub server: Server,
+    /// `[store]`: where the store is and what it keeps.
     pub store: StoreSettings,
+    /// `[model]`: the model file, and what to train it on when it is absent.
     pub model: ModelSettings,
+    /// `[auth]`: bearer tokens for writes.
     pub auth: Auth,
+    /// `[log]`: log format and filter.
     pub log: Log,
+    /// `[viewer]`: where the motion viewer's files come from.
     pub viewer: ViewerSettings,
+    /// `[import]`: how uploaded and bootstrap files are read.
     pub import: ImportSettings,
 }
 
@@ -26,17 +35,24 @@ pub struct ImportSettings {
     pub profile: String,
 }
 
+/// `[viewer]` settings: the motion viewer at `GET /`.
 #[derive(Debug, Clone, Deserialize)]
 pub struct ViewerSettings {
     /// Serve the viewer from this folder instead of the embedded copy; empty: embedded.
     pub dir: PathBuf,
 }
 
+/// `[server]` settings.
 #[derive(Debug, Clone, Deserialize)]
 pub struct Server {
+    /// Address to listen on; default `127.0.0.1:8080`. A non-loopback address needs an auth token
+    /// unless `allow_public_without_token`.
     pub bind: String,
+    /// Allow a non-loopback bind with no auth token (writes open to the network); default false.
     pub allow_public_without_token: bool,
+    /// Largest request body accepted, bytes (larger: 413); default 64 MiB.
     pub body_limit_bytes: usize,
+    /// A request taking longer than this many seconds is answered 503 and abandoned; default 30.
     pub request_timeout_secs: u64,
     /// Heavy requests (ingest, import, compress, estimate) run at once; 0: two per core.
     pub max_heavy_requests: usize,
@@ -134,8 +150,10 @@ pub fn machine_memory() -> usize {
     }
 }
 
+/// `[store]` settings.
 #[derive(Debug, Clone, Deserialize)]
 pub struct StoreSettings {
+    /// Folder of the embedded store, created when absent; default `mocapdb-data/store`.
     pub path: PathBuf,
     /// Keep each take's uploaded bytes (zstd), for `GET /v1/takes/{id}/original` and for
     /// retraining from the captures rather than the compressed frames.
@@ -147,21 +165,29 @@ fn yes() -> bool {
     true
 }
 
+/// `[model]` settings.
 #[derive(Debug, Clone, Deserialize)]
 pub struct ModelSettings {
+    /// The model file (from `mocapdb train`); default `mocapdb-data/model.bin`.
     pub path: PathBuf,
     /// Empty string: no bootstrap.
     pub bootstrap_from: PathBuf,
 }
 
+/// `[auth]` settings.
 #[derive(Debug, Clone, Deserialize)]
 pub struct Auth {
+    /// Bearer tokens accepted on writes (POST, DELETE); empty (the default): writes are open,
+    /// allowed on a loopback bind only.
     pub tokens: Vec<String>,
 }
 
+/// `[log]` settings.
 #[derive(Debug, Clone, Deserialize)]
 pub struct Log {
+    /// `text` (the default) or `json` (one JSON object per line).
     pub format: String,
+    /// A tracing filter (`info`, the default; `mocapdb=debug,tower_http=info`).
     pub level: String,
 }
 
@@ -202,13 +228,20 @@ impl Settings {
 /// Flags of `mocapdb serve` that override single settings.
 #[derive(Debug, Default, Clone)]
 pub struct Overrides {
+    /// A settings file replacing `config/default.toml`'s values (`--config`; missing keys keep the
+    /// defaults).
     pub config_file: Option<PathBuf>,
+    /// `--bind`: `server.bind`.
     pub bind: Option<String>,
+    /// `--store`: `store.path`.
     pub store: Option<PathBuf>,
+    /// `--model`: `model.path`.
     pub model: Option<PathBuf>,
 }
 
 impl Settings {
+    /// The settings: the defaults, then the `--config` file, then `MOCAPDB__SECTION__KEY`
+    /// environment variables, then the flags in `o`; blank tokens are dropped.
     pub fn load(o: &Overrides) -> Result<Settings, config::ConfigError> {
         let env = config::Environment::with_prefix("MOCAPDB")
             .prefix_separator("__")

@@ -10,14 +10,19 @@ use axum::response::{IntoResponse, Response};
 use axum::Json;
 use serde::Serialize;
 
+/// An error answer: its status and the body's `code` and `message`.
 #[derive(Debug)]
 pub struct ApiError {
+    /// The HTTP status answered.
     pub status: StatusCode,
+    /// Machine-readable `snake_case` code (`bad_request`, `not_found`, ...).
     pub code: &'static str,
+    /// What was wrong, for a person.
     pub message: String,
 }
 
 impl ApiError {
+    /// An error of `status` with `code` and `message`.
     pub fn new(status: StatusCode, code: &'static str, message: impl Into<String>) -> Self {
         ApiError {
             status,
@@ -25,15 +30,19 @@ impl ApiError {
             message: message.into(),
         }
     }
+    /// A 400 `bad_request`.
     pub fn bad_request(message: impl Into<String>) -> Self {
         Self::new(StatusCode::BAD_REQUEST, "bad_request", message)
     }
+    /// A 422 with `code`.
     pub fn unprocessable(code: &'static str, message: impl Into<String>) -> Self {
         Self::new(StatusCode::UNPROCESSABLE_ENTITY, code, message)
     }
+    /// A 404 `not_found`.
     pub fn not_found(message: impl Into<String>) -> Self {
         Self::new(StatusCode::NOT_FOUND, "not_found", message)
     }
+    /// A 401 `unauthorized`: the write needs a configured bearer token.
     pub fn unauthorized() -> Self {
         Self::new(
             StatusCode::UNAUTHORIZED,
@@ -41,6 +50,7 @@ impl ApiError {
             "this endpoint needs an `Authorization: Bearer <token>` header with a configured token",
         )
     }
+    /// A 500 `internal`.
     pub fn internal(message: impl Into<String>) -> Self {
         Self::new(StatusCode::INTERNAL_SERVER_ERROR, "internal", message)
     }
@@ -173,17 +183,21 @@ impl From<crate::codec::CodecError> for ApiError {
 /// `error`.
 #[derive(Debug, Clone, Serialize)]
 pub struct ErrorDetail {
+    /// Machine-readable `snake_case` code.
     pub code: &'static str,
+    /// What was wrong, for a person.
     pub message: String,
 }
 
 /// `{"error": {code, message}}`.
 #[derive(Debug, Serialize)]
 pub struct ErrorBody {
+    /// The error.
     pub error: ErrorDetail,
 }
 
 impl ErrorBody {
+    /// A body with `code` and `message`.
     pub fn new(code: &'static str, message: impl Into<String>) -> ErrorBody {
         ErrorBody {
             error: ErrorDetail {
@@ -259,6 +273,7 @@ pub struct ParseErrorBodies<T> {
 }
 
 impl<T> ParseErrorBodies<T> {
+    /// `inner` with hyper's bodiless error heads rewritten.
     pub fn new(inner: T) -> ParseErrorBodies<T> {
         ParseErrorBodies {
             inner,

@@ -25,6 +25,7 @@ use std::sync::{Arc, Mutex};
 /// Jobs remembered, finished or not (the oldest finished ones are forgotten first).
 pub const MAX_JOBS: usize = 100;
 
+/// The model jobs remembered (at most [`MAX_JOBS`]), and which one runs.
 #[derive(Default)]
 pub struct Jobs {
     inner: Mutex<Inner>,
@@ -37,6 +38,7 @@ struct Inner {
     running: Option<u64>,
 }
 
+/// One model job: what it does, its progress and outcome.
 pub struct Job {
     id: u64,
     kind: &'static str,
@@ -55,23 +57,30 @@ enum Outcome {
 /// `GET /v1/jobs/{id}`.
 #[derive(Debug, Serialize)]
 pub struct JobView {
+    /// The job's id, from 1, in start order.
     pub id: u64,
+    /// `retrain` or `rollback`.
     pub kind: &'static str,
     /// `running`, `succeeded` or `failed`.
     pub state: &'static str,
     /// `training`, `encoding`, `switching` while running; `done` after.
     pub phase: &'static str,
+    /// Takes done so far, of the current phase.
     pub progress: ProgressView,
+    /// When the job started, Unix time in seconds.
     pub started_unix_s: u64,
     /// The report (old vs new generation) once succeeded.
     pub result: Option<serde_json::Value>,
+    /// Why it failed, once failed.
     pub error: Option<super::error::ErrorDetail>,
 }
 
+/// A running job's progress in its phase.
 #[derive(Debug, Serialize)]
 pub struct ProgressView {
     /// Takes read (training) or encoded (encoding) so far, of `total`.
     pub done: usize,
+    /// Takes the phase has in all.
     pub total: usize,
 }
 
@@ -163,14 +172,18 @@ impl Jobs {
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RetrainBody {
+    /// ε of the new model, mm (0.5 to 1000).
     pub tolerance_mm: Option<f64>,
+    /// `d` of the new model's leaves (1 to 64).
     pub dim: Option<usize>,
+    /// Smallest leaf a split may leave, frames (2 to 100 000).
     pub min_leaf_frames: Option<usize>,
     /// Train on at most this many takes (a seeded sample); every take is re-encoded.
     pub sample_takes: Option<usize>,
     /// Train on takes of at most this many frames in all (default and most:
     /// [`retrain::MAX_TRAINING_FRAMES`]).
     pub max_training_frames: Option<usize>,
+    /// Seed of the tree's 2-means and of the take sample.
     pub seed: Option<u64>,
 }
 

@@ -23,6 +23,7 @@ struct Histogram {
     sum: f64,
 }
 
+/// The service's request counts, latency histograms and in-flight count.
 #[derive(Default)]
 pub struct Metrics {
     inner: Mutex<Inner>,

@@ -43,6 +43,7 @@ pub struct AppState {
     /// The store, its search index and the model of the generation being served: take it once
     /// per request, `state.index.get()` ([`served`]).
     pub index: Arc<served::Served>,
+    /// Request counts and latencies, for `GET /metrics`.
     pub metrics: Arc<metrics::Metrics>,
     /// Bearer tokens accepted on write endpoints; empty means writes are open.
     pub tokens: Arc<Vec<String>>,
@@ -87,16 +88,19 @@ pub fn heavy_permits(configured: usize) -> usize {
 pub struct Op {
     /// Lower case, as `openapi.yaml` spells it.
     pub method: &'static str,
+    /// The request changes the store.
     pub write: bool,
 }
 
 impl Op {
+    /// A read of `method`.
     pub const fn read(method: &'static str) -> Op {
         Op {
             method,
             write: false,
         }
     }
+    /// A write of `method`.
     pub const fn write(method: &'static str) -> Op {
         Op {
             method,

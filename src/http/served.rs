@@ -13,11 +13,14 @@ use std::sync::{Arc, RwLock};
 
 /// One generation's index and the model-derived values computed on first use.
 pub struct Live {
+    /// The generation's index (store, model, configuration).
     pub index: Index,
+    /// Values derived from the model, computed on first use.
     pub derived: ModelDerived,
 }
 
 impl Live {
+    /// `index` with nothing derived yet.
     pub fn new(index: Index) -> Live {
         Live {
             index,
@@ -39,6 +42,7 @@ pub struct Served {
 }
 
 impl Served {
+    /// Serving `index`'s generation.
     pub fn new(index: Index) -> Served {
         Served {
             current: RwLock::new(Arc::new(Live::new(index))),

@@ -301,6 +301,7 @@ pub struct IdleIo<T> {
 }
 
 impl<T> IdleIo<T> {
+    /// `inner`, failing once idle for `timeout`.
     pub fn new(inner: T, timeout: Duration) -> IdleIo<T> {
         IdleIo {
             inner,

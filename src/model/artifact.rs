@@ -9,6 +9,7 @@ use crate::framing::{self, FrameError};
 use bincode::Options;
 use std::path::Path;
 
+/// The first eight bytes of every model file.
 pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
 /// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread,
 /// except those [`from_bytes`] still converts.
@@ -18,24 +19,44 @@ pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
 ///   (CMU markers, CMU BVH or ASF joint names under their own names).
 pub const FORMAT_VERSION: u32 = 2;
 
+/// Why a model file could not be read or written.
 #[derive(Debug, thiserror::Error)]
 pub enum ArtifactError {
+    /// Reading or writing the file failed.
     #[error("{path}: {source}")]
     Io {
+        /// The file's path.
         path: String,
+        /// The I/O error.
         #[source]
         source: std::io::Error,
     },
+    /// The file does not start with [`MAGIC`].
     #[error("not a mocapdb model file (bad magic bytes)")]
     NotAModel,
+    /// The file ends before its header or payload does.
     #[error("model file truncated: {0}")]
     Truncated(String),
+    /// The file's format version is newer than [`FORMAT_VERSION`].
     #[error("model file format {found} is newer than this build supports ({supported}); upgrade mocapdb")]
-    Newer { found: u32, supported: u32 },
+    Newer {
+        /// The file's format version.
+        found: u32,
+        /// The format version this build writes.
+        supported: u32,
+    },
+    /// The file's format version is older than this build still reads.
     #[error("model file format {found} is older than this build supports ({supported}); retrain the model")]
-    Older { found: u32, supported: u32 },
+    Older {
+        /// The file's format version.
+        found: u32,
+        /// The format version this build writes.
+        supported: u32,
+    },
+    /// The payload's CRC-32 does not match the header's.
     #[error("model file corrupt: checksum mismatch")]
     Checksum,
+    /// The payload does not decode as a model (or bytes follow it).
     #[error("model file corrupt: {0}")]
     Decode(String),
 }
@@ -44,6 +65,7 @@ fn options() -> impl Options {
     bincode::DefaultOptions::new()
 }
 
+/// The model as a model file's bytes (header and bincode payload).
 pub fn to_bytes(model: &Model) -> Vec<u8> {
     let payload = options()
         .serialize(model)
@@ -68,6 +90,7 @@ struct ModelV1 {
     reference_poses: Vec<f32>,
 }
 
+/// A model from a model file's bytes, converting a version-1 file.
 pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
     match framing::open(bytes, MAGIC, FORMAT_VERSION) {
         Err(FrameError::Older { found: 1, .. }) => from_v1(bytes),
@@ -131,6 +154,7 @@ pub fn save(model: &Model, path: &Path) -> Result<(), ArtifactError> {
     std::fs::rename(&tmp, path).map_err(io)
 }
 
+/// Reads a model file.
 pub fn load(path: &Path) -> Result<Model, ArtifactError> {
     let bytes = std::fs::read(path).map_err(|source| ArtifactError::Io {
         path: path.display().to_string(),

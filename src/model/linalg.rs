@@ -19,21 +19,27 @@ const PARALLEL_MIN_ROWS: usize = 4096;
 /// A row-major matrix of `f32` rows: `data[row * dim + col]`.
 #[derive(Clone, Copy)]
 pub struct Rows<'a> {
+    /// The values, `rows × dim`.
     pub data: &'a [f32],
+    /// Values per row.
     pub dim: usize,
 }
 
 impl<'a> Rows<'a> {
+    /// `data` as rows of `dim` values (`data.len()` a multiple of `dim`).
     pub fn new(data: &'a [f32], dim: usize) -> Self {
         debug_assert!(dim > 0 && data.len().is_multiple_of(dim));
         Rows { data, dim }
     }
+    /// Number of rows.
     pub fn len(&self) -> usize {
         self.data.len() / self.dim
     }
+    /// No rows.
     pub fn is_empty(&self) -> bool {
         self.data.is_empty()
     }
+    /// Row `i`.
     pub fn row(&self, i: usize) -> &'a [f32] {
         &self.data[i * self.dim..(i + 1) * self.dim]
     }

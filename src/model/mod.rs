@@ -33,18 +33,31 @@ pub const CMU_MARKERS: [&str; 41] = [
     "RSHN", "RANK", "RHEE", "RTOE", "RMT5",
 ];
 
+/// Why a training set could not be built or a model trained, or a take does not fit a model.
 #[derive(Debug, thiserror::Error)]
 pub enum ModelError {
+    /// A take lacks some of the model's markers.
     #[error("{take}: lacks the model's markers {}", lacking.join(" "))]
-    MissingMarkers { take: String, lacking: Vec<String> },
+    MissingMarkers {
+        /// The take's name.
+        take: String,
+        /// The model's markers the take has no points for.
+        lacking: Vec<String>,
+    },
+    /// The labels lack the pelvis markers the root is placed from.
     #[error(transparent)]
     NoRoot(#[from] NoRootError),
+    /// The labels read as no known body profile.
     #[error(transparent)]
     NoProfile(#[from] NoProfileError),
+    /// No frame has every marker of the set (or the input is empty); names the markers most often
+    /// missing.
     #[error("no usable training frames: {0}")]
     NoFrames(String),
+    /// A named principal marker is not one of the model's labels.
     #[error("unknown principal marker {0:?} (not in the marker set)")]
     UnknownPrincipal(String),
+    /// A training parameter is out of range (`dim` 0, a tolerance that is not a positive number).
     #[error("invalid parameter: {0}")]
     Invalid(String),
 }
@@ -159,9 +172,12 @@ fn candidate_marker_set(takes: &[Take]) -> Vec<String> {
         .collect()
 }
 
+/// How many of a take's frames training used.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct TakeUsage {
+    /// The take's name.
     pub name: String,
+    /// Frames of the take, used or dropped.
     pub frames: usize,
     /// Frames left out because a model marker was missing (or not finite) in them.
     pub dropped_frames: usize,
@@ -169,13 +185,19 @@ pub struct TakeUsage {
 
 /// Normalised training poses, `frames × 3m`, with the take each frame came from.
 pub struct TrainingSet {
+    /// The model's markers, in the order of the poses' columns.
     pub labels: Vec<String>,
     /// Per label, the frames left out because it was missing there.
     pub missing_counts: Vec<usize>,
+    /// How the labels read as a body (restricted to `labels`).
     pub profile: BodyProfile,
+    /// The pelvis markers every pose is normalised against.
     pub root: RootDef,
+    /// The kept frames' poses, `frames × 3m`, mm, root-relative and facing +X.
     pub poses: Vec<f32>,
+    /// Per kept frame, the index into `takes` of the take it came from.
     pub frame_take: Vec<u32>,
+    /// Per take, in input order, how many of its frames were used.
     pub takes: Vec<TakeUsage>,
     /// Per take, the performer its source names (a C3D `SUBJECTS:NAMES`, a JSON `performer`),
     /// for the cross-validation's folds; empty or `None`: from the take's name
@@ -258,10 +280,12 @@ impl TrainingSet {
         self
     }
 
+    /// Number of kept (training) frames.
     pub fn frames(&self) -> usize {
         self.frame_take.len()
     }
 
+    /// The poses as rows of `3m` features.
     pub fn rows(&self) -> Rows<'_> {
         Rows::new(&self.poses, self.labels.len() * 3)
     }
@@ -278,13 +302,18 @@ pub enum Shrinkage {
     Global,
 }
 
+/// How a model is trained: the tree, the principal markers and the leaf maps' shrinkage.
 #[derive(Debug, Clone)]
 pub struct TrainConfig {
+    /// The divisive clustering's parameters (ε, `d`, split limits).
     pub tree: TreeParams,
+    /// Principal feature analysis, when the principal markers are not named.
     pub pfa: PfaConfig,
     /// Named principal markers; `None` picks them by PFA.
     pub principal_markers: Option<Vec<String>>,
+    /// How the leaf maps are shrunk toward their parents'; default: chosen by cross-validation.
     pub shrinkage: Shrinkage,
+    /// Cross-validation folds for [`Shrinkage::Auto`]; default 3.
     pub cv_folds: usize,
     /// Cross-validation uses whole takes up to about this many frames.
     pub cv_max_frames: usize,
@@ -318,19 +347,25 @@ pub const TAU_GRID: [f64; 9] = [
     0.0, 10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0, 10000.0, 100000.0,
 ];
 
+/// One shrinkage value cross-validation tried, and its held-out error.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct CvPoint {
     /// `None` stands for the global map in every leaf.
     pub tau: Option<f64>,
+    /// RMS per-marker error of the held-out frames' estimated markers (the non-principal ones), mm.
     pub rms_mm: f64,
 }
 
+/// How the principal markers were chosen, and how well they explain the pose.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct PrincipalSummary {
     /// "pfa" or "named".
     pub chosen_by: String,
+    /// `q`: leading PCA eigenvectors PFA kept (0 when the markers were named).
     pub pca_q: usize,
+    /// Fraction of the pose variance those `q` eigenvectors explain (0 when named).
     pub pca_variance: f64,
+    /// Clusters of PFA's k-means, `q + extra_clusters` (0 when named).
     pub clusters: usize,
     /// Fraction of the pose variance a single linear map from the principal markers explains.
     pub linear_variance_explained: f64,
@@ -341,20 +376,29 @@ pub struct PrincipalSummary {
 /// A trained model. Leaf `i` of `tree` has the map `maps[i]`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Model {
+    /// The model's markers, in the order of a pose's columns (`x, y, z` each).
     pub labels: Vec<String>,
     /// How the labels read as a body: pelvis, left/right pairs, bones.
     pub profile: BodyProfile,
     /// Marker indices into `labels`, ascending.
     pub principal_markers: Vec<usize>,
+    /// The pelvis markers every pose is normalised against (root-relative, facing +X).
     pub root: RootDef,
+    /// The clustering parameters the model was trained with (ε, `d`, ...).
     pub params: TreeParams,
+    /// How the principal markers were chosen and what they explain.
     pub principal: PrincipalSummary,
+    /// The cluster tree over the principal features, with each leaf's PCA.
     pub tree: Tree,
+    /// Per leaf, the least-squares map from the principal features to the full pose.
     pub maps: Vec<LinearMap>,
     /// The root's map: one linear model for all poses (the baseline a user would otherwise fit).
     pub global_map: LinearMap,
+    /// The shrinkage the leaf maps were fitted with.
     pub shrinkage: Shrinkage,
+    /// The cross-validation's points, one per shrinkage tried (empty when none ran).
     pub cv: Vec<CvPoint>,
+    /// The takes the model was trained on, with the frames used of each.
     pub trained_on: Vec<TakeUsage>,
     /// Normalised training poses (`frames × f`; every frame, or an even subsample of at most
     /// [`TrainConfig::reference_max_frames`]): what the nearest-neighbour baseline searches.
@@ -362,10 +406,12 @@ pub struct Model {
 }
 
 impl Model {
+    /// Features of a pose: three coordinates per marker.
     pub fn features(&self) -> usize {
         self.labels.len() * 3
     }
 
+    /// The principal markers' labels, in index order.
     pub fn principal_labels(&self) -> Vec<String> {
         self.principal_markers
             .iter()
@@ -517,8 +563,11 @@ impl Model {
 /// A take normalised against a model (see [`Model::normalise_take`]).
 #[derive(Debug, Clone)]
 pub struct NormalisedTake {
+    /// The take's name.
     pub name: String,
+    /// Frames per second of the take.
     pub fps: f64,
+    /// Markers per frame: the model's labels.
     pub markers: usize,
     /// `frames × 3·markers`, root-relative and facing +X; zeros where missing.
     pub poses: Vec<f32>,
@@ -531,13 +580,16 @@ pub struct NormalisedTake {
 }
 
 impl NormalisedTake {
+    /// Frames of the take.
     pub fn frames(&self) -> usize {
         self.roots.len()
     }
+    /// The normalised pose of frame `frame`, `3·markers` values, mm.
     pub fn pose(&self, frame: usize) -> &[f32] {
         let f = self.markers * 3;
         &self.poses[frame * f..(frame + 1) * f]
     }
+    /// Per marker, whether it is missing in frame `frame`.
     pub fn frame_missing(&self, frame: usize) -> &[bool] {
         &self.missing[frame * self.markers..(frame + 1) * self.markers]
     }
@@ -545,28 +597,44 @@ impl NormalisedTake {
 
 /// Progress callbacks for a long training run; all no-ops by default.
 pub trait Progress: Sync {
+    /// A stage `name` starts, over `total_frames` frames.
     fn stage(&self, _name: &str, _total_frames: u64) {}
+    /// `frames` more frames of the current stage are done.
     fn advance(&self, _frames: u64) {}
 }
 
+/// Progress that reports nothing.
 pub struct NoProgress;
 impl Progress for NoProgress {}
 
 /// What `mocapdb train --json` prints.
 #[derive(Debug, Clone, Serialize)]
 pub struct TrainReport {
+    /// Training frames: those with every marker present.
     pub frames: usize,
+    /// Takes trained on.
     pub takes: usize,
+    /// Frames left out because a model marker was missing in them, over all takes.
     pub dropped_frames: usize,
+    /// The model's markers.
     pub markers: Vec<String>,
+    /// The principal markers' labels.
     pub principal_markers: Vec<String>,
+    /// How the principal markers were chosen and what they explain.
     pub principal: PrincipalSummary,
+    /// Leaves of the tree.
     pub leaves: usize,
+    /// Nodes of the tree, leaves included.
     pub nodes: usize,
+    /// Depth of the deepest node (the root is 0).
     pub depth: usize,
+    /// ε, mm.
     pub tolerance_mm: f64,
+    /// `d`: dimension of each leaf's PCA.
     pub dim: usize,
+    /// The split's fuzzy margin (see [`TreeParams::fuzzy_margin`]).
     pub fuzzy_margin: f64,
+    /// The smallest leaf a split may leave, frames.
     pub min_leaf_frames: usize,
     /// Leaf-PCA reconstruction, every training frame in the leaf the tree sends it to.
     pub train_rms_mm: f64,
@@ -575,17 +643,22 @@ pub struct TrainReport {
     /// Leaves holding a training frame above ε (the tree refused to split them further: too
     /// small, `max_depth`, or no usable 2-means split), and the training frames above ε.
     pub leaves_above_tolerance: usize,
+    /// Training frames above ε in those leaves.
     pub frames_above_tolerance: usize,
     /// The leaves above ε and their frames above ε, by why each leaf was not split further.
     #[serde(default)]
     pub above_tolerance_by_cause: Vec<AboveTolerance>,
     /// Full pose estimated from principal markers (tree + leaf map), over the other markers.
     pub train_estimate_rms_mm: f64,
+    /// The shrinkage the leaf maps were fitted with.
     pub shrinkage: Shrinkage,
+    /// The cross-validation's points, one per shrinkage tried.
     pub cv: Vec<CvPoint>,
     /// What the cross-validation folds held out (`None`: no cross-validation ran).
     pub cv_folds_by: Option<CvFolds>,
+    /// Wall-clock time of training, seconds.
     pub seconds: f64,
+    /// Training frames per second of wall-clock time.
     pub frames_per_second: f64,
 }
 
@@ -744,7 +817,9 @@ fn no_frames(set: &TrainingSet) -> ModelError {
 /// Leaves holding training frames above ε, of one [`LeafCause`].
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct AboveTolerance {
+    /// Why these leaves were not split further.
     pub cause: LeafCause,
+    /// Leaves of that cause holding a training frame above ε.
     pub leaves: usize,
     /// Training frames above ε that the tree sends to these leaves.
     pub frames: usize,

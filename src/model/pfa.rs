@@ -17,12 +17,14 @@ use nalgebra::DMatrix;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
+/// How principal feature analysis picks the principal markers.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PfaConfig {
     /// Fraction of the pose variance the `q` leading eigenvectors must explain.
     pub variance_fraction: f64,
     /// `K = q + extra_clusters` ("K slightly greater than the number of leading eigenvectors").
     pub extra_clusters: usize,
+    /// k-means restarts; the lowest inertia wins.
     pub restarts: usize,
 }
 
@@ -36,13 +38,16 @@ impl Default for PfaConfig {
     }
 }
 
+/// The markers PFA picked, and the PCA they came from.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct PfaChoice {
     /// Marker indices, ascending.
     pub markers: Vec<usize>,
+    /// `q`: leading eigenvectors kept.
     pub q: usize,
     /// Variance fraction the `q` eigenvectors explain.
     pub pca_variance: f64,
+    /// Clusters of the k-means, `q + extra_clusters`.
     pub clusters: usize,
 }
 

@@ -27,7 +27,9 @@ pub struct TreeParams {
     /// A node with fewer than twice this many frames is not split, nor is a split kept that would
     /// leave a child with fewer.
     pub min_leaf_frames: usize,
+    /// Nodes at this depth are not split.
     pub max_depth: usize,
+    /// Seed of the 2-means initialisations.
     pub seed: u64,
 }
 
@@ -44,20 +46,28 @@ impl Default for TreeParams {
     }
 }
 
+/// The root's `parent`.
 pub const NO_PARENT: u32 = u32::MAX;
 
+/// A node of the cluster tree.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Node {
+    /// Index into [`Tree::nodes`] of the parent; [`NO_PARENT`] for the root.
     pub parent: u32,
+    /// Depth in the tree; the root is 0.
     pub depth: u16,
     /// Training frames that reached this node (boundary frames counted in both children).
     pub frames: u32,
+    /// Split into two children, or a leaf.
     pub kind: NodeKind,
 }
 
+/// What a node is: an inner node's split or a leaf.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub enum NodeKind {
+    /// An inner node and how its frames divide.
     Split(Split),
+    /// A leaf: its index into [`Tree::leaves`].
     Leaf(u32),
 }
 
@@ -65,9 +75,13 @@ pub enum NodeKind {
 /// child 1 when `normal · s > offset`.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Split {
+    /// The two centroids, each over the principal features, mm.
     pub centroids: [Vec<f32>; 2],
+    /// `centroids[1] − centroids[0]`.
     pub normal: Vec<f32>,
+    /// `(|c1|² − |c0|²) / 2`: `normal · s` beyond it is nearer `centroids[1]`.
     pub offset: f32,
+    /// Node indices of the two children.
     pub children: [u32; 2],
 }
 
@@ -109,10 +123,13 @@ impl Split {
 /// A leaf: its PCA (mean and `d` orthonormal axes over the full pose) and training figures.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Leaf {
+    /// Index into [`Tree::nodes`] of the leaf's node.
     pub node: u32,
+    /// Mean normalised pose of the leaf's training frames, `f` values, mm.
     pub mean: Vec<f32>,
     /// `d × f`, row-major; rows are orthonormal.
     pub basis: Vec<f32>,
+    /// Training frames in the leaf.
     pub frames: u32,
     /// Largest per-frame RMS per-marker reconstruction error over the leaf's training frames.
     pub max_error_mm: f32,
@@ -121,16 +138,21 @@ pub struct Leaf {
 /// The clustering without the leaf maps.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 pub struct Tree {
+    /// Every node, the root first.
     pub nodes: Vec<Node>,
+    /// Every leaf, by leaf id.
     pub leaves: Vec<Leaf>,
     /// Feature (column) indices of the principal features in a pose vector.
     pub principal_features: Vec<usize>,
+    /// `d`: dimension of each leaf's PCA.
     pub dim: usize,
 }
 
 /// What fitting keeps of every node for the leaf maps: the moments over its frames.
 pub struct NodeStats {
+    /// Frames that reached the node.
     pub n: usize,
+    /// Mean pose over those frames, `f` values, mm.
     pub mean: Vec<f64>,
     /// Scatter `Σ (x-μ)(x-μ)ᵀ` restricted to rows = principal features, all columns (`s × f`).
     pub scatter_sf: DMatrix<f64>,
@@ -159,6 +181,7 @@ impl Tree {
         out
     }
 
+    /// Depth of the deepest node (the root is 0).
     pub fn depth(&self) -> usize {
         self.nodes
             .iter()
@@ -231,8 +254,11 @@ pub enum LeafCause {
 /// What [`fit`] returns: the tree, the moments of every node (for the leaf maps), and why each
 /// leaf (by leaf id) was not split further.
 pub struct Fitted {
+    /// The fitted tree.
     pub tree: Tree,
+    /// Per node, the moments of its frames.
     pub stats: Vec<NodeStats>,
+    /// Per leaf, why it was not split further.
     pub causes: Vec<LeafCause>,
 }
 

@@ -5,9 +5,9 @@
 //! and then a signature per level exactly as an indexed take did ([`Index::leaves_of_take`],
 //! [`crate::signature`]). [`Index::search`] then, per level and edit-distance bound `e`:
 //! 1. takes candidate regions from the n-gram index with the q-gram count filter
-//!    ([`filter`]; it keeps every substring within `e`, and when its threshold is not positive
+//!    (`filter`; it keeps every substring within `e`, and when its threshold is not positive
 //!    every take is verified instead);
-//! 2. verifies them by semi-global edit distance (Myers' bit-parallel algorithm, [`matcher`]),
+//! 2. verifies them by semi-global edit distance (Myers' bit-parallel algorithm, `matcher`),
 //!    one hit per cluster of end positions within `e`, its start found by a reverse DP;
 //! 3. ranks hits by edit distance (or, with [`Cost::Means`], by a weighted edit distance whose
 //!    substitution cost is the distance between the two clusters' mean poses), keeps at most
@@ -41,28 +41,40 @@ use std::collections::HashMap;
 use std::ops::Range;
 use std::sync::{Arc, RwLock};
 
+/// Why an index could not be opened or a search answered.
 #[derive(Debug, thiserror::Error)]
 pub enum SearchError {
+    /// The store failed.
     #[error(transparent)]
     Store(#[from] StoreError),
+    /// The query take does not fit the model (it lacks its markers).
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The model the store holds does not load.
     #[error("the model stored in the index: {0}")]
     Artifact(#[from] ArtifactError),
+    /// The query's frame range is not within the take.
     #[error("query frames {from}..{to} are outside the take's {frames} frames")]
     Range {
+        /// First frame of the range.
         from: usize,
+        /// Frame after the range's last.
         to: usize,
+        /// Frames of the take.
         frames: usize,
     },
+    /// The level index is not one of the configuration's levels.
     #[error("level {0} is not indexed")]
     Level(usize),
+    /// Refinement was asked for a query without its feature trajectory.
     #[error("a refined search needs the query's feature trajectory")]
     NoFeatures,
+    /// A stored take's frames do not decode (the take's id and why).
     #[error("the frames of stored take {0} cannot be decoded: {1}")]
     Decode(TakeId, String),
 }
 
+/// A search's result.
 pub type Result<T> = std::result::Result<T, SearchError>;
 
 /// How hits are ranked among those within the edit-distance bound.
@@ -71,14 +83,22 @@ pub enum Cost {
     /// Unit edit distance; ties in take-id order.
     Unit,
     /// Unit edit distance, ties broken by the weighted distance of [`Cost::Means`].
-    UnitThenMeans { scale_mm: f32 },
+    UnitThenMeans {
+        /// Mean-pose distance at which a substitution costs 1, mm.
+        scale_mm: f32,
+    },
     /// Weighted edit distance: indels cost 1, substituting cluster `a` by `b` costs
     /// `min(1, d(a, b) / scale_mm)`, `d` the RMS per-marker distance of their mean poses.
-    Means { scale_mm: f32 },
+    Means {
+        /// Mean-pose distance at which a substitution costs 1, mm.
+        scale_mm: f32,
+    },
 }
 
+/// What a k-nearest subsequence search returns and how it ranks.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SearchParams {
+    /// Hits returned, at most.
     pub k: usize,
     /// Largest edit distance accepted; default half the query's signature length (rounded down).
     pub max_distance: Option<u32>,
@@ -88,6 +108,7 @@ pub struct SearchParams {
     pub widen: bool,
     /// Hits kept per take (0: no limit).
     pub per_take: usize,
+    /// How hits within the bound are ranked.
     pub cost: Cost,
     /// Among hits of equal edit distance, prefer those whose durations fit the query's.
     pub durations: bool,
@@ -136,7 +157,9 @@ impl Default for SearchParams {
 /// One matching subsequence.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Hit {
+    /// The matched take's id.
     pub take: TakeId,
+    /// The matched take's name.
     pub name: String,
     /// Frames of the take the match covers.
     pub frames: Range<u32>,
@@ -150,24 +173,30 @@ pub struct Hit {
     /// (`|ln ratio| - ln 1.25`, at least 0); ranks hits of equal distance when
     /// [`SearchParams::durations`] is set.
     pub duration_penalty: f32,
+    /// The level the match was found at (`leaf`, `depth 8`, ...).
     pub level: String,
     /// After refinement: the DTW cost per query feature row (mm, summed over the principal
     /// markers' Euclidean distance), and how the hit lines up with the query.
     pub dtw_cost: Option<f32>,
+    /// After refinement: the warp path and the speed of its segments.
     pub alignment: Option<Alignment>,
     /// The edit script from the query's signature to the hit's runs (finest level; see
     /// [`refine::edit_script`]).
     pub edits: Option<String>,
 }
 
+/// What a search did: rounds, postings read, regions and symbols verified.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct SearchStats {
     /// Symbols of the query's signature at the finest level tried.
     pub query_symbols: usize,
     /// `(level, e)` pairs searched, in order.
     pub rounds: Vec<(String, u32)>,
+    /// Postings read from the n-gram index.
     pub postings: usize,
+    /// Candidate regions verified by edit distance.
     pub regions: usize,
+    /// Signature symbols the matcher verified over all regions.
     pub verified_symbols: usize,
     /// Some round found every take a candidate (the filter threshold was not positive).
     pub full_scan: bool,
@@ -179,9 +208,12 @@ pub struct SearchStats {
     pub filter_ms: Option<f64>,
 }
 
+/// The hits of a search, best first, and what it did.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct SearchResult {
+    /// The hits, best first.
     pub hits: Vec<Hit>,
+    /// What the search did.
     pub stats: SearchStats,
 }
 
@@ -190,7 +222,9 @@ type PostingLists = HashMap<Vec<u32>, Vec<(TakeId, u32)>>;
 
 /// A take classified and turned into signatures, ready to store.
 pub struct Prepared {
+    /// The take's record.
     pub meta: TakeMeta,
+    /// One per level of the configuration, in its order.
     pub signatures: Vec<Signature>,
     /// Stored with the take, opaque here (see [`Store::import_info`]).
     pub import: Option<Vec<u8>>,
@@ -205,7 +239,9 @@ pub struct Prepared {
 /// A query: per-frame leaves (for the signatures) and the feature trajectory (for refinement).
 #[derive(Debug, Clone)]
 pub struct Query {
+    /// Per frame, the leaf it classifies into (`None`: root or a principal marker missing).
     pub leaves: Vec<Option<u32>>,
+    /// The feature trajectory refinement aligns.
     pub features: Features,
 }
 
@@ -222,7 +258,9 @@ struct Cached {
 pub struct Index {
     store: Store,
     generation: crate::store::Generation,
+    /// The model of the index's generation.
     pub model: Model,
+    /// How the index was built (n-gram length, levels, signature parameters).
     pub config: IndexConfig,
     maps: Vec<SymbolMap>,
     /// Substitution costs per (level, scale in mm as f32 bits), made on first use.
@@ -310,6 +348,7 @@ impl Index {
         self.feature_fps = fps;
     }
 
+    /// Rows per second of the feature trajectories.
     pub fn feature_fps(&self) -> f64 {
         self.feature_fps
     }
@@ -328,10 +367,12 @@ impl Index {
         c
     }
 
+    /// The store underneath.
     pub fn store(&self) -> &Store {
         &self.store
     }
 
+    /// The configuration's levels, the finest first.
     pub fn levels(&self) -> &[Level] {
         &self.config.levels
     }

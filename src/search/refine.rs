@@ -58,10 +58,15 @@ pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
 /// `r*step..(r+1)*step`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Features {
+    /// Frames per row.
     pub step: u32,
+    /// Values per row: the principal features.
     pub d: usize,
+    /// Frames of the take the rows cover.
     pub frames: u32,
+    /// Frames per second of the take.
     pub fps: f64,
+    /// `rows × d` block means, mm.
     pub rows: Vec<f32>,
     /// Window descriptors of the rows (see [`super::window`]), the second candidate source.
     pub windows: Windows,
@@ -119,10 +124,12 @@ impl Features {
         }
     }
 
+    /// Number of rows.
     pub fn len(&self) -> usize {
         self.rows.len().checked_div(self.d).unwrap_or(0)
     }
 
+    /// No rows.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
     }
@@ -250,10 +257,13 @@ impl Default for RefineParams {
 /// A region of a take to align the query in.
 #[derive(Debug, Clone)]
 pub struct Region<'a> {
+    /// The take's id.
     pub take: TakeId,
     /// Rank of the index hit it came from.
     pub rank: usize,
+    /// The take's feature trajectory.
     pub features: &'a Features,
+    /// Rows of the trajectory to align in.
     pub rows: Range<usize>,
 }
 
@@ -262,6 +272,7 @@ pub struct Region<'a> {
 pub struct RefineStats {
     /// Index hits handed to refinement, and the regions they made (overlaps merged).
     pub candidates: usize,
+    /// Regions the candidates made, overlaps merged.
     pub regions: usize,
     /// Regions aligned (in part or in full).
     pub aligned: usize,
@@ -274,22 +285,30 @@ pub struct RefineStats {
     pub candidate_takes: Vec<TakeId>,
     /// DP cells computed, and the cells a full alignment of every region would have.
     pub cells: u64,
+    /// DP cells a full alignment of every region would have computed.
     pub cells_full: u64,
     /// Candidates from the window descriptors, and the time their scan took (ms).
     pub window_candidates: usize,
+    /// Time the window descriptors' scan took, ms.
     pub window_ms: f64,
     /// The budget ran out before every region was settled.
     pub budget_exhausted: bool,
+    /// Feature rows of the query.
     pub query_rows: usize,
+    /// Time refinement took, ms.
     pub ms: f64,
 }
 
 /// One refined match: the region's take, DTW cost per query row, the rows matched.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Refined {
+    /// The region's take.
     pub take: TakeId,
+    /// Rank of the index hit the region came from.
     pub rank: usize,
+    /// DTW cost per query row, mm.
     pub cost: f32,
+    /// Rows of the take's trajectory matched.
     pub rows: Range<usize>,
 }
 
@@ -297,10 +316,15 @@ pub struct Refined {
 /// duration over the query's (seconds over seconds; above 1: the hit is slower).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Segment {
+    /// First query frame of the segment.
     pub query_from: u32,
+    /// Query frame after the segment's last.
     pub query_to: u32,
+    /// First hit frame aligned to the segment.
     pub hit_from: u32,
+    /// Hit frame after the last aligned to the segment.
     pub hit_to: u32,
+    /// The hit's duration over the query's in this segment (above 1: the hit is slower).
     pub speed_ratio: f32,
 }
 

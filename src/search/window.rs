@@ -35,6 +35,7 @@ pub const WINDOW_SECONDS: [f64; 5] = [1.0, 2.0, 4.0, 8.0, 16.0];
 pub struct Scale {
     /// Window length and stride, in feature rows.
     pub len: usize,
+    /// Window stride, feature rows.
     pub stride: usize,
     /// `windows × 2d` values: each window's `d` means, then its `d` standard deviations.
     pub desc: Vec<f32>,
@@ -59,6 +60,7 @@ impl Scale {
 /// A take's window descriptors, one [`Scale`] per [`WINDOW_SECONDS`] length.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Windows {
+    /// One per [`WINDOW_SECONDS`] length, in its order.
     pub scales: Vec<Scale>,
 }
 
@@ -156,6 +158,7 @@ pub fn scale_for(seconds: f64) -> usize {
 /// One take's best window for a query.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Near {
+    /// The take's id.
     pub take: TakeId,
     /// Descriptor distance (mm).
     pub distance: f32,

@@ -10,6 +10,8 @@ pub struct IdAllocator {
 }
 
 impl IdAllocator {
+    /// The allocator from the stored next id and the highest take id the store holds: the larger of
+    /// the stored id and one past the highest (an error if ids are exhausted).
     pub fn new(stored: Option<TakeId>, highest_existing: Option<TakeId>) -> Result<IdAllocator> {
         let after_existing = match highest_existing {
             Some(id) => Some(id.checked_add(1).ok_or_else(exhausted)?),

@@ -60,7 +60,7 @@
 //! older build) starts its counter above every id sled may have handed out (`generate_id`,
 //! monotonic across restarts) and records it at once; a new store records 0 when it is bound.
 //!
-//! The schema version key and the ordered upgrade steps of `migrations/` (see [`migrate`]):
+//! The schema version key and the ordered upgrade steps of `migrations/` (see `migrate`):
 //! an older store is upgraded in place when opened, a newer one is refused.
 //!
 //! Files: this one has the [`Store`] and every write with its atomic batch; `keys.rs` the key
@@ -91,6 +91,7 @@ pub use tags::{
 /// The layout this build writes; see `migrations/`.
 pub const SCHEMA_VERSION: u32 = 5;
 
+/// A take's number in a store, unique for the life of the store (ids are not reused).
 pub type TakeId = u32;
 /// A model generation's number (from 1).
 pub type Generation = u32;
@@ -116,42 +117,77 @@ fn open_waiting_for_lock(path: &Path) -> Result<sled::Db> {
     }
 }
 
+/// Why a store operation failed.
 #[derive(Debug, thiserror::Error)]
 pub enum StoreError {
+    /// sled failed (I/O, or its own corruption).
     #[error("store: {0}")]
     Sled(#[from] sled::Error),
+    /// Another process holds the store's lock (after waiting two seconds for it).
     #[error("{0} is in use by another process (a running `mocapdb serve`?): stop it, or point this command at its HTTP API")]
     InUse(PathBuf),
+    /// No store at the path (opening without creating).
     #[error("no store at {0} (create one with `mocapdb index`)")]
     Missing(PathBuf),
+    /// The directory holds data but no schema version key.
     #[error("{0}: not a mocapdb store (it has data but no schema version key)")]
     NotAStore(PathBuf),
+    /// The store's schema version is newer than [`SCHEMA_VERSION`].
     #[error("store schema version {found} is newer than this build supports ({supported}); upgrade mocapdb to open it")]
-    Newer { found: u32, supported: u32 },
+    Newer {
+        /// The store's schema version.
+        found: u32,
+        /// [`SCHEMA_VERSION`].
+        supported: u32,
+    },
+    /// Binding a model other than the one the store serves.
     #[error("the store serves model {stored}, but this model is {given}: a store holds signatures of its own model generations only (after a retrain, the store's model is not the file it was built with); use a new store, or the model it serves")]
-    ModelMismatch { stored: String, given: String },
+    ModelMismatch {
+        /// Fingerprint of the served generation's model.
+        stored: String,
+        /// Fingerprint of the model given.
+        given: String,
+    },
+    /// Binding an index configuration other than the store's.
     #[error("the index was built with {stored}, not {given}; a new store is needed to change it")]
-    ConfigMismatch { stored: String, given: String },
+    ConfigMismatch {
+        /// The store's configuration.
+        stored: String,
+        /// The configuration given.
+        given: String,
+    },
+    /// The store holds no model yet (it was never bound).
     #[error("the store holds no model yet: index some takes first")]
     Unbound,
+    /// A take's signatures are for other levels than the index's.
     #[error("take signatures are for levels {given:?}, the index has {stored:?}")]
     Levels {
+        /// The index's levels.
         stored: Vec<Level>,
+        /// The levels of the take's signatures.
         given: Vec<Level>,
     },
+    /// A stored record or key does not decode.
     #[error("store corrupt: {0}")]
     Corrupt(String),
+    /// A take prepared for one generation is committed while another is served.
     #[error("generation {given} is not the one being served ({served}): the model changed while this take was prepared; prepare it again")]
     StaleGeneration {
+        /// The generation the take was prepared for.
         given: Generation,
+        /// The generation being served.
         served: Generation,
     },
+    /// A generation cannot take the step asked of it (built already, served already, not live,
+    /// incomplete).
     #[error("generation {0}: {1}")]
     Generation(Generation, String),
+    /// The idempotency key is another take's (the key and that take's id).
     #[error("idempotency key {0:?} belongs to take {1}")]
     IdempotencyKeyTaken(String, TakeId),
 }
 
+/// A store operation's result.
 pub type Result<T> = std::result::Result<T, StoreError>;
 
 /// What a take's record holds besides its signatures.
@@ -161,7 +197,9 @@ pub struct TakeMeta {
     pub name: String,
     /// Where it was read from (a path), informational.
     pub source: String,
+    /// Frames per second of the take.
     pub fps: f64,
+    /// Frames of the take.
     pub frames: u32,
     /// Frames that had a leaf (root and principal markers present).
     pub classified_frames: u32,
@@ -174,6 +212,7 @@ pub struct IndexConfig {
     pub q: u8,
     /// Levels a signature is stored and indexed at; the first is the finest.
     pub levels: Vec<Level>,
+    /// How signatures are made from the frames' leaves.
     pub signature: SignatureParams,
 }
 
@@ -199,6 +238,7 @@ pub fn fingerprint(model_bytes: &[u8]) -> String {
 pub struct GenerationInfo {
     /// [`fingerprint`] of its model file.
     pub fingerprint: String,
+    /// When it was made, Unix time in seconds.
     pub created_unix_s: u64,
     /// `bind` (the store's first model), `migrated` (the model of a version-3 store) or
     /// `retrain`.
@@ -230,9 +270,11 @@ impl Generations {
 
 /// What one take's commit writes ([`Store::put_take_in`]).
 pub struct NewTake<'a> {
+    /// The take's record.
     pub meta: &'a TakeMeta,
     /// One per level of the configuration, in its order.
     pub signatures: &'a [Signature],
+    /// The take's compressed frames (the codec's bytes), in the `frames` tree.
     pub frames_blob: Option<Vec<u8>>,
     /// What import decided (opaque), under the take's `I` key.
     pub import: Option<&'a [u8]>,
@@ -330,10 +372,12 @@ impl Store {
         self.gens.lock().unwrap_or_else(|p| p.into_inner())
     }
 
+    /// The store's directory.
     pub fn path(&self) -> &Path {
         &self.path
     }
 
+    /// The schema version the store records (`None` for a new, empty store).
     pub fn schema_version(&self) -> Result<Option<u32>> {
         self.get_u32(KEY_VERSION)
     }
@@ -973,9 +1017,13 @@ impl Store {
 
 /// A take's parts in a generation, made by a switch's `carry`.
 pub struct CarriedTake {
+    /// The take's id.
     pub id: TakeId,
+    /// Frames that had a leaf in the generation's model.
     pub classified_frames: u32,
+    /// One per level of the configuration, in its order.
     pub signatures: Vec<Signature>,
+    /// The take's compressed frames under the generation's model.
     pub frames_blob: Vec<u8>,
 }
 

@@ -7,7 +7,9 @@ use super::*;
 /// Parts of the store that no committed take owns, and committed takes with parts lacking.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct Consistency {
+    /// Committed takes checked.
     pub takes: usize,
+    /// Postings of the served generation checked.
     pub postings: usize,
     /// Keys of a take id with no `T` record (a partial write would leave these).
     pub orphan_keys: usize,
@@ -21,6 +23,7 @@ pub struct Consistency {
 /// Sizes of the parts of a store.
 #[derive(Debug, Clone, Default, PartialEq, Serialize)]
 pub struct StoreStats {
+    /// Committed takes.
     pub takes: usize,
     /// Postings of the served generation.
     pub postings: usize,
@@ -35,6 +38,7 @@ pub struct StoreStats {
 }
 
 impl Store {
+    /// How generation `gen` came to be (`None` if the store has no record of it).
     pub fn generation_info(&self, gen: Generation) -> Result<Option<GenerationInfo>> {
         self.db
             .get(gen_key(GENERATION, gen))?
@@ -53,6 +57,7 @@ impl Store {
             .map(|v| String::from_utf8_lossy(&v).into_owned()))
     }
 
+    /// The index configuration (`None` until the store is bound).
     pub fn config(&self) -> Result<Option<IndexConfig>> {
         self.db
             .get(KEY_CONFIG)?
@@ -143,6 +148,7 @@ impl Store {
         Ok(out)
     }
 
+    /// The take's record (`None` if no such take is committed).
     pub fn take(&self, id: TakeId) -> Result<Option<TakeMeta>> {
         self.db
             .get(take_key(TAKE, id))?
@@ -163,6 +169,7 @@ impl Store {
         Ok(self.originals.get(id.to_be_bytes())?.map(|v| v.to_vec()))
     }
 
+    /// The id of the committed take named `name`.
     pub fn take_id(&self, name: &str) -> Result<Option<TakeId>> {
         Ok(self.db.get(name_key(name))?.map(|v| be_u32(&v)))
     }
@@ -183,6 +190,7 @@ impl Store {
         self.signature_in(self.generation()?, id, level)
     }
 
+    /// The take's signature at `level` in generation `gen`.
     pub fn signature_in(
         &self,
         gen: Generation,
@@ -200,6 +208,7 @@ impl Store {
         self.frames_blob_in(self.generation()?, id)
     }
 
+    /// The take's compressed frames in generation `gen`.
     pub fn frames_blob_in(&self, gen: Generation, id: TakeId) -> Result<Option<Vec<u8>>> {
         if self.db.get(take_key(TAKE, id))?.is_none() {
             return Ok(None);
@@ -213,6 +222,8 @@ impl Store {
         self.postings_in(self.generation()?, level, gram)
     }
 
+    /// The postings `(take, position)` of one n-gram at one level of generation `gen`, in take then
+    /// position order.
     pub fn postings_in(
         &self,
         gen: Generation,
@@ -251,6 +262,7 @@ impl Store {
             .collect())
     }
 
+    /// The calibration stored under `name` (serialised, opaque here).
     pub fn calibration(&self, name: &str) -> Result<Option<Vec<u8>>> {
         Ok(self.db.get(calibration_key(name))?.map(|v| v.to_vec()))
     }
@@ -266,6 +278,7 @@ impl Store {
             .collect()
     }
 
+    /// Number of calibrations stored.
     pub fn calibration_count(&self) -> usize {
         self.db.scan_prefix([CALIBRATION]).count()
     }
@@ -344,6 +357,7 @@ impl Store {
         Ok(c)
     }
 
+    /// Sizes of the store's parts: takes, postings, symbols, blobs, disk.
     pub fn stats(&self) -> Result<StoreStats> {
         let config = self.config()?.unwrap_or_default();
         let takes = self.takes()?;

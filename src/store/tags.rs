@@ -91,11 +91,14 @@ pub fn normalise_tags(
 /// a name starting with `name_prefix`.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]
 pub struct TakeFilter {
+    /// Every one of these tags (none: any take).
     pub tags: Vec<String>,
+    /// A prefix the take's name starts with (`None` or empty: any name).
     pub name_prefix: Option<String>,
 }
 
 impl TakeFilter {
+    /// The filter lets every take through.
     pub fn is_empty(&self) -> bool {
         self.tags.is_empty() && self.name_prefix.as_deref().is_none_or(str::is_empty)
     }
