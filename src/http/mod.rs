@@ -83,7 +83,7 @@ pub fn heavy_permits(configured: usize) -> usize {
 
 /// One method of a route, and whether it is a write: a request that changes the store, which
 /// needs a bearer token when tokens are configured and passes the cross-site check only from
-/// the service's own origin ([`layers`]). Search and estimate are reads that carry a body.
+/// the service's own origin (`layers`). Search and estimate are reads that carry a body.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Op {
     /// Lower case, as `openapi.yaml` spells it.
