@@ -181,6 +181,31 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
 
 /// The cross-source runs and their pooled figures.
 /// A refined method's candidate search and refine step, `; filter a/b ms, refine c/d ms`.
+/// A cross-source method's precision, hits and latency, the start of its report line.
+fn method_row(m: &super::cross::CrossMethod) -> String {
+    format!(
+        "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99)",
+        m.method,
+        m.precision_at_5,
+        m.precision_of_returned,
+        m.cmu_hits,
+        m.bandai_hits,
+        m.relevant_cmu_hits,
+        m.relevant_bandai_hits,
+        m.latency.median_ms,
+        m.latency.p99_ms,
+        m.total_latency.median_ms,
+        m.total_latency.p99_ms,
+    )
+}
+
+/// How much of DTW's top 5 the method's candidates held, when measured.
+fn candidates(m: &super::cross::CrossMethod) -> String {
+    m.candidate_recall.map_or(String::new(), |r| {
+        format!("; candidates hold {r:.3} of DTW's top 5")
+    })
+}
+
 fn split(m: &super::cross::CrossMethod) -> String {
     match (&m.filter, &m.refine) {
         (Some(f), Some(r)) => format!(
@@ -254,28 +279,17 @@ pub(super) fn print_cross(
             )?;
         }
         for m in [&c.ours, &c.dtw, &c.refined] {
-            writeln!(stdout,
-                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99){}",
-                m.method,
-                m.precision_at_5,
-                m.precision_of_returned,
-                m.cmu_hits,
-                m.bandai_hits,
-                m.relevant_cmu_hits,
-                m.relevant_bandai_hits,
-                m.latency.median_ms,
-                m.latency.p99_ms,
-                m.total_latency.median_ms,
-                m.total_latency.p99_ms,
-                if let Some(r) = m.candidate_recall {
-                    format!("; candidates hold {:.3} of DTW's top 5", r)
-                } else {
-                    String::new()
-                } + &split(m) + &if m.short_answers > 0 {
-                    format!("; {} queries with fewer than 5 hits", m.short_answers)
-                } else {
-                    String::new()
-                }
+            let short = if m.short_answers > 0 {
+                format!("; {} queries with fewer than 5 hits", m.short_answers)
+            } else {
+                String::new()
+            };
+            writeln!(
+                stdout,
+                "{}{}{}{short}",
+                method_row(m),
+                candidates(m),
+                split(m)
             )?;
         }
         for l in &c.per_label {
@@ -337,23 +351,13 @@ pub(super) fn print_cross(
             100.0 * p.query_frames_in_cmu_leaves
         )?;
         for m in [&p.ours, &p.dtw, &p.refined] {
-            writeln!(stdout,
-                "  {:<58} precision@5 {:.3} (of the hits returned {:.3})  hits CMU {:.2} / Bandai {:.2} of 5 (relevant {:.2} / {:.2})  {:.2}/{:.2} ms, with preparation {:.2}/{:.2} ms (median/p99); {} queries with fewer than 5 hits{}",
-                m.method,
-                m.precision_at_5,
-                m.precision_of_returned,
-                m.cmu_hits,
-                m.bandai_hits,
-                m.relevant_cmu_hits,
-                m.relevant_bandai_hits,
-                m.latency.median_ms,
-                m.latency.p99_ms,
-                m.total_latency.median_ms,
-                m.total_latency.p99_ms,
+            writeln!(
+                stdout,
+                "{}; {} queries with fewer than 5 hits{}{}",
+                method_row(m),
                 m.short_answers,
-                m.candidate_recall
-                    .map_or(String::new(), |r| format!("; candidates hold {r:.3} of DTW's top 5"))
-                    + &split(m)
+                candidates(m),
+                split(m)
             )?;
         }
         for l in &p.per_label {
