@@ -1,8 +1,309 @@
-//! The brute-force baseline: subsequence dynamic time warping over principal-marker
-//! trajectories (normalised poses, the model's principal features), every take scanned.
+//! Subsequence dynamic time warping over principal-marker trajectories (normalised poses, the
+//! model's principal features): the DP kernel refinement runs ([`align_bounded`]: bounded,
+//! abandoning, two text columns a step over a query stored by dimension), and the brute-force
+//! baseline built on it ([`search`]: the same DP over every take, no bounds).
 
 use crate::model::{Model, NormalisedTake};
 use rayon::prelude::*;
+use std::ops::Range;
+
+/// Euclidean distance of two rows (see [`sq_dist`]).
+#[inline]
+pub(crate) fn dist(a: &[f32], b: &[f32]) -> f32 {
+    sq_dist(a, b).sqrt()
+}
+
+/// Squared Euclidean distance of two rows, in 8 lanes (so the compiler vectorises the sum;
+/// the order of the additions differs from a plain loop by rounding only).
+#[inline]
+pub(crate) fn sq_dist(a: &[f32], b: &[f32]) -> f32 {
+    let mut lanes = [0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            let t = x[k] - y[k];
+            lanes[k] += t * t;
+        }
+    }
+    for (k, (x, y)) in ra.iter().zip(rb).enumerate() {
+        let t = x - y;
+        lanes[k] += t * t;
+    }
+    (lanes[0] + lanes[4]) + (lanes[1] + lanes[5]) + (lanes[2] + lanes[6]) + (lanes[3] + lanes[7])
+}
+
+/// Per-dimension `[min, max]` of rows `r` of `t`.
+pub(crate) fn envelope(t: &[f32], d: usize, r: Range<usize>, lo: &mut [f32], hi: &mut [f32]) {
+    lo.fill(f32::INFINITY);
+    hi.fill(f32::NEG_INFINITY);
+    for row in t[r.start * d..r.end * d].chunks_exact(d) {
+        for k in 0..d {
+            lo[k] = lo[k].min(row[k]);
+            hi[k] = hi[k].max(row[k]);
+        }
+    }
+}
+
+/// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW cost of
+/// any alignment of the whole query to rows inside the box.
+pub(crate) fn box_bound(q: &[f32], d: usize, lo: &[f32], hi: &[f32]) -> f32 {
+    q.chunks_exact(d).map(|row| box_dist(row, lo, hi)).sum()
+}
+
+/// Distance of a row to the box `[lo, hi]`.
+#[inline]
+fn box_dist(row: &[f32], lo: &[f32], hi: &[f32]) -> f32 {
+    let mut s = 0f32;
+    for ((&v, &l), &h) in row.iter().zip(lo).zip(hi) {
+        let e = (l - v).max(v - h).max(0.0);
+        s += e * e;
+    }
+    s.sqrt()
+}
+
+/// Outcome of one bounded alignment.
+pub(crate) enum Aligned {
+    /// Total cost, start and end row (relative to the text).
+    Match(f32, usize, usize),
+    /// Stopped: no match in the text can cost less than the threshold.
+    Abandoned,
+}
+
+/// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (the baseline's
+/// [`dtw::subsequence_dtw`] is this without a threshold or bounds), stopped as soon as no
+/// match can cost less than the threshold or than the best match so far. The bound, refreshed
+/// every [`BOUND_EVERY`] columns at a column `j0` and valid for every later column `j`: a path
+/// through cell `(i, j)` costs at least `acc[i]` plus, for each later query row, its distance
+/// to the box spanned by text rows `j0..` (where it must align); a match starting after `j`
+/// at least the sum of those over every query row (a cumulative LB_Keogh with one envelope).
+/// `cells` counts DP cells.
+pub(crate) fn align_bounded(
+    q: &[f32],
+    t: &[f32],
+    d: usize,
+    threshold: f32,
+    bounds: bool,
+    cells: &mut u64,
+) -> Aligned {
+    let nq = q.len() / d;
+    let n = t.len() / d;
+    if nq == 0 || n == 0 {
+        return Aligned::Abandoned;
+    }
+    let qt = QueryByDim::new(q, d);
+    // Suffix envelopes of the text.
+    let (mut slo, mut shi) = (Vec::new(), Vec::new());
+    if bounds {
+        slo = vec![f32::INFINITY; (n + 1) * d];
+        shi = vec![f32::NEG_INFINITY; (n + 1) * d];
+        for j in (0..n).rev() {
+            for k in 0..d {
+                let v = t[j * d + k];
+                slo[j * d + k] = slo[(j + 1) * d + k].min(v);
+                shi[j * d + k] = shi[(j + 1) * d + k].max(v);
+            }
+        }
+    }
+    // rest[i]: the bound of query rows i.. against the current suffix envelope.
+    let mut rest = vec![0f32; nq + 1];
+    let mut box_col = vec![0f32; qt.padded];
+    let (mut col_a, mut col_b) = (vec![0f32; qt.padded], vec![0f32; qt.padded]);
+    // Columns j - 1 (`prev`), j (`a`) and j + 1 (`b`): the DP advances two columns a step.
+    let mut prev = Column::new(nq, f32::INFINITY);
+    let mut a = Column::new(nq, 0.0);
+    let mut b = Column::new(nq, 0.0);
+    let mut best = (f32::INFINITY, 0, 0);
+    let mut j = 0;
+    while j < n {
+        if bounds && j % BOUND_EVERY == 0 {
+            let (lo, hi) = (&slo[j * d..(j + 1) * d], &shi[j * d..(j + 1) * d]);
+            qt.box_dists(lo, hi, &mut box_col);
+            for i in (0..nq).rev() {
+                rest[i] = rest[i + 1] + box_col[i];
+            }
+            // Every match from here on, through this column or starting later.
+            let limit = threshold.min(best.0);
+            let through = (0..nq)
+                .map(|i| prev.cost[i] + rest[i + 1])
+                .fold(f32::INFINITY, f32::min);
+            if j > 0 && through.min(rest[0]) >= limit {
+                break;
+            }
+        }
+        // Two columns at once when both are before the next bound refresh (`BOUND_EVERY` is
+        // even, so a pair never straddles one).
+        let pair = j + 1 < n;
+        qt.dists(&t[j * d..(j + 1) * d], &mut col_a);
+        if pair {
+            qt.dists(&t[(j + 1) * d..(j + 2) * d], &mut col_b);
+            step_pair(&prev, &mut a, &mut b, &col_a, &col_b, j as u32);
+        } else {
+            step(&prev, &mut a, &col_a, j as u32);
+        }
+        for (c, jj) in [(&a, j), (&b, j + 1)]
+            .into_iter()
+            .take(1 + usize::from(pair))
+        {
+            if c.cost[nq - 1] < best.0 {
+                best = (c.cost[nq - 1], c.start[nq - 1] as usize, jj + 1);
+            }
+        }
+        if pair {
+            *cells += 2 * nq as u64;
+            std::mem::swap(&mut prev, &mut b);
+            j += 2;
+        } else {
+            *cells += nq as u64;
+            std::mem::swap(&mut prev, &mut a);
+            j += 1;
+        }
+    }
+    if best.0 < threshold || !bounds {
+        Aligned::Match(best.0, best.1, best.2)
+    } else {
+        Aligned::Abandoned
+    }
+}
+
+/// One DP column: each query row's cumulative cost and the text row its path starts at.
+struct Column {
+    cost: Vec<f32>,
+    start: Vec<u32>,
+}
+
+impl Column {
+    fn new(nq: usize, fill: f32) -> Column {
+        Column {
+            cost: vec![fill; nq],
+            start: vec![0; nq],
+        }
+    }
+}
+
+/// The cheapest of the three predecessors of a cell, ties to the diagonal, then up, then left
+/// (written without branches: the choice is data-dependent and mispredicts).
+#[inline(always)]
+fn pick(diag: (f32, u32), up: (f32, u32), left: (f32, u32)) -> (f32, u32) {
+    let mut m = left;
+    if up.0 <= m.0 {
+        m = up;
+    }
+    if diag.0 <= m.0 {
+        m = diag;
+    }
+    m
+}
+
+/// Column `j` (`cur`) from column `j - 1` (`prev`) and its distances `col`.
+#[allow(clippy::needless_range_loop)] // rows i - 1 and i of three columns
+fn step(prev: &Column, cur: &mut Column, col: &[f32], j: u32) {
+    let nq = cur.cost.len();
+    cur.cost[0] = col[0];
+    cur.start[0] = j;
+    for i in 1..nq {
+        let (m, s) = pick(
+            (prev.cost[i - 1], prev.start[i - 1]),
+            (cur.cost[i - 1], cur.start[i - 1]),
+            (prev.cost[i], prev.start[i]),
+        );
+        cur.cost[i] = col[i] + m;
+        cur.start[i] = s;
+    }
+}
+
+/// Columns `j` (`a`) and `j + 1` (`b`) in one pass: row `i` of `a` and row `i - 1` of `b` are
+/// independent, so the two dependency chains overlap in the processor.
+#[allow(clippy::needless_range_loop)] // rows i - 1 and i of four columns
+fn step_pair(prev: &Column, a: &mut Column, b: &mut Column, ca: &[f32], cb: &[f32], j: u32) {
+    let nq = a.cost.len();
+    a.cost[0] = ca[0];
+    a.start[0] = j;
+    b.cost[0] = cb[0];
+    b.start[0] = j + 1;
+    for i in 1..nq {
+        let (m, s) = pick(
+            (prev.cost[i - 1], prev.start[i - 1]),
+            (a.cost[i - 1], a.start[i - 1]),
+            (prev.cost[i], prev.start[i]),
+        );
+        a.cost[i] = ca[i] + m;
+        a.start[i] = s;
+        let (m, s) = pick(
+            (a.cost[i - 1], a.start[i - 1]),
+            (b.cost[i - 1], b.start[i - 1]),
+            (a.cost[i], a.start[i]),
+        );
+        b.cost[i] = cb[i] + m;
+        b.start[i] = s;
+    }
+}
+
+/// Query rows per block of [`QueryByDim`]'s distance loops.
+const LANES: usize = 8;
+
+/// The query by dimension (`d × padded`, rows padded with zeros to a multiple of [`LANES`]), so
+/// a text row's distances to every query row are computed a block of rows at a time, with the
+/// block's sums in registers: the loops vectorise, and the DP is left with a min and an add
+/// per cell.
+struct QueryByDim {
+    d: usize,
+    padded: usize,
+    rows: Vec<f32>,
+}
+
+impl QueryByDim {
+    fn new(q: &[f32], d: usize) -> QueryByDim {
+        let nq = q.len() / d;
+        let padded = nq.div_ceil(LANES) * LANES;
+        let mut rows = vec![0f32; d * padded];
+        for (i, row) in q.chunks_exact(d).enumerate() {
+            for (k, &v) in row.iter().enumerate() {
+                rows[k * padded + i] = v;
+            }
+        }
+        QueryByDim { d, padded, rows }
+    }
+
+    /// `out[i]`: the Euclidean distance of query row `i` to `row` (`out` holds `padded`).
+    #[inline]
+    fn dists(&self, row: &[f32], out: &mut [f32]) {
+        for (blk, o) in out.chunks_exact_mut(LANES).enumerate() {
+            let mut acc = [0f32; LANES];
+            for (k, &v) in row.iter().enumerate().take(self.d) {
+                let at = k * self.padded + blk * LANES;
+                for (a, &x) in acc.iter_mut().zip(&self.rows[at..at + LANES]) {
+                    let e = x - v;
+                    *a += e * e;
+                }
+            }
+            for (o, a) in o.iter_mut().zip(acc) {
+                *o = a.sqrt();
+            }
+        }
+    }
+
+    /// `out[i]`: the distance of query row `i` to the box `[lo, hi]`.
+    #[inline]
+    fn box_dists(&self, lo: &[f32], hi: &[f32], out: &mut [f32]) {
+        for (blk, o) in out.chunks_exact_mut(LANES).enumerate() {
+            let mut acc = [0f32; LANES];
+            for (k, (&l, &h)) in lo.iter().zip(hi).enumerate().take(self.d) {
+                let at = k * self.padded + blk * LANES;
+                for (a, &x) in acc.iter_mut().zip(&self.rows[at..at + LANES]) {
+                    let e = (l - x).max(x - h).max(0.0);
+                    *a += e * e;
+                }
+            }
+            for (o, a) in o.iter_mut().zip(acc) {
+                *o = a.sqrt();
+            }
+        }
+    }
+}
+
+/// Columns between refreshes of [`align_bounded`]'s bound.
+const BOUND_EVERY: usize = 8;
 
 /// `frames × principal features` of a normalised take; a frame without root or principal
 /// markers repeats the last usable one (zeros before the first).
@@ -30,9 +331,9 @@ pub fn subsequence_dtw(query: &[f32], text: &[f32], d: usize) -> (f32, usize, us
         return (f32::INFINITY, 0, 0);
     }
     let mut cells = 0;
-    match super::refine::align_bounded(query, text, d, f32::INFINITY, false, &mut cells) {
-        super::refine::Aligned::Match(c, s, e) => (c / nq as f32, s, e),
-        super::refine::Aligned::Abandoned => (f32::INFINITY, 0, 0),
+    match align_bounded(query, text, d, f32::INFINITY, false, &mut cells) {
+        Aligned::Match(c, s, e) => (c / nq as f32, s, e),
+        Aligned::Abandoned => (f32::INFINITY, 0, 0),
     }
 }
 
@@ -53,6 +354,68 @@ pub fn search(query: &[f32], texts: &[&[f32]], d: usize) -> Vec<(usize, f32, usi
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The textbook subsequence DTW (full matrix, row-wise distances, ties to the diagonal,
+    /// then up, then left): what [`align_bounded`] computes column by column.
+    fn reference_dtw(q: &[f32], t: &[f32], d: usize) -> (f32, usize, usize) {
+        let (nq, n) = (q.len() / d, t.len() / d);
+        let mut acc = vec![(0f32, 0usize); nq * n];
+        let mut best = (f32::INFINITY, 0, 0);
+        for j in 0..n {
+            for i in 0..nq {
+                let c = dist(&q[i * d..(i + 1) * d], &t[j * d..(j + 1) * d]);
+                acc[i * n + j] = if i == 0 {
+                    (c, j)
+                } else if j == 0 {
+                    (c + acc[(i - 1) * n].0, 0)
+                } else {
+                    let (diag, up, left) = (
+                        acc[(i - 1) * n + j - 1],
+                        acc[(i - 1) * n + j],
+                        acc[i * n + j - 1],
+                    );
+                    let m = if diag.0 <= up.0 && diag.0 <= left.0 {
+                        diag
+                    } else if up.0 <= left.0 {
+                        up
+                    } else {
+                        left
+                    };
+                    (c + m.0, m.1)
+                };
+            }
+            let last = acc[(nq - 1) * n + j];
+            if last.0 < best.0 {
+                best = (last.0, last.1, j + 1);
+            }
+        }
+        best
+    }
+
+    #[test]
+    fn column_kernel_agrees_with_the_textbook_dp() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        for case in 0..60 {
+            let d = 1 + case % 19;
+            let (nq, n) = (1 + rng.gen_range(0..40), 1 + rng.gen_range(0..90));
+            let q: Vec<f32> = (0..nq * d).map(|_| rng.gen_range(-50.0..50.0)).collect();
+            let t: Vec<f32> = (0..n * d).map(|_| rng.gen_range(-50.0..50.0)).collect();
+            let (c, s, e) = reference_dtw(&q, &t, d);
+            let mut cells = 0;
+            let Aligned::Match(c2, s2, e2) =
+                align_bounded(&q, &t, d, f32::INFINITY, false, &mut cells)
+            else {
+                panic!("unbounded alignment abandoned");
+            };
+            assert!(
+                (c - c2).abs() <= 1e-4 * c.max(1.0),
+                "case {case}: {c} against {c2}"
+            );
+            assert_eq!((s, e), (s2, e2), "case {case}");
+            assert_eq!(cells, (nq * n) as u64);
+        }
+    }
 
     #[test]
     fn finds_a_planted_slow_copy() {

@@ -102,10 +102,23 @@ impl Pattern {
     }
 
     /// Calls `f(j, D[j])` for `j` in `1..=t.len()`.
-    fn scan(&self, t: &[u32], mut f: impl FnMut(usize, u32)) {
+    fn scan(&self, t: &[u32], f: impl FnMut(usize, u32)) {
+        self.scan_iter(t.iter().copied(), false, f)
+    }
+
+    /// Calls `f(j, D[j])` for each text symbol `j` (1-based) of `t`: with `anchored` false the
+    /// text start is free (`D[0][j] = 0`, semi-global), with it true the match must begin at the
+    /// text's first symbol (`D[0][j] = j`, the global distance to each prefix of the text: the
+    /// top block's horizontal carry-in is +1 in every column, Hyyrö's formulation).
+    fn scan_iter(
+        &self,
+        t: impl IntoIterator<Item = u32>,
+        anchored: bool,
+        mut f: impl FnMut(usize, u32),
+    ) {
         if self.m == 0 {
-            for j in 1..=t.len() {
-                f(j, 0);
+            for (j, _) in t.into_iter().enumerate() {
+                f(j + 1, if anchored { j as u32 + 1 } else { 0 });
             }
             return;
         }
@@ -114,10 +127,11 @@ impl Pattern {
         let mut pv = vec![!0u64; b];
         let mut mv = vec![0u64; b];
         let mut score = self.m as i64;
-        for (j, &c) in t.iter().enumerate() {
+        let top = i32::from(anchored);
+        for (j, c) in t.into_iter().enumerate() {
             let at = c as usize * b;
             let eqs = self.peq.get(at..at + b).unwrap_or(&self.zero);
-            let mut hin: i32 = 0;
+            let mut hin: i32 = top;
             for blk in 0..b {
                 let (p, mm, eq) = (pv[blk], mv[blk], eqs[blk]);
                 let hin_neg = u64::from(hin < 0);
@@ -143,8 +157,45 @@ impl Pattern {
     }
 }
 
-/// The start `s` of a best match of `p` ending at `end` in `t`: the `s` minimising
+/// Finds where matches of one query start ([`Starts::best_start`]): the query reversed and
+/// preprocessed once for Myers' algorithm, so a start costs `⌈m/64⌉` words per text symbol
+/// scanned instead of `m` DP cells.
+pub struct Starts {
+    reversed: Pattern,
+}
+
+impl Starts {
+    /// Preprocesses `p`.
+    pub fn new(p: &[u32]) -> Starts {
+        let r: Vec<u32> = p.iter().rev().copied().collect();
+        Starts {
+            reversed: Pattern::new(&r),
+        }
+    }
+
+    /// The start `s` of a best match of the query ending at `end` in `t`: the `s` minimising
+    /// `ed(p, t[s..end])` over `s >= end - 2m - 1`, ties going to the length closest to
+    /// `p.len()` (the same answer as [`best_start`]). `ed(p, t[end-r..end])` is the anchored
+    /// distance of the reversed query to the reversed text's prefix of length `r`.
+    pub fn best_start(&self, t: &[u32], end: usize) -> (usize, u32) {
+        let m = self.reversed.m;
+        let mut best = (end, m as u32);
+        let lo = end.saturating_sub(2 * m + 1);
+        self.reversed
+            .scan_iter(t[lo..end].iter().rev().copied(), true, |r, d| {
+                let closer = (r as i64 - m as i64).abs() < ((end - best.0) as i64 - m as i64).abs();
+                if d < best.1 || (d == best.1 && closer) {
+                    best = (end - r, d);
+                }
+            });
+        best
+    }
+}
+
+/// Reference for [`Starts::best_start`] (a plain DP): the start `s` of a best match of `p`
+/// ending at `end` in `t`: the `s` minimising
 /// `ed(p, t[s..end])`, ties going to the length closest to `p.len()`. Returns `(s, distance)`.
+#[cfg(test)]
 pub fn best_start(p: &[u32], t: &[u32], end: usize) -> (usize, u32) {
     let m = p.len();
     // Reverse DP anchored at `end`: col[i] = ed(p[m-i..], t[end-r..end]) for growing r.
@@ -253,10 +304,12 @@ mod tests {
             prop_assume!(!p.is_empty());
             let reference = semi_global_reference(&p, &t);
             prop_assert_eq!(Pattern::new(&p).scores(&t), reference.clone());
+            let starts = Starts::new(&p);
             for (j, &d) in reference.iter().enumerate().skip(1).step_by(7) {
                 let (s, ds) = best_start(&p, &t, j);
                 prop_assert_eq!(ds, d);
                 prop_assert_eq!(edit_distance(&p, &t[s..j]), d);
+                prop_assert_eq!(starts.best_start(&t, j), (s, ds));
             }
         }
     }
@@ -282,5 +335,9 @@ mod tests {
         let p = [1, 2, 3];
         let t = [5, 5, 1, 2, 3, 5];
         assert_eq!(best_start(&p, &t, 5), (2, 0));
+        assert_eq!(Starts::new(&p).best_start(&t, 5), (2, 0));
+        // An empty query starts where it ends.
+        assert_eq!(Starts::new(&[]).best_start(&t, 4), (4, 0));
+        assert_eq!(best_start(&[], &t, 4), (4, 0));
     }
 }

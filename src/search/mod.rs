@@ -1169,8 +1169,9 @@ impl Index {
             let upto = found.partition_point(|f| f.0 <= boundary);
             found.truncate(upto.min(below.max(keep) + 4 * keep));
         }
+        let starts = matcher::Starts::new(query);
         for (d, take, end, c) in found {
-            let (start, ds) = matcher::best_start(query, &c.symbols, end);
+            let (start, ds) = starts.best_start(&c.symbols, end);
             let d = ds.min(d);
             hits.push(Hit {
                 take,

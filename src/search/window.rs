@@ -23,7 +23,8 @@
 //! the feature trajectory's own 15 × 24 × 4 = 1,440 (15.5 MB for the 2.5M-frame, 120 fps
 //! benchmark's 20,973 s of motion).
 
-use super::refine::{sq_dist as dist2, Features};
+use super::dtw::sq_dist as dist2;
+use super::refine::Features;
 use crate::store::TakeId;
 use std::ops::Range;
 
