@@ -195,47 +195,47 @@ fn pick(diag: (f32, u32), up: (f32, u32), left: (f32, u32)) -> (f32, u32) {
     m
 }
 
-/// Column `j` (`cur`) from column `j - 1` (`prev`) and its distances `col`.
-#[allow(clippy::needless_range_loop)] // rows i - 1 and i of three columns
+/// Column `j` (`cur`) from column `j - 1` (`prev`) and its distances `col`; the cell above
+/// and the diagonal are carried in registers.
 fn step(prev: &Column, cur: &mut Column, col: &[f32], j: u32) {
     let nq = cur.cost.len();
-    cur.cost[0] = col[0];
-    cur.start[0] = j;
+    let (pc, ps) = (&prev.cost[..nq], &prev.start[..nq]);
+    let (cc, cs) = (&mut cur.cost[..nq], &mut cur.start[..nq]);
+    let col = &col[..nq];
+    let mut up = (col[0], j);
+    let mut diag = (pc[0], ps[0]);
+    (cc[0], cs[0]) = up;
     for i in 1..nq {
-        let (m, s) = pick(
-            (prev.cost[i - 1], prev.start[i - 1]),
-            (cur.cost[i - 1], cur.start[i - 1]),
-            (prev.cost[i], prev.start[i]),
-        );
-        cur.cost[i] = col[i] + m;
-        cur.start[i] = s;
+        let left = (pc[i], ps[i]);
+        let (m, s) = pick(diag, up, left);
+        up = (col[i] + m, s);
+        (cc[i], cs[i]) = up;
+        diag = left;
     }
 }
 
-/// Columns `j` (`a`) and `j + 1` (`b`) in one pass: row `i` of `a` and row `i - 1` of `b` are
-/// independent, so the two dependency chains overlap in the processor.
-#[allow(clippy::needless_range_loop)] // rows i - 1 and i of four columns
+/// Columns `j` (`a`) and `j + 1` (`b`) in one pass: `b`'s row `i` waits only for `a`'s row
+/// `i`, so the two dependency chains overlap in the processor (two cells per chain latency).
 fn step_pair(prev: &Column, a: &mut Column, b: &mut Column, ca: &[f32], cb: &[f32], j: u32) {
     let nq = a.cost.len();
-    a.cost[0] = ca[0];
-    a.start[0] = j;
-    b.cost[0] = cb[0];
-    b.start[0] = j + 1;
+    let (pc, ps) = (&prev.cost[..nq], &prev.start[..nq]);
+    let (ac, ast) = (&mut a.cost[..nq], &mut a.start[..nq]);
+    let (bc, bs) = (&mut b.cost[..nq], &mut b.start[..nq]);
+    let (ca, cb) = (&ca[..nq], &cb[..nq]);
+    let mut a_up = (ca[0], j);
+    let mut b_up = (cb[0], j + 1);
+    let mut p_diag = (pc[0], ps[0]);
+    (ac[0], ast[0]) = a_up;
+    (bc[0], bs[0]) = b_up;
     for i in 1..nq {
-        let (m, s) = pick(
-            (prev.cost[i - 1], prev.start[i - 1]),
-            (a.cost[i - 1], a.start[i - 1]),
-            (prev.cost[i], prev.start[i]),
-        );
-        a.cost[i] = ca[i] + m;
-        a.start[i] = s;
-        let (m, s) = pick(
-            (a.cost[i - 1], a.start[i - 1]),
-            (b.cost[i - 1], b.start[i - 1]),
-            (a.cost[i], a.start[i]),
-        );
-        b.cost[i] = cb[i] + m;
-        b.start[i] = s;
+        let p_left = (pc[i], ps[i]);
+        let (m, s) = pick(p_diag, a_up, p_left);
+        let a_cur = (ca[i] + m, s);
+        let (m, s) = pick(a_up, b_up, a_cur);
+        let b_cur = (cb[i] + m, s);
+        (ac[i], ast[i]) = a_cur;
+        (bc[i], bs[i]) = b_cur;
+        (a_up, b_up, p_diag) = (a_cur, b_cur, p_left);
     }
 }
 
@@ -250,6 +250,9 @@ struct QueryByDim {
     d: usize,
     padded: usize,
     rows: Vec<f32>,
+    /// The processor has AVX2 (detected once per query).
+    #[cfg(target_arch = "x86_64")]
+    avx2: bool,
 }
 
 impl QueryByDim {
@@ -262,17 +265,44 @@ impl QueryByDim {
                 rows[k * padded + i] = v;
             }
         }
-        QueryByDim { d, padded, rows }
+        QueryByDim {
+            d,
+            padded,
+            rows,
+            #[cfg(target_arch = "x86_64")]
+            avx2: std::is_x86_feature_detected!("avx2"),
+        }
     }
 
     /// `out[i]`: the Euclidean distance of query row `i` to `row` (`out` holds `padded`).
+    /// With AVX2 the same loop runs 8 lanes an instruction; each lane adds in the same order
+    /// either way (no fused multiply-add), so the results are bit-identical.
     #[inline]
     fn dists(&self, row: &[f32], out: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is set only where the processor reports AVX2.
+            unsafe { self.dists_avx2(row, out) };
+            return;
+        }
+        self.dists_portable(row, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn dists_avx2(&self, row: &[f32], out: &mut [f32]) {
+        self.dists_portable(row, out)
+    }
+
+    #[inline(always)]
+    fn dists_portable(&self, row: &[f32], out: &mut [f32]) {
         for (blk, o) in out.chunks_exact_mut(LANES).enumerate() {
             let mut acc = [0f32; LANES];
-            for (k, &v) in row.iter().enumerate().take(self.d) {
-                let at = k * self.padded + blk * LANES;
-                for (a, &x) in acc.iter_mut().zip(&self.rows[at..at + LANES]) {
+            for (qk, &v) in self.rows.chunks_exact(self.padded).zip(row) {
+                let q: &[f32; LANES] = qk[blk * LANES..(blk + 1) * LANES]
+                    .try_into()
+                    .expect("a block");
+                for (a, &x) in acc.iter_mut().zip(q) {
                     let e = x - v;
                     *a += e * e;
                 }
@@ -390,6 +420,24 @@ mod tests {
             }
         }
         best
+    }
+
+    #[test]
+    fn vector_widths_give_the_same_bits() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        for d in [1, 3, 18, 24] {
+            let q: Vec<f32> = (0..37 * d).map(|_| rng.gen_range(-900.0..900.0)).collect();
+            let row: Vec<f32> = (0..d).map(|_| rng.gen_range(-900.0..900.0)).collect();
+            let qt = QueryByDim::new(&q, d);
+            let (mut a, mut b) = (vec![0f32; qt.padded], vec![0f32; qt.padded]);
+            qt.dists(&row, &mut a);
+            qt.dists_portable(&row, &mut b);
+            assert_eq!(a, b);
+            for (i, r) in q.chunks_exact(d).enumerate() {
+                assert!((a[i] - dist(r, &row)).abs() <= 1e-3 * a[i].max(1.0));
+            }
+        }
     }
 
     #[test]
