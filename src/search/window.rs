@@ -193,12 +193,29 @@ pub fn nearest<'a>(
         let Some(sc) = f.windows.scales.get(si) else {
             continue;
         };
+        // A window can only matter below this take's best so far and the m-th take's; the
+        // means' part of the distance (the first half of each descriptor) is a lower bound of
+        // the whole, so most windows are dismissed without reading their spreads (the scan is
+        // memory-bound at scale). The margin keeps rounding from dismissing a tie.
+        let global = if best.len() >= m {
+            best[m - 1].distance
+        } else {
+            f32::INFINITY
+        };
         let mut top = (f32::INFINITY, 0usize);
         for (w, desc) in sc.desc.chunks_exact(2 * d).enumerate() {
+            let bound = top.0.min(global) * (1.0 + 1e-4);
+            if dist2(&qd[..d], &desc[..d]) > bound {
+                continue;
+            }
             let c = dist2(&qd, desc);
             if c < top.0 {
                 top = (c, w);
             }
+        }
+        if top.0 == f32::INFINITY && !sc.desc.is_empty() {
+            // Every window dismissed: the take cannot be among the m best.
+            continue;
         }
         let near = Near {
             take,
@@ -349,6 +366,10 @@ mod tests {
         let want: Vec<TakeId> = all.iter().take(7).map(|a| a.1).collect();
         let got: Vec<TakeId> = near.iter().map(|n| n.take).collect();
         assert_eq!(got, want);
+        // The means-first dismissal changes no distance either.
+        for (n, a) in near.iter().zip(&all) {
+            assert_eq!(n.distance, a.0);
+        }
     }
 
     /// In a refined search, the window candidates reach a take the index's candidates miss:
