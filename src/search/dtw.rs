@@ -8,6 +8,7 @@ use rayon::prelude::*;
 use std::ops::Range;
 
 /// Euclidean distance of two rows (see [`sq_dist`]).
+#[cfg(test)]
 #[inline]
 pub(crate) fn dist(a: &[f32], b: &[f32]) -> f32 {
     sq_dist(a, b).sqrt()
@@ -246,7 +247,7 @@ const LANES: usize = 8;
 /// a text row's distances to every query row are computed a block of rows at a time, with the
 /// block's sums in registers: the loops vectorise, and the DP is left with a min and an add
 /// per cell.
-struct QueryByDim {
+pub(crate) struct QueryByDim {
     d: usize,
     padded: usize,
     rows: Vec<f32>,
@@ -256,7 +257,8 @@ struct QueryByDim {
 }
 
 impl QueryByDim {
-    fn new(q: &[f32], d: usize) -> QueryByDim {
+    /// `q` (`nq × d`, row-major) by dimension.
+    pub(crate) fn new(q: &[f32], d: usize) -> QueryByDim {
         let nq = q.len() / d;
         let padded = nq.div_ceil(LANES) * LANES;
         let mut rows = vec![0f32; d * padded];
@@ -274,11 +276,16 @@ impl QueryByDim {
         }
     }
 
+    /// Query rows with the padding: the length [`QueryByDim::dists`] writes.
+    pub(crate) fn padded(&self) -> usize {
+        self.padded
+    }
+
     /// `out[i]`: the Euclidean distance of query row `i` to `row` (`out` holds `padded`).
     /// With AVX2 the same loop runs 8 lanes an instruction; each lane adds in the same order
     /// either way (no fused multiply-add), so the results are bit-identical.
     #[inline]
-    fn dists(&self, row: &[f32], out: &mut [f32]) {
+    pub(crate) fn dists(&self, row: &[f32], out: &mut [f32]) {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is set only where the processor reports AVX2.

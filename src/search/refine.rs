@@ -23,7 +23,7 @@
 //! both exceed the k-th best cost so far, and stopping when the next region's bound does. Over
 //! the candidates it is therefore exact: the k best regions by DTW, one per take.
 
-use super::dtw::{self, align_bounded, box_bound, dist, envelope, Aligned};
+use super::dtw::{self, align_bounded, box_bound, envelope, Aligned, QueryByDim};
 use super::window::Windows;
 use crate::model::{Model, NormalisedTake};
 use crate::store::TakeId;
@@ -493,11 +493,17 @@ pub fn align(query: &Features, hit: &Features, rows: Range<usize>) -> Option<Ali
         return None;
     }
     let t = &hit.rows[rows.start * d..rows.end * d];
+    // Every cell's distance, a hit row at a time (the DP kernel's vectorised loop): `n × padded`.
+    let qt = QueryByDim::new(&query.rows, d);
+    let pad = qt.padded();
+    let mut cost = vec![0f32; n * pad];
+    for (row, out) in t.chunks_exact(d).zip(cost.chunks_exact_mut(pad)) {
+        qt.dists(row, out);
+    }
     let mut acc = vec![f32::INFINITY; nq * n];
     for i in 0..nq {
-        let qi = &query.rows[i * d..(i + 1) * d];
         for j in 0..n {
-            let c = dist(qi, &t[j * d..(j + 1) * d]);
+            let c = cost[j * pad + i];
             let m = match (i, j) {
                 (0, 0) => 0.0,
                 (0, _) => acc[j - 1],
