@@ -501,14 +501,14 @@ mod tests {
 }
 
 #[cfg(test)]
-mod calibration_tests {
+pub(crate) mod calibration_tests {
     use super::*;
     use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
     use crate::take::Take;
 
     /// A walking-like synthetic performer: pelvis markers plus 6 markers on phases; `shift`
     /// moves every non-pelvis marker (a longer limb, a marker placed elsewhere).
-    fn take(name: &str, frames: usize, shift: [f32; 3], seed: f32) -> Take {
+    pub(crate) fn take(name: &str, frames: usize, shift: [f32; 3], seed: f32) -> Take {
         let mut labels: Vec<String> = ["LFWT", "RFWT", "LBWT", "RBWT"]
             .iter()
             .map(|s| s.to_string())

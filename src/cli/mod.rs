@@ -94,6 +94,11 @@ pub struct TrainOptions {
     /// How `--shrinkage auto` folds: `auto` (by performer where known) or `take`.
     #[arg(long, value_enum, default_value_t = CvBy::Auto)]
     pub cv_by: CvBy,
+    /// Fit the leaf maps on poses less each training performer's mean residual under the
+    /// global map, shrunk by n / (n + κ): κ in frames (default 0: the plain mean), or `off`.
+    /// Only where at least 3 performers are known, and not with `--cv-by take`.
+    #[arg(long, default_value = "0")]
+    pub performer_effects: String,
     #[arg(long, default_value_t = TreeParams::default().seed)]
     pub seed: u64,
 }
@@ -112,14 +117,11 @@ impl TrainOptions {
         let shrinkage = match self.shrinkage.as_str() {
             "auto" => Shrinkage::Auto,
             "global" => Shrinkage::Global,
-            t => Shrinkage::Fixed(
-                t.parse::<f64>()
-                    .ok()
-                    .filter(|v| *v >= 0.0 && v.is_finite())
-                    .with_context(|| {
-                        format!("--shrinkage {t:?}: expected auto, global or a number >= 0")
-                    })?,
-            ),
+            t => Shrinkage::Fixed(non_negative("--shrinkage", t, "auto, global")?),
+        };
+        let performer_effects = match self.performer_effects.as_str() {
+            "off" => None,
+            k => Some(non_negative("--performer-effects", k, "off")?),
         };
         let tol = self.tolerance_mm;
         if self.dim == 0 || !(tol.is_finite() && tol > 0.0) {
@@ -150,8 +152,18 @@ impl TrainOptions {
             shrinkage,
             cv_folds: self.cv_folds,
             cv_by_take: self.cv_by == CvBy::Take,
+            performer_effects,
             group_by: self.group_by()?,
             ..Default::default()
         })
     }
+}
+
+/// A flag's value that is a finite number >= 0 (or, `words`, one of the keywords it also takes).
+fn non_negative(flag: &str, value: &str, words: &str) -> Result<f64> {
+    value
+        .parse::<f64>()
+        .ok()
+        .filter(|v| *v >= 0.0 && v.is_finite())
+        .with_context(|| format!("{flag} {value:?}: expected {words} or a number >= 0"))
 }

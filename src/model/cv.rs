@@ -2,10 +2,12 @@
 //! tree fitted per fold, the held-out estimation error from the principal markers over the
 //! other markers, for each `τ` of [`TAU_GRID`] and for the global map in every leaf.
 
+use super::effects::{map_stats, performer_groups, take_performers};
+use super::leaf_maps;
 use super::linalg::Rows;
 use super::linear_map::LinearMap;
 use super::tree::{self, Tree};
-use super::{leaf_maps, non_principal_mask, squared_error, CvPoint, Progress, Shrinkage};
+use super::{non_principal_mask, squared_error, CvPoint, Progress, Shrinkage};
 use super::{TrainConfig, TrainingSet, TAU_GRID};
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -50,15 +52,7 @@ fn cv_folds(set: &TrainingSet, used: &[bool], cfg: &TrainConfig) -> (Vec<usize>,
     let mut fold_of = vec![usize::MAX; set.takes.len()];
     let n_used = used.iter().filter(|&&u| u).count();
     let folds = cfg.cv_folds.min(n_used).max(1);
-    let performers: Vec<Option<String>> = set
-        .takes
-        .iter()
-        .enumerate()
-        .map(|(i, t)| {
-            let source = set.performers.get(i).and_then(|p| p.as_deref());
-            crate::calibration::performer(source, &t.name, cfg.group_by.as_ref())
-        })
-        .collect();
+    let performers = take_performers(set, cfg.group_by.as_ref());
     let mut distinct: Vec<&String> = performers
         .iter()
         .zip(used)
@@ -113,6 +107,7 @@ fn cross_validate(
         }
     }
     let (fold_of, folds, folds_by) = cv_folds(set, &used, cfg);
+    let groups = performer_groups(set, cfg);
     let m_out = (set.labels.len() - pf.len() / 3).max(1);
     progress.stage("cross-validation", (set.frames() * (folds - 1)) as u64);
     let advance = |k: u64| progress.advance(k);
@@ -136,11 +131,15 @@ fn cross_validate(
             if test.is_empty() || train.is_empty() {
                 return (vec![0.0; candidates.len()], 0);
             }
-            let tree::Fitted { tree, stats, .. } = tree::fit(rows, &train, pf, &cfg.tree, &advance);
+            let of_frame = groups.as_ref().map(|g| g.of_frame.as_slice());
+            let tree::Fitted { tree, stats, .. } =
+                tree::fit_grouped(rows, &train, pf, &cfg.tree, of_frame, &advance);
+            // Performer effects from the fold's training frames only: held-out people get none.
+            let (global, stats) = map_stats(stats, rows, &train, groups.as_ref(), pf, cfg);
             let sse = candidates
                 .par_iter()
                 .map(|&s| {
-                    let (maps, _) = leaf_maps(&tree, &stats, s);
+                    let maps = leaf_maps(&tree, &stats, &global, s);
                     estimate_sse(&tree, &maps, rows, &test, pf)
                 })
                 .collect();

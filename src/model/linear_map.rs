@@ -65,6 +65,15 @@ fn principal_block(st: &NodeStats, pf: &[usize]) -> DMatrix<f64> {
     DMatrix::from_fn(pf.len(), pf.len(), |a, b| st.scatter_sf[(a, pf[b])])
 }
 
+/// The plain least-squares map of one node (the root's is the global linear model).
+pub fn plain_map(st: &NodeStats, pf: &[usize]) -> NodeMap {
+    NodeMap {
+        s_mean: DVector::from_iterator(pf.len(), pf.iter().map(|&c| st.mean[c])),
+        y_mean: DVector::from_column_slice(&st.mean),
+        w: solve(principal_block(st, pf), &st.scatter_sf),
+    }
+}
+
 /// Maps of every node, top-down, with shrinkage `tau` (pseudo-frames of the parent).
 pub fn fit_node_maps(tree: &Tree, stats: &[NodeStats], tau: f64) -> Vec<NodeMap> {
     let pf = &tree.principal_features;

@@ -5,6 +5,8 @@
 
 pub mod artifact;
 mod cv;
+mod effects;
+use effects::{map_stats, performer_groups};
 pub(crate) mod kmeans;
 pub(crate) mod linalg;
 pub(crate) mod linear_map;
@@ -324,6 +326,10 @@ pub struct TrainConfig {
     pub group_by: Option<regex::Regex>,
     /// Fold by take even where performers are known.
     pub cv_by_take: bool,
+    /// Fit the leaf maps on poses less each training performer's mean residual under the
+    /// global map, shrunk by `n / (n + κ)` with this `κ` (frames); `None`: on the poses. Only
+    /// where at least 3 performers are known and `cv_by_take` is off (see `effects`).
+    pub performer_effects: Option<f64>,
 }
 
 impl Default for TrainConfig {
@@ -338,6 +344,7 @@ impl Default for TrainConfig {
             reference_max_frames: 50_000,
             group_by: None,
             cv_by_take: false,
+            performer_effects: Some(0.0),
         }
     }
 }
@@ -695,12 +702,21 @@ pub fn train(
 
     progress.stage("hierarchy", n as u64);
     let advance = |k: u64| progress.advance(k);
+    let groups = performer_groups(set, cfg);
     let tree::Fitted {
         tree,
         stats,
         causes,
-    } = tree::fit(rows, &all, &pf, &cfg.tree, &advance);
-    let (maps, global_map) = leaf_maps(&tree, &stats, shrinkage);
+    } = tree::fit_grouped(
+        rows,
+        &all,
+        &pf,
+        &cfg.tree,
+        groups.as_ref().map(|g| g.of_frame.as_slice()),
+        &advance,
+    );
+    let (global_map, stats) = map_stats(stats, rows, &all, groups.as_ref(), &pf, cfg);
+    let maps = leaf_maps(&tree, &stats, &global_map, shrinkage);
     let model = Model {
         labels: set.labels.clone(),
         profile: set.profile.clone(),
@@ -864,26 +880,24 @@ fn reference_poses(set: &TrainingSet, max: usize) -> Vec<f32> {
     out
 }
 
+/// The leaf maps with `shrinkage`, fitted on `map_stats` (see [`map_stats`]); the global map
+/// (`global`) in every leaf for [`Shrinkage::Global`].
 fn leaf_maps(
     tree: &Tree,
-    stats: &[tree::NodeStats],
+    map_stats: &[tree::NodeStats],
+    global: &LinearMap,
     shrinkage: Shrinkage,
-) -> (Vec<LinearMap>, LinearMap) {
+) -> Vec<LinearMap> {
     let tau = match shrinkage {
         Shrinkage::Fixed(t) => t,
-        _ => 0.0,
+        Shrinkage::Global => return vec![global.clone(); tree.leaves.len()],
+        Shrinkage::Auto => 0.0,
     };
-    let node_maps = fit_node_maps(tree, stats, tau);
-    let global = to_map(&node_maps[0]);
-    let maps = tree
-        .leaves
+    let node_maps = fit_node_maps(tree, map_stats, tau);
+    tree.leaves
         .iter()
-        .map(|l| match shrinkage {
-            Shrinkage::Global => global.clone(),
-            _ => to_map(&node_maps[l.node as usize]),
-        })
-        .collect();
-    (maps, global)
+        .map(|l| to_map(&node_maps[l.node as usize]))
+        .collect()
 }
 
 #[derive(Default)]

@@ -156,7 +156,23 @@ pub struct NodeStats {
     pub mean: Vec<f64>,
     /// Scatter `Σ (x-μ)(x-μ)ᵀ` restricted to rows = principal features, all columns (`s × f`).
     pub scatter_sf: DMatrix<f64>,
+    /// Per group (performer) with frames here, when [`fit_grouped`] was given groups: what the
+    /// leaf maps need to take each group's offset out of the targets ([`super::effects`]).
+    pub groups: Vec<GroupSum>,
 }
+
+/// One group's frames in a node: how many, and the sum of their principal features.
+pub struct GroupSum {
+    /// The group's id (an index into the groups [`fit_grouped`] was given).
+    pub group: u32,
+    /// Frames of the group in the node.
+    pub n: usize,
+    /// Sum of their principal features (`s` values).
+    pub sum_s: Vec<f64>,
+}
+
+/// The group of a frame that belongs to none ([`fit_grouped`]).
+pub const NO_GROUP: u32 = u32::MAX;
 
 impl Tree {
     /// The leaf a pose goes to, from its principal features `s` alone.
@@ -276,6 +292,19 @@ pub fn fit(
     params: &TreeParams,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Fitted {
+    fit_grouped(rows, idx, principal_features, params, None, progress)
+}
+
+/// [`fit`], with every node's [`NodeStats::groups`] counted from `groups` (per row of `rows`,
+/// [`NO_GROUP`] for none). The groups do not change the tree, only what its stats keep.
+pub fn fit_grouped(
+    rows: Rows,
+    idx: &[u32],
+    principal_features: &[usize],
+    params: &TreeParams,
+    groups: Option<&[u32]>,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Fitted {
     let f = rows.dim;
     let dim = params.dim.min(f);
     let markers = (f / 3).max(1) as f64;
@@ -302,8 +331,8 @@ pub fn fit(
                     p,
                     principal_features,
                     params,
-                    dim,
-                    tol2,
+                    groups,
+                    (dim, tol2),
                     (base + i) as u64,
                 );
                 if let Outcome::Leaf(l, _) = &r.1 {
@@ -367,8 +396,8 @@ fn fit_node(
     p: &Pending,
     principal_features: &[usize],
     params: &TreeParams,
-    dim: usize,
-    tol2: f64,
+    groups: Option<&[u32]>,
+    (dim, tol2): (usize, f64),
     node_seed: u64,
 ) -> (NodeStats, Outcome) {
     let f = rows.dim;
@@ -403,6 +432,9 @@ fn fit_node(
             sc[(principal_features[a], b)]
         }),
         mean: mu,
+        groups: groups.map_or_else(Vec::new, |g| {
+            group_sums(rows, &p.idx, principal_features, g)
+        }),
     };
     let leaf = |basis: Vec<f32>, cause: LeafCause| {
         Outcome::Leaf(
@@ -429,6 +461,35 @@ fn fit_node(
         Some((sp, children)) => (stats, Outcome::Split(sp, children, basis)),
         None => (stats, leaf(basis, LeafCause::NoSplit)),
     }
+}
+
+/// Per group with frames among `idx`, their count and principal-feature sum, by group id.
+fn group_sums(rows: Rows, idx: &[u32], pf: &[usize], groups: &[u32]) -> Vec<GroupSum> {
+    let mut out: Vec<GroupSum> = Vec::new();
+    for &i in idx {
+        let g = groups[i as usize];
+        if g == NO_GROUP {
+            continue;
+        }
+        let k = match out.iter().position(|x| x.group == g) {
+            Some(k) => k,
+            None => {
+                out.push(GroupSum {
+                    group: g,
+                    n: 0,
+                    sum_s: vec![0.0; pf.len()],
+                });
+                out.len() - 1
+            }
+        };
+        let r = rows.row(i as usize);
+        out[k].n += 1;
+        for (a, &c) in out[k].sum_s.iter_mut().zip(pf) {
+            *a += r[c] as f64;
+        }
+    }
+    out.sort_by_key(|x| x.group);
+    out
 }
 
 /// Sample size for the 2-means fit; all frames are then assigned by the hyperplane.
