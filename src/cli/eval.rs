@@ -76,6 +76,8 @@ struct HeldOut {
     training_takes: usize,
     leaves: usize,
     principal_markers: Vec<String>,
+    /// The shrinkage the performer's model chose (or was given).
+    shrinkage: model::Shrinkage,
     estimate: EstimateReport,
     calibrated: Option<mocapdb::calibration::PerformerFigures>,
 }
@@ -165,6 +167,7 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
             training_takes: train_takes.len(),
             leaves: m.tree.leaves.len(),
             principal_markers: m.principal_labels(),
+            shrinkage: m.shrinkage,
             estimate: est,
             calibrated,
         });
