@@ -46,23 +46,6 @@ pub(crate) fn envelope(t: &[f32], d: usize, r: Range<usize>, lo: &mut [f32], hi:
     }
 }
 
-/// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW cost of
-/// any alignment of the whole query to rows inside the box.
-pub(crate) fn box_bound(q: &[f32], d: usize, lo: &[f32], hi: &[f32]) -> f32 {
-    q.chunks_exact(d).map(|row| box_dist(row, lo, hi)).sum()
-}
-
-/// Distance of a row to the box `[lo, hi]`.
-#[inline]
-fn box_dist(row: &[f32], lo: &[f32], hi: &[f32]) -> f32 {
-    let mut s = 0f32;
-    for ((&v, &l), &h) in row.iter().zip(lo).zip(hi) {
-        let e = (l - v).max(v - h).max(0.0);
-        s += e * e;
-    }
-    s.sqrt()
-}
-
 /// Outcome of one bounded alignment.
 pub(crate) enum Aligned {
     /// Total cost, start and end row (relative to the text).
@@ -71,8 +54,8 @@ pub(crate) enum Aligned {
     Abandoned,
 }
 
-/// Subsequence DTW of `q` in `t` (rows of `d`), Euclidean row distance (the baseline's
-/// [`dtw::subsequence_dtw`] is this without a threshold or bounds), stopped as soon as no
+/// Subsequence DTW of the query `qt` in `t` (rows of the query's width), Euclidean row
+/// distance (the baseline's [`subsequence_dtw`] is this without a threshold or bounds), stopped as soon as no
 /// match can cost less than the threshold or than the best match so far. The bound, refreshed
 /// every [`BOUND_EVERY`] columns at a column `j0` and valid for every later column `j`: a path
 /// through cell `(i, j)` costs at least `acc[i]` plus, for each later query row, its distance
@@ -80,19 +63,17 @@ pub(crate) enum Aligned {
 /// at least the sum of those over every query row (a cumulative LB_Keogh with one envelope).
 /// `cells` counts DP cells.
 pub(crate) fn align_bounded(
-    q: &[f32],
+    qt: &QueryByDim,
     t: &[f32],
-    d: usize,
     threshold: f32,
     bounds: bool,
     cells: &mut u64,
 ) -> Aligned {
-    let nq = q.len() / d;
-    let n = t.len() / d;
+    let (nq, d) = (qt.nq, qt.d);
+    let n = t.len().checked_div(d).unwrap_or(0);
     if nq == 0 || n == 0 {
         return Aligned::Abandoned;
     }
-    let qt = QueryByDim::new(q, d);
     // Suffix envelopes of the text.
     let (mut slo, mut shi) = (Vec::new(), Vec::new());
     if bounds {
@@ -249,6 +230,7 @@ const LANES: usize = 8;
 /// per cell.
 pub(crate) struct QueryByDim {
     d: usize,
+    nq: usize,
     padded: usize,
     rows: Vec<f32>,
     /// The processor has AVX2 (detected once per query).
@@ -259,16 +241,17 @@ pub(crate) struct QueryByDim {
 impl QueryByDim {
     /// `q` (`nq × d`, row-major) by dimension.
     pub(crate) fn new(q: &[f32], d: usize) -> QueryByDim {
-        let nq = q.len() / d;
+        let nq = q.len().checked_div(d).unwrap_or(0);
         let padded = nq.div_ceil(LANES) * LANES;
         let mut rows = vec![0f32; d * padded];
-        for (i, row) in q.chunks_exact(d).enumerate() {
+        for (i, row) in q.chunks_exact(d.max(1)).take(nq).enumerate() {
             for (k, &v) in row.iter().enumerate() {
                 rows[k * padded + i] = v;
             }
         }
         QueryByDim {
             d,
+            nq,
             padded,
             rows,
             #[cfg(target_arch = "x86_64")]
@@ -320,6 +303,14 @@ impl QueryByDim {
         }
     }
 
+    /// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW
+    /// cost of any alignment of the whole query to rows inside the box.
+    pub(crate) fn box_bound(&self, lo: &[f32], hi: &[f32]) -> f32 {
+        let mut out = vec![0f32; self.padded];
+        self.box_dists(lo, hi, &mut out);
+        out[..self.nq].iter().sum()
+    }
+
     /// `out[i]`: the distance of query row `i` to the box `[lo, hi]`.
     #[inline]
     fn box_dists(&self, lo: &[f32], hi: &[f32], out: &mut [f32]) {
@@ -368,7 +359,8 @@ pub fn subsequence_dtw(query: &[f32], text: &[f32], d: usize) -> (f32, usize, us
         return (f32::INFINITY, 0, 0);
     }
     let mut cells = 0;
-    match align_bounded(query, text, d, f32::INFINITY, false, &mut cells) {
+    let qt = QueryByDim::new(query, d);
+    match align_bounded(&qt, text, f32::INFINITY, false, &mut cells) {
         Aligned::Match(c, s, e) => (c / nq as f32, s, e),
         Aligned::Abandoned => (f32::INFINITY, 0, 0),
     }
@@ -458,9 +450,13 @@ mod tests {
             let t: Vec<f32> = (0..n * d).map(|_| rng.gen_range(-50.0..50.0)).collect();
             let (c, s, e) = reference_dtw(&q, &t, d);
             let mut cells = 0;
-            let Aligned::Match(c2, s2, e2) =
-                align_bounded(&q, &t, d, f32::INFINITY, false, &mut cells)
-            else {
+            let Aligned::Match(c2, s2, e2) = align_bounded(
+                &QueryByDim::new(&q, d),
+                &t,
+                f32::INFINITY,
+                false,
+                &mut cells,
+            ) else {
                 panic!("unbounded alignment abandoned");
             };
             assert!(

@@ -23,7 +23,7 @@
 //! both exceed the k-th best cost so far, and stopping when the next region's bound does. Over
 //! the candidates it is therefore exact: the k best regions by DTW, one per take.
 
-use super::dtw::{self, align_bounded, box_bound, envelope, Aligned, QueryByDim};
+use super::dtw::{self, align_bounded, envelope, Aligned, QueryByDim};
 use super::window::Windows;
 use crate::model::{Model, NormalisedTake};
 use crate::store::TakeId;
@@ -415,20 +415,21 @@ pub fn refine(
 ) -> Vec<Refined> {
     let t0 = Instant::now();
     let d = query.d;
-    let q = &query.rows;
     let nq = query.len();
     stats.regions = regions.len();
     stats.query_rows = nq;
     if nq == 0 || d == 0 {
         return Vec::new();
     }
+    // The query by dimension once, for every region's bound and alignment.
+    let qt = QueryByDim::new(&query.rows, d);
     let mut order: Vec<(f32, usize)> = Vec::with_capacity(regions.len());
     let (mut lo, mut hi) = (vec![0f32; d], vec![0f32; d]);
     for (i, r) in regions.iter().enumerate() {
         stats.cells_full += (nq * r.rows.len()) as u64;
         let lb = if params.lower_bounds {
             envelope(&r.features.rows, d, r.rows.clone(), &mut lo, &mut hi);
-            box_bound(q, d, &lo, &hi)
+            qt.box_bound(&lo, &hi)
         } else {
             0.0
         };
@@ -458,7 +459,7 @@ pub fn refine(
         let r = &regions[i];
         let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
         stats.aligned += 1;
-        match align_bounded(q, t, d, thr, params.lower_bounds, &mut stats.cells) {
+        match align_bounded(&qt, t, thr, params.lower_bounds, &mut stats.cells) {
             Aligned::Match(cost, s, e) => {
                 top.offer(r.take, cost);
                 found.push(Refined {
