@@ -141,6 +141,10 @@ pub struct RefineArgs {
     /// No envelope bounds or early abandoning (the same answers, slower; for measuring).
     #[arg(long)]
     pub no_lower_bounds: bool,
+    /// What a warping step of the alignment (the query or the region held while the other
+    /// advances) costs, in multiples of its distance; 1: plain DTW.
+    #[arg(long, default_value_t = RefineParams::default().warp)]
+    pub warp_weight: f32,
 }
 
 impl RefineArgs {
@@ -163,6 +167,9 @@ impl RefineArgs {
         if !(self.widen.is_finite() && (0.0..=4.0).contains(&self.widen)) {
             bail!("--widen must be between 0 and 4");
         }
+        if !(self.warp_weight.is_finite() && (1.0..=refine::MAX_WARP).contains(&self.warp_weight)) {
+            bail!("--warp-weight must be between 1 and {}", refine::MAX_WARP);
+        }
         if let Some(b) = self.budget_ms {
             if !(b.is_finite() && b > 0.0 && b <= refine::MAX_BUDGET_MS) {
                 bail!(
@@ -178,6 +185,7 @@ impl RefineArgs {
             lower_bounds: !self.no_lower_bounds,
             per_take: self.refine_per_take,
             coarse_share: self.coarse_share,
+            warp: self.warp_weight,
             ..Default::default()
         }))
     }

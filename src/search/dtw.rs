@@ -55,8 +55,11 @@ pub(crate) enum Aligned {
 }
 
 /// Subsequence DTW of the query `qt` in `t` (rows of the query's width), Euclidean row
-/// distance (the baseline's [`subsequence_dtw`] is this without a threshold or bounds), stopped as soon as no
-/// match can cost less than the threshold or than the best match so far. The bound, refreshed
+/// distance, each non-diagonal step's distance (the query or the text held while the other
+/// advances) counted `warp` times ([`PLAIN`]: plain DTW; at least 1, or the bounds below
+/// would not hold), stopped as soon as no match can cost less than the threshold or than the
+/// best match so far (the baseline's [`subsequence_dtw`] is this without a threshold or
+/// bounds). The bound, refreshed
 /// every [`BOUND_EVERY`] columns at a column `j0` and valid for every later column `j`: a path
 /// through cell `(i, j)` costs at least `acc[i]` plus, for each later query row, its distance
 /// to the box spanned by text rows `j0..` (where it must align); a match starting after `j`
@@ -65,20 +68,69 @@ pub(crate) enum Aligned {
 pub(crate) fn align_bounded(
     qt: &QueryByDim,
     t: &[f32],
+    warp: f32,
     threshold: f32,
     bounds: bool,
     cells: &mut u64,
 ) -> Aligned {
+    align_in(
+        &mut Scratch::default(),
+        qt,
+        t,
+        warp,
+        threshold,
+        bounds,
+        cells,
+    )
+}
+
+/// The buffers of [`align_in`], kept between alignments of one query (a scan over many short
+/// texts would otherwise spend its time allocating them).
+#[derive(Default)]
+pub(crate) struct Scratch {
+    slo: Vec<f32>,
+    shi: Vec<f32>,
+    rest: Vec<f32>,
+    box_col: Vec<f32>,
+    col_a: Vec<f32>,
+    col_b: Vec<f32>,
+    prev: Column,
+    a: Column,
+    b: Column,
+}
+
+/// [`align_bounded`] with the buffers of `scratch`.
+pub(crate) fn align_in(
+    scratch: &mut Scratch,
+    qt: &QueryByDim,
+    t: &[f32],
+    warp: f32,
+    threshold: f32,
+    bounds: bool,
+    cells: &mut u64,
+) -> Aligned {
+    debug_assert!(warp >= 1.0, "the bounds need a warp weight of at least 1");
     let (nq, d) = (qt.nq, qt.d);
     let n = t.len().checked_div(d).unwrap_or(0);
     if nq == 0 || n == 0 {
         return Aligned::Abandoned;
     }
+    let Scratch {
+        slo,
+        shi,
+        rest,
+        box_col,
+        col_a,
+        col_b,
+        prev,
+        a,
+        b,
+    } = scratch;
+    let (mut prev, mut a, mut b) = (prev, a, b);
     // Suffix envelopes of the text.
-    let (mut slo, mut shi) = (Vec::new(), Vec::new());
     if bounds {
-        slo = vec![f32::INFINITY; (n + 1) * d];
-        shi = vec![f32::NEG_INFINITY; (n + 1) * d];
+        refill(slo, (n + 1) * d, f32::INFINITY);
+        refill(shi, (n + 1) * d, f32::NEG_INFINITY);
         for j in (0..n).rev() {
             for k in 0..d {
                 let v = t[j * d + k];
@@ -88,19 +140,20 @@ pub(crate) fn align_bounded(
         }
     }
     // rest[i]: the bound of query rows i.. against the current suffix envelope.
-    let mut rest = vec![0f32; nq + 1];
-    let mut box_col = vec![0f32; qt.padded];
-    let (mut col_a, mut col_b) = (vec![0f32; qt.padded], vec![0f32; qt.padded]);
+    refill(rest, nq + 1, 0.0);
+    refill(box_col, qt.padded, 0.0);
+    refill(col_a, qt.padded, 0.0);
+    refill(col_b, qt.padded, 0.0);
     // Columns j - 1 (`prev`), j (`a`) and j + 1 (`b`): the DP advances two columns a step.
-    let mut prev = Column::new(nq, f32::INFINITY);
-    let mut a = Column::new(nq, 0.0);
-    let mut b = Column::new(nq, 0.0);
+    prev.reset(nq, f32::INFINITY);
+    a.reset(nq, 0.0);
+    b.reset(nq, 0.0);
     let mut best = (f32::INFINITY, 0, 0);
     let mut j = 0;
     while j < n {
         if bounds && j % BOUND_EVERY == 0 {
             let (lo, hi) = (&slo[j * d..(j + 1) * d], &shi[j * d..(j + 1) * d]);
-            qt.box_dists(lo, hi, &mut box_col);
+            qt.box_dists(lo, hi, box_col);
             for i in (0..nq).rev() {
                 rest[i] = rest[i + 1] + box_col[i];
             }
@@ -116,12 +169,12 @@ pub(crate) fn align_bounded(
         // Two columns at once when both are before the next bound refresh (`BOUND_EVERY` is
         // even, so a pair never straddles one).
         let pair = j + 1 < n;
-        qt.dists(&t[j * d..(j + 1) * d], &mut col_a);
+        qt.dists(&t[j * d..(j + 1) * d], col_a);
         if pair {
-            qt.dists(&t[(j + 1) * d..(j + 2) * d], &mut col_b);
-            step_pair(&prev, &mut a, &mut b, &col_a, &col_b, j as u32);
+            qt.dists(&t[(j + 1) * d..(j + 2) * d], col_b);
+            step_pair(prev, a, b, (col_a, col_b), warp, j as u32);
         } else {
-            step(&prev, &mut a, &col_a, j as u32);
+            step(prev, a, col_a, warp, j as u32);
         }
         for (c, jj) in [(&a, j), (&b, j + 1)]
             .into_iter()
@@ -148,38 +201,49 @@ pub(crate) fn align_bounded(
     }
 }
 
+/// `v` as `len` copies of `fill`, reusing its allocation.
+fn refill(v: &mut Vec<f32>, len: usize, fill: f32) {
+    v.clear();
+    v.resize(len, fill);
+}
+
 /// One DP column: each query row's cumulative cost and the text row its path starts at.
+#[derive(Default)]
 struct Column {
     cost: Vec<f32>,
     start: Vec<u32>,
 }
 
 impl Column {
-    fn new(nq: usize, fill: f32) -> Column {
-        Column {
-            cost: vec![fill; nq],
-            start: vec![0; nq],
-        }
+    fn reset(&mut self, nq: usize, fill: f32) {
+        refill(&mut self.cost, nq, fill);
+        self.start.clear();
+        self.start.resize(nq, 0);
     }
 }
 
-/// The cheapest of the three predecessors of a cell, ties to the diagonal, then up, then left
-/// (written without branches: the choice is data-dependent and mispredicts).
+/// A cell's cost and path start from its three predecessors: the diagonal plus the cell's
+/// distance `c`, or the cheaper of the cell above and the cell to the left (ties: above) plus
+/// `wc`, the distance times the warp weight; ties to the diagonal (written without branches:
+/// the choice is data-dependent and mispredicts). With a weight of 1 this is
+/// `c + min(diag, up, left)` to the bit (adding `c` keeps the order of floats).
 #[inline(always)]
-fn pick(diag: (f32, u32), up: (f32, u32), left: (f32, u32)) -> (f32, u32) {
-    let mut m = left;
-    if up.0 <= m.0 {
-        m = up;
+fn cell(diag: (f32, u32), up: (f32, u32), left: (f32, u32), c: f32, wc: f32) -> (f32, u32) {
+    let mut held = left;
+    if up.0 <= held.0 {
+        held = up;
     }
-    if diag.0 <= m.0 {
-        m = diag;
+    let (d, h) = (diag.0 + c, held.0 + wc);
+    if d <= h {
+        (d, diag.1)
+    } else {
+        (h, held.1)
     }
-    m
 }
 
 /// Column `j` (`cur`) from column `j - 1` (`prev`) and its distances `col`; the cell above
 /// and the diagonal are carried in registers.
-fn step(prev: &Column, cur: &mut Column, col: &[f32], j: u32) {
+fn step(prev: &Column, cur: &mut Column, col: &[f32], w: f32, j: u32) {
     let nq = cur.cost.len();
     let (pc, ps) = (&prev.cost[..nq], &prev.start[..nq]);
     let (cc, cs) = (&mut cur.cost[..nq], &mut cur.start[..nq]);
@@ -189,8 +253,7 @@ fn step(prev: &Column, cur: &mut Column, col: &[f32], j: u32) {
     (cc[0], cs[0]) = up;
     for i in 1..nq {
         let left = (pc[i], ps[i]);
-        let (m, s) = pick(diag, up, left);
-        up = (col[i] + m, s);
+        up = cell(diag, up, left, col[i], w * col[i]);
         (cc[i], cs[i]) = up;
         diag = left;
     }
@@ -198,7 +261,14 @@ fn step(prev: &Column, cur: &mut Column, col: &[f32], j: u32) {
 
 /// Columns `j` (`a`) and `j + 1` (`b`) in one pass: `b`'s row `i` waits only for `a`'s row
 /// `i`, so the two dependency chains overlap in the processor (two cells per chain latency).
-fn step_pair(prev: &Column, a: &mut Column, b: &mut Column, ca: &[f32], cb: &[f32], j: u32) {
+fn step_pair(
+    prev: &Column,
+    a: &mut Column,
+    b: &mut Column,
+    (ca, cb): (&[f32], &[f32]),
+    w: f32,
+    j: u32,
+) {
     let nq = a.cost.len();
     let (pc, ps) = (&prev.cost[..nq], &prev.start[..nq]);
     let (ac, ast) = (&mut a.cost[..nq], &mut a.start[..nq]);
@@ -211,10 +281,8 @@ fn step_pair(prev: &Column, a: &mut Column, b: &mut Column, ca: &[f32], cb: &[f3
     (bc[0], bs[0]) = b_up;
     for i in 1..nq {
         let p_left = (pc[i], ps[i]);
-        let (m, s) = pick(p_diag, a_up, p_left);
-        let a_cur = (ca[i] + m, s);
-        let (m, s) = pick(a_up, b_up, a_cur);
-        let b_cur = (cb[i] + m, s);
+        let a_cur = cell(p_diag, a_up, p_left, ca[i], w * ca[i]);
+        let b_cur = cell(a_up, b_up, a_cur, cb[i], w * cb[i]);
         (ac[i], ast[i]) = a_cur;
         (bc[i], bs[i]) = b_cur;
         (a_up, b_up, p_diag) = (a_cur, b_cur, p_left);
@@ -306,9 +374,14 @@ impl QueryByDim {
     /// Sum over query rows of the distance to the box `[lo, hi]`: a lower bound of the DTW
     /// cost of any alignment of the whole query to rows inside the box.
     pub(crate) fn box_bound(&self, lo: &[f32], hi: &[f32]) -> f32 {
-        let mut out = vec![0f32; self.padded];
-        self.box_dists(lo, hi, &mut out);
-        out[..self.nq].iter().sum()
+        self.box_bound_with(lo, hi, &mut Vec::new())
+    }
+
+    /// [`QueryByDim::box_bound`] with a buffer kept between calls.
+    pub(crate) fn box_bound_with(&self, lo: &[f32], hi: &[f32], buf: &mut Vec<f32>) -> f32 {
+        refill(buf, self.padded, 0.0);
+        self.box_dists(lo, hi, buf);
+        buf[..self.nq].iter().sum()
     }
 
     /// `out[i]`: the distance of query row `i` to the box `[lo, hi]`.
@@ -351,28 +424,39 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
     out
 }
 
+/// The warp weight of plain DTW: a step that holds the query or the text costs what a
+/// diagonal one does.
+pub const PLAIN: f32 = 1.0;
+
 /// Best subsequence-DTW alignment of `query` (`n_q × d`) inside `text` (`n × d`), Euclidean
-/// frame distance: `(cost / n_q, start, end)` with the match `text[start..end)`.
-pub fn subsequence_dtw(query: &[f32], text: &[f32], d: usize) -> (f32, usize, usize) {
+/// frame distance, non-diagonal steps weighted `warp` (see [`align_bounded`]; [`PLAIN`] for
+/// plain DTW): `(cost / n_q, start, end)` with the match `text[start..end)`.
+pub fn subsequence_dtw(query: &[f32], text: &[f32], d: usize, warp: f32) -> (f32, usize, usize) {
     let nq = query.len() / d.max(1);
     if nq == 0 || text.len() < d.max(1) {
         return (f32::INFINITY, 0, 0);
     }
     let mut cells = 0;
     let qt = QueryByDim::new(query, d);
-    match align_bounded(&qt, text, f32::INFINITY, false, &mut cells) {
+    match align_bounded(&qt, text, warp.max(PLAIN), f32::INFINITY, false, &mut cells) {
         Aligned::Match(c, s, e) => (c / nq as f32, s, e),
         Aligned::Abandoned => (f32::INFINITY, 0, 0),
     }
 }
 
-/// The best match in each of `texts`, ranked: `(text index, cost, start, end)`, best first.
-pub fn search(query: &[f32], texts: &[&[f32]], d: usize) -> Vec<(usize, f32, usize, usize)> {
+/// The best match in each of `texts` by [`subsequence_dtw`], ranked: `(text index, cost,
+/// start, end)`, best first.
+pub fn search(
+    query: &[f32],
+    texts: &[&[f32]],
+    d: usize,
+    warp: f32,
+) -> Vec<(usize, f32, usize, usize)> {
     let mut out: Vec<(usize, f32, usize, usize)> = texts
         .par_iter()
         .enumerate()
         .map(|(i, t)| {
-            let (c, s, e) = subsequence_dtw(query, t, d);
+            let (c, s, e) = subsequence_dtw(query, t, d, warp);
             (i, c, s, e)
         })
         .collect();
@@ -384,9 +468,10 @@ pub fn search(query: &[f32], texts: &[&[f32]], d: usize) -> Vec<(usize, f32, usi
 mod tests {
     use super::*;
 
-    /// The textbook subsequence DTW (full matrix, row-wise distances, ties to the diagonal,
-    /// then up, then left): what [`align_bounded`] computes column by column.
-    fn reference_dtw(q: &[f32], t: &[f32], d: usize) -> (f32, usize, usize) {
+    /// The textbook subsequence DTW (full matrix, row-wise distances; a non-diagonal step's
+    /// distance counted `w` times; ties to the diagonal, then up, then left): what
+    /// [`align_bounded`] computes column by column.
+    fn reference_dtw(q: &[f32], t: &[f32], d: usize, w: f32) -> (f32, usize, usize) {
         let (nq, n) = (q.len() / d, t.len() / d);
         let mut acc = vec![(0f32, 0usize); nq * n];
         let mut best = (f32::INFINITY, 0, 0);
@@ -396,21 +481,19 @@ mod tests {
                 acc[i * n + j] = if i == 0 {
                     (c, j)
                 } else if j == 0 {
-                    (c + acc[(i - 1) * n].0, 0)
+                    (w * c + acc[(i - 1) * n].0, 0)
                 } else {
                     let (diag, up, left) = (
                         acc[(i - 1) * n + j - 1],
                         acc[(i - 1) * n + j],
                         acc[i * n + j - 1],
                     );
-                    let m = if diag.0 <= up.0 && diag.0 <= left.0 {
-                        diag
-                    } else if up.0 <= left.0 {
-                        up
+                    let held = if up.0 <= left.0 { up } else { left };
+                    if diag.0 + c <= held.0 + w * c {
+                        (diag.0 + c, diag.1)
                     } else {
-                        left
-                    };
-                    (c + m.0, m.1)
+                        (held.0 + w * c, held.1)
+                    }
                 };
             }
             let last = acc[(nq - 1) * n + j];
@@ -443,16 +526,18 @@ mod tests {
     fn column_kernel_agrees_with_the_textbook_dp() {
         use rand::{Rng, SeedableRng};
         let mut rng = rand::rngs::StdRng::seed_from_u64(11);
-        for case in 0..60 {
+        for case in 0..90 {
             let d = 1 + case % 19;
+            let w = [PLAIN, 2.0, 1.37][case % 3];
             let (nq, n) = (1 + rng.gen_range(0..40), 1 + rng.gen_range(0..90));
             let q: Vec<f32> = (0..nq * d).map(|_| rng.gen_range(-50.0..50.0)).collect();
             let t: Vec<f32> = (0..n * d).map(|_| rng.gen_range(-50.0..50.0)).collect();
-            let (c, s, e) = reference_dtw(&q, &t, d);
+            let (c, s, e) = reference_dtw(&q, &t, d, w);
             let mut cells = 0;
             let Aligned::Match(c2, s2, e2) = align_bounded(
                 &QueryByDim::new(&q, d),
                 &t,
+                w,
                 f32::INFINITY,
                 false,
                 &mut cells,
@@ -469,12 +554,33 @@ mod tests {
     }
 
     #[test]
+    fn charging_for_warping_prefers_a_take_at_the_query_speed() {
+        // A ramp; a copy at its speed, 0.6 to its side; a copy at twice its speed, half a
+        // row off everywhere. Plain DTW holds each row of the fast copy for two query rows at
+        // no extra charge and ranks it first (0.5 a row against 0.6); charged twice for
+        // holding, the fast copy costs 0.75 a row.
+        let query: Vec<f32> = (0..10).flat_map(|i| [i as f32, 0.0]).collect();
+        let beside: Vec<f32> = (0..10).flat_map(|i| [i as f32, 0.6]).collect();
+        let fast: Vec<f32> = (0..5).flat_map(|i| [2.0 * i as f32 + 0.5, 0.0]).collect();
+        let texts: [&[f32]; 2] = [&beside, &fast];
+        let plain = search(&query, &texts, 2, PLAIN);
+        assert_eq!(plain[0].0, 1, "{plain:?}");
+        assert!((plain[0].1 - 0.5).abs() < 1e-6, "{plain:?}");
+        let charged = search(&query, &texts, 2, 2.0);
+        assert_eq!(charged[0].0, 0, "{charged:?}");
+        assert!((charged[0].1 - 0.6).abs() < 1e-5, "{charged:?}");
+        assert!((charged[1].1 - 0.75).abs() < 1e-5, "{charged:?}");
+    }
+
+    #[test]
     fn finds_a_planted_slow_copy() {
         let text: Vec<f32> = (0..200).map(|i| ((i as f32) * 0.37).sin()).collect();
         // Frames 50..80 played at half speed.
         let query: Vec<f32> = (0..60).map(|k| text[50 + k / 2]).collect();
-        let (c, s, e) = subsequence_dtw(&query, &text, 1);
-        assert!(c < 0.05, "{c}");
-        assert!((48..=52).contains(&s) && (78..=82).contains(&e), "{s} {e}");
+        for w in [PLAIN, 2.0] {
+            let (c, s, e) = subsequence_dtw(&query, &text, 1, w);
+            assert!(c < 0.05 * w, "{c}");
+            assert!((48..=52).contains(&s) && (78..=82).contains(&e), "{s} {e}");
+        }
     }
 }

@@ -848,6 +848,9 @@ impl Index {
         }
         // The second candidate source: the takes nearest by window descriptors.
         let (window_candidates, window_ms) = self.window_hits(sigs, qf, params, rp, &mut res)?;
+        // The third (off by default): the takes nearest by DTW of the sketches.
+        let (sketch_candidates, sketch_ms, sketch_cells) =
+            self.sketch_hits(sigs, qf, params, rp, &mut res)?;
         res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
         let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
@@ -884,6 +887,9 @@ impl Index {
             candidate_takes,
             window_candidates,
             window_ms,
+            sketch_candidates,
+            sketch_ms,
+            sketch_cells,
             ..Default::default()
         };
         let refined = refine::refine(q_used, &regions, params.k, rp, &mut st);
@@ -896,7 +902,7 @@ impl Index {
             let runs = c.as_ref().map_or(0..0, |c| runs_covering(&c.sig, &frames));
             let alignment = if rp.align {
                 let f = &fine[&r.take];
-                refine::align(qf, f, f.rows_of(frames.clone()))
+                refine::align(qf, f, f.rows_of(frames.clone()), rp.warp)
             } else {
                 None
             };
@@ -977,57 +983,116 @@ impl Index {
             return Ok((0, 0.0));
         }
         let t0 = std::time::Instant::now();
-        let near: Vec<(window::Near, Arc<Features>)> = {
+        let added = self.nearest_hits(sigs, params, res, |admitted| {
+            window::nearest(qf, admitted, rp.window_candidates)
+                .into_iter()
+                .map(|n| (n.take, n.rows))
+                .collect()
+        })?;
+        Ok((added, t0.elapsed().as_secs_f64() * 1e3))
+    }
+
+    /// Appends to `res` the match of each of the `rp.sketch_candidates` takes nearest the query
+    /// by DTW of the sketches ([`refine::sketch_nearest`]; the takes whose features are in
+    /// memory), as [`Index::window_hits`] does. Returns the hits added, the time taken (ms) and
+    /// the DP cells computed.
+    fn sketch_hits(
+        &self,
+        sigs: &[Signature],
+        qf: &Features,
+        params: &SearchParams,
+        rp: &RefineParams,
+        res: &mut SearchResult,
+    ) -> Result<(usize, f64, u64)> {
+        if rp.sketch_candidates == 0 {
+            return Ok((0, 0.0, 0));
+        }
+        let t0 = std::time::Instant::now();
+        let mut cells = 0;
+        let added = self.nearest_hits(sigs, params, res, |admitted| {
+            refine::sketch_nearest(qf, admitted, rp.sketch_candidates, rp.warp, &mut cells)
+                .into_iter()
+                .map(|n| (n.take, n.rows))
+                .collect()
+        })?;
+        Ok((added, t0.elapsed().as_secs_f64() * 1e3, cells))
+    }
+
+    /// Appends to `res` a hit at the search's level for each `(take, rows)` that `pick` chooses
+    /// from the admitted takes whose features are in memory. Returns the hits added.
+    fn nearest_hits(
+        &self,
+        sigs: &[Signature],
+        params: &SearchParams,
+        res: &mut SearchResult,
+        pick: impl FnOnce(
+            &mut dyn Iterator<Item = (TakeId, &Features)>,
+        ) -> Vec<(TakeId, std::ops::Range<usize>)>,
+    ) -> Result<usize> {
+        let near: Vec<(TakeId, std::ops::Range<usize>, Arc<Features>)> = {
             let f = self.features.read().expect("features");
-            let admitted = f
+            let mut admitted = f
                 .iter()
                 .filter(|(id, _)| params.admits(**id))
                 .map(|(id, x)| (*id, x.as_ref()));
-            window::nearest(qf, admitted, rp.window_candidates)
+            pick(&mut admitted)
                 .into_iter()
-                .map(|n| {
-                    let x = f[&n.take].clone();
-                    (n, x)
-                })
+                .map(|(take, rows)| (take, rows, f[&take].clone()))
                 .collect()
         };
-        let li = params.level;
-        let query = sigs[li].symbols();
+        let query = sigs[params.level].symbols();
         let pattern = Pattern::new(&query);
-        for (n, f) in &near {
-            let frames = f.frames_of(n.rows.clone());
-            let (runs, distance) = match self.cached(n.take, li)? {
-                Some(c) => {
-                    let runs = runs_covering(&c.sig, &frames);
-                    let d = if query.is_empty() {
-                        0
-                    } else {
-                        let t = &c.symbols[runs.start..runs.end.min(c.symbols.len())];
-                        pattern
-                            .scores(t)
-                            .into_iter()
-                            .min()
-                            .unwrap_or(query.len() as u32)
-                    };
-                    (runs, d)
-                }
-                None => (0..0, query.len() as u32),
-            };
-            res.hits.push(Hit {
-                take: n.take,
-                name: self.name(n.take)?,
-                frames,
-                runs: runs.start as u32..runs.end as u32,
-                distance,
-                cost: distance as f32,
-                duration_penalty: 0.0,
-                level: self.config.levels[li].to_string(),
-                dtw_cost: None,
-                alignment: None,
-                edits: None,
-            });
+        for (take, rows, f) in &near {
+            self.push_candidate(&query, &pattern, params.level, *take, f, rows.clone(), res)?;
         }
-        Ok((near.len(), t0.elapsed().as_secs_f64() * 1e3))
+        Ok(near.len())
+    }
+
+    /// Appends rows `rows` of take `take` (features `f`) to `res` as a candidate hit at level
+    /// `li`, with the query's edit distance inside them.
+    #[allow(clippy::too_many_arguments)]
+    fn push_candidate(
+        &self,
+        query: &[u32],
+        pattern: &Pattern,
+        li: usize,
+        take: TakeId,
+        f: &Features,
+        rows: std::ops::Range<usize>,
+        res: &mut SearchResult,
+    ) -> Result<()> {
+        let frames = f.frames_of(rows);
+        let (runs, distance) = match self.cached(take, li)? {
+            Some(c) => {
+                let runs = runs_covering(&c.sig, &frames);
+                let d = if query.is_empty() {
+                    0
+                } else {
+                    let t = &c.symbols[runs.start..runs.end.min(c.symbols.len())];
+                    pattern
+                        .scores(t)
+                        .into_iter()
+                        .min()
+                        .unwrap_or(query.len() as u32)
+                };
+                (runs, d)
+            }
+            None => (0..0, query.len() as u32),
+        };
+        res.hits.push(Hit {
+            take,
+            name: self.name(take)?,
+            frames,
+            runs: runs.start as u32..runs.end as u32,
+            distance,
+            cost: distance as f32,
+            duration_penalty: 0.0,
+            level: self.config.levels[li].to_string(),
+            dtw_cost: None,
+            alignment: None,
+            edits: None,
+        });
+        Ok(())
     }
 
     /// The q-gram hits of `query` at level `li`, from the in-memory postings when preloaded.

@@ -44,6 +44,11 @@ pub const MAX_QUERY_ROWS: usize = 2048;
 const MAX_ALIGN_CELLS: usize = 4 << 20;
 /// Warp-path pairs reported at most (the path is subsampled evenly beyond that).
 pub const MAX_PATH_POINTS: usize = 64;
+/// Default [`RefineParams::warp`]: a step that holds the query or the region costs twice a
+/// diagonal one (see BENCHMARKS.md, "A cost that charges for warping").
+pub const WARP: f32 = 2.0;
+/// Largest [`RefineParams::warp`] accepted.
+pub const MAX_WARP: f32 = 100.0;
 
 /// Frames averaged into one feature row at `fps` for `rows_per_second`.
 pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
@@ -53,6 +58,30 @@ pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
         1
     }
 }
+
+/// `rows` (`n × d`) averaged over blocks of `factor` rows (the last block may be shorter).
+fn block_means(rows: &[f32], d: usize, factor: usize) -> Vec<f32> {
+    let d = d.max(1);
+    let factor = factor.max(1);
+    let mut out = Vec::with_capacity((rows.len() / d).div_ceil(factor) * d);
+    for block in rows.chunks(factor * d) {
+        let n = (block.len() / d).max(1) as f32;
+        let at = out.len();
+        out.resize(at + d, 0.0);
+        for r in block.chunks_exact(d) {
+            for (a, &b) in out[at..].iter_mut().zip(r) {
+                *a += b;
+            }
+        }
+        for a in &mut out[at..] {
+            *a /= n;
+        }
+    }
+    out
+}
+
+/// Feature rows averaged into one row of a [`Features::sketch`].
+pub const SKETCH_FACTOR: usize = 3;
 
 /// A take's feature trajectory: rows of `d` values, row `r` the mean of frames
 /// `r*step..(r+1)*step`.
@@ -70,6 +99,12 @@ pub struct Features {
     pub rows: Vec<f32>,
     /// Window descriptors of the rows (see [`super::window`]), the second candidate source.
     pub windows: Windows,
+    /// The rows averaged over blocks of [`SKETCH_FACTOR`] (`ceil(rows / SKETCH_FACTOR) × d`),
+    /// the third candidate source: [`sketch_nearest`] aligns the query's sketch to every take's.
+    pub sketch: Vec<f32>,
+    /// Per feature, the least then the greatest value of the sketch (`2 × d`; the box
+    /// [`sketch_nearest`] bounds a take's cost by).
+    pub sketch_box: Vec<f32>,
 }
 
 impl Features {
@@ -89,20 +124,7 @@ impl Features {
     pub fn from_trajectory_at(traj: &[f32], d: usize, fps: f64, rows_per_second: f64) -> Features {
         let step = step_for(fps, rows_per_second);
         let frames = traj.len().checked_div(d).unwrap_or(0);
-        let mut rows = Vec::with_capacity(frames.div_ceil(step as usize) * d);
-        for block in traj.chunks(step as usize * d.max(1)) {
-            let n = (block.len() / d.max(1)).max(1) as f32;
-            let at = rows.len();
-            rows.resize(at + d, 0.0);
-            for fr in block.chunks(d.max(1)) {
-                for (a, &b) in rows[at..].iter_mut().zip(fr) {
-                    *a += b;
-                }
-            }
-            for a in &mut rows[at..] {
-                *a /= n;
-            }
-        }
+        let rows = block_means(traj, d, step as usize);
         Features {
             frames: frames as u32,
             ..Features::from_rows(rows, d, fps, step)
@@ -114,6 +136,12 @@ impl Features {
     pub fn from_rows(rows: Vec<f32>, d: usize, fps: f64, step: u32) -> Features {
         let n = rows.len().checked_div(d).unwrap_or(0);
         let windows = Windows::of(&rows, d, fps / f64::from(step.max(1)));
+        let sketch = block_means(&rows, d, SKETCH_FACTOR);
+        let mut sketch_box = vec![0f32; 2 * d];
+        if !sketch.is_empty() {
+            let (lo, hi) = sketch_box.split_at_mut(d);
+            envelope(&sketch, d, 0..sketch.len() / d, lo, hi);
+        }
         Features {
             step,
             d,
@@ -121,6 +149,8 @@ impl Features {
             fps,
             rows,
             windows,
+            sketch,
+            sketch_box,
         }
     }
 
@@ -136,7 +166,7 @@ impl Features {
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        self.rows.len() * 4 + self.windows.bytes()
+        (self.rows.len() + self.sketch.len()) * 4 + self.windows.bytes()
     }
 
     /// Rows covering frames `frames` (at least one row when the take has any).
@@ -156,29 +186,16 @@ impl Features {
     /// Every `factor` rows averaged into one (the last block may be shorter); no window
     /// descriptors (for aligning at a coarser rate, not for indexing).
     pub fn coarsened(&self, factor: usize) -> Features {
-        let d = self.d.max(1);
         let factor = factor.max(1);
-        let mut rows = Vec::with_capacity(self.len().div_ceil(factor) * d);
-        for block in self.rows.chunks(factor * d) {
-            let n = (block.len() / d).max(1) as f32;
-            let at = rows.len();
-            rows.resize(at + d, 0.0);
-            for r in block.chunks_exact(d) {
-                for (a, &b) in rows[at..].iter_mut().zip(r) {
-                    *a += b;
-                }
-            }
-            for a in &mut rows[at..] {
-                *a /= n;
-            }
-        }
         Features {
             step: self.step * factor as u32,
             d: self.d,
             frames: self.frames,
             fps: self.fps,
-            rows,
+            rows: block_means(&self.rows, self.d, factor),
             windows: Windows::default(),
+            sketch: Vec::new(),
+            sketch_box: Vec::new(),
         }
     }
 
@@ -225,6 +242,16 @@ pub struct RefineParams {
     /// regions averaged over `ceil(rows / max_query_rows)` rows), so a region's DP costs at most
     /// `max_query_rows` query rows (0: always at the full rate).
     pub max_query_rows: usize,
+    /// Takes nearest the query by DTW of the sketches ([`sketch_nearest`]), each with its
+    /// match, added to the candidates (0: none).
+    pub sketch_candidates: usize,
+
+    /// What a step of the alignment that holds the query or the region while the other
+    /// advances costs, as a multiple of its rows' distance (a diagonal step costs the distance
+    /// once; [`dtw::PLAIN`], 1: plain DTW). Above 1 a match has to earn its time warping, so a
+    /// held pose or a stretch of the region played at another speed is not a free way to cover
+    /// the query's rows. At least 1 (the bounds assume it).
+    pub warp: f32,
 }
 
 impl RefineParams {
@@ -250,6 +277,8 @@ impl Default for RefineParams {
             coarse_share: 0.0,
             window_candidates: 32,
             max_query_rows: 0,
+            sketch_candidates: 0,
+            warp: WARP,
         }
     }
 }
@@ -291,6 +320,12 @@ pub struct RefineStats {
     pub window_candidates: usize,
     /// Time the window descriptors' scan took, ms.
     pub window_ms: f64,
+    /// Candidates from the sketches ([`sketch_nearest`]).
+    pub sketch_candidates: usize,
+    /// Time the sketches' alignment took, ms.
+    pub sketch_ms: f64,
+    /// DP cells the sketches' alignment computed.
+    pub sketch_cells: u64,
     /// The budget ran out before every region was settled.
     pub budget_exhausted: bool,
     /// Feature rows of the query.
@@ -364,6 +399,79 @@ impl TopK {
         self.best.insert(at, (cost, take));
         self.best.truncate(self.k.max(1) * 2);
     }
+}
+
+/// One take's best match for a query by [`sketch_nearest`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SketchNear {
+    /// The take's id.
+    pub take: TakeId,
+    /// Cost of the sketches' alignment (total, not per row).
+    pub cost: f32,
+    /// The match's rows in the take's (full-rate) feature trajectory.
+    pub rows: Range<usize>,
+}
+
+/// The best match of each of the `m` takes nearest `query` by subsequence DTW of the
+/// sketches (rows averaged over [`SKETCH_FACTOR`], non-diagonal steps weighted `warp`), best
+/// first (ties by take id): the same cost as refinement's, at a third of its rate, over every
+/// take, abandoning a take once it cannot beat the `m`-th best so far. Takes whose rows differ
+/// in width from the query's are skipped. `cells` counts DP cells.
+pub fn sketch_nearest<'a>(
+    query: &Features,
+    takes: impl IntoIterator<Item = (TakeId, &'a Features)>,
+    m: usize,
+    warp: f32,
+    cells: &mut u64,
+) -> Vec<SketchNear> {
+    let d = query.d;
+    if m == 0 || query.sketch.is_empty() || d == 0 {
+        return Vec::new();
+    }
+    let qt = QueryByDim::new(&query.sketch, d);
+    let warp = warp.clamp(dtw::PLAIN, MAX_WARP);
+    // Best bound first (each take's cost is at least the query's distance to the box its
+    // sketch spans), so the m-th best cost falls fast and the rest stop at their bound.
+    let mut buf = Vec::new();
+    let mut order: Vec<(f32, TakeId, &Features)> = takes
+        .into_iter()
+        .filter(|(_, f)| f.d == d && !f.sketch.is_empty() && f.sketch_box.len() == 2 * d)
+        .map(|(take, f)| {
+            let (lo, hi) = f.sketch_box.split_at(d);
+            (qt.box_bound_with(lo, hi, &mut buf), take, f)
+        })
+        .collect();
+    let mut scratch = dtw::Scratch::default();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    let mut best: Vec<SketchNear> = Vec::new();
+    for (bound, take, f) in order {
+        let thr = if best.len() >= m {
+            best[m - 1].cost
+        } else {
+            f32::INFINITY
+        };
+        if bound >= thr {
+            break;
+        }
+        let Aligned::Match(cost, s, e) =
+            dtw::align_in(&mut scratch, &qt, &f.sketch, warp, thr, true, cells)
+        else {
+            continue;
+        };
+        let near = SketchNear {
+            take,
+            cost,
+            rows: (s * SKETCH_FACTOR).min(f.len())..(e * SKETCH_FACTOR).min(f.len()),
+        };
+        let key = |n: &SketchNear| (n.cost, n.take);
+        if best.len() >= m && key(&near) >= key(&best[m - 1]) {
+            continue;
+        }
+        let at = best.partition_point(|b| key(b) <= key(&near));
+        best.insert(at, near);
+        best.truncate(m);
+    }
+    best
 }
 
 /// Regions from hits: `(take, rank, features, hit rows)`, each grown to `1.25 nq` rows plus
@@ -459,7 +567,8 @@ pub fn refine(
         let r = &regions[i];
         let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
         stats.aligned += 1;
-        match align_bounded(&qt, t, thr, params.lower_bounds, &mut stats.cells) {
+        let warp = params.warp.clamp(dtw::PLAIN, MAX_WARP);
+        match align_bounded(&qt, t, warp, thr, params.lower_bounds, &mut stats.cells) {
             Aligned::Match(cost, s, e) => {
                 top.offer(r.take, cost);
                 found.push(Refined {
@@ -485,9 +594,10 @@ pub fn refine(
     found
 }
 
-/// The warp path of `query` against rows `rows` of `hit` (global DTW over the matched rows),
-/// in frames, with per-segment speed ratios. `None` when the DP would be too large.
-pub fn align(query: &Features, hit: &Features, rows: Range<usize>) -> Option<Alignment> {
+/// The warp path of `query` against rows `rows` of `hit` (global DTW over the matched rows,
+/// non-diagonal steps weighted `warp` as in [`RefineParams::warp`]), in frames, with
+/// per-segment speed ratios. `None` when the DP would be too large.
+pub fn align(query: &Features, hit: &Features, rows: Range<usize>, warp: f32) -> Option<Alignment> {
     let d = query.d;
     let (nq, n) = (query.len(), rows.len());
     if nq == 0 || n == 0 || nq * n > MAX_ALIGN_CELLS || hit.d != d {
@@ -501,19 +611,18 @@ pub fn align(query: &Features, hit: &Features, rows: Range<usize>) -> Option<Ali
     for (row, out) in t.chunks_exact(d).zip(cost.chunks_exact_mut(pad)) {
         qt.dists(row, out);
     }
+    let w = warp.clamp(dtw::PLAIN, MAX_WARP);
     let mut acc = vec![f32::INFINITY; nq * n];
     for i in 0..nq {
         for j in 0..n {
             let c = cost[j * pad + i];
-            let m = match (i, j) {
-                (0, 0) => 0.0,
-                (0, _) => acc[j - 1],
-                (_, 0) => acc[(i - 1) * n],
-                _ => acc[(i - 1) * n + j - 1]
-                    .min(acc[(i - 1) * n + j])
-                    .min(acc[i * n + j - 1]),
+            acc[i * n + j] = match (i, j) {
+                (0, 0) => c,
+                (0, _) => acc[j - 1] + w * c,
+                (_, 0) => acc[(i - 1) * n] + w * c,
+                _ => (acc[(i - 1) * n + j - 1] + c)
+                    .min(acc[(i - 1) * n + j].min(acc[i * n + j - 1]) + w * c),
             };
-            acc[i * n + j] = c + m;
         }
     }
     let (mut i, mut j) = (nq - 1, n - 1);
@@ -524,10 +633,11 @@ pub fn align(query: &Features, hit: &Features, rows: Range<usize>) -> Option<Ali
         } else if j == 0 {
             (i - 1, 0)
         } else {
-            let diag = acc[(i - 1) * n + j - 1];
+            let c = cost[j * pad + i];
+            let diag = acc[(i - 1) * n + j - 1] + c;
             let up = acc[(i - 1) * n + j];
             let left = acc[i * n + j - 1];
-            if diag <= up && diag <= left {
+            if diag <= up.min(left) + w * c {
                 (i - 1, j - 1)
             } else if up <= left {
                 (i - 1, j)
@@ -694,11 +804,50 @@ mod tests {
         // The brute-force baseline agrees on each take's best cost.
         for x in &a {
             let t = &texts[x.take as usize];
-            let (c, _, _) = dtw::subsequence_dtw(&query.rows, &t.rows, 2);
+            let (c, _, _) = dtw::subsequence_dtw(&query.rows, &t.rows, 2, WARP);
             assert!((c - x.cost).abs() < 1e-3, "{c} {}", x.cost);
         }
         assert_eq!(without.cells, without.cells_full);
         assert!(with.cells < without.cells, "{with:?}");
+    }
+
+    #[test]
+    fn the_sketch_scan_keeps_the_brute_force_best() {
+        let query = feats(wave(45, 0.4), 2);
+        let texts: Vec<Features> = (0..40)
+            .map(|k| feats(wave(30 + 7 * (k % 9), k as f32 * 0.29), 2))
+            .collect();
+        assert_eq!(query.sketch.len(), 15 * 2);
+        let mut cells = 0;
+        let got = sketch_nearest(
+            &query,
+            texts.iter().enumerate().map(|(i, f)| (i as TakeId, f)),
+            6,
+            WARP,
+            &mut cells,
+        );
+        // Every take's sketch aligned in full, no bounds.
+        let mut all: Vec<(f32, TakeId)> = texts
+            .iter()
+            .enumerate()
+            .map(|(i, f)| {
+                let (c, _, _) = dtw::subsequence_dtw(&query.sketch, &f.sketch, 2, WARP);
+                (c * 15.0, i as TakeId)
+            })
+            .collect();
+        all.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        assert_eq!(got.len(), 6);
+        for (g, w) in got.iter().zip(&all) {
+            assert_eq!(g.take, w.1, "{got:?} {all:?}");
+            assert!((g.cost - w.0).abs() <= 1e-3 * w.0.max(1.0), "{g:?} {w:?}");
+            let f = &texts[g.take as usize];
+            assert!(g.rows.start < g.rows.end && g.rows.end <= f.len(), "{g:?}");
+        }
+        let full: usize = texts.iter().map(|f| 15 * f.sketch.len() / 2).sum();
+        assert!(
+            cells < full as u64,
+            "the bounds saved nothing: {cells} of {full}"
+        );
     }
 
     #[test]
@@ -714,7 +863,7 @@ mod tests {
         let r = refine(&query, &regs, 1, &RefineParams::default(), &mut st);
         assert_eq!(r.len(), 1);
         assert!((48..=52).contains(&r[0].rows.start), "{:?}", r[0]);
-        let a = align(&query, &text, r[0].rows.clone()).unwrap();
+        let a = align(&query, &text, r[0].rows.clone(), WARP).unwrap();
         assert!((a.speed_ratio - 0.5).abs() < 0.1, "{a:?}");
         assert!(a.segments.iter().all(|s| s.speed_ratio < 0.8), "{a:?}");
     }

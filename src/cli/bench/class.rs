@@ -125,7 +125,7 @@ pub(super) fn class_retrieval(
         let ours = class_precision(&res.hits, &class_of_id, c);
         let t0 = Instant::now();
         let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
-        let ranked = dtw::search(&qt, &refs, d);
+        let ranked = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         dlat.push(ms(t0));
         dtw_top.push(ranked.iter().take(5).map(|r| ids[r.0]).collect());
         let theirs = ranked

@@ -36,6 +36,8 @@ pub struct CrossConfig {
     pub config: IndexConfig,
     pub refine: RefineParams,
     pub feature_fps: f64,
+    /// The DTW baseline's warp weight ([`dtw::PLAIN`]: plain DTW).
+    pub dtw_warp: f32,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -51,6 +53,7 @@ impl Default for CrossConfig {
             config: IndexConfig::default(),
             refine: RefineParams::default(),
             feature_fps: refine::FEATURE_FPS,
+            dtw_warp: dtw::PLAIN,
             workdir: std::env::temp_dir(),
         }
     }
@@ -694,7 +697,7 @@ fn cross_one(
         let t0 = Instant::now();
         let qt = trajectories(&index, std::slice::from_ref(q))?.remove(0);
         let t1 = Instant::now();
-        let ranked = dtw::search(&qt, &refs, d);
+        let ranked = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         let (dtw_ms, dtw_total_ms) = (ms(t1), ms(t0));
         let rparams = SearchParams {
             refine: Some(cfg.refine.clone()),

@@ -43,7 +43,7 @@ pub use report::*;
 use super::index::RefineArgs;
 use anyhow::{bail, Context, Result};
 use mocapdb::formats;
-use mocapdb::search::refine;
+use mocapdb::search::{dtw, refine};
 use std::collections::HashMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -128,12 +128,21 @@ pub struct BenchSearchArgs {
     /// the library's default).
     #[arg(long)]
     pub refine_max_rows: Option<usize>,
+    /// Takes nearest by DTW of the sketches added to the refined search's candidates
+    /// (default: the library's default).
+    #[arg(long)]
+    pub sketch_candidates: Option<usize>,
+
     /// Window-candidate counts the class retrieval also tries refinement with, comma-separated.
     #[arg(long, value_delimiter = ',')]
     pub window_sweep: Vec<usize>,
     /// Feature rows per second of the trajectories refinement aligns.
     #[arg(long, default_value_t = refine::FEATURE_FPS)]
     pub feature_fps: f64,
+    /// Warp weight of the brute-force DTW baseline (1: plain DTW, the baseline; see
+    /// --warp-weight for refinement's).
+    #[arg(long, default_value_t = dtw::PLAIN)]
+    pub dtw_warp_weight: f32,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -157,9 +166,16 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     .map(|rp| refine::RefineParams {
         window_candidates: args.window_candidates.unwrap_or(rp.window_candidates),
         max_query_rows: args.refine_max_rows.unwrap_or(rp.max_query_rows),
+        sketch_candidates: args.sketch_candidates.unwrap_or(rp.sketch_candidates),
         ..rp
     })
     .expect("refinement on");
+    if refine_params.sketch_candidates > refine::MAX_CANDIDATES {
+        bail!(
+            "--sketch-candidates must be at most {}",
+            refine::MAX_CANDIDATES
+        );
+    }
     if refine_params.window_candidates > refine::MAX_CANDIDATES {
         bail!(
             "--window-candidates must be at most {}",
@@ -168,6 +184,14 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
     }
     if !(args.feature_fps.is_finite() && args.feature_fps > 0.0) {
         bail!("--feature-fps must be above 0");
+    }
+    if !(args.dtw_warp_weight.is_finite()
+        && (dtw::PLAIN..=refine::MAX_WARP).contains(&args.dtw_warp_weight))
+    {
+        bail!(
+            "--dtw-warp-weight must be between 1 and {}",
+            refine::MAX_WARP
+        );
     }
     let imported = mocapdb::import::load_all(&files, &opts)?;
     let classes = match &args.manifest {
@@ -285,6 +309,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             workdir: workdir.clone(),
             refine: refine_params.clone(),
             feature_fps: args.feature_fps,
+            dtw_warp: args.dtw_warp_weight,
             ..Default::default()
         };
         Some((queries, ccfg))
@@ -328,6 +353,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 refine: refine_params.clone(),
                 feature_fps: args.feature_fps,
                 window_sweep: args.window_sweep.clone(),
+                dtw_warp: args.dtw_warp_weight,
                 ..Default::default()
             };
             Some(run(

@@ -258,7 +258,12 @@ pub(super) fn trajectories(index: &Index, takes: &[Take]) -> Result<Vec<Vec<f32>
 }
 
 /// The DTW baseline on planted queries.
-pub(super) fn evaluate_dtw(index: &Index, takes: &[Take], planted: &[Planted]) -> Result<Quality> {
+pub(super) fn evaluate_dtw(
+    index: &Index,
+    takes: &[Take],
+    planted: &[Planted],
+    warp: f32,
+) -> Result<Quality> {
     let d = index.model.tree.principal_features.len();
     let texts = trajectories(index, takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
@@ -271,7 +276,7 @@ pub(super) fn evaluate_dtw(index: &Index, takes: &[Take], planted: &[Planted]) -
     for p in planted {
         let t0 = Instant::now();
         let qt = trajectories(index, std::slice::from_ref(&p.query))?.remove(0);
-        let ranked = dtw::search(&qt, &refs, d);
+        let ranked = dtw::search(&qt, &refs, d, warp);
         lat.push(ms(t0));
         if let Some(&(i, _, s, e)) = ranked.first() {
             if i == p.source {
@@ -404,7 +409,7 @@ fn scale(
     for p in planted.iter().take(cfg.scale_dtw_queries) {
         let t0 = Instant::now();
         let qt = trajectories(&index, std::slice::from_ref(&p.query))?.remove(0);
-        let _ = dtw::search(&qt, &refs, d);
+        let _ = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         dlat.push(ms(t0));
     }
     let dtw_latency = Latency::of(dlat);
@@ -597,7 +602,7 @@ pub fn run(
     if cfg.dtw_queries > 0 {
         progress("DTW baseline");
         let n = cfg.dtw_queries.min(planted.len());
-        let q = evaluate_dtw(&index, takes, &planted[..n])?;
+        let q = evaluate_dtw(&index, takes, &planted[..n], cfg.dtw_warp)?;
         report.speedup_median =
             q.latency.median_ms / report.planted[0].total_latency.median_ms.max(1e-9);
         report.dtw = Some(q);

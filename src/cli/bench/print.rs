@@ -21,15 +21,19 @@ fn quality_line(q: &Quality) -> String {
 
 fn refine_line(r: &RefineSummary) -> String {
     format!(
-        "refine: filter {:.2}/{:.2} ms (of it windows {:.2}/{:.2}), refine {:.2}/{:.2} ms (median/p99); {:.1} candidates ({:.1} from windows), {:.1} regions, {:.1} aligned, {:.1}% pruned by the envelope bound, {:.1}% abandoned early, {:.1}% of the DP cells; {:.0} query rows{}{}",
+        "refine: filter {:.2}/{:.2} ms (of it windows {:.2}/{:.2}, sketches {:.2}/{:.2}), refine {:.2}/{:.2} ms (median/p99); {:.1} candidates ({:.1} from windows, {:.1} from sketches, {:.0} sketch cells), {:.1} regions, {:.1} aligned, {:.1}% pruned by the envelope bound, {:.1}% abandoned early, {:.1}% of the DP cells; {:.0} query rows{}{}",
         r.filter.median_ms,
         r.filter.p99_ms,
         r.window.median_ms,
         r.window.p99_ms,
+        r.sketch.median_ms,
+        r.sketch.p99_ms,
         r.refine.median_ms,
         r.refine.p99_ms,
         r.mean_candidates,
         r.mean_window_candidates,
+        r.mean_sketch_candidates,
+        r.mean_sketch_cells,
         r.mean_regions,
         r.mean_aligned,
         100.0 * r.pruned_by_bound,

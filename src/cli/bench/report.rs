@@ -1,6 +1,7 @@
 //! The reports of `mocapdb bench-search` and its configuration.
 
 use super::cross::*;
+use mocapdb::search::dtw;
 use mocapdb::search::refine::{self, RefineParams, RefineStats};
 use mocapdb::signature::SignatureParams;
 use mocapdb::store::{IndexConfig, StoreStats};
@@ -33,6 +34,8 @@ pub struct BenchConfig {
     pub candidate_sweep: Vec<usize>,
     /// Window-candidate counts the class retrieval also tries refinement with.
     pub window_sweep: Vec<usize>,
+    /// The DTW baseline's warp weight ([`dtw::PLAIN`]: plain DTW).
+    pub dtw_warp: f32,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -57,6 +60,7 @@ impl Default for BenchConfig {
             feature_fps: refine::FEATURE_FPS,
             candidate_sweep: vec![16, 32, 128],
             window_sweep: Vec::new(),
+            dtw_warp: dtw::PLAIN,
             workdir: std::env::temp_dir(),
         }
     }
@@ -73,6 +77,10 @@ pub struct RefineSummary {
     /// Of them from the window descriptors, and the time of their scan (ms).
     pub mean_window_candidates: f64,
     pub window: Latency,
+    /// Of them from the sketches, the time of their alignment (ms) and its DP cells.
+    pub mean_sketch_candidates: f64,
+    pub sketch: Latency,
+    pub mean_sketch_cells: f64,
     pub mean_regions: f64,
     pub mean_aligned: f64,
     /// Fractions of the regions never aligned (envelope bound) and stopped early.
@@ -103,6 +111,9 @@ impl RefineSummary {
             mean_candidates: sum(&|s| s.candidates as f64) / n,
             mean_window_candidates: sum(&|s| s.window_candidates as f64) / n,
             window: Latency::of(stats.iter().map(|s| s.window_ms).collect()),
+            mean_sketch_candidates: sum(&|s| s.sketch_candidates as f64) / n,
+            sketch: Latency::of(stats.iter().map(|s| s.sketch_ms).collect()),
+            mean_sketch_cells: sum(&|s| s.sketch_cells as f64) / n,
             mean_regions: sum(&|s| s.regions as f64) / n,
             mean_aligned: sum(&|s| s.aligned as f64) / n,
             pruned_by_bound: sum(&|s| s.pruned_by_bound as f64) / regions,
