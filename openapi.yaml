@@ -619,7 +619,9 @@ paths:
         hits come from the n-gram index verified by approximate substring matching. By default
         (`refine: true`) the index's best `candidates` hits are then re-ranked by subsequence DTW
         over the takes' principal-marker trajectories (normalised: pelvis-relative,
-        heading-free; about 15 rows a second), within `budget_ms`; each refined hit carries its
+        heading-free, with the turn and the travel forwards and sideways per metre of pose
+        motion; about 15 rows a second; a step that warps time costs twice a diagonal one),
+        within `budget_ms`; each refined hit carries its
         DTW cost and its alignment to the query (warp path, speed ratio per segment). Every hit
         carries the edit script of its signature against the query's. Bounds: `k` 1-100,
         `candidates` 1-1000, `budget_ms` above 0 and at most 10000, a refined query at most

@@ -406,20 +406,97 @@ impl QueryByDim {
 /// Columns between refreshes of [`align_bounded`]'s bound.
 const BOUND_EVERY: usize = 8;
 
-/// `frames × principal features` of a normalised take; a frame without root or principal
-/// markers repeats the last usable one (zeros before the first).
+/// Values per frame of [`principal_trajectory`]: the principal features and the
+/// [`MOTION_DIMS`] motion channels.
+pub fn feature_dims(model: &Model) -> usize {
+    model.tree.principal_features.len() + MOTION_DIMS
+}
+
+/// Motion channels after the principal features: what the pelvis-relative, heading-free pose
+/// cannot show, the turn and the root's travel in the facing frame (forward, sideways), each
+/// per metre the principal features move (so a take played faster or slower keeps its values:
+/// a walk stays a walk at 0.8x or 1.25x, while walking forwards, sideways, back, turning left
+/// and turning right differ). Measured over [`MOTION_WINDOW_S`] around each frame.
+pub const MOTION_DIMS: usize = 3;
+/// Seconds the motion channels are measured over (about a stride of a walk; shifted inside the
+/// take at its ends so a query cut from a take sees the same values as the take).
+pub const MOTION_WINDOW_S: f64 = 1.0;
+/// A radian of turn weighs as much as this much root travel (mm).
+pub const TURN_MM_PER_RAD: f64 = 1000.0;
+/// Pose motion (mm/s) added to the measured one, so standing still (where both the travel and
+/// the pose path are near zero) gives channels near zero rather than a ratio of noise.
+pub const MOTION_DAMP_MM_PER_S: f64 = 200.0;
+/// Rate (per second) the pose path is measured at: finer steps add the markers' noise to it.
+const PATH_RATE: f64 = 30.0;
+
+/// `frames × feature_dims` of a normalised take: per frame, the principal features (a frame
+/// without root or principal markers repeats the last usable one, zeros before the first),
+/// then the [`MOTION_DIMS`] motion channels (zeros where the root is missing at either end
+/// of the frame's window, or the take is shorter than two frames).
 pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
     let s = model.tree.principal_features.len();
-    let mut out = Vec::with_capacity(take.frames() * s);
+    let n = take.frames();
+    let mut pose = Vec::with_capacity(n * s);
     let mut row = Vec::with_capacity(s);
     let mut last = vec![0f32; s];
-    for fr in 0..take.frames() {
-        let usable = model.classifiable(take, fr);
-        if usable {
+    for fr in 0..n {
+        if model.classifiable(take, fr) {
             model.principal_of(take.pose(fr), &mut row);
             last.copy_from_slice(&row);
         }
-        out.extend_from_slice(&last);
+        pose.extend_from_slice(&last);
+    }
+    let motion = motion_channels(take, &pose, s);
+    if s == 0 {
+        return motion;
+    }
+    let mut out = Vec::with_capacity(n * (s + MOTION_DIMS));
+    for (p, m) in pose.chunks_exact(s).zip(motion.chunks_exact(MOTION_DIMS)) {
+        out.extend_from_slice(p);
+        out.extend_from_slice(m);
+    }
+    out
+}
+
+/// `frames × MOTION_DIMS`: the motion channels of `take` (see [`MOTION_DIMS`]), its principal
+/// features `pose` (`frames × s`).
+fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize) -> Vec<f32> {
+    let n = take.frames();
+    let mut out = vec![0f32; n * MOTION_DIMS];
+    if n < 2 || s == 0 || !(take.fps.is_finite() && take.fps > 0.0) {
+        return out;
+    }
+    let half = ((take.fps * MOTION_WINDOW_S / 2.0).round() as usize).max(1);
+    let sub = ((take.fps / PATH_RATE).round() as usize).max(1);
+    let at = |f: usize| &pose[f * s..(f + 1) * s];
+    // path[i]: the pose's path length (mm) from frame 0 to frame i·sub, in steps of `sub`.
+    let mut path = vec![0f64; n.div_ceil(sub)];
+    for i in 1..path.len() {
+        let d2: f64 = at((i - 1) * sub)
+            .iter()
+            .zip(at(i * sub))
+            .map(|(x, y)| f64::from(x - y).powi(2))
+            .sum();
+        path[i] = path[i - 1] + d2.sqrt();
+    }
+    for (fr, m) in out.chunks_exact_mut(MOTION_DIMS).enumerate() {
+        let b = (fr.saturating_sub(half) + 2 * half).min(n - 1);
+        let a = b.saturating_sub(2 * half);
+        let (a, b) = (a.div_ceil(sub) * sub, b / sub * sub);
+        if b <= a || !take.root_ok[a] || !take.root_ok[b] {
+            continue;
+        }
+        let seconds = (b - a) as f64 / take.fps;
+        let metres = (path[b / sub] - path[a / sub] + MOTION_DAMP_MM_PER_S * seconds) / 1000.0;
+        let (ra, rb) = (&take.roots[a], &take.roots[b]);
+        let mut turn = rb.heading_rad - ra.heading_rad;
+        turn -= (turn / std::f64::consts::TAU).round() * std::f64::consts::TAU;
+        let (sn, cs) = take.roots[fr].heading_rad.sin_cos();
+        let dx = rb.origin_mm[0] - ra.origin_mm[0];
+        let dy = rb.origin_mm[1] - ra.origin_mm[1];
+        m[0] = (turn * TURN_MM_PER_RAD / metres) as f32;
+        m[1] = ((cs * dx + sn * dy) / metres) as f32;
+        m[2] = ((-sn * dx + cs * dy) / metres) as f32;
     }
     out
 }
@@ -582,5 +659,104 @@ mod tests {
             assert!(c < 0.05 * w, "{c}");
             assert!((48..=52).contains(&s) && (78..=82).contains(&e), "{s} {e}");
         }
+    }
+
+    /// A synthetic take at `fps` of `seconds`: one marker whose pose cycles once a second
+    /// `speed` times faster, the root travelling `forward` and `side` mm and turning `turn`
+    /// radians per cycle (in its own facing frame).
+    fn gait(
+        fps: f64,
+        seconds: f64,
+        speed: f64,
+        forward: f64,
+        side: f64,
+        turn: f64,
+    ) -> NormalisedTake {
+        let n = (fps * seconds) as usize;
+        let (mut x, mut y, mut h) = (0f64, 0f64, 0.3f64);
+        let mut roots = Vec::with_capacity(n);
+        let mut poses = Vec::with_capacity(n * 3);
+        for f in 0..n {
+            let phase = std::f64::consts::TAU * speed * f as f64 / fps;
+            poses.extend_from_slice(&[
+                (300.0 * phase.sin()) as f32,
+                (200.0 * phase.cos()) as f32,
+                0.0,
+            ]);
+            roots.push(crate::pose::RootTransform {
+                origin_mm: [x, y, 900.0],
+                heading_rad: h,
+            });
+            let per_frame = speed / fps;
+            let (sn, cs) = h.sin_cos();
+            x += (cs * forward - sn * side) * per_frame;
+            y += (sn * forward + cs * side) * per_frame;
+            h += turn * per_frame;
+        }
+        NormalisedTake {
+            name: "gait".into(),
+            fps,
+            markers: 1,
+            missing: vec![false; n],
+            root_ok: vec![true; n],
+            poses,
+            roots,
+        }
+    }
+
+    fn mean_motion(take: &NormalisedTake) -> [f32; MOTION_DIMS] {
+        let m = motion_channels(take, &take.poses, 3);
+        let n = (m.len() / MOTION_DIMS) as f32;
+        let mut out = [0f32; MOTION_DIMS];
+        for r in m.chunks_exact(MOTION_DIMS) {
+            for (o, v) in out.iter_mut().zip(r) {
+                *o += v / n;
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn motion_channels_tell_direction_and_turn_but_not_playback_speed() {
+        let close = |a: [f32; 3], b: [f32; 3]| {
+            a.iter()
+                .zip(&b)
+                .all(|(x, y)| (x - y).abs() <= 0.03 * x.abs().max(y.abs()).max(10.0))
+        };
+        // Forward, sideways (left, +Y in the facing frame), turning left.
+        let fwd = mean_motion(&gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0));
+        assert!(
+            fwd[1] > 100.0 && fwd[0].abs() < 1.0 && fwd[2].abs() < 1.0,
+            "{fwd:?}"
+        );
+        let left = mean_motion(&gait(120.0, 6.0, 1.0, 0.0, 700.0, 0.0));
+        assert!(left[2] > 100.0 && left[1].abs() < 1.0, "{left:?}");
+        let right = mean_motion(&gait(120.0, 6.0, 1.0, 0.0, -700.0, 0.0));
+        assert!(
+            close(right, [left[0], left[1], -left[2]]),
+            "{left:?} {right:?}"
+        );
+        let turning = mean_motion(&gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.5));
+        assert!(
+            turning[0] > 50.0 && close([0.0, turning[1], 0.0], [0.0, fwd[1], 0.0]),
+            "{turning:?}"
+        );
+        // The same motions played 1.25x faster, or at another frame rate, keep their values.
+        for (take, base) in [
+            (gait(120.0, 6.0, 1.25, 700.0, 0.0, 0.0), fwd),
+            (gait(30.0, 6.0, 0.8, 700.0, 0.0, 0.0), fwd),
+            (gait(120.0, 6.0, 1.25, 0.0, 700.0, 0.0), left),
+            (gait(120.0, 6.0, 0.8, 700.0, 0.0, 0.5), turning),
+        ] {
+            let m = mean_motion(&take);
+            assert!(close(m, base), "{m:?} against {base:?}");
+        }
+        // A root that is missing at a window's end leaves the channels at zero there.
+        let mut t = gait(30.0, 3.0, 1.0, 700.0, 0.0, 0.0);
+        t.root_ok.iter_mut().for_each(|r| *r = false);
+        assert!(motion_channels(&t, &t.poses, 3).iter().all(|&v| v == 0.0));
+        // Too short a take, or none, has zero channels, one row per frame.
+        let one = gait(30.0, 1.0 / 30.0, 1.0, 700.0, 0.0, 0.0);
+        assert_eq!(motion_channels(&one, &one.poses, 3), vec![0.0; MOTION_DIMS]);
     }
 }

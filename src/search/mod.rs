@@ -471,7 +471,7 @@ impl Index {
         let padded = pad_to_model(&self.model, take);
         let nt = self.model.normalise_take(&padded)?;
         let leaves = signature::classify(&self.model, &nt, &self.config.signature);
-        let d = self.model.tree.principal_features.len();
+        let d = dtw::feature_dims(&self.model);
         let traj = dtw::principal_trajectory(&self.model, &nt);
         let r = match range {
             None => 0..leaves.len(),
@@ -824,34 +824,7 @@ impl Index {
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
-        let t0 = std::time::Instant::now();
-        let m = sigs[params.level].len() as u32;
-        // A looser bound than the index's own (every substring within the query's length is
-        // a candidate), so the widening reaches takes whose signature shares little.
-        let cand = SearchParams {
-            k: rp.candidates.max(params.k),
-            per_take: rp.per_take,
-            max_distance: Some(params.max_distance.unwrap_or(m)),
-            refine: None,
-            // The leaf-mean tie-break orders hits DTW re-ranks anyway; it is the costly part
-            // of a search for many hits.
-            cost: Cost::Unit,
-            full_scan_max_symbols: params.full_scan_max_symbols.or(Some(FULL_SCAN_MAX_SYMBOLS)),
-            ..params.clone()
-        };
-        let mut res = self.index_search(sigs, &cand)?;
-        // A share of the candidates from the next coarser level, whose clusters tolerate more
-        // variation of style (takes already found are excluded there).
-        let coarse = (rp.coarse_share.clamp(0.0, 1.0) * cand.k as f32).round() as usize;
-        if coarse > 0 && params.level + 1 < self.config.levels.len() {
-            self.coarse_candidates(sigs, &cand, coarse, &mut res)?;
-        }
-        // The second candidate source: the takes nearest by window descriptors.
-        let (window_candidates, window_ms) = self.window_hits(sigs, qf, params, rp, &mut res)?;
-        // The third (off by default): the takes nearest by DTW of the sketches.
-        let (sketch_candidates, sketch_ms, sketch_cells) =
-            self.sketch_hits(sigs, qf, params, rp, &mut res)?;
-        res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        let (mut res, mut st) = self.refine_candidates(sigs, qf, params, rp)?;
         let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
             if let std::collections::hash_map::Entry::Vacant(v) = feats.entry(h.take) {
@@ -882,16 +855,8 @@ impl Index {
         let mut candidate_takes: Vec<TakeId> = res.hits.iter().map(|h| h.take).collect();
         candidate_takes.sort_unstable();
         candidate_takes.dedup();
-        let mut st = RefineStats {
-            candidates: res.hits.len(),
-            candidate_takes,
-            window_candidates,
-            window_ms,
-            sketch_candidates,
-            sketch_ms,
-            sketch_cells,
-            ..Default::default()
-        };
+        st.candidates = res.hits.len();
+        st.candidate_takes = candidate_takes;
         let refined = refine::refine(q_used, &regions, params.k, rp, &mut st);
         let mut hits = Vec::with_capacity(params.k);
         for r in &refined {
@@ -935,6 +900,55 @@ impl Index {
         res.hits = hits;
         res.stats.refine = Some(st);
         Ok(res)
+    }
+
+    /// The filter step of a refined search: the index's candidates at a looser bound, a share
+    /// from the next coarser level, and those of the window (and sketch) sources; with the
+    /// filter's time in the result's stats and the sources' counts in the refine stats.
+    fn refine_candidates(
+        &self,
+        sigs: &[Signature],
+        qf: &Features,
+        params: &SearchParams,
+        rp: &RefineParams,
+    ) -> Result<(SearchResult, RefineStats)> {
+        let t0 = std::time::Instant::now();
+        let m = sigs[params.level].len() as u32;
+        // A looser bound than the index's own (every substring within the query's length is
+        // a candidate), so the widening reaches takes whose signature shares little.
+        let cand = SearchParams {
+            k: rp.candidates.max(params.k),
+            per_take: rp.per_take,
+            max_distance: Some(params.max_distance.unwrap_or(m)),
+            refine: None,
+            // The leaf-mean tie-break orders hits DTW re-ranks anyway; it is the costly part
+            // of a search for many hits.
+            cost: Cost::Unit,
+            full_scan_max_symbols: params.full_scan_max_symbols.or(Some(FULL_SCAN_MAX_SYMBOLS)),
+            ..params.clone()
+        };
+        let mut res = self.index_search(sigs, &cand)?;
+        // A share of the candidates from the next coarser level, whose clusters tolerate more
+        // variation of style (takes already found are excluded there).
+        let coarse = (rp.coarse_share.clamp(0.0, 1.0) * cand.k as f32).round() as usize;
+        if coarse > 0 && params.level + 1 < self.config.levels.len() {
+            self.coarse_candidates(sigs, &cand, coarse, &mut res)?;
+        }
+        // The second candidate source: the takes nearest by window descriptors.
+        let (window_candidates, window_ms) = self.window_hits(sigs, qf, params, rp, &mut res)?;
+        // The third (off by default): the takes nearest by DTW of the sketches.
+        let (sketch_candidates, sketch_ms, sketch_cells) =
+            self.sketch_hits(sigs, qf, params, rp, &mut res)?;
+        res.stats.filter_ms = Some(t0.elapsed().as_secs_f64() * 1e3);
+        let st = RefineStats {
+            window_candidates,
+            window_ms,
+            sketch_candidates,
+            sketch_ms,
+            sketch_cells,
+            ..Default::default()
+        };
+        Ok((res, st))
     }
 
     /// Replaces the last `coarse` of the `cand.k` candidates in `res` by the best `coarse` of

@@ -3,13 +3,14 @@
 //! speed), not only the same take.
 //!
 //! The principal type is [`Features`]: a take's principal-marker trajectory in the model's
-//! normalised frame (pelvis-relative, heading-free: the features the brute-force baseline of
-//! [`super::dtw`] uses), averaged over blocks of [`step_for`] frames to about
-//! [`FEATURE_FPS`] rows per second. The index keeps them in memory beside the postings
-//! (`rows × principal features × 4` bytes a take: 8 principal markers at 15 rows/s are
-//! 1.4 KB per second of motion, about 30 MB for the 2.5M-frame, 120 fps benchmark), with their
+//! normalised frame (pelvis-relative, heading-free) with the motion channels that frame hides
+//! (turn and travel per metre of pose motion, [`dtw::MOTION_DIMS`]): the features the
+//! brute-force baseline of [`super::dtw`] uses, averaged over blocks of [`step_for`] frames to
+//! about [`FEATURE_FPS`] rows per second. The index keeps them in memory beside the postings
+//! (`rows × (principal features + 3) × 4` bytes a take: 8 principal markers at 15 rows/s are
+//! 1.6 KB per second of motion, about 34 MB for the 2.5M-frame, 120 fps benchmark), with their
 //! window descriptors ([`super::window`]: about 31 bytes per feature and second of motion,
-//! 744 bytes for 8 markers, plus at most one window per length and take).
+//! 837 bytes for 8 markers, plus at most one window per length and take).
 //!
 //! The candidates come from two sources: the index's hits and, with
 //! [`RefineParams::window_candidates`], the takes whose window descriptors are nearest the
@@ -110,7 +111,7 @@ pub struct Features {
 impl Features {
     /// The features of a normalised take (see [`dtw::principal_trajectory`]).
     pub fn of(model: &Model, take: &NormalisedTake) -> Features {
-        let d = model.tree.principal_features.len();
+        let d = dtw::feature_dims(model);
         let traj = dtw::principal_trajectory(model, take);
         Features::from_trajectory(&traj, d, take.fps)
     }

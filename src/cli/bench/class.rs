@@ -111,7 +111,7 @@ pub(super) fn class_retrieval(
         k: 5,
         ..Default::default()
     };
-    let d = index.model.tree.principal_features.len();
+    let d = dtw::feature_dims(&index.model);
     let texts = trajectories(&index, &index_takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut per: HashMap<&str, (usize, f64, f64)> = HashMap::new();

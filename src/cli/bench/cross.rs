@@ -590,7 +590,7 @@ fn cross_one(
     let (index, ids, build_seconds) =
         build_at(&dir, &model_bytes, &cfg.config, &db_takes, cfg.feature_fps)?;
     let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
-    let d = index.model.tree.principal_features.len();
+    let d = dtw::feature_dims(&index.model);
     let texts = trajectories(&index, &db_takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     // Where the sources sit in pose space: per-source mean principal trajectories, and the

@@ -264,7 +264,7 @@ pub(super) fn evaluate_dtw(
     planted: &[Planted],
     warp: f32,
 ) -> Result<Quality> {
-    let d = index.model.tree.principal_features.len();
+    let d = dtw::feature_dims(&index.model);
     let texts = trajectories(index, takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut q = Quality {
@@ -320,7 +320,7 @@ fn scale(
     let start = Instant::now();
     let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
     index.set_feature_fps(cfg.feature_fps);
-    let d = index.model.tree.principal_features.len();
+    let d = dtw::feature_dims(&index.model);
     let mut ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
     let mut texts: Vec<Vec<f32>> = Vec::new();
