@@ -48,6 +48,10 @@ pub const MAX_PATH_POINTS: usize = 64;
 /// Default [`RefineParams::warp`]: a step that holds the query or the region costs twice a
 /// diagonal one (see BENCHMARKS.md, "A cost that charges for warping").
 pub const WARP: f32 = 2.0;
+/// Default [`RefineParams::max_query_rows`]: a query longer than this many rows (about 4 s)
+/// is aligned at a coarser rate, so a whole-take query costs what a 4 s one does (see
+/// BENCHMARKS.md, "Motion channels"; the warp path stays at the full rate).
+pub const MAX_FULL_RATE_ROWS: usize = 64;
 /// Largest [`RefineParams::warp`] accepted.
 pub const MAX_WARP: f32 = 100.0;
 
@@ -81,7 +85,7 @@ fn block_means(rows: &[f32], d: usize, factor: usize) -> Vec<f32> {
     out
 }
 
-/// Feature rows averaged into one row of a [`Features::sketch`].
+/// Feature rows averaged into one row of a take's sketch ([`Features::sketch`]).
 pub const SKETCH_FACTOR: usize = 3;
 
 /// A take's feature trajectory: rows of `d` values, row `r` the mean of frames
@@ -100,12 +104,6 @@ pub struct Features {
     pub rows: Vec<f32>,
     /// Window descriptors of the rows (see [`super::window`]), the second candidate source.
     pub windows: Windows,
-    /// The rows averaged over blocks of [`SKETCH_FACTOR`] (`ceil(rows / SKETCH_FACTOR) × d`),
-    /// the third candidate source: [`sketch_nearest`] aligns the query's sketch to every take's.
-    pub sketch: Vec<f32>,
-    /// Per feature, the least then the greatest value of the sketch (`2 × d`; the box
-    /// [`sketch_nearest`] bounds a take's cost by).
-    pub sketch_box: Vec<f32>,
 }
 
 impl Features {
@@ -137,12 +135,6 @@ impl Features {
     pub fn from_rows(rows: Vec<f32>, d: usize, fps: f64, step: u32) -> Features {
         let n = rows.len().checked_div(d).unwrap_or(0);
         let windows = Windows::of(&rows, d, fps / f64::from(step.max(1)));
-        let sketch = block_means(&rows, d, SKETCH_FACTOR);
-        let mut sketch_box = vec![0f32; 2 * d];
-        if !sketch.is_empty() {
-            let (lo, hi) = sketch_box.split_at_mut(d);
-            envelope(&sketch, d, 0..sketch.len() / d, lo, hi);
-        }
         Features {
             step,
             d,
@@ -150,8 +142,6 @@ impl Features {
             fps,
             rows,
             windows,
-            sketch,
-            sketch_box,
         }
     }
 
@@ -167,7 +157,7 @@ impl Features {
 
     /// Bytes held.
     pub fn bytes(&self) -> usize {
-        (self.rows.len() + self.sketch.len()) * 4 + self.windows.bytes()
+        self.rows.len() * 4 + self.windows.bytes()
     }
 
     /// Rows covering frames `frames` (at least one row when the take has any).
@@ -184,6 +174,13 @@ impl Features {
         f(rows.start)..f(rows.end)
     }
 
+    /// The rows averaged over blocks of [`SKETCH_FACTOR`] (`ceil(rows / SKETCH_FACTOR) × d`),
+    /// the third candidate source: [`sketch_nearest`] aligns the query's sketch to every
+    /// take's. Made when asked for (that source is off by default), not kept.
+    pub fn sketch(&self) -> Vec<f32> {
+        block_means(&self.rows, self.d, SKETCH_FACTOR)
+    }
+
     /// Every `factor` rows averaged into one (the last block may be shorter); no window
     /// descriptors (for aligning at a coarser rate, not for indexing).
     pub fn coarsened(&self, factor: usize) -> Features {
@@ -195,8 +192,6 @@ impl Features {
             fps: self.fps,
             rows: block_means(&self.rows, self.d, factor),
             windows: Windows::default(),
-            sketch: Vec::new(),
-            sketch_box: Vec::new(),
         }
     }
 
@@ -241,10 +236,12 @@ pub struct RefineParams {
     pub window_candidates: usize,
     /// Queries longer than this many feature rows are aligned at a coarser rate (query and
     /// regions averaged over `ceil(rows / max_query_rows)` rows), so a region's DP costs at most
-    /// `max_query_rows` query rows (0: always at the full rate).
+    /// `max_query_rows` query rows (0: always at the full rate). Default
+    /// [`MAX_FULL_RATE_ROWS`].
     pub max_query_rows: usize,
     /// Takes nearest the query by DTW of the sketches ([`sketch_nearest`]), each with its
-    /// match, added to the candidates (0: none).
+    /// match, added to the candidates (0, the default: none). A scan of every admitted take in
+    /// memory, its sketch made per query (a pass over all feature rows): for small databases.
     pub sketch_candidates: usize,
 
     /// What a step of the alignment that holds the query or the region while the other
@@ -277,7 +274,7 @@ impl Default for RefineParams {
             align: true,
             coarse_share: 0.0,
             window_candidates: 32,
-            max_query_rows: 0,
+            max_query_rows: MAX_FULL_RATE_ROWS,
             sketch_candidates: 0,
             warp: WARP,
         }
@@ -426,26 +423,27 @@ pub fn sketch_nearest<'a>(
     cells: &mut u64,
 ) -> Vec<SketchNear> {
     let d = query.d;
-    if m == 0 || query.sketch.is_empty() || d == 0 {
+    if m == 0 || query.is_empty() || d == 0 {
         return Vec::new();
     }
-    let qt = QueryByDim::new(&query.sketch, d);
+    let qt = QueryByDim::new(&query.sketch(), d);
     let warp = warp.clamp(dtw::PLAIN, MAX_WARP);
     // Best bound first (each take's cost is at least the query's distance to the box its
     // sketch spans), so the m-th best cost falls fast and the rest stop at their bound.
-    let mut buf = Vec::new();
-    let mut order: Vec<(f32, TakeId, &Features)> = takes
+    let (mut buf, mut lo, mut hi) = (Vec::new(), vec![0f32; d], vec![0f32; d]);
+    let mut order: Vec<(f32, TakeId, Vec<f32>, usize)> = takes
         .into_iter()
-        .filter(|(_, f)| f.d == d && !f.sketch.is_empty() && f.sketch_box.len() == 2 * d)
+        .filter(|(_, f)| f.d == d && !f.is_empty())
         .map(|(take, f)| {
-            let (lo, hi) = f.sketch_box.split_at(d);
-            (qt.box_bound_with(lo, hi, &mut buf), take, f)
+            let sketch = f.sketch();
+            envelope(&sketch, d, 0..sketch.len() / d, &mut lo, &mut hi);
+            (qt.box_bound_with(&lo, &hi, &mut buf), take, sketch, f.len())
         })
         .collect();
     let mut scratch = dtw::Scratch::default();
     order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     let mut best: Vec<SketchNear> = Vec::new();
-    for (bound, take, f) in order {
+    for (bound, take, sketch, rows) in order {
         let thr = if best.len() >= m {
             best[m - 1].cost
         } else {
@@ -455,14 +453,14 @@ pub fn sketch_nearest<'a>(
             break;
         }
         let Aligned::Match(cost, s, e) =
-            dtw::align_in(&mut scratch, &qt, &f.sketch, warp, thr, true, cells)
+            dtw::align_in(&mut scratch, &qt, &sketch, warp, thr, true, cells)
         else {
             continue;
         };
         let near = SketchNear {
             take,
             cost,
-            rows: (s * SKETCH_FACTOR).min(f.len())..(e * SKETCH_FACTOR).min(f.len()),
+            rows: (s * SKETCH_FACTOR).min(rows)..(e * SKETCH_FACTOR).min(rows),
         };
         let key = |n: &SketchNear| (n.cost, n.take);
         if best.len() >= m && key(&near) >= key(&best[m - 1]) {
@@ -818,7 +816,7 @@ mod tests {
         let texts: Vec<Features> = (0..40)
             .map(|k| feats(wave(30 + 7 * (k % 9), k as f32 * 0.29), 2))
             .collect();
-        assert_eq!(query.sketch.len(), 15 * 2);
+        assert_eq!(query.sketch().len(), 15 * 2);
         let mut cells = 0;
         let got = sketch_nearest(
             &query,
@@ -832,7 +830,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, f)| {
-                let (c, _, _) = dtw::subsequence_dtw(&query.sketch, &f.sketch, 2, WARP);
+                let (c, _, _) = dtw::subsequence_dtw(&query.sketch(), &f.sketch(), 2, WARP);
                 (c * 15.0, i as TakeId)
             })
             .collect();
@@ -844,7 +842,7 @@ mod tests {
             let f = &texts[g.take as usize];
             assert!(g.rows.start < g.rows.end && g.rows.end <= f.len(), "{g:?}");
         }
-        let full: usize = texts.iter().map(|f| 15 * f.sketch.len() / 2).sum();
+        let full: usize = texts.iter().map(|f| 15 * f.sketch().len() / 2).sum();
         assert!(
             cells < full as u64,
             "the bounds saved nothing: {cells} of {full}"
@@ -894,7 +892,13 @@ mod tests {
         };
         assert_eq!((p.coarsening(30), p.coarsening(48)), (1, 1));
         assert_eq!((p.coarsening(49), p.coarsening(150)), (2, 4));
-        assert_eq!(RefineParams::default().coarsening(1000), 1);
+        let full = RefineParams {
+            max_query_rows: 0,
+            ..Default::default()
+        };
+        assert_eq!(full.coarsening(1000), 1);
+        let d = RefineParams::default();
+        assert_eq!((d.coarsening(64), d.coarsening(65)), (1, 2));
     }
 
     #[test]

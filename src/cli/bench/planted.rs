@@ -393,7 +393,7 @@ fn scale(
         "index at scale",
         Some(&family),
     )?;
-    let (refined, _) = evaluate(
+    let (refined, refined_family) = evaluate(
         &index,
         &ids,
         planted,
@@ -420,6 +420,7 @@ fn scale(
         store,
         speedup_median: dtw_latency.median_ms / quality.total_latency.median_ms.max(1e-9),
         family_recall_at_1,
+        refined_family_recall_at_1: Some(refined_family),
         dtw_queries: cfg.scale_dtw_queries.min(planted.len()),
         dtw_latency,
         quality,

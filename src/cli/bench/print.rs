@@ -171,8 +171,11 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
         writeln!(stdout, "  {}", quality_line(&s.sled_quality))?;
         writeln!(
             stdout,
-            "  recall@1 counting augmented copies of the source: {:.3}",
-            s.family_recall_at_1
+            "  recall@1 counting augmented copies of the source: {:.3}{}",
+            s.family_recall_at_1,
+            s.refined_family_recall_at_1
+                .map(|r| format!(" (refined {r:.3})"))
+                .unwrap_or_default()
         )?;
         writeln!(
             stdout,

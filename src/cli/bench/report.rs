@@ -239,6 +239,8 @@ pub struct ScaleReport {
     pub sled_quality: Quality,
     /// Recall@1 counting any augmented copy of the source take as the source.
     pub family_recall_at_1: f64,
+    /// The same with refinement.
+    pub refined_family_recall_at_1: Option<f64>,
     pub dtw_queries: usize,
     pub dtw_latency: Latency,
     pub speedup_median: f64,
