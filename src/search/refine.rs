@@ -45,9 +45,10 @@ pub const MAX_QUERY_ROWS: usize = 2048;
 const MAX_ALIGN_CELLS: usize = 4 << 20;
 /// Warp-path pairs reported at most (the path is subsampled evenly beyond that).
 pub const MAX_PATH_POINTS: usize = 64;
-/// Default [`RefineParams::warp`]: a step that holds the query or the region costs twice a
-/// diagonal one (see BENCHMARKS.md, "A cost that charges for warping").
-pub const WARP: f32 = 2.0;
+/// Default [`RefineParams::warp`]: a step that holds the query or the region costs 1.75 times
+/// a diagonal one (see BENCHMARKS.md, "A cost that charges for warping": 2 cost planted
+/// queries played 0.8-1.25x their recall, 1.5 the held-out-by-take precision).
+pub const WARP: f32 = 1.75;
 /// Default [`RefineParams::max_query_rows`]: a query longer than this many rows (about 4 s)
 /// is aligned at a coarser rate, so a whole-take query costs what a 4 s one does (see
 /// BENCHMARKS.md, "Motion channels"; the warp path stays at the full rate).
