@@ -1061,7 +1061,7 @@ components:
         distance: {type: integer, description: "Edit distance of the index's match (for a refined hit: of the candidate it came from)."}
         cost: {type: number}
         level: {type: string}
-        dtw_cost: {type: number, description: "Refined hits: DTW cost per query feature row (sum over the principal markers of their distance, mm)."}
+        dtw_cost: {type: number, description: "Refined hits: DTW cost per query feature row (Euclidean distance of the feature rows: principal markers and motion channels, mm; a warping step counts 1.75 times; a query over 64 rows, per row of the coarser rate it was aligned at). Comparable between hits of one search, not across searches."}
         edits: {type: string, description: "Edit script from the query's signature to the hit's runs: `=` same symbol, `s` substituted, `d` query symbol missing, `i` extra hit symbol, each with a count (`=3 s1 =2`)."}
         alignment:
           type: object

@@ -225,8 +225,9 @@ impl Column {
 /// A cell's cost and path start from its three predecessors: the diagonal plus the cell's
 /// distance `c`, or the cheaper of the cell above and the cell to the left (ties: above) plus
 /// `wc`, the distance times the warp weight; ties to the diagonal (written without branches:
-/// the choice is data-dependent and mispredicts). With a weight of 1 this is
-/// `c + min(diag, up, left)` to the bit (adding `c` keeps the order of floats).
+/// the choice is data-dependent and mispredicts). With a weight of 1 the cost is
+/// `c + min(diag, up, left)` to the bit (adding `c` keeps the order of floats); the start
+/// chosen on an exact tie can differ from a DP that adds first.
 #[inline(always)]
 fn cell(diag: (f32, u32), up: (f32, u32), left: (f32, u32), c: f32, wc: f32) -> (f32, u32) {
     let mut held = left;
@@ -413,7 +414,8 @@ pub fn feature_dims(model: &Model) -> usize {
 }
 
 /// Motion channels after the principal features: what the pelvis-relative, heading-free pose
-/// cannot show, the turn and the root's travel in the facing frame (forward, sideways), each
+/// cannot show, the turn (left positive) and the root's travel in the facing frame (forward,
+/// to the left), each
 /// per metre the principal features move (so a take played faster or slower keeps its values:
 /// a walk stays a walk at 0.8x or 1.25x, while walking forwards, sideways, back, turning left
 /// and turning right differ). Measured over [`MOTION_WINDOW_S`] around each frame.
@@ -439,14 +441,16 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
     let mut pose = Vec::with_capacity(n * s);
     let mut row = Vec::with_capacity(s);
     let mut last = vec![0f32; s];
+    let mut first = None;
     for fr in 0..n {
         if model.classifiable(take, fr) {
             model.principal_of(take.pose(fr), &mut row);
             last.copy_from_slice(&row);
+            first.get_or_insert(fr);
         }
         pose.extend_from_slice(&last);
     }
-    let motion = motion_channels(take, &pose, s);
+    let motion = motion_channels(take, &pose, s, first.unwrap_or(n));
     if s == 0 {
         return motion;
     }
@@ -459,8 +463,9 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
 }
 
 /// `frames × MOTION_DIMS`: the motion channels of `take` (see [`MOTION_DIMS`]), its principal
-/// features `pose` (`frames × s`).
-fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize) -> Vec<f32> {
+/// features `pose` (`frames × s`; the frames before `first` are fillers and do not count as
+/// pose motion).
+fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize, first: usize) -> Vec<f32> {
     let n = take.frames();
     let mut out = vec![0f32; n * MOTION_DIMS];
     if n < 2 || s == 0 || !(take.fps.is_finite() && take.fps > 0.0) {
@@ -472,6 +477,10 @@ fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize) -> Vec<f32> {
     // path[i]: the pose's path length (mm) from frame 0 to frame i·sub, in steps of `sub`.
     let mut path = vec![0f64; n.div_ceil(sub)];
     for i in 1..path.len() {
+        if (i - 1) * sub < first {
+            path[i] = path[i - 1];
+            continue;
+        }
         let d2: f64 = at((i - 1) * sub)
             .iter()
             .zip(at(i * sub))
@@ -491,12 +500,19 @@ fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize) -> Vec<f32> {
         let (ra, rb) = (&take.roots[a], &take.roots[b]);
         let mut turn = rb.heading_rad - ra.heading_rad;
         turn -= (turn / std::f64::consts::TAU).round() * std::f64::consts::TAU;
-        let (sn, cs) = take.roots[fr].heading_rad.sin_cos();
+        // The heading is the angle of the left-to-right hip axis `(cos, sin)`; the body faces
+        // `(-sin, cos)`. The frame's own heading, or the window start's where it has no root.
+        let own = if take.root_ok[fr] {
+            &take.roots[fr]
+        } else {
+            ra
+        };
+        let (sn, cs) = own.heading_rad.sin_cos();
         let dx = rb.origin_mm[0] - ra.origin_mm[0];
         let dy = rb.origin_mm[1] - ra.origin_mm[1];
         m[0] = (turn * TURN_MM_PER_RAD / metres) as f32;
-        m[1] = ((cs * dx + sn * dy) / metres) as f32;
-        m[2] = ((-sn * dx + cs * dy) / metres) as f32;
+        m[1] = ((-sn * dx + cs * dy) / metres) as f32;
+        m[2] = ((-cs * dx - sn * dy) / metres) as f32;
     }
     out
 }
@@ -663,7 +679,8 @@ mod tests {
 
     /// A synthetic take at `fps` of `seconds`: one marker whose pose cycles once a second
     /// `speed` times faster, the root travelling `forward` and `side` mm and turning `turn`
-    /// radians per cycle (in its own facing frame).
+    /// radians per cycle (forward and to the left in its own facing frame; the heading is the
+    /// left-to-right axis's angle, as [`crate::pose::RootDef`] measures it).
     fn gait(
         fps: f64,
         seconds: f64,
@@ -689,8 +706,8 @@ mod tests {
             });
             let per_frame = speed / fps;
             let (sn, cs) = h.sin_cos();
-            x += (cs * forward - sn * side) * per_frame;
-            y += (sn * forward + cs * side) * per_frame;
+            x += (-sn * forward - cs * side) * per_frame;
+            y += (cs * forward - sn * side) * per_frame;
             h += turn * per_frame;
         }
         NormalisedTake {
@@ -705,7 +722,7 @@ mod tests {
     }
 
     fn mean_motion(take: &NormalisedTake) -> [f32; MOTION_DIMS] {
-        let m = motion_channels(take, &take.poses, 3);
+        let m = motion_channels(take, &take.poses, 3, 0);
         let n = (m.len() / MOTION_DIMS) as f32;
         let mut out = [0f32; MOTION_DIMS];
         for r in m.chunks_exact(MOTION_DIMS) {
@@ -723,7 +740,7 @@ mod tests {
                 .zip(&b)
                 .all(|(x, y)| (x - y).abs() <= 0.03 * x.abs().max(y.abs()).max(10.0))
         };
-        // Forward, sideways (left, +Y in the facing frame), turning left.
+        // Forward, sideways to the left, turning left.
         let fwd = mean_motion(&gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0));
         assert!(
             fwd[1] > 100.0 && fwd[0].abs() < 1.0 && fwd[2].abs() < 1.0,
@@ -751,12 +768,37 @@ mod tests {
             let m = mean_motion(&take);
             assert!(close(m, base), "{m:?} against {base:?}");
         }
+        // A frame without a root of its own, inside a window whose ends have one, measures
+        // in the window start's facing frame (not the world's).
+        let mut t = gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0);
+        t.root_ok[300] = false;
+        t.roots[300] = crate::pose::RootTransform::default();
+        let m = motion_channels(&t, &t.poses, 3, 0);
+        let (at, next) = (&m[300 * MOTION_DIMS..][..3], &m[301 * MOTION_DIMS..][..3]);
+        assert!(
+            next[1] > 100.0 && (at[1] - next[1]).abs() < 0.02 * next[1] && at[2].abs() < 1.0,
+            "{at:?} {next:?}"
+        );
+        // Filler rows before the first usable frame do not count as pose motion: the jump from
+        // them to the first real pose would shrink the channels of the windows around it.
+        let mut t = gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0);
+        t.poses[..3 * 120].iter_mut().for_each(|v| *v = 0.0);
+        let with_jump = motion_channels(&t, &t.poses, 3, 0);
+        let without = motion_channels(&t, &t.poses, 3, 120);
+        let fwd_at = |m: &[f32], f: usize| m[f * MOTION_DIMS + 1];
+        assert!(fwd_at(&without, 150) > 1.05 * fwd_at(&with_jump, 150));
+        assert_eq!(fwd_at(&without, 400), fwd_at(&with_jump, 400));
         // A root that is missing at a window's end leaves the channels at zero there.
         let mut t = gait(30.0, 3.0, 1.0, 700.0, 0.0, 0.0);
         t.root_ok.iter_mut().for_each(|r| *r = false);
-        assert!(motion_channels(&t, &t.poses, 3).iter().all(|&v| v == 0.0));
+        assert!(motion_channels(&t, &t.poses, 3, 0)
+            .iter()
+            .all(|&v| v == 0.0));
         // Too short a take, or none, has zero channels, one row per frame.
         let one = gait(30.0, 1.0 / 30.0, 1.0, 700.0, 0.0, 0.0);
-        assert_eq!(motion_channels(&one, &one.poses, 3), vec![0.0; MOTION_DIMS]);
+        assert_eq!(
+            motion_channels(&one, &one.poses, 3, 0),
+            vec![0.0; MOTION_DIMS]
+        );
     }
 }

@@ -175,8 +175,10 @@ pub struct Hit {
     pub duration_penalty: f32,
     /// The level the match was found at (`leaf`, `depth 8`, ...).
     pub level: String,
-    /// After refinement: the DTW cost per query feature row (mm, summed over the principal
-    /// markers' Euclidean distance), and how the hit lines up with the query.
+    /// After refinement: the DTW cost per query feature row (the Euclidean distance of the
+    /// feature rows, principal markers and motion channels, mm; warping steps charged
+    /// [`refine::RefineParams::warp`] times; for a query over `max_query_rows`, per row of the
+    /// coarser rate it was aligned at).
     pub dtw_cost: Option<f32>,
     /// After refinement: the warp path and the speed of its segments.
     pub alignment: Option<Alignment>,

@@ -56,6 +56,16 @@ pub const MAX_FULL_RATE_ROWS: usize = 64;
 /// Largest [`RefineParams::warp`] accepted.
 pub const MAX_WARP: f32 = 100.0;
 
+/// `warp` as the alignment uses it: within `[1, MAX_WARP]`, plain DTW for NaN (callers
+/// validate; this keeps a NaN from a library caller from turning every cost into NaN).
+fn warp_weight(warp: f32) -> f32 {
+    if warp.is_nan() {
+        dtw::PLAIN
+    } else {
+        warp.clamp(dtw::PLAIN, MAX_WARP)
+    }
+}
+
 /// Frames averaged into one feature row at `fps` for `rows_per_second`.
 pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
     if fps.is_finite() && fps > 0.0 && rows_per_second > 0.0 {
@@ -95,7 +105,8 @@ pub const SKETCH_FACTOR: usize = 3;
 pub struct Features {
     /// Frames per row.
     pub step: u32,
-    /// Values per row: the principal features.
+    /// Values per row: the principal features, then the motion channels
+    /// ([`dtw::feature_dims`]).
     pub d: usize,
     /// Frames of the take the rows cover.
     pub frames: u32,
@@ -428,7 +439,7 @@ pub fn sketch_nearest<'a>(
         return Vec::new();
     }
     let qt = QueryByDim::new(&query.sketch(), d);
-    let warp = warp.clamp(dtw::PLAIN, MAX_WARP);
+    let warp = warp_weight(warp);
     // Best bound first (each take's cost is at least the query's distance to the box its
     // sketch spans), so the m-th best cost falls fast and the rest stop at their bound.
     let (mut buf, mut lo, mut hi) = (Vec::new(), vec![0f32; d], vec![0f32; d]);
@@ -567,7 +578,7 @@ pub fn refine(
         let r = &regions[i];
         let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
         stats.aligned += 1;
-        let warp = params.warp.clamp(dtw::PLAIN, MAX_WARP);
+        let warp = warp_weight(params.warp);
         match align_bounded(&qt, t, warp, thr, params.lower_bounds, &mut stats.cells) {
             Aligned::Match(cost, s, e) => {
                 top.offer(r.take, cost);
@@ -611,7 +622,7 @@ pub fn align(query: &Features, hit: &Features, rows: Range<usize>, warp: f32) ->
     for (row, out) in t.chunks_exact(d).zip(cost.chunks_exact_mut(pad)) {
         qt.dists(row, out);
     }
-    let w = warp.clamp(dtw::PLAIN, MAX_WARP);
+    let w = warp_weight(warp);
     let mut acc = vec![f32::INFINITY; nq * n];
     for i in 0..nq {
         for j in 0..n {
@@ -866,6 +877,14 @@ mod tests {
         let a = align(&query, &text, r[0].rows.clone(), WARP).unwrap();
         assert!((a.speed_ratio - 0.5).abs() < 0.1, "{a:?}");
         assert!(a.segments.iter().all(|s| s.speed_ratio < 0.8), "{a:?}");
+        // A NaN warp weight from a library caller aligns as plain DTW, not as all-NaN costs.
+        let nan = RefineParams {
+            warp: f32::NAN,
+            ..RefineParams::default()
+        };
+        let r = refine(&query, &regs, 1, &nan, &mut st);
+        assert!(r.len() == 1 && r[0].cost.is_finite(), "{r:?}");
+        assert!(align(&query, &text, r[0].rows.clone(), f32::NAN).is_some());
     }
 
     #[test]

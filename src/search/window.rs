@@ -19,9 +19,9 @@
 //! Memory: a window holds `2d` f32s; at `r` rows per second a length of `s` seconds has about
 //! `2 / s` windows per second of motion, so the five lengths (1, 2, 4, 8, 16 s) hold about
 //! `2 · (1 + 1/2 + 1/4 + 1/8 + 1/16) · 2d · 4 = 31 d` bytes per second of motion whatever the
-//! row rate: 744 bytes for the 8 principal markers (`d` = 24) of the CMU model, about half of
-//! the feature trajectory's own 15 × 24 × 4 = 1,440 (15.5 MB for the 2.5M-frame, 120 fps
-//! benchmark's 20,973 s of motion).
+//! row rate: 837 bytes for the 8 principal markers and 3 motion channels (`d` = 27) of the CMU
+//! model, about half of the feature trajectory's own 15 × 27 × 4 = 1,620 (17.6 MB for the
+//! 2.5M-frame, 120 fps benchmark's 20,973 s of motion).
 
 use super::dtw::sq_dist as dist2;
 use super::refine::Features;
