@@ -25,7 +25,7 @@
 //! the candidates it is therefore exact: the k best regions by DTW, one per take.
 
 use super::dtw::{self, align_bounded, envelope, Aligned, QueryByDim};
-use super::window::Windows;
+use super::window::{Near, Windows};
 use crate::model::{Model, NormalisedTake};
 use crate::store::TakeId;
 use serde::Serialize;
@@ -411,20 +411,10 @@ impl TopK {
     }
 }
 
-/// One take's best match for a query by [`sketch_nearest`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct SketchNear {
-    /// The take's id.
-    pub take: TakeId,
-    /// Cost of the sketches' alignment (total, not per row).
-    pub cost: f32,
-    /// The match's rows in the take's (full-rate) feature trajectory.
-    pub rows: Range<usize>,
-}
-
 /// The best match of each of the `m` takes nearest `query` by subsequence DTW of the
 /// sketches (rows averaged over [`SKETCH_FACTOR`], non-diagonal steps weighted `warp`), best
-/// first (ties by take id): the same cost as refinement's, at a third of its rate, over every
+/// first (ties by take id), as [`Near`]s whose `distance` is the alignment's total cost and
+/// whose rows are in the take's full-rate trajectory: the same cost as refinement's, at a third of its rate, over every
 /// take, abandoning a take once it cannot beat the `m`-th best so far. Takes whose rows differ
 /// in width from the query's are skipped. `cells` counts DP cells.
 pub fn sketch_nearest<'a>(
@@ -433,7 +423,7 @@ pub fn sketch_nearest<'a>(
     m: usize,
     warp: f32,
     cells: &mut u64,
-) -> Vec<SketchNear> {
+) -> Vec<Near> {
     let d = query.d;
     if m == 0 || query.is_empty() || d == 0 {
         return Vec::new();
@@ -454,10 +444,10 @@ pub fn sketch_nearest<'a>(
         .collect();
     let mut scratch = dtw::Scratch::default();
     order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    let mut best: Vec<SketchNear> = Vec::new();
+    let mut best: Vec<Near> = Vec::new();
     for (bound, take, sketch, rows) in order {
         let thr = if best.len() >= m {
-            best[m - 1].cost
+            best[m - 1].distance
         } else {
             f32::INFINITY
         };
@@ -469,12 +459,12 @@ pub fn sketch_nearest<'a>(
         else {
             continue;
         };
-        let near = SketchNear {
+        let near = Near {
             take,
-            cost,
+            distance: cost,
             rows: (s * SKETCH_FACTOR).min(rows)..(e * SKETCH_FACTOR).min(rows),
         };
-        let key = |n: &SketchNear| (n.cost, n.take);
+        let key = |n: &Near| (n.distance, n.take);
         if best.len() >= m && key(&near) >= key(&best[m - 1]) {
             continue;
         }
@@ -542,6 +532,7 @@ pub fn refine(
     }
     // The query by dimension once, for every region's bound and alignment.
     let qt = QueryByDim::new(&query.rows, d);
+    let warp = warp_weight(params.warp);
     let mut order: Vec<(f32, usize)> = Vec::with_capacity(regions.len());
     let (mut lo, mut hi) = (vec![0f32; d], vec![0f32; d]);
     for (i, r) in regions.iter().enumerate() {
@@ -578,7 +569,6 @@ pub fn refine(
         let r = &regions[i];
         let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
         stats.aligned += 1;
-        let warp = warp_weight(params.warp);
         match align_bounded(&qt, t, warp, thr, params.lower_bounds, &mut stats.cells) {
             Aligned::Match(cost, s, e) => {
                 top.offer(r.take, cost);
@@ -850,7 +840,10 @@ mod tests {
         assert_eq!(got.len(), 6);
         for (g, w) in got.iter().zip(&all) {
             assert_eq!(g.take, w.1, "{got:?} {all:?}");
-            assert!((g.cost - w.0).abs() <= 1e-3 * w.0.max(1.0), "{g:?} {w:?}");
+            assert!(
+                (g.distance - w.0).abs() <= 1e-3 * w.0.max(1.0),
+                "{g:?} {w:?}"
+            );
             let f = &texts[g.take as usize];
             assert!(g.rows.start < g.rows.end && g.rows.end <= f.len(), "{g:?}");
         }

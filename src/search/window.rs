@@ -156,12 +156,13 @@ pub fn scale_for(seconds: f64) -> usize {
         .unwrap_or(0)
 }
 
-/// One take's best window for a query.
+/// One take's best window for a query ([`nearest`]), or its best match by DTW of the sketches
+/// ([`super::refine::sketch_nearest`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Near {
     /// The take's id.
     pub take: TakeId,
-    /// Descriptor distance (mm).
+    /// Descriptor distance (mm), or the sketches' alignment cost (total, not per row).
     pub distance: f32,
     /// The window's rows in the take's feature trajectory.
     pub rows: Range<usize>,
