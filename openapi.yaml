@@ -223,6 +223,12 @@ paths:
         markers. Given markers are returned as measured. With `calibration`, the estimates from the
         principal markers are corrected by that performer's stored calibration (404 when there
         is none, 409 `calibration_model_mismatch` when it was fitted with another model).
+        With `bone_lengths=take` (the default) every estimate is held to the performer's bone
+        lengths (the model's bones that its training set holds rigid): a calibration's, measured
+        on its segment, or else each bone's median over this request's estimated frames, so a
+        frame's estimate depends on the frames sent with it (send a whole take, or calibrate,
+        for lengths that do not change between requests); `bone_lengths=off` estimates each
+        frame alone. Models trained before format 3 have no bones to hold.
 
         **Encodings.** The body is JSON (`Content-Type: application/json`), binary frames
         (`application/octet-stream`) or a C3D file of the given markers (`?format=c3d` or
@@ -268,6 +274,7 @@ paths:
         Every encoding takes a heavy-request slot for its work.
       parameters:
         - {name: calibration, in: query, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
+        - {name: bone_lengths, in: query, schema: {type: string, enum: [take, off], default: take}, description: "hold estimates to the performer's bone lengths (see above)"}
         - {name: format, in: query, schema: {type: string, enum: [json, f32, c3d]}, description: "the body's encoding (default: from Content-Type)"}
       requestBody:
         required: true
@@ -791,6 +798,7 @@ components:
         root_markers: {type: array, items: {type: string}}
         leaves: {type: integer}
         leaves_above_tolerance: {type: integer, description: "Leaves holding a training frame above the tolerance (the tree could not split them further)."}
+        rigid_bones: {type: array, items: {type: array, items: {type: string}, minItems: 2, maxItems: 2}, description: "The profile's bones the training set holds rigid (length varying by at most 3% within a take): estimates are held to the performer's lengths of these (see /v1/estimate's bone_lengths)."}
         depth: {type: integer}
         tolerance_mm: {type: number}
         dim: {type: integer}
@@ -1137,7 +1145,8 @@ components:
             frames: {type: integer}
         frames: {type: integer, description: "Complete frames fitted on."}
         segment_rms_before_mm: {type: number}
-        segment_rms_after_mm: {type: number}
+        segment_rms_after_mm: {type: number, description: "With the correction and the segment's bone lengths."}
+        bones_measured: {type: integer, description: "The model's rigid bones whose length the segment measured; estimates with this calibration are held to them."}
     CalibrationList:
       type: object
       required: [calibrations, limit]

@@ -10,6 +10,7 @@
 //! the correction depend on the pose (a longer forearm moves the hand further when the elbow
 //! bends). Pure, deterministic.
 
+use crate::estimate::{estimate_take, BoneLengths, Predict};
 use crate::model::{Model, NormalisedTake};
 use nalgebra::DMatrix;
 use serde::{Deserialize, Serialize};
@@ -60,6 +61,12 @@ pub struct Calibration {
     pub segment_rms_before_mm: f64,
     /// The same with the calibration applied, mm.
     pub segment_rms_after_mm: f64,
+    /// The performer's length of each of the model's rigid bones ([`crate::model::rigid`]),
+    /// measured on the segment (mm): estimates are held to them. Empty in a calibration stored
+    /// before bone lengths were measured, or of a model without rigid bones; such estimates are
+    /// held to the take's own lengths instead.
+    #[serde(default)]
+    pub bone_lengths: Vec<f32>,
 }
 
 /// Why a calibration could not be fitted or evaluated.
@@ -180,6 +187,7 @@ pub fn calibrate_with(
         },
         segment_rms_before_mm: before,
         segment_rms_after_mm: 0.0,
+        bone_lengths: model.rigid.measured_lengths(poses.iter().copied()),
     };
     let mut sse = 0.0;
     let mut out = vec![0f32; f];
@@ -199,10 +207,27 @@ pub fn calibrate_with(
 }
 
 impl Calibration {
-    /// The calibrated estimate of a normalised pose from its principal features `s`.
+    /// The calibrated estimate of a normalised pose from its principal features `s`: the
+    /// target's estimate, corrected, its principal markers the measured ones, held to the
+    /// segment's bone lengths when it measured them.
     pub fn estimate(&self, model: &Model, s: &[f32], out: &mut [f32]) {
         predict(model, self.target, s, out);
         self.correct(s, out);
+        for (&col, &v) in model.tree.principal_features.iter().zip(s) {
+            out[col] = v;
+        }
+        if let Some(lengths) = self.bone_lengths(model) {
+            let held = model
+                .rigid
+                .held(&model.principal_markers, model.labels.len());
+            model.rigid.project(out, &held, lengths);
+        }
+    }
+
+    /// The segment's bone lengths, when it measured one per rigid bone of `model`.
+    pub fn bone_lengths(&self, model: &Model) -> Option<&[f32]> {
+        (!model.rigid.is_empty() && self.bone_lengths.len() == model.rigid.bones.len())
+            .then_some(self.bone_lengths.as_slice())
     }
 
     /// Adds the residual model to an estimate made from `s`.
@@ -300,19 +325,30 @@ pub struct PerformerFigures {
     pub calibration_frames: usize,
     /// Complete frames evaluated: those after the segment in the first take and all of the others.
     pub frames: usize,
-    /// The model's estimate, uncalibrated.
+    /// The model's estimate, uncalibrated (held to each take's own bone lengths, as served).
     pub model_mm: f64,
-    /// The model's estimate with an affine calibration ([`Method::Affine`]).
+    /// The model's estimate with an affine calibration ([`Method::Affine`]), held to the
+    /// segment's bone lengths.
     pub model_calibrated_mm: f64,
-    /// The model's estimate with the mean offset alone ([`Method::Offset`]).
+    /// The model's estimate with the mean offset alone ([`Method::Offset`]), held to the
+    /// segment's bone lengths.
     pub model_offset_mm: f64,
-    /// The global linear map's estimate, uncalibrated.
+    /// The global linear map's estimate, uncalibrated and not held to bone lengths (the
+    /// baseline as it is).
     pub global_mm: f64,
-    /// The global map's estimate with an affine calibration.
+    /// The global map's estimate calibrated the same way as the model's (affine, bone lengths).
     pub global_calibrated_mm: f64,
-    /// The global map's estimate with the mean offset alone.
+    /// The global map's estimate with the mean offset alone, held to the bone lengths.
     pub global_offset_mm: f64,
+    /// The model's affine calibration alone, not held to bone lengths.
+    pub model_calibrated_without_bone_lengths_mm: f64,
+    /// The global map's affine calibration alone, not held to bone lengths.
+    pub global_calibrated_without_bone_lengths_mm: f64,
 }
+
+/// Figures [`evaluate_calibrated`] sums per performer (the fields of [`PerformerFigures`] in
+/// mm, in the order it adds them).
+const FIGURES: usize = 8;
 
 /// Over every performer: the same figures, frame-weighted.
 #[derive(Debug, Clone, Serialize)]
@@ -337,7 +373,6 @@ pub fn evaluate_calibrated(
     n: usize,
     ridge: f64,
 ) -> Result<CalibratedReport, CalibrationError> {
-    let f = model.features();
     let m = model.labels.len();
     let given: Vec<bool> = (0..m)
         .map(|p| model.principal_markers.contains(&p))
@@ -345,7 +380,7 @@ pub fn evaluate_calibrated(
     let others = given.iter().filter(|&&g| !g).count().max(1) as f64;
     let mut performers = Vec::new();
     // SSE sums for the overall row: model, calibrated, offset, global, global calibrated, offset.
-    let mut total = [0f64; 6];
+    let mut total = [0f64; FIGURES];
     let mut total_frames = 0usize;
     for (name, takes) in groups {
         let Some(first) = takes.first() else { continue };
@@ -374,39 +409,7 @@ pub fn evaluate_calibrated(
             calibrate_with(model, Target::Global, Method::Affine, ridge, &segment)?,
             calibrate_with(model, Target::Global, Method::Offset, ridge, &segment)?,
         ];
-        let mut sse = [0f64; 6];
-        let mut frames = 0usize;
-        let mut s = Vec::new();
-        let mut out = vec![0f32; f];
-        for (ti, t) in takes.iter().enumerate() {
-            let start = if ti == 0 { seg_end } else { 0 };
-            for pose in complete_frames(t, start..t.frames()) {
-                model.principal_of(pose, &mut s);
-                let mut add = |k: usize, out: &[f32]| {
-                    sse[k] += (0..m)
-                        .filter(|&p| !given[p])
-                        .map(|p| {
-                            (0..3)
-                                .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
-                                .sum::<f64>()
-                        })
-                        .sum::<f64>();
-                };
-                model.estimate(&s, &mut out);
-                add(0, &out);
-                cals[0].estimate(model, &s, &mut out);
-                add(1, &out);
-                cals[1].estimate(model, &s, &mut out);
-                add(2, &out);
-                model.global_map.predict(&s, &mut out);
-                add(3, &out);
-                cals[2].estimate(model, &s, &mut out);
-                add(4, &out);
-                cals[3].estimate(model, &s, &mut out);
-                add(5, &out);
-                frames += 1;
-            }
-        }
+        let (sse, frames) = score_performer(model, takes, seg_end, &cals, &given);
         let rms = |v: f64, n: usize| (v / (n.max(1) as f64 * others)).sqrt();
         performers.push(PerformerFigures {
             performer: name.clone(),
@@ -419,8 +422,10 @@ pub fn evaluate_calibrated(
             global_mm: rms(sse[3], frames),
             global_calibrated_mm: rms(sse[4], frames),
             global_offset_mm: rms(sse[5], frames),
+            model_calibrated_without_bone_lengths_mm: rms(sse[6], frames),
+            global_calibrated_without_bone_lengths_mm: rms(sse[7], frames),
         });
-        for k in 0..6 {
+        for k in 0..FIGURES {
             total[k] += sse[k];
         }
         total_frames += frames;
@@ -440,9 +445,81 @@ pub fn evaluate_calibrated(
             global_mm: rms(total[3]),
             global_calibrated_mm: rms(total[4]),
             global_offset_mm: rms(total[5]),
+            model_calibrated_without_bone_lengths_mm: rms(total[6]),
+            global_calibrated_without_bone_lengths_mm: rms(total[7]),
         },
         performers,
     })
+}
+
+/// One performer's squared errors over the markers not `given`, in [`PerformerFigures`]' order,
+/// and the frames scored: every complete frame of `takes` from `seg_end` of the first take on.
+/// `cals`: model affine, model offset, global affine, global offset.
+fn score_performer(
+    model: &Model,
+    takes: &[&NormalisedTake],
+    seg_end: usize,
+    cals: &[Calibration; 4],
+    given: &[bool],
+) -> ([f64; FIGURES], usize) {
+    let (m, f) = (model.labels.len(), model.features());
+    // The affine calibrations as they were before bone lengths: the same fit, not held.
+    let unheld = [&cals[0], &cals[2]].map(|c| Calibration {
+        bone_lengths: Vec::new(),
+        ..c.clone()
+    });
+    let model_predict = |s: &[f32], out: &mut [f32]| model.estimate(s, out);
+    let global_predict = |s: &[f32], out: &mut [f32]| {
+        model.global_map.predict(s, out);
+        0
+    };
+    let mut sse = [0f64; FIGURES];
+    let mut frames = 0usize;
+    let mut s = Vec::new();
+    let mut out = vec![0f32; f];
+    for (ti, t) in takes.iter().enumerate() {
+        let start = if ti == 0 { seg_end } else { 0 };
+        // Uncalibrated: the model held to the take's own lengths, as served; the global map as
+        // it is (the baseline).
+        let plain = [
+            estimate_take(
+                model,
+                t,
+                &model_predict as &Predict,
+                BoneLengths::Take,
+                None,
+            ),
+            estimate_take(model, t, &global_predict, BoneLengths::Off, None),
+        ];
+        for fr in start..t.frames() {
+            if !t.root_ok[fr] || t.frame_missing(fr).iter().any(|&x| x) {
+                continue;
+            }
+            let pose = t.pose(fr);
+            model.principal_of(pose, &mut s);
+            let mut add = |k: usize, out: &[f32]| {
+                sse[k] += (0..m)
+                    .filter(|&p| !given[p])
+                    .map(|p| {
+                        (0..3)
+                            .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
+                            .sum::<f64>()
+                    })
+                    .sum::<f64>();
+            };
+            add(0, &plain[0].poses[fr * f..(fr + 1) * f]);
+            add(3, &plain[1].poses[fr * f..(fr + 1) * f]);
+            for (k, c) in [(1, &cals[0]), (2, &cals[1]), (4, &cals[2]), (5, &cals[3])]
+                .into_iter()
+                .chain([(6, &unheld[0]), (7, &unheld[1])])
+            {
+                c.estimate(model, &s, &mut out);
+                add(k, &out);
+            }
+            frames += 1;
+        }
+    }
+    (sse, frames)
 }
 
 /// The performer of a take: the one its source names (`source`: a C3D file's single

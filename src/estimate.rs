@@ -21,18 +21,64 @@ pub struct Estimated {
     pub leaves: Vec<Option<u32>>,
 }
 
-/// Estimates every usable frame of `take` from its principal markers alone.
-pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
-    from_principal_with(model, take, None)
+/// Whether estimates are held to the performer's bone lengths ([`crate::model::rigid`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BoneLengths {
+    /// Held: to a calibration's measured lengths when it has them, else to the take's own
+    /// (each bone's median over the take's estimates).
+    #[default]
+    Take,
+    /// Not held: each frame as its map gives it.
+    Off,
 }
 
-/// [`from_principal`], each estimate corrected by a performer's calibration when given.
+/// Estimates every usable frame of `take` from its principal markers alone, held to the take's
+/// bone lengths.
+pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
+    from_principal_with(model, take, None, BoneLengths::Take)
+}
+
+/// [`from_principal`], each estimate corrected by a performer's calibration when given, and
+/// held to bone lengths as `lengths` says. The principal markers of each estimate are the
+/// measured ones.
 pub fn from_principal_with(
     model: &Model,
     take: &NormalisedTake,
     calibration: Option<&Calibration>,
+    lengths: BoneLengths,
+) -> Estimated {
+    let measured = calibration.and_then(|c| c.bone_lengths(model));
+    estimate_take(
+        model,
+        take,
+        &|s, out| {
+            let leaf = model.estimate(s, out);
+            if let Some(c) = calibration {
+                c.correct(s, out);
+            }
+            leaf
+        },
+        lengths,
+        measured,
+    )
+}
+
+/// A way to estimate a full pose from principal features; returns the leaf (0 for a single map).
+pub(crate) type Predict<'a> = dyn Fn(&[f32], &mut [f32]) -> u32 + Sync + 'a;
+
+/// Every usable frame of `take` by `predict`, its principal markers set to the measured ones,
+/// then (with [`BoneLengths::Take`] and a model with rigid bones) held to `measured` lengths,
+/// or to the take's own where none are given.
+pub(crate) fn estimate_take(
+    model: &Model,
+    take: &NormalisedTake,
+    predict: &Predict,
+    lengths: BoneLengths,
+    measured: Option<&[f32]>,
 ) -> Estimated {
     let f = model.features();
+    let pf = &model.tree.principal_features;
     let mut poses = vec![0f32; take.frames() * f];
     let mut leaves = vec![None; take.frames()];
     const CHUNK: usize = 1024;
@@ -41,19 +87,42 @@ pub fn from_principal_with(
         .zip(leaves.par_chunks_mut(CHUNK))
         .enumerate()
         .for_each(|(c, (out, lv))| {
-            let mut s = Vec::with_capacity(model.tree.principal_features.len());
+            let mut s = Vec::with_capacity(pf.len());
             for (k, (out, leaf)) in out.chunks_mut(f).zip(lv.iter_mut()).enumerate() {
                 let fr = c * CHUNK + k;
-                let usable = model.classifiable(take, fr);
-                if usable {
+                if model.classifiable(take, fr) {
                     model.principal_of(take.pose(fr), &mut s);
-                    *leaf = Some(model.estimate(&s, out));
-                    if let Some(c) = calibration {
-                        c.correct(&s, out);
+                    *leaf = Some(predict(&s, out));
+                    for (&col, &v) in pf.iter().zip(&s) {
+                        out[col] = v;
                     }
                 }
             }
         });
+    if lengths == BoneLengths::Take && !model.rigid.is_empty() {
+        let own;
+        let target = match measured {
+            Some(l) => l,
+            None => {
+                own = model.rigid.take_lengths(
+                    poses
+                        .chunks(f)
+                        .zip(&leaves)
+                        .filter(|(_, l)| l.is_some())
+                        .map(|(p, _)| p),
+                );
+                &own
+            }
+        };
+        let held = model
+            .rigid
+            .held(&model.principal_markers, model.labels.len());
+        poses
+            .par_chunks_mut(f)
+            .zip(&leaves)
+            .filter(|(_, l)| l.is_some())
+            .for_each(|(pose, _)| model.rigid.project(pose, &held, target));
+    }
     Estimated { poses, leaves }
 }
 
@@ -116,93 +185,98 @@ pub struct EstimateReport {
     pub frames: usize,
     /// Frames left out because a marker was missing.
     pub skipped_frames: usize,
-    /// RMS per marker (mm) over all evaluated frames and the markers that were not given.
+    /// RMS per marker (mm) over all evaluated frames and the markers that were not given: the
+    /// model's estimate as served (held to each take's bone lengths, [`BoneLengths::Take`]).
     pub rms_mm: f64,
     /// RMS (mm) of each marker that was not given, over the evaluated frames, by label.
     pub per_marker_rms_mm: std::collections::BTreeMap<String, f64>,
     /// 95th percentile over frames of the frame's RMS per marker.
     pub p95_frame_rms_mm: f64,
-    /// One least-squares map over the whole training set (a single-leaf model).
+    /// Bones the estimates are held to (the model's rigid bones; 0: none, as in a model from
+    /// format 2 or older).
+    pub held_bones: usize,
+    /// The model's estimate not held to bone lengths ([`BoneLengths::Off`]).
+    pub rms_without_bone_lengths_mm: f64,
+    /// One least-squares map over the whole training set (a single-leaf model), as it is.
     pub baseline_global_linear_rms_mm: f64,
+    /// The global map's estimate held to the take's bone lengths the same way as the model's.
+    pub baseline_global_linear_bone_lengths_rms_mm: f64,
     /// The training pose whose principal markers are nearest (among the model's reference poses).
     pub baseline_nearest_neighbor_rms_mm: f64,
     /// Reference poses the nearest-neighbour baseline searched.
     pub reference_frames: usize,
 }
 
-/// A way to estimate frame `i` from its principal features into a full pose.
-type EstimateFn<'a> = dyn Fn(usize, &[f32], &mut [f32]) + Sync + 'a;
-
-/// Evaluates estimation from principal markers on `takes` (normalised against `model`).
+/// Evaluates estimation from principal markers on `takes` (normalised against `model`): the
+/// model and the global map, each held to the take's bone lengths and not, and the nearest
+/// reference pose. One take at a time: memory is a take's estimates, not the set's.
 pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
     let (m, f) = (model.labels.len(), model.features());
     let pf = &model.tree.principal_features;
     let given: Vec<bool> = (0..m)
         .map(|p| model.principal_markers.contains(&p))
         .collect();
-    let mut truth = Vec::new();
-    let mut skipped = 0;
+    let others = given.iter().filter(|&&g| !g).count().max(1);
+    let model_predict = |s: &[f32], out: &mut [f32]| model.estimate(s, out);
+    let global_predict = |s: &[f32], out: &mut [f32]| {
+        model.global_map.predict(s, out);
+        0
+    };
+    // Per method (model held, model not, global held, global not, nearest pose): per-marker SSE.
+    let mut sse = [(); 5].map(|_| vec![0f64; m]);
+    let mut frame_rms = Vec::new();
+    let (mut n, mut skipped) = (0usize, 0usize);
     for t in takes {
-        for fr in 0..t.frames() {
-            if t.root_ok[fr] && !t.frame_missing(fr).iter().any(|&x| x) {
-                truth.extend_from_slice(t.pose(fr));
-            } else {
-                skipped += 1;
+        let complete: Vec<usize> = (0..t.frames())
+            .filter(|&fr| t.root_ok[fr] && !t.frame_missing(fr).iter().any(|&x| x))
+            .collect();
+        skipped += t.frames() - complete.len();
+        if complete.is_empty() {
+            continue;
+        }
+        n += complete.len();
+        let est = [
+            estimate_take(model, t, &model_predict, BoneLengths::Take, None),
+            estimate_take(model, t, &model_predict, BoneLengths::Off, None),
+            estimate_take(model, t, &global_predict, BoneLengths::Take, None),
+            estimate_take(model, t, &global_predict, BoneLengths::Off, None),
+        ];
+        let queries: Vec<f32> = complete
+            .iter()
+            .flat_map(|&fr| pf.iter().map(move |&c| t.pose(fr)[c]))
+            .collect();
+        let nearest = nearest_reference(model, &queries, pf.len());
+        let reference = &model.reference_poses;
+        let err = |pose: &[f32], out: &[f32], p: usize| -> f64 {
+            (0..3)
+                .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
+                .sum()
+        };
+        for (i, &fr) in complete.iter().enumerate() {
+            let pose = t.pose(fr);
+            let r = nearest[i];
+            let outs = [
+                &est[0].poses[fr * f..(fr + 1) * f],
+                &est[1].poses[fr * f..(fr + 1) * f],
+                &est[2].poses[fr * f..(fr + 1) * f],
+                &est[3].poses[fr * f..(fr + 1) * f],
+                &reference[r * f..(r + 1) * f],
+            ];
+            let mut frame = 0.0;
+            for (k, out) in outs.iter().enumerate() {
+                for p in (0..m).filter(|&p| !given[p]) {
+                    let e = err(pose, out, p);
+                    sse[k][p] += e;
+                    if k == 0 {
+                        frame += e;
+                    }
+                }
             }
+            frame_rms.push((frame / others as f64).sqrt());
         }
     }
-    let n = truth.len() / f.max(1);
-    let queries: Vec<f32> = (0..n)
-        .flat_map(|i| pf.iter().map(move |&c| (i, c)))
-        .map(|(i, c)| truth[i * f + c])
-        .collect();
-    // Per-marker squared errors of one method over all frames, and each frame's mean.
-    let score = |estimate: &EstimateFn| -> (Vec<f64>, Vec<f64>) {
-        let per_frame: Vec<(Vec<f64>, f64)> = (0..n)
-            .into_par_iter()
-            .map_init(
-                || vec![0f32; f],
-                |out, i| {
-                    let s = &queries[i * pf.len()..(i + 1) * pf.len()];
-                    estimate(i, s, out);
-                    let pose = &truth[i * f..(i + 1) * f];
-                    let mut e = vec![0f64; m];
-                    let mut sum = 0.0;
-                    for p in (0..m).filter(|&p| !given[p]) {
-                        e[p] = (0..3)
-                            .map(|a| (pose[3 * p + a] as f64 - out[3 * p + a] as f64).powi(2))
-                            .sum();
-                        sum += e[p];
-                    }
-                    (e, sum)
-                },
-            )
-            .collect();
-        let mut per_marker = vec![0f64; m];
-        let mut frame_rms = Vec::with_capacity(n);
-        let others = given.iter().filter(|&&g| !g).count().max(1) as f64;
-        for (e, sum) in per_frame {
-            for (a, b) in per_marker.iter_mut().zip(e) {
-                *a += b;
-            }
-            frame_rms.push((sum / others).sqrt());
-        }
-        (per_marker, frame_rms)
-    };
-    let total_rms = |per_marker: &[f64]| {
-        let others = given.iter().filter(|&&g| !g).count().max(1);
-        (per_marker.iter().sum::<f64>() / (n.max(1) * others) as f64).sqrt()
-    };
-    let (model_pm, mut frame_rms) = score(&|_, s, out| {
-        model.estimate(s, out);
-    });
-    let (global_pm, _) = score(&|_, s, out| model.global_map.predict(s, out));
-    let reference = &model.reference_poses;
-    let nearest = nearest_reference(model, &queries, pf.len());
-    let (nn_pm, _) = score(&|i, _, out| {
-        let r = nearest[i];
-        out.copy_from_slice(&reference[r * f..(r + 1) * f]);
-    });
+    let total_rms =
+        |per_marker: &[f64]| (per_marker.iter().sum::<f64>() / (n.max(1) * others) as f64).sqrt();
     frame_rms.sort_by(|a, b| a.total_cmp(b));
     let p95 = if frame_rms.is_empty() {
         0.0
@@ -212,20 +286,23 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
     EstimateReport {
         frames: n,
         skipped_frames: skipped,
-        rms_mm: total_rms(&model_pm),
+        rms_mm: total_rms(&sse[0]),
         per_marker_rms_mm: (0..m)
             .filter(|&p| !given[p])
             .map(|p| {
                 (
                     model.labels[p].clone(),
-                    (model_pm[p] / n.max(1) as f64).sqrt(),
+                    (sse[0][p] / n.max(1) as f64).sqrt(),
                 )
             })
             .collect(),
         p95_frame_rms_mm: p95,
-        baseline_global_linear_rms_mm: total_rms(&global_pm),
-        baseline_nearest_neighbor_rms_mm: total_rms(&nn_pm),
-        reference_frames: reference.len() / f.max(1),
+        held_bones: model.rigid.bones.len(),
+        rms_without_bone_lengths_mm: total_rms(&sse[1]),
+        baseline_global_linear_rms_mm: total_rms(&sse[3]),
+        baseline_global_linear_bone_lengths_rms_mm: total_rms(&sse[2]),
+        baseline_nearest_neighbor_rms_mm: total_rms(&sse[4]),
+        reference_frames: model.reference_poses.len() / f.max(1),
     }
 }
 
@@ -317,19 +394,21 @@ pub struct Completed {
 /// Completes every frame of `take`: measured markers are kept, missing ones estimated from the
 /// principal markers when they are all present (the paper's §5.2), else by gap filling.
 pub fn complete(model: &Model, take: &Take) -> Result<Completed, ModelError> {
-    complete_with(model, take, None)
+    complete_with(model, take, None, BoneLengths::Take)
 }
 
 /// [`complete`] for a calibrated performer: the estimates from principal markers are corrected
 /// by `calibration` (a [`Target::Model`](crate::calibration::Target) calibration of `model`);
-/// gap filling is not.
+/// gap filling is not. Estimates from principal markers are held to bone lengths as `lengths`
+/// says (the take's own: each bone's median over the take's estimated frames).
 pub fn complete_with(
     model: &Model,
     take: &Take,
     calibration: Option<&Calibration>,
+    lengths: BoneLengths,
 ) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;
-    let est = from_principal_with(model, &norm, calibration);
+    let est = from_principal_with(model, &norm, calibration, lengths);
     let (m, f) = (model.labels.len(), model.features());
     let d = model.tree.dim;
     let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())

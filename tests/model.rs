@@ -318,3 +318,22 @@ fn shrinkage_keeps_held_out_estimates_no_worse_than_the_global_map() {
         Shrinkage::Fixed(_) | Shrinkage::Global
     ));
 }
+
+#[test]
+fn a_format_2_model_file_still_loads_without_bone_lengths() {
+    let takes: Vec<Take> = (0..2)
+        .map(|i| synthetic_take(&format!("t{i}"), 300, 1.0 + 0.4 * i as f32, i))
+        .collect();
+    let labels = model::default_marker_set(&takes);
+    let set = TrainingSet::build(&takes, &labels).unwrap();
+    let (mut m, _) = model::train(&set, &small_config(), &NoProgress).unwrap();
+    m.rigid = Default::default();
+    // Format 3 appends the rigid bones (two empty sequences: two bytes); format 2 ends before.
+    let v3 = artifact::to_bytes(&m);
+    let payload = &v3[24..v3.len() - 2];
+    let v2 = mocapdb::framing::seal(artifact::MAGIC, 2, payload);
+    assert_eq!(artifact::from_bytes(&v2).unwrap(), m);
+    // The same bytes claiming format 3 are a truncated payload, refused.
+    let bad = mocapdb::framing::seal(artifact::MAGIC, 3, payload);
+    assert!(artifact::from_bytes(&bad).is_err());
+}

@@ -158,6 +158,14 @@ fn eval_holds_out_performers_and_calibrates_each_on_a_segment() {
             p["training_takes"].as_u64().unwrap() + p["takes"].as_u64().unwrap(),
             5
         );
+        // Every CMU BVH bone is rigid; holding the estimates to the take's own lengths (the
+        // default) beats each frame alone for each of these unseen performers.
+        let e = &p["estimate"];
+        assert_eq!(e["held_bones"], 18, "{p}");
+        assert!(
+            e["rms_mm"].as_f64().unwrap() < e["rms_without_bone_lengths_mm"].as_f64().unwrap(),
+            "{p}"
+        );
         let c = &p["calibrated"];
         assert_eq!(c["calibration_frames"], 60);
         for k in [
@@ -170,7 +178,16 @@ fn eval_holds_out_performers_and_calibrates_each_on_a_segment() {
             assert!(c[k].as_f64().unwrap().is_finite(), "{k}: {p}");
         }
     }
-    assert!(v["overall_calibrated"]["frames"].as_u64().unwrap() > 500);
+    let all = &v["overall_calibrated"];
+    assert!(all["frames"].as_u64().unwrap() > 500);
+    // The segment's bone lengths improve on the affine correction alone.
+    assert!(
+        all["model_calibrated_mm"].as_f64().unwrap()
+            < all["model_calibrated_without_bone_lengths_mm"]
+                .as_f64()
+                .unwrap(),
+        "{all}"
+    );
     // A take whose name says no performer is refused, naming the take and the option.
     let dir = tempfile::tempdir().unwrap();
     std::fs::copy(

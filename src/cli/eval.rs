@@ -193,6 +193,12 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
             global_mm: w(&|c| c.global_mm),
             global_calibrated_mm: w(&|c| c.global_calibrated_mm),
             global_offset_mm: w(&|c| c.global_offset_mm),
+            model_calibrated_without_bone_lengths_mm: w(&|c| {
+                c.model_calibrated_without_bone_lengths_mm
+            }),
+            global_calibrated_without_bone_lengths_mm: w(&|c| {
+                c.global_calibrated_without_bone_lengths_mm
+            }),
         }
     });
     let report = HoldoutReport {

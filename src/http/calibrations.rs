@@ -50,6 +50,9 @@ pub struct CalibrationSummary {
     /// correction: how far this performer is from the training set, and what is left.
     pub segment_rms_before_mm: f64,
     pub segment_rms_after_mm: f64,
+    /// The model's rigid bones whose length the segment measured (estimates are held to them;
+    /// 0 for a calibration stored before bone lengths were measured).
+    pub bones_measured: usize,
 }
 
 fn summary(s: &Stored, current: &str) -> CalibrationSummary {
@@ -63,6 +66,7 @@ fn summary(s: &Stored, current: &str) -> CalibrationSummary {
         frames: s.calibration.frames,
         segment_rms_before_mm: s.calibration.segment_rms_before_mm,
         segment_rms_after_mm: s.calibration.segment_rms_after_mm,
+        bones_measured: s.calibration.bone_lengths.len(),
     }
 }
 

@@ -81,6 +81,10 @@ pub struct EstimateQuery {
     /// A stored performer calibration of the served model (`/v1/calibrations`): estimates
     /// from the principal markers are corrected by it.
     pub calibration: Option<String>,
+    /// `take` (the default): estimates are held to the performer's bone lengths, the
+    /// calibration's when it measured them, else each bone's median over the request's
+    /// estimated frames; `off`: each frame as its leaf's map gives it.
+    pub bone_lengths: Option<estimate::BoneLengths>,
     /// The body's encoding; default from the `Content-Type`.
     pub format: Option<String>,
 }
@@ -212,7 +216,8 @@ pub async fn estimate(
             }
         };
         let take = take_from_frames(frames, model, "query")?;
-        let done = estimate::complete_with(model, &take, calibration.as_ref())?;
+        let lengths = query.bone_lengths.unwrap_or_default();
+        let done = estimate::complete_with(model, &take, calibration.as_ref(), lengths)?;
         drop(take);
         Ok(match output {
             Output::Json => Answer::Json(json_answer(&done, &model.labels)),

@@ -71,6 +71,17 @@ pub async fn model(
         root_markers: root.iter().map(|&i| m.labels[i].clone()).collect(),
         leaves: m.tree.leaves.len(),
         leaves_above_tolerance: m.leaves_above_tolerance(),
+        rigid_bones: m
+            .rigid
+            .bones
+            .iter()
+            .map(|b| {
+                [
+                    m.labels[b.a as usize].clone(),
+                    m.labels[b.b as usize].clone(),
+                ]
+            })
+            .collect(),
         depth: m.tree.depth(),
         tolerance_mm: m.params.tolerance_mm,
         dim: m.tree.dim,
@@ -118,6 +129,8 @@ struct ModelAnswer<'a> {
     root_markers: Vec<String>,
     leaves: usize,
     leaves_above_tolerance: usize,
+    /// The bones estimates are held to ([`crate::model::rigid`]).
+    rigid_bones: Vec<[String; 2]>,
     depth: usize,
     tolerance_mm: f64,
     dim: usize,

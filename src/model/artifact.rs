@@ -14,10 +14,11 @@ pub const MAGIC: &[u8; 8] = b"MOCAPMDL";
 /// Bump when the serialised [`Model`] changes shape; older versions are refused, not misread,
 /// except those [`from_bytes`] still converts.
 ///
+/// - 3: the model records its rigid bones ([`Model::rigid`]).
 /// - 2: the model records its [`BodyProfile`](crate::profile::BodyProfile).
 /// - 1: no profile. Still loaded: the profile is detected from the labels as version 1 did
 ///   (CMU markers, CMU BVH or ASF joint names under their own names).
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 
 /// Why a model file could not be read or written.
 #[derive(Debug, thiserror::Error)]
@@ -90,16 +91,35 @@ struct ModelV1 {
     reference_poses: Vec<f32>,
 }
 
-/// A model from a model file's bytes, converting a version-1 file.
+/// A model from a model file's bytes, converting a version-1 or -2 file (which estimate without
+/// bone lengths: they were not measured).
 pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
     match framing::open(bytes, MAGIC, FORMAT_VERSION) {
         Err(FrameError::Older { found: 1, .. }) => from_v1(bytes),
+        Err(FrameError::Older { found: 2, .. }) => from_v2(bytes),
         Err(e) => Err(frame_error(e)),
         Ok(payload) => options()
             .with_limit(payload.len() as u64)
             .deserialize(payload)
             .map_err(|e| ArtifactError::Decode(e.to_string())),
     }
+}
+
+/// A version-2 payload is a version-3 one without its last field, the rigid bones: bincode
+/// writes a struct's fields one after another, so the payload followed by an empty
+/// [`Rigid`](super::rigid::Rigid) decodes as the model, estimating without bone lengths.
+fn from_v2(bytes: &[u8]) -> Result<Model, ArtifactError> {
+    let payload = framing::open(bytes, MAGIC, 2).map_err(frame_error)?;
+    let mut v3 = payload.to_vec();
+    v3.extend(
+        options()
+            .serialize(&super::rigid::Rigid::default())
+            .expect("an empty Rigid serialises"),
+    );
+    options()
+        .with_limit(v3.len() as u64)
+        .deserialize(&v3)
+        .map_err(|e| ArtifactError::Decode(e.to_string()))
 }
 
 fn from_v1(bytes: &[u8]) -> Result<Model, ArtifactError> {
@@ -124,6 +144,7 @@ fn from_v1(bytes: &[u8]) -> Result<Model, ArtifactError> {
         cv: m.cv,
         trained_on: m.trained_on,
         reference_poses: m.reference_poses,
+        rigid: Default::default(),
     })
 }
 

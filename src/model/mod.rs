@@ -11,6 +11,7 @@ pub(crate) mod kmeans;
 pub(crate) mod linalg;
 pub(crate) mod linear_map;
 pub mod pfa;
+pub mod rigid;
 pub mod tree;
 
 use crate::pose::{NoRootError, RootDef};
@@ -410,6 +411,9 @@ pub struct Model {
     /// Normalised training poses (`frames × f`; every frame, or an even subsample of at most
     /// [`TrainConfig::reference_max_frames`]): what the nearest-neighbour baseline searches.
     pub reference_poses: Vec<f32>,
+    /// The profile's bones the training set holds rigid: what an estimate is held to
+    /// ([`rigid`]). Empty in a model converted from format 2 or older (retrain to use it).
+    pub rigid: rigid::Rigid,
 }
 
 impl Model {
@@ -731,6 +735,7 @@ pub fn train(
         cv,
         trained_on: set.takes.clone(),
         reference_poses: reference_poses(set, cfg.reference_max_frames),
+        rigid: rigid::Rigid::measure(set),
     };
     let fit = evaluate_training(&model, rows);
     let seconds = start.elapsed().as_secs_f64();

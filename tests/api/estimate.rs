@@ -723,3 +723,76 @@ async fn binary_estimates_wait_for_a_heavy_slot() {
     let r = post_f32(&app, bin).await;
     assert_eq!(r.status(), 200);
 }
+
+#[tokio::test]
+async fn estimates_are_held_to_the_takes_bone_lengths_unless_asked_not_to() {
+    let app = spawn_app(Options::default()).await;
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let given = given_labels();
+    let body = frames_body(&take, &given, 0..200);
+    let (s, v) = app.get_json("/v1/model").await;
+    assert_eq!(s, 200);
+    let m = model();
+    let bones: Vec<(usize, usize)> = v["rigid_bones"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| {
+            let at = |k: usize| {
+                m.labels
+                    .iter()
+                    .position(|l| l == b[k].as_str().unwrap())
+                    .unwrap()
+            };
+            (at(0), at(1))
+        })
+        .collect();
+    assert_eq!(bones.len(), m.rigid.bones.len());
+    assert!(
+        !bones.is_empty(),
+        "the C3D sample holds some marker pairs rigid"
+    );
+    // Per answer: the worst spread (max - min over the frames) of a held bone with a free end.
+    let spread = |v: &serde_json::Value| -> f64 {
+        let frames = v["frames"].as_array().unwrap();
+        let given_idx: Vec<usize> = given
+            .iter()
+            .map(|l| m.labels.iter().position(|x| x == l).unwrap())
+            .collect();
+        bones
+            .iter()
+            .filter(|(a, b)| !(given_idx.contains(a) && given_idx.contains(b)))
+            .map(|&(a, b)| {
+                let l: Vec<f64> = frames
+                    .iter()
+                    .map(|fr| {
+                        let p = fr["pose"].as_array().unwrap();
+                        (0..3)
+                            .map(|k| {
+                                (p[3 * a + k].as_f64().unwrap() - p[3 * b + k].as_f64().unwrap())
+                                    .powi(2)
+                            })
+                            .sum::<f64>()
+                            .sqrt()
+                    })
+                    .collect();
+                l.iter().cloned().fold(f64::MIN, f64::max)
+                    - l.iter().cloned().fold(f64::MAX, f64::min)
+            })
+            .fold(0.0, f64::max)
+    };
+    let (s, held) = app.post_json("/v1/estimate", &body).await;
+    assert_eq!(s, 200, "{held}");
+    let (s, free) = app.post_json("/v1/estimate?bone_lengths=off", &body).await;
+    assert_eq!(s, 200, "{free}");
+    let (h, f) = (spread(&held), spread(&free));
+    // A marker between two given ones cannot always meet both lengths: held is not exact.
+    assert!(
+        h < 5.0 && f > 10.0 * h,
+        "held bones vary by {h} mm over the frames, {f} not held"
+    );
+    let (s, v) = app
+        .post_json("/v1/estimate?bone_lengths=sometimes", &body)
+        .await;
+    assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{v}");
+}
