@@ -10,7 +10,7 @@ e.g.   scripts/bench-performers.py --min-leaf-frames 40
 principal markers), the leave-one-performer-out error of the model and the global map.
 The BVH walks and runs are the takes whose MANIFEST description says walk, run or jog.
 """
-import json, os, re, subprocess, sys, time
+import json, math, os, re, subprocess, sys, time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 DATA = os.path.join(ROOT, "..", "shared", "data")
@@ -39,8 +39,10 @@ def main():
     if args[:1] == ["--budget"]:
         return budget(sets, args[1:])
     print(f"train flags: {' '.join(args) or '(defaults)'}")
-    print("| set | performers | frames | model mm | global mm | model/global | performers worse than global | calibrated mm | calibrated / plain global | calibrated / calibrated global | s |")
+    print("Plain: the model as served (held to each take's own bone lengths), without them, and the global map as it is and held the same way.")
+    print("| set | performers | frames | model mm | model, lengths off | global mm | global, take lengths | model/global | model / global with take lengths | performers worse than global | s |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    cal_rows = []
     for key in sets:
         title, inputs = SETS[key]
         files = inputs()
@@ -49,19 +51,37 @@ def main():
                               "--json", "--input", *files, *args],
                              check=True, capture_output=True, text=True).stdout
         r = json.loads(out)
-        worse = [p["performer"] for p in r["performers"]
+        ps = r["performers"]
+        frames = sum(p["estimate"]["frames"] for p in ps)
+        def over(k):
+            return math.sqrt(sum(p["estimate"][k] ** 2 * p["estimate"]["frames"] for p in ps) / frames)
+        worse = [p["performer"] for p in ps
                  if p["estimate"]["rms_mm"] > p["estimate"]["baseline_global_linear_rms_mm"]]
-        frames = sum(p["estimate"]["frames"] for p in r["performers"])
-        c = r["overall_calibrated"]
-        print(f"| {title} ({len(files) if key == 'bvh-walks' else 'all'} takes) | {len(r['performers'])} | {frames} | "
-              f"{r['overall_model_mm']:.2f} | {r['overall_global_mm']:.2f} | {r['overall_model_mm'] / r['overall_global_mm']:.2f}x | "
-              f"{len(worse)} ({' '.join(worse)}) | {c['model_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_mm']:.2f}x | "
-              f"{c['model_calibrated_mm'] / c['global_calibrated_mm']:.2f}x | {time.time() - t:.0f} |", flush=True)
-        for p in r["performers"]:
-            e, cal = p["estimate"], p["calibrated"]
-            print(f"|   {p['performer']} | | {e['frames']} | {e['rms_mm']:.2f} | {e['baseline_global_linear_rms_mm']:.2f} | "
-                  f"{e['rms_mm'] / e['baseline_global_linear_rms_mm']:.2f}x | | {cal['model_calibrated_mm']:.2f} | "
-                  f"{cal['model_calibrated_mm'] / cal['global_mm']:.2f}x | {cal['model_calibrated_mm'] / cal['global_calibrated_mm']:.2f}x | |")
+        model, off = over("rms_mm"), over("rms_without_bone_lengths_mm")
+        glob, gheld = over("baseline_global_linear_rms_mm"), over("baseline_global_linear_bone_lengths_rms_mm")
+        print(f"| {title} ({len(files) if key == 'bvh-walks' else 'all'} takes) | {len(ps)} | {frames} | "
+              f"{model:.2f} | {off:.2f} | {glob:.2f} | {gheld:.2f} | {model / glob:.2f}x | {model / gheld:.2f}x | "
+              f"{len(worse)} ({' '.join(worse)}) | {time.time() - t:.0f} |", flush=True)
+        for p in ps:
+            e = p["estimate"]
+            print(f"|   {p['performer']} | | {e['frames']} | {e['rms_mm']:.2f} | {e['rms_without_bone_lengths_mm']:.2f} | "
+                  f"{e['baseline_global_linear_rms_mm']:.2f} | {e['baseline_global_linear_bone_lengths_rms_mm']:.2f} | "
+                  f"{e['rms_mm'] / e['baseline_global_linear_rms_mm']:.2f}x | "
+                  f"{e['rms_mm'] / e['baseline_global_linear_bone_lengths_rms_mm']:.2f}x | | |")
+        cal_rows.append((title, r["overall_calibrated"], ps))
+    print()
+    print("Calibrated (120 frames), over the frames after each segment: affine correction and the segment's bone lengths; "
+          "the global map calibrated the same way; the affine correction alone (the previous calibration).")
+    print("| set | model calibrated mm | / plain global | global calibrated mm | / global calibrated | model, affine alone | global, affine alone | / global affine alone | offset + lengths | plain global mm |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for title, c, ps in cal_rows:
+        rows = [("**" + title + "**", c)] + [("  " + p["performer"], p["calibrated"]) for p in ps]
+        for name, c in rows:
+            print(f"| {name} | {c['model_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_mm']:.2f}x | "
+                  f"{c['global_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_calibrated_mm']:.2f}x | "
+                  f"{c['model_calibrated_without_bone_lengths_mm']:.2f} | {c['global_calibrated_without_bone_lengths_mm']:.2f} | "
+                  f"{c['model_calibrated_mm'] / c['global_calibrated_without_bone_lengths_mm']:.2f}x | "
+                  f"{c['model_offset_mm']:.2f} | {c['global_mm']:.2f} |")
 
 def lopo(files, args):
     out = subprocess.run([BIN, "eval", "--holdout-by", "performer", "--json", "--input", *files, *args],

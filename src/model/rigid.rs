@@ -24,8 +24,9 @@ use serde::{Deserialize, Serialize};
 pub const MAX_SPREAD: f64 = 0.03;
 
 /// Passes of the projection over every bone (Gauss-Seidel: each bone in turn is set to its
-/// length, moving its free ends). 10 is within 0.3% of 30 on the CMU walks (BENCHMARKS.md).
-pub const PASSES: usize = 10;
+/// length, moving its free ends). 4 is within 0.5% of 10 in error on the CMU sets, at twice the
+/// speed (BENCHMARKS.md, "Bone lengths held").
+pub const PASSES: usize = 4;
 
 /// One bone the training set holds rigid.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -23,7 +23,8 @@ pub struct BenchEstimateArgs {
     pub repeat: usize,
 }
 
-/// Estimation throughput (frames/s) in-process, one thread and all threads.
+/// Estimation throughput (frames/s) in-process, one thread and all threads, held to each take's
+/// bone lengths (as served) and not (the same run, alternating).
 pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     let model = artifact::load(&args.model)
         .with_context(|| format!("loading model {}", args.model.display()))?;
@@ -34,24 +35,33 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         .map(|i| Ok(model.normalise_take(&i.take)?))
         .collect::<Result<Vec<_>>>()?;
     let frames: usize = takes.iter().map(|t| t.frames()).sum();
-    let run = |pool: &rayon::ThreadPool| -> f64 {
-        let mut times: Vec<f64> = (0..args.repeat.max(1))
-            .map(|_| {
+    // Median seconds per pass over the takes, held and not, the two interleaved.
+    let run = |pool: &rayon::ThreadPool| -> [f64; 2] {
+        let mut times = [Vec::new(), Vec::new()];
+        for _ in 0..args.repeat.max(1) {
+            for (k, lengths) in [estimate::BoneLengths::Take, estimate::BoneLengths::Off]
+                .into_iter()
+                .enumerate()
+            {
                 let t0 = Instant::now();
                 pool.install(|| {
                     for t in &takes {
-                        std::hint::black_box(estimate::from_principal(&model, t));
+                        std::hint::black_box(estimate::from_principal_with(
+                            &model, t, None, lengths,
+                        ));
                     }
                 });
-                t0.elapsed().as_secs_f64()
-            })
-            .collect();
-        times.sort_by(|a, b| a.total_cmp(b));
-        times[times.len() / 2]
+                times[k].push(t0.elapsed().as_secs_f64());
+            }
+        }
+        times.map(|mut v| {
+            v.sort_by(|a, b| a.total_cmp(b));
+            v[v.len() / 2]
+        })
     };
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let all = rayon::ThreadPoolBuilder::new().build()?;
-    let (t1, tn) = (run(&one), run(&all));
+    let ([t1, t1_off], [tn, tn_off]) = (run(&one), run(&all));
     let report = serde_json::json!({
         "frames": frames,
         "leaves": model.tree.leaves.len(),
@@ -61,6 +71,9 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         "all_threads_frames_per_second": frames as f64 / tn,
         "median_seconds_one_thread": t1,
         "median_seconds_all_threads": tn,
+        "held_bones": model.rigid.bones.len(),
+        "bone_lengths_off_one_thread_frames_per_second": frames as f64 / t1_off,
+        "bone_lengths_off_all_threads_frames_per_second": frames as f64 / tn_off,
     });
     writeln!(
         std::io::stdout().lock(),
