@@ -788,7 +788,7 @@ components:
             message: {type: string}
     Model:
       type: object
-      required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source]
+      required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source, rigid_bones]
       properties:
         generation: {type: integer, description: "The model generation served (1 until the first retrain)."}
         previous_generation: {type: [integer, "null"], description: "The generation kept for rollback."}
@@ -1126,7 +1126,7 @@ components:
         method: {type: string, enum: [affine, offset], default: affine}
     Calibration:
       type: object
-      required: [name, model_fingerprint, current_model, created_unix_s, method, source, frames, segment_rms_before_mm, segment_rms_after_mm]
+      required: [name, model_fingerprint, current_model, created_unix_s, method, source, frames, segment_rms_before_mm, segment_rms_after_mm, bones_measured]
       properties:
         name: {type: string}
         model_fingerprint: {type: string}

@@ -379,7 +379,7 @@ pub fn evaluate_calibrated(
         .collect();
     let others = given.iter().filter(|&&g| !g).count().max(1) as f64;
     let mut performers = Vec::new();
-    // SSE sums for the overall row: model, calibrated, offset, global, global calibrated, offset.
+    // SSE sums for the overall row, in PerformerFigures' order (FIGURES of them).
     let mut total = [0f64; FIGURES];
     let mut total_frames = 0usize;
     for (name, takes) in groups {
@@ -574,6 +574,16 @@ mod tests {
         );
         assert_eq!(performer(Some(" "), "07_12", None).as_deref(), Some("07"));
         assert_eq!(performer(None, "walk", Some(&re)), None);
+    }
+
+    #[test]
+    fn a_calibration_stored_before_bone_lengths_still_reads() {
+        // As a store kept it before calibrations measured bone lengths: no `bone_lengths`.
+        let json = r#"{"target":"model","method":"offset","frames":3,"mean_principal":[1.0],
+            "offset":[0.5,0.5,0.5],"slope":[],"segment_rms_before_mm":2.0,"segment_rms_after_mm":1.0}"#;
+        let c: Calibration = serde_json::from_str(json).unwrap();
+        assert!(c.bone_lengths.is_empty());
+        assert_eq!(c.offset, vec![0.5; 3]);
     }
 }
 

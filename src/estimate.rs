@@ -19,6 +19,9 @@ pub struct Estimated {
     /// The leaf each frame was classified into; `None` where its root or a principal marker is
     /// missing.
     pub leaves: Vec<Option<u32>>,
+    /// The bone lengths the estimates were held to (one per rigid bone of the model); `None`
+    /// when they were not held.
+    pub lengths: Option<Vec<f32>>,
 }
 
 /// Whether estimates are held to the performer's bone lengths ([`crate::model::rigid`]).
@@ -99,20 +102,17 @@ pub(crate) fn estimate_take(
                 }
             }
         });
+    let mut held_to = None;
     if lengths == BoneLengths::Take && !model.rigid.is_empty() {
-        let own;
         let target = match measured {
-            Some(l) => l,
-            None => {
-                own = model.rigid.take_lengths(
-                    poses
-                        .chunks(f)
-                        .zip(&leaves)
-                        .filter(|(_, l)| l.is_some())
-                        .map(|(p, _)| p),
-                );
-                &own
-            }
+            Some(l) => l.to_vec(),
+            None => model.rigid.take_lengths(
+                poses
+                    .chunks(f)
+                    .zip(&leaves)
+                    .filter(|(_, l)| l.is_some())
+                    .map(|(p, _)| p),
+            ),
         };
         let held = model
             .rigid
@@ -121,9 +121,14 @@ pub(crate) fn estimate_take(
             .par_chunks_mut(f)
             .zip(&leaves)
             .filter(|(_, l)| l.is_some())
-            .for_each(|(pose, _)| model.rigid.project(pose, &held, target));
+            .for_each(|(pose, _)| model.rigid.project(pose, &held, &target));
+        held_to = Some(target);
     }
-    Estimated { poses, leaves }
+    Estimated {
+        poses,
+        leaves,
+        lengths: held_to,
+    }
 }
 
 /// Gap filling's ridge: a little keeps coefficients sane when the present markers barely see
@@ -422,11 +427,23 @@ pub fn complete_with(
                 return (Method::Undecided, None, None);
             }
             let (method, leaf, mut pose) = match est.leaves[fr] {
-                Some(leaf) => (
-                    Method::PrincipalMap,
-                    leaf,
-                    est.poses[fr * f..(fr + 1) * f].to_vec(),
-                ),
+                Some(leaf) => {
+                    let mut pose = est.poses[fr * f..(fr + 1) * f].to_vec();
+                    if let Some(lengths) = &est.lengths {
+                        // Markers measured in this frame are kept: hold the estimated ones to
+                        // them, not to the map's guess of them.
+                        let mut held = model.rigid.held(&model.principal_markers, m);
+                        for (p, h) in held.iter_mut().enumerate() {
+                            if !miss[p] {
+                                *h = true;
+                                pose[3 * p..3 * p + 3]
+                                    .copy_from_slice(&norm.pose(fr)[3 * p..3 * p + 3]);
+                            }
+                        }
+                        model.rigid.project(&mut pose, &held, lengths);
+                    }
+                    (Method::PrincipalMap, leaf, pose)
+                }
                 None => {
                     let present = miss.iter().filter(|&&x| !x).count();
                     if present * 3 < d + 3 {

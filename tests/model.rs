@@ -320,20 +320,19 @@ fn shrinkage_keeps_held_out_estimates_no_worse_than_the_global_map() {
 }
 
 #[test]
-fn a_format_2_model_file_still_loads_without_bone_lengths() {
+fn a_model_file_naming_a_marker_it_lacks_is_refused() {
     let takes: Vec<Take> = (0..2)
         .map(|i| synthetic_take(&format!("t{i}"), 300, 1.0 + 0.4 * i as f32, i))
         .collect();
     let labels = model::default_marker_set(&takes);
     let set = TrainingSet::build(&takes, &labels).unwrap();
     let (mut m, _) = model::train(&set, &small_config(), &NoProgress).unwrap();
-    m.rigid = Default::default();
-    // Format 3 appends the rigid bones (two empty sequences: two bytes); format 2 ends before.
-    let v3 = artifact::to_bytes(&m);
-    let payload = &v3[24..v3.len() - 2];
-    let v2 = mocapdb::framing::seal(artifact::MAGIC, 2, payload);
-    assert_eq!(artifact::from_bytes(&v2).unwrap(), m);
-    // The same bytes claiming format 3 are a truncated payload, refused.
-    let bad = mocapdb::framing::seal(artifact::MAGIC, 3, payload);
-    assert!(artifact::from_bytes(&bad).is_err());
+    m.rigid.bones.push(model::rigid::Bone {
+        a: 0,
+        b: labels.len() as u32,
+        mean_mm: 100.0,
+        spread: 0.0,
+    });
+    let err = artifact::from_bytes(&artifact::to_bytes(&m)).unwrap_err();
+    assert!(err.to_string().contains("rigid bone"), "{err}");
 }

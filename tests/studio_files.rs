@@ -321,6 +321,24 @@ fn v1_model_files_still_load_with_their_profile_detected() {
     assert!(m.normalise_take(&t).is_ok());
 }
 
+#[test]
+fn v2_model_files_still_load_and_estimate_without_bone_lengths() {
+    // A model file of format 2 (before rigid bones), written by the build before them
+    // (ca0b2da) on the bundled sample's 02_01 C3D (`train --tolerance-mm 60`).
+    let path = common::root().join("tests/fixtures/model-v2.bin");
+    let m = model::artifact::load(&path).unwrap();
+    assert_eq!(m.profile.name, "cmu-41");
+    assert!(m.rigid.bones.is_empty() && m.rigid.still.is_empty());
+    let t = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let norm = m.normalise_take(&t).unwrap();
+    let est = mocapdb::estimate::from_principal(&m, &norm);
+    assert!(est.lengths.is_none(), "nothing to hold");
+    assert!(est.leaves.iter().any(|l| l.is_some()));
+    // Written again, it is a format 3 file that reads back the same.
+    let again = model::artifact::from_bytes(&model::artifact::to_bytes(&m)).unwrap();
+    assert_eq!(again, m);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Bandai Namco Research Motion Dataset (CC BY-NC 4.0, Bandai Namco Research Inc.; Kobayashi et
 // al., arXiv:2306.08861), when ../shared/data is present.

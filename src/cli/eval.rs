@@ -145,13 +145,13 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
         if !args.json {
             match &calibrated {
                 Some(c) => writeln!(stdout,
-                    "performer {p}: {} takes, {} frames after {} calibration frames: model {:.1} mm (calibrated {:.1}, offset only {:.1}) | global map {:.1} mm (calibrated {:.1}, offset only {:.1})",
-                    held.len(), c.frames, c.calibration_frames, c.model_mm, c.model_calibrated_mm, c.model_offset_mm, c.global_mm, c.global_calibrated_mm, c.global_offset_mm
+                    "performer {p}: {} takes, {} frames after {} calibration frames: model {:.1} mm (calibrated {:.1}, offset only {:.1}, affine without bone lengths {:.1}) | global map {:.1} mm (calibrated the same way {:.1}, offset only {:.1}, affine without bone lengths {:.1})",
+                    held.len(), c.frames, c.calibration_frames, c.model_mm, c.model_calibrated_mm, c.model_offset_mm, c.model_calibrated_without_bone_lengths_mm, c.global_mm, c.global_calibrated_mm, c.global_offset_mm, c.global_calibrated_without_bone_lengths_mm
                 )?,
                 None => writeln!(stdout,
-                    "performer {p}: {} takes, {} frames: model {:.1} mm | global map {:.1} mm ({:.2}x) | nearest pose {:.1} mm",
-                    held.len(), est.frames, est.rms_mm, est.baseline_global_linear_rms_mm,
-                    est.rms_mm / est.baseline_global_linear_rms_mm.max(1e-9), est.baseline_nearest_neighbor_rms_mm
+                    "performer {p}: {} takes, {} frames: model {:.1} mm (without bone lengths {:.1}) | global map {:.1} mm ({:.2}x; held to the same bone lengths {:.1}) | nearest pose {:.1} mm",
+                    held.len(), est.frames, est.rms_mm, est.rms_without_bone_lengths_mm, est.baseline_global_linear_rms_mm,
+                    est.rms_mm / est.baseline_global_linear_rms_mm.max(1e-9), est.baseline_global_linear_bone_lengths_rms_mm, est.baseline_nearest_neighbor_rms_mm
                 )?,
             }
         }
@@ -378,14 +378,16 @@ pub fn eval(args: EvalArgs) -> Result<()> {
             report.takes, report.frames, e.frames, e.skipped_frames
         )?;
         writeln!(stdout,
-            "full pose from {} principal markers: {:.2} mm RMS per other marker (p95 frame {:.2} mm)",
+            "full pose from {} principal markers: {:.2} mm RMS per other marker (p95 frame {:.2} mm), held to {} bone lengths (each frame alone: {:.2} mm)",
             model.principal_markers.len(),
             e.rms_mm,
-            e.p95_frame_rms_mm
+            e.p95_frame_rms_mm,
+            e.held_bones,
+            e.rms_without_bone_lengths_mm
         )?;
         writeln!(stdout,
-            "  baselines on the same frames: one global linear map {:.2} mm, nearest training pose {:.2} mm ({} reference poses)",
-            e.baseline_global_linear_rms_mm, e.baseline_nearest_neighbor_rms_mm, e.reference_frames
+            "  baselines on the same frames: one global linear map {:.2} mm (held to the same bone lengths {:.2} mm), nearest training pose {:.2} mm ({} reference poses)",
+            e.baseline_global_linear_rms_mm, e.baseline_global_linear_bone_lengths_rms_mm, e.baseline_nearest_neighbor_rms_mm, e.reference_frames
         )?;
         let mut worst: Vec<_> = e.per_marker_rms_mm.iter().collect();
         worst.sort_by(|a, b| b.1.total_cmp(a.1));

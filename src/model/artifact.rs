@@ -94,6 +94,19 @@ struct ModelV1 {
 /// A model from a model file's bytes, converting a version-1 or -2 file (which estimate without
 /// bone lengths: they were not measured).
 pub fn from_bytes(bytes: &[u8]) -> Result<Model, ArtifactError> {
+    let model = decode(bytes)?;
+    // Indices are used unchecked later: a model naming a marker it lacks is corrupt.
+    let m = model.labels.len() as u32;
+    let rigid = &model.rigid;
+    if rigid.bones.iter().any(|b| b.a >= m || b.b >= m) || rigid.still.iter().any(|&p| p >= m) {
+        return Err(ArtifactError::Decode(
+            "a rigid bone or still marker names a marker the model lacks".into(),
+        ));
+    }
+    Ok(model)
+}
+
+fn decode(bytes: &[u8]) -> Result<Model, ArtifactError> {
     match framing::open(bytes, MAGIC, FORMAT_VERSION) {
         Err(FrameError::Older { found: 1, .. }) => from_v1(bytes),
         Err(FrameError::Older { found: 2, .. }) => from_v2(bytes),

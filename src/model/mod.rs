@@ -697,6 +697,7 @@ pub fn train(
     let mu = mean(rows, &all);
     let cov = scatter(rows, &all, &mu) / n as f64;
     let (principal_markers, principal) = choose_principal(set, cfg, &cov)?;
+    let feature_variance: Vec<f64> = (0..cov.nrows()).map(|c| cov[(c, c)]).collect();
     let pf: Vec<usize> = principal_markers
         .iter()
         .flat_map(|&i| 3 * i..3 * i + 3)
@@ -735,7 +736,7 @@ pub fn train(
         cv,
         trained_on: set.takes.clone(),
         reference_poses: reference_poses(set, cfg.reference_max_frames),
-        rigid: rigid::Rigid::measure(set),
+        rigid: rigid::Rigid::measure(set, &feature_variance),
     };
     let fit = evaluate_training(&model, rows);
     let seconds = start.elapsed().as_secs_f64();

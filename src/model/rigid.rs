@@ -55,10 +55,11 @@ pub struct Rigid {
 impl Rigid {
     /// The rigid bones of `set` (its profile's bones, restricted to its labels, whose length
     /// varies within takes by at most [`MAX_SPREAD`]) and its still markers (variance under
-    /// 1 mm² over the training frames).
-    pub fn measure(set: &TrainingSet) -> Rigid {
+    /// 1 mm² over the training frames; `variance` per feature, the set's covariance diagonal).
+    pub fn measure(set: &TrainingSet, variance: &[f64]) -> Rigid {
         let m = set.labels.len();
         let f = 3 * m;
+        debug_assert_eq!(variance.len(), f);
         let index = |l: &str| set.labels.iter().position(|x| x == l);
         let pairs: Vec<(usize, usize)> = set
             .profile
@@ -112,17 +113,7 @@ impl Rigid {
             .collect();
         let still = (0..m)
             .filter(|&p| {
-                n > 0
-                    && (0..3).all(|a| {
-                        let c = 3 * p + a;
-                        let mean =
-                            (0..n).map(|fr| poses[fr * f + c] as f64).sum::<f64>() / n as f64;
-                        let var = (0..n)
-                            .map(|fr| (poses[fr * f + c] as f64 - mean).powi(2))
-                            .sum::<f64>()
-                            / n as f64;
-                        var < 1.0 / 3.0
-                    })
+                n > 0 && (0..3).all(|a| variance.get(3 * p + a).is_some_and(|&v| v < 1.0 / 3.0))
             })
             .map(|p| p as u32)
             .collect();

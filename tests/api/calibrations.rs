@@ -85,6 +85,56 @@ async fn a_calibrated_performer_is_estimated_closer_than_without() {
         e_cal < 0.9 * e_plain,
         "calibrated {e_cal:.1} mm against plain {e_plain:.1} mm"
     );
+    // The calibration measured every rigid bone on its segment, and its estimates are held to
+    // those lengths (the segment's truth), not to the request's own medians.
+    assert_eq!(
+        v["bones_measured"].as_u64(),
+        Some(m.rigid.bones.len() as u64)
+    );
+    let given = given_labels();
+    let length = |pose: &dyn Fn(usize) -> Option<[f64; 3]>, a: usize, b: usize| {
+        let (pa, pb) = (pose(a)?, pose(b)?);
+        Some((0..3).map(|k| (pa[k] - pb[k]).powi(2)).sum::<f64>().sqrt())
+    };
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let (mut close, mut free_bones) = (0, 0);
+    for bone in &m.rigid.bones {
+        let (a, b) = (bone.a as usize, bone.b as usize);
+        if given.contains(&m.labels[a]) && given.contains(&m.labels[b]) {
+            continue;
+        }
+        let truth: Vec<f64> = (0..120)
+            .filter_map(|fr| {
+                let at = |p: usize| {
+                    let tp = take.point_index(&m.labels[p]).unwrap();
+                    (!take.is_missing(fr, tp)).then(|| take.position(fr, tp).map(|v| v as f64))
+                };
+                length(&at, a, b)
+            })
+            .collect();
+        let held: Vec<f64> = calibrated["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter_map(|fr| {
+                let pose = fr["pose"].as_array().unwrap();
+                let at = |p: usize| Some([0, 1, 2].map(|k| pose[3 * p + k].as_f64().unwrap()));
+                length(&at, a, b)
+            })
+            .collect();
+        let want = truth.iter().sum::<f64>() / truth.len() as f64;
+        free_bones += 1;
+        if (median(held) - want).abs() < 3.0 {
+            close += 1;
+        }
+    }
+    assert!(
+        free_bones > 0 && close * 10 >= free_bones * 8,
+        "{close} of {free_bones} bones within 3 mm of the segment's lengths"
+    );
 
     // The offset-only method is stored as asked.
     let mut body = serde_json::json!({"name": "performer-07.offset", "method": "offset"});

@@ -797,3 +797,57 @@ async fn estimates_are_held_to_the_takes_bone_lengths_unless_asked_not_to() {
         .await;
     assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{v}");
 }
+
+#[tokio::test]
+async fn a_measured_marker_beside_the_principal_ones_holds_its_bones_too() {
+    let app = spawn_app(Options::default()).await;
+    let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    let m = model();
+    let mut given = given_labels();
+    // A rigid bone with neither end given: send one end as measured, estimate the other.
+    let bone = m
+        .rigid
+        .bones
+        .iter()
+        .find(|b| {
+            !given.contains(&m.labels[b.a as usize]) && !given.contains(&m.labels[b.b as usize])
+        })
+        .expect("a bone between two markers that are not given");
+    let (a, b) = (bone.a as usize, bone.b as usize);
+    given.push(m.labels[a].clone());
+    let body = frames_body(&take, &given, 0..200);
+    let lengths = |v: &serde_json::Value| -> Vec<f64> {
+        v["frames"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|fr| {
+                let p = fr["pose"].as_array().unwrap();
+                let c = |i: usize| p[i].as_f64().unwrap();
+                (0..3)
+                    .map(|k| (c(3 * a + k) - c(3 * b + k)).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .collect()
+    };
+    let spread = |l: &[f64]| {
+        l.iter().cloned().fold(f64::MIN, f64::max) - l.iter().cloned().fold(f64::MAX, f64::min)
+    };
+    let (s, held) = app.post_json("/v1/estimate", &body).await;
+    assert_eq!(s, 200, "{held}");
+    let (s, free) = app.post_json("/v1/estimate?bone_lengths=off", &body).await;
+    assert_eq!(s, 200, "{free}");
+    let (h, f) = (spread(&lengths(&held)), spread(&lengths(&free)));
+    assert!(
+        h * 3.0 < f,
+        "{} - {}: held varies by {h} mm, not held by {f}",
+        m.labels[a],
+        m.labels[b]
+    );
+    // The measured marker is answered as measured.
+    let tp = take.point_index(&m.labels[a]).unwrap();
+    let truth = take.position(10, tp);
+    let pose = held["frames"][10]["pose"].as_array().unwrap();
+    assert!((pose[3 * a].as_f64().unwrap() - truth[0] as f64).abs() < 0.01);
+}

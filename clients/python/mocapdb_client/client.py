@@ -516,14 +516,18 @@ class Client:
         frames: Rows,
         fps: Optional[float] = None,
         calibration: Optional[str] = None,
+        bone_lengths: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/estimate``: full poses from frames of some markers (the principal and
         root markers, or any frames with gaps). ``calibration`` names a stored calibration
-        applied to the markers first (see :meth:`calibrate`).
+        applied to the markers first (see :meth:`calibrate`). ``bone_lengths``: ``"take"``
+        (the server's default: estimates held to the performer's bone lengths, the
+        calibration's or the median over these frames) or ``"off"`` (each frame alone).
 
         Returns ``{"labels": <the model's markers>, "frames": [{"leaf", "method", "pose"}],
         "undecided_frames"}``; ``pose`` has 3 coordinates per model marker (world mm)."""
-        return self._json("POST", "/v1/estimate", query={"calibration": calibration},
+        return self._json("POST", "/v1/estimate",
+                          query={"calibration": calibration, "bone_lengths": bone_lengths},
                           json_body=_frames_body(labels, frames, fps))
 
     def estimate_f32(
@@ -532,6 +536,7 @@ class Client:
         frames: Rows,
         fps: Optional[float] = None,
         calibration: Optional[str] = None,
+        bone_lengths: Optional[str] = None,
     ) -> Dict[str, Any]:
         """:meth:`estimate` over the binary layout (little-endian f32 both ways, openapi.yaml):
         no JSON text to make or parse, so faster for long takes. Returns ``{"labels", "fps",
@@ -545,7 +550,8 @@ class Client:
         if sys.byteorder == "big":
             values.byteswap()
         body = (head + text).ljust(off, b"\0") + values.tobytes()
-        _, _, data = self.request("POST", "/v1/estimate", query={"calibration": calibration},
+        _, _, data = self.request("POST", "/v1/estimate",
+                                  query={"calibration": calibration, "bone_lengths": bone_lengths},
                                   body=body, content_type=_BINARY,
                                   headers={"Accept": _BINARY})
         _, _, _, n, m, out_fps, off, _ = struct.unpack_from("<4sHHIIdII", data)

@@ -407,6 +407,22 @@ class Estimate(unittest.TestCase):
             db.estimate(f["labels"], f["frames"], fps=0.5)
         self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_fps"))
 
+    def test_estimate_bone_lengths_take_or_off(self):
+        f = db.frames(take_id("07_12"), 0, 60)
+        few = db.model()["principal_markers"] + db.model()["root_markers"]
+        rows = select_markers(f, few)
+        held = db.estimate(few, rows, fps=f["fps"])
+        free = db.estimate(few, rows, fps=f["fps"], bone_lengths="off")
+        same_binary = db.estimate_f32(few, rows, fps=f["fps"], bone_lengths="off")
+        diff = max(abs(a - b) for h, o in zip(held["frames"], free["frames"])
+                   for a, b in zip(h["pose"], o["pose"]))
+        self.assertGreater(diff, 1.0)  # the model holds some bones: estimates move
+        width = 3 * len(same_binary["labels"])
+        self.assertAlmostEqual(same_binary["poses"][width + 5], free["frames"][1]["pose"][5], delta=0.006)
+        with self.assertRaises(InvalidInput) as cm:
+            db.estimate(few, rows, bone_lengths="sometimes")
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "invalid_parameter"))
+
     def test_binary_estimate_matches_json(self):
         f = db.frames(take_id("07_12"), 0, 40)
         few = db.model()["principal_markers"] + db.model()["root_markers"]
