@@ -575,16 +575,6 @@ mod tests {
         assert_eq!(performer(Some(" "), "07_12", None).as_deref(), Some("07"));
         assert_eq!(performer(None, "walk", Some(&re)), None);
     }
-
-    #[test]
-    fn a_calibration_stored_before_bone_lengths_still_reads() {
-        // As a store kept it before calibrations measured bone lengths: no `bone_lengths`.
-        let json = r#"{"target":"model","method":"offset","frames":3,"mean_principal":[1.0],
-            "offset":[0.5,0.5,0.5],"slope":[],"segment_rms_before_mm":2.0,"segment_rms_after_mm":1.0}"#;
-        let c: Calibration = serde_json::from_str(json).unwrap();
-        assert!(c.bone_lengths.is_empty());
-        assert_eq!(c.offset, vec![0.5; 3]);
-    }
 }
 
 #[cfg(test)]

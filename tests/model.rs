@@ -336,3 +336,13 @@ fn a_model_file_naming_a_marker_it_lacks_is_refused() {
     let err = artifact::from_bytes(&artifact::to_bytes(&m)).unwrap_err();
     assert!(err.to_string().contains("rigid bone"), "{err}");
 }
+
+#[test]
+fn a_calibration_stored_before_bone_lengths_still_reads() {
+    // As a store kept it (JSON) before calibrations measured bone lengths: no `bone_lengths`.
+    let json = r#"{"target":"model","method":"offset","frames":3,"mean_principal":[1.0],
+        "offset":[0.5,0.5,0.5],"slope":[],"segment_rms_before_mm":2.0,"segment_rms_after_mm":1.0}"#;
+    let c: mocapdb::calibration::Calibration = serde_json::from_str(json).unwrap();
+    assert!(c.bone_lengths.is_empty());
+    assert_eq!(c.offset, vec![0.5; 3]);
+}
