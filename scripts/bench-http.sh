@@ -6,7 +6,8 @@
 # The second form compares the estimate's encodings (issue 14): JSON with 100 frames a request
 # (the baseline), JSON with 1,000, binary f32 in and out with the same 1,000 (the principal and
 # root markers of the longest stored take); the three round robin for [rounds] rounds (default
-# 3) and the medians of requests/s, frames/s, p50 and p99 are printed.
+# 3), with the binary 1,000 again as `?bone_lengths=off` (each frame alone, issue 11); the
+# medians of requests/s, frames/s, p50 and p99 are printed.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=load
@@ -60,6 +61,8 @@ lua("json-100", "application/json", json.dumps({"labels": given, "fps": fps, "fr
 fps, r1000 = rows(long, 1000)
 lua("json-1000", "application/json", json.dumps({"labels": given, "fps": fps, "frames": r1000}).encode())
 lua("f32-1000", "application/octet-stream", binary(fps, r1000), "application/octet-stream")
+# The same frames estimated each alone (not held to the request's bone lengths, issue 11).
+lua("f32-1000-off", "application/octet-stream", binary(fps, r1000), "application/octet-stream")
 for name in ("json-100", "json-1000", "f32-1000"):
     body = open(f"{d}/{name}.body", "rb").read()
     ctype = "application/octet-stream" if name.startswith("f32") else "application/json"
@@ -70,8 +73,9 @@ PY
   echo "load before: $(cut -d' ' -f1-3 /proc/loadavg) ($(nproc) cores)"
   out="$dir/runs"
   for round in $(seq "$rounds"); do
-    for ep in json-100 json-1000 f32-1000; do
-      wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$base/v1/estimate" > "$dir/wrk"
+    for ep in json-100 json-1000 f32-1000 f32-1000-off; do
+      url="$base/v1/estimate"; [ "$ep" = f32-1000-off ] && url="$url?bone_lengths=off"
+      wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$url" > "$dir/wrk"
       grep -q "Non-2xx" "$dir/wrk" && { echo "$ep: non-2xx answers"; cat "$dir/wrk"; exit 1; }
       rps=$(awk '/Requests\/sec/ {print $2}' "$dir/wrk")
       p50=$(awk '$1 == "50%" {print $2}' "$dir/wrk"); p99=$(awk '$1 == "99%" {print $2}' "$dir/wrk")

@@ -459,14 +459,16 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         .await;
     let meter: f64 = meter.as_str().unwrap().parse().unwrap();
     // The same number from the API: the stored frame against the estimate from its principal
-    // and root markers.
+    // and root markers, estimated with the frames the viewer sent with it (it estimates the take
+    // in chunks of 2,000 frames, and estimates are held to the chunk's bone lengths).
     let model = get("/v1/model".into()).await;
+    let chunk = (frame / 2000) * 2000;
     let fr = get(format!(
-        "/v1/takes/{shown}/frames?from={frame}&to={}",
-        frame + 1
+        "/v1/takes/{shown}/frames?from={chunk}&to={}",
+        (chunk as u64 + 2000).min(frames)
     ))
     .await;
-    let actual = fr["frames"][0].as_array().unwrap().clone();
+    let actual = fr["frames"][frame - chunk].as_array().unwrap().clone();
     let mut keep: Vec<usize> = model["principal_indices"]
         .as_array()
         .unwrap()
@@ -477,20 +479,27 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     keep.sort_unstable();
     keep.dedup();
     let labels: Vec<Value> = keep.iter().map(|&i| model["markers"][i].clone()).collect();
-    let row: Vec<Value> = keep
+    let rows: Vec<Vec<Value>> = fr["frames"]
+        .as_array()
+        .unwrap()
         .iter()
-        .flat_map(|&i| actual[3 * i..3 * i + 3].to_vec())
+        .map(|f| {
+            let f = f.as_array().unwrap();
+            keep.iter()
+                .flat_map(|&i| f[3 * i..3 * i + 3].to_vec())
+                .collect()
+        })
         .collect();
     let est: Value = api
         .post(format!("{base}/v1/estimate"))
-        .json(&json!({"labels": labels, "fps": fr["fps"], "frames": [row]}))
+        .json(&json!({"labels": labels, "fps": fr["fps"], "frames": rows}))
         .send()
         .await
         .unwrap()
         .json()
         .await
         .unwrap();
-    let pose = est["frames"][0]["pose"].as_array().unwrap();
+    let pose = est["frames"][frame - chunk]["pose"].as_array().unwrap();
     let want = rms(&actual, pose);
     assert!(
         (meter - want).abs() <= 0.15 + 0.01 * want,
