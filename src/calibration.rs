@@ -488,8 +488,9 @@ fn score_performer(
                 &model_predict as &Predict,
                 BoneLengths::Take,
                 None,
+                false,
             ),
-            estimate_take(model, t, &global_predict, BoneLengths::Off, None),
+            estimate_take(model, t, &global_predict, BoneLengths::Off, None, false),
         ];
         for fr in start..t.frames() {
             if !t.root_ok[fr] || t.frame_missing(fr).iter().any(|&x| x) {

@@ -51,7 +51,18 @@ pub fn from_principal_with(
     calibration: Option<&Calibration>,
     lengths: BoneLengths,
 ) -> Estimated {
-    let measured = calibration.and_then(|c| c.bone_lengths(model));
+    calibrated(model, take, calibration, lengths, false)
+}
+
+/// The model's estimates of `take`, corrected by `calibration` and held to its lengths when it
+/// has them ([`estimate_take`]; `keep_measured`: see there).
+fn calibrated(
+    model: &Model,
+    take: &NormalisedTake,
+    calibration: Option<&Calibration>,
+    lengths: BoneLengths,
+    keep_measured: bool,
+) -> Estimated {
     estimate_take(
         model,
         take,
@@ -63,7 +74,8 @@ pub fn from_principal_with(
             leaf
         },
         lengths,
-        measured,
+        calibration.and_then(|c| c.bone_lengths(model)),
+        keep_measured,
     )
 }
 
@@ -72,13 +84,15 @@ pub(crate) type Predict<'a> = dyn Fn(&[f32], &mut [f32]) -> u32 + Sync + 'a;
 
 /// Every usable frame of `take` by `predict`, its principal markers set to the measured ones,
 /// then (with [`BoneLengths::Take`] and a model with rigid bones) held to `measured` lengths,
-/// or to the take's own where none are given.
+/// or to the take's own where none are given. `keep_measured`: every marker a frame measured
+/// is put in its estimate and held too (what [`complete`] answers), not only the principal ones.
 pub(crate) fn estimate_take(
     model: &Model,
     take: &NormalisedTake,
     predict: &Predict,
     lengths: BoneLengths,
     measured: Option<&[f32]>,
+    keep_measured: bool,
 ) -> Estimated {
     let f = model.features();
     let pf = &model.tree.principal_features;
@@ -120,8 +134,27 @@ pub(crate) fn estimate_take(
         poses
             .par_chunks_mut(f)
             .zip(&leaves)
-            .filter(|(_, l)| l.is_some())
-            .for_each(|(pose, _)| model.rigid.project(pose, &held, &target));
+            .enumerate()
+            .filter(|(_, (_, l))| l.is_some())
+            .for_each_init(
+                || held.clone(),
+                |mine, (fr, (pose, _))| {
+                    if !keep_measured {
+                        return model.rigid.project(pose, &held, &target);
+                    }
+                    // The markers measured in this frame are kept as measured: hold the
+                    // estimated ones to them, not to the map's guess of them.
+                    let miss = take.frame_missing(fr);
+                    for (p, h) in mine.iter_mut().enumerate() {
+                        *h = held[p] || !miss[p];
+                        if !miss[p] {
+                            pose[3 * p..3 * p + 3]
+                                .copy_from_slice(&take.pose(fr)[3 * p..3 * p + 3]);
+                        }
+                    }
+                    model.rigid.project(pose, mine, &target);
+                },
+            );
         held_to = Some(target);
     }
     Estimated {
@@ -241,10 +274,10 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         }
         n += complete.len();
         let est = [
-            estimate_take(model, t, &model_predict, BoneLengths::Take, None),
-            estimate_take(model, t, &model_predict, BoneLengths::Off, None),
-            estimate_take(model, t, &global_predict, BoneLengths::Take, None),
-            estimate_take(model, t, &global_predict, BoneLengths::Off, None),
+            estimate_take(model, t, &model_predict, BoneLengths::Take, None, false),
+            estimate_take(model, t, &model_predict, BoneLengths::Off, None, false),
+            estimate_take(model, t, &global_predict, BoneLengths::Take, None, false),
+            estimate_take(model, t, &global_predict, BoneLengths::Off, None, false),
         ];
         let queries: Vec<f32> = complete
             .iter()
@@ -413,7 +446,8 @@ pub fn complete_with(
     lengths: BoneLengths,
 ) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;
-    let est = from_principal_with(model, &norm, calibration, lengths);
+    // Held with the markers each frame measured kept (they are answered as measured).
+    let est = calibrated(model, &norm, calibration, lengths, true);
     let (m, f) = (model.labels.len(), model.features());
     let d = model.tree.dim;
     let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())
@@ -427,23 +461,11 @@ pub fn complete_with(
                 return (Method::Undecided, None, None);
             }
             let (method, leaf, mut pose) = match est.leaves[fr] {
-                Some(leaf) => {
-                    let mut pose = est.poses[fr * f..(fr + 1) * f].to_vec();
-                    if let Some(lengths) = &est.lengths {
-                        // Markers measured in this frame are kept: hold the estimated ones to
-                        // them, not to the map's guess of them.
-                        let mut held = model.rigid.held(&model.principal_markers, m);
-                        for (p, h) in held.iter_mut().enumerate() {
-                            if !miss[p] {
-                                *h = true;
-                                pose[3 * p..3 * p + 3]
-                                    .copy_from_slice(&norm.pose(fr)[3 * p..3 * p + 3]);
-                            }
-                        }
-                        model.rigid.project(&mut pose, &held, lengths);
-                    }
-                    (Method::PrincipalMap, leaf, pose)
-                }
+                Some(leaf) => (
+                    Method::PrincipalMap,
+                    leaf,
+                    est.poses[fr * f..(fr + 1) * f].to_vec(),
+                ),
                 None => {
                     let present = miss.iter().filter(|&&x| !x).count();
                     if present * 3 < d + 3 {
