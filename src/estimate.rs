@@ -6,7 +6,6 @@
 //! filling) by a ridge least-squares fit of the present markers in the best leaf's `d`-dim
 //! subspace. Frames with too little to decide are reported, not guessed.
 
-use crate::calibration::Calibration;
 use crate::model::linalg::{masked_least_squares, Basis, Ridge};
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
@@ -36,19 +35,31 @@ pub enum BoneLengths {
     Off,
 }
 
+/// A correction of the model's estimates for one performer, and the bone lengths it holds them
+/// to: what estimation needs of a performer's calibration (which implements it, a layer above
+/// this module, so that estimation never names calibration).
+pub trait Correction: Sync {
+    /// Corrects `out`, the model's estimate of a normalised pose from its principal features
+    /// `principal`, in place.
+    fn correct(&self, principal: &[f32], out: &mut [f32]);
+    /// The performer's length of each of `model`'s rigid bones, when known (one per bone);
+    /// `None`: estimates are held to the take's own lengths.
+    fn bone_lengths(&self, model: &Model) -> Option<&[f32]>;
+}
+
 /// Estimates every usable frame of `take` from its principal markers alone, held to the take's
 /// bone lengths.
 pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
-    from_principal_with(model, take, None, BoneLengths::Take)
+    from_principal_with(model, take, None::<&dyn Correction>, BoneLengths::Take)
 }
 
 /// [`from_principal`], each estimate corrected by a performer's calibration when given, and
 /// held to bone lengths as `lengths` says. The principal markers of each estimate are the
 /// measured ones.
-pub fn from_principal_with(
+pub fn from_principal_with<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
-    calibration: Option<&Calibration>,
+    calibration: Option<&C>,
     lengths: BoneLengths,
 ) -> Estimated {
     calibrated(model, take, calibration, lengths, false)
@@ -56,10 +67,10 @@ pub fn from_principal_with(
 
 /// The model's estimates of `take`, corrected by `calibration` and held to its lengths when it
 /// has them ([`estimate_take`]; `keep_measured`: see there).
-fn calibrated(
+fn calibrated<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
-    calibration: Option<&Calibration>,
+    calibration: Option<&C>,
     lengths: BoneLengths,
     keep_measured: bool,
 ) -> Estimated {
@@ -432,17 +443,17 @@ pub struct Completed {
 /// Completes every frame of `take`: measured markers are kept, missing ones estimated from the
 /// principal markers when they are all present (the paper's §5.2), else by gap filling.
 pub fn complete(model: &Model, take: &Take) -> Result<Completed, ModelError> {
-    complete_with(model, take, None, BoneLengths::Take)
+    complete_with(model, take, None::<&dyn Correction>, BoneLengths::Take)
 }
 
 /// [`complete`] for a calibrated performer: the estimates from principal markers are corrected
-/// by `calibration` (a [`Target::Model`](crate::calibration::Target) calibration of `model`);
-/// gap filling is not. Estimates from principal markers are held to bone lengths as `lengths`
+/// by `calibration` (a correction of `model`'s own estimates, not of its global map's); gap
+/// filling is not. Estimates from principal markers are held to bone lengths as `lengths`
 /// says (the take's own: each bone's median over the take's estimated frames).
-pub fn complete_with(
+pub fn complete_with<C: Correction + ?Sized>(
     model: &Model,
     take: &Take,
-    calibration: Option<&Calibration>,
+    calibration: Option<&C>,
     lengths: BoneLengths,
 ) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;

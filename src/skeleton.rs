@@ -312,7 +312,7 @@ fn sorted(mut pairs: Vec<[usize; 2]>) -> Vec<[usize; 2]> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::CMU_MARKERS;
+    use crate::profile::markers::CMU_MARKERS;
 
     fn labels(names: &[&str]) -> Vec<String> {
         names.iter().map(|s| s.to_string()).collect()

@@ -21,7 +21,18 @@ const CORE: &[&str] = &[
     "signature",
     "augment",
     "hash",
+    "fill",
 ];
+
+/// The estimation core in layers (ARCHITECTURE.md, "The estimation core in layers"): what a
+/// take describes as a body, the model trained on bodies, and inference with a model. A room
+/// may name the rooms of its own layer and of the layers before it, never one after.
+const BODY: &[&str] = &["take", "profile", "pose", "skeleton"];
+/// The model: training, the tree, the maps.
+const MODEL: &[&str] = &["model"];
+/// Inference with a model, in order: a room may name the rooms before it, never one after
+/// (calibration applies estimation; filling applies both).
+const INFERENCE: &[&str] = &["estimate", "calibration", "fill"];
 
 /// Rooms the core must not reach: the index, the store and what drives them.
 const ABOVE_CORE: &[&str] = &[
@@ -144,6 +155,103 @@ fn names_path(code: &str, name: &str) -> bool {
     })
 }
 
+/// A room's place in the layers (`BODY` rooms share one, then `MODEL`, then each `INFERENCE`
+/// room its own); `None` for rooms outside them.
+fn rank(room: &str) -> Option<usize> {
+    if BODY.contains(&room) {
+        Some(0)
+    } else if MODEL.contains(&room) {
+        Some(1)
+    } else {
+        INFERENCE.iter().position(|r| *r == room).map(|i| 2 + i)
+    }
+}
+
+/// The crate's top-level modules a source names, with the path that names each: `crate::` and
+/// `mocapdb::` paths (each name of a `crate::{a, b::c}` group), and `super::` chains that climb
+/// out of the file's room (as many as the file is deep; a chain from a test module inside it
+/// may climb one more, so any that reaches a room other than the file's own counts).
+fn named_modules(path: &str, code: &str) -> Vec<(String, String)> {
+    let ident = |s: &str| -> String {
+        s.trim_start()
+            .chars()
+            .take_while(|c| c.is_alphanumeric() || *c == '_')
+            .collect()
+    };
+    let shown = |s: &str| -> String {
+        s.chars()
+            .take_while(|c| !matches!(c, ';' | '\n' | '(' | ')' | ','))
+            .take(80)
+            .collect::<String>()
+            .trim_end()
+            .to_string()
+    };
+    // Module depth of the file: `src/estimate.rs` and `src/model/mod.rs` 1, `src/model/tree.rs` 2.
+    let depth =
+        path.trim_start_matches("src/").split('/').count() - usize::from(path.ends_with("/mod.rs"));
+    let mut out = Vec::new();
+    for root in ["crate::", "mocapdb::", "super::"] {
+        for (i, _) in code.match_indices(root) {
+            let before = &code[..i];
+            if before.ends_with("::")
+                || before
+                    .chars()
+                    .next_back()
+                    .is_some_and(|c| c.is_alphanumeric() || c == '_')
+            {
+                continue;
+            }
+            let mut rest = &code[i + root.len()..];
+            if root == "super::" {
+                let mut up = 1;
+                while let Some(r) = rest.trim_start().strip_prefix("super::") {
+                    rest = r;
+                    up += 1;
+                }
+                if up < depth {
+                    continue;
+                }
+            }
+            let prefix = &code[i..code.len() - rest.len()];
+            let names = match rest.trim_start().strip_prefix('{') {
+                None => vec![(ident(rest), shown(&code[i..]))],
+                Some(group) => {
+                    // The group's top-level items: commas at brace depth 0, up to its `}`.
+                    let (mut level, mut start, mut items) = (0usize, 0, Vec::new());
+                    for (j, c) in group.char_indices() {
+                        match c {
+                            '{' => level += 1,
+                            '}' if level == 0 => {
+                                items.push(ident(&group[start..j]));
+                                break;
+                            }
+                            '}' => level -= 1,
+                            ',' if level == 0 => {
+                                items.push(ident(&group[start..j]));
+                                start = j + 1;
+                            }
+                            _ => {}
+                        }
+                    }
+                    items
+                        .into_iter()
+                        .map(|n| {
+                            let p = format!("{prefix}{{{n}, ..}}");
+                            (n, p)
+                        })
+                        .collect()
+                }
+            };
+            out.extend(
+                names
+                    .into_iter()
+                    .filter(|(n, _)| !n.is_empty() && n != "self"),
+            );
+        }
+    }
+    out
+}
+
 fn is_binary(path: &str) -> bool {
     path == "src/main.rs" || path.starts_with("src/cli/")
 }
@@ -222,6 +330,38 @@ fn the_pure_core_does_no_io_no_json_and_reaches_nothing_above_it() {
                 || s.code.contains(&format!("crate::{{{up}"))
             {
                 bad.push(format!("{} ({}) reaches {up}", s.path, room(&s.path)));
+            }
+        }
+    }
+    assert!(bad.is_empty(), "{bad:#?}");
+}
+
+#[test]
+fn estimation_core_is_layered() {
+    let srcs: Vec<Source> = sources(&["src"])
+        .into_iter()
+        .filter(|s| rank(room(&s.path)).is_some())
+        .collect();
+    // Every room of the layers has a source, except `fill` while it is being written: the rule
+    // checks the files that exist.
+    for r in BODY.iter().chain(MODEL).chain(INFERENCE) {
+        assert!(
+            *r == "fill" || srcs.iter().any(|s| room(&s.path) == *r),
+            "the layered room {r} has no source"
+        );
+    }
+    let mut bad = Vec::new();
+    for s in &srcs {
+        let own = room(&s.path);
+        let mine = rank(own).expect("filtered");
+        for (name, path) in named_modules(&s.path, &s.code) {
+            if name != own && rank(&name).is_some_and(|theirs| theirs > mine) {
+                bad.push(format!(
+                    "{} ({own}) names {path}: {name} is in a layer above (body -> model -> \
+                     inference: {})",
+                    s.path,
+                    INFERENCE.join(" -> ")
+                ));
             }
         }
     }
@@ -393,6 +533,27 @@ fn the_checks_see_what_they_check() {
         strip_comments("a // sled::x\nb /* sled:: /* nested */ */ c"),
         "a \nb  c"
     );
+    let named = |path, code| {
+        named_modules(path, code)
+            .into_iter()
+            .map(|(n, _)| n)
+            .collect::<Vec<_>>()
+    };
+    assert_eq!(
+        named(
+            "src/model/tree.rs",
+            "use crate::{model::{self, X}, take::Take};\nlet a = super::super::calibration::c;\n\
+             b = super::linalg::d; e = my_crate::fill::f; mocapdb::estimate::g"
+        ),
+        vec!["model", "take", "estimate", "calibration"]
+    );
+    assert_eq!(
+        named("src/estimate.rs", "use super::*; super::fill::x"),
+        vec!["fill"]
+    );
+    assert_eq!(rank("profile"), Some(0));
+    assert!(rank("model") < rank("estimate") && rank("estimate") < rank("calibration"));
+    assert_eq!(rank("codec"), None);
     assert_eq!(room("src/codec/encode.rs"), "codec");
     assert_eq!(room("src/take.rs"), "take");
     let store = sources(&["src/store"]);

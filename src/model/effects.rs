@@ -133,7 +133,7 @@ pub(super) fn take_performers(
         .enumerate()
         .map(|(i, t)| {
             let source = set.performers.get(i).and_then(|p| p.as_deref());
-            crate::calibration::performer(source, &t.name, group_by)
+            super::performer::performer(source, &t.name, group_by)
         })
         .collect()
 }
@@ -190,8 +190,8 @@ pub(super) fn map_stats(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::calibration::calibration_tests::take;
     use crate::model::linalg::{mean, scatter};
+    use crate::model::performer::synthetic::take;
     use crate::model::tree::{self, TreeParams};
     use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
     use crate::take::Take;

@@ -10,6 +10,7 @@ use effects::{map_stats, performer_groups};
 pub(crate) mod kmeans;
 pub(crate) mod linalg;
 pub(crate) mod linear_map;
+pub mod performer;
 pub mod pfa;
 pub mod rigid;
 pub mod tree;
@@ -28,13 +29,9 @@ use tree::{LeafCause, Tree, TreeParams};
 
 pub use cv::CvFolds;
 
-/// The 41 markers of the CMU Vicon set, in the canonical order of `05_13.c3d`.
-pub const CMU_MARKERS: [&str; 41] = [
-    "LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "RBAC", "LSHO", "LUPA", "LELB",
-    "LFRM", "LWRA", "LWRB", "LFIN", "RSHO", "RUPA", "RELB", "RFRM", "RWRA", "RWRB", "RFIN", "LFWT",
-    "RFWT", "LBWT", "RBWT", "LTHI", "LKNE", "LSHN", "LANK", "LHEE", "LTOE", "LMT5", "RTHI", "RKNE",
-    "RSHN", "RANK", "RHEE", "RTOE", "RMT5",
-];
+/// Re-exported: a marker set is a body description, defined with the others in
+/// [`crate::profile::markers`].
+pub use crate::profile::markers::CMU_MARKERS;
 
 /// Why a training set could not be built or a model trained, or a take does not fit a model.
 #[derive(Debug, thiserror::Error)]
@@ -204,7 +201,7 @@ pub struct TrainingSet {
     pub takes: Vec<TakeUsage>,
     /// Per take, the performer its source names (a C3D `SUBJECTS:NAMES`, a JSON `performer`),
     /// for the cross-validation's folds; empty or `None`: from the take's name
-    /// ([`crate::calibration::performer_of`]).
+    /// ([`performer::performer_of`]).
     pub performers: Vec<Option<String>>,
 }
 
@@ -323,7 +320,7 @@ pub struct TrainConfig {
     /// Training poses kept in the model for the nearest-neighbour baseline.
     pub reference_max_frames: usize,
     /// How a take's performer is read from its name for the cross-validation folds (see
-    /// [`crate::calibration::performer_of`]); `None`: CMU's `SS_TT` names.
+    /// [`performer::performer_of`]); `None`: CMU's `SS_TT` names.
     pub group_by: Option<regex::Regex>,
     /// Fold by take even where performers are known.
     pub cv_by_take: bool,

@@ -10,6 +10,14 @@
 use super::{pairs_by_name, BodyProfile, Pelvis, ProfileKind};
 use crate::take::Take;
 
+/// The 41 markers of the CMU Vicon set, in the canonical order of `05_13.c3d`.
+pub const CMU_MARKERS: [&str; 41] = [
+    "LFHD", "RFHD", "LBHD", "RBHD", "C7", "T10", "CLAV", "STRN", "RBAC", "LSHO", "LUPA", "LELB",
+    "LFRM", "LWRA", "LWRB", "LFIN", "RSHO", "RUPA", "RELB", "RFRM", "RWRA", "RWRB", "RFIN", "LFWT",
+    "RFWT", "LBWT", "RBWT", "LTHI", "LKNE", "LSHN", "LANK", "LHEE", "LTOE", "LMT5", "RTHI", "RKNE",
+    "RSHN", "RANK", "RHEE", "RTOE", "RMT5",
+];
+
 /// An optical marker set: what its labels mean as a body.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct MarkerProfile {
@@ -102,7 +110,7 @@ pub fn builtin() -> Vec<MarkerProfile> {
     vec![
         MarkerProfile {
             name: "cmu-41".into(),
-            markers: strings(&crate::model::CMU_MARKERS),
+            markers: strings(&CMU_MARKERS),
             pelvis_left: strings(&["LFWT", "LBWT"]),
             pelvis_right: strings(&["RFWT", "RBWT"]),
             pairs: Vec::new(),
@@ -385,7 +393,7 @@ mod tests {
                 );
             }
         }
-        let cmu = labels(&crate::model::CMU_MARKERS);
+        let cmu = labels(&CMU_MARKERS);
         assert_eq!(detect(&cmu).unwrap().name, "cmu-41");
     }
 }

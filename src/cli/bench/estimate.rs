@@ -47,7 +47,10 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
                 pool.install(|| {
                     for t in &takes {
                         std::hint::black_box(estimate::from_principal_with(
-                            &model, t, None, lengths,
+                            &model,
+                            t,
+                            None::<&dyn estimate::Correction>,
+                            lengths,
                         ));
                     }
                 });
