@@ -426,6 +426,9 @@ pub enum Method {
     SubspaceFit,
     /// Root markers missing or too few markers present: left unestimated.
     Undecided,
+    /// Gaps with measured frames around them filled by [`crate::fill`] from the marker's
+    /// trajectory, the take's other markers and the model.
+    Filled,
 }
 
 /// A take with every decidable frame completed, in world coordinates.

@@ -38,6 +38,7 @@ pub mod augment;
 pub mod calibration;
 pub mod codec;
 pub mod estimate;
+pub mod fill;
 pub mod formats;
 pub mod framing;
 pub mod hash;

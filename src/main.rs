@@ -38,6 +38,8 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Time full-pose estimation from principal markers (frames/s, one thread and all).
     BenchEstimate(cli::bench::estimate::BenchEstimateArgs),
+    /// Gap filling against linear, spline and PCA fills on gaps made where the truth is known.
+    BenchFill(cli::bench::fill::BenchFillArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
     /// Train a new model generation on the takes a store holds, re-encode every take into it,
@@ -79,6 +81,7 @@ fn run(command: Command) -> Result<()> {
         Command::Retrain(args) => cli::retrain::retrain(args),
         Command::Model(cmd) => cli::retrain::model(cmd),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
+        Command::BenchFill(args) => cli::bench::fill::bench_fill(args),
     }
 }
 

@@ -48,7 +48,7 @@ pub enum HoldoutBy {
 
 /// Takes grouped by performer (the one the source names, else from the name), groups and
 /// takes in name order. `items`: (name, the source's performer, take).
-fn by_performer<T>(
+pub(crate) fn by_performer<T>(
     items: Vec<(String, Option<String>, T)>,
     group_by: Option<&regex::Regex>,
 ) -> Result<Vec<(String, Vec<T>)>> {

@@ -305,6 +305,7 @@ pub fn method_code(m: Method) -> u8 {
         Method::PrincipalMap => 1,
         Method::SubspaceFit => 2,
         Method::Undecided => 3,
+        Method::Filled => 4,
     }
 }
 

@@ -26,6 +26,7 @@
 mod class;
 mod cross;
 pub mod estimate;
+pub mod fill;
 mod labels;
 mod planted;
 mod print;

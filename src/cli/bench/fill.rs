@@ -1,0 +1,411 @@
+//! `mocapdb bench-fill`: gap filling against the fills a user already has, on gaps made where
+//! the truth is known.
+//!
+//! Protocol (issue 25): for each gap length (seconds) and count of markers blanked at once,
+//! `--trials` gaps are made in the held-out takes, at random non-root markers and times where
+//! those markers were measured (with [`CONTEXT`] measured frames on either side). Every method
+//! fills the same blanked take: linear interpolation, a natural cubic spline, a PCA fill on the
+//! take itself, the model alone (the per-frame estimate) and the filler. Reported per cell: RMS
+//! (3-D distance, mm) over the blanked samples; the largest step at a gap edge over the take's
+//! own frame-to-frame motion there (floored at [`MOTION_FLOOR_MM`]); and, for the filler, its
+//! expected error over the error it made.
+
+use anyhow::{Context, Result};
+use mocapdb::fill::{self, baselines, FillOptions};
+use mocapdb::formats;
+use mocapdb::model::{self, artifact, Model};
+use mocapdb::take::Take;
+use rand::{Rng, SeedableRng};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// Measured frames required on each side of a made gap.
+pub const CONTEXT: usize = 4;
+/// The take's own motion at an edge is counted as at least this (mm), so a still marker's
+/// sub-millimetre motion does not make any step look large.
+pub const MOTION_FLOOR_MM: f64 = 1.0;
+
+#[derive(clap::Args)]
+pub struct BenchFillArgs {
+    #[command(flatten)]
+    pub import: crate::cli::ImportArgs,
+    /// Model file (`mocapdb train`); the inputs are then held out by take. Without it, give
+    /// `--holdout-by performer`.
+    #[arg(long, short, required_unless_present = "holdout_by")]
+    pub model: Option<PathBuf>,
+    /// Takes the gaps are made in (files or folders).
+    #[arg(long, short, required = true, num_args = 1..)]
+    pub input: Vec<PathBuf>,
+    /// `performer`: for each performer, a model is trained on the others' takes and the gaps
+    /// are made in that performer's takes.
+    #[arg(long, value_enum)]
+    pub holdout_by: Option<crate::cli::eval::HoldoutBy>,
+    /// How each held-out model is trained (as `train`).
+    #[command(flatten)]
+    pub train: crate::cli::TrainOptions,
+    /// Gap lengths, seconds.
+    #[arg(long, value_delimiter = ',', default_value = "0.1,0.5,2")]
+    pub gaps: Vec<f64>,
+    /// Markers blanked at once.
+    #[arg(long, value_delimiter = ',', default_value = "1,3")]
+    pub markers: Vec<usize>,
+    /// Gaps per cell (spread over the held-out groups).
+    #[arg(long, default_value_t = 12)]
+    pub trials: usize,
+    /// Seed of the gaps' places.
+    #[arg(long, default_value_t = 1)]
+    pub gap_seed: u64,
+    /// Also fill with each of the filler's sources alone (edge-corrected), as more columns.
+    #[arg(long)]
+    pub per_source: bool,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The filler's sources, as `--per-source` columns.
+const SOURCES: [(&str, fill::Source); 5] = [
+    ("time_world", fill::Source::TimeWorld),
+    ("time_local", fill::Source::TimeLocal),
+    ("take", fill::Source::Take),
+    ("model_map", fill::Source::ModelMap),
+    ("model_fit", fill::Source::ModelFit),
+];
+
+/// The methods compared, in the report's order.
+pub const METHODS: [&str; 5] = ["linear", "spline", "take_pca", "model_alone", "filler"];
+
+/// One cell's sums.
+#[derive(Default, Clone, serde::Serialize)]
+pub struct Cell {
+    pub gap_s: f64,
+    pub markers: usize,
+    pub trials: usize,
+    /// Per method: RMS over the blanked samples, mm.
+    pub rms_mm: Vec<f64>,
+    /// Per method: the largest edge step over the take's own motion there.
+    pub max_edge_ratio: Vec<f64>,
+    /// The filler's mean expected error over its RMS (per trial, averaged).
+    pub expected_over_actual: f64,
+    /// The filler's frames per second on these takes (whole-take fills, median trial).
+    pub filler_fps: f64,
+    #[serde(skip)]
+    sse: Vec<f64>,
+    #[serde(skip)]
+    count: Vec<f64>,
+    #[serde(skip)]
+    ratios: Vec<f64>,
+    #[serde(skip)]
+    speeds: Vec<f64>,
+}
+
+/// A held-out group: the model that never saw it and its takes.
+struct Group {
+    name: String,
+    model: Model,
+    takes: Vec<Take>,
+}
+
+pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
+    let start = Instant::now();
+    let groups = groups(&args)?;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.gap_seed);
+    let mut cells = Vec::new();
+    let mut methods: Vec<&str> = METHODS.to_vec();
+    if args.per_source {
+        methods.extend(SOURCES.iter().map(|s| s.0));
+    }
+    let nm = methods.len();
+    for &gap_s in &args.gaps {
+        for &k in &args.markers {
+            let mut cell = Cell {
+                gap_s,
+                markers: k,
+                sse: vec![0.0; nm],
+                count: vec![0.0; nm],
+                max_edge_ratio: vec![0.0; nm],
+                ..Default::default()
+            };
+            for t in 0..args.trials {
+                let g = &groups[t % groups.len()];
+                trial(g, gap_s, k, &mut rng, &mut cell, args.per_source)?;
+            }
+            finish(&mut cell);
+            cells.push(cell);
+        }
+    }
+    let out = std::io::stdout();
+    let mut out = out.lock();
+    if args.json {
+        let names: Vec<&str> = groups.iter().map(|g| g.name.as_str()).collect();
+        serde_json::to_writer_pretty(
+            &mut out,
+            &serde_json::json!({
+                "methods": methods, "held_out": names, "cells": cells,
+                "seconds": start.elapsed().as_secs_f64(),
+            }),
+        )?;
+        writeln!(out)?;
+        return Ok(());
+    }
+    writeln!(
+        out,
+        "held out: {}",
+        groups
+            .iter()
+            .map(|g| g.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )?;
+    writeln!(
+        out,
+        "gap_s markers trials | RMS mm: {} | filler/best-simple | edge step/own motion (max): {} | expected/actual | filler frames/s",
+        methods.join(" "),
+        methods.join(" ")
+    )?;
+    for c in &cells {
+        let best = c.rms_mm[..3].iter().cloned().fold(f64::INFINITY, f64::min);
+        writeln!(
+            out,
+            "{:>5} {:>7} {:>6} | {} | {:.2} | {} | {:.2} | {:.0}",
+            c.gap_s,
+            c.markers,
+            c.trials,
+            c.rms_mm
+                .iter()
+                .map(|v| format!("{v:.1}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+            c.rms_mm[4] / best,
+            c.max_edge_ratio
+                .iter()
+                .map(|v| format!("{v:.2}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+            c.expected_over_actual,
+            c.filler_fps
+        )?;
+    }
+    writeln!(out, "{:.1} s", start.elapsed().as_secs_f64())?;
+    Ok(())
+}
+
+fn groups(args: &BenchFillArgs) -> Result<Vec<Group>> {
+    let files = formats::collect_inputs(&args.input)?;
+    anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
+    if let Some(path) = &args.model {
+        let model = artifact::load(path).with_context(|| format!("loading {}", path.display()))?;
+        let opts = args.import.options(Some(&model))?;
+        let takes = mocapdb::import::load_all(&files, &opts)?
+            .into_iter()
+            .map(|i| i.take)
+            .collect();
+        return Ok(vec![Group {
+            name: "inputs (held out by take)".into(),
+            model,
+            takes,
+        }]);
+    }
+    let opts = args.import.options(None)?;
+    let items: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+        .into_iter()
+        .map(|i| (i.take.name.clone(), i.info.performer, i.take))
+        .collect();
+    let group_by = args.train.group_by()?;
+    let by = crate::cli::eval::by_performer(items, group_by.as_ref())?;
+    anyhow::ensure!(by.len() >= 2, "leave-one-performer-out needs 2 performers");
+    let cfg = args.train.config()?;
+    let mut out = Vec::new();
+    for (i, (p, held)) in by.iter().enumerate() {
+        let others = || by.iter().enumerate().filter(|(j, _)| *j != i);
+        let train: Vec<Take> = others().flat_map(|(_, (_, v))| v.iter().cloned()).collect();
+        let performers = others()
+            .flat_map(|(_, (q, v))| std::iter::repeat_n(Some(q.clone()), v.len()))
+            .collect();
+        let labels = model::default_marker_set(&train);
+        let set = model::TrainingSet::build(&train, &labels)?.with_performers(performers);
+        let (m, _) = model::train(&set, &cfg, &model::NoProgress)?;
+        out.push(Group {
+            name: format!("performer {p}"),
+            model: m,
+            takes: held.clone(),
+        });
+    }
+    Ok(out)
+}
+
+/// One made gap in a take of `g`: every method fills it, the cell accumulates.
+fn trial(
+    g: &Group,
+    gap_s: f64,
+    k: usize,
+    rng: &mut impl Rng,
+    cell: &mut Cell,
+    per_source: bool,
+) -> Result<()> {
+    let model = &g.model;
+    let roots = model.root.points();
+    // Up to 200 tries for a take, markers and start with the context measured.
+    for _ in 0..200 {
+        let take = &g.takes[rng.gen_range(0..g.takes.len())];
+        let sel = take
+            .select(&model.labels)
+            .map_err(|l| anyhow::anyhow!("lacks {l:?}"))?;
+        let len = ((gap_s * sel.fps).round() as usize).max(1);
+        let n = sel.frames();
+        if n < len + 2 * CONTEXT + 2 {
+            continue;
+        }
+        let candidates: Vec<usize> = (0..sel.points()).filter(|p| !roots.contains(p)).collect();
+        if candidates.len() < k {
+            anyhow::bail!("the model has fewer than {k} non-root markers");
+        }
+        let mut markers = Vec::new();
+        while markers.len() < k {
+            let p = candidates[rng.gen_range(0..candidates.len())];
+            if !markers.contains(&p) {
+                markers.push(p);
+            }
+        }
+        let s = rng.gen_range(CONTEXT..n - len - CONTEXT);
+        let ok = (s - CONTEXT..s + len + CONTEXT).all(|fr| {
+            markers
+                .iter()
+                .chain(&roots)
+                .all(|&p| !sel.is_missing(fr, p))
+        });
+        if !ok {
+            continue;
+        }
+        run_trial(model, &sel, &markers, s..s + len, cell, per_source)?;
+        return Ok(());
+    }
+    anyhow::bail!(
+        "no place for a {gap_s} s gap with {k} markers in {}",
+        g.name
+    )
+}
+
+fn run_trial(
+    model: &Model,
+    truth: &Take,
+    markers: &[usize],
+    gap: std::ops::Range<usize>,
+    cell: &mut Cell,
+    per_source: bool,
+) -> Result<()> {
+    let m = truth.points();
+    let mut blank = truth.clone();
+    for fr in gap.clone() {
+        for &p in markers {
+            blank.missing[fr * m + p] = true;
+        }
+    }
+    let t0 = Instant::now();
+    let filled = fill::fill(model, &blank, &FillOptions::default())?;
+    cell.speeds
+        .push(truth.frames() as f64 / t0.elapsed().as_secs_f64());
+    let alone = mocapdb::estimate::complete(model, &blank)?.take;
+    let mut outs: Vec<Option<Take>> = vec![
+        Some(baselines::linear(&blank)),
+        Some(baselines::cubic_spline(&blank)),
+        baselines::take_pca(&blank),
+        Some(alone),
+        Some(filled.take.clone()),
+    ];
+    if per_source {
+        for (_, s) in SOURCES {
+            let only = [s];
+            let opts = FillOptions {
+                only: Some(&only),
+                ..FillOptions::default()
+            };
+            outs.push(Some(fill::fill(model, &blank, &opts)?.take));
+        }
+    }
+    let (mut expected, mut actual) = (0.0, 0.0);
+    for (k, out) in outs.iter().enumerate() {
+        let Some(out) = out else { continue };
+        for &p in markers {
+            for fr in gap.clone() {
+                let e = d(&out.position(fr, p), &truth.position(fr, p));
+                let e = if out.is_missing(fr, p) || !e.is_finite() {
+                    1e4
+                } else {
+                    e
+                };
+                cell.sse[k] += e * e;
+                cell.count[k] += 1.0;
+                if k == 4 {
+                    actual += e * e;
+                    let x = filled.samples[fr * m + p].expected_mm as f64;
+                    expected += if x.is_finite() { x * x } else { 0.0 };
+                }
+            }
+            // Steps at the two edges against the truth's own motion across them.
+            let (a, b) = (gap.start, gap.end);
+            let edges = [(a - 1, a), (b - 1, b)];
+            for (i, j) in edges {
+                let step = d(&out.position(i, p), &out.position(j, p));
+                let own = d(&truth.position(i, p), &truth.position(j, p)).max(MOTION_FLOOR_MM);
+                cell.max_edge_ratio[k] = cell.max_edge_ratio[k].max(step / own);
+            }
+        }
+    }
+    if actual > 0.0 {
+        cell.ratios.push((expected / actual).sqrt());
+    }
+    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
+        let per: Vec<String> = outs
+            .iter()
+            .map(|o| {
+                let Some(o) = o else { return "-".into() };
+                let (mut s, mut c) = (0.0, 0.0);
+                for &p in markers {
+                    for fr in gap.clone() {
+                        s += d(&o.position(fr, p), &truth.position(fr, p)).powi(2);
+                        c += 1.0;
+                    }
+                }
+                format!("{:.1}", (s / c).sqrt())
+            })
+            .collect();
+        eprintln!(
+            "trial {} {:?} {:?}: {}",
+            truth.name,
+            markers,
+            gap,
+            per.join(" ")
+        );
+    }
+    cell.trials += 1;
+    Ok(())
+}
+
+fn finish(cell: &mut Cell) {
+    cell.rms_mm = cell
+        .sse
+        .iter()
+        .zip(&cell.count)
+        .map(|(s, c)| if *c > 0.0 { (s / c).sqrt() } else { f64::NAN })
+        .collect();
+    cell.expected_over_actual = if cell.ratios.is_empty() {
+        f64::NAN
+    } else {
+        cell.ratios.iter().sum::<f64>() / cell.ratios.len() as f64
+    };
+    cell.speeds.sort_by(|a, b| a.total_cmp(b));
+    cell.filler_fps = cell
+        .speeds
+        .get(cell.speeds.len() / 2)
+        .copied()
+        .unwrap_or(0.0);
+}
+
+fn d(a: &[f32; 3], b: &[f32; 3]) -> f64 {
+    (0..3)
+        .map(|k| (a[k] as f64 - b[k] as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
+}

@@ -1,0 +1,489 @@
+//! Gap filling that uses the whole take: the marker's own trajectory, the take's other markers,
+//! and the model, each weighed by the error it makes on this take.
+//!
+//! The principal function is [`fill`]. A take's gaps ([`gaps::find`]) are filled one marker run
+//! at a time. Every source ([`sources::Source`]) estimates the hidden marker across the gap;
+//! all but the trajectory's are shifted by their own error at the gap's edges, so each meets the
+//! measured samples on both sides (no pop); the estimates are mixed with weights measured on the
+//! take by hiding the same marker where it was seen, over as many frames, with the same markers
+//! absent ([`weigh::plan`]), so a short gap follows the trajectory and a long one leans on the
+//! take's correlations and the model. The same simulations give each filled sample an expected
+//! error. Root markers are filled first, from their trajectories, so the frames around them can be
+//! normalised. Markers with no measured frame around them (estimation from the principal markers,
+//! a marker the request never gives) are estimated as [`crate::estimate::complete_with`] does, the
+//! model alone.
+
+pub mod baselines;
+pub mod gaps;
+pub mod sources;
+pub mod weigh;
+
+use crate::calibration::Calibration;
+use crate::estimate::{self, BoneLengths, Estimated, Method};
+use crate::model::{Model, ModelError, NormalisedTake};
+use crate::take::Take;
+use gaps::{Gap, GapKind, MarkerSet, Presence};
+use rayon::prelude::*;
+pub use sources::Source;
+use sources::{TakeStats, Track, SOURCES};
+
+/// Most impossible jumps an error lists.
+pub const MAX_JUMPS_LISTED: usize = 20;
+
+/// How to fill.
+#[derive(Clone, Copy, Default)]
+pub struct FillOptions<'a> {
+    /// A performer calibration of the model: the model's estimates from the principal markers
+    /// are corrected by it.
+    pub calibration: Option<&'a Calibration>,
+    /// Whether the model's estimates are held to the performer's bone lengths.
+    pub bone_lengths: BoneLengths,
+    /// Fill even where a measured sample jumps impossibly far ([`gaps::jumps`]).
+    pub allow_jumps: bool,
+    /// Mix only these sources (all when `None`): for measuring what each contributes.
+    pub only: Option<&'a [Source]>,
+}
+
+/// Why a take could not be filled.
+#[derive(Debug, thiserror::Error)]
+pub enum FillError {
+    /// The take lacks the model's markers.
+    #[error(transparent)]
+    Model(#[from] ModelError),
+    /// Measured samples no body marker can have.
+    #[error("{}", describe_jumps(.labels, .jumps))]
+    Impossible {
+        /// The take's labels (the model's).
+        labels: Vec<String>,
+        /// The jumps, at most [`MAX_JUMPS_LISTED`].
+        jumps: Vec<gaps::Jump>,
+    },
+}
+
+fn describe_jumps(labels: &[String], jumps: &[gaps::Jump]) -> String {
+    let list: Vec<String> = jumps
+        .iter()
+        .map(|j| {
+            format!(
+                "{} jumps {:.0} mm from frame {} to frame {} (at most {:.0} mm)",
+                labels[j.marker], j.step_mm, j.from_frame, j.frame, j.limit_mm
+            )
+        })
+        .collect();
+    format!(
+        "measured samples no body marker can have (faster than {} m/s): {}",
+        gaps::MAX_MARKER_SPEED_M_S,
+        list.join("; ")
+    )
+}
+
+/// How one missing sample was filled: each family's share (time, take, model) and the error
+/// expected of it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SampleInfo {
+    /// Shares of the marker's trajectory, the take's markers and the model; all zero for a
+    /// measured sample or one left missing.
+    pub mix: [f32; 3],
+    /// Expected error, mm (3-D distance); 0 for a measured sample, NaN where nothing measured
+    /// it (left missing, or no simulation possible).
+    pub expected_mm: f32,
+    /// The fill is a guess the take could not check: its gap could not be simulated at its own
+    /// length, or it has no measured frame around it and comes from the model alone.
+    pub low_confidence: bool,
+}
+
+/// One gap as filled, for a report.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct GapReport {
+    /// The marker's label.
+    pub marker: String,
+    /// First missing frame.
+    pub start: usize,
+    /// Frames missing.
+    pub frames: usize,
+    /// Which sides had measured frames.
+    pub kind: GapKind,
+    /// Mean share of each family over the gap's samples: time, take, model.
+    pub mix: [f32; 3],
+    /// RMS of the samples' expected errors, mm; `None` where none was measured.
+    pub expected_mm: Option<f32>,
+    /// Stretches of the take the gap was simulated on.
+    pub simulated: usize,
+    /// True when the gap could not be simulated at its own length (or at all).
+    pub low_confidence: bool,
+}
+
+/// A take with its gaps filled.
+#[derive(Debug, Clone)]
+pub struct Filled {
+    /// The model's labels, world coordinates; `missing` only where nothing could fill.
+    pub take: Take,
+    /// Per frame: the leaf of the model's estimate, where it has one.
+    pub leaves: Vec<Option<u32>>,
+    /// Per frame: how it was completed ([`Method::Filled`] when any sample came from a gap fill).
+    pub methods: Vec<Method>,
+    /// Per sample (`frames × markers`), how it was filled.
+    pub samples: Vec<SampleInfo>,
+    /// Every gap that had measured frames around it, in marker then frame order.
+    pub gaps: Vec<GapReport>,
+}
+
+/// What the sources read: the take normalised against the model, in the world, and as the model
+/// estimates it from its principal markers.
+pub struct Ctx<'a> {
+    pub(crate) model: &'a Model,
+    pub(crate) norm: &'a NormalisedTake,
+    pub(crate) world: &'a Take,
+    pub(crate) est: &'a Estimated,
+    pub(crate) stats: &'a TakeStats,
+    pub(crate) presence: &'a Presence,
+    pub(crate) principal: MarkerSet,
+    /// Per marker: the mean error (measured minus estimated, normalised) of the model's map
+    /// over the frames that measured it: the performer's offset from the model's bodies.
+    pub(crate) map_bias: Vec<[f64; 3]>,
+}
+
+/// A gap's take regression: coefficients and the coordinates they read.
+pub type Regression = Option<(Vec<f64>, Vec<usize>)>;
+
+impl Ctx<'_> {
+    /// Marker `p` of frame `fr`, normalised.
+    pub fn local(&self, fr: usize, p: usize) -> [f64; 3] {
+        let x = self.norm.pose(fr);
+        [0, 1, 2].map(|k| x[3 * p + k] as f64)
+    }
+
+    /// Marker `p` of frame `fr` in the world.
+    fn world(&self, fr: usize, p: usize) -> [f64; 3] {
+        let x = self.world.position(fr, p);
+        x.map(|v| v as f64)
+    }
+
+    /// A world position in frame `fr`'s normalised frame.
+    fn to_local(&self, fr: usize, x: [f64; 3]) -> [f64; 3] {
+        let mut v = x.map(|v| v as f32);
+        self.norm.roots[fr].to_local(&mut v);
+        v.map(|v| v as f64)
+    }
+}
+
+/// Every source's estimate of `gap`'s marker over the gap's frames (outer: frame, inner: the
+/// [`SOURCES`] in order), each meeting the measured samples at the gap's edges. `given`: the
+/// markers the take and model sources may read (present through the gap and its context).
+pub fn estimates(
+    ctx: &Ctx,
+    gap: &Gap,
+    given: &MarkerSet,
+    reg: &Regression,
+) -> Vec<Vec<Option<[f64; 3]>>> {
+    let p = gap.marker;
+    let n = ctx.norm.frames();
+    let win = sources::window(gap, n);
+    let inside = |fr: usize| (gap.start..gap.end).contains(&fr);
+    let truth: Track = win
+        .clone()
+        .map(|fr| (!inside(fr)).then(|| ctx.local(fr, p)))
+        .collect();
+    let world: Track = win
+        .clone()
+        .map(|fr| (!inside(fr)).then(|| ctx.world(fr, p)))
+        .collect();
+    let time_world: Track = sources::hermite(&world, &win, gap)
+        .into_iter()
+        .zip(win.clone())
+        .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
+        .collect();
+    let time_local = sources::hermite(&truth, &win, gap);
+    let markers = ctx.norm.markers;
+    let miss = sources::mask_of(given, markers);
+    let principal_given = ctx
+        .principal
+        .0
+        .iter()
+        .zip(&given.0)
+        .all(|(&a, &b)| a & b == a);
+    let use_map = principal_given && !ctx.principal.contains(p);
+    let f = ctx.model.features();
+    // Principal markers the model may not read here, estimated by the take's regression so a
+    // frame can still be classified (every leaf's fit tried instead would cost a leaf count).
+    let absent: Vec<(usize, Regression)> = if use_map {
+        Vec::new()
+    } else {
+        ctx.model
+            .principal_markers
+            .iter()
+            .filter(|&&q| !given.contains(q))
+            .map(|&q| (q, ctx.stats.regression(q, &given.members(markers))))
+            .collect()
+    };
+    let leaf_of = |fr: usize| -> Option<usize> {
+        if use_map {
+            return ctx.est.leaves[fr].map(|l| l as usize);
+        }
+        let mut pose = ctx.norm.pose(fr).to_vec();
+        for (q, r) in &absent {
+            let v = ctx.stats.predict(*q, r.as_ref()?, &pose);
+            for k in 0..3 {
+                pose[3 * q + k] = v[k] as f32;
+            }
+        }
+        let mut s = Vec::new();
+        ctx.model.principal_of(&pose, &mut s);
+        Some(ctx.model.tree.classify(&s) as usize)
+    };
+    let per_frame = |fr: usize, s: Source| -> Option<[f64; 3]> {
+        let x = ctx.norm.pose(fr);
+        match s {
+            Source::Take => reg.as_ref().map(|r| ctx.stats.predict(p, r, x)),
+            Source::ModelMap => {
+                let pose = &ctx.est.poses[fr * f..(fr + 1) * f];
+                (use_map && ctx.est.leaves[fr].is_some())
+                    .then(|| [0, 1, 2].map(|k| pose[3 * p + k] as f64))
+            }
+            Source::ModelFit => Some(match leaf_of(fr) {
+                Some(leaf) => sources::subspace_fit(ctx.model, leaf, x, &miss, p).0,
+                None => sources::best_subspace_fit(ctx.model, x, &miss, p),
+            }),
+            Source::TimeWorld | Source::TimeLocal => None,
+        }
+    };
+    let corrected: Vec<Track> = SOURCES
+        .iter()
+        .map(|&s| match s {
+            Source::TimeWorld => time_world.clone(),
+            Source::TimeLocal => time_local.clone(),
+            _ => {
+                let est: Track = win.clone().map(|fr| per_frame(fr, s)).collect();
+                // The take's regression keeps its edge error across the gap (it is fitted on
+                // this take: its error there is the take's, not another body's); the model's
+                // relaxes toward its usual error on this take.
+                let (bias, memory) = match s {
+                    Source::ModelMap => (ctx.map_bias[p], Some(ctx.norm.fps)),
+                    Source::ModelFit => ([0.0; 3], Some(ctx.norm.fps)),
+                    _ => ([0.0; 3], None),
+                };
+                sources::edge_corrected(&est, &truth, &win, gap, bias, memory)
+            }
+        })
+        .collect();
+    (gap.start..gap.end)
+        .map(|fr| corrected.iter().map(|t| t[fr - win.start]).collect())
+        .collect()
+}
+
+/// Fills every gap of `take` against `model`: see the module's documentation.
+pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, FillError> {
+    let mut sel = take
+        .select(&model.labels)
+        .map_err(|lacking| ModelError::MissingMarkers {
+            take: take.name.clone(),
+            lacking,
+        })?;
+    for (xyz, miss) in sel.positions_mm.chunks_exact(3).zip(sel.missing.iter_mut()) {
+        if xyz.iter().any(|v| !v.is_finite()) {
+            *miss = true;
+        }
+    }
+    if !opts.allow_jumps {
+        let jumps = gaps::jumps(&sel, MAX_JUMPS_LISTED);
+        if !jumps.is_empty() {
+            return Err(FillError::Impossible {
+                labels: sel.labels.clone(),
+                jumps,
+            });
+        }
+    }
+    let (n, m) = (sel.frames(), sel.points());
+    let mut samples = vec![SampleInfo::default(); n * m];
+    let root_points = model.root.points();
+    let mut reports = roots::fill(&mut sel, &root_points, &mut samples);
+    let base = estimate::complete_with(model, &sel, opts.calibration, opts.bone_lengths)?;
+    let norm = model.normalise_take(&sel)?;
+    let est = estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths);
+    let stats = TakeStats::measure(&norm);
+    let presence = Presence::of(&norm);
+    let mut principal = MarkerSet(vec![0; m.div_ceil(64).max(1)]);
+    for &p in &model.principal_markers {
+        principal.0[p / 64] |= 1 << (p % 64);
+    }
+    let map_bias = map_bias(model, &norm, &est);
+    let ctx = Ctx {
+        map_bias,
+        model,
+        norm: &norm,
+        world: &sel,
+        est: &est,
+        stats: &stats,
+        presence: &presence,
+        principal,
+    };
+    let found = gaps::find(&norm, &root_points);
+    let filled: Vec<(Gap, Option<GapFill>)> = found
+        .into_par_iter()
+        .map(|g| {
+            let r = (g.kind != GapKind::Isolated).then(|| fill_gap(&ctx, &g, opts.only));
+            (g, r)
+        })
+        .collect();
+    let mut out = base.take;
+    let mut methods = base.methods;
+    let model_expected = model_expected_mm(model);
+    for (g, r) in filled {
+        let p = g.marker;
+        let Some(r) = r else {
+            // The model alone (the per-frame estimate complete_with made), where it made one.
+            for fr in g.start..g.end {
+                if !out.missing[fr * m + p] {
+                    samples[fr * m + p] = SampleInfo {
+                        mix: [0.0, 0.0, 1.0],
+                        expected_mm: model_expected,
+                        low_confidence: true,
+                    };
+                }
+            }
+            continue;
+        };
+        for (i, fr) in (g.start..g.end).enumerate() {
+            let Some(local) = r.values[i] else { continue };
+            let mut v = local.map(|v| v as f32);
+            norm.roots[fr].to_world(&mut v);
+            out.positions_mm[(fr * m + p) * 3..(fr * m + p) * 3 + 3].copy_from_slice(&v);
+            out.missing[fr * m + p] = false;
+            samples[fr * m + p] = r.info[i];
+            methods[fr] = Method::Filled;
+        }
+        reports.push(report(&g, &r, &sel.labels[p]));
+    }
+    reports.sort_by(|a, b| (&a.marker, a.start).cmp(&(&b.marker, b.start)));
+    Ok(Filled {
+        take: out,
+        leaves: base.leaves,
+        methods,
+        samples,
+        gaps: reports,
+    })
+}
+
+/// Per marker, the mean of measured minus the map's estimate over the frames where both are.
+fn map_bias(model: &Model, norm: &NormalisedTake, est: &Estimated) -> Vec<[f64; 3]> {
+    let (m, f) = (norm.markers, model.features());
+    let mut sum = vec![[0f64; 3]; m];
+    let mut cnt = vec![0f64; m];
+    for fr in (0..norm.frames()).filter(|&fr| est.leaves[fr].is_some()) {
+        let (x, e, miss) = (
+            norm.pose(fr),
+            &est.poses[fr * f..(fr + 1) * f],
+            norm.frame_missing(fr),
+        );
+        for p in (0..m).filter(|&p| !miss[p]) {
+            for k in 0..3 {
+                sum[p][k] += (x[3 * p + k] - e[3 * p + k]) as f64;
+            }
+            cnt[p] += 1.0;
+        }
+    }
+    sum.iter()
+        .zip(&cnt)
+        .map(|(s, &c)| if c > 0.0 { s.map(|v| v / c) } else { [0.0; 3] })
+        .collect()
+}
+
+/// The model's own cross-validated error (mm per marker, RMS), what an estimate from it alone
+/// is expected to err by: a marker's 3-D error is about √3 times that.
+fn model_expected_mm(model: &Model) -> f32 {
+    model
+        .cv
+        .iter()
+        .map(|c| c.rms_mm)
+        .min_by(|a, b| a.total_cmp(b))
+        .map_or(f32::NAN, |v| (v * 3f64.sqrt()) as f32)
+}
+
+/// One gap's fill: values (normalised frame) and what each sample is.
+struct GapFill {
+    values: Vec<Option<[f64; 3]>>,
+    info: Vec<SampleInfo>,
+    simulated: usize,
+    low_confidence: bool,
+}
+
+fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
+    let p = g.marker;
+    let win = sources::window(g, ctx.norm.frames());
+    let given = ctx.presence.common(win).without(p);
+    let reg = ctx.stats.regression(p, &given.members(ctx.norm.markers));
+    let mut plan = weigh::plan(ctx, g, &given, &reg);
+    if let Some(only) = only {
+        plan.restrict(only);
+    }
+    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
+        eprintln!(
+            "gap {} {}..{} {:?} sims {} x{}: {:?}",
+            p, g.start, g.end, g.kind, plan.simulated, plan.simulated_frames, plan
+        );
+    }
+    let est = estimates(ctx, g, &given, &reg);
+    let low = plan.low_confidence(g);
+    let mut values = Vec::with_capacity(g.len());
+    let mut info = Vec::with_capacity(g.len());
+    for (i, fr) in (g.start..g.end).enumerate() {
+        let b = weigh::bin(g.depth(fr));
+        let w = &plan.weights[b];
+        let v = weigh::mix(w, &est[i]);
+        let mut mix = [0f32; 3];
+        let total: f64 = SOURCES
+            .iter()
+            .zip(w)
+            .zip(&est[i])
+            .filter(|(_, e)| e.is_some())
+            .map(|((_, w), _)| *w)
+            .sum();
+        for ((s, w), e) in SOURCES.iter().zip(w).zip(&est[i]) {
+            if e.is_some() && total > 0.0 {
+                mix[s.family()] += (w / total) as f32;
+            }
+        }
+        values.push(v);
+        info.push(SampleInfo {
+            mix,
+            expected_mm: plan.expected_mm[b].map_or(f32::NAN, |e| e as f32),
+            low_confidence: low,
+        });
+    }
+    GapFill {
+        values,
+        info,
+        simulated: plan.simulated,
+        low_confidence: low,
+    }
+}
+
+fn report(g: &Gap, r: &GapFill, label: &str) -> GapReport {
+    let n = r.info.len().max(1) as f32;
+    let mut mix = [0f32; 3];
+    for i in &r.info {
+        for (a, v) in mix.iter_mut().zip(i.mix) {
+            *a += v / n;
+        }
+    }
+    let known: Vec<f32> = r
+        .info
+        .iter()
+        .map(|i| i.expected_mm)
+        .filter(|e| e.is_finite())
+        .collect();
+    let expected_mm = (!known.is_empty())
+        .then(|| (known.iter().map(|e| e * e).sum::<f32>() / known.len() as f32).sqrt());
+    GapReport {
+        marker: label.to_string(),
+        start: g.start,
+        frames: g.len(),
+        kind: g.kind,
+        mix,
+        expected_mm,
+        simulated: r.simulated,
+        low_confidence: r.low_confidence,
+    }
+}
+
+mod roots;
