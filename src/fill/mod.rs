@@ -15,6 +15,7 @@
 
 pub mod baselines;
 pub mod gaps;
+pub mod rigid;
 pub mod sources;
 pub mod weigh;
 
@@ -244,14 +245,25 @@ pub fn estimates(
                 Some(leaf) => sources::subspace_fit(ctx.model, leaf, x, &miss, p).0,
                 None => sources::best_subspace_fit(ctx.model, x, &miss, p),
             }),
-            Source::TimeWorld | Source::TimeLocal => None,
+            Source::TimeWorld | Source::TimeLocal | Source::Rigid => None,
         }
+    };
+    let donors = rigid::donors(ctx.stats, p, given, markers);
+    let carried: Track = if donors.is_empty() {
+        vec![None; win.len()]
+    } else {
+        rigid::carried(&|fr, q| ctx.world(fr, q), &donors, &world, &win, gap)
+            .into_iter()
+            .zip(win.clone())
+            .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
+            .collect()
     };
     let corrected: Vec<Track> = SOURCES
         .iter()
         .map(|&s| match s {
             Source::TimeWorld => time_world.clone(),
             Source::TimeLocal => time_local.clone(),
+            Source::Rigid => carried.clone(),
             _ => {
                 let est: Track = win.clone().map(|fr| per_frame(fr, s)).collect();
                 // The take's regression keeps its edge error across the gap (it is fitted on

@@ -24,6 +24,9 @@ pub enum Source {
     /// present through the gap, under the take's covariance (Gloersen & Federolf's PCA fill,
     /// as a regression).
     Take,
+    /// The markers that keep their distance to it (its rigid segment) carry it from the
+    /// gap's edges ([`super::rigid`]).
+    Rigid,
     /// The model's §5.2 map from the principal markers (held to the take's bone lengths).
     ModelMap,
     /// The model's leaf subspace fitted to every present marker.
@@ -31,10 +34,11 @@ pub enum Source {
 }
 
 /// Every source, in the order their weights are kept.
-pub const SOURCES: [Source; 5] = [
+pub const SOURCES: [Source; 6] = [
     Source::TimeWorld,
     Source::TimeLocal,
     Source::Take,
+    Source::Rigid,
     Source::ModelMap,
     Source::ModelFit,
 ];
@@ -44,7 +48,7 @@ impl Source {
     pub fn family(self) -> usize {
         match self {
             Source::TimeWorld | Source::TimeLocal => 0,
-            Source::Take => 1,
+            Source::Take | Source::Rigid => 1,
             Source::ModelMap | Source::ModelFit => 2,
         }
     }
@@ -186,6 +190,9 @@ pub struct TakeStats {
     f: usize,
     mean: Vec<f64>,
     cov: Vec<f64>,
+    /// Per marker pair (`m × m`): how much their distance varies over the frames measuring
+    /// both (standard deviation, mm); infinite for a pair never measured together twice.
+    pub distance_spread_mm: Vec<f64>,
 }
 
 /// The take regression's ridge, relative to the mean variance of the predictors: the take's
@@ -213,6 +220,7 @@ impl TakeStats {
         // Pairwise sums of centred products and their counts, per marker pair.
         let mut cov = vec![0f64; f * f];
         let mut pair = vec![0f64; m * m];
+        let mut dist = vec![(0f64, 0f64); m * m];
         let mut c = vec![0f64; f];
         for &fr in &usable {
             let (x, miss) = (take.pose(fr), take.frame_missing(fr));
@@ -227,6 +235,12 @@ impl TakeStats {
             for &p in &present {
                 for &q in &present {
                     pair[p * m + q] += 1.0;
+                    let d: f64 = (0..3)
+                        .map(|k| (x[3 * p + k] as f64 - x[3 * q + k] as f64).powi(2))
+                        .sum::<f64>()
+                        .sqrt();
+                    dist[p * m + q].0 += d;
+                    dist[p * m + q].1 += d * d;
                 }
                 for i in 3 * p..3 * p + 3 {
                     let row = &mut cov[i * f..(i + 1) * f];
@@ -244,7 +258,23 @@ impl TakeStats {
                 cov[i * f + j] = if n > 1.0 { cov[i * f + j] / n } else { 0.0 };
             }
         }
-        TakeStats { f, mean, cov }
+        let distance_spread_mm = dist
+            .iter()
+            .zip(&pair)
+            .map(|(&(s1, s2), &n)| {
+                if n < 2.0 {
+                    f64::INFINITY
+                } else {
+                    (s2 / n - (s1 / n).powi(2)).max(0.0).sqrt()
+                }
+            })
+            .collect();
+        TakeStats {
+            f,
+            mean,
+            cov,
+            distance_spread_mm,
+        }
     }
 
     /// The regression of marker `p` on the markers of `given`: `(coefficients 3 × 3|given|,

@@ -75,7 +75,11 @@ impl Plan {
             for (s, ws) in SOURCES.iter().zip(w.iter_mut()) {
                 *ws = match s {
                     Source::TimeLocal if (depth as f64) < 0.1 * fps => 1.0,
-                    Source::Take | Source::ModelFit if (depth as f64) >= 0.1 * fps => 1.0,
+                    Source::Take | Source::Rigid | Source::ModelFit
+                        if (depth as f64) >= 0.1 * fps =>
+                    {
+                        1.0
+                    }
                     _ => 0.0,
                 };
             }
@@ -357,9 +361,12 @@ mod tests {
 
     #[test]
     fn weighted_mix_skips_sources_without_an_estimate() {
-        let w = [0.5, 0.5, 0.0, 0.0, 0.0];
-        let est = [Some([2.0, 0.0, 0.0]), None, None, None, None];
+        let mut w = [0.0; SOURCES.len()];
+        w[0] = 0.5;
+        w[1] = 0.5;
+        let mut est = [None; SOURCES.len()];
+        est[0] = Some([2.0, 0.0, 0.0]);
         assert_eq!(mix(&w, &est), Some([2.0, 0.0, 0.0]));
-        assert_eq!(mix(&w, &[None; 5]), None);
+        assert_eq!(mix(&w, &[None; SOURCES.len()]), None);
     }
 }

@@ -65,10 +65,11 @@ pub struct BenchFillArgs {
 }
 
 /// The filler's sources, as `--per-source` columns.
-const SOURCES: [(&str, fill::Source); 5] = [
+const SOURCES: [(&str, fill::Source); 6] = [
     ("time_world", fill::Source::TimeWorld),
     ("time_local", fill::Source::TimeLocal),
     ("take", fill::Source::Take),
+    ("rigid", fill::Source::Rigid),
     ("model_map", fill::Source::ModelMap),
     ("model_fit", fill::Source::ModelFit),
 ];
