@@ -41,34 +41,38 @@ pub fn cubic_spline(take: &Take) -> Take {
             return vec![ys.first().copied().unwrap_or(f64::NAN); y.len()];
         }
         let m = natural_second_derivatives(&xs, &ys);
-        let mut seg = 0;
         (0..y.len())
             .map(|i| {
                 if known[i] {
-                    return y[i];
+                    y[i]
+                } else {
+                    spline_at(&xs, &ys, &m, t[i])
                 }
-                let x = t[i];
-                if x <= xs[0] {
-                    return ys[0];
-                }
-                if x >= xs[xs.len() - 1] {
-                    return ys[ys.len() - 1];
-                }
-                while xs[seg + 1] < x {
-                    seg += 1;
-                }
-                let h = xs[seg + 1] - xs[seg];
-                let (a, b) = ((xs[seg + 1] - x) / h, (x - xs[seg]) / h);
-                a * ys[seg]
-                    + b * ys[seg + 1]
-                    + ((a.powi(3) - a) * m[seg] + (b.powi(3) - b) * m[seg + 1]) * h * h / 6.0
             })
             .collect()
     })
 }
 
+/// The natural cubic spline through `(xs, ys)` (second derivatives `m`) at `x`; outside the
+/// knots, the nearest knot's value.
+pub(crate) fn spline_at(xs: &[f64], ys: &[f64], m: &[f64], x: f64) -> f64 {
+    let n = xs.len();
+    if x <= xs[0] {
+        return ys[0];
+    }
+    if x >= xs[n - 1] {
+        return ys[n - 1];
+    }
+    let seg = xs.partition_point(|&k| k <= x).saturating_sub(1).min(n - 2);
+    let h = xs[seg + 1] - xs[seg];
+    let (a, b) = ((xs[seg + 1] - x) / h, (x - xs[seg]) / h);
+    a * ys[seg]
+        + b * ys[seg + 1]
+        + ((a.powi(3) - a) * m[seg] + (b.powi(3) - b) * m[seg + 1]) * h * h / 6.0
+}
+
 /// The second derivatives of the natural cubic spline through `(xs, ys)` (tridiagonal solve).
-fn natural_second_derivatives(xs: &[f64], ys: &[f64]) -> Vec<f64> {
+pub(crate) fn natural_second_derivatives(xs: &[f64], ys: &[f64]) -> Vec<f64> {
     let n = xs.len();
     let mut m = vec![0.0; n];
     if n < 3 {

@@ -195,6 +195,17 @@ pub fn estimates(
         .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
         .collect();
     let time_local = sources::hermite(&truth, &win, gap);
+    let spline = {
+        let sample = |fr: usize| ctx.presence.has(fr, p).then(|| ctx.world(fr, p));
+        let mut t: Track = win
+            .clone()
+            .map(|fr| (!inside(fr)).then(|| ctx.local(fr, p)))
+            .collect();
+        for (fr, x) in (gap.start..gap.end).zip(sources::spline(&sample, gap, n)) {
+            t[fr - win.start] = x.map(|x| ctx.to_local(fr, x));
+        }
+        t
+    };
     let markers = ctx.norm.markers;
     let miss = sources::mask_of(given, markers);
     let principal_given = ctx
@@ -245,25 +256,34 @@ pub fn estimates(
                 Some(leaf) => sources::subspace_fit(ctx.model, leaf, x, &miss, p).0,
                 None => sources::best_subspace_fit(ctx.model, x, &miss, p),
             }),
-            Source::TimeWorld | Source::TimeLocal | Source::Rigid => None,
+            Source::TimeWorld
+            | Source::TimeLocal
+            | Source::Spline
+            | Source::Rigid
+            | Source::Followed => None,
         }
     };
     let donors = rigid::donors(ctx.stats, p, given, markers);
-    let carried: Track = if donors.is_empty() {
-        vec![None; win.len()]
-    } else {
-        rigid::carried(&|fr, q| ctx.world(fr, q), &donors, &world, &win, gap)
+    let by_donors = |f: rigid::Carry| -> Track {
+        if donors.is_empty() {
+            return vec![None; win.len()];
+        }
+        f(&|fr, q| ctx.world(fr, q), &donors, &world, &win, gap)
             .into_iter()
             .zip(win.clone())
             .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
             .collect()
     };
+    let carried = by_donors(rigid::carried);
+    let followed = by_donors(rigid::followed);
     let corrected: Vec<Track> = SOURCES
         .iter()
         .map(|&s| match s {
             Source::TimeWorld => time_world.clone(),
             Source::TimeLocal => time_local.clone(),
+            Source::Spline => spline.clone(),
             Source::Rigid => carried.clone(),
+            Source::Followed => followed.clone(),
             _ => {
                 let est: Track = win.clone().map(|fr| per_frame(fr, s)).collect();
                 // The take's regression keeps its edge error across the gap (it is fitted on
@@ -436,12 +456,14 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
     }
     let est = estimates(ctx, g, &given, &reg);
     let low = plan.low_confidence(g);
-    let mut values = Vec::with_capacity(g.len());
+    let values: Vec<Option<[f64; 3]>> = (g.start..g.end)
+        .enumerate()
+        .map(|(i, fr)| weigh::mix(&plan.weights[weigh::bin(g.depth(fr))], &est[i]))
+        .collect();
     let mut info = Vec::with_capacity(g.len());
     for (i, fr) in (g.start..g.end).enumerate() {
         let b = weigh::bin(g.depth(fr));
         let w = &plan.weights[b];
-        let v = weigh::mix(w, &est[i]);
         let mut mix = [0f32; 3];
         let total: f64 = SOURCES
             .iter()
@@ -455,7 +477,6 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
                 mix[s.family()] += (w / total) as f32;
             }
         }
-        values.push(v);
         info.push(SampleInfo {
             mix,
             expected_mm: plan.expected_mm[b].map_or(f32::NAN, |e| e as f32),

@@ -12,6 +12,9 @@ use super::gaps::{Gap, MarkerSet};
 use super::sources::{TakeStats, Track};
 use nalgebra::{Matrix3, Vector3};
 
+/// A rigid motion as Kabsch finds it: rotation, the source points' centroid, the target's.
+type Motion = (Matrix3<f64>, Vector3<f64>, Vector3<f64>);
+
 /// Donor markers a rigid fill uses: three define a rotation, a fourth steadies it.
 pub const DONORS: usize = 4;
 
@@ -59,11 +62,17 @@ fn kabsch(
     Some((vt.transpose() * d * u.transpose(), cf, ct))
 }
 
+/// A marker's position in a frame, by `(frame, marker)`.
+pub type Positions<'a> = dyn Fn(usize, usize) -> [f64; 3] + 'a;
+
+/// A donor-driven estimate of a gap's marker over its window (`carried`, `followed`).
+pub type Carry = fn(&Positions, &[usize], &Track, &std::ops::Range<usize>, &Gap) -> Track;
+
 /// Marker `p` over `win` carried by `donors` (positions by `at(frame, marker)`), from the gap's
 /// measured edge frames; `truth` gives `p` in the context frames. `None` where the donors are
 /// degenerate.
 pub fn carried(
-    at: &dyn Fn(usize, usize) -> [f64; 3],
+    at: &Positions,
     donors: &[usize],
     truth: &Track,
     win: &std::ops::Range<usize>,
@@ -99,6 +108,53 @@ pub fn carried(
         out[fr - win.start] = est.map(|e| [e.x, e.y, e.z]);
     }
     out
+}
+
+/// Marker `p` over `win` followed through time in its donors' frame: its position relative to
+/// the donors (the rigid motion of the donors from the gap's first edge frame to each frame
+/// taken out) is interpolated across the gap like a trajectory ([`super::sources::hermite`]),
+/// then carried back by the donors' motion in each gap frame. On a rigid segment the relative
+/// position is constant and this is [`carried`]; elsewhere the relative motion is slower and
+/// smoother than the world's.
+pub fn followed(
+    at: &Positions,
+    donors: &[usize],
+    truth: &Track,
+    win: &std::ops::Range<usize>,
+    gap: &Gap,
+) -> Track {
+    let v = |x: [f64; 3]| Vector3::new(x[0], x[1], x[2]);
+    let pts = |fr: usize| -> Vec<Vector3<f64>> { donors.iter().map(|&q| v(at(fr, q))).collect() };
+    let reference = pts(if gap.kind.left() {
+        gap.start - 1
+    } else {
+        gap.end.min(win.end - 1)
+    });
+    let motion: Vec<Option<Motion>> = win.clone().map(|fr| kabsch(&reference, &pts(fr))).collect();
+    let relative: Track = win
+        .clone()
+        .map(|fr| {
+            let (r, cf, ct) = motion[fr - win.start]?;
+            let x = v(truth[fr - win.start]?);
+            let y = r.transpose() * (x - ct) + cf;
+            Some([y.x, y.y, y.z])
+        })
+        .collect();
+    let mut inside = super::sources::hermite(&relative, win, gap);
+    for fr in gap.start..gap.end {
+        let i = fr - win.start;
+        inside[i] = match (inside[i], motion[i]) {
+            (Some(y), Some((r, cf, ct))) => {
+                let x = r * (v(y) - cf) + ct;
+                Some([x.x, x.y, x.z])
+            }
+            _ => None,
+        };
+    }
+    for fr in win.clone().filter(|fr| !(gap.start..gap.end).contains(fr)) {
+        inside[fr - win.start] = truth[fr - win.start];
+    }
+    inside
 }
 
 #[cfg(test)]
@@ -137,11 +193,15 @@ mod tests {
             .clone()
             .map(|fr| (!(5..15).contains(&fr)).then(|| pose(fr, 4)))
             .collect();
-        let out = carried(&pose, &[0, 1, 2, 3], &truth, &win, &gap);
-        for fr in 5..15 {
-            let (e, t) = (out[fr - 2].unwrap(), pose(fr, 4));
-            let err: f64 = (0..3).map(|k| (e[k] - t[k]).powi(2)).sum::<f64>().sqrt();
-            assert!(err < 1e-6, "frame {fr}: {err}");
+        for out in [
+            carried(&pose, &[0, 1, 2, 3], &truth, &win, &gap),
+            followed(&pose, &[0, 1, 2, 3], &truth, &win, &gap),
+        ] {
+            for fr in 5..15 {
+                let (e, t) = (out[fr - 2].unwrap(), pose(fr, 4));
+                let err: f64 = (0..3).map(|k| (e[k] - t[k]).powi(2)).sum::<f64>().sqrt();
+                assert!(err < 1e-6, "frame {fr}: {err}");
+            }
         }
     }
 

@@ -20,6 +20,8 @@ pub enum Source {
     /// The same in the normalised frame: the root's motion, measured through the gap, carries
     /// the marker along.
     TimeLocal,
+    /// A natural cubic spline through the marker's measured samples around the gap (world).
+    Spline,
     /// The take's own marker correlations: the marker's conditional mean given the markers
     /// present through the gap, under the take's covariance (Gloersen & Federolf's PCA fill,
     /// as a regression).
@@ -27,6 +29,9 @@ pub enum Source {
     /// The markers that keep their distance to it (its rigid segment) carry it from the
     /// gap's edges ([`super::rigid`]).
     Rigid,
+    /// Its trajectory relative to those markers, interpolated across the gap and carried by
+    /// their motion ([`super::rigid::followed`]).
+    Followed,
     /// The model's §5.2 map from the principal markers (held to the take's bone lengths).
     ModelMap,
     /// The model's leaf subspace fitted to every present marker.
@@ -34,21 +39,32 @@ pub enum Source {
 }
 
 /// Every source, in the order their weights are kept.
-pub const SOURCES: [Source; 6] = [
+pub const SOURCES: [Source; 8] = [
     Source::TimeWorld,
     Source::TimeLocal,
+    Source::Spline,
     Source::Take,
     Source::Rigid,
+    Source::Followed,
     Source::ModelMap,
     Source::ModelFit,
 ];
 
 impl Source {
+    /// The source follows a trajectory past the measured frames, so its error grows with the
+    /// depth into the gap.
+    pub fn extrapolates(self) -> bool {
+        matches!(
+            self,
+            Source::TimeWorld | Source::TimeLocal | Source::Spline | Source::Followed
+        )
+    }
+
     /// The kind a user is told: `time`, `take` or `model`.
     pub fn family(self) -> usize {
         match self {
-            Source::TimeWorld | Source::TimeLocal => 0,
-            Source::Take | Source::Rigid => 1,
+            Source::TimeWorld | Source::TimeLocal | Source::Spline => 0,
+            Source::Take | Source::Rigid | Source::Followed => 1,
             Source::ModelMap | Source::ModelFit => 2,
         }
     }
@@ -84,19 +100,8 @@ pub fn hermite(track: &Track, win: &std::ops::Range<usize>, gap: &Gap) -> Track 
             .iter()
             .filter_map(|&fr| at(fr).map(|x| (fr as f64, x)))
             .collect();
-        let (edge_t, edge) = *pts.first()?;
-        let mut v = [0.0; 3];
-        if pts.len() >= 2 {
-            let tm = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;
-            let stt: f64 = pts.iter().map(|p| (p.0 - tm).powi(2)).sum();
-            for (k, vk) in v.iter_mut().enumerate() {
-                let xm = pts.iter().map(|p| p.1[k]).sum::<f64>() / pts.len() as f64;
-                let stx: f64 = pts.iter().map(|p| (p.0 - tm) * (p.1[k] - xm)).sum();
-                *vk = stx / stt;
-            }
-        }
-        let _ = edge_t;
-        Some((edge, v))
+        let edge = pts.first()?.1;
+        Some((edge, edge_velocity(&pts)))
     };
     let left = gap
         .kind
@@ -138,6 +143,57 @@ pub fn hermite(track: &Track, win: &std::ops::Range<usize>, gap: &Gap) -> Track 
 /// this time constant. A model's error depends on the pose, and a long gap's middle is another
 /// pose than its edges (BENCHMARKS.md, "Gaps filled from the whole take").
 pub const EDGE_MEMORY_S: f64 = 0.5;
+
+/// The velocity at the edge of the points `(t, x)` (frames, the edge first): the least-squares
+/// slope through them (zero for one point). Fitted over the few context frames, it smooths the
+/// markers' noise; a quadratic's slope at the edge was tried and amplified the noise
+/// (BENCHMARKS.md, "Gaps filled from the whole take").
+fn edge_velocity(pts: &[(f64, [f64; 3])]) -> [f64; 3] {
+    let mut v = [0.0; 3];
+    if pts.len() >= 2 {
+        let tm = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;
+        let stt: f64 = pts.iter().map(|p| (p.0 - tm).powi(2)).sum();
+        for (k, vk) in v.iter_mut().enumerate() {
+            let xm = pts.iter().map(|p| p.1[k]).sum::<f64>() / pts.len() as f64;
+            let stx: f64 = pts.iter().map(|p| (p.0 - tm) * (p.1[k] - xm)).sum();
+            *vk = stx / stt;
+        }
+    }
+    v
+}
+
+/// A natural cubic spline through the marker's measured samples within [`SPLINE_REACH`] frames
+/// of the gap (`sample(frame)`: the sample, `None` where not measured or inside the gap), read
+/// inside the gap: the spline every tool has, local so its cost is the gap's.
+pub fn spline(sample: &dyn Fn(usize) -> Option<[f64; 3]>, gap: &Gap, frames: usize) -> Track {
+    let lo = gap.start.saturating_sub(SPLINE_REACH);
+    let hi = (gap.end + SPLINE_REACH).min(frames);
+    let known: Vec<(f64, [f64; 3])> = (lo..hi)
+        .filter(|fr| !(gap.start..gap.end).contains(fr))
+        .filter_map(|fr| sample(fr).map(|x| (fr as f64, x)))
+        .collect();
+    let before = known.iter().any(|k| (k.0 as usize) < gap.start);
+    let after = known.iter().any(|k| (k.0 as usize) >= gap.end);
+    if !(before && after) || known.len() < 3 {
+        return vec![None; gap.len()];
+    }
+    let xs: Vec<f64> = known.iter().map(|k| k.0).collect();
+    let per_axis: Vec<Vec<f64>> = (0..3)
+        .map(|a| {
+            let ys: Vec<f64> = known.iter().map(|k| k.1[a]).collect();
+            let m = super::baselines::natural_second_derivatives(&xs, &ys);
+            (gap.start..gap.end)
+                .map(|fr| super::baselines::spline_at(&xs, &ys, &m, fr as f64))
+                .collect()
+        })
+        .collect();
+    (0..gap.len())
+        .map(|i| Some([per_axis[0][i], per_axis[1][i], per_axis[2][i]]))
+        .collect()
+}
+
+/// Measured frames on each side a gap's spline reads.
+pub const SPLINE_REACH: usize = 24;
 
 /// Shifts `est` (a source's estimate over `win`) by its error at the gap's edges: the measured
 /// `truth` minus `est` at the last measured frame before the gap and the first after it,

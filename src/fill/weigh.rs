@@ -75,7 +75,7 @@ impl Plan {
             for (s, ws) in SOURCES.iter().zip(w.iter_mut()) {
                 *ws = match s {
                     Source::TimeLocal if (depth as f64) < 0.1 * fps => 1.0,
-                    Source::Take | Source::Rigid | Source::ModelFit
+                    Source::Take | Source::Rigid | Source::Followed | Source::ModelFit
                         if (depth as f64) >= 0.1 * fps =>
                     {
                         1.0
@@ -174,12 +174,19 @@ fn mse_by_bin(sums: &Sums) -> [[Option<f64>; SOURCES.len()]; BINS] {
             continue;
         };
         let at = |b: usize| sums[b][s].0 / sums[b][s].1;
-        let growth = if seen.len() >= 2 {
+        let measured = if seen.len() >= 2 {
             let prev = seen[seen.len() - 2];
             let per = (at(last) / at(prev).max(1e-9)).powf(1.0 / (last - prev) as f64);
             per.clamp(1.0, 16.0)
         } else {
             1.0
+        };
+        // A trajectory's error grows at least linearly with depth (its mean squared error by 4
+        // per octave) however it did over the few octaves a short take allows.
+        let growth = if SOURCES[s].extrapolates() {
+            measured.max(4.0)
+        } else {
+            measured
         };
         for (b, o) in out.iter_mut().enumerate() {
             o[s] = Some(if b < first {
@@ -298,8 +305,10 @@ pub fn plan(ctx: &Ctx, gap: &Gap, given: &MarkerSet, reg: &super::Regression) ->
         } else {
             weights
         };
-        for (b, est, truth) in frames {
-            if let Some(v) = mix(&w[*b], est) {
+        let values: Vec<Option<[f64; 3]>> =
+            frames.iter().map(|(b, est, _)| mix(&w[*b], est)).collect();
+        for ((b, _, truth), v) in frames.iter().zip(values) {
+            if let Some(v) = v {
                 esse[*b].0 += d2(&v, truth);
                 esse[*b].1 += 1.0;
             }

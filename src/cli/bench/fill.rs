@@ -65,11 +65,13 @@ pub struct BenchFillArgs {
 }
 
 /// The filler's sources, as `--per-source` columns.
-const SOURCES: [(&str, fill::Source); 6] = [
+const SOURCES: [(&str, fill::Source); 8] = [
     ("time_world", fill::Source::TimeWorld),
     ("time_local", fill::Source::TimeLocal),
+    ("spline", fill::Source::Spline),
     ("take", fill::Source::Take),
     ("rigid", fill::Source::Rigid),
+    ("followed", fill::Source::Followed),
     ("model_map", fill::Source::ModelMap),
     ("model_fit", fill::Source::ModelFit),
 ];
