@@ -215,12 +215,28 @@ paths:
         "421": {$ref: "#/components/responses/Error"}
   /v1/estimate:
     post:
-      summary: Full poses from principal-marker frames (or frames with gaps); JSON, binary f32 or C3D
+      summary: Full poses from principal-marker frames (or frames with gaps, filled); JSON, binary f32 or C3D
       description: |
         Each frame is classified by the model's tree from its principal markers and completed by
         the leaf's linear map (§5.2); frames missing some principal markers are completed by a
         least-squares fit in the best leaf's subspace. The root markers must be among the given
-        markers. Given markers are returned as measured. With `calibration`, the estimates from the
+        markers. Given markers are returned as measured.
+
+        **Gaps** (a marker missing in some frames, with measured frames before or after) are
+        filled from the whole request, not frame by frame: from the marker's own trajectory
+        across the gap, from the request's other markers (the correlations its frames show
+        where the marker is seen) and from the model, each weighed by the error it makes when
+        samples of the same marker, as many frames long, are hidden where they were measured,
+        so a short gap follows the trajectory and a long one leans on the model; the fill meets
+        the measured samples at both edges without a step. A gap in a root marker is filled
+        from its trajectory. A marker the request never gives is estimated by the model alone,
+        as above. Such frames have `method` `filled`. Every sample says how it came to be
+        (JSON: `expected_error_mm`, `mix`, `low_confidence` per frame and `gaps`; binary: the
+        error block; C3D: the residual). A given sample no body marker can have (a marker
+        moving over 40 m/s, and over 1 m, since its last given sample) is 422
+        `impossible_samples`, naming the marker and frames, unless `allow_jumps=true` (the
+        sample is then used as given). Send the frames around a gap with it: the fill, its
+        weights and its expected errors come from the frames of the request alone. With `calibration`, the estimates from the
         principal markers are corrected by that performer's stored calibration (404 when there
         is none, 409 `calibration_model_mismatch` when it was fitted with another model).
         With `bone_lengths=take` (the default) every estimate is held to the performer's bone
@@ -236,7 +252,8 @@ paths:
         profile); `?format=json|f32|c3d` overrides the content type. All three go through the
         same checks and estimate the same numbers. The answer to a C3D body is a C3D file of the
         model's full marker set (`application/octet-stream`, `estimate.c3d`; undecided samples
-        are missing, residual -1). Otherwise it is binary when `Accept` names
+        are missing, residual -1; an estimated sample's residual is its expected error in mm, a
+        measured one's 0, as is an estimated one's whose error is unknown). Otherwise it is binary when `Accept` names
         `application/octet-stream` before `application/json`, JSON when it names JSON first, and
         in the body's own encoding when it names neither.
 
@@ -252,7 +269,7 @@ paths:
         | 12 | u32 | markers L (request: at most the model's markers) |
         | 16 | f64 | fps, 1-10,000 (0: 120, JSON's default) |
         | 24 | u32 | data_offset: where the coordinates start, a multiple of 4 |
-        | 28 | u32 | flags, 0 |
+        | 28 | u32 | flags: 0 in a request; in an answer, bit 0 = the error block follows the methods |
         | 32 | | L labels, each a u8 byte length and that many UTF-8 bytes, then zeros up to data_offset |
         | data_offset | f32 × N·L·3 | frame-major coordinates; NaN marks a missing marker (any of its three) |
 
@@ -260,7 +277,19 @@ paths:
         markers in its order (L = the model's markers) and its coordinates (not rounded; JSON
         rounds to 0.01 mm; NaN where a sample stays missing: undecided frames) are followed by
         N i32 leaves (-1: none) and N u8 methods (0 measured, 1 principal_map, 2 subspace_fit,
-        3 undecided): `data_offset + 12·N·L + 5·N` bytes.
+        3 undecided, 4 filled). With flags bit 0 (set in every answer now; an answer without it
+        ends after the methods, at `data_offset + 12·N·L + 5·N` bytes) the per-sample error
+        block follows, each part frame-major, per marker:
+
+        | offset | type | field |
+        |---|---|---|
+        | `data_offset + 12·N·L + 5·N` | 0-3 bytes | zeros, up to a multiple of 4: `E` |
+        | E | f32 × N·L | expected error, mm: 0 measured, NaN unknown or missing |
+        | E + 4·N·L | u8 × N·L·3 | shares of time, take and model, 0-255 each (0, 0, 0: measured or missing) |
+        | E + 7·N·L | u8 × N·L | flags: bit 0 low confidence, bit 1 estimated (absent from the request) |
+
+        so an answer is `E + 8·N·L` bytes. A reader of the older answer reads up to the methods
+        and may ignore the rest.
 
         **Bounds.** A binary body's size is read from its header and checked before the rest
         is read: against `Content-Length` (400 `invalid_binary` when they differ), the body
@@ -275,6 +304,7 @@ paths:
       parameters:
         - {name: calibration, in: query, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
         - {name: bone_lengths, in: query, schema: {type: string, enum: [take, off], default: take}, description: "hold estimates to the performer's bone lengths (see above)"}
+        - {name: allow_jumps, in: query, schema: {type: boolean, default: false}, description: "fill even where a given sample jumps impossibly far (default: 422 `impossible_samples`)"}
         - {name: format, in: query, schema: {type: string, enum: [json, f32, c3d]}, description: "the body's encoding (default: from Content-Type)"}
       requestBody:
         required: true
@@ -472,8 +502,25 @@ paths:
         `no_original` (see `/v1/takes/{id}/original`); an original whose recorded size, or
         what parsing it declares, would exceed the request memory budget is 422
         `original_too_large`, before it is decompressed.
+        With `fill=true` the take's gaps (its original's, which its stored frames keep) are
+        filled as `POST /v1/estimate` fills them, from the whole take (the range and rate
+        come after), on a heavy-request slot; nothing stored changes. JSON adds, per frame,
+        `expected_error_mm`, `mix` and `low_confidence` (as an estimate's frames have them) and
+        `gaps` (the take's gaps with a frame in the range, frames at the take's rate); C3D
+        carries each filled sample's expected error as its residual; CSV and TRC the filled
+        values. Resampled, a sample between a measured and a filled frame is filled, its
+        expected error and shares interpolated as its position is. `allow_jumps`,
+        `bone_lengths` and `calibration` are as the estimate's (422 `invalid_parameter` without
+        `fill=true`; a calibration of another model is 409 `calibration_model_mismatch`); a
+        take with impossible samples is 422 `impossible_samples`. The bound on the answer
+        counts the fill's work (422 `export_too_large`); waiting for a heavy-request slot past
+        the request timeout is 503 `timeout`.
       parameters:
         - {name: exact, in: query, schema: {type: boolean, default: false}, description: "the take parsed from its original instead of its compressed frames"}
+        - {name: fill, in: query, schema: {type: boolean, default: false}, description: "fill the take's gaps first (see above)"}
+        - {name: allow_jumps, in: query, schema: {type: boolean, default: false}, description: "with fill: fill even where a measured sample jumps impossibly far"}
+        - {name: bone_lengths, in: query, schema: {type: string, enum: [take, off], default: take}, description: "with fill: hold the model's estimates to the performer's bone lengths"}
+        - {name: calibration, in: query, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}, description: "with fill: a stored calibration correcting the model's estimates"}
         - {name: from, in: query, schema: {type: integer, minimum: 0}, description: "first frame (default 0)"}
         - {name: to, in: query, schema: {type: integer, minimum: 0}, description: "end frame, exclusive (default: the take's frames)"}
         - {name: from_s, in: query, schema: {type: number, minimum: 0}, description: "range start in seconds (instead of from)"}
@@ -495,8 +542,10 @@ paths:
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}/original:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer}}
@@ -919,21 +968,54 @@ components:
             items: {type: number, nullable: true}
     EstimatedFrame:
       type: object
-      required: [leaf, method, pose]
+      required: [leaf, method, pose, expected_error_mm, mix, low_confidence]
       properties:
         leaf: {type: integer, nullable: true}
-        method: {type: string, enum: [measured, principal_map, subspace_fit, undecided]}
+        method: {type: string, enum: [measured, principal_map, subspace_fit, undecided, filled], description: "`filled`: a sample of the frame came from a gap fill."}
         pose:
           type: array
           description: 3 coordinates per model marker (mm, world); null where undecided.
           items: {type: number, nullable: true}
+        expected_error_mm: {$ref: "#/components/schemas/SampleErrors"}
+        mix: {$ref: "#/components/schemas/SampleMix"}
+        low_confidence: {$ref: "#/components/schemas/LowConfidence"}
+    SampleErrors:
+      type: array
+      description: "Per model marker, the error expected of its sample (mm, 3-D distance, to 0.01): 0 where measured; for an estimated sample, the RMS error of the same fill where samples of the same marker were hidden and known; null where that is unknown or the sample missing."
+      items: {type: number, minimum: 0, nullable: true}
+    SampleMix:
+      type: array
+      description: "Per model marker, null where the sample was measured (or is missing); else the shares of the marker's own trajectory, the take's other markers and the model in its estimate, [time, take, model], to 0.01, summing to 1 (less in a resampled export, between a measured and a filled frame; all 0 where the filler kept no record, with the error unknown and the marker low-confidence)."
+      items:
+        type: array
+        nullable: true
+        minItems: 3
+        maxItems: 3
+        items: {type: number, minimum: 0, maximum: 1}
+    LowConfidence:
+      type: array
+      description: "Indices (into `labels`) of the markers whose estimate in this frame is a guess the take could not check: its gap could not be simulated at its own length, or it has no measured frame around it and comes from the model alone (a marker never given)."
+      items: {type: integer, minimum: 0}
+    GapReport:
+      type: object
+      required: [marker, start, frames, kind, mix, expected_mm, simulated, low_confidence]
+      properties:
+        marker: {type: string}
+        start: {type: integer, description: First missing frame.}
+        frames: {type: integer, description: Frames missing.}
+        kind: {type: string, enum: [interior, leading, trailing, isolated], description: "Which sides had measured frames: both, after only, before only, neither."}
+        mix: {type: array, minItems: 3, maxItems: 3, items: {type: number}, description: "Mean share of time, take and model over the gap's samples."}
+        expected_mm: {type: number, nullable: true, description: "RMS of the samples' expected errors, mm; null where none was measured."}
+        simulated: {type: integer, description: Stretches of the take the gap was simulated on (hidden where the marker was seen).}
+        low_confidence: {type: boolean, description: The gap could not be simulated at its own length (or at all).}
     EstimateResponse:
       type: object
-      required: [labels, frames, undecided_frames]
+      required: [labels, frames, undecided_frames, gaps]
       properties:
         labels: {type: array, items: {type: string}}
         frames: {type: array, items: {$ref: "#/components/schemas/EstimatedFrame"}}
         undecided_frames: {type: array, items: {type: integer}}
+        gaps: {type: array, items: {$ref: "#/components/schemas/GapReport"}, description: "Every gap with measured frames around it, in marker then frame order."}
     Tag:
       type: string
       pattern: "^[A-Za-z0-9_.:/-]{1,64}$"
@@ -1040,6 +1122,10 @@ components:
           items:
             type: array
             items: {type: number, nullable: true}
+        expected_error_mm: {type: array, items: {$ref: "#/components/schemas/SampleErrors"}, description: "With fill=true: per frame."}
+        mix: {type: array, items: {$ref: "#/components/schemas/SampleMix"}, description: "With fill=true: per frame."}
+        low_confidence: {type: array, items: {$ref: "#/components/schemas/LowConfidence"}, description: "With fill=true: per frame."}
+        gaps: {type: array, items: {$ref: "#/components/schemas/GapReport"}, description: "With fill=true: the take's gaps with a frame in the range (frames at the take's own rate)."}
     SearchRequest:
       type: object
       properties:

@@ -38,6 +38,9 @@ enum Command {
     Eval(cli::eval::EvalArgs),
     /// Time full-pose estimation from principal markers (frames/s, one thread and all).
     BenchEstimate(cli::bench::estimate::BenchEstimateArgs),
+    /// Fill a take's gaps from the marker's trajectory, the take's other markers and the model;
+    /// write it as C3D with each filled sample's expected error as its residual.
+    Fill(cli::fill::FillArgs),
     /// Gap filling against linear, spline and PCA fills on gaps made where the truth is known.
     BenchFill(cli::bench::fill::BenchFillArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
@@ -71,6 +74,7 @@ fn run(command: Command) -> Result<()> {
         Command::Train(args) => cli::train::train(args),
         Command::Inspect(args) => cli::inspect::inspect(args),
         Command::Eval(args) => cli::eval::eval(args),
+        Command::Fill(args) => cli::fill::fill(args),
         Command::Compress(args) => cli::codec::compress(args),
         Command::Decompress(args) => cli::codec::decompress(args),
         Command::Index(args) => cli::index::index(args),

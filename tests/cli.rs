@@ -1,6 +1,7 @@
 //! The command line as a program, and where its code lives: every command that prints exits
-//! quietly (status 0, no panic) when its stdout is closed; the library names no `anyhow` and
-//! holds no benchmark code (`src/cli/bench/`), and `search` does not use `augment`.
+//! quietly (status 0, no panic) when its stdout is closed; `mocapdb fill` fills a gap made where
+//! the truth is known; the library names no `anyhow` and holds no benchmark code
+//! (`src/cli/bench/`), and `search` does not use `augment`.
 
 use std::io::{BufRead, BufReader};
 use std::path::Path;
@@ -95,6 +96,7 @@ fn commands_exit_quietly_when_their_stdout_is_closed() {
     let query = "data/sample/bvh/07_01.bvh";
     let packed = dir.path().join("07_01.mcz").display().to_string();
     let unpacked = dir.path().join("07_01.c3d").display().to_string();
+    let filled = dir.path().join("07_01.filled.c3d").display().to_string();
     let runs: Vec<Vec<&str>> = vec![
         vec![
             "compress", "--model", &model, "--input", query, "--out", &packed,
@@ -128,6 +130,12 @@ fn commands_exit_quietly_when_their_stdout_is_closed() {
             "--out",
             &out2,
             "--json",
+        ],
+        vec![
+            "fill", "--model", &model, "--input", query, "--out", &filled,
+        ],
+        vec![
+            "fill", "--model", &model, "--input", query, "--out", &filled, "--json",
         ],
         vec!["inspect", &model],
         vec!["inspect", &model, "--json"],
@@ -205,4 +213,91 @@ fn search_json_piped_into_head_reads_one_line_and_exits_cleanly() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(out.status.code(), Some(0), "{stderr}");
+}
+
+/// `mocapdb fill` on a C3D with a gap made in a non-root marker where the truth is known: the
+/// C3D it writes reads back with the gap filled near the truth and each filled sample's
+/// expected error as its residual; `--json` lists the gap; other outputs are refused.
+#[test]
+fn fill_writes_a_c3d_that_reads_back_with_the_gap_filled() {
+    use mocapdb::formats::{self, c3d};
+    let dir = tempfile::tempdir().unwrap();
+    let m = common::three_take_model();
+    let model_path = dir.path().join("model.bin");
+    mocapdb::model::artifact::save(&m, &model_path).unwrap();
+    // 07_12, a walk the model never saw, with RELB blanked for 0.1 s.
+    let truth = formats::load(&common::root().join("data/sample/c3d/07_12.c3d"))
+        .unwrap()
+        .select(&m.labels)
+        .unwrap();
+    let p = truth.point_index("RELB").unwrap();
+    let (n, pts) = (truth.frames(), truth.points());
+    let mut gappy = truth.clone();
+    for fr in 150..162 {
+        gappy.missing[fr * pts + p] = true;
+    }
+    let input = dir.path().join("gappy.c3d");
+    std::fs::write(&input, c3d::write(&gappy)).unwrap();
+    // `mocapdb fill` into `out` (a file of `dir`): its output, stdout as text.
+    let fill = |out: &str, more: &[&str]| {
+        let (model, input) = (model_path.display(), input.display());
+        let (model, input, out) = (model.to_string(), input.to_string(), dir.path().join(out));
+        let out = out.display().to_string();
+        let mut args = vec!["fill", "--model", &model, "--input", &input, "--out", &out];
+        args.extend(more);
+        let run = mocapdb(&args).output().unwrap();
+        let stdout = String::from_utf8_lossy(&run.stdout).into_owned();
+        let stderr = String::from_utf8_lossy(&run.stderr).into_owned();
+        (run.status.success(), stdout, stderr)
+    };
+    let (ok, stdout, stderr) = fill("filled.c3d", &[]);
+    assert!(ok, "{stderr}");
+    assert!(
+        stdout.contains("RELB frames 150..162") && stdout.contains("frames/s"),
+        "{stdout}"
+    );
+    let bytes = std::fs::read(dir.path().join("filled.c3d")).unwrap();
+    let filled = c3d::parse("filled", &bytes).unwrap();
+    let residuals = c3d::residuals("filled", &bytes).unwrap();
+    assert_eq!(
+        (filled.frames(), filled.labels.clone()),
+        (n, m.labels.clone())
+    );
+    let mut se = 0.0;
+    for fr in 150..162 {
+        assert!(!filled.is_missing(fr, p), "frame {fr}");
+        let (a, b) = (filled.position(fr, p), truth.position(fr, p));
+        se += (0..3).map(|k| (a[k] - b[k]).powi(2) as f64).sum::<f64>();
+        assert!(
+            residuals[fr * pts + p] > 0.0,
+            "frame {fr}: an expected error"
+        );
+    }
+    let rms = (se / 12.0).sqrt();
+    assert!(rms < 10.0, "filled RMS {rms} mm");
+    // Measured samples are kept, with residual 0.
+    assert_eq!(filled.position(149, p), truth.position(149, p));
+    assert_eq!(residuals[149 * pts + p], 0.0);
+
+    let (ok, stdout, stderr) = fill("filled.csv", &["--json"]);
+    assert!(ok, "{stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let gap = v["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|g| g["marker"] == "RELB")
+        .unwrap_or_else(|| panic!("{v}"));
+    assert_eq!(
+        (gap["start"].as_u64(), gap["frames"].as_u64()),
+        (Some(150), Some(12))
+    );
+    assert!(gap["expected_mm"].as_f64().unwrap() > 0.0, "{gap}");
+    // The 12 samples blanked and the 8 07_12 lacks.
+    assert_eq!(v["filled_samples"], 20, "{v}");
+    let csv = std::fs::read_to_string(dir.path().join("filled.csv")).unwrap();
+    assert_eq!(csv.lines().count(), n + 1);
+
+    let (ok, _, stderr) = fill("filled.bvh", &[]);
+    assert!(!ok && stderr.contains(".c3d, .csv or .trc"), "{stderr}");
 }

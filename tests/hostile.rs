@@ -933,9 +933,10 @@ async fn the_largest_requests_the_budget_admits_succeed_within_it() {
             budget,
             frame_cost: markers.len() * work.bytes_per_point_frame(),
             max_labels: markers.len(),
+            fixed: work.fixed_bytes(markers.len()),
         };
         let per_frame = row_bytes + 2 * 4 * markers.len() * 3 + b.frame_cost;
-        let n = (budget / per_frame * 9 / 10).min(50_000);
+        let n = ((budget - b.fixed) / per_frame * 9 / 10).min(50_000);
         let req = s.post_json(path, repeated_frames(&markers, frame, n));
         let (status, v, rise) = s.send(req).await;
         eprintln!(

@@ -4,6 +4,7 @@
 pub mod bench;
 pub mod codec;
 pub mod eval;
+pub mod fill;
 pub mod index;
 pub mod inspect;
 pub mod retrain;

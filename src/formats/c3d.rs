@@ -1,5 +1,7 @@
 //! C3D marker files: the principal function is [`parse`] (bytes in, [`Take`] out); [`write()`]
-//! produces a plain Intel/float C3D that [`parse`], ezc3d and py-c3d read back.
+//! produces a plain Intel/float C3D that [`parse`], ezc3d and py-c3d read back
+//! ([`write_with_residuals`]: with each sample's residual, as a gap fill's expected error), and
+//! [`residuals`] reads the residual word of every sample back.
 //!
 //! Written from scratch against the C3D specification and the c3d.org test suite, because
 //! existing readers get the 4th point word (residual) and `POINT:LABELS2` wrong. Traps handled:
@@ -449,6 +451,29 @@ pub fn parse_with_subjects(name: &str, bytes: &[u8]) -> Result<(Take, Vec<String
     Ok((take, subjects))
 }
 
+/// The residual of every sample of a C3D file (frame-major, one per point and frame, as
+/// [`parse`]'s `missing`), in mm: -1 where the sample is missing (as [`parse`] reads it);
+/// otherwise, in float storage the 4th word as stored (in the file's units, scaled to mm), in
+/// integer storage the residual byte (the 4th word's low byte) times |`POINT:SCALE`|.
+pub fn residuals(name: &str, bytes: &[u8]) -> Result<Vec<f32>, FormatError> {
+    let (_, layout, storage, _) = prepare(name, bytes)?;
+    crate::formats::bvh::check_output_size(name, layout.frames, layout.points)?;
+    let mut out = Vec::with_capacity(layout.frames * layout.points);
+    each_point(bytes, &layout, storage, |p| {
+        let (_, gone) = storage.point(p);
+        out.push(if gone {
+            -1.0
+        } else if storage.float {
+            let w = storage.proc.f32([p[12], p[13], p[14], p[15]]);
+            (f64::from(w) * storage.float_to_mm) as f32
+        } else {
+            let w = storage.proc.i16([p[6], p[7]]);
+            (f64::from(w & 0xff) * storage.int_to_mm.abs()) as f32
+        });
+    });
+    Ok(out)
+}
+
 /// The frames and points a C3D file holds, from its header and parameters (the layout that
 /// fits the file), without reading a sample: what parsing it will cost can be checked first.
 pub fn declared_size(name: &str, bytes: &[u8]) -> Result<(usize, usize), FormatError> {
@@ -754,20 +779,31 @@ fn read_samples(bytes: &[u8], layout: &Layout, storage: Storage) -> (Vec<f32>, V
     let (frames, points) = (layout.frames, layout.points);
     let mut positions_mm = Vec::with_capacity(frames * points * 3);
     let mut missing = Vec::with_capacity(frames * points);
+    each_point(bytes, layout, storage, |p| {
+        let (xyz, gone) = storage.point(p);
+        positions_mm.extend_from_slice(&xyz);
+        missing.push(gone);
+    });
+    (positions_mm, missing)
+}
+
+/// Calls `f` with the record (4 values) of every point of every frame, frame-major, skipping
+/// the analog samples that follow them. `layout` has been checked to fit in `bytes`.
+fn each_point(bytes: &[u8], layout: &Layout, storage: Storage, mut f: impl FnMut(&[u8])) {
     let frame_bytes = layout.frame_bytes(storage.value_bytes()).unwrap_or(0);
     let data = layout
         .data_bytes(storage.value_bytes())
         .and_then(|n| bytes.get(layout.data_offset..layout.data_offset.checked_add(n)?));
-    if let (Some(data), true) = (data, points > 0 && frame_bytes > 0) {
+    if let (Some(data), true) = (data, layout.points > 0 && frame_bytes > 0) {
         for frame in data.chunks_exact(frame_bytes) {
-            for p in frame.chunks_exact(4 * storage.value_bytes()).take(points) {
-                let (xyz, gone) = storage.point(p);
-                positions_mm.extend_from_slice(&xyz);
-                missing.push(gone);
+            for p in frame
+                .chunks_exact(4 * storage.value_bytes())
+                .take(layout.points)
+            {
+                f(p);
             }
         }
     }
-    (positions_mm, missing)
 }
 
 /// The 4th word of a float-storage point. Most writers store the residual as a float (negative =
@@ -843,6 +879,15 @@ fn truncate_bytes(s: &str, max: usize) -> String {
 /// 255 bytes. Frame counts above 65535 go to `POINT:LONG_FRAMES` and the 32-bit `TRIAL` fields;
 /// point counts above 65535 cannot be represented in C3D and are saturated.
 pub fn write(take: &Take) -> Vec<u8> {
+    write_with_residuals(take, &[])
+}
+
+/// [`write()`], each present sample's residual (the 4th word of its point, mm) taken from
+/// `residuals` (frame-major, one per sample, as `take.missing`): a finite value of 0 or more
+/// is written as it is, anything else (NaN, negative, or past the end of `residuals`: pass
+/// `&[]` for all zero) as 0, so a present sample is never read as missing. Missing samples
+/// are -1, as [`write()`] writes them.
+pub fn write_with_residuals(take: &Take, residuals: &[f32]) -> Vec<u8> {
     let points = take.points();
     let frames = take.frames();
     let frames16 = frames.min(65535) as u16 as i16;
@@ -987,7 +1032,16 @@ pub fn write(take: &Take) -> Vec<u8> {
             for c in xyz {
                 out.extend_from_slice(&c.to_le_bytes());
             }
-            out.extend_from_slice(&(if gone { -1.0f32 } else { 0.0 }).to_le_bytes());
+            let residual = if gone {
+                -1.0f32
+            } else {
+                residuals
+                    .get(i)
+                    .copied()
+                    .filter(|r| r.is_finite() && *r >= 0.0)
+                    .unwrap_or(0.0)
+            };
+            out.extend_from_slice(&residual.to_le_bytes());
         }
     }
     out.resize(out.len().div_ceil(BLOCK) * BLOCK, 0);
@@ -1040,6 +1094,27 @@ mod tests {
         assert_eq!(clean_label("a:b: RFHD\0\0"), "RFHD");
         assert_eq!(clean_label("  r should "), "r should");
         assert_eq!(clean_label("Subject:"), "");
+    }
+
+    #[test]
+    fn residuals_are_written_and_read_back_with_the_positions() {
+        let take = Take {
+            name: "r".into(),
+            fps: 100.0,
+            labels: vec!["A".into(), "B".into()],
+            positions_mm: vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 0.0, 0.0, 0.0],
+            missing: vec![false, false, false, true],
+        };
+        // Measured 0, an expected error, an unknown one (NaN: 0), a missing sample (-1).
+        let bytes = write_with_residuals(&take, &[0.0, 12.5, f32::NAN, 3.0]);
+        let back = parse("r", &bytes).unwrap();
+        assert_eq!(back.missing, take.missing);
+        assert_eq!(back.positions_mm, take.positions_mm);
+        assert_eq!(residuals("r", &bytes).unwrap(), vec![0.0, 12.5, 0.0, -1.0]);
+        assert_eq!(
+            residuals("r", &write(&take)).unwrap(),
+            vec![0.0, 0.0, 0.0, -1.0]
+        );
     }
 
     #[test]

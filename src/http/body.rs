@@ -31,6 +31,30 @@ pub struct Bounds {
     /// Most labels a frames body may name (the model's marker count: a label the model lacks
     /// is refused anyway).
     pub max_labels: usize,
+    /// Bytes the work holds whatever the frames ([`Work::fixed_bytes`]), charged before the
+    /// first frame.
+    pub fixed: usize,
+}
+
+/// Bytes per point-frame (one marker of one frame of the model's markers) of the gap filler's
+/// work ([`crate::fill::fill`]), from its layout: the take selected to the model's markers
+/// (13: f32 x, y, z and a missing flag), each sample's fill record (20), the per-frame
+/// estimate's completed take (13), the take normalised against the model (13) and the model's
+/// estimate from its principal markers (12 a point), while the per-frame estimate briefly
+/// holds its own normalised copy and estimates (25), rounded up: 96. What `POST /v1/estimate`
+/// and `GET /v1/takes/{id}/frames?fill=true` charge for the fill itself, beside the take
+/// they fill and their answer.
+pub const FILL_BYTES_PER_POINT_FRAME: usize = 96;
+
+// The estimate's charge holds the request's take beside the filler's work, and the filled take
+// and its records (33) beside the largest answer (55 a point, twice while it grows).
+const _: () = assert!(Work::Estimate.bytes_per_point_frame() >= 13 + FILL_BYTES_PER_POINT_FRAME);
+const _: () = assert!(Work::Estimate.bytes_per_point_frame() >= 33 + 2 * 55);
+
+/// Bytes the gap filler holds for a take of `markers` markers whatever its frames: the take's
+/// covariance of every coordinate with every other (`(3·markers)²` f64).
+pub const fn fill_fixed_bytes(markers: usize) -> usize {
+    markers.saturating_mul(markers).saturating_mul(9 * 8)
 }
 
 /// The kinds of work a body of frames goes to; each has a measured cost per point-frame (one
@@ -40,7 +64,8 @@ pub struct Bounds {
 pub enum Work {
     /// `POST /v1/takes`: normalise, classify, sign, compress (and decode to check), store.
     Ingest,
-    /// `POST /v1/estimate`: complete every frame and answer every pose.
+    /// `POST /v1/estimate`: fill every gap, complete every frame and answer every pose with
+    /// how each sample was filled.
     Estimate,
     /// `POST /v1/import`, `POST /v1/compress`: the take back as JSON (compress: twice, plus
     /// the codec's work).
@@ -51,12 +76,28 @@ pub enum Work {
 
 impl Work {
     /// Peak bytes per point-frame of the model's markers (measured, with headroom).
+    ///
+    /// `Estimate`: the request's take (13) and the filler's work
+    /// ([`FILL_BYTES_PER_POINT_FRAME`], 96) while it fills, then the filled take and its
+    /// sample records (33) under the answer: JSON text of a pose, its expected errors, source
+    /// mixes and low-confidence markers (at most about 55 bytes a point, up to twice that
+    /// while the buffer grows); the binary answer holds 20 bytes a point, C3D 16. At most
+    /// about 145; 160 with headroom (120 before the filler, measured at 39-80).
     pub const fn bytes_per_point_frame(self) -> usize {
         match self {
             Work::Ingest => 160,
-            Work::Estimate => 120,
+            Work::Estimate => 160,
             Work::Compress => 200,
             Work::Search => 100,
+        }
+    }
+
+    /// Bytes the work holds whatever the frames, for a model of `markers` markers: the gap
+    /// filler's covariance for `Estimate` ([`fill_fixed_bytes`]), nothing for the others.
+    pub const fn fixed_bytes(self, markers: usize) -> usize {
+        match self {
+            Work::Estimate => fill_fixed_bytes(markers),
+            Work::Ingest | Work::Compress | Work::Search => 0,
         }
     }
 }
@@ -69,6 +110,7 @@ impl Bounds {
             budget,
             frame_cost: markers.saturating_mul(work.bytes_per_point_frame()),
             max_labels: markers,
+            fixed: work.fixed_bytes(markers),
         }
     }
 
@@ -78,12 +120,14 @@ impl Bounds {
             budget: usize::MAX,
             frame_cost: 0,
             max_labels: usize::MAX,
+            fixed: 0,
         }
     }
 
-    /// The most frames a request holding `fixed` bytes otherwise can carry.
+    /// The most frames a request holding `fixed` bytes otherwise (besides the work's own
+    /// [`Bounds::fixed`]) can carry.
     pub fn max_frames(&self, fixed: usize) -> usize {
-        self.budget.saturating_sub(fixed) / self.frame_cost.max(1)
+        self.budget.saturating_sub(fixed.saturating_add(self.fixed)) / self.frame_cost.max(1)
     }
 
     /// Refuses (413) a parsed take of `frames` frames of `points` points (13 bytes each: f32
@@ -95,7 +139,8 @@ impl Bounds {
         points: usize,
     ) -> Result<(), ApiError> {
         let per_frame = self.frame_cost.saturating_add(points.saturating_mul(13));
-        let need = frames.saturating_mul(per_frame).saturating_add(body_bytes);
+        let held = body_bytes.saturating_add(self.fixed);
+        let need = frames.saturating_mul(per_frame).saturating_add(held);
         if need <= self.budget {
             return Ok(());
         }
@@ -107,7 +152,7 @@ impl Bounds {
                 need >> 20
             ),
             self.budget
-                .saturating_sub(body_bytes)
+                .saturating_sub(held)
                 .checked_div(per_frame.max(1))
                 .unwrap_or(0),
         ))
@@ -242,7 +287,7 @@ pub fn parse_json<T: serde::de::DeserializeOwned>(
     METER.with(|m| {
         *m.borrow_mut() = Some(Meter {
             bounds,
-            used: bytes.len(),
+            used: bytes.len().saturating_add(bounds.fixed),
             frames: 0,
             exceeded: None,
         })
@@ -555,6 +600,7 @@ pub fn read_json_original(
             .saturating_add(1 << 20),
         frame_cost: 13 * markers,
         max_labels: markers,
+        fixed: 0,
     };
     let fb: FramesBody = parse_json(bytes, bounds).map_err(|e| e.message)?;
     take_from_frames(fb, model, name).map_err(|e| e.message)
@@ -681,6 +727,7 @@ mod tests {
             budget,
             frame_cost,
             max_labels: 4,
+            fixed: 0,
         }
     }
 
@@ -753,5 +800,28 @@ mod tests {
         assert!(b.check_take(1000, 1000, 41).is_ok());
         let e = b.check_take(1000, 100_000, 41).unwrap_err();
         assert_eq!(e.code, "over_memory_budget");
+        // The work's fixed bytes count too: what fitted no longer does.
+        let fixed = Bounds {
+            fixed: 1 << 20,
+            ..b
+        };
+        assert!(fixed.check_take(1000, 1000, 41).is_err());
+        assert_eq!(fixed.max_frames(0), 0);
+    }
+
+    #[test]
+    fn the_estimate_charges_the_fillers_work_and_its_covariance() {
+        // 41 markers: a 123 x 123 covariance of f64.
+        assert_eq!(Work::Estimate.fixed_bytes(41), 123 * 123 * 8);
+        assert_eq!(Work::Ingest.fixed_bytes(41), 0);
+        let b = bounds(1 << 20, 100);
+        assert_eq!(
+            Bounds {
+                fixed: Work::Estimate.fixed_bytes(41),
+                ..b
+            }
+            .max_frames(0),
+            ((1 << 20) - 123 * 123 * 8) / 100
+        );
     }
 }

@@ -107,6 +107,18 @@ impl From<crate::model::ModelError> for ApiError {
     }
 }
 
+impl From<crate::fill::FillError> for ApiError {
+    fn from(e: crate::fill::FillError) -> Self {
+        match e {
+            crate::fill::FillError::Model(m) => m.into(),
+            e @ crate::fill::FillError::Impossible { .. } => ApiError::unprocessable(
+                "impossible_samples",
+                format!("{e}; send allow_jumps=true to fill the take anyway"),
+            ),
+        }
+    }
+}
+
 impl From<crate::formats::FormatError> for ApiError {
     fn from(e: crate::formats::FormatError) -> Self {
         match e {

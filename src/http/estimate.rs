@@ -1,10 +1,16 @@
-//! `POST /v1/estimate`: full poses from principal-marker frames, in three encodings.
+//! `POST /v1/estimate`: full poses from principal-marker frames or frames with gaps, in three
+//! encodings.
 //!
 //! The principal function is [`estimate`]. A request's frames come as JSON ([`FramesBody`]),
 //! as binary frames (little-endian `f32`, the layout below) or as a C3D file; all three become
 //! the same [`FramesBody`] and go through [`take_from_frames`] (the same checks: unknown,
-//! duplicate and root markers, non-finite values, fps) and [`estimate::complete_with`], so
-//! they estimate the same numbers. The answer is JSON, binary poses or a C3D file.
+//! duplicate and root markers, non-finite values, fps) and the gap filler
+//! ([`crate::fill::fill`], through [`super::filled::run`]: a gap with measured frames around
+//! it from the marker's trajectory, the take's other markers and the model; a marker never
+//! given from the model alone), so they estimate the same numbers. The answer is JSON, binary
+//! poses or a C3D file, each saying how every sample was filled and the error expected of it
+//! ([`super::filled::Samples`]). Given samples no body marker can have (a marker jumping
+//! metres in a frame) are 422 `impossible_samples` unless `allow_jumps=true`.
 //!
 //! **Binary layout** (version 1, every field little-endian; `openapi.yaml` says the same):
 //!
@@ -17,13 +23,18 @@
 //! | 12 | u32 | markers `L` |
 //! | 16 | f64 | fps (0: 120, the JSON default) |
 //! | 24 | u32 | `data_offset`: where the coordinates start, a multiple of 4 |
-//! | 28 | u32 | flags, 0 |
+//! | 28 | u32 | flags: 0 in a request; in an answer bit 0 = the error block follows |
 //! | 32 | | `L` labels, each a u8 byte length and that many UTF-8 bytes; zeros up to `data_offset` |
 //! | `data_offset` | f32 × `N·L·3` | frame-major, per marker x, y, z (mm, world, Z up); NaN = missing |
 //!
 //! An answer (kind 2) names the model's markers in its order and follows the coordinates with
 //! `N` i32 leaves (−1: none) and `N` u8 methods (0 measured, 1 principal_map, 2 subspace_fit,
-//! 3 undecided). Its coordinates are not rounded (JSON's are, to 0.01 mm).
+//! 3 undecided, 4 filled). Its coordinates are not rounded (JSON's are, to 0.01 mm). With flags
+//! bit 0 (every answer of this version sets it), the per-sample error block follows: zero
+//! bytes up to a multiple of 4, then `N·L` f32 expected errors (mm; 0 measured, NaN unknown or
+//! missing), `N·L·3` u8 shares of time, take and model (0-255; 0, 0, 0 for measured and
+//! missing samples) and `N·L` u8 flags (bit 0 low confidence, bit 1 estimated: absent from the
+//! request), each frame-major. A reader of the older answer (flags 0) stops after the methods.
 //!
 //! Bounds: a binary body's size is known from its header, so the memory budget (`Work::Estimate`
 //! per frame, the body and its values, as for JSON) and `Content-Length` are checked before the
@@ -35,12 +46,13 @@ use super::body::{
 };
 use super::error::ApiError;
 use super::export::round_01mm;
+use super::filled::{self, FrameFill, Samples};
 use super::AppState;
-use crate::estimate::{self, Completed, Method};
+use crate::estimate::{self, Method};
+use crate::fill::{Filled, GapReport};
 use axum::extract::State;
 use axum::http::{header, HeaderMap, StatusCode};
 use axum::response::{IntoResponse, Response};
-use axum::Json;
 use serde::{Deserialize, Serialize};
 
 /// The binary layout's magic bytes.
@@ -59,22 +71,66 @@ pub const BINARY: &str = "application/octet-stream";
 /// `application/octet-stream`, as the frames export's do.
 pub const C3D: &str = "application/vnd.c3d";
 
+/// One frame of the JSON answer.
 #[derive(Serialize)]
 pub struct EstimatedFrame {
     pub leaf: Option<u32>,
     pub method: Method,
     /// `3·markers` values (mm, world), `null` where undecided.
     pub pose: Vec<Option<f32>>,
+    /// Per marker, how its sample was filled and the error expected of it.
+    #[serde(flatten)]
+    pub fill: FrameFill,
 }
 
-#[derive(Serialize)]
-pub struct EstimateResponse {
-    pub labels: Vec<String>,
-    pub frames: Vec<EstimatedFrame>,
-    pub undecided_frames: Vec<usize>,
+/// The JSON answer, `{labels, frames, undecided_frames, gaps}`, serialised from the filled
+/// take frame by frame (no copy of every frame's fields is made first).
+pub struct EstimateResponse<'a> {
+    pub labels: &'a [String],
+    pub filled: &'a Filled,
+    pub samples: &'a Samples,
 }
 
-/// `POST /v1/estimate?calibration=NAME&format=json|f32|c3d`.
+impl EstimateResponse<'_> {
+    fn frame(&self, fr: usize) -> EstimatedFrame {
+        let t = &self.filled.take;
+        let m = self.labels.len();
+        EstimatedFrame {
+            leaf: self.filled.leaves[fr],
+            method: self.filled.methods[fr],
+            pose: (0..m * 3)
+                .map(|i| {
+                    (!t.missing[fr * m + i / 3]).then(|| round_01mm(t.positions_mm[fr * m * 3 + i]))
+                })
+                .collect(),
+            fill: self.samples.frame(t, fr),
+        }
+    }
+}
+
+impl Serialize for EstimateResponse<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeStruct;
+        struct Frames<'a>(&'a EstimateResponse<'a>);
+        impl Serialize for Frames<'_> {
+            fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                s.collect_seq((0..self.0.filled.take.frames()).map(|fr| self.0.frame(fr)))
+            }
+        }
+        let undecided: Vec<usize> = (self.filled.methods.iter().enumerate())
+            .filter(|(_, &m)| m == Method::Undecided)
+            .map(|(fr, _)| fr)
+            .collect();
+        let mut st = s.serialize_struct("EstimateResponse", 4)?;
+        st.serialize_field("labels", self.labels)?;
+        st.serialize_field("frames", &Frames(self))?;
+        st.serialize_field("undecided_frames", &undecided)?;
+        st.serialize_field::<[GapReport]>("gaps", &self.filled.gaps)?;
+        st.end()
+    }
+}
+
+/// `POST /v1/estimate?calibration=NAME&bone_lengths=take|off&allow_jumps=&format=json|f32|c3d`.
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EstimateQuery {
@@ -85,6 +141,10 @@ pub struct EstimateQuery {
     /// calibration's when it measured them, else each bone's median over the request's
     /// estimated frames; `off`: each frame as its leaf's map gives it.
     pub bone_lengths: Option<estimate::BoneLengths>,
+    /// Fill even where a given sample jumps impossibly far (default: 422
+    /// `impossible_samples`, naming the marker and frames).
+    #[serde(default)]
+    pub allow_jumps: bool,
     /// The body's encoding; default from the `Content-Type`.
     pub format: Option<String>,
 }
@@ -216,18 +276,38 @@ pub async fn estimate(
             }
         };
         let take = take_from_frames(frames, model, "query")?;
-        let lengths = query.bone_lengths.unwrap_or_default();
-        let done = estimate::complete_with(model, &take, calibration.as_ref(), lengths)?;
+        let opts = filled::Options {
+            calibration,
+            bone_lengths: query.bone_lengths.unwrap_or_default(),
+            allow_jumps: query.allow_jumps,
+        };
+        let (done, samples) = filled::run(model, &take, &opts)?;
         drop(take);
         Ok(match output {
-            Output::Json => Answer::Json(json_answer(&done, &model.labels)),
-            Output::Binary => Answer::Binary(binary_answer(&done)),
-            Output::C3d => Answer::C3d(crate::formats::c3d::write(&done.take)),
+            Output::Json => {
+                let r = EstimateResponse {
+                    labels: &model.labels,
+                    filled: &done,
+                    samples: &samples,
+                };
+                Answer::Json(
+                    serde_json::to_vec(&r).map_err(|e| {
+                        ApiError::internal(format!("writing the answer failed: {e}"))
+                    })?,
+                )
+            }
+            Output::Binary => Answer::Binary(binary_answer(&done, &samples)),
+            Output::C3d => Answer::C3d(crate::formats::c3d::write_with_residuals(
+                &done.take,
+                &samples.residuals(),
+            )),
         })
     })
     .await?;
     Ok(match answer {
-        Answer::Json(r) => Json(r).into_response(),
+        Answer::Json(bytes) => {
+            ([(header::CONTENT_TYPE, "application/json")], bytes).into_response()
+        }
         Answer::Binary(bytes) => ([(header::CONTENT_TYPE, BINARY)], bytes).into_response(),
         Answer::C3d(bytes) => (
             [
@@ -244,46 +324,18 @@ pub async fn estimate(
 }
 
 enum Answer {
-    Json(EstimateResponse),
+    Json(Vec<u8>),
     Binary(Vec<u8>),
     C3d(Vec<u8>),
 }
 
-fn json_answer(done: &Completed, labels: &[String]) -> EstimateResponse {
-    let m = labels.len();
-    let mut undecided = Vec::new();
-    let frames = (0..done.take.frames())
-        .map(|fr| {
-            if done.methods[fr] == Method::Undecided {
-                undecided.push(fr);
-            }
-            let pose = (0..m * 3)
-                .map(|i| {
-                    (!done.take.missing[fr * m + i / 3])
-                        .then(|| round_01mm(done.take.positions_mm[fr * m * 3 + i]))
-                })
-                .collect();
-            EstimatedFrame {
-                leaf: done.leaves[fr],
-                method: done.methods[fr],
-                pose,
-            }
-        })
-        .collect();
-    EstimateResponse {
-        labels: labels.to_vec(),
-        frames,
-        undecided_frames: undecided,
-    }
-}
-
-/// The binary answer (kind 2): the completed take's coordinates (NaN where still missing),
-/// then each frame's leaf and method.
-fn binary_answer(done: &Completed) -> Vec<u8> {
+/// The binary answer (kind 2, flags [`filled::FLAG_ERROR_BLOCK`]): the filled take's
+/// coordinates (NaN where still missing), each frame's leaf and method, then the error block.
+fn binary_answer(done: &Filled, samples: &Samples) -> Vec<u8> {
     let t = &done.take;
     let (n, m) = (t.frames(), t.labels.len());
-    let mut out = Header::encode(KIND_POSES, n, &t.labels, t.fps);
-    out.reserve_exact(n * m * 12 + n * 5);
+    let mut out = Header::encode(KIND_POSES, n, &t.labels, t.fps, filled::FLAG_ERROR_BLOCK);
+    out.reserve_exact(n * m * (12 + filled::BLOCK_BYTES_PER_SAMPLE) + n * 5 + 3);
     for (p, &miss) in t.positions_mm.chunks_exact(3).zip(&t.missing) {
         for &v in p {
             let v = if miss { f32::NAN } else { v };
@@ -295,6 +347,7 @@ fn binary_answer(done: &Completed) -> Vec<u8> {
         out.extend_from_slice(&v.to_le_bytes());
     }
     out.extend(done.methods.iter().map(|&m| method_code(m)));
+    samples.write_block(t, &mut out);
     out
 }
 
@@ -346,9 +399,9 @@ fn invalid(msg: String) -> ApiError {
 }
 
 impl Header {
-    /// The header's bytes (padded to `data_offset`) for `frames` frames of `labels`; a label
-    /// over 255 bytes is cut at a character boundary.
-    pub fn encode(kind: u16, frames: usize, labels: &[String], fps: f64) -> Vec<u8> {
+    /// The header's bytes (padded to `data_offset`) for `frames` frames of `labels`, with
+    /// `flags`; a label over 255 bytes is cut at a character boundary.
+    pub fn encode(kind: u16, frames: usize, labels: &[String], fps: f64, flags: u32) -> Vec<u8> {
         let labels: Vec<&str> = labels.iter().map(|l| cut(l, 255)).collect();
         let text: usize = labels.iter().map(|l| 1 + l.len()).sum();
         let data_offset = (FIXED_HEADER + text).next_multiple_of(4);
@@ -360,7 +413,7 @@ impl Header {
         out.extend_from_slice(&(labels.len() as u32).to_le_bytes());
         out.extend_from_slice(&fps.to_le_bytes());
         out.extend_from_slice(&(data_offset as u32).to_le_bytes());
-        out.extend_from_slice(&0u32.to_le_bytes());
+        out.extend_from_slice(&flags.to_le_bytes());
         for l in labels {
             out.push(l.len() as u8);
             out.extend_from_slice(l.as_bytes());
@@ -627,15 +680,13 @@ fn admit(h: &Header, content_length: Option<usize>, bounds: Bounds) -> Result<()
         )));
     }
     // The body is held while its values are stored as rows (as many bytes again: 24 bytes a
-    // point), then the estimate's work per frame.
+    // point), then the estimate's work per frame, and the filler's fixed work.
     let per_frame = bounds
         .frame_cost
         .saturating_add(bounds.max_labels.saturating_mul(13))
         .saturating_add(h.labels.len() * 24);
-    let need = h
-        .frames
-        .saturating_mul(per_frame)
-        .saturating_add(h.data_offset);
+    let held = h.data_offset.saturating_add(bounds.fixed);
+    let need = h.frames.saturating_mul(per_frame).saturating_add(held);
     if need <= bounds.budget {
         return Ok(());
     }
@@ -646,7 +697,7 @@ fn admit(h: &Header, content_length: Option<usize>, bounds: Bounds) -> Result<()
             h.frames,
             need >> 20
         ),
-        bounds.budget.saturating_sub(h.data_offset) / per_frame.max(1),
+        bounds.budget.saturating_sub(held) / per_frame.max(1),
     ))
 }
 
@@ -677,7 +728,7 @@ mod tests {
     #[test]
     fn a_header_reads_back_as_written() {
         let l = labels(&["LFWT", "RFWT", "Ünï"]);
-        let b = Header::encode(KIND_FRAMES, 7, &l, 60.0);
+        let b = Header::encode(KIND_FRAMES, 7, &l, 60.0, 0);
         assert_eq!(b.len() % 4, 0);
         let (kind, frames, markers, fps, off) = Header::parse_fixed(&b, 41).unwrap();
         assert_eq!((kind, frames, markers, fps, off), (1, 7, 3, 60.0, b.len()));
@@ -686,7 +737,7 @@ mod tests {
 
     #[test]
     fn bad_headers_are_refused_naming_the_field() {
-        let good = Header::encode(KIND_FRAMES, 1, &labels(&["A"]), 0.0);
+        let good = Header::encode(KIND_FRAMES, 1, &labels(&["A"]), 0.0, 0);
         let with = |at: usize, bytes: &[u8]| {
             let mut b = good.clone();
             b[at..at + bytes.len()].copy_from_slice(bytes);

@@ -4,10 +4,13 @@
 //! The principal function is [`resolve`], which turns the query into a [`Request`] or a 422;
 //! [`Request::check_size`] refuses (422 `export_too_large`) an answer that would make the
 //! request hold more than `server.max_request_memory_bytes` or have more than 2^26
-//! coordinates (the most a take may have), naming the largest rate that fits; [`render`] makes
-//! the answer with [`crate::formats::export`].
+//! coordinates (the most a take may have), naming the largest rate that fits
+//! (with the fill's work too for an answer with the take's gaps filled, `fill=true`);
+//! [`render`] makes the answer with [`crate::formats::export`].
 
+use super::body::{fill_fixed_bytes, FILL_BYTES_PER_POINT_FRAME};
 use super::error::ApiError;
+use super::filled::Samples;
 use crate::formats::export::{self, Export, Origin, Plan};
 use crate::take::{check_fps, Take};
 
@@ -42,6 +45,21 @@ impl Format {
             Format::Json => 72,
             Format::Csv | Format::Trc => 64,
             Format::C3d => 32,
+        }
+    }
+}
+
+impl Format {
+    /// Bytes each output point-frame of a filled answer (`fill=true`) holds beyond
+    /// [`Format::bytes_per_point_frame`]: the samples' records at the output rate (21), the
+    /// two copies of them that resampling makes (26), and in JSON the expected errors and
+    /// shares (`Option<f32>` and `Option<[f32; 3]>`, 24) and their text (at most about 32);
+    /// in C3D the residuals (4). CSV and TRC carry the filled values alone.
+    pub const fn fill_bytes_per_point_frame(self) -> usize {
+        match self {
+            Format::Json => 104,
+            Format::C3d => 56,
+            Format::Csv | Format::Trc => 0,
         }
     }
 }
@@ -138,7 +156,10 @@ impl Request {
     /// Refuses (422 `export_too_large`) an answer in `format` over `budget` bytes (with the
     /// decoded take of `source_frames` frames and its `blob_bytes`) or over 2^26 coordinates,
     /// before anything is made. The message names the limit and the most frames (and, when
-    /// resampling, the highest rate) that fit.
+    /// resampling, the highest rate) that fit. `filled`: the answer has the take's gaps filled
+    /// (`fill=true`): the whole take is filled (the gap filler's work per source point-frame,
+    /// [`FILL_BYTES_PER_POINT_FRAME`], and its fixed work), and each output point-frame holds
+    /// [`Format::fill_bytes_per_point_frame`] more.
     pub fn check_size(
         &self,
         format: Format,
@@ -146,13 +167,24 @@ impl Request {
         source_frames: usize,
         blob_bytes: usize,
         budget: usize,
+        filled: bool,
     ) -> Result<(), ApiError> {
+        let (out_extra, source_extra, fill_fixed) = if filled {
+            (
+                format.fill_bytes_per_point_frame(),
+                FILL_BYTES_PER_POINT_FRAME,
+                fill_fixed_bytes(points),
+            )
+        } else {
+            (0, 0, 0)
+        };
         let per_frame = points
-            .saturating_mul(format.bytes_per_point_frame())
+            .saturating_mul(format.bytes_per_point_frame() + out_extra)
             .saturating_add(BYTES_PER_FRAME);
         let fixed = source_frames
-            .saturating_mul(points.saturating_mul(13))
-            .saturating_add(blob_bytes);
+            .saturating_mul(points.saturating_mul(13 + source_extra))
+            .saturating_add(blob_bytes)
+            .saturating_add(fill_fixed);
         let by_budget = budget.saturating_sub(fixed) / per_frame;
         let by_values = crate::formats::bvh::MAX_TAKE_VALUES / (3 * points.max(1));
         let count = self.plan.count;
@@ -193,8 +225,14 @@ impl Request {
     }
 }
 
-/// The answer's bytes and content type for `format` (JSON is answered by the handler).
-pub fn render(take: &Take, req: &Request, format: Format) -> (Vec<u8>, &'static str, String) {
+/// The answer's bytes and content type for `format` (JSON is answered by the handler); with
+/// `samples` (a filled take's, at its own rate), a C3D's residuals are their expected errors.
+pub fn render(
+    take: &Take,
+    req: &Request,
+    format: Format,
+    samples: Option<&Samples>,
+) -> (Vec<u8>, &'static str, String) {
     let e = Export::make(take, req.from, req.to, req.plan);
     let name = take.name.replace(['"', '\\', '/'], "");
     match format {
@@ -216,11 +254,17 @@ pub fn render(take: &Take, req: &Request, format: Format) -> (Vec<u8>, &'static 
                 file,
             )
         }
-        Format::C3d | Format::Json => (
-            crate::formats::c3d::write(&e.take),
-            "application/octet-stream",
-            format!("{name}.c3d"),
-        ),
+        Format::C3d | Format::Json => {
+            let residuals = samples.map_or_else(Vec::new, |s| {
+                let at = s.resample(take.fps, take.points(), req.from, req.to, req.plan);
+                at.residuals()
+            });
+            (
+                crate::formats::c3d::write_with_residuals(&e.take, &residuals),
+                "application/octet-stream",
+                format!("{name}.c3d"),
+            )
+        }
     }
 }
 
@@ -331,7 +375,9 @@ mod tests {
         .unwrap();
         // 21,909 frames of 41 markers as CSV: ~57 MB.
         let budget = 16 << 20;
-        let e = r.check_size(Format::Csv, 41, 263, 0, budget).unwrap_err();
+        let e = r
+            .check_size(Format::Csv, 41, 263, 0, budget, false)
+            .unwrap_err();
         assert_eq!(e.code, "export_too_large");
         let max_fps: f64 = e
             .message
@@ -350,7 +396,8 @@ mod tests {
             120.0,
         )
         .unwrap();
-        fits.check_size(Format::Csv, 41, 263, 0, budget).unwrap();
+        fits.check_size(Format::Csv, 41, 263, 0, budget, false)
+            .unwrap();
         let over = resolve(
             &Query {
                 fps: Some(max_fps + 2.0),
@@ -360,10 +407,20 @@ mod tests {
             120.0,
         )
         .unwrap();
-        assert!(over.check_size(Format::Csv, 41, 263, 0, budget).is_err());
+        assert!(over
+            .check_size(Format::Csv, 41, 263, 0, budget, false)
+            .is_err());
+        // Filled, the take's fill and the larger answer count: the rate that fitted does not.
+        assert!(fits
+            .check_size(Format::Json, 41, 263, 0, budget, true)
+            .is_err());
+        let plain = resolve(&q(), 263, 120.0).unwrap();
+        plain
+            .check_size(Format::Json, 41, 263, 0, budget, true)
+            .unwrap();
         // The coordinate limit, whatever the budget.
         let e = r
-            .check_size(Format::C3d, 1 << 20, 263, 0, usize::MAX)
+            .check_size(Format::C3d, 1 << 20, 263, 0, usize::MAX, false)
             .unwrap_err();
         assert!(
             e.message.contains("coordinates a take may have"),

@@ -12,6 +12,7 @@ mod estimate;
 mod etag;
 mod export;
 mod files;
+mod filled;
 pub mod jobs;
 mod layers;
 pub mod metrics;

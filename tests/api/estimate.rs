@@ -225,6 +225,10 @@ struct Poses {
     poses: Vec<Vec<f32>>,
     leaves: Vec<i32>,
     methods: Vec<u8>,
+    /// The error block (flags bit 0): per frame, per model marker.
+    errors: Vec<Vec<f32>>,
+    mix: Vec<Vec<[u8; 3]>>,
+    flags: Vec<Vec<u8>>,
 }
 
 fn read_poses(b: &[u8]) -> Poses {
@@ -235,7 +239,8 @@ fn read_poses(b: &[u8]) -> Poses {
     let (n, m) = (u32_at(8), u32_at(12));
     let fps = f64::from_le_bytes(b[16..24].try_into().unwrap());
     let offset = u32_at(24);
-    assert_eq!((offset % 4, u32_at(28)), (0, 0));
+    // Flags: bit 0, the error block follows the methods.
+    assert_eq!((offset % 4, u32_at(28)), (0, 1));
     let mut at = 32;
     let labels: Vec<String> = (0..m)
         .map(|_| {
@@ -254,18 +259,30 @@ fn read_poses(b: &[u8]) -> Poses {
         .chunks_exact(4)
         .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
         .collect();
-    let methods = b[leaves_at + 4 * n..].to_vec();
-    assert_eq!(
-        methods.len(),
-        n,
-        "the answer ends with one method per frame"
-    );
+    let methods_at = leaves_at + 4 * n;
+    let methods = b[methods_at..methods_at + n].to_vec();
+    // Zeros up to a multiple of 4, then N·L f32 errors, N·L·3 u8 shares, N·L u8 flags.
+    let e = (methods_at + n).div_ceil(4) * 4;
+    assert!(b[methods_at + n..e].iter().all(|&x| x == 0));
+    assert_eq!(b.len(), e + 8 * n * m, "the error block ends the answer");
+    let errors: Vec<f32> = b[e..e + 4 * n * m]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let mix: Vec<[u8; 3]> = b[e + 4 * n * m..e + 7 * n * m]
+        .chunks_exact(3)
+        .map(|c| [c[0], c[1], c[2]])
+        .collect();
+    let flags = &b[e + 7 * n * m..];
     Poses {
         labels,
         fps,
         poses: f32s.chunks(m * 3).map(<[f32]>::to_vec).collect(),
         leaves,
         methods,
+        errors: errors.chunks(m).map(<[f32]>::to_vec).collect(),
+        mix: mix.chunks(m).map(<[[u8; 3]]>::to_vec).collect(),
+        flags: flags.chunks(m).map(<[u8]>::to_vec).collect(),
     }
 }
 
@@ -286,7 +303,8 @@ fn json_rows(body: &serde_json::Value) -> Vec<Vec<f32>> {
 }
 
 /// 07_12's frames 0..60 of the given markers, with gaps: frames 5-9 lack a principal marker
-/// (gap filling), frame 20 a root marker (undecided).
+/// (gap filling), frame 20 a root marker (filled from its trajectory), frame 59 a root marker
+/// (undecided: a root is not extrapolated).
 fn frames_with_gaps() -> (Vec<String>, serde_json::Value) {
     let take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
     let given = given_labels();
@@ -306,6 +324,7 @@ fn frames_with_gaps() -> (Vec<String>, serde_json::Value) {
         }
     }
     body["frames"][20][3 * root] = serde_json::Value::Null;
+    body["frames"][59][3 * root] = serde_json::Value::Null;
     (given, body)
 }
 
@@ -331,15 +350,44 @@ async fn post_f32(app: &TestApp, body: Vec<u8>) -> reqwest::Response {
     post_bytes(app, "/v1/estimate", "application/octet-stream", None, body).await
 }
 
-/// Each JSON answer's frame against a binary one: leaf, method, and the pose within the JSON's
-/// 0.01 mm rounding (null where NaN).
+/// Each JSON answer's frame against a binary one: leaf, method, the pose within the JSON's
+/// 0.01 mm rounding (null where NaN), and how each sample was filled.
 fn assert_same_estimate(json: &serde_json::Value, bin: &Poses) {
     let frames = json["frames"].as_array().unwrap();
     assert_eq!(frames.len(), bin.poses.len());
     let json_labels: Vec<String> = serde_json::from_value(json["labels"].clone()).unwrap();
     assert_eq!(json_labels, bin.labels);
-    let codes = ["measured", "principal_map", "subspace_fit", "undecided"];
+    let codes = [
+        "measured",
+        "principal_map",
+        "subspace_fit",
+        "undecided",
+        "filled",
+    ];
     for (k, fr) in frames.iter().enumerate() {
+        let low: Vec<u64> = fr["low_confidence"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_u64().unwrap())
+            .collect();
+        for p in 0..bin.labels.len() {
+            let (e, mix, flags) = (bin.errors[k][p], bin.mix[k][p], bin.flags[k][p]);
+            match fr["expected_error_mm"][p].as_f64() {
+                None => assert!(e.is_nan(), "frame {k} marker {p}: {e} where JSON has null"),
+                Some(x) => assert!((x - e as f64).abs() <= 0.006, "frame {k} marker {p}"),
+            }
+            let json_mix = &fr["mix"][p];
+            assert_eq!(json_mix.is_null(), flags & 2 == 0, "frame {k} marker {p}");
+            if !json_mix.is_null() {
+                // JSON to 0.01, binary to 1/255.
+                for (c, share) in mix.iter().enumerate() {
+                    let x = json_mix[c].as_f64().unwrap();
+                    assert!((x - *share as f64 / 255.0).abs() <= 0.008, "frame {k} {p}");
+                }
+            }
+            assert_eq!(low.contains(&(p as u64)), flags & 1 == 1, "frame {k} {p}");
+        }
         assert_eq!(fr["method"], codes[bin.methods[k] as usize], "frame {k}");
         assert_eq!(
             fr["leaf"].as_i64().unwrap_or(-1),
@@ -371,9 +419,12 @@ async fn binary_estimate_answers_the_json_paths_numbers() {
         .iter()
         .map(|f| f["method"].as_str().unwrap())
         .collect();
-    assert_eq!(methods[5], "subspace_fit");
-    assert_eq!(methods[20], "undecided");
+    assert_eq!(methods[5], "filled");
+    assert_eq!(methods[59], "undecided");
     assert_eq!(methods[0], "principal_map");
+    // The root's one-frame gap is filled from its trajectory.
+    let root = model().root.points()[0];
+    assert_eq!(json["frames"][20]["mix"][root][0], 1.0);
     let rows = json_rows(&body);
     let bin = binary_frames(&given, 120.0, &rows);
 
@@ -385,9 +436,9 @@ async fn binary_estimate_answers_the_json_paths_numbers() {
     assert_eq!(poses.labels, model().labels);
     assert_eq!(poses.fps, 120.0);
     assert_same_estimate(&json, &poses);
-    // Undecided frame 20: its missing markers are NaN, its measured ones kept.
-    assert!(poses.poses[20].iter().any(|v| v.is_nan()));
-    assert!(poses.poses[20].iter().any(|v| v.is_finite()));
+    // Undecided frame 59: its missing markers are NaN, its measured ones kept.
+    assert!(poses.poses[59].iter().any(|v| v.is_nan()));
+    assert!(poses.poses[59].iter().any(|v| v.is_finite()));
 
     // Binary in, JSON out: exactly the JSON path's answer.
     let r = post_bytes(
@@ -850,4 +901,165 @@ async fn a_measured_marker_beside_the_principal_ones_holds_its_bones_too() {
     let truth = take.position(10, tp);
     let pose = held["frames"][10]["pose"].as_array().unwrap();
     assert!((pose[3 * a].as_f64().unwrap() - truth[0] as f64).abs() < 0.01);
+}
+
+/// 07_12 (a walk the model never saw) over the model's markers, and a copy with `label`
+/// blanked over `frames`: a gap where the truth is known.
+fn blanked(
+    label: &str,
+    frames: std::ops::Range<usize>,
+) -> (mocapdb::take::Take, mocapdb::take::Take) {
+    let m = model();
+    let truth = formats::load(&sample("c3d/07_12.c3d"))
+        .unwrap()
+        .select(&m.labels)
+        .unwrap();
+    let p = truth.point_index(label).unwrap();
+    let mut gappy = truth.clone();
+    let points = gappy.points();
+    for fr in frames {
+        gappy.missing[fr * points + p] = true;
+    }
+    (truth, gappy)
+}
+
+/// RMS distance (mm) of `pose(fr)` from the truth's marker `p` over `frames`.
+fn rms_of(
+    truth: &mocapdb::take::Take,
+    p: usize,
+    frames: std::ops::Range<usize>,
+    pose: impl Fn(usize) -> [f64; 3],
+) -> f64 {
+    let n = frames.len() as f64;
+    let se: f64 = frames
+        .map(|fr| {
+            let (a, b) = (pose(fr), truth.position(fr, p));
+            (0..3).map(|k| (a[k] - b[k] as f64).powi(2)).sum::<f64>()
+        })
+        .sum();
+    (se / n).sqrt()
+}
+
+/// A spline fills a tenth of a second of walking within a few mm (the table: 4.6); the
+/// per-frame estimate, before the filler, missed by tens of mm.
+const SHORT_GAP_BOUND_MM: f64 = 10.0;
+
+#[tokio::test]
+async fn a_short_gap_is_filled_near_the_truth_alike_in_json_f32_and_c3d() {
+    let app = spawn_app(Options::default()).await;
+    let m = model();
+    let gap = 100..112; // 0.1 s at 120 Hz, in a non-root marker
+    let (truth, gappy) = blanked("LKNE", gap.clone());
+    let p = truth.point_index("LKNE").unwrap();
+    assert!(!m.root.points().contains(&p));
+    let n = truth.frames();
+    let body = frames_body(&gappy, &m.labels, 0..n);
+    let (s, json) = app.post_json("/v1/estimate", &body).await;
+    assert_eq!(s, 200, "{json}");
+    let frames = json["frames"].as_array().unwrap();
+    let at = |fr: usize| -> [f64; 3] {
+        [0, 1, 2].map(|k| frames[fr]["pose"][3 * p + k].as_f64().unwrap())
+    };
+    for fr in gap.clone() {
+        let f = &frames[fr];
+        assert_eq!(f["method"], "filled", "frame {fr}");
+        let e = f["expected_error_mm"][p].as_f64().unwrap();
+        assert!(e.is_finite() && e > 0.0, "frame {fr}: expected {e} mm");
+        let mix: Vec<f64> = (0..3).map(|k| f["mix"][p][k].as_f64().unwrap()).collect();
+        assert!((mix.iter().sum::<f64>() - 1.0).abs() < 0.02, "{mix:?}");
+        // The frame's measured markers say so.
+        assert_eq!(f["expected_error_mm"][0], 0.0);
+        assert!(f["mix"][0].is_null());
+    }
+    assert_eq!(frames[99]["method"], "measured");
+    let gaps = json["gaps"].as_array().unwrap();
+    assert!(
+        gaps.iter().any(|g| g["marker"] == "LKNE"
+            && g["start"] == 100
+            && g["frames"] == 12
+            && g["kind"] == "interior"),
+        "{gaps:?}"
+    );
+    let rms = rms_of(&truth, p, gap.clone(), at);
+    let old = mocapdb::estimate::complete(&m, &gappy).unwrap().take;
+    let old_rms = rms_of(&truth, p, gap.clone(), |fr| {
+        old.position(fr, p).map(|v| v as f64)
+    });
+    eprintln!("LKNE 0.1 s gap: filled RMS {rms:.1} mm; the per-frame estimate {old_rms:.1} mm");
+    assert!(rms < SHORT_GAP_BOUND_MM, "filled RMS {rms} mm");
+    // The bound tells the two apart: the per-frame estimate misses it.
+    assert!(old_rms > SHORT_GAP_BOUND_MM, "per-frame RMS {old_rms} mm");
+
+    // Binary frames in, binary out: the same numbers, and the error block says the same.
+    let bin = binary_frames(&m.labels, truth.fps, &json_rows(&body));
+    let r = post_f32(&app, bin).await;
+    assert_eq!(r.status(), 200);
+    let poses = read_poses(&r.bytes().await.unwrap());
+    assert_same_estimate(&json, &poses);
+    assert_eq!(poses.methods[105], 4);
+    assert_eq!(
+        poses.flags[105][p], 2,
+        "estimated, not a low-confidence guess"
+    );
+    assert_eq!((poses.flags[105][0], poses.errors[105][0]), (0, 0.0));
+
+    // C3D in, C3D out: the same positions, the expected errors as residuals.
+    let r = post_bytes(
+        &app,
+        "/v1/estimate?format=c3d",
+        "application/octet-stream",
+        None,
+        formats::c3d::write(&gappy),
+    )
+    .await;
+    assert_eq!(r.status(), 200);
+    let bytes = r.bytes().await.unwrap();
+    let out = formats::c3d::parse("estimate.c3d", &bytes).unwrap();
+    let residuals = formats::c3d::residuals("estimate.c3d", &bytes).unwrap();
+    let mm = out.points();
+    for fr in [99, 100, 105, 111, 112] {
+        for k in 0..3 {
+            let x = frames[fr]["pose"][3 * p + k].as_f64().unwrap();
+            assert!(
+                (x - out.position(fr, p)[k] as f64).abs() <= 0.006,
+                "frame {fr}"
+            );
+        }
+        let want = frames[fr]["expected_error_mm"][p].as_f64().unwrap();
+        let got = residuals[fr * mm + p] as f64;
+        assert!(
+            (want - got).abs() <= 0.006,
+            "frame {fr}: residual {got}, JSON {want}"
+        );
+    }
+    assert!(residuals[105 * mm + p] > 0.0);
+    assert_eq!(residuals[105 * mm], 0.0, "a measured sample");
+}
+
+#[tokio::test]
+async fn a_marker_jumping_metres_is_refused_by_name_unless_jumps_are_allowed() {
+    let app = spawn_app(Options::default()).await;
+    let m = model();
+    let (_, mut gappy) = blanked("LKNE", 50..62);
+    let q = gappy.point_index("RELB").unwrap();
+    let i = (80 * gappy.points() + q) * 3;
+    gappy.positions_mm[i] += 3000.0;
+    let body = frames_body(&gappy, &m.labels, 0..120);
+    let (s, v) = app.post_json("/v1/estimate", &body).await;
+    assert_eq!((s, code(&v)), (422, "impossible_samples"), "{v}");
+    let msg = v["error"]["message"].as_str().unwrap();
+    assert!(
+        msg.contains("RELB") && msg.contains("frame 80") && msg.contains("allow_jumps"),
+        "{msg}"
+    );
+    // The same from binary frames.
+    let r = post_f32(&app, binary_frames(&m.labels, 120.0, &json_rows(&body))).await;
+    assert_eq!(r.status(), 422);
+    let (s, v) = app.post_json("/v1/estimate?allow_jumps=true", &body).await;
+    assert_eq!(s, 200, "{v}");
+    let lkne = m.labels.iter().position(|l| l == "LKNE").unwrap();
+    assert_eq!(v["frames"][55]["method"], "filled");
+    assert!(v["frames"][55]["pose"][3 * lkne].is_number());
+    let (s, v) = app.post_json("/v1/estimate?allow_jumps=maybe", &body).await;
+    assert_eq!((s, code(&v)), (422, "invalid_parameter"), "{v}");
 }

@@ -400,3 +400,119 @@ async fn bad_export_parameters_are_refused_and_the_answer_is_bounded_before_it_i
     assert_eq!(read_trc(&text).unwrap().rows.len(), 167);
     app.stop().await;
 }
+
+/// `fill=true`: the stored take's gap (its mask is kept) filled on request, in every format;
+/// nothing stored changes.
+#[tokio::test]
+async fn a_stored_takes_gap_is_filled_on_request_in_every_format() {
+    let app = spawn_app(Options::default()).await;
+    let id = gap_take(&app).await;
+    let base = format!("/v1/takes/{id}/frames?from=90&to=120");
+    let (plain, rows) = json_frames(&app, &base).await;
+    assert!(rows[15][15].is_none(), "the stored frames keep the gap");
+    assert!(plain.get("gaps").is_none() && plain.get("mix").is_none());
+    let (v, filled) = json_frames(&app, &format!("{base}&fill=true")).await;
+    for k in 10..20 {
+        assert!(
+            filled[k][15..18].iter().all(Option::is_some),
+            "frame {}",
+            90 + k
+        );
+        let e = v["expected_error_mm"][k][5].as_f64().unwrap();
+        assert!(e > 0.0 && e.is_finite(), "frame {}: {e}", 90 + k);
+        assert_eq!(v["mix"][k][5].as_array().unwrap().len(), 3);
+    }
+    assert_eq!(v["expected_error_mm"][0][5], 0.0);
+    assert!(v["mix"][0][5].is_null());
+    assert_eq!(v["low_confidence"].as_array().unwrap().len(), 30);
+    // Measured samples are as stored.
+    assert_eq!(filled[0], rows[0]);
+    let gaps = v["gaps"].as_array().unwrap();
+    let label = &model().labels[5];
+    assert!(
+        gaps.iter()
+            .any(|g| g["marker"] == *label && g["start"] == 100 && g["frames"] == 10),
+        "{gaps:?}"
+    );
+    // From the original, the capture itself: near the truth.
+    let truth = formats::load(&sample("c3d/07_12.c3d"))
+        .unwrap()
+        .select(&model().labels)
+        .unwrap();
+    let (_, exact) = json_frames(&app, &format!("{base}&fill=true&exact=true")).await;
+    let se: f64 = (10..20)
+        .flat_map(|k| (0..3).map(move |a| (k, a)))
+        .map(|(k, a)| (exact[k][15 + a].unwrap() - truth.position(90 + k, 5)[a] as f64).powi(2))
+        .sum();
+    let rms = (se / 10.0).sqrt();
+    eprintln!("a 10-frame gap of a stored take, filled from its original: RMS {rms:.1} mm");
+    assert!(rms < 10.0, "filled from the original: RMS {rms} mm");
+    // Another answer, another tag.
+    let tag = |path: String| {
+        let r = app.client.get(app.url(&path)).send();
+        async move {
+            r.await.unwrap().headers()["etag"]
+                .to_str()
+                .unwrap()
+                .to_string()
+        }
+    };
+    assert_ne!(
+        tag(base.clone()).await,
+        tag(format!("{base}&fill=true")).await
+    );
+
+    // C3D: the same values, the expected errors as residuals.
+    let r = app
+        .client
+        .get(app.url(&format!("{base}&fill=true&format=c3d")))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status(), 200);
+    let bytes = r.bytes().await.unwrap();
+    let c3d = formats::c3d::parse("t", &bytes).unwrap();
+    let residuals = formats::c3d::residuals("t", &bytes).unwrap();
+    let m = c3d.points();
+    for k in [0, 10, 15, 19, 20] {
+        let x = filled[k][15].unwrap();
+        assert!(
+            (x - c3d.position(k, 5)[0] as f64).abs() <= 0.006,
+            "frame {k}"
+        );
+        let e = v["expected_error_mm"][k][5].as_f64().unwrap();
+        assert!(
+            (e - residuals[k * m + 5] as f64).abs() <= 0.006,
+            "frame {k}"
+        );
+    }
+    // CSV: the filled values alone.
+    let (s, _, csv) = get_text(&app, &format!("{base}&fill=true&format=csv")).await;
+    assert_eq!(s, 200);
+    let row: Vec<&str> = csv.lines().nth(16).unwrap().split(',').collect();
+    assert_eq!(row[0], "105");
+    assert!(row[2 + 15].parse::<f64>().is_ok(), "{row:?}");
+
+    // Resampled: halfway between a measured and a filled frame is filled, its error between.
+    let (r, _) = json_frames(
+        &app,
+        &format!("/v1/takes/{id}/frames?from=96&to=104&fps=240&fill=true"),
+    )
+    .await;
+    assert_eq!(r["from"], 192);
+    let at = |k: usize| r["expected_error_mm"][k][5].as_f64().unwrap();
+    assert_eq!(at(5), 0.0, "frame 98.5: both neighbours measured");
+    let e100 = v["expected_error_mm"][10][5].as_f64().unwrap();
+    assert!(
+        at(7) > 0.0 && at(7) <= e100,
+        "frame 99.5: {} vs {e100}",
+        at(7)
+    );
+
+    // The fill's options go with fill=true.
+    let (s, e) = app.get_json(&format!("{base}&allow_jumps=true")).await;
+    assert_eq!((s, code(&e)), (422, "invalid_parameter"), "{e}");
+    // Nothing stored changed.
+    let (_, again) = json_frames(&app, &base).await;
+    assert_eq!(again, rows);
+}

@@ -1,8 +1,7 @@
 //! `spawn_app`: the real service on 127.0.0.1:0 with a model trained once per test binary.
 
-use mocapdb::formats;
 use mocapdb::http::{self, AppState};
-use mocapdb::model::{self, artifact, Model, NoProgress, TrainConfig, TrainingSet};
+use mocapdb::model::{artifact, Model};
 use mocapdb::search::Index;
 use mocapdb::store::Store;
 use std::path::PathBuf;
@@ -19,19 +18,7 @@ pub fn sample(name: &str) -> PathBuf {
 pub fn model() -> Arc<Model> {
     static MODEL: OnceLock<Arc<Model>> = OnceLock::new();
     MODEL
-        .get_or_init(|| {
-            let takes: Vec<_> = ["c3d/02_01.c3d", "c3d/02_05.c3d", "c3d/85_02.c3d"]
-                .iter()
-                .map(|f| formats::load(&sample(f)).unwrap())
-                .collect();
-            let labels = model::default_marker_set(&takes);
-            let set = TrainingSet::build(&takes, &labels).unwrap();
-            Arc::new(
-                model::train(&set, &TrainConfig::default(), &NoProgress)
-                    .unwrap()
-                    .0,
-            )
-        })
+        .get_or_init(|| Arc::new(crate::common::three_take_model()))
         .clone()
 }
 

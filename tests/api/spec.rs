@@ -139,6 +139,38 @@ async fn real_responses_validate_against_the_spec() {
     let path = format!("/v1/takes/{id}/signature");
     let (s, v) = app.get_json(&path).await;
     check(&spec, "/v1/takes/{id}/signature", "get", s, &v);
+    // 07_12 has gaps at its start and end: filled, with every field the fill adds.
+    for query in ["from=0&to=8", "from=0&to=8&fill=true", "fill=true&fps=240"] {
+        let (s, v) = app
+            .get_json(&format!("/v1/takes/{id}/frames?{query}"))
+            .await;
+        assert_eq!(s, 200, "{v}");
+        check(&spec, "/v1/takes/{id}/frames", "get", s, &v);
+    }
+    let (s, v) = app
+        .get_json(&format!("/v1/takes/{id}/frames?fill=true&from=0&to=8"))
+        .await;
+    assert!(!v["gaps"].as_array().unwrap().is_empty(), "{s} {v}");
+    // An estimate with a gap to fill, and one with a sample no marker can have.
+    let mut gappy = take.select(&m.labels).unwrap();
+    let lkne = m.labels.iter().position(|l| l == "LKNE").unwrap();
+    for fr in 20..30 {
+        gappy.missing[fr * m.labels.len() + lkne] = true;
+    }
+    let (s, v) = app
+        .post_json("/v1/estimate", &frames_body(&gappy, &m.labels, 0..60))
+        .await;
+    assert_eq!(
+        (s, v["frames"][25]["method"].as_str()),
+        (200, Some("filled"))
+    );
+    check(&spec, "/v1/estimate", "post", s, &v);
+    gappy.positions_mm[(40 * m.labels.len() + lkne) * 3] += 5000.0;
+    let (s, v) = app
+        .post_json("/v1/estimate", &frames_body(&gappy, &m.labels, 0..60))
+        .await;
+    assert_eq!(s, 422, "{v}");
+    check(&spec, "/v1/estimate", "post", s, &v);
 }
 
 #[tokio::test]

@@ -107,3 +107,18 @@ pub fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
         }
     }
 }
+
+/// A model trained on three bundled C3D takes (walk, punch, jump-twist); `07_12` stays unseen.
+#[allow(dead_code)]
+pub fn three_take_model() -> mocapdb::model::Model {
+    use mocapdb::model::{self, NoProgress, TrainConfig, TrainingSet};
+    let takes: Vec<_> = ["02_01.c3d", "02_05.c3d", "85_02.c3d"]
+        .iter()
+        .map(|f| mocapdb::formats::load(&root().join("data/sample/c3d").join(f)).unwrap())
+        .collect();
+    let labels = model::default_marker_set(&takes);
+    let set = TrainingSet::build(&takes, &labels).unwrap();
+    model::train(&set, &TrainConfig::default(), &NoProgress)
+        .unwrap()
+        .0
+}

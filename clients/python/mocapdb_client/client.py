@@ -38,7 +38,9 @@ def _rows(frames: Any) -> List[List[Optional[float]]]:
 
 _BINARY = "application/octet-stream"
 # The binary answer's method codes (openapi.yaml, /v1/estimate).
-_METHODS = ("measured", "principal_map", "subspace_fit", "undecided")
+_METHODS = ("measured", "principal_map", "subspace_fit", "undecided", "filled")
+# Bit 0 of a binary answer's header flags: the per-sample error block follows the methods.
+_FLAG_ERROR_BLOCK = 1
 
 
 def _frames_body(labels: Sequence[str], frames: Any, fps: Optional[float]) -> Dict[str, Any]:
@@ -396,13 +398,23 @@ class Client:
         self.request("DELETE", f"/v1/takes/{int(take_id)}")
 
     def frames(
-        self, take_id: int, start: Optional[int] = None, stop: Optional[int] = None
+        self,
+        take_id: int,
+        start: Optional[int] = None,
+        stop: Optional[int] = None,
+        fill: Optional[bool] = None,
+        allow_jumps: Optional[bool] = None,
     ) -> Dict[str, Any]:
         """``GET /v1/takes/{id}/frames``: decoded poses of frames ``start`` (inclusive) to
         ``stop`` (exclusive), default all: ``{"id", "name", "labels", "fps", "from", "to",
-        "frames": [[x, y, z, ...], ...]}`` in world mm (``None`` for a missing coordinate)."""
+        "frames": [[x, y, z, ...], ...]}`` in world mm (``None`` for a missing coordinate).
+        With ``fill=True`` the take's gaps are filled first (nothing stored changes) and the
+        answer adds, per frame, ``expected_error_mm``, ``mix`` and ``low_confidence`` (as
+        :meth:`estimate`'s frames have them) and ``gaps``; ``allow_jumps`` as for
+        :meth:`estimate`."""
         return self._json("GET", f"/v1/takes/{int(take_id)}/frames",
-                          query={"from": start, "to": stop})
+                          query={"from": start, "to": stop, "fill": fill,
+                                 "allow_jumps": allow_jumps})
 
     def download_c3d(
         self,
@@ -517,17 +529,26 @@ class Client:
         fps: Optional[float] = None,
         calibration: Optional[str] = None,
         bone_lengths: Optional[str] = None,
+        allow_jumps: Optional[bool] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/estimate``: full poses from frames of some markers (the principal and
-        root markers, or any frames with gaps). ``calibration`` names a stored calibration
+        root markers, or any frames with gaps: a gap is filled from the marker's trajectory,
+        the frames' other markers and the model). ``calibration`` names a stored calibration
         applied to the markers first (see :meth:`calibrate`). ``bone_lengths``: ``"take"``
         (the server's default: estimates held to the performer's bone lengths, the
         calibration's or the median over these frames) or ``"off"`` (each frame alone).
+        ``allow_jumps``: fill even where a given sample jumps impossibly far (otherwise
+        ``InvalidInput``, 422 ``impossible_samples``, naming the marker and frames).
 
-        Returns ``{"labels": <the model's markers>, "frames": [{"leaf", "method", "pose"}],
-        "undecided_frames"}``; ``pose`` has 3 coordinates per model marker (world mm)."""
+        Returns ``{"labels": <the model's markers>, "frames": [{"leaf", "method", "pose",
+        "expected_error_mm", "mix", "low_confidence"}], "undecided_frames", "gaps"}``;
+        ``pose`` has 3 coordinates per model marker (world mm); per marker,
+        ``expected_error_mm`` is 0 for a measured sample, mm for an estimated one (``None``
+        where unknown or missing), ``mix`` ``None`` for a measured sample, else the shares
+        ``[time, take, model]``; ``low_confidence`` lists the indices of guessed markers."""
         return self._json("POST", "/v1/estimate",
-                          query={"calibration": calibration, "bone_lengths": bone_lengths},
+                          query={"calibration": calibration, "bone_lengths": bone_lengths,
+                                 "allow_jumps": allow_jumps},
                           json_body=_frames_body(labels, frames, fps))
 
     def estimate_f32(
@@ -537,11 +558,16 @@ class Client:
         fps: Optional[float] = None,
         calibration: Optional[str] = None,
         bone_lengths: Optional[str] = None,
+        allow_jumps: Optional[bool] = None,
     ) -> Dict[str, Any]:
         """:meth:`estimate` over the binary layout (little-endian f32 both ways, openapi.yaml):
         no JSON text to make or parse, so faster for long takes. Returns ``{"labels", "fps",
         "poses": array('f') of frames x 3 x markers (NaN where undecided, unrounded),
-        "leaves": [int or None], "methods": [str]}``."""
+        "leaves": [int or None], "methods": [str]}``, and from the answer's error block (every
+        answer of a service that fills gaps has it; an older one's does not), per sample
+        (frames x markers): ``"expected_error_mm"`` array('f') (0 measured, NaN unknown or
+        missing), ``"mix"`` bytes of frames x markers x 3 shares (time, take, model, 0-255)
+        and ``"sample_flags"`` bytes (bit 0 low confidence, bit 1 estimated)."""
         rows = _rows(frames)
         text = b"".join(bytes([len(b)]) + b for b in (l.encode("utf-8") for l in labels))
         off = -(-(32 + len(text)) // 4) * 4
@@ -551,10 +577,11 @@ class Client:
             values.byteswap()
         body = (head + text).ljust(off, b"\0") + values.tobytes()
         _, _, data = self.request("POST", "/v1/estimate",
-                                  query={"calibration": calibration, "bone_lengths": bone_lengths},
+                                  query={"calibration": calibration, "bone_lengths": bone_lengths,
+                                         "allow_jumps": allow_jumps},
                                   body=body, content_type=_BINARY,
                                   headers={"Accept": _BINARY})
-        _, _, _, n, m, out_fps, off, _ = struct.unpack_from("<4sHHIIdII", data)
+        _, _, _, n, m, out_fps, off, flags = struct.unpack_from("<4sHHIIdII", data)
         at, out_labels = 32, []
         for _ in range(m):
             out_labels.append(data[at + 1:at + 1 + data[at]].decode("utf-8"))
@@ -563,10 +590,20 @@ class Client:
         if sys.byteorder == "big":
             poses.byteswap()
         leaves = struct.unpack_from(f"<{n}i", data, off + 12 * n * m)
-        methods = data[off + 12 * n * m + 4 * n:]
-        return {"labels": out_labels, "fps": out_fps, "poses": poses,
-                "leaves": [None if x < 0 else x for x in leaves],
-                "methods": [_METHODS[c] for c in methods]}
+        methods_at = off + 12 * n * m + 4 * n
+        methods = data[methods_at:methods_at + n]
+        out = {"labels": out_labels, "fps": out_fps, "poses": poses,
+               "leaves": [None if x < 0 else x for x in leaves],
+               "methods": [_METHODS[c] for c in methods]}
+        if flags & _FLAG_ERROR_BLOCK:
+            e = -(-(methods_at + n) // 4) * 4  # zeros up to a multiple of 4
+            errors = array.array("f", data[e:e + 4 * n * m])
+            if sys.byteorder == "big":
+                errors.byteswap()
+            out["expected_error_mm"] = errors
+            out["mix"] = data[e + 4 * n * m:e + 7 * n * m]
+            out["sample_flags"] = data[e + 7 * n * m:e + 8 * n * m]
+        return out
 
     def compress(
         self,

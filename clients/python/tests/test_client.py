@@ -391,15 +391,36 @@ class Estimate(unittest.TestCase):
         self.assertLess(rms, 80.0)  # a pose, not noise (the body is ~1700 mm)
 
     def test_gaps_and_errors(self):
-        f = db.frames(take_id("07_12"), 0, 5)
+        f = db.frames(take_id("07_12"), 0, 60)
         rows = [list(x) for x in f["frames"]]
         lab = db.model()["principal_markers"][0]
         j = f["labels"].index(lab)
-        rows[2][3 * j: 3 * j + 3] = [None, float("nan"), None]
+        rows[20][3 * j: 3 * j + 3] = [None, float("nan"), None]
         r = db.estimate(f["labels"], rows)
-        self.assertEqual(r["frames"][2]["method"], "subspace_fit")
-        self.assertEqual(r["frames"][0]["method"], "principal_map")
-        self.assertTrue(all(v is not None for v in r["frames"][2]["pose"]))
+        self.assertEqual(r["frames"][20]["method"], "filled")
+        self.assertEqual(r["frames"][30]["method"], "measured")
+        self.assertTrue(all(v is not None for v in r["frames"][20]["pose"]))
+        self.assertGreater(r["frames"][20]["expected_error_mm"][j], 0.0)
+        self.assertEqual(len(r["frames"][20]["mix"][j]), 3)
+        self.assertIsNone(r["frames"][20]["mix"][0 if j else 1])
+        self.assertEqual(r["frames"][30]["expected_error_mm"][j], 0.0)
+        self.assertTrue(any(g["marker"] == lab and g["start"] == 20 for g in r["gaps"]))
+        # A marker jumping metres in a frame is refused by name, unless allowed.
+        jumped = [list(x) for x in rows]
+        jumped[40][3 * j] += 5000.0
+        with self.assertRaises(InvalidInput) as cm:
+            db.estimate(f["labels"], jumped)
+        self.assertEqual((cm.exception.status, cm.exception.code), (422, "impossible_samples"))
+        self.assertIn(lab, str(cm.exception))
+        self.assertEqual(db.estimate(f["labels"], jumped, allow_jumps=True)["frames"][20]["method"],
+                         "filled")
+        # A stored take's own gaps (07_12 lacks LHEE in its first frames), filled on request.
+        stored = db.frames(take_id("07_12"), 0, 10, fill=True)
+        heel = stored["labels"].index("LHEE")
+        self.assertIsNotNone(stored["frames"][0][3 * heel])
+        self.assertIsNone(db.frames(take_id("07_12"), 0, 10)["frames"][0][3 * heel])
+        self.assertTrue(any(g["marker"] == "LHEE" for g in stored["gaps"]))
+        self.assertEqual(len(stored["expected_error_mm"]), 10)
         with self.assertRaises(InvalidInput) as cm:
             db.estimate(["NOT_A_MARKER"], [[0.0, 0.0, 0.0]])
         self.assertEqual((cm.exception.status, cm.exception.code), (422, "unknown_markers"))
@@ -433,12 +454,25 @@ class Estimate(unittest.TestCase):
         self.assertEqual((b["labels"], b["fps"]), (j["labels"], f["fps"]))
         self.assertEqual(b["methods"], [x["method"] for x in j["frames"]])
         self.assertEqual(b["leaves"], [x["leaf"] for x in j["frames"]])
-        self.assertEqual(b["methods"][3], "subspace_fit")
+        self.assertEqual(b["methods"][3], "filled")
         width = 3 * len(b["labels"])
         self.assertEqual(len(b["poses"]), 40 * width)
         for k, est in enumerate(j["frames"]):
             for i, v in enumerate(est["pose"]):
                 self.assertAlmostEqual(b["poses"][k * width + i], v, delta=0.006)
+        # The error block says what the JSON fields say.
+        markers = len(b["labels"])
+        self.assertEqual(len(b["expected_error_mm"]), 40 * markers)
+        for k, est in enumerate(j["frames"]):
+            for p, e in enumerate(est["expected_error_mm"]):
+                got = b["expected_error_mm"][k * markers + p]
+                if e is None:
+                    self.assertTrue(math.isnan(got))
+                else:
+                    self.assertAlmostEqual(got, e, delta=0.006)
+                flags = b["sample_flags"][k * markers + p]
+                self.assertEqual(est["mix"][p] is None, flags & 2 == 0)
+                self.assertEqual(p in est["low_confidence"], flags & 1 == 1)
         with self.assertRaises(InvalidInput) as cm:
             db.estimate_f32(["NOT_A_MARKER"], [[0.0, 0.0, 0.0]])
         self.assertEqual((cm.exception.status, cm.exception.code), (422, "unknown_markers"))

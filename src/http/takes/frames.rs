@@ -1,11 +1,14 @@
-//! A stored take read back: `GET /v1/takes/{id}/frames` (the export path, `export.rs`) and
-//! `GET /v1/takes/{id}/signature`.
+//! A stored take read back: `GET /v1/takes/{id}/frames` (the export path, `export.rs`; with
+//! `fill=true` the take's gaps filled first, `filled.rs`) and `GET /v1/takes/{id}/signature`.
 
 use super::parse_id;
 use crate::codec;
+use crate::estimate::BoneLengths;
+use crate::fill::GapReport;
 use crate::http::error::ApiError;
 use crate::http::export::frame_rows;
-use crate::http::work::blocking;
+use crate::http::filled::{self, FrameFill};
+use crate::http::work::{blocking, heavy};
 use crate::http::AppState;
 use crate::store::TakeId;
 use axum::extract::{Path, Query, State};
@@ -31,14 +34,28 @@ pub struct FramesQuery {
     /// frames (within the model's ε of it); 404 `no_original` for a take without one.
     #[serde(default)]
     pub exact: bool,
+    /// Fill the take's gaps (as `POST /v1/estimate` does) before answering: JSON says how
+    /// each sample was filled, C3D carries the expected errors as residuals. Nothing stored
+    /// changes.
+    #[serde(default)]
+    pub fill: bool,
+    /// With `fill`: fill even where a measured sample jumps impossibly far.
+    #[serde(default)]
+    pub allow_jumps: bool,
+    /// With `fill`: hold the model's estimates to the performer's bone lengths (`take`, the
+    /// default) or not (`off`).
+    pub bone_lengths: Option<BoneLengths>,
+    /// With `fill`: a stored performer calibration correcting the model's estimates.
+    pub calibration: Option<String>,
 }
 
-/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc&exact=`:
+/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc&exact=&fill=`:
 /// decoded poses (with `exact=true`: the original's, [`crate::http::originals::exact_take`]) in world
 /// coordinates ([`crate::http::export`]: the range, resampling and the bound on the answer, checked
-/// before the take is decoded). `ETag` from the model, the stored frames (and with `exact`, the
-/// original's hash) and the resolved request; a matching `If-None-Match` is 304 before anything
-/// is decoded.
+/// before the take is decoded). With `fill=true` the whole take's gaps are filled first (on a
+/// heavy-request slot, [`filled::run`]) and the range made from the filled take. `ETag` from the
+/// model, the stored frames (and with `exact`, the original's hash) and the resolved request; a
+/// matching `If-None-Match` is 304 before anything is decoded.
 pub async fn frames(
     State(state): State<AppState>,
     Path(id): Path<String>,
@@ -55,10 +72,17 @@ pub async fn frames(
         to_s: q.to_s,
         fps: q.fps,
     };
+    if !q.fill && (q.allow_jumps || q.bone_lengths.is_some() || q.calibration.is_some()) {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            "allow_jumps, bone_lengths and calibration are options of fill: add fill=true",
+        ));
+    }
     let index = state.index.get();
     let budget = state.request_memory;
     let st = state.clone();
-    blocking(move || {
+    let fill = q.fill;
+    let work = move || {
         // A take exists only through its committed record; a blob alone (a write cut short
         // before its commit, swept at the next open) is not served.
         let (meta, blob) = match (index.store().take(id)?, index.frames_blob(id)?) {
@@ -73,6 +97,14 @@ pub async fn frames(
         } else {
             None
         };
+        // A calibration's name may be given to another one later: its bytes are in the tag.
+        let calibration_crc = match q.calibration.as_deref() {
+            Some(name) => index
+                .store()
+                .calibration(name)?
+                .map(|b| crc32fast::hash(&b)),
+            None => None,
+        };
         let tag = crate::http::etag::of((
             index.store().fingerprint()?,
             id,
@@ -82,22 +114,34 @@ pub async fn frames(
             (req.from, req.to, req.plan.first, req.plan.count),
             req.plan.fps.to_bits(),
             (q.exact, original.as_deref()),
+            (
+                q.fill,
+                q.allow_jumps,
+                q.bone_lengths == Some(BoneLengths::Off),
+            ),
+            (q.calibration.as_deref(), calibration_crc),
         ));
         // A take without an original answers exact requests 404, never 304.
         if (!q.exact || original.is_some()) && crate::http::etag::matches(&headers, &tag) {
             return Ok(crate::http::etag::not_modified(&tag));
         }
+        let check = |held: usize| req.check_size(format, points, n, held, budget, fill);
         let take = if q.exact {
             drop(blob);
-            crate::http::originals::exact_take(&st, &index, id, budget, |held| {
-                req.check_size(format, points, n, held, budget)
-            })?
+            crate::http::originals::exact_take(&st, &index, id, budget, check)?
         } else {
-            req.check_size(format, points, n, blob.len(), budget)?;
+            check(blob.len())?;
             codec::decode(&index.model, &blob)?
         };
+        let (take, filled) = if fill {
+            let (take, f) = filled_take(&index, take, &q, &req)?;
+            (take, Some(f))
+        } else {
+            (take, None)
+        };
+        let samples = filled.as_ref().map(|f| &f.0);
         if format != Format::Json {
-            let (bytes, content_type, file) = export::render(&take, &req, format);
+            let (bytes, content_type, file) = export::render(&take, &req, format, samples);
             return Ok(crate::http::etag::set(
                 (
                     [
@@ -113,29 +157,100 @@ pub async fn frames(
                 &tag,
             ));
         }
-        let part = export::frames(&take, &req);
-        #[derive(Serialize)]
-        struct Frames {
-            id: TakeId,
-            name: String,
-            labels: Vec<String>,
-            fps: f64,
-            from: usize,
-            to: usize,
-            frames: Vec<Vec<Option<f32>>>,
+        let body = json_answer(id, take, &req, filled);
+        Ok(crate::http::etag::set(Json(body).into_response(), &tag))
+    };
+    if fill {
+        heavy(&state, work).await
+    } else {
+        blocking(work).await
+    }
+}
+
+/// `take` (the stored one, or its original's) with its gaps filled, the whole take so that a
+/// range's answer is part of the whole take's; the samples' records and the gaps in the range.
+fn filled_take(
+    index: &crate::search::Index,
+    take: crate::take::Take,
+    q: &FramesQuery,
+    req: &crate::http::export::Request,
+) -> Result<(crate::take::Take, (filled::Samples, Vec<GapReport>)), ApiError> {
+    let calibration = q
+        .calibration
+        .as_deref()
+        .map(|name| crate::http::calibrations::usable(index, name))
+        .transpose()?;
+    let opts = filled::Options {
+        calibration,
+        bone_lengths: q.bone_lengths.unwrap_or_default(),
+        allow_jumps: q.allow_jumps,
+    };
+    let (done, samples) = filled::run(&index.model, &take, &opts)?;
+    let gaps = filled::gaps_within(&done.gaps, req.from, req.to);
+    Ok((done.take, (samples, gaps)))
+}
+
+/// The JSON answer of frames `req` of `take`, with a fill's fields when it was filled.
+fn json_answer(
+    id: TakeId,
+    take: crate::take::Take,
+    req: &crate::http::export::Request,
+    filled: Option<(filled::Samples, Vec<GapReport>)>,
+) -> Frames {
+    let part = crate::http::export::frames(&take, req);
+    let (samples, gaps) = filled.unzip();
+    let fills: Option<Vec<FrameFill>> = samples.map(|s| {
+        let at = s.resample(take.fps, take.points(), req.from, req.to, req.plan);
+        (0..part.frames()).map(|fr| at.frame(&part, fr)).collect()
+    });
+    drop(take);
+    let mut body = Frames {
+        id,
+        frames: frame_rows(&part),
+        name: part.name,
+        labels: part.labels,
+        fps: part.fps,
+        from: req.plan.first,
+        to: req.plan.first + req.plan.count,
+        expected_error_mm: None,
+        mix: None,
+        low_confidence: None,
+        gaps,
+    };
+    if let Some(fills) = fills {
+        let (mut e, mut x, mut l) = (Vec::new(), Vec::new(), Vec::new());
+        for f in fills {
+            e.push(f.expected_error_mm);
+            x.push(f.mix);
+            l.push(f.low_confidence);
         }
-        let body = Json(Frames {
-            id,
-            frames: frame_rows(&part),
-            name: part.name,
-            labels: part.labels,
-            fps: part.fps,
-            from: req.plan.first,
-            to: req.plan.first + req.plan.count,
-        });
-        Ok(crate::http::etag::set(body.into_response(), &tag))
-    })
-    .await
+        (body.expected_error_mm, body.mix, body.low_confidence) = (Some(e), Some(x), Some(l));
+    }
+    body
+}
+
+/// The JSON answer of the frames endpoint; the fill's fields only with `fill=true`.
+#[derive(Serialize)]
+struct Frames {
+    id: TakeId,
+    name: String,
+    labels: Vec<String>,
+    fps: f64,
+    from: usize,
+    to: usize,
+    frames: Vec<Vec<Option<f32>>>,
+    /// Per frame, per marker ([`FrameFill::expected_error_mm`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    expected_error_mm: Option<Vec<Vec<Option<f32>>>>,
+    /// Per frame, per marker ([`FrameFill::mix`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    mix: Option<Vec<Vec<Option<[f32; 3]>>>>,
+    /// Per frame, the low-confidence markers ([`FrameFill::low_confidence`]).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    low_confidence: Option<Vec<Vec<usize>>>,
+    /// The take's gaps with a frame in the range (frames at the take's own rate).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    gaps: Option<Vec<GapReport>>,
 }
 
 #[derive(Debug, Deserialize)]
