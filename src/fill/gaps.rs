@@ -16,8 +16,11 @@ pub const CONTEXT_FRAMES: usize = 3;
 pub const MAX_MARKER_SPEED_M_S: f64 = 40.0;
 
 /// A step between two measured samples shorter than this is never impossible, whatever the
-/// frame rate: "metres in one frame" is what the check is for.
-pub const MIN_IMPOSSIBLE_STEP_MM: f64 = 1_000.0;
+/// frame rate: "metres in one frame" is what the check is for. Steps are measured relative to
+/// the body's root (a whole take that jumps, as a converter's rest frame at the origin does, is
+/// not a marker's fault), and a rest pose's arms swing up to about 1.7 m from one frame to the
+/// next.
+pub const MIN_IMPOSSIBLE_STEP_MM: f64 = 2_000.0;
 
 /// Which sides of a gap have measured frames.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize)]
@@ -209,21 +212,18 @@ pub struct Jump {
     pub limit_mm: f64,
 }
 
-/// Every impossible jump in the measured samples of `take` (world coordinates, its `missing`
-/// mask), marker-major, at most `max` of them.
-pub fn jumps(take: &crate::take::Take, max: usize) -> Vec<Jump> {
-    let (m, n) = (take.points(), take.frames());
+/// Every impossible jump in the measured samples of `take` (normalised: relative to the root,
+/// in frames whose root is known), marker-major, the markers of `skip` (the root's own) left
+/// out, at most `max` of them.
+pub fn jumps(take: &NormalisedTake, skip: &[usize], max: usize) -> Vec<Jump> {
+    let (m, n) = (take.markers, take.frames());
     let mut out = Vec::new();
-    for p in 0..m {
+    for p in (0..m).filter(|p| !skip.contains(p)) {
         let mut last: Option<(usize, [f32; 3])> = None;
-        for fr in 0..n {
-            if take.is_missing(fr, p) {
-                continue;
-            }
-            let x = take.position(fr, p);
-            if x.iter().any(|v| !v.is_finite()) {
-                continue;
-            }
+        for fr in (0..n).filter(|&fr| take.root_ok[fr] && !take.missing[fr * m + p]) {
+            let x: [f32; 3] = take.pose(fr)[3 * p..3 * p + 3]
+                .try_into()
+                .expect("three coordinates");
             if let Some((lf, lx)) = last {
                 let step = dist(&x, &lx);
                 let limit = MIN_IMPOSSIBLE_STEP_MM
@@ -310,21 +310,19 @@ mod tests {
 
     #[test]
     fn a_jump_of_metres_is_found_and_a_fast_limb_is_not() {
-        let mut t = crate::take::Take {
-            name: "j".into(),
-            fps: 120.0,
-            labels: vec!["A".into()],
-            positions_mm: vec![0.0; 3 * 6],
-            missing: vec![false; 6],
-        };
+        let mut t = norm(vec![false; 6], vec![true; 6], 1);
         // 250 mm per frame at 120 fps = 30 m/s: fast, possible.
         for fr in 0..6 {
-            t.positions_mm[3 * fr] = 250.0 * fr as f32;
+            t.poses[3 * fr] = 250.0 * fr as f32;
         }
-        assert!(jumps(&t, 10).is_empty());
-        t.positions_mm[3 * 4 + 1] = 3_000.0;
-        let j = jumps(&t, 10);
+        assert!(jumps(&t, &[], 10).is_empty());
+        t.poses[3 * 4 + 1] = 3_000.0;
+        let j = jumps(&t, &[], 10);
         assert_eq!(j.len(), 2, "{j:?}");
         assert_eq!((j[0].frame, j[0].from_frame), (4, 3));
+        // The root's own markers are not checked, and neither are frames without a root.
+        assert!(jumps(&t, &[0], 10).is_empty());
+        t.root_ok[4] = false;
+        assert!(jumps(&t, &[], 10).is_empty());
     }
 }

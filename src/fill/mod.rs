@@ -51,7 +51,7 @@ pub enum FillError {
     /// The take lacks the model's markers.
     #[error(transparent)]
     Model(#[from] ModelError),
-    /// Measured samples no body marker can have.
+    /// Measured samples no body marker can have (relative to the body's root).
     #[error("{}", describe_jumps(.labels, .jumps))]
     Impossible {
         /// The take's labels (the model's).
@@ -72,8 +72,9 @@ fn describe_jumps(labels: &[String], jumps: &[gaps::Jump]) -> String {
         })
         .collect();
     format!(
-        "measured samples no body marker can have (faster than {} m/s): {}",
+        "measured samples no body marker can have (moving faster than {} m/s, and over {} m in a step, relative to the body's root; allow_jumps fills anyway): {}",
         gaps::MAX_MARKER_SPEED_M_S,
+        gaps::MIN_IMPOSSIBLE_STEP_MM / 1000.0,
         list.join("; ")
     )
 }
@@ -316,8 +317,13 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
             *miss = true;
         }
     }
+    let (n, m) = (sel.frames(), sel.points());
+    let mut samples = vec![SampleInfo::default(); n * m];
+    let root_points = model.root.points();
+    let mut reports = roots::fill(&mut sel, &root_points, &mut samples);
+    let norm = model.normalise_take(&sel)?;
     if !opts.allow_jumps {
-        let jumps = gaps::jumps(&sel, MAX_JUMPS_LISTED);
+        let jumps = gaps::jumps(&norm, &root_points, MAX_JUMPS_LISTED);
         if !jumps.is_empty() {
             return Err(FillError::Impossible {
                 labels: sel.labels.clone(),
@@ -325,12 +331,7 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
             });
         }
     }
-    let (n, m) = (sel.frames(), sel.points());
-    let mut samples = vec![SampleInfo::default(); n * m];
-    let root_points = model.root.points();
-    let mut reports = roots::fill(&mut sel, &root_points, &mut samples);
     let base = estimate::complete_with(model, &sel, opts.calibration, opts.bone_lengths)?;
-    let norm = model.normalise_take(&sel)?;
     let est = estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths);
     let stats = TakeStats::measure(&norm);
     let presence = Presence::of(&norm);

@@ -51,13 +51,17 @@ pub const SOURCES: [Source; 8] = [
 ];
 
 impl Source {
-    /// The source follows a trajectory past the measured frames, so its error grows with the
-    /// depth into the gap.
-    pub fn extrapolates(self) -> bool {
-        matches!(
-            self,
-            Source::TimeWorld | Source::TimeLocal | Source::Spline | Source::Followed
-        )
+    /// The least its mean squared error is taken to grow per octave of depth beyond the
+    /// octaves a gap's simulations reached: a trajectory's error grows at least linearly with
+    /// depth (4 per octave), the take's relations between markers hold less well the further
+    /// the pose is from the edges' (2), and the model's does not depend on depth (1). So where
+    /// the take cannot show what happens deep in a long gap, the fill leans on the model.
+    pub fn growth_floor(self) -> f64 {
+        match self {
+            Source::TimeWorld | Source::TimeLocal | Source::Spline | Source::Followed => 4.0,
+            Source::Take | Source::Rigid => 2.0,
+            Source::ModelMap | Source::ModelFit => 1.0,
+        }
     }
 
     /// The kind a user is told: `time`, `take` or `model`.

@@ -181,13 +181,9 @@ fn mse_by_bin(sums: &Sums) -> [[Option<f64>; SOURCES.len()]; BINS] {
         } else {
             1.0
         };
-        // A trajectory's error grows at least linearly with depth (its mean squared error by 4
-        // per octave) however it did over the few octaves a short take allows.
-        let growth = if SOURCES[s].extrapolates() {
-            measured.max(4.0)
-        } else {
-            measured
-        };
+        // Past the octaves a short take allows, a source is assumed to get worse at least as
+        // fast as its kind does ([`Source::growth_floor`]).
+        let growth = measured.max(SOURCES[s].growth_floor());
         for (b, o) in out.iter_mut().enumerate() {
             o[s] = Some(if b < first {
                 at(first)
