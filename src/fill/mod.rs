@@ -14,6 +14,7 @@
 //! model alone.
 
 pub mod baselines;
+mod estimates;
 pub mod gaps;
 pub mod rigid;
 pub mod sources;
@@ -26,7 +27,7 @@ use crate::take::Take;
 use gaps::{Gap, GapKind, MarkerSet, Presence};
 use rayon::prelude::*;
 pub use sources::Source;
-use sources::{TakeStats, Track, SOURCES};
+use sources::{TakeStats, SOURCES};
 
 /// Most impossible jumps an error lists.
 pub const MAX_JUMPS_LISTED: usize = 20;
@@ -145,9 +146,6 @@ pub struct Ctx<'a> {
     pub(crate) map_bias: Vec<[f64; 3]>,
 }
 
-/// A gap's take regression: coefficients and the coordinates they read.
-pub type Regression = Option<(Vec<f64>, Vec<usize>)>;
-
 impl Ctx<'_> {
     /// Marker `p` of frame `fr`, normalised.
     pub fn local(&self, fr: usize, p: usize) -> [f64; 3] {
@@ -167,141 +165,6 @@ impl Ctx<'_> {
         self.norm.roots[fr].to_local(&mut v);
         v.map(|v| v as f64)
     }
-}
-
-/// Every source's estimate of `gap`'s marker over the gap's frames (outer: frame, inner: the
-/// [`SOURCES`] in order), each meeting the measured samples at the gap's edges. `given`: the
-/// markers the take and model sources may read (present through the gap and its context).
-pub fn estimates(
-    ctx: &Ctx,
-    gap: &Gap,
-    given: &MarkerSet,
-    reg: &Regression,
-) -> Vec<Vec<Option<[f64; 3]>>> {
-    let p = gap.marker;
-    let n = ctx.norm.frames();
-    let win = sources::window(gap, n);
-    let inside = |fr: usize| (gap.start..gap.end).contains(&fr);
-    let truth: Track = win
-        .clone()
-        .map(|fr| (!inside(fr)).then(|| ctx.local(fr, p)))
-        .collect();
-    let world: Track = win
-        .clone()
-        .map(|fr| (!inside(fr)).then(|| ctx.world(fr, p)))
-        .collect();
-    let time_world: Track = sources::hermite(&world, &win, gap)
-        .into_iter()
-        .zip(win.clone())
-        .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
-        .collect();
-    let time_local = sources::hermite(&truth, &win, gap);
-    let spline = {
-        let sample = |fr: usize| ctx.presence.has(fr, p).then(|| ctx.world(fr, p));
-        let mut t: Track = win
-            .clone()
-            .map(|fr| (!inside(fr)).then(|| ctx.local(fr, p)))
-            .collect();
-        for (fr, x) in (gap.start..gap.end).zip(sources::spline(&sample, gap, n)) {
-            t[fr - win.start] = x.map(|x| ctx.to_local(fr, x));
-        }
-        t
-    };
-    let markers = ctx.norm.markers;
-    let miss = sources::mask_of(given, markers);
-    let principal_given = ctx
-        .principal
-        .0
-        .iter()
-        .zip(&given.0)
-        .all(|(&a, &b)| a & b == a);
-    let use_map = principal_given && !ctx.principal.contains(p);
-    let f = ctx.model.features();
-    // Principal markers the model may not read here, estimated by the take's regression so a
-    // frame can still be classified (every leaf's fit tried instead would cost a leaf count).
-    let absent: Vec<(usize, Regression)> = if use_map {
-        Vec::new()
-    } else {
-        ctx.model
-            .principal_markers
-            .iter()
-            .filter(|&&q| !given.contains(q))
-            .map(|&q| (q, ctx.stats.regression(q, &given.members(markers))))
-            .collect()
-    };
-    let leaf_of = |fr: usize| -> Option<usize> {
-        if use_map {
-            return ctx.est.leaves[fr].map(|l| l as usize);
-        }
-        let mut pose = ctx.norm.pose(fr).to_vec();
-        for (q, r) in &absent {
-            let v = ctx.stats.predict(*q, r.as_ref()?, &pose);
-            for k in 0..3 {
-                pose[3 * q + k] = v[k] as f32;
-            }
-        }
-        let mut s = Vec::new();
-        ctx.model.principal_of(&pose, &mut s);
-        Some(ctx.model.tree.classify(&s) as usize)
-    };
-    let per_frame = |fr: usize, s: Source| -> Option<[f64; 3]> {
-        let x = ctx.norm.pose(fr);
-        match s {
-            Source::Take => reg.as_ref().map(|r| ctx.stats.predict(p, r, x)),
-            Source::ModelMap => {
-                let pose = &ctx.est.poses[fr * f..(fr + 1) * f];
-                (use_map && ctx.est.leaves[fr].is_some())
-                    .then(|| [0, 1, 2].map(|k| pose[3 * p + k] as f64))
-            }
-            Source::ModelFit => Some(match leaf_of(fr) {
-                Some(leaf) => sources::subspace_fit(ctx.model, leaf, x, &miss, p).0,
-                None => sources::best_subspace_fit(ctx.model, x, &miss, p),
-            }),
-            Source::TimeWorld
-            | Source::TimeLocal
-            | Source::Spline
-            | Source::Rigid
-            | Source::Followed => None,
-        }
-    };
-    let donors = rigid::donors(ctx.stats, p, given, markers);
-    let by_donors = |f: rigid::Carry| -> Track {
-        if donors.is_empty() {
-            return vec![None; win.len()];
-        }
-        f(&|fr, q| ctx.world(fr, q), &donors, &world, &win, gap)
-            .into_iter()
-            .zip(win.clone())
-            .map(|(x, fr)| x.map(|x| ctx.to_local(fr, x)))
-            .collect()
-    };
-    let carried = by_donors(rigid::carried);
-    let followed = by_donors(rigid::followed);
-    let corrected: Vec<Track> = SOURCES
-        .iter()
-        .map(|&s| match s {
-            Source::TimeWorld => time_world.clone(),
-            Source::TimeLocal => time_local.clone(),
-            Source::Spline => spline.clone(),
-            Source::Rigid => carried.clone(),
-            Source::Followed => followed.clone(),
-            _ => {
-                let est: Track = win.clone().map(|fr| per_frame(fr, s)).collect();
-                // The take's regression keeps its edge error across the gap (it is fitted on
-                // this take: its error there is the take's, not another body's); the model's
-                // relaxes toward its usual error on this take.
-                let (bias, memory) = match s {
-                    Source::ModelMap => (ctx.map_bias[p], Some(ctx.norm.fps)),
-                    Source::ModelFit => ([0.0; 3], Some(ctx.norm.fps)),
-                    _ => ([0.0; 3], None),
-                };
-                sources::edge_corrected(&est, &truth, &win, gap, bias, memory)
-            }
-        })
-        .collect();
-    (gap.start..gap.end)
-        .map(|fr| corrected.iter().map(|t| t[fr - win.start]).collect())
-        .collect()
 }
 
 /// Fills every gap of `take` against `model`: see the module's documentation.
@@ -331,7 +194,6 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
             });
         }
     }
-    let base = estimate::complete_with(model, &sel, opts.calibration, opts.bone_lengths)?;
     let est = estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths);
     let stats = TakeStats::measure(&norm);
     let presence = Presence::of(&norm);
@@ -358,39 +220,56 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
             (g, r)
         })
         .collect();
-    let mut out = base.take;
-    let mut methods = base.methods;
-    let model_expected = model_expected_mm(model);
-    for (g, r) in filled {
+    // The gaps with context, filled into the world take; then what is left (markers with no
+    // measured frame around them: the principal-marker estimate) from the model, per frame.
+    let mut with_context = sel.clone();
+    let mut touched = vec![false; n];
+    for (g, r) in &filled {
+        let Some(r) = r else { continue };
         let p = g.marker;
-        let Some(r) = r else {
-            // The model alone (the per-frame estimate complete_with made), where it made one.
-            for fr in g.start..g.end {
-                if !out.missing[fr * m + p] {
-                    samples[fr * m + p] = SampleInfo {
-                        mix: [0.0, 0.0, 1.0],
-                        expected_mm: model_expected,
-                        low_confidence: true,
-                    };
-                }
-            }
-            continue;
-        };
         for (i, fr) in (g.start..g.end).enumerate() {
             let Some(local) = r.values[i] else { continue };
             let mut v = local.map(|v| v as f32);
             norm.roots[fr].to_world(&mut v);
-            out.positions_mm[(fr * m + p) * 3..(fr * m + p) * 3 + 3].copy_from_slice(&v);
-            out.missing[fr * m + p] = false;
+            with_context.positions_mm[(fr * m + p) * 3..(fr * m + p) * 3 + 3].copy_from_slice(&v);
+            with_context.missing[fr * m + p] = false;
             samples[fr * m + p] = r.info[i];
-            methods[fr] = Method::Filled;
+            touched[fr] = true;
         }
-        reports.push(report(&g, &r, &sel.labels[p]));
+        reports.push(report(g, r, &sel.labels[p]));
+    }
+    for (fr, t) in touched.iter_mut().enumerate() {
+        *t |= root_points
+            .iter()
+            .any(|&p| samples[fr * m + p].mix[0] > 0.0);
+    }
+    let (out, leaves, mut methods) = if with_context.missing.iter().any(|&x| x) {
+        let base =
+            estimate::complete_with(model, &with_context, opts.calibration, opts.bone_lengths)?;
+        let model_expected = model_expected_mm(model);
+        for (i, info) in samples.iter_mut().enumerate() {
+            if with_context.missing[i] && !base.take.missing[i] {
+                *info = SampleInfo {
+                    mix: [0.0, 0.0, 1.0],
+                    expected_mm: model_expected,
+                    low_confidence: true,
+                };
+            }
+        }
+        (base.take, base.leaves, base.methods)
+    } else {
+        let methods = vec![Method::Measured; n];
+        (with_context, est.leaves.clone(), methods)
+    };
+    for (fr, method) in methods.iter_mut().enumerate() {
+        if touched[fr] {
+            *method = Method::Filled;
+        }
     }
     reports.sort_by(|a, b| (&a.marker, a.start).cmp(&(&b.marker, b.start)));
     Ok(Filled {
         take: out,
-        leaves: base.leaves,
+        leaves,
         methods,
         samples,
         gaps: reports,
@@ -443,9 +322,8 @@ struct GapFill {
 fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
     let p = g.marker;
     let win = sources::window(g, ctx.norm.frames());
-    let given = ctx.presence.common(win).without(p);
-    let reg = ctx.stats.regression(p, &given.members(ctx.norm.markers));
-    let mut plan = weigh::plan(ctx, g, &given, &reg);
+    let setup = estimates::Setup::new(ctx, p, ctx.presence.common(win).without(p));
+    let mut plan = weigh::plan(ctx, g, &setup);
     if let Some(only) = only {
         plan.restrict(only);
     }
@@ -455,7 +333,7 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
             p, g.start, g.end, g.kind, plan.simulated, plan.simulated_frames, plan
         );
     }
-    let est = estimates(ctx, g, &given, &reg);
+    let est = estimates::estimates(ctx, g, &setup);
     let low = plan.low_confidence(g);
     let values: Vec<Option<[f64; 3]>> = (g.start..g.end)
         .enumerate()

@@ -428,7 +428,7 @@ fn factor_in_place(a: &mut [f64], k: usize) -> bool {
 }
 
 /// The leaf-subspace fit's ridge (the same as the per-frame gap filling's).
-const SUBSPACE_RIDGE: Ridge = Ridge {
+pub const SUBSPACE_RIDGE: Ridge = Ridge {
     relative: 1e-3,
     absolute: 1e-9,
 };

@@ -217,9 +217,9 @@ fn weights_of(mse: &[Option<f64>; SOURCES.len()]) -> [f64; SOURCES.len()] {
 
 /// The weights and expected errors for `gap` (its marker hidden and `given` the markers its
 /// sources may use), simulated on the take.
-pub fn plan(ctx: &Ctx, gap: &Gap, given: &MarkerSet, reg: &super::Regression) -> Plan {
+pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     let p = gap.marker;
-    let good = usable(ctx, p, given);
+    let good = usable(ctx, p, &setup.given);
     let c = super::gaps::CONTEXT_FRAMES;
     let (before, after) = (
         if gap.kind.left() { c } else { 0 },
@@ -245,7 +245,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, given: &MarkerSet, reg: &super::Regression) ->
                 end: start + len,
                 kind: gap.kind,
             };
-            let est = super::estimates(ctx, &g, given, reg);
+            let est = super::estimates::estimates(ctx, &g, setup);
             let mut sums: Sums = [[(0.0, 0.0); SOURCES.len()]; BINS];
             let frames: Frames = (g.start..g.end)
                 .zip(est)
