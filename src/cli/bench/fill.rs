@@ -59,6 +59,14 @@ pub struct BenchFillArgs {
     /// Also fill with each of the filler's sources alone (edge-corrected), as more columns.
     #[arg(long)]
     pub per_source: bool,
+    /// Instead of the protocol: time the filler on the first input take tiled to this many
+    /// frames with `--speed-missing` of its non-root samples blanked in gaps of 0.05-0.5 s,
+    /// beside the plain estimate of the same take (alternating, median of 5).
+    #[arg(long)]
+    pub speed_frames: Option<usize>,
+    /// Fraction of samples blanked for `--speed-frames`.
+    #[arg(long, default_value_t = 0.05)]
+    pub speed_missing: f64,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -113,6 +121,9 @@ struct Group {
 pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
     let start = Instant::now();
     let groups = groups(&args)?;
+    if let Some(frames) = args.speed_frames {
+        return speed(&groups[0], frames, args.speed_missing, args.gap_seed);
+    }
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(args.gap_seed);
     let mut cells = Vec::new();
     let mut methods: Vec<&str> = METHODS.to_vec();
@@ -411,4 +422,73 @@ fn d(a: &[f32; 3], b: &[f32; 3]) -> f64 {
         .map(|k| (a[k] as f64 - b[k] as f64).powi(2))
         .sum::<f64>()
         .sqrt()
+}
+
+/// `--speed-frames`: the filler's frames/s on a long take with gaps, beside the plain estimate.
+fn speed(g: &Group, frames: usize, missing: f64, seed: u64) -> Result<()> {
+    let model = &g.model;
+    let src = g
+        .takes
+        .iter()
+        .max_by_key(|t| t.frames())
+        .context("no take")?
+        .select(&model.labels)
+        .map_err(|l| anyhow::anyhow!("lacks {l:?}"))?;
+    let (m, n0) = (src.points(), src.frames());
+    let mut take = Take {
+        name: format!("{} tiled", src.name),
+        fps: src.fps,
+        labels: src.labels.clone(),
+        positions_mm: Vec::with_capacity(frames * m * 3),
+        missing: Vec::with_capacity(frames * m),
+    };
+    for fr in 0..frames {
+        // Tiled forwards and backwards, so the joins are continuous.
+        let k = fr % (2 * n0);
+        let k = if k < n0 { k } else { 2 * n0 - 1 - k };
+        take.positions_mm
+            .extend_from_slice(&src.positions_mm[k * m * 3..(k + 1) * m * 3]);
+        take.missing
+            .extend_from_slice(&src.missing[k * m..(k + 1) * m]);
+    }
+    let roots = model.root.points();
+    let free: Vec<usize> = (0..m).filter(|p| !roots.contains(p)).collect();
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let target = (missing * (frames * m) as f64) as usize;
+    let mut blanked = take.missing.iter().filter(|&&x| x).count();
+    while blanked < target {
+        let p = free[rng.gen_range(0..free.len())];
+        let len = ((rng.gen_range(0.05..0.5) * take.fps) as usize).max(1);
+        let s = rng.gen_range(1..frames.saturating_sub(len + 1).max(2));
+        for fr in s..(s + len).min(frames - 1) {
+            if !take.missing[fr * m + p] {
+                take.missing[fr * m + p] = true;
+                blanked += 1;
+            }
+        }
+    }
+    let (mut tf, mut te) = (Vec::new(), Vec::new());
+    let mut gaps = 0;
+    for _ in 0..5 {
+        let t0 = Instant::now();
+        let f = fill::fill(model, &take, &FillOptions::default())?;
+        tf.push(t0.elapsed().as_secs_f64());
+        gaps = f.gaps.len();
+        let t0 = Instant::now();
+        std::hint::black_box(mocapdb::estimate::complete(model, &take)?);
+        te.push(t0.elapsed().as_secs_f64());
+    }
+    tf.sort_by(|a, b| a.total_cmp(b));
+    te.sort_by(|a, b| a.total_cmp(b));
+    println!(
+        "{} frames x {} markers, {:.1}% missing ({} gaps): filler {:.0} frames/s, plain estimate {:.0} frames/s (median of 5, alternating; {} threads)",
+        frames,
+        m,
+        100.0 * blanked as f64 / (frames * m) as f64,
+        gaps,
+        frames as f64 / tf[2],
+        frames as f64 / te[2],
+        rayon::current_num_threads()
+    );
+    Ok(())
 }
