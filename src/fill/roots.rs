@@ -1,46 +1,56 @@
-//! The root markers' gaps, filled first and from their own trajectories: until they are known a
-//! frame cannot be put in the model's frame, so nothing else can be read there.
+//! The root markers' gaps, filled first: until they are known a frame cannot be put in the
+//! model's frame, so nothing else can be read there.
+//!
+//! A root marker sits on the pelvis with the others, so where at least three markers keep their
+//! distance to it through the gap ([`rigid::donors`]'s rule, in world coordinates) they carry it
+//! ([`rigid::carried`]), from both edges or, at an end of the take, from the one it has; else an
+//! interior gap follows the marker's own trajectory ([`sources::hermite`]), and a gap at an end
+//! with no rigid donors stays missing (extrapolating a root moves the whole body). Each sample's
+//! expected error is measured the same way as the other markers': the marker hidden where it was
+//! seen, over as many frames, filled by the same method.
 
 use super::gaps::{Gap, GapKind, CONTEXT_FRAMES};
+use super::rigid::{self, DONORS};
 use super::sources::{self, Track};
 use super::weigh::{bin, BINS, SIMULATIONS};
 use super::{GapReport, SampleInfo};
 use crate::take::Take;
 
-/// Fills the gaps of `roots` that have measured frames on both sides (in `take`, world
-/// coordinates) by a cubic through the edges, and records each sample's expected error,
-/// measured by hiding the marker where it was seen over as many frames. A gap at either end of
-/// the take stays missing: extrapolating a root moves the whole body.
+/// Fills the gaps of `roots` in `take` (world coordinates) and records each filled sample.
 pub fn fill(take: &mut Take, roots: &[usize], samples: &mut [SampleInfo]) -> Vec<GapReport> {
     let (n, m) = (take.frames(), take.points());
     let mut reports = Vec::new();
+    let original = take.clone();
+    let at = |fr: usize, q: usize| original.position(fr, q).map(|v| v as f64);
     for &p in roots {
-        let visible: Vec<bool> = (0..n).map(|fr| !take.is_missing(fr, p)).collect();
-        let track: Track = (0..n)
-            .map(|fr| visible[fr].then(|| take.position(fr, p).map(|v| v as f64)))
-            .collect();
-        let mut fr = 0;
-        while fr < n {
-            if visible[fr] {
-                fr += 1;
-                continue;
-            }
-            let start = fr;
-            while fr < n && !visible[fr] {
-                fr += 1;
-            }
-            if start == 0 || fr == n {
-                continue;
-            }
-            let g = Gap {
-                marker: p,
-                start,
-                end: fr,
-                kind: GapKind::Interior,
-            };
-            let expected = simulate(&track, &visible, g.len());
+        let visible: Vec<bool> = (0..n).map(|fr| !original.is_missing(fr, p)).collect();
+        let track: Track = (0..n).map(|fr| visible[fr].then(|| at(fr, p))).collect();
+        for g in runs(&visible, p) {
             let win = sources::window(&g, n);
-            let est = sources::hermite(&track[win.clone()].to_vec(), &win, &g);
+            let donors = donors_through(&original, p, win.clone());
+            let method = |hidden: &Track, g: &Gap, win: &std::ops::Range<usize>| -> Track {
+                if donors.len() >= 3 {
+                    rigid::carried(&at, &donors, hidden, win, g)
+                } else if g.kind == GapKind::Interior {
+                    sources::hermite(hidden, win, g)
+                } else {
+                    hidden.clone()
+                }
+            };
+            if donors.len() < 3 && g.kind != GapKind::Interior {
+                continue;
+            }
+            let usable: Vec<bool> = (0..n)
+                .map(|fr| visible[fr] && donors.iter().all(|&q| !original.is_missing(fr, q)))
+                .collect();
+            let expected = simulate(&track, &usable, &g, &method);
+            let est = method(&track[win.clone()].to_vec(), &g, &win);
+            let mix = if donors.len() >= 3 {
+                [0.0, 1.0, 0.0]
+            } else {
+                [1.0, 0.0, 0.0]
+            };
+            let mut known = Vec::new();
             for f in g.start..g.end {
                 let Some(v) = est[f - win.start] else {
                     continue;
@@ -50,21 +60,20 @@ pub fn fill(take: &mut Take, roots: &[usize], samples: &mut [SampleInfo]) -> Vec
                     *o = x as f32;
                 }
                 take.missing[f * m + p] = false;
+                let e = expected[bin(g.depth(f))];
+                known.extend(e);
                 samples[f * m + p] = SampleInfo {
-                    mix: [1.0, 0.0, 0.0],
-                    expected_mm: expected[bin(g.depth(f))].map_or(f32::NAN, |e| e as f32),
-                    low_confidence: expected.iter().all(Option::is_none),
+                    mix,
+                    expected_mm: e.map_or(f32::NAN, |e| e as f32),
+                    low_confidence: e.is_none(),
                 };
             }
-            let known: Vec<f64> = (g.start..g.end)
-                .filter_map(|f| expected[bin(g.depth(f))])
-                .collect();
             reports.push(GapReport {
                 marker: take.labels[p].clone(),
                 start: g.start,
                 frames: g.len(),
                 kind: g.kind,
-                mix: [1.0, 0.0, 0.0],
+                mix,
                 expected_mm: (!known.is_empty()).then(|| {
                     (known.iter().map(|e| e * e).sum::<f64>() / known.len() as f64).sqrt() as f32
                 }),
@@ -76,19 +85,89 @@ pub fn fill(take: &mut Take, roots: &[usize], samples: &mut [SampleInfo]) -> Vec
     reports
 }
 
-/// The cubic's RMS error by depth octave over stretches of `len` frames hidden where the
-/// marker was measured (with its context), at up to [`SIMULATIONS`] places.
-fn simulate(track: &Track, visible: &[bool], len: usize) -> [Option<f64>; BINS] {
+/// The runs of frames where marker `p` is not `visible`, with their sides; none for a marker
+/// never visible.
+fn runs(visible: &[bool], p: usize) -> Vec<Gap> {
+    let n = visible.len();
+    let mut out = Vec::new();
+    let mut fr = 0;
+    while fr < n {
+        if visible[fr] {
+            fr += 1;
+            continue;
+        }
+        let start = fr;
+        while fr < n && !visible[fr] {
+            fr += 1;
+        }
+        let kind = match (start > 0, fr < n) {
+            (true, true) => GapKind::Interior,
+            (false, true) => GapKind::Leading,
+            (true, false) => GapKind::Trailing,
+            (false, false) => continue,
+        };
+        out.push(Gap {
+            marker: p,
+            start,
+            end: fr,
+            kind,
+        });
+    }
+    out
+}
+
+/// The [`DONORS`] markers measured through `frames` whose distance to `p` varies least over
+/// the take (world coordinates; every frame measuring both), at least 3 of them or none.
+fn donors_through(take: &Take, p: usize, frames: std::ops::Range<usize>) -> Vec<usize> {
+    let (n, m) = (take.frames(), take.points());
+    let mut c: Vec<(f64, usize)> = (0..m)
+        .filter(|&q| q != p && frames.clone().all(|fr| !take.is_missing(fr, q)))
+        .filter_map(|q| {
+            let (mut s1, mut s2, mut k) = (0.0, 0.0, 0.0);
+            for fr in (0..n).filter(|&fr| !take.is_missing(fr, p) && !take.is_missing(fr, q)) {
+                let (a, b) = (take.position(fr, p), take.position(fr, q));
+                let d = (0..3)
+                    .map(|i| (a[i] as f64 - b[i] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                s1 += d;
+                s2 += d * d;
+                k += 1.0;
+            }
+            (k >= 2.0).then(|| ((s2 / k - (s1 / k).powi(2)).max(0.0).sqrt(), q))
+        })
+        .collect();
+    c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    c.truncate(DONORS);
+    if c.len() < 3 {
+        return Vec::new();
+    }
+    c.into_iter().map(|(_, q)| q).collect()
+}
+
+/// The method's RMS error by depth octave over stretches like `gap` (as long, the same sides
+/// measured) hidden where the marker and what the method reads were `usable`, at up to
+/// [`SIMULATIONS`] places.
+fn simulate(
+    track: &Track,
+    usable: &[bool],
+    gap: &Gap,
+    method: &dyn Fn(&Track, &Gap, &std::ops::Range<usize>) -> Track,
+) -> [Option<f64>; BINS] {
     let n = track.len();
     let c = CONTEXT_FRAMES;
-    let need = len + 2 * c;
+    let (before, after) = (
+        if gap.kind.left() { c } else { 0 },
+        if gap.kind.right() { c } else { 0 },
+    );
+    let need = gap.len() + before + after;
     let mut run = vec![0usize; n + 1];
     for i in (0..n).rev() {
-        run[i] = if visible[i] { run[i + 1] + 1 } else { 0 };
+        run[i] = if usable[i] { run[i + 1] + 1 } else { 0 };
     }
-    let valid: Vec<usize> = (0..n.saturating_sub(need) + usize::from(need <= n))
+    let valid: Vec<usize> = (0..(n + 1).saturating_sub(need))
         .filter(|&w| run[w] >= need)
-        .map(|w| w + c)
+        .map(|w| w + before)
         .collect();
     let picks: Vec<usize> = if valid.len() <= SIMULATIONS {
         valid
@@ -101,17 +180,16 @@ fn simulate(track: &Track, visible: &[bool], len: usize) -> [Option<f64>; BINS] 
     let mut cnt = [0.0f64; BINS];
     for start in picks {
         let g = Gap {
-            marker: 0,
             start,
-            end: start + len,
-            kind: GapKind::Interior,
+            end: start + gap.len(),
+            ..gap.clone()
         };
         let win = sources::window(&g, n);
         let mut hidden: Track = track[win.clone()].to_vec();
         for f in g.start..g.end {
             hidden[f - win.start] = None;
         }
-        let est = sources::hermite(&hidden, &win, &g);
+        let est = method(&hidden, &g, &win);
         for f in g.start..g.end {
             if let (Some(e), Some(t)) = (est[f - win.start], track[f]) {
                 let b = bin(g.depth(f));
