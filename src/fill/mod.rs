@@ -327,12 +327,6 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
     if let Some(only) = only {
         plan.restrict(only);
     }
-    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
-        eprintln!(
-            "gap {} {}..{} {:?} sims {} x{}: {:?}",
-            p, g.start, g.end, g.kind, plan.simulated, plan.simulated_frames, plan
-        );
-    }
     let est = estimates::estimates(ctx, g, &setup);
     let low = plan.low_confidence(g);
     let values: Vec<Option<[f64; 3]>> = (g.start..g.end)

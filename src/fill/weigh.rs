@@ -280,17 +280,6 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         t
     };
     let mse = mse_by_bin(&total(None));
-    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
-        let rms: Vec<Vec<String>> = mse
-            .iter()
-            .map(|r| {
-                r.iter()
-                    .map(|m| format!("{:.1}", m.unwrap_or(f64::NAN).sqrt()))
-                    .collect()
-            })
-            .collect();
-        eprintln!("sims of {p} at {at:?}: source RMS by bin {rms:?}");
-    }
     let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
     // The expected error: each stretch filled with the weights the other stretches give
     // (leave one out), so a lucky source on one stretch does not vouch for itself.
