@@ -163,35 +163,47 @@ impl MarkerSet {
 /// normalised), in frames whose root is known: runs of missing frames, bounded by frames
 /// without a root too. Marker-major, frames ascending.
 pub fn find(take: &NormalisedTake, skip: &[usize]) -> Vec<Gap> {
-    let n = take.frames();
     let mut out = Vec::new();
     for p in (0..take.markers).filter(|p| !skip.contains(p)) {
         let visible = |fr: usize| take.root_ok[fr] && !take.missing[fr * take.markers + p];
-        let mut fr = 0;
-        while fr < n {
-            if !take.root_ok[fr] || visible(fr) {
-                fr += 1;
-                continue;
-            }
-            let start = fr;
-            while fr < n && take.root_ok[fr] && !visible(fr) {
-                fr += 1;
-            }
-            let left = start > 0 && visible(start - 1);
-            let right = fr < n && visible(fr);
-            let kind = match (left, right) {
-                (true, true) => GapKind::Interior,
-                (false, true) => GapKind::Leading,
-                (true, false) => GapKind::Trailing,
-                (false, false) => GapKind::Isolated,
-            };
-            out.push(Gap {
-                marker: p,
-                start,
-                end: fr,
-                kind,
-            });
+        out.extend(runs(take.frames(), p, &visible, &|fr| take.root_ok[fr]));
+    }
+    out
+}
+
+/// Marker `p`'s runs of frames (of `n`) that are `usable` but not `visible`, each with the sides
+/// where the neighbouring frame is visible.
+pub fn runs(
+    n: usize,
+    p: usize,
+    visible: &dyn Fn(usize) -> bool,
+    usable: &dyn Fn(usize) -> bool,
+) -> Vec<Gap> {
+    let mut out = Vec::new();
+    let mut fr = 0;
+    while fr < n {
+        if !usable(fr) || visible(fr) {
+            fr += 1;
+            continue;
         }
+        let start = fr;
+        while fr < n && usable(fr) && !visible(fr) {
+            fr += 1;
+        }
+        let left = start > 0 && visible(start - 1);
+        let right = fr < n && visible(fr);
+        let kind = match (left, right) {
+            (true, true) => GapKind::Interior,
+            (false, true) => GapKind::Leading,
+            (true, false) => GapKind::Trailing,
+            (false, false) => GapKind::Isolated,
+        };
+        out.push(Gap {
+            marker: p,
+            start,
+            end: fr,
+            kind,
+        });
     }
     out
 }

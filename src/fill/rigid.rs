@@ -21,13 +21,19 @@ pub const DONORS: usize = 4;
 /// The donors of marker `p` among `given`: the [`DONORS`] whose distance to `p` varies least
 /// (at least 3, or none).
 pub fn donors(stats: &TakeStats, p: usize, given: &MarkerSet, markers: usize) -> Vec<usize> {
-    let mut c: Vec<(f64, usize)> = given
+    let c: Vec<(f64, usize)> = given
         .members(markers)
         .into_iter()
         .filter(|&q| q != p)
         .map(|q| (stats.distance_spread_mm[p * markers + q], q))
         .filter(|(s, _)| s.is_finite())
         .collect();
+    least_spread(c)
+}
+
+/// The [`DONORS`] candidates `(distance spread, marker)` that spread least (ties by marker), at
+/// least 3 of them, or none.
+pub fn least_spread(mut c: Vec<(f64, usize)>) -> Vec<usize> {
     c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
     c.truncate(DONORS);
     if c.len() < 3 {

@@ -10,7 +10,7 @@
 //! seen, over as many frames, filled by the same method.
 
 use super::gaps::{Gap, GapKind, CONTEXT_FRAMES};
-use super::rigid::{self, DONORS};
+use super::rigid;
 use super::sources::{self, Track};
 use super::weigh::{bin, BINS, SIMULATIONS};
 use super::{GapReport, SampleInfo};
@@ -25,7 +25,8 @@ pub fn fill(take: &mut Take, roots: &[usize], samples: &mut [SampleInfo]) -> Vec
     for &p in roots {
         let visible: Vec<bool> = (0..n).map(|fr| !original.is_missing(fr, p)).collect();
         let track: Track = (0..n).map(|fr| visible[fr].then(|| at(fr, p))).collect();
-        for g in runs(&visible, p) {
+        let runs = super::gaps::runs(n, p, &|fr| visible[fr], &|_| true);
+        for g in runs.into_iter().filter(|g| g.kind != GapKind::Isolated) {
             let win = sources::window(&g, n);
             let donors = donors_through(&original, p, win.clone());
             let method = |hidden: &Track, g: &Gap, win: &std::ops::Range<usize>| -> Track {
@@ -85,42 +86,11 @@ pub fn fill(take: &mut Take, roots: &[usize], samples: &mut [SampleInfo]) -> Vec
     reports
 }
 
-/// The runs of frames where marker `p` is not `visible`, with their sides; none for a marker
-/// never visible.
-fn runs(visible: &[bool], p: usize) -> Vec<Gap> {
-    let n = visible.len();
-    let mut out = Vec::new();
-    let mut fr = 0;
-    while fr < n {
-        if visible[fr] {
-            fr += 1;
-            continue;
-        }
-        let start = fr;
-        while fr < n && !visible[fr] {
-            fr += 1;
-        }
-        let kind = match (start > 0, fr < n) {
-            (true, true) => GapKind::Interior,
-            (false, true) => GapKind::Leading,
-            (true, false) => GapKind::Trailing,
-            (false, false) => continue,
-        };
-        out.push(Gap {
-            marker: p,
-            start,
-            end: fr,
-            kind,
-        });
-    }
-    out
-}
-
-/// The [`DONORS`] markers measured through `frames` whose distance to `p` varies least over
+/// The [`rigid::DONORS`] markers measured through `frames` whose distance to `p` varies least over
 /// the take (world coordinates; every frame measuring both), at least 3 of them or none.
 fn donors_through(take: &Take, p: usize, frames: std::ops::Range<usize>) -> Vec<usize> {
     let (n, m) = (take.frames(), take.points());
-    let mut c: Vec<(f64, usize)> = (0..m)
+    let c: Vec<(f64, usize)> = (0..m)
         .filter(|&q| q != p && frames.clone().all(|fr| !take.is_missing(fr, q)))
         .filter_map(|q| {
             let (mut s1, mut s2, mut k) = (0.0, 0.0, 0.0);
@@ -137,12 +107,7 @@ fn donors_through(take: &Take, p: usize, frames: std::ops::Range<usize>) -> Vec<
             (k >= 2.0).then(|| ((s2 / k - (s1 / k).powi(2)).max(0.0).sqrt(), q))
         })
         .collect();
-    c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-    c.truncate(DONORS);
-    if c.len() < 3 {
-        return Vec::new();
-    }
-    c.into_iter().map(|(_, q)| q).collect()
+    rigid::least_spread(c)
 }
 
 /// The method's RMS error by depth octave over stretches like `gap` (as long, the same sides
