@@ -241,7 +241,7 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
     for (fr, t) in touched.iter_mut().enumerate() {
         *t |= root_points
             .iter()
-            .any(|&p| samples[fr * m + p].mix[0] > 0.0);
+            .any(|&p| samples[fr * m + p].mix.iter().any(|&w| w > 0.0));
     }
     let (out, leaves, mut methods) = if with_context.missing.iter().any(|&x| x) {
         let base =

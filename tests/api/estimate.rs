@@ -420,11 +420,13 @@ async fn binary_estimate_answers_the_json_paths_numbers() {
         .map(|f| f["method"].as_str().unwrap())
         .collect();
     assert_eq!(methods[5], "filled");
-    assert_eq!(methods[59], "undecided");
     assert_eq!(methods[0], "principal_map");
-    // The root's one-frame gap is filled from its trajectory.
+    // The root's one-frame gaps are filled: carried by the markers rigid with it, inside the
+    // take and at its last frame (where there is no trajectory to follow).
     let root = model().root.points()[0];
-    assert_eq!(json["frames"][20]["mix"][root][0], 1.0);
+    assert_eq!(methods[59], "filled");
+    assert_eq!(json["frames"][20]["mix"][root][1], 1.0);
+    assert_eq!(json["frames"][59]["mix"][root][1], 1.0);
     let rows = json_rows(&body);
     let bin = binary_frames(&given, 120.0, &rows);
 
