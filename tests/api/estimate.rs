@@ -438,9 +438,9 @@ async fn binary_estimate_answers_the_json_paths_numbers() {
     assert_eq!(poses.labels, model().labels);
     assert_eq!(poses.fps, 120.0);
     assert_same_estimate(&json, &poses);
-    // Undecided frame 59: its missing markers are NaN, its measured ones kept.
-    assert!(poses.poses[59].iter().any(|v| v.is_nan()));
-    assert!(poses.poses[59].iter().any(|v| v.is_finite()));
+    // Frame 59, whose root marker was missing at the take's end, is complete: the root was
+    // carried by the markers rigid with it, then the frame estimated.
+    assert!(poses.poses[59].iter().all(|v| v.is_finite()));
 
     // Binary in, JSON out: exactly the JSON path's answer.
     let r = post_bytes(
