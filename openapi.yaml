@@ -243,8 +243,12 @@ paths:
         lengths (the model's bones that its training set holds rigid): a calibration's, measured
         on its segment, or else each bone's median over this request's estimated frames, so a
         frame's estimate depends on the frames sent with it (send a whole take, or calibrate,
-        for lengths that do not change between requests); `bone_lengths=off` estimates each
-        frame alone. Models trained before format 3 have no bones to hold.
+        for lengths that do not change between requests); before they are held, the estimates
+        of consecutive frames with every principal marker are smoothed where the model's leaf
+        changes from frame to frame (σ 0.08 s at the request's `fps`; nothing is smoothed across
+        a frame missing a principal marker or a principal marker moving over 20 m/s).
+        `bone_lengths=off` estimates each frame alone. Models trained before format 3 have no
+        bones to hold.
 
         **Encodings.** The body is JSON (`Content-Type: application/json`), binary frames
         (`application/octet-stream`) or a C3D file of the given markers (`?format=c3d` or

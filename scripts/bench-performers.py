@@ -2,7 +2,9 @@
 """Leave one performer out over the CMU sets of ../shared/data (BENCHMARKS.md, "People the
 model never saw"). Each row trains one model per performer on the others' takes
 (`mocapdb eval --holdout-by performer`) and scores that performer's takes, plain and with a
-120-frame calibration, against the global linear map on the same frames.
+120-frame calibration, against the global linear map on the same frames. The model is scored as
+served (over time and held to bone lengths) and each frame alone (the estimate before issue 25);
+the global map as it is (each frame alone, the issue's baseline) and over time as the model is.
 
 Usage: scripts/bench-performers.py [--sets bvh-walks,amc,c3d] [--budget] [extra train flags...]
 e.g.   scripts/bench-performers.py --min-leaf-frames 40
@@ -39,9 +41,10 @@ def main():
     if args[:1] == ["--budget"]:
         return budget(sets, args[1:])
     print(f"train flags: {' '.join(args) or '(defaults)'}")
-    print("Plain: the model as served (held to each take's own bone lengths), without them, and the global map as it is and held the same way.")
-    print("| set | performers | frames | model mm | model, lengths off | global mm | global, take lengths | model/global | model / global with take lengths | performers worse than global | s |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("Plain: the model as served (over time, held to each take's own bone lengths), held each frame alone, each frame alone not held; "
+          "the global map as it is (each frame alone, not held), held each frame alone, and over time and held as the model is served.")
+    print("| set | performers | frames | model mm | model, each frame alone | model, lengths off | global mm | global, take lengths | global over time | model/global | each frame alone / global | model / global over time | performers worse than global | s |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     cal_rows = []
     for key in sets:
         title, inputs = SETS[key]
@@ -57,30 +60,36 @@ def main():
             return math.sqrt(sum(p["estimate"][k] ** 2 * p["estimate"]["frames"] for p in ps) / frames)
         worse = [p["performer"] for p in ps
                  if p["estimate"]["rms_mm"] > p["estimate"]["baseline_global_linear_rms_mm"]]
-        model, off = over("rms_mm"), over("rms_without_bone_lengths_mm")
+        model, alone, off = over("rms_mm"), over("rms_each_frame_alone_mm"), over("rms_without_bone_lengths_mm")
         glob, gheld = over("baseline_global_linear_rms_mm"), over("baseline_global_linear_bone_lengths_rms_mm")
+        gtime = over("baseline_global_linear_over_time_rms_mm")
         print(f"| {title} ({len(files) if key == 'bvh-walks' else 'all'} takes) | {len(ps)} | {frames} | "
-              f"{model:.2f} | {off:.2f} | {glob:.2f} | {gheld:.2f} | {model / glob:.2f}x | {model / gheld:.2f}x | "
-              f"{len(worse)} ({' '.join(worse)}) | {time.time() - t:.0f} |", flush=True)
+              f"{model:.2f} | {alone:.2f} | {off:.2f} | {glob:.2f} | {gheld:.2f} | {gtime:.2f} | {model / glob:.3f}x | "
+              f"{alone / glob:.3f}x | {model / gtime:.3f}x | {len(worse)} ({' '.join(worse)}) | {time.time() - t:.0f} |", flush=True)
         for p in ps:
             e = p["estimate"]
-            print(f"|   {p['performer']} | | {e['frames']} | {e['rms_mm']:.2f} | {e['rms_without_bone_lengths_mm']:.2f} | "
-                  f"{e['baseline_global_linear_rms_mm']:.2f} | {e['baseline_global_linear_bone_lengths_rms_mm']:.2f} | "
-                  f"{e['rms_mm'] / e['baseline_global_linear_rms_mm']:.2f}x | "
-                  f"{e['rms_mm'] / e['baseline_global_linear_bone_lengths_rms_mm']:.2f}x | | |")
+            g = e["baseline_global_linear_rms_mm"]
+            print(f"|   {p['performer']} | | {e['frames']} | {e['rms_mm']:.2f} | {e['rms_each_frame_alone_mm']:.2f} | "
+                  f"{e['rms_without_bone_lengths_mm']:.2f} | {g:.2f} | {e['baseline_global_linear_bone_lengths_rms_mm']:.2f} | "
+                  f"{e['baseline_global_linear_over_time_rms_mm']:.2f} | {e['rms_mm'] / g:.3f}x | "
+                  f"{e['rms_each_frame_alone_mm'] / g:.3f}x | "
+                  f"{e['rms_mm'] / e['baseline_global_linear_over_time_rms_mm']:.3f}x | | |")
         cal_rows.append((title, r["overall_calibrated"], ps))
     print()
-    print("Calibrated (120 frames), over the frames after each segment: affine correction and the segment's bone lengths; "
-          "the global map calibrated the same way; the affine correction alone (the previous calibration).")
-    print("| set | model calibrated mm | / plain global | global calibrated mm | / global calibrated | model, affine alone | global, affine alone | / global affine alone | offset + lengths | plain global mm |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print("Calibrated (120 frames), over the frames after each segment: affine correction and the segment's bone lengths, "
+          "the model as served (over time) and each frame alone; the global map calibrated the same way, each frame alone (as it is) "
+          "and over time; the affine correction alone (the previous calibration, each frame alone, not held).")
+    print("| set | model calibrated mm | each frame alone | / plain global | global calibrated mm | / global calibrated | each frame alone / global calibrated | global calibrated over time | / global over time | model, affine alone | global, affine alone | offset + lengths | plain global mm |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for title, c, ps in cal_rows:
         rows = [("**" + title + "**", c)] + [("  " + p["performer"], p["calibrated"]) for p in ps]
         for name, c in rows:
-            print(f"| {name} | {c['model_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_mm']:.2f}x | "
-                  f"{c['global_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_calibrated_mm']:.2f}x | "
+            print(f"| {name} | {c['model_calibrated_mm']:.2f} | {c['model_calibrated_each_frame_alone_mm']:.2f} | "
+                  f"{c['model_calibrated_mm'] / c['global_mm']:.3f}x | "
+                  f"{c['global_calibrated_mm']:.2f} | {c['model_calibrated_mm'] / c['global_calibrated_mm']:.3f}x | "
+                  f"{c['model_calibrated_each_frame_alone_mm'] / c['global_calibrated_mm']:.3f}x | "
+                  f"{c['global_calibrated_over_time_mm']:.2f} | {c['model_calibrated_mm'] / c['global_calibrated_over_time_mm']:.3f}x | "
                   f"{c['model_calibrated_without_bone_lengths_mm']:.2f} | {c['global_calibrated_without_bone_lengths_mm']:.2f} | "
-                  f"{c['model_calibrated_mm'] / c['global_calibrated_without_bone_lengths_mm']:.2f}x | "
                   f"{c['model_offset_mm']:.2f} | {c['global_mm']:.2f} |")
 
 def lopo(files, args):

@@ -10,7 +10,9 @@
 //! the correction depend on the pose (a longer forearm moves the hand further when the elbow
 //! bends). Pure, deterministic.
 
-use crate::estimate::{estimate_take, BoneLengths, Correction, Predict};
+use crate::estimate::{
+    estimate_take, leaf_estimate, BoneLengths, Correction, Options, Predict, Smoothing,
+};
 /// Who a take's performer is, where it has always been found (defined in the model, which
 /// groups its training takes by performer).
 pub use crate::model::performer::{performer, performer_of};
@@ -340,30 +342,39 @@ pub struct PerformerFigures {
     pub calibration_frames: usize,
     /// Complete frames evaluated: those after the segment in the first take and all of the others.
     pub frames: usize,
-    /// The model's estimate, uncalibrated (held to each take's own bone lengths, as served).
+    /// The model's estimate, uncalibrated (over time and held to each take's own bone lengths,
+    /// as served).
     pub model_mm: f64,
-    /// The model's estimate with an affine calibration ([`Method::Affine`]), held to the
-    /// segment's bone lengths.
+    /// The model's estimate with an affine calibration ([`Method::Affine`]), over time and held
+    /// to the segment's bone lengths (as served).
     pub model_calibrated_mm: f64,
-    /// The model's estimate with the mean offset alone ([`Method::Offset`]), held to the
-    /// segment's bone lengths.
+    /// The model's estimate with the mean offset alone ([`Method::Offset`]), over time and held
+    /// to the segment's bone lengths.
     pub model_offset_mm: f64,
-    /// The global linear map's estimate, uncalibrated and not held to bone lengths (the
-    /// baseline as it is).
+    /// The global linear map's estimate, uncalibrated, each frame alone and not held to bone
+    /// lengths (the baseline as it is).
     pub global_mm: f64,
-    /// The global map's estimate calibrated the same way as the model's (affine, bone lengths).
+    /// The global map's estimate calibrated the same way as the model's (affine, bone lengths),
+    /// each frame alone (the calibrated baseline as it is).
     pub global_calibrated_mm: f64,
-    /// The global map's estimate with the mean offset alone, held to the bone lengths.
+    /// The global map's estimate with the mean offset alone, held to the bone lengths, each
+    /// frame alone.
     pub global_offset_mm: f64,
-    /// The model's affine calibration alone, not held to bone lengths.
+    /// The model's affine calibration alone, each frame alone and not held to bone lengths.
     pub model_calibrated_without_bone_lengths_mm: f64,
-    /// The global map's affine calibration alone, not held to bone lengths.
+    /// The global map's affine calibration alone, each frame alone and not held.
     pub global_calibrated_without_bone_lengths_mm: f64,
+    /// The model's affine calibration held to the segment's lengths, each frame alone
+    /// ([`Smoothing::Off`]: as served before estimates used the neighbouring frames).
+    pub model_calibrated_each_frame_alone_mm: f64,
+    /// The global map's affine calibration held to the segment's lengths and over time, exactly
+    /// as the model's is served: the model's share is `model_calibrated_mm` against this.
+    pub global_calibrated_over_time_mm: f64,
 }
 
 /// Figures [`evaluate_calibrated`] sums per performer (the fields of [`PerformerFigures`] in
 /// mm, in the order it adds them).
-const FIGURES: usize = 8;
+const FIGURES: usize = 10;
 
 /// Over every performer: the same figures, frame-weighted.
 #[derive(Debug, Clone, Serialize)]
@@ -439,6 +450,8 @@ pub fn evaluate_calibrated(
             global_offset_mm: rms(sse[5], frames),
             model_calibrated_without_bone_lengths_mm: rms(sse[6], frames),
             global_calibrated_without_bone_lengths_mm: rms(sse[7], frames),
+            model_calibrated_each_frame_alone_mm: rms(sse[8], frames),
+            global_calibrated_over_time_mm: rms(sse[9], frames),
         });
         for k in 0..FIGURES {
             total[k] += sse[k];
@@ -462,6 +475,8 @@ pub fn evaluate_calibrated(
             global_offset_mm: rms(total[5]),
             model_calibrated_without_bone_lengths_mm: rms(total[6]),
             global_calibrated_without_bone_lengths_mm: rms(total[7]),
+            model_calibrated_each_frame_alone_mm: rms(total[8]),
+            global_calibrated_over_time_mm: rms(total[9]),
         },
         performers,
     })
@@ -469,7 +484,9 @@ pub fn evaluate_calibrated(
 
 /// One performer's squared errors over the markers not `given`, in [`PerformerFigures`]' order,
 /// and the frames scored: every complete frame of `takes` from `seg_end` of the first take on.
-/// `cals`: model affine, model offset, global affine, global offset.
+/// `cals`: model affine, model offset, global affine, global offset. The model's estimates are
+/// as served (over time, [`Smoothing::Time`]); the global map's each frame alone, as it is,
+/// except in the last figure.
 fn score_performer(
     model: &Model,
     takes: &[&NormalisedTake],
@@ -478,42 +495,53 @@ fn score_performer(
     given: &[bool],
 ) -> ([f64; FIGURES], usize) {
     let (m, f) = (model.labels.len(), model.features());
+    let served = Options::default();
+    let alone = served.with_time(Smoothing::Off);
     // The affine calibrations as they were before bone lengths: the same fit, not held.
-    let unheld = [&cals[0], &cals[2]].map(|c| Calibration {
-        bone_lengths: Vec::new(),
-        ..c.clone()
-    });
-    let model_predict = |s: &[f32], out: &mut [f32]| model.estimate(s, out);
-    let global_predict = |s: &[f32], out: &mut [f32]| {
-        model.global_map.predict(s, out);
-        0
-    };
+    let not_held = Options::from(BoneLengths::Off);
     let mut sse = [0f64; FIGURES];
     let mut frames = 0usize;
-    let mut s = Vec::new();
-    let mut out = vec![0f32; f];
     for (ti, t) in takes.iter().enumerate() {
         let start = if ti == 0 { seg_end } else { 0 };
-        // Uncalibrated: the model held to the take's own lengths, as served; the global map as
-        // it is (the baseline).
-        let plain = [
-            estimate_take(
-                model,
-                t,
-                &model_predict as &Predict,
-                BoneLengths::Take,
-                None,
-                false,
-            ),
-            estimate_take(model, t, &global_predict, BoneLengths::Off, None, false),
+        // `target`'s estimates of the take, corrected by `cal` and held to its lengths.
+        let run = |target: Target, cal: Option<&Calibration>, opts: Options| {
+            let p = |s: &[f32], leaf, out: &mut [f32]| {
+                let leaf = match target {
+                    Target::Model => leaf_estimate(model, s, leaf, out),
+                    Target::Global => {
+                        model.global_map.predict(s, out);
+                        0
+                    }
+                };
+                if let Some(c) = cal {
+                    c.correct(s, out);
+                }
+                leaf
+            };
+            let lengths = cal.and_then(|c| c.bone_lengths(model));
+            estimate_take(model, t, &p as &Predict, opts, lengths, false)
+        };
+        let (mine, global) = (Target::Model, Target::Global);
+        // In PerformerFigures' order.
+        let est = [
+            run(mine, None, served),
+            run(mine, Some(&cals[0]), served),
+            run(mine, Some(&cals[1]), served),
+            run(global, None, not_held),
+            run(global, Some(&cals[2]), alone),
+            run(global, Some(&cals[3]), alone),
+            run(mine, Some(&cals[0]), not_held),
+            run(global, Some(&cals[2]), not_held),
+            run(mine, Some(&cals[0]), alone),
+            run(global, Some(&cals[2]), served),
         ];
         for fr in start..t.frames() {
             if !t.root_ok[fr] || t.frame_missing(fr).iter().any(|&x| x) {
                 continue;
             }
             let pose = t.pose(fr);
-            model.principal_of(pose, &mut s);
-            let mut add = |k: usize, out: &[f32]| {
+            for (k, e) in est.iter().enumerate() {
+                let out = &e.poses[fr * f..(fr + 1) * f];
                 sse[k] += (0..m)
                     .filter(|&p| !given[p])
                     .map(|p| {
@@ -522,15 +550,6 @@ fn score_performer(
                             .sum::<f64>()
                     })
                     .sum::<f64>();
-            };
-            add(0, &plain[0].poses[fr * f..(fr + 1) * f]);
-            add(3, &plain[1].poses[fr * f..(fr + 1) * f]);
-            for (k, c) in [(1, &cals[0]), (2, &cals[1]), (4, &cals[2]), (5, &cals[3])]
-                .into_iter()
-                .chain([(6, &unheld[0]), (7, &unheld[1])])
-            {
-                c.estimate(model, &s, &mut out);
-                add(k, &out);
             }
             frames += 1;
         }

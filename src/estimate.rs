@@ -1,15 +1,19 @@
 //! §5.2 full-pose estimation from principal markers, and (beyond the paper) gap filling.
 //!
 //! The principal functions are [`from_principal`]: classify each frame by the tree from its
-//! principal markers and apply the leaf's map `T`; and [`complete`]: keep the measured markers
-//! and estimate the missing ones, by the map when every principal marker is present, else (gap
-//! filling) by a ridge least-squares fit of the present markers in the best leaf's `d`-dim
-//! subspace. Frames with too little to decide are reported, not guessed.
+//! principal markers and apply the leaf's map `T`, then smooth the estimates across the frames
+//! where the leaf changes ([`Smoothing::Time`], `time.rs`) and hold them to the performer's bone
+//! lengths; and [`complete`]: keep the measured markers and estimate the missing ones, by the
+//! map when every principal marker is present, else (gap filling) by a ridge least-squares fit
+//! of the present markers in the best leaf's `d`-dim subspace. Frames with too little to decide
+//! are reported, not guessed.
 
 use crate::model::linalg::{masked_least_squares, Basis, Ridge};
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
 use rayon::prelude::*;
+
+mod time;
 
 /// Full normalised poses estimated from principal markers.
 pub struct Estimated {
@@ -24,6 +28,9 @@ pub struct Estimated {
 }
 
 /// Whether estimates are held to the performer's bone lengths ([`crate::model::rigid`]).
+/// As an argument of [`from_principal_with`] and [`complete_with`] it also says whether the
+/// estimates use the neighbouring frames ([`Options::from`]): `Take` uses the take (its lengths
+/// and [`Smoothing::Time`]), `Off` estimates each frame alone.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum BoneLengths {
@@ -34,6 +41,67 @@ pub enum BoneLengths {
     /// Not held: each frame as its map gives it.
     Off,
 }
+
+/// Whether an estimate from principal markers uses the neighbouring frames.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Smoothing {
+    /// Over time, across leaf switches: within each run of consecutive estimated frames (a run
+    /// ends at a frame that could not be estimated and where a principal marker jumps faster
+    /// than [`JUMP_MM_PER_S`]), a frame with a frame of another leaf within the kernel's support
+    /// gets `e + S(e) − T(S(s))`: its estimate `e`, plus the estimates of the
+    /// frames around it smoothed (`S`: a local linear fit with a bell-shaped kernel of σ =
+    /// [`SMOOTHING_SECONDS`]), minus what its own leaf's map `T` (with the calibration's
+    /// correction) gives for the principal markers smoothed the same way. Where every frame
+    /// around has its leaf, that difference is nought (the map is affine), so the motion the
+    /// principal markers show is never smoothed away: what is averaged is the jump between two
+    /// leaves' maps, which a frame-by-frame classification makes where the motion is smooth.
+    /// Done in the normalised frame, before the estimates are held to bone lengths.
+    #[default]
+    Time,
+    /// Each frame alone.
+    Off,
+}
+
+/// How estimates from principal markers are made beyond each frame's map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Options {
+    /// Held to bone lengths or not.
+    pub lengths: BoneLengths,
+    /// Over time or each frame alone.
+    pub time: Smoothing,
+}
+
+impl Options {
+    /// These options, over time or each frame alone as `time` says.
+    pub fn with_time(self, time: Smoothing) -> Options {
+        Options { time, ..self }
+    }
+}
+
+impl From<BoneLengths> for Options {
+    /// `Take`: held and over time (the default); `Off`: each frame alone, not held.
+    fn from(lengths: BoneLengths) -> Options {
+        let time = match lengths {
+            BoneLengths::Take => Smoothing::Time,
+            BoneLengths::Off => Smoothing::Off,
+        };
+        Options { lengths, time }
+    }
+}
+
+/// σ of the kernel of [`Smoothing::Time`], seconds (9.6 frames at 120 Hz). Chosen by
+/// leave-one-performer-out error on the CMU BVH walks and runs (BENCHMARKS.md, "Estimation over
+/// time (issue 25)").
+pub const SMOOTHING_SECONDS: f64 = 0.08;
+
+/// Widest σ of [`Smoothing::Time`] in frames, whatever the frame rate (above 800 Hz the kernel
+/// spans less than [`SMOOTHING_SECONDS`]): the frames near a run's ends cost the kernel's width.
+pub const MAX_SMOOTHING_FRAMES: f64 = 64.0;
+
+/// A principal marker moving faster than this between two frames (in the normalised frame,
+/// mm/s; 20 m/s) ends a run of [`Smoothing::Time`]: a cut, a rest pose before the motion, or a
+/// marker swapped for another is not smoothed across.
+pub const JUMP_MM_PER_S: f64 = 20_000.0;
 
 /// A correction of the model's estimates for one performer, and the bone lengths it holds them
 /// to: what estimation needs of a performer's calibration (which implements it, a layer above
@@ -47,22 +115,32 @@ pub trait Correction: Sync {
     fn bone_lengths(&self, model: &Model) -> Option<&[f32]>;
 }
 
-/// Estimates every usable frame of `take` from its principal markers alone, held to the take's
-/// bone lengths.
+/// Estimates every usable frame of `take` from its principal markers alone, over time and held
+/// to the take's bone lengths.
 pub fn from_principal(model: &Model, take: &NormalisedTake) -> Estimated {
     from_principal_with(model, take, None::<&dyn Correction>, BoneLengths::Take)
 }
 
 /// [`from_principal`], each estimate corrected by a performer's calibration when given, and
-/// held to bone lengths as `lengths` says. The principal markers of each estimate are the
-/// measured ones.
+/// made as `lengths` says: `Take`, over time and held to bone lengths; `Off`, each frame alone
+/// ([`Options::from`]). The principal markers of each estimate are the measured ones.
 pub fn from_principal_with<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
     calibration: Option<&C>,
     lengths: BoneLengths,
 ) -> Estimated {
-    calibrated(model, take, calibration, lengths, false)
+    from_principal_opts(model, take, calibration, lengths.into())
+}
+
+/// [`from_principal_with`] with the bone lengths and the smoothing over time chosen apart.
+pub fn from_principal_opts<C: Correction + ?Sized>(
+    model: &Model,
+    take: &NormalisedTake,
+    calibration: Option<&C>,
+    opts: Options,
+) -> Estimated {
+    calibrated(model, take, calibration, opts, false)
 }
 
 /// The model's estimates of `take`, corrected by `calibration` and held to its lengths when it
@@ -71,37 +149,48 @@ fn calibrated<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
     calibration: Option<&C>,
-    lengths: BoneLengths,
+    opts: Options,
     keep_measured: bool,
 ) -> Estimated {
     estimate_take(
         model,
         take,
-        &|s, out| {
-            let leaf = model.estimate(s, out);
+        &|s, leaf, out| {
+            let leaf = leaf_estimate(model, s, leaf, out);
             if let Some(c) = calibration {
                 c.correct(s, out);
             }
             leaf
         },
-        lengths,
+        opts,
         calibration.and_then(|c| c.bone_lengths(model)),
         keep_measured,
     )
 }
 
-/// A way to estimate a full pose from principal features; returns the leaf (0 for a single map).
-pub(crate) type Predict<'a> = dyn Fn(&[f32], &mut [f32]) -> u32 + Sync + 'a;
+/// A way to estimate a full pose from principal features: by the map of the given leaf, else
+/// of the leaf they classify into (a single map ignores the leaf); returns the leaf used (0 for
+/// a single map).
+pub(crate) type Predict<'a> = dyn Fn(&[f32], Option<u32>, &mut [f32]) -> u32 + Sync + 'a;
+
+/// The model's estimate from principal features `s` by `leaf`'s map, or by the map of the leaf
+/// `s` classifies into; returns the leaf.
+pub(crate) fn leaf_estimate(model: &Model, s: &[f32], leaf: Option<u32>, out: &mut [f32]) -> u32 {
+    let leaf = leaf.unwrap_or_else(|| model.tree.classify(s));
+    model.maps[leaf as usize].predict(s, out);
+    leaf
+}
 
 /// Every usable frame of `take` by `predict`, its principal markers set to the measured ones,
-/// then (with [`BoneLengths::Take`] and a model with rigid bones) held to `measured` lengths,
-/// or to the take's own where none are given. `keep_measured`: every marker a frame measured
-/// is put in its estimate and held too (what [`complete`] answers), not only the principal ones.
+/// then (with [`Smoothing::Time`]) smoothed across leaf switches (`time::over_time`), then
+/// (with [`BoneLengths::Take`] and a model with rigid bones) held to `measured` lengths, or to
+/// the take's own where none are given. `keep_measured`: every marker a frame measured is put
+/// in its estimate and held too (what [`complete`] answers), not only the principal ones.
 pub(crate) fn estimate_take(
     model: &Model,
     take: &NormalisedTake,
     predict: &Predict,
-    lengths: BoneLengths,
+    opts: Options,
     measured: Option<&[f32]>,
     keep_measured: bool,
 ) -> Estimated {
@@ -120,15 +209,18 @@ pub(crate) fn estimate_take(
                 let fr = c * CHUNK + k;
                 if model.classifiable(take, fr) {
                     model.principal_of(take.pose(fr), &mut s);
-                    *leaf = Some(predict(&s, out));
+                    *leaf = Some(predict(&s, None, out));
                     for (&col, &v) in pf.iter().zip(&s) {
                         out[col] = v;
                     }
                 }
             }
         });
+    if opts.time == Smoothing::Time {
+        time::over_time(model, take, predict, &mut poses, &leaves);
+    }
     let mut held_to = None;
-    if lengths == BoneLengths::Take && !model.rigid.is_empty() {
+    if opts.lengths == BoneLengths::Take && !model.rigid.is_empty() {
         let target = match measured {
             Some(l) => l.to_vec(),
             None => model.rigid.take_lengths(
@@ -235,7 +327,8 @@ pub struct EstimateReport {
     /// Frames left out because a marker was missing.
     pub skipped_frames: usize,
     /// RMS per marker (mm) over all evaluated frames and the markers that were not given: the
-    /// model's estimate as served (held to each take's bone lengths, [`BoneLengths::Take`]).
+    /// model's estimate as served (over time and held to each take's bone lengths,
+    /// [`BoneLengths::Take`]).
     pub rms_mm: f64,
     /// RMS (mm) of each marker that was not given, over the evaluated frames, by label.
     pub per_marker_rms_mm: std::collections::BTreeMap<String, f64>,
@@ -244,12 +337,20 @@ pub struct EstimateReport {
     /// Bones the estimates are held to (the model's rigid bones; 0: none, as in a model from
     /// format 2 or older).
     pub held_bones: usize,
-    /// The model's estimate not held to bone lengths ([`BoneLengths::Off`]).
+    /// The model's estimate each frame alone, not held to bone lengths ([`BoneLengths::Off`]).
     pub rms_without_bone_lengths_mm: f64,
-    /// One least-squares map over the whole training set (a single-leaf model), as it is.
+    /// The model's estimate held to the take's bone lengths, each frame alone
+    /// ([`Smoothing::Off`]: what was served before estimates used the neighbouring frames).
+    pub rms_each_frame_alone_mm: f64,
+    /// One least-squares map over the whole training set (a single-leaf model), as it is: each
+    /// frame alone, not held.
     pub baseline_global_linear_rms_mm: f64,
-    /// The global map's estimate held to the take's bone lengths the same way as the model's.
+    /// The global map's estimate held to the take's bone lengths the same way as the model's,
+    /// each frame alone.
     pub baseline_global_linear_bone_lengths_rms_mm: f64,
+    /// The global map's estimate over time and held to the take's bone lengths: exactly as the
+    /// model's is served, so the model's share is `rms_mm` against this.
+    pub baseline_global_linear_over_time_rms_mm: f64,
     /// The training pose whose principal markers are nearest (among the model's reference poses).
     pub baseline_nearest_neighbor_rms_mm: f64,
     /// Reference poses the nearest-neighbour baseline searched.
@@ -257,8 +358,9 @@ pub struct EstimateReport {
 }
 
 /// Evaluates estimation from principal markers on `takes` (normalised against `model`): the
-/// model and the global map, each held to the take's bone lengths and not, and the nearest
-/// reference pose. One take at a time: memory is a take's estimates, not the set's.
+/// model and the global map, each as served (over time, held to the take's bone lengths), held
+/// each frame alone, and each frame alone not held, and the nearest reference pose. One take at
+/// a time: memory is a take's estimates, not the set's.
 pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
     let (m, f) = (model.labels.len(), model.features());
     let pf = &model.tree.principal_features;
@@ -266,13 +368,14 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         .map(|p| model.principal_markers.contains(&p))
         .collect();
     let others = given.iter().filter(|&&g| !g).count().max(1);
-    let model_predict = |s: &[f32], out: &mut [f32]| model.estimate(s, out);
-    let global_predict = |s: &[f32], out: &mut [f32]| {
+    let model_predict = |s: &[f32], leaf, out: &mut [f32]| leaf_estimate(model, s, leaf, out);
+    let global_predict = |s: &[f32], _, out: &mut [f32]| {
         model.global_map.predict(s, out);
         0
     };
-    // Per method (model held, model not, global held, global not, nearest pose): per-marker SSE.
-    let mut sse = [(); 5].map(|_| vec![0f64; m]);
+    // Per method, per marker, SSE: model as served, not held, held each frame alone; global
+    // map as served, held each frame alone, as it is; nearest pose.
+    let mut sse = [(); 7].map(|_| vec![0f64; m]);
     let mut frame_rms = Vec::new();
     let (mut n, mut skipped) = (0usize, 0usize);
     for t in takes {
@@ -284,12 +387,18 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
             continue;
         }
         n += complete.len();
+        let served = Options::default();
+        let not_held = Options::from(BoneLengths::Off);
+        let alone = served.with_time(Smoothing::Off);
         let est = [
-            estimate_take(model, t, &model_predict, BoneLengths::Take, None, false),
-            estimate_take(model, t, &model_predict, BoneLengths::Off, None, false),
-            estimate_take(model, t, &global_predict, BoneLengths::Take, None, false),
-            estimate_take(model, t, &global_predict, BoneLengths::Off, None, false),
-        ];
+            (&model_predict as &Predict, served),
+            (&model_predict, not_held),
+            (&model_predict, alone),
+            (&global_predict, served),
+            (&global_predict, alone),
+            (&global_predict, not_held),
+        ]
+        .map(|(p, opts)| estimate_take(model, t, p, opts, None, false));
         let queries: Vec<f32> = complete
             .iter()
             .flat_map(|&fr| pf.iter().map(move |&c| t.pose(fr)[c]))
@@ -304,13 +413,11 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         for (i, &fr) in complete.iter().enumerate() {
             let pose = t.pose(fr);
             let r = nearest[i];
-            let outs = [
-                &est[0].poses[fr * f..(fr + 1) * f],
-                &est[1].poses[fr * f..(fr + 1) * f],
-                &est[2].poses[fr * f..(fr + 1) * f],
-                &est[3].poses[fr * f..(fr + 1) * f],
-                &reference[r * f..(r + 1) * f],
-            ];
+            let mut outs = est
+                .each_ref()
+                .map(|e| &e.poses[fr * f..(fr + 1) * f])
+                .to_vec();
+            outs.push(&reference[r * f..(r + 1) * f]);
             let mut frame = 0.0;
             for (k, out) in outs.iter().enumerate() {
                 for p in (0..m).filter(|&p| !given[p]) {
@@ -348,9 +455,11 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         p95_frame_rms_mm: p95,
         held_bones: model.rigid.bones.len(),
         rms_without_bone_lengths_mm: total_rms(&sse[1]),
-        baseline_global_linear_rms_mm: total_rms(&sse[3]),
-        baseline_global_linear_bone_lengths_rms_mm: total_rms(&sse[2]),
-        baseline_nearest_neighbor_rms_mm: total_rms(&sse[4]),
+        rms_each_frame_alone_mm: total_rms(&sse[2]),
+        baseline_global_linear_over_time_rms_mm: total_rms(&sse[3]),
+        baseline_global_linear_bone_lengths_rms_mm: total_rms(&sse[4]),
+        baseline_global_linear_rms_mm: total_rms(&sse[5]),
+        baseline_nearest_neighbor_rms_mm: total_rms(&sse[6]),
         reference_frames: model.reference_poses.len() / f.max(1),
     }
 }
@@ -451,8 +560,10 @@ pub fn complete(model: &Model, take: &Take) -> Result<Completed, ModelError> {
 
 /// [`complete`] for a calibrated performer: the estimates from principal markers are corrected
 /// by `calibration` (a correction of `model`'s own estimates, not of its global map's); gap
-/// filling is not. Estimates from principal markers are held to bone lengths as `lengths`
-/// says (the take's own: each bone's median over the take's estimated frames).
+/// filling is not. Estimates from principal markers are made as `lengths` says
+/// ([`Options::from`]): `Take`, over time (within each run of frames with every principal
+/// marker) and held to bone lengths (a calibration's, else the take's own: each bone's median
+/// over the take's estimated frames); `Off`, each frame alone.
 pub fn complete_with<C: Correction + ?Sized>(
     model: &Model,
     take: &Take,
@@ -461,7 +572,7 @@ pub fn complete_with<C: Correction + ?Sized>(
 ) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;
     // Held with the markers each frame measured kept (they are answered as measured).
-    let est = calibrated(model, &norm, calibration, lengths, true);
+    let est = calibrated(model, &norm, calibration, lengths.into(), true);
     let (m, f) = (model.labels.len(), model.features());
     let d = model.tree.dim;
     let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())

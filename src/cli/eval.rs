@@ -199,6 +199,8 @@ fn holdout_by_performer(args: &EvalArgs, group_by: Option<&regex::Regex>) -> Res
             global_calibrated_without_bone_lengths_mm: w(&|c| {
                 c.global_calibrated_without_bone_lengths_mm
             }),
+            model_calibrated_each_frame_alone_mm: w(&|c| c.model_calibrated_each_frame_alone_mm),
+            global_calibrated_over_time_mm: w(&|c| c.global_calibrated_over_time_mm),
         }
     });
     let report = HoldoutReport {

@@ -23,8 +23,9 @@ pub struct BenchEstimateArgs {
     pub repeat: usize,
 }
 
-/// Estimation throughput (frames/s) in-process, one thread and all threads, held to each take's
-/// bone lengths (as served) and not (the same run, alternating).
+/// Estimation throughput (frames/s) in-process, one thread and all threads: as served (over
+/// time and held to each take's bone lengths), held each frame alone, and each frame alone not
+/// held (the same run, alternating).
 pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     let model = artifact::load(&args.model)
         .with_context(|| format!("loading model {}", args.model.display()))?;
@@ -35,22 +36,25 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         .map(|i| Ok(model.normalise_take(&i.take)?))
         .collect::<Result<Vec<_>>>()?;
     let frames: usize = takes.iter().map(|t| t.frames()).sum();
-    // Median seconds per pass over the takes, held and not, the two interleaved.
-    let run = |pool: &rayon::ThreadPool| -> [f64; 2] {
-        let mut times = [Vec::new(), Vec::new()];
+    let served = estimate::Options::default();
+    let variants = [
+        served,
+        served.with_time(estimate::Smoothing::Off),
+        estimate::Options::from(estimate::BoneLengths::Off),
+    ];
+    // Median seconds per pass over the takes, per variant, the three interleaved.
+    let run = |pool: &rayon::ThreadPool| -> [f64; 3] {
+        let mut times = [Vec::new(), Vec::new(), Vec::new()];
         for _ in 0..args.repeat.max(1) {
-            for (k, lengths) in [estimate::BoneLengths::Take, estimate::BoneLengths::Off]
-                .into_iter()
-                .enumerate()
-            {
+            for (k, &opts) in variants.iter().enumerate() {
                 let t0 = Instant::now();
                 pool.install(|| {
                     for t in &takes {
-                        std::hint::black_box(estimate::from_principal_with(
+                        std::hint::black_box(estimate::from_principal_opts(
                             &model,
                             t,
                             None::<&dyn estimate::Correction>,
-                            lengths,
+                            opts,
                         ));
                     }
                 });
@@ -64,7 +68,7 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     };
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let all = rayon::ThreadPoolBuilder::new().build()?;
-    let ([t1, t1_off], [tn, tn_off]) = (run(&one), run(&all));
+    let ([t1, t1_alone, t1_off], [tn, tn_alone, tn_off]) = (run(&one), run(&all));
     let report = serde_json::json!({
         "frames": frames,
         "leaves": model.tree.leaves.len(),
@@ -75,6 +79,8 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         "median_seconds_one_thread": t1,
         "median_seconds_all_threads": tn,
         "held_bones": model.rigid.bones.len(),
+        "held_each_frame_alone_one_thread_frames_per_second": frames as f64 / t1_alone,
+        "held_each_frame_alone_all_threads_frames_per_second": frames as f64 / tn_alone,
         "bone_lengths_off_one_thread_frames_per_second": frames as f64 / t1_off,
         "bone_lengths_off_all_threads_frames_per_second": frames as f64 / tn_off,
     });

@@ -1,0 +1,557 @@
+//! [`super::Smoothing::Time`]: estimates from principal markers smoothed across the frames
+//! where the tree's leaf changes, within runs of consecutive estimated frames.
+//!
+//! The principal function is [`over_time`]; [`Smoother`] is the local linear fit it uses, over a
+//! bell-shaped [`Kernel`] whose sums cost three running sums per frame whatever its width.
+
+use super::{Predict, JUMP_MM_PER_S, MAX_SMOOTHING_FRAMES, SMOOTHING_SECONDS};
+use crate::model::{Model, NormalisedTake};
+use rayon::prelude::*;
+
+/// Whether a principal marker of `take` moves faster than [`JUMP_MM_PER_S`] from frame
+/// `fr − 1` to `fr` (`fr ≥ 1`, both frames estimated).
+fn principal_jump(model: &Model, take: &NormalisedTake, fr: usize) -> bool {
+    let step = JUMP_MM_PER_S / take.fps;
+    let step2 = (step * step) as f32;
+    let (a, b) = (take.pose(fr - 1), take.pose(fr));
+    model.principal_markers.iter().any(|&p| {
+        (3 * p..3 * p + 3)
+            .map(|c| (a[c] - b[c]).powi(2))
+            .sum::<f32>()
+            > step2
+    })
+}
+
+/// Runs of consecutive estimated frames (`leaves[fr]` is `Some`): per frame, its run's first
+/// frame and the frame after its last (`(0, 0)` for a frame not estimated). A run also ends
+/// before a frame `fr` where `jump(fr)` says the motion jumps from `fr − 1`.
+fn runs(leaves: &[Option<u32>], jump: impl Fn(usize) -> bool) -> Vec<(usize, usize)> {
+    let n = leaves.len();
+    let mut out = vec![(0, 0); n];
+    let mut fr = 0;
+    while fr < n {
+        if leaves[fr].is_none() {
+            fr += 1;
+            continue;
+        }
+        let start = fr;
+        fr += 1;
+        while fr < n && leaves[fr].is_some() && !jump(fr) {
+            fr += 1;
+        }
+        out[start..fr].fill((start, fr));
+    }
+    out
+}
+
+/// Per frame, the stretch of frames of its run (from [`runs`]) classified into its leaf: its
+/// first frame and the frame after its last.
+fn same_leaf(leaves: &[Option<u32>], runs: &[(usize, usize)]) -> Vec<(usize, usize)> {
+    let n = leaves.len();
+    let mut out = vec![(0, 0); n];
+    let mut fr = 0;
+    while fr < n {
+        let start = fr;
+        fr += 1;
+        while fr < n && runs[fr] == runs[start] && leaves[fr] == leaves[start] {
+            fr += 1;
+        }
+        out[start..fr].fill((start, fr));
+    }
+    out
+}
+
+/// The kernel of [`super::Smoothing::Time`]: three boxes of half-widths `boxes` convolved (a
+/// quadratic B-spline's bell, close to a Gaussian), `σ² = Σ h(h + 1)/3` frames², so that its
+/// sums over a window cost three running sums, whatever its width.
+struct Kernel {
+    boxes: [usize; 3],
+    /// Half the support: `Σ boxes`.
+    half: usize,
+    /// The kernel at distance `0..=half` from its centre (unnormalised: counts).
+    weights: Vec<f64>,
+}
+
+impl Kernel {
+    /// The near-equal boxes whose σ is nearest `sigma` frames.
+    fn new(sigma: f64) -> Kernel {
+        let var = |b: [usize; 3]| b.iter().map(|&h| (h * (h + 1)) as f64 / 3.0).sum::<f64>();
+        let target = sigma * sigma;
+        let mut boxes = [0; 3];
+        for h in 0.. {
+            for b in [[h, h, h], [h, h, h + 1], [h, h + 1, h + 1]] {
+                if (var(b) - target).abs() < (var(boxes) - target).abs() {
+                    boxes = b;
+                }
+            }
+            if var([h, h, h]) >= target {
+                break;
+            }
+        }
+        let mut k = vec![1f64];
+        for &h in &boxes {
+            let mut next = vec![0f64; k.len() + 2 * h];
+            for (i, &v) in k.iter().enumerate() {
+                for o in &mut next[i..i + 2 * h + 1] {
+                    *o += v;
+                }
+            }
+            k = next;
+        }
+        let half = boxes.iter().sum();
+        Kernel {
+            boxes,
+            half,
+            weights: k[half..].to_vec(),
+        }
+    }
+
+    /// `S(x)` at the frames `t0..t0 + rows.len() / f` (the kernel's sum of the rows of `src`
+    /// around each, over its total): every one must have its whole support inside its run.
+    /// Three running sums.
+    fn smooth_inside(
+        &self,
+        src: &[f32],
+        f: usize,
+        t0: usize,
+        rows: &mut [f32],
+        scratch: &mut [Vec<f32>; 2],
+    ) {
+        let n = rows.len() / f;
+        let h = self.half;
+        let input = &src[(t0 - h) * f..(t0 + n + h) * f];
+        let [a, b] = scratch;
+        running_sum(input, f, self.boxes[0], a);
+        running_sum(a, f, self.boxes[1], b);
+        running_sum(b, f, self.boxes[2], a);
+        let scale = 1.0
+            / self
+                .boxes
+                .iter()
+                .map(|&h| (2 * h + 1) as f32)
+                .product::<f32>();
+        for (o, &v) in rows.iter_mut().zip(a.iter()) {
+            *o = v * scale;
+        }
+    }
+}
+
+/// `out[i] = Σ input[i..=i + 2h]` over rows of `f` values (`out` has `2h` rows fewer). A chunk's
+/// running sum spans at most a few hundred rows, so `f32` loses under 0.01 mm.
+fn running_sum(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
+    let n = input.len() / f;
+    let w = 2 * h + 1;
+    out.clear();
+    if n < w {
+        return;
+    }
+    let mut acc = vec![0f32; f];
+    for row in input[..w * f].chunks_exact(f) {
+        for (a, &v) in acc.iter_mut().zip(row) {
+            *a += v;
+        }
+    }
+    out.extend_from_slice(&acc);
+    for i in 1..=n - w {
+        let (new, old) = (
+            &input[(i + w - 1) * f..(i + w) * f],
+            &input[(i - 1) * f..i * f],
+        );
+        for ((a, &x), &y) in acc.iter_mut().zip(new).zip(old) {
+            *a += x - y;
+        }
+        out.extend_from_slice(&acc);
+    }
+}
+
+/// `S` of [`super::Smoothing::Time`] on the runs of a take: at each frame, the local linear fit
+/// with the kernel's weights over the frames of its run within the kernel's support.
+struct Smoother<'a> {
+    kernel: Kernel,
+    /// From [`runs`].
+    runs: &'a [(usize, usize)],
+}
+
+impl Smoother<'_> {
+    /// The frames of `t`'s run within the kernel's support around it.
+    fn window(&self, t: usize) -> std::ops::Range<usize> {
+        let (start, end) = self.runs[t];
+        let h = self.kernel.half;
+        t.saturating_sub(h).max(start)..(t + h + 1).min(end)
+    }
+
+    /// Whether the kernel's whole support around `t` lies in its run.
+    fn inside(&self, t: usize) -> bool {
+        self.window(t).len() == 2 * self.kernel.half + 1
+    }
+
+    /// `S(src)` (`src`: `frames × f`) at the frames of `frames` for which `want` holds, into
+    /// the rows of `sm` (`frames.len() × f`; other rows are left unspecified). A frame whose run
+    /// is one frame is its own value. Inside a run, three running sums; near its ends, the
+    /// weights of [`local_linear_weights`].
+    fn smooth(
+        &self,
+        src: &[f32],
+        f: usize,
+        frames: std::ops::Range<usize>,
+        want: impl Fn(usize) -> bool,
+        sm: &mut Vec<f32>,
+        scratch: &mut [Vec<f32>; 2],
+    ) {
+        let c0 = frames.start;
+        sm.clear();
+        sm.resize(frames.len() * f, 0.0);
+        let mut t = c0;
+        while t < frames.end {
+            if !self.inside(t) {
+                if want(t) {
+                    let row = &mut sm[(t - c0) * f..(t - c0 + 1) * f];
+                    let window = self.window(t);
+                    let w = local_linear_weights(&self.kernel.weights, t, window.clone());
+                    for (j, &wj) in window.zip(&w) {
+                        for (o, &x) in row.iter_mut().zip(&src[j * f..(j + 1) * f]) {
+                            *o += wj * x;
+                        }
+                    }
+                }
+                t += 1;
+                continue;
+            }
+            // A stretch of frames inside one run.
+            let start = t;
+            while t < frames.end && self.inside(t) && self.runs[t] == self.runs[start] {
+                t += 1;
+            }
+            if (start..t).any(&want) {
+                let rows = &mut sm[(start - c0) * f..(t - c0) * f];
+                self.kernel.smooth_inside(src, f, start, rows, scratch);
+            }
+        }
+    }
+}
+
+/// [`super::Smoothing::Time`] on the estimates `poses` (`frames × f`, principal markers as
+/// measured) of `take` made by `predict`, `leaves` their leaves: in each frame whose kernel
+/// support holds a frame of another leaf, `e + S(e) − T(S(s))` (see there).
+pub(super) fn over_time(
+    model: &Model,
+    take: &NormalisedTake,
+    predict: &Predict,
+    poses: &mut [f32],
+    leaves: &[Option<u32>],
+) {
+    let f = model.features();
+    let sigma = (SMOOTHING_SECONDS * take.fps).min(MAX_SMOOTHING_FRAMES);
+    if !(sigma.is_finite() && sigma > 0.0) || f == 0 {
+        return;
+    }
+    let kernel = Kernel::new(sigma);
+    if kernel.half == 0 {
+        return;
+    }
+    let runs = runs(leaves, |fr| principal_jump(model, take, fr));
+    let same = same_leaf(leaves, &runs);
+    let smoother = Smoother {
+        kernel,
+        runs: &runs,
+    };
+    // Whether another leaf than `t`'s is within its window (else the update is nought).
+    let switch = |t: usize| {
+        let w = smoother.window(t);
+        w.len() >= 2 && (w.start < same[t].0 || w.end > same[t].1)
+    };
+    let pf = &model.tree.principal_features;
+    let src = poses.to_vec();
+    const CHUNK: usize = 512;
+    poses.par_chunks_mut(f * CHUNK).enumerate().for_each_init(
+        || {
+            (
+                Vec::new(),
+                [Vec::new(), Vec::new()],
+                Vec::new(),
+                vec![0f32; f],
+            )
+        },
+        |(sm, scratch, s, p), (c, out)| {
+            let frames = c * CHUNK..c * CHUNK + out.len() / f;
+            if !frames.clone().any(switch) {
+                return;
+            }
+            smoother.smooth(&src, f, frames.clone(), switch, sm, scratch);
+            for ((t, row), smoothed) in frames.zip(out.chunks_mut(f)).zip(sm.chunks(f)) {
+                if !switch(t) {
+                    continue;
+                }
+                s.clear();
+                s.extend(pf.iter().map(|&col| smoothed[col]));
+                predict(s, leaves[t], p);
+                for ((o, &sv), &pv) in row.iter_mut().zip(smoothed).zip(p.iter()) {
+                    *o += sv - pv;
+                }
+                for &col in pf {
+                    row[col] = src[t * f + col];
+                }
+            }
+        },
+    );
+}
+
+/// The weights `w_j` (frames `window`) of a local linear least-squares fit at frame `t` with
+/// kernel weights `g[|j − t|]`: the fit's value at `t` is `Σ w_j x_j`. They sum to 1 and give
+/// any straight line back exactly; over one frame, its value.
+fn local_linear_weights(g: &[f64], t: usize, window: std::ops::Range<usize>) -> Vec<f32> {
+    let (lo, hi) = (window.start, window.end);
+    let d = |j: usize| j as f64 - t as f64;
+    let (mut s0, mut s1, mut s2) = (0f64, 0f64, 0f64);
+    for j in lo..hi {
+        let w = g[t.abs_diff(j)];
+        s0 += w;
+        s1 += w * d(j);
+        s2 += w * d(j) * d(j);
+    }
+    let det = s0 * s2 - s1 * s1;
+    (lo..hi)
+        .map(|j| {
+            let w = g[t.abs_diff(j)];
+            if det > 1e-9 * s0 * s0 {
+                (w * (s2 - s1 * d(j)) / det) as f32
+            } else {
+                (w / s0) as f32
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::{
+        from_principal_opts, BoneLengths, Correction, Estimated, Options, Smoothing,
+    };
+    use super::*;
+    use crate::estimate::estimate_take;
+    use crate::model::performer::synthetic::take;
+    use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
+    use crate::take::Take;
+
+    /// `S(src)` at every frame of a run (`src` where a frame is in none).
+    fn smoothed(src: &[f32], f: usize, runs: &[(usize, usize)], sigma: f64) -> Vec<f32> {
+        let smoother = Smoother {
+            kernel: Kernel::new(sigma),
+            runs,
+        };
+        let in_run = |t: usize| runs[t].1 > runs[t].0;
+        let mut out = Vec::new();
+        let n = runs.len();
+        smoother.smooth(
+            src,
+            f,
+            0..n,
+            in_run,
+            &mut out,
+            &mut [Vec::new(), Vec::new()],
+        );
+        for t in (0..n).filter(|&t| !in_run(t)) {
+            out[t * f..(t + 1) * f].copy_from_slice(&src[t * f..(t + 1) * f]);
+        }
+        out
+    }
+
+    #[test]
+    fn the_kernel_has_the_asked_width_and_its_running_sums_are_its_weights() {
+        for sigma in [0.9, 2.4, 4.8, 9.6, 30.0] {
+            let k = Kernel::new(sigma);
+            let var: f64 = k.boxes.iter().map(|&h| (h * (h + 1)) as f64 / 3.0).sum();
+            assert!(
+                (var.sqrt() - sigma).abs() < 0.25 * sigma,
+                "{sigma}: {:?}",
+                k.boxes
+            );
+            let total: f64 = k.boxes.iter().map(|&h| (2 * h + 1) as f64).product();
+            let sum = k.weights[0] + 2.0 * k.weights[1..].iter().sum::<f64>();
+            assert_eq!(sum, total);
+        }
+        // Inside a run the running sums give the kernel's weighted mean.
+        let k = Kernel::new(4.8);
+        let h = k.half;
+        let n = 4 * h + 1;
+        let src: Vec<f32> = (0..n).map(|i| ((i * 37) % 11) as f32).collect();
+        let mut row = vec![0f32; 1];
+        k.smooth_inside(&src, 1, 2 * h, &mut row, &mut [Vec::new(), Vec::new()]);
+        let direct: f64 = (0..n)
+            .filter(|&j| j.abs_diff(2 * h) <= h)
+            .map(|j| k.weights[j.abs_diff(2 * h)] * src[j] as f64)
+            .sum::<f64>()
+            / (k.weights[0] + 2.0 * k.weights[1..].iter().sum::<f64>());
+        assert!((row[0] as f64 - direct).abs() < 1e-4, "{} {direct}", row[0]);
+    }
+
+    #[test]
+    fn a_straight_trajectory_is_kept_to_the_ends_of_its_run() {
+        let n = 300;
+        let src: Vec<f32> = (0..n)
+            .flat_map(|t| {
+                let t = t as f32;
+                [1.0 + 2.0 * t, 5.0 - 3.0 * t, 7.0]
+            })
+            .collect();
+        let runs = runs(&vec![Some(0); n], |_| false);
+        let out = smoothed(&src, 3, &runs, 9.6);
+        for (i, (a, b)) in out.iter().zip(&src).enumerate() {
+            assert!(
+                (a - b).abs() < 0.01,
+                "frame {} column {}: {a} against {b}",
+                i / 3,
+                i % 3
+            );
+        }
+    }
+
+    #[test]
+    fn alternating_jitter_is_averaged_out_and_the_motion_kept() {
+        let n = 2400;
+        let clean: Vec<f32> = (0..n)
+            .map(|t| 200.0 * (std::f32::consts::TAU * t as f32 / 1200.0).sin())
+            .collect();
+        let jittery: Vec<f32> = clean
+            .iter()
+            .enumerate()
+            .map(|(t, &v)| v + if t % 2 == 0 { 10.0 } else { -10.0 })
+            .collect();
+        let runs = runs(&vec![Some(0); n], |_| false);
+        let out = smoothed(&jittery, 1, &runs, 9.6);
+        let rms = |x: &[f32]| {
+            (x.iter()
+                .zip(&clean)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f32>()
+                / n as f32)
+                .sqrt()
+        };
+        assert!((rms(&jittery) - 10.0).abs() < 1e-3);
+        assert!(rms(&out) < 1.0, "{}", rms(&out));
+    }
+
+    #[test]
+    fn runs_break_at_frames_not_estimated_and_at_jumps() {
+        let l = Some(0);
+        let leaves = [l, l, None, l, l, l];
+        assert_eq!(
+            runs(&leaves, |t| t == 4),
+            [(0, 2), (0, 2), (0, 0), (3, 4), (4, 6), (4, 6)]
+        );
+        // Nothing is smoothed across the break: a still first part and a moving second part
+        // stay as they are.
+        let n = 100;
+        let src: Vec<f32> = (0..n)
+            .map(|t| if t < 50 { 0.0 } else { 1000.0 + 5.0 * t as f32 })
+            .collect();
+        for (leaves, jump) in [
+            (
+                (0..n).map(|t| (t != 50).then_some(0)).collect::<Vec<_>>(),
+                n,
+            ),
+            (vec![Some(0); n], 50),
+        ] {
+            let runs = runs(&leaves, |t| t == jump);
+            let out = smoothed(&src, 1, &runs, 4.8);
+            for (t, (a, b)) in out.iter().zip(&src).enumerate() {
+                assert!((a - b).abs() < 0.01, "frame {t}: {a} against {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn same_leaf_stretches_end_at_leaf_changes_and_runs() {
+        let leaves = [Some(1), Some(1), Some(2), Some(2), None, Some(2)];
+        let runs = runs(&leaves, |_| false);
+        assert_eq!(
+            same_leaf(&leaves, &runs),
+            [(0, 2), (0, 2), (2, 4), (2, 4), (4, 5), (5, 6)]
+        );
+    }
+
+    /// A model of three synthetic performers and a take of a fourth.
+    fn unseen() -> (Model, NormalisedTake) {
+        let train: Vec<Take> = (0..3)
+            .map(|i| take(&format!("1{i}_01"), 600, [0.0; 3], i as f32))
+            .collect();
+        let labels = model::default_marker_set(&train);
+        let set = TrainingSet::build(&train, &labels).unwrap();
+        // Fine leaves with their own maps, so that the leaf changes often.
+        let mut cfg = TrainConfig::default();
+        cfg.tree.tolerance_mm = 1.0;
+        cfg.tree.dim = 2;
+        cfg.shrinkage = model::Shrinkage::Fixed(10.0);
+        let (m, _) = model::train(&set, &cfg, &NoProgress).unwrap();
+        let other = m
+            .normalise_take(&take("20_01", 600, [0.0, 25.0, 15.0], 7.0))
+            .unwrap();
+        (m, other)
+    }
+
+    #[test]
+    fn over_time_changes_only_frames_near_a_leaf_switch_and_never_a_single_map() {
+        let (m, t) = unseen();
+        let f = m.features();
+        let global = |s: &[f32], _: Option<u32>, out: &mut [f32]| {
+            m.global_map.predict(s, out);
+            0
+        };
+        let time = Options::from(BoneLengths::Off).with_time(Smoothing::Time);
+        let alone = Options::from(BoneLengths::Off);
+        let g = [time, alone].map(|o| estimate_take(&m, &t, &global, o, None, false));
+        assert_eq!(
+            g[0].poses, g[1].poses,
+            "one map has no leaf switch to smooth"
+        );
+        let e = [time, alone].map(|o| from_principal_opts(&m, &t, None::<&dyn Correction>, o));
+        let leaves = &e[0].leaves;
+        let switches = leaves.windows(2).filter(|w| w[0] != w[1]).count();
+        assert!(switches > 10, "{switches} leaf switches");
+        // Principal markers as measured; frames far from a switch as each frame alone.
+        let h = Kernel::new(SMOOTHING_SECONDS * t.fps).half;
+        for fr in 0..t.frames() {
+            let (a, b) = (&e[0].poses[fr * f..][..f], &e[1].poses[fr * f..][..f]);
+            for &c in &m.tree.principal_features {
+                assert_eq!(a[c], t.pose(fr)[c]);
+            }
+            let around = fr.saturating_sub(h)..(fr + h + 1).min(t.frames());
+            if around.clone().all(|j| leaves[j] == leaves[fr]) {
+                assert_eq!(a, b, "frame {fr}");
+            }
+        }
+        // Smoother where the leaf changes, and no further from the truth.
+        let others: Vec<usize> = (0..f)
+            .filter(|c| !m.tree.principal_features.contains(c))
+            .collect();
+        let jerk = |e: &Estimated| -> f64 {
+            (1..t.frames() - 1)
+                .flat_map(|fr| others.iter().map(move |&c| (fr, c)))
+                .map(|(fr, c)| {
+                    let p = |k: usize| e.poses[k * f + c] as f64;
+                    (p(fr + 1) - 2.0 * p(fr) + p(fr - 1)).powi(2)
+                })
+                .sum()
+        };
+        let rms = |e: &Estimated| -> f64 {
+            let sse: f64 = (0..t.frames())
+                .flat_map(|fr| others.iter().map(move |&c| (fr, c)))
+                .map(|(fr, c)| (e.poses[fr * f + c] as f64 - t.pose(fr)[c] as f64).powi(2))
+                .sum();
+            (sse / (t.frames() * others.len()) as f64).sqrt()
+        };
+        // (Here 52 against 9,321 mm², and 18.96 against 18.98 mm.)
+        assert!(
+            jerk(&e[0]) < 0.1 * jerk(&e[1]),
+            "{} {}",
+            jerk(&e[0]),
+            jerk(&e[1])
+        );
+        assert!(
+            rms(&e[0]) < rms(&e[1]) + 0.01,
+            "{} {}",
+            rms(&e[0]),
+            rms(&e[1])
+        );
+    }
+}
