@@ -114,10 +114,28 @@ paths:
             text/plain:
               schema: {type: string}
         "421": {$ref: "#/components/responses/Error"}
+  /v1/bodies:
+    get:
+      summary: The bodies the service holds, each with its own store and model
+      description: |
+        A body is what a model is trained on: an optical marker set (`cmu-41`, `plug-in-gait`,
+        a profile file's set) or the canonical humanoid every skeleton rig (BVH, ASF/AMC) is
+        read onto (`canonical-humanoid`). An upload goes to the body its labels name; search,
+        estimate, fill, compress, calibrations and the model endpoints answer within one body
+        (`?body=`, or the take's or the frames' body) and say which. Take ids are one space
+        across bodies; take names are unique within a body. The first body is the default.
+      responses:
+        "200":
+          description: The bodies, the default first.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/BodyList"}
   /v1/model:
     get:
-      summary: The loaded model
+      summary: The loaded model of a body
       description: With an `ETag` of the answer; a request whose `If-None-Match` names it is answered 304.
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       responses:
         "200":
           description: Markers, principal markers, leaves, depth, tolerance, dimension, training summary.
@@ -139,7 +157,18 @@ paths:
         `fingerprint`. The generation replaced is kept for `POST /v1/model/rollback`. One model
         job runs at a time. Unset parameters keep the served model's tolerance and dimension.
         Needs the bearer token when tokens are configured.
+
+        Without `body`, every body holding at least 3 takes (one per fold of the
+        cross-validation that fits a model) is retrained, one after the other; the others are
+        listed in the result's `skipped`. With `body`, only that one (409 `too_few_takes` when
+        it holds fewer than 3). Nothing stored moves between bodies.
       security: [{bearer: []}]
+      parameters:
+        - name: body
+          in: query
+          required: false
+          description: "Retrain only this body (default: every body with enough takes)."
+          schema: {type: string}
       requestBody:
         required: false
         content:
@@ -163,6 +192,8 @@ paths:
         `no_previous_generation` when none is kept. Needs the bearer token when tokens are
         configured.
       security: [{bearer: []}]
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       responses:
         "202":
           description: The job, running.
@@ -188,6 +219,8 @@ paths:
   /v1/model/leaves:
     get:
       summary: Every leaf of the model's tree (id, depth, training frames, largest error)
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       responses:
         "200":
           description: The leaves, by id.
@@ -204,6 +237,8 @@ paths:
         Coordinates are the model's local frame: the root at the origin, facing +X, Z up, mm.
         `mean + c·axes[k]` for c in ±2·stddev_mm[k] sweeps the leaf's k-th mode (the paper's
         Figure 1).
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       responses:
         "200":
           description: The leaf.
@@ -775,6 +810,13 @@ paths:
 components:
   securitySchemes:
     bearer: {type: http, scheme: bearer}
+  parameters:
+    Body:
+      name: body
+      in: query
+      required: false
+      description: "A body of the service (`GET /v1/bodies`): `cmu-41`, `canonical-humanoid`, ... Default: the first body. A name the service does not hold is 422 `unknown_body`."
+      schema: {type: string}
   responses:
     Error:
       description: Bad input (4xx), or a busy service (503, code `timeout`, with `Retry-After` in seconds); the message names the problem.
@@ -832,17 +874,39 @@ components:
             total: {type: integer}
         started_unix_s: {type: integer}
         result:
-          description: "Once succeeded: old and new generation, fingerprints, leaves, takes encoded (from originals / decoded frames, carried at the switch), compression ratio old vs new per take and overall, the training report."
+          description: "Once succeeded: `bodies`, one report per body trained (`body`, old and new generation, fingerprints, leaves, takes encoded (from originals / decoded frames, carried at the switch), compression ratio old vs new per take and overall, the training report), and `skipped`, the bodies left alone and why."
           type: [object, "null"]
+          properties:
+            bodies: {type: array, items: {type: object, required: [body], properties: {body: {type: string}}}}
+            skipped: {type: array, items: {type: object, required: [body, reason], properties: {body: {type: string}, reason: {type: string}}}}
         error:
           type: [object, "null"]
           properties:
             code: {type: string}
             message: {type: string}
+    BodyList:
+      type: object
+      required: [bodies]
+      properties:
+        bodies:
+          type: array
+          items:
+            type: object
+            required: [name, kind, default, takes, generation, markers, principal_markers, trained_on_takes]
+            properties:
+              name: {type: string, example: canonical-humanoid}
+              kind: {type: string, enum: [skeleton, markers]}
+              default: {type: boolean, description: "The body answering requests that name none and carry nothing to tell by."}
+              takes: {type: integer}
+              generation: {type: integer}
+              markers: {type: array, items: {type: string}}
+              principal_markers: {type: array, items: {type: string}}
+              trained_on_takes: {type: integer}
     Model:
       type: object
-      required: [markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source, rigid_bones]
+      required: [body, markers, principal_markers, root_markers, leaves, depth, tolerance_mm, dim, trained_on, principal_indices, root_indices, bones, bones_source, rigid_bones]
       properties:
+        body: {type: string, description: "The body whose model this is."}
         generation: {type: integer, description: "The model generation served (1 until the first retrain)."}
         previous_generation: {type: [integer, "null"], description: "The generation kept for rollback."}
         fingerprint: {type: [string, "null"], description: "FNV-1a of the served model file."}
@@ -884,8 +948,9 @@ components:
               items: {type: array, items: {type: string}, minItems: 2, maxItems: 2}
     LeafList:
       type: object
-      required: [leaves]
+      required: [body, leaves]
       properties:
+        body: {type: string}
         leaves:
           type: array
           items:
@@ -927,8 +992,9 @@ components:
         transitions: {type: array, items: {type: integer}}
     Imported:
       type: object
-      required: [name, fps, labels, frames, import]
+      required: [body, name, fps, labels, frames, import]
       properties:
+        body: {type: string, description: "The body whose points the frames are over."}
         name: {type: string}
         fps: {type: number}
         labels: {type: array, items: {type: string}}
@@ -936,8 +1002,9 @@ components:
         import: {$ref: "#/components/schemas/ImportInfo"}
     Compressed:
       type: object
-      required: [name, fps, labels, frames, tolerance_mm, raw_bytes, compressed_bytes, ratio, max_error_mm, rms_error_mm, frame_error_mm, original, decoded]
+      required: [body, name, fps, labels, frames, tolerance_mm, raw_bytes, compressed_bytes, ratio, max_error_mm, rms_error_mm, frame_error_mm, original, decoded]
       properties:
+        body: {type: string, description: "The body whose model compressed the take."}
         name: {type: string}
         fps: {type: number}
         labels: {type: array, items: {type: string}}
@@ -1033,8 +1100,9 @@ components:
         remove: {type: array, items: {$ref: "#/components/schemas/Tag"}}
     TakeSummary:
       type: object
-      required: [id, name, fps, frames, classified_frames, source, original, tags, content_sha256]
+      required: [id, name, fps, frames, classified_frames, source, original, tags, content_sha256, body]
       properties:
+        body: {type: string, description: "The body holding the take (`GET /v1/bodies`)."}
         tags: {type: array, items: {$ref: "#/components/schemas/Tag"}, description: Sorted.}
         content_sha256: {type: string, nullable: true, pattern: "^[0-9a-f]{64}$", description: "SHA-256 of the upload (as `original.sha256`); null for a take stored before hashes were kept and without an original."}
         id: {type: integer}
@@ -1098,8 +1166,9 @@ components:
         next: {type: string, nullable: true, description: "The `cursor` of the next page; null on the last."}
     Ingested:
       type: object
-      required: [id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm, tags, content_sha256]
+      required: [body, id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm, tags, content_sha256]
       properties:
+        body: {type: string, description: "The body the take went to."}
         tags: {type: array, items: {$ref: "#/components/schemas/Tag"}}
         content_sha256: {type: string, pattern: "^[0-9a-f]{64}$"}
         id: {type: integer}

@@ -248,7 +248,7 @@ def part_c3d(work, res, extra=0):
         jid, t = srv.start_retrain()
         trace = []
         v = srv.wait_job(jid, trace=trace)
-        rep = v["result"]
+        rep = v["result"]["bodies"][0]
         m = srv.get("/v1/model")
         log(f"retrain {i}: job {jid} {time.time() - t:.1f} s wall (report {rep['seconds']:.1f} s); generation "
             f"{rep['old_generation']} -> {rep['new_generation']}, fingerprint {rep['old_fingerprint']} -> "
@@ -260,7 +260,7 @@ def part_c3d(work, res, extra=0):
     for i in range(3, 3 + extra):
         srv.start()
         jid, _ = srv.start_retrain()
-        rep = srv.wait_job(jid)["result"]
+        rep = srv.wait_job(jid)["result"]["bodies"][0]
         srv.stop()
         sizes.append((f"after retrain {i} (2 generations kept)", disk_bytes(srv.store)))
         log(f"retrain {i}: generation {rep['old_generation']} -> {rep['new_generation']}, new_fingerprint {rep['new_fingerprint']}")
@@ -376,10 +376,10 @@ def part_latency(srv, work, res, secs, runs, conns=8):
                     jend = running[-1] if running else tj
                     # the job ran from its start (tj) to its last poll seen running (0.1 s resolution)
                     overlap = max(0.0, min(t1, jend) - max(t0, tj)) / (t1 - t0)
-                    w["job_s"] = view["result"]["seconds"]
+                    w["job_s"] = view["result"]["bodies"][0]["seconds"]
                     w["overlap"] = overlap
                     w["phases"] = sorted({x[2] for x in ticks if t0 <= x[0] <= t1})
-                    fps.add(view["result"]["new_fingerprint"])
+                    fps.add(view["result"]["bodies"][0]["new_fingerprint"])
                 out[ep][mode].append(w)
                 extra = (f" job {w['job_s']:.1f} s, covered {100 * w['overlap']:.0f}% of the wrk run, phases {w['phases']}"
                          if mode == "retrain" else "")
@@ -433,7 +433,7 @@ def part_bvh(work, res, bandai_sets, loto_n):
     srv.start()
     jid, t = srv.start_retrain()
     v = srv.wait_job(jid)
-    rep = v["result"]
+    rep = v["result"]["bodies"][0]
     log(f"retrain: {time.time() - t:.1f} s wall (report {rep['seconds']:.1f} s), leaves {rep['old_leaves']} -> "
         f"{rep['new_leaves']}, trained on {rep['trained_on_takes']} takes ({rep['trained_on_frames']} frames), "
         f"from originals {rep['from_originals']}, decoded {rep['from_decoded']}, overall ratio "

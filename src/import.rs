@@ -64,6 +64,10 @@ pub struct ImportInfo {
     /// take's name may: [`crate::calibration::performer`]).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub performer: Option<String>,
+    /// The model's points the file lacked, estimated by the model in every frame when the take
+    /// was stored (`ingest::complete_lacking`): a rig without toe joints. Empty: none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub estimated: Vec<String>,
 }
 
 /// A take read from a file, with what import decided.
@@ -205,6 +209,7 @@ pub fn apply_profile(
         lacking,
         source_points,
         performer: None,
+        estimated: Vec::new(),
     };
     let canonical = |take: &Take, m: skeleton::RigMatch| Imported {
         take: skeleton::canonicalise(take, &m),

@@ -18,6 +18,104 @@ pub enum IngestError {
     /// Compressing the take's frames failed.
     #[error(transparent)]
     Codec(#[from] CodecError),
+    /// The take lacks more of the model's points than can be estimated, or one that defines
+    /// the root ([`complete_lacking`]).
+    #[error("{take}: lacks the model's points {}: {why}", lacking.join(" "))]
+    Lacking {
+        /// The take's name.
+        take: String,
+        /// The model's points it lacks.
+        lacking: Vec<String>,
+        /// Why they cannot be estimated.
+        why: String,
+    },
+}
+
+/// Most of a model's points a take may lack and still go in, the rest estimated
+/// ([`complete_lacking`]): a quarter (a rig without toes or clavicles; not one without arms).
+pub const MAX_ESTIMATED_FRACTION: f64 = 0.25;
+
+/// A take that lacks a few of the model's points (a rig without toe joints, a marker set one
+/// marker short) as one with every point: the lacking points are estimated in every frame by
+/// the model from the rest (`fill`: the principal-marker map, or the leaf subspace fitted to
+/// what is there, held to bone lengths), and named in the answer. The take's own gaps stay
+/// gaps. Refused ([`IngestError::Lacking`]) when a root point (the pelvis) is lacking, or more
+/// than [`MAX_ESTIMATED_FRACTION`] of the points. A take lacking nothing is returned as it is.
+pub fn complete_lacking(
+    model: &crate::model::Model,
+    take: &Take,
+) -> Result<(Take, Vec<String>), IngestError> {
+    let lacking: Vec<String> = (model.labels.iter())
+        .filter(|l| !take.labels.contains(l))
+        .cloned()
+        .collect();
+    if lacking.is_empty() {
+        return Ok((take.clone(), lacking));
+    }
+    let refuse = |why: String| IngestError::Lacking {
+        take: take.name.clone(),
+        lacking: lacking.clone(),
+        why,
+    };
+    let roots: Vec<&str> = (model.root.points().iter())
+        .map(|&i| model.labels[i].as_str())
+        .filter(|r| lacking.iter().any(|l| l == r))
+        .collect();
+    if !roots.is_empty() {
+        return Err(refuse(format!(
+            "{} define(s) the body's root and heading, which nothing else gives",
+            roots.join(" ")
+        )));
+    }
+    let most = (model.labels.len() as f64 * MAX_ESTIMATED_FRACTION).floor() as usize;
+    if lacking.len() > most {
+        return Err(refuse(format!(
+            "{} of the model's {} points are lacking; at most {most} are estimated (is it the body this model is of?)",
+            lacking.len(),
+            model.labels.len()
+        )));
+    }
+    // The take over the model's points, the lacking ones missing in every frame.
+    let (n, m) = (take.frames(), model.labels.len());
+    let mut padded = Take {
+        name: take.name.clone(),
+        fps: take.fps,
+        labels: model.labels.clone(),
+        positions_mm: vec![f32::NAN; n * m * 3],
+        missing: vec![true; n * m],
+    };
+    let from: Vec<Option<usize>> = (model.labels.iter())
+        .map(|l| take.labels.iter().position(|t| t == l))
+        .collect();
+    for f in 0..n {
+        for (j, src) in from.iter().enumerate() {
+            if let Some(i) = *src {
+                let (a, b) = (f * take.points() + i, f * m + j);
+                padded.positions_mm[3 * b..3 * b + 3]
+                    .copy_from_slice(&take.positions_mm[3 * a..3 * a + 3]);
+                padded.missing[b] = take.missing[a];
+            }
+        }
+    }
+    // Filled as a gap fill would, and only the lacking points taken from it.
+    let opts = crate::fill::FillOptions {
+        allow_jumps: true,
+        ..Default::default()
+    };
+    let filled = crate::fill::fill(model, &padded, &opts)
+        .map_err(|e| refuse(format!("they could not be estimated: {e}")))?;
+    for (j, src) in from.iter().enumerate() {
+        if src.is_some() {
+            continue;
+        }
+        for f in 0..n {
+            let b = f * m + j;
+            padded.missing[b] = filled.take.missing[b];
+            padded.positions_mm[3 * b..3 * b + 3]
+                .copy_from_slice(&filled.take.positions_mm[3 * b..3 * b + 3]);
+        }
+    }
+    Ok((padded, lacking))
 }
 
 /// What was stored.
@@ -254,16 +352,23 @@ fn prepare_file(
     path: &std::path::Path,
     bulk: &Bulk<'_>,
 ) -> Result<Option<Ready>, BulkError> {
-    let imp = crate::import::load(path, bulk.import)?;
+    let mut imp = crate::import::load(path, bulk.import)?;
     if bulk.skip_stored_names && index.store().take_id(&imp.take.name)?.is_some() {
         return Ok(None);
     }
+    let source = path.display().to_string();
+    let (take, estimated) =
+        complete_lacking(&index.model, &imp.take).map_err(|source_err| BulkError::Prepare {
+            path: source.clone(),
+            source: source_err,
+        })?;
+    imp.take = take;
+    imp.info.estimated = estimated;
     let stored = if bulk.keep_originals {
         Some(crate::original::Original::of_file(path)?.to_stored())
     } else {
         None
     };
-    let source = path.display().to_string();
     let mut ready =
         prepare_imported(index, &imp.take, &source, Some(&imp.info)).map_err(|source_err| {
             BulkError::Prepare {

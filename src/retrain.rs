@@ -602,7 +602,9 @@ impl Reader<'_> {
 }
 
 /// Reads an original as it was imported: the unit and profile recorded with the take (so a
-/// reread decides the same), else `import`.
+/// reread decides the same), else `import`. Points of `model` the file lacks (a rig without
+/// toes) are estimated by `model` as the take's storing did ([`crate::ingest::complete_lacking`]):
+/// a retrain reads such a take with those points as the served model estimated them.
 pub fn read_original(
     o: &Original,
     info: Option<&ImportInfo>,
@@ -637,7 +639,13 @@ pub fn read_original(
         }
         f => return Err(format!("original of unknown format {f:?}")),
     };
-    imported.map(|i| i.take).map_err(|e| e.to_string())
+    let take = imported.map(|i| i.take).map_err(|e| e.to_string())?;
+    if model.labels.iter().all(|l| take.labels.contains(l)) {
+        return Ok(take);
+    }
+    crate::ingest::complete_lacking(model, &take)
+        .map(|(t, _)| t)
+        .map_err(|e| e.to_string())
 }
 
 /// At most `n` takes (all when `None`) holding at most `max_frames` frames in all, taken in a

@@ -58,8 +58,13 @@ fn state(dir: &std::path::Path) -> AppState {
     let index = Index::bind(store, &artifact::to_bytes(&model()), None).unwrap();
     index.preload().unwrap();
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
+    let served = Arc::new(http::served::Served::new(index));
     AppState {
-        index: Arc::new(http::served::Served::new(index)),
+        index: served.clone(),
+        bodies: Arc::new(http::served::Bodies::one(http::served::Body::new(
+            served,
+            import.clone(),
+        ))),
         metrics: Arc::default(),
         tokens: Arc::new(Vec::new()),
         writes: Arc::default(),

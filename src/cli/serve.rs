@@ -72,42 +72,75 @@ fn write_marker(marker: &Path, from: &Path) -> Result<()> {
     sync_dir(marker.parent().unwrap_or(Path::new(".")))
 }
 
-/// Loads the model file, or trains one on `bootstrap_from` when there is none. The flag says
-/// whether the bootstrap takes still have to be ingested (a fresh bootstrap, or one an earlier
-/// start did not finish).
-fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
-    let marker = bootstrap_marker(&s.model.path);
-    let from = &s.model.bootstrap_from;
-    if s.model.path.exists() {
-        let m = artifact::load(&s.model.path)
-            .with_context(|| format!("loading model {}", s.model.path.display()))?;
+/// Where a body's model and store are, and the files that bootstrap it on a first start.
+struct Place {
+    /// The model file: the bootstrap's model (a bound store serves its own generations).
+    model: PathBuf,
+    /// The store folder.
+    store: PathBuf,
+    /// What bootstraps it, for messages.
+    from: String,
+    /// The files that bootstrap it (read when it has no model yet, or its bootstrap was cut
+    /// short).
+    files: Vec<PathBuf>,
+}
+
+/// The folder holding the bodies other than the first: `<store.path>.bodies`.
+pub fn bodies_dir(store: &Path) -> PathBuf {
+    let mut p = store.as_os_str().to_owned();
+    p.push(".bodies");
+    PathBuf::from(p)
+}
+
+/// A body's name as a folder name: `[A-Za-z0-9._-]` kept, anything else `_`.
+fn folder_name(body: &str) -> String {
+    body.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "._-".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// Loads the body's model file, or trains one on its bootstrap files when there is none. The
+/// flag says whether the bootstrap takes still have to be ingested (a fresh bootstrap, or one
+/// an earlier start did not finish).
+fn load_or_bootstrap_model(
+    place: &Place,
+    opts: &mocapdb::import::ImportOptions,
+) -> Result<(model::Model, bool)> {
+    let marker = bootstrap_marker(&place.model);
+    if place.model.exists() {
+        let m = artifact::load(&place.model)
+            .with_context(|| format!("loading model {}", place.model.display()))?;
         let resume = marker.exists();
         if resume {
             anyhow::ensure!(
-                !from.as_os_str().is_empty() && from.is_dir(),
+                !place.files.is_empty(),
                 "an earlier first start was interrupted before it stored the bootstrap takes \
-                 ({} exists), and the bootstrap folder {:?} is not there to finish it",
+                 ({} exists), and the bootstrap files ({}) are not there to finish it",
                 marker.display(),
-                from
+                place.from
             );
-            tracing::warn!(from = %from.display(), "an earlier first start was interrupted: storing the rest of the bootstrap takes");
+            tracing::warn!(from = %place.from, "an earlier first start was interrupted: storing the rest of the bootstrap takes");
         }
         return Ok((m, resume));
     }
     anyhow::ensure!(
-        !from.as_os_str().is_empty() && from.is_dir(),
-        "no model at {} and no bootstrap folder (model.bootstrap_from = {:?}); train one with `mocapdb train`",
-        s.model.path.display(),
-        from
+        !place.files.is_empty(),
+        "no model at {} and no bootstrap takes (model.bootstrap_from = {:?}); train one with `mocapdb train`",
+        place.model.display(),
+        place.from
     );
-    tracing::info!(from = %from.display(), "no model yet: training one on the bootstrap takes");
-    let files = formats::collect_inputs(std::slice::from_ref(from))?;
-    let opts = s.import_options().map_err(anyhow::Error::msg)?;
-    let takes: Vec<_> = mocapdb::import::load_all(&files, &opts)?
+    tracing::info!(from = %place.from, "no model yet: training one on the bootstrap takes");
+    let takes: Vec<_> = mocapdb::import::load_all(&place.files, opts)?
         .into_iter()
         .map(|i| i.take)
         .collect();
-    anyhow::ensure!(!takes.is_empty(), "no takes under {}", from.display());
+    anyhow::ensure!(!takes.is_empty(), "no takes in {}", place.from);
     let labels = model::default_marker_set(&takes);
     let set = match &opts.profile {
         mocapdb::profile::ProfileChoice::Markers(mp) => {
@@ -116,77 +149,215 @@ fn load_or_bootstrap_model(s: &Settings) -> Result<(model::Model, bool)> {
         _ => TrainingSet::build(&takes, &labels)?,
     };
     let (m, report) = model::train(&set, &TrainConfig::default(), &NoProgress)?;
-    if let Some(dir) = s.model.path.parent() {
+    if let Some(dir) = place.model.parent() {
         std::fs::create_dir_all(dir)?;
     }
     // The marker before the model: a model file without its takes is never taken for done.
-    write_marker(&marker, from)?;
-    artifact::save(&m, &s.model.path)?;
-    tracing::info!(frames = report.frames, leaves = report.leaves, path = %s.model.path.display(), "model trained and saved");
+    write_marker(&marker, Path::new(&place.from))?;
+    artifact::save(&m, &place.model)?;
+    tracing::info!(body = %m.profile.name, frames = report.frames, leaves = report.leaves, path = %place.model.display(), "model trained and saved");
     Ok((m, true))
 }
 
-/// Opens (or creates) the store bound to `model`; when `bootstrap`, ingests the bootstrap takes
-/// the store does not hold yet (by name: each commit is atomic), flushes, and removes the
-/// bootstrap marker.
-fn open_index(s: &Settings, bootstrap: bool) -> Result<Index> {
-    let bytes = std::fs::read(&s.model.path)
-        .with_context(|| format!("reading model {}", s.model.path.display()))?;
-    let store = Store::open(&s.store.path, true)
-        .with_context(|| format!("opening store {}", s.store.path.display()))?;
-    // A bound store serves its own generation: the model file only bootstraps a new store (a
-    // retrain makes the store's model differ from it).
-    let index = if store.fingerprint()?.is_some() {
+/// Opens (or creates) the body's store; `share_ids` makes every body's take one id space.
+fn open_store(place: &Place, ids: &Arc<mocapdb::store::IdAllocator>) -> Result<Store> {
+    let mut store = Store::open(&place.store, true)
+        .with_context(|| format!("opening store {}", place.store.display()))?;
+    store.share_ids(ids);
+    Ok(store)
+}
+
+/// The index of the store bound to the body's model (the store's own generation once bound: the
+/// model file only binds a new store; after a retrain the store's model is not the file's).
+fn open_index(place: &Place, store: Store) -> Result<Index> {
+    let bytes = std::fs::read(&place.model)
+        .with_context(|| format!("reading model {}", place.model.display()))?;
+    if store.fingerprint()?.is_some() {
         let given = mocapdb::store::fingerprint(&bytes);
         let index = Index::open(store)
-            .with_context(|| format!("opening store {}", s.store.path.display()))?;
+            .with_context(|| format!("opening store {}", place.store.display()))?;
         if index.store().fingerprint()?.as_deref() != Some(given.as_str()) {
             tracing::info!(
                 generation = index.generation(),
-                model_file = %s.model.path.display(),
+                model_file = %place.model.display(),
                 "serving the store's own model generation, not the model file (retrained since the bootstrap)"
             );
         }
-        index
+        Ok(index)
     } else {
         Index::bind(store, &bytes, None).with_context(|| {
             format!(
                 "store {} with model {}",
-                s.store.path.display(),
-                s.model.path.display()
+                place.store.display(),
+                place.model.display()
             )
-        })?
+        })
+    }
+}
+
+/// Ingests the bootstrap takes the store does not hold yet (by name: each commit is atomic),
+/// flushes, and removes the bootstrap marker.
+fn ingest_bootstrap(s: &Settings, place: &Place, index: &Index) -> Result<()> {
+    let opts = s
+        .import_options_for(&index.model)
+        .map_err(anyhow::Error::msg)?;
+    let bulk = ingest::Bulk {
+        import: &opts,
+        // Kept like an upload's, so a retrain reads the sample from its capture.
+        keep_originals: s.store.keep_originals,
+        skip_stored_names: true,
+        flush_each: false,
     };
-    if bootstrap {
-        let files = formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?;
-        let opts = s
-            .import_options_for(&index.model)
-            .map_err(anyhow::Error::msg)?;
-        let bulk = ingest::Bulk {
-            import: &opts,
-            // Kept like an upload's, so a retrain reads the sample from its capture.
-            keep_originals: s.store.keep_originals,
-            skip_stored_names: true,
-            flush_each: false,
-        };
-        let done = ingest::ingest_files(&index, &files, &bulk, |done| -> Result<()> {
-            tracing::info!(name = %done.name, id = done.id, frames = done.frames, ratio = done.compression_ratio, "ingested");
-            Ok(())
-        })?;
-        if done.skipped > 0 {
-            tracing::info!(present = done.skipped, "bootstrap takes already stored");
+    let done = ingest::ingest_files(index, &place.files, &bulk, |done| -> Result<()> {
+        tracing::info!(body = %index.model.profile.name, name = %done.name, id = done.id, frames = done.frames, ratio = done.compression_ratio, "ingested");
+        Ok(())
+    })?;
+    if done.skipped > 0 {
+        tracing::info!(present = done.skipped, "bootstrap takes already stored");
+    }
+    let marker = bootstrap_marker(&place.model);
+    match std::fs::remove_file(&marker) {
+        Ok(()) => sync_dir(marker.parent().unwrap_or(Path::new(".")))?,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => {
+            return Err(e).with_context(|| format!("removing {}", marker.display()));
         }
-        let marker = bootstrap_marker(&s.model.path);
-        match std::fs::remove_file(&marker) {
-            Ok(()) => sync_dir(marker.parent().unwrap_or(Path::new(".")))?,
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-            Err(e) => {
-                return Err(e).with_context(|| format!("removing {}", marker.display()));
+    }
+    Ok(())
+}
+
+/// The places of the bodies beside the first: those stored under `<store.path>.bodies/`, and
+/// those `model.bootstrap_more`'s files name that have no folder yet (`first` is the first
+/// body's name: its files there are left to it). The bootstrap files are grouped by the body
+/// their labels name; a file that does not import is skipped with a warning.
+fn other_places(s: &Settings, first: &str) -> Result<Vec<Place>> {
+    let dir = bodies_dir(&s.store.path);
+    let mut places = Vec::new();
+    let mut held = std::collections::BTreeSet::new();
+    if dir.is_dir() {
+        let mut entries: Vec<_> = std::fs::read_dir(&dir)
+            .with_context(|| format!("reading {}", dir.display()))?
+            .collect::<std::io::Result<_>>()?;
+        entries.sort_by_key(|e| e.file_name());
+        for e in entries {
+            let p = e.path();
+            if p.join("model.bin").exists() {
+                held.insert(e.file_name().to_string_lossy().into_owned());
             }
         }
     }
-    index.preload()?;
-    Ok(index)
+    let folders: Vec<PathBuf> = s
+        .model
+        .bootstrap_more
+        .iter()
+        .filter(|p| !p.as_os_str().is_empty())
+        .filter(|p| {
+            let there = p.is_dir();
+            if !there {
+                tracing::info!(folder = %p.display(), "model.bootstrap_more: no such folder, skipped");
+            }
+            there
+        })
+        .cloned()
+        .collect();
+    // The bootstrap files are read when a body is new or its bootstrap was cut short.
+    let resuming = held
+        .iter()
+        .any(|b| bootstrap_marker(&dir.join(b).join("model.bin")).exists());
+    let mut groups: std::collections::BTreeMap<String, Vec<PathBuf>> = Default::default();
+    if !folders.is_empty() {
+        let files = formats::collect_inputs(&folders)?;
+        let opts = s.import_options().map_err(anyhow::Error::msg)?;
+        let known_new = |body: &str| !held.contains(&folder_name(body)) || resuming;
+        use rayon::prelude::*;
+        let named: Vec<(PathBuf, Option<String>)> = files
+            .par_iter()
+            .map(|f| {
+                let body = match mocapdb::import::load(f, &opts) {
+                    Ok(imp) => match mocapdb::profile::BodyProfile::detect(&imp.take.labels) {
+                        Ok(p) => Some(p.name),
+                        Err(e) => {
+                            tracing::warn!(file = %f.display(), error = %e, "bootstrap file names no body: skipped");
+                            None
+                        }
+                    },
+                    Err(e) => {
+                        tracing::warn!(file = %f.display(), error = %e, "bootstrap file does not import: skipped");
+                        None
+                    }
+                };
+                (f.clone(), body)
+            })
+            .collect();
+        for (f, body) in named {
+            if let Some(b) = body.filter(|b| b != first && known_new(b)) {
+                groups.entry(b).or_default().push(f);
+            }
+        }
+    }
+    let mut names: std::collections::BTreeSet<String> = held.clone();
+    names.extend(groups.keys().map(|b| folder_name(b)));
+    for folder in names {
+        let files = groups
+            .iter()
+            .find(|(b, _)| folder_name(b) == folder)
+            .map(|(_, f)| f.clone())
+            .unwrap_or_default();
+        places.push(Place {
+            model: dir.join(&folder).join("model.bin"),
+            store: dir.join(&folder).join("store"),
+            from: format!("model.bootstrap_more ({} files)", files.len()),
+            files,
+        });
+    }
+    Ok(places)
+}
+
+/// Every body's index, the first (at `store.path`) first: models loaded or bootstrapped, the
+/// stores opened sharing one id space, bootstrap takes ingested, indexes preloaded.
+pub fn open_bodies(s: &Settings) -> Result<Vec<Index>> {
+    let first_files =
+        if s.model.bootstrap_from.as_os_str().is_empty() || !s.model.bootstrap_from.is_dir() {
+            Vec::new()
+        } else {
+            formats::collect_inputs(std::slice::from_ref(&s.model.bootstrap_from))?
+        };
+    let first = Place {
+        model: s.model.path.clone(),
+        store: s.store.path.clone(),
+        from: format!("{:?}", s.model.bootstrap_from),
+        files: first_files,
+    };
+    let opts = s.import_options().map_err(anyhow::Error::msg)?;
+    let (m, boot) = load_or_bootstrap_model(&first, &opts)?;
+    let mut places = vec![(first, boot)];
+    for p in other_places(s, &m.profile.name)? {
+        let (m2, boot) = load_or_bootstrap_model(&p, &opts)?;
+        anyhow::ensure!(
+            m2.profile.name != m.profile.name,
+            "{} is a second model of the body {:?} (the first is {}): one model per body",
+            p.model.display(),
+            m.profile.name,
+            s.model.path.display()
+        );
+        places.push((p, boot));
+    }
+    // Every store joins one id allocator before any of them is written.
+    let ids = Arc::new(mocapdb::store::IdAllocator::new(None, None)?);
+    let stores = places
+        .iter()
+        .map(|(p, _)| open_store(p, &ids))
+        .collect::<Result<Vec<_>>>()?;
+    let mut out = Vec::new();
+    for ((place, boot), store) in places.iter().zip(stores) {
+        let index = open_index(place, store)?;
+        if *boot {
+            ingest_bootstrap(s, place, &index)?;
+        }
+        index.preload()?;
+        out.push(index);
+    }
+    Ok(out)
 }
 
 pub fn serve(args: ServeArgs) -> Result<()> {
@@ -210,22 +381,32 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         request_memory_mib = request_memory >> 20,
         "per-request memory budget"
     );
-    // The index deserialises its own copy of the model (the one the store is bound to).
-    let (_, bootstrapped) = load_or_bootstrap_model(&s)?;
-    let index = open_index(&s, bootstrapped)?;
-    let first = index.store().takes()?.first().map_or(0, |(id, _)| *id);
-    let import = s
-        .import_options_for(&index.model)
-        .map_err(anyhow::Error::msg)?;
+    // Each index deserialises its own copy of the model (the one its store is bound to).
+    let indexes = open_bodies(&s)?;
+    let first = indexes[0].store().takes()?.first().map_or(0, |(id, _)| *id);
+    let mut bodies = Vec::new();
+    for index in indexes {
+        let import = s
+            .import_options_for(&index.model)
+            .map_err(anyhow::Error::msg)?;
+        tracing::info!(body = %index.model.profile.name, takes = index.store().takes()?.len(), generation = index.generation(), "serving body");
+        bodies.push(Arc::new(http::served::Body::new(
+            Arc::new(http::served::Served::new(index)),
+            import,
+        )));
+    }
+    let bodies = http::served::Bodies::new(bodies);
+    let primary = bodies.primary().clone();
     let state = AppState {
-        index: Arc::new(http::served::Served::new(index)),
+        index: primary.served.clone(),
+        bodies: Arc::new(bodies),
         metrics: Arc::default(),
         tokens: Arc::new(s.auth.tokens.clone()),
         writes: Arc::default(),
         heavy: Arc::new(tokio::sync::Semaphore::new(heavy_slots)),
         viewer_dir: (!s.viewer.dir.as_os_str().is_empty())
             .then(|| Arc::from(s.viewer.dir.as_path())),
-        import: Arc::new(import),
+        import: primary.import.clone(),
         request_memory,
         jobs: Arc::default(),
         keep_originals: s.store.keep_originals,

@@ -13,7 +13,7 @@ use crate::calibration::{self, Calibration, Method, Source, Stored, Target};
 use crate::codec;
 use crate::search::Index;
 use crate::store::TakeId;
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::http::{header, StatusCode};
 use axum::response::{IntoResponse, Response};
 use axum::Json;
@@ -32,6 +32,9 @@ pub struct CalibrationBody {
     /// `affine` (default: the mean residual plus a slope on the principal markers) or
     /// `offset` (the mean residual alone).
     pub method: Option<String>,
+    /// The body whose model it is fitted with; default: the take's, or the frames'.
+    #[serde(default)]
+    pub body: Option<String>,
 }
 
 /// What the API says of a calibration (the fitted numbers stay in the store).
@@ -125,16 +128,24 @@ pub async fn create(
     req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
     let bytes = read_json(req, &state).await?;
-    let index = state.index.get();
     let writes = state.writes.clone();
     let budget = state.request_memory;
+    let st = state.clone();
     let stored = heavy(&state, move || {
         // Parsed on the worker, under the request's memory budget (as an estimate's frames).
+        let primary = st.bodies.primary().served.get();
         let body: CalibrationBody = parse_json(
             &bytes,
-            Bounds::for_work(budget, &index.model, Work::Estimate),
+            Bounds::for_work(budget, &primary.model, Work::Estimate),
         )?;
         drop(bytes);
+        // Kept in the store of the body whose model it is fitted with.
+        let index = match (&body.body, body.take, &body.frames) {
+            (Some(name), _, _) => st.bodies.named(name)?.served.get(),
+            (None, Some(id), _) => st.bodies.live_for_take(id)?,
+            (None, None, Some(fb)) => st.bodies.of_frame_labels(&fb.labels).served.get(),
+            _ => primary,
+        };
         let stored = fit(&index, body)?;
         keep(&index, &writes, &stored)?;
         Ok(stored)
@@ -326,9 +337,20 @@ fn check_segment(frames: usize) -> Result<(), ApiError> {
     Ok(())
 }
 
-/// `GET /v1/calibrations`: every stored calibration, by name.
-pub async fn list(State(state): State<AppState>) -> Result<Json<CalibrationList>, ApiError> {
-    let index = state.index.get();
+/// `?body=` of the calibration reads and deletes: whose calibrations (default: the first body's).
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyQuery {
+    /// A body's name.
+    pub body: Option<String>,
+}
+
+/// `GET /v1/calibrations[?body=]`: every calibration stored with the body's model, by name.
+pub async fn list(
+    State(state): State<AppState>,
+    Query(q): Query<BodyQuery>,
+) -> Result<Json<CalibrationList>, ApiError> {
+    let index = state.bodies.chosen(q.body.as_deref())?.served.get();
     blocking(move || {
         let current = fingerprint(&index)?;
         let calibrations = index
@@ -349,9 +371,10 @@ pub async fn list(State(state): State<AppState>) -> Result<Json<CalibrationList>
 pub async fn get_one(
     State(state): State<AppState>,
     Path(name): Path<String>,
+    Query(q): Query<BodyQuery>,
 ) -> Result<Json<CalibrationSummary>, ApiError> {
     checked_name(&name)?;
-    let index = state.index.get();
+    let index = state.bodies.chosen(q.body.as_deref())?.served.get();
     blocking(move || {
         let bytes = index
             .store()
@@ -369,9 +392,10 @@ pub async fn get_one(
 pub async fn delete(
     State(state): State<AppState>,
     Path(name): Path<String>,
+    Query(q): Query<BodyQuery>,
 ) -> Result<StatusCode, ApiError> {
     checked_name(&name)?;
-    let index = state.index.get();
+    let index = state.bodies.chosen(q.body.as_deref())?.served.get();
     blocking(move || {
         if index.store().delete_calibration(&name)? {
             Ok(StatusCode::NO_CONTENT)

@@ -172,6 +172,12 @@ pub struct ModelSettings {
     pub path: PathBuf,
     /// Empty string: no bootstrap.
     pub bootstrap_from: PathBuf,
+    /// Folders whose takes bootstrap the service's other bodies on a first start: each file
+    /// goes to the body its labels name (a skeleton to the canonical humanoid, a marker set to
+    /// its own), and each body that has no store yet is trained on its files and stored beside
+    /// the first, under `<store.path>.bodies/<body>/`. A folder that is not there is skipped.
+    #[serde(default)]
+    pub bootstrap_more: Vec<PathBuf>,
 }
 
 /// `[auth]` settings.
@@ -248,6 +254,7 @@ impl Settings {
             .separator("__")
             .list_separator(",")
             .with_list_parse_key("auth.tokens")
+            .with_list_parse_key("model.bootstrap_more")
             .with_list_parse_key("server.allowed_hosts")
             .with_list_parse_key("server.cors_origins")
             .try_parsing(true);

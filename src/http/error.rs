@@ -119,6 +119,57 @@ impl From<crate::fill::FillError> for ApiError {
     }
 }
 
+impl From<super::served::NoBody> for ApiError {
+    fn from(e: super::served::NoBody) -> Self {
+        match e {
+            super::served::NoBody::Unknown { asked, held } => ApiError::unprocessable(
+                "unknown_body",
+                format!("no body named {asked:?}: this service holds {held} (GET /v1/bodies)"),
+            ),
+        }
+    }
+}
+
+impl From<super::served::BodyMismatch> for ApiError {
+    fn from(e: super::served::BodyMismatch) -> Self {
+        use super::served::BodyMismatch;
+        match e {
+            BodyMismatch::None {
+                detected,
+                labels,
+                held,
+                nearest,
+            } => {
+                let mut seen = match detected {
+                    Some(p) => format!("its labels read as the body {p:?}"),
+                    None => "its labels are neither a known marker set nor a skeleton a rig profile maps".into(),
+                };
+                if let Some((body, lacking)) = nearest {
+                    seen.push_str(&format!(
+                        "; the nearest body, {body}, lacks {}",
+                        lacking.join(" ")
+                    ));
+                }
+                ApiError::unprocessable(
+                    "unknown_body",
+                    format!(
+                        "no body of this service takes these points ({labels}): {seen}; this service holds {held}. \
+                         Name the body (?body=), read the file with a profile (?profile=, or a profile file in the settings), \
+                         or, for a marker set the service has no model of, train one (`mocapdb train`) and serve it"
+                    ),
+                )
+            }
+            BodyMismatch::Several(names) => ApiError::unprocessable(
+                "ambiguous_body",
+                format!(
+                    "the points hold the markers of several bodies ({}): name one with ?body=",
+                    names.join(", ")
+                ),
+            ),
+        }
+    }
+}
+
 impl From<crate::formats::FormatError> for ApiError {
     fn from(e: crate::formats::FormatError) -> Self {
         match e {
@@ -170,6 +221,9 @@ impl From<crate::ingest::IngestError> for ApiError {
         match e {
             crate::ingest::IngestError::Search(s) => s.into(),
             crate::ingest::IngestError::Codec(c) => c.into(),
+            e @ crate::ingest::IngestError::Lacking { .. } => {
+                ApiError::unprocessable("missing_markers", e.to_string())
+            }
         }
     }
 }

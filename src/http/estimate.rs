@@ -86,6 +86,8 @@ pub struct EstimatedFrame {
 /// The JSON answer, `{labels, frames, undecided_frames, gaps}`, serialised from the filled
 /// take frame by frame (no copy of every frame's fields is made first).
 pub struct EstimateResponse<'a> {
+    /// The body whose model answered.
+    pub body: &'a str,
     pub labels: &'a [String],
     pub filled: &'a Filled,
     pub samples: &'a Samples,
@@ -121,7 +123,8 @@ impl Serialize for EstimateResponse<'_> {
             .filter(|(_, &m)| m == Method::Undecided)
             .map(|(fr, _)| fr)
             .collect();
-        let mut st = s.serialize_struct("EstimateResponse", 4)?;
+        let mut st = s.serialize_struct("EstimateResponse", 5)?;
+        st.serialize_field("body", self.body)?;
         st.serialize_field("labels", self.labels)?;
         st.serialize_field("frames", &Frames(self))?;
         st.serialize_field("undecided_frames", &undecided)?;
@@ -147,6 +150,8 @@ pub struct EstimateQuery {
     pub allow_jumps: bool,
     /// The body's encoding; default from the `Content-Type`.
     pub format: Option<String>,
+    /// The body whose model estimates; default: the one the frames' labels name.
+    pub body: Option<String>,
 }
 
 /// How the frames come in.
@@ -241,8 +246,9 @@ pub async fn estimate(
         query.map_err(|e| ApiError::unprocessable("invalid_parameter", e.body_text()))?;
     let input = input_of(query.format.as_deref(), req.headers())?;
     let output = output_of(input, req.headers());
-    let index = state.index.get();
-    let bounds = Bounds::for_work(state.request_memory, &index.model, Work::Estimate);
+    let primary = state.bodies.primary().served.get();
+    let bounds = Bounds::for_work(state.request_memory, &primary.model, Work::Estimate);
+    let bodies = state.bodies.clone();
     // What the worker parses: the body as read (binary: already checked against the budget).
     enum Body {
         Json(axum::body::Bytes),
@@ -259,51 +265,62 @@ pub async fn estimate(
         Input::C3d => Body::C3d(read_bytes(req, &state).await?),
     };
     let opts = super::takes::upload_options(&state, None, None)?;
-    let answer = super::work::heavy(&state, move || -> Result<Answer, ApiError> {
-        let model = &index.model;
-        let calibration = query
-            .calibration
-            .map(|name| super::calibrations::usable(&index, &name))
-            .transpose()?;
-        // Parsed on the worker, under the request's memory budget.
-        let frames: FramesBody = match body {
-            Body::Json(bytes) => parse_json(&bytes, bounds)?,
-            Body::Binary(h, data) => h.frames_body(&data),
-            Body::C3d(bytes) => {
-                let imp = super::takes::parse_motion("c3d", &bytes, &opts, model, "query", bounds)?;
-                drop(bytes);
-                frames_of_take(imp.take)
-            }
-        };
-        let take = take_from_frames(frames, model, "query")?;
-        let opts = filled::Options {
-            calibration,
-            bone_lengths: query.bone_lengths.unwrap_or_default(),
-            allow_jumps: query.allow_jumps,
-        };
-        let (done, samples) = filled::run(model, &take, &opts)?;
-        drop(take);
-        Ok(match output {
-            Output::Json => {
-                let r = EstimateResponse {
-                    labels: &model.labels,
-                    filled: &done,
-                    samples: &samples,
-                };
-                Answer::Json(
-                    serde_json::to_vec(&r).map_err(|e| {
+    let answer =
+        super::work::heavy(&state, move || -> Result<Answer, ApiError> {
+            // Parsed on the worker, under the request's memory budget.
+            let frames: FramesBody = match body {
+                Body::Json(bytes) => parse_json(&bytes, bounds)?,
+                Body::Binary(h, data) => h.frames_body(&data),
+                Body::C3d(bytes) => {
+                    let imp = super::takes::parse_motion(
+                        "c3d",
+                        &bytes,
+                        &opts,
+                        &primary.model,
+                        "query",
+                        bounds,
+                    )?;
+                    drop(bytes);
+                    frames_of_take(imp.take)
+                }
+            };
+            let index = match &query.body {
+                Some(name) => bodies.named(name)?.served.get(),
+                None => bodies.of_frame_labels(&frames.labels).served.get(),
+            };
+            let model = &index.model;
+            let calibration = query
+                .calibration
+                .map(|name| super::calibrations::usable(&index, &name))
+                .transpose()?;
+            let take = take_from_frames(frames, model, "query")?;
+            let opts = filled::Options {
+                calibration,
+                bone_lengths: query.bone_lengths.unwrap_or_default(),
+                allow_jumps: query.allow_jumps,
+            };
+            let (done, samples) = filled::run(model, &take, &opts)?;
+            drop(take);
+            Ok(match output {
+                Output::Json => {
+                    let r = EstimateResponse {
+                        body: &model.profile.name,
+                        labels: &model.labels,
+                        filled: &done,
+                        samples: &samples,
+                    };
+                    Answer::Json(serde_json::to_vec(&r).map_err(|e| {
                         ApiError::internal(format!("writing the answer failed: {e}"))
-                    })?,
-                )
-            }
-            Output::Binary => Answer::Binary(binary_answer(&done, &samples)),
-            Output::C3d => Answer::C3d(crate::formats::c3d::write_with_residuals(
-                &done.take,
-                &samples.residuals(),
-            )),
+                    })?)
+                }
+                Output::Binary => Answer::Binary(binary_answer(&done, &samples)),
+                Output::C3d => Answer::C3d(crate::formats::c3d::write_with_residuals(
+                    &done.take,
+                    &samples.residuals(),
+                )),
+            })
         })
-    })
-    .await?;
+        .await?;
     Ok(match answer {
         Answer::Json(bytes) => {
             ([(header::CONTENT_TYPE, "application/json")], bytes).into_response()

@@ -6,7 +6,7 @@
 use super::body::{Bounds, Work};
 use super::error::ApiError;
 use super::export::{frame_rows, round_01mm};
-use super::takes::{parse_motion, read_motion_body, upload_options};
+use super::takes::{parse_routed, read_motion_body, upload_options};
 use super::work::heavy;
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
@@ -18,6 +18,8 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Serialize)]
 pub struct Imported {
+    /// The body whose marker set the frames are over.
+    pub body: String,
     pub name: String,
     pub fps: f64,
     pub labels: Vec<String>,
@@ -28,6 +30,8 @@ pub struct Imported {
 
 #[derive(Serialize)]
 pub struct Compressed {
+    /// The body whose model compressed the take.
+    pub body: String,
     pub name: String,
     pub fps: f64,
     pub labels: Vec<String>,
@@ -59,6 +63,8 @@ pub struct FileQuery {
     pub unit: Option<String>,
     /// How labels are read: `auto`, `raw`, or a built-in profile's name.
     pub profile: Option<String>,
+    /// The body whose model reads the file; default: the one its labels name.
+    pub body: Option<String>,
 }
 
 /// Finest tolerance `POST /v1/compress` takes (the codec's quantisers go no finer than ~1e-3 mm).
@@ -109,15 +115,18 @@ pub async fn import(
 ) -> Result<Json<Imported>, ApiError> {
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
-    let index = state.index.get();
     let budget = state.request_memory;
+    let st = state.clone();
     heavy(&state, move || {
         let name = q.name.unwrap_or_else(|| "upload".into());
-        let bounds = Bounds::for_work(budget, &index.model, Work::Compress);
-        let imp = parse_motion(format, &body, &opts, &index.model, &name, bounds)?;
+        let primary = st.bodies.primary().served.get();
+        let bounds = Bounds::for_work(budget, &primary.model, Work::Compress);
+        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
         drop(body);
+        let index = to.served.get();
         let take = over_model_markers(imp.take, &index.model)?;
         Ok(Json(Imported {
+            body: to.name.clone(),
             frames: frame_rows(&take),
             name: take.name,
             fps: take.fps,
@@ -137,30 +146,40 @@ pub async fn compress(
     headers: HeaderMap,
     req: axum::extract::Request,
 ) -> Result<Json<Compressed>, ApiError> {
-    let model_tol = state.index.get().model.params.tolerance_mm;
-    if let Some(t) = q.tolerance_mm {
-        if !(t.is_finite() && (MIN_TOLERANCE_MM..=model_tol).contains(&t)) {
-            return Err(ApiError::unprocessable(
+    // The tolerance is checked against the largest a body's model allows before the body is
+    // read, and against the answering model's once it is known.
+    let model_tol = (state.bodies.all().iter())
+        .map(|b| b.served.get().model.params.tolerance_mm)
+        .fold(0.0, f64::max);
+    let asked = q.tolerance_mm;
+    let check_tolerance = move |model_tol: f64| {
+        match asked {
+        Some(t) if !(t.is_finite() && (MIN_TOLERANCE_MM..=model_tol).contains(&t)) => {
+            Err(ApiError::unprocessable(
                 "invalid_parameter",
                 format!(
                     "tolerance_mm {t}: must be between {MIN_TOLERANCE_MM} mm and the model's tolerance, {model_tol} mm"
                 ),
-            ));
+            ))
         }
+        _ => Ok(()),
     }
+    };
+    check_tolerance(model_tol)?;
     let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
-    let index = state.index.get();
     let budget = state.request_memory;
+    let st = state.clone();
     heavy(&state, move || {
-        let model = &index.model;
-        let name = q.name.unwrap_or_else(|| "upload".into());
-        let bounds = Bounds::for_work(budget, model, Work::Compress);
-        let original = over_model_markers(
-            parse_motion(format, &body, &opts, model, &name, bounds)?.take,
-            model,
-        )?;
+        let name = q.name.clone().unwrap_or_else(|| "upload".into());
+        let primary = st.bodies.primary().served.get();
+        let bounds = Bounds::for_work(budget, &primary.model, Work::Compress);
+        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
         drop(body);
+        let index = to.served.get();
+        let model = &index.model;
+        check_tolerance(model.params.tolerance_mm)?;
+        let original = over_model_markers(imp.take, model)?;
         let opts = EncodeOptions {
             tolerance_mm: q.tolerance_mm,
             ..EncodeOptions::default()
@@ -173,6 +192,7 @@ pub async fn compress(
         let decoded = &encoded.decoded;
         let s = &encoded.stats;
         Ok(Json(Compressed {
+            body: to.name.clone(),
             frames: original.frames(),
             tolerance_mm: s.tolerance_mm,
             raw_bytes: s.raw_f32_bytes,

@@ -14,7 +14,7 @@
 use super::error::ApiError;
 use super::AppState;
 use crate::retrain::{self, Progress, RetrainError, RetrainOptions};
-use axum::extract::{Path, State};
+use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use axum::Json;
 use serde::{Deserialize, Serialize};
@@ -193,8 +193,11 @@ const DIM: std::ops::RangeInclusive<usize> = 1..=64;
 const MIN_LEAF_FRAMES: std::ops::RangeInclusive<usize> = 2..=100_000;
 
 impl RetrainBody {
-    fn options(&self, state: &AppState) -> Result<RetrainOptions, ApiError> {
-        let live = state.index.get();
+    fn options(
+        &self,
+        live: &super::served::Live,
+        import: &crate::import::ImportOptions,
+    ) -> Result<RetrainOptions, ApiError> {
         let mut train = crate::model::TrainConfig::default();
         train.tree.tolerance_mm = live.model.params.tolerance_mm;
         train.tree.dim = live.model.tree.dim;
@@ -241,14 +244,46 @@ impl RetrainBody {
             train,
             sample_takes: self.sample_takes,
             max_training_frames: max_frames,
-            import: (*state.import).clone(),
+            import: import.clone(),
         })
     }
 }
 
-/// `POST /v1/model/retrain`: 202 with the job; 409 while a job runs; 409 `empty_store`.
+/// Takes a body must hold before a retrain trains it: the cross-validation that picks the leaf
+/// maps' shrinkage holds out whole takes, so it needs two at least (with one, the maps could
+/// not be checked on motion they were not fitted to, and the model would know one take's
+/// poses).
+pub const MIN_TAKES_TO_TRAIN: usize = 2;
+
+/// `?body=` of retrain and rollback.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JobQuery {
+    /// Only this body (default: every body; a rollback, the first).
+    pub body: Option<String>,
+}
+
+/// One body's part of a job: its build, then its switch.
+type Step = (
+    Arc<super::served::Body>,
+    Box<dyn FnOnce(&Progress) -> Result<retrain::Built, RetrainError> + Send>,
+);
+
+/// A body a retrain left alone, and why.
+#[derive(Debug, Clone, Serialize)]
+pub struct Skipped {
+    /// The body.
+    pub body: String,
+    /// Why it was not trained.
+    pub reason: String,
+}
+
+/// `POST /v1/model/retrain[?body=]`: 202 with the job, which trains every body holding at
+/// least [`MIN_TAKES_TO_TRAIN`] takes (or the one named), one after the other; 409 while a job
+/// runs; 409 `too_few_takes` when no body (or not the one named) has enough.
 pub async fn retrain(
     State(state): State<AppState>,
+    Query(jq): Query<JobQuery>,
     body: axum::body::Bytes,
 ) -> Result<(StatusCode, Json<JobView>), ApiError> {
     let body: RetrainBody = if body.iter().all(u8::is_ascii_whitespace) {
@@ -257,39 +292,98 @@ pub async fn retrain(
         serde_json::from_slice(&body)
             .map_err(|e| ApiError::bad_request(format!("retrain body: {e}")))?
     };
-    let opts = body.options(&state)?;
-    let store = state.index.get().store().clone();
-    if store.takes()?.is_empty() {
+    let targets: Vec<Arc<super::served::Body>> = match &jq.body {
+        Some(name) => vec![state.bodies.named(name)?.clone()],
+        None => state.bodies.all().to_vec(),
+    };
+    let mut steps: Vec<Step> = Vec::new();
+    let mut skipped = Vec::new();
+    for b in targets {
+        let live = b.served.get();
+        let opts = body.options(&live, &b.import)?;
+        let store = live.store().clone();
+        let held = store.takes()?.len();
+        if held < MIN_TAKES_TO_TRAIN {
+            let reason = format!(
+                "holds {held} take(s); a retrain needs at least {MIN_TAKES_TO_TRAIN} (the cross-validation that fits the model holds out whole takes)"
+            );
+            if jq.body.is_some() || state.bodies.all().len() == 1 {
+                return Err(ApiError::new(
+                    StatusCode::CONFLICT,
+                    if held == 0 {
+                        "empty_store"
+                    } else {
+                        "too_few_takes"
+                    },
+                    format!("body {:?} {reason}: upload more of its takes first", b.name),
+                ));
+            }
+            skipped.push(Skipped {
+                body: b.name.clone(),
+                reason,
+            });
+            continue;
+        }
+        steps.push((
+            b,
+            Box::new(move |progress: &Progress| {
+                retrain::build(&store, &opts, &super::body::read_json_original, progress)
+            }),
+        ));
+    }
+    if steps.is_empty() {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
-            "empty_store",
-            "the store holds no takes: upload some before retraining",
+            "too_few_takes",
+            format!(
+                "no body holds enough takes to retrain: {}",
+                skipped
+                    .iter()
+                    .map(|s| format!("{} {}", s.body, s.reason))
+                    .collect::<Vec<_>>()
+                    .join("; ")
+            ),
         ));
     }
     let job = state.jobs.start("retrain")?;
-    run(state, job.clone(), move |progress| {
-        retrain::build(&store, &opts, &super::body::read_json_original, progress)
-    });
+    run(state, job.clone(), steps, skipped);
     Ok((StatusCode::ACCEPTED, Json(job.view())))
 }
 
-/// `POST /v1/model/rollback`: 202 with the job; 409 `no_previous_generation` when none is kept.
+/// `POST /v1/model/rollback[?body=]` (default: the first body): 202 with the job; 409
+/// `no_previous_generation` when none is kept.
 pub async fn rollback(
     State(state): State<AppState>,
+    Query(jq): Query<JobQuery>,
 ) -> Result<(StatusCode, Json<JobView>), ApiError> {
-    let store = state.index.get().store().clone();
+    let b = state.bodies.chosen(jq.body.as_deref())?.clone();
+    let store = b.served.get().store().clone();
     if store.generations().previous.is_none() {
         return Err(ApiError::new(
             StatusCode::CONFLICT,
             "no_previous_generation",
-            "no model generation is kept from before a retrain: nothing to roll back to",
+            format!(
+                "no model generation of body {:?} is kept from before a retrain: nothing to roll back to",
+                b.name
+            ),
         ));
     }
     let job = state.jobs.start("rollback")?;
-    run(state, job.clone(), move |progress| {
-        retrain::rollback(&store, &super::body::read_json_original, progress)
-    });
+    let steps: Vec<Step> = vec![(
+        b,
+        Box::new(move |progress: &Progress| {
+            retrain::rollback(&store, &super::body::read_json_original, progress)
+        }),
+    )];
+    run(state, job.clone(), steps, Vec::new());
     Ok((StatusCode::ACCEPTED, Json(job.view())))
+}
+
+/// A job's result: each body's report (old against new generation), and the bodies left alone.
+#[derive(Serialize)]
+struct JobResult {
+    bodies: Vec<serde_json::Value>,
+    skipped: Vec<Skipped>,
 }
 
 /// `GET /v1/jobs/{id}`.
@@ -307,28 +401,68 @@ pub async fn get_job(
     })
 }
 
-/// Runs `build` on a thread of its own, then switches to what it built under the write lock.
-fn run(
-    state: AppState,
-    job: Arc<Job>,
-    build: impl FnOnce(&Progress) -> Result<retrain::Built, RetrainError> + Send + 'static,
-) {
+/// Runs each step's build on a thread of its own, then switches its body to what it built under
+/// the write lock, body after body; the first failure ends the job (bodies switched before it
+/// stay switched, and the message says which).
+fn run(state: AppState, job: Arc<Job>, steps: Vec<Step>, skipped: Vec<Skipped>) {
     std::thread::Builder::new()
         .name(format!("mocapdb-job-{}", job.id))
         .spawn(move || {
             let threads = (std::thread::available_parallelism().map_or(1, |n| n.get()) / 2).max(1);
-            let outcome = match rayon::ThreadPoolBuilder::new().num_threads(threads).build() {
-                Ok(pool) => pool.install(|| switch(&state, build(&job.progress), &job.progress)),
-                Err(e) => Err(RetrainError::Take {
-                    id: 0,
-                    name: String::new(),
-                    reason: format!("no worker pool: {e}"),
-                }),
-            };
-            let outcome = match outcome {
-                Ok(report) => Outcome::Succeeded(report),
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build();
+            let mut reports = Vec::new();
+            let mut failed = None;
+            match pool {
+                Ok(pool) => {
+                    for (body, build) in steps {
+                        let progress = &job.progress;
+                        progress.done.store(0, Ordering::Relaxed);
+                        progress.total.store(0, Ordering::Relaxed);
+                        let r = pool.install(|| switch(&state, &body, build(progress), progress));
+                        match r {
+                            Ok(mut report) => {
+                                if let Some(o) = report.as_object_mut() {
+                                    o.insert("body".into(), body.name.clone().into());
+                                }
+                                reports.push(report);
+                            }
+                            Err(e) => {
+                                failed = Some((body.name.clone(), e));
+                                break;
+                            }
+                        }
+                    }
+                }
                 Err(e) => {
-                    tracing::error!(job = job.id, error = %e, "model job failed");
+                    failed = Some((
+                        String::new(),
+                        RetrainError::Take {
+                            id: 0,
+                            name: String::new(),
+                            reason: format!("no worker pool: {e}"),
+                        },
+                    ))
+                }
+            }
+            let outcome = match failed {
+                None => Outcome::Succeeded(
+                    serde_json::to_value(JobResult {
+                        bodies: reports,
+                        skipped,
+                    })
+                    .expect("reports serialise"),
+                ),
+                Some((body, e)) => {
+                    tracing::error!(job = job.id, body = %body, error = %e, "model job failed");
+                    let done: Vec<String> = reports
+                        .iter()
+                        .filter_map(|r| r["body"].as_str().map(String::from))
+                        .collect();
+                    let before = if done.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" (switched before it: {})", done.join(", "))
+                    };
                     Outcome::Failed {
                         code: match e {
                             RetrainError::Empty => "empty_store",
@@ -338,7 +472,11 @@ fn run(
                             RetrainError::TooLarge { .. } => "over_training_budget",
                             _ => "internal",
                         },
-                        message: e.to_string(),
+                        message: if body.is_empty() {
+                            e.to_string()
+                        } else {
+                            format!("body {body}: {e}{before}")
+                        },
                     }
                 }
             };
@@ -349,11 +487,12 @@ fn run(
 
 fn switch(
     state: &AppState,
+    body: &super::served::Body,
     built: Result<retrain::Built, RetrainError>,
     progress: &Progress,
 ) -> Result<serde_json::Value, RetrainError> {
     let built = built?;
-    let store = state.index.get().store().clone();
+    let store = body.served.get().store().clone();
     *progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "switching";
     // Uploads wait from here to the swap, so none is prepared with the old model and
     // committed after the switch (the store would refuse it: StaleGeneration).
@@ -367,7 +506,7 @@ fn switch(
         }
     };
     index.preload()?;
-    state.index.swap(index);
+    body.served.swap(index);
     tracing::info!(
         generation = report.new_generation,
         fingerprint = %report.new_fingerprint,

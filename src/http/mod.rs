@@ -44,6 +44,9 @@ pub struct AppState {
     /// The store, its search index and the model of the generation being served: take it once
     /// per request, `state.index.get()` ([`served`]).
     pub index: Arc<served::Served>,
+    /// Every body the service holds (`index` is the first's): a take's, an upload's or a
+    /// request's body answers it ([`served::Bodies`]).
+    pub bodies: Arc<served::Bodies>,
     /// Request counts and latencies, for `GET /metrics`.
     pub metrics: Arc<metrics::Metrics>,
     /// Bearer tokens accepted on write endpoints; empty means writes are open.
@@ -135,6 +138,7 @@ pub const ROUTES: &[(&str, &[Op])] = &[
     ("/metrics", &[GET]),
     ("/openapi.yaml", &[GET]),
     ("/openapi.json", &[GET]),
+    ("/v1/bodies", &[GET]),
     ("/v1/model", &[GET]),
     ("/v1/model/leaves", &[GET]),
     ("/v1/model/leaves/{id}", &[GET]),
@@ -176,6 +180,7 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/metrics" => get(ops::metrics),
         "/openapi.yaml" => get(spec::yaml),
         "/openapi.json" => get(spec::json),
+        "/v1/bodies" => get(model::bodies),
         "/v1/model" => get(model::model),
         "/v1/model/leaves" => get(model::model_leaves),
         "/v1/model/leaves/{id}" => get(model::model_leaf),

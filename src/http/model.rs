@@ -5,7 +5,7 @@ use super::error::ApiError;
 use super::export::round_01mm;
 use super::served::Live;
 use super::AppState;
-use axum::extract::State;
+use axum::extract::{Query, State};
 use axum::Json;
 use serde::Serialize;
 use std::sync::Arc;
@@ -43,13 +43,27 @@ impl ModelDerived {
     }
 }
 
+/// `?body=` of the model endpoints: whose model (default: the first body's).
+#[derive(Debug, Default, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BodyQuery {
+    /// A body's name (`GET /v1/bodies`).
+    pub body: Option<String>,
+}
+
+/// The served generation of the body `q` names (the first when it names none).
+fn live_of(state: &AppState, q: &BodyQuery) -> Result<Arc<Live>, ApiError> {
+    Ok(state.bodies.chosen(q.body.as_deref())?.served.get())
+}
+
 /// The answer carries an `ETag` of its contents (a swapped model is another tag); a matching
 /// `If-None-Match` is 304.
 pub async fn model(
     State(state): State<AppState>,
+    Query(q): Query<BodyQuery>,
     headers: axum::http::HeaderMap,
 ) -> Result<axum::response::Response, ApiError> {
-    let live = state.index.get();
+    let live = live_of(&state, &q)?;
     let (bones, _) = ModelDerived::get(&live).await?;
     let m = &live.model;
     let frames: usize = m
@@ -61,6 +75,7 @@ pub async fn model(
     let gens = store.generations();
     let root = m.root.points();
     let body = serde_json::to_vec(&ModelAnswer {
+        body: &m.profile.name,
         generation: live.generation(),
         previous_generation: gens.previous,
         fingerprint: store
@@ -121,6 +136,8 @@ pub async fn model(
 /// `GET /v1/model`'s answer.
 #[derive(Serialize)]
 struct ModelAnswer<'a> {
+    /// The body whose model this is.
+    body: &'a str,
     generation: crate::store::Generation,
     previous_generation: Option<crate::store::Generation>,
     fingerprint: Option<String>,
@@ -168,12 +185,17 @@ pub struct LeafSummary {
 /// `GET /v1/model/leaves`.
 #[derive(Serialize)]
 pub struct LeafList {
+    /// The body whose model this is.
+    pub body: String,
     pub leaves: Vec<LeafSummary>,
 }
 
 /// `GET /v1/model/leaves`: every leaf of the tree, by id.
-pub async fn model_leaves(State(state): State<AppState>) -> Json<LeafList> {
-    let live = state.index.get();
+pub async fn model_leaves(
+    State(state): State<AppState>,
+    Query(q): Query<BodyQuery>,
+) -> Result<Json<LeafList>, ApiError> {
+    let live = live_of(&state, &q)?;
     let t = &live.model.tree;
     let leaves = t
         .leaves
@@ -186,7 +208,10 @@ pub async fn model_leaves(State(state): State<AppState>) -> Json<LeafList> {
             max_error_mm: l.max_error_mm,
         })
         .collect();
-    Json(LeafList { leaves })
+    Ok(Json(LeafList {
+        body: live.model.profile.name.clone(),
+        leaves,
+    }))
 }
 
 /// A typed body (not `json!`), so the f32s print short.
@@ -208,8 +233,9 @@ pub struct LeafDetail {
 pub async fn model_leaf(
     State(state): State<AppState>,
     axum::extract::Path(id): axum::extract::Path<String>,
+    Query(q): Query<BodyQuery>,
 ) -> Result<Json<LeafDetail>, ApiError> {
-    let index = state.index.get();
+    let index = live_of(&state, &q)?;
     let n_leaves = index.model.tree.leaves.len();
     let id: usize = id
         .parse()
@@ -242,4 +268,55 @@ pub async fn model_leaf(
     .await
     .map_err(|e| ApiError::internal(format!("worker failed: {e}")))?;
     Ok(Json(resp))
+}
+
+/// One body of `GET /v1/bodies`.
+#[derive(Serialize)]
+pub struct BodyView {
+    /// Its name (its model's profile): what `?body=` takes.
+    pub name: String,
+    /// `markers` (an optical marker set) or `skeleton` (the canonical humanoid).
+    pub kind: crate::profile::ProfileKind,
+    /// The first body answers requests that name none and carry nothing to tell by.
+    pub default: bool,
+    /// Takes it holds.
+    pub takes: usize,
+    /// The model generation served.
+    pub generation: crate::store::Generation,
+    /// The model's points.
+    pub markers: Vec<String>,
+    /// Its principal markers.
+    pub principal_markers: Vec<String>,
+    /// Takes the model was trained on.
+    pub trained_on_takes: usize,
+}
+
+/// `GET /v1/bodies`.
+#[derive(Serialize)]
+pub struct BodyList {
+    /// The default body first.
+    pub bodies: Vec<BodyView>,
+}
+
+/// `GET /v1/bodies`: the bodies the service holds, each with its model and its takes.
+pub async fn bodies(State(state): State<AppState>) -> Result<Json<BodyList>, ApiError> {
+    let lives: Vec<_> = state.bodies.all().iter().map(|b| b.served.get()).collect();
+    super::work::blocking(move || {
+        let mut bodies = Vec::with_capacity(lives.len());
+        for (i, live) in lives.iter().enumerate() {
+            let m = &live.model;
+            bodies.push(BodyView {
+                name: m.profile.name.clone(),
+                kind: m.profile.kind,
+                default: i == 0,
+                takes: live.store().takes()?.len(),
+                generation: live.generation(),
+                markers: m.labels.clone(),
+                principal_markers: m.principal_labels(),
+                trained_on_takes: m.trained_on.len(),
+            });
+        }
+        Ok(Json(BodyList { bodies }))
+    })
+    .await
 }

@@ -27,18 +27,21 @@ pub async fn healthz() -> Json<Alive> {
 }
 
 pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiError> {
-    let index = state.index.get();
-    let version = index.store().schema_version()?;
-    if version != Some(crate::store::SCHEMA_VERSION) {
-        return Err(ApiError::new(
-            axum::http::StatusCode::SERVICE_UNAVAILABLE,
-            "not_ready",
-            format!(
-                "store schema version {version:?}, expected {}",
-                crate::store::SCHEMA_VERSION
-            ),
-        ));
+    for b in state.bodies.all() {
+        let version = b.served.get().store().schema_version()?;
+        if version != Some(crate::store::SCHEMA_VERSION) {
+            return Err(ApiError::new(
+                axum::http::StatusCode::SERVICE_UNAVAILABLE,
+                "not_ready",
+                format!(
+                    "body {}: store schema version {version:?}, expected {}",
+                    b.name,
+                    crate::store::SCHEMA_VERSION
+                ),
+            ));
+        }
     }
+    let index = state.index.get();
     Ok(Json(Ready {
         status: "ready",
         model_leaves: index.model.tree.leaves.len(),
@@ -49,14 +52,22 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiErr
 pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse, ApiError> {
     let index = state.index.get();
     let leaves = index.model.tree.leaves.len();
+    let lives: Vec<_> = state.bodies.all().iter().map(|b| b.served.get()).collect();
+    // Takes, frames, postings and bytes of every body's store together.
     let (stats, frames) = tokio::task::spawn_blocking(move || {
-        let frames: u64 = index
-            .store()
-            .takes()?
-            .iter()
-            .map(|(_, m)| m.frames as u64)
-            .sum();
-        Ok::<_, crate::store::StoreError>((index.store().stats()?, frames))
+        let mut frames = 0u64;
+        let mut all: Option<crate::store::StoreStats> = None;
+        for live in &lives {
+            frames += (live.store().takes()?.iter())
+                .map(|(_, m)| m.frames as u64)
+                .sum::<u64>();
+            let s = live.store().stats()?;
+            all = Some(match all {
+                None => s,
+                Some(a) => a.plus(&s),
+            });
+        }
+        Ok::<_, crate::store::StoreError>((all.expect("one body at least"), frames))
     })
     .await
     .map_err(|e| ApiError::internal(e.to_string()))??;

@@ -136,7 +136,7 @@ pub async fn original(
     Query(q): Query<OriginalQuery>,
 ) -> Result<Response, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.get();
+    let index = state.bodies.live_for_take(id)?;
     let (budget, keeping) = (state.request_memory, state.keep_originals);
     blocking(move || {
         let stored = load(&index, id, keeping)?;

@@ -49,6 +49,9 @@ pub struct SearchBody {
     pub tags: Vec<String>,
     /// Only takes whose name starts with this.
     pub name_prefix: Option<String>,
+    /// The body searched; default: the stored take's, or the one the frames' labels name.
+    #[serde(default)]
+    pub body: Option<String>,
 }
 
 /// The refine step's time budget when a request gives none (ms).
@@ -124,14 +127,24 @@ pub async fn search(
     req: axum::extract::Request,
 ) -> Result<Json<SearchAnswer>, ApiError> {
     let bytes = read_json(req, &state).await?;
-    let index = state.index.get();
     let budget = state.request_memory;
     let large = bytes.len() > HEAVY_BODY_BYTES;
+    let st = state.clone();
     let work = move || {
         // Parsed on a worker, under the request's memory budget.
-        let b: SearchBody =
-            parse_json(&bytes, Bounds::for_work(budget, &index.model, Work::Search))?;
+        let primary = st.bodies.primary().served.get();
+        let b: SearchBody = parse_json(
+            &bytes,
+            Bounds::for_work(budget, &primary.model, Work::Search),
+        )?;
         drop(bytes);
+        // Within one body: the one named, the stored take's, or the frames'.
+        let index = match (&b.body, b.take, &b.frames) {
+            (Some(name), _, _) => st.bodies.named(name)?.served.get(),
+            (None, Some(id), _) => st.bodies.live_for_take(id)?,
+            (None, None, Some(fb)) => st.bodies.of_frame_labels(&fb.labels).served.get(),
+            _ => primary,
+        };
         run(&index, b)
     };
     if large {
@@ -280,6 +293,8 @@ fn stored_query(
 /// The answer of `POST /v1/search`.
 #[derive(Debug, Serialize)]
 pub struct SearchAnswer {
+    /// The body searched (its model's profile).
+    pub body: String,
     pub hits: Vec<SearchHit>,
     pub query_signature: Vec<u32>,
     pub query_frames: usize,
@@ -359,6 +374,7 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError>
     });
     let hits = result.hits.into_iter().map(SearchHit::from).collect();
     Ok(Json(SearchAnswer {
+        body: index.model.profile.name.clone(),
         hits,
         query_signature: q.sigs.first().map(|s| s.symbols()).unwrap_or_default(),
         query_frames: q.frames,

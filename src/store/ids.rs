@@ -40,6 +40,13 @@ impl IdAllocator {
         f()
     }
 
+    /// Raises the next id to `next` when it is lower (a store joining a shared allocator brings
+    /// its own counter).
+    pub fn raise(&self, next: TakeId) {
+        let mut n = self.next.lock().unwrap_or_else(|p| p.into_inner());
+        *n = (*n).max(next);
+    }
+
     /// The id the next take gets.
     pub fn peek(&self) -> TakeId {
         *self.next.lock().unwrap_or_else(|p| p.into_inner())
@@ -85,6 +92,15 @@ mod tests {
         assert!(IdAllocator::new(None, Some(u32::MAX)).is_err());
         let full = IdAllocator::new(Some(u32::MAX), None).unwrap();
         assert!(full.allocate(|id, _| Ok(id)).is_err());
+    }
+
+    #[test]
+    fn a_raised_allocator_never_goes_below_what_it_was() {
+        let a = IdAllocator::new(Some(10), None).unwrap();
+        a.raise(4);
+        assert_eq!(a.peek(), 10);
+        a.raise(25);
+        assert_eq!(a.peek(), 25);
     }
 
     #[test]

@@ -364,6 +364,16 @@ impl Store {
         Ok(store)
     }
 
+    /// Makes this store take its ids from `ids`, shared by the stores of one service (one id
+    /// space across its bodies), first raising it to this store's own next id. Call it on a
+    /// store just opened, before it is cloned or written. Each store still records the next
+    /// id in its take's commit batch, so after a restart the largest of the stores' counters
+    /// is where the shared one resumes: ids stay unique and are never reused.
+    pub fn share_ids(&mut self, ids: &std::sync::Arc<IdAllocator>) {
+        ids.raise(self.ids.peek());
+        self.ids = ids.clone();
+    }
+
     fn get_u32(&self, key: &[u8]) -> Result<Option<u32>> {
         Ok(self.db.get(key)?.map(|v| be_u32(&v)))
     }

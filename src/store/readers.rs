@@ -37,6 +37,25 @@ pub struct StoreStats {
     pub disk_bytes: u64,
 }
 
+impl StoreStats {
+    /// These and `other`'s together (the stores of a service's bodies); symbols per level
+    /// added where the level names agree.
+    pub fn plus(mut self, other: &StoreStats) -> StoreStats {
+        self.takes += other.takes;
+        self.postings += other.postings;
+        for (level, n) in &other.symbols {
+            match self.symbols.iter_mut().find(|(l, _)| l == level) {
+                Some((_, m)) => *m += n,
+                None => self.symbols.push((level.clone(), *n)),
+            }
+        }
+        self.frames_blob_bytes += other.frames_blob_bytes;
+        self.original_bytes += other.original_bytes;
+        self.disk_bytes += other.disk_bytes;
+        self
+    }
+}
+
 impl Store {
     /// How generation `gen` came to be (`None` if the store has no record of it).
     pub fn generation_info(&self, gen: Generation) -> Result<Option<GenerationInfo>> {

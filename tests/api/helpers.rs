@@ -54,6 +54,9 @@ pub struct Options {
     pub keep_originals: bool,
     /// Load the index into memory before serving (as `serve` does).
     pub preload: bool,
+    /// More bodies beside the first, each with its own store (sharing one id space), as
+    /// `serve` opens them.
+    pub extra_bodies: Vec<Arc<Model>>,
 }
 
 impl Default for Options {
@@ -70,6 +73,7 @@ impl Default for Options {
             cors_origins: Vec::new(),
             keep_originals: true,
             preload: true,
+            extra_bodies: Vec::new(),
         }
     }
 }
@@ -78,7 +82,9 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let dir = opts
         .dir
         .unwrap_or_else(|| std::sync::Arc::new(tempfile::tempdir().unwrap()));
-    let store = Store::open(&dir.path().join("store"), true).unwrap();
+    let ids = Arc::new(mocapdb::store::IdAllocator::new(None, None).unwrap());
+    let mut store = Store::open(&dir.path().join("store"), true).unwrap();
+    store.share_ids(&ids);
     let served = opts.model.clone().unwrap_or_else(model);
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     if opts.preload {
@@ -86,9 +92,25 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     }
     let import = mocapdb::import::ImportOptions::for_model(&index.model);
     let index = Arc::new(http::served::Served::new(index));
+    let mut bodies = vec![Arc::new(http::served::Body::new(
+        index.clone(),
+        import.clone(),
+    ))];
+    for (i, m) in opts.extra_bodies.iter().enumerate() {
+        let mut store = Store::open(&dir.path().join(format!("body-{i}")), true).unwrap();
+        store.share_ids(&ids);
+        let extra = Index::bind(store, &artifact::to_bytes(m), None).unwrap();
+        extra.preload().unwrap();
+        let import = mocapdb::import::ImportOptions::for_model(&extra.model);
+        bodies.push(Arc::new(http::served::Body::new(
+            Arc::new(http::served::Served::new(extra)),
+            import,
+        )));
+    }
     let heavy = Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits));
     let state = AppState {
         index: index.clone(),
+        bodies: Arc::new(http::served::Bodies::new(bodies)),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),

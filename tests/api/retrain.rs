@@ -76,7 +76,7 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
     assert_eq!(job["kind"], "retrain");
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
-    let r = &done["result"];
+    let r = &done["result"]["bodies"][0];
     assert_eq!(
         (r["old_generation"].as_u64(), r["new_generation"].as_u64()),
         (Some(1), Some(2)),
@@ -144,8 +144,8 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
     assert_eq!(s, 202, "{job}");
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
-    assert_eq!(done["result"]["new_generation"], 1, "{done}");
-    assert_eq!(done["result"]["encoded"], 1, "{done}");
+    assert_eq!(done["result"]["bodies"][0]["new_generation"], 1, "{done}");
+    assert_eq!(done["result"]["bodies"][0]["encoded"], 1, "{done}");
     let (_, back) = app.get_json("/v1/model").await;
     assert_eq!(back["generation"], 1);
     assert_eq!(back["fingerprint"], before["fingerprint"]);
@@ -177,7 +177,7 @@ async fn takes_uploaded_while_a_retrain_runs_are_in_the_new_generation() {
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     // Whatever was not encoded in the job's passes was carried at the switch.
-    assert_eq!(done["result"]["encoded"], 6, "{done}");
+    assert_eq!(done["result"]["bodies"][0]["encoded"], 6, "{done}");
     let live = app.index.get();
     assert_eq!(live.generation(), 2);
     let c = live.store().check().unwrap();
@@ -228,7 +228,7 @@ async fn a_retrain_fits_calibrations_of_stored_takes_again_and_names_the_others(
     assert_eq!(s, 202, "{job}");
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
-    let r = &done["result"];
+    let r = &done["result"]["bodies"][0];
     assert_eq!(
         r["calibrations_refit"],
         serde_json::json!(["from-take"]),

@@ -34,7 +34,7 @@ pub fn canonical_model() -> Arc<Model> {
     .clone()
 }
 
-async fn post_bytes(app: &TestApp, path: &str, bytes: Vec<u8>) -> (u16, serde_json::Value) {
+pub(crate) async fn post_bytes(app: &TestApp, path: &str, bytes: Vec<u8>) -> (u16, serde_json::Value) {
     let r = app
         .client
         .post(app.url(path))
@@ -208,7 +208,7 @@ async fn the_wrong_rig_a_unit_that_cannot_be_decided_and_bad_parameters_are_422s
     let (s, v) = app
         .post_file("/v1/takes?profile=raw", "bvh/07_02.bvh")
         .await;
-    assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
+    assert_eq!((s, code(&v)), (422, "unknown_body"), "{v}");
     let msg = v["error"]["message"].as_str().unwrap();
     assert!(msg.contains("pelvis") && msg.contains("left_knee"), "{msg}");
     // A rig profile that does not fit the file.
@@ -267,9 +267,14 @@ async fn a_plug_in_gait_model_stores_plug_in_gait_uploads() {
     assert_eq!(s, 200);
     assert_eq!(v["profile"]["name"], "plug-in-gait");
     assert_eq!(v["profile"]["kind"], "markers");
-    // A CMU C3D lacks the Plug-in Gait markers: named.
+    // A CMU C3D is not the Plug-in Gait body: the body it reads as and the markers the
+    // service's body lacks are named.
     let (s, v) = app.post_file("/v1/takes?format=c3d", "c3d/07_12.c3d").await;
-    assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
+    assert_eq!((s, code(&v)), (422, "unknown_body"), "{v}");
+    assert!(
+        v["error"]["message"].as_str().unwrap().contains("cmu-41"),
+        "{v}"
+    );
     assert!(
         v["error"]["message"].as_str().unwrap().contains("LASI"),
         "{v}"

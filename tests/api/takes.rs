@@ -131,12 +131,12 @@ async fn bad_ingests_get_4xx_and_leave_nothing_behind() {
             "unsupported_media_type",
         ),
         ("?format=xyz", b"x".to_vec(), 400, "bad_request"),
-        // A skeleton take against a marker model: the wrong marker set, named.
+        // A skeleton take where the service holds a marker body only: named as such.
         (
             "?format=bvh",
             std::fs::read(sample("bvh/07_01.bvh")).unwrap(),
             422,
-            "missing_markers",
+            "unknown_body",
         ),
     ];
     for (q, body, status, want) in cases {
@@ -178,9 +178,15 @@ async fn bad_ingests_get_4xx_and_leave_nothing_behind() {
     let r = post("?name=x&format=c3d", bytes.clone()).await.unwrap();
     assert_eq!(r.status().as_u16(), 201);
     let other = std::fs::read(sample("c3d/02_05.c3d")).unwrap();
-    let r = post("?name=x&format=c3d", other).await.unwrap();
+    let r = post("?name=x&format=c3d", other.clone()).await.unwrap();
     assert_eq!(r.status().as_u16(), 409);
+    // replace=true with the bytes stored is the take already there (a pipeline run again);
+    // with other bytes it replaces.
     let r = post("?name=x&format=c3d&replace=true", bytes)
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    let r = post("?name=x&format=c3d&replace=true", other)
         .await
         .unwrap();
     assert_eq!(r.status().as_u16(), 201);
@@ -263,10 +269,15 @@ async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
         .send()
         .await
         .unwrap();
-    // Parsed and run through forward kinematics, but the joints are not this model's markers.
+    // Parsed and run through forward kinematics, but a skeleton is not this service's body
+    // (it holds a marker set only): the body it reads as and what the marker body lacks.
     let s = r.status().as_u16();
     let v: serde_json::Value = r.json().await.unwrap();
-    assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
+    assert_eq!((s, code(&v)), (422, "unknown_body"), "{v}");
+    assert!(v["error"]["message"]
+        .as_str()
+        .unwrap()
+        .contains("canonical-humanoid"));
     assert!(v["error"]["message"].as_str().unwrap().contains("LFHD"));
     let form = reqwest::multipart::Form::new().part("asf", reqwest::multipart::Part::bytes(asf));
     let r = app

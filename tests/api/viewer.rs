@@ -252,9 +252,9 @@ async fn import_gives_the_files_frames_over_the_models_markers() {
     // Nothing was stored.
     let (_, list) = app.get_json("/v1/takes").await;
     assert_eq!(list["total"], 0);
-    // A skeleton file is not in this model's marker set.
+    // A skeleton file is not this service's (marker) body.
     let (s, v) = app.post_file("/v1/import", "bvh/02_03.bvh").await;
-    assert_eq!((s, code(&v)), (422, "missing_markers"), "{v}");
+    assert_eq!((s, code(&v)), (422, "unknown_body"), "{v}");
     let r = app
         .client
         .post(app.url("/v1/import"))

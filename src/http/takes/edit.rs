@@ -64,7 +64,7 @@ pub async fn patch_take(
     let st = state.clone();
     blocking(move || {
         let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
-        let index = st.index.get();
+        let index = st.bodies.live_for_take(id)?;
         let edited = index.store().update_tags(id, |now| match set {
             Some(t) => Ok(t),
             None => crate::store::normalise_tags(
@@ -100,7 +100,7 @@ pub async fn delete_take(
         let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
         // Under the lock: a retrain swaps generations under it, so the index whose in-memory
         // postings forget the take is the one served from now on.
-        let index = st.index.get();
+        let index = st.bodies.live_for_take(id)?;
         if index.delete(id)? {
             Ok(StatusCode::NO_CONTENT)
         } else {

@@ -78,7 +78,7 @@ pub async fn frames(
             "allow_jumps, bone_lengths and calibration are options of fill: add fill=true",
         ));
     }
-    let index = state.index.get();
+    let index = state.bodies.live_for_take(id)?;
     let budget = state.request_memory;
     let st = state.clone();
     let fill = q.fill;
@@ -285,7 +285,7 @@ pub async fn signature(
     Query(q): Query<SignatureQuery>,
 ) -> Result<Json<SignatureAnswer>, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.get();
+    let index = state.bodies.live_for_take(id)?;
     blocking(move || {
         let wanted = q.level.as_deref().unwrap_or("leaf");
         let level = crate::signature::Level::parse(wanted)

@@ -57,6 +57,8 @@ pub struct ListQuery {
     /// Takes after this one (the `next` of the page before).
     pub after: Option<TakeId>,
     pub filter: crate::store::TakeFilter,
+    /// Only this body's takes.
+    pub body: Option<String>,
 }
 
 impl ListQuery {
@@ -92,9 +94,10 @@ impl ListQuery {
                 "limit" => q.limit = number(&k, &v)?,
                 "offset" => q.offset = Some(number(&k, &v)?),
                 "cursor" => q.after = Some(parse_cursor(&v)?),
+                "body" => q.body = Some(v),
                 other => {
                     return Err(ApiError::bad_request(format!(
-                        "unknown parameter {other:?}: GET /v1/takes takes tag, name_prefix, limit, cursor or offset"
+                        "unknown parameter {other:?}: GET /v1/takes takes tag, name_prefix, body, limit, cursor or offset"
                     )))
                 }
             }
@@ -150,24 +153,38 @@ pub async fn list(
     Query(pairs): Query<Vec<(String, String)>>,
 ) -> Result<Json<TakeList>, ApiError> {
     let p = ListQuery::parse(pairs)?;
-    let index = state.index.get();
+    // One id space across the bodies: their takes merged in id order.
+    let lives: Vec<_> = match &p.body {
+        Some(b) => vec![state.bodies.named(b)?.served.get()],
+        None => state.bodies.all().iter().map(|b| b.served.get()).collect(),
+    };
     blocking(move || {
-        let ids = index.store().matching_takes(&p.filter)?;
+        let mut ids: Vec<(TakeId, usize)> = Vec::new();
+        for (i, live) in lives.iter().enumerate() {
+            ids.extend(
+                live.store()
+                    .matching_takes(&p.filter)?
+                    .into_iter()
+                    .map(|id| (id, i)),
+            );
+        }
+        ids.sort_unstable();
         let total = ids.len();
         let start = match (p.after, p.offset) {
-            (Some(after), _) => ids.partition_point(|&id| id <= after),
+            (Some(after), _) => ids.partition_point(|&(id, _)| id <= after),
             (None, offset) => offset.unwrap_or(0).min(total),
         };
         let page = &ids[start..(start + p.limit).min(total)];
         let mut takes = Vec::with_capacity(page.len());
-        for &id in page {
+        for &(id, i) in page {
             // A take deleted since the ids were read is left out.
+            let index = &lives[i];
             if let Some(m) = index.store().take(id)? {
-                takes.push(summary(&index, id, m)?);
+                takes.push(summary(index, id, m)?);
             }
         }
         let next = (start + page.len() < total)
-            .then(|| page.last().map(|&id| cursor_of(id)))
+            .then(|| page.last().map(|&(id, _)| cursor_of(id)))
             .flatten();
         Ok(Json(TakeList {
             takes,

@@ -13,7 +13,7 @@ pub use frames::{frames, signature};
 pub use list::list;
 pub(super) use list::take_filter;
 pub use upload::ingest;
-pub(super) use upload::{parse_motion, read_motion_body, upload_options};
+pub(super) use upload::{parse_motion, parse_routed, read_motion_body, upload_options};
 
 use super::error::ApiError;
 use super::work::blocking;
@@ -43,6 +43,8 @@ pub struct TakeSummary {
     /// SHA-256 of the uploaded bytes (as `original.sha256` says it), kept whether or not the
     /// original is; `null` for takes stored before mocapdb kept it, without an original.
     pub content_sha256: Option<String>,
+    /// The body holding the take (its model's profile: `cmu-41`, `canonical-humanoid`...).
+    pub body: String,
 }
 
 pub(super) fn summary(
@@ -64,6 +66,7 @@ pub(super) fn summary(
         frames: m.frames,
         classified_frames: m.classified_frames,
         source: m.source,
+        body: index.model.profile.name.clone(),
     })
 }
 
@@ -89,7 +92,7 @@ pub async fn get_take(
     Path(id): Path<String>,
 ) -> Result<Json<TakeDetail>, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.index.get();
+    let index = state.bodies.live_for_take(id)?;
     blocking(move || match index.store().take(id)? {
         Some(m) => Ok(Json(TakeDetail {
             summary: summary(&index, id, m)?,

@@ -7,6 +7,7 @@ use super::{detail, invalid_tags, TakeDetail};
 use crate::formats;
 use crate::http::body::{take_from_frames, Bounds, FramesBody, Work};
 use crate::http::error::ApiError;
+use crate::http::served::Body;
 use crate::http::work::heavy;
 use crate::http::AppState;
 use crate::ingest::Ingested;
@@ -33,6 +34,8 @@ pub struct IngestQuery {
     pub profile: Option<String>,
     /// Tags, comma-separated ([`crate::store::tag_problem`] says what a tag is).
     pub tags: Option<String>,
+    /// The body the take goes to; default: the one its labels name.
+    pub body: Option<String>,
 }
 
 /// What makes an upload retry-safe, read from the request before its body: its tags and its
@@ -182,11 +185,14 @@ pub async fn ingest(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let model = &st.index.get().model;
-        let bounds = Bounds::for_work(st.request_memory, model, Work::Ingest);
-        let imp = parse_motion(format, &body, &opts, model, &name, bounds)?;
+        let bounds = Bounds::for_work(
+            st.request_memory,
+            &st.bodies.primary().served.get().model,
+            Work::Ingest,
+        );
+        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
         let upload = Upload::new(format, vec![("file", body)]);
-        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
+        store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
     Ok(resp.into_response())
@@ -224,22 +230,11 @@ pub(in crate::http) fn parse_motion(
     name: &str,
     bounds: Bounds,
 ) -> Result<crate::import::Imported, ApiError> {
-    use crate::import::{parse_bytes, ImportInfo, Imported};
+    use crate::import::parse_bytes;
     let imp = match format {
         "json" => {
-            let mut fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
-            let performer = fb.performer.take();
-            let take = take_from_frames(fb, model, name)?;
-            let info = ImportInfo {
-                format: "json".into(),
-                unit: None,
-                profile: None,
-                canonical: false,
-                lacking: Vec::new(),
-                source_points: take.points(),
-                performer,
-            };
-            Imported { take, info }
+            let fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
+            json_take(fb, model, name)?
         }
         "c3d" => {
             // Parsing holds the take's points (13 bytes per point-frame).
@@ -262,6 +257,69 @@ pub(in crate::http) fn parse_motion(
     };
     bounds.check_take(body.len(), imp.take.frames(), imp.take.points())?;
     Ok(imp)
+}
+
+/// JSON frames as a take of `model`'s labels, with what an import of them records.
+fn json_take(
+    mut fb: FramesBody,
+    model: &crate::model::Model,
+    name: &str,
+) -> Result<crate::import::Imported, ApiError> {
+    let performer = fb.performer.take();
+    let take = take_from_frames(fb, model, name)?;
+    let info = crate::import::ImportInfo {
+        format: "json".into(),
+        unit: None,
+        profile: None,
+        canonical: false,
+        lacking: Vec::new(),
+        source_points: take.points(),
+        performer,
+        estimated: Vec::new(),
+    };
+    Ok(crate::import::Imported { take, info })
+}
+
+/// The body a take of `labels` goes to: the one `asked` names (`?body=`), else the one its
+/// labels name ([`crate::http::served::Bodies::of_labels`]).
+pub(in crate::http) fn route<'a>(
+    state: &'a AppState,
+    asked: Option<&str>,
+    labels: &[String],
+) -> Result<&'a std::sync::Arc<Body>, ApiError> {
+    match asked {
+        Some(a) => Ok(state.bodies.named(a)?),
+        None => Ok(state.bodies.of_labels(labels)?),
+    }
+}
+
+/// [`parse_motion`] into the body the motion belongs to ([`route`]; JSON frames, which are in
+/// a model's labels already: the body `?body=` names, else the first whose model has every
+/// label).
+#[allow(clippy::too_many_arguments)]
+pub(in crate::http) fn parse_routed(
+    state: &AppState,
+    format: &str,
+    body: &[u8],
+    opts: &crate::import::ImportOptions,
+    asked: Option<&str>,
+    name: &str,
+    bounds: Bounds,
+) -> Result<(std::sync::Arc<Body>, crate::import::Imported), ApiError> {
+    if format == "json" {
+        let fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
+        let to = match asked {
+            Some(a) => state.bodies.named(a)?,
+            None => state.bodies.of_frame_labels(&fb.labels),
+        }
+        .clone();
+        let imp = json_take(fb, &to.served.get().model, name)?;
+        return Ok((to, imp));
+    }
+    let primary = state.bodies.primary().served.get();
+    let imp = parse_motion(format, body, opts, &primary.model, name, bounds)?;
+    let to = route(state, asked, &imp.take.labels)?.clone();
+    Ok((to, imp))
 }
 
 /// Refuses (413) a file whose parse alone would hold more than the budget: `frames` rows of
@@ -327,7 +385,11 @@ async fn ingest_asf_amc(
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
-        let bounds = Bounds::for_work(st.request_memory, &st.index.get().model, Work::Ingest);
+        let bounds = Bounds::for_work(
+            st.request_memory,
+            &st.bodies.primary().served.get().model,
+            Work::Ingest,
+        );
         // The skeleton (small) says a frame's values and points; the motion's frame lines are
         // counted before it is parsed: each frame holds its values (f64) and points twice.
         let sk = formats::asf_amc::parse_asf(&format!("{name}.asf"), &asf)?;
@@ -340,8 +402,9 @@ async fn ingest_asf_amc(
         )?;
         let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
         bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
+        let to = route(&st, q.body.as_deref(), &imp.take.labels)?.clone();
         let upload = Upload::new("amc", vec![("asf", asf), ("amc", amc)]);
-        store_new(&st, imp, q.replace, q.name.is_some(), upload, retry)
+        store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
     Ok(resp.into_response())
@@ -385,6 +448,8 @@ pub(super) enum Stored {
 /// A new take: what ingest reports, with the take's tags and content hash.
 #[derive(Debug, Serialize)]
 pub struct Created {
+    /// The body the take went to.
+    pub body: String,
     #[serde(flatten)]
     pub ingested: Ingested,
     pub tags: Vec<String>,
@@ -419,13 +484,14 @@ fn content_sha256(index: &crate::search::Index, id: TakeId) -> Result<Option<Str
 ///   compressed copy where it held the body), its tags, content hash and key.
 fn store_new(
     state: &AppState,
+    to: &Body,
     imp: crate::import::Imported,
     replace: bool,
     named: bool,
     upload: Upload,
     retry: Retry,
 ) -> Result<Stored, ApiError> {
-    let crate::import::Imported { mut take, info } = imp;
+    let crate::import::Imported { mut take, mut info } = imp;
     if take.frames() == 0 {
         return Err(ApiError::unprocessable(
             "empty_take",
@@ -436,7 +502,7 @@ fn store_new(
     let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
     // Taken under the lock: a retrain switches generations under it too, so a take is
     // prepared and committed with one generation's model.
-    let index = state.index.get();
+    let index = to.served.get();
     let store = index.store();
     if let Some(key) = &retry.key {
         if let Some(id) = store.take_of_idempotency_key(key)? {
@@ -464,7 +530,9 @@ fn store_new(
     if !named {
         take.name = index.unnamed_take_name()?;
     }
-    if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
+    if let Some(id) = store.take_id(&take.name)? {
+        // The same bytes under the same name are the take already stored, replace or not: a
+        // pipeline run again keeps its takes' ids, tags and calibrations.
         let stored = content_sha256(&index, id)?;
         if stored.as_deref() == Some(sha256.as_str()) {
             let meta = store
@@ -472,6 +540,9 @@ fn store_new(
                 .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
             return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
         }
+    }
+    if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
+        let stored = content_sha256(&index, id)?;
         let why = match stored {
             Some(h) => format!("with other bytes (SHA-256 {h}, this upload's {sha256})"),
             None => "(stored without a content hash, so a retry cannot be told apart)".into(),
@@ -487,6 +558,9 @@ fn store_new(
     }
     let stored = state.keep_originals.then(|| upload.stored(&take.name));
     drop(upload);
+    // A rig lacking a few of the model's points (toes) goes in with them estimated.
+    let (take, estimated) = crate::ingest::complete_lacking(&index.model, &take)?;
+    info.estimated = estimated;
     let mut ready = crate::ingest::prepare_imported(&index, &take, "http", Some(&info))?;
     if let Some(stored) = stored {
         ready.keep_stored_original(stored);
@@ -500,6 +574,7 @@ fn store_new(
     let mut done = crate::ingest::commit(&index, ready, true)?;
     done.import = Some(info);
     Ok(Stored::New(Box::new(Created {
+        body: to.name.clone(),
         ingested: done,
         tags,
         content_sha256: sha256,
