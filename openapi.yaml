@@ -144,6 +144,7 @@ paths:
               schema: {$ref: "#/components/schemas/Model"}
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
   /v1/model/retrain:
     post:
       summary: Train a new model generation on the stored takes and switch to it (a job)
@@ -202,6 +203,7 @@ paths:
               schema: {$ref: "#/components/schemas/Job"}
         "401": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
   /v1/jobs/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer, minimum: 1}}
@@ -228,6 +230,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/LeafList"}
         "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
   /v1/model/leaves/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer, minimum: 0}}
@@ -248,6 +251,7 @@ paths:
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
   /v1/estimate:
     post:
       summary: Full poses from principal-marker frames (or frames with gaps, filled); JSON, binary f32 or C3D
@@ -345,6 +349,7 @@ paths:
         - {name: bone_lengths, in: query, schema: {type: string, enum: [take, off], default: take}, description: "hold estimates to the performer's bone lengths (see above)"}
         - {name: allow_jumps, in: query, schema: {type: boolean, default: false}, description: "fill even where a given sample jumps impossibly far (default: 422 `impossible_samples`)"}
         - {name: format, in: query, schema: {type: string, enum: [json, f32, c3d]}, description: "the body's encoding (default: from Content-Type)"}
+        - {name: body, in: query, schema: {type: string}, description: "The body whose model estimates (`GET /v1/bodies`); default: the one the frames' labels name."}
       requestBody:
         required: true
         content:
@@ -385,6 +390,7 @@ paths:
         - {name: cursor, in: query, schema: {type: string}, description: "Opaque: a page's `next`. One this service did not give is 400."}
         - {name: offset, in: query, schema: {type: integer, minimum: 0, default: 0}}
         - {name: limit, in: query, schema: {type: integer, minimum: 1, maximum: 1000, default: 50}}
+        - {name: body, in: query, schema: {type: string}, description: "Only this body's takes."}
       responses:
         "200":
           description: A page of takes.
@@ -422,6 +428,7 @@ paths:
         - {name: replace, in: query, schema: {type: boolean, default: false}}
         - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
+        - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
       requestBody:
         required: true
         content:
@@ -654,6 +661,7 @@ paths:
         - {name: name, in: query, schema: {type: string}}
         - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
+        - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
       requestBody:
         required: true
         content:
@@ -685,6 +693,7 @@ paths:
         - {name: name, in: query, schema: {type: string}}
         - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
+        - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
         - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
       requestBody:
         required: true
@@ -745,13 +754,16 @@ paths:
         "422": {$ref: "#/components/responses/Error"}
   /v1/calibrations:
     get:
-      summary: List the stored performer calibrations
+      summary: List the stored performer calibrations of a body
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       responses:
         "200":
           description: Every calibration, by name, and the store's limit.
           content:
             application/json:
               schema: {$ref: "#/components/schemas/CalibrationList"}
+        "422": {$ref: "#/components/responses/Error"}
     post:
       summary: Calibrate a performer on a short segment with every model marker
       description: |
@@ -790,6 +802,8 @@ paths:
     parameters:
       - {name: name, in: path, required: true, schema: {type: string, pattern: "^[A-Za-z0-9._-]{1,64}$"}}
     get:
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       summary: One calibration's summary
       responses:
         "200":
@@ -800,6 +814,8 @@ paths:
         "404": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
     delete:
+      parameters:
+        - {$ref: "#/components/parameters/Body"}
       summary: Delete a calibration
       security: [{bearer: []}]
       responses:
@@ -1081,8 +1097,9 @@ components:
         low_confidence: {type: boolean, description: The gap could not be simulated at its own length (or at all).}
     EstimateResponse:
       type: object
-      required: [labels, frames, undecided_frames, gaps]
+      required: [body, labels, frames, undecided_frames, gaps]
       properties:
+        body: {type: string, description: "The body whose model answered."}
         labels: {type: array, items: {type: string}}
         frames: {type: array, items: {$ref: "#/components/schemas/EstimatedFrame"}}
         undecided_frames: {type: array, items: {type: integer}}
@@ -1152,6 +1169,10 @@ components:
         canonical: {type: boolean, description: Joint names were mapped onto the canonical humanoid.}
         lacking: {type: array, items: {type: string}, description: Canonical joints the rig does not have.}
         source_points: {type: integer}
+        estimated:
+          type: array
+          items: {type: string}
+          description: "The body's points the file lacked (a rig without toe joints), estimated by the model in every frame when the take was stored: at most a quarter of the model's points, never a root point. Absent when none."
         performer:
           type: string
           description: The performer the source names (a C3D file's one SUBJECTS:NAMES entry, none when it names several; a JSON body's `performer`). Absent when the source does not say.
@@ -1217,6 +1238,7 @@ components:
         takes: {type: array, maxItems: 10000, items: {type: integer}, description: Only these takes are searched.}
         tags: {type: array, maxItems: 8, items: {$ref: "#/components/schemas/Tag"}, description: Only takes carrying all of these are searched.}
         name_prefix: {type: string, maxLength: 256, description: Only takes whose name starts with this are searched.}
+        body: {type: string, description: "The body searched (`GET /v1/bodies`); default: the stored take's, or the one the frames' labels name."}
     SearchHit:
       type: object
       required: [take, name, from, to, distance, cost, level]
@@ -1254,8 +1276,9 @@ components:
             speed_ratio: {type: number}
     SearchResponse:
       type: object
-      required: [hits, query_signature, query_frames]
+      required: [body, hits, query_signature, query_frames]
       properties:
+        body: {type: string, description: "The body searched: only its takes are hits."}
         hits: {type: array, items: {$ref: "#/components/schemas/SearchHit"}}
         query_signature: {type: array, items: {type: integer}}
         query_frames: {type: integer}
@@ -1283,6 +1306,7 @@ components:
         to: {type: integer, minimum: 1}
         frames: {$ref: "#/components/schemas/Frames"}
         method: {type: string, enum: [affine, offset], default: affine}
+        body: {type: string, description: "The body whose model it is fitted with and whose store keeps it; default: the take's, or the frames'."}
     Calibration:
       type: object
       required: [name, model_fingerprint, current_model, created_unix_s, method, source, frames, segment_rms_before_mm, segment_rms_after_mm, bones_measured]

@@ -13,6 +13,7 @@ use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
 use rayon::prelude::*;
 
+pub mod lacking;
 mod time;
 
 /// Full normalised poses estimated from principal markers.

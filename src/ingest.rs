@@ -104,15 +104,26 @@ pub fn complete_lacking(
     };
     let filled = crate::fill::fill(model, &padded, &opts)
         .map_err(|e| refuse(format!("they could not be estimated: {e}")))?;
-    for (j, src) in from.iter().enumerate() {
-        if src.is_some() {
-            continue;
+    // Then each frame's lacking points from every point it has (gaps filled), where it has
+    // them all: `estimate::lacking`.
+    let idx: Vec<usize> = (0..m).filter(|&j| from[j].is_none()).collect();
+    let norm = model
+        .normalise_take(&filled.take)
+        .map_err(|e| refuse(format!("they could not be estimated: {e}")))?;
+    let cond = crate::estimate::lacking::conditional(model, &norm, &idx);
+    for f in 0..n {
+        let mut world = cond.as_ref().and_then(|c| c[f].clone());
+        if let Some(w) = world.as_mut() {
+            norm.roots[f].to_world(w);
         }
-        for f in 0..n {
+        for (k, &j) in idx.iter().enumerate() {
             let b = f * m + j;
-            padded.missing[b] = filled.take.missing[b];
-            padded.positions_mm[3 * b..3 * b + 3]
-                .copy_from_slice(&filled.take.positions_mm[3 * b..3 * b + 3]);
+            let xyz = match &world {
+                Some(w) => &w[3 * k..3 * k + 3],
+                None => &filled.take.positions_mm[3 * b..3 * b + 3],
+            };
+            padded.positions_mm[3 * b..3 * b + 3].copy_from_slice(xyz);
+            padded.missing[b] = world.is_none() && filled.take.missing[b];
         }
     }
     Ok((padded, lacking))

@@ -43,6 +43,9 @@ enum Command {
     Fill(cli::fill::FillArgs),
     /// Gap filling against linear, spline and PCA fills on gaps made where the truth is known.
     BenchFill(cli::bench::fill::BenchFillArgs),
+    /// Points a rig lacks (toes), estimated when its take is stored, against the nearest-point
+    /// guess, on takes that have them (issue 26).
+    BenchLacking(cli::bench::lacking::BenchLackingArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
     /// Train a new model generation on the takes a store holds, re-encode every take into it,
@@ -86,6 +89,7 @@ fn run(command: Command) -> Result<()> {
         Command::Model(cmd) => cli::retrain::model(cmd),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
         Command::BenchFill(args) => cli::bench::fill::bench_fill(args),
+        Command::BenchLacking(args) => cli::bench::lacking::bench_lacking(args),
     }
 }
 

@@ -603,17 +603,24 @@ fn served_takes(addr: std::net::SocketAddr) -> Vec<String> {
     names
 }
 
+/// Takes a first start stores: the bundled sample's C3D (the marker body), BVH and AMC (the
+/// skeleton body, `model.bootstrap_more`).
 fn sample_takes() -> usize {
-    std::fs::read_dir(sample("c3d"))
-        .unwrap()
-        .filter(|e| {
-            e.as_ref()
+    [("c3d", "c3d"), ("bvh", "bvh"), ("asfamc", "amc")]
+        .iter()
+        .map(|(dir, ext)| {
+            std::fs::read_dir(sample(dir))
                 .unwrap()
-                .path()
-                .extension()
-                .is_some_and(|x| x.eq_ignore_ascii_case("c3d"))
+                .filter(|e| {
+                    e.as_ref()
+                        .unwrap()
+                        .path()
+                        .extension()
+                        .is_some_and(|x| x.eq_ignore_ascii_case(ext))
+                })
+                .count()
         })
-        .count()
+        .sum()
 }
 
 fn stop_process(mut child: std::process::Child) {

@@ -221,9 +221,10 @@ fn serve(dir: &Path) -> (Server, std::net::SocketAddr) {
     (Server(child), addr)
 }
 
-/// Every stored take: name -> (id, frames).
+/// Every stored take of the marker body (the C3D sample and what the tests upload; a first
+/// start stores the sample's skeleton takes in a body of their own): name -> (id, frames).
 fn stored(addr: std::net::SocketAddr) -> std::collections::BTreeMap<String, (u64, u64)> {
-    let (s, body) = http(addr, "GET /v1/takes?limit=1000 HTTP/1.1", b"");
+    let (s, body) = http(addr, "GET /v1/takes?limit=1000&body=cmu-41 HTTP/1.1", b"");
     assert_eq!(s, 200, "{body}");
     let v: serde_json::Value = serde_json::from_str(&body).unwrap();
     v["takes"]

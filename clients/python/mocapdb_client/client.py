@@ -289,6 +289,12 @@ class Client:
         return self._json("PATCH", f"/v1/takes/{int(take_id)}",
                           json_body={"add": list(add), "remove": list(remove)})
 
+    def bodies(self) -> List[Dict[str, Any]]:
+        """``GET /v1/bodies``: the bodies the service holds (``name``, ``kind``, ``default``,
+        ``takes``, ``generation``, ``markers``, ...), the default first. A body is what a model
+        is trained on: a marker set or the canonical humanoid; each has its own model."""
+        return self._json("GET", "/v1/bodies")["bodies"]
+
     def upload(
         self,
         path_or_bytes: PathOrBytes,
@@ -299,6 +305,7 @@ class Client:
         profile: Optional[str] = None,
         tags: Optional[Iterable[str]] = None,
         idempotency_key: Optional[str] = None,
+        body: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/takes``: stores a C3D or BVH take (a file path, or its bytes).
 
@@ -308,7 +315,9 @@ class Client:
         :class:`~mocapdb_client.Conflict` unless ``replace``. ``unit`` (``cmu``, ``mm``,
         ``cm``, ``m``, ``inch``) and ``profile`` say how a BVH/C3D is read. Returns the
         ``Ingested`` summary (``id``, ``name``, ``frames``, ``compression_ratio``, ``import``,
-        ``tags``, ``content_sha256``, ...).
+        ``tags``, ``content_sha256``, ``body``, ...): the take goes to the body its labels
+        name (a skeleton rig to ``canonical-humanoid``, a marker set to its own; see
+        :meth:`bodies`), or to ``body``.
 
         Retry-safe: the same bytes under a stored name return that take (the service answers
         200 with its summary) instead of raising; ``idempotency_key`` (1-128 bytes of
@@ -320,7 +329,7 @@ class Client:
         name = stem if name is None else name
         format = ext_format if format is None else format
         query = {"name": name, "format": format, "replace": replace or None, "unit": unit,
-                 "profile": profile, "tags": _tag_list(tags)}
+                 "profile": profile, "tags": _tag_list(tags), "body": body}
         return self._json("POST", "/v1/takes", query=query, body=data,
                           content_type="application/octet-stream",
                           headers=_idempotency(idempotency_key))
@@ -353,6 +362,7 @@ class Client:
         profile: Optional[str] = None,
         tags: Optional[Iterable[str]] = None,
         idempotency_key: Optional[str] = None,
+        body: Optional[str] = None,
     ) -> Dict[str, Any]:
         """``POST /v1/takes`` with an ASF skeleton and its AMC motion (paths or bytes), sent
         as ``multipart/form-data``. ``name`` defaults to the AMC file's stem for a path;
@@ -375,7 +385,7 @@ class Client:
         chunks.append(f"--{boundary}--\r\n".encode())
         return self._json("POST", "/v1/takes",
                           query={"name": name, "replace": replace or None, "profile": profile,
-                                 "tags": _tag_list(tags)},
+                                 "tags": _tag_list(tags), "body": body},
                           body=b"".join(chunks),
                           content_type=f"multipart/form-data; boundary={boundary}",
                           headers=_idempotency(idempotency_key))

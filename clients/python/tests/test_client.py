@@ -514,16 +514,19 @@ class Errors(unittest.TestCase):
         with self.assertRaises(InvalidInput) as cm:
             db.upload(b"these bytes are no motion file", name="pyclient_junk", format="c3d")
         self.assertEqual(cm.exception.status, 422)
-        # A BVH skeleton and an ASF/AMC pair lack this marker model's markers: the service
-        # read them (multipart included) and names what is missing.
+        # A BVH skeleton and an ASF/AMC pair go to the service's skeleton body (multipart
+        # included), not the marker one; a body that is not there is named.
+        bvh = db.upload(os.path.join(SAMPLE, "bvh", "07_01.bvh"), name="pyclient_bvh")
+        self.assertEqual(bvh["body"], "canonical-humanoid")
+        amc = db.upload_asf_amc(os.path.join(SAMPLE, "asfamc", "02.asf"),
+                                os.path.join(SAMPLE, "asfamc", "02_01.amc"), name="pyclient_amc")
+        self.assertEqual(amc["body"], "canonical-humanoid")
+        for t in (bvh, amc):
+            db.delete(t["id"])
         with self.assertRaises(InvalidInput) as cm:
-            db.upload(os.path.join(SAMPLE, "bvh", "07_01.bvh"), name="pyclient_bvh")
-        self.assertEqual(cm.exception.code, "missing_markers")
-        with self.assertRaises(InvalidInput) as cm:
-            db.upload_asf_amc(os.path.join(SAMPLE, "asfamc", "02.asf"),
-                              os.path.join(SAMPLE, "asfamc", "02_01.amc"), name="pyclient_amc")
-        self.assertEqual(cm.exception.code, "missing_markers")
-        self.assertIn("pyclient_amc", cm.exception.message)
+            db.upload(os.path.join(SAMPLE, "bvh", "07_01.bvh"), name="pyclient_bvh2",
+                      body="plug-in-gait")
+        self.assertEqual(cm.exception.code, "unknown_body")
 
     def test_body_over_the_limit_is_payload_too_large(self):
         # The service answers 413 and closes before the body is all sent: the client still

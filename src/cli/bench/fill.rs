@@ -112,15 +112,22 @@ pub struct Cell {
 }
 
 /// A held-out group: the model that never saw it and its takes.
-struct Group {
-    name: String,
-    model: Model,
-    takes: Vec<Take>,
+/// Held-out takes and the model they are held out from.
+pub(super) struct Group {
+    pub(super) name: String,
+    pub(super) model: Model,
+    pub(super) takes: Vec<Take>,
 }
 
 pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
     let start = Instant::now();
-    let groups = groups(&args)?;
+    let groups = groups(
+        &args.import,
+        args.model.as_ref(),
+        &args.input,
+        args.holdout_by.is_some(),
+        &args.train,
+    )?;
     if let Some(frames) = args.speed_frames {
         return speed(&groups[0], frames, args.speed_missing, args.gap_seed);
     }
@@ -205,12 +212,20 @@ pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
     Ok(())
 }
 
-fn groups(args: &BenchFillArgs) -> Result<Vec<Group>> {
-    let files = formats::collect_inputs(&args.input)?;
-    anyhow::ensure!(!files.is_empty(), "no takes under {:?}", args.input);
-    if let Some(path) = &args.model {
+/// The inputs held out by take from `model`, or (`by_performer`) by performer: for each, a
+/// model trained on the others' takes.
+pub(super) fn groups(
+    import: &crate::cli::ImportArgs,
+    model: Option<&PathBuf>,
+    input: &[PathBuf],
+    by_performer: bool,
+    train: &crate::cli::TrainOptions,
+) -> Result<Vec<Group>> {
+    let files = formats::collect_inputs(input)?;
+    anyhow::ensure!(!files.is_empty(), "no takes under {:?}", input);
+    if let (Some(path), false) = (model, by_performer) {
         let model = artifact::load(path).with_context(|| format!("loading {}", path.display()))?;
-        let opts = args.import.options(Some(&model))?;
+        let opts = import.options(Some(&model))?;
         let takes = mocapdb::import::load_all(&files, &opts)?
             .into_iter()
             .map(|i| i.take)
@@ -221,15 +236,15 @@ fn groups(args: &BenchFillArgs) -> Result<Vec<Group>> {
             takes,
         }]);
     }
-    let opts = args.import.options(None)?;
+    let opts = import.options(None)?;
     let items: Vec<_> = mocapdb::import::load_all(&files, &opts)?
         .into_iter()
         .map(|i| (i.take.name.clone(), i.info.performer, i.take))
         .collect();
-    let group_by = args.train.group_by()?;
+    let group_by = train.group_by()?;
     let by = crate::cli::eval::by_performer(items, group_by.as_ref())?;
     anyhow::ensure!(by.len() >= 2, "leave-one-performer-out needs 2 performers");
-    let cfg = args.train.config()?;
+    let cfg = train.config()?;
     let mut out = Vec::new();
     for (i, (p, held)) in by.iter().enumerate() {
         let others = || by.iter().enumerate().filter(|(j, _)| *j != i);

@@ -28,6 +28,7 @@ mod cross;
 pub mod estimate;
 pub mod fill;
 mod labels;
+pub mod lacking;
 mod planted;
 mod print;
 mod report;
