@@ -34,7 +34,11 @@ pub fn canonical_model() -> Arc<Model> {
     .clone()
 }
 
-pub(crate) async fn post_bytes(app: &TestApp, path: &str, bytes: Vec<u8>) -> (u16, serde_json::Value) {
+pub(crate) async fn post_bytes(
+    app: &TestApp,
+    path: &str,
+    bytes: Vec<u8>,
+) -> (u16, serde_json::Value) {
     let r = app
         .client
         .post(app.url(path))
