@@ -1,8 +1,10 @@
 //! The motion viewer in a real browser: `mocapdb serve` on a fresh folder (it trains on and
-//! ingests the bundled sample), headless Chromium driven over WebDriver by chromedriver. The
+//! ingests the bundled sample: its C3D takes into the `cmu-41` body, its BVH and ASF/AMC takes
+//! into `canonical-humanoid`), headless Chromium driven over WebDriver by chromedriver. The
 //! test plays a take, checks the error meter against the API's own numbers, checks the timeline's
-//! transition ticks against the stored signature, runs a search and a compression, opens the
-//! model view, and checks that each view's canvas has drawn the figures' colours.
+//! transition ticks against the stored signature, plays a skeleton take with its own body's
+//! model, runs searches and compressions in either body, opens the model view on each body, and
+//! checks that each view's canvas has drawn the figures' colours and the body's points and bones.
 //!
 //! Needs Debian's `chromium` and `chromium-driver` (`MOCAPDB_CHROMIUM`, `MOCAPDB_CHROMEDRIVER`
 //! override the paths). Without them the test is skipped with a message, unless
@@ -147,6 +149,26 @@ impl Browser {
         }
     }
 
+    /// Chooses `value` in the `<select>` at `css`, as a user does (`input`, then `change`).
+    async fn choose(&self, css: &str, value: &str) {
+        self.js(&format!(
+            "const s = document.querySelector('{css}'); s.value = '{value}'; \
+             s.dispatchEvent(new Event('input')); s.dispatchEvent(new Event('change')); return true;"
+        ))
+        .await;
+    }
+
+    /// Sets the search view's query to frames `from..to` of take `take`.
+    async fn search_range(&self, take: u64, from: u64, to: u64) {
+        self.choose("#search-take", &take.to_string()).await;
+        self.js(&format!(
+            "for (const [id, v] of [['#search-from', {from}], ['#search-to', {to}]]) {{ \
+               const e = document.querySelector(id); e.value = String(v); \
+               e.dispatchEvent(new Event('input')); }} return true;"
+        ))
+        .await;
+    }
+
     async fn find(&self, css: &str) -> String {
         let v = self
             .call(
@@ -270,6 +292,35 @@ fn save(name: &str, png_bytes: &[u8]) {
     }
 }
 
+/// Waits until the model view shows body `name`'s `model` (`GET /v1/model?body=`): its leaves
+/// listed, its principal markers, its marker count, and a leaf drawn with every one of its
+/// points and bones (the mean and its sweep along an axis).
+async fn shows_model(b: &Browser, name: &str, model: &Value) {
+    let leaves = model["leaves"].as_u64().unwrap();
+    b.wait_for(
+        &format!("document.querySelectorAll('#leaf-list li.leaf').length === {leaves} && document.querySelector('#model-canvas').dataset.body === '{name}'"),
+        &format!("the leaves of {name}, one drawn"),
+        20,
+    )
+    .await;
+    let shown = b
+        .js("return [document.querySelector('#model-body').value, document.querySelectorAll('#principal-list li').length, document.querySelector('#model-summary [data-stat=markers]').textContent, document.querySelector('#model-canvas').dataset.figures];")
+        .await;
+    let (points, bones) = (
+        model["markers"].as_array().unwrap().len(),
+        model["bones"].as_array().unwrap().len(),
+    );
+    assert_eq!(
+        shown,
+        json!([
+            name,
+            model["principal_markers"].as_array().unwrap().len(),
+            points.to_string(),
+            format!("{points}:{bones} {points}:{bones}")
+        ])
+    );
+}
+
 /// The RMS over markers present in both of the 3-D distance, as the meter shows it.
 fn rms(a: &[Value], b: &[Value]) -> f64 {
     let (mut sum, mut n) = (0.0, 0);
@@ -389,13 +440,54 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         30,
     )
     .await;
+    let bodies = get("/v1/bodies".into()).await;
+    let names: Vec<&str> = bodies["bodies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(names, ["cmu-41", "canonical-humanoid"], "{bodies}");
     let takes = get("/v1/takes?limit=1000".into()).await;
     let n_takes = takes["takes"].as_array().unwrap().len();
-    assert_eq!(n_takes, 6, "the bundled sample is ingested");
+    let ids_of = |body: &str| -> Vec<u64> {
+        takes["takes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|t| t["body"] == body)
+            .map(|t| t["id"].as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(
+        (
+            ids_of("cmu-41").len(),
+            ids_of("canonical-humanoid").len(),
+            n_takes
+        ),
+        (6, 6, 12),
+        "the bundled sample is ingested, its C3D takes into one body, its skeleton takes into the other"
+    );
     let options = b
         .js("return document.querySelectorAll('#take-select option').length;")
         .await;
     assert_eq!(options, json!(n_takes));
+    // The take selector groups the takes by body.
+    let groups = b
+        .js("return [...document.querySelectorAll('#take-select optgroup')].map(g => [g.label, g.querySelectorAll('option').length]);")
+        .await;
+    assert_eq!(groups, json!([["cmu-41", 6], ["canonical-humanoid", 6]]));
+    // A take by name and body (names repeat across bodies: 07_01 is in both).
+    let take_id = |name: &str, body: &str| {
+        takes["takes"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["name"] == name && t["body"] == body)
+            .unwrap_or_else(|| panic!("no take {name} of {body}"))["id"]
+            .as_u64()
+            .unwrap()
+    };
     let shown: u64 = b
         .js("return document.querySelector('#take-select').value;")
         .await
@@ -462,6 +554,13 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     // and root markers, estimated with the frames the viewer sent with it (it estimates the take
     // in chunks of 2,000 frames, and estimates are held to the chunk's bone lengths).
     let model = get("/v1/model".into()).await;
+    assert_eq!(model["body"], "cmu-41");
+    assert_eq!(
+        b.js("return document.querySelector('#play-canvas').dataset.body;")
+            .await,
+        json!("cmu-41"),
+        "the first take is of the default body"
+    );
     let chunk = (frame / 2000) * 2000;
     let fr = get(format!(
         "/v1/takes/{shown}/frames?from={chunk}&to={}",
@@ -506,20 +605,14 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         "the meter shows {meter} mm at frame {frame}; the API's frames give {want:.2} mm"
     );
     // Side by side, so neither figure hides the other, then back to the overlay for the shot.
-    let set_mode = |m: &str| {
-        format!(
-            "const s = document.querySelector('#overlay-mode'); s.value = '{m}'; \
-             s.dispatchEvent(new Event('change')); return true;"
-        )
-    };
-    b.js(&set_mode("side-by-side")).await;
+    b.choose("#overlay-mode", "side-by-side").await;
     b.wait_for_figures("#play-canvas", 200, 200, 20).await;
     let canvas = b.screenshot(Some("#play-canvas")).await;
     assert!(
         count_near(&pixels(&canvas), [255, 255, 255], 20) > 20,
         "principal markers are white disks"
     );
-    b.js(&set_mode("overlay")).await;
+    b.choose("#overlay-mode", "overlay").await;
     b.wait_for_figures("#play-canvas", 100, 100, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("play view", &shot);
@@ -536,6 +629,52 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     )
     .await;
 
+    // --- A skeleton take of the canonical body, drawn with that body's model: every joint of
+    // the canonical humanoid and its bones, for the actual pose and for the estimate from the
+    // canonical model's principal and root joints.
+    let canonical = get("/v1/model?body=canonical-humanoid".into()).await;
+    assert_eq!(canonical["body"], "canonical-humanoid");
+    let joints = canonical["markers"].as_array().unwrap().len();
+    let bones = canonical["bones"].as_array().unwrap().len();
+    let mut sent: Vec<&Value> = canonical["principal_markers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .chain(canonical["root_markers"].as_array().unwrap())
+        .collect();
+    sent.sort_by_key(|v| v.as_str().unwrap());
+    sent.dedup();
+    // Two figures (actual and estimate, original and decoded, query and hit), each with every
+    // joint of the canonical humanoid and every bone between them.
+    let two_figures = format!("{joints}:{bones} {joints}:{bones}");
+    let bvh = take_id("07_01", "canonical-humanoid");
+    b.choose("#take-select", &bvh.to_string()).await;
+    b.wait_for(
+        &format!("document.querySelector('#play-canvas').dataset.take === '{bvh}' && document.querySelector('#rms-value').dataset.rmsMm"),
+        "the skeleton take drawn and estimated",
+        30,
+    )
+    .await;
+    let drawn = b
+        .js("const c = document.querySelector('#play-canvas'); return [c.dataset.body, c.dataset.figures, document.querySelector('#take-info').textContent];")
+        .await;
+    assert_eq!(drawn[0], json!("canonical-humanoid"), "{drawn}");
+    assert_eq!(
+        drawn[1],
+        json!(two_figures),
+        "the actual pose and the estimate, each with the canonical humanoid's {joints} joints and {bones} bones: {drawn}"
+    );
+    let info = drawn[2].as_str().unwrap();
+    assert!(
+        info.contains("body canonical-humanoid")
+            && info.contains(&format!("{} markers sent to the model", sent.len())),
+        "{info}"
+    );
+    b.wait_for_figures("#play-canvas", 100, 100, 20).await;
+    let shot = b.screenshot(None).await;
+    assert_not_blank("play view, skeleton take", &shot);
+    save("viewer-play-bvh.png", &shot);
+
     // --- Search view: a range of a stored take finds itself first, at distance 0.
     b.click("button[data-view='search']").await;
     b.wait_for(
@@ -546,21 +685,8 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     .await;
     // Query: frames 40-200 of 07_01 (a walk). The other walk of the same subject, 07_12, must
     // come back too, after the query's own take.
-    let walk = takes["takes"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|t| t["name"] == "07_01")
-        .unwrap()["id"]
-        .clone();
-    b.js(&format!(
-        "const s = document.querySelector('#search-take'); s.value = '{walk}'; \
-         s.dispatchEvent(new Event('change')); \
-         for (const [id, v] of [['#search-from', 40], ['#search-to', 200]]) {{ \
-           const e = document.querySelector(id); e.value = String(v); \
-           e.dispatchEvent(new Event('input')); }} return true;"
-    ))
-    .await;
+    let walk = json!(take_id("07_01", "cmu-41"));
+    b.search_range(walk.as_u64().unwrap(), 40, 200).await;
     b.click("#search-run").await;
     b.wait_for(
         "document.querySelectorAll('#hits li.hit').length > 0",
@@ -685,6 +811,37 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         .await;
     assert_eq!(d, json!("0"));
 
+    // A range of the canonical body's take as the query: searched within that body (every hit
+    // one of its takes, the query's own first), the pair drawn with the canonical model.
+    b.search_range(bvh, 0, 200).await;
+    b.click("#search-run").await;
+    b.wait_for(
+        &format!(
+            "(document.querySelector('#search-canvas').dataset.pair || '').startsWith('{bvh}:')"
+        ),
+        "the canonical query's own take as the first hit, drawn",
+        30,
+    )
+    .await;
+    let hit_takes = b
+        .js("return [...document.querySelectorAll('#hits li.hit')].map(h => Number(h.dataset.take));")
+        .await;
+    let canonical_ids = ids_of("canonical-humanoid");
+    let hit_takes: Vec<u64> = hit_takes
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert!(
+        hit_takes.len() >= 2 && hit_takes.iter().all(|t| canonical_ids.contains(t)),
+        "hits {hit_takes:?} among the canonical body's takes {canonical_ids:?}"
+    );
+    let drawn = b
+        .js("const c = document.querySelector('#search-canvas'); return [c.dataset.body, c.dataset.figures];")
+        .await;
+    assert_eq!(drawn, json!(["canonical-humanoid", two_figures]));
+
     // --- Compression view: upload a bundled take.
     b.click("button[data-view='compress']").await;
     let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d/07_12.c3d");
@@ -724,30 +881,75 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
     )
     .await;
     b.wait_for_figures("#compress-canvas", 200, 200, 20).await;
+    let drawn = b
+        .js("const c = document.querySelector('#compress-canvas'); return [document.querySelector('#compress-stats [data-stat=body]').textContent, c.dataset.body, c.dataset.figures];")
+        .await;
+    let markers = model["markers"].as_array().unwrap().len();
+    let marker_bones = model["bones"].as_array().unwrap().len();
+    assert_eq!(drawn[0], json!("cmu-41"), "{drawn}");
+    assert_eq!(drawn[1], json!("cmu-41"), "{drawn}");
+    // Markers can be missing on a frame (bones and points then fewer), never more than the body's.
+    let counts = |v: &Value| -> Vec<(usize, usize)> {
+        v.as_str()
+            .unwrap()
+            .split(' ')
+            .map(|f| {
+                let (p, b) = f.split_once(':').unwrap();
+                (p.parse().unwrap(), b.parse().unwrap())
+            })
+            .collect()
+    };
+    assert!(
+        counts(&drawn[2])
+            .iter()
+            .all(|&(p, n)| p > markers / 2 && p <= markers && n > 0 && n <= marker_bones),
+        "{drawn}"
+    );
     let shot = b.screenshot(None).await;
     assert_not_blank("compression view", &shot);
     save("viewer-compress.png", &shot);
 
-    // --- Model view: every leaf listed, one leaf's mean pose animated.
-    b.click("button[data-view='model']").await;
-    let leaves = model["leaves"].as_u64().unwrap();
+    // A BVH upload is read onto the canonical humanoid (the body its labels name) and drawn
+    // with that body's model.
+    let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/bvh/07_02.bvh");
+    b.send_keys("#compress-file", file.to_str().unwrap()).await;
+    b.click("#compress-run").await;
     b.wait_for(
-        &format!("document.querySelectorAll('#leaf-list li.leaf').length === {leaves}"),
-        "the leaf list",
-        20,
+        "document.querySelector('#compress-canvas').dataset.loaded === '1' && document.querySelector('#compress-canvas').dataset.body === 'canonical-humanoid'",
+        "the BVH upload compressed with the canonical body's model and drawn",
+        30,
     )
     .await;
-    let principal = b
-        .js("return document.querySelectorAll('#principal-list li').length;")
+    let drawn = b
+        .js("return [document.querySelector('#compress-stats [data-stat=body]').textContent, document.querySelector('#compress-canvas').dataset.figures];")
         .await;
-    assert_eq!(
-        principal,
-        json!(model["principal_markers"].as_array().unwrap().len())
-    );
+    assert_eq!(drawn, json!(["canonical-humanoid", two_figures]));
+    b.wait_for_figures("#compress-canvas", 200, 200, 20).await;
+
+    // --- Model view: every leaf listed, one leaf's mean pose animated; the body selector
+    // switches to the canonical humanoid's model (its leaves asked with ?body=) and back, the
+    // address bar naming the body.
+    b.click("button[data-view='model']").await;
+    shows_model(&b, "cmu-41", &model).await;
     b.wait_for_figures("#model-canvas", 200, 0, 20).await;
     let shot = b.screenshot(None).await;
     assert_not_blank("model view", &shot);
     save("viewer-model.png", &shot);
+    assert_eq!(
+        b.js("return [!document.querySelector('#model-body-row').hidden, location.hash];")
+            .await,
+        json!([true, "#model"])
+    );
+    b.choose("#model-body", "canonical-humanoid").await;
+    shows_model(&b, "canonical-humanoid", &canonical).await;
+    b.wait_for_figures("#model-canvas", 200, 0, 20).await;
+    assert_eq!(
+        b.js("return location.hash;").await,
+        json!("#model/canonical-humanoid")
+    );
+    b.choose("#model-body", "cmu-41").await;
+    shows_model(&b, "cmu-41", &model).await;
+    assert_eq!(b.js("return location.hash;").await, json!("#model"));
 
     // A link to a take at a frame opens it there; the address bar follows what is shown.
     let walk_id = walk.as_u64().unwrap();
@@ -778,6 +980,31 @@ async fn the_viewer_plays_searches_compresses_and_shows_the_model_in_chromium() 
         model_view,
         json!([true, "#model"]),
         "a view link opens that view"
+    );
+    // A link to the model view on a body opens it on that body: followed in the page, and
+    // opened from scratch.
+    b.js("location.hash = '#model/canonical-humanoid'; return true;")
+        .await;
+    b.wait_for(
+        "document.querySelector('#model-canvas').dataset.body === 'canonical-humanoid' && document.querySelector('#model-body').value === 'canonical-humanoid'",
+        "the linked body's leaf drawn",
+        20,
+    )
+    .await;
+    b.goto("about:blank").await;
+    b.goto(&format!("{base}/#model/canonical-humanoid")).await;
+    b.wait_for(
+        "document.body && document.body.dataset.ready === '1' && document.querySelector('#model-canvas').dataset.body === 'canonical-humanoid'",
+        "the linked body's leaf drawn on a fresh page",
+        60,
+    )
+    .await;
+    let model_view = b
+        .js("return [!document.querySelector('#view-model').hidden, document.querySelector('#model-body').value, location.hash];")
+        .await;
+    assert_eq!(
+        model_view,
+        json!([true, "canonical-humanoid", "#model/canonical-humanoid"])
     );
 
     // Nothing was blocked by the page's Content-Security-Policy along the way (the page counts

@@ -60,7 +60,10 @@ export function formatOf(fileName) {
 }
 
 export const api = {
-  model: () => request("GET", "/v1/model"),
+  /** The bodies the service holds (each with its own store and model), the default first. */
+  bodies: () => request("GET", "/v1/bodies"),
+  /** A body's model (default: the default body's). */
+  model: (body) => request("GET", "/v1/model?" + q({ body })),
   /** Every stored take, page by page (the API pages at most 1000). */
   async takes() {
     const all = [];
@@ -90,27 +93,32 @@ export const api = {
     return { ...first, from: 0, to: total, frames };
   },
   signature: (id, level = "leaf") => request("GET", `/v1/takes/${id}/signature?` + q({ level })),
-  leaves: () => request("GET", "/v1/model/leaves"),
-  leaf: (id) => request("GET", `/v1/model/leaves/${id}`),
-  search: (body) => request("POST", "/v1/search", { json: body }),
-  compress: (bytes, tolerance_mm, format) =>
-    request("POST", "/v1/compress?" + q({ tolerance_mm, format }), { bytes }),
-  import: (bytes, format) => request("POST", "/v1/import?" + q({ format }), { bytes }),
+  leaves: (body) => request("GET", "/v1/model/leaves?" + q({ body })),
+  leaf: (id, body) => request("GET", `/v1/model/leaves/${id}?` + q({ body })),
+  /** `json.body` names the body searched (default: the query take's, or the frames' labels'). */
+  search: (json) => request("POST", "/v1/search", { json }),
+  // Without `body` the service reads the file with the body its labels name; the answer's
+  // `body` says which.
+  compress: (bytes, tolerance_mm, format, body) =>
+    request("POST", "/v1/compress?" + q({ tolerance_mm, format, body }), { bytes }),
+  import: (bytes, format, body) => request("POST", "/v1/import?" + q({ format, body }), { bytes }),
 
   /**
-   * POST /v1/estimate in chunks of ≤ 2000 frames; returns the concatenated
-   * `frames` array ({leaf, method, pose}) and the response labels.
+   * POST /v1/estimate?body= in chunks of ≤ 2000 frames; returns the concatenated
+   * `frames` array ({leaf, method, pose}), the response labels and the body that estimated
+   * (without `body`, the one the labels name).
    */
-  async estimate(labels, fps, frames, chunk = 2000) {
+  async estimate(labels, fps, frames, { body, chunk = 2000 } = {}) {
     const out = [];
-    let outLabels = null;
+    let outLabels = null, outBody = body;
     for (let i = 0; i < frames.length; i += chunk) {
-      const r = await request("POST", "/v1/estimate", {
+      const r = await request("POST", "/v1/estimate?" + q({ body }), {
         json: { labels, fps, frames: frames.slice(i, i + chunk) },
       });
       outLabels = r.labels;
+      outBody = r.body ?? outBody;
       out.push(...r.frames);
     }
-    return { labels: outLabels, frames: out };
+    return { body: outBody, labels: outLabels, frames: out };
   },
 };

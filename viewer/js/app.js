@@ -1,10 +1,11 @@
 // app.js — boot and navigation.
 //
-// Boot order: model + take list → build the four views → show the first take
-// in the play view (and the model view's leaf list) → body[data-ready="1"].
-// Failures go to #status.
+// Boot order: the bodies with their models + take list → build the four views →
+// show the first take in the play view (and the model view's leaf list) →
+// body[data-ready="1"]. Failures go to #status.
 
 import { api } from "./api.js";
+import { loadBodies } from "./bodies.js";
 import { setStatus, guarded } from "./ui.js";
 import { createPlayView } from "./views/play.js";
 import { createCompressView } from "./views/compress.js";
@@ -31,8 +32,14 @@ function switchView(name) {
   if (views[name]) views[name].enter();
 }
 
-/** Shows what a `#play/<id>[@<frame>]` or `#<view>` link names. */
+/** Shows what a `#play/<id>[@<frame>]`, `#model/<body>` or `#<view>` link names. */
 async function followLink(ctx, hash) {
+  const body = /^#model\/(.+)$/.exec(hash);
+  if (body) {
+    switchView("model");
+    await views.model.selectBody(decodeURIComponent(body[1]));
+    return;
+  }
   const m = /^#play\/(\d+)(?:@(\d+))?$/.exec(hash);
   if (m) {
     const id = Number(m[1]);
@@ -51,14 +58,17 @@ async function boot() {
   for (const b of document.querySelectorAll("nav button[data-view]")) {
     b.addEventListener("click", () => {
       switchView(b.dataset.view);
-      const link = b.dataset.view === "play" ? views.play.link() : `#${b.dataset.view}`;
+      const view = views[b.dataset.view];
+      const link = view && view.link ? view.link() : `#${b.dataset.view}`;
       history.replaceState(null, "", link || location.pathname);
     });
   }
   const initial = location.hash; // before the play view writes its own link
-  setStatus("loading model and takes…", "busy");
-  const [model, takes] = await Promise.all([api.model(), api.takes()]);
-  const ctx = { model, takes: takes.takes || [] };
+  setStatus("loading models and takes…", "busy");
+  const [bodies, takes] = await Promise.all([loadBodies(), api.takes()]);
+  // Each take is drawn with its own body's model: ctx.bodies.model(ctx.bodies.of(take)).
+  const ctx = { bodies, takes: takes.takes || [] };
+  for (const [name, e] of bodies.failed) setStatus(`model of body ${name}: ${e.message}`, "error");
 
   views.play = createPlayView(ctx);
   views.compress = createCompressView(ctx);
@@ -79,14 +89,17 @@ async function boot() {
     else await views.play.loadTake(ctx.takes[0].id);
   }
   await modelReady;
+  // `#model/<body>` opens the model view on that body's model.
+  const linkedBody = /^#model\/(.+)$/.exec(initial);
+  if (linkedBody) await guarded("link", () => views.model.selectBody(decodeURIComponent(linkedBody[1])));
   document.body.dataset.ready = "1";
   // A link pasted into the address bar (or back/forward) changes only the hash: follow it.
   window.addEventListener("hashchange", () => guarded("link", () => followLink(ctx, location.hash)));
   // Deep link: /#search etc. opens that view once the page is ready.
-  const wanted = initial.replace(/^#/, "");
+  const wanted = initial.replace(/^#/, "").replace(/\/.*$/, "");
   if (wanted !== "play" && views[wanted]) {
     switchView(wanted);
-    history.replaceState(null, "", initial);
+    history.replaceState(null, "", views[wanted].link ? views[wanted].link() : initial);
   }
 }
 

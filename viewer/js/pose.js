@@ -3,8 +3,9 @@
 // A pose is a Float32Array of 3·M numbers (x, y, z per marker, millimetres,
 // Z up); a missing marker is NaN in all three slots (the API sends null).
 // Labels tie everything together: bones, principal and root markers come from
-// GET /v1/model as indices into the model's marker list, and are re-mapped by
-// label onto whatever label list a take / upload arrives with.
+// GET /v1/model?body= (the model of the take's / upload's body) as indices into
+// that model's marker list, and are re-mapped by label onto whatever label list
+// a take / upload arrives with.
 
 /** JSON frame ([numbers|null]) → Float32Array with NaN for missing. */
 export function toPose(arr) {

@@ -138,6 +138,8 @@ export class Viewport {
    *               alpha?: number, label?: string, ghost?: boolean }],
    *   caption?: string,               // text top-left
    * }
+   * What was drawn is left on the canvas as `data-figures`: "points:bones" per figure
+   * with a pose (its present points and the bones between them), space-separated.
    */
   draw(scene) {
     const [w, h] = this._resize();
@@ -154,19 +156,22 @@ export class Viewport {
 
     const prims = [];
     const labels = [];
+    const drawn = [];
     for (const fig of scene.figures) {
       if (!fig.pose) continue;
       const off = fig.offset || [0, 0, 0];
       const P = fig.pose;
       const n = P.length / 3;
       const cam = new Array(n);
-      let top = null;
+      let top = null, points = 0;
       for (let i = 0; i < n; i++) {
         const x = P[3 * i];
         if (Number.isNaN(x)) { cam[i] = null; continue; }
         cam[i] = Viewport.toCam(B, x + off[0], P[3 * i + 1] + off[1], P[3 * i + 2] + off[2]);
+        points++;
         if (!top || P[3 * i + 2] > top.z) top = { z: P[3 * i + 2], i };
       }
+      drawn.push(`${points}:${fig.skel.bones.filter(([a, b]) => cam[a] && cam[b]).length}`);
       // Shadow: bones flattened onto the floor, drawn first (under everything).
       ctx.strokeStyle = "rgba(0,0,0,0.35)";
       ctx.lineWidth = 3;
@@ -226,6 +231,7 @@ export class Viewport {
         }
       }
     }
+    this.canvas.dataset.figures = drawn.join(" ");
     ctx.globalAlpha = 1;
     ctx.font = "600 12px system-ui, sans-serif";
     ctx.textAlign = "center";

@@ -1,6 +1,7 @@
 // views/compress.js — upload a C3D/BVH file, compress it with the model at a
 // tolerance, and play the original (gold) beside the decoded motion (cyan),
-// with a per-frame error chart against the tolerance line.
+// with a per-frame error chart against the tolerance line. The service reads the
+// file with the body its labels name; the answer's `body` picks the model drawn.
 
 import { api, formatOf } from "../api.js";
 import { Viewport, COLORS, redrawer } from "../render.js";
@@ -12,15 +13,17 @@ const SIDE_GAP_MM = 1100;
 const MIN_TOLERANCE_MM = 0.01; // the server refuses less
 
 export function createCompressView(ctx) {
-  const { model } = ctx;
+  const { bodies } = ctx;
   const fileInput = $("compress-file");
   const tolInput = $("compress-tolerance");
   const runBtn = $("compress-run");
   const chart = $("compress-chart");
   const frameErr = $("compress-frame-error");
   const canvas = $("compress-canvas");
-  tolInput.value = String(model.tolerance_mm ?? 10);
-  if (model.tolerance_mm) tolInput.max = String(model.tolerance_mm); // the server refuses more
+  tolInput.value = String(bodies.model().tolerance_mm ?? 10);
+  // The server refuses more than the body's model's tolerance (which body: the file's labels).
+  const maxTol = bodies.maxTolerance();
+  if (maxTol) tolInput.max = String(maxTol);
 
   const redraw = redrawer(draw);
   const vp = new Viewport(canvas, { onChange: redraw });
@@ -66,9 +69,11 @@ export function createCompressView(ctx) {
       const bytes = await file.arrayBuffer();
       const r = await api.compress(bytes, tol, formatOf(file.name));
       const orig = toPoses(r.original), dec = toPoses(r.decoded);
-      const skel = skeletonFor(model, r.labels);
+      const body = r.body || bodies.default;
+      const skel = skeletonFor(bodies.model(body), r.labels);
       const sample = orig.filter((_, i) => i % 10 === 0);
-      data = { r, name: file.name, orig, dec, skel, n: orig.length, tol: r.tolerance_mm ?? tol, floorZ: minZ(sample) - 15 };
+      data = { r, body, name: file.name, orig, dec, skel, n: orig.length, tol: r.tolerance_mm ?? tol, floorZ: minZ(sample) - 15 };
+      stat("body", body);
       stat("ratio", `${Number(r.ratio).toFixed(1)}×`);
       stat("max-error", mm(r.max_error_mm, 2));
       stat("rms-error", mm(r.rms_error_mm, 2));
@@ -85,6 +90,7 @@ export function createCompressView(ctx) {
       // the readiness signal below (waited for by the browser test) holds when set.
       draw();
       canvas.dataset.loaded = "1";
+      canvas.dataset.body = body;
       setStatus(
         `${file.name}: ${data.n} frames, ratio ${Number(r.ratio).toFixed(1)}×, max error ${mm(r.max_error_mm, 2)}`,
         "ok"
@@ -117,7 +123,7 @@ export function createCompressView(ctx) {
     const r = vp.horizontalRight(), h = SIDE_GAP_MM / 2;
     vp.draw({
       floorZ: data.floorZ,
-      caption: `${data.name} · tolerance ${data.tol} mm`,
+      caption: `${data.name}${bodies.several ? ` · ${data.body}` : ""} · tolerance ${data.tol} mm`,
       figures: [
         { pose: a, skel: data.skel, color: COLORS.actual, offset: [-r[0] * h, -r[1] * h, 0], label: "original" },
         { pose: d, skel: data.skel, color: COLORS.estimate, offset: [r[0] * h, r[1] * h, 0], label: "decoded" },

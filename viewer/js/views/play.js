@@ -1,6 +1,7 @@
 // views/play.js — a stored take: actual pose (gold) vs the model's estimate
 // from the principal markers (cyan), RMS meter, leaf label and a timeline
-// with a tick at every cluster transition (the paper's Figure 2).
+// with a tick at every cluster transition (the paper's Figure 2). Each take is
+// drawn and estimated with its own body's model.
 
 import { api } from "../api.js";
 import { Viewport, COLORS, redrawer } from "../render.js";
@@ -12,7 +13,7 @@ const FULL_SCALE_MM = 50; // RMS meter full scale, per marker (paper Fig. 2)
 const SIDE_GAP_MM = 1100; // separation of the two figures in side-by-side mode
 
 export function createPlayView(ctx) {
-  const { model } = ctx;
+  const { bodies } = ctx;
   const select = $("take-select");
   const rmsValue = $("rms-value");
   const meterFill = document.querySelector("#rms-meter .meter-fill");
@@ -24,8 +25,13 @@ export function createPlayView(ctx) {
   const showEstimate = $("show-estimate");
   const canvas = $("play-canvas");
 
-  const tol = model.tolerance_mm || 10;
-  document.querySelector("#rms-meter .meter-tol").style.left = `${Math.min(100, (tol / FULL_SCALE_MM) * 100)}%`;
+  // The meter's tolerance mark: the shown take's model's (the default body's until one is shown).
+  let tol = 10;
+  const setTolerance = (model) => {
+    tol = model.tolerance_mm || 10;
+    document.querySelector("#rms-meter .meter-tol").style.left = `${Math.min(100, (tol / FULL_SCALE_MM) * 100)}%`;
+  };
+  setTolerance(bodies.model());
 
   const redraw = redrawer(draw);
   const vp = new Viewport(canvas, { onChange: redraw });
@@ -41,9 +47,7 @@ export function createPlayView(ctx) {
   let take = null;
   let loadToken = 0;
 
-  for (const t of ctx.takes) {
-    select.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
-  }
+  bodies.fillTakeSelect(select, ctx.takes);
   // A failed load is shown in #status; loadTake puts the select back on the
   // take still displayed.
   select.addEventListener("change", () => {
@@ -98,6 +102,8 @@ export function createPlayView(ctx) {
   /** The body of loadTake; `my` is its load token. */
   async function fetchAndShow(id, my) {
     const meta = ctx.takes.find((t) => t.id === id);
+    const body = bodies.of(meta);
+    const model = bodies.model(body); // the take's body's: its bones, principal and root markers
     const sigP = api.signature(id, "leaf").catch((e) => ({ failed: e }));
     // Long takes arrive in ranges (progress in the status line; a newer load stops the rest).
     const fr = await api.allFrames(id, meta ? meta.frames : 0, 2000, (done, total) => {
@@ -117,7 +123,7 @@ export function createPlayView(ctx) {
     const input = fr.frames.map((f) => subIdx.flatMap((i) => [f[3 * i], f[3 * i + 1], f[3 * i + 2]]));
     let est = null, estLeaf = [], estError = null;
     try {
-      const r = await api.estimate(sub, fr.fps, input);
+      const r = await api.estimate(sub, fr.fps, input, { body });
       est = reorder(r.labels, fr.labels, r.frames.map((f) => f.pose));
       estLeaf = r.frames.map((f) => f.leaf);
     } catch (e) {
@@ -136,7 +142,7 @@ export function createPlayView(ctx) {
 
     const sample = actual.filter((_, i) => i % 10 === 0);
     const floorZ = minZ(sample) - 15;
-    take = { id, name: fr.name, fps: fr.fps, n, labels: fr.labels, skel, actual, est, estLeaf, rms, runs, transitions, floorZ };
+    take = { id, body, name: fr.name, fps: fr.fps, n, labels: fr.labels, skel, actual, est, estLeaf, rms, runs, transitions, floorZ };
 
     // Timeline ticks at the transition frames.
     timeline.querySelectorAll(".tick").forEach((t) => t.remove());
@@ -149,6 +155,7 @@ export function createPlayView(ctx) {
     const valid = Array.from(rms).filter(Number.isFinite);
     const meanRms = valid.length ? valid.reduce((a, b) => a + b, 0) / valid.length : NaN;
     $("take-info").textContent =
+      (bodies.several ? `body ${body} · ` : "") +
       `${fr.fps} fps · ${n} frames · ${transitions.length} transitions · ` +
       `${sub.length} markers sent to the model` +
       (Number.isFinite(meanRms) ? ` · mean RMS ${meanRms.toFixed(1)} mm` : "");
@@ -157,11 +164,13 @@ export function createPlayView(ctx) {
     const root0 = rootOf(p0, skel);
     if (root0) vp.follow(root0[0], root0[1], floorZ + 900);
     vp.frontView(facingOf(p0, skel), { dist: 3600, pitch: 0.2 });
+    setTolerance(model);
     player.load(n, fr.fps);
     // Draw the first frame now rather than on the next animation frame, so the
     // readiness signal below (waited for by the browser test) holds when set.
     draw();
     canvas.dataset.take = String(id);
+    canvas.dataset.body = body;
 
     if (estError) setStatus(`estimate failed for ${fr.name}: ${estError.message}`, "error");
     else if (sig.failed) setStatus(`signature of ${fr.name}: ${sig.failed.message}`, "error");

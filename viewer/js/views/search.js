@@ -1,8 +1,10 @@
 // views/search.js — k nearest subsequences by cluster transition signature.
 //
 // Query = a frame range of a stored take, or an uploaded C3D/BVH file (which
-// is imported into the model's marker set by POST /v1/import, then sent as
-// frames). Picking a hit plays query (gold, left) beside hit (cyan, right).
+// is imported by POST /v1/import onto the points of the body its labels name,
+// then sent as frames). The search runs within the query's body (the take's,
+// or the import's), and the answer's `body` is the model the hits are drawn
+// with. Picking a hit plays query (gold, left) beside hit (cyan, right).
 //
 // By default the service re-ranks the index's candidates by DTW and returns
 // each hit's warp path (`alignment.path`: [query frame, hit take frame] pairs);
@@ -48,7 +50,7 @@ const svgEl = (name, attrs) => {
 };
 
 export function createSearchView(ctx) {
-  const { model, takes } = ctx;
+  const { bodies, takes } = ctx;
   const takeSel = $("search-take");
   const fromIn = $("search-from"), toIn = $("search-to"), kIn = $("search-k");
   const fileIn = $("search-file");
@@ -59,7 +61,7 @@ export function createSearchView(ctx) {
   const refineIn = $("search-refine");
   const warpFig = $("search-warp"), warpPlot = $("search-warp-plot");
 
-  for (const t of takes) takeSel.append(el("option", { value: t.id }, `${t.name} (${t.frames} frames)`));
+  bodies.fillTakeSelect(takeSel, takes);
   if (takes.length) {
     fromIn.value = "0";
     toIn.value = String(Math.min(DEFAULT_RANGE, takes[0].frames));
@@ -76,7 +78,7 @@ export function createSearchView(ctx) {
     format: (f, n) => `query frame ${f} / ${n}`,
   });
 
-  let query = null; // {name, fps, labels, poses, skel}
+  let query = null; // {name, body, hitBody, fps, labels, frames | take, from, to}
   let hits = [];
   let pair = null; // {q, h, skel, hskel, hit, floorZ, path (warp path or null)}
   // Bumped by every hit load and every search: an in-flight selectHit whose
@@ -118,8 +120,9 @@ export function createSearchView(ctx) {
       if (file) {
         setStatus(`importing ${file.name}…`, "busy");
         const imp = await api.import(await file.arrayBuffer(), formatOf(file.name));
-        qy = { name: file.name, fps: imp.fps, labels: imp.labels, frames: imp.frames };
-        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance };
+        const impBody = imp.body || bodies.default;
+        qy = { name: file.name, body: impBody, fps: imp.fps, labels: imp.labels, frames: imp.frames };
+        body = { frames: { labels: imp.labels, fps: imp.fps, frames: imp.frames }, k, max_distance: maxDistance, body: impBody };
       } else {
         const take = Number(takeSel.value);
         const from = Math.round(Number(fromIn.value)), to = Math.round(Number(toIn.value));
@@ -127,8 +130,8 @@ export function createSearchView(ctx) {
         if (!meta) throw new Error("choose a take");
         if (!(from >= 0 && to > from)) throw new Error(`bad frame range ${fromIn.value}..${toIn.value}: need 0 ≤ from < to`);
         if (to > meta.frames) throw new Error(`take ${meta.name} has only ${meta.frames} frames`);
-        qy = { name: `${meta.name} [${from}–${to})`, take, from, to };
-        body = { take, from, to, k, max_distance: maxDistance };
+        qy = { name: `${meta.name} [${from}–${to})`, body: bodies.of(meta), take, from, to };
+        body = { take, from, to, k, max_distance: maxDistance, body: qy.body };
       }
       // Refined: hits ranked by DTW cost, each with its warp path. Index only: ranked by
       // edit distance over the signatures, aligned by their ends.
@@ -139,12 +142,13 @@ export function createSearchView(ctx) {
       const t0 = performance.now();
       const r = await api.search(body);
       const ms = performance.now() - t0;
+      qy.hitBody = r.body || qy.body; // the body searched: the hits' takes are of it
       query = qy;
       hits = r.hits || [];
       hitsEl.dataset.ranking = refined ? "dtw" : "index";
       const sig = r.query_signature || [];
       $("query-info").textContent =
-        `query ${query.name}: ${r.query_frames ?? "?"} frames, signature length ${sig.length}` +
+        `query ${query.name}${bodies.several ? ` (body ${query.hitBody})` : ""}: ${r.query_frames ?? "?"} frames, signature length ${sig.length}` +
         (sig.length ? ` [${sig.slice(0, 12).join(" ")}${sig.length > 12 ? " …" : ""}]` : "");
       $("query-info").dataset.signatureLength = String(sig.length);
       renderHits();
@@ -217,8 +221,8 @@ export function createSearchView(ctx) {
       }
       const hf = await api.frames(h.take, h.from, h.to);
       if (my !== pairToken) return;
-      const skel = skeletonFor(model, qy.labels);
-      const hskel = skeletonFor(model, hf.labels);
+      const skel = skeletonFor(bodies.model(qy.body), qy.labels);
+      const hskel = skeletonFor(bodies.model(qy.hitBody), hf.labels);
       const qp = toPoses(qy.frames), hp = toPoses(hf.frames);
       const q0 = qp.find(Boolean), h0 = hp.find(Boolean);
       const alignQ = alignTransform(rootOf(q0, skel), facingOf(q0, skel), 0);
@@ -244,6 +248,7 @@ export function createSearchView(ctx) {
       // below, waited for by the browser test, holds when set.
       draw();
       canvas.dataset.pair = `${h.take}:${h.from}-${h.to}`;
+      canvas.dataset.body = qy.hitBody;
       setStatus(`query ${qy.name} vs hit ${h.name} ${h.from}–${h.to} (distance ${h.distance})`, "ok");
     } catch (e) {
       if (my !== pairToken) return; // superseded: the newer load owns #status
