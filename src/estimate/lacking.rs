@@ -3,12 +3,11 @@
 //! reference poses (its training poses, normalised): a ridge regression fitted once per set of
 //! lacking points, applied in the normalised frame.
 //!
-//! Why not the principal-marker map: it sees the principal markers only (on the CMU skeletons:
-//! the wrists and ankles), so a toe comes out where the leaf's mean foot points, whatever the
-//! knee and ankle say. Leave-one-performer-out on the shared CMU BVH takes, the map's toes were
-//! 87 mm RMS from the truth, worse than the ankle plus its mean offset (54-71 mm); the
-//! regression on every present point reads the foot's orientation from the leg (BENCHMARKS.md,
-//! "Points a rig lacks").
+//! Why not the principal-marker map alone: it sees the principal markers only (on the CMU
+//! skeletons: the wrists and ankles), so a toe comes out where the leaf's mean foot points,
+//! whatever the knee and ankle say. Leave one performer out on the shared CMU BVH takes, the
+//! map's toes were 219 / 254 mm RMS from the truth; the regression on every present point,
+//! 63 / 81 mm (BENCHMARKS.md, "Points a rig lacks", with what else was tried).
 
 use crate::model::{Model, NormalisedTake};
 use nalgebra::{DMatrix, DVector};
@@ -85,3 +84,4 @@ pub fn conditional(
         .collect();
     Some(out)
 }
+
