@@ -46,6 +46,9 @@ enum Command {
     /// Points a rig lacks (toes), estimated when its take is stored, against the nearest-point
     /// guess, on takes that have them (issue 26).
     BenchLacking(cli::bench::lacking::BenchLackingArgs),
+    /// A take cut down to some of its markers, as C3D: the reduced-marker capture estimation
+    /// completes (the README's quick start).
+    Reduce(cli::reduce::ReduceArgs),
     /// Run the HTTP/JSON service (trains and ingests the bundled sample on first start).
     Serve(cli::serve::ServeArgs),
     /// Train a new model generation on the takes a store holds, re-encode every take into it,
@@ -78,6 +81,7 @@ fn run(command: Command) -> Result<()> {
         Command::Inspect(args) => cli::inspect::inspect(args),
         Command::Eval(args) => cli::eval::eval(args),
         Command::Fill(args) => cli::fill::fill(args),
+        Command::Reduce(args) => cli::reduce::reduce(args),
         Command::Compress(args) => cli::codec::compress(args),
         Command::Decompress(args) => cli::codec::decompress(args),
         Command::Index(args) => cli::index::index(args),

@@ -7,6 +7,7 @@ pub mod eval;
 pub mod fill;
 pub mod index;
 pub mod inspect;
+pub mod reduce;
 pub mod retrain;
 pub mod serve;
 pub mod train;

@@ -84,4 +84,3 @@ pub fn conditional(
         .collect();
     Some(out)
 }
-

@@ -234,16 +234,21 @@ async fn marker_and_skeleton_takes_go_to_their_bodies_and_answer_within_them() {
     let (mut est_sq, mut ankle_sq, mut n) = (0.0, 0.0, 0);
     for (f, row) in fr["frames"].as_array().unwrap().iter().enumerate() {
         let (t, a) = (truth.position(f, t_toe), truth.position(f, t_ankle));
-        let e: Vec<f64> = (0..3)
-            .map(|c| row[3 * toe + c].as_f64().unwrap())
-            .collect();
+        let e: Vec<f64> = (0..3).map(|c| row[3 * toe + c].as_f64().unwrap()).collect();
         est_sq += (0..3).map(|c| (e[c] - t[c] as f64).powi(2)).sum::<f64>();
-        ankle_sq += (0..3).map(|c| (a[c] as f64 - t[c] as f64).powi(2)).sum::<f64>();
+        ankle_sq += (0..3)
+            .map(|c| (a[c] as f64 - t[c] as f64).powi(2))
+            .sum::<f64>();
         n += 1;
     }
     let (est, ankle) = ((est_sq / n as f64).sqrt(), (ankle_sq / n as f64).sqrt());
-    eprintln!("toeless 08_01: estimated left toe {est:.1} mm RMS from the truth, the ankle {ankle:.1} mm");
-    assert!(est < 0.6 * ankle, "estimated toe {est:.1} mm, ankle {ankle:.1} mm");
+    eprintln!(
+        "toeless 08_01: estimated left toe {est:.1} mm RMS from the truth, the ankle {ankle:.1} mm"
+    );
+    assert!(
+        est < 0.6 * ankle,
+        "estimated toe {est:.1} mm, ankle {ankle:.1} mm"
+    );
 
     // Retrain, no parameters: every body with enough takes.
     let (s, job) = app
