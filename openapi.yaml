@@ -22,7 +22,9 @@ info:
     more than `server.max_request_memory_bytes` to process (JSON frames counted as they are
     parsed, C3D/BVH/AMC sizes from their headers) is 413 `over_memory_budget`, before that
     memory is used. `fps` (and a BVH Frame Time, a C3D point rate) must be within 1-10000 Hz
-    (422 `invalid_fps`, or `malformed_file` for a file). Requests the HTTP layer cannot parse
+    (422 `invalid_fps`, or `malformed_file` for a file). A BVH whose length unit cannot be
+    decided is 422 `undecided_unit`; a given `unit` that makes the performer no human
+    (outside 1.0-2.3 m) is 422 `implausible_unit` unless `unit_force=true`. Requests the HTTP layer cannot parse
     have the error body too: a malformed request line or header is 400 `bad_request`, a URI over
     65,534 bytes 414 `uri_too_long`, a head over 128 KiB 431 `headers_too_large`.
 servers:
@@ -385,7 +387,8 @@ paths:
         - {name: name, in: query, schema: {type: string}, description: "The take's name, unique in the store. Without one, the first free `take-<n>` from n = the next take id + 1."}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
@@ -617,7 +620,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
       requestBody:
         required: true
@@ -648,7 +652,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
       requestBody:
@@ -1079,7 +1084,7 @@ components:
             mm_per_unit: {type: number}
             decided_by: {type: string, enum: [explicit, file, skeleton]}
             reason: {type: string}
-            height_m: {type: number, nullable: true, description: "The performer's estimated standing height, when the unit was decided from the skeleton."}
+            height_m: {type: number, nullable: true, description: "The performer's estimated standing height in this unit, when the unit was decided from the skeleton or given (measured the same way: the leg, else the pose's extent); null for a unit the file states."}
         profile: {type: string, nullable: true, description: "The profile that read the labels; null: kept as they are."}
         canonical: {type: boolean, description: Joint names were mapped onto the canonical humanoid.}
         lacking: {type: array, items: {type: string}, description: Canonical joints the rig does not have.}

@@ -22,6 +22,12 @@ use std::path::Path;
 pub struct ImportOptions {
     /// Length unit of BVH files; `None`: decided from the skeleton.
     pub unit: Option<LengthUnit>,
+    /// Refuse a `unit` that makes a BVH performer shorter than 1.0 m or taller than 2.3 m
+    /// ([`FormatError::ImplausibleUnit`], naming the height and the unit that fits). The doors
+    /// where a person gives the unit set it (`--unit`, `?unit=`, `import.unit` for uploads)
+    /// unless the person forces the unit (`--unit-force`, `?unit_force=true`); a stored take
+    /// read again with the unit recorded at its import is not checked again.
+    pub check_unit: bool,
     /// How labels are read: detected (`auto`, the default), raw, or a named profile.
     pub profile: ProfileChoice,
 }
@@ -34,6 +40,7 @@ impl ImportOptions {
             model.profile.kind == ProfileKind::Skeleton && model.profile.name.ends_with("-raw");
         ImportOptions {
             unit: None,
+            check_unit: false,
             profile: if raw {
                 ProfileChoice::Raw
             } else {
@@ -142,6 +149,7 @@ pub fn parse_bytes(
                 &bvh::BvhOptions {
                     unit: opts.unit,
                     rig,
+                    check_unit: opts.check_unit,
                 },
             )?;
             apply_profile(take, "bvh", Some(unit), opts)

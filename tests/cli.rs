@@ -1,6 +1,7 @@
 //! The command line as a program, and where its code lives: every command that prints exits
 //! quietly (status 0, no panic) when its stdout is closed; `mocapdb fill` fills a gap made where
-//! the truth is known; the library names no `anyhow` and holds no benchmark code
+//! the truth is known; a `--unit` that makes the performer no human is refused unless
+//! `--unit-force`; the library names no `anyhow` and holds no benchmark code
 //! (`src/cli/bench/`), and `search` does not use `augment`.
 
 use std::io::{BufRead, BufReader};
@@ -300,4 +301,47 @@ fn fill_writes_a_c3d_that_reads_back_with_the_gap_filled() {
 
     let (ok, _, stderr) = fill("filled.bvh", &[]);
     assert!(!ok && stderr.contains(".c3d, .csv or .trc"), "{stderr}");
+}
+
+/// The bundled CMU BVH given as inches makes a 0.75 m performer: refused, naming the height and
+/// the unit that fits; `--unit-force` takes it.
+#[test]
+fn an_implausible_unit_is_refused_naming_the_height_unless_forced() {
+    let dir = tempfile::tempdir().unwrap();
+    let out_model = dir.path().join("m.bin").display().to_string();
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "train",
+            "--input",
+            "data/sample/bvh/07_02.bvh",
+            "--out",
+            &out_model,
+            "--unit",
+            "inch",
+        ];
+        args.extend_from_slice(extra);
+        mocapdb(&args).output().unwrap()
+    };
+    let out = run(&[]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    for word in [
+        "07_02.bvh",
+        "0.75 m tall",
+        "in cmu",
+        "1.67 m",
+        "--unit-force",
+    ] {
+        assert!(stderr.contains(word), "{word}: {stderr}");
+    }
+    assert!(!dir.path().join("m.bin").exists());
+    let out = run(&["--unit-force"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(stdout.contains("unit inch (given as inch"), "{stdout}");
+    assert!(dir.path().join("m.bin").exists());
 }

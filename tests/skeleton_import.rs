@@ -13,7 +13,7 @@ const S: f64 = CMU_UNIT_MM;
 fn parse_cmu(name: &str, bytes: &[u8]) -> Result<Take, FormatError> {
     let opts = bvh::BvhOptions {
         unit: Some(mocapdb::formats::units::LengthUnit::Cmu),
-        rig: None,
+        ..Default::default()
     };
     bvh::parse_with(name, bytes, &opts).map(|(t, _)| t)
 }

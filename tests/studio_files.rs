@@ -175,15 +175,45 @@ fn position_channels_replace_offsets_and_the_unit_is_read_from_the_legs() {
 }
 
 #[test]
-fn an_explicit_unit_wins_and_an_undecidable_one_names_the_override() {
+fn an_implausible_given_unit_is_refused_unless_forced_and_an_undecidable_one_names_the_override() {
+    // A centimetre rig given as metres: checked, as a person's unit is, it is refused naming
+    // the height and the unit that fits.
     let src = studio_bvh(1.0, MIXAMO);
-    let opts = bvh::BvhOptions {
+    let checked = bvh::BvhOptions {
         unit: Some(LengthUnit::M),
-        rig: None,
+        check_unit: true,
+        ..Default::default()
     };
-    let (t, d) = bvh::parse_with("studio", src.as_bytes(), &opts).unwrap();
+    match bvh::parse_with("studio", src.as_bytes(), &checked) {
+        Err(e @ FormatError::ImplausibleUnit { .. }) => {
+            let m = e.to_string();
+            assert!(
+                m.contains("studio.bvh") && m.contains("m tall") && m.contains("in cm"),
+                "{m}"
+            );
+        }
+        other => panic!(
+            "expected an implausible unit, got {:?}",
+            other.map(|(_, d)| d)
+        ),
+    }
+    // Forced (not checked), it wins, and the decision records the height it implies.
+    let forced = bvh::BvhOptions {
+        check_unit: false,
+        ..checked
+    };
+    let (t, d) = bvh::parse_with("studio", src.as_bytes(), &forced).unwrap();
     assert_eq!(d.decided_by, "explicit");
+    assert!(d.height_m.unwrap() > 100.0, "{d:?}");
+    assert!(d.reason.contains("forced"), "{d:?}");
     assert!((at(&t, 0, "Hips")[2] - 95_000.0).abs() < 1.0);
+    // The unit that fits passes the check.
+    let cm = bvh::BvhOptions {
+        unit: Some(LengthUnit::Cm),
+        ..checked
+    };
+    let (_, d) = bvh::parse_with("studio", src.as_bytes(), &cm).unwrap();
+    assert!((1.0..=2.3).contains(&d.height_m.unwrap()), "{d:?}");
     // The same skeleton at a hundredth of a centimetre per unit is no human in any unit.
     let tiny = studio_bvh(0.002, MIXAMO);
     match bvh::parse_with("tiny", tiny.as_bytes(), &bvh::BvhOptions::default()) {

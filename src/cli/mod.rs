@@ -23,8 +23,13 @@ use mocapdb::profile::ProfileChoice;
 pub struct ImportArgs {
     /// Length unit of BVH files (cmu, mm, cm, m, inch); default: decided from the skeleton's
     /// size (the import report says which and why).
+    /// A unit that makes the performer shorter than 1.0 m or taller than 2.3 m is refused,
+    /// naming the height and the unit that fits, unless `--unit-force`.
     #[arg(long, value_parser = LengthUnit::parse)]
     pub unit: Option<LengthUnit>,
+    /// Take `--unit` even when it makes the performer implausibly tall or short.
+    #[arg(long, requires = "unit")]
+    pub unit_force: bool,
     /// How joint or marker names are read: `auto` (detect a built-in profile), `raw` (keep a
     /// skeleton's own joint names), a built-in profile's name (cmu-bvh, cmu-asf, bandai, mixamo,
     /// unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or a profile TOML file.
@@ -39,6 +44,7 @@ impl ImportArgs {
         let mut o = model.map(ImportOptions::for_model).unwrap_or_default();
         if let Some(u) = self.unit {
             o.unit = Some(u);
+            o.check_unit = !self.unit_force;
         }
         if let Some(p) = &self.profile {
             o.profile = ProfileChoice::parse(p).context("--profile")?;

@@ -4,6 +4,7 @@
 
 use super::{ImportArgs, TrainOptions};
 use anyhow::{Context, Result};
+use mocapdb::import::ImportOptions;
 use mocapdb::retrain::{self, Progress, RetrainOptions, RetrainReport};
 use mocapdb::store::Store;
 use std::io::Write;
@@ -62,7 +63,12 @@ pub fn retrain(args: RetrainArgs) -> Result<()> {
         train: args.train.config()?,
         sample_takes: args.sample_takes,
         max_training_frames: args.max_training_frames,
-        import: args.import.options(None)?,
+        // Takes are read again with the unit recorded at their import, accepted then: a
+        // forced unit is not refused now.
+        import: ImportOptions {
+            check_unit: false,
+            ..args.import.options(None)?
+        },
     };
     let progress = Progress::default();
     let built = retrain::build(

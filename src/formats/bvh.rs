@@ -13,7 +13,9 @@
 //! - BVH has no unit: [`parse_with`] takes one, or decides it from the skeleton's size
 //!   ([`super::units`]): the leg when a built-in or given rig profile names hips, knees and
 //!   ankles, else the pose's vertical extent. CMU's cgspeed files come out in CMU units
-//!   ([`CMU_UNIT_MM`]; the femur OFFSET is ~7.6 units = ~430 mm). The Y-up BVH frame is rotated
+//!   ([`CMU_UNIT_MM`]; the femur OFFSET is ~7.6 units = ~430 mm). A given unit is measured the
+//!   same way: with [`BvhOptions::check_unit`], one that makes the performer no human is
+//!   [`FormatError::ImplausibleUnit`]. The Y-up BVH frame is rotated
 //!   into the Z-up take frame, `(x, y, z) -> (x, -z, y)`.
 //! - fps = 1 / `Frame Time`, snapped to the nearest integer when within 0.1% (`.0083333` -> 120).
 //!
@@ -154,6 +156,11 @@ pub struct BvhOptions<'a> {
     /// A rig profile naming the hips, knees and ankles for that decision (besides the built-in
     /// ones).
     pub rig: Option<&'a RigProfile>,
+    /// Refuse a given `unit` that makes the performer no human
+    /// ([`units::check_given`]): a unit a person typed. Off for a unit already accepted (a
+    /// stored take read again with the unit recorded at its import), and when the person
+    /// forces it.
+    pub check_unit: bool,
 }
 
 /// Parses a BVH file into a [`Take`] of world joint positions, the unit decided from the
@@ -217,22 +224,26 @@ pub fn parse_with(
         .filter(|j| !j.end_site)
         .map(|j| j.name.clone())
         .collect();
+    let measure = || size_in_file_units(&joints, &values, n_frames, n_channels, &labels, opts.rig);
     let decision = match opts.unit {
-        Some(u) => UnitDecision::explicit(u),
         // No frames to measure: nothing to scale either; the take is empty (callers refuse it).
+        Some(u) if n_frames == 0 => UnitDecision::explicit(u),
         None if n_frames == 0 => UnitDecision::from_file(
             LengthUnit::Cmu,
             LengthUnit::Cmu.mm(),
             "no frames: no size to read a unit from".into(),
         ),
-        None => {
-            let measure =
-                size_in_file_units(&joints, &values, n_frames, n_channels, &labels, opts.rig);
-            units::decide(measure).map_err(|what| FormatError::Units {
+        Some(u) if opts.check_unit => {
+            units::check_given(u, measure()).map_err(|e| FormatError::ImplausibleUnit {
                 file: file.clone(),
-                what,
+                what: e.to_string(),
             })?
         }
+        Some(u) => UnitDecision::given(u, measure()),
+        None => units::decide(measure()).map_err(|what| FormatError::Units {
+            file: file.clone(),
+            what,
+        })?,
     };
     let positions_mm = forward_kinematics(
         &joints,

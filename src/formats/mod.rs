@@ -50,6 +50,15 @@ pub enum FormatError {
         /// What is wrong.
         what: String,
     },
+    /// A length unit given for the file makes its performer no human (see
+    /// [`units::check_given`]); `what` names the height it implies and the unit that fits.
+    #[error("{file}: {what}")]
+    ImplausibleUnit {
+        /// The file's name.
+        file: String,
+        /// The height the unit implies, the unit that would fit, and how to force it.
+        what: String,
+    },
     /// The extension is not `.c3d`, `.bvh` or `.amc`.
     #[error("{0}: unknown file type (expected .c3d, .bvh or .amc)")]
     UnknownType(PathBuf),

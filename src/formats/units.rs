@@ -8,6 +8,11 @@
 //! pose's vertical extent (lowest to highest joint, about [`EXTENT_PER_HEIGHT`] of the height),
 //! the median over frames. Where two units give a human height, the one nearer
 //! [`TYPICAL_HEIGHT_M`] wins, and the reason says which other one was possible.
+//!
+//! A unit a person gives is measured the same way ([`check_given`]): one that makes the
+//! performer shorter or taller than [`HUMAN_HEIGHT_M`] is [`Implausible`], naming the height it
+//! implies and the unit that would make the performer human, unless the caller says it means
+//! it (`--unit-force`, `?unit_force=true`).
 
 use serde::Serialize;
 
@@ -117,6 +122,31 @@ impl UnitDecision {
         }
     }
 
+    /// The unit the caller gave, with the standing height it implies for `measure`
+    /// (`decided_by` `explicit`; the reason says when that height is not a human's).
+    pub fn given(unit: LengthUnit, measure: Measure) -> UnitDecision {
+        let h = height_m(measure, unit);
+        let mut reason = format!(
+            "given as {}: {} {:.4} file units, a {h:.2} m tall performer",
+            unit.name(),
+            measure.what(),
+            measure.value()
+        );
+        if !is_human(h) {
+            reason.push_str(&format!(
+                " (outside {:.1}-{:.1} m; forced)",
+                HUMAN_HEIGHT_M.0, HUMAN_HEIGHT_M.1
+            ));
+        }
+        UnitDecision {
+            unit,
+            mm_per_unit: unit.mm(),
+            decided_by: "explicit".into(),
+            reason,
+            height_m: Some(h),
+        }
+    }
+
     /// The unit the file says it is in (`decided_by` `file`), `mm_per_unit` millimetres each.
     pub fn from_file(unit: LengthUnit, mm_per_unit: f64, reason: String) -> UnitDecision {
         UnitDecision {
@@ -138,22 +168,118 @@ pub enum Measure {
     Extent(f64),
 }
 
+impl Measure {
+    /// The measured length, file units.
+    pub fn value(self) -> f64 {
+        match self {
+            Measure::Leg(v) | Measure::Extent(v) => v,
+        }
+    }
+
+    /// The measured length over the standing height.
+    fn per_height(self) -> f64 {
+        match self {
+            Measure::Leg(_) => LEG_PER_HEIGHT,
+            Measure::Extent(_) => EXTENT_PER_HEIGHT,
+        }
+    }
+
+    /// What was measured, in words.
+    pub fn what(self) -> &'static str {
+        match self {
+            Measure::Leg(_) => "leg length (hip-knee-ankle)",
+            Measure::Extent(_) => "vertical extent of the pose",
+        }
+    }
+}
+
+/// The standing height, metres, that `measure` implies when the file is in `unit`.
+pub fn height_m(measure: Measure, unit: LengthUnit) -> f64 {
+    measure.value() * unit.mm() / 1000.0 / measure.per_height()
+}
+
+fn is_human(h: f64) -> bool {
+    (HUMAN_HEIGHT_M.0..=HUMAN_HEIGHT_M.1).contains(&h)
+}
+
+/// A unit given for a file that makes its performer no human: what [`check_given`] refuses.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Implausible {
+    /// The unit given.
+    pub unit: LengthUnit,
+    /// The standing height it implies, metres.
+    pub height_m: f64,
+    /// What the height was measured from.
+    pub measure: Measure,
+    /// The unit the skeleton's size decides, and the height it gives; `None`: no unit makes
+    /// the performer human.
+    pub fits: Option<(LengthUnit, f64)>,
+}
+
+impl std::fmt::Display for Implausible {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let (u, h) = (self.unit.name(), self.height_m);
+        write!(
+            f,
+            "the unit given, {u}, makes the performer {h:.2} m tall ({} {:.4} file units), \
+             outside the {:.1}-{:.1} m a performer can be; ",
+            self.measure.what(),
+            self.measure.value(),
+            HUMAN_HEIGHT_M.0,
+            HUMAN_HEIGHT_M.1
+        )?;
+        match self.fits {
+            Some((fit, fh)) => write!(
+                f,
+                "in {} the performer is {fh:.2} m tall: give that unit (unit={} on an upload, \
+                 --unit {} on the command line) or none to have it decided",
+                fit.name(),
+                fit.name(),
+                fit.name()
+            )?,
+            None => write!(
+                f,
+                "no unit (cmu, mm, cm, m, inch) makes the performer human"
+            )?,
+        }
+        write!(
+            f,
+            ", or, if {u} is right, say so with unit_force=true (--unit-force)"
+        )
+    }
+}
+
+/// A unit a person gave, measured against the skeleton (`measure`): the decision, with the
+/// height it implies, when that height is a human's; [`Implausible`] otherwise.
+pub fn check_given(unit: LengthUnit, measure: Measure) -> Result<UnitDecision, Implausible> {
+    let d = UnitDecision::given(unit, measure);
+    let h = d.height_m.unwrap_or(f64::NAN);
+    if is_human(h) {
+        return Ok(d);
+    }
+    Err(Implausible {
+        unit,
+        height_m: h,
+        measure,
+        fits: decide(measure)
+            .ok()
+            .and_then(|d| Some((d.unit, d.height_m?))),
+    })
+}
+
 /// Decides the unit that makes `measure` a human, or says why none does (naming the override).
 pub fn decide(measure: Measure) -> Result<UnitDecision, String> {
-    let (value, per_height, what) = match measure {
-        Measure::Leg(v) => (v, LEG_PER_HEIGHT, "leg length (hip-knee-ankle)"),
-        Measure::Extent(v) => (v, EXTENT_PER_HEIGHT, "vertical extent of the pose"),
-    };
+    let (value, what) = (measure.value(), measure.what());
     if !(value.is_finite() && value > 0.0) {
         return Err(format!(
             "cannot decide the length unit: the skeleton has no size ({what} {value}); give it with --unit (cmu, mm, cm, m, inch)"
         ));
     }
-    let height_m = |u: LengthUnit| value * u.mm() / 1000.0 / per_height;
+    let height_m = |u: LengthUnit| height_m(measure, u);
     let mut human: Vec<(LengthUnit, f64)> = LengthUnit::ALL
         .iter()
         .map(|&u| (u, height_m(u)))
-        .filter(|(_, h)| (HUMAN_HEIGHT_M.0..=HUMAN_HEIGHT_M.1).contains(h))
+        .filter(|&(_, h)| is_human(h))
         .collect();
     let off = |h: f64| (h / TYPICAL_HEIGHT_M).ln().abs();
     human.sort_by(|a, b| off(a.1).total_cmp(&off(b.1)));
@@ -209,6 +335,43 @@ mod tests {
         assert!(decide(Measure::Extent(0.0))
             .unwrap_err()
             .contains("no size"));
+    }
+
+    #[test]
+    fn a_given_unit_that_makes_no_human_names_the_height_and_the_unit_that_does() {
+        // A centimetre rig's 84 cm leg given as metres: a 173 m performer.
+        let leg = Measure::Leg(84.0);
+        let e = check_given(LengthUnit::M, leg).unwrap_err();
+        assert!((e.height_m - 173.2).abs() < 0.1, "{e:?}");
+        assert_eq!(e.fits.map(|f| f.0), Some(LengthUnit::Cm));
+        let msg = e.to_string();
+        for word in [
+            "173.20 m tall",
+            "in cm",
+            "1.73 m",
+            "unit=cm",
+            "unit_force=true",
+        ] {
+            assert!(msg.contains(word), "{word}: {msg}");
+        }
+        // The unit that fits is taken, with the height it implies recorded.
+        let d = check_given(LengthUnit::Cm, leg).unwrap();
+        assert_eq!(
+            (d.unit, d.decided_by.as_str()),
+            (LengthUnit::Cm, "explicit")
+        );
+        assert!((d.height_m.unwrap() - 1.732).abs() < 0.001, "{d:?}");
+        // Too short counts as well as too tall: the same leg in mm is a 17 cm performer.
+        let e = check_given(LengthUnit::Mm, leg).unwrap_err();
+        assert!(e.height_m < HUMAN_HEIGHT_M.0, "{e:?}");
+        // A size no unit makes human says so rather than proposing one.
+        let e = check_given(LengthUnit::Cm, Measure::Leg(3.0)).unwrap_err();
+        assert_eq!(e.fits, None);
+        assert!(e.to_string().contains("no unit"), "{e}");
+        // Forced, the decision records that the height is outside the range.
+        assert!(UnitDecision::given(LengthUnit::M, leg)
+            .reason
+            .contains("forced"));
     }
 
     #[test]

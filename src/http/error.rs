@@ -125,6 +125,9 @@ impl From<crate::formats::FormatError> for ApiError {
             crate::formats::FormatError::Units { .. } => {
                 ApiError::unprocessable("undecided_unit", e.to_string())
             }
+            crate::formats::FormatError::ImplausibleUnit { .. } => {
+                ApiError::unprocessable("implausible_unit", e.to_string())
+            }
             e => ApiError::unprocessable("malformed_file", e.to_string()),
         }
     }

@@ -258,7 +258,7 @@ pub async fn estimate(
         }
         Input::C3d => Body::C3d(read_bytes(req, &state).await?),
     };
-    let opts = super::takes::upload_options(&state, None, None)?;
+    let opts = super::takes::upload_options(&state, None, false, None)?;
     let answer = super::work::heavy(&state, move || -> Result<Answer, ApiError> {
         let model = &index.model;
         let calibration = query

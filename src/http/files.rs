@@ -55,10 +55,22 @@ pub struct FileQuery {
     pub name: Option<String>,
     /// `POST /v1/compress` only: ε for this stream, at most the model's (the default).
     pub tolerance_mm: Option<f64>,
-    /// BVH length unit; default: decided from the skeleton.
+    /// BVH length unit; default: decided from the skeleton. One that makes the performer no
+    /// human is 422 `implausible_unit`.
     pub unit: Option<String>,
+    /// Take `unit` even when it makes the performer no human.
+    #[serde(default)]
+    pub unit_force: bool,
     /// How labels are read: `auto`, `raw`, or a built-in profile's name.
     pub profile: Option<String>,
+}
+
+impl FileQuery {
+    /// The request's import options ([`upload_options`]).
+    fn import_options(&self, state: &AppState) -> Result<crate::import::ImportOptions, ApiError> {
+        let (unit, profile) = (self.unit.as_deref(), self.profile.as_deref());
+        upload_options(state, unit, self.unit_force, profile)
+    }
 }
 
 /// Finest tolerance `POST /v1/compress` takes (the codec's quantisers go no finer than ~1e-3 mm).
@@ -107,7 +119,7 @@ pub async fn import(
     headers: HeaderMap,
     req: axum::extract::Request,
 ) -> Result<Json<Imported>, ApiError> {
-    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let opts = q.import_options(&state)?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.get();
     let budget = state.request_memory;
@@ -148,7 +160,7 @@ pub async fn compress(
             ));
         }
     }
-    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let opts = q.import_options(&state)?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let index = state.index.get();
     let budget = state.request_memory;

@@ -34,6 +34,17 @@ pub fn canonical_model() -> Arc<Model> {
     .clone()
 }
 
+/// The service over [`canonical_model`].
+async fn canonical_app() -> (Arc<Model>, TestApp) {
+    let m = canonical_model();
+    let app = spawn_app(Options {
+        model: Some(m.clone()),
+        ..Default::default()
+    })
+    .await;
+    (m, app)
+}
+
 async fn post_bytes(app: &TestApp, path: &str, bytes: Vec<u8>) -> (u16, serde_json::Value) {
     let r = app
         .client
@@ -97,12 +108,7 @@ async fn check_usable(app: &TestApp, m: &Model, v: &serde_json::Value) {
 
 #[tokio::test]
 async fn a_canonical_model_stores_cmu_bvh_amc_and_bandai_uploads() {
-    let m = canonical_model();
-    let app = spawn_app(Options {
-        model: Some(m.clone()),
-        ..Default::default()
-    })
-    .await;
+    let (m, app) = canonical_app().await;
     let (s, v) = app.post_file("/v1/takes?name=walk", "bvh/07_02.bvh").await;
     assert_eq!(s, 201, "{v}");
     assert_eq!(v["import"]["profile"], "cmu-bvh");
@@ -198,12 +204,7 @@ Frame Time: 0.0333333
 
 #[tokio::test]
 async fn the_wrong_rig_a_unit_that_cannot_be_decided_and_bad_parameters_are_422s() {
-    let m = canonical_model();
-    let app = spawn_app(Options {
-        model: Some(m.clone()),
-        ..Default::default()
-    })
-    .await;
+    let (_, app) = canonical_app().await;
     // The same BVH under its own joint names: not the model's joints, named.
     let (s, v) = app
         .post_file("/v1/takes?profile=raw", "bvh/07_02.bvh")
@@ -239,6 +240,59 @@ async fn the_wrong_rig_a_unit_that_cannot_be_decided_and_bad_parameters_are_422s
     let (s, v) = app.post_file("/v1/import?unit=cmu", "bvh/07_02.bvh").await;
     assert_eq!(s, 200, "{v}");
     assert_eq!(v["import"]["unit"]["decided_by"], "explicit");
+}
+
+#[tokio::test]
+async fn a_unit_that_makes_the_performer_no_human_is_a_422_unless_forced() {
+    let (_, app) = canonical_app().await;
+    // The bundled BVH is in CMU units (a 1.67 m performer); as inches it is 0.75 m, as metres
+    // 29.5 m: each refused, naming the height, the unit that fits, and the way to force it.
+    for (unit, height) in [("inch", "0.75 m tall"), ("m", "29.50 m tall")] {
+        let (s, v) = app
+            .post_file(&format!("/v1/takes?name=walk&unit={unit}"), "bvh/07_02.bvh")
+            .await;
+        assert_eq!((s, code(&v)), (422, "implausible_unit"), "{v}");
+        let msg = v["error"]["message"].as_str().unwrap();
+        for word in [height, "in cmu", "1.67 m", "unit=cmu", "unit_force=true"] {
+            assert!(msg.contains(word), "{word}: {msg}");
+        }
+        // The files endpoints read a unit the same way.
+        let (s, v) = app
+            .post_file(&format!("/v1/import?unit={unit}"), "bvh/07_02.bvh")
+            .await;
+        assert_eq!((s, code(&v)), (422, "implausible_unit"), "{v}");
+    }
+    // Nothing was stored.
+    let (s, v) = app.get_json("/v1/takes").await;
+    assert_eq!(s, 200, "{v}");
+    assert_eq!(v["takes"].as_array().unwrap().len(), 0, "{v}");
+    // The unit that fits is taken, its height recorded; a forced one is taken as given.
+    let (s, v) = app
+        .post_file("/v1/takes?name=walk&unit=cmu", "bvh/07_02.bvh")
+        .await;
+    assert_eq!(s, 201, "{v}");
+    let h = v["import"]["unit"]["height_m"].as_f64().unwrap();
+    assert!((h - 1.67).abs() < 0.01, "{v}");
+    let (s, v) = app
+        .post_file(
+            "/v1/takes?name=small&unit=inch&unit_force=true",
+            "bvh/07_02.bvh",
+        )
+        .await;
+    assert_eq!(s, 201, "{v}");
+    assert_eq!(v["import"]["unit"]["unit"], "inch");
+    assert_eq!(v["import"]["unit"]["decided_by"], "explicit");
+    let reason = v["import"]["unit"]["reason"].as_str().unwrap();
+    assert!(
+        reason.contains("0.75 m") && reason.contains("forced"),
+        "{v}"
+    );
+    // Its exact frames are read back from the original with the unit recorded: not refused.
+    let id = v["id"].as_u64().unwrap();
+    let (s, f) = app
+        .get_json(&format!("/v1/takes/{id}/frames?exact=true&from=0&to=2"))
+        .await;
+    assert_eq!(s, 200, "{f}");
 }
 
 #[tokio::test]

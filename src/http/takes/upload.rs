@@ -28,11 +28,23 @@ pub struct IngestQuery {
     #[serde(default)]
     pub replace: bool,
     /// BVH length unit (`cmu`, `mm`, `cm`, `m`, `inch`); default: decided from the skeleton.
+    /// One that makes the performer no human (outside 1.0-2.3 m) is 422 `implausible_unit`.
     pub unit: Option<String>,
+    /// Take `unit` even when it makes the performer no human.
+    #[serde(default)]
+    pub unit_force: bool,
     /// How labels are read: `auto`, `raw`, or a built-in profile's name.
     pub profile: Option<String>,
     /// Tags, comma-separated ([`crate::store::tag_problem`] says what a tag is).
     pub tags: Option<String>,
+}
+
+impl IngestQuery {
+    /// The request's import options ([`upload_options`]).
+    fn import_options(&self, state: &AppState) -> Result<crate::import::ImportOptions, ApiError> {
+        let (unit, profile) = (self.unit.as_deref(), self.profile.as_deref());
+        upload_options(state, unit, self.unit_force, profile)
+    }
 }
 
 /// What makes an upload retry-safe, read from the request before its body: its tags and its
@@ -93,9 +105,12 @@ fn split_tags(list: &str) -> Result<Vec<String>, ApiError> {
 
 /// The import options of one upload: the service's, with the request's `unit` and `profile`.
 /// A request names built-in profiles only (or the configured one), never a file on the server.
+/// A unit, the request's or the configured one, that makes the performer no human is refused
+/// (422 `implausible_unit`) unless `unit_force`.
 pub(in crate::http) fn upload_options(
     state: &AppState,
     unit: Option<&str>,
+    unit_force: bool,
     profile: Option<&str>,
 ) -> Result<crate::import::ImportOptions, ApiError> {
     use crate::profile::ProfileChoice;
@@ -106,6 +121,7 @@ pub(in crate::http) fn upload_options(
                 .map_err(|e| ApiError::unprocessable("invalid_parameter", format!("unit: {e}")))?,
         );
     }
+    o.check_unit = o.unit.is_some() && !unit_force;
     if let Some(p) = profile.map(str::trim).filter(|p| !p.is_empty()) {
         o.profile = if p == state.import.profile.name() {
             state.import.profile.clone()
@@ -177,7 +193,7 @@ pub async fn ingest(
             .map_err(|e| ApiError::bad_request(e.body_text()))?;
         return ingest_asf_amc(state, q, retry, mp).await;
     }
-    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let opts = q.import_options(&state)?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     let st = state.clone();
     let resp = heavy(&state, move || {
@@ -323,7 +339,7 @@ async fn ingest_asf_amc(
             "an ASF/AMC upload needs two form parts, asf (the skeleton) and amc (the motion)",
         ));
     };
-    let opts = upload_options(&state, q.unit.as_deref(), q.profile.as_deref())?;
+    let opts = q.import_options(&state)?;
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
