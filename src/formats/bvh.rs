@@ -31,9 +31,13 @@ use crate::profile::skeleton::RigProfile;
 use crate::take::Take;
 use nalgebra::{Matrix3, Vector3};
 
+/// One channel of a BVH joint: a position or a rotation (degrees) about axis 0, 1 or 2
+/// (X, Y, Z).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum Channel {
+pub enum Channel {
+    /// `Xposition`, `Yposition`, `Zposition`.
     Pos(usize),
+    /// `Xrotation`, `Yrotation`, `Zrotation`.
     Rot(usize),
 }
 
@@ -55,7 +59,8 @@ impl Channel {
         }
     }
 
-    fn name(self) -> &'static str {
+    /// The channel's name as a file writes it (`Xposition`, `Zrotation`...).
+    pub fn name(self) -> &'static str {
         const POS: [&str; 3] = ["Xposition", "Yposition", "Zposition"];
         const ROT: [&str; 3] = ["Xrotation", "Yrotation", "Zrotation"];
         match self {
@@ -89,14 +94,9 @@ struct Tok<'a> {
 /// The joint hierarchy of a BVH file: `(joint, parent)` for every joint but the End Sites, in
 /// file order (the labels of [`parse`]'s take).
 pub fn hierarchy(name: &str, bytes: &[u8]) -> Result<Vec<(String, Option<String>)>, FormatError> {
-    let file = format!("{name}.bvh");
     let text = String::from_utf8_lossy(bytes);
-    let err =
-        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
-    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
-    let (tokens, _) = hierarchy_tokens(&mut lines);
-    let last_line = tokens.last().map_or(1, |t| t.line);
-    let joints = parse_hierarchy(&tokens, last_line, &err)?;
+    let mut lines = numbered(&text);
+    let (joints, _) = read_hierarchy(&file_name(name), &mut lines)?;
     Ok(joints
         .iter()
         .filter(|j| !j.end_site)
@@ -120,15 +120,10 @@ pub struct Declared {
 
 /// [`Declared`] of a BVH file: its hierarchy and `Frames:` line.
 pub fn declared_size(name: &str, bytes: &[u8]) -> Result<Declared, FormatError> {
-    let file = format!("{name}.bvh");
     let text = String::from_utf8_lossy(bytes);
-    let err =
-        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
-    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
-    let (tokens, motion_line) = hierarchy_tokens(&mut lines);
-    let motion = motion_line.is_some();
-    let last_line = tokens.last().map_or(1, |t| t.line);
-    let joints = parse_hierarchy(&tokens, last_line, &err)?;
+    let mut lines = numbered(&text);
+    let (joints, motion_line) = read_hierarchy(&file_name(name), &mut lines)?;
+    let motion = motion_line.is_ok();
     let channels: usize = joints.iter().map(|j| j.channels.len()).sum();
     let points = joints.iter().filter(|j| !j.end_site).count();
     let frames = if motion {
@@ -145,6 +140,71 @@ pub fn declared_size(name: &str, bytes: &[u8]) -> Result<Declared, FormatError> 
         frames: frames.min(bytes.len() / (2 * channels.max(1)) + 1),
         points,
         channels,
+    })
+}
+
+/// A BVH file as its channels: the hierarchy's text as it was, each joint's channels, and the
+/// MOTION rows' values. What [`super::bvh_write`] cuts, resamples and writes back.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Motion {
+    /// The file's bytes before its `MOTION` line, unchanged.
+    pub hierarchy: Vec<u8>,
+    /// The joints with their channels, in file order (End Sites omitted).
+    pub joints: Vec<MotionJoint>,
+    /// `Frame Time:`, seconds.
+    pub frame_time_s: f64,
+    /// The rows' values, frame-major, [`Motion::channels`] a row, in the joints' order.
+    pub values: Vec<f64>,
+}
+
+/// A joint of a [`Motion`]: its name and channels in the order the file lists them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MotionJoint {
+    /// The `ROOT`/`JOINT` name.
+    pub name: String,
+    /// Its channels, in file order (the order of its values in a row).
+    pub channels: Vec<Channel>,
+}
+
+impl Motion {
+    /// Values a row holds.
+    pub fn channels(&self) -> usize {
+        self.joints.iter().map(|j| j.channels.len()).sum()
+    }
+
+    /// Rows (frames).
+    pub fn frames(&self) -> usize {
+        self.values.len() / self.channels().max(1)
+    }
+}
+
+/// Reads a BVH file as its channels ([`Motion`]), checked as [`parse`] checks it (the
+/// hierarchy, the header, every row; the size bounded before the rows are read).
+pub fn read_motion(name: &str, bytes: &[u8]) -> Result<Motion, FormatError> {
+    let r = read_rows(name, bytes)?;
+    // Lossy decoding keeps every '\n', so line numbers are the bytes' too.
+    let start = match r.motion_line {
+        1 => 0,
+        l => bytes
+            .iter()
+            .enumerate()
+            .filter(|&(_, &b)| b == b'\n')
+            .nth(l - 2)
+            .map_or(0, |(i, _)| i + 1),
+    };
+    Ok(Motion {
+        hierarchy: bytes[..start].to_vec(),
+        joints: r
+            .joints
+            .into_iter()
+            .filter(|j| !j.end_site)
+            .map(|j| MotionJoint {
+                name: j.name,
+                channels: j.channels,
+            })
+            .collect(),
+        frame_time_s: r.frame_time,
+        values: r.values,
     })
 }
 
@@ -176,48 +236,15 @@ pub fn parse_with(
     bytes: &[u8],
     opts: &BvhOptions,
 ) -> Result<(Take, UnitDecision), FormatError> {
-    let file = if name.to_ascii_lowercase().ends_with(".bvh") {
-        name.to_string()
-    } else {
-        format!("{name}.bvh")
-    };
-    let text = String::from_utf8_lossy(bytes);
-    let err =
-        |line: usize, what: String| FormatError::malformed(&file, format!("line {line}: {what}"));
-
-    // `split('\n')` + trimming handles LF and CRLF alike; line numbers are 1-based.
-    let mut lines = text.split('\n').enumerate().map(|(i, l)| (i + 1, l));
-    let (tokens, motion_line) = hierarchy_tokens(&mut lines);
-    if tokens.is_empty() && motion_line.is_none() {
-        return Err(FormatError::malformed(
-            &file,
-            "empty file (expected HIERARCHY)",
-        ));
-    }
-    let last_line = tokens.last().map_or(1, |t| t.line);
-    let joints = parse_hierarchy(&tokens, last_line, &err)?;
-    let motion_line =
-        motion_line.ok_or_else(|| err(last_line, "file ends before MOTION".into()))?;
-    let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
-    // Rows of zero values would be indistinguishable from blank lines.
-    if n_channels == 0 {
-        return Err(err(motion_line, "HIERARCHY declares no CHANNELS".into()));
-    }
-    let n_points = joints.iter().filter(|j| !j.end_site).count();
-    let (n_frames, frame_time, header_end) = motion_header(&mut lines, motion_line, &err)?;
-    // Refuse a take too large to hold before reading a row: a file of a few hundred kilobytes
-    // can declare thousands of channel-less joints over thousands of frames. The rows the file
-    // can hold (a value takes at least 2 bytes) bound a `Frames:` that lies.
-    let cap_rows = n_frames.min(bytes.len() / (2 * n_channels) + 1);
-    check_output_size(&file, cap_rows, n_points)?;
-    let shape = Shape {
-        joints: &joints,
-        n_channels,
+    let file = file_name(name);
+    let Rows {
+        joints,
+        values,
         n_frames,
-        cap_rows,
-    };
-    let (values, frame) = motion_rows(lines, &shape, header_end, &err)?;
-    check_output_size(&file, frame, n_points)?;
+        frame_time,
+        ..
+    } = read_rows(name, bytes)?;
+    let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
     let fps = snap_fps(1.0 / frame_time);
     let labels: Vec<String> = joints
         .iter()
@@ -272,10 +299,100 @@ pub fn parse_with(
     Ok((take, decision))
 }
 
+/// A file's lines, numbered from 1. `split('\n')` + trimming handles LF and CRLF alike.
+type Lines<'a> = std::iter::Map<
+    std::iter::Enumerate<std::str::Split<'a, char>>,
+    fn((usize, &'a str)) -> (usize, &'a str),
+>;
+
+fn numbered(text: &str) -> Lines<'_> {
+    text.split('\n').enumerate().map(|(i, l)| (i + 1, l))
+}
+
+/// How messages name the file of take `name`.
+fn file_name(name: &str) -> String {
+    if name.to_ascii_lowercase().ends_with(".bvh") {
+        name.to_string()
+    } else {
+        format!("{name}.bvh")
+    }
+}
+
+/// `file`'s error at a line.
+fn line_error(file: &str) -> impl Fn(usize, String) -> FormatError + '_ {
+    move |line, what| FormatError::malformed(file, format!("line {line}: {what}"))
+}
+
+/// The joints of the HIERARCHY section and the `MOTION` line's number, or without one the
+/// section's last line; `lines` is left after it.
+fn read_hierarchy(
+    file: &str,
+    lines: &mut Lines<'_>,
+) -> Result<(Vec<Joint>, Result<usize, usize>), FormatError> {
+    let (tokens, motion_line) = hierarchy_tokens(lines);
+    if tokens.is_empty() && motion_line.is_none() {
+        return Err(FormatError::malformed(
+            file,
+            "empty file (expected HIERARCHY)",
+        ));
+    }
+    let last_line = tokens.last().map_or(1, |t| t.line);
+    let joints = parse_hierarchy(&tokens, last_line, &line_error(file))?;
+    Ok((joints, motion_line.ok_or(last_line)))
+}
+
+/// A file read to its last row.
+struct Rows {
+    joints: Vec<Joint>,
+    /// The `MOTION` line's number.
+    motion_line: usize,
+    /// The rows' values, frame-major.
+    values: Vec<f64>,
+    n_frames: usize,
+    /// `Frame Time:`, seconds.
+    frame_time: f64,
+}
+
+/// Reads the hierarchy, the header and every row, checked, the take's size bounded before the
+/// rows are read.
+fn read_rows(name: &str, bytes: &[u8]) -> Result<Rows, FormatError> {
+    let file = file_name(name);
+    let err = line_error(&file);
+    let text = String::from_utf8_lossy(bytes);
+    let mut lines = numbered(&text);
+    let (joints, motion_line) = read_hierarchy(&file, &mut lines)?;
+    let motion_line = motion_line.map_err(|last| err(last, "file ends before MOTION".into()))?;
+    let n_channels: usize = joints.iter().map(|j| j.channels.len()).sum();
+    // Rows of zero values would be indistinguishable from blank lines.
+    if n_channels == 0 {
+        return Err(err(motion_line, "HIERARCHY declares no CHANNELS".into()));
+    }
+    let n_points = joints.iter().filter(|j| !j.end_site).count();
+    let (n_frames, frame_time, header_end) = motion_header(&mut lines, motion_line, &err)?;
+    // Refuse a take too large to hold before reading a row: a file of a few hundred kilobytes
+    // can declare thousands of channel-less joints over thousands of frames. The rows the file
+    // can hold (a value takes at least 2 bytes) bound a `Frames:` that lies.
+    let cap_rows = n_frames.min(bytes.len() / (2 * n_channels) + 1);
+    check_output_size(&file, cap_rows, n_points)?;
+    let shape = Shape {
+        joints: &joints,
+        n_channels,
+        n_frames,
+        cap_rows,
+    };
+    let (values, frame) = motion_rows(lines, &shape, header_end, &err)?;
+    check_output_size(&file, frame, n_points)?;
+    Ok(Rows {
+        joints,
+        motion_line,
+        values,
+        n_frames,
+        frame_time,
+    })
+}
+
 /// The HIERARCHY section's words, up to the `MOTION` line (its number, if there is one).
-fn hierarchy_tokens<'a>(
-    lines: &mut impl Iterator<Item = (usize, &'a str)>,
-) -> (Vec<Tok<'a>>, Option<usize>) {
+fn hierarchy_tokens<'a>(lines: &mut Lines<'a>) -> (Vec<Tok<'a>>, Option<usize>) {
     let mut tokens = Vec::new();
     for (ln, l) in lines {
         let mut words = l.split_whitespace().peekable();

@@ -4,6 +4,7 @@
 
 pub mod asf_amc;
 pub mod bvh;
+pub mod bvh_write;
 pub mod c3d;
 pub mod export;
 pub mod units;
