@@ -522,6 +522,23 @@ paths:
         take with impossible samples is 422 `impossible_samples`. The bound on the answer
         counts the fill's work (422 `export_too_large`); waiting for a heavy-request slot past
         the request timeout is 503 `timeout`.
+        `format=bvh` answers a skeleton take as BVH, with the same range and `fps`. A take
+        uploaded as BVH comes from its original (whatever `exact` says): the hierarchy text
+        as uploaded, byte for byte, and the motion rows of the range at the rate asked; an
+        output frame on a source frame is that row, one between two rows interpolates
+        position channels linearly and each joint's three rotation channels as one rotation
+        (slerp of the two rows' rotations, written back in the joint's own Euler order,
+        continuous across ±180°). Any other skeleton take (ASF/AMC, JSON joints, no original)
+        comes as the canonical humanoid (its joints the take has, named as in the take; `ROOT
+        pelvis`; lengths in cm, Y up): the OFFSETs from the take's first frame with every
+        joint (each bone at its median length over the take), each joint's rotation solved
+        per frame from the direction to its child (the swing: no twist about the bone) or, at
+        a joint with several children (pelvis, chest), the rotation best fitting all of them,
+        those children carrying position channels that put them where they are (Xposition
+        Yposition Zposition Zrotation Xrotation Yrotation on the root and on them, Zrotation
+        Xrotation Yrotation elsewhere, an End Site at each leaf). From the stored frames (or
+        with `exact=true` the original's) of the range and rate. A take of a marker body is
+        422 `not_a_skeleton`; `fill=true` with `format=bvh` is 422 `invalid_parameter`.
       parameters:
         - {name: exact, in: query, schema: {type: boolean, default: false}, description: "the take parsed from its original instead of its compressed frames"}
         - {name: fill, in: query, schema: {type: boolean, default: false}, description: "fill the take's gaps first (see above)"}
@@ -533,10 +550,10 @@ paths:
         - {name: from_s, in: query, schema: {type: number, minimum: 0}, description: "range start in seconds (instead of from)"}
         - {name: to_s, in: query, schema: {type: number, minimum: 0}, description: "range end in seconds, exclusive (instead of to; at most the take's duration)"}
         - {name: fps, in: query, schema: {type: number, minimum: 1, maximum: 10000}, description: "resample to this rate (default: the take's)"}
-        - {name: format, in: query, schema: {type: string, enum: [json, c3d, csv, trc], default: json}}
+        - {name: format, in: query, schema: {type: string, enum: [json, c3d, csv, trc, bvh], default: json}, description: "`bvh`: a skeleton take's joint rotations (see above)"}
       responses:
         "200":
-          description: JSON frames, or a C3D, CSV or TRC file (`Content-Disposition` names it).
+          description: JSON frames, or a C3D, CSV, TRC or BVH file (`Content-Disposition` names it).
           content:
             application/json:
               schema: {$ref: "#/components/schemas/TakeFrames"}
@@ -545,7 +562,7 @@ paths:
             text/csv:
               schema: {type: string}
             text/plain:
-              schema: {type: string, description: "TRC"}
+              schema: {type: string, description: "TRC or BVH"}
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}

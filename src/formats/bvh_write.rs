@@ -244,25 +244,51 @@ fn bvh_point(take: &Take, f: usize, label: usize) -> Option<Vector3<f64>> {
 /// [`CANONICAL`]; others are ignored): see the module doc. Its frames and rate are the take's.
 pub fn from_positions(take: &Take) -> Result<Motion, SkeletonError> {
     let nodes = canonical_nodes(take)?;
-    let n = take.frames();
     let zxy = [2, 0, 1];
+    let joints: Vec<MotionJoint> = (0..nodes.len())
+        .map(|i| MotionJoint {
+            name: nodes[i].name.to_string(),
+            channels: if positioned(&nodes, i) {
+                [Channel::Pos(0), Channel::Pos(1), Channel::Pos(2)]
+                    .into_iter()
+                    .chain(zxy.map(Channel::Rot))
+                    .collect()
+            } else {
+                zxy.map(Channel::Rot).to_vec()
+            },
+        })
+        .collect();
+    let width: usize = joints.iter().map(|j| j.channels.len()).sum();
+    let mut values = Vec::with_capacity(take.frames() * width);
+    // What a frame without the data keeps of the last: local rotations, their angles, the
+    // positioned joints' translations.
     let mut local = vec![Matrix3::identity(); nodes.len()];
     let mut angles = vec![[0.0; 3]; nodes.len()];
-    let mut root_at = nodes[0].offset;
-    let channels = 3 * nodes.len() + 3;
-    let mut values = Vec::with_capacity(n * channels);
+    let mut shift: Vec<Vector3<f64>> = nodes.iter().map(|j| j.offset).collect();
     let mut world = vec![Matrix3::identity(); nodes.len()];
-    for f in 0..n {
+    // Where the file puts each joint (parents first), which the children are solved from.
+    let mut placed = vec![Vector3::zeros(); nodes.len()];
+    for f in 0..take.frames() {
         let at: Vec<Option<Vector3<f64>>> =
             nodes.iter().map(|j| bvh_point(take, f, j.label)).collect();
         for (i, j) in nodes.iter().enumerate() {
-            let up = j.parent.map_or_else(Matrix3::identity, |p| world[p]);
+            let (up, base) = j
+                .parent
+                .map_or((Matrix3::identity(), Vector3::zeros()), |p| {
+                    (world[p], placed[p])
+                });
+            if positioned(&nodes, i) {
+                if let Some(p) = at[i] {
+                    shift[i] = up.transpose() * (p - base);
+                }
+            }
+            placed[i] = base + up * shift[i];
             // Rest bones to this frame's, in the parent's frame.
             let pairs: Vec<(Vector3<f64>, Vector3<f64>)> = j
                 .children
                 .iter()
                 .filter(|&&c| nodes[c].offset.norm() > 1e-9)
-                .filter_map(|&c| Some((nodes[c].offset, up.transpose() * (at[c]? - at[i]?))))
+                .filter_map(|&c| Some((nodes[c].offset, up.transpose() * (at[c]? - placed[i]))))
                 .filter(|(_, d)| d.norm() > 1e-9)
                 .collect();
             match pairs.as_slice() {
@@ -276,40 +302,38 @@ pub fn from_positions(take: &Take) -> Result<Motion, SkeletonError> {
             }
             world[i] = up * local[i];
             angles[i] = euler_angles(zxy, &local[i], angles[i]);
-        }
-        if let Some(p) = at[0] {
-            root_at = p;
-        }
-        values.extend_from_slice(root_at.as_slice());
-        for a in &angles {
-            values.extend_from_slice(a);
+            if positioned(&nodes, i) {
+                values.extend_from_slice(shift[i].as_slice());
+            }
+            values.extend_from_slice(&angles[i]);
         }
     }
     Ok(Motion {
-        hierarchy: hierarchy_text(&nodes).into_bytes(),
-        joints: nodes
-            .iter()
-            .enumerate()
-            .map(|(i, j)| MotionJoint {
-                name: j.name.to_string(),
-                channels: if i == 0 {
-                    [Channel::Pos(0), Channel::Pos(1), Channel::Pos(2)]
-                        .into_iter()
-                        .chain(zxy.map(Channel::Rot))
-                        .collect()
-                } else {
-                    zxy.map(Channel::Rot).to_vec()
-                },
-            })
-            .collect(),
+        hierarchy: hierarchy_text(&nodes, &joints).into_bytes(),
+        joints,
         frame_time_s: 1.0 / take.fps,
         values,
     })
 }
 
+/// Whether node `i` carries position channels: the root, and each child of a joint with
+/// several (a rotation cannot put them all where they are).
+fn positioned(nodes: &[Node], i: usize) -> bool {
+    nodes[i].parent.is_none_or(|p| nodes[p].children.len() > 1)
+}
+
 /// The shortest rotation turning `o` onto `d`'s direction; `None` when they are opposite.
+/// (nalgebra's `rotation_between` answers NaN for nearly parallel vectors whose cosine rounds
+/// above 1: the angle here is `atan2(|a x b|, a . b)`.)
 fn swing(o: &Vector3<f64>, d: &Vector3<f64>) -> Option<Matrix3<f64>> {
-    Rotation3::rotation_between(o, d).map(Rotation3::into_inner)
+    let (a, b) = (o.normalize(), d.normalize());
+    let axis = a.cross(&b);
+    let (sin, cos) = (axis.norm(), a.dot(&b));
+    if sin < 1e-12 {
+        return (cos > 0.0).then(Matrix3::identity);
+    }
+    let axis = nalgebra::Unit::new_normalize(axis);
+    Some(Rotation3::from_axis_angle(&axis, sin.atan2(cos)).into_inner())
 }
 
 /// The rotation `r` minimising `sum |r o - d|^2` over the pairs (Kabsch: the SVD of the
@@ -417,8 +441,9 @@ fn canonical_nodes(take: &Take) -> Result<Vec<Node>, SkeletonError> {
     Ok(nodes)
 }
 
-/// The `HIERARCHY` section of `nodes` ([`canonical_nodes`]), tab-indented.
-fn hierarchy_text(nodes: &[Node]) -> String {
+/// The `HIERARCHY` section of `nodes` ([`canonical_nodes`]) with the channels of `joints`,
+/// tab-indented.
+fn hierarchy_text(nodes: &[Node], joints: &[MotionJoint]) -> String {
     fn numbers(v: &Vector3<f64>) -> String {
         let mut s = String::new();
         for (k, x) in v.iter().enumerate() {
@@ -429,23 +454,21 @@ fn hierarchy_text(nodes: &[Node]) -> String {
         }
         s
     }
-    fn joint(nodes: &[Node], i: usize, depth: usize, out: &mut String) {
+    fn joint(nodes: &[Node], joints: &[MotionJoint], i: usize, depth: usize, out: &mut String) {
         let pad = "\t".repeat(depth);
         let j = &nodes[i];
-        let (word, channels) = if j.parent.is_none() {
-            (
-                "ROOT",
-                "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation",
-            )
-        } else {
-            ("JOINT", "CHANNELS 3 Zrotation Xrotation Yrotation")
-        };
+        let word = if j.parent.is_none() { "ROOT" } else { "JOINT" };
+        let channels = &joints[i].channels;
         let _ = writeln!(out, "{pad}{word} {}", j.name);
         let _ = writeln!(out, "{pad}{{");
         let _ = writeln!(out, "{pad}\tOFFSET {}", numbers(&j.offset));
-        let _ = writeln!(out, "{pad}\t{channels}");
+        let _ = write!(out, "{pad}\tCHANNELS {}", channels.len());
+        for c in channels {
+            let _ = write!(out, " {}", c.name());
+        }
+        out.push('\n');
         for &c in &j.children {
-            joint(nodes, c, depth + 1, out);
+            joint(nodes, joints, c, depth + 1, out);
         }
         if j.children.is_empty() {
             // Half the joint's own bone, along it (a root alone: a decimetre up).
@@ -463,7 +486,7 @@ fn hierarchy_text(nodes: &[Node]) -> String {
     }
     let mut out = String::from("HIERARCHY\n");
     if !nodes.is_empty() {
-        joint(nodes, 0, 0, &mut out);
+        joint(nodes, joints, 0, 0, &mut out);
     }
     out
 }
@@ -653,6 +676,19 @@ mod tests {
         let back = read_cm(&write(&from_positions(&stretched).unwrap()));
         let e = (back.positions_mm[3 * 3 + 2] - stretched.positions_mm[3 * 3 + 2]).abs();
         assert!((e - 20.0).abs() < 1e-2, "{e} mm");
+    }
+
+    #[test]
+    fn a_swing_between_nearly_parallel_bones_is_a_rotation() {
+        // Parallel to 1e-8: nalgebra's rotation_between gives NaN here.
+        let o = Vector3::new(-3.8396969059411012, -27.408664424678786, 6.243212305791606);
+        let d = Vector3::new(-3.839697265625005, -27.40866699218748, 6.243212890624984);
+        let r = swing(&o, &d).unwrap();
+        assert!(r.iter().all(|v| v.is_finite()));
+        assert!((r * o.normalize() - d.normalize()).norm() < 1e-12);
+        let r = swing(&Vector3::x(), &Vector3::y()).unwrap();
+        assert!((r * Vector3::x() - Vector3::y()).norm() < 1e-12);
+        assert!(swing(&Vector3::x(), &-Vector3::x()).is_none());
     }
 
     #[test]

@@ -6,7 +6,10 @@
 //! request hold more than `server.max_request_memory_bytes` or have more than 2^26
 //! coordinates (the most a take may have), naming the largest rate that fits
 //! (with the fill's work too for an answer with the take's gaps filled, `fill=true`);
-//! [`render`] makes the answer with [`crate::formats::export`].
+//! [`render`] makes the answer with [`crate::formats::export`] (and a BVH from joint positions
+//! with [`crate::formats::bvh_write`]; from an original BVH, [`bvh`]).
+
+pub(super) mod bvh;
 
 use super::body::{fill_fixed_bytes, FILL_BYTES_PER_POINT_FRAME};
 use super::error::ApiError;
@@ -21,6 +24,7 @@ pub enum Format {
     C3d,
     Csv,
     Trc,
+    Bvh,
 }
 
 impl Format {
@@ -30,8 +34,9 @@ impl Format {
             "c3d" => Ok(Format::C3d),
             "csv" => Ok(Format::Csv),
             "trc" => Ok(Format::Trc),
+            "bvh" => Ok(Format::Bvh),
             other => Err(ApiError::bad_request(format!(
-                "format {other:?}: expected json, c3d, csv or trc"
+                "format {other:?}: expected json, c3d, csv, trc or bvh"
             ))),
         }
     }
@@ -39,12 +44,22 @@ impl Format {
     /// Bytes each output point-frame (one marker in one frame) makes the request hold: the
     /// frames at the output rate (13: f32 x, y, z and a missing flag) and the answer (JSON: the
     /// rows as `Option<f32>`, 24, and their text, at most 33; CSV, TRC: text, at most 30, with
-    /// room for the buffer's growth; C3D: four f32). Upper bounds from the layouts.
+    /// room for the buffer's growth; C3D: four f32; BVH, per joint: its three channels as f64,
+    /// 24, and their text, at most 36, with the buffer's growth). Upper bounds from the layouts.
     pub const fn bytes_per_point_frame(self) -> usize {
         match self {
             Format::Json => 72,
             Format::Csv | Format::Trc => 64,
             Format::C3d => 32,
+            Format::Bvh => 96,
+        }
+    }
+
+    /// What a point of the answer is, for messages.
+    const fn points_are(self) -> &'static str {
+        match self {
+            Format::Bvh => "joints",
+            _ => "markers",
         }
     }
 }
@@ -54,12 +69,13 @@ impl Format {
     /// [`Format::bytes_per_point_frame`]: the samples' records at the output rate (21), the
     /// two copies of them that resampling makes (26), and in JSON the expected errors and
     /// shares (`Option<f32>` and `Option<[f32; 3]>`, 24) and their text (at most about 32);
-    /// in C3D the residuals (4). CSV and TRC carry the filled values alone.
+    /// in C3D the residuals (4). CSV and TRC carry the filled values alone; a BVH is not
+    /// filled.
     pub const fn fill_bytes_per_point_frame(self) -> usize {
         match self {
             Format::Json => 104,
             Format::C3d => 56,
-            Format::Csv | Format::Trc => 0,
+            Format::Csv | Format::Trc | Format::Bvh => 0,
         }
     }
 }
@@ -216,26 +232,41 @@ impl Request {
         Err(ApiError::unprocessable(
             "export_too_large",
             format!(
-                "frames {}..{} at {} Hz are {count} frames of {points} markers, {limit}: at most \
+                "frames {}..{} at {} Hz are {count} frames of {points} {}, {limit}: at most \
                  {fit} frames fit ({} Hz or less over this range); ask for a shorter range or a \
                  lower fps",
-                self.from, self.to, self.plan.fps, max_fps
+                self.from,
+                self.to,
+                self.plan.fps,
+                format.points_are(),
+                max_fps
             ),
         ))
     }
 }
 
-/// The answer's bytes and content type for `format` (JSON is answered by the handler); with
-/// `samples` (a filled take's, at its own rate), a C3D's residuals are their expected errors.
+/// The answer's bytes, content type and file name for `format` (JSON is answered by the
+/// handler); with `samples` (a filled take's, at its own rate), a C3D's residuals are their
+/// expected errors. A BVH is the canonical humanoid solved from the take's joints (422
+/// `not_a_skeleton` for points that are not).
 pub fn render(
     take: &Take,
     req: &Request,
     format: Format,
     samples: Option<&Samples>,
-) -> (Vec<u8>, &'static str, String) {
+) -> Result<(Vec<u8>, &'static str, String), ApiError> {
     let e = Export::make(take, req.from, req.to, req.plan);
     let name = take.name.replace(['"', '\\', '/'], "");
-    match format {
+    Ok(match format {
+        Format::Bvh => {
+            let m = crate::formats::bvh_write::from_positions(&e.take)
+                .map_err(|err| bvh::not_a_skeleton(format!("{}: {err}", take.name)))?;
+            (
+                crate::formats::bvh_write::write(&m),
+                "text/plain; charset=utf-8",
+                bvh::file_name(&take.name),
+            )
+        }
         Format::Csv => (
             export::write_csv(&e).into_bytes(),
             "text/csv; charset=utf-8",
@@ -265,7 +296,7 @@ pub fn render(
                 format!("{name}.c3d"),
             )
         }
-    }
+    })
 }
 
 /// The frames of the request at the output rate (for the JSON answer).

@@ -36,14 +36,8 @@ async fn json_frames(app: &TestApp, query: &str) -> (serde_json::Value, Vec<Vec<
 }
 
 async fn get_text(app: &TestApp, query: &str) -> (u16, String, String) {
-    let r = app.client.get(app.url(query)).send().await.unwrap();
-    let status = r.status().as_u16();
-    let ct = r
-        .headers()
-        .get("content-type")
-        .map(|v| v.to_str().unwrap().to_string())
-        .unwrap_or_default();
-    (status, ct, r.text().await.unwrap())
+    let (status, ct, body) = app.get_raw(query).await;
+    (status, ct, String::from_utf8(body).unwrap())
 }
 
 /// A TRC file as OpenSim 4 reads it.

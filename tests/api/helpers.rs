@@ -160,6 +160,36 @@ impl TestApp {
         (status, r.json().await.unwrap())
     }
 
+    /// GETs `path`: the status, the content type and the body's bytes.
+    pub async fn get_raw(&self, path: &str) -> (u16, String, Vec<u8>) {
+        let r = self.client.get(self.url(path)).send().await.unwrap();
+        let status = r.status().as_u16();
+        let ct = r
+            .headers()
+            .get("content-type")
+            .map(|v| v.to_str().unwrap().to_string())
+            .unwrap_or_default();
+        (status, ct, r.bytes().await.unwrap().to_vec())
+    }
+
+    /// POSTs the bundled ASF/AMC take (`asfamc/02.asf`, `asfamc/02_01.amc`) as the form parts
+    /// `asf` and `amc`.
+    pub async fn post_asf_amc(&self, path: &str) -> (u16, serde_json::Value) {
+        let part = |f: &str| reqwest::multipart::Part::bytes(std::fs::read(sample(f)).unwrap());
+        let form = reqwest::multipart::Form::new()
+            .part("asf", part("asfamc/02.asf"))
+            .part("amc", part("asfamc/02_01.amc"));
+        let r = self
+            .client
+            .post(self.url(path))
+            .multipart(form)
+            .send()
+            .await
+            .unwrap();
+        let status = r.status().as_u16();
+        (status, r.json().await.unwrap())
+    }
+
     /// POSTs a bundled sample file (`c3d/07_12.c3d`, ...) as the raw body.
     pub async fn post_file(&self, path: &str, file: &str) -> (u16, serde_json::Value) {
         let bytes = std::fs::read(sample(file)).unwrap();

@@ -35,7 +35,7 @@ pub fn canonical_model() -> Arc<Model> {
 }
 
 /// The service over [`canonical_model`].
-async fn canonical_app() -> (Arc<Model>, TestApp) {
+pub async fn canonical_app() -> (Arc<Model>, TestApp) {
     let m = canonical_model();
     let app = spawn_app(Options {
         model: Some(m.clone()),
@@ -116,24 +116,7 @@ async fn a_canonical_model_stores_cmu_bvh_amc_and_bandai_uploads() {
     assert_eq!(v["import"]["unit"]["decided_by"], "skeleton");
     check_usable(&app, &m, &v).await;
 
-    let form = reqwest::multipart::Form::new()
-        .part(
-            "asf",
-            reqwest::multipart::Part::bytes(std::fs::read(sample("asfamc/02.asf")).unwrap()),
-        )
-        .part(
-            "amc",
-            reqwest::multipart::Part::bytes(std::fs::read(sample("asfamc/02_01.amc")).unwrap()),
-        );
-    let r = app
-        .client
-        .post(app.url("/v1/takes?name=amc"))
-        .multipart(form)
-        .send()
-        .await
-        .unwrap();
-    let s = r.status().as_u16();
-    let v: serde_json::Value = r.json().await.unwrap();
+    let (s, v) = app.post_asf_amc("/v1/takes?name=amc").await;
     assert_eq!(s, 201, "{v}");
     assert_eq!(v["import"]["profile"], "cmu-asf");
     assert_eq!(v["import"]["format"], "amc");

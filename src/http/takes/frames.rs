@@ -28,7 +28,7 @@ pub struct FramesQuery {
     pub to_s: Option<f64>,
     /// Resample to this rate (linear interpolation, gaps kept).
     pub fps: Option<f64>,
-    /// `json` (default), `c3d`, `csv` or `trc`.
+    /// `json` (default), `c3d`, `csv`, `trc` or `bvh` (a skeleton take's joint rotations).
     pub format: Option<String>,
     /// The take parsed from its original (the capture as uploaded) instead of its compressed
     /// frames (within the model's ε of it); 404 `no_original` for a take without one.
@@ -49,11 +49,12 @@ pub struct FramesQuery {
     pub calibration: Option<String>,
 }
 
-/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc&exact=&fill=`:
+/// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc|bvh&exact=&fill=`:
 /// decoded poses (with `exact=true`: the original's, [`crate::http::originals::exact_take`]) in world
 /// coordinates ([`crate::http::export`]: the range, resampling and the bound on the answer, checked
 /// before the take is decoded). With `fill=true` the whole take's gaps are filled first (on a
-/// heavy-request slot, [`filled::run`]) and the range made from the filled take. `ETag` from the
+/// heavy-request slot, [`filled::run`]) and the range made from the filled take. A BVH comes
+/// from the original BVH when there is one ([`crate::http::export::bvh`]). `ETag` from the
 /// model, the stored frames (and with `exact`, the original's hash) and the resolved request; a
 /// matching `If-None-Match` is 304 before anything is decoded.
 pub async fn frames(
@@ -72,6 +73,13 @@ pub async fn frames(
         to_s: q.to_s,
         fps: q.fps,
     };
+    if q.fill && format == Format::Bvh {
+        return Err(ApiError::unprocessable(
+            "invalid_parameter",
+            "fill=true and format=bvh: a BVH is the skeleton's rotations, with no gaps to fill; \
+             ask for format=json, c3d, csv or trc with fill=true",
+        ));
+    }
     if !q.fill && (q.allow_jumps || q.bone_lengths.is_some() || q.calibration.is_some()) {
         return Err(ApiError::unprocessable(
             "invalid_parameter",
@@ -91,8 +99,9 @@ pub async fn frames(
         };
         let (n, points) = (meta.frames as usize, index.model.labels.len());
         let req = export::resolve(&query, n, meta.fps)?;
-        // With `exact`, the answer is made from the original: its hash is in the tag.
-        let original = if q.exact {
+        // With `exact` (and a BVH, made from an original BVH), the answer is made from the
+        // original: its hash is in the tag.
+        let original = if q.exact || format == Format::Bvh {
             crate::ingest::original_summary(&index, id)?.map(|o| o.sha256)
         } else {
             None
@@ -125,6 +134,13 @@ pub async fn frames(
         if (!q.exact || original.is_some()) && crate::http::etag::matches(&headers, &tag) {
             return Ok(crate::http::etag::not_modified(&tag));
         }
+        if format == Format::Bvh {
+            use crate::http::export::bvh;
+            if let Some((bytes, file)) = bvh::from_original(&st, &index, id, n, &req, budget)? {
+                return Ok(attachment(bytes, "text/plain; charset=utf-8", &file, &tag));
+            }
+            bvh::check_skeleton(&index.model, id)?;
+        }
         let check = |held: usize| req.check_size(format, points, n, held, budget, fill);
         let take = if q.exact {
             drop(blob);
@@ -141,21 +157,8 @@ pub async fn frames(
         };
         let samples = filled.as_ref().map(|f| &f.0);
         if format != Format::Json {
-            let (bytes, content_type, file) = export::render(&take, &req, format, samples);
-            return Ok(crate::http::etag::set(
-                (
-                    [
-                        (header::CONTENT_TYPE, content_type.to_string()),
-                        (
-                            header::CONTENT_DISPOSITION,
-                            format!("attachment; filename=\"{file}\""),
-                        ),
-                    ],
-                    bytes,
-                )
-                    .into_response(),
-                &tag,
-            ));
+            let (bytes, content_type, file) = export::render(&take, &req, format, samples)?;
+            return Ok(attachment(bytes, content_type, &file, &tag));
         }
         let body = json_answer(id, take, &req, filled);
         Ok(crate::http::etag::set(Json(body).into_response(), &tag))
@@ -165,6 +168,24 @@ pub async fn frames(
     } else {
         blocking(work).await
     }
+}
+
+/// A file answer: `bytes` as an attachment named `file`, with the `ETag`.
+fn attachment(bytes: Vec<u8>, content_type: &str, file: &str, tag: &str) -> Response {
+    crate::http::etag::set(
+        (
+            [
+                (header::CONTENT_TYPE, content_type.to_string()),
+                (
+                    header::CONTENT_DISPOSITION,
+                    format!("attachment; filename=\"{file}\""),
+                ),
+            ],
+            bytes,
+        )
+            .into_response(),
+        tag,
+    )
 }
 
 /// `take` (the stored one, or its original's) with its gaps filled, the whole take so that a
