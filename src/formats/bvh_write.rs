@@ -1,7 +1,7 @@
 //! BVH out: a skeleton take as a file that Blender and MotionBuilder read.
 //!
 //! The principal type is [`super::bvh::Motion`] (a hierarchy's text, each joint's channels, the
-//! rows' values), which [`write`] prints. A take comes to one of two ways:
+//! rows' values), which [`write()`] prints. A take gets there in one of two ways:
 //!
 //! - **From its original BVH** ([`super::bvh::read_motion`], then [`cut`]): the hierarchy text
 //!   exactly as uploaded, the rows cut to a range and resampled onto an export [`Plan`] (the
@@ -17,17 +17,21 @@
 //!   ([`crate::profile::skeleton::CANONICAL`], the joints the take has). Each joint's parent is
 //!   its nearest canonical ancestor the take has; the rest pose (the OFFSETs) is the take's first
 //!   frame with every joint (a joint's bone length the median over the take, so that one frame's
-//!   noise does not set it); the root `pelvis` has 6 channels (its position replaces its offset),
-//!   every other joint 3 rotations, `Zrotation Xrotation Yrotation`; a joint without a child
-//!   ends in an End Site half its own bone long, along it. Each frame's rotations are solved
-//!   parents first, from the directions to the children: a joint with one child gets the
-//!   **swing** (the shortest rotation turning its rest bone onto the frame's bone; no twist
-//!   about the bone, which positions cannot show), a joint with several (pelvis, chest) the
-//!   rotation that best maps its rest bones onto the frame's in least squares (Kabsch), and a
-//!   joint without one in a frame keeps the last frame's rotation. Positions come back exactly
-//!   where the bones keep their lengths and the several children of a joint keep their shape;
-//!   the tests measure what remains. Lengths are written in centimetres
-//!   ([`CANONICAL_MM_PER_UNIT`]), Y up (the take's Z up rotated as the reader rotates it back).
+//!   noise does not set it); a joint without a child ends in an End Site half its own bone
+//!   long, along it. Each frame's rotations are solved parents first, from the directions to
+//!   the children: a joint with one child gets the **swing** (the shortest rotation turning its
+//!   rest bone onto the frame's bone; no twist about the bone, which positions cannot show), a
+//!   joint with several (pelvis, chest) the rotation that best maps its rest bones onto the
+//!   frame's in least squares (Kabsch), and a joint without one in a frame keeps the last
+//!   frame's rotation. The children of a joint with several carry position channels (the
+//!   translation that puts them where they are in their parent's frame): a CMU spine and hips,
+//!   or neck and shoulders, do not keep one shape, and a rotation alone would leave the fit's
+//!   residual on everything below them. The root `pelvis` and those children have
+//!   `Xposition Yposition Zposition Zrotation Xrotation Yrotation`, every other joint
+//!   `Zrotation Xrotation Yrotation`. Positions come back exactly where bones keep their
+//!   lengths; a bone that stretches over the take is off by its stretch from the median.
+//!   Lengths are written in centimetres ([`CANONICAL_MM_PER_UNIT`]), Y up (the take's Z up
+//!   rotated as the reader rotates it back).
 //!
 //! Numbers are written with at most six decimals; the line ending is the hierarchy's (CRLF when
 //! the original used it).
