@@ -22,7 +22,9 @@ info:
     more than `server.max_request_memory_bytes` to process (JSON frames counted as they are
     parsed, C3D/BVH/AMC sizes from their headers) is 413 `over_memory_budget`, before that
     memory is used. `fps` (and a BVH Frame Time, a C3D point rate) must be within 1-10000 Hz
-    (422 `invalid_fps`, or `malformed_file` for a file). Requests the HTTP layer cannot parse
+    (422 `invalid_fps`, or `malformed_file` for a file). A BVH whose length unit cannot be
+    decided is 422 `undecided_unit`; a given `unit` that makes the performer no human
+    (outside 1.0-2.3 m) is 422 `implausible_unit` unless `unit_force=true`. Requests the HTTP layer cannot parse
     have the error body too: a malformed request line or header is 400 `bad_request`, a URI over
     65,534 bytes 414 `uri_too_long`, a head over 128 KiB 431 `headers_too_large`.
 servers:
@@ -426,7 +428,8 @@ paths:
         - {name: name, in: query, schema: {type: string}, description: "The take's name, unique in the store. Without one, the first free `take-<n>` from n = the next take id + 1."}
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: replace, in: query, schema: {type: boolean, default: false}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
       requestBody:
@@ -561,6 +564,23 @@ paths:
         take with impossible samples is 422 `impossible_samples`. The bound on the answer
         counts the fill's work (422 `export_too_large`); waiting for a heavy-request slot past
         the request timeout is 503 `timeout`.
+        `format=bvh` answers a skeleton take as BVH, with the same range and `fps`. A take
+        uploaded as BVH comes from its original (whatever `exact` says): the hierarchy text
+        as uploaded, byte for byte, and the motion rows of the range at the rate asked; an
+        output frame on a source frame is that row, one between two rows interpolates
+        position channels linearly and each joint's three rotation channels as one rotation
+        (slerp of the two rows' rotations, written back in the joint's own Euler order,
+        continuous across ±180°). Any other skeleton take (ASF/AMC, JSON joints, no original)
+        comes as the canonical humanoid (its joints the take has, named as in the take; `ROOT
+        pelvis`; lengths in cm, Y up): the OFFSETs from the take's first frame with every
+        joint (each bone at its median length over the take), each joint's rotation solved
+        per frame from the direction to its child (the swing: no twist about the bone) or, at
+        a joint with several children (pelvis, chest), the rotation best fitting all of them,
+        those children carrying position channels that put them where they are (Xposition
+        Yposition Zposition Zrotation Xrotation Yrotation on the root and on them, Zrotation
+        Xrotation Yrotation elsewhere, an End Site at each leaf). From the stored frames (or
+        with `exact=true` the original's) of the range and rate. A take of a marker body is
+        422 `not_a_skeleton`; `fill=true` with `format=bvh` is 422 `invalid_parameter`.
       parameters:
         - {name: exact, in: query, schema: {type: boolean, default: false}, description: "the take parsed from its original instead of its compressed frames"}
         - {name: fill, in: query, schema: {type: boolean, default: false}, description: "fill the take's gaps first (see above)"}
@@ -572,10 +592,10 @@ paths:
         - {name: from_s, in: query, schema: {type: number, minimum: 0}, description: "range start in seconds (instead of from)"}
         - {name: to_s, in: query, schema: {type: number, minimum: 0}, description: "range end in seconds, exclusive (instead of to; at most the take's duration)"}
         - {name: fps, in: query, schema: {type: number, minimum: 1, maximum: 10000}, description: "resample to this rate (default: the take's)"}
-        - {name: format, in: query, schema: {type: string, enum: [json, c3d, csv, trc], default: json}}
+        - {name: format, in: query, schema: {type: string, enum: [json, c3d, csv, trc, bvh], default: json}, description: "`bvh`: a skeleton take's joint rotations (see above)"}
       responses:
         "200":
-          description: JSON frames, or a C3D, CSV or TRC file (`Content-Disposition` names it).
+          description: JSON frames, or a C3D, CSV, TRC or BVH file (`Content-Disposition` names it).
           content:
             application/json:
               schema: {$ref: "#/components/schemas/TakeFrames"}
@@ -584,7 +604,7 @@ paths:
             text/csv:
               schema: {type: string}
             text/plain:
-              schema: {type: string, description: "TRC"}
+              schema: {type: string, description: "TRC or BVH"}
         "304": {description: "Not modified: `If-None-Match` named this answer's `ETag`."}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
@@ -659,7 +679,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
       requestBody:
@@ -691,7 +712,8 @@ paths:
       parameters:
         - {name: format, in: query, schema: {type: string, enum: [c3d, bvh, json]}}
         - {name: name, in: query, schema: {type: string}}
-        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why)"}
+        - {name: unit, in: query, schema: {type: string, enum: [cmu, mm, cm, m, inch]}, description: "BVH length unit; default: decided from the skeleton's size (`import.unit` of the take or of the import says which and why). A unit (this one, or the service's `import.unit`) that makes the performer shorter than 1.0 m or taller than 2.3 m, measured as the automatic decision measures it, is 422 `implausible_unit`, naming the height it implies and the unit that would make the performer human; nothing is stored."}
+        - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
         - {name: tolerance_mm, in: query, schema: {type: number, minimum: 0.01}, description: "at least 0.01 mm, at most the model's tolerance (the default)"}
@@ -1164,7 +1186,7 @@ components:
             mm_per_unit: {type: number}
             decided_by: {type: string, enum: [explicit, file, skeleton]}
             reason: {type: string}
-            height_m: {type: number, nullable: true, description: "The performer's estimated standing height, when the unit was decided from the skeleton."}
+            height_m: {type: number, nullable: true, description: "The performer's estimated standing height in this unit, when the unit was decided from the skeleton or given (measured the same way: the leg, else the pose's extent); null for a unit the file states."}
         profile: {type: string, nullable: true, description: "The profile that read the labels; null: kept as they are."}
         canonical: {type: boolean, description: Joint names were mapped onto the canonical humanoid.}
         lacking: {type: array, items: {type: string}, description: Canonical joints the rig does not have.}

@@ -98,5 +98,8 @@ fn the_readme_quick_start_runs_as_written() {
         "{stdout}"
     );
     assert_eq!(stdout.trim_end().lines().last(), Some("2"), "{stdout}");
-    assert!(stdout.contains("\"body\":\"canonical-humanoid\",\"labels\""), "{stdout}");
+    assert!(
+        stdout.contains("\"body\":\"canonical-humanoid\",\"labels\""),
+        "{stdout}"
+    );
 }

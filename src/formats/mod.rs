@@ -4,6 +4,7 @@
 
 pub mod asf_amc;
 pub mod bvh;
+pub mod bvh_write;
 pub mod c3d;
 pub mod export;
 pub mod units;
@@ -48,6 +49,15 @@ pub enum FormatError {
         /// The file's name.
         file: String,
         /// What is wrong.
+        what: String,
+    },
+    /// A length unit given for the file makes its performer no human (see
+    /// [`units::check_given`]); `what` names the height it implies and the unit that fits.
+    #[error("{file}: {what}")]
+    ImplausibleUnit {
+        /// The file's name.
+        file: String,
+        /// The height the unit implies, the unit that would fit, and how to force it.
         what: String,
     },
     /// The extension is not `.c3d`, `.bvh` or `.amc`.

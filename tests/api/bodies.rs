@@ -458,7 +458,7 @@ Frame Time: 0.0333333
 ";
     let (s, v) = post_bytes(
         &app,
-        "/v1/takes?name=legs&format=bvh&unit=cm",
+        "/v1/takes?name=legs&format=bvh&unit=cm&unit_force=true",
         bvh.as_bytes().to_vec(),
     )
     .await;

@@ -2,6 +2,7 @@
 //! One test binary (modules below) so the crate links once.
 
 mod bodies;
+mod bvh_export;
 mod calibrations;
 #[path = "../common/mod.rs"]
 mod common;
