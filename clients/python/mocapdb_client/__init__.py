@@ -7,9 +7,9 @@
 """
 
 from . import errors
-from .client import Client, select_markers
+from .client import Client, FolderUpload, Refusal, select_markers
 from .errors import *  # noqa: F401,F403 (the typed errors, errors.__all__)
 
 __version__ = "0.1.0"
 
-__all__ = ["Client", "select_markers"] + [n for n in errors.__all__ if n != "error_for"]
+__all__ = ["Client", "FolderUpload", "Refusal", "select_markers"] + [n for n in errors.__all__ if n != "error_for"]

@@ -9,11 +9,31 @@ import struct
 import sys
 import urllib.parse
 import uuid
-from typing import Any, Dict, Iterable, Iterator, List, Optional, Sequence, Tuple, Union
+from typing import (
+    Any,
+    Dict,
+    Iterable,
+    Iterator,
+    List,
+    NamedTuple,
+    Optional,
+    Sequence,
+    Tuple,
+    Union,
+)
 
-from .errors import ConnectionFailed, error_for
+from .errors import (
+    Conflict,
+    ConnectionFailed,
+    FilesRefused,
+    InvalidInput,
+    MocapdbError,
+    PayloadTooLarge,
+    UnsupportedMediaType,
+    error_for,
+)
 
-__all__ = ["Client", "select_markers"]
+__all__ = ["Client", "FolderUpload", "Refusal", "select_markers"]
 
 PathOrBytes = Union[str, "os.PathLike[str]", bytes, bytearray, memoryview]
 Rows = Sequence[Sequence[Optional[float]]]
@@ -94,6 +114,35 @@ def _read(src: PathOrBytes) -> Tuple[bytes, Optional[str], Optional[str]]:
         data = f.read()
     stem, ext = os.path.splitext(os.path.basename(path))
     return data, stem, _EXT_FORMAT.get(ext.lower())
+
+
+class Refusal(NamedTuple):
+    """A file :meth:`Client.upload_folder` sent and the service refused: its path and the
+    typed error (``error.status``, ``error.code``, ``error.message`` say why)."""
+
+    path: str
+    error: MocapdbError
+
+
+class FolderUpload(List[Dict[str, Any]]):
+    """What :meth:`Client.upload_folder` did: a list of the ``Ingested`` summaries of the files
+    stored (in file order, as before), and ``refused``, a list of :class:`Refusal`."""
+
+    def __init__(self, stored: Iterable[Dict[str, Any]] = (),
+                 refused: Iterable[Refusal] = ()) -> None:
+        super().__init__(stored)
+        self.refused: List[Refusal] = list(refused)
+
+    @property
+    def stored(self) -> List[Dict[str, Any]]:
+        """The summaries of the files stored (the list itself, as a plain list)."""
+        return list(self)
+
+
+# The answers that refuse one file and leave the next one worth sending: bad or malformed
+# data, a name taken by other bytes, a file over the limits, a format the service does not
+# read. Others (401, 403, 404, 421, 5xx, no answer) would refuse every file: they stop.
+_FILE_REFUSALS = (InvalidInput, Conflict, PayloadTooLarge, UnsupportedMediaType)
 
 
 def _drop_none(d: Dict[str, Any]) -> Dict[str, Any]:
@@ -299,6 +348,7 @@ class Client:
         profile: Optional[str] = None,
         tags: Optional[Iterable[str]] = None,
         idempotency_key: Optional[str] = None,
+        unit_force: bool = False,
     ) -> Dict[str, Any]:
         """``POST /v1/takes``: stores a C3D or BVH take (a file path, or its bytes).
 
@@ -306,7 +356,10 @@ class Client:
         ``take``); ``format`` (``c3d``/``bvh``) defaults to the file's extension, else the
         service recognises the bytes. A name already stored with other bytes raises
         :class:`~mocapdb_client.Conflict` unless ``replace``. ``unit`` (``cmu``, ``mm``,
-        ``cm``, ``m``, ``inch``) and ``profile`` say how a BVH/C3D is read. Returns the
+        ``cm``, ``m``, ``inch``) and ``profile`` say how a BVH/C3D is read; a ``unit`` that
+        makes the performer shorter than 1.0 m or taller than 2.3 m raises
+        :class:`~mocapdb_client.InvalidInput` (code ``implausible_unit``, naming the height and
+        the unit that fits) unless ``unit_force=True``. Returns the
         ``Ingested`` summary (``id``, ``name``, ``frames``, ``compression_ratio``, ``import``,
         ``tags``, ``content_sha256``, ...).
 
@@ -320,7 +373,8 @@ class Client:
         name = stem if name is None else name
         format = ext_format if format is None else format
         query = {"name": name, "format": format, "replace": replace or None, "unit": unit,
-                 "profile": profile, "tags": _tag_list(tags)}
+                 "unit_force": unit_force or None, "profile": profile,
+                 "tags": _tag_list(tags)}
         return self._json("POST", "/v1/takes", query=query, body=data,
                           content_type="application/octet-stream",
                           headers=_idempotency(idempotency_key))
@@ -381,16 +435,40 @@ class Client:
                           headers=_idempotency(idempotency_key))
 
     def upload_folder(
-        self, folder: Union[str, "os.PathLike[str]"], replace: bool = False, **kw: Any
-    ) -> List[Dict[str, Any]]:
+        self,
+        folder: Union[str, "os.PathLike[str]"],
+        replace: bool = False,
+        raise_on_refused: bool = True,
+        **kw: Any,
+    ) -> "FolderUpload":
         """Uploads every ``.c3d`` and ``.bvh`` file directly in ``folder`` (sorted by name),
-        each named by its stem; the ``Ingested`` summaries in that order. Stops at the first
-        error (already stored takes stay stored)."""
+        each named by its stem (``kw`` as :meth:`upload`: ``tags``, ``unit``, ``profile``...).
+
+        Every file is tried: one the service refuses (400, 409, 413, 415 or 422: a malformed
+        file, markers the model lacks, a name stored with other bytes...) does not stop the
+        others. Returns a :class:`FolderUpload`: the list of ``Ingested`` summaries of the
+        files stored, in file order (a re-run answers the stored takes of unchanged files,
+        so it is safe), with ``refused``, one :class:`Refusal` (``path``, ``error``) per file
+        refused. By default refusals then raise :class:`~mocapdb_client.FilesRefused`, after
+        every file was tried, carrying the same result (``.stored``, ``.refused``); with
+        ``raise_on_refused=False`` the result is returned and the caller reads ``refused``.
+        An answer that would refuse every file (401, 403, 404, 421, a 5xx, no answer) stops
+        the upload and raises as :meth:`upload` does; the files before it stay stored.
+        """
         folder = os.fspath(folder)
         files = sorted(
             f for f in os.listdir(folder) if os.path.splitext(f)[1].lower() in (".c3d", ".bvh")
         )
-        return [self.upload(os.path.join(folder, f), replace=replace, **kw) for f in files]
+        result = FolderUpload()
+        for f in files:
+            path = os.path.join(folder, f)
+            try:
+                result.append(self.upload(path, replace=replace, **kw))
+            except _FILE_REFUSALS as e:
+                result.refused.append(Refusal(path, e))
+        if result.refused and raise_on_refused:
+            raise FilesRefused(result)
+        return result
 
     def delete(self, take_id: int) -> None:
         """``DELETE /v1/takes/{id}``: deletes a take and everything of it (frames, signatures,

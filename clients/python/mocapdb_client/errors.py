@@ -21,6 +21,7 @@ __all__ = [
     "Busy",
     "ServerError",
     "ConnectionFailed",
+    "FilesRefused",
     "error_for",
 ]
 
@@ -121,6 +122,27 @@ class ConnectionFailed(MocapdbError, ConnectionError):
         super().__init__(None, "connection_failed", f"{url}: {reason}")
         self.url = url
         self.reason = reason
+
+
+class FilesRefused(MocapdbError):
+    """:meth:`Client.upload_folder` tried every file and the service refused some (a 4xx
+    about the file: 400, 409, 413, 415, 422). Nothing was lost: ``result`` holds what was
+    stored and what was refused (:class:`~mocapdb_client.FolderUpload`); ``stored`` and
+    ``refused`` are its two parts. ``status`` is ``None`` (several answers), ``code``
+    ``"files_refused"``, and the message names each refused file with the service's reason.
+    """
+
+    def __init__(self, result: Any) -> None:
+        lines = [f"{r.path}: {r.error}" for r in result.refused]
+        super().__init__(
+            None,
+            "files_refused",
+            f"{len(result.refused)} of {len(result.refused) + len(result)} files refused "
+            f"({len(result)} stored):\n" + "\n".join(lines),
+        )
+        self.result = result
+        self.stored = list(result)
+        self.refused = list(result.refused)
 
 
 _BY_STATUS = {

@@ -18,6 +18,8 @@ from mocapdb_client import (
     Client,
     Conflict,
     ConnectionFailed,
+    FilesRefused,
+    FolderUpload,
     InvalidInput,
     MocapdbError,
     NotFound,
@@ -178,6 +180,69 @@ class Takes(unittest.TestCase):
         self.assertEqual([d["name"] for d in done], ["pyf_a", "pyf_b"])
         for d in done:
             db.delete(d["id"])
+
+    def test_upload_folder_goes_past_refused_files_and_reports_them(self):
+        folder = os.path.join(tmp, "refusals")
+        os.makedirs(folder, exist_ok=True)
+        shutil.copyfile(WALK, os.path.join(folder, "pyr_a.c3d"))
+        with open(os.path.join(folder, "pyr_b.c3d"), "wb") as f:
+            f.write(b"not a c3d file at all")
+        # pyr_c is stored with other bytes: the folder's pyr_c is a conflict.
+        other = db.upload(os.path.join(SAMPLE, "c3d", "02_01.c3d"), name="pyr_c")
+        shutil.copyfile(WALK, os.path.join(folder, "pyr_c.c3d"))
+        shutil.copyfile(WALK, os.path.join(folder, "pyr_d.c3d"))
+        try:
+            with self.assertRaises(FilesRefused) as cm:
+                db.upload_folder(folder)
+            e = cm.exception
+            self.assertIsInstance(e, MocapdbError)
+            self.assertEqual(e.code, "files_refused")
+            # Every file was tried: those after the refused ones are stored too.
+            self.assertEqual([d["name"] for d in e.stored], ["pyr_a", "pyr_d"])
+            self.assertEqual([os.path.basename(r.path) for r in e.refused],
+                             ["pyr_b.c3d", "pyr_c.c3d"])
+            self.assertIsInstance(e.refused[0].error, InvalidInput)
+            self.assertEqual(e.refused[0].error.code, "malformed_file")
+            self.assertIsInstance(e.refused[1].error, Conflict)
+            self.assertIn("pyr_b.c3d", str(e))
+            self.assertIn("pyr_c.c3d: 409 exists", str(e))
+            self.assertIsNotNone(db.find_take("pyr_d"))
+            # The same folder again, reporting instead of raising: the stored takes answer
+            # as they are (same bytes), the refusals are the same.
+            done = db.upload_folder(folder, raise_on_refused=False)
+            self.assertIsInstance(done, FolderUpload)
+            self.assertEqual([d["id"] for d in done], [d["id"] for d in e.stored])
+            self.assertEqual(len(done.refused), 2)
+            self.assertEqual(done.stored, list(done))
+        finally:
+            for n in ("pyr_a", "pyr_c", "pyr_d"):
+                t = db.find_take(n)
+                if t is not None:
+                    db.delete(t["id"])
+        self.assertEqual(other["name"], "pyr_c")
+
+    def test_upload_folder_stops_at_an_answer_every_file_would_get(self):
+        folder = os.path.join(tmp, "unauthorized")
+        os.makedirs(folder, exist_ok=True)
+        for n in ("pyu_a", "pyu_b"):
+            shutil.copyfile(WALK, os.path.join(folder, n + ".c3d"))
+        with self.assertRaises(Unauthorized):
+            Client(server.url).upload_folder(folder)
+        self.assertIsNone(db.find_take("pyu_a"))
+
+    def test_an_implausible_unit_is_refused_unless_forced(self):
+        bvh = os.path.join(SAMPLE, "bvh", "07_02.bvh")  # CMU units: a 1.67 m performer
+        with self.assertRaises(InvalidInput) as cm:
+            db.upload(bvh, name="pyunit", unit="inch")
+        self.assertEqual(cm.exception.code, "implausible_unit")
+        self.assertIn("0.75 m tall", cm.exception.message)
+        self.assertIsNone(db.find_take("pyunit"))
+        try:
+            done = db.upload(bvh, name="pyunit", unit="inch", unit_force=True)
+            db.delete(done["id"])
+        except InvalidInput as e:
+            # A marker model refuses a skeleton, but not for its unit any more.
+            self.assertNotEqual(e.code, "implausible_unit")
 
     def test_download_c3d_round_trip(self):
         tid = take_id("07_12")
