@@ -4,18 +4,22 @@
 //! The principal function is [`fill`]. A take's gaps ([`gaps::find`]) are filled one marker run
 //! at a time. Every source ([`sources::Source`]) estimates the hidden marker across the gap;
 //! all but the trajectory's are shifted by their own error at the gap's edges, so each meets the
-//! measured samples on both sides (no pop); the estimates are mixed with weights measured on the
-//! take by hiding the same marker where it was seen, over as many frames, with the same markers
-//! absent ([`weigh::plan`]), so a short gap follows the trajectory and a long one leans on the
-//! take's correlations and the model. The same simulations give each filled sample an expected
-//! error. Root markers are filled first, from their trajectories, so the frames around them can be
-//! normalised. Markers with no measured frame around them (estimation from the principal markers,
-//! a marker the request never gives) are estimated as [`crate::estimate::complete_with`] does, the
-//! model alone.
+//! measured samples on both sides; the estimates are mixed with weights measured on the take by
+//! hiding the same marker where it was seen, over as many frames, with the same markers absent
+//! ([`weigh::plan`]), so a short gap follows the trajectory and a long one leans on the take's
+//! correlations and the model; and the mix is joined to the measured samples on both sides in
+//! position and velocity ([`join`]: no pop). The same simulations, joined the same way, give each
+//! filled sample an expected error. Root markers are filled first, by the markers rigid with
+//! them or their own trajectories (`roots`), so the frames around them can be normalised.
+//! Markers with no measured frame around them (estimation from the principal markers, a marker
+//! the request never gives) are estimated as [`crate::estimate::complete_with`] does, from the
+//! model alone: from the principal markers over time and held to bone lengths where every
+//! principal marker is there, else by the best-fitting leaf's subspace.
 
 pub mod baselines;
 mod estimates;
 pub mod gaps;
+pub mod join;
 pub mod rigid;
 pub mod sources;
 pub mod weigh;
@@ -38,7 +42,8 @@ pub struct FillOptions<'a> {
     /// A performer calibration of the model: the model's estimates from the principal markers
     /// are corrected by it.
     pub calibration: Option<&'a Calibration>,
-    /// Whether the model's estimates are held to the performer's bone lengths.
+    /// How the model's estimates from the principal markers are made: over time and held to
+    /// the performer's bone lengths, or each frame alone ([`BoneLengths`]).
     pub bone_lengths: BoneLengths,
     /// Fill even where a measured sample jumps impossibly far ([`gaps::jumps`]).
     pub allow_jumps: bool,
@@ -159,6 +164,13 @@ impl Ctx<'_> {
         x.map(|v| v as f64)
     }
 
+    /// A normalised position of frame `fr` in the world.
+    fn to_world(&self, fr: usize, x: [f64; 3]) -> [f64; 3] {
+        let mut v = x.map(|v| v as f32);
+        self.norm.roots[fr].to_world(&mut v);
+        v.map(|v| v as f64)
+    }
+
     /// A world position in frame `fr`'s normalised frame.
     fn to_local(&self, fr: usize, x: [f64; 3]) -> [f64; 3] {
         let mut v = x.map(|v| v as f32);
@@ -221,7 +233,8 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
         })
         .collect();
     // The gaps with context, filled into the world take; then what is left (markers with no
-    // measured frame around them: the principal-marker estimate) from the model, per frame.
+    // measured frame around them) from the model alone: the estimate from the principal
+    // markers, over time, where the frame has them all; else the best leaf's subspace fit.
     let mut with_context = sel.clone();
     let mut touched = vec![false; n];
     for (g, r) in &filled {
@@ -329,10 +342,11 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
     }
     let est = estimates::estimates(ctx, g, &setup);
     let low = plan.low_confidence(g);
-    let values: Vec<Option<[f64; 3]>> = (g.start..g.end)
+    let mut values: Vec<Option<[f64; 3]>> = (g.start..g.end)
         .enumerate()
         .map(|(i, fr)| weigh::mix(&plan.weights[weigh::bin(g.depth(fr))], &est[i]))
         .collect();
+    join::join(ctx, g, &mut values, &plan.join);
     let mut info = Vec::with_capacity(g.len());
     for (i, fr) in (g.start..g.end).enumerate() {
         let b = weigh::bin(g.depth(fr));

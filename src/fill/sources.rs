@@ -32,7 +32,8 @@ pub enum Source {
     /// Its trajectory relative to those markers, interpolated across the gap and carried by
     /// their motion ([`super::rigid::followed`]).
     Followed,
-    /// The model's §5.2 map from the principal markers (held to the take's bone lengths).
+    /// The model's §5.2 map from the principal markers, as [`crate::estimate::from_principal_with`]
+    /// makes it (by default over time and held to the take's bone lengths).
     ModelMap,
     /// The model's leaf subspace fitted to every present marker.
     ModelFit,
@@ -152,7 +153,7 @@ pub const EDGE_MEMORY_S: f64 = 0.5;
 /// slope through them (zero for one point). Fitted over the few context frames, it smooths the
 /// markers' noise; a quadratic's slope at the edge was tried and amplified the noise
 /// (BENCHMARKS.md, "Gaps filled from the whole take").
-fn edge_velocity(pts: &[(f64, [f64; 3])]) -> [f64; 3] {
+pub(crate) fn edge_velocity(pts: &[(f64, [f64; 3])]) -> [f64; 3] {
     let mut v = [0.0; 3];
     if pts.len() >= 2 {
         let tm = pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64;

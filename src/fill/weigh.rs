@@ -4,11 +4,14 @@
 //! the same number of frames, with the same markers absent and the same sides measured, at up
 //! to [`SIMULATIONS`] places of the take; every source fills each hidden stretch, and its error
 //! is kept by depth (frames to the nearest measured side, in [`BINS`] octaves). Each source's
-//! weight at a depth is the inverse of its mean squared error there (MocapRecovery's weighting,
-//! by depth), and the error the weighted fill made on the same stretches is the expected error
-//! reported for the gap's samples at that depth.
+//! weight at a depth is its mean squared error there to the power −[`WEIGHT_POWER`]
+//! (MocapRecovery weighs by the inverse error; here by depth, and sharper), and the error the weighted fill made on the same stretches, joined to their edges
+//! as the gap's fill is ([`super::join`]), is the expected error reported for the gap's samples
+//! at that depth. The same stretches weigh the join's two estimates of the marker's velocity at
+//! an edge, by how far each puts the first filled sample from the truth.
 
 use super::gaps::{Gap, MarkerSet};
+use super::join::{self, Join, VELOCITIES};
 use super::sources::{Source, SOURCES};
 use super::Ctx;
 
@@ -36,6 +39,8 @@ pub struct Plan {
     pub simulated: usize,
     /// Frames each simulated stretch had (the gap's own length unless the take had no room).
     pub simulated_frames: usize,
+    /// How the mixed fill is joined to the measured samples ([`super::join`]).
+    pub join: Join,
 }
 
 impl Plan {
@@ -89,6 +94,7 @@ impl Plan {
             expected_mm: [None; BINS],
             simulated: 0,
             simulated_frames: 0,
+            join: Join::MEASURED,
         }
     }
 }
@@ -158,6 +164,9 @@ pub fn mix(weights: &[f64; SOURCES.len()], est: &[Option<[f64; 3]>]) -> Option<[
 /// of a good source with a poor one mostly inherits the poor one's bad days (BENCHMARKS.md,
 /// "Gaps filled from the whole take").
 pub const WEIGHT_POWER: f64 = 2.0;
+
+/// Per edge velocity estimate: squared first-step error sum and count ([`join::step_errors`]).
+type StepSums = [(f64, f64); VELOCITIES.len()];
 
 /// Per depth octave and source: squared error sum and count over simulated stretches.
 type Sums = [[(f64, f64); SOURCES.len()]; BINS];
@@ -236,15 +245,16 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     }
     // Per simulated stretch: its per-bin sums, and each frame's bin, estimates and truth.
     type Frames = Vec<(usize, Vec<Option<[f64; 3]>>, [f64; 3])>;
+    let stretch = |start: usize| Gap {
+        marker: p,
+        start,
+        end: start + len,
+        kind: gap.kind,
+    };
     let sims: Vec<(Sums, Frames)> = at
         .iter()
         .map(|&start| {
-            let g = Gap {
-                marker: p,
-                start,
-                end: start + len,
-                kind: gap.kind,
-            };
+            let g = stretch(start);
             let est = super::estimates::estimates(ctx, &g, setup);
             let mut sums: Sums = [[(0.0, 0.0); SOURCES.len()]; BINS];
             let frames: Frames = (g.start..g.end)
@@ -281,17 +291,50 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     };
     let mse = mse_by_bin(&total(None));
     let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
-    // The expected error: each stretch filled with the weights the other stretches give
-    // (leave one out), so a lucky source on one stretch does not vouch for itself.
+    // Each stretch filled with the weights the other stretches give (leave one out), so a lucky
+    // source on one stretch does not vouch for itself; its sides, and how well each edge
+    // velocity extrapolates into it.
+    let filled: Vec<(Vec<Option<[f64; 3]>>, StepSums)> = sims
+        .iter()
+        .enumerate()
+        .map(|(i, (_, frames))| {
+            let w: [[f64; SOURCES.len()]; BINS] = if sims.len() > 1 {
+                mse_by_bin(&total(Some(i))).map(|m| weights_of(&m))
+            } else {
+                weights
+            };
+            let values: Vec<Option<[f64; 3]>> =
+                frames.iter().map(|(b, est, _)| mix(&w[*b], est)).collect();
+            let g = stretch(at[i]);
+            let sides = join::sides_of(ctx, &g, &values);
+            let errors = join::step_errors(&sides, &|fr| ctx.world(fr, p));
+            (values, errors)
+        })
+        .collect();
+    let step_total = |skip: Option<usize>| -> StepSums {
+        let mut t: StepSums = [(0.0, 0.0); VELOCITIES.len()];
+        for (i, (_, e)) in filled.iter().enumerate() {
+            if Some(i) != skip {
+                for (a, b) in t.iter_mut().zip(e) {
+                    a.0 += b.0;
+                    a.1 += b.1;
+                }
+            }
+        }
+        t
+    };
+    let joined = Join::from_errors(&step_total(None));
+    // The expected error: each stretch's fill joined as the gap's is (the join's weights, too,
+    // from the other stretches), against the truth.
     let mut esse = [(0.0f64, 0.0f64); BINS];
-    for (i, (_, frames)) in sims.iter().enumerate() {
-        let w: [[f64; SOURCES.len()]; BINS] = if sims.len() > 1 {
-            mse_by_bin(&total(Some(i))).map(|m| weights_of(&m))
+    for (i, ((values, _), (_, frames))) in filled.iter().zip(&sims).enumerate() {
+        let j = if sims.len() > 1 {
+            Join::from_errors(&step_total(Some(i)))
         } else {
-            weights
+            joined
         };
-        let values: Vec<Option<[f64; 3]>> =
-            frames.iter().map(|(b, est, _)| mix(&w[*b], est)).collect();
+        let mut values = values.clone();
+        join::join(ctx, &stretch(at[i]), &mut values, &j);
         for ((b, _, truth), v) in frames.iter().zip(values) {
             if let Some(v) = v {
                 esse[*b].0 += d2(&v, truth);
@@ -316,6 +359,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         expected_mm: expected,
         simulated: sims.len(),
         simulated_frames: len,
+        join: joined,
     }
 }
 
