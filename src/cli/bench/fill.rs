@@ -5,10 +5,14 @@
 //! `--trials` gaps are made in the held-out takes, at random non-root markers and times where
 //! those markers were measured (with [`CONTEXT`] measured frames on either side). Every method
 //! fills the same blanked take: linear interpolation, a natural cubic spline, a PCA fill on the
-//! take itself, the model alone (the per-frame estimate) and the filler. Reported per cell: RMS
-//! (3-D distance, mm) over the blanked samples; the largest step at a gap edge over the take's
-//! own frame-to-frame motion there (floored at [`MOTION_FLOOR_MM`]); and, for the filler, its
-//! expected error over the error it made.
+//! take itself, the model alone (`estimate::complete`: the service's fill before the filler)
+//! and the filler. Reported per cell: RMS (3-D distance, mm) over the blanked samples; the
+//! largest step at a gap edge over the take's own frame-to-frame motion there (floored at
+//! [`MOTION_FLOOR_MM`]), the step being the first filled sample minus the last measured one (or
+//! the last filled minus the first measured) and the own motion the truth's step between the
+//! same two frames, and how many edges are over twice it; and, for the filler, its expected
+//! error over the error it made. With `MOCAPDB_FILL_DEBUG` set, each trial's RMS per method and
+//! each of the filler's edges are printed to stderr.
 
 use anyhow::{Context, Result};
 use mocapdb::fill::{self, baselines, FillOptions};
@@ -97,6 +101,10 @@ pub struct Cell {
     pub rms_mm: Vec<f64>,
     /// Per method: the largest edge step over the take's own motion there.
     pub max_edge_ratio: Vec<f64>,
+    /// Per method: the edges whose step is over twice the take's own motion there.
+    pub edges_over_2x: Vec<usize>,
+    /// Edges measured per method (two a blanked marker).
+    pub edges: usize,
     /// The filler's mean expected error over its RMS (per trial, averaged).
     pub expected_over_actual: f64,
     /// The filler's frames per second on these takes (whole-take fills, median trial).
@@ -139,6 +147,7 @@ pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
                 sse: vec![0.0; nm],
                 count: vec![0.0; nm],
                 max_edge_ratio: vec![0.0; nm],
+                edges_over_2x: vec![0; nm],
                 ..Default::default()
             };
             for t in 0..args.trials {
@@ -174,7 +183,8 @@ pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
     )?;
     writeln!(
         out,
-        "gap_s markers trials | RMS mm: {} | filler/best-simple | edge step/own motion (max): {} | expected/actual | filler frames/s",
+        "gap_s markers trials | RMS mm: {} | filler/best-simple | edge step/own motion (max): {} | edges over 2x own motion: {} (of each method's edges) | expected/actual | filler frames/s",
+        methods.join(" "),
         methods.join(" "),
         methods.join(" ")
     )?;
@@ -182,7 +192,7 @@ pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
         let best = c.rms_mm[..3].iter().cloned().fold(f64::INFINITY, f64::min);
         writeln!(
             out,
-            "{:>5} {:>7} {:>6} | {} | {:.2} | {} | {:.2} | {:.0}",
+            "{:>5} {:>7} {:>6} | {} | {:.2} | {} | {} (of {}) | {:.2} | {:.0}",
             c.gap_s,
             c.markers,
             c.trials,
@@ -197,6 +207,12 @@ pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
                 .map(|v| format!("{v:.2}"))
                 .collect::<Vec<_>>()
                 .join(" "),
+            c.edges_over_2x
+                .iter()
+                .map(|v| v.to_string())
+                .collect::<Vec<_>>()
+                .join(" "),
+            c.edges,
             c.expected_over_actual,
             c.filler_fps
         )?;
@@ -338,6 +354,7 @@ fn run_trial(
             outs.push(Some(fill::fill(model, &blank, &opts)?.take));
         }
     }
+    let debug = std::env::var_os("MOCAPDB_FILL_DEBUG").is_some();
     let (mut expected, mut actual) = (0.0, 0.0);
     for (k, out) in outs.iter().enumerate() {
         let Some(out) = out else { continue };
@@ -364,13 +381,31 @@ fn run_trial(
                 let step = d(&out.position(i, p), &out.position(j, p));
                 let own = d(&truth.position(i, p), &truth.position(j, p)).max(MOTION_FLOOR_MM);
                 cell.max_edge_ratio[k] = cell.max_edge_ratio[k].max(step / own);
+                if step / own > 2.0 {
+                    cell.edges_over_2x[k] += 1;
+                }
+                if k == 4 {
+                    cell.edges += 1;
+                    if debug {
+                        // The filler's edge: its step, the truth's, and the first filled
+                        // sample's error.
+                        let f = if i + 1 == a { j } else { i };
+                        eprintln!(
+                            "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2}",
+                            truth.name,
+                            truth.labels[p],
+                            d(&out.position(f, p), &truth.position(f, p)),
+                            step / own
+                        );
+                    }
+                }
             }
         }
     }
     if actual > 0.0 {
         cell.ratios.push((expected / actual).sqrt());
     }
-    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
+    if debug {
         let per: Vec<String> = outs
             .iter()
             .map(|o| {
