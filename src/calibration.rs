@@ -10,9 +10,7 @@
 //! the correction depend on the pose (a longer forearm moves the hand further when the elbow
 //! bends). Pure, deterministic.
 
-use crate::estimate::{
-    estimate_take, leaf_estimate, BoneLengths, Correction, Options, Predict, Smoothing,
-};
+use crate::estimate::{estimate_take, BoneLengths, Correction, Options, Predictor, Smoothing};
 /// Who a take's performer is, where it has always been found (defined in the model, which
 /// groups its training takes by performer).
 pub use crate::model::performer::{performer, performer_of};
@@ -256,6 +254,18 @@ impl Calibration {
 impl Correction for Calibration {
     fn correct(&self, principal: &[f32], out: &mut [f32]) {
         Calibration::correct(self, principal, out)
+    }
+
+    fn correct_difference(&self, s: &[f32], t: &[f32], diff: &mut [f32]) {
+        // The offset cancels; the slope times `s − t`.
+        let d = self.mean_principal.len();
+        if self.slope.is_empty() || d == 0 {
+            return;
+        }
+        let e: Vec<f32> = s.iter().zip(t).map(|(&a, &b)| a - b).collect();
+        for (row, o) in self.slope.chunks_exact(d).zip(diff.iter_mut()) {
+            *o += row.iter().zip(&e).map(|(&w, &x)| w * x).sum::<f32>();
+        }
     }
 
     fn bone_lengths(&self, model: &Model) -> Option<&[f32]> {
@@ -505,21 +515,12 @@ fn score_performer(
         let start = if ti == 0 { seg_end } else { 0 };
         // `target`'s estimates of the take, corrected by `cal` and held to its lengths.
         let run = |target: Target, cal: Option<&Calibration>, opts: Options| {
-            let p = |s: &[f32], leaf, out: &mut [f32]| {
-                let leaf = match target {
-                    Target::Model => leaf_estimate(model, s, leaf, out),
-                    Target::Global => {
-                        model.global_map.predict(s, out);
-                        0
-                    }
-                };
-                if let Some(c) = cal {
-                    c.correct(s, out);
-                }
-                leaf
+            let p = match target {
+                Target::Model => Predictor::leaves(model, cal),
+                Target::Global => Predictor::global(model, cal),
             };
             let lengths = cal.and_then(|c| c.bone_lengths(model));
-            estimate_take(model, t, &p as &Predict, opts, lengths, false)
+            estimate_take(model, t, &p, opts, lengths, false)
         };
         let (mine, global) = (Target::Model, Target::Global);
         // In PerformerFigures' order.

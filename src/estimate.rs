@@ -9,6 +9,8 @@
 //! are reported, not guessed.
 
 use crate::model::linalg::{masked_least_squares, Basis, Ridge};
+use crate::model::linear_map::LinearMap;
+use crate::model::rigid::{self, BlockScratch};
 use crate::model::{Model, ModelError, NormalisedTake};
 use crate::take::Take;
 use rayon::prelude::*;
@@ -110,6 +112,16 @@ pub trait Correction: Sync {
     /// Corrects `out`, the model's estimate of a normalised pose from its principal features
     /// `principal`, in place.
     fn correct(&self, principal: &[f32], out: &mut [f32]);
+    /// Adds to `diff` the correction at principal features `s` minus the correction at `t`
+    /// (what [`Smoothing::Time`] needs of it). By default the two corrections, each of nought.
+    fn correct_difference(&self, s: &[f32], t: &[f32], diff: &mut [f32]) {
+        let (mut a, mut b) = (vec![0f32; diff.len()], vec![0f32; diff.len()]);
+        self.correct(s, &mut a);
+        self.correct(t, &mut b);
+        for ((d, &x), &y) in diff.iter_mut().zip(&a).zip(&b) {
+            *d += x - y;
+        }
+    }
     /// The performer's length of each of `model`'s rigid bones, when known (one per bone);
     /// `None`: estimates are held to the take's own lengths.
     fn bone_lengths(&self, model: &Model) -> Option<&[f32]>;
@@ -155,50 +167,150 @@ fn calibrated<C: Correction + ?Sized>(
     estimate_take(
         model,
         take,
-        &|s, leaf, out| {
-            let leaf = leaf_estimate(model, s, leaf, out);
-            if let Some(c) = calibration {
-                c.correct(s, out);
-            }
-            leaf
-        },
+        &Predictor::leaves(model, calibration),
         opts,
         calibration.and_then(|c| c.bone_lengths(model)),
         keep_measured,
     )
 }
 
-/// A way to estimate a full pose from principal features: by the map of the given leaf, else
-/// of the leaf they classify into (a single map ignores the leaf); returns the leaf used (0 for
-/// a single map).
-pub(crate) type Predict<'a> = dyn Fn(&[f32], Option<u32>, &mut [f32]) -> u32 + Sync + 'a;
-
-/// The model's estimate from principal features `s` by `leaf`'s map, or by the map of the leaf
-/// `s` classifies into; returns the leaf.
-pub(crate) fn leaf_estimate(model: &Model, s: &[f32], leaf: Option<u32>, out: &mut [f32]) -> u32 {
-    let leaf = leaf.unwrap_or_else(|| model.tree.classify(s));
-    model.maps[leaf as usize].predict(s, out);
-    leaf
+/// A way to estimate a full pose from principal features: the map of the leaf they classify
+/// into (or of a given leaf), or the global map (one leaf, 0), then a performer's correction
+/// when there is one.
+pub(crate) struct Predictor<'a, C: Correction + ?Sized> {
+    model: &'a Model,
+    global: bool,
+    correction: Option<&'a C>,
 }
 
+impl<C: Correction + ?Sized> Clone for Predictor<'_, C> {
+    fn clone(&self) -> Self {
+        *self
+    }
+}
+
+impl<C: Correction + ?Sized> Copy for Predictor<'_, C> {}
+
+impl<'a, C: Correction + ?Sized> Predictor<'a, C> {
+    /// The model's leaf maps, corrected by `correction` when given.
+    pub(crate) fn leaves(model: &'a Model, correction: Option<&'a C>) -> Self {
+        Predictor {
+            model,
+            global: false,
+            correction,
+        }
+    }
+
+    /// The global map (a single leaf), corrected by `correction` when given.
+    pub(crate) fn global(model: &'a Model, correction: Option<&'a C>) -> Self {
+        Predictor {
+            model,
+            global: true,
+            correction,
+        }
+    }
+
+    /// The leaf principal features `s` are estimated by.
+    pub(crate) fn leaf(&self, s: &[f32]) -> u32 {
+        if self.global {
+            0
+        } else {
+            self.model.tree.classify(s)
+        }
+    }
+
+    fn map(&self, leaf: u32) -> &'a LinearMap {
+        if self.global {
+            &self.model.global_map
+        } else {
+            &self.model.maps[leaf as usize]
+        }
+    }
+
+    /// The estimate from `s` by `leaf`'s map (else by the leaf `s` classifies into) into `out`;
+    /// returns the leaf.
+    pub(crate) fn predict(&self, s: &[f32], leaf: Option<u32>, out: &mut [f32]) -> u32 {
+        let leaf = leaf.unwrap_or_else(|| self.leaf(s));
+        self.map(leaf).predict(s, out);
+        if let Some(c) = self.correction {
+            c.correct(s, out);
+        }
+        leaf
+    }
+
+    /// The estimate from `s` by `leaf` into `out`, and into `diff` that estimate minus the one
+    /// from `t` by the same leaf (the map read once for both).
+    pub(crate) fn predict_with_difference(
+        &self,
+        s: &[f32],
+        t: &[f32],
+        leaf: u32,
+        out: &mut [f32],
+        diff: &mut [f32],
+    ) {
+        self.map(leaf).predict_with_difference(s, t, out, diff);
+        if let Some(c) = self.correction {
+            c.correct(s, out);
+            c.correct_difference(s, t, diff);
+        }
+    }
+}
+
+/// Frames estimated together in parallel (per task).
+const CHUNK: usize = 512;
+
 /// Every usable frame of `take` by `predict`, its principal markers set to the measured ones,
-/// then (with [`Smoothing::Time`]) smoothed across leaf switches (`time::over_time`), then
+/// then (with [`Smoothing::Time`]) smoothed across leaf switches (`time::estimate`), then
 /// (with [`BoneLengths::Take`] and a model with rigid bones) held to `measured` lengths, or to
 /// the take's own where none are given. `keep_measured`: every marker a frame measured is put
 /// in its estimate and held too (what [`complete`] answers), not only the principal ones.
-pub(crate) fn estimate_take(
+/// Every pass is parallel over frames; the projection holds [`rigid::LANES`] frames at once.
+pub(crate) fn estimate_take<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
-    predict: &Predict,
+    predict: &Predictor<C>,
     opts: Options,
     measured: Option<&[f32]>,
     keep_measured: bool,
 ) -> Estimated {
     let f = model.features();
-    let pf = &model.tree.principal_features;
     let mut poses = vec![0f32; take.frames() * f];
     let mut leaves = vec![None; take.frames()];
-    const CHUNK: usize = 1024;
+    if opts.time == Smoothing::Off || !time::estimate(model, take, predict, &mut poses, &mut leaves)
+    {
+        each_frame_alone(model, take, predict, &mut poses, &mut leaves);
+    }
+    let mut held_to = None;
+    if opts.lengths == BoneLengths::Take && !model.rigid.is_empty() {
+        let target = match measured {
+            Some(l) => l.to_vec(),
+            None => model
+                .rigid
+                .take_lengths_of(&poses, f, CHUNK, |fr| leaves[fr].is_some()),
+        };
+        hold(model, take, &mut poses, &leaves, &target, keep_measured);
+        held_to = Some(target);
+    }
+    Estimated {
+        poses,
+        leaves,
+        lengths: held_to,
+    }
+}
+
+/// Every classifiable frame by its leaf's map, each alone, principal markers as measured.
+fn each_frame_alone<C: Correction + ?Sized>(
+    model: &Model,
+    take: &NormalisedTake,
+    predict: &Predictor<C>,
+    poses: &mut [f32],
+    leaves: &mut [Option<u32>],
+) {
+    let f = model.features();
+    let pf = &model.tree.principal_features;
+    if f == 0 {
+        return;
+    }
     poses
         .par_chunks_mut(f * CHUNK)
         .zip(leaves.par_chunks_mut(CHUNK))
@@ -209,62 +321,69 @@ pub(crate) fn estimate_take(
                 let fr = c * CHUNK + k;
                 if model.classifiable(take, fr) {
                     model.principal_of(take.pose(fr), &mut s);
-                    *leaf = Some(predict(&s, None, out));
+                    *leaf = Some(predict.predict(&s, None, out));
                     for (&col, &v) in pf.iter().zip(&s) {
                         out[col] = v;
                     }
                 }
             }
         });
-    if opts.time == Smoothing::Time {
-        time::over_time(model, take, predict, &mut poses, &leaves);
-    }
-    let mut held_to = None;
-    if opts.lengths == BoneLengths::Take && !model.rigid.is_empty() {
-        let target = match measured {
-            Some(l) => l.to_vec(),
-            None => model.rigid.take_lengths(
-                poses
-                    .chunks(f)
-                    .zip(&leaves)
-                    .filter(|(_, l)| l.is_some())
-                    .map(|(p, _)| p),
-            ),
-        };
-        let held = model
-            .rigid
-            .held(&model.principal_markers, model.labels.len());
-        poses
-            .par_chunks_mut(f)
-            .zip(&leaves)
-            .enumerate()
-            .filter(|(_, (_, l))| l.is_some())
-            .for_each_init(
-                || held.clone(),
-                |mine, (fr, (pose, _))| {
-                    if !keep_measured {
-                        return model.rigid.project(pose, &held, &target);
-                    }
-                    // The markers measured in this frame are kept as measured: hold the
-                    // estimated ones to them, not to the map's guess of them.
-                    let miss = take.frame_missing(fr);
-                    for (p, h) in mine.iter_mut().enumerate() {
-                        *h = held[p] || !miss[p];
-                        if !miss[p] {
-                            pose[3 * p..3 * p + 3]
-                                .copy_from_slice(&take.pose(fr)[3 * p..3 * p + 3]);
+}
+
+/// Holds every estimated frame of `poses` to `target` (`keep_measured`: with the markers it
+/// measured put back and held), [`rigid::LANES`] frames at a time.
+fn hold(
+    model: &Model,
+    take: &NormalisedTake,
+    poses: &mut [f32],
+    leaves: &[Option<u32>],
+    target: &[f32],
+    keep_measured: bool,
+) {
+    let f = model.features();
+    let held = model
+        .rigid
+        .held(&model.principal_markers, model.labels.len());
+    poses
+        .par_chunks_mut(f * CHUNK)
+        .zip(leaves.par_chunks(CHUNK))
+        .enumerate()
+        .for_each_init(
+            || (BlockScratch::default(), vec![held.clone(); rigid::LANES]),
+            |(scratch, masks), (c, (ps, lv))| {
+                let mut frames = ps
+                    .chunks_mut(f)
+                    .zip(lv)
+                    .enumerate()
+                    .filter(|(_, (_, l))| l.is_some())
+                    .map(|(k, (pose, _))| (c * CHUNK + k, pose))
+                    .peekable();
+                let mut block: Vec<&mut [f32]> = Vec::with_capacity(rigid::LANES);
+                while frames.peek().is_some() {
+                    block.clear();
+                    for (l, (fr, pose)) in frames.by_ref().take(rigid::LANES).enumerate() {
+                        if keep_measured {
+                            // The markers measured in this frame are kept as measured: hold the
+                            // estimated ones to them, not to the map's guess of them.
+                            let miss = take.frame_missing(fr);
+                            for (p, h) in masks[l].iter_mut().enumerate() {
+                                *h = held[p] || !miss[p];
+                                if !miss[p] {
+                                    pose[3 * p..3 * p + 3]
+                                        .copy_from_slice(&take.pose(fr)[3 * p..3 * p + 3]);
+                                }
+                            }
                         }
+                        block.push(pose);
                     }
-                    model.rigid.project(pose, mine, &target);
-                },
-            );
-        held_to = Some(target);
-    }
-    Estimated {
-        poses,
-        leaves,
-        lengths: held_to,
-    }
+                    let mine: Vec<&[bool]> =
+                        masks[..block.len()].iter().map(Vec::as_slice).collect();
+                    model
+                        .rigid
+                        .project_block(&mut block, &mine, target, scratch);
+                }
+            },
+        );
 }
 
 /// Gap filling's ridge: a little keeps coefficients sane when the present markers barely see
@@ -368,11 +487,8 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         .map(|p| model.principal_markers.contains(&p))
         .collect();
     let others = given.iter().filter(|&&g| !g).count().max(1);
-    let model_predict = |s: &[f32], leaf, out: &mut [f32]| leaf_estimate(model, s, leaf, out);
-    let global_predict = |s: &[f32], _, out: &mut [f32]| {
-        model.global_map.predict(s, out);
-        0
-    };
+    let model_predict = Predictor::leaves(model, None::<&dyn Correction>);
+    let global_predict = Predictor::global(model, None::<&dyn Correction>);
     // Per method, per marker, SSE: model as served, not held, held each frame alone; global
     // map as served, held each frame alone, as it is; nearest pose.
     let mut sse = [(); 7].map(|_| vec![0f64; m]);
@@ -391,7 +507,7 @@ pub fn evaluate(model: &Model, takes: &[NormalisedTake]) -> EstimateReport {
         let not_held = Options::from(BoneLengths::Off);
         let alone = served.with_time(Smoothing::Off);
         let est = [
-            (&model_predict as &Predict, served),
+            (&model_predict, served),
             (&model_predict, not_held),
             (&model_predict, alone),
             (&global_predict, served),

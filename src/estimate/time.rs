@@ -1,10 +1,10 @@
 //! [`super::Smoothing::Time`]: estimates from principal markers smoothed across the frames
 //! where the tree's leaf changes, within runs of consecutive estimated frames.
 //!
-//! The principal function is [`over_time`]; [`Smoother`] is the local linear fit it uses, over a
+//! The principal function is [`estimate`]; [`Smoother`] is the local linear fit it uses, over a
 //! bell-shaped [`Kernel`] whose sums cost three running sums per frame whatever its width.
 
-use super::{Predict, JUMP_MM_PER_S, MAX_SMOOTHING_FRAMES, SMOOTHING_SECONDS};
+use super::{Correction, Predictor, CHUNK, JUMP_MM_PER_S, MAX_SMOOTHING_FRAMES, SMOOTHING_SECONDS};
 use crate::model::{Model, NormalisedTake};
 use rayon::prelude::*;
 
@@ -61,6 +61,17 @@ fn same_leaf(leaves: &[Option<u32>], runs: &[(usize, usize)]) -> Vec<(usize, usi
     out
 }
 
+/// The runs of `take`'s estimated frames (broken at jumps of a principal marker) and each
+/// frame's stretch of its leaf within its run: [`runs`] and [`same_leaf`].
+type Stretches = (Vec<(usize, usize)>, Vec<(usize, usize)>);
+
+/// The [`Stretches`] of `take`'s frames, `leaves` their leaves.
+fn stretches(model: &Model, take: &NormalisedTake, leaves: &[Option<u32>]) -> Stretches {
+    let runs = runs(leaves, |fr| principal_jump(model, take, fr));
+    let same = same_leaf(leaves, &runs);
+    (runs, same)
+}
+
 /// The kernel of [`super::Smoothing::Time`]: three boxes of half-widths `boxes` convolved (a
 /// quadratic B-spline's bell, close to a Gaussian), `σ² = Σ h(h + 1)/3` frames², so that its
 /// sums over a window cost three running sums, whatever its width.
@@ -107,11 +118,13 @@ impl Kernel {
     }
 
     /// `S(x)` at the frames `t0..t0 + rows.len() / f` (the kernel's sum of the rows of `src`
-    /// around each, over its total): every one must have its whole support inside its run.
-    /// Three running sums.
+    /// around each, over its total; `src`'s first row is frame `base`): every one must have its
+    /// whole support inside its run. Three running sums.
+    #[allow(clippy::too_many_arguments)]
     fn smooth_inside(
         &self,
         src: &[f32],
+        base: usize,
         f: usize,
         t0: usize,
         rows: &mut [f32],
@@ -119,7 +132,7 @@ impl Kernel {
     ) {
         let n = rows.len() / f;
         let h = self.half;
-        let input = &src[(t0 - h) * f..(t0 + n + h) * f];
+        let input = &src[(t0 - h - base) * f..(t0 + n + h - base) * f];
         let [a, b] = scratch;
         running_sum(input, f, self.boxes[0], a);
         running_sum(a, f, self.boxes[1], b);
@@ -180,18 +193,28 @@ impl Smoother<'_> {
         t.saturating_sub(h).max(start)..(t + h + 1).min(end)
     }
 
+    /// Whether another leaf than `t`'s is within its window (`same`: from [`same_leaf`]); else
+    /// the update of [`super::Smoothing::Time`] is nought.
+    fn near_switch(&self, t: usize, same: &[(usize, usize)]) -> bool {
+        let w = self.window(t);
+        w.len() >= 2 && (w.start < same[t].0 || w.end > same[t].1)
+    }
+
     /// Whether the kernel's whole support around `t` lies in its run.
     fn inside(&self, t: usize) -> bool {
         self.window(t).len() == 2 * self.kernel.half + 1
     }
 
-    /// `S(src)` (`src`: `frames × f`) at the frames of `frames` for which `want` holds, into
-    /// the rows of `sm` (`frames.len() × f`; other rows are left unspecified). A frame whose run
-    /// is one frame is its own value. Inside a run, three running sums; near its ends, the
-    /// weights of [`local_linear_weights`].
+    /// `S(src)` (`src`: rows of `f` values, the first frame `base`'s, holding every frame of
+    /// the runs within the kernel's support of `frames`) at the frames of `frames` for which
+    /// `want` holds, into the rows of `sm` (`frames.len() × f`; other rows are left
+    /// unspecified). A frame whose run is one frame is its own value. Inside a run, three
+    /// running sums; near its ends, the weights of [`local_linear_weights`].
+    #[allow(clippy::too_many_arguments)]
     fn smooth(
         &self,
         src: &[f32],
+        base: usize,
         f: usize,
         frames: std::ops::Range<usize>,
         want: impl Fn(usize) -> bool,
@@ -209,7 +232,8 @@ impl Smoother<'_> {
                     let window = self.window(t);
                     let w = local_linear_weights(&self.kernel.weights, t, window.clone());
                     for (j, &wj) in window.zip(&w) {
-                        for (o, &x) in row.iter_mut().zip(&src[j * f..(j + 1) * f]) {
+                        for (o, &x) in row.iter_mut().zip(&src[(j - base) * f..(j - base + 1) * f])
+                        {
                             *o += wj * x;
                         }
                     }
@@ -224,76 +248,132 @@ impl Smoother<'_> {
             }
             if (start..t).any(&want) {
                 let rows = &mut sm[(start - c0) * f..(t - c0) * f];
-                self.kernel.smooth_inside(src, f, start, rows, scratch);
+                self.kernel
+                    .smooth_inside(src, base, f, start, rows, scratch);
             }
         }
     }
 }
 
-/// [`super::Smoothing::Time`] on the estimates `poses` (`frames × f`, principal markers as
-/// measured) of `take` made by `predict`, `leaves` their leaves: in each frame whose kernel
-/// support holds a frame of another leaf, `e + S(e) − T(S(s))` (see there).
-pub(super) fn over_time(
+/// Every classifiable frame of `take` estimated by `predict` with [`super::Smoothing::Time`],
+/// into `poses` (`frames × f`, principal markers as measured, zeros where a frame is not
+/// estimated) and `leaves`; `false` (nothing written) where the take's rate gives no kernel.
+///
+/// In passes, each parallel over frames: classify every frame (the switches are known before
+/// any map is applied) and smooth the principal features `S(s)` at the frames near a switch;
+/// map every frame, and at those frames also `e − T(S(s))`, which the maps and corrections,
+/// being affine, give as the map's slope times `s − S(s)` (read with the same weights as `e`);
+/// then `S(e)` plus that. So `e + S(e) − T(S(s))` costs one pass over the leaf's weights per
+/// frame, not two, and rounds differently from adding the three (within 1e-4 mm).
+pub(super) fn estimate<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
-    predict: &Predict,
+    predict: &Predictor<C>,
     poses: &mut [f32],
-    leaves: &[Option<u32>],
-) {
+    leaves: &mut [Option<u32>],
+) -> bool {
     let f = model.features();
+    let pf = &model.tree.principal_features;
+    let p = pf.len();
+    let n = take.frames();
     let sigma = (SMOOTHING_SECONDS * take.fps).min(MAX_SMOOTHING_FRAMES);
-    if !(sigma.is_finite() && sigma > 0.0) || f == 0 {
-        return;
+    if !(sigma.is_finite() && sigma > 0.0) || f == 0 || p == 0 {
+        return false;
     }
     let kernel = Kernel::new(sigma);
     if kernel.half == 0 {
-        return;
+        return false;
     }
-    let runs = runs(leaves, |fr| principal_jump(model, take, fr));
-    let same = same_leaf(leaves, &runs);
+    // The principal features and leaf of every classifiable frame.
+    let mut s = vec![0f32; n * p];
+    s.par_chunks_mut(p * CHUNK)
+        .zip(leaves.par_chunks_mut(CHUNK))
+        .enumerate()
+        .for_each(|(c, (rows, lv))| {
+            for (k, (row, leaf)) in rows.chunks_mut(p).zip(lv.iter_mut()).enumerate() {
+                let fr = c * CHUNK + k;
+                if model.classifiable(take, fr) {
+                    let pose = take.pose(fr);
+                    for (o, &col) in row.iter_mut().zip(pf) {
+                        *o = pose[col];
+                    }
+                    *leaf = Some(predict.leaf(row));
+                }
+            }
+        });
+    let leaves: &[Option<u32>] = leaves;
+    let (runs, same) = stretches(model, take, leaves);
     let smoother = Smoother {
         kernel,
         runs: &runs,
     };
-    // Whether another leaf than `t`'s is within its window (else the update is nought).
-    let switch = |t: usize| {
-        let w = smoother.window(t);
-        w.len() >= 2 && (w.start < same[t].0 || w.end > same[t].1)
-    };
-    let pf = &model.tree.principal_features;
-    let src = poses.to_vec();
-    const CHUNK: usize = 512;
+    let switch = |t: usize| smoother.near_switch(t, &same);
+    let scratch = || (Vec::new(), [Vec::new(), Vec::new()]);
+    // S(s) at the frames near a switch (other rows unspecified).
+    let mut smoothed_s = vec![0f32; n * p];
+    smoothed_s
+        .par_chunks_mut(p * CHUNK)
+        .enumerate()
+        .for_each_init(scratch, |(sm, scratch), (c, out)| {
+            let frames = c * CHUNK..c * CHUNK + out.len() / p;
+            if frames.clone().any(switch) {
+                smoother.smooth(&s, 0, p, frames, switch, sm, scratch);
+                out.copy_from_slice(sm);
+            }
+        });
+    // Per chunk, with the frames within the kernel's reach either side: e at every frame,
+    // e − T(S(s)) at the chunk's frames near a switch, then S(e) plus that. Everything a chunk
+    // needs is its own (the few frames either side mapped twice, by it and its neighbour, the
+    // same way), so no take-sized buffer beyond the answer.
+    let h = smoother.kernel.half;
     poses.par_chunks_mut(f * CHUNK).enumerate().for_each_init(
-        || {
-            (
-                Vec::new(),
-                [Vec::new(), Vec::new()],
-                Vec::new(),
-                vec![0f32; f],
-            )
-        },
-        |(sm, scratch, s, p), (c, out)| {
+        || (Vec::new(), Vec::new(), Vec::new(), [Vec::new(), Vec::new()]),
+        |(e, near, sm, scratch), (c, out)| {
             let frames = c * CHUNK..c * CHUNK + out.len() / f;
-            if !frames.clone().any(switch) {
+            let reach = frames.start.saturating_sub(h)..(frames.end + h).min(n);
+            let any = frames.clone().any(switch);
+            let mapped = if any { reach.clone() } else { frames.clone() };
+            e.clear();
+            e.resize(mapped.len() * f, 0.0);
+            near.clear();
+            near.resize(if any { out.len() } else { 0 }, 0.0);
+            for (t, row) in mapped.clone().zip(e.chunks_mut(f)) {
+                let Some(leaf) = leaves[t] else { continue };
+                let st = &s[t * p..(t + 1) * p];
+                if any && frames.contains(&t) && switch(t) {
+                    let k = t - frames.start;
+                    let ss = &smoothed_s[t * p..(t + 1) * p];
+                    let drow = &mut near[k * f..(k + 1) * f];
+                    predict.predict_with_difference(st, ss, leaf, row, drow);
+                } else {
+                    predict.predict(st, Some(leaf), row);
+                }
+                for (&col, &v) in pf.iter().zip(st) {
+                    row[col] = v;
+                }
+            }
+            let own = (frames.start - mapped.start) * f;
+            if !any {
+                out.copy_from_slice(&e[own..own + out.len()]);
                 return;
             }
-            smoother.smooth(&src, f, frames.clone(), switch, sm, scratch);
-            for ((t, row), smoothed) in frames.zip(out.chunks_mut(f)).zip(sm.chunks(f)) {
+            smoother.smooth(e, mapped.start, f, frames.clone(), switch, sm, scratch);
+            for (k, (t, row)) in frames.clone().zip(out.chunks_mut(f)).enumerate() {
+                let at = k * f..(k + 1) * f;
                 if !switch(t) {
+                    row.copy_from_slice(&e[own + at.start..own + at.end]);
                     continue;
                 }
-                s.clear();
-                s.extend(pf.iter().map(|&col| smoothed[col]));
-                predict(s, leaves[t], p);
-                for ((o, &sv), &pv) in row.iter_mut().zip(smoothed).zip(p.iter()) {
-                    *o += sv - pv;
+                for ((o, &sv), &dv) in row.iter_mut().zip(&sm[at.clone()]).zip(&near[at]) {
+                    *o = sv + dv;
                 }
-                for &col in pf {
-                    row[col] = src[t * f + col];
+                for (&col, &v) in pf.iter().zip(&s[t * p..(t + 1) * p]) {
+                    row[col] = v;
                 }
             }
         },
     );
+    true
 }
 
 /// The weights `w_j` (frames `window`) of a local linear least-squares fit at frame `t` with
@@ -330,8 +410,61 @@ mod tests {
     use super::*;
     use crate::estimate::estimate_take;
     use crate::model::performer::synthetic::take;
-    use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
+    use crate::model::{self, rigid, NoProgress, TrainConfig, TrainingSet};
     use crate::take::Take;
+
+    /// The estimate over time as first written (issue 25), the reference the fast path is held
+    /// to: `e + S(e) − T(S(s))` with a second map per frame near a switch, after `poses` (the
+    /// frames' estimates, principal markers as measured) are made.
+    pub(crate) fn over_time_reference<C: Correction + ?Sized>(
+        model: &Model,
+        take: &NormalisedTake,
+        predict: &Predictor<C>,
+        poses: &mut [f32],
+        leaves: &[Option<u32>],
+    ) {
+        let f = model.features();
+        let sigma = (SMOOTHING_SECONDS * take.fps).min(MAX_SMOOTHING_FRAMES);
+        if !(sigma.is_finite() && sigma > 0.0) || f == 0 {
+            return;
+        }
+        let kernel = Kernel::new(sigma);
+        if kernel.half == 0 {
+            return;
+        }
+        let (runs, same) = stretches(model, take, leaves);
+        let smoother = Smoother {
+            kernel,
+            runs: &runs,
+        };
+        let switch = |t: usize| smoother.near_switch(t, &same);
+        let pf = &model.tree.principal_features;
+        let src = poses.to_vec();
+        let (mut sm, mut scratch, mut s, mut p) = (
+            Vec::new(),
+            [Vec::new(), Vec::new()],
+            Vec::new(),
+            vec![0f32; f],
+        );
+        for (c, out) in poses.chunks_mut(f * CHUNK).enumerate() {
+            let frames = c * CHUNK..c * CHUNK + out.len() / f;
+            smoother.smooth(&src, 0, f, frames.clone(), switch, &mut sm, &mut scratch);
+            for ((t, row), smoothed) in frames.zip(out.chunks_mut(f)).zip(sm.chunks(f)) {
+                if !switch(t) {
+                    continue;
+                }
+                s.clear();
+                s.extend(pf.iter().map(|&col| smoothed[col]));
+                predict.predict(&s, leaves[t], &mut p);
+                for ((o, &sv), &pv) in row.iter_mut().zip(smoothed).zip(p.iter()) {
+                    *o += sv - pv;
+                }
+                for &col in pf {
+                    row[col] = src[t * f + col];
+                }
+            }
+        }
+    }
 
     /// `S(src)` at every frame of a run (`src` where a frame is in none).
     fn smoothed(src: &[f32], f: usize, runs: &[(usize, usize)], sigma: f64) -> Vec<f32> {
@@ -344,6 +477,7 @@ mod tests {
         let n = runs.len();
         smoother.smooth(
             src,
+            0,
             f,
             0..n,
             in_run,
@@ -376,7 +510,7 @@ mod tests {
         let n = 4 * h + 1;
         let src: Vec<f32> = (0..n).map(|i| ((i * 37) % 11) as f32).collect();
         let mut row = vec![0f32; 1];
-        k.smooth_inside(&src, 1, 2 * h, &mut row, &mut [Vec::new(), Vec::new()]);
+        k.smooth_inside(&src, 0, 1, 2 * h, &mut row, &mut [Vec::new(), Vec::new()]);
         let direct: f64 = (0..n)
             .filter(|&j| j.abs_diff(2 * h) <= h)
             .map(|j| k.weights[j.abs_diff(2 * h)] * src[j] as f64)
@@ -493,10 +627,7 @@ mod tests {
     fn over_time_changes_only_frames_near_a_leaf_switch_and_never_a_single_map() {
         let (m, t) = unseen();
         let f = m.features();
-        let global = |s: &[f32], _: Option<u32>, out: &mut [f32]| {
-            m.global_map.predict(s, out);
-            0
-        };
+        let global = Predictor::global(&m, None::<&dyn Correction>);
         let time = Options::from(BoneLengths::Off).with_time(Smoothing::Time);
         let alone = Options::from(BoneLengths::Off);
         let g = [time, alone].map(|o| estimate_take(&m, &t, &global, o, None, false));
@@ -553,5 +684,189 @@ mod tests {
             rms(&e[0]),
             rms(&e[1])
         );
+    }
+
+    /// A performer's correction for the tests: an offset and a slope on the principal features.
+    struct Affine {
+        offset: Vec<f32>,
+        slope: Vec<f32>,
+    }
+
+    impl Correction for Affine {
+        fn correct(&self, s: &[f32], out: &mut [f32]) {
+            let d = s.len();
+            for (c, o) in out.iter_mut().enumerate() {
+                let row = &self.slope[c * d..(c + 1) * d];
+                *o += self.offset[c] + row.iter().zip(s).map(|(w, x)| w * x).sum::<f32>();
+            }
+        }
+
+        fn bone_lengths(&self, _: &Model) -> Option<&[f32]> {
+            None
+        }
+    }
+
+    /// `estimate_take` as first written: each frame's map, then the reference over time, then
+    /// each bone's median by a full selection and each frame held by `Rigid::project`.
+    fn reference_estimate<C: Correction + ?Sized>(
+        m: &Model,
+        t: &NormalisedTake,
+        predict: &Predictor<C>,
+        opts: Options,
+        keep_measured: bool,
+    ) -> Estimated {
+        let (f, n) = (m.features(), t.frames());
+        let pf = &m.tree.principal_features;
+        let mut poses = vec![0f32; n * f];
+        let mut leaves = vec![None; n];
+        let mut s = Vec::new();
+        for fr in 0..n {
+            if m.classifiable(t, fr) {
+                m.principal_of(t.pose(fr), &mut s);
+                let out = &mut poses[fr * f..(fr + 1) * f];
+                leaves[fr] = Some(predict.predict(&s, None, out));
+                for (&c, &v) in pf.iter().zip(&s) {
+                    out[c] = v;
+                }
+            }
+        }
+        if opts.time == Smoothing::Time {
+            over_time_reference(m, t, predict, &mut poses, &leaves);
+        }
+        let mut lengths = None;
+        if opts.lengths == BoneLengths::Take && !m.rigid.is_empty() {
+            let estimated: Vec<usize> = (0..n).filter(|&fr| leaves[fr].is_some()).collect();
+            let target: Vec<f32> = m
+                .rigid
+                .bones
+                .iter()
+                .map(|b| {
+                    let (a, b) = (3 * b.a as usize, 3 * b.b as usize);
+                    let mut l: Vec<f32> = estimated
+                        .iter()
+                        .map(|&fr| {
+                            let p = &poses[fr * f..(fr + 1) * f];
+                            let d = |k: usize| p[b + k] - p[a + k];
+                            (d(0) * d(0) + d(1) * d(1) + d(2) * d(2)).sqrt()
+                        })
+                        .collect();
+                    let mid = l.len() / 2;
+                    *l.select_nth_unstable_by(mid, f32::total_cmp).1
+                })
+                .collect();
+            let held = m.rigid.held(&m.principal_markers, m.labels.len());
+            for &fr in &estimated {
+                let pose = &mut poses[fr * f..(fr + 1) * f];
+                let mut mine = held.clone();
+                if keep_measured {
+                    let miss = t.frame_missing(fr);
+                    for p in 0..m.labels.len() {
+                        mine[p] = held[p] || !miss[p];
+                        if !miss[p] {
+                            pose[3 * p..3 * p + 3].copy_from_slice(&t.pose(fr)[3 * p..3 * p + 3]);
+                        }
+                    }
+                }
+                m.rigid.project(pose, &mine, &target);
+            }
+            lengths = Some(target);
+        }
+        Estimated {
+            poses,
+            leaves,
+            lengths,
+        }
+    }
+
+    #[test]
+    fn the_fast_estimate_is_the_reference_within_a_hundredth_of_a_millimetre() {
+        let (mut m, _) = unseen();
+        // Bones between every pair of neighbouring markers (some between two principal ones,
+        // which stay as they are), lengths the take's own.
+        let markers = m.labels.len() as u32;
+        m.rigid = rigid::Rigid {
+            bones: (0..markers - 1)
+                .map(|a| rigid::Bone {
+                    a,
+                    b: a + 1,
+                    mean_mm: 300.0,
+                    spread: 0.0,
+                })
+                .collect(),
+            still: vec![],
+        };
+        // A long take (several chunks), with frames that cannot be estimated, a jump, and
+        // markers the request did not measure (for `keep_measured`).
+        let mut t = m
+            .normalise_take(&take("20_01", 2300, [0.0, 25.0, 15.0], 7.0))
+            .unwrap();
+        let (mk, f) = (m.labels.len(), m.features());
+        let principal = m.principal_markers[0];
+        for fr in [0, 700, 701, 1500] {
+            t.missing[fr * mk + principal] = true;
+            t.poses[fr * f + 3 * principal..fr * f + 3 * principal + 3].fill(0.0);
+        }
+        for fr in 1100..2300 {
+            t.poses[fr * f + 3 * principal] += 400.0;
+        }
+        for fr in 0..t.frames() {
+            for p in (0..mk).filter(|p| !m.principal_markers.contains(p)) {
+                if (fr / 37 + p) % 3 != 0 {
+                    t.missing[fr * mk + p] = true;
+                }
+            }
+        }
+        let d = m.tree.principal_features.len();
+        let affine = Affine {
+            offset: (0..f).map(|c| (c % 7) as f32 - 3.0).collect(),
+            slope: (0..f * d).map(|i| ((i % 11) as f32 - 5.0) * 0.01).collect(),
+        };
+        let served = Options::default();
+        let variants = [
+            served,
+            served.with_time(Smoothing::Off),
+            Options::from(BoneLengths::Off),
+            Options::from(BoneLengths::Off).with_time(Smoothing::Time),
+        ];
+        let check = |label: &str, fast: &Estimated, slow: &Estimated, exact: bool| {
+            assert_eq!(fast.leaves, slow.leaves, "{label}");
+            assert!(fast.leaves.iter().filter(|l| l.is_none()).count() >= 4);
+            let worst = fast
+                .poses
+                .iter()
+                .zip(&slow.poses)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+            assert!(worst <= 0.01, "{label}: {worst} mm");
+            if exact {
+                assert_eq!(fast.poses, slow.poses, "{label}");
+            }
+            match (&fast.lengths, &slow.lengths) {
+                (Some(a), Some(b)) => {
+                    for (x, y) in a.iter().zip(b) {
+                        assert!((x - y).abs() <= 0.01, "{label}: {x} against {y}");
+                    }
+                }
+                (a, b) => assert_eq!(a.is_some(), b.is_some(), "{label}"),
+            }
+        };
+        for (name, predict) in [
+            ("leaves", Predictor::leaves(&m, None::<&dyn Correction>)),
+            (
+                "corrected",
+                Predictor::leaves(&m, Some(&affine as &dyn Correction)),
+            ),
+            ("global", Predictor::global(&m, None::<&dyn Correction>)),
+        ] {
+            for opts in variants {
+                for keep in [false, true] {
+                    let fast = estimate_take(&m, &t, &predict, opts, None, keep);
+                    let slow = reference_estimate(&m, &t, &predict, opts, keep);
+                    // Each frame alone is the same arithmetic: the same bits.
+                    let exact = opts.time == Smoothing::Off;
+                    check(&format!("{name} {opts:?} {keep}"), &fast, &slow, exact);
+                }
+            }
+        }
     }
 }

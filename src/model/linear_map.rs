@@ -23,16 +23,161 @@ pub struct LinearMap {
 
 impl LinearMap {
     /// Writes the estimated full pose for principal features `s` into `out` (`f` values).
+    ///
+    /// Each output adds its terms in the same order (`y_mean`, then `j` ascending, no fused
+    /// multiply-add) whichever kernel runs, so the result is the same bit for bit; the
+    /// columns are taken [`BLOCK`] at a time so that their sums stay in registers, with AVX2
+    /// where the processor has it.
     pub fn predict(&self, s: &[f32], out: &mut [f32]) {
-        out.copy_from_slice(&self.y_mean);
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: `has_avx2` is true only where the processor reports AVX2.
+            unsafe { self.predict_avx(s, out) };
+            return;
+        }
+        self.predict_portable(s, out)
+    }
+
+    /// [`LinearMap::predict`] at `s` into `out`, and into `diff` the map at `s` minus the map at
+    /// `t` (`Σ_j (s_j − t_j) · weights[j, ..]`: the intercept cancels), reading the weights once.
+    pub fn predict_with_difference(&self, s: &[f32], t: &[f32], out: &mut [f32], diff: &mut [f32]) {
+        #[cfg(target_arch = "x86_64")]
+        if has_avx2() {
+            // SAFETY: as in `predict`.
+            unsafe { self.predict_with_difference_avx(s, t, out, diff) };
+            return;
+        }
+        self.predict_with_difference_portable(s, t, out, diff)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn predict_avx(&self, s: &[f32], out: &mut [f32]) {
+        self.predict_portable(s, out)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn predict_with_difference_avx(
+        &self,
+        s: &[f32],
+        t: &[f32],
+        out: &mut [f32],
+        diff: &mut [f32],
+    ) {
+        self.predict_with_difference_portable(s, t, out, diff)
+    }
+
+    #[inline(always)]
+    fn predict_portable(&self, s: &[f32], out: &mut [f32]) {
+        let (mut buf, mut heap) = ([0f32; STACK_FEATURES], Vec::new());
+        let d = differences(s, &self.s_mean, &mut buf, &mut heap);
+        self.predict_centred(d, out)
+    }
+
+    /// `y_mean + Σ_j d_j · weights[j, ..]` into `out`.
+    #[inline(always)]
+    fn predict_centred(&self, d: &[f32], out: &mut [f32]) {
         let f = self.y_mean.len();
-        for (j, (&sj, &mj)) in s.iter().zip(&self.s_mean).enumerate() {
-            let d = sj - mj;
-            let w = &self.weights[j * f..(j + 1) * f];
-            for (o, &wv) in out.iter_mut().zip(w) {
-                *o += d * wv;
+        let mut c0 = 0;
+        while c0 + BLOCK <= f {
+            let mut acc: [f32; BLOCK] = self.y_mean[c0..c0 + BLOCK].try_into().expect("a block");
+            for (j, &dj) in d.iter().enumerate() {
+                let w = &self.weights[j * f + c0..j * f + c0 + BLOCK];
+                for (a, &wv) in acc.iter_mut().zip(w) {
+                    *a += dj * wv;
+                }
+            }
+            out[c0..c0 + BLOCK].copy_from_slice(&acc);
+            c0 += BLOCK;
+        }
+        let tail = &mut out[c0..f];
+        tail.copy_from_slice(&self.y_mean[c0..f]);
+        for (j, &dj) in d.iter().enumerate() {
+            for (o, &wv) in tail.iter_mut().zip(&self.weights[j * f + c0..(j + 1) * f]) {
+                *o += dj * wv;
             }
         }
+    }
+
+    #[inline(always)]
+    fn predict_with_difference_portable(
+        &self,
+        s: &[f32],
+        t: &[f32],
+        out: &mut [f32],
+        diff: &mut [f32],
+    ) {
+        let (mut buf, mut heap) = ([0f32; STACK_FEATURES], Vec::new());
+        let d = differences(s, &self.s_mean, &mut buf, &mut heap);
+        let (mut buf2, mut heap2) = ([0f32; STACK_FEATURES], Vec::new());
+        let e = differences(s, t, &mut buf2, &mut heap2);
+        self.predict_centred_with(d, e, out, diff)
+    }
+
+    /// [`LinearMap::predict_centred`] at `d` into `out` and `Σ_j e_j · weights[j, ..]` into
+    /// `diff`.
+    #[inline(always)]
+    fn predict_centred_with(&self, d: &[f32], e: &[f32], out: &mut [f32], diff: &mut [f32]) {
+        let f = self.y_mean.len();
+        let mut c0 = 0;
+        while c0 + BLOCK <= f {
+            let mut acc: [f32; BLOCK] = self.y_mean[c0..c0 + BLOCK].try_into().expect("a block");
+            let mut dacc = [0f32; BLOCK];
+            for (j, (&dj, &ej)) in d.iter().zip(e).enumerate() {
+                let w = &self.weights[j * f + c0..j * f + c0 + BLOCK];
+                for ((a, da), &wv) in acc.iter_mut().zip(dacc.iter_mut()).zip(w) {
+                    *a += dj * wv;
+                    *da += ej * wv;
+                }
+            }
+            out[c0..c0 + BLOCK].copy_from_slice(&acc);
+            diff[c0..c0 + BLOCK].copy_from_slice(&dacc);
+            c0 += BLOCK;
+        }
+        let (tail, dtail) = (&mut out[c0..f], &mut diff[c0..f]);
+        tail.copy_from_slice(&self.y_mean[c0..f]);
+        dtail.fill(0.0);
+        for (j, (&dj, &ej)) in d.iter().zip(e).enumerate() {
+            let w = &self.weights[j * f + c0..(j + 1) * f];
+            for ((o, od), &wv) in tail.iter_mut().zip(dtail.iter_mut()).zip(w) {
+                *o += dj * wv;
+                *od += ej * wv;
+            }
+        }
+    }
+}
+
+/// Output columns a map's kernel sums at once (in registers: four AVX vectors).
+const BLOCK: usize = 32;
+
+/// Whether the processor has AVX2 (std caches the answer).
+#[cfg(target_arch = "x86_64")]
+fn has_avx2() -> bool {
+    std::is_x86_feature_detected!("avx2")
+}
+
+/// Principal features a map's kernel keeps on the stack (more go to the heap).
+const STACK_FEATURES: usize = 96;
+
+/// `a_j − b_j`, in `buf` when there are few, else in `heap`. Inlined (not a closure) so that
+/// it is compiled with the calling kernel's target features.
+#[inline(always)]
+fn differences<'a>(
+    a: &[f32],
+    b: &[f32],
+    buf: &'a mut [f32; STACK_FEATURES],
+    heap: &'a mut Vec<f32>,
+) -> &'a [f32] {
+    let n = a.len().min(b.len());
+    if n <= STACK_FEATURES {
+        for ((o, &x), &y) in buf.iter_mut().zip(a).zip(b) {
+            *o = x - y;
+        }
+        &buf[..n]
+    } else {
+        heap.extend(a.iter().zip(b).map(|(&x, &y)| x - y));
+        heap
     }
 }
 

@@ -15,6 +15,7 @@
 //! give. Pure, deterministic. BENCHMARKS.md, "Bone lengths held", has what each buys.
 
 use super::TrainingSet;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 /// Most a bone's length may vary within a training take (its standard deviation over its mean,
@@ -142,20 +143,87 @@ impl Rigid {
     /// Each bone's median length (mm) over `poses` (a take's estimates): the lengths the
     /// estimates agree on, robust to the frames whose estimate is off.
     pub fn take_lengths<'a>(&self, poses: impl IntoIterator<Item = &'a [f32]>) -> Vec<f32> {
-        let poses: Vec<&[f32]> = poses.into_iter().collect();
-        self.bones
-            .iter()
-            .map(|bone| {
-                let mut l: Vec<f32> = poses
-                    .iter()
-                    .map(|p| dist(p, bone.a as usize, bone.b as usize))
-                    .collect();
-                if l.is_empty() {
-                    return bone.mean_mm;
+        let mut rows = Vec::new();
+        let mut row = vec![0f32; self.bones.len()];
+        for pose in poses {
+            self.lengths_of(pose, &mut row);
+            rows.extend_from_slice(&row);
+        }
+        self.medians(&rows)
+    }
+
+    /// Each bone's length (mm) in `pose`, into `out` (one per bone).
+    pub fn lengths_of(&self, pose: &[f32], out: &mut [f32]) {
+        for (o, bone) in out.iter_mut().zip(&self.bones) {
+            *o = dist(pose, bone.a as usize, bone.b as usize);
+        }
+    }
+
+    /// Each bone's median over `rows` (`frames × bones`, from [`Rigid::lengths_of`]); a bone's
+    /// mean length where there are no rows.
+    pub fn medians(&self, rows: &[f32]) -> Vec<f32> {
+        let nb = self.bones.len();
+        let mut scratch = Vec::new();
+        (0..nb)
+            .map(|b| {
+                let mut column: Vec<f32> = rows.iter().skip(b).step_by(nb).copied().collect();
+                if column.is_empty() {
+                    return self.bones[b].mean_mm;
                 }
-                let mid = l.len() / 2;
-                *l.select_nth_unstable_by(mid, f32::total_cmp).1
+                median(&mut column, &mut scratch)
             })
+            .collect()
+    }
+
+    /// [`Rigid::take_lengths`] over the frames of `poses` (`frames × f`) for which `estimated`
+    /// holds, in parallel: the lengths by chunks of `chunk` frames, bone by bone, then each
+    /// bone's median.
+    pub fn take_lengths_of(
+        &self,
+        poses: &[f32],
+        f: usize,
+        chunk: usize,
+        estimated: impl Fn(usize) -> bool + Sync,
+    ) -> Vec<f32> {
+        let nb = self.bones.len();
+        if nb == 0 || f == 0 {
+            return Vec::new();
+        }
+        let chunk = chunk.max(1);
+        // Per chunk, bone-major: `nb` runs of the chunk's estimated frames.
+        let parts: Vec<(Vec<f32>, usize)> = poses
+            .par_chunks(f * chunk)
+            .enumerate()
+            .map(|(c, ps)| {
+                let frames: Vec<&[f32]> = ps
+                    .chunks_exact(f)
+                    .enumerate()
+                    .filter(|&(k, _)| estimated(c * chunk + k))
+                    .map(|(_, p)| p)
+                    .collect();
+                let mut out = Vec::with_capacity(nb * frames.len());
+                for bone in &self.bones {
+                    let (a, b) = (bone.a as usize, bone.b as usize);
+                    out.extend(frames.iter().map(|p| dist(p, a, b)));
+                }
+                (out, frames.len())
+            })
+            .collect();
+        (0..nb)
+            .into_par_iter()
+            .map_init(
+                || (Vec::new(), Vec::new()),
+                |(column, scratch), b| {
+                    column.clear();
+                    for (part, k) in &parts {
+                        column.extend_from_slice(&part[b * k..(b + 1) * k]);
+                    }
+                    if column.is_empty() {
+                        return self.bones[b].mean_mm;
+                    }
+                    median(column, scratch)
+                },
+            )
             .collect()
     }
 
@@ -211,6 +279,253 @@ impl Rigid {
             }
         }
     }
+}
+
+/// Poses [`Rigid::project_block`] holds at once, one per SIMD lane.
+pub const LANES: usize = 8;
+
+impl Rigid {
+    /// [`Rigid::project`] on up to [`LANES`] poses at once, `poses[i]` with its held markers
+    /// `held[i]` (`held.len() == poses.len()`), one pose per SIMD lane (AVX2 where the processor
+    /// has it): each pose gets the same operations in the same order as `project` gives it, so
+    /// the same result bit for bit. Gauss-Seidel is sequential within a pose; across poses it is
+    /// not, which is what the lanes use. `scratch` is reused between calls.
+    pub fn project_block(
+        &self,
+        poses: &mut [&mut [f32]],
+        held: &[&[bool]],
+        lengths: &[f32],
+        scratch: &mut BlockScratch,
+    ) {
+        if lengths.len() != self.bones.len() || poses.is_empty() {
+            return;
+        }
+        debug_assert!(poses.len() <= LANES && held.len() == poses.len());
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the processor reports AVX2.
+            unsafe { self.project_block_avx2(poses, held, lengths, scratch) };
+            return;
+        }
+        self.project_block_portable(poses, held, lengths, scratch)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn project_block_avx2(
+        &self,
+        poses: &mut [&mut [f32]],
+        held: &[&[bool]],
+        lengths: &[f32],
+        scratch: &mut BlockScratch,
+    ) {
+        self.project_block_portable(poses, held, lengths, scratch)
+    }
+
+    #[inline(always)]
+    fn project_block_portable(
+        &self,
+        poses: &mut [&mut [f32]],
+        held: &[&[bool]],
+        lengths: &[f32],
+        scratch: &mut BlockScratch,
+    ) {
+        let n = poses.len().min(held.len()).min(LANES);
+        let f = poses[0].len();
+        // The bones' weights per lane, and the markers they touch, from the held markers and
+        // lengths: the same from one block to the next unless the held markers change.
+        let same = scratch.n == n
+            && scratch.lengths.len() == lengths.len()
+            && scratch
+                .lengths
+                .iter()
+                .zip(lengths)
+                .all(|(a, b)| a.to_bits() == b.to_bits())
+            && (0..n).all(|l| scratch.held[l] == held[l]);
+        if !same {
+            scratch.n = n;
+            scratch.lengths.clear();
+            scratch.lengths.extend_from_slice(lengths);
+            for l in 0..n {
+                scratch.held[l].clear();
+                scratch.held[l].extend_from_slice(held[l]);
+            }
+            self.lane_bones(held, n, lengths, f, scratch);
+        }
+        let BlockScratch {
+            x, bones, touched, ..
+        } = scratch;
+        // The touched markers by coordinate, lane per pose; lanes past `n` repeat the first.
+        x.clear();
+        x.resize(3 * touched.len(), [0.0; LANES]);
+        for l in 0..LANES {
+            let pose = &*poses[l.min(n - 1)];
+            for (xs, &p) in x.chunks_exact_mut(3).zip(touched.iter()) {
+                let v = &pose[3 * p..3 * p + 3];
+                xs[0][l] = v[0];
+                xs[1][l] = v[1];
+                xs[2][l] = v[2];
+            }
+        }
+        for _ in 0..PASSES {
+            for bone in bones.iter() {
+                let (a, b) = (3 * bone.a, 3 * bone.b);
+                let (mut pa, mut pb) = ([x[a], x[a + 1], x[a + 2]], [x[b], x[b + 1], x[b + 2]]);
+                let mut d = [[0f32; LANES]; 3];
+                for ax in 0..3 {
+                    for l in 0..LANES {
+                        d[ax][l] = pb[ax][l] - pa[ax][l];
+                    }
+                }
+                let mut k = [0f32; LANES];
+                let mut apply = [0u32; LANES];
+                for l in 0..LANES {
+                    let len = (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
+                    k[l] = (len - bone.want) / len;
+                    // All ones where `project` would move this bone: a free end, and a length.
+                    let free = bone.wa[l] + bone.wb[l] > 0.0;
+                    apply[l] = ((free & !(len < 1e-6)) as u32).wrapping_neg();
+                }
+                for ax in 0..3 {
+                    for l in 0..LANES {
+                        let na = pa[ax][l] + k[l] * d[ax][l] * bone.wa[l];
+                        let nb = pb[ax][l] - k[l] * d[ax][l] * bone.wb[l];
+                        let m = apply[l];
+                        pa[ax][l] = f32::from_bits((na.to_bits() & m) | (pa[ax][l].to_bits() & !m));
+                        pb[ax][l] = f32::from_bits((nb.to_bits() & m) | (pb[ax][l].to_bits() & !m));
+                    }
+                }
+                x[a..a + 3].copy_from_slice(&pa);
+                x[b..b + 3].copy_from_slice(&pb);
+            }
+        }
+        for (l, pose) in poses.iter_mut().enumerate().take(n) {
+            for (xs, &p) in x.chunks_exact(3).zip(touched.iter()) {
+                let v = &mut pose[3 * p..3 * p + 3];
+                v[0] = xs[0][l];
+                v[1] = xs[1][l];
+                v[2] = xs[2][l];
+            }
+        }
+    }
+
+    /// Into `scratch`: every bone that can move in some lane, with each lane's weights
+    /// (`project`'s; none where both ends are held) and its ends as slots of the markers the
+    /// bones touch.
+    fn lane_bones(
+        &self,
+        held: &[&[bool]],
+        n: usize,
+        lengths: &[f32],
+        f: usize,
+        scratch: &mut BlockScratch,
+    ) {
+        let BlockScratch { bones, touched, .. } = scratch;
+        bones.clear();
+        touched.clear();
+        let mut slot_of = |p: usize| match touched.iter().position(|&q| q == p) {
+            Some(i) => i,
+            None => {
+                touched.push(p);
+                touched.len() - 1
+            }
+        };
+        for (bone, &want) in self.bones.iter().zip(lengths) {
+            let (a, b) = (bone.a as usize, bone.b as usize);
+            if !want.is_finite() || want <= 0.0 || 3 * a.max(b) + 2 >= f {
+                continue;
+            }
+            let mut lanes = LaneBone {
+                a: 0,
+                b: 0,
+                want,
+                wa: [0.0; LANES],
+                wb: [0.0; LANES],
+            };
+            for l in 0..LANES {
+                let h = held[l.min(n - 1)];
+                (lanes.wa[l], lanes.wb[l]) = match (!h[a], !h[b]) {
+                    (true, true) => (0.5, 0.5),
+                    (true, false) => (1.0, 0.0),
+                    (false, true) => (0.0, 1.0),
+                    (false, false) => (0.0, 0.0),
+                };
+            }
+            if (0..LANES).any(|l| lanes.wa[l] + lanes.wb[l] > 0.0) {
+                (lanes.a, lanes.b) = (slot_of(a), slot_of(b));
+                bones.push(lanes);
+            }
+        }
+    }
+}
+
+/// What [`Rigid::project_block`] reuses between calls: the poses by lane, and the bones'
+/// weights for the held markers and lengths it last saw.
+#[derive(Default)]
+pub struct BlockScratch {
+    x: Vec<[f32; LANES]>,
+    bones: Vec<LaneBone>,
+    /// The markers the bones move or read, in the order of their slots in `x`.
+    touched: Vec<usize>,
+    n: usize,
+    held: [Vec<bool>; LANES],
+    lengths: Vec<f32>,
+}
+
+/// A bone of [`Rigid::project_block`] with each lane's weights.
+struct LaneBone {
+    /// Slots of its ends in [`BlockScratch::touched`].
+    a: usize,
+    b: usize,
+    want: f32,
+    wa: [f32; LANES],
+    wb: [f32; LANES],
+}
+
+/// Smallest count [`median`] samples for its bracket; below it, a plain selection.
+const MEDIAN_SAMPLE_FROM: usize = 2048;
+
+/// The element of rank `values.len() / 2` in [`f32::total_cmp`]'s order: what
+/// `select_nth_unstable_by(len / 2, f32::total_cmp)` picks, bit for bit. From a sorted sample,
+/// a bracket that holds that rank with near certainty; one branchless pass counts the values
+/// below it and gathers those in it (`scratch`), and only those are selected among (the whole
+/// slice when the bracket missed). `values` may be reordered.
+pub fn median(values: &mut [f32], scratch: &mut Vec<f32>) -> f32 {
+    let n = values.len();
+    let mid = n / 2;
+    if n < MEDIAN_SAMPLE_FROM {
+        return *values.select_nth_unstable_by(mid, f32::total_cmp).1;
+    }
+    // `total_cmp`'s order as an integer order.
+    let key = |v: f32| {
+        let b = v.to_bits() as i32;
+        b ^ (((b >> 31) as u32) >> 1) as i32
+    };
+    let k = (n / 8).min(4096);
+    let step = n / k;
+    let mut sample: Vec<i32> = (0..k).map(|i| key(values[i * step + step / 2])).collect();
+    sample.sort_unstable();
+    // The median's rank in the sample spreads by √k / 2; 4.5 of those either side.
+    let margin = (2.25 * (k as f64).sqrt()).ceil() as usize + 2;
+    let (lo, hi) = (
+        sample[(k / 2).saturating_sub(margin)],
+        sample[(k / 2 + margin).min(k - 1)],
+    );
+    scratch.clear();
+    scratch.resize(n + 1, 0.0);
+    let (mut below, mut inside) = (0usize, 0usize);
+    for &v in values.iter() {
+        let kv = key(v);
+        below += (kv < lo) as usize;
+        scratch[inside] = v;
+        inside += (kv >= lo && kv <= hi) as usize;
+    }
+    if below <= mid && mid < below + inside {
+        return *scratch[..inside]
+            .select_nth_unstable_by(mid - below, f32::total_cmp)
+            .1;
+    }
+    *values.select_nth_unstable_by(mid, f32::total_cmp).1
 }
 
 /// Distance (mm) between markers `a` and `b` of `pose`.
@@ -281,5 +596,93 @@ mod tests {
         assert_eq!(l, vec![100.0, 100.0]);
         let m = r.measured_lengths(poses.iter().map(Vec::as_slice));
         assert!((m[0] - 196.666).abs() < 0.01);
+    }
+
+    #[test]
+    fn a_block_of_lanes_holds_each_pose_as_project_does_bit_for_bit() {
+        let bones: Vec<Bone> = [(0, 1), (1, 2), (2, 3), (1, 4), (4, 5), (0, 5), (3, 3)]
+            .iter()
+            .map(|&(a, b)| Bone {
+                a,
+                b,
+                mean_mm: 100.0,
+                spread: 0.0,
+            })
+            .collect();
+        let r = Rigid {
+            bones,
+            still: vec![0],
+        };
+        let lengths = [100.0, 90.0, f32::NAN, 120.0, -1.0, 140.0, 50.0];
+        let mut seed = 7u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1 << 24) as f32
+        };
+        for n in 1..=LANES {
+            let mut poses: Vec<Vec<f32>> = (0..n)
+                .map(|_| (0..18).map(|_| 400.0 * next() - 200.0).collect())
+                .collect();
+            // One pose with two coincident markers (a bone of no length is left alone).
+            if n > 2 {
+                let (a, b) = poses[2].split_at_mut(3);
+                b[..3].copy_from_slice(&a[..3]);
+            }
+            let held: Vec<Vec<bool>> = (0..n)
+                .map(|i| (0..6).map(|p| p == 0 || (p + i) % 4 == 0).collect())
+                .collect();
+            let want: Vec<Vec<f32>> = poses
+                .iter()
+                .zip(&held)
+                .map(|(p, h)| {
+                    let mut p = p.clone();
+                    r.project(&mut p, h, &lengths);
+                    p
+                })
+                .collect();
+            let mut views: Vec<&mut [f32]> = poses.iter_mut().map(Vec::as_mut_slice).collect();
+            let masks: Vec<&[bool]> = held.iter().map(Vec::as_slice).collect();
+            r.project_block(&mut views, &masks, &lengths, &mut BlockScratch::default());
+            for (got, want) in poses.iter().zip(&want) {
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(got), bits(want));
+            }
+        }
+    }
+
+    #[test]
+    fn the_median_is_what_a_full_selection_picks() {
+        let mut seed = 11u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1 << 24) as f32
+        };
+        let mut scratch = Vec::new();
+        for n in [1, 2, 3, 100, 2047, 2048, 5001, 40_000] {
+            let sets: [Vec<f32>; 4] = [
+                (0..n).map(|_| 300.0 + 5.0 * next()).collect(),
+                (0..n).map(|_| (10.0 * next()).round()).collect(),
+                (0..n).map(|i| i as f32).collect(),
+                (0..n)
+                    .map(|i| {
+                        if i % 2 == 0 {
+                            -0.0
+                        } else {
+                            1e-3 * next() - 5e-4
+                        }
+                    })
+                    .collect(),
+            ];
+            for v in sets {
+                let mut a = v.clone();
+                let mut b = v.clone();
+                let want = *a.select_nth_unstable_by(n / 2, f32::total_cmp).1;
+                assert_eq!(
+                    median(&mut b, &mut scratch).to_bits(),
+                    want.to_bits(),
+                    "{n}"
+                );
+            }
+        }
     }
 }

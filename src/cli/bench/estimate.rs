@@ -24,8 +24,8 @@ pub struct BenchEstimateArgs {
 }
 
 /// Estimation throughput (frames/s) in-process, one thread and all threads: as served (over
-/// time and held to each take's bone lengths), held each frame alone, and each frame alone not
-/// held (the same run, alternating).
+/// time and held to each take's bone lengths), held each frame alone, over time not held, and
+/// each frame alone not held (the same run, alternating; each ratio against the last).
 pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     let model = artifact::load(&args.model)
         .with_context(|| format!("loading model {}", args.model.display()))?;
@@ -37,57 +37,94 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let frames: usize = takes.iter().map(|t| t.frames()).sum();
     let served = estimate::Options::default();
+    let off = estimate::Options::from(estimate::BoneLengths::Off);
     let variants = [
-        served,
-        served.with_time(estimate::Smoothing::Off),
-        estimate::Options::from(estimate::BoneLengths::Off),
+        ("served", served),
+        (
+            "held_each_frame_alone",
+            served.with_time(estimate::Smoothing::Off),
+        ),
+        (
+            "over_time_not_held",
+            off.with_time(estimate::Smoothing::Time),
+        ),
+        ("bone_lengths_off", off),
     ];
-    // Median seconds per pass over the takes, per variant, the three interleaved.
-    let run = |pool: &rayon::ThreadPool| -> [f64; 3] {
-        let mut times = [Vec::new(), Vec::new(), Vec::new()];
+    // Median wall and CPU seconds (every thread of the process) per pass over the takes, per
+    // variant, the four interleaved. On a machine shared with other work the CPU seconds are
+    // what the passes cost; the wall time also counts the waits of a pass whose other thread
+    // was descheduled.
+    let run = |pool: &rayon::ThreadPool| -> Result<[(f64, f64); 4]> {
+        let mut times = [(); 4].map(|_| (Vec::new(), Vec::new()));
         for _ in 0..args.repeat.max(1) {
-            for (k, &opts) in variants.iter().enumerate() {
-                let t0 = Instant::now();
+            for (k, (_, opts)) in variants.iter().enumerate() {
+                let (t0, c0) = (Instant::now(), process_cpu_seconds()?);
                 pool.install(|| {
                     for t in &takes {
                         std::hint::black_box(estimate::from_principal_opts(
                             &model,
                             t,
                             None::<&dyn estimate::Correction>,
-                            opts,
+                            *opts,
                         ));
                     }
                 });
-                times[k].push(t0.elapsed().as_secs_f64());
+                times[k].0.push(t0.elapsed().as_secs_f64());
+                times[k].1.push(process_cpu_seconds()? - c0);
             }
         }
-        times.map(|mut v| {
+        let median = |mut v: Vec<f64>| {
             v.sort_by(|a, b| a.total_cmp(b));
             v[v.len() / 2]
-        })
+        };
+        Ok(times.map(|(w, c)| (median(w), median(c))))
     };
     let one = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
     let all = rayon::ThreadPoolBuilder::new().build()?;
-    let ([t1, t1_alone, t1_off], [tn, tn_alone, tn_off]) = (run(&one), run(&all));
-    let report = serde_json::json!({
+    let (t1, tn) = (run(&one)?, run(&all)?);
+    let mut report = serde_json::json!({
         "frames": frames,
         "leaves": model.tree.leaves.len(),
         "principal_markers": model.principal_markers.len(),
-        "one_thread_frames_per_second": frames as f64 / t1,
-        "all_threads": all.current_num_threads(),
-        "all_threads_frames_per_second": frames as f64 / tn,
-        "median_seconds_one_thread": t1,
-        "median_seconds_all_threads": tn,
         "held_bones": model.rigid.bones.len(),
-        "held_each_frame_alone_one_thread_frames_per_second": frames as f64 / t1_alone,
-        "held_each_frame_alone_all_threads_frames_per_second": frames as f64 / tn_alone,
-        "bone_lengths_off_one_thread_frames_per_second": frames as f64 / t1_off,
-        "bone_lengths_off_all_threads_frames_per_second": frames as f64 / tn_off,
+        "all_threads": all.current_num_threads(),
+        "one_thread_frames_per_second": frames as f64 / t1[0].0,
+        "all_threads_frames_per_second": frames as f64 / tn[0].0,
+        "median_seconds_one_thread": t1[0].0,
+        "median_seconds_all_threads": tn[0].0,
     });
+    let fps = |t: f64| frames as f64 / t;
+    for (k, (name, _)) in variants.iter().enumerate() {
+        report[format!("{name}_one_thread_frames_per_second")] = fps(t1[k].0).into();
+        report[format!("{name}_all_threads_frames_per_second")] = fps(tn[k].0).into();
+        report[format!("{name}_frames_per_cpu_second_all_threads")] = fps(tn[k].1).into();
+        // Against each frame alone not held, in the same run.
+        report[format!("{name}_over_off_one_thread")] = (t1[3].0 / t1[k].0).into();
+        report[format!("{name}_over_off_all_threads")] = (tn[3].0 / tn[k].0).into();
+        report[format!("{name}_over_off_cpu_all_threads")] = (tn[3].1 / tn[k].1).into();
+    }
     writeln!(
         std::io::stdout().lock(),
         "{}",
         serde_json::to_string_pretty(&report)?
     )?;
     Ok(())
+}
+
+/// CPU seconds every thread of this process has run so far (`/proc/self/task/*/schedstat`,
+/// nanoseconds on a CPU).
+fn process_cpu_seconds() -> Result<f64> {
+    let mut ns = 0u64;
+    for task in std::fs::read_dir("/proc/self/task")? {
+        let path = task?.path().join("schedstat");
+        // A thread may end between the listing and the read.
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            ns += text
+                .split_whitespace()
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+                .with_context(|| format!("reading {}", path.display()))?;
+        }
+    }
+    Ok(ns as f64 * 1e-9)
 }
