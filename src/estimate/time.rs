@@ -150,8 +150,26 @@ impl Kernel {
 }
 
 /// `out[i] = Σ input[i..=i + 2h]` over rows of `f` values (`out` has `2h` rows fewer). A chunk's
-/// running sum spans at most a few hundred rows, so `f32` loses under 0.01 mm.
+/// running sum spans at most a few hundred rows, so `f32` loses under 0.01 mm. With AVX2 where
+/// the processor has it (the same operations, so the same bits).
 fn running_sum(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor reports AVX2.
+        unsafe { running_sum_avx2(input, f, h, out) };
+        return;
+    }
+    running_sum_portable(input, f, h, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn running_sum_avx2(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
+    running_sum_portable(input, f, h, out)
+}
+
+#[inline(always)]
+fn running_sum_portable(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
     let n = input.len() / f;
     let w = 2 * h + 1;
     out.clear();

@@ -194,32 +194,41 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
             });
         }
     }
-    let est = estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths);
-    let stats = TakeStats::measure(&norm);
-    let presence = Presence::of(&norm);
-    let mut principal = MarkerSet(vec![0; m.div_ceil(64).max(1)]);
-    for &p in &model.principal_markers {
-        principal.0[p / 64] |= 1 << (p % 64);
-    }
-    let map_bias = map_bias(model, &norm, &est);
-    let ctx = Ctx {
-        map_bias,
-        model,
-        norm: &norm,
-        world: &sel,
-        est: &est,
-        stats: &stats,
-        presence: &presence,
-        principal,
-    };
     let found = gaps::find(&norm, &root_points);
-    let filled: Vec<(Gap, Option<GapFill>)> = found
-        .into_par_iter()
-        .map(|g| {
-            let r = (g.kind != GapKind::Isolated).then(|| fill_gap(&ctx, &g, opts.only));
-            (g, r)
-        })
-        .collect();
+    // The take's statistics and the model's estimates are what the sources read; a request
+    // whose gaps have no measured frame around them (estimation from the principal markers)
+    // needs neither: those markers are `complete_with`'s below.
+    let any_context = found.iter().any(|g| g.kind != GapKind::Isolated);
+    let est = (any_context || !sel.missing.iter().any(|&x| x))
+        .then(|| estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths));
+    let filled: Vec<(Gap, Option<GapFill>)> = match &est {
+        Some(est) if any_context => {
+            let stats = TakeStats::measure(&norm);
+            let presence = Presence::of(&norm);
+            let mut principal = MarkerSet(vec![0; m.div_ceil(64).max(1)]);
+            for &p in &model.principal_markers {
+                principal.0[p / 64] |= 1 << (p % 64);
+            }
+            let ctx = Ctx {
+                map_bias: map_bias(model, &norm, est),
+                model,
+                norm: &norm,
+                world: &sel,
+                est,
+                stats: &stats,
+                presence: &presence,
+                principal,
+            };
+            found
+                .into_par_iter()
+                .map(|g| {
+                    let r = (g.kind != GapKind::Isolated).then(|| fill_gap(&ctx, &g, opts.only));
+                    (g, r)
+                })
+                .collect()
+        }
+        _ => found.into_iter().map(|g| (g, None)).collect(),
+    };
     // The gaps with context, filled into the world take; then what is left (markers with no
     // measured frame around them: the principal-marker estimate) from the model, per frame.
     let mut with_context = sel.clone();
@@ -259,7 +268,11 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
         (base.take, base.leaves, base.methods)
     } else {
         let methods = vec![Method::Measured; n];
-        (with_context, est.leaves.clone(), methods)
+        let leaves = match est {
+            Some(est) => est.leaves,
+            None => model.classify_take(&norm),
+        };
+        (with_context, leaves, methods)
     };
     for (fr, method) in methods.iter_mut().enumerate() {
         if touched[fr] {

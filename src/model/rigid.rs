@@ -201,10 +201,13 @@ impl Rigid {
                     .filter(|&(k, _)| estimated(c * chunk + k))
                     .map(|(_, p)| p)
                     .collect();
+                // Squared: the root is taken of the median alone (`sqrt` keeps the order, so
+                // the median of the lengths is the root of the median of their squares, bit
+                // for bit).
                 let mut out = Vec::with_capacity(nb * frames.len());
                 for bone in &self.bones {
                     let (a, b) = (bone.a as usize, bone.b as usize);
-                    out.extend(frames.iter().map(|p| dist(p, a, b)));
+                    out.extend(frames.iter().map(|p| dist2(p, a, b)));
                 }
                 (out, frames.len())
             })
@@ -221,7 +224,7 @@ impl Rigid {
                     if column.is_empty() {
                         return self.bones[b].mean_mm;
                     }
-                    median(column, scratch)
+                    median(column, scratch).sqrt()
                 },
             )
             .collect()
@@ -346,9 +349,9 @@ impl Rigid {
             scratch.n = n;
             scratch.lengths.clear();
             scratch.lengths.extend_from_slice(lengths);
-            for l in 0..n {
-                scratch.held[l].clear();
-                scratch.held[l].extend_from_slice(held[l]);
+            for (mine, h) in scratch.held.iter_mut().zip(held).take(n) {
+                mine.clear();
+                mine.extend_from_slice(h);
             }
             self.lane_bones(held, n, lengths, f, scratch);
         }
@@ -382,9 +385,10 @@ impl Rigid {
                 for l in 0..LANES {
                     let len = (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
                     k[l] = (len - bone.want) / len;
-                    // All ones where `project` would move this bone: a free end, and a length.
+                    // All ones where `project` would move this bone: a free end, and a length
+                    // (`project` skips only a length under 1e-6, not a NaN).
                     let free = bone.wa[l] + bone.wb[l] > 0.0;
-                    apply[l] = ((free & !(len < 1e-6)) as u32).wrapping_neg();
+                    apply[l] = ((free & (len >= 1e-6 || len.is_nan())) as u32).wrapping_neg();
                 }
                 for ax in 0..3 {
                     for l in 0..LANES {
@@ -529,9 +533,17 @@ pub fn median(values: &mut [f32], scratch: &mut Vec<f32>) -> f32 {
 }
 
 /// Distance (mm) between markers `a` and `b` of `pose`.
+#[inline]
 fn dist(pose: &[f32], a: usize, b: usize) -> f32 {
-    let d = |ax: usize| pose[3 * b + ax] - pose[3 * a + ax];
-    (d(0) * d(0) + d(1) * d(1) + d(2) * d(2)).sqrt()
+    dist2(pose, a, b).sqrt()
+}
+
+/// Squared distance (mm²) between markers `a` and `b` of `pose`.
+#[inline]
+fn dist2(pose: &[f32], a: usize, b: usize) -> f32 {
+    let (pa, pb) = (&pose[3 * a..3 * a + 3], &pose[3 * b..3 * b + 3]);
+    let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+    d[0] * d[0] + d[1] * d[1] + d[2] * d[2]
 }
 
 #[cfg(test)]
