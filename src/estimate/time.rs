@@ -326,27 +326,18 @@ pub(super) fn estimate<C: Correction + ?Sized>(
         runs: &runs,
     };
     let switch = |t: usize| smoother.near_switch(t, &same);
-    let scratch = || (Vec::new(), [Vec::new(), Vec::new()]);
-    // S(s) at the frames near a switch (other rows unspecified).
-    let mut smoothed_s = vec![0f32; n * p];
-    smoothed_s
-        .par_chunks_mut(p * CHUNK)
-        .enumerate()
-        .for_each_init(scratch, |(sm, scratch), (c, out)| {
-            let frames = c * CHUNK..c * CHUNK + out.len() / p;
-            if frames.clone().any(switch) {
-                smoother.smooth(&s, 0, p, frames, switch, sm, scratch);
-                out.copy_from_slice(sm);
-            }
-        });
-    // Per chunk, with the frames within the kernel's reach either side: e at every frame,
-    // e − T(S(s)) at the chunk's frames near a switch, then S(e) plus that. Everything a chunk
+    // Per chunk, with the frames within the kernel's reach either side: S(s) at the chunk's
+    // frames near a switch, e at every frame, e − T(S(s)) at those frames, then S(e) plus that,
+    // in one parallel pass. Everything a chunk
     // needs is its own (the few frames either side mapped twice, by it and its neighbour, the
     // same way), so no take-sized buffer beyond the answer.
     let h = smoother.kernel.half;
     poses.par_chunks_mut(f * CHUNK).enumerate().for_each_init(
-        || (Vec::new(), Vec::new(), Vec::new(), [Vec::new(), Vec::new()]),
-        |(e, near, sm, scratch), (c, out)| {
+        || {
+            let v = Vec::new;
+            (v(), v(), v(), v(), [v(), v()])
+        },
+        |(e, near, sm, smoothed_s, scratch), (c, out)| {
             let frames = c * CHUNK..c * CHUNK + out.len() / f;
             let reach = frames.start.saturating_sub(h)..(frames.end + h).min(n);
             let any = frames.clone().any(switch);
@@ -355,12 +346,15 @@ pub(super) fn estimate<C: Correction + ?Sized>(
             e.resize(mapped.len() * f, 0.0);
             near.clear();
             near.resize(if any { out.len() } else { 0 }, 0.0);
+            if any {
+                smoother.smooth(&s, 0, p, frames.clone(), switch, smoothed_s, scratch);
+            }
             for (t, row) in mapped.clone().zip(e.chunks_mut(f)) {
                 let Some(leaf) = leaves[t] else { continue };
                 let st = &s[t * p..(t + 1) * p];
                 if any && frames.contains(&t) && switch(t) {
                     let k = t - frames.start;
-                    let ss = &smoothed_s[t * p..(t + 1) * p];
+                    let ss = &smoothed_s[k * p..(k + 1) * p];
                     let drow = &mut near[k * f..(k + 1) * f];
                     predict.predict_with_difference(st, ss, leaf, row, drow);
                 } else {
