@@ -991,6 +991,21 @@ async fn a_short_gap_is_filled_near_the_truth_alike_in_json_f32_and_c3d() {
     assert!(rms < SHORT_GAP_BOUND_MM, "filled RMS {rms} mm");
     // The bound tells the two apart: the per-frame estimate misses it.
     assert!(old_rms > SHORT_GAP_BOUND_MM, "per-frame RMS {old_rms} mm");
+    // No pop: the step at each edge of the gap (first filled sample minus last measured one,
+    // last filled minus first measured) is within twice the truth's own step there (at least
+    // 1 mm).
+    for (i, j) in [(gap.start - 1, gap.start), (gap.end - 1, gap.end)] {
+        let d = |a: [f64; 3], b: [f64; 3]| -> f64 {
+            (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f64>().sqrt()
+        };
+        let t = |fr: usize| truth.position(fr, p).map(|v| v as f64);
+        let (step, own) = (d(at(i), at(j)), d(t(i), t(j)).max(1.0));
+        eprintln!("LKNE edge {i}-{j}: step {step:.2} mm, the truth's {own:.2} mm");
+        assert!(
+            step <= 2.0 * own,
+            "edge {i}-{j}: step {step:.2} mm, own {own:.2} mm"
+        );
+    }
 
     // Binary frames in, binary out: the same numbers, and the error block says the same.
     let bin = binary_frames(&m.labels, truth.fps, &json_rows(&body));
