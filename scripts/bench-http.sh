@@ -7,7 +7,9 @@
 # (the baseline), JSON with 1,000, binary f32 in and out with the same 1,000 (the principal and
 # root markers of the longest stored take); the three round robin for [rounds] rounds (default
 # 3), with the binary 1,000 again as `?bone_lengths=off` (each frame alone, issue 11); the
-# medians of requests/s, frames/s, p50 and p99 are printed.
+# medians of requests/s, frames/s, p50 and p99 are printed, and the server's CPU seconds per
+# run (utime + stime), so frames per server CPU-second, which other work on the machine
+# changes less than requests/s. MOCAPDB_BIN=path serves another build (no cargo build).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=load
@@ -15,10 +17,11 @@ if [ "${1:-}" = estimate ]; then mode=estimate; shift; fi
 secs=${1:-15}; conns=${2:-32}; frames=${3:-100}
 rounds=${3:-3}
 command -v wrk >/dev/null || { echo "needs wrk (apt-get install wrk)"; exit 1; }
-cargo build --release --quiet
+bin=${MOCAPDB_BIN:-target/release/mocapdb}
+[ -n "${MOCAPDB_BIN:-}" ] || cargo build --release --quiet
 dir=$(mktemp -d)
 port=18181
-target/release/mocapdb serve --bind 127.0.0.1:$port --store "$dir/store" --model "$dir/model.bin" \
+"$bin" serve --bind 127.0.0.1:$port --store "$dir/store" --model "$dir/model.bin" \
   > "$dir/out" 2> "$dir/err" &
 pid=$!
 trap 'kill $pid 2>/dev/null; rm -rf "$dir"' EXIT
@@ -75,12 +78,15 @@ PY
   for round in $(seq "$rounds"); do
     for ep in json-100 json-1000 f32-1000 f32-1000-off; do
       url="$base/v1/estimate"; [ "$ep" = f32-1000-off ] && url="$url?bone_lengths=off"
+      cpu0=$(awk '{print $14 + $15}' /proc/$pid/stat)
       wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$url" > "$dir/wrk"
+      cpu=$(( $(awk '{print $14 + $15}' /proc/$pid/stat) - cpu0 ))
       grep -q "Non-2xx" "$dir/wrk" && { echo "$ep: non-2xx answers"; cat "$dir/wrk"; exit 1; }
       rps=$(awk '/Requests\/sec/ {print $2}' "$dir/wrk")
       p50=$(awk '$1 == "50%" {print $2}' "$dir/wrk"); p99=$(awk '$1 == "99%" {print $2}' "$dir/wrk")
-      echo "$ep $rps $p50 $p99" >> "$out"
-      echo "round $round $ep: $rps requests/s, p50 $p50, p99 $p99 (load $(cut -d' ' -f1 /proc/loadavg))"
+      reqs=$(awk '/requests in/ {print $1}' "$dir/wrk")
+      echo "$ep $rps $p50 $p99 $reqs $cpu" >> "$out"
+      echo "round $round $ep: $rps requests/s, p50 $p50, p99 $p99, server CPU $cpu ticks (load $(cut -d' ' -f1 /proc/loadavg))"
     done
   done
   echo "server RSS: $(rss)"
@@ -91,19 +97,23 @@ def ms(v):
         if v.endswith(unit) and not (unit == "s" and v.endswith(("ms", "us"))):
             return float(v[: -len(unit)]) * f
     raise ValueError(v)
+import os
+tick = os.sysconf("SC_CLK_TCK")
 runs = {}
 for line in open(sys.argv[1]):
-    ep, rps, p50, p99 = line.split()
-    runs.setdefault(ep, []).append((float(rps), ms(p50), ms(p99)))
+    ep, rps, p50, p99, reqs, cpu = line.split()
+    n = int(ep.split("-")[1])
+    runs.setdefault(ep, []).append((float(rps), ms(p50), ms(p99), int(reqs) * n / max(int(cpu) / tick, 1e-9)))
 base = statistics.median(r[0] for r in runs["json-100"]) * 100
 print(f"medians of {sys.argv[4]} runs, {sys.argv[2]} connections, {sys.argv[3]} s each:")
-print("| request | requests/s | frames/s | x JSON-100 frames/s | p50 ms | p99 ms |")
-print("|---|---:|---:|---:|---:|---:|")
+print("| request | requests/s | frames/s | x JSON-100 frames/s | p50 ms | p99 ms | frames per server CPU-s |")
+print("|---|---:|---:|---:|---:|---:|---:|")
 for ep, rs in runs.items():
     n = int(ep.split("-")[1])
     rps = statistics.median(r[0] for r in rs)
     print(f"| {ep} | {rps:,.0f} | {rps * n:,.0f} | {rps * n / base:.2f} | "
-          f"{statistics.median(r[1] for r in rs):.1f} | {statistics.median(r[2] for r in rs):.1f} |")
+          f"{statistics.median(r[1] for r in rs):.1f} | {statistics.median(r[2] for r in rs):.1f} | "
+          f"{statistics.median(r[3] for r in rs):,.0f} |")
 PY
   exit 0
 fi

@@ -94,13 +94,28 @@ impl Take {
             return Err(lacking);
         }
         let (n, p) = (self.frames(), self.points());
-        let mut positions_mm = Vec::with_capacity(n * idx.len() * 3);
-        let mut missing = Vec::with_capacity(n * idx.len());
-        for f in 0..n {
-            for &i in &idx {
-                let s = (f * p + i) * 3;
-                positions_mm.extend_from_slice(&self.positions_mm[s..s + 3]);
-                missing.push(self.missing[f * p + i]);
+        // Already in that order (a take read for the model, selected again): a copy.
+        if idx.len() == p && idx.iter().enumerate().all(|(k, &i)| k == i) {
+            return Ok(Take {
+                labels: labels.to_vec(),
+                ..self.clone()
+            });
+        }
+        let m = idx.len();
+        let mut positions_mm = vec![0f32; n * m * 3];
+        let mut missing = vec![false; n * m];
+        let frames = self
+            .positions_mm
+            .chunks_exact(3 * p.max(1))
+            .zip(self.missing.chunks_exact(p.max(1)));
+        for ((src, miss), (dst, dmiss)) in frames.zip(
+            positions_mm
+                .chunks_exact_mut(3 * m.max(1))
+                .zip(missing.chunks_exact_mut(m.max(1))),
+        ) {
+            for (k, &i) in idx.iter().enumerate() {
+                dst[3 * k..3 * k + 3].copy_from_slice(&src[3 * i..3 * i + 3]);
+                dmiss[k] = miss[i];
             }
         }
         Ok(Take {

@@ -155,9 +155,20 @@ impl Samples {
             };
             out.extend_from_slice(&e.to_le_bytes());
         }
+        // The ends of the scale need no rounding (most shares are 0 or 1: the model alone).
+        let byte = |v: f32| {
+            let v = v.clamp(0.0, 1.0);
+            if v == 0.0 {
+                0
+            } else if v == 1.0 {
+                255
+            } else {
+                (v * 255.0).round() as u8
+            }
+        };
         for i in 0..n {
             let mix = if shown(i) { self.info[i].mix } else { [0.0; 3] };
-            out.extend(mix.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8));
+            out.extend(mix.map(byte));
         }
         for i in 0..n {
             let mut flags = 0;
