@@ -23,9 +23,12 @@ use super::sources::edge_velocity;
 use super::Ctx;
 
 /// How far a side's correction reaches into the gap, seconds (at least 2 frames, and never past
-/// the other edge): long enough to keep the join smooth, short enough to leave the mix alone
-/// where its sources are better than an extrapolation from the edge (a longer reach carries
-/// the edge velocity's error deeper: BENCHMARKS.md, "Gaps filled from the whole take").
+/// the gap's middle, so the two sides' joins do not overlap): long enough to keep the join
+/// smooth, short enough to leave the mix alone where its sources are better than an
+/// extrapolation from the edge (a longer reach carries the edge velocity's error deeper:
+/// BENCHMARKS.md, "Gaps filled from the whole take"). A gap of one frame is not joined: its
+/// sample would be the mean of the two sides' extrapolations, worse than the mix's
+/// interpolation between them.
 pub const JOIN_S: f64 = 0.03;
 
 /// Measured samples the measured slope is fitted to: the edge's and the ones beyond it.
@@ -205,7 +208,7 @@ pub fn join_world(
     ];
     // A side's correction `tau` frames into the gap from its edge frame: the cubic Hermite from
     // the residuals there to zero, with zero slope, `reach` frames in.
-    let reach = span.min((n + 1) as f64).max(2.0);
+    let reach = span.max(2.0).min((n + 1) as f64 / 2.0);
     let hermite = |tau: f64, (r, dr): ([f64; 3], [f64; 3])| -> [f64; 3] {
         let u = tau / reach;
         if u >= 1.0 {
@@ -438,20 +441,29 @@ mod tests {
     }
 
     #[test]
-    fn a_one_frame_gap_is_between_its_sides() {
-        let sample = |fr: usize| (fr != 10).then(|| swing(fr));
-        let gap = Gap {
-            marker: 0,
-            start: 10,
-            end: 11,
-            kind: GapKind::Interior,
-        };
-        let t = swing(10);
-        let mut v = vec![Some([t[0] + 20.0, t[1], t[2] - 10.0])];
-        let sides = sides(&sample, &gap, 40, &v);
-        join_world(&mut v, &sides, &Join::MEASURED, JOIN_S * 120.0);
-        let e = dist(&v[0].unwrap(), &t);
-        assert!(e < 1.0, "{e:.2} mm from the truth, from a fill 22 mm off");
+    fn short_gaps_are_joined_no_further_than_their_middle() {
+        // One frame: left to the mix. Two frames: each side's correction reaches 1.5 frames, so
+        // its first sample only moves part of the way (the other side's sample not at all).
+        let sample = |fr: usize| (!(10..12).contains(&fr)).then(|| swing(fr));
+        for (end, moved) in [(11, false), (12, true)] {
+            let gap = Gap {
+                marker: 0,
+                start: 10,
+                end,
+                kind: GapKind::Interior,
+            };
+            let raw: Vec<Option<[f64; 3]>> = (10..end)
+                .map(|fr| Some(swing(fr).map(|x| x + 10.0)))
+                .collect();
+            let mut v = raw.clone();
+            let sides = sides(&sample, &gap, 40, &v);
+            join_world(&mut v, &sides, &Join::MEASURED, JOIN_S * 120.0);
+            assert_eq!(v != raw, moved, "{v:?}");
+            for ((a, b), fr) in v.iter().zip(&raw).zip(10..end) {
+                let (e, e0) = (dist(&a.unwrap(), &swing(fr)), dist(&b.unwrap(), &swing(fr)));
+                assert!(e <= e0 + 1e-9, "frame {fr}: {e:.2} from {e0:.2}");
+            }
+        }
     }
 
     #[test]
