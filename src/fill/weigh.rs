@@ -168,6 +168,58 @@ pub const WEIGHT_POWER: f64 = 2.0;
 /// Per edge velocity estimate: squared first-step error sum and count ([`join::step_errors`]).
 type StepSums = [(f64, f64); VELOCITIES.len()];
 
+/// A simulated stretch's frames: each one's depth octave, the sources' estimates and the truth.
+type Frames = Vec<(usize, Vec<Option<[f64; 3]>>, [f64; 3])>;
+
+/// The join of a gap whose simulated `stretches` were filled `mixes` (their `frames` holding the
+/// truth), and per depth octave the squared error sum and count of those fills joined as the
+/// gap's is: each stretch with the join the other stretches' first-step errors give (leave one
+/// out, as the sources' weights).
+fn joined_stretches(
+    ctx: &Ctx,
+    stretches: &[Gap],
+    mixes: Vec<Vec<Option<[f64; 3]>>>,
+    frames: &[&Frames],
+) -> (Join, [(f64, f64); BINS]) {
+    let errors: Vec<StepSums> = stretches
+        .iter()
+        .zip(&mixes)
+        .map(|(g, values)| {
+            let sides = join::sides_of(ctx, g, values);
+            join::step_errors(&sides, &|fr| ctx.world(fr, g.marker))
+        })
+        .collect();
+    let step_total = |skip: Option<usize>| -> StepSums {
+        let mut t: StepSums = [(0.0, 0.0); VELOCITIES.len()];
+        for (i, e) in errors.iter().enumerate() {
+            if Some(i) != skip {
+                for (a, b) in t.iter_mut().zip(e) {
+                    a.0 += b.0;
+                    a.1 += b.1;
+                }
+            }
+        }
+        t
+    };
+    let joined = Join::from_errors(&step_total(None));
+    let mut esse = [(0.0f64, 0.0f64); BINS];
+    for (i, (mut values, g)) in mixes.into_iter().zip(stretches).enumerate() {
+        let j = if stretches.len() > 1 {
+            Join::from_errors(&step_total(Some(i)))
+        } else {
+            joined
+        };
+        join::join(ctx, g, &mut values, &j);
+        for ((b, _, truth), v) in frames[i].iter().zip(values) {
+            if let Some(v) = v {
+                esse[*b].0 += d2(&v, truth);
+                esse[*b].1 += 1.0;
+            }
+        }
+    }
+    (joined, esse)
+}
+
 /// Per depth octave and source: squared error sum and count over simulated stretches.
 type Sums = [[(f64, f64); SOURCES.len()]; BINS];
 
@@ -244,7 +296,6 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         return Plan::prior(ctx.norm.fps);
     }
     // Per simulated stretch: its per-bin sums, and each frame's bin, estimates and truth.
-    type Frames = Vec<(usize, Vec<Option<[f64; 3]>>, [f64; 3])>;
     let stretch = |start: usize| Gap {
         marker: p,
         start,
@@ -292,9 +343,8 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     let mse = mse_by_bin(&total(None));
     let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
     // Each stretch filled with the weights the other stretches give (leave one out), so a lucky
-    // source on one stretch does not vouch for itself; its sides, and how well each edge
-    // velocity extrapolates into it.
-    let filled: Vec<(Vec<Option<[f64; 3]>>, StepSums)> = sims
+    // source on one stretch does not vouch for itself.
+    let mixes: Vec<Vec<Option<[f64; 3]>>> = sims
         .iter()
         .enumerate()
         .map(|(i, (_, frames))| {
@@ -303,45 +353,12 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
             } else {
                 weights
             };
-            let values: Vec<Option<[f64; 3]>> =
-                frames.iter().map(|(b, est, _)| mix(&w[*b], est)).collect();
-            let g = stretch(at[i]);
-            let sides = join::sides_of(ctx, &g, &values);
-            let errors = join::step_errors(&sides, &|fr| ctx.world(fr, p));
-            (values, errors)
+            frames.iter().map(|(b, est, _)| mix(&w[*b], est)).collect()
         })
         .collect();
-    let step_total = |skip: Option<usize>| -> StepSums {
-        let mut t: StepSums = [(0.0, 0.0); VELOCITIES.len()];
-        for (i, (_, e)) in filled.iter().enumerate() {
-            if Some(i) != skip {
-                for (a, b) in t.iter_mut().zip(e) {
-                    a.0 += b.0;
-                    a.1 += b.1;
-                }
-            }
-        }
-        t
-    };
-    let joined = Join::from_errors(&step_total(None));
-    // The expected error: each stretch's fill joined as the gap's is (the join's weights, too,
-    // from the other stretches), against the truth.
-    let mut esse = [(0.0f64, 0.0f64); BINS];
-    for (i, ((values, _), (_, frames))) in filled.iter().zip(&sims).enumerate() {
-        let j = if sims.len() > 1 {
-            Join::from_errors(&step_total(Some(i)))
-        } else {
-            joined
-        };
-        let mut values = values.clone();
-        join::join(ctx, &stretch(at[i]), &mut values, &j);
-        for ((b, _, truth), v) in frames.iter().zip(values) {
-            if let Some(v) = v {
-                esse[*b].0 += d2(&v, truth);
-                esse[*b].1 += 1.0;
-            }
-        }
-    }
+    let stretches: Vec<Gap> = at.iter().map(|&s| stretch(s)).collect();
+    let frames: Vec<&Frames> = sims.iter().map(|(_, f)| f).collect();
+    let (joined, esse) = joined_stretches(ctx, &stretches, mixes, &frames);
     let mut expected = [None; BINS];
     for b in 0..BINS {
         expected[b] = if esse[b].1 > 0.0 {
