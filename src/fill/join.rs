@@ -7,8 +7,11 @@
 //! mix, each side the gap has measured frames on adds a correction that is zero deeper than
 //! [`JOIN_S`] into the gap: a cubic Hermite blend of the mix's residual at the edge frame, in
 //! position (the measured sample minus the mix's continuation to it) and in velocity (the
-//! marker's velocity there minus the mix's), so the fill leaves the measured sample with the
-//! marker's own velocity and the first step is about one frame of that velocity.
+//! marker's velocity there minus the mix's), so the fill, continued to the edge frame, leaves the
+//! measured sample with the marker's own velocity. Over a reach this short (3.6 frames at
+//! 120 Hz) the first filled sample still keeps about a fifth of the position residual and half
+//! of the velocity one: the rest is left to the mix, which is the better estimate of it on
+//! average (BENCHMARKS.md, "Joins without pops").
 //!
 //! The marker's velocity at an edge has two estimates ([`Velocity`]): the slope of the measured
 //! samples alone, which lags where the marker accelerates, and the slope across the edge through
