@@ -30,24 +30,45 @@ pub const CONTEXT: usize = 4;
 /// sub-millimetre motion does not make any step look large.
 pub const MOTION_FLOOR_MM: f64 = 1.0;
 
+/// Which takes a benchmark measures on and the models they are held out from: the inputs by
+/// take from `--model`, or by performer (`bench-fill`, `bench-lacking`).
 #[derive(clap::Args)]
-pub struct BenchFillArgs {
+pub struct HeldOut {
     #[command(flatten)]
     pub import: crate::cli::ImportArgs,
     /// Model file (`mocapdb train`); the inputs are then held out by take. Without it, give
     /// `--holdout-by performer`.
     #[arg(long, short, required_unless_present = "holdout_by")]
     pub model: Option<PathBuf>,
-    /// Takes the gaps are made in (files or folders).
+    /// The takes measured on (files or folders).
     #[arg(long, short, required = true, num_args = 1..)]
     pub input: Vec<PathBuf>,
-    /// `performer`: for each performer, a model is trained on the others' takes and the gaps
-    /// are made in that performer's takes.
+    /// `performer`: for each performer, a model is trained on the others' takes and measured
+    /// on that performer's takes.
     #[arg(long, value_enum)]
     pub holdout_by: Option<crate::cli::eval::HoldoutBy>,
     /// How each held-out model is trained (as `train`).
     #[command(flatten)]
     pub train: crate::cli::TrainOptions,
+}
+
+impl HeldOut {
+    /// The held-out takes with their models ([`groups`]).
+    pub(super) fn groups(&self) -> Result<Vec<Group>> {
+        groups(
+            &self.import,
+            self.model.as_ref(),
+            &self.input,
+            self.holdout_by.is_some(),
+            &self.train,
+        )
+    }
+}
+
+#[derive(clap::Args)]
+pub struct BenchFillArgs {
+    #[command(flatten)]
+    pub held_out: HeldOut,
     /// Gap lengths, seconds.
     #[arg(long, value_delimiter = ',', default_value = "0.1,0.5,2")]
     pub gaps: Vec<f64>,
@@ -129,13 +150,7 @@ pub(super) struct Group {
 
 pub fn bench_fill(args: BenchFillArgs) -> Result<()> {
     let start = Instant::now();
-    let groups = groups(
-        &args.import,
-        args.model.as_ref(),
-        &args.input,
-        args.holdout_by.is_some(),
-        &args.train,
-    )?;
+    let groups = args.held_out.groups()?;
     if let Some(frames) = args.speed_frames {
         return speed(&groups[0], frames, args.speed_missing, args.gap_seed);
     }

@@ -13,24 +13,11 @@
 use anyhow::Result;
 use mocapdb::take::Take;
 use std::io::Write;
-use std::path::PathBuf;
 
 #[derive(clap::Args)]
 pub struct BenchLackingArgs {
     #[command(flatten)]
-    pub import: crate::cli::ImportArgs,
-    /// Model file; the inputs are then held out by take. Without it, `--holdout-by performer`.
-    #[arg(long, short, required_unless_present = "holdout_by")]
-    pub model: Option<PathBuf>,
-    /// Takes that have the points (files or folders).
-    #[arg(long, short, required = true, num_args = 1..)]
-    pub input: Vec<PathBuf>,
-    /// `performer`: a model per performer, trained on the others' takes.
-    #[arg(long, value_enum)]
-    pub holdout_by: Option<crate::cli::eval::HoldoutBy>,
-    /// How each held-out model is trained (as `train`).
-    #[command(flatten)]
-    pub train: crate::cli::TrainOptions,
+    pub held_out: super::fill::HeldOut,
     /// The points the rig is made to lack.
     #[arg(long, value_delimiter = ',', default_value = "left_toe,right_toe")]
     pub hide: Vec<String>,
@@ -65,13 +52,7 @@ impl Acc {
 
 pub fn bench_lacking(args: BenchLackingArgs) -> Result<()> {
     let start = std::time::Instant::now();
-    let groups = super::fill::groups(
-        &args.import,
-        args.model.as_ref(),
-        &args.input,
-        args.holdout_by.is_some(),
-        &args.train,
-    )?;
+    let groups = args.held_out.groups()?;
     let hide = &args.hide;
     // Per hidden point: the model's estimate, the nearest point, the nearest point plus offset.
     let mut accs = vec![[Acc::default(), Acc::default(), Acc::default()]; hide.len()];
