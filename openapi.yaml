@@ -421,6 +421,12 @@ paths:
         else 422 `idempotency_key_reused`. The key is stored with the take in its commit
         (durable when the 201 is sent) and dropped with it (deleted, or replaced by name);
         there is at most one take per key, also for retries that race (they are serialised).
+
+        A file whose labels read as a marker set (or skeleton) no body with a model holds goes
+        to a body of that name without a model (`model: false` in the answer; made on its first
+        upload, at most 16 bodies in all): the take is kept with its original, and its frames,
+        original and tags are served; `POST /v1/model/retrain` trains that body's first model
+        once it holds 2 takes. A file whose labels read as no body at all is 422 `unknown_body`.
       security: [{bearer: []}]
       parameters:
         - {name: Idempotency-Key, in: header, schema: {type: string, pattern: "^[A-Za-z0-9._:-]{1,128}$"}, description: "Malformed: 422 `invalid_idempotency_key`."}
@@ -853,7 +859,7 @@ components:
       name: body
       in: query
       required: false
-      description: "A body of the service (`GET /v1/bodies`): `cmu-41`, `canonical-humanoid`, ... Default: the first body. A name the service does not hold is 422 `unknown_body`."
+      description: "A body of the service (`GET /v1/bodies`): `cmu-41`, `canonical-humanoid`, ... Default: the first body. A name the service does not hold is 422 `unknown_body`; a body without a model yet, where the request needs one, 409 `no_model`."
       schema: {type: string}
   responses:
     Error:
@@ -930,13 +936,14 @@ components:
           type: array
           items:
             type: object
-            required: [name, kind, default, takes, generation, markers, principal_markers, trained_on_takes]
+            required: [name, kind, default, model, takes, generation, markers, principal_markers, trained_on_takes]
             properties:
               name: {type: string, example: canonical-humanoid}
               kind: {type: string, enum: [skeleton, markers]}
               default: {type: boolean, description: "The body answering requests that name none and carry nothing to tell by."}
+              model: {type: boolean, description: "Whether the body has a model. `false`: its takes were uploaded before the service had a model of their marker set; their frames, originals and tags are served, and `POST /v1/model/retrain` trains its first model once it holds 2 takes. Until then `markers` and `principal_markers` are empty, `generation` is null, and what needs a model (search, estimate, calibrations, the model endpoints) is 409 `no_model`."}
               takes: {type: integer}
-              generation: {type: integer}
+              generation: {type: integer, nullable: true}
               markers: {type: array, items: {type: string}}
               principal_markers: {type: array, items: {type: string}}
               trained_on_takes: {type: integer}
@@ -1139,9 +1146,10 @@ components:
         remove: {type: array, items: {$ref: "#/components/schemas/Tag"}}
     TakeSummary:
       type: object
-      required: [id, name, fps, frames, classified_frames, source, original, tags, content_sha256, body]
+      required: [id, name, fps, frames, classified_frames, source, original, tags, content_sha256, body, model]
       properties:
         body: {type: string, description: "The body holding the take (`GET /v1/bodies`)."}
+        model: {type: boolean, description: "Whether its body has a model (`false`: frames are read from the original; search and estimates wait for the body's first retrain)."}
         tags: {type: array, items: {$ref: "#/components/schemas/Tag"}, description: Sorted.}
         content_sha256: {type: string, nullable: true, pattern: "^[0-9a-f]{64}$", description: "SHA-256 of the upload (as `original.sha256`); null for a take stored before hashes were kept and without an original."}
         id: {type: integer}
@@ -1209,9 +1217,10 @@ components:
         next: {type: string, nullable: true, description: "The `cursor` of the next page; null on the last."}
     Ingested:
       type: object
-      required: [body, id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm, tags, content_sha256]
+      required: [body, model, id, name, frames, classified_frames, signature_length, compressed_bytes, compression_ratio, max_frame_rms_mm, tags, content_sha256]
       properties:
         body: {type: string, description: "The body the take went to."}
+        model: {type: boolean, description: "Whether that body has a model. `false`: the take waits for the body's first retrain (its original kept whatever `store.keep_originals` says; classified frames, signature and compressed figures are 0 until then)."}
         tags: {type: array, items: {$ref: "#/components/schemas/Tag"}}
         content_sha256: {type: string, pattern: "^[0-9a-f]{64}$"}
         id: {type: integer}

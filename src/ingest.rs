@@ -231,6 +231,64 @@ pub fn commit(index: &Index, r: Ready, flush: bool) -> Result<Ingested, IngestEr
     })
 }
 
+/// Stores `take` in a body's store that has no model yet ([`crate::store::Store::put_take_unbound`]):
+/// its record, what import decided, the original in its stored form (required: until the
+/// body's first retrain it is the only source of the take's frames) and `attrs`; flushed.
+/// Nothing is classified or compressed: the figures that need a model are zero.
+pub fn commit_unbound(
+    store: &crate::store::Store,
+    take: &Take,
+    source: &str,
+    info: &ImportInfo,
+    stored_original: Vec<u8>,
+    attrs: &crate::store::TakeAttrs,
+) -> Result<Ingested, IngestError> {
+    let mut import = serde_json::to_value(info).expect("import info always serialises");
+    if let (Some(m), Ok(summary)) = (import.as_object_mut(), Summary::of_stored(&stored_original)) {
+        m.insert(
+            "original".into(),
+            serde_json::to_value(summary).expect("summaries serialise"),
+        );
+    }
+    let import = serde_json::to_vec(&import).expect("maps serialise");
+    let meta = crate::store::TakeMeta {
+        name: take.name.clone(),
+        source: source.to_string(),
+        fps: take.fps,
+        frames: u32::try_from(take.frames()).map_err(|_| {
+            IngestError::Search(SearchError::Store(crate::store::StoreError::Corrupt(
+                format!(
+                    "{}: {} frames is more than a take holds",
+                    take.name,
+                    take.frames()
+                ),
+            )))
+        })?,
+        classified_frames: 0,
+    };
+    let id = store
+        .put_take_unbound(crate::store::NewTake {
+            meta: &meta,
+            signatures: &[],
+            frames_blob: None,
+            import: Some(&import),
+            original: Some(stored_original),
+            attrs: Some(attrs),
+        })
+        .map_err(SearchError::from)?;
+    Ok(Ingested {
+        id,
+        name: meta.name,
+        frames: meta.frames,
+        classified_frames: 0,
+        signature_length: 0,
+        compressed_bytes: 0,
+        compression_ratio: 0.0,
+        max_frame_rms_mm: 0.0,
+        import: Some(info.clone()),
+    })
+}
+
 /// [`prepare`] then [`commit`] with a flush: when this returns, the take is durable.
 pub fn ingest(index: &Index, take: &Take, source: &str) -> Result<Ingested, IngestError> {
     let r = prepare(index, take, source)?;
@@ -242,7 +300,15 @@ pub fn import_info(
     index: &Index,
     id: TakeId,
 ) -> Result<Option<ImportInfo>, crate::store::StoreError> {
-    let Some(bytes) = index.store().import_info(id)? else {
+    import_info_in(index.store(), id)
+}
+
+/// [`import_info`] of a take of `store` (one with a model or not).
+pub fn import_info_in(
+    store: &crate::store::Store,
+    id: TakeId,
+) -> Result<Option<ImportInfo>, crate::store::StoreError> {
+    let Some(bytes) = store.import_info(id)? else {
         return Ok(None);
     };
     serde_json::from_slice(&bytes)
@@ -257,11 +323,18 @@ pub fn original_summary(
     index: &Index,
     id: TakeId,
 ) -> Result<Option<Summary>, crate::store::StoreError> {
+    original_summary_in(index.store(), id)
+}
+
+/// [`original_summary`] of a take of `store` (one with a model or not).
+pub fn original_summary_in(
+    store: &crate::store::Store,
+    id: TakeId,
+) -> Result<Option<Summary>, crate::store::StoreError> {
     #[derive(serde::Deserialize)]
     struct Kept {
         original: Option<Summary>,
     }
-    let store = index.store();
     if let Some(bytes) = store.import_info(id)? {
         if let Ok(Kept { original: Some(s) }) = serde_json::from_slice::<Kept>(&bytes) {
             return Ok(Some(s));

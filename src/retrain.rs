@@ -206,24 +206,8 @@ pub fn build(
     progress: &Progress,
 ) -> Result<Built> {
     let started = Instant::now();
-    if let Some(b) = store.generations().building {
-        return Err(RetrainError::Running(b));
-    }
+    let sample = training_sample(store, opts, progress)?;
     let old = Index::open(store.clone())?;
-    let takes = store.takes()?;
-    if takes.is_empty() {
-        return Err(RetrainError::Empty);
-    }
-    progress.phase("training");
-    let budget = match opts.max_training_frames {
-        0 => MAX_TRAINING_FRAMES,
-        n => n,
-    };
-    let sample = sample(&takes, opts.sample_takes, budget, opts.train.tree.seed);
-    if sample.is_empty() {
-        return Err(RetrainError::TooLarge { budget });
-    }
-    progress.total.store(sample.len(), Ordering::Relaxed);
     let reader = Reader {
         store,
         old: &old,
@@ -250,13 +234,80 @@ pub fn build(
     drop(training);
     let bytes = artifact::to_bytes(&new_model);
     let gen = store.begin_generation(&bytes, "retrain", None)?;
+    let trained = Trained {
+        bytes: &bytes,
+        takes: sample.len(),
+        report: training_report,
+        started,
+    };
+    fill_generation(store, gen, Some(old), trained, opts, json, progress)
+}
+
+/// The takes a build trains on ([`sample`] within the options' budget), the progress set to
+/// training them; [`RetrainError::Running`] while another build runs, `Empty` without takes,
+/// `TooLarge` when none fits.
+fn training_sample(
+    store: &Store,
+    opts: &RetrainOptions,
+    progress: &Progress,
+) -> Result<Vec<(TakeId, TakeMeta)>> {
+    if let Some(b) = store.generations().building {
+        return Err(RetrainError::Running(b));
+    }
+    let takes = store.takes()?;
+    if takes.is_empty() {
+        return Err(RetrainError::Empty);
+    }
+    progress.phase("training");
+    let budget = match opts.max_training_frames {
+        0 => MAX_TRAINING_FRAMES,
+        n => n,
+    };
+    let sample = sample(&takes, opts.sample_takes, budget, opts.train.tree.seed);
+    if sample.is_empty() {
+        return Err(RetrainError::TooLarge { budget });
+    }
+    progress.total.store(sample.len(), Ordering::Relaxed);
+    Ok(sample)
+}
+
+/// What a build trained, for its report.
+struct Trained<'a> {
+    bytes: &'a [u8],
+    takes: usize,
+    report: model::TrainReport,
+    started: Instant,
+}
+
+/// Writes every take into generation `gen` (just begun with `trained`'s model) and returns it
+/// built; sweeps it on an error. `old`: the served generation (`None` for a store's first).
+fn fill_generation(
+    store: &Store,
+    gen: Generation,
+    old: Option<Index>,
+    trained: Trained<'_>,
+    opts: &RetrainOptions,
+    json: &'static JsonReader,
+    progress: &Progress,
+) -> Result<Built> {
     let built = (|| {
         let index = Index::open_at(store.clone(), gen)?;
+        // A first generation reads its takes back through itself (its model's labels are
+        // theirs; it holds no frames of them yet).
+        let old = match old {
+            Some(o) => o,
+            None => Index::open_at(store.clone(), gen)?,
+        };
         let report = RetrainReport {
-            trained_on_takes: sample.len(),
-            trained_on_frames: training_report.frames,
-            training: Some(training_report),
-            ..RetrainReport::before_filling(store, &old, &index, crate::store::fingerprint(&bytes))?
+            trained_on_takes: trained.takes,
+            trained_on_frames: trained.report.frames,
+            training: Some(trained.report),
+            ..RetrainReport::before_filling(
+                store,
+                &old,
+                &index,
+                crate::store::fingerprint(trained.bytes),
+            )?
         };
         let mut built = Built {
             index,
@@ -264,7 +315,7 @@ pub fn build(
             report,
             json,
             import: opts.import.clone(),
-            started,
+            started: trained.started,
         };
         built.fill(store, progress)?;
         Ok(built)
@@ -273,6 +324,82 @@ pub fn build(
         store.abandon_generation(gen)?;
     }
     built
+}
+
+/// The first model of a store that holds takes but none (a body the service had no model of
+/// when they were uploaded): trained on the takes' originals (read as their import recorded,
+/// else with `opts.import`), on the markers every take has ([`model::default_marker_set`]),
+/// read with the profile those labels name, which must be `body`'s. Every take is then
+/// written into the store's first generation; [`Built::switch`] binds the store to it.
+pub fn build_first(
+    store: &Store,
+    body: &str,
+    opts: &RetrainOptions,
+    json: &'static JsonReader,
+    progress: &Progress,
+) -> Result<Built> {
+    let started = Instant::now();
+    if store.is_bound() {
+        return Err(RetrainError::Store(crate::store::StoreError::Bound));
+    }
+    let sample = training_sample(store, opts, progress)?;
+    let training: Vec<Take> = sample
+        .par_iter()
+        .map(|(id, meta)| {
+            let t = read_unbound(store, *id, meta, &opts.import);
+            progress.done.fetch_add(1, Ordering::Relaxed);
+            t
+        })
+        .collect::<Result<_>>()?;
+    let performers = sample
+        .iter()
+        .map(|(id, _)| Ok(crate::ingest::import_info_in(store, *id)?.and_then(|i| i.performer)))
+        .collect::<Result<Vec<_>>>()?;
+    let labels = model::default_marker_set(&training);
+    let set = TrainingSet::build(&training, &labels)?.with_performers(performers);
+    if set.profile.name != body {
+        return Err(RetrainError::Take {
+            id: sample[0].0,
+            name: sample[0].1.name.clone(),
+            reason: format!(
+                "the markers every take of the body has read as body {:?}, not {body:?}",
+                set.profile.name
+            ),
+        });
+    }
+    let (new_model, training_report) = model::train(&set, &opts.train, &NoProgress)?;
+    drop(training);
+    let bytes = artifact::to_bytes(&new_model);
+    let gen = store.begin_first_generation(&bytes, &crate::store::IndexConfig::default())?;
+    let trained = Trained {
+        bytes: &bytes,
+        takes: sample.len(),
+        report: training_report,
+        started,
+    };
+    fill_generation(store, gen, None, trained, opts, json, progress)
+}
+
+/// A take of a store without a model, read from its original as its import recorded.
+pub fn read_unbound(
+    store: &Store,
+    id: TakeId,
+    meta: &TakeMeta,
+    import: &ImportOptions,
+) -> Result<Take> {
+    let err = |reason: String| RetrainError::Take {
+        id,
+        name: meta.name.clone(),
+        reason,
+    };
+    let stored = store.original(id)?.ok_or_else(|| {
+        err("has no original (a take of a body without a model needs one)".into())
+    })?;
+    let o = Original::from_stored(&stored, MAX_ORIGINAL_BYTES).map_err(|e| err(e.to_string()))?;
+    let info = crate::ingest::import_info_in(store, id)?;
+    let mut take = parse_original(&o, info.as_ref(), import, &meta.name).map_err(err)?;
+    take.name = meta.name.clone();
+    Ok(take)
 }
 
 /// Makes the generation kept from before the last switch the served one again, first writing
@@ -613,6 +740,27 @@ pub fn read_original(
     name: &str,
     json: &JsonReader,
 ) -> std::result::Result<Take, String> {
+    if o.format == "json" {
+        let file = o.part("file").ok_or("the original has no file part")?;
+        return json(file, model, name);
+    }
+    let take = parse_original(o, info, import, name)?;
+    if model.labels.iter().all(|l| take.labels.contains(l)) {
+        return Ok(take);
+    }
+    crate::ingest::complete_lacking(model, &take)
+        .map(|(t, _)| t)
+        .map_err(|e| e.to_string())
+}
+
+/// A file original (C3D, BVH, ASF/AMC; not JSON frames) parsed as it was imported: the unit
+/// and profile recorded with the take, else `import`'s.
+pub fn parse_original(
+    o: &Original,
+    info: Option<&ImportInfo>,
+    import: &ImportOptions,
+    name: &str,
+) -> std::result::Result<Take, String> {
     let mut opts = import.clone();
     if let Some(info) = info {
         if let Some(u) = &info.unit {
@@ -629,7 +777,6 @@ pub fn read_original(
             .ok_or_else(|| "the original has no file part".to_string())
     };
     let imported = match o.format.as_str() {
-        "json" => return json(file()?, model, name),
         "c3d" => crate::import::parse_bytes(crate::formats::Kind::C3d, name, file()?, &opts),
         "bvh" => crate::import::parse_bytes(crate::formats::Kind::Bvh, name, file()?, &opts),
         "amc" => {
@@ -637,15 +784,13 @@ pub fn read_original(
             let amc = o.part("amc").ok_or("the original has no amc part")?;
             crate::import::parse_asf_amc(name, asf, amc, &opts)
         }
-        f => return Err(format!("original of unknown format {f:?}")),
+        f => {
+            return Err(format!(
+                "original of format {f:?} cannot be read without a model"
+            ))
+        }
     };
-    let take = imported.map(|i| i.take).map_err(|e| e.to_string())?;
-    if model.labels.iter().all(|l| take.labels.contains(l)) {
-        return Ok(take);
-    }
-    crate::ingest::complete_lacking(model, &take)
-        .map(|(t, _)| t)
-        .map_err(|e| e.to_string())
+    imported.map(|i| i.take).map_err(|e| e.to_string())
 }
 
 /// At most `n` takes (all when `None`) holding at most `max_frames` frames in all, taken in a

@@ -92,19 +92,6 @@ pub fn bodies_dir(store: &Path) -> PathBuf {
     PathBuf::from(p)
 }
 
-/// A body's name as a folder name: `[A-Za-z0-9._-]` kept, anything else `_`.
-fn folder_name(body: &str) -> String {
-    body.chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || "._-".contains(c) {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect()
-}
-
 /// Loads the body's model file, or trains one on its bootstrap files when there is none. The
 /// flag says whether the bootstrap takes still have to be ingested (a fresh bootstrap, or one
 /// an earlier start did not finish).
@@ -234,16 +221,13 @@ fn other_places(s: &Settings, first: &str) -> Result<Vec<Place>> {
     let dir = bodies_dir(&s.store.path);
     let mut places = Vec::new();
     let mut held = std::collections::BTreeSet::new();
-    if dir.is_dir() {
-        let mut entries: Vec<_> = std::fs::read_dir(&dir)
-            .with_context(|| format!("reading {}", dir.display()))?
-            .collect::<std::io::Result<_>>()?;
-        entries.sort_by_key(|e| e.file_name());
-        for e in entries {
-            let p = e.path();
-            if p.join("model.bin").exists() {
-                held.insert(e.file_name().to_string_lossy().into_owned());
-            }
+    let mut made = std::collections::BTreeSet::new();
+    for (folder, p) in body_folders(&dir)? {
+        if p.join("model.bin").exists() {
+            held.insert(folder);
+        } else if p.join(http::served::BODY_FILE).exists() {
+            // A body an upload made (`open_modelless`): no bootstrap goes there.
+            made.insert(folder);
         }
     }
     let folders: Vec<PathBuf> = s
@@ -268,7 +252,10 @@ fn other_places(s: &Settings, first: &str) -> Result<Vec<Place>> {
     if !folders.is_empty() {
         let files = formats::collect_inputs(&folders)?;
         let opts = s.import_options().map_err(anyhow::Error::msg)?;
-        let known_new = |body: &str| !held.contains(&folder_name(body)) || resuming;
+        let known_new = |body: &str| {
+            let folder = http::served::folder_name(body);
+            !made.contains(&folder) && (!held.contains(&folder) || resuming)
+        };
         use rayon::prelude::*;
         let named: Vec<(PathBuf, Option<String>)> = files
             .par_iter()
@@ -296,11 +283,11 @@ fn other_places(s: &Settings, first: &str) -> Result<Vec<Place>> {
         }
     }
     let mut names: std::collections::BTreeSet<String> = held.clone();
-    names.extend(groups.keys().map(|b| folder_name(b)));
+    names.extend(groups.keys().map(|b| http::served::folder_name(b)));
     for folder in names {
         let files = groups
             .iter()
-            .find(|(b, _)| folder_name(b) == folder)
+            .find(|(b, _)| http::served::folder_name(b) == folder)
             .map(|(_, f)| f.clone())
             .unwrap_or_default();
         places.push(Place {
@@ -313,9 +300,22 @@ fn other_places(s: &Settings, first: &str) -> Result<Vec<Place>> {
     Ok(places)
 }
 
+/// The folders under `dir` (`<store.path>.bodies`), by name; none when it is not there.
+fn body_folders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
+    if !dir.is_dir() {
+        return Ok(Vec::new());
+    }
+    let mut out: Vec<(String, PathBuf)> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .map(|e| e.map(|e| (e.file_name().to_string_lossy().into_owned(), e.path())))
+        .collect::<std::io::Result<_>>()?;
+    out.sort();
+    Ok(out)
+}
+
 /// Every body's index, the first (at `store.path`) first: models loaded or bootstrapped, the
 /// stores opened sharing one id space, bootstrap takes ingested, indexes preloaded.
-pub fn open_bodies(s: &Settings) -> Result<Vec<Index>> {
+pub fn open_bodies(s: &Settings) -> Result<Opened> {
     let first_files =
         if s.model.bootstrap_from.as_os_str().is_empty() || !s.model.bootstrap_from.is_dir() {
             Vec::new()
@@ -357,7 +357,60 @@ pub fn open_bodies(s: &Settings) -> Result<Vec<Index>> {
         index.preload()?;
         out.push(index);
     }
-    Ok(out)
+    let (trained, waiting) = open_modelless(s, &ids)?;
+    out.extend(trained);
+    Ok(Opened {
+        indexes: out,
+        waiting,
+        ids,
+    })
+}
+
+/// What [`open_bodies`] opened.
+pub struct Opened {
+    /// Every body with a model, the first (at `store.path`) first.
+    pub indexes: Vec<Index>,
+    /// The bodies without a model yet.
+    pub waiting: Vec<http::served::Waiting>,
+    /// The take-id allocator every store shares.
+    pub ids: Arc<mocapdb::store::IdAllocator>,
+}
+
+/// The bodies made by uploads (a folder under `<store.path>.bodies/` with a store and no
+/// model file, named by its `body.json`): those whose first retrain bound their store, opened
+/// at their generation, and those still without a model. A folder whose store holds nothing
+/// is left alone.
+fn open_modelless(
+    s: &Settings,
+    ids: &Arc<mocapdb::store::IdAllocator>,
+) -> Result<(Vec<Index>, Vec<http::served::Waiting>)> {
+    let dir = bodies_dir(&s.store.path);
+    let (mut trained, mut waiting) = (Vec::new(), Vec::new());
+    for (_, p) in body_folders(&dir)? {
+        let named = p.join(http::served::BODY_FILE);
+        if p.join("model.bin").exists() || !named.exists() || !p.join("store").is_dir() {
+            continue;
+        }
+        let (name, kind) = http::served::read_body_file(&named).map_err(anyhow::Error::msg)?;
+        let mut store = Store::open(&p.join("store"), false)
+            .with_context(|| format!("opening store {}", p.join("store").display()))?;
+        store.share_ids(ids);
+        if store.fingerprint()?.is_some() {
+            let index = Index::open(store)
+                .with_context(|| format!("opening store {}", p.join("store").display()))?;
+            index.preload()?;
+            trained.push(index);
+        } else if !store.takes()?.is_empty() {
+            tracing::info!(body = %name, takes = store.takes()?.len(), "a body without a model yet: POST /v1/model/retrain trains it");
+            waiting.push(http::served::Waiting {
+                name,
+                kind,
+                import: Arc::new(s.import_options().map_err(anyhow::Error::msg)?),
+                store,
+            });
+        }
+    }
+    Ok((trained, waiting))
 }
 
 pub fn serve(args: ServeArgs) -> Result<()> {
@@ -382,7 +435,11 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         "per-request memory budget"
     );
     // Each index deserialises its own copy of the model (the one its store is bound to).
-    let indexes = open_bodies(&s)?;
+    let Opened {
+        indexes,
+        waiting,
+        ids,
+    } = open_bodies(&s)?;
     let first = indexes[0].store().takes()?.first().map_or(0, |(id, _)| *id);
     let mut bodies = Vec::new();
     for index in indexes {
@@ -395,7 +452,14 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             import,
         )));
     }
-    let bodies = http::served::Bodies::new(bodies);
+    let bodies = http::served::Bodies::new(bodies).with_waiting(
+        waiting,
+        http::served::Places {
+            dir: bodies_dir(&s.store.path),
+            ids,
+            import: s.import_options().map_err(anyhow::Error::msg)?,
+        },
+    );
     let primary = bodies.primary().clone();
     let state = AppState {
         index: primary.served.clone(),
@@ -504,4 +568,84 @@ pub fn healthcheck(args: HealthcheckArgs) -> Result<()> {
     );
     writeln!(std::io::stdout().lock(), "healthy")?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A body an upload made without a model comes back at the next start with its name, kind
+    /// and takes; one whose store holds nothing is left alone.
+    #[test]
+    fn bodies_without_a_model_are_opened_again_at_start() {
+        let tmp = tempfile::tempdir().unwrap();
+        let mut s = Settings::load(&Overrides::default()).unwrap();
+        s.store.path = tmp.path().join("store");
+        let ids = Arc::new(mocapdb::store::IdAllocator::new(None, None).unwrap());
+        let places = || http::served::Places {
+            dir: bodies_dir(&s.store.path),
+            ids: ids.clone(),
+            import: mocapdb::import::ImportOptions::default(),
+        };
+        let file = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d/07_01.c3d");
+        let bytes = std::fs::read(&file).unwrap();
+        let take = formats::c3d::parse("walk", &bytes).unwrap();
+        {
+            // A service holding no body of these labels' kind: `Bodies` needs one with a model.
+            let model = mocapdb::model::artifact::load(
+                Path::new(env!("CARGO_MANIFEST_DIR"))
+                    .join("tests/fixtures/model-v2.bin")
+                    .as_path(),
+            )
+            .unwrap();
+            let store = Store::open(&tmp.path().join("first"), true).unwrap();
+            let index = Index::bind(store, &artifact::to_bytes(&model), None).unwrap();
+            let body = http::served::Body::new(
+                Arc::new(http::served::Served::new(index)),
+                mocapdb::import::ImportOptions::default(),
+            );
+            let bodies = http::served::Bodies::one(body).with_waiting(Vec::new(), places());
+            let w = bodies
+                .waiting_for("plug-in-gait", Some(mocapdb::profile::ProfileKind::Markers))
+                .unwrap()
+                .unwrap();
+            let info = mocapdb::import::ImportInfo {
+                format: "c3d".into(),
+                unit: None,
+                profile: None,
+                canonical: false,
+                lacking: Vec::new(),
+                source_points: take.points(),
+                performer: None,
+                estimated: Vec::new(),
+            };
+            let original = mocapdb::original::Original::file("c3d", "walk.c3d", bytes.clone());
+            ingest::commit_unbound(
+                &w.store,
+                &take,
+                "test",
+                &info,
+                original.to_stored(),
+                &Default::default(),
+            )
+            .unwrap();
+            // An empty one beside it.
+            bodies
+                .waiting_for("asis-pelvis", Some(mocapdb::profile::ProfileKind::Markers))
+                .unwrap()
+                .unwrap();
+        }
+        let (trained, waiting) = open_modelless(&s, &ids).unwrap();
+        assert!(trained.is_empty());
+        assert_eq!(waiting.len(), 1);
+        let w = &waiting[0];
+        assert_eq!(
+            (w.name.as_str(), w.kind),
+            ("plug-in-gait", mocapdb::profile::ProfileKind::Markers)
+        );
+        let takes = w.store.takes().unwrap();
+        assert_eq!(takes.len(), 1);
+        assert_eq!(takes[0].1.frames as usize, take.frames());
+        assert!(w.store.original(takes[0].0).unwrap().is_some());
+    }
 }

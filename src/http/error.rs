@@ -126,6 +126,25 @@ impl From<super::served::NoBody> for ApiError {
                 "unknown_body",
                 format!("no body named {asked:?}: this service holds {held} (GET /v1/bodies)"),
             ),
+            super::served::NoBody::Untrained { body, takes } => ApiError::new(
+                StatusCode::CONFLICT,
+                "no_model",
+                format!(
+                    "body {body:?} holds {takes} take(s) and no model yet: its takes' frames, originals and tags \
+                     are served, but this needs a model; POST /v1/model/retrain?body={body} trains one (it needs \
+                     at least {} takes)",
+                    super::jobs::MIN_TAKES_TO_TRAIN
+                ),
+            ),
+        }
+    }
+}
+
+impl From<super::served::TakeBody> for ApiError {
+    fn from(e: super::served::TakeBody) -> Self {
+        match e {
+            super::served::TakeBody::Untrained(n) => n.into(),
+            super::served::TakeBody::Store(s) => s.into(),
         }
     }
 }
@@ -155,7 +174,7 @@ impl From<super::served::BodyMismatch> for ApiError {
                     format!(
                         "no body of this service takes these points ({labels}): {seen}; this service holds {held}. \
                          Name the body (?body=), read the file with a profile (?profile=, or a profile file in the settings), \
-                         or, for a marker set the service has no model of, train one (`mocapdb train`) and serve it"
+                         or, for a marker set the service has no model of, upload it to a service that makes bodies (`mocapdb serve`)"
                     ),
                 )
             }

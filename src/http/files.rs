@@ -6,7 +6,7 @@
 use super::body::{Bounds, Work};
 use super::error::ApiError;
 use super::export::{frame_rows, round_01mm};
-use super::takes::{parse_routed, read_motion_body, upload_options};
+use super::takes::{parse_dest, read_motion_body, upload_options};
 use super::work::heavy;
 use super::AppState;
 use crate::codec::{self, EncodeOptions};
@@ -133,7 +133,9 @@ pub async fn import(
         let name = q.name.unwrap_or_else(|| "upload".into());
         let primary = st.bodies.primary().served.get();
         let bounds = Bounds::for_work(budget, &primary.model, Work::Compress);
-        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
+        let asked = q.body.as_deref();
+        let (to, imp) = parse_dest(&st, format, &body, &opts, asked, &name, bounds, false)?;
+        let to = to.bound()?;
         drop(body);
         let index = to.served.get();
         let take = over_model_markers(imp.take, &index.model)?;
@@ -186,7 +188,9 @@ pub async fn compress(
         let name = q.name.clone().unwrap_or_else(|| "upload".into());
         let primary = st.bodies.primary().served.get();
         let bounds = Bounds::for_work(budget, &primary.model, Work::Compress);
-        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
+        let asked = q.body.as_deref();
+        let (to, imp) = parse_dest(&st, format, &body, &opts, asked, &name, bounds, false)?;
+        let to = to.bound()?;
         drop(body);
         let index = to.served.get();
         let model = &index.model;

@@ -193,14 +193,19 @@ const DIM: std::ops::RangeInclusive<usize> = 1..=64;
 const MIN_LEAF_FRAMES: std::ops::RangeInclusive<usize> = 2..=100_000;
 
 impl RetrainBody {
+    /// The options of a retrain of a body whose served model is `base` (its tolerance and
+    /// dimension kept unless the request sets them); `None` for a body's first model (the
+    /// training defaults).
     fn options(
         &self,
-        live: &super::served::Live,
+        base: Option<&crate::model::Model>,
         import: &crate::import::ImportOptions,
     ) -> Result<RetrainOptions, ApiError> {
         let mut train = crate::model::TrainConfig::default();
-        train.tree.tolerance_mm = live.model.params.tolerance_mm;
-        train.tree.dim = live.model.tree.dim;
+        if let Some(m) = base {
+            train.tree.tolerance_mm = m.params.tolerance_mm;
+            train.tree.dim = m.tree.dim;
+        }
         let bad = |what: &str, range: String| {
             ApiError::unprocessable(
                 "invalid_parameter",
@@ -263,11 +268,37 @@ pub struct JobQuery {
     pub body: Option<String>,
 }
 
+/// A body a job builds a generation of.
+#[derive(Clone)]
+enum Target {
+    /// A body with a model: the new generation replaces the served one.
+    Bound(Arc<super::served::Body>),
+    /// A body without one: its first generation binds its store and makes it a body with a
+    /// model.
+    Waiting(Arc<super::served::Waiting>),
+}
+
+impl Target {
+    fn name(&self) -> &str {
+        match self {
+            Target::Bound(b) => &b.name,
+            Target::Waiting(w) => &w.name,
+        }
+    }
+
+    fn store(&self) -> crate::store::Store {
+        match self {
+            Target::Bound(b) => b.served.get().store().clone(),
+            Target::Waiting(w) => w.store.clone(),
+        }
+    }
+}
+
+/// A body's build, run on the job's thread.
+type Build = Box<dyn FnOnce(&Progress) -> Result<retrain::Built, RetrainError> + Send>;
+
 /// One body's part of a job: its build, then its switch.
-type Step = (
-    Arc<super::served::Body>,
-    Box<dyn FnOnce(&Progress) -> Result<retrain::Built, RetrainError> + Send>,
-);
+type Step = (Target, Build);
 
 /// A body a retrain left alone, and why.
 #[derive(Debug, Clone, Serialize)]
@@ -292,22 +323,39 @@ pub async fn retrain(
         serde_json::from_slice(&body)
             .map_err(|e| ApiError::bad_request(format!("retrain body: {e}")))?
     };
-    let targets: Vec<Arc<super::served::Body>> = match &jq.body {
-        Some(name) => vec![state.bodies.named(name)?.clone()],
-        None => state.bodies.all().to_vec(),
+    let targets: Vec<Target> = match &jq.body {
+        Some(name) => match state.bodies.named(name) {
+            Ok(b) => vec![Target::Bound(b)],
+            Err(super::served::NoBody::Untrained { .. }) => state
+                .bodies
+                .waiting()
+                .into_iter()
+                .filter(|w| &w.name == name)
+                .map(Target::Waiting)
+                .collect(),
+            Err(e) => return Err(e.into()),
+        },
+        None => {
+            let mut t: Vec<Target> = state.bodies.all().into_iter().map(Target::Bound).collect();
+            t.extend(state.bodies.waiting().into_iter().map(Target::Waiting));
+            t
+        }
     };
+    let several = state.bodies.all().len() + state.bodies.waiting().len() > 1;
     let mut steps: Vec<Step> = Vec::new();
     let mut skipped = Vec::new();
     for b in targets {
-        let live = b.served.get();
-        let opts = body.options(&live, &b.import)?;
-        let store = live.store().clone();
+        let opts = match &b {
+            Target::Bound(bound) => body.options(Some(&bound.served.get().model), &bound.import)?,
+            Target::Waiting(w) => body.options(None, &w.import)?,
+        };
+        let store = b.store();
         let held = store.takes()?.len();
         if held < MIN_TAKES_TO_TRAIN {
             let reason = format!(
                 "holds {held} take(s); a retrain needs at least {MIN_TAKES_TO_TRAIN} (the cross-validation that fits the model holds out whole takes)"
             );
-            if jq.body.is_some() || state.bodies.all().len() == 1 {
+            if jq.body.is_some() || !several {
                 return Err(ApiError::new(
                     StatusCode::CONFLICT,
                     if held == 0 {
@@ -315,21 +363,36 @@ pub async fn retrain(
                     } else {
                         "too_few_takes"
                     },
-                    format!("body {:?} {reason}: upload more of its takes first", b.name),
+                    format!(
+                        "body {:?} {reason}: upload more of its takes first",
+                        b.name()
+                    ),
                 ));
             }
             skipped.push(Skipped {
-                body: b.name.clone(),
+                body: b.name().to_string(),
                 reason,
             });
             continue;
         }
-        steps.push((
-            b,
-            Box::new(move |progress: &Progress| {
+        let build: Build = match &b {
+            Target::Bound(_) => Box::new(move |progress: &Progress| {
                 retrain::build(&store, &opts, &super::body::read_json_original, progress)
             }),
-        ));
+            Target::Waiting(w) => {
+                let name = w.name.clone();
+                Box::new(move |progress: &Progress| {
+                    retrain::build_first(
+                        &store,
+                        &name,
+                        &opts,
+                        &super::body::read_json_original,
+                        progress,
+                    )
+                })
+            }
+        };
+        steps.push((b, build));
     }
     if steps.is_empty() {
         return Err(ApiError::new(
@@ -370,7 +433,7 @@ pub async fn rollback(
     }
     let job = state.jobs.start("rollback")?;
     let steps: Vec<Step> = vec![(
-        b,
+        Target::Bound(b),
         Box::new(move |progress: &Progress| {
             retrain::rollback(&store, &super::body::read_json_original, progress)
         }),
@@ -422,12 +485,12 @@ fn run(state: AppState, job: Arc<Job>, steps: Vec<Step>, skipped: Vec<Skipped>) 
                         match r {
                             Ok(mut report) => {
                                 if let Some(o) = report.as_object_mut() {
-                                    o.insert("body".into(), body.name.clone().into());
+                                    o.insert("body".into(), body.name().into());
                                 }
                                 reports.push(report);
                             }
                             Err(e) => {
-                                failed = Some((body.name.clone(), e));
+                                failed = Some((body.name().to_string(), e));
                                 break;
                             }
                         }
@@ -487,12 +550,12 @@ fn run(state: AppState, job: Arc<Job>, steps: Vec<Step>, skipped: Vec<Skipped>) 
 
 fn switch(
     state: &AppState,
-    body: &super::served::Body,
+    body: &Target,
     built: Result<retrain::Built, RetrainError>,
     progress: &Progress,
 ) -> Result<serde_json::Value, RetrainError> {
     let built = built?;
-    let store = body.served.get().store().clone();
+    let store = body.store();
     *progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "switching";
     // Uploads wait from here to the swap, so none is prepared with the old model and
     // committed after the switch (the store would refuse it: StaleGeneration).
@@ -506,7 +569,15 @@ fn switch(
         }
     };
     index.preload()?;
-    body.served.swap(index);
+    match body {
+        Target::Bound(b) => {
+            b.served.swap(index);
+        }
+        Target::Waiting(w) => {
+            state.bodies.promote(&w.name, index);
+            tracing::info!(body = %w.name, "a body's first model: its takes are searched and estimated from now on");
+        }
+    }
     tracing::info!(
         generation = report.new_generation,
         fingerprint = %report.new_fingerprint,

@@ -279,10 +279,13 @@ pub struct BodyView {
     pub kind: crate::profile::ProfileKind,
     /// The first body answers requests that name none and carry nothing to tell by.
     pub default: bool,
+    /// Whether it has a model (`false`: its takes wait for its first retrain; the model's
+    /// fields are empty).
+    pub model: bool,
     /// Takes it holds.
     pub takes: usize,
-    /// The model generation served.
-    pub generation: crate::store::Generation,
+    /// The model generation served; `None` without a model.
+    pub generation: Option<crate::store::Generation>,
     /// The model's points.
     pub markers: Vec<String>,
     /// Its principal markers.
@@ -301,19 +304,34 @@ pub struct BodyList {
 /// `GET /v1/bodies`: the bodies the service holds, each with its model and its takes.
 pub async fn bodies(State(state): State<AppState>) -> Result<Json<BodyList>, ApiError> {
     let lives: Vec<_> = state.bodies.all().iter().map(|b| b.served.get()).collect();
+    let waiting = state.bodies.waiting();
     super::work::blocking(move || {
-        let mut bodies = Vec::with_capacity(lives.len());
+        let mut bodies = Vec::with_capacity(lives.len() + waiting.len());
         for (i, live) in lives.iter().enumerate() {
             let m = &live.model;
             bodies.push(BodyView {
                 name: m.profile.name.clone(),
                 kind: m.profile.kind,
                 default: i == 0,
+                model: true,
                 takes: live.store().takes()?.len(),
-                generation: live.generation(),
+                generation: Some(live.generation()),
                 markers: m.labels.clone(),
                 principal_markers: m.principal_labels(),
                 trained_on_takes: m.trained_on.len(),
+            });
+        }
+        for w in &waiting {
+            bodies.push(BodyView {
+                name: w.name.clone(),
+                kind: w.kind,
+                default: false,
+                model: false,
+                takes: w.store.takes()?.len(),
+                generation: None,
+                markers: Vec::new(),
+                principal_markers: Vec::new(),
+                trained_on_takes: 0,
             });
         }
         Ok(Json(BodyList { bodies }))

@@ -40,8 +40,11 @@ pub(super) struct Stored {
 
 /// The stored original of take `id`: 404 `not_found` without the take, 404 `no_original`
 /// (with the reason) without an original. `keeping` is the service's `store.keep_originals`.
-pub(super) fn load(index: &Index, id: TakeId, keeping: bool) -> Result<Stored, ApiError> {
-    let store = index.store();
+pub(super) fn load(
+    store: &crate::store::Store,
+    id: TakeId,
+    keeping: bool,
+) -> Result<Stored, ApiError> {
     let Some(meta) = store.take(id)? else {
         return Err(ApiError::not_found(format!("no take with id {id}")));
     };
@@ -136,10 +139,10 @@ pub async fn original(
     Query(q): Query<OriginalQuery>,
 ) -> Result<Response, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.bodies.live_for_take(id)?;
     let (budget, keeping) = (state.request_memory, state.keep_originals);
     blocking(move || {
-        let stored = load(&index, id, keeping)?;
+        let holder = super::takes::holder_of(&state, id)?;
+        let stored = load(holder.store(), id, keeping)?;
         let whole_multipart = q.part.is_none() && stored.summary.format == "amc";
         // A multipart answer copies the parts into its body.
         let o = stored.open(id, if whole_multipart { 2 } else { 1 }, budget)?;
@@ -320,26 +323,7 @@ pub(super) fn exact_take(
     budget: usize,
     check: impl Fn(usize) -> Result<(), ApiError>,
 ) -> Result<Take, ApiError> {
-    let stored = load(index, id, state.keep_originals)?;
-    let raw = stored.raw();
-    let held = raw.saturating_add(stored.bytes.len());
-    stored.fits(id, 1, budget)?;
-    check(held)?;
-    let o = stored.open(id, 1, budget)?;
-    let meta = stored.meta.clone();
-    drop(stored);
-    let parse = parse_need(&o, &meta.name)?;
-    if held.saturating_add(parse) > budget {
-        return Err(too_large(
-            id,
-            format!(
-                "parsing its original ({raw} bytes) would hold about {} MiB",
-                held.saturating_add(parse) >> 20
-            ),
-            budget,
-        ));
-    }
-    check(held.saturating_add(parse))?;
+    let (o, meta) = open_to_parse(state, index.store(), id, budget, check)?;
     let info = crate::ingest::import_info(index, id)?;
     let take = crate::retrain::read_original(
         &o,
@@ -359,4 +343,54 @@ pub(super) fn exact_take(
     })?;
     take.name = meta.name;
     Ok(take)
+}
+
+/// The take of a body without a model, parsed from its original as it was imported (every
+/// point the file has, as the profile read them): what its `frames` answer.
+pub(super) fn unbound_take(
+    state: &AppState,
+    store: &crate::store::Store,
+    import: &crate::import::ImportOptions,
+    id: TakeId,
+    budget: usize,
+    check: impl Fn(usize) -> Result<(), ApiError>,
+) -> Result<Take, ApiError> {
+    let (o, meta) = open_to_parse(state, store, id, budget, check)?;
+    let info = crate::ingest::import_info_in(store, id)?;
+    let mut take = crate::retrain::parse_original(&o, info.as_ref(), import, &meta.name)
+        .map_err(|e| ApiError::internal(format!("take {id}: its original does not parse: {e}")))?;
+    take.name = meta.name;
+    Ok(take)
+}
+
+/// Take `id`'s original decompressed, once it is known to fit `budget` with what parsing it
+/// holds; `check` as [`exact_take`]'s.
+fn open_to_parse(
+    state: &AppState,
+    store: &crate::store::Store,
+    id: TakeId,
+    budget: usize,
+    check: impl Fn(usize) -> Result<(), ApiError>,
+) -> Result<(Original, TakeMeta), ApiError> {
+    let stored = load(store, id, state.keep_originals)?;
+    let raw = stored.raw();
+    let held = raw.saturating_add(stored.bytes.len());
+    stored.fits(id, 1, budget)?;
+    check(held)?;
+    let o = stored.open(id, 1, budget)?;
+    let meta = stored.meta.clone();
+    drop(stored);
+    let parse = parse_need(&o, &meta.name)?;
+    if held.saturating_add(parse) > budget {
+        return Err(too_large(
+            id,
+            format!(
+                "parsing its original ({raw} bytes) would hold about {} MiB",
+                held.saturating_add(parse) >> 20
+            ),
+            budget,
+        ));
+    }
+    check(held.saturating_add(parse))?;
+    Ok((o, meta))
 }

@@ -185,6 +185,12 @@ pub enum StoreError {
     /// The idempotency key is another take's (the key and that take's id).
     #[error("idempotency key {0:?} belongs to take {1}")]
     IdempotencyKeyTaken(String, TakeId),
+    /// A write for a store without a model reached one that has one now (its first retrain
+    /// switched meanwhile).
+    #[error(
+        "the store has a model now: the take must be written with its model's parts; send it again"
+    )]
+    Bound,
 }
 
 /// A store operation's result.
@@ -419,6 +425,10 @@ impl Store {
                     _ => Ok(stored),
                 }
             }
+            None if self.db.scan_prefix([TAKE]).next().is_some() => Err(StoreError::Generation(
+                1,
+                "the store holds takes stored without a model: its first retrain binds it (Store::begin_first_generation), not a bind".into(),
+            )),
             None => {
                 let c = config.cloned().unwrap_or_default();
                 let gen: Generation = 1;
@@ -486,7 +496,7 @@ impl Store {
     /// [`StoreError::StaleGeneration`] when `gen` is no longer the served one: writers and
     /// [`Store::switch_generation`] are serialised, so a take is never committed into a
     /// generation that a switch has just replaced.
-    pub fn put_take_in(&self, gen: Generation, t: NewTake<'_>) -> Result<TakeId> {
+    pub fn put_take_in(&self, gen: Generation, mut t: NewTake<'_>) -> Result<TakeId> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
         if t.signatures.len() != config.levels.len() {
             return Err(StoreError::Levels {
@@ -500,35 +510,16 @@ impl Store {
             if served != gen {
                 return Err(StoreError::StaleGeneration { given: gen, served });
             }
-            // One take per idempotency key (the one a same-name replace removes aside).
-            if let Some(key) = t.attrs.and_then(|a| a.idempotency_key.as_deref()) {
-                if let Some(owner) = self.take_of_idempotency_key(key)? {
-                    if Some(owner) != self.take_id(&t.meta.name)? {
-                        return Err(StoreError::IdempotencyKeyTaken(key.into(), owner));
-                    }
-                }
-            }
+            self.check_idempotency_key(&t)?;
             // Not visible until the batch below commits the take.
-            if let Some(blob) = t.frames_blob {
+            if let Some(blob) = t.frames_blob.take() {
                 self.frames.insert(frames_key(gen, id), blob)?;
             }
-            if let Some(original) = t.original {
+            if let Some(original) = t.original.take() {
                 self.originals.insert(id.to_be_bytes(), original)?;
             }
             let mut batch = sled::Batch::default();
-            let old = self.take_id(&t.meta.name)?;
-            if let Some(old) = old {
-                self.delete_parts(old, &config, &gens, &mut batch)?;
-            }
-            batch.insert(take_key(TAKE, id), encode(t.meta));
-            batch.insert(name_key(&t.meta.name), &id.to_be_bytes());
-            batch.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes());
-            if let Some(info) = t.import {
-                batch.insert(take_key(IMPORT, id), info);
-            }
-            if let Some(attrs) = t.attrs {
-                self.attr_parts(id, attrs, &mut batch);
-            }
+            let old = self.record_parts(id, next, &t, &config, &gens, &mut batch)?;
             self.gen_parts(
                 gen,
                 id,
@@ -543,6 +534,83 @@ impl Store {
             }
             Ok(id)
         })
+    }
+
+    /// Writes a take into a store no model is bound to yet (a body the service has no model
+    /// of): its record, name, import decisions, attributes and original, atomically, flushed;
+    /// no generation parts (the store's first generation writes them, [`Store::begin_first_generation`]).
+    /// A take of the same name is replaced. Refused with [`StoreError::Bound`] once the store is
+    /// bound, and for a take without its original (the only source of its frames until then).
+    pub fn put_take_unbound(&self, mut t: NewTake<'_>) -> Result<TakeId> {
+        let Some(original) = t.original.take() else {
+            return Err(StoreError::Corrupt(format!(
+                "take {:?}: a store without a model keeps a take only with its original",
+                t.meta.name
+            )));
+        };
+        let id = self.ids.allocate(|id, next| {
+            let gens = self.generations();
+            if gens.served.is_some() {
+                return Err(StoreError::Bound);
+            }
+            self.check_idempotency_key(&t)?;
+            // Not visible until the batch below commits the take.
+            self.originals.insert(id.to_be_bytes(), original)?;
+            let mut batch = sled::Batch::default();
+            let config = self.config()?.unwrap_or_default();
+            let old = self.record_parts(id, next, &t, &config, &gens, &mut batch)?;
+            self.db.apply_batch(batch)?;
+            if let Some(old) = old {
+                self.delete_blobs(old, &gens)?;
+            }
+            Ok(id)
+        })?;
+        self.db.flush()?;
+        Ok(id)
+    }
+
+    /// One take per idempotency key (the one a same-name replace removes aside).
+    fn check_idempotency_key(&self, t: &NewTake<'_>) -> Result<()> {
+        if let Some(key) = t.attrs.and_then(|a| a.idempotency_key.as_deref()) {
+            if let Some(owner) = self.take_of_idempotency_key(key)? {
+                if Some(owner) != self.take_id(&t.meta.name)? {
+                    return Err(StoreError::IdempotencyKeyTaken(key.into(), owner));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Into `batch`: take `id`'s record, name, import and attributes, the next id, and the
+    /// removal of the take of the same name (returned: its blobs go after the batch).
+    fn record_parts(
+        &self,
+        id: TakeId,
+        next: TakeId,
+        t: &NewTake<'_>,
+        config: &IndexConfig,
+        gens: &Generations,
+        batch: &mut sled::Batch,
+    ) -> Result<Option<TakeId>> {
+        let old = self.take_id(&t.meta.name)?;
+        if let Some(old) = old {
+            self.delete_parts(old, config, gens, batch)?;
+        }
+        batch.insert(take_key(TAKE, id), encode(t.meta));
+        batch.insert(name_key(&t.meta.name), &id.to_be_bytes());
+        batch.insert(KEY_NEXT_TAKE_ID, &next.to_be_bytes());
+        if let Some(info) = t.import {
+            batch.insert(take_key(IMPORT, id), info);
+        }
+        if let Some(attrs) = t.attrs {
+            self.attr_parts(id, attrs, batch);
+        }
+        Ok(old)
+    }
+
+    /// Whether a model is bound (a generation is served).
+    pub fn is_bound(&self) -> bool {
+        self.gens().served.is_some()
     }
 
     fn gen_parts(
@@ -584,9 +652,9 @@ impl Store {
     /// Removes a take and all its parts, in every generation, in one batch, flushed; false if
     /// there was none.
     pub fn delete_take(&self, id: TakeId) -> Result<bool> {
-        let Some(config) = self.config()? else {
-            return Ok(false);
-        };
+        // A store without a model has no generation parts: its configuration's levels are
+        // those its first generation is being built with, if any.
+        let config = self.config()?.unwrap_or_default();
         // Serialised with writers and switches, so no generation is missed.
         self.ids.locked(|| {
             if self.take(id)?.is_none() {
@@ -717,9 +785,38 @@ impl Store {
         made_by: &str,
         report: Option<serde_json::Value>,
     ) -> Result<Generation> {
+        self.begin(model_bytes, made_by, report, None)
+    }
+
+    /// Starts the first generation of a store that holds takes but no model (a body stored
+    /// before the service had its model), with index configuration `config`, recorded as the
+    /// one being built: [`Store::put_generation_parts`] writes every take's parts into it and
+    /// [`Store::switch_generation`] binds the store to it. Until the switch the store answers
+    /// as unbound; a crash before it leaves the generation to be swept at the next open (and
+    /// the takes as they were).
+    pub fn begin_first_generation(
+        &self,
+        model_bytes: &[u8],
+        config: &IndexConfig,
+    ) -> Result<Generation> {
+        self.begin(model_bytes, "bind", None, Some(config))
+    }
+
+    fn begin(
+        &self,
+        model_bytes: &[u8],
+        made_by: &str,
+        report: Option<serde_json::Value>,
+        first: Option<&IndexConfig>,
+    ) -> Result<Generation> {
         self.ids.locked(|| {
             let gens = self.generations();
-            let served = gens.served.ok_or(StoreError::Unbound)?;
+            let served = match (gens.served, first) {
+                (Some(s), None) => Some(s),
+                (None, Some(_)) => None,
+                (None, None) => return Err(StoreError::Unbound),
+                (Some(_), Some(_)) => return Err(StoreError::Bound),
+            };
             if let Some(b) = gens.building {
                 return Err(StoreError::Generation(b, "is being built already".into()));
             }
@@ -731,7 +828,7 @@ impl Store {
                 .transpose()?
                 .map_or(0, |k| be_u32(&k[1..]));
             let gen = highest
-                .max(served)
+                .max(served.unwrap_or(0))
                 .max(gens.previous.unwrap_or(0))
                 .checked_add(1)
                 .ok_or_else(|| StoreError::Corrupt("generation numbers exhausted".into()))?;
@@ -739,13 +836,18 @@ impl Store {
                 fingerprint: fingerprint(model_bytes),
                 created_unix_s: unix_now(),
                 made_by: made_by.into(),
-                parent: Some(served),
+                parent: served,
                 report,
             };
             // The record first: a sweep finds a generation by its record and removes it last.
             let mut b = sled::Batch::default();
             b.insert(gen_key(GENERATION, gen), json(&info));
             b.insert(KEY_BUILDING, &gen.to_be_bytes());
+            if let Some(c) = first {
+                // Read by the parts' writers; the store stays unbound until the switch
+                // writes the fingerprint.
+                b.insert(KEY_CONFIG, encode(c));
+            }
             self.db.apply_batch(b)?;
             self.model.insert(gen.to_be_bytes(), model_bytes)?;
             self.db.flush()?;
@@ -801,17 +903,22 @@ impl Store {
     /// with the takes `gen` still lacks (written since it was filled; few, when the caller has
     /// carried what it could before), and returns their parts in `gen`, which go in before the
     /// switch. Refused, nothing switched, when `gen` still lacks a take after `carry`. Returns
-    /// the generation replaced.
+    /// the generation replaced (`None` when `gen` is the first, [`Store::begin_first_generation`],
+    /// which binds the store).
     pub fn switch_generation(
         &self,
         gen: Generation,
         carry: impl FnOnce(&[TakeId]) -> Result<Vec<CarriedTake>>,
-    ) -> Result<Generation> {
+    ) -> Result<Option<Generation>> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
         let (replaced, swept) = self.ids.locked(|| {
             let gens = self.generations();
-            let served = gens.served.ok_or(StoreError::Unbound)?;
-            if gen == served {
+            // `None`: the first generation of a store that held takes without a model.
+            let served = gens.served;
+            if served.is_none() && gens.building != Some(gen) {
+                return Err(StoreError::Unbound);
+            }
+            if Some(gen) == served {
                 return Err(StoreError::Generation(gen, "is served already".into()));
             }
             if gens.building != Some(gen) && gens.previous != Some(gen) {
@@ -866,7 +973,9 @@ impl Store {
                 }
             }
             b.insert(KEY_GENERATION, &gen.to_be_bytes());
-            b.insert(KEY_PREVIOUS, &served.to_be_bytes());
+            if let Some(served) = served {
+                b.insert(KEY_PREVIOUS, &served.to_be_bytes());
+            }
             b.insert(KEY_FINGERPRINT, fp.as_bytes());
             b.remove(KEY_BUILDING);
             self.db.apply_batch(b)?;
@@ -874,7 +983,7 @@ impl Store {
             let swept = gens.previous.filter(|&p| p != gen);
             *self.gens() = Generations {
                 served: Some(gen),
-                previous: Some(served),
+                previous: served,
                 building: None,
             };
             Ok((served, swept))

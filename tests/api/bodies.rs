@@ -468,3 +468,187 @@ Frame Time: 0.0333333
     let (_, list) = app.get_json("/v1/takes").await;
     assert_eq!(list["total"], 0, "{list}");
 }
+
+/// A bundled CMU C3D as a Plug-in Gait capture: the four waist markers under Plug-in Gait's
+/// pelvis names (`LASI RASI LPSI RPSI`), so the labels read as `plug-in-gait`, a marker set
+/// the test service has no model of.
+fn as_plug_in_gait(file: &str) -> Vec<u8> {
+    let bytes = std::fs::read(sample(file)).unwrap();
+    let mut take = mocapdb::formats::c3d::parse(file, &bytes).unwrap();
+    for l in take.labels.iter_mut() {
+        let to = match l.as_str() {
+            "LFWT" => "LASI",
+            "RFWT" => "RASI",
+            "LBWT" => "LPSI",
+            "RBWT" => "RPSI",
+            _ => continue,
+        };
+        *l = to.to_string();
+    }
+    mocapdb::formats::c3d::write(&take)
+}
+
+#[tokio::test]
+async fn a_marker_set_without_a_model_keeps_its_takes_until_its_first_retrain_trains_one() {
+    let app = spawn_app(Options {
+        extra_bodies: vec![canonical_model()],
+        make_bodies: true,
+        ..Default::default()
+    })
+    .await;
+    // A request that stores nothing makes no body.
+    let (s, v) = post_bytes(
+        &app,
+        "/v1/import?format=c3d",
+        as_plug_in_gait("c3d/07_01.c3d"),
+    )
+    .await;
+    assert_eq!((s, code(&v)), (422, "unknown_body"), "{v}");
+    let (_, b) = app.get_json("/v1/bodies").await;
+    assert_eq!(b["bodies"].as_array().unwrap().len(), 2, "{b}");
+    // Two Plug-in Gait captures: kept in a body of their own, without a model yet.
+    let mut ids = Vec::new();
+    for (name, f) in [("pig-walk", "c3d/07_01.c3d"), ("pig-run", "c3d/02_01.c3d")] {
+        let url = format!("/v1/takes?name={name}&format=c3d&tags=session-1");
+        let (s, v) = post_bytes(&app, &url, as_plug_in_gait(f)).await;
+        assert_eq!(s, 201, "{v}");
+        assert_eq!(
+            (v["body"].as_str(), &v["model"]),
+            (Some("plug-in-gait"), &serde_json::json!(false)),
+            "{v}"
+        );
+        ids.push(v["id"].as_u64().unwrap());
+    }
+    let (_, b) = app.get_json("/v1/bodies").await;
+    let pig = (b["bodies"].as_array().unwrap().iter())
+        .find(|x| x["name"] == "plug-in-gait")
+        .unwrap_or_else(|| panic!("{b}"));
+    assert_eq!(
+        (&pig["model"], &pig["takes"], &pig["generation"]),
+        (
+            &serde_json::json!(false),
+            &serde_json::json!(2),
+            &serde_json::Value::Null
+        ),
+        "{b}"
+    );
+    // What needs no model answers: the listing, the take, its frames (from the original,
+    // every format), its original, its tags.
+    let id = ids[0];
+    let (_, list) = app.get_json("/v1/takes?body=plug-in-gait").await;
+    assert_eq!(list["total"], 2, "{list}");
+    assert_eq!(list["takes"][0]["model"], false, "{list}");
+    let (s, t) = app.get_json(&format!("/v1/takes/{id}")).await;
+    assert_eq!((s, t["body"].as_str()), (200, Some("plug-in-gait")), "{t}");
+    let (s, f) = app.get_json(&format!("/v1/takes/{id}/frames?to=10")).await;
+    assert_eq!(s, 200, "{f}");
+    assert_eq!(f["frames"].as_array().unwrap().len(), 10, "{f}");
+    let labels: Vec<&str> = (f["labels"].as_array().unwrap().iter())
+        .map(|l| l.as_str().unwrap())
+        .collect();
+    assert!(
+        labels.contains(&"LASI") && !labels.contains(&"LFWT"),
+        "{labels:?}"
+    );
+    let (s, _, c3d) = app
+        .get_raw(&format!("/v1/takes/{id}/frames?format=c3d&to=10"))
+        .await;
+    assert_eq!(s, 200);
+    assert_eq!(
+        mocapdb::formats::c3d::parse("x", &c3d).unwrap().frames(),
+        10
+    );
+    let (s, _, original) = app.get_raw(&format!("/v1/takes/{id}/original")).await;
+    assert_eq!((s, original), (200, as_plug_in_gait("c3d/07_01.c3d")));
+    let r = app
+        .client
+        .patch(app.url(&format!("/v1/takes/{id}")))
+        .json(&serde_json::json!({"add": ["walk"]}))
+        .send()
+        .await
+        .unwrap();
+    assert_eq!(r.status().as_u16(), 200);
+    // What needs a model says so, naming the body and the way out.
+    let (s, v) = app.get_json("/v1/model?body=plug-in-gait").await;
+    assert_eq!((s, code(&v)), (409, "no_model"), "{v}");
+    assert!(
+        v["error"]["message"]
+            .as_str()
+            .unwrap()
+            .contains("retrain?body=plug-in-gait"),
+        "{v}"
+    );
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": id, "from": 0, "to": 60}),
+        )
+        .await;
+    assert_eq!((s, code(&v)), (409, "no_model"), "{v}");
+    let (s, v) = app
+        .get_json(&format!("/v1/takes/{id}/frames?fill=true"))
+        .await;
+    assert_eq!((s, code(&v)), (409, "no_model"), "{v}");
+    // The first retrain trains it on its originals; ids, names and tags stay.
+    let (s, job) = app
+        .post_json(
+            "/v1/model/retrain?body=plug-in-gait",
+            &serde_json::json!({}),
+        )
+        .await;
+    assert_eq!(s, 202, "{job}");
+    let done = crate::retrain::wait(&app, &job).await;
+    assert_eq!(done["state"], "succeeded", "{done}");
+    assert_eq!(
+        done["result"]["bodies"][0]["body"], "plug-in-gait",
+        "{done}"
+    );
+    let (_, b) = app.get_json("/v1/bodies").await;
+    let pig = (b["bodies"].as_array().unwrap().iter())
+        .find(|x| x["name"] == "plug-in-gait")
+        .unwrap_or_else(|| panic!("{b}"));
+    assert_eq!(
+        (&pig["model"], &pig["generation"]),
+        (&serde_json::json!(true), &serde_json::json!(1)),
+        "{b}"
+    );
+    assert!(
+        pig["markers"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|m| m == "LASI"),
+        "{pig}"
+    );
+    let (_, t) = app.get_json(&format!("/v1/takes/{id}")).await;
+    assert_eq!(
+        (&t["model"], &t["tags"]),
+        (
+            &serde_json::json!(true),
+            &serde_json::json!(["session-1", "walk"])
+        ),
+        "{t}"
+    );
+    assert!(t["classified_frames"].as_u64().unwrap() > 0, "{t}");
+    // Now it searches, within its body.
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &serde_json::json!({"take": id, "from": 0, "to": 60}),
+        )
+        .await;
+    assert_eq!((s, v["body"].as_str()), (200, Some("plug-in-gait")), "{v}");
+    let hit_ids: Vec<u64> = (v["hits"].as_array().unwrap().iter())
+        .map(|h| h["take"].as_u64().unwrap())
+        .collect();
+    assert!(hit_ids.iter().all(|h| ids.contains(h)), "{v}");
+    // A third take goes straight to the model now.
+    let (s, v) = post_bytes(
+        &app,
+        "/v1/takes?name=pig-punch&format=c3d",
+        as_plug_in_gait("c3d/85_02.c3d"),
+    )
+    .await;
+    assert_eq!((s, &v["model"]), (201, &serde_json::json!(true)), "{v}");
+    assert!(v["classified_frames"].as_u64().unwrap() > 0, "{v}");
+}

@@ -57,6 +57,9 @@ pub struct Options {
     /// More bodies beside the first, each with its own store (sharing one id space), as
     /// `serve` opens them.
     pub extra_bodies: Vec<Arc<Model>>,
+    /// Make a body without a model for an upload of a profile no body holds, under
+    /// `<dir>/bodies` (as `serve` does); default: such an upload is refused.
+    pub make_bodies: bool,
 }
 
 impl Default for Options {
@@ -74,6 +77,7 @@ impl Default for Options {
             keep_originals: true,
             preload: true,
             extra_bodies: Vec::new(),
+            make_bodies: false,
         }
     }
 }
@@ -108,9 +112,20 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         )));
     }
     let heavy = Arc::new(tokio::sync::Semaphore::new(opts.heavy_permits));
+    let mut bodies = http::served::Bodies::new(bodies);
+    if opts.make_bodies {
+        bodies = bodies.with_waiting(
+            Vec::new(),
+            http::served::Places {
+                dir: dir.path().join("bodies"),
+                ids: ids.clone(),
+                import: mocapdb::import::ImportOptions::default(),
+            },
+        );
+    }
     let state = AppState {
         index: index.clone(),
-        bodies: Arc::new(http::served::Bodies::new(bodies)),
+        bodies: Arc::new(bodies),
         metrics: Arc::default(),
         tokens: Arc::new(opts.tokens),
         writes: Arc::default(),

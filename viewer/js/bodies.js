@@ -78,6 +78,11 @@ export async function loadBodies() {
   const models = new Map(), failed = new Map();
   await Promise.all(
     list.map(async (b) => {
+      if (b.model === false) {
+        // Its takes wait for its first retrain: nothing to draw them with yet.
+        failed.set(b.name, new Error(`it has no model yet (${b.takes} takes): POST /v1/model/retrain?body=${b.name} trains one`));
+        return;
+      }
       try {
         models.set(b.name, await api.model(b.name));
       } catch (e) {

@@ -11,7 +11,6 @@ use crate::http::error::ApiError;
 use crate::http::AppState;
 use crate::model::Model;
 use crate::profile::skeleton::REQUIRED;
-use crate::search::Index;
 use crate::store::TakeId;
 
 /// The BVH of take `id` (of `frames` frames) made from its original BVH for `req`, and its
@@ -20,17 +19,17 @@ use crate::store::TakeId;
 /// its rows are read.
 pub(in crate::http) fn from_original(
     state: &AppState,
-    index: &Index,
+    store: &crate::store::Store,
     id: TakeId,
     frames: usize,
     req: &Request,
     budget: usize,
 ) -> Result<Option<(Vec<u8>, String)>, ApiError> {
-    let is_bvh = crate::ingest::original_summary(index, id)?.is_some_and(|o| o.format == "bvh");
+    let is_bvh = crate::ingest::original_summary_in(store, id)?.is_some_and(|o| o.format == "bvh");
     if !is_bvh {
         return Ok(None);
     }
-    let stored = crate::http::originals::load(index, id, state.keep_originals)?;
+    let stored = crate::http::originals::load(store, id, state.keep_originals)?;
     let held = stored.raw().saturating_add(stored.bytes.len());
     let o = stored.open(id, 1, budget)?;
     let name = stored.meta.name.clone();

@@ -64,8 +64,8 @@ pub async fn patch_take(
     let st = state.clone();
     blocking(move || {
         let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
-        let index = st.bodies.live_for_take(id)?;
-        let edited = index.store().update_tags(id, |now| match set {
+        let holder = super::holder_of(&st, id)?;
+        let edited = holder.store().update_tags(id, |now| match set {
             Some(t) => Ok(t),
             None => crate::store::normalise_tags(
                 now.iter()
@@ -78,11 +78,11 @@ pub async fn patch_take(
             None => Err(ApiError::not_found(format!("no take with id {id}"))),
             Some(Err(e)) => Err(invalid_tags(e)),
             Some(Ok(_)) => {
-                let m = index
+                let m = holder
                     .store()
                     .take(id)?
                     .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
-                Ok(Json(summary(&index, id, m)?))
+                Ok(Json(summary(&holder, id, m)?))
             }
         }
     })
@@ -100,8 +100,11 @@ pub async fn delete_take(
         let _guard = st.writes.lock().unwrap_or_else(|p| p.into_inner());
         // Under the lock: a retrain swaps generations under it, so the index whose in-memory
         // postings forget the take is the one served from now on.
-        let index = st.bodies.live_for_take(id)?;
-        if index.delete(id)? {
+        let deleted = match super::holder_of(&st, id)? {
+            crate::http::served::Holder::Bound(_, index) => index.delete(id)?,
+            crate::http::served::Holder::Waiting(w) => w.store.delete_take(id)?,
+        };
+        if deleted {
             Ok(StatusCode::NO_CONTENT)
         } else {
             Err(ApiError::not_found(format!("no take with id {id}")))

@@ -8,6 +8,7 @@ use crate::fill::GapReport;
 use crate::http::error::ApiError;
 use crate::http::export::frame_rows;
 use crate::http::filled::{self, FrameFill};
+use crate::http::served::{Holder, NoBody, Waiting};
 use crate::http::work::{blocking, heavy};
 use crate::http::AppState;
 use crate::store::TakeId;
@@ -49,6 +50,28 @@ pub struct FramesQuery {
     pub calibration: Option<String>,
 }
 
+impl FramesQuery {
+    /// 422 `invalid_parameter` for options that do not go together.
+    fn check(&self, format: crate::http::export::Format) -> Result<(), ApiError> {
+        if self.fill && format == crate::http::export::Format::Bvh {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                "fill=true and format=bvh: a BVH is the skeleton's rotations, with no gaps to fill; \
+                 ask for format=json, c3d, csv or trc with fill=true",
+            ));
+        }
+        if !self.fill
+            && (self.allow_jumps || self.bone_lengths.is_some() || self.calibration.is_some())
+        {
+            return Err(ApiError::unprocessable(
+                "invalid_parameter",
+                "allow_jumps, bone_lengths and calibration are options of fill: add fill=true",
+            ));
+        }
+        Ok(())
+    }
+}
+
 /// `GET /v1/takes/{id}/frames?from=&to=&from_s=&to_s=&fps=&format=json|c3d|csv|trc|bvh&exact=&fill=`:
 /// decoded poses (with `exact=true`: the original's, [`crate::http::originals::exact_take`]) in world
 /// coordinates ([`crate::http::export`]: the range, resampling and the bound on the answer, checked
@@ -73,18 +96,16 @@ pub async fn frames(
         to_s: q.to_s,
         fps: q.fps,
     };
-    if q.fill && format == Format::Bvh {
-        return Err(ApiError::unprocessable(
-            "invalid_parameter",
-            "fill=true and format=bvh: a BVH is the skeleton's rotations, with no gaps to fill; \
-             ask for format=json, c3d, csv or trc with fill=true",
-        ));
-    }
-    if !q.fill && (q.allow_jumps || q.bone_lengths.is_some() || q.calibration.is_some()) {
-        return Err(ApiError::unprocessable(
-            "invalid_parameter",
-            "allow_jumps, bone_lengths and calibration are options of fill: add fill=true",
-        ));
+    q.check(format)?;
+    if let Some(Holder::Waiting(w)) = state.bodies.holder_of_take(id)? {
+        if q.fill {
+            return Err(NoBody::Untrained {
+                body: w.name.clone(),
+                takes: w.store.takes()?.len(),
+            }
+            .into());
+        }
+        return blocking(move || unbound_frames(&state, &w, id, format, &query, &headers)).await;
     }
     let index = state.bodies.live_for_take(id)?;
     let budget = state.request_memory;
@@ -136,7 +157,9 @@ pub async fn frames(
         }
         if format == Format::Bvh {
             use crate::http::export::bvh;
-            if let Some((bytes, file)) = bvh::from_original(&st, &index, id, n, &req, budget)? {
+            if let Some((bytes, file)) =
+                bvh::from_original(&st, index.store(), id, n, &req, budget)?
+            {
                 return Ok(attachment(bytes, "text/plain; charset=utf-8", &file, &tag));
             }
             bvh::check_skeleton(&index.model, id)?;
@@ -168,6 +191,60 @@ pub async fn frames(
     } else {
         blocking(work).await
     }
+}
+
+/// The frames of a take whose body has no model yet: read from its original (every point the
+/// file has, as its profile read them; `exact` is what they are anyway), in any format; a BVH
+/// from an original BVH only. `ETag` from the original's hash and the resolved request.
+fn unbound_frames(
+    state: &AppState,
+    w: &Waiting,
+    id: TakeId,
+    format: crate::http::export::Format,
+    query: &crate::http::export::Query,
+    headers: &HeaderMap,
+) -> Result<Response, ApiError> {
+    use crate::http::export::{self, Format};
+    let budget = state.request_memory;
+    let meta = w
+        .store
+        .take(id)?
+        .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))?;
+    let n = meta.frames as usize;
+    let req = export::resolve(query, n, meta.fps)?;
+    let original = crate::ingest::original_summary_in(&w.store, id)?;
+    let tag = crate::http::etag::of((
+        "unbound",
+        id,
+        original.as_ref().map(|o| o.sha256.clone()),
+        format!("{format:?}"),
+        (req.from, req.to, req.plan.first, req.plan.count),
+        req.plan.fps.to_bits(),
+    ));
+    if crate::http::etag::matches(headers, &tag) {
+        return Ok(crate::http::etag::not_modified(&tag));
+    }
+    if format == Format::Bvh {
+        if let Some((bytes, file)) =
+            crate::http::export::bvh::from_original(state, &w.store, id, n, &req, budget)?
+        {
+            return Ok(attachment(bytes, "text/plain; charset=utf-8", &file, &tag));
+        }
+        return Err(ApiError::unprocessable(
+            "not_a_skeleton",
+            format!("take {id} has no BVH original and its body {:?} has no model yet to write one from: ask for format=json, c3d, csv or trc", w.name),
+        ));
+    }
+    // Points in the file: the profile keeps at most these.
+    let points = crate::ingest::import_info_in(&w.store, id)?.map_or(0, |i| i.source_points);
+    let check = |held: usize| req.check_size(format, points, n, held, budget, false);
+    let take = crate::http::originals::unbound_take(state, &w.store, &w.import, id, budget, check)?;
+    if format != Format::Json {
+        let (bytes, content_type, file) = export::render(&take, &req, format, None)?;
+        return Ok(attachment(bytes, content_type, &file, &tag));
+    }
+    let body = json_answer(id, take, &req, None);
+    Ok(crate::http::etag::set(Json(body).into_response(), &tag))
 }
 
 /// A file answer: `bytes` as an attachment named `file`, with the `ETag`.

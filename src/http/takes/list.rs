@@ -154,10 +154,7 @@ pub async fn list(
 ) -> Result<Json<TakeList>, ApiError> {
     let p = ListQuery::parse(pairs)?;
     // One id space across the bodies: their takes merged in id order.
-    let lives: Vec<_> = match &p.body {
-        Some(b) => vec![state.bodies.named(b)?.served.get()],
-        None => state.bodies.all().iter().map(|b| b.served.get()).collect(),
-    };
+    let lives = state.bodies.holders(p.body.as_deref())?;
     blocking(move || {
         let mut ids: Vec<(TakeId, usize)> = Vec::new();
         for (i, live) in lives.iter().enumerate() {
@@ -178,9 +175,9 @@ pub async fn list(
         let mut takes = Vec::with_capacity(page.len());
         for &(id, i) in page {
             // A take deleted since the ids were read is left out.
-            let index = &lives[i];
-            if let Some(m) = index.store().take(id)? {
-                takes.push(summary(index, id, m)?);
+            let holder = &lives[i];
+            if let Some(m) = holder.store().take(id)? {
+                takes.push(summary(holder, id, m)?);
             }
         }
         let next = (start + page.len() < total)

@@ -13,9 +13,10 @@ pub use frames::{frames, signature};
 pub use list::list;
 pub(super) use list::take_filter;
 pub use upload::ingest;
-pub(super) use upload::{parse_motion, parse_routed, read_motion_body, upload_options};
+pub(super) use upload::{parse_dest, parse_motion, read_motion_body, upload_options};
 
 use super::error::ApiError;
+use super::served::Holder;
 use super::work::blocking;
 use super::AppState;
 use crate::store::{StoreError, TakeId, TakeMeta};
@@ -45,15 +46,15 @@ pub struct TakeSummary {
     pub content_sha256: Option<String>,
     /// The body holding the take (its model's profile: `cmu-41`, `canonical-humanoid`...).
     pub body: String,
+    /// Whether the body has a model (`false`: the take waits for the body's first retrain;
+    /// frames, original and tags are served, search and estimates are not).
+    pub model: bool,
 }
 
-pub(super) fn summary(
-    index: &crate::search::Index,
-    id: TakeId,
-    m: TakeMeta,
-) -> Result<TakeSummary, StoreError> {
-    let attrs = index.store().take_attrs(id)?;
-    let original = crate::ingest::original_summary(index, id)?;
+pub(super) fn summary(holder: &Holder, id: TakeId, m: TakeMeta) -> Result<TakeSummary, StoreError> {
+    let store = holder.store();
+    let attrs = store.take_attrs(id)?;
+    let original = crate::ingest::original_summary_in(store, id)?;
     Ok(TakeSummary {
         content_sha256: attrs
             .sha256
@@ -66,19 +67,24 @@ pub(super) fn summary(
         frames: m.frames,
         classified_frames: m.classified_frames,
         source: m.source,
-        body: index.model.profile.name.clone(),
+        body: holder.body().to_string(),
+        model: matches!(holder, Holder::Bound(..)),
     })
 }
 
-pub(super) fn detail(
-    index: &crate::search::Index,
-    id: TakeId,
-    m: TakeMeta,
-) -> Result<TakeDetail, ApiError> {
+pub(super) fn detail(holder: &Holder, id: TakeId, m: TakeMeta) -> Result<TakeDetail, ApiError> {
     Ok(TakeDetail {
-        summary: summary(index, id, m)?,
-        import: crate::ingest::import_info(index, id)?,
+        summary: summary(holder, id, m)?,
+        import: crate::ingest::import_info_in(holder.store(), id)?,
     })
+}
+
+/// The store holding take `id` (its body with a model or not); 404 when none does.
+pub(super) fn holder_of(state: &AppState, id: TakeId) -> Result<Holder, ApiError> {
+    state
+        .bodies
+        .holder_of_take(id)?
+        .ok_or_else(|| ApiError::not_found(format!("no take with id {id}")))
 }
 
 pub(super) fn parse_id(id: &str) -> Result<TakeId, ApiError> {
@@ -92,13 +98,12 @@ pub async fn get_take(
     Path(id): Path<String>,
 ) -> Result<Json<TakeDetail>, ApiError> {
     let id = parse_id(&id)?;
-    let index = state.bodies.live_for_take(id)?;
-    blocking(move || match index.store().take(id)? {
-        Some(m) => Ok(Json(TakeDetail {
-            summary: summary(&index, id, m)?,
-            import: crate::ingest::import_info(&index, id)?,
-        })),
-        None => Err(ApiError::not_found(format!("no take with id {id}"))),
+    blocking(move || {
+        let holder = holder_of(&state, id)?;
+        match holder.store().take(id)? {
+            Some(m) => Ok(Json(detail(&holder, id, m)?)),
+            None => Err(ApiError::not_found(format!("no take with id {id}"))),
+        }
     })
     .await
 }

@@ -7,7 +7,7 @@ use super::{detail, invalid_tags, TakeDetail};
 use crate::formats;
 use crate::http::body::{take_from_frames, Bounds, FramesBody, Work};
 use crate::http::error::ApiError;
-use crate::http::served::Body;
+use crate::http::served::{Body, Holder};
 use crate::http::work::heavy;
 use crate::http::AppState;
 use crate::ingest::Ingested;
@@ -206,7 +206,8 @@ pub async fn ingest(
             &st.bodies.primary().served.get().model,
             Work::Ingest,
         );
-        let (to, imp) = parse_routed(&st, format, &body, &opts, q.body.as_deref(), &name, bounds)?;
+        let asked = q.body.as_deref();
+        let (to, imp) = parse_dest(&st, format, &body, &opts, asked, &name, bounds, true)?;
         let upload = Upload::new(format, vec![("file", body)]);
         store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
@@ -296,24 +297,84 @@ fn json_take(
     Ok(crate::import::Imported { take, info })
 }
 
+/// Where an upload goes: a body with a model, or one that waits for its first.
+#[derive(Clone)]
+pub(in crate::http) enum Dest {
+    Bound(std::sync::Arc<Body>),
+    Waiting(std::sync::Arc<crate::http::served::Waiting>),
+}
+
+impl Dest {
+    /// The body with a model; 409 `no_model` for one without (the work needs a model).
+    pub(in crate::http) fn bound(self) -> Result<std::sync::Arc<Body>, ApiError> {
+        match self {
+            Dest::Bound(b) => Ok(b),
+            Dest::Waiting(w) => Err(crate::http::served::NoBody::Untrained {
+                body: w.name.clone(),
+                takes: w.store.takes()?.len(),
+            }
+            .into()),
+        }
+    }
+}
+
 /// The body a take of `labels` goes to: the one `asked` names (`?body=`), else the one its
-/// labels name ([`crate::http::served::Bodies::of_labels`]).
-pub(in crate::http) fn route<'a>(
-    state: &'a AppState,
+/// labels name ([`crate::http::served::Bodies::of_labels`]), else, when they read as a profile
+/// no body with a model has, the body of that profile waiting for its first model (made on
+/// the first such upload, when `make`: [`crate::http::served::Bodies::waiting_for`]; work that
+/// stores nothing makes no body).
+pub(in crate::http) fn route(
+    state: &AppState,
     asked: Option<&str>,
     labels: &[String],
-) -> Result<&'a std::sync::Arc<Body>, ApiError> {
+    make: bool,
+) -> Result<Dest, ApiError> {
+    use crate::http::served::{BodyMismatch, NoBody};
+    let waiting = |name: &str, kind| -> Result<Option<Dest>, ApiError> {
+        Ok(state.bodies.waiting_for(name, kind)?.map(Dest::Waiting))
+    };
     match asked {
-        Some(a) => Ok(state.bodies.named(a)?),
-        None => Ok(state.bodies.of_labels(labels)?),
+        Some(a) => match state.bodies.named(a) {
+            Ok(b) => Ok(Dest::Bound(b)),
+            Err(NoBody::Untrained { body, .. }) => waiting(&body, None)?
+                .ok_or_else(|| ApiError::internal("a body without a model vanished")),
+            Err(e) => Err(e.into()),
+        },
+        None => match state.bodies.of_labels(labels) {
+            Ok(b) => Ok(Dest::Bound(b)),
+            Err(BodyMismatch::None {
+                detected: Some(p),
+                labels: shown,
+                held,
+                nearest,
+            }) => match waiting(&p, kind_of(labels).filter(|_| make))? {
+                Some(d) => Ok(d),
+                None => Err(BodyMismatch::None {
+                    detected: Some(p),
+                    labels: shown,
+                    held,
+                    nearest,
+                }
+                .into()),
+            },
+            Err(e) => Err(e.into()),
+        },
     }
+}
+
+/// Markers or joints, as the profile `labels` read as says.
+fn kind_of(labels: &[String]) -> Option<crate::profile::ProfileKind> {
+    crate::profile::BodyProfile::detect(labels)
+        .ok()
+        .map(|p| p.kind)
 }
 
 /// [`parse_motion`] into the body the motion belongs to ([`route`]; JSON frames, which are in
 /// a model's labels already: the body `?body=` names, else the first whose model has every
-/// label).
+/// label). An upload (`make`) may go to a body without a model; work that needs one takes
+/// [`Dest::bound`] (409 `no_model`).
 #[allow(clippy::too_many_arguments)]
-pub(in crate::http) fn parse_routed(
+pub(in crate::http) fn parse_dest(
     state: &AppState,
     format: &str,
     body: &[u8],
@@ -321,20 +382,20 @@ pub(in crate::http) fn parse_routed(
     asked: Option<&str>,
     name: &str,
     bounds: Bounds,
-) -> Result<(std::sync::Arc<Body>, crate::import::Imported), ApiError> {
+    make: bool,
+) -> Result<(Dest, crate::import::Imported), ApiError> {
     if format == "json" {
         let fb: FramesBody = crate::http::body::parse_json(body, bounds)?;
         let to = match asked {
             Some(a) => state.bodies.named(a)?,
             None => state.bodies.of_frame_labels(&fb.labels),
-        }
-        .clone();
+        };
         let imp = json_take(fb, &to.served.get().model, name)?;
-        return Ok((to, imp));
+        return Ok((Dest::Bound(to), imp));
     }
     let primary = state.bodies.primary().served.get();
     let imp = parse_motion(format, body, opts, &primary.model, name, bounds)?;
-    let to = route(state, asked, &imp.take.labels)?.clone();
+    let to = route(state, asked, &imp.take.labels, make)?;
     Ok((to, imp))
 }
 
@@ -418,7 +479,7 @@ async fn ingest_asf_amc(
         )?;
         let imp = crate::import::parse_asf_amc(&name, &asf, &amc, &opts)?;
         bounds.check_take(asf.len() + amc.len(), imp.take.frames(), imp.take.points())?;
-        let to = route(&st, q.body.as_deref(), &imp.take.labels)?.clone();
+        let to = route(&st, q.body.as_deref(), &imp.take.labels, true)?;
         let upload = Upload::new("amc", vec![("asf", asf), ("amc", amc)]);
         store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
@@ -466,6 +527,9 @@ pub(super) enum Stored {
 pub struct Created {
     /// The body the take went to.
     pub body: String,
+    /// Whether that body has a model (`false`: the take waits for the body's first retrain;
+    /// its frames, original and tags are served meanwhile).
+    pub model: bool,
     #[serde(flatten)]
     pub ingested: Ingested,
     pub tags: Vec<String>,
@@ -482,11 +546,67 @@ impl IntoResponse for Stored {
 }
 
 /// The content hash of a stored take: the one kept with it, else its original's.
-fn content_sha256(index: &crate::search::Index, id: TakeId) -> Result<Option<String>, StoreError> {
-    match index.store().take_attrs(id)?.sha256 {
+fn content_sha256(store: &crate::store::Store, id: TakeId) -> Result<Option<String>, StoreError> {
+    match store.take_attrs(id)?.sha256 {
         Some(h) => Ok(Some(h)),
-        None => Ok(crate::ingest::original_summary(index, id)?.map(|o| o.sha256)),
+        None => Ok(crate::ingest::original_summary_in(store, id)?.map(|o| o.sha256)),
     }
+}
+
+/// The take an upload retries, when it is one (200 with that take): a take carrying its
+/// `Idempotency-Key` with its bytes (and its name, when `named`), or one of its name with its
+/// bytes (replace or not: a pipeline run again keeps its takes' ids, tags and calibrations).
+/// The key with other bytes or another name is 422 `idempotency_key_reused`.
+fn stored_already(
+    holder: &Holder,
+    retry: &Retry,
+    name: &str,
+    named: bool,
+    sha256: &str,
+) -> Result<Option<Stored>, ApiError> {
+    let store = holder.store();
+    let existing = |id: TakeId| -> Result<Option<Stored>, ApiError> {
+        let meta = store
+            .take(id)?
+            .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+        Ok(Some(Stored::Existing(Box::new(detail(holder, id, meta)?))))
+    };
+    if let Some(key) = &retry.key {
+        if let Some(id) = store.take_of_idempotency_key(key)? {
+            let meta = store
+                .take(id)?
+                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
+            let same_bytes = content_sha256(store, id)?.as_deref() == Some(sha256);
+            if same_bytes && (!named || meta.name == name) {
+                return existing(id);
+            }
+            let what = if same_bytes {
+                "another name"
+            } else {
+                "other bytes"
+            };
+            return Err(ApiError::unprocessable(
+                "idempotency_key_reused",
+                format!(
+                    "Idempotency-Key {key:?} was sent with take {id} ({:?}), not with {what}: a new upload needs a new key",
+                    meta.name
+                ),
+            ));
+        }
+    }
+    match store.take_id(name)? {
+        Some(id) if content_sha256(store, id)?.as_deref() == Some(sha256) => existing(id),
+        _ => Ok(None),
+    }
+}
+
+/// The first free `take-<n>` name of `store` (`n` from its next id).
+fn unnamed_take_name(store: &crate::store::Store) -> Result<String, StoreError> {
+    let mut n = store.next_take_id() as usize + 1;
+    while store.take_id(&format!("take-{n}"))?.is_some() {
+        n += 1;
+    }
+    Ok(format!("take-{n}"))
 }
 
 /// Stores an upload, retry-safe, under the write lock (so two uploads of one name or one
@@ -500,7 +620,7 @@ fn content_sha256(index: &crate::search::Index, id: TakeId) -> Result<Option<Str
 ///   compressed copy where it held the body), its tags, content hash and key.
 fn store_new(
     state: &AppState,
-    to: &Body,
+    to: &Dest,
     imp: crate::import::Imported,
     replace: bool,
     named: bool,
@@ -518,47 +638,25 @@ fn store_new(
     let _guard = state.writes.lock().unwrap_or_else(|p| p.into_inner());
     // Taken under the lock: a retrain switches generations under it too, so a take is
     // prepared and committed with one generation's model.
-    let index = to.served.get();
-    let store = index.store();
-    if let Some(key) = &retry.key {
-        if let Some(id) = store.take_of_idempotency_key(key)? {
-            let meta = store
-                .take(id)?
-                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
-            let same_bytes = content_sha256(&index, id)?.as_deref() == Some(sha256.as_str());
-            if same_bytes && (!named || meta.name == take.name) {
-                return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
-            }
-            let what = if same_bytes {
-                "another name"
-            } else {
-                "other bytes"
-            };
-            return Err(ApiError::unprocessable(
-                "idempotency_key_reused",
-                format!(
-                    "Idempotency-Key {key:?} was sent with take {id} ({:?}), not with {what}: a new upload needs a new key",
-                    meta.name
-                ),
-            ));
+    let holder = match to {
+        Dest::Bound(b) => Holder::Bound(b.clone(), b.served.get()),
+        // Its first retrain switched while this upload waited for the lock.
+        Dest::Waiting(w) if w.store.is_bound() => {
+            let b = state.bodies.named(&w.name)?;
+            let live = b.served.get();
+            Holder::Bound(b, live)
         }
-    }
+        Dest::Waiting(w) => Holder::Waiting(w.clone()),
+    };
+    let store = holder.store();
     if !named {
-        take.name = index.unnamed_take_name()?;
+        take.name = unnamed_take_name(store)?;
     }
-    if let Some(id) = store.take_id(&take.name)? {
-        // The same bytes under the same name are the take already stored, replace or not: a
-        // pipeline run again keeps its takes' ids, tags and calibrations.
-        let stored = content_sha256(&index, id)?;
-        if stored.as_deref() == Some(sha256.as_str()) {
-            let meta = store
-                .take(id)?
-                .ok_or_else(|| ApiError::internal(format!("take {id} vanished")))?;
-            return Ok(Stored::Existing(Box::new(detail(&index, id, meta)?)));
-        }
+    if let Some(done) = stored_already(&holder, &retry, &take.name, named, &sha256)? {
+        return Ok(done);
     }
     if let (false, Some(id)) = (replace, store.take_id(&take.name)?) {
-        let stored = content_sha256(&index, id)?;
+        let stored = content_sha256(store, id)?;
         let why = match stored {
             Some(h) => format!("with other bytes (SHA-256 {h}, this upload's {sha256})"),
             None => "(stored without a content hash, so a retry cannot be told apart)".into(),
@@ -572,6 +670,30 @@ fn store_new(
             ),
         ));
     }
+    let attrs = crate::store::TakeAttrs {
+        tags: retry.tags.clone(),
+        sha256: Some(sha256.clone()),
+        idempotency_key: retry.key,
+    };
+    let tags = retry.tags;
+    let index = match &holder {
+        Holder::Bound(_, live) => live.clone(),
+        Holder::Waiting(w) => {
+            // Kept whatever `store.keep_originals` says: until the body's first retrain the
+            // original is the take's only frames.
+            let stored = upload.stored(&take.name);
+            drop(upload);
+            let done =
+                crate::ingest::commit_unbound(&w.store, &take, "http", &info, stored, &attrs)?;
+            return Ok(Stored::New(Box::new(Created {
+                body: w.name.clone(),
+                model: false,
+                ingested: done,
+                tags,
+                content_sha256: sha256,
+            })));
+        }
+    };
     let stored = state.keep_originals.then(|| upload.stored(&take.name));
     drop(upload);
     // A rig lacking a few of the model's points (toes) goes in with them estimated.
@@ -581,16 +703,12 @@ fn store_new(
     if let Some(stored) = stored {
         ready.keep_stored_original(stored);
     }
-    let tags = retry.tags.clone();
-    ready.keep_attrs(crate::store::TakeAttrs {
-        tags: retry.tags,
-        sha256: Some(sha256.clone()),
-        idempotency_key: retry.key,
-    });
+    ready.keep_attrs(attrs);
     let mut done = crate::ingest::commit(&index, ready, true)?;
     done.import = Some(info);
     Ok(Stored::New(Box::new(Created {
-        body: to.name.clone(),
+        body: holder.body().to_string(),
+        model: true,
         ingested: done,
         tags,
         content_sha256: sha256,
