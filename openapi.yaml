@@ -15,7 +15,8 @@ info:
     service has tokens configured.
 
     Limits, on every path: a `Host` the service does not answer is 421 `host_not_allowed`
-    (loopback names, the bind address and `server.allowed_hosts`); a write whose `Origin` is
+    (loopback names, the bind address and `server.allowed_hosts`); a write, or a request that
+    takes a heavy slot (import, compress, estimate, search, frames with `fill`), whose `Origin` is
     another site or whose `Sec-Fetch-Site` is not `same-origin`/`none` is 403 `cross_site`; a
     request body with a `Content-Encoding` (other than `identity`) is 415 `unsupported_encoding`;
     a body over `server.body_limit_bytes` is 413 `body_too_large`, and one whose take would need

@@ -1252,3 +1252,180 @@ impl Drop for KillOnDrop {
         }
     }
 }
+
+/// One answer read from a kept-alive connection: status, headers (names lower case) and the
+/// body (by its `Content-Length`); `None` when the connection closed first.
+fn read_answer(s: &mut TcpStream) -> Option<(u16, Vec<(String, String)>, Vec<u8>)> {
+    let mut head = Vec::new();
+    let mut byte = [0u8; 1];
+    while !head.ends_with(b"\r\n\r\n") {
+        match s.read(&mut byte) {
+            Ok(1) => head.push(byte[0]),
+            _ => return None,
+        }
+    }
+    let text = String::from_utf8_lossy(&head).to_string();
+    let mut lines = text.split("\r\n");
+    let status = lines.next()?.split(' ').nth(1)?.parse().ok()?;
+    let headers: Vec<(String, String)> = lines
+        .filter_map(|l| l.split_once(':'))
+        .map(|(k, v)| (k.trim().to_ascii_lowercase(), v.trim().to_string()))
+        .collect();
+    let len: usize = headers
+        .iter()
+        .find(|(k, _)| k == "content-length")
+        .map_or(0, |(_, v)| v.parse().unwrap());
+    let mut body = vec![0u8; len];
+    s.read_exact(&mut body).ok()?;
+    Some((status, headers, body))
+}
+
+fn says_close(headers: &[(String, String)]) -> bool {
+    headers
+        .iter()
+        .any(|(k, v)| k == "connection" && v.eq_ignore_ascii_case("close"))
+}
+
+/// An answer given before the request's body is read (404, 405, 413, 415) ends the connection
+/// (hyper cannot tell the rest of the body from the next request), and says so with
+/// `Connection: close`, so a keep-alive client opens a new connection for its next request
+/// rather than failing it; an answer after the body is read keeps the connection for the next.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn early_answers_say_connection_close_and_read_bodies_keep_the_connection() {
+    let app = spawn().await;
+    let port = app.addr.port();
+    let declared = 1usize << 20;
+    let early = [
+        ("PUT /v1/takes", "", 405),
+        ("POST /v1/nowhere", "", 404),
+        ("POST /v1/takes?name=gz", "Content-Encoding: gzip\r\n", 415),
+        ("POST /v1/estimate", "Content-Length: 999999999\r\n", 413),
+    ];
+    for (line, extra, want) in early {
+        tokio::task::block_in_place(|| {
+            let mut s = TcpStream::connect(app.addr).unwrap();
+            s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+            let length = if extra.contains("Content-Length") {
+                String::new()
+            } else {
+                format!("Content-Length: {declared}\r\n")
+            };
+            let head = format!(
+                "{line} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n\
+                 {extra}{length}\r\n"
+            );
+            s.write_all(head.as_bytes()).unwrap();
+            // The answer comes before the body is sent (sending it now could reset the
+            // connection the server is closing, and lose the answer).
+            let (status, headers, _) = read_answer(&mut s).expect("an answer");
+            assert_eq!(status, want, "{line}");
+            assert!(says_close(&headers), "{line}: {headers:?}");
+            // And the server closes the connection after it, as it said.
+            assert!(closed_within(&mut s, Duration::from_secs(10)).is_some(), "{line}");
+        });
+    }
+    // Two requests on one socket: an upload whose body is read, then a read.
+    let c3d = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    tokio::task::block_in_place(|| {
+        let mut s = TcpStream::connect(app.addr).unwrap();
+        s.set_read_timeout(Some(Duration::from_secs(30))).unwrap();
+        let head = format!(
+            "POST /v1/takes?name=kept HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\
+             Content-Length: {}\r\n\r\n",
+            c3d.len()
+        );
+        s.write_all(head.as_bytes()).unwrap();
+        s.write_all(&c3d).unwrap();
+        let (status, headers, _) = read_answer(&mut s).expect("the upload's answer");
+        assert_eq!(status, 201);
+        assert!(!says_close(&headers), "{headers:?}");
+        // A 4xx after the body was read keeps the connection too.
+        let bad = b"{\"frames\": 3}";
+        let head = format!(
+            "POST /v1/search HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\
+             Content-Type: application/json\r\nContent-Length: {}\r\n\r\n",
+            bad.len()
+        );
+        s.write_all(head.as_bytes()).unwrap();
+        s.write_all(bad).unwrap();
+        let (status, headers, _) = read_answer(&mut s).expect("the search's answer");
+        assert!((400..500).contains(&status), "{status}");
+        assert!(!says_close(&headers), "{headers:?}");
+        s.write_all(format!("GET /v1/takes HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n\r\n").as_bytes())
+            .unwrap();
+        let (status, _, body) = read_answer(&mut s).expect("the second request's answer");
+        assert_eq!(status, 200);
+        assert!(String::from_utf8_lossy(&body).contains("kept"));
+    });
+    app.stop().await;
+}
+
+/// Every request that may take a heavy slot is refused from another site like a write: a
+/// simple `text/plain` POST from another `Origin`, or one a browser marks `Sec-Fetch-Site:
+/// cross-site`, is 403 before any work; the same requests from the service's own origin, or
+/// from a client that is not a browser, are served, and cheap cross-site reads still are.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn cross_site_heavy_requests_are_refused_like_writes() {
+    let app = spawn().await;
+    let port = app.addr.port();
+    let c3d = std::fs::read(sample("c3d/07_12.c3d")).unwrap();
+    let (s, v) = raw(
+        app.addr,
+        &format!("POST /v1/takes?name=w HTTP/1.1\r\nHost: 127.0.0.1:{port}"),
+        &c3d,
+    );
+    assert_eq!(s, 201, "{v}");
+    let id = v["id"].as_u64().unwrap();
+    let frames = serde_json::to_vec(&one_frame_body(&model(), 120.0)).unwrap();
+    let query = serde_json::to_vec(&serde_json::json!({
+        "frames": one_frame_body(&model(), 120.0)
+    }))
+    .unwrap();
+    let heavy: [(&str, &[u8]); 5] = [
+        ("POST /v1/import?format=c3d", &c3d),
+        ("POST /v1/compress?format=c3d", &c3d),
+        ("POST /v1/estimate", &frames),
+        ("POST /v1/search", &query),
+        ("GET /v1/takes/ID/frames?fill=true", b""),
+    ];
+    for (line, body) in heavy {
+        let line = line.replace("ID", &id.to_string());
+        for browser in [
+            "Content-Type: text/plain\r\nOrigin: http://evil.example",
+            "Content-Type: text/plain\r\nSec-Fetch-Site: cross-site",
+            "Origin: http://localhost:1",
+        ] {
+            let head = format!("{line} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\n{browser}");
+            let (s, v) = raw(app.addr, &head, body);
+            assert_eq!((s, code(&v)), (403, "cross_site"), "{line} {browser}: {v}");
+        }
+        // Same origin, and no browser at all: served (whatever the answer, not refused).
+        for own in [
+            format!("\r\nOrigin: http://127.0.0.1:{port}\r\nSec-Fetch-Site: same-origin"),
+            String::new(),
+        ] {
+            let ct = if line.contains("estimate") || line.contains("search") {
+                "\r\nContent-Type: application/json"
+            } else {
+                ""
+            };
+            let head = format!("{line} HTTP/1.1\r\nHost: 127.0.0.1:{port}{ct}{own}");
+            let (s, v) = raw(app.addr, &head, body);
+            assert!(s != 403 && s < 500, "{line} {own:?}: {s} {v}");
+        }
+    }
+    // Cheap reads from another site are still answered (a page cannot read them without CORS).
+    for line in [
+        format!("GET /v1/takes/{id}/frames?to=3"),
+        format!("GET /v1/takes/{id}/frames?to=3&fill=false"),
+        format!("GET /v1/takes/{id}"),
+    ] {
+        let head = format!(
+            "{line} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nSec-Fetch-Site: cross-site\r\n\
+             Origin: http://evil.example"
+        );
+        let (s, v) = raw(app.addr, &head, b"");
+        assert_eq!(s, 200, "{line}: {v}");
+    }
+    app.stop().await;
+}

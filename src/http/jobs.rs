@@ -142,6 +142,11 @@ impl Jobs {
             progress: Progress::default(),
             outcome: Mutex::new(Outcome::Running),
         });
+        // The first answer (202) names the phase the job starts in, as later ones do.
+        *job.progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = match kind {
+            "rollback" => "encoding",
+            _ => "training",
+        };
         inner.jobs.insert(id, job.clone());
         inner.running = Some(id);
         while inner.jobs.len() > MAX_JOBS {
@@ -534,7 +539,7 @@ mod tests {
             (StatusCode::CONFLICT, "job_running")
         );
         assert!(busy.message.contains("job 1"), "{}", busy.message);
-        assert_eq!(first.view().state, "running");
+        assert_eq!((first.view().state, first.view().phase), ("running", "training"));
         jobs.finish(&first, Outcome::Succeeded(serde_json::json!({"ok": true})));
         let v = jobs.get(1).unwrap().view();
         assert_eq!((v.state, v.phase), ("succeeded", "done"));

@@ -1,7 +1,8 @@
 //! The router's middleware, outermost first as [`stack`] applies it: CORS, request id, trace
 //! span, gzip, timeout, body limit, metrics, the refusal of encoded bodies, the `Host`
-//! allow-list and cross-site write check ([`Hosts`]), the internal-error log, the JSON error
-//! bodies, and innermost the bearer token on writes (the write flag of [`super::ROUTES`]).
+//! allow-list and cross-site check of writes and heavy requests ([`Hosts`]), the
+//! internal-error log, the JSON error bodies, and innermost the bearer token on writes (the
+//! write flag of [`super::ROUTES`]).
 
 use super::error::{self, ApiError};
 use super::{body, AppState};
@@ -323,11 +324,35 @@ fn is_write(req: &Request) -> bool {
     }
 }
 
-/// Refuses a request for a `Host` the service does not answer (421), and a write that a
-/// browser says comes from another site (403): `Sec-Fetch-Site` other than `same-origin` or
-/// `none`, or an `Origin` other than the service's own (`http(s)://` + its `Host`). A "simple"
-/// cross-origin request (`text/plain`, no preflight) would otherwise reach the store when no
-/// token is configured. Clients that are not browsers send neither header.
+/// Whether the request may take a heavy-request slot: its route's method is flagged heavy in
+/// [`super::ROUTES`] (a `GET` only with a `fill` parameter that is not `false`: frames are
+/// decoded without a slot otherwise).
+fn is_heavy(req: &Request) -> bool {
+    let heavy = req
+        .extensions()
+        .get::<MatchedPath>()
+        .and_then(|p| super::ops_of(p.as_str()))
+        .and_then(|ops| {
+            ops.iter()
+                .find(|o| o.method.eq_ignore_ascii_case(req.method().as_str()))
+        })
+        .is_some_and(|o| o.heavy);
+    if !heavy || *req.method() != Method::GET {
+        return heavy;
+    }
+    req.uri().query().unwrap_or("").split('&').any(|kv| {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        k == "fill" && v != "false"
+    })
+}
+
+/// Refuses a request for a `Host` the service does not answer (421), and a write or heavy
+/// request ([`is_heavy`]) that a browser says comes from another site (403): `Sec-Fetch-Site`
+/// other than `same-origin` or `none`, or an `Origin` other than the service's own
+/// (`http(s)://` + its `Host`). A "simple" cross-origin request (`text/plain`, no preflight)
+/// would otherwise reach the store when no token is configured, or spend a heavy slot's CPU
+/// (an import, a search) for a page the user happens to open. Clients that are not browsers
+/// send neither header.
 async fn same_site(State(hosts): State<Arc<Hosts>>, req: Request, next: Next) -> Response {
     use axum::http::StatusCode;
     use axum::response::IntoResponse;
@@ -356,7 +381,7 @@ async fn same_site(State(hosts): State<Arc<Hosts>>, req: Request, next: Next) ->
         .get(header::ORIGIN)
         .and_then(|o| o.to_str().ok())
         .is_some_and(|o| hosts.cors_allows(o));
-    if is_write(&req) && !listed {
+    if (is_write(&req) || is_heavy(&req)) && !listed {
         let fetch_site = req
             .headers()
             .get("sec-fetch-site")
@@ -384,8 +409,8 @@ fn cross_site(why: String) -> Response {
         axum::http::StatusCode::FORBIDDEN,
         "cross_site",
         format!(
-            "writes are accepted from this service's own origin only, not from another site \
-             ({why})"
+            "writes and heavy requests (import, compress, estimate, search, filled frames) are \
+             accepted from this service's own origin only, not from another site ({why})"
         ),
     )
     .into_response()

@@ -94,6 +94,10 @@ pub struct Op {
     pub method: &'static str,
     /// The request changes the store.
     pub write: bool,
+    /// A read that may take a heavy-request slot ([`AppState::heavy`]): refused from another
+    /// site like a write, so that a page a user opens cannot spend the service's CPU (`GET`
+    /// frames takes one only with `fill`).
+    pub heavy: bool,
 }
 
 impl Op {
@@ -102,6 +106,7 @@ impl Op {
         Op {
             method,
             write: false,
+            heavy: false,
         }
     }
     /// A write of `method`.
@@ -109,6 +114,15 @@ impl Op {
         Op {
             method,
             write: true,
+            heavy: false,
+        }
+    }
+    /// A read of `method` that may take a heavy-request slot.
+    pub const fn heavy(method: &'static str) -> Op {
+        Op {
+            method,
+            write: false,
+            heavy: true,
         }
     }
 }
@@ -121,8 +135,10 @@ impl std::fmt::Display for Op {
 }
 
 const GET: Op = Op::read("get");
-/// A read with a body (search, estimate, import, compress).
-const POST: Op = Op::read("post");
+/// A read that may take a heavy slot (frames with `fill`).
+const GET_HEAVY: Op = Op::heavy("get");
+/// A read with a body on a heavy slot (search, estimate, import, compress).
+const POST_HEAVY: Op = Op::heavy("post");
 const POST_WRITE: Op = Op::write("post");
 const DELETE: Op = Op::write("delete");
 const PATCH: Op = Op::write("patch");
@@ -145,15 +161,15 @@ pub const ROUTES: &[(&str, &[Op])] = &[
     ("/v1/model/retrain", &[POST_WRITE]),
     ("/v1/model/rollback", &[POST_WRITE]),
     ("/v1/jobs/{id}", &[GET]),
-    ("/v1/estimate", &[POST]),
+    ("/v1/estimate", &[POST_HEAVY]),
     ("/v1/takes", &[GET, POST_WRITE]),
     ("/v1/takes/{id}", &[GET, DELETE, PATCH]),
-    ("/v1/takes/{id}/frames", &[GET]),
+    ("/v1/takes/{id}/frames", &[GET_HEAVY]),
     ("/v1/takes/{id}/original", &[GET]),
     ("/v1/takes/{id}/signature", &[GET]),
-    ("/v1/import", &[POST]),
-    ("/v1/compress", &[POST]),
-    ("/v1/search", &[POST]),
+    ("/v1/import", &[POST_HEAVY]),
+    ("/v1/compress", &[POST_HEAVY]),
+    ("/v1/search", &[POST_HEAVY]),
     ("/v1/calibrations", &[GET, POST_WRITE]),
     ("/v1/calibrations/{name}", &[GET, DELETE]),
 ];

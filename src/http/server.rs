@@ -223,11 +223,15 @@ async fn connection(
     let svc = hyper::service::service_fn(move |req: Request<hyper::body::Incoming>| {
         use tower::ServiceExt;
         let guard = InFlight::new(&c);
-        let fut = app.clone().oneshot(req.map(axum::body::Body::new));
+        let (parts, body) = req.into_parts();
+        let (body, read) = ReadToEnd::new(body);
+        let fut = app
+            .clone()
+            .oneshot(Request::from_parts(parts, axum::body::Body::new(body)));
         async move {
             let r = fut.await;
             drop(guard);
-            r
+            r.map(|resp| read.close_unless_read(resp))
         }
     });
     // hyper's own answers to requests it cannot parse get the JSON error body too.
@@ -256,6 +260,76 @@ async fn connection(
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .remove(&id);
+}
+
+/// A request body that says when it has been read to its end. An answer sent before that (a
+/// 404, 405, 413 or 415 given before the body is read) makes hyper close the connection
+/// after it, since the rest of the body cannot be told from the next request; the answer says
+/// so with `Connection: close` ([`BodyRead::close_unless_read`]), or a keep-alive client
+/// sends its next request on a socket that is closing, and fails it.
+struct ReadToEnd {
+    inner: hyper::body::Incoming,
+    done: Arc<std::sync::atomic::AtomicBool>,
+}
+
+/// Whether a [`ReadToEnd`] body was read to its end.
+struct BodyRead(Arc<std::sync::atomic::AtomicBool>);
+
+impl ReadToEnd {
+    fn new(inner: hyper::body::Incoming) -> (ReadToEnd, BodyRead) {
+        use hyper::body::Body;
+        let done = Arc::new(std::sync::atomic::AtomicBool::new(inner.is_end_stream()));
+        (
+            ReadToEnd {
+                inner,
+                done: done.clone(),
+            },
+            BodyRead(done),
+        )
+    }
+}
+
+impl hyper::body::Body for ReadToEnd {
+    type Data = hyper::body::Bytes;
+    type Error = hyper::Error;
+
+    fn poll_frame(
+        mut self: std::pin::Pin<&mut Self>,
+        cx: &mut std::task::Context<'_>,
+    ) -> std::task::Poll<Option<Result<hyper::body::Frame<Self::Data>, Self::Error>>> {
+        use std::task::Poll;
+        let r = std::pin::Pin::new(&mut self.inner).poll_frame(cx);
+        let ended = match &r {
+            Poll::Ready(None) => true,
+            Poll::Ready(Some(Ok(_))) => self.inner.is_end_stream(),
+            _ => false,
+        };
+        if ended {
+            self.done.store(true, std::sync::atomic::Ordering::SeqCst);
+        }
+        r
+    }
+
+    fn is_end_stream(&self) -> bool {
+        self.inner.is_end_stream()
+    }
+
+    fn size_hint(&self) -> hyper::body::SizeHint {
+        self.inner.size_hint()
+    }
+}
+
+impl BodyRead {
+    /// `resp`, with `Connection: close` when the request body was not read to its end.
+    fn close_unless_read(&self, mut resp: axum::response::Response) -> axum::response::Response {
+        if !self.0.load(std::sync::atomic::Ordering::SeqCst) {
+            resp.headers_mut().insert(
+                axum::http::header::CONNECTION,
+                axum::http::HeaderValue::from_static("close"),
+            );
+        }
+        resp
+    }
 }
 
 /// Shutdown: every open connection is told to close (idle ones at once, busy ones after their

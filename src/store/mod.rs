@@ -84,8 +84,9 @@ pub use ids::IdAllocator;
 use keys::*;
 pub use readers::{dir_size, Consistency, StoreStats};
 pub use tags::{
-    idempotency_key_problem, normalise_tags, tag_problem, TakeAttrs, TakeFilter,
-    MAX_IDEMPOTENCY_KEY_BYTES, MAX_TAGS_PER_TAKE, MAX_TAG_BYTES, MAX_TAG_FILTERS,
+    idempotency_key_problem, normalise_tags, tag_problem, take_name_problem, TakeAttrs,
+    TakeFilter, MAX_IDEMPOTENCY_KEY_BYTES, MAX_TAGS_PER_TAKE, MAX_TAG_BYTES, MAX_TAG_FILTERS,
+    MAX_TAKE_NAME_BYTES,
 };
 
 /// The layout this build writes; see `migrations/`.

@@ -1,4 +1,5 @@
-//! A take's attributes (tags, content hash, idempotency key) and the rules for tags and keys.
+//! A take's attributes (tags, content hash, idempotency key) and the rules for tags, keys and
+//! new take names.
 
 use serde::{Deserialize, Serialize};
 
@@ -43,6 +44,39 @@ pub fn tag_problem(tag: &str) -> Option<String> {
     {
         return Some(format!(
             "tag {tag:?}: a tag holds ASCII letters, digits and _ - . : / only"
+        ));
+    }
+    None
+}
+
+/// Longest take name a write may give, in bytes.
+pub const MAX_TAKE_NAME_BYTES: usize = 256;
+
+/// Why `name` may not name a new take, or `None`: 1 to [`MAX_TAKE_NAME_BYTES`] bytes, no
+/// control character (NUL, newline...), no `/` or `\`, and not `.` or `..`, so that a name is
+/// one path segment wherever it becomes a file (an export, a backup, a download's name) and
+/// prints as what it is. Names stored before the rule keep working: takes are read and
+/// deleted by id.
+pub fn take_name_problem(name: &str) -> Option<String> {
+    if name.is_empty() || name.len() > MAX_TAKE_NAME_BYTES {
+        return Some(format!(
+            "take name {name:?}: a name is 1 to {MAX_TAKE_NAME_BYTES} bytes; this one has {}",
+            name.len()
+        ));
+    }
+    if let Some(c) = name.chars().find(|c| c.is_control()) {
+        return Some(format!(
+            "take name {name:?}: {c:?} is a control character; a name holds none"
+        ));
+    }
+    if let Some(c) = name.chars().find(|c| matches!(c, '/' | '\\')) {
+        return Some(format!(
+            "take name {name:?}: {c:?} is not allowed (a name is one path segment: no '/' or '\\')"
+        ));
+    }
+    if name == "." || name == ".." {
+        return Some(format!(
+            "take name {name:?}: a name is not \".\" or \"..\""
         ));
     }
     None
@@ -101,5 +135,32 @@ impl TakeFilter {
     /// The filter lets every take through.
     pub fn is_empty(&self) -> bool {
         self.tags.is_empty() && self.name_prefix.as_deref().is_none_or(str::is_empty)
+    }
+}
+
+#[cfg(test)]
+mod name_tests {
+    use super::*;
+
+    #[test]
+    fn take_names_are_one_printable_path_segment() {
+        for ok in ["walk", "07_12", "a.b", "a..b", "Gang Nam Style", "ダンス", "...x"] {
+            assert_eq!(take_name_problem(ok), None, "{ok}");
+        }
+        for (bad, rule) in [
+            ("", "1 to 256 bytes"),
+            ("a\0b", "control character"),
+            ("a\nb", "control character"),
+            ("../../x", "'/'"),
+            ("a/b", "'/'"),
+            ("a\\b", "'\\\\'"),
+            ("..", "not \".\" or \"..\""),
+            (".", "not \".\" or \"..\""),
+        ] {
+            let p = take_name_problem(bad).unwrap_or_else(|| panic!("{bad:?} passed"));
+            assert!(p.contains(rule), "{bad:?}: {p}");
+        }
+        assert!(take_name_problem(&"x".repeat(MAX_TAKE_NAME_BYTES)).is_none());
+        assert!(take_name_problem(&"x".repeat(MAX_TAKE_NAME_BYTES + 1)).is_some());
     }
 }

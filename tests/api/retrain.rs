@@ -74,6 +74,9 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
         .await;
     assert_eq!(s, 202, "{job}");
     assert_eq!(job["kind"], "retrain");
+    // The first answer's phase is one the spec allows.
+    assert_eq!(job["phase"], "training", "{job}");
+    crate::spec::check(&crate::spec::spec(), "/v1/model/retrain", "post", 202, &job);
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     let r = &done["result"]["bodies"][0];
@@ -142,6 +145,8 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
         .post_json("/v1/model/rollback", &serde_json::json!({}))
         .await;
     assert_eq!(s, 202, "{job}");
+    assert_eq!(job["phase"], "encoding", "{job}");
+    crate::spec::check(&crate::spec::spec(), "/v1/model/rollback", "post", 202, &job);
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(done["result"]["bodies"][0]["new_generation"], 1, "{done}");

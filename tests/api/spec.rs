@@ -5,7 +5,7 @@ use mocapdb::formats;
 use serde_json::Value;
 use std::collections::BTreeSet;
 
-fn spec() -> Value {
+pub fn spec() -> Value {
     let text =
         std::fs::read_to_string(concat!(env!("CARGO_MANIFEST_DIR"), "/openapi.yaml")).unwrap();
     serde_yaml::from_str(&text).unwrap()
@@ -41,7 +41,7 @@ fn to_json_schema(v: &Value) -> Value {
 }
 
 /// Validates `body` against the schema the spec documents for `path`/`method`/`status`.
-fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) {
+pub fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) {
     let op = &spec["paths"][path][method];
     let mut resp = op["responses"][status.to_string()].clone();
     if let Some(r) = resp.get("$ref").and_then(Value::as_str) {

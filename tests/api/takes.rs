@@ -405,3 +405,47 @@ async fn a_take_keeps_the_performer_its_source_names() {
     let (_, list) = app.get_json("/v1/takes").await;
     assert_eq!(list["takes"].as_array().unwrap().len(), 3, "{list}");
 }
+
+/// A new take's name is one printable path segment (422 `invalid_name` naming the rule
+/// otherwise, nothing stored); a take stored under such a name before the rule (here behind the
+/// API's back) is still listed, read and deleted.
+#[tokio::test]
+async fn names_with_control_characters_or_path_segments_are_refused_and_old_ones_still_work() {
+    let app = spawn_app(Options::default()).await;
+    for (name, rule) in [
+        ("a%00b", "control character"),
+        ("a%0Ab", "control character"),
+        ("..%2F..%2Fx", "'/'"),
+        ("a%5Cb", "not allowed"),
+        ("..", "not \".\" or"),
+        ("", "1 to 256 bytes"),
+    ] {
+        let (s, v) = ingest_c3d(&app, "c3d/07_12.c3d", name).await;
+        assert_eq!((s, code(&v)), (422, "invalid_name"), "{name}: {v}");
+        let m = v["error"]["message"].as_str().unwrap();
+        assert!(m.contains(rule), "{name}: {m}");
+    }
+    let (_, list) = app.get_json("/v1/takes").await;
+    assert_eq!(list["total"], 0, "{list}");
+    // Stored before the rule: listed, read, deleted.
+    let mut take = formats::load(&sample("c3d/07_12.c3d")).unwrap();
+    take.name = "../old\0name".into();
+    let live = app.index.get();
+    let ingested = mocapdb::ingest::ingest(&live, &take, "legacy").unwrap();
+    let id = ingested.id;
+    let (s, v) = app.get_json(&format!("/v1/takes/{id}")).await;
+    assert_eq!((s, v["name"].as_str()), (200, Some("../old\0name")), "{v}");
+    let (s, _) = app.get_json(&format!("/v1/takes/{id}/frames?to=3")).await;
+    assert_eq!(s, 200);
+    let (_, list) = app.get_json("/v1/takes").await;
+    assert_eq!(list["total"], 1, "{list}");
+    let r = app
+        .client
+        .delete(app.url(&format!("/v1/takes/{id}")))
+        .send()
+        .await
+        .unwrap();
+    assert!(r.status().is_success(), "{}", r.status());
+    let (s, _) = app.get_json(&format!("/v1/takes/{id}")).await;
+    assert_eq!(s, 404);
+}

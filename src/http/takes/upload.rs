@@ -185,6 +185,9 @@ pub async fn ingest(
     req: axum::extract::Request,
 ) -> Result<Response, ApiError> {
     use axum::extract::FromRequest;
+    if let Some(p) = q.name.as_deref().and_then(crate::store::take_name_problem) {
+        return Err(ApiError::unprocessable("invalid_name", p));
+    }
     let retry = Retry::of(&q, &headers)?;
     let multipart = headers
         .get(header::CONTENT_TYPE)
