@@ -27,7 +27,13 @@ info:
     decided is 422 `undecided_unit`; a given `unit` that makes the performer no human
     (outside 1.0-2.3 m) is 422 `implausible_unit` unless `unit_force=true`. Requests the HTTP layer cannot parse
     have the error body too: a malformed request line or header is 400 `bad_request`, a URI over
-    65,534 bytes 414 `uri_too_long`, a head over 128 KiB 431 `headers_too_large`.
+    65,534 bytes 414 `uri_too_long`, a head over 128 KiB 431 `headers_too_large`. An answer
+    given before the request's body was read (such as a 404, 405, 413 or 415) carries
+    `Connection: close`: the connection ends after it, and the next request goes on a new one.
+    A write the store's disk cannot hold (what it needs, counted twice, would leave less than
+    `store.min_free_bytes` free) is 507 `insufficient_storage`, naming the bytes free and needed,
+    before anything is written: reads go on, and once space is freed the next write succeeds.
+    `GET /readyz` says `read_only` meanwhile, and the gauge `mocapdb_store_writable` is 0.
 servers:
   - url: http://127.0.0.1:8080
 paths:
@@ -466,6 +472,7 @@ paths:
         "415": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/takes/{id}:
     parameters:
@@ -510,6 +517,7 @@ paths:
         "415": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
     delete:
       summary: Delete a take and every part of it (frames, signatures, postings)
       security: [{bearer: []}]
@@ -820,6 +828,7 @@ paths:
         "413": {$ref: "#/components/responses/Error"}
         "415": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+        "507": {$ref: "#/components/responses/Error"}
         "503": {$ref: "#/components/responses/Error"}
   /v1/calibrations/{name}:
     parameters:
@@ -882,11 +891,18 @@ components:
         status: {type: string, enum: [alive]}
     Ready:
       type: object
-      required: [status, model_leaves, schema_version]
+      required: [status, model_leaves, schema_version, writable, min_free_bytes]
       properties:
-        status: {type: string, enum: [ready]}
+        status:
+          type: string
+          enum: [ready, read_only]
+          description: "`read_only` when a store takes no writes (its disk is under `store.min_free_bytes`, or a write failed): reads, search and estimate are served; writes are 507 `insufficient_storage`."
         model_leaves: {type: integer}
         schema_version: {type: integer}
+        writable: {type: boolean}
+        free_bytes: {type: [integer, "null"], description: "Bytes free on the stores' disks (the least of them)."}
+        min_free_bytes: {type: integer, description: "The free space a write must leave (`store.min_free_bytes`)."}
+        not_writable_because: {type: [string, "null"]}
     RetrainRequest:
       type: object
       additionalProperties: false

@@ -54,6 +54,9 @@ enum Command {
     /// Train a new model generation on the takes a store holds, re-encode every take into it,
     /// and switch to it (the service must be stopped; it does the same as a job).
     Retrain(cli::retrain::RetrainArgs),
+    /// Copy a store into a fresh database that takes its place, giving back the space of swept
+    /// generations and deleted takes (the service must be stopped).
+    Compact(cli::retrain::CompactArgs),
     /// A store's model generations: list them, roll back to the previous one.
     #[command(subcommand)]
     Model(cli::retrain::ModelCommand),
@@ -91,6 +94,7 @@ fn run(command: Command) -> Result<()> {
         Command::Healthcheck(args) => cli::serve::healthcheck(args),
         Command::Retrain(args) => cli::retrain::retrain(args),
         Command::Model(cmd) => cli::retrain::model(cmd),
+        Command::Compact(args) => cli::retrain::compact(args),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
         Command::BenchFill(args) => cli::bench::fill::bench_fill(args),
         Command::BenchLacking(args) => cli::bench::lacking::bench_lacking(args),

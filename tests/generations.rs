@@ -332,3 +332,52 @@ fn retraining_nothing_and_rolling_back_to_nothing_are_clear_errors() {
     assert_eq!(store.generations().building, None);
     assert!(store.generation_info(2).unwrap().is_none());
 }
+
+/// Everything a store serves, to compare a store before and after compaction: generation,
+/// fingerprint, each take's record, frames blob and original.
+fn served(store: &Store) -> Vec<(u32, TakeMeta, Option<Vec<u8>>, Option<Vec<u8>>)> {
+    let gen = store.generation().unwrap();
+    store
+        .takes()
+        .unwrap()
+        .into_iter()
+        .map(|(id, meta)| {
+            let frames = store.frames_blob_in(gen, id).unwrap();
+            let original = store.original(id).unwrap();
+            (id, meta, frames, original)
+        })
+        .collect()
+}
+
+/// Retrains leave sled's replaced node images behind; compaction gives their space back and
+/// leaves the store serving exactly what it served (takes, frames, originals, generations).
+#[test]
+fn compaction_after_retrains_gives_space_back_and_changes_nothing_served() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("store");
+    let store = real_store(&path);
+    for seed in 1..=2 {
+        let mut opts = RetrainOptions::default();
+        opts.train.tree.seed = seed;
+        let built = retrain::build(&store, &opts, json_reader(), &Progress::default()).unwrap();
+        built.switch(&store).unwrap();
+    }
+    let before = served(&store);
+    let gens = store.generations();
+    let fingerprint = store.fingerprint().unwrap();
+    let next = store.next_take_id();
+    drop(store);
+    let c = mocapdb::store::compact(&path).unwrap();
+    assert!(c.after_bytes < c.before_bytes, "{c:?}");
+    let store = Store::open(&path, false).unwrap();
+    assert_eq!(served(&store), before);
+    assert_eq!(store.generations(), gens);
+    assert_eq!(store.fingerprint().unwrap(), fingerprint);
+    assert_eq!(store.next_take_id(), next);
+    let check = store.check().unwrap();
+    assert!(check.incomplete_takes.is_empty(), "{check:?}");
+    assert_eq!((check.orphan_keys, check.orphan_blobs), (0, 0));
+    // A store another process holds is not compacted.
+    let err = mocapdb::store::compact(&path).unwrap_err();
+    assert!(matches!(err, StoreError::InUse(_)), "{err}");
+}

@@ -1295,33 +1295,39 @@ async fn early_answers_say_connection_close_and_read_bodies_keep_the_connection(
     let app = spawn().await;
     let port = app.addr.port();
     let declared = 1usize << 20;
+    // (request line, extra headers, status, body bytes sent of the 1 MiB declared): a PATCH
+    // body is refused once it passes 16 KiB, the rest unread.
     let early = [
-        ("PUT /v1/takes", "", 405),
-        ("POST /v1/nowhere", "", 404),
-        ("POST /v1/takes?name=gz", "Content-Encoding: gzip\r\n", 415),
-        ("POST /v1/estimate", "Content-Length: 999999999\r\n", 413),
+        ("PUT /v1/takes", "", 405, 0),
+        ("POST /v1/nowhere", "", 404, 0),
+        (
+            "POST /v1/takes?name=gz",
+            "Content-Encoding: gzip\r\n",
+            415,
+            0,
+        ),
+        ("PATCH /v1/takes/0", "", 413, 17_000),
     ];
-    for (line, extra, want) in early {
+    for (line, extra, want, sent) in early {
         tokio::task::block_in_place(|| {
             let mut s = TcpStream::connect(app.addr).unwrap();
             s.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-            let length = if extra.contains("Content-Length") {
-                String::new()
-            } else {
-                format!("Content-Length: {declared}\r\n")
-            };
             let head = format!(
                 "{line} HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nContent-Type: application/json\r\n\
-                 {extra}{length}\r\n"
+                 {extra}Content-Length: {declared}\r\n\r\n"
             );
             s.write_all(head.as_bytes()).unwrap();
-            // The answer comes before the body is sent (sending it now could reset the
+            // The answer comes before the whole body is sent (sending more could reset the
             // connection the server is closing, and lose the answer).
+            s.write_all(&vec![b' '; sent]).unwrap();
             let (status, headers, _) = read_answer(&mut s).expect("an answer");
             assert_eq!(status, want, "{line}");
             assert!(says_close(&headers), "{line}: {headers:?}");
             // And the server closes the connection after it, as it said.
-            assert!(closed_within(&mut s, Duration::from_secs(10)).is_some(), "{line}");
+            assert!(
+                closed_within(&mut s, Duration::from_secs(10)).is_some(),
+                "{line}"
+            );
         });
     }
     // Two requests on one socket: an upload whose body is read, then a read.

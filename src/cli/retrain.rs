@@ -25,6 +25,9 @@ pub struct RetrainArgs {
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
+    /// Leave the store as the switch left it: do not compact it afterwards (`mocapdb compact`).
+    #[arg(long)]
+    pub no_compact: bool,
     #[command(flatten)]
     pub train: TrainOptions,
     #[command(flatten)]
@@ -78,7 +81,53 @@ pub fn retrain(args: RetrainArgs) -> Result<()> {
         &progress,
     )?;
     let (_, report) = built.switch(&store)?;
-    print(&report, args.json)
+    drop(store);
+    print(&report, args.json)?;
+    if !args.no_compact {
+        // The generation swept by the switch, and the node images sled left, come back.
+        let c = mocapdb::store::compact(&args.store).context("compacting the store")?;
+        if !args.json {
+            print_compacted(&c)?;
+        }
+    }
+    Ok(())
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CompactArgs {
+    /// The store (the service's `store.path`); the service must be stopped.
+    #[arg(long)]
+    pub store: PathBuf,
+    /// Print what was done as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `mocapdb compact --store DIR`.
+pub fn compact(args: CompactArgs) -> Result<()> {
+    let c = mocapdb::store::compact(&args.store).with_context(|| {
+        format!(
+            "compacting store {} (is the service still running on it?)",
+            args.store.display()
+        )
+    })?;
+    if args.json {
+        writeln!(std::io::stdout().lock(), "{}", serde_json::to_string(&c)?)?;
+        return Ok(());
+    }
+    print_compacted(&c)
+}
+
+fn print_compacted(c: &mocapdb::store::Compacted) -> Result<()> {
+    writeln!(
+        std::io::stdout().lock(),
+        "compacted: {:.1} MB -> {:.1} MB ({} keys, {:.1} s)",
+        c.before_bytes as f64 / 1e6,
+        c.after_bytes as f64 / 1e6,
+        c.keys,
+        c.seconds
+    )?;
+    Ok(())
 }
 
 pub fn model(cmd: ModelCommand) -> Result<()> {

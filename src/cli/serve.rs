@@ -363,6 +363,7 @@ pub fn open_bodies(s: &Settings) -> Result<Vec<Index>> {
 pub fn serve(args: ServeArgs) -> Result<()> {
     let s = load_settings(&args)?;
     init_tracing(&s.log.format, &s.log.level);
+    mocapdb::store::set_default_min_free_bytes(s.store.min_free_bytes);
     let addr: std::net::SocketAddr = s.server.bind.parse().with_context(|| {
         format!(
             "server.bind {:?} is not an address like 127.0.0.1:8080",
@@ -390,12 +391,20 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             .import_options_for(&index.model)
             .map_err(anyhow::Error::msg)?;
         tracing::info!(body = %index.model.profile.name, takes = index.store().takes()?.len(), generation = index.generation(), "serving body");
+        if let Some(why) = index.store().writability().reason {
+            tracing::warn!(body = %index.model.profile.name, reason = %why, "the store takes no writes: serving reads only until space is freed");
+        }
         bodies.push(Arc::new(http::served::Body::new(
             Arc::new(http::served::Served::new(index)),
             import,
         )));
     }
     let bodies = http::served::Bodies::new(bodies);
+    // Held to the exit: a store whose sled failed a write may never finish the flush its drop
+    // makes (`mocapdb::store::Space`), so the process ends without dropping it.
+    let stores: Vec<Store> = (bodies.all().iter())
+        .map(|b| b.served.get().store().clone())
+        .collect();
     let primary = bodies.primary().clone();
     let state = AppState {
         index: primary.served.clone(),
@@ -443,6 +452,10 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     // Work a closed connection left on a blocking worker does not hold the exit up for long
     // (every acknowledged write was flushed when it was acknowledged).
     rt.shutdown_timeout(connections.shutdown_grace);
+    if let Some(why) = stores.iter().find_map(|s| s.space().broken()) {
+        tracing::warn!(reason = %why, "exiting without closing the store (every acknowledged write was flushed)");
+        std::process::exit(0);
+    }
     Ok(())
 }
 

@@ -159,6 +159,14 @@ pub struct StoreSettings {
     /// retraining from the captures rather than the compressed frames.
     #[serde(default = "yes")]
     pub keep_originals: bool,
+    /// Free space, in bytes, a write must leave on the store's disk: one that would leave less
+    /// is refused with 507 before anything is written (`crate::store::Space`).
+    #[serde(default = "default_min_free_bytes")]
+    pub min_free_bytes: u64,
+}
+
+fn default_min_free_bytes() -> u64 {
+    crate::store::DEFAULT_MIN_FREE_BYTES
 }
 
 fn yes() -> bool {

@@ -201,6 +201,14 @@ impl From<crate::store::StoreError> for ApiError {
             crate::store::StoreError::IdempotencyKeyTaken(..) => {
                 ApiError::unprocessable("idempotency_key_reused", e.to_string())
             }
+            // A write the disk cannot hold: refused before anything was written (issue 27).
+            crate::store::StoreError::Full { .. } | crate::store::StoreError::Unwritable(_) => {
+                ApiError::new(
+                    StatusCode::INSUFFICIENT_STORAGE,
+                    "insufficient_storage",
+                    e.to_string(),
+                )
+            }
             other => ApiError::internal(other.to_string()),
         }
     }

@@ -475,6 +475,10 @@ fn run(state: AppState, job: Arc<Job>, steps: Vec<Step>, skipped: Vec<Skipped>) 
                             RetrainError::Running(_) => "job_running",
                             RetrainError::Take { .. } => "take_unreadable",
                             RetrainError::TooLarge { .. } => "over_training_budget",
+                            RetrainError::Store(
+                                crate::store::StoreError::Full { .. }
+                                | crate::store::StoreError::Unwritable(_),
+                            ) => "insufficient_storage",
                             _ => "internal",
                         },
                         message: if body.is_empty() {
@@ -539,7 +543,10 @@ mod tests {
             (StatusCode::CONFLICT, "job_running")
         );
         assert!(busy.message.contains("job 1"), "{}", busy.message);
-        assert_eq!((first.view().state, first.view().phase), ("running", "training"));
+        assert_eq!(
+            (first.view().state, first.view().phase),
+            ("running", "training")
+        );
         jobs.finish(&first, Outcome::Succeeded(serde_json::json!({"ok": true})));
         let v = jobs.get(1).unwrap().view();
         assert_eq!((v.state, v.phase), ("succeeded", "done"));

@@ -17,9 +17,42 @@ pub struct Alive {
 /// `GET /readyz`.
 #[derive(Serialize)]
 pub struct Ready {
+    /// `ready`, or `read_only` when a store takes no writes (reads, search and estimate are
+    /// served all the same, so the service stays ready).
     pub status: &'static str,
     pub model_leaves: usize,
     pub schema_version: u32,
+    /// Every body's store takes writes (free space above `store.min_free_bytes`, no failed
+    /// write).
+    pub writable: bool,
+    /// Bytes free on the stores' disks (the least of them; `null` where it cannot be read).
+    pub free_bytes: Option<u64>,
+    /// The floor a write must leave free (`store.min_free_bytes`).
+    pub min_free_bytes: u64,
+    /// Why writes are refused, when they are (the first body refusing).
+    pub not_writable_because: Option<String>,
+}
+
+/// Every body's store's [`crate::store::Writability`], folded: writable when all are, the
+/// least free space, the first refusal.
+fn writability(state: &AppState) -> crate::store::Writability {
+    let mut all: Option<crate::store::Writability> = None;
+    for b in state.bodies.all() {
+        let w = b.served.get().store().writability();
+        all = Some(match all {
+            None => w,
+            Some(a) => crate::store::Writability {
+                writable: a.writable && w.writable,
+                free_bytes: match (a.free_bytes, w.free_bytes) {
+                    (Some(x), Some(y)) => Some(x.min(y)),
+                    (x, y) => x.or(y),
+                },
+                min_free_bytes: a.min_free_bytes.max(w.min_free_bytes),
+                reason: a.reason.or(w.reason),
+            },
+        });
+    }
+    all.expect("one body at least")
 }
 
 pub async fn healthz() -> Json<Alive> {
@@ -42,10 +75,15 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiErr
         }
     }
     let index = state.index.get();
+    let w = writability(&state);
     Ok(Json(Ready {
-        status: "ready",
+        status: if w.writable { "ready" } else { "read_only" },
         model_leaves: index.model.tree.leaves.len(),
         schema_version: crate::store::SCHEMA_VERSION,
+        writable: w.writable,
+        free_bytes: w.free_bytes,
+        min_free_bytes: w.min_free_bytes,
+        not_writable_because: w.reason,
     }))
 }
 
@@ -71,6 +109,7 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
     })
     .await
     .map_err(|e| ApiError::internal(e.to_string()))??;
+    let space = writability(&state);
     let gauges = [
         (
             "mocapdb_model_leaves",
@@ -92,6 +131,16 @@ pub async fn metrics(State(state): State<AppState>) -> Result<impl IntoResponse,
             "mocapdb_store_disk_bytes",
             "Bytes of the store on disk.",
             stats.disk_bytes as f64,
+        ),
+        (
+            "mocapdb_store_writable",
+            "1 when every store takes writes; 0 when one refuses them (disk under store.min_free_bytes, or a failed write: GET /readyz says why).",
+            if space.writable { 1.0 } else { 0.0 },
+        ),
+        (
+            "mocapdb_store_free_bytes",
+            "Bytes free on the stores' disks (the least of them; -1 where it cannot be read).",
+            space.free_bytes.map_or(-1.0, |b| b as f64),
         ),
         (
             "mocapdb_heavy_slots_free",

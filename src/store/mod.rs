@@ -65,13 +65,17 @@
 //!
 //! Files: this one has the [`Store`] and every write with its atomic batch; `keys.rs` the key
 //! layout and value encodings; `readers.rs` the reads, the consistency check and the sizes;
-//! `ids.rs` the [`IdAllocator`]; `tags.rs` the [`TakeAttrs`] and the rules for tags and keys.
+//! `ids.rs` the [`IdAllocator`]; `tags.rs` the [`TakeAttrs`] and the rules for tags and keys;
+//! `space.rs` the free-space check every write passes ([`Space`]); `compact.rs` the copy into a
+//! fresh database that gives back the space sled leaves behind ([`compact`]).
 //! Which q-grams a signature's postings hold is the index's tokeniser ([`crate::search::ngram`]).
 
+mod compact;
 mod ids;
 mod keys;
 pub(crate) mod migrate;
 mod readers;
+mod space;
 mod tags;
 
 use crate::signature::{Level, Run, Signature, SignatureParams};
@@ -80,12 +84,17 @@ use std::collections::{HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use crate::search::ngram::grams;
+pub use compact::{compact, Compacted};
 pub use ids::IdAllocator;
 use keys::*;
 pub use readers::{dir_size, Consistency, StoreStats};
+pub use space::{
+    set_default_min_free_bytes, Probe, Space, Writability, DEFAULT_MIN_FREE_BYTES,
+    MODEL_WRITE_FACTOR, WRITE_FACTOR,
+};
 pub use tags::{
-    idempotency_key_problem, normalise_tags, tag_problem, take_name_problem, TakeAttrs,
-    TakeFilter, MAX_IDEMPOTENCY_KEY_BYTES, MAX_TAGS_PER_TAKE, MAX_TAG_BYTES, MAX_TAG_FILTERS,
+    idempotency_key_problem, normalise_tags, tag_problem, take_name_problem, TakeAttrs, TakeFilter,
+    MAX_IDEMPOTENCY_KEY_BYTES, MAX_TAGS_PER_TAKE, MAX_TAG_BYTES, MAX_TAG_FILTERS,
     MAX_TAKE_NAME_BYTES,
 };
 
@@ -186,6 +195,21 @@ pub enum StoreError {
     /// The idempotency key is another take's (the key and that take's id).
     #[error("idempotency key {0:?} belongs to take {1}")]
     IdempotencyKeyTaken(String, TakeId),
+    /// The write would leave less free space than the floor ([`space`]): refused before
+    /// anything was written.
+    #[error("the store's disk has {free_bytes} bytes free; this write needs {needed_bytes} and must leave {min_free_bytes} free (store.min_free_bytes): free space (delete takes, or grow the volume), then retry")]
+    Full {
+        /// Bytes free on the store's file system.
+        free_bytes: u64,
+        /// Bytes the write needs (its size, counted [`WRITE_FACTOR`] times).
+        needed_bytes: u64,
+        /// The floor a write must leave free.
+        min_free_bytes: u64,
+    },
+    /// sled failed a write in this process (see [`space`]): every write is refused until a
+    /// restart; reads go on.
+    #[error("the store takes no writes: {0}")]
+    Unwritable(String),
 }
 
 /// A store operation's result.
@@ -285,6 +309,17 @@ pub struct NewTake<'a> {
     pub attrs: Option<&'a TakeAttrs>,
 }
 
+impl NewTake<'_> {
+    /// About how many bytes the commit writes: the blobs, and the index parts (a posting per
+    /// run and level, ~32 bytes with its key, and 64 KiB for the rest).
+    pub fn bytes(&self) -> u64 {
+        let blobs = self.frames_blob.as_ref().map_or(0, Vec::len)
+            + self.original.as_ref().map_or(0, Vec::len);
+        let postings: usize = self.signatures.iter().map(|s| s.runs.len() * 32).sum();
+        (blobs + postings) as u64 + (64 << 10)
+    }
+}
+
 /// A motion index in a sled database directory. Cloning is cheap and shares the database
 /// (and the id allocator and generation state: one writer discipline for all clones).
 #[derive(Clone)]
@@ -296,12 +331,14 @@ pub struct Store {
     path: PathBuf,
     ids: std::sync::Arc<IdAllocator>,
     gens: std::sync::Arc<std::sync::Mutex<Generations>>,
+    space: std::sync::Arc<Space>,
 }
 
 impl Store {
     /// Opens the store at `path`, creating it if `create`; an older layout is upgraded in place,
     /// a newer one refused. Generations other than the served and previous ones are swept.
     pub fn open(path: &Path, create: bool) -> Result<Store> {
+        compact::recover(path)?;
         if !create && !path.join("conf").exists() {
             return Err(StoreError::Missing(path.to_path_buf()));
         }
@@ -314,6 +351,7 @@ impl Store {
             path: path.to_path_buf(),
             ids: std::sync::Arc::new(IdAllocator::new(None, None)?),
             gens: Default::default(),
+            space: Default::default(),
         };
         match store.schema_version()? {
             None if store.db.is_empty() => {
@@ -388,6 +426,23 @@ impl Store {
         &self.path
     }
 
+    /// The store's free-space state ([`space`]): its floor, how free space is read.
+    pub fn space(&self) -> &Space {
+        &self.space
+    }
+
+    /// Refuses a write of about `bytes` the disk cannot hold above the floor
+    /// ([`StoreError::Full`]), or any write once sled failed one ([`StoreError::Unwritable`]).
+    /// Every write checks this itself; a caller checks it early to spare work it would lose.
+    pub fn room(&self, bytes: u64) -> Result<()> {
+        self.space.check(&self.path, bytes)
+    }
+
+    /// Whether the store takes writes now, with the free space and the floor.
+    pub fn writability(&self) -> Writability {
+        self.space.writability(&self.path, 0)
+    }
+
     /// The schema version the store records (`None` for a new, empty store).
     pub fn schema_version(&self) -> Result<Option<u32>> {
         self.get_u32(KEY_VERSION)
@@ -407,6 +462,16 @@ impl Store {
     /// generation 1), checked against the served generation after. Returns the configuration
     /// in force (the stored one when `config` is `None`).
     pub fn bind(&self, model_bytes: &[u8], config: Option<&IndexConfig>) -> Result<IndexConfig> {
+        let r = self.bind_written(model_bytes, config);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::bind`], its sled errors not yet noted.
+    fn bind_written(
+        &self,
+        model_bytes: &[u8],
+        config: Option<&IndexConfig>,
+    ) -> Result<IndexConfig> {
         let given = fingerprint(model_bytes);
         match self.fingerprint()? {
             Some(stored) if stored != given => Err(StoreError::ModelMismatch { stored, given }),
@@ -423,6 +488,8 @@ impl Store {
             None => {
                 let c = config.cloned().unwrap_or_default();
                 let gen: Generation = 1;
+                self.space
+                    .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR)?;
                 // The model first; the fingerprint (written with the config) commits it.
                 self.model.insert(gen.to_be_bytes(), model_bytes)?;
                 let info = GenerationInfo {
@@ -456,7 +523,7 @@ impl Store {
         frames_blob: Option<Vec<u8>>,
     ) -> Result<TakeId> {
         let id = self.put_take_unflushed(meta, signatures, frames_blob, None)?;
-        self.db.flush()?;
+        self.flush()?;
         Ok(id)
     }
 
@@ -488,6 +555,13 @@ impl Store {
     /// [`Store::switch_generation`] are serialised, so a take is never committed into a
     /// generation that a switch has just replaced.
     pub fn put_take_in(&self, gen: Generation, t: NewTake<'_>) -> Result<TakeId> {
+        self.room(t.bytes())?;
+        let r = self.put_take_in_written(gen, t);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::put_take_in`], its sled errors not yet noted.
+    fn put_take_in_written(&self, gen: Generation, t: NewTake<'_>) -> Result<TakeId> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
         if t.signatures.len() != config.levels.len() {
             return Err(StoreError::Levels {
@@ -578,13 +652,20 @@ impl Store {
 
     /// Makes every write so far durable.
     pub fn flush(&self) -> Result<()> {
-        self.db.flush()?;
-        Ok(())
+        self.space
+            .note(self.db.flush().map(drop).map_err(StoreError::from))
     }
 
     /// Removes a take and all its parts, in every generation, in one batch, flushed; false if
     /// there was none.
     pub fn delete_take(&self, id: TakeId) -> Result<bool> {
+        self.space.working()?;
+        let r = self.delete_take_written(id);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::delete_take`], its sled errors not yet noted.
+    fn delete_take_written(&self, id: TakeId) -> Result<bool> {
         let Some(config) = self.config()? else {
             return Ok(false);
         };
@@ -660,6 +741,17 @@ impl Store {
         id: TakeId,
         edit: impl FnOnce(&[String]) -> std::result::Result<Vec<String>, String>,
     ) -> Result<Option<std::result::Result<TakeAttrs, String>>> {
+        self.room(4096)?;
+        let r = self.update_tags_written(id, edit);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::update_tags`], its sled errors not yet noted.
+    fn update_tags_written(
+        &self,
+        id: TakeId,
+        edit: impl FnOnce(&[String]) -> std::result::Result<Vec<String>, String>,
+    ) -> Result<Option<std::result::Result<TakeAttrs, String>>> {
         self.ids.locked(|| {
             if self.take(id)?.is_none() {
                 return Ok(None);
@@ -718,6 +810,19 @@ impl Store {
         made_by: &str,
         report: Option<serde_json::Value>,
     ) -> Result<Generation> {
+        self.space
+            .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR)?;
+        let r = self.begin_generation_written(model_bytes, made_by, report);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::begin_generation`], its sled errors not yet noted.
+    fn begin_generation_written(
+        &self,
+        model_bytes: &[u8],
+        made_by: &str,
+        report: Option<serde_json::Value>,
+    ) -> Result<Generation> {
         self.ids.locked(|| {
             let gens = self.generations();
             let served = gens.served.ok_or(StoreError::Unbound)?;
@@ -766,6 +871,21 @@ impl Store {
         signatures: &[Signature],
         frames_blob: Vec<u8>,
     ) -> Result<bool> {
+        self.room(frames_blob.len() as u64 + (64 << 10))?;
+        let r =
+            self.put_generation_parts_written(gen, id, classified_frames, signatures, frames_blob);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::put_generation_parts`], its sled errors not yet noted.
+    fn put_generation_parts_written(
+        &self,
+        gen: Generation,
+        id: TakeId,
+        classified_frames: u32,
+        signatures: &[Signature],
+        frames_blob: Vec<u8>,
+    ) -> Result<bool> {
         let config = self.config()?.ok_or(StoreError::Unbound)?;
         if signatures.len() != config.levels.len() {
             return Err(StoreError::Levels {
@@ -804,6 +924,17 @@ impl Store {
     /// switch. Refused, nothing switched, when `gen` still lacks a take after `carry`. Returns
     /// the generation replaced.
     pub fn switch_generation(
+        &self,
+        gen: Generation,
+        carry: impl FnOnce(&[TakeId]) -> Result<Vec<CarriedTake>>,
+    ) -> Result<Generation> {
+        self.room(64 << 10)?;
+        let r = self.switch_generation_written(gen, carry);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::switch_generation`], its sled errors not yet noted.
+    fn switch_generation_written(
         &self,
         gen: Generation,
         carry: impl FnOnce(&[TakeId]) -> Result<Vec<CarriedTake>>,
@@ -888,6 +1019,8 @@ impl Store {
 
     /// Gives up a generation being built: sweeps it.
     pub fn abandon_generation(&self, gen: Generation) -> Result<()> {
+        // A sled that failed a write may never finish a flush: the next open sweeps it.
+        self.space.working()?;
         let building = self.ids.locked(|| {
             let mut gens = self.gens();
             if gens.building != Some(gen) {
@@ -957,6 +1090,13 @@ impl Store {
     /// Stores calibration `name` unless one of that name exists (then `false`, nothing
     /// written); flushed before it returns.
     pub fn insert_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
+        self.room(value.len() as u64)?;
+        let r = self.insert_calibration_written(name, value);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::insert_calibration`], its sled errors not yet noted.
+    fn insert_calibration_written(&self, name: &str, value: &[u8]) -> Result<bool> {
         let key = calibration_key(name);
         let created = self
             .db
@@ -971,6 +1111,13 @@ impl Store {
     /// Replaces calibration `name` if it exists (`false`, nothing written, if not: a delete
     /// meanwhile wins); flushed before it returns.
     pub fn replace_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
+        self.room(value.len() as u64)?;
+        let r = self.replace_calibration_written(name, value);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::replace_calibration`], its sled errors not yet noted.
+    fn replace_calibration_written(&self, name: &str, value: &[u8]) -> Result<bool> {
         let key = calibration_key(name);
         let Some(old) = self.db.get(&key)? else {
             return Ok(false);
@@ -987,6 +1134,13 @@ impl Store {
 
     /// Removes calibration `name`; `false` when there was none. Flushed before it returns.
     pub fn delete_calibration(&self, name: &str) -> Result<bool> {
+        self.space.working()?;
+        let r = self.delete_calibration_written(name);
+        self.space.note(r)
+    }
+
+    /// The write of [`Store::delete_calibration`], its sled errors not yet noted.
+    fn delete_calibration_written(&self, name: &str) -> Result<bool> {
         let existed = self.db.remove(calibration_key(name))?.is_some();
         if existed {
             self.db.flush()?;

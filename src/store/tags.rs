@@ -75,9 +75,7 @@ pub fn take_name_problem(name: &str) -> Option<String> {
         ));
     }
     if name == "." || name == ".." {
-        return Some(format!(
-            "take name {name:?}: a name is not \".\" or \"..\""
-        ));
+        return Some(format!("take name {name:?}: a name is not \".\" or \"..\""));
     }
     None
 }
@@ -144,7 +142,15 @@ mod name_tests {
 
     #[test]
     fn take_names_are_one_printable_path_segment() {
-        for ok in ["walk", "07_12", "a.b", "a..b", "Gang Nam Style", "ダンス", "...x"] {
+        for ok in [
+            "walk",
+            "07_12",
+            "a.b",
+            "a..b",
+            "Gang Nam Style",
+            "ダンス",
+            "...x",
+        ] {
             assert_eq!(take_name_problem(ok), None, "{ok}");
         }
         for (bad, rule) in [

@@ -57,6 +57,8 @@ pub struct Options {
     /// More bodies beside the first, each with its own store (sharing one id space), as
     /// `serve` opens them.
     pub extra_bodies: Vec<Arc<Model>>,
+    /// `store.min_free_bytes` of the first store (default: the store's default).
+    pub min_free_bytes: Option<u64>,
 }
 
 impl Default for Options {
@@ -74,6 +76,7 @@ impl Default for Options {
             keep_originals: true,
             preload: true,
             extra_bodies: Vec::new(),
+            min_free_bytes: None,
         }
     }
 }
@@ -85,6 +88,9 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let ids = Arc::new(mocapdb::store::IdAllocator::new(None, None).unwrap());
     let mut store = Store::open(&dir.path().join("store"), true).unwrap();
     store.share_ids(&ids);
+    if let Some(floor) = opts.min_free_bytes {
+        store.space().set_min_free_bytes(floor);
+    }
     let served = opts.model.clone().unwrap_or_else(model);
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     if opts.preload {

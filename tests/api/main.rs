@@ -7,6 +7,7 @@ mod calibrations;
 #[path = "../common/mod.rs"]
 mod common;
 mod cors;
+mod disk;
 mod estimate;
 mod etags;
 mod exports;

@@ -146,7 +146,13 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
         .await;
     assert_eq!(s, 202, "{job}");
     assert_eq!(job["phase"], "encoding", "{job}");
-    crate::spec::check(&crate::spec::spec(), "/v1/model/rollback", "post", 202, &job);
+    crate::spec::check(
+        &crate::spec::spec(),
+        "/v1/model/rollback",
+        "post",
+        202,
+        &job,
+    );
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(done["result"]["bodies"][0]["new_generation"], 1, "{done}");

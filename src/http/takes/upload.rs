@@ -201,6 +201,9 @@ pub async fn ingest(
     }
     let opts = q.import_options(&state)?;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
+    // A full disk is answered (507) before the parse and the compression, not after.
+    let store = state.bodies.primary().served.get().store().clone();
+    store.room(body.len() as u64)?;
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());

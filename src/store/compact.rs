@@ -1,0 +1,181 @@
+//! Compaction: the store copied into a fresh sled database that takes its place, so that the
+//! space of swept generations, deleted takes and sled's stale node images comes back.
+//!
+//! Why a copy: sled 0.34 writes a large value into a new image of its whole leaf node (a file
+//! under `blobs/`) and deletes the old image only when the log segment that recorded the
+//! replacement is retired; a process that ends first (every `mocapdb retrain`, every restart)
+//! leaves those images behind for good, and nothing in sled's API finds them again. A fresh
+//! database holds only what is live. The copy is checked (sled's CRC32 of every tree's keys and
+//! values, equal in both) before it replaces the store.
+//!
+//! The swap is two renames, made safe against a crash by [`recover`] (run by every
+//! [`Store::open`]): the copy is built in `<store>.compacting`; the store is renamed to
+//! `<store>.precompact`, the copy to `<store>`, then the old one is removed. A crash during the
+//! copy leaves `.compacting` (removed at the next open), one between the renames leaves only
+//! `.precompact` (renamed back), one after leaves both (the old one removed). Either way the
+//! store that opens is whole: the old one or the checked copy.
+//!
+//! Cost: the store is locked (the service stopped) while it runs; it reads every value once and
+//! writes the live ones once, and needs free space for the copy (about the store's live bytes;
+//! refused before it starts when the disk has less than the store's size free).
+
+use super::{dir_size, Result, Store, StoreError};
+use std::path::{Path, PathBuf};
+
+/// What a compaction did.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Compacted {
+    /// The store folder's bytes before.
+    pub before_bytes: u64,
+    /// The store folder's bytes after.
+    pub after_bytes: u64,
+    /// Keys copied, every tree.
+    pub keys: u64,
+    /// Wall time, seconds.
+    pub seconds: f64,
+}
+
+/// `path` with `suffix` appended to its last component.
+fn sibling(path: &Path, suffix: &str) -> PathBuf {
+    let mut s = path.as_os_str().to_owned();
+    s.push(suffix);
+    PathBuf::from(s)
+}
+
+/// Finishes or undoes a compaction a crash cut short (see the module docs).
+pub fn recover(path: &Path) -> Result<()> {
+    let io = |e: std::io::Error| StoreError::Sled(sled::Error::Io(e));
+    let old = sibling(path, ".precompact");
+    let copy = sibling(path, ".compacting");
+    if old.exists() {
+        if path.exists() {
+            tracing::warn!(store = %path.display(), "removing the store a compaction replaced");
+            std::fs::remove_dir_all(&old).map_err(io)?;
+        } else {
+            tracing::warn!(store = %path.display(), "a compaction stopped between its renames: the store as it was before is restored");
+            std::fs::rename(&old, path).map_err(io)?;
+        }
+    }
+    if copy.exists() {
+        tracing::warn!(store = %path.display(), "removing a compaction's unfinished copy");
+        std::fs::remove_dir_all(&copy).map_err(io)?;
+    }
+    Ok(())
+}
+
+/// Compacts the store at `path` (which no process may hold open): copies every tree into a
+/// fresh database, checks the copy, and swaps it in (see the module docs).
+pub fn compact(path: &Path) -> Result<Compacted> {
+    let io = |e: std::io::Error| StoreError::Sled(sled::Error::Io(e));
+    let start = std::time::Instant::now();
+    let store = Store::open(path, false)?;
+    let before = dir_size(path);
+    let free = store.space.free_bytes(path).unwrap_or(u64::MAX);
+    let floor = store.space.min_free_bytes();
+    if free < before.saturating_add(floor) {
+        return Err(StoreError::Full {
+            free_bytes: free,
+            needed_bytes: before,
+            min_free_bytes: floor,
+        });
+    }
+    let copy = sibling(path, ".compacting");
+    let keys = {
+        let fresh = sled::Config::new().path(&copy).open()?;
+        let keys = copy_trees(&store.db, &fresh)?;
+        fresh.flush()?;
+        let (a, b) = (store.db.checksum()?, fresh.checksum()?);
+        if a != b {
+            drop(fresh);
+            let _ = std::fs::remove_dir_all(&copy);
+            return Err(StoreError::Corrupt(format!(
+                "the compacted copy's checksum {b:08x} is not the store's {a:08x}: the store is left as it was"
+            )));
+        }
+        keys
+    };
+    drop(store);
+    sync_tree(&copy).map_err(io)?;
+    let old = sibling(path, ".precompact");
+    std::fs::rename(path, &old).map_err(io)?;
+    std::fs::rename(&copy, path).map_err(io)?;
+    if let Some(parent) = path.parent() {
+        if let Ok(d) = std::fs::File::open(parent) {
+            let _ = d.sync_all();
+        }
+    }
+    std::fs::remove_dir_all(&old).map_err(io)?;
+    Ok(Compacted {
+        before_bytes: before,
+        after_bytes: dir_size(path),
+        keys,
+        seconds: start.elapsed().as_secs_f64(),
+    })
+}
+
+/// Every tree of `from` into `to`, in batches of at most 16 MiB; returns the keys copied.
+fn copy_trees(from: &sled::Db, to: &sled::Db) -> Result<u64> {
+    let mut keys = 0u64;
+    for name in from.tree_names() {
+        let (src, dst) = (from.open_tree(&name)?, to.open_tree(&name)?);
+        let mut batch = sled::Batch::default();
+        let mut bytes = 0usize;
+        for kv in src.iter() {
+            let (k, v) = kv?;
+            bytes += k.len() + v.len();
+            batch.insert(k, v);
+            keys += 1;
+            if bytes >= 16 << 20 {
+                dst.apply_batch(std::mem::take(&mut batch))?;
+                bytes = 0;
+            }
+        }
+        dst.apply_batch(batch)?;
+    }
+    Ok(keys)
+}
+
+/// fsyncs every file under `dir`, and the folders.
+fn sync_tree(dir: &Path) -> std::io::Result<()> {
+    for e in std::fs::read_dir(dir)? {
+        let e = e?;
+        if e.file_type()?.is_dir() {
+            sync_tree(&e.path())?;
+        } else {
+            std::fs::File::open(e.path())?.sync_all()?;
+        }
+    }
+    std::fs::File::open(dir)?.sync_all()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_interrupted_swap_is_undone_or_finished_at_the_next_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("store");
+        {
+            let s = Store::open(&path, true).unwrap();
+            s.db.insert(b"x", b"1").unwrap();
+            s.flush().unwrap();
+        }
+        // Stopped between the renames: only `.precompact` is left; it comes back.
+        std::fs::rename(&path, sibling(&path, ".precompact")).unwrap();
+        std::fs::create_dir_all(sibling(&path, ".compacting")).unwrap();
+        let s = Store::open(&path, false).unwrap();
+        assert_eq!(s.db.get(b"x").unwrap().as_deref(), Some(&b"1"[..]));
+        assert!(!sibling(&path, ".compacting").exists());
+        drop(s);
+        // Stopped after the swap: the old copy is removed.
+        std::fs::create_dir_all(sibling(&path, ".precompact")).unwrap();
+        let s = Store::open(&path, false).unwrap();
+        assert!(!sibling(&path, ".precompact").exists());
+        drop(s);
+        let c = compact(&path).unwrap();
+        assert!(c.keys >= 2, "{c:?}");
+        let s = Store::open(&path, false).unwrap();
+        assert_eq!(s.db.get(b"x").unwrap().as_deref(), Some(&b"1"[..]));
+    }
+}
