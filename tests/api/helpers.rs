@@ -60,6 +60,8 @@ pub struct Options {
     /// Make a body without a model for an upload of a profile no body holds, under
     /// `<dir>/bodies` (as `serve` does); default: such an upload is refused.
     pub make_bodies: bool,
+    /// `store.min_free_bytes` of the first store (default: the store's default).
+    pub min_free_bytes: Option<u64>,
 }
 
 impl Default for Options {
@@ -78,6 +80,7 @@ impl Default for Options {
             preload: true,
             extra_bodies: Vec::new(),
             make_bodies: false,
+            min_free_bytes: None,
         }
     }
 }
@@ -89,6 +92,9 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     let ids = Arc::new(mocapdb::store::IdAllocator::new(None, None).unwrap());
     let mut store = Store::open(&dir.path().join("store"), true).unwrap();
     store.share_ids(&ids);
+    if let Some(floor) = opts.min_free_bytes {
+        store.space().set_min_free_bytes(floor);
+    }
     let served = opts.model.clone().unwrap_or_else(model);
     let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
     if opts.preload {
