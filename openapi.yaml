@@ -1261,6 +1261,12 @@ components:
         tags: {type: array, maxItems: 8, items: {$ref: "#/components/schemas/Tag"}, description: Only takes carrying all of these are searched.}
         name_prefix: {type: string, maxLength: 256, description: Only takes whose name starts with this are searched.}
         body: {type: string, description: "The body searched (`GET /v1/bodies`); default: the stored take's, or the one the frames' labels name."}
+        mirror: {type: boolean, default: false, description: "Also search the query's mirror image (left and right swapped: a left-hand wave as a right-hand one); hits that match it have `mirrored: true`. Without it, left and right stay distinct. Refined searches only (422 `invalid_parameter` otherwise)."}
+        parts:
+          type: array
+          maxItems: 8
+          items: {type: string, enum: [arms, legs, left_arm, right_arm, left_leg, right_leg, torso, head]}
+          description: "Compare only these parts of the body (the window candidates and the alignment use their joints among the search features; the legs also bring the turn and travel). A part the body has none of, or an unknown name, is a 422 `unknown_part` whose message lists the body's parts. Refined searches only."
     SearchHit:
       type: object
       required: [take, name, from, to, distance, cost, level]
@@ -1274,6 +1280,16 @@ components:
         level: {type: string}
         dtw_cost: {type: number, description: "Refined hits: DTW cost per query feature row (Euclidean distance of the feature rows: principal markers and motion channels, mm; a warping step counts 1.75 times; a query over 64 rows, per row of the coarser rate it was aligned at). Comparable between hits of one search, not across searches."}
         edits: {type: string, description: "Edit script from the query's signature to the hit's runs: `=` same symbol, `s` substituted, `d` query symbol missing, `i` extra hit symbol, each with a count (`=3 s1 =2`)."}
+        mirrored: {type: boolean, description: "Present (true) when the hit matched the query's mirror image (`mirror: true`)."}
+        parts:
+          type: array
+          description: "With `parts`: each part's mean distance (mm) between the query's and the hit's feature values along the warp path, best first."
+          items:
+            type: object
+            required: [part, cost]
+            properties:
+              part: {type: string}
+              cost: {type: number}
         alignment:
           type: object
           description: How a refined hit lines up with the query, so it can be retimed to it.

@@ -104,6 +104,14 @@ pub struct SearchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also search the query's mirror image (left and right swapped); hits that match it are
+    /// marked `mirrored`. Refined searches only.
+    #[arg(long)]
+    pub mirror: bool,
+    /// Compare only these parts of the body, comma-separated (arms, legs, left_arm, right_arm,
+    /// left_leg, right_leg, torso, head). Refined searches only.
+    #[arg(long, value_delimiter = ',')]
+    pub parts: Vec<String>,
 }
 
 /// `--cost`: how `mocapdb search` ranks hits (the scale is `--cost-scale-mm`).
@@ -145,6 +153,10 @@ pub struct RefineArgs {
     /// advances) costs, in multiples of its distance; 1: plain DTW.
     #[arg(long, default_value_t = RefineParams::default().warp)]
     pub warp_weight: f32,
+    /// Charge a candidate take shorter than the query the full warp weight (by default it is
+    /// charged in proportion to the share of the query it can cover).
+    #[arg(long)]
+    pub no_fit_short: bool,
 }
 
 impl RefineArgs {
@@ -186,6 +198,7 @@ impl RefineArgs {
             per_take: self.refine_per_take,
             coarse_share: self.coarse_share,
             warp: self.warp_weight,
+            fit_short: !self.no_fit_short,
             ..Default::default()
         }))
     }
@@ -366,6 +379,17 @@ pub fn search(args: SearchArgs) -> Result<()> {
         refine: args.refine.params()?,
         full_scan_max_symbols: None,
     };
+    let mut params = params;
+    match params.refine.as_mut() {
+        Some(rp) => {
+            rp.parts = index.parts_of(&args.parts)?;
+            rp.align |= !rp.parts.is_empty();
+        }
+        None if args.mirror || !args.parts.is_empty() => {
+            bail!("--mirror and --parts apply to refined searches only (drop --no-refine)")
+        }
+        None => {}
+    }
     let t0 = Instant::now();
     let query = index.query_of_take(&take, range.clone())?;
     if params.refine.is_some() && query.features.len() > refine::MAX_QUERY_ROWS {
@@ -379,7 +403,13 @@ pub fn search(args: SearchArgs) -> Result<()> {
         index.preload()?;
     }
     let sigs = index.signatures(&query.leaves);
-    let result = index.search_with(&sigs, Some(&query.features), &params)?;
+    let result = if args.mirror {
+        let m = index.mirrored_query(&take, range.clone())?;
+        let msigs = index.signatures(&m.leaves);
+        index.search_mirrored((&sigs, &query.features), (&msigs, &m.features), &params)?
+    } else {
+        index.search_with(&sigs, Some(&query.features), &params)?
+    };
     let ms = t0.elapsed().as_secs_f64() * 1e3;
     let mut stdout = std::io::stdout().lock();
     if args.json {
@@ -406,7 +436,7 @@ pub fn search(args: SearchArgs) -> Result<()> {
         for (i, h) in result.hits.iter().enumerate() {
             writeln!(
                 stdout,
-                "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({}){}{}",
+                "{:>2}. {:<24} frames {:>6}..{:<6} distance {:>3}  cost {:>6.2}  ({}){}{}{}{}",
                 i + 1,
                 h.name,
                 h.frames.start,
@@ -418,7 +448,12 @@ pub fn search(args: SearchArgs) -> Result<()> {
                     .map_or(String::new(), |c| format!("  DTW {c:.1} mm/row")),
                 h.alignment
                     .as_ref()
-                    .map_or(String::new(), |a| format!("  speed {:.2}x", a.speed_ratio))
+                    .map_or(String::new(), |a| format!("  speed {:.2}x", a.speed_ratio)),
+                if h.mirrored { "  mirrored" } else { "" },
+                h.parts
+                    .iter()
+                    .map(|(p, c)| format!("  {p} {c:.1} mm"))
+                    .collect::<String>()
             )?;
         }
     }

@@ -52,7 +52,19 @@ pub struct SearchBody {
     /// The body searched; default: the stored take's, or the one the frames' labels name.
     #[serde(default)]
     pub body: Option<String>,
+    /// Also search the query's mirror image (left and right swapped); hits that match it say
+    /// `mirrored`. Refined searches only.
+    #[serde(default)]
+    pub mirror: bool,
+    /// Compare only these parts of the body (`arms`, `legs`, `left_arm`, `right_arm`,
+    /// `left_leg`, `right_leg`, `torso`, `head`: those the body has); at most
+    /// [`MAX_PARTS`]. Refined searches only.
+    #[serde(default)]
+    pub parts: Vec<String>,
 }
+
+/// Most part names a search may list.
+pub const MAX_PARTS: usize = crate::profile::PART_NAMES.len();
 
 /// The refine step's time budget when a request gives none (ms).
 pub const DEFAULT_BUDGET_MS: f64 = 20.0;
@@ -85,19 +97,42 @@ pub struct SearchHit {
     pub alignment: Option<Alignment>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub edits: Option<String>,
+    /// It matched the query's mirror image (`mirror: true`).
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub mirrored: bool,
+    /// With `parts`: each part's mean distance along the warp path (mm), best first.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub parts: Vec<PartMatch>,
 }
 
-/// Refinement's bounds, checked before any work.
-fn refine_params(b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
+/// How closely one part of the body matched along a hit's warp path.
+#[derive(Debug, Serialize)]
+pub struct PartMatch {
+    pub part: String,
+    /// Mean distance of the part's feature values along the warp path, mm.
+    pub cost: f32,
+}
+
+/// Refinement's bounds, checked before any work; `parts` resolved against `index`'s body.
+fn refine_params(index: &Index, b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
     let invalid = |m: String| ApiError::unprocessable("invalid_parameter", m);
     if !b.refine {
-        if b.candidates.is_some() || b.budget_ms.is_some() {
+        if b.candidates.is_some() || b.budget_ms.is_some() || b.mirror || !b.parts.is_empty() {
             return Err(invalid(
-                "candidates and budget_ms apply to refined searches only".into(),
+                "candidates, budget_ms, mirror and parts apply to refined searches only".into(),
             ));
         }
         return Ok(None);
     }
+    if b.parts.len() > MAX_PARTS {
+        return Err(invalid(format!(
+            "parts may list at most {MAX_PARTS} names; this body's parts are {}",
+            index.part_names().join(", ")
+        )));
+    }
+    let parts = index
+        .parts_of(&b.parts)
+        .map_err(|e| ApiError::unprocessable("unknown_part", e.to_string()))?;
     let d = RefineParams::default();
     let candidates = b.candidates.unwrap_or(d.candidates);
     if candidates == 0 || candidates > refine::MAX_CANDIDATES {
@@ -116,7 +151,9 @@ fn refine_params(b: &SearchBody) -> Result<Option<RefineParams>, ApiError> {
     Ok(Some(RefineParams {
         candidates,
         budget_ms: Some(budget),
-        align: b.align,
+        // Hits report their parts' costs along the warp path.
+        align: b.align || !parts.is_empty(),
+        parts,
         ..d
     }))
 }
@@ -173,6 +210,12 @@ impl From<crate::search::Hit> for SearchHit {
             dtw_cost: h.dtw_cost,
             alignment: h.alignment,
             edits: h.edits,
+            mirrored: h.mirrored,
+            parts: h
+                .parts
+                .into_iter()
+                .map(|(part, cost)| PartMatch { part, cost })
+                .collect(),
         }
     }
 }
@@ -232,15 +275,28 @@ fn admitted(index: &Index, b: &mut SearchBody) -> Result<Option<Vec<TakeId>>, Ap
     }))
 }
 
-/// A query given as frames: classified like a take.
-fn frames_query(index: &Index, fb: FramesBody) -> Result<Query, ApiError> {
+/// A query given as frames: classified like a take; with `mirror`, its mirror image too.
+fn frames_query(index: &Index, fb: FramesBody, mirror: bool) -> Result<Query, ApiError> {
     let take = take_from_frames(fb, &index.model, "query")?;
     let q = index.query_of_take(&take, None)?;
     Ok(Query {
         sigs: index.signatures(&q.leaves),
         frames: q.leaves.len(),
         features: Some(q.features),
+        mirrored: mirror
+            .then(|| mirrored(index, &take, None))
+            .transpose()?,
     })
+}
+
+/// The signatures and features of `take`'s mirror image (frames `range`).
+fn mirrored(
+    index: &Index,
+    take: &crate::take::Take,
+    range: Option<std::ops::Range<usize>>,
+) -> Result<(Vec<crate::signature::Signature>, Features), ApiError> {
+    let m = index.mirrored_query(take, range)?;
+    Ok((index.signatures(&m.leaves), m.features))
 }
 
 /// A stored take's range as the query: its stored signatures cut to the range (the same
@@ -252,6 +308,7 @@ fn stored_query(
     from: Option<usize>,
     to: Option<usize>,
     refined: bool,
+    mirror: bool,
 ) -> Result<Query, ApiError> {
     let Some(meta) = index.store().take(id)? else {
         return Err(ApiError::not_found(format!("no take with id {id}")));
@@ -283,10 +340,23 @@ fn stored_query(
     } else {
         None
     };
+    // The mirror image needs the poses: the take decoded from its stored frames.
+    let mirrored = if mirror {
+        let take = index.decoded_take(id)?.ok_or_else(|| {
+            ApiError::unprocessable(
+                "no_frames",
+                format!("take {id} has no stored frames to mirror"),
+            )
+        })?;
+        Some(self::mirrored(index, &take, Some(from..to))?)
+    } else {
+        None
+    };
     Ok(Query {
         sigs,
         frames: to - from,
         features,
+        mirrored,
     })
 }
 
@@ -322,11 +392,13 @@ struct Query {
     sigs: Vec<crate::signature::Signature>,
     frames: usize,
     features: Option<Features>,
+    /// With `mirror`: the signatures and features of the query's mirror image.
+    mirrored: Option<(Vec<crate::signature::Signature>, Features)>,
 }
 
 fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError> {
     check_limits(&b)?;
-    let refine = refine_params(&b)?;
+    let refine = refine_params(index, &b)?;
     let only = admitted(index, &mut b)?;
     let params = SearchParams {
         k: b.k,
@@ -339,8 +411,8 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError>
     };
     let refined = params.refine.is_some();
     let q = match (b.frames, b.take) {
-        (Some(fb), None) => frames_query(index, fb)?,
-        (None, Some(id)) => stored_query(index, id, b.from, b.to, refined)?,
+        (Some(fb), None) => frames_query(index, fb, b.mirror)?,
+        (None, Some(id)) => stored_query(index, id, b.from, b.to, refined, b.mirror)?,
         _ => {
             return Err(ApiError::bad_request(
                 "give exactly one of `frames` (JSON frames) or `take` (a stored take's id, with optional from/to)",
@@ -361,7 +433,10 @@ fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError>
             ),
         ));
     }
-    let result = index.search_with(&q.sigs, q.features.as_ref(), &params)?;
+    let result = match (&q.mirrored, &q.features) {
+        (Some((ms, mf)), Some(f)) => index.search_mirrored((&q.sigs, f), (ms, mf), &params)?,
+        _ => index.search_with(&q.sigs, q.features.as_ref(), &params)?,
+    };
     let refine = result.stats.refine.map(|r: RefineStats| RefineReport {
         candidates: r.candidates,
         regions: r.regions,

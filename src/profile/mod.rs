@@ -18,7 +18,10 @@
 
 pub mod file;
 pub mod markers;
+pub mod parts;
 pub mod skeleton;
+
+pub use parts::{parts, PART_CARRIES_BODY, PART_NAMES};
 
 use serde::{Deserialize, Serialize};
 

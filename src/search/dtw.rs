@@ -450,11 +450,24 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
         }
         pose.extend_from_slice(&last);
     }
-    let motion = motion_channels(take, &pose, s, first.unwrap_or(n));
+    with_motion_channels(take, pose, s, s, first.unwrap_or(n))
+}
+
+/// `pose` (`frames × s` values of `take`'s frames, the frames before `first` fillers) with the
+/// [`MOTION_DIMS`] motion channels of `take` after each row, per metre of the path of the
+/// rows' first `path_s` values (the principal features).
+pub(crate) fn with_motion_channels(
+    take: &NormalisedTake,
+    pose: Vec<f32>,
+    s: usize,
+    path_s: usize,
+    first: usize,
+) -> Vec<f32> {
+    let motion = motion_channels(take, &pose, s, path_s.min(s), first);
     if s == 0 {
         return motion;
     }
-    let mut out = Vec::with_capacity(n * (s + MOTION_DIMS));
+    let mut out = Vec::with_capacity(pose.len() + motion.len());
     for (p, m) in pose.chunks_exact(s).zip(motion.chunks_exact(MOTION_DIMS)) {
         out.extend_from_slice(p);
         out.extend_from_slice(m);
@@ -463,9 +476,15 @@ pub fn principal_trajectory(model: &Model, take: &NormalisedTake) -> Vec<f32> {
 }
 
 /// `frames × MOTION_DIMS`: the motion channels of `take` (see [`MOTION_DIMS`]), its principal
-/// features `pose` (`frames × s`; the frames before `first` are fillers and do not count as
-/// pose motion).
-fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize, first: usize) -> Vec<f32> {
+/// features `pose` (`frames × s`, of which the first `path_s` values of a row measure the pose's
+/// path; the frames before `first` are fillers and do not count as pose motion).
+fn motion_channels(
+    take: &NormalisedTake,
+    pose: &[f32],
+    s: usize,
+    path_s: usize,
+    first: usize,
+) -> Vec<f32> {
     let n = take.frames();
     let mut out = vec![0f32; n * MOTION_DIMS];
     if n < 2 || s == 0 || !(take.fps.is_finite() && take.fps > 0.0) {
@@ -473,7 +492,7 @@ fn motion_channels(take: &NormalisedTake, pose: &[f32], s: usize, first: usize) 
     }
     let half = ((take.fps * MOTION_WINDOW_S / 2.0).round() as usize).max(1);
     let sub = ((take.fps / PATH_RATE).round() as usize).max(1);
-    let at = |f: usize| &pose[f * s..(f + 1) * s];
+    let at = |f: usize| &pose[f * s..f * s + path_s];
     // path[i]: the pose's path length (mm) from frame 0 to frame i·sub, in steps of `sub`.
     let mut path = vec![0f64; n.div_ceil(sub)];
     for i in 1..path.len() {
@@ -722,7 +741,7 @@ mod tests {
     }
 
     fn mean_motion(take: &NormalisedTake) -> [f32; MOTION_DIMS] {
-        let m = motion_channels(take, &take.poses, 3, 0);
+        let m = motion_channels(take, &take.poses, 3, 3, 0);
         let n = (m.len() / MOTION_DIMS) as f32;
         let mut out = [0f32; MOTION_DIMS];
         for r in m.chunks_exact(MOTION_DIMS) {
@@ -773,7 +792,7 @@ mod tests {
         let mut t = gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0);
         t.root_ok[300] = false;
         t.roots[300] = crate::pose::RootTransform::default();
-        let m = motion_channels(&t, &t.poses, 3, 0);
+        let m = motion_channels(&t, &t.poses, 3, 3, 0);
         let (at, next) = (&m[300 * MOTION_DIMS..][..3], &m[301 * MOTION_DIMS..][..3]);
         assert!(
             next[1] > 100.0 && (at[1] - next[1]).abs() < 0.02 * next[1] && at[2].abs() < 1.0,
@@ -783,21 +802,21 @@ mod tests {
         // them to the first real pose would shrink the channels of the windows around it.
         let mut t = gait(120.0, 6.0, 1.0, 700.0, 0.0, 0.0);
         t.poses[..3 * 120].iter_mut().for_each(|v| *v = 0.0);
-        let with_jump = motion_channels(&t, &t.poses, 3, 0);
-        let without = motion_channels(&t, &t.poses, 3, 120);
+        let with_jump = motion_channels(&t, &t.poses, 3, 3, 0);
+        let without = motion_channels(&t, &t.poses, 3, 3, 120);
         let fwd_at = |m: &[f32], f: usize| m[f * MOTION_DIMS + 1];
         assert!(fwd_at(&without, 150) > 1.05 * fwd_at(&with_jump, 150));
         assert_eq!(fwd_at(&without, 400), fwd_at(&with_jump, 400));
         // A root that is missing at a window's end leaves the channels at zero there.
         let mut t = gait(30.0, 3.0, 1.0, 700.0, 0.0, 0.0);
         t.root_ok.iter_mut().for_each(|r| *r = false);
-        assert!(motion_channels(&t, &t.poses, 3, 0)
+        assert!(motion_channels(&t, &t.poses, 3, 3, 0)
             .iter()
             .all(|&v| v == 0.0));
         // Too short a take, or none, has zero channels, one row per frame.
         let one = gait(30.0, 1.0 / 30.0, 1.0, 700.0, 0.0, 0.0);
         assert_eq!(
-            motion_channels(&one, &one.poses, 3, 0),
+            motion_channels(&one, &one.poses, 3, 3, 0),
             vec![0.0; MOTION_DIMS]
         );
     }

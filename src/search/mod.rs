@@ -19,6 +19,7 @@
 //! are found, is doubled up to the cap (default `m/2`); then the next coarser level of the tree is tried, its hits ranked after the finer ones.
 
 pub mod dtw;
+pub mod features;
 pub(crate) mod filter;
 pub(crate) mod matcher;
 pub mod ngram;
@@ -185,6 +186,11 @@ pub struct Hit {
     /// The edit script from the query's signature to the hit's runs (finest level; see
     /// [`refine::edit_script`]).
     pub edits: Option<String>,
+    /// It matched the query's mirror image ([`Index::search_mirrored`]).
+    pub mirrored: bool,
+    /// After a refined search of some parts of the body ([`RefineParams::parts`]): each
+    /// part's mean distance along the warp path (mm per feature row), best first.
+    pub parts: Vec<(String, f32)>,
 }
 
 /// What a search did: rounds, postings read, regions and symbols verified.
@@ -275,6 +281,8 @@ pub struct Index {
     features: RwLock<HashMap<TakeId, Arc<Features>>>,
     /// Rows per second of the feature trajectories ([`refine::FEATURE_FPS`] unless set).
     feature_fps: f64,
+    /// What a feature row holds ([`features::FeatureSpec::of`] the model).
+    spec: features::FeatureSpec,
 }
 
 impl Index {
@@ -329,10 +337,10 @@ impl Index {
             .iter()
             .map(|&l| SymbolMap::new(&model.tree, l))
             .collect();
+        let spec = features::FeatureSpec::of(&model);
         Index {
             store,
             generation,
-            model,
             config,
             maps,
             costs: Default::default(),
@@ -341,6 +349,8 @@ impl Index {
             postings: Default::default(),
             features: Default::default(),
             feature_fps: refine::FEATURE_FPS,
+            spec,
+            model,
         }
     }
 
@@ -353,6 +363,24 @@ impl Index {
     /// Rows per second of the feature trajectories.
     pub fn feature_fps(&self) -> f64 {
         self.feature_fps
+    }
+
+    /// What the feature rows hold.
+    pub fn feature_spec(&self) -> &features::FeatureSpec {
+        &self.spec
+    }
+
+    /// Sets what the feature rows hold (for benchmarks; before any take is added or
+    /// preloaded, as trajectories already held keep theirs).
+    pub fn set_feature_options(&mut self, opts: &features::FeatureOptions) {
+        self.spec = features::FeatureSpec::with_options(&self.model, opts);
+    }
+
+    /// The full-rate feature trajectory (`frames × feature_spec().dims()`) of a take, padded to
+    /// the model's markers (the rows refinement block-averages, and the DTW baseline's).
+    pub fn trajectory(&self, take: &Take) -> Result<Vec<f32>> {
+        let nt = self.model.normalise_take(&pad_to_model(&self.model, take))?;
+        Ok(self.spec.trajectory(&self.model, &nt))
     }
 
     /// The mean-distance substitution costs of level `li` at `scale_mm`.
@@ -473,8 +501,8 @@ impl Index {
         let padded = pad_to_model(&self.model, take);
         let nt = self.model.normalise_take(&padded)?;
         let leaves = signature::classify(&self.model, &nt, &self.config.signature);
-        let d = dtw::feature_dims(&self.model);
-        let traj = dtw::principal_trajectory(&self.model, &nt);
+        let d = self.spec.dims();
+        let traj = self.spec.trajectory(&self.model, &nt);
         let r = match range {
             None => 0..leaves.len(),
             Some(r) if r.start <= r.end && r.end <= leaves.len() => r,
@@ -515,12 +543,20 @@ impl Index {
     }
 
     fn decode_features(&self, id: TakeId) -> Result<Option<Features>> {
+        let Some(take) = self.decoded_take(id)? else {
+            return Ok(None);
+        };
+        Ok(Some(self.query_of_take(&take, None)?.features))
+    }
+
+    /// A stored take decoded from its frames in this generation (`None`: none stored).
+    pub fn decoded_take(&self, id: TakeId) -> Result<Option<Take>> {
         let Some(blob) = self.store.frames_blob_in(self.generation, id)? else {
             return Ok(None);
         };
         let take = crate::codec::decode(&self.model, &blob)
             .map_err(|e| SearchError::Decode(id, e.to_string()))?;
-        Ok(Some(self.query_of_take(&take, None)?.features))
+        Ok(Some(take))
     }
 
     /// Feature trajectories held in memory: takes and bytes.
@@ -822,23 +858,33 @@ impl Index {
         let Some(rp) = &params.refine else {
             return self.search_signatures(sigs, params);
         };
-        let qf = features.ok_or(SearchError::NoFeatures)?;
+        let full_query = features.ok_or(SearchError::NoFeatures)?;
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
-        let (mut res, mut st) = self.refine_candidates(sigs, qf, params, rp)?;
-        let mut feats: HashMap<TakeId, Arc<Features>> = HashMap::new();
+        let (mut res, mut st) = self.refine_candidates(sigs, full_query, params, rp)?;
+        let mut full: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
-            if let std::collections::hash_map::Entry::Vacant(v) = feats.entry(h.take) {
+            if let std::collections::hash_map::Entry::Vacant(v) = full.entry(h.take) {
                 if let Some(f) = self.take_features(h.take)? {
                     v.insert(f);
                 }
             }
         }
+        // Some parts of the body: the query and the candidates cut to their values.
+        let keep = rp.part_values();
+        let (projected, fine) = if keep.is_empty() {
+            (None, full.clone())
+        } else {
+            let cut = |f: &Features| Arc::new(features::project_features(f, &keep));
+            let fine = full.iter().map(|(&id, f)| (id, cut(f))).collect();
+            (Some(features::project_features(full_query, &keep)), fine)
+        };
+        let qf = projected.as_ref().unwrap_or(full_query);
         // A long query is aligned at a coarser rate (its regions too), the warp path at the
         // full rate.
         let factor = rp.coarsening(qf.len());
-        let fine = feats.clone();
+        let mut feats = fine.clone();
         let coarse_query = (factor > 1).then(|| qf.coarsened(factor));
         let q_used = coarse_query.as_ref().unwrap_or(qf);
         if factor > 1 {
@@ -862,30 +908,17 @@ impl Index {
         let refined = refine::refine(q_used, &regions, params.k, rp, &mut st);
         let mut hits = Vec::with_capacity(params.k);
         for r in &refined {
-            let src = &res.hits[r.rank];
             let f = &feats[&r.take];
             let frames = f.frames_of(r.rows.clone());
-            let c = self.cached(r.take, 0)?;
-            let runs = c.as_ref().map_or(0..0, |c| runs_covering(&c.sig, &frames));
-            let alignment = if rp.align {
+            let mut hit = self.refined_hit(&res.hits[r.rank], r, frames.clone())?;
+            if rp.align {
                 let f = &fine[&r.take];
-                refine::align(qf, f, f.rows_of(frames.clone()), rp.warp)
-            } else {
-                None
-            };
-            hits.push(Hit {
-                take: r.take,
-                name: src.name.clone(),
-                frames,
-                runs: runs.start as u32..runs.end as u32,
-                distance: src.distance,
-                cost: src.cost,
-                duration_penalty: src.duration_penalty,
-                level: self.config.levels[0].to_string(),
-                dtw_cost: Some(r.cost),
-                alignment,
-                edits: None,
-            });
+                hit.alignment = refine::align(qf, f, f.rows_of(frames), rp.warp);
+            }
+            if let (Some(a), false) = (&hit.alignment, rp.parts.is_empty()) {
+                hit.parts = features::part_costs(full_query, &full[&r.take], &a.path, &rp.parts);
+            }
+            hits.push(hit);
         }
         // Short of k refined (a budget that ran out): the index's next hits, unrefined.
         for h in std::mem::take(&mut res.hits) {
@@ -901,6 +934,53 @@ impl Index {
         }
         res.hits = hits;
         res.stats.refine = Some(st);
+        Ok(res)
+    }
+
+    /// The hit of refined match `r` (frames `frames`) of the index's candidate `src`.
+    fn refined_hit(&self, src: &Hit, r: &refine::Refined, frames: Range<u32>) -> Result<Hit> {
+        let c = self.cached(r.take, 0)?;
+        let runs = c.as_ref().map_or(0..0, |c| runs_covering(&c.sig, &frames));
+        Ok(Hit {
+            take: r.take,
+            name: src.name.clone(),
+            frames,
+            runs: runs.start as u32..runs.end as u32,
+            distance: src.distance,
+            cost: src.cost,
+            duration_penalty: src.duration_penalty,
+            level: self.config.levels[0].to_string(),
+            dtw_cost: Some(r.cost),
+            alignment: None,
+            edits: None,
+            mirrored: false,
+            parts: Vec::new(),
+        })
+    }
+
+    /// A refined search ([`Index::search_with`]) of the query and of its mirror image
+    /// (`mirrored`: the query's signatures and features with left and right swapped, from
+    /// [`Index::query_of_take`] of the mirrored take), merged: each take's better match by
+    /// DTW cost, the mirror's marked [`Hit::mirrored`], k best.
+    pub fn search_mirrored(
+        &self,
+        query: (&[Signature], &Features),
+        mirrored: (&[Signature], &Features),
+        params: &SearchParams,
+    ) -> Result<SearchResult> {
+        let mut res = self.search_with(query.0, Some(query.1), params)?;
+        let other = self.search_with(mirrored.0, Some(mirrored.1), params)?;
+        let key = |h: &Hit| h.dtw_cost.unwrap_or(f32::INFINITY);
+        for mut h in other.hits {
+            h.mirrored = true;
+            match res.hits.iter().position(|x| x.take == h.take) {
+                Some(i) if key(&res.hits[i]) <= key(&h) => {}
+                Some(i) => res.hits[i] = h,
+                None => res.hits.push(h),
+            }
+        }
+        res.hits.sort_by(|a, b| key(a).total_cmp(&key(b)).then(a.take.cmp(&b.take)));
+        res.hits.truncate(params.k);
         Ok(res)
     }
 
@@ -999,9 +1079,14 @@ impl Index {
             return Ok((0, 0.0));
         }
         let t0 = std::time::Instant::now();
+        let keep = rp.part_values();
         let added = self.nearest_hits(sigs, params, res, |admitted| {
-            window::nearest(qf, admitted, rp.window_candidates)
-                .into_iter()
+            if keep.is_empty() {
+                window::nearest(qf, admitted, rp.window_candidates)
+            } else {
+                window::nearest_masked(qf, admitted, rp.window_candidates, &keep)
+            }
+            .into_iter()
                 .map(|n| (n.take, n.rows))
                 .collect()
         })?;
@@ -1107,6 +1192,8 @@ impl Index {
             dtw_cost: None,
             alignment: None,
             edits: None,
+            mirrored: false,
+            parts: Vec::new(),
         });
         Ok(())
     }
@@ -1266,6 +1353,8 @@ impl Index {
                 dtw_cost: None,
                 alignment: None,
                 edits: None,
+                mirrored: false,
+                parts: Vec::new(),
             });
         }
         let dur = |h: &Hit| {

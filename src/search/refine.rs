@@ -66,6 +66,16 @@ fn warp_weight(warp: f32) -> f32 {
     }
 }
 
+/// The warp weight of a region of `n` rows for a query of `nq` (see [`RefineParams::fit_short`]):
+/// `warp` when the region is at least as long as the query, else `1 + (warp - 1) n / nq`.
+fn short_warp(warp: f32, n: usize, nq: usize, fit_short: bool) -> f32 {
+    if fit_short && n < nq && nq > 0 {
+        dtw::PLAIN + (warp - dtw::PLAIN) * n as f32 / nq as f32
+    } else {
+        warp
+    }
+}
+
 /// Frames averaged into one feature row at `fps` for `rows_per_second`.
 pub fn step_for(fps: f64, rows_per_second: f64) -> u32 {
     if fps.is_finite() && fps > 0.0 && rows_per_second > 0.0 {
@@ -262,9 +272,27 @@ pub struct RefineParams {
     /// held pose or a stretch of the region played at another speed is not a free way to cover
     /// the query's rows. At least 1 (the bounds assume it).
     pub warp: f32,
+    /// Parts of the body compared alone (`(part, values of a feature row)`, from
+    /// [`super::features::FeatureSpec::parts`]); empty: the whole row. The window candidates
+    /// and the alignment use the union of their values; each hit reports every part's distance
+    /// along its warp path.
+    pub parts: Vec<(String, Vec<usize>)>,
+    /// A region shorter than the query (its take is) is charged for warping only in
+    /// proportion to the share of the query it can cover (`1 + (warp - 1) · rows / query
+    /// rows`): such a take must hold rows for the query to pass, which says nothing about how
+    /// alike the motions are (another studio's takes are often a cycle or two long).
+    pub fit_short: bool,
 }
 
 impl RefineParams {
+    /// The values of a feature row the parts use, ascending (empty: the whole row).
+    pub fn part_values(&self) -> Vec<usize> {
+        let mut v: Vec<usize> = self.parts.iter().flat_map(|p| p.1.iter().copied()).collect();
+        v.sort_unstable();
+        v.dedup();
+        v
+    }
+
     /// Rows averaged into one for a query of `rows` rows (see [`RefineParams::max_query_rows`]).
     pub fn coarsening(&self, rows: usize) -> usize {
         if self.max_query_rows == 0 {
@@ -289,6 +317,8 @@ impl Default for RefineParams {
             max_query_rows: MAX_FULL_RATE_ROWS,
             sketch_candidates: 0,
             warp: WARP,
+            parts: Vec::new(),
+            fit_short: true,
         }
     }
 }
@@ -569,7 +599,10 @@ pub fn refine(
         let r = &regions[i];
         let t = &r.features.rows[r.rows.start * d..r.rows.end * d];
         stats.aligned += 1;
-        match align_bounded(&qt, t, warp, thr, params.lower_bounds, &mut stats.cells) {
+        // A region shorter than the query (a take shorter than it) has to hold rows for the
+        // query to pass: charged in proportion to how much of the query it can cover.
+        let w = short_warp(warp, r.rows.len(), nq, params.fit_short);
+        match align_bounded(&qt, t, w, thr, params.lower_bounds, &mut stats.cells) {
             Aligned::Match(cost, s, e) => {
                 top.offer(r.take, cost);
                 found.push(Refined {

@@ -237,6 +237,65 @@ pub fn nearest<'a>(
     best
 }
 
+/// [`nearest`] comparing only the values `keep` of each row (a search of some parts of the
+/// body): the query's descriptor and every window's cut to those values' means and spreads.
+pub fn nearest_masked<'a>(
+    query: &Features,
+    takes: impl IntoIterator<Item = (TakeId, &'a Features)>,
+    m: usize,
+    keep: &[usize],
+) -> Vec<Near> {
+    let d = query.d;
+    let nq = query.len();
+    if m == 0 || nq == 0 || d == 0 || keep.iter().any(|&k| k >= d) {
+        return Vec::new();
+    }
+    let rate = query.fps / f64::from(query.step.max(1));
+    let si = scale_for(nq as f64 / rate.max(1e-9));
+    let mut full = vec![0f32; 2 * d];
+    describe(&query.rows, d, &mut full);
+    let cut = |desc: &[f32], out: &mut Vec<f32>| {
+        out.clear();
+        out.extend(keep.iter().map(|&k| desc[k]));
+        out.extend(keep.iter().map(|&k| desc[d + k]));
+    };
+    let (mut qd, mut wd) = (Vec::new(), Vec::new());
+    cut(&full, &mut qd);
+    let mut best: Vec<Near> = Vec::new();
+    for (take, f) in takes {
+        let Some(sc) = f.windows.scales.get(si).filter(|_| f.d == d) else {
+            continue;
+        };
+        let mut top = (f32::INFINITY, 0usize);
+        for (w, desc) in sc.desc.chunks_exact(2 * d).enumerate() {
+            cut(desc, &mut wd);
+            let c = dist2(&qd, &wd);
+            if c < top.0 {
+                top = (c, w);
+            }
+        }
+        if top.0 == f32::INFINITY {
+            continue;
+        }
+        let near = Near {
+            take,
+            distance: top.0,
+            rows: sc.rows(top.1, f.len()),
+        };
+        let key = |n: &Near| (n.distance, n.take);
+        if best.len() >= m && key(&near) >= key(&best[m - 1]) {
+            continue;
+        }
+        let at = best.partition_point(|b| key(b) <= key(&near));
+        best.insert(at, near);
+        best.truncate(m);
+    }
+    for b in &mut best {
+        b.distance = b.distance.sqrt();
+    }
+    best
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -139,3 +139,75 @@ async fn search_bounds_are_enforced() {
         .await;
     assert_eq!(s, 422, "{v}");
 }
+
+/// Issue 28: left and right stay distinct unless the query asks for its mirror image
+/// (`mirror: true`), which finds a mirrored window's source at the cost of the source itself and
+/// marks the hit `mirrored`; `parts` compares the named parts alone and each hit reports their
+/// costs; an unknown part is a 422 that lists the body's parts.
+#[tokio::test]
+async fn mirror_and_parts_of_the_body() {
+    let app = spawn_app(Options::default()).await;
+    let (_, punch) = two_takes(&app).await;
+    let m = model();
+    let take = formats::load(&sample("c3d/02_05.c3d")).unwrap();
+    let window = take.select(&m.labels).unwrap().slice(296..600);
+    let mirrored = augment::mirror_with(&window, &m.profile.pairs);
+    let body = frames_body(&mirrored, &m.labels, 0..mirrored.frames());
+    let search = |extra: serde_json::Value| {
+        let mut b = serde_json::json!({"frames": body.clone(), "k": 1, "takes": [punch]});
+        for (k, v) in extra.as_object().unwrap() {
+            b[k] = v.clone();
+        }
+        b
+    };
+    let (s, plain) = app.post_json("/v1/search", &search(serde_json::json!({}))).await;
+    assert_eq!(s, 200, "{plain}");
+    let (s, mir) = app
+        .post_json("/v1/search", &search(serde_json::json!({"mirror": true})))
+        .await;
+    assert_eq!(s, 200, "{mir}");
+    let (p, h) = (&plain["hits"][0], &mir["hits"][0]);
+    assert_eq!(h["take"].as_u64(), Some(punch), "{mir}");
+    assert_eq!(h["mirrored"].as_bool(), Some(true), "{mir}");
+    assert!(p.get("mirrored").is_none(), "{plain}");
+    let (cp, cm) = (
+        p["dtw_cost"].as_f64().unwrap(),
+        h["dtw_cost"].as_f64().unwrap(),
+    );
+    // The mirror of the mirror is the source's own frames (stored within the codec's bound);
+    // the punch itself is one-sided.
+    assert!(cm < 15.0 && cp > 3.0 * cm.max(1.0), "plain {cp}, mirrored {cm}");
+
+    let (s, arms) = app
+        .post_json(
+            "/v1/search",
+            &search(serde_json::json!({"parts": ["left_arm", "right_arm"], "mirror": true})),
+        )
+        .await;
+    assert_eq!(s, 200, "{arms}");
+    let parts = arms["hits"][0]["parts"].as_array().unwrap();
+    let names: Vec<&str> = parts.iter().filter_map(|p| p["part"].as_str()).collect();
+    assert_eq!(names.len(), 2, "{arms}");
+    assert!(names.contains(&"left_arm") && names.contains(&"right_arm"), "{arms}");
+    assert!(parts.iter().all(|p| p["cost"].as_f64().unwrap() < 15.0), "{arms}");
+
+    let (s, v) = app
+        .post_json("/v1/search", &search(serde_json::json!({"parts": ["tail"]})))
+        .await;
+    assert_eq!(s, 422, "{v}");
+    assert_eq!(code(&v), "unknown_part", "{v}");
+    let msg = v["error"]["message"].as_str().unwrap();
+    assert!(msg.contains("tail") && msg.contains("arms"), "{msg}");
+    let (s, v) = app
+        .post_json(
+            "/v1/search",
+            &search(serde_json::json!({"parts": ["arms"], "refine": false})),
+        )
+        .await;
+    assert_eq!(s, 422, "{v}");
+    let nine = vec!["arms"; 9];
+    let (s, v) = app
+        .post_json("/v1/search", &search(serde_json::json!({"parts": nine})))
+        .await;
+    assert_eq!(s, 422, "{v}");
+}

@@ -90,7 +90,7 @@ pub(super) fn class_retrieval(
         &model_bytes,
         &cfg.config,
         &index_takes,
-        cfg.feature_fps,
+        (cfg.feature_fps, &cfg.features),
     )?;
     let class_of_id: HashMap<TakeId, &str> = ids
         .iter()
@@ -111,7 +111,7 @@ pub(super) fn class_retrieval(
         k: 5,
         ..Default::default()
     };
-    let d = dtw::feature_dims(&index.model);
+    let d = index.feature_spec().dims();
     let texts = trajectories(&index, &index_takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut per: HashMap<&str, (usize, f64, f64)> = HashMap::new();

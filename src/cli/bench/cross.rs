@@ -36,6 +36,10 @@ pub struct CrossConfig {
     pub config: IndexConfig,
     pub refine: RefineParams,
     pub feature_fps: f64,
+    /// What a feature row holds beside the principal features.
+    pub features: mocapdb::search::features::FeatureOptions,
+    /// Parts of the body the refined search compares alone (empty: the whole body).
+    pub parts: Vec<String>,
     /// The DTW baseline's warp weight ([`dtw::PLAIN`]: plain DTW).
     pub dtw_warp: f32,
     /// Folder for the benchmark's stores.
@@ -53,6 +57,8 @@ impl Default for CrossConfig {
             config: IndexConfig::default(),
             refine: RefineParams::default(),
             feature_fps: refine::FEATURE_FPS,
+            features: Default::default(),
+            parts: Vec::new(),
             dtw_warp: dtw::PLAIN,
             workdir: std::env::temp_dir(),
         }
@@ -588,9 +594,15 @@ fn cross_one(
     let train_seconds = t0.elapsed().as_secs_f64();
     let dir = cfg.workdir.join(format!("cross{slot}"));
     let (index, ids, build_seconds) =
-        build_at(&dir, &model_bytes, &cfg.config, &db_takes, cfg.feature_fps)?;
+        build_at(
+            &dir,
+            &model_bytes,
+            &cfg.config,
+            &db_takes,
+            (cfg.feature_fps, &cfg.features),
+        )?;
     let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
-    let d = dtw::feature_dims(&index.model);
+    let d = index.feature_spec().dims();
     let texts = trajectories(&index, &db_takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     // Where the sources sit in pose space: per-source mean principal trajectories, and the
@@ -700,7 +712,11 @@ fn cross_one(
         let ranked = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         let (dtw_ms, dtw_total_ms) = (ms(t1), ms(t0));
         let rparams = SearchParams {
-            refine: Some(cfg.refine.clone()),
+            refine: Some(RefineParams {
+                parts: index.parts_of(&cfg.parts)?,
+                align: cfg.refine.align || !cfg.parts.is_empty(),
+                ..cfg.refine.clone()
+            }),
             ..params.clone()
         };
         let (rres, refined_ms, refined_total_ms) = timed_search(&index, q, &rparams)?;

@@ -148,6 +148,31 @@ pub struct BenchSearchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Feature rows of the principal features alone, without their left/right counterparts
+    /// (the rows before issue 28; for measuring).
+    #[arg(long)]
+    pub principal_only: bool,
+    /// Weight (mm) of the facing direction in the capture volume in every feature row
+    /// (default: the library's, none).
+    #[arg(long)]
+    pub heading_mm: Option<f32>,
+    /// Parts of the body the cross-source refined search compares alone, comma-separated
+    /// (arms, legs, left_arm...; the DTW baseline still compares the whole body).
+    #[arg(long, value_delimiter = ',')]
+    pub parts: Vec<String>,
+}
+
+/// The feature rows `--principal-only` and `--heading-mm` ask for.
+fn feature_options(args: &BenchSearchArgs) -> Result<mocapdb::search::features::FeatureOptions> {
+    let d = mocapdb::search::features::FeatureOptions::default();
+    let heading_mm = args.heading_mm.unwrap_or(d.heading_mm);
+    if !(heading_mm.is_finite() && (0.0..=100_000.0).contains(&heading_mm)) {
+        bail!("--heading-mm must be between 0 and 100000");
+    }
+    Ok(mocapdb::search::features::FeatureOptions {
+        counterparts: !args.principal_only,
+        heading_mm,
+    })
 }
 
 pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
@@ -311,6 +336,8 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
             workdir: workdir.clone(),
             refine: refine_params.clone(),
             feature_fps: args.feature_fps,
+            features: feature_options(&args)?,
+            parts: args.parts.clone(),
             dtw_warp: args.dtw_warp_weight,
             ..Default::default()
         };
@@ -354,6 +381,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 workdir: workdir.clone(),
                 refine: refine_params.clone(),
                 feature_fps: args.feature_fps,
+                features: feature_options(&args)?,
                 window_sweep: args.window_sweep.clone(),
                 dtw_warp: args.dtw_warp_weight,
                 ..Default::default()

@@ -1,6 +1,7 @@
 //! Planted queries: windows of indexed takes, resampled and jittered, searched by the index
 //! and by the DTW baseline; the signature-rule variants; the scale test; [`run`] drives them.
 
+use mocapdb::search::features::FeatureOptions;
 use super::{class::*, report::*};
 use anyhow::Result;
 use mocapdb::augment;
@@ -115,21 +116,28 @@ pub fn build(
     config: &IndexConfig,
     takes: &[Take],
 ) -> Result<(Index, Vec<TakeId>, f64)> {
-    build_at(dir, model_bytes, config, takes, refine::FEATURE_FPS)
+    build_at(
+        dir,
+        model_bytes,
+        config,
+        takes,
+        (refine::FEATURE_FPS, &Default::default()),
+    )
 }
 
-/// [`build`] with feature trajectories at `feature_fps` rows per second.
+/// [`build`] with feature trajectories at `features.0` rows per second, holding `features.1`.
 pub fn build_at(
     dir: &Path,
     model_bytes: &[u8],
     config: &IndexConfig,
     takes: &[Take],
-    feature_fps: f64,
+    features: (f64, &FeatureOptions),
 ) -> Result<(Index, Vec<TakeId>, f64)> {
     let _ = std::fs::remove_dir_all(dir);
     let start = Instant::now();
     let mut index = Index::bind(Store::open(dir, true)?, model_bytes, Some(config))?;
-    index.set_feature_fps(feature_fps);
+    index.set_feature_fps(features.0);
+    index.set_feature_options(features.1);
     let prepared: Vec<_> = takes
         .par_iter()
         .map(|t| index.prepare(t, &t.name))
@@ -248,12 +256,7 @@ pub fn evaluate(
 pub(super) fn trajectories(index: &Index, takes: &[Take]) -> Result<Vec<Vec<f32>>> {
     takes
         .par_iter()
-        .map(|t| {
-            let nt = index
-                .model
-                .normalise_take(&mocapdb::search::pad_to_model(&index.model, t))?;
-            Ok(dtw::principal_trajectory(&index.model, &nt))
-        })
+        .map(|t| Ok(index.trajectory(t)?))
         .collect()
 }
 
@@ -264,7 +267,7 @@ pub(super) fn evaluate_dtw(
     planted: &[Planted],
     warp: f32,
 ) -> Result<Quality> {
-    let d = dtw::feature_dims(&index.model);
+    let d = index.feature_spec().dims();
     let texts = trajectories(index, takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut q = Quality {
@@ -320,7 +323,8 @@ fn scale(
     let start = Instant::now();
     let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
     index.set_feature_fps(cfg.feature_fps);
-    let d = dtw::feature_dims(&index.model);
+    index.set_feature_options(&cfg.features);
+    let d = index.feature_spec().dims();
     let mut ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
     let mut texts: Vec<Vec<f32>> = Vec::new();
@@ -445,7 +449,7 @@ pub fn run(
         model_bytes,
         &cfg.config,
         takes,
-        cfg.feature_fps,
+        (cfg.feature_fps, &cfg.features),
     )?;
     let mut report = BenchReport {
         takes: takes.len(),

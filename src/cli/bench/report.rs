@@ -1,5 +1,6 @@
 //! The reports of `mocapdb bench-search` and its configuration.
 
+use mocapdb::search::features::FeatureOptions;
 use super::cross::*;
 use mocapdb::search::dtw;
 use mocapdb::search::refine::{self, RefineParams, RefineStats};
@@ -30,6 +31,8 @@ pub struct BenchConfig {
     /// Refinement (the refined rows of each part), and the feature rows per second.
     pub refine: RefineParams,
     pub feature_fps: f64,
+    /// What a feature row holds beside the principal features (counterparts, heading).
+    pub features: FeatureOptions,
     /// Candidate counts the class retrieval also tries refinement with.
     pub candidate_sweep: Vec<usize>,
     /// Window-candidate counts the class retrieval also tries refinement with.
@@ -58,6 +61,7 @@ impl Default for BenchConfig {
             config: IndexConfig::default(),
             refine: RefineParams::default(),
             feature_fps: refine::FEATURE_FPS,
+            features: FeatureOptions::default(),
             candidate_sweep: vec![16, 32, 128],
             window_sweep: Vec::new(),
             dtw_warp: dtw::PLAIN,
