@@ -331,6 +331,21 @@ pub fn index(args: IndexArgs) -> Result<()> {
     Ok(())
 }
 
+/// `--parts` into the refined search's parameters; `--mirror` and `--parts` need refinement.
+fn with_parts(index: &Index, params: &mut SearchParams, args: &SearchArgs) -> Result<()> {
+    match params.refine.as_mut() {
+        Some(rp) => {
+            rp.parts = index.parts_of(&args.parts)?;
+            rp.align |= !rp.parts.is_empty();
+        }
+        None if args.mirror || !args.parts.is_empty() => {
+            bail!("--mirror and --parts apply to refined searches only (drop --no-refine)")
+        }
+        None => {}
+    }
+    Ok(())
+}
+
 pub fn search(args: SearchArgs) -> Result<()> {
     let store = Store::open(&args.db, false)?;
     let index = Index::open(store).with_context(|| format!("index {}", args.db.display()))?;
@@ -380,16 +395,7 @@ pub fn search(args: SearchArgs) -> Result<()> {
         full_scan_max_symbols: None,
     };
     let mut params = params;
-    match params.refine.as_mut() {
-        Some(rp) => {
-            rp.parts = index.parts_of(&args.parts)?;
-            rp.align |= !rp.parts.is_empty();
-        }
-        None if args.mirror || !args.parts.is_empty() => {
-            bail!("--mirror and --parts apply to refined searches only (drop --no-refine)")
-        }
-        None => {}
-    }
+    with_parts(&index, &mut params, &args)?;
     let t0 = Instant::now();
     let query = index.query_of_take(&take, range.clone())?;
     if params.refine.is_some() && query.features.len() > refine::MAX_QUERY_ROWS {

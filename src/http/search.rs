@@ -283,9 +283,7 @@ fn frames_query(index: &Index, fb: FramesBody, mirror: bool) -> Result<Query, Ap
         sigs: index.signatures(&q.leaves),
         frames: q.leaves.len(),
         features: Some(q.features),
-        mirrored: mirror
-            .then(|| mirrored(index, &take, None))
-            .transpose()?,
+        mirrored: mirror.then(|| mirrored(index, &take, None)).transpose()?,
     })
 }
 

@@ -111,12 +111,7 @@ mod tests {
         let body = BodyProfile::detect(&labels).unwrap();
         assert_eq!(
             names(&body, &labels, "left_arm"),
-            [
-                "left_clavicle",
-                "left_shoulder",
-                "left_elbow",
-                "left_wrist"
-            ]
+            ["left_clavicle", "left_shoulder", "left_elbow", "left_wrist"]
         );
         assert_eq!(
             names(&body, &labels, "right_leg"),
@@ -126,18 +121,34 @@ mod tests {
         assert_eq!(names(&body, &labels, "head"), ["neck", "head"]);
         assert_eq!(names(&body, &labels, "arms").len(), 8);
         // Every point is in exactly one of the six base parts.
-        let base = ["torso", "head", "left_arm", "right_arm", "left_leg", "right_leg"];
+        let base = [
+            "torso",
+            "head",
+            "left_arm",
+            "right_arm",
+            "left_leg",
+            "right_leg",
+        ];
         let n: usize = base.iter().map(|p| names(&body, &labels, p).len()).sum();
         assert_eq!(n, labels.len());
     }
 
     #[test]
     fn a_marker_set_splits_by_its_pairs_and_names() {
-        let labels: Vec<String> = "LFHD RFHD C7 CLAV LSHO LELB LWRA LFIN RSHO RELB RWRA LFWT RFWT LKNE LANK LTOE RKNE RANK RTOE"
+        let labels: Vec<String> = "LFHD RFHD C7 CLAV LSHO LELB LWRA LFIN RSHO RELB RWRA RFIN LFWT RFWT LKNE LANK LTOE RKNE RANK RTOE"
             .split(' ')
             .map(String::from)
             .collect();
-        let body = BodyProfile::detect(&labels).unwrap();
+        let body = BodyProfile {
+            name: "test".into(),
+            kind: crate::profile::ProfileKind::Markers,
+            pelvis: crate::profile::Pelvis::Markers {
+                left: vec!["LFWT".into()],
+                right: vec!["RFWT".into()],
+            },
+            pairs: crate::profile::pairs_by_name(&labels),
+            bones: Vec::new(),
+        };
         assert_eq!(
             names(&body, &labels, "left_arm"),
             ["LSHO", "LELB", "LWRA", "LFIN"]

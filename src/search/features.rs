@@ -111,7 +111,11 @@ impl FeatureSpec {
     pub fn with_heading(mut self, heading_mm: f32) -> FeatureSpec {
         let n = self.columns.len() + MOTION_DIMS;
         self.mirror.truncate(n);
-        self.heading_mm = if heading_mm.is_finite() { heading_mm.max(0.0) } else { 0.0 };
+        self.heading_mm = if heading_mm.is_finite() {
+            heading_mm.max(0.0)
+        } else {
+            0.0
+        };
         if self.heading_mm > 0.0 {
             // Mirroring negates the world's X: the hip axis' (cos, sin) becomes (cos, -sin).
             self.mirror.extend([(n, 1.0), (n + 1, -1.0)]);
@@ -223,7 +227,11 @@ impl super::Index {
     /// The parts of this index's body a search may name ([`FeatureSpec::parts`]), in
     /// [`profile::PART_NAMES`] order.
     pub fn part_names(&self) -> Vec<String> {
-        self.spec.parts(&self.model).into_iter().map(|p| p.0).collect()
+        self.spec
+            .parts(&self.model)
+            .into_iter()
+            .map(|p| p.0)
+            .collect()
     }
 
     /// `names` (duplicates dropped) as the parts [`super::refine::RefineParams::parts`] takes;
@@ -235,7 +243,11 @@ impl super::Index {
             let Some(p) = all.iter().find(|p| &p.0 == n) else {
                 return Err(UnknownPart {
                     asked: n.clone(),
-                    parts: all.iter().map(|p| p.0.as_str()).collect::<Vec<_>>().join(", "),
+                    parts: all
+                        .iter()
+                        .map(|p| p.0.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", "),
                 });
             };
             if !out.iter().any(|o| o.0 == p.0) {

@@ -379,7 +379,9 @@ impl Index {
     /// The full-rate feature trajectory (`frames × feature_spec().dims()`) of a take, padded to
     /// the model's markers (the rows refinement block-averages, and the DTW baseline's).
     pub fn trajectory(&self, take: &Take) -> Result<Vec<f32>> {
-        let nt = self.model.normalise_take(&pad_to_model(&self.model, take))?;
+        let nt = self
+            .model
+            .normalise_take(&pad_to_model(&self.model, take))?;
         Ok(self.spec.trajectory(&self.model, &nt))
     }
 
@@ -979,7 +981,8 @@ impl Index {
                 None => res.hits.push(h),
             }
         }
-        res.hits.sort_by(|a, b| key(a).total_cmp(&key(b)).then(a.take.cmp(&b.take)));
+        res.hits
+            .sort_by(|a, b| key(a).total_cmp(&key(b)).then(a.take.cmp(&b.take)));
         res.hits.truncate(params.k);
         Ok(res)
     }
@@ -1087,8 +1090,8 @@ impl Index {
                 window::nearest_masked(qf, admitted, rp.window_candidates, &keep)
             }
             .into_iter()
-                .map(|n| (n.take, n.rows))
-                .collect()
+            .map(|n| (n.take, n.rows))
+            .collect()
         })?;
         Ok((added, t0.elapsed().as_secs_f64() * 1e3))
     }

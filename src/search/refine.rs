@@ -287,7 +287,11 @@ pub struct RefineParams {
 impl RefineParams {
     /// The values of a feature row the parts use, ascending (empty: the whole row).
     pub fn part_values(&self) -> Vec<usize> {
-        let mut v: Vec<usize> = self.parts.iter().flat_map(|p| p.1.iter().copied()).collect();
+        let mut v: Vec<usize> = self
+            .parts
+            .iter()
+            .flat_map(|p| p.1.iter().copied())
+            .collect();
         v.sort_unstable();
         v.dedup();
         v

@@ -160,7 +160,9 @@ async fn mirror_and_parts_of_the_body() {
         }
         b
     };
-    let (s, plain) = app.post_json("/v1/search", &search(serde_json::json!({}))).await;
+    let (s, plain) = app
+        .post_json("/v1/search", &search(serde_json::json!({})))
+        .await;
     assert_eq!(s, 200, "{plain}");
     let (s, mir) = app
         .post_json("/v1/search", &search(serde_json::json!({"mirror": true})))
@@ -176,7 +178,10 @@ async fn mirror_and_parts_of_the_body() {
     );
     // The mirror of the mirror is the source's own frames (stored within the codec's bound);
     // the punch itself is one-sided.
-    assert!(cm < 15.0 && cp > 3.0 * cm.max(1.0), "plain {cp}, mirrored {cm}");
+    assert!(
+        cm < 15.0 && cp > 3.0 * cm.max(1.0),
+        "plain {cp}, mirrored {cm}"
+    );
 
     let (s, arms) = app
         .post_json(
@@ -188,11 +193,20 @@ async fn mirror_and_parts_of_the_body() {
     let parts = arms["hits"][0]["parts"].as_array().unwrap();
     let names: Vec<&str> = parts.iter().filter_map(|p| p["part"].as_str()).collect();
     assert_eq!(names.len(), 2, "{arms}");
-    assert!(names.contains(&"left_arm") && names.contains(&"right_arm"), "{arms}");
-    assert!(parts.iter().all(|p| p["cost"].as_f64().unwrap() < 15.0), "{arms}");
+    assert!(
+        names.contains(&"left_arm") && names.contains(&"right_arm"),
+        "{arms}"
+    );
+    assert!(
+        parts.iter().all(|p| p["cost"].as_f64().unwrap() < 15.0),
+        "{arms}"
+    );
 
     let (s, v) = app
-        .post_json("/v1/search", &search(serde_json::json!({"parts": ["tail"]})))
+        .post_json(
+            "/v1/search",
+            &search(serde_json::json!({"parts": ["tail"]})),
+        )
         .await;
     assert_eq!(s, 422, "{v}");
     assert_eq!(code(&v), "unknown_part", "{v}");

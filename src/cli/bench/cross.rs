@@ -593,14 +593,13 @@ fn cross_one(
     let model_bytes = train_model(&db_takes)?;
     let train_seconds = t0.elapsed().as_secs_f64();
     let dir = cfg.workdir.join(format!("cross{slot}"));
-    let (index, ids, build_seconds) =
-        build_at(
-            &dir,
-            &model_bytes,
-            &cfg.config,
-            &db_takes,
-            (cfg.feature_fps, &cfg.features),
-        )?;
+    let (index, ids, build_seconds) = build_at(
+        &dir,
+        &model_bytes,
+        &cfg.config,
+        &db_takes,
+        (cfg.feature_fps, &cfg.features),
+    )?;
     let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
     let d = index.feature_spec().dims();
     let texts = trajectories(&index, &db_takes)?;

@@ -1,12 +1,12 @@
 //! Planted queries: windows of indexed takes, resampled and jittered, searched by the index
 //! and by the DTW baseline; the signature-rule variants; the scale test; [`run`] drives them.
 
-use mocapdb::search::features::FeatureOptions;
 use super::{class::*, report::*};
 use anyhow::Result;
 use mocapdb::augment;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::dtw;
+use mocapdb::search::features::FeatureOptions;
 use mocapdb::search::refine;
 use mocapdb::search::{Cost, Index, SearchParams, SearchResult};
 use mocapdb::signature::{Level, SignatureParams};
@@ -254,10 +254,7 @@ pub fn evaluate(
 
 /// Principal trajectories of takes under `index`'s model.
 pub(super) fn trajectories(index: &Index, takes: &[Take]) -> Result<Vec<Vec<f32>>> {
-    takes
-        .par_iter()
-        .map(|t| Ok(index.trajectory(t)?))
-        .collect()
+    takes.par_iter().map(|t| Ok(index.trajectory(t)?)).collect()
 }
 
 /// The DTW baseline on planted queries.

@@ -1,8 +1,8 @@
 //! The reports of `mocapdb bench-search` and its configuration.
 
-use mocapdb::search::features::FeatureOptions;
 use super::cross::*;
 use mocapdb::search::dtw;
+use mocapdb::search::features::FeatureOptions;
 use mocapdb::search::refine::{self, RefineParams, RefineStats};
 use mocapdb::signature::SignatureParams;
 use mocapdb::store::{IndexConfig, StoreStats};
