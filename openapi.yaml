@@ -747,7 +747,9 @@ paths:
         over the takes' principal-marker trajectories (normalised: pelvis-relative,
         heading-free, with the turn and the travel forwards and sideways per metre of pose
         motion; about 15 rows a second, a query over 64 rows aligned at a coarser rate; a step
-        that warps time costs 1.75 times a diagonal one),
+        that warps time costs 1.75 times a diagonal one, in proportion for a take shorter than
+        the query; the principal markers' left/right counterparts are compared too, so left and
+        right stay distinct unless `mirror` asks for the mirror image),
         within `budget_ms`; each refined hit carries its
         DTW cost and its alignment to the query (warp path, speed ratio per segment). Every hit
         carries the edit script of its signature against the query's. Bounds: `k` 1-100,

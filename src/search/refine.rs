@@ -129,11 +129,11 @@ pub struct Features {
 }
 
 impl Features {
-    /// The features of a normalised take (see [`dtw::principal_trajectory`]).
+    /// The features of a normalised take under the model's default feature rows
+    /// ([`super::features::FeatureSpec::of`], what an [`super::Index`] holds).
     pub fn of(model: &Model, take: &NormalisedTake) -> Features {
-        let d = dtw::feature_dims(model);
-        let traj = dtw::principal_trajectory(model, take);
-        Features::from_trajectory(&traj, d, take.fps)
+        let spec = super::features::FeatureSpec::of(model);
+        Features::from_trajectory(&spec.trajectory(model, take), spec.dims(), take.fps)
     }
 
     /// Block means of a `frames × d` trajectory at `fps`, [`FEATURE_FPS`] rows per second.
