@@ -6,6 +6,7 @@ use anyhow::Result;
 use mocapdb::augment;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::dtw;
+use mocapdb::search::features::FeatureOptions;
 use mocapdb::search::refine;
 use mocapdb::search::{Cost, Index, SearchParams, SearchResult};
 use mocapdb::signature::{Level, SignatureParams};
@@ -115,21 +116,28 @@ pub fn build(
     config: &IndexConfig,
     takes: &[Take],
 ) -> Result<(Index, Vec<TakeId>, f64)> {
-    build_at(dir, model_bytes, config, takes, refine::FEATURE_FPS)
+    build_at(
+        dir,
+        model_bytes,
+        config,
+        takes,
+        (refine::FEATURE_FPS, &Default::default()),
+    )
 }
 
-/// [`build`] with feature trajectories at `feature_fps` rows per second.
+/// [`build`] with feature trajectories at `features.0` rows per second, holding `features.1`.
 pub fn build_at(
     dir: &Path,
     model_bytes: &[u8],
     config: &IndexConfig,
     takes: &[Take],
-    feature_fps: f64,
+    features: (f64, &FeatureOptions),
 ) -> Result<(Index, Vec<TakeId>, f64)> {
     let _ = std::fs::remove_dir_all(dir);
     let start = Instant::now();
     let mut index = Index::bind(Store::open(dir, true)?, model_bytes, Some(config))?;
-    index.set_feature_fps(feature_fps);
+    index.set_feature_fps(features.0);
+    index.set_feature_options(features.1);
     let prepared: Vec<_> = takes
         .par_iter()
         .map(|t| index.prepare(t, &t.name))
@@ -246,15 +254,7 @@ pub fn evaluate(
 
 /// Principal trajectories of takes under `index`'s model.
 pub(super) fn trajectories(index: &Index, takes: &[Take]) -> Result<Vec<Vec<f32>>> {
-    takes
-        .par_iter()
-        .map(|t| {
-            let nt = index
-                .model
-                .normalise_take(&mocapdb::search::pad_to_model(&index.model, t))?;
-            Ok(dtw::principal_trajectory(&index.model, &nt))
-        })
-        .collect()
+    takes.par_iter().map(|t| Ok(index.trajectory(t)?)).collect()
 }
 
 /// The DTW baseline on planted queries.
@@ -264,7 +264,7 @@ pub(super) fn evaluate_dtw(
     planted: &[Planted],
     warp: f32,
 ) -> Result<Quality> {
-    let d = dtw::feature_dims(&index.model);
+    let d = index.feature_spec().dims();
     let texts = trajectories(index, takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut q = Quality {
@@ -320,7 +320,8 @@ fn scale(
     let start = Instant::now();
     let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
     index.set_feature_fps(cfg.feature_fps);
-    let d = dtw::feature_dims(&index.model);
+    index.set_feature_options(&cfg.features);
+    let d = index.feature_spec().dims();
     let mut ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
     let mut texts: Vec<Vec<f32>> = Vec::new();
@@ -445,7 +446,7 @@ pub fn run(
         model_bytes,
         &cfg.config,
         takes,
-        cfg.feature_fps,
+        (cfg.feature_fps, &cfg.features),
     )?;
     let mut report = BenchReport {
         takes: takes.len(),
