@@ -1,12 +1,25 @@
 //! `mocapdb compress` and `mocapdb decompress`: §5.1 compression with a guaranteed error bound.
 
 use anyhow::{bail, Context, Result};
-use mocapdb::codec::{self, BaselineStats, CodecStats, EncodeOptions, Entropy};
+use mocapdb::codec::{self, BaselineStats, CodecStats, EncodeOptions, Entropy, LeafSearch};
 use mocapdb::formats::c3d;
 use mocapdb::model::artifact;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// CPU seconds every thread of this process has run so far (`CLOCK_PROCESS_CPUTIME_ID`).
+fn process_cpu_seconds() -> Result<f64> {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a live timespec the call writes; the clock id is a constant.
+    if unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) } != 0 {
+        bail!("clock_gettime(CLOCK_PROCESS_CPUTIME_ID) failed");
+    }
+    Ok(ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9)
+}
 
 #[derive(clap::Args)]
 pub struct CompressArgs {
@@ -31,6 +44,18 @@ pub struct CompressArgs {
     /// Encode with the default settings only, instead of searching a few on sample blocks.
     #[arg(long)]
     pub no_search: bool,
+    /// Frames from one key frame to the next (each block decodes alone); 0: none. Default
+    /// 1024.
+    #[arg(long)]
+    pub key_interval: Option<usize>,
+    /// Leaves the encoder considers per frame: `auto`, `tree` (the tree's own leaf), `all`, or
+    /// a number of levels up the tree (the leaves under that ancestor).
+    #[arg(long, default_value = "auto", value_parser = parse_leaf_search)]
+    pub leaf_search: LeafSearch,
+    /// Resample the take to this frame rate (linear interpolation) before compressing it; the
+    /// baseline codes the same resampled take.
+    #[arg(long)]
+    pub fps: Option<f64>,
     /// Print one JSON object (the stream's statistics and the baseline's) instead of text.
     #[arg(long)]
     pub json: bool,
@@ -56,6 +81,18 @@ pub(super) fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     std::fs::rename(&tmp, path).with_context(|| format!("writing {}", path.display()))
 }
 
+fn parse_leaf_search(s: &str) -> Result<LeafSearch, String> {
+    match s {
+        "auto" => Ok(LeafSearch::Auto),
+        "tree" => Ok(LeafSearch::Tree),
+        "all" => Ok(LeafSearch::All),
+        n => n
+            .parse::<u8>()
+            .map(LeafSearch::Neighbourhood)
+            .map_err(|_| format!("{n}: auto, tree, all or a number of levels (0-255)")),
+    }
+}
+
 /// `--entropy`: the codec's entropy coders by their command-line names.
 #[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
 pub enum EntropyArg {
@@ -73,18 +110,35 @@ pub fn compress(args: CompressArgs) -> Result<()> {
     let model =
         artifact::load(&args.model).with_context(|| format!("loading {}", args.model.display()))?;
     let opts = args.import.options(Some(&model))?;
-    let take = mocapdb::import::load(&args.input, &opts)?.take;
+    let mut take = mocapdb::import::load(&args.input, &opts)?.take;
+    if let Some(fps) = args.fps {
+        if !(fps.is_finite() && (1.0..=10_000.0).contains(&fps)) {
+            bail!("--fps {fps}: a frame rate from 1 to 10000");
+        }
+        take = super::bench::cross::resample_to(&take, fps).0;
+    }
     let opts = EncodeOptions {
         tolerance_mm: args.tolerance_mm,
         entropy,
         search: !args.no_search,
+        key_interval: args.key_interval,
+        leaf_search: args.leaf_search,
         ..Default::default()
     };
-    let start = Instant::now();
+    let (start, cpu0) = (Instant::now(), process_cpu_seconds()?);
     let enc = codec::encode(&model, &take, &opts)
         .with_context(|| format!("compressing {}", args.input.display()))?;
-    let seconds = start.elapsed().as_secs_f64();
+    let (seconds, cpu_seconds) = (start.elapsed().as_secs_f64(), process_cpu_seconds()? - cpu0);
     write_atomic(&args.out, &enc.bytes)?;
+    // Encoded again, as a service encodes its next take with the same model (the model's leaf
+    // ranking and fingerprint already built), and decoded once more, alone, for their times.
+    let c0 = process_cpu_seconds()?;
+    codec::encode(&model, &take, &opts)?;
+    let warm_cpu_seconds = process_cpu_seconds()? - c0;
+    let (t0, c0) = (Instant::now(), process_cpu_seconds()?);
+    codec::decode(&model, &enc.bytes)?;
+    let (decode_seconds, decode_cpu_seconds) =
+        (t0.elapsed().as_secs_f64(), process_cpu_seconds()? - c0);
     let s = &enc.stats;
     let at_eps = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.tolerance_mm);
     let at_max = codec::baseline_quantized_delta_zstd(&take, &model.labels, s.max_frame_rms_mm);
@@ -96,6 +150,12 @@ pub fn compress(args: CompressArgs) -> Result<()> {
             "stats": s,
             "seconds": seconds,
             "frames_per_second": s.frames as f64 / seconds.max(1e-9),
+            "cpu_seconds": cpu_seconds,
+            "frames_per_cpu_second": s.frames as f64 / cpu_seconds.max(1e-9),
+            "warm_cpu_seconds": warm_cpu_seconds,
+            "decode_seconds": decode_seconds,
+            "decode_cpu_seconds": decode_cpu_seconds,
+            "decode_frames_per_second": s.frames as f64 / decode_seconds.max(1e-9),
             "baseline_at_tolerance": at_eps,
             "baseline_at_max_frame_rms": at_max,
         });
@@ -169,8 +229,8 @@ fn print_stats(
     )?;
     writeln!(
         w,
-        "  paper's count C·f·k + N·k: {} numbers; {} settings tried; entropy coder {:?}",
-        s.paper_count, s.candidates, s.entropy
+        "  paper's count C·f·k + N·k: {} numbers; {} settings tried; entropy coder {:?}; format {}, a key frame every {} frames",
+        s.paper_count, s.candidates, s.entropy, s.format_version, s.key_interval
     )?;
     writeln!(w, "written to {}", out.display())
 }

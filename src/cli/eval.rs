@@ -295,7 +295,7 @@ fn compression(
     for (st, b) in &results {
         bytes += st.bytes.total;
         raw += st.raw_f32_bytes;
-        base_bytes += b.bytes + b.mask_bytes;
+        base_bytes += b.bytes;
         present += st.present_samples;
         sse += st.rms_mm.powi(2) * st.present_samples as f64;
         max = max.max(st.max_frame_rms_mm);

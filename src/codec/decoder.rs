@@ -1,17 +1,20 @@
-//! [`decode`]: the fixed header and CRC, the payload preamble, limits on what the sections can
-//! hold (checked before any frame is decoded), then the frame loop over the shared syntax.
+//! [`decode`] and [`decode_range`]: the fixed header and CRC, the payload preamble (format 1 or
+//! 2), limits on what the sections can hold (checked before any frame is decoded), then the
+//! frame loop over the shared syntax, one block (key frame to key frame) at a time, the blocks in
+//! parallel.
 
 use super::entropy::{ByteSource, RangeDecoder, Source};
 use super::error::{corrupt, CodecError};
-use super::geometry::{check_model, model_fingerprint, Geometry};
+use super::geometry::{cached_fingerprint, check_model, Geometry};
 use super::root::Root;
 use super::syntax::{
     after_corrections, apply_corrections, coef_prediction, commit_model, commit_raw, emit,
-    extra_prediction, predict_model, previous_local, read_corrections, read_mask, Contexts,
+    extra_prediction, predict_model, previous_local, read_corrections, read_mask, source, Contexts,
     Corrections, Frame, Params, Prev, State, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID,
     S_ROOT,
 };
-use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA};
+use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA, OLDEST_FORMAT};
+use rayon::prelude::*;
 use crate::framing::{self, FrameError};
 use crate::model::Model;
 use crate::take::Take;
@@ -28,7 +31,8 @@ struct Header {
     name: String,
     params: Params,
     extra: Vec<f64>,
-    sections: Vec<(usize, usize)>,
+    /// Per block: its sections' (length, decoded length for zstd); offsets from `body`.
+    blocks: Vec<Vec<(usize, usize)>>,
     body: usize,
 }
 
@@ -72,78 +76,113 @@ impl<'a> Reader<'a> {
     fn f64(&mut self) -> Result<f64, CodecError> {
         Ok(f64::from_bits(self.u64()?))
     }
+    /// LEB128, at most `max`.
+    fn varint(&mut self, max: u64) -> Result<u64, CodecError> {
+        let mut v = 0u64;
+        for shift in (0..64).step_by(7) {
+            let b = self.u8()?;
+            v |= ((b & 0x7F) as u64) << shift;
+            if b < 0x80 {
+                if v > max {
+                    return Err(corrupt(format!("a count of {v} in the preamble, at most {max}")));
+                }
+                return Ok(v);
+            }
+        }
+        Err(corrupt("varint longer than 10 bytes"))
+    }
 }
 
-/// Checks the fixed header and CRC; returns the payload.
-fn open(bytes: &[u8]) -> Result<&[u8], CodecError> {
-    framing::open(bytes, MAGIC, FORMAT_VERSION).map_err(|e| match e {
+/// Checks the fixed header and CRC; returns the format version and the payload.
+fn open(bytes: &[u8]) -> Result<(u32, &[u8]), CodecError> {
+    // Format 1 (no key frames) is still read; the envelope is checked against the version the
+    // stream says it is when that is one this build reads.
+    let found = bytes
+        .get(8..12)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")));
+    let version = match found {
+        Some(v) if (OLDEST_FORMAT..=FORMAT_VERSION).contains(&v) => v,
+        _ => FORMAT_VERSION,
+    };
+    let payload = framing::open(bytes, MAGIC, version).map_err(|e| match e {
         FrameError::BadMagic => CodecError::NotACodecStream,
         FrameError::Truncated(what) => CodecError::Truncated(what),
         FrameError::Newer { found, supported } => CodecError::Newer { found, supported },
         FrameError::Older { found, supported } => CodecError::Older { found, supported },
         FrameError::Trailing(n) => corrupt(format!("{n} bytes after the end of the payload")),
         FrameError::Checksum => CodecError::Checksum,
-    })
+    })?;
+    Ok((version, payload))
 }
 
-fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, CodecError> {
+/// The quantisation steps (f64 in format 1, f32 from 2), drift parameters and orders.
+fn read_settings(r: &mut Reader, version: u32) -> Result<([f64; 6], [f64; 3], [u8; 3]), CodecError> {
+    let num = |r: &mut Reader| -> Result<f64, CodecError> {
+        if version == 1 {
+            r.f64()
+        } else {
+            Ok(r.f32()? as f64)
+        }
+    };
+    let mut steps = [0.0; 6];
+    for s in &mut steps {
+        *s = num(r)?;
+        if !(s.is_finite() && *s > 1e-9 && *s < 1e12) {
+            return Err(corrupt("quantisation step out of range"));
+        }
+    }
+    let drift = [num(r)?, num(r)?, num(r)?];
+    let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+    if !(ok(drift[0], 16.0) && ok(drift[1], 1.0) && ok(drift[2], 1e6)) {
+        return Err(corrupt("drift parameters out of range"));
+    }
+    Ok((steps, drift, [r.u8()?, r.u8()?, r.u8()?]))
+}
+
+fn parse_header(
+    payload: &[u8],
+    version: u32,
+    markers_expected: usize,
+) -> Result<Header, CodecError> {
     let mut r = Reader { b: payload, pos: 0 };
     let _fingerprint = r.u64()?;
     let coder = r.u8()?;
     if coder > 1 {
         return Err(corrupt(format!("unknown entropy coder {coder}")));
     }
-    let frames = r.u32()? as usize;
-    let markers = r.u32()? as usize;
+    let (frames, markers) = if version == 1 {
+        (r.u32()? as usize, r.u32()? as usize)
+    } else {
+        (
+            r.varint(u32::MAX as u64)? as usize,
+            r.varint(u32::MAX as u64)? as usize,
+        )
+    };
     let fps = r.f64()?;
     let tolerance = r.f64()?;
-    let mut steps = [0.0; 6];
-    for s in &mut steps {
-        *s = r.f64()?;
-        if !(s.is_finite() && *s > 1e-9 && *s < 1e12) {
-            return Err(corrupt("quantisation step out of range"));
-        }
-    }
-    let (beta, gamma, lag) = (r.f64()?, r.f64()?, r.f64()?);
-    let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
-    if !(ok(beta, 16.0) && ok(gamma, 1.0) && ok(lag, 1e6)) {
-        return Err(corrupt("drift parameters out of range"));
-    }
-    let (coef_order, root_order, extra_order) = (r.u8()?, r.u8()?, r.u8()?);
-    let name_len = r.u16()? as usize;
+    let (steps, [beta, gamma, lag], [coef_order, root_order, extra_order]) =
+        read_settings(&mut r, version)?;
+    let key_interval = if version == 1 {
+        frames.max(1)
+    } else {
+        r.varint(u32::MAX as u64)?.max(1) as usize
+    };
+    let name_len = if version == 1 {
+        r.u16()? as usize
+    } else {
+        r.varint(u16::MAX as u64)? as usize
+    };
     let name = String::from_utf8_lossy(r.take(name_len)?).into_owned();
     if markers != markers_expected {
         return Err(corrupt(format!(
             "{markers} markers, the model has {markers_expected}"
         )));
     }
-    let f = 3 * markers;
-    let k = r.u8()? as usize;
-    if k > MAX_EXTRA {
-        return Err(corrupt(format!("{k} extra vectors, at most {MAX_EXTRA}")));
-    }
-    let mut extra = Vec::with_capacity(k * f);
-    for _ in 0..k {
-        let scale = r.f32()? as f64;
-        if !(scale.is_finite() && scale >= 0.0) {
-            return Err(corrupt("extra vector scale not a number"));
-        }
-        extra.extend(r.take(f)?.iter().map(|&b| b as i8 as f64 * scale));
-    }
-    let count = r.u8()? as usize;
-    if count != SECTIONS {
-        return Err(corrupt(format!(
-            "{count} sections, this version has {SECTIONS}"
-        )));
-    }
-    let mut sections = Vec::with_capacity(count);
-    for _ in 0..count {
-        let len = r.u32()? as usize;
-        let raw = if coder == 1 { r.u32()? as usize } else { 0 };
-        sections.push((len, raw));
-    }
-    let body = sections
+    let extra = read_extra(&mut r, 3 * markers)?;
+    let blocks = read_blocks(&mut r, version, coder, frames, key_interval)?;
+    let body = blocks
         .iter()
+        .flatten()
         .try_fold(r.pos, |a, s| a.checked_add(s.0))
         .ok_or_else(|| corrupt("section lengths overflow"))?;
     if body != payload.len() {
@@ -155,6 +194,8 @@ fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, Codec
         fps,
         name,
         params: Params {
+            version,
+            key_interval,
             tolerance,
             s_c: steps[0],
             s_o: steps[1],
@@ -168,66 +209,192 @@ fn parse_header(payload: &[u8], markers_expected: usize) -> Result<Header, Codec
             coef_order,
             root_order,
             extra_order,
-            extra_k: k,
+            extra_k: extra.len() / (3 * markers).max(1),
             hysteresis: 0.0,
         },
         extra,
-        sections,
+        blocks,
         body: r.pos,
     })
 }
 
+/// The stream's extra vectors, dequantised.
+fn read_extra(r: &mut Reader, f: usize) -> Result<Vec<f64>, CodecError> {
+    let k = r.u8()? as usize;
+    if k > MAX_EXTRA {
+        return Err(corrupt(format!("{k} extra vectors, at most {MAX_EXTRA}")));
+    }
+    let mut extra = Vec::with_capacity(k * f);
+    for _ in 0..k {
+        let scale = r.f32()? as f64;
+        if !(scale.is_finite() && scale >= 0.0) {
+            return Err(corrupt("extra vector scale not a number"));
+        }
+        extra.extend(r.take(f)?.iter().map(|&b| b as i8 as f64 * scale));
+    }
+    Ok(extra)
+}
+
+/// The section table: format 1 has one block of six sections (u32 lengths); format 2 one block
+/// per key interval, each one section (range coder) or six (zstd), varint lengths.
+fn read_blocks(
+    r: &mut Reader,
+    version: u32,
+    coder: u8,
+    frames: usize,
+    key_interval: usize,
+) -> Result<Vec<Vec<(usize, usize)>>, CodecError> {
+    if version == 1 {
+        let count = r.u8()? as usize;
+        if count != SECTIONS {
+            return Err(corrupt(format!(
+                "{count} sections, this version has {SECTIONS}"
+            )));
+        }
+        let mut sections = Vec::with_capacity(count);
+        for _ in 0..count {
+            let len = r.u32()? as usize;
+            let raw = if coder == 1 { r.u32()? as usize } else { 0 };
+            sections.push((len, raw));
+        }
+        return Ok(vec![sections]);
+    }
+    let blocks = frames.div_ceil(key_interval);
+    // Every block's table entry takes at least a byte: a lying count is refused before any
+    // allocation it would cost.
+    if blocks > r.b.len().saturating_sub(r.pos) {
+        return Err(corrupt(format!(
+            "{blocks} blocks cannot fit in a payload of {} bytes",
+            r.b.len()
+        )));
+    }
+    let per = if coder == 0 { 1 } else { SECTIONS };
+    let max = u32::MAX as u64;
+    (0..blocks)
+        .map(|_| {
+            (0..per)
+                .map(|_| {
+                    let len = r.varint(max)? as usize;
+                    let raw = if coder == 1 { r.varint(max)? as usize } else { 0 };
+                    Ok((len, raw))
+                })
+                .collect()
+        })
+        .collect()
+}
+
 /// Decodes a stream written by [`encode`](super::encode) with the same model (checked by
 /// fingerprint). The take has the model's labels, world coordinates (mm, Z up), and the encoded
-/// name, fps and missing mask; missing samples are (0, 0, 0).
+/// name, fps and missing mask; missing samples are (0, 0, 0). Streams of format 1 decode too.
 pub fn decode(model: &Model, bytes: &[u8]) -> Result<Take, CodecError> {
-    let payload = open(bytes)?;
+    decode_range(model, bytes, 0..usize::MAX)
+}
+
+/// Frames `range` of a stream (the end clipped to the take's length): only the blocks between
+/// the key frames around them are decoded. A start beyond the take is an error.
+pub fn decode_range(
+    model: &Model,
+    bytes: &[u8],
+    range: std::ops::Range<usize>,
+) -> Result<Take, CodecError> {
+    let (version, payload) = open(bytes)?;
     let mut fp = Reader { b: payload, pos: 0 };
     let found = fp.u64()?;
-    let expected = model_fingerprint(model);
+    let expected = cached_fingerprint(model);
     if found != expected {
         return Err(CodecError::WrongModel { expected, found });
     }
     check_model(model)?;
-    let h = parse_header(payload, model.labels.len())?;
-    let mut offset = h.body;
-    let mut slices = Vec::with_capacity(SECTIONS);
-    for &(len, _) in &h.sections {
-        slices.push(&payload[offset..offset + len]);
-        offset += len;
+    let h = parse_header(payload, version, model.labels.len())?;
+    let end = range.end.min(h.frames);
+    if range.start > end {
+        return Err(CodecError::InvalidOptions(format!(
+            "frames {}..{} of a take of {} frames",
+            range.start, range.end, h.frames
+        )));
     }
     let g = Geometry::new(model).with_extra(h.extra.clone(), false);
+    let ki = h.params.key_interval;
+    let mut offset = h.body;
+    let mut jobs = Vec::new();
+    for (b, sections) in h.blocks.iter().enumerate() {
+        let first = b * ki;
+        let frames = ki.min(h.frames - first);
+        let mut slices = Vec::with_capacity(sections.len());
+        for &(len, raw) in sections {
+            slices.push((&payload[offset..offset + len], raw));
+            offset += len;
+        }
+        if first + frames > range.start && first < end {
+            jobs.push((first, frames, slices));
+        }
+    }
+    let parts = jobs
+        .par_iter()
+        .map(|(_, frames, slices)| decode_block(&g, &h, *frames, slices))
+        .collect::<Result<Vec<_>, _>>()?;
+    let (m, f) = (g.markers, g.f);
+    let skip = jobs.first().map_or(0, |j| range.start - j.0);
+    let n = end - range.start;
+    let mut positions = Vec::with_capacity(n * f);
+    let mut missing = Vec::with_capacity(n * m);
+    for (pos, miss) in parts {
+        positions.extend_from_slice(&pos);
+        missing.extend_from_slice(&miss);
+    }
+    positions.drain(..skip * f);
+    missing.drain(..skip * m);
+    positions.truncate(n * f);
+    missing.truncate(n * m);
+    Ok(Take {
+        name: h.name.clone(),
+        fps: h.fps,
+        labels: g.model.labels.clone(),
+        positions_mm: positions,
+        missing,
+    })
+}
+
+/// One block's frames from its sections: positions and missing mask.
+fn decode_block(
+    g: &Geometry,
+    h: &Header,
+    frames: usize,
+    slices: &[(&[u8], usize)],
+) -> Result<(Vec<f32>, Vec<bool>), CodecError> {
     if h.coder == 0 {
-        // A normalised frame makes at least 4 decisions in the root section, any other frame
-        // one in the raw section, and every frame one in the mask section.
+        // A frame makes at least one decision in the mask section (the only section of format
+        // 2); in format 1 a normalised frame makes 4 in the root section, any other frame one in
+        // the raw section.
         let cap = |bytes: usize, per_frame: f64| {
             (bytes as f64 * 8.0 / (MIN_DECISION_BITS * per_frame)) as usize + 64
         };
-        let max_frames = cap(slices[S_MASK].len(), 1.0)
-            .min(cap(slices[S_ROOT].len(), 4.0) + cap(slices[S_RAW].len(), 1.0));
-        if h.frames > max_frames {
+        let len = |s: usize| slices[s.min(slices.len() - 1)].0.len();
+        let mut max_frames = cap(len(S_MASK), 1.0);
+        if slices.len() == SECTIONS {
+            max_frames = max_frames.min(cap(len(S_ROOT), 4.0) + cap(len(S_RAW), 1.0));
+        }
+        if frames > max_frames {
             return Err(corrupt(format!(
-                "{} frames cannot fit in sections of {} bytes",
-                h.frames,
-                payload.len()
+                "{frames} frames cannot fit in sections of {} bytes",
+                slices.iter().map(|s| s.0.len()).sum::<usize>()
             )));
         }
         let srcs = slices
             .iter()
-            .map(|s| RangeDecoder::new(s))
+            .map(|s| RangeDecoder::new(s.0))
             .collect::<Result<Vec<_>, _>>()?;
-        decode_frames(&g, &h, srcs)
+        decode_frames(g, &h.params, frames, srcs)
     } else {
         // Every frame writes at least one byte to the mask section.
-        if h.frames > h.sections[S_MASK].1 {
+        if frames > slices[S_MASK].1 {
             return Err(corrupt("more frames than mask symbols"));
         }
         let srcs = slices
             .iter()
-            .zip(&h.sections)
-            .map(|(s, &(_, raw))| unzstd(s, raw, h.frames, g.markers))
+            .map(|&(s, raw)| unzstd(s, raw, frames, g.markers))
             .collect::<Result<Vec<_>, _>>()?;
-        decode_frames(&g, &h, srcs)
+        decode_frames(g, &h.params, frames, srcs)
     }
 }
 
@@ -260,15 +427,19 @@ fn checked_add(a: i64, b: i64) -> Result<i64, CodecError> {
         .ok_or_else(|| corrupt("quantised value out of range"))
 }
 
-fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result<Take, CodecError> {
-    let p = &h.params;
+fn decode_frames<S: Source>(
+    g: &Geometry,
+    p: &Params,
+    frames: usize,
+    mut src: Vec<S>,
+) -> Result<(Vec<f32>, Vec<bool>), CodecError> {
     let (m, f, d, k) = (g.markers, g.f, g.d, g.k);
     let leaves = g.model.tree.leaves.len();
     let mut cx = Contexts::new(m, d, k, g.leaf_bits);
     let mut st = State::new(m, d, k);
     // Capacity is grown as frames decode, so a lying frame count costs nothing up front.
-    let mut positions = Vec::with_capacity(h.frames.min(1 << 16) * f);
-    let mut missing_out = Vec::with_capacity(h.frames.min(1 << 16) * m);
+    let mut positions = Vec::with_capacity(frames.min(1 << 16) * f);
+    let mut missing_out = Vec::with_capacity(frames.min(1 << 16) * m);
     let mut x = vec![0.0f64; f];
     let mut prev_local = vec![0.0f64; f];
     let mut pred_q = vec![0i64; d];
@@ -277,20 +448,20 @@ fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result
     let mut pred_u = vec![0i64; k];
     let mut u = vec![0i64; k];
     let mut corr: Corrections = Vec::new();
-    for _ in 0..h.frames {
-        read_mask(&mut src[S_MASK], &mut cx, &mut st)?;
+    for _ in 0..frames {
+        read_mask(source(&mut src, S_MASK), &mut cx, &mut st)?;
         let root = if g.root_ok(&st.mask) {
             let rp = st.root_prediction(p.root_order);
             let mut rq = [0i64; 4];
             for ch in 0..4 {
-                rq[ch] = checked_add(rp[ch], src[S_ROOT].int(&mut cx.root[ch])?)?;
+                rq[ch] = checked_add(rp[ch], source(&mut src, S_ROOT).int(&mut cx.root[ch])?)?;
             }
             let root = Root::from_ints(&rq, p.s_o, p.s_h);
             let fresh = (st.coef_run <= 1) as usize;
             let leaf = match st.prev {
-                Prev::Model(l) if !src[S_LEAF].bit(&mut cx.leaf_same[fresh])? => l,
+                Prev::Model(l) if !source(&mut src, S_LEAF).bit(&mut cx.leaf_same[fresh])? => l,
                 _ => {
-                    let id = src[S_LEAF].symbol(&mut cx.leaf_tree, g.leaf_bits)?;
+                    let id = source(&mut src, S_LEAF).symbol(&mut cx.leaf_tree, g.leaf_bits)?;
                     if id as usize >= leaves {
                         return Err(corrupt(format!("leaf {id}, the model has {leaves}")));
                     }
@@ -302,16 +473,17 @@ fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result
             let same = st.prev == Prev::Model(leaf);
             let reset = match st.prev {
                 Prev::None => true,
-                _ => src[S_RESID].bit(&mut cx.reset[same as usize])?,
+                _ => source(&mut src, S_RESID).bit(&mut cx.reset[same as usize])?,
             };
             for i in 0..d {
-                let v = src[S_COEF].int(&mut cx.coef[i][(!same) as usize])?;
+                let v = source(&mut src, S_COEF).int(&mut cx.coef[i][(!same) as usize])?;
                 q[i] = checked_add(pred_q[i], v)?;
             }
             if !reset {
                 extra_prediction(&st, p, &mut pred_u);
                 for i in 0..k {
-                    u[i] = checked_add(pred_u[i], src[S_COEF].int(&mut cx.extra[i])?)?;
+                    let v = source(&mut src, S_COEF).int(&mut cx.extra[i])?;
+                    u[i] = checked_add(pred_u[i], v)?;
                 }
             }
             let frame = Frame {
@@ -322,14 +494,16 @@ fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result
                 u: &u,
             };
             predict_model(g, &st, p, &frame, &prev_local, &mut x);
-            read_corrections(&mut src[S_RESID], &mut cx.resid, &mut st, &mut corr)?;
+            let s = source(&mut src, S_RESID);
+            read_corrections(s, &mut cx.resid, &mut st, &mut corr, p.version)?;
             apply_corrections(&corr, p.s_r, &mut x);
             after_corrections(&mut st, p, reset, &corr, p.s_r, true);
             commit_model(&mut st, &frame, rq, &root, &x);
             Some(root)
         } else {
             x.copy_from_slice(&st.x_world);
-            read_corrections(&mut src[S_RAW], &mut cx.raw, &mut st, &mut corr)?;
+            let s = source(&mut src, S_RAW);
+            read_corrections(s, &mut cx.raw, &mut st, &mut corr, p.version)?;
             apply_corrections(&corr, p.s_w, &mut x);
             after_corrections(&mut st, p, false, &corr, p.s_w, false);
             commit_raw(&mut st, &x);
@@ -347,11 +521,5 @@ fn decode_frames<S: Source>(g: &Geometry, h: &Header, mut src: Vec<S>) -> Result
     for s in &src {
         s.done()?;
     }
-    Ok(Take {
-        name: h.name.clone(),
-        fps: h.fps,
-        labels: g.model.labels.clone(),
-        positions_mm: positions,
-        missing: missing_out,
-    })
+    Ok((positions, missing_out))
 }

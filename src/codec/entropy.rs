@@ -73,10 +73,21 @@ impl IntCtx {
 
 /// Where the encoder writes symbols.
 pub(super) trait Sink {
+    /// The syntax section the following symbols belong to (a coder shared by every section
+    /// counts each one's cost apart; one coder per section ignores it).
+    fn section(&mut self, _section: usize) {}
     fn bit(&mut self, ctx: &mut Bit, one: bool);
     fn int(&mut self, ctx: &mut IntCtx, v: i64);
+    /// An integer whose sign is coded in `sign` instead of the channel's own sign contexts.
+    fn int_sign(&mut self, ctx: &mut IntCtx, _sign: &mut Bit, v: i64) {
+        self.int(ctx, v)
+    }
     /// `v < 2^nbits` through a binary tree of `2^nbits` contexts.
     fn symbol(&mut self, tree: &mut [Bit], nbits: u32, v: u32);
+    /// Bits written per section so far, when the sink counts them.
+    fn costs(&self) -> Option<[f64; COST_SECTIONS]> {
+        None
+    }
     fn finish(self) -> Vec<u8>;
 }
 
@@ -84,10 +95,17 @@ pub(super) trait Sink {
 pub(super) trait Source {
     fn bit(&mut self, ctx: &mut Bit) -> Result<bool, CodecError>;
     fn int(&mut self, ctx: &mut IntCtx) -> Result<i64, CodecError>;
+    /// See [`Sink::int_sign`].
+    fn int_sign(&mut self, ctx: &mut IntCtx, _sign: &mut Bit) -> Result<i64, CodecError> {
+        self.int(ctx)
+    }
     fn symbol(&mut self, tree: &mut [Bit], nbits: u32) -> Result<u32, CodecError>;
     /// Errors unless the section was consumed exactly.
     fn done(&self) -> Result<(), CodecError>;
 }
+
+/// Sections whose cost a [`RangeEncoder`] counts apart.
+pub(super) const COST_SECTIONS: usize = 8;
 
 pub(super) struct RangeEncoder {
     low: u64,
@@ -95,6 +113,19 @@ pub(super) struct RangeEncoder {
     cache: u8,
     pending: u64,
     out: Vec<u8>,
+    /// Information written per section (bits), and the section being written.
+    pub cost: [f64; COST_SECTIONS],
+    section: usize,
+}
+
+/// `-log2(p / 4096)` for every 12-bit probability `p`.
+fn cost_table() -> &'static [f32] {
+    static T: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+    T.get_or_init(|| {
+        (0..=PROB_ONE)
+            .map(|p| -((p.max(1) as f64) / PROB_ONE as f64).log2() as f32)
+            .collect()
+    })
 }
 
 impl RangeEncoder {
@@ -105,6 +136,8 @@ impl RangeEncoder {
             cache: 0,
             pending: 1,
             out: Vec::new(),
+            cost: [0.0; COST_SECTIONS],
+            section: 0,
         }
     }
     fn shift_low(&mut self) {
@@ -127,6 +160,8 @@ impl RangeEncoder {
     #[inline]
     fn encode(&mut self, ctx: &mut Bit, one: bool) {
         let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
+        let p = if one { PROB_ONE - ctx.0 as u32 } else { ctx.0 as u32 };
+        self.cost[self.section] += cost_table()[p as usize] as f64;
         if one {
             self.low += bound as u64;
             self.range -= bound;
@@ -140,6 +175,7 @@ impl RangeEncoder {
         }
     }
     fn direct(&mut self, v: u64, nbits: u32) {
+        self.cost[self.section] += nbits as f64;
         for i in (0..nbits).rev() {
             self.range >>= 1;
             if (v >> i) & 1 == 1 {
@@ -154,30 +190,20 @@ impl RangeEncoder {
 }
 
 impl Sink for RangeEncoder {
+    fn section(&mut self, section: usize) {
+        self.section = section.min(COST_SECTIONS - 1);
+    }
+    fn costs(&self) -> Option<[f64; COST_SECTIONS]> {
+        Some(self.cost)
+    }
     fn bit(&mut self, ctx: &mut Bit, one: bool) {
         self.encode(ctx, one);
     }
     fn int(&mut self, ctx: &mut IntCtx, v: i64) {
-        let z = (ctx.last == 0) as usize;
-        self.encode(&mut ctx.zero[z], v != 0);
-        if v != 0 {
-            let s = ctx.sign_ctx();
-            self.encode(&mut ctx.sign[s], v < 0);
-            let m = v.unsigned_abs();
-            let n = 63 - m.leading_zeros() as usize;
-            debug_assert!(n < MAX_LEN);
-            for i in 0..n {
-                self.encode(&mut ctx.len[i], true);
-            }
-            if n + 1 < MAX_LEN {
-                self.encode(&mut ctx.len[n], false);
-            }
-            if n >= 1 {
-                self.encode(&mut ctx.top[n], (m >> (n - 1)) & 1 == 1);
-                self.direct(m, n as u32 - 1);
-            }
-        }
-        ctx.last = v;
+        self.int_with(ctx, None, v)
+    }
+    fn int_sign(&mut self, ctx: &mut IntCtx, sign: &mut Bit, v: i64) {
+        self.int_with(ctx, Some(sign), v)
     }
     fn symbol(&mut self, tree: &mut [Bit], nbits: u32, v: u32) {
         let mut node = 1usize;
@@ -195,6 +221,34 @@ impl Sink for RangeEncoder {
         debug_assert_eq!(self.out.first(), Some(&0));
         self.out.remove(0);
         self.out
+    }
+}
+
+impl RangeEncoder {
+    fn int_with(&mut self, ctx: &mut IntCtx, sign: Option<&mut Bit>, v: i64) {
+        let z = (ctx.last == 0) as usize;
+        self.encode(&mut ctx.zero[z], v != 0);
+        if v != 0 {
+            let s = ctx.sign_ctx();
+            match sign {
+                Some(b) => self.encode(b, v < 0),
+                None => self.encode(&mut ctx.sign[s], v < 0),
+            }
+            let m = v.unsigned_abs();
+            let n = 63 - m.leading_zeros() as usize;
+            debug_assert!(n < MAX_LEN);
+            for i in 0..n {
+                self.encode(&mut ctx.len[i], true);
+            }
+            if n + 1 < MAX_LEN {
+                self.encode(&mut ctx.len[n], false);
+            }
+            if n >= 1 {
+                self.encode(&mut ctx.top[n], (m >> (n - 1)) & 1 == 1);
+                self.direct(m, n as u32 - 1);
+            }
+        }
+        ctx.last = v;
     }
 }
 
@@ -266,10 +320,40 @@ impl Source for RangeDecoder<'_> {
         self.decode(ctx)
     }
     fn int(&mut self, ctx: &mut IntCtx) -> Result<i64, CodecError> {
+        self.int_with(ctx, None)
+    }
+    fn int_sign(&mut self, ctx: &mut IntCtx, sign: &mut Bit) -> Result<i64, CodecError> {
+        self.int_with(ctx, Some(sign))
+    }
+    fn symbol(&mut self, tree: &mut [Bit], nbits: u32) -> Result<u32, CodecError> {
+        let mut node = 1usize;
+        for _ in 0..nbits {
+            let b = self.decode(&mut tree[node])?;
+            node = 2 * node + b as usize;
+        }
+        Ok((node - (1 << nbits)) as u32)
+    }
+    fn done(&self) -> Result<(), CodecError> {
+        if self.pos == self.data.len() {
+            Ok(())
+        } else {
+            Err(corrupt(format!(
+                "entropy-coded section has {} unused bytes",
+                self.data.len() - self.pos
+            )))
+        }
+    }
+}
+
+impl RangeDecoder<'_> {
+    fn int_with(&mut self, ctx: &mut IntCtx, sign: Option<&mut Bit>) -> Result<i64, CodecError> {
         let z = (ctx.last == 0) as usize;
         let v = if self.decode(&mut ctx.zero[z])? {
             let s = ctx.sign_ctx();
-            let neg = self.decode(&mut ctx.sign[s])?;
+            let neg = match sign {
+                Some(b) => self.decode(b)?,
+                None => self.decode(&mut ctx.sign[s])?,
+            };
             let mut n = 0usize;
             while n + 1 < MAX_LEN && self.decode(&mut ctx.len[n])? {
                 n += 1;
@@ -290,24 +374,6 @@ impl Source for RangeDecoder<'_> {
         };
         ctx.last = v;
         Ok(v)
-    }
-    fn symbol(&mut self, tree: &mut [Bit], nbits: u32) -> Result<u32, CodecError> {
-        let mut node = 1usize;
-        for _ in 0..nbits {
-            let b = self.decode(&mut tree[node])?;
-            node = 2 * node + b as usize;
-        }
-        Ok((node - (1 << nbits)) as u32)
-    }
-    fn done(&self) -> Result<(), CodecError> {
-        if self.pos == self.data.len() {
-            Ok(())
-        } else {
-            Err(corrupt(format!(
-                "entropy-coded section has {} unused bytes",
-                self.data.len() - self.pos
-            )))
-        }
     }
 }
 

@@ -44,6 +44,55 @@ pub fn model_fingerprint(model: &Model) -> u64 {
     h.finish()
 }
 
+/// [`model_fingerprint`], remembered for the last few models seen (encoding and decoding a take
+/// against a large model would otherwise spend most of a short take's time hashing the leaves).
+/// A model is recognised by its leaves' address and a check of its shape and of 4,096 of its
+/// leaf values spread over all of them: models are not changed in place once built, and a
+/// different model at a reused address differs in those values.
+pub(super) fn cached_fingerprint(model: &Model) -> u64 {
+    use std::sync::Mutex;
+    static CACHE: Mutex<Vec<(usize, u64, u64)>> = Mutex::new(Vec::new());
+    let key = model_key(model);
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(&(_, _, fp)) = cache.iter().find(|c| (c.0, c.1) == key) {
+        return fp;
+    }
+    let fp = model_fingerprint(model);
+    if cache.len() >= 8 {
+        cache.remove(0);
+    }
+    cache.push((key.0, key.1, fp));
+    fp
+}
+
+/// What recognises a model in the codec's caches: its leaves' address and a hash of its shape
+/// and of 4,096 leaf values spread over all of them.
+pub(super) fn model_key(model: &Model) -> (usize, u64) {
+    let leaves = &model.tree.leaves;
+    let mut h = Fnv64::new();
+    h.word(model.labels.len() as u64);
+    h.word(leaves.len() as u64);
+    let total: usize = leaves.iter().map(|l| l.mean.len() + l.basis.len()).sum();
+    h.word(total as u64);
+    let stride = (total / 4096).max(1);
+    let mut at = 0usize;
+    for l in leaves {
+        let len = l.mean.len() + l.basis.len();
+        h.word(len as u64);
+        while at < len {
+            let v = if at < l.mean.len() {
+                l.mean[at]
+            } else {
+                l.basis[at - l.mean.len()]
+            };
+            h.word(v.to_bits() as u64);
+            at += stride;
+        }
+        at -= len;
+    }
+    (leaves.as_ptr() as usize, h.finish())
+}
+
 /// The shapes the codec relies on: labels, root points among them, every leaf's mean of `3m` and
 /// basis of at least `d × 3m` values.
 pub(super) fn check_model(model: &Model) -> Result<(), CodecError> {

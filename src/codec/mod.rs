@@ -40,22 +40,34 @@
 //! The root trajectory may be anything (a lightly smoothed one is cheaper to code): targets are
 //! taken relative to the decoded root.
 //!
-//! # Stream layout (version 1, little-endian)
+//! # Stream layout (format 2, little-endian)
 //!
 //! ```text
 //! magic "MOCAPCDC" | format version u32 | payload length u64 | CRC-32 of payload u32 | payload
-//! payload: model fingerprint u64 | coder u8 | frames u32 | markers u32 | fps f64 | ε f64
-//!          | steps: coefficient, origin, heading, residual, raw, extra (f64 each)
-//!          | drift gain, decay, lag (f64 each) | coefficient, root, extra prediction orders (u8)
-//!          | name (u16 length + UTF-8)
+//! payload: model fingerprint u64 | coder u8 | frames varint | markers varint | fps f64 | ε f64
+//!          | steps: coefficient, origin, heading, residual, raw, extra (f32 each)
+//!          | drift gain, decay, lag (f32 each) | coefficient, root, extra prediction orders (u8)
+//!          | key interval varint | name (varint length + UTF-8)
 //!          | extra vectors: count K u8, per vector a scale f32 and 3·markers i8
-//!          | section count u8 | per section: length u32 (+ decoded length u32 for zstd)
-//!          | sections: missing mask, root, leaf ids, coefficients, residual, raw
+//!          | per block (⌈frames / key interval⌉): per section its length varint
+//!            (+ decoded length varint for zstd)
+//!          | the blocks' sections, block after block
 //! ```
 //!
-//! Each section is an independent entropy-coded stream: an adaptive binary range coder (LZMA
-//! style, a context per syntax element, channel and neighbour state) by default, or zstd over
-//! byte symbols ([`Entropy::Zstd`], kept to measure against). Per frame, in stream order:
+//! A block is the frames from one key frame to the next: it starts from a fresh decoder state
+//! and fresh contexts, so it decodes without the frames before it ([`decode_range`] decodes only
+//! the blocks a range of frames needs). With the range coder a block is one coded stream (every
+//! syntax element interleaved: one flush per block instead of six); with zstd it is six
+//! sections: mask, root, leaf ids, coefficients, residual, raw. Varints are LEB128.
+//!
+//! Format 1 (read, no longer written): u32 frames and markers, f64 settings, a u16 name length,
+//! no key interval (one block), six sections with u32 lengths, and one context per marker and
+//! "frames since its last correction" for the correction flags (format 2 adds how many markers
+//! of the frame are corrected before it).
+//!
+//! Each coded stream is an adaptive binary range coder (LZMA style, a context per syntax
+//! element, channel and neighbour state) by default, or zstd over byte symbols
+//! ([`Entropy::Zstd`], kept to measure against). Per frame, in stream order:
 //!
 //! * mask: "same missing mask as the previous frame", else one toggle bit per marker;
 //! * root markers present: root origin (3) and heading (1) as quantised integers predicted from
@@ -82,7 +94,7 @@
 //! | `root.rs` | the decoded root and its platform-independent sine and cosine |
 //! | `geometry.rs` | the model as the codec reads it, [`model_fingerprint`] |
 //! | `syntax.rs` | the frame syntax and prediction shared by encoder and decoder |
-//! | `decoder.rs` | [`decode`]: header checks, section limits, the frame loop |
+//! | `decoder.rs` | [`decode`], [`decode_range`]: header checks (formats 1 and 2), section limits, the frame loop per block |
 //! | `encoder/` | [`encode`]: per-frame analysis (`prepare`, `leaves`), the setting search (`search`), the frame loop (`frames`), corrections (`corrections`), the bound check |
 //! | `baseline.rs` | [`baseline_quantized_delta_zstd`], the comparison a user already has |
 
@@ -101,7 +113,7 @@ mod stats;
 mod syntax;
 
 pub use baseline::{baseline_quantized_delta_zstd, BaselineStats};
-pub use decoder::decode;
+pub use decoder::{decode, decode_range};
 pub use encoder::{encode, Encoded};
 pub use error::CodecError;
 pub use geometry::model_fingerprint;
@@ -111,7 +123,16 @@ pub use stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
 /// First 8 bytes of a compressed take (its [`framing`](crate::framing) magic).
 pub const MAGIC: &[u8; 8] = b"MOCAPCDC";
 /// Bump when the stream syntax changes; other versions are refused, not misread.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
+/// The oldest format [`decode`] still reads (format 1: no key frames, six coded sections, f64
+/// settings); [`encode`] writes [`FORMAT_VERSION`].
+pub const OLDEST_FORMAT: u32 = 1;
+/// Frames from one key frame to the next by default (8.5 s at 120 fps, 34 s at 30 fps): every
+/// block of this many frames decodes on its own, so a range of frames costs at most two blocks
+/// more than itself, and blocks encode and decode in parallel.
+pub const DEFAULT_KEY_INTERVAL: usize = 1024;
+/// Largest key interval a caller may ask for.
+pub const MAX_KEY_INTERVAL: usize = 1 << 20;
 /// Coordinates beyond this (mm, 1000 km) are refused: the bound needs f32 spacing under ε.
 pub const MAX_ABS_MM: f64 = 1e9;
 /// Largest number of extra (take-specific) motion vectors.

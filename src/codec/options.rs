@@ -27,9 +27,9 @@ pub enum LeafSearch {
     Tree,
     /// The leaves under the tree leaf's ancestor this many levels up (at most 256 leaves).
     Neighbourhood(u8),
-    /// Every leaf.
+    /// Every leaf (ranked every few frames, the best few tracked between).
     All,
-    /// Every leaf when the model has at most 512, else the neighbourhood 4 levels up.
+    /// Every leaf when the model has at most 4096, else the neighbourhood 4 levels up.
     Auto,
 }
 
@@ -82,6 +82,10 @@ pub struct EncodeOptions {
     /// Half-width (frames) of the moving average applied to the root trajectory before it is
     /// quantised (0: none).
     pub root_smoothing: usize,
+    /// Frames from one key frame to the next (1 to [`MAX_KEY_INTERVAL`](super::MAX_KEY_INTERVAL));
+    /// `None`: [`DEFAULT_KEY_INTERVAL`](super::DEFAULT_KEY_INTERVAL); 0: one block for the whole
+    /// take (no random access).
+    pub key_interval: Option<usize>,
 }
 
 impl Default for EncodeOptions {
@@ -97,6 +101,7 @@ impl Default for EncodeOptions {
             velocity_decay: 0.95,
             velocity_lag: 0.0,
             root_smoothing: 3,
+            key_interval: None,
         }
     }
 }

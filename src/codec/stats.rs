@@ -25,7 +25,23 @@ pub struct EscapeStats {
     pub leaf_misfit_frames: usize,
 }
 
-/// Bytes of each part of the stream.
+impl EscapeStats {
+    /// Adds another block's counts.
+    pub(super) fn add(&mut self, o: &EscapeStats) {
+        self.residual_frames += o.residual_frames;
+        self.residual_markers += o.residual_markers;
+        self.raw_frames += o.raw_frames;
+        self.raw_markers += o.raw_markers;
+        self.extra_coefficient_frames += o.extra_coefficient_frames;
+        self.resets += o.resets;
+        self.leaf_switches += o.leaf_switches;
+        self.leaf_misfit_frames += o.leaf_misfit_frames;
+    }
+}
+
+/// Bytes of each part of the stream. With the range coder (one coded stream per block) the
+/// parts after the header are the information each kind of syntax took, scaled to the coded
+/// bytes, so they add up to the blocks' bytes within rounding.
 #[derive(Debug, Clone, Default, Serialize, PartialEq)]
 pub struct PartBytes {
     /// Fixed header, stream parameters, name and section table.
@@ -127,6 +143,10 @@ pub struct CodecStats {
     pub paper_count: u64,
     /// Settings encoded (on sample blocks) to pick the smallest.
     pub candidates: usize,
+    /// Format version of the stream.
+    pub format_version: u32,
+    /// Frames from one key frame to the next (the whole take when it has one block).
+    pub key_interval: usize,
     /// Wall time of encoding, without the verification decode.
     pub encode_seconds: f64,
     /// The verification decode inside [`encode`](super::encode).

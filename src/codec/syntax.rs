@@ -17,9 +17,29 @@ pub(super) const S_COEF: usize = 3;
 pub(super) const S_RESID: usize = 4;
 pub(super) const S_RAW: usize = 5;
 
+/// The sink of section `section`: its own when every section has one, else the one shared.
+#[inline]
+pub(super) fn sink<S: Sink>(sinks: &mut [S], section: usize) -> &mut S {
+    let i = if sinks.len() == 1 { 0 } else { section };
+    let s = &mut sinks[i];
+    s.section(section);
+    s
+}
+
+/// The source of section `section` (see [`sink`]).
+#[inline]
+pub(super) fn source<S: Source>(sources: &mut [S], section: usize) -> &mut S {
+    let i = if sources.len() == 1 { 0 } else { section };
+    &mut sources[i]
+}
+
 /// Stream parameters (all in the payload preamble).
 #[derive(Debug, Clone, PartialEq)]
 pub(super) struct Params {
+    /// Format version the stream is written in (1: no key frames, one coder per section).
+    pub version: u32,
+    /// Frames per block: every block starts from a fresh state (a key frame).
+    pub key_interval: usize,
     pub tolerance: f64,
     pub s_c: f64,
     pub s_o: f64,
@@ -50,11 +70,16 @@ fn since_bucket(since: u32) -> usize {
     }
 }
 
-/// Contexts of one kind of corrections.
+/// Contexts of one kind of corrections. From format 2 on a correction's sign per axis is coded
+/// in a context of its marker and axis and the sign of that marker's last correction on it (a
+/// marker the carried pose lags behind is corrected the same way again).
 pub(super) struct CorrCtx {
     pub any: [Bit; 2],
     pub marker: Vec<[Bit; SINCE_BUCKETS]>,
     pub ints: [IntCtx; 3],
+    pub sign: Vec<[[Bit; 3]; 3]>,
+    /// Per marker and axis: the sign of its last correction (format 2).
+    pub last: Vec<[i8; 3]>,
 }
 
 impl CorrCtx {
@@ -63,6 +88,8 @@ impl CorrCtx {
             any: [Bit::default(); 2],
             marker: vec![[Bit::default(); SINCE_BUCKETS]; markers],
             ints: Default::default(),
+            sign: vec![[[Bit::default(); 3]; 3]; markers],
+            last: vec![[0; 3]; markers],
         }
     }
 }
@@ -368,6 +395,7 @@ pub(super) fn write_corrections<S: Sink>(
     cx: &mut CorrCtx,
     st: &mut State,
     corr: &Corrections,
+    version: u32,
 ) {
     s.bit(&mut cx.any[st.any_corrected as usize], !corr.is_empty());
     st.any_corrected = !corr.is_empty();
@@ -384,8 +412,14 @@ pub(super) fn write_corrections<S: Sink>(
         s.bit(&mut cx.marker[j][b], on);
         if on {
             let (_, v) = it.next().expect("peeked");
-            for (ctx, &val) in cx.ints.iter_mut().zip(v) {
-                s.int(ctx, val);
+            for a in 0..3 {
+                if version == 1 {
+                    s.int(&mut cx.ints[a], v[a]);
+                } else {
+                    let last = (cx.last[j][a] + 1) as usize;
+                    s.int_sign(&mut cx.ints[a], &mut cx.sign[j][a][last], v[a]);
+                    cx.last[j][a] = v[a].signum() as i8;
+                }
             }
         }
     }
@@ -397,6 +431,7 @@ pub(super) fn read_corrections<S: Source>(
     cx: &mut CorrCtx,
     st: &mut State,
     corr: &mut Corrections,
+    version: u32,
 ) -> Result<(), CodecError> {
     corr.clear();
     st.any_corrected = s.bit(&mut cx.any[st.any_corrected as usize])?;
@@ -410,8 +445,15 @@ pub(super) fn read_corrections<S: Source>(
         let b = since_bucket(st.since[j]);
         if s.bit(&mut cx.marker[j][b])? {
             let mut v = [0i64; 3];
-            for (o, ctx) in v.iter_mut().zip(cx.ints.iter_mut()) {
-                *o = s.int(ctx)?;
+            for a in 0..3 {
+                v[a] = if version == 1 {
+                    s.int(&mut cx.ints[a])?
+                } else {
+                    let last = (cx.last[j][a] + 1) as usize;
+                    let val = s.int_sign(&mut cx.ints[a], &mut cx.sign[j][a][last])?;
+                    cx.last[j][a] = val.signum() as i8;
+                    val
+                };
             }
             corr.push((j, v));
         }

@@ -24,7 +24,7 @@
 //! reports), `estimate.rs` (`bench-estimate`).
 
 mod class;
-mod cross;
+pub mod cross;
 pub mod estimate;
 pub mod fill;
 mod labels;

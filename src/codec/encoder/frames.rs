@@ -4,32 +4,46 @@
 //! and extra integers that best move the previous pose to the target), each with the corrections
 //! it needs.
 
-use super::super::entropy::Sink;
+use super::super::entropy::{Sink, COST_SECTIONS};
 use super::super::geometry::{Geometry, CODEC_RIDGE};
 use super::super::stats::EscapeStats;
 use super::super::syntax::{
     add_rows, after_corrections, coef_prediction, commit_model, commit_raw, extra_prediction,
-    predict_model, previous_local, write_corrections, write_mask, Contexts, Corrections, Frame,
-    Params, Prev, State, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT,
+    predict_model, previous_local, sink, write_corrections, write_mask, Contexts, Corrections,
+    Frame, Params, Prev, State, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT,
 };
 use super::corrections::{choose_corrections, cost_estimate, Target};
 use super::f32_spacing;
 use super::prepare::Prepared;
 use crate::model::linalg::{masked_least_squares, Basis};
 
-/// Encodes frames `range` from a fresh state; returns the section bytes and escape counts.
+/// What coding one block of frames wrote: its sections' bytes (one shared by every section, or
+/// one per section), the bits each section took when the coder counts them, the escapes.
+pub(super) struct Block {
+    pub sections: Vec<Vec<u8>>,
+    pub costs: Option<[f64; COST_SECTIONS]>,
+    pub esc: EscapeStats,
+}
+
+/// Encodes frames `range` from a fresh state into `sinks` sinks (1: every section shares one).
 pub(super) fn encode_frames<S: Sink>(
     g: &Geometry,
     prep: &Prepared,
     p: &Params,
     range: std::ops::Range<usize>,
+    sinks: usize,
     mk: impl Fn() -> S,
-) -> (Vec<Vec<u8>>, EscapeStats) {
-    let mut enc = FrameEncoder::new(g, prep, p, (0..SECTIONS).map(|_| mk()).collect());
+) -> Block {
+    let mut enc = FrameEncoder::new(g, prep, p, (0..sinks).map(|_| mk()).collect());
     for fr in range {
         enc.frame(fr);
     }
-    (enc.sinks.into_iter().map(|s| s.finish()).collect(), enc.esc)
+    let costs = enc.sinks[0].costs();
+    Block {
+        sections: enc.sinks.into_iter().map(|s| s.finish()).collect(),
+        costs,
+        esc: enc.esc,
+    }
 }
 
 /// One way to code a normalised frame: reset or carry, its integers, its corrections, and the
@@ -99,7 +113,7 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         let miss = &prep.missing[fr * m..(fr + 1) * m];
         // √(3·present) · per-coordinate slack, as slack.sqrt() * coord_slack.sqrt().
         let slack = self.coord_slack * (3 * miss.iter().filter(|&&v| !v).count()) as f64;
-        write_mask(&mut self.sinks[S_MASK], &mut self.cx, &mut self.st, miss);
+        write_mask(sink(&mut self.sinks, S_MASK), &mut self.cx, &mut self.st, miss);
         let target = Target {
             pose: &prep.world[fr * f..(fr + 1) * f],
             world: &prep.world[fr * f..(fr + 1) * f],
@@ -120,10 +134,11 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         let mut x = self.st.x_world.clone();
         let corr = choose_corrections(target, p.tolerance, p.s_w, p.hysteresis, &mut x);
         write_corrections(
-            &mut self.sinks[S_RAW],
+            sink(&mut self.sinks, S_RAW),
             &mut self.cx.raw,
             &mut self.st,
             &corr,
+            p.version,
         );
         after_corrections(&mut self.st, p, false, &corr, p.s_w, false);
         self.esc.raw_frames += 1;
@@ -154,15 +169,27 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             root: Some(root),
             ..world
         };
-        let mut best = self.reset_choice(fr, leaf, &target);
-        if self.st.prev != Prev::None {
+        // A carry that needs no correction is taken without trying a reset (which rarely wins
+        // then, and costs as much to try).
+        let best = if self.st.prev == Prev::None {
+            self.reset_choice(fr, leaf, &target)
+        } else {
             let carry = self.carry_choice(leaf, &target);
-            if carry.cost < best.cost {
-                best = carry;
-                std::mem::swap(&mut self.x_carry, &mut self.x_reset);
-            }
-            self.sinks[S_RESID].bit(&mut self.cx.reset[same as usize], best.reset);
-        }
+            let reset = if carry.corr.is_empty() {
+                None
+            } else {
+                Some(self.reset_choice(fr, leaf, &target))
+            };
+            let best = match reset {
+                Some(r) if r.cost <= carry.cost => r,
+                _ => {
+                    std::mem::swap(&mut self.x_carry, &mut self.x_reset);
+                    carry
+                }
+            };
+            sink(&mut self.sinks, S_RESID).bit(&mut self.cx.reset[same as usize], best.reset);
+            best
+        };
         self.write_choice(fr, leaf, same, best);
     }
 
@@ -170,11 +197,11 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         let rq = self.prep.root_q[fr];
         let rp = self.st.root_prediction(self.p.root_order);
         for ch in 0..4 {
-            self.sinks[S_ROOT].int(&mut self.cx.root[ch], rq[ch] - rp[ch]);
+            sink(&mut self.sinks, S_ROOT).int(&mut self.cx.root[ch], rq[ch] - rp[ch]);
         }
         let fresh = (self.st.coef_run <= 1) as usize;
         let leaf_bits = self.g.leaf_bits;
-        let s = &mut self.sinks[S_LEAF];
+        let s = sink(&mut self.sinks, S_LEAF);
         match self.st.prev {
             Prev::Model(l) => {
                 s.bit(&mut self.cx.leaf_same[fresh], l != leaf);
@@ -325,7 +352,7 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             reset, q, u, corr, ..
         } = best;
         for i in 0..d {
-            self.sinks[S_COEF].int(
+            sink(&mut self.sinks, S_COEF).int(
                 &mut self.cx.coef[i][(!same) as usize],
                 q[i] - self.pred_q[i],
             );
@@ -333,17 +360,18 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         if !reset {
             extra_prediction(&self.st, p, &mut self.pred_u);
             for i in 0..k {
-                self.sinks[S_COEF].int(&mut self.cx.extra[i], u[i] - self.pred_u[i]);
+                sink(&mut self.sinks, S_COEF).int(&mut self.cx.extra[i], u[i] - self.pred_u[i]);
             }
             if k > 0 {
                 self.esc.extra_coefficient_frames += 1;
             }
         }
         write_corrections(
-            &mut self.sinks[S_RESID],
+            sink(&mut self.sinks, S_RESID),
             &mut self.cx.resid,
             &mut self.st,
             &corr,
+            p.version,
         );
         after_corrections(&mut self.st, p, reset, &corr, p.s_r, true);
         if reset && self.st.prev != Prev::None {

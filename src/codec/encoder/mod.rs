@@ -12,15 +12,17 @@ mod search;
 use super::decoder::decode;
 use super::entropy::{ByteSink, RangeEncoder};
 use super::error::CodecError;
-use super::geometry::{check_model, model_fingerprint, Geometry};
+use super::geometry::{cached_fingerprint, check_model, Geometry};
 use super::options::{EncodeOptions, Entropy};
 use super::stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
 use super::syntax::{Params, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT};
-use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA};
+use super::{DEFAULT_KEY_INTERVAL, FORMAT_VERSION, MAGIC, MAX_EXTRA, MAX_KEY_INTERVAL};
 use crate::framing::{self, HEADER};
 use crate::model::Model;
 use crate::take::Take;
+use frames::Block;
 use prepare::{prepare, Prepared};
+use rayon::prelude::*;
 use std::time::Instant;
 
 /// A stream and what [`encode`] verified of it.
@@ -64,7 +66,7 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
             candidates: 1,
         }
     };
-    let stream = coder.stream(&sel, model_fingerprint(model), &settings.params);
+    let stream = coder.stream(&sel, cached_fingerprint(model), &settings.params);
     let encode_seconds = start.elapsed().as_secs_f64();
     let checked = check_bound(model, &stream.bytes, &prep, tol)?;
     let stats = codec_stats(
@@ -103,6 +105,12 @@ fn check_options(model: &Model, opts: &EncodeOptions) -> Result<f64, CodecError>
             "velocity gain in [0, 16], decay in [0, 1], lag in [0, 1e6], leaf stickiness ≥ 1"
                 .into(),
         ));
+    }
+    if opts.key_interval.is_some_and(|k| k > MAX_KEY_INTERVAL) {
+        return Err(CodecError::InvalidOptions(format!(
+            "key interval {} frames: at most {MAX_KEY_INTERVAL} (0: none)",
+            opts.key_interval.unwrap_or(0)
+        )));
     }
     Ok(tol)
 }
@@ -156,7 +164,14 @@ fn base_params(
         Some(k) => k,
         None => 0,
     };
+    let key_interval = match opts.key_interval {
+        None => DEFAULT_KEY_INTERVAL,
+        Some(0) => prep.frames.max(1),
+        Some(k) => k,
+    };
     let base = Params {
+        version: FORMAT_VERSION,
+        key_interval: key_interval.clamp(1, prep.frames.max(1)),
         tolerance: tol,
         s_c: step_or("coefficient step", st.coef_mm, 2.0 * tol)?,
         s_o,
@@ -167,18 +182,54 @@ fn base_params(
         beta: opts.velocity_gain,
         gamma: opts.velocity_decay,
         lag: opts.velocity_lag,
-        coef_order: 1,
-        root_order: 2,
+        coef_order: 2,
+        root_order: prepare::ROOT_ORDER,
         extra_order: 2,
         extra_k: k_max.min(prep.extra.len() / g.f.max(1)),
-        hysteresis: st.hysteresis.unwrap_or(0.5),
-    };
+        hysteresis: st.hysteresis.unwrap_or(DEFAULT_HYSTERESIS),
+    }
+    .stored();
     if !(0.0..=1.0).contains(&base.hysteresis) {
         return Err(CodecError::InvalidOptions(
             "hysteresis must be in [0, 1]".into(),
         ));
     }
     Ok((base, cap))
+}
+
+/// After correcting a frame, its squared error is at most this fraction of the budget, unless
+/// the caller or the search says otherwise.
+const DEFAULT_HYSTERESIS: f64 = 0.5;
+
+/// `v` rounded toward zero to an f32 (how format 2 stores settings): never above `v`, so a step
+/// capped for the bound stays within its cap.
+pub(super) fn f32_down(v: f64) -> f64 {
+    let f = v as f32;
+    let f = if (f as f64).abs() > v.abs() {
+        f32::from_bits(f.to_bits() - 1)
+    } else {
+        f
+    };
+    f as f64
+}
+
+impl Params {
+    /// The settings as the stream stores them (f32), so that what the encoder measures with is
+    /// what the decoder reads.
+    pub(super) fn stored(self) -> Params {
+        Params {
+            s_c: f32_down(self.s_c),
+            s_o: f32_down(self.s_o),
+            s_h: f32_down(self.s_h),
+            s_r: f32_down(self.s_r),
+            s_w: f32_down(self.s_w),
+            s_e: f32_down(self.s_e),
+            beta: f32_down(self.beta),
+            gamma: f32_down(self.gamma),
+            lag: f32_down(self.lag),
+            ..self
+        }
+    }
 }
 
 fn step_or(name: &str, v: Option<f64>, default: f64) -> Result<f64, CodecError> {
@@ -206,29 +257,57 @@ struct Stream {
 }
 
 impl Coder<'_, '_> {
-    /// Frames `range` coded under `p` from a fresh state: the sections, the escape counts and the
-    /// extra vectors as the stream stores them.
-    fn sections(
-        &self,
-        p: &Params,
-        range: std::ops::Range<usize>,
-    ) -> (Vec<Vec<u8>>, EscapeStats, Vec<u8>) {
+    /// The extra vectors under `p` as the stream stores them, and the geometry with them.
+    fn with_extra(&self, p: &Params) -> (Vec<u8>, Geometry<'_>) {
         let (extra_bytes, extra) = quantise_extra(&self.prep.extra, self.g.f, p.extra_k);
-        let ge = self.g.with_extra(extra, true);
-        let (sections, esc) = match self.entropy {
-            Entropy::Range => frames::encode_frames(&ge, self.prep, p, range, RangeEncoder::new),
-            Entropy::Zstd => {
-                frames::encode_frames(&ge, self.prep, p, range, || ByteSink(Vec::new()))
-            }
-        };
-        (sections, esc, extra_bytes)
+        (extra_bytes, self.g.with_extra(extra, true))
     }
 
-    /// The whole take under `p`, assembled.
+    /// Frames `range` coded under `p` from a fresh state (a key frame).
+    fn block(&self, ge: &Geometry, p: &Params, range: std::ops::Range<usize>) -> Block {
+        match self.entropy {
+            Entropy::Range => frames::encode_frames(ge, self.prep, p, range, 1, RangeEncoder::new),
+            Entropy::Zstd => frames::encode_frames(ge, self.prep, p, range, SECTIONS, || {
+                ByteSink(Vec::new())
+            }),
+        }
+    }
+
+    /// Bytes of frames `ranges` coded under `p` (each range from a key frame), and of the extra
+    /// vectors: what the setting search compares.
+    fn sample_bytes(&self, p: &Params, ranges: &[std::ops::Range<usize>]) -> (usize, usize) {
+        let (extra_bytes, ge) = self.with_extra(p);
+        let bytes = ranges
+            .iter()
+            .map(|r| {
+                let b = self.block(&ge, p, r.clone());
+                match self.entropy {
+                    Entropy::Range => b.sections.iter().map(|s| s.len()).sum::<usize>(),
+                    Entropy::Zstd => b
+                        .sections
+                        .iter()
+                        .map(|s| zstd::bulk::compress(s, 19).map_or(s.len(), |c| c.len()))
+                        .sum(),
+                }
+            })
+            .sum();
+        (bytes, extra_bytes.len())
+    }
+
+    /// The whole take under `p`, its blocks coded in parallel, assembled.
     fn stream(&self, sel: &Take, fingerprint: u64, p: &Params) -> Stream {
-        let (sections, mut escapes, extra_bytes) = self.sections(p, 0..self.prep.frames);
-        let (bytes, mut parts) =
-            assemble(sel, fingerprint, p, self.entropy, &extra_bytes, sections);
+        let (extra_bytes, ge) = self.with_extra(p);
+        let n = self.prep.frames;
+        let ki = p.key_interval.max(1);
+        let blocks: Vec<Block> = (0..n.div_ceil(ki))
+            .into_par_iter()
+            .map(|b| self.block(&ge, p, b * ki..((b + 1) * ki).min(n)))
+            .collect();
+        let mut escapes = EscapeStats::default();
+        for b in &blocks {
+            escapes.add(&b.esc);
+        }
+        let (bytes, mut parts) = assemble(sel, fingerprint, p, self.entropy, &extra_bytes, blocks);
         parts.extra_basis = extra_bytes.len();
         parts.header -= extra_bytes.len();
         escapes.leaf_misfit_frames = self.prep.leaf_misfit;
@@ -377,6 +456,8 @@ fn codec_stats(
         present_samples: checked.present,
         paper_count: paper_count(model, n),
         candidates: settings.candidates,
+        format_version: settings.params.version,
+        key_interval: settings.params.key_interval,
         encode_seconds,
         decode_seconds: checked.decode_seconds,
     }
@@ -420,56 +501,94 @@ fn quantise_extra(extra: &[f64], f: usize, k: usize) -> (Vec<u8>, Vec<f64>) {
     (bytes, deq)
 }
 
+fn varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+/// The payload preamble of format 2 up to the block table (the layout in the module doc).
+fn preamble(take: &Take, fingerprint: u64, p: &Params, entropy: Entropy, extra: &[u8]) -> Vec<u8> {
+    let mut pre = Vec::new();
+    pre.extend_from_slice(&fingerprint.to_le_bytes());
+    pre.push(entropy.id());
+    varint(&mut pre, take.frames() as u64);
+    varint(&mut pre, take.points() as u64);
+    pre.extend_from_slice(&take.fps.to_le_bytes());
+    pre.extend_from_slice(&p.tolerance.to_le_bytes());
+    for s in [
+        p.s_c, p.s_o, p.s_h, p.s_r, p.s_w, p.s_e, p.beta, p.gamma, p.lag,
+    ] {
+        pre.extend_from_slice(&(s as f32).to_le_bytes());
+    }
+    pre.extend_from_slice(&[p.coef_order, p.root_order, p.extra_order]);
+    varint(&mut pre, p.key_interval as u64);
+    let name = truncate_utf8(&take.name, u16::MAX as usize);
+    varint(&mut pre, name.len() as u64);
+    pre.extend_from_slice(name.as_bytes());
+    pre.extend_from_slice(extra);
+    pre
+}
+
+/// The stream of coded blocks, and its parts' sizes: with one coder per block the parts are
+/// the bits each kind of syntax took, scaled to the blocks' bytes.
 fn assemble(
     take: &Take,
     fingerprint: u64,
     p: &Params,
     entropy: Entropy,
     extra: &[u8],
-    sections: Vec<Vec<u8>>,
+    blocks: Vec<Block>,
 ) -> (Vec<u8>, PartBytes) {
-    let sections: Vec<(Vec<u8>, usize)> = match entropy {
-        Entropy::Range => sections.into_iter().map(|s| (s, 0)).collect(),
-        Entropy::Zstd => sections
-            .into_iter()
-            .map(|s| {
-                let raw = s.len();
-                let c = zstd::bulk::compress(&s, 19).expect("zstd compresses to memory");
-                (c, raw)
-            })
-            .collect(),
-    };
-    let mut pre = Vec::new();
-    pre.extend_from_slice(&fingerprint.to_le_bytes());
-    pre.push(entropy.id());
-    pre.extend_from_slice(&(take.frames() as u32).to_le_bytes());
-    pre.extend_from_slice(&(take.points() as u32).to_le_bytes());
-    pre.extend_from_slice(&take.fps.to_le_bytes());
-    pre.extend_from_slice(&p.tolerance.to_le_bytes());
-    for s in [
-        p.s_c, p.s_o, p.s_h, p.s_r, p.s_w, p.s_e, p.beta, p.gamma, p.lag,
-    ] {
-        pre.extend_from_slice(&s.to_le_bytes());
+    let mut part = [0f64; SECTIONS];
+    let mut coded: Vec<Vec<(Vec<u8>, usize)>> = Vec::with_capacity(blocks.len());
+    for b in blocks {
+        let sections: Vec<(Vec<u8>, usize)> = match entropy {
+            Entropy::Range => b.sections.into_iter().map(|s| (s, 0)).collect(),
+            Entropy::Zstd => b
+                .sections
+                .into_iter()
+                .map(|s| {
+                    let raw = s.len();
+                    let c = zstd::bulk::compress(&s, 19).expect("zstd compresses to memory");
+                    (c, raw)
+                })
+                .collect(),
+        };
+        let body: usize = sections.iter().map(|s| s.0.len()).sum();
+        match b.costs {
+            Some(c) if sections.len() == 1 => {
+                let bits: f64 = c[..SECTIONS].iter().sum();
+                for (o, &v) in part.iter_mut().zip(&c[..SECTIONS]) {
+                    *o += body as f64 * v / bits.max(1e-9);
+                }
+            }
+            _ => {
+                for (o, s) in part.iter_mut().zip(&sections) {
+                    *o += s.0.len() as f64;
+                }
+            }
+        }
+        coded.push(sections);
     }
-    pre.extend_from_slice(&[p.coef_order, p.root_order, p.extra_order]);
-    let name = truncate_utf8(&take.name, u16::MAX as usize);
-    pre.extend_from_slice(&(name.len() as u16).to_le_bytes());
-    pre.extend_from_slice(name.as_bytes());
-    pre.extend_from_slice(extra);
-    pre.push(SECTIONS as u8);
-    for (s, raw) in &sections {
-        pre.extend_from_slice(&(s.len() as u32).to_le_bytes());
-        if entropy == Entropy::Zstd {
-            pre.extend_from_slice(&(*raw as u32).to_le_bytes());
+    let mut pre = preamble(take, fingerprint, p, entropy, extra);
+    for sections in &coded {
+        for (s, raw) in sections {
+            varint(&mut pre, s.len() as u64);
+            if entropy == Entropy::Zstd {
+                varint(&mut pre, *raw as u64);
+            }
         }
     }
     let header = HEADER + pre.len();
     let mut payload = pre;
-    for (s, _) in &sections {
+    for (s, _) in coded.iter().flatten() {
         payload.extend_from_slice(s);
     }
     let out = framing::seal(MAGIC, FORMAT_VERSION, &payload);
-    let len = |i: usize| sections[i].0.len();
+    let len = |i: usize| part[i].round() as usize;
     let parts = PartBytes {
         header,
         extra_basis: 0,

@@ -56,7 +56,12 @@ pub(super) fn prepare(
     // Any root trajectory decodes exactly (the local targets follow it), so a smoothed one is
     // used: cheaper to predict.
     let smooth = smooth_roots(&raw_root, &root_ok, opts.root_smoothing);
-    let (root_q, roots) = quantise_roots(&smooth, &root_ok, s_o, s_h)?;
+    let key_interval = match opts.key_interval {
+        None => super::super::DEFAULT_KEY_INTERVAL,
+        Some(0) => sel.frames().max(1),
+        Some(k) => k,
+    };
+    let (root_q, roots) = quantise_roots(&smooth, &root_ok, s_o, s_h, key_interval)?;
     let local = local_targets(g, &world, &missing, &root_ok, &roots);
     let Leaves {
         leaf,
@@ -66,7 +71,7 @@ pub(super) fn prepare(
     let coef = leaf_coefficients(g, &local, &missing, &root_ok, &leaf);
     let wanted = match opts.steps.extra_vectors {
         Some(k) => k,
-        None if opts.search => 24,
+        None if opts.search && sel.frames() >= super::search::EXTRA_MIN_FRAMES => 12,
         None => 0,
     };
     let extra = motion_vectors(g, &local, &missing, &root_ok, &leaf, wanted.min(MAX_EXTRA));
@@ -180,13 +185,26 @@ fn smooth_roots(raw_root: &[[f64; 4]], root_ok: &[bool], w: usize) -> Vec<[f64; 
     smooth
 }
 
+/// The root's prediction order (the stream's `root_order`; [`quantise_roots`] predicts as the
+/// decoder will).
+pub(super) const ROOT_ORDER: u8 = 2;
+
+/// How far (in steps) the decoded root may stay from the smoothed one before a frame's root
+/// departs from its prediction (format 2).
+const ROOT_DEAD_ZONE: f64 = 1.0;
+
 /// The root trajectory quantised to steps `s_o` (origin) and `s_h` (heading), and the roots the
-/// decoder makes of it (identity where the root is missing).
+/// decoder makes of it (identity where the root is missing). Closed loop on the decoder's own
+/// prediction (order 2, fresh at every key frame): a channel keeps its predicted value while
+/// that is within [`ROOT_DEAD_ZONE`] steps of the smoothed root, else moves the least that
+/// brings it within, so most root integers are 0. Any decoded root is exact for the bound (the
+/// local targets follow it).
 fn quantise_roots(
     smooth: &[[f64; 4]],
     root_ok: &[bool],
     s_o: f64,
     s_h: f64,
+    key_interval: usize,
 ) -> Result<(Vec<[i64; 4]>, Vec<Root>), CodecError> {
     let n = smooth.len();
     let mut root_q = vec![[0i64; 4]; n];
@@ -195,23 +213,43 @@ fn quantise_roots(
         s: 0.0,
         c: 1.0,
     };
+    let dz = ROOT_DEAD_ZONE;
     let mut roots = vec![identity; n];
+    let (mut r1, mut r2, mut run, mut seen) = ([0i64; 4], [0i64; 4], 0u32, false);
     for fr in 0..n {
+        if fr % key_interval.max(1) == 0 {
+            (r1, r2, run, seen) = ([0; 4], [0; 4], 0, false);
+        }
         if !root_ok[fr] {
+            run = 0;
             continue;
         }
         let r = smooth[fr];
-        let q = [
-            (r[0] / s_o).round() as i64,
-            (r[1] / s_o).round() as i64,
-            (r[2] / s_o).round() as i64,
-            (r[3] / s_h).round() as i64,
-        ];
+        let target = [r[0] / s_o, r[1] / s_o, r[2] / s_o, r[3] / s_h];
+        let mut q = [0i64; 4];
+        for ch in 0..4 {
+            q[ch] = if !seen {
+                target[ch].round() as i64
+            } else {
+                let pred = if run >= 2 {
+                    r1[ch].saturating_mul(2).saturating_sub(r2[ch])
+                } else {
+                    r1[ch]
+                };
+                let d = target[ch] - pred as f64;
+                if d.abs() <= dz {
+                    pred
+                } else {
+                    pred.saturating_add((d.signum() * (d.abs() - dz).ceil()) as i64)
+                }
+            };
+        }
         if q.iter().any(|v| v.unsigned_abs() >= 1 << 50) {
             return Err(CodecError::Unrepresentable(
                 "root trajectory out of range for its quantisation".into(),
             ));
         }
+        (r2, r1, run, seen) = (r1, q, run + 1, true);
         root_q[fr] = q;
         roots[fr] = Root::from_ints(&q, s_o, s_h);
     }

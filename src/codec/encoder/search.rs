@@ -1,7 +1,10 @@
 //! The setting search: coordinate descent over the settings the caller left free, each candidate
 //! encoded on sample blocks of the take (in parallel) and the smallest estimated stream kept.
+//! It is sized to cost about half an encode of the take: takes under [`SEARCH_MIN_FRAMES`] are
+//! coded with the defaults (the search gained 0-5% on them, at 6-12 encodes of the take), longer
+//! ones try a few values per axis on a tenth of their frames.
 
-use super::super::options::{Entropy, Steps};
+use super::super::options::Steps;
 use super::super::syntax::Params;
 use super::Coder;
 use rayon::prelude::*;
@@ -20,10 +23,22 @@ struct Axis {
     needs_extra: bool,
 }
 
+/// Takes shorter than this are not searched.
+pub(super) const SEARCH_MIN_FRAMES: usize = 2048;
+/// Takes at least this long may carry extra motion vectors (their `K·f` bytes pay off only
+/// over many frames).
+pub(super) const EXTRA_MIN_FRAMES: usize = 8192;
+
 /// Starting from `base`, tries each free axis's values in turn (in parallel) and keeps any that
 /// makes the sampled stream smaller; `cap` is the largest correction step the bound allows.
 pub(super) fn best_settings(coder: &Coder, base: Params, steps: &Steps, cap: f64) -> Settings {
     let prep = coder.prep;
+    if prep.frames < SEARCH_MIN_FRAMES {
+        return Settings {
+            params: base,
+            candidates: 1,
+        };
+    }
     let blocks = sample_blocks(prep.frames);
     let cost = |p: &Params| sampled_size(coder, &blocks, p);
     let mut candidates = 1usize;
@@ -37,7 +52,7 @@ pub(super) fn best_settings(coder: &Coder, base: Params, steps: &Steps, cap: f64
         let trials: Vec<Params> = axis
             .values
             .iter()
-            .map(|&v| (axis.tweak)(&best, v))
+            .map(|&v| (axis.tweak)(&best, v).stored())
             .filter(|p| *p != best)
             .collect();
         candidates += trials.len();
@@ -55,24 +70,11 @@ pub(super) fn best_settings(coder: &Coder, base: Params, steps: &Steps, cap: f64
     }
 }
 
-/// The stream size `p` gives, estimated from the sample blocks: their section bytes scaled to
-/// the take's length, plus the extra vectors.
+/// The stream size `p` gives, estimated from the sample blocks: their bytes scaled to the
+/// take's length, plus the extra vectors.
 fn sampled_size(coder: &Coder, blocks: &[std::ops::Range<usize>], p: &Params) -> f64 {
-    let mut bytes = 0usize;
-    let mut frames = 0usize;
-    let mut basis = 0usize;
-    for r in blocks {
-        let (sections, _, b) = coder.sections(p, r.clone());
-        bytes += match coder.entropy {
-            Entropy::Range => sections.iter().map(|s| s.len()).sum::<usize>(),
-            Entropy::Zstd => sections
-                .iter()
-                .map(|s| zstd::bulk::compress(s, 19).map_or(s.len(), |c| c.len()))
-                .sum(),
-        };
-        frames += r.len();
-        basis = b.len();
-    }
+    let (bytes, basis) = coder.sample_bytes(p, blocks);
+    let frames: usize = blocks.iter().map(|r| r.len()).sum();
     bytes as f64 * coder.prep.frames as f64 / frames.max(1) as f64 + basis as f64
 }
 
@@ -85,7 +87,7 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
     };
     let mut axes: Vec<Axis> = Vec::new();
     if steps.extra_vectors.is_none() {
-        let ks: Vec<f64> = [6usize, 12, 24]
+        let ks: Vec<f64> = [12usize]
             .into_iter()
             .filter(|&k| k <= k_all)
             .map(|k| k as f64)
@@ -111,7 +113,7 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
     }
     if steps.residual_mm.is_none() {
         axes.push(axis(
-            [0.6, 1.0, 1.15]
+            [0.6, 1.0]
                 .iter()
                 .map(|k| (k * tol).min(cap))
                 .collect(),
@@ -122,19 +124,9 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
             false,
         ));
     }
-    if steps.coef_mm.is_none() {
-        axes.push(axis(
-            vec![1.0 * tol, 4.0 * tol],
-            |p, v| Params {
-                s_c: v,
-                ..p.clone()
-            },
-            false,
-        ));
-    }
     if steps.hysteresis.is_none() {
         axes.push(axis(
-            vec![0.3, 0.7],
+            vec![0.8],
             |p, v| Params {
                 hysteresis: v,
                 ..p.clone()
@@ -143,7 +135,7 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
         ));
     }
     axes.push(axis(
-        vec![2.0],
+        vec![1.0],
         |p, v| Params {
             coef_order: v as u8,
             ..p.clone()
@@ -161,17 +153,17 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
     axes
 }
 
-/// Up to four blocks of 300 frames spread over the take (the whole take when short).
+/// Four blocks spread over the take, a tenth of its frames in all (at most 4 × 256).
 fn sample_blocks(n: usize) -> Vec<std::ops::Range<usize>> {
-    const BLOCK: usize = 300;
     const COUNT: usize = 4;
-    if n <= BLOCK * COUNT {
+    let block = (n / (10 * COUNT)).clamp(1, 256);
+    if n <= block * COUNT {
         return std::iter::once(0..n).collect();
     }
     (0..COUNT)
         .map(|i| {
-            let s = i * (n - BLOCK) / (COUNT - 1);
-            s..s + BLOCK
+            let s = i * (n - block) / (COUNT - 1);
+            s..s + block
         })
         .collect()
 }
