@@ -473,6 +473,98 @@ fn wrong_model_corrupt_truncated_and_newer_streams_are_clear_errors() {
     assert!(matches!(decode(m, &longer), Err(CodecError::Corrupt(_))));
 }
 
+#[test]
+fn format_1_streams_written_before_key_frames_still_decode() {
+    // Written by the build before format 2 (main at 951164c): `mocapdb compress --model
+    // tests/fixtures/model-v2.bin --input data/sample/c3d/07_12.c3d`, which reported max frame
+    // RMS 59.988 mm, overall RMS 54.035 mm (ε = 60 mm).
+    let model = artifact::load(&root().join("tests/fixtures/model-v2.bin")).unwrap();
+    let bytes = std::fs::read(root().join("tests/fixtures/codec-v1-07_12.mcz")).unwrap();
+    assert_eq!(&bytes[8..12], &1u32.to_le_bytes(), "a format 1 stream");
+    let out = decode(&model, &bytes).unwrap();
+    let take = sample("07_12");
+    let worst = check_decoded(&model, &take, &out, 60.0);
+    assert!((worst - 59.988).abs() < 1e-3, "max frame RMS {worst}");
+    let sel = take.select(&model.labels).unwrap();
+    let (mut e2, mut k) = (0.0, 0usize);
+    for (i, (&a, &b)) in out.positions_mm.iter().zip(&sel.positions_mm).enumerate() {
+        if !out.missing[i / 3] {
+            e2 += (a as f64 - b as f64).powi(2);
+            k += 1;
+        }
+    }
+    let rms = (e2 / (k / 3) as f64).sqrt();
+    assert!((rms - 54.035).abs() < 1e-3, "overall RMS {rms}");
+    // A range of it decodes too (format 1 has one block).
+    let part = codec::decode_range(&model, &bytes, 100..140).unwrap();
+    let f = 3 * model.labels.len();
+    assert_eq!(part.positions_mm, out.positions_mm[100 * f..140 * f]);
+}
+
+#[test]
+fn key_frames_let_a_range_of_frames_decode_alone() {
+    let (_, m) = sample_model();
+    let t = sample("07_01");
+    let opts = |k: Option<usize>| EncodeOptions {
+        key_interval: k,
+        ..Default::default()
+    };
+    let enc = encode_checked(m, &t, &opts(Some(50)));
+    assert_eq!(enc.stats.format_version, codec::FORMAT_VERSION);
+    assert_eq!(enc.stats.key_interval, 50);
+    let n = enc.decoded.frames();
+    let f = 3 * m.labels.len();
+    for (a, b) in [
+        (0, n),
+        (100, 180),
+        (149, 151),
+        (0, 1),
+        (n - 1, n),
+        (37, 37),
+        (n, n),
+    ] {
+        let part = codec::decode_range(m, &enc.bytes, a..b).unwrap();
+        assert_eq!(part.frames(), b - a, "{a}..{b}");
+        assert_eq!(
+            part.positions_mm,
+            enc.decoded.positions_mm[a * f..b * f],
+            "{a}..{b}"
+        );
+        assert_eq!(part.missing, enc.decoded.missing[a * f / 3..b * f / 3]);
+    }
+    // The end is clipped to the take; a start beyond it is an error.
+    let tail = codec::decode_range(m, &enc.bytes, n - 5..n + 100).unwrap();
+    assert_eq!(tail.frames(), 5);
+    assert!(matches!(
+        codec::decode_range(m, &enc.bytes, n + 1..n + 2),
+        Err(CodecError::InvalidOptions(_))
+    ));
+    // One block for the whole take, and the default; key frames cost some bytes.
+    let whole = encode_checked(m, &t, &opts(Some(0)));
+    assert_eq!(whole.stats.key_interval, n);
+    let default = encode_checked(m, &t, &opts(None));
+    assert_eq!(
+        default.stats.key_interval,
+        n.min(codec::DEFAULT_KEY_INTERVAL)
+    );
+    assert!(whole.stats.bytes.total < enc.stats.bytes.total);
+    // The parts add up to the stream within rounding.
+    let b = &default.stats.bytes;
+    let sum = b.header
+        + b.extra_basis
+        + b.missing_mask
+        + b.root_trajectory
+        + b.leaf_ids
+        + b.coefficients
+        + b.residual_escapes
+        + b.raw_escapes;
+    assert!(sum.abs_diff(b.total) <= 6, "{sum} against {}", b.total);
+    assert!(matches!(
+        encode(m, &t, &opts(Some(codec::MAX_KEY_INTERVAL + 1))),
+        Err(CodecError::InvalidOptions(_))
+    ));
+}
+
 /// A short stream that exercises every section: missing samples, frames without root.
 fn fuzz_stream() -> &'static (Vec<u8>, Vec<u8>) {
     static S: OnceLock<(Vec<u8>, Vec<u8>)> = OnceLock::new();

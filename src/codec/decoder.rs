@@ -14,10 +14,10 @@ use super::syntax::{
     S_ROOT,
 };
 use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA, OLDEST_FORMAT};
-use rayon::prelude::*;
 use crate::framing::{self, FrameError};
 use crate::model::Model;
 use crate::take::Take;
+use rayon::prelude::*;
 
 /// The cheapest binary decision of the range coder costs more than this many bits, so a section
 /// of `n` bytes holds fewer than `8n / MIN_DECISION_BITS` decisions (every frame makes one in
@@ -84,7 +84,9 @@ impl<'a> Reader<'a> {
             v |= ((b & 0x7F) as u64) << shift;
             if b < 0x80 {
                 if v > max {
-                    return Err(corrupt(format!("a count of {v} in the preamble, at most {max}")));
+                    return Err(corrupt(format!(
+                        "a count of {v} in the preamble, at most {max}"
+                    )));
                 }
                 return Ok(v);
             }
@@ -116,7 +118,10 @@ fn open(bytes: &[u8]) -> Result<(u32, &[u8]), CodecError> {
 }
 
 /// The quantisation steps (f64 in format 1, f32 from 2), drift parameters and orders.
-fn read_settings(r: &mut Reader, version: u32) -> Result<([f64; 6], [f64; 3], [u8; 3]), CodecError> {
+fn read_settings(
+    r: &mut Reader,
+    version: u32,
+) -> Result<([f64; 6], [f64; 3], [u8; 3]), CodecError> {
     let num = |r: &mut Reader| -> Result<f64, CodecError> {
         if version == 1 {
             r.f64()
@@ -275,7 +280,11 @@ fn read_blocks(
             (0..per)
                 .map(|_| {
                     let len = r.varint(max)? as usize;
-                    let raw = if coder == 1 { r.varint(max)? as usize } else { 0 };
+                    let raw = if coder == 1 {
+                        r.varint(max)? as usize
+                    } else {
+                        0
+                    };
                     Ok((len, raw))
                 })
                 .collect()

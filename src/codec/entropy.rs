@@ -160,7 +160,11 @@ impl RangeEncoder {
     #[inline]
     fn encode(&mut self, ctx: &mut Bit, one: bool) {
         let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
-        let p = if one { PROB_ONE - ctx.0 as u32 } else { ctx.0 as u32 };
+        let p = if one {
+            PROB_ONE - ctx.0 as u32
+        } else {
+            ctx.0 as u32
+        };
         self.cost[self.section] += cost_table()[p as usize] as f64;
         if one {
             self.low += bound as u64;

@@ -113,7 +113,12 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         let miss = &prep.missing[fr * m..(fr + 1) * m];
         // √(3·present) · per-coordinate slack, as slack.sqrt() * coord_slack.sqrt().
         let slack = self.coord_slack * (3 * miss.iter().filter(|&&v| !v).count()) as f64;
-        write_mask(sink(&mut self.sinks, S_MASK), &mut self.cx, &mut self.st, miss);
+        write_mask(
+            sink(&mut self.sinks, S_MASK),
+            &mut self.cx,
+            &mut self.st,
+            miss,
+        );
         let target = Target {
             pose: &prep.world[fr * f..(fr + 1) * f],
             world: &prep.world[fr * f..(fr + 1) * f],

@@ -267,9 +267,9 @@ impl Coder<'_, '_> {
     fn block(&self, ge: &Geometry, p: &Params, range: std::ops::Range<usize>) -> Block {
         match self.entropy {
             Entropy::Range => frames::encode_frames(ge, self.prep, p, range, 1, RangeEncoder::new),
-            Entropy::Zstd => frames::encode_frames(ge, self.prep, p, range, SECTIONS, || {
-                ByteSink(Vec::new())
-            }),
+            Entropy::Zstd => {
+                frames::encode_frames(ge, self.prep, p, range, SECTIONS, || ByteSink(Vec::new()))
+            }
         }
     }
 

@@ -113,10 +113,7 @@ fn axes(steps: &Steps, tol: f64, cap: f64, k_all: usize) -> Vec<Axis> {
     }
     if steps.residual_mm.is_none() {
         axes.push(axis(
-            [0.6, 1.0]
-                .iter()
-                .map(|k| (k * tol).min(cap))
-                .collect(),
+            [0.6, 1.0].iter().map(|k| (k * tol).min(cap)).collect(),
             |p, v| Params {
                 s_r: v,
                 ..p.clone()
