@@ -117,11 +117,11 @@ fn open(bytes: &[u8]) -> Result<(u32, &[u8]), CodecError> {
     Ok((version, payload))
 }
 
+/// Quantisation steps, drift gain, decay and lag, and the three prediction orders.
+type Settings = ([f64; 6], [f64; 3], [u8; 3]);
+
 /// The quantisation steps (f64 in format 1, f32 from 2), drift parameters and orders.
-fn read_settings(
-    r: &mut Reader,
-    version: u32,
-) -> Result<([f64; 6], [f64; 3], [u8; 3]), CodecError> {
+fn read_settings(r: &mut Reader, version: u32) -> Result<Settings, CodecError> {
     let num = |r: &mut Reader| -> Result<f64, CodecError> {
         if version == 1 {
             r.f64()
