@@ -26,8 +26,8 @@ pub struct Setup {
     use_map: bool,
     /// Principal markers not given, by their regressions on `given` (to classify a frame).
     absent: Vec<(usize, Regression)>,
-    /// The rigid source's donors.
-    donors: Vec<usize>,
+    /// The rigid source's donors (also the partners whose distances the fill is held to).
+    pub(crate) donors: Vec<usize>,
 }
 
 impl Setup {

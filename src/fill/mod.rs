@@ -7,9 +7,10 @@
 //! measured samples on both sides; the estimates are mixed with weights measured on the take by
 //! hiding the same marker where it was seen, over as many frames, with the same markers absent
 //! ([`weigh::plan`]), so a short gap follows the trajectory and a long one leans on the take's
-//! correlations and the model; and the mix is joined to the measured samples on both sides in
-//! position and velocity ([`join`]: no pop). The same simulations, joined the same way, give each
-//! filled sample an expected error. Root markers are filled first, by the markers rigid with
+//! correlations and the model; the mix is held to the distances the marker keeps to the markers
+//! of its own segment ([`constrain`]: a skeleton's joints keep them exactly); and it is joined
+//! to the measured samples on both sides in position and velocity ([`join`]: no pop). The same
+//! simulations, held and joined the same way, give each filled sample an expected error. Root markers are filled first, by the markers rigid with
 //! them or their own trajectories (`roots`), so the frames around them can be normalised.
 //! Markers with no measured frame around them (estimation from the principal markers, a marker
 //! the request never gives) are estimated as [`crate::estimate::complete_with`] does, from the
@@ -17,6 +18,7 @@
 //! principal marker is there, else by the best-fitting leaf's subspace.
 
 pub mod baselines;
+pub mod constrain;
 mod estimates;
 pub mod gaps;
 pub mod join;
@@ -181,17 +183,7 @@ impl Ctx<'_> {
 
 /// Fills every gap of `take` against `model`: see the module's documentation.
 pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, FillError> {
-    let mut sel = take
-        .select(&model.labels)
-        .map_err(|lacking| ModelError::MissingMarkers {
-            take: take.name.clone(),
-            lacking,
-        })?;
-    for (xyz, miss) in sel.positions_mm.chunks_exact(3).zip(sel.missing.iter_mut()) {
-        if xyz.iter().any(|v| !v.is_finite()) {
-            *miss = true;
-        }
-    }
+    let mut sel = selected(model, take)?;
     let (n, m) = (sel.frames(), sel.points());
     let mut samples = vec![SampleInfo::default(); n * m];
     let root_points = model.root.points();
@@ -213,80 +205,17 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
     let any_context = found.iter().any(|g| g.kind != GapKind::Isolated);
     let est = (any_context || !sel.missing.iter().any(|&x| x))
         .then(|| estimate::from_principal_with(model, &norm, opts.calibration, opts.bone_lengths));
-    let filled: Vec<(Gap, Option<GapFill>)> = match &est {
-        Some(est) if any_context => {
-            let stats = TakeStats::measure(&norm);
-            let presence = Presence::of(&norm);
-            let mut principal = MarkerSet(vec![0; m.div_ceil(64).max(1)]);
-            for &p in &model.principal_markers {
-                principal.0[p / 64] |= 1 << (p % 64);
-            }
-            let ctx = Ctx {
-                map_bias: map_bias(model, &norm, est),
-                model,
-                norm: &norm,
-                world: &sel,
-                est,
-                stats: &stats,
-                presence: &presence,
-                principal,
-            };
-            found
-                .into_par_iter()
-                .map(|g| {
-                    let r = (g.kind != GapKind::Isolated).then(|| fill_gap(&ctx, &g, opts.only));
-                    (g, r)
-                })
-                .collect()
-        }
+    let filled = match &est {
+        Some(est) if any_context => fill_gaps(model, &norm, &sel, est, found, opts),
         _ => found.into_iter().map(|g| (g, None)).collect(),
     };
-    // The gaps with context, filled into the world take; then what is left (markers with no
-    // measured frame around them) from the model alone: the estimate from the principal
-    // markers, over time, where the frame has them all; else the best leaf's subspace fit.
-    let mut with_context = sel.clone();
-    let mut touched = vec![false; n];
-    for (g, r) in &filled {
-        let Some(r) = r else { continue };
-        let p = g.marker;
-        for (i, fr) in (g.start..g.end).enumerate() {
-            let Some(local) = r.values[i] else { continue };
-            let mut v = local.map(|v| v as f32);
-            norm.roots[fr].to_world(&mut v);
-            with_context.positions_mm[(fr * m + p) * 3..(fr * m + p) * 3 + 3].copy_from_slice(&v);
-            with_context.missing[fr * m + p] = false;
-            samples[fr * m + p] = r.info[i];
-            touched[fr] = true;
-        }
-        reports.push(report(g, r, &sel.labels[p]));
-    }
+    let (with_context, mut touched) = apply(&sel, &norm, &filled, &mut samples, &mut reports);
     for (fr, t) in touched.iter_mut().enumerate() {
         *t |= root_points
             .iter()
             .any(|&p| samples[fr * m + p].mix.iter().any(|&w| w > 0.0));
     }
-    let (out, leaves, mut methods) = if with_context.missing.iter().any(|&x| x) {
-        let base =
-            estimate::complete_with(model, &with_context, opts.calibration, opts.bone_lengths)?;
-        let model_expected = model_expected_mm(model);
-        for (i, info) in samples.iter_mut().enumerate() {
-            if with_context.missing[i] && !base.take.missing[i] {
-                *info = SampleInfo {
-                    mix: [0.0, 0.0, 1.0],
-                    expected_mm: model_expected,
-                    low_confidence: true,
-                };
-            }
-        }
-        (base.take, base.leaves, base.methods)
-    } else {
-        let methods = vec![Method::Measured; n];
-        let leaves = match est {
-            Some(est) => est.leaves,
-            None => model.classify_take(&norm),
-        };
-        (with_context, leaves, methods)
-    };
+    let (out, leaves, mut methods) = complete(model, &norm, with_context, est, &mut samples, opts)?;
     for (fr, method) in methods.iter_mut().enumerate() {
         if touched[fr] {
             *method = Method::Filled;
@@ -300,6 +229,121 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
         samples,
         gaps: reports,
     })
+}
+
+/// `take`'s markers the model has, in the model's order; a sample that is not finite is
+/// missing.
+fn selected(model: &Model, take: &Take) -> Result<Take, FillError> {
+    let mut sel = take
+        .select(&model.labels)
+        .map_err(|lacking| ModelError::MissingMarkers {
+            take: take.name.clone(),
+            lacking,
+        })?;
+    for (xyz, miss) in sel.positions_mm.chunks_exact(3).zip(sel.missing.iter_mut()) {
+        if xyz.iter().any(|v| !v.is_finite()) {
+            *miss = true;
+        }
+    }
+    Ok(sel)
+}
+
+/// Every gap of `found` with a measured frame around it filled from the sources (in parallel);
+/// the others `None`.
+fn fill_gaps(
+    model: &Model,
+    norm: &NormalisedTake,
+    world: &Take,
+    est: &Estimated,
+    found: Vec<Gap>,
+    opts: &FillOptions,
+) -> Vec<(Gap, Option<GapFill>)> {
+    let stats = TakeStats::measure(norm);
+    let presence = Presence::of(norm);
+    let mut principal = MarkerSet(vec![0; norm.markers.div_ceil(64).max(1)]);
+    for &p in &model.principal_markers {
+        principal.0[p / 64] |= 1 << (p % 64);
+    }
+    let ctx = Ctx {
+        map_bias: map_bias(model, norm, est),
+        model,
+        norm,
+        world,
+        est,
+        stats: &stats,
+        presence: &presence,
+        principal,
+    };
+    found
+        .into_par_iter()
+        .map(|g| {
+            let r = (g.kind != GapKind::Isolated).then(|| fill_gap(&ctx, &g, opts.only));
+            (g, r)
+        })
+        .collect()
+}
+
+/// The gaps' fills written into a copy of the world take `sel` (their samples' infos into
+/// `samples`, a report each into `reports`), and per frame whether a fill touched it.
+fn apply(
+    sel: &Take,
+    norm: &NormalisedTake,
+    filled: &[(Gap, Option<GapFill>)],
+    samples: &mut [SampleInfo],
+    reports: &mut Vec<GapReport>,
+) -> (Take, Vec<bool>) {
+    let m = sel.points();
+    let mut with_context = sel.clone();
+    let mut touched = vec![false; sel.frames()];
+    for (g, r) in filled {
+        let Some(r) = r else { continue };
+        let p = g.marker;
+        for (i, fr) in (g.start..g.end).enumerate() {
+            let Some(local) = r.values[i] else { continue };
+            let mut v = local.map(|v| v as f32);
+            norm.roots[fr].to_world(&mut v);
+            with_context.positions_mm[(fr * m + p) * 3..(fr * m + p) * 3 + 3].copy_from_slice(&v);
+            with_context.missing[fr * m + p] = false;
+            samples[fr * m + p] = r.info[i];
+            touched[fr] = true;
+        }
+        reports.push(report(g, r, &sel.labels[p]));
+    }
+    (with_context, touched)
+}
+
+/// What is left missing in `with_context` (markers with no measured frame around them) from
+/// the model alone: the estimate from the principal markers, over time, where the frame has
+/// them all, else the best leaf's subspace fit; marked as the model's in `samples`. Gives the
+/// completed take, its leaves and how each frame was completed.
+fn complete(
+    model: &Model,
+    norm: &NormalisedTake,
+    with_context: Take,
+    est: Option<Estimated>,
+    samples: &mut [SampleInfo],
+    opts: &FillOptions,
+) -> Result<(Take, Vec<Option<u32>>, Vec<Method>), FillError> {
+    if !with_context.missing.iter().any(|&x| x) {
+        let methods = vec![Method::Measured; with_context.frames()];
+        let leaves = match est {
+            Some(est) => est.leaves,
+            None => model.classify_take(norm),
+        };
+        return Ok((with_context, leaves, methods));
+    }
+    let base = estimate::complete_with(model, &with_context, opts.calibration, opts.bone_lengths)?;
+    let model_expected = model_expected_mm(model);
+    for (i, info) in samples.iter_mut().enumerate() {
+        if with_context.missing[i] && !base.take.missing[i] {
+            *info = SampleInfo {
+                mix: [0.0, 0.0, 1.0],
+                expected_mm: model_expected,
+                low_confidence: true,
+            };
+        }
+    }
+    Ok((base.take, base.leaves, base.methods))
 }
 
 /// Per marker, the mean of measured minus the map's estimate over the frames where both are.
@@ -359,6 +403,10 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
         .enumerate()
         .map(|(i, fr)| weigh::mix(&plan.weights[weigh::bin(g.depth(fr))], &est[i]))
         .collect();
+    let partners = constrain::partners(ctx, g, &setup.donors);
+    constrain::hold(ctx, g, &partners, &mut values, &|fr| {
+        plan.mix_mse[weigh::bin(g.depth(fr))]
+    });
     join::join(ctx, g, &mut values, &plan.join);
     let mut info = Vec::with_capacity(g.len());
     for (i, fr) in (g.start..g.end).enumerate() {

@@ -5,10 +5,12 @@
 //! to [`SIMULATIONS`] places of the take; every source fills each hidden stretch, and its error
 //! is kept by depth (frames to the nearest measured side, in [`BINS`] octaves). Each source's
 //! weight at a depth is its mean squared error there to the power −[`WEIGHT_POWER`]
-//! (MocapRecovery weighs by the inverse error; here by depth, and sharper), and the error the weighted fill made on the same stretches, joined to their edges
-//! as the gap's fill is ([`super::join`]), is the expected error reported for the gap's samples
-//! at that depth. The same stretches weigh the join's two estimates of the marker's velocity at
-//! an edge, by how far each puts the first filled sample from the truth.
+//! (MocapRecovery weighs by the inverse error; here by depth, and sharper), and the error the
+//! weighted fill made on the same stretches, held to the marker's distances
+//! ([`super::constrain`], with the mix's own error there as its certainty) and joined to their
+//! edges as the gap's fill is ([`super::join`]), is the expected error reported for the gap's
+//! samples at that depth. The same stretches weigh the join's two estimates of the marker's
+//! velocity at an edge, by how far each puts the first filled sample from the truth.
 
 use super::gaps::{Gap, MarkerSet};
 use super::join::{self, Join, VELOCITIES};
@@ -41,6 +43,9 @@ pub struct Plan {
     pub simulated_frames: usize,
     /// How the mixed fill is joined to the measured samples ([`super::join`]).
     pub join: Join,
+    /// Per depth octave, the mean squared error (mm², 3-D) of the mix before it is held to the
+    /// distances its marker keeps ([`super::constrain`]) and joined; `None` where not known.
+    pub mix_mse: [Option<f64>; BINS],
 }
 
 impl Plan {
@@ -95,6 +100,7 @@ impl Plan {
             simulated: 0,
             simulated_frames: 0,
             join: Join::MEASURED,
+            mix_mse: [None; BINS],
         }
     }
 }
@@ -358,7 +364,40 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         .collect();
     let stretches: Vec<Gap> = at.iter().map(|&s| stretch(s)).collect();
     let frames: Vec<&Frames> = sims.iter().map(|(_, f)| f).collect();
+    let mut mix_sums = [(0.0f64, 0.0f64); BINS];
+    for (values, fs) in mixes.iter().zip(&frames) {
+        for (v, (b, _, truth)) in values.iter().zip(fs.iter()) {
+            if let Some(v) = v {
+                mix_sums[*b].0 += d2(v, truth);
+                mix_sums[*b].1 += 1.0;
+            }
+        }
+    }
+    let mix_mse: [Option<f64>; BINS] = std::array::from_fn(|b| {
+        if mix_sums[b].1 > 0.0 {
+            Some(mix_sums[b].0 / mix_sums[b].1)
+        } else {
+            let m: f64 = (0..SOURCES.len())
+                .map(|s| weights[b][s] * mse[b][s].unwrap_or(0.0))
+                .sum();
+            (m > 0.0).then_some(m)
+        }
+    });
+    // Each stretch's mix held to the distances its marker keeps, as the gap's will be.
+    let mut mixes = mixes;
+    for (values, g) in mixes.iter_mut().zip(&stretches) {
+        let partners = super::constrain::partners(ctx, g, &setup.donors);
+        super::constrain::hold(ctx, g, &partners, values, &|fr| mix_mse[bin(g.depth(fr))]);
+    }
     let (joined, esse) = joined_stretches(ctx, &stretches, mixes, &frames);
+    // What holding and joining did to the mix's error at the deepest octave the stretches
+    // reached: carried to the octaves deeper than any stretch, whose expected error is the
+    // mix's extrapolated one (so a long gap in a short take is not charged the error of a
+    // mix that was never held to its distances).
+    let gain = (0..BINS)
+        .rev()
+        .find(|&b| esse[b].1 > 0.0 && mix_sums[b].0 > 0.0)
+        .map_or(1.0, |b| (esse[b].0 / esse[b].1) / (mix_sums[b].0 / mix_sums[b].1));
     let mut expected = [None; BINS];
     for b in 0..BINS {
         expected[b] = if esse[b].1 > 0.0 {
@@ -368,7 +407,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
             let m: f64 = (0..SOURCES.len())
                 .map(|s| weights[b][s] * mse[b][s].unwrap_or(0.0))
                 .sum();
-            (m > 0.0).then(|| m.sqrt())
+            (m > 0.0).then(|| (m * gain).sqrt())
         };
     }
     Plan {
@@ -377,6 +416,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         simulated: sims.len(),
         simulated_frames: len,
         join: joined,
+        mix_mse,
     }
 }
 
