@@ -157,7 +157,7 @@ mod tests {
         // keeps both distances, stays in front, and is nearer the truth than the fill.
         let hip = Vector3::new(0.0, 0.0, 800.0);
         let ankle = Vector3::new(0.0, 0.0, 100.0);
-        let z = 450.0;
+        let z: f64 = 450.0;
         let truth = Vector3::new(0.0, (400.0f64.powi(2) - (800.0 - z).powi(2)).sqrt(), z);
         let fill = truth + Vector3::new(10.0, 20.0, -20.0);
         let terms = [

@@ -312,6 +312,9 @@ fn apply(
     (with_context, touched)
 }
 
+/// A completed take, its frames' leaves and how each frame was completed.
+type Completed = (Take, Vec<Option<u32>>, Vec<Method>);
+
 /// What is left missing in `with_context` (markers with no measured frame around them) from
 /// the model alone: the estimate from the principal markers, over time, where the frame has
 /// them all, else the best leaf's subspace fit; marked as the model's in `samples`. Gives the
@@ -323,7 +326,7 @@ fn complete(
     est: Option<Estimated>,
     samples: &mut [SampleInfo],
     opts: &FillOptions,
-) -> Result<(Take, Vec<Option<u32>>, Vec<Method>), FillError> {
+) -> Result<Completed, FillError> {
     if !with_context.missing.iter().any(|&x| x) {
         let methods = vec![Method::Measured; with_context.frames()];
         let leaves = match est {

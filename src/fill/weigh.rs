@@ -397,7 +397,9 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     let gain = (0..BINS)
         .rev()
         .find(|&b| esse[b].1 > 0.0 && mix_sums[b].0 > 0.0)
-        .map_or(1.0, |b| (esse[b].0 / esse[b].1) / (mix_sums[b].0 / mix_sums[b].1));
+        .map_or(1.0, |b| {
+            (esse[b].0 / esse[b].1) / (mix_sums[b].0 / mix_sums[b].1)
+        });
     let mut expected = [None; BINS];
     for b in 0..BINS {
         expected[b] = if esse[b].1 > 0.0 {
