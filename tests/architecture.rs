@@ -559,3 +559,33 @@ fn the_checks_see_what_they_check() {
     let store = sources(&["src/store"]);
     assert!(store.iter().any(|s| names_path(&s.code, "sled")));
 }
+
+/// The test files are not found by Cargo (`autotests = false`): one neither a `[[test]]` of
+/// `Cargo.toml` nor a module of `tests/suite.rs` would never run.
+#[test]
+fn every_test_file_is_run() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let manifest = std::fs::read_to_string(root.join("Cargo.toml")).unwrap();
+    let suite = std::fs::read_to_string(root.join("tests/suite.rs")).unwrap();
+    let mut missing = Vec::new();
+    for e in std::fs::read_dir(root.join("tests")).unwrap() {
+        let p = e.unwrap().path();
+        let name = p.file_name().unwrap().to_string_lossy().into_owned();
+        let target = if p.is_dir() && p.join("main.rs").exists() {
+            format!("tests/{name}/main.rs")
+        } else if name.ends_with(".rs") && name != "suite.rs" {
+            format!("tests/{name}")
+        } else {
+            continue;
+        };
+        let listed = suite.contains(&format!("#[path = \"{name}\"]"))
+            || manifest.contains(&format!("path = \"{target}\""));
+        if !listed {
+            missing.push(target);
+        }
+    }
+    assert!(
+        missing.is_empty(),
+        "never run: {missing:?}; add each to tests/suite.rs or as a [[test]] in Cargo.toml"
+    );
+}
