@@ -4,6 +4,8 @@
 //! suite <name>::` runs one of them). `tests/api/` (the HTTP service), `viewer_browser` and
 //! `python_client` are test binaries of their own (`Cargo.toml`, `[[test]]`); a new file here
 //! must be listed below or in `Cargo.toml` (`architecture::every_test_file_is_run` checks).
+//! Each module includes `tests/common/mod.rs` itself, as it did as a binary of its own.
+#![allow(clippy::duplicate_mod)]
 
 #[path = "architecture.rs"]
 mod architecture;

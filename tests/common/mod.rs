@@ -1,5 +1,4 @@
 //! Helpers shared by the integration tests (each test file includes this with `mod common;`).
-#![allow(dead_code)] // each test module includes it and uses a part
 
 use std::path::PathBuf;
 
