@@ -333,9 +333,12 @@ fn retraining_nothing_and_rolling_back_to_nothing_are_clear_errors() {
     assert!(store.generation_info(2).unwrap().is_none());
 }
 
+/// One take as `served` gives it: id, record, frames blob, original.
+type Served = (u32, TakeMeta, Option<Vec<u8>>, Option<Vec<u8>>);
+
 /// Everything a store serves, to compare a store before and after compaction: generation,
 /// fingerprint, each take's record, frames blob and original.
-fn served(store: &Store) -> Vec<(u32, TakeMeta, Option<Vec<u8>>, Option<Vec<u8>>)> {
+fn served(store: &Store) -> Vec<Served> {
     let gen = store.generation().unwrap();
     store
         .takes()

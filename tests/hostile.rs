@@ -1253,9 +1253,12 @@ impl Drop for KillOnDrop {
     }
 }
 
+/// An answer as `read_answer` gives it: status, headers, body.
+type Answer = (u16, Vec<(String, String)>, Vec<u8>);
+
 /// One answer read from a kept-alive connection: status, headers (names lower case) and the
 /// body (by its `Content-Length`); `None` when the connection closed first.
-fn read_answer(s: &mut TcpStream) -> Option<(u16, Vec<(String, String)>, Vec<u8>)> {
+fn read_answer(s: &mut TcpStream) -> Option<Answer> {
     let mut head = Vec::new();
     let mut byte = [0u8; 1];
     while !head.ends_with(b"\r\n\r\n") {
