@@ -91,7 +91,7 @@ fn a_generation_is_switched_to_whole_and_the_one_before_the_previous_is_swept() 
             Ok(vec![carried(ids[2], &[7, 8, 9, 10, 11, 12])])
         })
         .unwrap();
-    assert_eq!(replaced, 1);
+    assert_eq!(replaced, Some(1));
     assert_eq!(s.generation().unwrap(), 2);
     assert_eq!(s.generations().previous, Some(1));
     assert_eq!(
@@ -204,6 +204,78 @@ fn a_generation_left_half_built_is_swept_when_the_store_opens() {
         s.begin_generation(b"model two", "retrain", None).unwrap(),
         2
     );
+}
+
+/// A store without a model (a body the service had none of): takes kept without generation
+/// parts; a bind refused; its first generation built beside them and switched to in one step
+/// (unbound until then, swept if cut short).
+#[test]
+fn a_store_without_a_model_is_bound_by_its_first_generation_whole_or_not_at_all() {
+    let dir = tempfile::tempdir().unwrap();
+    let new_take = |name: &'static str, m: &'static TakeMeta| NewTake {
+        meta: m,
+        signatures: &[],
+        frames_blob: None,
+        import: None,
+        original: Some(name.as_bytes().to_vec()),
+        attrs: None,
+    };
+    let (ma, mb) = (
+        Box::leak(Box::new(meta("a"))),
+        Box::leak(Box::new(meta("b"))),
+    );
+    let ids = {
+        let s = Store::open(dir.path(), true).unwrap();
+        let a = s.put_take_unbound(new_take("a", ma)).unwrap();
+        let b = s.put_take_unbound(new_take("b", mb)).unwrap();
+        assert!(!s.is_bound());
+        assert_eq!(s.takes().unwrap().len(), 2);
+        // A take without its original has no frames at all: refused.
+        let bare = NewTake {
+            original: None,
+            ..new_take("c", ma)
+        };
+        assert!(s.put_take_unbound(bare).is_err());
+        // Binding would serve takes that have no parts: refused.
+        assert!(s.bind(b"model one", Some(&config())).is_err());
+        // A first generation cut short (no switch): swept at the next open, takes kept.
+        s.begin_first_generation(b"model one", &config()).unwrap();
+        assert!(!s.is_bound());
+        vec![a, b]
+    };
+    let s = Store::open(dir.path(), false).unwrap();
+    assert_eq!((s.is_bound(), s.generations().building), (false, None));
+    assert_eq!(s.takes().unwrap().len(), 2);
+    // Built whole: every take's parts, then the switch binds the store.
+    let g = s.begin_first_generation(b"model one", &config()).unwrap();
+    s.put_generation_parts(g, ids[0], 20, &[sig_of(&[1, 2, 3, 4, 5, 6])], vec![1; 8])
+        .unwrap();
+    // A take that came meanwhile (the only write a first build lets in) is carried at the
+    // switch; with it missing, nothing switches.
+    let err = s.switch_generation(g, |_| Ok(Vec::new())).unwrap_err();
+    assert!(matches!(err, StoreError::Generation(..)), "{err}");
+    assert!(!s.is_bound());
+    let replaced = s
+        .switch_generation(g, |missing| {
+            assert_eq!(missing, &ids[1..]);
+            Ok(vec![carried(ids[1], &[4, 5, 6, 7, 8, 9])])
+        })
+        .unwrap();
+    assert_eq!(replaced, None);
+    assert_eq!(s.generation().unwrap(), g);
+    assert_eq!(s.generations().previous, None);
+    assert_eq!(
+        s.fingerprint().unwrap(),
+        Some(mocapdb::store::fingerprint(b"model one"))
+    );
+    assert!(s.check().unwrap().incomplete_takes.is_empty());
+    assert_eq!(s.take(ids[1]).unwrap().unwrap().classified_frames, 20);
+    // Bound now: an unbound write is refused, naming why.
+    let late = Box::leak(Box::new(meta("late")));
+    assert!(matches!(
+        s.put_take_unbound(new_take("late", late)),
+        Err(StoreError::Bound)
+    ));
 }
 
 fn sample(name: &str) -> PathBuf {
@@ -333,12 +405,12 @@ fn retraining_nothing_and_rolling_back_to_nothing_are_clear_errors() {
     assert!(store.generation_info(2).unwrap().is_none());
 }
 
-/// One take as `served` gives it: id, record, frames blob, original.
-type Served = (u32, TakeMeta, Option<Vec<u8>>, Option<Vec<u8>>);
+/// A take as a store serves it: id, record, frames blob, original.
+type ServedTake = (u32, TakeMeta, Option<Vec<u8>>, Option<Vec<u8>>);
 
 /// Everything a store serves, to compare a store before and after compaction: generation,
 /// fingerprint, each take's record, frames blob and original.
-fn served(store: &Store) -> Vec<Served> {
+fn served(store: &Store) -> Vec<ServedTake> {
     let gen = store.generation().unwrap();
     store
         .takes()

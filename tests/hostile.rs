@@ -1253,7 +1253,7 @@ impl Drop for KillOnDrop {
     }
 }
 
-/// An answer as `read_answer` gives it: status, headers, body.
+/// Status, headers and body of an answer.
 type Answer = (u16, Vec<(String, String)>, Vec<u8>);
 
 /// One answer read from a kept-alive connection: status, headers (names lower case) and the
