@@ -282,6 +282,40 @@ fn weights_of(mse: &[Option<f64>; SOURCES.len()]) -> [f64; SOURCES.len()] {
     w
 }
 
+/// Per depth octave, the squared error sum and count of the stretches' `mixes` (before they
+/// are held and joined) against the truth in their `frames`.
+fn mix_errors(mixes: &[Vec<Option<[f64; 3]>>], frames: &[&Frames]) -> [(f64, f64); BINS] {
+    let mut mix_sums = [(0.0f64, 0.0f64); BINS];
+    for (values, fs) in mixes.iter().zip(frames) {
+        for (v, (b, _, truth)) in values.iter().zip(fs.iter()) {
+            if let Some(v) = v {
+                mix_sums[*b].0 += d2(v, truth);
+                mix_sums[*b].1 += 1.0;
+            }
+        }
+    }
+    mix_sums
+}
+
+/// Per depth octave, the mix's mean squared error: measured (`mix_sums`) where a stretch
+/// reached, else the weighted extrapolated errors of its sources.
+fn mix_mse_of(
+    mix_sums: &[(f64, f64); BINS],
+    weights: &[[f64; SOURCES.len()]; BINS],
+    mse: &[[Option<f64>; SOURCES.len()]; BINS],
+) -> [Option<f64>; BINS] {
+    std::array::from_fn(|b| {
+        if mix_sums[b].1 > 0.0 {
+            Some(mix_sums[b].0 / mix_sums[b].1)
+        } else {
+            let m: f64 = (0..SOURCES.len())
+                .map(|s| weights[b][s] * mse[b][s].unwrap_or(0.0))
+                .sum();
+            (m > 0.0).then_some(m)
+        }
+    })
+}
+
 /// The weights and expected errors for `gap` (its marker hidden and `given` the markers its
 /// sources may use), simulated on the take.
 pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
@@ -350,7 +384,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
     // Each stretch filled with the weights the other stretches give (leave one out), so a lucky
     // source on one stretch does not vouch for itself.
-    let mixes: Vec<Vec<Option<[f64; 3]>>> = sims
+    let mut mixes: Vec<Vec<Option<[f64; 3]>>> = sims
         .iter()
         .enumerate()
         .map(|(i, (_, frames))| {
@@ -364,27 +398,9 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         .collect();
     let stretches: Vec<Gap> = at.iter().map(|&s| stretch(s)).collect();
     let frames: Vec<&Frames> = sims.iter().map(|(_, f)| f).collect();
-    let mut mix_sums = [(0.0f64, 0.0f64); BINS];
-    for (values, fs) in mixes.iter().zip(&frames) {
-        for (v, (b, _, truth)) in values.iter().zip(fs.iter()) {
-            if let Some(v) = v {
-                mix_sums[*b].0 += d2(v, truth);
-                mix_sums[*b].1 += 1.0;
-            }
-        }
-    }
-    let mix_mse: [Option<f64>; BINS] = std::array::from_fn(|b| {
-        if mix_sums[b].1 > 0.0 {
-            Some(mix_sums[b].0 / mix_sums[b].1)
-        } else {
-            let m: f64 = (0..SOURCES.len())
-                .map(|s| weights[b][s] * mse[b][s].unwrap_or(0.0))
-                .sum();
-            (m > 0.0).then_some(m)
-        }
-    });
+    let mix_sums = mix_errors(&mixes, &frames);
+    let mix_mse = mix_mse_of(&mix_sums, &weights, &mse);
     // Each stretch's mix held to the distances its marker keeps, as the gap's will be.
-    let mut mixes = mixes;
     for (values, g) in mixes.iter_mut().zip(&stretches) {
         let partners = super::constrain::partners(ctx, g, &setup.donors);
         super::constrain::hold(ctx, g, &partners, values, &|fr| mix_mse[bin(g.depth(fr))]);
