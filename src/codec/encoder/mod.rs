@@ -49,8 +49,9 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
     let g = Geometry::new(model);
     let st = &opts.steps;
     // Root: origin steps a fifth of ε; heading so that a point 0.5 m from the root moves as much.
-    let s_o = step_or("origin step", st.origin_mm, 0.2 * tol)?;
-    let s_h = step_or("heading step", st.heading_rad, s_o / 500.0)?;
+    // As the stream stores them (f32): the roots and local targets are built with these.
+    let s_o = f32_down(step_or("origin step", st.origin_mm, 0.2 * tol)?);
+    let s_h = f32_down(step_or("heading step", st.heading_rad, s_o / 500.0)?);
     let prep = prepare(&g, &sel, tol, s_o, s_h, opts)?;
     let (base, cap) = base_params(&g, &prep, tol, s_o, s_h, opts)?;
     let coder = Coder {
