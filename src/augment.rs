@@ -52,30 +52,10 @@ pub fn mirror(take: &Take) -> Take {
     mirror_with(take, &pairs)
 }
 
-/// [`mirror`] with the left/right `pairs` given (a model's `profile.pairs`).
+/// [`mirror`] with the left/right `pairs` given (a model's `profile.pairs`):
+/// [`crate::profile::mirror_take`].
 pub fn mirror_with(take: &Take, pairs: &[[String; 2]]) -> Take {
-    let p = take.points();
-    let source = crate::profile::mirror_map(pairs, &take.labels);
-    let mut positions_mm = Vec::with_capacity(take.positions_mm.len());
-    let mut missing = Vec::with_capacity(take.missing.len());
-    for f in 0..take.frames() {
-        for &src in &source {
-            let a = (f * p + src) * 3;
-            positions_mm.extend_from_slice(&[
-                -take.positions_mm[a],
-                take.positions_mm[a + 1],
-                take.positions_mm[a + 2],
-            ]);
-            missing.push(take.missing[f * p + src]);
-        }
-    }
-    Take {
-        name: format!("{}-mirrored", take.name),
-        fps: take.fps,
-        labels: take.labels.clone(),
-        positions_mm,
-        missing,
-    }
+    crate::profile::mirror_take(take, pairs)
 }
 
 /// Adds uniform noise in `[-amplitude_mm, amplitude_mm]` to every coordinate.

@@ -95,13 +95,19 @@ fn crash_writer_child() {
 fn killed_writer_leaves_whole_takes_only() {
     let dir = tempfile::tempdir().unwrap();
     let exe = std::env::current_exe().unwrap();
+    // The child test's name as this binary's harness knows it (`store_crash::...` in the
+    // suite: `module_path!` is `suite::store_crash`).
+    let child_test = match module_path!().split_once("::") {
+        Some((_, module)) => format!("{module}::crash_writer_child"),
+        None => "crash_writer_child".to_string(),
+    };
     let mut acked: Vec<u64> = Vec::new();
     let mut next = 0u64;
     let mut rng = ChaCha8Rng::seed_from_u64(99);
     for round in 0..4 {
         let mut child = Command::new(&exe)
             .args([
-                "crash_writer_child",
+                child_test.as_str(),
                 "--exact",
                 "--nocapture",
                 "--test-threads=1",

@@ -161,6 +161,34 @@ impl BodyProfile {
     }
 }
 
+/// `take`'s mirror image: world X negated and each point's samples taken from its left/right
+/// counterpart by `pairs` (points without one keep their own), so a left-hand wave becomes a
+/// right-hand one. Named `<name>-mirrored`.
+pub fn mirror_take(take: &crate::take::Take, pairs: &[[String; 2]]) -> crate::take::Take {
+    let p = take.points();
+    let source = mirror_map(pairs, &take.labels);
+    let mut positions_mm = Vec::with_capacity(take.positions_mm.len());
+    let mut missing = Vec::with_capacity(take.missing.len());
+    for f in 0..take.frames() {
+        for &src in &source {
+            let a = (f * p + src) * 3;
+            positions_mm.extend_from_slice(&[
+                -take.positions_mm[a],
+                take.positions_mm[a + 1],
+                take.positions_mm[a + 2],
+            ]);
+            missing.push(take.missing[f * p + src]);
+        }
+    }
+    crate::take::Take {
+        name: format!("{}-mirrored", take.name),
+        fps: take.fps,
+        labels: take.labels.clone(),
+        positions_mm,
+        missing,
+    }
+}
+
 /// For each label, the index of its counterpart under `pairs` (itself when it has none).
 pub fn mirror_map(pairs: &[[String; 2]], labels: &[String]) -> Vec<usize> {
     let index = |l: &str| labels.iter().position(|x| x == l);

@@ -264,7 +264,7 @@ impl super::Index {
         take: &crate::take::Take,
         range: Option<std::ops::Range<usize>>,
     ) -> super::Result<super::Query> {
-        let m = crate::augment::mirror_with(take, &self.model.profile.pairs);
+        let m = crate::profile::mirror_take(take, &self.model.profile.pairs);
         self.query_of_take(&m, range)
     }
 }

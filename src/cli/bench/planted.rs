@@ -308,7 +308,28 @@ pub fn train_model(takes: &[Take]) -> Result<Vec<u8>> {
     Ok(artifact::to_bytes(&m))
 }
 
-/// The class of a CMU trial description: `run` (run, jog), `walk`, or `other`.
+/// Brute-force DTW's latency over the stored takes' trajectories `texts` (feature rows of `d`
+/// values), for the first `cfg.scale_dtw_queries` planted queries.
+fn dtw_latency(
+    index: &Index,
+    planted: &[Planted],
+    texts: &[Vec<f32>],
+    d: usize,
+    cfg: &BenchConfig,
+) -> Result<Latency> {
+    let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
+    let mut dlat = Vec::new();
+    for p in planted.iter().take(cfg.scale_dtw_queries) {
+        let t0 = Instant::now();
+        let qt = trajectories(index, std::slice::from_ref(&p.query))?.remove(0);
+        let _ = dtw::search(&qt, &refs, d, cfg.dtw_warp);
+        dlat.push(ms(t0));
+    }
+    Ok(Latency::of(dlat))
+}
+
+/// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
+/// frames, searched from sled and preloaded, with and without the refine, beside DTW.
 fn scale(
     model_bytes: &[u8],
     takes: &[Take],
@@ -405,15 +426,7 @@ fn scale(
         "index + refine at scale",
         Some(&family),
     )?;
-    let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
-    let mut dlat = Vec::new();
-    for p in planted.iter().take(cfg.scale_dtw_queries) {
-        let t0 = Instant::now();
-        let qt = trajectories(&index, std::slice::from_ref(&p.query))?.remove(0);
-        let _ = dtw::search(&qt, &refs, d, cfg.dtw_warp);
-        dlat.push(ms(t0));
-    }
-    let dtw_latency = Latency::of(dlat);
+    let dtw_latency = dtw_latency(&index, planted, &texts, d, cfg)?;
     Ok(ScaleReport {
         frames,
         takes: family_of.len(),
