@@ -294,11 +294,12 @@ fn fill_generation(
         let index = Index::open_at(store.clone(), gen)?;
         // A first generation reads its takes back through itself (its model's labels are
         // theirs; it holds no frames of them yet).
+        let first = old.is_none();
         let old = match old {
             Some(o) => o,
             None => Index::open_at(store.clone(), gen)?,
         };
-        let report = RetrainReport {
+        let mut report = RetrainReport {
             trained_on_takes: trained.takes,
             trained_on_frames: trained.report.frames,
             training: Some(trained.report),
@@ -309,6 +310,11 @@ fn fill_generation(
                 crate::store::fingerprint(trained.bytes),
             )?
         };
+        if first {
+            // Nothing was served before it.
+            report.old_generation = 0;
+            report.old_leaves = 0;
+        }
         let mut built = Built {
             index,
             old,

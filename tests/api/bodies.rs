@@ -603,6 +603,13 @@ async fn a_marker_set_without_a_model_keeps_its_takes_until_its_first_retrain_tr
         done["result"]["bodies"][0]["body"], "plug-in-gait",
         "{done}"
     );
+    // Its first model: nothing was served before it.
+    let report = &done["result"]["bodies"][0];
+    assert_eq!(
+        (&report["old_generation"], &report["new_generation"]),
+        (&serde_json::json!(0), &serde_json::json!(1)),
+        "{done}"
+    );
     let (_, b) = app.get_json("/v1/bodies").await;
     let pig = (b["bodies"].as_array().unwrap().iter())
         .find(|x| x["name"] == "plug-in-gait")
