@@ -310,33 +310,24 @@ fn host_name(host: &str) -> &str {
 /// matches (404), is a write when it is `PUT`, `DELETE` or `PATCH`, as it would be on any
 /// route, so the token is asked for before the method is refused.
 fn is_write(req: &Request) -> bool {
-    let op = req
-        .extensions()
-        .get::<MatchedPath>()
-        .and_then(|p| super::ops_of(p.as_str()))
-        .and_then(|ops| {
-            ops.iter()
-                .find(|o| o.method.eq_ignore_ascii_case(req.method().as_str()))
-        });
-    match op {
+    match route_op(req) {
         Some(op) => op.write,
         None => matches!(*req.method(), Method::PUT | Method::DELETE | Method::PATCH),
     }
+}
+
+/// The operation of [`super::ROUTES`] the request's matched route and method name, if any.
+fn route_op(req: &Request) -> Option<&'static super::Op> {
+    let ops = super::ops_of(req.extensions().get::<MatchedPath>()?.as_str())?;
+    ops.iter()
+        .find(|o| o.method.eq_ignore_ascii_case(req.method().as_str()))
 }
 
 /// Whether the request may take a heavy-request slot: its route's method is flagged heavy in
 /// [`super::ROUTES`] (a `GET` only with a `fill` parameter that is not `false`: frames are
 /// decoded without a slot otherwise).
 fn is_heavy(req: &Request) -> bool {
-    let heavy = req
-        .extensions()
-        .get::<MatchedPath>()
-        .and_then(|p| super::ops_of(p.as_str()))
-        .and_then(|ops| {
-            ops.iter()
-                .find(|o| o.method.eq_ignore_ascii_case(req.method().as_str()))
-        })
-        .is_some_and(|o| o.heavy);
+    let heavy = route_op(req).is_some_and(|o| o.heavy);
     if !heavy || *req.method() != Method::GET {
         return heavy;
     }
