@@ -218,18 +218,15 @@ pub fn nearest<'a>(
             // Every window dismissed: the take cannot be among the m best.
             continue;
         }
-        let near = Near {
-            take,
-            distance: top.0,
-            rows: sc.rows(top.1, f.len()),
-        };
-        let key = |n: &Near| (n.distance, n.take);
-        if best.len() >= m && key(&near) >= key(&best[m - 1]) {
-            continue;
-        }
-        let at = best.partition_point(|b| key(b) <= key(&near));
-        best.insert(at, near);
-        best.truncate(m);
+        keep_best(
+            &mut best,
+            Near {
+                take,
+                distance: top.0,
+                rows: sc.rows(top.1, f.len()),
+            },
+            m,
+        );
     }
     for b in &mut best {
         b.distance = b.distance.sqrt();
@@ -277,23 +274,32 @@ pub fn nearest_masked<'a>(
         if top.0 == f32::INFINITY {
             continue;
         }
-        let near = Near {
-            take,
-            distance: top.0,
-            rows: sc.rows(top.1, f.len()),
-        };
-        let key = |n: &Near| (n.distance, n.take);
-        if best.len() >= m && key(&near) >= key(&best[m - 1]) {
-            continue;
-        }
-        let at = best.partition_point(|b| key(b) <= key(&near));
-        best.insert(at, near);
-        best.truncate(m);
+        keep_best(
+            &mut best,
+            Near {
+                take,
+                distance: top.0,
+                rows: sc.rows(top.1, f.len()),
+            },
+            m,
+        );
     }
     for b in &mut best {
         b.distance = b.distance.sqrt();
     }
     best
+}
+
+/// Puts `near` into `best`, the `m` nearest so far in order of (distance, take), if it is one
+/// of them.
+fn keep_best(best: &mut Vec<Near>, near: Near, m: usize) {
+    let key = |n: &Near| (n.distance, n.take);
+    if best.len() >= m && key(&near) >= key(&best[m - 1]) {
+        return;
+    }
+    let at = best.partition_point(|b| key(b) <= key(&near));
+    best.insert(at, near);
+    best.truncate(m);
 }
 
 #[cfg(test)]

@@ -444,6 +444,15 @@ impl Store {
         self.space.check(&self.path, bytes)
     }
 
+    /// Runs the write `f` once `check` (a [`Store::room`] for its size, or
+    /// [`Space::working`] for a write that frees space) let it, and notes its sled errors: after
+    /// one, every write is refused ([`StoreError::Unwritable`]). The writes requests make go
+    /// through here.
+    fn write<T>(&self, check: Result<()>, f: impl FnOnce() -> Result<T>) -> Result<T> {
+        check?;
+        self.space.note(f())
+    }
+
     /// Whether the store takes writes now, with the free space and the floor.
     pub fn writability(&self) -> Writability {
         self.space.writability(&self.path, 0)
@@ -468,8 +477,7 @@ impl Store {
     /// generation 1), checked against the served generation after. Returns the configuration
     /// in force (the stored one when `config` is `None`).
     pub fn bind(&self, model_bytes: &[u8], config: Option<&IndexConfig>) -> Result<IndexConfig> {
-        let r = self.bind_written(model_bytes, config);
-        self.space.note(r)
+        self.write(Ok(()), || self.bind_written(model_bytes, config))
     }
 
     /// The write of [`Store::bind`], its sled errors not yet noted.
@@ -565,9 +573,7 @@ impl Store {
     /// [`Store::switch_generation`] are serialised, so a take is never committed into a
     /// generation that a switch has just replaced.
     pub fn put_take_in(&self, gen: Generation, t: NewTake<'_>) -> Result<TakeId> {
-        self.room(t.bytes())?;
-        let r = self.put_take_in_written(gen, t);
-        self.space.note(r)
+        self.write(self.room(t.bytes()), || self.put_take_in_written(gen, t))
     }
 
     /// The write of [`Store::put_take_in`], its sled errors not yet noted.
@@ -617,9 +623,7 @@ impl Store {
     /// A take of the same name is replaced. Refused with [`StoreError::Bound`] once the store is
     /// bound, and for a take without its original (the only source of its frames until then).
     pub fn put_take_unbound(&self, t: NewTake<'_>) -> Result<TakeId> {
-        self.room(t.bytes())?;
-        let r = self.put_take_unbound_written(t);
-        self.space.note(r)
+        self.write(self.room(t.bytes()), || self.put_take_unbound_written(t))
     }
 
     /// The write of [`Store::put_take_unbound`], its sled errors not yet noted.
@@ -727,16 +731,13 @@ impl Store {
 
     /// Makes every write so far durable.
     pub fn flush(&self) -> Result<()> {
-        self.space
-            .note(self.db.flush().map(drop).map_err(StoreError::from))
+        self.write(Ok(()), || Ok(self.db.flush().map(drop)?))
     }
 
     /// Removes a take and all its parts, in every generation, in one batch, flushed; false if
     /// there was none.
     pub fn delete_take(&self, id: TakeId) -> Result<bool> {
-        self.space.working()?;
-        let r = self.delete_take_written(id);
-        self.space.note(r)
+        self.write(self.space.working(), || self.delete_take_written(id))
     }
 
     /// The write of [`Store::delete_take`], its sled errors not yet noted.
@@ -816,9 +817,7 @@ impl Store {
         id: TakeId,
         edit: impl FnOnce(&[String]) -> std::result::Result<Vec<String>, String>,
     ) -> Result<Option<std::result::Result<TakeAttrs, String>>> {
-        self.room(4096)?;
-        let r = self.update_tags_written(id, edit);
-        self.space.note(r)
+        self.write(self.room(4096), || self.update_tags_written(id, edit))
     }
 
     /// The write of [`Store::update_tags`], its sled errors not yet noted.
@@ -885,10 +884,11 @@ impl Store {
         made_by: &str,
         report: Option<serde_json::Value>,
     ) -> Result<Generation> {
-        self.space
-            .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR)?;
-        let r = self.begin(model_bytes, made_by, report, None);
-        self.space.note(r)
+        self.write(
+            self.space
+                .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR),
+            || self.begin(model_bytes, made_by, report, None),
+        )
     }
 
     /// Starts the first generation of a store that holds takes but no model (a body stored
@@ -902,10 +902,11 @@ impl Store {
         model_bytes: &[u8],
         config: &IndexConfig,
     ) -> Result<Generation> {
-        self.space
-            .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR)?;
-        let r = self.begin(model_bytes, "bind", None, Some(config));
-        self.space.note(r)
+        self.write(
+            self.space
+                .check_times(&self.path, model_bytes.len() as u64, MODEL_WRITE_FACTOR),
+            || self.begin(model_bytes, "bind", None, Some(config)),
+        )
     }
 
     /// The write of [`Store::begin_generation`] and [`Store::begin_first_generation`], its
@@ -975,10 +976,9 @@ impl Store {
         signatures: &[Signature],
         frames_blob: Vec<u8>,
     ) -> Result<bool> {
-        self.room(frames_blob.len() as u64 + (64 << 10))?;
-        let r =
-            self.put_generation_parts_written(gen, id, classified_frames, signatures, frames_blob);
-        self.space.note(r)
+        self.write(self.room(frames_blob.len() as u64 + (64 << 10)), || {
+            self.put_generation_parts_written(gen, id, classified_frames, signatures, frames_blob)
+        })
     }
 
     /// The write of [`Store::put_generation_parts`], its sled errors not yet noted.
@@ -1033,9 +1033,9 @@ impl Store {
         gen: Generation,
         carry: impl FnOnce(&[TakeId]) -> Result<Vec<CarriedTake>>,
     ) -> Result<Option<Generation>> {
-        self.room(64 << 10)?;
-        let r = self.switch_generation_written(gen, carry);
-        self.space.note(r)
+        self.write(self.room(64 << 10), || {
+            self.switch_generation_written(gen, carry)
+        })
     }
 
     /// The write of [`Store::switch_generation`], its sled errors not yet noted.
@@ -1201,9 +1201,9 @@ impl Store {
     /// Stores calibration `name` unless one of that name exists (then `false`, nothing
     /// written); flushed before it returns.
     pub fn insert_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
-        self.room(value.len() as u64)?;
-        let r = self.insert_calibration_written(name, value);
-        self.space.note(r)
+        self.write(self.room(value.len() as u64), || {
+            self.insert_calibration_written(name, value)
+        })
     }
 
     /// The write of [`Store::insert_calibration`], its sled errors not yet noted.
@@ -1222,9 +1222,9 @@ impl Store {
     /// Replaces calibration `name` if it exists (`false`, nothing written, if not: a delete
     /// meanwhile wins); flushed before it returns.
     pub fn replace_calibration(&self, name: &str, value: &[u8]) -> Result<bool> {
-        self.room(value.len() as u64)?;
-        let r = self.replace_calibration_written(name, value);
-        self.space.note(r)
+        self.write(self.room(value.len() as u64), || {
+            self.replace_calibration_written(name, value)
+        })
     }
 
     /// The write of [`Store::replace_calibration`], its sled errors not yet noted.
@@ -1245,9 +1245,9 @@ impl Store {
 
     /// Removes calibration `name`; `false` when there was none. Flushed before it returns.
     pub fn delete_calibration(&self, name: &str) -> Result<bool> {
-        self.space.working()?;
-        let r = self.delete_calibration_written(name);
-        self.space.note(r)
+        self.write(self.space.working(), || {
+            self.delete_calibration_written(name)
+        })
     }
 
     /// The write of [`Store::delete_calibration`], its sled errors not yet noted.
