@@ -445,6 +445,7 @@ paths:
         - {name: unit_force, in: query, schema: {type: boolean, default: false}, description: "Take `unit` even when it makes the performer implausibly tall or short (the import report's `unit.reason` then says `forced`)."}
         - {name: profile, in: query, schema: {type: string}, description: "How joint or marker names are read: `auto` (default), `raw`, or a built-in profile (cmu-bvh, cmu-asf, bandai, mixamo, unity-humanoid, xsens-mvn, smpl, canonical, cmu-41, plug-in-gait) or the service's configured one"}
         - {name: body, in: query, schema: {type: string}, description: "The body the file goes to (`GET /v1/bodies`); default: the one its labels name (a skeleton rig: `canonical-humanoid`; a marker set: its own; a set a few points short of a body's model: that body, the points estimated). None fits: 422 `unknown_body`, naming what the labels read as and what the nearest body lacks; several: 422 `ambiguous_body`."}
+        - {name: suggest, in: query, schema: {type: boolean, default: false}, description: "Answer `suggestions`, the tags of the stored take's 5 nearest tagged takes (as `GET /v1/takes/{id}/suggestions`); none is applied. When none can be made (the take's body has no model yet), `suggestions_error` says why; the upload is stored either way."}
       requestBody:
         required: true
         content:
@@ -685,6 +686,38 @@ paths:
               schema: {$ref: "#/components/schemas/Signature"}
         "400": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
+        "421": {$ref: "#/components/responses/Error"}
+        "422": {$ref: "#/components/responses/Error"}
+  /v1/takes/{id}/suggestions:
+    parameters:
+      - {name: id, in: path, required: true, schema: {type: integer}}
+    get:
+      summary: Tags suggested for the take by its nearest tagged takes
+      description: |
+        The take (whole, or its middle 2,048 feature rows when longer) is searched against the
+        takes of its body that carry a tag (refined search, one hit per take, the take itself
+        excluded); the `k` nearest vote with weights 1, 1/2, 1/3, ... by rank, and each of their
+        tags is suggested with its share of the vote as `confidence` and the takes that carry it.
+        Tags the take carries already are not suggested. Nothing is applied: `PATCH
+        /v1/takes/{id}` applies a tag. No tagged take: no suggestion (200).
+      parameters:
+        - {name: k, in: query, schema: {type: integer, minimum: 1, maximum: 50, default: 5}, description: Nearest tagged takes that vote.}
+      responses:
+        "200":
+          description: The suggestions, best first.
+          content:
+            application/json:
+              schema:
+                allOf:
+                  - type: object
+                    required: [take, body]
+                    properties:
+                      take: {type: integer}
+                      body: {type: string, description: The body searched.}
+                  - {$ref: "#/components/schemas/Suggested"}
+        "400": {$ref: "#/components/responses/Error"}
+        "404": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
         "421": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
   /v1/import:
@@ -1199,6 +1232,42 @@ components:
               nullable: true
               description: What import decided; null for takes stored before it was kept.
               allOf: [{$ref: "#/components/schemas/ImportInfo"}]
+            suggestions: {$ref: "#/components/schemas/Suggested"}
+            suggestions_error: {$ref: "#/components/schemas/SuggestionsError"}
+    Suggested:
+      type: object
+      description: The nearest tagged takes of a take and the tags they suggest.
+      required: [tagged_takes, neighbours, suggestions]
+      properties:
+        tagged_takes: {type: integer, description: Takes of the body carrying a tag (the take itself not counted).}
+        neighbours:
+          type: array
+          description: The nearest tagged takes, nearest first.
+          items:
+            type: object
+            required: [take, name, cost, tags]
+            properties:
+              take: {type: integer}
+              name: {type: string}
+              cost: {type: number, description: The refined search's cost of the match (mm per query row).}
+              tags: {type: array, items: {type: string}}
+        suggestions:
+          type: array
+          description: Best first.
+          items:
+            type: object
+            required: [tag, confidence, from]
+            properties:
+              tag: {type: string}
+              confidence: {type: number, minimum: 0, maximum: 1, description: "Share of the rank-weighted vote (1: every neighbour carries it)."}
+              from: {type: array, items: {type: integer}, description: The neighbours carrying it, nearest first.}
+    SuggestionsError:
+      type: object
+      description: Why an upload's `?suggest=true` answered no suggestions (the take is stored).
+      required: [code, message]
+      properties:
+        code: {type: string}
+        message: {type: string}
     ImportInfo:
       type: object
       required: [format, unit, profile, canonical, lacking, source_points]
@@ -1251,6 +1320,8 @@ components:
         compression_ratio: {type: number}
         max_frame_rms_mm: {type: number}
         import: {$ref: "#/components/schemas/ImportInfo"}
+        suggestions: {$ref: "#/components/schemas/Suggested"}
+        suggestions_error: {$ref: "#/components/schemas/SuggestionsError"}
     TakeFrames:
       type: object
       required: [id, name, labels, fps, from, to, frames]

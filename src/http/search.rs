@@ -300,7 +300,7 @@ fn mirrored(
 /// A stored take's range as the query: its stored signatures cut to the range (the same
 /// classification a decoded query would get, without decoding and classifying it again), and
 /// for a refined search its stored features.
-fn stored_query(
+pub(in crate::http) fn stored_query(
     index: &Index,
     id: TakeId,
     from: Option<usize>,
@@ -386,12 +386,12 @@ pub struct RefineReport {
 
 /// A search's query resolved: its signatures (one per index level), its length in frames and,
 /// for a refined search, its feature trajectory.
-struct Query {
-    sigs: Vec<crate::signature::Signature>,
-    frames: usize,
-    features: Option<Features>,
+pub(in crate::http) struct Query {
+    pub sigs: Vec<crate::signature::Signature>,
+    pub frames: usize,
+    pub features: Option<Features>,
     /// With `mirror`: the signatures and features of the query's mirror image.
-    mirrored: Option<(Vec<crate::signature::Signature>, Features)>,
+    pub mirrored: Option<(Vec<crate::signature::Signature>, Features)>,
 }
 
 fn run(index: &Index, mut b: SearchBody) -> Result<Json<SearchAnswer>, ApiError> {

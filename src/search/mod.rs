@@ -24,6 +24,7 @@ pub(crate) mod filter;
 pub(crate) mod matcher;
 pub mod ngram;
 pub mod refine;
+pub mod suggest;
 #[cfg(test)]
 mod testing;
 pub mod window;

@@ -114,6 +114,22 @@ impl Store {
         }
     }
 
+    /// Ids of the takes carrying at least one tag, in id order. Reads the tag index (one key
+    /// per take and tag), not the takes.
+    pub fn tagged_takes(&self) -> Result<Vec<TakeId>> {
+        let mut ids = Vec::new();
+        for k in self.db.scan_prefix([TAG]).keys() {
+            let k = k?;
+            // TAG, the tag, 0, the id.
+            if k.len() >= 6 && k[k.len() - 5] == 0 {
+                ids.push(be_u32(&k[k.len() - 4..]));
+            }
+        }
+        ids.sort_unstable();
+        ids.dedup();
+        Ok(ids)
+    }
+
     /// Ids of the takes `filter` admits, in id order. Reads the index of the filter's first
     /// tag (or the name index for a prefix alone), so it costs the takes of that tag (or
     /// prefix), not the store.

@@ -19,6 +19,7 @@ mod retrain;
 mod search;
 mod spec;
 mod studio;
+mod suggest;
 mod tags;
 mod takes;
 mod viewer;

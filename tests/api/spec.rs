@@ -139,6 +139,21 @@ async fn real_responses_validate_against_the_spec() {
     let path = format!("/v1/takes/{id}/signature");
     let (s, v) = app.get_json(&path).await;
     check(&spec, "/v1/takes/{id}/signature", "get", s, &v);
+    // Tag suggestions, on an upload and of a stored take, with a tagged neighbour.
+    let r = app
+        .client
+        .post(app.url("/v1/takes?name=w2&format=c3d&tags=walk&suggest=true"))
+        .body(std::fs::read(sample("c3d/07_01.c3d")).unwrap())
+        .send()
+        .await
+        .unwrap();
+    let s = r.status().as_u16();
+    let v: Value = r.json().await.unwrap();
+    assert!(v["suggestions"].is_object(), "{v}");
+    check(&spec, "/v1/takes", "post", s, &v);
+    let (s, v) = app.get_json(&format!("/v1/takes/{id}/suggestions")).await;
+    assert_eq!(v["suggestions"][0]["tag"], "walk", "{v}");
+    check(&spec, "/v1/takes/{id}/suggestions", "get", s, &v);
     // 07_12 has gaps at its start and end: filled, with every field the fill adds.
     for query in ["from=0&to=8", "from=0&to=8&fill=true", "fill=true&fps=240"] {
         let (s, v) = app

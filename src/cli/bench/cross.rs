@@ -8,7 +8,7 @@ use mocapdb::model::{self};
 use mocapdb::search::dtw;
 use mocapdb::search::refine::{self, RefineParams};
 use mocapdb::search::SearchParams;
-use mocapdb::store::{IndexConfig, TakeId};
+use mocapdb::store::{normalise_tags, IndexConfig, TakeId};
 use mocapdb::take::Take;
 use rayon::prelude::*;
 use serde::Serialize;
@@ -132,6 +132,36 @@ pub struct CrossQuery {
     /// DTW's cost (per query frame) of its best match and of its best CMU match.
     pub dtw_best_cost: f64,
     pub dtw_best_cmu_cost: Option<f64>,
+    /// The best tag the service suggests for the query ([`Index::suggest`], the database takes
+    /// tagged by their labels), and the time it took, classification included (ms).
+    pub suggested: Option<String>,
+    pub suggest_ms: f64,
+    /// The label of DTW's nearest take (1-nearest-neighbour DTW classification).
+    pub dtw_nearest: Option<String>,
+}
+
+/// Tags for new takes: the service's top suggestion against 1-nearest-neighbour DTW.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TagFigures {
+    pub queries: usize,
+    /// Queries whose top suggestion is their label.
+    pub accuracy: f64,
+    /// Queries whose DTW-nearest take carries their label.
+    pub dtw_1nn_accuracy: f64,
+    /// Time per query of the suggestion, classification included.
+    pub latency: Latency,
+}
+
+/// [`TagFigures`] of `queries`.
+fn tag_stats(queries: &[&CrossQuery]) -> TagFigures {
+    let n = queries.len().max(1) as f64;
+    let hit = |q: &CrossQuery, tag: &Option<String>| tag.as_deref() == Some(q.label.as_str());
+    TagFigures {
+        queries: queries.len(),
+        accuracy: queries.iter().filter(|q| hit(q, &q.suggested)).count() as f64 / n,
+        dtw_1nn_accuracy: queries.iter().filter(|q| hit(q, &q.dtw_nearest)).count() as f64 / n,
+        latency: Latency::of(queries.iter().map(|q| q.suggest_ms).collect()),
+    }
 }
 
 /// One method's answers over the queries.
@@ -180,6 +210,9 @@ pub struct CrossLabel {
     /// Mean CMU hits of five, ours and DTW.
     pub cmu_hits: f64,
     pub dtw_cmu_hits: f64,
+    /// Top suggested tag and DTW's nearest take: share of the queries they label right.
+    pub suggest_top1: f64,
+    pub dtw_1nn_top1: f64,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
@@ -232,6 +265,7 @@ pub struct CrossReport {
     pub ours: CrossMethod,
     pub dtw: CrossMethod,
     pub refined: CrossMethod,
+    pub tags: TagFigures,
     pub per_label: Vec<CrossLabel>,
     pub per_query: Vec<CrossQuery>,
 }
@@ -247,6 +281,7 @@ pub struct CrossPooled {
     pub ours: CrossMethod,
     pub dtw: CrossMethod,
     pub refined: CrossMethod,
+    pub tags: TagFigures,
     pub per_label: Vec<CrossLabel>,
     /// `(style, queries, ours precision@5, DTW precision@5, refined precision@5)`.
     pub per_style: Vec<(String, usize, f64, f64, f64)>,
@@ -387,6 +422,8 @@ fn label_stats(queries: &[&CrossQuery]) -> Vec<CrossLabel> {
                 refined_precision_at_5: mean(&|q| relevant(&q.refined)) / CROSS_K as f64,
                 cmu_hits: mean(&|q| cmu(&q.ours)),
                 dtw_cmu_hits: mean(&|q| cmu(&q.dtw)),
+                suggest_top1: mean(&|q| f64::from(q.suggested.as_deref() == Some(l))),
+                dtw_1nn_top1: mean(&|q| f64::from(q.dtw_nearest.as_deref() == Some(l))),
             }
         })
         .collect()
@@ -495,6 +532,7 @@ pub fn cross_source(
                 ours: method_stats(&all, Method::Ours),
                 dtw: method_stats(&all, Method::Dtw),
                 refined: method_stats(&all, Method::Refined),
+                tags: tag_stats(&all),
                 per_label: label_stats(&all),
                 per_style: of_rate
                     .iter()
@@ -601,6 +639,12 @@ fn cross_one(
         (cfg.feature_fps, &cfg.features),
     )?;
     let of_id: HashMap<TakeId, usize> = ids.iter().enumerate().map(|(j, &id)| (id, j)).collect();
+    // Every database take tagged by its label, for the tag suggestions.
+    for (j, &id) in ids.iter().enumerate() {
+        if let Some(Ok(tags)) = meta(j).label.clone().map(|l| normalise_tags([l])) {
+            index.store().update_tags(id, |_| Ok(tags))?;
+        }
+    }
     let d = index.feature_spec().dims();
     let texts = trajectories(&index, &db_takes)?;
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
@@ -719,6 +763,20 @@ fn cross_one(
             ..params.clone()
         };
         let (rres, refined_ms, refined_total_ms) = timed_search(&index, q, &rparams)?;
+        let t0 = Instant::now();
+        let sq = index.query_of_take(q, None)?;
+        let suggested = index
+            .suggest(
+                (&index.signatures(&sq.leaves), &sq.features),
+                CROSS_K,
+                None,
+                rparams.refine.clone().expect("refined"),
+            )?
+            .suggestions
+            .into_iter()
+            .next()
+            .map(|s| s.tag);
+        let suggest_ms = ms(t0);
         let refined: Vec<CrossHit> = rres
             .hits
             .iter()
@@ -790,6 +848,9 @@ fn cross_one(
                 .iter()
                 .find(|r| meta(r.0).source == Source::Cmu)
                 .map(|r| f64::from(r.1)),
+            suggested,
+            suggest_ms,
+            dtw_nearest: ranked.first().and_then(|r| meta(r.0).label.clone()),
         });
     }
 
@@ -797,6 +858,7 @@ fn cross_one(
     let ours = method_stats(&all, Method::Ours);
     let dtw_m = method_stats(&all, Method::Dtw);
     let refined_m = method_stats(&all, Method::Refined);
+    let tags = tag_stats(&all);
     let per_label = label_stats(&all);
 
     let mut by_source: Vec<SourceCount> = Vec::new();
@@ -859,6 +921,7 @@ fn cross_one(
         ours,
         dtw: dtw_m,
         refined: refined_m,
+        tags,
         per_label,
         per_query,
     };

@@ -299,6 +299,7 @@ pub(super) fn print_cross(
                 split(m)
             )?;
         }
+        tag_rows(stdout, &c.tags, &c.per_label)?;
         for l in &c.per_label {
             writeln!(stdout,
                 "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.0})  CMU hits {:.2} (DTW {:.2}) of 5",
@@ -367,6 +368,7 @@ pub(super) fn print_cross(
                 split(m)
             )?;
         }
+        tag_rows(stdout, &p.tags, &p.per_label)?;
         for l in &p.per_label {
             writeln!(stdout,
                 "    {:<16} {:>3} queries  precision@5 {:.3} (DTW {:.3}, refined {:.3}, chance {:.3}; database CMU {:.0} + Bandai {:.1})  CMU hits {:.2} (DTW {:.2}) of 5",
@@ -394,4 +396,26 @@ pub(super) fn print_cross(
         )?;
     }
     Ok(())
+}
+
+/// The tag-suggestion figures of a cross-source run: overall, then per label.
+fn tag_rows(
+    stdout: &mut dyn Write,
+    t: &super::cross::TagFigures,
+    per_label: &[super::cross::CrossLabel],
+) -> io::Result<()> {
+    writeln!(
+        stdout,
+        "  suggested tags ({} queries, the database tagged by label): top-1 accuracy {:.3} (1-nearest-neighbour DTW {:.3}), median {:.1} ms, p99 {:.1} ms per take",
+        t.queries, t.accuracy, t.dtw_1nn_accuracy, t.latency.median_ms, t.latency.p99_ms
+    )?;
+    let per: Vec<String> = per_label
+        .iter()
+        .map(|l| format!("{} {:.2}/{:.2}", l.label, l.suggest_top1, l.dtw_1nn_top1))
+        .collect();
+    writeln!(
+        stdout,
+        "    per label (suggested/DTW 1-NN): {}",
+        per.join(", ")
+    )
 }

@@ -6,12 +6,14 @@
 mod edit;
 mod frames;
 mod list;
+mod suggest;
 mod upload;
 
 pub use edit::{delete_take, patch_take, MAX_PATCH_BODY_BYTES};
 pub use frames::{frames, signature};
 pub use list::list;
 pub(super) use list::take_filter;
+pub use suggest::suggestions;
 pub use upload::ingest;
 pub(super) use upload::{parse_dest, parse_motion, read_motion_body, upload_options};
 

@@ -40,6 +40,10 @@ pub struct IngestQuery {
     pub tags: Option<String>,
     /// The body the take goes to; default: the one its labels name.
     pub body: Option<String>,
+    /// Answer the tags the take's nearest tagged takes suggest, as `suggestions`
+    /// (`GET /v1/takes/{id}/suggestions`); none are applied.
+    #[serde(default)]
+    pub suggest: bool,
 }
 
 impl IngestQuery {
@@ -200,6 +204,7 @@ pub async fn ingest(
         return ingest_asf_amc(state, q, retry, mp).await;
     }
     let opts = q.import_options(&state)?;
+    let suggest = q.suggest;
     let (body, format) = read_motion_body(&state, q.format.as_deref(), &headers, req).await?;
     // A full disk is answered (507) before the parse and the compression, not after.
     let store = state.bodies.primary().served.get().store().clone();
@@ -218,7 +223,7 @@ pub async fn ingest(
         store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
-    Ok(resp.into_response())
+    with_suggestions(&state, resp, suggest).await
 }
 
 /// A motion-file body (C3D, BVH or JSON frames): its bytes and which importer they go to.
@@ -465,6 +470,7 @@ async fn ingest_asf_amc(
         ));
     };
     let opts = q.import_options(&state)?;
+    let suggest = q.suggest;
     let st = state.clone();
     let resp = heavy(&state, move || {
         let name = q.name.clone().unwrap_or_else(|| "take".to_string());
@@ -490,7 +496,43 @@ async fn ingest_asf_amc(
         store_new(&st, &to, imp, q.replace, q.name.is_some(), upload, retry)
     })
     .await?;
-    Ok(resp.into_response())
+    with_suggestions(&state, resp, suggest).await
+}
+
+/// The answer of an upload, with `suggestions` ([`super::suggest`]) when `suggest`. The take
+/// is stored by then: suggestions that cannot be made (a body without a model) are not an
+/// error of the upload; the answer says why in `suggestions_error` instead.
+async fn with_suggestions(
+    state: &AppState,
+    stored: Stored,
+    suggest: bool,
+) -> Result<Response, ApiError> {
+    if !suggest {
+        return Ok(stored.into_response());
+    }
+    let (status, id, mut answer) = match &stored {
+        Stored::New(c) => (StatusCode::CREATED, c.ingested.id, serde_json::to_value(c)),
+        Stored::Existing(d) => (StatusCode::OK, d.summary.id, serde_json::to_value(d)),
+    };
+    let answer = answer
+        .as_mut()
+        .map_err(|e| ApiError::internal(e.to_string()))?;
+    let st = state.clone();
+    let made = crate::http::work::blocking(move || {
+        super::suggest::suggest_for(&st, id, super::suggest::DEFAULT_NEIGHBOURS)
+    })
+    .await;
+    match made {
+        Ok(s) => {
+            answer["suggestions"] =
+                serde_json::to_value(s.suggested).map_err(|e| ApiError::internal(e.to_string()))?;
+        }
+        Err(e) => {
+            tracing::info!(take = id, code = e.code, error = %e.message, "upload: no tag suggestions");
+            answer["suggestions_error"] = serde_json::json!({"code": e.code, "message": e.message});
+        }
+    }
+    Ok((status, Json(std::mem::take(answer))).into_response())
 }
 
 /// An upload's bytes as they came, kept with its take (`store.keep_originals`): `format` is
