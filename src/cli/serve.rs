@@ -415,7 +415,7 @@ fn open_modelless(
 
 pub fn serve(args: ServeArgs) -> Result<()> {
     let s = load_settings(&args)?;
-    init_tracing(&s.log.format, &s.log.level);
+    init_tracing(&s.log.format, &s.log.level)?;
     mocapdb::store::set_default_min_free_bytes(s.store.min_free_bytes);
     let addr: std::net::SocketAddr = s.server.bind.parse().with_context(|| {
         format!(
@@ -523,7 +523,14 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     Ok(())
 }
 
-fn init_tracing(format: &str, level: &str) {
+/// Logs to stderr: `text`, or `json` (one object per line; the lines of a request carry its
+/// span, `"span": {"request_id": ...}`, the id its answer's `X-Request-Id` names). Any other
+/// `log.format` is refused, rather than silently logging text to a pipeline that parses JSON.
+fn init_tracing(format: &str, level: &str) -> Result<()> {
+    anyhow::ensure!(
+        matches!(format, "text" | "json"),
+        "log.format = {format:?}: use \"text\" or \"json\" (MOCAPDB__LOG__FORMAT)"
+    );
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(level));
     use std::io::IsTerminal;
@@ -536,6 +543,7 @@ fn init_tracing(format: &str, level: &str) {
     } else {
         builder.try_init()
     };
+    Ok(())
 }
 
 #[derive(clap::Args)]

@@ -1,5 +1,5 @@
 //! The router's middleware, outermost first as [`stack`] applies it: CORS, request id, trace
-//! span, gzip, timeout, body limit, metrics, the refusal of encoded bodies, the `Host`
+//! span (and the access-log line of each answer), gzip, timeout, body limit, metrics, the refusal of encoded bodies, the `Host`
 //! allow-list and cross-site check of writes and heavy requests ([`Hosts`]), the
 //! internal-error log, the JSON error bodies, and innermost the bearer token on writes (the
 //! write flag of [`super::ROUTES`]).
@@ -15,7 +15,7 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tower_http::compression::CompressionLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
-use tower_http::trace::TraceLayer;
+use tower_http::trace::{DefaultOnResponse, TraceLayer};
 
 /// The middleware around `routes`, and the state they all read.
 pub(super) fn stack(
@@ -37,14 +37,24 @@ pub(super) fn stack(
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(middleware::from_fn_with_state(timeout, deadline))
         .layer(CompressionLayer::new().gzip(true))
-        .layer(TraceLayer::new_for_http().make_span_with(|req: &Request| {
-            let id = req
-                .headers()
-                .get("x-request-id")
-                .and_then(|v| v.to_str().ok())
-                .unwrap_or("-");
-            tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
-        }))
+        .layer(
+            TraceLayer::new_for_http()
+                .make_span_with(|req: &Request| {
+                    let id = req
+                        .headers()
+                        .get("x-request-id")
+                        .and_then(|v| v.to_str().ok())
+                        .unwrap_or("-");
+                    tracing::info_span!("request", method = %req.method(), uri = %req.uri(), request_id = %id)
+                })
+                // One line per answered request at `info` (an access log): its status and
+                // latency, inside the request's span, so it carries the request id.
+                .on_response(
+                    DefaultOnResponse::new()
+                        .level(tracing::Level::INFO)
+                        .latency_unit(tower_http::LatencyUnit::Millis),
+                ),
+        )
         .layer(PropagateRequestIdLayer::new(x_request_id.clone()))
         .layer(SetRequestIdLayer::new(x_request_id, MakeRequestUuid))
         .with_state(state);
