@@ -1,6 +1,8 @@
 //! `mocapdb serve` and `mocapdb healthcheck` as processes: bootstrap on a fresh folder,
 //! refuse an exposed bind without a token, stop cleanly on SIGTERM; logs as text or JSON lines.
 
+mod common;
+
 use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 
@@ -103,17 +105,11 @@ fn an_exposed_bind_without_a_token_is_refused() {
 fn start_logging(
     dir: &std::path::Path,
     env: &[(&str, &str)],
-) -> (
-    Child,
-    String,
-    std::sync::Arc<std::sync::Mutex<Vec<String>>>,
-) {
+) -> (Child, String, std::sync::Arc<std::sync::Mutex<Vec<String>>>) {
     let model = dir.join("model.bin");
-    std::fs::copy(
-        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/model-v2.bin"),
-        &model,
-    )
-    .unwrap();
+    if !model.exists() {
+        std::fs::copy(common::root().join("tests/fixtures/model-v2.bin"), &model).unwrap();
+    }
     let mut cmd = bin();
     cmd.args(["serve", "--bind", "127.0.0.1:0", "--store"])
         .arg(dir.join("store"))
@@ -139,7 +135,10 @@ fn start_logging(
     let mut out = BufReader::new(child.stdout.take().unwrap()).lines();
     let addr = loop {
         let Some(Ok(line)) = out.next() else {
-            panic!("server exited before listening: {:?}", lines.lock().unwrap());
+            panic!(
+                "server exited before listening: {:?}",
+                lines.lock().unwrap()
+            );
         };
         if let Some(rest) = line.strip_prefix("mocapdb listening on http://") {
             break rest.trim().to_string();
@@ -149,17 +148,25 @@ fn start_logging(
     (child, addr, lines)
 }
 
-/// `GET path` over a plain connection: the status line and the `x-request-id` header.
-fn get_request_id(addr: &str, path: &str) -> (String, String) {
+/// `method path` with `body` over a plain connection: the whole answer, head and body.
+fn http(addr: &str, method: &str, path: &str, body: &[u8]) -> String {
     use std::io::{Read, Write};
     let mut c = std::net::TcpStream::connect(addr).unwrap();
     write!(
         c,
-        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Length: {}\r\nConnection: close\r\n\r\n",
+        body.len()
     )
     .unwrap();
-    let mut answer = String::new();
-    c.read_to_string(&mut answer).unwrap();
+    c.write_all(body).unwrap();
+    let mut answer = Vec::new();
+    c.read_to_end(&mut answer).unwrap();
+    String::from_utf8_lossy(&answer).into_owned()
+}
+
+/// `GET path` over a plain connection: the status line and the `x-request-id` header.
+fn get_request_id(addr: &str, path: &str) -> (String, String) {
+    let answer = http(addr, "GET", path, b"");
     let status = answer.lines().next().unwrap_or_default().to_string();
     let id = answer
         .lines()
@@ -182,10 +189,7 @@ fn lines_with(lines: &std::sync::Mutex<Vec<String>>, needle: &str) -> Vec<String
         }
         std::thread::sleep(std::time::Duration::from_millis(25));
     }
-    panic!(
-        "no log line mentions {needle}: {:?}",
-        lines.lock().unwrap()
-    );
+    panic!("no log line mentions {needle}: {:?}", lines.lock().unwrap());
 }
 
 #[test]
@@ -227,7 +231,10 @@ fn json_logs_are_one_object_a_line_and_a_request_s_lines_carry_its_request_id() 
     let (_, id) = get_request_id(&addr, "/healthz");
     let got = lines_with(&lines, &id);
     let line = got.iter().find(|l| l.contains(&id)).unwrap();
-    assert!(serde_json::from_str::<serde_json::Value>(line).is_err(), "{line}");
+    assert!(
+        serde_json::from_str::<serde_json::Value>(line).is_err(),
+        "{line}"
+    );
     assert!(line.contains("status=200"), "{line}");
     child.kill().unwrap();
     let _ = child.wait();
@@ -241,5 +248,110 @@ fn json_logs_are_one_object_a_line_and_a_request_s_lines_carry_its_request_id() 
         .unwrap();
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("log.format") && err.contains("\"json\""), "{err}");
+    assert!(
+        err.contains("log.format") && err.contains("\"json\""),
+        "{err}"
+    );
+}
+
+/// Fills the file system holding `dir` to its last byte with a file; returns its path.
+fn fill_disk(dir: &std::path::Path) -> std::path::PathBuf {
+    use std::io::Write;
+    let path = dir.join("filler");
+    let mut f = std::fs::File::create(&path).unwrap();
+    let chunk = vec![7u8; 4096];
+    while f.write_all(&chunk).and_then(|_| f.flush()).is_ok() {}
+    path
+}
+
+/// A start on a disk with nothing free fails with a message naming the folder and the free
+/// bytes (status 1, no panic); with less free than `store.min_free_bytes` it serves reads and
+/// refuses writes (507) until space is freed, then takes them with no restart. A real tmpfs
+/// (sled's own open must fail: the simulated free-space probe cannot reach it); skipped where
+/// this process may not mount one.
+#[test]
+fn a_start_on_a_full_disk_says_so_and_one_under_the_floor_serves_reads_only() {
+    let Some(mount) = common::Mount::tmpfs(16 << 20) else {
+        eprintln!("skipped: this process cannot mount a tmpfs (not root)");
+        return;
+    };
+    let dir = mount.0.clone();
+    let floor = [("MOCAPDB__STORE__MIN_FREE_BYTES", "1048576")];
+    let (mut child, addr, _) = start_logging(&dir, &floor);
+    let c3d = std::fs::read(common::root().join("data/sample/c3d/07_01.c3d")).unwrap();
+    let up = http(&addr, "POST", "/v1/takes?name=walk&format=c3d", &c3d);
+    assert!(up.starts_with("HTTP/1.1 201"), "{up}");
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    assert!(child.wait().unwrap().success());
+
+    let filler = fill_disk(&dir);
+    let store = dir.join("store");
+    let mut full = bin()
+        .args(["serve", "--bind", "127.0.0.1:0", "--store"])
+        .arg(&store)
+        .arg("--model")
+        .arg(dir.join("model.bin"))
+        .envs(floor)
+        .env("MOCAPDB__MODEL__BOOTSTRAP_FROM", "")
+        .env("MOCAPDB__MODEL__BOOTSTRAP_MORE", "")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    let status = loop {
+        if let Some(s) = full.try_wait().unwrap() {
+            break s;
+        }
+        if started.elapsed() > std::time::Duration::from_secs(30) {
+            full.kill().unwrap();
+            panic!("started on a disk with 0 bytes free (sled found room in its log)");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(&mut full.stderr.take().unwrap(), &mut err).unwrap();
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(
+        err.contains(&format!("cannot open the store {}", store.display()))
+            && err.contains(" bytes free")
+            && err.contains("free space on that disk"),
+        "{err}"
+    );
+
+    // 2 MiB freed, the floor at 4 MiB: reads are served, writes refused.
+    let f = std::fs::OpenOptions::new()
+        .write(true)
+        .open(&filler)
+        .unwrap();
+    f.set_len(f.metadata().unwrap().len() - (2 << 20)).unwrap();
+    drop(f); // an open file keeps its space after the unlink below
+    let (mut child, addr, _) =
+        start_logging(&dir, &[("MOCAPDB__STORE__MIN_FREE_BYTES", "4194304")]);
+    let ready = http(&addr, "GET", "/readyz", b"");
+    assert!(
+        ready.starts_with("HTTP/1.1 200") && ready.contains(r#""status":"read_only""#),
+        "{ready}"
+    );
+    let list = http(&addr, "GET", "/v1/takes", b"");
+    assert!(list.contains(r#""name":"walk""#), "{list}");
+    let frames = http(&addr, "GET", "/v1/takes/0/frames?to=3", b"");
+    assert!(frames.starts_with("HTTP/1.1 200"), "{frames}");
+    let refused = http(&addr, "POST", "/v1/takes?name=more&format=c3d", &c3d);
+    assert!(
+        refused.starts_with("HTTP/1.1 507") && refused.contains("insufficient_storage"),
+        "{refused}"
+    );
+    // Space freed: the next upload is taken, no restart.
+    std::fs::remove_file(&filler).unwrap();
+    let up = http(&addr, "POST", "/v1/takes?name=more&format=c3d", &c3d);
+    assert!(up.starts_with("HTTP/1.1 201"), "{up}");
+    child.kill().unwrap();
+    let _ = child.wait();
+    drop(mount);
 }

@@ -221,13 +221,13 @@ impl From<crate::store::StoreError> for ApiError {
                 ApiError::unprocessable("idempotency_key_reused", e.to_string())
             }
             // A write the disk cannot hold: refused before anything was written (issue 27).
-            crate::store::StoreError::Full { .. } | crate::store::StoreError::Unwritable(_) => {
-                ApiError::new(
-                    StatusCode::INSUFFICIENT_STORAGE,
-                    "insufficient_storage",
-                    e.to_string(),
-                )
-            }
+            crate::store::StoreError::Full { .. }
+            | crate::store::StoreError::Unwritable(_)
+            | crate::store::StoreError::NoSpaceToOpen { .. } => ApiError::new(
+                StatusCode::INSUFFICIENT_STORAGE,
+                "insufficient_storage",
+                e.to_string(),
+            ),
             // A body's first model switched in while the write waited: sending it again
             // goes to the model.
             crate::store::StoreError::Bound => {

@@ -122,7 +122,7 @@ fn open_waiting_for_lock(path: &Path) -> Result<sled::Db> {
                 }
                 std::thread::sleep(std::time::Duration::from_millis(20));
             }
-            other => return Ok(other?),
+            other => return other.map_err(|e| space::opening_error(path, e)),
         }
     }
 }
@@ -216,6 +216,14 @@ pub enum StoreError {
     /// restart; reads go on.
     #[error("the store takes no writes: {0}")]
     Unwritable(String),
+    /// The disk was too full for sled to open the store (it writes when it opens one).
+    #[error("cannot open the store {}: the disk holding it has {} bytes free, and opening a store writes to it (sled starts a new log segment, up to {} KiB): free space on that disk or grow the volume, then start again (a store opened with less than store.min_free_bytes free serves reads and refuses writes)", .path.display(), .free_bytes.map_or_else(|| "an unknown number of".to_string(), |b| b.to_string()), space::OPEN_BYTES >> 10)]
+    NoSpaceToOpen {
+        /// The store's folder.
+        path: PathBuf,
+        /// Bytes free on its file system after the failed open (`None`: unreadable).
+        free_bytes: Option<u64>,
+    },
 }
 
 /// A store operation's result.

@@ -15,6 +15,11 @@
 //! once space is freed the next write goes through, with no restart. Deletes are not checked
 //! (they free space; the floor leaves room for their log records).
 //!
+//! A start on a disk under the floor opens the store and serves reads, writes refused. sled
+//! itself writes when it opens a store (its log's next segment, [`OPEN_BYTES`]), so on a disk
+//! too full for that the open fails: [`opening_error`] makes that a [`StoreError::NoSpaceToOpen`]
+//! naming the folder and the free bytes, and `serve` exits with it (status 1).
+//!
 //! Should sled fail a write all the same (another process filled the disk between the check
 //! and the write), the store records it ([`Space::broken`]) and refuses every later write at
 //! once ([`StoreError::Unwritable`]), rather than letting writers queue behind a flush that
@@ -38,6 +43,32 @@ pub const WRITE_FACTOR: u64 = 17;
 /// [`WRITE_FACTOR`] of a model file: its tree's node holds at most the served, previous and
 /// building generations' models, and the new image is written before the old is freed.
 pub const MODEL_WRITE_FACTOR: u64 = 4;
+
+/// What sled may write when it opens a store: its log's next segment (sled 0.34's default
+/// segment size, 512 KiB). Measured on a tmpfs: a store whose log was 3 KB could not be opened
+/// with 192 KiB free (ENOSPC) and could with 256 KiB, after which its log was 512 KiB and it
+/// opened again with 0 bytes free.
+pub const OPEN_BYTES: u64 = 512 << 10;
+
+/// sled's error opening the store at `path`, or, when it ran out of space (ENOSPC, EDQUOT),
+/// [`StoreError::NoSpaceToOpen`] naming the folder and the bytes free on its disk.
+pub fn opening_error(path: &Path, e: sled::Error) -> StoreError {
+    let sled::Error::Io(io) = &e else {
+        return e.into();
+    };
+    if !matches!(io.raw_os_error(), Some(28 | 122)) {
+        return e.into();
+    }
+    // The nearest folder that exists (a store not created yet has none of its own).
+    let free = path
+        .ancestors()
+        .find(|p| p.exists())
+        .and_then(|p| statvfs_free(p).ok());
+    StoreError::NoSpaceToOpen {
+        path: path.to_path_buf(),
+        free_bytes: free,
+    }
+}
 
 /// The floor stores opened from now on start with (`store.min_free_bytes`).
 static MIN_FREE_BYTES: AtomicU64 = AtomicU64::new(DEFAULT_MIN_FREE_BYTES);
@@ -242,6 +273,32 @@ mod tests {
         assert!(matches!(space.note(r), Err(StoreError::Unwritable(_))));
         assert!(matches!(space.check(p, 1), Err(StoreError::Unwritable(_))));
         assert!(!space.writability(p, 0).writable);
+    }
+
+    #[test]
+    fn a_full_disk_at_open_names_the_folder_and_the_free_bytes() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("not-yet").join("store");
+        let enospc = sled::Error::Io(std::io::Error::from_raw_os_error(28));
+        let e = opening_error(&store, enospc);
+        let text = e.to_string();
+        assert!(
+            matches!(
+                e,
+                StoreError::NoSpaceToOpen {
+                    free_bytes: Some(_),
+                    ..
+                }
+            ),
+            "the free space of the nearest existing folder is read: {e:?}"
+        );
+        assert!(
+            text.contains(&store.display().to_string()) && text.contains("bytes free"),
+            "{text}"
+        );
+        // Other failures are sled's, as they were.
+        let other = sled::Error::Io(std::io::Error::from_raw_os_error(13));
+        assert!(matches!(opening_error(&store, other), StoreError::Sled(_)));
     }
 
     #[cfg(unix)]

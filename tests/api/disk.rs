@@ -8,6 +8,7 @@
 //! real 16 MiB tmpfs filled by uploads (where this process may mount one: root; skipped
 //! otherwise).
 
+use crate::common::Mount;
 use crate::helpers::*;
 use mocapdb::formats;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -159,37 +160,6 @@ async fn a_full_disk_is_507_reads_go_on_and_the_next_upload_after_freeing_space_
         c.incomplete_takes.is_empty() && c.orphan_blobs == 0,
         "{c:?}"
     );
-}
-
-/// A tmpfs mounted for the test, unmounted when dropped.
-struct Mount(std::path::PathBuf);
-
-impl Mount {
-    fn tmpfs(bytes: u64) -> Option<Mount> {
-        let dir = std::env::temp_dir().join(format!("mocapdb-tmpfs-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).ok()?;
-        let ok = std::process::Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={bytes}"), "tmpfs"])
-            .arg(&dir)
-            .stderr(std::process::Stdio::null())
-            .status()
-            .is_ok_and(|s| s.success());
-        if !ok {
-            let _ = std::fs::remove_dir(&dir);
-            return None;
-        }
-        Some(Mount(dir))
-    }
-}
-
-impl Drop for Mount {
-    fn drop(&mut self) {
-        let _ = std::process::Command::new("umount")
-            .arg("-l")
-            .arg(&self.0)
-            .status();
-        let _ = std::fs::remove_dir(&self.0);
-    }
 }
 
 #[tokio::test]

@@ -122,3 +122,39 @@ pub fn three_take_model() -> mocapdb::model::Model {
         .unwrap()
         .0
 }
+
+/// A tmpfs mounted for a test (a real small disk), unmounted when dropped; `None` where this
+/// process may not mount one (not root).
+#[allow(dead_code)]
+pub struct Mount(pub PathBuf);
+
+#[allow(dead_code)]
+impl Mount {
+    pub fn tmpfs(bytes: u64) -> Option<Mount> {
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
+        let dir = std::env::temp_dir().join(format!("mocapdb-tmpfs-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).ok()?;
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={bytes}"), "tmpfs"])
+            .arg(&dir)
+            .stderr(std::process::Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            let _ = std::fs::remove_dir(&dir);
+            return None;
+        }
+        Some(Mount(dir))
+    }
+}
+
+impl Drop for Mount {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount")
+            .arg("-l")
+            .arg(&self.0)
+            .status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
