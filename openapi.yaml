@@ -19,7 +19,8 @@ info:
     takes a heavy slot (import, compress, estimate, search, frames with `fill`), whose `Origin` is
     another site or whose `Sec-Fetch-Site` is not `same-origin`/`none` is 403 `cross_site`; a
     request body with a `Content-Encoding` (other than `identity`) is 415 `unsupported_encoding`;
-    a body over `server.body_limit_bytes` is 413 `body_too_large`, and one whose take would need
+    a body over `server.body_limit_bytes` is 413 `body_too_large` (answered from its
+    `Content-Length` before any of it is read, when it has one), and one whose take would need
     more than `server.max_request_memory_bytes` to process (JSON frames counted as they are
     parsed, C3D/BVH/AMC sizes from their headers) is 413 `over_memory_budget`, before that
     memory is used. `fps` (and a BVH Frame Time, a C3D point rate) must be within 1-10000 Hz

@@ -1,8 +1,9 @@
 //! The router's middleware, outermost first as [`stack`] applies it: CORS, request id, trace
-//! span (and the access-log line of each answer), gzip, timeout, body limit, metrics, the refusal of encoded bodies, the `Host`
-//! allow-list and cross-site check of writes and heavy requests ([`Hosts`]), the
-//! internal-error log, the JSON error bodies, and innermost the bearer token on writes (the
-//! write flag of [`super::ROUTES`]).
+//! span (and the access-log line of each answer), gzip, timeout, body limit, metrics, the
+//! refusal of a declared `Content-Length` over the limit ([`BodyLimit`]), the refusal of
+//! encoded bodies, the `Host` allow-list and cross-site check of writes and heavy requests
+//! ([`Hosts`]), the internal-error log, the JSON error bodies, and innermost the bearer token
+//! on writes (the write flag of [`super::ROUTES`]).
 
 use super::error::{self, ApiError};
 use super::{body, AppState};
@@ -33,6 +34,10 @@ pub(super) fn stack(
         .layer(middleware::from_fn(log_internal))
         .layer(middleware::from_fn_with_state(Arc::new(hosts), same_site))
         .layer(middleware::from_fn(body::refuse_encoded))
+        .layer(middleware::from_fn_with_state(
+            BodyLimit::server(body_limit_bytes),
+            BodyLimit::refuse_declared_over,
+        ))
         .layer(middleware::from_fn_with_state(state.clone(), track))
         .layer(axum::extract::DefaultBodyLimit::max(body_limit_bytes))
         .layer(middleware::from_fn_with_state(timeout, deadline))
@@ -62,6 +67,59 @@ pub(super) fn stack(
     match cors {
         Some(c) => app.layer(c),
         None => app,
+    }
+}
+
+/// A route's body limit, as [`BodyLimit::refuse_declared_over`] enforces it from the request's
+/// `Content-Length` before the body is read. axum's `DefaultBodyLimit` (kept beside it, for
+/// bodies without a length: chunked) only fails once the reading passes the limit, so a client
+/// declaring a body over it was kept waiting for the body it should not send: a 1 GB upload
+/// sent its first 64 MiB before its 413.
+#[derive(Debug, Clone, Copy)]
+pub(super) struct BodyLimit {
+    /// Bytes a body may have.
+    pub bytes: usize,
+    /// Where the limit comes from, for the message.
+    pub from: &'static str,
+}
+
+impl BodyLimit {
+    /// The service's limit (`server.body_limit_bytes`).
+    pub fn server(bytes: usize) -> BodyLimit {
+        BodyLimit {
+            bytes,
+            from: "server.body_limit_bytes",
+        }
+    }
+
+    /// Answers 413 `body_too_large` when the request's `Content-Length` is over the limit,
+    /// before reading any of the body (the answer carries `Connection: close`: the body not
+    /// read, the connection is not reused, `server.rs`).
+    pub async fn refuse_declared_over(
+        State(limit): State<BodyLimit>,
+        req: Request,
+        next: Next,
+    ) -> Response {
+        use axum::response::IntoResponse;
+        // hyper has refused a request whose Content-Length is not one number already.
+        let declared = req
+            .headers()
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.trim().parse::<u64>().ok());
+        match declared {
+            Some(n) if n > limit.bytes as u64 => ApiError::new(
+                axum::http::StatusCode::PAYLOAD_TOO_LARGE,
+                "body_too_large",
+                format!(
+                    "the body's Content-Length is {n} bytes, over this request's limit of {} \
+                     bytes ({}); nothing was read: send a smaller body",
+                    limit.bytes, limit.from
+                ),
+            )
+            .into_response(),
+            _ => next.run(req).await,
+        }
     }
 }
 

@@ -205,15 +205,19 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/jobs/{id}" => get(jobs::get_job),
         "/v1/estimate" => post(estimate::estimate),
         "/v1/takes" => get(takes::list).post(takes::ingest),
-        "/v1/takes/{id}" => {
-            get(takes::get_take)
-                .delete(takes::delete_take)
-                .patch(
-                    takes::patch_take.layer(axum::extract::DefaultBodyLimit::max(
-                        takes::MAX_PATCH_BODY_BYTES,
-                    )),
-                )
-        }
+        "/v1/takes/{id}" => get(takes::get_take).delete(takes::delete_take).patch(
+            takes::patch_take
+                .layer(axum::extract::DefaultBodyLimit::max(
+                    takes::MAX_PATCH_BODY_BYTES,
+                ))
+                .layer(axum::middleware::from_fn_with_state(
+                    layers::BodyLimit {
+                        bytes: takes::MAX_PATCH_BODY_BYTES,
+                        from: "a PATCH of a take's attributes",
+                    },
+                    layers::BodyLimit::refuse_declared_over,
+                )),
+        ),
         "/v1/takes/{id}/frames" => get(takes::frames),
         "/v1/takes/{id}/original" => get(originals::original),
         "/v1/takes/{id}/signature" => get(takes::signature),

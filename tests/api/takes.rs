@@ -449,3 +449,73 @@ async fn names_with_control_characters_or_path_segments_are_refused_and_old_ones
     let (s, _) = app.get_json(&format!("/v1/takes/{id}")).await;
     assert_eq!(s, 404);
 }
+
+/// Sends only the head of `method path` declaring a body of `length` bytes, and reads the answer's
+/// head (none within 2 s: `None`): the service must answer without the body.
+async fn head_only(app: &TestApp, method: &str, path: &str, length: u64) -> Option<String> {
+    let addr = app.base.trim_start_matches("http://").to_string();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/json\r\n\
+         Content-Length: {length}\r\n\r\n"
+    );
+    tokio::task::spawn_blocking(move || {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(&addr).unwrap();
+        s.set_read_timeout(Some(std::time::Duration::from_secs(2)))
+            .unwrap();
+        s.write_all(req.as_bytes()).unwrap();
+        let mut out = Vec::new();
+        let mut buf = [0u8; 4096];
+        while !out.windows(4).any(|w| w == b"\r\n\r\n") {
+            match s.read(&mut buf) {
+                Ok(n) if n > 0 => out.extend_from_slice(&buf[..n]),
+                _ => return None,
+            }
+        }
+        // The body too (the error's JSON), to the end: the service closes the connection.
+        let _ = s.read_to_end(&mut out);
+        Some(String::from_utf8_lossy(&out).into_owned())
+    })
+    .await
+    .unwrap()
+}
+
+/// A request declaring a body over its route's limit gets 413 before any of the body is sent
+/// (axum's limit alone fails only once the reading passes it: the client waited, its body
+/// unsent), with `Connection: close`; one at the limit waits for its body as before.
+#[tokio::test]
+async fn a_content_length_over_the_limit_is_413_before_the_body_is_sent() {
+    let app = spawn_app(Options {
+        body_limit_bytes: 1 << 20,
+        ..Options::default()
+    })
+    .await;
+    for (method, path, length) in [
+        ("POST", "/v1/takes?name=big&format=c3d", (1u64 << 20) + 1),
+        ("POST", "/v1/search", 1 << 40),
+        ("POST", "/v1/estimate", (1 << 20) + 1),
+        // The attributes' own limit (16 KiB), under the service's.
+        ("PATCH", "/v1/takes/0", (16 << 10) + 1),
+    ] {
+        let answer = head_only(&app, method, path, length)
+            .await
+            .unwrap_or_else(|| panic!("{method} {path}: no answer without the body"));
+        let lower = answer.to_ascii_lowercase();
+        assert!(
+            answer.starts_with("HTTP/1.1 413"),
+            "{method} {path}: {answer}"
+        );
+        assert!(
+            lower.contains("connection: close") && answer.contains("body_too_large"),
+            "{answer}"
+        );
+        assert!(
+            answer.contains(&format!("Content-Length is {length} bytes")),
+            "{answer}"
+        );
+    }
+    // At the limit the body is waited for (no answer while it does not come).
+    assert!(head_only(&app, "POST", "/v1/search", 1 << 20)
+        .await
+        .is_none());
+}
