@@ -55,6 +55,8 @@ spec:
       # SIGTERM: idle connections close at once, requests in flight get shutdown_grace_secs
       # (10 s), then sled flushes.
       terminationGracePeriodSeconds: 30
+      # No MOCAPDB_PORT=tcp://...-style variables for the Services: the settings come from
+      # MOCAPDB__* alone.
       enableServiceLinks: false
       containers:
         - name: mocapdb
