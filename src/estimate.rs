@@ -377,11 +377,11 @@ fn hold(
                         }
                         block.push(pose);
                     }
-                    let mine: Vec<&[bool]> =
-                        masks[..block.len()].iter().map(Vec::as_slice).collect();
+                    let mine: [&[bool]; rigid::LANES] = std::array::from_fn(|l| &masks[l][..]);
+                    let k = block.len();
                     model
                         .rigid
-                        .project_block(&mut block, &mine, target, scratch);
+                        .project_block(&mut block, &mine[..k], target, scratch);
                 }
             },
         );

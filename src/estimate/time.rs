@@ -63,9 +63,12 @@ fn same_leaf(leaves: &[Option<u32>], runs: &[(usize, usize)]) -> Vec<(usize, usi
 
 /// The runs of `take`'s estimated frames (broken at jumps of a principal marker) and each
 /// frame's stretch of its leaf within its run: [`runs`] and [`same_leaf`].
+#[cfg(test)]
 type Stretches = (Vec<(usize, usize)>, Vec<(usize, usize)>);
 
-/// The [`Stretches`] of `take`'s frames, `leaves` their leaves.
+/// The [`Stretches`] of `take`'s frames, `leaves` their leaves, serially (the reference;
+/// [`estimate`] finds the jumps in parallel).
+#[cfg(test)]
 fn stretches(model: &Model, take: &NormalisedTake, leaves: &[Option<u32>]) -> Stretches {
     let runs = runs(leaves, |fr| principal_jump(model, take, fr));
     let same = same_leaf(leaves, &runs);
@@ -119,7 +122,7 @@ impl Kernel {
 
     /// `S(x)` at the frames `t0..t0 + rows.len() / f` (the kernel's sum of the rows of `src`
     /// around each, over its total; `src`'s first row is frame `base`): every one must have its
-    /// whole support inside its run. Three running sums.
+    /// whole support inside its run. Three running sums, in one pass ([`box_sums`]).
     #[allow(clippy::too_many_arguments)]
     fn smooth_inside(
         &self,
@@ -133,43 +136,138 @@ impl Kernel {
         let n = rows.len() / f;
         let h = self.half;
         let input = &src[(t0 - h - base) * f..(t0 + n + h - base) * f];
-        let [a, b] = scratch;
-        running_sum(input, f, self.boxes[0], a);
-        running_sum(a, f, self.boxes[1], b);
-        running_sum(b, f, self.boxes[2], a);
         let scale = 1.0
             / self
                 .boxes
                 .iter()
                 .map(|&h| (2 * h + 1) as f32)
                 .product::<f32>();
-        for (o, &v) in rows.iter_mut().zip(a.iter()) {
-            *o = v * scale;
-        }
+        box_sums(input, f, self.boxes, scale, rows, scratch);
     }
 }
 
-/// `out[i] = Σ input[i..=i + 2h]` over rows of `f` values (`out` has `2h` rows fewer). A chunk's
-/// running sum spans at most a few hundred rows, so `f32` loses under 0.01 mm. With AVX2 where
-/// the processor has it (the same operations, so the same bits).
-fn running_sum(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
+/// Three running sums of half-widths `boxes` of `input` (rows of `f` values), the third times
+/// `scale`, into `rows` (`2 Σ boxes` rows fewer than `input`): what [`running_sum`] three times
+/// over gives, bit for bit (the same additions in the same order), in one pass, each stage's
+/// last rows kept in a ring of its own (`scratch`) instead of a chunk-sized buffer written and
+/// read again. With AVX2 where the processor has it.
+fn box_sums(
+    input: &[f32],
+    f: usize,
+    boxes: [usize; 3],
+    scale: f32,
+    rows: &mut [f32],
+    scratch: &mut [Vec<f32>; 2],
+) {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") {
         // SAFETY: the processor reports AVX2.
-        unsafe { running_sum_avx2(input, f, h, out) };
+        unsafe { box_sums_avx2(input, f, boxes, scale, rows, scratch) };
         return;
     }
-    running_sum_portable(input, f, h, out)
+    box_sums_portable(input, f, boxes, scale, rows, scratch)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn running_sum_avx2(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
-    running_sum_portable(input, f, h, out)
+unsafe fn box_sums_avx2(
+    input: &[f32],
+    f: usize,
+    boxes: [usize; 3],
+    scale: f32,
+    rows: &mut [f32],
+    scratch: &mut [Vec<f32>; 2],
+) {
+    box_sums_portable(input, f, boxes, scale, rows, scratch)
 }
 
 #[inline(always)]
-fn running_sum_portable(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
+fn box_sums_portable(
+    input: &[f32],
+    f: usize,
+    boxes: [usize; 3],
+    scale: f32,
+    rows: &mut [f32],
+    scratch: &mut [Vec<f32>; 2],
+) {
+    let w = boxes.map(|h| 2 * h + 1);
+    let n = input.len() / f.max(1);
+    if f == 0 || n + 3 < w.iter().sum::<usize>() {
+        return;
+    }
+    // scratch[0]: the three sums; scratch[1]: the rings of stage 1's and stage 2's outputs,
+    // the last `w[1]` and `w[2]` rows (stage 2 and 3 subtract the row that leaves them).
+    let [accs, rings] = scratch;
+    accs.clear();
+    accs.resize(3 * f, 0.0);
+    rings.clear();
+    rings.resize((w[1] + w[2]) * f, 0.0);
+    let (a1, rest) = accs.split_at_mut(f);
+    let (a2, a3) = rest.split_at_mut(f);
+    let (r1, r2) = rings.split_at_mut(w[1] * f);
+    let (mut seen2, mut seen3, mut out) = (0usize, 0usize, 0usize);
+    let total = rows.len() / f;
+    for i in 0..n {
+        // Stage 1: the sum of input rows `i + 1 − w[0] ..= i`.
+        let new = &input[i * f..(i + 1) * f];
+        if i < w[0] {
+            add(a1, new);
+        } else {
+            slide(a1, new, &input[(i - w[0]) * f..(i - w[0] + 1) * f]);
+        }
+        if i + 1 < w[0] {
+            continue;
+        }
+        // Stage 2 takes stage 1's row, stage 3 stage 2's.
+        if !stage(a2, a1, r1, w[1], &mut seen2) {
+            continue;
+        }
+        if !stage(a3, a2, r2, w[2], &mut seen3) || out >= total {
+            continue;
+        }
+        for (o, &v) in rows[out * f..(out + 1) * f].iter_mut().zip(a3.iter()) {
+            *o = v * scale;
+        }
+        out += 1;
+    }
+}
+
+/// One running sum over the rows fed to it (`row`, the `seen`-th): `acc` is the sum of the last
+/// `w` (`ring` holds them); whether it is full yet.
+#[inline(always)]
+fn stage(acc: &mut [f32], row: &[f32], ring: &mut [f32], w: usize, seen: &mut usize) -> bool {
+    let f = row.len();
+    let slot = &mut ring[(*seen % w) * f..(*seen % w + 1) * f];
+    if *seen < w {
+        add(acc, row);
+    } else {
+        // `slot` holds the row `w` back, the one that leaves the sum.
+        slide(acc, row, slot);
+    }
+    slot.copy_from_slice(row);
+    *seen += 1;
+    *seen >= w
+}
+
+#[inline(always)]
+fn add(acc: &mut [f32], row: &[f32]) {
+    for (a, &v) in acc.iter_mut().zip(row) {
+        *a += v;
+    }
+}
+
+#[inline(always)]
+fn slide(acc: &mut [f32], new: &[f32], old: &[f32]) {
+    for ((a, &x), &y) in acc.iter_mut().zip(new).zip(old) {
+        *a += x - y;
+    }
+}
+
+/// `out[i] = Σ input[i..=i + 2h]` over rows of `f` values (`out` has `2h` rows fewer): the
+/// three-pass form [`box_sums`] is held to. A chunk's running sum spans at most a few hundred
+/// rows, so `f32` loses under 0.01 mm.
+#[cfg(test)]
+fn running_sum(input: &[f32], f: usize, h: usize, out: &mut Vec<f32>) {
     let n = input.len() / f;
     let w = 2 * h + 1;
     out.clear();
@@ -320,7 +418,20 @@ pub(super) fn estimate<C: Correction + ?Sized>(
             }
         });
     let leaves: &[Option<u32>] = leaves;
-    let (runs, same) = stretches(model, take, leaves);
+    // Where a principal marker jumps, in parallel (serially it was half the cost of finding
+    // the stretches); the stretches from it.
+    let jumps: Vec<bool> = (0..n)
+        .into_par_iter()
+        .with_min_len(CHUNK)
+        .map(|fr| {
+            fr > 0
+                && leaves[fr].is_some()
+                && leaves[fr - 1].is_some()
+                && principal_jump(model, take, fr)
+        })
+        .collect();
+    let runs = runs(leaves, |fr| jumps[fr]);
+    let same = same_leaf(leaves, &runs);
     let smoother = Smoother {
         kernel,
         runs: &runs,
@@ -342,15 +453,18 @@ pub(super) fn estimate<C: Correction + ?Sized>(
             let reach = frames.start.saturating_sub(h)..(frames.end + h).min(n);
             let any = frames.clone().any(switch);
             let mapped = if any { reach.clone() } else { frames.clone() };
-            e.clear();
+            // Every row of `e` is written below (a frame not estimated as zeros); `near` is
+            // read only at the frames near a switch, which write it: neither is cleared first.
             e.resize(mapped.len() * f, 0.0);
-            near.clear();
             near.resize(if any { out.len() } else { 0 }, 0.0);
             if any {
                 smoother.smooth(&s, 0, p, frames.clone(), switch, smoothed_s, scratch);
             }
             for (t, row) in mapped.clone().zip(e.chunks_mut(f)) {
-                let Some(leaf) = leaves[t] else { continue };
+                let Some(leaf) = leaves[t] else {
+                    row.fill(0.0);
+                    continue;
+                };
                 let st = &s[t * p..(t + 1) * p];
                 if any && frames.contains(&t) && switch(t) {
                     let k = t - frames.start;
@@ -529,6 +643,41 @@ mod tests {
             .sum::<f64>()
             / (k.weights[0] + 2.0 * k.weights[1..].iter().sum::<f64>());
         assert!((row[0] as f64 - direct).abs() < 1e-4, "{} {direct}", row[0]);
+    }
+
+    #[test]
+    fn the_one_pass_box_sums_are_three_running_sums_bit_for_bit() {
+        let mut seed = 5u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1 << 24) as f32
+        };
+        for (f, boxes, rows) in [
+            (1, [1, 1, 2], 3),
+            (123, [5, 5, 6], 512),
+            (24, [0, 1, 1], 40),
+        ] {
+            let h: usize = boxes.iter().sum();
+            let input: Vec<f32> = (0..(rows + 2 * h) * f)
+                .map(|_| 2000.0 * next() - 1000.0)
+                .collect();
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            running_sum(&input, f, boxes[0], &mut a);
+            running_sum(&a, f, boxes[1], &mut b);
+            running_sum(&b, f, boxes[2], &mut a);
+            let want: Vec<u32> = a.iter().map(|v| (v * 0.37).to_bits()).collect();
+            let mut got = vec![0f32; rows * f];
+            box_sums(
+                &input,
+                f,
+                boxes,
+                0.37,
+                &mut got,
+                &mut [Vec::new(), Vec::new()],
+            );
+            let got: Vec<u32> = got.iter().map(|v| v.to_bits()).collect();
+            assert_eq!(got, want, "{f} {boxes:?}");
+        }
     }
 
     #[test]
@@ -787,6 +936,46 @@ mod tests {
             poses,
             leaves,
             lengths,
+        }
+    }
+
+    #[test]
+    fn on_real_frames_the_fast_estimate_is_the_reference_within_a_hundredth_of_a_millimetre() {
+        // The bundled CMU C3D sample: a model of two performers (02, 85), the takes of a third
+        // (07) it never saw, estimated as served and held each frame alone, the measured
+        // markers kept or not.
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+        let load = |name: &str| crate::formats::load(&dir.join(name)).unwrap();
+        let train = [load("02_01.c3d"), load("85_02.c3d")];
+        let labels = model::default_marker_set(&train);
+        let set = TrainingSet::build(&train, &labels).unwrap();
+        let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
+        assert!(m.rigid.bones.len() >= 10, "{} bones", m.rigid.bones.len());
+        let predict = Predictor::leaves(&m, None::<&dyn Correction>);
+        let served = Options::default();
+        for name in ["07_01.c3d", "07_12.c3d"] {
+            let t = m.normalise_take(&load(name)).unwrap();
+            for (opts, keep) in [
+                (served, false),
+                (served, true),
+                (served.with_time(Smoothing::Off), false),
+            ] {
+                let fast = estimate_take(&m, &t, &predict, opts, None, keep);
+                let slow = reference_estimate(&m, &t, &predict, opts, keep);
+                assert_eq!(fast.leaves, slow.leaves, "{name}");
+                assert!(fast.leaves.iter().filter(|l| l.is_some()).count() > 200);
+                let worst = fast
+                    .poses
+                    .iter()
+                    .zip(&slow.poses)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0f32, f32::max);
+                assert!(worst <= 0.01, "{name} {opts:?} {keep}: {worst} mm");
+                let (a, b) = (fast.lengths.unwrap(), slow.lengths.unwrap());
+                for (x, y) in a.iter().zip(&b) {
+                    assert!((x - y).abs() <= 0.01, "{name}: {x} against {y}");
+                }
+            }
         }
     }
 

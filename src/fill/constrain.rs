@@ -71,6 +71,8 @@ pub fn hold(
         return;
     }
     let span = (gap.len() + 1) as f64;
+    // One buffer for every sample's terms (not an allocation per filled sample).
+    let mut terms: Vec<(Vector3<f64>, f64, f64)> = Vec::with_capacity(partners.len());
     for (i, (v, fr)) in values.iter_mut().zip(gap.start..gap.end).enumerate() {
         let (Some(x0), Some(mse)) = (*v, mse(fr)) else {
             continue;
@@ -78,14 +80,12 @@ pub fn hold(
         let u = (i + 1) as f64 / span;
         // Per coordinate, the mix's variance is a third of its 3-D mean squared error.
         let wm = 3.0 / mse.max(1e-6);
-        let terms: Vec<(Vector3<f64>, f64, f64)> = partners
-            .iter()
-            .map(|pt| {
-                let q = ctx.local(fr, pt.q);
-                let target = pt.edges[0] * (1.0 - u) + pt.edges[1] * u;
-                (Vector3::new(q[0], q[1], q[2]), target, pt.spread.powi(-2))
-            })
-            .collect();
+        terms.clear();
+        terms.extend(partners.iter().map(|pt| {
+            let q = ctx.local(fr, pt.q);
+            let target = pt.edges[0] * (1.0 - u) + pt.edges[1] * u;
+            (Vector3::new(q[0], q[1], q[2]), target, pt.spread.powi(-2))
+        }));
         let x = most_probable(Vector3::new(x0[0], x0[1], x0[2]), wm, &terms);
         if x.iter().all(|c| c.is_finite()) {
             *v = Some([x.x, x.y, x.z]);

@@ -190,26 +190,38 @@ impl Rigid {
             return Vec::new();
         }
         let chunk = chunk.max(1);
-        // Per chunk, bone-major: `nb` runs of the chunk's estimated frames.
+        // Per chunk, bone-major: `nb` runs of the chunk's estimated frames, each frame read
+        // once, all its bones at once (bone by bone over the chunk read each pose `nb` times:
+        // as much as the projection cost, BENCHMARKS.md "Held at the unheld speed").
+        let ends: Vec<(usize, usize)> = self
+            .bones
+            .iter()
+            .map(|bone| (3 * bone.a as usize, 3 * bone.b as usize))
+            .collect();
         let parts: Vec<(Vec<f32>, usize)> = poses
             .par_chunks(f * chunk)
             .enumerate()
             .map(|(c, ps)| {
-                let frames: Vec<&[f32]> = ps
+                let k = (0..ps.len() / f)
+                    .filter(|&i| estimated(c * chunk + i))
+                    .count();
+                let mut out = vec![0f32; nb * k];
+                let frames = ps
                     .chunks_exact(f)
                     .enumerate()
-                    .filter(|&(k, _)| estimated(c * chunk + k))
-                    .map(|(_, p)| p)
-                    .collect();
-                // Squared: the root is taken of the median alone (`sqrt` keeps the order, so
-                // the median of the lengths is the root of the median of their squares, bit
-                // for bit).
-                let mut out = Vec::with_capacity(nb * frames.len());
-                for bone in &self.bones {
-                    let (a, b) = (bone.a as usize, bone.b as usize);
-                    out.extend(frames.iter().map(|p| dist2(p, a, b)));
+                    .filter(|&(i, _)| estimated(c * chunk + i))
+                    .map(|(_, p)| p);
+                for (i, p) in frames.enumerate() {
+                    // Squared: the root is taken of the median alone (`sqrt` keeps the order,
+                    // so the median of the lengths is the root of the median of their
+                    // squares, bit for bit).
+                    for (o, &(a, b)) in out[i..].iter_mut().step_by(k).zip(&ends) {
+                        let (pa, pb) = (&p[a..a + 3], &p[b..b + 3]);
+                        let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+                        *o = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+                    }
                 }
-                (out, frames.len())
+                (out, k)
             })
             .collect();
         (0..nb)
@@ -355,21 +367,15 @@ impl Rigid {
             }
             self.lane_bones(held, n, lengths, f, scratch);
         }
-        let BlockScratch {
-            x, bones, touched, ..
-        } = scratch;
-        // The touched markers by coordinate, lane per pose; lanes past `n` repeat the first.
+        let BlockScratch { x, bones, .. } = scratch;
+        // Every coordinate, lane per pose (lanes past `n` repeat the first), by 8 × 8
+        // transposes: a scalar copy of the touched markers, in and out, was a third of the
+        // projection's time (BENCHMARKS.md, "Held at the unheld speed"). Untouched and held
+        // coordinates go back as they came.
         x.clear();
-        x.resize(3 * touched.len(), [0.0; LANES]);
-        for l in 0..LANES {
-            let pose = &*poses[l.min(n - 1)];
-            for (xs, &p) in x.chunks_exact_mut(3).zip(touched.iter()) {
-                let v = &pose[3 * p..3 * p + 3];
-                xs[0][l] = v[0];
-                xs[1][l] = v[1];
-                xs[2][l] = v[2];
-            }
-        }
+        x.resize(f, [0.0; LANES]);
+        let lanes: [&[f32]; LANES] = std::array::from_fn(|l| &*poses[l.min(n - 1)]);
+        to_lanes(&lanes, x);
         for _ in 0..PASSES {
             for bone in bones.iter() {
                 let (a, b) = (3 * bone.a, 3 * bone.b);
@@ -403,19 +409,11 @@ impl Rigid {
                 x[b..b + 3].copy_from_slice(&pb);
             }
         }
-        for (l, pose) in poses.iter_mut().enumerate().take(n) {
-            for (xs, &p) in x.chunks_exact(3).zip(touched.iter()) {
-                let v = &mut pose[3 * p..3 * p + 3];
-                v[0] = xs[0][l];
-                v[1] = xs[1][l];
-                v[2] = xs[2][l];
-            }
-        }
+        from_lanes(x, &mut poses[..n]);
     }
 
     /// Into `scratch`: every bone that can move in some lane, with each lane's weights
-    /// (`project`'s; none where both ends are held) and its ends as slots of the markers the
-    /// bones touch.
+    /// (`project`'s; none where both ends are held) and its ends.
     fn lane_bones(
         &self,
         held: &[&[bool]],
@@ -424,16 +422,8 @@ impl Rigid {
         f: usize,
         scratch: &mut BlockScratch,
     ) {
-        let BlockScratch { bones, touched, .. } = scratch;
+        let BlockScratch { bones, .. } = scratch;
         bones.clear();
-        touched.clear();
-        let mut slot_of = |p: usize| match touched.iter().position(|&q| q == p) {
-            Some(i) => i,
-            None => {
-                touched.push(p);
-                touched.len() - 1
-            }
-        };
         for (bone, &want) in self.bones.iter().zip(lengths) {
             let (a, b) = (bone.a as usize, bone.b as usize);
             if !want.is_finite() || want <= 0.0 || 3 * a.max(b) + 2 >= f {
@@ -456,7 +446,8 @@ impl Rigid {
                 };
             }
             if (0..LANES).any(|l| lanes.wa[l] + lanes.wb[l] > 0.0) {
-                (lanes.a, lanes.b) = (slot_of(a), slot_of(b));
+                // Every coordinate is in the lanes ([`to_lanes`]).
+                (lanes.a, lanes.b) = (a, b);
                 bones.push(lanes);
             }
         }
@@ -469,8 +460,6 @@ impl Rigid {
 pub struct BlockScratch {
     x: Vec<[f32; LANES]>,
     bones: Vec<LaneBone>,
-    /// The markers the bones move or read, in the order of their slots in `x`.
-    touched: Vec<usize>,
     n: usize,
     held: [Vec<bool>; LANES],
     lengths: Vec<f32>,
@@ -478,12 +467,130 @@ pub struct BlockScratch {
 
 /// A bone of [`Rigid::project_block`] with each lane's weights.
 struct LaneBone {
-    /// Slots of its ends in [`BlockScratch::touched`].
+    /// Its ends' markers.
     a: usize,
     b: usize,
     want: f32,
     wa: [f32; LANES],
     wb: [f32; LANES],
+}
+
+/// `x[j][l] = lanes[l][j]` for every coordinate `j` of the poses (`x.len()` of them).
+fn to_lanes(lanes: &[&[f32]; LANES], x: &mut [[f32; LANES]]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor reports AVX2.
+        done = unsafe { simd::to_lanes(lanes, x) };
+    }
+    for (j, xs) in x.iter_mut().enumerate().skip(done) {
+        for (v, pose) in xs.iter_mut().zip(lanes) {
+            *v = pose[j];
+        }
+    }
+}
+
+/// `poses[l][j] = x[j][l]` for every coordinate `j` and pose `l` (at most [`LANES`]).
+fn from_lanes(x: &[[f32; LANES]], poses: &mut [&mut [f32]]) {
+    let mut done = 0;
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: the processor reports AVX2.
+        done = unsafe { simd::from_lanes(x, poses) };
+    }
+    for (j, xs) in x.iter().enumerate().skip(done) {
+        for (pose, &v) in poses.iter_mut().zip(xs) {
+            pose[j] = v;
+        }
+    }
+}
+
+/// The 8 × 8 transposes of [`to_lanes`] and [`from_lanes`] with AVX2.
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    use super::LANES;
+    use std::arch::x86_64::*;
+
+    // The transposes are of 8 lanes.
+    const _: () = assert!(LANES == 8);
+
+    /// The rows of `r` as its columns.
+    #[inline(always)]
+    unsafe fn transpose(r: [__m256; 8]) -> [__m256; 8] {
+        let t0 = _mm256_unpacklo_ps(r[0], r[1]);
+        let t1 = _mm256_unpackhi_ps(r[0], r[1]);
+        let t2 = _mm256_unpacklo_ps(r[2], r[3]);
+        let t3 = _mm256_unpackhi_ps(r[2], r[3]);
+        let t4 = _mm256_unpacklo_ps(r[4], r[5]);
+        let t5 = _mm256_unpackhi_ps(r[4], r[5]);
+        let t6 = _mm256_unpacklo_ps(r[6], r[7]);
+        let t7 = _mm256_unpackhi_ps(r[6], r[7]);
+        let u0 = _mm256_shuffle_ps::<0x44>(t0, t2);
+        let u1 = _mm256_shuffle_ps::<0xEE>(t0, t2);
+        let u2 = _mm256_shuffle_ps::<0x44>(t1, t3);
+        let u3 = _mm256_shuffle_ps::<0xEE>(t1, t3);
+        let u4 = _mm256_shuffle_ps::<0x44>(t4, t6);
+        let u5 = _mm256_shuffle_ps::<0xEE>(t4, t6);
+        let u6 = _mm256_shuffle_ps::<0x44>(t5, t7);
+        let u7 = _mm256_shuffle_ps::<0xEE>(t5, t7);
+        [
+            _mm256_permute2f128_ps::<0x20>(u0, u4),
+            _mm256_permute2f128_ps::<0x20>(u1, u5),
+            _mm256_permute2f128_ps::<0x20>(u2, u6),
+            _mm256_permute2f128_ps::<0x20>(u3, u7),
+            _mm256_permute2f128_ps::<0x31>(u0, u4),
+            _mm256_permute2f128_ps::<0x31>(u1, u5),
+            _mm256_permute2f128_ps::<0x31>(u2, u6),
+            _mm256_permute2f128_ps::<0x31>(u3, u7),
+        ]
+    }
+
+    /// [`super::to_lanes`] for the coordinates in whole blocks of 8; returns how many.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn to_lanes(lanes: &[&[f32]; LANES], x: &mut [[f32; LANES]]) -> usize {
+        let f = lanes
+            .iter()
+            .map(|p| p.len())
+            .min()
+            .unwrap_or(0)
+            .min(x.len());
+        let full = f / 8 * 8;
+        for j in (0..full).step_by(8) {
+            // SAFETY: `j + 8 <= f`, no longer than any pose; `x[j..j + 8]` exists.
+            let mut r = [_mm256_setzero_ps(); 8];
+            for (v, pose) in r.iter_mut().zip(lanes) {
+                *v = _mm256_loadu_ps(pose.as_ptr().add(j));
+            }
+            for (k, v) in transpose(r).into_iter().enumerate() {
+                _mm256_storeu_ps(x[j + k].as_mut_ptr(), v);
+            }
+        }
+        full
+    }
+
+    /// [`super::from_lanes`] for the coordinates in whole blocks of 8 (`poses`: [`LANES`] of
+    /// them); returns how many.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn from_lanes(x: &[[f32; LANES]], poses: &mut [&mut [f32]]) -> usize {
+        let f = poses
+            .iter()
+            .map(|p| p.len())
+            .min()
+            .unwrap_or(0)
+            .min(x.len());
+        let full = f / 8 * 8;
+        for j in (0..full).step_by(8) {
+            // SAFETY: as in `to_lanes`.
+            let mut r = [_mm256_setzero_ps(); 8];
+            for (v, xs) in r.iter_mut().zip(&x[j..j + 8]) {
+                *v = _mm256_loadu_ps(xs.as_ptr());
+            }
+            for (pose, v) in poses.iter_mut().zip(transpose(r)) {
+                _mm256_storeu_ps(pose.as_mut_ptr().add(j), v);
+            }
+        }
+        full
+    }
 }
 
 /// Smallest count [`median`] samples for its bracket; below it, a plain selection.
