@@ -22,6 +22,22 @@ fn principal_jump(model: &Model, take: &NormalisedTake, fr: usize) -> bool {
     })
 }
 
+/// Per frame, whether a principal marker jumps into it from the frame before (both
+/// estimated: [`principal_jump`]), in parallel (the serial scan was 1.7% of a profile of the
+/// four estimates, on one core).
+fn jumps(model: &Model, take: &NormalisedTake, leaves: &[Option<u32>]) -> Vec<bool> {
+    (0..leaves.len())
+        .into_par_iter()
+        .with_min_len(CHUNK)
+        .map(|fr| {
+            fr > 0
+                && leaves[fr].is_some()
+                && leaves[fr - 1].is_some()
+                && principal_jump(model, take, fr)
+        })
+        .collect()
+}
+
 /// Runs of consecutive estimated frames (`leaves[fr]` is `Some`): per frame, its run's first
 /// frame and the frame after its last (`(0, 0)` for a frame not estimated). A run also ends
 /// before a frame `fr` where `jump(fr)` says the motion jumps from `fr − 1`.
@@ -418,18 +434,7 @@ pub(super) fn estimate<C: Correction + ?Sized>(
             }
         });
     let leaves: &[Option<u32>] = leaves;
-    // Where a principal marker jumps, in parallel (serially it was half the cost of finding
-    // the stretches); the stretches from it.
-    let jumps: Vec<bool> = (0..n)
-        .into_par_iter()
-        .with_min_len(CHUNK)
-        .map(|fr| {
-            fr > 0
-                && leaves[fr].is_some()
-                && leaves[fr - 1].is_some()
-                && principal_jump(model, take, fr)
-        })
-        .collect();
+    let jumps = jumps(model, take, leaves);
     let runs = runs(leaves, |fr| jumps[fr]);
     let same = same_leaf(leaves, &runs);
     let smoother = Smoother {
