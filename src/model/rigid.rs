@@ -192,7 +192,7 @@ impl Rigid {
         let chunk = chunk.max(1);
         // Per chunk, bone-major: `nb` runs of the chunk's estimated frames, each frame read
         // once, all its bones at once (bone by bone over the chunk read each pose `nb` times:
-        // as much as the projection cost, BENCHMARKS.md "Held at the unheld speed").
+        // 4.6% of a profile of the four estimates, BENCHMARKS.md "Held at the unheld speed").
         let ends: Vec<(usize, usize)> = self
             .bones
             .iter()
