@@ -863,6 +863,31 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/backup:
+    get:
+      summary: An online backup of every body's store, streamed as a tar archive
+      description: |
+        One ustar archive of everything needed to rebuild the service's stores: for each body
+        its take records, names, import decisions, tags, originals, compressed frames,
+        calibrations, the served and previous model generations and the schema version, and
+        the body folder's `body.json` / `model.bin`; then `manifest.json` (every entry with its
+        SHA-256, and per store its body, generation, fingerprint and takes) and
+        `manifest.sha256`. Consistent: every take acknowledged before the request began, and
+        not deleted while it ran, is in it whole; uploads, deletes and reads go on meanwhile,
+        a model switch waits for it. Streamed with bounded memory (about 6 MiB, whatever the
+        stores hold); one backup at a time. A failure after the first byte ends the transfer
+        early, and the truncated archive is refused by `mocapdb verify-backup` and
+        `mocapdb restore ARCHIVE --store DIR`, which builds the stores again.
+      security: [{bearer: []}]
+      responses:
+        "200":
+          description: The archive.
+          content:
+            application/x-tar:
+              schema: {type: string, format: binary}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
     bearer: {type: http, scheme: bearer}

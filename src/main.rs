@@ -57,6 +57,11 @@ enum Command {
     /// Copy a store into a fresh database that takes its place, giving back the space of swept
     /// generations and deleted takes (the service must be stopped).
     Compact(cli::retrain::CompactArgs),
+    /// Build the stores of a backup archive (`GET /v1/backup`) in an empty folder: every body,
+    /// its takes, originals, tags, calibrations and model generations.
+    Restore(cli::backup::RestoreArgs),
+    /// Check a backup archive without a store: the manifest and every entry's SHA-256.
+    VerifyBackup(cli::backup::VerifyArgs),
     /// A store's model generations: list them, roll back to the previous one.
     #[command(subcommand)]
     Model(cli::retrain::ModelCommand),
@@ -95,6 +100,8 @@ fn run(command: Command) -> Result<()> {
         Command::Retrain(args) => cli::retrain::retrain(args),
         Command::Model(cmd) => cli::retrain::model(cmd),
         Command::Compact(args) => cli::retrain::compact(args),
+        Command::Restore(args) => cli::backup::restore(args),
+        Command::VerifyBackup(args) => cli::backup::verify(args),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
         Command::BenchFill(args) => cli::bench::fill::bench_fill(args),
         Command::BenchLacking(args) => cli::bench::lacking::bench_lacking(args),

@@ -1,6 +1,7 @@
 //! The commands, one file per capability (`main.rs` parses and dispatches), and the flags
 //! several of them share.
 
+pub mod backup;
 pub mod bench;
 pub mod codec;
 pub mod eval;

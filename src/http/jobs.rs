@@ -29,6 +29,8 @@ pub const MAX_JOBS: usize = 100;
 #[derive(Default)]
 pub struct Jobs {
     inner: Mutex<Inner>,
+    /// A backup runs (`GET /v1/backup`, one at a time).
+    backup: std::sync::atomic::AtomicBool,
 }
 
 #[derive(Default)]
@@ -163,6 +165,18 @@ impl Jobs {
         if inner.running == Some(job.id) {
             inner.running = None;
         }
+    }
+
+    /// The backup's slot, unless a backup runs.
+    pub fn backup_slot(self: &Arc<Self>) -> Option<super::backup::Slot> {
+        self.backup
+            .compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire)
+            .ok()
+            .map(|_| super::backup::Slot(self.clone()))
+    }
+
+    pub(super) fn end_backup(&self) {
+        self.backup.store(false, Ordering::Release);
     }
 
     fn get(&self, id: u64) -> Option<Arc<Job>> {
@@ -566,6 +580,9 @@ fn switch(
     let built = built?;
     let store = body.store();
     *progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "switching";
+    // A backup's cut is the generations served when it began: the switch waits for it, before
+    // uploads are held back (they need not wait for a backup).
+    let _no_backup = store.exclude_backups();
     // Uploads wait from here to the swap, so none is prepared with the old model and
     // committed after the switch (the store would refuse it: StaleGeneration).
     let _writes = state.writes.lock().unwrap_or_else(|p| p.into_inner());

@@ -4,6 +4,7 @@
 //! [`serve`] binds it and runs it until SIGTERM/Ctrl-C. CPU-heavy handlers run on
 //! `spawn_blocking` so the async workers stay free for I/O.
 
+mod backup;
 pub mod body;
 mod calibrations;
 pub mod config;
@@ -142,6 +143,8 @@ const POST_HEAVY: Op = Op::heavy("post");
 const POST_WRITE: Op = Op::write("post");
 const DELETE: Op = Op::write("delete");
 const PATCH: Op = Op::write("patch");
+/// A read of the whole store that needs the token like a write (the backup).
+const GET_ADMIN: Op = Op::write("get");
 
 /// Every route: (path, methods, each flagged read or write). The router is built from this
 /// table, the token and cross-site checks read its write flags, and a test checks it against
@@ -172,6 +175,7 @@ pub const ROUTES: &[(&str, &[Op])] = &[
     ("/v1/search", &[POST_HEAVY]),
     ("/v1/calibrations", &[GET, POST_WRITE]),
     ("/v1/calibrations/{name}", &[GET, DELETE]),
+    ("/v1/backup", &[GET_ADMIN]),
 ];
 
 /// The axum pattern of a `ROUTES` path: `{path}` of the assets route spans slashes (`{*path}`).
@@ -222,6 +226,7 @@ fn handlers(path: &str) -> axum::routing::MethodRouter<AppState> {
         "/v1/calibrations" => get(calibrations::list).post(calibrations::create),
         "/v1/calibrations/{name}" => get(calibrations::get_one).delete(calibrations::delete),
         "/v1/search" => post(search::search),
+        "/v1/backup" => get(backup::backup),
         other => unreachable!("route {other} is in ROUTES but has no handlers"),
     }
 }

@@ -115,24 +115,85 @@ pub fn compact(path: &Path) -> Result<Compacted> {
 
 /// Every tree of `from` into `to`, in batches of at most 16 MiB; returns the keys copied.
 fn copy_trees(from: &sled::Db, to: &sled::Db) -> Result<u64> {
-    let mut keys = 0u64;
+    // Every tree made, the empty ones too: sled's checksum hashes the trees' names.
     for name in from.tree_names() {
-        let (src, dst) = (from.open_tree(&name)?, to.open_tree(&name)?);
-        let mut batch = sled::Batch::default();
-        let mut bytes = 0usize;
-        for kv in src.iter() {
-            let (k, v) = kv?;
-            bytes += k.len() + v.len();
-            batch.insert(k, v);
-            keys += 1;
-            if bytes >= 16 << 20 {
-                dst.apply_batch(std::mem::take(&mut batch))?;
-                bytes = 0;
-            }
-        }
-        dst.apply_batch(batch)?;
+        to.open_tree(name)?;
     }
-    Ok(keys)
+    let mut load = Loader::new(to);
+    walk_trees(from, |tree, k, v| load.insert(tree, k, v))?;
+    load.finish()
+}
+
+/// Visits every key and value of every tree of `db`, tree by tree (the default one first),
+/// each tree in key order: the one walk over a whole database (compaction, backup).
+pub(super) fn walk_trees(
+    db: &sled::Db,
+    mut visit: impl FnMut(&[u8], sled::IVec, sled::IVec) -> Result<()>,
+) -> Result<()> {
+    for name in db.tree_names() {
+        for kv in db.open_tree(&name)?.iter() {
+            let (k, v) = kv?;
+            visit(&name, k, v)?;
+        }
+    }
+    Ok(())
+}
+
+/// Writes keys into the trees of a database in batches of at most 16 MiB (compaction's copy,
+/// a restore's load).
+pub(super) struct Loader<'a> {
+    to: &'a sled::Db,
+    tree: Option<(Vec<u8>, sled::Tree)>,
+    batch: sled::Batch,
+    bytes: usize,
+    keys: u64,
+}
+
+impl<'a> Loader<'a> {
+    pub(super) fn new(to: &'a sled::Db) -> Loader<'a> {
+        Loader {
+            to,
+            tree: None,
+            batch: sled::Batch::default(),
+            bytes: 0,
+            keys: 0,
+        }
+    }
+
+    /// Inserts `k -> v` into the tree named `tree` (made when missing).
+    pub(super) fn insert(
+        &mut self,
+        tree: &[u8],
+        k: impl Into<sled::IVec>,
+        v: impl Into<sled::IVec>,
+    ) -> Result<()> {
+        if self.tree.as_ref().is_none_or(|(n, _)| n != tree) {
+            self.apply()?;
+            self.tree = Some((tree.to_vec(), self.to.open_tree(tree)?));
+        }
+        let (k, v) = (k.into(), v.into());
+        self.bytes += k.len() + v.len();
+        self.batch.insert(k, v);
+        self.keys += 1;
+        if self.bytes >= 16 << 20 {
+            self.apply()?;
+        }
+        Ok(())
+    }
+
+    fn apply(&mut self) -> Result<()> {
+        if let Some((_, t)) = &self.tree {
+            t.apply_batch(std::mem::take(&mut self.batch))?;
+        }
+        self.bytes = 0;
+        Ok(())
+    }
+
+    /// Applies what is left; returns the keys inserted.
+    pub(super) fn finish(mut self) -> Result<u64> {
+        self.apply()?;
+        Ok(self.keys)
+    }
 }
 
 /// fsyncs every file under `dir`, and the folders.

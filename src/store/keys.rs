@@ -117,6 +117,28 @@ pub(crate) fn posting_key(
     k
 }
 
+/// The take a key of the default tree belongs to (by its key, or its value for the name and
+/// idempotency indexes); `None` for store-wide keys (`M`, `C`, `G`).
+pub(super) fn owner_of(k: &[u8], v: &[u8]) -> Option<TakeId> {
+    let tail = |from_end: usize| (k.len() >= from_end).then(|| be_u32(&k[k.len() - from_end..]));
+    match *k.first()? {
+        TAKE | IMPORT | ATTRS if k.len() >= 5 => Some(be_u32(&k[1..])),
+        TAG => tail(4),
+        SIG | CLASSIFIED if k.len() >= 9 => Some(be_u32(&k[5..])),
+        NAME | IDEMPOTENCY if v.len() >= 4 => Some(be_u32(v)),
+        POSTING => tail(8),
+        _ => None,
+    }
+}
+
+/// The generation a key of the default tree belongs to (`G`, `K`, `S`, `P`), if any.
+pub(super) fn generation_of(k: &[u8]) -> Option<Generation> {
+    match *k.first()? {
+        GENERATION | CLASSIFIED | SIG | POSTING if k.len() >= 5 => Some(be_u32(&k[1..])),
+        _ => None,
+    }
+}
+
 pub(super) fn be_u32(b: &[u8]) -> u32 {
     u32::from_be_bytes(b[..4].try_into().expect("4 bytes"))
 }

@@ -67,9 +67,13 @@
 //! layout and value encodings; `readers.rs` the reads, the consistency check and the sizes;
 //! `ids.rs` the [`IdAllocator`]; `tags.rs` the [`TakeAttrs`] and the rules for tags and keys;
 //! `space.rs` the free-space check every write passes ([`Space`]); `compact.rs` the copy into a
-//! fresh database that gives back the space sled leaves behind ([`compact`]).
+//! fresh database that gives back the space sled leaves behind ([`compact`]); `backup.rs` the
+//! online backup, its verification and the restore ([`backup`]), in the archive of
+//! `archive.rs`.
 //! Which q-grams a signature's postings hold is the index's tokeniser ([`crate::search::ngram`]).
 
+pub mod archive;
+pub mod backup;
 mod compact;
 mod ids;
 mod keys;
@@ -216,6 +220,9 @@ pub enum StoreError {
     /// restart; reads go on.
     #[error("the store takes no writes: {0}")]
     Unwritable(String),
+    /// A backup archive cannot be written, read or trusted ([`backup`]).
+    #[error(transparent)]
+    Archive(archive::ArchiveError),
 }
 
 /// A store operation's result.
@@ -338,6 +345,8 @@ pub struct Store {
     ids: std::sync::Arc<IdAllocator>,
     gens: std::sync::Arc<std::sync::Mutex<Generations>>,
     space: std::sync::Arc<Space>,
+    /// Held shared by a running backup, exclusively by a generation switch ([`backup`]).
+    backups: std::sync::Arc<std::sync::RwLock<()>>,
 }
 
 impl Store {
@@ -358,6 +367,7 @@ impl Store {
             ids: std::sync::Arc::new(IdAllocator::new(None, None)?),
             gens: Default::default(),
             space: Default::default(),
+            backups: Default::default(),
         };
         match store.schema_version()? {
             None if store.db.is_empty() => {
@@ -430,6 +440,14 @@ impl Store {
     /// The store's directory.
     pub fn path(&self) -> &Path {
         &self.path
+    }
+
+    /// Waits until no backup of this store runs and keeps new ones from starting while the
+    /// guard lives: the service's model jobs hold it across a generation switch (taken before
+    /// uploads are held back, so that they do not wait for a backup), since a backup's cut is
+    /// the generations served when it began ([`backup`]).
+    pub fn exclude_backups(&self) -> std::sync::RwLockWriteGuard<'_, ()> {
+        self.backups.write().unwrap_or_else(|p| p.into_inner())
     }
 
     /// The store's free-space state ([`space`]): its floor, how free space is read.

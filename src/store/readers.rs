@@ -315,23 +315,14 @@ impl Store {
         let mut posted: HashMap<(TakeId, u16), usize> = HashMap::new();
         for kv in self.db.iter() {
             let (k, v) = kv?;
-            let owner = match k.first() {
-                Some(&IMPORT) | Some(&ATTRS) => Some(be_u32(&k[1..])),
-                Some(&TAG) => Some(be_u32(&k[k.len() - 4..])),
-                Some(&IDEMPOTENCY) => Some(be_u32(&v)),
-                Some(&SIG) | Some(&CLASSIFIED) => Some(be_u32(&k[5..])),
-                Some(&NAME) => Some(be_u32(&v)),
-                Some(&POSTING) => {
-                    let id = be_u32(&k[k.len() - 8..]);
-                    if Some(be_u32(&k[1..])) == served {
-                        c.postings += 1;
-                        let level = u16::from_be_bytes([k[5], k[6]]);
-                        *posted.entry((id, level)).or_default() += 1;
-                    }
-                    Some(id)
+            let owner = owner_of(&k, &v);
+            if let (Some(&POSTING), Some(id)) = (k.first(), owner) {
+                if Some(be_u32(&k[1..])) == served {
+                    c.postings += 1;
+                    let level = u16::from_be_bytes([k[5], k[6]]);
+                    *posted.entry((id, level)).or_default() += 1;
                 }
-                _ => None,
-            };
+            }
             if let Some(id) = owner {
                 if !takes.contains_key(&id) {
                     c.orphan_keys += 1;
