@@ -213,12 +213,22 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/jobs:
+    get:
+      summary: The model jobs kept (the newest 100, finished or not), newest first
+      description: Jobs are recorded in the first body's store, so a restart keeps them; a job that was running when the service stopped is `interrupted`.
+      responses:
+        "200":
+          description: The jobs.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/JobList"}
   /v1/jobs/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer, minimum: 1}}
     get:
       summary: A model job's state, progress and result
-      description: Jobs are kept in memory, the last 100; a restart forgets them.
+      description: The newest 100 jobs are kept, in the first body's store (a restart keeps them); one that was running when the service stopped is `interrupted`.
       responses:
         "200":
           description: The job.
@@ -952,7 +962,7 @@ components:
       properties:
         id: {type: integer}
         kind: {type: string, enum: [retrain, rollback]}
-        state: {type: string, enum: [running, succeeded, failed]}
+        state: {type: string, enum: [running, succeeded, failed, interrupted], description: "`interrupted`: the service stopped while the job ran; nothing it was building was switched in (bodies it had switched before stay switched), and `POST /v1/model/retrain` starts again (a retrain does not resume mid-training)."}
         phase: {type: string, enum: [training, encoding, switching, done]}
         progress:
           type: object
@@ -972,6 +982,14 @@ components:
           properties:
             code: {type: string}
             message: {type: string}
+    JobList:
+      type: object
+      required: [jobs]
+      properties:
+        jobs:
+          type: array
+          description: The newest 100 jobs, newest first.
+          items: {$ref: "#/components/schemas/Job"}
     BodyList:
       type: object
       required: [bodies]

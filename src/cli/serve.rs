@@ -481,7 +481,10 @@ pub fn serve(args: ServeArgs) -> Result<()> {
             .then(|| Arc::from(s.viewer.dir.as_path())),
         import: primary.import.clone(),
         request_memory,
-        jobs: Arc::default(),
+        jobs: Arc::new(
+            http::jobs::Jobs::stored(primary.served.get().store().clone())
+                .context("reading the model jobs' records")?,
+        ),
         keep_originals: s.store.keep_originals,
     };
     let app = http::router_with(

@@ -7,9 +7,16 @@
 //! takes uploaded meanwhile, switches the store, loads the new generation's index and swaps it
 //! in ([`super::served::Served::swap`]). At most one job runs at a time (409 otherwise).
 //!
-//! Jobs live in memory: the last [`MAX_JOBS`] are kept, and a restart forgets them (the store
-//! needs no job record: a generation a restart cut short is swept when the store opens, and
-//! the served one is untouched).
+//! Jobs are recorded in the first body's store (`Store::put_job`: a `jobs` tree, one JSON record
+//! a job, written when it starts and when it ends, each write atomic and flushed), and the
+//! newest [`MAX_JOBS`] are kept, finished or not; `GET /v1/jobs` lists them. A job a restart
+//! (or a crash) cut short is reported `interrupted` from then on ([`Jobs::stored`]): what it
+//! was building is already gone (a generation that was not switched in is swept when the store
+//! opens; bodies it had switched before stay switched), and `POST /v1/model/retrain` simply
+//! starts again, from the takes as stored (a retrain does not resume mid-training: training is
+//! minutes, and a half-trained model is not worth a format of its own). Why the store and not
+//! a file: the record then goes wherever the store goes (a backup, a compaction), and sled
+//! already makes each write atomic, which a file would need a write-then-rename for.
 
 use super::error::ApiError;
 use super::AppState;
@@ -29,6 +36,8 @@ pub const MAX_JOBS: usize = 100;
 #[derive(Default)]
 pub struct Jobs {
     inner: Mutex<Inner>,
+    /// Where the records are kept (the first body's store); `None`: in memory only.
+    store: Option<crate::store::Store>,
     /// A backup runs (`GET /v1/backup`, one at a time).
     backup: std::sync::atomic::AtomicBool,
 }
@@ -43,7 +52,7 @@ struct Inner {
 /// One model job: what it does, its progress and outcome.
 pub struct Job {
     id: u64,
-    kind: &'static str,
+    kind: String,
     started_unix_s: u64,
     progress: Progress,
     outcome: Mutex<Outcome>,
@@ -53,7 +62,44 @@ pub struct Job {
 enum Outcome {
     Running,
     Succeeded(serde_json::Value),
-    Failed { code: &'static str, message: String },
+    Failed {
+        code: String,
+        message: String,
+    },
+    /// The service stopped while it ran.
+    Interrupted,
+}
+
+/// What `interrupted` means, for a person.
+const INTERRUPTED: &str = "the service stopped while this job ran: nothing it was building was switched in (a half-built generation is swept when the store opens; bodies it had switched before stay switched); POST /v1/model/retrain starts again";
+
+/// Why a job failed, as its view says.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct JobError {
+    /// Machine-readable `snake_case` code (`interrupted` for a job a restart cut short).
+    pub code: String,
+    /// What was wrong, for a person.
+    pub message: String,
+}
+
+/// A job's record as stored: its view, less what only a running job has.
+#[derive(Deserialize)]
+struct Record {
+    id: u64,
+    kind: String,
+    state: String,
+    started_unix_s: u64,
+    result: Option<serde_json::Value>,
+    error: Option<JobError>,
+    #[serde(default)]
+    progress: StoredProgress,
+}
+
+/// A job's progress as recorded (where its last phase stood when it ended).
+#[derive(Default, Deserialize)]
+struct StoredProgress {
+    done: usize,
+    total: usize,
 }
 
 /// `GET /v1/jobs/{id}`.
@@ -62,8 +108,8 @@ pub struct JobView {
     /// The job's id, from 1, in start order.
     pub id: u64,
     /// `retrain` or `rollback`.
-    pub kind: &'static str,
-    /// `running`, `succeeded` or `failed`.
+    pub kind: String,
+    /// `running`, `succeeded`, `failed`, or `interrupted` (the service stopped while it ran).
     pub state: &'static str,
     /// `training`, `encoding`, `switching` while running; `done` after.
     pub phase: &'static str,
@@ -73,8 +119,15 @@ pub struct JobView {
     pub started_unix_s: u64,
     /// The report (old vs new generation) once succeeded.
     pub result: Option<serde_json::Value>,
-    /// Why it failed, once failed.
-    pub error: Option<super::error::ErrorDetail>,
+    /// Why it failed, once failed or interrupted.
+    pub error: Option<JobError>,
+}
+
+/// `GET /v1/jobs`.
+#[derive(Debug, Serialize)]
+pub struct JobList {
+    /// The newest [`MAX_JOBS`] jobs, newest first.
+    pub jobs: Vec<JobView>,
 }
 
 /// A running job's progress in its phase.
@@ -96,15 +149,19 @@ impl Job {
         let (state, result, error) = match outcome {
             Outcome::Running => ("running", None, None),
             Outcome::Succeeded(r) => ("succeeded", Some(r), None),
-            Outcome::Failed { code, message } => (
-                "failed",
+            Outcome::Failed { code, message } => ("failed", None, Some(JobError { code, message })),
+            Outcome::Interrupted => (
+                "interrupted",
                 None,
-                Some(super::error::ErrorDetail { code, message }),
+                Some(JobError {
+                    code: "interrupted".into(),
+                    message: INTERRUPTED.into(),
+                }),
             ),
         };
         JobView {
             id: self.id,
-            kind: self.kind,
+            kind: self.kind.clone(),
             state,
             phase: *self
                 .progress
@@ -137,7 +194,7 @@ impl Jobs {
         let id = inner.next;
         let job = Arc::new(Job {
             id,
-            kind,
+            kind: kind.into(),
             started_unix_s: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_secs()),
@@ -154,13 +211,103 @@ impl Jobs {
         while inner.jobs.len() > MAX_JOBS {
             let oldest = *inner.jobs.keys().next().expect("not empty");
             inner.jobs.remove(&oldest);
+            if let Some(store) = &self.store {
+                if let Err(e) = store.remove_job(oldest) {
+                    tracing::warn!(job = oldest, error = %e, "could not remove an old job's record");
+                }
+            }
         }
+        drop(inner);
+        self.record(&job);
         Ok(job)
+    }
+
+    /// The jobs recorded in `store` (the first body's), the newest [`MAX_JOBS`], and those
+    /// that were running when the service stopped recorded as `interrupted`; from now on every
+    /// job is recorded there.
+    pub fn stored(store: crate::store::Store) -> Result<Jobs, crate::store::StoreError> {
+        let mut records = store.jobs()?;
+        records.sort_by_key(|(id, _)| *id);
+        let mut inner = Inner {
+            next: records.last().map_or(0, |(id, _)| *id),
+            ..Default::default()
+        };
+        let keep_from = records.len().saturating_sub(MAX_JOBS);
+        for (i, (id, bytes)) in records.into_iter().enumerate() {
+            let record: Option<Record> = serde_json::from_slice(&bytes).ok();
+            let Some(r) = record.filter(|r| r.id == id && i >= keep_from) else {
+                store.remove_job(id)?;
+                continue;
+            };
+            let outcome = match r.state.as_str() {
+                "succeeded" => Outcome::Succeeded(r.result.unwrap_or_default()),
+                "failed" => {
+                    let e = r.error.unwrap_or(JobError {
+                        code: "internal".into(),
+                        message: String::new(),
+                    });
+                    Outcome::Failed {
+                        code: e.code,
+                        message: e.message,
+                    }
+                }
+                _ => Outcome::Interrupted,
+            };
+            let job = Arc::new(Job {
+                id,
+                kind: r.kind,
+                started_unix_s: r.started_unix_s,
+                progress: Progress::default(),
+                outcome: Mutex::new(outcome),
+            });
+            *job.progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "done";
+            job.progress.done.store(r.progress.done, Ordering::Relaxed);
+            job.progress
+                .total
+                .store(r.progress.total, Ordering::Relaxed);
+            if r.state == "running" {
+                tracing::warn!(
+                    job = id,
+                    "a model job was running when the service stopped: recorded as interrupted"
+                );
+            }
+            inner.jobs.insert(id, job);
+        }
+        let jobs = Jobs {
+            inner: Mutex::new(inner),
+            store: Some(store),
+            backup: Default::default(),
+        };
+        for job in jobs.list() {
+            if job.state == "interrupted" {
+                if let Some(j) = jobs.get(job.id) {
+                    jobs.record(&j);
+                }
+            }
+        }
+        Ok(jobs)
+    }
+
+    /// Writes `job`'s record (when the jobs are stored). A record that cannot be written (a
+    /// full disk) is logged: the job goes on, and is only missing after a restart.
+    fn record(&self, job: &Job) {
+        let Some(store) = &self.store else { return };
+        let bytes = serde_json::to_vec(&job.view()).expect("a job view serialises");
+        if let Err(e) = store.put_job(job.id, &bytes) {
+            tracing::warn!(job = job.id, error = %e, "could not record the model job");
+        }
+    }
+
+    /// Every job kept, newest first.
+    fn list(&self) -> Vec<JobView> {
+        let inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
+        inner.jobs.values().rev().map(|j| j.view()).collect()
     }
 
     fn finish(&self, job: &Job, outcome: Outcome) {
         *job.progress.phase.lock().unwrap_or_else(|p| p.into_inner()) = "done";
         *job.outcome.lock().unwrap_or_else(|p| p.into_inner()) = outcome;
+        self.record(job);
         let mut inner = self.inner.lock().unwrap_or_else(|p| p.into_inner());
         if inner.running == Some(job.id) {
             inner.running = None;
@@ -478,8 +625,15 @@ pub async fn get_job(
         .map_err(|_| ApiError::bad_request(format!("job id {id:?} is not a number")))?;
     state.jobs.get(n).map(|j| Json(j.view())).ok_or_else(|| {
         ApiError::not_found(format!(
-            "no job {n}: jobs are kept in memory (the last {MAX_JOBS}) and forgotten when the service restarts"
+            "no job {n}: the newest {MAX_JOBS} jobs are kept (GET /v1/jobs lists them)"
         ))
+    })
+}
+
+/// `GET /v1/jobs`: the newest [`MAX_JOBS`] jobs, newest first, running or not.
+pub async fn list_jobs(State(state): State<AppState>) -> Json<JobList> {
+    Json(JobList {
+        jobs: state.jobs.list(),
     })
 }
 
@@ -557,7 +711,8 @@ fn run(state: AppState, job: Arc<Job>, steps: Vec<Step>, skipped: Vec<Skipped>) 
                                 | crate::store::StoreError::Unwritable(_),
                             ) => "insufficient_storage",
                             _ => "internal",
-                        },
+                        }
+                        .into(),
                         message: if body.is_empty() {
                             e.to_string()
                         } else {
@@ -645,7 +800,7 @@ mod tests {
             jobs.finish(
                 &j,
                 Outcome::Failed {
-                    code: "internal",
+                    code: "internal".into(),
                     message: "x".into(),
                 },
             );
@@ -654,5 +809,52 @@ mod tests {
         let last = (MAX_JOBS + 6) as u64;
         assert_eq!(jobs.get(last).unwrap().view().state, "failed");
         assert_eq!(jobs.inner.lock().unwrap().jobs.len(), MAX_JOBS);
+    }
+
+    #[test]
+    fn jobs_are_recorded_and_one_a_restart_cut_short_is_interrupted() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = crate::store::Store::open(dir.path(), true).unwrap();
+        let jobs = Jobs::stored(store.clone()).unwrap();
+        let done = jobs.start("retrain").unwrap();
+        jobs.finish(&done, Outcome::Succeeded(serde_json::json!({"ok": true})));
+        // Never finished: the service stops while it runs.
+        let _cut = jobs.start("rollback").unwrap();
+        drop(jobs);
+        let again = Jobs::stored(store.clone()).unwrap();
+        let v = again.get(1).unwrap().view();
+        assert_eq!((v.state, v.kind.as_str()), ("succeeded", "retrain"));
+        assert_eq!(v.result, Some(serde_json::json!({"ok": true})));
+        let v = again.get(2).unwrap().view();
+        assert_eq!((v.state, v.phase), ("interrupted", "done"));
+        assert_eq!(v.error.unwrap().code, "interrupted");
+        // Nothing runs now: a retrain starts again, with the next id.
+        let next = again.start("retrain").unwrap();
+        assert_eq!(next.id, 3);
+        again.finish(&next, Outcome::Succeeded(serde_json::Value::Null));
+        drop(again);
+        let third = Jobs::stored(store.clone()).unwrap();
+        let listed: Vec<(u64, &str)> = third.list().iter().map(|v| (v.id, v.state)).collect();
+        assert_eq!(
+            listed,
+            [(3, "succeeded"), (2, "interrupted"), (1, "succeeded")]
+        );
+        // Bounded: the store keeps the newest MAX_JOBS records.
+        for _ in 0..MAX_JOBS + 5 {
+            let j = third.start("retrain").unwrap();
+            third.finish(&j, Outcome::Interrupted);
+        }
+        assert_eq!(store.jobs().unwrap().len(), MAX_JOBS);
+        let oldest = store.jobs().unwrap()[0].0;
+        assert_eq!(oldest, (MAX_JOBS + 8 - MAX_JOBS + 1) as u64);
+        // One backup at a time.
+        let jobs = Arc::new(Jobs::default());
+        let slot = jobs.backup_slot().expect("free");
+        assert!(
+            jobs.backup_slot().is_none(),
+            "a second backup waits for none: refused"
+        );
+        drop(slot);
+        assert!(jobs.backup_slot().is_some());
     }
 }

@@ -666,7 +666,7 @@ impl Store {
             if derived || orphan {
                 batch.remove(k);
                 ops += 1;
-                if ops % 10_000 == 0 {
+                if ops.is_multiple_of(10_000) {
                     self.db.apply_batch(std::mem::take(&mut batch))?;
                 }
             }

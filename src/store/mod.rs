@@ -69,13 +69,14 @@
 //! `space.rs` the free-space check every write passes ([`Space`]); `compact.rs` the copy into a
 //! fresh database that gives back the space sled leaves behind ([`compact`]); `backup.rs` the
 //! online backup, its verification and the restore ([`backup`]), in the archive of
-//! `archive.rs`.
+//! `archive.rs`; `jobs.rs` the service's model-job records.
 //! Which q-grams a signature's postings hold is the index's tokeniser ([`crate::search::ngram`]).
 
 pub mod archive;
 pub mod backup;
 mod compact;
 mod ids;
+mod jobs;
 mod keys;
 pub(crate) mod migrate;
 mod readers;

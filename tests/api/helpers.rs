@@ -139,7 +139,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         viewer_dir: opts.viewer_dir.map(|p| Arc::from(p.as_path())),
         import: Arc::new(import),
         request_memory: opts.request_memory,
-        jobs: Arc::default(),
+        jobs: Arc::new(http::jobs::Jobs::stored(index.get().store().clone()).unwrap()),
         keep_originals: opts.keep_originals,
     };
     let hosts = http::Hosts::loopback()

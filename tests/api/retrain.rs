@@ -167,6 +167,51 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
     for id in [walk, punch, jump] {
         assert!(live.frames_blob(id as u32).unwrap().is_some(), "take {id}");
     }
+    drop(live);
+
+    // A restart keeps the jobs: listed newest first, each as it ended. A job that was running
+    // when the service stopped (its record as a killed service leaves it) is `interrupted`,
+    // and a retrain simply starts again.
+    let dir = app.stop().await;
+    let store = mocapdb::store::Store::open(&dir.path().join("store"), false).unwrap();
+    let cut = r#"{"id":7,"kind":"retrain","state":"running","phase":"training","progress":{"done":1,"total":3},"started_unix_s":1,"result":null,"error":null}"#;
+    store.put_job(7, cut.as_bytes()).unwrap();
+    drop(store);
+    let app = spawn_app(Options {
+        dir: Some(dir),
+        ..Default::default()
+    })
+    .await;
+    let (s, list) = app.get_json("/v1/jobs").await;
+    assert_eq!(s, 200, "{list}");
+    crate::spec::check(&crate::spec::spec(), "/v1/jobs", "get", 200, &list);
+    let jobs = list["jobs"].as_array().unwrap();
+    let kinds: Vec<(&str, &str)> = jobs
+        .iter()
+        .map(|j| (j["kind"].as_str().unwrap(), j["state"].as_str().unwrap()))
+        .collect();
+    assert_eq!(
+        kinds,
+        [
+            ("retrain", "interrupted"),
+            ("rollback", "succeeded"),
+            ("retrain", "succeeded")
+        ],
+        "{list}"
+    );
+    assert_eq!(jobs[1], done, "the rollback as it ended");
+    let (s, v) = app.get_json("/v1/jobs/7").await;
+    assert_eq!(
+        (s, v["error"]["code"].as_str()),
+        (200, Some("interrupted")),
+        "{v}"
+    );
+    crate::spec::check(&crate::spec::spec(), "/v1/jobs/{id}", "get", 200, &v);
+    let (s, job) = app
+        .post_json("/v1/model/retrain", &serde_json::json!({}))
+        .await;
+    assert_eq!((s, job["id"].as_u64()), (202, Some(8)), "{job}");
+    assert_eq!(wait(&app, &job).await["state"], "succeeded");
 }
 
 #[tokio::test]
