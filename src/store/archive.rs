@@ -221,7 +221,7 @@ impl<R: Read> Reader<R> {
 
     /// The next entry's header, or `None` at the end marker. Anything but a ustar regular file
     /// with a plain relative path is refused.
-    pub fn next(&mut self) -> Result<Option<Header>, ArchiveError> {
+    pub fn next_entry(&mut self) -> Result<Option<Header>, ArchiveError> {
         let at = self.offset;
         let mut h = [0u8; BLOCK];
         self.fill(&mut h, "a header (the end-of-archive marker is missing)")?;
@@ -269,7 +269,7 @@ impl<R: Read> Reader<R> {
         Ok(Some(Header { path, size }))
     }
 
-    /// The bytes of the entry `next` returned, hashed as they are read.
+    /// The bytes of the entry `next_entry` returned, hashed as they are read.
     pub fn data(&mut self, h: &Header) -> Data<'_, R> {
         Data {
             what: h.path.clone(),
@@ -280,7 +280,7 @@ impl<R: Read> Reader<R> {
         }
     }
 
-    /// Skips the entry `next` returned, returning its SHA-256.
+    /// Skips the entry `next_entry` returned, returning its SHA-256.
     pub fn skip(&mut self, h: &Header) -> Result<String, ArchiveError> {
         self.data(h).finish()
     }
@@ -369,7 +369,7 @@ pub fn verify<R: Read>(inp: R) -> Result<Verified, ArchiveError> {
     let mut seen = Vec::new();
     let mut manifest: Option<Vec<u8>> = None;
     let mut sum: Option<String> = None;
-    while let Some(h) = r.next()? {
+    while let Some(h) = r.next_entry()? {
         if sum.is_some() {
             return Err(ArchiveError::Manifest(format!(
                 "{} follows the manifest's hash",

@@ -524,7 +524,7 @@ fn load(path: &Path, m: &Manifest, tmp: &Path) -> Result<Vec<RestoredStore>> {
     let mut r = archive::Reader::new(std::io::BufReader::with_capacity(1 << 20, file));
     let mut dbs: Vec<Option<sled::Db>> = (0..m.stores.len()).map(|_| None).collect();
     let mut n = 0;
-    while let Some(h) = r.next()? {
+    while let Some(h) = r.next_entry()? {
         if h.path == archive::MANIFEST || h.path == archive::MANIFEST_SUM {
             r.skip(&h)?;
             continue;

@@ -227,12 +227,10 @@ async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
         let path = dir.path().join(name);
         std::fs::write(&path, bytes).unwrap();
         let verified = backup::verify(&path)
-            .err()
-            .expect("verify refuses it")
+            .expect_err("verify refuses it")
             .to_string();
         let e = backup::restore(&path, &target)
-            .err()
-            .expect("restore refuses it")
+            .expect_err("restore refuses it")
             .to_string();
         assert!(
             !target.exists(),
@@ -257,8 +255,7 @@ async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
     std::fs::write(&path, &archive).unwrap();
     backup::restore(&path, &target).unwrap();
     let e = backup::restore(&path, &target)
-        .err()
-        .expect("a second restore over it")
+        .expect_err("a second restore over it")
         .to_string();
     assert!(e.contains("not empty"), "{e}");
 }
