@@ -214,12 +214,22 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "409": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/jobs:
+    get:
+      summary: The model jobs kept (the newest 100, finished or not), newest first
+      description: Jobs are recorded in the first body's store, so a restart keeps them; a job that was running when the service stopped is `interrupted`.
+      responses:
+        "200":
+          description: The jobs.
+          content:
+            application/json:
+              schema: {$ref: "#/components/schemas/JobList"}
   /v1/jobs/{id}:
     parameters:
       - {name: id, in: path, required: true, schema: {type: integer, minimum: 1}}
     get:
       summary: A model job's state, progress and result
-      description: Jobs are kept in memory, the last 100; a restart forgets them.
+      description: The newest 100 jobs are kept, in the first body's store (a restart keeps them); one that was running when the service stopped is `interrupted`.
       responses:
         "200":
           description: The job.
@@ -897,6 +907,31 @@ paths:
         "401": {$ref: "#/components/responses/Error"}
         "404": {$ref: "#/components/responses/Error"}
         "422": {$ref: "#/components/responses/Error"}
+  /v1/backup:
+    get:
+      summary: An online backup of every body's store, streamed as a tar archive
+      description: |
+        One ustar archive of everything needed to rebuild the service's stores: for each body
+        its take records, names, import decisions, tags, originals, compressed frames,
+        calibrations, the served and previous model generations and the schema version, and
+        the body folder's `body.json` / `model.bin`; then `manifest.json` (every entry with its
+        SHA-256, and per store its body, generation, fingerprint and takes) and
+        `manifest.sha256`. Consistent: every take acknowledged before the request began, and
+        not deleted while it ran, is in it whole; uploads, deletes and reads go on meanwhile,
+        a model switch waits for it. Streamed with bounded memory (about 6 MiB, whatever the
+        stores hold); one backup at a time. A failure after the first byte ends the transfer
+        early, and the truncated archive is refused by `mocapdb verify-backup` and
+        `mocapdb restore ARCHIVE --store DIR`, which builds the stores again.
+      security: [{bearer: []}]
+      responses:
+        "200":
+          description: The archive.
+          content:
+            application/x-tar:
+              schema: {type: string, format: binary}
+        "401": {$ref: "#/components/responses/Error"}
+        "403": {$ref: "#/components/responses/Error"}
+        "409": {$ref: "#/components/responses/Error"}
 components:
   securitySchemes:
     bearer: {type: http, scheme: bearer}
@@ -961,7 +996,7 @@ components:
       properties:
         id: {type: integer}
         kind: {type: string, enum: [retrain, rollback]}
-        state: {type: string, enum: [running, succeeded, failed]}
+        state: {type: string, enum: [running, succeeded, failed, interrupted], description: "`interrupted`: the service stopped while the job ran; nothing it was building was switched in (bodies it had switched before stay switched), and `POST /v1/model/retrain` starts again (a retrain does not resume mid-training)."}
         phase: {type: string, enum: [training, encoding, switching, done]}
         progress:
           type: object
@@ -981,6 +1016,14 @@ components:
           properties:
             code: {type: string}
             message: {type: string}
+    JobList:
+      type: object
+      required: [jobs]
+      properties:
+        jobs:
+          type: array
+          description: The newest 100 jobs, newest first.
+          items: {$ref: "#/components/schemas/Job"}
     BodyList:
       type: object
       required: [bodies]
