@@ -50,10 +50,10 @@ pub fn verify(args: VerifyArgs) -> Result<()> {
     for s in &c.manifest.stores {
         writeln!(
             out,
-            "  body {}: {} takes, generation {:?}, fingerprint {}",
+            "  body {}: {} takes, {}, fingerprint {}",
             s.body,
             s.takes,
-            s.generation,
+            generation_words(s.generation),
             s.fingerprint.as_deref().unwrap_or("none")
         )?;
     }
@@ -94,7 +94,7 @@ pub fn restore(args: RestoreArgs) -> Result<()> {
     for s in &r.stores {
         writeln!(
             out,
-            "restored body {} ({}): {} takes, generation {:?}, {:.1} MB",
+            "restored body {} ({}): {} takes, {}, {:.1} MB",
             s.body,
             if s.dir.is_empty() {
                 args.store.display().to_string()
@@ -102,9 +102,14 @@ pub fn restore(args: RestoreArgs) -> Result<()> {
                 format!("{}.bodies/{}", args.store.display(), s.dir)
             },
             s.takes,
-            s.generation,
+            generation_words(s.generation),
             s.bytes as f64 / 1e6
         )?;
     }
     Ok(())
+}
+
+/// A store's served generation in words: `generation 3`, or `no model yet`.
+fn generation_words(g: Option<mocapdb::store::Generation>) -> String {
+    g.map_or_else(|| "no model yet".to_string(), |g| format!("generation {g}"))
 }
