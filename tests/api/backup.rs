@@ -59,16 +59,23 @@ async fn listing(app: &TestApp) -> BTreeSet<(u64, String)> {
         .collect()
 }
 
-/// The whole archive of `GET /v1/backup`, read as it streams.
+/// The whole archive of `GET /v1/backup`, read as it streams. Asked for gzip, as curl
+/// `--compressed` and browsers do: the archive (compressed stores) comes as it is.
 async fn take_backup(app: &TestApp) -> Vec<u8> {
     let r = app
         .client
         .get(app.url("/v1/backup"))
         .bearer_auth(TOKEN)
+        .header("accept-encoding", "gzip")
         .send()
         .await
         .unwrap();
     assert_eq!(r.status().as_u16(), 200);
+    assert!(
+        r.headers().get("content-encoding").is_none(),
+        "the archive was sent encoded: {:?}",
+        r.headers().get("content-encoding")
+    );
     r.bytes().await.unwrap().to_vec()
 }
 
