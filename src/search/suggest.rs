@@ -108,13 +108,14 @@ impl Index {
             .into_iter()
             .filter(|&t| Some(t) != own)
             .collect();
+        let tagged_takes = tagged.len();
         let held = match own {
             Some(id) => self.store().take_attrs(id)?.tags,
             None => Vec::new(),
         };
         if tagged.is_empty() || k == 0 {
             return Ok(Suggested {
-                tagged_takes: tagged.len(),
+                tagged_takes,
                 neighbours: Vec::new(),
                 suggestions: Vec::new(),
             });
@@ -122,7 +123,7 @@ impl Index {
         let params = SearchParams {
             k: k.min(MAX_NEIGHBOURS),
             exclude: own.into_iter().collect(),
-            only: Some(tagged.clone()),
+            only: Some(tagged),
             refine: Some(RefineParams {
                 align: false,
                 ..refine
@@ -144,7 +145,7 @@ impl Index {
         }
         let suggestions = vote(&neighbours, &held);
         Ok(Suggested {
-            tagged_takes: tagged.len(),
+            tagged_takes,
             neighbours,
             suggestions,
         })
