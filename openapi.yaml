@@ -1304,7 +1304,7 @@ components:
             properties:
               tag: {type: string}
               confidence: {type: number, minimum: 0, maximum: 1, description: "Share of the rank-weighted vote (1: every neighbour carries it)."}
-              from: {type: array, items: {type: integer}, description: The neighbours carrying it, nearest first.}
+              from: {type: array, items: {type: integer}, description: "The neighbours carrying it, nearest first."}
     SuggestionsError:
       type: object
       description: Why an upload's `?suggest=true` answered no suggestions (the take is stored).
@@ -1343,7 +1343,7 @@ components:
       required: [takes, total, offset, limit, next]
       properties:
         takes: {type: array, items: {$ref: "#/components/schemas/TakeSummary"}}
-        total: {type: integer, description: Takes the filter admits, over all pages.}
+        total: {type: integer, description: "Takes the filter admits, over all pages."}
         offset: {type: integer, description: Position of the page's first take among them.}
         limit: {type: integer}
         next: {type: string, nullable: true, description: "The `cursor` of the next page; null on the last."}
@@ -1397,7 +1397,7 @@ components:
         level: {type: integer, default: 0, description: "Index level to start at: 0 = leaves, 1 = a coarser tree level."}
         refine: {type: boolean, default: true, description: "Re-rank the index's candidates by DTW over feature trajectories; false: the index's ranking."}
         candidates: {type: integer, minimum: 1, maximum: 1000, default: 32, description: Index hits refined at most (refined searches only).}
-        budget_ms: {type: number, exclusiveMinimum: 0, maximum: 10000, default: 20, description: "Time budget of the refine step; candidates past it stay unrefined (ranked after the refined ones)."}
+        budget_ms: {type: number, minimum: 0, exclusiveMinimum: true, maximum: 10000, default: 20, description: "Time budget of the refine step; candidates past it stay unrefined (ranked after the refined ones)."}
         align: {type: boolean, default: true, description: Compute each refined hit's warp path.}
         exclude_self: {type: boolean, default: false, description: "With `take`: never return the query's own take."}
         takes: {type: array, maxItems: 10000, items: {type: integer}, description: Only these takes are searched.}

@@ -47,7 +47,7 @@ fn model() -> Arc<Model> {
 struct App {
     addr: std::net::SocketAddr,
     base: String,
-    client: reqwest::Client,
+    client: crate::client::Client,
     _dir: tempfile::TempDir,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     server: Option<tokio::task::JoinHandle<std::io::Result<()>>>,
@@ -98,7 +98,7 @@ async fn spawn_with(limits: http::Connections) -> App {
     App {
         addr,
         base: format!("http://{addr}"),
-        client: reqwest::Client::new(),
+        client: crate::client::Client::new(),
         _dir: dir,
         stop: Some(tx),
         server: Some(server),
@@ -113,7 +113,7 @@ impl App {
     /// `GET /healthz` on a new connection: its status and how long it took.
     async fn healthz(&self) -> (u16, Duration) {
         let t = std::time::Instant::now();
-        let client = reqwest::Client::builder()
+        let client = crate::client::Client::builder()
             .timeout(Duration::from_secs(10))
             .build()
             .unwrap();
@@ -161,7 +161,7 @@ async fn random_methods_leave_metrics_small() {
         let app = app.clone();
         tasks.push(tokio::spawn(async move {
             for (i, m) in chunk.iter().enumerate() {
-                let method = reqwest::Method::from_bytes(m.as_bytes()).unwrap();
+                let method = crate::client::Method::from_bytes(m.as_bytes()).unwrap();
                 // Odd requests on no route, even ones on a route (`% 2 == 1`: no MSRV-bound lint).
                 let path = if i % 2 == 1 {
                     format!("/no/such/{m}")
@@ -311,7 +311,7 @@ async fn silent_connections_do_not_delay_shutdown() {
     let app = spawn_with(limits(60.0, 120.0, 512, 2.0)).await;
     let _socks = app.silent(5);
     // A kept-alive connection that served a request and is idle now.
-    let client = reqwest::Client::new();
+    let client = crate::client::Client::new();
     assert!(client
         .get(app.url("/healthz"))
         .send()
@@ -703,7 +703,7 @@ fn serve_process_with(dir: &std::path::Path, env: &[(&str, String)]) -> std::pro
 struct Budgeted {
     child: std::process::Child,
     addr: std::net::SocketAddr,
-    client: reqwest::Client,
+    client: crate::client::Client,
 }
 
 impl Drop for Budgeted {
@@ -744,7 +744,7 @@ impl Budgeted {
         Budgeted {
             child,
             addr,
-            client: reqwest::Client::builder()
+            client: crate::client::Client::builder()
                 .timeout(Duration::from_secs(120))
                 .build()
                 .unwrap(),
@@ -753,7 +753,7 @@ impl Budgeted {
 
     /// Sends a request with the peak reset first; answers its status, JSON body, and how far
     /// the peak RSS rose above the RSS before it.
-    async fn send(&self, r: reqwest::RequestBuilder) -> (u16, serde_json::Value, usize) {
+    async fn send(&self, r: crate::client::RequestBuilder) -> (u16, serde_json::Value, usize) {
         let pid = self.child.id();
         let before = if reset_peak(pid) {
             memory_of(pid).1
@@ -783,7 +783,7 @@ impl Budgeted {
     }
 
     /// A JSON `POST` of `body` to `path`.
-    fn post_json(&self, path: &str, body: Vec<u8>) -> reqwest::RequestBuilder {
+    fn post_json(&self, path: &str, body: Vec<u8>) -> crate::client::RequestBuilder {
         self.client
             .post(self.url(path))
             .header("content-type", "application/json")
@@ -851,7 +851,7 @@ async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget(
     let c = &s.client;
     let json = |path: &str, body: &[u8]| s.post_json(path, body.to_vec());
     let bytes = |path: &str, body: &[u8]| c.post(s.url(path)).body(body.to_vec());
-    let cases: Vec<(&str, reqwest::RequestBuilder, &[u16])> = vec![
+    let cases: Vec<(&str, crate::client::RequestBuilder, &[u16])> = vec![
         ("ingest JSON", json("/v1/takes?name=b1", &json_bomb), &[413]),
         ("estimate", json("/v1/estimate", &json_bomb), &[413]),
         ("import JSON", json("/v1/import", &json_bomb), &[413]),
@@ -880,9 +880,9 @@ async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget(
         (
             "ingest ASF/AMC",
             c.post(s.url("/v1/takes?name=b4")).multipart(
-                reqwest::multipart::Form::new()
-                    .part("asf", reqwest::multipart::Part::bytes(asf))
-                    .part("amc", reqwest::multipart::Part::bytes(amc.into_bytes())),
+                crate::client::multipart::Form::new()
+                    .part("asf", crate::client::multipart::Part::bytes(asf))
+                    .part("amc", crate::client::multipart::Part::bytes(amc.into_bytes())),
             ),
             &[413],
         ),
@@ -1025,7 +1025,7 @@ async fn the_largest_requests_the_budget_admits_succeed_within_it() {
 }
 
 /// Sends `r`; its status and JSON body (Null when it is not JSON).
-async fn answer(r: reqwest::RequestBuilder) -> (u16, serde_json::Value) {
+async fn answer(r: crate::client::RequestBuilder) -> (u16, serde_json::Value) {
     let resp = r.send().await.unwrap();
     let status = resp.status().as_u16();
     (status, resp.json().await.unwrap_or_default())

@@ -13,6 +13,8 @@ mod architecture;
 mod c3d_import;
 #[path = "cli.rs"]
 mod cli;
+#[path = "client.rs"]
+mod client;
 #[path = "codec.rs"]
 mod codec;
 #[path = "generations.rs"]

@@ -11,7 +11,10 @@
 //! `MOCAPDB_BROWSER_TESTS=required` (as in `.ci/run`), where it fails.
 //! `MOCAPDB_UPDATE_SCREENSHOTS=1` also writes the screenshots under `docs/screenshots/`.
 //!
-//! The WebDriver calls are a handful of JSON requests, made with the reqwest the API tests use.
+//! The WebDriver calls are a handful of JSON requests, made with the small client the API tests use (`tests/client.rs`).
+
+#[path = "client.rs"]
+mod client;
 
 use base64::Engine;
 use serde_json::{json, Value};
@@ -78,8 +81,8 @@ fn start_server(dir: &Path) -> (Proc, String) {
 }
 
 /// Every request of the test has a deadline: a wedged server or browser fails the test.
-fn client() -> reqwest::Client {
-    reqwest::Client::builder()
+fn client() -> client::Client {
+    client::Client::builder()
         .timeout(Duration::from_secs(120))
         .build()
         .unwrap()
@@ -94,13 +97,13 @@ fn free_port() -> u16 {
 }
 
 struct Browser {
-    http: reqwest::Client,
+    http: client::Client,
     /// `http://127.0.0.1:<port>/session/<id>`
     session: String,
 }
 
 impl Browser {
-    async fn call(&self, method: reqwest::Method, path: &str, body: Option<Value>) -> Value {
+    async fn call(&self, method: client::Method, path: &str, body: Option<Value>) -> Value {
         let url = format!("{}{path}", self.session);
         let mut req = self.http.request(method.clone(), &url);
         if let Some(b) = body {
@@ -117,13 +120,13 @@ impl Browser {
     }
 
     async fn goto(&self, url: &str) {
-        self.call(reqwest::Method::POST, "/url", Some(json!({ "url": url })))
+        self.call(client::Method::POST, "/url", Some(json!({ "url": url })))
             .await;
     }
 
     async fn js(&self, script: &str) -> Value {
         self.call(
-            reqwest::Method::POST,
+            client::Method::POST,
             "/execute/sync",
             Some(json!({"script": script, "args": []})),
         )
@@ -172,7 +175,7 @@ impl Browser {
     async fn find(&self, css: &str) -> String {
         let v = self
             .call(
-                reqwest::Method::POST,
+                client::Method::POST,
                 "/element",
                 Some(json!({"using": "css selector", "value": css})),
             )
@@ -183,7 +186,7 @@ impl Browser {
     async fn click(&self, css: &str) {
         let e = self.find(css).await;
         self.call(
-            reqwest::Method::POST,
+            client::Method::POST,
             &format!("/element/{e}/click"),
             Some(json!({})),
         )
@@ -193,7 +196,7 @@ impl Browser {
     async fn send_keys(&self, css: &str, text: &str) {
         let e = self.find(css).await;
         self.call(
-            reqwest::Method::POST,
+            client::Method::POST,
             &format!("/element/{e}/value"),
             Some(json!({ "text": text })),
         )
@@ -206,7 +209,7 @@ impl Browser {
             Some(c) => format!("/element/{}/screenshot", self.find(c).await),
             None => "/screenshot".to_string(),
         };
-        let b64 = self.call(reqwest::Method::GET, &path, None).await;
+        let b64 = self.call(client::Method::GET, &path, None).await;
         base64::engine::general_purpose::STANDARD
             .decode(b64.as_str().unwrap())
             .unwrap()

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 const TOKEN: &str = "s3cret";
 
 async fn upload(
-    client: &reqwest::Client,
+    client: &crate::client::Client,
     base: &str,
     name: &str,
     file: &str,

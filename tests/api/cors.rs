@@ -7,7 +7,7 @@ use crate::helpers::*;
 const APP: &str = "https://tools.studio.lan";
 const EVIL: &str = "https://evil.example";
 
-fn cors_headers(r: &reqwest::Response) -> Vec<String> {
+fn cors_headers(r: &crate::client::Response) -> Vec<String> {
     r.headers()
         .keys()
         .filter(|k| k.as_str().starts_with("access-control-"))
@@ -15,15 +15,15 @@ fn cors_headers(r: &reqwest::Response) -> Vec<String> {
         .collect()
 }
 
-fn allow_origin(r: &reqwest::Response) -> Option<String> {
+fn allow_origin(r: &crate::client::Response) -> Option<String> {
     r.headers()
         .get("access-control-allow-origin")
         .map(|v| v.to_str().unwrap().to_string())
 }
 
-async fn preflight(app: &TestApp, origin: &str) -> reqwest::Response {
+async fn preflight(app: &TestApp, origin: &str) -> crate::client::Response {
     app.client
-        .request(reqwest::Method::OPTIONS, app.url("/v1/takes"))
+        .request(crate::client::Method::OPTIONS, app.url("/v1/takes"))
         .header("origin", origin)
         .header("access-control-request-method", "POST")
         .header(

@@ -334,7 +334,7 @@ async fn post_bytes(
     content_type: &str,
     accept: Option<&str>,
     body: Vec<u8>,
-) -> reqwest::Response {
+) -> crate::client::Response {
     let mut r = app
         .client
         .post(app.url(path))
@@ -346,7 +346,7 @@ async fn post_bytes(
 }
 
 /// Binary frames to the estimate, answered in the body's encoding.
-async fn post_f32(app: &TestApp, body: Vec<u8>) -> reqwest::Response {
+async fn post_f32(app: &TestApp, body: Vec<u8>) -> crate::client::Response {
     post_bytes(app, "/v1/estimate", "application/octet-stream", None, body).await
 }
 

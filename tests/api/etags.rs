@@ -4,7 +4,7 @@
 
 use crate::helpers::*;
 
-async fn get_with(app: &TestApp, path: &str, tag: Option<&str>) -> reqwest::Response {
+async fn get_with(app: &TestApp, path: &str, tag: Option<&str>) -> crate::client::Response {
     let mut r = app.client.get(app.url(path));
     if let Some(t) = tag {
         r = r.header("if-none-match", t);
@@ -12,7 +12,7 @@ async fn get_with(app: &TestApp, path: &str, tag: Option<&str>) -> reqwest::Resp
     r.send().await.unwrap()
 }
 
-fn etag(r: &reqwest::Response) -> Option<String> {
+fn etag(r: &crate::client::Response) -> Option<String> {
     r.headers()
         .get("etag")
         .map(|v| v.to_str().unwrap().to_string())

@@ -24,7 +24,7 @@ pub fn model() -> Arc<Model> {
 
 pub struct TestApp {
     pub base: String,
-    pub client: reqwest::Client,
+    pub client: crate::client::Client,
     pub dir: std::sync::Arc<tempfile::TempDir>,
     /// The served index and store, for what a test must set up behind the API's back.
     pub index: Arc<http::served::Served>,
@@ -154,7 +154,7 @@ pub async fn spawn_app(opts: Options) -> TestApp {
     }));
     TestApp {
         base: format!("http://{addr}"),
-        client: reqwest::Client::new(),
+        client: crate::client::Client::new(),
         dir,
         index,
         heavy,
@@ -218,8 +218,8 @@ impl TestApp {
     /// POSTs the bundled ASF/AMC take (`asfamc/02.asf`, `asfamc/02_01.amc`) as the form parts
     /// `asf` and `amc`.
     pub async fn post_asf_amc(&self, path: &str) -> (u16, serde_json::Value) {
-        let part = |f: &str| reqwest::multipart::Part::bytes(std::fs::read(sample(f)).unwrap());
-        let form = reqwest::multipart::Form::new()
+        let part = |f: &str| crate::client::multipart::Part::bytes(std::fs::read(sample(f)).unwrap());
+        let form = crate::client::multipart::Form::new()
             .part("asf", part("asfamc/02.asf"))
             .part("amc", part("asfamc/02_01.amc"));
         let r = self

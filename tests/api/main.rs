@@ -5,6 +5,8 @@ mod backup;
 mod bodies;
 mod bvh_export;
 mod calibrations;
+#[path = "../client.rs"]
+mod client;
 #[path = "../common/mod.rs"]
 mod common;
 mod cors;
@@ -17,6 +19,7 @@ mod internal;
 mod metrics;
 mod originals;
 mod retrain;
+mod schema;
 mod search;
 mod spec;
 mod studio;

@@ -23,7 +23,7 @@ fn sha256(b: &[u8]) -> String {
 
 struct Raw {
     status: u16,
-    headers: reqwest::header::HeaderMap,
+    headers: crate::client::header::HeaderMap,
     body: Vec<u8>,
 }
 
@@ -62,9 +62,9 @@ async fn post(app: &TestApp, path: &str, body: Vec<u8>, json: bool) -> serde_jso
 }
 
 async fn post_asf_amc(app: &TestApp, name: &str, asf: &[u8], amc: &[u8]) -> serde_json::Value {
-    let form = reqwest::multipart::Form::new()
-        .part("asf", reqwest::multipart::Part::bytes(asf.to_vec()))
-        .part("amc", reqwest::multipart::Part::bytes(amc.to_vec()));
+    let form = crate::client::multipart::Form::new()
+        .part("asf", crate::client::multipart::Part::bytes(asf.to_vec()))
+        .part("amc", crate::client::multipart::Part::bytes(amc.to_vec()));
     let r = app
         .client
         .post(app.url(&format!("/v1/takes?name={name}")))
@@ -278,7 +278,7 @@ async fn check_exact(app: &TestApp, m: &Model, id: u64, expected: &Take) {
         }
         r.send()
     };
-    let etag = |r: &reqwest::Response| r.headers()["etag"].to_str().unwrap().to_string();
+    let etag = |r: &crate::client::Response| r.headers()["etag"].to_str().unwrap().to_string();
     let decoded_tag = etag(&tagged(false, None).await.unwrap());
     let exact_tag = etag(&tagged(true, None).await.unwrap());
     assert_ne!(decoded_tag, exact_tag);

@@ -11,35 +11,6 @@ pub fn spec() -> Value {
     serde_yaml::from_str(&text).unwrap()
 }
 
-/// OpenAPI 3.0 schema objects to JSON Schema: `#/components/schemas/X` → `#/$defs/X`,
-/// `nullable: true` → a `null` alternative.
-fn to_json_schema(v: &Value) -> Value {
-    match v {
-        Value::Object(map) => {
-            let mut out = serde_json::Map::new();
-            for (k, x) in map {
-                if k == "$ref" {
-                    let r = x
-                        .as_str()
-                        .unwrap()
-                        .replace("#/components/schemas/", "#/$defs/");
-                    out.insert(k.clone(), Value::String(r));
-                } else if k != "nullable" && k != "example" {
-                    out.insert(k.clone(), to_json_schema(x));
-                }
-            }
-            if map.get("nullable") == Some(&Value::Bool(true)) {
-                if let Some(Value::String(t)) = map.get("type") {
-                    out.insert("type".into(), serde_json::json!([t, "null"]));
-                }
-            }
-            Value::Object(out)
-        }
-        Value::Array(a) => Value::Array(a.iter().map(to_json_schema).collect()),
-        other => other.clone(),
-    }
-}
-
 /// Validates `body` against the schema the spec documents for `path`/`method`/`status`.
 pub fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) {
     let op = &spec["paths"][path][method];
@@ -53,10 +24,7 @@ pub fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) 
         !schema.is_null(),
         "no schema documented for {method} {path} {status}"
     );
-    let mut doc = to_json_schema(schema);
-    doc["$defs"] = to_json_schema(&spec["components"]["schemas"]);
-    let validator = jsonschema::validator_for(&doc).unwrap();
-    let errors: Vec<String> = validator.iter_errors(body).map(|e| e.to_string()).collect();
+    let errors = crate::schema::errors(spec, schema, body);
     assert!(
         errors.is_empty(),
         "{method} {path} {status}: {errors:?}\n{body}"

@@ -253,14 +253,14 @@ async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
     let app = spawn_app(Options::default()).await;
     let asf = std::fs::read(sample("asfamc/02.asf")).unwrap();
     let amc = std::fs::read(sample("asfamc/02_01.amc")).unwrap();
-    let form = reqwest::multipart::Form::new()
+    let form = crate::client::multipart::Form::new()
         .part(
             "asf",
-            reqwest::multipart::Part::bytes(asf.clone()).file_name("02.asf"),
+            crate::client::multipart::Part::bytes(asf.clone()).file_name("02.asf"),
         )
         .part(
             "amc",
-            reqwest::multipart::Part::bytes(amc).file_name("02_01.amc"),
+            crate::client::multipart::Part::bytes(amc).file_name("02_01.amc"),
         );
     let r = app
         .client
@@ -279,7 +279,7 @@ async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
         .unwrap()
         .contains("canonical-humanoid"));
     assert!(v["error"]["message"].as_str().unwrap().contains("LFHD"));
-    let form = reqwest::multipart::Form::new().part("asf", reqwest::multipart::Part::bytes(asf));
+    let form = crate::client::multipart::Form::new().part("asf", crate::client::multipart::Part::bytes(asf));
     let r = app
         .client
         .post(app.url("/v1/takes"))

@@ -63,9 +63,9 @@ async fn the_page_and_every_embedded_file_are_served_with_their_types() {
 
 #[tokio::test]
 async fn served_from_disk_the_viewer_cannot_reach_outside_its_folder() {
-    // `viewer.dir` mode reads files: a path escaping the folder must not. reqwest normalises
-    // `..` segments, so the escapes are percent-encoded slashes, which axum decodes into the
-    // path parameter the handler checks.
+    // `viewer.dir` mode reads files: a path escaping the folder must not. The test client sends
+    // a path as written (`..` segments included, as curl's `--path-as-is` does); the
+    // percent-encoded slashes are decoded by axum into the path parameter the handler checks.
     let root = tempfile::tempdir().unwrap();
     let site = root.path().join("site");
     std::fs::create_dir_all(site.join("js")).unwrap();
@@ -88,6 +88,8 @@ async fn served_from_disk_the_viewer_cannot_reach_outside_its_folder() {
     assert_eq!(r.status(), 200);
     assert_eq!(r.headers()["cache-control"], "no-store");
     for bad in [
+        "/assets/../secret.txt",
+        "/assets/js/../../secret.txt",
         "/assets/..%2Fsecret.txt",
         "/assets/js%2F..%2F..%2Fsecret.txt",
         "/assets/%2Fetc%2Fpasswd",
