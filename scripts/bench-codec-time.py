@@ -21,7 +21,7 @@ second time in the same process (`warm_cpu_seconds`), as a service encodes its n
 a model whose leaf ranking and fingerprint are built.
 
 Usage: scripts/bench-codec-time.py [--bin B] [--before B2] [--groups c3d,bvh,bandai]
-       [--rates native,60,30] [--extra "--flag value"] [--models DIR]
+       [--rates native,60,30] [--extra "--flag value"] [--models DIR] [--every K [--others]]
 With --before, every (group, rate) row runs with both builds, alternating which goes first per
 take; a build that lacks `--fps` gets the native rows only.
 """
@@ -73,6 +73,8 @@ def main():
     ap.add_argument("--extra", default="")
     ap.add_argument("--models")
     ap.add_argument("--every", type=int, default=1, help="every K-th take only (a quick look)")
+    ap.add_argument("--others", action="store_true",
+                    help="with --every K: the takes that subset leaves out (tune on one, report both)")
     a = ap.parse_args()
     tmp = tempfile.mkdtemp()
     models = a.models or tmp
@@ -84,7 +86,7 @@ def main():
     print("|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
     for name in a.groups.split(","):
         train, takes, native = groups()[name]
-        takes = takes[::a.every]
+        takes = [t for i, t in enumerate(takes) if (i % a.every == 0) != a.others]
         model = os.path.join(models, f"{name}.model")
         if not os.path.exists(model):
             subprocess.run([a.bin, "train", "--input", *train, "--out", model], check=True,

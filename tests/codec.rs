@@ -502,6 +502,74 @@ fn format_1_streams_written_before_key_frames_still_decode() {
 }
 
 #[test]
+fn format_2_streams_written_before_warming_contexts_still_decode() {
+    // Written by the build before format 3 (main at d7f3ccd): `mocapdb compress --model
+    // tests/fixtures/model-v2.bin --input data/sample/c3d/07_12.c3d --key-interval 100`, which
+    // reported max frame RMS 59.844 mm, overall RMS 50.181 mm (ε = 60 mm), 3 blocks.
+    let model = artifact::load(&root().join("tests/fixtures/model-v2.bin")).unwrap();
+    let bytes = std::fs::read(root().join("tests/fixtures/codec-v2-07_12.mcz")).unwrap();
+    assert_eq!(&bytes[8..12], &2u32.to_le_bytes(), "a format 2 stream");
+    let out = decode(&model, &bytes).unwrap();
+    let take = sample("07_12");
+    let worst = check_decoded(&model, &take, &out, 60.0);
+    assert!((worst - 59.844).abs() < 1e-3, "max frame RMS {worst}");
+    let sel = take.select(&model.labels).unwrap();
+    let (mut e2, mut k) = (0.0, 0usize);
+    for (i, (&a, &b)) in out.positions_mm.iter().zip(&sel.positions_mm).enumerate() {
+        if !out.missing[i / 3] {
+            e2 += (a as f64 - b as f64).powi(2);
+            k += 1;
+        }
+    }
+    let rms = (e2 / (k / 3) as f64).sqrt();
+    assert!((rms - 50.181).abs() < 1e-3, "overall RMS {rms}");
+    // A range across a key frame decodes from its blocks alone.
+    let part = codec::decode_range(&model, &bytes, 90..210).unwrap();
+    let f = 3 * model.labels.len();
+    assert_eq!(part.positions_mm, out.positions_mm[90 * f..210 * f]);
+}
+
+#[test]
+fn format_3_preamble_stores_only_the_settings_that_differ_from_the_defaults() {
+    let (_, m) = sample_model();
+    let t = sample("07_12");
+    let plain = EncodeOptions {
+        search: false,
+        ..Default::default()
+    };
+    let a = encode_checked(m, &t, &plain);
+    assert_eq!(a.stats.format_version, 3);
+    assert_eq!(a.stats.key_interval, t.frames(), "one block");
+    // The preamble without its block table (one varint: the block's length).
+    let preamble = |e: &codec::Encoded| {
+        let b = &e.stats.bytes;
+        let body = b.total - b.header - b.extra_basis;
+        b.header - (64 - (body as u64).leading_zeros() as usize).div_ceil(7)
+    };
+    // Another drift and coefficient step: the preamble carries them (3 + 1 f32 more), and the
+    // stream decodes under them (encode_checked decodes it and checks every frame).
+    let other = EncodeOptions {
+        velocity_gain: 0.5,
+        steps: Steps {
+            coef_mm: Some(13.25),
+            ..Default::default()
+        },
+        ..plain.clone()
+    };
+    let b = encode_checked(m, &t, &other);
+    assert_eq!(b.stats.steps.coef_mm, 13.25);
+    assert!((b.stats.steps.velocity_gain - 0.5).abs() < 1e-9);
+    assert_eq!(preamble(&b), preamble(&a) + 16);
+    // An ε that is not an f32 is stored whole (f64), and its derived steps still match.
+    let odd = EncodeOptions {
+        tolerance_mm: Some(m.params.tolerance_mm * 0.7000000001),
+        ..plain
+    };
+    let c = encode_checked(m, &t, &odd);
+    assert_eq!(preamble(&c), preamble(&a) + 4);
+}
+
+#[test]
 fn key_frames_let_a_range_of_frames_decode_alone() {
     let (_, m) = sample_model();
     let t = sample("07_01");

@@ -56,6 +56,24 @@ pub struct CompressArgs {
     /// baseline codes the same resampled take.
     #[arg(long)]
     pub fps: Option<f64>,
+    /// Take-specific motion vectors to carry (0-32; default: chosen by the encoder).
+    #[arg(long)]
+    pub extra_vectors: Option<usize>,
+    /// After correcting a frame its squared error is at most this fraction of the budget
+    /// (0-1; default: chosen by the encoder).
+    #[arg(long)]
+    pub hysteresis: Option<f64>,
+    /// Step of the leaf coefficients (mm; default 2ε or chosen by the encoder).
+    #[arg(long)]
+    pub coef_mm: Option<f64>,
+    /// Step of the per-marker corrections (mm; default 0.9ε or chosen by the encoder).
+    #[arg(long)]
+    pub residual_mm: Option<f64>,
+    /// Drift gain and decay per frame of the carried pose (defaults 0.7 and 0.75).
+    #[arg(long)]
+    pub velocity_gain: Option<f64>,
+    #[arg(long)]
+    pub velocity_decay: Option<f64>,
     /// Print one JSON object (the stream's statistics and the baseline's) instead of text.
     #[arg(long)]
     pub json: bool,
@@ -117,13 +135,23 @@ pub fn compress(args: CompressArgs) -> Result<()> {
         }
         take = super::bench::cross::resample_to(&take, fps).0;
     }
+    let defaults = EncodeOptions::default();
     let opts = EncodeOptions {
         tolerance_mm: args.tolerance_mm,
         entropy,
         search: !args.no_search,
         key_interval: args.key_interval,
         leaf_search: args.leaf_search,
-        ..Default::default()
+        steps: codec::Steps {
+            extra_vectors: args.extra_vectors,
+            hysteresis: args.hysteresis,
+            coef_mm: args.coef_mm,
+            residual_mm: args.residual_mm,
+            ..Default::default()
+        },
+        velocity_gain: args.velocity_gain.unwrap_or(defaults.velocity_gain),
+        velocity_decay: args.velocity_decay.unwrap_or(defaults.velocity_decay),
+        ..defaults
     };
     let (start, cpu0) = (Instant::now(), process_cpu_seconds()?);
     let enc = codec::encode(&model, &take, &opts)

@@ -1,5 +1,5 @@
-//! [`decode`] and [`decode_range`]: the fixed header and CRC, the payload preamble (format 1 or
-//! 2), limits on what the sections can hold (checked before any frame is decoded), then the
+//! [`decode`] and [`decode_range`]: the fixed header and CRC, the payload preamble (formats 1 to
+//! 3), limits on what the sections can hold (checked before any frame is decoded), then the
 //! frame loop over the shared syntax, one block (key frame to key frame) at a time, the blocks in
 //! parallel.
 
@@ -8,9 +8,10 @@ use super::error::{corrupt, CodecError};
 use super::geometry::{cached_fingerprint, check_model, Geometry};
 use super::root::Root;
 use super::syntax::{
-    after_corrections, apply_corrections, coef_prediction, commit_model, commit_raw, emit,
-    extra_prediction, predict_model, previous_local, read_corrections, read_mask, source, Contexts,
-    Corrections, Frame, Params, Prev, State, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID,
+    after_corrections, apply_corrections, coef_prediction, commit_model, commit_raw, default_drift,
+    derived_steps, emit, extra_prediction, predict_model, previous_local, read_corrections,
+    read_mask, source, Contexts, Corrections, Frame, Params, Prev, State, PRE_DRIFT_DEFAULT,
+    PRE_FPS_F32, PRE_ORDERS_PACKED, PRE_TOL_F32, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID,
     S_ROOT,
 };
 use super::{FORMAT_VERSION, MAGIC, MAX_EXTRA, OLDEST_FORMAT};
@@ -120,7 +121,21 @@ fn open(bytes: &[u8]) -> Result<(u32, &[u8]), CodecError> {
 /// Quantisation steps, drift gain, decay and lag, and the three prediction orders.
 type Settings = ([f64; 6], [f64; 3], [u8; 3]);
 
-/// The quantisation steps (f64 in format 1, f32 from 2), drift parameters and orders.
+/// The steps and drift parameters in range.
+fn check_settings(steps: &[f64; 6], drift: &[f64; 3]) -> Result<(), CodecError> {
+    for s in steps {
+        if !(s.is_finite() && *s > 1e-9 && *s < 1e12) {
+            return Err(corrupt("quantisation step out of range"));
+        }
+    }
+    let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+    if !(ok(drift[0], 16.0) && ok(drift[1], 1.0) && ok(drift[2], 1e6)) {
+        return Err(corrupt("drift parameters out of range"));
+    }
+    Ok(())
+}
+
+/// The quantisation steps (f64 in format 1, f32 in 2), drift parameters and orders.
 fn read_settings(r: &mut Reader, version: u32) -> Result<Settings, CodecError> {
     let num = |r: &mut Reader| -> Result<f64, CodecError> {
         if version == 1 {
@@ -132,16 +147,62 @@ fn read_settings(r: &mut Reader, version: u32) -> Result<Settings, CodecError> {
     let mut steps = [0.0; 6];
     for s in &mut steps {
         *s = num(r)?;
-        if !(s.is_finite() && *s > 1e-9 && *s < 1e12) {
-            return Err(corrupt("quantisation step out of range"));
-        }
     }
     let drift = [num(r)?, num(r)?, num(r)?];
-    let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
-    if !(ok(drift[0], 16.0) && ok(drift[1], 1.0) && ok(drift[2], 1e6)) {
-        return Err(corrupt("drift parameters out of range"));
-    }
+    check_settings(&steps, &drift)?;
     Ok((steps, drift, [r.u8()?, r.u8()?, r.u8()?]))
+}
+
+/// Frames, markers, fps, ε and the settings: formats 1 and 2 in full, format 3 after its flags
+/// (fps and ε as f32 when exact, only the steps that differ from ε's defaults, the drift only
+/// when not the default, the orders packed).
+fn read_numbers(
+    r: &mut Reader,
+    version: u32,
+) -> Result<(usize, usize, f64, f64, Settings), CodecError> {
+    if version < 3 {
+        let (frames, markers) = if version == 1 {
+            (r.u32()? as usize, r.u32()? as usize)
+        } else {
+            (
+                r.varint(u32::MAX as u64)? as usize,
+                r.varint(u32::MAX as u64)? as usize,
+            )
+        };
+        let (fps, tol) = (r.f64()?, r.f64()?);
+        return Ok((frames, markers, fps, tol, read_settings(r, version)?));
+    }
+    let (flags, mask) = (r.u8()?, r.u8()?);
+    let frames = r.varint(u32::MAX as u64)? as usize;
+    let markers = r.varint(u32::MAX as u64)? as usize;
+    let num = |r: &mut Reader, bit: u8| -> Result<f64, CodecError> {
+        if flags & bit != 0 {
+            Ok(r.f32()? as f64)
+        } else {
+            r.f64()
+        }
+    };
+    let fps = num(r, PRE_FPS_F32)?;
+    let tol = num(r, PRE_TOL_F32)?;
+    let mut steps = derived_steps(tol);
+    for (i, s) in steps.iter_mut().enumerate() {
+        if mask & (1 << i) == 0 {
+            *s = r.f32()? as f64;
+        }
+    }
+    let drift = if flags & PRE_DRIFT_DEFAULT != 0 {
+        default_drift()
+    } else {
+        [r.f32()? as f64, r.f32()? as f64, r.f32()? as f64]
+    };
+    check_settings(&steps, &drift)?;
+    let orders = if flags & PRE_ORDERS_PACKED != 0 {
+        let b = r.u8()?;
+        [b & 3, (b >> 2) & 3, (b >> 4) & 3]
+    } else {
+        [r.u8()?, r.u8()?, r.u8()?]
+    };
+    Ok((frames, markers, fps, tol, (steps, drift, orders)))
 }
 
 fn parse_header(
@@ -155,18 +216,8 @@ fn parse_header(
     if coder > 1 {
         return Err(corrupt(format!("unknown entropy coder {coder}")));
     }
-    let (frames, markers) = if version == 1 {
-        (r.u32()? as usize, r.u32()? as usize)
-    } else {
-        (
-            r.varint(u32::MAX as u64)? as usize,
-            r.varint(u32::MAX as u64)? as usize,
-        )
-    };
-    let fps = r.f64()?;
-    let tolerance = r.f64()?;
-    let (steps, [beta, gamma, lag], [coef_order, root_order, extra_order]) =
-        read_settings(&mut r, version)?;
+    let (frames, markers, fps, tolerance, settings) = read_numbers(&mut r, version)?;
+    let (steps, [beta, gamma, lag], [coef_order, root_order, extra_order]) = settings;
     let key_interval = if version == 1 {
         frames.max(1)
     } else {
@@ -391,7 +442,7 @@ fn decode_block(
         }
         let srcs = slices
             .iter()
-            .map(|s| RangeDecoder::new(s.0))
+            .map(|s| RangeDecoder::new(s.0, h.params.version))
             .collect::<Result<Vec<_>, _>>()?;
         decode_frames(g, &h.params, frames, srcs)
     } else {

@@ -17,24 +17,67 @@ const PROB_BITS: u32 = 12;
 const PROB_ONE: u32 = 1 << PROB_BITS;
 const MOVE_BITS: u32 = 5;
 
-/// An adaptive binary context: the probability of a 0, in 1/4096.
+/// An adaptive binary context: the probability of a 0, in 1/4096, and how many decisions it
+/// has seen (up to [`WARM`]).
 #[derive(Clone, Copy)]
-pub(super) struct Bit(u16);
+pub(super) struct Bit(u16, u8);
 
 impl Default for Bit {
     fn default() -> Bit {
-        Bit((PROB_ONE / 2) as u16)
+        Bit((PROB_ONE / 2) as u16, 0)
+    }
+}
+
+/// Decisions after which a context adapts at the steady rate (`MOVE_BITS`) under
+/// [`Adapt::Warming`].
+const WARM: u8 = 15;
+/// The probability range the steady rate keeps to (a rate-5 context never leaves it): warming
+/// contexts are held in it too, so a decision always costs at least 0.01 bit (what the decoder's
+/// work limit assumes).
+const P_MIN: u16 = (1 << MOVE_BITS) - 1;
+const P_MAX: u16 = (PROB_ONE - (1 << MOVE_BITS) + 1) as u16;
+
+/// How contexts adapt. `Steady` (formats 1 and 2): every decision moves the probability 1/32 of
+/// the way. `Warming` (format 3): a context's first decisions move it further (1/2, then 1/4,
+/// 1/8, 1/16 after 1, 3 and 7 decisions, 1/32 from the 15th on), close to counting, so a key
+/// frame and a short take do not pay for starting every context at p = 1/2.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+pub(super) enum Adapt {
+    Steady,
+    Warming,
+}
+
+impl Adapt {
+    pub fn of_version(version: u32) -> Adapt {
+        if version >= 3 {
+            Adapt::Warming
+        } else {
+            Adapt::Steady
+        }
     }
 }
 
 impl Bit {
     #[inline]
-    fn update(&mut self, one: bool) {
-        if one {
-            self.0 -= self.0 >> MOVE_BITS;
-        } else {
-            self.0 += ((PROB_ONE - self.0 as u32) >> MOVE_BITS) as u16;
+    fn update(&mut self, one: bool, adapt: Adapt) {
+        let n = self.1;
+        if adapt == Adapt::Steady || n >= WARM {
+            // The steady rate keeps p within [P_MIN, P_MAX] by itself.
+            if one {
+                self.0 -= self.0 >> MOVE_BITS;
+            } else {
+                self.0 += ((PROB_ONE - self.0 as u32) >> MOVE_BITS) as u16;
+            }
+            return;
         }
+        let shift = 1 + (n as u32 + 1).ilog2();
+        self.1 = n + 1;
+        if one {
+            self.0 -= self.0 >> shift;
+        } else {
+            self.0 += ((PROB_ONE - self.0 as u32) >> shift) as u16;
+        }
+        self.0 = self.0.clamp(P_MIN, P_MAX);
     }
 }
 
@@ -116,6 +159,7 @@ pub(super) struct RangeEncoder {
     /// Information written per section (bits), and the section being written.
     pub cost: [f64; COST_SECTIONS],
     section: usize,
+    adapt: Adapt,
 }
 
 /// `-log2(p / 4096)` for every 12-bit probability `p`.
@@ -129,8 +173,10 @@ fn cost_table() -> &'static [f32] {
 }
 
 impl RangeEncoder {
-    pub fn new() -> RangeEncoder {
+    /// A coder whose contexts adapt as format `version`'s do.
+    pub fn new(version: u32) -> RangeEncoder {
         RangeEncoder {
+            adapt: Adapt::of_version(version),
             low: 0,
             range: 0xFFFF_FFFF,
             cache: 0,
@@ -172,7 +218,7 @@ impl RangeEncoder {
         } else {
             self.range = bound;
         }
-        ctx.update(one);
+        ctx.update(one, self.adapt);
         while self.range < 1 << 24 {
             self.range <<= 8;
             self.shift_low();
@@ -261,10 +307,12 @@ pub(super) struct RangeDecoder<'a> {
     pos: usize,
     range: u32,
     code: u32,
+    adapt: Adapt,
 }
 
 impl<'a> RangeDecoder<'a> {
-    pub fn new(data: &'a [u8]) -> Result<RangeDecoder<'a>, CodecError> {
+    /// A decoder of a section written by format `version`.
+    pub fn new(data: &'a [u8], version: u32) -> Result<RangeDecoder<'a>, CodecError> {
         if data.len() < 4 {
             return Err(corrupt("entropy-coded section shorter than 4 bytes"));
         }
@@ -274,6 +322,7 @@ impl<'a> RangeDecoder<'a> {
             pos: 4,
             range: 0xFFFF_FFFF,
             code,
+            adapt: Adapt::of_version(version),
         })
     }
     #[inline]
@@ -300,7 +349,7 @@ impl<'a> RangeDecoder<'a> {
             self.range -= bound;
             true
         };
-        ctx.update(one);
+        ctx.update(one, self.adapt);
         self.normalize()?;
         Ok(one)
     }
@@ -531,14 +580,33 @@ mod tests {
     fn range_coder_round_trips_bits_ints_and_symbols() {
         for trial in 0..50u64 {
             let vals = symbols(12345 + trial, (trial as usize * 613) % 3000);
-            let bytes = write(RangeEncoder::new(), &vals);
-            let mut dec = RangeDecoder::new(&bytes).unwrap();
+            let version = 2 + (trial % 2) as u32;
+            let bytes = write(RangeEncoder::new(version), &vals);
+            let mut dec = RangeDecoder::new(&bytes, version).unwrap();
             let got = read(&mut dec, &vals).unwrap();
             for (g, &(_, v)) in got.iter().zip(&vals) {
                 assert_eq!(*g, v, "trial {trial}");
             }
             dec.done().unwrap();
         }
+    }
+
+    #[test]
+    fn warming_contexts_code_a_short_skewed_run_in_fewer_bytes_and_stay_in_range() {
+        // 200 decisions, one in 20 a 1: a rate-1/32 context needs ~60 decisions to get there.
+        let vals: Vec<(u8, i64)> = (0..200).map(|i| (0, (i % 20 == 7) as i64)).collect();
+        let steady = write(RangeEncoder::new(2), &vals).len();
+        let warming = write(RangeEncoder::new(3), &vals).len();
+        assert!(warming < steady, "warming {warming} bytes, steady {steady}");
+        let mut b = Bit::default();
+        for _ in 0..10_000 {
+            b.update(false, Adapt::Warming);
+        }
+        assert_eq!(b.0, P_MAX);
+        for _ in 0..10_000 {
+            b.update(true, Adapt::Warming);
+        }
+        assert_eq!(b.0, P_MIN);
     }
 
     #[test]
@@ -558,13 +626,13 @@ mod tests {
     #[test]
     fn a_truncated_or_padded_section_is_an_error_not_a_panic() {
         let vals = symbols(99, 2000);
-        let bytes = write(RangeEncoder::new(), &vals);
-        assert!(RangeDecoder::new(&bytes[..3]).is_err());
-        let mut short = RangeDecoder::new(&bytes[..bytes.len() / 2]).unwrap();
+        let bytes = write(RangeEncoder::new(3), &vals);
+        assert!(RangeDecoder::new(&bytes[..3], 3).is_err());
+        let mut short = RangeDecoder::new(&bytes[..bytes.len() / 2], 3).unwrap();
         assert!(read(&mut short, &vals).is_err());
         let mut padded = bytes.clone();
         padded.push(0);
-        let mut dec = RangeDecoder::new(&padded).unwrap();
+        let mut dec = RangeDecoder::new(&padded, 3).unwrap();
         read(&mut dec, &vals).unwrap();
         assert!(dec.done().is_err());
 

@@ -40,19 +40,33 @@
 //! The root trajectory may be anything (a lightly smoothed one is cheaper to code): targets are
 //! taken relative to the decoded root.
 //!
-//! # Stream layout (format 2, little-endian)
+//! # Stream layout (format 3, little-endian)
 //!
 //! ```text
 //! magic "MOCAPCDC" | format version u32 | payload length u64 | CRC-32 of payload u32 | payload
-//! payload: model fingerprint u64 | coder u8 | frames varint | markers varint | fps f64 | ε f64
-//!          | steps: coefficient, origin, heading, residual, raw, extra (f32 each)
-//!          | drift gain, decay, lag (f32 each) | coefficient, root, extra prediction orders (u8)
+//! payload: model fingerprint u64 | coder u8 | flags u8 | derived-steps mask u8
+//!          | frames varint | markers varint | fps (f32 if flagged, else f64) | ε (likewise)
+//!          | the steps not in the mask: coefficient, origin, heading, residual, raw, extra (f32 each)
+//!          | drift gain, decay, lag (f32 each; left out when flagged as the defaults)
+//!          | coefficient, root, extra prediction orders (one byte, 2 bits each, if flagged; else u8 each)
 //!          | key interval varint | name (varint length + UTF-8)
 //!          | extra vectors: count K u8, per vector a scale f32 and 3·markers i8
 //!          | per block (⌈frames / key interval⌉): per section its length varint
 //!            (+ decoded length varint for zstd)
 //!          | the blocks' sections, block after block
 //! ```
+//!
+//! Flags: 1 fps as f32, 2 ε as f32 (each only when exact), 4 drift at `FORMAT3_DRIFT`, 8 orders
+//! packed. Mask bit `i`: step `i` is its default from ε (`syntax::derived_steps`: 2ε, 0.2ε, the
+//! origin's over 500 mm, 0.9ε, never the raw step, ε), so a take at the defaults stores 4 bytes of
+//! settings instead of 36 and its fps and ε in 8 instead of 16. These defaults are part of the
+//! format (a change needs a new version). Format 3 also adapts every context faster while it is
+//! young (`entropy::Adapt::Warming`: 1/2, 1/4, 1/8, 1/16 of the way for its first 15 decisions,
+//! then 1/32), so a key frame and a short take do not pay for every context starting at p = 1/2;
+//! the same syntax as format 2 otherwise.
+//!
+//! Format 2 (read, no longer written): no flags or mask, fps and ε f64, every step and drift
+//! parameter f32, three order bytes, contexts at 1/32 from the start.
 //!
 //! A block is the frames from one key frame to the next: it starts from a fresh decoder state
 //! and fresh contexts, so it decodes without the frames before it ([`decode_range`] decodes only
@@ -94,7 +108,7 @@
 //! | `root.rs` | the decoded root and its platform-independent sine and cosine |
 //! | `geometry.rs` | the model as the codec reads it, [`model_fingerprint`] |
 //! | `syntax.rs` | the frame syntax and prediction shared by encoder and decoder |
-//! | `decoder.rs` | [`decode`], [`decode_range`]: header checks (formats 1 and 2), section limits, the frame loop per block |
+//! | `decoder.rs` | [`decode`], [`decode_range`]: header checks (formats 1 to 3), section limits, the frame loop per block |
 //! | `encoder/` | [`encode`]: per-frame analysis (`prepare`, `leaves`), the setting search (`search`), the frame loop (`frames`), corrections (`corrections`), the bound check |
 //! | `baseline.rs` | [`baseline_quantized_delta_zstd`], the comparison a user already has |
 
@@ -123,9 +137,10 @@ pub use stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
 /// First 8 bytes of a compressed take (its [`framing`](crate::framing) magic).
 pub const MAGIC: &[u8; 8] = b"MOCAPCDC";
 /// Bump when the stream syntax changes; other versions are refused, not misread.
-pub const FORMAT_VERSION: u32 = 2;
+pub const FORMAT_VERSION: u32 = 3;
 /// The oldest format [`decode`] still reads (format 1: no key frames, six coded sections, f64
-/// settings); [`encode`] writes [`FORMAT_VERSION`].
+/// settings; format 2: contexts at one rate, every setting stored); [`encode`] writes
+/// [`FORMAT_VERSION`].
 pub const OLDEST_FORMAT: u32 = 1;
 /// Frames from one key frame to the next by default (8.5 s at 120 fps, 34 s at 30 fps): every
 /// block of this many frames decodes on its own, so a range of frames costs at most two blocks

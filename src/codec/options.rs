@@ -97,9 +97,10 @@ impl Default for EncodeOptions {
             steps: Steps::default(),
             search: true,
             leaf_stickiness: 1.5,
-            velocity_gain: 1.0,
-            velocity_decay: 0.95,
-            velocity_lag: 0.0,
+            // Format 3's stored defaults (a stream with these does not store them).
+            velocity_gain: super::syntax::FORMAT3_DRIFT[0],
+            velocity_decay: super::syntax::FORMAT3_DRIFT[1],
+            velocity_lag: super::syntax::FORMAT3_DRIFT[2],
             root_smoothing: 3,
             key_interval: None,
         }

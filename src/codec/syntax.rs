@@ -59,6 +59,46 @@ pub(super) struct Params {
     pub hysteresis: f64,
 }
 
+/// Format 3's preamble flags: fps and ε as f32 (exact), the drift parameters at their defaults
+/// ([`DEFAULT_DRIFT`]) and not stored, the three prediction orders packed in one byte.
+pub(super) const PRE_FPS_F32: u8 = 1;
+pub(super) const PRE_TOL_F32: u8 = 2;
+pub(super) const PRE_DRIFT_DEFAULT: u8 = 4;
+pub(super) const PRE_ORDERS_PACKED: u8 = 8;
+
+/// Drift gain, decay per frame and lag a format 3 stream leaves out when it uses them (the
+/// encoder's defaults since format 3: tuned on held-out Bandai, CMU C3D and BVH takes,
+/// BENCHMARKS.md "Compression with time, second pass"). Part of the format: never change them
+/// without a new version.
+pub(super) const FORMAT3_DRIFT: [f64; 3] = [0.7, 0.75, 0.0];
+
+/// [`FORMAT3_DRIFT`] as stored (f32).
+pub(super) fn default_drift() -> [f64; 3] {
+    FORMAT3_DRIFT.map(super::encoder::f32_down)
+}
+
+/// Format 3's steps as multiples of ε: coefficient, origin, residual, extra (the heading's is
+/// the origin's over 500 mm; the raw step depends on the take's coordinates). The encoder's
+/// defaults; part of the format like [`FORMAT3_DRIFT`].
+pub(super) const FORMAT3_STEPS_OF_TOL: [f64; 4] = [2.0, 0.2, 0.9, 1.0];
+
+/// The steps (coefficient, origin, heading, residual, raw, extra) the encoder takes by default
+/// at ε = `tol`, as stored; a format 3 preamble stores only those that differ (raw's depends on
+/// the take's coordinates: never derived, NaN here).
+pub(super) fn derived_steps(tol: f64) -> [f64; 6] {
+    use super::encoder::f32_down;
+    let [c, o, r, e] = FORMAT3_STEPS_OF_TOL;
+    let s_o = f32_down(o * tol);
+    [
+        f32_down(c * tol),
+        s_o,
+        f32_down(s_o / 500.0),
+        f32_down(r * tol),
+        f64::NAN,
+        f32_down(e * tol),
+    ]
+}
+
 /// Buckets of "frames since the marker's last correction", the context of its flag.
 const SINCE_BUCKETS: usize = 3;
 

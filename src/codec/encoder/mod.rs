@@ -15,7 +15,10 @@ use super::error::CodecError;
 use super::geometry::{cached_fingerprint, check_model, Geometry};
 use super::options::{EncodeOptions, Entropy};
 use super::stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
-use super::syntax::{Params, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT};
+use super::syntax::{
+    default_drift, derived_steps, Params, FORMAT3_STEPS_OF_TOL, PRE_DRIFT_DEFAULT, PRE_FPS_F32,
+    PRE_ORDERS_PACKED, PRE_TOL_F32, SECTIONS, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT,
+};
 use super::{DEFAULT_KEY_INTERVAL, FORMAT_VERSION, MAGIC, MAX_EXTRA, MAX_KEY_INTERVAL};
 use crate::framing::{self, HEADER};
 use crate::model::Model;
@@ -50,7 +53,11 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
     let st = &opts.steps;
     // Root: origin steps a fifth of ε; heading so that a point 0.5 m from the root moves as much.
     // As the stream stores them (f32): the roots and local targets are built with these.
-    let s_o = f32_down(step_or("origin step", st.origin_mm, 0.2 * tol)?);
+    let s_o = f32_down(step_or(
+        "origin step",
+        st.origin_mm,
+        FORMAT3_STEPS_OF_TOL[1] * tol,
+    )?);
     let s_h = f32_down(step_or("heading step", st.heading_rad, s_o / 500.0)?);
     let prep = prepare(&g, &sel, tol, s_o, s_h, opts)?;
     let (base, cap) = base_params(&g, &prep, tol, s_o, s_h, opts)?;
@@ -174,12 +181,21 @@ fn base_params(
         version: FORMAT_VERSION,
         key_interval: key_interval.clamp(1, prep.frames.max(1)),
         tolerance: tol,
-        s_c: step_or("coefficient step", st.coef_mm, 2.0 * tol)?,
+        s_c: step_or(
+            "coefficient step",
+            st.coef_mm,
+            FORMAT3_STEPS_OF_TOL[0] * tol,
+        )?,
         s_o,
         s_h,
-        s_r: step_or("residual step", st.residual_mm, 0.8 * tol)?.min(cap),
+        s_r: step_or(
+            "residual step",
+            st.residual_mm,
+            FORMAT3_STEPS_OF_TOL[2] * tol,
+        )?
+        .min(cap),
         s_w: step_or("raw step", st.raw_mm, cap)?.min(cap),
-        s_e: step_or("extra step", st.extra_mm, tol)?,
+        s_e: step_or("extra step", st.extra_mm, FORMAT3_STEPS_OF_TOL[3] * tol)?,
         beta: opts.velocity_gain,
         gamma: opts.velocity_decay,
         lag: opts.velocity_lag,
@@ -199,8 +215,10 @@ fn base_params(
 }
 
 /// After correcting a frame, its squared error is at most this fraction of the budget, unless
-/// the caller or the search says otherwise.
-const DEFAULT_HYSTERESIS: f64 = 0.5;
+/// the caller or the search says otherwise. 1: correct only as far as the bound needs (with
+/// format 3's warming contexts this beat 0.5, 0.7 and 0.85 on every set, 10% on the 30 fps
+/// Bandai takes: BENCHMARKS.md, "Compression with time, second pass").
+const DEFAULT_HYSTERESIS: f64 = 1.0;
 
 /// `v` rounded toward zero to an f32 (how format 2 stores settings): never above `v`, so a step
 /// capped for the bound stays within its cap.
@@ -267,7 +285,9 @@ impl Coder<'_, '_> {
     /// Frames `range` coded under `p` from a fresh state (a key frame).
     fn block(&self, ge: &Geometry, p: &Params, range: std::ops::Range<usize>) -> Block {
         match self.entropy {
-            Entropy::Range => frames::encode_frames(ge, self.prep, p, range, 1, RangeEncoder::new),
+            Entropy::Range => {
+                frames::encode_frames(ge, self.prep, p, range, 1, || RangeEncoder::new(p.version))
+            }
             Entropy::Zstd => {
                 frames::encode_frames(ge, self.prep, p, range, SECTIONS, || ByteSink(Vec::new()))
             }
@@ -510,21 +530,52 @@ fn varint(out: &mut Vec<u8>, mut v: u64) {
     out.push(v as u8);
 }
 
-/// The payload preamble of format 2 up to the block table (the layout in the module doc).
+/// The payload preamble of format 3 up to the block table (the layout in the module doc).
 fn preamble(take: &Take, fingerprint: u64, p: &Params, entropy: Entropy, extra: &[u8]) -> Vec<u8> {
     let mut pre = Vec::new();
     pre.extend_from_slice(&fingerprint.to_le_bytes());
     pre.push(entropy.id());
+    let steps = [p.s_c, p.s_o, p.s_h, p.s_r, p.s_w, p.s_e];
+    let derived = derived_steps(p.tolerance);
+    let mut mask = 0u8;
+    for (i, (s, d)) in steps.iter().zip(&derived).enumerate() {
+        if s.to_bits() == d.to_bits() {
+            mask |= 1 << i;
+        }
+    }
+    let drift = [p.beta, p.gamma, p.lag];
+    let orders = [p.coef_order, p.root_order, p.extra_order];
+    let f32_exact = |v: f64| (v as f32) as f64 == v;
+    let flag = |on: bool, bit: u8| if on { bit } else { 0 };
+    let flags = flag(f32_exact(take.fps), PRE_FPS_F32)
+        | flag(f32_exact(p.tolerance), PRE_TOL_F32)
+        | flag(drift == default_drift(), PRE_DRIFT_DEFAULT)
+        | flag(orders.iter().all(|&o| o <= 3), PRE_ORDERS_PACKED);
+    pre.extend_from_slice(&[flags, mask]);
     varint(&mut pre, take.frames() as u64);
     varint(&mut pre, take.points() as u64);
-    pre.extend_from_slice(&take.fps.to_le_bytes());
-    pre.extend_from_slice(&p.tolerance.to_le_bytes());
-    for s in [
-        p.s_c, p.s_o, p.s_h, p.s_r, p.s_w, p.s_e, p.beta, p.gamma, p.lag,
-    ] {
-        pre.extend_from_slice(&(s as f32).to_le_bytes());
+    for (v, bit) in [(take.fps, PRE_FPS_F32), (p.tolerance, PRE_TOL_F32)] {
+        if flags & bit != 0 {
+            pre.extend_from_slice(&(v as f32).to_le_bytes());
+        } else {
+            pre.extend_from_slice(&v.to_le_bytes());
+        }
     }
-    pre.extend_from_slice(&[p.coef_order, p.root_order, p.extra_order]);
+    for (i, s) in steps.iter().enumerate() {
+        if mask & (1 << i) == 0 {
+            pre.extend_from_slice(&(*s as f32).to_le_bytes());
+        }
+    }
+    if flags & PRE_DRIFT_DEFAULT == 0 {
+        for s in drift {
+            pre.extend_from_slice(&(s as f32).to_le_bytes());
+        }
+    }
+    if flags & PRE_ORDERS_PACKED != 0 {
+        pre.push(orders[0] | orders[1] << 2 | orders[2] << 4);
+    } else {
+        pre.extend_from_slice(&orders);
+    }
     varint(&mut pre, p.key_interval as u64);
     let name = truncate_utf8(&take.name, u16::MAX as usize);
     varint(&mut pre, name.len() as u64);
