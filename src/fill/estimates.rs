@@ -28,6 +28,8 @@ pub struct Setup {
     absent: Vec<(usize, Regression)>,
     /// The rigid source's donors (also the partners whose distances the fill is held to).
     pub(crate) donors: Vec<usize>,
+    /// The pattern fill's donors, the one whose offset varies least first.
+    pattern: Vec<usize>,
 }
 
 impl Setup {
@@ -61,6 +63,7 @@ impl Setup {
             use_map,
             absent,
             donors: rigid::donors(ctx.stats, p, &given, markers),
+            pattern: sources::pattern_donors(ctx.stats, p, &members),
             given,
         }
     }
@@ -114,6 +117,26 @@ pub fn estimates(ctx: &Ctx, gap: &Gap, setup: &Setup) -> Vec<Vec<Option<[f64; 3]
                 for (fr, x) in
                     (gap.start..gap.end).zip(sources::spline(&sample, gap, ctx.norm.frames()))
                 {
+                    t[fr - win.start] = x.map(|x| ctx.to_local(fr, x));
+                }
+                t
+            }
+            Source::Pattern | Source::PatternNearest => {
+                let donors = match s {
+                    Source::Pattern => &setup.pattern[..],
+                    _ => &setup.pattern[..setup.pattern.len().min(1)],
+                };
+                let sample = |fr: usize, q: usize| {
+                    (!(q == p && inside(fr)) && ctx.presence.has(fr, q)).then(|| ctx.world(fr, q))
+                };
+                let mut t = truth.clone();
+                for (fr, x) in (gap.start..gap.end).zip(sources::pattern(
+                    &sample,
+                    p,
+                    donors,
+                    gap,
+                    ctx.norm.frames(),
+                )) {
                     t[fr - win.start] = x.map(|x| ctx.to_local(fr, x));
                 }
                 t

@@ -32,6 +32,15 @@ pub enum Source {
     /// Its trajectory relative to those markers, interpolated across the gap and carried by
     /// their motion ([`super::rigid::followed`]).
     Followed,
+    /// A pattern fill: the marker's offset to each of its pattern donors (the markers the
+    /// take shows moving most like it, [`pattern_donors`]) through a natural cubic spline
+    /// ([`spline`]) across the gap, added to the donor's measured position, averaged over the
+    /// donors. The spline of the offset is the spline of the marker corrected by the donor's
+    /// own spline error over the gap, so the motion the marker shares with its neighbours (the
+    /// segment's, the root's) is measured, not interpolated.
+    Pattern,
+    /// The same with the one donor whose offset varies least.
+    PatternNearest,
     /// The model's §5.2 map from the principal markers, as [`crate::estimate::from_principal_with`]
     /// makes it (by default over time and held to the take's bone lengths).
     ModelMap,
@@ -40,13 +49,15 @@ pub enum Source {
 }
 
 /// Every source, in the order their weights are kept.
-pub const SOURCES: [Source; 8] = [
+pub const SOURCES: [Source; 10] = [
     Source::TimeWorld,
     Source::TimeLocal,
     Source::Spline,
     Source::Take,
     Source::Rigid,
     Source::Followed,
+    Source::Pattern,
+    Source::PatternNearest,
     Source::ModelMap,
     Source::ModelFit,
 ];
@@ -59,7 +70,12 @@ impl Source {
     /// the take cannot show what happens deep in a long gap, the fill leans on the model.
     pub fn growth_floor(self) -> f64 {
         match self {
-            Source::TimeWorld | Source::TimeLocal | Source::Spline | Source::Followed => 4.0,
+            Source::TimeWorld
+            | Source::TimeLocal
+            | Source::Spline
+            | Source::Followed
+            | Source::Pattern
+            | Source::PatternNearest => 4.0,
             Source::Take | Source::Rigid => 2.0,
             Source::ModelMap | Source::ModelFit => 1.0,
         }
@@ -69,7 +85,11 @@ impl Source {
     pub fn family(self) -> usize {
         match self {
             Source::TimeWorld | Source::TimeLocal | Source::Spline => 0,
-            Source::Take | Source::Rigid | Source::Followed => 1,
+            Source::Take
+            | Source::Rigid
+            | Source::Followed
+            | Source::Pattern
+            | Source::PatternNearest => 1,
             Source::ModelMap | Source::ModelFit => 2,
         }
     }
@@ -194,6 +214,54 @@ pub fn spline(sample: &dyn Fn(usize) -> Option<[f64; 3]>, gap: &Gap, frames: usi
         .collect();
     (0..gap.len())
         .map(|i| Some([per_axis[0][i], per_axis[1][i], per_axis[2][i]]))
+        .collect()
+}
+
+/// Donors a pattern fill averages over.
+pub const PATTERN_DONORS: usize = 4;
+
+/// The pattern donors of marker `p` among `given`: the [`PATTERN_DONORS`] markers whose
+/// offset to `p` varies least over the take (normalised frame; the trace of the offset's
+/// covariance), the least first.
+pub fn pattern_donors(stats: &TakeStats, p: usize, given: &[usize]) -> Vec<usize> {
+    let mut c: Vec<(f64, usize)> = given
+        .iter()
+        .filter(|&&q| q != p)
+        .map(|&q| (stats.offset_variance(p, q), q))
+        .filter(|(v, _)| v.is_finite())
+        .collect();
+    c.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    c.into_iter().take(PATTERN_DONORS).map(|(_, q)| q).collect()
+}
+
+/// A pattern fill of a gap (world): per donor `q`, `q` plus the natural spline ([`spline`])
+/// of the offset `p − q` through the samples measuring both, averaged over the donors that
+/// give one; `sample(frame, marker)` reads measured samples (`None` where not measured).
+pub fn pattern(
+    sample: &dyn Fn(usize, usize) -> Option<[f64; 3]>,
+    p: usize,
+    donors: &[usize],
+    gap: &Gap,
+    frames: usize,
+) -> Track {
+    let mut sum = vec![([0f64; 3], 0usize); gap.len()];
+    for &q in donors {
+        let offset = |fr: usize| -> Option<[f64; 3]> {
+            let (a, b) = (sample(fr, p)?, sample(fr, q)?);
+            Some([a[0] - b[0], a[1] - b[1], a[2] - b[2]])
+        };
+        for (i, o) in spline(&offset, gap, frames).into_iter().enumerate() {
+            let (Some(o), Some(d)) = (o, sample(gap.start + i, q)) else {
+                continue;
+            };
+            for k in 0..3 {
+                sum[i].0[k] += o[k] + d[k];
+            }
+            sum[i].1 += 1;
+        }
+    }
+    sum.into_iter()
+        .map(|(s, n)| (n > 0).then(|| s.map(|v| v / n as f64)))
         .collect()
 }
 
@@ -336,6 +404,21 @@ impl TakeStats {
             cov,
             distance_spread_mm,
         }
+    }
+
+    /// How much marker `p`'s offset to marker `q` varies over the take (normalised frame, mm²:
+    /// the trace of the offset's covariance); infinite for a pair never measured together.
+    pub fn offset_variance(&self, p: usize, q: usize) -> f64 {
+        let m = self.f / 3;
+        if self.distance_spread_mm[p * m + q].is_infinite() {
+            return f64::INFINITY;
+        }
+        let c = |i: usize, j: usize| self.cov[i * self.f + j];
+        (0..3)
+            .map(|k| {
+                c(3 * p + k, 3 * p + k) + c(3 * q + k, 3 * q + k) - 2.0 * c(3 * p + k, 3 * q + k)
+            })
+            .sum()
     }
 
     /// The regression of marker `p` on the markers of `given`: `(coefficients 3 × 3|given|,
@@ -487,4 +570,59 @@ pub fn best_subspace_fit(model: &Model, x: &[f32], miss: &[bool], p: usize) -> [
 /// Per-marker "missing" flags for a source that may use only the markers of `given`.
 pub fn mask_of(given: &MarkerSet, markers: usize) -> Vec<bool> {
     (0..markers).map(|q| !given.contains(q)).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::fill::gaps::GapKind;
+
+    #[test]
+    fn a_pattern_fill_carries_the_motion_a_marker_shares_with_its_donor() {
+        // Marker 1 keeps a slowly turning offset to marker 0, which moves in a way no cubic
+        // follows over a 12-frame gap; marker 2 is a donor that gives nothing in the gap.
+        let donor = |fr: usize| {
+            let t = fr as f64;
+            [30.0 * (t * 0.4).sin() + t, 20.0 * (t * 0.7).cos(), 5.0 * t]
+        };
+        let offset = |fr: usize| {
+            let a = fr as f64 * 0.01;
+            [100.0 * a.cos(), 100.0 * a.sin(), 40.0]
+        };
+        let truth = |fr: usize| {
+            let (d, o) = (donor(fr), offset(fr));
+            [d[0] + o[0], d[1] + o[1], d[2] + o[2]]
+        };
+        let gap = Gap {
+            marker: 1,
+            start: 40,
+            end: 52,
+            kind: GapKind::Interior,
+        };
+        let sample = |fr: usize, q: usize| -> Option<[f64; 3]> {
+            match q {
+                0 => Some(donor(fr)),
+                1 => (!(40..52).contains(&fr)).then(|| truth(fr)),
+                _ => None,
+            }
+        };
+        let err = |t: &Track| -> f64 {
+            t.iter()
+                .enumerate()
+                .map(|(i, x)| {
+                    let (x, y) = (x.expect("filled"), truth(40 + i));
+                    (0..3).map(|k| (x[k] - y[k]).powi(2)).sum::<f64>()
+                })
+                .fold(0.0, f64::max)
+                .sqrt()
+        };
+        let filled = pattern(&sample, 1, &[0, 2], &gap, 100);
+        let own = spline(&|fr| sample(fr, 1), &gap, 100);
+        assert!(err(&filled) < 0.05, "pattern {}", err(&filled));
+        assert!(err(&own) > 5.0, "the marker's own spline {}", err(&own));
+        // Without a donor measured in the gap, nothing.
+        assert!(pattern(&sample, 1, &[2], &gap, 100)
+            .iter()
+            .all(Option::is_none));
+    }
 }

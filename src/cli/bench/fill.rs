@@ -98,13 +98,15 @@ pub struct BenchFillArgs {
 }
 
 /// The filler's sources, as `--per-source` columns.
-const SOURCES: [(&str, fill::Source); 8] = [
+const SOURCES: [(&str, fill::Source); 10] = [
     ("time_world", fill::Source::TimeWorld),
     ("time_local", fill::Source::TimeLocal),
     ("spline", fill::Source::Spline),
     ("take", fill::Source::Take),
     ("rigid", fill::Source::Rigid),
     ("followed", fill::Source::Followed),
+    ("pattern", fill::Source::Pattern),
+    ("pattern_nearest", fill::Source::PatternNearest),
     ("model_map", fill::Source::ModelMap),
     ("model_fit", fill::Source::ModelFit),
 ];
