@@ -94,6 +94,7 @@ paths:
             application/json:
               schema: {$ref: "#/components/schemas/Ready"}
         "421": {$ref: "#/components/responses/Error"}
+        "503": {$ref: "#/components/responses/Error"}
   /openapi.yaml:
     get:
       summary: This API description (the document you are reading), as YAML
@@ -980,6 +981,12 @@ components:
         free_bytes: {type: [integer, "null"], description: "Bytes free on the stores' disks (the least of them)."}
         min_free_bytes: {type: integer, description: "The free space a write must leave (`store.min_free_bytes`)."}
         not_writable_because: {type: [string, "null"]}
+        features:
+          type: string
+          enum: [idle, loading_postings, loading_features, loaded, failed]
+          description: "Where the background load of the indexes is (the least advanced body's): `loading_postings` (every search waits), `loading_features` (refined searches wait), `loaded`, `idle` (nothing loaded; searches read the store). A search waits up to 10 s for what it needs, then is answered 503 `loading` with `Retry-After`. A failed load makes this answer 503."
+        features_takes_loaded: {type: integer, description: "Takes whose window descriptors are made, every body's."}
+        features_takes: {type: integer, description: "Takes the load makes descriptors for, every body's."}
     RetrainRequest:
       type: object
       additionalProperties: false

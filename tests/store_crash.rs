@@ -435,3 +435,88 @@ fn a_retrain_killed_at_random_points_leaves_one_whole_generation() {
     let v: serde_json::Value = serde_json::from_str(&body).unwrap();
     assert_eq!(v["generation"].as_u64(), Some(served as u64), "{v}");
 }
+
+/// The state of job `id` (`GET /v1/jobs/{id}`): its JSON.
+fn job(addr: std::net::SocketAddr, id: u64) -> serde_json::Value {
+    let (s, body) = http(addr, &format!("GET /v1/jobs/{id} HTTP/1.1"), b"");
+    assert_eq!(s, 200, "{body}");
+    serde_json::from_str(&body).unwrap()
+}
+
+/// Starts a retrain over HTTP; its job id.
+fn start_retrain(addr: std::net::SocketAddr) -> u64 {
+    let (s, body) = http(addr, "POST /v1/model/retrain HTTP/1.1\r\nContent-Type: application/json", b"{}");
+    assert_eq!(s, 202, "{body}");
+    let v: serde_json::Value = serde_json::from_str(&body).unwrap();
+    v["id"].as_u64().unwrap()
+}
+
+/// The model generations with a record in the store at `dir` (read with sled itself, so that
+/// nothing is swept by the reading).
+fn generation_records(dir: &Path) -> Vec<u32> {
+    let db = sled::Config::new().path(dir).open().unwrap();
+    let gens = (db.scan_prefix(b"G").keys())
+        .map(|k| u32::from_be_bytes(k.unwrap()[1..5].try_into().unwrap()))
+        .collect();
+    drop(db);
+    gens
+}
+
+/// Issue 27: `mocapdb serve` killed (SIGKILL) while a retrain job writes its new generation.
+/// After the restart the job says `interrupted`, the half-built generation is gone, and a new
+/// retrain succeeds.
+#[test]
+fn a_server_killed_during_a_retrain_reports_it_interrupted_and_retrains_again() {
+    let dir = tempfile::tempdir().unwrap();
+    let store_dir = dir.path().join("store");
+    // Kill while the job encodes (its generation half-written); a job that gets past that
+    // before a poll sees it is let finish and another started (a few tries at most).
+    let (id, before) = 'kill: {
+        for _ in 0..4 {
+            let (server, addr) = serve(dir.path());
+            let id = start_retrain(addr);
+            loop {
+                let v = job(addr, id);
+                if v["state"] != "running" {
+                    break;
+                }
+                if v["phase"] == "encoding" && v["progress"]["done"].as_u64().unwrap_or(0) > 0 {
+                    drop(server); // SIGKILL
+                    break 'kill (id, generation_records(&store_dir));
+                }
+                std::thread::sleep(std::time::Duration::from_millis(5));
+            }
+            drop(server);
+        }
+        panic!("never caught a retrain encoding");
+    };
+    let (server, addr) = serve(dir.path());
+    let v = job(addr, id);
+    assert_eq!(v["state"], "interrupted", "{v}");
+    assert_eq!(v["error"]["code"], "interrupted", "{v}");
+    let (_, model) = http(addr, "GET /v1/model HTTP/1.1", b"");
+    let model: serde_json::Value = serde_json::from_str(&model).unwrap();
+    let served = model["generation"].as_u64().unwrap() as u32;
+    drop(server); // SIGKILL again: what the restart swept is gone from the disk
+    let after = generation_records(&store_dir);
+    let half_built: Vec<u32> = before.iter().copied().filter(|g| !after.contains(g)).collect();
+    assert_eq!(half_built.len(), 1, "before the restart {before:?}, after {after:?}");
+    assert!(half_built[0] > served && after.contains(&served), "{after:?}");
+    let (server, addr) = serve(dir.path());
+    let again = start_retrain(addr);
+    let start = std::time::Instant::now();
+    let done = loop {
+        let v = job(addr, again);
+        if v["state"] != "running" {
+            break v;
+        }
+        assert!(start.elapsed().as_secs() < 120, "still running: {v}");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    assert_eq!(done["state"], "succeeded", "{done}");
+    let (_, model) = http(addr, "GET /v1/model HTTP/1.1", b"");
+    let model: serde_json::Value = serde_json::from_str(&model).unwrap();
+    assert!(model["generation"].as_u64().unwrap() as u32 > served, "{model}");
+    assert_eq!(model["previous_generation"].as_u64(), Some(served as u64), "{model}");
+    drop(server);
+}

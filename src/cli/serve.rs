@@ -314,7 +314,8 @@ fn body_folders(dir: &Path) -> Result<Vec<(String, PathBuf)>> {
 }
 
 /// Every body's index, the first (at `store.path`) first: models loaded or bootstrapped, the
-/// stores opened sharing one id space, bootstrap takes ingested, indexes preloaded.
+/// stores opened sharing one id space, bootstrap takes ingested. Nothing is preloaded: the
+/// service loads the indexes in the background once it listens ([`load_in_background`]).
 pub fn open_bodies(s: &Settings) -> Result<Opened> {
     let first_files =
         if s.model.bootstrap_from.as_os_str().is_empty() || !s.model.bootstrap_from.is_dir() {
@@ -354,7 +355,6 @@ pub fn open_bodies(s: &Settings) -> Result<Opened> {
         if *boot {
             ingest_bootstrap(s, place, &index)?;
         }
-        index.preload()?;
         out.push(index);
     }
     let (trained, waiting) = open_modelless(s, &ids)?;
@@ -398,7 +398,6 @@ fn open_modelless(
         if store.fingerprint()?.is_some() {
             let index = Index::open(store)
                 .with_context(|| format!("opening store {}", p.join("store").display()))?;
-            index.preload()?;
             trained.push(index);
         } else if !store.takes()?.is_empty() {
             tracing::info!(body = %name, takes = store.takes()?.len(), "a body without a model yet: POST /v1/model/retrain trains it");
@@ -417,6 +416,10 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     let s = load_settings(&args)?;
     init_tracing(&s.log.format, &s.log.level)?;
     mocapdb::store::set_default_min_free_bytes(s.store.min_free_bytes);
+    mocapdb::store::set_default_cache_capacity_bytes(s.store.cache_capacity_bytes);
+    mocapdb::search::resident::set_default_max_feature_memory_bytes(
+        s.search.max_feature_memory_bytes,
+    );
     let addr: std::net::SocketAddr = s.server.bind.parse().with_context(|| {
         format!(
             "server.bind {:?} is not an address like 127.0.0.1:8080",
@@ -469,6 +472,7 @@ pub fn serve(args: ServeArgs) -> Result<()> {
     let stores: Vec<Store> = (bodies.all().iter())
         .map(|b| b.served.get().store().clone())
         .collect();
+    load_in_background(&bodies);
     let primary = bodies.primary().clone();
     let state = AppState {
         index: primary.served.clone(),
@@ -524,6 +528,55 @@ pub fn serve(args: ServeArgs) -> Result<()> {
         std::process::exit(0);
     }
     Ok(())
+}
+
+/// Loads every body's index (postings, then every take's window descriptors) on a thread of its
+/// own, the first body first, so the service answers `/readyz` at once whatever the store holds;
+/// searches wait for what they need (up to `mocapdb::search::resident::LOAD_WAIT`, then 503).
+/// Each index is marked loading before this returns, so no search sees a partial index.
+fn load_in_background(bodies: &http::served::Bodies) {
+    let lives: Vec<_> = bodies.all().iter().map(|b| b.served.get()).collect();
+    for live in &lives {
+        live.begin_load();
+    }
+    let unloaded = lives.clone();
+    let spawned = std::thread::Builder::new()
+        .name("mocapdb-load".into())
+        .spawn(move || {
+            for live in lives {
+                let t0 = std::time::Instant::now();
+                let body = live.model.profile.name.clone();
+                let loaded = live.load();
+                release_freed_memory();
+                match loaded {
+                    Ok(()) => {
+                        let (takes, bytes) = live.feature_memory();
+                        tracing::info!(body = %body, takes, feature_bytes = bytes, secs = t0.elapsed().as_secs_f64(), "index loaded");
+                    }
+                    Err(e) => {
+                        tracing::error!(body = %body, error = %e, "loading the index failed: searches are refused (GET /readyz says so)");
+                    }
+                }
+            }
+        });
+    if let Err(e) = spawned {
+        tracing::error!(error = %e, "could not start the index's loader");
+        for live in unloaded {
+            live.fail_load(format!("could not start the loader: {e}"));
+        }
+    }
+}
+
+/// Hands the heap the allocator holds free back to the system (glibc's `malloc_trim`): a load
+/// decodes every take's frames, and the freed buffers of those decodes otherwise stay in the
+/// process's resident memory (tens of MB at 1M stored frames, BENCHMARKS.md "Start-up against
+/// the stored frames").
+fn release_freed_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only returns free memory of the allocator's own arenas.
+    unsafe {
+        libc::malloc_trim(0);
+    }
 }
 
 /// Logs to stderr: `text`, or `json` (one object per line; the lines of a request carry its

@@ -24,6 +24,30 @@ pub struct Settings {
     pub viewer: ViewerSettings,
     /// `[import]`: how uploaded and bootstrap files are read.
     pub import: ImportSettings,
+    /// `[search]`: what the search keeps in memory.
+    #[serde(default)]
+    pub search: SearchSettings,
+}
+
+/// `[search]` settings.
+#[derive(Debug, Clone, Deserialize)]
+pub struct SearchSettings {
+    /// Bytes of feature rows (the trajectories a refined search aligns) kept in memory per
+    /// body, least recently used out first; rows not held are decoded again from the frames.
+    #[serde(default = "default_max_feature_memory_bytes")]
+    pub max_feature_memory_bytes: u64,
+}
+
+impl Default for SearchSettings {
+    fn default() -> Self {
+        SearchSettings {
+            max_feature_memory_bytes: default_max_feature_memory_bytes(),
+        }
+    }
+}
+
+fn default_max_feature_memory_bytes() -> u64 {
+    crate::search::resident::DEFAULT_MAX_FEATURE_MEMORY_BYTES
 }
 
 /// How uploaded and bootstrap files are read (see `mocapdb::import`).
@@ -163,6 +187,13 @@ pub struct StoreSettings {
     /// is refused with 507 before anything is written (`crate::store::Space`).
     #[serde(default = "default_min_free_bytes")]
     pub min_free_bytes: u64,
+    /// sled's page cache per store, bytes (`sled::Config::cache_capacity`).
+    #[serde(default = "default_cache_capacity_bytes")]
+    pub cache_capacity_bytes: u64,
+}
+
+fn default_cache_capacity_bytes() -> u64 {
+    crate::store::DEFAULT_CACHE_CAPACITY_BYTES
 }
 
 fn default_min_free_bytes() -> u64 {

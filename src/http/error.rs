@@ -246,6 +246,11 @@ impl From<crate::search::SearchError> for ApiError {
                 ApiError::unprocessable("invalid_range", e.to_string())
             }
             crate::search::SearchError::Store(s) => s.into(),
+            // The service has started and is still loading what the search reads: 503 with
+            // Retry-After (GET /readyz shows the load's progress).
+            e @ crate::search::SearchError::Loading { .. } => {
+                ApiError::new(StatusCode::SERVICE_UNAVAILABLE, "loading", e.to_string())
+            }
             other => ApiError::internal(other.to_string()),
         }
     }

@@ -31,6 +31,50 @@ pub struct Ready {
     pub min_free_bytes: u64,
     /// Why writes are refused, when they are (the first body refusing).
     pub not_writable_because: Option<String>,
+    /// Where the background load of the indexes is (the least advanced body's):
+    /// `loading_postings` (every search waits), `loading_features` (refined searches wait),
+    /// `loaded`, or `idle` (nothing loaded; searches read the store). A search waits up to
+    /// 10 s for what it needs, then is answered 503 `loading` with `Retry-After`.
+    pub features: crate::search::resident::Phase,
+    /// Takes whose window descriptors are made, every body's.
+    pub features_takes_loaded: usize,
+    /// Takes the load makes descriptors for, every body's.
+    pub features_takes: usize,
+}
+
+/// Every body's load status, folded: the least advanced phase, takes summed; the first
+/// failure's reason.
+fn load_status(state: &AppState) -> (crate::search::resident::LoadStatus, Option<String>) {
+    use crate::search::resident::Phase;
+    let rank = |p: Phase| match p {
+        Phase::Failed => 0,
+        Phase::LoadingPostings => 1,
+        Phase::LoadingFeatures => 2,
+        Phase::Idle => 3,
+        Phase::Loaded => 4,
+    };
+    let mut all: Option<crate::search::resident::LoadStatus> = None;
+    let mut failed = None;
+    for b in state.bodies.all() {
+        let st = b.served.get().load_status();
+        if let (None, Some(e)) = (&failed, &st.error) {
+            failed = Some(format!("body {}: {e}", b.name));
+        }
+        all = Some(match all {
+            None => st,
+            Some(a) => crate::search::resident::LoadStatus {
+                phase: if rank(st.phase) < rank(a.phase) {
+                    st.phase
+                } else {
+                    a.phase
+                },
+                takes_loaded: a.takes_loaded + st.takes_loaded,
+                takes: a.takes + st.takes,
+                error: a.error.or(st.error),
+            },
+        });
+    }
+    (all.expect("one body at least"), failed)
 }
 
 /// Every body's store's [`crate::store::Writability`], folded: writable when all are, the
@@ -74,6 +118,14 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiErr
             ));
         }
     }
+    let (load, failed) = load_status(&state);
+    if let Some(why) = failed {
+        return Err(ApiError::new(
+            axum::http::StatusCode::SERVICE_UNAVAILABLE,
+            "not_ready",
+            format!("loading the index failed ({why}); searches are refused: see the log"),
+        ));
+    }
     let index = state.index.get();
     let w = writability(&state);
     Ok(Json(Ready {
@@ -84,6 +136,9 @@ pub async fn readyz(State(state): State<AppState>) -> Result<Json<Ready>, ApiErr
         free_bytes: w.free_bytes,
         min_free_bytes: w.min_free_bytes,
         not_writable_because: w.reason,
+        features: load.phase,
+        features_takes_loaded: load.takes_loaded,
+        features_takes: load.takes,
     }))
 }
 

@@ -24,6 +24,7 @@ pub(crate) mod filter;
 pub(crate) mod matcher;
 pub mod ngram;
 pub mod refine;
+pub mod resident;
 pub mod suggest;
 #[cfg(test)]
 mod testing;
@@ -74,6 +75,19 @@ pub enum SearchError {
     /// A stored take's frames do not decode (the take's id and why).
     #[error("the frames of stored take {0} cannot be decoded: {1}")]
     Decode(TakeId, String),
+    /// The search needs what a background load ([`Index::load`]) has not brought in yet.
+    #[error("the index is loading ({phase:?}, {takes_loaded} of {takes} takes' features): try again shortly")]
+    Loading {
+        /// Where the load is.
+        phase: resident::Phase,
+        /// Takes loaded so far.
+        takes_loaded: usize,
+        /// Takes to load.
+        takes: usize,
+    },
+    /// The background load failed; the index answers no search (restart once fixed).
+    #[error("the index failed to load: {0}")]
+    LoadFailed(String),
 }
 
 /// A search's result.
@@ -229,6 +243,13 @@ pub struct SearchResult {
 /// One level's inverted index in memory: n-gram to `(take, position)` postings.
 type PostingLists = HashMap<Vec<u32>, Vec<(TakeId, u32)>>;
 
+/// Every level's postings and the takes they hold, as read by [`Index::postings_snapshot`].
+#[derive(Default)]
+struct PostingsSnapshot {
+    lists: Vec<PostingLists>,
+    ids: Vec<std::collections::HashSet<TakeId>>,
+}
+
 /// A take classified and turned into signatures, ready to store.
 pub struct Prepared {
     /// The take's record.
@@ -241,7 +262,8 @@ pub struct Prepared {
     pub original: Option<Vec<u8>>,
     /// Tags, content hash, idempotency key (see [`crate::store::TakeAttrs`]).
     pub attrs: Option<crate::store::TakeAttrs>,
-    /// The feature trajectory refinement aligns (kept in memory, not stored).
+    /// The feature trajectory refinement aligns (its descriptors kept in memory, its rows
+    /// cached; not stored: decoded again from the frames when needed).
     pub features: Features,
 }
 
@@ -278,8 +300,17 @@ pub struct Index {
     names: RwLock<HashMap<TakeId, String>>,
     /// The inverted index in memory, per level, once [`Index::preload`] has run.
     postings: RwLock<Option<Vec<PostingLists>>>,
-    /// Feature trajectories per take, for refinement (see [`refine`]).
-    features: RwLock<HashMap<TakeId, Arc<Features>>>,
+    /// Window descriptors per take (every take's once loaded; see [`resident`]).
+    descriptors: RwLock<HashMap<TakeId, Arc<window::Descriptors>>>,
+    /// Feature rows of the takes used last, for refinement (see [`resident::FeatureCache`]).
+    rows: std::sync::Mutex<resident::FeatureCache>,
+    /// A background load's state.
+    load: resident::Load,
+    /// How long a search waits for a background load ([`resident::LOAD_WAIT`] unless set).
+    load_wait: std::time::Duration,
+    /// Held shared by a write from its store write to its in-memory update, exclusively by a
+    /// load installing its postings: a write is in the postings once, loaded or kept.
+    gate: RwLock<()>,
     /// Rows per second of the feature trajectories ([`refine::FEATURE_FPS`] unless set).
     feature_fps: f64,
     /// What a feature row holds ([`features::FeatureSpec::of`] the model).
@@ -348,7 +379,13 @@ impl Index {
             cache: Default::default(),
             names: Default::default(),
             postings: Default::default(),
-            features: Default::default(),
+            descriptors: Default::default(),
+            rows: std::sync::Mutex::new(resident::FeatureCache::new(
+                resident::default_max_feature_memory_bytes() as usize,
+            )),
+            load: Default::default(),
+            load_wait: resident::LOAD_WAIT,
+            gate: Default::default(),
             feature_fps: refine::FEATURE_FPS,
             spec,
             model,
@@ -528,21 +565,31 @@ impl Index {
         })
     }
 
-    /// The feature trajectory of a stored take: from memory, else decoded from its stored
-    /// frames (and kept). `None` when the store holds no frames for it.
+    /// The feature trajectory of a stored take (its rows; its window descriptors are kept
+    /// apart, see [`resident`]): from the cache, else decoded from its stored frames (and
+    /// cached). `None` when the store holds no frames for it.
     pub fn take_features(&self, id: TakeId) -> Result<Option<Arc<Features>>> {
-        if let Some(f) = self.features.read().expect("features").get(&id) {
-            return Ok(Some(f.clone()));
+        if let Some(f) = self.rows.lock().expect("rows").get(id) {
+            return Ok(Some(f));
         }
         let Some(f) = self.decode_features(id)? else {
             return Ok(None);
         };
+        Ok(Some(self.keep_features(id, f)?))
+    }
+
+    /// Keeps a stored take's decoded features: its descriptors, and its rows in the cache;
+    /// nothing when the take was deleted meanwhile (a delete forgets the take under the same
+    /// lock after removing it from the store, so nothing of it is left behind).
+    fn keep_features(&self, id: TakeId, mut f: Features) -> Result<Arc<Features>> {
+        let d = window::Descriptors::take_from(&mut f);
         let f = Arc::new(f);
-        self.features
-            .write()
-            .expect("features")
-            .insert(id, f.clone());
-        Ok(Some(f))
+        let mut held = self.descriptors.write().expect("descriptors");
+        if self.store.take(id)?.is_some() {
+            held.insert(id, Arc::new(d));
+            self.rows.lock().expect("rows").put(id, f.clone());
+        }
+        Ok(f)
     }
 
     fn decode_features(&self, id: TakeId) -> Result<Option<Features>> {
@@ -562,10 +609,30 @@ impl Index {
         Ok(Some(take))
     }
 
-    /// Feature trajectories held in memory: takes and bytes.
+    /// Features held in memory: the takes with descriptors, and the bytes of the descriptors
+    /// and of the cached rows together.
     pub fn feature_memory(&self) -> (usize, usize) {
-        let f = self.features.read().expect("features");
-        (f.len(), f.values().map(|x| x.bytes()).sum())
+        let d = self.descriptors.read().expect("descriptors");
+        let rows = self.rows.lock().expect("rows").usage().1;
+        (d.len(), d.values().map(|x| x.bytes()).sum::<usize>() + rows)
+    }
+
+    /// What [`Index::feature_memory`] holds, apart: (descriptor bytes, cached row bytes, the
+    /// rows' limit).
+    pub fn feature_memory_parts(&self) -> (usize, usize, usize) {
+        let d = self.descriptors.read().expect("descriptors");
+        let rows = self.rows.lock().expect("rows");
+        (
+            d.values().map(|x| x.bytes()).sum(),
+            rows.usage().1,
+            rows.limit(),
+        )
+    }
+
+    /// Sets the bytes of feature rows kept in memory (see [`resident::FeatureCache`]); rows
+    /// held beyond it are dropped.
+    pub fn set_max_feature_memory_bytes(&self, bytes: usize) {
+        *self.rows.lock().expect("rows") = resident::FeatureCache::new(bytes);
     }
 
     /// Stores a prepared take (atomically; durable when `flush`).
@@ -575,7 +642,11 @@ impl Index {
         frames_blob: Option<Vec<u8>>,
         flush: bool,
     ) -> Result<TakeId> {
-        let features = std::mem::replace(&mut p.features, Features::from_trajectory(&[], 1, 0.0));
+        let mut features =
+            std::mem::replace(&mut p.features, Features::from_trajectory(&[], 1, 0.0));
+        // From the store write to the in-memory update: a load installing its postings
+        // meanwhile sees this take in both or in neither.
+        let _gate = self.gate.read().expect("gate");
         let replaced = self.store.take_id(&p.meta.name)?;
         let id = self.store.put_take_in(
             self.generation,
@@ -615,17 +686,26 @@ impl Index {
             }
         }
         self.names.write().expect("names").insert(id, p.meta.name);
-        self.features
+        let d = window::Descriptors::take_from(&mut features);
+        self.descriptors
             .write()
-            .expect("features")
-            .insert(id, Arc::new(features));
+            .expect("descriptors")
+            .insert(id, Arc::new(d));
+        self.rows
+            .lock()
+            .expect("rows")
+            .put(id, Arc::new(features));
         Ok(id)
     }
 
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
         self.names.write().expect("names").remove(&id);
-        self.features.write().expect("features").remove(&id);
+        self.descriptors
+            .write()
+            .expect("descriptors")
+            .remove(&id);
+        self.rows.lock().expect("rows").remove(id);
         self.cache
             .write()
             .expect("cache")
@@ -641,55 +721,171 @@ impl Index {
     }
 
     /// Loads every signature and the inverted index into memory (a few bytes per run and per
-    /// posting); searches then read no storage. Takes added later are not in the in-memory
-    /// postings: preload again after adding.
+    /// posting), and makes every take's window descriptors (its feature rows cached up to the
+    /// limit, see [`resident`]); searches then read no storage but the rows of takes not
+    /// cached. Writes through this index meanwhile and after keep it in step.
     pub fn preload(&self) -> Result<()> {
+        let snapshot = self.postings_snapshot()?;
+        self.install_postings(snapshot)?;
+        self.load_descriptors()?;
+        if self.load.phase() == resident::Phase::Idle {
+            self.load.set(resident::Phase::Loaded);
+        }
+        Ok(())
+    }
+
+    /// Fails a background load that cannot run (searches are refused with `why`).
+    pub fn fail_load(&self, why: String) {
+        self.load.fail(why);
+    }
+
+    /// Marks a background load begun: searches wait (up to [`resident::LOAD_WAIT`]) for what
+    /// they need from now on, until [`Index::load`] has brought it in. Call it before the
+    /// index is served, then run [`Index::load`] on a thread of its own.
+    pub fn begin_load(&self) {
+        self.load.set(resident::Phase::LoadingPostings);
+    }
+
+    /// [`Index::preload`] as a background load: the postings, then the descriptors, the
+    /// phase moving on ([`Index::load_status`]) and waiting searches woken at each step. A
+    /// failure fails the load (and every search after it) and is returned.
+    pub fn load(&self) -> Result<()> {
+        let run = || -> Result<()> {
+            let snapshot = self.postings_snapshot()?;
+            self.install_postings(snapshot)?;
+            self.load.set(resident::Phase::LoadingFeatures);
+            self.load_descriptors()?;
+            self.load.set(resident::Phase::Loaded);
+            Ok(())
+        };
+        run().inspect_err(|e| self.load.fail(e.to_string()))
+    }
+
+    /// Sets how long a search waits for a background load before it is refused.
+    pub fn set_load_wait(&mut self, wait: std::time::Duration) {
+        self.load_wait = wait;
+    }
+
+    /// Where a background load is.
+    pub fn load_status(&self) -> resident::LoadStatus {
+        self.load.status()
+    }
+
+    /// Waits (up to [`resident::LOAD_WAIT`]) until a background load has brought in what a
+    /// search needs: the postings, and with `descriptors` every take's window descriptors.
+    fn wait_loaded(&self, descriptors: bool) -> Result<()> {
+        use resident::Phase;
+        let ready = |p: Phase| match p {
+            Phase::Idle | Phase::Loaded => true,
+            Phase::LoadingFeatures => !descriptors,
+            Phase::LoadingPostings | Phase::Failed => false,
+        };
+        if ready(self.load.phase()) {
+            return Ok(());
+        }
+        let p = self.load.wait_for(ready, self.load_wait);
+        if ready(p) {
+            return Ok(());
+        }
+        let st = self.load.status();
+        if p == Phase::Failed {
+            return Err(SearchError::LoadFailed(st.error.unwrap_or_default()));
+        }
+        Err(SearchError::Loading {
+            phase: p,
+            takes_loaded: st.takes_loaded,
+            takes: st.takes,
+        })
+    }
+
+    /// Every level's postings and signatures as the store holds them now, read without
+    /// holding writes up (see [`Index::install_postings`]).
+    fn postings_snapshot(&self) -> Result<PostingsSnapshot> {
         let q = self.config.q as usize;
-        let mut lists = Vec::new();
+        let mut snap = PostingsSnapshot::default();
         for (li, &level) in self.config.levels.iter().enumerate() {
             let all = self.store.all_signatures_in(self.generation, level)?;
             let mut cache = self.cache.write().expect("cache");
-            let mut map: HashMap<Vec<u32>, Vec<(TakeId, u32)>> = HashMap::new();
+            let mut map: PostingLists = HashMap::new();
+            let mut ids = std::collections::HashSet::new();
             for (id, sig) in all {
                 let symbols = sig.symbols();
                 for (pos, g) in ngram::grams(&symbols, q) {
                     map.entry(g.to_vec()).or_default().push((id, pos));
                 }
                 cache.insert((id, li), Arc::new(Cached { sig, symbols }));
+                ids.insert(id);
             }
             for v in map.values_mut() {
                 v.sort_unstable();
             }
-            lists.push(map);
+            snap.lists.push(map);
+            snap.ids.push(ids);
         }
-        *self.postings.write().expect("postings") = Some(lists);
+        Ok(snap)
+    }
+
+    /// Installs a snapshot's postings, brought up to the store's takes under the write gate
+    /// (no write between its store write and its in-memory update): takes stored since the
+    /// snapshot are added, takes deleted since are dropped, so each stored take is in the
+    /// postings exactly once, and the writes after keep them in step.
+    fn install_postings(&self, mut snap: PostingsSnapshot) -> Result<()> {
+        let q = self.config.q as usize;
+        let _gate = self.gate.write().expect("gate");
         let takes = self.store.takes()?;
-        let mut names = self.names.write().expect("names");
-        for (id, meta) in &takes {
-            names.insert(*id, meta.name.clone());
+        let now: std::collections::HashSet<TakeId> = takes.iter().map(|t| t.0).collect();
+        for (li, &level) in self.config.levels.iter().enumerate() {
+            let (map, seen) = (&mut snap.lists[li], &snap.ids[li]);
+            if seen.iter().any(|id| !now.contains(id)) {
+                map.retain(|_, list| {
+                    list.retain(|(t, _)| now.contains(t));
+                    !list.is_empty()
+                });
+            }
+            for &id in now.iter().filter(|id| !seen.contains(id)) {
+                let Some(sig) = self.store.signature_in(self.generation, id, level)? else {
+                    continue;
+                };
+                let symbols = sig.symbols();
+                for (pos, g) in ngram::grams(&symbols, q) {
+                    let list = map.entry(g.to_vec()).or_default();
+                    let at = list.partition_point(|&x| x < (id, pos));
+                    list.insert(at, (id, pos));
+                }
+                let c = Arc::new(Cached { sig, symbols });
+                self.cache.write().expect("cache").insert((id, li), c);
+            }
         }
-        drop(names);
-        // Feature trajectories of the takes not in memory yet, decoded from their frames.
+        (self.cache.write().expect("cache")).retain(|(t, _), _| now.contains(t));
+        *self.postings.write().expect("postings") = Some(snap.lists);
+        let mut names = self.names.write().expect("names");
+        names.clear();
+        names.extend(takes.into_iter().map(|(id, m)| (id, m.name)));
+        Ok(())
+    }
+
+    /// Makes the window descriptors of every stored take that has none yet, decoding its
+    /// frames one take per thread at a time (the memory of a decoded take per thread, not of
+    /// all; the rows go to the cache), with the load's progress.
+    fn load_descriptors(&self) -> Result<()> {
         let missing: Vec<TakeId> = {
-            let f = self.features.read().expect("features");
-            takes
-                .iter()
+            let d = self.descriptors.read().expect("descriptors");
+            (self.store.takes()?.into_iter())
                 .map(|t| t.0)
-                .filter(|id| !f.contains_key(id))
+                .filter(|id| !d.contains_key(id))
                 .collect()
         };
-        let decoded: Vec<(TakeId, Features)> = missing
-            .par_iter()
-            .filter_map(|&id| match self.decode_features(id) {
-                Ok(Some(f)) => Some(Ok((id, f))),
-                Ok(None) => None,
-                Err(e) => Some(Err(e)),
-            })
-            .collect::<Result<_>>()?;
-        let mut f = self.features.write().expect("features");
-        for (id, x) in decoded {
-            f.insert(id, Arc::new(x));
-        }
+        let total = missing.len();
+        let done = std::sync::atomic::AtomicUsize::new(0);
+        self.load.progress(0, total);
+        missing.par_iter().try_for_each(|&id| {
+            if let Some(f) = self.decode_features(id)? {
+                self.keep_features(id, f)?;
+            }
+            let n = done.fetch_add(1, std::sync::atomic::Ordering::Relaxed) + 1;
+            self.load.progress(n, total);
+            Ok::<_, SearchError>(())
+        })?;
         Ok(())
     }
 
@@ -759,6 +955,7 @@ impl Index {
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
+        self.wait_loaded(false)?;
         let mut result = SearchResult::default();
         result.stats.query_symbols = sigs[params.level].len();
         let last_level = if params.widen {
@@ -865,6 +1062,8 @@ impl Index {
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
+        // The window and sketch sources read every take's descriptors.
+        self.wait_loaded(rp.window_candidates > 0 || rp.sketch_candidates > 0)?;
         let (mut res, mut st) = self.refine_candidates(sigs, full_query, params, rp)?;
         let mut full: HashMap<TakeId, Arc<Features>> = HashMap::new();
         for h in &res.hits {
@@ -1068,9 +1267,9 @@ impl Index {
     }
 
     /// Appends to `res` the best window of each of the `rp.window_candidates` takes nearest
-    /// the query by window descriptors ([`window::nearest`]; the takes whose features are in
-    /// memory, all of them after [`Index::preload`]), as hits at the search's level with the
-    /// query's edit distance inside the window. Returns the hits added and the time taken (ms).
+    /// the query by window descriptors ([`window::nearest`]; every take's once loaded, see
+    /// [`resident`]), as hits at the search's level with the query's edit distance inside the
+    /// window. Returns the hits added and the time taken (ms).
     fn window_hits(
         &self,
         sigs: &[Signature],
@@ -1084,7 +1283,11 @@ impl Index {
         }
         let t0 = std::time::Instant::now();
         let keep = rp.part_values();
-        let added = self.nearest_hits(sigs, params, res, |admitted| {
+        let near: Vec<(TakeId, Range<usize>)> = {
+            let held = self.descriptors.read().expect("descriptors");
+            let admitted = (held.iter())
+                .filter(|(id, _)| params.admits(**id))
+                .map(|(id, x)| (*id, x.as_ref()));
             if keep.is_empty() {
                 window::nearest(qf, admitted, rp.window_candidates)
             } else {
@@ -1093,14 +1296,17 @@ impl Index {
             .into_iter()
             .map(|n| (n.take, n.rows))
             .collect()
-        })?;
+        };
+        let added = self.nearest_hits(sigs, params, res, near)?;
         Ok((added, t0.elapsed().as_secs_f64() * 1e3))
     }
 
     /// Appends to `res` the match of each of the `rp.sketch_candidates` takes nearest the query
-    /// by DTW of the sketches ([`refine::sketch_nearest`]; the takes whose features are in
-    /// memory), as [`Index::window_hits`] does. Returns the hits added, the time taken (ms) and
-    /// the DP cells computed.
+    /// by DTW of the sketches ([`refine::sketch_nearest`]), as [`Index::window_hits`] does.
+    /// The sketches are made from every admitted take's rows, read through the cache (decoded
+    /// from the frames when not cached): this source (off by default) costs a pass over the
+    /// archive's rows per search. Returns the hits added, the time taken (ms) and the DP cells
+    /// computed.
     fn sketch_hits(
         &self,
         sigs: &[Signature],
@@ -1113,60 +1319,68 @@ impl Index {
             return Ok((0, 0.0, 0));
         }
         let t0 = std::time::Instant::now();
+        let mut ids: Vec<TakeId> = (self.descriptors.read().expect("descriptors").keys())
+            .copied()
+            .filter(|&id| params.admits(id))
+            .collect();
+        ids.sort_unstable();
+        let mut feats = Vec::with_capacity(ids.len());
+        for id in ids {
+            if let Some(f) = self.take_features(id)? {
+                feats.push((id, f));
+            }
+        }
         let mut cells = 0;
-        let added = self.nearest_hits(sigs, params, res, |admitted| {
-            refine::sketch_nearest(qf, admitted, rp.sketch_candidates, rp.warp, &mut cells)
-                .into_iter()
-                .map(|n| (n.take, n.rows))
-                .collect()
-        })?;
+        let near: Vec<(TakeId, Range<usize>)> = refine::sketch_nearest(
+            qf,
+            feats.iter().map(|(id, f)| (*id, f.as_ref())),
+            rp.sketch_candidates,
+            rp.warp,
+            &mut cells,
+        )
+        .into_iter()
+        .map(|n| (n.take, n.rows))
+        .collect();
+        drop(feats);
+        let added = self.nearest_hits(sigs, params, res, near)?;
         Ok((added, t0.elapsed().as_secs_f64() * 1e3, cells))
     }
 
-    /// Appends to `res` a hit at the search's level for each `(take, rows)` that `pick` chooses
-    /// from the admitted takes whose features are in memory. Returns the hits added.
+    /// Appends to `res` a hit at the search's level for each `(take, rows)` of `near` (rows of
+    /// its feature trajectory). Returns the hits added.
     fn nearest_hits(
         &self,
         sigs: &[Signature],
         params: &SearchParams,
         res: &mut SearchResult,
-        pick: impl FnOnce(
-            &mut dyn Iterator<Item = (TakeId, &Features)>,
-        ) -> Vec<(TakeId, std::ops::Range<usize>)>,
+        near: Vec<(TakeId, Range<usize>)>,
     ) -> Result<usize> {
-        let near: Vec<(TakeId, std::ops::Range<usize>, Arc<Features>)> = {
-            let f = self.features.read().expect("features");
-            let mut admitted = f
-                .iter()
-                .filter(|(id, _)| params.admits(**id))
-                .map(|(id, x)| (*id, x.as_ref()));
-            pick(&mut admitted)
-                .into_iter()
-                .map(|(take, rows)| (take, rows, f[&take].clone()))
-                .collect()
-        };
         let query = sigs[params.level].symbols();
         let pattern = Pattern::new(&query);
-        for (take, rows, f) in &near {
-            self.push_candidate(&query, &pattern, params.level, *take, f, rows.clone(), res)?;
+        let mut added = 0;
+        for (take, rows) in near {
+            let held = self.descriptors.read().expect("descriptors");
+            let Some(frames) = held.get(&take).map(|d| d.frames_of(rows)) else {
+                continue;
+            };
+            drop(held);
+            self.push_candidate(&query, &pattern, params.level, take, frames, res)?;
+            added += 1;
         }
-        Ok(near.len())
+        Ok(added)
     }
 
-    /// Appends rows `rows` of take `take` (features `f`) to `res` as a candidate hit at level
-    /// `li`, with the query's edit distance inside them.
-    #[allow(clippy::too_many_arguments)]
+    /// Appends frames `frames` of take `take` to `res` as a candidate hit at level `li`, with
+    /// the query's edit distance inside them.
     fn push_candidate(
         &self,
         query: &[u32],
         pattern: &Pattern,
         li: usize,
         take: TakeId,
-        f: &Features,
-        rows: std::ops::Range<usize>,
+        frames: Range<u32>,
         res: &mut SearchResult,
     ) -> Result<()> {
-        let frames = f.frames_of(rows);
         let (runs, distance) = match self.cached(take, li)? {
             Some(c) => {
                 let runs = runs_covering(&c.sig, &frames);

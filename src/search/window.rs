@@ -105,6 +105,83 @@ impl Windows {
     }
 }
 
+/// What [`nearest`] reads of a take: its rows' width and count and its window descriptors.
+/// Implemented by a take's whole [`Features`] and by its [`Descriptors`] alone (what an
+/// [`super::Index`] keeps of every take while the rows come and go in its cache).
+pub trait Described {
+    /// Values per feature row.
+    fn dims(&self) -> usize;
+    /// Feature rows of the take.
+    fn row_count(&self) -> usize;
+    /// The take's window descriptors.
+    fn descriptors(&self) -> &Windows;
+}
+
+impl Described for Features {
+    fn dims(&self) -> usize {
+        self.d
+    }
+    fn row_count(&self) -> usize {
+        self.len()
+    }
+    fn descriptors(&self) -> &Windows {
+        &self.windows
+    }
+}
+
+/// A take's window descriptors with what places a window in the take (rows' width, count and
+/// frames per row): what stays in memory of every take (about 31 d bytes per second of motion,
+/// see the module doc) while its feature rows are cached ([`super::resident`]).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Descriptors {
+    /// Values per feature row.
+    pub d: usize,
+    /// Feature rows of the take.
+    pub rows: usize,
+    /// Frames per row.
+    pub step: u32,
+    /// Frames of the take the rows cover.
+    pub frames: u32,
+    /// The descriptors.
+    pub windows: Windows,
+}
+
+impl Descriptors {
+    /// The descriptors of `f`, moved out of it (`f` keeps its rows and no descriptors).
+    pub fn take_from(f: &mut Features) -> Descriptors {
+        Descriptors {
+            d: f.d,
+            rows: f.len(),
+            step: f.step,
+            frames: f.frames,
+            windows: std::mem::take(&mut f.windows),
+        }
+    }
+
+    /// Frames of rows `rows` (as [`Features::frames_of`]).
+    pub fn frames_of(&self, rows: Range<usize>) -> Range<u32> {
+        let f = |r: usize| (r as u32 * self.step).min(self.frames);
+        f(rows.start)..f(rows.end)
+    }
+
+    /// Bytes held.
+    pub fn bytes(&self) -> usize {
+        std::mem::size_of::<Self>() + self.windows.bytes()
+    }
+}
+
+impl Described for Descriptors {
+    fn dims(&self) -> usize {
+        self.d
+    }
+    fn row_count(&self) -> usize {
+        self.rows
+    }
+    fn descriptors(&self) -> &Windows {
+        &self.windows
+    }
+}
+
 /// Rows of a window of `seconds` at `rows_per_second` (at least 1).
 pub fn window_rows(seconds: f64, rows_per_second: f64) -> usize {
     if rows_per_second.is_finite() && rows_per_second > 0.0 {
@@ -171,9 +248,9 @@ pub struct Near {
 /// The best window of each of the `m` takes nearest `query` by descriptor distance at the
 /// window length nearest the query's duration, nearest first (ties by take id). Takes whose
 /// rows differ in width from the query's are skipped.
-pub fn nearest<'a>(
+pub fn nearest<'a, D: Described + 'a>(
     query: &Features,
-    takes: impl IntoIterator<Item = (TakeId, &'a Features)>,
+    takes: impl IntoIterator<Item = (TakeId, &'a D)>,
     m: usize,
 ) -> Vec<Near> {
     let d = query.d;
@@ -188,10 +265,10 @@ pub fn nearest<'a>(
     // Ascending by (squared distance, take): the m best so far.
     let mut best: Vec<Near> = Vec::new();
     for (take, f) in takes {
-        if f.d != d {
+        if f.dims() != d {
             continue;
         }
-        let Some(sc) = f.windows.scales.get(si) else {
+        let Some(sc) = f.descriptors().scales.get(si) else {
             continue;
         };
         // A window can only matter below this take's best so far and the m-th take's; the
@@ -223,7 +300,7 @@ pub fn nearest<'a>(
             Near {
                 take,
                 distance: top.0,
-                rows: sc.rows(top.1, f.len()),
+                rows: sc.rows(top.1, f.row_count()),
             },
             m,
         );
@@ -236,9 +313,9 @@ pub fn nearest<'a>(
 
 /// [`nearest`] comparing only the values `keep` of each row (a search of some parts of the
 /// body): the query's descriptor and every window's cut to those values' means and spreads.
-pub fn nearest_masked<'a>(
+pub fn nearest_masked<'a, D: Described + 'a>(
     query: &Features,
-    takes: impl IntoIterator<Item = (TakeId, &'a Features)>,
+    takes: impl IntoIterator<Item = (TakeId, &'a D)>,
     m: usize,
     keep: &[usize],
 ) -> Vec<Near> {
@@ -260,7 +337,7 @@ pub fn nearest_masked<'a>(
     cut(&full, &mut qd);
     let mut best: Vec<Near> = Vec::new();
     for (take, f) in takes {
-        let Some(sc) = f.windows.scales.get(si).filter(|_| f.d == d) else {
+        let Some(sc) = f.descriptors().scales.get(si).filter(|_| f.dims() == d) else {
             continue;
         };
         let mut top = (f32::INFINITY, 0usize);
@@ -279,7 +356,7 @@ pub fn nearest_masked<'a>(
             Near {
                 take,
                 distance: top.0,
-                rows: sc.rows(top.1, f.len()),
+                rows: sc.rows(top.1, f.row_count()),
             },
             m,
         );

@@ -10,6 +10,9 @@ impl Index {
     /// it with their other writes (the service holds its write lock, under which it also
     /// swaps generations, so this is the index served from now on).
     pub fn delete(&self, id: TakeId) -> Result<bool, SearchError> {
+        // As a write's (see [`Index::put_prepared`]): a load installing its postings sees the
+        // take in the store and in memory, or in neither.
+        let _gate = self.gate.read().expect("gate");
         if self.store().delete_take(id)? {
             self.forget(id);
             Ok(true)

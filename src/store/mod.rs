@@ -116,10 +116,25 @@ pub type Generation = u32;
 /// process can meet its own lock; a lock still held after this is another process's.
 const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(2);
 
+/// sled's page cache per store when none is set (`store.cache_capacity_bytes`): sled's own
+/// default, 1 GiB. The cache fills with the pages a store reads and writes, so a service's
+/// resident memory can grow by up to this much per body's store.
+pub const DEFAULT_CACHE_CAPACITY_BYTES: u64 = 1 << 30;
+
+static CACHE_CAPACITY: std::sync::atomic::AtomicU64 =
+    std::sync::atomic::AtomicU64::new(DEFAULT_CACHE_CAPACITY_BYTES);
+
+/// Sets sled's page cache of the stores opened from now on (the service's
+/// `store.cache_capacity_bytes`).
+pub fn set_default_cache_capacity_bytes(bytes: u64) {
+    CACHE_CAPACITY.store(bytes, std::sync::atomic::Ordering::Relaxed);
+}
+
 fn open_waiting_for_lock(path: &Path) -> Result<sled::Db> {
     let start = std::time::Instant::now();
+    let cache = CACHE_CAPACITY.load(std::sync::atomic::Ordering::Relaxed);
     loop {
-        match sled::Config::new().path(path).open() {
+        match sled::Config::new().path(path).cache_capacity(cache).open() {
             // sled 0.34 reports the failed flock as `Other` with this text (config.rs).
             Err(sled::Error::Io(e)) if e.to_string().starts_with("could not acquire lock") => {
                 if start.elapsed() >= LOCK_WAIT {

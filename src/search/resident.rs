@@ -1,0 +1,475 @@
+//! What an [`super::Index`] keeps in memory of the stored takes, and how it gets there without
+//! holding up the service's start (issue 27: start-up memory and time grew with the archive,
+//! because every take's feature trajectory was decoded before `/readyz` answered).
+//!
+//! The principal type is [`FeatureCache`]: the takes' feature rows (the trajectories refinement
+//! aligns, 15 rows a second of `d` f32s: 1,620 bytes a second of motion for the CMU model's
+//! `d = 27`), least recently used first out once their bytes pass a limit
+//! (`search.max_feature_memory_bytes`). A take whose rows are not cached is decoded again from
+//! its stored frames, so a search answers the same whether its candidates' rows were cached or
+//! not; only its time differs.
+//!
+//! What stays in memory of every take regardless of the limit, because a search reads it for
+//! every take: its window descriptors ([`super::window::Descriptors`], the second candidate
+//! source scans them all; about 31 d bytes a second of motion), its signatures and n-gram
+//! postings (the q-gram filter and the verification read them; a few bytes a run and a
+//! posting), and its name.
+//!
+//! [`Load`] is the state of a background load ([`super::Index::load`]): the postings first,
+//! then every take's descriptors. A search that needs what is not loaded yet waits for it up
+//! to [`LOAD_WAIT`], then is refused with [`super::SearchError::Loading`] (503 with
+//! `Retry-After` over HTTP) rather than answering from part of the archive.
+
+use super::refine::Features;
+use crate::store::TakeId;
+use std::collections::{BTreeMap, HashMap};
+use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex};
+use std::time::Duration;
+
+/// The feature rows' memory limit when none is set (`search.max_feature_memory_bytes`):
+/// 256 MiB, the rows of about 165,000 seconds (46 hours) of motion of the CMU model.
+pub const DEFAULT_MAX_FEATURE_MEMORY_BYTES: u64 = 256 << 20;
+
+static DEFAULT_LIMIT: AtomicU64 = AtomicU64::new(DEFAULT_MAX_FEATURE_MEMORY_BYTES);
+
+/// Sets the feature-row limit of every [`super::Index`] opened from now on (the service sets
+/// `search.max_feature_memory_bytes` once at start, before opening its stores, so the indexes
+/// a retrain opens later get it too).
+pub fn set_default_max_feature_memory_bytes(bytes: u64) {
+    DEFAULT_LIMIT.store(bytes, Ordering::Relaxed);
+}
+
+/// The limit [`set_default_max_feature_memory_bytes`] set.
+pub fn default_max_feature_memory_bytes() -> u64 {
+    DEFAULT_LIMIT.load(Ordering::Relaxed)
+}
+
+/// How long a search waits for a background load to bring in what it needs before it is
+/// refused with [`super::SearchError::Loading`]: long enough that a small store's load (tens
+/// of milliseconds) is never seen, short against the request timeout.
+pub const LOAD_WAIT: Duration = Duration::from_secs(10);
+
+/// Feature rows of takes, least recently used out first past `limit` bytes.
+#[derive(Debug, Default)]
+pub struct FeatureCache {
+    limit: usize,
+    bytes: usize,
+    tick: u64,
+    held: HashMap<TakeId, (Arc<Features>, u64)>,
+    order: BTreeMap<u64, TakeId>,
+}
+
+impl FeatureCache {
+    /// An empty cache keeping at most `limit` bytes of rows.
+    pub fn new(limit: usize) -> FeatureCache {
+        FeatureCache {
+            limit,
+            ..Default::default()
+        }
+    }
+
+    /// Take `id`'s rows, if held (now the most recently used).
+    pub fn get(&mut self, id: TakeId) -> Option<Arc<Features>> {
+        let tick = self.next_tick();
+        let (f, used) = self.held.get_mut(&id)?;
+        self.order.remove(used);
+        *used = tick;
+        self.order.insert(tick, id);
+        Some(f.clone())
+    }
+
+    /// Keeps take `id`'s rows (replacing any held), dropping the least recently used past the
+    /// limit; rows larger than the limit alone are not kept.
+    pub fn put(&mut self, id: TakeId, f: Arc<Features>) {
+        self.remove(id);
+        let b = f.bytes();
+        if b > self.limit {
+            return;
+        }
+        let tick = self.next_tick();
+        self.bytes += b;
+        self.held.insert(id, (f, tick));
+        self.order.insert(tick, id);
+        while self.bytes > self.limit {
+            let Some((_, old)) = self.order.pop_first() else {
+                break;
+            };
+            if let Some((f, _)) = self.held.remove(&old) {
+                self.bytes -= f.bytes();
+            }
+        }
+    }
+
+    /// Drops take `id`'s rows.
+    pub fn remove(&mut self, id: TakeId) {
+        if let Some((f, used)) = self.held.remove(&id) {
+            self.order.remove(&used);
+            self.bytes -= f.bytes();
+        }
+    }
+
+    /// Takes held and their bytes.
+    pub fn usage(&self) -> (usize, usize) {
+        (self.held.len(), self.bytes)
+    }
+
+    /// The limit, bytes.
+    pub fn limit(&self) -> usize {
+        self.limit
+    }
+
+    fn next_tick(&mut self) -> u64 {
+        self.tick += 1;
+        self.tick
+    }
+}
+
+/// Where a background load is (see [`Load`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// No background load was asked for: searches read what is in memory, else the store.
+    Idle,
+    /// The postings are being read: every search waits.
+    LoadingPostings,
+    /// The postings are in; the window descriptors are being made: refined searches wait.
+    LoadingFeatures,
+    /// Everything a search needs is in memory.
+    Loaded,
+    /// The load failed (the log and [`LoadStatus::error`] say why): searches are refused.
+    Failed,
+}
+
+impl Phase {
+    fn of(v: u8) -> Phase {
+        match v {
+            1 => Phase::LoadingPostings,
+            2 => Phase::LoadingFeatures,
+            3 => Phase::Loaded,
+            4 => Phase::Failed,
+            _ => Phase::Idle,
+        }
+    }
+}
+
+/// A background load's progress, for `/readyz`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct LoadStatus {
+    /// Where the load is.
+    pub phase: Phase,
+    /// Takes whose descriptors are made, of [`LoadStatus::takes`].
+    pub takes_loaded: usize,
+    /// Takes the load makes descriptors for (those stored when it began its second part).
+    pub takes: usize,
+    /// Why the load failed.
+    pub error: Option<String>,
+}
+
+/// The state of an index's background load, and the waits of searches on it.
+#[derive(Debug, Default)]
+pub struct Load {
+    phase: AtomicU8,
+    done: AtomicUsize,
+    total: AtomicUsize,
+    error: Mutex<Option<String>>,
+    changed: Condvar,
+    lock: Mutex<()>,
+}
+
+impl Load {
+    /// Moves to `phase`, waking the searches waiting.
+    pub fn set(&self, phase: Phase) {
+        let _g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        self.phase.store(phase as u8, Ordering::SeqCst);
+        self.changed.notify_all();
+    }
+
+    /// Fails the load with `why`.
+    pub fn fail(&self, why: String) {
+        *self.error.lock().unwrap_or_else(|p| p.into_inner()) = Some(why);
+        self.set(Phase::Failed);
+    }
+
+    /// Where the load is.
+    pub fn phase(&self) -> Phase {
+        Phase::of(self.phase.load(Ordering::SeqCst))
+    }
+
+    /// Sets the progress of the second part.
+    pub fn progress(&self, done: usize, total: usize) {
+        self.total.store(total, Ordering::Relaxed);
+        self.done.store(done, Ordering::Relaxed);
+    }
+
+    /// The load's progress.
+    pub fn status(&self) -> LoadStatus {
+        LoadStatus {
+            phase: self.phase(),
+            takes_loaded: self.done.load(Ordering::Relaxed),
+            takes: self.total.load(Ordering::Relaxed),
+            error: self.error.lock().unwrap_or_else(|p| p.into_inner()).clone(),
+        }
+    }
+
+    /// Waits up to `wait` until `ready` holds of the phase; the phase then (ready or not).
+    pub fn wait_for(&self, ready: impl Fn(Phase) -> bool, wait: Duration) -> Phase {
+        let deadline = std::time::Instant::now() + wait;
+        let mut g = self.lock.lock().unwrap_or_else(|p| p.into_inner());
+        loop {
+            let p = self.phase();
+            let now = std::time::Instant::now();
+            if ready(p) || p == Phase::Failed || now >= deadline {
+                return p;
+            }
+            g = self
+                .changed
+                .wait_timeout(g, deadline - now)
+                .unwrap_or_else(|p| p.into_inner())
+                .0;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::search::{Index, SearchError, SearchParams};
+    use crate::store::Store;
+    use crate::take::Take;
+
+    /// The bundled C3D takes and a model trained on them (trained once for these tests).
+    fn fixture() -> &'static (Vec<u8>, Vec<Take>) {
+        static F: std::sync::OnceLock<(Vec<u8>, Vec<Take>)> = std::sync::OnceLock::new();
+        F.get_or_init(|| {
+            use crate::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
+            let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+            let files = crate::formats::collect_inputs(&[dir]).unwrap();
+            let takes: Vec<Take> = (files.iter())
+                .map(|p| crate::formats::load(p).unwrap())
+                .collect();
+            let labels = model::default_marker_set(&takes);
+            let set = TrainingSet::build(&takes, &labels).unwrap();
+            let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
+            (artifact::to_bytes(&m), takes)
+        })
+    }
+
+    /// A store holding the bundled takes, each also under a second name (12 takes).
+    fn stored() -> (tempfile::TempDir, Index) {
+        let (model, takes) = fixture();
+        let tmp = tempfile::tempdir().unwrap();
+        let index = Index::bind(Store::open(tmp.path(), true).unwrap(), model, None).unwrap();
+        for copy in ["a", "b"] {
+            for t in takes {
+                let mut t = t.clone();
+                t.name = format!("{copy}-{}", t.name);
+                index.add_take_unflushed(&t, &t.name, None).unwrap();
+            }
+        }
+        index.store().flush().unwrap();
+        (tmp, index)
+    }
+
+    /// Frames `r` of `t`, as a query.
+    fn window(t: &Take, r: std::ops::Range<usize>) -> Take {
+        let p = t.points();
+        Take {
+            name: "query".into(),
+            fps: t.fps,
+            labels: t.labels.clone(),
+            positions_mm: t.positions_mm[r.start * p * 3..r.end * p * 3].to_vec(),
+            missing: t.missing[r.start * p..r.end * p].to_vec(),
+        }
+    }
+
+    fn refined() -> SearchParams {
+        SearchParams {
+            k: 6,
+            refine: Some(Default::default()),
+            ..Default::default()
+        }
+    }
+
+    /// Every level's postings, each list sorted (as a preload makes them).
+    fn postings_of(index: &Index) -> Vec<Vec<(Vec<u32>, Vec<(TakeId, u32)>)>> {
+        let p = index.postings.read().unwrap();
+        (p.as_ref().unwrap().iter())
+            .map(|m| {
+                let mut v: Vec<_> = m.iter().map(|(g, l)| (g.clone(), l.clone())).collect();
+                v.sort();
+                v
+            })
+            .collect()
+    }
+
+    #[test]
+    fn refined_hits_are_the_same_from_the_cache_and_decoded_from_the_frames() {
+        let (_tmp, built) = stored();
+        let (_, takes) = fixture();
+        // Both as after a restart: every feature decoded from the stored frames; one keeps
+        // every take's rows, the other none (each search decodes its candidates again).
+        let cached = Index::open(built.store().clone()).unwrap();
+        cached.preload().unwrap();
+        let uncached = Index::open(built.store().clone()).unwrap();
+        uncached.set_max_feature_memory_bytes(0);
+        uncached.preload().unwrap();
+        assert_eq!(cached.feature_memory().0, 12);
+        assert!(cached.feature_memory_parts().1 > 0);
+        assert_eq!(uncached.feature_memory_parts().1, 0, "no rows kept");
+        assert_eq!(
+            cached.feature_memory_parts().0,
+            uncached.feature_memory_parts().0,
+            "the descriptors of every take stay regardless"
+        );
+        let mut compared = 0;
+        for (t, r) in [(0, 100..340), (2, 400..700), (5, 0..300), (3, 20..200)] {
+            let q = cached.query_of_take(&window(&takes[t], r), None).unwrap();
+            let sigs = cached.signatures(&q.leaves);
+            let a = cached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+            let b = uncached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+            assert!(!a.hits.is_empty());
+            assert!(a.stats.refine.as_ref().unwrap().window_candidates > 0);
+            assert_eq!(a.hits, b.hits);
+            compared += a.hits.len();
+        }
+        assert!(compared >= 12, "{compared} hits compared");
+        // A cache of a few takes' rows, filled and emptied as the searches go: the same again.
+        let one = cached.take_features(0).unwrap().unwrap().bytes();
+        let small = Index::open(built.store().clone()).unwrap();
+        small.set_max_feature_memory_bytes(3 * one);
+        small.preload().unwrap();
+        assert!(small.feature_memory_parts().1 <= 3 * one);
+        let q = small.query_of_take(&window(&takes[1], 50..400), None).unwrap();
+        let sigs = small.signatures(&q.leaves);
+        let a = cached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+        let b = small.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+        assert_eq!(a.hits, b.hits);
+        assert!(small.feature_memory_parts().1 <= 3 * one);
+    }
+
+    #[test]
+    fn writes_during_a_load_are_in_the_postings_once() {
+        let (_tmp, built) = stored();
+        let (_, takes) = fixture();
+        let mut extra = takes[4].clone();
+        // A load that takes its snapshot, then sees a take added and one deleted, then
+        // installs: the added take is in the postings once, the deleted one not at all.
+        let loading = Index::open(built.store().clone()).unwrap();
+        loading.begin_load();
+        let snap = loading.postings_snapshot().unwrap();
+        extra.name = "added-during-load".into();
+        let added = loading.add_take(&extra, "test", None).unwrap();
+        assert!(loading.delete(3).unwrap());
+        loading.install_postings(snap).unwrap();
+        loading.load.set(Phase::LoadingFeatures);
+        loading.load_descriptors().unwrap();
+        loading.load.set(Phase::Loaded);
+        let fresh = Index::open(built.store().clone()).unwrap();
+        fresh.preload().unwrap();
+        assert_eq!(postings_of(&loading), postings_of(&fresh));
+        let mut held: Vec<TakeId> = loading.descriptors.read().unwrap().keys().copied().collect();
+        held.sort_unstable();
+        let mut want: Vec<TakeId> = built.store().takes().unwrap().iter().map(|t| t.0).collect();
+        want.sort_unstable();
+        assert_eq!(held, want);
+        assert!(held.contains(&added) && !held.contains(&3));
+        // Postings already in memory (a second load) and a write between the snapshot and
+        // the install: once, not twice.
+        let snap = loading.postings_snapshot().unwrap();
+        extra.name = "added-during-reload".into();
+        loading.add_take(&extra, "test", None).unwrap();
+        loading.install_postings(snap).unwrap();
+        let fresh = Index::open(built.store().clone()).unwrap();
+        fresh.preload().unwrap();
+        assert_eq!(postings_of(&loading), postings_of(&fresh));
+        // And a load running on its own thread while takes are added.
+        let loading = std::sync::Arc::new(Index::open(built.store().clone()).unwrap());
+        loading.begin_load();
+        let l = loading.clone();
+        let t = std::thread::spawn(move || l.load());
+        for i in 0..3 {
+            extra.name = format!("added-while-loading-{i}");
+            loading.add_take(&extra, "test", None).unwrap();
+        }
+        t.join().unwrap().unwrap();
+        let fresh = Index::open(built.store().clone()).unwrap();
+        fresh.preload().unwrap();
+        assert_eq!(postings_of(&loading), postings_of(&fresh));
+        assert_eq!(loading.feature_memory().0, built.store().takes().unwrap().len());
+    }
+
+    #[test]
+    fn a_search_waits_for_what_it_needs_then_is_refused() {
+        let (_tmp, built) = stored();
+        let (_, takes) = fixture();
+        let mut index = Index::open(built.store().clone()).unwrap();
+        index.set_load_wait(Duration::from_millis(30));
+        let q = index.query_of_take(&window(&takes[0], 100..340), None).unwrap();
+        let sigs = index.signatures(&q.leaves);
+        index.begin_load();
+        let plain = SearchParams::default();
+        let refused = index.search(&q.leaves, &plain).unwrap_err();
+        assert!(
+            matches!(refused, SearchError::Loading { phase: Phase::LoadingPostings, .. }),
+            "{refused}"
+        );
+        index.install_postings(index.postings_snapshot().unwrap()).unwrap();
+        index.load.set(Phase::LoadingFeatures);
+        // The postings are in: an unrefined search is answered, a refined one waits.
+        let early = index.search(&q.leaves, &plain).unwrap();
+        assert!(!early.hits.is_empty());
+        let refused = (index.search_with(&sigs, Some(&q.features), &refined())).unwrap_err();
+        assert!(matches!(refused, SearchError::Loading { .. }), "{refused}");
+        index.load_descriptors().unwrap();
+        index.load.set(Phase::Loaded);
+        assert!(index.search_with(&sigs, Some(&q.features), &refined()).is_ok());
+        assert_eq!(early.hits, index.search(&q.leaves, &plain).unwrap().hits);
+        index.fail_load("a test".into());
+        let failed = index.search(&q.leaves, &plain).unwrap_err();
+        assert!(matches!(failed, SearchError::LoadFailed(_)), "{failed}");
+    }
+
+    fn rows(n: usize) -> Arc<Features> {
+        Arc::new(Features::from_rows(vec![1.0; n * 2], 2, 120.0, 8))
+    }
+
+    #[test]
+    fn the_cache_drops_the_least_recently_used_past_its_limit() {
+        let one = rows(10).bytes();
+        let mut c = FeatureCache::new(3 * one);
+        for id in 0..3 {
+            c.put(id, rows(10));
+        }
+        assert!(c.get(0).is_some(), "0 is now the most recent");
+        c.put(3, rows(10));
+        assert!(c.get(1).is_none(), "1 was the least recently used");
+        assert!(c.get(0).is_some() && c.get(2).is_some() && c.get(3).is_some());
+        assert_eq!(c.usage(), (3, 3 * one));
+        c.remove(2);
+        assert_eq!(c.usage(), (2, 2 * one));
+    }
+
+    #[test]
+    fn rows_larger_than_the_limit_are_not_kept() {
+        let mut c = FeatureCache::new(rows(10).bytes() - 1);
+        c.put(7, rows(10));
+        assert_eq!(c.usage(), (0, 0));
+        assert!(c.get(7).is_none());
+    }
+
+    #[test]
+    fn a_wait_ends_when_the_phase_comes_or_the_time_runs_out() {
+        let l = Arc::new(Load::default());
+        l.set(Phase::LoadingPostings);
+        let p = l.wait_for(|p| p == Phase::Loaded, Duration::from_millis(20));
+        assert_eq!(p, Phase::LoadingPostings);
+        let l2 = l.clone();
+        let t = std::thread::spawn(move || {
+            l2.wait_for(|p| p == Phase::Loaded, Duration::from_secs(30))
+        });
+        std::thread::sleep(Duration::from_millis(20));
+        l.set(Phase::Loaded);
+        assert_eq!(t.join().unwrap(), Phase::Loaded);
+    }
+}
