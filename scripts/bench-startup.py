@@ -18,8 +18,12 @@ each store: `BIN serve --store COPY --model model.bin` on a fresh copy of the st
   rss_search VmRSS after it.
 Medians over the rounds are printed as a Markdown table.
 
+With --long, also a store of one long take (the issue's case): the longest bundled BVH take
+(data/sample/bvh/07_02.bvh, 330 frames) played forwards and backwards to 253,000 frames (35 min
+at 120 fps), indexed with a model trained on data/sample/bvh.
+
 Usage: scripts/bench-startup.py [--before BIN] [--after BIN] [--rounds N] [--takes 1,100,1000]
-                                [--work DIR] [--env K=V ...] [--json OUT]
+                                [--long] [--work DIR] [--env K=V ...] [--json OUT]
 Defaults: --before /work/main/target/release/mocapdb, --after target/release/mocapdb (built
 first with cargo build --release unless --no-build).
 """
@@ -86,6 +90,31 @@ def build_stores(binary, work, counts):
     return model
 
 
+def build_long(binary, work, frames=253000):
+    """A store of one take of `frames` frames (a bundled BVH take, forwards then backwards)."""
+    model = f"{work}/model-bvh.bin"
+    if not os.path.exists(model):
+        subprocess.run([binary, "train", "-i", f"{ROOT}/data/sample/bvh", "-o", model],
+                       check=True, stdout=subprocess.DEVNULL)
+    store = f"{work}/store-long"
+    if os.path.isdir(store):
+        return model
+    lines = open(f"{ROOT}/data/sample/bvh/07_02.bvh").read().split("\n")
+    i = lines.index("MOTION")
+    motion = [l for l in lines[i + 3:] if l.strip()]
+    out, k = [], 0
+    while len(out) < frames:
+        out.extend(motion if k % 2 == 0 else motion[::-1])
+        k += 1
+    os.makedirs(f"{work}/long", exist_ok=True)
+    with open(f"{work}/long/long_take.bvh", "w") as f:
+        f.write("\n".join(lines[:i + 1] + [f"Frames: {frames}", lines[i + 2]] + out[:frames]) + "\n")
+    subprocess.run([binary, "index", "-m", model, "--db", store + ".tmp", "--no-originals",
+                    "-i", f"{work}/long"], check=True, stdout=subprocess.DEVNULL)
+    os.rename(store + ".tmp", store)
+    return model
+
+
 def measure(binary, work, n, model, env, after):
     store = f"{work}/run-store"
     shutil.rmtree(store, ignore_errors=True)
@@ -143,13 +172,19 @@ def main():
     ap.add_argument("--work", default="/tmp/mocapdb-bench-startup")
     ap.add_argument("--env", action="append", default=[], help="K=V for the AFTER build only")
     ap.add_argument("--no-build", action="store_true")
+    ap.add_argument("--long", action="store_true")
     ap.add_argument("--json")
     a = ap.parse_args()
     if not a.no_build:
         subprocess.run(["cargo", "build", "--release", "--quiet"], cwd=ROOT, check=True)
     counts = [int(x) for x in a.takes.split(",")]
     os.makedirs(a.work, exist_ok=True)
-    model = build_stores(a.before if os.path.exists(a.before) else a.after, a.work, counts)
+    builder = a.before if os.path.exists(a.before) else a.after
+    model = build_stores(builder, a.work, counts)
+    models = {n: model for n in counts}
+    if a.long:
+        models["long"] = build_long(builder, a.work)
+        counts.append("long")
     env_after = dict(kv.split("=", 1) for kv in a.env)
     runs = {(b, n): [] for b in ("before", "after") for n in counts}
     for r in range(a.rounds):
@@ -157,7 +192,7 @@ def main():
         for n in counts:
             for b in order:
                 binary = a.before if b == "before" else a.after
-                m = measure(binary, a.work, n, model, env_after if b == "after" else {},
+                m = measure(binary, a.work, n, models[n], env_after if b == "after" else {},
                             b == "after")
                 log(f"round {r} {n} takes {b}: {m}")
                 runs[(b, n)].append(m)
@@ -168,7 +203,7 @@ def main():
         frames = runs[("before", n)][0]["frames"]
         for b in ("before", "after"):
             xs = runs[(b, n)]
-            row = [f"{n} ({frames:,})", b,
+            row = [f"{n} ({frames:,})" if n != "long" else f"1 long ({frames:,})", b,
                    f"{med([x['ready_s'] for x in xs]):.2f}",
                    f"{med([x['rss_ready'] for x in xs]) / 1024:.0f}"]
             if b == "after":

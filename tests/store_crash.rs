@@ -445,7 +445,11 @@ fn job(addr: std::net::SocketAddr, id: u64) -> serde_json::Value {
 
 /// Starts a retrain over HTTP; its job id.
 fn start_retrain(addr: std::net::SocketAddr) -> u64 {
-    let (s, body) = http(addr, "POST /v1/model/retrain HTTP/1.1\r\nContent-Type: application/json", b"{}");
+    let (s, body) = http(
+        addr,
+        "POST /v1/model/retrain HTTP/1.1\r\nContent-Type: application/json",
+        b"{}",
+    );
     assert_eq!(s, 202, "{body}");
     let v: serde_json::Value = serde_json::from_str(&body).unwrap();
     v["id"].as_u64().unwrap()
@@ -499,9 +503,20 @@ fn a_server_killed_during_a_retrain_reports_it_interrupted_and_retrains_again() 
     let served = model["generation"].as_u64().unwrap() as u32;
     drop(server); // SIGKILL again: what the restart swept is gone from the disk
     let after = generation_records(&store_dir);
-    let half_built: Vec<u32> = before.iter().copied().filter(|g| !after.contains(g)).collect();
-    assert_eq!(half_built.len(), 1, "before the restart {before:?}, after {after:?}");
-    assert!(half_built[0] > served && after.contains(&served), "{after:?}");
+    let half_built: Vec<u32> = before
+        .iter()
+        .copied()
+        .filter(|g| !after.contains(g))
+        .collect();
+    assert_eq!(
+        half_built.len(),
+        1,
+        "before the restart {before:?}, after {after:?}"
+    );
+    assert!(
+        half_built[0] > served && after.contains(&served),
+        "{after:?}"
+    );
     let (server, addr) = serve(dir.path());
     let again = start_retrain(addr);
     let start = std::time::Instant::now();
@@ -516,7 +531,14 @@ fn a_server_killed_during_a_retrain_reports_it_interrupted_and_retrains_again() 
     assert_eq!(done["state"], "succeeded", "{done}");
     let (_, model) = http(addr, "GET /v1/model HTTP/1.1", b"");
     let model: serde_json::Value = serde_json::from_str(&model).unwrap();
-    assert!(model["generation"].as_u64().unwrap() as u32 > served, "{model}");
-    assert_eq!(model["previous_generation"].as_u64(), Some(served as u64), "{model}");
+    assert!(
+        model["generation"].as_u64().unwrap() as u32 > served,
+        "{model}"
+    );
+    assert_eq!(
+        model["previous_generation"].as_u64(),
+        Some(served as u64),
+        "{model}"
+    );
     drop(server);
 }

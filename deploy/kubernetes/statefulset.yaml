@@ -10,12 +10,14 @@
 #     4 x 256 MiB                                                             = 1024 MiB
 #   resident at rest: the models and every take's search features; measured 66 MB for the
 #     bundled sample (95 MB peak while the first start trains on it), and it grows about
-#     1.7 KB per stored frame (issue 27: 57 -> 497 MB for one 253,000-frame take)
+#     55 bytes per stored frame whatever the settings, plus the feature rows' cache, at most
+#     search.max_feature_memory_bytes (256 MiB) per body (BENCHMARKS.md, "Start-up against the
+#     stored frames"; before issue 27's background load: 1.7 KB per frame for one long take)
 #   sled's page cache: what has been read, at most sled's default 1 GiB per body (not a
 #     setting here), so it grows with the store
-#   limit 2 GiB = 1 GiB for the heavy slots + 1 GiB for the rest: (1024 - 66) MiB / 1.7 KB is
-#     about 590,000 stored frames (80 minutes at 120 Hz) with nothing in sled's cache, fewer
-#     with it. Add 2 GiB per further million frames,
+#   limit 2 GiB = 1 GiB for the heavy slots + 1 GiB for the rest: (1024 - 66 - 256) MiB / 55 B
+#     is about 13 million stored frames (31 hours at 120 Hz) with nothing in sled's cache, fewer
+#     with it (store.cache_capacity_bytes bounds it). Add 55 MB per further million frames,
 #     or lower MAX_HEAVY_REQUESTS (4 x 256 MiB is what the service would derive itself from a
 #     2 GiB cgroup with 2 CPUs: two slots per core, half the memory). The settings are given
 #     explicitly so a node whose cgroup the service cannot read (cgroup v1) does not make it

@@ -546,9 +546,7 @@ fn load_in_background(bodies: &http::served::Bodies) {
             for live in lives {
                 let t0 = std::time::Instant::now();
                 let body = live.model.profile.name.clone();
-                let loaded = live.load();
-                release_freed_memory();
-                match loaded {
+                match live.load_then(release_freed_memory) {
                     Ok(()) => {
                         let (takes, bytes) = live.feature_memory();
                         tracing::info!(body = %body, takes, feature_bytes = bytes, secs = t0.elapsed().as_secs_f64(), "index loaded");

@@ -691,20 +691,14 @@ impl Index {
             .write()
             .expect("descriptors")
             .insert(id, Arc::new(d));
-        self.rows
-            .lock()
-            .expect("rows")
-            .put(id, Arc::new(features));
+        self.rows.lock().expect("rows").put(id, Arc::new(features));
         Ok(id)
     }
 
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
         self.names.write().expect("names").remove(&id);
-        self.descriptors
-            .write()
-            .expect("descriptors")
-            .remove(&id);
+        self.descriptors.write().expect("descriptors").remove(&id);
         self.rows.lock().expect("rows").remove(id);
         self.cache
             .write()
@@ -750,11 +744,18 @@ impl Index {
     /// phase moving on ([`Index::load_status`]) and waiting searches woken at each step. A
     /// failure fails the load (and every search after it) and is returned.
     pub fn load(&self) -> Result<()> {
+        self.load_then(|| ())
+    }
+
+    /// [`Index::load`], calling `before_loaded` once everything is in, before the phase says
+    /// so (the service hands the load's freed heap back there).
+    pub fn load_then(&self, before_loaded: impl FnOnce()) -> Result<()> {
         let run = || -> Result<()> {
             let snapshot = self.postings_snapshot()?;
             self.install_postings(snapshot)?;
             self.load.set(resident::Phase::LoadingFeatures);
             self.load_descriptors()?;
+            before_loaded();
             self.load.set(resident::Phase::Loaded);
             Ok(())
         };

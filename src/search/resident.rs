@@ -264,7 +264,10 @@ mod tests {
             for t in takes {
                 let mut t = t.clone();
                 t.name = format!("{copy}-{}", t.name);
-                index.add_take_unflushed(&t, &t.name, None).unwrap();
+                let blob = crate::codec::encode(&index.model, &t, &Default::default())
+                    .unwrap()
+                    .bytes;
+                index.add_take_unflushed(&t, &t.name, Some(blob)).unwrap();
             }
         }
         index.store().flush().unwrap();
@@ -326,8 +329,12 @@ mod tests {
         for (t, r) in [(0, 100..340), (2, 400..700), (5, 0..300), (3, 20..200)] {
             let q = cached.query_of_take(&window(&takes[t], r), None).unwrap();
             let sigs = cached.signatures(&q.leaves);
-            let a = cached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
-            let b = uncached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+            let a = cached
+                .search_with(&sigs, Some(&q.features), &refined())
+                .unwrap();
+            let b = uncached
+                .search_with(&sigs, Some(&q.features), &refined())
+                .unwrap();
             assert!(!a.hits.is_empty());
             assert!(a.stats.refine.as_ref().unwrap().window_candidates > 0);
             assert_eq!(a.hits, b.hits);
@@ -340,10 +347,16 @@ mod tests {
         small.set_max_feature_memory_bytes(3 * one);
         small.preload().unwrap();
         assert!(small.feature_memory_parts().1 <= 3 * one);
-        let q = small.query_of_take(&window(&takes[1], 50..400), None).unwrap();
+        let q = small
+            .query_of_take(&window(&takes[1], 50..400), None)
+            .unwrap();
         let sigs = small.signatures(&q.leaves);
-        let a = cached.search_with(&sigs, Some(&q.features), &refined()).unwrap();
-        let b = small.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+        let a = cached
+            .search_with(&sigs, Some(&q.features), &refined())
+            .unwrap();
+        let b = small
+            .search_with(&sigs, Some(&q.features), &refined())
+            .unwrap();
         assert_eq!(a.hits, b.hits);
         assert!(small.feature_memory_parts().1 <= 3 * one);
     }
@@ -359,7 +372,14 @@ mod tests {
         loading.begin_load();
         let snap = loading.postings_snapshot().unwrap();
         extra.name = "added-during-load".into();
-        let added = loading.add_take(&extra, "test", None).unwrap();
+        let blob = |t: &Take| {
+            Some(
+                crate::codec::encode(&built.model, t, &Default::default())
+                    .unwrap()
+                    .bytes,
+            )
+        };
+        let added = loading.add_take(&extra, "test", blob(&extra)).unwrap();
         assert!(loading.delete(3).unwrap());
         loading.install_postings(snap).unwrap();
         loading.load.set(Phase::LoadingFeatures);
@@ -368,7 +388,13 @@ mod tests {
         let fresh = Index::open(built.store().clone()).unwrap();
         fresh.preload().unwrap();
         assert_eq!(postings_of(&loading), postings_of(&fresh));
-        let mut held: Vec<TakeId> = loading.descriptors.read().unwrap().keys().copied().collect();
+        let mut held: Vec<TakeId> = loading
+            .descriptors
+            .read()
+            .unwrap()
+            .keys()
+            .copied()
+            .collect();
         held.sort_unstable();
         let mut want: Vec<TakeId> = built.store().takes().unwrap().iter().map(|t| t.0).collect();
         want.sort_unstable();
@@ -378,7 +404,7 @@ mod tests {
         // the install: once, not twice.
         let snap = loading.postings_snapshot().unwrap();
         extra.name = "added-during-reload".into();
-        loading.add_take(&extra, "test", None).unwrap();
+        loading.add_take(&extra, "test", blob(&extra)).unwrap();
         loading.install_postings(snap).unwrap();
         let fresh = Index::open(built.store().clone()).unwrap();
         fresh.preload().unwrap();
@@ -390,13 +416,16 @@ mod tests {
         let t = std::thread::spawn(move || l.load());
         for i in 0..3 {
             extra.name = format!("added-while-loading-{i}");
-            loading.add_take(&extra, "test", None).unwrap();
+            loading.add_take(&extra, "test", blob(&extra)).unwrap();
         }
         t.join().unwrap().unwrap();
         let fresh = Index::open(built.store().clone()).unwrap();
         fresh.preload().unwrap();
         assert_eq!(postings_of(&loading), postings_of(&fresh));
-        assert_eq!(loading.feature_memory().0, built.store().takes().unwrap().len());
+        assert_eq!(
+            loading.feature_memory().0,
+            built.store().takes().unwrap().len()
+        );
     }
 
     #[test]
@@ -405,16 +434,26 @@ mod tests {
         let (_, takes) = fixture();
         let mut index = Index::open(built.store().clone()).unwrap();
         index.set_load_wait(Duration::from_millis(30));
-        let q = index.query_of_take(&window(&takes[0], 100..340), None).unwrap();
+        let q = index
+            .query_of_take(&window(&takes[0], 100..340), None)
+            .unwrap();
         let sigs = index.signatures(&q.leaves);
         index.begin_load();
         let plain = SearchParams::default();
         let refused = index.search(&q.leaves, &plain).unwrap_err();
         assert!(
-            matches!(refused, SearchError::Loading { phase: Phase::LoadingPostings, .. }),
+            matches!(
+                refused,
+                SearchError::Loading {
+                    phase: Phase::LoadingPostings,
+                    ..
+                }
+            ),
             "{refused}"
         );
-        index.install_postings(index.postings_snapshot().unwrap()).unwrap();
+        index
+            .install_postings(index.postings_snapshot().unwrap())
+            .unwrap();
         index.load.set(Phase::LoadingFeatures);
         // The postings are in: an unrefined search is answered, a refined one waits.
         let early = index.search(&q.leaves, &plain).unwrap();
@@ -423,7 +462,9 @@ mod tests {
         assert!(matches!(refused, SearchError::Loading { .. }), "{refused}");
         index.load_descriptors().unwrap();
         index.load.set(Phase::Loaded);
-        assert!(index.search_with(&sigs, Some(&q.features), &refined()).is_ok());
+        assert!(index
+            .search_with(&sigs, Some(&q.features), &refined())
+            .is_ok());
         assert_eq!(early.hits, index.search(&q.leaves, &plain).unwrap().hits);
         index.fail_load("a test".into());
         let failed = index.search(&q.leaves, &plain).unwrap_err();
