@@ -277,6 +277,7 @@ mod tests {
     /// Frames `r` of `t`, as a query.
     fn window(t: &Take, r: std::ops::Range<usize>) -> Take {
         let p = t.points();
+        let r = r.start.min(t.frames() / 2)..r.end.min(t.frames());
         Take {
             name: "query".into(),
             fps: t.fps,
@@ -295,7 +296,10 @@ mod tests {
     }
 
     /// Every level's postings, each list sorted (as a preload makes them).
-    fn postings_of(index: &Index) -> Vec<Vec<(Vec<u32>, Vec<(TakeId, u32)>)>> {
+    /// One level's postings as a sorted list: (gram, its postings).
+    type Sorted = Vec<(Vec<u32>, Vec<(TakeId, u32)>)>;
+
+    fn postings_of(index: &Index) -> Vec<Sorted> {
         let p = index.postings.read().unwrap();
         (p.as_ref().unwrap().iter())
             .map(|m| {
