@@ -571,14 +571,17 @@ fn every_test_file_is_run() {
     for e in std::fs::read_dir(root.join("tests")).unwrap() {
         let p = e.unwrap().path();
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
-        let target = if p.is_dir() && p.join("main.rs").exists() {
-            format!("tests/{name}/main.rs")
+        // `tests/common/` is not a test module: the helpers every module includes itself.
+        let (target, module) = if p.is_dir() && p.join("mod.rs").exists() && name != "common" {
+            (format!("tests/{name}/mod.rs"), format!("{name}/mod.rs"))
+        } else if p.is_dir() && p.join("main.rs").exists() {
+            (format!("tests/{name}/main.rs"), format!("{name}/main.rs"))
         } else if name.ends_with(".rs") && name != "suite.rs" {
-            format!("tests/{name}")
+            (format!("tests/{name}"), name.clone())
         } else {
             continue;
         };
-        let listed = suite.contains(&format!("#[path = \"{name}\"]"))
+        let listed = suite.contains(&format!("#[path = \"{module}\"]"))
             || manifest.contains(&format!("path = \"{target}\""));
         if !listed {
             missing.push(target);

@@ -270,7 +270,10 @@ impl Response {
         let bytes = self.bytes().await?;
         serde_json::from_slice(&bytes).map_err(|e| {
             error(
-                &format!("a body that is not the JSON asked for ({} bytes)", bytes.len()),
+                &format!(
+                    "a body that is not the JSON asked for ({} bytes)",
+                    bytes.len()
+                ),
                 e,
             )
         })

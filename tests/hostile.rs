@@ -882,7 +882,10 @@ async fn bombs_at_each_endpoint_are_refused_and_peak_rss_stays_under_the_budget(
             c.post(s.url("/v1/takes?name=b4")).multipart(
                 crate::client::multipart::Form::new()
                     .part("asf", crate::client::multipart::Part::bytes(asf))
-                    .part("amc", crate::client::multipart::Part::bytes(amc.into_bytes())),
+                    .part(
+                        "amc",
+                        crate::client::multipart::Part::bytes(amc.into_bytes()),
+                    ),
             ),
             &[413],
         ),

@@ -1,12 +1,15 @@
-//! The integration tests that need no browser and no Python, in one test binary: each file
-//! beside this one is a module here (`tests/<name>.rs`, run as `suite::<name>::...`), so the
-//! crate and its dependencies are linked once instead of once a file (`cargo test --test
-//! suite <name>::` runs one of them). `tests/api/` (the HTTP service), `viewer_browser` and
-//! `python_client` are test binaries of their own (`Cargo.toml`, `[[test]]`); a new file here
-//! must be listed below or in `Cargo.toml` (`architecture::every_test_file_is_run` checks).
-//! Each module includes `tests/common/mod.rs` itself, as it did as a binary of its own.
+//! Every integration test, in one test binary: each file beside this one is a module here
+//! (`tests/<name>.rs`, run as `suite::<name>::...`), and so is `tests/api/` (the HTTP service,
+//! `api::...`), so the crate and its dependencies are linked once, and their generic code
+//! compiled once, instead of once a file (`cargo test --test suite <name>::` runs one of them;
+//! the browser and Python tests are `viewer_browser::` and `python_client::`). A new file or
+//! folder here must be listed below (`architecture::every_test_file_is_run` checks). Each
+//! module includes `tests/common/mod.rs` itself, as it did as a binary of its own; the HTTP
+//! client of the tests (`tests/client.rs`) is one module, `crate::client`.
 #![allow(clippy::duplicate_mod)]
 
+#[path = "api/mod.rs"]
+mod api;
 #[path = "architecture.rs"]
 mod architecture;
 #[path = "c3d_import.rs"]
@@ -25,6 +28,8 @@ mod hostile;
 mod index;
 #[path = "model.rs"]
 mod model;
+#[path = "python_client.rs"]
+mod python_client;
 #[path = "readme.rs"]
 mod readme;
 #[path = "serve_cli.rs"]
@@ -39,3 +44,5 @@ mod store_crash;
 mod studio_files;
 #[path = "train_real.rs"]
 mod train_real;
+#[path = "viewer_browser.rs"]
+mod viewer_browser;

@@ -13,9 +13,7 @@
 //!
 //! The WebDriver calls are a handful of JSON requests, made with the small client the API tests use (`tests/client.rs`).
 
-#[path = "client.rs"]
-mod client;
-
+use crate::client;
 use base64::Engine;
 use serde_json::{json, Value};
 use std::io::{BufRead, BufReader};

@@ -1,7 +1,7 @@
 //! `GET /v1/backup` and `mocapdb::store::backup::{verify, restore}`: the round trip while an
 //! uploader keeps writing, and damaged archives refused with nothing written.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::store::backup;
 use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, Ordering};

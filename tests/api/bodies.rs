@@ -1,8 +1,8 @@
 //! Several bodies in one service: marker takes (C3D) and skeleton takes (BVH, ASF/AMC) side by
 //! side, each body with its store and model, one id space (issue 26).
 
-use crate::helpers::*;
-use crate::studio::{canonical_model, post_bytes};
+use crate::api::helpers::*;
+use crate::api::studio::{canonical_model, post_bytes};
 
 /// A service holding the CMU marker body and the canonical humanoid, as a first start makes.
 async fn two_bodies() -> TestApp {
@@ -255,7 +255,7 @@ async fn marker_and_skeleton_takes_go_to_their_bodies_and_answer_within_them() {
         .post_json("/v1/model/retrain", &serde_json::json!({}))
         .await;
     assert_eq!(s, 202, "{job}");
-    let done = crate::retrain::wait(&app, &job).await;
+    let done = crate::api::retrain::wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     let trained: Vec<&str> = (done["result"]["bodies"].as_array().unwrap().iter())
         .map(|b| b["body"].as_str().unwrap())
@@ -371,7 +371,7 @@ async fn a_retrain_leaves_a_body_with_too_few_takes_and_refuses_it_by_name() {
         .post_json("/v1/model/retrain", &serde_json::json!({}))
         .await;
     assert_eq!(s, 202, "{job}");
-    let done = crate::retrain::wait(&app, &job).await;
+    let done = crate::api::retrain::wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(
         done["result"]["bodies"].as_array().unwrap().len(),
@@ -597,7 +597,7 @@ async fn a_marker_set_without_a_model_keeps_its_takes_until_its_first_retrain_tr
         )
         .await;
     assert_eq!(s, 202, "{job}");
-    let done = crate::retrain::wait(&app, &job).await;
+    let done = crate::api::retrain::wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     assert_eq!(
         done["result"]["bodies"][0]["body"], "plug-in-gait",

@@ -21,7 +21,7 @@
 //! (after three positions where it is translated), an End Site at every leaf, `Frames:` equal
 //! to the rows.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats::{self, bvh, units::LengthUnit};
 use nalgebra::{Matrix3, Vector3};
 
@@ -304,7 +304,7 @@ fn read(bytes: &[u8], unit: LengthUnit) -> mocapdb::take::Take {
 
 #[tokio::test]
 async fn a_bvh_take_comes_back_from_its_original_cut_and_resampled() {
-    let (_, app) = crate::studio::canonical_app().await;
+    let (_, app) = crate::api::studio::canonical_app().await;
     let (s, v) = app.post_file("/v1/takes?name=walk", "bvh/07_02.bvh").await;
     assert_eq!(s, 201, "{v}");
     let id = v["id"].as_u64().unwrap();
@@ -419,7 +419,7 @@ fn take_of_json(v: &serde_json::Value) -> mocapdb::take::Take {
 
 #[tokio::test]
 async fn an_asf_amc_take_comes_back_as_the_canonical_humanoid() {
-    let (_, app) = crate::studio::canonical_app().await;
+    let (_, app) = crate::api::studio::canonical_app().await;
     let (s, v) = app.post_asf_amc("/v1/takes?name=amc").await;
     assert_eq!(s, 201, "{v}");
     let id = v["id"].as_u64().unwrap();

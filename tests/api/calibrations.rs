@@ -1,7 +1,7 @@
 //! `/v1/calibrations` and `POST /v1/estimate?calibration=`: a performer calibrated on a short
 //! full-marker segment, then estimated from the principal markers alone.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 use mocapdb::take::Take;
 

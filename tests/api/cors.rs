@@ -2,7 +2,7 @@
 //! with `server.cors_origins`, a listed origin is echoed (simple requests and preflights, its
 //! writes pass the cross-site check, the token still needed), any other origin gets nothing.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 
 const APP: &str = "https://tools.studio.lan";
 const EVIL: &str = "https://evil.example";

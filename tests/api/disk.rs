@@ -8,8 +8,8 @@
 //! real 16 MiB tmpfs filled by uploads (where this process may mount one: root; skipped
 //! otherwise).
 
-use crate::common::Mount;
-use crate::helpers::*;
+use crate::api::common::Mount;
+use crate::api::helpers::*;
 use mocapdb::formats;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;

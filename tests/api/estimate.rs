@@ -1,4 +1,4 @@
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 
 #[tokio::test]

@@ -2,7 +2,7 @@
 //! model, the viewer's page and files. A tag follows the answer's bytes; a matching
 //! `If-None-Match` (also as a list, also weak) is 304 without a body; another tag is 200.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 
 async fn get_with(app: &TestApp, path: &str, tag: Option<&str>) -> crate::client::Response {
     let mut r = app.client.get(app.url(path));

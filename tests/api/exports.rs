@@ -2,7 +2,7 @@
 //! the real service. The TRC answer is read back by a reader written here to OpenSim 4's TRC
 //! rules (`TRCFileAdapter`), not by our writer's code; the CSV answer also by Python's `csv`.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 
 /// A take with a gap: 07_12 with marker 5 missing in frames 100..110, uploaded as JSON frames.

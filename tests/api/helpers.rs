@@ -18,7 +18,7 @@ pub fn sample(name: &str) -> PathBuf {
 pub fn model() -> Arc<Model> {
     static MODEL: OnceLock<Arc<Model>> = OnceLock::new();
     MODEL
-        .get_or_init(|| Arc::new(crate::common::three_take_model()))
+        .get_or_init(|| Arc::new(crate::api::common::three_take_model()))
         .clone()
 }
 
@@ -218,7 +218,8 @@ impl TestApp {
     /// POSTs the bundled ASF/AMC take (`asfamc/02.asf`, `asfamc/02_01.amc`) as the form parts
     /// `asf` and `amc`.
     pub async fn post_asf_amc(&self, path: &str) -> (u16, serde_json::Value) {
-        let part = |f: &str| crate::client::multipart::Part::bytes(std::fs::read(sample(f)).unwrap());
+        let part =
+            |f: &str| crate::client::multipart::Part::bytes(std::fs::read(sample(f)).unwrap());
         let form = crate::client::multipart::Form::new()
             .part("asf", part("asfamc/02.asf"))
             .part("amc", part("asfamc/02_01.amc"));

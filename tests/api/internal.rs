@@ -1,7 +1,7 @@
 //! Internal errors against the real service: a 500 says only that something went wrong and
 //! under which request id; the log has the details with that id.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use std::sync::{Arc, Mutex};
 
 #[derive(Clone, Default)]

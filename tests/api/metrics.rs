@@ -1,7 +1,7 @@
 //! `/metrics` against the real service: requests in flight, the heavy-slot queue, free slots,
 //! the build and the process's resident memory. The queue is made by holding every slot.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 use std::time::{Duration, Instant};
 

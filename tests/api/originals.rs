@@ -5,7 +5,7 @@
 //! originals were) answer 404 `no_original` saying why; an original over the request budget
 //! is refused before it is decompressed; a delete removes it.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats::Kind;
 use mocapdb::import::{self, ImportOptions};
 use mocapdb::model::Model;
@@ -414,7 +414,7 @@ async fn c3d_and_json_uploads_come_back_byte_for_byte_and_exact() {
 
 #[tokio::test]
 async fn bvh_and_asf_amc_uploads_come_back_byte_for_byte_and_exact() {
-    let m = crate::studio::canonical_model();
+    let m = crate::api::studio::canonical_model();
     let app = spawn_app(Options {
         model: Some(m.clone()),
         ..Default::default()
@@ -499,7 +499,7 @@ async fn a_take_stored_before_originals_were_kept_says_so() {
     // version-1 layout, before any migration) so that the service can serve it.
     let dir = Arc::new(tempfile::tempdir().unwrap());
     let path = dir.path().join("store");
-    crate::common::copy_dir(
+    crate::api::common::copy_dir(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/store-v1"),
         &path,
     );

@@ -1,6 +1,6 @@
 //! Model generations over HTTP: `POST /v1/model/retrain`, `/v1/model/rollback`, `GET /v1/jobs/{id}`.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use std::time::{Duration, Instant};
 
 /// Polls a job until it is no longer running (2 minutes at most).
@@ -76,7 +76,13 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
     assert_eq!(job["kind"], "retrain");
     // The first answer's phase is one the spec allows.
     assert_eq!(job["phase"], "training", "{job}");
-    crate::spec::check(&crate::spec::spec(), "/v1/model/retrain", "post", 202, &job);
+    crate::api::spec::check(
+        &crate::api::spec::spec(),
+        "/v1/model/retrain",
+        "post",
+        202,
+        &job,
+    );
     let done = wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     let r = &done["result"]["bodies"][0];
@@ -146,8 +152,8 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
         .await;
     assert_eq!(s, 202, "{job}");
     assert_eq!(job["phase"], "encoding", "{job}");
-    crate::spec::check(
-        &crate::spec::spec(),
+    crate::api::spec::check(
+        &crate::api::spec::spec(),
         "/v1/model/rollback",
         "post",
         202,
@@ -184,7 +190,7 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
     .await;
     let (s, list) = app.get_json("/v1/jobs").await;
     assert_eq!(s, 200, "{list}");
-    crate::spec::check(&crate::spec::spec(), "/v1/jobs", "get", 200, &list);
+    crate::api::spec::check(&crate::api::spec::spec(), "/v1/jobs", "get", 200, &list);
     let jobs = list["jobs"].as_array().unwrap();
     let kinds: Vec<(&str, &str)> = jobs
         .iter()
@@ -206,7 +212,7 @@ async fn a_retrain_switches_the_served_generation_and_a_rollback_switches_back()
         (200, Some("interrupted")),
         "{v}"
     );
-    crate::spec::check(&crate::spec::spec(), "/v1/jobs/{id}", "get", 200, &v);
+    crate::api::spec::check(&crate::api::spec::spec(), "/v1/jobs/{id}", "get", 200, &v);
     let (s, job) = app
         .post_json("/v1/model/retrain", &serde_json::json!({}))
         .await;

@@ -113,7 +113,12 @@ fn combinators(
     at: &str,
     out: &mut Vec<String>,
 ) {
-    for sub in s.get("allOf").and_then(Value::as_array).into_iter().flatten() {
+    for sub in s
+        .get("allOf")
+        .and_then(Value::as_array)
+        .into_iter()
+        .flatten()
+    {
         check(spec, sub, value, at, out);
     }
     for (keyword, wanted) in [("anyOf", None), ("oneOf", Some(1))] {
@@ -152,8 +157,16 @@ fn object(
     out: &mut Vec<String>,
 ) {
     let empty = serde_json::Map::new();
-    let props = s.get("properties").and_then(Value::as_object).unwrap_or(&empty);
-    for r in s.get("required").and_then(Value::as_array).into_iter().flatten() {
+    let props = s
+        .get("properties")
+        .and_then(Value::as_object)
+        .unwrap_or(&empty);
+    for r in s
+        .get("required")
+        .and_then(Value::as_array)
+        .into_iter()
+        .flatten()
+    {
         let r = r.as_str().unwrap();
         if !map.contains_key(r) {
             out.push(format!("{at}: `{r}` is required and missing"));
@@ -241,8 +254,8 @@ fn number(s: &serde_json::Map<String, Value>, x: f64, at: &str, out: &mut Vec<St
 
 fn short(v: &Value) -> String {
     let t = v.to_string();
-    if t.len() > 80 {
-        format!("{}...", &t[..t.floor_char_boundary(77)])
+    if t.chars().count() > 80 {
+        format!("{}...", t.chars().take(77).collect::<String>())
     } else {
         t
     }
@@ -292,13 +305,28 @@ mod tests {
             (json!({"take": -1, "distance": 1}), "minimum"),
             (json!({"take": 1, "distance": 0}), "minimum"),
             (json!({"take": 1}), "required"),
-            (json!({"take": 1, "distance": 1, "extra": 1}), "does not allow"),
-            (json!({"take": 1, "distance": 1, "name": "ABC"}), "does not match"),
-            (json!({"take": 1, "distance": 1, "name": "abcdefghi"}), "maxLength"),
+            (
+                json!({"take": 1, "distance": 1, "extra": 1}),
+                "does not allow",
+            ),
+            (
+                json!({"take": 1, "distance": 1, "name": "ABC"}),
+                "does not match",
+            ),
+            (
+                json!({"take": 1, "distance": 1, "name": "abcdefghi"}),
+                "maxLength",
+            ),
             (json!({"take": 1, "distance": 1, "kind": "jump"}), "one of"),
             (json!({"take": 1, "distance": 1, "parts": []}), "minItems"),
-            (json!({"take": 1, "distance": 1, "parts": ["a", "b", "c"]}), "maxItems"),
-            (json!({"take": 1, "distance": 1, "parts": [1]}), "type string"),
+            (
+                json!({"take": 1, "distance": 1, "parts": ["a", "b", "c"]}),
+                "maxItems",
+            ),
+            (
+                json!({"take": 1, "distance": 1, "parts": [1]}),
+                "type string",
+            ),
             (json!({"take": "1", "distance": 1}), "type integer"),
         ] {
             let e = check(json!({"hits": [bad.clone()]}));

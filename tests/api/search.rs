@@ -1,7 +1,7 @@
 //! `POST /v1/search` refined (issue 12): DTW re-ranking, alignment, edit scripts, the options
 //! (`exclude_self`, `takes`, `refine`) and their bounds.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::augment;
 use mocapdb::formats;
 

@@ -1,6 +1,6 @@
 //! `openapi.yaml` against the code: the same routes, and real responses match its schemas.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 use serde_json::Value;
 use std::collections::BTreeSet;
@@ -24,7 +24,7 @@ pub fn check(spec: &Value, path: &str, method: &str, status: u16, body: &Value) 
         !schema.is_null(),
         "no schema documented for {method} {path} {status}"
     );
-    let errors = crate::schema::errors(spec, schema, body);
+    let errors = crate::api::schema::errors(spec, schema, body);
     assert!(
         errors.is_empty(),
         "{method} {path} {status}: {errors:?}\n{body}"

@@ -2,7 +2,7 @@
 //! ASF/AMC and Bandai BVH; a Plug-in Gait model takes Plug-in Gait C3D; the wrong rig, an
 //! undecidable unit and a bad profile name are 422s that say why.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::import::{self, ImportOptions};
 use mocapdb::model::{self, Model, NoProgress, TrainConfig, TrainingSet};
 use std::sync::{Arc, OnceLock};
@@ -126,7 +126,7 @@ async fn a_canonical_model_stores_cmu_bvh_amc_and_bandai_uploads() {
     assert_eq!(v["import"]["format"], "amc");
     check_usable(&app, &m, &v).await;
 
-    if let Some(dir) = crate::common::shared("bandai/set2-normal") {
+    if let Some(dir) = crate::api::common::shared("bandai/set2-normal") {
         let bytes = std::fs::read(dir.join("dataset-2_walk_normal_001.bvh")).unwrap();
         let (s, v) = post_bytes(&app, "/v1/takes?name=bandai-walk&format=bvh", bytes).await;
         assert_eq!(s, 201, "{v}");
@@ -284,7 +284,7 @@ async fn a_unit_that_makes_the_performer_no_human_is_a_422_unless_forced() {
 
 #[tokio::test]
 async fn a_plug_in_gait_model_stores_plug_in_gait_uploads() {
-    let Some(dir) = crate::common::shared("c3d-samples/sample_03") else {
+    let Some(dir) = crate::api::common::shared("c3d-samples/sample_03") else {
         return;
     };
     let opts = ImportOptions::default();

@@ -1,7 +1,7 @@
 //! Tags suggested for a take from its nearest tagged takes (issue 28):
 //! `GET /v1/takes/{id}/suggestions` and `?suggest=true` on an upload.
 
-use crate::helpers::{code, spawn_app, Options, TestApp};
+use crate::api::helpers::{code, spawn_app, Options, TestApp};
 
 async fn upload(app: &TestApp, name: &str, file: &str, tags: &str) -> u64 {
     let (s, v) = app

@@ -2,7 +2,7 @@
 //! &name_prefix=&cursor=`, the same filters on `POST /v1/search`) and retry-safe uploads
 //! (content hashes, `Idempotency-Key`).
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use std::collections::BTreeSet;
 
 async fn upload(app: &TestApp, query: &str, file: &str) -> (u16, serde_json::Value) {
@@ -523,7 +523,7 @@ async fn tags_survive_a_retrain() {
         .post_json("/v1/model/retrain", &serde_json::json!({}))
         .await;
     assert_eq!(s, 202, "{job}");
-    let done = crate::retrain::wait(&app, &job).await;
+    let done = crate::api::retrain::wait(&app, &job).await;
     assert_eq!(done["state"], "succeeded", "{done}");
     let (_, model) = app.get_json("/v1/model").await;
     assert_eq!(model["generation"], 2, "{model}");

@@ -1,4 +1,4 @@
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::augment;
 use mocapdb::formats;
 
@@ -279,7 +279,8 @@ async fn asf_amc_uploads_are_parsed_from_a_multipart_form() {
         .unwrap()
         .contains("canonical-humanoid"));
     assert!(v["error"]["message"].as_str().unwrap().contains("LFHD"));
-    let form = crate::client::multipart::Form::new().part("asf", crate::client::multipart::Part::bytes(asf));
+    let form = crate::client::multipart::Form::new()
+        .part("asf", crate::client::multipart::Part::bytes(asf));
     let r = app
         .client
         .post(app.url("/v1/takes"))

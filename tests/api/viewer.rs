@@ -1,7 +1,7 @@
 //! The endpoints behind the motion viewer: its static files, the model's bones and leaves, a
 //! take's signature, and the store-nothing import and compress.
 
-use crate::helpers::*;
+use crate::api::helpers::*;
 use mocapdb::formats;
 
 #[tokio::test]

@@ -1,6 +1,6 @@
 """Starts a real `mocapdb serve` for the client's tests.
 
-The binary is `$MOCAPDB_BIN` (`cargo test --test python_client` sets it to the one cargo
+The binary is `$MOCAPDB_BIN` (`cargo test --test suite python_client::` sets it to the one cargo
 built); without it the tests skip. The server listens on a free port of 127.0.0.1 (`--bind
 127.0.0.1:0`, the bound address read from its first stdout line), with a model and store in a
 temporary folder, bootstrapped from the repository's bundled sample (`data/sample/c3d`).
@@ -27,7 +27,7 @@ class Server:
         binary = os.environ.get("MOCAPDB_BIN")
         if not binary:
             raise unittest.SkipTest(
-                "MOCAPDB_BIN is not set (cargo test --test python_client sets it)"
+                "MOCAPDB_BIN is not set (cargo test --test suite python_client:: sets it)"
             )
         self.token = token
         self.dir = tempfile.mkdtemp(prefix="mocapdb-pyclient-")

@@ -1,12 +1,11 @@
-//! Integration tests of the HTTP service: the real router on an ephemeral 127.0.0.1 port.
-//! One test binary (modules below) so the crate links once.
+//! Integration tests of the HTTP service: the real router on an ephemeral 127.0.0.1 port
+//! (`cargo test --test suite api::`). A module of `tests/suite.rs` since issue 26, so the crate
+//! links once for every integration test.
 
 mod backup;
 mod bodies;
 mod bvh_export;
 mod calibrations;
-#[path = "../client.rs"]
-mod client;
 #[path = "../common/mod.rs"]
 mod common;
 mod cors;
