@@ -23,7 +23,8 @@ a model whose leaf ranking and fingerprint are built.
 Usage: scripts/bench-codec-time.py [--bin B] [--before B2] [--groups c3d,bvh,bandai]
        [--rates native,60,30] [--extra "--flag value"] [--models DIR] [--every K [--others]]
 With --before, every (group, rate) row runs with both builds, alternating which goes first per
-take; a build that lacks `--fps` gets the native rows only.
+take, and the line after a row pair counts the takes whose two streams are byte-identical; a
+build that lacks `--fps` gets the native rows only.
 """
 import argparse
 import glob
@@ -99,6 +100,7 @@ def main():
                             cpu=0.0, dcpu=0.0, dwall=0.0, warm=0.0)
                     for b, _ in builds}
             skip = set()
+            same = 0
             for i, t in enumerate(takes):
                 order = builds if i % 2 == 0 else builds[::-1]
                 for b, binary in order:
@@ -123,6 +125,9 @@ def main():
                     acc["warm"] += j.get("warm_cpu_seconds", float("nan"))
                     acc["dcpu"] += j.get("decode_cpu_seconds", float("nan"))
                     acc["dwall"] += j.get("decode_seconds", float("nan"))
+                if len(builds) == 2 and not skip:
+                    outs = [open(os.path.join(tmp, f"{b}.mcz"), "rb").read() for b, _ in builds]
+                    same += outs[0] == outs[1]
             for b, _ in builds:
                 if b in skip:
                     continue
@@ -134,6 +139,9 @@ def main():
                       f"| {f / max(s['cpu'], 1e-9):,.0f} | {f / max(s['warm'], 1e-9):,.0f} "
                       f"| {f / max(s['dwall'], 1e-9):,.0f} "
                       f"| {f / max(s['dcpu'], 1e-9):,.0f} |", flush=True)
+            if len(builds) == 2 and not skip:
+                print(f"identical streams ({name}, {fps or native:g} fps): {same} of {len(takes)} takes",
+                      flush=True)
     load = os.getloadavg()
     print(f"load average {load[0]:.1f} {load[1]:.1f} {load[2]:.1f}")
 

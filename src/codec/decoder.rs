@@ -5,7 +5,7 @@
 
 use super::entropy::{ByteSource, RangeDecoder, Source};
 use super::error::{corrupt, CodecError};
-use super::geometry::{cached_fingerprint, check_model, Geometry};
+use super::geometry::{check_model, Geometry};
 use super::root::Root;
 use super::syntax::{
     after_corrections, apply_corrections, coef_prediction, commit_model, commit_raw, default_drift,
@@ -360,7 +360,8 @@ pub fn decode_range(
     let (version, payload) = open(bytes)?;
     let mut fp = Reader { b: payload, pos: 0 };
     let found = fp.u64()?;
-    let expected = cached_fingerprint(model);
+    let g = Geometry::new(model);
+    let expected = g.fingerprint();
     if found != expected {
         return Err(CodecError::WrongModel { expected, found });
     }
@@ -373,7 +374,7 @@ pub fn decode_range(
             range.start, range.end, h.frames
         )));
     }
-    let g = Geometry::new(model).with_extra(h.extra.clone(), false);
+    let g = g.with_extra(h.extra.clone(), false);
     let ki = h.params.key_interval;
     let mut offset = h.body;
     let mut jobs = Vec::new();

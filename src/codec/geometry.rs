@@ -44,41 +44,47 @@ pub fn model_fingerprint(model: &Model) -> u64 {
     h.finish()
 }
 
-/// [`model_fingerprint`], remembered for the last few models seen (encoding and decoding a take
-/// against a large model would otherwise spend most of a short take's time hashing the leaves).
-/// A model is recognised by its leaves' address and a check of its shape and of 4,096 of its
-/// leaf values spread over all of them: models are not changed in place once built, and a
-/// different model at a reused address differs in those values.
-pub(super) fn cached_fingerprint(model: &Model) -> u64 {
+/// [`model_fingerprint`] of the model `key` recognises ([`model_key`]), remembered for the last
+/// few models seen (encoding and decoding a take against a large model would otherwise spend most
+/// of a short take's time hashing the leaves).
+pub(super) fn cached_fingerprint(model: &Model, key: ModelKey) -> u64 {
     use std::sync::Mutex;
-    static CACHE: Mutex<Vec<(usize, u64, u64)>> = Mutex::new(Vec::new());
-    let key = model_key(model);
+    static CACHE: Mutex<Vec<(ModelKey, u64)>> = Mutex::new(Vec::new());
     let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
-    if let Some(&(_, _, fp)) = cache.iter().find(|c| (c.0, c.1) == key) {
+    if let Some(&(_, fp)) = cache.iter().find(|c| c.0 == key) {
         return fp;
     }
     let fp = model_fingerprint(model);
     if cache.len() >= 8 {
         cache.remove(0);
     }
-    cache.push((key.0, key.1, fp));
+    cache.push((key, fp));
     fp
 }
 
-/// What recognises a model in the codec's caches: its leaves' address and a hash of its shape
-/// and of 4,096 leaf values spread over all of them.
-pub(super) fn model_key(model: &Model) -> (usize, u64) {
+/// What recognises a model in the codec's caches (fingerprint, leaf ranking, model file size).
+pub(super) type ModelKey = (usize, u64);
+
+/// Values of the leaves [`model_key`] hashes, spread over all of them.
+const KEY_SAMPLES: usize = 256;
+
+/// A model's key: its leaves' address and a hash of its shape (labels, leaves, values) and of
+/// [`KEY_SAMPLES`] leaf values spread over all of them. Models are not changed in place once
+/// built, and a different model at a reused address (another training, or a model loaded from
+/// another file) differs in those values. Computed once per [`Geometry`], so once per encode or
+/// decode: 256 values (4,096 before) because each is a cache miss in a large model, and a
+/// short take's decode spent a quarter of its time here.
+pub(super) fn model_key(model: &Model) -> ModelKey {
     let leaves = &model.tree.leaves;
     let mut h = Fnv64::new();
     h.word(model.labels.len() as u64);
     h.word(leaves.len() as u64);
     let total: usize = leaves.iter().map(|l| l.mean.len() + l.basis.len()).sum();
     h.word(total as u64);
-    let stride = (total / 4096).max(1);
+    let stride = (total / KEY_SAMPLES).max(1);
     let mut at = 0usize;
     for l in leaves {
         let len = l.mean.len() + l.basis.len();
-        h.word(len as u64);
         while at < len {
             let v = if at < l.mean.len() {
                 l.mean[at]
@@ -134,6 +140,8 @@ pub(super) struct Geometry<'m> {
     pub k: usize,
     /// Cholesky factor of the extra vectors' Gram matrix (encoder).
     pub extra_chol: Vec<f64>,
+    /// The model's key in the codec's caches, computed once.
+    pub key: ModelKey,
 }
 
 impl<'m> Geometry<'m> {
@@ -150,6 +158,7 @@ impl<'m> Geometry<'m> {
             extra: Vec::new(),
             k: 0,
             extra_chol: Vec::new(),
+            key: model_key(model),
         }
     }
     pub fn with_extra(&self, extra: Vec<f64>, chol: bool) -> Geometry<'m> {
@@ -168,7 +177,12 @@ impl<'m> Geometry<'m> {
             root_points: self.root_points.clone(),
             k: extra.len() / self.f.max(1),
             extra,
+            key: self.key,
         }
+    }
+    /// [`model_fingerprint`] of the model, cached.
+    pub fn fingerprint(&self) -> u64 {
+        cached_fingerprint(self.model, self.key)
     }
     pub fn leaf(&self, l: u32) -> (&[f32], &[f32]) {
         let leaf = &self.model.tree.leaves[l as usize];

@@ -1,7 +1,7 @@
 //! Which leaf codes each normalised frame: candidates from the tree (or every leaf, scored at
 //! once by GEMM), their squared PCA errors, and the choice with hysteresis.
 
-use super::super::geometry::{model_key, Geometry};
+use super::super::geometry::{Geometry, ModelKey};
 use super::super::options::{EncodeOptions, LeafSearch};
 use crate::model::linalg::dot;
 use crate::model::tree::{NodeKind, Tree};
@@ -136,7 +136,7 @@ fn leaf_errors(
                 .filter(|&fr| root_ok[fr] && full(fr))
                 .step_by(SCORE_EVERY)
                 .collect();
-            let mut tops = scorer.best(local, &scored).into_iter();
+            let mut tops = scorer.best(g, local, &scored).into_iter();
             let mut next = scored.iter().copied().peekable();
             let mut tracked: Vec<u32> = Vec::new();
             let mut r = vec![0f32; f];
@@ -165,29 +165,46 @@ fn leaf_errors(
     parts.into_iter().flatten().collect()
 }
 
-/// Every leaf's mean and basis rows stacked (f32), to rank all leaves for many frames at once.
-struct Scorer {
+/// Every leaf's mean and basis, to rank all leaves for many frames at once.
+///
+/// The ranking is `W·xᵀ` for the scored frames of a block (`W`: each leaf's mean then its basis
+/// rows, `nl·(d+1) × f`). Each element of it is the f32 sum `Σ_k w_k x_k` fused-multiply-added
+/// in order of `k` from zero: what `matrixmultiply`'s kernels compute on a CPU with FMA (for
+/// `f` up to its depth block of 256), so the same top [`TRACKED`] and a byte-identical stream.
+/// With FMA the kernel here reads `W`'s rows where the model holds them, eight frames in the
+/// lanes of a vector ([`lane_products`]): no copy of `W` to build or pack (`matrixmultiply`
+/// packed `W` again for every GEMM, 40% of a short take's encode, and stacking it was most
+/// of the first encode's setup). Without FMA (or `f` above 256) `W` is stacked once per model
+/// and the ranking stays `matrixmultiply::sgemm`.
+pub(in crate::codec) struct Scorer {
     nl: usize,
     d: usize,
     f: usize,
-    /// `nl·(d+1) × f`: each leaf's mean then its basis rows.
-    w: Vec<f32>,
+    /// `W` row-major, when `sgemm` ranks; `None` for the FMA kernel.
+    w: Option<Vec<f32>>,
     mu2: Vec<f32>,
     bmu: Vec<f32>,
 }
+
+/// Frames a vector holds (AVX, f32).
+const LANES: usize = 8;
+/// Rows of `W` the FMA kernel works on at once (independent chains to hide its latency).
+const ROWS_AT_ONCE: usize = 8;
+/// `matrixmultiply`'s sgemm depth block: up to this `f` its result is one FMA chain per element.
+const SGEMM_KC: usize = 256;
 
 impl Scorer {
     /// The scorer of `g`'s model, built once per model (the last two kept).
     fn cached(g: &Geometry) -> std::sync::Arc<Scorer> {
         use std::sync::{Arc, Mutex};
-        type Entry = ((usize, u64), Arc<Scorer>);
+        type Entry = (ModelKey, Arc<Scorer>);
         static CACHE: Mutex<Vec<Entry>> = Mutex::new(Vec::new());
-        let key = model_key(g.model);
+        let key = g.key;
         let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
         if let Some((_, s)) = cache.iter().find(|c| c.0 == key) {
             return Arc::clone(s);
         }
-        let s = Arc::new(Scorer::new(g));
+        let s = Arc::new(Scorer::new(g, fma_available() && g.f <= SGEMM_KC));
         if cache.len() >= 2 {
             cache.remove(0);
         }
@@ -195,22 +212,25 @@ impl Scorer {
         s
     }
 
-    fn new(g: &Geometry) -> Scorer {
+    fn new(g: &Geometry, lanes: bool) -> Scorer {
         let (f, d) = (g.f, g.d);
         let leaves = &g.model.tree.leaves;
         let nl = leaves.len();
-        let mut w = vec![0.0f32; nl * (d + 1) * f];
         let mut mu2 = vec![0.0f32; nl];
         let mut bmu = vec![0.0f32; nl * d];
         for (l, leaf) in leaves.iter().enumerate() {
-            let base = l * (d + 1) * f;
-            w[base..base + f].copy_from_slice(&leaf.mean[..f]);
             mu2[l] = dot(&leaf.mean[..f], &leaf.mean[..f]);
             for (k, row) in leaf.basis.chunks_exact(f).take(d).enumerate() {
-                w[base + (k + 1) * f..base + (k + 2) * f].copy_from_slice(row);
                 bmu[l * d + k] = dot(row, &leaf.mean[..f]);
             }
         }
+        let w = (!lanes).then(|| {
+            let mut w = Vec::with_capacity(nl * (d + 1) * f);
+            for row in w_rows(g) {
+                w.extend_from_slice(row);
+            }
+            w
+        });
         Scorer {
             nl,
             d,
@@ -222,7 +242,7 @@ impl Scorer {
     }
 
     /// For each frame of `frames`: the [`TRACKED`] leaves of smallest ranked error.
-    fn best(&self, local: &[f64], frames: &[usize]) -> Vec<Vec<u32>> {
+    fn best(&self, g: &Geometry, local: &[f64], frames: &[usize]) -> Vec<Vec<u32>> {
         let (f, d, nl) = (self.f, self.d, self.nl);
         let rows = nl * (d + 1);
         let b = frames.len();
@@ -235,52 +255,196 @@ impl Scorer {
                 *a = v as f32;
             }
         }
-        let mut y = vec![0.0f32; b * rows];
-        // yᵀ (rows × b) = W (rows × f) · Xᵀ (f × b), `y` stored frame-major (W, the large
-        // operand, is packed along its rows).
-        // SAFETY: the pointers and strides describe the live `self.w`, `x` and `y` buffers with
-        // exactly these shapes; `y` aliases neither input.
-        unsafe {
-            matrixmultiply::sgemm(
-                rows,
-                f,
-                b,
-                1.0,
-                self.w.as_ptr(),
-                f as isize,
-                1,
-                x.as_ptr(),
-                1,
-                f as isize,
-                0.0,
-                y.as_mut_ptr(),
-                1,
-                rows as isize,
-            );
-        }
+        // `y[offset(j) + r·step]`: row `r` of `W` against frame `j`.
+        let (y, lanes) = match &self.w {
+            Some(w) => (sgemm_rows(w, rows, f, &x, b), 1),
+            None => lane_products(&w_rows(g), f, &x, b),
+        };
+        let (step, group) = if lanes == 1 {
+            (1, rows)
+        } else {
+            (lanes, rows * lanes)
+        };
         let keep = TRACKED.min(nl);
+        let mut e: Vec<(f32, u32)> = Vec::with_capacity(nl);
         x.chunks_exact(f)
-            .zip(y.chunks_exact(rows))
-            .map(|(xr, yr)| {
+            .enumerate()
+            .map(|(j, xr)| {
                 let x2 = dot(xr, xr);
-                let mut e: Vec<(f32, u32)> = (0..nl)
-                    .map(|l| {
-                        let yl = &yr[l * (d + 1)..(l + 1) * (d + 1)];
-                        let mut e2 = x2 - 2.0 * yl[0] + self.mu2[l];
-                        for k in 0..d {
-                            let c = yl[k + 1] - self.bmu[l * d + k];
-                            e2 -= c * c;
-                        }
-                        (e2, l as u32)
-                    })
-                    .collect();
+                let yj = &y[(j / lanes) * group + j % lanes..];
+                let yv = |r: usize| yj[r * step];
+                e.clear();
+                e.extend((0..nl).map(|l| {
+                    let r0 = l * (d + 1);
+                    let mut e2 = x2 - 2.0 * yv(r0) + self.mu2[l];
+                    for k in 0..d {
+                        let c = yv(r0 + k + 1) - self.bmu[l * d + k];
+                        e2 -= c * c;
+                    }
+                    (e2, l as u32)
+                }));
                 if keep < nl {
                     e.select_nth_unstable_by(keep - 1, |a, b| a.0.total_cmp(&b.0));
                 }
-                e.truncate(keep);
-                e.into_iter().map(|v| v.1).collect()
+                e[..keep].iter().map(|v| v.1).collect()
             })
             .collect()
+    }
+}
+
+/// The rows of `W` where the model holds them: each leaf's mean, then its `d` basis rows.
+fn w_rows<'a>(g: &'a Geometry) -> Vec<&'a [f32]> {
+    let f = g.f;
+    let mut rows = Vec::with_capacity(g.model.tree.leaves.len() * (g.d + 1));
+    for leaf in &g.model.tree.leaves {
+        rows.push(&leaf.mean[..f]);
+        rows.extend(leaf.basis.chunks_exact(f).take(g.d));
+    }
+    rows
+}
+
+/// Whether this CPU has the fused multiply-add the lane kernel uses.
+fn fma_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// `W·xᵀ` by `matrixmultiply` (`W` row-major `rows × f`), frame-major `b × rows`.
+fn sgemm_rows(w: &[f32], rows: usize, f: usize, x: &[f32], b: usize) -> Vec<f32> {
+    assert!(w.len() >= rows * f && x.len() >= b * f);
+    let mut y = vec![0.0f32; b * rows];
+    // yᵀ (rows × b) = W (rows × f) · Xᵀ (f × b), `y` stored frame-major (W, the large
+    // operand, is packed along its rows).
+    // SAFETY: the pointers and strides describe the live `w`, `x` and `y` buffers with
+    // exactly these shapes (checked above); `y` aliases neither input.
+    unsafe {
+        matrixmultiply::sgemm(
+            rows,
+            f,
+            b,
+            1.0,
+            w.as_ptr(),
+            f as isize,
+            1,
+            x.as_ptr(),
+            1,
+            f as isize,
+            0.0,
+            y.as_mut_ptr(),
+            1,
+            rows as isize,
+        );
+    }
+    y
+}
+
+/// `W·xᵀ` (`W` given by its rows, each `f` long; `x` `b × f`) as `y[group][row][lane]` with the
+/// frames `lanes` to a group (the second value): every element one FMA chain over `k` from zero, as `sgemm_rows` on a CPU with FMA. Only called
+/// when [`fma_available`]; sixteen frames to a vector with AVX-512, eight with AVX2 (a short
+/// take scores few frames: its 12 of 90 frames fill one AVX-512 vector instead of two).
+fn lane_products(w: &[&[f32]], f: usize, x: &[f32], b: usize) -> (Vec<f32>, usize) {
+    #[cfg(target_arch = "x86_64")]
+    let wide = std::arch::is_x86_feature_detected!("avx512f");
+    #[cfg(not(target_arch = "x86_64"))]
+    let wide = false;
+    lane_products_with(w, f, x, b, wide)
+}
+
+fn lane_products_with(
+    w: &[&[f32]],
+    f: usize,
+    x: &[f32],
+    b: usize,
+    wide: bool,
+) -> (Vec<f32>, usize) {
+    assert!(w.iter().all(|r| r.len() == f) && x.len() == b * f && f > 0);
+    let lanes = if wide { 2 * LANES } else { LANES };
+    // The frames transposed, `lanes` to a group: `xt[group][k][lane]`, zero past the last.
+    let groups = b.div_ceil(lanes);
+    let mut xt = vec![0.0f32; groups * f * lanes];
+    for (j, xr) in x.chunks_exact(f).enumerate() {
+        let (gr, lane) = (j / lanes, j % lanes);
+        for (k, &v) in xr.iter().enumerate() {
+            xt[(gr * f + k) * lanes + lane] = v;
+        }
+    }
+    let rows = w.len();
+    // `y[group][row][lane]`.
+    let per_group = rows * lanes;
+    let mut y = vec![0.0f32; groups * per_group];
+    let mut sums = vec![0.0f32; ROWS_AT_ONCE * lanes];
+    for r0 in (0..rows).step_by(ROWS_AT_ONCE) {
+        let n = ROWS_AT_ONCE.min(rows - r0);
+        let rs: [&[f32]; ROWS_AT_ONCE] = std::array::from_fn(|i| w[r0 + i.min(n - 1)]);
+        for gr in 0..groups {
+            let xg = &xt[gr * f * lanes..(gr + 1) * f * lanes];
+            // SAFETY: only called when `fma_available()` said the CPU has AVX2 and FMA, and
+            // with `wide` when it has AVX-512F; `xg` is `f · lanes` long, every row `f` long
+            // and `sums` `ROWS_AT_ONCE · lanes` long, as the kernels need.
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                if wide {
+                    lane_kernel_16(&rs, f, xg, &mut sums);
+                } else {
+                    lane_kernel_8(&rs, f, xg, &mut sums);
+                }
+            }
+            let at = gr * per_group + r0 * lanes;
+            y[at..at + n * lanes].copy_from_slice(&sums[..n * lanes]);
+        }
+    }
+    (y, lanes)
+}
+
+/// Eight rows against eight frames: `sums[i·8 + lane] = Σ_k rows[i][k] · xg[k·8 + lane]`,
+/// `acc = w_k · x_k + acc` for `k` in order.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn lane_kernel_8(rows: &[&[f32]; ROWS_AT_ONCE], f: usize, xg: &[f32], sums: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(xg.len() >= f * LANES && sums.len() >= ROWS_AT_ONCE * LANES);
+    assert!(rows.iter().all(|r| r.len() >= f));
+    let mut acc = [_mm256_setzero_ps(); ROWS_AT_ONCE];
+    for k in 0..f {
+        // SAFETY: `k < f`, `xg` is at least `f · LANES` long and every row `f` long.
+        let xv = unsafe { _mm256_loadu_ps(xg.as_ptr().add(k * LANES)) };
+        for i in 0..ROWS_AT_ONCE {
+            let wv = _mm256_set1_ps(unsafe { *rows[i].get_unchecked(k) });
+            acc[i] = _mm256_fmadd_ps(wv, xv, acc[i]);
+        }
+    }
+    for (i, a) in acc.iter().enumerate() {
+        // SAFETY: `sums` holds `ROWS_AT_ONCE · LANES` values.
+        unsafe { _mm256_storeu_ps(sums.as_mut_ptr().add(i * LANES), *a) };
+    }
+}
+
+/// [`lane_kernel_8`] with sixteen frames a vector (AVX-512F).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn lane_kernel_16(rows: &[&[f32]; ROWS_AT_ONCE], f: usize, xg: &[f32], sums: &mut [f32]) {
+    use std::arch::x86_64::*;
+    const L: usize = 2 * LANES;
+    assert!(xg.len() >= f * L && sums.len() >= ROWS_AT_ONCE * L);
+    assert!(rows.iter().all(|r| r.len() >= f));
+    let mut acc = [_mm512_setzero_ps(); ROWS_AT_ONCE];
+    for k in 0..f {
+        // SAFETY: `k < f`, `xg` is at least `f · L` long and every row `f` long.
+        let xv = unsafe { _mm512_loadu_ps(xg.as_ptr().add(k * L)) };
+        for i in 0..ROWS_AT_ONCE {
+            let wv = _mm512_set1_ps(unsafe { *rows[i].get_unchecked(k) });
+            acc[i] = _mm512_fmadd_ps(wv, xv, acc[i]);
+        }
+    }
+    for (i, a) in acc.iter().enumerate() {
+        // SAFETY: `sums` holds `ROWS_AT_ONCE · L` values.
+        unsafe { _mm512_storeu_ps(sums.as_mut_ptr().add(i * L), *a) };
     }
 }
 
@@ -337,17 +501,76 @@ fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32
     let (mean, basis) = g.leaf(l);
     let f = g.f;
     r.clear();
-    r.extend(x.iter().zip(mean).enumerate().map(|(i, (&xi, &mi))| {
-        if miss[i / 3] {
-            0.0
-        } else {
-            (xi - mi as f64) as f32
-        }
-    }));
+    if miss.iter().any(|&m| m) {
+        r.extend(x.iter().zip(mean).enumerate().map(|(i, (&xi, &mi))| {
+            if miss[i / 3] {
+                0.0
+            } else {
+                (xi - mi as f64) as f32
+            }
+        }));
+    } else {
+        r.extend(x.iter().zip(mean).map(|(&xi, &mi)| (xi - mi as f64) as f32));
+    }
     let mut e2 = dot(r, r) as f64;
     for row in basis.chunks_exact(f).take(g.d) {
         let c = dot(row, r) as f64;
         e2 -= c * c;
     }
     e2.max(0.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Values of varied sign and magnitude, reproducible, with every f32 rounding in play.
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        let mut s = seed;
+        (0..n)
+            .map(|_| {
+                s = s
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let u = (s >> 40) as f32 / (1u64 << 24) as f32;
+                (u - 0.5) * 900.0 * if s & 1 == 0 { 1.0 } else { 0.01 }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn the_lane_ranking_is_bit_identical_to_sgemm() {
+        // Shapes of the shared models (f = 57, 63, 123) and odd ones: rows not a multiple of
+        // eight, frames not a multiple of a vector.
+        for (rows, f, b) in [
+            (7 * 37, 63, 13),
+            (7 * 5, 123, 1),
+            (7 * 1447, 57, 9),
+            (3, 5, 5),
+        ] {
+            let w = values(rows * f, rows as u64);
+            let x = values(b * f, f as u64 + 7);
+            let want = sgemm_rows(&w, rows, f, &x, b);
+            if !fma_available() {
+                // The lane kernel is never used here: the ranking is `sgemm_rows` itself.
+                continue;
+            }
+            let rows: Vec<&[f32]> = w.chunks_exact(f).collect();
+            let mut widths = vec![false];
+            #[cfg(target_arch = "x86_64")]
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                widths.push(true);
+            }
+            for wide in widths {
+                let (got, lanes) = lane_products_with(&rows, f, &x, b, wide);
+                for j in 0..b {
+                    for r in 0..rows.len() {
+                        let a = got[(j / lanes) * rows.len() * lanes + r * lanes + j % lanes];
+                        let e = want[j * rows.len() + r];
+                        assert_eq!(a.to_bits(), e.to_bits(), "row {r} frame {j} (wide {wide})");
+                    }
+                }
+            }
+        }
+    }
 }

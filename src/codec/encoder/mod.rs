@@ -12,7 +12,7 @@ mod search;
 use super::decoder::decode;
 use super::entropy::{ByteSink, RangeEncoder};
 use super::error::CodecError;
-use super::geometry::{cached_fingerprint, check_model, Geometry};
+use super::geometry::{check_model, Geometry, ModelKey};
 use super::options::{EncodeOptions, Entropy};
 use super::stats::{paper_count, CodecStats, EscapeStats, PartBytes, StepStats};
 use super::syntax::{
@@ -74,18 +74,10 @@ pub fn encode(model: &Model, take: &Take, opts: &EncodeOptions) -> Result<Encode
             candidates: 1,
         }
     };
-    let stream = coder.stream(&sel, cached_fingerprint(model), &settings.params);
+    let stream = coder.stream(&sel, g.fingerprint(), &settings.params);
     let encode_seconds = start.elapsed().as_secs_f64();
     let checked = check_bound(model, &stream.bytes, &prep, tol)?;
-    let stats = codec_stats(
-        model,
-        &sel,
-        opts,
-        &settings,
-        &stream,
-        &checked,
-        encode_seconds,
-    );
+    let stats = codec_stats(&g, &sel, opts, &settings, &stream, &checked, encode_seconds);
     Ok(Encoded {
         bytes: stream.bytes,
         stats,
@@ -432,7 +424,7 @@ fn step_stats(p: &Params) -> StepStats {
 }
 
 fn codec_stats(
-    model: &Model,
+    g: &Geometry,
     sel: &Take,
     opts: &EncodeOptions,
     settings: &search::Settings,
@@ -440,10 +432,11 @@ fn codec_stats(
     checked: &Checked,
     encode_seconds: f64,
 ) -> CodecStats {
+    let model = g.model;
     let (m, n) = (model.labels.len(), sel.frames());
     let parts = &stream.parts;
     let raw_f32_bytes = n * m * 12;
-    let model_bytes = model_file_bytes(model);
+    let model_bytes = cached_file_bytes(model, g.key);
     let decoder_model_bytes = model
         .tree
         .leaves
@@ -482,6 +475,23 @@ fn codec_stats(
         encode_seconds,
         decode_seconds: checked.decode_seconds,
     }
+}
+
+/// [`model_file_bytes`] of the model `key` recognises, remembered for the last few models (it
+/// walks every value of the model: 4% of a short take's encode).
+fn cached_file_bytes(model: &Model, key: ModelKey) -> usize {
+    use std::sync::Mutex;
+    static CACHE: Mutex<Vec<(ModelKey, usize)>> = Mutex::new(Vec::new());
+    let mut cache = CACHE.lock().unwrap_or_else(|e| e.into_inner());
+    if let Some(&(_, b)) = cache.iter().find(|c| c.0 == key) {
+        return b;
+    }
+    let b = model_file_bytes(model);
+    if cache.len() >= 8 {
+        cache.remove(0);
+    }
+    cache.push((key, b));
+    b
 }
 
 /// Size of the model file [`crate::model::artifact::to_bytes`] writes (its 24-byte header and the
