@@ -9,6 +9,7 @@ use mocapdb::take::Take;
 use proptest::prelude::*;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
+use std::ops::Range;
 use std::path::Path;
 use std::process::Command;
 use std::sync::OnceLock;
@@ -473,18 +474,22 @@ fn wrong_model_corrupt_truncated_and_newer_streams_are_clear_errors() {
     assert!(matches!(decode(m, &longer), Err(CodecError::Corrupt(_))));
 }
 
-#[test]
-fn format_1_streams_written_before_key_frames_still_decode() {
-    // Written by the build before format 2 (main at 951164c): `mocapdb compress --model
-    // tests/fixtures/model-v2.bin --input data/sample/c3d/07_12.c3d`, which reported max frame
-    // RMS 59.988 mm, overall RMS 54.035 mm (ε = 60 mm).
+/// Decodes the stream fixture `file` (format `version`, written by an older build from
+/// `data/sample/c3d/07_12.c3d` with `tests/fixtures/model-v2.bin`, ε = 60 mm) and checks it
+/// against what that build reported (max frame and overall RMS, mm), then that `range` decodes
+/// alone to the same frames.
+fn check_old_format(file: &str, version: u32, max_rms: f64, overall_rms: f64, range: Range<usize>) {
     let model = artifact::load(&root().join("tests/fixtures/model-v2.bin")).unwrap();
-    let bytes = std::fs::read(root().join("tests/fixtures/codec-v1-07_12.mcz")).unwrap();
-    assert_eq!(&bytes[8..12], &1u32.to_le_bytes(), "a format 1 stream");
+    let bytes = std::fs::read(root().join("tests/fixtures").join(file)).unwrap();
+    assert_eq!(
+        &bytes[8..12],
+        &version.to_le_bytes(),
+        "a format {version} stream"
+    );
     let out = decode(&model, &bytes).unwrap();
     let take = sample("07_12");
     let worst = check_decoded(&model, &take, &out, 60.0);
-    assert!((worst - 59.988).abs() < 1e-3, "max frame RMS {worst}");
+    assert!((worst - max_rms).abs() < 1e-3, "max frame RMS {worst}");
     let sel = take.select(&model.labels).unwrap();
     let (mut e2, mut k) = (0.0, 0usize);
     for (i, (&a, &b)) in out.positions_mm.iter().zip(&sel.positions_mm).enumerate() {
@@ -494,39 +499,30 @@ fn format_1_streams_written_before_key_frames_still_decode() {
         }
     }
     let rms = (e2 / (k / 3) as f64).sqrt();
-    assert!((rms - 54.035).abs() < 1e-3, "overall RMS {rms}");
-    // A range of it decodes too (format 1 has one block).
-    let part = codec::decode_range(&model, &bytes, 100..140).unwrap();
+    assert!((rms - overall_rms).abs() < 1e-3, "overall RMS {rms}");
     let f = 3 * model.labels.len();
-    assert_eq!(part.positions_mm, out.positions_mm[100 * f..140 * f]);
+    let part = codec::decode_range(&model, &bytes, range.clone()).unwrap();
+    assert_eq!(
+        part.positions_mm,
+        out.positions_mm[range.start * f..range.end * f]
+    );
+}
+
+#[test]
+fn format_1_streams_written_before_key_frames_still_decode() {
+    // Written by the build before format 2 (main at 951164c): `mocapdb compress --model
+    // tests/fixtures/model-v2.bin --input data/sample/c3d/07_12.c3d`, which reported max frame
+    // RMS 59.988 mm, overall RMS 54.035 mm (ε = 60 mm). A range decodes too (one block).
+    check_old_format("codec-v1-07_12.mcz", 1, 59.988, 54.035, 100..140);
 }
 
 #[test]
 fn format_2_streams_written_before_warming_contexts_still_decode() {
     // Written by the build before format 3 (main at d7f3ccd): `mocapdb compress --model
     // tests/fixtures/model-v2.bin --input data/sample/c3d/07_12.c3d --key-interval 100`, which
-    // reported max frame RMS 59.844 mm, overall RMS 50.181 mm (ε = 60 mm), 3 blocks.
-    let model = artifact::load(&root().join("tests/fixtures/model-v2.bin")).unwrap();
-    let bytes = std::fs::read(root().join("tests/fixtures/codec-v2-07_12.mcz")).unwrap();
-    assert_eq!(&bytes[8..12], &2u32.to_le_bytes(), "a format 2 stream");
-    let out = decode(&model, &bytes).unwrap();
-    let take = sample("07_12");
-    let worst = check_decoded(&model, &take, &out, 60.0);
-    assert!((worst - 59.844).abs() < 1e-3, "max frame RMS {worst}");
-    let sel = take.select(&model.labels).unwrap();
-    let (mut e2, mut k) = (0.0, 0usize);
-    for (i, (&a, &b)) in out.positions_mm.iter().zip(&sel.positions_mm).enumerate() {
-        if !out.missing[i / 3] {
-            e2 += (a as f64 - b as f64).powi(2);
-            k += 1;
-        }
-    }
-    let rms = (e2 / (k / 3) as f64).sqrt();
-    assert!((rms - 50.181).abs() < 1e-3, "overall RMS {rms}");
-    // A range across a key frame decodes from its blocks alone.
-    let part = codec::decode_range(&model, &bytes, 90..210).unwrap();
-    let f = 3 * model.labels.len();
-    assert_eq!(part.positions_mm, out.positions_mm[90 * f..210 * f]);
+    // reported max frame RMS 59.844 mm, overall RMS 50.181 mm (ε = 60 mm), 3 blocks. A range
+    // across a key frame decodes from its blocks alone.
+    check_old_format("codec-v2-07_12.mcz", 2, 59.844, 50.181, 90..210);
 }
 
 #[test]

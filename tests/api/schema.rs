@@ -46,9 +46,7 @@ const KEYWORDS: [&str; 19] = [
 /// Every way `value` breaks `schema` (empty when it conforms), each naming where in the value
 /// (`$.hits[0].take`) and which keyword; `spec` resolves `$ref`s.
 pub fn errors(spec: &Value, schema: &Value, value: &Value) -> Vec<String> {
-    let mut out = Vec::new();
-    check(spec, schema, value, "$", &mut out);
-    out
+    errors_at(spec, schema, value, "$")
 }
 
 fn check(spec: &Value, schema: &Value, value: &Value, at: &str, out: &mut Vec<String>) {
