@@ -277,14 +277,20 @@ pub(crate) fn estimate_take<C: Correction + ?Sized>(
     let f = model.features();
     let mut poses = vec![0f32; take.frames() * f];
     let mut leaves = vec![None; take.frames()];
-    if opts.time == Smoothing::Off || !time::estimate(model, take, predict, &mut poses, &mut leaves)
-    {
+    let held = opts.lengths == BoneLengths::Take && !model.rigid.is_empty();
+    // The take's bone lengths, measured by the estimate over time as it goes when it runs.
+    let mut parts = Vec::new();
+    let own_lengths = (held && measured.is_none()).then_some((&model.rigid, &mut parts));
+    let over_time = opts.time == Smoothing::Time
+        && time::estimate(model, take, predict, &mut poses, &mut leaves, own_lengths);
+    if !over_time {
         each_frame_alone(model, take, predict, &mut poses, &mut leaves);
     }
     let mut held_to = None;
-    if opts.lengths == BoneLengths::Take && !model.rigid.is_empty() {
+    if held {
         let target = match measured {
             Some(l) => l.to_vec(),
+            None if over_time => model.rigid.medians_of_parts(&parts),
             None => model
                 .rigid
                 .take_lengths_of(&poses, f, CHUNK, |fr| leaves[fr].is_some()),
@@ -688,63 +694,81 @@ pub fn complete_with<C: Correction + ?Sized>(
     lengths: BoneLengths,
 ) -> Result<Completed, ModelError> {
     let norm = model.normalise_take(take)?;
-    // Held with the markers each frame measured kept (they are answered as measured).
-    let est = calibrated(model, &norm, calibration, lengths.into(), true);
-    let (m, f) = (model.labels.len(), model.features());
-    let d = model.tree.dim;
-    let per_frame: Vec<(Method, Option<u32>, Option<Vec<f32>>)> = (0..norm.frames())
-        .into_par_iter()
-        .map(|fr| {
-            let miss = norm.frame_missing(fr);
-            if !miss.iter().any(|&x| x) {
-                return (Method::Measured, est.leaves[fr], None);
-            }
-            if !norm.root_ok[fr] {
-                return (Method::Undecided, None, None);
-            }
-            let (method, leaf, mut pose) = match est.leaves[fr] {
-                Some(leaf) => (
-                    Method::PrincipalMap,
-                    leaf,
-                    est.poses[fr * f..(fr + 1) * f].to_vec(),
-                ),
-                None => {
-                    let present = miss.iter().filter(|&&x| !x).count();
-                    if present * 3 < d + 3 {
-                        return (Method::Undecided, None, None);
-                    }
-                    let (leaf, pose) = best_subspace_fit(model, norm.pose(fr), miss);
-                    (Method::SubspaceFit, leaf, pose)
-                }
-            };
-            norm.roots[fr].to_world(&mut pose);
-            (method, Some(leaf), Some(pose))
-        })
-        .collect();
-    let mut out = take
+    let out = take
         .select(&model.labels)
         .map_err(|lacking| ModelError::MissingMarkers {
             take: take.name.clone(),
             lacking,
         })?;
-    let mut leaves = Vec::with_capacity(per_frame.len());
-    let mut methods = Vec::with_capacity(per_frame.len());
-    for (fr, (method, leaf, pose)) in per_frame.into_iter().enumerate() {
-        if let Some(pose) = pose {
-            for p in 0..m {
-                if out.missing[fr * m + p] {
-                    out.positions_mm[fr * f + 3 * p..fr * f + 3 * p + 3]
-                        .copy_from_slice(&pose[3 * p..3 * p + 3]);
-                    out.missing[fr * m + p] = false;
+    Ok(complete_selected(model, &norm, out, calibration, lengths))
+}
+
+/// [`complete_with`] of `take`, already in the model's order (its labels the model's), whose
+/// normalisation is `norm`: answered in `take` itself, in parallel over frames, each missing
+/// marker written where it goes (no copy of the take, no pose per frame: the service's
+/// estimate answers through here, BENCHMARKS.md "Held at the unheld speed, third pass").
+pub fn complete_selected<C: Correction + ?Sized>(
+    model: &Model,
+    norm: &NormalisedTake,
+    take: Take,
+    calibration: Option<&C>,
+    lengths: BoneLengths,
+) -> Completed {
+    debug_assert_eq!(take.labels, model.labels);
+    let mut out = take;
+    // Held with the markers each frame measured kept (they are answered as measured).
+    let est = calibrated(model, norm, calibration, lengths.into(), true);
+    let (m, f) = (model.labels.len(), model.features());
+    let d = model.tree.dim;
+    let n = norm.frames();
+    let mut leaves = vec![None; n];
+    let mut methods = vec![Method::Measured; n];
+    out.positions_mm
+        .par_chunks_mut(f)
+        .zip(out.missing.par_chunks_mut(m))
+        .zip(leaves.par_iter_mut().zip(methods.par_iter_mut()))
+        .enumerate()
+        .for_each(|(fr, ((positions, out_missing), (leaf, method)))| {
+            let miss = norm.frame_missing(fr);
+            if !miss.iter().any(|&x| x) {
+                *leaf = est.leaves[fr];
+                return;
+            }
+            if !norm.root_ok[fr] {
+                *method = Method::Undecided;
+                return;
+            }
+            let fit;
+            let pose: &[f32] = match est.leaves[fr] {
+                Some(l) => {
+                    (*method, *leaf) = (Method::PrincipalMap, Some(l));
+                    &est.poses[fr * f..(fr + 1) * f]
+                }
+                None => {
+                    let present = miss.iter().filter(|&&x| !x).count();
+                    if present * 3 < d + 3 {
+                        *method = Method::Undecided;
+                        return;
+                    }
+                    let (l, p) = best_subspace_fit(model, norm.pose(fr), miss);
+                    (*method, *leaf) = (Method::SubspaceFit, Some(l));
+                    fit = p;
+                    &fit
+                }
+            };
+            // Each marker to the world on its own (`to_world` is per marker): only the missing.
+            for (p, was) in out_missing.iter_mut().enumerate() {
+                if *was {
+                    let mut v = [pose[3 * p], pose[3 * p + 1], pose[3 * p + 2]];
+                    norm.roots[fr].to_world(&mut v);
+                    positions[3 * p..3 * p + 3].copy_from_slice(&v);
+                    *was = false;
                 }
             }
-        }
-        leaves.push(leaf);
-        methods.push(method);
-    }
-    Ok(Completed {
+        });
+    Completed {
         take: out,
         leaves,
         methods,
-    })
+    }
 }

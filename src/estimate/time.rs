@@ -5,6 +5,7 @@
 //! bell-shaped [`Kernel`] whose sums cost three running sums per frame whatever its width.
 
 use super::{Correction, Predictor, CHUNK, JUMP_MM_PER_S, MAX_SMOOTHING_FRAMES, SMOOTHING_SECONDS};
+use crate::model::rigid::{LengthPart, Rigid};
 use crate::model::{Model, NormalisedTake};
 use rayon::prelude::*;
 
@@ -354,13 +355,16 @@ impl Smoother<'_> {
         scratch: &mut [Vec<f32>; 2],
     ) {
         let c0 = frames.start;
-        sm.clear();
+        // Not cleared first (a memset of every row, 2-3% of a profile of the four estimates):
+        // the running sums write every row inside a run, the rows near its ends are cleared
+        // before their sums.
         sm.resize(frames.len() * f, 0.0);
         let mut t = c0;
         while t < frames.end {
             if !self.inside(t) {
                 if want(t) {
                     let row = &mut sm[(t - c0) * f..(t - c0 + 1) * f];
+                    row.fill(0.0);
                     let window = self.window(t);
                     let w = local_linear_weights(&self.kernel.weights, t, window.clone());
                     for (j, &wj) in window.zip(&w) {
@@ -397,12 +401,17 @@ impl Smoother<'_> {
 /// being affine, give as the map's slope times `s − S(s)` (read with the same weights as `e`);
 /// then `S(e)` plus that. So `e + S(e) − T(S(s))` costs one pass over the leaf's weights per
 /// frame, not two, and rounds differently from adding the three (within 1e-4 mm).
+///
+/// `lengths`: the squared bone lengths of every estimated frame are measured too, each chunk's
+/// while its answer is in cache ([`Rigid::chunk_lengths`], into `parts`: the take's lengths
+/// are their medians), which saves the holding a pass over the take.
 pub(super) fn estimate<C: Correction + ?Sized>(
     model: &Model,
     take: &NormalisedTake,
     predict: &Predictor<C>,
     poses: &mut [f32],
     leaves: &mut [Option<u32>],
+    lengths: Option<(&Rigid, &mut Vec<LengthPart>)>,
 ) -> bool {
     let f = model.features();
     let pf = &model.tree.principal_features;
@@ -441,70 +450,143 @@ pub(super) fn estimate<C: Correction + ?Sized>(
         kernel,
         runs: &runs,
     };
-    let switch = |t: usize| smoother.near_switch(t, &same);
-    // Per chunk, with the frames within the kernel's reach either side: S(s) at the chunk's
-    // frames near a switch, e at every frame, e − T(S(s)) at those frames, then S(e) plus that,
-    // in one parallel pass. Everything a chunk
-    // needs is its own (the few frames either side mapped twice, by it and its neighbour, the
-    // same way), so no take-sized buffer beyond the answer.
-    let h = smoother.kernel.half;
-    poses.par_chunks_mut(f * CHUNK).enumerate().for_each_init(
-        || {
-            let v = Vec::new;
-            (v(), v(), v(), v(), [v(), v()])
-        },
-        |(e, near, sm, smoothed_s, scratch), (c, out)| {
-            let frames = c * CHUNK..c * CHUNK + out.len() / f;
-            let reach = frames.start.saturating_sub(h)..(frames.end + h).min(n);
-            let any = frames.clone().any(switch);
-            let mapped = if any { reach.clone() } else { frames.clone() };
-            // Every row of `e` is written below (a frame not estimated as zeros); `near` is
-            // read only at the frames near a switch, which write it: neither is cleared first.
-            e.resize(mapped.len() * f, 0.0);
-            near.resize(if any { out.len() } else { 0 }, 0.0);
-            if any {
-                smoother.smooth(&s, 0, p, frames.clone(), switch, smoothed_s, scratch);
-            }
-            for (t, row) in mapped.clone().zip(e.chunks_mut(f)) {
-                let Some(leaf) = leaves[t] else {
-                    row.fill(0.0);
-                    continue;
+    // Per chunk ([`chunk`]), in one parallel pass.
+    let context = Context {
+        predict,
+        smoother: &smoother,
+        same: &same,
+        leaves,
+        s: &s,
+        pf,
+        f,
+        n,
+    };
+    let (rigid, parts) = lengths.unzip();
+    let chunk_parts: Vec<LengthPart> = poses
+        .par_chunks_mut(f * CHUNK)
+        .enumerate()
+        .map_init(
+            || {
+                let v = Vec::new;
+                (v(), v(), v(), v(), [v(), v()])
+            },
+            |(e, near, sm, smoothed_s, scratch), (c, out)| {
+                let scratch = ChunkScratch {
+                    e,
+                    near,
+                    sm,
+                    smoothed_s,
+                    scratch,
                 };
-                let st = &s[t * p..(t + 1) * p];
-                if any && frames.contains(&t) && switch(t) {
-                    let k = t - frames.start;
-                    let ss = &smoothed_s[k * p..(k + 1) * p];
-                    let drow = &mut near[k * f..(k + 1) * f];
-                    predict.predict_with_difference(st, ss, leaf, row, drow);
-                } else {
-                    predict.predict(st, Some(leaf), row);
-                }
-                for (&col, &v) in pf.iter().zip(st) {
-                    row[col] = v;
-                }
-            }
-            let own = (frames.start - mapped.start) * f;
-            if !any {
-                out.copy_from_slice(&e[own..own + out.len()]);
-                return;
-            }
-            smoother.smooth(e, mapped.start, f, frames.clone(), switch, sm, scratch);
-            for (k, (t, row)) in frames.clone().zip(out.chunks_mut(f)).enumerate() {
-                let at = k * f..(k + 1) * f;
-                if !switch(t) {
-                    row.copy_from_slice(&e[own + at.start..own + at.end]);
-                    continue;
-                }
-                for ((o, &sv), &dv) in row.iter_mut().zip(&sm[at.clone()]).zip(&near[at]) {
-                    *o = sv + dv;
-                }
-                for (&col, &v) in pf.iter().zip(&s[t * p..(t + 1) * p]) {
-                    row[col] = v;
-                }
-            }
-        },
-    );
+                chunk(&context, scratch, c, out);
+                let c0 = c * CHUNK;
+                rigid.map_or((Vec::new(), 0), |r| {
+                    r.chunk_lengths(out, f, |i| leaves[c0 + i].is_some())
+                })
+            },
+        )
+        .collect();
+    if let Some(parts) = parts {
+        *parts = chunk_parts;
+    }
     true
+}
+
+/// What every chunk of [`estimate`] reads.
+struct Context<'a, C: Correction + ?Sized> {
+    predict: &'a Predictor<'a, C>,
+    smoother: &'a Smoother<'a>,
+    same: &'a [(usize, usize)],
+    leaves: &'a [Option<u32>],
+    /// The principal features of every frame.
+    s: &'a [f32],
+    pf: &'a [usize],
+    f: usize,
+    n: usize,
+}
+
+/// The buffers a chunk of [`estimate`] reuses.
+struct ChunkScratch<'a> {
+    e: &'a mut Vec<f32>,
+    near: &'a mut Vec<f32>,
+    sm: &'a mut Vec<f32>,
+    smoothed_s: &'a mut Vec<f32>,
+    scratch: &'a mut [Vec<f32>; 2],
+}
+
+/// Chunk `c` of [`estimate`] into `out`: with the frames within the kernel's reach either side,
+/// S(s) at the chunk's frames near a switch, e at every frame, e − T(S(s)) at those frames, then
+/// S(e) plus that. Everything a chunk needs is its own (the few frames either side mapped
+/// twice, by it and its neighbour, the same way), so no take-sized buffer beyond the answer.
+fn chunk<C: Correction + ?Sized>(cx: &Context<C>, b: ChunkScratch, c: usize, out: &mut [f32]) {
+    let Context {
+        predict,
+        smoother,
+        same,
+        leaves,
+        s,
+        pf,
+        f,
+        n,
+    } = *cx;
+    let ChunkScratch {
+        e,
+        near,
+        sm,
+        smoothed_s,
+        scratch,
+    } = b;
+    let p = pf.len();
+    let h = smoother.kernel.half;
+    let switch = |t: usize| smoother.near_switch(t, same);
+    let frames = c * CHUNK..c * CHUNK + out.len() / f;
+    let reach = frames.start.saturating_sub(h)..(frames.end + h).min(n);
+    let any = frames.clone().any(switch);
+    let mapped = if any { reach.clone() } else { frames.clone() };
+    // Every row of `e` is written below (a frame not estimated as zeros); `near` is
+    // read only at the frames near a switch, which write it: neither is cleared first.
+    e.resize(mapped.len() * f, 0.0);
+    near.resize(if any { out.len() } else { 0 }, 0.0);
+    if any {
+        smoother.smooth(s, 0, p, frames.clone(), switch, smoothed_s, scratch);
+    }
+    for (t, row) in mapped.clone().zip(e.chunks_mut(f)) {
+        let Some(leaf) = leaves[t] else {
+            row.fill(0.0);
+            continue;
+        };
+        let st = &s[t * p..(t + 1) * p];
+        if any && frames.contains(&t) && switch(t) {
+            let k = t - frames.start;
+            let ss = &smoothed_s[k * p..(k + 1) * p];
+            let drow = &mut near[k * f..(k + 1) * f];
+            predict.predict_with_difference(st, ss, leaf, row, drow);
+        } else {
+            predict.predict(st, Some(leaf), row);
+        }
+        for (&col, &v) in pf.iter().zip(st) {
+            row[col] = v;
+        }
+    }
+    let own = (frames.start - mapped.start) * f;
+    if !any {
+        out.copy_from_slice(&e[own..own + out.len()]);
+        return;
+    }
+    smoother.smooth(e, mapped.start, f, frames.clone(), switch, sm, scratch);
+    for (k, (t, row)) in frames.clone().zip(out.chunks_mut(f)).enumerate() {
+        let at = k * f..(k + 1) * f;
+        if !switch(t) {
+            row.copy_from_slice(&e[own + at.start..own + at.end]);
+            continue;
+        }
+        for ((o, &sv), &dv) in row.iter_mut().zip(&sm[at.clone()]).zip(&near[at]) {
+            *o = sv + dv;
+        }
+        for (&col, &v) in pf.iter().zip(&s[t * p..(t + 1) * p]) {
+            row[col] = v;
+        }
+    }
 }
 
 /// The weights `w_j` (frames `window`) of a local linear least-squares fit at frame `t` with

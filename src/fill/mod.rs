@@ -209,13 +209,22 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
         Some(est) if any_context => fill_gaps(model, &norm, &sel, est, found, opts),
         _ => found.into_iter().map(|g| (g, None)).collect(),
     };
-    let (with_context, mut touched) = apply(&sel, &norm, &filled, &mut samples, &mut reports);
+    let (with_context, mut touched) = apply(sel, &norm, &filled, &mut samples, &mut reports);
     for (fr, t) in touched.iter_mut().enumerate() {
         *t |= root_points
             .iter()
             .any(|&p| samples[fr * m + p].mix.iter().any(|&w| w > 0.0));
     }
-    let (out, leaves, mut methods) = complete(model, &norm, with_context, est, &mut samples, opts)?;
+    let filled_any = filled.iter().any(|(_, r)| r.is_some());
+    let (out, leaves, mut methods) = complete(
+        model,
+        &norm,
+        with_context,
+        est,
+        &mut samples,
+        opts,
+        filled_any,
+    )?;
     for (fr, method) in methods.iter_mut().enumerate() {
         if touched[fr] {
             *method = Method::Filled;
@@ -283,18 +292,18 @@ fn fill_gaps(
         .collect()
 }
 
-/// The gaps' fills written into a copy of the world take `sel` (their samples' infos into
+/// The gaps' fills written into the world take `sel` (their samples' infos into
 /// `samples`, a report each into `reports`), and per frame whether a fill touched it.
 fn apply(
-    sel: &Take,
+    sel: Take,
     norm: &NormalisedTake,
     filled: &[(Gap, Option<GapFill>)],
     samples: &mut [SampleInfo],
     reports: &mut Vec<GapReport>,
 ) -> (Take, Vec<bool>) {
     let m = sel.points();
-    let mut with_context = sel.clone();
     let mut touched = vec![false; sel.frames()];
+    let mut with_context = sel;
     for (g, r) in filled {
         let Some(r) = r else { continue };
         let p = g.marker;
@@ -307,7 +316,7 @@ fn apply(
             samples[fr * m + p] = r.info[i];
             touched[fr] = true;
         }
-        reports.push(report(g, r, &sel.labels[p]));
+        reports.push(report(g, r, &with_context.labels[p]));
     }
     (with_context, touched)
 }
@@ -326,6 +335,7 @@ fn complete(
     est: Option<Estimated>,
     samples: &mut [SampleInfo],
     opts: &FillOptions,
+    filled_any: bool,
 ) -> Result<Completed, FillError> {
     if !with_context.missing.iter().any(|&x| x) {
         let methods = vec![Method::Measured; with_context.frames()];
@@ -335,10 +345,26 @@ fn complete(
         };
         return Ok((with_context, leaves, methods));
     }
-    let base = estimate::complete_with(model, &with_context, opts.calibration, opts.bone_lengths)?;
+    // `norm` is `with_context`'s normalisation when no gap was filled in it (a request of
+    // principal markers alone): not normalised again, and answered in `with_context` itself.
+    let was_missing = with_context.missing.clone();
+    let renormalised;
+    let norm = if filled_any {
+        renormalised = model.normalise_take(&with_context)?;
+        &renormalised
+    } else {
+        norm
+    };
+    let base = estimate::complete_selected(
+        model,
+        norm,
+        with_context,
+        opts.calibration,
+        opts.bone_lengths,
+    );
     let model_expected = model_expected_mm(model);
     for (i, info) in samples.iter_mut().enumerate() {
-        if with_context.missing[i] && !base.take.missing[i] {
+        if was_missing[i] && !base.take.missing[i] {
             *info = SampleInfo {
                 mix: [0.0, 0.0, 1.0],
                 expected_mm: model_expected,

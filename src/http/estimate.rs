@@ -353,15 +353,22 @@ fn binary_answer(done: &Filled, samples: &Samples) -> Vec<u8> {
     let (n, m) = (t.frames(), t.labels.len());
     let mut out = Header::encode(KIND_POSES, n, &t.labels, t.fps, filled::FLAG_ERROR_BLOCK);
     out.reserve_exact(n * m * (12 + filled::BLOCK_BYTES_PER_SAMPLE) + n * 5 + 3);
-    for (p, &miss) in t.positions_mm.chunks_exact(3).zip(&t.missing) {
-        for &v in p {
+    // Each part written into its place, not value by value onto the end (5% of the server's
+    // CPU with the error block, BENCHMARKS.md "Held at the unheld speed, third pass").
+    let at = out.len();
+    out.resize(at + t.positions_mm.len() * 4, 0);
+    let coords = out[at..].chunks_exact_mut(12);
+    for ((o, p), &miss) in coords.zip(t.positions_mm.chunks_exact(3)).zip(&t.missing) {
+        for (o, &v) in o.chunks_exact_mut(4).zip(p) {
             let v = if miss { f32::NAN } else { v };
-            out.extend_from_slice(&v.to_le_bytes());
+            o.copy_from_slice(&v.to_le_bytes());
         }
     }
-    for leaf in &done.leaves {
+    let at = out.len();
+    out.resize(at + done.leaves.len() * 4, 0);
+    for (o, leaf) in out[at..].chunks_exact_mut(4).zip(&done.leaves) {
         let v = leaf.map_or(-1, |l| l as i32);
-        out.extend_from_slice(&v.to_le_bytes());
+        o.copy_from_slice(&v.to_le_bytes());
     }
     out.extend(done.methods.iter().map(|&m| method_code(m)));
     samples.write_block(t, &mut out);

@@ -147,13 +147,16 @@ impl Samples {
         let n = self.estimated.len();
         out.reserve_exact(n * BLOCK_BYTES_PER_SAMPLE);
         let shown = |i: usize| !take.missing[i] && self.estimated[i];
-        for i in 0..n {
+        // Each part written into its place (as `binary_answer`'s coordinates).
+        let at = out.len();
+        out.resize(at + 4 * n, 0);
+        for (i, o) in out[at..].chunks_exact_mut(4).enumerate() {
             let e = match (take.missing[i], self.estimated[i]) {
                 (true, _) => f32::NAN,
                 (false, false) => 0.0,
                 (false, true) => self.info[i].expected_mm,
             };
-            out.extend_from_slice(&e.to_le_bytes());
+            o.copy_from_slice(&e.to_le_bytes());
         }
         // The ends of the scale need no rounding (most shares are 0 or 1: the model alone).
         let byte = |v: f32| {
@@ -166,19 +169,18 @@ impl Samples {
                 (v * 255.0).round() as u8
             }
         };
-        for i in 0..n {
-            let mix = if shown(i) { self.info[i].mix } else { [0.0; 3] };
-            out.extend(mix.map(byte));
-        }
-        for i in 0..n {
-            let mut flags = 0;
+        let at = out.len();
+        out.resize(at + 4 * n, 0);
+        let (mixes, flags) = out[at..].split_at_mut(3 * n);
+        for (i, (o, fl)) in mixes.chunks_exact_mut(3).zip(flags).enumerate() {
             if shown(i) {
-                flags |= SAMPLE_ESTIMATED;
-                if self.info[i].low_confidence {
-                    flags |= SAMPLE_LOW_CONFIDENCE;
+                let info = &self.info[i];
+                o.copy_from_slice(&info.mix.map(byte));
+                *fl = SAMPLE_ESTIMATED;
+                if info.low_confidence {
+                    *fl |= SAMPLE_LOW_CONFIDENCE;
                 }
             }
-            out.push(flags);
         }
     }
 

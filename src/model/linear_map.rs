@@ -75,29 +75,46 @@ impl LinearMap {
         self.predict_centred(d, out)
     }
 
-    /// `y_mean + Σ_j d_j · weights[j, ..]` into `out`.
+    /// `y_mean + Σ_j d_j · weights[j, ..]` into `out`: [`BLOCK`] columns at a time, then the
+    /// rest 16 and 8 at a time, each block's sums in registers (the rest was summed in `out`,
+    /// read and written again for every `j`), the last few columns one by one.
     #[inline(always)]
     fn predict_centred(&self, d: &[f32], out: &mut [f32]) {
         let f = self.y_mean.len();
         let mut c0 = 0;
         while c0 + BLOCK <= f {
-            let mut acc: [f32; BLOCK] = self.y_mean[c0..c0 + BLOCK].try_into().expect("a block");
-            for (j, &dj) in d.iter().enumerate() {
-                let w = &self.weights[j * f + c0..j * f + c0 + BLOCK];
-                for (a, &wv) in acc.iter_mut().zip(w) {
-                    *a += dj * wv;
-                }
-            }
-            out[c0..c0 + BLOCK].copy_from_slice(&acc);
+            self.block::<BLOCK>(d, c0, out);
             c0 += BLOCK;
         }
-        let tail = &mut out[c0..f];
-        tail.copy_from_slice(&self.y_mean[c0..f]);
+        if c0 + 16 <= f {
+            self.block::<16>(d, c0, out);
+            c0 += 16;
+        }
+        if c0 + 8 <= f {
+            self.block::<8>(d, c0, out);
+            c0 += 8;
+        }
+        for c in c0..f {
+            let mut acc = self.y_mean[c];
+            for (j, &dj) in d.iter().enumerate() {
+                acc += dj * self.weights[j * f + c];
+            }
+            out[c] = acc;
+        }
+    }
+
+    /// Columns `c0..c0 + W` of [`LinearMap::predict_centred`].
+    #[inline(always)]
+    fn block<const W: usize>(&self, d: &[f32], c0: usize, out: &mut [f32]) {
+        let f = self.y_mean.len();
+        let mut acc: [f32; W] = self.y_mean[c0..c0 + W].try_into().expect("a block");
         for (j, &dj) in d.iter().enumerate() {
-            for (o, &wv) in tail.iter_mut().zip(&self.weights[j * f + c0..(j + 1) * f]) {
-                *o += dj * wv;
+            let w = &self.weights[j * f + c0..j * f + c0 + W];
+            for (a, &wv) in acc.iter_mut().zip(w) {
+                *a += dj * wv;
             }
         }
+        out[c0..c0 + W].copy_from_slice(&acc);
     }
 
     #[inline(always)]
@@ -116,35 +133,57 @@ impl LinearMap {
     }
 
     /// [`LinearMap::predict_centred`] at `d` into `out` and `Σ_j e_j · weights[j, ..]` into
-    /// `diff`.
+    /// `diff`, blocked the same way.
     #[inline(always)]
     fn predict_centred_with(&self, d: &[f32], e: &[f32], out: &mut [f32], diff: &mut [f32]) {
         let f = self.y_mean.len();
         let mut c0 = 0;
         while c0 + BLOCK <= f {
-            let mut acc: [f32; BLOCK] = self.y_mean[c0..c0 + BLOCK].try_into().expect("a block");
-            let mut dacc = [0f32; BLOCK];
-            for (j, (&dj, &ej)) in d.iter().zip(e).enumerate() {
-                let w = &self.weights[j * f + c0..j * f + c0 + BLOCK];
-                for ((a, da), &wv) in acc.iter_mut().zip(dacc.iter_mut()).zip(w) {
-                    *a += dj * wv;
-                    *da += ej * wv;
-                }
-            }
-            out[c0..c0 + BLOCK].copy_from_slice(&acc);
-            diff[c0..c0 + BLOCK].copy_from_slice(&dacc);
+            self.block_with::<BLOCK>(d, e, c0, out, diff);
             c0 += BLOCK;
         }
-        let (tail, dtail) = (&mut out[c0..f], &mut diff[c0..f]);
-        tail.copy_from_slice(&self.y_mean[c0..f]);
-        dtail.fill(0.0);
+        if c0 + 16 <= f {
+            self.block_with::<16>(d, e, c0, out, diff);
+            c0 += 16;
+        }
+        if c0 + 8 <= f {
+            self.block_with::<8>(d, e, c0, out, diff);
+            c0 += 8;
+        }
+        for c in c0..f {
+            let (mut acc, mut dacc) = (self.y_mean[c], 0f32);
+            for (j, (&dj, &ej)) in d.iter().zip(e).enumerate() {
+                let wv = self.weights[j * f + c];
+                acc += dj * wv;
+                dacc += ej * wv;
+            }
+            out[c] = acc;
+            diff[c] = dacc;
+        }
+    }
+
+    /// Columns `c0..c0 + W` of [`LinearMap::predict_centred_with`].
+    #[inline(always)]
+    fn block_with<const W: usize>(
+        &self,
+        d: &[f32],
+        e: &[f32],
+        c0: usize,
+        out: &mut [f32],
+        diff: &mut [f32],
+    ) {
+        let f = self.y_mean.len();
+        let mut acc: [f32; W] = self.y_mean[c0..c0 + W].try_into().expect("a block");
+        let mut dacc = [0f32; W];
         for (j, (&dj, &ej)) in d.iter().zip(e).enumerate() {
-            let w = &self.weights[j * f + c0..(j + 1) * f];
-            for ((o, od), &wv) in tail.iter_mut().zip(dtail.iter_mut()).zip(w) {
-                *o += dj * wv;
-                *od += ej * wv;
+            let w = &self.weights[j * f + c0..j * f + c0 + W];
+            for ((a, da), &wv) in acc.iter_mut().zip(dacc.iter_mut()).zip(w) {
+                *a += dj * wv;
+                *da += ej * wv;
             }
         }
+        out[c0..c0 + W].copy_from_slice(&acc);
+        diff[c0..c0 + W].copy_from_slice(&dacc);
     }
 }
 
@@ -279,5 +318,56 @@ pub fn to_map(m: &NodeMap) -> LinearMap {
         s_mean: m.s_mean.iter().map(|&v| v as f32).collect(),
         y_mean: m.y_mean.iter().map(|&v| v as f32).collect(),
         weights,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every width's blocks (32, 16, 8 and the last few) give what one sum per column in the
+    /// documented order gives, bit for bit, with and without the difference.
+    #[test]
+    fn the_blocked_maps_are_one_sum_per_column_bit_for_bit() {
+        let mut seed = 5u32;
+        let mut next = || {
+            seed = seed.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+            (seed >> 8) as f32 / (1 << 24) as f32 - 0.5
+        };
+        for (p, f) in [
+            (3, 1),
+            (5, 7),
+            (24, 123),
+            (6, 57),
+            (4, 63),
+            (2, 88),
+            (9, 32),
+            (130, 41),
+        ] {
+            let map = LinearMap {
+                s_mean: (0..p).map(|_| next()).collect(),
+                y_mean: (0..f).map(|_| 100.0 * next()).collect(),
+                weights: (0..p * f).map(|_| next()).collect(),
+            };
+            let (s, t): (Vec<f32>, Vec<f32>) = (0..p).map(|_| (next(), next())).unzip();
+            let (mut want, mut want_diff) = (vec![0f32; f], vec![0f32; f]);
+            for c in 0..f {
+                let (mut acc, mut dacc) = (map.y_mean[c], 0f32);
+                for j in 0..p {
+                    acc += (s[j] - map.s_mean[j]) * map.weights[j * f + c];
+                    dacc += (s[j] - t[j]) * map.weights[j * f + c];
+                }
+                (want[c], want_diff[c]) = (acc, dacc);
+            }
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let (mut out, mut out2, mut diff) = (vec![0f32; f], vec![0f32; f], vec![0f32; f]);
+            map.predict(&s, &mut out);
+            map.predict_with_difference(&s, &t, &mut out2, &mut diff);
+            assert_eq!(bits(&out), bits(&want), "{p} x {f}");
+            assert_eq!(bits(&out2), bits(&want), "{p} x {f}");
+            assert_eq!(bits(&diff), bits(&want_diff), "{p} x {f}");
+            map.predict_portable(&s, &mut out);
+            assert_eq!(bits(&out), bits(&want), "{p} x {f}, portable");
+        }
     }
 }

@@ -190,47 +190,60 @@ impl Rigid {
             return Vec::new();
         }
         let chunk = chunk.max(1);
-        // Per chunk, bone-major: `nb` runs of the chunk's estimated frames, each frame read
-        // once, all its bones at once (bone by bone over the chunk read each pose `nb` times:
-        // 4.6% of a profile of the four estimates, BENCHMARKS.md "Held at the unheld speed").
-        let ends: Vec<(usize, usize)> = self
-            .bones
-            .iter()
-            .map(|bone| (3 * bone.a as usize, 3 * bone.b as usize))
-            .collect();
-        let parts: Vec<(Vec<f32>, usize)> = poses
+        let parts: Vec<LengthPart> = poses
             .par_chunks(f * chunk)
             .enumerate()
-            .map(|(c, ps)| {
-                let k = (0..ps.len() / f)
-                    .filter(|&i| estimated(c * chunk + i))
-                    .count();
-                let mut out = vec![0f32; nb * k];
-                let frames = ps
-                    .chunks_exact(f)
-                    .enumerate()
-                    .filter(|&(i, _)| estimated(c * chunk + i))
-                    .map(|(_, p)| p);
-                for (i, p) in frames.enumerate() {
-                    // Squared: the root is taken of the median alone (`sqrt` keeps the order,
-                    // so the median of the lengths is the root of the median of their
-                    // squares, bit for bit).
-                    for (o, &(a, b)) in out[i..].iter_mut().step_by(k).zip(&ends) {
-                        let (pa, pb) = (&p[a..a + 3], &p[b..b + 3]);
-                        let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
-                        *o = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
-                    }
-                }
-                (out, k)
-            })
+            .map(|(c, ps)| self.chunk_lengths(ps, f, |i| estimated(c * chunk + i)))
             .collect();
-        (0..nb)
+        self.medians_of_parts(&parts)
+    }
+
+    /// The squared length of every bone in the frames of `ps` (`frames × f`, a chunk of a
+    /// take) for which `estimated` holds (by the frame's index in the chunk): bone-major, with
+    /// how many frames, for [`Rigid::medians_of_parts`]. Each frame is read once, all its bones
+    /// at once (bone by bone over the chunk read each pose once per bone: 4.6% of a profile of
+    /// the four estimates, BENCHMARKS.md "Held at the unheld speed").
+    pub fn chunk_lengths(
+        &self,
+        ps: &[f32],
+        f: usize,
+        estimated: impl Fn(usize) -> bool,
+    ) -> LengthPart {
+        let nb = self.bones.len();
+        if nb == 0 || f == 0 {
+            return (Vec::new(), 0);
+        }
+        let k = (0..ps.len() / f).filter(|&i| estimated(i)).count();
+        let mut out = vec![0f32; nb * k];
+        let frames = ps
+            .chunks_exact(f)
+            .enumerate()
+            .filter(|&(i, _)| estimated(i))
+            .map(|(_, p)| p);
+        for (i, p) in frames.enumerate() {
+            // Squared: the root is taken of the median alone (`sqrt` keeps the order, so the
+            // median of the lengths is the root of the median of their squares, bit for bit).
+            for (o, bone) in out[i..].iter_mut().step_by(k).zip(&self.bones) {
+                let (a, b) = (3 * bone.a as usize, 3 * bone.b as usize);
+                let (pa, pb) = (&p[a..a + 3], &p[b..b + 3]);
+                let d = [pb[0] - pa[0], pb[1] - pa[1], pb[2] - pa[2]];
+                *o = d[0] * d[0] + d[1] * d[1] + d[2] * d[2];
+            }
+        }
+        (out, k)
+    }
+
+    /// Each bone's median length over the chunks' squared lengths `parts` (from
+    /// [`Rigid::chunk_lengths`], in any order), the bones in parallel; a bone's mean length
+    /// where no frame was estimated.
+    pub fn medians_of_parts(&self, parts: &[LengthPart]) -> Vec<f32> {
+        (0..self.bones.len())
             .into_par_iter()
             .map_init(
                 || (Vec::new(), Vec::new()),
                 |(column, scratch), b| {
                     column.clear();
-                    for (part, k) in &parts {
+                    for (part, k) in parts {
                         column.extend_from_slice(&part[b * k..(b + 1) * k]);
                     }
                     if column.is_empty() {
@@ -296,15 +309,30 @@ impl Rigid {
     }
 }
 
+/// A chunk's squared bone lengths, bone-major, and its frames ([`Rigid::chunk_lengths`]).
+pub type LengthPart = (Vec<f32>, usize);
+
 /// Poses [`Rigid::project_block`] holds at once, one per SIMD lane.
-pub const LANES: usize = 8;
+/// Two AVX2 vectors (`GROUP`s of 8): each bone's step is a chain of dependent operations,
+/// and two independent chains keep the processor busy while one waits (BENCHMARKS.md, "Held at
+/// the unheld speed, third pass").
+pub const LANES: usize = 16;
+
+/// Lanes of one AVX2 vector (one 8 × 8 transpose).
+const GROUP: usize = 8;
 
 impl Rigid {
     /// [`Rigid::project`] on up to [`LANES`] poses at once, `poses[i]` with its held markers
-    /// `held[i]` (`held.len() == poses.len()`), one pose per SIMD lane (AVX2 where the processor
-    /// has it): each pose gets the same operations in the same order as `project` gives it, so
-    /// the same result bit for bit. Gauss-Seidel is sequential within a pose; across poses it is
-    /// not, which is what the lanes use. `scratch` is reused between calls.
+    /// `held[i]` (`held.len() == poses.len()`), one pose per SIMD lane. Gauss-Seidel is
+    /// sequential within a pose; across poses it is not, which is what the lanes use. `scratch`
+    /// is reused between calls.
+    ///
+    /// With AVX2 (where the processor has it) each bone's `(l − want) / l` is `1 − want / l`
+    /// with `1 / l` from the processor's reciprocal square root and one Newton step (about
+    /// 1e-7 relative), not a square root and a division: those two, each waiting on the one
+    /// before, were the projection's time (BENCHMARKS.md, "Held at the unheld speed, third
+    /// pass"). So a pose is within a thousandth of a millimetre of `project`'s, not bit for
+    /// bit; the portable loop gives `project`'s bits (both tested).
     pub fn project_block(
         &self,
         poses: &mut [&mut [f32]],
@@ -322,7 +350,7 @@ impl Rigid {
             unsafe { self.project_block_avx2(poses, held, lengths, scratch) };
             return;
         }
-        self.project_block_portable(poses, held, lengths, scratch)
+        self.project_block_portable::<false>(poses, held, lengths, scratch)
     }
 
     #[cfg(target_arch = "x86_64")]
@@ -334,11 +362,13 @@ impl Rigid {
         lengths: &[f32],
         scratch: &mut BlockScratch,
     ) {
-        self.project_block_portable(poses, held, lengths, scratch)
+        self.project_block_portable::<true>(poses, held, lengths, scratch)
     }
 
+    /// The lanes' loop; `RSQRT`: `1 / l` by the reciprocal square root (only ever `true` inside
+    /// [`Rigid::project_block_avx2`], which has AVX2), else `project`'s square root and division.
     #[inline(always)]
-    fn project_block_portable(
+    fn project_block_portable<const RSQRT: bool>(
         &self,
         poses: &mut [&mut [f32]],
         held: &[&[bool]],
@@ -388,13 +418,32 @@ impl Rigid {
                 }
                 let mut k = [0f32; LANES];
                 let mut apply = [0u32; LANES];
-                for l in 0..LANES {
-                    let len = (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
-                    k[l] = (len - bone.want) / len;
-                    // All ones where `project` would move this bone: a free end, and a length
-                    // (`project` skips only a length under 1e-6, not a NaN).
-                    let free = bone.wa[l] + bone.wb[l] > 0.0;
-                    apply[l] = ((free & (len >= 1e-6 || len.is_nan())) as u32).wrapping_neg();
+                if RSQRT {
+                    let mut l2 = [0f32; LANES];
+                    for l in 0..LANES {
+                        l2[l] = d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l];
+                    }
+                    #[cfg(target_arch = "x86_64")]
+                    // SAFETY: `RSQRT` is true only in `project_block_avx2`, which has AVX2.
+                    let inv = unsafe { simd::inverse_sqrt(l2) };
+                    #[cfg(not(target_arch = "x86_64"))]
+                    let inv = l2.map(|v| 1.0 / v.sqrt());
+                    for l in 0..LANES {
+                        k[l] = 1.0 - bone.want * inv[l];
+                        // As below: `l ≥ 1e-6` (or NaN) is `l² ≥ 1e-12`.
+                        let free = bone.wa[l] + bone.wb[l] > 0.0;
+                        apply[l] = ((free & !(l2[l] < 1e-12)) as u32).wrapping_neg();
+                    }
+                } else {
+                    for l in 0..LANES {
+                        let len =
+                            (d[0][l] * d[0][l] + d[1][l] * d[1][l] + d[2][l] * d[2][l]).sqrt();
+                        k[l] = (len - bone.want) / len;
+                        // All ones where `project` would move this bone: a free end, and a
+                        // length (`project` skips only a length under 1e-6, not a NaN).
+                        let free = bone.wa[l] + bone.wb[l] > 0.0;
+                        apply[l] = ((free & (len >= 1e-6 || len.is_nan())) as u32).wrapping_neg();
+                    }
                 }
                 for ax in 0..3 {
                     for l in 0..LANES {
@@ -505,14 +554,35 @@ fn from_lanes(x: &[[f32; LANES]], poses: &mut [&mut [f32]]) {
     }
 }
 
-/// The 8 × 8 transposes of [`to_lanes`] and [`from_lanes`] with AVX2.
+/// The 8 × 8 transposes of [`to_lanes`] and [`from_lanes`] with AVX2, [`GROUP`] lanes each.
 #[cfg(target_arch = "x86_64")]
 mod simd {
     use super::LANES;
     use std::arch::x86_64::*;
 
-    // The transposes are of 8 lanes.
-    const _: () = assert!(LANES == 8);
+    use super::GROUP;
+
+    // The transposes are of 8 lanes, `LANES / GROUP` of them per block of coordinates.
+    const _: () = assert!(GROUP == 8 && LANES.is_multiple_of(GROUP));
+
+    /// `1 / √x` per lane: the processor's estimate (12 bits) and one Newton step, about 1e-7
+    /// relative (infinite or NaN where `x` is 0 or negative: the caller leaves those bones).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn inverse_sqrt(x: [f32; LANES]) -> [f32; LANES] {
+        let mut out = [0f32; LANES];
+        for g in (0..LANES).step_by(GROUP) {
+            // SAFETY: `g + 8 <= LANES`, within both arrays.
+            let v = _mm256_loadu_ps(x.as_ptr().add(g));
+            let r = _mm256_rsqrt_ps(v);
+            // r (1.5 − 0.5 x r²)
+            let half_x_r2 =
+                _mm256_mul_ps(_mm256_mul_ps(_mm256_set1_ps(0.5), v), _mm256_mul_ps(r, r));
+            let y = _mm256_mul_ps(r, _mm256_sub_ps(_mm256_set1_ps(1.5), half_x_r2));
+            _mm256_storeu_ps(out.as_mut_ptr().add(g), y);
+        }
+        out
+    }
 
     /// The rows of `r` as its columns.
     #[inline(always)]
@@ -556,13 +626,16 @@ mod simd {
             .min(x.len());
         let full = f / 8 * 8;
         for j in (0..full).step_by(8) {
-            // SAFETY: `j + 8 <= f`, no longer than any pose; `x[j..j + 8]` exists.
-            let mut r = [_mm256_setzero_ps(); 8];
-            for (v, pose) in r.iter_mut().zip(lanes) {
-                *v = _mm256_loadu_ps(pose.as_ptr().add(j));
-            }
-            for (k, v) in transpose(r).into_iter().enumerate() {
-                _mm256_storeu_ps(x[j + k].as_mut_ptr(), v);
+            for g in (0..LANES).step_by(GROUP) {
+                // SAFETY: `j + 8 <= f`, no longer than any pose; `x[j..j + 8]` exists and
+                // `g + 8 <= LANES`.
+                let mut r = [_mm256_setzero_ps(); 8];
+                for (v, pose) in r.iter_mut().zip(&lanes[g..g + GROUP]) {
+                    *v = _mm256_loadu_ps(pose.as_ptr().add(j));
+                }
+                for (k, v) in transpose(r).into_iter().enumerate() {
+                    _mm256_storeu_ps(x[j + k].as_mut_ptr().add(g), v);
+                }
             }
         }
         full
@@ -580,13 +653,15 @@ mod simd {
             .min(x.len());
         let full = f / 8 * 8;
         for j in (0..full).step_by(8) {
-            // SAFETY: as in `to_lanes`.
-            let mut r = [_mm256_setzero_ps(); 8];
-            for (v, xs) in r.iter_mut().zip(&x[j..j + 8]) {
-                *v = _mm256_loadu_ps(xs.as_ptr());
-            }
-            for (pose, v) in poses.iter_mut().zip(transpose(r)) {
-                _mm256_storeu_ps(pose.as_mut_ptr().add(j), v);
+            for g in (0..poses.len().min(LANES)).step_by(GROUP) {
+                // SAFETY: as in `to_lanes`.
+                let mut r = [_mm256_setzero_ps(); 8];
+                for (v, xs) in r.iter_mut().zip(&x[j..j + 8]) {
+                    *v = _mm256_loadu_ps(xs.as_ptr().add(g));
+                }
+                for (pose, v) in poses[g..].iter_mut().zip(transpose(r)) {
+                    _mm256_storeu_ps(pose.as_mut_ptr().add(j), v);
+                }
             }
         }
         full
@@ -718,7 +793,7 @@ mod tests {
     }
 
     #[test]
-    fn a_block_of_lanes_holds_each_pose_as_project_does_bit_for_bit() {
+    fn a_block_of_lanes_holds_each_pose_as_project_does() {
         let bones: Vec<Bone> = [(0, 1), (1, 2), (2, 3), (1, 4), (4, 5), (0, 5), (3, 3)]
             .iter()
             .map(|&(a, b)| Bone {
@@ -759,12 +834,28 @@ mod tests {
                     p
                 })
                 .collect();
-            let mut views: Vec<&mut [f32]> = poses.iter_mut().map(Vec::as_mut_slice).collect();
             let masks: Vec<&[bool]> = held.iter().map(Vec::as_slice).collect();
-            r.project_block(&mut views, &masks, &lengths, &mut BlockScratch::default());
-            for (got, want) in poses.iter().zip(&want) {
+            // The portable lanes: `project`'s bits.
+            let mut portable = poses.clone();
+            let mut views: Vec<&mut [f32]> = portable.iter_mut().map(Vec::as_mut_slice).collect();
+            r.project_block_portable::<false>(
+                &mut views,
+                &masks,
+                &lengths,
+                &mut BlockScratch::default(),
+            );
+            for (got, want) in portable.iter().zip(&want) {
                 let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
                 assert_eq!(bits(got), bits(want));
+            }
+            // As dispatched (the reciprocal square root with AVX2): within a thousandth of a
+            // millimetre, and the same markers untouched.
+            let mut views: Vec<&mut [f32]> = poses.iter_mut().map(Vec::as_mut_slice).collect();
+            r.project_block(&mut views, &masks, &lengths, &mut BlockScratch::default());
+            for (got, want) in poses.iter().zip(&want) {
+                for (&g, &w) in got.iter().zip(want) {
+                    assert!((g - w).abs() <= 1e-3, "{g} against {w}");
+                }
             }
         }
     }

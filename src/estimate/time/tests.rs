@@ -405,29 +405,180 @@ fn reference_estimate<C: Correction + ?Sized>(
     }
 }
 
+/// A bundled take of the CMU C3D sample.
+fn sample_take(name: &str) -> Take {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+    crate::formats::load(&dir.join(name)).unwrap()
+}
+
+/// A model of two performers (02, 85) of the bundled CMU C3D sample, trained once.
+fn sample_model() -> &'static Model {
+    static MODEL: std::sync::OnceLock<Model> = std::sync::OnceLock::new();
+    MODEL.get_or_init(|| {
+        let train = [sample_take("02_01.c3d"), sample_take("85_02.c3d")];
+        let labels = model::default_marker_set(&train);
+        let set = TrainingSet::build(&train, &labels).unwrap();
+        model::train(&set, &TrainConfig::default(), &NoProgress)
+            .unwrap()
+            .0
+    })
+}
+
+/// [`crate::estimate::complete_with`] as it was written before it answered in place (a pose
+/// per frame, taken to the world whole, then copied): the reference the in-place one is held
+/// to, bit for bit.
+fn reference_complete(m: &Model, take: &Take) -> crate::estimate::Completed {
+    use crate::estimate::{best_subspace_fit, calibrated, Method};
+    let norm = m.normalise_take(take).unwrap();
+    let est = calibrated(
+        m,
+        &norm,
+        None::<&dyn Correction>,
+        BoneLengths::Take.into(),
+        true,
+    );
+    let (mm, f, d) = (m.labels.len(), m.features(), m.tree.dim);
+    let mut out = take.select(&m.labels).unwrap();
+    let (mut leaves, mut methods) = (Vec::new(), Vec::new());
+    for fr in 0..norm.frames() {
+        let miss = norm.frame_missing(fr);
+        let (method, leaf, pose) = if !miss.iter().any(|&x| x) {
+            (Method::Measured, est.leaves[fr], None)
+        } else if !norm.root_ok[fr] {
+            (Method::Undecided, None, None)
+        } else if let Some(leaf) = est.leaves[fr] {
+            let pose = est.poses[fr * f..(fr + 1) * f].to_vec();
+            (Method::PrincipalMap, Some(leaf), Some(pose))
+        } else if miss.iter().filter(|&&x| !x).count() * 3 < d + 3 {
+            (Method::Undecided, None, None)
+        } else {
+            let (leaf, pose) = best_subspace_fit(m, norm.pose(fr), miss);
+            (Method::SubspaceFit, Some(leaf), Some(pose))
+        };
+        if let Some(mut pose) = pose {
+            norm.roots[fr].to_world(&mut pose);
+            for p in 0..mm {
+                if out.missing[fr * mm + p] {
+                    out.positions_mm[fr * f + 3 * p..fr * f + 3 * p + 3]
+                        .copy_from_slice(&pose[3 * p..3 * p + 3]);
+                    out.missing[fr * mm + p] = false;
+                }
+            }
+        }
+        leaves.push(leaf);
+        methods.push(method);
+    }
+    crate::estimate::Completed {
+        take: out,
+        leaves,
+        methods,
+    }
+}
+
+/// `take` in the model's order with only the principal and root markers given (the others
+/// NaN and missing): what a request for estimation from principal markers sends.
+fn principal_only(m: &Model, take: &Take) -> Take {
+    let mut t = take.select(&m.labels).unwrap();
+    let roots = m.root.points();
+    let mm = m.labels.len();
+    for fr in 0..t.frames() {
+        for p in (0..mm).filter(|p| !m.principal_markers.contains(p) && !roots.contains(p)) {
+            t.missing[fr * mm + p] = true;
+            t.positions_mm[(fr * mm + p) * 3..(fr * mm + p) * 3 + 3].fill(f32::NAN);
+        }
+    }
+    t
+}
+
+#[test]
+fn completing_in_place_is_the_frame_by_frame_completion_and_the_filler_answers_it() {
+    let m = sample_model();
+    let bits = |t: &Take| {
+        t.positions_mm
+            .iter()
+            .map(|x| x.to_bits())
+            .collect::<Vec<_>>()
+    };
+    let given = principal_only(m, &sample_take("07_01.c3d"));
+    // Some frames lack a principal marker (a subspace fit or undecided), some the root.
+    let mut gappy = given.clone();
+    let mm = m.labels.len();
+    let (pm, root) = (m.principal_markers[0], m.root.points()[0]);
+    for fr in (40..60).chain(200..203) {
+        gappy.missing[fr * mm + if fr < 100 { pm } else { root }] = true;
+    }
+    for t in [&given, &gappy] {
+        let fast = crate::estimate::complete_with(m, t, None::<&dyn Correction>, BoneLengths::Take)
+            .unwrap();
+        let slow = reference_complete(m, t);
+        assert_eq!(bits(&fast.take), bits(&slow.take));
+        assert_eq!(fast.take.missing, slow.take.missing);
+        assert_eq!((&fast.leaves, &fast.methods), (&slow.leaves, &slow.methods));
+    }
+    // The filler, given principal markers alone (no gap with measured frames around it:
+    // its fast path, the take normalised once), answers what the completion does.
+    let opts = crate::fill::FillOptions {
+        calibration: None,
+        bone_lengths: BoneLengths::Take,
+        allow_jumps: true,
+        only: None,
+    };
+    let filled = crate::fill::fill(m, &given, &opts).unwrap();
+    let slow = reference_complete(m, &given);
+    assert_eq!(bits(&filled.take), bits(&slow.take));
+    assert_eq!(
+        (&filled.leaves, &filled.methods),
+        (&slow.leaves, &slow.methods)
+    );
+    assert!(filled
+        .methods
+        .iter()
+        .all(|&x| x == crate::estimate::Method::PrincipalMap));
+}
+
 #[test]
 fn on_real_frames_the_fast_estimate_is_the_reference_within_a_hundredth_of_a_millimetre() {
     // The bundled CMU C3D sample: a model of two performers (02, 85), the takes of a third
     // (07) it never saw, estimated as served and held each frame alone, the measured
     // markers kept or not.
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
-    let load = |name: &str| crate::formats::load(&dir.join(name)).unwrap();
-    let train = [load("02_01.c3d"), load("85_02.c3d")];
-    let labels = model::default_marker_set(&train);
-    let set = TrainingSet::build(&train, &labels).unwrap();
-    let (m, _) = model::train(&set, &TrainConfig::default(), &NoProgress).unwrap();
+    let load = sample_take;
+    let m = sample_model();
     assert!(m.rigid.bones.len() >= 10, "{} bones", m.rigid.bones.len());
-    let predict = Predictor::leaves(&m, None::<&dyn Correction>);
+    let predict = Predictor::leaves(m, None::<&dyn Correction>);
     let served = Options::default();
     for name in ["07_01.c3d", "07_12.c3d"] {
         let t = m.normalise_take(&load(name)).unwrap();
+        // The lengths measured inside the pass over time are its answer's, bit for bit,
+        // whatever the chunks.
+        let f = m.features();
+        let (mut poses, mut lv, mut parts) = (
+            vec![0f32; t.frames() * f],
+            vec![None; t.frames()],
+            Vec::new(),
+        );
+        assert!(estimate(
+            m,
+            &t,
+            &predict,
+            &mut poses,
+            &mut lv,
+            Some((&m.rigid, &mut parts))
+        ));
+        let bits = |v: Vec<f32>| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(m.rigid.medians_of_parts(&parts)),
+            bits(
+                m.rigid
+                    .take_lengths_of(&poses, f, 97, |fr| lv[fr].is_some())
+            )
+        );
         for (opts, keep) in [
             (served, false),
             (served, true),
             (served.with_time(Smoothing::Off), false),
         ] {
-            let fast = estimate_take(&m, &t, &predict, opts, None, keep);
-            let slow = reference_estimate(&m, &t, &predict, opts, keep);
+            let fast = estimate_take(m, &t, &predict, opts, None, keep);
+            let slow = reference_estimate(m, &t, &predict, opts, keep);
             assert_eq!(fast.leaves, slow.leaves, "{name}");
             assert!(fast.leaves.iter().filter(|l| l.is_some()).count() > 200);
             let worst = fast
