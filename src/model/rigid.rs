@@ -313,10 +313,11 @@ impl Rigid {
 pub type LengthPart = (Vec<f32>, usize);
 
 /// Poses [`Rigid::project_block`] holds at once, one per SIMD lane.
-/// Two AVX2 vectors (`GROUP`s of 8): each bone's step is a chain of dependent operations,
-/// and two independent chains keep the processor busy while one waits (BENCHMARKS.md, "Held at
-/// the unheld speed, third pass").
-pub const LANES: usize = 16;
+/// One AVX2 vector (a `GROUP`): two (16 lanes, two independent chains of each bone's
+/// dependent steps) made the projection slower, 9.4% → 12.7% of a profile of the four
+/// estimates (BENCHMARKS.md, "Held at the unheld speed, third pass"); the code takes any
+/// multiple of `GROUP`.
+pub const LANES: usize = 8;
 
 /// Lanes of one AVX2 vector (one 8 × 8 transpose).
 const GROUP: usize = 8;

@@ -680,8 +680,9 @@ fn the_fast_estimate_is_the_reference_within_a_hundredth_of_a_millimetre() {
             for keep in [false, true] {
                 let fast = estimate_take(&m, &t, &predict, opts, None, keep);
                 let slow = reference_estimate(&m, &t, &predict, opts, keep);
-                // Each frame alone is the same arithmetic: the same bits.
-                let exact = opts.time == Smoothing::Off;
+                // Each frame alone and not held is the same arithmetic: the same bits (held,
+                // the lanes' reciprocal square root is within 1e-3 mm of `project`).
+                let exact = opts.time == Smoothing::Off && opts.lengths == BoneLengths::Off;
                 check(&format!("{name} {opts:?} {keep}"), &fast, &slow, exact);
             }
         }
