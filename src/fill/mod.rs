@@ -497,3 +497,54 @@ fn report(g: &Gap, r: &GapFill, label: &str) -> GapReport {
 }
 
 mod roots;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{self, NoProgress, TrainConfig, TrainingSet};
+
+    /// The filler given principal markers alone (no gap with measured frames around it: the
+    /// take normalised once, completed in place) answers `estimate::complete_with` on the same
+    /// take bit for bit (itself held to the frame-by-frame completion in the estimate's tests).
+    #[test]
+    fn principal_markers_alone_are_answered_as_the_completion_answers_them() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample/c3d");
+        let load = |name: &str| crate::formats::load(&dir.join(name)).unwrap();
+        let train = [load("02_01.c3d"), load("85_02.c3d")];
+        let set = TrainingSet::build(&train, &model::default_marker_set(&train)).unwrap();
+        let m = model::train(&set, &TrainConfig::default(), &NoProgress)
+            .unwrap()
+            .0;
+        let mut given = load("07_12.c3d").select(&m.labels).unwrap();
+        let (mm, roots) = (m.labels.len(), m.root.points());
+        for (i, miss) in given.missing.iter_mut().enumerate() {
+            let p = i % mm;
+            if !m.principal_markers.contains(&p) && !roots.contains(&p) {
+                *miss = true;
+                given.positions_mm[3 * i..3 * i + 3].fill(f32::NAN);
+            }
+        }
+        let opts = FillOptions {
+            calibration: None,
+            bone_lengths: BoneLengths::Take,
+            allow_jumps: true,
+            only: None,
+        };
+        let filled = fill(&m, &given, &opts).unwrap();
+        let none = None::<&dyn estimate::Correction>;
+        let want = estimate::complete_with(&m, &given, none, BoneLengths::Take).unwrap();
+        let bits = |t: &Take| {
+            t.positions_mm
+                .iter()
+                .map(|x| x.to_bits())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(bits(&filled.take), bits(&want.take));
+        assert_eq!(filled.take.missing, want.take.missing);
+        assert_eq!(
+            (&filled.leaves, &filled.methods),
+            (&want.leaves, &want.methods)
+        );
+        assert!(filled.methods.contains(&Method::PrincipalMap));
+    }
+}

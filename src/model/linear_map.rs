@@ -94,12 +94,12 @@ impl LinearMap {
             self.block::<8>(d, c0, out);
             c0 += 8;
         }
-        for c in c0..f {
+        for (c, o) in out.iter_mut().enumerate().take(f).skip(c0) {
             let mut acc = self.y_mean[c];
             for (j, &dj) in d.iter().enumerate() {
                 acc += dj * self.weights[j * f + c];
             }
-            out[c] = acc;
+            *o = acc;
         }
     }
 

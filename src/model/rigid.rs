@@ -431,9 +431,10 @@ impl Rigid {
                     let inv = l2.map(|v| 1.0 / v.sqrt());
                     for l in 0..LANES {
                         k[l] = 1.0 - bone.want * inv[l];
-                        // As below: `l ≥ 1e-6` (or NaN) is `l² ≥ 1e-12`.
+                        // As below: `l ≥ 1e-6` (or NaN) is `l² ≥ 1e-12` (or NaN).
                         let free = bone.wa[l] + bone.wb[l] > 0.0;
-                        apply[l] = ((free & !(l2[l] < 1e-12)) as u32).wrapping_neg();
+                        let long = l2[l] >= 1e-12 || l2[l].is_nan();
+                        apply[l] = ((free & long) as u32).wrapping_neg();
                     }
                 } else {
                     for l in 0..LANES {

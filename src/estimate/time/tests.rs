@@ -491,7 +491,7 @@ fn principal_only(m: &Model, take: &Take) -> Take {
 }
 
 #[test]
-fn completing_in_place_is_the_frame_by_frame_completion_and_the_filler_answers_it() {
+fn completing_in_place_is_the_frame_by_frame_completion() {
     let m = sample_model();
     let bits = |t: &Take| {
         t.positions_mm
@@ -515,25 +515,6 @@ fn completing_in_place_is_the_frame_by_frame_completion_and_the_filler_answers_i
         assert_eq!(fast.take.missing, slow.take.missing);
         assert_eq!((&fast.leaves, &fast.methods), (&slow.leaves, &slow.methods));
     }
-    // The filler, given principal markers alone (no gap with measured frames around it:
-    // its fast path, the take normalised once), answers what the completion does.
-    let opts = crate::fill::FillOptions {
-        calibration: None,
-        bone_lengths: BoneLengths::Take,
-        allow_jumps: true,
-        only: None,
-    };
-    let filled = crate::fill::fill(m, &given, &opts).unwrap();
-    let slow = reference_complete(m, &given);
-    assert_eq!(bits(&filled.take), bits(&slow.take));
-    assert_eq!(
-        (&filled.leaves, &filled.methods),
-        (&slow.leaves, &slow.methods)
-    );
-    assert!(filled
-        .methods
-        .iter()
-        .all(|&x| x == crate::estimate::Method::PrincipalMap));
 }
 
 #[test]
