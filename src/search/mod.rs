@@ -18,6 +18,7 @@
 //! matches. `e` starts at `m/16` (`m` the query's symbols; 0 under 16) and, while fewer than `k`
 //! are found, is doubled up to the cap (default `m/2`); then the next coarser level of the tree is tried, its hits ranked after the finer ones.
 
+pub mod ann;
 pub mod dtw;
 pub mod features;
 pub(crate) mod filter;
@@ -302,6 +303,13 @@ pub struct Index {
     postings: RwLock<Option<Vec<PostingLists>>>,
     /// Window descriptors per take (every take's once loaded; see [`resident`]).
     descriptors: RwLock<HashMap<TakeId, Arc<window::Descriptors>>>,
+    /// Inverted lists over the descriptors (see [`ann`]; built by a load, kept up by the
+    /// writes under the `descriptors` lock).
+    ann: RwLock<Option<ann::WindowAnn>>,
+    /// Held by whoever builds lists for `ann`, so two builds never race.
+    ann_build: std::sync::Mutex<()>,
+    /// How the lists are built.
+    ann_config: ann::AnnConfig,
     /// Feature rows of the takes used last, for refinement (see [`resident::FeatureCache`]).
     rows: std::sync::Mutex<resident::FeatureCache>,
     /// A background load's state.
@@ -380,6 +388,9 @@ impl Index {
             names: Default::default(),
             postings: Default::default(),
             descriptors: Default::default(),
+            ann: Default::default(),
+            ann_build: Default::default(),
+            ann_config: Default::default(),
             rows: std::sync::Mutex::new(resident::FeatureCache::new(
                 resident::default_max_feature_memory_bytes() as usize,
             )),
@@ -686,19 +697,30 @@ impl Index {
             }
         }
         self.names.write().expect("names").insert(id, p.meta.name);
-        let d = window::Descriptors::take_from(&mut features);
-        self.descriptors
-            .write()
-            .expect("descriptors")
-            .insert(id, Arc::new(d));
+        let d = Arc::new(window::Descriptors::take_from(&mut features));
+        {
+            // The lists change under the descriptors' lock, as a rebuild installs its own.
+            let mut held = self.descriptors.write().expect("descriptors");
+            if let Some(a) = self.ann.write().expect("ann").as_mut() {
+                a.added(id, &d);
+            }
+            held.insert(id, d);
+        }
         self.rows.lock().expect("rows").put(id, Arc::new(features));
+        self.maintain_ann();
         Ok(id)
     }
 
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
         self.names.write().expect("names").remove(&id);
-        self.descriptors.write().expect("descriptors").remove(&id);
+        {
+            let mut held = self.descriptors.write().expect("descriptors");
+            if let (Some(d), Some(a)) = (held.remove(&id), self.ann.write().expect("ann").as_mut())
+            {
+                a.removed(id, &d);
+            }
+        }
         self.rows.lock().expect("rows").remove(id);
         self.cache
             .write()
@@ -725,6 +747,7 @@ impl Index {
         if self.load.phase() == resident::Phase::Idle {
             self.load.set(resident::Phase::Loaded);
         }
+        self.rebuild_ann();
         Ok(())
     }
 
@@ -757,6 +780,8 @@ impl Index {
             self.load_descriptors()?;
             before_loaded();
             self.load.set(resident::Phase::Loaded);
+            // Searches meanwhile scan the windows exactly.
+            self.rebuild_ann();
             Ok(())
         };
         run().inspect_err(|e| self.load.fail(e.to_string()))
@@ -1289,7 +1314,16 @@ impl Index {
             let admitted = (held.iter())
                 .filter(|(id, _)| params.admits(**id))
                 .map(|(id, x)| (*id, x.as_ref()));
-            if keep.is_empty() {
+            // The lists where the query's length has them; exactly for a restricted set.
+            let by_ann = (keep.is_empty() && params.only.is_none())
+                .then(|| self.ann.read().expect("ann"))
+                .and_then(|a| {
+                    a.as_ref()?
+                        .nearest(qf, &held, |id| params.admits(id), rp.window_candidates)
+                });
+            if let Some(near) = by_ann {
+                near
+            } else if keep.is_empty() {
                 window::nearest(qf, admitted, rp.window_candidates)
             } else {
                 window::nearest_masked(qf, admitted, rp.window_candidates, &keep)

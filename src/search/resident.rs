@@ -310,6 +310,50 @@ mod tests {
             .collect()
     }
 
+    /// The window lists (issue 28, `ann.rs`) are built by a load and kept up by the writes: a
+    /// deleted take leaves them at once and is never a candidate or a hit, an upload is in
+    /// them at once; a store opened again (its descriptors decoded from the stored frames)
+    /// builds lists that answer exactly as another opening's do.
+    #[test]
+    fn window_lists_follow_the_writes_and_are_rebuilt_at_load() {
+        use crate::search::ann::AnnConfig;
+        let (_, takes) = fixture();
+        let (_tmp, built) = stored();
+        let every = AnnConfig {
+            exact_below: 1,
+            probe: 2,
+            ..Default::default()
+        };
+        let open = || {
+            let mut i = Index::open(built.store().clone()).unwrap();
+            i.set_ann_config(every);
+            i.preload().unwrap();
+            i
+        };
+        let (index, twin) = (open(), open());
+        let before = index.ann_stats().unwrap();
+        assert!(before.windows > 0 && !before.scales.is_empty(), "{before:?}");
+        let q = index.query_of_take(&window(&takes[1], 100..340), None).unwrap();
+        let near = index.window_nearest(&q.features, 6, false);
+        assert_eq!(near, twin.window_nearest(&q.features, 6, false));
+        let exact = index.window_nearest(&q.features, 6, true);
+        assert_eq!(near[0].take, exact[0].take, "{near:?} {exact:?}");
+        // Deleted: out of the lists, never a candidate nor a hit.
+        let top = near[0].take;
+        assert!(index.delete(top).unwrap());
+        assert!(index.ann_stats().unwrap().windows < before.windows);
+        let sigs = index.signatures(&q.leaves);
+        let res = index.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+        assert!(res.hits.iter().all(|h| h.take != top), "{:?}", res.hits);
+        let near = index.window_nearest(&q.features, 12, false);
+        assert!(near.iter().all(|n| n.take != top), "{near:?}");
+        // Uploaded again: in the lists at once, the nearest take.
+        let id = index.add_take(&takes[1], "again", None).unwrap();
+        assert_eq!(index.ann_stats().unwrap().windows, before.windows);
+        let near = index.window_nearest(&q.features, 3, false);
+        assert!(near.iter().any(|n| n.take == id), "{near:?}");
+    }
+
     #[test]
     fn refined_hits_are_the_same_from_the_cache_and_decoded_from_the_frames() {
         let (_tmp, built) = stored();

@@ -14,7 +14,8 @@
 //! [`nearest`] describes the whole query the same way, scans the windows of the length nearest
 //! the query's (brute force, `windows × 2d` per query) and returns the best window of each of
 //! the nearest takes; [`super::Index::search_with`] unions them with the index's candidates
-//! before refinement.
+//! before refinement. At scale the index asks [`super::ann`]'s inverted lists instead, which
+//! scan a few percent of the windows; this scan stays the answer below their threshold.
 //!
 //! Memory: a window holds `2d` f32s; at `r` rows per second a length of `s` seconds has about
 //! `2 / s` windows per second of motion, so the five lengths (1, 2, 4, 8, 16 s) hold about

@@ -135,6 +135,14 @@ pub struct BenchSearchArgs {
     #[arg(long)]
     pub sketch_candidates: Option<usize>,
 
+    /// Window lists scanned per query at scale (default: the library's).
+    #[arg(long)]
+    pub ann_probe: Option<usize>,
+    /// Window lengths with fewer windows than this are scanned exactly, not by lists
+    /// (default: the library's).
+    #[arg(long)]
+    pub ann_exact_below: Option<usize>,
+
     /// Window-candidate counts the class retrieval also tries refinement with, comma-separated.
     #[arg(long, value_delimiter = ',')]
     pub window_sweep: Vec<usize>,
@@ -384,6 +392,12 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 features: feature_options(&args)?,
                 window_sweep: args.window_sweep.clone(),
                 dtw_warp: args.dtw_warp_weight,
+                ann: {
+                    let mut a = mocapdb::search::ann::AnnConfig::default();
+                    a.probe = args.ann_probe.unwrap_or(a.probe);
+                    a.exact_below = args.ann_exact_below.unwrap_or(a.exact_below);
+                    a
+                },
                 ..Default::default()
             };
             Some(run(

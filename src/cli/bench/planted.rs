@@ -309,23 +309,68 @@ pub fn train_model(takes: &[Take]) -> Result<Vec<u8>> {
 }
 
 /// Brute-force DTW's latency over the stored takes' trajectories `texts` (feature rows of `d`
-/// values), for the first `cfg.scale_dtw_queries` planted queries.
+/// values, of the takes `text_ids`), for the first `cfg.scale_dtw_queries` planted queries,
+/// and the share of DTW's top 5 takes among the refined search's candidates.
 fn dtw_latency(
     index: &Index,
     planted: &[Planted],
-    texts: &[Vec<f32>],
+    (texts, text_ids): (&[Vec<f32>], &[TakeId]),
     d: usize,
     cfg: &BenchConfig,
-) -> Result<Latency> {
+) -> Result<(Latency, Option<f64>)> {
     let refs: Vec<&[f32]> = texts.iter().map(|t| t.as_slice()).collect();
     let mut dlat = Vec::new();
+    let (mut found, mut wanted) = (0usize, 0usize);
+    let params = SearchParams {
+        refine: Some(cfg.refine.clone()),
+        ..Default::default()
+    };
     for p in planted.iter().take(cfg.scale_dtw_queries) {
         let t0 = Instant::now();
         let qt = trajectories(index, std::slice::from_ref(&p.query))?.remove(0);
-        let _ = dtw::search(&qt, &refs, d, cfg.dtw_warp);
+        let ranked = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         dlat.push(ms(t0));
+        let (res, _, _) = timed_search(index, &p.query, &params)?;
+        let cands = res.stats.refine.map(|r| r.candidate_takes).unwrap_or_default();
+        for r in ranked.iter().take(5) {
+            wanted += 1;
+            found += usize::from(cands.contains(&text_ids[r.0]));
+        }
     }
-    Ok(Latency::of(dlat))
+    let share = (wanted > 0).then(|| found as f64 / wanted as f64);
+    Ok((Latency::of(dlat), share))
+}
+
+/// The window candidates of each planted query by the lists and by the exact scan: the mean
+/// share of the exact scan's takes the lists return, and both latencies.
+fn window_recall(
+    index: &Index,
+    planted: &[Planted],
+    m: usize,
+) -> Result<(f64, Latency, Latency)> {
+    let (mut recall, mut ann_ms, mut exact_ms) = (0.0, Vec::new(), Vec::new());
+    for p in planted {
+        let q = index.query_of_take(&p.query, None)?;
+        let t0 = Instant::now();
+        let ann = index.window_nearest(&q.features, m, false);
+        ann_ms.push(ms(t0));
+        let t1 = Instant::now();
+        let exact = index.window_nearest(&q.features, m, true);
+        exact_ms.push(ms(t1));
+        let got = exact.iter().filter(|e| ann.iter().any(|a| a.take == e.take));
+        recall += got.count() as f64 / exact.len().max(1) as f64;
+    }
+    let n = planted.len().max(1) as f64;
+    Ok((recall / n, Latency::of(ann_ms), Latency::of(exact_ms)))
+}
+
+/// The process's resident memory (`VmRSS`, bytes; 0 where /proc is not there).
+fn rss_bytes() -> u64 {
+    let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    (s.lines())
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        .map_or(0, |kb| kb * 1024)
 }
 
 /// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
@@ -342,8 +387,10 @@ fn scale(
     let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
     index.set_feature_fps(cfg.feature_fps);
     index.set_feature_options(&cfg.features);
+    index.set_ann_config(cfg.ann);
     let d = index.feature_spec().dims();
     let mut ids = Vec::new();
+    let mut text_ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
     let mut texts: Vec<Vec<f32>> = Vec::new();
     let keep_traj = cfg.scale_dtw_queries > 0;
@@ -387,6 +434,7 @@ fn scale(
             frames += n;
             if keep_traj {
                 texts.push(traj);
+                text_ids.push(id);
             }
         }
         round += 1;
@@ -405,7 +453,14 @@ fn scale(
         "index at scale, postings read from sled",
         None,
     )?;
+    let t0 = Instant::now();
     index.preload()?;
+    let preload_seconds = t0.elapsed().as_secs_f64();
+    let rss_after_preload = rss_bytes();
+    // The lists' build alone: again, as the preload made them.
+    let t0 = Instant::now();
+    index.rebuild_window_lists();
+    let ann_build_seconds = t0.elapsed().as_secs_f64();
     let family = |id: TakeId, source: usize| family_of.get(&id) == Some(&source);
     let (quality, family_recall_at_1) = evaluate(
         &index,
@@ -426,7 +481,10 @@ fn scale(
         "index + refine at scale",
         Some(&family),
     )?;
-    let dtw_latency = dtw_latency(&index, planted, &texts, d, cfg)?;
+    let (window_recall, window_ann_latency, window_exact_latency) =
+        window_recall(&index, planted, cfg.refine.window_candidates)?;
+    let (dtw_latency, dtw_top5_in_candidates) =
+        dtw_latency(&index, planted, (&texts, &text_ids), d, cfg)?;
     Ok(ScaleReport {
         frames,
         takes: family_of.len(),
@@ -441,6 +499,14 @@ fn scale(
         refined: Some(refined),
         feature_memory: index.feature_memory(),
         sled_quality,
+        ann: index.ann_stats(),
+        preload_seconds,
+        ann_build_seconds,
+        window_recall,
+        window_ann_latency,
+        window_exact_latency,
+        dtw_top5_in_candidates,
+        rss_after_preload,
     })
 }
 

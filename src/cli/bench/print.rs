@@ -171,6 +171,21 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
         writeln!(stdout, "  {}", quality_line(&s.sled_quality))?;
         writeln!(
             stdout,
+            "  window lists: {:?}; preload {:.1} s, lists alone {:.1} s; RSS after preload {:.0} MB",
+            s.ann, s.preload_seconds, s.ann_build_seconds, s.rss_after_preload as f64 / 1e6
+        )?;
+        writeln!(
+            stdout,
+            "  window candidates: the lists return {:.3} of the exact scan's takes; {:.2}/{:.2} ms by the lists, {:.2}/{:.2} ms exact (median/p99); DTW's top 5 among the refined candidates: {}",
+            s.window_recall,
+            s.window_ann_latency.median_ms,
+            s.window_ann_latency.p99_ms,
+            s.window_exact_latency.median_ms,
+            s.window_exact_latency.p99_ms,
+            s.dtw_top5_in_candidates.map_or("-".into(), |v| format!("{v:.3}"))
+        )?;
+        writeln!(
+            stdout,
             "  recall@1 counting augmented copies of the source: {:.3}{}",
             s.family_recall_at_1,
             s.refined_family_recall_at_1

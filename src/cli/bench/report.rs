@@ -39,6 +39,8 @@ pub struct BenchConfig {
     pub window_sweep: Vec<usize>,
     /// The DTW baseline's warp weight ([`dtw::PLAIN`]: plain DTW).
     pub dtw_warp: f32,
+    /// How the window lists are built and searched at scale (issue 28).
+    pub ann: mocapdb::search::ann::AnnConfig,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
 }
@@ -65,6 +67,7 @@ impl Default for BenchConfig {
             candidate_sweep: vec![16, 32, 128],
             window_sweep: Vec::new(),
             dtw_warp: dtw::PLAIN,
+            ann: Default::default(),
             workdir: std::env::temp_dir(),
         }
     }
@@ -248,6 +251,20 @@ pub struct ScaleReport {
     pub dtw_queries: usize,
     pub dtw_latency: Latency,
     pub speedup_median: f64,
+    /// The window lists after the preload, and the preload's time (postings, descriptors and
+    /// lists) and the lists' build alone (s).
+    pub ann: Option<mocapdb::search::ann::AnnStats>,
+    pub preload_seconds: f64,
+    pub ann_build_seconds: f64,
+    /// Per query, the share of the exact scan's window candidates the lists return (mean).
+    pub window_recall: f64,
+    /// The window candidates' time by the lists and by the exact scan, per query.
+    pub window_ann_latency: Latency,
+    pub window_exact_latency: Latency,
+    /// Of DTW's top 5 takes, the share among the refined search's candidates (DTW queries).
+    pub dtw_top5_in_candidates: Option<f64>,
+    /// The process's resident memory after the preload (bytes; `VmRSS`).
+    pub rss_after_preload: u64,
 }
 
 #[derive(Debug, Clone, Default, Serialize)]
