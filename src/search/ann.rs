@@ -28,8 +28,9 @@
 //! (`SearchParams::only`), the exact scan runs as before, so small stores answer exactly what
 //! they did.
 //!
-//! Memory: per indexed window `2d` bytes of codes, its take (4 bytes) and its place (4), so 80
-//! bytes for the CMU model's `d` = 36, plus the centroids (`k · 2d · 4`): [`WindowAnn::bytes`].
+//! Memory: per indexed window `2d` bytes of codes, its take (4 bytes) and its place (4), plus the
+//! lists' spare capacity and the centroids (`k · 2d · 4`): [`WindowAnn::bytes`], about 100 bytes
+//! a window and 3 bytes a stored frame for the CMU BVH model at 120 fps (BENCHMARKS.md).
 
 use super::dtw::sq_dist;
 use super::refine::Features;
@@ -533,7 +534,10 @@ mod tests {
                 assert!(g.distance >= exact(&q, &own, 1)[0].distance - 1e-3, "{g:?}");
             }
             wanted += want.len();
-            found += want.iter().filter(|w| got.iter().any(|g| g.take == w.take)).count();
+            found += want
+                .iter()
+                .filter(|w| got.iter().any(|g| g.take == w.take))
+                .count();
         }
         let recall = found as f64 / wanted as f64;
         assert!(recall >= 0.9, "recall {recall}");
@@ -547,8 +551,14 @@ mod tests {
             },
         );
         let q = query(2.0, 0.4);
-        let (got, want) = (all.nearest(&q, &h, |_| true, 10).unwrap(), exact(&q, &h, 10));
-        assert_eq!((got[0].take, got[0].distance), (want[0].take, want[0].distance));
+        let (got, want) = (
+            all.nearest(&q, &h, |_| true, 10).unwrap(),
+            exact(&q, &h, 10),
+        );
+        assert_eq!(
+            (got[0].take, got[0].distance),
+            (want[0].take, want[0].distance)
+        );
     }
 
     /// A removed take is never returned, an added one is found, and the counts follow.
@@ -588,7 +598,10 @@ mod tests {
         let (a, b) = (WindowAnn::build(&h, cfg()), WindowAnn::build(&h, cfg()));
         for k in 0..6 {
             let q = query(k as f32, 0.3 * k as f32);
-            assert_eq!(a.nearest(&q, &h, |_| true, 8), b.nearest(&q, &h, |_| true, 8));
+            assert_eq!(
+                a.nearest(&q, &h, |_| true, 8),
+                b.nearest(&q, &h, |_| true, 8)
+            );
         }
         let mut now = h.clone();
         let moved = now.remove(&7).unwrap();

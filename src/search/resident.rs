@@ -332,8 +332,13 @@ mod tests {
         };
         let (index, twin) = (open(), open());
         let before = index.ann_stats().unwrap();
-        assert!(before.windows > 0 && !before.scales.is_empty(), "{before:?}");
-        let q = index.query_of_take(&window(&takes[1], 100..340), None).unwrap();
+        assert!(
+            before.windows > 0 && !before.scales.is_empty(),
+            "{before:?}"
+        );
+        let q = index
+            .query_of_take(&window(&takes[1], 100..340), None)
+            .unwrap();
         let near = index.window_nearest(&q.features, 6, false);
         assert_eq!(near, twin.window_nearest(&q.features, 6, false));
         let exact = index.window_nearest(&q.features, 6, true);
@@ -343,7 +348,9 @@ mod tests {
         assert!(index.delete(top).unwrap());
         assert!(index.ann_stats().unwrap().windows < before.windows);
         let sigs = index.signatures(&q.leaves);
-        let res = index.search_with(&sigs, Some(&q.features), &refined()).unwrap();
+        let res = index
+            .search_with(&sigs, Some(&q.features), &refined())
+            .unwrap();
         assert!(res.hits.iter().all(|h| h.take != top), "{:?}", res.hits);
         let near = index.window_nearest(&q.features, 12, false);
         assert!(near.iter().all(|n| n.take != top), "{near:?}");

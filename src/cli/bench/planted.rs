@@ -331,7 +331,11 @@ fn dtw_latency(
         let ranked = dtw::search(&qt, &refs, d, cfg.dtw_warp);
         dlat.push(ms(t0));
         let (res, _, _) = timed_search(index, &p.query, &params)?;
-        let cands = res.stats.refine.map(|r| r.candidate_takes).unwrap_or_default();
+        let cands = res
+            .stats
+            .refine
+            .map(|r| r.candidate_takes)
+            .unwrap_or_default();
         for r in ranked.iter().take(5) {
             wanted += 1;
             found += usize::from(cands.contains(&text_ids[r.0]));
@@ -343,11 +347,7 @@ fn dtw_latency(
 
 /// The window candidates of each planted query by the lists and by the exact scan: the mean
 /// share of the exact scan's takes the lists return, and both latencies.
-fn window_recall(
-    index: &Index,
-    planted: &[Planted],
-    m: usize,
-) -> Result<(f64, Latency, Latency)> {
+fn window_recall(index: &Index, planted: &[Planted], m: usize) -> Result<(f64, Latency, Latency)> {
     let (mut recall, mut ann_ms, mut exact_ms) = (0.0, Vec::new(), Vec::new());
     for p in planted {
         let q = index.query_of_take(&p.query, None)?;
@@ -357,7 +357,9 @@ fn window_recall(
         let t1 = Instant::now();
         let exact = index.window_nearest(&q.features, m, true);
         exact_ms.push(ms(t1));
-        let got = exact.iter().filter(|e| ann.iter().any(|a| a.take == e.take));
+        let got = exact
+            .iter()
+            .filter(|e| ann.iter().any(|a| a.take == e.take));
         recall += got.count() as f64 / exact.len().max(1) as f64;
     }
     let n = planted.len().max(1) as f64;
