@@ -71,7 +71,7 @@ impl Index {
     }
 
     /// After a write: trains the window lists again when due ([`super::ann::WindowAnn::due`]:
-    /// a length reached the threshold or grew 4-fold), in the writer (seconds at 25M frames,
+    /// a length reached the threshold or grew 4-fold), in the writer (20-40 s at 25M frames,
     /// rarely); skipped while another build runs (the next write tries again).
     pub(super) fn maintain_ann(&self) {
         let due = (self.ann.read().expect("ann").as_ref()).is_some_and(|a| a.due());
