@@ -366,6 +366,39 @@ fn window_recall(index: &Index, planted: &[Planted], m: usize) -> Result<(f64, L
     Ok((recall / n, Latency::of(ann_ms), Latency::of(exact_ms)))
 }
 
+/// Preloads `index`: the preload's time (s), the resident memory then (bytes), and the time
+/// of building the window lists again alone (s), as the preload built them.
+fn preload_timed(index: &Index) -> Result<(f64, u64, f64)> {
+    let t0 = Instant::now();
+    index.preload()?;
+    let preload = t0.elapsed().as_secs_f64();
+    let rss = rss_bytes();
+    let t0 = Instant::now();
+    index.rebuild_window_lists();
+    Ok((preload, rss, t0.elapsed().as_secs_f64()))
+}
+
+/// The window lists' figures at scale: `timed` from [`preload_timed`], then the lists' recall
+/// and time against the exact scan ([`window_recall`]).
+fn lists_figures(
+    index: &Index,
+    planted: &[Planted],
+    cfg: &BenchConfig,
+    (preload_seconds, rss_after_preload, ann_build_seconds): (f64, u64, f64),
+) -> Result<ListsFigures> {
+    let (window_recall, window_ann_latency, window_exact_latency) =
+        window_recall(index, planted, cfg.refine.window_candidates)?;
+    Ok(ListsFigures {
+        ann: index.ann_stats(),
+        preload_seconds,
+        ann_build_seconds,
+        window_recall,
+        window_ann_latency,
+        window_exact_latency,
+        rss_after_preload,
+    })
+}
+
 /// The process's resident memory (`VmRSS`, bytes; 0 where /proc is not there).
 fn rss_bytes() -> u64 {
     let s = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
@@ -455,14 +488,7 @@ fn scale(
         "index at scale, postings read from sled",
         None,
     )?;
-    let t0 = Instant::now();
-    index.preload()?;
-    let preload_seconds = t0.elapsed().as_secs_f64();
-    let rss_after_preload = rss_bytes();
-    // The lists' build alone: again, as the preload made them.
-    let t0 = Instant::now();
-    index.rebuild_window_lists();
-    let ann_build_seconds = t0.elapsed().as_secs_f64();
+    let timed = preload_timed(&index)?;
     let family = |id: TakeId, source: usize| family_of.get(&id) == Some(&source);
     let (quality, family_recall_at_1) = evaluate(
         &index,
@@ -483,10 +509,8 @@ fn scale(
         "index + refine at scale",
         Some(&family),
     )?;
-    let (window_recall, window_ann_latency, window_exact_latency) =
-        window_recall(&index, planted, cfg.refine.window_candidates)?;
-    let (dtw_latency, dtw_top5_in_candidates) =
-        dtw_latency(&index, planted, (&texts, &text_ids), d, cfg)?;
+    let lists = lists_figures(&index, planted, cfg, timed)?;
+    let (dtw_latency, dtw_top5) = dtw_latency(&index, planted, (&texts, &text_ids), d, cfg)?;
     Ok(ScaleReport {
         frames,
         takes: family_of.len(),
@@ -501,14 +525,8 @@ fn scale(
         refined: Some(refined),
         feature_memory: index.feature_memory(),
         sled_quality,
-        ann: index.ann_stats(),
-        preload_seconds,
-        ann_build_seconds,
-        window_recall,
-        window_ann_latency,
-        window_exact_latency,
-        dtw_top5_in_candidates,
-        rss_after_preload,
+        lists,
+        dtw_top5_in_candidates: dtw_top5,
     })
 }
 

@@ -172,16 +172,19 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
         writeln!(
             stdout,
             "  window lists: {:?}; preload {:.1} s, lists alone {:.1} s; RSS after preload {:.0} MB",
-            s.ann, s.preload_seconds, s.ann_build_seconds, s.rss_after_preload as f64 / 1e6
+            s.lists.ann,
+            s.lists.preload_seconds,
+            s.lists.ann_build_seconds,
+            s.lists.rss_after_preload as f64 / 1e6
         )?;
         writeln!(
             stdout,
             "  window candidates: the lists return {:.3} of the exact scan's takes; {:.2}/{:.2} ms by the lists, {:.2}/{:.2} ms exact (median/p99); DTW's top 5 among the refined candidates: {}",
-            s.window_recall,
-            s.window_ann_latency.median_ms,
-            s.window_ann_latency.p99_ms,
-            s.window_exact_latency.median_ms,
-            s.window_exact_latency.p99_ms,
+            s.lists.window_recall,
+            s.lists.window_ann_latency.median_ms,
+            s.lists.window_ann_latency.p99_ms,
+            s.lists.window_exact_latency.median_ms,
+            s.lists.window_exact_latency.p99_ms,
             s.dtw_top5_in_candidates.map_or("-".into(), |v| format!("{v:.3}"))
         )?;
         writeln!(

@@ -251,6 +251,15 @@ pub struct ScaleReport {
     pub dtw_queries: usize,
     pub dtw_latency: Latency,
     pub speedup_median: f64,
+    /// The window lists at scale (issue 28).
+    pub lists: ListsFigures,
+    /// Of DTW's top 5 takes, the share among the refined search's candidates (DTW queries).
+    pub dtw_top5_in_candidates: Option<f64>,
+}
+
+/// The window lists at scale (issue 28).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ListsFigures {
     /// The window lists after the preload, and the preload's time (postings, descriptors and
     /// lists) and the lists' build alone (s).
     pub ann: Option<mocapdb::search::ann::AnnStats>,
@@ -261,8 +270,6 @@ pub struct ScaleReport {
     /// The window candidates' time by the lists and by the exact scan, per query.
     pub window_ann_latency: Latency,
     pub window_exact_latency: Latency,
-    /// Of DTW's top 5 takes, the share among the refined search's candidates (DTW queries).
-    pub dtw_top5_in_candidates: Option<f64>,
     /// The process's resident memory after the preload (bytes; `VmRSS`).
     pub rss_after_preload: u64,
 }
