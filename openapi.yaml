@@ -986,7 +986,7 @@ components:
           enum: [idle, loading_postings, loading_features, loaded, failed]
           description: "Where the background load of the indexes is (the least advanced body's): `loading_postings` (every search waits), `loading_features` (refined searches wait), `loaded`, `idle` (nothing loaded; searches read the store). A search waits up to 10 s for what it needs, then is answered 503 `loading` with `Retry-After`. A failed load makes this answer 503."
         features_takes_loaded: {type: integer, description: "Takes whose window descriptors are made, every body's."}
-        features_takes: {type: integer, description: "Takes the load makes descriptors for, every body's."}
+        features_takes: {type: integer, description: "Takes stored when the load began making descriptors, every body's (those given descriptors when written count as made)."}
     RetrainRequest:
       type: object
       additionalProperties: false

@@ -894,16 +894,21 @@ impl Index {
     /// frames one take per thread at a time (the memory of a decoded take per thread, not of
     /// all; the rows go to the cache), with the load's progress.
     fn load_descriptors(&self) -> Result<()> {
-        let missing: Vec<TakeId> = {
+        // Progress counts every stored take, those given descriptors when they were written
+        // (a first start's bootstrap, uploads before the load) already done.
+        let (missing, total): (Vec<TakeId>, usize) = {
             let d = self.descriptors.read().expect("descriptors");
-            (self.store.takes()?.into_iter())
+            let stored = self.store.takes()?;
+            let total = stored.len();
+            let missing = (stored.into_iter())
                 .map(|t| t.0)
                 .filter(|id| !d.contains_key(id))
-                .collect()
+                .collect();
+            (missing, total)
         };
-        let total = missing.len();
-        let done = std::sync::atomic::AtomicUsize::new(0);
-        self.load.progress(0, total);
+        let done = std::sync::atomic::AtomicUsize::new(total - missing.len());
+        self.load
+            .progress(done.load(std::sync::atomic::Ordering::Relaxed), total);
         missing.par_iter().try_for_each(|&id| {
             if let Some(f) = self.decode_features(id)? {
                 self.keep_features(id, f)?;

@@ -158,9 +158,10 @@ impl Phase {
 pub struct LoadStatus {
     /// Where the load is.
     pub phase: Phase,
-    /// Takes whose descriptors are made, of [`LoadStatus::takes`].
+    /// Takes whose descriptors are made, of [`LoadStatus::takes`] (those made when the take
+    /// was written count from the start).
     pub takes_loaded: usize,
-    /// Takes the load makes descriptors for (those stored when it began its second part).
+    /// Takes stored when the load began its second part.
     pub takes: usize,
     /// Why the load failed.
     pub error: Option<String>,
@@ -359,6 +360,23 @@ mod tests {
         assert_eq!(index.ann_stats().unwrap().windows, before.windows);
         let near = index.window_nearest(&q.features, 3, false);
         assert!(near.iter().any(|n| n.take == id), "{near:?}");
+    }
+
+    #[test]
+    fn the_load_counts_every_stored_take_those_written_in_process_included() {
+        let (_tmp, built) = stored();
+        // Every take got its descriptors when it was written (a first start's bootstrap).
+        built.preload().unwrap();
+        let st = built.load_status();
+        assert_eq!((st.takes_loaded, st.takes), (12, 12), "{st:?}");
+        // Opened afresh, the load makes them all.
+        let fresh = Index::open(built.store().clone()).unwrap();
+        fresh.preload().unwrap();
+        let st = fresh.load_status();
+        assert_eq!(
+            (st.phase, st.takes_loaded, st.takes),
+            (Phase::Loaded, 12, 12)
+        );
     }
 
     #[test]
