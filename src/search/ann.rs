@@ -28,9 +28,10 @@
 //! (`SearchParams::only`), the exact scan runs as before, so small stores answer exactly what
 //! they did.
 //!
-//! Memory: per indexed window `2d` bytes of codes, its take (4 bytes) and its place (4), plus the
-//! lists' spare capacity and the centroids (`k · 2d · 4`): [`WindowAnn::bytes`], about 100 bytes
-//! a window and 3 bytes a stored frame for the CMU BVH model at 120 fps (BENCHMARKS.md).
+//! Memory: per indexed window `2d` bytes of codes, its take (4 bytes) and its place (4) (each
+//! list sized to its windows when built; uploads grow it by doubling), plus the centroids
+//! (`k · 2d · 4`): [`WindowAnn::bytes`], about 73 bytes a window and 1.6 bytes a stored frame
+//! at 2.5M frames for the CMU BVH model at 120 fps (BENCHMARKS.md).
 
 use super::dtw::sq_dist;
 use super::refine::Features;
@@ -200,6 +201,17 @@ impl Ivf {
                 (nearest_centroid(&ivf.centroids, v), ivf.code(v))
             })
             .collect();
+        // Each list sized to what it holds: pushed one by one, the lists kept a third of their
+        // bytes as spare capacity (BENCHMARKS.md, "Sublinear window candidates").
+        let mut sizes = vec![0usize; k];
+        for (c, _) in &placed {
+            sizes[*c] += 1;
+        }
+        for (l, &n) in ivf.lists.iter_mut().zip(&sizes) {
+            l.takes.reserve_exact(n);
+            l.at.reserve_exact(n);
+            l.codes.reserve_exact(n * dim);
+        }
         for (&(t, w), (c, code)) in windows.iter().zip(placed) {
             ivf.push(c, t, w, &code);
         }
