@@ -906,9 +906,9 @@ impl Index {
                 .collect();
             (missing, total)
         };
-        let done = std::sync::atomic::AtomicUsize::new(total - missing.len());
-        self.load
-            .progress(done.load(std::sync::atomic::Ordering::Relaxed), total);
+        let already = total - missing.len();
+        let done = std::sync::atomic::AtomicUsize::new(already);
+        self.load.progress(already, total);
         missing.par_iter().try_for_each(|&id| {
             if let Some(f) = self.decode_features(id)? {
                 self.keep_features(id, f)?;
