@@ -37,6 +37,14 @@
 //! compressed take, bounded by the upload limit), and 4 bytes per archived take (the ids
 //! checked at the end); the HTTP side adds its channel (`http::backup`). A restore holds one
 //! record and a batch of at most 16 MiB.
+//!
+//! **A restore is all or nothing, across a crash.** The stores are built and checked in
+//! `<target>.restoring`, which then gets a [`RESTORED`] mark (written and synced) before
+//! anything moves; the moves are two renames (the other bodies' folder, then the first body's
+//! store). A crash before the mark leaves a build that [`recover`] removes; one after it leaves
+//! a restore that [`recover`] finishes, whichever rename it stopped at. [`recover`] runs in every
+//! [`Store::open`] of the target and at the start of every restore, so no service ever opens
+//! the other bodies of a restore without its first store, or the reverse.
 
 use super::archive::{self, ArchiveError, Entry};
 use super::compact::{walk_trees, Loader};
@@ -466,6 +474,13 @@ fn refuse_nonempty(dir: &Path) -> Result<()> {
 pub fn restore(archive_path: &Path, target: &Path) -> Result<Restored> {
     let start = std::time::Instant::now();
     let bodies = sibling(target, ".bodies");
+    if recover(target)? {
+        return Err(StoreError::Archive(ArchiveError::Manifest(format!(
+            "an earlier restore into {} was interrupted after its stores were checked, and has \
+             now been finished: that restore is in place (move it away to restore again)",
+            target.display()
+        ))));
+    }
     refuse_nonempty(target)?;
     refuse_nonempty(&bodies)?;
     let checked = verify(archive_path)?;
@@ -476,10 +491,6 @@ pub fn restore(archive_path: &Path, target: &Path) -> Result<Restored> {
     std::fs::create_dir_all(&parent).map_err(io)?;
     super::Space::default().check_times(&parent, checked.bytes, RESTORE_WRITE_FACTOR)?;
     let tmp = sibling(target, ".restoring");
-    if tmp.exists() {
-        tracing::warn!(folder = %tmp.display(), "removing what an interrupted restore left");
-        std::fs::remove_dir_all(&tmp).map_err(io)?;
-    }
     std::fs::create_dir_all(&tmp).map_err(io)?;
     let built = load(archive_path, &checked.manifest, &tmp);
     let stores = match built {
@@ -489,24 +500,79 @@ pub fn restore(archive_path: &Path, target: &Path) -> Result<Restored> {
             return Err(e);
         }
     };
-    // Into place: the other bodies first, the first body's store last (it is what a service
-    // opens, so a target that exists is a whole restore).
-    let moved = (|| -> std::io::Result<()> {
-        if tmp.join("bodies").exists() {
-            let _ = std::fs::remove_dir(&bodies);
-            std::fs::rename(tmp.join("bodies"), &bodies)?;
-        }
-        let _ = std::fs::remove_dir(target);
-        std::fs::rename(tmp.join("store"), target)?;
-        std::fs::remove_dir_all(&tmp)?;
-        std::fs::File::open(&parent)?.sync_all()
-    })();
-    moved.map_err(io)?;
+    mark_restored(&tmp).map_err(io)?;
+    finish(&tmp, target)?;
     Ok(Restored {
         stores,
         archive_bytes: checked.bytes,
         seconds: start.elapsed().as_secs_f64(),
     })
+}
+
+/// The file in `<target>.restoring` that says its stores are all built and checked: from then
+/// on the restore is finished, never undone ([`recover`]).
+pub const RESTORED: &str = "restored";
+
+/// Writes the [`RESTORED`] mark in `tmp` and syncs it and the folder.
+fn mark_restored(tmp: &Path) -> std::io::Result<()> {
+    let mut f = std::fs::File::create(tmp.join(RESTORED))?;
+    f.write_all(b"every store of this folder is built and checked\n")?;
+    f.sync_all()?;
+    std::fs::File::open(tmp)?.sync_all()
+}
+
+/// Moves a marked restore's stores from `tmp` into place: the other bodies first, the first
+/// body's store last (it is what a service opens), each only if still there, so it finishes a
+/// restore stopped at either rename. A destination that holds something else is an error that
+/// names both folders, and nothing moves.
+fn finish(tmp: &Path, target: &Path) -> Result<()> {
+    let bodies = sibling(target, ".bodies");
+    let (built_bodies, built_store) = (tmp.join("bodies"), tmp.join("store"));
+    for (from, to) in [(&built_bodies, &bodies), (&built_store, &target.to_path_buf())] {
+        if from.exists() && std::fs::read_dir(to).is_ok_and(|mut d| d.next().is_some()) {
+            return Err(StoreError::Archive(ArchiveError::Manifest(format!(
+                "a restore checked in {} cannot be finished: {} holds something else (move it away \
+                 and open the store again)",
+                tmp.display(),
+                to.display()
+            ))));
+        }
+    }
+    let moved = (|| -> std::io::Result<()> {
+        if built_bodies.exists() {
+            let _ = std::fs::remove_dir(&bodies);
+            std::fs::rename(&built_bodies, &bodies)?;
+        }
+        if built_store.exists() {
+            let _ = std::fs::remove_dir(target);
+            std::fs::rename(&built_store, target)?;
+        }
+        std::fs::remove_dir_all(tmp)?;
+        match target.parent() {
+            Some(p) if !p.as_os_str().is_empty() => std::fs::File::open(p)?.sync_all(),
+            _ => std::fs::File::open(".")?.sync_all(),
+        }
+    })();
+    moved.map_err(io)
+}
+
+/// Finishes or removes what an interrupted restore into `target` left (`<target>.restoring`):
+/// finished when it has the [`RESTORED`] mark (returns true), removed when it has not (a build
+/// that stopped before its stores were checked; nothing of it was in place). Nothing to do:
+/// false.
+pub fn recover(target: &Path) -> Result<bool> {
+    let tmp = sibling(target, ".restoring");
+    if !tmp.exists() {
+        return Ok(false);
+    }
+    if tmp.join(RESTORED).exists() {
+        tracing::warn!(folder = %tmp.display(), "a restore stopped while moving its checked stores into place: finishing it");
+        finish(&tmp, target)?;
+        return Ok(true);
+    }
+    tracing::warn!(folder = %tmp.display(), "removing what an interrupted restore left");
+    std::fs::remove_dir_all(&tmp).map_err(io)?;
+    Ok(false)
 }
 
 /// Where store `i` of `m` is built under `tmp`.
@@ -835,5 +901,103 @@ mod tests {
         );
         assert_eq!(back.fingerprint().unwrap(), s.fingerprint().unwrap());
         assert_eq!(back.next_take_id(), s.next_take_id());
+    }
+
+    /// An archive of two bodies' stores (the second with a `body.json`), written to
+    /// `<dir>/b.tar`; returns its path and the two source stores.
+    fn two_bodies(dir: &Path) -> (PathBuf, Store, Store) {
+        let (a, b) = (store(&dir.join("a")), store(&dir.join("b")));
+        let body_json = dir.join("body.json");
+        std::fs::write(&body_json, b"{\"name\":\"second\"}").unwrap();
+        let sources = [
+            Source {
+                store: a.clone(),
+                dir: String::new(),
+                body: "first".into(),
+                files: Vec::new(),
+            },
+            Source {
+                store: b.clone(),
+                dir: "second".into(),
+                body: "second".into(),
+                files: vec![body_json],
+            },
+        ];
+        let mut out = Vec::new();
+        write(&sources, &mut out).unwrap();
+        let path = dir.join("b.tar");
+        std::fs::write(&path, out).unwrap();
+        (path, a, b)
+    }
+
+    /// Both restored stores open and hold their sources' takes.
+    fn assert_restored(target: &Path, a: &Store, b: &Store) {
+        let second = sibling(target, ".bodies").join("second");
+        for (path, source) in [(target.to_path_buf(), a), (second.join("store"), b)] {
+            let back = Store::open(&path, false).unwrap();
+            assert_eq!(back.fingerprint().unwrap(), source.fingerprint().unwrap());
+            assert_eq!(back.takes().unwrap(), source.takes().unwrap());
+        }
+        assert!(second.join("body.json").exists());
+        assert!(!sibling(target, ".restoring").exists());
+    }
+
+    #[test]
+    fn a_restore_stopped_between_its_renames_is_finished_by_the_next_open() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, a, b) = two_bodies(dir.path());
+        let target = dir.path().join("restored");
+        let r = restore(&path, &target).unwrap();
+        assert_eq!(r.stores.len(), 2);
+        assert_restored(&target, &a, &b);
+        // The same restore again, stopped after the other bodies moved: the first body's
+        // store is not in place yet, and opening it finishes the restore, not a new store.
+        let again = dir.path().join("again");
+        let tmp = sibling(&again, ".restoring");
+        std::fs::create_dir_all(&tmp).unwrap();
+        let checked = verify(&path).unwrap();
+        load(&path, &checked.manifest, &tmp).unwrap();
+        mark_restored(&tmp).unwrap();
+        std::fs::rename(tmp.join("bodies"), sibling(&again, ".bodies")).unwrap();
+        assert!(!again.exists());
+        assert_restored(&again, &a, &b);
+        // Stopped before either rename: a restore started again finishes it and says so.
+        let third = dir.path().join("third");
+        let tmp = sibling(&third, ".restoring");
+        std::fs::create_dir_all(&tmp).unwrap();
+        load(&path, &checked.manifest, &tmp).unwrap();
+        mark_restored(&tmp).unwrap();
+        let e = restore(&path, &third).unwrap_err().to_string();
+        assert!(e.contains("interrupted") && e.contains("finished"), "{e}");
+        assert_restored(&third, &a, &b);
+    }
+
+    #[test]
+    fn a_restore_stopped_before_its_stores_were_checked_is_removed_and_nothing_opens() {
+        let dir = tempfile::tempdir().unwrap();
+        let (path, a, b) = two_bodies(dir.path());
+        let target = dir.path().join("restored");
+        let tmp = sibling(&target, ".restoring");
+        std::fs::create_dir_all(&tmp).unwrap();
+        let checked = verify(&path).unwrap();
+        load(&path, &checked.manifest, &tmp).unwrap();
+        // No mark: the build is not known whole, so it is removed, not moved into place.
+        assert!(matches!(
+            Store::open(&target, false),
+            Err(StoreError::Missing(_))
+        ));
+        assert!(!tmp.exists() && !sibling(&target, ".bodies").exists());
+        // A marked restore whose destination holds another store is refused, not merged.
+        std::fs::create_dir_all(&tmp).unwrap();
+        load(&path, &checked.manifest, &tmp).unwrap();
+        mark_restored(&tmp).unwrap();
+        drop(Store::open(&dir.path().join("other"), true).unwrap());
+        std::fs::rename(dir.path().join("other"), &target).unwrap();
+        let e = restore(&path, &target).unwrap_err().to_string();
+        assert!(e.contains("cannot be finished"), "{e}");
+        assert!(tmp.join(RESTORED).exists());
+        std::fs::remove_dir_all(&target).unwrap();
+        assert!(recover(&target).unwrap());
+        assert_restored(&target, &a, &b);
     }
 }

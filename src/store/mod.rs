@@ -375,8 +375,11 @@ pub struct Store {
 
 impl Store {
     /// Opens the store at `path`, creating it if `create`; an older layout is upgraded in place,
-    /// a newer one refused. Generations other than the served and previous ones are swept.
+    /// a newer one refused. Generations other than the served and previous ones are swept. A
+    /// restore or a compaction a crash cut short is finished or undone first
+    /// ([`backup::recover`], [`compact::recover`]).
     pub fn open(path: &Path, create: bool) -> Result<Store> {
+        backup::recover(path)?;
         compact::recover(path)?;
         if !create && !path.join("conf").exists() {
             return Err(StoreError::Missing(path.to_path_buf()));
