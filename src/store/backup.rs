@@ -528,7 +528,10 @@ fn mark_restored(tmp: &Path) -> std::io::Result<()> {
 fn finish(tmp: &Path, target: &Path) -> Result<()> {
     let bodies = sibling(target, ".bodies");
     let (built_bodies, built_store) = (tmp.join("bodies"), tmp.join("store"));
-    for (from, to) in [(&built_bodies, &bodies), (&built_store, &target.to_path_buf())] {
+    for (from, to) in [
+        (&built_bodies, &bodies),
+        (&built_store, &target.to_path_buf()),
+    ] {
         if from.exists() && std::fs::read_dir(to).is_ok_and(|mut d| d.next().is_some()) {
             return Err(StoreError::Archive(ArchiveError::Manifest(format!(
                 "a restore checked in {} cannot be finished: {} holds something else (move it away \
