@@ -148,6 +148,43 @@ pub struct Bodies {
     /// Where a new body's store is made (`<store.path>.bodies`) and the id allocator the
     /// stores share; `None`: no body is made at run time (tests, embedded use).
     places: Option<Places>,
+    /// The profiles of the last few label sets frames came with ([`Bodies::of_frame_labels`]).
+    detected: ProfileCache,
+}
+
+/// The profile name ([`crate::profile::BodyProfile::detect`], `None` when none reads them) of
+/// the last [`ProfileCache::ENTRIES`] label sets asked, most recent first. Detection is a pure
+/// function of the labels, so nothing invalidates an entry; a client sends the same labels with
+/// every request of a take, and detecting them was about 2% of the server's CPU on binary
+/// estimate requests (BENCHMARKS "Held at the unheld speed", third pass).
+#[derive(Default)]
+struct ProfileCache(std::sync::Mutex<std::collections::VecDeque<(Vec<String>, Option<String>)>>);
+
+impl ProfileCache {
+    /// Label sets remembered (a handful of bodies, a few clients' rigs).
+    const ENTRIES: usize = 8;
+
+    /// The profile name `labels` read as, detected once per label set while it stays among the
+    /// last [`Self::ENTRIES`].
+    fn name_of(&self, labels: &[String]) -> Option<String> {
+        let lock = || self.0.lock().unwrap_or_else(|p| p.into_inner());
+        {
+            let mut q = lock();
+            if let Some(i) = q.iter().position(|(l, _)| l.as_slice() == labels) {
+                let hit = q.remove(i).expect("a position found");
+                let name = hit.1.clone();
+                q.push_front(hit);
+                return name;
+            }
+        }
+        let name = crate::profile::BodyProfile::detect(labels)
+            .ok()
+            .map(|p| p.name);
+        let mut q = lock();
+        q.push_front((labels.to_vec(), name.clone()));
+        q.truncate(Self::ENTRIES);
+        name
+    }
 }
 
 /// Where a service makes the stores of new bodies.
@@ -245,6 +282,7 @@ impl Bodies {
             list: RwLock::new(list),
             waiting: RwLock::default(),
             places: None,
+            detected: ProfileCache::default(),
         }
     }
 
@@ -517,8 +555,8 @@ impl Bodies {
     /// (whose answer then names the labels it lacks).
     pub fn of_frame_labels(&self, labels: &[String]) -> Arc<Body> {
         let list = self.all();
-        if let Ok(p) = crate::profile::BodyProfile::detect(labels) {
-            if let Some(b) = list.iter().find(|b| b.name == p.name) {
+        if let Some(name) = self.detected.name_of(labels) {
+            if let Some(b) = list.iter().find(|b| b.name == name) {
                 return b.clone();
             }
         }
@@ -563,4 +601,42 @@ pub enum BodyMismatch {
     },
     /// More than one body's marker set is among the labels.
     Several(Vec<String>),
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ProfileCache;
+    use crate::profile::{markers::CMU_MARKERS, skeleton::CANONICAL, BodyProfile};
+
+    fn labels(l: &[&str]) -> Vec<String> {
+        l.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn the_profile_cache_answers_as_detection_does_and_keeps_the_last_few_label_sets() {
+        let cache = ProfileCache::default();
+        let mut sets = vec![
+            labels(&CMU_MARKERS),
+            labels(&CANONICAL),
+            labels(&["a", "b", "c"]),
+        ];
+        // Subsets of the marker set: some read as a profile, some not.
+        for n in [40, 30, 12, 5] {
+            sets.push(labels(&CMU_MARKERS[..n]));
+        }
+        for n in [20, 10] {
+            sets.push(labels(&CANONICAL[..n]));
+        }
+        let detect = |l: &[String]| BodyProfile::detect(l).ok().map(|p| p.name);
+        assert!(sets.iter().any(|l| detect(l).is_some()));
+        assert!(sets.iter().any(|l| detect(l).is_none()));
+        for round in 0..3 {
+            for l in &sets {
+                assert_eq!(cache.name_of(l), detect(l), "round {round}, {l:?}");
+            }
+        }
+        let q = cache.0.lock().unwrap();
+        assert_eq!(q.len(), ProfileCache::ENTRIES);
+        assert_eq!(q[0].0, sets[sets.len() - 1], "the most recent first");
+    }
 }
