@@ -62,6 +62,10 @@ pub struct Options {
     pub make_bodies: bool,
     /// `store.min_free_bytes` of the first store (default: the store's default).
     pub min_free_bytes: Option<u64>,
+    /// Serve the first body as `serve` does at start, its background load begun (searches wait
+    /// this long for it, then are refused), but leave running the load to the test
+    /// (`app.index.get().load()`); overrides `preload`.
+    pub loading_wait: Option<Duration>,
 }
 
 impl Default for Options {
@@ -81,6 +85,7 @@ impl Default for Options {
             extra_bodies: Vec::new(),
             make_bodies: false,
             min_free_bytes: None,
+            loading_wait: None,
         }
     }
 }
@@ -96,8 +101,11 @@ pub async fn spawn_app(opts: Options) -> TestApp {
         store.space().set_min_free_bytes(floor);
     }
     let served = opts.model.clone().unwrap_or_else(model);
-    let index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
-    if opts.preload {
+    let mut index = Index::bind(store, &artifact::to_bytes(&served), None).unwrap();
+    if let Some(wait) = opts.loading_wait {
+        index.set_load_wait(wait);
+        index.begin_load();
+    } else if opts.preload {
         index.preload().unwrap();
     }
     let import = mocapdb::import::ImportOptions::for_model(&index.model);

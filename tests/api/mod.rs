@@ -15,6 +15,7 @@ mod etags;
 mod exports;
 mod helpers;
 mod internal;
+mod loading;
 mod metrics;
 mod originals;
 mod retrain;
