@@ -570,12 +570,17 @@ fn decode_frames<S: Source>(
             commit_raw(&mut st, &x);
             None
         };
-        for (j, &miss) in st.mask.iter().enumerate() {
+        // The world pose the frame committed is what `emit` makes of `x` (the same
+        // `Root::world_of`, or `x` itself for a frame without a root), before its f32 rounding.
+        debug_assert!(st.mask.iter().enumerate().all(|(j, &miss)| miss
+            || emit(root.as_ref(), &x[3 * j..3 * j + 3])
+                == std::array::from_fn(|a| st.x_world[3 * j + a] as f32)));
+        for (&miss, w) in st.mask.iter().zip(st.x_world.chunks_exact(3)) {
             missing_out.push(miss);
             if miss {
                 positions.extend_from_slice(&[0.0; 3]);
             } else {
-                positions.extend_from_slice(&emit(root.as_ref(), &x[3 * j..3 * j + 3]));
+                positions.extend_from_slice(&[w[0] as f32, w[1] as f32, w[2] as f32]);
             }
         }
     }

@@ -62,7 +62,10 @@ pub(super) fn choose_corrections(
     if within(total, x) {
         return corr;
     }
-    err.sort_by(|a, b| b.0.total_cmp(&a.0));
+    // The largest errors first, equal ones by marker: the order a stable sort of `err` (built
+    // by marker) gives, so the stream is the same, without the stable sort's merge machinery
+    // (6% of a short C3D take's encode).
+    err.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
     let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| -> f64 {
         let mut v = [0i64; 3];
         let (mut old, mut new) = (0.0, 0.0);
@@ -91,7 +94,8 @@ pub(super) fn choose_corrections(
         total += fix(err[i].1, x, &mut corr);
         i += 1;
     }
-    corr.sort_by_key(|c| c.0);
+    // Each marker is corrected at most once: the keys are distinct.
+    corr.sort_unstable_by_key(|c| c.0);
     corr
 }
 

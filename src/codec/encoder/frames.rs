@@ -177,13 +177,14 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         // A carry that needs no correction is taken without trying a reset (which rarely wins
         // then, and costs as much to try).
         let best = if self.st.prev == Prev::None {
-            self.reset_choice(fr, leaf, &target)
+            self.reset_choice(fr, leaf, &target, f64::INFINITY)
+                .expect("a reset within an infinite cost")
         } else {
             let carry = self.carry_choice(leaf, &target);
             let reset = if carry.corr.is_empty() {
                 None
             } else {
-                Some(self.reset_choice(fr, leaf, &target))
+                self.reset_choice(fr, leaf, &target, carry.cost)
             };
             let best = match reset {
                 Some(r) if r.cost <= carry.cost => r,
@@ -218,13 +219,23 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         }
     }
 
-    /// Reset: the leaf's own coefficients, into `x_reset`.
-    fn reset_choice(&mut self, fr: usize, leaf: u32, target: &Target) -> Choice {
+    /// Reset: the leaf's own coefficients, into `x_reset`; `None` when its integers alone cost
+    /// more than `beat` (its corrections only add to its cost, so it could not be chosen: the
+    /// same choice as trying it, without its prediction and corrections).
+    fn reset_choice(&mut self, fr: usize, leaf: u32, target: &Target, beat: f64) -> Option<Choice> {
         let (g, p, d) = (self.g, self.p, self.g.d);
         let q_reset: Vec<i64> = self.prep.coef[fr * d..(fr + 1) * d]
             .iter()
             .map(|&c| (c / p.s_c).round() as i64)
             .collect();
+        let dq: Vec<i64> = q_reset
+            .iter()
+            .zip(&self.pred_q)
+            .map(|(a, b)| a - b)
+            .collect();
+        if cost_estimate(&Vec::new(), &dq) > beat {
+            return None;
+        }
         let fr_reset = Frame {
             leaf,
             reset: true,
@@ -241,19 +252,14 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             &mut self.x_reset,
         );
         let corr = choose_corrections(target, p.tolerance, p.s_r, p.hysteresis, &mut self.x_reset);
-        let dq: Vec<i64> = q_reset
-            .iter()
-            .zip(&self.pred_q)
-            .map(|(a, b)| a - b)
-            .collect();
         let cost = cost_estimate(&corr, &dq);
-        Choice {
+        Some(Choice {
             reset: true,
             q: q_reset,
             u: self.zeros_u.clone(),
             corr,
             cost,
-        }
+        })
     }
 
     /// Carry: the coefficients that best move the previous pose (plus drift) to the target, then

@@ -121,6 +121,7 @@ fn leaf_errors(
     if search != LeafSearch::All {
         return (0..n)
             .into_par_iter()
+            .with_min_len(super::prepare::MIN_PAR_FRAMES)
             .map(|fr| if root_ok[fr] { slow(fr) } else { Vec::new() })
             .collect();
     }
@@ -260,35 +261,105 @@ impl Scorer {
             Some(w) => (sgemm_rows(w, rows, f, &x, b), 1),
             None => lane_products(&w_rows(g), f, &x, b),
         };
-        let (step, group) = if lanes == 1 {
-            (1, rows)
-        } else {
-            (lanes, rows * lanes)
-        };
+        let group = if lanes == 1 { rows } else { rows * lanes };
         let keep = TRACKED.min(nl);
-        let mut e: Vec<(f32, u32)> = Vec::with_capacity(nl);
-        x.chunks_exact(f)
-            .enumerate()
-            .map(|(j, xr)| {
-                let x2 = dot(xr, xr);
-                let yj = &y[(j / lanes) * group + j % lanes..];
-                let yv = |r: usize| yj[r * step];
-                e.clear();
-                e.extend((0..nl).map(|l| {
-                    let r0 = l * (d + 1);
-                    let mut e2 = x2 - 2.0 * yv(r0) + self.mu2[l];
-                    for k in 0..d {
-                        let c = yv(r0 + k + 1) - self.bmu[l * d + k];
-                        e2 -= c * c;
+        let x2: Vec<f32> = x.chunks_exact(f).map(|xr| dot(xr, xr)).collect();
+        // `scores[j·nl + l]`: leaf `l`'s ranked error for frame `j`.
+        let mut scores = vec![0f32; b * nl];
+        if lanes == 1 {
+            for (j, out) in scores.chunks_exact_mut(nl).enumerate() {
+                let yj = &y[j * group..];
+                for (l, o) in out.iter_mut().enumerate() {
+                    *o = ranked_error(x2[j], self.mu2[l], &self.bmu[l * d..(l + 1) * d], |r| {
+                        yj[l * (d + 1) + r]
+                    });
+                }
+            }
+        } else {
+            for gr in 0..b.div_ceil(lanes) {
+                let frames = gr * lanes..((gr + 1) * lanes).min(b);
+                let yg = &y[gr * group..(gr + 1) * group];
+                let out = &mut scores[frames.start * nl..frames.end * nl];
+                let x2g = &x2[frames];
+                // SAFETY: lanes above one come from `lane_products`, used only when
+                // `fma_available()` said the CPU has AVX2.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    if lanes == 2 * LANES {
+                        group_scores_avx2::<{ 2 * LANES }>(self, yg, x2g, out);
+                    } else {
+                        group_scores_avx2::<LANES>(self, yg, x2g, out);
                     }
-                    (e2, l as u32)
-                }));
+                }
+            }
+        }
+        let mut e: Vec<(f32, u32)> = Vec::with_capacity(nl);
+        scores
+            .chunks_exact(nl)
+            .map(|sj| {
+                e.clear();
+                e.extend(sj.iter().enumerate().map(|(l, &v)| (v, l as u32)));
                 if keep < nl {
                     e.select_nth_unstable_by(keep - 1, |a, b| a.0.total_cmp(&b.0));
                 }
                 e[..keep].iter().map(|v| v.1).collect()
             })
             .collect()
+    }
+}
+
+/// The ranking of one leaf for one frame: `‖x‖² - 2·(μ·x) + ‖μ‖² - Σ_k (b_k·x - b_k·μ)²` in
+/// f32, from `y(0) = μ·x` and `y(k+1) = b_k·x`. The scalar reference [`group_scores`] keeps to.
+#[inline(always)]
+fn ranked_error(x2: f32, mu2: f32, bmu: &[f32], y: impl Fn(usize) -> f32) -> f32 {
+    let mut e2 = x2 - 2.0 * y(0) + mu2;
+    for (k, &bm) in bmu.iter().enumerate() {
+        let c = y(k + 1) - bm;
+        e2 -= c * c;
+    }
+    e2
+}
+
+/// [`ranked_error`] of every leaf for the `L` frames of one lane group (`yg[row][lane]`, as
+/// [`lane_products`] writes it), into `out[frame][leaf]` for the group's `x2.len()` frames:
+/// the same operations in the same order, lane by lane, so bit for bit the scalar scores, with
+/// the lanes in one vector (the scalar loop read `y` with a stride of `L`: 8% of a short
+/// take's encode).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn group_scores_avx2<const L: usize>(s: &Scorer, yg: &[f32], x2: &[f32], out: &mut [f32]) {
+    group_scores::<L>(s, yg, x2, out)
+}
+
+#[inline(always)]
+fn group_scores<const L: usize>(s: &Scorer, yg: &[f32], x2: &[f32], out: &mut [f32]) {
+    let (nl, d) = (s.nl, s.d);
+    let n = x2.len();
+    assert!(n <= L && yg.len() >= nl * (d + 1) * L && out.len() >= n * nl);
+    let mut x2l = [0f32; L];
+    x2l[..n].copy_from_slice(x2);
+    for l in 0..nl {
+        let r0 = l * (d + 1);
+        let row = |r: usize| -> &[f32; L] {
+            yg[(r0 + r) * L..(r0 + r + 1) * L]
+                .try_into()
+                .expect("L values")
+        };
+        let (y0, mu2) = (row(0), s.mu2[l]);
+        let mut e2 = [0f32; L];
+        for k in 0..L {
+            e2[k] = x2l[k] - 2.0 * y0[k] + mu2;
+        }
+        for (i, &bm) in s.bmu[l * d..(l + 1) * d].iter().enumerate() {
+            let yk = row(i + 1);
+            for k in 0..L {
+                let c = yk[k] - bm;
+                e2[k] -= c * c;
+            }
+        }
+        for (j, &v) in e2[..n].iter().enumerate() {
+            out[j * nl + l] = v;
+        }
     }
 }
 
@@ -497,6 +568,9 @@ fn collect_leaves(tree: &Tree, node: usize, out: &mut Vec<u32>, cap: usize) {
 
 /// Squared residual of `x` after projection on leaf `l`, missing markers left out (projected as
 /// if the basis were still orthonormal: a ranking proxy). `r` is scratch of length `f`.
+///
+/// Where the CPU has AVX2 its dot products are [`dots_at_once_avx2`]'s, bit for bit [`dot`]'s
+/// (`tests::dots_at_once_are_bit_identical_to_dot`), eight side by side.
 fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32>) -> f64 {
     let (mean, basis) = g.leaf(l);
     let f = g.f;
@@ -512,12 +586,98 @@ fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32
     } else {
         r.extend(x.iter().zip(mean).map(|(&xi, &mi)| (xi - mi as f64) as f32));
     }
+    let basis = &basis[..g.d * f];
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { projection_error_avx2(r, basis) };
+    }
     let mut e2 = dot(r, r) as f64;
-    for row in basis.chunks_exact(f).take(g.d) {
+    for row in basis.chunks_exact(f) {
         let c = dot(row, r) as f64;
         e2 -= c * c;
     }
     e2.max(0.0)
+}
+
+/// `r·r - Σ_k (b_k·r)²` over the rows `b_k` of `basis` (each `r.len()` long), in f64 from the
+/// f32 dot products, as [`masked_error2`]'s scalar path computes it.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn projection_error_avx2(r: &[f32], basis: &[f32]) -> f64 {
+    let f = r.len();
+    let mut rows = basis.chunks_exact(f);
+    let mut e2 = 0.0f64;
+    let mut first = true;
+    loop {
+        // `r` itself first (its square), then up to eight rows a round.
+        let mut v: [&[f32]; DOTS_AT_ONCE] = [r; DOTS_AT_ONCE];
+        let mut used = first as usize;
+        while used < DOTS_AT_ONCE {
+            match rows.next() {
+                Some(row) => v[used] = row,
+                None => break,
+            }
+            used += 1;
+        }
+        if used == 0 {
+            break;
+        }
+        // SAFETY: the CPU has AVX2 (this function's own requirement).
+        let sums = unsafe { dots_at_once_avx2(r, &v) };
+        for (i, &s) in sums[..used].iter().enumerate() {
+            if first && i == 0 {
+                e2 = s as f64;
+            } else {
+                let c = s as f64;
+                e2 -= c * c;
+            }
+        }
+        first = false;
+        if used < DOTS_AT_ONCE {
+            break;
+        }
+    }
+    e2.max(0.0)
+}
+
+/// Dot products [`dots_at_once_avx2`] computes side by side.
+const DOTS_AT_ONCE: usize = 8;
+
+/// `dot(v[i], r)` for each `v[i]` (each at least `r.len()` long), bit for bit [`dot`]'s: the
+/// same products, added in eight lanes over the whole chunks of eight (multiply, then add: no
+/// fused multiply-add), the lanes summed in order, then the tail's products in order. One
+/// `dot` after another waited on each one's chain of additions; side by side they overlap
+/// (`masked_error2` was 13-20% of a short take's encode).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn dots_at_once_avx2(r: &[f32], v: &[&[f32]; DOTS_AT_ONCE]) -> [f32; DOTS_AT_ONCE] {
+    use std::arch::x86_64::*;
+    let n = r.len();
+    let whole = n / 8 * 8;
+    assert!(v.iter().all(|x| x.len() >= n));
+    let mut acc = [_mm256_setzero_ps(); DOTS_AT_ONCE];
+    for c in (0..whole).step_by(8) {
+        // SAFETY: `c + 8 <= n`, and `r` and every `v[i]` are at least `n` long.
+        let rc = unsafe { _mm256_loadu_ps(r.as_ptr().add(c)) };
+        for (a, vi) in acc.iter_mut().zip(v) {
+            let vc = unsafe { _mm256_loadu_ps(vi.as_ptr().add(c)) };
+            *a = _mm256_add_ps(*a, _mm256_mul_ps(vc, rc));
+        }
+    }
+    let mut out = [0f32; DOTS_AT_ONCE];
+    for ((o, a), vi) in out.iter_mut().zip(&acc).zip(v) {
+        let mut lanes = [0f32; 8];
+        // SAFETY: `lanes` holds eight values.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), *a) };
+        let tail: f32 = vi[whole..n]
+            .iter()
+            .zip(&r[whole..])
+            .map(|(x, y)| x * y)
+            .sum();
+        *o = lanes.iter().sum::<f32>() + tail;
+    }
+    out
 }
 
 #[cfg(test)]
@@ -536,6 +696,105 @@ mod tests {
                 (u - 0.5) * 900.0 * if s & 1 == 0 { 1.0 } else { 0.01 }
             })
             .collect()
+    }
+
+    #[test]
+    fn dots_at_once_are_bit_identical_to_dot() {
+        // The shared models' f (57, 63, 123), lengths below, at and between chunks of eight.
+        for n in [57, 63, 123, 1, 7, 8, 9, 16, 0] {
+            let r = values(n, n as u64 + 3);
+            let rows: Vec<Vec<f32>> = (0..DOTS_AT_ONCE)
+                .map(|i| values(n + i % 2, 100 + i as u64))
+                .collect();
+            let v: [&[f32]; DOTS_AT_ONCE] = std::array::from_fn(|i| &rows[i][..]);
+            #[cfg(target_arch = "x86_64")]
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                return;
+            }
+            #[cfg(target_arch = "x86_64")]
+            {
+                // SAFETY: the CPU has AVX2 (checked above).
+                let g = unsafe { dots_at_once_avx2(&r, &v) };
+                for i in 0..DOTS_AT_ONCE {
+                    let want = dot(&v[i][..n], &r);
+                    assert_eq!(g[i].to_bits(), want.to_bits(), "n {n} row {i}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_projection_error_is_bit_identical_to_the_dot_path() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // d = 0, within the first round of eight (r and 7 rows), exactly it, and beyond.
+            for (f, d) in [(63, 0), (63, 6), (123, 7), (57, 8), (123, 15), (9, 20)] {
+                let r = values(f, f as u64);
+                // Small rows, so the error stays positive (not clipped to 0 on both paths).
+                let basis: Vec<f32> = values(f * d, d as u64 + 11)
+                    .iter()
+                    .map(|v| v * 1e-4)
+                    .collect();
+                let mut want = dot(&r, &r) as f64;
+                for row in basis.chunks_exact(f) {
+                    let c = dot(row, &r) as f64;
+                    want -= c * c;
+                }
+                // SAFETY: the CPU has AVX2 (checked above).
+                let got = unsafe { projection_error_avx2(&r, &basis) };
+                assert!(want > 0.0, "f {f} d {d}: {want}");
+                assert_eq!(got.to_bits(), want.to_bits(), "f {f} d {d}");
+            }
+        }
+    }
+
+    #[test]
+    fn lane_group_scores_are_bit_identical_to_the_scalar_ranking() {
+        let (nl, d) = (37, 6);
+        let s = Scorer {
+            nl,
+            d,
+            f: 0,
+            w: None,
+            mu2: values(nl, 5).iter().map(|v| v.abs()).collect(),
+            bmu: values(nl * d, 6),
+        };
+        #[cfg(target_arch = "x86_64")]
+        if !std::arch::is_x86_feature_detected!("avx2") {
+            return;
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        return;
+        for (lanes, n) in [
+            (LANES, LANES),
+            (LANES, 3),
+            (2 * LANES, 2 * LANES),
+            (2 * LANES, 13),
+        ] {
+            let yg = values(nl * (d + 1) * lanes, lanes as u64 + n as u64);
+            let x2: Vec<f32> = values(n, 9).iter().map(|v| v * v).collect();
+            let mut got = vec![0f32; n * nl];
+            // SAFETY: the CPU has AVX2 (checked above).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                if lanes == LANES {
+                    group_scores_avx2::<LANES>(&s, &yg, &x2, &mut got);
+                } else {
+                    group_scores_avx2::<{ 2 * LANES }>(&s, &yg, &x2, &mut got);
+                }
+            }
+            for j in 0..n {
+                for l in 0..nl {
+                    let y = |r: usize| yg[(l * (d + 1) + r) * lanes + j];
+                    let want = ranked_error(x2[j], s.mu2[l], &s.bmu[l * d..(l + 1) * d], y);
+                    assert_eq!(
+                        got[j * nl + l].to_bits(),
+                        want.to_bits(),
+                        "frame {j} leaf {l}"
+                    );
+                }
+            }
+        }
     }
 
     #[test]

@@ -256,6 +256,12 @@ fn quantise_roots(
     Ok((root_q, roots))
 }
 
+/// Frames a parallel loop over frames gives each thread at least. A shorter take runs on the
+/// calling thread: handing a few microseconds of work to the pool woke both workers, whose
+/// spinning for more was 7-8% of the CPU of a short take's encode (BENCHMARKS.md, "Encoding
+/// speed, fourth pass"). The results do not depend on it.
+pub(super) const MIN_PAR_FRAMES: usize = 512;
+
 /// Every normalised frame's present markers in the local frame of its *decoded* root.
 fn local_targets(
     g: &Geometry,
@@ -266,7 +272,8 @@ fn local_targets(
 ) -> Vec<f64> {
     let (m, f) = (g.markers, g.f);
     let mut local = vec![0.0f64; root_ok.len() * f];
-    local.par_chunks_mut(f).enumerate().for_each(|(fr, out)| {
+    let chunks = local.par_chunks_mut(f).with_min_len(MIN_PAR_FRAMES);
+    chunks.enumerate().for_each(|(fr, out)| {
         if !root_ok[fr] {
             return;
         }
@@ -296,7 +303,8 @@ fn leaf_coefficients(
     let (m, f, d) = (g.markers, g.f, g.d);
     let mut coef = vec![0.0f64; root_ok.len() * d];
     if d > 0 {
-        coef.par_chunks_mut(d).enumerate().for_each(|(fr, out)| {
+        let chunks = coef.par_chunks_mut(d).with_min_len(MIN_PAR_FRAMES);
+        chunks.enumerate().for_each(|(fr, out)| {
             if !root_ok[fr] {
                 return;
             }
