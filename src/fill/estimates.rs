@@ -6,7 +6,7 @@
 
 use super::gaps::{Gap, MarkerSet};
 use super::sources::{self, Source, Track, SOURCES};
-use super::{rigid, Ctx};
+use super::{local, rigid, Ctx};
 use crate::model::linalg::{cholesky_solve, dot64, gram_cholesky};
 
 /// A gap's take regression: coefficients and the coordinates they read.
@@ -30,6 +30,9 @@ pub struct Setup {
     pub(crate) donors: Vec<usize>,
     /// The pattern fill's donors, the one whose offset varies least first.
     pattern: Vec<usize>,
+    /// The local regression's donors (the rigid and pattern donors, [`super::local`]) and the
+    /// take's regression on them (its coefficients, the local fit's prior).
+    local: (Vec<usize>, Option<Vec<f64>>),
 }
 
 impl Setup {
@@ -56,14 +59,21 @@ impl Setup {
                 .map(|&q| (q, ctx.stats.regression(q, &members)))
                 .collect()
         };
+        let donors = rigid::donors(ctx.stats, p, &given, markers);
+        let pattern = sources::pattern_donors(ctx.stats, p, &members);
+        let mut near: Vec<usize> = donors.iter().chain(&pattern).copied().collect();
+        near.sort_unstable();
+        near.dedup();
+        let prior = ctx.stats.regression(p, &near).map(|r| r.0);
         Setup {
             p,
             miss: sources::mask_of(&given, markers),
             reg: ctx.stats.regression(p, &members),
             use_map,
             absent,
-            donors: rigid::donors(ctx.stats, p, &given, markers),
-            pattern: sources::pattern_donors(ctx.stats, p, &members),
+            donors,
+            pattern,
+            local: (near, prior),
             given,
         }
     }
@@ -156,6 +166,10 @@ pub fn estimates(ctx: &Ctx, gap: &Gap, setup: &Setup) -> Vec<Vec<Option<[f64; 3]
                 &win,
                 gap,
             )),
+            Source::TakeLocal => {
+                let est = local_track(ctx, setup, gap, &win);
+                sources::edge_corrected(&est, &truth, &win, gap, [0.0; 3], None)
+            }
             Source::Take | Source::ModelMap | Source::ModelFit => {
                 let est = per_frame(ctx, setup, s, &win);
                 // The take's regression keeps its edge error across the gap (it is fitted on
@@ -172,6 +186,57 @@ pub fn estimates(ctx: &Ctx, gap: &Gap, setup: &Setup) -> Vec<Vec<Option<[f64; 3]
     }
     (gap.start..gap.end)
         .map(|fr| tracks.iter().map(|t| t[fr - win.start]).collect())
+        .collect()
+}
+
+/// The local regression's estimate over `win` ([`super::local`]): fitted on the frames within
+/// [`local::reach`] of `gap` (not in it) that measure the marker and its donors.
+fn local_track(ctx: &Ctx, setup: &Setup, gap: &Gap, win: &std::ops::Range<usize>) -> Track {
+    let (p, donors) = (setup.p, &setup.local.0);
+    let n = ctx.norm.frames();
+    let reach = local::reach(ctx.norm.fps);
+    let (lo, hi) = (gap.start.saturating_sub(reach), (gap.end + reach).min(n));
+    let k = 3 * donors.len();
+    let coords = |fr: usize, out: &mut Vec<f32>| {
+        let x = ctx.norm.pose(fr);
+        for &q in donors {
+            out.extend_from_slice(&x[3 * q..3 * q + 3]);
+        }
+    };
+    let mut z: Vec<f32> = Vec::with_capacity(k * (hi - lo));
+    let mut kept: Vec<(usize, usize)> = Vec::new();
+    for fr in lo..hi {
+        let inside = (gap.start..gap.end).contains(&fr);
+        if inside || !ctx.presence.has(fr, p) || !donors.iter().all(|&q| ctx.presence.has(fr, q)) {
+            continue;
+        }
+        let dist = if fr < gap.start {
+            gap.start - fr
+        } else {
+            fr + 1 - gap.end
+        };
+        kept.push((fr, dist));
+        coords(fr, &mut z);
+    }
+    let samples: Vec<local::Sample> = kept
+        .iter()
+        .enumerate()
+        .map(|(i, &(fr, dist))| local::Sample {
+            w: local::weight(dist, ctx.norm.fps),
+            z: &z[i * k..(i + 1) * k],
+            y: ctx.local(fr, p),
+        })
+        .collect();
+    let Some(fit) = local::fit(&samples, k, setup.local.1.as_deref()) else {
+        return vec![None; win.len()];
+    };
+    let mut buf = Vec::with_capacity(k);
+    win.clone()
+        .map(|fr| {
+            buf.clear();
+            coords(fr, &mut buf);
+            Some(fit.predict(&buf))
+        })
         .collect()
 }
 

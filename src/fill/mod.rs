@@ -22,6 +22,7 @@ pub mod constrain;
 mod estimates;
 pub mod gaps;
 pub mod join;
+pub mod local;
 pub mod rigid;
 pub mod sources;
 pub mod weigh;

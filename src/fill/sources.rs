@@ -26,6 +26,10 @@ pub enum Source {
     /// present through the gap, under the take's covariance (Gloersen & Federolf's PCA fill,
     /// as a regression).
     Take,
+    /// The same relation fitted on the frames near the gap only ([`super::local`]): the marker
+    /// as an affine function of its rigid and pattern donors, Gaussian-weighted in time and
+    /// shrunk toward the take's regression on them.
+    TakeLocal,
     /// The markers that keep their distance to it (its rigid segment) carry it from the
     /// gap's edges ([`super::rigid`]).
     Rigid,
@@ -49,11 +53,12 @@ pub enum Source {
 }
 
 /// Every source, in the order their weights are kept.
-pub const SOURCES: [Source; 10] = [
+pub const SOURCES: [Source; 11] = [
     Source::TimeWorld,
     Source::TimeLocal,
     Source::Spline,
     Source::Take,
+    Source::TakeLocal,
     Source::Rigid,
     Source::Followed,
     Source::Pattern,
@@ -76,7 +81,7 @@ impl Source {
             | Source::Followed
             | Source::Pattern
             | Source::PatternNearest => 4.0,
-            Source::Take | Source::Rigid => 2.0,
+            Source::Take | Source::TakeLocal | Source::Rigid => 2.0,
             Source::ModelMap | Source::ModelFit => 1.0,
         }
     }
@@ -86,6 +91,7 @@ impl Source {
         match self {
             Source::TimeWorld | Source::TimeLocal | Source::Spline => 0,
             Source::Take
+            | Source::TakeLocal
             | Source::Rigid
             | Source::Followed
             | Source::Pattern
@@ -470,7 +476,7 @@ impl TakeStats {
 /// The lower Cholesky factor of `a + ridge·I` (`k × k`, row-major, overwritten), with the ridge
 /// grown tenfold until it factors (a pairwise-complete covariance need not be positive
 /// definite); `None` if it never does.
-fn cholesky_ridged(a: &mut [f64], k: usize, ridge: f64) -> Option<Vec<f64>> {
+pub(crate) fn cholesky_ridged(a: &mut [f64], k: usize, ridge: f64) -> Option<Vec<f64>> {
     let mut r = ridge.max(1e-9);
     for _ in 0..8 {
         let mut lo = a.to_vec();

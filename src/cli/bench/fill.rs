@@ -98,11 +98,12 @@ pub struct BenchFillArgs {
 }
 
 /// The filler's sources, as `--per-source` columns.
-const SOURCES: [(&str, fill::Source); 10] = [
+const SOURCES: [(&str, fill::Source); 11] = [
     ("time_world", fill::Source::TimeWorld),
     ("time_local", fill::Source::TimeLocal),
     ("spline", fill::Source::Spline),
     ("take", fill::Source::Take),
+    ("take_local", fill::Source::TakeLocal),
     ("rigid", fill::Source::Rigid),
     ("followed", fill::Source::Followed),
     ("pattern", fill::Source::Pattern),
