@@ -72,8 +72,8 @@ fn fit_with(
         for (m, &z) in mean_z.iter_mut().zip(s.z) {
             *m += s.w * z as f64;
         }
-        for a in 0..3 {
-            mean_y[a] += s.w * s.y[a];
+        for (m, y) in mean_y.iter_mut().zip(s.y) {
+            *m += s.w * y;
         }
     }
     mean_z.iter_mut().for_each(|m| *m /= total);
