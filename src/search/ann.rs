@@ -451,6 +451,20 @@ impl WindowAnn {
         })
     }
 
+    /// Every window in the lists: (length, take, place), sorted (tests).
+    #[cfg(test)]
+    pub(crate) fn entries(&self) -> Vec<(usize, TakeId, u32)> {
+        let mut v: Vec<(usize, TakeId, u32)> = (self.scales.iter().enumerate())
+            .filter_map(|(si, s)| Some((si, s.as_ref()?)))
+            .flat_map(|(si, ivf)| {
+                (ivf.lists.iter())
+                    .flat_map(move |l| (l.takes.iter().zip(&l.at)).map(move |(&t, &w)| (si, t, w)))
+            })
+            .collect();
+        v.sort_unstable();
+        v
+    }
+
     /// Counts, for reports.
     pub fn stats(&self) -> AnnStats {
         let on = || self.scales.iter().flatten();

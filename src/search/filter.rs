@@ -122,51 +122,183 @@ impl Hits {
     /// Candidate regions for distance `e`, or `None` when the filter cannot prune.
     pub fn regions(&self, e: u32) -> Option<Regions> {
         let t = threshold(&self.query, self.q, e)? as u32;
-        let m = self.query.len() as i64;
-        let b = 2 * e as i64 + 1;
-        let mut out: Vec<(TakeId, Range<usize>)> = Vec::new();
-        let mut i = 0;
-        let mut bins: Vec<(i64, u32)> = Vec::new();
-        while i < self.hits.len() {
-            let take = self.hits[i].0;
-            bins.clear();
-            while i < self.hits.len() && self.hits[i].0 == take {
-                let bin = self.hits[i].1.div_euclid(b);
-                match bins.last_mut() {
-                    Some((k, c)) if *k == bin => *c += 1,
-                    _ => bins.push((bin, 1)),
-                }
-                i += 1;
+        Some(bin_regions(&self.hits, self.query.len(), e, t))
+    }
+}
+
+/// The regions of sorted `(take, diagonal)` hits where two adjacent bins of `2e + 1`
+/// diagonals hold at least `t` hits (`m` the query's length), in order.
+fn bin_regions(hits: &[(TakeId, i64)], m: usize, e: u32, t: u32) -> Regions {
+    let m = m as i64;
+    let b = 2 * e as i64 + 1;
+    let mut out: Vec<(TakeId, Range<usize>)> = Vec::new();
+    let mut i = 0;
+    let mut bins: Vec<(i64, u32)> = Vec::new();
+    while i < hits.len() {
+        let take = hits[i].0;
+        bins.clear();
+        while i < hits.len() && hits[i].0 == take {
+            let bin = hits[i].1.div_euclid(b);
+            match bins.last_mut() {
+                Some((k, c)) if *k == bin => *c += 1,
+                _ => bins.push((bin, 1)),
             }
-            // Pairs (k-1, k) and (k, k+1) of adjacent bins; regions come out in order.
-            let mut cur: Option<Range<i64>> = None;
-            for (x, &(k, c)) in bins.iter().enumerate() {
-                let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
-                let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
-                for (lower, total) in [
-                    (k - 1, before.unwrap_or(0) + c),
-                    (k, c + after.unwrap_or(0)),
-                ] {
-                    if total < t {
-                        continue;
+            i += 1;
+        }
+        // Pairs (k-1, k) and (k, k+1) of adjacent bins; regions come out in order.
+        let mut cur: Option<Range<i64>> = None;
+        for (x, &(k, c)) in bins.iter().enumerate() {
+            let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
+            let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
+            for (lower, total) in [
+                (k - 1, before.unwrap_or(0) + c),
+                (k, c + after.unwrap_or(0)),
+            ] {
+                if total < t {
+                    continue;
+                }
+                let r = lower * b..lower * b + 2 * b + m + e as i64;
+                cur = match cur {
+                    Some(c) if r.start <= c.end => Some(c.start..c.end.max(r.end)),
+                    Some(c) => {
+                        out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
+                        Some(r)
                     }
-                    let r = lower * b..lower * b + 2 * b + m + e as i64;
-                    cur = match cur {
-                        Some(c) if r.start <= c.end => Some(c.start..c.end.max(r.end)),
-                        Some(c) => {
-                            out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
-                            Some(r)
-                        }
-                        None => Some(r),
-                    };
-                }
-            }
-            if let Some(c) = cur {
-                out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
+                    None => Some(r),
+                };
             }
         }
-        Some(out)
+        if let Some(c) = cur {
+            out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
+        }
     }
+    out
+}
+
+/// One posting list: `(take, position)` pairs sorted.
+pub type List = [(TakeId, u32)];
+
+/// The q-gram hits of one query over posting lists held in memory, read rarest list first
+/// (issue 28, scale: at 25M frames, collecting and sorting every posting of the query's
+/// grams was most of a search's candidate step; the lists of common grams run to hundreds
+/// of thousands of postings).
+///
+/// Why it is exact. A substring within `e` keeps at least `t` of the query's `N` gram
+/// positions without a gap (`t = N - q·e`, see the module doc), so it has a hit among any
+/// `N - t + 1 = q·e + 1` of them. The rarest grams covering that many positions are read
+/// whole; only the takes they name can hold a match within `e`, and for those takes every
+/// gram's postings are gathered (a galloping search in each sorted list), so their regions
+/// are exactly those of [`Hits::regions`]; the other takes' regions (passing by repeated
+/// grams alone) hold no end within `e`. When those takes would cost more than reading every
+/// list, every list is read ([`Hits`]), once.
+pub struct Lists<'a> {
+    query: Vec<u32>,
+    q: usize,
+    /// Each distinct gram's list and its positions in the query, shortest list first.
+    grams: Vec<(&'a List, Vec<u32>)>,
+    all: std::cell::OnceCell<Hits>,
+    /// Postings read (the counts of lists read whole, and of the takes' ranges gathered).
+    pub postings: std::cell::Cell<usize>,
+}
+
+impl<'a> Lists<'a> {
+    /// The query's grams and their lists (`list(gram)`: `None` when no take has it).
+    pub fn new(query: &[u32], q: usize, list: impl Fn(&[u32]) -> Option<&'a List>) -> Lists<'a> {
+        let mut grams: Vec<(&'a List, Vec<u32>)> = if query.len() >= q && q > 0 {
+            (query_grams(query, q).into_iter())
+                .map(|(g, pos)| (list(g).unwrap_or(&[]), pos))
+                .collect()
+        } else {
+            Vec::new()
+        };
+        grams.sort_by_key(|(l, pos)| (l.len(), pos[0]));
+        Lists {
+            query: query.to_vec(),
+            q,
+            grams,
+            all: Default::default(),
+            postings: Default::default(),
+        }
+    }
+
+    /// Every posting of every gram, as [`Hits`] (read once).
+    fn all(&self) -> &Hits {
+        self.all.get_or_init(|| {
+            let mut hits = Vec::new();
+            let mut n = 0;
+            for (l, pos) in &self.grams {
+                n += l.len();
+                for &(take, j) in l.iter() {
+                    hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64)));
+                }
+            }
+            hits.sort_unstable();
+            self.postings.set(self.postings.get() + n);
+            Hits {
+                query: self.query.clone(),
+                q: self.q,
+                hits,
+                postings: n,
+            }
+        })
+    }
+
+    /// Candidate regions for distance `e`, or `None` when the filter cannot prune: as
+    /// [`Hits::regions`] for every take that can hold a match within `e`.
+    pub fn regions(&self, e: u32) -> Option<Regions> {
+        let t = threshold(&self.query, self.q, e)?;
+        if let Some(all) = self.all.get() {
+            return all.regions(e);
+        }
+        let positions: usize = self.grams.iter().map(|(_, p)| p.len()).sum();
+        let need = positions + 1 - t.min(positions);
+        let (mut covered, mut prefix) = (0, 0);
+        while covered < need && prefix < self.grams.len() {
+            covered += self.grams[prefix].1.len();
+            prefix += 1;
+        }
+        let read: usize = self.grams[..prefix].iter().map(|(l, _)| l.len()).sum();
+        let total: usize = self.grams.iter().map(|(l, _)| l.len()).sum();
+        let mut takes: Vec<TakeId> = (self.grams[..prefix].iter())
+            .flat_map(|(l, _)| l.iter().map(|p| p.0))
+            .collect();
+        takes.sort_unstable();
+        takes.dedup();
+        // Each take costs a galloping search per list: past a share of every list, read all.
+        let per_take = self.grams.len() * 8;
+        if read * 2 >= total || takes.len() * per_take >= total {
+            return self.all().regions(e);
+        }
+        let mut hits: Vec<(TakeId, i64)> = Vec::new();
+        let mut n = read;
+        for (l, pos) in &self.grams {
+            let mut at = 0;
+            for &take in &takes {
+                at += gallop(&l[at..], take);
+                let end = at + gallop(&l[at..], take + 1);
+                n += end - at;
+                for &(_, j) in &l[at..end] {
+                    hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64)));
+                }
+                at = end;
+            }
+        }
+        self.postings.set(self.postings.get() + n);
+        hits.sort_unstable();
+        Some(bin_regions(&hits, self.query.len(), e, t as u32))
+    }
+}
+
+/// The first index of `l` (sorted) whose take is at least `take`: an exponential search then
+/// a binary one, so a walk over sorted takes costs the log of the gaps, not of the list.
+fn gallop(l: &List, take: TakeId) -> usize {
+    let mut hi = 1;
+    while hi < l.len() && l[hi - 1].0 < take {
+        hi *= 2;
+    }
+    let lo = hi / 2;
+    let hi = hi.min(l.len());
+    lo + l[lo..hi].partition_point(|p| p.0 < take)
 }
 
 #[cfg(test)]
@@ -176,8 +308,106 @@ mod tests {
     use crate::search::testing::{mutate, postings_of, symbols};
     use proptest::prelude::*;
 
+    /// The rarest-first reading's regions at `e`: those of every posting read, for the takes
+    /// it keeps; every take it leaves out has no end within `e` (brute force).
+    fn lists_agree(texts: &[Vec<u32>], query: &[u32], q: usize, e: u32) -> Result<(), String> {
+        let mut post = postings_of(texts, q);
+        for v in post.values_mut() {
+            v.sort_unstable();
+        }
+        let lists = Lists::new(query, q, |g| post.get(g).map(|v| v.as_slice()));
+        let all = Hits::collect(query, q, |g| {
+            Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
+        })
+        .unwrap();
+        let (got, want) = (lists.regions(e), all.regions(e));
+        let (Some(got), Some(want)) = (got, want.clone()) else {
+            return (lists.regions(e).is_none() && want.is_none())
+                .then_some(())
+                .ok_or("one pruned, the other not".into());
+        };
+        let kept: std::collections::HashSet<TakeId> = got.iter().map(|r| r.0).collect();
+        let want_kept: Regions = want
+            .iter()
+            .filter(|r| kept.contains(&r.0))
+            .cloned()
+            .collect();
+        if got != want_kept {
+            return Err(format!("{got:?} != {want_kept:?}"));
+        }
+        for (t, text) in texts.iter().enumerate() {
+            let t = t as TakeId;
+            let within = semi_global_reference(query, text)
+                .iter()
+                .skip(1)
+                .any(|&d| d <= e);
+            if within && !kept.contains(&t) {
+                return Err(format!(
+                    "take {t} holds a match within {e} and was left out"
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Many takes of few symbols (long lists, as at scale) and a few unlike them: the lists
+    /// read rarest first keep exactly the regions of the takes that can match.
+    #[test]
+    fn rarest_first_reading_keeps_the_regions_of_every_take_that_can_match() {
+        let mut texts: Vec<Vec<u32>> = Vec::new();
+        for t in 0..200u32 {
+            // Common motion: symbols 0..4 cycling, each take its own phase.
+            texts.push((0..60).map(|i| (i + t) % 4).collect());
+        }
+        let rare: Vec<u32> = (0..40)
+            .map(|i| [7, 9, 11, 8, 10][i % 5] + (i as u32 / 5) % 3)
+            .collect();
+        texts.push(rare.clone());
+        let mut noisy = rare.clone();
+        noisy[10] = 2;
+        noisy.insert(20, 1);
+        texts.push(noisy);
+        let mut query = rare[5..30].to_vec();
+        query.splice(3..3, [0, 1, 2, 3]);
+        for e in 0..6 {
+            lists_agree(&texts, &query, 3, e).unwrap();
+        }
+        // Only the rare takes are gathered: far fewer postings than every list holds.
+        let mut post = postings_of(&texts, 3);
+        for v in post.values_mut() {
+            v.sort_unstable();
+        }
+        let lists = Lists::new(&query, 3, |g| post.get(g).map(|v| v.as_slice()));
+        let got = lists.regions(2).unwrap();
+        assert!(got.iter().all(|r| r.0 >= 200), "{got:?}");
+        let every = Hits::collect(&query, 3, |g| {
+            Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
+        })
+        .unwrap()
+        .postings;
+        assert!(
+            lists.postings.get() * 4 < every,
+            "{} of {every}",
+            lists.postings.get()
+        );
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(300))]
+
+        /// The rarest-first reading ([`Lists`]) against every posting read ([`Hits`]).
+        #[test]
+        fn rarest_first_reading_agrees_with_reading_every_list(
+            texts in prop::collection::vec(symbols(5, 0..120), 1..12),
+            pick in 0usize..12, start in 0usize..120, len in 1usize..40,
+            edits in prop::collection::vec((0u8..3, 0u32..1000), 0..5),
+            e in 0u32..5, q in 1usize..5,
+        ) {
+            let source = &texts[pick % texts.len()];
+            let query = mutate(source, start, len, &edits);
+            prop_assume!(!query.is_empty());
+            prop_assert!(lists_agree(&texts, &query, q, e).is_ok(), "{:?}", lists_agree(&texts, &query, q, e));
+        }
 
         /// Every end position of every substring within `e` (brute force over every take) is
         /// inside a candidate region, and verifying the region finds it at the same distance.

@@ -302,12 +302,16 @@ pub struct Index {
     /// The inverted index in memory, per level, once [`Index::preload`] has run.
     postings: RwLock<Option<Vec<PostingLists>>>,
     /// Window descriptors per take (every take's once loaded; see [`resident`]).
-    descriptors: RwLock<HashMap<TakeId, Arc<window::Descriptors>>>,
+    descriptors: Arc<RwLock<ann::Held>>,
     /// Inverted lists over the descriptors (see [`ann`]; built by a load, kept up by the
-    /// writes under the `descriptors` lock).
-    ann: RwLock<Option<ann::WindowAnn>>,
+    /// writes under the `descriptors` lock, retrained on a thread of their own).
+    ann: Arc<RwLock<Option<ann::WindowAnn>>>,
     /// Held by whoever builds lists for `ann`, so two builds never race.
-    ann_build: std::sync::Mutex<()>,
+    ann_build: Arc<std::sync::Mutex<()>>,
+    /// The background retrain of the lists, while one runs (see [`Index::maintain_ann`]).
+    ann_retrain: std::sync::Mutex<Option<std::thread::JoinHandle<()>>>,
+    /// Run by the next background retrain between its build and its install (tests).
+    ann_pause: std::sync::Mutex<Option<Box<dyn FnOnce() + Send>>>,
     /// How the lists are built.
     ann_config: ann::AnnConfig,
     /// Feature rows of the takes used last, for refinement (see [`resident::FeatureCache`]).
@@ -390,6 +394,8 @@ impl Index {
             descriptors: Default::default(),
             ann: Default::default(),
             ann_build: Default::default(),
+            ann_retrain: Default::default(),
+            ann_pause: Default::default(),
             ann_config: Default::default(),
             rows: std::sync::Mutex::new(resident::FeatureCache::new(
                 resident::default_max_feature_memory_bytes() as usize,
@@ -597,7 +603,14 @@ impl Index {
         let f = Arc::new(f);
         let mut held = self.descriptors.write().expect("descriptors");
         if self.store.take(id)?.is_some() {
-            held.insert(id, Arc::new(d));
+            let d = Arc::new(d);
+            // New to the index (not decoded again after its rows left the cache): into the
+            // lists too, as a write's windows go.
+            if held.insert(id, d.clone()).is_none() {
+                if let Some(a) = self.ann.write().expect("ann").as_mut() {
+                    a.added(id, &d);
+                }
+            }
             self.rows.lock().expect("rows").put(id, f.clone());
         }
         Ok(f)
@@ -939,9 +952,12 @@ impl Index {
         Ok(Some(c))
     }
 
-    /// Symbols of level `li` held in memory (`None` before [`Index::preload`]).
-    fn level_symbols(&self, li: usize) -> Option<usize> {
-        self.postings.read().expect("postings").as_ref()?;
+    /// Symbols of level `li` held in memory (`None` before [`Index::preload`]: `preloaded`
+    /// says, read by the caller, who may hold the postings).
+    fn level_symbols(&self, li: usize, preloaded: bool) -> Option<usize> {
+        if !preloaded {
+            return None;
+        }
         let cache = self.cache.read().expect("cache");
         Some(
             cache
@@ -983,12 +999,29 @@ impl Index {
 
     /// [`Index::search_signatures`] without the edit scripts.
     fn index_search(&self, sigs: &[Signature], params: &SearchParams) -> Result<SearchResult> {
+        self.index_search_in(sigs, params, false)
+    }
+
+    /// [`Index::index_search`]; with `other_sources` (a refined search's candidates, which
+    /// the window descriptors propose too) a full scan over
+    /// [`SearchParams::full_scan_max_symbols`] is refused even when nothing is found yet
+    /// (a query of one or two symbols, where the filter cannot prune: at 10M frames such a
+    /// scan verified 1.27M symbols, 190-280 ms, and proposed takes in id order), and the next
+    /// coarser level is tried instead.
+    fn index_search_in(
+        &self,
+        sigs: &[Signature],
+        params: &SearchParams,
+        other_sources: bool,
+    ) -> Result<SearchResult> {
         if params.level >= self.config.levels.len() {
             return Err(SearchError::Level(params.level));
         }
         self.wait_loaded(false)?;
         let mut result = SearchResult::default();
         result.stats.query_symbols = sigs[params.level].len();
+        // Held for the search: the hits read the lists in place.
+        let memory = self.postings.read().expect("postings");
         let last_level = if params.widen {
             self.config.levels.len()
         } else {
@@ -1019,17 +1052,23 @@ impl Index {
             };
             let mut ranked = Vec::new();
             let q = self.config.q as usize;
-            // The q-gram hits of the query, collected once for all the rounds of this level.
-            let qhits = self.hits(li, &symbols)?;
-            result.stats.postings += qhits.postings;
+            // The q-gram hits of the query, read once for all the rounds of this level.
+            let qhits = match memory.as_ref() {
+                Some(lists) => LevelHits::Lists(filter::Lists::new(&symbols, q, |g| {
+                    lists[li].get(g).map(|v| v.as_slice())
+                })),
+                None => LevelHits::Read(self.hits_from_store(li, &symbols)?),
+            };
             for &e in &schedule {
                 // Past the filter's reach every take is verified anyway: go straight to the cap.
                 let e = if filter::threshold(&symbols, q, e).is_none() {
                     // A full scan is refused beyond `full_scan_max_symbols` once anything is
                     // found: the hits so far stand.
                     if let Some(max) = params.full_scan_max_symbols {
-                        if !(result.hits.is_empty() && ranked.is_empty())
-                            && self.level_symbols(li).is_some_and(|n| n > max)
+                        if (other_sources || !(result.hits.is_empty() && ranked.is_empty()))
+                            && self
+                                .level_symbols(li, memory.is_some())
+                                .is_some_and(|n| n > max)
                         {
                             result.stats.full_scan_refused = true;
                             break;
@@ -1039,16 +1078,20 @@ impl Index {
                 } else {
                     e
                 };
-                let hits =
-                    self.search_level(li, &sigs[li], e, params, &qhits, &mut result.stats)?;
+                let (qsig, stats) = (&sigs[li], &mut result.stats);
+                let hits = self.search_level(li, qsig, e, params, &qhits, stats)?;
                 ranked = select(hits, &result.hits, params);
                 if result.hits.len() + ranked.len() >= params.k || e == cap {
                     break;
                 }
             }
+            result.stats.postings += qhits.postings();
             result.hits.extend(ranked);
-            // A refused full scan ends the search: the coarser level would cost as much.
-            if result.hits.len() >= params.k || result.stats.full_scan_refused {
+            // A refused full scan ends the search once something is found: the coarser level
+            // would cost as much.
+            if result.hits.len() >= params.k
+                || (result.stats.full_scan_refused && !result.hits.is_empty())
+            {
                 break;
             }
         }
@@ -1243,12 +1286,13 @@ impl Index {
             full_scan_max_symbols: params.full_scan_max_symbols.or(Some(FULL_SCAN_MAX_SYMBOLS)),
             ..params.clone()
         };
-        let mut res = self.index_search(sigs, &cand)?;
+        let others = rp.window_candidates > 0 || rp.sketch_candidates > 0;
+        let mut res = self.index_search_in(sigs, &cand, others)?;
         // A share of the candidates from the next coarser level, whose clusters tolerate more
         // variation of style (takes already found are excluded there).
         let coarse = (rp.coarse_share.clamp(0.0, 1.0) * cand.k as f32).round() as usize;
         if coarse > 0 && params.level + 1 < self.config.levels.len() {
-            self.coarse_candidates(sigs, &cand, coarse, &mut res)?;
+            self.coarse_candidates(sigs, &cand, coarse, others, &mut res)?;
         }
         // The second candidate source: the takes nearest by window descriptors.
         let (window_candidates, window_ms) = self.window_hits(sigs, qf, params, rp, &mut res)?;
@@ -1274,12 +1318,13 @@ impl Index {
         sigs: &[Signature],
         cand: &SearchParams,
         coarse: usize,
+        others: bool,
         res: &mut SearchResult,
     ) -> Result<()> {
         res.hits.truncate(cand.k - coarse);
         let mut exclude = cand.exclude.clone();
         exclude.extend(res.hits.iter().map(|h| h.take));
-        let more = self.index_search(
+        let more = self.index_search_in(
             sigs,
             &SearchParams {
                 k: coarse,
@@ -1287,6 +1332,7 @@ impl Index {
                 exclude,
                 ..cand.clone()
             },
+            others,
         )?;
         res.hits.extend(more.hits);
         res.stats.rounds.extend(more.stats.rounds);
@@ -1456,23 +1502,13 @@ impl Index {
         Ok(())
     }
 
-    /// The q-gram hits of `query` at level `li`, from the in-memory postings when preloaded.
-    fn hits(&self, li: usize, query: &[u32]) -> Result<filter::Hits> {
+    /// The q-gram hits of `query` at level `li`, read from the store (not preloaded).
+    fn hits_from_store(&self, li: usize, query: &[u32]) -> Result<filter::Hits> {
         let level = self.config.levels[li];
         let q = self.config.q as usize;
-        let memory = self.postings.read().expect("postings");
         Ok(filter::Hits::collect_with(query, q, |g, sink| {
-            match memory.as_ref() {
-                Some(lists) => {
-                    for &(take, j) in lists[li].get(g).map_or(&[][..], |v| v.as_slice()) {
-                        sink(take, j);
-                    }
-                }
-                None => {
-                    for (take, j) in self.store.postings_in(self.generation, level, g)? {
-                        sink(take, j);
-                    }
-                }
+            for (take, j) in self.store.postings_in(self.generation, level, g)? {
+                sink(take, j);
             }
             Ok::<_, StoreError>(())
         })?)
@@ -1482,7 +1518,7 @@ impl Index {
     /// whole (a full scan).
     fn level_regions(
         &self,
-        qhits: &filter::Hits,
+        qhits: &LevelHits,
         e: u32,
         stats: &mut SearchStats,
     ) -> Result<Vec<(TakeId, Range<usize>)>> {
@@ -1490,7 +1526,7 @@ impl Index {
             Some(r) => r,
             None => {
                 stats.full_scan = true;
-                let preloaded = self.postings.read().expect("postings").is_some();
+                let preloaded = matches!(qhits, LevelHits::Lists(_));
                 let mut ids: Vec<TakeId> = if preloaded {
                     self.names.read().expect("names").keys().copied().collect()
                 } else {
@@ -1566,7 +1602,7 @@ impl Index {
         qsig: &Signature,
         e: u32,
         params: &SearchParams,
-        qhits: &filter::Hits,
+        qhits: &LevelHits,
         stats: &mut SearchStats,
     ) -> Result<Vec<Hit>> {
         let level = self.config.levels[li];
@@ -1683,6 +1719,29 @@ pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f3
     } else {
         let ratio = span(q, 0..m) / span(db, runs);
         (ratio.ln() - tol).max(0.0)
+    }
+}
+
+/// A query's q-gram hits at one level: over the lists in memory (read rarest first, see
+/// [`filter::Lists`]), or read from the store.
+enum LevelHits<'a> {
+    Lists(filter::Lists<'a>),
+    Read(filter::Hits),
+}
+
+impl LevelHits<'_> {
+    fn regions(&self, e: u32) -> Option<filter::Regions> {
+        match self {
+            LevelHits::Lists(l) => l.regions(e),
+            LevelHits::Read(h) => h.regions(e),
+        }
+    }
+
+    fn postings(&self) -> usize {
+        match self {
+            LevelHits::Lists(l) => l.postings.get(),
+            LevelHits::Read(h) => h.postings,
+        }
     }
 }
 

@@ -362,6 +362,96 @@ mod tests {
         assert!(near.iter().any(|n| n.take == id), "{near:?}");
     }
 
+    /// The window lists' retrain (issue 28) runs beside the writes: the write that makes it
+    /// due returns while it runs, uploads and deletes made meanwhile are in the installed
+    /// lists exactly as in lists built afresh over the takes then, and a take deleted while it
+    /// ran (one its snapshot held) is never a candidate nor a hit, before or after.
+    #[test]
+    fn a_retrain_runs_beside_the_writes_and_misses_none_of_them() {
+        use crate::search::ann::AnnConfig;
+        use std::sync::mpsc;
+        let (_, takes) = fixture();
+        let (_tmp, built) = stored();
+        let cfg = AnnConfig {
+            exact_below: 1,
+            probe: 2,
+            retrain_growth: 2,
+            ..Default::default()
+        };
+        let mut index = Index::open(built.store().clone()).unwrap();
+        index.set_ann_config(cfg);
+        index.preload().unwrap();
+        let before = index.ann_stats().unwrap();
+        let (built_tx, built_rx) = mpsc::channel();
+        let (go_tx, go_rx) = mpsc::channel::<()>();
+        let (held_tx, held_rx) = mpsc::channel();
+        index.pause_next_retrain(move || {
+            let _ = built_tx.send(());
+            // Released by the test once its writes are done (never, were the retrain run
+            // by the write that made it due: the test fails on the flag then).
+            let _ = held_tx.send(go_rx.recv_timeout(Duration::from_secs(20)).is_ok());
+        });
+        // Stored with their frames, so that a fresh opening decodes them all.
+        let blob = |t: &Take| {
+            let b = crate::codec::encode(&index.model, t, &Default::default());
+            Some(b.unwrap().bytes)
+        };
+        // Every take again under a third name: the windows double, the lists are due.
+        let mut copies = Vec::new();
+        for t in takes.iter().chain(takes) {
+            let mut t = t.clone();
+            t.name = format!("c-{}-{}", copies.len(), t.name);
+            copies.push(index.add_take(&t, &t.name, blob(&t)).unwrap());
+            if index.retraining_window_lists() {
+                break;
+            }
+        }
+        assert!(index.retraining_window_lists(), "{} uploads", copies.len());
+        built_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+        // While it runs: an upload, a delete of a take its snapshot held, and an upload
+        // deleted again; searches answer from the lists there were, without the deleted take.
+        let gone = 0;
+        let mut extra = takes[1].clone();
+        extra.name = "during-retrain".into();
+        let added = index.add_take(&extra, "test", blob(&extra)).unwrap();
+        assert!(index.delete(gone).unwrap());
+        extra.name = "during-retrain-deleted".into();
+        let brief = index.add_take(&extra, "test", blob(&extra)).unwrap();
+        assert!(index.delete(brief).unwrap());
+        // The query: a stretch of the uploaded take's motion.
+        let q = index
+            .query_of_take(&window(&takes[1], 100..340), None)
+            .unwrap();
+        let near = index.window_nearest(&q.features, 40, false);
+        assert!(near.iter().all(|n| n.take != gone && n.take != brief));
+        assert!(near.iter().any(|n| n.take == added), "{near:?}");
+        assert!(index.retraining_window_lists());
+        go_tx.send(()).unwrap();
+        index.wait_window_lists();
+        assert!(held_rx.recv().unwrap(), "the write waited for the retrain");
+        let after = index.ann_stats().unwrap();
+        assert!(after.lists > before.lists, "{before:?} {after:?}");
+        // Each take held now in the lists once, as in lists built afresh over them.
+        let mut fresh = Index::open(built.store().clone()).unwrap();
+        fresh.set_ann_config(cfg);
+        fresh.preload().unwrap();
+        let entries = |i: &Index| i.ann.read().unwrap().as_ref().unwrap().entries();
+        assert_eq!(entries(&index), entries(&fresh));
+        assert_eq!(after.windows, fresh.ann_stats().unwrap().windows);
+        let near = index.window_nearest(&q.features, 40, false);
+        assert!(near.iter().all(|n| n.take != gone && n.take != brief));
+        let sigs = index.signatures(&q.leaves);
+        let res = index
+            .search_with(&sigs, Some(&q.features), &refined())
+            .unwrap();
+        assert!(res.hits.iter().all(|h| h.take != gone && h.take != brief));
+        let cands = &res.stats.refine.as_ref().unwrap().candidate_takes;
+        assert!(
+            !cands.contains(&gone) && !cands.contains(&brief),
+            "{cands:?}"
+        );
+    }
+
     #[test]
     fn the_load_counts_every_stored_take_those_written_in_process_included() {
         let (_tmp, built) = stored();

@@ -1,8 +1,12 @@
 //! The index's own write rules beside [`Index::put_prepared`]: a delete that updates the
-//! in-memory state with the store, and the name an unnamed take is given.
+//! in-memory state with the store, the name an unnamed take is given, and the window lists'
+//! upkeep: built by a load, retrained on a thread of their own when the writes make it due
+//! (issue 28: at 25M frames the write that made it due waited 20-40 s for it).
 
+use super::ann::{AnnConfig, Held, WindowAnn};
 use super::{Index, SearchError};
 use crate::store::TakeId;
+use std::sync::RwLock;
 
 impl Index {
     /// Deletes take `id` from the store (every generation) and from this index's in-memory
@@ -36,6 +40,24 @@ impl Index {
     }
 }
 
+/// Window lists built over a snapshot of `held`, then installed in `ann` caught up, under
+/// `held`'s lock (which every write takes before changing `ann`), with the takes added and
+/// removed since the snapshot: each take held then is in them once, no other. `pause` runs
+/// between the build and the install.
+fn retrain(
+    held: &RwLock<Held>,
+    ann: &RwLock<Option<WindowAnn>>,
+    cfg: AnnConfig,
+    pause: impl FnOnce(),
+) {
+    let snapshot = held.read().expect("descriptors").clone();
+    let mut built = WindowAnn::build(&snapshot, cfg);
+    pause();
+    let now = held.read().expect("descriptors");
+    built.catch_up(&snapshot, &now);
+    *ann.write().expect("ann") = Some(built);
+}
+
 /// The window lists ([`super::ann`]): built by a load, kept up by the writes.
 impl Index {
     /// Sets how the window lists are built (before a load; for benchmarks).
@@ -57,30 +79,59 @@ impl Index {
     /// Builds the window lists over every take held now, then installs them brought up to
     /// the takes held then (searches meanwhile use the lists there were, or the exact scan).
     pub(super) fn rebuild_ann(&self) {
-        let _one = self.ann_build.lock().expect("ann build");
-        self.rebuild_ann_locked();
-    }
-
-    /// [`Index::rebuild_ann`] under `ann_build`, held by the caller.
-    fn rebuild_ann_locked(&self) {
-        let snapshot = self.descriptors.read().expect("descriptors").clone();
-        let mut built = super::ann::WindowAnn::build(&snapshot, self.ann_config);
-        let held = self.descriptors.read().expect("descriptors");
-        built.catch_up(&snapshot, &held);
-        *self.ann.write().expect("ann") = Some(built);
+        let _one = self.ann_build.lock().unwrap_or_else(|p| p.into_inner());
+        retrain(&self.descriptors, &self.ann, self.ann_config, || ());
     }
 
     /// After a write: trains the window lists again when due ([`super::ann::WindowAnn::due`]:
-    /// a length reached the threshold or grew 4-fold), in the writer (20-40 s at 25M frames,
-    /// rarely); skipped while another build runs (the next write tries again).
+    /// a length reached the threshold or grew 4-fold) on a thread of its own (20-40 s at 25M
+    /// frames; the write that made them due returns at once), one retrain at a time: while
+    /// one runs, writes go into the lists being used and searches read them, and the retrain
+    /// installs its lists brought up to the takes held at its install.
     pub(super) fn maintain_ann(&self) {
         let due = (self.ann.read().expect("ann").as_ref()).is_some_and(|a| a.due());
         if !due {
             return;
         }
-        if let Ok(_one) = self.ann_build.try_lock() {
-            self.rebuild_ann_locked();
+        let mut running = self.ann_retrain.lock().unwrap_or_else(|p| p.into_inner());
+        if running.as_ref().is_some_and(|h| !h.is_finished()) {
+            return;
         }
+        let (held, ann, build) = (
+            self.descriptors.clone(),
+            self.ann.clone(),
+            self.ann_build.clone(),
+        );
+        let cfg = self.ann_config;
+        let pause = (self.ann_pause.lock().unwrap_or_else(|p| p.into_inner())).take();
+        let spawned = std::thread::Builder::new()
+            .name("ann-retrain".into())
+            .spawn(move || {
+                let _one = build.lock().unwrap_or_else(|p| p.into_inner());
+                retrain(&held, &ann, cfg, move || pause.map_or((), |f| f()));
+            });
+        // No thread to be had: the lists there are stay, the next write tries again.
+        *running = spawned.ok();
+    }
+
+    /// Waits for a background retrain of the window lists, if one runs (tests, benchmarks).
+    pub fn wait_window_lists(&self) {
+        let h = (self.ann_retrain.lock().unwrap_or_else(|p| p.into_inner())).take();
+        if let Some(h) = h {
+            let _ = h.join();
+        }
+    }
+
+    /// Whether a background retrain of the window lists is running.
+    pub fn retraining_window_lists(&self) -> bool {
+        let running = self.ann_retrain.lock().unwrap_or_else(|p| p.into_inner());
+        running.as_ref().is_some_and(|h| !h.is_finished())
+    }
+
+    /// Runs `f` in the next background retrain between its build and its install (tests).
+    #[cfg(test)]
+    pub(super) fn pause_next_retrain(&self, f: impl FnOnce() + Send + 'static) {
+        *self.ann_pause.lock().expect("ann pause") = Some(Box::new(f));
     }
 
     /// The best window of each of the `m` takes nearest `query` by window descriptors, by the
