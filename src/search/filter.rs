@@ -264,9 +264,9 @@ impl<'a> Lists<'a> {
             .collect();
         takes.sort_unstable();
         takes.dedup();
-        // Each take costs a galloping search per list: past a share of every list, read all.
-        let per_take = self.grams.len() * 8;
-        if read * 2 >= total || takes.len() * per_take >= total {
+        // Each take costs a galloping search per list (a few steps), where reading a posting
+        // costs its sort (about 17 comparisons at 100,000 hits): read all past that.
+        if read * 2 >= total || takes.len() * self.grams.len() >= total {
             return self.all().regions(e);
         }
         let mut hits: Vec<(TakeId, i64)> = Vec::new();

@@ -452,6 +452,45 @@ mod tests {
         );
     }
 
+    /// A refined search whose index candidates would need a full scan over the bound (a query
+    /// of fewer symbols than the n-gram length: the filter cannot prune) is answered from the
+    /// window candidates without the scan, even though the index found nothing; without the
+    /// window source the scan runs as before.
+    #[test]
+    fn a_refined_search_refuses_a_full_scan_when_the_windows_propose_candidates() {
+        let (_, takes) = fixture();
+        let (_tmp, index) = stored();
+        index.preload().unwrap();
+        let q = index
+            .query_of_take(&window(&takes[2], 200..212), None)
+            .unwrap();
+        let sigs = index.signatures(&q.leaves);
+        assert!(sigs[0].len() < index.config.q as usize, "{}", sigs[0].len());
+        let capped = SearchParams {
+            full_scan_max_symbols: Some(0),
+            ..refined()
+        };
+        let res = index
+            .search_with(&sigs, Some(&q.features), &capped)
+            .unwrap();
+        assert!(
+            !res.stats.full_scan && res.stats.full_scan_refused,
+            "{:?}",
+            res.stats
+        );
+        assert!(!res.hits.is_empty());
+        let rp = capped.refine.clone().unwrap();
+        let alone = SearchParams {
+            refine: Some(crate::search::refine::RefineParams {
+                window_candidates: 0,
+                ..rp
+            }),
+            ..capped
+        };
+        let res = index.search_with(&sigs, Some(&q.features), &alone).unwrap();
+        assert!(res.stats.full_scan, "{:?}", res.stats);
+    }
+
     #[test]
     fn the_load_counts_every_stored_take_those_written_in_process_included() {
         let (_tmp, built) = stored();

@@ -74,11 +74,6 @@ pub struct BenchSearchArgs {
     /// Queries DTW answers at scale.
     #[arg(long, default_value_t = 3)]
     pub scale_dtw_queries: usize,
-    /// Search the scale store an earlier run left in --workdir (same input, model, seed and
-    /// --scale-frames; its takes' names are checked) instead of building it again: to
-    /// compare builds of the search on one store. Needs --workdir and --scale-dtw-queries 0.
-    #[arg(long)]
-    pub scale_reuse: bool,
     /// Skip the signature-rule variants.
     #[arg(long)]
     pub no_variants: bool,
@@ -389,7 +384,6 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 dtw_queries: args.dtw_queries,
                 scale_frames: args.scale_frames,
                 scale_dtw_queries: args.scale_dtw_queries,
-                scale_reuse: args.scale_reuse,
                 variants: !args.no_variants,
                 seed: args.seed,
                 workdir: workdir.clone(),

@@ -408,31 +408,26 @@ fn rss_bytes() -> u64 {
         .map_or(0, |kb| kb * 1024)
 }
 
-/// The scale store: the index, the ids of the takes themselves (round 0), each take's source
-/// take, the frames, the full-rate trajectories and their takes (kept only when DTW runs).
-struct Scaled {
-    index: Index,
-    ids: Vec<TakeId>,
-    family_of: HashMap<TakeId, usize>,
-    frames: usize,
-    texts: Vec<Vec<f32>>,
-    text_ids: Vec<TakeId>,
-}
-
-/// The takes and augmented copies of them until `cfg.scale_frames` frames, stored in `dir`.
-fn build_scaled(
-    dir: &Path,
+/// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
+/// frames, searched from sled and preloaded, with and without the refine, beside DTW.
+fn scale(
     model_bytes: &[u8],
     takes: &[Take],
+    planted: &[Planted],
     cfg: &BenchConfig,
-) -> Result<Scaled> {
-    let _ = std::fs::remove_dir_all(dir);
-    let mut index = Index::bind(Store::open(dir, true)?, model_bytes, Some(&cfg.config))?;
+) -> Result<ScaleReport> {
+    let dir = cfg.workdir.join("scale");
+    let _ = std::fs::remove_dir_all(&dir);
+    let start = Instant::now();
+    let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
     index.set_feature_fps(cfg.feature_fps);
     index.set_feature_options(&cfg.features);
     index.set_ann_config(cfg.ann);
-    let (mut ids, mut text_ids, mut texts) = (Vec::new(), Vec::new(), Vec::new());
+    let d = index.feature_spec().dims();
+    let mut ids = Vec::new();
+    let mut text_ids = Vec::new();
     let mut family_of: HashMap<TakeId, usize> = HashMap::new();
+    let mut texts: Vec<Vec<f32>> = Vec::new();
     let keep_traj = cfg.scale_dtw_queries > 0;
     let mut frames = 0usize;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5CA1E);
@@ -483,93 +478,6 @@ fn build_scaled(
         }
     }
     index.store().flush()?;
-    Ok(Scaled {
-        index,
-        ids,
-        family_of,
-        frames,
-        texts,
-        text_ids,
-    })
-}
-
-/// The scale store an earlier run left in `dir` ([`build_scaled`] of the same takes), opened
-/// again: each stored take's source by its name (`X`, or `X#augN`).
-fn reopen_scaled(dir: &Path, takes: &[Take], cfg: &BenchConfig) -> Result<Scaled> {
-    anyhow::ensure!(
-        cfg.scale_dtw_queries == 0,
-        "--scale-reuse keeps no trajectories for DTW: give --scale-dtw-queries 0"
-    );
-    let mut index = Index::open(Store::open(dir, false)?)?;
-    index.set_feature_fps(cfg.feature_fps);
-    index.set_feature_options(&cfg.features);
-    index.set_ann_config(cfg.ann);
-    let source: HashMap<&str, usize> = (takes.iter().enumerate())
-        .map(|(i, t)| (t.name.as_str(), i))
-        .collect();
-    let mut stored = index.store().takes()?;
-    stored.sort_by_key(|t| t.0);
-    let (mut ids, mut family_of, mut frames) = (Vec::new(), HashMap::new(), 0usize);
-    for (id, meta) in stored {
-        let (name, aug) = match meta.name.split_once("#aug") {
-            Some((n, _)) => (n, true),
-            None => (meta.name.as_str(), false),
-        };
-        let Some(&i) = source.get(name) else {
-            anyhow::bail!(
-                "{}: take {:?} is not one of the input's",
-                dir.display(),
-                meta.name
-            );
-        };
-        if !aug {
-            ids.push(id);
-        }
-        family_of.insert(id, i);
-        frames += meta.frames as usize;
-    }
-    anyhow::ensure!(
-        ids.len() == takes.len() && frames >= cfg.scale_frames,
-        "{}: {} of the {} input takes and {frames} frames stored, not a store of --scale-frames {}",
-        dir.display(),
-        ids.len(),
-        takes.len(),
-        cfg.scale_frames
-    );
-    Ok(Scaled {
-        index,
-        ids,
-        family_of,
-        frames,
-        texts: Vec::new(),
-        text_ids: Vec::new(),
-    })
-}
-
-/// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
-/// frames, searched from sled and preloaded, with and without the refine, beside DTW.
-fn scale(
-    model_bytes: &[u8],
-    takes: &[Take],
-    planted: &[Planted],
-    cfg: &BenchConfig,
-) -> Result<ScaleReport> {
-    let dir = cfg.workdir.join("scale");
-    let start = Instant::now();
-    let scaled = if cfg.scale_reuse {
-        reopen_scaled(&dir, takes, cfg)?
-    } else {
-        build_scaled(&dir, model_bytes, takes, cfg)?
-    };
-    let Scaled {
-        index,
-        ids,
-        family_of,
-        frames,
-        texts,
-        text_ids,
-    } = scaled;
-    let d = index.feature_spec().dims();
     let build_seconds = start.elapsed().as_secs_f64();
     let store = index.store().stats()?;
     let (sled_quality, _) = evaluate(

@@ -27,8 +27,6 @@ pub struct BenchConfig {
     /// Frames to augment the takes to for the scale test (0: skip).
     pub scale_frames: usize,
     pub scale_dtw_queries: usize,
-    /// Search the scale store an earlier run left in the workdir instead of building it.
-    pub scale_reuse: bool,
     pub config: IndexConfig,
     /// Refinement (the refined rows of each part), and the feature rows per second.
     pub refine: RefineParams,
@@ -62,7 +60,6 @@ impl Default for BenchConfig {
             class_len: 240,
             scale_frames: 0,
             scale_dtw_queries: 3,
-            scale_reuse: false,
             config: IndexConfig::default(),
             refine: RefineParams::default(),
             feature_fps: refine::FEATURE_FPS,
