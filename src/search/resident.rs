@@ -386,7 +386,7 @@ mod tests {
         let (go_tx, go_rx) = mpsc::channel::<()>();
         let (held_tx, held_rx) = mpsc::channel();
         index.pause_next_retrain(move || {
-            let _ = built_tx.send(());
+            let _ = built_tx.send(rayon::current_num_threads());
             // Released by the test once its writes are done (never, were the retrain run
             // by the write that made it due: the test fails on the flag then).
             let _ = held_tx.send(go_rx.recv_timeout(Duration::from_secs(20)).is_ok());
@@ -407,7 +407,9 @@ mod tests {
             }
         }
         assert!(index.retraining_window_lists(), "{} uploads", copies.len());
-        built_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+        // On a pool of its own, of half the cores (the global pool has them all).
+        let threads = built_rx.recv_timeout(Duration::from_secs(20)).unwrap();
+        assert_eq!(threads, super::super::writes::retrain_threads());
         // While it runs: an upload, a delete of a take its snapshot held, and an upload
         // deleted again; searches answer from the lists there were, without the deleted take.
         let gone = 0;

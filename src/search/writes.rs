@@ -44,6 +44,13 @@ impl Index {
 /// `held`'s lock (which every write takes before changing `ann`), with the takes added and
 /// removed since the snapshot: each take held then is in them once, no other. `pause` runs
 /// between the build and the install.
+/// Threads a background retrain of the window lists uses: half the cores (at least one), so
+/// searches and writes keep the others while it runs (at 25M frames it takes 20-40 s of both
+/// cores of a 2-core machine; on one core about twice that, in the background).
+pub(super) fn retrain_threads() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| (n.get() / 2).max(1))
+}
+
 fn retrain(
     held: &RwLock<Held>,
     ann: &RwLock<Option<WindowAnn>>,
@@ -108,7 +115,17 @@ impl Index {
             .name("ann-retrain".into())
             .spawn(move || {
                 let _one = build.lock().unwrap_or_else(|p| p.into_inner());
-                retrain(&held, &ann, cfg, move || pause.map_or((), |f| f()));
+                let run = move || retrain(&held, &ann, cfg, move || pause.map_or((), |f| f()));
+                // On a pool of its own, so its k-means leaves the other cores to searches and
+                // writes (no pool to be had: on the global one).
+                match rayon::ThreadPoolBuilder::new()
+                    .num_threads(retrain_threads())
+                    .thread_name(|i| format!("ann-retrain-{i}"))
+                    .build()
+                {
+                    Ok(pool) => pool.install(run),
+                    Err(_) => run(),
+                }
             });
         // No thread to be had: the lists there are stay, the next write tries again.
         *running = spawned.ok();
