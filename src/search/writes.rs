@@ -40,10 +40,6 @@ impl Index {
     }
 }
 
-/// Window lists built over a snapshot of `held`, then installed in `ann` caught up, under
-/// `held`'s lock (which every write takes before changing `ann`), with the takes added and
-/// removed since the snapshot: each take held then is in them once, no other. `pause` runs
-/// between the build and the install.
 /// Threads a background retrain of the window lists uses: half the cores (at least one), so
 /// searches and writes keep the others while it runs (at 25M frames it takes 20-40 s of both
 /// cores of a 2-core machine; on one core about twice that, in the background).
@@ -51,6 +47,10 @@ pub(super) fn retrain_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| (n.get() / 2).max(1))
 }
 
+/// Window lists built over a snapshot of `held`, then installed in `ann` caught up, under
+/// `held`'s lock (which every write takes before changing `ann`), with the takes added and
+/// removed since the snapshot: each take held then is in them once, no other. `pause` runs
+/// between the build and the install.
 fn retrain(
     held: &RwLock<Held>,
     ann: &RwLock<Option<WindowAnn>>,
