@@ -756,11 +756,14 @@ pub fn complete_selected<C: Correction + ?Sized>(
                     &fit
                 }
             };
-            // Each marker to the world on its own (`to_world` is per marker): only the missing.
+            // Each marker to the world on its own (`to_world` is per marker): only the missing,
+            // the frame's rotation computed once.
+            let root = &norm.roots[fr];
+            let sc = root.heading_rad.sin_cos();
             for (p, was) in out_missing.iter_mut().enumerate() {
                 if *was {
                     let mut v = [pose[3 * p], pose[3 * p + 1], pose[3 * p + 2]];
-                    norm.roots[fr].to_world(&mut v);
+                    root.to_world_with(sc, &mut v);
                     positions[3 * p..3 * p + 3].copy_from_slice(&v);
                     *was = false;
                 }

@@ -150,7 +150,14 @@ impl RootTransform {
 
     /// Normalised pose back to the world: `Rz(heading) * p + origin`, in place.
     pub fn to_world(&self, pose: &mut [f32]) {
-        let (s, c) = self.heading_rad.sin_cos();
+        self.to_world_with(self.heading_rad.sin_cos(), pose);
+    }
+
+    /// [`RootTransform::to_world`] with the heading's `(sin, cos)` given (`heading_rad.sin_cos()`,
+    /// computed once for a frame whose points go to the world one at a time): the same values.
+    /// The sine and cosine were 12% of the service's CPU on binary estimate requests when each
+    /// completed marker computed them again.
+    pub fn to_world_with(&self, (s, c): (f64, f64), pose: &mut [f32]) {
         for v in pose.chunks_exact_mut(3) {
             let (x, y, z) = (v[0] as f64, v[1] as f64, v[2] as f64);
             v[0] = (c * x - s * y + self.origin_mm[0]) as f32;
@@ -166,6 +173,23 @@ mod tests {
 
     fn labels(names: &[&str]) -> Vec<String> {
         names.iter().map(|s| s.to_string()).collect()
+    }
+
+    #[test]
+    fn a_frame_s_points_to_the_world_one_at_a_time_are_the_whole_pose_s_bits() {
+        let t = RootTransform {
+            origin_mm: [123.4, -567.8, 901.2],
+            heading_rad: 2.345,
+        };
+        let pose: Vec<f32> = (0..30).map(|i| (i as f32 - 14.5) * 37.3).collect();
+        let mut whole = pose.clone();
+        t.to_world(&mut whole);
+        let sc = t.heading_rad.sin_cos();
+        for (p, w) in pose.chunks_exact(3).zip(whole.chunks_exact(3)) {
+            let mut v = [p[0], p[1], p[2]];
+            t.to_world_with(sc, &mut v);
+            assert_eq!(v.map(f32::to_bits), [w[0], w[1], w[2]].map(f32::to_bits));
+        }
     }
 
     #[test]
