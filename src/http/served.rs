@@ -181,8 +181,11 @@ impl ProfileCache {
             .ok()
             .map(|p| p.name);
         let mut q = lock();
-        q.push_front((labels.to_vec(), name.clone()));
-        q.truncate(Self::ENTRIES);
+        // Another request may have detected the same labels meanwhile: one entry each.
+        if !q.iter().any(|(l, _)| l.as_slice() == labels) {
+            q.push_front((labels.to_vec(), name.clone()));
+            q.truncate(Self::ENTRIES);
+        }
         name
     }
 }
