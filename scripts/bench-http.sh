@@ -9,7 +9,8 @@
 # 3), with the binary 1,000 again as `?bone_lengths=off` (each frame alone, issue 11); the
 # medians of requests/s, frames/s, p50 and p99 are printed, and the server's CPU seconds per
 # run (utime + stime), so frames per server CPU-second, which other work on the machine
-# changes less than requests/s. MOCAPDB_BIN=path serves another build (no cargo build).
+# changes less than requests/s. MOCAPDB_BIN=path serves another build (no cargo build);
+# ENDPOINTS="f32-1000 ..." runs only those of the estimate's four (e.g. under `perf record`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 mode=load
@@ -76,7 +77,7 @@ PY
   echo "load before: $(cut -d' ' -f1-3 /proc/loadavg) ($(nproc) cores)"
   out="$dir/runs"
   for round in $(seq "$rounds"); do
-    for ep in json-100 json-1000 f32-1000 f32-1000-off; do
+    for ep in ${ENDPOINTS:-json-100 json-1000 f32-1000 f32-1000-off}; do
       url="$base/v1/estimate"; [ "$ep" = f32-1000-off ] && url="$url?bone_lengths=off"
       cpu0=$(awk '{print $14 + $15}' /proc/$pid/stat)
       wrk -t2 -c"$conns" -d"${secs}s" --latency -s "$dir/$ep.lua" "$url" > "$dir/wrk"
@@ -104,7 +105,7 @@ for line in open(sys.argv[1]):
     ep, rps, p50, p99, reqs, cpu = line.split()
     n = int(ep.split("-")[1])
     runs.setdefault(ep, []).append((float(rps), ms(p50), ms(p99), int(reqs) * n / max(int(cpu) / tick, 1e-9)))
-base = statistics.median(r[0] for r in runs["json-100"]) * 100
+base = statistics.median(r[0] for r in runs["json-100"]) * 100 if "json-100" in runs else float("nan")
 print(f"medians of {sys.argv[4]} runs, {sys.argv[2]} connections, {sys.argv[3]} s each:")
 print("| request | requests/s | frames/s | x JSON-100 frames/s | p50 ms | p99 ms | frames per server CPU-s |")
 print("|---|---:|---:|---:|---:|---:|---:|")

@@ -265,8 +265,11 @@ pub async fn estimate(
         Input::C3d => Body::C3d(read_bytes(req, &state).await?),
     };
     let opts = super::takes::upload_options(&state, None, false, None)?;
-    let answer =
-        super::work::heavy(&state, move || -> Result<Answer, ApiError> {
+    // A calibration is read from the store: that request waits on disk, so it runs on the
+    // blocking pool; the others only compute (`work::compute`).
+    let reads_store = query.calibration.is_some();
+    let work =
+        move || -> Result<Answer, ApiError> {
             // Parsed on the worker, under the request's memory budget.
             let frames: FramesBody = match body {
                 Body::Json(bytes) => parse_json(&bytes, bounds)?,
@@ -319,8 +322,12 @@ pub async fn estimate(
                     &samples.residuals(),
                 )),
             })
-        })
-        .await?;
+        };
+    let answer = if reads_store {
+        super::work::heavy(&state, work).await?
+    } else {
+        super::work::compute(&state, work).await?
+    };
     Ok(match answer {
         Answer::Json(bytes) => {
             ([(header::CONTENT_TYPE, "application/json")], bytes).into_response()
@@ -353,23 +360,24 @@ fn binary_answer(done: &Filled, samples: &Samples) -> Vec<u8> {
     let (n, m) = (t.frames(), t.labels.len());
     let mut out = Header::encode(KIND_POSES, n, &t.labels, t.fps, filled::FLAG_ERROR_BLOCK);
     out.reserve_exact(n * m * (12 + filled::BLOCK_BYTES_PER_SAMPLE) + n * 5 + 3);
-    // Each part written into its place, not value by value onto the end (5% of the server's
-    // CPU with the error block, BENCHMARKS.md "Held at the unheld speed, third pass").
+    // The coordinates copied whole, then NaN over the samples still missing (most answers
+    // have none): a value-by-value write was 6.5% of the server's CPU on binary estimates.
     let at = out.len();
-    out.resize(at + t.positions_mm.len() * 4, 0);
-    let coords = out[at..].chunks_exact_mut(12);
-    for ((o, p), &miss) in coords.zip(t.positions_mm.chunks_exact(3)).zip(&t.missing) {
-        for (o, &v) in o.chunks_exact_mut(4).zip(p) {
-            let v = if miss { f32::NAN } else { v };
-            o.copy_from_slice(&v.to_le_bytes());
-        }
+    filled::extend_f32_le(&mut out, &t.positions_mm);
+    let nan = [f32::NAN.to_le_bytes(); 3];
+    for (o, _) in out[at..]
+        .chunks_exact_mut(12)
+        .zip(&t.missing)
+        .filter(|(_, &miss)| miss)
+    {
+        o.copy_from_slice(nan.as_flattened());
     }
-    let at = out.len();
-    out.resize(at + done.leaves.len() * 4, 0);
-    for (o, leaf) in out[at..].chunks_exact_mut(4).zip(&done.leaves) {
-        let v = leaf.map_or(-1, |l| l as i32);
-        o.copy_from_slice(&v.to_le_bytes());
-    }
+    let leaves: Vec<i32> = done
+        .leaves
+        .iter()
+        .map(|l| l.map_or(-1, |l| l as i32))
+        .collect();
+    filled::extend_i32_le(&mut out, &leaves);
     out.extend(done.methods.iter().map(|&m| method_code(m)));
     samples.write_block(t, &mut out);
     out

@@ -147,17 +147,16 @@ impl Samples {
         let n = self.estimated.len();
         out.reserve_exact(n * BLOCK_BYTES_PER_SAMPLE);
         let shown = |i: usize| !take.missing[i] && self.estimated[i];
-        // Each part written into its place (as `binary_answer`'s coordinates).
-        let at = out.len();
-        out.resize(at + 4 * n, 0);
-        for (i, o) in out[at..].chunks_exact_mut(4).enumerate() {
-            let e = match (take.missing[i], self.estimated[i]) {
+        // Each part made whole and copied on (a write per value into a zeroed block was most
+        // of the block's cost).
+        let errors: Vec<f32> = (0..n)
+            .map(|i| match (take.missing[i], self.estimated[i]) {
                 (true, _) => f32::NAN,
                 (false, false) => 0.0,
                 (false, true) => self.info[i].expected_mm,
-            };
-            o.copy_from_slice(&e.to_le_bytes());
-        }
+            })
+            .collect();
+        extend_f32_le(out, &errors);
         // The ends of the scale need no rounding (most shares are 0 or 1: the model alone).
         let byte = |v: f32| {
             let v = v.clamp(0.0, 1.0);
@@ -169,19 +168,25 @@ impl Samples {
                 (v * 255.0).round() as u8
             }
         };
-        let at = out.len();
-        out.resize(at + 4 * n, 0);
-        let (mixes, flags) = out[at..].split_at_mut(3 * n);
-        for (i, (o, fl)) in mixes.chunks_exact_mut(3).zip(flags).enumerate() {
-            if shown(i) {
-                let info = &self.info[i];
-                o.copy_from_slice(&info.mix.map(byte));
-                *fl = SAMPLE_ESTIMATED;
-                if info.low_confidence {
-                    *fl |= SAMPLE_LOW_CONFIDENCE;
+        let mixes: Vec<[u8; 3]> = (0..n)
+            .map(|i| {
+                if shown(i) {
+                    self.info[i].mix.map(byte)
+                } else {
+                    [0; 3]
                 }
+            })
+            .collect();
+        out.extend_from_slice(mixes.as_flattened());
+        out.extend((0..n).map(|i| {
+            if !shown(i) {
+                0
+            } else if self.info[i].low_confidence {
+                SAMPLE_ESTIMATED | SAMPLE_LOW_CONFIDENCE
+            } else {
+                SAMPLE_ESTIMATED
             }
-        }
+        }));
     }
 
     /// Per sample, its C3D residual: the expected error of an estimated sample, 0 for a
@@ -258,6 +263,22 @@ pub fn gaps_within(gaps: &[GapReport], from: usize, to: usize) -> Vec<GapReport>
         .filter(|g| g.start < to && g.start + g.frames > from)
         .cloned()
         .collect()
+}
+
+/// Appends `values` to `out` as little-endian f32s (the binary answers' byte order).
+pub fn extend_f32_le(out: &mut Vec<u8>, values: &[f32]) {
+    #[cfg(target_endian = "little")]
+    out.extend_from_slice(bytemuck::cast_slice(values));
+    #[cfg(not(target_endian = "little"))]
+    out.extend(values.iter().flat_map(|v| v.to_le_bytes()));
+}
+
+/// Appends `values` to `out` as little-endian i32s.
+pub fn extend_i32_le(out: &mut Vec<u8>, values: &[i32]) {
+    #[cfg(target_endian = "little")]
+    out.extend_from_slice(bytemuck::cast_slice(values));
+    #[cfg(not(target_endian = "little"))]
+    out.extend(values.iter().flat_map(|v| v.to_le_bytes()));
 }
 
 #[cfg(test)]
