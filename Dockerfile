@@ -7,8 +7,10 @@ COPY . .
 RUN cargo build --release --locked --bin mocapdb
 
 FROM debian:bookworm-slim
+# /backups: where the backup job's `mocapdb fetch-backup` writes (deploy/compose.yaml); a new
+# named volume mounted there takes the folder's owner, so the service's user can write it.
 RUN useradd --system --uid 10001 --home-dir /app --shell /usr/sbin/nologin mocapdb \
-    && mkdir -p /data && chown 10001 /data
+    && mkdir -p /data /backups && chown 10001 /data /backups
 WORKDIR /app
 COPY --from=build /src/target/release/mocapdb /usr/local/bin/mocapdb
 COPY data/sample ./data/sample

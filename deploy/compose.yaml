@@ -50,33 +50,26 @@ services:
       # here; minutes on a slow disk).
       start_period: 120s
 
-  # `docker compose --profile backup run --rm backup`: GET /v1/backup with the first token,
-  # written to the mocapdb-backups volume as mocapdb-<UTC time>.tar (a .part until complete),
-  # keeping the newest 14. Run it from cron or a systemd timer on the host.
+  # `docker compose --profile backup run --rm backup`: `mocapdb fetch-backup` takes GET
+  # /v1/backup with the first token into the mocapdb-backups volume as mocapdb-<UTC time>.tar
+  # (a .part until the archive is checked as `mocapdb verify-backup` checks it), keeping the
+  # newest 14. Run it from cron or a systemd timer on the host.
   backup:
     profiles: ["backup"]
-    image: curlimages/curl:8.11.1
+    image: mocapdb:latest
     env_file:
       - mocapdb.env
-    environment:
-      KEEP: "14"
     volumes:
       - mocapdb-backups:/backups
+    read_only: true
+    cap_drop:
+      - ALL
+    security_opt:
+      - no-new-privileges:true
     depends_on:
       mocapdb:
         condition: service_healthy
-    entrypoint: ["/bin/sh", "-ec"]
-    command:
-      - |
-        rm -f /backups/mocapdb-*.tar.part
-        stamp=$$(date -u +%Y%m%dT%H%M%SZ)
-        part=/backups/mocapdb-$$stamp.tar.part
-        curl --fail --silent --show-error --max-time 7200 \
-          -H "Authorization: Bearer $${MOCAPDB__AUTH__TOKENS%%,*}" \
-          -o "$$part" http://mocapdb:8080/v1/backup
-        mv "$$part" "/backups/mocapdb-$$stamp.tar"
-        ls -1t /backups/mocapdb-*.tar | tail -n +$$((KEEP + 1)) | xargs -r rm -f
-        ls -l /backups
+    command: ["fetch-backup", "--url", "http://mocapdb:8080", "--dir", "/backups", "--keep", "14"]
 
 volumes:
   mocapdb-data:

@@ -19,8 +19,9 @@ config/default.toml and the Dockerfile:
 - memory: request = limit; the heavy slots' budgets (max_heavy_requests x
   max_request_memory_bytes) at most half the limit, and each budget at least twice
   server.body_limit_bytes (what the service itself refuses at start otherwise);
-- the backup CronJob: GET /v1/backup with the bearer token to a host the service answers
-  (server.allowed_hosts), written to a mounted persistent volume, never two at once;
+- the backup CronJob: `mocapdb fetch-backup` (GET /v1/backup with the bearer token, the archive
+  checked before it is kept) from a host the service answers (server.allowed_hosts), written to
+  a mounted persistent volume, never two at once;
 - Compose: the same settings and memory limit as the StatefulSet, the data on a declared named
   volume at /data, the Dockerfile's healthcheck command, the backup service likewise.
 
@@ -191,11 +192,13 @@ def check_statefulset(p, errors):
 
 
 def check_backup_script(where, script, hosts, errors):
-    """A backup script: GET /v1/backup with the bearer token, to a host the service answers."""
-    if "/v1/backup" not in script or "Authorization: Bearer" not in script:
-        errors.append(f"{where}: does not call GET /v1/backup with the bearer token")
-    if "--fail" not in script:
-        errors.append(f"{where}: curl without --fail keeps an error answer as a backup")
+    """A backup command: `mocapdb fetch-backup` (it sends the bearer token and checks the
+    archive before it keeps it), from a host the service answers."""
+    if "fetch-backup" not in script:
+        errors.append(f"{where}: does not run `mocapdb fetch-backup`, which checks the archive"
+                      " before it keeps it")
+    if "--url" not in script or "--dir" not in script:
+        errors.append(f"{where}: fetch-backup needs --url and --dir")
     for host in re.findall(r"https?://([A-Za-z0-9.-]+)", script):
         if host.lower() not in hosts:
             errors.append(f"{where}: {host} is not in server.allowed_hosts {sorted(hosts)}")
@@ -216,14 +219,16 @@ def check_cronjob(p, st, errors):
     check_token_ref(p, where, env, errors)
     script = " ".join(c.get("command", []) + c.get("args", []))
     for k, v in env.items():
-        script = script.replace(f"${k}", str(v.get("value", f"${k}")))
+        # Kubernetes expands $(NAME) in command and args; a shell would expand $NAME.
+        for ref in (f"$({k})", f"${k}"):
+            script = script.replace(ref, str(v.get("value", ref)))
     hosts = allowed_hosts(st["env"].get("MOCAPDB__SERVER__ALLOWED_HOSTS", "")) if st else set()
     check_backup_script(where, script, hosts, errors)
     claims = {d["metadata"]["name"] for d in docs_of(p, "PersistentVolumeClaim")}
     vols = {v["name"]: v for v in pod.get("volumes", [])}
     for m in c.get("volumeMounts", []):
         claim = vols.get(m["name"], {}).get("persistentVolumeClaim", {}).get("claimName")
-        if claim in claims and m["mountPath"].rstrip("/") + "/mocapdb-" in script:
+        if claim in claims and f"--dir {m['mountPath'].rstrip('/')}" in script:
             return
     errors.append(f"{where}: the archive is not written to a mounted PersistentVolumeClaim")
 
@@ -353,6 +358,10 @@ def breakages():
            lambda p: first(p, "CronJob")["spec"]["jobTemplate"]["spec"]["template"]["spec"]
            ["containers"][0]["volumeMounts"][0].update(mountPath="/srv"),
            "not written to a mounted PersistentVolumeClaim")
+    yield ("a backup job that keeps an archive unchecked",
+           lambda p: first(p, "CronJob")["spec"]["jobTemplate"]["spec"]["template"]["spec"]
+           ["containers"][0].update(args=["-o", "/backups/mocapdb-x.tar", "--url", "--dir"]),
+           "does not run `mocapdb fetch-backup`")
     yield ("a compose key that does not exist",
            lambda p: setattr(p, "compose_text", p.compose_text.replace("healthcheck:", "helthcheck:", 1)),
            "helthcheck")

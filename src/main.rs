@@ -62,6 +62,9 @@ enum Command {
     Restore(cli::backup::RestoreArgs),
     /// Check a backup archive without a store: the manifest and every entry's SHA-256.
     VerifyBackup(cli::backup::VerifyArgs),
+    /// Fetch a running service's backup into a folder: checked before it is kept, the newest
+    /// `--keep` kept (what the nightly backup job runs).
+    FetchBackup(cli::fetch_backup::FetchBackupArgs),
     /// A store's model generations: list them, roll back to the previous one.
     #[command(subcommand)]
     Model(cli::retrain::ModelCommand),
@@ -102,6 +105,7 @@ fn run(command: Command) -> Result<()> {
         Command::Compact(args) => cli::retrain::compact(args),
         Command::Restore(args) => cli::backup::restore(args),
         Command::VerifyBackup(args) => cli::backup::verify(args),
+        Command::FetchBackup(args) => cli::fetch_backup::fetch_backup(args),
         Command::BenchEstimate(args) => cli::bench::estimate::bench_estimate(args),
         Command::BenchFill(args) => cli::bench::fill::bench_fill(args),
         Command::BenchLacking(args) => cli::bench::lacking::bench_lacking(args),

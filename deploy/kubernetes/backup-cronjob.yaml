@@ -1,7 +1,9 @@
-# A nightly online backup: GET /v1/backup (a tar stream of everything needed to rebuild the
-# store) with the first token, written to its own volume as mocapdb-<UTC time>.tar (a .part
-# until the stream ended without error, so a cut transfer is never taken for a backup), the
-# newest KEEP kept. Uploads go on while it runs.
+# A nightly online backup: `mocapdb fetch-backup` (the service's own image) takes GET /v1/backup
+# (a tar stream of everything needed to rebuild the store) with the first token into its own
+# volume as mocapdb-<UTC time>.tar.part, checks it as `mocapdb verify-backup` does (the manifest,
+# every entry's SHA-256), and only then names it mocapdb-<UTC time>.tar and removes the oldest
+# beyond KEEP: a cut transfer, an error answer or a damaged archive fails the job and is never
+# kept as a backup. Uploads go on while it runs.
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
@@ -48,7 +50,7 @@ spec:
               type: RuntimeDefault
           containers:
             - name: backup
-              image: curlimages/curl:8.11.1
+              image: mocapdb:latest
               imagePullPolicy: IfNotPresent
               env:
                 - name: MOCAPDB__AUTH__TOKENS
@@ -60,24 +62,15 @@ spec:
                   value: "http://mocapdb.mocapdb.svc.cluster.local:8080"
                 - name: KEEP
                   value: "14"
-              command: ["/bin/sh", "-ec"]
-              args:
-                - |
-                  rm -f /backups/mocapdb-*.tar.part   # a run cut short (one runs at a time)
-                  stamp=$(date -u +%Y%m%dT%H%M%SZ)
-                  part=/backups/mocapdb-$stamp.tar.part
-                  curl --fail --silent --show-error --max-time 7000 \
-                    -H "Authorization: Bearer ${MOCAPDB__AUTH__TOKENS%%,*}" \
-                    -o "$part" "$MOCAPDB_URL/v1/backup"
-                  mv "$part" "/backups/mocapdb-$stamp.tar"
-                  ls -1t /backups/mocapdb-*.tar | tail -n +$((KEEP + 1)) | xargs -r rm -f
-                  ls -l /backups
+              command: ["mocapdb"]
+              args: ["fetch-backup", "--url", "$(MOCAPDB_URL)", "--dir", "/backups",
+                     "--keep", "$(KEEP)", "--timeout-secs", "7000"]
               resources:
                 requests:
                   cpu: 50m
-                  memory: 32Mi
+                  memory: 128Mi
                 limits:
-                  memory: 64Mi
+                  memory: 128Mi
               volumeMounts:
                 - name: backups
                   mountPath: /backups

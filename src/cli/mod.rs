@@ -5,6 +5,7 @@ pub mod backup;
 pub mod bench;
 pub mod codec;
 pub mod eval;
+pub mod fetch_backup;
 pub mod fill;
 pub mod index;
 pub mod inspect;

@@ -266,3 +266,72 @@ async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
         .to_string();
     assert!(e.contains("not empty"), "{e}");
 }
+
+/// `mocapdb fetch-backup` against a running service: each run keeps a checked archive under
+/// a UTC name and only the newest `--keep`; a refused token exits non-zero, naming the answer,
+/// and keeps nothing new.
+#[tokio::test]
+async fn fetch_backup_keeps_checked_archives_and_refuses_an_error_answer() {
+    let app = spawn_app(Options {
+        tokens: vec![TOKEN.into()],
+        ..Default::default()
+    })
+    .await;
+    upload(&app.client, &app.base, "walk", "c3d/07_12.c3d")
+        .await
+        .expect("stored");
+    let dir = tempfile::tempdir().unwrap();
+    let backups = dir.path().join("backups");
+    let run = |token: &str| {
+        let (exe, base, backups) = (
+            env!("CARGO_BIN_EXE_mocapdb"),
+            app.base.clone(),
+            backups.clone(),
+        );
+        let token = token.to_string();
+        tokio::task::spawn_blocking(move || {
+            std::process::Command::new(exe)
+                .args(["fetch-backup", "--url", &base, "--keep", "1", "--dir"])
+                .arg(&backups)
+                .env("MOCAPDB__AUTH__TOKENS", token)
+                .output()
+                .unwrap()
+        })
+    };
+    let kept = || -> Vec<std::path::PathBuf> {
+        let mut v: Vec<_> = std::fs::read_dir(&backups)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .collect();
+        v.sort();
+        v
+    };
+    let first = run(&format!("{TOKEN},another")).await.unwrap();
+    assert!(first.status.success(), "{first:?}");
+    let files = kept();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
+    assert!(
+        name.starts_with("mocapdb-") && name.ends_with("Z.tar"),
+        "{name}"
+    );
+    let checked = backup::verify(&files[0]).unwrap();
+    assert_eq!(checked.manifest.stores[0].takes, 1);
+    // A second run a second later: its archive kept, the first removed (--keep 1).
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let second = run(TOKEN).await.unwrap();
+    assert!(second.status.success(), "{second:?}");
+    let files_after = kept();
+    assert_eq!(files_after.len(), 1, "{files_after:?}");
+    assert_ne!(files_after, files);
+    // A wrong token: 401 named, the kept backup untouched, no new one.
+    let refused = run("wrong").await.unwrap();
+    assert!(!refused.status.success());
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(err.contains("401"), "{err}");
+    let left: Vec<_> = kept()
+        .into_iter()
+        .filter(|p| p.extension().is_some_and(|e| e == "tar"))
+        .collect();
+    assert_eq!(left, files_after);
+}
