@@ -71,9 +71,12 @@ pub fn candidates<E>(
 pub struct Hits {
     query: Vec<u32>,
     q: usize,
-    hits: Vec<(TakeId, i64)>,
+    hits: Vec<Hit>,
     pub postings: usize,
 }
+
+/// One q-gram hit: `(take, diagonal, the query's gram position)`.
+type Hit = (TakeId, i64, u32);
 
 impl Hits {
     /// The hits of `query`'s q-grams, `postings(gram)` giving `(take, position)` pairs.
@@ -105,7 +108,7 @@ impl Hits {
                 postings(g, &mut |take, j| {
                     n += 1;
                     for &i in &positions {
-                        hits.push((take, j as i64 - i as i64));
+                        hits.push((take, j as i64 - i as i64, i));
                     }
                 })?;
             }
@@ -120,59 +123,136 @@ impl Hits {
     }
 
     /// Candidate regions for distance `e`, or `None` when the filter cannot prune.
+    #[cfg(test)]
     pub fn regions(&self, e: u32) -> Option<Regions> {
+        self.counted(e).map(|c| c.regions)
+    }
+
+    /// [`Hits::regions`] with each region's gram positions ([`Counted`]).
+    pub fn counted(&self, e: u32) -> Option<Counted> {
         let t = threshold(&self.query, self.q, e)? as u32;
-        Some(bin_regions(&self.hits, self.query.len(), e, t))
+        Some(bin_regions(&self.hits, &self.query, self.q, e, t))
     }
 }
 
-/// The regions of sorted `(take, diagonal)` hits where two adjacent bins of `2e + 1`
-/// diagonals hold at least `t` hits (`m` the query's length), in order.
-fn bin_regions(hits: &[(TakeId, i64)], m: usize, e: u32, t: u32) -> Regions {
-    let m = m as i64;
+/// Candidate regions and, for each, the most distinct gram positions of the query that one
+/// pair of its adjacent bins holds: a lower bound on the distance of any match found in it
+/// ([`Counted::bound`]), so the verification can take the regions best first and stop.
+pub struct Counted {
+    pub regions: Regions,
+    pub positions: Vec<u32>,
+    /// The query's gram positions without a gap (`m - q + 1` less those lost to gaps).
+    usable: u32,
+    q: u32,
+}
+
+impl Counted {
+    /// The least edit distance a match in region `r` can have. A match at distance `d` keeps
+    /// at least `usable - q·d` of the query's gram positions, each hit on a diagonal of the
+    /// match's band, which lies in one pair of the region's bins (module doc; a match within
+    /// `e` is inside the region of its band's pair, and merged regions are disjoint), so
+    /// `d >= (usable - positions) / q`. Distinct positions, not hits: a repeated gram of a
+    /// cyclic motion hits many diagonals and would make the count (and the bound) useless.
+    pub fn bound(&self, r: usize) -> u32 {
+        self.usable.saturating_sub(self.positions[r]).div_ceil(self.q)
+    }
+
+    /// Every take whole (a full scan: no bound).
+    pub fn whole(ids: impl IntoIterator<Item = TakeId>) -> Counted {
+        let regions: Regions = ids.into_iter().map(|id| (id, 0..usize::MAX)).collect();
+        Counted {
+            positions: vec![0; regions.len()],
+            regions,
+            usable: 0,
+            q: 1,
+        }
+    }
+}
+
+/// The regions of sorted hits where two adjacent bins of `2e + 1` diagonals hold at least
+/// `t` hits, in order, each with the most distinct query gram positions a qualifying pair of
+/// its bins holds.
+fn bin_regions(hits: &[Hit], query: &[u32], q: usize, e: u32, t: u32) -> Counted {
+    let m = query.len() as i64;
     let b = 2 * e as i64 + 1;
-    let mut out: Vec<(TakeId, Range<usize>)> = Vec::new();
+    let mut out = Counted {
+        regions: Vec::new(),
+        positions: Vec::new(),
+        usable: query.windows(q).filter(|g| !g.contains(&GAP)).count() as u32,
+        q: q as u32,
+    };
+    let mut seen = vec![0u64; query.len().div_ceil(64).max(1)];
     let mut i = 0;
-    let mut bins: Vec<(i64, u32)> = Vec::new();
+    // (bin, hits, the bin's first hit)
+    let mut bins: Vec<(i64, u32, usize)> = Vec::new();
     while i < hits.len() {
         let take = hits[i].0;
         bins.clear();
         while i < hits.len() && hits[i].0 == take {
             let bin = hits[i].1.div_euclid(b);
             match bins.last_mut() {
-                Some((k, c)) if *k == bin => *c += 1,
-                _ => bins.push((bin, 1)),
+                Some((k, c, _)) if *k == bin => *c += 1,
+                _ => bins.push((bin, 1, i)),
             }
             i += 1;
         }
+        let bin_end = |x: usize| bins.get(x + 1).map_or(i, |n| n.2);
         // Pairs (k-1, k) and (k, k+1) of adjacent bins; regions come out in order.
-        let mut cur: Option<Range<i64>> = None;
-        for (x, &(k, c)) in bins.iter().enumerate() {
+        let mut cur: Option<(Range<i64>, u32)> = None;
+        for (x, &(k, c, _)) in bins.iter().enumerate() {
             let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
             let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
-            for (lower, total) in [
-                (k - 1, before.unwrap_or(0) + c),
-                (k, c + after.unwrap_or(0)),
+            // Each pair with the first and last of its bins present.
+            let (lo, hi) = (x - usize::from(before.is_some()), x + usize::from(after.is_some()));
+            for (lower, total, span) in [
+                (k - 1, before.unwrap_or(0) + c, lo..x),
+                (k, c + after.unwrap_or(0), x..hi),
             ] {
                 if total < t {
                     continue;
                 }
+                let distinct =
+                    distinct_positions(&hits[bins[span.start].2..bin_end(span.end)], &mut seen);
                 let r = lower * b..lower * b + 2 * b + m + e as i64;
                 cur = match cur {
-                    Some(c) if r.start <= c.end => Some(c.start..c.end.max(r.end)),
-                    Some(c) => {
-                        out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
-                        Some(r)
+                    Some((c, p)) if r.start <= c.end => {
+                        Some((c.start..c.end.max(r.end), p.max(distinct)))
                     }
-                    None => Some(r),
+                    Some((c, p)) => {
+                        out.push(take, c, p);
+                        Some((r, distinct))
+                    }
+                    None => Some((r, distinct)),
                 };
             }
         }
-        if let Some(c) = cur {
-            out.push((take, c.start.max(0) as usize..c.end.max(0) as usize));
+        if let Some((c, p)) = cur {
+            out.push(take, c, p);
         }
     }
     out
+}
+
+impl Counted {
+    fn push(&mut self, take: TakeId, r: Range<i64>, positions: u32) {
+        (self.regions).push((take, r.start.max(0) as usize..r.end.max(0) as usize));
+        self.positions.push(positions);
+    }
+}
+
+/// The distinct query positions among `hits` (`seen`: a cleared bitset over them, left
+/// cleared).
+fn distinct_positions(hits: &[Hit], seen: &mut [u64]) -> u32 {
+    let mut n = 0;
+    for h in hits {
+        let (w, bit) = (h.2 as usize / 64, 1u64 << (h.2 % 64));
+        n += u32::from(seen[w] & bit == 0);
+        seen[w] |= bit;
+    }
+    for h in hits {
+        seen[h.2 as usize / 64] = 0;
+    }
+    n
 }
 
 /// One posting list: `(take, position)` pairs sorted.
@@ -224,20 +304,12 @@ impl<'a> Lists<'a> {
     /// Every posting of every gram, as [`Hits`] (read once).
     fn all(&self) -> &Hits {
         self.all.get_or_init(|| {
-            let mut hits = Vec::new();
-            let mut n = 0;
-            for (l, pos) in &self.grams {
-                n += l.len();
-                for &(take, j) in l.iter() {
-                    hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64)));
-                }
-            }
-            hits.sort_unstable();
+            let n = self.grams.iter().map(|(l, _)| l.len()).sum();
             self.postings.set(self.postings.get() + n);
             Hits {
                 query: self.query.clone(),
                 q: self.q,
-                hits,
+                hits: merge_by_take(&self.grams),
                 postings: n,
             }
         })
@@ -245,10 +317,16 @@ impl<'a> Lists<'a> {
 
     /// Candidate regions for distance `e`, or `None` when the filter cannot prune: as
     /// [`Hits::regions`] for every take that can hold a match within `e`.
+    #[cfg(test)]
     pub fn regions(&self, e: u32) -> Option<Regions> {
+        self.counted(e).map(|c| c.regions)
+    }
+
+    /// [`Lists::regions`] with each region's gram positions ([`Counted`]).
+    pub fn counted(&self, e: u32) -> Option<Counted> {
         let t = threshold(&self.query, self.q, e)?;
         if let Some(all) = self.all.get() {
-            return all.regions(e);
+            return all.counted(e);
         }
         let positions: usize = self.grams.iter().map(|(_, p)| p.len()).sum();
         let need = positions + 1 - t.min(positions);
@@ -267,26 +345,64 @@ impl<'a> Lists<'a> {
         // Each take costs a galloping search per list (a few steps), where reading a posting
         // costs its sort (about 17 comparisons at 100,000 hits): read all past that.
         if read * 2 >= total || takes.len() * self.grams.len() >= total {
-            return self.all().regions(e);
+            return self.all().counted(e);
         }
-        let mut hits: Vec<(TakeId, i64)> = Vec::new();
+        // Take by take, each list's cursor galloping forwards; each take's hits sorted alone.
+        let mut hits: Vec<Hit> = Vec::new();
         let mut n = read;
-        for (l, pos) in &self.grams {
-            let mut at = 0;
-            for &take in &takes {
-                at += gallop(&l[at..], take);
-                let end = at + gallop(&l[at..], take + 1);
-                n += end - at;
-                for &(_, j) in &l[at..end] {
-                    hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64)));
+        let mut at = vec![0usize; self.grams.len()];
+        for &take in &takes {
+            let from = hits.len();
+            for ((l, pos), at) in self.grams.iter().zip(&mut at) {
+                *at += gallop(&l[*at..], take);
+                let end = *at + gallop(&l[*at..], take + 1);
+                n += end - *at;
+                for &(_, j) in &l[*at..end] {
+                    hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64, i)));
                 }
-                at = end;
+                *at = end;
             }
+            hits[from..].sort_unstable();
         }
         self.postings.set(self.postings.get() + n);
-        hits.sort_unstable();
-        Some(bin_regions(&hits, self.query.len(), e, t as u32))
+        Some(bin_regions(&hits, &self.query, self.q, e, t as u32))
     }
+}
+
+/// Every posting of `grams` as hits in order (take, diagonal, query position): the sorted
+/// lists merged take by take (a heap of each list's next take) and each take's hits sorted
+/// alone. The same order as one sort of every hit, which at 25M frames (a long query's
+/// 400,000-630,000 postings, several hits each) was most of its search: a few hundred hits
+/// sort in cache, millions do not.
+fn merge_by_take(grams: &[(&List, Vec<u32>)]) -> Vec<Hit> {
+    use std::cmp::Reverse;
+    let total: usize = grams.iter().map(|(l, p)| l.len() * p.len()).sum();
+    let mut hits: Vec<Hit> = Vec::with_capacity(total);
+    let mut at = vec![0usize; grams.len()];
+    let mut next: std::collections::BinaryHeap<Reverse<(TakeId, usize)>> = (grams.iter())
+        .enumerate()
+        .filter_map(|(g, (l, _))| l.first().map(|p| Reverse((p.0, g))))
+        .collect();
+    while let Some(&Reverse((take, _))) = next.peek() {
+        let from = hits.len();
+        while let Some(&Reverse((t, g))) = next.peek() {
+            if t != take {
+                break;
+            }
+            next.pop();
+            let (l, pos) = &grams[g];
+            let end = at[g] + gallop(&l[at[g]..], take + 1);
+            for &(_, j) in &l[at[g]..end] {
+                hits.extend(pos.iter().map(|&i| (take, j as i64 - i as i64, i)));
+            }
+            at[g] = end;
+            if let Some(p) = l.get(end) {
+                next.push(Reverse((p.0, g)));
+            }
+        }
+        hits[from..].sort_unstable();
+    }
+    hits
 }
 
 /// The first index of `l` (sorted) whose take is at least `take`: an exponential search then

@@ -26,9 +26,11 @@ pub(crate) mod matcher;
 pub mod ngram;
 pub mod refine;
 pub mod resident;
+mod stored;
 pub mod suggest;
 #[cfg(test)]
 mod testing;
+mod verify;
 pub mod window;
 mod writes;
 
@@ -218,8 +220,11 @@ pub struct SearchStats {
     pub rounds: Vec<(String, u32)>,
     /// Postings read from the n-gram index.
     pub postings: usize,
-    /// Candidate regions verified by edit distance.
+    /// Candidate regions the filter kept.
     pub regions: usize,
+    /// Of them, regions left unverified: their bound showed they hold none of the clusters
+    /// the search keeps (`verify.rs`).
+    pub regions_skipped: usize,
     /// Signature symbols the matcher verified over all regions.
     pub verified_symbols: usize,
     /// Some round found every take a candidate (the filter threshold was not positive).
@@ -327,6 +332,10 @@ pub struct Index {
     feature_fps: f64,
     /// What a feature row holds ([`features::FeatureSpec::of`] the model).
     spec: features::FeatureSpec,
+    /// Verify every region and read every posting list ([`Index::set_exhaustive`]).
+    exhaustive: std::sync::atomic::AtomicBool,
+    /// Posting lists read from the store before a preload, kept (`stored.rs`).
+    stored: stored::StoredLists,
 }
 
 impl Index {
@@ -405,6 +414,8 @@ impl Index {
             gate: Default::default(),
             feature_fps: refine::FEATURE_FPS,
             spec,
+            exhaustive: Default::default(),
+            stored: Default::default(),
             model,
         }
     }
@@ -683,6 +694,7 @@ impl Index {
                 attrs: p.attrs.as_ref(),
             },
         )?;
+        self.stored.changed();
         if flush {
             self.store.flush()?;
         }
@@ -726,6 +738,7 @@ impl Index {
 
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
+        self.stored.changed();
         self.names.write().expect("names").remove(&id);
         {
             let mut held = self.descriptors.write().expect("descriptors");
@@ -1053,11 +1066,19 @@ impl Index {
             let mut ranked = Vec::new();
             let q = self.config.q as usize;
             // The q-gram hits of the query, read once for all the rounds of this level.
+            let stored;
             let qhits = match memory.as_ref() {
                 Some(lists) => LevelHits::Lists(filter::Lists::new(&symbols, q, |g| {
                     lists[li].get(g).map(|v| v.as_slice())
                 })),
-                None => LevelHits::Read(self.hits_from_store(li, &symbols)?),
+                None if self.exhaustive() => LevelHits::Read(self.hits_from_store(li, &symbols)?),
+                None => {
+                    let grams = filter::query_grams(&symbols, q).into_iter().map(|g| g.0);
+                    stored = self.stored_lists(li, grams)?;
+                    LevelHits::Stored(filter::Lists::new(&symbols, q, |g| {
+                        stored.get(g).map(|v| v.as_slice())
+                    }))
+                }
             };
             for &e in &schedule {
                 // Past the filter's reach every take is verified anyway: go straight to the cap.
@@ -1521,8 +1542,8 @@ impl Index {
         qhits: &LevelHits,
         e: u32,
         stats: &mut SearchStats,
-    ) -> Result<Vec<(TakeId, Range<usize>)>> {
-        let regions = match qhits.regions(e) {
+    ) -> Result<filter::Counted> {
+        let counted = match qhits.counted(e) {
             Some(r) => r,
             None => {
                 stats.full_scan = true;
@@ -1533,64 +1554,11 @@ impl Index {
                     self.store.takes()?.into_iter().map(|(id, _)| id).collect()
                 };
                 ids.sort_unstable();
-                ids.into_iter().map(|id| (id, 0..usize::MAX)).collect()
+                filter::Counted::whole(ids)
             }
         };
-        stats.regions += regions.len();
-        Ok(regions)
-    }
-
-    /// Verification: the end positions within `e` of the query (`pattern`) in each region of
-    /// level `li`, one per cluster of consecutive ends (its least distance), at most a few per
-    /// take when the search keeps one per take: `(distance, take, end, the take's symbols)`.
-    fn verify(
-        &self,
-        li: usize,
-        regions: Vec<(TakeId, Range<usize>)>,
-        pattern: &Pattern,
-        e: u32,
-        params: &SearchParams,
-        stats: &mut SearchStats,
-    ) -> Result<Vec<Verified>> {
-        let mut clusters: Vec<(usize, u32)> = Vec::new();
-        let mut found = Vec::new();
-        for (take, range) in regions {
-            if !params.admits(take) {
-                continue;
-            }
-            let Some(c) = self.cached(take, li)? else {
-                continue;
-            };
-            let n = c.symbols.len();
-            let r = range.start.min(n)..range.end.min(n);
-            if r.is_empty() {
-                continue;
-            }
-            stats.verified_symbols += r.len();
-            let ends = pattern.ends_within(&c.symbols[r.clone()], e);
-            // One hit per cluster of consecutive end positions: its least distance, first.
-            clusters.clear();
-            let mut i = 0;
-            while i < ends.len() {
-                let mut j = i;
-                let mut best = ends[i];
-                while j + 1 < ends.len() && ends[j + 1].0 == ends[j].0 + 1 {
-                    j += 1;
-                    if ends[j].1 < best.1 {
-                        best = ends[j];
-                    }
-                }
-                clusters.push((r.start + best.0, best.1));
-                i = j + 1;
-            }
-            // With a per-take limit only a take's best few clusters can be returned.
-            if params.per_take > 0 && clusters.len() > params.per_take + 2 {
-                clusters.sort_by_key(|&(end, d)| (d, end));
-                clusters.truncate(params.per_take + 2);
-            }
-            found.extend(clusters.iter().map(|&(end, d)| (d, take, end, c.clone())));
-        }
-        Ok(found)
+        stats.regions += counted.regions.len();
+        Ok(counted)
     }
 
     /// The hits within `e` at level `li`, ranked: every one that can be among the k best (of a
@@ -1619,18 +1587,12 @@ impl Index {
             }
         };
         let mut hits = Vec::new();
-        let mut found = self.verify(li, regions, &pattern, e, params, stats)?;
-        // Expand (start, frames, durations) only the clusters that can make the k best: all
-        // of distance below that of the `keep`-th, and of that distance a bounded number (they
-        // tie on distance; the cap only limits the tie-breaking among very many).
-        found.sort_by_key(|f| (f.0, f.1, f.2));
+        // Expand (start, frames, durations) only the clusters that can make the k best
+        // (`verify::cut`); the verification leaves out the regions that hold none of them.
         let keep = 8 * params.k.max(1) * params.per_take.max(1);
-        if found.len() > keep {
-            let boundary = found[keep - 1].0;
-            let below = found.partition_point(|f| f.0 < boundary);
-            let upto = found.partition_point(|f| f.0 <= boundary);
-            found.truncate(upto.min(below.max(keep) + 4 * keep));
-        }
+        let stop = if self.exhaustive() { usize::MAX } else { keep };
+        let mut found = self.verify(li, &regions, &pattern, e, stop, params, stats)?;
+        verify::cut(&mut found, keep);
         let starts = matcher::Starts::new(query);
         for (d, take, end, c) in found {
             let (start, ds) = starts.best_start(&c.symbols, end);
@@ -1726,20 +1688,22 @@ pub fn duration_penalty(q: &Signature, db: &Signature, runs: Range<usize>) -> f3
 /// [`filter::Lists`]), or read from the store.
 enum LevelHits<'a> {
     Lists(filter::Lists<'a>),
+    /// Lists read from the store (or kept from an earlier read, `stored.rs`).
+    Stored(filter::Lists<'a>),
     Read(filter::Hits),
 }
 
 impl LevelHits<'_> {
-    fn regions(&self, e: u32) -> Option<filter::Regions> {
+    fn counted(&self, e: u32) -> Option<filter::Counted> {
         match self {
-            LevelHits::Lists(l) => l.regions(e),
-            LevelHits::Read(h) => h.regions(e),
+            LevelHits::Lists(l) | LevelHits::Stored(l) => l.counted(e),
+            LevelHits::Read(h) => h.counted(e),
         }
     }
 
     fn postings(&self) -> usize {
         match self {
-            LevelHits::Lists(l) => l.postings.get(),
+            LevelHits::Lists(l) | LevelHits::Stored(l) => l.postings.get(),
             LevelHits::Read(h) => h.postings,
         }
     }

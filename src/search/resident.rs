@@ -565,6 +565,54 @@ mod tests {
         assert!(small.feature_memory_parts().1 <= 3 * one);
     }
 
+    /// Before a preload the posting lists a search reads from the store are kept
+    /// (`stored.rs`): the searches after answer from them as the store and a preloaded index
+    /// do, and a write (an upload, a delete) drops them, so the next search sees it.
+    #[test]
+    fn lists_read_from_the_store_are_kept_until_a_write() {
+        let (_tmp, built) = stored();
+        let (_, takes) = fixture();
+        let index = Index::open(built.store().clone()).unwrap();
+        let params = SearchParams {
+            k: 6,
+            ..Default::default()
+        };
+        let answers = |i: &Index| {
+            let mut out = Vec::new();
+            for (t, r) in [(0, 100..340), (2, 400..700), (4, 0..250)] {
+                let q = i.query_of_take(&window(&takes[t], r), None).unwrap();
+                out.push(i.search_signatures(&i.signatures(&q.leaves), &params).unwrap().hits);
+            }
+            out
+        };
+        let fresh = |i: &Index| {
+            let f = Index::open(i.store().clone()).unwrap();
+            f.set_exhaustive(true);
+            answers(&f)
+        };
+        let first = answers(&index);
+        assert!(first.iter().all(|h| !h.is_empty()));
+        let kept = index.stored.postings();
+        assert!(kept > 0, "the lists read are kept");
+        assert_eq!(answers(&index), first, "answered from the kept lists");
+        assert_eq!(index.stored.postings(), kept, "nothing read again");
+        assert_eq!(fresh(&index), first, "as read from the store");
+        let pre = Index::open(built.store().clone()).unwrap();
+        pre.preload().unwrap();
+        assert_eq!(answers(&pre), first, "as preloaded");
+        // An upload of a copy of take 0: dropped, and the copy is found.
+        let mut copy = takes[0].clone();
+        copy.name = "c-copy".into();
+        let id = index.add_take_unflushed(&copy, &copy.name, None).unwrap();
+        assert_eq!(index.stored.postings(), 0, "an upload drops the kept lists");
+        let after = answers(&index);
+        assert!(after[0].iter().any(|h| h.take == id), "{:?}", after[0]);
+        assert_eq!(after, fresh(&index));
+        index.delete(id).unwrap();
+        assert_eq!(index.stored.postings(), 0, "a delete drops them");
+        assert_eq!(answers(&index), first);
+    }
+
     #[test]
     fn writes_during_a_load_are_in_the_postings_once() {
         let (_tmp, built) = stored();

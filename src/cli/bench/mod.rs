@@ -74,6 +74,14 @@ pub struct BenchSearchArgs {
     /// Queries DTW answers at scale.
     #[arg(long, default_value_t = 3)]
     pub scale_dtw_queries: usize,
+    /// Verify every candidate region and read every posting list whole, as before issue 28's
+    /// third pass (the same answers; for measuring).
+    #[arg(long)]
+    pub exhaustive: bool,
+    /// At scale, also search best first and with --exhaustive in turn, two passes each in one
+    /// process over one store: from sled (the index alone) before the preload, refined after.
+    #[arg(long)]
+    pub alternate: bool,
     /// Skip the signature-rule variants.
     #[arg(long)]
     pub no_variants: bool,
@@ -387,6 +395,8 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 variants: !args.no_variants,
                 seed: args.seed,
                 workdir: workdir.clone(),
+                exhaustive: args.exhaustive,
+                alternate: args.alternate,
                 refine: refine_params.clone(),
                 feature_fps: args.feature_fps,
                 features: feature_options(&args)?,

@@ -181,12 +181,13 @@ pub fn evaluate(
         slow.push((
             search_ms,
             format!(
-                "{:.2} ms: {} symbols, rounds {:?}, {} postings, {} regions, {} symbols verified{}{}",
+                "{:.2} ms: {} symbols, rounds {:?}, {} postings, {} regions ({} left by their bound), {} symbols verified{}{}",
                 search_ms,
                 res.stats.query_symbols,
                 res.stats.rounds,
                 res.stats.postings,
                 res.stats.regions,
+                res.stats.regions_skipped,
                 res.stats.verified_symbols,
                 if res.stats.full_scan {
                     ", full scan"
@@ -408,31 +409,29 @@ fn rss_bytes() -> u64 {
         .map_or(0, |kb| kb * 1024)
 }
 
-/// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
-/// frames, searched from sled and preloaded, with and without the refine, beside DTW.
-fn scale(
-    model_bytes: &[u8],
-    takes: &[Take],
-    planted: &[Planted],
-    cfg: &BenchConfig,
-) -> Result<ScaleReport> {
-    let dir = cfg.workdir.join("scale");
-    let _ = std::fs::remove_dir_all(&dir);
-    let start = Instant::now();
-    let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
-    index.set_feature_fps(cfg.feature_fps);
-    index.set_feature_options(&cfg.features);
-    index.set_ann_config(cfg.ann);
-    let d = index.feature_spec().dims();
-    let mut ids = Vec::new();
-    let mut text_ids = Vec::new();
-    let mut family_of: HashMap<TakeId, usize> = HashMap::new();
-    let mut texts: Vec<Vec<f32>> = Vec::new();
+/// The scale store's takes: the originals' ids (in the input's order), each take's source,
+/// and the DTW baseline's trajectories when it runs.
+struct Built {
+    ids: Vec<TakeId>,
+    family_of: HashMap<TakeId, usize>,
+    texts: Vec<Vec<f32>>,
+    text_ids: Vec<TakeId>,
+    frames: usize,
+}
+
+/// The takes and augmented copies of them until `cfg.scale_frames` frames, stored.
+fn build_scale(index: &Index, takes: &[Take], cfg: &BenchConfig) -> Result<Built> {
+    let mut b = Built {
+        ids: Vec::new(),
+        family_of: HashMap::new(),
+        texts: Vec::new(),
+        text_ids: Vec::new(),
+        frames: 0,
+    };
     let keep_traj = cfg.scale_dtw_queries > 0;
-    let mut frames = 0usize;
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5CA1E);
     let mut round = 0usize;
-    while frames < cfg.scale_frames || round == 0 {
+    while b.frames < cfg.scale_frames || round == 0 {
         // Round 0 is the takes themselves; later rounds are augmented copies.
         let batch: Vec<(usize, f64, u64)> = (0..takes.len())
             .map(|i| (i, rng.gen_range(0.8..1.25), rng.gen()))
@@ -453,7 +452,7 @@ fn scale(
                 };
                 let p = index.prepare(&t, &t.name)?;
                 let traj = if keep_traj {
-                    trajectories(&index, std::slice::from_ref(&t))?.remove(0)
+                    trajectories(index, std::slice::from_ref(&t))?.remove(0)
                 } else {
                     Vec::new()
                 };
@@ -463,13 +462,13 @@ fn scale(
         for (i, n, p, traj) in made {
             let id = index.put_prepared(p, None, false)?;
             if round == 0 {
-                ids.push(id);
+                b.ids.push(id);
             }
-            family_of.insert(id, i);
-            frames += n;
+            b.family_of.insert(id, i);
+            b.frames += n;
             if keep_traj {
-                texts.push(traj);
-                text_ids.push(id);
+                b.texts.push(traj);
+                b.text_ids.push(id);
             }
         }
         round += 1;
@@ -477,6 +476,33 @@ fn scale(
             break;
         }
     }
+    Ok(b)
+}
+
+/// The index at scale: the takes and augmented copies of them until `cfg.scale_frames`
+/// frames, searched from sled and preloaded, with and without the refine, beside DTW.
+fn scale(
+    model_bytes: &[u8],
+    takes: &[Take],
+    planted: &[Planted],
+    cfg: &BenchConfig,
+) -> Result<ScaleReport> {
+    let dir = cfg.workdir.join("scale");
+    let _ = std::fs::remove_dir_all(&dir);
+    let start = Instant::now();
+    let mut index = Index::bind(Store::open(&dir, true)?, model_bytes, Some(&cfg.config))?;
+    index.set_feature_fps(cfg.feature_fps);
+    index.set_feature_options(&cfg.features);
+    index.set_ann_config(cfg.ann);
+    index.set_exhaustive(cfg.exhaustive);
+    let d = index.feature_spec().dims();
+    let Built {
+        ids,
+        family_of,
+        texts,
+        text_ids,
+        frames,
+    } = build_scale(&index, takes, cfg)?;
     index.store().flush()?;
     let build_seconds = start.elapsed().as_secs_f64();
     let store = index.store().stats()?;
@@ -488,7 +514,9 @@ fn scale(
         "index at scale, postings read from sled",
         None,
     )?;
+    let mut alternation = alternate(&index, &ids, planted, cfg, None)?;
     let timed = preload_timed(&index)?;
+    alternation.extend(alternate(&index, &ids, planted, cfg, Some(&cfg.refine))?);
     let family = |id: TakeId, source: usize| family_of.get(&id) == Some(&source);
     let (quality, family_recall_at_1) = evaluate(
         &index,
@@ -527,7 +555,38 @@ fn scale(
         sled_quality,
         lists,
         dtw_top5_in_candidates: dtw_top5,
+        alternation,
     })
+}
+
+/// `--alternate`: the planted queries searched best first then exhaustively, twice
+/// (`refine`: refined, else the index alone), the index left as configured after.
+fn alternate(
+    index: &Index,
+    ids: &[TakeId],
+    planted: &[Planted],
+    cfg: &BenchConfig,
+    refine: Option<&mocapdb::search::refine::RefineParams>,
+) -> Result<Vec<Quality>> {
+    let mut out = Vec::new();
+    if !cfg.alternate {
+        return Ok(out);
+    }
+    let params = SearchParams {
+        refine: refine.cloned(),
+        ..Default::default()
+    };
+    let what = if refine.is_some() { "refined" } else { "index alone, sled" };
+    for pass in 1..=2 {
+        for exhaustive in [false, true] {
+            index.set_exhaustive(exhaustive);
+            let how = if exhaustive { "exhaustive" } else { "best first" };
+            let label = format!("{what}, {how}, pass {pass}");
+            out.push(evaluate(index, ids, planted, &params, &label, None)?.0);
+        }
+    }
+    index.set_exhaustive(cfg.exhaustive);
+    Ok(out)
 }
 
 /// Runs the whole benchmark; `progress` gets a line per stage.

@@ -169,6 +169,12 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
             s.feature_memory.1 as f64 / 1e6
         )?;
         writeln!(stdout, "  {}", quality_line(&s.sled_quality))?;
+        for q in &s.alternation {
+            writeln!(stdout, "  alternating: {}", quality_line(q))?;
+            for m in q.slowest.iter().take(2) {
+                writeln!(stdout, "    slow: {m}")?;
+            }
+        }
         writeln!(
             stdout,
             "  window lists: {:?}; preload {:.1} s, lists alone {:.1} s; RSS after preload {:.0} MB",

@@ -43,6 +43,12 @@ pub struct BenchConfig {
     pub ann: mocapdb::search::ann::AnnConfig,
     /// Folder for the benchmark's stores.
     pub workdir: PathBuf,
+    /// Verify every candidate region and read every posting list (the search before issue
+    /// 28's third pass: the same answers, for measuring; `Index::set_exhaustive`).
+    pub exhaustive: bool,
+    /// At scale, also search best first and exhaustively in turn (two passes each, one
+    /// process and store), from sled and preloaded.
+    pub alternate: bool,
 }
 
 impl Default for BenchConfig {
@@ -69,6 +75,8 @@ impl Default for BenchConfig {
             dtw_warp: dtw::PLAIN,
             ann: Default::default(),
             workdir: std::env::temp_dir(),
+            exhaustive: false,
+            alternate: false,
         }
     }
 }
@@ -255,6 +263,8 @@ pub struct ScaleReport {
     pub lists: ListsFigures,
     /// Of DTW's top 5 takes, the share among the refined search's candidates (DTW queries).
     pub dtw_top5_in_candidates: Option<f64>,
+    /// `--alternate`: the passes in the order run (each's method says which).
+    pub alternation: Vec<Quality>,
 }
 
 /// The window lists at scale (issue 28).
