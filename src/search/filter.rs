@@ -154,7 +154,9 @@ impl Counted {
     /// `d >= (usable - positions) / q`. Distinct positions, not hits: a repeated gram of a
     /// cyclic motion hits many diagonals and would make the count (and the bound) useless.
     pub fn bound(&self, r: usize) -> u32 {
-        self.usable.saturating_sub(self.positions[r]).div_ceil(self.q)
+        self.usable
+            .saturating_sub(self.positions[r])
+            .div_ceil(self.q)
     }
 
     /// Every take whole (a full scan: no bound).
@@ -203,7 +205,10 @@ fn bin_regions(hits: &[Hit], query: &[u32], q: usize, e: u32, t: u32) -> Counted
             let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
             let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
             // Each pair with the first and last of its bins present.
-            let (lo, hi) = (x - usize::from(before.is_some()), x + usize::from(after.is_some()));
+            let (lo, hi) = (
+                x - usize::from(before.is_some()),
+                x + usize::from(after.is_some()),
+            );
             for (lower, total, span) in [
                 (k - 1, before.unwrap_or(0) + c, lo..x),
                 (k, c + after.unwrap_or(0), x..hi),

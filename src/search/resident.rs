@@ -581,7 +581,11 @@ mod tests {
             let mut out = Vec::new();
             for (t, r) in [(0, 100..340), (2, 400..700), (4, 0..250)] {
                 let q = i.query_of_take(&window(&takes[t], r), None).unwrap();
-                out.push(i.search_signatures(&i.signatures(&q.leaves), &params).unwrap().hits);
+                out.push(
+                    i.search_signatures(&i.signatures(&q.leaves), &params)
+                        .unwrap()
+                        .hits,
+                );
             }
             out
         };

@@ -12,8 +12,8 @@
 
 use super::filter::Counted;
 use super::{Index, Result, SearchParams, SearchStats, Verified};
-use crate::store::TakeId;
 use crate::search::matcher::Pattern;
+use crate::store::TakeId;
 
 impl Index {
     /// Verifies every candidate region and reads every posting list whole, as the search did
@@ -47,7 +47,16 @@ impl Index {
             false => Ok(None),
         };
         let per_take = params.per_take;
-        verify_regions(counted, pattern, e, keep, per_take, text, |c| &c.symbols, stats)
+        verify_regions(
+            counted,
+            pattern,
+            e,
+            keep,
+            per_take,
+            text,
+            |c| &c.symbols,
+            stats,
+        )
     }
 }
 

@@ -82,6 +82,11 @@ pub struct BenchSearchArgs {
     /// process over one store: from sled (the index alone) before the preload, refined after.
     #[arg(long)]
     pub alternate: bool,
+    /// At scale, DTW's top 5 for the --scale-dtw-queries computed as each take is made, its
+    /// trajectory then dropped (no DTW latency measured): candidate recall at 10M-25M frames,
+    /// whose trajectories would not fit in memory.
+    #[arg(long)]
+    pub scale_dtw_streamed: bool,
     /// Skip the signature-rule variants.
     #[arg(long)]
     pub no_variants: bool,
@@ -397,6 +402,7 @@ pub fn bench_search(args: BenchSearchArgs) -> Result<()> {
                 workdir: workdir.clone(),
                 exhaustive: args.exhaustive,
                 alternate: args.alternate,
+                scale_dtw_streamed: args.scale_dtw_streamed,
                 refine: refine_params.clone(),
                 feature_fps: args.feature_fps,
                 features: feature_options(&args)?,

@@ -379,6 +379,35 @@ fn preload_timed(index: &Index) -> Result<(f64, u64, f64)> {
     Ok((preload, rss, t0.elapsed().as_secs_f64()))
 }
 
+/// `--scale-dtw-streamed`: of each DTW query's top 5 takes by DTW (`costs`, every take's best
+/// match cost to each query, ties to the earlier take as [`dtw::search`] breaks them), the
+/// share among the refined search's candidates.
+fn streamed_top5(
+    index: &Index,
+    planted: &[Planted],
+    costs: &[(TakeId, Vec<f32>)],
+    cfg: &BenchConfig,
+) -> Result<Option<f64>> {
+    let params = SearchParams {
+        refine: Some(cfg.refine.clone()),
+        ..Default::default()
+    };
+    let (mut found, mut wanted) = (0usize, 0usize);
+    for (qi, p) in planted.iter().take(cfg.scale_dtw_queries).enumerate() {
+        let mut ranked: Vec<(f32, TakeId)> = costs.iter().map(|(id, c)| (c[qi], *id)).collect();
+        ranked.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let (res, _, _) = timed_search(index, &p.query, &params)?;
+        let cands = (res.stats.refine)
+            .map(|r| r.candidate_takes)
+            .unwrap_or_default();
+        for (_, id) in ranked.iter().take(5) {
+            wanted += 1;
+            found += usize::from(cands.contains(id));
+        }
+    }
+    Ok((wanted > 0).then(|| found as f64 / wanted as f64))
+}
+
 /// The window lists' figures at scale: `timed` from [`preload_timed`], then the lists' recall
 /// and time against the exact scan ([`window_recall`]).
 fn lists_figures(
@@ -417,18 +446,37 @@ struct Built {
     texts: Vec<Vec<f32>>,
     text_ids: Vec<TakeId>,
     frames: usize,
+    /// `--scale-dtw-streamed`: each take's DTW cost for each DTW query, by take.
+    dtw_costs: Vec<(TakeId, Vec<f32>)>,
 }
 
-/// The takes and augmented copies of them until `cfg.scale_frames` frames, stored.
-fn build_scale(index: &Index, takes: &[Take], cfg: &BenchConfig) -> Result<Built> {
+/// The takes and augmented copies of them until `cfg.scale_frames` frames, stored; with
+/// `--scale-dtw-streamed` each take's DTW costs to the DTW queries are computed as it is made,
+/// and its trajectory dropped (at 25M frames the trajectories would take 3.6 GB).
+fn build_scale(
+    index: &Index,
+    takes: &[Take],
+    planted: &[Planted],
+    cfg: &BenchConfig,
+) -> Result<Built> {
     let mut b = Built {
         ids: Vec::new(),
         family_of: HashMap::new(),
         texts: Vec::new(),
         text_ids: Vec::new(),
         frames: 0,
+        dtw_costs: Vec::new(),
     };
-    let keep_traj = cfg.scale_dtw_queries > 0;
+    let streamed = cfg.scale_dtw_streamed && cfg.scale_dtw_queries > 0;
+    let keep_traj = cfg.scale_dtw_queries > 0 && !streamed;
+    let queries: Vec<Take> = match streamed {
+        true => (planted.iter().take(cfg.scale_dtw_queries))
+            .map(|p| p.query.clone())
+            .collect(),
+        false => Vec::new(),
+    };
+    let qts = trajectories(index, &queries)?;
+    let d = index.feature_spec().dims();
     let mut rng = ChaCha8Rng::seed_from_u64(cfg.seed ^ 0x5CA1E);
     let mut round = 0usize;
     while b.frames < cfg.scale_frames || round == 0 {
@@ -451,16 +499,25 @@ fn build_scale(index: &Index, takes: &[Take], cfg: &BenchConfig) -> Result<Built
                     v
                 };
                 let p = index.prepare(&t, &t.name)?;
-                let traj = if keep_traj {
+                let mut traj = if keep_traj || streamed {
                     trajectories(index, std::slice::from_ref(&t))?.remove(0)
                 } else {
                     Vec::new()
                 };
-                Ok::<_, anyhow::Error>((i, t.frames(), p, traj))
+                let costs: Vec<f32> = (qts.iter())
+                    .map(|q| dtw::subsequence_dtw(q, &traj, d, cfg.dtw_warp).0)
+                    .collect();
+                if streamed {
+                    traj = Vec::new();
+                }
+                Ok::<_, anyhow::Error>((i, t.frames(), p, traj, costs))
             })
             .collect::<Result<_, _>>()?;
-        for (i, n, p, traj) in made {
+        for (i, n, p, traj, costs) in made {
             let id = index.put_prepared(p, None, false)?;
+            if streamed {
+                b.dtw_costs.push((id, costs));
+            }
             if round == 0 {
                 b.ids.push(id);
             }
@@ -502,7 +559,8 @@ fn scale(
         texts,
         text_ids,
         frames,
-    } = build_scale(&index, takes, cfg)?;
+        dtw_costs,
+    } = build_scale(&index, takes, planted, cfg)?;
     index.store().flush()?;
     let build_seconds = start.elapsed().as_secs_f64();
     let store = index.store().stats()?;
@@ -538,7 +596,13 @@ fn scale(
         Some(&family),
     )?;
     let lists = lists_figures(&index, planted, cfg, timed)?;
-    let (dtw_latency, dtw_top5) = dtw_latency(&index, planted, (&texts, &text_ids), d, cfg)?;
+    let (dtw_latency, dtw_top5) = match cfg.scale_dtw_streamed {
+        true => (
+            Latency::default(),
+            streamed_top5(&index, planted, &dtw_costs, cfg)?,
+        ),
+        false => dtw_latency(&index, planted, (&texts, &text_ids), d, cfg)?,
+    };
     Ok(ScaleReport {
         frames,
         takes: family_of.len(),
@@ -547,7 +611,11 @@ fn scale(
         speedup_median: dtw_latency.median_ms / quality.total_latency.median_ms.max(1e-9),
         family_recall_at_1,
         refined_family_recall_at_1: Some(refined_family),
-        dtw_queries: cfg.scale_dtw_queries.min(planted.len()),
+        dtw_queries: match cfg.scale_dtw_streamed {
+            true => 0,
+            false => cfg.scale_dtw_queries.min(planted.len()),
+        },
+        dtw_top5_queries: cfg.scale_dtw_queries.min(planted.len()),
         dtw_latency,
         quality,
         refined: Some(refined),
@@ -576,11 +644,19 @@ fn alternate(
         refine: refine.cloned(),
         ..Default::default()
     };
-    let what = if refine.is_some() { "refined" } else { "index alone, sled" };
+    let what = if refine.is_some() {
+        "refined"
+    } else {
+        "index alone, sled"
+    };
     for pass in 1..=2 {
         for exhaustive in [false, true] {
             index.set_exhaustive(exhaustive);
-            let how = if exhaustive { "exhaustive" } else { "best first" };
+            let how = if exhaustive {
+                "exhaustive"
+            } else {
+                "best first"
+            };
             let label = format!("{what}, {how}, pass {pass}");
             out.push(evaluate(index, ids, planted, &params, &label, None)?.0);
         }

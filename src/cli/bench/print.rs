@@ -191,7 +191,8 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
             s.lists.window_ann_latency.p99_ms,
             s.lists.window_exact_latency.median_ms,
             s.lists.window_exact_latency.p99_ms,
-            s.dtw_top5_in_candidates.map_or("-".into(), |v| format!("{v:.3}"))
+            (s.dtw_top5_in_candidates)
+                .map_or("-".into(), |v| format!("{v:.3} ({} queries)", s.dtw_top5_queries))
         )?;
         writeln!(
             stdout,

@@ -49,6 +49,9 @@ pub struct BenchConfig {
     /// At scale, also search best first and exhaustively in turn (two passes each, one
     /// process and store), from sled and preloaded.
     pub alternate: bool,
+    /// At scale, the DTW queries' costs computed as each take is made (no trajectories kept,
+    /// no DTW latency measured).
+    pub scale_dtw_streamed: bool,
 }
 
 impl Default for BenchConfig {
@@ -77,6 +80,7 @@ impl Default for BenchConfig {
             workdir: std::env::temp_dir(),
             exhaustive: false,
             alternate: false,
+            scale_dtw_streamed: false,
         }
     }
 }
@@ -263,6 +267,8 @@ pub struct ScaleReport {
     pub lists: ListsFigures,
     /// Of DTW's top 5 takes, the share among the refined search's candidates (DTW queries).
     pub dtw_top5_in_candidates: Option<f64>,
+    /// The queries of that share.
+    pub dtw_top5_queries: usize,
     /// `--alternate`: the passes in the order run (each's method says which).
     pub alternation: Vec<Quality>,
 }
