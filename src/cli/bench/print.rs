@@ -169,6 +169,12 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
             s.feature_memory.1 as f64 / 1e6
         )?;
         writeln!(stdout, "  {}", quality_line(&s.sled_quality))?;
+        for q in &s.alternation {
+            writeln!(stdout, "  alternating: {}", quality_line(q))?;
+            for m in q.slowest.iter().take(2) {
+                writeln!(stdout, "    slow: {m}")?;
+            }
+        }
         writeln!(
             stdout,
             "  window lists: {:?}; preload {:.1} s, lists alone {:.1} s; RSS after preload {:.0} MB",
@@ -185,7 +191,8 @@ pub(super) fn print_report(stdout: &mut dyn Write, r: &BenchReport) -> io::Resul
             s.lists.window_ann_latency.p99_ms,
             s.lists.window_exact_latency.median_ms,
             s.lists.window_exact_latency.p99_ms,
-            s.dtw_top5_in_candidates.map_or("-".into(), |v| format!("{v:.3}"))
+            (s.dtw_top5_in_candidates)
+                .map_or("-".into(), |v| format!("{v:.3} ({} queries)", s.dtw_top5_queries))
         )?;
         writeln!(
             stdout,
