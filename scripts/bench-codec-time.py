@@ -22,14 +22,20 @@ a model whose leaf ranking and fingerprint are built.
 
 Usage: scripts/bench-codec-time.py [--bin B] [--before B2] [--groups c3d,bvh,bandai]
        [--rates native,60,30] [--extra "--flag value"] [--models DIR] [--every K [--others]]
+       [--repeat N]
 With --before, every (group, rate) row runs with both builds, alternating which goes first per
 take, and the line after a row pair counts the takes whose two streams are byte-identical; a
-build that lacks `--fps` gets the native rows only.
+build that lacks `--fps` gets the native rows only. With --repeat N every take is compressed N
+times by each build (the order alternating each time), and each rate column is the median over
+the N passes of the pass's sum (a short take's single encode moves by 10-20% at this machine's
+load; the stream columns are the same every pass, and a take counts as identical only when
+its streams are in every pass).
 """
 import argparse
 import glob
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -76,6 +82,8 @@ def main():
     ap.add_argument("--every", type=int, default=1, help="every K-th take only (a quick look)")
     ap.add_argument("--others", action="store_true",
                     help="with --every K: the takes that subset leaves out (tune on one, report both)")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="compress every take N times per build; rates are medians over the passes")
     a = ap.parse_args()
     tmp = tempfile.mkdtemp()
     models = a.models or tmp
@@ -96,49 +104,58 @@ def main():
             fps = None if rate == "native" else float(rate)
             if fps is not None and fps >= native:
                 continue
-            sums = {b: dict(frames=0, bytes=0, base=0, max=0.0, enc=0.0, all=0.0, dec=0.0,
-                            cpu=0.0, dcpu=0.0, dwall=0.0, warm=0.0)
+            n = max(a.repeat, 1)
+            timed = ("enc", "all", "dec", "cpu", "dcpu", "dwall", "warm")
+            sums = {b: dict(frames=0, bytes=0, base=0, max=0.0, **{k: [0.0] * n for k in timed})
                     for b, _ in builds}
             skip = set()
             same = 0
             for i, t in enumerate(takes):
-                order = builds if i % 2 == 0 else builds[::-1]
-                for b, binary in order:
-                    if b in skip:
-                        continue
-                    try:
-                        j = compress(binary, model, t, fps, extra, os.path.join(tmp, f"{b}.mcz"))
-                    except subprocess.CalledProcessError as e:
-                        if fps is not None and "--fps" in e.stderr:
-                            skip.add(b)
+                alike = True
+                for r in range(n):
+                    order = builds if (i + r) % 2 == 0 else builds[::-1]
+                    for b, binary in order:
+                        if b in skip:
                             continue
-                        sys.exit(f"{binary} on {t}: {e.stderr}")
-                    s, base, acc = j["stats"], j["baseline_at_tolerance"], sums[b]
-                    acc["frames"] += s["frames"]
-                    acc["bytes"] += s["bytes"]["total"]
-                    acc["base"] += base["bytes"]
-                    acc["max"] = max(acc["max"], s["max_frame_rms_mm"])
-                    acc["enc"] += s["encode_seconds"]
-                    acc["all"] += j["seconds"]
-                    acc["dec"] += s["decode_seconds"]
-                    acc["cpu"] += j.get("cpu_seconds", float("nan"))
-                    acc["warm"] += j.get("warm_cpu_seconds", float("nan"))
-                    acc["dcpu"] += j.get("decode_cpu_seconds", float("nan"))
-                    acc["dwall"] += j.get("decode_seconds", float("nan"))
-                if len(builds) == 2 and not skip:
-                    outs = [open(os.path.join(tmp, f"{b}.mcz"), "rb").read() for b, _ in builds]
-                    same += outs[0] == outs[1]
+                        try:
+                            j = compress(binary, model, t, fps, extra,
+                                         os.path.join(tmp, f"{b}.mcz"))
+                        except subprocess.CalledProcessError as e:
+                            if fps is not None and "--fps" in e.stderr:
+                                skip.add(b)
+                                continue
+                            sys.exit(f"{binary} on {t}: {e.stderr}")
+                        s, base, acc = j["stats"], j["baseline_at_tolerance"], sums[b]
+                        if r == 0:
+                            acc["frames"] += s["frames"]
+                            acc["bytes"] += s["bytes"]["total"]
+                            acc["base"] += base["bytes"]
+                        acc["max"] = max(acc["max"], s["max_frame_rms_mm"])
+                        acc["enc"][r] += s["encode_seconds"]
+                        acc["all"][r] += j["seconds"]
+                        acc["dec"][r] += s["decode_seconds"]
+                        acc["cpu"][r] += j.get("cpu_seconds", float("nan"))
+                        acc["warm"][r] += j.get("warm_cpu_seconds", float("nan"))
+                        acc["dcpu"][r] += j.get("decode_cpu_seconds", float("nan"))
+                        acc["dwall"][r] += j.get("decode_seconds", float("nan"))
+                    if len(builds) == 2 and not skip:
+                        outs = [open(os.path.join(tmp, f"{b}.mcz"), "rb").read() for b, _ in builds]
+                        alike = alike and outs[0] == outs[1]
+                same += alike
             for b, _ in builds:
                 if b in skip:
                     continue
                 s = sums[b]
                 f = s["frames"]
+
+                def rate(k):
+                    return statistics.median(f / max(v, 1e-9) for v in s[k])
                 print(f"| {name} | {fps or native:g} | {b} | {len(takes)} | {f:,} | {s['bytes']:,} "
                       f"| {s['base']:,} | {s['base'] / max(s['bytes'], 1):.3f} | {s['max']:.2f} "
-                      f"| {f / max(s['enc'], 1e-9):,.0f} | {f / max(s['all'], 1e-9):,.0f} "
-                      f"| {f / max(s['cpu'], 1e-9):,.0f} | {f / max(s['warm'], 1e-9):,.0f} "
-                      f"| {f / max(s['dwall'], 1e-9):,.0f} "
-                      f"| {f / max(s['dcpu'], 1e-9):,.0f} |", flush=True)
+                      f"| {rate('enc'):,.0f} | {rate('all'):,.0f} "
+                      f"| {rate('cpu'):,.0f} | {rate('warm'):,.0f} "
+                      f"| {rate('dwall'):,.0f} "
+                      f"| {rate('dcpu'):,.0f} |", flush=True)
             if len(builds) == 2 and not skip:
                 print(f"identical streams ({name}, {fps or native:g} fps): {same} of {len(takes)} takes",
                       flush=True)

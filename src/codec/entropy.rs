@@ -57,9 +57,42 @@ impl Adapt {
     }
 }
 
+/// The adaptation shift of a context that has seen `n` decisions (up to [`WARM`]), per
+/// [`Adapt`]: `Steady` always 5; `Warming` `1 + ⌊log2(n + 1)⌋` before [`WARM`] decisions, 5
+/// from then on.
+const SHIFTS: [[u8; WARM as usize + 1]; 2] = [
+    [MOVE_BITS as u8; WARM as usize + 1],
+    [1, 2, 2, 3, 3, 3, 3, 4, 4, 4, 4, 4, 4, 4, 4, MOVE_BITS as u8],
+];
+
+impl Adapt {
+    #[inline(always)]
+    fn shifts(self) -> &'static [u8; WARM as usize + 1] {
+        &SHIFTS[(self == Adapt::Warming) as usize]
+    }
+}
+
 impl Bit {
-    #[inline]
-    fn update(&mut self, one: bool, adapt: Adapt) {
+    /// The probability after coding `one`, as the definition [`Bit::update_reference`] says,
+    /// without a branch on the decision (the coder's decisions are often unpredictable: a
+    /// mispredicted branch per decision was most of the range decoder's time). The steady rate
+    /// keeps `p` within `[P_MIN, P_MAX]` by itself, so clamping every update changes nothing
+    /// there (`tests::the_branchless_update_is_the_reference_update`).
+    #[inline(always)]
+    fn update(&mut self, one: bool, shifts: &[u8; WARM as usize + 1]) {
+        let n = self.1.min(WARM);
+        let shift = shifts[n as usize] as u32;
+        let p = self.0 as u32;
+        let down = p - (p >> shift);
+        let up = p + ((PROB_ONE - p) >> shift);
+        let p = if one { down } else { up };
+        self.0 = (p as u16).clamp(P_MIN, P_MAX);
+        self.1 = n + (n < WARM) as u8;
+    }
+
+    /// The update as formats 1 to 3 define it (the reference [`Bit::update`] keeps to).
+    #[cfg(test)]
+    fn update_reference(&mut self, one: bool, adapt: Adapt) {
         let n = self.1;
         if adapt == Adapt::Steady || n >= WARM {
             // The steady rate keeps p within [P_MIN, P_MAX] by itself.
@@ -156,18 +189,29 @@ pub(super) struct RangeEncoder {
     cache: u8,
     pending: u64,
     out: Vec<u8>,
-    /// Information written per section (bits), and the section being written.
-    pub cost: [f64; COST_SECTIONS],
+    /// Information written per section, in units of 2^-[`COST_FRAC`] bit, and the section
+    /// being written.
+    cost: [u64; COST_SECTIONS],
     section: usize,
-    adapt: Adapt,
+    shifts: &'static [u8; WARM as usize + 1],
+    costs: &'static [u32],
 }
 
-/// `-log2(p / 4096)` for every 12-bit probability `p`.
-fn cost_table() -> &'static [f32] {
-    static T: std::sync::OnceLock<Vec<f32>> = std::sync::OnceLock::new();
+/// Fraction bits of the encoder's cost counts: integers, so counting a decision is an integer
+/// add (the f64 sum it replaced, one dependent add through memory a decision, was a third of
+/// the encoder's coding time); a block's count stays far below 2^64 (at most 12·2^24 a
+/// decision).
+const COST_FRAC: u32 = 24;
+
+/// `-log2(p / 4096)` for every 12-bit probability `p`, in units of 2^-[`COST_FRAC`] bit.
+fn cost_table() -> &'static [u32] {
+    static T: std::sync::OnceLock<Vec<u32>> = std::sync::OnceLock::new();
     T.get_or_init(|| {
         (0..=PROB_ONE)
-            .map(|p| -((p.max(1) as f64) / PROB_ONE as f64).log2() as f32)
+            .map(|p| {
+                let bits = -((p.max(1) as f64) / PROB_ONE as f64).log2();
+                (bits * (1u64 << COST_FRAC) as f64).round() as u32
+            })
             .collect()
     })
 }
@@ -176,13 +220,14 @@ impl RangeEncoder {
     /// A coder whose contexts adapt as format `version`'s do.
     pub fn new(version: u32) -> RangeEncoder {
         RangeEncoder {
-            adapt: Adapt::of_version(version),
+            shifts: Adapt::of_version(version).shifts(),
+            costs: cost_table(),
             low: 0,
             range: 0xFFFF_FFFF,
             cache: 0,
             pending: 1,
             out: Vec::new(),
-            cost: [0.0; COST_SECTIONS],
+            cost: [0; COST_SECTIONS],
             section: 0,
         }
     }
@@ -203,29 +248,24 @@ impl RangeEncoder {
         self.pending += 1;
         self.low = (self.low & 0x00FF_FFFF) << 8;
     }
-    #[inline]
+    /// One decision, without a branch on it (see [`Bit::update`]).
+    #[inline(always)]
     fn encode(&mut self, ctx: &mut Bit, one: bool) {
-        let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
-        let p = if one {
-            PROB_ONE - ctx.0 as u32
-        } else {
-            ctx.0 as u32
-        };
-        self.cost[self.section] += cost_table()[p as usize] as f64;
-        if one {
-            self.low += bound as u64;
-            self.range -= bound;
-        } else {
-            self.range = bound;
-        }
-        ctx.update(one, self.adapt);
+        let p0 = ctx.0 as u32;
+        let bound = (self.range >> PROB_BITS) * p0;
+        let p = if one { PROB_ONE - p0 } else { p0 };
+        self.cost[self.section] += self.costs[p as usize] as u64;
+        let mask = 0u32.wrapping_sub(one as u32);
+        self.low += (bound & mask) as u64;
+        self.range = if one { self.range - bound } else { bound };
+        ctx.update(one, self.shifts);
         while self.range < 1 << 24 {
             self.range <<= 8;
             self.shift_low();
         }
     }
     fn direct(&mut self, v: u64, nbits: u32) {
-        self.cost[self.section] += nbits as f64;
+        self.cost[self.section] += (nbits as u64) << COST_FRAC;
         for i in (0..nbits).rev() {
             self.range >>= 1;
             if (v >> i) & 1 == 1 {
@@ -244,8 +284,9 @@ impl Sink for RangeEncoder {
         self.section = section.min(COST_SECTIONS - 1);
     }
     fn costs(&self) -> Option<[f64; COST_SECTIONS]> {
-        Some(self.cost)
+        Some(self.cost.map(|c| c as f64 / (1u64 << COST_FRAC) as f64))
     }
+    #[inline(always)]
     fn bit(&mut self, ctx: &mut Bit, one: bool) {
         self.encode(ctx, one);
     }
@@ -307,7 +348,7 @@ pub(super) struct RangeDecoder<'a> {
     pos: usize,
     range: u32,
     code: u32,
-    adapt: Adapt,
+    shifts: &'static [u8; WARM as usize + 1],
 }
 
 impl<'a> RangeDecoder<'a> {
@@ -322,10 +363,10 @@ impl<'a> RangeDecoder<'a> {
             pos: 4,
             range: 0xFFFF_FFFF,
             code,
-            adapt: Adapt::of_version(version),
+            shifts: Adapt::of_version(version).shifts(),
         })
     }
-    #[inline]
+    #[inline(always)]
     fn normalize(&mut self) -> Result<(), CodecError> {
         while self.range < 1 << 24 {
             let b = *self
@@ -338,18 +379,16 @@ impl<'a> RangeDecoder<'a> {
         }
         Ok(())
     }
-    #[inline]
+    /// One decision, without a branch on it (see [`Bit::update`]): inlined into every
+    /// syntax element (a call per decision before).
+    #[inline(always)]
     fn decode(&mut self, ctx: &mut Bit) -> Result<bool, CodecError> {
         let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
-        let one = if self.code < bound {
-            self.range = bound;
-            false
-        } else {
-            self.code -= bound;
-            self.range -= bound;
-            true
-        };
-        ctx.update(one, self.adapt);
+        let one = self.code >= bound;
+        let mask = 0u32.wrapping_sub(one as u32);
+        self.code -= bound & mask;
+        self.range = if one { self.range - bound } else { bound };
+        ctx.update(one, self.shifts);
         self.normalize()?;
         Ok(one)
     }
@@ -358,9 +397,7 @@ impl<'a> RangeDecoder<'a> {
         for _ in 0..nbits {
             self.range >>= 1;
             let one = self.code >= self.range;
-            if one {
-                self.code -= self.range;
-            }
+            self.code -= self.range & 0u32.wrapping_sub(one as u32);
             v = (v << 1) | one as u64;
             self.normalize()?;
         }
@@ -369,6 +406,7 @@ impl<'a> RangeDecoder<'a> {
 }
 
 impl Source for RangeDecoder<'_> {
+    #[inline(always)]
     fn bit(&mut self, ctx: &mut Bit) -> Result<bool, CodecError> {
         self.decode(ctx)
     }
@@ -600,13 +638,142 @@ mod tests {
         assert!(warming < steady, "warming {warming} bytes, steady {steady}");
         let mut b = Bit::default();
         for _ in 0..10_000 {
-            b.update(false, Adapt::Warming);
+            b.update(false, Adapt::Warming.shifts());
         }
         assert_eq!(b.0, P_MAX);
         for _ in 0..10_000 {
-            b.update(true, Adapt::Warming);
+            b.update(true, Adapt::Warming.shifts());
         }
         assert_eq!(b.0, P_MIN);
+    }
+
+    #[test]
+    fn the_branchless_update_is_the_reference_update() {
+        // Every probability a context can hold, every count, both decisions, both rates: the
+        // same probability after (and the same count while warming; a steady context's count
+        // is never read).
+        for adapt in [Adapt::Steady, Adapt::Warming] {
+            for p in P_MIN..=P_MAX {
+                for n in 0..=WARM {
+                    for one in [false, true] {
+                        let (mut a, mut b) = (Bit(p, n), Bit(p, n));
+                        a.update(one, adapt.shifts());
+                        b.update_reference(one, adapt);
+                        assert_eq!(a.0, b.0, "{adapt:?} p {p} n {n} one {one}");
+                        if adapt == Adapt::Warming {
+                            assert_eq!(a.1, b.1, "{adapt:?} p {p} n {n} one {one}");
+                        }
+                    }
+                }
+            }
+        }
+        // Long random runs from the initial state stay in step too.
+        let mut rng = 0x9E37_79B9_7F4A_7C15u64;
+        for adapt in [Adapt::Steady, Adapt::Warming] {
+            let (mut a, mut b) = (Bit::default(), Bit::default());
+            for _ in 0..100_000 {
+                rng ^= rng << 13;
+                rng ^= rng >> 7;
+                rng ^= rng << 17;
+                let one = rng % 7 < (rng >> 32) % 7;
+                a.update(one, adapt.shifts());
+                b.update_reference(one, adapt);
+                assert_eq!(a.0, b.0);
+            }
+        }
+    }
+
+    #[test]
+    fn the_branchless_decoder_reads_what_a_branching_one_wrote() {
+        // A reference coder written as formats 1 to 3 define it (a branch per decision, the
+        // reference update): the branchless encoder writes its bytes, and the branchless decoder
+        // reads them back.
+        for version in [2u32, 3] {
+            let adapt = Adapt::of_version(version);
+            let vals = symbols(4242 + version as u64, 5000);
+            let mut reference = ReferenceEncoder::new(adapt);
+            let mut ctx = vec![Bit::default(); 8];
+            let mut bits = Vec::new();
+            for (i, &(_, v)) in vals.iter().enumerate() {
+                let one = v & 1 == 1;
+                reference.encode(&mut ctx[i % 8], one);
+                bits.push(one);
+            }
+            let want = reference.finish();
+            let mut enc = RangeEncoder::new(version);
+            let mut ctx = vec![Bit::default(); 8];
+            for (i, &one) in bits.iter().enumerate() {
+                enc.bit(&mut ctx[i % 8], one);
+            }
+            assert_eq!(enc.finish(), want, "version {version}");
+            let mut dec = RangeDecoder::new(&want, version).unwrap();
+            let mut ctx = vec![Bit::default(); 8];
+            for (i, &one) in bits.iter().enumerate() {
+                assert_eq!(dec.bit(&mut ctx[i % 8]).unwrap(), one, "decision {i}");
+            }
+            dec.done().unwrap();
+        }
+    }
+
+    /// The range encoder as it was written before the branchless one, decisions only.
+    struct ReferenceEncoder {
+        low: u64,
+        range: u32,
+        cache: u8,
+        pending: u64,
+        out: Vec<u8>,
+        adapt: Adapt,
+    }
+
+    impl ReferenceEncoder {
+        fn new(adapt: Adapt) -> Self {
+            ReferenceEncoder {
+                low: 0,
+                range: 0xFFFF_FFFF,
+                cache: 0,
+                pending: 1,
+                out: Vec::new(),
+                adapt,
+            }
+        }
+        fn shift_low(&mut self) {
+            if self.low < 0xFF00_0000 || self.low >= 1 << 32 {
+                let carry = (self.low >> 32) as u8;
+                let mut c = self.cache;
+                loop {
+                    self.out.push(c.wrapping_add(carry));
+                    c = 0xFF;
+                    self.pending -= 1;
+                    if self.pending == 0 {
+                        break;
+                    }
+                }
+                self.cache = (self.low >> 24) as u8;
+            }
+            self.pending += 1;
+            self.low = (self.low & 0x00FF_FFFF) << 8;
+        }
+        fn encode(&mut self, ctx: &mut Bit, one: bool) {
+            let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
+            if one {
+                self.low += bound as u64;
+                self.range -= bound;
+            } else {
+                self.range = bound;
+            }
+            ctx.update_reference(one, self.adapt);
+            while self.range < 1 << 24 {
+                self.range <<= 8;
+                self.shift_low();
+            }
+        }
+        fn finish(mut self) -> Vec<u8> {
+            for _ in 0..5 {
+                self.shift_low();
+            }
+            self.out.remove(0);
+            self.out
+        }
     }
 
     #[test]

@@ -99,6 +99,25 @@ pub(super) fn model_key(model: &Model) -> ModelKey {
     (leaves.as_ptr() as usize, h.finish())
 }
 
+/// Rows [`Geometry::project_ints`] sums side by side.
+const ROWS_AT_ONCE: usize = 4;
+
+/// `x.round() as i64` (ties away from zero, saturating, NaN to 0) without a call: the crate's
+/// x86-64 baseline has no rounding instruction, so `f64::round` is a libm call, made for every
+/// quantised value (`tests::round_i64_is_round_as_i64`).
+#[inline(always)]
+pub(super) fn round_i64(x: f64) -> i64 {
+    // 2^52: from there on every f64 is an integer, and NaN and the infinities convert as
+    // `round` would leave them.
+    if !(x.abs() < 4_503_599_627_370_496.0) {
+        return x as i64;
+    }
+    let t = x as i64;
+    // Exact: `x` and its integer part share their leading bits.
+    let d = x - t as f64;
+    t + (d >= 0.5) as i64 - (d <= -0.5) as i64
+}
+
 /// The shapes the codec relies on: labels, root points among them, every leaf's mean of `3m` and
 /// basis of at least `d × 3m` values.
 pub(super) fn check_model(model: &Model) -> Result<(), CodecError> {
@@ -192,15 +211,116 @@ impl<'m> Geometry<'m> {
         self.root_points.iter().all(|&p| !missing[p])
     }
     /// `round(B (x - μ) / step)`: the quantised coefficients of `x` in leaf `l`.
+    ///
+    /// Up to [`ROWS_AT_ONCE`] rows side by side, each its own sum in the order of the
+    /// coordinates (the same values as one row after another, which waited on each sum's chain
+    /// of additions: a leaf switch's projection was 4% of a short take's decode).
     pub fn project_ints(&self, l: u32, x: &[f64], step: f64, out: &mut [i64]) {
         let (mean, basis) = self.leaf(l);
+        project(&mean[..self.f], basis, x, step, out);
+    }
+}
+
+/// [`Geometry::project_ints`] of a leaf's `mean` (`f` long) and `basis` rows.
+fn project(mean: &[f32], basis: &[f32], x: &[f64], step: f64, out: &mut [i64]) {
+    let f = mean.len();
+    for (r0, outs) in (0..out.len())
+        .step_by(ROWS_AT_ONCE)
+        .zip(out.chunks_mut(ROWS_AT_ONCE))
+    {
+        let n = outs.len();
+        let rows: [&[f32]; ROWS_AT_ONCE] =
+            std::array::from_fn(|i| &basis[(r0 + i.min(n - 1)) * f..][..f]);
+        let mut acc = [0.0f64; ROWS_AT_ONCE];
+        for (i, (&xi, &m)) in x[..f].iter().zip(mean).enumerate() {
+            let dx = xi - m as f64;
+            for (a, row) in acc.iter_mut().zip(&rows) {
+                *a += row[i] as f64 * dx;
+            }
+        }
+        for (o, &a) in outs.iter_mut().zip(&acc) {
+            *o = round_i64(a / step);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::round_i64;
+
+    /// `project_ints` as one row after another (the definition it keeps to).
+    fn project_reference(mean: &[f32], basis: &[f32], x: &[f64], step: f64, out: &mut [i64]) {
+        let f = mean.len();
         for (k, o) in out.iter_mut().enumerate() {
-            let row = &basis[k * self.f..(k + 1) * self.f];
+            let row = &basis[k * f..(k + 1) * f];
             let mut acc = 0.0f64;
             for ((&b, &xi), &m) in row.iter().zip(x).zip(mean) {
                 acc += b as f64 * (xi - m as f64);
             }
             *o = (acc / step).round() as i64;
+        }
+    }
+
+    #[test]
+    fn rows_side_by_side_project_as_one_after_another() {
+        let mut s = 77u64;
+        let mut next = || {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 2000.0
+        };
+        for (markers, d) in [(41, 6), (19, 7), (21, 4), (3, 1), (5, 9), (4, 0)] {
+            let f = 3 * markers;
+            let mean: Vec<f32> = (0..f).map(|_| next() as f32).collect();
+            let basis: Vec<f32> = (0..d * f).map(|_| (next() / 1000.0) as f32).collect();
+            let x: Vec<f64> = (0..f).map(|_| next() * 1.000_000_1).collect();
+            for step in [20.0, 0.37, 3.0] {
+                let (mut got, mut want) = (vec![0i64; d], vec![0i64; d]);
+                super::project(&mean, &basis, &x, step, &mut got);
+                project_reference(&mean, &basis, &x, step, &mut want);
+                assert_eq!(got, want, "markers {markers} d {d} step {step}");
+            }
+        }
+    }
+
+    #[test]
+    fn round_i64_is_round_as_i64() {
+        let mut vals = vec![
+            0.0,
+            -0.0,
+            0.5,
+            -0.5,
+            1.5,
+            -1.5,
+            2.5,
+            -2.5,
+            0.49999999999999994,
+            -0.49999999999999994,
+            4_503_599_627_370_495.5,
+            -4_503_599_627_370_495.5,
+            4_503_599_627_370_496.0,
+            9.3e18,
+            -9.3e18,
+            1e300,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            f64::NAN,
+            f64::MIN_POSITIVE,
+            5e-324,
+        ];
+        let mut s = 0x2545_F491_4F6C_DD1Du64;
+        for _ in 0..200_000 {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            let mag = (s >> 11) as f64 / (1u64 << 53) as f64 * 2f64.powi((s % 60) as i32);
+            let v = if s & 1 == 0 { mag } else { -mag };
+            vals.push(v);
+            vals.push((v * 2.0).round() / 2.0);
+        }
+        for v in vals {
+            assert_eq!(round_i64(v), v.round() as i64, "{v:e}");
         }
     }
 }

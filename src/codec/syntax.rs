@@ -254,24 +254,21 @@ pub(super) fn predict_model(
     out: &mut [f64],
 ) {
     let (mean, basis) = g.leaf(fr.leaf);
-    let dc: Vec<f64> = if fr.reset {
+    // The coefficient and extra steps computed where they are added (the same values as
+    // collected into vectors first, without two allocations a frame).
+    if fr.reset {
         for (o, &m) in out.iter_mut().zip(mean) {
             *o = m as f64;
         }
-        fr.q.iter().map(|&v| v as f64 * p.s_c).collect()
+        add_rows_of(basis, fr.q.len(), |k| fr.q[k] as f64 * p.s_c, out);
     } else {
         for ((o, &x), &v) in out.iter_mut().zip(prev_local).zip(&st.vel) {
             *o = x + v;
         }
-        fr.q.iter()
-            .zip(fr.ref_q)
-            .map(|(&a, &b)| (a - b) as f64 * p.s_c)
-            .collect()
-    };
-    add_rows(basis, &dc, out);
-    if !fr.reset && g.k > 0 {
-        let de: Vec<f64> = fr.u.iter().map(|&v| v as f64 * p.s_e).collect();
-        add_rows(&g.extra, &de, out);
+        add_rows_of(basis, fr.q.len(), |k| (fr.q[k] - fr.ref_q[k]) as f64 * p.s_c, out);
+        if g.k > 0 {
+            add_rows_of(&g.extra, fr.u.len(), |k| fr.u[k] as f64 * p.s_e, out);
+        }
     }
 }
 
@@ -511,8 +508,48 @@ pub(super) fn apply_corrections(corr: &Corrections, step: f64, x: &mut [f64]) {
 
 /// `out += Σ_k c_k row_k` over `rows` (`c.len() × f`).
 pub(super) fn add_rows<T: Copy + Into<f64>>(rows: &[T], c: &[f64], out: &mut [f64]) {
+    add_rows_of(rows, c.len(), |k| c[k], out)
+}
+
+/// [`add_rows`] with `c_k = c(k)` for `k < n`. Where the CPU has AVX2 the same loop is compiled
+/// for it: four f64 lanes instead of SSE2's two, each a multiplication then an addition (no
+/// fused multiply-add is formed from separate operations), so the same values.
+#[inline(always)]
+pub(super) fn add_rows_of<T: Copy + Into<f64>>(
+    rows: &[T],
+    n: usize,
+    c: impl Fn(usize) -> f64,
+    out: &mut [f64],
+) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        return unsafe { add_rows_avx2(rows, n, c, out) };
+    }
+    add_rows_body(rows, n, c, out)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn add_rows_avx2<T: Copy + Into<f64>>(
+    rows: &[T],
+    n: usize,
+    c: impl Fn(usize) -> f64,
+    out: &mut [f64],
+) {
+    add_rows_body(rows, n, c, out)
+}
+
+#[inline(always)]
+fn add_rows_body<T: Copy + Into<f64>>(
+    rows: &[T],
+    n: usize,
+    c: impl Fn(usize) -> f64,
+    out: &mut [f64],
+) {
     let f = out.len();
-    for (k, &ck) in c.iter().enumerate() {
+    for k in 0..n {
+        let ck = c(k);
         if ck == 0.0 {
             continue;
         }

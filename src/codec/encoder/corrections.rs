@@ -2,6 +2,7 @@
 //! first, then the exact check on the emitted f32 coordinates), and a rough cost to choose
 //! between a carry and a reset frame.
 
+use super::super::geometry::round_i64;
 use super::super::root::Root;
 use super::super::syntax::{emit, Corrections};
 
@@ -29,7 +30,8 @@ pub(super) fn choose_corrections(
 ) -> Corrections {
     let present = t.miss.iter().filter(|&&v| !v).count();
     let budget = present as f64 * tol * tol;
-    let mut err: Vec<(f64, usize)> = Vec::with_capacity(t.miss.len());
+    // Per present marker, its squared error and index as one sort key (below).
+    let mut err: Vec<u128> = Vec::with_capacity(t.miss.len());
     let mut total = 0.0;
     for (j, &miss) in t.miss.iter().enumerate() {
         if miss {
@@ -39,7 +41,7 @@ pub(super) fn choose_corrections(
             .map(|a| (t.pose[3 * j + a] - x[3 * j + a]).powi(2))
             .sum();
         total += e2;
-        err.push((e2, j));
+        err.push(descending_key(e2, j));
     }
     let exact = |x: &[f64]| -> f64 {
         let mut s = 0.0;
@@ -63,15 +65,22 @@ pub(super) fn choose_corrections(
         return corr;
     }
     // The largest errors first, equal ones by marker: the order a stable sort of `err` (built
-    // by marker) gives, so the stream is the same, without the stable sort's merge machinery
-    // (6% of a short C3D take's encode).
-    err.sort_unstable_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+    // by marker) gives, so the stream is the same, as one integer key a marker (no comparison
+    // closure: the sort was 10% of a short C3D take's encode).
+    // The smallest keys (largest errors) sorted first, the rest only if the frame needs more
+    // (the keys are distinct, so this is the full sort's order).
+    let mut sorted = PARTIAL.min(err.len());
+    if sorted < err.len() {
+        err.select_nth_unstable(sorted - 1);
+    }
+    err[..sorted].sort_unstable();
+    let marker = |k: u128| k as u64 as usize;
     let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| -> f64 {
         let mut v = [0i64; 3];
         let (mut old, mut new) = (0.0, 0.0);
         for a in 0..3 {
             let e = t.pose[3 * j + a] - x[3 * j + a];
-            v[a] = (e / step).round() as i64;
+            v[a] = round_i64(e / step);
             old += e * e;
             new += (e - v[a] as f64 * step).powi(2);
         }
@@ -86,17 +95,38 @@ pub(super) fn choose_corrections(
     };
     let goal = hysteresis * budget;
     let mut i = 0;
+    let next = |i: usize, err: &mut [u128], sorted: &mut usize| {
+        if i == *sorted {
+            err[i..].sort_unstable();
+            *sorted = err.len();
+        }
+        marker(err[i])
+    };
     while i < err.len() && total > goal {
-        total += fix(err[i].1, x, &mut corr);
+        total += fix(next(i, &mut err, &mut sorted), x, &mut corr);
         i += 1;
     }
     while i < err.len() && !within(total, x) {
-        total += fix(err[i].1, x, &mut corr);
+        total += fix(next(i, &mut err, &mut sorted), x, &mut corr);
         i += 1;
     }
     // Each marker is corrected at most once: the keys are distinct.
     corr.sort_unstable_by_key(|c| c.0);
     corr
+}
+
+/// Markers of a frame sorted by error before the corrections start (the rest sorted when more
+/// are needed): a 30 fps C3D frame (07_01, 07_12) corrects 13-17 of its 41 on average.
+const PARTIAL: usize = 20;
+
+/// A key whose ascending order is `e2` descending by [`f64::total_cmp`], then `j` ascending.
+#[inline]
+fn descending_key(e2: f64, j: usize) -> u128 {
+    // `total_cmp` compares these bits as an i64; flipping the sign bit orders them as a u64.
+    let b = e2.to_bits() as i64;
+    let t = b ^ ((((b >> 63) as u64) >> 1) as i64);
+    let ascending = (t as u64) ^ (1 << 63);
+    ((!ascending as u128) << 64) | j as u128
 }
 
 /// Rough bit cost of corrections and coded integers, to choose between carry and reset.
@@ -113,4 +143,40 @@ pub(super) fn cost_estimate(corr: &Corrections, ints: &[i64]) -> f64 {
         .map(|(_, v)| 3.0 + v.iter().map(|&a| bits(a)).sum::<f64>())
         .sum();
     c + ints.iter().map(|&v| bits(v)).sum::<f64>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::descending_key;
+
+    #[test]
+    fn the_sort_key_orders_as_total_cmp_descending_then_marker() {
+        let vals = [
+            0.0,
+            -0.0,
+            1.0,
+            1.0,
+            0.5,
+            f64::INFINITY,
+            f64::NAN,
+            -f64::NAN,
+            f64::MIN_POSITIVE,
+            5e-324,
+            -3.0,
+            1e300,
+            2.0,
+            2.0,
+        ];
+        let mut by_cmp: Vec<(f64, usize)> = vals.iter().copied().zip(0..).collect();
+        by_cmp.sort_by(|a, b| b.0.total_cmp(&a.0).then(a.1.cmp(&b.1)));
+        let mut by_key: Vec<(u128, usize)> = vals
+            .iter()
+            .enumerate()
+            .map(|(j, &v)| (descending_key(v, j), j))
+            .collect();
+        by_key.sort_unstable();
+        let a: Vec<usize> = by_cmp.iter().map(|v| v.1).collect();
+        let b: Vec<usize> = by_key.iter().map(|v| v.1).collect();
+        assert_eq!(a, b);
+    }
 }

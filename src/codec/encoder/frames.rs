@@ -5,7 +5,7 @@
 //! it needs.
 
 use super::super::entropy::{Sink, COST_SECTIONS};
-use super::super::geometry::{Geometry, CODEC_RIDGE};
+use super::super::geometry::{round_i64, Geometry, CODEC_RIDGE};
 use super::super::stats::EscapeStats;
 use super::super::syntax::{
     add_rows, after_corrections, coef_prediction, commit_model, commit_raw, extra_prediction,
@@ -226,7 +226,7 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         let (g, p, d) = (self.g, self.p, self.g.d);
         let q_reset: Vec<i64> = self.prep.coef[fr * d..(fr + 1) * d]
             .iter()
-            .map(|&c| (c / p.s_c).round() as i64)
+            .map(|&c| round_i64(c / p.s_c))
             .collect();
         let dq: Vec<i64> = q_reset
             .iter()
@@ -287,7 +287,7 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             .ref_q
             .iter()
             .zip(&self.dc)
-            .map(|(&r, &c)| r + (c / p.s_c).round() as i64)
+            .map(|(&r, &c)| r + round_i64(c / p.s_c))
             .collect();
         let u = self.extra_integers(basis, &q_carry, target.miss);
         let fr_carry = Frame {
@@ -350,7 +350,7 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         };
         masked_least_squares(&extra, &self.delta, miss, &mut self.de);
         for (o, &c) in u.iter_mut().zip(&self.de) {
-            *o = (c / p.s_e).round() as i64;
+            *o = round_i64(c / p.s_e);
         }
         u
     }

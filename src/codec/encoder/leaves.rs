@@ -574,6 +574,36 @@ fn collect_leaves(tree: &Tree, node: usize, out: &mut Vec<u32>, cap: usize) {
 fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32>) -> f64 {
     let (mean, basis) = g.leaf(l);
     let f = g.f;
+    let basis = &basis[..g.d * f];
+    let avx2 = masked_residual(x, &mean[..f], miss, r);
+    #[cfg(target_arch = "x86_64")]
+    if avx2 {
+        // SAFETY: the CPU has AVX2 (`masked_residual` said so).
+        return unsafe { projection_error_avx2(r, basis) };
+    }
+    let mut e2 = dot(r, r) as f64;
+    for row in basis.chunks_exact(f) {
+        let c = dot(row, r) as f64;
+        e2 -= c * c;
+    }
+    e2.max(0.0)
+}
+
+/// `r = x - μ` in f32, 0 at the missing markers' coordinates (`r` resized to `x`'s length);
+/// whether the CPU has AVX2 (which computed it, [`residual_avx2`], then zeroed the missing
+/// markers: a frame with one scores every leaf this way, most of the exact errors' time on a
+/// take with a few such frames).
+fn masked_residual(x: &[f64], mean: &[f32], miss: &[bool], r: &mut Vec<f32>) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        r.resize(x.len(), 0.0);
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { residual_avx2(x, mean, r) };
+        for (j, _) in miss.iter().enumerate().filter(|(_, &m)| m) {
+            r[3 * j..3 * j + 3].fill(0.0);
+        }
+        return true;
+    }
     r.clear();
     if miss.iter().any(|&m| m) {
         r.extend(x.iter().zip(mean).enumerate().map(|(i, (&xi, &mi))| {
@@ -586,18 +616,31 @@ fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32
     } else {
         r.extend(x.iter().zip(mean).map(|(&xi, &mi)| (xi - mi as f64) as f32));
     }
-    let basis = &basis[..g.d * f];
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
-        return unsafe { projection_error_avx2(r, basis) };
+    false
+}
+
+/// `r[i] = (x[i] - mean[i] as f64) as f32`, four at a time: the same conversions and
+/// subtraction as the scalar expression (exact widening, one IEEE subtraction, round to nearest),
+/// so bit for bit its values (`tests::the_residual_is_bit_identical_to_the_scalar_one`); one
+/// leaf's residual a value at a time was half the exact errors' time on a short take.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn residual_avx2(x: &[f64], mean: &[f32], r: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let n = r.len();
+    assert!(x.len() >= n && mean.len() >= n);
+    let whole = n / 4 * 4;
+    for i in (0..whole).step_by(4) {
+        // SAFETY: `i + 4 <= n`, and `x`, `mean` and `r` are at least `n` long.
+        unsafe {
+            let xv = _mm256_loadu_pd(x.as_ptr().add(i));
+            let mv = _mm256_cvtps_pd(_mm_loadu_ps(mean.as_ptr().add(i)));
+            _mm_storeu_ps(r.as_mut_ptr().add(i), _mm256_cvtpd_ps(_mm256_sub_pd(xv, mv)));
+        }
     }
-    let mut e2 = dot(r, r) as f64;
-    for row in basis.chunks_exact(f) {
-        let c = dot(row, r) as f64;
-        e2 -= c * c;
+    for i in whole..n {
+        r[i] = (x[i] - mean[i] as f64) as f32;
     }
-    e2.max(0.0)
 }
 
 /// `r·r - Σ_k (b_k·r)²` over the rows `b_k` of `basis` (each `r.len()` long), in f64 from the
@@ -718,6 +761,47 @@ mod tests {
                 for i in 0..DOTS_AT_ONCE {
                     let want = dot(&v[i][..n], &r);
                     assert_eq!(g[i].to_bits(), want.to_bits(), "n {n} row {i}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn the_residual_is_bit_identical_to_the_scalar_one() {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") {
+            for n in [123, 63, 57, 1, 3, 4, 5, 0] {
+                let mean = values(n, 7 + n as u64);
+                // f64 values no f32 holds, of every size, with some exactly a mean's.
+                let x: Vec<f64> = values(n, 900 + n as u64)
+                    .iter()
+                    .zip(&mean)
+                    .enumerate()
+                    .map(|(i, (&v, &m))| match i % 3 {
+                        0 => v as f64 * 1.000_000_123_456_7 + 1e-9,
+                        1 => m as f64,
+                        _ => v as f64 * 1e5 + 0.333_333_333_333,
+                    })
+                    .collect();
+                let mut r = vec![0f32; n];
+                // SAFETY: the CPU has AVX2 (checked above).
+                unsafe { residual_avx2(&x, &mean, &mut r) };
+                for i in 0..n {
+                    let want = (x[i] - mean[i] as f64) as f32;
+                    assert_eq!(r[i].to_bits(), want.to_bits(), "n {n} i {i}");
+                }
+                // With missing markers (every 4th, the first), as the scalar path masks them.
+                let miss: Vec<bool> = (0..n / 3).map(|j| j % 4 == 0).collect();
+                let (x, mean) = (&x[..3 * miss.len()], &mean[..3 * miss.len()]);
+                let mut r = Vec::new();
+                assert!(masked_residual(x, mean, &miss, &mut r));
+                for (i, &v) in r.iter().enumerate() {
+                    let want = if miss[i / 3] {
+                        0.0
+                    } else {
+                        (x[i] - mean[i] as f64) as f32
+                    };
+                    assert_eq!(v.to_bits(), want.to_bits(), "n {n} i {i} masked");
                 }
             }
         }
