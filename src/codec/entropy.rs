@@ -692,7 +692,7 @@ mod tests {
             let adapt = Adapt::of_version(version);
             let vals = symbols(4242 + version as u64, 5000);
             let mut reference = ReferenceEncoder::new(adapt);
-            let mut ctx = vec![Bit::default(); 8];
+            let mut ctx = [Bit::default(); 8];
             let mut bits = Vec::new();
             for (i, &(_, v)) in vals.iter().enumerate() {
                 let one = v & 1 == 1;
@@ -701,13 +701,13 @@ mod tests {
             }
             let want = reference.finish();
             let mut enc = RangeEncoder::new(version);
-            let mut ctx = vec![Bit::default(); 8];
+            let mut ctx = [Bit::default(); 8];
             for (i, &one) in bits.iter().enumerate() {
                 enc.bit(&mut ctx[i % 8], one);
             }
             assert_eq!(enc.finish(), want, "version {version}");
             let mut dec = RangeDecoder::new(&want, version).unwrap();
-            let mut ctx = vec![Bit::default(); 8];
+            let mut ctx = [Bit::default(); 8];
             for (i, &one) in bits.iter().enumerate() {
                 assert_eq!(dec.bit(&mut ctx[i % 8]).unwrap(), one, "decision {i}");
             }
@@ -715,64 +715,37 @@ mod tests {
         }
     }
 
-    /// The range encoder as it was written before the branchless one, decisions only.
+    /// The range encoder's decision as it was written before the branchless one (its carry and
+    /// output are the encoder's own, unchanged).
     struct ReferenceEncoder {
-        low: u64,
-        range: u32,
-        cache: u8,
-        pending: u64,
-        out: Vec<u8>,
+        inner: RangeEncoder,
         adapt: Adapt,
     }
 
     impl ReferenceEncoder {
         fn new(adapt: Adapt) -> Self {
             ReferenceEncoder {
-                low: 0,
-                range: 0xFFFF_FFFF,
-                cache: 0,
-                pending: 1,
-                out: Vec::new(),
+                inner: RangeEncoder::new(3),
                 adapt,
             }
         }
-        fn shift_low(&mut self) {
-            if self.low < 0xFF00_0000 || self.low >= 1 << 32 {
-                let carry = (self.low >> 32) as u8;
-                let mut c = self.cache;
-                loop {
-                    self.out.push(c.wrapping_add(carry));
-                    c = 0xFF;
-                    self.pending -= 1;
-                    if self.pending == 0 {
-                        break;
-                    }
-                }
-                self.cache = (self.low >> 24) as u8;
-            }
-            self.pending += 1;
-            self.low = (self.low & 0x00FF_FFFF) << 8;
-        }
         fn encode(&mut self, ctx: &mut Bit, one: bool) {
-            let bound = (self.range >> PROB_BITS) * ctx.0 as u32;
+            let e = &mut self.inner;
+            let bound = (e.range >> PROB_BITS) * ctx.0 as u32;
             if one {
-                self.low += bound as u64;
-                self.range -= bound;
+                e.low += bound as u64;
+                e.range -= bound;
             } else {
-                self.range = bound;
+                e.range = bound;
             }
             ctx.update_reference(one, self.adapt);
-            while self.range < 1 << 24 {
-                self.range <<= 8;
-                self.shift_low();
+            while e.range < 1 << 24 {
+                e.range <<= 8;
+                e.shift_low();
             }
         }
-        fn finish(mut self) -> Vec<u8> {
-            for _ in 0..5 {
-                self.shift_low();
-            }
-            self.out.remove(0);
-            self.out
+        fn finish(self) -> Vec<u8> {
+            self.inner.finish()
         }
     }
 

@@ -109,7 +109,7 @@ const ROWS_AT_ONCE: usize = 4;
 pub(super) fn round_i64(x: f64) -> i64 {
     // 2^52: from there on every f64 is an integer, and NaN and the infinities convert as
     // `round` would leave them.
-    if !(x.abs() < 4_503_599_627_370_496.0) {
+    if x.is_nan() || x.abs() >= 4_503_599_627_370_496.0 {
         return x as i64;
     }
     let t = x as i64;

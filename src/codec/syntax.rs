@@ -265,7 +265,12 @@ pub(super) fn predict_model(
         for ((o, &x), &v) in out.iter_mut().zip(prev_local).zip(&st.vel) {
             *o = x + v;
         }
-        add_rows_of(basis, fr.q.len(), |k| (fr.q[k] - fr.ref_q[k]) as f64 * p.s_c, out);
+        add_rows_of(
+            basis,
+            fr.q.len(),
+            |k| (fr.q[k] - fr.ref_q[k]) as f64 * p.s_c,
+            out,
+        );
         if g.k > 0 {
             add_rows_of(&g.extra, fr.u.len(), |k| fr.u[k] as f64 * p.s_e, out);
         }

@@ -64,11 +64,11 @@ pub(super) fn choose_corrections(
     if within(total, x) {
         return corr;
     }
-    // The largest errors first, equal ones by marker: the order a stable sort of `err` (built
-    // by marker) gives, so the stream is the same, as one integer key a marker (no comparison
-    // closure: the sort was 10% of a short C3D take's encode).
-    // The smallest keys (largest errors) sorted first, the rest only if the frame needs more
-    // (the keys are distinct, so this is the full sort's order).
+    // The largest errors first, equal ones by marker: the order a stable sort of the errors
+    // (built by marker) gives, so the stream is the same, as one integer key a marker (no
+    // comparison closure: the sort was 10% of a short C3D take's encode). The [`PARTIAL`]
+    // smallest keys are sorted first, the rest only if the frame needs more (the keys are
+    // distinct, so this is the full sort's order).
     let mut sorted = PARTIAL.min(err.len());
     if sorted < err.len() {
         err.select_nth_unstable(sorted - 1);

@@ -635,7 +635,10 @@ unsafe fn residual_avx2(x: &[f64], mean: &[f32], r: &mut [f32]) {
         unsafe {
             let xv = _mm256_loadu_pd(x.as_ptr().add(i));
             let mv = _mm256_cvtps_pd(_mm_loadu_ps(mean.as_ptr().add(i)));
-            _mm_storeu_ps(r.as_mut_ptr().add(i), _mm256_cvtpd_ps(_mm256_sub_pd(xv, mv)));
+            _mm_storeu_ps(
+                r.as_mut_ptr().add(i),
+                _mm256_cvtpd_ps(_mm256_sub_pd(xv, mv)),
+            );
         }
     }
     for i in whole..n {
