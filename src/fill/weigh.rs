@@ -4,7 +4,8 @@
 //! the same number of frames, with the same markers absent and the same sides measured, at up
 //! to [`SIMULATIONS`] places of the take; every source fills each hidden stretch, and its error
 //! is kept by depth (frames to the nearest measured side, in [`BINS`] octaves). Each source's
-//! weight at a depth is its mean squared error there to the power −[`WEIGHT_POWER`]
+//! weight at a depth is its mean squared error there (with the neighbouring octaves',
+//! [`POOLED_OCTAVES`]) to the power −[`WEIGHT_POWER`]
 //! (MocapRecovery weighs by the inverse error; here by depth, and sharper), and the error the
 //! weighted fill made on the same stretches, held to the marker's distances
 //! ([`super::constrain`], with the mix's own error there as its certainty) and joined to their
@@ -267,6 +268,30 @@ fn mse_by_bin(sums: &Sums) -> [[Option<f64>; SOURCES.len()]; BINS] {
     out
 }
 
+/// The octaves either side of a source's own whose simulated errors its weight there also
+/// reads: a stretch of a dozen frames gives an octave 1-4 of them, so each octave's mean
+/// squared error alone is noisy, and [`WEIGHT_POWER`] sharpens the noise; the sources rank
+/// alike at neighbouring depths. The expected errors stay each octave's own.
+pub const POOLED_OCTAVES: usize = 1;
+
+/// `sums` with each octave's pooled with its [`POOLED_OCTAVES`] neighbours either side, for
+/// the sources measured at that octave (the rest stay unmeasured there, and are extrapolated
+/// by [`mse_by_bin`] as before).
+fn pooled(sums: &Sums) -> Sums {
+    std::array::from_fn(|b| {
+        std::array::from_fn(|s| {
+            if sums[b][s].1 == 0.0 {
+                return (0.0, 0.0);
+            }
+            let (lo, hi) = (
+                b.saturating_sub(POOLED_OCTAVES),
+                (b + POOLED_OCTAVES).min(BINS - 1),
+            );
+            (lo..=hi).fold((0.0, 0.0), |a, o| (a.0 + sums[o][s].0, a.1 + sums[o][s].1))
+        })
+    })
+}
+
 /// Weights from mean squared errors ([`WEIGHT_POWER`]), summing to 1 over measured sources.
 fn weights_of(mse: &[Option<f64>; SOURCES.len()]) -> [f64; SOURCES.len()] {
     let mut w = [0.0; SOURCES.len()];
@@ -381,7 +406,8 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         t
     };
     let mse = mse_by_bin(&total(None));
-    let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
+    let weights: [[f64; SOURCES.len()]; BINS] =
+        mse_by_bin(&pooled(&total(None))).map(|m| weights_of(&m));
     // Each stretch filled with the weights the other stretches give (leave one out), so a lucky
     // source on one stretch does not vouch for itself.
     let mut mixes: Vec<Vec<Option<[f64; 3]>>> = sims
@@ -389,7 +415,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         .enumerate()
         .map(|(i, (_, frames))| {
             let w: [[f64; SOURCES.len()]; BINS] = if sims.len() > 1 {
-                mse_by_bin(&total(Some(i))).map(|m| weights_of(&m))
+                mse_by_bin(&pooled(&total(Some(i)))).map(|m| weights_of(&m))
             } else {
                 weights
             };
@@ -470,6 +496,29 @@ mod tests {
         // The nearest places to the gap come first: both sides of frame 50 are used.
         assert!(s.contains(&37) && s.contains(&54), "{s:?}");
         assert!(starts(&good, 60, 3, 3, 0).is_empty());
+    }
+
+    #[test]
+    fn an_octave_is_weighed_with_its_neighbours() {
+        let mut sums: Sums = [[(0.0, 0.0); SOURCES.len()]; BINS];
+        // Source 0 is the better at octaves 1 and 3 (1 mm² against 4 over 8 frames) and
+        // unlucky at octave 2 (9 against 4 over 4 frames); source 1 is never measured at 4.
+        for (b, e0, n) in [(1, 1.0, 8.0), (2, 9.0, 4.0), (3, 1.0, 8.0)] {
+            sums[b][0] = (e0 * n, n);
+            sums[b][1] = (4.0 * n, n);
+        }
+        sums[4][0] = (8.0, 8.0);
+        let p = pooled(&sums);
+        assert_eq!(p[2][0], (8.0 + 36.0 + 8.0, 20.0));
+        assert_eq!(p[1][0], (8.0 + 36.0, 12.0), "octave 0 has nothing to add");
+        assert_eq!(p[4][1], (0.0, 0.0), "unmeasured stays unmeasured");
+        assert_eq!(p[0][0], (0.0, 0.0));
+        // Alone, octave 2 would give source 1 five times source 0's weight; pooled, source 0
+        // keeps the larger one.
+        let alone = weights_of(&mse_by_bin(&sums)[2]);
+        let with = weights_of(&mse_by_bin(&p)[2]);
+        assert!(alone[1] > 5.0 * alone[0], "{alone:?}");
+        assert!(with[0] > with[1], "{with:?}");
     }
 
     #[test]

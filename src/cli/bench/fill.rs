@@ -131,8 +131,14 @@ pub struct Cell {
     pub edges: usize,
     /// The filler's mean expected error over its RMS (per trial, averaged).
     pub expected_over_actual: f64,
+    /// The filler's RMS expected error over its RMS error, over all the cell's blanked samples
+    /// (the calibration of an RMS: the per-trial mean above is above 1 for a calibrated
+    /// expectation whenever the trials' errors vary about it).
+    pub expected_rms_over_actual_rms: f64,
     /// The filler's frames per second on these takes (whole-take fills, median trial).
     pub filler_fps: f64,
+    #[serde(skip)]
+    expected_sse: (f64, f64),
     #[serde(skip)]
     sse: Vec<f64>,
     #[serde(skip)]
@@ -437,6 +443,8 @@ fn run_trial(
     }
     if actual > 0.0 {
         cell.ratios.push((expected / actual).sqrt());
+        cell.expected_sse.0 += expected;
+        cell.expected_sse.1 += actual;
     }
     if debug {
         let per: Vec<String> = outs
@@ -476,6 +484,11 @@ fn finish(cell: &mut Cell) {
         f64::NAN
     } else {
         cell.ratios.iter().sum::<f64>() / cell.ratios.len() as f64
+    };
+    cell.expected_rms_over_actual_rms = if cell.expected_sse.1 > 0.0 {
+        (cell.expected_sse.0 / cell.expected_sse.1).sqrt()
+    } else {
+        f64::NAN
     };
     cell.speeds.sort_by(|a, b| a.total_cmp(b));
     cell.filler_fps = cell
