@@ -4,8 +4,7 @@
 //! the same number of frames, with the same markers absent and the same sides measured, at up
 //! to [`SIMULATIONS`] places of the take; every source fills each hidden stretch, and its error
 //! is kept by depth (frames to the nearest measured side, in [`BINS`] octaves). Each source's
-//! weight at a depth is its mean squared error there (the first few frames' pooled,
-//! [`SHALLOW_OCTAVES`]) to the power −[`WEIGHT_POWER`]
+//! weight at a depth is its mean squared error there to the power −[`WEIGHT_POWER`]
 //! (MocapRecovery weighs by the inverse error; here by depth, and sharper), and the error the
 //! weighted fill made on the same stretches, held to the marker's distances
 //! ([`super::constrain`], with the mix's own error there as its certainty) and joined to their
@@ -268,46 +267,6 @@ fn mse_by_bin(sums: &Sums) -> [[Option<f64>; SOURCES.len()]; BINS] {
     out
 }
 
-/// The shallowest octaves (three: depths 1-4 frames from a measured side), whose simulated
-/// errors a source's weight reads together: a stretch gives each of them one or two frames a
-/// side, so each one's mean squared error alone is noisy (a short
-/// gap's few stretches), and [`WEIGHT_POWER`] sharpens the noise; the sources rank alike at
-/// depths so close. Deeper octaves, where the sources' errors grow at different rates and cross,
-/// are weighed alone. The expected errors stay each octave's own.
-pub const SHALLOW_OCTAVES: usize = 3;
-
-/// `sums` with the [`SHALLOW_OCTAVES`] pooled, for the sources measured at each of them (the
-/// rest stay unmeasured there, and are extrapolated by [`mse_by_bin`] as before).
-fn pooled(sums: &Sums) -> Sums {
-    std::array::from_fn(|b| {
-        std::array::from_fn(|s| {
-            if b >= SHALLOW_OCTAVES || sums[b][s].1 == 0.0 {
-                return sums[b][s];
-            }
-            (0..SHALLOW_OCTAVES).fold((0.0, 0.0), |a, o| (a.0 + sums[o][s].0, a.1 + sums[o][s].1))
-        })
-    })
-}
-
-/// The mean squared errors `mse` (by [`mse_by_bin`] from `sums`) with each of the
-/// [`SHALLOW_OCTAVES`] a source was measured at replaced by the pooled one ([`pooled`]); the
-/// deeper octaves, and the extrapolation past the deepest simulated, stay the octaves' own.
-fn shallow_pooled(
-    mse: &[[Option<f64>; SOURCES.len()]; BINS],
-    sums: &Sums,
-) -> [[Option<f64>; SOURCES.len()]; BINS] {
-    let p = pooled(sums);
-    std::array::from_fn(|b| {
-        std::array::from_fn(|s| {
-            if b < SHALLOW_OCTAVES && p[b][s].1 > 0.0 {
-                Some(p[b][s].0 / p[b][s].1)
-            } else {
-                mse[b][s]
-            }
-        })
-    })
-}
-
 /// Weights from mean squared errors ([`WEIGHT_POWER`]), summing to 1 over measured sources.
 fn weights_of(mse: &[Option<f64>; SOURCES.len()]) -> [f64; SOURCES.len()] {
     let mut w = [0.0; SOURCES.len()];
@@ -422,8 +381,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         t
     };
     let mse = mse_by_bin(&total(None));
-    let weights: [[f64; SOURCES.len()]; BINS] =
-        shallow_pooled(&mse, &total(None)).map(|m| weights_of(&m));
+    let weights: [[f64; SOURCES.len()]; BINS] = mse.map(|m| weights_of(&m));
     // Each stretch filled with the weights the other stretches give (leave one out), so a lucky
     // source on one stretch does not vouch for itself.
     let mut mixes: Vec<Vec<Option<[f64; 3]>>> = sims
@@ -431,8 +389,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         .enumerate()
         .map(|(i, (_, frames))| {
             let w: [[f64; SOURCES.len()]; BINS] = if sims.len() > 1 {
-                let t = total(Some(i));
-                shallow_pooled(&mse_by_bin(&t), &t).map(|m| weights_of(&m))
+                mse_by_bin(&total(Some(i))).map(|m| weights_of(&m))
             } else {
                 weights
             };
@@ -513,43 +470,6 @@ mod tests {
         // The nearest places to the gap come first: both sides of frame 50 are used.
         assert!(s.contains(&37) && s.contains(&54), "{s:?}");
         assert!(starts(&good, 60, 3, 3, 0).is_empty());
-    }
-
-    #[test]
-    fn the_shallowest_octaves_are_weighed_together() {
-        let mut sums: Sums = [[(0.0, 0.0); SOURCES.len()]; BINS];
-        // Source 0 is the better at octaves 0 and 2 (1 mm² against 4) and unlucky at octave 1
-        // (9 against 4, over 2 frames); at octave 3 source 1 is the better and stays so.
-        for (b, e0, e1, n) in [(0, 1.0, 4.0, 2.0), (1, 9.0, 4.0, 2.0), (2, 1.0, 4.0, 4.0)] {
-            sums[b][0] = (e0 * n, n);
-            sums[b][1] = (e1 * n, n);
-        }
-        sums[3][0] = (36.0, 4.0);
-        sums[3][1] = (16.0, 4.0);
-        sums[0][2] = (2.0, 2.0);
-        let p = pooled(&sums);
-        assert_eq!(p[1][0], (2.0 + 18.0 + 4.0, 8.0));
-        assert_eq!(p[0][0], p[2][0]);
-        assert_eq!(p[3], sums[3], "deeper octaves alone");
-        assert_eq!(p[1][2], (0.0, 0.0), "unmeasured stays unmeasured");
-        assert_eq!(p[0][2], (2.0, 2.0));
-        // Alone, octave 1 would give source 1 five times source 0's weight; pooled, source 0
-        // keeps the larger one.
-        let alone = weights_of(&mse_by_bin(&sums)[1]);
-        let with = weights_of(&mse_by_bin(&p)[1]);
-        assert!(alone[1] > 5.0 * alone[0], "{alone:?}");
-        assert!(with[0] > with[1], "{with:?}");
-        assert!(weights_of(&mse_by_bin(&p)[3])[1] > 0.5);
-        // What the weights read: the pooled shallow octaves, the rest (and the extrapolation
-        // past octave 3 from octaves 2 and 3 as measured) the octaves' own.
-        let raw = mse_by_bin(&sums);
-        let read = shallow_pooled(&raw, &sums);
-        assert_eq!(read[1][0], Some(3.0));
-        assert_eq!(
-            read[1][2], raw[1][2],
-            "source 2 unmeasured at 1: extrapolated as before"
-        );
-        assert_eq!(read[3..], raw[3..]);
     }
 
     #[test]

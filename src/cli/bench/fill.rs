@@ -573,3 +573,22 @@ fn speed(g: &Group, frames: usize, missing: f64, seed: u64) -> Result<()> {
     );
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_expected_error_is_compared_per_trial_and_over_the_cell() {
+        // Trial 1: expected 1 mm, made 2; trial 2: expected 3, made 1 (one sample each).
+        let mut cell = Cell::default();
+        for (e, a) in [(1.0f64, 2.0f64), (3.0, 1.0)] {
+            cell.ratios.push(e / a);
+            cell.expected_sse.0 += e * e;
+            cell.expected_sse.1 += a * a;
+        }
+        finish(&mut cell);
+        assert!((cell.expected_over_actual - 1.75).abs() < 1e-12);
+        assert!((cell.expected_rms_over_actual_rms - 2f64.sqrt()).abs() < 1e-12);
+    }
+}
