@@ -131,8 +131,14 @@ pub struct Cell {
     pub edges: usize,
     /// The filler's mean expected error over its RMS (per trial, averaged).
     pub expected_over_actual: f64,
+    /// The filler's RMS expected error over its RMS error, over all the cell's blanked samples
+    /// (the calibration of an RMS: the per-trial mean above is above 1 for a calibrated
+    /// expectation whenever the trials' errors vary about it).
+    pub expected_rms_over_actual_rms: f64,
     /// The filler's frames per second on these takes (whole-take fills, median trial).
     pub filler_fps: f64,
+    #[serde(skip)]
+    expected_sse: (f64, f64),
     #[serde(skip)]
     sse: Vec<f64>,
     #[serde(skip)]
@@ -437,6 +443,8 @@ fn run_trial(
     }
     if actual > 0.0 {
         cell.ratios.push((expected / actual).sqrt());
+        cell.expected_sse.0 += expected;
+        cell.expected_sse.1 += actual;
     }
     if debug {
         let per: Vec<String> = outs
@@ -476,6 +484,11 @@ fn finish(cell: &mut Cell) {
         f64::NAN
     } else {
         cell.ratios.iter().sum::<f64>() / cell.ratios.len() as f64
+    };
+    cell.expected_rms_over_actual_rms = if cell.expected_sse.1 > 0.0 {
+        (cell.expected_sse.0 / cell.expected_sse.1).sqrt()
+    } else {
+        f64::NAN
     };
     cell.speeds.sort_by(|a, b| a.total_cmp(b));
     cell.filler_fps = cell
@@ -559,4 +572,23 @@ fn speed(g: &Group, frames: usize, missing: f64, seed: u64) -> Result<()> {
         rayon::current_num_threads()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_expected_error_is_compared_per_trial_and_over_the_cell() {
+        // Trial 1: expected 1 mm, made 2; trial 2: expected 3, made 1 (one sample each).
+        let mut cell = Cell::default();
+        for (e, a) in [(1.0f64, 2.0f64), (3.0, 1.0)] {
+            cell.ratios.push(e / a);
+            cell.expected_sse.0 += e * e;
+            cell.expected_sse.1 += a * a;
+        }
+        finish(&mut cell);
+        assert!((cell.expected_over_actual - 1.75).abs() < 1e-12);
+        assert!((cell.expected_rms_over_actual_rms - 2f64.sqrt()).abs() < 1e-12);
+    }
 }
