@@ -807,7 +807,7 @@ impl Index {
             before_loaded();
             self.load.set(resident::Phase::Loaded);
             // Searches meanwhile scan the windows exactly.
-            self.rebuild_ann();
+            self.rebuild_ann_beside_requests();
             Ok(())
         };
         run().inspect_err(|e| self.load.fail(e.to_string()))

@@ -47,6 +47,20 @@ pub(super) fn retrain_threads() -> usize {
     std::thread::available_parallelism().map_or(1, |n| (n.get() / 2).max(1))
 }
 
+/// Runs `run` on a rayon pool of [`retrain_threads`] of its own, so the window lists' k-means
+/// leaves the other cores to searches, estimates and writes (no pool to be had: on the global
+/// one).
+fn on_retrain_pool<T: Send>(run: impl FnOnce() -> T + Send) -> T {
+    match rayon::ThreadPoolBuilder::new()
+        .num_threads(retrain_threads())
+        .thread_name(|i| format!("ann-retrain-{i}"))
+        .build()
+    {
+        Ok(pool) => pool.install(run),
+        Err(_) => run(),
+    }
+}
+
 /// Window lists built over a snapshot of `held`, then installed in `ann` caught up, under
 /// `held`'s lock (which every write takes before changing `ann`), with the takes added and
 /// removed since the snapshot: each take held then is in them once, no other. `pause` runs
@@ -115,20 +129,19 @@ impl Index {
             .name("ann-retrain".into())
             .spawn(move || {
                 let _one = build.lock().unwrap_or_else(|p| p.into_inner());
-                let run = move || retrain(&held, &ann, cfg, move || pause.map_or((), |f| f()));
-                // On a pool of its own, so its k-means leaves the other cores to searches and
-                // writes (no pool to be had: on the global one).
-                match rayon::ThreadPoolBuilder::new()
-                    .num_threads(retrain_threads())
-                    .thread_name(|i| format!("ann-retrain-{i}"))
-                    .build()
-                {
-                    Ok(pool) => pool.install(run),
-                    Err(_) => run(),
-                }
+                on_retrain_pool(move || {
+                    retrain(&held, &ann, cfg, move || pause.map_or((), |f| f()))
+                });
             });
         // No thread to be had: the lists there are stay, the next write tries again.
         *running = spawned.ok();
+    }
+
+    /// [`Index::rebuild_ann`] on [`on_retrain_pool`]: what a background load runs while the
+    /// service answers (its searches scan the windows exactly meanwhile, and estimates run on
+    /// the global pool).
+    pub(super) fn rebuild_ann_beside_requests(&self) {
+        on_retrain_pool(|| self.rebuild_ann());
     }
 
     /// Waits for a background retrain of the window lists, if one runs (tests, benchmarks).
@@ -166,5 +179,18 @@ impl Index {
         by_ann.unwrap_or_else(|| {
             super::window::nearest(query, held.iter().map(|(id, d)| (*id, d.as_ref())), m)
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// The lists' builds (a retrain, a background load's) run on half the cores, not on the
+    /// global pool the requests use.
+    #[test]
+    fn window_list_builds_run_on_a_pool_of_half_the_cores() {
+        let threads = super::on_retrain_pool(rayon::current_num_threads);
+        assert_eq!(threads, super::retrain_threads());
+        let name = super::on_retrain_pool(|| std::thread::current().name().map(String::from));
+        assert!(name.is_some_and(|n| n.starts_with("ann-retrain-")));
     }
 }
