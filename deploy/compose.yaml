@@ -70,6 +70,9 @@ services:
       mocapdb:
         condition: service_healthy
     command: ["fetch-backup", "--url", "http://mocapdb:8080", "--dir", "/backups", "--keep", "14"]
+    # The image's HEALTHCHECK probes a service this one-off container does not run.
+    healthcheck:
+      disable: true
 
 volumes:
   mocapdb-data:

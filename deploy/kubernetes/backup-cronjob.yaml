@@ -2,8 +2,9 @@
 # (a tar stream of everything needed to rebuild the store) with the first token into its own
 # volume as mocapdb-<UTC time>.tar.part, checks it as `mocapdb verify-backup` does (the manifest,
 # every entry's SHA-256), and only then names it mocapdb-<UTC time>.tar and removes the oldest
-# beyond KEEP: a cut transfer, an error answer or a damaged archive fails the job and is never
-# kept as a backup. Uploads go on while it runs.
+# beyond KEEP (the transfer within 6,600 s, the check after it within the job's 7,200 s): a
+# cut transfer, an error answer or a damaged archive fails the job and is never kept as a
+# backup. Uploads go on while it runs.
 apiVersion: v1
 kind: PersistentVolumeClaim
 metadata:
@@ -64,7 +65,7 @@ spec:
                   value: "14"
               command: ["mocapdb"]
               args: ["fetch-backup", "--url", "$(MOCAPDB_URL)", "--dir", "/backups",
-                     "--keep", "$(KEEP)", "--timeout-secs", "7000"]
+                     "--keep", "$(KEEP)", "--timeout-secs", "6600"]
               resources:
                 requests:
                   cpu: 50m

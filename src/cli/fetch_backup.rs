@@ -73,8 +73,13 @@ pub fn fetch_backup(args: FetchBackupArgs) -> Result<()> {
     let kept = args.dir.join(format!("{PREFIX}{stamp}.tar"));
     std::fs::rename(&part, &kept).with_context(|| format!("naming {}", kept.display()))?;
     std::fs::File::open(&args.dir)?.sync_all()?;
-    let mut all = entries(&args.dir, ".tar")?;
+    // The one just kept is the newest whatever the names say (a clock set back).
+    let mut all: Vec<PathBuf> = entries(&args.dir, ".tar")?
+        .into_iter()
+        .filter(|p| *p != kept)
+        .collect();
     all.sort();
+    all.push(kept.clone());
     let removed = all.len().saturating_sub(args.keep);
     for old in &all[..removed] {
         std::fs::remove_file(old).with_context(|| format!("removing {}", old.display()))?;
@@ -100,6 +105,18 @@ fn host_port(url: &str) -> Result<(String, u16)> {
         !rest.is_empty() && !rest.contains('/'),
         "--url {url:?}: expected http://HOST:PORT, without a path"
     );
+    if let Some(v6) = rest.strip_prefix('[') {
+        let (h, p) = v6
+            .split_once(']')
+            .with_context(|| format!("--url {url:?}: an IPv6 address ends with ]"))?;
+        let port = match p.strip_prefix(':') {
+            Some(p) => p
+                .parse()
+                .with_context(|| format!("--url {url:?}: port {p:?} is not a number"))?,
+            None => 80,
+        };
+        return Ok((h.to_string(), port));
+    }
     Ok(match rest.rsplit_once(':') {
         Some((h, p)) => (
             h.to_string(),
@@ -151,11 +168,23 @@ fn entries(dir: &Path, suffix: &str) -> Result<Vec<PathBuf>> {
             .strip_suffix(suffix)
             .and_then(|s| s.strip_prefix(PREFIX))
             .unwrap_or("");
-        if !stamp.is_empty() && !stamp.ends_with(".tar") {
+        if is_stamp(stamp) {
             out.push(dir.join(name));
         }
     }
     Ok(out)
+}
+
+/// Whether `s` is a [`utc_stamp`]: `YYYYMMDDTHHMMSSZ` (a hand-named `mocapdb-manual.tar` is
+/// neither rotated nor counted).
+fn is_stamp(s: &str) -> bool {
+    let b = s.as_bytes();
+    b.len() == 16
+        && b[8] == b'T'
+        && b[15] == b'Z'
+        && b.iter()
+            .enumerate()
+            .all(|(i, c)| i == 8 || i == 15 || c.is_ascii_digit())
 }
 
 /// `t` as `YYYYMMDDTHHMMSSZ` (UTC).
@@ -191,6 +220,7 @@ mod tests {
         assert_eq!(at(951_782_400), "20000229T000000Z");
         assert_eq!(at(1_798_200_000), "20261225T120000Z");
         assert!(at(1_798_200_000) < at(1_798_200_001));
+        assert!(is_stamp(&at(1_798_200_000)) && !is_stamp("manual") && !is_stamp("2026"));
     }
 
     #[test]
@@ -221,11 +251,12 @@ mod tests {
     fn only_this_command_s_files_are_listed() {
         let tmp = tempfile::tempdir().unwrap();
         for n in [
-            "mocapdb-1.tar",
-            "mocapdb-2.tar.part",
+            "mocapdb-20261225T120000Z.tar",
+            "mocapdb-20261225T120001Z.tar.part",
             "other.tar",
             "mocapdb-.tar",
-            "mocapdb-3.tar.tar",
+            "mocapdb-manual.tar",
+            "mocapdb-20261225T120002Z.tar.tar",
         ] {
             std::fs::write(tmp.path().join(n), b"").unwrap();
         }
@@ -238,7 +269,7 @@ mod tests {
             v.sort();
             v
         };
-        assert_eq!(names(".tar"), ["mocapdb-1.tar"]);
-        assert_eq!(names(".tar.part"), ["mocapdb-2.tar.part"]);
+        assert_eq!(names(".tar"), ["mocapdb-20261225T120000Z.tar"]);
+        assert_eq!(names(".tar.part"), ["mocapdb-20261225T120001Z.tar.part"]);
     }
 }

@@ -266,8 +266,15 @@ pub async fn estimate(
     };
     let opts = super::takes::upload_options(&state, None, false, None)?;
     // A calibration is read from the store: that request waits on disk, so it runs on the
-    // blocking pool; the others only compute (`work::compute`).
-    let reads_store = query.calibration.is_some();
+    // blocking pool; the others only compute (`work::compute`), unless large: a rayon worker
+    // waiting inside one request's parallel pass may take up another whole request queued on
+    // the pool, so only requests of a few milliseconds' work go there (a 1,000-frame binary
+    // body is 132 kB).
+    let body_len = match &body {
+        Body::Json(b) | Body::C3d(b) => b.len(),
+        Body::Binary(_, d) => d.len(),
+    };
+    let reads_store = query.calibration.is_some() || body_len > COMPUTE_MAX_BODY_BYTES;
     let work =
         move || -> Result<Answer, ApiError> {
             // Parsed on the worker, under the request's memory budget.
@@ -346,6 +353,10 @@ pub async fn estimate(
             .into_response(),
     })
 }
+
+/// Estimate bodies up to this size run as rayon jobs (`work::compute`); larger ones on the
+/// blocking pool. 4 MiB: about 30,000 binary frames of the principal and root markers.
+const COMPUTE_MAX_BODY_BYTES: usize = 4 << 20;
 
 enum Answer {
     Json(Vec<u8>),

@@ -798,7 +798,9 @@ impl Index {
 
     /// [`Index::load`], calling `before_loaded` once everything is in, before the phase says
     /// so (the service hands the load's freed heap back there).
-    pub fn load_then(&self, before_loaded: impl FnOnce()) -> Result<()> {
+    /// The whole load runs on the retrain's pool of half the cores (`writes::on_retrain_pool`):
+    /// its decoding reads the store, and the global pool is the requests' (estimates run on it).
+    pub fn load_then(&self, before_loaded: impl FnOnce() + Send) -> Result<()> {
         let run = || -> Result<()> {
             let snapshot = self.postings_snapshot()?;
             self.install_postings(snapshot)?;
@@ -807,10 +809,10 @@ impl Index {
             before_loaded();
             self.load.set(resident::Phase::Loaded);
             // Searches meanwhile scan the windows exactly.
-            self.rebuild_ann_beside_requests();
+            self.rebuild_ann();
             Ok(())
         };
-        run().inspect_err(|e| self.load.fail(e.to_string()))
+        writes::on_retrain_pool(run).inspect_err(|e| self.load.fail(e.to_string()))
     }
 
     /// Sets how long a search waits for a background load before it is refused.
@@ -884,6 +886,8 @@ impl Index {
     fn install_postings(&self, mut snap: PostingsSnapshot) -> Result<()> {
         let q = self.config.q as usize;
         let _gate = self.gate.write().expect("gate");
+        // The lists kept from store reads serve no search once every list is in memory.
+        self.stored.changed();
         let takes = self.store.takes()?;
         let now: std::collections::HashSet<TakeId> = takes.iter().map(|t| t.0).collect();
         for (li, &level) in self.config.levels.iter().enumerate() {

@@ -50,7 +50,7 @@ pub(super) fn retrain_threads() -> usize {
 /// Runs `run` on a rayon pool of [`retrain_threads`] of its own, so the window lists' k-means
 /// leaves the other cores to searches, estimates and writes (no pool to be had: on the global
 /// one).
-fn on_retrain_pool<T: Send>(run: impl FnOnce() -> T + Send) -> T {
+pub(super) fn on_retrain_pool<T: Send>(run: impl FnOnce() -> T + Send) -> T {
     match rayon::ThreadPoolBuilder::new()
         .num_threads(retrain_threads())
         .thread_name(|i| format!("ann-retrain-{i}"))
@@ -135,13 +135,6 @@ impl Index {
             });
         // No thread to be had: the lists there are stay, the next write tries again.
         *running = spawned.ok();
-    }
-
-    /// [`Index::rebuild_ann`] on [`on_retrain_pool`]: what a background load runs while the
-    /// service answers (its searches scan the windows exactly meanwhile, and estimates run on
-    /// the global pool).
-    pub(super) fn rebuild_ann_beside_requests(&self) {
-        on_retrain_pool(|| self.rebuild_ann());
     }
 
     /// Waits for a background retrain of the window lists, if one runs (tests, benchmarks).
