@@ -45,6 +45,9 @@ pub fn fetch_backup(args: FetchBackupArgs) -> Result<()> {
     let (host, port) = host_port(&args.url)?;
     std::fs::create_dir_all(&args.dir)
         .with_context(|| format!("creating {}", args.dir.display()))?;
+    // Held to the end: a second run into the folder stops here instead of removing this
+    // one's `.part` below.
+    let _one = lock_dir(&args.dir)?;
     for stale in entries(&args.dir, ".tar.part")? {
         std::fs::remove_file(&stale).with_context(|| format!("removing {}", stale.display()))?;
     }
@@ -93,6 +96,28 @@ pub fn fetch_backup(args: FetchBackupArgs) -> Result<()> {
         all.len() - removed
     )?;
     Ok(())
+}
+
+/// An exclusive lock on `dir/.fetch-backup.lock` (`flock`: released when the process ends,
+/// however it ends, so a crash leaves none behind); another run holding it is an error.
+fn lock_dir(dir: &Path) -> Result<std::fs::File> {
+    use std::os::fd::AsRawFd;
+    let path = dir.join(".fetch-backup.lock");
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .truncate(false)
+        .write(true)
+        .open(&path)
+        .with_context(|| format!("opening {}", path.display()))?;
+    // SAFETY: flock on a descriptor this function owns; no memory is involved.
+    if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        bail!(
+            "another fetch-backup is writing into {} (it holds {})",
+            dir.display(),
+            path.display()
+        );
+    }
+    Ok(file)
 }
 
 /// `http://HOST[:PORT][/]` as host and port (80 when none).
@@ -245,6 +270,16 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("not a number"));
+    }
+
+    #[test]
+    fn a_second_run_into_the_same_folder_is_refused_while_the_first_holds_it() {
+        let tmp = tempfile::tempdir().unwrap();
+        let first = lock_dir(tmp.path()).unwrap();
+        let e = lock_dir(tmp.path()).unwrap_err().to_string();
+        assert!(e.contains("another fetch-backup"), "{e}");
+        drop(first);
+        lock_dir(tmp.path()).unwrap();
     }
 
     #[test]

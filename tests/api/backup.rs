@@ -299,9 +299,16 @@ async fn fetch_backup_keeps_checked_archives_and_refuses_an_error_answer() {
         })
     };
     let kept = || -> Vec<std::path::PathBuf> {
+        // The archives (the folder also holds the runs' lock file).
         let mut v: Vec<_> = std::fs::read_dir(&backups)
             .unwrap()
             .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("mocapdb-")
+            })
             .collect();
         v.sort();
         v
