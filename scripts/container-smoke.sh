@@ -13,7 +13,8 @@
 #   1. refuse to start on the public bind without a token (exit != 0, saying so);
 #   2. start with MOCAPDB__AUTH__TOKENS set, bootstrap into /data (files owned by the user),
 #      answer /readyz, pass the Dockerfile's HEALTHCHECK command, refuse a write without the
-#      token (401) and accept it with the token (201);
+#      token (401) and accept it with the token (201), and let the backup jobs' `mocapdb
+#      fetch-backup` keep a checked archive in /backups as the user (deploy/);
 #   3. stop on SIGTERM with exit 0 within 20 s.
 # Needs root (chroot, namespaces), debootstrap (installed with apt-get when missing), python3.
 # Usage: scripts/container-smoke.sh
@@ -76,7 +77,7 @@ $SUDO cp -a "$base" "$run/root"
 
 echo "-- the Dockerfile's runtime stage, replayed in the root; the service checked in it"
 $SUDO unshare --net python3 - "$run/root" "$bin" "$PWD" <<'PY'
-import atexit, json, os, shlex, signal, socket, struct, subprocess, sys, time, urllib.request, urllib.error, fcntl
+import atexit, glob, json, os, shlex, signal, socket, struct, subprocess, sys, time, urllib.request, urllib.error, fcntl
 
 root, binary, tree = sys.argv[1:4]
 
@@ -249,6 +250,14 @@ if (s := post({})) != 401:
 if (s := post({"Authorization": f"Bearer {token}"})) != 201:
     fail(f"a write with the token answered {s}, not 201")
 print("   ok: a write without the token 401, with it 201")
+# The backup job's command (deploy/): into /backups, which the image makes the user's.
+fb = subprocess.run(["mocapdb", "fetch-backup", "--url", base, "--dir", "/backups", "--keep", "2"],
+                    env={**env, "MOCAPDB__AUTH__TOKENS": token}, preexec_fn=enter,
+                    capture_output=True, text=True, timeout=120)
+kept = sorted(glob.glob(os.path.join(root, "backups", "mocapdb-*.tar")))
+if fb.returncode != 0 or len(kept) != 1 or os.stat(kept[0]).st_uid != uid:
+    fail(f"fetch-backup into /backups: exit {fb.returncode}, kept {kept}\n{fb.stdout}{fb.stderr}")
+print(f"   ok: fetch-backup kept {os.path.basename(kept[0])} in /backups, owned by", uid)
 
 # 3. SIGTERM stops it.
 p.send_signal(signal.SIGTERM)
