@@ -217,8 +217,8 @@ async fn a_backup_taken_while_uploads_go_on_restores_every_take_acknowledged_bef
     assert_eq!(s, 200, "{hits}");
 }
 
-#[tokio::test]
-async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
+/// A service with a token and one stored take (`walk`).
+async fn a_service_with_a_walk() -> TestApp {
     let app = spawn_app(Options {
         tokens: vec![TOKEN.into()],
         ..Default::default()
@@ -227,6 +227,12 @@ async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
     upload(&app.client, &app.base, "walk", "c3d/07_12.c3d")
         .await
         .expect("stored");
+    app
+}
+
+#[tokio::test]
+async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
+    let app = a_service_with_a_walk().await;
     let archive = take_backup(&app).await;
     let dir = tempfile::tempdir().unwrap();
     let target = dir.path().join("store");
@@ -272,14 +278,7 @@ async fn a_truncated_or_altered_archive_is_refused_and_nothing_is_written() {
 /// and keeps nothing new.
 #[tokio::test]
 async fn fetch_backup_keeps_checked_archives_and_refuses_an_error_answer() {
-    let app = spawn_app(Options {
-        tokens: vec![TOKEN.into()],
-        ..Default::default()
-    })
-    .await;
-    upload(&app.client, &app.base, "walk", "c3d/07_12.c3d")
-        .await
-        .expect("stored");
+    let app = a_service_with_a_walk().await;
     let dir = tempfile::tempdir().unwrap();
     let backups = dir.path().join("backups");
     let run = |token: &str| {
