@@ -137,7 +137,11 @@ pub struct RootTransform {
 impl RootTransform {
     /// World pose to normalised pose: `Rz(-heading) * (p - origin)`, in place.
     pub fn to_local(&self, pose: &mut [f32]) {
-        let (s, c) = self.heading_rad.sin_cos();
+        self.to_local_with(self.heading_rad.sin_cos(), pose);
+    }
+
+    /// [`RootTransform::to_local`] with the heading's `(sin, cos)` given: the same values.
+    pub fn to_local_with(&self, (s, c): (f64, f64), pose: &mut [f32]) {
         for v in pose.chunks_exact_mut(3) {
             let x = v[0] as f64 - self.origin_mm[0];
             let y = v[1] as f64 - self.origin_mm[1];

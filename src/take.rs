@@ -79,6 +79,15 @@ impl Take {
         self.labels.iter().position(|l| l == label)
     }
 
+    /// [`Take::select`] of a take the caller gives up: itself, not a copy, when it already
+    /// holds exactly `labels` in that order.
+    pub fn into_selected(self, labels: &[String]) -> Result<Take, Vec<String>> {
+        if self.labels == labels {
+            return Ok(self);
+        }
+        self.select(labels)
+    }
+
     /// A new take holding only the named points, in the given order.
     /// Errors with the list of labels this take lacks.
     pub fn select(&self, labels: &[String]) -> Result<Take, Vec<String>> {

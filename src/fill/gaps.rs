@@ -163,10 +163,34 @@ impl MarkerSet {
 /// normalised), in frames whose root is known: runs of missing frames, bounded by frames
 /// without a root too. Marker-major, frames ascending.
 pub fn find(take: &NormalisedTake, skip: &[usize]) -> Vec<Gap> {
+    let (m, n) = (take.markers, take.frames());
+    // Markers never visible (most of a request of principal markers alone) have one isolated
+    // gap per run of frames with a root: found once for all of them, from one frame-major pass.
+    let mut seen = vec![false; m];
+    for (miss, _) in take
+        .missing
+        .chunks_exact(m.max(1))
+        .zip(&take.root_ok)
+        .filter(|(_, &ok)| ok)
+    {
+        for (s, &x) in seen.iter_mut().zip(miss) {
+            *s |= !x;
+        }
+    }
+    let mut unseen_runs: Option<Vec<Gap>> = None;
     let mut out = Vec::new();
-    for p in (0..take.markers).filter(|p| !skip.contains(p)) {
-        let visible = |fr: usize| take.root_ok[fr] && !take.missing[fr * take.markers + p];
-        out.extend(runs(take.frames(), p, &visible, &|fr| take.root_ok[fr]));
+    for p in (0..m).filter(|p| !skip.contains(p)) {
+        if !seen[p] {
+            let root_runs =
+                unseen_runs.get_or_insert_with(|| runs(n, 0, &|_| false, &|fr| take.root_ok[fr]));
+            out.extend(root_runs.iter().map(|g| Gap {
+                marker: p,
+                ..g.clone()
+            }));
+            continue;
+        }
+        let visible = |fr: usize| take.root_ok[fr] && !take.missing[fr * m + p];
+        out.extend(runs(n, p, &visible, &|fr| take.root_ok[fr]));
     }
     out
 }
@@ -301,6 +325,29 @@ mod tests {
         );
         assert_eq!(g[1].depth(3), 1);
         assert_eq!(g[1].depth(4), 2);
+    }
+
+    #[test]
+    fn markers_never_visible_get_the_root_runs_as_one_scan_per_marker_would() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        for trial in 0..50 {
+            let (n, m) = (rng.gen_range(1..40), rng.gen_range(1..6));
+            // Some markers never seen, some seen at random; roots lost at random.
+            let never: Vec<bool> = (0..m).map(|_| rng.gen_bool(0.5)).collect();
+            let miss: Vec<bool> = (0..n * m)
+                .map(|i| never[i % m] || rng.gen_bool(0.3))
+                .collect();
+            let ok: Vec<bool> = (0..n).map(|_| rng.gen_bool(0.8)).collect();
+            let t = norm(miss, ok, m);
+            let skip = [trial % m];
+            let mut scan = Vec::new();
+            for p in (0..m).filter(|p| !skip.contains(p)) {
+                let visible = |fr: usize| t.root_ok[fr] && !t.missing[fr * m + p];
+                scan.extend(runs(n, p, &visible, &|fr| t.root_ok[fr]));
+            }
+            assert_eq!(find(&t, &skip), scan, "trial {trial}");
+        }
     }
 
     #[test]

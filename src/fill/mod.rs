@@ -184,7 +184,24 @@ impl Ctx<'_> {
 
 /// Fills every gap of `take` against `model`: see the module's documentation.
 pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, FillError> {
-    let mut sel = selected(model, take)?;
+    fill_selected(model, selected(model, take)?, opts)
+}
+
+/// [`fill`] of a take the caller gives up: not copied when its markers are the model's, in
+/// the model's order (a request's frames, a stored take).
+pub fn fill_owned(model: &Model, take: Take, opts: &FillOptions) -> Result<Filled, FillError> {
+    let name = take.name.clone();
+    let sel = take
+        .into_selected(&model.labels)
+        .map_err(|lacking| ModelError::MissingMarkers {
+            take: name,
+            lacking,
+        })?;
+    fill_selected(model, unfinite_missing(sel), opts)
+}
+
+/// [`fill`] of `sel`, already [`selected`].
+fn fill_selected(model: &Model, mut sel: Take, opts: &FillOptions) -> Result<Filled, FillError> {
     let (n, m) = (sel.frames(), sel.points());
     let mut samples = vec![SampleInfo::default(); n * m];
     let root_points = model.root.points();
@@ -244,18 +261,23 @@ pub fn fill(model: &Model, take: &Take, opts: &FillOptions) -> Result<Filled, Fi
 /// `take`'s markers the model has, in the model's order; a sample that is not finite is
 /// missing.
 fn selected(model: &Model, take: &Take) -> Result<Take, FillError> {
-    let mut sel = take
+    let sel = take
         .select(&model.labels)
         .map_err(|lacking| ModelError::MissingMarkers {
             take: take.name.clone(),
             lacking,
         })?;
+    Ok(unfinite_missing(sel))
+}
+
+/// `sel` with every sample that is not finite missing.
+fn unfinite_missing(mut sel: Take) -> Take {
     for (xyz, miss) in sel.positions_mm.chunks_exact(3).zip(sel.missing.iter_mut()) {
         if xyz.iter().any(|v| !v.is_finite()) {
             *miss = true;
         }
     }
-    Ok(sel)
+    sel
 }
 
 /// Every gap of `found` with a measured frame around it filled from the sources (in parallel);

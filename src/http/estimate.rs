@@ -309,8 +309,7 @@ pub async fn estimate(
                 bone_lengths: query.bone_lengths.unwrap_or_default(),
                 allow_jumps: query.allow_jumps,
             };
-            let (done, samples) = filled::run(model, &take, &opts)?;
-            drop(take);
+            let (done, samples) = filled::run(model, take, &opts)?;
             Ok(match output {
                 Output::Json => {
                     let r = EstimateResponse {

@@ -44,7 +44,7 @@ pub struct Options {
 /// stored take are) and records how each sample of the answer came to be. Errors: 422
 /// `impossible_samples` naming the marker and frames ([`fill::FillError::Impossible`]), and the
 /// model's as for any estimate.
-pub fn run(model: &Model, take: &Take, opts: &Options) -> Result<(Filled, Samples), ApiError> {
+pub fn run(model: &Model, take: Take, opts: &Options) -> Result<(Filled, Samples), ApiError> {
     debug_assert_eq!(take.labels, model.labels);
     let fill_opts = FillOptions {
         calibration: opts.calibration.as_ref(),
@@ -52,9 +52,10 @@ pub fn run(model: &Model, take: &Take, opts: &Options) -> Result<(Filled, Sample
         allow_jumps: opts.allow_jumps,
         only: None,
     };
-    let mut filled = fill::fill(model, take, &fill_opts)?;
+    let input_missing = take.missing.clone();
+    let mut filled = fill::fill_owned(model, take, &fill_opts)?;
     let info = std::mem::take(&mut filled.samples);
-    let samples = Samples::of(&filled.take, info, &take.missing);
+    let samples = Samples::of(&filled.take, info, &input_missing);
     Ok((filled, samples))
 }
 
@@ -143,20 +144,11 @@ impl Samples {
     /// 0-255; 0 for measured and missing samples), then per sample u8 flags
     /// ([`SAMPLE_LOW_CONFIDENCE`], [`SAMPLE_ESTIMATED`]).
     pub fn write_block(&self, take: &Take, out: &mut Vec<u8>) {
-        out.resize(out.len().next_multiple_of(4), 0);
         let n = self.estimated.len();
-        out.reserve_exact(n * BLOCK_BYTES_PER_SAMPLE);
-        let shown = |i: usize| !take.missing[i] && self.estimated[i];
-        // Each part made whole and copied on (a write per value into a zeroed block was most
-        // of the block's cost).
-        let errors: Vec<f32> = (0..n)
-            .map(|i| match (take.missing[i], self.estimated[i]) {
-                (true, _) => f32::NAN,
-                (false, false) => 0.0,
-                (false, true) => self.info[i].expected_mm,
-            })
-            .collect();
-        extend_f32_le(out, &errors);
+        let at = out.len().next_multiple_of(4);
+        out.resize(at + n * BLOCK_BYTES_PER_SAMPLE, 0);
+        let (errors, rest) = out[at..].split_at_mut(4 * n);
+        let (mixes, flags) = rest.split_at_mut(3 * n);
         // The ends of the scale need no rounding (most shares are 0 or 1: the model alone).
         let byte = |v: f32| {
             let v = v.clamp(0.0, 1.0);
@@ -168,25 +160,30 @@ impl Samples {
                 (v * 255.0).round() as u8
             }
         };
-        let mixes: Vec<[u8; 3]> = (0..n)
-            .map(|i| {
-                if shown(i) {
-                    self.info[i].mix.map(byte)
+        // The three parts in one pass over the samples (each made whole and copied on was
+        // three passes and three allocations; a zeroed block written value by value, most of
+        // its cost when the writes were checked one by one).
+        let samples = take.missing.iter().zip(&self.estimated).zip(&self.info);
+        let places = errors
+            .chunks_exact_mut(4)
+            .zip(mixes.chunks_exact_mut(3))
+            .zip(flags.iter_mut());
+        for (((&missing, &estimated), info), ((e, x), f)) in samples.zip(places) {
+            let error = match (missing, estimated) {
+                (true, _) => f32::NAN,
+                (false, false) => 0.0,
+                (false, true) => info.expected_mm,
+            };
+            e.copy_from_slice(&error.to_le_bytes());
+            if !missing && estimated {
+                x.copy_from_slice(&info.mix.map(byte));
+                *f = if info.low_confidence {
+                    SAMPLE_ESTIMATED | SAMPLE_LOW_CONFIDENCE
                 } else {
-                    [0; 3]
-                }
-            })
-            .collect();
-        out.extend_from_slice(mixes.as_flattened());
-        out.extend((0..n).map(|i| {
-            if !shown(i) {
-                0
-            } else if self.info[i].low_confidence {
-                SAMPLE_ESTIMATED | SAMPLE_LOW_CONFIDENCE
-            } else {
-                SAMPLE_ESTIMATED
+                    SAMPLE_ESTIMATED
+                };
             }
-        }));
+        }
     }
 
     /// Per sample, its C3D residual: the expected error of an estimated sample, 0 for a
@@ -342,6 +339,59 @@ mod tests {
         assert_eq!(&block[24..36], &[0, 0, 0, 128, 64, 64, 0, 0, 0, 0, 0, 0]);
         assert_eq!(&block[36..], &[0, 2, 3, 0]);
         assert_eq!(s.residuals(), vec![0.0, 7.5, 0.0, 0.0]);
+    }
+
+    /// The block as it was written before the one-pass writer: three parts made whole.
+    fn reference_block(s: &Samples, take: &Take, out: &mut Vec<u8>) {
+        out.resize(out.len().next_multiple_of(4), 0);
+        let n = s.estimated.len();
+        let shown = |i: usize| !take.missing[i] && s.estimated[i];
+        let errors: Vec<f32> = (0..n)
+            .map(|i| match (take.missing[i], s.estimated[i]) {
+                (true, _) => f32::NAN,
+                (false, false) => 0.0,
+                (false, true) => s.info[i].expected_mm,
+            })
+            .collect();
+        extend_f32_le(out, &errors);
+        let byte = |v: f32| (v.clamp(0.0, 1.0) * 255.0).round() as u8;
+        for i in 0..n {
+            out.extend(if shown(i) {
+                s.info[i].mix.map(byte)
+            } else {
+                [0; 3]
+            });
+        }
+        out.extend((0..n).map(|i| match (shown(i), s.info[i].low_confidence) {
+            (false, _) => 0,
+            (true, true) => SAMPLE_ESTIMATED | SAMPLE_LOW_CONFIDENCE,
+            (true, false) => SAMPLE_ESTIMATED,
+        }));
+    }
+
+    #[test]
+    fn the_one_pass_block_is_the_three_part_block_byte_for_byte() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for trial in 0..40 {
+            let n = rng.gen_range(0..300);
+            let out = take((0..n).map(|_| rng.gen_bool(0.2)).collect());
+            let shares = [0.0, 1.0, 0.25, 0.5, 1.0 / 3.0, -0.1, 1.2];
+            let records: Vec<SampleInfo> = (0..n)
+                .map(|_| {
+                    let mix = [0; 3].map(|_| shares[rng.gen_range(0..shares.len())]);
+                    let e = [0.0, 3.25, f32::NAN, 120.0][rng.gen_range(0..4)];
+                    info(mix, e, rng.gen_bool(0.5))
+                })
+                .collect();
+            let input_missing: Vec<bool> = (0..n).map(|_| rng.gen_bool(0.6)).collect();
+            let s = Samples::of(&out, records, &input_missing);
+            let lead = trial % 7;
+            let (mut a, mut b) = (vec![1u8; lead], vec![1u8; lead]);
+            s.write_block(&out, &mut a);
+            reference_block(&s, &out, &mut b);
+            assert_eq!(a, b, "trial {trial}");
+        }
     }
 
     #[test]

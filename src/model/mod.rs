@@ -477,15 +477,18 @@ impl Model {
             }
             let ok = root_points.iter().all(|&p| !miss[p]);
             let t = if ok {
-                let t = self.root.transform(pose);
-                t.to_local(pose);
-                t
+                self.root.transform(pose)
             } else {
                 crate::pose::RootTransform::default()
             };
-            for (p, &flag) in miss.iter().enumerate() {
+            // Only the measured markers to the root's frame (the sine and cosine once): a
+            // request of principal markers alone measures a fifth of them.
+            let sc = t.heading_rad.sin_cos();
+            for (xyz, &flag) in pose.chunks_exact_mut(3).zip(miss.iter()) {
                 if flag || !ok {
-                    pose[3 * p..3 * p + 3].fill(0.0);
+                    xyz.fill(0.0);
+                } else {
+                    t.to_local_with(sc, xyz);
                 }
             }
             roots.push(t);

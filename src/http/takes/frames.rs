@@ -283,7 +283,7 @@ fn filled_take(
         bone_lengths: q.bone_lengths.unwrap_or_default(),
         allow_jumps: q.allow_jumps,
     };
-    let (done, samples) = filled::run(&index.model, &take, &opts)?;
+    let (done, samples) = filled::run(&index.model, take, &opts)?;
     let gaps = filled::gaps_within(&done.gaps, req.from, req.to);
     Ok((done.take, (samples, gaps)))
 }
