@@ -165,18 +165,8 @@ impl MarkerSet {
 pub fn find(take: &NormalisedTake, skip: &[usize]) -> Vec<Gap> {
     let (m, n) = (take.markers, take.frames());
     // Markers never visible (most of a request of principal markers alone) have one isolated
-    // gap per run of frames with a root: found once for all of them, from one frame-major pass.
-    let mut seen = vec![false; m];
-    for (miss, _) in take
-        .missing
-        .chunks_exact(m.max(1))
-        .zip(&take.root_ok)
-        .filter(|(_, &ok)| ok)
-    {
-        for (s, &x) in seen.iter_mut().zip(miss) {
-            *s |= !x;
-        }
-    }
+    // gap per run of frames with a root: found once for all of them.
+    let seen = seen(take);
     let mut unseen_runs: Option<Vec<Gap>> = None;
     let mut out = Vec::new();
     for p in (0..m).filter(|p| !skip.contains(p)) {
@@ -193,6 +183,23 @@ pub fn find(take: &NormalisedTake, skip: &[usize]) -> Vec<Gap> {
         out.extend(runs(n, p, &visible, &|fr| take.root_ok[fr]));
     }
     out
+}
+
+/// Per marker, whether any frame with a root measured it (one frame-major pass).
+fn seen(take: &NormalisedTake) -> Vec<bool> {
+    let m = take.markers;
+    let mut seen = vec![false; m];
+    for (miss, _) in take
+        .missing
+        .chunks_exact(m.max(1))
+        .zip(&take.root_ok)
+        .filter(|(_, &ok)| ok)
+    {
+        for (s, &x) in seen.iter_mut().zip(miss) {
+            *s |= !x;
+        }
+    }
+    seen
 }
 
 /// Marker `p`'s runs of frames (of `n`) that are `usable` but not `visible`, each with the sides
@@ -253,8 +260,9 @@ pub struct Jump {
 /// out, at most `max` of them.
 pub fn jumps(take: &NormalisedTake, skip: &[usize], max: usize) -> Vec<Jump> {
     let (m, n) = (take.markers, take.frames());
+    let seen = seen(take);
     let mut out = Vec::new();
-    for p in (0..m).filter(|p| !skip.contains(p)) {
+    for p in (0..m).filter(|&p| seen[p] && !skip.contains(&p)) {
         let mut last: Option<(usize, [f32; 3])> = None;
         for fr in (0..n).filter(|&fr| take.root_ok[fr] && !take.missing[fr * m + p]) {
             let x: [f32; 3] = take.pose(fr)[3 * p..3 * p + 3]

@@ -273,9 +273,8 @@ fn selected(model: &Model, take: &Take) -> Result<Take, FillError> {
 /// `sel` with every sample that is not finite missing.
 fn unfinite_missing(mut sel: Take) -> Take {
     for (xyz, miss) in sel.positions_mm.chunks_exact(3).zip(sel.missing.iter_mut()) {
-        if xyz.iter().any(|v| !v.is_finite()) {
-            *miss = true;
-        }
+        // Without a branch per value (most samples of a request are NaN or finite alike).
+        *miss |= !(xyz[0].is_finite() & xyz[1].is_finite() & xyz[2].is_finite());
     }
     sel
 }

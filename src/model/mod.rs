@@ -470,10 +470,8 @@ impl Model {
         for fr in 0..n {
             let pose = &mut poses[fr * f..(fr + 1) * f];
             let miss = &mut missing[fr * m..(fr + 1) * m];
-            for (p, flag) in miss.iter_mut().enumerate() {
-                if pose[3 * p..3 * p + 3].iter().any(|v| !v.is_finite()) {
-                    *flag = true;
-                }
+            for (xyz, flag) in pose.chunks_exact(3).zip(miss.iter_mut()) {
+                *flag |= !(xyz[0].is_finite() & xyz[1].is_finite() & xyz[2].is_finite());
             }
             let ok = root_points.iter().all(|&p| !miss[p]);
             let t = if ok {
