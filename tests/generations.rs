@@ -8,32 +8,15 @@ use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::original::Original;
 use mocapdb::retrain::{self, Progress, RetrainError, RetrainOptions};
 use mocapdb::search::Index;
-use mocapdb::signature::{Level, Run, Signature};
+use mocapdb::signature::Level;
 use mocapdb::store::{CarriedTake, IndexConfig, NewTake, Store, StoreError, TakeMeta};
 use std::path::PathBuf;
 
-fn sig_of(symbols: &[u32]) -> Signature {
-    Signature {
-        runs: symbols
-            .iter()
-            .enumerate()
-            .map(|(i, &s)| Run {
-                symbol: s,
-                start: 4 * i as u32,
-                end: 4 * i as u32 + 4,
-            })
-            .collect(),
-    }
-}
+mod common;
+use common::sig_of;
 
 fn meta(name: &str) -> TakeMeta {
-    TakeMeta {
-        name: name.into(),
-        source: format!("test/{name}"),
-        fps: 120.0,
-        frames: 24,
-        classified_frames: 24,
-    }
+    common::meta(name, 24)
 }
 
 fn config() -> IndexConfig {

@@ -6,14 +6,14 @@
 use mocapdb::formats;
 use mocapdb::model::{self, artifact, NoProgress, TrainConfig, TrainingSet};
 use mocapdb::search::{Cost, Index, SearchParams};
-use mocapdb::signature::{Level, Run, Signature, SignatureParams, GAP};
-use mocapdb::store::{self, IndexConfig, Store, StoreError, TakeMeta, SCHEMA_VERSION};
+use mocapdb::signature::{Level, Signature, SignatureParams, GAP};
+use mocapdb::store::{self, IndexConfig, Store, StoreError, SCHEMA_VERSION};
 use proptest::prelude::*;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 mod common;
-use common::copy_dir;
+use common::{copy_dir, meta, sig_of};
 
 fn sample_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("data/sample")
@@ -105,30 +105,6 @@ proptest! {
         for w in s.runs.windows(2) {
             prop_assert_ne!(w[0].symbol, w[1].symbol);
         }
-    }
-}
-
-fn sig_of(symbols: &[u32]) -> Signature {
-    Signature {
-        runs: symbols
-            .iter()
-            .enumerate()
-            .map(|(i, &s)| Run {
-                symbol: s,
-                start: 4 * i as u32,
-                end: 4 * i as u32 + 4,
-            })
-            .collect(),
-    }
-}
-
-fn meta(name: &str, frames: u32) -> TakeMeta {
-    TakeMeta {
-        name: name.into(),
-        source: format!("test/{name}"),
-        fps: 120.0,
-        frames,
-        classified_frames: frames,
     }
 }
 

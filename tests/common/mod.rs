@@ -158,3 +158,32 @@ impl Drop for Mount {
         let _ = std::fs::remove_dir(&self.0);
     }
 }
+
+/// A signature of `symbols`, each a run of 4 frames (the stores' and indexes' tests).
+#[allow(dead_code)]
+pub fn sig_of(symbols: &[u32]) -> mocapdb::signature::Signature {
+    use mocapdb::signature::{Run, Signature};
+    Signature {
+        runs: symbols
+            .iter()
+            .enumerate()
+            .map(|(i, &s)| Run {
+                symbol: s,
+                start: 4 * i as u32,
+                end: 4 * i as u32 + 4,
+            })
+            .collect(),
+    }
+}
+
+/// A take's metadata: `name`, from `test/<name>`, at 120 fps, every one of `frames` classified.
+#[allow(dead_code)]
+pub fn meta(name: &str, frames: u32) -> mocapdb::store::TakeMeta {
+    mocapdb::store::TakeMeta {
+        name: name.into(),
+        source: format!("test/{name}"),
+        fps: 120.0,
+        frames,
+        classified_frames: frames,
+    }
+}
