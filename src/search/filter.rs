@@ -37,6 +37,11 @@ pub fn threshold(query: &[u32], q: usize, e: u32) -> Option<usize> {
     (t > 0).then_some(t as usize)
 }
 
+/// The gap symbols of `query`: a lower bound on the edit distance of any of its matches.
+pub fn gaps(query: &[u32]) -> u32 {
+    query.iter().filter(|&&s| s == GAP).count() as u32
+}
+
 /// Distinct q-grams of `query` that carry no gap, each with the positions it starts at.
 pub fn query_grams(query: &[u32], q: usize) -> Vec<(&[u32], Vec<u32>)> {
     let mut by: HashMap<&[u32], Vec<u32>> = HashMap::new();
@@ -128,6 +133,11 @@ impl Hits {
         self.counted(e).map(|c| c.regions)
     }
 
+    /// The query's symbols.
+    pub fn query(&self) -> &[u32] {
+        &self.query
+    }
+
     /// [`Hits::regions`] with each region's gram positions ([`Counted`]).
     pub fn counted(&self, e: u32) -> Option<Counted> {
         let t = threshold(&self.query, self.q, e)? as u32;
@@ -144,6 +154,8 @@ pub struct Counted {
     /// The query's gram positions without a gap (`m - q + 1` less those lost to gaps).
     usable: u32,
     q: u32,
+    /// The query's gap symbols: a gap matches nothing, so each costs an edit.
+    floor: u32,
 }
 
 impl Counted {
@@ -153,20 +165,23 @@ impl Counted {
     /// `e` is inside the region of its band's pair, and merged regions are disjoint), so
     /// `d >= (usable - positions) / q`. Distinct positions, not hits: a repeated gram of a
     /// cyclic motion hits many diagonals and would make the count (and the bound) useless.
+    /// Each of the query's gap symbols costs an edit too (a gap equals nothing, see
+    /// `matcher`), so the bound is at least their number.
     pub fn bound(&self, r: usize) -> u32 {
-        self.usable
-            .saturating_sub(self.positions[r])
+        (self.usable.saturating_sub(self.positions[r]))
             .div_ceil(self.q)
+            .max(self.floor)
     }
 
-    /// Every take whole (a full scan: no bound).
-    pub fn whole(ids: impl IntoIterator<Item = TakeId>) -> Counted {
+    /// Every take whole (a full scan: no bound but the query's gaps, `floor`).
+    pub fn whole(ids: impl IntoIterator<Item = TakeId>, query: &[u32]) -> Counted {
         let regions: Regions = ids.into_iter().map(|id| (id, 0..usize::MAX)).collect();
         Counted {
             positions: vec![0; regions.len()],
             regions,
             usable: 0,
             q: 1,
+            floor: gaps(query),
         }
     }
 }
@@ -175,70 +190,127 @@ impl Counted {
 /// `t` hits, in order, each with the most distinct query gram positions a qualifying pair of
 /// its bins holds.
 fn bin_regions(hits: &[Hit], query: &[u32], q: usize, e: u32, t: u32) -> Counted {
-    let m = query.len() as i64;
-    let b = 2 * e as i64 + 1;
-    let mut out = Counted {
-        regions: Vec::new(),
-        positions: Vec::new(),
-        usable: query.windows(q).filter(|g| !g.contains(&GAP)).count() as u32,
-        q: q as u32,
-    };
+    let mut out = Counted::empty(query, q);
     let mut seen = vec![0u64; query.len().div_ceil(64).max(1)];
-    let mut i = 0;
-    // (bin, hits, the bin's first hit)
     let mut bins: Vec<(i64, u32, usize)> = Vec::new();
+    let mut i = 0;
     while i < hits.len() {
         let take = hits[i].0;
-        bins.clear();
+        let from = i;
         while i < hits.len() && hits[i].0 == take {
-            let bin = hits[i].1.div_euclid(b);
-            match bins.last_mut() {
-                Some((k, c, _)) if *k == bin => *c += 1,
-                _ => bins.push((bin, 1, i)),
-            }
             i += 1;
         }
-        let bin_end = |x: usize| bins.get(x + 1).map_or(i, |n| n.2);
-        // Pairs (k-1, k) and (k, k+1) of adjacent bins; regions come out in order.
-        let mut cur: Option<(Range<i64>, u32)> = None;
-        for (x, &(k, c, _)) in bins.iter().enumerate() {
-            let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
-            let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
-            // Each pair with the first and last of its bins present.
-            let (lo, hi) = (
-                x - usize::from(before.is_some()),
-                x + usize::from(after.is_some()),
-            );
-            for (lower, total, span) in [
-                (k - 1, before.unwrap_or(0) + c, lo..x),
-                (k, c + after.unwrap_or(0), x..hi),
-            ] {
-                if total < t {
-                    continue;
-                }
-                let distinct =
-                    distinct_positions(&hits[bins[span.start].2..bin_end(span.end)], &mut seen);
-                let r = lower * b..lower * b + 2 * b + m + e as i64;
-                cur = match cur {
-                    Some((c, p)) if r.start <= c.end => {
-                        Some((c.start..c.end.max(r.end), p.max(distinct)))
-                    }
-                    Some((c, p)) => {
-                        out.push(take, c, p);
-                        Some((r, distinct))
-                    }
-                    None => Some((r, distinct)),
-                };
-            }
-        }
-        if let Some((c, p)) = cur {
-            out.push(take, c, p);
-        }
+        bin_take(
+            &hits[from..i],
+            query.len(),
+            e,
+            t,
+            (&mut bins, &mut seen),
+            &mut out,
+        );
     }
     out
 }
 
+/// [`bin_regions`] for one take's hits (sorted), pushed to `out`; `scratch`: the bins'
+/// buffer and a cleared bitset over the query's positions.
+fn bin_take(
+    hits: &[Hit],
+    m: usize,
+    e: u32,
+    t: u32,
+    (bins, seen): (&mut Vec<(i64, u32, usize)>, &mut [u64]),
+    out: &mut Counted,
+) {
+    let Some(&(take, _, _)) = hits.first() else {
+        return;
+    };
+    let b = 2 * e as i64 + 1;
+    // (bin, hits, the bin's first hit)
+    bins.clear();
+    for (i, h) in hits.iter().enumerate() {
+        let bin = h.1.div_euclid(b);
+        match bins.last_mut() {
+            Some((k, c, _)) if *k == bin => *c += 1,
+            _ => bins.push((bin, 1, i)),
+        }
+    }
+    let bin_end = |x: usize| bins.get(x + 1).map_or(hits.len(), |n| n.2);
+    let mut cur = Merging::new(take, m, e, b);
+    // Pairs (k-1, k) and (k, k+1) of adjacent bins; regions come out in order.
+    for (x, &(k, c, _)) in bins.iter().enumerate() {
+        let before = (x > 0 && bins[x - 1].0 == k - 1).then(|| bins[x - 1].1);
+        let after = bins.get(x + 1).filter(|n| n.0 == k + 1).map(|n| n.1);
+        // Each pair with the first and last of its bins present.
+        let (lo, hi) = (
+            x - usize::from(before.is_some()),
+            x + usize::from(after.is_some()),
+        );
+        for (lower, total, span) in [
+            (k - 1, before.unwrap_or(0) + c, lo..x),
+            (k, c + after.unwrap_or(0), x..hi),
+        ] {
+            if total < t {
+                continue;
+            }
+            let distinct = distinct_positions(&hits[bins[span.start].2..bin_end(span.end)], seen);
+            cur.pair(lower, distinct, out);
+        }
+    }
+    cur.finish(out);
+}
+
+/// The region of a qualifying pair of bins (lower bin `lower`), merged with the region before
+/// it when they overlap.
+struct Merging {
+    take: TakeId,
+    m: i64,
+    e: i64,
+    b: i64,
+    cur: Option<(Range<i64>, u32)>,
+}
+
+impl Merging {
+    fn new(take: TakeId, m: usize, e: u32, b: i64) -> Merging {
+        Merging {
+            take,
+            m: m as i64,
+            e: e as i64,
+            b,
+            cur: None,
+        }
+    }
+
+    fn pair(&mut self, lower: i64, distinct: u32, out: &mut Counted) {
+        let r = lower * self.b..lower * self.b + 2 * self.b + self.m + self.e;
+        self.cur = match self.cur.take() {
+            Some((c, p)) if r.start <= c.end => Some((c.start..c.end.max(r.end), p.max(distinct))),
+            Some((c, p)) => {
+                out.push(self.take, c, p);
+                Some((r, distinct))
+            }
+            None => Some((r, distinct)),
+        };
+    }
+
+    fn finish(self, out: &mut Counted) {
+        if let Some((c, p)) = self.cur {
+            out.push(self.take, c, p);
+        }
+    }
+}
+
 impl Counted {
+    fn empty(query: &[u32], q: usize) -> Counted {
+        Counted {
+            regions: Vec::new(),
+            positions: Vec::new(),
+            usable: query.windows(q).filter(|g| !g.contains(&GAP)).count() as u32,
+            q: q as u32,
+            floor: gaps(query),
+        }
+    }
+
     fn push(&mut self, take: TakeId, r: Range<i64>, positions: u32) {
         (self.regions).push((take, r.start.max(0) as usize..r.end.max(0) as usize));
         self.positions.push(positions);
@@ -281,7 +353,7 @@ pub struct Lists<'a> {
     q: usize,
     /// Each distinct gram's list and its positions in the query, shortest list first.
     grams: Vec<(&'a List, Vec<u32>)>,
-    all: std::cell::OnceCell<Hits>,
+    all: std::cell::OnceCell<All>,
     /// Postings read (the counts of lists read whole, and of the takes' ranges gathered).
     pub postings: std::cell::Cell<usize>,
 }
@@ -306,18 +378,35 @@ impl<'a> Lists<'a> {
         }
     }
 
-    /// Every posting of every gram, as [`Hits`] (read once).
-    fn all(&self) -> &Hits {
+    /// Every posting of every gram, read once: grouped by take ([`ByTake`]), or as
+    /// [`Hits`] where the takes' ids are too sparse for that.
+    fn all(&self) -> &All {
         self.all.get_or_init(|| {
             let n = self.grams.iter().map(|(l, _)| l.len()).sum();
             self.postings.set(self.postings.get() + n);
-            Hits {
+            if let Some(g) = ByTake::of(&self.grams) {
+                return All::ByTake(g);
+            }
+            let h = merge_by_take(&self.grams);
+            All::Hits(Hits {
                 query: self.query.clone(),
                 q: self.q,
-                hits: merge_by_take(&self.grams),
+                hits: h,
                 postings: n,
-            }
+            })
         })
+    }
+
+    /// [`Lists::counted`] over every posting: grouped by take, for the takes the first
+    /// `named` (rarest) lists name; as [`Hits`], for every take.
+    fn all_counted(&self, e: u32, named: usize) -> Option<Counted> {
+        match self.all() {
+            All::Hits(h) => h.counted(e),
+            All::ByTake(g) => {
+                let t = threshold(&self.query, self.q, e)? as u32;
+                Some(g.counted(&self.grams, (&self.query, self.q), (e, t), named))
+            }
+        }
     }
 
     /// Candidate regions for distance `e`, or `None` when the filter cannot prune: as
@@ -327,18 +416,23 @@ impl<'a> Lists<'a> {
         self.counted(e).map(|c| c.regions)
     }
 
+    /// The query's symbols.
+    pub fn query(&self) -> &[u32] {
+        &self.query
+    }
+
     /// [`Lists::regions`] with each region's gram positions ([`Counted`]).
     pub fn counted(&self, e: u32) -> Option<Counted> {
         let t = threshold(&self.query, self.q, e)?;
-        if let Some(all) = self.all.get() {
-            return all.counted(e);
-        }
         let positions: usize = self.grams.iter().map(|(_, p)| p.len()).sum();
         let need = positions + 1 - t.min(positions);
         let (mut covered, mut prefix) = (0, 0);
         while covered < need && prefix < self.grams.len() {
             covered += self.grams[prefix].1.len();
             prefix += 1;
+        }
+        if self.all.get().is_some() {
+            return self.all_counted(e, prefix);
         }
         let read: usize = self.grams[..prefix].iter().map(|(l, _)| l.len()).sum();
         let total: usize = self.grams.iter().map(|(l, _)| l.len()).sum();
@@ -350,7 +444,7 @@ impl<'a> Lists<'a> {
         // Each take costs a galloping search per list (a few steps), where reading a posting
         // costs its sort (about 17 comparisons at 100,000 hits): read all past that.
         if read * 2 >= total || takes.len() * self.grams.len() >= total {
-            return self.all().counted(e);
+            return self.all_counted(e, prefix);
         }
         // Take by take, each list's cursor galloping forwards; each take's hits sorted alone.
         let mut hits: Vec<Hit> = Vec::new();
@@ -408,6 +502,192 @@ fn merge_by_take(grams: &[(&List, Vec<u32>)]) -> Vec<Hit> {
         hits[from..].sort_unstable();
     }
     hits
+}
+
+/// Every posting of a query's lists read whole: as [`Hits`], or grouped by take.
+enum All {
+    Hits(Hits),
+    ByTake(ByTake),
+}
+
+/// Every posting of a query's grams grouped by take, in no order within a take, and binned
+/// take by take in a dense array of bins (issue 28, scale): no hit is materialised or
+/// sorted. At 25M frames a long walk query's 400,000-630,000 postings made millions of hits
+/// (each posting once per position of its gram in the query), which were merged from the
+/// lists by a heap, sorted take by take and binned again at every `e`; that was most of its
+/// search. The regions and their positions are exactly [`bin_regions`]'s (the same pairs of
+/// bins in the same order; a bin's distinct positions are a bitset over the query's).
+struct ByTake {
+    takes: Vec<TakeId>,
+    /// Where each take's postings start in `postings` (one more entry at the end).
+    starts: Vec<u32>,
+    /// `(position in the take, the gram's index in the query's lists)`.
+    postings: Vec<(u32, u32)>,
+}
+
+/// A take's dense bins are used while they number at most this many times its hits (plus a
+/// constant); a take with far more bins than hits (a long take, small `e`) is sorted instead.
+const DENSE_BINS_PER_HIT: usize = 4;
+
+impl ByTake {
+    /// `None` when the take ids are too sparse for an array over them.
+    fn of(grams: &[(&List, Vec<u32>)]) -> Option<ByTake> {
+        let total: usize = grams.iter().map(|(l, _)| l.len()).sum();
+        let max = (grams
+            .iter()
+            .filter_map(|(l, _)| l.last())
+            .map(|p| p.0)
+            .max())
+        .unwrap_or(0);
+        if max as usize > 4 * total + 4096 {
+            return None;
+        }
+        let mut at = vec![0u32; max as usize + 2];
+        for (l, _) in grams {
+            for p in l.iter() {
+                at[p.0 as usize + 1] += 1;
+            }
+        }
+        let (mut takes, mut starts) = (Vec::new(), Vec::new());
+        for (id, &c) in at.iter().enumerate().skip(1) {
+            if c > 0 {
+                takes.push(id as TakeId - 1);
+                starts.push(0);
+            }
+        }
+        for id in 1..at.len() {
+            at[id] += at[id - 1];
+        }
+        for (x, &t) in takes.iter().enumerate() {
+            starts[x] = at[t as usize];
+        }
+        starts.push(total as u32);
+        let mut postings = vec![(0u32, 0u32); total];
+        for (g, (l, _)) in grams.iter().enumerate() {
+            for &(t, j) in l.iter() {
+                let slot = &mut at[t as usize];
+                postings[*slot as usize] = (j, g as u32);
+                *slot += 1;
+            }
+        }
+        Some(ByTake {
+            takes,
+            starts,
+            postings,
+        })
+    }
+
+    /// The regions at `e` (threshold `t`), as [`bin_regions`] over the same hits, of the
+    /// takes with a posting in one of the first `named` lists ([`Lists`]: only they can hold a
+    /// match within `e` when those lists cover `q·e + 1` of the query's positions).
+    fn counted(
+        &self,
+        grams: &[(&List, Vec<u32>)],
+        (query, q): (&[u32], usize),
+        (e, t): (u32, u32),
+        named: usize,
+    ) -> Counted {
+        let mut out = Counted::empty(query, q);
+        let m = query.len();
+        let words = m.div_ceil(64).max(1);
+        let b = 2 * e as i64 + 1;
+        let mut dense = Dense::default();
+        let mut sorted: Vec<Hit> = Vec::new();
+        let mut bins = Vec::new();
+        let mut seen = vec![0u64; words];
+        for (x, &take) in self.takes.iter().enumerate() {
+            let ps = &self.postings[self.starts[x] as usize..self.starts[x + 1] as usize];
+            if !ps.iter().any(|&(_, g)| (g as usize) < named) {
+                continue;
+            }
+            let (mut lo, mut hi, mut hits) = (i64::MAX, i64::MIN, 0usize);
+            for &(j, g) in ps {
+                let pos = &grams[g as usize].1;
+                lo = lo.min(j as i64 - *pos.last().expect("a gram has a position") as i64);
+                hi = hi.max(j as i64 - pos[0] as i64);
+                hits += pos.len();
+            }
+            let (k0, k1) = (lo.div_euclid(b), hi.div_euclid(b));
+            let nb = (k1 - k0 + 1) as usize;
+            if nb * words > DENSE_BINS_PER_HIT * hits + 64 {
+                sorted.clear();
+                for &(j, g) in ps {
+                    let pos = &grams[g as usize].1;
+                    sorted.extend(pos.iter().map(|&i| (take, j as i64 - i as i64, i)));
+                }
+                sorted.sort_unstable();
+                bin_take(&sorted, m, e, t, (&mut bins, &mut seen), &mut out);
+                continue;
+            }
+            dense.clear(nb, words);
+            for &(j, g) in ps {
+                for &i in &grams[g as usize].1 {
+                    let k = ((j as i64 - i as i64).div_euclid(b) - k0) as usize;
+                    dense.counts[k] += 1;
+                    dense.bits[k * words + i as usize / 64] |= 1u64 << (i % 64);
+                }
+            }
+            dense.regions(take, k0, (m, e, b, t), &mut out);
+        }
+        out
+    }
+}
+
+/// One take's bins, dense from its first to its last: each bin's hits and distinct query
+/// positions (a bitset of `words` words).
+#[derive(Default)]
+struct Dense {
+    counts: Vec<u32>,
+    bits: Vec<u64>,
+    words: usize,
+}
+
+impl Dense {
+    fn clear(&mut self, bins: usize, words: usize) {
+        self.counts.clear();
+        self.counts.resize(bins, 0);
+        self.bits.clear();
+        self.bits.resize(bins * words, 0);
+        self.words = words;
+    }
+
+    /// The distinct positions of bins `a` and `a + 1` (either may be out of range: empty).
+    fn distinct(&self, a: Option<usize>, b: usize) -> u32 {
+        let w = self.words;
+        let row = |x: usize| self.bits.get(x * w..(x + 1) * w);
+        match (a.and_then(row), row(b)) {
+            (Some(x), Some(y)) => x.iter().zip(y).map(|(p, q)| (p | q).count_ones()).sum(),
+            (Some(x), None) | (None, Some(x)) => x.iter().map(|p| p.count_ones()).sum(),
+            (None, None) => 0,
+        }
+    }
+
+    /// As [`bin_take`]'s loop: every non-empty bin `k`, the pairs `(k-1, k)` then `(k, k+1)`.
+    fn regions(
+        &self,
+        take: TakeId,
+        k0: i64,
+        (m, e, b, t): (usize, u32, i64, u32),
+        out: &mut Counted,
+    ) {
+        let mut cur = Merging::new(take, m, e, b);
+        let n = self.counts.len();
+        for (x, &c) in self.counts.iter().enumerate() {
+            if c == 0 {
+                continue;
+            }
+            let before = if x > 0 { self.counts[x - 1] } else { 0 };
+            let after = if x + 1 < n { self.counts[x + 1] } else { 0 };
+            let k = x as i64 + k0;
+            if before + c >= t {
+                cur.pair(k - 1, self.distinct(x.checked_sub(1), x), out);
+            }
+            if c + after >= t {
+                cur.pair(k, self.distinct(Some(x), x + 1), out);
+            }
+        }
+        cur.finish(out);
+    }
 }
 
 /// The first index of `l` (sorted) whose take is at least `take`: an exponential search then
@@ -528,6 +808,35 @@ mod tests {
             let query = mutate(source, start, len, &edits);
             prop_assume!(!query.is_empty());
             prop_assert!(lists_agree(&texts, &query, q, e).is_ok(), "{:?}", lists_agree(&texts, &query, q, e));
+        }
+
+        /// Postings grouped by take and binned densely ([`ByTake`]) give exactly the regions
+        /// and positions of the sorted hits ([`bin_regions`]), takes sorted instead included.
+        #[test]
+        fn grouped_binning_is_binning_the_sorted_hits(
+            texts in prop::collection::vec(symbols(5, 0..400), 1..12),
+            pick in 0usize..12, start in 0usize..120, len in 1usize..90,
+            edits in prop::collection::vec((0u8..3, 0u32..1000), 0..5),
+            e in 0u32..8, q in 1usize..4,
+        ) {
+            let source = &texts[pick % texts.len()];
+            let query = mutate(source, start, len, &edits);
+            prop_assume!(!query.is_empty());
+            let mut post = postings_of(&texts, q);
+            for v in post.values_mut() {
+                v.sort_unstable();
+            }
+            let grams: Vec<(&List, Vec<u32>)> = query_grams(&query, q).into_iter()
+                .map(|(g, pos)| (post.get(g).map_or(&[][..], |v| v.as_slice()), pos))
+                .collect();
+            let Some(t) = threshold(&query, q, e) else {
+                return Ok(());
+            };
+            let by = ByTake::of(&grams).expect("dense ids");
+            let got = by.counted(&grams, (&query, q), (e, t as u32), grams.len());
+            let want = bin_regions(&merge_by_take(&grams), &query, q, e, t as u32);
+            prop_assert_eq!(&got.regions, &want.regions);
+            prop_assert_eq!(&got.positions, &want.positions);
         }
 
         /// Every end position of every substring within `e` (brute force over every take) is

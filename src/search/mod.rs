@@ -1549,6 +1549,10 @@ impl Index {
     ) -> Result<filter::Counted> {
         let counted = match qhits.counted(e) {
             Some(r) => r,
+            // A gap matches nothing: a query with more gaps than `e` has no match within it.
+            None if !self.exhaustive() && filter::gaps(qhits.query()) > e => {
+                filter::Counted::whole(std::iter::empty(), qhits.query())
+            }
             None => {
                 stats.full_scan = true;
                 let preloaded = matches!(qhits, LevelHits::Lists(_));
@@ -1558,7 +1562,7 @@ impl Index {
                     self.store.takes()?.into_iter().map(|(id, _)| id).collect()
                 };
                 ids.sort_unstable();
-                filter::Counted::whole(ids)
+                filter::Counted::whole(ids, qhits.query())
             }
         };
         stats.regions += counted.regions.len();
@@ -1702,6 +1706,13 @@ impl LevelHits<'_> {
         match self {
             LevelHits::Lists(l) | LevelHits::Stored(l) => l.counted(e),
             LevelHits::Read(h) => h.counted(e),
+        }
+    }
+
+    fn query(&self) -> &[u32] {
+        match self {
+            LevelHits::Lists(l) | LevelHits::Stored(l) => l.query(),
+            LevelHits::Read(h) => h.query(),
         }
     }
 

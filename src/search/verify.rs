@@ -74,18 +74,26 @@ pub(super) fn verify_regions<T: Clone, E>(
     stats: &mut SearchStats,
 ) -> std::result::Result<Vec<(u32, TakeId, usize, T)>, E> {
     let mut order: Vec<usize> = (0..counted.regions.len()).collect();
-    order.sort_by_key(|&r| counted.bound(r));
+    order.sort_by_key(|&r| (counted.bound(r), counted.regions[r].0));
     // Clusters found at each distance up to `e`, and the `keep`-th least distance.
     let mut at = vec![0usize; e as usize + 1];
     let mut kth: Option<u32> = None;
     let mut clusters: Vec<(usize, u32)> = Vec::new();
     let mut found = Vec::new();
+    let mut checked: Option<TakeId> = None;
     for (n, &ri) in order.iter().enumerate() {
-        if kth.is_some_and(|d| counted.bound(ri) > d) {
+        let (take, ref range) = counted.regions[ri];
+        // A region whose bound is past `e` holds no match within it (`keep` unbounded:
+        // every region verified, `Index::set_exhaustive`).
+        if kth.is_some_and(|d| counted.bound(ri) > d)
+            || (keep < usize::MAX && counted.bound(ri) > e)
+            || kth.is_some_and(|d| {
+                counted.bound(ri) == d && ties_are_cut(&found, &at, d, keep, take, &mut checked)
+            })
+        {
             stats.regions_skipped += order.len() - n;
             break;
         }
-        let (take, ref range) = counted.regions[ri];
         let Some(c) = text(take)? else {
             continue;
         };
@@ -117,6 +125,32 @@ pub(super) fn verify_regions<T: Clone, E>(
         }
     }
     Ok(found)
+}
+
+/// Whether every cluster of a region of bound `d` (the `keep`-th least distance found, `at`:
+/// the clusters found at each distance) and take `take` or later would fall past [`cut`]'s
+/// limit: the regions are taken by bound then take, so nothing nearer than `d` is left and
+/// a cluster at `d` of this take or a later one sorts after every cluster at `d` of an
+/// earlier take; when those and the nearer ones already fill the limit, the rest are cut.
+/// (A search of a query of one or two symbols, which the filter cannot prune, verified every
+/// take although its first few hundred takes fill the cut with exact matches.) Counted again
+/// only when the take changes (`checked`).
+fn ties_are_cut<T>(
+    found: &[(u32, TakeId, usize, T)],
+    at: &[usize],
+    d: u32,
+    keep: usize,
+    take: TakeId,
+    checked: &mut Option<TakeId>,
+) -> bool {
+    let below: usize = at[..d as usize].iter().sum();
+    let limit = below.max(keep).saturating_add(keep.saturating_mul(4));
+    if below + at[d as usize] < limit || *checked == Some(take) {
+        return false;
+    }
+    *checked = Some(take);
+    let earlier = found.iter().filter(|f| f.0 == d && f.1 < take).count();
+    below + earlier >= limit
 }
 
 /// The clusters that can make the k best, in order: all of distance below that of the
@@ -269,5 +303,25 @@ mod tests {
         assert!(stats.regions_skipped >= 30, "{stats:?}");
         assert!(stats.verified_symbols * 2 < every.verified_symbols);
         assert!(got.iter().all(|f| f.0 == 0 && f.1 < 20), "{got:?}");
+    }
+
+    /// A query of one symbol, which the filter cannot prune (every take whole, bound 0):
+    /// exact matches in nearly every take fill the cut from the first takes, so the later
+    /// takes are not verified, and the clusters kept are those of verifying every take.
+    #[test]
+    fn a_full_scan_stops_once_exact_matches_of_earlier_takes_fill_the_cut() {
+        let texts: Vec<Vec<u32>> = (0..400u32)
+            .map(|t| (0..30).map(|i| (i * 3 + t) % 11).collect())
+            .collect();
+        for query in [vec![4u32], vec![4, 7]] {
+            let c = Counted::whole(0..texts.len() as TakeId, &query);
+            for (keep, per_take) in [(40, 1), (8, 0), (40, 3)] {
+                let (got, stats) = run(&c, &texts, &query, 0, keep, true, per_take);
+                let (want, every) = run(&c, &texts, &query, 0, keep, false, per_take);
+                assert_eq!(got, want, "{query:?} keep {keep}");
+                assert!(stats.regions_skipped > 200, "{stats:?}");
+                assert!(stats.verified_symbols * 2 < every.verified_symbols);
+            }
+        }
     }
 }
