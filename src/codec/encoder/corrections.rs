@@ -28,10 +28,53 @@ pub(super) fn choose_corrections(
     hysteresis: f64,
     x: &mut [f64],
 ) -> Corrections {
+    corrections_within(t, tol, step, hysteresis, x, None)
+        .expect("corrections without a cost to beat")
+}
+
+/// A candidate frame's cost to beat: it is chosen only if its integers' cost `ints` plus its
+/// corrections' ([`cost_estimate`]) is at most `beat`.
+#[derive(Clone, Copy)]
+pub(super) struct Beat {
+    pub ints: f64,
+    pub beat: f64,
+}
+
+/// [`choose_corrections`], or `None` once the corrections it would choose are sure to cost more
+/// than `beat` allows (the caller's candidate then loses, so the choice is the same as choosing
+/// them all; `x` is then left part-corrected). Sure: the markers the greedy loop must correct
+/// before it can stop ([`forced_corrections`], counted before the sort), at
+/// [`MIN_CORRECTION_BITS`] each, plus what the corrections made so far cost exactly, checked
+/// again after each one.
+pub(super) fn choose_corrections_within(
+    t: &Target,
+    tol: f64,
+    step: f64,
+    hysteresis: f64,
+    x: &mut [f64],
+    beat: Beat,
+) -> Option<Corrections> {
+    corrections_within(t, tol, step, hysteresis, x, Some(beat))
+}
+
+fn corrections_within(
+    t: &Target,
+    tol: f64,
+    step: f64,
+    hysteresis: f64,
+    x: &mut [f64],
+    beat: Option<Beat>,
+) -> Option<Corrections> {
     let present = t.miss.iter().filter(|&&v| !v).count();
     let budget = present as f64 * tol * tol;
     // Per present marker, its squared error and index as one sort key (below).
     let mut err: Vec<u128> = Vec::with_capacity(t.miss.len());
+    // Per marker (by index), its squared error, for the bound under `beat`.
+    let mut e2_of = if beat.is_some() {
+        vec![0.0f64; t.miss.len()]
+    } else {
+        Vec::new()
+    };
     let mut total = 0.0;
     for (j, &miss) in t.miss.iter().enumerate() {
         if miss {
@@ -41,6 +84,9 @@ pub(super) fn choose_corrections(
             .map(|a| (t.pose[3 * j + a] - x[3 * j + a]).powi(2))
             .sum();
         total += e2;
+        if let Some(o) = e2_of.get_mut(j) {
+            *o = e2;
+        }
         err.push(descending_key(e2, j));
     }
     let exact = |x: &[f64]| -> f64 {
@@ -62,7 +108,7 @@ pub(super) fn choose_corrections(
     };
     let mut corr: Corrections = Vec::new();
     if within(total, x) {
-        return corr;
+        return Some(corr);
     }
     // The largest errors first, equal ones by marker: the order a stable sort of the errors
     // (built by marker) gives, so the stream is the same, as one integer key a marker (no
@@ -75,6 +121,28 @@ pub(super) fn choose_corrections(
     }
     err[..sorted].sort_unstable();
     let marker = |k: u128| k as u64 as usize;
+    let goal = hysteresis * budget;
+    let big = BIG_OF_STEP2 * step * step;
+    // At least this many of the markers must be corrected (each of them a marker above `big`).
+    let forced = match beat {
+        Some(b) => {
+            let present = err.iter().map(|&k| e2_of[marker(k)]);
+            let forced = forced_corrections(present, total, goal, big);
+            if b.ints + MIN_CORRECTION_BITS * forced as f64 > b.beat {
+                return None;
+            }
+            forced
+        }
+        None => 0,
+    };
+    // Whether the corrections so far (`spent` bits, `bigs` of the markers reached above `big`)
+    // and those still forced cost more than `beat` allows.
+    let lost = |spent: f64, bigs: usize| match beat {
+        Some(b) => {
+            b.ints + spent + MIN_CORRECTION_BITS * forced.saturating_sub(bigs) as f64 > b.beat
+        }
+        None => false,
+    };
     let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| -> f64 {
         let mut v = [0i64; 3];
         let (mut old, mut new) = (0.0, 0.0);
@@ -93,8 +161,7 @@ pub(super) fn choose_corrections(
         corr.push((j, v));
         new - old
     };
-    let goal = hysteresis * budget;
-    let mut i = 0;
+    let n = err.len();
     let next = |i: usize, err: &mut [u128], sorted: &mut usize| {
         if i == *sorted {
             err[i..].sort_unstable();
@@ -102,17 +169,89 @@ pub(super) fn choose_corrections(
         }
         marker(err[i])
     };
-    while i < err.len() && total > goal {
-        total += fix(next(i, &mut err, &mut sorted), x, &mut corr);
+    let mut i = 0;
+    let (mut spent, mut bigs) = (0.0f64, 0usize);
+    // One marker corrected, the cost so far counted; false once the candidate has lost.
+    let mut step_once = |i: usize, x: &mut [f64], total: &mut f64, corr: &mut Corrections| {
+        let before = corr.len();
+        let j = next(i, &mut err, &mut sorted);
+        *total += fix(j, x, corr);
+        if beat.is_none() {
+            return true;
+        }
+        bigs += (e2_of[j] > big) as usize;
+        if corr.len() > before {
+            spent += correction_bits(&corr[before].1);
+        }
+        !lost(spent, bigs)
+    };
+    while i < n && total > goal {
+        if !step_once(i, x, &mut total, &mut corr) {
+            return None;
+        }
         i += 1;
     }
-    while i < err.len() && !within(total, x) {
-        total += fix(next(i, &mut err, &mut sorted), x, &mut corr);
+    while i < n && !within(total, x) {
+        if !step_once(i, x, &mut total, &mut corr) {
+            return None;
+        }
         i += 1;
     }
     // Each marker is corrected at most once: the keys are distinct.
     corr.sort_unstable_by_key(|c| c.0);
-    corr
+    Some(corr)
+}
+
+/// The least [`cost_estimate`] of one correction: three bits of flag and index, one integer
+/// not zero (2.5) and two that may be (0.5 each).
+const MIN_CORRECTION_BITS: f64 = 6.5;
+
+/// A marker whose squared error is above this many step² has a coordinate off by more than half
+/// a step (0.75 exactly, with a margin for the rounding of the squares), which rounds to a
+/// correction not zero.
+const BIG_OF_STEP2: f64 = 0.76;
+
+/// How many markers the greedy loop is sure to correct, from the present markers' squared
+/// errors `e2` (any order), their sum `total`, the `goal` the loop stops at and `big`
+/// ([`BIG_OF_STEP2`]·step²). A correction takes at most a marker's whole error off the total,
+/// so the loop cannot stop while the errors of the markers not yet reached sum to more than
+/// the goal: the markers it never reaches are a run of the smallest errors summing to at most
+/// the goal (a relative margin of 1e-9 covers the rounding of the running total). Such a run
+/// has fewer than `c` errors above goal/c, so at most `c - 1 + #{e2 ≤ goal/c}` markers, for
+/// every `c`; every marker above `big` outside it is reached and corrected. Without a sort:
+/// the sort's order is what the loop then reads, when the bound does not already decide.
+fn forced_corrections(e2: impl Iterator<Item = f64>, total: f64, goal: f64, big: f64) -> usize {
+    const SPLITS: [f64; 6] = [1.0, 2.0, 4.0, 8.0, 16.0, 32.0];
+    let reach = goal + 1e-9 * (total.abs() + goal.abs()) + 1e-12;
+    let mut below = [0usize; SPLITS.len()];
+    let mut bigs = 0usize;
+    for v in e2 {
+        bigs += (v > big) as usize;
+        for (b, c) in below.iter_mut().zip(SPLITS) {
+            *b += (v <= reach / c) as usize;
+        }
+    }
+    let unreached = SPLITS
+        .iter()
+        .zip(below)
+        .map(|(&c, b)| c as usize - 1 + b)
+        .min()
+        .unwrap_or(0);
+    bigs.saturating_sub(unreached)
+}
+
+/// [`cost_estimate`]'s bits of one correction.
+fn correction_bits(v: &[i64; 3]) -> f64 {
+    3.0 + v.iter().map(|&a| int_bits(a)).sum::<f64>()
+}
+
+/// [`cost_estimate`]'s bits of one integer.
+fn int_bits(v: i64) -> f64 {
+    if v == 0 {
+        0.5
+    } else {
+        2.5 + 2.0 * (63 - v.unsigned_abs().leading_zeros()) as f64
+    }
 }
 
 /// Markers of a frame sorted by error before the corrections start (the rest sorted when more
@@ -131,23 +270,116 @@ fn descending_key(e2: f64, j: usize) -> u128 {
 
 /// Rough bit cost of corrections and coded integers, to choose between carry and reset.
 pub(super) fn cost_estimate(corr: &Corrections, ints: &[i64]) -> f64 {
-    let bits = |v: i64| {
-        if v == 0 {
-            0.5
-        } else {
-            2.5 + 2.0 * (63 - v.unsigned_abs().leading_zeros()) as f64
-        }
-    };
-    let c: f64 = corr
-        .iter()
-        .map(|(_, v)| 3.0 + v.iter().map(|&a| bits(a)).sum::<f64>())
-        .sum();
-    c + ints.iter().map(|&v| bits(v)).sum::<f64>()
+    let c: f64 = corr.iter().map(|(_, v)| correction_bits(v)).sum();
+    c + ints.iter().map(|&v| int_bits(v)).sum::<f64>()
 }
 
 #[cfg(test)]
 mod tests {
-    use super::descending_key;
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The bound never changes a choice: on random frames (markers off by amounts from far
+    /// below a step to far above ε, some missing, with and without a root, every hysteresis),
+    /// against random costs to beat around the exhaustive corrections' own cost, the bounded
+    /// search returns exactly the exhaustive corrections and pose, or `None` only when those
+    /// cost more than the beat.
+    #[test]
+    fn the_bounded_corrections_are_the_exhaustive_ones_or_sure_to_lose() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(29);
+        let (mut kept, mut lost, mut lost_before_any) = (0, 0, 0);
+        for case in 0..4000 {
+            let m = rng.gen_range(1..64);
+            let tol = 10.0;
+            let step = tol * rng.gen_range(0.2..1.0);
+            let hysteresis = [1.0, 1.0, 0.8, 0.5, 0.0][case % 5];
+            let miss: Vec<bool> = (0..m).map(|_| rng.gen_bool(0.1)).collect();
+            let pose: Vec<f64> = (0..3 * m).map(|_| rng.gen_range(-900.0..900.0)).collect();
+            let mut x = pose.clone();
+            let spread = [0.01, 0.3, 1.0, 3.0, 10.0, 40.0][rng.gen_range(0..6)];
+            for j in 0..m {
+                let s = tol * spread * [0.05, 0.5, 1.0, 2.0][rng.gen_range(0..4)];
+                for a in 0..3 {
+                    x[3 * j + a] += rng.gen_range(-s..s);
+                }
+            }
+            let root = Root::from_ints(&[rng.gen_range(-500..500), 7, 1_800, 1_234], 2.0, 0.004);
+            let root = (case % 2 == 0).then_some(root);
+            let world: Vec<f64> = match &root {
+                Some(r) => pose.chunks_exact(3).flat_map(|v| r.world_of(v)).collect(),
+                None => pose.clone(),
+            };
+            let t = Target {
+                pose: &pose,
+                world: &world,
+                root: root.as_ref(),
+                miss: &miss,
+                slack: 1e-4,
+            };
+            let mut x_full = x.clone();
+            let full = choose_corrections(&t, tol, step, hysteresis, &mut x_full);
+            let ints = 0.5 * rng.gen_range(0..200) as f64;
+            let cost = ints + cost_estimate(&full, &[]);
+            let beat = cost + 0.5 * rng.gen_range(-80..20) as f64 + [0.0, 0.1][case % 2];
+            let mut x_bounded = x.clone();
+            let bounded = choose_corrections_within(
+                &t,
+                tol,
+                step,
+                hysteresis,
+                &mut x_bounded,
+                Beat { ints, beat },
+            );
+            match bounded {
+                Some(c) => {
+                    assert_eq!(c, full, "case {case}");
+                    assert_eq!(x_bounded, x_full, "case {case}");
+                    kept += 1;
+                }
+                None => {
+                    assert!(cost > beat, "case {case}: lost at {cost} against {beat}");
+                    lost += 1;
+                    lost_before_any += (x_bounded == x) as usize;
+                }
+            }
+        }
+        // Both outcomes, and losers found before their first correction, are exercised.
+        assert!(
+            kept > 500 && lost > 500 && lost_before_any >= 50,
+            "{kept} {lost} {lost_before_any}"
+        );
+    }
+
+    /// The forced count is at most the big markers the greedy loop really reaches, whatever the
+    /// errors' distribution (exhaustively: the loop's reach from the sorted errors).
+    #[test]
+    fn the_forced_count_is_at_most_what_the_loop_reaches() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for _ in 0..20_000 {
+            let n = rng.gen_range(0..50);
+            let scale = [0.1, 10.0, 1e3, 1e5][rng.gen_range(0..4)];
+            let mut e2: Vec<f64> = (0..n).map(|_| rng.gen_range(0.0..scale)).collect();
+            let total: f64 = e2.iter().sum();
+            let goal = rng.gen_range(0.0..total.max(1.0));
+            let big = rng.gen_range(0.0..scale);
+            let forced = forced_corrections(e2.iter().copied(), total, goal, big);
+            // The loop with every correction taking a marker's whole error off: the fewest it
+            // can reach.
+            e2.sort_by(|a, b| b.total_cmp(a));
+            let (mut left, mut reached) = (total, 0);
+            for &v in &e2 {
+                if left <= goal {
+                    break;
+                }
+                left -= v;
+                reached += (v > big) as usize;
+            }
+            assert!(
+                forced <= reached,
+                "{forced} > {reached}: {e2:?} goal {goal} big {big}"
+            );
+        }
+    }
 
     #[test]
     fn the_sort_key_orders_as_total_cmp_descending_then_marker() {

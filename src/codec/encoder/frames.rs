@@ -12,7 +12,9 @@ use super::super::syntax::{
     predict_model, previous_local, sink, write_corrections, write_mask, Contexts, Corrections,
     Frame, Params, Prev, State, S_COEF, S_LEAF, S_MASK, S_RAW, S_RESID, S_ROOT,
 };
-use super::corrections::{choose_corrections, cost_estimate, Target};
+use super::corrections::{
+    choose_corrections, choose_corrections_within, cost_estimate, Beat, Target,
+};
 use super::f32_spacing;
 use super::prepare::Prepared;
 use crate::model::linalg::{masked_least_squares, Basis};
@@ -219,9 +221,13 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
         }
     }
 
-    /// Reset: the leaf's own coefficients, into `x_reset`; `None` when its integers alone cost
-    /// more than `beat` (its corrections only add to its cost, so it could not be chosen: the
-    /// same choice as trying it, without its prediction and corrections).
+    /// Reset: the leaf's own coefficients, into `x_reset`; `None` when it is sure to cost more
+    /// than `beat` (it could not be chosen: the same choice as trying it in full): when its
+    /// integers alone do (its corrections only add to its cost), before its prediction, or
+    /// when with the corrections it must make they do ([`choose_corrections_within`]), before
+    /// they are all chosen. Most frames of a held-out take end there: a leaf's own pose misses
+    /// it by far more than ε, so a reset needs most markers corrected (07_01 and 07_12 at
+    /// 30 fps: 142 of 143 resets tried lost).
     fn reset_choice(&mut self, fr: usize, leaf: u32, target: &Target, beat: f64) -> Option<Choice> {
         let (g, p, d) = (self.g, self.p, self.g.d);
         let q_reset: Vec<i64> = self.prep.coef[fr * d..(fr + 1) * d]
@@ -233,7 +239,8 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             .zip(&self.pred_q)
             .map(|(a, b)| a - b)
             .collect();
-        if cost_estimate(&Vec::new(), &dq) > beat {
+        let ints = cost_estimate(&Vec::new(), &dq);
+        if ints > beat {
             return None;
         }
         let fr_reset = Frame {
@@ -251,7 +258,14 @@ impl<'a, 'm, S: Sink> FrameEncoder<'a, 'm, S> {
             &self.prev_local,
             &mut self.x_reset,
         );
-        let corr = choose_corrections(target, p.tolerance, p.s_r, p.hysteresis, &mut self.x_reset);
+        let corr = choose_corrections_within(
+            target,
+            p.tolerance,
+            p.s_r,
+            p.hysteresis,
+            &mut self.x_reset,
+            Beat { ints, beat },
+        )?;
         let cost = cost_estimate(&corr, &dq);
         Some(Choice {
             reset: true,
