@@ -67,41 +67,8 @@ fn corrections_within(
 ) -> Option<Corrections> {
     let present = t.miss.iter().filter(|&&v| !v).count();
     let budget = present as f64 * tol * tol;
-    // Per present marker, its squared error and index as one sort key (below).
-    let mut err: Vec<u128> = Vec::with_capacity(t.miss.len());
-    // Per marker (by index), its squared error, for the bound under `beat`.
-    let mut e2_of = if beat.is_some() {
-        vec![0.0f64; t.miss.len()]
-    } else {
-        Vec::new()
-    };
-    let mut total = 0.0;
-    for (j, &miss) in t.miss.iter().enumerate() {
-        if miss {
-            continue;
-        }
-        let e2: f64 = (0..3)
-            .map(|a| (t.pose[3 * j + a] - x[3 * j + a]).powi(2))
-            .sum();
-        total += e2;
-        if let Some(o) = e2_of.get_mut(j) {
-            *o = e2;
-        }
-        err.push(descending_key(e2, j));
-    }
-    let exact = |x: &[f64]| -> f64 {
-        let mut s = 0.0;
-        for (j, &miss) in t.miss.iter().enumerate() {
-            if miss {
-                continue;
-            }
-            let o = emit(t.root, &x[3 * j..3 * j + 3]);
-            for a in 0..3 {
-                s += (o[a] as f64 - t.world[3 * j + a]).powi(2);
-            }
-        }
-        s
-    };
+    let (mut err, e2_of, mut total) = marker_errors(t, x, beat.is_some());
+    let exact = |x: &[f64]| emitted_error2(t, x);
     // Within the budget for sure, or after checking the emitted coordinates.
     let within = |total: f64, x: &[f64]| {
         total.max(0.0).sqrt() + t.slack <= budget.sqrt() || (total <= budget && exact(x) <= budget)
@@ -143,24 +110,7 @@ fn corrections_within(
         }
         None => false,
     };
-    let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| -> f64 {
-        let mut v = [0i64; 3];
-        let (mut old, mut new) = (0.0, 0.0);
-        for a in 0..3 {
-            let e = t.pose[3 * j + a] - x[3 * j + a];
-            v[a] = round_i64(e / step);
-            old += e * e;
-            new += (e - v[a] as f64 * step).powi(2);
-        }
-        if v == [0; 3] {
-            return 0.0;
-        }
-        for a in 0..3 {
-            x[3 * j + a] += v[a] as f64 * step;
-        }
-        corr.push((j, v));
-        new - old
-    };
+    let fix = |j: usize, x: &mut [f64], corr: &mut Corrections| fix_marker(t, step, j, x, corr);
     let n = err.len();
     let next = |i: usize, err: &mut [u128], sorted: &mut usize| {
         if i == *sorted {
@@ -200,6 +150,69 @@ fn corrections_within(
     // Each marker is corrected at most once: the keys are distinct.
     corr.sort_unstable_by_key(|c| c.0);
     Some(corr)
+}
+
+/// Per present marker of `x` against the target: its squared error and index as one sort key
+/// ([`descending_key`]); per marker by index, its squared error when `by_marker` (else empty);
+/// and their sum.
+fn marker_errors(t: &Target, x: &[f64], by_marker: bool) -> (Vec<u128>, Vec<f64>, f64) {
+    let mut err: Vec<u128> = Vec::with_capacity(t.miss.len());
+    let mut e2_of = if by_marker {
+        vec![0.0f64; t.miss.len()]
+    } else {
+        Vec::new()
+    };
+    let mut total = 0.0;
+    for (j, &miss) in t.miss.iter().enumerate() {
+        if miss {
+            continue;
+        }
+        let e2: f64 = (0..3)
+            .map(|a| (t.pose[3 * j + a] - x[3 * j + a]).powi(2))
+            .sum();
+        total += e2;
+        if let Some(o) = e2_of.get_mut(j) {
+            *o = e2;
+        }
+        err.push(descending_key(e2, j));
+    }
+    (err, e2_of, total)
+}
+
+/// Squared error of the f32 world coordinates `x` emits, over the present markers.
+fn emitted_error2(t: &Target, x: &[f64]) -> f64 {
+    let mut s = 0.0;
+    for (j, &miss) in t.miss.iter().enumerate() {
+        if miss {
+            continue;
+        }
+        let o = emit(t.root, &x[3 * j..3 * j + 3]);
+        for a in 0..3 {
+            s += (o[a] as f64 - t.world[3 * j + a]).powi(2);
+        }
+    }
+    s
+}
+
+/// Corrects marker `j` of `x` by its error rounded to steps (pushed to `corr` unless all
+/// zero); the change of the frame's squared error.
+fn fix_marker(t: &Target, step: f64, j: usize, x: &mut [f64], corr: &mut Corrections) -> f64 {
+    let mut v = [0i64; 3];
+    let (mut old, mut new) = (0.0, 0.0);
+    for a in 0..3 {
+        let e = t.pose[3 * j + a] - x[3 * j + a];
+        v[a] = round_i64(e / step);
+        old += e * e;
+        new += (e - v[a] as f64 * step).powi(2);
+    }
+    if v == [0; 3] {
+        return 0.0;
+    }
+    for a in 0..3 {
+        x[3 * j + a] += v[a] as f64 * step;
+    }
+    corr.push((j, v));
+    new - old
 }
 
 /// The least [`cost_estimate`] of one correction: three bits of flag and index, one integer
