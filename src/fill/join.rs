@@ -94,6 +94,10 @@ pub struct Side {
     pub outward: [[f64; 3]; VELOCITIES.len()],
     /// The gap frame next to the edge.
     pub first: usize,
+    /// The marker's last measured step, away from the gap (the sample beyond the edge minus
+    /// the edge's; zero where only the edge is measured), mm per frame: what [`bound`] holds
+    /// the first filled sample's step to.
+    pub last_step: [f64; 3],
 }
 
 impl Side {
@@ -146,10 +150,12 @@ pub fn side(
     );
     let through = edge_velocity(&through);
     let first = (edge as isize - step) as usize;
+    let last_step = edge_velocity(&out[..out.len().min(2)]);
     Some(Side {
         at,
         outward: [measured, through],
         first,
+        last_step,
     })
 }
 
@@ -229,6 +235,111 @@ pub fn join_world(
                 let c = hermite(tau as f64, r);
                 for k in 0..3 {
                     v[k] += c[k];
+                }
+            }
+        }
+    }
+    bound(values, sides, span);
+}
+
+/// How far the first filled sample next to a measured side may sit from the marker's
+/// extrapolation there (the edge's sample plus its last measured step), as a share of that
+/// step's length: so the first filled step is at most `1 + BOUND_SHARE` times the marker's
+/// last measured one.
+pub const BOUND_SHARE: f64 = 0.5;
+
+/// The least distance [`bound`] allows from the extrapolation, mm: about a measured sample's
+/// noise, so a still marker's fill may sit where its noise puts it.
+pub const BOUND_FLOOR_MM: f64 = 0.5;
+
+/// Temporary tuning hooks (removed before merge).
+fn hook(name: &str, default: f64) -> f64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// Where a side puts the first filled sample next to it and how far from there it may be.
+fn target(s: &Side) -> ([f64; 3], f64) {
+    let v = if hook("MOCAPDB_JOIN_VEL", 0.0) > 0.0 {
+        s.outward[0]
+    } else {
+        s.last_step
+    };
+    let p = [0, 1, 2].map(|k| s.at[k] - v[k]);
+    let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    let r = (hook("MOCAPDB_JOIN_SHARE", BOUND_SHARE) * speed)
+        .max(hook("MOCAPDB_JOIN_FLOOR", BOUND_FLOOR_MM));
+    (p, r)
+}
+
+/// `x` moved onto the ball of `radius` about `center` where it lies outside it; the move.
+fn onto_ball(x: &[f64; 3], center: &[f64; 3], radius: f64) -> Option<[f64; 3]> {
+    let dev = [0, 1, 2].map(|k| x[k] - center[k]);
+    let d = dev.iter().map(|v| v * v).sum::<f64>().sqrt();
+    (d > radius).then(|| dev.map(|v| -v * (1.0 - radius / d)))
+}
+
+/// Holds the first filled sample next to each measured side within [`target`]'s distance of
+/// the marker's extrapolation from the edge (its last measured step, continued), so the fill's
+/// first step is consistent with the marker's measured velocity there; the move tapers into
+/// the gap (a cubic from 1 to 0 with zero slopes) over `span` frames, or more where the move
+/// is many of the marker's steps long, never past the gap's middle when both sides are
+/// measured. A gap of one frame has its sample held to both sides' extrapolations at once
+/// (their mean, within the larger distance plus their spread).
+pub fn bound(values: &mut [Option<[f64; 3]>], sides: &[Option<Side>; 2], span: f64) {
+    let n = values.len();
+    if n == 0 || hook("MOCAPDB_JOIN_BOUND_OFF", 0.0) > 0.0 {
+        return;
+    }
+    if n == 1 {
+        let ts: Vec<([f64; 3], f64)> = sides.iter().flatten().map(target).collect();
+        let Some(v) = values[0].as_mut() else { return };
+        if ts.is_empty() {
+            return;
+        }
+        let c = [0, 1, 2].map(|k| ts.iter().map(|t| t.0[k]).sum::<f64>() / ts.len() as f64);
+        let spread = ts
+            .iter()
+            .map(|t| (0..3).map(|k| (t.0[k] - c[k]).powi(2)).sum::<f64>().sqrt())
+            .fold(0.0, f64::max);
+        let r = ts.iter().map(|t| t.1).fold(0.0, f64::max) + spread;
+        if let Some(m) = onto_ball(v, &c, r) {
+            for k in 0..3 {
+                v[k] += m[k];
+            }
+        }
+        return;
+    }
+    let cap = if sides.iter().all(|s| s.is_some()) {
+        n as f64 / 2.0
+    } else {
+        n as f64
+    };
+    for (i, s) in sides.iter().enumerate() {
+        let Some(s) = s else { continue };
+        let at = |k: usize| if i == 0 { k } else { n - 1 - k };
+        let Some(first) = values[at(0)] else { continue };
+        let (p, r) = target(s);
+        let Some(m) = onto_ball(&first, &p, r) else {
+            continue;
+        };
+        let len = m.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let step = s.last_step.iter().map(|v| v * v).sum::<f64>().sqrt().max(1.0);
+        let reach = (hook("MOCAPDB_JOIN_REACH", 1.0) * len / step)
+            .max(span)
+            .min(cap)
+            .max(1.0);
+        for k in 0..n {
+            let u = k as f64 / reach;
+            if u >= 1.0 {
+                break;
+            }
+            let w = 2.0 * u.powi(3) - 3.0 * u * u + 1.0;
+            if let Some(v) = values[at(k)].as_mut() {
+                for c in 0..3 {
+                    v[c] += w * m[c];
                 }
             }
         }

@@ -46,7 +46,114 @@ pub struct Plan {
     /// Per depth octave, the mean squared error (mm², 3-D) of the mix before it is held to the
     /// distances its marker keeps ([`super::constrain`]) and joined; `None` where not known.
     pub mix_mse: [Option<f64>; BINS],
+    /// The marker's motion at the gap's measured edges and the simulated stretches' mean of
+    /// theirs ([`Motion`]); what the expected errors were scaled by ([`motion_scale`]).
+    pub motion: Option<(Motion, Motion)>,
 }
+
+/// How fast a marker moves at a gap's measured edges, mm/s, by three measures.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Motion {
+    /// In the world: per measured side, the speed of the last [`join::MEASURED_FRAMES`]
+    /// samples' slope, averaged.
+    pub world: f64,
+    /// In the normalised frame (relative to the root, as most sources read it), the same.
+    pub local: f64,
+    /// The chord: the distance between the two edges' samples over the frames between them
+    /// (the world edge speed where only one side is measured).
+    pub chord: f64,
+}
+
+impl Motion {
+    fn cue(&self, which: usize) -> f64 {
+        match which {
+            1 => self.local,
+            2 => self.chord,
+            3 => (self.world * self.local).sqrt(),
+            _ => self.world,
+        }
+    }
+}
+
+fn norm3(v: &[f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// The motion of `g`'s marker at its measured edges ([`Motion`]); `None` without a measured
+/// side.
+pub fn motion(ctx: &Ctx, g: &Gap) -> Option<Motion> {
+    let fps = ctx.norm.fps;
+    let sides = join::sides_of(ctx, g, &[]);
+    let world: Vec<f64> = sides.iter().flatten().map(|s| norm3(&s.outward[0])).collect();
+    if world.is_empty() {
+        return None;
+    }
+    let world = world.iter().sum::<f64>() / world.len() as f64 * fps;
+    // The same slope in the normalised frame.
+    let n = ctx.norm.frames();
+    let mut local = Vec::new();
+    for (edge, step) in [(g.start.checked_sub(1), -1isize), (Some(g.end), 1)] {
+        let Some(edge) = edge.filter(|&e| e < n && ctx.presence.has(e, g.marker)) else {
+            continue;
+        };
+        if (step < 0 && !g.kind.left()) || (step > 0 && !g.kind.right()) {
+            continue;
+        }
+        let mut pts = Vec::new();
+        for i in 0..join::MEASURED_FRAMES {
+            let fr = edge as isize + step * i as isize;
+            if fr < 0 || fr as usize >= n || !ctx.presence.has(fr as usize, g.marker) {
+                break;
+            }
+            pts.push((i as f64, ctx.local(fr as usize, g.marker)));
+        }
+        local.push(norm3(&super::sources::edge_velocity(&pts)));
+    }
+    let local = if local.is_empty() {
+        world
+    } else {
+        local.iter().sum::<f64>() / local.len() as f64 * fps
+    };
+    let chord = match sides {
+        [Some(l), Some(r)] => {
+            norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / (g.len() + 1) as f64 * fps
+        }
+        _ => world,
+    };
+    Some(Motion {
+        world,
+        local,
+        chord,
+    })
+}
+
+/// Temporary tuning hooks (removed before merge).
+fn hook(name: &str, default: f64) -> f64 {
+    std::env::var(name)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}
+
+/// What a gap's expected errors are scaled by: its marker's motion at its edges against the
+/// simulated stretches' mean, `((gap + floor) / (stretches + floor))^power`, within
+/// [1/`MOTION_SCALE_MAX`, `MOTION_SCALE_MAX`].
+pub fn motion_scale(gap: &Motion, sims: &Motion) -> f64 {
+    let which = hook("MOCAPDB_EXP_CUE", 0.0) as usize;
+    let floor = hook("MOCAPDB_EXP_FLOOR", MOTION_FLOOR_MM_S);
+    let power = hook("MOCAPDB_EXP_POWER", MOTION_POWER);
+    let r = ((gap.cue(which) + floor) / (sims.cue(which) + floor)).powf(power);
+    r.clamp(1.0 / MOTION_SCALE_MAX, MOTION_SCALE_MAX)
+}
+
+/// [`motion_scale`]'s floor of a speed, mm/s: a still marker's error is not nil.
+pub const MOTION_FLOOR_MM_S: f64 = 100.0;
+
+/// [`motion_scale`]'s power.
+pub const MOTION_POWER: f64 = 0.0;
+
+/// [`motion_scale`]'s bound.
+pub const MOTION_SCALE_MAX: f64 = 4.0;
 
 impl Plan {
     /// The gap could not be measured as it is: simulated shorter, or not at all.
@@ -101,6 +208,7 @@ impl Plan {
             simulated_frames: 0,
             join: Join::MEASURED,
             mix_mse: [None; BINS],
+            motion: None,
         }
     }
 }
@@ -428,6 +536,24 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
             (m > 0.0).then(|| (m * gain).sqrt())
         };
     }
+    // The gap's own motion against the stretches': a gap where the marker moves faster than
+    // where it was simulated is expected to err more.
+    let sims_motion: Vec<Motion> = stretches.iter().filter_map(|g| motion(ctx, g)).collect();
+    let motion = motion(ctx, gap).filter(|_| !sims_motion.is_empty()).map(|m| {
+        let k = sims_motion.len() as f64;
+        let mean = Motion {
+            world: sims_motion.iter().map(|s| s.world).sum::<f64>() / k,
+            local: sims_motion.iter().map(|s| s.local).sum::<f64>() / k,
+            chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / k,
+        };
+        (m, mean)
+    });
+    if let Some((g, s)) = &motion {
+        let scale = motion_scale(g, s);
+        for e in expected.iter_mut().flatten() {
+            *e *= scale;
+        }
+    }
     Plan {
         weights,
         expected_mm: expected,
@@ -435,6 +561,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         simulated_frames: len,
         join: joined,
         mix_mse,
+        motion,
     }
 }
 

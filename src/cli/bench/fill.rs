@@ -413,6 +413,22 @@ fn run_trial(
                     expected += if x.is_finite() { x * x } else { 0.0 };
                 }
             }
+            if k == 4 && debug {
+                let (mut a, mut e) = (0.0, 0.0);
+                for fr in gap.clone() {
+                    a += d(&out.position(fr, p), &truth.position(fr, p)).powi(2);
+                    let x = filled.samples[fr * m + p].expected_mm as f64;
+                    e += if x.is_finite() { x * x } else { 0.0 };
+                }
+                eprintln!(
+                    "gapact {} {} {} actual_ss {a:.4} expected_ss {e:.4} cell {} {}",
+                    truth.labels[p],
+                    gap.start,
+                    gap.len(),
+                    cell.gap_s,
+                    cell.markers
+                );
+            }
             // Steps at the two edges against the truth's own motion across them.
             let (a, b) = (gap.start, gap.end);
             let edges = [(a - 1, a), (b - 1, b)];
@@ -429,12 +445,26 @@ fn run_trial(
                         // The filler's edge: its step, the truth's, and the first filled
                         // sample's error.
                         let f = if i + 1 == a { j } else { i };
+                        // The truth's steps from two frames outside the edge to two inside,
+                        // and the fill's errors over its first three samples.
+                        let dir: isize = if i + 1 == a { 1 } else { -1 };
+                        let at = |o: isize| (f as isize + dir * o) as usize;
+                        let steps: Vec<String> = (-3..2)
+                            .map(|o| format!("{:.1}", d(&truth.position(at(o), p), &truth.position(at(o + 1), p))))
+                            .collect();
+                        let errs: Vec<String> = (0..3)
+                            .map(|o| format!("{:.1}", d(&out.position(at(o), p), &truth.position(at(o), p))))
+                            .collect();
                         eprintln!(
-                            "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2}",
+                            "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2} cell {} {} truth steps {} fill errors {}",
                             truth.name,
                             truth.labels[p],
                             d(&out.position(f, p), &truth.position(f, p)),
-                            step / own
+                            step / own,
+                            cell.gap_s,
+                            cell.markers,
+                            steps.join(","),
+                            errs.join(",")
                         );
                     }
                 }
