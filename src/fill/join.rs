@@ -19,7 +19,10 @@
 //! velocity is their mix, weighted like the sources by the error each makes on the take: on
 //! the stretches [`super::weigh::plan`] hides, how far each puts the first filled sample from
 //! the truth. The join is made in the world: that is where a pop is seen, and the root's
-//! normalisation would add its own jitter.
+//! normalisation would add its own jitter. Where the Hermite leaves the first filled sample
+//! further from the edge than the marker's measured speed allows (at 30 fps its reach is two
+//! frames and it keeps half the residual), [`bound`] pulls it in, tapering the pull into the
+//! gap.
 
 use super::gaps::Gap;
 use super::sources::edge_velocity;
@@ -188,6 +191,17 @@ pub fn join_world(
     join: &Join,
     span: f64,
 ) {
+    hermite_join(values, sides, join, span);
+    bound(values, sides, span);
+}
+
+/// [`join_world`]'s first part: the Hermite blends of the residuals at the edges.
+fn hermite_join(
+    values: &mut [Option<[f64; 3]>],
+    sides: &[Option<Side>; 2],
+    join: &Join,
+    span: f64,
+) {
     let n = values.len();
     if n == 0 {
         return;
@@ -239,72 +253,63 @@ pub fn join_world(
             }
         }
     }
-    bound(values, sides, span);
 }
 
-/// How far the first filled sample next to a measured side may sit from the marker's
-/// extrapolation there (the edge's sample plus its last measured step), as a share of that
-/// step's length: so the first filled step is at most `1 + BOUND_SHARE` times the marker's
-/// last measured one.
-pub const BOUND_SHARE: f64 = 0.5;
+/// The first filled step next to a measured side is at most this many times the marker's last
+/// measured step there (plus [`BOUND_FLOOR_MM`]): a marker's speed seldom triples from one
+/// frame to the next, and a fill that steps further is a pop (BENCHMARKS.md, "Joins and
+/// expected errors, eighth pass").
+pub const BOUND_STEPS: f64 = 3.0;
 
-/// The least distance [`bound`] allows from the extrapolation, mm: about a measured sample's
-/// noise, so a still marker's fill may sit where its noise puts it.
+/// What [`bound`] allows a still marker's first filled step, mm: about a measured sample's
+/// noise.
 pub const BOUND_FLOOR_MM: f64 = 0.5;
 
-/// Temporary tuning hooks (removed before merge).
-fn hook(name: &str, default: f64) -> f64 {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+fn norm3(v: &[f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
-/// Where a side puts the first filled sample next to it and how far from there it may be.
-fn target(s: &Side) -> ([f64; 3], f64) {
-    let v = if hook("MOCAPDB_JOIN_VEL", 0.0) > 0.0 {
-        s.outward[0]
-    } else {
-        s.last_step
-    };
-    let p = [0, 1, 2].map(|k| s.at[k] - v[k]);
-    let speed = v.iter().map(|x| x * x).sum::<f64>().sqrt();
-    let r = (hook("MOCAPDB_JOIN_SHARE", BOUND_SHARE) * speed)
-        .max(hook("MOCAPDB_JOIN_FLOOR", BOUND_FLOOR_MM));
-    (p, r)
+/// How far from its edge sample a side lets the first filled sample next to it be, mm.
+fn allowed(s: &Side) -> f64 {
+    BOUND_STEPS * norm3(&s.last_step) + BOUND_FLOOR_MM
 }
 
 /// `x` moved onto the ball of `radius` about `center` where it lies outside it; the move.
 fn onto_ball(x: &[f64; 3], center: &[f64; 3], radius: f64) -> Option<[f64; 3]> {
     let dev = [0, 1, 2].map(|k| x[k] - center[k]);
-    let d = dev.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let d = norm3(&dev);
     (d > radius).then(|| dev.map(|v| -v * (1.0 - radius / d)))
 }
 
-/// Holds the first filled sample next to each measured side within [`target`]'s distance of
-/// the marker's extrapolation from the edge (its last measured step, continued), so the fill's
-/// first step is consistent with the marker's measured velocity there; the move tapers into
-/// the gap (a cubic from 1 to 0 with zero slopes) over `span` frames, or more where the move
-/// is many of the marker's steps long, never past the gap's middle when both sides are
-/// measured. A gap of one frame has its sample held to both sides' extrapolations at once
-/// (their mean, within the larger distance plus their spread).
+/// How many frames [`bound`]'s move tapers over, at least: the move over the marker's last
+/// step (or 1 mm), times this, so the taper adds at most about ¾ of that step to the fill's
+/// steps.
+pub const BOUND_TAPER_STEPS: f64 = 2.0;
+
+/// Holds the first filled sample next to each measured side within [`allowed`] of the edge
+/// sample ([`BOUND_STEPS`] times the marker's last measured step there, plus
+/// [`BOUND_FLOOR_MM`]), so the fill's first step is consistent with the marker's measured
+/// velocity; the move tapers into the gap (a cubic from 1 to 0 with zero slopes) over `span`
+/// frames, or longer where the move is many of the marker's steps long
+/// ([`BOUND_TAPER_STEPS`]), never past the gap's middle when both sides are measured. A gap
+/// of one frame has its sample held to both sides at once (about the middle of the two edge
+/// samples, within the nearer side's allowance less half their distance).
 pub fn bound(values: &mut [Option<[f64; 3]>], sides: &[Option<Side>; 2], span: f64) {
     let n = values.len();
-    if n == 0 || hook("MOCAPDB_JOIN_BOUND_OFF", 0.0) > 0.0 {
+    if n == 0 {
         return;
     }
     if n == 1 {
-        let ts: Vec<([f64; 3], f64)> = sides.iter().flatten().map(target).collect();
         let Some(v) = values[0].as_mut() else { return };
-        if ts.is_empty() {
-            return;
-        }
-        let c = [0, 1, 2].map(|k| ts.iter().map(|t| t.0[k]).sum::<f64>() / ts.len() as f64);
-        let spread = ts
-            .iter()
-            .map(|t| (0..3).map(|k| (t.0[k] - c[k]).powi(2)).sum::<f64>().sqrt())
-            .fold(0.0, f64::max);
-        let r = ts.iter().map(|t| t.1).fold(0.0, f64::max) + spread;
+        let (c, r) = match sides {
+            [Some(l), Some(r)] => {
+                let half = norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / 2.0;
+                let c = [0, 1, 2].map(|k| (l.at[k] + r.at[k]) / 2.0);
+                (c, (allowed(l).min(allowed(r)) - half).max(BOUND_FLOOR_MM))
+            }
+            [Some(s), None] | [None, Some(s)] => (s.at, allowed(s)),
+            [None, None] => return,
+        };
         if let Some(m) = onto_ball(v, &c, r) {
             for k in 0..3 {
                 v[k] += m[k];
@@ -321,13 +326,10 @@ pub fn bound(values: &mut [Option<[f64; 3]>], sides: &[Option<Side>; 2], span: f
         let Some(s) = s else { continue };
         let at = |k: usize| if i == 0 { k } else { n - 1 - k };
         let Some(first) = values[at(0)] else { continue };
-        let (p, r) = target(s);
-        let Some(m) = onto_ball(&first, &p, r) else {
+        let Some(m) = onto_ball(&first, &s.at, allowed(s)) else {
             continue;
         };
-        let len = m.iter().map(|v| v * v).sum::<f64>().sqrt();
-        let step = s.last_step.iter().map(|v| v * v).sum::<f64>().sqrt().max(1.0);
-        let reach = (hook("MOCAPDB_JOIN_REACH", 1.0) * len / step)
+        let reach = (BOUND_TAPER_STEPS * norm3(&m) / norm3(&s.last_step).max(1.0))
             .max(span)
             .min(cap)
             .max(1.0);
@@ -556,10 +558,11 @@ mod tests {
 
     #[test]
     fn short_gaps_are_joined_no_further_than_their_middle() {
-        // One frame: left to the mix. Two frames: each side's correction reaches 1.5 frames, so
-        // its first sample only moves part of the way (the other side's sample not at all).
+        // One frame: the Hermite leaves it to the mix, and [`bound`] holds it to both sides'
+        // extrapolations. Two frames: each side's correction reaches 1.5 frames, so its first
+        // sample only moves part of the way (the other side's sample not at all).
         let sample = |fr: usize| (!(10..12).contains(&fr)).then(|| swing(fr));
-        for (end, moved) in [(11, false), (12, true)] {
+        for (end, moved) in [(11, true), (12, true)] {
             let gap = Gap {
                 marker: 0,
                 start: 10,
@@ -578,6 +581,98 @@ mod tests {
                 assert!(e <= e0 + 1e-9, "frame {fr}: {e:.2} from {e0:.2}");
             }
         }
+    }
+
+    /// `values` joined to the measured samples of `truth` around the gap `start..end`.
+    fn joined_to(
+        truth: &dyn Fn(usize) -> [f64; 3],
+        start: usize,
+        end: usize,
+        fill: &dyn Fn(usize) -> [f64; 3],
+    ) -> Vec<Option<[f64; 3]>> {
+        let gap = Gap {
+            marker: 0,
+            start,
+            end,
+            kind: GapKind::Interior,
+        };
+        let sample = |fr: usize| (!(start..end).contains(&fr)).then(|| truth(fr));
+        let mut v: Vec<Option<[f64; 3]>> = (start..end).map(|fr| Some(fill(fr))).collect();
+        let sides = sides(&sample, &gap, 100, &v);
+        join_world(&mut v, &sides, &Join::MEASURED, JOIN_S * 30.0);
+        v
+    }
+
+    #[test]
+    fn a_first_sample_far_off_is_pulled_to_a_step_the_edge_velocity_allows() {
+        // At 30 fps (the join's reach is 2 frames, so it keeps half the residual at the first
+        // sample), a fill 60 mm off the swinging marker everywhere: the first filled step on
+        // each side is held within BOUND_STEPS of the marker's last measured step (plus the
+        // floor), and the pull tapers into the gap, to nothing by its middle.
+        let off = |fr: usize| swing(fr).map(|x| x + 60.0 / 3f64.sqrt());
+        let v = joined_to(&swing, 40, 52, &off);
+        let at = |fr: usize| v[fr - 40].unwrap();
+        for (edge, beyond, first) in [(39, 38, 40), (52, 53, 51)] {
+            let last = dist(&swing(edge), &swing(beyond));
+            let step = dist(&swing(edge), &at(first));
+            assert!(
+                step <= BOUND_STEPS * last + BOUND_FLOOR_MM + 1e-9,
+                "edge {edge}: step {step:.2}, last measured step {last:.2}"
+            );
+            assert!(dist(&at(first), &swing(first)) < 30.0);
+        }
+        // Without the pull the first sample kept several millimetres of the offset more.
+        let sample = |fr: usize| (!(40..52).contains(&fr)).then(|| swing(fr));
+        let gap = Gap {
+            marker: 0,
+            start: 40,
+            end: 52,
+            kind: GapKind::Interior,
+        };
+        let mut unbound: Vec<Option<[f64; 3]>> = (40..52).map(|fr| Some(off(fr))).collect();
+        let sides = sides(&sample, &gap, 100, &unbound);
+        hermite_join(&mut unbound, &sides, &Join::MEASURED, JOIN_S * 30.0);
+        assert!(dist(&unbound[0].unwrap(), &swing(40)) > dist(&at(40), &swing(40)) + 3.0);
+        let moved: Vec<f64> = (0..12)
+            .map(|i| dist(&v[i].unwrap(), &unbound[i].unwrap()))
+            .collect();
+        for i in 0..5 {
+            assert!(moved[i + 1] <= moved[i] + 1e-9, "{moved:?}");
+            assert!(moved[11 - i - 1] <= moved[11 - i] + 1e-9, "{moved:?}");
+        }
+        assert!(
+            moved[0] > 1.0 && moved[11] > 1.0 && moved[6] < 1e-9,
+            "{moved:?}"
+        );
+    }
+
+    #[test]
+    fn a_still_marker_stays_still() {
+        // A marker at rest, its fill 8 mm off and jittering: the first filled samples sit
+        // within BOUND_FLOOR_MM of the measured ones.
+        let still = |_: usize| [100.0, 200.0, 300.0];
+        let off = |fr: usize| [108.0 + (fr % 2) as f64, 200.0, 300.0];
+        let v = joined_to(&still, 40, 60, &off);
+        for i in [0, v.len() - 1] {
+            let e = dist(&v[i].unwrap(), &still(0));
+            assert!(e <= BOUND_FLOOR_MM + 1e-9, "sample {i}: {e:.3} mm off");
+        }
+        // An exact fill of it is not moved at all.
+        let v = joined_to(&still, 40, 60, &still);
+        assert!(v.iter().all(|x| x.unwrap() == still(0)));
+    }
+
+    #[test]
+    fn a_one_frame_gap_is_held_to_both_sides() {
+        // A marker moving 3 mm per frame along x: the sample of a one-frame gap 10 mm off is
+        // pulled to within the larger side's distance of both sides' extrapolation; an exact
+        // one is left as it is.
+        let line = |fr: usize| [3.0 * fr as f64, 0.0, 0.0];
+        let v = joined_to(&line, 20, 21, &|fr| [3.0 * fr as f64, 10.0, 0.0]);
+        let e = dist(&v[0].unwrap(), &line(20));
+        let allowed = BOUND_STEPS * 3.0 + BOUND_FLOOR_MM - 3.0;
+        assert!(e <= allowed + 1e-9 && e < 9.0, "{e:.3} mm off");
+        assert_eq!(joined_to(&line, 20, 21, &line)[0], Some(line(20)));
     }
 
     #[test]

@@ -438,28 +438,6 @@ fn fill_gap(ctx: &Ctx, g: &Gap, only: Option<&[Source]>) -> GapFill {
         plan.mix_mse[weigh::bin(g.depth(fr))]
     });
     join::join(ctx, g, &mut values, &plan.join);
-    if std::env::var_os("MOCAPDB_FILL_DEBUG").is_some() {
-        // Temporary: the gap's motion against its stretches', for the calibration study.
-        if let Some((m, s)) = &plan.motion {
-            let e: Vec<f64> = (g.start..g.end)
-                .filter_map(|fr| plan.expected_mm[weigh::bin(g.depth(fr))])
-                .collect();
-            let ems = e.iter().map(|x| x * x).sum::<f64>() / e.len().max(1) as f64;
-            eprintln!(
-                "gapcue {} {} {} exp_ms {ems:.4} scale {:.4} gap {:.2} {:.2} {:.2} sims {:.2} {:.2} {:.2}",
-                ctx.world.labels[p],
-                g.start,
-                g.len(),
-                weigh::motion_scale(m, s),
-                m.world,
-                m.local,
-                m.chord,
-                s.world,
-                s.local,
-                s.chord
-            );
-        }
-    }
     let mut info = Vec::with_capacity(g.len());
     for (i, fr) in (g.start..g.end).enumerate() {
         let b = weigh::bin(g.depth(fr));

@@ -10,7 +10,10 @@
 //! ([`super::constrain`], with the mix's own error there as its certainty) and joined to their
 //! edges as the gap's fill is ([`super::join`]), is the expected error reported for the gap's
 //! samples at that depth. The same stretches weigh the join's two estimates of the marker's
-//! velocity at an edge, by how far each puts the first filled sample from the truth.
+//! velocity at an edge, by how far each puts the first filled sample from the truth. The
+//! expected errors are then scaled by how fast the marker moves across the gap (the chord
+//! between its edge samples) against across the stretches ([`motion_scale`]): a gap where
+//! the marker moves faster than where it was simulated is expected to err more.
 
 use super::gaps::{Gap, MarkerSet};
 use super::join::{self, Join, VELOCITIES};
@@ -51,28 +54,15 @@ pub struct Plan {
     pub motion: Option<(Motion, Motion)>,
 }
 
-/// How fast a marker moves at a gap's measured edges, mm/s, by three measures.
+/// How fast a marker moves across a gap, mm/s (the cue its expected errors are scaled by).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Motion {
-    /// In the world: per measured side, the speed of the last [`join::MEASURED_FRAMES`]
-    /// samples' slope, averaged.
-    pub world: f64,
-    /// In the normalised frame (relative to the root, as most sources read it), the same.
-    pub local: f64,
-    /// The chord: the distance between the two edges' samples over the frames between them
-    /// (the world edge speed where only one side is measured).
+    /// The chord: the distance between the two edges' samples, in the world, over the frames
+    /// between them; where only one side is measured, the speed of its last
+    /// [`join::MEASURED_FRAMES`] samples' slope. Of the cues compared (the edges' speeds in the
+    /// world and relative to the root, the chord), the one that calibrated the tuning sets
+    /// best (BENCHMARKS.md, "Joins and expected errors, eighth pass").
     pub chord: f64,
-}
-
-impl Motion {
-    fn cue(&self, which: usize) -> f64 {
-        match which {
-            1 => self.local,
-            2 => self.chord,
-            3 => (self.world * self.local).sqrt(),
-            _ => self.world,
-        }
-    }
 }
 
 fn norm3(v: &[f64; 3]) -> f64 {
@@ -83,66 +73,19 @@ fn norm3(v: &[f64; 3]) -> f64 {
 /// side.
 pub fn motion(ctx: &Ctx, g: &Gap) -> Option<Motion> {
     let fps = ctx.norm.fps;
-    let sides = join::sides_of(ctx, g, &[]);
-    let world: Vec<f64> = sides.iter().flatten().map(|s| norm3(&s.outward[0])).collect();
-    if world.is_empty() {
-        return None;
-    }
-    let world = world.iter().sum::<f64>() / world.len() as f64 * fps;
-    // The same slope in the normalised frame.
-    let n = ctx.norm.frames();
-    let mut local = Vec::new();
-    for (edge, step) in [(g.start.checked_sub(1), -1isize), (Some(g.end), 1)] {
-        let Some(edge) = edge.filter(|&e| e < n && ctx.presence.has(e, g.marker)) else {
-            continue;
-        };
-        if (step < 0 && !g.kind.left()) || (step > 0 && !g.kind.right()) {
-            continue;
-        }
-        let mut pts = Vec::new();
-        for i in 0..join::MEASURED_FRAMES {
-            let fr = edge as isize + step * i as isize;
-            if fr < 0 || fr as usize >= n || !ctx.presence.has(fr as usize, g.marker) {
-                break;
-            }
-            pts.push((i as f64, ctx.local(fr as usize, g.marker)));
-        }
-        local.push(norm3(&super::sources::edge_velocity(&pts)));
-    }
-    let local = if local.is_empty() {
-        world
-    } else {
-        local.iter().sum::<f64>() / local.len() as f64 * fps
+    let chord = match join::sides_of(ctx, g, &[]) {
+        [Some(l), Some(r)] => norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / (g.len() + 1) as f64,
+        [Some(s), None] | [None, Some(s)] => norm3(&s.outward[0]),
+        [None, None] => return None,
     };
-    let chord = match sides {
-        [Some(l), Some(r)] => {
-            norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / (g.len() + 1) as f64 * fps
-        }
-        _ => world,
-    };
-    Some(Motion {
-        world,
-        local,
-        chord,
-    })
-}
-
-/// Temporary tuning hooks (removed before merge).
-fn hook(name: &str, default: f64) -> f64 {
-    std::env::var(name)
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(default)
+    Some(Motion { chord: chord * fps })
 }
 
 /// What a gap's expected errors are scaled by: its marker's motion at its edges against the
 /// simulated stretches' mean, `((gap + floor) / (stretches + floor))^power`, within
 /// [1/`MOTION_SCALE_MAX`, `MOTION_SCALE_MAX`].
 pub fn motion_scale(gap: &Motion, sims: &Motion) -> f64 {
-    let which = hook("MOCAPDB_EXP_CUE", 0.0) as usize;
-    let floor = hook("MOCAPDB_EXP_FLOOR", MOTION_FLOOR_MM_S);
-    let power = hook("MOCAPDB_EXP_POWER", MOTION_POWER);
-    let r = ((gap.cue(which) + floor) / (sims.cue(which) + floor)).powf(power);
+    let r = ((gap.chord + MOTION_FLOOR_MM_S) / (sims.chord + MOTION_FLOOR_MM_S)).powf(MOTION_POWER);
     r.clamp(1.0 / MOTION_SCALE_MAX, MOTION_SCALE_MAX)
 }
 
@@ -150,7 +93,7 @@ pub fn motion_scale(gap: &Motion, sims: &Motion) -> f64 {
 pub const MOTION_FLOOR_MM_S: f64 = 100.0;
 
 /// [`motion_scale`]'s power.
-pub const MOTION_POWER: f64 = 0.0;
+pub const MOTION_POWER: f64 = 1.0;
 
 /// [`motion_scale`]'s bound.
 pub const MOTION_SCALE_MAX: f64 = 4.0;
@@ -539,15 +482,15 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
     // The gap's own motion against the stretches': a gap where the marker moves faster than
     // where it was simulated is expected to err more.
     let sims_motion: Vec<Motion> = stretches.iter().filter_map(|g| motion(ctx, g)).collect();
-    let motion = motion(ctx, gap).filter(|_| !sims_motion.is_empty()).map(|m| {
-        let k = sims_motion.len() as f64;
-        let mean = Motion {
-            world: sims_motion.iter().map(|s| s.world).sum::<f64>() / k,
-            local: sims_motion.iter().map(|s| s.local).sum::<f64>() / k,
-            chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / k,
-        };
-        (m, mean)
-    });
+    let motion = motion(ctx, gap)
+        .filter(|_| !sims_motion.is_empty())
+        .map(|m| {
+            let k = sims_motion.len() as f64;
+            let mean = Motion {
+                chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / k,
+            };
+            (m, mean)
+        });
     if let Some((g, s)) = &motion {
         let scale = motion_scale(g, s);
         for e in expected.iter_mut().flatten() {
@@ -597,6 +540,22 @@ mod tests {
         // The nearest places to the gap come first: both sides of frame 50 are used.
         assert!(s.contains(&37) && s.contains(&54), "{s:?}");
         assert!(starts(&good, 60, 3, 3, 0).is_empty());
+    }
+
+    #[test]
+    fn a_gap_where_the_marker_moves_faster_expects_more_error() {
+        let at = |v: f64| Motion { chord: v };
+        let sims = at(300.0);
+        assert_eq!(motion_scale(&at(300.0), &sims), 1.0);
+        let (fast, slow) = (
+            motion_scale(&at(900.0), &sims),
+            motion_scale(&at(0.0), &sims),
+        );
+        assert!(fast > 1.2 && slow < 0.9, "{fast} {slow}");
+        // Monotone, and bounded both ways however still or fast the gap.
+        assert!(motion_scale(&at(600.0), &sims) < fast);
+        assert!(motion_scale(&at(1e9), &sims) <= MOTION_SCALE_MAX);
+        assert!(motion_scale(&at(0.0), &at(1e9)) >= 1.0 / MOTION_SCALE_MAX);
     }
 
     #[test]

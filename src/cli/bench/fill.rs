@@ -450,10 +450,20 @@ fn run_trial(
                         let dir: isize = if i + 1 == a { 1 } else { -1 };
                         let at = |o: isize| (f as isize + dir * o) as usize;
                         let steps: Vec<String> = (-3..2)
-                            .map(|o| format!("{:.1}", d(&truth.position(at(o), p), &truth.position(at(o + 1), p))))
+                            .map(|o| {
+                                format!(
+                                    "{:.1}",
+                                    d(&truth.position(at(o), p), &truth.position(at(o + 1), p))
+                                )
+                            })
                             .collect();
                         let errs: Vec<String> = (0..3)
-                            .map(|o| format!("{:.1}", d(&out.position(at(o), p), &truth.position(at(o), p))))
+                            .map(|o| {
+                                format!(
+                                    "{:.1}",
+                                    d(&out.position(at(o), p), &truth.position(at(o), p))
+                                )
+                            })
                             .collect();
                         eprintln!(
                             "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2} cell {} {} truth steps {} fill errors {}",
