@@ -367,6 +367,30 @@ fn mix_mse_of(
     })
 }
 
+/// Scales `expected` by the gap's own motion against the stretches' ([`motion_scale`]): a gap
+/// where the marker moves faster than where it was simulated is expected to err more. Gives the
+/// two motions, where both were measured.
+fn scale_by_motion(
+    ctx: &Ctx,
+    gap: &Gap,
+    stretches: &[Gap],
+    expected: &mut [Option<f64>; BINS],
+) -> Option<(Motion, Motion)> {
+    let sims_motion: Vec<Motion> = stretches.iter().filter_map(|g| motion(ctx, g)).collect();
+    if sims_motion.is_empty() {
+        return None;
+    }
+    let m = motion(ctx, gap)?;
+    let mean = Motion {
+        chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / sims_motion.len() as f64,
+    };
+    let scale = motion_scale(&m, &mean);
+    for e in expected.iter_mut().flatten() {
+        *e *= scale;
+    }
+    Some((m, mean))
+}
+
 /// The weights and expected errors for `gap` (its marker hidden and `given` the markers its
 /// sources may use), simulated on the take.
 pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
@@ -479,32 +503,14 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
             (m > 0.0).then(|| (m * gain).sqrt())
         };
     }
-    // The gap's own motion against the stretches': a gap where the marker moves faster than
-    // where it was simulated is expected to err more.
-    let sims_motion: Vec<Motion> = stretches.iter().filter_map(|g| motion(ctx, g)).collect();
-    let motion = motion(ctx, gap)
-        .filter(|_| !sims_motion.is_empty())
-        .map(|m| {
-            let k = sims_motion.len() as f64;
-            let mean = Motion {
-                chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / k,
-            };
-            (m, mean)
-        });
-    if let Some((g, s)) = &motion {
-        let scale = motion_scale(g, s);
-        for e in expected.iter_mut().flatten() {
-            *e *= scale;
-        }
-    }
     Plan {
+        motion: scale_by_motion(ctx, gap, &stretches, &mut expected),
         weights,
         expected_mm: expected,
         simulated: sims.len(),
         simulated_frames: len,
         join: joined,
         mix_mse,
-        motion,
     }
 }
 

@@ -11,8 +11,9 @@
 //! [`MOTION_FLOOR_MM`]), the step being the first filled sample minus the last measured one (or
 //! the last filled minus the first measured) and the own motion the truth's step between the
 //! same two frames, and how many edges are over twice it; and, for the filler, its expected
-//! error over the error it made. With `MOCAPDB_FILL_DEBUG` set, each trial's RMS per method and
-//! each of the filler's edges are printed to stderr.
+//! error over the error it made. With `MOCAPDB_FILL_DEBUG` set, each trial's RMS per method,
+//! each of the filler's edges (with the truth's steps around it and the fill's first errors)
+//! and each blanked marker's made and expected squared errors are printed to stderr.
 
 use anyhow::{Context, Result};
 use mocapdb::fill::{self, baselines, FillOptions};
@@ -414,20 +415,7 @@ fn run_trial(
                 }
             }
             if k == 4 && debug {
-                let (mut a, mut e) = (0.0, 0.0);
-                for fr in gap.clone() {
-                    a += d(&out.position(fr, p), &truth.position(fr, p)).powi(2);
-                    let x = filled.samples[fr * m + p].expected_mm as f64;
-                    e += if x.is_finite() { x * x } else { 0.0 };
-                }
-                eprintln!(
-                    "gapact {} {} {} actual_ss {a:.4} expected_ss {e:.4} cell {} {}",
-                    truth.labels[p],
-                    gap.start,
-                    gap.len(),
-                    cell.gap_s,
-                    cell.markers
-                );
+                debug_gap(out, truth, &filled, p, &gap, cell);
             }
             // Steps at the two edges against the truth's own motion across them.
             let (a, b) = (gap.start, gap.end);
@@ -442,40 +430,7 @@ fn run_trial(
                 if k == 4 {
                     cell.edges += 1;
                     if debug {
-                        // The filler's edge: its step, the truth's, and the first filled
-                        // sample's error.
-                        let f = if i + 1 == a { j } else { i };
-                        // The truth's steps from two frames outside the edge to two inside,
-                        // and the fill's errors over its first three samples.
-                        let dir: isize = if i + 1 == a { 1 } else { -1 };
-                        let at = |o: isize| (f as isize + dir * o) as usize;
-                        let steps: Vec<String> = (-3..2)
-                            .map(|o| {
-                                format!(
-                                    "{:.1}",
-                                    d(&truth.position(at(o), p), &truth.position(at(o + 1), p))
-                                )
-                            })
-                            .collect();
-                        let errs: Vec<String> = (0..3)
-                            .map(|o| {
-                                format!(
-                                    "{:.1}",
-                                    d(&out.position(at(o), p), &truth.position(at(o), p))
-                                )
-                            })
-                            .collect();
-                        eprintln!(
-                            "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2} cell {} {} truth steps {} fill errors {}",
-                            truth.name,
-                            truth.labels[p],
-                            d(&out.position(f, p), &truth.position(f, p)),
-                            step / own,
-                            cell.gap_s,
-                            cell.markers,
-                            steps.join(","),
-                            errs.join(",")
-                        );
+                        debug_edge(out, truth, p, (i, j), a, cell);
                     }
                 }
             }
@@ -511,6 +466,78 @@ fn run_trial(
     }
     cell.trials += 1;
     Ok(())
+}
+
+/// `MOCAPDB_FILL_DEBUG`: a blanked marker's made and expected squared errors.
+fn debug_gap(
+    out: &Take,
+    truth: &Take,
+    filled: &fill::Filled,
+    p: usize,
+    gap: &std::ops::Range<usize>,
+    cell: &Cell,
+) {
+    let m = truth.points();
+    let (mut a, mut e) = (0.0, 0.0);
+    for fr in gap.clone() {
+        a += d(&out.position(fr, p), &truth.position(fr, p)).powi(2);
+        let x = filled.samples[fr * m + p].expected_mm as f64;
+        e += if x.is_finite() { x * x } else { 0.0 };
+    }
+    eprintln!(
+        "gapact {} {} {} actual_ss {a:.4} expected_ss {e:.4} cell {} {}",
+        truth.labels[p],
+        gap.start,
+        gap.len(),
+        cell.gap_s,
+        cell.markers
+    );
+}
+
+/// `MOCAPDB_FILL_DEBUG`: the filler's edge `(i, j)` of marker `p` (the gap starting at
+/// `start`): its step, the truth's, the first filled sample's error, the truth's steps from
+/// two frames outside the edge to two inside, and the fill's errors over its first three
+/// samples.
+fn debug_edge(
+    out: &Take,
+    truth: &Take,
+    p: usize,
+    (i, j): (usize, usize),
+    start: usize,
+    cell: &Cell,
+) {
+    let step = d(&out.position(i, p), &out.position(j, p));
+    let own = d(&truth.position(i, p), &truth.position(j, p)).max(MOTION_FLOOR_MM);
+    let f = if i + 1 == start { j } else { i };
+    let dir: isize = if i + 1 == start { 1 } else { -1 };
+    let at = |o: isize| (f as isize + dir * o) as usize;
+    let steps: Vec<String> = (-3..2)
+        .map(|o| {
+            format!(
+                "{:.1}",
+                d(&truth.position(at(o), p), &truth.position(at(o + 1), p))
+            )
+        })
+        .collect();
+    let errs: Vec<String> = (0..3)
+        .map(|o| {
+            format!(
+                "{:.1}",
+                d(&out.position(at(o), p), &truth.position(at(o), p))
+            )
+        })
+        .collect();
+    eprintln!(
+        "edge {} {} {i}-{j}: step {step:.2} own {own:.2} first sample off {:.2} ratio {:.2} cell {} {} truth steps {} fill errors {}",
+        truth.name,
+        truth.labels[p],
+        d(&out.position(f, p), &truth.position(f, p)),
+        step / own,
+        cell.gap_s,
+        cell.markers,
+        steps.join(","),
+        errs.join(",")
+    );
 }
 
 fn finish(cell: &mut Cell) {
