@@ -10,7 +10,10 @@
 //! ([`super::constrain`], with the mix's own error there as its certainty) and joined to their
 //! edges as the gap's fill is ([`super::join`]), is the expected error reported for the gap's
 //! samples at that depth. The same stretches weigh the join's two estimates of the marker's
-//! velocity at an edge, by how far each puts the first filled sample from the truth.
+//! velocity at an edge, by how far each puts the first filled sample from the truth. The
+//! expected errors are then scaled by how fast the marker moves across the gap (the chord
+//! between its edge samples) against across the stretches ([`motion_scale`]): a gap where
+//! the marker moves faster than where it was simulated is expected to err more.
 
 use super::gaps::{Gap, MarkerSet};
 use super::join::{self, Join, VELOCITIES};
@@ -46,7 +49,54 @@ pub struct Plan {
     /// Per depth octave, the mean squared error (mm², 3-D) of the mix before it is held to the
     /// distances its marker keeps ([`super::constrain`]) and joined; `None` where not known.
     pub mix_mse: [Option<f64>; BINS],
+    /// The marker's motion at the gap's measured edges and the simulated stretches' mean of
+    /// theirs ([`Motion`]); what the expected errors were scaled by ([`motion_scale`]).
+    pub motion: Option<(Motion, Motion)>,
 }
+
+/// How fast a marker moves across a gap, mm/s (the cue its expected errors are scaled by).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Motion {
+    /// The chord: the distance between the two edges' samples, in the world, over the frames
+    /// between them; where only one side is measured, the speed of its last
+    /// [`join::MEASURED_FRAMES`] samples' slope. Of the cues compared (the edges' speeds in the
+    /// world and relative to the root, the chord), the one that calibrated the tuning sets
+    /// best (BENCHMARKS.md, "Joins and expected errors, eighth pass").
+    pub chord: f64,
+}
+
+fn norm3(v: &[f64; 3]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
+}
+
+/// The motion of `g`'s marker at its measured edges ([`Motion`]); `None` without a measured
+/// side.
+pub fn motion(ctx: &Ctx, g: &Gap) -> Option<Motion> {
+    let fps = ctx.norm.fps;
+    let chord = match join::sides_of(ctx, g, &[]) {
+        [Some(l), Some(r)] => norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / (g.len() + 1) as f64,
+        [Some(s), None] | [None, Some(s)] => norm3(&s.outward[0]),
+        [None, None] => return None,
+    };
+    Some(Motion { chord: chord * fps })
+}
+
+/// What a gap's expected errors are scaled by: its marker's motion at its edges against the
+/// simulated stretches' mean, `((gap + floor) / (stretches + floor))^power`, within
+/// [1/`MOTION_SCALE_MAX`, `MOTION_SCALE_MAX`].
+pub fn motion_scale(gap: &Motion, sims: &Motion) -> f64 {
+    let r = ((gap.chord + MOTION_FLOOR_MM_S) / (sims.chord + MOTION_FLOOR_MM_S)).powf(MOTION_POWER);
+    r.clamp(1.0 / MOTION_SCALE_MAX, MOTION_SCALE_MAX)
+}
+
+/// [`motion_scale`]'s floor of a speed, mm/s: a still marker's error is not nil.
+pub const MOTION_FLOOR_MM_S: f64 = 100.0;
+
+/// [`motion_scale`]'s power.
+pub const MOTION_POWER: f64 = 1.0;
+
+/// [`motion_scale`]'s bound.
+pub const MOTION_SCALE_MAX: f64 = 4.0;
 
 impl Plan {
     /// The gap could not be measured as it is: simulated shorter, or not at all.
@@ -101,6 +151,7 @@ impl Plan {
             simulated_frames: 0,
             join: Join::MEASURED,
             mix_mse: [None; BINS],
+            motion: None,
         }
     }
 }
@@ -316,6 +367,30 @@ fn mix_mse_of(
     })
 }
 
+/// Scales `expected` by the gap's own motion against the stretches' ([`motion_scale`]): a gap
+/// where the marker moves faster than where it was simulated is expected to err more. Gives the
+/// two motions, where both were measured.
+fn scale_by_motion(
+    ctx: &Ctx,
+    gap: &Gap,
+    stretches: &[Gap],
+    expected: &mut [Option<f64>; BINS],
+) -> Option<(Motion, Motion)> {
+    let sims_motion: Vec<Motion> = stretches.iter().filter_map(|g| motion(ctx, g)).collect();
+    if sims_motion.is_empty() {
+        return None;
+    }
+    let m = motion(ctx, gap)?;
+    let mean = Motion {
+        chord: sims_motion.iter().map(|s| s.chord).sum::<f64>() / sims_motion.len() as f64,
+    };
+    let scale = motion_scale(&m, &mean);
+    for e in expected.iter_mut().flatten() {
+        *e *= scale;
+    }
+    Some((m, mean))
+}
+
 /// The weights and expected errors for `gap` (its marker hidden and `given` the markers its
 /// sources may use), simulated on the take.
 pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
@@ -429,6 +504,7 @@ pub fn plan(ctx: &Ctx, gap: &Gap, setup: &super::estimates::Setup) -> Plan {
         };
     }
     Plan {
+        motion: scale_by_motion(ctx, gap, &stretches, &mut expected),
         weights,
         expected_mm: expected,
         simulated: sims.len(),
@@ -470,6 +546,22 @@ mod tests {
         // The nearest places to the gap come first: both sides of frame 50 are used.
         assert!(s.contains(&37) && s.contains(&54), "{s:?}");
         assert!(starts(&good, 60, 3, 3, 0).is_empty());
+    }
+
+    #[test]
+    fn a_gap_where_the_marker_moves_faster_expects_more_error() {
+        let at = |v: f64| Motion { chord: v };
+        let sims = at(300.0);
+        assert_eq!(motion_scale(&at(300.0), &sims), 1.0);
+        let (fast, slow) = (
+            motion_scale(&at(900.0), &sims),
+            motion_scale(&at(0.0), &sims),
+        );
+        assert!(fast > 1.2 && slow < 0.9, "{fast} {slow}");
+        // Monotone, and bounded both ways however still or fast the gap.
+        assert!(motion_scale(&at(600.0), &sims) < fast);
+        assert!(motion_scale(&at(1e9), &sims) <= MOTION_SCALE_MAX);
+        assert!(motion_scale(&at(0.0), &at(1e9)) >= 1.0 / MOTION_SCALE_MAX);
     }
 
     #[test]
