@@ -98,9 +98,10 @@ pub struct Side {
     /// The gap frame next to the edge.
     pub first: usize,
     /// The marker's last measured step, away from the gap (the sample beyond the edge minus
-    /// the edge's; zero where only the edge is measured), mm per frame: what [`bound`] holds
-    /// the first filled sample's step to.
-    pub last_step: [f64; 3],
+    /// the edge's), mm per frame: what [`bound`] holds the first filled sample's step to;
+    /// `None` where only the edge is measured (a marker seen in one frame between two gaps:
+    /// its speed is unknown, not nought, so that side is not bounded).
+    pub last_step: Option<[f64; 3]>,
 }
 
 impl Side {
@@ -153,7 +154,7 @@ pub fn side(
     );
     let through = edge_velocity(&through);
     let first = (edge as isize - step) as usize;
-    let last_step = edge_velocity(&out[..out.len().min(2)]);
+    let last_step = (out.len() >= 2).then(|| edge_velocity(&out[..2]));
     Some(Side {
         at,
         outward: [measured, through],
@@ -269,9 +270,11 @@ fn norm3(v: &[f64; 3]) -> f64 {
     v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
-/// How far from its edge sample a side lets the first filled sample next to it be, mm.
-fn allowed(s: &Side) -> f64 {
-    BOUND_STEPS * norm3(&s.last_step) + BOUND_FLOOR_MM
+/// How far from its edge sample a side lets the first filled sample next to it be, mm; `None`
+/// where the marker's last step is not known.
+fn allowed(s: &Side) -> Option<f64> {
+    s.last_step
+        .map(|step| BOUND_STEPS * norm3(&step) + BOUND_FLOOR_MM)
 }
 
 /// `x` moved onto the ball of `radius` about `center` where it lies outside it; the move.
@@ -301,13 +304,16 @@ pub fn bound(values: &mut [Option<[f64; 3]>], sides: &[Option<Side>; 2], span: f
     }
     if n == 1 {
         let Some(v) = values[0].as_mut() else { return };
-        let (c, r) = match sides {
+        // Only the sides whose last step is known bound the sample.
+        let known = |s: &Option<Side>| s.filter(|s| s.last_step.is_some());
+        let (c, r) = match [known(&sides[0]), known(&sides[1])] {
             [Some(l), Some(r)] => {
                 let half = norm3(&[0, 1, 2].map(|k| r.at[k] - l.at[k])) / 2.0;
                 let c = [0, 1, 2].map(|k| (l.at[k] + r.at[k]) / 2.0);
-                (c, (allowed(l).min(allowed(r)) - half).max(BOUND_FLOOR_MM))
+                let a = allowed(&l).unwrap_or(0.0).min(allowed(&r).unwrap_or(0.0));
+                (c, (a - half).max(BOUND_FLOOR_MM))
             }
-            [Some(s), None] | [None, Some(s)] => (s.at, allowed(s)),
+            [Some(s), None] | [None, Some(s)] => (s.at, allowed(&s).unwrap_or(0.0)),
             [None, None] => return,
         };
         if let Some(m) = onto_ball(v, &c, r) {
@@ -324,12 +330,15 @@ pub fn bound(values: &mut [Option<[f64; 3]>], sides: &[Option<Side>; 2], span: f
     };
     for (i, s) in sides.iter().enumerate() {
         let Some(s) = s else { continue };
-        let at = |k: usize| if i == 0 { k } else { n - 1 - k };
-        let Some(first) = values[at(0)] else { continue };
-        let Some(m) = onto_ball(&first, &s.at, allowed(s)) else {
+        let (Some(step), Some(radius)) = (s.last_step, allowed(s)) else {
             continue;
         };
-        let reach = (BOUND_TAPER_STEPS * norm3(&m) / norm3(&s.last_step).max(1.0))
+        let at = |k: usize| if i == 0 { k } else { n - 1 - k };
+        let Some(first) = values[at(0)] else { continue };
+        let Some(m) = onto_ball(&first, &s.at, radius) else {
+            continue;
+        };
+        let reach = (BOUND_TAPER_STEPS * norm3(&m) / norm3(&step).max(1.0))
             .max(span)
             .min(cap)
             .max(1.0);
@@ -673,6 +682,37 @@ mod tests {
         let allowed = BOUND_STEPS * 3.0 + BOUND_FLOOR_MM - 3.0;
         assert!(e <= allowed + 1e-9 && e < 9.0, "{e:.3} mm off");
         assert_eq!(joined_to(&line, 20, 21, &line)[0], Some(line(20)));
+    }
+
+    #[test]
+    fn a_side_measured_in_one_frame_alone_is_not_bounded() {
+        // A marker moving 10 mm per frame along x, seen at frame 20 alone (19 missing) before
+        // a gap 21..30: its speed at that edge is unknown, not nought, so an exact fill stays
+        // exact there (bounded to 0.5 mm of frame 20 it was pulled 9.5 mm off); the side
+        // measured on from frame 30 still bounds its end.
+        let line = |fr: usize| [10.0 * fr as f64, 0.0, 0.0];
+        let gap = Gap {
+            marker: 0,
+            start: 21,
+            end: 30,
+            kind: GapKind::Interior,
+        };
+        let sample = |fr: usize| (fr == 20 || fr >= 30).then(|| line(fr));
+        let mut v: Vec<Option<[f64; 3]>> = (21..30).map(|fr| Some(line(fr))).collect();
+        let sides = sides(&sample, &gap, 100, &v);
+        assert!(sides[0].is_some_and(|s| s.last_step.is_none()));
+        assert!(sides[1].is_some_and(|s| s.last_step.is_some()));
+        bound(&mut v, &sides, JOIN_S * 120.0);
+        for (fr, x) in (21..30).zip(&v) {
+            assert!(dist(&x.unwrap(), &line(fr)) < 1e-9, "frame {fr}: {:?}", x);
+        }
+        // A fill 40 mm off there is left to the Hermite join on that side, pulled on the other.
+        let off = |fr: usize| [10.0 * fr as f64, 40.0, 0.0];
+        let mut v: Vec<Option<[f64; 3]>> = (21..30).map(|fr| Some(off(fr))).collect();
+        bound(&mut v, &sides, JOIN_S * 120.0);
+        assert_eq!(v[0], Some(off(21)));
+        let last = dist(&line(30), &line(31));
+        assert!(dist(&v[8].unwrap(), &line(30)) <= BOUND_STEPS * last + BOUND_FLOOR_MM + 1e-9);
     }
 
     #[test]
