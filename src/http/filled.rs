@@ -145,6 +145,8 @@ impl Samples {
     /// ([`SAMPLE_LOW_CONFIDENCE`], [`SAMPLE_ESTIMATED`]).
     pub fn write_block(&self, take: &Take, out: &mut Vec<u8>) {
         let n = self.estimated.len();
+        // The zips below stop at the shortest: the three are one per sample of `take`.
+        debug_assert!(take.missing.len() == n && self.info.len() == n);
         let at = out.len().next_multiple_of(4);
         out.resize(at + n * BLOCK_BYTES_PER_SAMPLE, 0);
         let (errors, rest) = out[at..].split_at_mut(4 * n);
