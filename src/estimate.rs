@@ -8,6 +8,7 @@
 //! of the present markers in the best leaf's `d`-dim subspace. Frames with too little to decide
 //! are reported, not guessed.
 
+use crate::model::descent::Descent;
 use crate::model::linalg::{masked_least_squares, Basis, Ridge};
 use crate::model::linear_map::LinearMap;
 use crate::model::rigid::{self, BlockScratch};
@@ -220,6 +221,16 @@ impl<'a, C: Correction + ?Sized> Predictor<'a, C> {
         }
     }
 
+    /// The leaf of `s`, the frame after those `descent` classified: [`Predictor::leaf`]`(s)`,
+    /// by way of the splits the frame could have crossed ([`Descent`]).
+    pub(crate) fn next_leaf(&self, descent: &mut Descent, s: &[f32]) -> u32 {
+        if self.global {
+            0
+        } else {
+            descent.classify(s)
+        }
+    }
+
     fn map(&self, leaf: u32) -> &'a LinearMap {
         if self.global {
             &self.model.global_map
@@ -324,11 +335,13 @@ fn each_frame_alone<C: Correction + ?Sized>(
         .enumerate()
         .for_each(|(c, (out, lv))| {
             let mut s = Vec::with_capacity(pf.len());
+            let mut descent = Descent::new(&model.tree);
             for (k, (out, leaf)) in out.chunks_mut(f).zip(lv.iter_mut()).enumerate() {
                 let fr = c * CHUNK + k;
                 if model.classifiable(take, fr) {
                     model.principal_of(take.pose(fr), &mut s);
-                    *leaf = Some(predict.predict(&s, None, out));
+                    let l = predict.next_leaf(&mut descent, &s);
+                    *leaf = Some(predict.predict(&s, Some(l), out));
                     for (&col, &v) in pf.iter().zip(&s) {
                         out[col] = v;
                     }

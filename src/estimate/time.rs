@@ -5,6 +5,7 @@
 //! bell-shaped [`Kernel`] whose sums cost three running sums per frame whatever its width.
 
 use super::{Correction, Predictor, CHUNK, JUMP_MM_PER_S, MAX_SMOOTHING_FRAMES, SMOOTHING_SECONDS};
+use crate::model::descent::Descent;
 use crate::model::rigid::{LengthPart, Rigid};
 use crate::model::{Model, NormalisedTake};
 use rayon::prelude::*;
@@ -431,6 +432,7 @@ pub(super) fn estimate<C: Correction + ?Sized>(
         .zip(leaves.par_chunks_mut(CHUNK))
         .enumerate()
         .for_each(|(c, (rows, lv))| {
+            let mut descent = Descent::new(&model.tree);
             for (k, (row, leaf)) in rows.chunks_mut(p).zip(lv.iter_mut()).enumerate() {
                 let fr = c * CHUNK + k;
                 if model.classifiable(take, fr) {
@@ -438,7 +440,7 @@ pub(super) fn estimate<C: Correction + ?Sized>(
                     for (o, &col) in row.iter_mut().zip(pf) {
                         *o = pose[col];
                     }
-                    *leaf = Some(predict.leaf(row));
+                    *leaf = Some(predict.next_leaf(&mut descent, row));
                 }
             }
         });

@@ -5,6 +5,7 @@
 
 pub mod artifact;
 mod cv;
+pub mod descent;
 mod effects;
 use effects::{map_stats, performer_groups};
 pub(crate) mod kmeans;
@@ -516,11 +517,12 @@ impl Model {
     /// `None` where the root or a principal marker is missing.
     pub fn classify_take(&self, take: &NormalisedTake) -> Vec<Option<u32>> {
         let mut s = Vec::with_capacity(self.tree.principal_features.len());
+        let mut descent = descent::Descent::new(&self.tree);
         (0..take.frames())
             .map(|fr| {
                 self.classifiable(take, fr).then(|| {
                     self.principal_of(take.pose(fr), &mut s);
-                    self.tree.classify(&s)
+                    descent.classify(&s)
                 })
             })
             .collect()

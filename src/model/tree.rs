@@ -86,7 +86,7 @@ pub struct Split {
 }
 
 impl Split {
-    fn new(c0: Vec<f32>, c1: Vec<f32>) -> Split {
+    pub(crate) fn new(c0: Vec<f32>, c1: Vec<f32>) -> Split {
         let normal: Vec<f32> = c1.iter().zip(&c0).map(|(a, b)| a - b).collect();
         let n2 = |c: &[f32]| c.iter().map(|v| (*v as f64).powi(2)).sum::<f64>();
         let offset = ((n2(&c1) - n2(&c0)) / 2.0) as f32;
@@ -146,6 +146,79 @@ pub struct Tree {
     pub principal_features: Vec<usize>,
     /// `d`: dimension of each leaf's PCA.
     pub dim: usize,
+    /// The splits laid out for classification ([`Tree::flat`]); derived, so not stored.
+    #[serde(skip)]
+    flat: std::sync::OnceLock<Flat>,
+}
+
+/// A node as classification reads it ([`Flat`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct FlatNode {
+    /// A split's `offset` (0 for a leaf).
+    pub offset: f32,
+    /// The leaf's id, or [`FlatNode::SPLIT`].
+    pub leaf: u32,
+    /// A split's children (0 for a leaf).
+    pub children: [u32; 2],
+    /// A split's normal: `Flat::normals[start..start + len]`.
+    start: u32,
+    len: u32,
+    /// `|normal|`, rounded up so that a distance divided by it is not overstated (0 for a
+    /// leaf): what [`super::descent::Descent`] bounds distances with.
+    pub norm: f64,
+}
+
+impl FlatNode {
+    /// [`FlatNode::leaf`] of a split.
+    pub const SPLIT: u32 = u32::MAX;
+}
+
+/// Every node's split in one array and every normal in another, in node order (fitting numbers
+/// the nodes level by level, so a frame's path reads nearby memory): one cache line a level
+/// instead of a node, its split and its normal's heap block.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Flat {
+    /// Every node, in [`Tree::nodes`]' order.
+    pub nodes: Vec<FlatNode>,
+    normals: Vec<f32>,
+}
+
+impl Flat {
+    fn new(nodes: &[Node]) -> Flat {
+        let mut normals = Vec::new();
+        let nodes = nodes
+            .iter()
+            .map(|n| match &n.kind {
+                NodeKind::Split(sp) => {
+                    let start = normals.len() as u32;
+                    normals.extend_from_slice(&sp.normal);
+                    let n2: f64 = sp.normal.iter().map(|&v| (v as f64).powi(2)).sum();
+                    FlatNode {
+                        offset: sp.offset,
+                        leaf: FlatNode::SPLIT,
+                        children: sp.children,
+                        start,
+                        len: sp.normal.len() as u32,
+                        norm: n2.sqrt() * (1.0 + 1e-12),
+                    }
+                }
+                NodeKind::Leaf(l) => FlatNode {
+                    offset: 0.0,
+                    leaf: *l,
+                    children: [0, 0],
+                    start: 0,
+                    len: 0,
+                    norm: 0.0,
+                },
+            })
+            .collect();
+        Flat { nodes, normals }
+    }
+
+    /// A split's normal.
+    pub fn normal(&self, n: &FlatNode) -> &[f32] {
+        &self.normals[n.start as usize..(n.start + n.len) as usize]
+    }
 }
 
 /// What fitting keeps of every node for the leaf maps: the moments over its frames.
@@ -175,14 +248,38 @@ pub struct GroupSum {
 pub const NO_GROUP: u32 = u32::MAX;
 
 impl Tree {
-    /// The leaf a pose goes to, from its principal features `s` alone.
+    /// The leaf a pose goes to, from its principal features `s` alone: from the root, to the
+    /// child of each split `s` is nearer ([`Split::child`]), over [`Tree::flat`]'s copy of the
+    /// splits (the same values, so the same decisions, without three pointers per level).
     pub fn classify(&self, s: &[f32]) -> u32 {
+        let flat = self.flat();
         let mut node = 0usize;
         loop {
-            match &self.nodes[node].kind {
-                NodeKind::Leaf(l) => return *l,
-                NodeKind::Split(sp) => node = sp.child(s) as usize,
+            let n = &flat.nodes[node];
+            if n.leaf != FlatNode::SPLIT {
+                return n.leaf;
             }
+            let v = dot(flat.normal(n), s);
+            node = n.children[(v > n.offset) as usize] as usize;
+        }
+    }
+
+    /// The splits laid out for classification, made when first asked for. The tree's nodes are
+    /// not changed once it is made (fitting builds it whole, loading reads it whole).
+    pub fn flat(&self) -> &Flat {
+        self.flat.get_or_init(|| Flat::new(&self.nodes))
+    }
+
+    /// A tree of `nodes` alone (no leaf models), over features `0..p`: for tests of the
+    /// classification.
+    #[cfg(test)]
+    pub(crate) fn from_nodes(nodes: Vec<Node>, _leaves: u32, p: usize) -> Tree {
+        Tree {
+            nodes,
+            leaves: Vec::new(),
+            principal_features: (0..p).collect(),
+            dim: 0,
+            flat: Default::default(),
         }
     }
 
@@ -385,6 +482,7 @@ pub fn fit_grouped(
             leaves,
             principal_features: principal_features.to_vec(),
             dim,
+            flat: Default::default(),
         },
         stats,
         causes,
