@@ -86,10 +86,98 @@ pub fn hold(
             let target = pt.edges[0] * (1.0 - u) + pt.edges[1] * u;
             (Vector3::new(q[0], q[1], q[2]), target, pt.spread.powi(-2))
         }));
-        let x = most_probable(Vector3::new(x0[0], x0[1], x0[2]), wm, &terms);
+        let m = Vector3::new(x0[0], x0[1], x0[2]);
+        let x = posterior_mean(m, wm, &terms, most_probable(m, wm, &terms));
         if x.iter().all(|c| c.is_finite()) {
             *v = Some([x.x, x.y, x.z]);
         }
+    }
+}
+
+/// Directions [`posterior_mean`] sums over where the posterior is broad (a Fibonacci sphere).
+pub const MEAN_DIRECTIONS: usize = 512;
+
+/// Below this concentration the posterior on a partner's sphere is summed over
+/// [`MEAN_DIRECTIONS`] directions; above it, the von Mises-Fisher mean's closed form.
+pub const MEAN_SUM_KAPPA: f64 = 20.0;
+
+/// `A(κ) = coth κ − 1/κ`: the mean resultant length of a von Mises-Fisher distribution on the
+/// sphere (how far inside the sphere, as a fraction of its radius, its mean lies).
+fn mean_resultant(kappa: f64) -> f64 {
+    if kappa < 1e-3 {
+        kappa / 3.0
+    } else if kappa > 30.0 {
+        1.0 - 1.0 / kappa
+    } else {
+        1.0 / kappa.tanh() - 1.0 / kappa
+    }
+}
+
+/// The mean of the posterior whose mode [`most_probable`] found at `mode`, where one partner
+/// (the tightest of `terms`) fixes the distance far better than the mix `m` (weight `wm`,
+/// per coordinate) fixes the position and no other partner does: the marker is then on that
+/// partner's sphere, in a direction the mix says little about when the mix's error is near the
+/// sphere's radius (a foot's joint filled across a fast turn), and the mode, on the sphere,
+/// is up to a diameter from the truth where the mean, inside it, is at most a radius and on
+/// average nearer (it is what minimises the expected squared error). Where the posterior is
+/// concentrated (concentration `κ = wm · radius · |m − q|` above [`MEAN_SUM_KAPPA`]) the mean
+/// is the von Mises-Fisher mean, `q + A(κ)(mode − q)`, a shift of `radius / κ` toward the
+/// partner; below, the posterior summed over [`MEAN_DIRECTIONS`] directions on the sphere
+/// (the other partners' terms included). With two or more tight partners (a knee between
+/// its hip and ankle) the mode is kept: the posterior is on a circle, not a sphere.
+fn posterior_mean(
+    m: Vector3<f64>,
+    wm: f64,
+    terms: &[(Vector3<f64>, f64, f64)],
+    mode: Vector3<f64>,
+) -> Vector3<f64> {
+    let tight: Vec<usize> = (0..terms.len())
+        .filter(|&i| terms[i].2 > 4.0 * wm)
+        .collect();
+    let [i] = tight[..] else {
+        return mode;
+    };
+    let (q, r, _) = terms[i];
+    let kappa = wm * r * (m - q).norm();
+    if !(kappa.is_finite() && r > 0.0) {
+        return mode;
+    }
+    if kappa >= MEAN_SUM_KAPPA {
+        return q + (mode - q) * mean_resultant(kappa);
+    }
+    // Minus twice the log posterior on the sphere, up to a constant (the tight term is nil).
+    let energy = |x: &Vector3<f64>| -> f64 {
+        wm * (x - m).norm_squared()
+            + terms
+                .iter()
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .map(|(_, (q, t, w))| w * ((x - q).norm() - t).powi(2))
+                .sum::<f64>()
+    };
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let n = MEAN_DIRECTIONS as f64;
+    let points: Vec<(Vector3<f64>, f64)> = (0..MEAN_DIRECTIONS)
+        .map(|k| {
+            let z = 1.0 - (2.0 * k as f64 + 1.0) / n;
+            let rho = (1.0 - z * z).sqrt();
+            let a = golden * k as f64;
+            let x = q + Vector3::new(rho * a.cos(), rho * a.sin(), z) * r;
+            let e = energy(&x);
+            (x, e)
+        })
+        .collect();
+    let e0 = points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
+    let (mut sum, mut total) = (Vector3::zeros(), 0.0);
+    for (x, e) in &points {
+        let w = (-(e - e0) / 2.0).exp();
+        sum += x * w;
+        total += w;
+    }
+    if total > 0.0 && sum.iter().all(|c| c.is_finite()) {
+        sum / total
+    } else {
+        mode
     }
 }
 
@@ -172,5 +260,58 @@ mod tests {
         assert!((x - truth).norm() < (fill - truth).norm(), "{x:?}");
         // With no partner the fill is kept.
         assert_eq!(most_probable(fill, 1.0, &[]), fill);
+    }
+
+    /// A toe 124 mm from its ankle (the only tight partner), the mix 60 mm from the ankle and
+    /// as uncertain as the bone is long: the truth is equally likely anywhere the mix allows
+    /// on the sphere, and the posterior mean, inside it, is nearer the truth on average over
+    /// those directions than the mode on the sphere (the mode was what `hold` gave before).
+    /// A certain mix keeps the mode to within a millimetre; two tight partners keep it exactly.
+    #[test]
+    fn an_uncertain_fill_on_one_exact_distance_is_the_posterior_mean_not_the_mode() {
+        let ankle = Vector3::new(0.0, 0.0, 0.0);
+        let r = 124.0;
+        let mix = Vector3::new(60.0, 0.0, 0.0);
+        let terms = [(ankle, r, 1.0 / 0.01)];
+        let wm = 3.0 / (100.0f64 * 100.0); // the mix's 3-D RMS error 100 mm
+        let mode = most_probable(mix, wm, &terms);
+        assert!(((mode - ankle).norm() - r).abs() < 0.5, "{mode:?}");
+        let mean = posterior_mean(mix, wm, &terms, mode);
+        assert!((mean - ankle).norm() < 0.9 * r, "{mean:?}");
+        assert!(mean.x > 0.0, "toward the mix: {mean:?}");
+        // Truths drawn from the posterior (the sphere, weighted by the mix): the mean's mean
+        // squared error is below the mode's.
+        let (mut e_mean, mut e_mode, mut total) = (0.0, 0.0, 0.0);
+        for k in 0..4000 {
+            let z = 1.0 - (2.0 * k as f64 + 1.0) / 4000.0;
+            let a = std::f64::consts::PI * (3.0 - 5f64.sqrt()) * k as f64;
+            let t = Vector3::new(
+                (1.0 - z * z).sqrt() * a.cos(),
+                (1.0 - z * z).sqrt() * a.sin(),
+                z,
+            ) * r;
+            let w = (-wm * (t - mix).norm_squared() / 2.0).exp();
+            e_mean += w * (mean - t).norm_squared();
+            e_mode += w * (mode - t).norm_squared();
+            total += w;
+        }
+        assert!(
+            e_mean / total < 0.8 * e_mode / total,
+            "{} {}",
+            e_mean / total,
+            e_mode / total
+        );
+        // A mix 2 mm off: the mode, within a millimetre.
+        let sure = 3.0 / 4.0;
+        let near = Vector3::new(r + 1.0, 1.0, 0.0);
+        let mode = most_probable(near, sure, &terms);
+        assert!((posterior_mean(near, sure, &terms, mode) - mode).norm() < 1.0);
+        // Two tight partners (a circle): the mode.
+        let two = [
+            (ankle, r, 100.0),
+            (Vector3::new(0.0, 0.0, 200.0), 150.0, 100.0),
+        ];
+        let mode = most_probable(mix, wm, &two);
+        assert_eq!(posterior_mean(mix, wm, &two, mode), mode);
     }
 }
