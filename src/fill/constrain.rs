@@ -131,10 +131,9 @@ fn posterior_mean(
     terms: &[(Vector3<f64>, f64, f64)],
     mode: Vector3<f64>,
 ) -> Vector3<f64> {
-    let tight: Vec<usize> = (0..terms.len())
-        .filter(|&i| terms[i].2 > 4.0 * wm)
-        .collect();
-    let [i] = tight[..] else {
+    // The one tight partner, if exactly one (no allocation: this runs per filled sample).
+    let mut tight = (0..terms.len()).filter(|&i| terms[i].2 > 4.0 * wm);
+    let (Some(i), None) = (tight.next(), tight.next()) else {
         return mode;
     };
     let (q, r, _) = terms[i];
