@@ -21,6 +21,11 @@ const AUTO_ALL_LEAVES: usize = 4096;
 
 /// Leaf choice with hysteresis: a frame keeps the previous frame's leaf while its squared PCA
 /// error is within `leaf_stickiness` of the best candidate's, or within half the budget.
+///
+/// A frame of tracked candidates ([`Candidates::Tracked`]) computes the previous leaf's exact
+/// error first and another candidate's only when its lower bound ([`LeafBounds`]) could still
+/// take the frame from the previous leaf: the same choice as scoring every candidate
+/// ([`choose_scored`]; `tests::the_lazy_choice_is_the_exhaustive_one`).
 pub(super) fn choose_leaves(
     g: &Geometry,
     local: &[f64],
@@ -29,6 +34,20 @@ pub(super) fn choose_leaves(
     tol: f64,
     opts: &EncodeOptions,
 ) -> Leaves {
+    choose_leaves_with(g, local, missing, root_ok, tol, opts, true).0
+}
+
+/// [`choose_leaves`], and how many exact errors the bounds skipped; with `lazy` false every
+/// tracked candidate is scored exactly (the reference the tests hold the lazy choice to).
+fn choose_leaves_with(
+    g: &Geometry,
+    local: &[f64],
+    missing: &[bool],
+    root_ok: &[bool],
+    tol: f64,
+    opts: &EncodeOptions,
+    lazy: bool,
+) -> (Leaves, usize) {
     let (m, f) = (g.markers, g.f);
     let n = root_ok.len();
     let leaves = g.model.tree.leaves.len();
@@ -38,53 +57,284 @@ pub(super) fn choose_leaves(
         s => s,
     };
     let cands = leaf_errors(g, local, missing, root_ok, search);
+    let mut bounds = (search == LeafSearch::All).then(|| LeafBounds::new(g, local));
     let mut leaf = vec![0u32; n];
     let mut prev: Option<u32> = None;
     let (mut switches, mut misfit) = (0, 0);
     let mut r = vec![0f32; f];
+    let mut scored: Vec<(u32, f64)> = Vec::new();
+    let stick = opts.leaf_stickiness;
     for fr in 0..n {
         if !root_ok[fr] {
             continue;
         }
-        let c = &cands[fr];
-        let (best, best_e) = c
-            .iter()
-            .copied()
-            .min_by(|a, b| a.1.total_cmp(&b.1))
-            .expect("at least one candidate leaf");
+        let x = &local[fr * f..(fr + 1) * f];
         let miss = &missing[fr * m..(fr + 1) * m];
-        let budget = miss.iter().filter(|&&x| !x).count() as f64 * tol * tol;
-        let error_of = |l: u32, r: &mut Vec<f32>| {
-            c.iter()
-                .find(|(cl, _)| *cl == l)
-                .map(|c| c.1)
-                .unwrap_or_else(|| masked_error2(g, l, &local[fr * f..(fr + 1) * f], miss, r))
-        };
-        let chosen = match prev {
-            Some(p) if p != best => {
-                let e = error_of(p, &mut r);
-                if e <= best_e * opts.leaf_stickiness || e <= 0.5 * budget {
-                    p
-                } else {
-                    best
+        let budget = miss.iter().filter(|&&v| !v).count() as f64 * tol * tol;
+        let (chosen, e_chosen) = match &cands[fr] {
+            Candidates::None => unreachable!("a normalised frame has candidates"),
+            Candidates::Scored(c) => choose_scored(c, prev, stick, budget, |l| {
+                masked_error2(g, l, x, miss, &mut r)
+            }),
+            Candidates::Tracked(ls) => {
+                let b = bounds
+                    .as_mut()
+                    .expect("tracked candidates come with every leaf");
+                match prev {
+                    Some(p) if lazy => b.choose(fr, ls, p, stick, budget, &mut scored),
+                    _ => {
+                        b.enter(fr);
+                        scored.clear();
+                        scored.extend(ls.iter().map(|&l| (l, b.exact(l))));
+                        choose_scored(&scored, prev, stick, budget, |l| b.exact(l))
+                    }
                 }
             }
-            _ => best,
         };
         if prev.is_some_and(|p| p != chosen) {
             switches += 1;
         }
-        if error_of(chosen, &mut r) > budget {
+        if e_chosen > budget {
             misfit += 1;
         }
         leaf[fr] = chosen;
         prev = Some(chosen);
     }
-    Leaves {
-        leaf,
-        switches,
-        misfit,
+    let skipped = bounds.map_or(0, |b| b.skipped);
+    (
+        Leaves {
+            leaf,
+            switches,
+            misfit,
+        },
+        skipped,
+    )
+}
+
+/// The choice among candidates `c` scored exactly: the best (the first of the smallest
+/// errors), unless the previous leaf `prev` is within `stick` of it or within half the budget;
+/// `error_of` scores a previous leaf that is not a candidate. The chosen leaf and its error.
+fn choose_scored(
+    c: &[(u32, f64)],
+    prev: Option<u32>,
+    stick: f64,
+    budget: f64,
+    mut error_of: impl FnMut(u32) -> f64,
+) -> (u32, f64) {
+    let (best, best_e) = c
+        .iter()
+        .copied()
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .expect("at least one candidate leaf");
+    match prev {
+        Some(p) if p != best => {
+            let e = c
+                .iter()
+                .find(|(cl, _)| *cl == p)
+                .map(|c| c.1)
+                .unwrap_or_else(|| error_of(p));
+            if e <= best_e * stick || e <= 0.5 * budget {
+                (p, e)
+            } else {
+                (best, best_e)
+            }
+        }
+        _ => (best, best_e),
     }
+}
+
+/// A frame's candidate leaves: scored exactly, or the [`TRACKED`] leaves of the last ranking
+/// (a frame with every marker present), scored as [`choose_leaves`] needs them.
+enum Candidates {
+    None,
+    Scored(Vec<(u32, f64)>),
+    Tracked(std::sync::Arc<[u32]>),
+}
+
+/// The exact errors of one take's frames with every marker present, and what bounds them
+/// without computing them: for each leaf, the frame of its last exact error, that error and
+/// the residual's squared norm there ([`error_lower_bound`]), with the distance moved since
+/// bounded by the path: the sum of the steps from one such frame to the next (one distance a
+/// frame; the distance to each leaf's own frame, one a leaf, was no faster).
+struct LeafBounds<'a, 'm> {
+    g: &'a Geometry<'m>,
+    local: &'a [f64],
+    scorer: std::sync::Arc<Scorer>,
+    /// Per leaf: `(path, error, ‖r‖²)` at its last exact error, if any.
+    last: Vec<Option<(f64, f64, f64)>>,
+    /// The current frame, and the path's length up to it (each step rounded up).
+    frame: Option<usize>,
+    path: f64,
+    r: Vec<f32>,
+    miss: Vec<bool>,
+    /// Exact errors the bounds made unnecessary.
+    skipped: usize,
+}
+
+impl<'a, 'm> LeafBounds<'a, 'm> {
+    fn new(g: &'a Geometry<'m>, local: &'a [f64]) -> LeafBounds<'a, 'm> {
+        LeafBounds {
+            g,
+            local,
+            scorer: Scorer::cached(g),
+            last: vec![None; g.model.tree.leaves.len()],
+            frame: None,
+            path: 0.0,
+            r: vec![0f32; g.f],
+            miss: vec![false; g.markers],
+            skipped: 0,
+        }
+    }
+
+    fn x(&self, fr: usize) -> &'a [f64] {
+        let f = self.g.f;
+        &self.local[fr * f..(fr + 1) * f]
+    }
+
+    /// Moves to frame `fr` (every marker present; frames in increasing order): the path grows
+    /// by the step from the last such frame, rounded up.
+    fn enter(&mut self, fr: usize) {
+        if let Some(at) = self.frame.filter(|&at| at != fr) {
+            let margin = 1.0 + 1e-12 + self.g.f as f64 * 2.3e-16;
+            self.path += distance(self.x(fr), self.x(at)) * margin;
+        }
+        self.frame = Some(fr);
+    }
+
+    /// Leaf `l`'s exact error at the current frame, remembered for its bound.
+    fn exact(&mut self, l: u32) -> f64 {
+        let x = self.x(self.frame.expect("a frame entered"));
+        let (e2, rr) = exact_error2(self.g, l, x, &self.miss, &mut self.r);
+        self.last[l as usize] = Some((self.path, e2, rr));
+        e2
+    }
+
+    /// A lower bound on leaf `l`'s exact error at the current frame from its last one; 0 when
+    /// it has none.
+    fn lower_bound(&mut self, l: u32) -> f64 {
+        let Some((at, e2, rr)) = self.last[l as usize] else {
+            return 0.0;
+        };
+        // The path since, at least the distance (triangle inequality), rounded up.
+        let dist = (self.path - at) * (1.0 + 1e-12) + 1e-12 * self.path;
+        error_lower_bound(e2, rr, dist, self.scorer.slack_of(self.g, l))
+    }
+
+    /// [`choose_scored`] over the tracked leaves `ls` of frame `fr` after leaf `p`: `p`'s
+    /// exact error first, then each other candidate's unless its lower bound times `stick`
+    /// is already at least `p`'s (then it could neither be the best nor take the frame from `p`,
+    /// whatever its exact error: `fl(b·stick)` does not decrease with `b`). Without those
+    /// candidates the best of the rest is the best of all when `p` loses, and `p` wins
+    /// otherwise, as with every error known. `scored` is scratch.
+    fn choose(
+        &mut self,
+        fr: usize,
+        ls: &[u32],
+        p: u32,
+        stick: f64,
+        budget: f64,
+        scored: &mut Vec<(u32, f64)>,
+    ) -> (u32, f64) {
+        self.enter(fr);
+        let e_p = self.exact(p);
+        if e_p <= 0.5 * budget {
+            self.skipped += ls.iter().filter(|&&l| l != p).count();
+            return (p, e_p);
+        }
+        scored.clear();
+        for &l in ls {
+            if l == p {
+                scored.push((l, e_p));
+            } else {
+                // NaN-safe: a bound that is not a number skips nothing.
+                let skip = self.lower_bound(l) * stick >= e_p;
+                if skip {
+                    self.skipped += 1;
+                } else {
+                    let e = self.exact(l);
+                    scored.push((l, e));
+                }
+            }
+        }
+        if scored.is_empty() {
+            return (p, e_p);
+        }
+        choose_scored(scored, Some(p), stick, budget, |_| e_p)
+    }
+}
+
+/// `‖a - b‖` in f64, four sums side by side (one chain of additions was most of a bound's
+/// cost); in any order within `(len + 2)·2⁻⁵³` of its value, which [`LeafBounds::enter`]
+/// rounds up by.
+fn distance(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ta, tb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..4 {
+            let d = x[k] - y[k];
+            acc[k] += d * d;
+        }
+    }
+    let tail: f64 = ta.iter().zip(tb).map(|(x, y)| (x - y) * (x - y)).sum();
+    (acc[0] + acc[1] + acc[2] + acc[3] + tail).sqrt()
+}
+
+/// The unit roundoff of f32.
+const U32: f64 = 1.0 / (1u64 << 24) as f64;
+
+/// A lower bound on [`exact_error2`] of a leaf at a frame `x`, from its exact error `e2` and
+/// the f32 `‖r‖²` it computed (`rr`) at a frame `x'` with every marker present, `dist ≥ ‖x -
+/// x'‖`, and the leaf's `slack` ([`Scorer::slack`]).
+///
+/// Why it holds: let `y = x - μ`, `P` the orthogonal projection on the span of the leaf's
+/// basis rows `B` and `σ(x) = ‖(I-P)y‖`, which is 1-Lipschitz in `x`. The computed error
+/// `ê` of `r = fl32(y)` (`‖r - y‖ ≤ u'‖y‖`, `u' = 1.01·2⁻²⁴`) satisfies `|ê - ‖(I-P)r‖²| ≤
+/// slack·‖r‖²`: the f32 dot products are each within `γ_f Σ|terms|` of their value, so
+/// `r·r` within `γ_f‖r‖²` and each `(b_k·r)²` within `γ_f(2+γ_f)‖b_k‖²‖r‖²`, `Σ‖b_k‖² ≤
+/// d(1+η)`, and `|‖Br‖² - ‖Pr‖²| ≤ η‖r‖²` with every eigenvalue of `BBᵀ` within `η` of 1
+/// (clamping at 0 only raises `ê`). So `σ(x') ≥ √(ê' - slack·‖r'‖²) - u'‖y'‖`,
+/// `σ(x) ≥ σ(x') - dist`, `‖y‖ ≤ ‖y'‖ + dist`, and `ê ≥ (σ(x) - u'‖y‖)² - slack·‖r‖²`; the
+/// f64 arithmetic of this function is covered by a margin of `1e-12` of the squares involved.
+fn error_lower_bound(e2: f64, rr: f64, dist: f64, slack: f64) -> f64 {
+    let u = 1.01 * U32;
+    let dist = dist * (1.0 + 1e-12);
+    // ‖r'‖² from its f32 value (within γ_f: `slack` exceeds γ_f), ‖y'‖ from ‖r'‖.
+    if slack.is_nan() || slack >= 0.5 {
+        return 0.0;
+    }
+    let r2_ref = rr / (1.0 - slack);
+    let y_ref = r2_ref.sqrt() / (1.0 - u);
+    let sigma_ref = (e2 - slack * r2_ref).max(0.0).sqrt() - u * y_ref;
+    let y = y_ref + dist;
+    let sigma = (sigma_ref - dist - u * y).max(0.0);
+    let r2 = (1.0 + u) * (1.0 + u) * y * y;
+    sigma * sigma - slack * r2 - 1e-12 * (y * y + e2.abs() + 1.0)
+}
+
+/// The slack of [`error_lower_bound`] for a leaf with basis rows `basis` (`d × f`): `2·(γ_f +
+/// (2+γ_f)·γ_f·d·(1+η) + η) + 1e-12`, with `γ_f = f·u/(1 - f·u)` (`u = 2⁻²⁴`) and `η` a
+/// Gershgorin bound on how far the eigenvalues of `BBᵀ` are from 1 (its entries summed in f64
+/// from exact products, within `1e-12` for any `f` a model has); twice what the proof needs.
+/// 1 (no bound) when `f·u` is not small.
+fn error_slack(basis: &[f32], f: usize, d: usize) -> f64 {
+    let fu = f as f64 * U32;
+    if fu >= 0.01 {
+        return 1.0;
+    }
+    let gamma = fu / (1.0 - fu);
+    let mut eta = 0.0f64;
+    for i in 0..d {
+        let bi = &basis[i * f..(i + 1) * f];
+        let mut row = 0.0;
+        for j in 0..d {
+            let bj = &basis[j * f..(j + 1) * f];
+            let gij: f64 = bi.iter().zip(bj).map(|(&a, &b)| a as f64 * b as f64).sum();
+            row += if i == j { (gij - 1.0).abs() } else { gij.abs() };
+        }
+        eta = eta.max(row + 1e-12 + 4e-16 * (d * f) as f64);
+    }
+    2.0 * (gamma + (2.0 + gamma) * gamma * d as f64 * (1.0 + eta) + eta) + 1e-12
 }
 
 /// Every this many frames all leaves are scored; the frames between score the best
@@ -94,42 +344,51 @@ const SCORE_EVERY: usize = 8;
 /// Leaves a full scoring keeps as the candidates of the frames after it.
 const TRACKED: usize = 16;
 
-/// Per normalised frame: candidate leaves and their squared PCA errors. With every leaf as
-/// candidate, every [`SCORE_EVERY`]-th frame with no marker missing scores all leaves at once
-/// from `W·x` (one f32 GEMM per block of frames, `W` stacking each leaf's mean and basis:
-/// `‖x-μ‖² - Σ_k (b_k·x - b_k·μ)²`, a ranking); the [`TRACKED`] best are the candidates of it
-/// and of the frames up to the next scoring, their errors computed exactly.
+/// Per normalised frame: candidate leaves, and for a frame with a missing marker (or a search
+/// other than every leaf) their squared PCA errors. With every leaf as candidate, every
+/// [`SCORE_EVERY`]-th frame with no marker missing scores all leaves at once from `W·x` (one
+/// f32 GEMM per block of frames, `W` stacking each leaf's mean and basis: `‖x-μ‖² - Σ_k (b_k·x
+/// - b_k·μ)²`, a ranking); the [`TRACKED`] best are the candidates of it and of the frames up
+/// to the next scoring, their exact errors computed by [`choose_leaves`] as it needs them.
 fn leaf_errors(
     g: &Geometry,
     local: &[f64],
     missing: &[bool],
     root_ok: &[bool],
     search: LeafSearch,
-) -> Vec<Vec<(u32, f64)>> {
+) -> Vec<Candidates> {
     let (m, f) = (g.markers, g.f);
     let n = root_ok.len();
     let full = |fr: usize| missing[fr * m..(fr + 1) * m].iter().all(|&x| !x);
-    let slow = |fr: usize| -> Vec<(u32, f64)> {
+    let slow = |fr: usize| -> Candidates {
         let x = &local[fr * f..(fr + 1) * f];
         let miss = &missing[fr * m..(fr + 1) * m];
         let mut r = vec![0f32; f];
-        candidate_leaves(g, x, miss, search)
-            .into_iter()
-            .map(|l| (l, masked_error2(g, l, x, miss, &mut r)))
-            .collect()
+        Candidates::Scored(
+            candidate_leaves(g, x, miss, search)
+                .into_iter()
+                .map(|l| (l, masked_error2(g, l, x, miss, &mut r)))
+                .collect(),
+        )
     };
     if search != LeafSearch::All {
         return (0..n)
             .into_par_iter()
             .with_min_len(super::prepare::MIN_PAR_FRAMES)
-            .map(|fr| if root_ok[fr] { slow(fr) } else { Vec::new() })
+            .map(|fr| {
+                if root_ok[fr] {
+                    slow(fr)
+                } else {
+                    Candidates::None
+                }
+            })
             .collect();
     }
     let scorer = Scorer::cached(g);
     // Large blocks: each GEMM packs all of `W` once.
     const BLOCK: usize = 2048;
     let blocks: Vec<usize> = (0..n).step_by(BLOCK).collect();
-    let parts: Vec<Vec<Vec<(u32, f64)>>> = blocks
+    let parts: Vec<Vec<Candidates>> = blocks
         .par_iter()
         .map(|&start| {
             let end = (start + BLOCK).min(n);
@@ -139,26 +398,20 @@ fn leaf_errors(
                 .collect();
             let mut tops = scorer.best(g, local, &scored).into_iter();
             let mut next = scored.iter().copied().peekable();
-            let mut tracked: Vec<u32> = Vec::new();
-            let mut r = vec![0f32; f];
+            let mut tracked: std::sync::Arc<[u32]> = std::sync::Arc::new([]);
             (start..end)
                 .map(|fr| {
                     if !root_ok[fr] {
-                        return Vec::new();
+                        return Candidates::None;
                     }
                     if !full(fr) {
                         return slow(fr);
                     }
                     if next.peek() == Some(&fr) {
                         next.next();
-                        tracked = tops.next().expect("one ranking per scored frame");
+                        tracked = tops.next().expect("one ranking per scored frame").into();
                     }
-                    let x = &local[fr * f..(fr + 1) * f];
-                    let miss = &missing[fr * m..(fr + 1) * m];
-                    tracked
-                        .iter()
-                        .map(|&l| (l, masked_error2(g, l, x, miss, &mut r)))
-                        .collect()
+                    Candidates::Tracked(tracked.clone())
                 })
                 .collect()
         })
@@ -185,6 +438,10 @@ pub(in crate::codec) struct Scorer {
     w: Option<Vec<f32>>,
     mu2: Vec<f32>,
     bmu: Vec<f32>,
+    /// Per leaf: how far [`exact_error2`] may be from the true squared distance to its
+    /// subspace, as a fraction of `‖r‖²` ([`error_slack`]), computed when first needed (most
+    /// leaves never are: all of them was 2 ms of a model's first encode).
+    slack: Vec<std::sync::OnceLock<f64>>,
 }
 
 /// Frames a vector holds (AVX, f32).
@@ -232,6 +489,7 @@ impl Scorer {
             }
             w
         });
+        let slack = (0..nl).map(|_| std::sync::OnceLock::new()).collect();
         Scorer {
             nl,
             d,
@@ -239,7 +497,16 @@ impl Scorer {
             w,
             mu2,
             bmu,
+            slack,
         }
+    }
+
+    /// Leaf `l`'s [`error_slack`].
+    fn slack_of(&self, g: &Geometry, l: u32) -> f64 {
+        *self.slack[l as usize].get_or_init(|| {
+            let (_, basis) = g.leaf(l);
+            error_slack(&basis[..self.d * self.f], self.f, self.d)
+        })
     }
 
     /// For each frame of `frames`: the [`TRACKED`] leaves of smallest ranked error.
@@ -572,21 +839,39 @@ fn collect_leaves(tree: &Tree, node: usize, out: &mut Vec<u32>, cap: usize) {
 /// Where the CPU has AVX2 its dot products are [`dots_at_once_avx2`]'s, bit for bit [`dot`]'s
 /// (`tests::dots_at_once_are_bit_identical_to_dot`), eight side by side.
 fn masked_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32>) -> f64 {
+    exact_error2(g, l, x, miss, r).0
+}
+
+/// [`masked_error2`], and the f32 `r·r` it started from (what [`error_lower_bound`] needs of
+/// the residual's norm).
+fn exact_error2(g: &Geometry, l: u32, x: &[f64], miss: &[bool], r: &mut Vec<f32>) -> (f64, f64) {
     let (mean, basis) = g.leaf(l);
     let f = g.f;
-    let basis = &basis[..g.d * f];
-    let avx2 = masked_residual(x, &mean[..f], miss, r);
+    residual_error2(x, &mean[..f], &basis[..g.d * f], miss, r)
+}
+
+/// [`exact_error2`] of `x` against a mean and basis rows (each `x.len()` long).
+fn residual_error2(
+    x: &[f64],
+    mean: &[f32],
+    basis: &[f32],
+    miss: &[bool],
+    r: &mut Vec<f32>,
+) -> (f64, f64) {
+    let f = x.len();
+    let avx2 = masked_residual(x, mean, miss, r);
     #[cfg(target_arch = "x86_64")]
     if avx2 {
         // SAFETY: the CPU has AVX2 (`masked_residual` said so).
         return unsafe { projection_error_avx2(r, basis) };
     }
-    let mut e2 = dot(r, r) as f64;
+    let rr = dot(r, r) as f64;
+    let mut e2 = rr;
     for row in basis.chunks_exact(f) {
         let c = dot(row, r) as f64;
         e2 -= c * c;
     }
-    e2.max(0.0)
+    (e2.max(0.0), rr)
 }
 
 /// `r = x - μ` in f32, 0 at the missing markers' coordinates (`r` resized to `x`'s length);
@@ -647,13 +932,13 @@ unsafe fn residual_avx2(x: &[f64], mean: &[f32], r: &mut [f32]) {
 }
 
 /// `r·r - Σ_k (b_k·r)²` over the rows `b_k` of `basis` (each `r.len()` long), in f64 from the
-/// f32 dot products, as [`masked_error2`]'s scalar path computes it.
+/// f32 dot products, as [`exact_error2`]'s scalar path computes it; and `r·r`.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn projection_error_avx2(r: &[f32], basis: &[f32]) -> f64 {
+unsafe fn projection_error_avx2(r: &[f32], basis: &[f32]) -> (f64, f64) {
     let f = r.len();
     let mut rows = basis.chunks_exact(f);
-    let mut e2 = 0.0f64;
+    let (mut e2, mut rr) = (0.0f64, 0.0f64);
     let mut first = true;
     loop {
         // `r` itself first (its square), then up to eight rows a round.
@@ -674,6 +959,7 @@ unsafe fn projection_error_avx2(r: &[f32], basis: &[f32]) -> f64 {
         for (i, &s) in sums[..used].iter().enumerate() {
             if first && i == 0 {
                 e2 = s as f64;
+                rr = e2;
             } else {
                 let c = s as f64;
                 e2 -= c * c;
@@ -684,7 +970,7 @@ unsafe fn projection_error_avx2(r: &[f32], basis: &[f32]) -> f64 {
             break;
         }
     }
-    e2.max(0.0)
+    (e2.max(0.0), rr)
 }
 
 /// Dot products [`dots_at_once_avx2`] computes side by side.
@@ -828,7 +1114,8 @@ mod tests {
                     want -= c * c;
                 }
                 // SAFETY: the CPU has AVX2 (checked above).
-                let got = unsafe { projection_error_avx2(&r, &basis) };
+                let (got, rr) = unsafe { projection_error_avx2(&r, &basis) };
+                assert_eq!(rr.to_bits(), (dot(&r, &r) as f64).to_bits(), "f {f} d {d}");
                 assert!(want > 0.0, "f {f} d {d}: {want}");
                 assert_eq!(got.to_bits(), want.to_bits(), "f {f} d {d}");
             }
@@ -845,6 +1132,7 @@ mod tests {
             w: None,
             mu2: values(nl, 5).iter().map(|v| v.abs()).collect(),
             bmu: values(nl * d, 6),
+            slack: Vec::new(),
         };
         #[cfg(target_arch = "x86_64")]
         if !std::arch::is_x86_feature_detected!("avx2") {
@@ -918,5 +1206,133 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Orthonormal rows in f64 (Gram-Schmidt), as f32, `perturb` off orthonormal.
+    fn random_basis(rng: &mut impl rand::Rng, f: usize, d: usize, perturb: f64) -> Vec<f32> {
+        let mut rows: Vec<Vec<f64>> = Vec::new();
+        while rows.len() < d {
+            let mut v: Vec<f64> = (0..f).map(|_| rng.gen_range(-1.0..1.0)).collect();
+            for u in &rows {
+                let c: f64 = v.iter().zip(u).map(|(a, b)| a * b).sum();
+                v.iter_mut().zip(u).for_each(|(a, b)| *a -= c * b);
+            }
+            let n = v.iter().map(|a| a * a).sum::<f64>().sqrt();
+            if n > 1e-3 {
+                rows.push(v.iter().map(|a| a / n).collect());
+            }
+        }
+        rows.iter()
+            .flatten()
+            .map(|&b| (b + rng.gen_range(-1.0..1.0) * perturb) as f32)
+            .collect()
+    }
+
+    /// The bound is at most the exact error, on random leaves (orthonormal and not, `d` 0-8,
+    /// the shared models' `f`) and frames near their subspace and far from it (where f32
+    /// rounding is most of the error), moved by nothing to far more than the error; and it is
+    /// not vacuous (often above half the exact error).
+    #[test]
+    fn the_lower_bound_is_at_most_the_exact_error() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(71);
+        let (mut tight, cases) = (0, 6000);
+        for case in 0..cases {
+            let f = [57, 63, 123, 9, 3][case % 5];
+            let d = rng.gen_range(0..=8.min(f));
+            let perturb = [0.0, 1e-6, 1e-3, 3e-2][rng.gen_range(0..4)];
+            let basis = random_basis(&mut rng, f, d, perturb);
+            let mean: Vec<f32> = (0..f).map(|_| rng.gen_range(-500.0..500.0)).collect();
+            let inside = [0.0, 100.0, 1000.0][rng.gen_range(0..3)];
+            let off = [0.0, 1e-3, 1.0, 30.0, 300.0][rng.gen_range(0..5)];
+            let mut x_ref: Vec<f64> = mean
+                .iter()
+                .map(|&m| m as f64 + off * rng.gen_range(-1.0..1.0))
+                .collect();
+            for row in basis.chunks_exact(f) {
+                let c = inside * rng.gen_range(-1.0..1.0);
+                x_ref
+                    .iter_mut()
+                    .zip(row)
+                    .for_each(|(x, &b)| *x += c * b as f64);
+            }
+            let step = [0.0, 1e-6, 1e-2, 1.0, 30.0, 300.0][rng.gen_range(0..6)];
+            let x: Vec<f64> = x_ref
+                .iter()
+                .map(|&v| v + step * rng.gen_range(-1.0..1.0))
+                .collect();
+            let miss = vec![false; f / 3];
+            let mut r = Vec::new();
+            let (e_ref, rr) = residual_error2(&x_ref, &mean, &basis, &miss, &mut r);
+            let (e, _) = residual_error2(&x, &mean, &basis, &miss, &mut r);
+            let lb = error_lower_bound(e_ref, rr, distance(&x, &x_ref), error_slack(&basis, f, d));
+            assert!(
+                lb <= e,
+                "case {case}: bound {lb} above exact {e} (f {f} d {d})"
+            );
+            tight += (lb > 0.5 * e) as usize;
+        }
+        assert!(tight > cases / 10, "{tight} of {cases}");
+    }
+
+    /// The lazy choice is the exhaustive one: a model of one sample take, the leaves of other
+    /// sample takes (every frame, every 4th: 30 fps, and with noise of 5-60 mm on every
+    /// coordinate), stickiness 1-3, ε 10 and 60 mm (half the budget then often holds): the
+    /// same leaves, switches and misfits, with exact errors skipped.
+    #[test]
+    fn the_lazy_choice_is_the_exhaustive_one() {
+        use rand::{Rng, SeedableRng};
+        let dir = concat!(env!("CARGO_MANIFEST_DIR"), "/data/sample/c3d/");
+        let load =
+            |t: &str| crate::formats::load(std::path::Path::new(&format!("{dir}{t}.c3d"))).unwrap();
+        let train = [load("02_01")];
+        let labels = crate::model::default_marker_set(&train);
+        let set = crate::model::TrainingSet::build(&train, &labels).unwrap();
+        let cfg = crate::model::TrainConfig::default();
+        let (model, _) = crate::model::train(&set, &cfg, &crate::model::NoProgress).unwrap();
+        let g = Geometry::new(&model);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let mut skipped = 0;
+        for t in ["07_12", "01_01"] {
+            let sel = load(t).select(&model.labels).unwrap();
+            let opts = EncodeOptions::default();
+            let prep = super::super::prepare::prepare(&g, &sel, 10.0, 2.0, 0.004, &opts).unwrap();
+            let (m, f) = (g.markers, g.f);
+            for (every, noise) in [(1, 0.0), (4, 0.0), (4, 5.0), (1, 20.0), (2, 60.0)] {
+                let frames: Vec<usize> = (0..prep.frames).step_by(every).collect();
+                let mut local = Vec::new();
+                let (mut missing, mut root_ok) = (Vec::new(), Vec::new());
+                for &fr in &frames {
+                    local.extend(
+                        prep.local[fr * f..(fr + 1) * f]
+                            .iter()
+                            .map(|&v| v + noise * rng.gen_range(-1.0..1.0)),
+                    );
+                    missing.extend_from_slice(&prep.missing[fr * m..(fr + 1) * m]);
+                    root_ok.push(prep.root_ok[fr]);
+                }
+                for stick in [1.0, 1.2, 1.5, 3.0] {
+                    for tol in [10.0, 60.0] {
+                        let o = EncodeOptions {
+                            leaf_stickiness: stick,
+                            ..EncodeOptions::default()
+                        };
+                        let args = (&g, &local[..], &missing[..], &root_ok[..], tol, &o);
+                        let (lazy, s) = choose_leaves_with(
+                            args.0, args.1, args.2, args.3, args.4, args.5, true,
+                        );
+                        let (full, _) = choose_leaves_with(
+                            args.0, args.1, args.2, args.3, args.4, args.5, false,
+                        );
+                        let what = format!("{t} every {every} noise {noise} stick {stick} ε {tol}");
+                        assert_eq!(lazy.leaf, full.leaf, "{what}");
+                        assert_eq!(lazy.switches, full.switches, "{what}");
+                        assert_eq!(lazy.misfit, full.misfit, "{what}");
+                        skipped += s;
+                    }
+                }
+            }
+        }
+        assert!(skipped > 1000, "{skipped} exact errors skipped");
     }
 }
