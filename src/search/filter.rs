@@ -356,6 +356,8 @@ pub struct Lists<'a> {
     all: std::cell::OnceCell<All>,
     /// Postings read (the counts of lists read whole, and of the takes' ranges gathered).
     pub postings: std::cell::Cell<usize>,
+    /// [`GALLOP_COST`] (tests set others, to take each way).
+    gallop_cost: usize,
 }
 
 impl<'a> Lists<'a> {
@@ -375,6 +377,7 @@ impl<'a> Lists<'a> {
             grams,
             all: Default::default(),
             postings: Default::default(),
+            gallop_cost: GALLOP_COST,
         }
     }
 
@@ -441,9 +444,17 @@ impl<'a> Lists<'a> {
             .collect();
         takes.sort_unstable();
         takes.dedup();
-        // Each take costs a galloping search per list (a few steps), where reading a posting
-        // costs its sort (about 17 comparisons at 100,000 hits): read all past that.
-        if read * 2 >= total || takes.len() * self.grams.len() >= total {
+        // Each take costs a galloping search per list, its hits' sort and their binning, where
+        // grouping every posting by take costs a counting pass and the named takes' dense
+        // bins: past [`GALLOP_COST`] postings a galloping search, read all (when the ids are
+        // dense enough to group; else reading all costs a merge and a sort of every hit, about
+        // 17 comparisons a posting at 100,000 hits).
+        let per_search = match dense_ids(&self.grams) && !OLD_PATH.load(Relaxed) {
+            true => self.gallop_cost,
+            false => 1,
+        };
+        let searches = takes.len() * self.grams.len();
+        if read * 2 >= total || searches.saturating_mul(per_search) >= total {
             return self.all_counted(e, prefix);
         }
         // Take by take, each list's cursor galloping forwards; each take's hits sorted alone.
@@ -525,6 +536,30 @@ struct ByTake {
     postings: Vec<(u32, u32)>,
 }
 
+/// Postings that grouping by take ([`ByTake`]) reads in the time of one galloping search of
+/// one take in one list (its steps' cache misses, the hits it yields sorted and binned): at
+/// 25M frames the galloping gather of a long walk query's named takes in its first rounds
+/// took 58-99 ms, where grouping all its 633,446 postings took 1.6 ms.
+const GALLOP_COST: usize = 16;
+
+/// The fourth pass's path (gallop while `takes × grams < postings`; no unigram lists), for
+/// measuring against it in one process (`bench-search --alternate` with
+/// `MOCAPDB_ALTERNATE_OLD` set; issue 28, fifth pass). The same hits either way.
+pub static OLD_PATH: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+use std::sync::atomic::Ordering::Relaxed;
+
+/// Whether the take ids of `grams`' lists are dense enough for [`ByTake`]'s array over them.
+fn dense_ids(grams: &[(&List, Vec<u32>)]) -> bool {
+    let total: usize = grams.iter().map(|(l, _)| l.len()).sum();
+    let max = (grams
+        .iter()
+        .filter_map(|(l, _)| l.last())
+        .map(|p| p.0)
+        .max())
+    .unwrap_or(0);
+    max as usize <= 4 * total + 4096
+}
+
 /// A take's dense bins are used while they number at most this many times its hits (plus a
 /// constant); a take with far more bins than hits (a long take, small `e`) is sorted instead.
 const DENSE_BINS_PER_HIT: usize = 4;
@@ -532,16 +567,12 @@ const DENSE_BINS_PER_HIT: usize = 4;
 impl ByTake {
     /// `None` when the take ids are too sparse for an array over them.
     fn of(grams: &[(&List, Vec<u32>)]) -> Option<ByTake> {
-        let total: usize = grams.iter().map(|(l, _)| l.len()).sum();
-        let max = (grams
-            .iter()
-            .filter_map(|(l, _)| l.last())
-            .map(|p| p.0)
-            .max())
-        .unwrap_or(0);
-        if max as usize > 4 * total + 4096 {
+        if !dense_ids(grams) {
             return None;
         }
+        let total: usize = grams.iter().map(|(l, _)| l.len()).sum();
+        let max = (grams.iter().filter_map(|(l, _)| l.last()).map(|p| p.0)).max();
+        let max = max.unwrap_or(0);
         let mut at = vec![0u32; max as usize + 2];
         for (l, _) in grams {
             for p in l.iter() {
@@ -712,11 +743,27 @@ mod tests {
     /// The rarest-first reading's regions at `e`: those of every posting read, for the takes
     /// it keeps; every take it leaves out has no end within `e` (brute force).
     fn lists_agree(texts: &[Vec<u32>], query: &[u32], q: usize, e: u32) -> Result<(), String> {
+        // Galloping whenever the rare lists are short, at the default cost, and never.
+        for cost in [0, GALLOP_COST, usize::MAX] {
+            lists_agree_at(texts, query, q, e, cost)?;
+        }
+        Ok(())
+    }
+
+    /// [`lists_agree`] with [`Lists::gallop_cost`] `cost`.
+    fn lists_agree_at(
+        texts: &[Vec<u32>],
+        query: &[u32],
+        q: usize,
+        e: u32,
+        cost: usize,
+    ) -> Result<(), String> {
         let mut post = postings_of(texts, q);
         for v in post.values_mut() {
             v.sort_unstable();
         }
-        let lists = Lists::new(query, q, |g| post.get(g).map(|v| v.as_slice()));
+        let mut lists = Lists::new(query, q, |g| post.get(g).map(|v| v.as_slice()));
+        lists.gallop_cost = cost;
         let all = Hits::collect(query, q, |g| {
             Ok::<_, ()>(post.get(g).cloned().unwrap_or_default())
         })
@@ -778,7 +825,8 @@ mod tests {
         for v in post.values_mut() {
             v.sort_unstable();
         }
-        let lists = Lists::new(&query, 3, |g| post.get(g).map(|v| v.as_slice()));
+        let mut lists = Lists::new(&query, 3, |g| post.get(g).map(|v| v.as_slice()));
+        lists.gallop_cost = 0;
         let got = lists.regions(2).unwrap();
         assert!(got.iter().all(|r| r.0 >= 200), "{got:?}");
         let every = Hits::collect(&query, 3, |g| {

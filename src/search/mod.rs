@@ -30,6 +30,7 @@ mod stored;
 pub mod suggest;
 #[cfg(test)]
 mod testing;
+pub mod unigram;
 mod verify;
 pub mod window;
 mod writes;
@@ -229,6 +230,9 @@ pub struct SearchStats {
     pub verified_symbols: usize,
     /// Some round found every take a candidate (the filter threshold was not positive).
     pub full_scan: bool,
+    /// Of the full scans, the takes verified: those holding one of the query's symbols
+    /// (`unigram.rs`), or every take.
+    pub scan_takes: usize,
     /// A full scan was skipped ([`SearchParams::full_scan_max_symbols`]).
     pub full_scan_refused: bool,
     /// What refinement did, when it ran.
@@ -336,6 +340,9 @@ pub struct Index {
     exhaustive: std::sync::atomic::AtomicBool,
     /// Posting lists read from the store before a preload, kept (`stored.rs`).
     stored: stored::StoredLists,
+    /// The takes holding each symbol, per level (`unigram.rs`): what a search the q-gram
+    /// filter cannot prune verifies.
+    unigrams: unigram::Unigrams,
 }
 
 impl Index {
@@ -416,6 +423,7 @@ impl Index {
             spec,
             exhaustive: Default::default(),
             stored: Default::default(),
+            unigrams: Default::default(),
             model,
         }
     }
@@ -695,6 +703,8 @@ impl Index {
             },
         )?;
         self.stored.changed();
+        let symbols: Vec<Vec<u32>> = p.signatures.iter().map(|s| s.symbols()).collect();
+        self.unigrams.added(id, &symbols);
         if flush {
             self.store.flush()?;
         }
@@ -739,6 +749,7 @@ impl Index {
     /// Drops a deleted (or replaced) take from the in-memory caches and preloaded postings.
     pub fn forget(&self, id: TakeId) {
         self.stored.changed();
+        self.unigrams.removed(id);
         self.names.write().expect("names").remove(&id);
         {
             let mut held = self.descriptors.write().expect("descriptors");
@@ -769,6 +780,7 @@ impl Index {
     pub fn preload(&self) -> Result<()> {
         let snapshot = self.postings_snapshot()?;
         self.install_postings(snapshot)?;
+        self.build_unigrams();
         self.load_descriptors()?;
         if self.load.phase() == resident::Phase::Idle {
             self.load.set(resident::Phase::Loaded);
@@ -804,6 +816,7 @@ impl Index {
         let run = || -> Result<()> {
             let snapshot = self.postings_snapshot()?;
             self.install_postings(snapshot)?;
+            self.build_unigrams();
             self.load.set(resident::Phase::LoadingFeatures);
             self.load_descriptors()?;
             before_loaded();
@@ -1364,6 +1377,7 @@ impl Index {
         res.stats.regions += more.stats.regions;
         res.stats.verified_symbols += more.stats.verified_symbols;
         res.stats.full_scan |= more.stats.full_scan;
+        res.stats.scan_takes += more.stats.scan_takes;
         res.stats.full_scan_refused |= more.stats.full_scan_refused;
         Ok(())
     }
@@ -1539,10 +1553,47 @@ impl Index {
         })?)
     }
 
+    /// The entries of the lists of the takes holding each symbol ([`unigram`]; 4 bytes
+    /// each, at most [`unigram::MAX_ENTRIES`]).
+    pub fn unigram_entries(&self) -> usize {
+        self.unigrams.entries()
+    }
+
+    /// Every level's lists of the takes holding each symbol ([`unigram`]), from the
+    /// signatures in memory (after a preload, which holds every take's); not installed if a
+    /// write came meanwhile (the first search that needs them builds them then).
+    fn build_unigrams(&self) {
+        let version = self.unigrams.version();
+        let cache = self.cache.read().expect("cache");
+        let levels: Vec<usize> = (0..self.config.levels.len()).collect();
+        let takes = (cache.iter()).map(|(&(id, li), c)| (id, li, c.symbols.as_slice()));
+        self.unigrams.install(&levels, takes, version);
+    }
+
+    /// The takes at level `li` holding one of `query`'s symbols, in id order ([`unigram`]):
+    /// the lists held, else built now from every take's signature (read from the store if not
+    /// in memory, and kept, as the full scan they replace would), `None` past their limit.
+    fn unigram_takes(&self, li: usize, query: &[u32]) -> Result<Option<Vec<TakeId>>> {
+        if self.unigrams.to_build(li) {
+            let version = self.unigrams.version();
+            let mut held = Vec::new();
+            for (id, _) in self.store.takes()? {
+                if let Some(c) = self.cached(id, li)? {
+                    held.push((id, c));
+                }
+            }
+            let takes = held.iter().map(|(id, c)| (*id, li, c.symbols.as_slice()));
+            self.unigrams.install(&[li], takes, version);
+        }
+        Ok(self.unigrams.takes(li, query))
+    }
+
     /// The regions the filter keeps at `e`, or, when its threshold is not positive, every take
-    /// whole (a full scan).
+    /// whole (a full scan): every take holding one of the query's symbols when `e` is below
+    /// the query's length ([`unigram`]: no other take can hold a match within `e`).
     fn level_regions(
         &self,
+        li: usize,
         qhits: &LevelHits,
         e: u32,
         stats: &mut SearchStats,
@@ -1555,6 +1606,17 @@ impl Index {
             }
             None => {
                 stats.full_scan = true;
+                let query = qhits.query();
+                let old = filter::OLD_PATH.load(std::sync::atomic::Ordering::Relaxed);
+                let named = match !self.exhaustive() && !old && (e as usize) < query.len() {
+                    true => self.unigram_takes(li, query)?,
+                    false => None,
+                };
+                if let Some(ids) = named {
+                    stats.scan_takes += ids.len();
+                    stats.regions += ids.len();
+                    return Ok(filter::Counted::whole(ids, query));
+                }
                 let preloaded = matches!(qhits, LevelHits::Lists(_));
                 let mut ids: Vec<TakeId> = if preloaded {
                     self.names.read().expect("names").keys().copied().collect()
@@ -1562,6 +1624,7 @@ impl Index {
                     self.store.takes()?.into_iter().map(|(id, _)| id).collect()
                 };
                 ids.sort_unstable();
+                stats.scan_takes += ids.len();
                 filter::Counted::whole(ids, qhits.query())
             }
         };
@@ -1586,7 +1649,7 @@ impl Index {
         let qsymbols = qsig.symbols();
         let query = qsymbols.as_slice();
         stats.rounds.push((level.to_string(), e));
-        let regions = self.level_regions(qhits, e, stats)?;
+        let regions = self.level_regions(li, qhits, e, stats)?;
         let pattern = Pattern::new(query);
         let sub = match cost {
             Cost::Unit => None,
@@ -1722,6 +1785,11 @@ impl LevelHits<'_> {
             LevelHits::Read(h) => h.postings,
         }
     }
+}
+
+/// Searches take the fourth pass's path ([`filter::OLD_PATH`]; for measuring, the same hits).
+pub fn set_old_path(on: bool) {
+    filter::OLD_PATH.store(on, std::sync::atomic::Ordering::Relaxed);
 }
 
 /// A refined search's candidate search scans every take of a level only up to this many

@@ -617,6 +617,86 @@ mod tests {
         assert_eq!(answers(&index), first);
     }
 
+    /// The queries the q-gram filter cannot prune (fewer symbols than `q`) verify only the
+    /// takes holding one of their symbols (`unigram.rs`), from sled and preloaded, across an
+    /// upload and a delete: the same hits as verifying every take.
+    #[test]
+    fn short_queries_verify_the_takes_holding_their_symbols_with_the_same_hits() {
+        let (_tmp, built) = stored();
+        let (_, takes) = fixture();
+        // One level (the finest), so a search's scan is of that level's takes.
+        let params = SearchParams {
+            k: 6,
+            widen: false,
+            ..Default::default()
+        };
+        let q = built.config.q as usize;
+        let mut queries = Vec::new();
+        for t in takes {
+            for from in (0..t.frames().saturating_sub(40)).step_by(37) {
+                let lv = built.query_of_take(&window(t, from..from + 14), None);
+                let sigs = built.signatures(&lv.unwrap().leaves);
+                if (1..q).contains(&sigs[0].len()) {
+                    queries.push(sigs);
+                }
+            }
+        }
+        assert!(queries.len() >= 10, "{}", queries.len());
+        // Per query: the hits, and the takes a search verifies (brute force: those holding
+        // one of its symbols).
+        let check = |index: &Index, what: &str| -> usize {
+            let every = Index::open(index.store().clone()).unwrap();
+            every.set_exhaustive(true);
+            let ids: Vec<TakeId> = index.store().takes().unwrap().iter().map(|t| t.0).collect();
+            let mut fewer = 0;
+            for sigs in &queries {
+                let got = index.search_signatures(sigs, &params).unwrap();
+                let want = every.search_signatures(sigs, &params).unwrap();
+                assert_eq!(got.hits, want.hits, "{what}");
+                assert!(got.stats.full_scan && want.stats.scan_takes == ids.len());
+                let query = sigs[0].symbols();
+                let holding = (ids.iter())
+                    .filter(|&&id| {
+                        let c = index.cached(id, 0).unwrap().unwrap();
+                        c.symbols.iter().any(|s| query.contains(s))
+                    })
+                    .count();
+                assert_eq!(got.stats.scan_takes, holding, "{what}");
+                fewer += usize::from(holding < ids.len());
+            }
+            fewer
+        };
+        // Each index then takes an upload and a delete (one index writing at a time: the
+        // other's memory would not see them), its lists built before them.
+        let write = |index: &Index, gone: TakeId| {
+            let mut copy = takes[1].clone();
+            copy.name = format!("c-copy-{gone}");
+            let blob = crate::codec::encode(&index.model, &copy, &Default::default())
+                .unwrap()
+                .bytes;
+            let id = index
+                .add_take_unflushed(&copy, &copy.name, Some(blob))
+                .unwrap();
+            check(index, "after an upload");
+            assert!(index.delete(id).unwrap() && index.delete(gone).unwrap());
+            check(index, "after a delete");
+        };
+        let pre = Index::open(built.store().clone()).unwrap();
+        pre.preload().unwrap();
+        assert!(pre.unigram_entries() > 0);
+        assert!(
+            check(&pre, "preloaded") > 0,
+            "some query's symbols are not in every take"
+        );
+        write(&pre, 2);
+        drop(pre);
+        let sled = Index::open(built.store().clone()).unwrap();
+        assert_eq!(sled.unigram_entries(), 0);
+        assert!(check(&sled, "from sled") > 0);
+        assert!(sled.unigram_entries() > 0, "built by the first scan");
+        write(&sled, 3);
+    }
+
     #[test]
     fn writes_during_a_load_are_in_the_postings_once() {
         let (_tmp, built) = stored();

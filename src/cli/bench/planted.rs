@@ -190,9 +190,9 @@ pub fn evaluate(
                 res.stats.regions_skipped,
                 res.stats.verified_symbols,
                 if res.stats.full_scan {
-                    ", full scan"
+                    format!(", full scan of {} takes", res.stats.scan_takes)
                 } else {
-                    ""
+                    String::new()
                 },
                 res.stats.refine.as_ref().map_or(String::new(), |r| format!(
                     "; refine {:.2} ms, {} regions, {} aligned, {} pruned",
@@ -574,6 +574,11 @@ fn scale(
     )?;
     let mut alternation = alternate(&index, &ids, planted, cfg, None)?;
     let timed = preload_timed(&index)?;
+    eprintln!(
+        "unigram lists after the preload: {} entries ({:.1} MB)",
+        index.unigram_entries(),
+        index.unigram_entries() as f64 * 4e-6
+    );
     alternation.extend(alternate(&index, &ids, planted, cfg, Some(&cfg.refine))?);
     let family = |id: TakeId, source: usize| family_of.get(&id) == Some(&source);
     let (quality, family_recall_at_1) = evaluate(
@@ -649,19 +654,61 @@ fn alternate(
     } else {
         "index alone, sled"
     };
+    // With `MOCAPDB_ALTERNATE_OLD` set, the new path alternates with the fourth pass's
+    // instead of best first with exhaustive, and every query's hits are compared (issue 28,
+    // fifth pass).
+    let old_path = std::env::var_os("MOCAPDB_ALTERNATE_OLD").is_some();
     for pass in 1..=2 {
         for exhaustive in [false, true] {
-            index.set_exhaustive(exhaustive);
-            let how = if exhaustive {
+            let how = if old_path {
+                mocapdb::search::set_old_path(exhaustive);
+                if exhaustive {
+                    "fourth pass"
+                } else {
+                    "new"
+                }
+            } else if exhaustive {
+                index.set_exhaustive(exhaustive);
                 "exhaustive"
             } else {
+                index.set_exhaustive(exhaustive);
                 "best first"
             };
             let label = format!("{what}, {how}, pass {pass}");
             out.push(evaluate(index, ids, planted, &params, &label, None)?.0);
         }
     }
+    if old_path {
+        // Every query's hits both ways (take, frames, distance, cost, DTW cost).
+        let mut same = 0;
+        for p in planted {
+            let mut got = Vec::new();
+            for old in [false, true] {
+                mocapdb::search::set_old_path(old);
+                let (res, _, _) = timed_search(index, &p.query, &params)?;
+                let h: Vec<String> = (res.hits.iter())
+                    .map(|h| {
+                        format!(
+                            "{} {:?} {} {:?} {:?}",
+                            h.take,
+                            h.frames,
+                            h.distance,
+                            h.cost.to_bits(),
+                            h.dtw_cost.map(f32::to_bits)
+                        )
+                    })
+                    .collect();
+                got.push(h);
+            }
+            same += usize::from(got[0] == got[1]);
+        }
+        eprintln!(
+            "{what}: identical hits, new and fourth pass: {same} of {}",
+            planted.len()
+        );
+    }
     index.set_exhaustive(cfg.exhaustive);
+    mocapdb::search::set_old_path(false);
     Ok(out)
 }
 
