@@ -148,7 +148,25 @@ pub struct Tree {
     pub dim: usize,
     /// The splits laid out for classification ([`Tree::flat`]); derived, so not stored.
     #[serde(skip)]
-    flat: std::sync::OnceLock<Flat>,
+    flat: FlatCache,
+}
+
+/// [`Tree::flat`]'s copy, made on first use. Derived from the nodes, so it takes no part in a
+/// tree's equality (a tree that has classified equals its copy read from a file) or its
+/// debug form.
+#[derive(Clone, Default)]
+struct FlatCache(std::sync::OnceLock<Flat>);
+
+impl PartialEq for FlatCache {
+    fn eq(&self, _: &FlatCache) -> bool {
+        true
+    }
+}
+
+impl std::fmt::Debug for FlatCache {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("FlatCache")
+    }
 }
 
 /// A node as classification reads it ([`Flat`]).
@@ -267,7 +285,7 @@ impl Tree {
     /// The splits laid out for classification, made when first asked for. The tree's nodes are
     /// not changed once it is made (fitting builds it whole, loading reads it whole).
     pub fn flat(&self) -> &Flat {
-        self.flat.get_or_init(|| Flat::new(&self.nodes))
+        self.flat.0.get_or_init(|| Flat::new(&self.nodes))
     }
 
     /// A tree of `nodes` alone (no leaf models), over features `0..p`: for tests of the
