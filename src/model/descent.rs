@@ -14,7 +14,7 @@
 //! below), whatever the frames.
 
 use super::linalg::dot;
-use super::tree::{Flat, FlatNode, Tree};
+use super::tree::{NodeKind, Tree};
 
 /// Relative bound on the rounding of [`dot`] in `f32`, as a distance over `|s|`: the dot's error
 /// is at most `γ Σ|nᵢ sᵢ| ≤ γ |n| |s|` with `γ ≈ k·2⁻²⁴` for its `k` sequential roundings
@@ -40,8 +40,9 @@ struct Level {
 
 /// Classifies frames one after another, each as [`Tree::classify`] would (see the module).
 pub struct Descent<'a> {
-    /// The tree's splits.
-    flat: &'a Flat,
+    tree: &'a Tree,
+    /// `|normal|` of every node's split (0 for a leaf), rounded up.
+    norms: &'a [f64],
     /// The last frame's path from the root, a level per split.
     path: Vec<Level>,
     /// The least `bound_at` of `path`: while it less `travelled` is above the rounding slack,
@@ -61,7 +62,8 @@ impl<'a> Descent<'a> {
     /// A descent with no frame before.
     pub fn new(tree: &'a Tree) -> Descent<'a> {
         Descent {
-            flat: tree.flat(),
+            tree,
+            norms: tree.split_norms(),
             path: Vec::with_capacity(32),
             least: f64::INFINITY,
             travelled: 0.0,
@@ -123,9 +125,8 @@ impl<'a> Descent<'a> {
     /// Descends from `node`, pushing a level per split; the leaf reached.
     fn down(&mut self, mut node: u32, s: &[f32], slack: f64) -> u32 {
         loop {
-            let leaf = self.flat.nodes[node as usize].leaf;
-            if leaf != FlatNode::SPLIT {
-                return leaf;
+            if let NodeKind::Leaf(l) = self.tree.nodes[node as usize].kind {
+                return l;
             }
             let (child, bound) = self.split(node, s, slack);
             self.path.push(Level {
@@ -141,11 +142,14 @@ impl<'a> Descent<'a> {
     /// and a lower bound on the distance of `s` from the split's hyperplane.
     fn split(&mut self, node: u32, s: &[f32], slack: f64) -> (u32, f64) {
         self.computed += 1;
-        let sp = &self.flat.nodes[node as usize];
-        let v = dot(self.flat.normal(sp), s);
+        let NodeKind::Split(sp) = &self.tree.nodes[node as usize].kind else {
+            unreachable!("a path's levels are splits");
+        };
+        let v = dot(&sp.normal, s);
         let child = sp.children[(v > sp.offset) as usize];
-        let bound = if sp.norm > 0.0 {
-            (v as f64 - sp.offset as f64).abs() / sp.norm - slack
+        let n = self.norms[node as usize];
+        let bound = if n > 0.0 {
+            (v as f64 - sp.offset as f64).abs() / n - slack
         } else {
             // A degenerate split (equal centroids) sends everything one way: no frame crosses it.
             f64::INFINITY
@@ -199,7 +203,7 @@ fn step_and_size(a: &[f32], b: &[f32]) -> (f64, f64) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::tree::{Node, NodeKind, Split};
+    use crate::model::tree::{Node, Split};
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
@@ -245,7 +249,7 @@ mod tests {
             id
         }
         grow(rng, &mut nodes, &mut leaves, p, u32::MAX, 0, depth);
-        Tree::from_nodes(nodes, leaves, p)
+        Tree::from_nodes(nodes, p)
     }
 
     /// The leaf by the nodes themselves: each split's [`Split::child`] from the root.

@@ -146,96 +146,26 @@ pub struct Tree {
     pub principal_features: Vec<usize>,
     /// `d`: dimension of each leaf's PCA.
     pub dim: usize,
-    /// The splits laid out for classification ([`Tree::flat`]); derived, so not stored.
+    /// `|normal|` of every split ([`Tree::split_norms`]); derived, so not stored.
     #[serde(skip)]
-    flat: FlatCache,
+    norms: NormsCache,
 }
 
-/// [`Tree::flat`]'s copy, made on first use. Derived from the nodes, so it takes no part in a
-/// tree's equality (a tree that has classified equals its copy read from a file) or its
-/// debug form.
+/// [`Tree::split_norms`], made on first use. Derived from the nodes, so it takes no part in a
+/// tree's equality (a tree that has classified equals its copy read from a file) or its debug
+/// form.
 #[derive(Clone, Default)]
-struct FlatCache(std::sync::OnceLock<Flat>);
+struct NormsCache(std::sync::OnceLock<Vec<f64>>);
 
-impl PartialEq for FlatCache {
-    fn eq(&self, _: &FlatCache) -> bool {
+impl PartialEq for NormsCache {
+    fn eq(&self, _: &NormsCache) -> bool {
         true
     }
 }
 
-impl std::fmt::Debug for FlatCache {
+impl std::fmt::Debug for NormsCache {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("FlatCache")
-    }
-}
-
-/// A node as classification reads it ([`Flat`]).
-#[derive(Debug, Clone, PartialEq)]
-pub struct FlatNode {
-    /// A split's `offset` (0 for a leaf).
-    pub offset: f32,
-    /// The leaf's id, or [`FlatNode::SPLIT`].
-    pub leaf: u32,
-    /// A split's children (0 for a leaf).
-    pub children: [u32; 2],
-    /// A split's normal: `Flat::normals[start..start + len]`.
-    start: u32,
-    len: u32,
-    /// `|normal|`, rounded up so that a distance divided by it is not overstated (0 for a
-    /// leaf): what [`super::descent::Descent`] bounds distances with.
-    pub norm: f64,
-}
-
-impl FlatNode {
-    /// [`FlatNode::leaf`] of a split.
-    pub const SPLIT: u32 = u32::MAX;
-}
-
-/// Every node's split in one array and every normal in another, in node order (fitting numbers
-/// the nodes level by level, so a frame's path reads nearby memory): one cache line a level
-/// instead of a node, its split and its normal's heap block.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Flat {
-    /// Every node, in [`Tree::nodes`]' order.
-    pub nodes: Vec<FlatNode>,
-    normals: Vec<f32>,
-}
-
-impl Flat {
-    fn new(nodes: &[Node]) -> Flat {
-        let mut normals = Vec::new();
-        let nodes = nodes
-            .iter()
-            .map(|n| match &n.kind {
-                NodeKind::Split(sp) => {
-                    let start = normals.len() as u32;
-                    normals.extend_from_slice(&sp.normal);
-                    let n2: f64 = sp.normal.iter().map(|&v| (v as f64).powi(2)).sum();
-                    FlatNode {
-                        offset: sp.offset,
-                        leaf: FlatNode::SPLIT,
-                        children: sp.children,
-                        start,
-                        len: sp.normal.len() as u32,
-                        norm: n2.sqrt() * (1.0 + 1e-12),
-                    }
-                }
-                NodeKind::Leaf(l) => FlatNode {
-                    offset: 0.0,
-                    leaf: *l,
-                    children: [0, 0],
-                    start: 0,
-                    len: 0,
-                    norm: 0.0,
-                },
-            })
-            .collect();
-        Flat { nodes, normals }
-    }
-
-    /// A split's normal.
-    pub fn normal(&self, n: &FlatNode) -> &[f32] {
-        &self.normals[n.start as usize..(n.start + n.len) as usize]
+        f.write_str("NormsCache")
     }
 }
 
@@ -266,38 +196,46 @@ pub struct GroupSum {
 pub const NO_GROUP: u32 = u32::MAX;
 
 impl Tree {
-    /// The leaf a pose goes to, from its principal features `s` alone: from the root, to the
-    /// child of each split `s` is nearer ([`Split::child`]), over [`Tree::flat`]'s copy of the
-    /// splits (the same values, so the same decisions, without three pointers per level).
+    /// The leaf a pose goes to, from its principal features `s` alone.
     pub fn classify(&self, s: &[f32]) -> u32 {
-        let flat = self.flat();
         let mut node = 0usize;
         loop {
-            let n = &flat.nodes[node];
-            if n.leaf != FlatNode::SPLIT {
-                return n.leaf;
+            match &self.nodes[node].kind {
+                NodeKind::Leaf(l) => return *l,
+                NodeKind::Split(sp) => node = sp.child(s) as usize,
             }
-            let v = dot(flat.normal(n), s);
-            node = n.children[(v > n.offset) as usize] as usize;
         }
     }
 
-    /// The splits laid out for classification, made when first asked for. The tree's nodes are
-    /// not changed once it is made (fitting builds it whole, loading reads it whole).
-    pub fn flat(&self) -> &Flat {
-        self.flat.0.get_or_init(|| Flat::new(&self.nodes))
+    /// `|normal|` of every node's split, rounded up so that a distance divided by it is not
+    /// overstated (0 for a leaf): what [`super::descent::Descent`] bounds distances with. Made
+    /// when first asked for; the nodes are not changed once a tree is made (fitting builds it
+    /// whole, loading reads it whole).
+    pub fn split_norms(&self) -> &[f64] {
+        self.norms.0.get_or_init(|| {
+            self.nodes
+                .iter()
+                .map(|n| match &n.kind {
+                    NodeKind::Split(sp) => {
+                        let n2: f64 = sp.normal.iter().map(|&v| (v as f64).powi(2)).sum();
+                        n2.sqrt() * (1.0 + 1e-12)
+                    }
+                    NodeKind::Leaf(_) => 0.0,
+                })
+                .collect()
+        })
     }
 
     /// A tree of `nodes` alone (no leaf models), over features `0..p`: for tests of the
     /// classification.
     #[cfg(test)]
-    pub(crate) fn from_nodes(nodes: Vec<Node>, _leaves: u32, p: usize) -> Tree {
+    pub(crate) fn from_nodes(nodes: Vec<Node>, p: usize) -> Tree {
         Tree {
             nodes,
             leaves: Vec::new(),
             principal_features: (0..p).collect(),
             dim: 0,
-            flat: Default::default(),
+            norms: Default::default(),
         }
     }
 
@@ -500,7 +438,7 @@ pub fn fit_grouped(
             leaves,
             principal_features: principal_features.to_vec(),
             dim,
-            flat: Default::default(),
+            norms: Default::default(),
         },
         stats,
         causes,

@@ -5,7 +5,6 @@ use mocapdb::estimate;
 use mocapdb::formats;
 use mocapdb::model::artifact;
 use mocapdb::model::descent::Descent;
-use mocapdb::model::tree::NodeKind;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
@@ -114,11 +113,10 @@ pub fn bench_estimate(args: BenchEstimateArgs) -> Result<()> {
     Ok(())
 }
 
-/// The tree's classification alone, one thread: every classifiable frame by the nodes
-/// themselves (each split's `child`: the classification before `Tree::flat`), by
+/// The tree's classification alone, one thread: every classifiable frame by
 /// `Tree::classify` and by a [`Descent`] per take (the estimates' way), alternating, median
-/// frames/s of each; the levels the descents computed of those the frames' paths hold. All
-/// three must give the same leaves (checked).
+/// frames/s of each; the levels the descents computed of those the frames' paths hold. Both
+/// must give the same leaves (checked).
 fn classification(
     model: &mocapdb::model::Model,
     takes: &[mocapdb::model::NormalisedTake],
@@ -140,21 +138,10 @@ fn classification(
         .collect();
     let frames: usize = rows.iter().map(Vec::len).sum();
     let tree = &model.tree;
-    let (mut nodes, mut each, mut descended) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut computed, mut levels) = (0u64, 0usize);
-    let by_nodes = |s: &[f32]| {
-        let mut node = 0usize;
-        loop {
-            match &tree.nodes[node].kind {
-                NodeKind::Leaf(l) => return *l,
-                NodeKind::Split(sp) => node = sp.child(s) as usize,
-            }
-        }
-    };
+    let levels: usize = rows.iter().flatten().map(|s| tree.path(s).len() - 1).sum();
+    let (mut each, mut descended) = (Vec::new(), Vec::new());
+    let mut computed = 0u64;
     for _ in 0..repeat {
-        let t0 = Instant::now();
-        let z: Vec<u32> = rows.iter().flatten().map(|s| by_nodes(s)).collect();
-        nodes.push(t0.elapsed().as_secs_f64());
         let t0 = Instant::now();
         let a: Vec<u32> = rows.iter().flatten().map(|s| tree.classify(s)).collect();
         each.push(t0.elapsed().as_secs_f64());
@@ -167,20 +154,16 @@ fn classification(
             computed += d.splits_computed();
         }
         descended.push(t0.elapsed().as_secs_f64());
-        assert_eq!(a, z, "the flat splits' leaves are the nodes'");
-        assert_eq!(b, z, "the descent's leaves are the nodes'");
-        levels = rows.iter().flatten().map(|s| tree.path(s).len() - 1).sum();
+        assert_eq!(b, a, "the descent's leaves are the tree's");
     }
     let median = |mut v: Vec<f64>| {
         v.sort_by(|a, b| a.total_cmp(b));
         v[v.len() / 2]
     };
-    let (nodes, each, descended) = (median(nodes), median(each), median(descended));
-    report["classify_by_nodes_frames_per_second"] = (frames as f64 / nodes).into();
+    let (each, descended) = (median(each), median(descended));
     report["classify_each_frame_frames_per_second"] = (frames as f64 / each).into();
     report["classify_descent_frames_per_second"] = (frames as f64 / descended).into();
-    report["classify_each_frame_over_by_nodes"] = (nodes / each).into();
-    report["classify_descent_over_by_nodes"] = (nodes / descended).into();
+    report["classify_descent_over_each_frame"] = (each / descended).into();
     report["classify_levels_computed_share"] = (computed as f64 / levels.max(1) as f64).into();
 }
 
